@@ -1,0 +1,61 @@
+"""A linear time-invariant plant ``dx/dt = A x + B u``, ``y = C x``."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .base import PlantModel
+
+__all__ = ["LTI"]
+
+
+class LTI(PlantModel):
+    """Linear plant with exact (constant) Jacobians.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+    B : array_like, shape (n, m)
+    C : array_like, shape (p, n), optional
+        Defaults to the identity (the full state is measured).
+    """
+
+    def __init__(
+        self,
+        A: ArrayLike,
+        B: ArrayLike,
+        C: ArrayLike | None = None,
+        state_names: Sequence[str] | None = None,
+        input_names: Sequence[str] | None = None,
+    ):
+        A = np.array(A, dtype=float)
+        B = np.array(B, dtype=float)
+        C = np.eye(A.shape[0]) if C is None else np.array(C, dtype=float)
+        for M in (A, B, C):
+            M.setflags(write=False)
+        self.A, self.B, self.C = A, B, C
+        self.n, self.m, self.p = A.shape[0], B.shape[1], C.shape[0]
+        self.state_names = tuple(state_names or (f"x{i + 1}" for i in range(self.n)))
+        self.input_names = tuple(input_names or (f"u{i + 1}" for i in range(self.m)))
+        self.output_names = tuple(f"y{i + 1}" for i in range(self.p))
+        self.state_units = ("",) * self.n
+        self.input_units = ("",) * self.m
+        self.output_units = ("",) * self.p
+
+    def f(self, x: NDArray, u: NDArray, t: float) -> NDArray:
+        return np.asarray(x) @ self.A.T + np.asarray(u) @ self.B.T
+
+    def g(self, x: NDArray, t: float) -> NDArray:
+        return np.asarray(x) @ self.C.T
+
+    def dfdx(self, x, u, t):
+        return np.broadcast_to(self.A, np.broadcast_shapes(np.shape(x)[:-1], np.shape(u)[:-1]) + self.A.shape)
+
+    def dfdu(self, x, u, t):
+        return np.broadcast_to(self.B, np.broadcast_shapes(np.shape(x)[:-1], np.shape(u)[:-1]) + self.B.shape)
+
+    def dgdx(self, x, t):
+        return np.broadcast_to(self.C, np.shape(x)[:-1] + self.C.shape)

@@ -1,0 +1,209 @@
+"""The rigid two-link manipulator (SPEC section 2; paper eqs. 29-35, Asada & Slotine).
+
+State ``x = (theta1, theta2, dtheta1, dtheta2)``, input ``u`` = joint torques.
+
+Coulomb friction ``c sgn(v)`` is not differentiable at ``v = 0`` and makes the
+ODE stiff for a fixed-step integrator, so the model uses the smooth sign
+``tanh(v / coulomb_width)``: it equals ``sgn(v)`` to within 1e-4 once
+``|v| > 5 coulomb_width`` (default width 1e-3 rad/s), and keeps every
+Jacobian finite. The IBM 7535 B 04 has no friction, so its results do not
+depend on this choice.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .base import PlantModel
+
+__all__ = ["TwoLinkParams", "TwoLink"]
+
+
+@dataclass(frozen=True)
+class TwoLinkParams:
+    """Physical parameters; the defaults are the IBM 7535 B 04 (paper eq. 35).
+
+    Attributes
+    ----------
+    l1 : float
+        Length of link 1, m.
+    l2 : float
+        Length of link 2, m (kinematics only; the dynamics need ``lc2``).
+    lc2 : float
+        Joint 2 to the centre of mass of link 2, m.
+    m2 : float
+        Mass of link 2, kg.
+    I1_joint : float
+        ``m1 lc1^2 + I1``: inertia of link 1 about joint 1, kg m^2.
+    I2 : float
+        Inertia of link 2 about its centre of mass, kg m^2.
+    m1_lc1 : float
+        ``m1 lc1``, kg m; enters only the gravity torque.
+    gravity : float
+        Acceleration of gravity in the plane of motion, m/s^2 (0: horizontal).
+    coulomb : tuple of float, length 2
+        Coulomb friction torques ``c1, c2``, N m.
+    viscous : tuple of float, length 2
+        Viscous friction coefficients ``v1, v2``, N m s/rad.
+    coulomb_width : float
+        Velocity scale of the smooth sign ``tanh(v / width)``, rad/s.
+    """
+
+    l1: float = 0.4
+    l2: float = 0.25
+    lc2: float = 0.161
+    m2: float = 21.0
+    I1_joint: float = 1.6
+    I2: float = 0.273
+    m1_lc1: float = 0.0
+    gravity: float = 0.0
+    coulomb: tuple[float, float] = (0.0, 0.0)
+    viscous: tuple[float, float] = (0.0, 0.0)
+    coulomb_width: float = 1e-3
+
+    # Units of each parameter, for the config reference and error messages.
+    units: dict = field(
+        default_factory=lambda: {
+            "l1": "m", "l2": "m", "lc2": "m", "m2": "kg", "I1_joint": "kg m^2",
+            "I2": "kg m^2", "m1_lc1": "kg m", "gravity": "m/s^2", "coulomb": "N m",
+            "viscous": "N m s/rad", "coulomb_width": "rad/s",
+        },
+        init=False, repr=False, compare=False,
+    )
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls) if f.init)
+
+
+class TwoLink(PlantModel):
+    """Two-link planar arm, vectorised over leading batch axes.
+
+    The output is the full state (``C = I``) unless wrapped by
+    :class:`~dlqg_cli.models.base.LinearOutput`.
+    """
+
+    n, m, p = 4, 2, 4
+    state_names = ("theta1", "theta2", "dtheta1", "dtheta2")
+    state_units = ("rad", "rad", "rad/s", "rad/s")
+    input_names = ("u1", "u2")
+    input_units = ("N m", "N m")
+    output_names = state_names
+    output_units = state_units
+
+    def __init__(self, params: TwoLinkParams | None = None):
+        self.params = params or TwoLinkParams()
+
+    # -- pieces of the dynamics -------------------------------------------------
+    def mass_matrix(self, theta2: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """Entries ``M11, M12, M22`` of the inertia matrix (eq. 32)."""
+        P = self.params
+        c2 = np.cos(theta2)
+        M22 = P.m2 * P.lc2**2 + P.I2
+        M12 = P.m2 * P.l1 * P.lc2 * c2 + M22
+        M11 = P.I1_joint + P.m2 * (P.l1**2 + P.lc2**2 + 2 * P.l1 * P.lc2 * c2) + P.I2
+        return M11, M12, M22 + 0 * c2
+
+    def kinetic_energy(self, x: NDArray) -> NDArray:
+        """``(1/2) dtheta' M dtheta``, J; conserved with u = 0, g = 0, no friction."""
+        x = np.asarray(x)
+        M11, M12, M22 = self.mass_matrix(x[..., 1])
+        d1, d2 = x[..., 2], x[..., 3]
+        return 0.5 * (M11 * d1**2 + 2 * M12 * d1 * d2 + M22 * d2**2)
+
+    def _friction(self, v: NDArray, i: int) -> tuple[NDArray, NDArray]:
+        """Friction torque on joint i and its derivative in the velocity."""
+        P = self.params
+        s = np.tanh(v / P.coulomb_width)
+        torque = P.coulomb[i] * s + P.viscous[i] * v
+        slope = P.coulomb[i] / P.coulomb_width * (1 - s**2) + P.viscous[i]
+        return torque, slope
+
+    def _terms(self, x: NDArray):
+        P = self.params
+        th1, th2, d1, d2 = (x[..., i] for i in range(4))
+        M11, M12, M22 = self.mass_matrix(th2)
+        det = M11 * M22 - M12**2
+        h = P.m2 * P.l1 * P.lc2 * np.sin(th2)
+        c12 = np.cos(th1 + th2)
+        G2 = P.m2 * P.lc2 * P.gravity * c12
+        G1 = P.m1_lc1 * P.gravity * np.cos(th1) + P.m2 * P.gravity * P.l1 * np.cos(th1) + G2
+        F1, _ = self._friction(d1, 0)
+        F2, _ = self._friction(d2, 1)
+        T1 = -h * d2**2 - 2 * h * d1 * d2 + G1 + F1
+        T2 = h * d1**2 + G2 + F2  # +h dth1^2: SPEC erratum 1 (the seed prints -h)
+        return M11, M12, M22, det, h, T1, T2
+
+    # -- the protocol -----------------------------------------------------------
+    def f(self, x: NDArray, u: NDArray, t: float) -> NDArray:
+        x = np.asarray(x)
+        u = np.asarray(u)
+        M11, M12, M22, det, _, T1, T2 = self._terms(x)
+        r1, r2 = u[..., 0] - T1, u[..., 1] - T2
+        dd1 = (M22 * r1 - M12 * r2) / det
+        dd2 = (-M12 * r1 + M11 * r2) / det
+        dd1, dd2 = np.broadcast_arrays(dd1, dd2)
+        d1, d2 = np.broadcast_to(x[..., 2], dd1.shape), np.broadcast_to(x[..., 3], dd1.shape)
+        return np.stack([d1, d2, dd1, dd2], axis=-1)
+
+    def g(self, x: NDArray, t: float) -> NDArray:
+        return np.array(x, copy=True)
+
+    def dgdx(self, x: NDArray, t: float) -> NDArray:
+        x = np.asarray(x)
+        return np.broadcast_to(np.eye(4), x.shape[:-1] + (4, 4)).copy()
+
+    def _minv(self, x: NDArray):
+        M11, M12, M22 = self.mass_matrix(x[..., 1])
+        det = M11 * M22 - M12**2
+        return M22 / det, -M12 / det, M11 / det  # entries of the symmetric M^-1
+
+    def dfdu(self, x: NDArray, u: NDArray, t: float) -> NDArray:
+        x = np.asarray(x, dtype=float)
+        a, b, c = self._minv(x)
+        out = np.zeros(np.broadcast_shapes(x.shape[:-1], np.shape(u)[:-1]) + (4, 2))
+        out[..., 2, 0], out[..., 2, 1] = a, b
+        out[..., 3, 0], out[..., 3, 1] = b, c
+        return out
+
+    def dfdx(self, x: NDArray, u: NDArray, t: float) -> NDArray:
+        P = self.params
+        x = np.asarray(x, dtype=float)
+        u = np.asarray(u, dtype=float)
+        shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
+        x = np.broadcast_to(x, shape + (4,))
+        th1, th2, d1, d2 = (x[..., i] for i in range(4))
+        qdd = self.f(x, u, t)[..., 2:]
+        a, b, c = self._minv(x)  # M^-1 = [[a, b], [b, c]]
+
+        s2, c2 = np.sin(th2), np.cos(th2)
+        h = P.m2 * P.l1 * P.lc2 * s2
+        dh = P.m2 * P.l1 * P.lc2 * c2
+        s1, s12 = np.sin(th1), np.sin(th1 + th2)
+        dG2 = -P.m2 * P.lc2 * P.gravity * s12  # dG2/dth1 = dG2/dth2 = dG1/dth2
+        dG1_dth1 = -(P.m1_lc1 + P.m2 * P.l1) * P.gravity * s1 + dG2
+        _, dF1 = self._friction(d1, 0)
+        _, dF2 = self._friction(d2, 1)
+
+        # dT/dx, columns (th1, th2, d1, d2), rows (T1, T2)
+        zero = np.zeros(shape)
+        dT = np.empty(shape + (2, 4))
+        dT[..., 0, :] = np.stack([dG1_dth1, -dh * d2**2 - 2 * dh * d1 * d2 + dG2,
+                                  -2 * h * d2 + dF1, -2 * h * d2 - 2 * h * d1], axis=-1)
+        dT[..., 1, :] = np.stack([dG2 + zero, dh * d1**2 + dG2, 2 * h * d1, dF2 + zero], axis=-1)
+        # dM/dth2 qdd (M depends on th2 only)
+        dM12 = -h  # d(m2 l1 lc2 cos th2)/dth2
+        dM11 = 2 * dM12
+        rhs = -dT
+        rhs[..., 0, 1] -= dM11 * qdd[..., 0] + dM12 * qdd[..., 1]
+        rhs[..., 1, 1] -= dM12 * qdd[..., 0]
+        # qdd_x = M^-1 (-dM/dx qdd - dT/dx)
+        J = np.zeros(shape + (4, 4))
+        J[..., 0, 2] = 1.0
+        J[..., 1, 3] = 1.0
+        J[..., 2, :] = a[..., None] * rhs[..., 0, :] + b[..., None] * rhs[..., 1, :]
+        J[..., 3, :] = b[..., None] * rhs[..., 0, :] + c[..., None] * rhs[..., 1, :]
+        return J
