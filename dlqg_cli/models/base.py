@@ -9,7 +9,8 @@ states, inputs and outputs, and the vectorised functions
   ``dgdx(x, t)`` -> ``(..., p, n)``
 
 where ``...`` are any leading batch axes (the Monte-Carlo runs) and ``t`` is a
-scalar. :class:`PlantModel` supplies complex-step Jacobians, exact to round-off
+scalar or an array broadcastable to the batch shape (the linearize stage
+evaluates a whole time grid at once). :class:`PlantModel` supplies complex-step Jacobians, exact to round-off
 for any ``f`` written with analytic numpy operations, so a model need only
 define ``f`` and ``g``.
 """

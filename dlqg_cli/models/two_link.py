@@ -2,12 +2,14 @@
 
 State ``x = (theta1, theta2, dtheta1, dtheta2)``, input ``u`` = joint torques.
 
-Coulomb friction ``c sgn(v)`` is not differentiable at ``v = 0`` and makes the
-ODE stiff for a fixed-step integrator, so the model uses the smooth sign
-``tanh(v / coulomb_width)``: it equals ``sgn(v)`` to within 1e-4 once
-``|v| > 5 coulomb_width`` (default width 1e-3 rad/s), and keeps every
-Jacobian finite. The IBM 7535 B 04 has no friction, so its results do not
-depend on this choice.
+Coulomb friction ``c sgn(v)`` is not differentiable at ``v = 0``, so the model
+uses the smooth sign ``tanh(v / coulomb_width)``: it equals ``sgn(v)`` to
+within 1e-4 once ``|v| > 5 coulomb_width`` (default width 0.01 rad/s) and
+keeps every Jacobian finite. Near zero velocity it acts as a viscous damper
+of slope ``c / width``, which makes the ODE stiff: the fixed RK4 step ``h``
+must satisfy roughly ``h (c / width) / M_ii < 2.7`` (RK4's stability limit on
+the real axis), so a narrower width needs more ``substeps``. The IBM 7535 B 04
+has no friction, so its results do not depend on this choice.
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ class TwoLinkParams:
     gravity: float = 0.0
     coulomb: tuple[float, float] = (0.0, 0.0)
     viscous: tuple[float, float] = (0.0, 0.0)
-    coulomb_width: float = 1e-3
+    coulomb_width: float = 0.01
 
     # Units of each parameter, for the config reference and error messages.
     units: dict = field(

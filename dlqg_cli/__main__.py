@@ -1,0 +1,5 @@
+"""``python -m dlqg_cli`` runs the command line."""
+
+from .cli import main
+
+main()

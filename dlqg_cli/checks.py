@@ -1,0 +1,173 @@
+"""Validators shared by the config loader and the stages.
+
+Each returns the checked value as a numpy array and raises
+:class:`~dlqg_cli.errors.ConfigError` whose message says the key, what was
+expected and what was found.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import ConfigError
+
+__all__ = [
+    "as_float",
+    "as_int",
+    "as_vector",
+    "as_matrix",
+    "check_symmetric",
+    "check_psd",
+    "check_pd",
+    "describe",
+]
+
+# Symmetry and definiteness are judged relative to the matrix's size: entries
+# typed in a TOML file are exact to ~1e-16 relative, so 1e-12 leaves room for
+# values computed elsewhere without accepting a real asymmetry.
+_REL_TOL = 1e-12
+
+
+def describe(value: Any) -> str:
+    """A short description of a TOML value for error messages."""
+    if isinstance(value, bool):
+        return f"boolean {str(value).lower()}"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return f"string {value!r}"
+    if isinstance(value, list):
+        try:
+            shape = np.shape(np.array(value, dtype=float))
+            return "array of shape " + "x".join(map(str, shape)) if shape else "array"
+        except (ValueError, TypeError):
+            return f"array of {len(value)} entries"
+    if isinstance(value, dict):
+        return "table"
+    return type(value).__name__
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def as_float(
+    value: Any, key: str, *, positive: bool = False, nonnegative: bool = False, finite: bool = True
+) -> float:
+    """A real number; optionally positive, non-negative and finite."""
+    if not _is_number(value):
+        raise ConfigError(f"expected a number, got {describe(value)}", key=key)
+    x = float(value)
+    if math.isnan(x) or (finite and math.isinf(x)):
+        raise ConfigError(f"must be finite, got {x}", key=key)
+    if positive and not x > 0:
+        raise ConfigError(f"must be positive, got {value!r}", key=key)
+    if nonnegative and not x >= 0:
+        raise ConfigError(f"must be non-negative, got {value!r}", key=key)
+    return x
+
+
+def as_int(value: Any, key: str, *, minimum: int | None = None) -> int:
+    """An integer (a float with an integer value is not accepted: it hides typos)."""
+    if not isinstance(value, int) or isinstance(value, bool):
+        raise ConfigError(f"expected an integer, got {describe(value)}", key=key)
+    if minimum is not None and value < minimum:
+        raise ConfigError(f"must be at least {minimum}, got {value}", key=key)
+    return int(value)
+
+
+def _numeric_array(value: Any, key: str, what: str) -> NDArray:
+    if not isinstance(value, list) or _contains_non_number(value):
+        raise ConfigError(f"expected {what}, got {describe(value)}", key=key)
+    try:
+        return np.array(value, dtype=float)
+    except (ValueError, TypeError):  # ragged nesting
+        raise ConfigError(f"expected {what}, got {describe(value)}", key=key) from None
+
+
+def _contains_non_number(value: Any) -> bool:
+    if isinstance(value, list):
+        return any(_contains_non_number(v) for v in value)
+    return not _is_number(value)
+
+
+def as_vector(
+    value: Any, key: str, length: int, *, allow_inf: bool = False, positive: bool = False
+) -> NDArray:
+    """A flat array of ``length`` numbers (``inf`` allowed where bounds may be absent)."""
+    what = f"an array of {length} numbers"
+    if not isinstance(value, list):
+        raise ConfigError(f"expected {what}, got {describe(value)}", key=key)
+    arr = _numeric_array(value, key, what)
+    if arr.ndim != 1 or arr.size != length:
+        raise ConfigError(f"expected {what}, got {describe(value)}", key=key)
+    bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
+    if bad.any():
+        raise ConfigError(f"entry {int(np.argmax(bad))} must be finite, got {arr[bad][0]}", key=key)
+    if positive and not (arr > 0).all():
+        i = int(np.argmax(~(arr > 0)))
+        raise ConfigError(f"every entry must be positive, entry {i} is {value[i]!r}", key=key)
+    arr.setflags(write=False)
+    return arr
+
+
+def as_matrix(value: Any, key: str, rows: int, cols: int | None = None) -> NDArray:
+    """A matrix from nested arrays, or from a flat array of its diagonal (square only)."""
+    cols = rows if cols is None else cols
+    square = rows == cols
+    what = f"a {rows}x{cols} matrix (nested arrays)" + (
+        f" or a flat array of {rows} numbers (its diagonal)" if square else ""
+    )
+    if not isinstance(value, list):
+        raise ConfigError(f"expected {what}, got {describe(value)}", key=key)
+    arr = _numeric_array(value, key, what)
+    if arr.ndim == 1 and square and arr.size == rows and not any(isinstance(v, list) for v in value):
+        arr = np.diag(arr)
+    if arr.shape != (rows, cols):
+        raise ConfigError(f"expected {what}, got {describe(value)}", key=key)
+    if not np.isfinite(arr).all():
+        raise ConfigError("every entry must be finite", key=key)
+    arr.setflags(write=False)
+    return arr
+
+
+def check_symmetric(M: NDArray, key: str) -> NDArray:
+    """Raise unless ``M`` is symmetric to relative round-off."""
+    scale = max(1.0, float(np.abs(M).max(initial=0.0)))
+    asym = np.abs(M - M.T)
+    if asym.max(initial=0.0) > _REL_TOL * scale:
+        i, j = np.unravel_index(int(np.argmax(asym)), M.shape)
+        raise ConfigError(
+            f"must be symmetric, but entry [{i}, {j}] is {M[i, j]:g} and [{j}, {i}] is {M[j, i]:g}",
+            key=key,
+        )
+    return M
+
+
+def _smallest_eigenvalue(M: NDArray) -> tuple[float, float]:
+    eig = np.linalg.eigvalsh(0.5 * (M + M.T))
+    return float(eig[0]), max(1.0, float(np.abs(eig).max(initial=0.0)))
+
+
+def check_psd(M: NDArray, key: str) -> NDArray:
+    """Raise unless ``M`` is symmetric positive semi-definite."""
+    check_symmetric(M, key)
+    lam, scale = _smallest_eigenvalue(M)
+    if lam < -_REL_TOL * scale:
+        raise ConfigError(
+            f"must be positive semi-definite (smallest eigenvalue {lam:.3g})", key=key
+        )
+    return M
+
+
+def check_pd(M: NDArray, key: str) -> NDArray:
+    """Raise unless ``M`` is symmetric positive definite."""
+    check_symmetric(M, key)
+    lam, scale = _smallest_eigenvalue(M)
+    if lam <= _REL_TOL * scale:
+        raise ConfigError(f"must be positive definite (smallest eigenvalue {lam:.3g})", key=key)
+    return M

@@ -1,0 +1,163 @@
+"""What every subcommand shares: option types, the error mapping, output, progress.
+
+This is the one place where library exceptions become exit codes:
+``NumericalError`` 1, ``ConfigError`` 2, ``ArtifactError`` 3 (see
+:mod:`dlqg_cli.errors`). Nothing heavy is imported at module level, so
+``dlqg --help`` stays instant.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import shlex
+import sys
+from pathlib import Path
+from typing import Annotated, Any, Callable, Iterator, Optional
+
+import typer
+
+from ..errors import DlqgError
+
+__all__ = [
+    "ConfigArg",
+    "SetOpt",
+    "JsonOpt",
+    "state",
+    "command",
+    "emit",
+    "command_line",
+    "progress_bar",
+    "stderr_console",
+]
+
+ConfigArg = Annotated[
+    Path, typer.Argument(help="TOML config file (see README: config reference).", show_default=False)
+]
+SetOpt = Annotated[
+    Optional[list[str]],
+    typer.Option(
+        "--set",
+        metavar="SECTION.KEY=VALUE",
+        help="Override a config key; VALUE in TOML syntax (e.g. 'noise.Xi=[1,1,1,1]'). Repeatable.",
+        show_default=False,
+    ),
+]
+JsonOpt = Annotated[
+    bool, typer.Option("--json", help="Print what was written as one JSON object instead of paths.")
+]
+
+
+class _State:
+    debug: bool = False
+    argv: list[str] | None = None  # set by main(); None under a test runner
+
+
+state = _State()
+
+
+def _fail(message: str, code: int) -> None:
+    # One line on stderr: a message with newlines (e.g. from a TOML parser) is folded.
+    typer.echo("error: " + " ".join(str(message).split()), err=True)
+    raise typer.Exit(code)
+
+
+def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], Callable]:
+    """Register ``fn`` as subcommand ``name`` with the project's error mapping."""
+
+    def decorator(fn: Callable) -> Callable:
+        @functools.wraps(fn)
+        def wrapper(*args: Any, **kw: Any) -> Any:
+            try:
+                return fn(*args, **kw)
+            except (typer.Exit, typer.Abort):
+                raise
+            except DlqgError as exc:
+                if state.debug:
+                    raise
+                _fail(str(exc), exc.exit_code)
+            except KeyboardInterrupt:
+                _fail("interrupted", 130)
+            except Exception as exc:  # a bug: say so in one line, keep the traceback for --debug
+                if state.debug:
+                    raise
+                _fail(f"internal error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback)", 1)
+
+        return app.command(name, **kwargs)(wrapper)
+
+    return decorator
+
+
+def command_line(ctx: typer.Context) -> str:
+    """The command line, for the ``command`` provenance attribute."""
+    if state.argv is not None:
+        return shlex.join(["dlqg", *state.argv])
+    params = {k: (str(v) if isinstance(v, Path) else v) for k, v in ctx.params.items()}
+    return f"{ctx.command_path} {json.dumps(params, default=str)}"
+
+
+def emit(written: dict[str, Path | str], as_json: bool, extra: dict[str, Any] | None = None) -> None:
+    """Print what a command wrote: one path per line, or one JSON object.
+
+    Stdout carries only this, so ``traj=$(dlqg optimize ...)`` works.
+    """
+    if as_json:
+        payload = {k: str(v) for k, v in written.items()}
+        payload.update(extra or {})
+        typer.echo(json.dumps(payload, default=_json_default))
+    else:
+        for path in written.values():
+            typer.echo(str(path))
+
+
+def _json_default(obj: Any) -> Any:
+    if hasattr(obj, "item"):
+        return obj.item()
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    return str(obj)
+
+
+def stderr_console():
+    """A rich console on stderr (progress and tables never touch stdout)."""
+    from rich.console import Console
+
+    return Console(stderr=True)
+
+
+class progress_bar:
+    """A rich progress bar on stderr, usable as ``callback(done, total)``.
+
+    Quiet when stderr is not a terminal unless ``force`` is set, so logs of
+    batch runs are not filled with redraws.
+    """
+
+    def __init__(self, description: str, total: float | None = None):
+        self.description = description
+        self.total = total
+        self._progress = None
+        self._task = None
+
+    def __enter__(self) -> "progress_bar":
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self._progress = Progress(
+            TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"),
+            TimeElapsedColumn(), console=stderr_console(), transient=False,
+            disable=not sys.stderr.isatty(),
+        )
+        self._progress.__enter__()
+        self._task = self._progress.add_task(self.description, total=self.total, info="")
+        return self
+
+    def __call__(self, done: float, total: float | None = None, info: str = "") -> None:
+        assert self._progress is not None
+        self._progress.update(self._task, completed=done, total=total or self.total, info=info)
+
+    def __exit__(self, *exc: object) -> None:
+        assert self._progress is not None
+        self._progress.__exit__(*exc)
+
+
+def iter_overrides(values: Optional[list[str]]) -> Iterator[str]:
+    yield from values or ()

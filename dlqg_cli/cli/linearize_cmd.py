@@ -1,0 +1,34 @@
+"""``dlqg linearize``: the perturbation model along a trajectory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from . import app
+from ._common import ConfigArg, JsonOpt, SetOpt, command, command_line, emit
+
+
+@command(app, "linearize")
+def linearize_command(
+    ctx: typer.Context,
+    config: ConfigArg,
+    trajectory: Annotated[Path, typer.Argument(help="Trajectory artifact from `dlqg optimize`.", show_default=False)],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Artifact to write.")] = Path("linear.h5"),
+    set_: SetOpt = None,
+    json_: JsonOpt = False,
+) -> None:
+    """A0(t), B0(t) on the design grid and C0 at the samples, along TRAJECTORY (paper eq. 7).
+
+    The Jacobians are the model's exact ones (analytic or complex-step),
+    evaluated at every node and RK4 midpoint the design stage integrates on.
+
+    Example:  dlqg linearize configs/ibm7535_angles.toml trajectory.h5 -o linear.h5
+    """
+    from ..config import load_config
+    from ..pipeline import linearize_file
+
+    cfg = load_config(config, set_ or ())
+    emit({"linearize": linearize_file(cfg, trajectory, output, command=command_line(ctx))}, json_)

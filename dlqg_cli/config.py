@@ -1,0 +1,668 @@
+"""The run configuration: one TOML file, validated into frozen dataclasses.
+
+Every stage reads the sections it needs from one file::
+
+    [model]       kind and parameters of the plant
+    [output]      which states are measured (or a C matrix)
+    [trajectory]  the optimisation problem for the ideal response
+    [noise]       Sigma0, Xi, Theta and the mean initial state
+    [cost]        Q0, R0, F0 of the continuous-time cost (paper eq. 9)
+    [design]      the compensator design method
+    [simulation]  Monte-Carlo settings, plant overrides, saturation
+
+Matrices are nested arrays; a flat array is a diagonal. ``--set
+section.key=VALUE`` overrides any key before validation. The resolved config
+(defaults filled in, matrices written out in full) writes back to TOML with
+:meth:`Config.to_toml`, and loading that text gives an equal config.
+
+The key tables below (:data:`KEYS`) are the single source of truth: the
+loader, the writer and the README's key reference all follow them.
+"""
+
+from __future__ import annotations
+
+import difflib
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .checks import as_float, as_int, as_matrix, as_vector, check_pd, check_psd, describe
+from .errors import ConfigError
+
+__all__ = [
+    "KEYS",
+    "Config",
+    "Key",
+    "load_config",
+    "parse_config",
+    "apply_overrides",
+    "parse_override",
+]
+
+
+_REQUIRED = object()
+
+
+@dataclass(frozen=True)
+class Key:
+    """One config key: its type, shape, default and meaning.
+
+    ``kind`` is one of ``float``, ``float+`` (positive), ``int``, ``str``,
+    ``bool``, ``names``, ``vec:D``, ``bound:D`` (vector, inf allowed),
+    ``vec+:D`` (positive), ``mat:D`` or ``mat:R,C``, where D, R, C are the
+    model dimensions n, m, p. ``check`` is ``psd`` or ``pd`` for matrices.
+    """
+
+    kind: str
+    default: Any = None
+    doc: str = ""
+    check: str | None = None
+    choices: tuple[str, ...] = ()
+    units: str = ""
+
+
+def _k(kind: str, default: Any = None, doc: str = "", **kw: Any) -> Key:
+    return Key(kind, default, doc, **kw)
+
+
+KEYS: dict[str, dict[str, Key]] = {
+    "model": {
+        "kind": _k("str", "two_link", "'two_link', 'lti' or 'package.module:factory' for a user model"),
+        # model parameters are validated by the model kind (see models.registry)
+    },
+    "output": {
+        "measured": _k("names", None, "names of the measured states (y = those states)"),
+        "C": _k("mat:p,n", None, "output matrix y = C x (instead of measured)"),
+    },
+    "trajectory": {
+        "objective": _k("str", "time", "'time' (minimum final time) or 'quadratic' (fixed final time)",
+                        choices=("time", "quadratic")),
+        "x_initial": _k("vec:n", _REQUIRED, "initial state x(t_0)"),
+        "x_final": _k("vec:n", None, "target final state x(t_f) (required for objective='time')"),
+        "u_max": _k("vec+:m", _REQUIRED, "input bounds |u_i| <= u_max_i"),
+        "segments": _k("int", None, "number N of sampling intervals (time-optimal: T = t_f / N)"),
+        "sample_time": _k("float+", None, "sample time T, s (time-optimal: least N with N T reachable)", units="s"),
+        "final_time": _k("float+", None, "final time t_f, s (objective='quadratic')", units="s"),
+        "substeps": _k("int", 10, "RK4 steps per sampling interval, used by every stage"),
+        "x_min": _k("bound:n", None, "lower state bounds at every integration node (-inf: none)"),
+        "x_max": _k("bound:n", None, "upper state bounds at every integration node (inf: none)"),
+        "max_segments": _k("int", 200, "largest N tried in fixed-sample-time mode"),
+        "starts": _k("int", 4, "number of starting guesses tried (the best is kept)"),
+        "Qx": _k("mat:n", None, "quadratic objective: state weight about x_ref", check="psd"),
+        "Ru": _k("mat:m", None, "quadratic objective: input weight about u_ref", check="psd"),
+        "Fx": _k("mat:n", None, "quadratic objective: terminal weight about x_final", check="psd"),
+        "x_ref": _k("vec:n", None, "quadratic objective: state reference (default x_final or 0)"),
+        "u_ref": _k("vec:m", None, "quadratic objective: input reference (default 0)"),
+        "terminal_constraint": _k("bool", False, "quadratic objective: also require x(t_f) = x_final"),
+    },
+    "noise": {
+        "x0_mean": _k("vec:n", None, "mean initial state xbar_0 (default trajectory.x_initial)"),
+        "Sigma0": _k("mat:n", _REQUIRED, "covariance of the initial state", check="psd"),
+        "Xi": _k("mat:n", _REQUIRED, "intensity of the white process noise (eq. 5)", check="psd"),
+        "Theta": _k("mat:p", _REQUIRED, "covariance of each sampled measurement error", check="pd"),
+    },
+    "cost": {
+        "Q0": _k("mat:n", _REQUIRED, "state weight of the continuous cost (eq. 9)", check="psd"),
+        "R0": _k("mat:m", _REQUIRED, "input weight of the continuous cost", check="pd"),
+        "F0": _k("mat:n", _REQUIRED, "terminal weight", check="psd"),
+    },
+    "design": {
+        "method": _k("str", "digital", "'digital' (the paper), 'discrete' or 'emulated'",
+                     choices=("digital", "discrete", "emulated")),
+    },
+    "simulation": {
+        "runs": _k("int", 1000, "number of Monte-Carlo runs"),
+        "seed": _k("int", 0, "seed of the random number generator"),
+        "store_runs": _k("int", 10, "number of runs whose full trajectories are stored"),
+        "chunk_size": _k("int", None, "runs simulated at once (default: chosen for memory)"),
+        "noise_substeps": _k("int", 1, "noise increments per RK4 step (finer noise grid)"),
+        "u_limit": _k("vec+:m", None, "actuator saturation |u_i| <= u_limit_i"),
+        "plant": _k("table", None, "model parameters of the simulated plant that differ from [model]"),
+    },
+}
+
+# Integers with a lower bound (the rest are checked by the kinds above).
+_INT_MIN = {
+    "trajectory.segments": 1, "trajectory.substeps": 1, "trajectory.max_segments": 1,
+    "trajectory.starts": 1, "simulation.runs": 1, "simulation.seed": 0,
+    "simulation.store_runs": 0, "simulation.chunk_size": 1, "simulation.noise_substeps": 1,
+}
+
+
+def _unknown_key_error(key: str, known: Sequence[str], where: str) -> ConfigError:
+    close = difflib.get_close_matches(key, list(known), n=1, cutoff=0.5)
+    hint = f" (did you mean '{close[0]}'?)" if close else f" (known: {', '.join(known)})"
+    return ConfigError(f"unknown key '{key}'{hint}", key=f"{where}{key}" if where else key)
+
+
+# -- sections as dataclasses ---------------------------------------------------
+
+
+class _Section:
+    """Frozen config section; equality compares arrays by value."""
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        for name in self.__dataclass_fields__:  # type: ignore[attr-defined]
+            a, b = getattr(self, name), getattr(other, name)
+            if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+                if a is None or b is None or not np.array_equal(a, b):
+                    return False
+            elif a != b:
+                return False
+        return True
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+@dataclass(frozen=True, eq=False)
+class ModelConfig(_Section):
+    kind: str
+    params: Mapping[str, Any]
+
+
+@dataclass(frozen=True, eq=False)
+class OutputConfig(_Section):
+    measured: tuple[str, ...] | None = None
+    C: NDArray | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class TrajectoryConfig(_Section):
+    objective: str
+    x_initial: NDArray
+    x_final: NDArray | None
+    u_max: NDArray
+    segments: int | None
+    sample_time: float | None
+    final_time: float | None
+    substeps: int
+    x_min: NDArray | None
+    x_max: NDArray | None
+    max_segments: int
+    starts: int
+    Qx: NDArray | None
+    Ru: NDArray | None
+    Fx: NDArray | None
+    x_ref: NDArray | None
+    u_ref: NDArray | None
+    terminal_constraint: bool
+
+
+@dataclass(frozen=True, eq=False)
+class NoiseConfig(_Section):
+    x0_mean: NDArray
+    Sigma0: NDArray
+    Xi: NDArray
+    Theta: NDArray
+
+
+@dataclass(frozen=True, eq=False)
+class CostConfig(_Section):
+    Q0: NDArray
+    R0: NDArray
+    F0: NDArray
+
+
+@dataclass(frozen=True, eq=False)
+class DesignConfig(_Section):
+    method: str = "digital"
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationConfig(_Section):
+    runs: int = 1000
+    seed: int = 0
+    store_runs: int = 10
+    chunk_size: int | None = None
+    noise_substeps: int = 1
+    u_limit: NDArray | None = None
+    plant: Mapping[str, Any] | None = None
+
+
+_SECTION_TYPES = {
+    "model": ModelConfig, "output": OutputConfig, "trajectory": TrajectoryConfig,
+    "noise": NoiseConfig, "cost": CostConfig, "design": DesignConfig, "simulation": SimulationConfig,
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Config(_Section):
+    """A validated run configuration.
+
+    Sections that the file does not have are ``None``; a stage that needs one
+    asks for it with :meth:`require`, which names the file and section.
+    """
+
+    model: ModelConfig
+    output: OutputConfig
+    trajectory: TrajectoryConfig | None
+    noise: NoiseConfig | None
+    cost: CostConfig | None
+    design: DesignConfig
+    simulation: SimulationConfig
+    n: int
+    m: int
+    p: int
+    source: str = field(default="<config>", compare=False)
+    base_dir: Path | None = field(default=None, compare=False)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Config):
+            return NotImplemented
+        return all(getattr(self, s) == getattr(other, s) for s in _SECTION_TYPES)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def require(self, section: str, needed_by: str) -> Any:
+        """The section, or a ConfigError naming the file, the section and the stage."""
+        value = getattr(self, section)
+        if value is None:
+            raise ConfigError(f"missing section [{section}] (needed by {needed_by})", source=self.source)
+        return value
+
+    # -- models ----------------------------------------------------------------
+    def design_model(self):
+        """The model the design is based on, with its output map."""
+        return _build_plant(self, self.model.params)
+
+    def simulation_plant(self):
+        """The simulated plant: the design model with ``[simulation.plant]`` overrides."""
+        params = dict(self.model.params)
+        params.update(self.simulation.plant or {})
+        return _build_plant(self, params)
+
+    # -- writing ---------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """Plain TOML-writable dict of the resolved config (``None`` values omitted)."""
+        out: dict[str, Any] = {"model": {"kind": self.model.kind, **_plain(dict(self.model.params))}}
+        for name in ("output", "trajectory", "noise", "cost", "design", "simulation"):
+            section = getattr(self, name)
+            if section is None:
+                continue
+            table = {}
+            for key in KEYS[name]:
+                value = getattr(section, key)
+                if value is not None:
+                    table[key] = _plain(value)
+            if table:
+                out[name] = table
+        return out
+
+    def to_toml(self) -> str:
+        """The resolved config as TOML text; :func:`parse_config` of it gives an equal config."""
+        import tomli_w
+
+        return tomli_w.dumps(self.to_dict())
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, tuple):
+        return list(value)
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+def _build_plant(cfg: Config, params: Mapping[str, Any]):
+    from .models import LinearOutput
+    from .models.registry import build_model
+
+    model = build_model(cfg.model.kind, params, cfg.base_dir)
+    if cfg.output.measured is not None:
+        idx = [model.state_names.index(s) for s in cfg.output.measured]
+        C = np.eye(model.n)[idx]
+        return LinearOutput(model, C, cfg.output.measured, [model.state_units[i] for i in idx])
+    if cfg.output.C is not None:
+        p = cfg.output.C.shape[0]
+        return LinearOutput(model, cfg.output.C, [f"y{i + 1}" for i in range(p)], [""] * p)
+    return model
+
+
+# -- reading -----------------------------------------------------------------------
+
+
+def _dims(kind: str, n: int, m: int, p: int) -> list[int]:
+    return [{"n": n, "m": m, "p": p}[d] for d in kind.split(":", 1)[1].split(",")]
+
+
+def _convert(key: Key, value: Any, dotted: str, n: int, m: int, p: int) -> Any:
+    kind = key.kind
+    if kind == "str":
+        if not isinstance(value, str):
+            raise ConfigError(f"expected a string, got {describe(value)}", key=dotted)
+        if key.choices and value not in key.choices:
+            close = difflib.get_close_matches(value, key.choices, n=1, cutoff=0.5)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            raise ConfigError(
+                f"expected one of {', '.join(map(repr, key.choices))}, got {value!r}{hint}", key=dotted
+            )
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise ConfigError(f"expected true or false, got {describe(value)}", key=dotted)
+        return value
+    if kind == "int":
+        return as_int(value, dotted, minimum=_INT_MIN.get(dotted))
+    if kind == "float":
+        return as_float(value, dotted)
+    if kind == "float+":
+        return as_float(value, dotted, positive=True)
+    if kind == "names":
+        if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"expected a non-empty array of state names, got {describe(value)}", key=dotted)
+        return tuple(value)
+    if kind == "table":
+        if not isinstance(value, dict):
+            raise ConfigError(f"expected a table, got {describe(value)}", key=dotted)
+        return value
+    dims = _dims(kind, n, m, p)
+    if kind.startswith("vec"):
+        return as_vector(value, dotted, dims[0], positive=kind.startswith("vec+"))
+    if kind.startswith("bound"):
+        return as_vector(value, dotted, dims[0], allow_inf=True)
+    if kind.startswith("mat"):
+        M = as_matrix(value, dotted, *dims)
+        if key.check == "psd":
+            check_psd(M, dotted)
+        elif key.check == "pd":
+            check_pd(M, dotted)
+        return M
+    raise AssertionError(f"unknown key kind {kind}")  # pragma: no cover - programming error
+
+
+def _section(name: str, raw: Mapping[str, Any], n: int, m: int, p: int) -> dict[str, Any]:
+    if not isinstance(raw, dict):
+        raise ConfigError(f"expected a table [{name}], got {describe(raw)}", key=name)
+    keys = KEYS[name]
+    for k in raw:
+        if k not in keys:
+            raise _unknown_key_error(k, list(keys), f"{name}.")
+    out = {}
+    for k, spec in keys.items():
+        dotted = f"{name}.{k}"
+        if k in raw:
+            out[k] = _convert(spec, raw[k], dotted, n, m, p)
+        elif spec.default is _REQUIRED:
+            raise ConfigError(f"missing (required: {spec.doc})", key=dotted)
+        else:
+            out[k] = spec.default
+    return out
+
+
+def _check_trajectory(t: dict[str, Any]) -> None:
+    if t["objective"] == "time":
+        if t["x_final"] is None:
+            raise ConfigError("missing (required by objective = 'time')", key="trajectory.x_final")
+        if (t["segments"] is None) == (t["sample_time"] is None):
+            raise ConfigError(
+                "objective = 'time' needs exactly one of segments or sample_time, "
+                + ("both are set" if t["segments"] is not None else "neither is set"),
+                key="trajectory.segments",
+            )
+        if t["final_time"] is not None:
+            raise ConfigError("not used by objective = 'time' (the final time is optimised)",
+                              key="trajectory.final_time")
+        for k in ("Qx", "Ru", "Fx", "x_ref", "u_ref"):
+            if t[k] is not None:
+                raise ConfigError("only used by objective = 'quadratic'", key=f"trajectory.{k}")
+    else:
+        if t["final_time"] is None:
+            raise ConfigError("missing (required by objective = 'quadratic')", key="trajectory.final_time")
+        if (t["segments"] is None) == (t["sample_time"] is None):
+            raise ConfigError(
+                "objective = 'quadratic' needs exactly one of segments or sample_time, "
+                + ("both are set" if t["segments"] is not None else "neither is set"),
+                key="trajectory.segments",
+            )
+        if t["terminal_constraint"] and t["x_final"] is None:
+            raise ConfigError("missing (required by terminal_constraint = true)", key="trajectory.x_final")
+        if t["sample_time"] is not None:
+            ratio = t["final_time"] / t["sample_time"]
+            if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+                raise ConfigError(
+                    f"final_time {t['final_time']} is not a whole number of sample times "
+                    f"{t['sample_time']} (ratio {ratio:.6g})",
+                    key="trajectory.sample_time",
+                )
+    lo, hi = t["x_min"], t["x_max"]
+    if lo is not None and hi is not None and (lo > hi).any():
+        i = int(np.argmax(lo > hi))
+        raise ConfigError(f"entry {i} ({lo[i]}) is above x_max ({hi[i]})", key="trajectory.x_min")
+    x0 = t["x_initial"]
+    if (lo is not None and (x0 < lo).any()) or (hi is not None and (x0 > hi).any()):
+        raise ConfigError("x_initial violates the state bounds x_min/x_max", key="trajectory.x_initial")
+
+
+def parse_config(
+    data: Mapping[str, Any],
+    source: str = "<config>",
+    base_dir: Path | None = None,
+    overridden: Sequence[str] = (),
+) -> Config:
+    """Validate a TOML document (as a dict) into a :class:`Config`.
+
+    Parameters
+    ----------
+    data : mapping
+        The parsed TOML document.
+    source : str
+        Name used in error messages (normally the file path).
+    base_dir : Path, optional
+        Where user-model modules are also looked up.
+    overridden : sequence of str
+        Dotted keys set by ``--set``; errors about them name ``--set``.
+    """
+    try:
+        return _parse(data, source, base_dir)
+    except ConfigError as exc:
+        if exc.key and any(exc.key == k or exc.key.startswith(k + ".") or k.startswith(exc.key + ".")
+                           for k in overridden):
+            raise ConfigError(exc.message, key=f"{exc.key} (from --set)", source=exc.source or source) from None
+        raise exc.with_source(source) from None
+
+
+def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Config:
+    from .models.registry import build_model, model_parameters, resolve_model_params
+
+    for name in data:
+        if name not in KEYS:
+            raise _unknown_key_error(name, list(KEYS), "")
+    raw_model = data.get("model", {})
+    if not isinstance(raw_model, dict):
+        raise ConfigError(f"expected a table [model], got {describe(raw_model)}", key="model")
+    kind = raw_model.get("kind", "two_link")
+    if not isinstance(kind, str):
+        raise ConfigError(f"expected a string, got {describe(kind)}", key="model.kind")
+    params = resolve_model_params(kind, {k: v for k, v in raw_model.items() if k != "kind"})
+    model = build_model(kind, params, base_dir)
+    n, m = model.n, model.m
+
+    raw_output = data.get("output", {})
+    if not isinstance(raw_output, dict):
+        raise ConfigError(f"expected a table [output], got {describe(raw_output)}", key="output")
+    for k in raw_output:
+        if k not in KEYS["output"]:
+            raise _unknown_key_error(k, list(KEYS["output"]), "output.")
+    if "measured" in raw_output and "C" in raw_output:
+        raise ConfigError("give either measured or C, not both", key="output.measured")
+    if "measured" in raw_output:
+        measured = _convert(KEYS["output"]["measured"], raw_output["measured"], "output.measured", n, m, 0)
+        for s in measured:
+            if s not in model.state_names:
+                close = difflib.get_close_matches(s, model.state_names, n=1, cutoff=0.5)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                raise ConfigError(
+                    f"unknown state {s!r}{hint}; the states are {', '.join(model.state_names)}",
+                    key="output.measured",
+                )
+        if len(set(measured)) != len(measured):
+            raise ConfigError(f"lists a state twice: {list(measured)}", key="output.measured")
+        output = OutputConfig(measured=measured)
+        p = len(measured)
+    elif "C" in raw_output:
+        C_raw = raw_output["C"]
+        rows = len(C_raw) if isinstance(C_raw, list) and all(isinstance(r, list) for r in C_raw) else 0
+        if rows == 0:
+            raise ConfigError(f"expected a px{n} matrix (nested arrays), got {describe(C_raw)}", key="output.C")
+        output = OutputConfig(C=as_matrix(C_raw, "output.C", rows, n))
+        p = rows
+    else:
+        output = OutputConfig()
+        p = model.p
+
+    sections: dict[str, Any] = {}
+    for name in ("trajectory", "noise", "cost"):
+        if name in data:
+            values = _section(name, data[name], n, m, p)
+            if name == "trajectory":
+                _check_trajectory(values)
+            sections[name] = values
+    if "noise" in sections and sections["noise"]["x0_mean"] is None:
+        if "trajectory" not in sections:
+            raise ConfigError("missing (needed when there is no [trajectory] to take x_initial from)",
+                              key="noise.x0_mean")
+        sections["noise"]["x0_mean"] = sections["trajectory"]["x_initial"]
+    design = _section("design", data.get("design", {}), n, m, p)
+    simulation = _section("simulation", data.get("simulation", {}), n, m, p)
+    if simulation["plant"] is not None:
+        if model_parameters(kind) is None:
+            # user models: the factory judges the merged parameters
+            build_model(kind, {**params, **simulation["plant"]}, base_dir)
+            simulation["plant"] = dict(simulation["plant"])
+        else:
+            merged = resolve_model_params(kind, {**params, **simulation["plant"]}, prefix="simulation.plant")
+            simulation["plant"] = {k: merged[k] for k in simulation["plant"]}
+            sim_model = build_model(kind, merged, base_dir)
+            if (sim_model.n, sim_model.m) != (n, m):
+                raise ConfigError(
+                    f"changes the plant's dimensions to n={sim_model.n}, m={sim_model.m} "
+                    f"(the design model has n={n}, m={m})",
+                    key="simulation.plant",
+                )
+
+    return Config(
+        model=ModelConfig(kind=kind, params=params),
+        output=output,
+        trajectory=TrajectoryConfig(**sections["trajectory"]) if "trajectory" in sections else None,
+        noise=NoiseConfig(**sections["noise"]) if "noise" in sections else None,
+        cost=CostConfig(**sections["cost"]) if "cost" in sections else None,
+        design=DesignConfig(**design),
+        simulation=SimulationConfig(**simulation),
+        n=n, m=m, p=p,
+        source=source,
+        base_dir=base_dir,
+    )
+
+
+# -- --set overrides ----------------------------------------------------------------
+
+_BARE_WORD = re.compile(r"[A-Za-z_][\w.:\-]*")
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Parse ``section.key=VALUE`` (VALUE in TOML value syntax) into a key path and value.
+
+    A bare word that is not valid TOML (``method=discrete``) is taken as a
+    string, so shells need no extra quoting.
+    """
+    where = f"--set {text}"
+    key, sep, value_text = text.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise ConfigError("expected section.key=VALUE", source=where)
+    path = key.split(".")
+    if len(path) < 2 or not all(re.fullmatch(r"[A-Za-z_][\w\-]*", part) for part in path):
+        raise ConfigError(f"expected a dotted key like noise.Theta, got {key!r}", source=where)
+    value_text = value_text.strip()
+    try:
+        value = tomllib.loads(f"v = {value_text}")["v"]
+    except tomllib.TOMLDecodeError as exc:
+        if _BARE_WORD.fullmatch(value_text) and value_text not in ("true", "false", "inf", "nan"):
+            value = value_text
+        else:
+            raise ConfigError(f"VALUE is not a TOML value ({exc})", source=where) from None
+    return path, value
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
+    """Apply ``--set`` overrides to a parsed TOML document.
+
+    Returns
+    -------
+    data : dict
+        A new document with the overrides applied.
+    keys : list of str
+        The dotted keys that were set.
+    """
+    import copy
+
+    data = copy.deepcopy(data)
+    keys = []
+    for text in overrides:
+        path, value = parse_override(text)
+        table = data
+        for i, part in enumerate(path[:-1]):
+            nxt = table.setdefault(part, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(f"{'.'.join(path[: i + 1])} is not a table", source=f"--set {text}")
+            table = nxt
+        table[path[-1]] = value
+        keys.append(".".join(path))
+    return data, keys
+
+
+def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
+    """Read, override and validate a config file.
+
+    Raises
+    ------
+    ConfigError
+        The file is missing or unreadable, not TOML, or a value is invalid;
+        the message names the file and the key.
+    """
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise ConfigError("config file not found", source=str(path)) from None
+    except IsADirectoryError:
+        raise ConfigError("is a directory, expected a TOML config file", source=str(path)) from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", source=str(path)) from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read: {exc.strerror}", source=str(path)) from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"not valid TOML: {exc}", source=str(path)) from None
+    data, keys = apply_overrides(data, overrides)
+    return parse_config(data, source=str(path), base_dir=path.resolve().parent, overridden=keys)
+
+
+def parse_config_text(text: str, source: str = "<config>", base_dir: Path | None = None) -> Config:
+    """Validate TOML text (e.g. an artifact's ``config_toml``) into a :class:`Config`."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"not valid TOML: {exc}", source=source) from None
+    return parse_config(data, source=source, base_dir=base_dir)
+
+
+def key_reference() -> list[tuple[str, str, str, str]]:
+    """Rows (key, kind, default, meaning) of every config key, for docs and ``--help``."""
+    rows = []
+    for section, keys in KEYS.items():
+        for name, spec in keys.items():
+            default = "required" if spec.default is _REQUIRED else ("" if spec.default is None else repr(spec.default))
+            rows.append((f"{section}.{name}", spec.kind, default, spec.doc))
+    return rows
+

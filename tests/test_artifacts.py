@@ -1,0 +1,99 @@
+"""HDF5 artifacts: provenance, atomic writes and the reader's errors."""
+
+from __future__ import annotations
+
+import datetime as dt
+
+import h5py
+import numpy as np
+import pytest
+
+from dlqg_cli.artifacts import SCHEMA_VERSION, read_artifact, sha256_file, write_artifact
+from dlqg_cli.errors import ArtifactError
+
+
+def _write(path, **kw):
+    data = kw.pop("data", {"t_samples": np.linspace(0, 1, 5), "Phi": np.ones((4, 2, 2))})
+    return write_artifact(path, kw.pop("stage", "optimize"), data, config_toml='[model]\nkind = "lti"\n',
+                          units={"t_samples": "s"}, dims=(2, 1, 1), **kw)
+
+
+def test_round_trip_with_provenance(tmp_path):
+    first = _write(tmp_path / "a.h5", attrs={"objective": "time", "starts": [{"kind": "bang", "t_f": 1.2}],
+                                              "converged": True, "names": ["x1", "x2"]})
+    a = read_artifact(first, "optimize", require=["Phi"])
+    assert a.attrs["dlqg_stage"] == "optimize" and a.attrs["schema_version"] == SCHEMA_VERSION
+    assert a.attrs["starts"] == [{"kind": "bang", "t_f": 1.2}]
+    assert a.attrs["names"] == ["x1", "x2"] and a.attrs["converged"] is True
+    assert a.units["t_samples"] == "s"
+    created = dt.datetime.fromisoformat(a.attrs["created"])
+    assert created.tzinfo is not None and abs((dt.datetime.now(dt.timezone.utc) - created).total_seconds()) < 60
+    np.testing.assert_array_equal(a["Phi"], np.ones((4, 2, 2)))
+    second = _write(tmp_path / "b.h5", stage="linearize", inputs=[a], command="dlqg linearize x")
+    b = read_artifact(second, "linearize")
+    assert b.attrs["input_sha256"] == [sha256_file(first)]
+    assert b.attrs["input_stages"] == ["optimize"] and b.attrs["command"] == "dlqg linearize x"
+
+
+def test_large_datasets_are_compressed(tmp_path):
+    path = _write(tmp_path / "big.h5", data={"x": np.zeros((100, 100)), "small": np.zeros(3)})
+    with h5py.File(path) as f:
+        assert f["x"].compression == "gzip" and f["small"].compression is None
+
+
+def test_failure_half_way_leaves_previous_file_and_no_temporary(tmp_path):
+    path = _write(tmp_path / "a.h5")
+    before = path.read_bytes()
+    # the second dataset cannot be stored: the write fails after the file was opened and filled in part
+    bad = {"ok": np.zeros(3), "bad": np.array([object()], dtype=object)}
+    with pytest.raises(TypeError, match="bad"):
+        _write(path, data=bad)
+    assert path.read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.h5"]
+
+
+def test_interrupt_half_way_leaves_no_temporary(tmp_path, monkeypatch):
+    calls = []
+    real = h5py.Group.create_dataset
+
+    def flaky(self, name, *a, **k):
+        calls.append(name)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(self, name, *a, **k)
+
+    monkeypatch.setattr(h5py.Group, "create_dataset", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        _write(tmp_path / "new.h5")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_reader_errors_name_the_file(tmp_path):
+    good = _write(tmp_path / "good.h5")
+    text = tmp_path / "notes.h5"
+    text.write_text("not hdf5")
+    truncated = tmp_path / "trunc.h5"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    cases = {
+        tmp_path / "missing.h5": "no such file",
+        tmp_path: "is a directory",
+        text: "not an HDF5 file",
+        truncated: "truncated or corrupt",
+    }
+    for path, message in cases.items():
+        with pytest.raises(ArtifactError, match=message) as info:
+            read_artifact(path, "optimize")
+        assert str(path) in str(info.value)
+    with pytest.raises(ArtifactError, match=r"is a 'optimize' artifact, expected 'design' \(made by `dlqg design`\)"):
+        read_artifact(good, "design")
+    with pytest.raises(ArtifactError, match="missing dataset 'Gamma'"):
+        read_artifact(good, "optimize", require=["Gamma"])
+    with h5py.File(good, "a") as f:
+        f.attrs["schema_version"] = SCHEMA_VERSION + 1
+    with pytest.raises(ArtifactError, match="newer than this dlqg reads"):
+        read_artifact(good, "optimize")
+    foreign = tmp_path / "foreign.h5"
+    with h5py.File(foreign, "w") as f:
+        f["x"] = 1.0
+    with pytest.raises(ArtifactError, match="not a dlqg artifact"):
+        read_artifact(foreign, "optimize")
