@@ -27,9 +27,10 @@ import hashlib
 import json
 import os
 import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -43,6 +44,8 @@ __all__ = [
     "write_artifact",
     "read_artifact",
     "sha256_file",
+    "atomic_path",
+    "write_text_atomic",
 ]
 
 SCHEMA_VERSION = 1
@@ -201,40 +204,52 @@ def write_artifact(
     clash = _RESERVED & attrs.keys()
     if clash:
         raise ValueError(f"reserved attribute names: {sorted(clash)}")
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs["dlqg_stage"] = stage
+        f.attrs["schema_version"] = SCHEMA_VERSION
+        f.attrs["dlqg_version"] = __version__
+        f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+        f.attrs["config_toml"] = config_toml
+        f.attrs["command"] = command
+        f.attrs["input_paths"] = [str(a.path) for a in inputs] or [""]
+        f.attrs["input_stages"] = [a.stage for a in inputs] or [""]
+        f.attrs["input_sha256"] = [a.sha256 for a in inputs] or [""]
+        if dims is not None:
+            f.attrs["n"], f.attrs["m"], f.attrs["p"] = dims
+        for key, value in attrs.items():
+            if value is not None:
+                f.attrs[key] = _attr_value(value)
+        for name, value in data.items():
+            arr = np.asarray(value)
+            if arr.dtype.kind == "U":
+                arr = arr.astype(h5py.string_dtype())
+            elif arr.dtype.kind not in "biuf":
+                raise TypeError(f"dataset {name!r}: cannot store dtype {arr.dtype}")
+            big = arr.size > _COMPRESS_ABOVE and arr.ndim > 0
+            ds = f.create_dataset(name, data=arr, compression="gzip" if big else None, shuffle=big)
+            if units and units.get(name):
+                ds.attrs["units"] = units[name]
+    return path
+
+
+@contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it into place on success.
+
+    On any exception the temporary file is removed and ``path`` is left as
+    it was. The directory is created if needed; failing to create it or to
+    write is a :class:`ConfigError` naming ``path`` (a bad ``-o``).
+    """
+    path = Path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     except OSError as exc:
-        raise ConfigError(f"cannot write here: {exc.strerror}", source=str(path)) from None
+        raise ConfigError(f"cannot write here: {exc.strerror or exc}", source=str(path)) from None
     os.close(fd)
     tmp = Path(tmp_name)
     try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["dlqg_stage"] = stage
-            f.attrs["schema_version"] = SCHEMA_VERSION
-            f.attrs["dlqg_version"] = __version__
-            f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-            f.attrs["config_toml"] = config_toml
-            f.attrs["command"] = command
-            f.attrs["input_paths"] = [str(a.path) for a in inputs] or [""]
-            f.attrs["input_stages"] = [a.stage for a in inputs] or [""]
-            f.attrs["input_sha256"] = [a.sha256 for a in inputs] or [""]
-            if dims is not None:
-                f.attrs["n"], f.attrs["m"], f.attrs["p"] = dims
-            for key, value in attrs.items():
-                if value is not None:
-                    f.attrs[key] = _attr_value(value)
-            for name, value in data.items():
-                arr = np.asarray(value)
-                if arr.dtype.kind == "U":
-                    arr = arr.astype(h5py.string_dtype())
-                elif arr.dtype.kind not in "biuf":
-                    raise TypeError(f"dataset {name!r}: cannot store dtype {arr.dtype}")
-                big = arr.size > _COMPRESS_ABOVE and arr.ndim > 0
-                ds = f.create_dataset(name, data=arr, compression="gzip" if big else None,
-                                      shuffle=big)
-                if units and name in units and units[name]:
-                    ds.attrs["units"] = units[name]
+        yield tmp
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
@@ -242,7 +257,13 @@ def write_artifact(
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    return path
+
+
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    """Write a text file atomically (see :func:`atomic_path`)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+    return Path(path)
 
 
 def _stage_help(stage: str) -> str:

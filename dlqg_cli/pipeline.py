@@ -17,7 +17,20 @@ from .artifacts import Artifact, read_artifact, write_artifact
 from .config import Config
 from .errors import ArtifactError
 
-__all__ = ["linearize_file", "read_input", "column_units"]
+__all__ = [
+    "optimize_file",
+    "linearize_file",
+    "design_file",
+    "simulate_file",
+    "read_input",
+    "column_units",
+    "DESIGN_DATASETS",
+]
+
+#: What a design artifact carries: the on-line compensator (SPEC 5.4), the
+#: nominal it regulates about, and everything behind the predicted cost.
+DESIGN_DATASETS = ("t_samples", "u_nominal", "x_nominal", "x_nodes", "y_nominal", "Phi", "Gamma", "C", "L",
+                   "H", "dxhat0")
 
 Progress = Callable[..., None] | None
 
@@ -53,6 +66,59 @@ def read_input(
                 f"trajectory.substeps={cfg.trajectory.substeps}: re-run the earlier stages",
             )
     return art
+
+
+def optimize_problem(cfg: Config):
+    """The :class:`~dlqg_cli.optimize.OptimizeProblem` of the config's ``[trajectory]``."""
+    from dataclasses import fields
+
+    from .optimize import OptimizeProblem
+
+    traj = cfg.require("trajectory", "optimize")
+    names = {f.name for f in fields(OptimizeProblem)}
+    return OptimizeProblem(**{f.name: getattr(traj, f.name) for f in fields(traj) if f.name in names})
+
+
+def optimize_file(
+    cfg: Config, output: str | Path, *, command: str = "", progress: Progress = None
+) -> tuple[Path, Any]:
+    """``dlqg optimize``: the ideal piecewise-constant input and its state.
+
+    Returns the path written and the :class:`~dlqg_cli.optimize.OptimizeResult`.
+
+    Raises
+    ------
+    NumericalError
+        The target is unreachable, or the solver did not converge (then no
+        artifact is written: later stages must never take it as converged).
+    """
+    from .errors import NumericalError
+    from .optimize import optimize
+
+    model = cfg.design_model()
+    res = optimize(model, optimize_problem(cfg), progress=progress)
+    if not res.converged:
+        raise NumericalError(f"optimize did not converge: {res.message} (no artifact written)")
+    s = res.substeps
+    x_samples = res.x_nodes[::s]
+    N = res.t_samples.size - 1
+    su, iu, ou = model.state_units, model.input_units, model.output_units
+    data = {
+        "t_samples": res.t_samples, "u_nominal": res.u, "x_nominal": x_samples,
+        "y_nominal": model.g(x_samples[:N], res.t_samples[:N]), "t_nodes": res.t_nodes, "x_nodes": res.x_nodes,
+    }
+    units = {"t_samples": "s", "t_nodes": "s", "u_nominal": column_units(iu), "x_nominal": column_units(su),
+             "x_nodes": column_units(su), "y_nominal": column_units(ou)}
+    attrs = _names(model) | {
+        "objective": cfg.trajectory.objective, "final_time": res.final_time, "sample_time": res.sample_time,
+        "segments": res.segments, "substeps": s, "converged": res.converged, "iterations": res.iterations,
+        "max_terminal_error": res.max_terminal_error, "solve_seconds": res.solve_seconds,
+        "objective_value": res.objective, "control_energy": res.energy, "bound_fraction": res.bound_fraction,
+        "message": res.message, "starts": [r.as_dict() for r in res.starts],
+    }
+    path = write_artifact(output, "optimize", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
+                          command=command, dims=(cfg.n, cfg.m, cfg.p))
+    return path, res
 
 
 def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, command: str = "") -> Path:
@@ -94,6 +160,115 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
         units=units, config_toml=cfg.to_toml(), inputs=[traj], command=command,
         dims=(cfg.n, cfg.m, cfg.p),
     )
+
+
+def design_file(
+    cfg: Config, linear: str | Path, output: str | Path, *, method: str | None = None, command: str = ""
+) -> tuple[Path, Any]:
+    """``dlqg design``: the sampled-data LQG compensator and its predicted cost.
+
+    Parameters
+    ----------
+    method : {"digital", "discrete", "emulated"}, optional
+        Overrides ``[design] method``.
+
+    Returns the path written and the :class:`~dlqg_cli.design.Design`.
+    """
+    from .design import design
+
+    method = method or cfg.design.method
+    noise = cfg.require("noise", "design")
+    cost = cfg.require("cost", "design")
+    lin = read_input(linear, "linearize", cfg, ("t_samples", "t_grid", "A", "B", "C", "x_nominal", "x_nodes",
+                                               "u_nominal", "y_nominal"))
+    s = int(lin.attr("substeps"))
+    dx0_mean = np.asarray(noise.x0_mean) - lin["x_nominal"][0]
+    d = design(lin["t_samples"], lin["t_grid"], lin["A"], lin["B"], lin["C"], cost.Q0, cost.R0, cost.F0,
+               noise.Xi, noise.Sigma0, noise.Theta, dx0_mean, s, method)
+    ii = d.integrals
+    data = {
+        "t_samples": lin["t_samples"], "u_nominal": lin["u_nominal"], "x_nominal": lin["x_nominal"],
+        "x_nodes": lin["x_nodes"], "y_nominal": lin["y_nominal"], "C": lin["C"],
+        "Phi": ii.Phi, "Gamma": ii.Gamma, "Qk": ii.Qk, "Mk": ii.Mk, "Rk": ii.Rk, "Wk": ii.Wk, "Vk": ii.Vk,
+        "L": d.L, "S": d.S, "H": d.H, "P": d.P, "cost_to_go": d.cost_to_go, "dxhat0": d.dx0_mean,
+        "dx_mean_predicted": d.moments.dx_mean, "dx_second_moment_predicted": d.moments.dx_second_moment,
+    }
+    if d.Lambda is not None:
+        data["Lambda"] = d.Lambda
+    units = {k: lin.units[k] for k in ("t_samples", "u_nominal", "x_nominal", "x_nodes", "y_nominal")
+             if k in lin.units}
+    attrs = {k: lin.attrs[k] for k in ("state_names", "input_names", "output_names", "state_units",
+                                       "input_units", "output_units") if k in lin.attrs}
+    attrs |= {"method": method, "substeps": s, "expected_cost": d.expected_cost,
+              "expected_cost_closed": d.expected_cost_closed}
+    path = write_artifact(output, "design", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
+                          inputs=[lin], command=command, dims=(cfg.n, cfg.m, cfg.p))
+    return path, d
+
+
+def simulate_file(
+    cfg: Config,
+    controller: str | Path,
+    output: str | Path,
+    *,
+    runs: int | None = None,
+    seed: int | None = None,
+    open_loop: bool = False,
+    command: str = "",
+    progress: Progress = None,
+) -> tuple[Path, Any]:
+    """``dlqg simulate``: Monte-Carlo runs of the nonlinear plant under the compensator.
+
+    ``runs`` and ``seed`` override ``[simulation]``. Returns the path
+    written and the :class:`~dlqg_cli.simulate.SimulationResult`.
+    """
+    from .checks import as_int
+    from .simulate import Compensator, Uncertainty, simulate
+
+    sim = cfg.simulation
+    runs = sim.runs if runs is None else as_int(runs, "--runs", minimum=1)
+    seed = sim.seed if seed is None else as_int(seed, "--seed", minimum=0)
+    noise = cfg.require("noise", "simulate")
+    cost = cfg.require("cost", "simulate")
+    ctrl = read_input(controller, "design", cfg, DESIGN_DATASETS)
+    s = int(ctrl.attr("substeps"))
+    comp = Compensator(t_samples=ctrl["t_samples"], substeps=s, u_nominal=ctrl["u_nominal"],
+                       x_nominal=ctrl["x_nodes"], y_nominal=ctrl["y_nominal"], Phi=ctrl["Phi"],
+                       Gamma=ctrl["Gamma"], C=ctrl["C"], L=ctrl["L"], H=ctrl["H"], dxhat0=ctrl["dxhat0"])
+    unc = Uncertainty(x0_mean=noise.x0_mean, Sigma0=noise.Sigma0, Xi=noise.Xi, Theta=noise.Theta)
+    plant = cfg.simulation_plant()
+    res = simulate(plant, comp, unc, cost.Q0, cost.R0, cost.F0, runs=runs, seed=seed, open_loop=open_loop,
+                   u_limit=sim.u_limit, noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
+                   store_runs=sim.store_runs, progress=progress)
+    predicted = float(ctrl.attr("expected_cost"))
+    se = res.cost_standard_error
+    z = (res.mean_cost - predicted) / se if se and np.isfinite(se) and se > 0 else float("nan")
+    su, iu, ou = plant.state_units, plant.input_units, plant.output_units
+    data = {
+        "t_samples": res.t_samples, "t_nodes": res.t_nodes, "x_nominal": ctrl["x_nodes"],
+        "u_nominal": ctrl["u_nominal"], "runs/cost": res.cost, "runs/final_error": res.final_error,
+        "runs/max_deviation": res.max_deviation, "runs/peak_input": res.peak_input,
+        "dx_mean": res.dx_mean, "dx_second_moment": res.dx_second_moment,
+        "stored/x": res.x, "stored/u": res.u, "stored/y": res.y, "stored/xhat": res.xhat,
+    }
+    data |= {k: getattr(res, k) for k in ("dx_node_mean", "dx_node_std") if hasattr(res, k)}
+    units = {"t_samples": "s", "t_nodes": "s", "x_nominal": column_units(su), "u_nominal": column_units(iu),
+             "runs/final_error": column_units(su), "runs/max_deviation": column_units(su),
+             "runs/peak_input": column_units(iu), "stored/x": column_units(su), "stored/u": column_units(iu),
+             "stored/y": column_units(ou), "stored/xhat": column_units(su), "dx_mean": column_units(su)}
+    attrs = {k: ctrl.attrs[k] for k in ("state_names", "input_names", "output_names", "state_units",
+                                        "input_units", "output_units", "method") if k in ctrl.attrs}
+    traj = cfg.trajectory
+    attrs |= {
+        "runs": runs, "seed": seed, "open_loop": open_loop, "substeps": s, "noise_substeps": sim.noise_substeps,
+        "mean_cost": res.mean_cost, "cost_standard_error": se, "predicted_cost": predicted, "z_score": z,
+        "u_max": None if traj is None else traj.u_max.tolist(),
+        "u_limit": None if sim.u_limit is None else sim.u_limit.tolist(),
+        "plant_overrides": dict(sim.plant or {}),
+    }
+    path = write_artifact(output, "simulate", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
+                          inputs=[ctrl], command=command, dims=(cfg.n, cfg.m, cfg.p))
+    return path, res
 
 
 def _names(model: Any) -> dict[str, list[str]]:

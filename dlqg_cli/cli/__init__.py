@@ -26,7 +26,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
-    rich_markup_mode="rich",
+    rich_markup_mode=None,
 )
 
 
@@ -47,8 +47,9 @@ def _main(
     state.debug = debug
 
 
-# Subcommands register themselves on import; their modules import nothing heavy.
-from . import config_cmd, linearize_cmd  # noqa: E402,F401
+# Subcommands register themselves on import, in pipeline order (the order of
+# `dlqg --help`); their modules import nothing heavy.
+from . import optimize_cmd, linearize_cmd, design_cmd, simulate_cmd, config_cmd  # noqa: E402,F401,I001
 
 
 def main() -> None:

@@ -1,0 +1,63 @@
+"""``dlqg optimize``: the ideal piecewise-constant input-state response."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from . import app
+from ._common import ConfigArg, JsonOpt, SetOpt, command, command_line, emit, stderr_console
+
+
+@command(app, "optimize")
+def optimize_command(
+    ctx: typer.Context,
+    config: ConfigArg,
+    output: Annotated[Path, typer.Option("-o", "--output", help="Artifact to write.")] = Path("trajectory.h5"),
+    set_: SetOpt = None,
+    json_: JsonOpt = False,
+) -> None:
+    """The optimal piecewise-constant input on the sampling grid and the state it produces.
+
+    [trajectory] objective = "time" with segments = N minimises t_f (the
+    sample time t_f/N is an output); with sample_time = T it finds the least
+    N reaching x_final and, on it, the least control energy; "quadratic"
+    minimises a quadratic cost over a fixed final_time. Several starts are
+    tried and the best is kept (the table on stderr shows them).
+
+    Examples:
+
+      dlqg optimize configs/ibm7535_angles.toml -o trajectory.h5
+
+      traj=$(dlqg optimize configs/ibm7535_angles.toml --set trajectory.segments=40 -o t40.h5)
+    """
+    from ..config import load_config
+    from ..pipeline import optimize_file
+
+    cfg = load_config(config, set_ or ())
+    console = stderr_console()
+    with console.status("optimizing ...") as status:
+        def progress(info: dict) -> None:
+            parts = [f"{k} {v:.6g}" if isinstance(v, float) else f"{k} {v}" for k, v in info.items()]
+            status.update("optimizing: " + ", ".join(parts))
+
+        path, res = optimize_file(cfg, output, command=command_line(ctx), progress=progress)
+    _print_summary(console, res)
+    emit({"optimize": path}, json_, {"final_time": res.final_time, "sample_time": res.sample_time,
+                                     "segments": res.segments, "iterations": res.iterations})
+
+
+def _print_summary(console, res) -> None:
+    from rich.table import Table
+
+    table = Table(title=f"optimize: {res.message}", title_justify="left")
+    for col in ("start", "N", "t_f [s]", "objective", "converged", "iterations", "terminal error"):
+        table.add_column(col, justify="right" if col != "start" else "left")
+    for r in res.starts:
+        table.add_row(r.kind, str(r.segments), f"{r.t_f:.7g}", f"{r.objective:.7g}", "yes" if r.converged else "no",
+                      str(r.iterations), f"{r.terminal_error:.1e}")
+    console.print(table)
+    console.print(f"t_f = {res.final_time:.7g} s, T = {res.sample_time * 1e3:.4g} ms, N = {res.segments}, "
+                  f"{res.iterations} iterations, {res.solve_seconds:.3g} s")

@@ -1,0 +1,55 @@
+"""``dlqg simulate``: Monte-Carlo runs of the nonlinear plant under the compensator."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from . import app
+from ._common import ConfigArg, JsonOpt, SetOpt, command, command_line, emit, progress_bar, stderr_console
+
+
+@command(app, "simulate")
+def simulate_command(
+    ctx: typer.Context,
+    config: ConfigArg,
+    controller: Annotated[Path, typer.Argument(help="Controller artifact from `dlqg design`.", show_default=False)],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Artifact to write.")] = Path("simulation.h5"),
+    runs: Annotated[Optional[int], typer.Option("--runs", help="Monte-Carlo runs (default: [simulation] runs).",
+                                                show_default=False)] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Random seed (default: [simulation] seed).",
+                                                show_default=False)] = None,
+    open_loop: Annotated[bool, typer.Option("--open-loop", help="Apply the ideal input only (paper figure 9).")] = False,
+    set_: SetOpt = None,
+    json_: JsonOpt = False,
+) -> None:
+    """Monte-Carlo runs of the nonlinear plant with process and measurement noise.
+
+    Each run starts from x(t_0) ~ N(x0_mean, Sigma0), adds white process
+    noise of intensity Xi on every RK4 step, samples y_k = g(x(t_k)) +
+    theta_k and applies the compensator's input through a zero-order hold.
+    The same seed gives bit-identical results.
+
+    Examples:
+
+      dlqg simulate configs/ibm7535_angles.toml controller.h5 --runs 2000 -o sim.h5
+
+      dlqg simulate configs/ibm7535_angles.toml controller.h5 --open-loop -o open.h5
+
+      dlqg simulate configs/ibm7535_angles.toml controller.h5 --set simulation.plant.m2=23.1
+    """
+    from ..config import load_config
+    from ..pipeline import simulate_file
+
+    cfg = load_config(config, set_ or ())
+    with progress_bar("simulate", total=runs or cfg.simulation.runs) as bar:
+        path, res = simulate_file(cfg, controller, output, runs=runs, seed=seed, open_loop=open_loop,
+                                  command=command_line(ctx), progress=bar)
+    stderr_console().print(
+        f"simulate{' (open loop)' if open_loop else ''}: {res.runs} runs, mean cost {res.mean_cost:.6g} "
+        f"± {res.cost_standard_error:.2g} (standard error)"
+    )
+    emit({"simulate": path}, json_, {"runs": res.runs, "mean_cost": res.mean_cost,
+                                     "cost_standard_error": res.cost_standard_error})

@@ -1,0 +1,58 @@
+"""The command line: help, version, the error mapping and pipeline manners."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+from typer.testing import CliRunner
+
+from dlqg_cli import __version__
+from dlqg_cli.cli import app
+
+runner = CliRunner()
+
+
+def test_help_lists_the_subcommands():
+    result = runner.invoke(app, ["--help"])
+    assert result.exit_code == 0
+    for name in ("config", "linearize"):
+        assert name in result.output
+
+
+def test_version():
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0 and result.output.strip() == f"dlqg {__version__}"
+
+
+def test_errors_are_one_line_without_traceback(tmp_path):
+    result = runner.invoke(app, ["config", str(tmp_path / "nope.toml")])
+    assert result.exit_code == 2
+    assert result.stderr.strip() == f"error: {tmp_path / 'nope.toml'}: config file not found"
+    assert "Traceback" not in result.output
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    result = runner.invoke(app, ["--debug", "config", str(tmp_path / "nope.toml")])
+    assert result.exit_code != 0 and result.exception is not None
+    assert type(result.exception).__name__ == "ConfigError"
+
+
+def test_bad_artifact_exits_3_naming_the_file(tmp_path):
+    bogus = tmp_path / "trajectory.h5"
+    bogus.write_text("hello")
+    result = runner.invoke(app, ["linearize", "configs/ibm7535_angles.toml", str(bogus), "-o", str(tmp_path / "l.h5")])
+    assert result.exit_code == 3
+    assert result.stderr.strip() == f"error: {bogus}: not an HDF5 file"
+    assert not (tmp_path / "l.h5").exists()
+
+
+def test_help_does_not_import_heavy_modules():
+    # `dlqg --help` must be instant: numpy, scipy, h5py and matplotlib load lazily
+    code = (
+        "import sys; from dlqg_cli.cli import app; "
+        "heavy = [m for m in ('numpy', 'scipy', 'h5py', 'matplotlib') if m in sys.modules]; "
+        "print(','.join(heavy))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""
