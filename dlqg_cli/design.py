@@ -32,11 +32,13 @@ midpoints. ``A`` and ``B`` (and a time-varying ``Xi``) are given on that grid.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
-from typing import Literal
+from typing import Callable, Literal, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import lapack
 
 from .errors import NumericalError
 
@@ -236,6 +238,25 @@ class Design:
 
 
 # --------------------------------------------------------------------------- helpers
+_F = TypeVar("_F", bound=Callable)
+
+
+def _quiet(fn: _F) -> _F:
+    """Run *fn* without numpy floating-point warnings.
+
+    Every public routine checks its results for non-finite values and raises
+    :class:`NumericalError` instead, so an overflow warning on stderr would
+    only duplicate (and precede) that message.
+    """
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+            return fn(*args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
+
+
 def _sym(X: NDArray) -> NDArray:
     """Symmetric part over the last two axes."""
     return 0.5 * (X + np.swapaxes(X, -1, -2))
@@ -266,20 +287,24 @@ def _not_pd(where: str, what: str, k: int | None, M: NDArray) -> NumericalError:
     )
 
 
-def _chol_ok(M: NDArray) -> bool:
-    """Cheap per-step test: Cholesky succeeds and its pivots do not reveal ``cond > MAX_COND``.
+def _pd_solve(M: NDArray, b: NDArray) -> NDArray | None:
+    """Solve ``M x = b`` for symmetric ``M`` by Cholesky (LAPACK ``dposv``).
 
-    ``cond(M) >= (max l_ii / min l_ii)^2`` for ``M = l l'``, so a large pivot
-    ratio proves ill-conditioning; :func:`_first_ill` later checks exactly.
+    Returns ``None`` when the factorisation fails or its pivots reveal
+    ``cond(M) > MAX_COND``: ``cond(M) >= (max l_ii / min l_ii)^2`` for
+    ``M = l l'``, so a large pivot ratio proves ill-conditioning (the exact
+    test is :func:`_first_ill`, run on the whole stack afterwards).
+    ``dposv`` is called directly because the recursions call it once per
+    sample on tiny matrices, where ``numpy.linalg``'s overhead dominates.
     """
-    try:
-        d = np.diagonal(np.linalg.cholesky(M))
-    except np.linalg.LinAlgError:
-        return False
-    dmin, dmax = d.min(), d.max()
-    if not (np.isfinite(dmax) and dmin > 0.0):
-        return False
-    return (dmax / dmin) ** 2 <= MAX_COND
+    c, x, info = lapack.dposv(M, b, lower=1)
+    if info != 0:
+        return None
+    d = np.diagonal(c).tolist()  # python floats: min/max on a list is far cheaper here
+    dmin, dmax = min(d), max(d)
+    if not (dmin > 0.0 and sum(d) < np.inf and (dmax / dmin) ** 2 <= MAX_COND):  # NaN fails
+        return None
+    return x
 
 
 def _first_ill(stack: NDArray, order: NDArray) -> int | None:
@@ -297,16 +322,21 @@ def _first_ill(stack: NDArray, order: NDArray) -> int | None:
     return int(order[idx[0]]) if idx.size else None
 
 
-def _check_psd(where: str, name: str, stack: NDArray) -> None:
-    """Raise unless every matrix of *stack* is PSD within :data:`PSD_RTOL`."""
+def _check_psd(where: str, name: str, stack: NDArray, backward: bool = False) -> None:
+    """Raise unless every matrix of *stack* is PSD within :data:`PSD_RTOL`.
+
+    The error names the first offending ``k`` in the order the recursion
+    computed them (descending when *backward*).
+    """
+    pick = -1 if backward else 0
     if not np.all(np.isfinite(stack)):
-        k = int(np.flatnonzero(~np.all(np.isfinite(stack), axis=(-1, -2)))[0])
+        k = int(np.flatnonzero(~np.all(np.isfinite(stack), axis=(-1, -2)))[pick])
         raise NumericalError(f"{where}: {name} at k={k} has non-finite entries")
     lam = np.linalg.eigvalsh(_sym(stack))
     scale = np.max(np.abs(lam), axis=-1)
     bad = lam[:, 0] < -PSD_RTOL * scale
     if np.any(bad):
-        k = int(np.flatnonzero(bad)[0])
+        k = int(np.flatnonzero(bad)[pick])
         raise NumericalError(
             f"{where}: {name} at k={k} is not positive semidefinite (smallest eigenvalue "
             f"{lam[k, 0]:.3e}, largest {lam[k, -1]:.3e}; tolerance {PSD_RTOL:g} relative)"
@@ -363,6 +393,7 @@ def _check_grid(
 
 
 # --------------------------------------------------------------------------- 5.1
+@_quiet
 def interval_integrals(
     t_samples: ArrayLike,
     t_grid: ArrayLike,
@@ -481,6 +512,7 @@ def interval_integrals(
 
 
 # --------------------------------------------------------------------------- 5.2
+@_quiet
 def digital_regulator(
     Phi: ArrayLike,
     Gamma: ArrayLike,
@@ -546,12 +578,12 @@ def digital_regulator(
         Lk = Rk[k] + G.T @ SG
         Lk = 0.5 * (Lk + Lk.T)
         Lam[k] = Lk
-        if not _chol_ok(Lk):
+        rhs = G.T @ SPh + Mk[k].T  # (m, n) = (Phi' S Gamma + M)'
+        Gk = _pd_solve(Lk, rhs)
+        if Gk is None:
             bad = _first_ill(Lam, np.arange(N - 1, k - 1, -1))
             kk = k if bad is None else bad
             raise _not_pd("regulator", "Lambda_k", kk, Lam[kk])
-        rhs = G.T @ SPh + Mk[k].T  # (m, n) = (Phi' S Gamma + M)'
-        Gk = np.linalg.solve(Lk, rhs)
         Sk = Qk[k] + Ph.T @ SPh - rhs.T @ Gk
         Sk = 0.5 * (Sk + Sk.T)
         L[k] = Gk
@@ -565,6 +597,7 @@ def digital_regulator(
 
 
 # --------------------------------------------------------------------------- 5.3
+@_quiet
 def one_step_predictor(
     Phi: ArrayLike,
     C: ArrayLike,
@@ -625,11 +658,12 @@ def one_step_predictor(
         Sy = Ck @ PC + Th[k]
         Sy = 0.5 * (Sy + Sy.T)
         Sy_all[k] = Sy
-        if not _chol_ok(Sy):
+        HkT = _pd_solve(Sy, (Ph @ PC).T)  # H_k' = Sy^-1 C_k P_k Phi_k'
+        if HkT is None:
             bad = _first_ill(Sy_all, np.arange(k + 1))
             kk = k if bad is None else bad
             raise _not_pd("predictor", "innovation covariance C_k P_k C_k' + Theta_k", kk, Sy_all[kk])
-        Hk = np.linalg.solve(Sy, (Ph @ PC).T).T
+        Hk = HkT.T
         F = Ph - Hk @ Ck
         Pk = F @ Pk @ F.T + Hk @ Th[k] @ Hk.T + Wk[k]
         Pk = 0.5 * (Pk + Pk.T)
@@ -670,6 +704,7 @@ def discrete_weights(
     return T * Q0, np.zeros((T.shape[0], Q0.shape[0], R0.shape[0])), T * R0
 
 
+@_quiet
 def emulated_gains(
     t_samples: ArrayLike,
     t_grid: ArrayLike,
@@ -712,15 +747,21 @@ def emulated_gains(
     Q0 = _square(Q0, n, "Q0")
     R0 = _sym(_square(R0, m, "R0"))
     F0 = _square(F0, n, "F0")
-    if not _chol_ok(R0):
+    R0inv = _pd_solve(R0, np.eye(m))
+    if R0inv is None:
         raise _not_pd("emulated", "R0", None, R0)
-    RinvBt = np.linalg.solve(R0, np.swapaxes(B, 1, 2))  # (G, m, n)
-    BRB = B @ RinvBt  # (G, n, n): B R0^-1 B'
+    RinvBt = R0inv @ np.swapaxes(B, 1, 2)  # (G, m, n)
+    # A - (1/2) B R0^-1 B' K is what the Riccati right-hand side needs; keep
+    # A and half of B R0^-1 B' contiguous per grid point.
+    hBRB = 0.5 * (B @ RinvBt)  # (G, n, n)
     Q0 = np.ascontiguousarray(Q0)
+    dot = np.dot
 
-    def r(K, Ai, Si):  # dK/dtau, tau = -t
-        KA = K @ Ai
-        return KA + KA.T + Q0 - (K @ Si) @ K
+    def r(K, Ai, hSi):
+        # dK/dtau (tau = -t) = K A + A'K + Q0 - K S K = T + T' + Q0 with
+        # T = K (A - S K / 2), S = B R0^-1 B' (K is symmetric).
+        T = dot(K, Ai - dot(hSi, K))
+        return T + T.T + Q0
 
     K = np.empty((N + 1, n, n))
     Kc = _sym(F0)
@@ -732,13 +773,14 @@ def emulated_gains(
         for j in range(s - 1, -1, -1):
             i = k * 2 * s + 2 * j  # start node of the substep; integrate from i+2 down to i
             Ae, Am, As_ = A[i + 2], A[i + 1], A[i]
-            Se, Sm, Ss = BRB[i + 2], BRB[i + 1], BRB[i]
+            Se, Sm, Ss = hBRB[i + 2], hBRB[i + 1], hBRB[i]
             k1 = r(Kc, Ae, Se)
             k2 = r(Kc + h2 * k1, Am, Sm)
             k3 = r(Kc + h2 * k2, Am, Sm)
             k4 = r(Kc + h * k3, As_, Ss)
             Kc = Kc + h6 * (k1 + 2.0 * (k2 + k3) + k4)
-            Kc = 0.5 * (Kc + Kc.T)
+        # every stage is symmetric in exact arithmetic; remove the round-off
+        Kc = 0.5 * (Kc + Kc.T)
         if not np.all(np.isfinite(Kc)):
             raise NumericalError(
                 f"emulated: the continuous Riccati solution K(t) blew up at k={k}: RK4 with "
@@ -751,6 +793,7 @@ def emulated_gains(
 
 
 # --------------------------------------------------------------------------- 5.5
+@_quiet
 def cost_to_go(ii: IntervalIntegrals, L: ArrayLike, F0: ArrayLike) -> NDArray:
     """True deterministic cost-to-go of the sampled-data loop under state feedback ``du_k = -L_k dx_k``.
 
@@ -785,9 +828,12 @@ def cost_to_go(ii: IntervalIntegrals, L: ArrayLike, F0: ArrayLike) -> NDArray:
         Xk = stage[k] + Acl[k].T @ Xk @ Acl[k]
         Xk = 0.5 * (Xk + Xk.T)
         X[k] = Xk
+    if not np.all(np.isfinite(X)):
+        raise NumericalError("design: the closed-loop cost-to-go recursion produced non-finite values")
     return X
 
 
+@_quiet
 def expected_cost_optimal(
     S: ArrayLike,
     L: ArrayLike,
@@ -833,6 +879,7 @@ def expected_cost_optimal(
     return float(total)
 
 
+@_quiet
 def expected_cost_moments(
     ii: IntervalIntegrals,
     L: ArrayLike,
@@ -1030,11 +1077,14 @@ def design(
         L, S, Lam = digital_regulator(ii.Phi, ii.Gamma, ii.Qk, ii.Mk, ii.Rk, F0)
     elif method == "discrete":
         Qd, Md, Rd = discrete_weights(t, Q0, R0)
-        L, S, Lam = digital_regulator(ii.Phi, ii.Gamma, Qd, Md, Rd, F0)
+        try:
+            L, S, Lam = digital_regulator(ii.Phi, ii.Gamma, Qd, Md, Rd, F0)
+        except NumericalError as exc:
+            raise NumericalError(f"discrete design: {exc}") from exc
     else:
         L, S = emulated_gains(t, t_grid, A, B, Q0, R0, F0, substeps)
         Lam = None
-    _check_psd(method, "S_k", S)
+    _check_psd(f"{method} design", "S_k", S, backward=True)
 
     H, P = one_step_predictor(ii.Phi, C, ii.Wk, Theta, Sigma0)
     _check_psd("predictor", "P_k", P)
