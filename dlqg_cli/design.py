@@ -4,8 +4,9 @@ Given the perturbation model ``A0(t), B0(t), C0(t_k)`` about the nominal
 response (from the linearize stage) this module computes
 
 * the interval integrals ``Phi_k, Gamma_k, Q_k, M_k, R_k, W_k, V_k`` of the
-  sampled-data problem (SPEC 5.1), by classical RK4 on the half-step grid the
-  linearize stage evaluated the Jacobians on, all intervals at once;
+  sampled-data problem (SPEC 5.1), by classical RK4 on the per-interval
+  half-step grid the linearize stage evaluated the Jacobians on, all
+  intervals at once;
 * the digital regulator (SPEC 5.2) and the Kalman one-step-ahead predictor
   (SPEC 5.3);
 * the two conventional designs it is compared against (SPEC 5.6): the
@@ -25,9 +26,22 @@ Grid convention (the input contract)
 ------------------------------------
 ``t_samples`` has ``N+1`` increasing entries; interval ``k`` is cut into
 ``s = substeps`` RK4 steps of length ``h_k = (t_{k+1} - t_k) / s``. The
-half-step grid ``t_grid`` has ``N*2s + 1`` points; interval ``k`` owns the
-indices ``k*2s .. (k+1)*2s``: even ones are RK4 nodes, odd ones the RK4
-midpoints. ``A`` and ``B`` (and a time-varying ``Xi``) are given on that grid.
+half-step grid is given *per interval*: ``t_grid`` has shape ``(N, 2s+1)``
+and row ``k`` is interval ``k``'s grid ``t_k + h_k * (0, 1/2, 1, ..., s)``;
+even columns are RK4 nodes, odd columns the RK4 midpoints,
+``t_grid[k, 0] == t_k`` and ``t_grid[k, -1] == t_{k+1}``. ``A`` (shape
+``(N, 2s+1, n, n)``), ``B`` (``(N, 2s+1, n, m)``) and a time-varying ``Xi``
+(``(N, 2s+1, n, n)``) are given on that grid, as
+:func:`dlqg_cli.linearize.linearize` produces them.
+
+The sampling instant ``t_k`` (``k = 1 .. N-1``) therefore appears twice, as
+``[k-1, -1]`` (with the input ``u_{k-1}``) and as ``[k, 0]`` (with ``u_k``):
+the input jumps there, and ``A = df/dx`` depends on ``u`` for a nonlinear
+plant (the two-link arm: through ``M^-1 (u - T)``), so ``A`` (and in general
+``B``) is discontinuous at the samples. Each interval's RK4 steps see only that
+interval's row, i.e. the one-sided limits; a shared grid point at ``t_k``
+would feed one interval the other's Jacobian and drop the method to first
+order on a bang-bang trajectory.
 """
 
 from __future__ import annotations
@@ -363,7 +377,13 @@ def _square(X: ArrayLike, k: int, name: str) -> NDArray:
 def _check_grid(
     t_samples: ArrayLike, t_grid: ArrayLike, A: ArrayLike, B: ArrayLike, substeps: int
 ) -> tuple[NDArray, NDArray, NDArray, int]:
-    """Validate the half-step grid contract; return ``t, A, B, s``."""
+    """Validate the per-interval half-step grid contract; return ``t, A, B, s``.
+
+    ``t_grid`` must have shape ``(N, 2s+1)`` and equal
+    ``t_k + (t_{k+1} - t_k) * j / (2s)`` to ``1e-9`` of the horizon (so its
+    first and last columns are ``t_samples[:-1]`` and ``t_samples[1:]``);
+    ``A`` must have shape ``(N, 2s+1, n, n)`` and ``B`` ``(N, 2s+1, n, m)``.
+    """
     t = np.asarray(t_samples, dtype=float)
     tg = np.asarray(t_grid, dtype=float)
     A = np.asarray(A, dtype=float)
@@ -376,16 +396,26 @@ def _check_grid(
     if not np.all(np.diff(t) > 0):
         raise ValueError("t_samples must be strictly increasing")
     N = t.size - 1
-    G = N * 2 * s + 1
-    if tg.shape != (G,):
-        raise ValueError(f"t_grid must have shape ({G},) for N={N}, substeps={s}, got {tg.shape}")
-    span = t[-1] - t[0]
-    if not np.allclose(tg[:: 2 * s], t, rtol=0.0, atol=1e-9 * span):
-        raise ValueError("t_grid[k*2*substeps] does not match t_samples")
-    if A.ndim != 3 or A.shape[0] != G or A.shape[1] != A.shape[2]:
-        raise ValueError(f"A must have shape ({G}, n, n), got {A.shape}")
-    if B.ndim != 3 or B.shape[:2] != (G, A.shape[1]):
-        raise ValueError(f"B must have shape ({G}, {A.shape[1]}, m), got {B.shape}")
+    G = 2 * s + 1
+    if tg.shape != (N, G):
+        raise ValueError(
+            f"t_grid must have shape ({N}, {G}) (one half-step grid per interval) for N={N}, "
+            f"substeps={s}, got {tg.shape}"
+        )
+    atol = 1e-9 * (t[-1] - t[0])
+    if not (np.allclose(tg[:, 0], t[:-1], rtol=0.0, atol=atol)
+            and np.allclose(tg[:, -1], t[1:], rtol=0.0, atol=atol)):
+        raise ValueError("t_grid[k, 0] and t_grid[k, -1] must match t_samples[k] and t_samples[k+1]")
+    frac = np.arange(G) / (2 * s)
+    if not np.allclose(tg, t[:-1, None] + np.diff(t)[:, None] * frac, rtol=0.0, atol=atol):
+        raise ValueError(
+            f"t_grid rows must be the half-step grids of their intervals (substeps={s} equal RK4 "
+            "steps, midpoints in the odd columns)"
+        )
+    if A.ndim != 4 or A.shape[:2] != (N, G) or A.shape[2] != A.shape[3]:
+        raise ValueError(f"A must have shape ({N}, {G}, n, n), got {A.shape}")
+    if B.ndim != 4 or B.shape[:3] != (N, G, A.shape[2]):
+        raise ValueError(f"B must have shape ({N}, {G}, {A.shape[2]}, m), got {B.shape}")
     for name, X in (("A", A), ("B", B)):
         if not np.all(np.isfinite(X)):
             raise NumericalError(f"design: the linearisation {name} has non-finite entries")
@@ -404,7 +434,7 @@ def interval_integrals(
     Xi: ArrayLike,
     substeps: int,
 ) -> IntervalIntegrals:
-    """The interval integrals of SPEC 5.1 by classical RK4 on the half-step grid.
+    """The interval integrals of SPEC 5.1 by classical RK4 on the per-interval half-step grid.
 
     On every interval ``[t_k, t_{k+1}]`` the coupled matrix ODEs
 
@@ -413,26 +443,31 @@ def interval_integrals(
     ``dW/dt = A0 W + W A0' + Xi``, ``dV/dt = tr(Q0 W)``
 
     are integrated from ``Phi = I`` and zero otherwise, as one system, by
-    ``substeps`` classical RK4 steps using ``A0, B0, Xi`` at the node, the
-    midpoint and the next node. All ``N`` intervals are integrated at once
-    (vectorised over ``k``); the loop runs over the substeps only.
+    ``substeps`` classical RK4 steps; step ``j`` of interval ``k`` uses
+    ``A0, B0, Xi`` at ``[k, 2j]`` (node), ``[k, 2j+1]`` (midpoint) and
+    ``[k, 2j+2]`` (next node), so the Jacobians may jump at the sampling
+    instants (where the input does) without costing accuracy: fourth order
+    in ``h`` also for a piecewise-constant nominal input. All ``N``
+    intervals are integrated at once (vectorised over ``k``); the loop runs
+    over the substeps only.
 
     Parameters
     ----------
     t_samples : array_like, shape (N+1,)
         Increasing sampling instants (need not be equidistant).
-    t_grid : array_like, shape (N*2*substeps + 1,)
-        The half-step grid (see the module docstring); only checked for
-        consistency with ``t_samples``.
-    A : array_like, shape (N*2*substeps + 1, n, n)
-        ``df/dx`` along the nominal at ``t_grid``.
-    B : array_like, shape (N*2*substeps + 1, n, m)
+    t_grid : array_like, shape (N, 2*substeps + 1)
+        The per-interval half-step grid (see the module docstring); only
+        checked for consistency with ``t_samples``.
+    A : array_like, shape (N, 2*substeps + 1, n, n)
+        ``df/dx`` along the nominal at ``t_grid``, row ``k`` with the input
+        held on interval ``k``.
+    B : array_like, shape (N, 2*substeps + 1, n, m)
         ``df/du`` along the nominal at ``t_grid``.
     Q0 : array_like, shape (n, n)
         State weight of the cost (9).
     R0 : array_like, shape (m, m)
         Input weight of the cost (9).
-    Xi : array_like, shape (n, n) or (N*2*substeps + 1, n, n)
+    Xi : array_like, shape (n, n) or (N, 2*substeps + 1, n, n)
         Process-noise intensity, constant or on ``t_grid``.
     substeps : int
         RK4 steps per sampling interval.
@@ -443,21 +478,20 @@ def interval_integrals(
         ``Qk``, ``Rk`` and ``Wk`` symmetrised.
     """
     t, A, B, s = _check_grid(t_samples, t_grid, A, B, substeps)
-    N, n, m = t.size - 1, A.shape[1], B.shape[2]
+    N, n, m = t.size - 1, A.shape[2], B.shape[3]
     Q0 = _square(Q0, n, "Q0")
     R0 = _square(R0, m, "R0")
     Xi = np.asarray(Xi, dtype=float)
     if Xi.shape == (n, n):
         xi_tv = False
-    elif Xi.shape == (A.shape[0], n, n):
+    elif Xi.shape == A.shape:
         xi_tv = True
     else:
-        raise ValueError(f"Xi must have shape ({n}, {n}) or ({A.shape[0]}, {n}, {n}), got {Xi.shape}")
+        raise ValueError(f"Xi must have shape ({n}, {n}) or {A.shape}, got {Xi.shape}")
 
     h = (np.diff(t) / s)[:, None, None]  # (N, 1, 1)
     h2, h6 = 0.5 * h, h / 6.0
     h6v = h6[:, 0, 0]
-    base = np.arange(N) * (2 * s)
     nm = n + m
     Rblk = np.zeros((nm, nm))
     Rblk[n:, n:] = R0
@@ -479,10 +513,10 @@ def interval_integrals(
         return dZ, dOm, dW, dV
 
     for j in range(s):
-        i0 = base + 2 * j
-        A0, A1, A2 = A[i0], A[i0 + 1], A[i0 + 2]
-        B0, B1, B2 = B[i0], B[i0 + 1], B[i0 + 2]
-        X0, X1, X2 = (Xi[i0], Xi[i0 + 1], Xi[i0 + 2]) if xi_tv else (Xi, Xi, Xi)
+        # step j of every interval: its start node, midpoint and end node (row k = interval k)
+        A0, A1, A2 = A[:, 2 * j], A[:, 2 * j + 1], A[:, 2 * j + 2]
+        B0, B1, B2 = B[:, 2 * j], B[:, 2 * j + 1], B[:, 2 * j + 2]
+        X0, X1, X2 = (Xi[:, 2 * j], Xi[:, 2 * j + 1], Xi[:, 2 * j + 2]) if xi_tv else (Xi, Xi, Xi)
         z1, o1, w1, v1 = rhs(Z, W, A0, B0, X0)
         z2, o2, w2, v2 = rhs(Z + h2 * z1, W + h2 * w1, A1, B1, X1)
         z3, o3, w3, v3 = rhs(Z + h2 * z2, W + h2 * w2, A1, B1, X1)
@@ -718,9 +752,13 @@ def emulated_gains(
     """Athans' continuous-time LQR sampled at ``t_k``: the ``emulated`` baseline (SPEC 5.6).
 
     ``-dK/dt = K A0 + A0' K + Q0 - K B0 R0^-1 B0' K``, ``K(t_f) = F0``, is
-    integrated backwards by classical RK4 on the same half-step grid as
-    :func:`interval_integrals` (``A0, B0`` at the node, midpoint and node);
-    the applied gain is ``R0^-1 B0(t_k)' K(t_k)``.
+    integrated backwards by classical RK4 on the same per-interval half-step
+    grid as :func:`interval_integrals` (``A0, B0`` at the node, midpoint and
+    node of interval ``k``'s row). ``K`` is continuous across ``t_k`` while
+    ``A0, B0`` jump there with the input: the value reached at the start of
+    interval ``k`` is the initial value for interval ``k-1``. The applied
+    gain is ``R0^-1 B0(t_k+)' K(t_k)`` with ``B0(t_k+) = B[k, 0]``, the
+    Jacobian under the input ``u_k`` the gain is applied with.
 
     Parameters
     ----------
@@ -743,17 +781,17 @@ def emulated_gains(
         (finite escape time).
     """
     t, A, B, s = _check_grid(t_samples, t_grid, A, B, substeps)
-    N, n, m = t.size - 1, A.shape[1], B.shape[2]
+    N, n, m = t.size - 1, A.shape[2], B.shape[3]
     Q0 = _square(Q0, n, "Q0")
     R0 = _sym(_square(R0, m, "R0"))
     F0 = _square(F0, n, "F0")
     R0inv = _pd_solve(R0, np.eye(m))
     if R0inv is None:
         raise _not_pd("emulated", "R0", None, R0)
-    RinvBt = R0inv @ np.swapaxes(B, 1, 2)  # (G, m, n)
+    RinvBt = R0inv @ np.swapaxes(B, -1, -2)  # (N, 2s+1, m, n)
     # A - (1/2) B R0^-1 B' K is what the Riccati right-hand side needs; keep
     # A and half of B R0^-1 B' contiguous per grid point.
-    hBRB = 0.5 * (B @ RinvBt)  # (G, n, n)
+    hBRB = 0.5 * (B @ RinvBt)  # (N, 2s+1, n, n)
     Q0 = np.ascontiguousarray(Q0)
     dot = np.dot
 
@@ -770,10 +808,11 @@ def emulated_gains(
     for k in range(N - 1, -1, -1):
         h = hs[k]
         h2, h6 = 0.5 * h, h / 6.0
+        Ak, hSk = A[k], hBRB[k]  # interval k's own row: the one-sided values at t_k and t_{k+1}
         for j in range(s - 1, -1, -1):
-            i = k * 2 * s + 2 * j  # start node of the substep; integrate from i+2 down to i
-            Ae, Am, As_ = A[i + 2], A[i + 1], A[i]
-            Se, Sm, Ss = hBRB[i + 2], hBRB[i + 1], hBRB[i]
+            # substep j of interval k, integrated from its end node 2j+2 down to its start 2j
+            Ae, Am, As_ = Ak[2 * j + 2], Ak[2 * j + 1], Ak[2 * j]
+            Se, Sm, Ss = hSk[2 * j + 2], hSk[2 * j + 1], hSk[2 * j]
             k1 = r(Kc, Ae, Se)
             k2 = r(Kc + h2 * k1, Am, Sm)
             k3 = r(Kc + h2 * k2, Am, Sm)
@@ -788,7 +827,7 @@ def emulated_gains(
                 "or F0 is indefinite; increase substeps"
             )
         K[k] = Kc
-    L = RinvBt[:: 2 * s][:N] @ K[:N]
+    L = RinvBt[:, 0] @ K[:N]  # B at the start of interval k (input u_k), K continuous
     return L, K
 
 
@@ -1025,15 +1064,20 @@ def design(
     Parameters
     ----------
     t_samples : array_like, shape (N+1,)
-    t_grid : array_like, shape (N*2*substeps + 1,)
-    A : array_like, shape (N*2*substeps + 1, n, n)
-    B : array_like, shape (N*2*substeps + 1, n, m)
+    t_grid : array_like, shape (N, 2*substeps + 1)
+        The per-interval half-step grid (module docstring).
+    A : array_like, shape (N, 2*substeps + 1, n, n)
+        ``df/dx`` on ``t_grid``, row ``k`` with interval ``k``'s input
+        (:attr:`dlqg_cli.linearize.Linearization.A`).
+    B : array_like, shape (N, 2*substeps + 1, n, m)
+        ``df/du`` on ``t_grid``.
     C : array_like, shape (N, p, n)
         ``dg/dx`` at ``t_0 .. t_{N-1}``.
     Q0 : array_like, shape (n, n)
     R0 : array_like, shape (m, m)
     F0 : array_like, shape (n, n)
-    Xi : array_like, shape (n, n) or (N*2*substeps + 1, n, n)
+    Xi : array_like, shape (n, n) or (N, 2*substeps + 1, n, n)
+        Process-noise intensity, constant or on ``t_grid``.
     Sigma0 : array_like, shape (n, n)
     Theta : array_like, shape (p, p) or (N, p, p)
     dx0_mean : array_like, shape (n,)

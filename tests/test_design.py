@@ -4,6 +4,12 @@ Independent references used here: Van Loan block-matrix exponentials (as in
 MATLAB's lqrd/kalmd) written from scratch with scipy.linalg.expm, scipy's
 algebraic Riccati solvers, scipy.integrate.solve_ivp at tight tolerance, and
 a Monte-Carlo run of the compensator equations of SPEC 5.4.
+
+Input contract: the per-interval half-step grid of the linearize stage,
+``t_grid`` (N, 2s+1), ``A`` (N, 2s+1, n, n), ``B`` (N, 2s+1, n, m). The
+two-link inputs are built by the real pipeline: a nominal from
+``integrate_zoh`` under a piecewise-constant input, linearised by
+``dlqg_cli.linearize.linearize``.
 """
 
 from __future__ import annotations
@@ -29,16 +35,18 @@ from dlqg_cli.design import (
     one_step_predictor,
 )
 from dlqg_cli.errors import NumericalError
+from dlqg_cli.integrate import integrate_zoh
+from dlqg_cli.linearize import linearize
 from dlqg_cli.models import TwoLink
 
 # ----------------------------------------------------------------------------- helpers
 
 
 def half_grid(t_samples: np.ndarray, s: int) -> np.ndarray:
-    """The half-step grid of the input contract: 2s points per interval plus t_N."""
+    """The per-interval half-step grid of the input contract, shape (N, 2s+1)."""
     t = np.asarray(t_samples, float)
-    frac = np.arange(2 * s) / (2 * s)
-    return np.concatenate([(t[:-1, None] + np.diff(t)[:, None] * frac).ravel(), t[-1:]])
+    frac = np.arange(2 * s + 1) / (2 * s)
+    return t[:-1, None] + np.diff(t)[:, None] * frac
 
 
 def rel(a, b) -> float:
@@ -107,36 +115,54 @@ def lti_design_inputs(prob: dict, t_samples: np.ndarray, s: int) -> dict:
     return dict(
         t_samples=t_samples,
         t_grid=tg,
-        A=np.broadcast_to(prob["A"], (tg.size,) + prob["A"].shape),
-        B=np.broadcast_to(prob["B"], (tg.size,) + prob["B"].shape),
+        A=np.broadcast_to(prob["A"], tg.shape + prob["A"].shape),
+        B=np.broadcast_to(prob["B"], tg.shape + prob["B"].shape),
         C=np.broadcast_to(prob["C"], (N,) + prob["C"].shape),
         Q0=prob["Q0"], R0=prob["R0"], F0=prob["F0"], Xi=prob["Xi"], Sigma0=prob["Sigma0"],
         Theta=prob["Theta"], dx0_mean=prob["dx0_mean"], substeps=s,
     )
 
 
-# A smooth time-varying linearisation: the two-link arm (SPEC 2) along a
-# polynomial rest-to-rest motion of joint 1, a sine of joint 2 and smooth
-# torques. It need not be a solution of the dynamics: what matters is a
-# smooth A0(t), B0(t) of realistic size (|A0| up to ~45 1/s).
+# The two-link arm (SPEC 2, TwoLink() defaults: the IBM 7535 B 04) linearised as the pipeline
+# does it: a nominal from integrate_zoh under a piecewise-constant input, then linearize() on the
+# design's per-interval half-step grid. The input jumps at every sample and A0 = df/dx depends on
+# u (through M^-1 (u - T)), so A0 jumps there too. The arm starts moving (2, -3 rad/s) so that
+# |A0| reaches ~30 1/s and the RK4 errors stand far above round-off.
 TWOLINK = TwoLink()
 TF = 0.8
+TL_X0 = np.array([0.0, 0.5, 2.0, -3.0])
 
 
-def tl_nominal(t):
-    tau = np.asarray(t, float) / TF
-    th1 = 2.5 * (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
-    d1 = 2.5 * (30 * tau**2 - 60 * tau**3 + 30 * tau**4) / TF
-    th2 = 0.8 * np.sin(np.pi * tau)
-    d2 = 0.8 * np.pi / TF * np.cos(np.pi * tau)
-    x = np.stack([th1, th2, d1, d2], -1)
-    u = np.stack([20 * np.cos(2 * np.pi * tau), 5 * np.sin(2 * np.pi * tau)], -1)
-    return x, u
+def tl_input(ts):
+    """A staircase of smooth torques: u_k is sampled at the midpoint of interval k."""
+    tau = 0.5 * (ts[:-1] + ts[1:]) / TF
+    return np.stack([20 * np.cos(2 * np.pi * tau), 5 * np.sin(2 * np.pi * tau)], -1)
 
 
-def tl_AB(t):
-    x, u = tl_nominal(t)
-    return TWOLINK.dfdx(x, u, 0.0), TWOLINK.dfdu(x, u, 0.0)
+def tl_linearization(ts, u, s, x0=TL_X0):
+    """The linearize stage's output along the RK4 (integrate_zoh) nominal with `s` substeps."""
+    return linearize(TWOLINK, ts, u, integrate_zoh(TWOLINK.f, x0, u, ts, s), s)
+
+
+def tl_reference_AB(ts, u, x0=TL_X0):
+    """``AB(k, t) -> (A0(t), B0(t))`` on interval k along the exact nominal.
+
+    The nominal is integrated interval by interval (the input is held on each) by solve_ivp
+    (DOP853, rtol 1e-13) with dense output; interval k's Jacobians use u_k, i.e. the one-sided
+    values at the samples.
+    """
+    sols, x = [], np.asarray(x0, float)
+    for k in range(ts.size - 1):
+        sol = solve_ivp(lambda t, y, k=k: TWOLINK.f(y, u[k], t), (ts[k], ts[k + 1]), x,
+                        method="DOP853", rtol=1e-13, atol=1e-13, dense_output=True)
+        sols.append(sol.sol)
+        x = sol.y[:, -1]
+
+    def AB(k, t):
+        xk = sols[k](t)
+        return TWOLINK.dfdx(xk, u[k], t), TWOLINK.dfdu(xk, u[k], t)
+
+    return AB
 
 
 def tl_Xi(t):
@@ -150,12 +176,15 @@ TL_F0 = np.diag([100.0, 10.0, 1.0, 1.0])
 
 
 def tl_design_inputs(N: int, s: int, xi_scale: float = 1e-2) -> dict:
-    """design() keyword arguments for the two-link linearisation, angles measured (eq. 37)."""
+    """design() keyword arguments for the two-link linearisation, angles measured (eq. 37).
+
+    The nominal input is :func:`tl_input` on N equal intervals of [0, TF].
+    """
     ts = np.linspace(0.0, TF, N + 1)
-    tg = half_grid(ts, s)
-    A, B = tl_AB(tg)
+    lin = tl_linearization(ts, tl_input(ts), s)
+    tg = lin.t_grid
     return dict(
-        t_samples=ts, t_grid=tg, A=A, B=B,
+        t_samples=ts, t_grid=tg, A=lin.A, B=lin.B,
         C=np.broadcast_to(np.eye(4)[:2], (N, 2, 4)),
         Q0=TL_Q0, R0=TL_R0, F0=TL_F0, Xi=xi_scale * tl_Xi(tg),
         Sigma0=xi_scale * np.diag([0.01, 0.01, 0.09, 0.09]),
@@ -172,8 +201,8 @@ def integrals_of(kw: dict) -> IntervalIntegrals:
 def simulate_cost(t_samples, L, dx0, Q0, R0, F0, AB):
     """Cost (9) of the linear plant under ZOH state feedback u_k = -L_k dx(t_k), by solve_ivp.
 
-    AB(t) -> (A(t), B(t)). Integrates (dx, running cost) interval by interval
-    with DOP853 at rtol 1e-12, then adds the terminal term.
+    AB(k, t) -> (A(t), B(t)) on interval k. Integrates (dx, running cost) interval by
+    interval with DOP853 at rtol 1e-12, then adds the terminal term.
     """
     dx = np.array(dx0, float)
     n = dx.size
@@ -181,8 +210,8 @@ def simulate_cost(t_samples, L, dx0, Q0, R0, F0, AB):
     for k in range(t_samples.size - 1):
         u = -L[k] @ dx
 
-        def rhs(t, y, u=u):
-            A, B = AB(t)
+        def rhs(t, y, u=u, k=k):
+            A, B = AB(k, t)
             x = y[:n]
             return np.concatenate([A @ x + B @ u, [x @ Q0 @ x + u @ R0 @ u]])
 
@@ -221,49 +250,155 @@ def test_lti_interval_integrals_equal_van_loan(spacing):
     assert ii.Phi.shape == (N, 3, 3) and ii.Gamma.shape == (N, 3, 2) and ii.Vk.shape == (N,)
 
 
-def tl_reference_integrals(ts):
-    """The SPEC 5.1 ODEs for the two-link linearisation by solve_ivp (DOP853, rtol 1e-13)."""
+def test_piecewise_constant_jacobians_use_each_intervals_own_row():
+    """A0, B0 constant on each interval but different from one interval to the next.
+
+    Each interval's integrals must equal Van Loan with that interval's (A_k, B_k), whatever the
+    neighbours hold at the shared instants; and the emulated gain at t_k must use B0(t_k+) = B_k.
+    """
+    prob = lti_problem(seed=13)
+    N, s, n, m = 6, 40, 3, 2
+    rng = np.random.default_rng(21)
+    Ak = prob["A"] + 0.5 * rng.standard_normal((N, n, n))
+    Bk = prob["B"] * rng.uniform(0.3, 3.0, (N, 1, m))  # input gains jump by up to 10x
+    ts = np.linspace(0.0, 0.9, N + 1)
+    tg = half_grid(ts, s)
+    A = np.ascontiguousarray(np.broadcast_to(Ak[:, None], (N, 2 * s + 1, n, n)))
+    B = np.ascontiguousarray(np.broadcast_to(Bk[:, None], (N, 2 * s + 1, n, m)))
+    Q0, R0, Xi, F0 = prob["Q0"], prob["R0"], prob["Xi"], prob["F0"]
+    ii = interval_integrals(ts, tg, A, B, Q0, R0, Xi, s)
+    for k in range(N):
+        T = ts[k + 1] - ts[k]
+        Phi, Gam, Q, M, R = vanloan_lqrd(Ak[k], Bk[k], Q0, R0, T)
+        # RK4 truncation with h|A| <= 0.011: measured worst 2.3e-9 (3.7e-8 at s = 20, fourth
+        # order); reading a neighbour's A or B at a shared instant would be off by ~1e-2
+        for got, want in ((ii.Phi[k], Phi), (ii.Gamma[k], Gam), (ii.Qk[k], Q), (ii.Mk[k], M),
+                          (ii.Rk[k], R), (ii.Wk[k], vanloan_kalmd(Ak[k], Xi, T))):
+            assert rel(got, want) < 1e-8, k
+        assert abs(ii.Vk[k] - closed_V(Ak[k], Xi, Q0, T)) < 1e-8 * closed_V(Ak[k], Xi, Q0, T)
+
+    L, K = emulated_gains(ts, tg, A, B, Q0, R0, F0, s)
+    Kref, Rinv = [F0], np.linalg.inv(R0)
+    for k in range(N - 1, -1, -1):
+        def rhs(t, y, k=k):
+            Kt = y.reshape(n, n)
+            return -(Kt @ Ak[k] + Ak[k].T @ Kt + Q0 - Kt @ Bk[k] @ Rinv @ Bk[k].T @ Kt).ravel()
+
+        sol = solve_ivp(rhs, (ts[k + 1], ts[k]), Kref[-1].ravel(), method="DOP853", rtol=1e-12,
+                        atol=1e-12)
+        Kref.append(sol.y[:, -1].reshape(n, n))
+    Kref = np.array(Kref[::-1])
+    # RK4, h = 3.75 ms: measured 5.8e-9 for K and 2.3e-8 for L (16x less at s = 80: 4th order);
+    # the gain with B_{k-1} (the other side of t_k) instead of B_k would be off by 1.4
+    assert rel(K, Kref) < 1e-7
+    assert rel(L, Rinv @ np.swapaxes(Bk, 1, 2) @ Kref[:-1]) < 1e-7
+
+
+def tl_reference_integrals(ts, u, x0=TL_X0):
+    """The SPEC 5.1 ODEs for the two-link linearisation by solve_ivp (DOP853, rtol 1e-13).
+
+    The exact nominal is integrated along (continuous across the samples, input u_k held on
+    interval k), so A0, B0 are the exact Jacobians with interval k's input: the one-sided limits
+    at the sampling instants, as in the per-interval grid of the design stage.
+    """
     n, m = 4, 2
-    out = []
+    nz = n * (n + m)
+    out, x = [], np.asarray(x0, float)
     for k in range(ts.size - 1):
-        def rhs(t, y):
-            A, B = tl_AB(t)
-            Z = y[: n * (n + m)].reshape(n, n + m)
-            W = y[n * (n + m) : n * (n + m) + n * n].reshape(n, n)
+        def rhs(t, y, uk=u[k]):
+            xx = y[:n]
+            A, B = TWOLINK.dfdx(xx, uk, t), TWOLINK.dfdu(xx, uk, t)
+            Z = y[n : n + nz].reshape(n, n + m)
+            W = y[n + nz : n + nz + n * n].reshape(n, n)
             dZ = A @ Z
             dZ[:, n:] += B
             dO = Z.T @ TL_Q0 @ Z
             dO[n:, n:] += TL_R0
-            return np.concatenate([dZ.ravel(), (A @ W + W @ A.T + tl_Xi(t)).ravel(), dO.ravel(),
+            return np.concatenate([TWOLINK.f(xx, uk, t), dZ.ravel(),
+                                   (A @ W + W @ A.T + tl_Xi(t)).ravel(), dO.ravel(),
                                    [np.trace(TL_Q0 @ W)]])
-        y0 = np.zeros(n * (n + m) + n * n + (n + m) ** 2 + 1)
-        y0[: n * (n + m)] = np.hstack([np.eye(n), np.zeros((n, m))]).ravel()
+        y0 = np.zeros(n + nz + n * n + (n + m) ** 2 + 1)
+        y0[:n] = x
+        y0[n : n + nz] = np.hstack([np.eye(n), np.zeros((n, m))]).ravel()
         sol = solve_ivp(rhs, (ts[k], ts[k + 1]), y0, method="DOP853", rtol=1e-13, atol=1e-13)
         y = sol.y[:, -1]
-        Z = y[: n * (n + m)].reshape(n, n + m)
-        O = y[n * (n + m) + n * n : -1].reshape(n + m, n + m)
+        x = y[:n]
+        Z = y[n : n + nz].reshape(n, n + m)
+        O = y[n + nz + n * n : -1].reshape(n + m, n + m)
         out.append(dict(Phi=Z[:, :n], Gamma=Z[:, n:], Qk=O[:n, :n], Mk=O[:n, n:], Rk=O[n:, n:],
-                        Wk=y[n * (n + m) : n * (n + m) + n * n].reshape(n, n), Vk=y[-1]))
+                        Wk=y[n + nz : n + nz + n * n].reshape(n, n), Vk=y[-1]))
     return {key: np.array([o[key] for o in out]) for key in out[0]}
+
+
+def tl_integrals(ts, u, s, x0=TL_X0, shared_boundary=False):
+    """interval_integrals along the two-link nominal re-integrated and re-linearised with `s`.
+
+    ``shared_boundary=True`` imitates the old flat grid, which held ONE Jacobian per sampling
+    instant: the end point of interval k-1 gets interval k's start value (the Jacobian under
+    u_k instead of u_{k-1}).
+    """
+    lin = tl_linearization(ts, u, s, x0)
+    A, B = lin.A, lin.B
+    if shared_boundary:
+        A, B = A.copy(), B.copy()
+        A[:-1, -1], B[:-1, -1] = A[1:, 0], B[1:, 0]
+    return interval_integrals(ts, lin.t_grid, A, B, TL_Q0, TL_R0, tl_Xi(lin.t_grid), s)
 
 
 def test_time_varying_integrals_converge_at_fourth_order():
     ts = np.linspace(0.0, TF, 5)  # 4 intervals of 0.2 s: large enough for errors far above round-off
-    ref = tl_reference_integrals(ts)
+    u = tl_input(ts)
+    ref = tl_reference_integrals(ts, u)
     errors = {}
     for s in (16, 32, 64):
-        tg = half_grid(ts, s)
-        A, B = tl_AB(tg)
-        ii = interval_integrals(ts, tg, A, B, TL_Q0, TL_R0, tl_Xi(tg), s)
+        ii = tl_integrals(ts, u, s)  # the nominal is re-integrated: x_nodes changes with s
         errors[s] = {key: rel(getattr(ii, key), ref[key]) for key in ref}
     for key in ref:
         for s in (32, 64):
             order = np.log2(errors[s // 2][key] / errors[s][key])
             # Classical RK4 (A0, B0, Xi at node, midpoint, node) is 4th order for every component
-            # of the coupled system; the observed ratio carries pre-asymptotic h^5 terms (W, with
-            # |A0| h up to ~0.6 at s=16, is the slowest: 3.8), hence the band [3.5, 4.5].
+            # of the coupled system, and so are the RK4 nominal and its Hermite midpoints; the
+            # observed ratio (measured 3.96-4.05, h|A0| up to 0.3 at s = 16) carries
+            # pre-asymptotic h^5 terms, hence the band [3.5, 4.5].
             assert 3.5 < order < 4.5, (key, s, order, errors)
     assert max(errors[64].values()) < 1e-7  # sanity: the finest grid is accurate
+
+
+def test_bang_bang_nominal_keeps_fourth_order():
+    """Why the grid is per interval: the Jacobians jump at the samples with the input.
+
+    Two-link arm from rest under a bang-bang torque (u1 = +25 -> -25 N m at k = 5, u2 = +9 -> -9
+    -> +9 N m at k = 3 and 7), 10 samples of 0.07 s. A0 depends on u (qdd = M^-1 (u - T) enters
+    df/dx through dM/dtheta2), so A0(t_k-) under u_{k-1} and A0(t_k+) under u_k differ by up to
+    ~30 1/s. The per-interval grid gives each interval its own one-sided end values and RK4 stays
+    fourth order. A grid point shared by the two intervals feeds one of them the other side's
+    Jacobian at one RK4 stage: an O(h) local error (the stage weight h/6 times the jump) that does
+    not shrink faster than h, so the interval integrals drop to FIRST order.
+    """
+    N, T = 10, 0.07
+    ts = T * np.arange(N + 1)
+    k = np.arange(N)
+    u = np.stack([np.where(k < 5, 25.0, -25.0), np.where((k < 3) | (k >= 7), 9.0, -9.0)], -1)
+    x0 = np.zeros(4)
+    lin = tl_linearization(ts, u, 8, x0)
+    assert np.abs(lin.A[1:, 0] - lin.A[:-1, -1]).max() > 10.0  # the jump is real and large
+    ref = tl_reference_integrals(ts, u, x0)
+    for shared in (False, True):
+        errors = {s: {key: rel(getattr(tl_integrals(ts, u, s, x0, shared), key), ref[key])
+                      for key in ref} for s in (8, 16, 32)}
+        for key in ref:
+            orders = [np.log2(errors[s // 2][key] / errors[s][key]) for s in (16, 32)]
+            if not shared or key in ("Qk", "Mk", "Rk", "Vk"):
+                # measured 3.90-4.01 (errors 6e-10 .. 2e-8 at s = 32, the reference ~1e-12);
+                # Q, M, R, V never use A0 at the stage that reads the shared point, so the shared
+                # variant leaves them alone
+                assert all(3.5 < o < 4.5 for o in orders), (shared, key, orders, errors)
+            else:
+                # Phi, Gamma, W with the shared point: measured order 1.00, error ~6e-3 at s = 32
+                assert all(0.8 < o < 1.2 for o in orders), (shared, key, orders, errors)
+                assert errors[32][key] > 1e-5
+        if not shared:
+            assert max(errors[32].values()) < 1e-7
 
 
 # ----------------------------------------------------------------------------- 5.2/5.3 limits
@@ -299,28 +434,34 @@ def test_lti_long_horizon_converges_to_algebraic_riccati():
 
 
 def test_emulated_riccati_matches_solve_ivp_time_varying():
-    n, s = 4, 40
-    kw = tl_design_inputs(N=16, s=s)
+    n, s, N = 4, 40, 16
+    kw = tl_design_inputs(N=N, s=s)
+    ts = kw["t_samples"]
+    AB = tl_reference_AB(ts, tl_input(ts))
+    Rinv = np.linalg.inv(TL_R0)
+    # backwards interval by interval: K is continuous at t_k, A0 and B0 jump with the input
+    Kref = [TL_F0]
+    for k in range(N - 1, -1, -1):
+        def rhs(t, y, k=k):
+            A, B = AB(k, t)
+            Kt = y.reshape(n, n)
+            return -(Kt @ A + A.T @ Kt + TL_Q0 - Kt @ B @ Rinv @ B.T @ Kt).ravel()
 
-    def rhs(t, y):
-        A, B = tl_AB(t)
-        Kt = y.reshape(n, n)
-        return -(Kt @ A + A.T @ Kt + TL_Q0 - Kt @ B @ np.linalg.solve(TL_R0, B.T) @ Kt).ravel()
-
-    sol = solve_ivp(rhs, (TF, 0.0), TL_F0.ravel(), method="DOP853", rtol=1e-12, atol=1e-12,
-                    t_eval=kw["t_samples"][::-1])
-    Kref = sol.y.T[::-1].reshape(-1, n, n)
+        sol = solve_ivp(rhs, (ts[k + 1], ts[k]), Kref[-1].ravel(), method="DOP853", rtol=1e-12,
+                        atol=1e-12)
+        Kref.append(sol.y[:, -1].reshape(n, n))
+    Kref = np.array(Kref[::-1])
     # With the paper's F0 = 100 on theta1 the Riccati equation is stiff near t_f (closed-loop
-    # eigenvalue ~ -165 1/s): at s = 10 (h = 5 ms) RK4 is 2e-4 off, at s = 40 about 1.3e-7, and
-    # the error falls at 4th order beyond (3.6 from 40 to 80: pre-asymptotic, hence > 3.3).
-    L, K = emulated_gains(kw["t_samples"], kw["t_grid"], kw["A"], kw["B"], TL_Q0, TL_R0, TL_F0, s)
+    # eigenvalue ~ -165 1/s): at s = 10 (h = 5 ms) RK4 is ~2e-4 off, at s = 40 ~1e-7, and the
+    # error falls at 4th order beyond (3.6 from 40 to 80: pre-asymptotic, hence > 3.3).
+    L, K = emulated_gains(ts, kw["t_grid"], kw["A"], kw["B"], TL_Q0, TL_R0, TL_F0, s)
     e40 = rel(K, Kref)
     assert e40 < 1e-6
-    Bk = kw["B"][:: 2 * s][:-1]
-    assert rel(L, np.linalg.solve(TL_R0, np.swapaxes(Bk, 1, 2)) @ Kref[:-1]) < 1e-6  # as above
-    kw = tl_design_inputs(N=16, s=2 * s)
-    _, K80 = emulated_gains(kw["t_samples"], kw["t_grid"], kw["A"], kw["B"], TL_Q0, TL_R0, TL_F0,
-                            2 * s)
+    # the gain at t_k uses B0(t_k+), the Jacobian under the input u_k it is applied with
+    Bk = np.array([AB(k, ts[k])[1] for k in range(N)])
+    assert rel(L, Rinv @ np.swapaxes(Bk, 1, 2) @ Kref[:-1]) < 1e-6  # as above
+    kw = tl_design_inputs(N=N, s=2 * s)
+    _, K80 = emulated_gains(ts, kw["t_grid"], kw["A"], kw["B"], TL_Q0, TL_R0, TL_F0, 2 * s)
     assert np.log2(e40 / rel(K80, Kref)) > 3.3
 
 
@@ -332,16 +473,17 @@ def test_deterministic_cost_equals_quadratic_form(case):
     if case == "lti":
         prob = lti_problem(seed=3)
         kw = lti_design_inputs(prob, np.linspace(0.0, 2.0, 21), 10)
-        AB = lambda t: (prob["A"], prob["B"])  # noqa: E731
+        AB = lambda k, t: (prob["A"], prob["B"])  # noqa: E731
         dx0 = np.array([1.0, -0.5, 0.3])
     else:
         kw = tl_design_inputs(N=16, s=10)
-        AB = tl_AB
+        AB = tl_reference_AB(kw["t_samples"], tl_input(kw["t_samples"]))
         dx0 = np.array([0.05, -0.03, 0.2, 0.1])
     ii = integrals_of(kw)
     L, S, _ = digital_regulator(ii.Phi, ii.Gamma, ii.Qk, ii.Mk, ii.Rk, kw["F0"])
     J = simulate_cost(kw["t_samples"], L, dx0, kw["Q0"], kw["R0"], kw["F0"], AB)
-    # design error O(h^4) ~1e-8 (h|A0| <= 0.2 for the arm), solve_ivp at rtol 1e-12: 1e-6 is safe
+    # design error O(h^4): measured 3e-9 (LTI) and 7e-10 (arm, h|A0| <= 0.16), solve_ivp at
+    # rtol 1e-12: 1e-6 is safe
     assert abs(J - dx0 @ S[0] @ dx0) < 1e-6 * J
 
     # The same identity for a gain that is not optimal (emulated): cost_to_go and the moment
@@ -533,10 +675,30 @@ def test_design_object_and_contract():
     with pytest.raises(ValueError):
         interval_integrals(kw["t_samples"], kw["t_grid"][:-1], kw["A"], kw["B"], kw["Q0"],
                            kw["R0"], kw["Xi"], 4)
+    # the grid contract is per interval: (N, 2s+1) times, (N, 2s+1, n, .) Jacobians
+    assert kw["t_grid"].shape == (N, 9) and kw["A"].shape == (N, 9, n, n)
+    ts = kw["t_samples"]
+    flat_t = np.concatenate([kw["t_grid"][:, :-1].ravel(), ts[-1:]])  # the old flat grid
+    flat_A = np.broadcast_to(kw["A"][0, 0], (flat_t.size, n, n))
+    flat_B = np.broadcast_to(kw["B"][0, 0], (flat_t.size, n, m))
+    ii_args = (kw["Q0"], kw["R0"], kw["Xi"], 4)
+    with pytest.raises(ValueError, match=r"t_grid must have shape \(10, 9\)"):
+        interval_integrals(ts, flat_t, flat_A, flat_B, *ii_args)
+    with pytest.raises(ValueError, match=r"A must have shape \(10, 9, n, n\)"):
+        interval_integrals(ts, kw["t_grid"], flat_A, kw["B"], *ii_args)
+    with pytest.raises(ValueError, match=r"B must have shape \(10, 9, 3, m\)"):
+        emulated_gains(ts, kw["t_grid"], kw["A"], flat_B, kw["Q0"], kw["R0"], kw["F0"], 4)
+    with pytest.raises(ValueError, match=r"t_grid\[k, 0\]"):  # rows shifted by one interval
+        interval_integrals(ts, kw["t_grid"] + 0.1, kw["A"], kw["B"], *ii_args)
+    with pytest.raises(ValueError, match=r"half-step grids of their intervals"):  # midpoints off
+        interval_integrals(ts, half_grid(ts, 4)[:, [0, 2, 1, 3, 4, 5, 6, 7, 8]], kw["A"],
+                           kw["B"], *ii_args)
+    with pytest.raises(ValueError, match=r"Xi must have shape"):
+        interval_integrals(ts, kw["t_grid"], kw["A"], kw["B"], kw["Q0"], kw["R0"],
+                           np.broadcast_to(kw["Xi"], (flat_t.size, n, n)), 4)
     # a time-varying Theta/Xi given as stacks equals the constant one
-    N2 = kw["t_grid"].size
     stacked = dict(kw, Theta=np.broadcast_to(kw["Theta"], (N, p, p)),
-                   Xi=np.broadcast_to(kw["Xi"], (N2, n, n)))
+                   Xi=np.broadcast_to(kw["Xi"], kw["t_grid"].shape + (n, n)))
     d2 = design(**stacked, method="digital")
     assert np.array_equal(d2.P, d.P) and d2.expected_cost == d.expected_cost
     # the closed formula is also callable on its own
