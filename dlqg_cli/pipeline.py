@@ -277,3 +277,69 @@ def _names(model: Any) -> dict[str, list[str]]:
         "output_names": list(model.output_names), "state_units": list(model.state_units),
         "input_units": list(model.input_units), "output_units": list(model.output_units),
     }
+
+
+#: File names of the artifacts `dlqg run` writes into its directory, by stage.
+RUN_FILES = {
+    "optimize": "trajectory.h5",
+    "linearize": "linear.h5",
+    "design": "controller.h5",
+    "simulate": "simulation.h5",
+    "simulate_open_loop": "open_loop.h5",
+}
+
+
+def run_pipeline(
+    cfg: Config,
+    outdir: str | Path,
+    *,
+    runs: int | None = None,
+    seed: int | None = None,
+    command: str = "",
+    stage_started: Callable[[str], None] | None = None,
+    progress: Progress = None,
+) -> dict[str, Any]:
+    """``dlqg run``: optimize, linearize, design, simulate (closed and open loop) and report.
+
+    Parameters
+    ----------
+    cfg : Config
+    outdir : path
+        Every artifact and the report go here (names in :data:`RUN_FILES`).
+    runs, seed : int, optional
+        Override ``[simulation]``.
+    stage_started : callable, optional
+        Called with the stage name as each stage begins.
+    progress : callable, optional
+        Passed to the optimize and simulate stages.
+
+    Returns
+    -------
+    dict
+        ``"paths"``: what was written, by stage; ``"report"``: the
+        :class:`~dlqg_cli.report.Report`; ``"trajectory"``, ``"design"``,
+        ``"simulation"``, ``"open_loop"``: the in-memory results.
+    """
+    from .report import write_report
+
+    out = Path(outdir)
+    note = stage_started or (lambda stage: None)
+    paths: dict[str, Path] = {}
+    note("optimize")
+    paths["optimize"], traj = optimize_file(cfg, out / RUN_FILES["optimize"], command=command, progress=progress)
+    note("linearize")
+    paths["linearize"] = linearize_file(cfg, paths["optimize"], out / RUN_FILES["linearize"], command=command)
+    note("design")
+    paths["design"], des = design_file(cfg, paths["linearize"], out / RUN_FILES["design"], command=command)
+    note("simulate")
+    paths["simulate"], sim = simulate_file(cfg, paths["design"], out / RUN_FILES["simulate"], runs=runs, seed=seed,
+                                           command=command, progress=progress)
+    note("simulate (open loop)")
+    paths["simulate_open_loop"], open_sim = simulate_file(
+        cfg, paths["design"], out / RUN_FILES["simulate_open_loop"], runs=runs, seed=seed, open_loop=True,
+        command=command, progress=progress)
+    note("report")
+    report = write_report([paths["simulate"], paths["simulate_open_loop"], paths["design"], paths["optimize"]], out)
+    paths |= {"report": report.index, "summary": report.summary}
+    return {"paths": paths, "report": report, "trajectory": traj, "design": des, "simulation": sim,
+            "open_loop": open_sim}

@@ -134,11 +134,12 @@ def summary_rows(inputs: ReportInputs) -> list[tuple[str, str]]:
                  ", ".join(f"{a} {_fmt(v, 3)} {u}" for a, v, u in zip(sn, md.max(axis=0), su))))
     peak = c["runs/peak_input"].max(axis=0)
     bound = c.attrs.get("u_max")
+    bound = None if bound is None else np.atleast_1d(np.asarray(bound, dtype=float))
     rows.append(("peak input, worst run (bound)",
-                 ", ".join(f"{a} {_fmt(v, 4)}" + (f" ({_fmt(bound[i], 4)})" if bound else "") + f" {u}"
+                 ", ".join(f"{a} {_fmt(v, 4)}" + (f" ({_fmt(bound[i], 4)})" if bound is not None else "") + f" {u}"
                            for i, (a, v, u) in enumerate(zip(inn, peak, iu)))))
-    if bound:
-        over = (c["runs/peak_input"] > np.asarray(bound)[None, :] * (1 + 1e-12)).any(axis=1).mean()
+    if bound is not None:
+        over = (c["runs/peak_input"] > bound[None, :] * (1 + 1e-12)).any(axis=1).mean()
         rows.append(("runs whose input exceeds the bound", f"{100 * over:.1f} %"))
     if inputs.open is not None:
         o = inputs.open
@@ -244,7 +245,7 @@ def _fig_inputs(plt, c: Artifact, path: Path) -> Figure:
         if us.shape[0]:
             ts, ya = _staircase(t, us[0, :, i])
             ax.plot(ts, ya, "C1-", lw=1.2, label="actual, run 1")
-        if bound:
+        if bound is not None:
             for sign in (1, -1):
                 ax.axhline(sign * bound[i], color="C3", lw=1, ls=":", label="bound" if sign == 1 else None)
         ax.set_ylabel(_label(_names(c, "input", m)[i], _units(c, "input", m)[i]))

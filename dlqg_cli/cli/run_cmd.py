@@ -1,0 +1,59 @@
+"""``dlqg run``: the whole pipeline in one command."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from . import app
+from ._common import ConfigArg, JsonOpt, SetOpt, command, command_line, emit, stderr_console
+
+
+@command(app, "run")
+def run_command(
+    ctx: typer.Context,
+    config: ConfigArg,
+    output: Annotated[Optional[Path], typer.Option(
+        "-o", "--output", help="Directory for every artifact and the report [default: results/<config name>/].",
+        show_default=False)] = None,
+    runs: Annotated[Optional[int], typer.Option("--runs", help="Monte-Carlo runs (default: [simulation] runs).",
+                                                show_default=False)] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Random seed (default: [simulation] seed).",
+                                                show_default=False)] = None,
+    set_: SetOpt = None,
+    json_: JsonOpt = False,
+) -> None:
+    """optimize, linearize, design, simulate (closed and open loop) and report, in one go.
+
+    \b
+    Examples:
+      dlqg run configs/ibm7535_angles.toml
+      dlqg run configs/ibm7535_angles.toml --runs 200 -o /tmp/ibm --set design.method=discrete
+    """
+    import time
+
+    from ..config import load_config
+    from ..pipeline import run_pipeline
+    from .report_cmd import print_summary
+
+    cfg = load_config(config, set_ or ())
+    outdir = output if output is not None else Path("results") / Path(config).stem
+    console = stderr_console()
+    start = time.perf_counter()
+    with console.status("run") as status:
+        def stage_started(stage: str) -> None:
+            status.update(f"[bold]{stage}[/bold] ({time.perf_counter() - start:.1f} s)")
+
+        def progress(*args, **kw) -> None:
+            if args and isinstance(args[0], dict):
+                info = ", ".join(f"{k} {v:.5g}" if isinstance(v, float) else f"{k} {v}" for k, v in args[0].items())
+                status.update(f"[bold]optimize[/bold]: {info}")
+            elif len(args) >= 2:
+                status.update(f"[bold]simulate[/bold]: {args[0]}/{args[1]} runs")
+
+        result = run_pipeline(cfg, outdir, runs=runs, seed=seed, command=command_line(ctx),
+                              stage_started=stage_started, progress=progress)
+    print_summary(result["report"].rows, f"dlqg run {config} -> {outdir} ({time.perf_counter() - start:.1f} s)")
+    emit(result["paths"], json_)

@@ -1,0 +1,129 @@
+"""End to end: `dlqg run`, `dlqg report`, `dlqg sweep` and the stages chained by hand."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dlqg_cli.artifacts import read_artifact, sha256_file
+from dlqg_cli.cli import app
+
+runner = CliRunner()
+LTI = "configs/lti_double_integrator.toml"
+IBM = "configs/ibm7535_angles.toml"
+
+
+def _not_blank(png: Path) -> bool:
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(png)[..., :3]
+    # a figure with plotted data has many pixels that are neither white nor one flat colour
+    coloured = np.abs(img - img.reshape(-1, 3).max(axis=0)).sum(axis=-1) > 0.1
+    return coloured.mean() > 0.01
+
+
+@pytest.fixture(scope="module")
+def ibm_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ibm")
+    result = runner.invoke(app, ["run", IBM, "-o", str(out), "--runs", "64"])
+    assert result.exit_code == 0, result.output
+    return out, result
+
+
+def test_run_writes_every_artifact_with_provenance_chained_by_sha256(ibm_run):
+    out, result = ibm_run
+    printed = [Path(line) for line in result.stdout.split()]
+    names = {"trajectory.h5": "optimize", "linear.h5": "linearize", "controller.h5": "design",
+             "simulation.h5": "simulate", "open_loop.h5": "simulate"}
+    for name in names:
+        assert out / name in printed  # stdout carries the paths, nothing else
+    arts = {name: read_artifact(out / name, stage) for name, stage in names.items()}
+    chain = [("linear.h5", "trajectory.h5"), ("controller.h5", "linear.h5"),
+             ("simulation.h5", "controller.h5"), ("open_loop.h5", "controller.h5")]
+    for child, parent in chain:
+        assert arts[child].attrs["input_sha256"] == [sha256_file(out / parent)]
+        assert arts[child].attrs["input_stages"] == [names[parent]]
+    for art in arts.values():
+        assert "[trajectory]" in art.attrs["config_toml"] and art.attrs["dlqg_version"]
+    assert arts["simulation.h5"].attrs["open_loop"] is False and arts["open_loop.h5"].attrs["open_loop"] is True
+
+
+def test_run_report_figures_exist_and_have_plotted_data(ibm_run):
+    out, _ = ibm_run
+    for name in ("states.png", "states_band.png", "inputs.png", "open_loop.png", "gains.png", "cost.png"):
+        assert (out / name).is_file(), name
+        assert _not_blank(out / name), name
+    index = (out / "index.md").read_text()
+    assert "![" in index and "states.png" in index
+    summary = (out / "summary.md").read_text()
+    assert "Monte-Carlo mean cost" in summary and "predicted expected cost" in summary
+
+
+def test_closed_loop_reaches_the_target_far_closer_than_open_loop(ibm_run):
+    # paper figures 5 and 9: without feedback the noise carries the arm away
+    out, _ = ibm_run
+    closed = read_artifact(out / "simulation.h5", "simulate")["runs/final_error"]
+    opened = read_artifact(out / "open_loop.h5", "simulate")["runs/final_error"]
+    rms = lambda e: np.sqrt(np.mean(e[:, :2] ** 2))  # noqa: E731  (joint angles)
+    assert rms(closed) < 0.2 * rms(opened)
+
+
+def test_report_rejects_a_wrong_stage_artifact(ibm_run, tmp_path):
+    out, _ = ibm_run
+    result = runner.invoke(app, ["report", str(out / "linear.h5"), "-o", str(tmp_path / "r")])
+    assert result.exit_code == 2  # a linearization alone has no simulation to report
+    result = runner.invoke(app, ["report", str(out / "simulation.h5"), str(tmp_path / "nothing.h5"),
+                                 "-o", str(tmp_path / "r")])
+    assert result.exit_code == 3 and str(tmp_path / "nothing.h5") in result.stderr
+    bogus = tmp_path / "sweep.h5"
+    with h5py.File(bogus, "w") as f:
+        f.attrs["dlqg_stage"] = "sweep"
+        f.attrs["schema_version"] = 1
+    result = runner.invoke(app, ["report", str(bogus), "-o", str(tmp_path / "r")])
+    assert result.exit_code == 3
+    assert result.stderr.strip().startswith(f"error: {bogus}: is a 'sweep' artifact, expected")
+
+
+def test_stages_by_hand_with_json_output(tmp_path):
+    traj = tmp_path / "t.h5"
+    r = runner.invoke(app, ["optimize", LTI, "-o", str(traj), "--json"])
+    assert r.exit_code == 0, r.output
+    info = json.loads(r.stdout)
+    assert info["optimize"] == str(traj) and abs(info["final_time"] - 2.0) < 1e-6
+    for args in (["linearize", LTI, str(traj), "-o", str(tmp_path / "l.h5")],
+                 ["design", LTI, str(tmp_path / "l.h5"), "-o", str(tmp_path / "c.h5"), "--method", "discrete"],
+                 ["simulate", LTI, str(tmp_path / "c.h5"), "-o", str(tmp_path / "s.h5"), "--runs", "100"]):
+        r = runner.invoke(app, args)
+        assert r.exit_code == 0, r.output
+        assert r.stdout.strip() == args[args.index("-o") + 1]
+    assert read_artifact(tmp_path / "c.h5", "design").attrs["method"] == "discrete"
+
+
+def test_stage_rejects_an_artifact_of_another_model(tmp_path):
+    traj = tmp_path / "t.h5"
+    assert runner.invoke(app, ["optimize", LTI, "-o", str(traj)]).exit_code == 0
+    r = runner.invoke(app, ["linearize", IBM, str(traj), "-o", str(tmp_path / "l.h5")])
+    assert r.exit_code == 3
+    assert "was made for a model with n=2, m=1" in r.stderr and str(traj) in r.stderr
+    assert not (tmp_path / "l.h5").exists()
+
+
+def test_sweep_records_a_failed_point_and_finishes_the_others(tmp_path):
+    # max_segments = 12 cannot reach the target at T = 0.1 s (needs N = 20); 0.2 and 0.25 s can
+    out = tmp_path / "sweep.h5"
+    r = runner.invoke(app, ["sweep", LTI, "--sample-times", "0.2,0.1,0.25", "--runs", "64",
+                            "--set", "trajectory.max_segments=12", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    art = read_artifact(out, "sweep")
+    np.testing.assert_array_equal(art["sample_time"], [0.2, 0.1, 0.25])
+    np.testing.assert_array_equal(art["ok"], [True, False, True])
+    assert "max_segments" in str(art["reason"][1]) or "unreachable" in str(art["reason"][1])
+    assert art["mc_mean_cost"].shape == (3, 3) and np.isfinite(art["mc_mean_cost"][[0, 2]]).all()
+    table = out.with_suffix(".md").read_text()
+    assert table.count("| digital |") == 3 and "failed" in table
+    assert _not_blank(out.with_suffix(".png"))
