@@ -240,7 +240,7 @@ def simulate_file(
     res = simulate(plant, comp, unc, cost.Q0, cost.R0, cost.F0, runs=runs, seed=seed, open_loop=open_loop,
                    u_limit=sim.u_limit, noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
                    store_runs=sim.store_runs, progress=progress)
-    predicted = float(ctrl.attr("expected_cost"))
+    predicted = float(ctrl.attr("expected_cost")) if not open_loop else _open_loop_prediction(ctrl, cfg)
     se = res.cost_standard_error
     z = (res.mean_cost - predicted) / se if se and np.isfinite(se) and se > 0 else float("nan")
     su, iu, ou = plant.state_units, plant.input_units, plant.output_units
@@ -269,6 +269,17 @@ def simulate_file(
     path = write_artifact(output, "simulate", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
                           inputs=[ctrl], command=command, dims=(cfg.n, cfg.m, cfg.p))
     return path, res
+
+
+def _open_loop_prediction(ctrl: Artifact, cfg: Config) -> float:
+    """Linear prediction of the open-loop cost: the moment propagation with zero gains."""
+    from .design import IntervalIntegrals, expected_cost_moments
+
+    ii = IntervalIntegrals(**{k: ctrl[k] for k in ("Phi", "Gamma", "Qk", "Mk", "Rk", "Wk", "Vk")})
+    noise, cost = cfg.noise, cfg.cost
+    moments = expected_cost_moments(ii, np.zeros_like(ctrl["L"]), ctrl["H"], ctrl["C"], noise.Theta,
+                                    noise.Sigma0, ctrl["dxhat0"], cost.F0)
+    return float(moments.cost)
 
 
 def _names(model: Any) -> dict[str, list[str]]:

@@ -144,6 +144,7 @@ def summary_rows(inputs: ReportInputs) -> list[tuple[str, str]]:
     if inputs.open is not None:
         o = inputs.open
         ofe = np.sqrt(np.mean(o["runs/final_error"] ** 2, axis=0))
+        rows.append(("open loop: predicted cost (linear, zero gains)", _fmt(o.attrs.get("predicted_cost"), 6)))
         rows.append(("open loop: Monte-Carlo mean cost",
                      f"{_fmt(o.attrs.get('mean_cost'), 6)} ± {_fmt(o.attrs.get('cost_standard_error'), 2)}"))
         rows.append(("open loop: final-state error, RMS",
