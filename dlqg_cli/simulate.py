@@ -26,32 +26,33 @@ uses the input actually applied (after saturation). Per run:
 
 * ``cost`` -- eq. 9, ``dx(t_f)' F0 dx(t_f) + int dx' Q0 dx + du' R0 du dt``.
   The input term is exact (``du`` is piecewise constant). The state term is
-  the trapezoid rule on the nodes: its bias on the *expected* cost is
-  ``-(h^2/12)`` times the sum of the jumps of ``d/dt E[dx' Q0 dx]`` (which
-  jumps only at the samples, where ``du`` jumps), i.e. O(h^2) and for the
-  IBM example some 1e-5 relative -- far below the O(h) bias of the noise
-  increments and below any Monte-Carlo standard error, so a higher-order
-  rule would buy nothing. With ``q > 1`` the state is still evaluated on the
-  design nodes (every ``q``-th fine node); the fine-grid RK4 then differs
-  from the design-grid nominal by the nominal's own RK4 error (about 1e-8
-  for the IBM example), which appears in ``dx`` but is negligible. This
-  keeps the nominal a property of the design: it is never re-integrated
-  with the simulated plant, which may differ from the design model.
+  the trapezoid rule on the nodes; its bias on the *expected* cost is O(h^2)
+  (``E[dx' Q0 dx]`` is smooth between samples); Richardson extrapolation in
+  ``noise_substeps`` of the scheme's exact expectation (the reference of
+  tests/test_simulate.py) puts it at 2e-5 relative for the test oscillator and 1e-5 for the IBM example:
+  far below any Monte-Carlo standard error, so a higher-order rule would
+  buy nothing. With ``q > 1`` the state is still evaluated on the design
+  nodes (every ``q``-th fine node); the fine-grid RK4 then differs from the
+  design-grid nominal by the nominal's own RK4 error (below 1e-6 for the IBM
+  example), which appears in ``dx`` but is negligible. This keeps the
+  nominal a property of the design: it is never re-integrated with the
+  simulated plant, which may differ from the design model.
 * ``final_error`` ``x(t_f) - x0(t_f)``; ``max_deviation`` the largest
   ``|dx_i|`` over all nodes (inter-sample included); ``peak_input`` the
   largest ``|u_i|``.
 
 Over all runs: the mean and second moment of ``dx`` at the samples
-``t_0 .. t_N`` (compare with the design's second-moment propagation).
+``t_0 .. t_N`` (compare with the design's second-moment propagation), and
+the mean and standard deviation of ``dx`` at every node.
 
 Bias of the noise increments
 ----------------------------
 For a linear plant the increments added after each step give the discrete
-covariance ``sum_j Phi(t, t_j) Xi h Phi(t, t_j)'`` -- a one-sided rectangle
-rule for ``W = int Phi Xi Phi'``, relative error O(||A|| h / 2), e.g. 14 %
-low for the position variance a double integrator accumulates *within* one
-interval at 10 substeps. The bias halves with every doubling of
-``noise_substeps``; the test-suite measures it.
+covariance ``sum_j Phi(t, t_j) Xi h Phi(t, t_j)'``: a one-sided rectangle
+rule for ``W = int Phi Xi Phi' dt``, first order in ``h``. On the expected
+cost this is +0.29 % for the test oscillator and -0.16 % for the IBM
+example at 10 substeps, and it falls like ``1 / noise_substeps`` (both
+measured exactly, without sampling error, in tests/test_simulate.py).
 
 Random numbers and reproducibility
 ----------------------------------
@@ -68,7 +69,7 @@ added in block order. Hence
 
 * the same seed gives bit-identical results,
 * the result does not depend on ``chunk_size`` (rounded up to a multiple of
-  64 runs), and
+  64 runs) nor on ``workers``, and
 * the first ``R`` runs of a larger simulation equal an ``R``-run simulation.
 
 Open and closed loop with the same seed see the same noise (common random
@@ -79,6 +80,7 @@ from __future__ import annotations
 
 import math
 import numbers
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -258,6 +260,10 @@ class Uncertainty:
         return Uncertainty(self.x0_mean, s * self.Sigma0, s * self.Xi, s * self.Theta)
 
 
+def _is_diagonal(M: NDArray) -> bool:
+    return np.count_nonzero(M - np.diag(np.diag(M))) == 0
+
+
 def sqrt_psd(M: ArrayLike) -> NDArray:
     """A factor ``F`` with ``F F' = M`` for a symmetric positive semi-definite ``M``.
 
@@ -274,7 +280,7 @@ def sqrt_psd(M: ArrayLike) -> NDArray:
     F : ndarray, shape (k, k)
     """
     M = np.asarray(M, dtype=float)
-    if np.count_nonzero(M - np.diag(np.diag(M))) == 0:
+    if _is_diagonal(M):
         return np.diag(np.sqrt(np.clip(np.diag(M), 0.0, None)))
     lam, V = np.linalg.eigh(0.5 * (M + M.T))
     return V * np.sqrt(np.clip(lam, 0.0, None))
@@ -306,6 +312,9 @@ class SimulationResult:
         Mean over runs of ``dx(t_k)``.
     dx_second_moment : ndarray, shape (N+1, n, n)
         Mean over runs of ``dx(t_k) dx(t_k)'``.
+    dx_node_mean, dx_node_std : ndarray, shape (N*substeps+1, n)
+        Mean and standard deviation (normalised by ``runs``) over runs of
+        ``dx`` at every node, for plots of the inter-sample behaviour.
     x : ndarray, shape (R, N*substeps+1, n)
         States of the first ``R = min(store_runs, runs)`` runs at the nodes.
     u : ndarray, shape (R, N, m)
@@ -328,6 +337,8 @@ class SimulationResult:
     peak_input: NDArray
     dx_mean: NDArray
     dx_second_moment: NDArray
+    dx_node_mean: NDArray
+    dx_node_std: NDArray
     x: NDArray
     u: NDArray
     y: NDArray
@@ -356,45 +367,58 @@ class SimulationResult:
 # deterministic small linear algebra on batches of row vectors
 # ---------------------------------------------------------------------------
 class _RowMap:
-    """``x -> x @ M.T`` for a batch of row vectors, summed in a fixed order.
+    """``x -> x @ M.T`` on a batch of row vectors, summed in a fixed order.
 
-    BLAS may sum differently for different batch sizes; this keeps every run's
-    arithmetic independent of the chunk it is simulated in.
+    BLAS sums differently for different batch sizes (measured: ~1 ulp), which
+    would make a run depend on the chunk it is simulated in. Here every output
+    component is ``sum_j M[i, j] x[..., j]`` over the nonzero ``M[i, j]`` in
+    increasing ``j``: elementwise numpy, the same bits for any batch.
     """
 
-    def __init__(self, M: NDArray):
-        self.M = np.ascontiguousarray(M, dtype=float)
-        r, c = self.M.shape
-        self.diag = (
-            np.diag(self.M).copy()
-            if r == c and np.count_nonzero(self.M - np.diag(np.diag(self.M))) == 0
-            else None
-        )
-        self.cols = [self.M[:, j].copy() for j in range(c)]
+    def __init__(self, M: ArrayLike):
+        M = np.asarray(M, dtype=float)
+        self.shape = M.shape
+        self.terms = [[(j, float(M[i, j])) for j in range(M.shape[1]) if M[i, j] != 0.0]
+                      for i in range(M.shape[0])]
 
     def __call__(self, x: NDArray, out: NDArray | None = None) -> NDArray:
-        if self.diag is not None:
-            return np.multiply(x, self.diag, out=out)
         if out is None:
-            out = np.empty(x.shape[:-1] + (self.M.shape[0],))
-        np.multiply(x[..., 0:1], self.cols[0], out=out)
-        for j in range(1, len(self.cols)):
-            out += x[..., j : j + 1] * self.cols[j]
+            out = np.empty(x.shape[:-1] + (self.shape[0],))
+        for i, terms in enumerate(self.terms):
+            o = out[..., i]
+            if not terms:
+                o[...] = 0.0
+                continue
+            j, c = terms[0]
+            np.multiply(x[..., j], c, out=o)
+            for j, c in terms[1:]:
+                o += c * x[..., j]
         return out
 
 
 def _rowdot(a: NDArray, b: NDArray) -> NDArray:
-    """Row-wise ``sum_i a[..., i] b[..., i]`` in a fixed order."""
+    """Row-wise ``sum_i a[..., i] b[..., i]`` in increasing ``i``."""
     out = a[..., 0] * b[..., 0]
     for i in range(1, a.shape[-1]):
         out += a[..., i] * b[..., i]
     return out
 
 
-def _block_sums(v: NDArray, nblocks: int) -> NDArray:
-    """Sums over the runs of each block, in run order: (nb*B, ...) -> (nb, ...)."""
-    w = v.reshape((nblocks, BLOCK_SIZE) + v.shape[1:])
-    return np.add.accumulate(w, axis=1)[:, -1]
+def _tree_sum(v: NDArray, width: int) -> NDArray:
+    """Sum over the runs of each block by a fixed pairwise tree.
+
+    ``v`` has shape ``(..., BLOCK_SIZE * width)``: the runs of a block, each
+    ``width`` consecutive entries. Run ``r`` is added to run ``r + 32``, the
+    32 results pairwise again, and so on: the same additions in the same order
+    for any number of blocks, unlike a numpy reduction whose order may follow
+    the memory layout. Returns shape ``(..., width)``.
+    """
+    half = v.shape[-1] // 2
+    v = v[..., :half] + v[..., half:]
+    while half > width:
+        half //= 2
+        v = v[..., :half] + v[..., half:]
+    return v
 
 
 # ---------------------------------------------------------------------------
@@ -408,10 +432,10 @@ def _int_option(value: Any, key: str, minimum: int) -> int:
     return int(value)
 
 
-def _square(M: ArrayLike, key: str, k: int) -> NDArray:
+def _square(M: ArrayLike, key: str, k: int, what: str) -> NDArray:
     M = np.asarray(M, dtype=float)
     if M.shape != (k, k):
-        raise ConfigError(f"expected a {k}x{k} matrix, got shape {M.shape}", key=key)
+        raise ConfigError(f"expected a {k}x{k} matrix ({what}), got shape {M.shape}", key=key)
     if not np.all(np.isfinite(M)):
         raise ConfigError("every entry must be finite", key=key)
     return check_psd(M, key)
@@ -430,28 +454,227 @@ def _check_dimensions(plant: Model, comp: Compensator, unc: Uncertainty) -> None
             f"expected {n} finite numbers (n={n} states), got shape {unc.x0_mean.shape}",
             key="noise.x0_mean",
         )
-    _square(unc.Sigma0, "noise.Sigma0", n)
-    _square(unc.Xi, "noise.Xi", n)
+    _square(unc.Sigma0, "noise.Sigma0", n, f"n={n} states")
+    _square(unc.Xi, "noise.Xi", n, f"n={n} states")
     if unc.Theta.ndim == 3:
         if unc.Theta.shape != (N, p, p):
             raise ConfigError(
-                f"expected shape ({p}, {p}) or ({N}, {p}, {p}), got {unc.Theta.shape}",
+                f"expected shape ({p}, {p}) or ({N}, {p}, {p}) (p={p} outputs, N={N} samples), "
+                f"got {unc.Theta.shape}",
                 key="noise.Theta",
             )
         for Th in unc.Theta:
-            _square(Th, "noise.Theta", p)
+            _square(Th, "noise.Theta", p, f"p={p} outputs")
     else:
-        _square(unc.Theta, "noise.Theta", p)
+        _square(unc.Theta, "noise.Theta", p, f"p={p} outputs")
 
 
 # ---------------------------------------------------------------------------
 # the simulation
 # ---------------------------------------------------------------------------
-def _default_chunk(comp: Compensator, noise_substeps: int) -> int:
+class _Setup:
+    """Everything a chunk needs, precomputed once and shared (read-only) by all chunks."""
+
+    def __init__(self, plant, comp, unc, Q0, R0, F0, *, runs, seed, open_loop, lim, q, R_store):
+        self.plant, self.comp = plant, comp
+        self.runs, self.seed, self.open_loop, self.lim, self.q = runs, seed, open_loop, lim, q
+        self.R_store = R_store
+        N, s, n = comp.N, comp.substeps, comp.n
+        self.N, self.s, self.n, self.m, self.p = N, s, n, comp.m, comp.p
+        t = comp.t_samples
+        self.t = t
+        self.T = np.diff(t)
+        self.hf = self.T / (s * q)  # simulation step
+        self.xn = comp.x_nominal
+        # trapezoid weights of the design nodes
+        h = self.T / s
+        w = np.zeros(N * s + 1)
+        for k in range(N):
+            w[k * s : (k + 1) * s + 1] += h[k] * np.r_[0.5, np.ones(s - 1), 0.5]
+        self.sqrt_w = np.sqrt(w)
+        # state weight as |F' dx|^2 with F F' = Q0
+        Fq = sqrt_psd(Q0)
+        self.q_diag = np.sqrt(np.clip(np.diag(Q0), 0, None)) if _is_diagonal(Q0) else None
+        self.q_map = _RowMap(Fq.T)
+        self.r_map, self.f_map = _RowMap(R0), _RowMap(F0)
+        self.sig0 = _RowMap(sqrt_psd(unc.Sigma0))
+        self.x0_mean = unc.x0_mean
+        Fxi = sqrt_psd(unc.Xi)
+        if _is_diagonal(Fxi):
+            # increments scale elementwise; tiled over a block for long inner loops
+            self.xi_scale = [np.tile(np.diag(Fxi) * math.sqrt(hk), BLOCK_SIZE) for hk in self.hf]
+            self.xi_maps = None
+        else:
+            self.xi_scale = None
+            self.xi_maps = [_RowMap(Fxi * math.sqrt(hk)) for hk in self.hf]
+        Th = unc.Theta if unc.Theta.ndim == 3 else np.broadcast_to(unc.Theta, (N,) + unc.Theta.shape)
+        self.th_maps = [_RowMap(sqrt_psd(Th[k])) for k in range(N)]
+        # predictor: dxhat' = (Phi - H C) dxhat + Gamma du + H dy
+        self.L_maps = [_RowMap(comp.L[k]) for k in range(N)]
+        self.A_maps = [_RowMap(comp.Phi[k] - comp.H[k] @ comp.C[k]) for k in range(N)]
+        self.G_maps = [_RowMap(comp.Gamma[k]) for k in range(N)]
+        self.H_maps = [_RowMap(comp.H[k]) for k in range(N)]
+        self.pairs = [(i, j) for i in range(n) for j in range(i, n)]
+
+    def tiled(self, v: NDArray) -> NDArray:
+        """A length-n vector repeated for every run of a block, shape (BLOCK_SIZE*n,)."""
+        return np.tile(v, BLOCK_SIZE)
+
+    def check_finite(self, d: NDArray, r0: int, real: int, k: int) -> None:
+        ok = np.isfinite(d[:real]).all(axis=1)
+        if not ok.all():
+            bad = int(np.argmax(~ok))
+            raise NumericalError(
+                f"run {r0 + bad} left the finite range before t = {self.t[k]:g} s "
+                f"(sample {k}): the simulated plant diverged"
+            )
+
+    def sample_products(self, d: NDArray, nb: int) -> NDArray:
+        """Per-block sums of ``dx_i dx_j`` (i <= j), shape (nb, n(n+1)/2); d (Rp, n), surplus rows 0."""
+        d3 = d.reshape(nb, BLOCK_SIZE, self.n)
+        V = np.empty((len(self.pairs), nb, BLOCK_SIZE))
+        for c, (i, j) in enumerate(self.pairs):
+            np.multiply(d3[:, :, i], d3[:, :, j], out=V[c])
+        return _tree_sum(V, 1).T
+
+    def run_chunk(self, r0: int, nb: int) -> dict[str, Any]:
+        """Simulate the blocks ``r0/B .. r0/B + nb - 1``; arrays are for the kept runs."""
+        B = BLOCK_SIZE
+        N, s, q, n, m, p = self.N, self.s, self.q, self.n, self.m, self.p
+        comp, f, g_out = self.comp, self.plant.f, self.plant.g
+        Rp = nb * B
+        real = min(self.runs - r0, Rp)
+        st = max(0, min(self.R_store - r0, real))
+        b0 = r0 // B
+        gens = [np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, b0 + i])))
+                for i in range(nb)]
+        nsteps = s * q
+
+        z0 = np.empty((Rp, n))
+        for i, g in enumerate(gens):
+            g.standard_normal(out=z0[i * B : (i + 1) * B])
+        x = self.sig0(z0)
+        x += self.x0_mean
+        dxhat = np.tile(comp.dxhat0, (Rp, 1))
+        incr = np.empty((nb, nsteps, B, n))  # block-major: one block's draws are contiguous
+        incr_w = incr.reshape(nb, nsteps, B * n)
+        zbuf = incr if self.xi_maps is None else np.empty_like(incr)
+        zth = np.empty((Rp, p))
+        acc = np.zeros((nb, B * n))  # trapezoid sums of w_j (F' dx)_i^2
+        mdev = np.zeros((nb, B * n))
+        tmp = np.empty((nb, B * n))
+        dbuf = np.empty((2, nb, B * n))  # dx and dx^2 at the current node
+        ucost = np.zeros(Rp)
+        pk = np.zeros((Rp, m))
+        node_stats = np.empty((N * s + 1, nb, 2 * n))  # block sums of dx_i and dx_i^2
+        sample_stats = np.empty((N + 1, nb, len(self.pairs)))  # block sums of dx_i dx_j
+        out: dict[str, Any] = {}
+        if st:
+            out["x"] = np.empty((st, N * s + 1, n))
+            out["u"] = np.empty((st, N, m))
+            out["y"] = np.empty((st, N, p))
+            out["xhat"] = np.empty((st, N + 1, n))
+
+        def node(j: int, x: NDArray) -> NDArray:
+            """Cost, largest deviation and statistics at design node j.
+
+            Returns dx, shape (Rp, n), surplus runs zeroed: a view of a buffer
+            that the next call overwrites.
+            """
+            d = np.subtract(x.reshape(nb, B * n), self.tiled(self.xn[j]), out=dbuf[0])
+            if self.q_diag is not None:
+                np.multiply(d, self.tiled(self.q_diag * self.sqrt_w[j]), out=tmp)
+            else:
+                self.q_map(d.reshape(Rp, n), out=tmp.reshape(Rp, n))
+                np.multiply(tmp, self.sqrt_w[j], out=tmp)
+            np.multiply(tmp, tmp, out=tmp)
+            np.add(acc, tmp, out=acc)
+            np.abs(d, out=tmp)
+            np.maximum(mdev, tmp, out=mdev)
+            if st:
+                out["x"][:, j] = x[:st]
+            if real < Rp:
+                d.reshape(Rp, n)[real:] = 0.0  # surplus runs: out of the statistics
+            np.multiply(d, d, out=dbuf[1])
+            sums = _tree_sum(dbuf, n)  # (2, nb, n)
+            node_stats[j, :, :n] = sums[0]
+            node_stats[j, :, n:] = sums[1]
+            return d.reshape(Rp, n)
+
+        for k in range(N):
+            tk = self.t[k]
+            d = node(k * s, x)
+            self.check_finite(d, r0, real, k)
+            sample_stats[k] = self.sample_products(d, nb)
+            # this interval's random numbers, block by block in the documented order
+            for i, g in enumerate(gens):
+                g.standard_normal(out=zth[i * B : (i + 1) * B])
+                g.standard_normal(out=zbuf[i])
+            if self.xi_maps is None:
+                incr_w *= self.xi_scale[k]
+            else:
+                self.xi_maps[k](zbuf, out=incr)
+            y = np.asarray(g_out(x, tk), dtype=float) + self.th_maps[k](zth)
+            u0k = comp.u_nominal[k]
+            if self.open_loop:
+                u = np.tile(u0k, (Rp, 1))
+            else:
+                u = self.L_maps[k](dxhat)
+                np.subtract(u0k, u, out=u)
+            if self.lim is not None:
+                np.clip(u, -self.lim, self.lim, out=u)
+            du = u - u0k
+            ucost += self.T[k] * _rowdot(self.r_map(du), du)
+            np.maximum(pk, np.abs(u), out=pk)
+            if st:
+                out["xhat"][:, k] = self.xn[k * s] + dxhat[:st]
+                out["u"][:, k] = u[:st]
+                out["y"][:, k] = y[:st]
+            # one-step-ahead predictor
+            dy = y - comp.y_nominal[k]
+            nxt = self.A_maps[k](dxhat)
+            nxt += self.G_maps[k](du)
+            nxt += self.H_maps[k](dy)
+            dxhat = nxt
+            # hold u over the interval
+            hk = self.hf[k]
+            i = 0
+            for j in range(s):
+                for _ in range(q):
+                    x = np.ascontiguousarray(rk4_step(f, x, u, tk + i * hk, hk))
+                    xw = x.reshape(nb, B * n)
+                    xw += incr_w[:, i]
+                    i += 1
+                if j < s - 1:
+                    node(k * s + j + 1, x)
+        d = node(N * s, x)
+        self.check_finite(d, r0, real, N)
+        sample_stats[N] = self.sample_products(d, nb)
+        if st:
+            out["xhat"][:, N] = self.xn[N * s] + dxhat[:st]
+
+        acc_r = acc.reshape(Rp, n)
+        c = acc_r[:, 0].copy()
+        for i in range(1, n):
+            c += acc_r[:, i]
+        c += ucost
+        c += _rowdot(self.f_map(d), d)
+        out["cost"] = c[:real]
+        out["final_error"] = d[:real]
+        out["max_deviation"] = mdev.reshape(Rp, n)[:real]
+        out["peak_input"] = pk[:real]
+        out["node_stats"] = node_stats
+        out["sample_stats"] = sample_stats
+        out["real"] = real
+        return out
+
+
+def _default_chunk(comp: Compensator, noise_substeps: int, xi_diagonal: bool) -> int:
     n, m, p = comp.n, comp.m, comp.p
-    # noise buffer + RK4 and model temporaries + per-sample statistics
-    per_run = 8 * (comp.substeps * noise_substeps * n + 40 * n + 4 * (n * n + m + p))
-    per_run += 8 * (comp.N + 1) * (n + n * n) // BLOCK_SIZE
+    nsteps = comp.substeps * noise_substeps
+    # noise buffers + RK4/model temporaries, then the per-block statistics
+    per_run = 8 * (nsteps * n * (1 if xi_diagonal else 2) + 60 * n + 10 * (m + p) + n * n)
+    per_run += 8 * ((comp.N * comp.substeps + 1) * 2 * n + (comp.N + 1) * n * n) // BLOCK_SIZE
     fit = max(BLOCK_SIZE, _CHUNK_MEMORY // per_run)
     return min(DEFAULT_CHUNK_SIZE, fit)
 
@@ -471,6 +694,7 @@ def simulate(
     noise_substeps: int = 1,
     chunk_size: int | None = None,
     store_runs: int = 10,
+    workers: int = 1,
     progress: Callable[[int, int], None] | None = None,
 ) -> SimulationResult:
     """Monte-Carlo runs of the nonlinear plant under the digital compensator.
@@ -498,11 +722,18 @@ def simulate(
         Noise increments per RK4 step (the RK4 step is split accordingly).
     chunk_size : int, optional
         Runs simulated at once, rounded up to a multiple of
-        :data:`BLOCK_SIZE`; does not change the results.
+        :data:`BLOCK_SIZE`; does not change the results. Default: up to
+        :data:`DEFAULT_CHUNK_SIZE`, fewer if memory asks for it.
     store_runs : int
         Number of leading runs whose trajectories are kept.
+    workers : int
+        Threads simulating chunks concurrently (numpy releases the GIL in
+        its loops: about 1.6x on two cores). Does not change the results;
+        the plant's ``f`` and ``g`` must then be thread-safe (pure numpy
+        functions are).
     progress : callable, optional
-        ``progress(done_runs, total_runs)``, called after each chunk.
+        ``progress(done_runs, total_runs)``, called at the start and after
+        each chunk, from the calling thread.
 
     Returns
     -------
@@ -514,22 +745,29 @@ def simulate(
         Bad option or dimensions that do not agree (the message says which).
     NumericalError
         A run left the finite range (the plant diverged).
+
+    Notes
+    -----
+    Chunk independence needs the plant's ``f`` and ``g`` to compute every
+    run independently of the others in the batch, which elementwise numpy
+    code does; a model that multiplies the batch by a matrix with ``@``
+    (BLAS) may round differently (about 1 ulp) for different batch sizes.
     """
     runs = _int_option(runs, "simulation.runs", 1)
     seed = _int_option(seed, "simulation.seed", 0)
     store_runs = _int_option(store_runs, "simulation.store_runs", 0)
     q = _int_option(noise_substeps, "simulation.noise_substeps", 1)
+    workers = _int_option(workers, "simulation.workers", 1)
     if chunk_size is not None:
         chunk_size = _int_option(chunk_size, "simulation.chunk_size", 1)
     comp, unc = compensator, uncertainty
     _check_dimensions(plant, comp, unc)
-    N, s, n, m, p = comp.N, comp.substeps, comp.n, comp.m, comp.p
-    Q0 = _square(Q0, "cost.Q0", n)
-    R0 = _square(R0, "cost.R0", m)
-    F0 = _square(F0, "cost.F0", n)
-    if u_limit is None:
-        lim = None
-    else:
+    n, m = comp.n, comp.m
+    Q0 = _square(Q0, "cost.Q0", n, f"n={n} states")
+    R0 = _square(R0, "cost.R0", m, f"m={m} inputs")
+    F0 = _square(F0, "cost.F0", n, f"n={n} states")
+    lim = None
+    if u_limit is not None:
         lim = np.asarray(u_limit, dtype=float)
         if lim.shape != (m,) or np.any(np.isnan(lim)) or np.any(lim <= 0):
             raise ConfigError(
@@ -537,187 +775,72 @@ def simulate(
                 key="simulation.u_limit",
             )
 
+    nblocks = -(-runs // BLOCK_SIZE)
     if chunk_size is None:
-        chunk_size = _default_chunk(comp, q)
-    chunk_size = -(-chunk_size // BLOCK_SIZE) * BLOCK_SIZE
-    nblocks_total = -(-runs // BLOCK_SIZE)
-    chunk_size = min(chunk_size, nblocks_total * BLOCK_SIZE)
+        # not shrunk to occupy more workers: small chunks run slower per run
+        chunk_size = _default_chunk(comp, q, _is_diagonal(sqrt_psd(unc.Xi)))
+    chunk_blocks = min(-(-chunk_size // BLOCK_SIZE), nblocks)
+    tasks = [(b * BLOCK_SIZE, min(chunk_blocks, nblocks - b)) for b in range(0, nblocks, chunk_blocks)]
     R_store = min(store_runs, runs)
+    setup = _Setup(plant, comp, unc, Q0, R0, F0, runs=runs, seed=seed,
+                   open_loop=bool(open_loop), lim=lim, q=q, R_store=R_store)
 
-    t = comp.t_samples
-    T = np.diff(t)
-    h = T / s  # design RK4 step
-    hf = h / q  # simulation step
-    xn = comp.x_nominal
-    nodes_per = s
-    # trapezoid weights of the nodes
-    w = np.zeros(N * s + 1)
-    for k in range(N):
-        w[k * s : (k + 1) * s + 1] += h[k]
-        w[k * s] -= 0.5 * h[k]
-        w[(k + 1) * s] -= 0.5 * h[k]
-
-    # factors (fixed-order row maps)
-    sig0 = _RowMap(sqrt_psd(unc.Sigma0))
-    xi_f = sqrt_psd(unc.Xi)
-    xi_maps = [_RowMap(xi_f * math.sqrt(hf[k])) for k in range(N)]
-    Th = unc.Theta if unc.Theta.ndim == 3 else np.broadcast_to(unc.Theta, (N, p, p))
-    th_maps = [_RowMap(sqrt_psd(Th[k])) for k in range(N)]
-    qfac = _RowMap(sqrt_psd(Q0).T)  # |qfac(dx)|^2 = dx' Q0 dx
-    rmap = _RowMap(R0)
-    fmap = _RowMap(F0)
-    Lm = [_RowMap(comp.L[k]) for k in range(N)]
-    Phim = [_RowMap(comp.Phi[k]) for k in range(N)]
-    Gm = [_RowMap(comp.Gamma[k]) for k in range(N)]
-    Hm = [_RowMap(comp.H[k]) for k in range(N)]
-    Cm = [_RowMap(comp.C[k]) for k in range(N)]
-    f = plant.f
-
-    # outputs
+    N, s, p = comp.N, comp.substeps, comp.p
     cost = np.empty(runs)
     final_error = np.empty((runs, n))
     max_dev = np.empty((runs, n))
     peak_u = np.empty((runs, m))
-    S1 = np.zeros((N + 1, n))
-    S2 = np.zeros((N + 1, n, n))
-    xs = np.empty((R_store, N * s + 1, n))
-    us = np.empty((R_store, N, m))
-    ys = np.empty((R_store, N, p))
-    xhs = np.empty((R_store, N + 1, n))
+    node_stats = np.zeros((N * s + 1, 2 * n))
+    sample_stats = np.zeros((N + 1, len(setup.pairs)))
+    stored = {
+        "x": np.empty((R_store, N * s + 1, n)),
+        "u": np.empty((R_store, N, m)),
+        "y": np.empty((R_store, N, p)),
+        "xhat": np.empty((R_store, N + 1, n)),
+    }
 
-    nsteps = s * q
-    znoise = np.empty((nsteps, BLOCK_SIZE, n))  # one block's draws, contiguous
+    def collect(r0: int, res: dict[str, Any]) -> int:
+        sl = slice(r0, r0 + res["real"])
+        cost[sl] = res["cost"]
+        final_error[sl] = res["final_error"]
+        max_dev[sl] = res["max_deviation"]
+        peak_u[sl] = res["peak_input"]
+        for b in range(res["node_stats"].shape[1]):  # block sums added in block order
+            node_stats[:] += res["node_stats"][:, b]
+            sample_stats[:] += res["sample_stats"][:, b]
+        if "x" in res:
+            st = res["x"].shape[0]
+            for name, arr in stored.items():
+                arr[r0 : r0 + st] = res[name]
+        return res["real"]
 
     done = 0
     if progress is not None:
         progress(0, runs)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        for r0 in range(0, nblocks_total * BLOCK_SIZE, chunk_size):
-            nb = min(chunk_size, nblocks_total * BLOCK_SIZE - r0) // BLOCK_SIZE
-            Rp = nb * BLOCK_SIZE
-            b0 = r0 // BLOCK_SIZE
-            gens = [
-                np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, b0 + i])))
-                for i in range(nb)
-            ]
-            real = min(runs - r0, Rp)  # runs of this chunk that are kept
-            keep = slice(0, real)
-            st = max(0, min(R_store - r0, real))  # stored runs in this chunk
+        if workers == 1 or len(tasks) == 1:
+            results = (setup.run_chunk(r0, nb) for r0, nb in tasks)
+            pool = None
+        else:
+            pool = ThreadPoolExecutor(max_workers=workers)
+            results = pool.map(lambda task: _errstate_call(setup.run_chunk, *task), tasks)
+        try:
+            for (r0, _), res in zip(tasks, results):
+                done += collect(r0, res)
+                if progress is not None:
+                    progress(done, runs)
+        finally:
+            if pool is not None:
+                pool.shutdown(wait=True, cancel_futures=True)
 
-            z0 = np.concatenate([g.standard_normal((BLOCK_SIZE, n)) for g in gens])
-            x = sig0(z0)
-            x += unc.x0_mean
-            dxhat = np.broadcast_to(comp.dxhat0, (Rp, n)).copy()
-            incr = np.empty((nsteps, Rp, n))
-            zth = np.empty((Rp, p))
-            acc = np.zeros((Rp, n))  # trapezoid sums of (sqrt(Q0)' dx)^2 per component
-            ucost = np.zeros(Rp)
-            mdev = np.zeros((Rp, n))
-            pk = np.zeros((Rp, m))
-            bs1 = np.empty((N + 1, nb, n))
-            bs2 = np.empty((N + 1, nb, n, n))
-            pad = Rp > real
-
-            def node(j: int, x: NDArray) -> NDArray:
-                d = x - xn[j]
-                e = qfac(d)
-                e *= e
-                e *= w[j]
-                np.add(acc, e, out=acc)
-                np.maximum(mdev, np.abs(d), out=mdev)
-                return d
-
-            def sample_stats(k: int, d: NDArray) -> None:
-                if pad:
-                    d = d.copy()
-                    d[real:] = 0.0
-                bs1[k] = _block_sums(d, nb)
-                bs2[k] = _block_sums(d[:, :, None] * d[:, None, :], nb)
-
-            for k in range(N):
-                tk = t[k]
-                d = node(k * s, x)
-                if not np.all(np.isfinite(d[keep])):
-                    bad = int(np.argmax(~np.all(np.isfinite(d[keep]), axis=1)))
-                    raise NumericalError(
-                        f"run {r0 + bad} left the finite range before t = {tk:g} (sample {k})"
-                    )
-                sample_stats(k, d)
-                # this interval's random numbers, block by block in the fixed order
-                for i, g in enumerate(gens):
-                    sl = slice(i * BLOCK_SIZE, (i + 1) * BLOCK_SIZE)
-                    zth[sl] = g.standard_normal((BLOCK_SIZE, p))
-                    g.standard_normal(out=znoise)
-                    xi_maps[k](znoise, out=incr[:, sl, :])
-                y = plant.g(x, tk)
-                y = y + th_maps[k](zth)
-                # control
-                u0k = comp.u_nominal[k]
-                if open_loop:
-                    u = np.broadcast_to(u0k, (Rp, m)).copy()
-                else:
-                    u = Lm[k](dxhat)
-                    np.negative(u, out=u)
-                    u += u0k
-                if lim is not None:
-                    np.clip(u, -lim, lim, out=u)
-                du = u - u0k
-                e_u = rmap(du)
-                ucost += T[k] * _rowdot(e_u, du)
-                np.maximum(pk, np.abs(u), out=pk)
-                if st:
-                    xhs[r0 : r0 + st, k] = xn[k * s] + dxhat[:st]
-                    us[r0 : r0 + st, k] = u[:st]
-                    ys[r0 : r0 + st, k] = y[:st]
-                    xs[r0 : r0 + st, k * s] = x[:st]
-                # predictor
-                innov = y - comp.y_nominal[k]
-                innov -= Cm[k](dxhat)
-                dxn = Phim[k](dxhat)
-                dxn += Gm[k](du)
-                dxn += Hm[k](innov)
-                dxhat = dxn
-                # hold u over the interval
-                hk = hf[k]
-                i = 0
-                for j in range(nodes_per):
-                    for _ in range(q):
-                        x = rk4_step(f, x, u, tk + i * hk, hk)
-                        x += incr[i]
-                        i += 1
-                    if j < nodes_per - 1:
-                        jn = k * s + j + 1
-                        node(jn, x)
-                        if st:
-                            xs[r0 : r0 + st, jn] = x[:st]
-            d = node(N * s, x)
-            if not np.all(np.isfinite(d[keep])):
-                bad = int(np.argmax(~np.all(np.isfinite(d[keep]), axis=1)))
-                raise NumericalError(f"run {r0 + bad} left the finite range before t = {t[-1]:g}")
-            sample_stats(N, d)
-            if st:
-                xs[r0 : r0 + st, N * s] = x[:st]
-                xhs[r0 : r0 + st, N] = xn[N * s] + dxhat[:st]
-
-            # per-run results
-            state_cost = acc[:, 0].copy()
-            for i in range(1, n):
-                state_cost += acc[:, i]
-            c = state_cost + ucost
-            c += _rowdot(fmap(d), d)
-            out = slice(r0, r0 + real)
-            cost[out] = c[keep]
-            final_error[out] = d[keep]
-            max_dev[out] = mdev[keep]
-            peak_u[out] = pk[keep]
-            for i in range(nb):  # block sums added in block order
-                S1 += bs1[:, i]
-                S2 += bs2[:, i]
-            done += real
-            if progress is not None:
-                progress(done, runs)
-
-    for a in (cost, final_error, max_dev, peak_u, xs, us, ys, xhs):
+    node_mean = node_stats[:, :n] / runs
+    node_std = np.sqrt(np.clip(node_stats[:, n:] / runs - node_mean**2, 0.0, None))
+    second = np.empty((N + 1, n, n))
+    for c, (i, j) in enumerate(setup.pairs):
+        second[:, i, j] = second[:, j, i] = sample_stats[:, c] / runs
+    mean = node_mean[::s].copy()
+    for a in (cost, final_error, max_dev, peak_u, mean, second, node_mean, node_std,
+              *stored.values()):
         a.setflags(write=False)
     return SimulationResult(
         t_samples=comp.t_samples,
@@ -730,10 +853,15 @@ def simulate(
         final_error=final_error,
         max_deviation=max_dev,
         peak_input=peak_u,
-        dx_mean=S1 / runs,
-        dx_second_moment=S2 / runs,
-        x=xs,
-        u=us,
-        y=ys,
-        xhat=xhs,
+        dx_mean=mean,
+        dx_second_moment=second,
+        dx_node_mean=node_mean,
+        dx_node_std=node_std,
+        **stored,
     )
+
+
+def _errstate_call(fn: Callable, *args: Any) -> Any:
+    # np.errstate is thread-local (a context variable): set it in the worker too
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        return fn(*args)
