@@ -124,32 +124,47 @@ class TwoLink(PlantModel):
         slope = P.coulomb[i] / P.coulomb_width * (1 - s**2) + P.viscous[i]
         return torque, slope
 
-    def _terms(self, x: NDArray):
+    def _gravity_friction(self, x: NDArray) -> tuple[NDArray | float, NDArray | float]:
+        """Gravity plus friction torques (G + F of eq. 33); zero terms are skipped."""
         P = self.params
-        th1, th2, d1, d2 = (x[..., i] for i in range(4))
-        M11, M12, M22 = self.mass_matrix(th2)
-        det = M11 * M22 - M12**2
-        h = P.m2 * P.l1 * P.lc2 * np.sin(th2)
-        c12 = np.cos(th1 + th2)
-        G2 = P.m2 * P.lc2 * P.gravity * c12
-        G1 = P.m1_lc1 * P.gravity * np.cos(th1) + P.m2 * P.gravity * P.l1 * np.cos(th1) + G2
-        F1, _ = self._friction(d1, 0)
-        F2, _ = self._friction(d2, 1)
-        T1 = -h * d2**2 - 2 * h * d1 * d2 + G1 + F1
-        T2 = h * d1**2 + G2 + F2  # +h dth1^2: SPEC erratum 1 (the seed prints -h)
-        return M11, M12, M22, det, h, T1, T2
+        T1: NDArray | float = 0.0
+        T2: NDArray | float = 0.0
+        if P.gravity:
+            th1 = x[..., 0]
+            G2 = P.m2 * P.lc2 * P.gravity * np.cos(th1 + x[..., 1])
+            T1 = (P.m1_lc1 + P.m2 * P.l1) * P.gravity * np.cos(th1) + G2
+            T2 = G2
+        if any(P.coulomb) or any(P.viscous):
+            T1 = T1 + self._friction(x[..., 2], 0)[0]
+            T2 = T2 + self._friction(x[..., 3], 1)[0]
+        return T1, T2
 
     # -- the protocol -----------------------------------------------------------
     def f(self, x: NDArray, u: NDArray, t: float) -> NDArray:
+        # The hot loop of every stage: written out with no temporaries it can
+        # avoid (the Monte-Carlo simulation spends most of its time here).
+        P = self.params
         x = np.asarray(x)
         u = np.asarray(u)
-        M11, M12, M22, det, _, T1, T2 = self._terms(x)
-        r1, r2 = u[..., 0] - T1, u[..., 1] - T2
-        dd1 = (M22 * r1 - M12 * r2) / det
-        dd2 = (-M12 * r1 + M11 * r2) / det
-        dd1, dd2 = np.broadcast_arrays(dd1, dd2)
-        d1, d2 = np.broadcast_to(x[..., 2], dd1.shape), np.broadcast_to(x[..., 3], dd1.shape)
-        return np.stack([d1, d2, dd1, dd2], axis=-1)
+        d1, d2 = x[..., 2], x[..., 3]
+        c2, s2 = np.cos(x[..., 1]), np.sin(x[..., 1])
+        k = P.m2 * P.l1 * P.lc2
+        M22 = P.m2 * P.lc2**2 + P.I2
+        M12 = k * c2 + M22
+        M11 = (P.I1_joint + P.m2 * (P.l1**2 + P.lc2**2) + P.I2) + 2 * k * c2
+        h = k * s2
+        G1, G2 = self._gravity_friction(x)
+        # u - T with T1 = -h d2^2 - 2 h d1 d2 + G1 + F1, T2 = +h d1^2 + G2 + F2 (SPEC erratum 1)
+        r1 = u[..., 0] + h * d2 * (d2 + 2 * d1) - G1
+        r2 = u[..., 1] - h * d1 * d1 - G2
+        inv_det = 1.0 / (M11 * M22 - M12 * M12)
+        shape = np.broadcast_shapes(x.shape, u.shape[:-1] + (4,))
+        out = np.empty(shape, dtype=np.result_type(x, u, float))
+        out[..., 0] = d1
+        out[..., 1] = d2
+        out[..., 2] = (M22 * r1 - M12 * r2) * inv_det
+        out[..., 3] = (M11 * r2 - M12 * r1) * inv_det
+        return out
 
     def g(self, x: NDArray, t: float) -> NDArray:
         return np.array(x, copy=True)
