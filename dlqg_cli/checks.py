@@ -31,11 +31,18 @@ __all__ = [
 # values computed elsewhere without accepting a real asymmetry.
 _REL_TOL = 1e-12
 
+# TOML integers are 64-bit (tomllib returns bigger ones unchanged).
+_INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
+
 
 def describe(value: Any) -> str:
     """A short description of a TOML value for error messages."""
     if isinstance(value, bool):
         return f"boolean {str(value).lower()}"
+    if isinstance(value, int) and not _INT64_MIN <= value <= _INT64_MAX:
+        # TOML integers are 64-bit; tomllib accepts bigger ones, whose repr may
+        # even exceed Python's int-to-str limit.
+        return f"{'a negative' if value < 0 else 'an'} integer of {value.bit_length()} bits"
     if isinstance(value, (int, float)):
         return repr(value)
     if isinstance(value, str):
@@ -44,7 +51,7 @@ def describe(value: Any) -> str:
         try:
             shape = np.shape(np.array(value, dtype=float))
             return "array of shape " + "x".join(map(str, shape)) if shape else "array"
-        except (ValueError, TypeError):
+        except (ValueError, TypeError, OverflowError):
             return f"array of {len(value)} entries"
     if isinstance(value, dict):
         return "table"
@@ -61,7 +68,10 @@ def as_float(
     """A real number; optionally positive, non-negative and finite."""
     if not _is_number(value):
         raise ConfigError(f"expected a number, got {describe(value)}", key=key)
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:  # an integer beyond the float range
+        raise ConfigError(f"must be finite, got {describe(value)}", key=key) from None
     if math.isnan(x) or (finite and math.isinf(x)):
         raise ConfigError(f"must be finite, got {x}", key=key)
     if positive and not x > 0:
@@ -75,6 +85,8 @@ def as_int(value: Any, key: str, *, minimum: int | None = None) -> int:
     """An integer (a float with an integer value is not accepted: it hides typos)."""
     if not isinstance(value, int) or isinstance(value, bool):
         raise ConfigError(f"expected an integer, got {describe(value)}", key=key)
+    if not _INT64_MIN <= value <= _INT64_MAX:
+        raise ConfigError(f"must be a 64-bit integer, got {describe(value)}", key=key)
     if minimum is not None and value < minimum:
         raise ConfigError(f"must be at least {minimum}, got {value}", key=key)
     return int(value)
@@ -85,7 +97,7 @@ def _numeric_array(value: Any, key: str, what: str) -> NDArray:
         raise ConfigError(f"expected {what}, got {describe(value)}", key=key)
     try:
         return np.array(value, dtype=float)
-    except (ValueError, TypeError):  # ragged nesting
+    except (ValueError, TypeError, OverflowError):  # ragged nesting, an integer beyond the float range
         raise ConfigError(f"expected {what}, got {describe(value)}", key=key) from None
 
 
@@ -129,8 +141,10 @@ def as_matrix(value: Any, key: str, rows: int, cols: int | None = None) -> NDArr
         arr = np.diag(arr)
     if arr.shape != (rows, cols):
         raise ConfigError(f"expected {what}, got {describe(value)}", key=key)
-    if not np.isfinite(arr).all():
-        raise ConfigError("every entry must be finite", key=key)
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        i, j = np.unravel_index(int(np.argmax(bad)), arr.shape)
+        raise ConfigError(f"every entry must be finite, entry [{i}, {j}] is {arr[i, j]}", key=key)
     arr.setflags(write=False)
     return arr
 
@@ -138,7 +152,8 @@ def as_matrix(value: Any, key: str, rows: int, cols: int | None = None) -> NDArr
 def check_symmetric(M: NDArray, key: str) -> NDArray:
     """Raise unless ``M`` is symmetric to relative round-off."""
     scale = max(1.0, float(np.abs(M).max(initial=0.0)))
-    asym = np.abs(M - M.T)
+    with np.errstate(over="ignore"):  # entries near the float limit: inf is still "asymmetric"
+        asym = np.abs(M - M.T)
     if asym.max(initial=0.0) > _REL_TOL * scale:
         i, j = np.unravel_index(int(np.argmax(asym)), M.shape)
         raise ConfigError(
@@ -149,7 +164,7 @@ def check_symmetric(M: NDArray, key: str) -> NDArray:
 
 
 def _smallest_eigenvalue(M: NDArray) -> tuple[float, float]:
-    eig = np.linalg.eigvalsh(0.5 * (M + M.T))
+    eig = np.linalg.eigvalsh(0.5 * M + 0.5 * M.T)  # not 0.5 (M + M.T): that overflows near 1.8e308
     return float(eig[0]), max(1.0, float(np.abs(eig).max(initial=0.0)))
 
 

@@ -39,6 +39,7 @@ __all__ = [
     "Config",
     "Key",
     "load_config",
+    "read_config_document",
     "parse_config",
     "apply_overrides",
     "parse_override",
@@ -427,7 +428,7 @@ def _check_trajectory(t: dict[str, Any]) -> None:
             raise ConfigError("missing (required by terminal_constraint = true)", key="trajectory.x_final")
         if t["sample_time"] is not None:
             ratio = t["final_time"] / t["sample_time"]
-            if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+            if not np.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
                 raise ConfigError(
                     f"final_time {t['final_time']} is not a whole number of sample times "
                     f"{t['sample_time']} (ratio {ratio:.6g})",
@@ -438,8 +439,15 @@ def _check_trajectory(t: dict[str, Any]) -> None:
         i = int(np.argmax(lo > hi))
         raise ConfigError(f"entry {i} ({lo[i]}) is above x_max ({hi[i]})", key="trajectory.x_min")
     x0 = t["x_initial"]
-    if (lo is not None and (x0 < lo).any()) or (hi is not None and (x0 > hi).any()):
-        raise ConfigError("x_initial violates the state bounds x_min/x_max", key="trajectory.x_initial")
+    lo_ = np.full_like(x0, -np.inf) if lo is None else lo
+    hi_ = np.full_like(x0, np.inf) if hi is None else hi
+    out = (x0 < lo_) | (x0 > hi_)
+    if out.any():
+        i = int(np.argmax(out))
+        raise ConfigError(
+            f"entry {i} ({x0[i]}) violates the state bounds x_min/x_max ([{lo_[i]}, {hi_[i]}])",
+            key="trajectory.x_initial",
+        )
 
 
 def parse_config(
@@ -536,18 +544,23 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
     if simulation["plant"] is not None:
         if model_parameters(kind) is None:
             # user models: the factory judges the merged parameters
-            build_model(kind, {**params, **simulation["plant"]}, base_dir)
+            try:
+                sim_model = build_model(kind, {**params, **simulation["plant"]}, base_dir)
+            except ConfigError as exc:
+                raise ConfigError(exc.message, key="simulation.plant") from None
             simulation["plant"] = dict(simulation["plant"])
         else:
             merged = resolve_model_params(kind, {**params, **simulation["plant"]}, prefix="simulation.plant")
             simulation["plant"] = {k: merged[k] for k in simulation["plant"]}
             sim_model = build_model(kind, merged, base_dir)
-            if (sim_model.n, sim_model.m) != (n, m):
-                raise ConfigError(
-                    f"changes the plant's dimensions to n={sim_model.n}, m={sim_model.m} "
-                    f"(the design model has n={n}, m={m})",
-                    key="simulation.plant",
-                )
+        # Without [output] the plant's own g is measured, so p must match too.
+        own_output = output.measured is None and output.C is None
+        if (sim_model.n, sim_model.m) != (n, m) or (own_output and sim_model.p != p):
+            raise ConfigError(
+                f"changes the plant's dimensions to n={sim_model.n}, m={sim_model.m}, p={sim_model.p} "
+                f"(the design model has n={n}, m={m}, p={model.p})",
+                key="simulation.plant",
+            )
 
     return Config(
         model=ModelConfig(kind=kind, params=params),
@@ -585,7 +598,7 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     value_text = value_text.strip()
     try:
         value = tomllib.loads(f"v = {value_text}")["v"]
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, ValueError) as exc:  # ValueError: an integer of > 4300 digits
         if _BARE_WORD.fullmatch(value_text) and value_text not in ("true", "false", "inf", "nan"):
             value = value_text
         else:
@@ -620,14 +633,14 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> tuple[dic
     return data, keys
 
 
-def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
-    """Read, override and validate a config file.
+def read_config_document(path: str | Path) -> dict[str, Any]:
+    """Read a config file as a TOML document (not yet validated).
 
     Raises
     ------
     ConfigError
-        The file is missing or unreadable, not TOML, or a value is invalid;
-        the message names the file and the key.
+        The file is missing, unreadable, not UTF-8 or not TOML; the message
+        names the file.
     """
     path = Path(path)
     try:
@@ -641,10 +654,22 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
     except OSError as exc:
         raise ConfigError(f"cannot read: {exc.strerror}", source=str(path)) from None
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+        return tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, ValueError) as exc:  # ValueError: an integer of > 4300 digits
         raise ConfigError(f"not valid TOML: {exc}", source=str(path)) from None
-    data, keys = apply_overrides(data, overrides)
+
+
+def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
+    """Read, override and validate a config file.
+
+    Raises
+    ------
+    ConfigError
+        The file is missing or unreadable, not TOML, or a value is invalid;
+        the message names the file and the key.
+    """
+    path = Path(path)
+    data, keys = apply_overrides(read_config_document(path), overrides)
     return parse_config(data, source=str(path), base_dir=path.resolve().parent, overridden=keys)
 
 
@@ -652,7 +677,7 @@ def parse_config_text(text: str, source: str = "<config>", base_dir: Path | None
     """Validate TOML text (e.g. an artifact's ``config_toml``) into a :class:`Config`."""
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, ValueError) as exc:  # ValueError: an integer of > 4300 digits
         raise ConfigError(f"not valid TOML: {exc}", source=source) from None
     return parse_config(data, source=source, base_dir=base_dir)
 

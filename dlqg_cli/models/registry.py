@@ -91,9 +91,11 @@ def resolve_model_params(kind: str, raw: Mapping[str, Any], prefix: str = "model
 def _load_factory(kind: str, search_dir: Path | None):
     module_name, sep, attr = kind.partition(":")
     if not sep or not module_name or not attr:
+        close = difflib.get_close_matches(kind, BUILTIN_KINDS, n=1, cutoff=0.5)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
         raise ConfigError(
             f"unknown model kind {kind!r}: expected one of {', '.join(BUILTIN_KINDS)} "
-            "or 'package.module:factory'",
+            f"or 'package.module:factory'{hint}",
             key="model.kind",
         )
     added = search_dir is not None and str(search_dir) not in sys.path
@@ -103,6 +105,10 @@ def _load_factory(kind: str, search_dir: Path | None):
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise ConfigError(f"cannot import module {module_name!r} for {kind!r}: {exc}", key="model.kind") from None
+    except Exception as exc:  # the module's own code failed (SyntaxError, ...), or a relative name '.mod'
+        raise ConfigError(
+            f"cannot import module {module_name!r} for {kind!r}: {type(exc).__name__}: {exc}", key="model.kind"
+        ) from exc
     finally:
         if added:
             sys.path.remove(str(search_dir))
@@ -137,7 +143,15 @@ def build_model(kind: str, params: Mapping[str, Any], search_dir: Path | None = 
         raise ConfigError(f"factory {kind!r} rejected its parameters: {exc}", key="model") from None
     except (ValueError, ArithmeticError) as exc:
         raise ConfigError(f"factory {kind!r} failed: {exc}", key="model") from None
+    except Exception as exc:  # user code: any failure is the config's model, reported in one line
+        raise ConfigError(f"factory {kind!r} failed: {type(exc).__name__}: {exc}", key="model") from exc
     try:
         return check_model(model, kind)
     except TypeError as exc:
-        raise ConfigError(str(exc), key="model.kind") from None
+        # check_model's own messages name the kind; a TypeError from the model's code does not
+        message = str(exc) if str(exc).startswith(kind) else f"{kind} does not meet the model protocol: {exc}"
+        raise ConfigError(message, key="model.kind") from None
+    except Exception as exc:  # f, g or a Jacobian raised when evaluated at x = 0, u = 0
+        raise ConfigError(
+            f"{kind}: evaluating the model at x = 0, u = 0 failed: {type(exc).__name__}: {exc}", key="model.kind"
+        ) from exc
