@@ -122,6 +122,7 @@ KEYS: dict[str, dict[str, Key]] = {
         "store_runs": _k("int", 10, "number of runs whose full trajectories are stored"),
         "chunk_size": _k("int", None, "runs simulated at once (default: chosen for memory)"),
         "noise_substeps": _k("int", 1, "noise increments per RK4 step (finer noise grid)"),
+        "workers": _k("int", 1, "threads simulating chunks in parallel (results do not change)"),
         "u_limit": _k("vec+:m", None, "actuator saturation |u_i| <= u_limit_i"),
         "plant": _k("table", None, "model parameters of the simulated plant that differ from [model]"),
     },
@@ -131,7 +132,7 @@ KEYS: dict[str, dict[str, Key]] = {
 _INT_MIN = {
     "trajectory.segments": 1, "trajectory.substeps": 1, "trajectory.max_segments": 1,
     "trajectory.starts": 1, "simulation.runs": 1, "simulation.seed": 0,
-    "simulation.store_runs": 0, "simulation.chunk_size": 1, "simulation.noise_substeps": 1,
+    "simulation.store_runs": 0, "simulation.chunk_size": 1, "simulation.noise_substeps": 1, "simulation.workers": 1,
 }
 
 
@@ -223,6 +224,7 @@ class SimulationConfig(_Section):
     store_runs: int = 10
     chunk_size: int | None = None
     noise_substeps: int = 1
+    workers: int = 1
     u_limit: NDArray | None = None
     plant: Mapping[str, Any] | None = None
 
@@ -680,6 +682,14 @@ def parse_config_text(text: str, source: str = "<config>", base_dir: Path | None
     except (tomllib.TOMLDecodeError, ValueError) as exc:  # ValueError: an integer of > 4300 digits
         raise ConfigError(f"not valid TOML: {exc}", source=source) from None
     return parse_config(data, source=source, base_dir=base_dir)
+
+
+def reference_markdown() -> str:
+    """The config key reference as a markdown table (the README's, kept equal by a test)."""
+    lines = ["| key | type | default | meaning |", "| --- | --- | --- | --- |"]
+    for key, kind, default, doc in key_reference():
+        lines.append(f"| `{key}` | {kind} | {default} | {doc} |")
+    return "\n".join(lines)
 
 
 def key_reference() -> list[tuple[str, str, str, str]]:

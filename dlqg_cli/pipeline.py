@@ -239,7 +239,7 @@ def simulate_file(
     plant = cfg.simulation_plant()
     res = simulate(plant, comp, unc, cost.Q0, cost.R0, cost.F0, runs=runs, seed=seed, open_loop=open_loop,
                    u_limit=sim.u_limit, noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
-                   store_runs=sim.store_runs, progress=progress)
+                   store_runs=sim.store_runs, workers=sim.workers, progress=progress)
     predicted = float(ctrl.attr("expected_cost")) if not open_loop else _open_loop_prediction(ctrl, cfg)
     se = res.cost_standard_error
     z = (res.mean_cost - predicted) / se if se and np.isfinite(se) and se > 0 else float("nan")

@@ -283,6 +283,7 @@ OVERRIDES: dict[str, tuple[str, str, tuple[str, ...], Any]] = {
     "simulation.store_runs": ("angles", "0", (), 0),
     "simulation.chunk_size": ("angles", "100", (), 100),
     "simulation.noise_substeps": ("angles", "2", (), 2),
+    "simulation.workers": ("angles", "2", (), 2),
     "simulation.u_limit": ("angles", "[30, 10]", (), [30.0, 10.0]),
     "simulation.plant": ("angles", "{m2 = 25.0}", (), {"m2": 25.0}),
 }
