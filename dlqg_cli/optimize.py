@@ -24,6 +24,7 @@ Three problems are solved (SPEC section 3):
     minimise ``Psi + int_0^{t_f} L dt`` with
     ``Psi = (x(t_f) - x_T)' Fx (x(t_f) - x_T)`` (``x_T = x_final`` when given,
     else ``x_ref``) and ``L = (x - x_ref)' Qx (x - x_ref) + (u - u_ref)' Ru (u - u_ref)``
+    (``x_ref`` defaults to ``x_final`` if given, else 0; ``u_ref`` to 0)
     (no factors 1/2), optionally subject to ``x(t_f) = x_final``. The integral
     is the RK4 quadrature of ``L`` appended to the state as an extra component
     (:class:`_QuadModel`): the same stages and steps as the state, fourth-order
@@ -73,7 +74,7 @@ requested grid through its switching structure. Every start is recorded in
 ``OptimizeResult.starts``.
 
 *BLAS threads.* optimize() runs with one BLAS thread (see
-:class:`_SingleThreadBLAS`); every matrix here is small and OpenBLAS's pool
+:func:`_single_thread_blas`, threadpoolctl); every matrix here is small and OpenBLAS's pool
 made SLSQP's own linear algebra 15x slower on a busy 2-core machine.
 
 Convergence and failure
@@ -191,7 +192,8 @@ class OptimizeProblem:
         zero); flat arrays are diagonals. ``Ru`` must be positive definite
         when some input bound is infinite.
     x_ref, u_ref : ndarray, shapes (n,), (m,), optional
-        References of the quadratic cost (default zero).
+        References of the quadratic cost (default: ``x_final`` if given, else
+        zero; zero).
     terminal_constraint : bool
         Quadratic problem: impose ``x(t_f) = x_final`` exactly.
     """
@@ -1531,30 +1533,37 @@ def _least_violation(point: _Point, nlp: _TimeNLP, v0: NDArray, tau: float, max_
 
 
 def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArray, _Eval], float],
-                grad: Callable[[NDArray, _Eval], NDArray], iters: int = 10,
+                grad: Callable[[NDArray, _Eval], NDArray], iters: int = 12,
                 active_tol: float = 1e-9) -> tuple[NDArray, bool, int]:
-    """Active-set Newton on the KKT conditions, to round-off.
+    """Primal active-set Newton on the KKT conditions, to round-off.
 
-    The variables on a bound stay there; on the free ones, Newton's method
-    on ``grad L = 0, ceq = 0`` (``L = f - lambda' ceq``, active state bounds
-    treated as equalities) with the Hessian of L by forward differences of
-    the exact Jacobians (one batched evaluation of ``|free|`` perturbed
-    points per step). SLSQP's BFGS Hessian leaves t_f creeping for many
-    iterations once the active set is right; two or three of these steps
-    finish it. A free variable that reaches a bound joins the active set.
+    Variables in the active set stay on their bound; on the free ones,
+    Newton's method on ``grad L = 0, ceq = 0`` (``L = f - lambda' ceq``,
+    active state bounds treated as equalities) with the Hessian of L by
+    forward differences of the exact Jacobians (one batched evaluation of
+    ``|free|`` perturbed points per step), a ratio test that stops a step at
+    the first bound it meets (that variable joins the active set), and
+    backtracking on the exact-penalty merit ``f + rho |ceq|_1``. Near
+    stationarity a bound whose multiplier has the wrong sign is released.
+    SLSQP's BFGS Hessian leaves t_f creeping for many iterations once the
+    active set is nearly right; a few of these steps finish it.
 
     Returns (z, converged, steps): converged when the step and the
-    constraint are at round-off and the projected Hessian is positive
-    definite (a minimum, not a saddle)."""
+    constraint are at round-off, no bound asks to be released and the
+    projected Hessian is positive definite (a minimum, not a saddle)."""
     z = np.array(z, dtype=float)
     point.exact()
     lo, hi = nlp.lo, nlp.hi
+    at_hi = hi - z <= active_tol
+    at_lo = (z - lo <= active_tol) & ~at_hi
+    z = np.where(at_hi, hi, np.where(at_lo, lo, z))
     ok = False
     steps = 0
     for it in range(iters):
         ev = point.at(z, True)
         c = nlp.ceq(ev)
         J = nlp.jeq(ev, z)
+        act = None
         if nlp.brows:
             cin = nlp.cin(ev, z)
             act = cin <= 1e-10
@@ -1562,13 +1571,23 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
                 c = np.concatenate([c, cin[act]])
                 J = np.concatenate([J, nlp.jin(ev, z)[act]])
         g = grad(z, ev)
-        free = (z - lo > active_tol) & (hi - z > active_tol)
+        free = ~(at_hi | at_lo)
         F = np.flatnonzero(free)
         nF = F.size
         if nF == 0 or nF < J.shape[0]:
             break
         JF = J[:, F]
         lam, *_ = np.linalg.lstsq(JF.T, g[F], rcond=None)
+        # release the bound whose multiplier has the wrong sign, once nearly stationary
+        r = g - J.T @ lam
+        gs = max(1.0, float(np.max(np.abs(g))))
+        viol_c = float(np.max(np.abs(c), initial=0.0))
+        if float(np.max(np.abs(r[F]), initial=0.0)) < 1e-6 * gs and viol_c < 1e-8:
+            wrong = np.where(at_hi, r, 0.0) + np.where(at_lo, -r, 0.0)  # > 0: wants to move inside
+            j = int(np.argmax(wrong))
+            if wrong[j] > 1e-9 * gs:
+                at_hi[j] = at_lo[j] = False
+                continue
         # forward-difference Hessian of the Lagrangian on the free variables
         eps = 1e-6 * np.maximum(1.0, np.abs(z[F]))
         eps = np.where(z[F] + eps <= hi[F], eps, -eps)
@@ -1585,7 +1604,7 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
         H = np.empty((nF, nF))
         for jj, (zj, evj) in enumerate(zip(zs, evs)):
             Jj = nlp.jeq(evj, zj)
-            if J.shape[0] > Jj.shape[0]:
+            if act is not None and act.any():
                 Jj = np.concatenate([Jj, nlp.jin(evj, zj)[act]])
             dL = (grad(zj, evj) - g) - (Jj - J).T @ lam
             H[:, jj] = dL[F] / eps[jj]
@@ -1603,20 +1622,27 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
         d = sol[:nF]
         lam_new = sol[nF:]
         steps += 1
+        # ratio test: the first bound met along d
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(d > 0, (hi[F] - z[F]) / d, np.where(d < 0, (lo[F] - z[F]) / d, np.inf))
+        jb = int(np.argmin(room))
+        amax = float(min(1.0, room[jb]))
         # backtracking on the exact-penalty merit f + rho |ceq|_1
         rho = 2.0 * float(np.max(np.abs(lam_new), initial=0.0)) + 1e-8
         f0 = float(objective(z, ev))
         phi0 = f0 + rho * float(np.sum(np.abs(c)))
         slope = float(g[F] @ d) - rho * float(np.sum(np.abs(c)))
-        alpha = 1.0
+        alpha = amax
         accepted = False
-        for _ in range(8):
+        for _ in range(10):
             znew = z.copy()
             znew[F] += alpha * d
+            if alpha == amax and amax < 1.0:
+                znew[F[jb]] = hi[F[jb]] if d[jb] > 0 else lo[F[jb]]
             znew = np.clip(znew, lo, hi)
             evn = point.at(znew, False)
             cn = nlp.ceq(evn)
-            if nlp.brows and J.shape[0] > cn.shape[0]:
+            if act is not None and act.any():
                 cn = np.concatenate([cn, np.minimum(nlp.cin(evn, znew), 0.0)])
             if np.all(np.isfinite(cn)):
                 phi = float(objective(znew, evn)) + rho * float(np.sum(np.abs(cn)))
@@ -1626,6 +1652,8 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
             alpha *= 0.5
         if not accepted:
             break
+        if alpha == amax and amax < 1.0:
+            (at_hi if d[jb] > 0 else at_lo)[F[jb]] = True
         z = znew
         if alpha == 1.0 and np.max(np.abs(d)) <= 1e-11 * max(1.0, float(np.max(np.abs(z[F])))) \
                 and np.max(np.abs(cn), initial=0.0) <= 1e-12:
@@ -2556,7 +2584,7 @@ def _quadratic(ctx: _Context) -> _Candidate:
     Qx = P.Qx if P.Qx is not None else np.zeros((n, n))
     Ru = P.Ru if P.Ru is not None else np.zeros((m, m))
     Fx = P.Fx if P.Fx is not None else np.zeros((n, n))
-    x_ref = P.x_ref if P.x_ref is not None else np.zeros(n)
+    x_ref = P.x_ref if P.x_ref is not None else (ctx.xf if ctx.xf is not None else np.zeros(n))
     u_ref = P.u_ref if P.u_ref is not None else np.zeros(m)
     x_T = ctx.xf if ctx.xf is not None else x_ref
     aug = _QuadModel(ctx.model, Qx, Ru, x_ref, u_ref, ctx.engine.time_invariant)
@@ -2611,69 +2639,14 @@ def _quadratic(ctx: _Context) -> _Candidate:
 # thread pool costs far more than it saves on such sizes: on a busy 2-core
 # machine SLSQP's internal least-squares step is ~15x slower with the pool
 # than without (measured with scipy 1.17, 41 variables). optimize() therefore
-# runs with one BLAS thread and restores the previous setting afterwards
-# (threadpoolctl when installed, else the OpenBLAS C API found by ctypes).
-
-_OPENBLAS_SET = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
-                 "openblas_set_num_threads64_", "openblas_set_num_threads")
-_OPENBLAS_GET = ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads",
-                 "openblas_get_num_threads64_", "openblas_get_num_threads")
+# runs with one BLAS thread and restores the previous setting afterwards.
 
 
-def _openblas_handles() -> list[tuple[Any, Any]]:
-    import ctypes
-
-    paths: list[str] = []
-    try:
-        with open("/proc/self/maps") as fh:
-            for line in fh:
-                parts = line.split()
-                if len(parts) >= 6 and "openblas" in parts[-1].lower() and parts[-1] not in paths:
-                    paths.append(parts[-1])
-    except OSError:
-        return []
-    out = []
-    for path in paths:
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        setter = next((getattr(lib, s) for s in _OPENBLAS_SET if hasattr(lib, s)), None)
-        getter = next((getattr(lib, s) for s in _OPENBLAS_GET if hasattr(lib, s)), None)
-        if setter is not None and getter is not None:
-            out.append((setter, getter))
-    return out
-
-
-class _SingleThreadBLAS:
+def _single_thread_blas():
     """Context manager: one BLAS thread inside, the previous count restored after."""
+    from threadpoolctl import threadpool_limits
 
-    def __enter__(self) -> "_SingleThreadBLAS":
-        self._limiter = None
-        self._saved: list[tuple[Any, int]] = []
-        try:
-            from threadpoolctl import threadpool_limits  # type: ignore[import-not-found]
-
-            self._limiter = threadpool_limits(limits=1, user_api="blas")
-            return self
-        except Exception:  # noqa: BLE001 - threadpoolctl is optional
-            pass
-        try:
-            for setter, getter in _openblas_handles():
-                self._saved.append((setter, int(getter())))
-                setter(1)
-        except Exception:  # noqa: BLE001 - best effort only
-            pass
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        if self._limiter is not None:
-            self._limiter.restore_original_limits()
-        for setter, n in self._saved:
-            try:
-                setter(n)
-            except Exception:  # noqa: BLE001
-                pass
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 # =============================================================================
@@ -2717,7 +2690,7 @@ def optimize(model: Any, problem: OptimizeProblem,
     ctx = _Context(model, problem, progress)
     P = problem
     info: dict[str, Any] = {"time_invariant": ctx.engine.time_invariant}
-    with _SingleThreadBLAS(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+    with _single_thread_blas(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         if P.objective == "time" and P.segments is not None:
             best, cands = _time_fixed_N(ctx, int(P.segments))
             ctx.records += [c.record() for c in cands]
