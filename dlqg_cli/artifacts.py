@@ -109,16 +109,6 @@ class Artifact:
     def config_toml(self) -> str:
         return str(self.attrs.get("config_toml", ""))
 
-    def check_dimensions(self, n: int, m: int, p: int, source: str) -> None:
-        """Raise unless the artifact was made for a model with these dimensions."""
-        have = tuple(int(self.attr(k)) for k in ("n", "m", "p"))
-        if have != (n, m, p):
-            raise ArtifactError(
-                self.path,
-                f"was made for a model with n={have[0]}, m={have[1]}, p={have[2]}, "
-                f"but {source} has n={n}, m={m}, p={p}",
-            )
-
 
 def _attr_value(value: Any) -> Any:
     if isinstance(value, (list, tuple)) and value and all(isinstance(v, str) for v in value):
@@ -250,13 +240,34 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     tmp = Path(tmp_name)
     try:
         yield tmp
+        # mkstemp makes the file 0600; give it the mode a plain open() would
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        # the data must be on disk before the name is, or a crash can leave an empty file
+        with open(tmp, "rb") as fh:
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
+        _fsync_directory(path.parent)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
         raise ConfigError(f"cannot write: {exc}", source=str(path)) from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _fsync_directory(directory: Path) -> None:
+    try:
+        fd = os.open(directory, os.O_RDONLY)
+    except OSError:  # not every platform opens directories
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:

@@ -7,8 +7,10 @@ expected and what was found.
 
 from __future__ import annotations
 
+import difflib
 import math
-from typing import Any
+import numbers
+from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,6 +18,7 @@ from numpy.typing import NDArray
 from .errors import ConfigError
 
 __all__ = [
+    "unknown_key",
     "as_float",
     "as_int",
     "as_vector",
@@ -58,6 +61,13 @@ def describe(value: Any) -> str:
     return type(value).__name__
 
 
+def unknown_key(key: str, known: Sequence[str], prefix: str = "") -> ConfigError:
+    """The error for an unknown key: it names the nearest known key, or lists them all."""
+    close = difflib.get_close_matches(key, list(known), n=1, cutoff=0.5)
+    hint = f" (did you mean '{close[0]}'?)" if close else f" (known: {', '.join(known)})"
+    return ConfigError(f"unknown key '{key}'{hint}", key=f"{prefix}{key}" if prefix else key)
+
+
 def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
@@ -83,7 +93,7 @@ def as_float(
 
 def as_int(value: Any, key: str, *, minimum: int | None = None) -> int:
     """An integer (a float with an integer value is not accepted: it hides typos)."""
-    if not isinstance(value, int) or isinstance(value, bool):
+    if not isinstance(value, numbers.Integral) or isinstance(value, (bool, np.bool_)):
         raise ConfigError(f"expected an integer, got {describe(value)}", key=key)
     if not _INT64_MIN <= value <= _INT64_MAX:
         raise ConfigError(f"must be a 64-bit integer, got {describe(value)}", key=key)

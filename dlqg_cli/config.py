@@ -31,7 +31,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from .checks import as_float, as_int, as_matrix, as_vector, check_pd, check_psd, describe
+from .checks import unknown_key, as_float, as_int, as_matrix, as_vector, check_pd, check_psd, describe
 from .errors import ConfigError
 
 __all__ = [
@@ -134,12 +134,6 @@ _INT_MIN = {
     "trajectory.starts": 1, "simulation.runs": 1, "simulation.seed": 0,
     "simulation.store_runs": 0, "simulation.chunk_size": 1, "simulation.noise_substeps": 1, "simulation.workers": 1,
 }
-
-
-def _unknown_key_error(key: str, known: Sequence[str], where: str) -> ConfigError:
-    close = difflib.get_close_matches(key, list(known), n=1, cutoff=0.5)
-    hint = f" (did you mean '{close[0]}'?)" if close else f" (known: {', '.join(known)})"
-    return ConfigError(f"unknown key '{key}'{hint}", key=f"{where}{key}" if where else key)
 
 
 # -- sections as dataclasses ---------------------------------------------------
@@ -388,7 +382,7 @@ def _section(name: str, raw: Mapping[str, Any], n: int, m: int, p: int) -> dict[
     keys = KEYS[name]
     for k in raw:
         if k not in keys:
-            raise _unknown_key_error(k, list(keys), f"{name}.")
+            raise unknown_key(k, list(keys), f"{name}.")
     out = {}
     for k, spec in keys.items():
         dotted = f"{name}.{k}"
@@ -485,7 +479,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
 
     for name in data:
         if name not in KEYS:
-            raise _unknown_key_error(name, list(KEYS), "")
+            raise unknown_key(name, list(KEYS))
     raw_model = data.get("model", {})
     if not isinstance(raw_model, dict):
         raise ConfigError(f"expected a table [model], got {describe(raw_model)}", key="model")
@@ -501,7 +495,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
         raise ConfigError(f"expected a table [output], got {describe(raw_output)}", key="output")
     for k in raw_output:
         if k not in KEYS["output"]:
-            raise _unknown_key_error(k, list(KEYS["output"]), "output.")
+            raise unknown_key(k, list(KEYS["output"]), "output.")
     if "measured" in raw_output and "C" in raw_output:
         raise ConfigError("give either measured or C, not both", key="output.measured")
     if "measured" in raw_output:

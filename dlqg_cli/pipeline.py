@@ -41,6 +41,56 @@ def column_units(units: Sequence[str]) -> str:
     return units[0] if len(set(units)) == 1 else ", ".join(u or "-" for u in units)
 
 
+#: Config sections an input artifact must agree with, by the stage that made it:
+#: what the artifact's numbers depend on. (A design may use other noise or
+#: weights than the trajectory was made with; a simulation may not use other
+#: noise or weights than its design predicted its cost for.)
+_MUST_AGREE = {
+    "optimize": ("model", "trajectory"),
+    "linearize": ("model", "output", "trajectory"),
+    "design": ("model", "output", "trajectory", "noise", "cost"),
+}
+
+
+_FIRST_READER = {"model": "optimize", "trajectory": "optimize", "output": "linearize", "noise": "design",
+                 "cost": "design"}
+
+
+def _flatten(table: Any, prefix: str) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        return {prefix: table}
+    out: dict[str, Any] = {}
+    for key, value in table.items():
+        out |= _flatten(value, f"{prefix}.{key}")
+    return out
+
+
+def _check_same_config(art: Artifact, cfg: Config, sections: Sequence[str]) -> None:
+    from .config import parse_config_text
+    from .errors import ConfigError
+
+    try:
+        made_with = parse_config_text(art.config_toml, source=str(art.path), base_dir=cfg.base_dir).to_dict()
+    except ConfigError as exc:
+        raise ArtifactError(art.path, f"its config_toml is not a valid config ({exc.message})") from None
+    current = cfg.to_dict()
+    for section in sections:
+        a, b = _flatten(made_with.get(section, {}), section), _flatten(current.get(section, {}), section)
+        for key in sorted(a.keys() | b.keys()):
+            if a.get(key) != b.get(key):
+                hint = " (to simulate another plant, use [simulation.plant])" if section in ("model", "output") \
+                    and art.stage == "design" else ""
+                raise ArtifactError(
+                    art.path,
+                    f"was made with {key} = {_show(a.get(key))}, but {cfg.source} has {_show(b.get(key))}: "
+                    f"re-run from `dlqg {_FIRST_READER[section]}`{hint}",
+                )
+
+
+def _show(value: Any) -> str:
+    return "(unset)" if value is None else repr(value)
+
+
 def read_input(
     path: str | Path,
     stage: str,
@@ -48,9 +98,11 @@ def read_input(
     require: Sequence[str],
     dims: str = "nmp",
 ) -> Artifact:
-    """Read an input artifact and check that it was made for the config's model.
+    """Read an input artifact and check that it was made for this config.
 
-    ``dims`` lists which of n, m, p must agree (a trajectory has no outputs).
+    The model dimensions listed in ``dims`` (a trajectory has no outputs)
+    must agree, and so must every config key the artifact's numbers depend on
+    (:data:`_MUST_AGREE`): a stage never silently mixes two configs.
     """
     art = read_artifact(path, stage, require)
     have = {k: int(art.attr(k)) for k in dims}
@@ -58,13 +110,7 @@ def read_input(
     if have != want:
         fmt = lambda d: ", ".join(f"{k}={v}" for k, v in d.items())  # noqa: E731
         raise ArtifactError(art.path, f"was made for a model with {fmt(have)}, but {cfg.source} has {fmt(want)}")
-    if cfg.trajectory is not None and "substeps" in art.attrs:
-        if int(art.attrs["substeps"]) != cfg.trajectory.substeps:
-            raise ArtifactError(
-                art.path,
-                f"was made with substeps={art.attrs['substeps']}, but {cfg.source} has "
-                f"trajectory.substeps={cfg.trajectory.substeps}: re-run the earlier stages",
-            )
+    _check_same_config(art, cfg, _MUST_AGREE[stage])
     return art
 
 
@@ -251,7 +297,7 @@ def simulate_file(
         "dx_mean": res.dx_mean, "dx_second_moment": res.dx_second_moment,
         "stored/x": res.x, "stored/u": res.u, "stored/y": res.y, "stored/xhat": res.xhat,
     }
-    data |= {k: getattr(res, k) for k in ("dx_node_mean", "dx_node_std") if hasattr(res, k)}
+    data |= {"dx_node_mean": res.dx_node_mean, "dx_node_std": res.dx_node_std}
     units = {"t_samples": "s", "t_nodes": "s", "x_nominal": column_units(su), "u_nominal": column_units(iu),
              "runs/final_error": column_units(su), "runs/max_deviation": column_units(su),
              "runs/peak_input": column_units(iu), "stored/x": column_units(su), "stored/u": column_units(iu),

@@ -87,10 +87,10 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .checks import check_psd
+from .checks import as_int, check_psd
 from .errors import ConfigError, NumericalError
 from .integrate import node_times, rk4_step
-from .models.base import Model
+from .models.base import Model, RowMap
 
 __all__ = [
     "BLOCK_SIZE",
@@ -366,36 +366,6 @@ class SimulationResult:
 # ---------------------------------------------------------------------------
 # deterministic small linear algebra on batches of row vectors
 # ---------------------------------------------------------------------------
-class _RowMap:
-    """``x -> x @ M.T`` on a batch of row vectors, summed in a fixed order.
-
-    BLAS sums differently for different batch sizes (measured: ~1 ulp), which
-    would make a run depend on the chunk it is simulated in. Here every output
-    component is ``sum_j M[i, j] x[..., j]`` over the nonzero ``M[i, j]`` in
-    increasing ``j``: elementwise numpy, the same bits for any batch.
-    """
-
-    def __init__(self, M: ArrayLike):
-        M = np.asarray(M, dtype=float)
-        self.shape = M.shape
-        self.terms = [[(j, float(M[i, j])) for j in range(M.shape[1]) if M[i, j] != 0.0]
-                      for i in range(M.shape[0])]
-
-    def __call__(self, x: NDArray, out: NDArray | None = None) -> NDArray:
-        if out is None:
-            out = np.empty(x.shape[:-1] + (self.shape[0],))
-        for i, terms in enumerate(self.terms):
-            o = out[..., i]
-            if not terms:
-                o[...] = 0.0
-                continue
-            j, c = terms[0]
-            np.multiply(x[..., j], c, out=o)
-            for j, c in terms[1:]:
-                o += c * x[..., j]
-        return out
-
-
 def _rowdot(a: NDArray, b: NDArray) -> NDArray:
     """Row-wise ``sum_i a[..., i] b[..., i]`` in increasing ``i``."""
     out = a[..., 0] * b[..., 0]
@@ -424,14 +394,6 @@ def _tree_sum(v: NDArray, width: int) -> NDArray:
 # ---------------------------------------------------------------------------
 # validation
 # ---------------------------------------------------------------------------
-def _int_option(value: Any, key: str, minimum: int) -> int:
-    if not isinstance(value, numbers.Integral) or isinstance(value, bool):
-        raise ConfigError(f"expected an integer, got {value!r}", key=key)
-    if value < minimum:
-        raise ConfigError(f"must be at least {minimum}, got {value}", key=key)
-    return int(value)
-
-
 def _square(M: ArrayLike, key: str, k: int, what: str) -> NDArray:
     M = np.asarray(M, dtype=float)
     if M.shape != (k, k):
@@ -495,9 +457,9 @@ class _Setup:
         # state weight as |F' dx|^2 with F F' = Q0
         Fq = sqrt_psd(Q0)
         self.q_diag = np.sqrt(np.clip(np.diag(Q0), 0, None)) if _is_diagonal(Q0) else None
-        self.q_map = _RowMap(Fq.T)
-        self.r_map, self.f_map = _RowMap(R0), _RowMap(F0)
-        self.sig0 = _RowMap(sqrt_psd(unc.Sigma0))
+        self.q_map = RowMap(Fq.T)
+        self.r_map, self.f_map = RowMap(R0), RowMap(F0)
+        self.sig0 = RowMap(sqrt_psd(unc.Sigma0))
         self.x0_mean = unc.x0_mean
         Fxi = sqrt_psd(unc.Xi)
         if _is_diagonal(Fxi):
@@ -506,14 +468,14 @@ class _Setup:
             self.xi_maps = None
         else:
             self.xi_scale = None
-            self.xi_maps = [_RowMap(Fxi * math.sqrt(hk)) for hk in self.hf]
+            self.xi_maps = [RowMap(Fxi * math.sqrt(hk)) for hk in self.hf]
         Th = unc.Theta if unc.Theta.ndim == 3 else np.broadcast_to(unc.Theta, (N,) + unc.Theta.shape)
-        self.th_maps = [_RowMap(sqrt_psd(Th[k])) for k in range(N)]
+        self.th_maps = [RowMap(sqrt_psd(Th[k])) for k in range(N)]
         # predictor: dxhat' = (Phi - H C) dxhat + Gamma du + H dy
-        self.L_maps = [_RowMap(comp.L[k]) for k in range(N)]
-        self.A_maps = [_RowMap(comp.Phi[k] - comp.H[k] @ comp.C[k]) for k in range(N)]
-        self.G_maps = [_RowMap(comp.Gamma[k]) for k in range(N)]
-        self.H_maps = [_RowMap(comp.H[k]) for k in range(N)]
+        self.L_maps = [RowMap(comp.L[k]) for k in range(N)]
+        self.A_maps = [RowMap(comp.Phi[k] - comp.H[k] @ comp.C[k]) for k in range(N)]
+        self.G_maps = [RowMap(comp.Gamma[k]) for k in range(N)]
+        self.H_maps = [RowMap(comp.H[k]) for k in range(N)]
         self.pairs = [(i, j) for i in range(n) for j in range(i, n)]
 
     def tiled(self, v: NDArray) -> NDArray:
@@ -751,15 +713,16 @@ def simulate(
     Chunk independence needs the plant's ``f`` and ``g`` to compute every
     run independently of the others in the batch, which elementwise numpy
     code does; a model that multiplies the batch by a matrix with ``@``
-    (BLAS) may round differently (about 1 ulp) for different batch sizes.
+    (BLAS) may round differently (about 1 ulp) for different batch sizes; the
+    built-in models use :class:`~dlqg_cli.models.base.RowMap` for that reason.
     """
-    runs = _int_option(runs, "simulation.runs", 1)
-    seed = _int_option(seed, "simulation.seed", 0)
-    store_runs = _int_option(store_runs, "simulation.store_runs", 0)
-    q = _int_option(noise_substeps, "simulation.noise_substeps", 1)
-    workers = _int_option(workers, "simulation.workers", 1)
+    runs = as_int(runs, "simulation.runs", minimum=1)
+    seed = as_int(seed, "simulation.seed", minimum=0)
+    store_runs = as_int(store_runs, "simulation.store_runs", minimum=0)
+    q = as_int(noise_substeps, "simulation.noise_substeps", minimum=1)
+    workers = as_int(workers, "simulation.workers", minimum=1)
     if chunk_size is not None:
-        chunk_size = _int_option(chunk_size, "simulation.chunk_size", 1)
+        chunk_size = as_int(chunk_size, "simulation.chunk_size", minimum=1)
     comp, unc = compensator, uncertainty
     _check_dimensions(plant, comp, unc)
     n, m = comp.n, comp.m

@@ -63,7 +63,24 @@ def test_artifact_of_another_model(lti, tmp_path):
 def test_substeps_changed_since_the_trajectory(lti, tmp_path):
     out = tmp_path / "x.h5"
     _fails(["linearize", LTI, str(lti / "t.h5"), "-o", str(out), "--set", "trajectory.substeps=20"],
-           3, "substeps=10", "re-run", out=out)
+           3, "was made with trajectory.substeps = 10, but", "has 20: re-run from `dlqg optimize`", out=out)
+
+
+def test_config_changed_since_the_artifact(lti, tmp_path):
+    # a stage never silently mixes two configs: the prediction of a design made
+    # for other weights or noise would be wrong, a linearisation of another model meaningless
+    out = tmp_path / "x.h5"
+    _fails(["simulate", LTI, str(lti / "c.h5"), "-o", str(out), "--set", "cost.Q0=[100, 100]"], 3,
+           str(lti / "c.h5"), "cost.Q0", "re-run from `dlqg design`", out=out)
+    _fails(["simulate", LTI, str(lti / "c.h5"), "-o", str(out), "--set", "noise.x0_mean=[0.5, 0]"], 3,
+           "noise.x0_mean", out=out)
+    _fails(["linearize", LTI, str(lti / "t.h5"), "-o", str(out), "--set", "model.A=[[0, 1], [-1, 0]]"], 3,
+           "model.A", "re-run from `dlqg optimize`", out=out)
+    # what a stage itself reads may change: a design with other weights, a simulation of another plant
+    for args in (["design", LTI, str(lti / "l.h5"), "-o", str(out), "--set", "cost.R0=[1.0]"],
+                 ["simulate", LTI, str(lti / "c.h5"), "-o", str(out), "--runs", "64", "--set", "simulation.seed=3"]):
+        r = runner.invoke(app, args)
+        assert r.exit_code == 0, r.output
 
 
 def test_truncated_and_foreign_artifacts(lti, tmp_path):

@@ -70,8 +70,8 @@ def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], 
         def wrapper(*args: Any, **kw: Any) -> Any:
             try:
                 return fn(*args, **kw)
-            except (typer.Exit, typer.Abort):
-                raise
+            except (typer.Exit, typer.Abort, typer.BadParameter):
+                raise  # typer reports these itself (usage errors exit 2)
             except DlqgError as exc:
                 if state.debug:
                     raise
@@ -157,7 +157,3 @@ class progress_bar:
     def __exit__(self, *exc: object) -> None:
         assert self._progress is not None
         self._progress.__exit__(*exc)
-
-
-def iter_overrides(values: Optional[list[str]]) -> Iterator[str]:
-    yield from values or ()

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "RowMap",
     "Model",
     "PlantModel",
     "LinearOutput",
@@ -33,6 +34,37 @@ __all__ = [
 # Complex-step derivative: f'(x) = Im f(x + i h) / h has no subtractive
 # cancellation, so h can be tiny and the result is exact to round-off.
 _COMPLEX_STEP = 1e-30
+
+
+class RowMap:
+    """``x -> x @ M.T`` on a batch of row vectors, summed in a fixed order.
+
+    BLAS sums differently for different batch sizes (measured: ~1 ulp), which
+    would make a run depend on the chunk it is simulated in. Here every output
+    component is ``sum_j M[i, j] x[..., j]`` over the nonzero ``M[i, j]`` in
+    increasing ``j``: elementwise numpy, the same bits for any batch.
+    """
+
+    def __init__(self, M: ArrayLike):
+        M = np.asarray(M, dtype=float)
+        self.shape = M.shape
+        self.terms = [[(j, float(M[i, j])) for j in range(M.shape[1]) if M[i, j] != 0.0]
+                      for i in range(M.shape[0])]
+
+    def __call__(self, x: NDArray, out: NDArray | None = None) -> NDArray:
+        if out is None:
+            out = np.empty(x.shape[:-1] + (self.shape[0],), dtype=np.result_type(x, float))
+        for i, terms in enumerate(self.terms):
+            o = out[..., i]
+            if not terms:
+                o[...] = 0.0
+                continue
+            j, c = terms[0]
+            np.multiply(x[..., j], c, out=o)
+            for j, c in terms[1:]:
+                o += c * x[..., j]
+        return out
+
 
 
 @runtime_checkable
@@ -142,6 +174,7 @@ class LinearOutput(PlantModel):
         C.setflags(write=False)
         self.plant = plant
         self.C = C
+        self._g = RowMap(C)
         self.n, self.m, self.p = plant.n, plant.m, C.shape[0]
         self.state_names, self.state_units = plant.state_names, plant.state_units
         self.input_names, self.input_units = plant.input_names, plant.input_units
@@ -158,7 +191,7 @@ class LinearOutput(PlantModel):
         return self.plant.dfdu(x, u, t)
 
     def g(self, x, t):
-        return np.asarray(x) @ self.C.T
+        return self._g(np.asarray(x))
 
     def dgdx(self, x, t):
         x = np.asarray(x)

@@ -7,7 +7,7 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .base import PlantModel
+from .base import PlantModel, RowMap
 
 __all__ = ["LTI"]
 
@@ -37,6 +37,8 @@ class LTI(PlantModel):
         for M in (A, B, C):
             M.setflags(write=False)
         self.A, self.B, self.C = A, B, C
+        # fixed-order products: a Monte-Carlo run must not depend on its batch (see RowMap)
+        self._A, self._B, self._C = RowMap(A), RowMap(B), RowMap(C)
         self.n, self.m, self.p = A.shape[0], B.shape[1], C.shape[0]
         self.state_names = tuple(state_names or (f"x{i + 1}" for i in range(self.n)))
         self.input_names = tuple(input_names or (f"u{i + 1}" for i in range(self.m)))
@@ -46,10 +48,10 @@ class LTI(PlantModel):
         self.output_units = ("",) * self.p
 
     def f(self, x: NDArray, u: NDArray, t: float) -> NDArray:
-        return np.asarray(x) @ self.A.T + np.asarray(u) @ self.B.T
+        return self._A(np.asarray(x)) + self._B(np.asarray(u))
 
     def g(self, x: NDArray, t: float) -> NDArray:
-        return np.asarray(x) @ self.C.T
+        return self._C(np.asarray(x))
 
     def dfdx(self, x, u, t):
         return np.broadcast_to(self.A, np.broadcast_shapes(np.shape(x)[:-1], np.shape(u)[:-1]) + self.A.shape)

@@ -11,7 +11,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..checks import as_float, as_matrix, as_vector, describe
+from ..checks import as_float, as_matrix, as_vector, describe, unknown_key
 from ..errors import ConfigError
 from .base import Model, check_model
 from .lti import LTI
@@ -20,12 +20,6 @@ from .two_link import TwoLink, TwoLinkParams
 __all__ = ["BUILTIN_KINDS", "model_parameters", "resolve_model_params", "build_model"]
 
 BUILTIN_KINDS = ("two_link", "lti")
-
-
-def _unknown(key: str, known: list[str], prefix: str) -> ConfigError:
-    close = difflib.get_close_matches(key, known, n=1, cutoff=0.5)
-    hint = f" (did you mean '{close[0]}'?)" if close else f" (known: {', '.join(sorted(known))})"
-    return ConfigError(f"unknown key '{key}'{hint}", key=f"{prefix}.{key}")
 
 
 def model_parameters(kind: str) -> tuple[str, ...] | None:
@@ -48,7 +42,7 @@ def resolve_model_params(kind: str, raw: Mapping[str, Any], prefix: str = "model
         return dict(raw)
     for key in raw:
         if key not in known:
-            raise _unknown(key, list(known), prefix)
+            raise unknown_key(key, sorted(known), f"{prefix}.")
     if kind == "two_link":
         out: dict[str, Any] = {}
         defaults = TwoLinkParams()
