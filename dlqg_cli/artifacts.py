@@ -230,6 +230,8 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     it was. The directory is created if needed; failing to create it or to
     write is a :class:`ConfigError` naming ``path`` (a bad ``-o``).
     """
+    if str(path).endswith(os.sep) or Path(path).is_dir():
+        raise ConfigError("is a directory, expected a file name", source=str(path))
     path = Path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -321,9 +323,10 @@ def read_artifact(
             if found is None:
                 raise ArtifactError(path, "not a dlqg artifact (no dlqg_stage attribute)")
             if found not in stages:
+                article = "an" if found[:1] in "aeiou" else "a"
                 raise ArtifactError(
                     path,
-                    f"is a '{found}' artifact, expected " + " or ".join(_stage_help(s) for s in stages),
+                    f"is {article} '{found}' artifact, expected " + " or ".join(_stage_help(s) for s in stages),
                 )
             version = attrs.get("schema_version")
             if not isinstance(version, int):

@@ -581,7 +581,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     """Parse ``section.key=VALUE`` (VALUE in TOML value syntax) into a key path and value.
 
     A bare word that is not valid TOML (``method=discrete``) is taken as a
-    string, so shells need no extra quoting.
+    string, so shells need no extra quoting; the bare word ``none`` removes
+    the key (``--set trajectory.segments=none --set trajectory.sample_time=0.05``).
     """
     where = f"--set {text}"
     key, sep, value_text = text.partition("=")
@@ -624,7 +625,10 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> tuple[dic
             if not isinstance(nxt, dict):
                 raise ConfigError(f"{'.'.join(path[: i + 1])} is not a table", source=f"--set {text}")
             table = nxt
-        table[path[-1]] = value
+        if value == "none":  # a bare `none` removes the key (TOML has no null)
+            table.pop(path[-1], None)
+        else:
+            table[path[-1]] = value
         keys.append(".".join(path))
     return data, keys
 
@@ -640,7 +644,11 @@ def read_config_document(path: str | Path) -> dict[str, Any]:
     """
     path = Path(path)
     try:
-        text = path.read_bytes().decode("utf-8")
+        raw = path.read_bytes()
+        if raw.startswith(b"\x89HDF\r\n\x1a\n"):
+            raise ConfigError("is an HDF5 artifact, expected a TOML config (are the arguments swapped?)",
+                              source=str(path))
+        text = raw.decode("utf-8")
     except FileNotFoundError:
         raise ConfigError("config file not found", source=str(path)) from None
     except IsADirectoryError:

@@ -2221,7 +2221,9 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
             jobs = [_fine_job(ctx, nlpf, c, idx, race) for idx, c in enumerate(distinct)]
             cands = ctx.lockstep.run(jobs, between_rounds=race.commit)
             everything += cands
-    final = [c for c in cands if c.N == N]
+    # no coarse start was feasible (e.g. an uncontrollable plant): nothing reached
+    # the fine grid, and the least-violating coarse attempt explains the failure
+    final = [c for c in cands if c.N == N] or cands
     good = [c for c in final if c.feasible]
     if not good:
         return min(final, key=lambda c: c.terminal_error), everything

@@ -15,7 +15,7 @@ import numpy as np
 
 from .artifacts import Artifact, read_artifact, write_artifact
 from .config import Config
-from .errors import ArtifactError
+from .errors import ArtifactError, ConfigError
 
 __all__ = [
     "optimize_file",
@@ -67,7 +67,6 @@ def _flatten(table: Any, prefix: str) -> dict[str, Any]:
 
 def _check_same_config(art: Artifact, cfg: Config, sections: Sequence[str]) -> None:
     from .config import parse_config_text
-    from .errors import ConfigError
 
     try:
         made_with = parse_config_text(art.config_toml, source=str(art.path), base_dir=cfg.base_dir).to_dict()
@@ -97,14 +96,19 @@ def read_input(
     cfg: Config,
     require: Sequence[str],
     dims: str = "nmp",
+    output: str | Path | None = None,
 ) -> Artifact:
     """Read an input artifact and check that it was made for this config.
+
+    ``output``, the file the stage will write, must not be the input.
 
     The model dimensions listed in ``dims`` (a trajectory has no outputs)
     must agree, and so must every config key the artifact's numbers depend on
     (:data:`_MUST_AGREE`): a stage never silently mixes two configs.
     """
     art = read_artifact(path, stage, require)
+    if output is not None and Path(output).resolve() == art.path.resolve():
+        raise ConfigError("is also the input artifact: writing it would destroy the input", source=str(output))
     have = {k: int(art.attr(k)) for k in dims}
     want = {k: getattr(cfg, k) for k in dims}
     if have != want:
@@ -180,7 +184,7 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
     """
     from .linearize import linearize
 
-    traj = read_input(trajectory, "optimize", cfg, ("t_samples", "u_nominal", "x_nodes"), dims="nm")
+    traj = read_input(trajectory, "optimize", cfg, ("t_samples", "u_nominal", "x_nodes"), dims="nm", output=output)
     model = cfg.design_model()
     s = int(traj.attr("substeps"))
     t, u, xn = traj["t_samples"], traj["u_nominal"], traj["x_nodes"]
@@ -226,7 +230,7 @@ def design_file(
     noise = cfg.require("noise", "design")
     cost = cfg.require("cost", "design")
     lin = read_input(linear, "linearize", cfg, ("t_samples", "t_grid", "A", "B", "C", "x_nominal", "x_nodes",
-                                               "u_nominal", "y_nominal"))
+                                               "u_nominal", "y_nominal"), output=output)
     s = int(lin.attr("substeps"))
     dx0_mean = np.asarray(noise.x0_mean) - lin["x_nominal"][0]
     d = design(lin["t_samples"], lin["t_grid"], lin["A"], lin["B"], lin["C"], cost.Q0, cost.R0, cost.F0,
@@ -243,6 +247,7 @@ def design_file(
         data["Lambda"] = d.Lambda
     units = {k: lin.units[k] for k in ("t_samples", "u_nominal", "x_nominal", "x_nodes", "y_nominal")
              if k in lin.units}
+    units |= {"dxhat0": units.get("x_nominal", ""), "dx_mean_predicted": units.get("x_nominal", "")}
     attrs = {k: lin.attrs[k] for k in ("state_names", "input_names", "output_names", "state_units",
                                        "input_units", "output_units") if k in lin.attrs}
     attrs |= {"method": method, "substeps": s, "expected_cost": d.expected_cost,
@@ -276,7 +281,7 @@ def simulate_file(
     seed = sim.seed if seed is None else as_int(seed, "--seed", minimum=0)
     noise = cfg.require("noise", "simulate")
     cost = cfg.require("cost", "simulate")
-    ctrl = read_input(controller, "design", cfg, DESIGN_DATASETS)
+    ctrl = read_input(controller, "design", cfg, DESIGN_DATASETS, output=output)
     s = int(ctrl.attr("substeps"))
     comp = Compensator(t_samples=ctrl["t_samples"], substeps=s, u_nominal=ctrl["u_nominal"],
                        x_nominal=ctrl["x_nodes"], y_nominal=ctrl["y_nominal"], Phi=ctrl["Phi"],
@@ -291,17 +296,18 @@ def simulate_file(
     z = (res.mean_cost - predicted) / se if se and np.isfinite(se) and se > 0 else float("nan")
     su, iu, ou = plant.state_units, plant.input_units, plant.output_units
     data = {
-        "t_samples": res.t_samples, "t_nodes": res.t_nodes, "x_nominal": ctrl["x_nodes"],
+        "t_samples": res.t_samples, "t_nodes": res.t_nodes, "x_nominal": ctrl["x_nominal"], "x_nodes": ctrl["x_nodes"],
         "u_nominal": ctrl["u_nominal"], "runs/cost": res.cost, "runs/final_error": res.final_error,
         "runs/max_deviation": res.max_deviation, "runs/peak_input": res.peak_input,
         "dx_mean": res.dx_mean, "dx_second_moment": res.dx_second_moment,
         "stored/x": res.x, "stored/u": res.u, "stored/y": res.y, "stored/xhat": res.xhat,
     }
     data |= {"dx_node_mean": res.dx_node_mean, "dx_node_std": res.dx_node_std}
-    units = {"t_samples": "s", "t_nodes": "s", "x_nominal": column_units(su), "u_nominal": column_units(iu),
-             "runs/final_error": column_units(su), "runs/max_deviation": column_units(su),
-             "runs/peak_input": column_units(iu), "stored/x": column_units(su), "stored/u": column_units(iu),
-             "stored/y": column_units(ou), "stored/xhat": column_units(su), "dx_mean": column_units(su)}
+    state, inp, out = column_units(su), column_units(iu), column_units(ou)
+    units = {"t_samples": "s", "t_nodes": "s", "x_nominal": state, "x_nodes": state, "u_nominal": inp,
+             "runs/final_error": state, "runs/max_deviation": state, "runs/peak_input": inp, "stored/x": state,
+             "stored/u": inp, "stored/y": out, "stored/xhat": state, "dx_mean": state, "dx_node_mean": state,
+             "dx_node_std": state}
     attrs = {k: ctrl.attrs[k] for k in ("state_names", "input_names", "output_names", "state_units",
                                         "input_units", "output_units", "method") if k in ctrl.attrs}
     traj = cfg.trajectory

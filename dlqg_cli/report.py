@@ -20,9 +20,11 @@ from numpy.typing import NDArray
 from .artifacts import Artifact, atomic_path, read_artifact, write_text_atomic
 from .errors import ArtifactError, ConfigError
 
-__all__ = ["ReportInputs", "Figure", "Report", "collect_inputs", "summary_rows", "write_report"]
+__all__ = ["ReportInputs", "Figure", "Report", "collect_inputs", "summary_rows", "write_report", "pyplot",
+           "save_figure"]
 
 _STAGES = ("simulate", "design", "optimize", "linearize")
+_FIGURE_NAMES = {"states.png", "states_band.png", "inputs.png", "open_loop.png", "gains.png", "cost.png"}
 
 
 @dataclass
@@ -85,6 +87,20 @@ def collect_inputs(paths: Sequence[str | Path]) -> ReportInputs:
     return ReportInputs(**roles)
 
 
+def _check_same_run(inputs: ReportInputs) -> None:
+    """Raise unless the artifacts belong to one run (by their sha256 provenance)."""
+    c = inputs.closed
+    if inputs.design is not None and inputs.design.sha256 not in c.attrs.get("input_sha256", []):
+        raise ArtifactError(inputs.design.path, f"is not the design {c.path} was simulated with (sha256 differs)")
+    if inputs.open is not None and inputs.open.attrs.get("input_sha256") != c.attrs.get("input_sha256"):
+        raise ArtifactError(inputs.open.path, f"was simulated with another design than {c.path}")
+    if inputs.trajectory is not None:
+        same = inputs.trajectory["x_nodes"].shape == c["x_nodes"].shape and \
+            np.array_equal(inputs.trajectory["x_nodes"], c["x_nodes"])
+        if not same:
+            raise ArtifactError(inputs.trajectory.path, f"is not the trajectory {c.path} was simulated about")
+
+
 # -- statistics ---------------------------------------------------------------------
 
 
@@ -96,6 +112,11 @@ def _names(art: Artifact, kind: str, count: int) -> list[str]:
 def _units(art: Artifact, kind: str, count: int) -> list[str]:
     units = art.attrs.get(f"{kind}_units") or [""] * count
     return list(units)
+
+
+def _quantities(names: list[str], values, units: list[str], digits: int = 3) -> str:
+    """``theta1 0.12 rad, theta2 0.3 rad`` (no unit where there is none)."""
+    return ", ".join(f"{a} {_fmt(v, digits)}" + (f" {u}" if u else "") for a, v, u in zip(names, values, units))
 
 
 def _fmt(x: float, digits: int = 4) -> str:
@@ -126,21 +147,16 @@ def summary_rows(inputs: ReportInputs) -> list[tuple[str, str]]:
     ]
     fe = c["runs/final_error"]
     rms = np.sqrt(np.mean(fe**2, axis=0))
-    rows.append(("final-state error, RMS", ", ".join(f"{a} {_fmt(v, 3)} {u}" for a, v, u in zip(sn, rms, su))))
+    rows.append(("final-state error, RMS", _quantities(sn, rms, su)))
     md = c["runs/max_deviation"]
-    rows.append(("largest deviation incl. between samples, mean over runs",
-                 ", ".join(f"{a} {_fmt(v, 3)} {u}" for a, v, u in zip(sn, md.mean(axis=0), su))))
-    rows.append(("largest deviation, worst run",
-                 ", ".join(f"{a} {_fmt(v, 3)} {u}" for a, v, u in zip(sn, md.max(axis=0), su))))
+    rows.append(("largest deviation incl. between samples, mean over runs", _quantities(sn, md.mean(axis=0), su)))
+    rows.append(("largest deviation, worst run", _quantities(sn, md.max(axis=0), su)))
     peak = c["runs/peak_input"].max(axis=0)
     bound = c.attrs.get("u_max")
     bound = None if bound is None else np.atleast_1d(np.asarray(bound, dtype=float))
     rows.append(("peak input, worst run (bound)",
-                 ", ".join(f"{a} {_fmt(v, 4)}" + (f" ({_fmt(bound[i], 4)})" if bound is not None else "") + f" {u}"
-                           for i, (a, v, u) in enumerate(zip(inn, peak, iu)))))
-    if bound is not None:
-        over = (c["runs/peak_input"] > bound[None, :] * (1 + 1e-12)).any(axis=1).mean()
-        rows.append(("runs whose input exceeds the bound", f"{100 * over:.1f} %"))
+                 ", ".join(f"{a} {_fmt(v, 4)}" + (f" ({_fmt(bound[i], 4)})" if bound is not None else "")
+                           + (f" {u}" if u else "") for i, (a, v, u) in enumerate(zip(inn, peak, iu)))))
     if inputs.open is not None:
         o = inputs.open
         ofe = np.sqrt(np.mean(o["runs/final_error"] ** 2, axis=0))
@@ -148,8 +164,27 @@ def summary_rows(inputs: ReportInputs) -> list[tuple[str, str]]:
         rows.append(("open loop: Monte-Carlo mean cost",
                      f"{_fmt(o.attrs.get('mean_cost'), 6)} ± {_fmt(o.attrs.get('cost_standard_error'), 2)}"))
         rows.append(("open loop: final-state error, RMS",
-                     ", ".join(f"{a} {_fmt(v, 3)} {u}" for a, v, u in zip(sn, ofe, su))))
+                     _quantities(sn, ofe, su)))
     return rows
+
+
+READING_NOTES = """\
+How to read this:
+
+- *predicted expected cost* is the exact expected value of the cost (eq. 9) for the
+  **linearised** plant under this compensator (SPEC 5.5); the Monte-Carlo mean is measured
+  on the **nonlinear** plant. The z-score says how many standard errors apart they are:
+  near 0 the linearisation holds; a large positive z means the noise drives the plant
+  where its linearisation is poor (SPEC 6: scale Sigma0, Xi, Theta down and the gap closes).
+- *largest deviation incl. between samples* is taken over every integration node, so it
+  shows inter-sample behaviour the sampled measurements never see.
+- *peak input* is the largest |u| applied. The ideal input of a time-optimal trajectory
+  sits on its bound, so every correction du pushes past it: the bounds of the optimisation
+  must be conservative to leave room for feedback (paper section 5), or set
+  `simulation.u_limit` to model actuator saturation.
+- *open loop* applies the ideal input alone (paper figure 9); its linear prediction uses
+  zero gains and can be far off, since the open-loop deviations grow large.
+"""
 
 
 def _markdown_table(rows: list[tuple[str, str]]) -> str:
@@ -184,16 +219,25 @@ def _label(name: str, unit: str) -> str:
     return f"{name} [{unit}]" if unit else name
 
 
-def _save(fig, path: Path) -> None:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (files only, no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    plt.close(fig)
+    return plt
+
+
+def save_figure(fig, path: Path) -> None:
+    """Save a figure as PNG atomically and free it."""
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    pyplot().close(fig)
 
 
 def _fig_states(plt, c: Artifact, path: Path) -> Figure:
-    tn, x0, xs = c["t_nodes"], c["x_nominal"], c["stored/x"]
+    tn, x0, xs = c["t_nodes"], c["x_nodes"], c["stored/x"]
     n = x0.shape[1]
     fig, axes = _grid(plt, n, "Trajectory and robot control system response (one realisation)")
     for i, ax in enumerate(axes):
@@ -203,17 +247,15 @@ def _fig_states(plt, c: Artifact, path: Path) -> Figure:
         ax.set_ylabel(_label(_names(c, "state", n)[i], _units(c, "state", n)[i]))
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
     return Figure(path, "States: one realisation",
                   "Ideal state (broken) and the closed-loop response of one Monte-Carlo run (solid), "
                   "at every integration node (paper figures 5a-8a).")
 
 
 def _fig_band(plt, c: Artifact, path: Path) -> Figure:
-    t, tn, x0 = c["t_samples"], c["t_nodes"], c["x_nominal"]
-    s = (tn.size - 1) // (t.size - 1)
-    xs0 = x0[::s]
-    mean = xs0 + c["dx_mean"]
+    t, tn, x0 = c["t_samples"], c["t_nodes"], c["x_nodes"]
+    mean = c["x_nominal"] + c["dx_mean"]
     var = np.einsum("kii->ki", c["dx_second_moment"]) - c["dx_mean"] ** 2
     sd = np.sqrt(np.maximum(var, 0.0))
     xs = c["stored/x"]
@@ -229,7 +271,7 @@ def _fig_band(plt, c: Artifact, path: Path) -> Figure:
         ax.set_ylabel(_label(_names(c, "state", n)[i], _units(c, "state", n)[i]))
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
     return Figure(path, "States: Monte-Carlo band",
                   "Mean and mean ± 2 standard deviations of the state at the sampling instants over all runs "
                   "(shaded), stored runs in grey, ideal state broken.")
@@ -252,13 +294,13 @@ def _fig_inputs(plt, c: Artifact, path: Path) -> Figure:
         ax.set_ylabel(_label(_names(c, "input", m)[i], _units(c, "input", m)[i]))
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
     return Figure(path, "Inputs", "Ideal (broken) and actual (solid) piecewise-constant inputs of one run, "
                                   "with the input bounds dotted (paper figures 5b-8b).")
 
 
 def _fig_open_loop(plt, o: Artifact, c: Artifact, path: Path) -> Figure:
-    tn, x0 = o["t_nodes"], o["x_nominal"]
+    tn, x0 = o["t_nodes"], o["x_nodes"]
     xo, xc = o["stored/x"], c["stored/x"]
     n = x0.shape[1]
     fig, axes = _grid(plt, n, "Trajectory and uncertain system response: ideal input only (open loop)")
@@ -271,7 +313,7 @@ def _fig_open_loop(plt, o: Artifact, c: Artifact, path: Path) -> Figure:
         ax.set_ylabel(_label(_names(o, "state", n)[i], _units(o, "state", n)[i]))
         ax.grid(alpha=0.3)
     axes[0].legend(loc="best", fontsize=8)
-    _save(fig, path)
+    save_figure(fig, path)
     return Figure(path, "Open loop", "The ideal input applied alone to the uncertain plant (red, up to five runs; "
                                      "paper figure 9) against the ideal state (broken) and one closed-loop run (blue).")
 
@@ -287,16 +329,18 @@ def _fig_gains(plt, d: Artifact, path: Path) -> Figure:
             ts, ys = _staircase(t, L[:, i, j])
             axes[0].plot(ts, ys, lw=1, label=f"L[{_names(d, 'input', m)[i]}, {sn[j]}]")
     axes[0].set_title(f"regulator gains L_k ({d.attrs.get('method')})")
+    axes[0].set_ylabel("input per unit state")
     for i in range(n):
         for j in range(p):
             ts, ys = _staircase(t, H[:, i, j])
             axes[1].plot(ts, ys, lw=1, label=f"H[{sn[i]}, {_names(d, 'output', p)[j]}]")
     axes[1].set_title("predictor gains H_k")
+    axes[1].set_ylabel("state per unit output")
     for ax in axes:
         ax.set_xlabel("t [s]")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6, ncol=2)
-    _save(fig, path)
+        ax.legend(fontsize=7, ncol=2)
+    save_figure(fig, path)
     return Figure(path, "Gains", "The time-varying gains computed off-line: du_k = -L_k dxhat_k and the "
                                  "one-step-ahead predictor gain H_k, held over each sampling interval.")
 
@@ -315,11 +359,11 @@ def _fig_cost(plt, c: Artifact, o: Artifact | None, path: Path) -> Figure:
         ax.axvline(float(pred), color="k", ls="--", lw=1.5, label="predicted (linear)")
     if cost.min() > 0:
         ax.set_xscale("log")
-    ax.set_xlabel("cost (9) of one run")
+    ax.set_xlabel("true cost J (eq. 9) of one run")
     ax.set_ylabel("runs")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    _save(fig, path)
+    save_figure(fig, path)
     return Figure(path, "Cost distribution", "Distribution of the true continuous-time cost (eq. 9) over the runs, "
                                              "its mean, and the design's linear prediction.")
 
@@ -335,21 +379,15 @@ def write_report(paths: Sequence[str | Path], outdir: str | Path) -> Report:
     outdir : path
         Created if needed; files in it of the same names are replaced.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     inputs = collect_inputs(paths)
     out = Path(outdir)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"cannot create the report directory: {exc.strerror}", source=str(out)) from None
+    _check_same_run(inputs)
     c = inputs.closed
-    for art in inputs.all[1:]:
-        if art.attrs.get("n") != c.attrs.get("n") or art.attrs.get("m") != c.attrs.get("m"):
-            raise ArtifactError(art.path, f"belongs to another model than {c.path} (dimensions differ)")
     figures = [_fig_states(plt, c, out / "states.png"), _fig_band(plt, c, out / "states_band.png"),
                _fig_inputs(plt, c, out / "inputs.png")]
     if inputs.open is not None:
@@ -358,10 +396,12 @@ def write_report(paths: Sequence[str | Path], outdir: str | Path) -> Report:
         figures.append(_fig_gains(plt, inputs.design, out / "gains.png"))
     figures.append(_fig_cost(plt, c, inputs.open, out / "cost.png"))
 
+    for name in _FIGURE_NAMES - {f.path.name for f in figures}:
+        (out / name).unlink(missing_ok=True)  # a figure of an earlier report that this one does not make
     rows = summary_rows(inputs)
     sources = "\n".join(f"- `{a.path.name}` ({a.stage}, sha256 `{a.sha256[:12]}`)" for a in inputs.all)
     summary = out / "summary.md"
-    write_text_atomic(summary, f"# Summary\n\n{_markdown_table(rows)}\nMade from:\n\n{sources}\n")
+    write_text_atomic(summary, f"# Summary\n\n{_markdown_table(rows)}\n{READING_NOTES}\nMade from:\n\n{sources}\n")
     index = out / "index.md"
     body = [f"# dlqg report\n\nSee [summary.md](summary.md) for the numbers.\n\n{_markdown_table(rows)}"]
     for fig in figures:

@@ -20,13 +20,13 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from .artifacts import atomic_path, write_artifact, write_text_atomic
+from .artifacts import write_artifact, write_text_atomic
 from .config import parse_config
 from .errors import ConfigError, DlqgError
 
 __all__ = ["SweepPoint", "SweepResult", "sweep", "write_sweep", "sweep_point", "METHODS"]
 
-METHODS = ("digital", "discrete", "emulated")
+METHODS = ("digital", "discrete", "emulated")  # = design.METHODS (a test keeps them equal; design imports scipy)
 
 
 @dataclass
@@ -187,11 +187,9 @@ TABLE_HEADER = ["T [ms]", "N", "t_f [s]", "method", "predicted cost", "MC true c
 
 def write_sweep(result: SweepResult, output: str | Path, *, config_toml: str = "", command: str = "") -> dict[str, Path]:
     """Write ``sweep.h5``, the table ``<stem>.md`` and the figure ``<stem>.png`` beside it."""
-    import matplotlib
+    from .report import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     output = Path(output)
     P, M = len(result.points), len(result.methods)
     grab = lambda attr: np.array([[getattr(p, attr).get(m, np.nan) for m in result.methods]  # noqa: E731
@@ -221,11 +219,16 @@ def write_sweep(result: SweepResult, output: str | Path, *, config_toml: str = "
     order = np.argsort(T)
     for j, m in enumerate(result.methods):
         ok = data["ok"][order]
-        ax1.errorbar(T[order][ok], data["mc_mean_cost"][order, j][ok], yerr=2 * data["mc_standard_error"][order, j][ok],
-                     marker="o", capsize=3, color=f"C{j}", label=f"{m}: Monte-Carlo (± 2 SE)")
-        ax1.plot(T[order][ok], data["predicted_cost"][order, j][ok], ls="--", color=f"C{j}", label=f"{m}: predicted")
+        # methods often nearly coincide (digital and discrete with these weights):
+        # offset markers and distinct styles keep every curve visible
+        shift = 1.0 + 0.01 * (j - (M - 1) / 2)
+        ax1.errorbar(T[order][ok] * shift, data["mc_mean_cost"][order, j][ok],
+                     yerr=2 * data["mc_standard_error"][order, j][ok], marker="osD"[j % 3], ms=5, capsize=3,
+                     color=f"C{j}", ls="-", label=f"{m}: Monte-Carlo (± 2 SE)")
+        ax1.plot(T[order][ok], data["predicted_cost"][order, j][ok], ls=("--", ":", "-.")[j % 3], lw=1.5,
+                 color=f"C{j}", label=f"{m}: predicted (linear)")
     ax1.set_xlabel("sample time T [ms]")
-    ax1.set_ylabel("true cost (9)")
+    ax1.set_ylabel("true cost J (eq. 9)")
     ax1.set_yscale("log")
     ax1.grid(alpha=0.3)
     ax1.legend(fontsize=7)
@@ -234,7 +237,5 @@ def write_sweep(result: SweepResult, output: str | Path, *, config_toml: str = "
     ax2.set_xlabel("sample time T [ms]")
     ax2.set_ylabel("time-optimal t_f [s]")
     ax2.grid(alpha=0.3)
-    with atomic_path(png) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
-    plt.close(fig)
+    save_figure(fig, png)
     return {"sweep": h5, "table": md, "figure": png}

@@ -84,7 +84,7 @@ def test_reader_errors_name_the_file(tmp_path):
         with pytest.raises(ArtifactError, match=message) as info:
             read_artifact(path, "optimize")
         assert str(path) in str(info.value)
-    with pytest.raises(ArtifactError, match=r"is a 'optimize' artifact, expected 'design' \(made by `dlqg design`\)"):
+    with pytest.raises(ArtifactError, match=r"is an 'optimize' artifact, expected 'design' \(made by `dlqg design`\)"):
         read_artifact(good, "design")
     with pytest.raises(ArtifactError, match="missing dataset 'Gamma'"):
         read_artifact(good, "optimize", require=["Gamma"])

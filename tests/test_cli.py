@@ -13,11 +13,28 @@ from dlqg_cli.cli import app
 runner = CliRunner()
 
 
-def test_help_lists_the_subcommands():
+def test_help_lists_the_subcommands_in_pipeline_order():
     result = runner.invoke(app, ["--help"])
     assert result.exit_code == 0
-    for name in ("config", "linearize"):
-        assert name in result.output
+    lines = result.output.split("Commands:")[1].splitlines()
+    names = [line.split()[0] for line in lines if line.startswith("  ") and not line.startswith("   ")]
+    assert names == ["optimize", "linearize", "design", "simulate", "report", "run", "sweep", "config"]
+
+
+def test_every_subcommand_help_has_an_example():
+    for name in ("optimize", "linearize", "design", "simulate", "report", "run", "sweep", "config"):
+        result = runner.invoke(app, [name, "--help"])
+        assert result.exit_code == 0 and "Example" in result.output, name
+
+
+def test_design_methods_agree_everywhere():
+    # the CLI keeps its own copy (it must not import scipy for --help); this keeps them equal
+    from dlqg_cli.cli.design_cmd import Method
+    from dlqg_cli.config import KEYS
+    from dlqg_cli.design import METHODS
+    from dlqg_cli.sweep import METHODS as SWEEP_METHODS
+
+    assert tuple(m.value for m in Method) == METHODS == KEYS["design"]["method"].choices == SWEEP_METHODS
 
 
 def test_version():
@@ -48,10 +65,11 @@ def test_bad_artifact_exits_3_naming_the_file(tmp_path):
 
 
 def test_help_does_not_import_heavy_modules():
-    # `dlqg --help` must be instant: numpy, scipy, h5py and matplotlib load lazily
+    # `dlqg --help` must be instant: numpy, scipy, h5py, matplotlib and rich load lazily
     code = (
-        "import sys; from dlqg_cli.cli import app; "
-        "heavy = [m for m in ('numpy', 'scipy', 'h5py', 'matplotlib') if m in sys.modules]; "
+        "import sys; from typer.testing import CliRunner; from dlqg_cli.cli import app; "
+        "r = CliRunner().invoke(app, ['--help']); assert r.exit_code == 0; "
+        "heavy = [m for m in ('numpy', 'scipy', 'h5py', 'matplotlib', 'rich') if m in sys.modules]; "
         "print(','.join(heavy))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

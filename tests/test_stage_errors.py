@@ -44,7 +44,7 @@ def _fails(args: list[str], code: int, *needles: str, out: Path | None = None) -
 def test_wrong_stage_artifacts(lti, tmp_path):
     out = tmp_path / "x.h5"
     _fails(["design", LTI, str(lti / "t.h5"), "-o", str(out)], 3, str(lti / "t.h5"),
-           "is a 'optimize' artifact, expected 'linearize'", out=out)
+           "is an 'optimize' artifact, expected 'linearize'", out=out)
     _fails(["simulate", LTI, str(lti / "l.h5"), "-o", str(out)], 3, "expected 'design'", out=out)
     _fails(["linearize", LTI, str(lti / "c.h5"), "-o", str(out)], 3, "expected 'optimize'", out=out)
 
@@ -138,3 +138,42 @@ def test_unwritable_output(lti):
 def test_bad_method_is_a_usage_error(lti, tmp_path):
     r = runner.invoke(app, ["design", LTI, str(lti / "l.h5"), "-o", str(tmp_path / "x.h5"), "--method", "lqr"])
     assert r.exit_code == 2 and not (tmp_path / "x.h5").exists()
+
+
+def test_arguments_swapped(lti, tmp_path):
+    _fails(["linearize", str(lti / "t.h5"), LTI, "-o", str(tmp_path / "x.h5")], 2, str(lti / "t.h5"),
+           "is an HDF5 artifact, expected a TOML config (are the arguments swapped?)")
+
+
+def test_output_is_the_input_or_a_directory(lti, tmp_path):
+    copy = tmp_path / "t.h5"
+    copy.write_bytes((lti / "t.h5").read_bytes())
+    before = copy.read_bytes()
+    _fails(["linearize", LTI, str(copy), "-o", str(copy)], 2, "is also the input artifact")
+    assert copy.read_bytes() == before
+    _fails(["linearize", LTI, str(copy), "-o", str(tmp_path)], 2, "is a directory, expected a file name")
+
+
+def test_uncontrollable_plant_is_a_numerical_failure(tmp_path):
+    out = tmp_path / "t.h5"
+    _fails(["optimize", LTI, "-o", str(out), "--set", "model.B=[[0.0], [0.0]]"], 1,
+           "trajectory.x_final unreachable", out=out)
+
+
+def test_set_none_removes_a_key(tmp_path):
+    r = runner.invoke(app, ["config", LTI, "--set", "trajectory.segments=none", "--set", "trajectory.sample_time=0.25"])
+    assert r.exit_code == 0, r.output
+    assert "sample_time = 0.25" in r.stdout and "segments" not in r.stdout.split("[trajectory]")[1].split("[")[0]
+
+
+def test_sweep_where_every_point_fails_exits_1(tmp_path):
+    out = tmp_path / "sweep.h5"
+    r = runner.invoke(app, ["sweep", LTI, "--sample-times", "0.05,0.1", "--runs", "64", "--methods", "digital",
+                            "--set", "trajectory.max_segments=5", "-o", str(out)])
+    assert r.exit_code == 1 and "every sample time failed" in r.stderr
+    assert out.exists() and "failed" in out.with_suffix(".md").read_text()  # the reasons are kept
+
+
+def test_sweep_bad_sample_times_is_a_usage_error(tmp_path):
+    r = runner.invoke(app, ["sweep", LTI, "--sample-times", "0.05,abc", "-o", str(tmp_path / "s.h5")])
+    assert r.exit_code == 2 and "--sample-times" in r.output and "internal error" not in r.output

@@ -13,7 +13,7 @@ import json
 import shlex
 import sys
 from pathlib import Path
-from typing import Annotated, Any, Callable, Iterator, Optional
+from typing import Annotated, Any, Callable, Optional
 
 import typer
 
@@ -23,6 +23,9 @@ __all__ = [
     "ConfigArg",
     "SetOpt",
     "JsonOpt",
+    "RunsOpt",
+    "SeedOpt",
+    "format_progress",
     "state",
     "command",
     "emit",
@@ -32,16 +35,26 @@ __all__ = [
 ]
 
 ConfigArg = Annotated[
-    Path, typer.Argument(help="TOML config file (see README: config reference).", show_default=False)
+    Path,
+    typer.Argument(metavar="CONFIG", help="TOML config file (see README: config reference).", show_default=False),
 ]
 SetOpt = Annotated[
     Optional[list[str]],
     typer.Option(
         "--set",
         metavar="SECTION.KEY=VALUE",
-        help="Override a config key; VALUE in TOML syntax (e.g. 'noise.Xi=[1,1,1,1]'). Repeatable.",
+        help="Override a config key; VALUE in TOML syntax (e.g. 'noise.Xi=[1,1,1,1]'), "
+        "a bare word is a string, 'none' removes the key. Repeatable.",
         show_default=False,
     ),
+]
+RunsOpt = Annotated[
+    Optional[int],
+    typer.Option("--runs", help="Monte-Carlo runs (default: [simulation] runs).", show_default=False),
+]
+SeedOpt = Annotated[
+    Optional[int],
+    typer.Option("--seed", help="Random seed (default: [simulation] seed).", show_default=False),
 ]
 JsonOpt = Annotated[
     bool, typer.Option("--json", help="Print what was written as one JSON object instead of paths.")
@@ -81,7 +94,7 @@ def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], 
             except Exception as exc:  # a bug: say so in one line, keep the traceback for --debug
                 if state.debug:
                     raise
-                _fail(f"internal error: {type(exc).__name__}: {exc} (rerun with --debug for the traceback)", 1)
+                _fail(f"internal error: {type(exc).__name__}: {exc} (rerun as `dlqg --debug ...` for the traceback)", 1)
 
         return app.command(name, **kwargs)(wrapper)
 
@@ -116,6 +129,11 @@ def _json_default(obj: Any) -> Any:
     if hasattr(obj, "tolist"):
         return obj.tolist()
     return str(obj)
+
+
+def format_progress(info: dict[str, Any]) -> str:
+    """One status line from an optimizer progress dict."""
+    return ", ".join(f"{k} {v:.6g}" if isinstance(v, float) else f"{k} {v}" for k, v in info.items())
 
 
 def stderr_console():

@@ -14,7 +14,9 @@ def config_command(config: ConfigArg, set_: SetOpt = None) -> None:
 
     Every stage reads the same file; this shows exactly what they will see.
 
-    Example:  dlqg config configs/ibm7535_angles.toml --set noise.Theta=[4e-4,4e-4]
+    \b
+    Example:
+      dlqg config configs/ibm7535_angles.toml --set noise.Theta=[4e-4,4e-4]
     """
     from ..config import load_config
 

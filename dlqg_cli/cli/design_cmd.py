@@ -22,7 +22,8 @@ class Method(str, Enum):
 def design_command(
     ctx: typer.Context,
     config: ConfigArg,
-    linear: Annotated[Path, typer.Argument(help="Linearization artifact from `dlqg linearize`.", show_default=False)],
+    linear: Annotated[Path, typer.Argument(metavar="LINEAR", help="Linearization artifact from `dlqg linearize`.",
+                                           show_default=False)],
     output: Annotated[Path, typer.Option("-o", "--output", help="Artifact to write.")] = Path("controller.h5"),
     method: Annotated[
         Optional[Method],
@@ -39,10 +40,9 @@ def design_command(
     weighs the samples only. emulated: Athans' continuous LQR sampled. All
     three are judged by the same true continuous cost of the sampled loop.
 
+    \b
     Examples:
-
       dlqg design configs/ibm7535_angles.toml linear.h5 -o controller.h5
-
       dlqg design configs/ibm7535_angles.toml linear.h5 --method discrete -o discrete.h5
     """
     from ..config import load_config

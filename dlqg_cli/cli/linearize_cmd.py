@@ -15,7 +15,8 @@ from ._common import ConfigArg, JsonOpt, SetOpt, command, command_line, emit
 def linearize_command(
     ctx: typer.Context,
     config: ConfigArg,
-    trajectory: Annotated[Path, typer.Argument(help="Trajectory artifact from `dlqg optimize`.", show_default=False)],
+    trajectory: Annotated[Path, typer.Argument(metavar="TRAJECTORY", help="Trajectory artifact from `dlqg optimize`.",
+                                               show_default=False)],
     output: Annotated[Path, typer.Option("-o", "--output", help="Artifact to write.")] = Path("linear.h5"),
     set_: SetOpt = None,
     json_: JsonOpt = False,
@@ -25,7 +26,9 @@ def linearize_command(
     The Jacobians are the model's exact ones (analytic or complex-step),
     evaluated at every node and RK4 midpoint the design stage integrates on.
 
-    Example:  dlqg linearize configs/ibm7535_angles.toml trajectory.h5 -o linear.h5
+    \b
+    Example:
+      dlqg linearize configs/ibm7535_angles.toml trajectory.h5 -o linear.h5
     """
     from ..config import load_config
     from ..pipeline import linearize_file

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from . import app
-from ._common import ConfigArg, JsonOpt, SetOpt, command, command_line, emit, stderr_console
+from ._common import ConfigArg, JsonOpt, SetOpt, command, command_line, emit, format_progress, stderr_console
 
 
 @command(app, "optimize")
@@ -27,11 +27,11 @@ def optimize_command(
     minimises a quadratic cost over a fixed final_time. Several starts are
     tried and the best is kept (the table on stderr shows them).
 
+    \b
     Examples:
-
       dlqg optimize configs/ibm7535_angles.toml -o trajectory.h5
-
       traj=$(dlqg optimize configs/ibm7535_angles.toml --set trajectory.segments=40 -o t40.h5)
+      dlqg optimize configs/ibm7535_angles.toml --set trajectory.segments=none --set trajectory.sample_time=0.05
     """
     from ..config import load_config
     from ..pipeline import optimize_file
@@ -40,8 +40,7 @@ def optimize_command(
     console = stderr_console()
     with console.status("optimizing ...") as status:
         def progress(info: dict) -> None:
-            parts = [f"{k} {v:.6g}" if isinstance(v, float) else f"{k} {v}" for k, v in info.items()]
-            status.update("optimizing: " + ", ".join(parts))
+            status.update("optimizing: " + format_progress(info))
 
         path, res = optimize_file(cfg, output, command=command_line(ctx), progress=progress)
     _print_summary(console, res)

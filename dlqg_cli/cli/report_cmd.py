@@ -26,6 +26,7 @@ def print_summary(rows: list[tuple[str, str]], title: str) -> None:
 @command(app, "report")
 def report_command(
     artifacts: Annotated[list[Path], typer.Argument(
+        metavar="ARTIFACT...",
         help="A closed-loop simulation artifact, optionally an open-loop one, the design and the trajectory.",
         show_default=False)],
     output: Annotated[Path, typer.Option("-o", "--output", help="Directory for the figures and tables.")] = Path(

@@ -8,7 +8,8 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
-from ._common import ConfigArg, JsonOpt, SetOpt, command, command_line, emit, stderr_console
+from ._common import (ConfigArg, JsonOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit, format_progress,
+                      stderr_console)
 
 
 @command(app, "run")
@@ -18,10 +19,8 @@ def run_command(
     output: Annotated[Optional[Path], typer.Option(
         "-o", "--output", help="Directory for every artifact and the report [default: results/<config name>/].",
         show_default=False)] = None,
-    runs: Annotated[Optional[int], typer.Option("--runs", help="Monte-Carlo runs (default: [simulation] runs).",
-                                                show_default=False)] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed", help="Random seed (default: [simulation] seed).",
-                                                show_default=False)] = None,
+    runs: RunsOpt = None,
+    seed: SeedOpt = None,
     set_: SetOpt = None,
     json_: JsonOpt = False,
 ) -> None:
@@ -48,8 +47,7 @@ def run_command(
 
         def progress(*args, **kw) -> None:
             if args and isinstance(args[0], dict):
-                info = ", ".join(f"{k} {v:.5g}" if isinstance(v, float) else f"{k} {v}" for k, v in args[0].items())
-                status.update(f"[bold]optimize[/bold]: {info}")
+                status.update(f"[bold]optimize[/bold]: {format_progress(args[0])}")
             elif len(args) >= 2:
                 status.update(f"[bold]simulate[/bold]: {args[0]}/{args[1]} runs")
 

@@ -3,24 +3,24 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated
 
 import typer
 
 from . import app
-from ._common import ConfigArg, JsonOpt, SetOpt, command, command_line, emit, progress_bar, stderr_console
+from ._common import (ConfigArg, JsonOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit, progress_bar,
+                      stderr_console)
 
 
 @command(app, "simulate")
 def simulate_command(
     ctx: typer.Context,
     config: ConfigArg,
-    controller: Annotated[Path, typer.Argument(help="Controller artifact from `dlqg design`.", show_default=False)],
+    controller: Annotated[Path, typer.Argument(metavar="CONTROLLER", help="Controller artifact from `dlqg design`.",
+                                               show_default=False)],
     output: Annotated[Path, typer.Option("-o", "--output", help="Artifact to write.")] = Path("simulation.h5"),
-    runs: Annotated[Optional[int], typer.Option("--runs", help="Monte-Carlo runs (default: [simulation] runs).",
-                                                show_default=False)] = None,
-    seed: Annotated[Optional[int], typer.Option("--seed", help="Random seed (default: [simulation] seed).",
-                                                show_default=False)] = None,
+    runs: RunsOpt = None,
+    seed: SeedOpt = None,
     open_loop: Annotated[bool, typer.Option("--open-loop", help="Apply the ideal input only (paper figure 9).")] = False,
     set_: SetOpt = None,
     json_: JsonOpt = False,
@@ -30,14 +30,13 @@ def simulate_command(
     Each run starts from x(t_0) ~ N(x0_mean, Sigma0), adds white process
     noise of intensity Xi on every RK4 step, samples y_k = g(x(t_k)) +
     theta_k and applies the compensator's input through a zero-order hold.
-    The same seed gives bit-identical results.
+    The same seed gives bit-identical results. [simulation.plant] makes the
+    simulated plant differ from the design model (robustness).
 
+    \b
     Examples:
-
       dlqg simulate configs/ibm7535_angles.toml controller.h5 --runs 2000 -o sim.h5
-
       dlqg simulate configs/ibm7535_angles.toml controller.h5 --open-loop -o open.h5
-
       dlqg simulate configs/ibm7535_angles.toml controller.h5 --set simulation.plant.m2=23.1
     """
     from ..config import load_config
@@ -47,9 +46,9 @@ def simulate_command(
     with progress_bar("simulate", total=runs or cfg.simulation.runs) as bar:
         path, res = simulate_file(cfg, controller, output, runs=runs, seed=seed, open_loop=open_loop,
                                   command=command_line(ctx), progress=bar)
-    stderr_console().print(
-        f"simulate{' (open loop)' if open_loop else ''}: {res.runs} runs, mean cost {res.mean_cost:.6g} "
-        f"± {res.cost_standard_error:.2g} (standard error)"
-    )
+    se = res.cost_standard_error
+    spread = f" ± {se:.2g} (standard error)" if se == se else " (one run: no standard error)"
+    stderr_console().print(f"simulate{' (open loop)' if open_loop else ''}: {res.runs} run{'s' * (res.runs != 1)}, "
+                           f"mean cost {res.mean_cost:.6g}{spread}")
     emit({"simulate": path}, json_, {"runs": res.runs, "mean_cost": res.mean_cost,
                                      "cost_standard_error": res.cost_standard_error})

@@ -8,7 +8,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
-from ._common import ConfigArg, JsonOpt, SetOpt, command, command_line, emit, progress_bar, stderr_console
+from ._common import ConfigArg, JsonOpt, SeedOpt, SetOpt, command, command_line, emit, progress_bar, stderr_console
 
 
 def _floats(text: str, name: str) -> list[float]:
@@ -26,8 +26,7 @@ def sweep_command(
                                               show_default=False)],
     methods: Annotated[str, typer.Option("--methods", help="Comma-separated design methods.")] = "digital,discrete,emulated",
     runs: Annotated[int, typer.Option("--runs", help="Monte-Carlo runs per point and method.")] = 200,
-    seed: Annotated[Optional[int], typer.Option("--seed", help="Random seed (default: [simulation] seed).",
-                                                show_default=False)] = None,
+    seed: SeedOpt = None,
     jobs: Annotated[int, typer.Option("--jobs", "-j", help="Points run in parallel (processes).")] = 1,
     output: Annotated[Path, typer.Option("-o", "--output", help="Sweep artifact; the .md table and .png figure go beside it.")] = Path("sweep.h5"),
     keep: Annotated[Optional[Path], typer.Option("--keep-artifacts", help="Keep every point's artifacts in this directory.",
@@ -45,6 +44,7 @@ def sweep_command(
       dlqg sweep configs/ibm7535_angles.toml --sample-times 0.03,0.05,0.07,0.1 --runs 200 -j 2 -o sweep.h5
     """
     from ..config import apply_overrides, load_config, read_config_document
+    from ..errors import NumericalError
     from ..sweep import TABLE_HEADER, sweep, table_rows, write_sweep
 
     cfg = load_config(config, set_ or ())  # validates the file and the overrides up front
@@ -67,3 +67,6 @@ def sweep_command(
         table.add_row(*row)
     stderr_console().print(table)
     emit(written, json_, {"failed": [p.sample_time for p in result.points if not p.ok]})
+    if not any(p.ok for p in result.points):
+        raise NumericalError(f"every sample time failed (reasons in {written['table']}); the first: "
+                             f"{result.points[0].reason}")
