@@ -403,6 +403,6 @@ def run_pipeline(
         command=command, progress=progress)
     note("report")
     report = write_report([paths["simulate"], paths["simulate_open_loop"], paths["design"], paths["optimize"]], out)
-    paths |= {"report": report.index, "summary": report.summary}
+    paths |= {"report": report.index, "summary": report.summary} | {f.path.stem: f.path for f in report.figures}
     return {"paths": paths, "report": report, "trajectory": traj, "design": des, "simulation": sim,
             "open_loop": open_sim}

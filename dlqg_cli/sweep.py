@@ -169,6 +169,12 @@ def sweep(
     return SweepResult(methods=tuple(methods), runs=runs, points=[p for p in points if p is not None])
 
 
+def matplotlib_ticker():
+    import matplotlib.ticker
+
+    return matplotlib.ticker
+
+
 def table_rows(result: SweepResult) -> list[list[str]]:
     """Rows (T, N, t_f, method, predicted, MC mean ± SE, status) of the sweep table."""
     rows = []
@@ -230,12 +236,14 @@ def write_sweep(result: SweepResult, output: str | Path, *, config_toml: str = "
     ax1.set_xlabel("sample time T [ms]")
     ax1.set_ylabel("true cost J (eq. 9)")
     ax1.set_yscale("log")
+    ax1.yaxis.set_major_formatter(matplotlib_ticker().ScalarFormatter())
+    ax1.yaxis.set_minor_formatter(matplotlib_ticker().ScalarFormatter())
     ax1.grid(alpha=0.3)
     ax1.legend(fontsize=7)
     ok = data["ok"][order]
     ax2.plot(T[order][ok], data["final_time"][order][ok], "ko-")
     ax2.set_xlabel("sample time T [ms]")
-    ax2.set_ylabel("time-optimal t_f [s]")
+    ax2.set_ylabel("t_f = N T [s] (least N reaching the target)")
     ax2.grid(alpha=0.3)
     save_figure(fig, png)
     return {"sweep": h5, "table": md, "figure": png}
