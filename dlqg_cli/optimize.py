@@ -1154,7 +1154,44 @@ class _Context:
         return self.engine.evaluate([_Request(traj, U, h, jac, nodes, sequential)])[0]
 
 
-class _TimeNLP:
+class _StateBounds:
+    """State bounds at every integration node, shared by the transcriptions.
+
+    ``brows`` lists (state, sign, bound); ``_sens_cols`` selects the columns
+    of the node sensitivities that belong to the unknowns z.
+    """
+
+    ctx: "_Context"
+    nz: int
+    col: NDArray
+    brows: list[tuple[int, float, float]]
+    _sens_cols: slice = slice(None)
+
+    def _bound_rows(self, ctx: "_Context") -> None:
+        rows = []
+        for i in range(ctx.n):
+            if np.isfinite(ctx.xmax[i]):
+                rows.append((i, -1.0, ctx.xmax[i]))
+            if np.isfinite(ctx.xmin[i]):
+                rows.append((i, 1.0, ctx.xmin[i]))
+        self.brows = rows
+
+    # state bounds (>= 0), scaled
+    def cin(self, ev: "_Eval", z: NDArray | None = None) -> NDArray:
+        if not self.brows:
+            return np.zeros(0)
+        Y = ev.nodes[1:]
+        return np.concatenate([sg * (Y[:, i] - b) / self.ctx.x_scale[i] for i, sg, b in self.brows])
+
+    def jin(self, ev: "_Eval", z: NDArray | None = None) -> NDArray:
+        if not self.brows:
+            return np.zeros((0, self.nz))
+        Sn = ev.S_nodes[1:]
+        return np.concatenate([sg * Sn[:, i, self._sens_cols] * self.col[None, :] / self.ctx.x_scale[i]
+                               for i, sg, b in self.brows])
+
+
+class _TimeNLP(_StateBounds):
     """Time-optimal transcription on N intervals: z = (v.ravel(), tau), u = v u_max, t_f = tau t_ref."""
 
     def __init__(self, ctx: _Context, N: int, t_ref: float):
@@ -1170,16 +1207,6 @@ class _TimeNLP:
         self.bounds = list(zip(lo, hi))
         self.lo, self.hi = lo, hi
         self._bound_rows(ctx)
-
-    def _bound_rows(self, ctx: _Context) -> None:
-        # state-bound constraints at nodes 1..L: rows of (node, state, sign)
-        rows = []
-        for i in range(ctx.n):
-            if np.isfinite(ctx.xmax[i]):
-                rows.append((i, -1.0, ctx.xmax[i]))
-            if np.isfinite(ctx.xmin[i]):
-                rows.append((i, 1.0, ctx.xmin[i]))
-        self.brows = rows
 
     def unpack(self, z: NDArray) -> tuple[NDArray, float]:
         U = z[: self.nv].reshape(self.N, self.ctx.m) * self.ctx.umax
@@ -1199,19 +1226,6 @@ class _TimeNLP:
     def jeq(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
         return ev.S[-1] * self.col[None, :] / self.ctx.x_scale[:, None]
 
-    # state bounds (>= 0), scaled
-    def cin(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
-        if not self.brows:
-            return np.zeros(0)
-        Y = ev.nodes[1:]
-        return np.concatenate([sg * (Y[:, i] - b) / self.ctx.x_scale[i] for i, sg, b in self.brows])
-
-    def jin(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
-        if not self.brows:
-            return np.zeros((0, self.nz))
-        Sn = ev.S_nodes[1:]
-        return np.concatenate([sg * Sn[:, i, :] * self.col[None, :] / self.ctx.x_scale[i]
-                               for i, sg, b in self.brows])
 
 
 class _Switching:
@@ -2283,7 +2297,7 @@ def _coarsest(ctx: _Context) -> int:
 # =============================================================================
 
 
-class _FixedNLP:
+class _FixedNLP(_StateBounds):
     """Transcription at a fixed final time: z = v.ravel() with u = v u_scale.
 
     ``nx`` is the number of plant states (the engine may carry a quadrature
@@ -2306,7 +2320,8 @@ class _FixedNLP:
                        for a, b in zip(self.lo, self.hi)]
         self.terminal = terminal
         self.nx = ctx.n
-        _TimeNLP._bound_rows(self, ctx)  # type: ignore[arg-type]
+        self._sens_cols = slice(None, self.nv)  # drop the step-length column: h is fixed here
+        self._bound_rows(ctx)
 
     def unpack(self, z: NDArray) -> tuple[NDArray, float]:
         return z.reshape(self.N, self.ctx.m) * self.u_scale, self.h
@@ -2324,18 +2339,6 @@ class _FixedNLP:
             return np.zeros((0, self.nz))
         return ev.S[-1][: self.nx, : self.nv] * self.col[None, :] / self.ctx.x_scale[:, None]
 
-    def cin(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
-        if not self.brows:
-            return np.zeros(0)
-        Y = ev.nodes[1:]
-        return np.concatenate([sg * (Y[:, i] - b) / self.ctx.x_scale[i] for i, sg, b in self.brows])
-
-    def jin(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
-        if not self.brows:
-            return np.zeros((0, self.nz))
-        Sn = ev.S_nodes[1:]
-        return np.concatenate([sg * Sn[:, i, : self.nv] * self.col[None, :] / self.ctx.x_scale[i]
-                               for i, sg, b in self.brows])
 
 
 class _QuadModel:
