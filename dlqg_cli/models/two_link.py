@@ -187,40 +187,41 @@ class TwoLink(PlantModel):
         return out
 
     def dfdx(self, x: NDArray, u: NDArray, t: float) -> NDArray:
+        # qdd_x = M^-1 (-dT/dx - dM/dx qdd), M depending on th2 only; written
+        # out entry by entry (the optimiser calls this on every RK4 stage)
         P = self.params
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-        x = np.broadcast_to(x, shape + (4,))
-        th1, th2, d1, d2 = (x[..., i] for i in range(4))
-        qdd = self.f(x, u, t)[..., 2:]
-        a, b, c = self._minv(x)  # M^-1 = [[a, b], [b, c]]
+        qdd = self.f(x, u, t)
+        q1, q2 = qdd[..., 2], qdd[..., 3]
+        d1, d2 = x[..., 2], x[..., 3]
+        k = P.m2 * P.l1 * P.lc2
+        c2, s2 = np.cos(x[..., 1]), np.sin(x[..., 1])
+        h, dh = k * s2, k * c2
+        M22 = P.m2 * P.lc2**2 + P.I2
+        M12 = k * c2 + M22
+        M11 = (P.I1_joint + P.m2 * (P.l1**2 + P.lc2**2) + P.I2) + 2 * k * c2
+        inv_det = 1.0 / (M11 * M22 - M12 * M12)
+        a, b, c = M22 * inv_det, -M12 * inv_det, M11 * inv_det  # M^-1 = [[a, b], [b, c]]
 
-        s2, c2 = np.sin(th2), np.cos(th2)
-        h = P.m2 * P.l1 * P.lc2 * s2
-        dh = P.m2 * P.l1 * P.lc2 * c2
-        s1, s12 = np.sin(th1), np.sin(th1 + th2)
-        dG2 = -P.m2 * P.lc2 * P.gravity * s12  # dG2/dth1 = dG2/dth2 = dG1/dth2
-        dG1_dth1 = -(P.m1_lc1 + P.m2 * P.l1) * P.gravity * s1 + dG2
-        _, dF1 = self._friction(d1, 0)
-        _, dF2 = self._friction(d2, 1)
-
-        # dT/dx, columns (th1, th2, d1, d2), rows (T1, T2)
-        zero = np.zeros(shape)
-        dT = np.empty(shape + (2, 4))
-        dT[..., 0, :] = np.stack([dG1_dth1, -dh * d2**2 - 2 * dh * d1 * d2 + dG2,
-                                  -2 * h * d2 + dF1, -2 * h * d2 - 2 * h * d1], axis=-1)
-        dT[..., 1, :] = np.stack([dG2 + zero, dh * d1**2 + dG2, 2 * h * d1, dF2 + zero], axis=-1)
-        # dM/dth2 qdd (M depends on th2 only)
-        dM12 = -h  # d(m2 l1 lc2 cos th2)/dth2
-        dM11 = 2 * dM12
-        rhs = -dT
-        rhs[..., 0, 1] -= dM11 * qdd[..., 0] + dM12 * qdd[..., 1]
-        rhs[..., 1, 1] -= dM12 * qdd[..., 0]
-        # qdd_x = M^-1 (-dM/dx qdd - dT/dx)
+        # rows of -dT/dx - dM/dx qdd, columns (th1, th2, d1, d2); dM11 = -2h, dM12 = -h
+        r1 = [0.0, dh * d2 * (d2 + 2 * d1) + h * (2 * q1 + q2), 2 * h * d2, 2 * h * (d1 + d2)]
+        r2 = [0.0, h * q1 - dh * d1 * d1, -2 * h * d1, 0.0]
+        if P.gravity:
+            th1 = x[..., 0]
+            dG2 = -P.m2 * P.lc2 * P.gravity * np.sin(th1 + x[..., 1])  # = dG2/dth1 = dG2/dth2 = dG1/dth2
+            r1[0] = (P.m1_lc1 + P.m2 * P.l1) * P.gravity * np.sin(th1) - dG2
+            r1[1] = r1[1] - dG2
+            r2[0] = -dG2
+            r2[1] = r2[1] - dG2
+        if any(P.coulomb) or any(P.viscous):
+            r1[2] = r1[2] - self._friction(d1, 0)[1]
+            r2[3] = r2[3] - self._friction(d2, 1)[1]
         J = np.zeros(shape + (4, 4))
         J[..., 0, 2] = 1.0
         J[..., 1, 3] = 1.0
-        J[..., 2, :] = a[..., None] * rhs[..., 0, :] + b[..., None] * rhs[..., 1, :]
-        J[..., 3, :] = b[..., None] * rhs[..., 0, :] + c[..., None] * rhs[..., 1, :]
+        for col in range(4):
+            J[..., 2, col] = a * r1[col] + b * r2[col]
+            J[..., 3, col] = b * r1[col] + c * r2[col]
         return J
