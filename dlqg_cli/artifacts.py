@@ -26,7 +26,7 @@ import datetime as _dt
 import hashlib
 import json
 import os
-import tempfile
+import secrets
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,7 +48,8 @@ __all__ = [
     "write_text_atomic",
 ]
 
-SCHEMA_VERSION = 1
+# 2: the simulate artifact's x_nominal is at the samples (was: at the nodes), x_nodes added
+SCHEMA_VERSION = 2
 # Datasets above this many elements are gzip-compressed; below it the
 # compression header costs more than it saves.
 _COMPRESS_ABOVE = 4096
@@ -235,20 +236,18 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     path = Path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        tmp, fd = _create_temporary(path)
     except OSError as exc:
         raise ConfigError(f"cannot write here: {exc.strerror or exc}", source=str(path)) from None
     os.close(fd)
-    tmp = Path(tmp_name)
     try:
         yield tmp
-        # mkstemp makes the file 0600; give it the mode a plain open() would
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
         # the data must be on disk before the name is, or a crash can leave an empty file
-        with open(tmp, "rb") as fh:
-            os.fsync(fh.fileno())
+        fd = os.open(tmp, os.O_RDWR)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
         os.replace(tmp, path)
         _fsync_directory(path.parent)
     except OSError as exc:
@@ -257,6 +256,21 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _create_temporary(path: Path) -> tuple[Path, int]:
+    """A new hidden file beside ``path``, mode 0o666 less the umask (as open() would make it).
+
+    mkstemp would make it 0600, and changing the umask to read it is not
+    thread-safe; O_EXCL with a random name is what mkstemp does anyway.
+    """
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
+        try:
+            return tmp, os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no free temporary name beside {path}")
 
 
 def _fsync_directory(directory: Path) -> None:

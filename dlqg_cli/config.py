@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from .checks import unknown_key, as_float, as_int, as_matrix, as_vector, check_pd, check_psd, describe
 from .errors import ConfigError
+from .methods import METHODS
 
 __all__ = [
     "KEYS",
@@ -113,8 +114,7 @@ KEYS: dict[str, dict[str, Key]] = {
         "F0": _k("mat:n", _REQUIRED, "terminal weight", check="psd"),
     },
     "design": {
-        "method": _k("str", "digital", "'digital' (the paper), 'discrete' or 'emulated'",
-                     choices=("digital", "discrete", "emulated")),
+        "method": _k("str", "digital", "'digital' (the paper), 'discrete' or 'emulated'", choices=METHODS),
     },
     "simulation": {
         "runs": _k("int", 1000, "number of Monte-Carlo runs"),
@@ -444,6 +444,15 @@ def _check_trajectory(t: dict[str, Any]) -> None:
             f"entry {i} ({x0[i]}) violates the state bounds x_min/x_max ([{lo_[i]}, {hi_[i]}])",
             key="trajectory.x_initial",
         )
+    xf = t["x_final"]
+    out = np.zeros(x0.shape, dtype=bool) if xf is None else (xf < lo_) | (xf > hi_)
+    if out.any():
+        i = int(np.argmax(out))
+        raise ConfigError(
+            f"entry {i} ({xf[i]}) violates the state bounds x_min/x_max ([{lo_[i]}, {hi_[i]}]): "
+            "the target can never be reached",
+            key="trajectory.x_final",
+        )
 
 
 def parse_config(
@@ -577,6 +586,16 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
 _BARE_WORD = re.compile(r"[A-Za-z_][\w.:\-]*")
 
 
+class _Remove:
+    """The value of ``--set KEY=none``: remove KEY (TOML has no null)."""
+
+    def __repr__(self) -> str:
+        return "none"
+
+
+REMOVE = _Remove()
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
     """Parse ``section.key=VALUE`` (VALUE in TOML value syntax) into a key path and value.
 
@@ -593,14 +612,29 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     if len(path) < 2 or not all(re.fullmatch(r"[A-Za-z_][\w\-]*", part) for part in path):
         raise ConfigError(f"expected a dotted key like noise.Theta, got {key!r}", source=where)
     value_text = value_text.strip()
+    if value_text == "none":  # bare, unquoted: '"none"' is the string
+        return path, REMOVE
     try:
-        value = tomllib.loads(f"v = {value_text}")["v"]
-    except (tomllib.TOMLDecodeError, ValueError) as exc:  # ValueError: an integer of > 4300 digits
+        value = _loads(f"v = {value_text}")["v"]
+    except tomllib.TOMLDecodeError as exc:
         if _BARE_WORD.fullmatch(value_text) and value_text not in ("true", "false", "inf", "nan"):
             value = value_text
         else:
             raise ConfigError(f"VALUE is not a TOML value ({exc})", source=where) from None
     return path, value
+
+
+def _loads(text: str) -> dict[str, Any]:
+    """tomllib.loads, with every parse failure a TOMLDecodeError.
+
+    tomllib raises a plain ValueError for integers of more than 4300 digits.
+    """
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        raise
+    except ValueError as exc:
+        raise tomllib.TOMLDecodeError(str(exc)) from None
 
 
 def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> tuple[dict[str, Any], list[str]]:
@@ -621,12 +655,17 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> tuple[dic
         path, value = parse_override(text)
         table = data
         for i, part in enumerate(path[:-1]):
-            nxt = table.setdefault(part, {})
+            nxt = table.get(part) if value is REMOVE else table.setdefault(part, {})
             if not isinstance(nxt, dict):
-                raise ConfigError(f"{'.'.join(path[: i + 1])} is not a table", source=f"--set {text}")
+                what = "is not in the config" if nxt is None else "is not a table"
+                raise ConfigError(f"{'.'.join(path[: i + 1])} {what}", source=f"--set {text}")
             table = nxt
-        if value == "none":  # a bare `none` removes the key (TOML has no null)
-            table.pop(path[-1], None)
+        if value is REMOVE:
+            # only a key the file has can be removed: a typo must not pass silently
+            if path[-1] not in table:
+                raise ConfigError(f"{'.'.join(path)} is not in the config, nothing to remove",
+                                  source=f"--set {text}")
+            del table[path[-1]]
         else:
             table[path[-1]] = value
         keys.append(".".join(path))
@@ -658,8 +697,8 @@ def read_config_document(path: str | Path) -> dict[str, Any]:
     except OSError as exc:
         raise ConfigError(f"cannot read: {exc.strerror}", source=str(path)) from None
     try:
-        return tomllib.loads(text)
-    except (tomllib.TOMLDecodeError, ValueError) as exc:  # ValueError: an integer of > 4300 digits
+        return _loads(text)
+    except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"not valid TOML: {exc}", source=str(path)) from None
 
 
@@ -680,8 +719,8 @@ def load_config(path: str | Path, overrides: Sequence[str] = ()) -> Config:
 def parse_config_text(text: str, source: str = "<config>", base_dir: Path | None = None) -> Config:
     """Validate TOML text (e.g. an artifact's ``config_toml``) into a :class:`Config`."""
     try:
-        data = tomllib.loads(text)
-    except (tomllib.TOMLDecodeError, ValueError) as exc:  # ValueError: an integer of > 4300 digits
+        data = _loads(text)
+    except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"not valid TOML: {exc}", source=source) from None
     return parse_config(data, source=source, base_dir=base_dir)
 

@@ -75,7 +75,7 @@ __all__ = [
 ]
 
 Method = Literal["digital", "discrete", "emulated"]
-METHODS: tuple[str, ...] = ("digital", "discrete", "emulated")
+from .methods import METHODS  # noqa: E402  (re-exported)
 
 _EPS = float(np.finfo(float).eps)
 

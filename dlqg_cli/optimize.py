@@ -294,8 +294,8 @@ class OptimizeProblem:
         hi = self.x_max if self.x_max is not None else np.full(n, np.inf)
         if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
             raise bad("x_min", "state bounds must not be NaN")
-        if np.any(lo >= hi):
-            raise bad("x_min", f"x_min must be < x_max componentwise, got {lo.tolist()} and {hi.tolist()}")
+        if np.any(lo > hi):  # as config.py: lo == hi pins a state
+            raise bad("x_min", f"x_min must be <= x_max componentwise, got {lo.tolist()} and {hi.tolist()}")
         if self.x_initial is not None and (np.any(self.x_initial < lo) or np.any(self.x_initial > hi)):
             raise bad("x_initial", "violates the state bounds x_min/x_max")
         if self.x_final is not None and (np.any(self.x_final < lo) or np.any(self.x_final > hi)):
@@ -321,7 +321,7 @@ class OptimizeProblem:
                 raise bad("segments", "the quadratic objective needs segments or sample_time")
             if self.sample_time is not None:
                 ratio = self.final_time / self.sample_time
-                if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
+                if not np.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
                     raise bad("sample_time", f"final_time {self.final_time} is not a whole number of "
                                              f"sample times {self.sample_time}")
             if self.terminal_constraint and self.x_final is None:

@@ -65,24 +65,29 @@ def _flatten(table: Any, prefix: str) -> dict[str, Any]:
     return out
 
 
+#: Where a user who changed a section on purpose should look instead.
+_HINTS = {("design", "model"): " (to simulate another plant, use [simulation.plant])",
+          ("design", "output"): " (to simulate another plant, use [simulation.plant])"}
+
+
 def _check_same_config(art: Artifact, cfg: Config, sections: Sequence[str]) -> None:
-    from .config import parse_config_text
+    # config_toml is a resolved Config written by to_toml(): its TOML document
+    # compares directly with cfg.to_dict(), no need to validate it again
+    import tomllib
 
     try:
-        made_with = parse_config_text(art.config_toml, source=str(art.path), base_dir=cfg.base_dir).to_dict()
-    except ConfigError as exc:
-        raise ArtifactError(art.path, f"its config_toml is not a valid config ({exc.message})") from None
+        made_with = tomllib.loads(art.config_toml)
+    except (tomllib.TOMLDecodeError, ValueError) as exc:
+        raise ArtifactError(art.path, f"its config_toml is not valid TOML ({exc})") from None
     current = cfg.to_dict()
     for section in sections:
         a, b = _flatten(made_with.get(section, {}), section), _flatten(current.get(section, {}), section)
         for key in sorted(a.keys() | b.keys()):
             if a.get(key) != b.get(key):
-                hint = " (to simulate another plant, use [simulation.plant])" if section in ("model", "output") \
-                    and art.stage == "design" else ""
                 raise ArtifactError(
                     art.path,
                     f"was made with {key} = {_show(a.get(key))}, but {cfg.source} has {_show(b.get(key))}: "
-                    f"re-run from `dlqg {_FIRST_READER[section]}`{hint}",
+                    f"re-run from `dlqg {_FIRST_READER[section]}`{_HINTS.get((art.stage, section), '')}",
                 )
 
 

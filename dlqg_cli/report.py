@@ -381,12 +381,12 @@ def write_report(paths: Sequence[str | Path], outdir: str | Path) -> Report:
     """
     plt = pyplot()
     inputs = collect_inputs(paths)
+    _check_same_run(inputs)  # before anything is created
     out = Path(outdir)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(f"cannot create the report directory: {exc.strerror}", source=str(out)) from None
-    _check_same_run(inputs)
     c = inputs.closed
     figures = [_fig_states(plt, c, out / "states.png"), _fig_band(plt, c, out / "states_band.png"),
                _fig_inputs(plt, c, out / "inputs.png")]

@@ -23,10 +23,10 @@ import numpy as np
 from .artifacts import write_artifact, write_text_atomic
 from .config import parse_config
 from .errors import ConfigError, DlqgError
+from .methods import METHODS
 
 __all__ = ["SweepPoint", "SweepResult", "sweep", "write_sweep", "sweep_point", "METHODS"]
 
-METHODS = ("digital", "discrete", "emulated")  # = design.METHODS (a test keeps them equal; design imports scipy)
 
 
 @dataclass
@@ -36,6 +36,7 @@ class SweepPoint:
     sample_time: float
     ok: bool = False
     reason: str = ""
+    exit_code: int = 0  # of the error that failed the point (1 numerical, 2 config, 3 artifact)
     segments: int = 0
     final_time: float = math.nan
     predicted: dict[str, float] = field(default_factory=dict)
@@ -96,9 +97,9 @@ def sweep_point(
             point.mc_se[method] = sim.cost_standard_error
         point.ok = True
     except DlqgError as exc:
-        point.reason = str(exc)
+        point.reason, point.exit_code = str(exc), exc.exit_code
     except Exception as exc:  # a failed point must not stop the sweep
-        point.reason = f"internal error: {type(exc).__name__}: {exc}"
+        point.reason, point.exit_code = f"internal error: {type(exc).__name__}: {exc}", 1
     point.seconds = time.perf_counter() - start
     return point
 
@@ -163,16 +164,10 @@ def sweep(
                     try:
                         points[i] = fut.result()
                     except Exception as exc:  # the worker process died
-                        points[i] = SweepPoint(sample_time=args[i][1], reason=f"worker failed: {exc}")
+                        points[i] = SweepPoint(sample_time=args[i][1], reason=f"worker failed: {exc}", exit_code=1)
                     if progress:
                         progress(done, len(args))
     return SweepResult(methods=tuple(methods), runs=runs, points=[p for p in points if p is not None])
-
-
-def matplotlib_ticker():
-    import matplotlib.ticker
-
-    return matplotlib.ticker
 
 
 def table_rows(result: SweepResult) -> list[list[str]]:
@@ -196,6 +191,7 @@ def write_sweep(result: SweepResult, output: str | Path, *, config_toml: str = "
     from .report import pyplot, save_figure
 
     plt = pyplot()
+    from matplotlib.ticker import ScalarFormatter
     output = Path(output)
     P, M = len(result.points), len(result.methods)
     grab = lambda attr: np.array([[getattr(p, attr).get(m, np.nan) for m in result.methods]  # noqa: E731
@@ -236,8 +232,8 @@ def write_sweep(result: SweepResult, output: str | Path, *, config_toml: str = "
     ax1.set_xlabel("sample time T [ms]")
     ax1.set_ylabel("true cost J (eq. 9)")
     ax1.set_yscale("log")
-    ax1.yaxis.set_major_formatter(matplotlib_ticker().ScalarFormatter())
-    ax1.yaxis.set_minor_formatter(matplotlib_ticker().ScalarFormatter())
+    ax1.yaxis.set_major_formatter(ScalarFormatter())  # 200, not 2x10^2
+    ax1.yaxis.set_minor_formatter(ScalarFormatter())
     ax1.grid(alpha=0.3)
     ax1.legend(fontsize=7)
     ok = data["ok"][order]

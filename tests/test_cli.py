@@ -27,16 +27,6 @@ def test_every_subcommand_help_has_an_example():
         assert result.exit_code == 0 and "Example" in result.output, name
 
 
-def test_design_methods_agree_everywhere():
-    # the CLI keeps its own copy (it must not import scipy for --help); this keeps them equal
-    from dlqg_cli.cli.design_cmd import Method
-    from dlqg_cli.config import KEYS
-    from dlqg_cli.design import METHODS
-    from dlqg_cli.sweep import METHODS as SWEEP_METHODS
-
-    assert tuple(m.value for m in Method) == METHODS == KEYS["design"]["method"].choices == SWEEP_METHODS
-
-
 def test_version():
     result = runner.invoke(app, ["--version"])
     assert result.exit_code == 0 and result.output.strip() == f"dlqg {__version__}"

@@ -648,9 +648,11 @@ def valid_documents(draw) -> dict:
             traj["x_final"] = draw(vec(n))
             traj["terminal_constraint"] = draw(st.booleans())
     if draw(st.booleans()):
-        x0 = traj["x_initial"]
-        traj["x_min"] = [x - draw(st.one_of(st.just(math.inf), st.floats(0, 5))) for x in x0]
-        traj["x_max"] = [x + draw(st.one_of(st.just(math.inf), st.floats(0, 5))) for x in x0]
+        # bounds that contain both x_initial and x_final (a target outside them is invalid)
+        ends = [traj["x_initial"]] + ([traj["x_final"]] if "x_final" in traj else [])
+        low, high = [min(v) for v in zip(*ends)], [max(v) for v in zip(*ends)]
+        traj["x_min"] = [x - draw(st.one_of(st.just(math.inf), st.floats(0, 5))) for x in low]
+        traj["x_max"] = [x + draw(st.one_of(st.just(math.inf), st.floats(0, 5))) for x in high]
     for key in ("substeps", "starts"):
         if draw(st.booleans()):
             traj[key] = draw(st.integers(1, 20))

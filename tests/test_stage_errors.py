@@ -6,6 +6,7 @@ exit code (1 numerical, 2 usage/config, 3 artifact) and no output file.
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -163,7 +164,11 @@ def test_uncontrollable_plant_is_a_numerical_failure(tmp_path):
 def test_set_none_removes_a_key(tmp_path):
     r = runner.invoke(app, ["config", LTI, "--set", "trajectory.segments=none", "--set", "trajectory.sample_time=0.25"])
     assert r.exit_code == 0, r.output
-    assert "sample_time = 0.25" in r.stdout and "segments" not in r.stdout.split("[trajectory]")[1].split("[")[0]
+    traj = tomllib.loads(r.stdout)["trajectory"]
+    assert traj["sample_time"] == 0.25 and "segments" not in traj and traj["max_segments"] == 200
+    # a typo must not be removed silently
+    _fails(["config", LTI, "--set", "trajectory.segmnts=none"], 2, "trajectory.segmnts is not in the config")
+    _fails(["config", LTI, "--set", "noise.Xi=none", "--set", "noise.Sigma0=none"], 2, "noise.Sigma0")
 
 
 def test_sweep_where_every_point_fails_exits_1(tmp_path):
@@ -177,3 +182,8 @@ def test_sweep_where_every_point_fails_exits_1(tmp_path):
 def test_sweep_bad_sample_times_is_a_usage_error(tmp_path):
     r = runner.invoke(app, ["sweep", LTI, "--sample-times", "0.05,abc", "-o", str(tmp_path / "s.h5")])
     assert r.exit_code == 2 and "--sample-times" in r.output and "internal error" not in r.output
+
+
+def test_target_outside_the_state_bounds(tmp_path):
+    _fails(["optimize", LTI, "-o", str(tmp_path / "t.h5"), "--set", "trajectory.x_max=[0.5, inf]"], 2,
+           "trajectory.x_final: entry 0 (1.0) violates the state bounds x_min/x_max ([-inf, 0.5])")

@@ -8,14 +8,12 @@ from typing import Annotated, Optional
 
 import typer
 
+from ..methods import METHODS
 from . import app
 from ._common import ConfigArg, JsonOpt, SetOpt, command, command_line, emit, stderr_console
 
 
-class Method(str, Enum):
-    digital = "digital"
-    discrete = "discrete"
-    emulated = "emulated"
+Method = Enum("Method", {m: m for m in METHODS}, type=str)  # typer shows and checks the choices
 
 
 @command(app, "design")

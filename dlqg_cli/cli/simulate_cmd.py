@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -47,7 +48,7 @@ def simulate_command(
         path, res = simulate_file(cfg, controller, output, runs=runs, seed=seed, open_loop=open_loop,
                                   command=command_line(ctx), progress=bar)
     se = res.cost_standard_error
-    spread = f" ± {se:.2g} (standard error)" if se == se else " (one run: no standard error)"
+    spread = " (one run: no standard error)" if math.isnan(se) else f" ± {se:.2g} (standard error)"
     stderr_console().print(f"simulate{' (open loop)' if open_loop else ''}: {res.runs} run{'s' * (res.runs != 1)}, "
                            f"mean cost {res.mean_cost:.6g}{spread}")
     emit({"simulate": path}, json_, {"runs": res.runs, "mean_cost": res.mean_cost,

@@ -37,18 +37,19 @@ def sweep_command(
     """For each sample time: re-optimise (least N, then least energy), design with each method, simulate.
 
     A point that fails (e.g. the target is unreachable with trajectory.max_segments
-    intervals) is recorded with its reason; the others go on.
+    intervals) is recorded with its reason; the others go on. Exit 0 when at
+    least one point succeeded, else the failures' exit code.
 
     \b
     Example:
       dlqg sweep configs/ibm7535_angles.toml --sample-times 0.03,0.05,0.07,0.1 --runs 200 -j 2 -o sweep.h5
     """
-    from ..config import apply_overrides, load_config, read_config_document
-    from ..errors import NumericalError
+    from ..config import apply_overrides, parse_config, read_config_document
+    from ..errors import ArtifactError, ConfigError, NumericalError
     from ..sweep import TABLE_HEADER, sweep, table_rows, write_sweep
 
-    cfg = load_config(config, set_ or ())  # validates the file and the overrides up front
-    data, _ = apply_overrides(read_config_document(config), set_ or ())
+    data, keys = apply_overrides(read_config_document(config), set_ or ())
+    cfg = parse_config(data, source=str(config), base_dir=Path(config).resolve().parent, overridden=keys)
     times = _floats(sample_times, "--sample-times")
     chosen = [m.strip() for m in methods.split(",") if m.strip()]
     with progress_bar("sweep", total=len(times)) as bar:
@@ -68,5 +69,8 @@ def sweep_command(
     stderr_console().print(table)
     emit(written, json_, {"failed": [p.sample_time for p in result.points if not p.ok]})
     if not any(p.ok for p in result.points):
-        raise NumericalError(f"every sample time failed (reasons in {written['table']}); the first: "
-                             f"{result.points[0].reason}")
+        # all bad config -> 2, else the worst numerical/artifact failure
+        codes = {p.exit_code for p in result.points}
+        error = ConfigError if codes == {2} else (ArtifactError if codes == {3} else NumericalError)
+        message = f"every sample time failed (reasons in {written['table']}); the first: {result.points[0].reason}"
+        raise error(message) if error is not ArtifactError else error(written["sweep"], message)

@@ -100,14 +100,14 @@ class TwoLink(PlantModel):
         self.params = params or TwoLinkParams()
 
     # -- pieces of the dynamics -------------------------------------------------
-    def mass_matrix(self, theta2: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    def mass_matrix(self, theta2: NDArray, cos_theta2: NDArray | None = None) -> tuple[NDArray, NDArray, float]:
         """Entries ``M11, M12, M22`` of the inertia matrix (eq. 32)."""
         P = self.params
-        c2 = np.cos(theta2)
+        c2 = np.cos(theta2) if cos_theta2 is None else cos_theta2
         M22 = P.m2 * P.lc2**2 + P.I2
         M12 = P.m2 * P.l1 * P.lc2 * c2 + M22
         M11 = P.I1_joint + P.m2 * (P.l1**2 + P.lc2**2 + 2 * P.l1 * P.lc2 * c2) + P.I2
-        return M11, M12, M22 + 0 * c2
+        return M11, M12, M22  # M22 is constant: a float broadcasts where an array is needed
 
     def kinetic_energy(self, x: NDArray) -> NDArray:
         """``(1/2) dtheta' M dtheta``, J; conserved with u = 0, g = 0, no friction."""
@@ -139,31 +139,33 @@ class TwoLink(PlantModel):
             T2 = T2 + self._friction(x[..., 3], 1)[0]
         return T1, T2
 
-    # -- the protocol -----------------------------------------------------------
-    def f(self, x: NDArray, u: NDArray, t: float) -> NDArray:
-        # The hot loop of every stage: written out with no temporaries it can
-        # avoid (the Monte-Carlo simulation spends most of its time here).
+    def _accelerations(self, x: NDArray, u: NDArray):
+        """qdd = M^-1 (u - T) and the pieces dfdx reuses (one trigonometric pass)."""
         P = self.params
-        x = np.asarray(x)
-        u = np.asarray(u)
         d1, d2 = x[..., 2], x[..., 3]
         c2, s2 = np.cos(x[..., 1]), np.sin(x[..., 1])
-        k = P.m2 * P.l1 * P.lc2
-        M22 = P.m2 * P.lc2**2 + P.I2
-        M12 = k * c2 + M22
-        M11 = (P.I1_joint + P.m2 * (P.l1**2 + P.lc2**2) + P.I2) + 2 * k * c2
-        h = k * s2
+        M11, M12, M22 = self.mass_matrix(x[..., 1], c2)
+        h = P.m2 * P.l1 * P.lc2 * s2
         G1, G2 = self._gravity_friction(x)
         # u - T with T1 = -h d2^2 - 2 h d1 d2 + G1 + F1, T2 = +h d1^2 + G2 + F2 (SPEC erratum 1)
         r1 = u[..., 0] + h * d2 * (d2 + 2 * d1) - G1
         r2 = u[..., 1] - h * d1 * d1 - G2
         inv_det = 1.0 / (M11 * M22 - M12 * M12)
-        shape = np.broadcast_shapes(x.shape, u.shape[:-1] + (4,))
-        out = np.empty(shape, dtype=np.result_type(x, u, float))
-        out[..., 0] = d1
-        out[..., 1] = d2
-        out[..., 2] = (M22 * r1 - M12 * r2) * inv_det
-        out[..., 3] = (M11 * r2 - M12 * r1) * inv_det
+        a, b, c = M22 * inv_det, -M12 * inv_det, M11 * inv_det  # M^-1 = [[a, b], [b, c]]
+        return a * r1 + b * r2, b * r1 + c * r2, (a, b, c, h, c2)
+
+    # -- the protocol -----------------------------------------------------------
+    def f(self, x: NDArray, u: NDArray, t: float) -> NDArray:
+        # The hot loop of every stage: no temporaries it can avoid (the
+        # Monte-Carlo simulation spends most of its time here).
+        x = np.asarray(x)
+        u = np.asarray(u)
+        q1, q2, _ = self._accelerations(x, u)
+        out = np.empty(np.broadcast_shapes(x.shape, u.shape[:-1] + (4,)), dtype=np.result_type(x, u, float))
+        out[..., 0] = x[..., 2]
+        out[..., 1] = x[..., 3]
+        out[..., 2] = q1
+        out[..., 3] = q2
         return out
 
     def g(self, x: NDArray, t: float) -> NDArray:
@@ -193,17 +195,9 @@ class TwoLink(PlantModel):
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-        qdd = self.f(x, u, t)
-        q1, q2 = qdd[..., 2], qdd[..., 3]
+        q1, q2, (a, b, c, h, c2) = self._accelerations(x, u)
         d1, d2 = x[..., 2], x[..., 3]
-        k = P.m2 * P.l1 * P.lc2
-        c2, s2 = np.cos(x[..., 1]), np.sin(x[..., 1])
-        h, dh = k * s2, k * c2
-        M22 = P.m2 * P.lc2**2 + P.I2
-        M12 = k * c2 + M22
-        M11 = (P.I1_joint + P.m2 * (P.l1**2 + P.lc2**2) + P.I2) + 2 * k * c2
-        inv_det = 1.0 / (M11 * M22 - M12 * M12)
-        a, b, c = M22 * inv_det, -M12 * inv_det, M11 * inv_det  # M^-1 = [[a, b], [b, c]]
+        dh = P.m2 * P.l1 * P.lc2 * c2
 
         # rows of -dT/dx - dM/dx qdd, columns (th1, th2, d1, d2); dM11 = -2h, dM12 = -h
         r1 = [0.0, dh * d2 * (d2 + 2 * d1) + h * (2 * q1 + q2), 2 * h * d2, 2 * h * (d1 + d2)]
