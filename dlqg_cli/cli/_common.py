@@ -23,6 +23,7 @@ __all__ = [
     "ConfigArg",
     "SetOpt",
     "JsonOpt",
+    "OutputOpt",
     "RunsOpt",
     "SeedOpt",
     "format_progress",
@@ -47,6 +48,9 @@ SetOpt = Annotated[
         "a bare word is a string, 'none' removes the key. Repeatable.",
         show_default=False,
     ),
+]
+OutputOpt = Annotated[
+    Path, typer.Option("-o", "--output", help="Artifact to write (atomically: a crash leaves no partial file).")
 ]
 RunsOpt = Annotated[
     Optional[int],

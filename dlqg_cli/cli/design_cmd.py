@@ -10,7 +10,7 @@ import typer
 
 from ..methods import METHODS
 from . import app
-from ._common import ConfigArg, JsonOpt, SetOpt, command, command_line, emit, stderr_console
+from ._common import ConfigArg, JsonOpt, OutputOpt, SetOpt, command, command_line, emit, stderr_console
 
 
 Method = Enum("Method", {m: m for m in METHODS}, type=str)  # typer shows and checks the choices
@@ -22,7 +22,7 @@ def design_command(
     config: ConfigArg,
     linear: Annotated[Path, typer.Argument(metavar="LINEAR", help="Linearization artifact from `dlqg linearize`.",
                                            show_default=False)],
-    output: Annotated[Path, typer.Option("-o", "--output", help="Artifact to write.")] = Path("controller.h5"),
+    output: OutputOpt = Path("controller.h5"),
     method: Annotated[
         Optional[Method],
         typer.Option("--method", help="Regulator design (default: [design] method).", show_default=False),

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from . import app
-from ._common import ConfigArg, JsonOpt, SetOpt, command, command_line, emit
+from ._common import ConfigArg, JsonOpt, OutputOpt, SetOpt, command, command_line, emit
 
 
 @command(app, "linearize")
@@ -17,7 +17,7 @@ def linearize_command(
     config: ConfigArg,
     trajectory: Annotated[Path, typer.Argument(metavar="TRAJECTORY", help="Trajectory artifact from `dlqg optimize`.",
                                                show_default=False)],
-    output: Annotated[Path, typer.Option("-o", "--output", help="Artifact to write.")] = Path("linear.h5"),
+    output: OutputOpt = Path("linear.h5"),
     set_: SetOpt = None,
     json_: JsonOpt = False,
 ) -> None:

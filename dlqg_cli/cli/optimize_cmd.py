@@ -3,19 +3,19 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
 
 import typer
 
 from . import app
-from ._common import ConfigArg, JsonOpt, SetOpt, command, command_line, emit, format_progress, stderr_console
+from ._common import (ConfigArg, JsonOpt, OutputOpt, SetOpt, command, command_line, emit, format_progress,
+                      stderr_console)
 
 
 @command(app, "optimize")
 def optimize_command(
     ctx: typer.Context,
     config: ConfigArg,
-    output: Annotated[Path, typer.Option("-o", "--output", help="Artifact to write.")] = Path("trajectory.h5"),
+    output: OutputOpt = Path("trajectory.h5"),
     set_: SetOpt = None,
     json_: JsonOpt = False,
 ) -> None:

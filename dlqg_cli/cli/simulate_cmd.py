@@ -9,8 +9,8 @@ from typing import Annotated
 import typer
 
 from . import app
-from ._common import (ConfigArg, JsonOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit, progress_bar,
-                      stderr_console)
+from ._common import (ConfigArg, JsonOpt, OutputOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit,
+                      progress_bar, stderr_console)
 
 
 @command(app, "simulate")
@@ -19,7 +19,7 @@ def simulate_command(
     config: ConfigArg,
     controller: Annotated[Path, typer.Argument(metavar="CONTROLLER", help="Controller artifact from `dlqg design`.",
                                                show_default=False)],
-    output: Annotated[Path, typer.Option("-o", "--output", help="Artifact to write.")] = Path("simulation.h5"),
+    output: OutputOpt = Path("simulation.h5"),
     runs: RunsOpt = None,
     seed: SeedOpt = None,
     open_loop: Annotated[bool, typer.Option("--open-loop", help="Apply the ideal input only (paper figure 9).")] = False,
