@@ -85,7 +85,8 @@ def test_closed_loop_reaches_the_target_far_closer_than_open_loop(ibm_run):
 def test_with_a_hundredth_of_the_noise_the_loop_nearly_hits_the_target(tmp_path):
     # Sigma0, Xi and Theta scaled by 0.01: the plant stays where its
     # linearisation holds; measured final-angle RMS ratio 0.05 and Monte-Carlo
-    # cost 8 % above the linear prediction (512 runs)
+    # cost 8 % above the linear prediction (512 runs). The cost band 0.9-1.3 leaves
+    # room for that 8 % bias plus 3 standard errors at 128 runs (SE ~ 5 % of the mean).
     scaled = {"noise.Sigma0": [1e-4, 1e-4, 9e-4, 9e-4], "noise.Xi": [2.35e-3, 5.63e-3, 3.2e-2, 0.343],
               "noise.Theta": [1e-6, 1e-6]}
     sets = [a for k, v in scaled.items() for a in ("--set", f"{k}={v}")]
@@ -151,3 +152,14 @@ def test_sweep_records_a_failed_point_and_finishes_the_others(tmp_path):
     table = out.with_suffix(".md").read_text()
     assert table.count("| digital |") == 3 and "failed" in table
     assert _not_blank(out.with_suffix(".png"))
+
+
+def test_linear_plant_matches_both_predictions_closed_and_open_loop(tmp_path):
+    # On an LTI plant the linear predictions are exact up to the noise discretisation
+    # (bias ~0.3 %, far below the SE): closed loop by the design, open loop by the
+    # moment propagation with zero gains. 3 SE: a false alarm has probability 0.3 %.
+    r = runner.invoke(app, ["run", LTI, "-o", str(tmp_path), "--runs", "2000"])
+    assert r.exit_code == 0, r.output
+    for name in ("simulation.h5", "open_loop.h5"):
+        a = read_artifact(tmp_path / name, "simulate").attrs
+        assert abs(a["mean_cost"] - a["predicted_cost"]) < 3 * a["cost_standard_error"], (name, a["z_score"])
