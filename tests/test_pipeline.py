@@ -86,7 +86,7 @@ def test_with_a_hundredth_of_the_noise_the_loop_nearly_hits_the_target(tmp_path)
     # Sigma0, Xi and Theta scaled by 0.01: the plant stays where its
     # linearisation holds; measured final-angle RMS ratio 0.05 and Monte-Carlo
     # cost 8 % above the linear prediction (512 runs). The cost band 0.9-1.3 leaves
-    # room for that 8 % bias plus 3 standard errors at 128 runs (SE ~ 5 % of the mean).
+    # room for that 8 % bias plus 3 standard errors at 128 runs (measured SE 6 % of the mean).
     scaled = {"noise.Sigma0": [1e-4, 1e-4, 9e-4, 9e-4], "noise.Xi": [2.35e-3, 5.63e-3, 3.2e-2, 0.343],
               "noise.Theta": [1e-6, 1e-6]}
     sets = [a for k, v in scaled.items() for a in ("--set", f"{k}={v}")]
