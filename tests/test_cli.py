@@ -64,3 +64,31 @@ def test_help_does_not_import_heavy_modules():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def _dlqg(*args: str) -> subprocess.CompletedProcess:
+    # the console script's main(), not the test runner: usage errors are formatted there
+    return subprocess.run([sys.executable, "-m", "dlqg_cli", *args], capture_output=True, text=True)
+
+
+def test_usage_errors_are_one_line_with_exit_2():
+    cases = {
+        ("optimize", "--bogus"): "No such option: --bogus",
+        ("optimize",): "Missing argument 'CONFIG'",
+        ("simulate", "configs/lti_double_integrator.toml", "c.h5", "--runs", "abc"): "'--runs'",
+        ("design", "a.toml", "b.h5", "--method", "lqr"): "'lqr' is not one of 'digital', 'discrete', 'emulated'",
+        ("sweep", "configs/lti_double_integrator.toml", "--sample-times", "0.1,abc"): "--sample-times",
+    }
+    for args, needle in cases.items():
+        r = _dlqg(*args)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and r.stdout == "", (args, r)
+        assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], (args, lines)
+        assert f"(see `dlqg {args[0]} --help`)" in lines[0]
+
+
+def test_plain_dlqg_prints_the_help_and_debug_keeps_the_exit_code():
+    r = _dlqg()
+    assert r.returncode == 0 and "Commands:" in r.stdout
+    r = _dlqg("--debug", "config", "nope.toml")
+    assert r.returncode == 2 and "Traceback" in r.stderr and "ConfigError" in r.stderr

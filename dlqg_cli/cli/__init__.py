@@ -8,11 +8,13 @@ codes (0 success, 1 numerical failure, 2 bad usage or config, 3 bad artifact).
 from __future__ import annotations
 
 import sys
+import traceback
 from typing import Annotated, Optional
 
 import typer
 
 from .. import __version__
+from ..errors import DlqgError
 from ._common import state
 
 app = typer.Typer(
@@ -53,6 +55,27 @@ from . import optimize_cmd, linearize_cmd, design_cmd, simulate_cmd, report_cmd,
 
 
 def main() -> None:
-    """Console-script entry point."""
+    """Console-script entry point.
+
+    Runs the app outside typer's standalone mode so that usage errors (an
+    unknown option, a value that does not parse) come out as one line on
+    stderr, like every other error, with exit code 2.
+    """
     state.argv = sys.argv[1:]
-    app()
+    try:
+        code = app(prog_name="dlqg", standalone_mode=False)
+    except typer.Abort:
+        typer.echo("error: aborted", err=True)
+        code = 130
+    except DlqgError as exc:  # only with --debug: the command layer re-raised it for the traceback
+        traceback.print_exc()
+        code = exc.exit_code
+    except typer.TyperException as exc:  # typer's usage errors: BadParameter, NoSuchOption, ...
+        message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
+        if type(exc).__name__ == "NoArgsIsHelpError":  # plain `dlqg`: the help, not an error
+            typer.echo(message)
+            sys.exit(0)
+        where = getattr(getattr(exc, "ctx", None), "command_path", "dlqg")
+        typer.echo(f"error: {' '.join(message.split())} (see `{where} --help`)", err=True)
+        code = getattr(exc, "exit_code", 2)
+    sys.exit(code if isinstance(code, int) else 0)
