@@ -1,8 +1,10 @@
 """The ``dlqg`` command line: a thin typer layer over the library.
 
 Each subcommand lives in its own module of this package, parses its options
-and calls one plain library function; :mod:`._common` maps exceptions to exit
-codes (0 success, 1 numerical failure, 2 bad usage or config, 3 bad artifact).
+and calls one plain library function; :mod:`._common` maps library exceptions
+to exit codes (0 success, 1 numerical failure, 2 bad usage or config, 3 bad
+artifact), and :func:`main` gives typer's own usage errors the same one-line
+form.
 """
 
 from __future__ import annotations
