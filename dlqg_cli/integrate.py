@@ -12,7 +12,7 @@ from typing import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["rk4_step", "node_times", "integrate_zoh", "DEFAULT_SUBSTEPS"]
+__all__ = ["rk4_step", "rk4_stages", "node_times", "integrate_zoh", "DEFAULT_SUBSTEPS"]
 
 DEFAULT_SUBSTEPS = 10  # the paper's choice: RK4 step = sample time / 10
 
@@ -35,11 +35,34 @@ def rk4_step(f: RHS, x: NDArray, u: NDArray, t: float, h: float) -> NDArray:
     -------
     x_next : ndarray, shape (..., n)
     """
-    k1 = f(x, u, t)
-    k2 = f(x + (0.5 * h) * k1, u, t + 0.5 * h)
-    k3 = f(x + (0.5 * h) * k2, u, t + 0.5 * h)
-    k4 = f(x + h * k3, u, t + h)
-    return x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+    return rk4_stages(f, x, u, h, t, t + 0.5 * h, t + h)[0]
+
+
+def rk4_stages(f: RHS, x: NDArray, u: NDArray, h, t_start, t_mid, t_end):
+    """One RK4 step with its stage points and slopes: the one RK4 of the project.
+
+    The optimiser differentiates the step through its stages, so it calls
+    this too; the same operations in the same order keep it bit-identical to
+    :func:`rk4_step`. ``h`` may be an array broadcasting against ``x``; a
+    time-invariant caller may pass one time thrice.
+
+    Returns
+    -------
+    x_next : ndarray, shape (..., n)
+    points : tuple of 4 ndarrays
+        The stage points ``x, x + h/2 k1, x + h/2 k2, x + h k3``.
+    slopes : tuple of 4 ndarrays
+        ``k1 .. k4``.
+    """
+    half = 0.5 * h
+    k1 = f(x, u, t_start)
+    x2 = x + half * k1
+    k2 = f(x2, u, t_mid)
+    x3 = x + half * k2
+    k3 = f(x3, u, t_mid)
+    x4 = x + h * k3
+    k4 = f(x4, u, t_end)
+    return x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), (x, x2, x3, x4), (k1, k2, k3, k4)
 
 
 def node_times(t_samples: ArrayLike, substeps: int = DEFAULT_SUBSTEPS) -> NDArray:

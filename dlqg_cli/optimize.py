@@ -100,7 +100,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import optimize as _sopt
 
 from .errors import ConfigError, NumericalError
-from .integrate import DEFAULT_SUBSTEPS, integrate_zoh, node_times
+from .integrate import DEFAULT_SUBSTEPS, integrate_zoh, node_times, rk4_stages
 
 __all__ = [
     "OptimizeProblem",
@@ -623,18 +623,8 @@ class _Engine:
         """One RK4 step from every node: Y (B,L,n), Us (B,L,m), h (B,)."""
         f = self.model.f
         t = self.t0
-        hb = h[:, None, None]
-        half = 0.5 * hb
-        # the same operations, in the same order, as integrate.rk4_step
-        k1 = f(Y, Us, t)
-        x2 = Y + half * k1
-        k2 = f(x2, Us, t)
-        x3 = Y + half * k2
-        k3 = f(x3, Us, t)
-        x4 = Y + hb * k3
-        k4 = f(x4, Us, t)
-        E = Y + (hb / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
-        return E, np.stack([Y, x2, x3, x4]), np.stack([k1, k2, k3, k4])
+        E, points, slopes = rk4_stages(f, Y, Us, h[:, None, None], t, t, t)
+        return E, np.stack(points), np.stack(slopes)
 
     def _step_time(self, h: float, l: int) -> float:
         k, j = divmod(l, self.s)
@@ -656,39 +646,21 @@ class _Engine:
             t = self.t0
             ys, ss, kk = [], [], []
             for l in range(L):
-                u = Us[0, l]
-                k1 = f(x, u, t)
-                x2 = x + (0.5 * hh) * k1
-                k2 = f(x2, u, t)
-                x3 = x + (0.5 * hh) * k2
-                k3 = f(x3, u, t)
-                x4 = x + hh * k3
-                k4 = f(x4, u, t)
-                ss.append((x, x2, x3, x4))
-                kk.append((k1, k2, k3, k4))
-                x = x + (hh / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+                x, points, slopes = rk4_stages(f, x, Us[0, l], hh, t, t, t)
+                ss.append(points)
+                kk.append(slopes)
                 ys.append(x)
             Y[0, 1:] = ys
             st[:, 0] = np.swapaxes(np.asarray(ss), 0, 1)
             ks[:, 0] = np.swapaxes(np.asarray(kk), 0, 1)
         elif self.time_invariant:
             hb = h[:, None]
-            half = 0.5 * hb
-            sixth = hb / 6.0
             x = Y[:, 0]
             t = self.t0
             for l in range(L):
-                u = Us[:, l]
-                k1 = f(x, u, t)
-                x2 = x + half * k1
-                k2 = f(x2, u, t)
-                x3 = x + half * k2
-                k3 = f(x3, u, t)
-                x4 = x + hb * k3
-                k4 = f(x4, u, t)
-                st[0, :, l], st[1, :, l], st[2, :, l], st[3, :, l] = x, x2, x3, x4
-                ks[0, :, l], ks[1, :, l], ks[2, :, l], ks[3, :, l] = k1, k2, k3, k4
-                x = x + sixth * (k1 + 2.0 * (k2 + k3) + k4)
+                x, points, slopes = rk4_stages(f, x, Us[:, l], hb, t, t, t)
+                for i in range(4):
+                    st[i, :, l], ks[i, :, l] = points[i], slopes[i]
                 Y[:, l + 1] = x
         else:
             for b in range(B):
@@ -697,16 +669,9 @@ class _Engine:
                 for l in range(L):
                     u = Us[b, l]
                     t = self._step_time(hh, l)
-                    k1 = f(x, u, t)
-                    x2 = x + (0.5 * hh) * k1
-                    k2 = f(x2, u, t + 0.5 * hh)
-                    x3 = x + (0.5 * hh) * k2
-                    k3 = f(x3, u, t + 0.5 * hh)
-                    x4 = x + hh * k3
-                    k4 = f(x4, u, t + hh)
-                    st[:, b, l] = (x, x2, x3, x4)
-                    ks[:, b, l] = (k1, k2, k3, k4)
-                    x = x + (hh / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+                    x, points, slopes = rk4_stages(f, x, u, hh, t, t + 0.5 * hh, t + hh)
+                    st[:, b, l] = points
+                    ks[:, b, l] = slopes
                     Y[b, l + 1] = x
         self.stats["sequential"] += B
         return Y, st, ks
