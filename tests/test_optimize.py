@@ -16,7 +16,9 @@ from dlqg_cli.errors import ConfigError, NumericalError
 from dlqg_cli.integrate import integrate_zoh, rk4_step
 from dlqg_cli.models import LTI, TwoLink
 from dlqg_cli.optimize import OptimizeProblem, OptimizeResult, optimize
-from dlqg_cli import optimize as opt
+from dlqg_cli.optimize.driver import _single_thread_blas
+from dlqg_cli.optimize.engine import _Engine
+from dlqg_cli.optimize.trajectory import _Request, _Traj
 
 IBM_X0 = [0.0, 0.0, 0.0, 0.0]
 IBM_XF = [2.5, 0.0, 0.0, 0.0]
@@ -343,8 +345,8 @@ def test_gradients_match_complex_step(robot):
     rng = np.random.default_rng(3)
     U = rng.uniform(-1, 1, (N, 2)) * np.array(IBM_UMAX)
     h = 0.9 / (N * s)
-    eng = opt._Engine(robot, np.zeros(4), s)
-    ev = eng.evaluate([opt._Request(opt._Traj(), U, h, jac=True, nodes=True)])[0]
+    eng = _Engine(robot, np.zeros(4), s)
+    ev = eng.evaluate([_Request(_Traj(), U, h, jac=True, nodes=True)])[0]
     G = np.zeros((4, N * 2 + 1))
     cs = 1e-30  # complex step: no cancellation, so the reference is exact to round-off
     for i in range(N * 2):
@@ -370,9 +372,9 @@ def test_gradients_time_varying_model():
     N, s = 4, 5
     U = np.array([[1.0], [-0.5], [0.3], [0.8]])
     h = 0.1
-    eng = opt._Engine(model, np.array([0.2, 0.0]), s)
+    eng = _Engine(model, np.array([0.2, 0.0]), s)
     assert not eng.time_invariant
-    ev = eng.evaluate([opt._Request(opt._Traj(), U, h, jac=True)])[0]
+    ev = eng.evaluate([_Request(_Traj(), U, h, jac=True)])[0]
     ts = np.arange(N + 1) * (s * h)
     assert np.max(np.abs(ev.nodes - integrate_zoh(model.f, [0.2, 0.0], U, ts, s))) <= 1e-14  # same arithmetic
     eps = 1e-6
@@ -394,11 +396,11 @@ def test_newton_in_time_reproduces_sequential_rk4(robot):
     rng = np.random.default_rng(7)
     U = np.clip(rng.normal(0, 0.5, (N, 2)), -1, 1) * np.array(IBM_UMAX)
     h = 1.4 / (N * s)
-    eng = opt._Engine(robot, np.zeros(4), s)
-    tr = opt._Traj()
-    eng.evaluate([opt._Request(tr, U, h, jac=True)])
+    eng = _Engine(robot, np.zeros(4), s)
+    tr = _Traj()
+    eng.evaluate([_Request(tr, U, h, jac=True)])
     U2 = U + 0.05 * rng.normal(size=U.shape)
-    ev = eng.evaluate([opt._Request(tr, U2, h * 1.001)])[0]
+    ev = eng.evaluate([_Request(tr, U2, h * 1.001)])[0]
     assert not ev.sequential  # predicted from the first trajectory and solved by Newton sweeps
     x = integrate_zoh(robot.f, np.zeros(4), U2, np.arange(N + 1) * (s * h * 1.001), s)
     assert np.max(np.abs(ev.nodes - x)) <= 1e-12  # continuity defect 1e-13 relative, amplified mildly
@@ -467,7 +469,7 @@ def test_blas_thread_count_restored():
     from threadpoolctl import threadpool_info
 
     before = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
-    with opt._single_thread_blas():
+    with _single_thread_blas():
         assert all(p["num_threads"] == 1 for p in threadpool_info() if p["user_api"] == "blas")
     assert [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"] == before
 

@@ -1,0 +1,74 @@
+"""optimize: the ideal input-state response under a piecewise-constant input (SPEC section 3).
+
+The optimal control problem is transcribed by *control parameterisation*
+(Teo et al.): the unknowns are the held inputs ``u_0 .. u_{N-1}`` and, for
+free final time, ``t_f``. The state is never an unknown of the nonlinear
+program: it is the exact output of the shared fixed-step RK4 map of
+:mod:`dlqg_cli.integrate` (``substeps`` steps of length ``h = t_f / (N s)``
+per sampling interval), so integrating the returned input with
+:func:`~dlqg_cli.integrate.integrate_zoh` reproduces the returned states to
+round-off (final results are always recomputed with it).
+
+Three problems are solved:
+
+``time``, fixed ``segments`` N
+    minimise ``t_f`` subject to ``|u_i| <= u_max_i``, ``x(t_f) = x_final`` and
+    optional state bounds at every integration node; ``T = t_f / N`` is an
+    output.
+``time``, fixed ``sample_time`` T
+    the least N for which ``x_final`` is reachable in ``N T``, then among the
+    feasible inputs on that grid the one of least control energy
+    ``sum_k |u_k|^2 T``.
+``quadratic``, fixed ``final_time``
+    minimise ``Psi + int_0^{t_f} L dt`` with
+    ``Psi = (x(t_f) - x_T)' Fx (x(t_f) - x_T)`` (``x_T = x_final`` when given,
+    else ``x_ref``) and ``L = (x - x_ref)' Qx (x - x_ref) + (u - u_ref)' Ru (u - u_ref)``
+    (``x_ref`` defaults to ``x_final`` if given, else 0; ``u_ref`` to 0)
+    (no factors 1/2), optionally subject to ``x(t_f) = x_final``.
+
+How the parts fit (each module's docstring says more)
+-----------------------------------------------------
+``problem``
+    :class:`OptimizeProblem` (the input), :class:`OptimizeResult` (the
+    output), :class:`StartRecord` (one start of the search).
+``trajectory``, ``engine``
+    the RK4 map of many (U, h) at once and its exact derivatives
+    (``_Engine``, parallel in time for time-invariant models); ``trajectory``
+    holds one member's evaluation and the per-start cache it is predicted from.
+``lockstep``
+    runs several solver starts as threads whose model evaluations are batched.
+``transcription``
+    the nonlinear programs in scaled variables (time-optimal, fixed final
+    time, state bounds) and the job-local evaluation cache ``_Point``.
+``solve``
+    SLSQP, the active-set Newton step on the KKT conditions, the terminal
+    polish, the KKT certificate, least-violation (feasibility) solves.
+``starts``, ``switching``
+    the robust time-optimal search on N intervals: starts on a coarse grid in
+    lock-step, then each coarse optimum carried to N by its switch times.
+``sample_time``, ``quadratic``
+    the fixed-T (least N, least energy) and quadratic-cost problems.
+``driver``
+    :func:`optimize`: dispatch on the objective, recompute the states,
+    classify convergence.
+
+Convergence and failure
+-----------------------
+:func:`optimize` *raises* :class:`~dlqg_cli.errors.NumericalError` when the
+target is unreachable (no start reaches ``x_final``; the message names the
+binding constraint and the terminal error left). A run that reaches
+``x_final`` to ``terminal_tol`` but whose optimiser did not report
+convergence is *returned* with ``converged=False`` and an explanatory
+``message``: the CLI must refuse to write it as a converged artifact.
+"""
+
+from .driver import optimize
+from .problem import CONFIG_KEYS, OptimizeProblem, OptimizeResult, StartRecord
+
+__all__ = [
+    "OptimizeProblem",
+    "OptimizeResult",
+    "StartRecord",
+    "optimize",
+    "CONFIG_KEYS",
+]

@@ -1,0 +1,128 @@
+"""The entry point :func:`optimize`: dispatch on the objective, then the result.
+
+*BLAS threads.* Every matrix here is small (at most a few hundred rows), and
+OpenBLAS's thread pool costs far more than it saves on such sizes: on a busy
+2-core machine SLSQP's internal least-squares step is ~15x slower with the
+pool than without (measured with scipy 1.17, 41 variables). optimize()
+therefore runs with one BLAS thread (:func:`_single_thread_blas`,
+threadpoolctl) and restores the previous setting afterwards.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import NumericalError
+from ..integrate import integrate_zoh, node_times
+from .problem import OptimizeProblem, OptimizeResult
+from .quadratic import _quadratic
+from .sample_time import _fixed_sample_time
+from .starts import _time_fixed_N
+from .transcription import _Context, _describe_violation
+
+
+def _single_thread_blas():
+    """Context manager: one BLAS thread inside, the previous count restored after."""
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
+
+
+def optimize(model: Any, problem: OptimizeProblem,
+             progress: Callable[[dict], None] | None = None) -> OptimizeResult:
+    """Compute the ideal input-state response (SPEC section 3).
+
+    Parameters
+    ----------
+    model : Model
+        The plant (:mod:`dlqg_cli.models`), vectorised over leading axes.
+    problem : OptimizeProblem
+        Validated here with :meth:`OptimizeProblem.validate`.
+    progress : callable, optional
+        Called (always from the calling thread) with dicts such as
+        ``{"start": 0, "kind": "bang-bang", "segments": 20, "phase": "optimize",
+        "iteration": 7, "t_f": 1.41, "objective": ..., "violation": 3e-9}``.
+
+    Returns
+    -------
+    OptimizeResult
+        ``x_nodes`` is recomputed with :func:`~dlqg_cli.integrate.integrate_zoh`
+        from the returned ``u`` and ``t_samples``. ``converged`` is False when
+        the optimiser's end point reaches ``x_final`` but is not certified a
+        KKT point; the caller must not treat such a result as converged.
+
+    Raises
+    ------
+    ConfigError
+        The problem definition is inconsistent (the key is named).
+    NumericalError
+        ``x_final`` is unreachable (the message names the binding constraint
+        and the terminal error left), or no start produced a finite trajectory.
+    """
+    t_start = time.perf_counter()
+    problem.validate(int(model.n), int(model.m))
+    ctx = _Context(model, problem, progress)
+    P = problem
+    info: dict[str, Any] = {"time_invariant": ctx.engine.time_invariant}
+    with _single_thread_blas(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        if P.objective == "time" and P.segments is not None:
+            best, cands = _time_fixed_N(ctx, int(P.segments))
+            ctx.records += [c.record() for c in cands]
+            if not best.feasible:
+                lv = best.least_violation if best.least_violation is not None else np.full(ctx.n, np.nan)
+                raise NumericalError(
+                    f"trajectory.x_final unreachable with segments = {P.segments}: no start reached it "
+                    f"({_describe_violation(ctx, lv)} left"
+                    f"{'' if not ctx.bounded_states else ' within the state bounds'})")
+            N = int(P.segments)
+            U, h = best.nlp.unpack(best.z)
+            t_f = N * ctx.s * h
+            objective = t_f
+        elif P.objective == "time":
+            best, cert = _fixed_sample_time(ctx)
+            info["fixed_sample_time"] = cert
+            N = best.N
+            U, _ = best.nlp.unpack(best.z)
+            t_f = N * float(P.sample_time)
+            if not best.feasible:
+                raise NumericalError(f"trajectory.x_final: the least-energy solve on {N} intervals lost "
+                                     f"feasibility ({best.terminal_error:.3g})")
+            objective = float(np.sum(U**2) * P.sample_time)
+        else:
+            best = _quadratic(ctx)
+            N = best.N
+            U, _ = best.nlp.unpack(best.z)
+            t_f = float(P.final_time)
+            objective = best.objective
+    t0 = float(P.initial_time)
+    t_samples = t0 + t_f * (np.arange(N + 1) / N)
+    t_samples[-1] = t0 + t_f
+    U = np.asarray(U, dtype=float)
+    x_nodes = integrate_zoh(model.f, ctx.x0, U, t_samples, ctx.s)
+    err = float(np.max(np.abs(x_nodes[-1] - ctx.xf))) if ctx.xf is not None and (
+        P.objective == "time" or P.terminal_constraint) else 0.0
+    umax = ctx.umax
+    on_bound = np.abs(U) >= umax * (1 - 1e-6)
+    bound_fraction = float(np.mean(on_bound.any(axis=1))) if np.all(np.isfinite(umax)) else 0.0
+    converged = bool(best.converged) and err <= P.terminal_tol
+    if ctx.bounded_states:
+        over = np.maximum(x_nodes - ctx.xmax, ctx.xmin - x_nodes)
+        info["max_state_bound_violation"] = float(np.max(over, initial=-np.inf))
+        if info["max_state_bound_violation"] > max(P.terminal_tol, 1e-9):
+            converged = False
+    info["kkt_residual"] = best.kkt
+    info["engine"] = dict(ctx.engine.stats)
+    if converged:
+        msg = f"converged: {best.kind}, {best.iterations} iterations, KKT residual {best.kkt:.1e}"
+    else:
+        msg = f"NOT converged ({best.message}; KKT residual {best.kkt:.1e}, terminal error {err:.1e})"
+    return OptimizeResult(
+        t_samples=t_samples, u=U, t_nodes=node_times(t_samples, ctx.s), x_nodes=x_nodes,
+        objective=float(objective), final_time=float(t_f), sample_time=float(t_f / N), segments=N,
+        converged=converged, iterations=int(sum(r.iterations for r in ctx.records) + ctx.iterations),
+        max_terminal_error=err, solve_seconds=time.perf_counter() - t_start, starts=ctx.records,
+        message=msg, substeps=ctx.s, energy=float(np.sum(U**2) * t_f / N), bound_fraction=bound_fraction,
+        info=info)

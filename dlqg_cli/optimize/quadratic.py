@@ -1,0 +1,122 @@
+"""Fixed final time, quadratic cost, optional terminal constraint.
+
+The running cost is integrated by RK4 as an extra state appended to the
+plant (``_QuadModel``): the same stages and steps as the state,
+fourth-order accurate, and for a linear plant exactly quadratic in the
+inputs.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import NumericalError
+from .engine import _Engine
+from .lockstep import _Lockstep
+from .problem import _Candidate
+from .solve import _feasible_at, _run_fixed
+from .trajectory import _Eval, _Request, _Traj
+from .transcription import _Context, _FixedNLP, _describe_violation, _state_scale
+
+
+class _QuadModel:
+    """The plant with the running cost L(x, u) appended as a quadrature state.
+
+    RK4 on the augmented system integrates ``int L dt`` with the same stages
+    as the state (fourth order, consistent with the nodes), and leaves the
+    plant states' arithmetic untouched."""
+
+    time_invariant: bool
+
+    def __init__(self, model: Any, Qx: NDArray, Ru: NDArray, x_ref: NDArray, u_ref: NDArray,
+                 time_invariant: bool):
+        self.model = model
+        self.n, self.m = model.n + 1, model.m
+        self.Qx, self.Ru, self.x_ref, self.u_ref = Qx, Ru, x_ref, u_ref
+        self.time_invariant = time_invariant
+
+    def f(self, x: NDArray, u: NDArray, t: float) -> NDArray:
+        xs = x[..., :-1]
+        dx = np.asarray(self.model.f(xs, u, t))
+        ex = xs - self.x_ref
+        eu = u - self.u_ref
+        L = np.einsum("...i,ij,...j->...", ex, self.Qx, ex) + np.einsum("...i,ij,...j->...", eu, self.Ru, eu)
+        L = np.broadcast_to(L, dx.shape[:-1])
+        return np.concatenate([dx, L[..., None]], axis=-1)
+
+    def dfdx(self, x: NDArray, u: NDArray, t: float) -> NDArray:
+        xs = x[..., :-1]
+        A = np.asarray(self.model.dfdx(xs, u, t))
+        n = self.n - 1
+        out = np.zeros(A.shape[:-2] + (n + 1, n + 1))
+        out[..., :n, :n] = A
+        out[..., n, :n] = 2.0 * (xs - self.x_ref) @ self.Qx
+        return out
+
+    def dfdu(self, x: NDArray, u: NDArray, t: float) -> NDArray:
+        xs = x[..., :-1]
+        B = np.asarray(self.model.dfdu(xs, u, t))
+        n = self.n - 1
+        out = np.zeros(B.shape[:-2] + (n + 1, self.m))
+        out[..., :n, :] = B
+        out[..., n, :] = np.broadcast_to(2.0 * (u - self.u_ref) @ self.Ru, out.shape[:-2] + (self.m,))
+        return out
+
+
+def _quadratic(ctx: _Context) -> _Candidate:
+    """Fixed final time, quadratic cost, optional terminal constraint (see the module docstring)."""
+    P = ctx.problem
+    n, m = ctx.n, ctx.m
+    T_f = float(P.final_time)
+    N = int(P.segments) if P.segments is not None else int(round(T_f / P.sample_time))
+    Qx = P.Qx if P.Qx is not None else np.zeros((n, n))
+    Ru = P.Ru if P.Ru is not None else np.zeros((m, m))
+    Fx = P.Fx if P.Fx is not None else np.zeros((n, n))
+    x_ref = P.x_ref if P.x_ref is not None else (ctx.xf if ctx.xf is not None else np.zeros(n))
+    u_ref = P.u_ref if P.u_ref is not None else np.zeros(m)
+    x_T = ctx.xf if ctx.xf is not None else x_ref
+    aug = _QuadModel(ctx.model, Qx, Ru, x_ref, u_ref, ctx.engine.time_invariant)
+    qctx = _Context.__new__(_Context)
+    qctx.__dict__.update(ctx.__dict__)
+    qctx.engine = _Engine(aug, np.concatenate([ctx.x0, [0.0]]), ctx.s, P.initial_time)
+    qctx.lockstep = _Lockstep(qctx.engine, ctx.progress)
+    qctx.xmin = np.concatenate([ctx.xmin, [-np.inf]])
+    qctx.xmax = np.concatenate([ctx.xmax, [np.inf]])
+    qctx.x_scale = np.ones(n)
+    u_scale = np.where(np.isfinite(ctx.umax), ctx.umax, np.maximum(1.0, np.abs(u_ref)))
+    qctx.x_scale = _state_scale(qctx, N, T_f, np.tile(u_ref / u_scale, N), u_unit=u_scale)
+    terminal = bool(P.terminal_constraint)
+    nlp = _FixedNLP(qctx, N, T_f, u_scale, terminal=terminal)
+    v0 = np.clip(np.tile(u_ref / u_scale, N), nlp.lo, nlp.hi)
+    its = 0
+    if terminal:
+        ok, v0, viol, its = _feasible_at(qctx, N, T_f, [v0, np.zeros_like(v0)], u_scale)
+        if not ok:
+            ev = qctx.engine.evaluate([_Request(_Traj(), v0.reshape(N, m) * u_scale, nlp.h)])[0]
+            raise NumericalError(f"trajectory.x_final unreachable in final_time {T_f:g} s: "
+                                 f"{_describe_violation(ctx, ev.x_end[:n] - ctx.xf)} with u at its bounds")
+    J0 = [1.0]
+
+    def cost(z: NDArray, ev: _Eval) -> float:
+        e = ev.x_end[:n] - x_T
+        return float((e @ Fx @ e + ev.x_end[n]) / J0[0])
+
+    def dcost(z: NDArray, ev: _Eval) -> NDArray:
+        e = ev.x_end[:n] - x_T
+        g = (2.0 * Fx @ e) @ ev.S[-1][:n, : nlp.nv] + ev.S[-1][n, : nlp.nv]
+        return g * nlp.col / J0[0]
+
+    ev0 = qctx.engine.evaluate([_Request(_Traj(), v0.reshape(N, m) * u_scale, nlp.h)])[0]
+    J0[0] = abs(cost(v0, ev0))
+    if not (np.isfinite(J0[0]) and J0[0] > 1e-300):
+        J0[0] = 1.0  # the cost vanishes at the start (e.g. at the references): no scale to take
+    cand = _run_fixed(qctx, nlp, v0, cost, dcost, tag={"start": 0, "kind": "quadratic", "segments": N},
+                      kind="quadratic")
+    cand.objective *= J0[0]
+    cand.iterations += its
+    ctx.records.append(cand.record())
+    ctx.engine.stats = qctx.engine.stats
+    return cand

@@ -1,0 +1,125 @@
+"""Time-optimal control at a fixed sample time T: the least N, then least energy.
+
+See :func:`_fixed_sample_time` for how "least" is certified.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import optimize as _sopt
+
+from ..errors import NumericalError
+from .problem import StartRecord, _Candidate
+from .solve import _feasible_at, _run_fixed
+from .starts import _coarsest, _time_fixed_N
+from .transcription import _Context, _FixedNLP, _describe_violation
+
+
+def _stretch(v: NDArray, N_from: int, t_from: float, N_to: int, t_to: float) -> NDArray:
+    """An input (N_from, m) of duration t_from as a guess for N_to intervals of duration t_to:
+    the same motion slowed down (input scaled by (t_from / t_to)^2, as for a double integrator)."""
+    idx = np.minimum(((np.arange(N_to) + 0.5) * N_from / N_to).astype(int), N_from - 1)
+    return np.clip(v[idx] * (t_from / t_to) ** 2, -1.0, 1.0)
+
+
+def _hold_input(ctx: _Context) -> NDArray | None:
+    """An admissible input holding x_final at rest (f(x_final, u) = 0), or None."""
+    if not ctx.engine.time_invariant:
+        return None
+    xf = ctx.xf
+    fun = lambda u: np.asarray(ctx.model.f(xf, u * ctx.umax, ctx.problem.initial_time), float)
+    jac = lambda u: np.asarray(ctx.model.dfdu(xf, u * ctx.umax, ctx.problem.initial_time), float) * ctx.umax
+    try:
+        res = _sopt.least_squares(fun, np.zeros(ctx.m), jac=jac, bounds=(-np.ones(ctx.m), np.ones(ctx.m)),
+                                  xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=50)
+    except Exception:  # noqa: BLE001
+        return None
+    scale = max(1.0, float(np.max(np.abs(ctx.model.f(xf, ctx.umax, 0.0)))))
+    return res.x * ctx.umax if float(np.max(np.abs(res.fun))) <= 1e-12 * scale else None
+
+
+def _fixed_sample_time(ctx: _Context) -> tuple[_Candidate, dict]:
+    """Time-optimal at a fixed sample time T: the least N, then least energy.
+
+    Monotonicity. If x_final is an equilibrium that an admissible input holds
+    (time-invariant model, ``f(x_final, u_hold) = 0``, ``|u_hold| <= u_max``),
+    feasibility is monotone in N: arrive after N T, then hold. Feasibility
+    need *not* be monotone in t_f for fixed N (every interval stretches), so
+    ``N T >= t_f*(N)`` is not used as a test; it only proposes N. Each N is
+    decided directly: least terminal violation at t_f = N T from several
+    starts (the time-optimal input slowed to N T, the previous N's input
+    resampled); below ``_FEAS_TOL`` it is feasible. With monotonicity the
+    search walks from the proposal down while N-1 is feasible (or up until N
+    is); the result certifies N-1 infeasible. Without it every N below the
+    first feasible one is tested from 1 up. Infeasibility is that of a local
+    least-squares solver from those starts: a certificate relative to them.
+    """
+    P = ctx.problem
+    T = float(P.sample_time)
+    Nc = _coarsest(ctx)
+    best_t, cands = _time_fixed_N(ctx, Nc)
+    ctx.records += [c.record() for c in cands]
+    if not best_t.feasible:
+        raise NumericalError(f"trajectory.x_final unreachable on {Nc} intervals at any final time: "
+                             f"{_describe_violation(ctx, best_t.least_violation)}")
+    t_star = best_t.t_f
+    v_star = best_t.z[:-1].reshape(Nc, ctx.m)
+    monotone = _hold_input(ctx) is not None
+    tested: dict[int, tuple[bool, float]] = {}
+    sols: dict[int, NDArray] = {}
+
+    def feasible(N: int) -> bool:
+        if N in tested:
+            return tested[N][0]
+        starts = [_stretch(v_star, Nc, t_star, N, N * T).ravel()]
+        for k in (N + 1, N - 1):
+            if k in sols:
+                starts.append(_stretch(sols[k].reshape(k, ctx.m), k, k * T, N, N * T).ravel())
+        ok, v, viol, its = _feasible_at(ctx, N, N * T, starts)
+        tested[N] = (ok, viol)
+        sols[N] = v
+        ctx.records.append(StartRecord(kind="feasibility", segments=N, t_f=N * T, converged=ok,
+                                       iterations=its, terminal_error=viol,
+                                       message=f"least scaled terminal error {viol:.3g} from {len(starts)} starts"))
+        return ok
+
+    N = int(np.clip(math.ceil(t_star / T - 1e-9), 1, P.max_segments))
+    if feasible(N):
+        while N > 1 and feasible(N - 1):
+            N -= 1
+    else:
+        while not feasible(N):
+            if N >= P.max_segments:
+                viol = tested[N][1]
+                raise NumericalError(
+                    f"trajectory.x_final unreachable with sample_time {T:g} s within max_segments = "
+                    f"{P.max_segments} (final time {P.max_segments * T:g} s; the time-optimal final time is "
+                    f"about {t_star:.4g} s): least scaled terminal error {viol:.3g} with u at its bounds")
+            N += 1
+    if not monotone:
+        for k in range(1, N - 1):
+            if feasible(k):
+                N = k
+                break
+    # least energy among the feasible inputs on N intervals of T
+    nlp = _FixedNLP(ctx, N, N * T, ctx.umax, terminal=True)
+    w = 1.0 / max(float(sols[N] @ sols[N]), 1e-12)  # energy relative to the feasible start's
+
+    def energy(z: NDArray, ev: Any = None) -> float:
+        return float(w * (z @ z))
+
+    def denergy(z: NDArray, ev: Any = None) -> NDArray:
+        return 2.0 * w * z
+
+    cand = _run_fixed(ctx, nlp, sols[N], energy, denergy, tag={"start": 0, "kind": "min-energy", "segments": N},
+                      kind="min-energy")
+    ctx.records.append(cand.record())
+    cert = {"infeasible_below": N - 1 if N > 1 else None,
+            "least_violation_below": tested.get(N - 1, (None, None))[1],
+            "monotone_in_N": monotone, "tested": {k: bool(v[0]) for k, v in sorted(tested.items())},
+            "time_optimal_estimate": t_star}
+    return cand, cert

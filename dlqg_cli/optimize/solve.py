@@ -1,0 +1,492 @@
+"""Solver building blocks (each runs inside a lock-step job, on a ``_Point``).
+
+scipy's SLSQP with the exact Jacobians (:func:`_slsqp`); inputs scaled to
+``v = u / u_max``, t_f and the constraints to order one. SLSQP's BFGS
+Hessian finds the active set but then creeps; an active-set Newton step on
+the KKT conditions with a finite-difference Hessian of the Lagrangian (from
+exact Jacobians, :func:`_newton_kkt`) finishes to round-off, and the result
+counts as converged only if a bounded least-squares fit of the multipliers
+leaves a relative KKT residual below ``_KKT_TOL`` (:func:`_kkt_residual`).
+Feasibility problems (reachability at a fixed t_f) use a projected
+Levenberg-Marquardt method (:func:`_least_violation`, several starts in
+lock-step: :func:`_feasible_at`). :func:`_run_fixed` chains SLSQP, Newton and
+the KKT check for the fixed-final-time problems.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any, Callable
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import optimize as _sopt
+
+from .problem import _Candidate
+from .trajectory import _Eval, _Request, _Traj
+from .transcription import _Context, _FixedNLP, _NonFinite, _Point, _TauAdapter, _TimeNLP
+
+if TYPE_CHECKING:
+    from .starts import _Race
+
+
+# First-order optimality accepted as convergence (relative to the objective
+# gradient): SLSQP's multiplier fit at a bang-bang vertex reaches 1e-8 or
+# better; 1e-6 still certifies a stationary point, not a stalled one.
+_KKT_TOL = 1e-6
+
+
+_FEAS_TOL = 1e-10  # scaled terminal error below which the least violation counts as feasible
+
+
+_BIG = 1e10  # stands in for the constraints of a trajectory that overflowed
+
+
+_STALLED = 100  # our status: stopped by the stall test in the callback
+
+
+_ABANDONED = 101  # our status: stopped by the race budget
+
+
+def _safe(values: NDArray) -> NDArray:
+    v = np.asarray(values, dtype=float)
+    if np.all(np.isfinite(v)):
+        return v
+    return np.where(np.isfinite(v), v, _BIG)
+
+
+def _least_violation(point: _Point, nlp: _TimeNLP, v0: NDArray, tau: float, max_iter: int = 40,
+                     tol: float = 1e-11) -> tuple[NDArray, float, int]:
+    """Least violation at fixed t_f: projected Levenberg-Marquardt on the scaled
+    terminal error (plus the excess over the state bounds), with ``|v| <= 1``.
+
+    Steps are minimum-norm in the variables not held by a bound, so it
+    converges quadratically to a feasible point when there is one, and stalls
+    at a local least violation when there is none. Returns (v, max |residual|,
+    iterations)."""
+    nv = nlp.nv
+
+    def z_of(v: NDArray) -> NDArray:
+        return np.concatenate([v, [tau]])
+
+    def residual(ev: _Eval) -> NDArray:
+        r = [nlp.ceq(ev)]
+        if nlp.brows:
+            r.append(np.minimum(nlp.cin(ev), 0.0))
+        return _safe(np.concatenate(r))
+
+    def jacobian(ev: _Eval) -> NDArray:
+        J = [nlp.jeq(ev)[:, :nv]]
+        if nlp.brows:
+            active = nlp.cin(ev) < 0.0
+            J.append(nlp.jin(ev)[:, :nv] * active[:, None])
+        J = np.concatenate(J)
+        return np.where(np.isfinite(J), J, 0.0)
+
+    vlo, vhi = np.asarray(nlp.lo[:nv], float), np.asarray(nlp.hi[:nv], float)
+    v = np.clip(np.asarray(v0, dtype=float), vlo, vhi)
+    mu = 1e-4
+    it = 0
+    stall = 0
+    try:
+        ev = point.at(z_of(v), True)
+    except _NonFinite:
+        return v, math.inf, 1
+    r = residual(ev)
+    F = 0.5 * float(r @ r)
+    while it < max_iter:
+        it += 1
+        if np.max(np.abs(r), initial=0.0) <= tol:
+            break
+        point.relax(float(np.max(np.abs(r))))
+        J = jacobian(ev)
+        g = J.T @ r
+        held = ((v >= vhi) & (g < 0)) | ((v <= vlo) & (g > 0))
+        free = ~held
+        Jf = J[:, free]
+        scale = max(float(np.einsum("ij,ij->", Jf, Jf)) / max(Jf.shape[0], 1), 1e-300)
+        accepted = False
+        for _ in range(12):
+            lam = mu * scale
+            if Jf.shape[0] <= Jf.shape[1]:
+                y = np.linalg.solve(Jf @ Jf.T + lam * np.eye(Jf.shape[0]), r)
+                df = -(Jf.T @ y)
+            else:
+                df = -np.linalg.solve(Jf.T @ Jf + lam * np.eye(Jf.shape[1]), Jf.T @ r)
+            vn = v.copy()
+            vn[free] += df
+            vn = np.clip(vn, vlo, vhi)
+            try:
+                evn = point.at(z_of(vn), False)
+                rn = residual(evn)
+                Fn = 0.5 * float(rn @ rn)
+            except _NonFinite:
+                Fn = math.inf
+            if Fn < F:
+                accepted = True
+                break
+            mu *= 10.0
+        if not accepted:
+            break
+        stall = stall + 1 if Fn > 0.9 * F else 0
+        v, F, r = vn, Fn, rn
+        mu = max(mu * 0.1, 1e-12)
+        ev = point.at(z_of(v), True)
+        if stall >= 4:
+            break
+    point.exact()
+    ev = point.at(z_of(v), False)
+    r = residual(ev)
+    return v, float(np.max(np.abs(r), initial=0.0)), it
+
+
+def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArray, _Eval], float],
+                grad: Callable[[NDArray, _Eval], NDArray], iters: int = 12,
+                active_tol: float = 1e-9) -> tuple[NDArray, bool, int]:
+    """Primal active-set Newton on the KKT conditions, to round-off.
+
+    Variables in the active set stay on their bound; on the free ones,
+    Newton's method on ``grad L = 0, ceq = 0`` (``L = f - lambda' ceq``,
+    active state bounds treated as equalities) with the Hessian of L by
+    forward differences of the exact Jacobians (one batched evaluation of
+    ``|free|`` perturbed points per step), a ratio test that stops a step at
+    the first bound it meets (that variable joins the active set), and
+    backtracking on the exact-penalty merit ``f + rho |ceq|_1``. Near
+    stationarity a bound whose multiplier has the wrong sign is released.
+    SLSQP's BFGS Hessian leaves t_f creeping for many iterations once the
+    active set is nearly right; a few of these steps finish it.
+
+    Returns (z, converged, steps): converged when the step and the
+    constraint are at round-off, no bound asks to be released and the
+    projected Hessian is positive definite (a minimum, not a saddle)."""
+    z = np.array(z, dtype=float)
+    point.exact()
+    lo, hi = nlp.lo, nlp.hi
+    at_hi = hi - z <= active_tol
+    at_lo = (z - lo <= active_tol) & ~at_hi
+    z = np.where(at_hi, hi, np.where(at_lo, lo, z))
+    ok = False
+    steps = 0
+    for it in range(iters):
+        ev = point.at(z, True)
+        c = nlp.ceq(ev)
+        J = nlp.jeq(ev, z)
+        act = None
+        if nlp.brows:
+            cin = nlp.cin(ev, z)
+            act = cin <= 1e-10
+            if act.any():
+                c = np.concatenate([c, cin[act]])
+                J = np.concatenate([J, nlp.jin(ev, z)[act]])
+        g = grad(z, ev)
+        free = ~(at_hi | at_lo)
+        F = np.flatnonzero(free)
+        nF = F.size
+        if nF == 0 or nF < J.shape[0]:
+            break
+        JF = J[:, F]
+        lam, *_ = np.linalg.lstsq(JF.T, g[F], rcond=None)
+        # release the bound whose multiplier has the wrong sign, once nearly stationary
+        r = g - J.T @ lam
+        gs = max(1.0, float(np.max(np.abs(g))))
+        viol_c = float(np.max(np.abs(c), initial=0.0))
+        if float(np.max(np.abs(r[F]), initial=0.0)) < 1e-6 * gs and viol_c < 1e-8:
+            wrong = np.where(at_hi, r, 0.0) + np.where(at_lo, -r, 0.0)  # > 0: wants to move inside
+            j = int(np.argmax(wrong))
+            if wrong[j] > 1e-9 * gs:
+                at_hi[j] = at_lo[j] = False
+                continue
+        # forward-difference Hessian of the Lagrangian on the free variables
+        eps = 1e-6 * np.maximum(1.0, np.abs(z[F]))
+        eps = np.where(z[F] + eps <= hi[F], eps, -eps)
+        reqs, zs = [], []
+        for jj, j in enumerate(F):
+            zj = z.copy()
+            zj[j] += eps[jj]
+            tr = _Traj()
+            tr.ref = ev  # predicted from the unperturbed trajectory
+            U, h = nlp.unpack(zj)
+            reqs.append(_Request(tr, U, h, jac=True, nodes=point.nodes))
+            zs.append(zj)
+        evs = point.evaluate(reqs)
+        H = np.empty((nF, nF))
+        for jj, (zj, evj) in enumerate(zip(zs, evs)):
+            Jj = nlp.jeq(evj, zj)
+            if act is not None and act.any():
+                Jj = np.concatenate([Jj, nlp.jin(evj, zj)[act]])
+            dL = (grad(zj, evj) - g) - (Jj - J).T @ lam
+            H[:, jj] = dL[F] / eps[jj]
+        H = 0.5 * (H + H.T)
+        # a minimum needs H positive definite on the null space of JF
+        _, sv, Vt = np.linalg.svd(JF)
+        rank = int(np.sum(sv > 1e-12 * max(sv.max(initial=0.0), 1e-300)))
+        Z = Vt[rank:].T
+        if Z.shape[1] and np.linalg.eigvalsh(Z.T @ H @ Z).min() <= 0:
+            break
+        mJ = JF.shape[0]
+        K = np.block([[H, -JF.T], [JF, np.zeros((mJ, mJ))]])
+        rhs = np.concatenate([-g[F], -c])
+        sol, *_ = np.linalg.lstsq(K, rhs, rcond=None)
+        d = sol[:nF]
+        lam_new = sol[nF:]
+        steps += 1
+        # ratio test: the first bound met along d
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(d > 0, (hi[F] - z[F]) / d, np.where(d < 0, (lo[F] - z[F]) / d, np.inf))
+        jb = int(np.argmin(room))
+        amax = float(min(1.0, room[jb]))
+        # backtracking on the exact-penalty merit f + rho |ceq|_1
+        rho = 2.0 * float(np.max(np.abs(lam_new), initial=0.0)) + 1e-8
+        f0 = float(objective(z, ev))
+        phi0 = f0 + rho * float(np.sum(np.abs(c)))
+        slope = float(g[F] @ d) - rho * float(np.sum(np.abs(c)))
+        alpha = amax
+        accepted = False
+        for _ in range(10):
+            znew = z.copy()
+            znew[F] += alpha * d
+            if alpha == amax and amax < 1.0:
+                znew[F[jb]] = hi[F[jb]] if d[jb] > 0 else lo[F[jb]]
+            znew = np.clip(znew, lo, hi)
+            evn = point.at(znew, False)
+            cn = nlp.ceq(evn)
+            if act is not None and act.any():
+                cn = np.concatenate([cn, np.minimum(nlp.cin(evn, znew), 0.0)])
+            if np.all(np.isfinite(cn)):
+                phi = float(objective(znew, evn)) + rho * float(np.sum(np.abs(cn)))
+                if phi <= phi0 + 1e-4 * alpha * min(slope, 0.0) + 1e-15 * max(1.0, abs(f0)):
+                    accepted = True
+                    break
+            alpha *= 0.5
+        if not accepted:
+            break
+        if alpha == amax and amax < 1.0:
+            (at_hi if d[jb] > 0 else at_lo)[F[jb]] = True
+        z = znew
+        if alpha == 1.0 and np.max(np.abs(d)) <= 1e-11 * max(1.0, float(np.max(np.abs(z[F])))) \
+                and np.max(np.abs(cn), initial=0.0) <= 1e-12:
+            ok = True
+            break
+    return z, ok, steps
+
+
+def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters: int = 4,
+            target: float = 1e-14, free_last: bool = True) -> NDArray:
+    """Minimum-norm Gauss-Newton corrections of the terminal equality in the free variables.
+
+    Variables on a bound (to ``active_tol``) stay there; ``z[-1]`` (t_f) is free
+    when ``free_last``."""
+    z = np.array(z, dtype=float)
+    point.exact()
+    for _ in range(iters):
+        ev = point.at(z, True)
+        c = nlp.ceq(ev)
+        err = np.max(np.abs(c)) if c.size else 0.0
+        if not np.isfinite(err) or err <= target:
+            break
+        J = nlp.jeq(ev)
+        free = (z - nlp.lo > active_tol) & (nlp.hi - z > active_tol)
+        if not free_last:
+            free[-1] = False
+        if not free.any():
+            break
+        dz, *_ = np.linalg.lstsq(J[:, free], -c, rcond=None)
+        znew = z.copy()
+        znew[free] += dz
+        znew = np.clip(znew, nlp.lo, nlp.hi)
+        cn = nlp.ceq(point.at(znew, False))
+        if not np.all(np.isfinite(cn)) or np.max(np.abs(cn)) >= err:
+            break
+        if nlp.brows and np.min(nlp.cin(point.ev), initial=0.0) < min(np.min(nlp.cin(ev), initial=0.0), 0.0) - 1e-12:
+            break
+        z = znew
+    return z
+
+
+def _slsqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *, maxiter: int,
+           ftol: float, emit: Callable, tag: dict, with_eq: bool = True, race: "_Race | None" = None,
+           offset: int = 0) -> tuple[NDArray, int, int, str]:
+    """SLSQP with the exact Jacobians; returns (z, status, iterations, message)."""
+    # A trial point whose trajectory overflows gets huge constraint values and
+    # objective, so the line search backs off; gradients are only asked for at
+    # accepted (finite) points.
+    def value(fn: Callable, size: int) -> Callable:
+        def wrapped(z: NDArray):
+            try:
+                return _safe(fn(point.at(z, False), z))
+            except _NonFinite:
+                return np.full(size, _BIG)
+        return wrapped
+
+    def objective(z: NDArray) -> float:
+        try:
+            return float(fun(z, point.at(z, False)))
+        except _NonFinite:
+            return _BIG
+
+    z0 = np.clip(z0, nlp.lo, nlp.hi)
+    ev0 = point.at(z0, False)
+    cons = []
+    if with_eq:
+        cons.append({"type": "eq",
+                     "fun": value(lambda ev, z: nlp.ceq(ev), nlp.ceq(ev0).size),
+                     "jac": lambda z: nlp.jeq(point.at(z, True), z)})
+    if nlp.brows:
+        cons.append({"type": "ineq",
+                     "fun": value(lambda ev, z: nlp.cin(ev, z), nlp.cin(ev0, z0).size),
+                     "jac": lambda z: nlp.jin(point.at(z, True), z)})
+    it = [0]
+    history: list[float] = []
+    abandoned = [False]
+    diverged = [False]
+
+    def callback(xk: NDArray) -> None:
+        it[0] += 1
+        try:
+            ev = point.at(xk, False)
+        except _NonFinite:
+            diverged[0] = True
+            raise StopIteration from None
+        viol = float(np.max(np.abs(nlp.ceq(ev)) * point_scale(nlp))) if with_eq else 0.0
+        if nlp.brows:
+            viol = max(viol, float(-np.min(nlp.cin(ev, xk), initial=0.0)))
+        fk = float(fun(xk, ev))
+        point.relax(float(np.max(np.abs(nlp.ceq(ev)))) if with_eq else 0.0)
+        emit({**tag, "iteration": it[0], "t_f": nlp.t_f(xk), "objective": fk, "violation": viol})
+        history.append(fk)
+        if race is not None and offset + it[0] > race.limit():
+            abandoned[0] = True
+            raise StopIteration
+        # SLSQP can circle at the solution when round-off keeps its own test
+        # from passing: stop once feasible and the objective has stalled
+        if (len(history) > 4 and viol <= 1e-12 * max(1.0, float(np.max(point_scale(nlp))))
+                and abs(history[-1] - history[-4]) <= 1e-14 * max(1.0, abs(fk))):
+            raise StopIteration
+
+    res = _sopt.minimize(objective, z0,
+                         jac=lambda z: grad(z, point.at(z, True)), method="SLSQP", bounds=nlp.bounds,
+                         constraints=cons, callback=callback,
+                         options={"maxiter": int(maxiter), "ftol": float(ftol)})
+    status = int(res.status)
+    msg = str(res.message)
+    if diverged[0]:
+        raise _NonFinite()
+    if abandoned[0]:
+        status, msg = _ABANDONED, "abandoned: another start converged in far fewer iterations"
+    elif status in (-1, 1):
+        status, msg = _STALLED, "stopped: feasible and the objective stalled at round-off"
+    return np.asarray(res.x, dtype=float), status, int(res.nit), msg
+
+
+def _kkt_residual(nlp: Any, ev: _Eval, z: NDArray, g: NDArray, with_eq: bool = True,
+                  active_tol: float = 1e-9) -> float:
+    """First-order optimality residual of ``min f s.t. ceq = 0, cin >= 0, lo <= z <= hi``.
+
+    The multipliers are fitted by bounded linear least squares: lambda free
+    for the equalities, nu >= 0 for the active inequalities and bounds, to
+    ``g = J' lambda + A' nu (+ bound terms)``; the residual is the largest
+    misfit relative to ``max |g|``. This also certifies vertex solutions
+    (every variable on a bound, as for the double integrator), where the
+    multipliers are not determined by the free variables alone."""
+    nz = z.size
+    cols = []  # columns of the multiplier matrix, one per multiplier
+    lo_b = []
+    if with_eq:
+        Je = nlp.jeq(ev, z)
+        if Je.size:
+            cols.append(Je.T)
+            lo_b += [-np.inf] * Je.shape[0]
+    if nlp.brows:
+        cin = nlp.cin(ev, z)
+        act = cin <= 1e-9
+        if act.any():
+            cols.append(nlp.jin(ev, z)[act].T)
+            lo_b += [0.0] * int(act.sum())
+    upper = np.flatnonzero(nlp.hi - z <= active_tol)
+    lower = np.flatnonzero(z - nlp.lo <= active_tol)
+    if upper.size:
+        E = np.zeros((nz, upper.size))
+        E[upper, np.arange(upper.size)] = -1.0  # g = ... - nu_u e_i  (upper bound z_i <= hi)
+        cols.append(E)
+        lo_b += [0.0] * upper.size
+    if lower.size:
+        E = np.zeros((nz, lower.size))
+        E[lower, np.arange(lower.size)] = 1.0
+        cols.append(E)
+        lo_b += [0.0] * lower.size
+    # the objectives are scaled to O(1) with O(1) variables: an absolute floor of 1
+    gs = max(float(np.max(np.abs(g))), 1.0)
+    if not cols:
+        return float(np.max(np.abs(g))) / gs
+    M = np.concatenate(cols, axis=1)
+    lo_b = np.array(lo_b)
+    colscale = np.maximum(np.sqrt(np.sum(M * M, axis=0)), 1e-300)
+    res = _sopt.lsq_linear(M / colscale, g, bounds=(lo_b, np.full(lo_b.size, np.inf)),
+                           method="bvls", tol=1e-14, lsmr_tol=None)
+    r = g - (M / colscale) @ res.x
+    return float(np.max(np.abs(r))) / gs
+
+
+def point_scale(nlp: Any) -> NDArray:
+    """Scale that turns the scaled terminal residual back into state units."""
+    return nlp.ctx.x_scale
+
+
+def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, grad: Callable,
+               tag: dict, kind: str) -> _Candidate:
+    """SLSQP, then Newton's KKT step (and one SLSQP restart if that fails), inline."""
+    P = ctx.problem
+    point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
+    emit = ctx.progress or (lambda e: None)
+    cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
+    z = np.clip(z0, nlp.lo, nlp.hi)
+    for attempt in range(2):
+        z, status, nit, msg = _slsqp(point, nlp, z, fun=objective, grad=grad, maxiter=P.max_iterations,
+                                     ftol=P.optimality_tol, emit=emit, tag={**tag, "phase": "optimize"},
+                                     with_eq=nlp.terminal)
+        cand.iterations += nit
+        cand.status, cand.message = status, msg
+        zn, ok, steps = _newton_kkt(point, nlp, z, objective, grad)
+        cand.iterations += steps
+        if ok:
+            z = zn
+        elif nlp.terminal:
+            z = _polish(point, nlp, zn, free_last=False)
+        else:
+            z = zn
+        ev = point.at(z, True, exact=True)
+        cand.kkt = _kkt_residual(nlp, ev, z, grad(z, ev), with_eq=nlp.terminal)
+        if cand.kkt <= _KKT_TOL:
+            break
+    cand.z = z
+    cand.nodes = ev.nodes
+    cand.t_f = nlp.T_f
+    cand.objective = float(objective(z, ev))
+    cand.terminal_error = float(np.max(np.abs(ev.x_end[: ctx.n] - ctx.xf))) if ctx.xf is not None else 0.0
+    bviol = float(-np.min(nlp.cin(ev), initial=0.0)) if nlp.brows else 0.0
+    cand.bound_violation = bviol
+    tol = P.terminal_tol
+    cand.feasible = (not nlp.terminal or cand.terminal_error <= tol) and bviol <= 1e-9
+    cand.converged = cand.feasible and cand.kkt <= _KKT_TOL and cand.status in (0, 8, _STALLED)
+    return cand
+
+
+def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
+                 u_scale: NDArray | None = None) -> tuple[bool, NDArray, float, int]:
+    """Is x_final reachable on N intervals of total duration T_f? Least violation from several
+    starts (in lock-step). Returns (feasible, best v, least violation (scaled), iterations)."""
+    nlp = _FixedNLP(ctx, N, T_f, ctx.umax if u_scale is None else u_scale, terminal=True)
+    nlp.has_tau = True  # _least_violation appends tau; unpack ignores it
+    base_unpack = nlp.unpack
+    nlp.unpack = lambda z: base_unpack(z[:-1])  # type: ignore[method-assign]
+    jobs = []
+    for v0 in starts:
+        def job(evaluate, emit, v0=v0):
+            point = _Point(evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
+            v, viol, it = _least_violation(point, _TauAdapter(nlp), v0, 1.0)
+            return v, viol, it
+        jobs.append(job)
+    res = ctx.lockstep.run(jobs)
+    best = min(res, key=lambda r: r[1])
+    its = sum(r[2] for r in res)
+    return best[1] <= _FEAS_TOL, best[0], best[1], its

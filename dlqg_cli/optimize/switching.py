@@ -1,0 +1,238 @@
+"""Bang-bang switching structures: carrying a coarse solution to a finer grid.
+
+``_Switching`` extracts, from a scaled bang-bang input, per input the bound
+levels and the (continuous) switch times, and maps switch times back to an
+input on any grid; ``_SwitchNLP`` is the time-optimal transcription in those
+few variables. ``_refine`` (interval splitting that keeps each switch) and
+``_resample_nodes`` (a Newton guess) are the other ways a coarse solution
+seeds a finer one.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .trajectory import _Eval
+from .transcription import _TimeNLP
+
+
+class _Switching:
+    """A bang-bang structure: per input, the bound levels and the switch times.
+
+    ``v_k = L_0 + sum_j (L_j - L_{j-1}) clip(k + 1 - sigma_j, 0, 1)`` on
+    interval k (times in units of the interval, in [0, N]): between switches
+    the input sits on a bound, and the interval holding a switch takes the
+    mean of the two levels, weighted by the time spent on each."""
+
+    def __init__(self, N: int, levels: list[list[float]], sigma: list[list[float]]):
+        self.N = N
+        self.levels = levels
+        self.sigma0 = sigma
+        self.sizes = [len(sg) for sg in sigma]
+        self.J = int(sum(self.sizes))
+
+    @staticmethod
+    def extract(v: NDArray, N: int) -> "_Switching | None":
+        """The structure of a scaled input v (Nv, m) on a grid of Nv intervals,
+        mapped to N intervals; None when some input is not bang-bang with at
+        most one interior interval per switch."""
+        Nv, m = v.shape
+        on = 1.0 - 1e-7
+        levels: list[list[float]] = []
+        sigma: list[list[float]] = []
+        for i in range(m):
+            x = v[:, i]
+            sat = np.abs(x) >= on
+            if not sat.any():
+                return None
+            sign = np.sign(x)
+            lv: list[float] = []
+            sg: list[float] = []
+            k = 0
+            while k < Nv:
+                if sat[k]:
+                    level = float(sign[k])
+                    if not lv:
+                        lv.append(level)
+                    elif level != lv[-1]:
+                        lv.append(level)
+                        sg.append(float(k))  # a switch exactly at an interval boundary
+                    k += 1
+                    continue
+                # an interior interval: a switch between the neighbouring levels
+                j = k
+                while j < Nv and not sat[j]:
+                    j += 1
+                if j - k > 1:
+                    return None  # a singular arc or an unresolved structure
+                before = lv[-1] if lv else (-float(sign[j]) if j < Nv else None)
+                after = float(sign[j]) if j < Nv else (-before if before is not None else None)
+                if before is None or after is None or before == after:
+                    return None
+                theta = (x[k] - after) / (before - after)  # fraction of the interval at 'before'
+                if not lv:
+                    lv.append(before)
+                lv.append(after)
+                sg.append(k + float(np.clip(theta, 0.0, 1.0)))
+                k = j
+            levels.append(lv)
+            sigma.append([s_ * N / Nv for s_ in sg])
+        return _Switching(N, levels, sigma)
+
+    # The interval holding a switch takes the mean of the input over it. A sharp
+    # switch makes v(sigma) piecewise linear, with kinks whenever a switch crosses
+    # an interval boundary, which stalls SLSQP; the switch is therefore smoothed
+    # into a linear ramp of width ``width`` intervals (its time-integral is the
+    # same), which makes v(sigma) continuously differentiable. The full problem
+    # solved afterwards removes the smoothing.
+    width = 0.1  # 0.1 - 0.25 measured best on the IBM robot (N = 20, 100); 1.0 stalls later
+
+    @classmethod
+    def _G(cls, x: NDArray) -> NDArray:
+        w = cls.width
+        return np.where(x <= -0.5 * w, 0.0, np.where(x >= 0.5 * w, x, (x + 0.5 * w) ** 2 / (2 * w)))
+
+    @classmethod
+    def _H(cls, x: NDArray) -> NDArray:
+        w = cls.width
+        return np.clip((x + 0.5 * w) / w, 0.0, 1.0)
+
+    def inputs(self, sig: NDArray) -> NDArray:
+        """Scaled input (N, m) for the switch times ``sig`` (J,)."""
+        N = self.N
+        k = np.arange(N, dtype=float)
+        v = np.empty((N, len(self.levels)))
+        pos = 0
+        for i, lv in enumerate(self.levels):
+            col = np.full(N, lv[0])
+            for j in range(1, len(lv)):
+                col += (lv[j] - lv[j - 1]) * (self._G(k + 1.0 - sig[pos]) - self._G(k - sig[pos]))
+                pos += 1
+            v[:, i] = np.clip(col, -1.0, 1.0)
+        return v
+
+    def jacobian(self, sig: NDArray) -> NDArray:
+        """d v.ravel() / d sig, shape (N m, J)."""
+        N, m = self.N, len(self.levels)
+        k = np.arange(N, dtype=float)
+        D = np.zeros((N, m, self.J))
+        pos = 0
+        for i, lv in enumerate(self.levels):
+            for j in range(1, len(lv)):
+                D[:, i, pos] = -(lv[j] - lv[j - 1]) * (self._H(k + 1.0 - sig[pos]) - self._H(k - sig[pos]))
+                pos += 1
+        return D.reshape(N * m, self.J)
+
+
+class _SwitchNLP:
+    """Time-optimal transcription in switch times: z = (sigma (J,), tau)."""
+
+    def __init__(self, base: _TimeNLP, structure: _Switching):
+        self.base = base
+        self.ctx = base.ctx
+        self.N = base.N
+        self.st = structure
+        self.t_ref = base.t_ref
+        J = structure.J
+        self.nz = J + 1
+        self.lo = np.concatenate([np.zeros(J), [1e-6]])
+        self.hi = np.concatenate([np.full(J, float(base.N)), [np.inf]])
+        self.bounds = list(zip(self.lo, self.hi))
+        # ordering of the switches of each input: sigma_{j+1} - sigma_j >= 0
+        rows = []
+        pos = 0
+        for size in structure.sizes:
+            for j in range(size - 1):
+                r = np.zeros(self.nz)
+                r[pos + j], r[pos + j + 1] = -1.0, 1.0
+                rows.append(r)
+            pos += size
+        self.order = np.array(rows).reshape(-1, self.nz)
+        self.brows = bool(base.brows) or self.order.shape[0] > 0
+
+    def pack(self, sig: NDArray, tau: float) -> NDArray:
+        return np.concatenate([np.asarray(sig, float), [tau]])
+
+    def to_time_z(self, z: NDArray) -> NDArray:
+        return np.concatenate([self.st.inputs(z[:-1]).ravel(), z[-1:]])
+
+    def unpack(self, z: NDArray) -> tuple[NDArray, float]:
+        return self.base.unpack(self.to_time_z(z))
+
+    def t_f(self, z: NDArray) -> float:
+        return float(z[-1] * self.t_ref)
+
+    def _chain(self, Jw: NDArray, z: NDArray) -> NDArray:
+        D = self.st.jacobian(z[:-1])
+        nv = self.base.nv
+        return np.concatenate([Jw[:, :nv] @ D, Jw[:, nv:]], axis=1)
+
+    def ceq(self, ev: _Eval) -> NDArray:
+        return self.base.ceq(ev)
+
+    def jeq(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
+        return self._chain(self.base.jeq(ev), z)
+
+    def cin(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
+        parts = [self.order @ z] if self.order.shape[0] else []
+        if self.base.brows:
+            parts.append(self.base.cin(ev))
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    def jin(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
+        parts = [self.order] if self.order.shape[0] else []
+        if self.base.brows:
+            parts.append(self._chain(self.base.jin(ev), z))
+        return np.concatenate(parts) if parts else np.zeros((0, self.nz))
+
+
+def _refine(v: NDArray, Nf: int) -> NDArray:
+    """A piecewise-constant input v (Nc, m) (scaled, |v| <= 1) on Nf equal intervals.
+
+    When Nc divides Nf each coarse interval is split into r = Nf/Nc fine ones,
+    and an interval that switches between opposite bounds (its neighbours sit
+    on -1 and +1, it is in between) keeps its switch: the fine intervals take
+    the bound before it, one of them the value that preserves the interval's
+    mean input, then the bound after it. The time-integral of the input is
+    unchanged, so the state nearly is, while the fine grid starts with the
+    bang-bang structure the fine optimum has. Otherwise the input is sampled
+    at the fine interval midpoints."""
+    Nc, m = v.shape
+    if Nf % Nc != 0:
+        idx = np.minimum(((np.arange(Nf) + 0.5) * Nc / Nf).astype(int), Nc - 1)
+        return v[idx]
+    r = Nf // Nc
+    out = np.repeat(v, r, axis=0)
+    if r == 1:
+        return out
+    on = 1.0 - 1e-9
+    for i in range(m):
+        for k in range(Nc):
+            x = v[k, i]
+            a = v[k - 1, i] if k > 0 else None
+            b = v[k + 1, i] if k + 1 < Nc else None
+            if abs(x) >= on:
+                continue
+            if a is None or b is None or abs(a) < on or abs(b) < on or a * b > 0:
+                continue
+            # switch from a to b inside interval k: the fraction theta at level a
+            theta = (x - b) / (a - b)
+            full = theta * r  # fine intervals' worth at level a
+            na = int(math.floor(full))
+            seg = np.full(r, b)
+            seg[:na] = a
+            if na < r:
+                seg[na] = b + (a - b) * (full - na)
+            out[k * r:(k + 1) * r, i] = seg
+    return out
+
+
+def _resample_nodes(nodes: NDArray, L: int) -> NDArray:
+    """Linear interpolation of a node trajectory onto L equal steps (a Newton guess)."""
+    Lc = nodes.shape[0] - 1
+    tc = np.linspace(0.0, 1.0, Lc + 1)
+    tf = np.linspace(0.0, 1.0, L + 1)
+    return np.stack([np.interp(tf, tc, nodes[:, i]) for i in range(nodes.shape[1])], axis=1)

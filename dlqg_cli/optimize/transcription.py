@@ -1,0 +1,316 @@
+"""Transcriptions: scaled variables, objective and constraints of the nonlinear programs.
+
+``_Context`` holds what every job of one :func:`~dlqg_cli.optimize.optimize`
+call shares (model, problem, engine, scales). The transcriptions map the
+solver's scaled unknowns z to the engine's (U, h) and give the scaled
+constraints and their Jacobians from an evaluation:
+
+``_TimeNLP``
+    time-optimal on N intervals, z = (u / u_max, t_f / t_ref);
+``_FixedNLP``
+    fixed final time, z = u / u_scale, optional terminal equality;
+``_StateBounds``
+    the state bounds at every integration node, shared by both.
+
+``_Point`` is a job-local cache of the last evaluation of a transcription;
+``_time_scale`` and ``_state_scale`` choose the scales of t_f and of the
+constraints.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import NumericalError
+from .engine import _Engine
+from .lockstep import _Lockstep
+from .problem import OptimizeProblem, StartRecord
+from .trajectory import _Eval, _Request, _Traj
+
+
+class _Context:
+    """Everything the solver jobs share for one call of :func:`optimize`."""
+
+    def __init__(self, model: Any, problem: OptimizeProblem, progress: Callable[[dict], None] | None):
+        self.model = model
+        self.problem = problem
+        self.n, self.m = int(model.n), int(model.m)
+        self.s = int(problem.substeps)
+        self.x0 = np.asarray(problem.x_initial, dtype=float)
+        self.xf = None if problem.x_final is None else np.asarray(problem.x_final, dtype=float)
+        self.umax = np.asarray(problem.u_max, dtype=float)
+        n = self.n
+        self.xmin = np.full(n, -np.inf) if problem.x_min is None else np.asarray(problem.x_min, float)
+        self.xmax = np.full(n, np.inf) if problem.x_max is None else np.asarray(problem.x_max, float)
+        self.bounded_states = bool(np.isfinite(self.xmin).any() or np.isfinite(self.xmax).any())
+        self.engine = _Engine(model, self.x0, self.s, problem.initial_time)
+        self.lockstep = _Lockstep(self.engine, progress)
+        self.progress = progress
+        self.iterations = 0
+        self.records: list[StartRecord] = []
+        self.x_scale = np.ones(n)
+        self.names = tuple(getattr(model, "state_names", tuple(f"x{i + 1}" for i in range(n))))
+        self.units = tuple(getattr(model, "state_units", ("",) * n))
+        self.input_names = tuple(getattr(model, "input_names", tuple(f"u{i + 1}" for i in range(self.m))))
+
+    def evaluate_inline(self, traj: _Traj, U: NDArray, h: float, jac: bool = False, nodes: bool = False,
+                        sequential: bool = False) -> _Eval:
+        return self.engine.evaluate([_Request(traj, U, h, jac, nodes, sequential)])[0]
+
+
+class _StateBounds:
+    """State bounds at every integration node, shared by the transcriptions.
+
+    ``brows`` lists (state, sign, bound); ``_sens_cols`` selects the columns
+    of the node sensitivities that belong to the unknowns z.
+    """
+
+    ctx: "_Context"
+    nz: int
+    col: NDArray
+    brows: list[tuple[int, float, float]]
+    _sens_cols: slice = slice(None)
+
+    def _bound_rows(self, ctx: "_Context") -> None:
+        rows = []
+        for i in range(ctx.n):
+            if np.isfinite(ctx.xmax[i]):
+                rows.append((i, -1.0, ctx.xmax[i]))
+            if np.isfinite(ctx.xmin[i]):
+                rows.append((i, 1.0, ctx.xmin[i]))
+        self.brows = rows
+
+    # state bounds (>= 0), scaled
+    def cin(self, ev: "_Eval", z: NDArray | None = None) -> NDArray:
+        if not self.brows:
+            return np.zeros(0)
+        Y = ev.nodes[1:]
+        return np.concatenate([sg * (Y[:, i] - b) / self.ctx.x_scale[i] for i, sg, b in self.brows])
+
+    def jin(self, ev: "_Eval", z: NDArray | None = None) -> NDArray:
+        if not self.brows:
+            return np.zeros((0, self.nz))
+        Sn = ev.S_nodes[1:]
+        return np.concatenate([sg * Sn[:, i, self._sens_cols] * self.col[None, :] / self.ctx.x_scale[i]
+                               for i, sg, b in self.brows])
+
+
+class _TimeNLP(_StateBounds):
+    """Time-optimal transcription on N intervals: z = (v.ravel(), tau), u = v u_max, t_f = tau t_ref."""
+
+    def __init__(self, ctx: _Context, N: int, t_ref: float):
+        self.ctx = ctx
+        self.N = N
+        self.t_ref = float(t_ref)
+        self.nv = N * ctx.m
+        self.nz = self.nv + 1
+        # column scaling from w = (U, h) to z = (v, tau)
+        self.col = np.concatenate([np.tile(ctx.umax, N), [self.t_ref / (N * ctx.s)]])
+        lo = np.concatenate([-np.ones(self.nv), [1e-6]])
+        hi = np.concatenate([np.ones(self.nv), [np.inf]])
+        self.bounds = list(zip(lo, hi))
+        self.lo, self.hi = lo, hi
+        self._bound_rows(ctx)
+
+    def unpack(self, z: NDArray) -> tuple[NDArray, float]:
+        U = z[: self.nv].reshape(self.N, self.ctx.m) * self.ctx.umax
+        h = z[-1] * self.t_ref / (self.N * self.ctx.s)
+        return U, float(h)
+
+    def pack(self, U: NDArray, t_f: float) -> NDArray:
+        return np.concatenate([(U / self.ctx.umax).ravel(), [t_f / self.t_ref]])
+
+    def t_f(self, z: NDArray) -> float:
+        return float(z[-1] * self.t_ref)
+
+    # terminal equality, scaled
+    def ceq(self, ev: _Eval) -> NDArray:
+        return (ev.x_end - self.ctx.xf) / self.ctx.x_scale
+
+    def jeq(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
+        return ev.S[-1] * self.col[None, :] / self.ctx.x_scale[:, None]
+
+
+class _FixedNLP(_StateBounds):
+    """Transcription at a fixed final time: z = v.ravel() with u = v u_scale.
+
+    ``nx`` is the number of plant states (the engine may carry a quadrature
+    state after them). ``terminal`` switches the equality ``x(t_f) = x_final``."""
+
+    has_tau = False
+
+    def __init__(self, ctx: _Context, N: int, t_f: float, u_scale: NDArray, terminal: bool):
+        self.ctx = ctx
+        self.N = N
+        self.T_f = float(t_f)
+        self.h = self.T_f / (N * ctx.s)
+        self.nv = N * ctx.m
+        self.nz = self.nv
+        self.u_scale = np.asarray(u_scale, dtype=float)
+        self.col = np.tile(self.u_scale, N)
+        bound = np.tile(ctx.umax / self.u_scale, N)
+        self.lo, self.hi = -bound, bound
+        self.bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b)
+                       for a, b in zip(self.lo, self.hi)]
+        self.terminal = terminal
+        self.nx = ctx.n
+        self._sens_cols = slice(None, self.nv)  # drop the step-length column: h is fixed here
+        self._bound_rows(ctx)
+
+    def unpack(self, z: NDArray) -> tuple[NDArray, float]:
+        return z.reshape(self.N, self.ctx.m) * self.u_scale, self.h
+
+    def t_f(self, z: NDArray) -> float:
+        return self.T_f
+
+    def ceq(self, ev: _Eval) -> NDArray:
+        if not self.terminal:
+            return np.zeros(0)
+        return (ev.x_end[: self.nx] - self.ctx.xf) / self.ctx.x_scale
+
+    def jeq(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
+        if not self.terminal:
+            return np.zeros((0, self.nz))
+        return ev.S[-1][: self.nx, : self.nv] * self.col[None, :] / self.ctx.x_scale[:, None]
+
+
+class _TauAdapter:
+    """Presents a fixed-time transcription with a dummy trailing t_f variable (for _least_violation)."""
+
+    def __init__(self, nlp: _FixedNLP):
+        self.nlp = nlp
+        self.nv = nlp.nv
+        self.brows = nlp.brows
+        self.lo, self.hi = nlp.lo, nlp.hi
+
+    def ceq(self, ev):
+        return self.nlp.ceq(ev)
+
+    def jeq(self, ev, z=None):
+        return np.concatenate([self.nlp.jeq(ev), np.zeros((self.nlp.ctx.n, 1))], axis=1)
+
+    def cin(self, ev, z=None):
+        return self.nlp.cin(ev)
+
+    def jin(self, ev, z=None):
+        J = self.nlp.jin(ev)
+        return np.concatenate([J, np.zeros((J.shape[0], 1))], axis=1)
+
+
+class _Point:
+    """A job-local cache of the last evaluation, so repeated solver calls at one
+    point do not go through the lock-step barrier."""
+
+    def __init__(self, evaluate: Callable, traj: _Traj, unpack: Callable, nodes: bool):
+        self.evaluate = evaluate
+        self.traj = traj
+        self.unpack = unpack
+        self.nodes = nodes
+        self.key: bytes | None = None
+        self.ev: _Eval | None = None
+        self.count = 0
+        # Accepted relative continuity defect of the trajectories (inexact
+        # Newton): solvers loosen it while far from feasibility, see relax().
+        self.tol: float | None = None
+
+    def relax(self, violation: float) -> None:
+        """Let the trajectory error follow the constraint violation: 1e-4 of it,
+        between round-off and 1e-6, so it never decides a step."""
+        self.tol = float(np.clip(1e-4 * violation, _Engine.sweep_tol, 1e-6))
+
+    def exact(self) -> None:
+        self.tol = None
+
+    def at(self, z: NDArray, jac: bool, exact: bool = False) -> _Eval:
+        key = np.asarray(z, dtype=float).tobytes()
+        tol = None if exact else self.tol
+        want = _Engine.sweep_tol if tol is None else tol
+        if key == self.key and self.ev is not None and (not jac or self.ev.S is not None) and \
+                (not (jac and self.nodes) or self.ev.S_nodes is not None) and self.ev.tol <= want:
+            return self.ev
+        U, h = self.unpack(np.asarray(z, dtype=float))
+        ev = self.evaluate([_Request(self.traj, U, h, jac=jac, nodes=jac and self.nodes, tol=tol)])[0]
+        if not np.all(np.isfinite(ev.nodes)):
+            raise _NonFinite()
+        self.key, self.ev = key, ev
+        self.count += 1
+        return ev
+
+
+class _NonFinite(Exception):
+    """The trajectory left the range of floating point numbers."""
+
+
+def _describe_violation(ctx: _Context, err: NDArray) -> str:
+    i = int(np.argmax(np.abs(err)))
+    unit = f" {ctx.units[i]}" if ctx.units[i] else ""
+    return f"terminal error {abs(err[i]):.3g}{unit} in {ctx.names[i]}"
+
+
+def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
+    """A slow-but-feasible final time from the linearisation along the free motion.
+
+    The minimum-norm input that steers the *linearised* discrete map to
+    ``x_final`` scales like ``t^-2`` for mechanical systems; the returned
+    ``t`` makes its peak equal to the bound (about 1.2 times the time-optimal
+    t_f for a double integrator). Returns (t, v) with ``v`` that input / u_max.
+    """
+    traj = _Traj()
+    m, s = ctx.m, ctx.s
+    col = np.tile(ctx.umax, N)
+    t = 1.0
+    v = np.zeros(N * m)
+    for _ in range(12):
+        ev = ctx.evaluate_inline(traj, np.zeros((N, m)), t / (N * s), jac=True)
+        r = ctx.xf - ev.x_end
+        G = ev.S[-1][:, : N * m] * col[None, :]
+        if not (np.all(np.isfinite(G)) and np.all(np.isfinite(r))):
+            t *= 0.5
+            continue
+        # rows scaled by what is asked of them, or by what one interval of full input does
+        scale = np.maximum(np.abs(ctx.xf - ctx.x0), np.max(np.abs(G), axis=1) / N)
+        scale = np.maximum(scale, 1e-300)
+        if np.max(np.abs(r) / scale) <= 1e-12:
+            raise NumericalError("trajectory.x_final: the free motion (zero input) already ends at x_final; "
+                                 "the time-optimal problem is degenerate")
+        v, *_ = np.linalg.lstsq(G / scale[:, None], r / scale, rcond=None)
+        p = float(np.max(np.abs(v)))
+        if not np.isfinite(p) or p == 0.0:
+            break
+        if abs(p - 1.0) < 0.02:
+            break
+        t *= float(np.clip(np.sqrt(p), 0.2, 5.0))
+    return t, v
+
+
+def _state_scale(ctx: _Context, N: int, t: float, v: NDArray, u_unit: NDArray | None = None) -> NDArray:
+    """Per-state scale of the constraints: how far each state moves when driven.
+
+    The largest excursion from x_initial over a few probing inputs on [0, t]
+    (``v``, and each input alone accelerating then decelerating at its bound,
+    or at ``u_unit``), and at least ``|x_final - x_initial|``."""
+    m, n = ctx.m, ctx.n
+    unit = ctx.umax if u_unit is None else u_unit
+    probes = [np.clip(v, -1, 1).reshape(N, m)]
+    for i in range(m):
+        w = np.zeros((N, m))
+        w[:, i] = np.where(np.arange(N) + 0.5 < N / 2, 1.0, -1.0)
+        probes.append(w)
+    traj = [_Traj() for _ in probes]
+    h = t / (N * ctx.s)
+    evs = ctx.engine.evaluate([_Request(tr, w * unit, h) for tr, w in zip(traj, probes)])
+    exc = np.zeros(n)
+    for ev in evs:
+        if np.all(np.isfinite(ev.nodes)):
+            exc = np.maximum(exc, np.abs(ev.nodes[:, :n] - ctx.x0).max(axis=0))
+    scale = np.maximum(np.abs(ctx.xf - ctx.x0), exc) if ctx.xf is not None else exc
+    floor = 1e-9 * scale.max() if scale.max() > 0 else 1.0
+    return np.maximum(scale, floor)
+
+
+def _bound_scale(nlp: Any) -> NDArray:
+    return np.concatenate([np.full(nlp.N * nlp.ctx.s, nlp.ctx.x_scale[i]) for i, _, _ in nlp.brows]) \
+        if nlp.brows else np.zeros(0)
