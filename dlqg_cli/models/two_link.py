@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from .base import PlantModel
 
-__all__ = ["TwoLinkParams", "TwoLink"]
+__all__ = ["TwoLinkParams", "TwoLink", "param_vector", "accelerations", "jacobian_rows"]
 
 
 @dataclass(frozen=True)
@@ -81,11 +81,110 @@ class TwoLinkParams:
         return tuple(f.name for f in fields(cls) if f.init)
 
 
+# ---------------------------------------------------------------------------
+# The dynamics as elementwise functions of scalars or arrays. numpy runs them
+# on whole batches (TwoLink below); numba compiles the very same functions for
+# the compiled loops (models/compiled.py). So they use only arithmetic and
+# np.sin/cos/tanh, call only each other, and branch only on parameters.
+# ---------------------------------------------------------------------------
+PARAM_ORDER = ("l1", "lc2", "m2", "I1_joint", "I2", "m1_lc1", "gravity",
+               "coulomb1", "coulomb2", "viscous1", "viscous2", "coulomb_width")
+"""Layout of :func:`param_vector` (``l2`` enters kinematics only)."""
+
+
+def param_vector(P: TwoLinkParams) -> NDArray:
+    """The parameters as the float vector the elementwise functions read, shape (12,)."""
+    v = np.array([P.l1, P.lc2, P.m2, P.I1_joint, P.I2, P.m1_lc1, P.gravity,
+                  P.coulomb[0], P.coulomb[1], P.viscous[0], P.viscous[1], P.coulomb_width], dtype=float)
+    v.setflags(write=False)
+    return v
+
+
+def mass_matrix(p, c2):
+    """Entries ``M11, M12, M22`` of the inertia matrix (eq. 32) at ``cos(theta2) = c2``."""
+    l1, lc2, m2 = p[0], p[1], p[2]
+    M22 = m2 * lc2**2 + p[4]
+    M12 = m2 * l1 * lc2 * c2 + M22
+    M11 = p[3] + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * c2) + p[4]
+    return M11, M12, M22  # M22 is constant: a float broadcasts where an array is needed
+
+
+def inverse_mass_matrix(M11, M12, M22):
+    """Entries ``a, b, c`` of the symmetric ``M^-1 = [[a, b], [b, c]]``."""
+    inv_det = 1.0 / (M11 * M22 - M12 * M12)
+    return M22 * inv_det, -M12 * inv_det, M11 * inv_det
+
+
+def accelerations(p, th1, th2, d1, d2, u1, u2):
+    """``qdd = M^-1 (u - T)`` and the pieces :func:`jacobian_rows` reuses.
+
+    Returns ``(qdd1, qdd2, (a, b, c, h, c2, s_1, s_2))``: ``a, b, c`` the
+    entries of ``M^-1``, ``h = m2 l1 lc2 sin(theta2)``, ``c2 = cos(theta2)``
+    and ``s_i`` the smooth signs of the joint velocities (0 without Coulomb
+    friction). Gravity and friction terms are skipped when zero.
+    """
+    c2, s2 = np.cos(th2), np.sin(th2)
+    M11, M12, M22 = mass_matrix(p, c2)
+    h = p[2] * p[0] * p[1] * s2
+    G1 = 0.0
+    G2 = 0.0
+    if p[6] != 0.0:
+        G2 = p[2] * p[1] * p[6] * np.cos(th1 + th2)
+        G1 = (p[5] + p[2] * p[0]) * p[6] * np.cos(th1) + G2
+    s_1 = 0.0
+    s_2 = 0.0
+    if p[7] != 0.0 or p[8] != 0.0 or p[9] != 0.0 or p[10] != 0.0:
+        s_1 = np.tanh(d1 / p[11])
+        s_2 = np.tanh(d2 / p[11])
+        G1 = G1 + p[7] * s_1 + p[9] * d1
+        G2 = G2 + p[8] * s_2 + p[10] * d2
+    # u - T with T1 = -h d2^2 - 2 h d1 d2 + G1 + F1, T2 = +h d1^2 + G2 + F2 (SPEC erratum 1)
+    r1 = u1 + h * d2 * (d2 + 2 * d1) - G1
+    r2 = u2 - h * d1 * d1 - G2
+    a, b, c = inverse_mass_matrix(M11, M12, M22)
+    return a * r1 + b * r2, b * r1 + c * r2, (a, b, c, h, c2, s_1, s_2)
+
+
+def jacobian_rows(p, th1, th2, d1, d2, q1, q2, pieces):
+    """Rows 3 and 4 of ``df/dx`` from :func:`accelerations`' output.
+
+    ``qdd_x = M^-1 (-dT/dx - dM/dx qdd)``, ``M`` depending on ``theta2`` only
+    (``dM11 = -2h``, ``dM12 = -h``). Returns the 8 entries
+    ``J[2, 0..3], J[3, 0..3]`` (rows 1-2 of ``df/dx`` are constant).
+    """
+    a, b, c, h, c2, s_1, s_2 = pieces
+    dh = p[2] * p[0] * p[1] * c2
+    # columns (th1, th2, d1, d2) of -dT/dx - dM/dx qdd
+    r10 = 0.0
+    r11 = dh * d2 * (d2 + 2 * d1) + h * (2 * q1 + q2)
+    r12 = 2 * h * d2
+    r13 = 2 * h * (d1 + d2)
+    r20 = 0.0
+    r21 = h * q1 - dh * d1 * d1
+    r22 = -2 * h * d1
+    r23 = 0.0
+    if p[6] != 0.0:
+        dG2 = -p[2] * p[1] * p[6] * np.sin(th1 + th2)  # = dG2/dth1 = dG2/dth2 = dG1/dth2
+        r10 = (p[5] + p[2] * p[0]) * p[6] * np.sin(th1) - dG2
+        r11 = r11 - dG2
+        r20 = -dG2
+        r21 = r21 - dG2
+    if p[7] != 0.0 or p[8] != 0.0 or p[9] != 0.0 or p[10] != 0.0:
+        r12 = r12 - (p[7] / p[11] * (1 - s_1 * s_1) + p[9])
+        r23 = r23 - (p[8] / p[11] * (1 - s_2 * s_2) + p[10])
+    return (a * r10 + b * r20, a * r11 + b * r21, a * r12 + b * r22, a * r13 + b * r23,
+            b * r10 + c * r20, b * r11 + c * r21, b * r12 + c * r22, b * r13 + c * r23)
+
+
+
 class TwoLink(PlantModel):
     """Two-link planar arm, vectorised over leading batch axes.
 
     The output is the full state (``C = I``) unless wrapped by
-    :class:`~dlqg_cli.models.base.LinearOutput`.
+    :class:`~dlqg_cli.models.base.LinearOutput`. The dynamics are the
+    elementwise functions :func:`accelerations` and :func:`jacobian_rows`,
+    which numpy evaluates on arrays here and numba compiles for the compiled
+    loops (:meth:`compiled_kernels`): one implementation for both.
     """
 
     n, m, p = 4, 2, 4
@@ -98,16 +197,13 @@ class TwoLink(PlantModel):
 
     def __init__(self, params: TwoLinkParams | None = None):
         self.params = params or TwoLinkParams()
+        self.param_vector = param_vector(self.params)
 
     # -- pieces of the dynamics -------------------------------------------------
     def mass_matrix(self, theta2: NDArray, cos_theta2: NDArray | None = None) -> tuple[NDArray, NDArray, float]:
         """Entries ``M11, M12, M22`` of the inertia matrix (eq. 32)."""
-        P = self.params
         c2 = np.cos(theta2) if cos_theta2 is None else cos_theta2
-        M22 = P.m2 * P.lc2**2 + P.I2
-        M12 = P.m2 * P.l1 * P.lc2 * c2 + M22
-        M11 = P.I1_joint + P.m2 * (P.l1**2 + P.lc2**2 + 2 * P.l1 * P.lc2 * c2) + P.I2
-        return M11, M12, M22  # M22 is constant: a float broadcasts where an array is needed
+        return mass_matrix(self.param_vector, c2)
 
     def kinetic_energy(self, x: NDArray) -> NDArray:
         """``(1/2) dtheta' M dtheta``, J; conserved with u = 0, g = 0, no friction."""
@@ -116,48 +212,13 @@ class TwoLink(PlantModel):
         d1, d2 = x[..., 2], x[..., 3]
         return 0.5 * (M11 * d1**2 + 2 * M12 * d1 * d2 + M22 * d2**2)
 
-    def _friction(self, v: NDArray, i: int) -> tuple[NDArray, NDArray]:
-        """Friction torque on joint i and its derivative in the velocity."""
-        P = self.params
-        s = np.tanh(v / P.coulomb_width)
-        torque = P.coulomb[i] * s + P.viscous[i] * v
-        slope = P.coulomb[i] / P.coulomb_width * (1 - s**2) + P.viscous[i]
-        return torque, slope
-
-    def _gravity_friction(self, x: NDArray) -> tuple[NDArray | float, NDArray | float]:
-        """Gravity plus friction torques (G + F of eq. 33); zero terms are skipped."""
-        P = self.params
-        T1: NDArray | float = 0.0
-        T2: NDArray | float = 0.0
-        if P.gravity:
-            th1 = x[..., 0]
-            G2 = P.m2 * P.lc2 * P.gravity * np.cos(th1 + x[..., 1])
-            T1 = (P.m1_lc1 + P.m2 * P.l1) * P.gravity * np.cos(th1) + G2
-            T2 = G2
-        if any(P.coulomb) or any(P.viscous):
-            T1 = T1 + self._friction(x[..., 2], 0)[0]
-            T2 = T2 + self._friction(x[..., 3], 1)[0]
-        return T1, T2
-
     def _accelerations(self, x: NDArray, u: NDArray):
-        """qdd = M^-1 (u - T) and the pieces dfdx reuses (one trigonometric pass)."""
-        P = self.params
-        d1, d2 = x[..., 2], x[..., 3]
-        c2, s2 = np.cos(x[..., 1]), np.sin(x[..., 1])
-        M11, M12, M22 = self.mass_matrix(x[..., 1], c2)
-        h = P.m2 * P.l1 * P.lc2 * s2
-        G1, G2 = self._gravity_friction(x)
-        # u - T with T1 = -h d2^2 - 2 h d1 d2 + G1 + F1, T2 = +h d1^2 + G2 + F2 (SPEC erratum 1)
-        r1 = u[..., 0] + h * d2 * (d2 + 2 * d1) - G1
-        r2 = u[..., 1] - h * d1 * d1 - G2
-        inv_det = 1.0 / (M11 * M22 - M12 * M12)
-        a, b, c = M22 * inv_det, -M12 * inv_det, M11 * inv_det  # M^-1 = [[a, b], [b, c]]
-        return a * r1 + b * r2, b * r1 + c * r2, (a, b, c, h, c2)
+        return accelerations(self.param_vector, x[..., 0], x[..., 1], x[..., 2], x[..., 3],
+                             u[..., 0], u[..., 1])
 
     # -- the protocol -----------------------------------------------------------
     def f(self, x: NDArray, u: NDArray, t: float) -> NDArray:
-        # The hot loop of every stage: no temporaries it can avoid (the
-        # Monte-Carlo simulation spends most of its time here).
+        # The hot loop of the numpy stages: no temporaries it can avoid.
         x = np.asarray(x)
         u = np.asarray(u)
         q1, q2, _ = self._accelerations(x, u)
@@ -175,47 +236,31 @@ class TwoLink(PlantModel):
         x = np.asarray(x)
         return np.broadcast_to(np.eye(4), x.shape[:-1] + (4, 4)).copy()
 
-    def _minv(self, x: NDArray):
-        M11, M12, M22 = self.mass_matrix(x[..., 1])
-        det = M11 * M22 - M12**2
-        return M22 / det, -M12 / det, M11 / det  # entries of the symmetric M^-1
-
     def dfdu(self, x: NDArray, u: NDArray, t: float) -> NDArray:
         x = np.asarray(x, dtype=float)
-        a, b, c = self._minv(x)
+        M11, M12, M22 = self.mass_matrix(x[..., 1])
+        a, b, c = inverse_mass_matrix(M11, M12, M22)
         out = np.zeros(np.broadcast_shapes(x.shape[:-1], np.shape(u)[:-1]) + (4, 2))
         out[..., 2, 0], out[..., 2, 1] = a, b
         out[..., 3, 0], out[..., 3, 1] = b, c
         return out
 
     def dfdx(self, x: NDArray, u: NDArray, t: float) -> NDArray:
-        # qdd_x = M^-1 (-dT/dx - dM/dx qdd), M depending on th2 only; written
-        # out entry by entry (the optimiser calls this on every RK4 stage)
-        P = self.params
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1])
-        q1, q2, (a, b, c, h, c2) = self._accelerations(x, u)
-        d1, d2 = x[..., 2], x[..., 3]
-        dh = P.m2 * P.l1 * P.lc2 * c2
-
-        # rows of -dT/dx - dM/dx qdd, columns (th1, th2, d1, d2); dM11 = -2h, dM12 = -h
-        r1 = [0.0, dh * d2 * (d2 + 2 * d1) + h * (2 * q1 + q2), 2 * h * d2, 2 * h * (d1 + d2)]
-        r2 = [0.0, h * q1 - dh * d1 * d1, -2 * h * d1, 0.0]
-        if P.gravity:
-            th1 = x[..., 0]
-            dG2 = -P.m2 * P.lc2 * P.gravity * np.sin(th1 + x[..., 1])  # = dG2/dth1 = dG2/dth2 = dG1/dth2
-            r1[0] = (P.m1_lc1 + P.m2 * P.l1) * P.gravity * np.sin(th1) - dG2
-            r1[1] = r1[1] - dG2
-            r2[0] = -dG2
-            r2[1] = r2[1] - dG2
-        if any(P.coulomb) or any(P.viscous):
-            r1[2] = r1[2] - self._friction(d1, 0)[1]
-            r2[3] = r2[3] - self._friction(d2, 1)[1]
+        q1, q2, pieces = self._accelerations(x, u)
+        rows = jacobian_rows(self.param_vector, x[..., 0], x[..., 1], x[..., 2], x[..., 3], q1, q2, pieces)
         J = np.zeros(shape + (4, 4))
         J[..., 0, 2] = 1.0
         J[..., 1, 3] = 1.0
         for col in range(4):
-            J[..., 2, col] = a * r1[col] + b * r2[col]
-            J[..., 3, col] = b * r1[col] + c * r2[col]
+            J[..., 2, col] = rows[col]
+            J[..., 3, col] = rows[4 + col]
         return J
+
+    def compiled_kernels(self):
+        """The numba kernels of this model (see :mod:`dlqg_cli.models.compiled`); imports numba."""
+        from .compiled import two_link_kernels
+
+        return two_link_kernels(self.param_vector)
