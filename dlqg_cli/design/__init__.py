@@ -1,0 +1,197 @@
+"""The numerical core of the design stage (SPEC section 5).
+
+Given the perturbation model ``A0(t), B0(t), C0(t_k)`` about the nominal
+response (from the linearize stage) this module computes
+
+* the interval integrals ``Phi_k, Gamma_k, Q_k, M_k, R_k, W_k, V_k`` of the
+  sampled-data problem (SPEC 5.1), by classical RK4 on the per-interval
+  half-step grid the linearize stage evaluated the Jacobians on, all
+  intervals at once;
+* the digital regulator (SPEC 5.2) and the Kalman one-step-ahead predictor
+  (SPEC 5.3);
+* the two conventional designs it is compared against (SPEC 5.6): the
+  ``discrete`` LQR with weights only at the samples and the ``emulated``
+  continuous-time LQR of Athans;
+* the expected continuous-time cost (9) of the sampled-data loop (SPEC 5.5),
+  by the closed formula of the optimal design and, for any gains, by
+  propagating the second moment of ``z_k = (dx_k, e_k)``.
+
+Everything here is pure numpy: no I/O, no printing. A breakdown (a Riccati
+step whose matrix to invert is not positive definite, a result that is not
+positive semidefinite, a non-finite number) raises
+:class:`~dlqg_cli.errors.NumericalError`; inconsistent array shapes are a
+programming error and raise :class:`ValueError`.
+
+Grid convention (the input contract)
+------------------------------------
+``t_samples`` has ``N+1`` increasing entries; interval ``k`` is cut into
+``s = substeps`` RK4 steps of length ``h_k = (t_{k+1} - t_k) / s``. The
+half-step grid is given *per interval*: ``t_grid`` has shape ``(N, 2s+1)``
+and row ``k`` is interval ``k``'s grid ``t_k + h_k * (0, 1/2, 1, ..., s)``;
+even columns are RK4 nodes, odd columns the RK4 midpoints,
+``t_grid[k, 0] == t_k`` and ``t_grid[k, -1] == t_{k+1}``. ``A`` (shape
+``(N, 2s+1, n, n)``), ``B`` (``(N, 2s+1, n, m)``) and a time-varying ``Xi``
+(``(N, 2s+1, n, n)``) are given on that grid, as
+:func:`dlqg_cli.linearize.linearize` produces them.
+
+The sampling instant ``t_k`` (``k = 1 .. N-1``) therefore appears twice, as
+``[k-1, -1]`` (with the input ``u_{k-1}``) and as ``[k, 0]`` (with ``u_k``):
+the input jumps there, and ``A = df/dx`` depends on ``u`` for a nonlinear
+plant (the two-link arm: through ``M^-1 (u - T)``), so ``A`` (and in general
+``B``) is discontinuous at the samples. Each interval's RK4 steps see only that
+interval's row, i.e. the one-sided limits; a shared grid point at ``t_k``
+would feed one interval the other's Jacobian and drop the method to first
+order on a bang-bang trajectory.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..errors import NumericalError
+from ..methods import METHODS
+from .baselines import discrete_weights, emulated_gains
+from .common import MAX_COND, PSD_RTOL, _check_psd, _readonly, _square
+from .cost import cost_to_go, expected_cost_moments, expected_cost_optimal
+from .integrals import interval_integrals
+from .predictor import one_step_predictor
+from .regulator import digital_regulator
+from .results import Design, IntervalIntegrals, MomentResult
+
+__all__ = [
+    "IntervalIntegrals",
+    "MomentResult",
+    "Design",
+    "METHODS",
+    "PSD_RTOL",
+    "MAX_COND",
+    "interval_integrals",
+    "digital_regulator",
+    "one_step_predictor",
+    "discrete_weights",
+    "emulated_gains",
+    "cost_to_go",
+    "expected_cost_optimal",
+    "expected_cost_moments",
+    "design",
+]
+
+Method = Literal["digital", "discrete", "emulated"]
+
+# --------------------------------------------------------------------------- 5.6 all together
+def design(
+    t_samples: ArrayLike,
+    t_grid: ArrayLike,
+    A: ArrayLike,
+    B: ArrayLike,
+    C: ArrayLike,
+    Q0: ArrayLike,
+    R0: ArrayLike,
+    F0: ArrayLike,
+    Xi: ArrayLike,
+    Sigma0: ArrayLike,
+    Theta: ArrayLike,
+    dx0_mean: ArrayLike,
+    substeps: int,
+    method: Method = "digital",
+    *,
+    integrals: IntervalIntegrals | None = None,
+) -> Design:
+    """Design a sampled-data LQG compensator and predict its true expected cost.
+
+    Parameters
+    ----------
+    t_samples : array_like, shape (N+1,)
+    t_grid : array_like, shape (N, 2*substeps + 1)
+        The per-interval half-step grid (module docstring).
+    A : array_like, shape (N, 2*substeps + 1, n, n)
+        ``df/dx`` on ``t_grid``, row ``k`` with interval ``k``'s input
+        (:attr:`dlqg_cli.linearize.Linearization.A`).
+    B : array_like, shape (N, 2*substeps + 1, n, m)
+        ``df/du`` on ``t_grid``.
+    C : array_like, shape (N, p, n)
+        ``dg/dx`` at ``t_0 .. t_{N-1}``.
+    Q0 : array_like, shape (n, n)
+    R0 : array_like, shape (m, m)
+    F0 : array_like, shape (n, n)
+    Xi : array_like, shape (n, n) or (N, 2*substeps + 1, n, n)
+        Process-noise intensity, constant or on ``t_grid``.
+    Sigma0 : array_like, shape (n, n)
+    Theta : array_like, shape (p, p) or (N, p, p)
+    dx0_mean : array_like, shape (n,)
+        ``xbar_0 - x0(t_0)``.
+    substeps : int
+    method : {"digital", "discrete", "emulated"}
+        Which regulator (SPEC 5.6); the predictor is the same for all.
+    integrals : IntervalIntegrals, optional
+        Precomputed :func:`interval_integrals` of exactly these inputs, to
+        share them between the three methods.
+
+    Returns
+    -------
+    Design
+        Every method is judged by the true interval integrals:
+        ``expected_cost`` is the cost (9) of the sampled-data loop under the
+        design's gains by moment propagation.
+
+    Raises
+    ------
+    ValueError
+        Unknown ``method`` or inconsistent shapes.
+    NumericalError
+        A Riccati breakdown, or ``S_k``/``P_k`` not positive semidefinite
+        within :data:`PSD_RTOL`.
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown design method {method!r}; expected one of {', '.join(METHODS)}")
+    t = np.array(t_samples, dtype=float)
+    ii = integrals if integrals is not None else interval_integrals(
+        t, t_grid, A, B, Q0, R0, Xi, substeps
+    )
+    N, n = ii.N, ii.n
+    if t.shape != (N + 1,):
+        raise ValueError(f"integrals are for N={N} intervals, t_samples has {t.size - 1}")
+    F0 = _square(F0, n, "F0")
+    mu0 = np.array(dx0_mean, dtype=float)
+
+    Lam: NDArray | None
+    if method == "digital":
+        L, S, Lam = digital_regulator(ii.Phi, ii.Gamma, ii.Qk, ii.Mk, ii.Rk, F0)
+    elif method == "discrete":
+        Qd, Md, Rd = discrete_weights(t, Q0, R0)
+        try:
+            L, S, Lam = digital_regulator(ii.Phi, ii.Gamma, Qd, Md, Rd, F0)
+        except NumericalError as exc:
+            raise NumericalError(f"discrete design: {exc}") from exc
+    else:
+        L, S = emulated_gains(t, t_grid, A, B, Q0, R0, F0, substeps)
+        Lam = None
+    _check_psd(f"{method} design", "S_k", S, backward=True)
+
+    H, P = one_step_predictor(ii.Phi, C, ii.Wk, Theta, Sigma0)
+    _check_psd("predictor", "P_k", P)
+
+    mom = expected_cost_moments(ii, L, H, C, Theta, Sigma0, mu0, F0)
+    closed = None
+    if method == "digital":
+        closed = expected_cost_optimal(S, L, Lam, P, ii.Wk, ii.Vk, Sigma0, mu0)
+    X = S if method == "digital" else cost_to_go(ii, L, F0)
+    _readonly(t, L, S, Lam, X, H, P, mu0)
+    return Design(
+        method=method,
+        t_samples=t,
+        integrals=ii,
+        L=L,
+        S=S,
+        Lambda=Lam,
+        cost_to_go=X,
+        H=H,
+        P=P,
+        expected_cost=mom.cost,
+        expected_cost_closed=closed,
+        moments=mom,
+        dx0_mean=mu0,
+    )

@@ -1,0 +1,167 @@
+"""What the design stage returns: the interval integrals, the moments and the design."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from numpy.typing import NDArray
+
+__all__ = ["IntervalIntegrals", "MomentResult", "Design"]
+
+@dataclass(frozen=True, eq=False)
+class IntervalIntegrals:
+    """The matrices of the sampled-data problem on each sampling interval (SPEC 5.1).
+
+    Attributes
+    ----------
+    Phi : ndarray, shape (N, n, n)
+        State transition matrix ``Phi(t_{k+1}, t_k)``.
+    Gamma : ndarray, shape (N, n, m)
+        Response at ``t_{k+1}`` to a unit input held on the interval.
+    Qk : ndarray, shape (N, n, n)
+        ``int Phi' Q0 Phi dt``, symmetric.
+    Mk : ndarray, shape (N, n, m)
+        ``int Phi' Q0 Gamma dt``.
+    Rk : ndarray, shape (N, m, m)
+        ``int (R0 + Gamma' Q0 Gamma) dt``, symmetric.
+    Wk : ndarray, shape (N, n, n)
+        Discrete process-noise covariance, symmetric.
+    Vk : ndarray, shape (N,)
+        ``int tr(Q0 W(t)) dt``: the expected cost of the intra-sample noise.
+    """
+
+    Phi: NDArray
+    Gamma: NDArray
+    Qk: NDArray
+    Mk: NDArray
+    Rk: NDArray
+    Wk: NDArray
+    Vk: NDArray
+
+    @property
+    def N(self) -> int:
+        """Number of sampling intervals."""
+        return self.Phi.shape[0]
+
+    @property
+    def n(self) -> int:
+        """State dimension."""
+        return self.Phi.shape[1]
+
+    @property
+    def m(self) -> int:
+        """Input dimension."""
+        return self.Gamma.shape[2]
+
+
+@dataclass(frozen=True, eq=False)
+class MomentResult:
+    """First and second moments of the sampled-data loop and its expected cost (SPEC 5.5).
+
+    Attributes
+    ----------
+    cost : float
+        Expected continuous-time cost (9): ``sum(stage_cost) + terminal_cost``.
+    stage_cost : ndarray, shape (N,)
+        Expected cost of each interval, intra-sample noise ``V_k`` included.
+    terminal_cost : float
+        ``E[dx_N' F0 dx_N]``.
+    dx_mean : ndarray, shape (N+1, n)
+        ``E[dx_k]``.
+    dx_second_moment : ndarray, shape (N+1, n, n)
+        ``E[dx_k dx_k']`` (a second moment, not a covariance; see
+        :attr:`dx_cov`).
+    error_second_moment : ndarray, shape (N+1, n, n)
+        ``E[e_k e_k']`` with ``e_k = dx_k - dxhat_k`` (its mean is zero); equals
+        the predictor's ``P_k`` when ``H`` is the Kalman predictor gain.
+    du_mean : ndarray, shape (N, m)
+        ``E[du_k]``.
+    du_second_moment : ndarray, shape (N, m, m)
+        ``E[du_k du_k']``.
+    """
+
+    cost: float
+    stage_cost: NDArray
+    terminal_cost: float
+    dx_mean: NDArray
+    dx_second_moment: NDArray
+    error_second_moment: NDArray
+    du_mean: NDArray
+    du_second_moment: NDArray
+
+    @property
+    def dx_cov(self) -> NDArray:
+        """``cov[dx_k]``, shape (N+1, n, n): what a Monte-Carlo sample covariance estimates."""
+        mu = self.dx_mean
+        return self.dx_second_moment - mu[:, :, None] * mu[:, None, :]
+
+
+@dataclass(frozen=True, eq=False)
+class Design:
+    """A sampled-data LQG compensator and its predicted performance.
+
+    All arrays are read-only. The compensator is SPEC 5.4:
+    ``du_k = -L_k dxhat_k``, ``dxhat_{k+1} = Phi_k dxhat_k + Gamma_k du_k +
+    H_k (dy_k - C_k dxhat_k)``, ``dxhat_0 = dx0_mean``.
+
+    Attributes
+    ----------
+    method : {"digital", "discrete", "emulated"}
+    t_samples : ndarray, shape (N+1,)
+    integrals : IntervalIntegrals
+        The *true* interval integrals of SPEC 5.1 (every method is judged by
+        them; ``Phi``, ``Gamma``, ... are also available as attributes).
+    L : ndarray, shape (N, m, n)
+        Applied regulator gains.
+    S : ndarray, shape (N+1, n, n)
+        The matrix of the design's *own* backward recursion: for ``digital``
+        the digital Riccati solution (``dx' S_0 dx`` is the optimal
+        deterministic cost); for ``discrete`` the discrete Riccati solution
+        with the sample-only weights ``Q0 T_k, 0, R0 T_k`` (not a cost of the
+        true problem); for ``emulated`` the continuous Riccati solution
+        ``K(t_k)`` at the samples.
+    Lambda : ndarray, shape (N, m, m), or None
+        ``R_k + Gamma_k' S_{k+1} Gamma_k`` of the design's recursion
+        (``digital``, ``discrete``); ``None`` for ``emulated``.
+    cost_to_go : ndarray, shape (N+1, n, n)
+        True deterministic cost-to-go of the loop under ``L`` with exact state
+        feedback: cost (9) from ``dx(t_k)`` is ``dx' cost_to_go[k] dx``. Equals
+        ``S`` for ``digital``.
+    H : ndarray, shape (N, n, p)
+        One-step-ahead predictor gains (the same for every method).
+    P : ndarray, shape (N+1, n, n)
+        Prediction-error covariances, ``P_0 = Sigma0``.
+    expected_cost : float
+        True expected cost (9) of the sampled-data loop under these gains, by
+        moment propagation (SPEC 5.5).
+    expected_cost_closed : float or None
+        The closed formula of SPEC 5.5 (``digital`` only; equals
+        ``expected_cost`` to round-off).
+    moments : MomentResult
+        Per-sample moments behind ``expected_cost``.
+    dx0_mean : ndarray, shape (n,)
+        ``xbar_0 - x0(t_0)``, the initial estimate ``dxhat_0``.
+    """
+
+    method: str
+    t_samples: NDArray
+    integrals: IntervalIntegrals
+    L: NDArray
+    S: NDArray
+    Lambda: NDArray | None
+    cost_to_go: NDArray
+    H: NDArray
+    P: NDArray
+    expected_cost: float
+    expected_cost_closed: float | None
+    moments: MomentResult
+    dx0_mean: NDArray
+
+    Phi = property(lambda self: self.integrals.Phi, doc="``Phi_k``, shape (N, n, n).")
+    Gamma = property(lambda self: self.integrals.Gamma, doc="``Gamma_k``, shape (N, n, m).")
+    Qk = property(lambda self: self.integrals.Qk, doc="``Q_k``, shape (N, n, n).")
+    Mk = property(lambda self: self.integrals.Mk, doc="``M_k``, shape (N, n, m).")
+    Rk = property(lambda self: self.integrals.Rk, doc="``R_k``, shape (N, m, m).")
+    Wk = property(lambda self: self.integrals.Wk, doc="``W_k``, shape (N, n, n).")
+    Vk = property(lambda self: self.integrals.Vk, doc="``V_k``, shape (N,).")
+
