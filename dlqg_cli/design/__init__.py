@@ -56,10 +56,11 @@ from ..methods import METHODS
 from .baselines import discrete_weights, emulated_gains
 from .common import MAX_COND, PSD_RTOL, _check_psd, _readonly, _square
 from .cost import cost_to_go, expected_cost_moments, expected_cost_optimal
-from .integrals import interval_integrals
+from .integrals import interval_integrals, time_invariant_intervals
 from .predictor import one_step_predictor
 from .regulator import digital_regulator
 from .results import Design, IntervalIntegrals, MomentResult
+from .vanloan import van_loan_integrals
 
 __all__ = [
     "IntervalIntegrals",
@@ -69,6 +70,8 @@ __all__ = [
     "PSD_RTOL",
     "MAX_COND",
     "interval_integrals",
+    "van_loan_integrals",
+    "time_invariant_intervals",
     "digital_regulator",
     "one_step_predictor",
     "discrete_weights",

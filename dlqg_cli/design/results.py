@@ -6,7 +6,11 @@ from dataclasses import dataclass
 
 from numpy.typing import NDArray
 
-__all__ = ["IntervalIntegrals", "MomentResult", "Design"]
+__all__ = ["IntervalIntegrals", "MomentResult", "Design", "INTEGRAL_NAMES"]
+
+#: The seven interval integrals, in SPEC order.
+INTEGRAL_NAMES = ("Phi", "Gamma", "Qk", "Mk", "Rk", "Wk", "Vk")
+
 
 @dataclass(frozen=True, eq=False)
 class IntervalIntegrals:
@@ -28,6 +32,20 @@ class IntervalIntegrals:
         Discrete process-noise covariance, symmetric.
     Vk : ndarray, shape (N,)
         ``int tr(Q0 W(t)) dt``: the expected cost of the intra-sample noise.
+    error : ndarray, shape (N,), or None
+        Estimated error of each interval's integrals, relative to their size
+        (the largest over the seven matrices of ``max |error| / max |entry|``):
+        zero where the interval is time-invariant and the integrals exact,
+        NaN where no estimate is possible (one RK4 step per interval);
+        ``None`` when unknown (integrals built by hand).
+    exact : ndarray of bool, shape (N,), or None
+        Which intervals were time-invariant and computed by Van Loan's
+        exponentials, exact to round-off.
+    coarse : IntervalIntegrals or None
+        The same integrals by RK4 with twice the step (step doubling), behind
+        ``error``; the design runs its recursions on them too, to estimate the
+        error of the gains and of the predicted cost. ``None`` when every
+        interval is exact.
     """
 
     Phi: NDArray
@@ -37,6 +55,9 @@ class IntervalIntegrals:
     Rk: NDArray
     Wk: NDArray
     Vk: NDArray
+    error: NDArray | None = None
+    exact: NDArray | None = None
+    coarse: "IntervalIntegrals | None" = None
 
     @property
     def N(self) -> int:
