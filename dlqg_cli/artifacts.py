@@ -17,7 +17,13 @@ Datasets are stacked along their first axis (time or run) and carry a
 
 Writes are atomic: the file is written under a temporary name in the target
 directory and renamed into place, so a failure leaves the previous file
-untouched and no temporary file behind.
+untouched and no temporary file behind. Temporary names say who wrote them,
+``.<target>.dlqg-<pid>-<hex>.tmp``: one left by a killed writer (its pid no
+longer runs) is removed by the next write of the same target.
+
+:func:`check_output` is the one check of a command's ``-o`` before any work:
+not one of its inputs (through symlinks and hard links), not a directory or
+a device, in a directory that can be written.
 """
 
 from __future__ import annotations
@@ -26,7 +32,9 @@ import datetime as _dt
 import hashlib
 import json
 import os
+import re
 import secrets
+import stat
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +54,9 @@ __all__ = [
     "sha256_file",
     "atomic_path",
     "write_text_atomic",
+    "check_output",
+    "temporary_name",
+    "remove_stale_temporaries",
 ]
 
 # 2: the simulate artifact's x_nominal is at the samples (was: at the nodes), x_nodes added
@@ -230,12 +241,13 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     On any exception the temporary file is removed and ``path`` is left as
     it was. The directory is created if needed; failing to create it or to
     write is a :class:`ConfigError` naming ``path`` (a bad ``-o``).
+    Temporaries of ``path`` left by writers that no longer run are removed.
     """
-    if str(path).endswith(os.sep) or Path(path).is_dir():
-        raise ConfigError("is a directory, expected a file name", source=str(path))
+    check_output(path)
     path = Path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(path)
         tmp, fd = _create_temporary(path)
     except OSError as exc:
         raise ConfigError(f"cannot write here: {exc.strerror or exc}", source=str(path)) from None
@@ -258,6 +270,65 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         raise
 
 
+def temporary_name(path: str | Path, pid: int | None = None) -> str:
+    """A fresh temporary name for ``path``: ``.<name>.dlqg-<pid>-<hex>.tmp``.
+
+    The pid lets a later writer tell a leftover of a killed process from a
+    write in progress.
+    """
+    pid = os.getpid() if pid is None else pid
+    return f".{Path(path).name}.dlqg-{pid}-{secrets.token_hex(4)}.tmp"
+
+
+def _temporary_pattern(path: Path) -> re.Pattern[str]:
+    return re.compile(re.escape(f".{path.name}.dlqg-") + r"(\d+)-[0-9a-f]+\.tmp")
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's live process
+        return True
+    except OverflowError:
+        return False
+    return True
+
+
+def remove_stale_temporaries(path: str | Path) -> list[Path]:
+    """Remove the temporaries of ``path`` whose writer no longer runs.
+
+    Only names made by :func:`temporary_name` for this very target are
+    touched; a file or a directory (``dlqg run`` builds one) alike. Returns
+    what was removed.
+    """
+    import shutil
+
+    path = Path(path)
+    pattern = _temporary_pattern(path)
+    removed = []
+    try:
+        entries = list(os.scandir(path.parent))
+    except OSError:
+        return removed
+    for entry in entries:
+        match = pattern.fullmatch(entry.name)
+        if match is None or _pid_alive(int(match.group(1))):
+            continue
+        try:
+            if entry.is_dir(follow_symlinks=False):
+                shutil.rmtree(entry.path)
+            else:
+                os.unlink(entry.path)
+            removed.append(Path(entry.path))
+        except OSError:  # another writer removed it first, or it is not ours to remove
+            pass
+    return removed
+
+
 def _create_temporary(path: Path) -> tuple[Path, int]:
     """A new hidden file beside ``path``, mode 0o666 less the umask (as open() would make it).
 
@@ -265,12 +336,123 @@ def _create_temporary(path: Path) -> tuple[Path, int]:
     thread-safe; O_EXCL with a random name is what mkstemp does anyway.
     """
     for _ in range(100):
-        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
+        tmp = path.parent / temporary_name(path)
         try:
             return tmp, os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         except FileExistsError:
             continue
     raise FileExistsError(f"no free temporary name beside {path}")
+
+
+def _ends_with_separator(text: str) -> bool:
+    return text.endswith(os.sep) or bool(os.altsep and text.endswith(os.altsep))
+
+
+def check_output(
+    output: str | Path,
+    inputs: Iterable[str | Path] = (),
+    *,
+    kind: str = "file",
+    suggest: str = "",
+) -> Path:
+    """Check a command's output path before any work is done.
+
+    Parameters
+    ----------
+    output : str or Path
+        What ``-o`` named.
+    inputs : iterable of path
+        The command's inputs (its config, its artifacts). ``output`` must not
+        be any of them, compared by device and inode, so a symlink or a hard
+        link to an input is caught too.
+    kind : {"file", "directory"}
+        What the command writes at ``output``.
+    suggest : str
+        For ``kind="file"``: the file name to suggest when ``output`` ends in
+        a slash (a directory), e.g. ``"trajectory.h5"``.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ConfigError
+        Naming ``output``: it ends with a slash (a file is written; ``-o
+        DIR/`` is refused, not guessed), it is an input, it exists and is not
+        a regular file (a directory, a device, a FIFO, a socket: a rename
+        would replace it), or its directory cannot be written.
+    """
+    text = str(output)
+    path = Path(output)
+    if kind == "file" and _ends_with_separator(text):
+        hint = f" (e.g. -o {text}{suggest})" if suggest else ""
+        raise ConfigError(f"ends with '{os.sep}' so names a directory, expected a file name{hint}", source=text)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        st = None
+    except OSError as exc:
+        raise ConfigError(f"cannot write here: {exc.strerror or exc}", source=text) from None
+    if st is not None:
+        for inp in inputs:
+            try:
+                ist = os.stat(inp)
+            except OSError:
+                continue
+            if (ist.st_dev, ist.st_ino) == (st.st_dev, st.st_ino):
+                raise ConfigError(f"is also an input of this command ({inp}): writing it would destroy it",
+                                  source=text)
+        if kind == "file" and stat.S_ISDIR(st.st_mode):
+            raise ConfigError("is a directory, expected a file name", source=text)
+        if kind == "directory" and not stat.S_ISDIR(st.st_mode):
+            raise ConfigError("exists and is not a directory, expected a directory for the results",
+                              source=text)
+        if kind == "file" and not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"exists and is not a regular file ({_file_type(st.st_mode)}): "
+                              "refusing to replace it", source=text)
+    _check_directory_writable(path.parent if kind == "file" or st is None else path, text)
+    return path
+
+
+def _file_type(mode: int) -> str:
+    for test, name in ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def _check_directory_writable(directory: Path, shown: str) -> None:
+    """Raise unless a file can be created in ``directory`` (or where it would be made).
+
+    The nearest existing ancestor must be a directory in which a file can be
+    created: probed by creating and removing one, which (unlike os.access)
+    also holds for root and for read-only file systems.
+    """
+    probe = directory
+    while True:
+        try:
+            st = os.stat(probe)
+            break
+        except FileNotFoundError:
+            if probe.parent == probe:
+                raise ConfigError("cannot write here: no existing parent directory", source=shown) from None
+            probe = probe.parent
+        except OSError as exc:
+            raise ConfigError(f"cannot write here: {exc.strerror or exc}", source=shown) from None
+    if not stat.S_ISDIR(st.st_mode):
+        raise ConfigError(f"cannot write here: {probe} is not a directory", source=shown)
+    name = probe / temporary_name("probe")
+    try:
+        fd = os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except OSError as exc:
+        raise ConfigError(f"cannot write here: {probe}: {exc.strerror or exc}", source=shown) from None
+    os.close(fd)
+    try:
+        os.unlink(name)
+    except OSError:
+        pass
 
 
 def _fsync_directory(directory: Path) -> None:

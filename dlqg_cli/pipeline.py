@@ -13,7 +13,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .artifacts import Artifact, read_artifact, write_artifact
+from .artifacts import Artifact, check_output, read_artifact, write_artifact
 from .config import Config
 from .errors import ArtifactError, ConfigError
 
@@ -111,9 +111,9 @@ def read_input(
     must agree, and so must every config key the artifact's numbers depend on
     (:data:`_MUST_AGREE`): a stage never silently mixes two configs.
     """
+    if output is not None:
+        check_output(output, [path])
     art = read_artifact(path, stage, require)
-    if output is not None and Path(output).resolve() == art.path.resolve():
-        raise ConfigError("is also the input artifact: writing it would destroy the input", source=str(output))
     have = {k: int(art.attr(k)) for k in dims}
     want = {k: getattr(cfg, k) for k in dims}
     if have != want:
@@ -121,6 +121,16 @@ def read_input(
         raise ArtifactError(art.path, f"was made for a model with {fmt(have)}, but {cfg.source} has {fmt(want)}")
     _check_same_config(art, cfg, _MUST_AGREE[stage])
     return art
+
+
+def check_stage_output(cfg: Config, output: str | Path, stage: str, *inputs: str | Path) -> Path:
+    """Check a stage's ``-o`` before any work (see :func:`~dlqg_cli.artifacts.check_output`).
+
+    Its inputs are the config file (``cfg.source``, when it is a file) and
+    the input artifacts; ``-o DIR/`` is refused with the file name
+    ``dlqg run`` would use as the suggestion.
+    """
+    return check_output(output, [cfg.source, *inputs], suggest=RUN_FILES.get(stage, f"{stage}.h5"))
 
 
 def optimize_problem(cfg: Config):
@@ -150,6 +160,7 @@ def optimize_file(
     from .errors import NumericalError
     from .optimize import optimize
 
+    check_stage_output(cfg, output, "optimize")
     model = cfg.design_model()
     res = optimize(model, optimize_problem(cfg), progress=progress)
     if not res.converged:
@@ -189,6 +200,7 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
     """
     from .linearize import linearize
 
+    check_stage_output(cfg, output, "linearize", trajectory)
     traj = read_input(trajectory, "optimize", cfg, ("t_samples", "u_nominal", "x_nodes"), dims="nm", output=output)
     model = cfg.design_model()
     s = int(traj.attr("substeps"))
@@ -231,6 +243,7 @@ def design_file(
     """
     from .design import design
 
+    check_stage_output(cfg, output, "design", linear)
     method = method or cfg.design.method
     noise = cfg.require("noise", "design")
     cost = cfg.require("cost", "design")
@@ -281,6 +294,7 @@ def simulate_file(
     from .checks import as_int
     from .simulate import Compensator, Uncertainty, simulate
 
+    check_stage_output(cfg, output, "simulate", controller)
     sim = cfg.simulation
     runs = sim.runs if runs is None else as_int(runs, "--runs", minimum=1)
     seed = sim.seed if seed is None else as_int(seed, "--seed", minimum=0)

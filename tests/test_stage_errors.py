@@ -150,7 +150,7 @@ def test_output_is_the_input_or_a_directory(lti, tmp_path):
     copy = tmp_path / "t.h5"
     copy.write_bytes((lti / "t.h5").read_bytes())
     before = copy.read_bytes()
-    _fails(["linearize", LTI, str(copy), "-o", str(copy)], 2, "is also the input artifact")
+    _fails(["linearize", LTI, str(copy), "-o", str(copy)], 2, "is also an input of this command")
     assert copy.read_bytes() == before
     _fails(["linearize", LTI, str(copy), "-o", str(tmp_path)], 2, "is a directory, expected a file name")
 

@@ -49,8 +49,12 @@ SetOpt = Annotated[
         show_default=False,
     ),
 ]
+# str, not Path: Path("d/") drops the slash that says "a directory", which -o must refuse
 OutputOpt = Annotated[
-    Path, typer.Option("-o", "--output", help="Artifact to write (atomically: a crash leaves no partial file).")
+    str, typer.Option("-o", "--output", metavar="FILE",
+                      help="Artifact to write (atomically: a crash leaves no partial file). Refused before any "
+                           "work: an input of the command, a directory or DIR/, a device or FIFO, an "
+                           "unwritable place.")
 ]
 RunsOpt = Annotated[
     Optional[int],

@@ -22,7 +22,7 @@ def design_command(
     config: ConfigArg,
     linear: Annotated[Path, typer.Argument(metavar="LINEAR", help="Linearization artifact from `dlqg linearize`.",
                                            show_default=False)],
-    output: OutputOpt = Path("controller.h5"),
+    output: OutputOpt = "controller.h5",
     method: Annotated[
         Optional[Method],
         typer.Option("--method", help="Regulator design (default: [design] method).", show_default=False),

@@ -17,7 +17,7 @@ def linearize_command(
     config: ConfigArg,
     trajectory: Annotated[Path, typer.Argument(metavar="TRAJECTORY", help="Trajectory artifact from `dlqg optimize`.",
                                                show_default=False)],
-    output: OutputOpt = Path("linear.h5"),
+    output: OutputOpt = "linear.h5",
     set_: SetOpt = None,
     json_: JsonOpt = False,
 ) -> None:

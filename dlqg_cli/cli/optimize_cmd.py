@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import typer
 
@@ -15,7 +14,7 @@ from ._common import (ConfigArg, JsonOpt, OutputOpt, SetOpt, command, command_li
 def optimize_command(
     ctx: typer.Context,
     config: ConfigArg,
-    output: OutputOpt = Path("trajectory.h5"),
+    output: OutputOpt = "trajectory.h5",
     set_: SetOpt = None,
     json_: JsonOpt = False,
 ) -> None:

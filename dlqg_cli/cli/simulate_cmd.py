@@ -19,7 +19,7 @@ def simulate_command(
     config: ConfigArg,
     controller: Annotated[Path, typer.Argument(metavar="CONTROLLER", help="Controller artifact from `dlqg design`.",
                                                show_default=False)],
-    output: OutputOpt = Path("simulation.h5"),
+    output: OutputOpt = "simulation.h5",
     runs: RunsOpt = None,
     seed: SeedOpt = None,
     open_loop: Annotated[bool, typer.Option("--open-loop", help="Apply the ideal input only (paper figure 9).")] = False,
