@@ -262,9 +262,10 @@ def test_linear_deterministic_cost_is_quadratic_form(lti):
     want = lti.dx0_mean @ d.S[0] @ lti.dx0_mean
     # trapezoid rule on 10 nodes per sample: O(h^2) = 4e-4 * (relative curvature); 1e-4 observed
     assert res.cost[0] == pytest.approx(want, rel=1e-3)
-    # the estimate is exact: the predictor follows the state at every sample (the design's
-    # Phi, Gamma are the plant's RK4 propagators, equal to round-off; 3e-16 observed)
-    np.testing.assert_allclose(res.xhat[0], res.x[0, ::10], rtol=0, atol=1e-12)
+    # the predictor follows the state at every sample up to the plant's RK4 error: the design's
+    # Phi, Gamma are exact (Van Loan) while the simulated plant takes 10 RK4 steps a sample,
+    # local error ~ (|A| h)^5 / 120 per step; 1.8e-9 observed, 1e-8 leaves a factor 5
+    np.testing.assert_allclose(res.xhat[0], res.x[0, ::10], rtol=0, atol=1e-8)
 
 
 # --------------------------------------------------------------------------- nonlinear plant
