@@ -425,7 +425,7 @@ def test_lti_long_horizon_converges_to_algebraic_riccati():
     assert rel(P[-1], Pinf) < 1e-8  # same reason as above, forwards in time
     assert rel(H[-1], Hinf) < 1e-8
 
-    # Athans' continuous Riccati: its RK4 discretisation keeps the CARE fixed point exactly.
+    # Athans' continuous Riccati: the exact exponential keeps the CARE fixed point.
     Le, K = emulated_gains(kw["t_samples"], kw["t_grid"], kw["A"], kw["B"], prob["Q0"], prob["R0"],
                            prob["F0"], s)
     Kinf = sla.solve_continuous_are(prob["A"], prob["B"], prob["Q0"], prob["R0"])
@@ -433,36 +433,61 @@ def test_lti_long_horizon_converges_to_algebraic_riccati():
     assert rel(Le[0], np.linalg.solve(prob["R0"], prob["B"].T @ Kinf)) < 1e-8
 
 
-def test_emulated_riccati_matches_solve_ivp_time_varying():
-    n, s, N = 4, 40, 16
-    kw = tl_design_inputs(N=N, s=s)
-    ts = kw["t_samples"]
+def tl_riccati_reference(ts, Q0, R0, F0, n=4):
+    """K(t_k) of the continuous Riccati equation along the exact two-link nominal (Radau, 1e-12)."""
     AB = tl_reference_AB(ts, tl_input(ts))
-    Rinv = np.linalg.inv(TL_R0)
+    Rinv = np.linalg.inv(R0)
     # backwards interval by interval: K is continuous at t_k, A0 and B0 jump with the input
-    Kref = [TL_F0]
-    for k in range(N - 1, -1, -1):
+    Kref = [F0]
+    for k in range(ts.size - 2, -1, -1):
         def rhs(t, y, k=k):
             A, B = AB(k, t)
             Kt = y.reshape(n, n)
-            return -(Kt @ A + A.T @ Kt + TL_Q0 - Kt @ B @ Rinv @ B.T @ Kt).ravel()
+            return -(Kt @ A + A.T @ Kt + Q0 - Kt @ B @ Rinv @ B.T @ Kt).ravel()
 
-        sol = solve_ivp(rhs, (ts[k + 1], ts[k]), Kref[-1].ravel(), method="DOP853", rtol=1e-12,
-                        atol=1e-12)
+        sol = solve_ivp(rhs, (ts[k + 1], ts[k]), Kref[-1].ravel(), method="Radau", rtol=1e-12, atol=1e-12)
         Kref.append(sol.y[:, -1].reshape(n, n))
-    Kref = np.array(Kref[::-1])
-    # With the paper's F0 = 100 on theta1 the Riccati equation is stiff near t_f (closed-loop
-    # eigenvalue ~ -165 1/s): at s = 10 (h = 5 ms) RK4 is ~2e-4 off, at s = 40 ~1e-7, and the
-    # error falls at 4th order beyond (3.6 from 40 to 80: pre-asymptotic, hence > 3.3).
-    L, K = emulated_gains(ts, kw["t_grid"], kw["A"], kw["B"], TL_Q0, TL_R0, TL_F0, s)
-    e40 = rel(K, Kref)
-    assert e40 < 1e-6
+    return np.array(Kref[::-1]), AB
+
+
+def test_emulated_riccati_matches_solve_ivp_time_varying():
+    N = 16
+    ts = np.linspace(0.0, TF, N + 1)
+    Kref, AB = tl_riccati_reference(ts, TL_Q0, TL_R0, TL_F0)
+    # With the paper's F0 = 100 on theta1 the equation is stiff near t_f (closed-loop eigenvalue
+    # ~ -165 1/s): fixed-step RK4 was 2e-4 off at s = 10. The Magnus exponentials of the
+    # Hamiltonian measured 1.4e-9 at s = 10 and 8.9e-11 at s = 20 (4.0 orders of two).
+    kw = tl_design_inputs(N=N, s=10)
+    L, K = emulated_gains(ts, kw["t_grid"], kw["A"], kw["B"], TL_Q0, TL_R0, TL_F0, 10)
+    e10 = rel(K, Kref)
+    assert e10 < 1e-8
     # the gain at t_k uses B0(t_k+), the Jacobian under the input u_k it is applied with
     Bk = np.array([AB(k, ts[k])[1] for k in range(N)])
-    assert rel(L, Rinv @ np.swapaxes(Bk, 1, 2) @ Kref[:-1]) < 1e-6  # as above
-    kw = tl_design_inputs(N=N, s=2 * s)
-    _, K80 = emulated_gains(ts, kw["t_grid"], kw["A"], kw["B"], TL_Q0, TL_R0, TL_F0, 2 * s)
-    assert np.log2(e40 / rel(K80, Kref)) > 3.3
+    # 1e-7: B0(t_k) along the RK4 nominal (10 substeps) is itself ~1e-8 off the exact nominal's
+    assert rel(L, np.linalg.inv(TL_R0) @ np.swapaxes(Bk, 1, 2) @ Kref[:-1]) < 1e-7
+    kw = tl_design_inputs(N=N, s=20)
+    _, K20 = emulated_gains(ts, kw["t_grid"], kw["A"], kw["B"], TL_Q0, TL_R0, TL_F0, 20)
+    assert np.log2(e10 / rel(K20, Kref)) > 3.5  # fourth order (measured 4.0)
+
+
+def test_emulated_riccati_does_not_blow_up_when_stiff():
+    """R0 = 0.01, F0 = 100: fixed-step RK4 at the default 10 substeps blew up (exit 1)."""
+    N = 16
+    ts = np.linspace(0.0, TF, N + 1)
+    R0, F0 = 0.01 * np.eye(2), 100.0 * np.eye(4)
+    Kref, _ = tl_riccati_reference(ts, TL_Q0, R0, F0)
+    kw = tl_design_inputs(N=N, s=10)
+    _, K = emulated_gains(ts, kw["t_grid"], kw["A"], kw["B"], TL_Q0, R0, F0, 10)
+    assert rel(K, Kref) < 1e-7  # measured 3.4e-9
+    # an LTI oscillator (omega = 10, zeta = 0.02, T = 0.3): one exact exponential per interval
+    # (cut into pieces of |h H| <= 2) reaches the algebraic solution over 6 s
+    A, B = np.array([[0.0, 1.0], [-100.0, -0.4]]), np.array([[0.0], [1.0]])
+    ts = np.arange(21) * 0.3
+    tg = half_grid(ts, 10)
+    _, K = emulated_gains(ts, tg, np.broadcast_to(A, tg.shape + A.shape), np.broadcast_to(B, tg.shape + B.shape),
+                          np.eye(2), 0.01 * np.eye(1), 100 * np.eye(2), 10)
+    # converged far below round-off (closed-loop time constant < 0.2 s): 1e-12 for round-off
+    assert rel(K[0], sla.solve_continuous_are(A, B, np.eye(2), 0.01 * np.eye(1))) < 1e-12
 
 
 # ----------------------------------------------------------------------------- cost identities

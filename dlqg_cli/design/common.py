@@ -196,3 +196,40 @@ def _check_grid(
             raise NumericalError(f"design: the linearisation {name} has non-finite entries")
     return t, A, B, s
 
+
+
+# Pade(13) scaling and squaring (Higham 2005), the algorithm of scipy.linalg.expm,
+# vectorised over a stack of small matrices: scipy's loops over the stack in
+# Python (about 100 us per 8x8 matrix), this runs a handful of batched products.
+_PADE13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
+           129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
+           40840800.0, 960960.0, 16380.0, 182.0, 1.0)
+_THETA13 = 5.371920351148152
+
+
+def expm_stack(M: NDArray) -> NDArray:
+    """Matrix exponential of each matrix of a stack, shape (K, d, d), to round-off.
+
+    Each matrix is scaled by its own power of two so that its 1-norm is at
+    most ``theta_13``, exponentiated by the [13/13] Pade approximant and
+    squared back.
+    """
+    M = np.asarray(M, dtype=float)
+    if M.shape[0] == 0:
+        return M.copy()
+    norm = np.abs(M).sum(axis=-2).max(axis=-1)
+    with np.errstate(divide="ignore"):
+        sq = np.maximum(0, np.ceil(np.log2(np.where(norm > 0, norm, 1.0) / _THETA13))).astype(int)
+    X = M / (2.0 ** sq)[:, None, None]
+    b = _PADE13
+    eye = np.eye(M.shape[-1])
+    X2 = X @ X
+    X4 = X2 @ X2
+    X6 = X4 @ X2
+    U = X @ (X6 @ (b[13] * X6 + b[11] * X4 + b[9] * X2) + b[7] * X6 + b[5] * X4 + b[3] * X2 + b[1] * eye)
+    V = X6 @ (b[12] * X6 + b[10] * X4 + b[8] * X2) + b[6] * X6 + b[4] * X4 + b[2] * X2 + b[0] * eye
+    R = np.linalg.solve(V - U, V + U)
+    for i in range(int(sq.max(initial=0))):
+        sel = sq > i
+        R[sel] = R[sel] @ R[sel]
+    return R
