@@ -169,6 +169,7 @@ def write_artifact(
     inputs: Sequence[Artifact] = (),
     command: str = "",
     dims: tuple[int, int, int] | None = None,
+    descriptions: Mapping[str, str] | None = None,
 ) -> Path:
     """Write an artifact atomically.
 
@@ -193,6 +194,8 @@ def write_artifact(
         The command line, for provenance.
     dims : (n, m, p), optional
         Model dimensions, checked by readers against their config.
+    descriptions : mapping of str to str, optional
+        ``description`` attribute of each named dataset: what it is.
 
     Returns
     -------
@@ -231,6 +234,8 @@ def write_artifact(
             ds = f.create_dataset(name, data=arr, compression="gzip" if big else None, shuffle=big)
             if units and units.get(name):
                 ds.attrs["units"] = units[name]
+            if descriptions and descriptions.get(name):
+                ds.attrs["description"] = descriptions[name]
     return path
 
 

@@ -7,6 +7,7 @@ Every stage reads the sections it needs from one file::
     [trajectory]  the optimisation problem for the ideal response
     [noise]       Sigma0, Xi, Theta and the mean initial state
     [cost]        Q0, R0, F0 of the continuous-time cost (paper eq. 9)
+    [linearize]   the grid the Jacobians (and the design's integrals) use
     [design]      the compensator design method
     [simulation]  Monte-Carlo settings, plant overrides, saturation
 
@@ -113,8 +114,13 @@ KEYS: dict[str, dict[str, Key]] = {
         "R0": _k("mat:m", _REQUIRED, "input weight of the continuous cost", check="pd"),
         "F0": _k("mat:n", _REQUIRED, "terminal weight", check="psd"),
     },
+    "linearize": {
+        "substeps": _k("int", 80, "RK4 steps per sampling interval of the Jacobian grid the design integrates on "
+                                  "(the nominal is re-integrated on it; exact integrals where time-invariant)"),
+    },
     "design": {
         "method": _k("str", "digital", "'digital' (the paper), 'discrete' or 'emulated'", choices=METHODS),
+        "rtol": _k("float+", 1e-6, "warn when the predicted cost or a gain is uncertain beyond this (relative)"),
     },
     "simulation": {
         "runs": _k("int", 1000, "number of Monte-Carlo runs"),
@@ -132,7 +138,8 @@ KEYS: dict[str, dict[str, Key]] = {
 _INT_MIN = {
     "trajectory.segments": 1, "trajectory.substeps": 1, "trajectory.max_segments": 1,
     "trajectory.starts": 1, "simulation.runs": 1, "simulation.seed": 0,
-    "simulation.store_runs": 0, "simulation.chunk_size": 1, "simulation.noise_substeps": 1, "simulation.workers": 1,
+    "linearize.substeps": 1, "simulation.store_runs": 0, "simulation.chunk_size": 1, "simulation.noise_substeps": 1,
+    "simulation.workers": 1,
 }
 
 
@@ -207,8 +214,14 @@ class CostConfig(_Section):
 
 
 @dataclass(frozen=True, eq=False)
+class LinearizeConfig(_Section):
+    substeps: int = 80
+
+
+@dataclass(frozen=True, eq=False)
 class DesignConfig(_Section):
     method: str = "digital"
+    rtol: float = 1e-6
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,7 +238,7 @@ class SimulationConfig(_Section):
 
 _SECTION_TYPES = {
     "model": ModelConfig, "output": OutputConfig, "trajectory": TrajectoryConfig,
-    "noise": NoiseConfig, "cost": CostConfig, "design": DesignConfig, "simulation": SimulationConfig,
+    "noise": NoiseConfig, "cost": CostConfig, "linearize": LinearizeConfig, "design": DesignConfig, "simulation": SimulationConfig,
 }
 
 
@@ -242,6 +255,7 @@ class Config(_Section):
     trajectory: TrajectoryConfig | None
     noise: NoiseConfig | None
     cost: CostConfig | None
+    linearize: LinearizeConfig
     design: DesignConfig
     simulation: SimulationConfig
     n: int
@@ -279,7 +293,7 @@ class Config(_Section):
     def to_dict(self) -> dict[str, Any]:
         """Plain TOML-writable dict of the resolved config (``None`` values omitted)."""
         out: dict[str, Any] = {"model": {"kind": self.model.kind, **_plain(dict(self.model.params))}}
-        for name in ("output", "trajectory", "noise", "cost", "design", "simulation"):
+        for name in ("output", "trajectory", "noise", "cost", "linearize", "design", "simulation"):
             section = getattr(self, name)
             if section is None:
                 continue
@@ -544,6 +558,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
             raise ConfigError("missing (needed when there is no [trajectory] to take x_initial from)",
                               key="noise.x0_mean")
         sections["noise"]["x0_mean"] = sections["trajectory"]["x_initial"]
+    linearize = _section("linearize", data.get("linearize", {}), n, m, p)
     design = _section("design", data.get("design", {}), n, m, p)
     simulation = _section("simulation", data.get("simulation", {}), n, m, p)
     if simulation["plant"] is not None:
@@ -573,6 +588,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
         trajectory=TrajectoryConfig(**sections["trajectory"]) if "trajectory" in sections else None,
         noise=NoiseConfig(**sections["noise"]) if "noise" in sections else None,
         cost=CostConfig(**sections["cost"]) if "cost" in sections else None,
+        linearize=LinearizeConfig(**linearize),
         design=DesignConfig(**design),
         simulation=SimulationConfig(**simulation),
         n=n, m=m, p=p,

@@ -1,9 +1,13 @@
 """linearize: the perturbation model A0(t), B0(t), C0(t_k) along the ideal response (eq. 7).
 
-The design stage integrates its matrix ODEs with the same RK4 scheme as the
-plant, which evaluates the right-hand side at every node and at the midpoint
-of every substep. This module evaluates the model's exact Jacobians on that
-half-step grid, interval by interval: the input jumps at the sampling
+The design stage integrates its matrix ODEs by RK4, which evaluates the
+right-hand side at every node and at the midpoint of every substep. This
+module evaluates the model's exact Jacobians on that half-step grid, interval
+by interval. The grid may be finer than the trajectory's (``jacobian_substeps``):
+the design's accuracy is then decoupled from the trajectory's without
+re-running optimize: each interval's nominal is re-integrated on the finer
+grid from the trajectory's state at its start under the same held input (how
+far that moves the interval's end state is reported as ``nominal_change``). On the grid, the input jumps at the sampling
 instants, so the end of interval k-1 and the start of interval k are
 different points of the grid (``A`` depends on ``u`` through ``M^-1 (u - T)``).
 
@@ -33,6 +37,7 @@ class Linearization:
     ----------
     t_samples : ndarray, shape (N+1,)
     substeps : int
+        RK4 steps per interval of the Jacobian grid.
     t_grid : ndarray, shape (N, 2*substeps+1)
         Half-step grid of each interval: even columns are RK4 nodes.
     x_grid : ndarray, shape (N, 2*substeps+1, n)
@@ -44,7 +49,14 @@ class Linearization:
     C : ndarray, shape (N, p, n)
         ``dg/dx`` at the sampling instants ``t_0 .. t_{N-1}``.
     y_nominal : ndarray, shape (N, p)
-        Nominal output at ``t_0 .. t_{N-1}``.
+        Nominal output at ``t_0 .. t_{N-1}`` of the given ``x_nodes`` (the
+        trajectory the simulation tracks).
+    trajectory_substeps : int
+        RK4 steps per interval of the given ``x_nodes``.
+    nominal_change : float
+        ``max_k |x_fine(t_{k+1}-) - x_nodes(t_{k+1})|`` (largest entry): how far
+        re-integrating each interval on the Jacobian grid moved its end state
+        (0 when the grids are the same).
     """
 
     t_samples: NDArray
@@ -55,6 +67,8 @@ class Linearization:
     B: NDArray
     C: NDArray
     y_nominal: NDArray
+    trajectory_substeps: int = 0
+    nominal_change: float = 0.0
 
 
 def grid_times(t_samples: ArrayLike, substeps: int) -> NDArray:
@@ -66,12 +80,28 @@ def grid_times(t_samples: ArrayLike, substeps: int) -> NDArray:
     return grid
 
 
+def _integrate_intervals(model: Model, t: NDArray, u: NDArray, starts: NDArray, s: int) -> NDArray:
+    """RK4 nodes of every interval from its own start state under its held input, shape (N, s+1, n)."""
+    from .integrate import rk4_stages
+
+    N, n = starts.shape
+    hk = np.diff(t) / s  # (N,): times per interval; the step as (N, 1) against the states
+    out = np.empty((N, s + 1, n))
+    x = out[:, 0] = starts
+    for j in range(s):
+        t0 = t[:-1] + j * hk
+        x = rk4_stages(model.f, x, u, hk[:, None], t0, t0 + 0.5 * hk, t0 + hk)[0]
+        out[:, j + 1] = x
+    return out
+
+
 def linearize(
     model: Model,
     t_samples: ArrayLike,
     u_nominal: ArrayLike,
     x_nodes: ArrayLike,
     substeps: int,
+    jacobian_substeps: int | None = None,
 ) -> Linearization:
     """Jacobians of ``model`` along a nominal on the design stage's integration grid.
 
@@ -84,6 +114,12 @@ def linearize(
     x_nodes : array_like, shape (N*substeps+1, n)
         Nominal state at the RK4 nodes (the optimize artifact's ``x_nodes``).
     substeps : int
+        RK4 steps per interval of ``x_nodes``.
+    jacobian_substeps : int, optional
+        RK4 steps per interval of the grid the Jacobians are evaluated on
+        (default ``substeps``). If different, each interval's nominal is
+        re-integrated with that many steps from ``x_nodes`` at its start
+        under its held input (all intervals at once).
 
     Returns
     -------
@@ -98,10 +134,27 @@ def linearize(
     if xn.shape != (N * s + 1, model.n):
         raise ValueError(f"x_nodes has shape {xn.shape}, expected ({N * s + 1}, {model.n})")
 
+    y = np.asarray(model.g(xn[: N * s : s], t[:-1]), dtype=float)
+    s_traj, change = s, 0.0
+    if jacobian_substeps is not None and int(jacobian_substeps) != s:
+        s = int(jacobian_substeps)
+        starts = xn[: N * s_traj : s_traj]
+        if np.all(xn == xn[0]):
+            # held at rest (objective "hold"): the nominal stays the equilibrium on any grid
+            x_int_fine = np.broadcast_to(xn[0], (N, s + 1, n))
+        else:
+            # every interval from the trajectory's state at its start, all intervals at once:
+            # the linearisation about the solution through the sample states the compensator
+            # measures deviations from, without a serial pass over N * s steps
+            x_int_fine = _integrate_intervals(model, t, u, starts, s)
+            change = float(np.abs(x_int_fine[:, -1] - xn[s_traj::s_traj]).max())
     t_grid = grid_times(t, s)
-    # Nodes of each interval, shape (N, s+1, n); node k*s is shared by two intervals.
-    idx = np.arange(N)[:, None] * s + np.arange(s + 1)[None, :]
-    x_int = xn[idx]
+    if s_traj != s:
+        x_int = x_int_fine
+    else:
+        # Nodes of each interval, shape (N, s+1, n); node k*s is shared by two intervals.
+        idx = np.arange(N)[:, None] * s + np.arange(s + 1)[None, :]
+        x_int = xn[idx]
     t_nodes = t_grid[:, ::2]
     u_int = np.broadcast_to(u[:, None, :], (N, s + 1, model.m))
     f_int = model.f(x_int, u_int, t_nodes)
@@ -114,9 +167,9 @@ def linearize(
     u_grid = np.broadcast_to(u[:, None, :], (N, 2 * s + 1, model.m))
     A = np.asarray(model.dfdx(x_grid, u_grid, t_grid), dtype=float)
     B = np.asarray(model.dfdu(x_grid, u_grid, t_grid), dtype=float)
-    x_samples = xn[: N * s : s]
+    x_samples = x_int[:, 0]
     C = np.asarray(model.dgdx(x_samples, t[:-1]), dtype=float)
-    y = np.asarray(model.g(x_samples, t[:-1]), dtype=float)
     return Linearization(t_samples=t, substeps=s, t_grid=t_grid, x_grid=x_grid,
                          A=np.ascontiguousarray(A), B=np.ascontiguousarray(B),
-                         C=np.ascontiguousarray(C), y_nominal=y)
+                         C=np.ascontiguousarray(C), y_nominal=y, trajectory_substeps=s_traj,
+                         nominal_change=change)

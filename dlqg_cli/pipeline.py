@@ -47,13 +47,13 @@ def column_units(units: Sequence[str]) -> str:
 #: noise or weights than its design predicted its cost for.)
 _MUST_AGREE = {
     "optimize": ("model", "trajectory"),
-    "linearize": ("model", "output", "trajectory"),
-    "design": ("model", "output", "trajectory", "noise", "cost"),
+    "linearize": ("model", "output", "trajectory", "linearize"),
+    "design": ("model", "output", "trajectory", "linearize", "noise", "cost"),
 }
 
 
-_FIRST_READER = {"model": "optimize", "trajectory": "optimize", "output": "linearize", "noise": "design",
-                 "cost": "design"}
+_FIRST_READER = {"model": "optimize", "trajectory": "optimize", "output": "linearize", "linearize": "linearize",
+                 "noise": "design", "cost": "design"}
 
 
 def _flatten(table: Any, prefix: str) -> dict[str, Any]:
@@ -209,7 +209,7 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
     if u.shape != (N, cfg.m) or xn.shape != (N * s + 1, cfg.n):
         raise ArtifactError(traj.path, f"inconsistent shapes: t_samples {t.shape}, u_nominal {u.shape}, "
                                        f"x_nodes {xn.shape} with substeps={s}")
-    lin = linearize(model, t, u, xn, s)
+    lin = linearize(model, t, u, xn, s, cfg.linearize.substeps)
     su, iu, ou = model.state_units, model.input_units, model.output_units
     data = {
         "t_samples": t, "t_nodes": traj["t_nodes"] if "t_nodes" in traj else None,
@@ -223,7 +223,8 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
     }
     return write_artifact(
         output, "linearize", {k: v for k, v in data.items() if v is not None},
-        attrs=_names(model) | {"substeps": s, "sample_times_equidistant": bool(np.allclose(np.diff(t), np.diff(t)[0]))},
+        attrs=_names(model) | {"substeps": s, "jacobian_substeps": lin.substeps, "nominal_change": lin.nominal_change,
+                               "sample_times_equidistant": bool(np.allclose(np.diff(t), np.diff(t)[0]))},
         units=units, config_toml=cfg.to_toml(), inputs=[traj], command=command,
         dims=(cfg.n, cfg.m, cfg.p),
     )
@@ -249,10 +250,12 @@ def design_file(
     cost = cfg.require("cost", "design")
     lin = read_input(linear, "linearize", cfg, ("t_samples", "t_grid", "A", "B", "C", "x_nominal", "x_nodes",
                                                "u_nominal", "y_nominal"), output=output)
-    s = int(lin.attr("substeps"))
+    s = int(lin.attr("substeps"))  # the trajectory's: the simulation integrates the plant with it
+    t_grid = lin["t_grid"]
+    s_grid = (t_grid.shape[1] - 1) // 2  # the Jacobian grid's (linearize.substeps)
     dx0_mean = np.asarray(noise.x0_mean) - lin["x_nominal"][0]
-    d = design(lin["t_samples"], lin["t_grid"], lin["A"], lin["B"], lin["C"], cost.Q0, cost.R0, cost.F0,
-               noise.Xi, noise.Sigma0, noise.Theta, dx0_mean, s, method)
+    d = design(lin["t_samples"], t_grid, lin["A"], lin["B"], lin["C"], cost.Q0, cost.R0, cost.F0,
+               noise.Xi, noise.Sigma0, noise.Theta, dx0_mean, s_grid, method)
     ii = d.integrals
     data = {
         "t_samples": lin["t_samples"], "u_nominal": lin["u_nominal"], "x_nominal": lin["x_nominal"],
@@ -263,16 +266,56 @@ def design_file(
     }
     if d.Lambda is not None:
         data["Lambda"] = d.Lambda
+    if ii.error is not None:
+        data["integral_error"] = ii.error
+    if d.regulator_weights is not None:
+        data["Qd"], data["Md"], data["Rd"] = d.regulator_weights
     units = {k: lin.units[k] for k in ("t_samples", "u_nominal", "x_nominal", "x_nodes", "y_nominal")
              if k in lin.units}
     units |= {"dxhat0": units.get("x_nominal", ""), "dx_mean_predicted": units.get("x_nominal", "")}
     attrs = {k: lin.attrs[k] for k in ("state_names", "input_names", "output_names", "state_units",
                                        "input_units", "output_units") if k in lin.attrs}
-    attrs |= {"method": method, "substeps": s, "expected_cost": d.expected_cost,
-              "expected_cost_closed": d.expected_cost_closed}
+    unc = d.uncertainty
+    warning = d.accuracy_warning(cfg.design.rtol)
+    attrs |= {"method": method, "substeps": s, "jacobian_substeps": s_grid, "expected_cost": d.expected_cost,
+              "expected_cost_closed": d.expected_cost_closed,
+              "integral_error_max": float(np.max(ii.error)) if ii.error is not None and ii.error.size else None,
+              "exact_intervals": int(np.sum(ii.exact)) if ii.exact is not None else None,
+              "expected_cost_uncertainty": unc.get("expected_cost"), "L_uncertainty": unc.get("L"),
+              "H_uncertainty": unc.get("H"), "rtol": cfg.design.rtol, "accuracy_warning": warning or ""}
     path = write_artifact(output, "design", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
-                          inputs=[lin], command=command, dims=(cfg.n, cfg.m, cfg.p))
+                          inputs=[lin], command=command, dims=(cfg.n, cfg.m, cfg.p),
+                          descriptions=design_descriptions(method))
     return path, d
+
+
+def design_descriptions(method: str) -> dict[str, str]:
+    """The ``description`` attribute of each dataset of a design artifact: what is stored."""
+    S = {"digital": "digital Riccati solution S_k of the regulator (dx' S_0 dx is the optimal deterministic cost)",
+         "discrete": "discrete Riccati solution with the sample-only weights Qd, Md, Rd (not a cost of the true "
+                     "problem; see cost_to_go)",
+         "emulated": "continuous Riccati solution K(t_k) at the samples (not a cost of the sampled loop; see "
+                     "cost_to_go)"}[method]
+    return {
+        "Phi": "state transition Phi(t_{k+1}, t_k) of each interval",
+        "Gamma": "response at t_{k+1} to a unit input held on the interval",
+        "Qk": "true interval integral int Phi' Q0 Phi dt (every method is judged by it)",
+        "Mk": "true interval integral int Phi' Q0 Gamma dt",
+        "Rk": "true interval integral int (R0 + Gamma' Q0 Gamma) dt",
+        "Wk": "discrete process-noise covariance of each interval",
+        "Vk": "expected cost of the intra-sample noise, int tr(Q0 W(t)) dt",
+        "Qd": "weights the discrete regulator used instead of Qk: Q0 T_k",
+        "Md": "weights the discrete regulator used instead of Mk: zero",
+        "Rd": "weights the discrete regulator used instead of Rk: R0 T_k",
+        "L": "applied regulator gains, du_k = -L_k dxhat_k",
+        "S": S,
+        "Lambda": "R_k + Gamma_k' S_{k+1} Gamma_k of the regulator's own recursion",
+        "cost_to_go": "true deterministic cost-to-go of the loop under L with exact state feedback (dx' X_k dx)",
+        "H": "one-step-ahead predictor gains",
+        "P": "prediction-error covariances P_k",
+        "integral_error": "estimated relative error of each interval's integrals (0: time-invariant, exact by "
+                          "Van Loan; else RK4 step doubling on the Jacobian grid)",
+    }
 
 
 def simulate_file(

@@ -33,6 +33,7 @@ __all__ = [
     "command_line",
     "progress_bar",
     "stderr_console",
+    "warn",
 ]
 
 ConfigArg = Annotated[
@@ -107,6 +108,12 @@ def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], 
         return app.command(name, **kwargs)(wrapper)
 
     return decorator
+
+
+def warn(message: str | None) -> None:
+    """One ``warning:`` line on stderr for a message the library returned (nothing for ``None``)."""
+    if message:
+        typer.echo("warning: " + " ".join(str(message).split()), err=True)
 
 
 def command_line(ctx: typer.Context) -> str:

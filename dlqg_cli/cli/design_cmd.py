@@ -10,7 +10,7 @@ import typer
 
 from ..methods import METHODS
 from . import app
-from ._common import ConfigArg, JsonOpt, OutputOpt, SetOpt, command, command_line, emit, stderr_console
+from ._common import ConfigArg, JsonOpt, OutputOpt, SetOpt, command, command_line, emit, stderr_console, warn
 
 
 Method = Enum("Method", {m: m for m in METHODS}, type=str)  # typer shows and checks the choices
@@ -50,4 +50,5 @@ def design_command(
     path, d = design_file(cfg, linear, output, method=method.value if method else None,
                           command=command_line(ctx))
     stderr_console().print(f"design {d.method}: expected cost {d.expected_cost:.6g}")
+    warn(d.accuracy_warning(cfg.design.rtol))
     emit({"design": path}, json_, {"method": d.method, "expected_cost": d.expected_cost})

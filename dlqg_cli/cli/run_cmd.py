@@ -9,7 +9,7 @@ import typer
 
 from . import app
 from ._common import (ConfigArg, JsonOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit, format_progress,
-                      stderr_console)
+                      stderr_console, warn)
 
 
 @command(app, "run")
@@ -53,5 +53,6 @@ def run_command(
 
         result = run_pipeline(cfg, outdir, runs=runs, seed=seed, command=command_line(ctx),
                               stage_started=stage_started, progress=progress)
+    warn(result["design"].accuracy_warning(cfg.design.rtol))
     print_summary(result["report"].rows, f"dlqg run {config} -> {outdir} ({time.perf_counter() - start:.1f} s)")
     emit(result["paths"], json_)

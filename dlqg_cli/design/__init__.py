@@ -84,6 +84,9 @@ __all__ = [
 
 Method = Literal["digital", "discrete", "emulated"]
 
+#: Magnus steps per interval the emulated Riccati aims at on a fine Jacobian grid.
+_EMULATED_STEPS = 10
+
 # --------------------------------------------------------------------------- 5.6 all together
 def design(
     t_samples: ArrayLike,
@@ -160,18 +163,27 @@ def design(
     F0 = _square(F0, n, "F0")
     mu0 = np.array(dx0_mean, dtype=float)
 
-    Lam: NDArray | None
-    if method == "digital":
-        L, S, Lam = digital_regulator(ii.Phi, ii.Gamma, ii.Qk, ii.Mk, ii.Rk, F0)
-    elif method == "discrete":
-        Qd, Md, Rd = discrete_weights(t, Q0, R0)
-        try:
-            L, S, Lam = digital_regulator(ii.Phi, ii.Gamma, Qd, Md, Rd, F0)
-        except NumericalError as exc:
-            raise NumericalError(f"discrete design: {exc}") from exc
-    else:
-        L, S = emulated_gains(t, t_grid, A, B, Q0, R0, F0, substeps)
-        Lam = None
+    def gains(ii: IntervalIntegrals, grid_step: int = 1):
+        if method == "digital":
+            return digital_regulator(ii.Phi, ii.Gamma, ii.Qk, ii.Mk, ii.Rk, F0)
+        if method == "discrete":
+            try:
+                return digital_regulator(ii.Phi, ii.Gamma, Qd, Md, Rd, F0)
+            except NumericalError as exc:
+                raise NumericalError(f"discrete design: {exc}") from exc
+        q = grid_step * emulated_stride
+        g = slice(None, None, q)
+        L, K = emulated_gains(t, np.asarray(t_grid)[:, g], np.asarray(A)[:, g], np.asarray(B)[:, g], Q0, R0, F0,
+                              int(substeps) // q)
+        return L, K, None
+
+    # The Magnus exponentials of the emulated Riccati are far more accurate per step than RK4
+    # (1e-9 at 10 steps on the paper's case): a grid finer than 10 steps per interval is
+    # thinned for them to about 10 (the sequential backward pass costs per step).
+    s_ = int(substeps)
+    emulated_stride = s_ // _EMULATED_STEPS if s_ >= 2 * _EMULATED_STEPS and s_ % (s_ // _EMULATED_STEPS) == 0 else 1
+    Qd, Md, Rd = discrete_weights(t, Q0, R0) if method == "discrete" else (None, None, None)
+    L, S, Lam = gains(ii)
     _check_psd(f"{method} design", "S_k", S, backward=True)
 
     H, P = one_step_predictor(ii.Phi, C, ii.Wk, Theta, Sigma0)
@@ -182,6 +194,11 @@ def design(
     if method == "digital":
         closed = expected_cost_optimal(S, L, Lam, P, ii.Wk, ii.Vk, Sigma0, mu0)
     X = S if method == "digital" else cost_to_go(ii, L, F0)
+    unc = _uncertainty(ii, method, gains, L, H, mom.cost, C, Theta, Sigma0, mu0, F0, s_ // emulated_stride)
+    weights = None
+    if method == "discrete":
+        weights = (Qd, Md, Rd)
+        _readonly(*weights)
     _readonly(t, L, S, Lam, X, H, P, mu0)
     return Design(
         method=method,
@@ -197,4 +214,41 @@ def design(
         expected_cost_closed=closed,
         moments=mom,
         dx0_mean=mu0,
+        uncertainty=unc,
+        regulator_weights=weights,
     )
+
+
+def _relmax(a: NDArray, b: NDArray) -> float:
+    size = float(np.abs(a).max(initial=0.0))
+    d = float(np.abs(a - b).max(initial=0.0))
+    return d / size if size > 0 else d
+
+
+def _uncertainty(ii, method, gains, L, H, cost, C, Theta, Sigma0, mu0, F0, substeps) -> dict[str, float]:
+    """Step-doubling estimate of the relative error of the cost and the gains (see :class:`Design`).
+
+    The whole design is repeated on :attr:`IntervalIntegrals.coarse` (RK4 with twice the step on
+    the time-varying intervals; the ``emulated`` Riccati on every other grid point): with
+    fourth-order methods the fine result's error is the difference over ``2^4 - 1``.
+    """
+    emulated_tv = method == "emulated" and ii.exact is not None and not np.all(ii.exact)
+    if ii.coarse is None and not emulated_tv:
+        if ii.exact is not None and np.all(ii.exact):
+            return {"expected_cost": 0.0, "L": 0.0, "H": 0.0}
+        nan = float("nan")
+        return {"expected_cost": nan, "L": nan, "H": nan}
+    iic = ii.coarse if ii.coarse is not None else ii
+    try:
+        if method == "emulated":
+            Lc = gains(iic, 2)[0] if substeps % 2 == 0 else np.full_like(L, np.nan)
+        else:
+            Lc = gains(iic)[0]
+        Hc, _ = one_step_predictor(iic.Phi, C, iic.Wk, Theta, Sigma0)
+        # without a coarse emulated gain (odd substeps) the cost estimate covers the integrals only
+        costc = expected_cost_moments(iic, L if np.isnan(Lc).any() else Lc, Hc, C, Theta, Sigma0, mu0, F0).cost
+    except NumericalError:
+        nan = float("nan")
+        return {"expected_cost": nan, "L": nan, "H": nan}
+    return {"expected_cost": abs(cost - costc) / 15.0 / abs(cost) if cost else abs(cost - costc) / 15.0,
+            "L": _relmax(L, Lc) / 15.0, "H": _relmax(H, Hc) / 15.0}

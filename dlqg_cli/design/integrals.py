@@ -46,11 +46,23 @@ def time_invariant_intervals(A: NDArray, B: NDArray, Xi: NDArray | None = None) 
     -------
     ndarray of bool, shape (N,)
     """
+    mats = (A, B) if Xi is None else (A, B, Xi)
+
+    def equal(X, cols):
+        dev = np.abs(X[:, cols] - X[:, :1]).max(axis=(1, 2, 3))
+        return dev <= _TI_ULPS * _EPS * np.abs(X[:, cols]).max(axis=(1, 2, 3))
+
+    # a cheap look at the middle and the end first; the full grid only where those agree
+    G = A.shape[1]
     ti = np.ones(A.shape[0], dtype=bool)
-    for X in (A, B) if Xi is None else (A, B, Xi):
-        dev = np.abs(X - X[:, :1]).max(axis=(1, 2, 3))
-        size = np.abs(X).max(axis=(1, 2, 3))
-        ti &= dev <= _TI_ULPS * _EPS * size
+    for X in mats:
+        ti &= equal(X, [G // 2, G - 1])
+    idx = np.flatnonzero(ti)
+    if idx.size:
+        full = np.ones(idx.size, dtype=bool)
+        for X in mats:
+            full &= equal(X[idx], slice(None))
+        ti[idx] = full
     return ti
 
 

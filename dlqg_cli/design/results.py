@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from numpy.typing import NDArray
 
@@ -162,6 +162,16 @@ class Design:
         Per-sample moments behind ``expected_cost``.
     dx0_mean : ndarray, shape (n,)
         ``xbar_0 - x0(t_0)``, the initial estimate ``dxhat_0``.
+    uncertainty : dict of str to float
+        Estimated relative error of ``"expected_cost"``, of the gains ``"L"``
+        and ``"H"`` (largest entry error over largest entry) caused by the
+        integration of time-varying intervals, by step doubling: the design
+        repeated on integrals with twice the RK4 step, difference over 15.
+        Zero when every interval was exact (time-invariant), NaN when no
+        estimate is possible (one substep, or the coarse design broke down).
+    regulator_weights : tuple of 3 ndarrays, or None
+        For ``discrete`` the weights its regulator used instead of
+        ``Q_k, M_k, R_k``: ``(Q0 T_k, 0, R0 T_k)``; ``None`` otherwise.
     """
 
     method: str
@@ -177,6 +187,27 @@ class Design:
     expected_cost_closed: float | None
     moments: MomentResult
     dx0_mean: NDArray
+    uncertainty: dict = field(default_factory=dict)
+    regulator_weights: tuple | None = None
+
+    @property
+    def integral_error(self) -> NDArray | None:
+        """Per-interval relative error estimate of the interval integrals, shape (N,)."""
+        return self.integrals.error
+
+    def accuracy_warning(self, rtol: float) -> str | None:
+        """One line saying which predictions are uncertain beyond ``rtol``, or ``None``."""
+        what = {"expected_cost": "the predicted cost", "L": "the regulator gains", "H": "the predictor gains"}
+        unc = self.uncertainty
+        bad = [f"{what[k]} to {unc[k]:.1e}" for k in what if k in unc and not unc[k] <= rtol]
+        if not bad:
+            return None
+        unknown = all(unc[k] != unc[k] for k in what if k in unc)  # all NaN
+        if unknown:
+            return (f"design: the integration error of the time-varying intervals could not be estimated "
+                    f"(needs linearize.substeps >= 2); predictions may be off by more than design.rtol = {rtol:g}")
+        return (f"design: {' and '.join(bad)} (relative) are uncertain beyond design.rtol = {rtol:g}: "
+                "increase linearize.substeps (the error falls ~16x per doubling)")
 
     Phi = property(lambda self: self.integrals.Phi, doc="``Phi_k``, shape (N, n, n).")
     Gamma = property(lambda self: self.integrals.Gamma, doc="``Gamma_k``, shape (N, n, m).")
