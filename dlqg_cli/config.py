@@ -83,14 +83,15 @@ KEYS: dict[str, dict[str, Key]] = {
         "C": _k("mat:p,n", None, "output matrix y = C x (instead of measured)"),
     },
     "trajectory": {
-        "objective": _k("str", "time", "'time' (minimum final time) or 'quadratic' (fixed final time)",
-                        choices=("time", "quadratic")),
+        "objective": _k("str", "time", "'time' (minimum final time), 'quadratic' (fixed final time) or 'hold' "
+                        "(the plant at rest at x_initial, no optimisation)", choices=("time", "quadratic", "hold")),
         "x_initial": _k("vec:n", _REQUIRED, "initial state x(t_0)"),
         "x_final": _k("vec:n", None, "target final state x(t_f) (required for objective='time')"),
         "u_max": _k("vec+:m", _REQUIRED, "input bounds |u_i| <= u_max_i"),
         "segments": _k("int", None, "number N of sampling intervals (time-optimal: T = t_f / N)"),
         "sample_time": _k("float+", None, "sample time T, s (time-optimal: least N with N T reachable)", units="s"),
-        "final_time": _k("float+", None, "final time t_f, s (objective='quadratic')", units="s"),
+        "final_time": _k("float+", None, "final time t_f, s (objective='quadratic'; or give segments and "
+                                         "sample_time)", units="s"),
         "substeps": _k("int", 10, "RK4 steps per sampling interval, used by every stage"),
         "x_min": _k("bound:n", None, "lower state bounds at every integration node (-inf: none)"),
         "x_max": _k("bound:n", None, "upper state bounds at every integration node (inf: none)"),
@@ -425,9 +426,25 @@ def _check_trajectory(t: dict[str, Any]) -> None:
         for k in ("Qx", "Ru", "Fx", "x_ref", "u_ref"):
             if t[k] is not None:
                 raise ConfigError("only used by objective = 'quadratic'", key=f"trajectory.{k}")
+    elif t["objective"] == "hold":
+        for k in ("segments", "sample_time"):
+            if t[k] is None:
+                raise ConfigError("missing (objective = 'hold' holds x_initial over segments samples of "
+                                  "sample_time)", key=f"trajectory.{k}")
+        for k in ("x_final", "final_time", "Qx", "Ru", "Fx", "x_ref", "u_ref"):
+            if t[k] is not None:
+                raise ConfigError("not used by objective = 'hold' (the nominal is the plant at rest at x_initial)",
+                                  key=f"trajectory.{k}")
+        if t["terminal_constraint"]:
+            raise ConfigError("not used by objective = 'hold'", key="trajectory.terminal_constraint")
+    elif t["final_time"] is None and t["segments"] is not None and t["sample_time"] is not None:
+        # quadratic over segments samples of sample_time: t_f = segments * sample_time
+        if t["terminal_constraint"] and t["x_final"] is None:
+            raise ConfigError("missing (required by terminal_constraint = true)", key="trajectory.x_final")
     else:
         if t["final_time"] is None:
-            raise ConfigError("missing (required by objective = 'quadratic')", key="trajectory.final_time")
+            raise ConfigError("missing (required by objective = 'quadratic', unless segments and sample_time "
+                              "are both given)", key="trajectory.final_time")
         if (t["segments"] is None) == (t["sample_time"] is None):
             raise ConfigError(
                 "objective = 'quadratic' needs exactly one of segments or sample_time, "

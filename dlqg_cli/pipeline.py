@@ -141,7 +141,11 @@ def optimize_problem(cfg: Config):
 
     traj = cfg.require("trajectory", "optimize")
     names = {f.name for f in fields(OptimizeProblem)}
-    return OptimizeProblem(**{f.name: getattr(traj, f.name) for f in fields(traj) if f.name in names})
+    values = {f.name: getattr(traj, f.name) for f in fields(traj) if f.name in names}
+    if traj.objective == "quadratic" and traj.final_time is None:
+        # segments samples of sample_time: the optimiser wants the horizon and N
+        values["final_time"], values["sample_time"] = traj.segments * traj.sample_time, None
+    return OptimizeProblem(**values)
 
 
 def optimize_file(
@@ -162,7 +166,13 @@ def optimize_file(
 
     check_stage_output(cfg, output, "optimize")
     model = cfg.design_model()
-    res = optimize(model, optimize_problem(cfg), progress=progress)
+    traj = cfg.require("trajectory", "optimize")
+    if traj.objective == "hold":
+        from .optimize.hold import hold
+
+        res = hold(model, traj.x_initial, traj.segments, traj.sample_time, traj.substeps, u_max=traj.u_max)
+    else:
+        res = optimize(model, optimize_problem(cfg), progress=progress)
     if not res.converged:
         raise NumericalError(f"optimize did not converge: {res.message} (no artifact written)")
     s = res.substeps

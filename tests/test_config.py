@@ -495,7 +495,7 @@ CASES: list[tuple[str, str, dict[str, Any], str, tuple[str, ...]]] = [
     ("method-choice", "angles", {"design.method": "digitl"}, "design.method",
      ("expected one of 'digital', 'discrete', 'emulated', got 'digitl' (did you mean 'digital'?)",)),
     ("objective-choice", "angles", {"trajectory.objective": "fast"}, "trajectory.objective",
-     ("expected one of 'time', 'quadratic', got 'fast'",)),
+     ("expected one of 'time', 'quadratic', 'hold', got 'fast'",)),
     ("objective-case", "angles", {"trajectory.objective": "Time"}, "trajectory.objective",
      ("got 'Time' (did you mean 'time'?)",)),
     # integers are integers, with lower bounds
@@ -558,7 +558,7 @@ CASES: list[tuple[str, str, dict[str, Any], str, tuple[str, ...]]] = [
     ("time-with-Qx", "angles", {"trajectory.Qx": [1, 1, 1, 1]}, "trajectory.Qx", ("only used by objective = 'quadratic'",)),
     ("time-with-u-ref", "angles", {"trajectory.u_ref": [0, 0]}, "trajectory.u_ref", ("only used by objective = 'quadratic'",)),
     ("quad-without-final-time", "quad", {"trajectory.final_time": DEL}, "trajectory.final_time",
-     ("missing (required by objective = 'quadratic')",)),
+     ("missing (required by objective = 'quadratic', unless segments and sample_time are both given)",)),
     ("terminal-constraint-without-x-final", "quad", {"trajectory.x_final": DEL, "trajectory.terminal_constraint": True},
      "trajectory.x_final", ("missing (required by terminal_constraint = true)",)),
     # required keys
