@@ -92,7 +92,7 @@ KEYS: dict[str, dict[str, Key]] = {
         "sample_time": _k("float+", None, "sample time T, s (time-optimal: least N with N T reachable)", units="s"),
         "final_time": _k("float+", None, "final time t_f, s (objective='quadratic'; or give segments and "
                                          "sample_time)", units="s"),
-        "substeps": _k("int", 10, "RK4 steps per sampling interval, used by every stage"),
+        "substeps": _k("int", 10, "RK4 steps per sampling interval of the trajectory and the simulated plant"),
         "x_min": _k("bound:n", None, "lower state bounds at every integration node (-inf: none)"),
         "x_max": _k("bound:n", None, "upper state bounds at every integration node (inf: none)"),
         "max_segments": _k("int", 200, "largest N tried in fixed-sample-time mode"),
