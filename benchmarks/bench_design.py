@@ -1,5 +1,9 @@
 """linearize + design timings (issue targets: IBM N=20 under 20 ms in-process; N=2000 under 1 s).
 
+Each row at the trajectory's grid (js = 10, the old behaviour) and at the
+default Jacobian grid (js = linearize.substeps, 80: 4th-order error ~4000x
+smaller, at the price of ~8x the integration work on time-varying intervals).
+
 Run:  python benchmarks/bench_design.py
 """
 
@@ -10,7 +14,7 @@ import tracemalloc
 
 import numpy as np
 
-from dlqg_cli.config import load_config
+from dlqg_cli.config import KEYS, load_config
 from dlqg_cli.design import design
 from dlqg_cli.integrate import integrate_zoh
 from dlqg_cli.linearize import linearize
@@ -38,24 +42,25 @@ def best_of(fn, repeats: int) -> float:
 
 def main() -> None:
     noise, cost = CFG.noise, CFG.cost
-    print(f"{'N':>6s} {'method':>9s} {'linearize [ms]':>15s} {'design [ms]':>12s} {'total [ms]':>11s} "
+    print(f"{'N':>6s} {'js':>3s} {'method':>9s} {'linearize [ms]':>15s} {'design [ms]':>12s} {'total [ms]':>11s} "
           f"{'peak MiB':>9s}  target")
-    for N in (20, 200, 2000):
+    for N, js in ((20, 10), (20, KEYS["linearize"]["substeps"].default), (200, 10), (2000, 10),
+                  (2000, KEYS["linearize"]["substeps"].default)):
         t, u, xn, s = nominal(N)
-        lin = linearize(MODEL, t, u, xn, s)
+        lin = linearize(MODEL, t, u, xn, s, js)
         dx0 = noise.x0_mean - xn[0]
         for method in ("digital", "discrete", "emulated"):
             run = lambda: design(t, lin.t_grid, lin.A, lin.B, lin.C, cost.Q0, cost.R0, cost.F0, noise.Xi,  # noqa: E731
-                                 noise.Sigma0, noise.Theta, dx0, s, method)
+                                 noise.Sigma0, noise.Theta, dx0, js, method)
             reps = 20 if N <= 200 else 3
-            t_lin = best_of(lambda: linearize(MODEL, t, u, xn, s), reps)
+            t_lin = best_of(lambda: linearize(MODEL, t, u, xn, s, js), reps)
             t_des = best_of(run, reps)
             tracemalloc.start()
             run()
             peak = tracemalloc.get_traced_memory()[1] / 2**20
             tracemalloc.stop()
             target = {20: "< 20 ms", 2000: "< 1 s"}.get(N, "") if method == "digital" else ""
-            print(f"{N:6d} {method:>9s} {t_lin * 1e3:15.2f} {t_des * 1e3:12.2f} {(t_lin + t_des) * 1e3:11.2f} "
+            print(f"{N:6d} {js:3d} {method:>9s} {t_lin * 1e3:15.2f} {t_des * 1e3:12.2f} {(t_lin + t_des) * 1e3:11.2f} "
                   f"{peak:9.1f}  {target}")
 
 

@@ -60,6 +60,65 @@ def _hamiltonian(A: NDArray, S: NDArray, Q0: NDArray) -> NDArray:
     return H
 
 
+def _norm1(X: NDArray) -> NDArray:
+    return np.abs(X).sum(axis=-2).max(axis=-1)
+
+
+def _magnus(Hs: NDArray, Hm: NDArray, He: NDArray, h: NDArray, lo: float = 0.0, hi: float = 1.0) -> NDArray:
+    """4th-order Magnus exponent over the part ``[lo, hi]`` of steps of length ``h`` (leading axes)."""
+    hp = ((hi - lo) * h)[..., None, None]
+    G = []
+    for c in _GAUSS:
+        w0, wm, we = _lagrange(lo + (hi - lo) * c)
+        G.append(w0 * Hs + wm * Hm + we * He)
+    comm = G[1] @ G[0] - G[0] @ G[1]
+    return 0.5 * hp * (G[0] + G[1]) + (np.sqrt(3.0) / 12.0) * hp * hp * comm
+
+
+def _backward_transitions(Ham: NDArray, T: NDArray, s: int, ti: NDArray) -> list[NDArray]:
+    """Per interval, the backward transition matrices of its steps in the order they apply.
+
+    A time-invariant interval takes ``expm(-H T / r)`` ``r`` times; a time-varying one the
+    Magnus exponentials of its substeps (a substep with ``|h H| > 2`` cut into pieces). Where
+    the whole interval's exponent is small (``sum |h H| <= 2``) its substeps are multiplied
+    into one matrix, so the sequential restarts run once per interval.
+    """
+    N = T.size
+    steps: list[NDArray] = [np.empty(0)] * N
+    ti_idx = np.flatnonzero(ti)
+    if ti_idx.size:
+        H0 = Ham[ti_idx, 0]
+        r = np.maximum(1, np.ceil(T[ti_idx] * _norm1(H0) / _MAX_STEP_NORM)).astype(int)
+        Psi = expm_stack(-(T[ti_idx] / r)[:, None, None] * H0)
+        for i, k in enumerate(ti_idx):
+            steps[k] = np.broadcast_to(Psi[i], (r[i],) + Psi.shape[1:])
+    tv = np.flatnonzero(~ti)
+    if tv.size:
+        h = T[tv] / s
+        Hs, Hm, He = Ham[tv, 0:-1:2], Ham[tv, 1::2], Ham[tv, 2::2]  # (K, s, 2n, 2n)
+        nu = h[:, None] * np.maximum(np.maximum(_norm1(Hs), _norm1(Hm)), _norm1(He))  # (K, s)
+        hh = np.broadcast_to(h[:, None], nu.shape)
+        Psi = expm_stack(-_magnus(Hs, Hm, He, hh).reshape((-1,) + Hs.shape[2:])).reshape(Hs.shape)
+        whole = nu.sum(axis=1) <= _MAX_STEP_NORM
+        if np.any(whole):
+            C = Psi[whole, -1]
+            for j in range(s - 2, -1, -1):
+                C = Psi[whole, j] @ C
+            for i, k in enumerate(tv[whole]):
+                steps[k] = C[i:i + 1]
+        for i in np.flatnonzero(~whole):
+            seq = []
+            for j in range(s - 1, -1, -1):
+                r = max(1, int(np.ceil(nu[i, j] / _MAX_STEP_NORM)))
+                if r == 1:
+                    seq.append(Psi[i, j])
+                    continue
+                pieces = [_magnus(Hs[i, j], Hm[i, j], He[i, j], h[i], q / r, (q + 1) / r) for q in range(r - 1, -1, -1)]
+                seq.extend(expm_stack(-np.array(pieces)))
+            steps[tv[i]] = np.array(seq)
+    return steps
+
+
 @_quiet
 def emulated_gains(
     t_samples: ArrayLike,
@@ -127,51 +186,26 @@ def emulated_gains(
     T = np.diff(t)
     ti = time_invariant_intervals(A, B)
 
-    # Every step's exponent, in the backward order they are applied: interval k from N-1 down,
-    # its substeps (or its single exact step) from the last down, each cut into r equal pieces.
-    exponents: list[NDArray] = []
-    owner: list[int] = []  # the interval each piece belongs to
-    for k in range(N - 1, -1, -1):
-        if ti[k]:
-            H0 = Ham[k, 0]
-            r = max(1, int(np.ceil(T[k] * np.abs(H0).sum(axis=0).max() / _MAX_STEP_NORM)))
-            exponents += [(T[k] / r) * H0] * r
-            owner += [k] * r
-            continue
-        h = T[k] / s
-        for j in range(s - 1, -1, -1):
-            Hs, Hm, He = Ham[k, 2 * j], Ham[k, 2 * j + 1], Ham[k, 2 * j + 2]
-            nrm = h * max(np.abs(X).sum(axis=0).max() for X in (Hs, Hm, He))
-            r = max(1, int(np.ceil(nrm / _MAX_STEP_NORM)))
-            hp = h / r
-            for i in range(r - 1, -1, -1):
-                G = []
-                for c in _GAUSS:
-                    w0, wm, we = _lagrange((i + c) / r)
-                    G.append(w0 * Hs + wm * Hm + we * He)
-                comm = G[1] @ G[0] - G[0] @ G[1]
-                exponents.append(0.5 * hp * (G[0] + G[1]) + (np.sqrt(3.0) / 12.0) * hp * hp * comm)
-                owner.append(k)
-    Psi = expm_stack(-np.array(exponents))  # backward transitions, t_b -> t_a
+    steps = _backward_transitions(Ham, T, s, ti)
 
+    # one restart K = Y X^-1 per step (modified Davison-Maki)
     K = np.empty((N + 1, n, n))
     Kc = _sym(F0)
     K[N] = Kc
-    for idx, k in enumerate(owner):
-        P = Psi[idx]
-        X = P[:n, :n] + P[:n, n:] @ Kc
-        Y = P[n:, :n] + P[n:, n:] @ Kc
-        try:
-            Kc = np.linalg.solve(X.T, Y.T).T
-        except np.linalg.LinAlgError:
-            Kc = np.full((n, n), np.nan)
-        Kc = 0.5 * (Kc + Kc.T)
+    for k in range(N - 1, -1, -1):
+        for P in steps[k]:
+            X = P[:n, :n] + P[:n, n:] @ Kc
+            Y = P[n:, :n] + P[n:, n:] @ Kc
+            try:
+                Kc = np.linalg.solve(X.T, Y.T).T
+            except np.linalg.LinAlgError:
+                Kc = np.full((n, n), np.nan)
+            Kc = 0.5 * (Kc + Kc.T)
         if not np.all(np.isfinite(Kc)):
             raise NumericalError(
                 f"emulated: the continuous Riccati solution K(t) has no finite value at k={k} "
                 "(a finite escape time: Q0 or F0 indefinite)"
             )
-        if idx + 1 == len(owner) or owner[idx + 1] != k:
-            K[k] = Kc
+        K[k] = Kc
     L = RinvBt[:, 0] @ K[:N]  # B at the start of interval k (input u_k), K continuous
     return L, K

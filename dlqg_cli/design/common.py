@@ -205,6 +205,7 @@ _PADE13 = (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353
            129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
            40840800.0, 960960.0, 16380.0, 182.0, 1.0)
 _THETA13 = 5.371920351148152
+_EXPM_CHUNK = 1024
 
 
 def expm_stack(M: NDArray) -> NDArray:
@@ -215,6 +216,8 @@ def expm_stack(M: NDArray) -> NDArray:
     squared back.
     """
     M = np.asarray(M, dtype=float)
+    if M.shape[0] > _EXPM_CHUNK:  # bounded temporaries (a dozen stack-sized arrays)
+        return np.concatenate([expm_stack(M[i:i + _EXPM_CHUNK]) for i in range(0, M.shape[0], _EXPM_CHUNK)])
     if M.shape[0] == 0:
         return M.copy()
     norm = np.abs(M).sum(axis=-2).max(axis=-1)
