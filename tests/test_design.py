@@ -433,8 +433,8 @@ def test_lti_long_horizon_converges_to_algebraic_riccati():
     assert rel(Le[0], np.linalg.solve(prob["R0"], prob["B"].T @ Kinf)) < 1e-8
 
 
-def tl_riccati_reference(ts, Q0, R0, F0, n=4):
-    """K(t_k) of the continuous Riccati equation along the exact two-link nominal (Radau, 1e-12)."""
+def tl_riccati_reference(ts, Q0, R0, F0, n=4, tol=1e-12):
+    """K(t_k) of the continuous Riccati equation along the exact two-link nominal (Radau at ``tol``)."""
     AB = tl_reference_AB(ts, tl_input(ts))
     Rinv = np.linalg.inv(R0)
     # backwards interval by interval: K is continuous at t_k, A0 and B0 jump with the input
@@ -445,7 +445,7 @@ def tl_riccati_reference(ts, Q0, R0, F0, n=4):
             Kt = y.reshape(n, n)
             return -(Kt @ A + A.T @ Kt + Q0 - Kt @ B @ Rinv @ B.T @ Kt).ravel()
 
-        sol = solve_ivp(rhs, (ts[k + 1], ts[k]), Kref[-1].ravel(), method="Radau", rtol=1e-12, atol=1e-12)
+        sol = solve_ivp(rhs, (ts[k + 1], ts[k]), Kref[-1].ravel(), method="Radau", rtol=tol, atol=tol)
         Kref.append(sol.y[:, -1].reshape(n, n))
     return np.array(Kref[::-1]), AB
 
@@ -475,10 +475,10 @@ def test_emulated_riccati_does_not_blow_up_when_stiff():
     N = 16
     ts = np.linspace(0.0, TF, N + 1)
     R0, F0 = 0.01 * np.eye(2), 100.0 * np.eye(4)
-    Kref, _ = tl_riccati_reference(ts, TL_Q0, R0, F0)
+    Kref, _ = tl_riccati_reference(ts, TL_Q0, R0, F0, tol=1e-9)  # stiff: Radau at 1e-12 took 10 s
     kw = tl_design_inputs(N=N, s=10)
     _, K = emulated_gains(ts, kw["t_grid"], kw["A"], kw["B"], TL_Q0, R0, F0, 10)
-    assert rel(K, Kref) < 1e-7  # measured 3.4e-9
+    assert rel(K, Kref) < 1e-7  # measured 3.4e-9 against Radau at 1e-12
     # an LTI oscillator (omega = 10, zeta = 0.02, T = 0.3): one exact exponential per interval
     # (cut into pieces of |h H| <= 2) reaches the algebraic solution over 6 s
     A, B = np.array([[0.0, 1.0], [-100.0, -0.4]]), np.array([[0.0], [1.0]])
