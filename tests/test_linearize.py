@@ -127,3 +127,22 @@ def test_same_grid_keeps_the_trajectorys_nodes():
     assert 0.0 < gap < 1e-4
     assert 0.0 < fine.nominal_change <= gap
     assert fine.trajectory_substeps == 6 and fine.substeps == 12
+
+
+def test_one_substep_gives_no_estimate_and_says_so():
+    from dlqg_cli.design import design
+    from dlqg_cli.integrate import integrate_zoh
+    from dlqg_cli.models import TwoLink
+
+    model = TwoLink()
+    t = np.linspace(0.0, 0.4, 5)
+    u = np.array([[20.0, 5.0], [10.0, -5.0], [-10.0, 5.0], [-20.0, -5.0]])
+    xn = integrate_zoh(model.f, np.zeros(4), u, t, 10)
+    args = (np.diag([10.0, 1.0, 0.1, 0.1]), 0.1 * np.eye(2), np.eye(4), np.diag([0.0, 0.0, 1.0, 1.0]),
+            0.01 * np.eye(4), 1e-4 * np.eye(4), np.zeros(4))
+    for js, expect in ((1, "could not be estimated"), (2, "the predicted cost to")):
+        lin = linearize(model, t, u, xn, 10, js)
+        d = design(t, lin.t_grid, lin.A, lin.B, lin.C, *args[:3], *args[3:], js)
+        assert np.isnan(d.integrals.error).all() == (js == 1)
+        assert expect in d.accuracy_warning(1e-12)
+    assert d.accuracy_warning(1.0) is None

@@ -237,13 +237,12 @@ def _uncertainty(ii, method, gains, L, H, cost, C, Theta, Sigma0, mu0, F0, subst
     the time-varying intervals; the ``emulated`` Riccati on every other grid point): with
     fourth-order methods the fine result's error is the difference over ``2^4 - 1``.
     """
-    emulated_tv = method == "emulated" and ii.exact is not None and not np.all(ii.exact)
-    if ii.coarse is None and not emulated_tv:
-        if ii.exact is not None and np.all(ii.exact):
-            return {"expected_cost": 0.0, "L": 0.0, "H": 0.0}
-        nan = float("nan")
+    nan = float("nan")
+    if ii.exact is not None and np.all(ii.exact):
+        return {"expected_cost": 0.0, "L": 0.0, "H": 0.0}
+    if ii.coarse is None:  # one substep per interval: nothing to compare with
         return {"expected_cost": nan, "L": nan, "H": nan}
-    iic = ii.coarse if ii.coarse is not None else ii
+    iic = ii.coarse
     try:
         if method == "emulated":
             Lc = gains(iic, 2)[0] if substeps % 2 == 0 else np.full_like(L, np.nan)
@@ -253,7 +252,6 @@ def _uncertainty(ii, method, gains, L, H, cost, C, Theta, Sigma0, mu0, F0, subst
         # without a coarse emulated gain (odd substeps) the cost estimate covers the integrals only
         costc = expected_cost_moments(iic, L if np.isnan(Lc).any() else Lc, Hc, C, Theta, Sigma0, mu0, F0).cost
     except NumericalError:
-        nan = float("nan")
         return {"expected_cost": nan, "L": nan, "H": nan}
     return {"expected_cost": abs(cost - costc) / 15.0 / abs(cost) if cost else abs(cost - costc) / 15.0,
             "L": _relmax(L, Lc) / 15.0, "H": _relmax(H, Hc) / 15.0}

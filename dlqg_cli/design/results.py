@@ -199,14 +199,15 @@ class Design:
         """One line saying which predictions are uncertain beyond ``rtol``, or ``None``."""
         what = {"expected_cost": "the predicted cost", "L": "the regulator gains", "H": "the predictor gains"}
         unc = self.uncertainty
-        bad = [f"{what[k]} to {unc[k]:.1e}" for k in what if k in unc and not unc[k] <= rtol]
-        if not bad:
+        keys = [k for k in what if k in unc and not unc[k] <= rtol]
+        if not keys:
             return None
-        unknown = all(unc[k] != unc[k] for k in what if k in unc)  # all NaN
-        if unknown:
+        if all(unc.get(k) != unc.get(k) for k in what):  # every estimate NaN
             return (f"design: the integration error of the time-varying intervals could not be estimated "
                     f"(needs linearize.substeps >= 2); predictions may be off by more than design.rtol = {rtol:g}")
-        return (f"design: {' and '.join(bad)} (relative) are uncertain beyond design.rtol = {rtol:g}: "
+        bad = [f"{what[k]} to {unc[k]:.1e}" if unc[k] == unc[k] else f"{what[k]} (no estimate: odd substeps)"
+               for k in keys]
+        return (f"design: uncertain beyond design.rtol = {rtol:g} (relative): {', '.join(bad)}; "
                 "increase linearize.substeps (the error falls ~16x per doubling)")
 
     Phi = property(lambda self: self.integrals.Phi, doc="``Phi_k``, shape (N, n, n).")
