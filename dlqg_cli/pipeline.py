@@ -252,7 +252,7 @@ def design_file(
 
     Returns the path written and the :class:`~dlqg_cli.design.Design`.
     """
-    from .design import design
+    from .design import dataset_descriptions, design
 
     check_stage_output(cfg, output, "design", linear)
     method = method or cfg.design.method
@@ -295,37 +295,8 @@ def design_file(
               "H_uncertainty": unc.get("H"), "rtol": cfg.design.rtol, "accuracy_warning": warning or ""}
     path = write_artifact(output, "design", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
                           inputs=[lin], command=command, dims=(cfg.n, cfg.m, cfg.p),
-                          descriptions=design_descriptions(method))
+                          descriptions=dataset_descriptions(method))
     return path, d
-
-
-def design_descriptions(method: str) -> dict[str, str]:
-    """The ``description`` attribute of each dataset of a design artifact: what is stored."""
-    S = {"digital": "digital Riccati solution S_k of the regulator (dx' S_0 dx is the optimal deterministic cost)",
-         "discrete": "discrete Riccati solution with the sample-only weights Qd, Md, Rd (not a cost of the true "
-                     "problem; see cost_to_go)",
-         "emulated": "continuous Riccati solution K(t_k) at the samples (not a cost of the sampled loop; see "
-                     "cost_to_go)"}[method]
-    return {
-        "Phi": "state transition Phi(t_{k+1}, t_k) of each interval",
-        "Gamma": "response at t_{k+1} to a unit input held on the interval",
-        "Qk": "true interval integral int Phi' Q0 Phi dt (every method is judged by it)",
-        "Mk": "true interval integral int Phi' Q0 Gamma dt",
-        "Rk": "true interval integral int (R0 + Gamma' Q0 Gamma) dt",
-        "Wk": "discrete process-noise covariance of each interval",
-        "Vk": "expected cost of the intra-sample noise, int tr(Q0 W(t)) dt",
-        "Qd": "weights the discrete regulator used instead of Qk: Q0 T_k",
-        "Md": "weights the discrete regulator used instead of Mk: zero",
-        "Rd": "weights the discrete regulator used instead of Rk: R0 T_k",
-        "L": "applied regulator gains, du_k = -L_k dxhat_k",
-        "S": S,
-        "Lambda": "R_k + Gamma_k' S_{k+1} Gamma_k of the regulator's own recursion",
-        "cost_to_go": "true deterministic cost-to-go of the loop under L with exact state feedback (dx' X_k dx)",
-        "H": "one-step-ahead predictor gains",
-        "P": "prediction-error covariances P_k",
-        "integral_error": "estimated relative error of each interval's integrals (0: time-invariant, exact by "
-                          "Van Loan; else RK4 step doubling on the Jacobian grid)",
-    }
 
 
 def simulate_file(

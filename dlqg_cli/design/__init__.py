@@ -63,12 +63,13 @@ from .cost import cost_to_go, expected_cost_moments, expected_cost_optimal
 from .integrals import interval_integrals, time_invariant_intervals
 from .predictor import one_step_predictor
 from .regulator import digital_regulator
-from .results import INTEGRAL_NAMES, Design, IntervalIntegrals, MomentResult
+from .results import INTEGRAL_NAMES, Design, IntervalIntegrals, MomentResult, dataset_descriptions
 from .vanloan import van_loan_integrals
 
 __all__ = [
     "IntervalIntegrals",
     "INTEGRAL_NAMES",
+    "dataset_descriptions",
     "MomentResult",
     "Design",
     "METHODS",
