@@ -239,12 +239,11 @@ def test_lti_interval_integrals_equal_van_loan(spacing):
     for k in range(N):
         T = ts[k + 1] - ts[k]
         Phi, Gam, Q, M, R = vanloan_lqrd(A, B, Q0, R0, T)
-        # RK4 truncation with h|A| <= 0.004: measured worst 5e-12 (M_k, W_k and V_k, which start
-        # at zero, have the largest relative error; 8.5e-11 at s = 20): 1e-10 leaves ~20x margin.
+        # time-invariant intervals are Van Loan's exponentials: round-off only (measured 1e-15)
         for got, want in ((ii.Phi[k], Phi), (ii.Gamma[k], Gam), (ii.Qk[k], Q), (ii.Mk[k], M),
                           (ii.Rk[k], R), (ii.Wk[k], vanloan_kalmd(A, Xi, T))):
-            assert rel(got, want) < 1e-10
-        assert abs(ii.Vk[k] - closed_V(A, Xi, Q0, T)) < 1e-10 * abs(closed_V(A, Xi, Q0, T))  # as above
+            assert rel(got, want) < 1e-13
+        assert abs(ii.Vk[k] - closed_V(A, Xi, Q0, T)) < 1e-13 * abs(closed_V(A, Xi, Q0, T))  # as above
     for X in (ii.Qk, ii.Rk, ii.Wk):
         assert np.array_equal(X, np.swapaxes(X, 1, 2))  # symmetrised exactly
     assert ii.Phi.shape == (N, 3, 3) and ii.Gamma.shape == (N, 3, 2) and ii.Vk.shape == (N,)
@@ -270,12 +269,12 @@ def test_piecewise_constant_jacobians_use_each_intervals_own_row():
     for k in range(N):
         T = ts[k + 1] - ts[k]
         Phi, Gam, Q, M, R = vanloan_lqrd(Ak[k], Bk[k], Q0, R0, T)
-        # RK4 truncation with h|A| <= 0.011: measured worst 2.3e-9 (3.7e-8 at s = 20, fourth
-        # order); reading a neighbour's A or B at a shared instant would be off by ~1e-2
+        # each interval is time-invariant on its own row, so exact (round-off, measured 1e-15);
+        # reading a neighbour's A or B at a shared instant would be off by ~1e-2
         for got, want in ((ii.Phi[k], Phi), (ii.Gamma[k], Gam), (ii.Qk[k], Q), (ii.Mk[k], M),
                           (ii.Rk[k], R), (ii.Wk[k], vanloan_kalmd(Ak[k], Xi, T))):
-            assert rel(got, want) < 1e-8, k
-        assert abs(ii.Vk[k] - closed_V(Ak[k], Xi, Q0, T)) < 1e-8 * closed_V(Ak[k], Xi, Q0, T)
+            assert rel(got, want) < 1e-13, k
+        assert abs(ii.Vk[k] - closed_V(Ak[k], Xi, Q0, T)) < 1e-13 * closed_V(Ak[k], Xi, Q0, T)
 
     L, K = emulated_gains(ts, tg, A, B, Q0, R0, F0, s)
     Kref, Rinv = [F0], np.linalg.inv(R0)
@@ -288,10 +287,10 @@ def test_piecewise_constant_jacobians_use_each_intervals_own_row():
                         atol=1e-12)
         Kref.append(sol.y[:, -1].reshape(n, n))
     Kref = np.array(Kref[::-1])
-    # RK4, h = 3.75 ms: measured 5.8e-9 for K and 2.3e-8 for L (16x less at s = 80: 4th order);
-    # the gain with B_{k-1} (the other side of t_k) instead of B_k would be off by 1.4
-    assert rel(K, Kref) < 1e-7
-    assert rel(L, Rinv @ np.swapaxes(Bk, 1, 2) @ Kref[:-1]) < 1e-7
+    # exact exponentials on each (time-invariant) interval: the reference's 1e-12 tolerance is
+    # the limit; the gain with B_{k-1} (the other side of t_k) instead of B_k would be off by 1.4
+    assert rel(K, Kref) < 1e-9
+    assert rel(L, Rinv @ np.swapaxes(Bk, 1, 2) @ Kref[:-1]) < 1e-9
 
 
 def tl_reference_integrals(ts, u, x0=TL_X0):
