@@ -146,3 +146,11 @@ def test_one_substep_gives_no_estimate_and_says_so():
         assert np.isnan(d.integrals.error).all() == (js == 1)
         assert expect in d.accuracy_warning(1e-12)
     assert d.accuracy_warning(1.0) is None
+
+
+def test_linearize_reports_the_change_in_the_nominal_on_one_stderr_line(ibm, tmp_path):
+    res = CliRunner().invoke(app, ["linearize", CONFIG, str(ibm["trajectory"]), "-o", str(tmp_path / "l.h5")])
+    assert res.exit_code == 0, res.output
+    lines = [line for line in res.stderr.splitlines() if line.startswith("linearize:")]
+    assert len(lines) == 1 and f"{DEFAULT_SUBSTEPS} RK4 steps per sample" in lines[0] and "moved" in lines[0]
+    assert res.stdout.strip() == str(tmp_path / "l.h5")

@@ -24,7 +24,9 @@ def linearize_command(
     """A0(t), B0(t) on the design grid and C0 at the samples, along TRAJECTORY (paper eq. 7).
 
     The Jacobians are the model's exact ones (analytic or complex-step),
-    evaluated at every node and RK4 midpoint the design stage integrates on.
+    evaluated at every node and RK4 midpoint the design stage integrates on:
+    linearize.substeps steps per sample, each interval re-integrated on that
+    grid from the trajectory's state at its start (no re-optimisation).
 
     \b
     Example:
@@ -33,5 +35,13 @@ def linearize_command(
     from ..config import load_config
     from ..pipeline import linearize_file
 
+    from ..artifacts import read_artifact
+
     cfg = load_config(config, set_ or ())
-    emit({"linearize": linearize_file(cfg, trajectory, output, command=command_line(ctx))}, json_)
+    path = linearize_file(cfg, trajectory, output, command=command_line(ctx))
+    art = read_artifact(path, "linearize", ())
+    if int(art.attr("jacobian_substeps")) != int(art.attr("substeps")):
+        typer.echo(f"linearize: Jacobians on {int(art.attr('jacobian_substeps'))} RK4 steps per sample "
+                               f"(the trajectory has {int(art.attr('substeps'))}); re-integrating each interval "
+                               f"moved its end state by at most {float(art.attr('nominal_change')):.2e}", err=True)
+    emit({"linearize": path}, json_)
