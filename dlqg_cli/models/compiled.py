@@ -1,20 +1,24 @@
 """Compiled (numba) kernels of the plant models, and how a model advertises them.
 
 A model that has compiled kernels defines ``compiled_kernels()`` returning a
-:class:`ModelKernels`: four numba functions of *one* state, compiled for the
-fixed signatures below, and the parameter vectors they read. Compiled loops
-(the Monte-Carlo simulation, the optimiser's RK4 with sensitivities) take
-them as first-class function arguments, so one compiled loop serves every
-model and is cached on disk once (``cache=True``), not once per model::
+:class:`ModelKernels`: four numba functions over a *batch of rows* (states of
+``R`` runs or nodes), compiled for the fixed signatures below, and the
+parameter vectors they read. Compiled loops (the Monte-Carlo simulation, the
+optimiser's RK4 with sensitivities) take them as first-class function
+arguments, so one compiled loop serves every model and is cached on disk once
+(``cache=True``), not once per model::
 
-    f(x, u, t, f_params, out)       x (n,), u (m,), t float, out (n,)    dx/dt
-    g(x, t, g_params, out)          out (p,)                             output
-    dfdx(x, u, t, f_params, out)    out (n, n)
-    dfdu(x, u, t, f_params, out)    out (n, m)
+    f(x, u, t, f_params, out)       x (R, n), u (R, m), t float, out (R, n)    dx/dt
+    g(x, t, g_params, out)          out (R, p)                                 output
+    dfdx(x, u, t, f_params, out)    out (R, n, n)
+    dfdu(x, u, t, f_params, out)    out (R, n, m)
 
-All arrays are C-contiguous float64. The kernels must be pure (no state
-between calls) and thread-safe; compile them with ``nogil=True`` so that
-threads can run loops over them on several cores.
+All arrays are C-contiguous float64; ``R = 1`` evaluates one state. (A call
+through a function argument is not inlined and costs some 30 ns: over a
+batch it is paid once per batch, not once per run.) The kernels must be pure
+(no state between calls), thread-safe and allocate nothing; compile them with
+``nogil=True`` (threads run loops over them on several cores) and
+``_nrt=False`` (no reference counting of the arguments: 2x faster calls).
 
 A model without ``compiled_kernels`` (any user model) is simulated by the
 numpy path; nothing changes for it. The built-in models have kernels:
@@ -57,16 +61,20 @@ __all__ = [
 
 _vec = types.float64[::1]
 _mat = types.float64[:, ::1]
-F_SIG = types.void(_vec, _vec, types.float64, _vec, _vec)
+_t3 = types.float64[:, :, ::1]
+F_SIG = types.void(_mat, _mat, types.float64, _vec, _mat)
 """``f(x, u, t, f_params, out)``."""
-G_SIG = types.void(_vec, types.float64, _vec, _vec)
+G_SIG = types.void(_mat, types.float64, _vec, _mat)
 """``g(x, t, g_params, out)``."""
-JAC_SIG = types.void(_vec, _vec, types.float64, _vec, _mat)
+JAC_SIG = types.void(_mat, _mat, types.float64, _vec, _t3)
 """``dfdx(x, u, t, f_params, out)`` and ``dfdu(...)``."""
 F_TYPE, G_TYPE, JAC_TYPE = types.FunctionType(F_SIG), types.FunctionType(G_SIG), types.FunctionType(JAC_SIG)
 """Argument types for compiled loops that take the kernels (``njit(...(F_TYPE, ...))``)."""
 
-_KERNEL = {"cache": True, "nogil": True}
+# Kernels neither allocate nor keep references: compiled without numba's reference
+# counting (_nrt=False) a call costs 30 ns instead of 70 (measured on the two-link f;
+# the counts are atomic operations on every array argument).
+_KERNEL = {"cache": True, "nogil": True, "_nrt": False}
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,49 +129,54 @@ def _params(*arrays: NDArray) -> NDArray:
 @njit(G_SIG, **_KERNEL)
 def identity_g(x, t, params, out):
     """``y = x``."""
-    for i in range(x.size):
-        out[i] = x[i]
+    for r in range(x.shape[0]):
+        for i in range(x.shape[1]):
+            out[r, i] = x[r, i]
 
 
 @njit(G_SIG, **_KERNEL)
 def linear_g(x, t, params, out):
     """``y = C x``, ``params = C.ravel()``; summed in increasing column order."""
-    n = x.size
-    for i in range(out.size):
-        acc = 0.0
-        for j in range(n):
-            acc += params[i * n + j] * x[j]
-        out[i] = acc
+    n = x.shape[1]
+    for r in range(x.shape[0]):
+        for i in range(out.shape[1]):
+            acc = params[i * n] * x[r, 0]
+            for j in range(1, n):
+                acc += params[i * n + j] * x[r, j]
+            out[r, i] = acc
 
 
 # --------------------------------------------------------------------------- LTI
 @njit(F_SIG, **_KERNEL)
 def lti_f(x, u, t, params, out):
     """``A x + B u``, ``params = (A.ravel(), B.ravel())``."""
-    n, m = x.size, u.size
-    for i in range(n):
-        acc = 0.0
-        for j in range(n):
-            acc += params[i * n + j] * x[j]
-        for j in range(m):
-            acc += params[n * n + i * m + j] * u[j]
-        out[i] = acc
+    n, m = x.shape[1], u.shape[1]
+    for r in range(x.shape[0]):
+        for i in range(n):
+            acc = 0.0
+            for j in range(n):
+                acc += params[i * n + j] * x[r, j]
+            for j in range(m):
+                acc += params[n * n + i * m + j] * u[r, j]
+            out[r, i] = acc
 
 
 @njit(JAC_SIG, **_KERNEL)
 def lti_dfdx(x, u, t, params, out):
-    n = x.size
-    for i in range(n):
-        for j in range(n):
-            out[i, j] = params[i * n + j]
+    n = x.shape[1]
+    for r in range(x.shape[0]):
+        for i in range(n):
+            for j in range(n):
+                out[r, i, j] = params[i * n + j]
 
 
 @njit(JAC_SIG, **_KERNEL)
 def lti_dfdu(x, u, t, params, out):
-    n, m = x.size, u.size
-    for i in range(n):
-        for j in range(m):
-            out[i, j] = params[n * n + i * m + j]
+    n, m = x.shape[1], u.shape[1]
+    for r in range(x.shape[0]):
+        for i in range(n):
+            for j in range(m):
+                out[r, i, j] = params[n * n + i * m + j]
 
 
 # --------------------------------------------------------------------------- two-link arm
@@ -176,37 +189,78 @@ _jacobian_rows = njit(**_KERNEL)(two_link.jacobian_rows)
 
 @njit(F_SIG, **_KERNEL)
 def two_link_f(x, u, t, params, out):
-    q1, q2, _ = _accelerations(params, x[0], x[1], x[2], x[3], u[0], u[1])
-    out[0] = x[2]
-    out[1] = x[3]
-    out[2] = q1
-    out[3] = q2
+    for r in range(x.shape[0]):
+        q1, q2, _ = _accelerations(params, x[r, 0], x[r, 1], x[r, 2], x[r, 3], u[r, 0], u[r, 1])
+        out[r, 0] = x[r, 2]
+        out[r, 1] = x[r, 3]
+        out[r, 2] = q1
+        out[r, 3] = q2
 
 
 @njit(JAC_SIG, **_KERNEL)
 def two_link_dfdx(x, u, t, params, out):
-    q1, q2, pieces = _accelerations(params, x[0], x[1], x[2], x[3], u[0], u[1])
-    rows = _jacobian_rows(params, x[0], x[1], x[2], x[3], q1, q2, pieces)
-    out[:] = 0.0
-    out[0, 2] = 1.0
-    out[1, 3] = 1.0
-    for col in range(4):
-        out[2, col] = rows[col]
-        out[3, col] = rows[4 + col]
+    for r in range(x.shape[0]):
+        q1, q2, pieces = _accelerations(params, x[r, 0], x[r, 1], x[r, 2], x[r, 3], u[r, 0], u[r, 1])
+        rows = _jacobian_rows(params, x[r, 0], x[r, 1], x[r, 2], x[r, 3], q1, q2, pieces)
+        for i in range(2):
+            for j in range(4):
+                out[r, i, j] = 0.0
+        out[r, 0, 2] = 1.0
+        out[r, 1, 3] = 1.0
+        for col in range(4):
+            out[r, 2, col] = rows[col]
+            out[r, 3, col] = rows[4 + col]
 
 
 @njit(JAC_SIG, **_KERNEL)
 def two_link_dfdu(x, u, t, params, out):
-    _, _, pieces = _accelerations(params, x[0], x[1], x[2], x[3], u[0], u[1])
-    a, b, c = pieces[0], pieces[1], pieces[2]
-    out[:] = 0.0
-    out[2, 0] = a
-    out[2, 1] = b
-    out[3, 0] = b
-    out[3, 1] = c
+    for r in range(x.shape[0]):
+        _, _, pieces = _accelerations(params, x[r, 0], x[r, 1], x[r, 2], x[r, 3], u[r, 0], u[r, 1])
+        for i in range(2):
+            for j in range(2):
+                out[r, i, j] = 0.0
+        out[r, 2, 0] = pieces[0]
+        out[r, 2, 1] = pieces[1]
+        out[r, 3, 0] = pieces[1]
+        out[r, 3, 1] = pieces[2]
 
 
 def two_link_kernels(param_vector: NDArray) -> ModelKernels:
     """Kernels of :class:`~dlqg_cli.models.two_link.TwoLink` with these parameters."""
     return ModelKernels(4, 2, 4, two_link_f, identity_g, two_link_dfdx, two_link_dfdu,
                         np.array(param_vector, dtype=float), np.zeros(1))
+
+
+# --------------------------------------------------------------------------- RK4
+@njit(**_KERNEL)
+def rk4_step_kernel(f, f_params, x, u, t, h, c, k1, k2, k3, k4, tmp, out):
+    """One classical RK4 step of ``dx/dt = f(x, u, t) + c`` (``c`` held) for a batch of rows.
+
+    The compiled counterpart of :func:`dlqg_cli.integrate.rk4_stages`: the
+    same stages and the same operations in the same order per component (a
+    test checks they agree to round-off). All arrays have shape (R, n)
+    except ``u`` (R, m); ``k1 .. k4, tmp`` are work arrays; *out* may be *x*.
+    """
+    R, n = x.shape
+    half = 0.5 * h
+    t_mid = t + half
+    f(x, u, t, f_params, k1)
+    for r in range(R):
+        for i in range(n):
+            k1[r, i] = k1[r, i] + c[r, i]
+            tmp[r, i] = x[r, i] + half * k1[r, i]
+    f(tmp, u, t_mid, f_params, k2)
+    for r in range(R):
+        for i in range(n):
+            k2[r, i] = k2[r, i] + c[r, i]
+            tmp[r, i] = x[r, i] + half * k2[r, i]
+    f(tmp, u, t_mid, f_params, k3)
+    for r in range(R):
+        for i in range(n):
+            k3[r, i] = k3[r, i] + c[r, i]
+            tmp[r, i] = x[r, i] + h * k3[r, i]
+    f(tmp, u, t + h, f_params, k4)
+    h6 = h / 6.0
+    for r in range(R):
+        for i in range(n):
+            out[r, i] = x[r, i] + h6 * (k1[r, i] + 2.0 * (k2[r, i] + k3[r, i]) + (k4[r, i] + c[r, i]))
