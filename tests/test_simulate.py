@@ -6,12 +6,11 @@ Two references judge the simulator:
   expectation for the continuous-time linear(ised) loop;
 * :func:`scheme_moments` below: the exact mean and second moment of the
   simulator's own *discrete* scheme (RK4 steps, each followed by an increment
-  ``N(0, Xi h)``, trapezoid cost on the nodes) for the linearisation about the
+  ``N(0, W_h)``, trapezoid cost on the nodes) for the linearisation about the
   nominal, by propagating the second moment through every RK4 step. It has
   no Monte-Carlo error, so it separates the two things a Monte-Carlo
   comparison mixes: the sampling error (simulation vs scheme, z-scores) and
-  the discretisation bias of the increments (scheme vs design, deterministic,
-  shrinking like ``1 / noise_substeps``).
+  the discretisation bias of the scheme (scheme vs design, deterministic).
 """
 
 from __future__ import annotations
@@ -20,6 +19,8 @@ import math
 
 import numpy as np
 import pytest
+
+from scipy.linalg import expm
 
 from dlqg_cli.design import design
 from dlqg_cli.errors import ConfigError
@@ -67,9 +68,12 @@ def scheme_moments(model, comp, unc, Q0, R0, F0, q):
     The state ``(dx, dxhat)`` is propagated in mean and second moment through
     the sample update (``du = -L dxhat``, predictor with ``Theta``) and every
     fine RK4 step, whose Jacobian along the fine-grid nominal is taken by the
-    complex step (exact to round-off); each step adds ``Xi h/q`` to the ``dx``
-    block. The cost is accumulated exactly as the simulator does: trapezoid
-    weights on the design nodes, the input term per interval, the terminal term.
+    complex step (exact to round-off); each step adds ``W_h/q`` to the ``dx``
+    block: the Van Loan exponential of ``A`` = the complex-step Jacobian of ``f``
+    averaged over the design step's two nodes (the simulator's definition, by
+    another method). The cost is accumulated exactly as the simulator does:
+    trapezoid weights on the design nodes, the input term per interval, the
+    terminal term.
 
     Returns
     -------
@@ -90,6 +94,16 @@ def scheme_moments(model, comp, unc, Q0, R0, F0, q):
     M = np.outer(mu, mu)
     M[:n, :n] += unc.Sigma0
     Th = np.broadcast_to(unc.Theta, (N,) + unc.Theta.shape[-2:])
+    def noise_cov(k, j):
+        hf = h[k] / q
+        u = comp.u_nominal[k]
+        A = sum(complex_step_jacobian(lambda xc: model.f(xc, u, t[k]), comp.x_nominal[k * s + j + e])
+                for e in (0, 1)) / 2
+        big = np.zeros((2 * n, 2 * n))
+        big[:n, :n], big[:n, n:], big[n:, n:] = -A, unc.Xi, A.T
+        E = expm(big * hf)
+        return E[n:, n:].T @ E[:n, n:]
+
     cost = 0.0
     means, seconds = [], []
     for k in range(N):
@@ -108,6 +122,7 @@ def scheme_moments(model, comp, unc, Q0, R0, F0, q):
         M[n : 2 * n, n : 2 * n] += H @ Th[k] @ H.T
         cost += T[k] * np.trace(R0 @ M[2 * n :, 2 * n :])
         hf = h[k] / q
+        Wj = [noise_cov(k, j) for j in range(s)]
         for i in range(s * q):
             fi = (k * s) * q + i
             z = np.r_[xf[fi], comp.u_nominal[k]]
@@ -118,7 +133,7 @@ def scheme_moments(model, comp, unc, Q0, R0, F0, q):
             F[:n, 2 * n :] = J[:, n:]
             mu = F @ mu
             M = F @ M @ F.T
-            M[:n, :n] += unc.Xi * hf
+            M[:n, :n] += Wj[i // q]
             if (i + 1) % q == 0 and (i + 1) // q < s:
                 cost += w[k * s + (i + 1) // q] * np.trace(Q0 @ M[:n, :n])
         mu, M = mu[: 2 * n], M[: 2 * n, : 2 * n]
@@ -194,23 +209,23 @@ def ibm_design(ibm):
 
 
 # --------------------------------------------------------------------------- linear plant
-def test_scheme_bias_shrinks_with_noise_substeps(lti):
+def test_scheme_is_exact_whatever_the_noise_grid(lti):
+    """Exact-covariance increments: a finer noise grid changes nothing on a linear plant."""
     d = lti.design()
     comp, unc = lti.compensator(d), lti.uncertainty()
-    bias = []
-    for q in (1, 4, 16):
-        c, _, _ = scheme_moments(lti.model, comp, unc, lti.Q0, lti.R0, lti.F0, q)
-        bias.append(c - d.expected_cost)
-    # The increment scheme is first order: the bias falls about 4x per 4x finer noise grid
-    # (ratio in [3, 5] leaves room for the O(h^2) terms next to the O(h) one).
-    assert 3.0 < bias[0] / bias[1] < 5.0 and 3.0 < bias[1] / bias[2] < 5.0, bias
-    assert abs(bias[2]) < 2e-3 * d.expected_cost, bias
+    cost = [scheme_moments(lti.model, comp, unc, lti.Q0, lti.R0, lti.F0, q)[0] for q in (1, 4)]
+    # W_h is exact for any step length; only RK4's O(h^4) propagation error differs
+    # between the grids (h = 0.02 s, |A| ~ 1.5: far below 1e-7)
+    assert abs(cost[1] - cost[0]) < 1e-7 * cost[0], cost
+    # what remains against the design is the trapezoid rule on the nodes (O(h^2)) and the
+    # design's own RK4 integrals: 2.9e-5 absolute, 5e-4 relative measured
+    assert abs(cost[0] - d.expected_cost) < 1e-3 * d.expected_cost, (cost, d.expected_cost)
 
 
 def test_linear_plant_mean_cost_matches_prediction(lti):
     d = lti.design()
     comp, unc = lti.compensator(d), lti.uncertainty()
-    q = 8
+    q = 1  # the default: the increments are exact, no finer noise grid is needed
     ref, _, _ = scheme_moments(lti.model, comp, unc, lti.Q0, lti.R0, lti.F0, q)
     res_small = lti.run(lti.model, comp, unc, runs=1250, seed=11, noise_substeps=q)
     res = lti.run(lti.model, comp, unc, runs=20000, seed=11, noise_substeps=q)

@@ -23,13 +23,15 @@ PARAMS = [TwoLinkParams(),
 
 
 def _call(k, x, u):
-    f, A, B = np.empty(k.n), np.empty((k.n, k.n)), np.empty((k.n, k.m))
+    """The kernels at one state (a batch of one row)."""
+    x, u = np.array(x, dtype=float)[None], np.array(u, dtype=float)[None]
+    f, A, B = np.empty((1, k.n)), np.empty((1, k.n, k.n)), np.empty((1, k.n, k.m))
     k.f(x, u, 0.0, k.f_params, f)
     k.dfdx(x, u, 0.0, k.f_params, A)
     k.dfdu(x, u, 0.0, k.f_params, B)
-    y = np.empty(k.p)
+    y = np.empty((1, k.p))
     k.g(x, 0.0, k.g_params, y)
-    return f, A, B, y
+    return f[0], A[0], B[0], y[0]
 
 
 @pytest.mark.parametrize("params", PARAMS, ids=["ibm7535", "gravity+friction"])
@@ -58,9 +60,7 @@ def test_two_link_jacobian_kernels_match_central_differences_of_the_f_kernel(par
     eps = 1e-6
 
     def fk(xx, uu):
-        out = np.empty(4)
-        k.f(np.ascontiguousarray(xx), np.ascontiguousarray(uu), 0.0, k.f_params, out)
-        return out
+        return _call(k, xx, uu)[0]
 
     fdx = np.column_stack([(fk(x + eps * e, u) - fk(x - eps * e, u)) / (2 * eps) for e in np.eye(4)])
     fdu = np.column_stack([(fk(x, u + eps * e) - fk(x, u - eps * e)) / (2 * eps) for e in np.eye(2)])
@@ -112,3 +112,123 @@ def test_numba_loads_only_where_a_compiled_loop_runs():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
+
+
+# --------------------------------------------------------------------------- the compiled engine
+from dlqg_cli.integrate import rk4_step  # noqa: E402
+from dlqg_cli.models.compiled import rk4_step_kernel  # noqa: E402
+from dlqg_cli.simulate import (  # noqa: E402
+    BLOCK_SIZE, LinearCompensator, Uncertainty, merge_blocks, simulate, simulate_blocks,
+)
+
+
+def test_rk4_kernel_is_the_numpy_rk4():
+    model = TwoLink(PARAMS[1])
+    k = kernels_of(model)
+    x, u = RNG.normal(size=(5, 4)), RNG.normal(size=(5, 2)) * 5
+    c = RNG.normal(size=(5, 4))
+    out = np.empty_like(x)
+    work = [np.empty_like(x) for _ in range(5)]
+    rk4_step_kernel(k.f, k.f_params, x, u, 0.3, 0.01, c, *work, out)
+    want = rk4_step(lambda xx, uu, t: model.f(xx, uu, t) + c, x, u, 0.3, 0.01)
+    # the same operations in the same order; libm vs numpy sin/cos: an ulp
+    np.testing.assert_allclose(out, want, rtol=1e-14, atol=1e-14)
+
+
+@pytest.fixture(scope="module")
+def ibm_setup():
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    from test_simulate import ibm_problem
+
+    prob = ibm_problem()
+    d = prob.design()
+    return prob, prob.compensator(d), prob.uncertainty()
+
+
+def _run(prob, comp, unc, **kw):
+    return simulate(prob.model, comp, unc, prob.Q0, prob.R0, prob.F0, **kw)
+
+
+@pytest.mark.parametrize("convention", ["intensity", "held_step_variance"])
+def test_compiled_engine_reproduces_the_numpy_engine(ibm_setup, convention):
+    prob, comp, unc = ibm_setup
+    unc = Uncertainty(unc.x0_mean, unc.Sigma0, unc.Xi if convention == "intensity" else 0.007 * unc.Xi,
+                      unc.Theta, convention)
+    kw = {"runs": 150, "seed": 3, "store_runs": 70, "u_limit": [22.0, 8.0]}
+    a = _run(prob, comp, unc, engine="numpy", **kw)
+    b = _run(prob, comp, unc, engine="compiled", **kw)
+    assert (a.engine, b.engine) == ("numpy", "compiled")
+    # same random numbers, same arithmetic per run, sums in another order: 1e-10 relative
+    # (the issue's bound; 1e-15 observed)
+    np.testing.assert_allclose(b.cost, a.cost, rtol=1e-10)
+    for name in ("final_error", "max_deviation", "peak_input", "x", "u", "y", "xhat",
+                 "dx_mean", "dx_second_moment", "dx_node_mean", "dx_node_std"):
+        ref = getattr(a, name)
+        np.testing.assert_allclose(getattr(b, name), ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max(),
+                                   err_msg=name)
+    opened = [_run(prob, comp, unc, engine=e, open_loop=True, runs=64, seed=1) for e in ("numpy", "compiled")]
+    np.testing.assert_allclose(opened[1].cost, opened[0].cost, rtol=1e-10)
+
+
+def test_compiled_engine_is_chunk_and_worker_independent(ibm_setup):
+    prob, comp, unc = ibm_setup
+    ref = _run(prob, comp, unc, runs=200, seed=12, store_runs=70)
+    for kw in ({"chunk_size": 64}, {"chunk_size": 100, "workers": 2}, {"chunk_size": 4096}):
+        other = _run(prob, comp, unc, runs=200, seed=12, store_runs=70, **kw)
+        for name in ("cost", "x", "xhat", "dx_second_moment", "dx_node_std"):
+            np.testing.assert_array_equal(getattr(other, name), getattr(ref, name), err_msg=f"{name} {kw}")
+    head = _run(prob, comp, unc, runs=70, seed=12, store_runs=70)
+    np.testing.assert_array_equal(head.cost, ref.cost[:70])
+    np.testing.assert_array_equal(head.x, ref.x)
+
+
+@pytest.mark.parametrize("engine", ["compiled", "numpy"])
+def test_block_ranges_merge_to_the_whole_simulation(ibm_setup, engine):
+    prob, comp, unc = ibm_setup
+    kw = {"runs": 300, "seed": 4, "store_runs": 100, "engine": engine}
+    whole = _run(prob, comp, unc, **kw)
+    nblocks = -(-300 // BLOCK_SIZE)
+    parts = [simulate_blocks(prob.model, comp, unc, prob.Q0, prob.R0, prob.F0, blocks=r, **kw)
+             for r in (range(3, nblocks), range(0, 1), range(1, 3))]  # any order
+    merged = merge_blocks(parts)
+    for name in ("cost", "final_error", "x", "u", "xhat", "dx_mean", "dx_second_moment", "dx_node_std"):
+        np.testing.assert_array_equal(getattr(merged, name), getattr(whole, name), err_msg=name)
+    with pytest.raises(ValueError, match="block 1 is missing"):
+        merge_blocks([parts[0], parts[1]])
+    with pytest.raises(ValueError, match="repeated"):
+        merge_blocks(parts + [parts[1]])
+    with pytest.raises(ValueError, match="non-empty range"):
+        simulate_blocks(prob.model, comp, unc, prob.Q0, prob.R0, prob.F0, blocks=range(4, 9), **kw)
+
+
+class _Recording:
+    """An external controller: the built-in compensator behind the protocol, counting calls."""
+
+    def __init__(self, comp):
+        self.inner = LinearCompensator(comp)
+        self.calls = {"input": 0, "update": 0}
+
+    def start(self, runs):
+        return self.inner.start(runs)
+
+    def input(self, k, state):
+        self.calls["input"] += 1
+        return self.inner.input(k, state)
+
+    def estimate(self, k, state):
+        return self.inner.estimate(k, state)
+
+    def update(self, k, state, y, u):
+        self.calls["update"] += 1
+        return self.inner.update(k, state, y, u)
+
+
+def test_external_controller_reproduces_the_builtin_compensator(ibm_setup):
+    prob, comp, unc = ibm_setup
+    ext = _Recording(comp)
+    a = _run(prob, comp, unc, runs=100, seed=6, controller=ext, chunk_size=64)
+    b = _run(prob, comp, unc, runs=100, seed=6)  # compiled engine, built-in compensator
+    assert a.engine == "numpy" and ext.calls == {"input": 2 * 20, "update": 2 * 20}
+    # export's C controller must meet 1e-9 against `dlqg simulate`: this path gives 1e-15
+    np.testing.assert_allclose(a.cost, b.cost, rtol=1e-10)
+    np.testing.assert_allclose(a.xhat, b.xhat, rtol=1e-10, atol=1e-12)

@@ -1,0 +1,237 @@
+"""What a simulation is given: the compensator, the plant's uncertainty, and their checks."""
+
+from __future__ import annotations
+
+import numbers
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ..checks import check_psd
+from ..errors import ConfigError
+from ..integrate import node_times
+from ..models.base import Model
+from ..noise import XI_CONVENTIONS
+
+__all__ = ["Compensator", "Uncertainty", "sqrt_psd", "is_diagonal", "check_square", "check_dimensions"]
+
+
+def _frozen(a: ArrayLike) -> NDArray:
+    arr = np.array(a, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class Compensator:
+    """The digital compensator and the ideal response it regulates about.
+
+    Attributes
+    ----------
+    t_samples : ndarray, shape (N+1,)
+        Sampling instants ``t_0 < ... < t_N = t_f``.
+    substeps : int
+        RK4 steps per sampling interval (as in the design).
+    u_nominal : ndarray, shape (N, m)
+        Ideal input ``u0_k``.
+    x_nominal : ndarray, shape (N*substeps+1, n)
+        Ideal state at the RK4 nodes (:func:`~dlqg_cli.integrate.node_times`).
+    y_nominal : ndarray, shape (N, p)
+        Ideal output ``y0_k = g(x0(t_k))``, ``k = 0 .. N-1``.
+    Phi : ndarray, shape (N, n, n)
+    Gamma : ndarray, shape (N, n, m)
+    C : ndarray, shape (N, p, n)
+        Output Jacobian at ``t_0 .. t_{N-1}``.
+    L : ndarray, shape (N, m, n)
+        Applied regulator gains: ``du_k = -L_k dxhat_k``.
+    H : ndarray, shape (N, n, p)
+        Predictor gains.
+    dxhat0 : ndarray, shape (n,)
+        ``xbar_0 - x0(t_0)`` (SPEC erratum 4).
+
+    Raises
+    ------
+    ValueError
+        If the shapes do not agree; the message names the array.
+    """
+
+    t_samples: NDArray
+    substeps: int
+    u_nominal: NDArray
+    x_nominal: NDArray
+    y_nominal: NDArray
+    Phi: NDArray
+    Gamma: NDArray
+    C: NDArray
+    L: NDArray
+    H: NDArray
+    dxhat0: NDArray
+
+    def __post_init__(self) -> None:
+        for name in ("t_samples", "u_nominal", "x_nominal", "y_nominal", "Phi", "Gamma",
+                     "C", "L", "H", "dxhat0"):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+        if not isinstance(self.substeps, numbers.Integral) or self.substeps < 1:
+            raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
+        object.__setattr__(self, "substeps", int(self.substeps))
+        t = self.t_samples
+        if t.ndim != 1 or t.size < 2:
+            raise ValueError(f"t_samples must have shape (N+1,) with N >= 1, got {t.shape}")
+        if not np.all(np.isfinite(t)) or not np.all(np.diff(t) > 0):
+            raise ValueError("t_samples must be finite and strictly increasing")
+        N, s = t.size - 1, self.substeps
+        if self.x_nominal.ndim != 2:
+            raise ValueError(f"x_nominal must have shape (N*substeps+1, n), got {self.x_nominal.shape}")
+        if self.u_nominal.ndim != 2:
+            raise ValueError(f"u_nominal must have shape (N, m), got {self.u_nominal.shape}")
+        if self.y_nominal.ndim != 2:
+            raise ValueError(f"y_nominal must have shape (N, p), got {self.y_nominal.shape}")
+        n, m, p = self.x_nominal.shape[1], self.u_nominal.shape[1], self.y_nominal.shape[1]
+        expected = {
+            "u_nominal": (N, m),
+            "x_nominal": (N * s + 1, n),
+            "y_nominal": (N, p),
+            "Phi": (N, n, n),
+            "Gamma": (N, n, m),
+            "C": (N, p, n),
+            "L": (N, m, n),
+            "H": (N, n, p),
+            "dxhat0": (n,),
+        }
+        for name, shape in expected.items():
+            got = getattr(self, name).shape
+            if got != shape:
+                raise ValueError(
+                    f"compensator array {name} has shape {got}, expected {shape} "
+                    f"(N={N} samples, substeps={s}, n={n}, m={m}, p={p})"
+                )
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"compensator array {name} has non-finite entries")
+
+    @property
+    def N(self) -> int:
+        """Number of sampling intervals."""
+        return self.t_samples.size - 1
+
+    @property
+    def n(self) -> int:
+        return self.x_nominal.shape[1]
+
+    @property
+    def m(self) -> int:
+        return self.u_nominal.shape[1]
+
+    @property
+    def p(self) -> int:
+        return self.y_nominal.shape[1]
+
+    @property
+    def t_nodes(self) -> NDArray:
+        """Times of the RK4 nodes, shape (N*substeps+1,)."""
+        return node_times(self.t_samples, self.substeps)
+
+
+@dataclass(frozen=True, eq=False)
+class Uncertainty:
+    """The stochastic part of the plant model (SPEC 2).
+
+    Attributes
+    ----------
+    x0_mean : ndarray, shape (n,)
+        Mean initial state ``xbar_0``.
+    Sigma0 : ndarray, shape (n, n)
+        Covariance of the initial state (positive semi-definite).
+    Xi : ndarray, shape (n, n)
+        The process noise, read under ``Xi_convention``
+        (:mod:`dlqg_cli.noise`): the intensity of white noise, or the
+        covariance of a draw held constant over each RK4 step.
+    Theta : ndarray, shape (p, p) or (N, p, p)
+        Covariance of each sampled measurement error (constant or per sample).
+    Xi_convention : {"intensity", "held_step_variance"}
+    """
+
+    x0_mean: NDArray
+    Sigma0: NDArray
+    Xi: NDArray
+    Theta: NDArray
+    Xi_convention: str = "intensity"
+
+    def __post_init__(self) -> None:
+        for name in ("x0_mean", "Sigma0", "Xi", "Theta"):
+            object.__setattr__(self, name, _frozen(getattr(self, name)))
+        if self.Xi_convention not in XI_CONVENTIONS:
+            raise ConfigError(f"expected one of {', '.join(XI_CONVENTIONS)}, got {self.Xi_convention!r}",
+                              key="noise.Xi_convention")
+
+    def scaled(self, s: float) -> "Uncertainty":
+        """``Sigma0``, ``Xi`` and ``Theta`` times ``s`` (the validation of SPEC 6)."""
+        return Uncertainty(self.x0_mean, s * self.Sigma0, s * self.Xi, s * self.Theta, self.Xi_convention)
+
+
+def is_diagonal(M: NDArray) -> bool:
+    return np.count_nonzero(M - np.diag(np.diag(M))) == 0
+
+
+def sqrt_psd(M: ArrayLike) -> NDArray:
+    """A factor ``F`` with ``F F' = M`` for a symmetric positive semi-definite ``M``.
+
+    Uses the eigen-decomposition with negative (round-off) eigenvalues set to
+    zero, so a singular ``M`` is fine (Cholesky would fail). A diagonal ``M``
+    gives the diagonal ``sqrt(M)`` exactly.
+
+    Parameters
+    ----------
+    M : array_like, shape (k, k)
+
+    Returns
+    -------
+    F : ndarray, shape (k, k)
+    """
+    M = np.asarray(M, dtype=float)
+    if is_diagonal(M):
+        return np.diag(np.sqrt(np.clip(np.diag(M), 0.0, None)))
+    lam, V = np.linalg.eigh(0.5 * (M + M.T))
+    return V * np.sqrt(np.clip(lam, 0.0, None))
+
+
+# ---------------------------------------------------------------------------
+# validation
+# ---------------------------------------------------------------------------
+def check_square(M: ArrayLike, key: str, k: int, what: str) -> NDArray:
+    M = np.asarray(M, dtype=float)
+    if M.shape != (k, k):
+        raise ConfigError(f"expected a {k}x{k} matrix ({what}), got shape {M.shape}", key=key)
+    if not np.all(np.isfinite(M)):
+        raise ConfigError("every entry must be finite", key=key)
+    return check_psd(M, key)
+
+
+def check_dimensions(plant: Model, comp: Compensator, unc: Uncertainty) -> None:
+    for dim, what in (("n", "states"), ("m", "inputs"), ("p", "outputs")):
+        a, b = getattr(plant, dim), getattr(comp, dim)
+        if a != b:
+            raise ConfigError(
+                f"the simulated plant has {dim}={a} {what} but the compensator has {dim}={b}"
+            )
+    n, p, N = comp.n, comp.p, comp.N
+    if unc.x0_mean.shape != (n,) or not np.all(np.isfinite(unc.x0_mean)):
+        raise ConfigError(
+            f"expected {n} finite numbers (n={n} states), got shape {unc.x0_mean.shape}",
+            key="noise.x0_mean",
+        )
+    check_square(unc.Sigma0, "noise.Sigma0", n, f"n={n} states")
+    check_square(unc.Xi, "noise.Xi", n, f"n={n} states")
+    if unc.Theta.ndim == 3:
+        if unc.Theta.shape != (N, p, p):
+            raise ConfigError(
+                f"expected shape ({p}, {p}) or ({N}, {p}, {p}) (p={p} outputs, N={N} samples), "
+                f"got {unc.Theta.shape}",
+                key="noise.Theta",
+            )
+        for Th in unc.Theta:
+            check_square(Th, "noise.Theta", p, f"p={p} outputs")
+    else:
+        check_square(unc.Theta, "noise.Theta", p, f"p={p} outputs")
+
+
