@@ -58,7 +58,8 @@ def exact_integrals(A, B, Q0, R0, Xi, T):
 class Oscillator:
     """The issue-10 oscillator, a digital design, and the exact expected cost of the loop."""
 
-    def __init__(self, N=20, T=0.3, s=10, omega=10.0, zeta=0.02, xi_scale=1.0):
+    def __init__(self, N=20, T=0.3, s=10, omega=10.0, zeta=0.02, Q0=((1.0, 0.1), (0.1, 0.02)),
+                 Xi=((0.01, 0.0), (0.0, 2.0)), Sigma0=(0.01, 0.5), F0=(5.0, 0.05)):
         A = np.array([[0.0, 1.0], [-omega**2, -2 * zeta * omega]])
         B = np.array([[0.0], [1.0]])
         C = np.array([[1.0, 0.0]])
@@ -69,11 +70,11 @@ class Oscillator:
         x_init = np.array([0.1, 0.0])
         self.xn = integrate_zoh(self.model.f, x_init, self.u0, self.t, s)
         lin = linearize(self.model, self.t, self.u0, self.xn, s)
-        self.Q0 = np.array([[1.0, 0.1], [0.1, 0.02]])
+        self.Q0 = np.array(Q0, dtype=float)
         self.R0 = np.array([[0.01]])
-        self.F0 = np.diag([5.0, 0.05])
-        self.Sigma0 = np.diag([0.01, 0.5])
-        self.Xi = xi_scale * np.array([[0.01, 0.0], [0.0, 2.0]])
+        self.F0 = np.diag(F0)
+        self.Sigma0 = np.diag(Sigma0)
+        self.Xi = np.array(Xi, dtype=float)
         self.Theta = np.array([[1e-3]])
         self.dx0_mean = np.array([0.05, -0.2])
         d = design(self.t, lin.t_grid, lin.A, lin.B, lin.C, self.Q0, self.R0, self.F0, self.Xi,
@@ -87,3 +88,44 @@ class Oscillator:
         self.expected_cost = float(expected_cost_moments(ii, d.L, d.H, lin.C, self.Theta, self.Sigma0,
                                                          self.dx0_mean, self.F0).cost)
         self.design = d
+
+    def scheme_cost(self, step_cov, q: int = 1) -> float:
+        """Exact expected cost of the simulator's scheme on this plant, for increments of covariance
+        ``step_cov(h)`` after each RK4 step (trapezoid cost on the design nodes, as simulated).
+
+        No Monte-Carlo error: it isolates the scheme's bias. ``step_cov = lambda h: Xi * h`` is the
+        Euler-Maruyama scheme dlqg used before (first order).
+        """
+        A, B, n, m = self.model.A, self.model.B, 2, 1
+        comp, T, s, N = self.comp, self.t[1] - self.t[0], self.s, self.N
+        h = T / s
+        hf = h / q
+        Ah = A * hf
+        P = np.eye(n) + Ah + Ah @ Ah / 2 + Ah @ Ah @ Ah / 6 + Ah @ Ah @ Ah @ Ah / 24  # RK4 on a linear plant
+        G = hf * (np.eye(n) + Ah / 2 + Ah @ Ah / 6 + Ah @ Ah @ Ah / 24) @ B
+        S = step_cov(hf)
+        wn = h * np.r_[0.5, np.ones(s - 1), 0.5]
+        mu = np.r_[self.dx0_mean, comp.dxhat0]
+        M = np.outer(mu, mu)
+        M[:n, :n] += self.Sigma0
+        cost = 0.0
+        for k in range(N):
+            Phi, Gam, C, L, H = comp.Phi[k], comp.Gamma[k], comp.C[k], comp.L[k], comp.H[k]
+            Gm = np.zeros((2 * n + m, 2 * n))
+            Gm[:n, :n] = np.eye(n)
+            Gm[n : 2 * n, :n] = H @ C
+            Gm[n : 2 * n, n:] = Phi - H @ C - Gam @ L
+            Gm[2 * n :, n:] = -L
+            M = Gm @ M @ Gm.T
+            M[n : 2 * n, n : 2 * n] += H @ self.Theta @ H.T
+            cost += T * np.trace(self.R0 @ M[2 * n :, 2 * n :])
+            F = np.eye(2 * n + m)
+            F[:n, :n], F[:n, 2 * n :] = P, G
+            cost += wn[0] * np.trace(self.Q0 @ M[:n, :n])
+            for j in range(s):
+                for _ in range(q):
+                    M = F @ M @ F.T
+                    M[:n, :n] += S
+                cost += wn[j + 1] * np.trace(self.Q0 @ M[:n, :n])
+            M = M[: 2 * n, : 2 * n]
+        return float(cost + np.trace(self.F0 @ M[:n, :n]))
