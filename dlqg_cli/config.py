@@ -109,6 +109,9 @@ KEYS: dict[str, dict[str, Key]] = {
         "Sigma0": _k("mat:n", _REQUIRED, "covariance of the initial state", check="psd"),
         "Xi": _k("mat:n", _REQUIRED, "intensity of the white process noise (eq. 5)", check="psd"),
         "Theta": _k("mat:p", _REQUIRED, "covariance of each sampled measurement error", check="pd"),
+        "Xi_convention": _k("str", "intensity", "'intensity' (eq. 5) or 'held_step_variance': a draw of "
+                            "N(0, Xi) held over each RK4 step (section 5; the design uses Xi T/substeps)",
+                            choices=("intensity", "held_step_variance")),
     },
     "cost": {
         "Q0": _k("mat:n", _REQUIRED, "state weight of the continuous cost (eq. 9)", check="psd"),
@@ -132,6 +135,12 @@ KEYS: dict[str, dict[str, Key]] = {
         "workers": _k("int", 1, "threads simulating chunks in parallel (results do not change)"),
         "u_limit": _k("vec+:m", None, "actuator saturation |u_i| <= u_limit_i"),
         "plant": _k("table", None, "model parameters of the simulated plant that differ from [model]"),
+        "x0_mean": _k("vec:n", None, "the plant's true mean initial state (default noise.x0_mean)"),
+        "Sigma0": _k("mat:n", None, "the plant's true initial covariance (default noise.Sigma0)", check="psd"),
+        "Xi": _k("mat:n", None, "the plant's true process noise (default noise.Xi)", check="psd"),
+        "Theta": _k("mat:p", None, "the plant's true measurement noise (default noise.Theta)", check="psd"),
+        "engine": _k("str", "auto", "'auto' (compiled when the model has kernels), 'compiled' or 'numpy'",
+                     choices=("auto", "compiled", "numpy")),
     },
 }
 
@@ -205,6 +214,7 @@ class NoiseConfig(_Section):
     Sigma0: NDArray
     Xi: NDArray
     Theta: NDArray
+    Xi_convention: str = "intensity"
 
 
 @dataclass(frozen=True, eq=False)
@@ -235,6 +245,11 @@ class SimulationConfig(_Section):
     workers: int = 1
     u_limit: NDArray | None = None
     plant: Mapping[str, Any] | None = None
+    x0_mean: NDArray | None = None
+    Sigma0: NDArray | None = None
+    Xi: NDArray | None = None
+    Theta: NDArray | None = None
+    engine: str = "auto"
 
 
 _SECTION_TYPES = {

@@ -20,12 +20,17 @@ Two readings of the paper's ``Xi`` (config key ``noise.Xi_convention``):
 from __future__ import annotations
 
 import math
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["XI_CONVENTIONS", "XiConvention", "design_intensity", "step_covariance"]
+from .errors import ConfigError
+
+__all__ = ["XI_CONVENTIONS", "XiConvention", "design_intensity", "plant_noise", "step_covariance"]
+
+PLANT_NOISE_KEYS = ("x0_mean", "Sigma0", "Xi", "Theta")
+"""``[simulation]`` keys that give the simulated plant other noise than ``[noise]``."""
 
 XiConvention = Literal["intensity", "held_step_variance"]
 XI_CONVENTIONS: tuple[str, ...] = ("intensity", "held_step_variance")
@@ -53,18 +58,48 @@ def design_intensity(Xi: ArrayLike, convention: str, sample_times: ArrayLike, su
 
     Raises
     ------
-    ValueError
-        Unknown convention, or unequal sampling intervals under ``held_step_variance``.
+    ConfigError
+        Unknown convention, or unequal sampling intervals under ``held_step_variance``
+        (key ``noise.Xi_convention``).
     """
     Xi = np.asarray(Xi, dtype=float)
     if convention == "intensity":
         return Xi
     if convention != "held_step_variance":
-        raise ValueError(f"unknown Xi convention {convention!r}; expected one of {', '.join(XI_CONVENTIONS)}")
+        raise ConfigError(f"expected one of {', '.join(XI_CONVENTIONS)}, got {convention!r}",
+                          key="noise.Xi_convention")
     T = np.diff(np.asarray(sample_times, dtype=float))
     if T.size == 0 or np.ptp(T) > 1e-9 * T.max():
-        raise ValueError("Xi_convention = 'held_step_variance' needs equal sampling intervals")
+        raise ConfigError("'held_step_variance' needs equal sampling intervals (the held step is T/substeps)",
+                          key="noise.Xi_convention")
     return Xi * (float(T.mean()) / substeps)
+
+
+def plant_noise(noise: Any, simulation: Any) -> tuple[dict[str, NDArray], list[str]]:
+    """The simulated plant's noise: ``[noise]`` with the ``[simulation]`` overrides.
+
+    Parameters
+    ----------
+    noise, simulation : config sections
+        With attributes ``x0_mean, Sigma0, Xi, Theta`` (``None`` in
+        *simulation* where not overridden).
+
+    Returns
+    -------
+    values : dict
+        ``x0_mean, Sigma0, Xi, Theta`` of the plant's truth.
+    differ : list of str
+        The keys whose truth differs from what the design assumed.
+    """
+    values, differ = {}, []
+    for key in PLANT_NOISE_KEYS:
+        design_value = np.asarray(getattr(noise, key), dtype=float)
+        override = getattr(simulation, key, None)
+        value = design_value if override is None else np.asarray(override, dtype=float)
+        values[key] = value
+        if value.shape != design_value.shape or not np.array_equal(value, design_value):
+            differ.append(key)
+    return values, differ
 
 
 def step_covariance(A: ArrayLike, Xi: ArrayLike, h: float) -> NDArray:

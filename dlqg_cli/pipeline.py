@@ -253,6 +253,7 @@ def design_file(
     Returns the path written and the :class:`~dlqg_cli.design.Design`.
     """
     from .design import dataset_descriptions, design
+    from .noise import design_intensity
 
     check_stage_output(cfg, output, "design", linear)
     method = method or cfg.design.method
@@ -264,8 +265,10 @@ def design_file(
     t_grid = lin["t_grid"]
     s_grid = (t_grid.shape[1] - 1) // 2  # the Jacobian grid's (linearize.substeps)
     dx0_mean = np.asarray(noise.x0_mean) - lin["x_nominal"][0]
+    # white-noise intensity; a held draw is held over the simulation's RK4 step T/s (not the Jacobian grid's)
+    Xi = design_intensity(noise.Xi, noise.Xi_convention, lin["t_samples"], s)
     d = design(lin["t_samples"], t_grid, lin["A"], lin["B"], lin["C"], cost.Q0, cost.R0, cost.F0,
-               noise.Xi, noise.Sigma0, noise.Theta, dx0_mean, s_grid, method)
+               Xi, noise.Sigma0, noise.Theta, dx0_mean, s_grid, method)
     ii = d.integrals
     data = {
         "t_samples": lin["t_samples"], "u_nominal": lin["u_nominal"], "x_nominal": lin["x_nominal"],
@@ -316,6 +319,7 @@ def simulate_file(
     written and the :class:`~dlqg_cli.simulate.SimulationResult`.
     """
     from .checks import as_int
+    from .noise import plant_noise
     from .simulate import Compensator, Uncertainty, simulate
 
     check_stage_output(cfg, output, "simulate", controller)
@@ -329,11 +333,12 @@ def simulate_file(
     comp = Compensator(t_samples=ctrl["t_samples"], substeps=s, u_nominal=ctrl["u_nominal"],
                        x_nominal=ctrl["x_nodes"], y_nominal=ctrl["y_nominal"], Phi=ctrl["Phi"],
                        Gamma=ctrl["Gamma"], C=ctrl["C"], L=ctrl["L"], H=ctrl["H"], dxhat0=ctrl["dxhat0"])
-    unc = Uncertainty(x0_mean=noise.x0_mean, Sigma0=noise.Sigma0, Xi=noise.Xi, Theta=noise.Theta)
+    truth, noise_differs = plant_noise(noise, sim)  # [noise] with the [simulation] overrides
+    unc = Uncertainty(**truth, Xi_convention=noise.Xi_convention)
     plant = cfg.simulation_plant()
     res = simulate(plant, comp, unc, cost.Q0, cost.R0, cost.F0, runs=runs, seed=seed, open_loop=open_loop,
                    u_limit=sim.u_limit, noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
-                   store_runs=sim.store_runs, workers=sim.workers, progress=progress)
+                   store_runs=sim.store_runs, workers=sim.workers, engine=sim.engine, progress=progress)
     predicted = float(ctrl.attr("expected_cost")) if not open_loop else _open_loop_prediction(ctrl, cfg)
     se = res.cost_standard_error
     z = (res.mean_cost - predicted) / se if se and np.isfinite(se) and se > 0 else float("nan")
@@ -360,6 +365,9 @@ def simulate_file(
         "u_max": None if traj is None else traj.u_max.tolist(),
         "u_limit": None if sim.u_limit is None else sim.u_limit.tolist(),
         "plant_overrides": dict(sim.plant or {}),
+        # the plant's truth against what the design assumed (summary.md says so)
+        "plant_differs": bool(sim.plant), "noise_differs": noise_differs,
+        "Xi_convention": noise.Xi_convention, "engine": res.engine,
     }
     path = write_artifact(output, "simulate", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
                           inputs=[ctrl], command=command, dims=(cfg.n, cfg.m, cfg.p))

@@ -274,6 +274,7 @@ OVERRIDES: dict[str, tuple[str, str, tuple[str, ...], Any]] = {
     "noise.Sigma0": ("angles", "[1, 1, 1, 1]", (), _diag(1, 1, 1, 1)),
     "noise.Xi": ("angles", "[0, 0, 1, 1]", (), _diag(0, 0, 1, 1)),
     "noise.Theta": ("angles", "[4e-4, 4e-4]", (), _diag(4e-4, 4e-4)),
+    "noise.Xi_convention": ("angles", "held_step_variance", (), "held_step_variance"),
     "cost.Q0": ("angles", "[1, 1, 1, 1]", (), _diag(1, 1, 1, 1)),
     "cost.R0": ("angles", "[0.2, 0.2]", (), _diag(0.2, 0.2)),
     "cost.F0": ("angles", "[0, 0, 0, 0]", (), _diag(0, 0, 0, 0)),
@@ -288,6 +289,11 @@ OVERRIDES: dict[str, tuple[str, str, tuple[str, ...], Any]] = {
     "simulation.workers": ("angles", "2", (), 2),
     "simulation.u_limit": ("angles", "[30, 10]", (), [30.0, 10.0]),
     "simulation.plant": ("angles", "{m2 = 25.0}", (), {"m2": 25.0}),
+    "simulation.x0_mean": ("angles", "[0.01, 0, 0, 0]", (), [0.01, 0, 0, 0]),
+    "simulation.Sigma0": ("angles", "[1, 1, 1, 1]", (), _diag(1, 1, 1, 1)),
+    "simulation.Xi": ("angles", "[0, 0, 1, 1]", (), _diag(0, 0, 1, 1)),
+    "simulation.Theta": ("angles", "[4e-4, 4e-4]", (), _diag(4e-4, 4e-4)),
+    "simulation.engine": ("angles", "numpy", (), "numpy"),
 }
 
 

@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 from sim_reference import Oscillator, exact_integrals
 
-from dlqg_cli.noise import design_intensity, step_covariance
+from dlqg_cli.config import KEYS
+from dlqg_cli.errors import ConfigError
+from dlqg_cli.noise import XI_CONVENTIONS, design_intensity, step_covariance
 from dlqg_cli.simulate import Uncertainty, simulate
 
 VELOCITY_WEIGHTED = {"Q0": ((0.01, 0.0), (0.0, 1.0)), "F0": (0.01, 0.1), "Sigma0": (1e-4, 1e-2),
@@ -101,7 +103,10 @@ def test_design_intensity_conventions():
     t = np.arange(5) * 0.07
     np.testing.assert_array_equal(design_intensity(Xi, "intensity", t, 10), Xi)
     np.testing.assert_allclose(design_intensity(Xi, "held_step_variance", t, 10), Xi * 0.007, rtol=1e-12)
-    with pytest.raises(ValueError, match="equal sampling intervals"):
+    with pytest.raises(ConfigError, match="equal sampling intervals") as err:
         design_intensity(Xi, "held_step_variance", np.array([0.0, 0.1, 0.3]), 10)
-    with pytest.raises(ValueError, match="unknown Xi convention"):
+    assert err.value.key == "noise.Xi_convention"
+    with pytest.raises(ConfigError, match="expected one of"):
         design_intensity(Xi, "variance", t, 10)
+    # the config's choices are this module's
+    assert KEYS["noise"]["Xi_convention"].choices == XI_CONVENTIONS
