@@ -181,10 +181,12 @@ def lti_dfdu(x, u, t, params, out):
 
 # --------------------------------------------------------------------------- two-link arm
 # The helpers the elementwise dynamics call, compiled where numba code calls them.
-register_jitable(two_link.mass_matrix)
-register_jitable(two_link.inverse_mass_matrix)
-_accelerations = njit(**_KERNEL)(two_link.accelerations)
-_jacobian_rows = njit(**_KERNEL)(two_link.jacobian_rows)
+# Inlined where called (numba's inline="always"): a call per run costs as much as the
+# arithmetic of these small functions.
+register_jitable(inline="always")(two_link.mass_matrix)
+register_jitable(inline="always")(two_link.inverse_mass_matrix)
+_accelerations = njit(inline="always", **_KERNEL)(two_link.accelerations)
+_jacobian_rows = njit(inline="always", **_KERNEL)(two_link.jacobian_rows)
 
 
 @njit(F_SIG, **_KERNEL)

@@ -39,7 +39,10 @@ _SIG = types.void(
 )
 
 
-@njit
+# The helpers are inlined into the loop (numba's inline="always"): called as functions,
+# their array arguments cost more than their arithmetic (measured: the noise matvec
+# alone took 30 us of a 75 us run).
+@njit(inline="always")
 def _matvec(M, z, off, out, r):
     """out[r] = M z[off : off + M.shape[1]], summed in increasing column order."""
     for i in range(M.shape[0]):
@@ -49,7 +52,7 @@ def _matvec(M, z, off, out, r):
         out[r, i] = acc
 
 
-@njit
+@njit(inline="always")
 def _node(j, b, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs):
     """Cost, largest deviation and block sums at design node j for the rows of a block; D = dx."""
     B, n = X.shape
@@ -74,7 +77,7 @@ def _node(j, b, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs)
                 xs[run0 + r, j, i] = X[r, i]
 
 
-@njit
+@njit(inline="always")
 def _sample(D, nreal, sample_sums, b, k, bad, run0):
     """Block sums of dx_i dx_j at sample k; False (and bad set) if a kept run is not finite."""
     n = D.shape[1]
