@@ -337,7 +337,7 @@ def test_scaling_validation(ibm, ibm_plant):
     assert abs(ex[1e-2]) < 0.1 * ex[1.0]
     assert abs(ex[1e-4]) < 0.05 * abs(ex[1e-2])
     # and the small-noise limit is the prediction: 3 standard errors plus the scheme's bias
-    # (-0.16 % at 10 substeps, measured in test_ibm_scheme_matches_small_noise_simulation)
+    # (8e-6 relative at 10 substeps, measured in test_ibm_scheme_matches_small_noise_simulation)
     gap = {sc: abs(g[sc] - preds[sc]) / preds[sc] for sc in g}
     assert abs(g[1e-6] - preds[1e-6]) < 3 * se + 0.005 * preds[1e-6]
     assert gap[1.0] > gap[1e-2] and gap[1.0] > gap[1e-4]
@@ -355,9 +355,9 @@ def test_ibm_scheme_matches_small_noise_simulation(ibm, ibm_plant):
     z = moment_z_scores(res.dx_second_moment, mean, second, res.runs)
     # 210 correlated entries: |z| < 5 (Bonferroni bound 1e-4)
     assert np.abs(z).max() < 5.0
-    # the increments after each RK4 step bias the expected cost by -0.16 % at 10 substeps
-    # (-0.04 % with noise_substeps=4): well inside 0.5 %
-    assert abs(ref - d.expected_cost) < 0.005 * d.expected_cost
+    # the exact-covariance increments leave 8e-6 relative (the trapezoid rule and the
+    # time-varying Jacobian's O(h^3)); N(0, Xi h) increments were -0.16 %
+    assert abs(ref - d.expected_cost) < 1e-4 * d.expected_cost
 
 
 # --------------------------------------------------------------------------- bookkeeping

@@ -61,6 +61,11 @@ def test_scheme_expectation_is_unbiased_where_euler_was_not(osc):
     # the increments N(0, Xi h) the simulator used before: +2.7 % (6 standard errors of
     # 20 000 runs), so the Monte-Carlo tests below would fail with them
     assert old / exact - 1 > 0.02, old / exact - 1
+    # one draw split around the step, RK4(x + w/2) + w/2: second order, and -2.2 % here
+    I = np.eye(2)
+    P = I + sum(np.linalg.matrix_power(osc.model.A * 0.03, j) / f for j, f in ((1, 1), (2, 2), (3, 6), (4, 24)))
+    split = osc.scheme_cost(lambda h: (P + I) @ osc.Xi @ (P + I).T * h / 4)
+    assert split / exact - 1 < -0.015, split / exact - 1
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])

@@ -22,12 +22,14 @@ increments then have the exact covariance over any time-invariant interval,
 and the Monte-Carlo mean converges to the exact expected cost up to RK4's own
 error in propagating the state; a time-varying Jacobian leaves an O(h^3)
 error per step (second order overall). The simpler ``N(0, Xi h)`` after each
-step (Euler-Maruyama, first order) put the expected cost 0.7 % above the
+step (Euler-Maruyama, first order) put the expected cost 2.7 % above the
 truth on a lightly damped oscillator (omega = 10 rad/s, zeta = 0.02,
-T = 0.3 s, 10 substeps); and drawing ``w`` once and splitting it around the
-step, ``RK4(x + w/2) + w/2``, is second order but 2.1 % below there (its
-``h^3`` term is large for an oscillator). This scheme: 0.03 %
-(tests/test_simulate_noise.py measures all three exactly).
+T = 0.3 s, 10 substeps, velocity-weighted cost); drawing ``w`` once and
+splitting it around the step, ``RK4(x + w/2) + w/2``, is second order but
+2.2 % below (its ``h^3`` term is large for an oscillator). This scheme:
+-0.012 %, RK4's own error and the trapezoid rule (tests/test_simulate_noise.py
+computes each scheme's expectation exactly). On the IBM example at a millionth
+of the paper's noise: 8e-6.
 
 *Noise held over each step* (``Xi_convention = "held_step_variance"``): a
 draw ``xi ~ N(0, Xi)`` is held constant over each design RK4 step

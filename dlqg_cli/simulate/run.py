@@ -76,8 +76,8 @@ def simulate(
     store_runs : int
         Number of leading runs whose trajectories are kept.
     workers : int
-        Threads running chunks concurrently. The compiled engine releases
-        the GIL (close to 2x on two cores); numpy about 1.2-1.6x. Does not
+        Threads running chunks concurrently: the compiled engine and numpy's
+        random-number fills release the GIL, numpy's loops partly. Does not
         change the results; the plant's ``f`` and ``g`` must then be
         thread-safe (pure numpy functions are).
     engine : {"auto", "compiled", "numpy"}
