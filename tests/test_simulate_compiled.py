@@ -8,6 +8,7 @@ complex step the numpy tests use).
 
 from __future__ import annotations
 
+import pickle
 import subprocess
 import sys
 
@@ -190,6 +191,7 @@ def test_block_ranges_merge_to_the_whole_simulation(ibm_setup, engine):
     nblocks = -(-300 // BLOCK_SIZE)
     parts = [simulate_blocks(prob.model, comp, unc, prob.Q0, prob.R0, prob.F0, blocks=r, **kw)
              for r in (range(3, nblocks), range(0, 1), range(1, 3))]  # any order
+    parts = [pickle.loads(pickle.dumps(p)) for p in parts]  # as a Dask worker returns them
     merged = merge_blocks(parts)
     for name in ("cost", "final_error", "x", "u", "xhat", "dx_mean", "dx_second_moment", "dx_node_std"):
         np.testing.assert_array_equal(getattr(merged, name), getattr(whole, name), err_msg=name)

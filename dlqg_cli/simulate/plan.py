@@ -189,7 +189,8 @@ def _white_noise_factors(plant: Model, comp: Compensator, Xi: NDArray, q: int) -
 def default_chunk(plan: Plan, compiled: bool) -> int:
     """Runs per chunk: bounded by a memory budget for the numpy engine's working arrays."""
     if compiled:
-        return 1024  # the compiled engine works run by run: chunks only set the task size
+        # the compiled engine works block by block: the chunk only sets the task size
+        return 256  # (4 tasks per 1000 runs to share among the workers)
     n, m, p = plan.n, plan.m, plan.p
     per_run = 8 * (plan.noise_draws * n * 2 + 60 * n + 10 * (m + p) + n * n)
     per_run += 8 * ((plan.N * plan.s + 1) * 2 * n + (plan.N + 1) * n * n) // BLOCK_SIZE

@@ -144,7 +144,7 @@ class SimulationResult:
         return self.dx_second_moment - mu[:, :, None] * mu[:, None, :]
 
 
-def merge_blocks(parts: Iterable[BlockResults], engine: str = "") -> SimulationResult:
+def merge_blocks(parts: Iterable[BlockResults]) -> SimulationResult:
     """The :class:`SimulationResult` of a whole simulation from its blocks, in any order.
 
     Every block ``0 .. ceil(runs / 64) - 1`` must be present exactly once,
@@ -203,7 +203,7 @@ def merge_blocks(parts: Iterable[BlockResults], engine: str = "") -> SimulationR
     t = np.array(meta["t_samples"])
     return SimulationResult(
         t_samples=t, t_nodes=node_times(t, s), runs=runs, seed=meta["seed"],
-        noise_substeps=meta["noise_substeps"], open_loop=meta["open_loop"], engine=engine or meta["engine"],
+        noise_substeps=meta["noise_substeps"], open_loop=meta["open_loop"], engine=meta["engine"],
         dx_mean=mean, dx_second_moment=second, dx_node_mean=node_mean, dx_node_std=node_std,
         **cat, **stored,
     )
