@@ -1,9 +1,10 @@
-"""The compiled engine: one numba loop over the runs of a chunk, run by run.
+"""The compiled engine: one numba loop per block of 64 runs, the runs advancing together.
 
 It needs a model with compiled kernels (:mod:`dlqg_cli.models.compiled`) and
-the built-in compensator. It reads the same random numbers as the numpy
-engine (a block's normals drawn at once, :meth:`~.plan.Plan.generator`) and
-does the same arithmetic per run, so the per-run results agree with the numpy
+the built-in compensator. It draws the same random numbers as the numpy
+engine (numba's ``Generator.standard_normal`` is numpy's algorithm on the
+same bit generator, :meth:`~.plan.Plan.generator`: tested equal; 6x faster
+than numpy's own fill, measured) and does the same arithmetic per run, so the per-run results agree with the numpy
 engine to round-off (1e-10 is tested; the sums differ in order only). It
 releases the GIL: threads run chunks on several cores.
 
@@ -14,6 +15,7 @@ the cached loop: about 0.4 s, or some seconds the first time.
 from __future__ import annotations
 
 import numpy as np
+import numba
 from numba import njit, types
 
 from ..models.compiled import F_TYPE, G_TYPE, ModelKernels, rk4_step_kernel
@@ -24,18 +26,20 @@ from .result import BlockResults
 __all__ = ["run_chunk"]
 
 _i8, _b1 = types.int64, types.boolean
+_GEN = numba.typeof(np.random.default_rng(0))
 _v, _m, _t3 = types.float64[::1], types.float64[:, ::1], types.float64[:, :, ::1]
 _SIG = types.void(
     F_TYPE, G_TYPE, _v, _v,  # f, g, f_params, g_params
-    _m,  # Z: (blocks, draws per block)
+    _GEN,  # the block's generator (numba draws the same numbers as numpy, 6x faster)
+    _i8,  # first run of the block
     _v, _i8, _i8, _b1,  # t_samples, substeps, noise_substeps, held
     _t3, _m, _v, _v,  # noise factors (S, n, n), Sigma0 factor, x0 mean, dxhat0
     _m, _m, _m, _v, _m, _m, _m,  # u0 (N, m), y0 (N, p), x nominal (S+1, n), sqrt_w, Q factor, R0, F0
     _t3, _t3, _t3, _t3, _t3,  # L, Phi - H C, Gamma, H, Theta factors
     _v, _b1, _i8, _i8,  # u limit (inf: none), open loop, kept runs, stored runs
-    _v, _m, _m, _m, _t3, _t3,  # cost, final error, max deviation, peak input, node sums, sample sums
+    _v, _m, _m, _m, _m, _m,  # cost, final error, max deviation, peak input; this block's node and sample sums
     _t3, _t3, _t3, _t3, types.int64[::1],  # stored x, u, y, xhat; bad (run, sample)
-    _t3, _t3, _t3,  # work arrays (14, B, n), (5, B, m), (2, B, p)
+    _t3, _t3, _t3,  # work arrays (15, B, n), (5, B, m), (3, B, p)
 )
 
 
@@ -43,17 +47,19 @@ _SIG = types.void(
 # their array arguments cost more than their arithmetic (measured: the noise matvec
 # alone took 30 us of a 75 us run).
 @njit(inline="always")
-def _matvec(M, z, off, out, r):
-    """out[r] = M z[off : off + M.shape[1]], summed in increasing column order."""
+def _draw_matvec(M, gen, z, out, r):
+    """out[r] = M z with z (M.shape[1],) freshly drawn normals, summed in increasing column order."""
+    for j in range(z.size):
+        z[j] = gen.standard_normal()
     for i in range(M.shape[0]):
-        acc = M[i, 0] * z[off]
+        acc = M[i, 0] * z[0]
         for j in range(1, M.shape[1]):
-            acc += M[i, j] * z[off + j]
+            acc += M[i, j] * z[j]
         out[r, i] = acc
 
 
 @njit(inline="always")
-def _node(j, b, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs):
+def _node(j, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs):
     """Cost, largest deviation and block sums at design node j for the rows of a block; D = dx."""
     B, n = X.shape
     for r in range(B):
@@ -70,15 +76,15 @@ def _node(j, b, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs)
                 MDEV[r, i] = a
     for r in range(nreal):
         for i in range(n):
-            node_sums[b, j, i] += D[r, i]
-            node_sums[b, j, n + i] += D[r, i] * D[r, i]
+            node_sums[j, i] += D[r, i]
+            node_sums[j, n + i] += D[r, i] * D[r, i]
         if run0 + r < st:
             for i in range(n):
                 xs[run0 + r, j, i] = X[r, i]
 
 
 @njit(inline="always")
-def _sample(D, nreal, sample_sums, b, k, bad, run0):
+def _sample(D, nreal, sample_sums, k, bad, run0):
     """Block sums of dx_i dx_j at sample k; False (and bad set) if a kept run is not finite."""
     n = D.shape[1]
     for r in range(nreal):
@@ -91,139 +97,140 @@ def _sample(D, nreal, sample_sums, b, k, bad, run0):
         c = 0
         for i in range(n):
             for j in range(i, n):
-                sample_sums[b, k, c] += D[r, i] * D[r, j]
+                sample_sums[k, c] += D[r, i] * D[r, j]
                 c += 1
     return True
 
 
 @njit(_SIG, cache=True, nogil=True, _nrt=False)
-def _kernel(f, g, fp, gp, Z, t, s, q, held, noise, sig0, x0_mean, dxhat0, u0, y0, xn, sqrt_w, qf, R0, F0,
-            Lg, Acl, Gam, Hg, thf, lim, open_loop, real, st, cost, fe, mdev_out, pk_out, node_sums,
+def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0, u0, y0, xn, sqrt_w, qf,
+            R0, F0, Lg, Acl, Gam, Hg, thf, lim, open_loop, real, st, cost, fe, mdev_out, pk_out, node_sums,
             sample_sums, xs, us, ys, xh, bad, wn, wm, wp):
-    nb = Z.shape[0]
+    """One block of BLOCK_SIZE runs (runs run0 .. of the chunk); *gen* is the block's generator.
+
+    The normals are drawn in the documented order as they are consumed: the
+    (64, n) initial states, then per interval the (64, p) measurement errors
+    and, step by step, the (64, n) noise vectors.
+    """
     B = BLOCK_SIZE
     n, m, p = x0_mean.size, u0.shape[1], y0.shape[1]
     N = t.size - 1
-    nd = s if held else s * q  # noise vectors per interval
-    per_k = B * (p + nd * n)  # draws per interval and block
+    nreal = min(B, real - run0)  # kept runs of this block (the rest: drawn, simulated, discarded)
     X, XT, K1, K2, K3, K4, C = wn[0], wn[1], wn[2], wn[3], wn[4], wn[5], wn[6]
     E, D, DXH, NXT, TMPN, ACC, MDEV = wn[7], wn[8], wn[9], wn[10], wn[11], wn[12], wn[13]
     U, DU, TMPM, PK, UC = wm[0], wm[1], wm[2], wm[3], wm[4]
     Y, TY = wp[0], wp[1]
-    for b in range(nb):
-        run0 = b * B
-        nreal = min(B, real - run0)
-        zb = Z[b]
-        for r in range(B):
-            _matvec(sig0, zb, r * n, X, r)
-            for i in range(n):
-                X[r, i] += x0_mean[i]
-                DXH[r, i] = dxhat0[i]
-                ACC[r, i] = 0.0
-                MDEV[r, i] = 0.0
-                C[r, i] = 0.0
-            for i in range(m):
-                PK[r, i] = 0.0
-            UC[r, 0] = 0.0
-        for k in range(N):
-            base = B * n + k * per_k
-            _node(k * s, b, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs)
-            if not _sample(D, nreal, sample_sums, b, k, bad, run0):
-                return
-            g(X, t[k], gp, Y)
-            T = t[k + 1] - t[k]
-            for r in range(B):
-                # measurement
-                _matvec(thf[k], zb, base + r * p, TY, r)
-                for i in range(p):
-                    Y[r, i] += TY[r, i]
-                # input, saturated, and its cost
-                for i in range(m):
-                    if open_loop:
-                        U[r, i] = u0[k, i]
-                    else:
-                        acc = Lg[k, i, 0] * DXH[r, 0]
-                        for j in range(1, n):
-                            acc += Lg[k, i, j] * DXH[r, j]
-                        U[r, i] = u0[k, i] - acc
-                    U[r, i] = min(max(U[r, i], -lim[i]), lim[i])
-                    DU[r, i] = U[r, i] - u0[k, i]
-                    if abs(U[r, i]) > PK[r, i]:
-                        PK[r, i] = abs(U[r, i])
-                uc = 0.0
-                for i in range(m):
-                    acc = R0[i, 0] * DU[r, 0]
-                    for j in range(1, m):
-                        acc += R0[i, j] * DU[r, j]
-                    uc = acc * DU[r, i] if i == 0 else uc + acc * DU[r, i]
-                UC[r, 0] += T * uc
-                if run0 + r < st:
-                    for i in range(n):
-                        xh[run0 + r, k, i] = xn[k * s, i] + DXH[r, i]
-                    for i in range(m):
-                        us[run0 + r, k, i] = U[r, i]
-                    for i in range(p):
-                        ys[run0 + r, k, i] = Y[r, i]
-                # one-step-ahead predictor
-                for i in range(n):
-                    acc = Acl[k, i, 0] * DXH[r, 0]
-                    for j in range(1, n):
-                        acc += Acl[k, i, j] * DXH[r, j]
-                    NXT[r, i] = acc
-                for i in range(n):
-                    acc = Gam[k, i, 0] * DU[r, 0]
-                    for j in range(1, m):
-                        acc += Gam[k, i, j] * DU[r, j]
-                    NXT[r, i] += acc
-                for i in range(p):
-                    TY[r, i] = Y[r, i] - y0[k, i]
-                for i in range(n):
-                    acc = Hg[k, i, 0] * TY[r, 0]
-                    for j in range(1, p):
-                        acc += Hg[k, i, j] * TY[r, j]
-                    DXH[r, i] = NXT[r, i] + acc
-            # the plant over the interval
-            h = T / (s * q)
-            pbase = base + B * p
-            step = 0
-            for j in range(s):
-                if held:  # one draw held over the design step
-                    for r in range(B):
-                        _matvec(noise[k * s + j], zb, pbase + (j * B + r) * n, C, r)
-                for _ in range(q):
-                    rk4_step_kernel(f, fp, X, U, t[k] + step * h, h, C, K1, K2, K3, K4, XT, X)
-                    if not held:
-                        for r in range(B):
-                            _matvec(noise[k * s + j], zb, pbase + (step * B + r) * n, E, r)
-                            for i in range(n):
-                                X[r, i] += E[r, i]
-                    step += 1
-                if j < s - 1:
-                    _node(k * s + j + 1, b, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs)
-        _node(N * s, b, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs)
-        if not _sample(D, nreal, sample_sums, b, N, bad, run0):
+    zn, zp = wn[14, 0], wp[2, 0]  # draw buffers, (n,) and (p,)
+    for r in range(B):
+        _draw_matvec(sig0, gen, zn, X, r)
+        for i in range(n):
+            X[r, i] += x0_mean[i]
+            DXH[r, i] = dxhat0[i]
+            ACC[r, i] = 0.0
+            MDEV[r, i] = 0.0
+            C[r, i] = 0.0
+        for i in range(m):
+            PK[r, i] = 0.0
+        UC[r, 0] = 0.0
+    for k in range(N):
+        _node(k * s, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs)
+        if not _sample(D, nreal, sample_sums, k, bad, run0):
             return
-        for r in range(nreal):
-            run = run0 + r
-            if run < st:
-                for i in range(n):
-                    xh[run, N, i] = xn[N * s, i] + DXH[r, i]
-            total = ACC[r, 0]
-            for i in range(1, n):
-                total += ACC[r, i]
-            total += UC[r, 0]
-            term = 0.0
-            for i in range(n):
-                acc = F0[i, 0] * D[r, 0]
-                for j in range(1, n):
-                    acc += F0[i, j] * D[r, j]
-                term = acc * D[r, i] if i == 0 else term + acc * D[r, i]
-            cost[run] = total + term
-            for i in range(n):
-                fe[run, i] = D[r, i]
-                mdev_out[run, i] = MDEV[r, i]
+        g(X, t[k], gp, Y)
+        T = t[k + 1] - t[k]
+        for r in range(B):
+            # measurement
+            _draw_matvec(thf[k], gen, zp, TY, r)
+            for i in range(p):
+                Y[r, i] += TY[r, i]
+        for r in range(B):
+            # input, saturated, and its cost
             for i in range(m):
-                pk_out[run, i] = PK[r, i]
+                if open_loop:
+                    U[r, i] = u0[k, i]
+                else:
+                    acc = Lg[k, i, 0] * DXH[r, 0]
+                    for j in range(1, n):
+                        acc += Lg[k, i, j] * DXH[r, j]
+                    U[r, i] = u0[k, i] - acc
+                U[r, i] = min(max(U[r, i], -lim[i]), lim[i])
+                DU[r, i] = U[r, i] - u0[k, i]
+                if abs(U[r, i]) > PK[r, i]:
+                    PK[r, i] = abs(U[r, i])
+            uc = 0.0
+            for i in range(m):
+                acc = R0[i, 0] * DU[r, 0]
+                for j in range(1, m):
+                    acc += R0[i, j] * DU[r, j]
+                uc = acc * DU[r, i] if i == 0 else uc + acc * DU[r, i]
+            UC[r, 0] += T * uc
+            if run0 + r < st:
+                for i in range(n):
+                    xh[run0 + r, k, i] = xn[k * s, i] + DXH[r, i]
+                for i in range(m):
+                    us[run0 + r, k, i] = U[r, i]
+                for i in range(p):
+                    ys[run0 + r, k, i] = Y[r, i]
+            # one-step-ahead predictor
+            for i in range(n):
+                acc = Acl[k, i, 0] * DXH[r, 0]
+                for j in range(1, n):
+                    acc += Acl[k, i, j] * DXH[r, j]
+                NXT[r, i] = acc
+            for i in range(n):
+                acc = Gam[k, i, 0] * DU[r, 0]
+                for j in range(1, m):
+                    acc += Gam[k, i, j] * DU[r, j]
+                NXT[r, i] += acc
+            for i in range(p):
+                TY[r, i] = Y[r, i] - y0[k, i]
+            for i in range(n):
+                acc = Hg[k, i, 0] * TY[r, 0]
+                for j in range(1, p):
+                    acc += Hg[k, i, j] * TY[r, j]
+                DXH[r, i] = NXT[r, i] + acc
+        # the plant over the interval
+        h = T / (s * q)
+        step = 0
+        for j in range(s):
+            G = noise[k * s + j]
+            if held:  # one draw held over the design step
+                for r in range(B):
+                    _draw_matvec(G, gen, zn, C, r)
+            for _ in range(q):
+                rk4_step_kernel(f, fp, X, U, t[k] + step * h, h, C, K1, K2, K3, K4, XT, X)
+                if not held:
+                    for r in range(B):
+                        _draw_matvec(G, gen, zn, E, r)
+                        for i in range(n):
+                            X[r, i] += E[r, i]
+                step += 1
+            if j < s - 1:
+                _node(k * s + j + 1, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs)
+    _node(N * s, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs)
+    if not _sample(D, nreal, sample_sums, N, bad, run0):
+        return
+    for r in range(nreal):
+        run = run0 + r
+        if run < st:
+            for i in range(n):
+                xh[run, N, i] = xn[N * s, i] + DXH[r, i]
+        total = ACC[r, 0]
+        for i in range(1, n):
+            total += ACC[r, i]
+        total += UC[r, 0]
+        term = 0.0
+        for i in range(n):
+            acc = F0[i, 0] * D[r, 0]
+            for j in range(1, n):
+                acc += F0[i, j] * D[r, j]
+            term = acc * D[r, i] if i == 0 else term + acc * D[r, i]
+        cost[run] = total + term
+        for i in range(n):
+            fe[run, i] = D[r, i]
+            mdev_out[run, i] = MDEV[r, i]
+        for i in range(m):
+            pk_out[run, i] = PK[r, i]
 
 
 def run_chunk(plan: Plan, kernels: ModelKernels, b0: int, nb: int) -> BlockResults:
@@ -234,9 +241,6 @@ def run_chunk(plan: Plan, kernels: ModelKernels, b0: int, nb: int) -> BlockResul
     r0 = b0 * B
     real = min(plan.runs - r0, nb * B)
     st = max(0, min(plan.R_store - r0, real))
-    Z = np.empty((nb, plan.draws_per_block))
-    for i in range(nb):
-        plan.generator(b0 + i).standard_normal(out=Z[i])
     npairs = n * (n + 1) // 2
     cost, fe, mdev, pk = np.empty(real), np.empty((real, n)), np.empty((real, n)), np.empty((real, m))
     node_sums = np.zeros((nb, N * s + 1, 2 * n))
@@ -245,17 +249,20 @@ def run_chunk(plan: Plan, kernels: ModelKernels, b0: int, nb: int) -> BlockResul
     ys, xh = np.empty((st, N, p)), np.empty((st, N + 1, n))
     bad = np.full(2, -1, dtype=np.int64)
     lim = np.full(m, np.inf) if plan.lim is None else np.asarray(plan.lim, dtype=float)
+
     def c(a):  # writable C-contiguous copies: the loop's signature takes plain arrays
         return np.array(a, dtype=float, order="C")
 
-    _kernel(kernels.f, kernels.g, kernels.f_params, kernels.g_params, Z, c(comp.t_samples), s, plan.q,
-            plan.held, c(plan.noise_factor), c(plan.sig0), c(plan.x0_mean), c(comp.dxhat0),
-            c(comp.u_nominal), c(comp.y_nominal), c(comp.x_nominal), c(plan.sqrt_w), c(plan.q_factor),
-            c(plan.R0), c(plan.F0), c(comp.L), c(comp.Phi - comp.H @ comp.C), c(comp.Gamma), c(comp.H),
-            c(plan.th_factor), c(lim), plan.open_loop, real, st, cost, fe, mdev, pk, node_sums, sample_sums,
-            xs, us, ys, xh, bad, np.zeros((14, B, n)), np.zeros((5, B, m)), np.zeros((2, B, p)))
-    if bad[0] >= 0:
-        raise plan.check_finite(r0 + int(bad[0]), int(bad[1]))
+    shared = (c(comp.t_samples), s, plan.q, plan.held, c(plan.noise_factor), c(plan.sig0), c(plan.x0_mean),
+              c(comp.dxhat0), c(comp.u_nominal), c(comp.y_nominal), c(comp.x_nominal), c(plan.sqrt_w),
+              c(plan.q_factor), c(plan.R0), c(plan.F0), c(comp.L), c(comp.Phi - comp.H @ comp.C),
+              c(comp.Gamma), c(comp.H), c(plan.th_factor), c(lim), plan.open_loop, real, st, cost, fe, mdev, pk)
+    work = (np.zeros((15, B, n)), np.zeros((5, B, m)), np.zeros((3, B, p)))
+    for i in range(nb):
+        _kernel(kernels.f, kernels.g, kernels.f_params, kernels.g_params, plan.generator(b0 + i), i * B,
+                *shared, node_sums[i], sample_sums[i], xs, us, ys, xh, bad, *work)
+        if bad[0] >= 0:
+            raise plan.check_finite(r0 + int(bad[0]), int(bad[1]))
     stored = {"x": xs, "u": us, "y": ys, "xhat": xh} if st else {}
     return BlockResults(meta=plan_meta(plan, "compiled"), first_block=b0, blocks=nb, cost=cost,
                         final_error=fe, max_deviation=mdev, peak_input=pk, node_sums=node_sums,

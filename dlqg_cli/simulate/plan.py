@@ -128,20 +128,15 @@ class Plan:
         return -(-self.runs // BLOCK_SIZE)
 
     # -- random numbers -------------------------------------------------------------
-    @property
-    def draws_per_block(self) -> int:
-        """Normals one block draws: initial states, then per interval measurements and noise."""
-        return BLOCK_SIZE * (self.n + self.N * (self.p + self.noise_draws * self.n))
-
     def generator(self, block: int) -> np.random.Generator:
         """Block *block*'s generator, ``PCG64(SeedSequence([seed, block]))``.
 
         It draws, in this order: ``(64, n)`` initial-state normals, then for
         each interval ``k = 0 .. N-1`` the ``(64, p)`` measurement normals and
-        the ``(noise_draws, 64, n)`` process normals. One call for all of them
-        (``draws_per_block`` numbers) gives the same numbers as consecutive
-        calls in this order: the compiled engine draws a block at once, the
-        numpy engine interval by interval.
+        the ``(noise_draws, 64, n)`` process normals. The numpy engine draws
+        them interval by interval in arrays, the compiled engine one by one
+        as it consumes them (numba's ``standard_normal`` is numpy's algorithm:
+        the same numbers).
         """
         return np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, block])))
 
