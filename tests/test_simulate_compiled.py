@@ -234,3 +234,23 @@ def test_external_controller_reproduces_the_builtin_compensator(ibm_setup):
     # export's C controller must meet 1e-9 against `dlqg simulate`: this path gives 1e-15
     np.testing.assert_allclose(a.cost, b.cost, rtol=1e-10)
     np.testing.assert_allclose(a.xhat, b.xhat, rtol=1e-10, atol=1e-12)
+
+
+def test_engine_choice_errors_name_the_key(ibm_setup):
+    from dlqg_cli.errors import ConfigError
+
+    prob, comp, unc = ibm_setup
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    with pytest.raises(ConfigError, match="expected one of") as err:
+        _run(prob, comp, unc, runs=1, seed=0, engine="fast")
+    assert err.value.key == "simulation.engine"
+    with pytest.raises(ConfigError, match="numpy engine only") as err:
+        _run(prob, comp, unc, runs=1, seed=0, engine="compiled", controller=LinearCompensator(comp))
+    assert err.value.key == "simulation.engine"
+    from example_user_model import pendulum
+
+    from dlqg_cli.simulate.run import _kernels
+
+    with pytest.raises(ConfigError, match="no compiled kernels"):
+        _kernels(pendulum(), "compiled", None)
+    assert _kernels(pendulum(), "auto", None) is None  # a user model runs on numpy
