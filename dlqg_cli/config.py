@@ -131,7 +131,7 @@ KEYS: dict[str, dict[str, Key]] = {
         "seed": _k("int", 0, "seed of the random number generator"),
         "store_runs": _k("int", 10, "number of runs whose full trajectories are stored"),
         "chunk_size": _k("int", None, "runs simulated at once (default: chosen for memory)"),
-        "noise_substeps": _k("int", 1, "noise increments per RK4 step (finer noise grid)"),
+        "noise_substeps": _k("int", 1, "plant RK4 steps (each with its noise increment) per design RK4 step"),
         "workers": _k("int", 1, "threads simulating chunks in parallel (results do not change)"),
         "u_limit": _k("vec+:m", None, "actuator saturation |u_i| <= u_limit_i"),
         "plant": _k("table", None, "model parameters of the simulated plant that differ from [model]"),
