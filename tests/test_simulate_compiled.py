@@ -150,12 +150,13 @@ def _run(prob, comp, unc, **kw):
     return simulate(prob.model, comp, unc, prob.Q0, prob.R0, prob.F0, **kw)
 
 
-@pytest.mark.parametrize("convention", ["intensity", "held_step_variance"])
-def test_compiled_engine_reproduces_the_numpy_engine(ibm_setup, convention):
+@pytest.mark.parametrize("convention,q", [("intensity", 1), ("held_step_variance", 1), ("intensity", 2),
+                                          ("held_step_variance", 3)])
+def test_compiled_engine_reproduces_the_numpy_engine(ibm_setup, convention, q):
     prob, comp, unc = ibm_setup
     unc = Uncertainty(unc.x0_mean, unc.Sigma0, unc.Xi if convention == "intensity" else 0.007 * unc.Xi,
                       unc.Theta, convention)
-    kw = {"runs": 150, "seed": 3, "store_runs": 70, "u_limit": [22.0, 8.0]}
+    kw = {"runs": 150, "seed": 3, "store_runs": 70, "u_limit": [22.0, 8.0], "noise_substeps": q}
     a = _run(prob, comp, unc, engine="numpy", **kw)
     b = _run(prob, comp, unc, engine="compiled", **kw)
     assert (a.engine, b.engine) == ("numpy", "compiled")
