@@ -107,7 +107,8 @@ KEYS: dict[str, dict[str, Key]] = {
     "noise": {
         "x0_mean": _k("vec:n", None, "mean initial state xbar_0 (default trajectory.x_initial)"),
         "Sigma0": _k("mat:n", _REQUIRED, "covariance of the initial state", check="psd"),
-        "Xi": _k("mat:n", _REQUIRED, "process noise: white-noise intensity (eq. 5) or held-step variance (see Xi_convention)", check="psd"),
+        "Xi": _k("mat:n", _REQUIRED, "process noise: white-noise intensity (eq. 5) or held-step variance "
+                 "(see Xi_convention)", check="psd"),
         "Theta": _k("mat:p", _REQUIRED, "covariance of each sampled measurement error", check="pd"),
         "Xi_convention": _k("str", "intensity", "'intensity' (eq. 5) or 'held_step_variance': a draw of "
                             "N(0, Xi) held over each RK4 step (section 5; the design uses Xi T/substeps)",
