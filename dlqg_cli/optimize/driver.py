@@ -18,10 +18,11 @@ import numpy as np
 from ..errors import NumericalError
 from ..integrate import integrate_zoh, node_times
 from .problem import OptimizeProblem, OptimizeResult
+from .solve import _KKT_TOL
 from .quadratic import _quadratic
 from .sample_time import _fixed_sample_time
 from .starts import _time_fixed_N
-from .transcription import _Context, _describe_violation
+from .transcription import _Context, _describe_violation, _overflow_error, _overflowed
 
 
 def _single_thread_blas():
@@ -72,7 +73,9 @@ def optimize(model: Any, problem: OptimizeProblem,
             best, cands = _time_fixed_N(ctx, int(P.segments))
             ctx.records += [c.record() for c in cands]
             if not best.feasible:
-                lv = best.least_violation if best.least_violation is not None else np.full(ctx.n, np.nan)
+                lv = best.least_violation
+                if _overflowed(lv):
+                    raise _overflow_error(f"with segments = {P.segments}")
                 raise NumericalError(
                     f"trajectory.x_final unreachable with segments = {P.segments}: no start reached it "
                     f"({_describe_violation(ctx, lv)} left"
@@ -118,7 +121,7 @@ def optimize(model: Any, problem: OptimizeProblem,
     if converged:
         msg = f"converged: {best.kind}, {best.iterations} iterations, KKT residual {best.kkt:.1e}"
     else:
-        msg = f"NOT converged ({best.message}; KKT residual {best.kkt:.1e}, terminal error {err:.1e})"
+        msg = _not_converged_message(best, err, P.terminal_tol, info.get("max_state_bound_violation"))
     return OptimizeResult(
         t_samples=t_samples, u=U, t_nodes=node_times(t_samples, ctx.s), x_nodes=x_nodes,
         objective=float(objective), final_time=float(t_f), sample_time=float(t_f / N), segments=N,
@@ -126,3 +129,19 @@ def optimize(model: Any, problem: OptimizeProblem,
         max_terminal_error=err, solve_seconds=time.perf_counter() - t_start, starts=ctx.records,
         message=msg, substeps=ctx.s, energy=float(np.sum(U**2) * t_f / N), bound_fraction=bound_fraction,
         info=info)
+
+
+def _not_converged_message(best: Any, err: float, terminal_tol: float, bound_violation: float | None) -> str:
+    """Why a returned result is not converged, reason first; the solver's own words come last,
+    marked as such (SLSQP may say "terminated successfully" about a point that fails our checks)."""
+    reasons = []
+    if not err <= terminal_tol:
+        reasons.append(f"x_final missed by {err:.1e} (terminal_tol {terminal_tol:g})")
+    if bound_violation is not None and bound_violation > max(terminal_tol, 1e-9):
+        reasons.append(f"a state bound violated by {bound_violation:.1e}")
+    if not best.kkt <= _KKT_TOL:
+        reasons.append(f"the end point is not a certified optimum (first-order KKT residual {best.kkt:.1e} "
+                       f"> {_KKT_TOL:g})")
+    if not reasons:
+        reasons.append("the solver stopped before its convergence test passed")
+    return f"NOT converged: {'; '.join(reasons)} [solver: {best.message}]"

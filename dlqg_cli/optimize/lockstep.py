@@ -12,6 +12,8 @@ from __future__ import annotations
 import threading
 from typing import Any, Callable, Sequence
 
+import numpy as np
+
 from .engine import _Engine
 from .trajectory import _Eval, _Request
 
@@ -79,9 +81,14 @@ class _Lockstep:
             with cond:
                 events.append(ev)
 
+        # numpy's error state is per thread: the jobs inherit the caller's (optimize()
+        # silences overflow in trial points; a new thread would print multi-line warnings)
+        errstate = np.geterr()
+
         def worker(i: int) -> None:
             try:
-                outcome[i] = jobs[i](make_eval(i), emit)
+                with np.errstate(**errstate):
+                    outcome[i] = jobs[i](make_eval(i), emit)
             except BaseException as exc:  # noqa: BLE001 - handed to the calling thread
                 failed[i] = exc
             finally:

@@ -373,6 +373,7 @@ class _Candidate:
     least_violation: NDArray | None = None  # terminal error (state units) of a failed start
     nodes: NDArray | None = None  # the trajectory of z
     kkt: float = math.inf
+    overflowed: bool = False  # the start's trajectory left the floating-point range
 
     def record(self) -> StartRecord:
         return StartRecord(kind=self.kind, segments=self.N, t_f=self.t_f, objective=self.objective,

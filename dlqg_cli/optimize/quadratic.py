@@ -19,7 +19,7 @@ from .lockstep import _Lockstep
 from .problem import _Candidate
 from .solve import _feasible_at, _run_fixed
 from .trajectory import _Eval, _Request, _Traj
-from .transcription import _Context, _FixedNLP, _describe_violation, _state_scale
+from .transcription import _Context, _FixedNLP, _describe_violation, _overflow_error, _overflowed, _state_scale
 
 
 class _QuadModel:
@@ -96,6 +96,8 @@ def _quadratic(ctx: _Context) -> _Candidate:
         ok, v0, viol, its = _feasible_at(qctx, N, T_f, [v0, np.zeros_like(v0)], u_scale)
         if not ok:
             ev = qctx.engine.evaluate([_Request(_Traj(), v0.reshape(N, m) * u_scale, nlp.h)])[0]
+            if _overflowed(ev.x_end) or not np.isfinite(viol):
+                raise _overflow_error(f"in final_time {T_f:g} s")
             raise NumericalError(f"trajectory.x_final unreachable in final_time {T_f:g} s: "
                                  f"{_describe_violation(ctx, ev.x_end[:n] - ctx.xf)} with u at its bounds")
     J0 = [1.0]

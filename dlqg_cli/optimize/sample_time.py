@@ -16,7 +16,7 @@ from ..errors import NumericalError
 from .problem import StartRecord, _Candidate
 from .solve import _feasible_at, _run_fixed
 from .starts import _coarsest, _time_fixed_N
-from .transcription import _Context, _FixedNLP, _describe_violation
+from .transcription import _Context, _FixedNLP, _describe_violation, _overflow_error, _overflowed
 
 
 def _stretch(v: NDArray, N_from: int, t_from: float, N_to: int, t_to: float) -> NDArray:
@@ -64,6 +64,8 @@ def _fixed_sample_time(ctx: _Context) -> tuple[_Candidate, dict]:
     best_t, cands = _time_fixed_N(ctx, Nc)
     ctx.records += [c.record() for c in cands]
     if not best_t.feasible:
+        if _overflowed(best_t.least_violation):
+            raise _overflow_error(f"on {Nc} intervals")
         raise NumericalError(f"trajectory.x_final unreachable on {Nc} intervals at any final time: "
                              f"{_describe_violation(ctx, best_t.least_violation)}")
     t_star = best_t.t_f
@@ -95,6 +97,8 @@ def _fixed_sample_time(ctx: _Context) -> tuple[_Candidate, dict]:
         while not feasible(N):
             if N >= P.max_segments:
                 viol = tested[N][1]
+                if not np.isfinite(viol):
+                    raise _overflow_error(f"with sample_time {T:g} s on {N} intervals")
                 raise NumericalError(
                     f"trajectory.x_final unreachable with sample_time {T:g} s within max_segments = "
                     f"{P.max_segments} (final time {P.max_segments * T:g} s; the time-optimal final time is "

@@ -142,7 +142,7 @@ def _least_violation(point: _Point, nlp: _TimeNLP, v0: NDArray, tau: float, max_
 
 def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArray, _Eval], float],
                 grad: Callable[[NDArray, _Eval], NDArray], iters: int = 12,
-                active_tol: float = 1e-9) -> tuple[NDArray, bool, int]:
+                active_tol: float = 1e-9, ineq_tol: float = 1e-10) -> tuple[NDArray, bool, int]:
     """Primal active-set Newton on the KKT conditions, to round-off.
 
     Variables in the active set stay on their bound; on the free ones,
@@ -155,6 +155,12 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
     stationarity a bound whose multiplier has the wrong sign is released.
     SLSQP's BFGS Hessian leaves t_f creeping for many iterations once the
     active set is nearly right; a few of these steps finish it.
+
+    A state bound counts as active (an equality) when its scaled value is
+    below ``ineq_tol``; the active bounds that are linearly dependent on the
+    equalities and on earlier active bounds in the free variables are left
+    out (a state riding its bound over many nodes gives many dependent
+    rows), so that the Newton system stays regular.
 
     Returns (z, converged, steps): converged when the step and the
     constraint are at round-off, no bound asks to be released and the
@@ -172,16 +178,18 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
         c = nlp.ceq(ev)
         J = nlp.jeq(ev, z)
         act = None
-        if nlp.brows:
-            cin = nlp.cin(ev, z)
-            act = cin <= 1e-10
-            if act.any():
-                c = np.concatenate([c, cin[act]])
-                J = np.concatenate([J, nlp.jin(ev, z)[act]])
-        g = grad(z, ev)
         free = ~(at_hi | at_lo)
         F = np.flatnonzero(free)
         nF = F.size
+        if nlp.brows:
+            cin = nlp.cin(ev, z)
+            act = np.flatnonzero(cin <= ineq_tol)
+            if act.size:
+                Jin = nlp.jin(ev, z)
+                act = act[_independent_rows(J[:, F], Jin[act][:, F])]
+                c = np.concatenate([c, cin[act]])
+                J = np.concatenate([J, Jin[act]])
+        g = grad(z, ev)
         if nF == 0 or nF < J.shape[0]:
             break
         JF = J[:, F]
@@ -212,7 +220,7 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
         H = np.empty((nF, nF))
         for jj, (zj, evj) in enumerate(zip(zs, evs)):
             Jj = nlp.jeq(evj, zj)
-            if act is not None and act.any():
+            if act is not None and act.size:
                 Jj = np.concatenate([Jj, nlp.jin(evj, zj)[act]])
             dL = (grad(zj, evj) - g) - (Jj - J).T @ lam
             H[:, jj] = dL[F] / eps[jj]
@@ -238,7 +246,8 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
         # backtracking on the exact-penalty merit f + rho |ceq|_1
         rho = 2.0 * float(np.max(np.abs(lam_new), initial=0.0)) + 1e-8
         f0 = float(objective(z, ev))
-        phi0 = f0 + rho * float(np.sum(np.abs(c)))
+        viol0 = c if not nlp.brows else np.concatenate([nlp.ceq(ev), np.minimum(cin, 0.0)])  # as for phi below
+        phi0 = f0 + rho * float(np.sum(np.abs(viol0)))
         slope = float(g[F] @ d) - rho * float(np.sum(np.abs(c)))
         alpha = amax
         accepted = False
@@ -250,7 +259,7 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
             znew = np.clip(znew, lo, hi)
             evn = point.at(znew, False)
             cn = nlp.ceq(evn)
-            if act is not None and act.any():
+            if nlp.brows:  # every state bound, active or not: a step must not jump over one
                 cn = np.concatenate([cn, np.minimum(nlp.cin(evn, znew), 0.0)])
             if np.all(np.isfinite(cn)):
                 phi = float(objective(znew, evn)) + rho * float(np.sum(np.abs(cn)))
@@ -259,6 +268,10 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
                     break
             alpha *= 0.5
         if not accepted:
+            # at round-off the merit test cannot pass (many active rows each at 1e-15): a step
+            # that small from a point that satisfies the constraints is convergence
+            ok = bool(np.max(np.abs(d)) <= 1e-11 * max(1.0, float(np.max(np.abs(z[F]))))
+                      and np.max(np.abs(c), initial=0.0) <= 1e-12)
             break
         if alpha == amax and amax < 1.0:
             (at_hi if d[jb] > 0 else at_lo)[F[jb]] = True
@@ -268,6 +281,31 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
             ok = True
             break
     return z, ok, steps
+
+
+def _independent_rows(base: NDArray, rows: NDArray, rtol: float = 1e-9) -> NDArray:
+    """Indices of ``rows`` (k, nF) that, added in order to the rows of ``base``,
+    each raise the rank (Gram-Schmidt against what was kept; relative tolerance ``rtol``)."""
+    basis: list[NDArray] = []
+
+    def residual(r: NDArray) -> NDArray:
+        for q in basis:
+            r = r - (q @ r) * q
+        return r
+
+    for b in base:  # the equalities come first and are always kept
+        r = residual(np.asarray(b, dtype=float))
+        nr = float(np.linalg.norm(r))
+        if nr > rtol * max(float(np.linalg.norm(b)), 1e-300):
+            basis.append(r / nr)
+    keep = []
+    for i, row in enumerate(rows):
+        r = residual(np.asarray(row, dtype=float))
+        nr = float(np.linalg.norm(r))
+        if nr > rtol * max(float(np.linalg.norm(row)), 1e-300):
+            basis.append(r / nr)
+            keep.append(i)
+    return np.array(keep, dtype=int)
 
 
 def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters: int = 4,

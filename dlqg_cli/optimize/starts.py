@@ -22,7 +22,8 @@ from .problem import _Candidate
 from .solve import _ABANDONED, _FEAS_TOL, _KKT_TOL, _STALLED, _kkt_residual, _least_violation, _newton_kkt, _polish, _slsqp
 from .switching import _SwitchNLP, _Switching, _refine, _resample_nodes
 from .trajectory import _Traj
-from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _bound_scale, _state_scale, _time_scale
+from .transcription import (_Context, _NonFinite, _Point, _TimeNLP, _bound_scale, _rk4_time_limit, _state_scale,
+                            _time_scale)
 
 
 def _bang_bang(N: int, v_lin: NDArray, m: int, flip: Sequence[int] = (), split: Sequence[float] | None = None) -> NDArray:
@@ -44,6 +45,12 @@ def _bang_bang(N: int, v_lin: NDArray, m: int, flip: Sequence[int] = (), split: 
     return v.ravel()
 
 
+# Scaled state-bound value below which Newton's KKT step is retried with the bound
+# active: SLSQP may stop with a state riding 1e-7 short of its bound (double
+# integrator, x_max = [2, 0.7]), which the default 1e-10 does not identify.
+_NEAR_ACTIVE = 1e-6
+
+
 def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx: _Context) -> _Candidate:
     """Polish, evaluate and classify the end point of a time-optimal run."""
     point.exact()
@@ -52,10 +59,15 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
         if cand.status != _ABANDONED:  # an abandoned start is far from its optimum: no finishing
             zn, ok, steps = _newton_kkt(point, nlp, z, _tau_obj, _tau_grad)
             cand.iterations += steps
+            if not ok and nlp.brows:
+                zl, ok, steps = _newton_kkt(point, nlp, z, _tau_obj, _tau_grad, ineq_tol=_NEAR_ACTIVE)
+                cand.iterations += steps
+                zn = zl if ok else zn
             z = zn if ok else _polish(point, nlp, zn)
         ev = point.at(z, False)
     except _NonFinite:
         cand.message += "; the trajectory overflowed"
+        cand.overflowed = True
         return cand
     err = float(np.max(np.abs(ev.x_end - ctx.xf)))
     bviol = float(-np.min(nlp.cin(ev) * _bound_scale(nlp), initial=0.0)) if nlp.brows else 0.0
@@ -107,42 +119,88 @@ class _Race:
         return max(1.5 * self.first, self.first + 10)
 
 
+# A start whose trajectory overflows is retried at a shorter final time, up to
+# this many times: the same guess then moves the plant less far and less fast
+# (the IBM robot under gravity 1 m/s^2 overflows from its bang-bang guess at
+# 3.2 s and converges from it at 1.9 s).
+_OVERFLOW_RETRIES = 3
+_OVERFLOW_SHRINK = 0.6
+
+
 def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | None,
               v_feas: NDArray | None = None, t_feas: float | None = None,
-              seed: NDArray | None = None, race: _Race | None = None):
-    """A lock-step job: [continuation] -> SLSQP -> polish -> classification.
+              seed: NDArray | None = None, race: _Race | None = None, ascent: bool = False):
+    """A lock-step job: [continuation or ascent] -> SLSQP -> polish -> classification.
 
     With ``z0 = None`` the start is the *continuation*: a feasible input at
-    the slow final time ``t_feas`` (lengthened by 1.5x until feasible), then
-    ``t_f`` shortened by 15 % steps while feasibility can be restored, then
-    SLSQP from the shortest feasible point."""
+    the slow final time ``t_feas`` (lengthened by 1.5x until feasible, never
+    past :func:`_rk4_time_limit`), then ``t_f`` shortened by 15 % steps while
+    feasibility can be restored, then SLSQP from the shortest feasible point.
+    With ``ascent`` the start approaches from below instead: the least
+    violation at ``t_f = 0.1 t_feas`` from ``v_feas``, then ``t_f`` lengthened
+    by 15 % steps (each warm-started) until x_final is reached, up to
+    ``1.5 t_feas``; the first feasible t_f is near the optimum even when slow
+    motions are not easier (a pendulum swing-up, whose linearised estimate
+    t_feas is far too long).
+    A start that overflows is retried from its guess at a shorter final time
+    (``_OVERFLOW_RETRIES``)."""
     P = ctx.problem
+    t_limit = _rk4_time_limit(ctx, nlp.N)
 
-    def job(evaluate: Callable, emit: Callable) -> _Candidate:
+    def attempt(evaluate: Callable, emit: Callable, shrink: float, cand: _Candidate) -> _Candidate:
         traj = _Traj(seed)
         point = _Point(evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
-        cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
         tag = {"start": idx, "kind": kind, "segments": nlp.N}
-        zstart = z0
+        zstart = None if z0 is None else np.concatenate([z0[:-1], z0[-1:] * shrink])
         try:
-            if zstart is None:
-                t = float(t_feas)
+            if ascent:
+                t = 0.1 * float(t_feas) * shrink
                 v = np.array(v_feas, dtype=float)
-                for attempt in range(8):
+                while True:
+                    v, viol, nf = _least_violation(point, nlp, v, t / nlp.t_ref)
+                    cand.iterations += nf
+                    emit({**tag, "phase": "ascent", "iteration": cand.iterations, "t_f": t, "violation": viol})
+                    if viol <= _FEAS_TOL:
+                        break
+                    if 1.15 * t > min(1.5 * float(t_feas) * shrink, t_limit) or not np.isfinite(viol):
+                        cand.t_f = t
+                        cand.message = f"no feasible input found up to t_f = {t:.6g}"
+                        cand.overflowed = not np.isfinite(viol)
+                        if np.isfinite(viol):
+                            ev = point.at(np.concatenate([v, [t / nlp.t_ref]]), False, exact=True)
+                            cand.least_violation = ev.x_end - ctx.xf
+                            cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
+                        return cand
+                    t *= 1.15
+                zstart = np.concatenate([v, [t / nlp.t_ref]])
+            if zstart is None:
+                t = float(t_feas) * shrink
+                v = np.array(v_feas, dtype=float) / shrink**2
+                best = (math.inf, t, v)  # the least violation seen while lengthening
+                for _ in range(8):
                     v, viol, nf = _least_violation(point, nlp, v, t / nlp.t_ref)
                     cand.iterations += nf
                     emit({**tag, "phase": "feasibility", "iteration": cand.iterations, "t_f": t,
                           "violation": viol})
                     if viol <= _FEAS_TOL:
                         break
+                    if viol < best[0]:
+                        best = (viol, t, v)
+                    if 1.5 * t > t_limit:
+                        t = math.inf  # no slower motion is worth trying
+                        break
                     t *= 1.5
                     v = np.clip(v / 1.5**2, -1.0, 1.0)  # about the same motion, slower
-                else:
-                    ev = point.at(np.concatenate([v, [t / nlp.t_ref]]), False, exact=True)
-                    cand.least_violation = ev.x_end - ctx.xf
-                    cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
-                    cand.t_f = t
-                    cand.message = f"no feasible input found up to t_f = {t:.6g}"
+                if not viol <= _FEAS_TOL:
+                    viol, t_best, v_best = best
+                    cand.t_f = t_best
+                    cand.message = f"no feasible input found up to t_f = {max(t_best, t if np.isfinite(t) else 0):.6g}"
+                    if np.isfinite(viol):
+                        ev = point.at(np.concatenate([v_best, [t_best / nlp.t_ref]]), False, exact=True)
+                        cand.least_violation = ev.x_end - ctx.xf
+                        cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
+                    else:
+                        cand.overflowed = True
                     return cand
                 for _ in range(6):
                     tt = 0.85 * t
@@ -164,6 +222,19 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
             cand = _finish_time(point, nlp, cand, z, ctx)
         except _NonFinite:
             cand.message = "the trajectory overflowed"
+            cand.overflowed = True
+        return cand
+
+    def job(evaluate: Callable, emit: Callable) -> _Candidate:
+        cand = attempt(evaluate, emit, 1.0, _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp))
+        shrink = 1.0
+        for _ in range(_OVERFLOW_RETRIES):
+            if not cand.overflowed or cand.status == _ABANDONED or ascent:  # ascent began at its shortest
+                break
+            shrink *= _OVERFLOW_SHRINK
+            retry = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations)
+            cand = attempt(evaluate, emit, shrink, retry)
+            cand.message = f"retried at {shrink:.3g} x its final time after an overflow: {cand.message}"
         if race is not None and cand.converged:
             race.report(cand.iterations)
         return cand
@@ -210,8 +281,21 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
             cand.status, cand.message = status, msg
             cand.iterations += nit
             cand = _finish_time(point, nlp, cand, z, ctx)
+            if structure is not None and not cand.feasible and cand.status != _ABANDONED:
+                # the switch-time path lost x_final (a coarse input with a coast arc on a state
+                # bound is no bang-bang structure): the refined coarse input nearly reaches it
+                z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
+                point = _Point(evaluate, _Traj(seed), nlp.unpack, nodes=ctx.bounded_states)
+                z, status, nit, msg = _slsqp(point, nlp, z0, fun=_tau_obj, grad=_tau_grad,
+                                             maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
+                                             tag={**tag, "phase": "optimize"}, race=race, offset=cand.iterations)
+                retry = _Candidate(kind=f"{coarse.kind}>{nlp.N}", N=nlp.N, z=None, nlp=nlp,
+                                   iterations=cand.iterations + nit, status=status,
+                                   message=f"{msg} (after the switching-time path lost x_final)")
+                cand = _finish_time(point, nlp, retry, z, ctx)
         except _NonFinite:
             cand.message = "the trajectory overflowed"
+            cand.overflowed = True
         if cand.converged:
             race.report(cand.iterations)
         return cand
@@ -242,11 +326,57 @@ def _start_kinds(count: int, m: int) -> list[str]:
     return kinds[:count]
 
 
+# Coarse grids tried by _time_fixed_N before it gives up: Nc, 2 Nc, 4 Nc, 8 Nc (capped at N).
+_COARSE_LEVELS = 4
+
+
+def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
+                   ascent: bool = False) -> tuple[list[_Candidate], float]:
+    """Every start of the search on the coarse grid of Nc intervals, in lock-step.
+
+    With ``ascent`` the only start is an ``ascent`` (t_f approached from
+    below): used on the finer grids tried once every start has failed on the
+    first one (the other starts would repeat their failure there, at more cost).
+
+    Sets the constraint scale ``ctx.x_scale`` for this grid; returns the
+    candidates and the reference final time of their transcription."""
+    P = ctx.problem
+    m = ctx.m
+    t_lin, v_lin = _time_scale(ctx, Nc)
+    ctx.x_scale = _state_scale(ctx, Nc, t_lin, v_lin)
+    t_ref = t_lin
+    t_bb = t_lin * math.sqrt(2.0 / 3.0)  # the double integrator's bang-bang time for this estimate
+
+    nlp = _TimeNLP(ctx, Nc, t_ref)
+    race = _Race()
+    jobs = []
+    for idx, kind in enumerate(_start_kinds(P.starts, m) if not ascent else []):
+        if kind == "continuation":
+            jobs.append(_time_job(ctx, nlp, kind, idx, None, v_feas=v_lin, t_feas=t_lin, race=race))
+            continue
+        if kind == "bang-bang":
+            v0, tb = _bang_bang(Nc, v_lin, m), t_bb
+        elif kind == "bang-bang-mirrored":
+            v0, tb = _bang_bang(Nc, v_lin, m, flip=(1,)), t_bb
+        else:
+            split = rng.uniform(0.3, 0.7, m)
+            flip = tuple(np.flatnonzero(rng.random(m) < 0.5))
+            v0, tb = _bang_bang(Nc, v_lin, m, flip=flip, split=split), t_bb * rng.uniform(0.8, 1.3)
+        jobs.append(_time_job(ctx, nlp, kind, idx, np.concatenate([v0, [tb / t_ref]]), race=race))
+    if ascent:
+        jobs.append(_time_job(ctx, nlp, "ascent", len(jobs), None, v_feas=_bang_bang(Nc, v_lin, m),
+                              t_feas=t_lin, race=race, ascent=True))
+    return ctx.lockstep.run(jobs, between_rounds=race.commit), t_ref
+
+
 def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
     """Robust time-optimal solve on N intervals. Returns (best, every candidate).
 
     1. A coarse grid of ``Nc = max(4, ceil((n+1)/m) + 2)`` intervals (5 for the
-       robot), or N itself when smaller.
+       robot), or N itself when smaller. If no start reaches x_final there,
+       steps 2-3 are repeated on 2 Nc, 4 Nc and 8 Nc intervals (at most N)
+       with a single ``ascent`` start (t_f approached from below): a
+       structure with several switches (a swing-up) may not fit on Nc.
     2. Final-time scale from the linearisation along the free motion
        (:func:`_time_scale`), constraint scale from probing inputs
        (:func:`_state_scale`).
@@ -270,33 +400,17 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
     step-length change (~1e-7 here).
     """
     P = ctx.problem
-    m = ctx.m
-    Nc = min(N, _coarsest(ctx))
-    t_lin, v_lin = _time_scale(ctx, Nc)
-    ctx.x_scale = _state_scale(ctx, Nc, t_lin, v_lin)
-    t_ref = t_lin
     rng = np.random.default_rng(P.seed)
     everything: list[_Candidate] = []
-    t_bb = t_lin * math.sqrt(2.0 / 3.0)  # the double integrator's bang-bang time for this estimate
-
-    nlp = _TimeNLP(ctx, Nc, t_ref)
-    race = _Race()
-    jobs = []
-    for idx, kind in enumerate(_start_kinds(P.starts, m)):
-        if kind == "continuation":
-            jobs.append(_time_job(ctx, nlp, kind, idx, None, v_feas=v_lin, t_feas=t_lin, race=race))
-            continue
-        if kind == "bang-bang":
-            v0, tb = _bang_bang(Nc, v_lin, m), t_bb
-        elif kind == "bang-bang-mirrored":
-            v0, tb = _bang_bang(Nc, v_lin, m, flip=(1,)), t_bb
-        else:
-            split = rng.uniform(0.3, 0.7, m)
-            flip = tuple(np.flatnonzero(rng.random(m) < 0.5))
-            v0, tb = _bang_bang(Nc, v_lin, m, flip=flip, split=split), t_bb * rng.uniform(0.8, 1.3)
-        jobs.append(_time_job(ctx, nlp, kind, idx, np.concatenate([v0, [tb / t_ref]]), race=race))
-    cands = ctx.lockstep.run(jobs, between_rounds=race.commit)
-    everything += cands
+    Nc = min(N, _coarsest(ctx))
+    for level in range(_COARSE_LEVELS):
+        cands, t_ref = _coarse_starts(ctx, Nc, rng, ascent=level > 0)
+        everything += cands
+        if Nc >= N or any(c.feasible for c in cands):
+            break
+        # no start reached x_final: the coarse grid may hold too few switches (a
+        # swing-up pumps energy in several swings), so try again on a finer one
+        Nc = min(2 * Nc, N)
 
     if Nc != N:
         feas = sorted([c for c in cands if c.converged], key=lambda c: c.t_f) or \
@@ -316,8 +430,8 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
     # the fine grid, and the least-violating coarse attempt explains the failure
     final = [c for c in cands if c.N == N] or cands
     good = [c for c in final if c.feasible]
-    if not good:
-        return min(final, key=lambda c: c.terminal_error), everything
+    if not good:  # the least-violating attempt on any grid explains the failure
+        return min(everything, key=lambda c: c.terminal_error), everything
     conv = [c for c in good if c.converged]
     best = min(conv or good, key=lambda c: c.t_f)
     return best, everything

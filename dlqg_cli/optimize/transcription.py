@@ -19,6 +19,7 @@ constraints.
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable
 
 import numpy as np
@@ -244,10 +245,45 @@ class _NonFinite(Exception):
     """The trajectory left the range of floating point numbers."""
 
 
+def _overflowed(err: NDArray | None) -> bool:
+    """Whether a least violation is missing or not finite (the trajectory overflowed)."""
+    return err is None or not bool(np.all(np.isfinite(err)))
+
+
+def _overflow_error(where: str) -> NumericalError:
+    """The error for a search whose every trajectory overflowed: reachability is then
+    undecided, so the message never says "unreachable" (nor shows a NaN)."""
+    return NumericalError(f"trajectory.x_final: no finite trajectory {where}: every start left the "
+                          "floating-point range, also when retried at shorter final times, so whether "
+                          "x_final is reachable is undecided; try a smaller trajectory.u_max or other "
+                          "trajectory.segments")
+
+
 def _describe_violation(ctx: _Context, err: NDArray) -> str:
     i = int(np.argmax(np.abs(err)))
     unit = f" {ctx.units[i]}" if ctx.units[i] else ""
     return f"terminal error {abs(err[i]):.3g}{unit} in {ctx.names[i]}"
+
+
+def _rk4_time_limit(ctx: _Context, N: int) -> float:
+    """Longest final time on N intervals at which the RK4 map still resolves the free dynamics.
+
+    ``N s / rho`` with ``rho`` the largest spectral radius of ``dfdx`` at
+    x_initial and x_final (zero input): steps with ``h rho <= 1`` (RK4's
+    stability limit is about 2.8) keep the map an accurate model of the
+    plant. Beyond it the map and its sensitivities grow without bound (a
+    pendulum of natural frequency 4.4 rad/s on 5 x 10 steps explodes past
+    t = 30 s), and scales taken there are meaningless. ``inf`` when ``rho``
+    is zero (a double integrator, the IBM robot without gravity)."""
+    rho = 0.0
+    t0 = float(ctx.problem.initial_time)
+    for x in (ctx.x0, ctx.xf):
+        try:
+            A = np.asarray(ctx.model.dfdx(x, np.zeros(ctx.m), t0), dtype=float)
+            rho = max(rho, float(np.max(np.abs(np.linalg.eigvals(A)))))
+        except (ValueError, np.linalg.LinAlgError):  # a non-finite Jacobian: no limit known here
+            continue
+    return N * ctx.s / rho if rho > 0 and np.isfinite(rho) else math.inf
 
 
 def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
@@ -261,7 +297,8 @@ def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
     traj = _Traj()
     m, s = ctx.m, ctx.s
     col = np.tile(ctx.umax, N)
-    t = 1.0
+    t_max = _rk4_time_limit(ctx, N)
+    t = min(1.0, t_max)
     v = np.zeros(N * m)
     for _ in range(12):
         ev = ctx.evaluate_inline(traj, np.zeros((N, m)), t / (N * s), jac=True)
@@ -273,16 +310,19 @@ def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
         # rows scaled by what is asked of them, or by what one interval of full input does
         scale = np.maximum(np.abs(ctx.xf - ctx.x0), np.max(np.abs(G), axis=1) / N)
         scale = np.maximum(scale, 1e-300)
-        if np.max(np.abs(r) / scale) <= 1e-12:
+        # degenerate only if the free motion itself ends at x_final: judged against how far
+        # the states move, never against G (which explodes where RK4 steps are unstable)
+        moved = np.maximum(np.abs(ctx.xf - ctx.x0), np.abs(ev.x_end - ctx.x0))
+        if np.all(np.abs(r) <= 1e-12 * moved):
             raise NumericalError("trajectory.x_final: the free motion (zero input) already ends at x_final; "
                                  "the time-optimal problem is degenerate")
         v, *_ = np.linalg.lstsq(G / scale[:, None], r / scale, rcond=None)
         p = float(np.max(np.abs(v)))
         if not np.isfinite(p) or p == 0.0:
             break
-        if abs(p - 1.0) < 0.02:
+        if abs(p - 1.0) < 0.02 or (p > 1.0 and t >= t_max):
             break
-        t *= float(np.clip(np.sqrt(p), 0.2, 5.0))
+        t = min(t * float(np.clip(np.sqrt(p), 0.2, 5.0)), t_max)
     return t, v
 
 
