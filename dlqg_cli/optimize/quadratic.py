@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import NumericalError
+from .adjoint import _lbfgs_fixed
 from .engine import _Engine
 from .lockstep import _Lockstep
 from .problem import _Candidate
@@ -66,6 +67,15 @@ class _QuadModel:
         return out
 
 
+# Up to this many input variables (N m) the quadratic problem is solved by SLSQP and the
+# active-set Newton step on dense forward sensitivities (O((N m)^2) memory: 64 inputs of
+# the IBM robot take 0.3 s, where L-BFGS-B needs 10x more iterations on the nonlinear
+# plant); above it, without terminal constraint or state bounds, by adjoint gradients
+# and L-BFGS-B (O(N) memory: N = 400 on a 4-state plant took 185 s and 22 GB dense,
+# 5 s and 92 MB adjoint, with the same cost to 1e-15).
+_DENSE_MAX_INPUTS = 64
+
+
 def _quadratic(ctx: _Context) -> _Candidate:
     """Fixed final time, quadratic cost, optional terminal constraint (see the module docstring)."""
     P = ctx.problem
@@ -115,8 +125,16 @@ def _quadratic(ctx: _Context) -> _Candidate:
     J0[0] = abs(cost(v0, ev0))
     if not (np.isfinite(J0[0]) and J0[0] > 1e-300):
         J0[0] = 1.0  # the cost vanishes at the start (e.g. at the references): no scale to take
-    cand = _run_fixed(qctx, nlp, v0, cost, dcost, tag={"start": 0, "kind": "quadratic", "segments": N},
-                      kind="quadratic")
+    tag = {"start": 0, "kind": "quadratic", "segments": N}
+    if not terminal and not ctx.bounded_states and nlp.nz > _DENSE_MAX_INPUTS:
+        # bounds on u only: adjoint gradients and L-BFGS-B, O(N) memory and work per iteration
+        def terminal_cost(xL: NDArray) -> tuple[float, NDArray]:
+            e = xL[:n] - x_T
+            return float((e @ Fx @ e + xL[n]) / J0[0]), np.concatenate([2.0 * Fx @ e, [1.0]]) / J0[0]
+
+        cand = _lbfgs_fixed(qctx, nlp, v0, terminal_cost, tag=tag, kind="quadratic")
+    else:
+        cand = _run_fixed(qctx, nlp, v0, cost, dcost, tag=tag, kind="quadratic")
     cand.objective *= J0[0]
     cand.iterations += its
     ctx.records.append(cand.record())

@@ -1,0 +1,197 @@
+"""Gradients by one adjoint (reverse) sweep through the RK4 map, and the solver that uses them.
+
+The transcriptions of :mod:`~dlqg_cli.optimize.transcription` differentiate
+the map *forward*: the sensitivity of every node to every input, O(N^2 n m)
+memory and work, which is what the active-set Newton step and the state
+bounds need. An objective that depends on the inputs only through the final
+state (the quadratic cost: ``Psi(x(t_f))`` plus the running cost integrated as
+an extra state, :class:`~dlqg_cli.optimize.quadratic._QuadModel`) needs only
+one row of that: ``d phi(x_L) / dU = sum_l Bu_l' lambda_{l+1}`` with
+``lambda_l = A_l' lambda_{l+1}``, ``lambda_L = d phi / dx_L``, where ``A_l``
+and ``Bu_l`` are the exact Jacobians of RK4 step l (the same as the forward
+sensitivities are built from, so the gradient is that of the computed map to
+round-off). Memory O(N s n^2), work O(N s n^3); the backward recursion is a
+linear scan solved by recursive doubling
+(:func:`~dlqg_cli.optimize.engine._affine_scan`).
+
+:func:`_lbfgs_fixed` minimises such an objective under the input bounds with
+scipy's L-BFGS-B (O(N m) memory per iteration) and certifies the result by the
+projected-gradient form of the KKT conditions (bounds are the only
+constraints).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .engine import _affine_scan, _Engine
+from .problem import _Candidate
+from .solve import _KKT_TOL
+from .trajectory import _Eval, _Request, _Traj
+from .transcription import _Context, _FixedNLP
+
+
+def _input_gradient(engine: _Engine, ev: _Eval, lam: NDArray) -> NDArray:
+    """Gradient (N, m) of ``lam' x_L`` with respect to the held inputs ``ev.U`` (one adjoint sweep).
+
+    Parameters
+    ----------
+    engine : _Engine
+        The engine that computed ``ev`` (its model supplies the stage Jacobians).
+    ev : _Eval
+        A trajectory (nodes, stages and slopes; no sensitivities needed).
+    lam : ndarray, shape (n,)
+        ``d phi / d x_L`` of the objective phi at the final node.
+    """
+    N, m = ev.U.shape
+    s = engine.s
+    L = N * s
+    Us = np.repeat(ev.U, s, axis=0)[None]
+    A, Bu, _ = engine._step_maps(ev.stages[:, None], ev.ks[:, None], Us, np.array([ev.h]), want_u=True)
+    # mu_j = lambda_{L-j}: mu_0 = lam, mu_j = A_{L-j}' mu_{j-1}
+    At = np.empty((1, L + 1, engine.n, engine.n))
+    At[0, 0] = np.eye(engine.n)
+    At[0, 1:] = np.swapaxes(A[0, ::-1], -1, -2)
+    d = np.zeros((1, L + 1, engine.n))
+    d[0, 0] = lam
+    mu = _affine_scan(At, d)[0]
+    lam_next = mu[L - 1 :: -1]  # lambda_{l+1} for l = 0 .. L-1
+    g = np.einsum("lij,li->lj", Bu[0], lam_next)  # Bu_l' lambda_{l+1}
+    return g.reshape(N, s, m).sum(axis=1)
+
+
+def _lbfgs_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray,
+                 terminal: Callable[[NDArray], tuple[float, NDArray]], *, tag: dict, kind: str) -> _Candidate:
+    """Minimise ``phi(x_L)`` over the scaled inputs z (bounds only) with adjoint gradients.
+
+    Parameters
+    ----------
+    ctx : _Context
+        Its engine evaluates the trajectories.
+    nlp : _FixedNLP
+        The transcription without terminal constraint (``z -> (U, h)``, bounds).
+    z0 : ndarray, shape (N m,)
+        Start.
+    terminal : callable
+        ``x_L -> (phi, d phi / d x_L)``.
+    """
+    from scipy.optimize import minimize  # the optimiser's one scipy import on this path
+
+    P = ctx.problem
+    engine = ctx.engine
+    traj = _Traj()
+    emit = ctx.progress or (lambda e: None)
+    cache: dict[bytes, tuple[float, NDArray, _Eval]] = {}
+
+    def value_and_gradient(z: NDArray) -> tuple[float, NDArray]:
+        key = z.tobytes()
+        if key not in cache:
+            cache.clear()  # one point at a time: memory stays O(N)
+            U, h = nlp.unpack(z)
+            ev = engine.evaluate([_Request(traj, U, h)])[0]
+            if not np.all(np.isfinite(ev.nodes)):
+                cache[key] = (np.inf, np.zeros_like(z), ev)
+            else:
+                phi, lam = terminal(ev.x_end)
+                cache[key] = (phi, _input_gradient(engine, ev, lam).ravel() * nlp.col, ev)
+        phi, g, _ = cache[key]
+        return phi, g
+
+    count = [0]
+
+    def callback(zk: NDArray) -> None:
+        count[0] += 1
+        emit({**tag, "phase": "optimize", "iteration": count[0], "objective": value_and_gradient(zk)[0]})
+
+    bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b) for a, b in zip(nlp.lo, nlp.hi)]
+    z0 = np.clip(np.asarray(z0, dtype=float), nlp.lo, nlp.hi)
+    # ftol/gtol at round-off: the KKT certificate below, not L-BFGS-B's test, decides convergence
+    res = minimize(value_and_gradient, z0, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
+                   options={"maxiter": max(int(P.max_iterations), 20 * nlp.nz), "maxfun": 40 * max(nlp.nz, 50),
+                            "ftol": 1e-16, "gtol": 1e-13, "maxcor": 30})
+    z = np.asarray(res.x, dtype=float)
+    # L-BFGS-B stops once f stalls at round-off, with the gradient still at ~1e-8 and the
+    # inputs off by g / lambda_min (2e-7 measured): Newton-CG steps finish the job
+    z, polish_its = _newton_cg_polish(value_and_gradient, z, nlp.lo, nlp.hi)
+    phi, g = value_and_gradient(z)
+    ev = cache[z.tobytes()][2]
+    cand = _Candidate(kind=kind, N=nlp.N, z=z, nlp=nlp, status=int(res.status), iterations=int(res.nit) + polish_its,
+                      message=str(res.message))
+    cand.nodes = ev.nodes
+    cand.t_f = nlp.T_f
+    cand.objective = float(phi)
+    cand.terminal_error = float(np.max(np.abs(ev.x_end[: ctx.n] - ctx.xf))) if ctx.xf is not None else 0.0
+    cand.kkt = _projected_gradient_residual(z, g, nlp.lo, nlp.hi)
+    cand.feasible = bool(np.isfinite(phi))
+    cand.converged = cand.feasible and cand.kkt <= _KKT_TOL
+    return cand
+
+
+def _projected_gradient_residual(z: NDArray, g: NDArray, lo: NDArray, hi: NDArray,
+                                 active_tol: float = 1e-9) -> float:
+    """First-order optimality of ``min f s.t. lo <= z <= hi``: the largest gradient component
+    not balanced by a bound multiplier of the right sign, relative to ``max(|g|, 1)``."""
+    r = np.where(hi - z <= active_tol, np.maximum(g, 0.0), g)  # at an upper bound g <= 0 is optimal
+    r = np.where(z - lo <= active_tol, np.minimum(r, 0.0), r)  # at a lower bound g >= 0 is optimal
+    return float(np.max(np.abs(r), initial=0.0)) / max(float(np.max(np.abs(g), initial=0.0)), 1.0)
+
+
+def _newton_cg_polish(fg: Callable[[NDArray], tuple[float, NDArray]], z: NDArray, lo: NDArray, hi: NDArray,
+                      iters: int = 6, cg_iters: int = 200, active_tol: float = 1e-9) -> tuple[NDArray, int]:
+    """Newton steps on the variables off their bounds, each solved by conjugate gradients
+    with Hessian-vector products from differences of the adjoint gradient.
+
+    A difference of length ``1e-4`` (scaled variables are O(1)) is exact for a
+    linear plant (the gradient is then affine in z) and first-order accurate
+    otherwise. A step is kept only if it lowers the projected-gradient residual
+    (f itself is flat to round-off here). Returns (z, gradient evaluations)."""
+    evals = 0
+    _, g = fg(z)
+    best = _projected_gradient_residual(z, g, lo, hi, active_tol)
+    for _ in range(iters):
+        held = ((hi - z <= active_tol) & (g < 0)) | ((z - lo <= active_tol) & (g > 0))
+        free = ~held
+        rhs = -np.where(free, g, 0.0)
+        if best <= 1e-15 or not free.any():
+            break
+
+        def hess(v: NDArray) -> NDArray:
+            nonlocal evals
+            scale = float(np.max(np.abs(v)))
+            if scale == 0.0:
+                return np.zeros_like(v)
+            eps = 1e-4 / scale
+            _, gv = fg(z + eps * v)
+            evals += 1
+            return np.where(free, (gv - g) / eps, 0.0)
+
+        # conjugate gradients on H d = rhs over the free variables
+        d = np.zeros_like(z)
+        r = rhs.copy()
+        p = r.copy()
+        rr = float(r @ r)
+        stop = (1e-14 * float(np.sqrt(rr))) ** 2
+        for _ in range(cg_iters):
+            Hp = hess(p)
+            pHp = float(p @ Hp)
+            if not pHp > 0:  # not positive definite along p: keep what we have
+                break
+            alpha = rr / pHp
+            d += alpha * p
+            r -= alpha * Hp
+            rr_new = float(r @ r)
+            if rr_new <= stop:
+                break
+            p = r + (rr_new / rr) * p
+            rr = rr_new
+        znew = np.clip(z + d, lo, hi)
+        _, gnew = fg(znew)
+        evals += 1
+        res = _projected_gradient_residual(znew, gnew, lo, hi, active_tol)
+        if not res < best:
+            break
+        z, g, best = znew, gnew, res
+    return z, evals
