@@ -93,7 +93,9 @@ def test_nested_grids_never_slower(ibm_runs):
 def test_starts_are_recorded(ibm_runs):
     r = ibm_runs[20]
     kinds = [s.kind for s in r.starts]
-    assert kinds[:3] == ["bang-bang", "bang-bang-mirrored", "continuation"]
+    # the first start converges alone on the coarse grid, so the others are not run
+    assert kinds[0] == "bang-bang" and r.starts[0].converged and r.starts[0].segments == 5
+    assert "continuation" not in kinds
     assert any(s.converged and s.segments == 20 for s in r.starts)
     for s in r.starts:
         d = s.as_dict()

@@ -6,7 +6,6 @@ gives independently. Every tolerance carries a one-line reason.
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from dlqg_cli.integrate import integrate_zoh
 from dlqg_cli.models import LTI, TwoLink

@@ -61,6 +61,9 @@ def test_pendulum_swing_up_solves():
     assert r.final_time <= 2.5
     # a swing-up needs more than the free fall's half period pi / sqrt(g / l) = 0.71 s
     assert r.final_time > math.pi / math.sqrt(9.81 / 0.5)
+    # the first start failed alone, so every start ran; then the finer grid's ascent solved it
+    kinds = [s.kind for s in r.starts]
+    assert kinds[:2] == ["bang-bang", "bang-bang"] and {"continuation", "random-1", "ascent"} <= set(kinds)
 
 
 def test_degenerate_target_still_refused():
@@ -166,3 +169,28 @@ def test_not_converged_message_leads_with_the_reason():
     assert msg.startswith("NOT converged: the end point is not a certified optimum")
     assert msg.index("not a certified optimum") < msg.index("terminated successfully")
     assert "[solver: " in msg
+
+
+# --------------------------------------------------------------------------
+# Reusing the T-independent coarse solve across sample times (for sweeps)
+# --------------------------------------------------------------------------
+
+
+def test_coarse_solution_reused_across_sample_times():
+    import pickle
+    from dataclasses import replace
+
+    from dlqg_cli.optimize import coarse_time_optimal
+
+    di = LTI([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]])
+    base = OptimizeProblem(objective="time", x_initial=[0.0, 0.0], x_final=[1.0, 0.0], u_max=[1.0],
+                           sample_time=0.3)
+    coarse = pickle.loads(pickle.dumps(coarse_time_optimal(di, base)))  # it travels to worker processes
+    for T in (0.3, 0.45):
+        P = replace(base, sample_time=T)
+        fresh, reused = optimize(di, P), optimize(di, P, coarse=coarse)
+        # the same arithmetic with or without the reuse: bit for bit
+        assert reused.final_time == fresh.final_time and np.array_equal(reused.u, fresh.u)
+        assert [s.kind for s in reused.starts] == [s.kind for s in fresh.starts]
+    with pytest.raises(ValueError, match="another problem"):
+        optimize(di, replace(base, u_max=[2.0]), coarse=coarse)

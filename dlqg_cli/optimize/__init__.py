@@ -40,14 +40,20 @@ How the parts fit (each module's docstring says more)
 ``transcription``
     the nonlinear programs in scaled variables (time-optimal, fixed final
     time, state bounds) and the job-local evaluation cache ``_Point``.
-``solve``
+``solve``, ``fixed``
     SLSQP, the active-set Newton step on the KKT conditions, the terminal
-    polish, the KKT certificate, least-violation (feasibility) solves.
+    polish, the KKT certificate, least-violation (feasibility) solves; their
+    chains for the fixed-final-time problems.
 ``starts``, ``switching``
     the robust time-optimal search on N intervals: starts on a coarse grid in
     lock-step, then each coarse optimum carried to N by its switch times.
-``sample_time``, ``quadratic``
-    the fixed-T (least N, least energy) and quadratic-cost problems.
+``sample_time``, ``quadratic``, ``adjoint``
+    the fixed-T (least N, least energy) and quadratic-cost problems; large
+    quadratic problems take their gradients by adjoint sweeps (O(N) memory).
+``coarse``
+    the T-independent coarse solve of fixed-T problems as a reusable
+    :class:`CoarseSolution` (:func:`coarse_time_optimal`; sweeps pass it to
+    ``optimize(..., coarse=...)``).
 ``driver``
     :func:`optimize`: dispatch on the objective, recompute the states,
     classify convergence.
@@ -62,6 +68,7 @@ convergence is *returned* with ``converged=False`` and an explanatory
 ``message``: the CLI must refuse to write it as a converged artifact.
 """
 
+from .coarse import CoarseSolution, coarse_time_optimal
 from .driver import optimize
 from .problem import CONFIG_KEYS, OptimizeProblem, OptimizeResult, StartRecord
 
@@ -71,4 +78,6 @@ __all__ = [
     "StartRecord",
     "optimize",
     "CONFIG_KEYS",
+    "CoarseSolution",
+    "coarse_time_optimal",
 ]

@@ -33,7 +33,7 @@ def _single_thread_blas():
 
 
 def optimize(model: Any, problem: OptimizeProblem,
-             progress: Callable[[dict], None] | None = None) -> OptimizeResult:
+             progress: Callable[[dict], None] | None = None, *, coarse: Any = None) -> OptimizeResult:
     """Compute the ideal input-state response (SPEC section 3).
 
     Parameters
@@ -46,6 +46,12 @@ def optimize(model: Any, problem: OptimizeProblem,
         Called (always from the calling thread) with dicts such as
         ``{"start": 0, "kind": "bang-bang", "segments": 20, "phase": "optimize",
         "iteration": 7, "t_f": 1.41, "objective": ..., "violation": 3e-9}``.
+    coarse : CoarseSolution, optional
+        For ``sample_time`` problems: the T-independent coarse solve from
+        :func:`~dlqg_cli.optimize.coarse_time_optimal`, reused instead of
+        recomputed (a sweep over T computes it once; results are identical).
+        ``ValueError`` if it was made for a problem that differs in more than
+        ``sample_time``/``max_segments``; ignored by the other objectives.
 
     Returns
     -------
@@ -85,7 +91,7 @@ def optimize(model: Any, problem: OptimizeProblem,
             t_f = N * ctx.s * h
             objective = t_f
         elif P.objective == "time":
-            best, cert = _fixed_sample_time(ctx)
+            best, cert = _fixed_sample_time(ctx, coarse)
             info["fixed_sample_time"] = cert
             N = best.N
             U, _ = best.nlp.unpack(best.z)

@@ -18,7 +18,7 @@ from .adjoint import _lbfgs_fixed
 from .engine import _Engine
 from .lockstep import _Lockstep
 from .problem import _Candidate
-from .solve import _feasible_at, _run_fixed
+from .fixed import _feasible_at, _run_fixed
 from .trajectory import _Eval, _Request, _Traj
 from .transcription import _Context, _FixedNLP, _describe_violation, _overflow_error, _overflowed, _state_scale
 

@@ -6,6 +6,7 @@ See :func:`_fixed_sample_time` for how "least" is certified.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -13,10 +14,10 @@ from numpy.typing import NDArray
 from scipy import optimize as _sopt
 
 from ..errors import NumericalError
+from .coarse import _use_coarse
 from .problem import StartRecord, _Candidate
-from .solve import _feasible_at, _run_fixed
-from .starts import _coarsest, _time_fixed_N
-from .transcription import _Context, _FixedNLP, _describe_violation, _overflow_error, _overflowed
+from .fixed import _feasible_at, _run_fixed
+from .transcription import _Context, _FixedNLP, _overflow_error
 
 
 def _stretch(v: NDArray, N_from: int, t_from: float, N_to: int, t_to: float) -> NDArray:
@@ -42,7 +43,7 @@ def _hold_input(ctx: _Context) -> NDArray | None:
     return res.x * ctx.umax if float(np.max(np.abs(res.fun))) <= 1e-12 * scale else None
 
 
-def _fixed_sample_time(ctx: _Context) -> tuple[_Candidate, dict]:
+def _fixed_sample_time(ctx: _Context, coarse: Any = None) -> tuple[_Candidate, dict]:
     """Time-optimal at a fixed sample time T: the least N, then least energy.
 
     Monotonicity. If x_final is an equilibrium that an admissible input holds
@@ -57,19 +58,15 @@ def _fixed_sample_time(ctx: _Context) -> tuple[_Candidate, dict]:
     is); the result certifies N-1 infeasible. Without it every N below the
     first feasible one is tested from 1 up. Infeasibility is that of a local
     least-squares solver from those starts: a certificate relative to them.
+
+    ``coarse`` (a :class:`~dlqg_cli.optimize.coarse.CoarseSolution`) replaces
+    the coarse time-optimal solve, which does not depend on T.
     """
     P = ctx.problem
     T = float(P.sample_time)
-    Nc = _coarsest(ctx)
-    best_t, cands = _time_fixed_N(ctx, Nc)
-    ctx.records += [c.record() for c in cands]
-    if not best_t.feasible:
-        if _overflowed(best_t.least_violation):
-            raise _overflow_error(f"on {Nc} intervals")
-        raise NumericalError(f"trajectory.x_final unreachable on {Nc} intervals at any final time: "
-                             f"{_describe_violation(ctx, best_t.least_violation)}")
-    t_star = best_t.t_f
-    v_star = best_t.z[:-1].reshape(Nc, ctx.m)
+    cs = _use_coarse(ctx, coarse)
+    ctx.records += [replace(r) for r in cs.starts]
+    Nc, t_star, v_star = cs.segments, cs.final_time, np.asarray(cs.v)
     monotone = _hold_input(ctx) is not None
     tested: dict[int, tuple[bool, float]] = {}
     sols: dict[int, NDArray] = {}

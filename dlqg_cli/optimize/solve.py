@@ -9,8 +9,7 @@ counts as converged only if a bounded least-squares fit of the multipliers
 leaves a relative KKT residual below ``_KKT_TOL`` (:func:`_kkt_residual`).
 Feasibility problems (reachability at a fixed t_f) use a projected
 Levenberg-Marquardt method (:func:`_least_violation`, several starts in
-lock-step: :func:`_feasible_at`). :func:`_run_fixed` chains SLSQP, Newton and
-the KKT check for the fixed-final-time problems.
+lock-step: :func:`~dlqg_cli.optimize.fixed._feasible_at`).
 """
 
 from __future__ import annotations
@@ -22,9 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize as _sopt
 
-from .problem import _Candidate
 from .trajectory import _Eval, _Request, _Traj
-from .transcription import _Context, _FixedNLP, _NonFinite, _Point, _TauAdapter, _TimeNLP
+from .transcription import _NonFinite, _Point, _TimeNLP
 
 if TYPE_CHECKING:
     from .starts import _Race
@@ -470,61 +468,3 @@ def point_scale(nlp: Any) -> NDArray:
     return nlp.ctx.x_scale
 
 
-def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, grad: Callable,
-               tag: dict, kind: str) -> _Candidate:
-    """SLSQP, then Newton's KKT step (and one SLSQP restart if that fails), inline."""
-    P = ctx.problem
-    point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
-    emit = ctx.progress or (lambda e: None)
-    cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
-    z = np.clip(z0, nlp.lo, nlp.hi)
-    for attempt in range(2):
-        z, status, nit, msg = _slsqp(point, nlp, z, fun=objective, grad=grad, maxiter=P.max_iterations,
-                                     ftol=P.optimality_tol, emit=emit, tag={**tag, "phase": "optimize"},
-                                     with_eq=nlp.terminal)
-        cand.iterations += nit
-        cand.status, cand.message = status, msg
-        zn, ok, steps = _newton_kkt(point, nlp, z, objective, grad)
-        cand.iterations += steps
-        if ok:
-            z = zn
-        elif nlp.terminal:
-            z = _polish(point, nlp, zn, free_last=False)
-        else:
-            z = zn
-        ev = point.at(z, True, exact=True)
-        cand.kkt = _kkt_residual(nlp, ev, z, grad(z, ev), with_eq=nlp.terminal)
-        if cand.kkt <= _KKT_TOL:
-            break
-    cand.z = z
-    cand.nodes = ev.nodes
-    cand.t_f = nlp.T_f
-    cand.objective = float(objective(z, ev))
-    cand.terminal_error = float(np.max(np.abs(ev.x_end[: ctx.n] - ctx.xf))) if ctx.xf is not None else 0.0
-    bviol = float(-np.min(nlp.cin(ev), initial=0.0)) if nlp.brows else 0.0
-    cand.bound_violation = bviol
-    tol = P.terminal_tol
-    cand.feasible = (not nlp.terminal or cand.terminal_error <= tol) and bviol <= 1e-9
-    cand.converged = cand.feasible and cand.kkt <= _KKT_TOL and cand.status in (0, 8, _STALLED)
-    return cand
-
-
-def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
-                 u_scale: NDArray | None = None) -> tuple[bool, NDArray, float, int]:
-    """Is x_final reachable on N intervals of total duration T_f? Least violation from several
-    starts (in lock-step). Returns (feasible, best v, least violation (scaled), iterations)."""
-    nlp = _FixedNLP(ctx, N, T_f, ctx.umax if u_scale is None else u_scale, terminal=True)
-    nlp.has_tau = True  # _least_violation appends tau; unpack ignores it
-    base_unpack = nlp.unpack
-    nlp.unpack = lambda z: base_unpack(z[:-1])  # type: ignore[method-assign]
-    jobs = []
-    for v0 in starts:
-        def job(evaluate, emit, v0=v0):
-            point = _Point(evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
-            v, viol, it = _least_violation(point, _TauAdapter(nlp), v0, 1.0)
-            return v, viol, it
-        jobs.append(job)
-    res = ctx.lockstep.run(jobs)
-    best = min(res, key=lambda r: r[1])
-    its = sum(r[2] for r in res)
-    return best[1] <= _FEAS_TOL, best[0], best[1], its

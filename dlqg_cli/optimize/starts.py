@@ -97,7 +97,8 @@ class _Race:
     take effect between lock-step rounds, so the outcome does not depend on
     thread scheduling."""
 
-    def __init__(self) -> None:
+    def __init__(self, budget: float = math.inf) -> None:
+        self.budget = budget  # the limit until some start has converged
         self.first: int | None = None
         self._pending: list[int] = []
         self._lock = threading.Lock()
@@ -115,7 +116,7 @@ class _Race:
 
     def limit(self) -> float:
         if self.first is None:
-            return math.inf
+            return self.budget
         return max(1.5 * self.first, self.first + 10)
 
 
@@ -330,16 +331,28 @@ def _start_kinds(count: int, m: int) -> list[str]:
 _COARSE_LEVELS = 4
 
 
+# The first start runs alone (no threads) with this iteration budget; only if it has not
+# converged within it do all starts run in lock-step. On the IBM robot the first start
+# converges in 19 iterations: the other two then cost 40 % of the solve and, on a busy
+# machine, the thread hand-offs of the lock-step tripled the wall time (1.3 s CPU, 3.9 s wall).
+_SOLO_ITERATIONS = 60
+
+
 def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
-                   ascent: bool = False) -> tuple[list[_Candidate], float]:
-    """Every start of the search on the coarse grid of Nc intervals, in lock-step.
+                   ascent: bool = False) -> tuple[list[_Candidate], float, list[_Candidate]]:
+    """The starts of the search on the coarse grid of Nc intervals.
+
+    The first start runs alone for at most ``_SOLO_ITERATIONS``; if it
+    converges it is the result. Otherwise every start (the first one again,
+    from scratch) runs in lock-step, as if the solo attempt had not been made.
 
     With ``ascent`` the only start is an ``ascent`` (t_f approached from
     below): used on the finer grids tried once every start has failed on the
     first one (the other starts would repeat their failure there, at more cost).
 
     Sets the constraint scale ``ctx.x_scale`` for this grid; returns the
-    candidates and the reference final time of their transcription."""
+    candidates, the reference final time of their transcription and the
+    failed solo attempt (for the record)."""
     P = ctx.problem
     m = ctx.m
     t_lin, v_lin = _time_scale(ctx, Nc)
@@ -349,10 +362,10 @@ def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
 
     nlp = _TimeNLP(ctx, Nc, t_ref)
     race = _Race()
-    jobs = []
+    specs = []
     for idx, kind in enumerate(_start_kinds(P.starts, m) if not ascent else []):
         if kind == "continuation":
-            jobs.append(_time_job(ctx, nlp, kind, idx, None, v_feas=v_lin, t_feas=t_lin, race=race))
+            specs.append((kind, idx, None, dict(v_feas=v_lin, t_feas=t_lin)))
             continue
         if kind == "bang-bang":
             v0, tb = _bang_bang(Nc, v_lin, m), t_bb
@@ -362,11 +375,19 @@ def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
             split = rng.uniform(0.3, 0.7, m)
             flip = tuple(np.flatnonzero(rng.random(m) < 0.5))
             v0, tb = _bang_bang(Nc, v_lin, m, flip=flip, split=split), t_bb * rng.uniform(0.8, 1.3)
-        jobs.append(_time_job(ctx, nlp, kind, idx, np.concatenate([v0, [tb / t_ref]]), race=race))
+        specs.append((kind, idx, np.concatenate([v0, [tb / t_ref]]), {}))
     if ascent:
-        jobs.append(_time_job(ctx, nlp, "ascent", len(jobs), None, v_feas=_bang_bang(Nc, v_lin, m),
-                              t_feas=t_lin, race=race, ascent=True))
-    return ctx.lockstep.run(jobs, between_rounds=race.commit), t_ref
+        specs.append(("ascent", len(specs), None, dict(v_feas=_bang_bang(Nc, v_lin, m), t_feas=t_lin, ascent=True)))
+    tried: list[_Candidate] = []
+    if len(specs) > 1:
+        solo = _Race(budget=_SOLO_ITERATIONS)
+        kind, idx, z0, kw = specs[0]
+        first = ctx.lockstep.run([_time_job(ctx, nlp, kind, idx, z0, race=solo, **kw)])[0]
+        if first.converged:
+            return [first], t_ref, []
+        tried = [first]
+    jobs = [_time_job(ctx, nlp, kind, idx, z0, race=race, **kw) for kind, idx, z0, kw in specs]
+    return ctx.lockstep.run(jobs, between_rounds=race.commit), t_ref, tried
 
 
 def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
@@ -404,8 +425,8 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
     everything: list[_Candidate] = []
     Nc = min(N, _coarsest(ctx))
     for level in range(_COARSE_LEVELS):
-        cands, t_ref = _coarse_starts(ctx, Nc, rng, ascent=level > 0)
-        everything += cands
+        cands, t_ref, tried = _coarse_starts(ctx, Nc, rng, ascent=level > 0)
+        everything += tried + cands
         if Nc >= N or any(c.feasible for c in cands):
             break
         # no start reached x_final: the coarse grid may hold too few switches (a

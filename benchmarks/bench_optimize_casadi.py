@@ -1,0 +1,119 @@
+"""`dlqg optimize` against CasADi + IPOPT on the paper's case (issue 11), whole processes.
+
+Both solve the IBM 7535 B 04 time-optimal problem of configs/ibm7535_angles.toml
+(N intervals, 10 RK4 steps each, |u| <= (25, 9) N m, rest to rest from 0 to
+(2.5, 0, 0, 0)). CasADi's transcription is the usual one: multiple shooting,
+one interval's 10 RK4 steps as a Function, ``map`` over the N intervals,
+``expand`` to SX, IPOPT with its defaults, the input bounds and the continuity
+and terminal equalities as constraints, a bang-bang initial guess of the same
+duration as the slow linear estimate. Each solver runs as a fresh process
+(interpreter start, imports, solve), ``repeat`` times; the medians are
+compared and the ratio printed, with t_f of both (they must agree to 1e-6).
+
+casadi is imported only here (``pip install casadi``); it is no dependency of dlqg.
+
+    python benchmarks/bench_optimize_casadi.py            # N = 20 and 100, 5 repeats
+    python benchmarks/bench_optimize_casadi.py 20 --repeat 9
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+CONFIG = ROOT / "configs" / "ibm7535_angles.toml"
+
+CASADI_CHILD = r"""
+import json, sys, time
+import casadi as ca
+N = int(sys.argv[1]); S = 10
+l1, lc2, m2, I1, I2 = 0.4, 0.161, 21.0, 1.6, 0.273   # configs/ibm7535_angles.toml, no gravity or friction
+x = ca.SX.sym("x", 4); u = ca.SX.sym("u", 2)
+c2, s2 = ca.cos(x[1]), ca.sin(x[1])
+M22 = m2 * lc2**2 + I2
+M12 = m2 * l1 * lc2 * c2 + M22
+M11 = I1 + m2 * (l1**2 + lc2**2 + 2 * l1 * lc2 * c2) + I2
+h = m2 * l1 * lc2 * s2
+r1 = u[0] + h * x[3] * (x[3] + 2 * x[2])
+r2 = u[1] - h * x[2] ** 2
+det = M11 * M22 - M12**2
+f = ca.Function("f", [x, u], [ca.vertcat(x[2], x[3], (M22 * r1 - M12 * r2) / det, (-M12 * r1 + M11 * r2) / det)])
+T = ca.MX.sym("T"); X = ca.MX.sym("X", 4); U = ca.MX.sym("U", 2)
+dt = T / S
+xk = X
+for _ in range(S):
+    k1 = f(xk, U); k2 = f(xk + dt / 2 * k1, U); k3 = f(xk + dt / 2 * k2, U); k4 = f(xk + dt * k3, U)
+    xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+F = ca.Function("F", [X, U, T], [xk]).expand()
+Fm = F.map(N)
+opti = ca.Opti()
+Xs = opti.variable(4, N + 1); Us = opti.variable(2, N); tf = opti.variable()
+opti.minimize(tf)
+opti.subject_to(Xs[:, 1:] == Fm(Xs[:, :-1], Us, ca.repmat(tf / N, 1, N)))
+opti.subject_to(Xs[:, 0] == ca.DM([0, 0, 0, 0])); opti.subject_to(Xs[:, -1] == ca.DM([2.5, 0, 0, 0]))
+opti.subject_to(opti.bounded(-25, Us[0, :], 25)); opti.subject_to(opti.bounded(-9, Us[1, :], 9))
+opti.subject_to(tf >= 0.1)
+t0 = 2.0   # about the slow linear estimate dlqg starts from (2.06 s)
+import numpy as np
+sign = np.where(np.arange(N) + 0.5 < N / 2, 1.0, -1.0)
+opti.set_initial(Us, np.vstack([25 * sign, 9 * sign])); opti.set_initial(tf, t0)
+opti.set_initial(Xs, np.outer([1.25, 0, 0, 0], np.ones(N + 1)))
+opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "sb": "yes"})
+sol = opti.solve()
+print(json.dumps({"t_f": float(sol.value(tf)), "iterations": int(sol.stats()["iter_count"])}))
+"""
+
+
+def run(cmd: list[str]) -> tuple[float, str]:
+    t = time.perf_counter()
+    out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    wall = time.perf_counter() - t
+    if out.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd[:3])} failed:\n{out.stderr[-2000:]}")
+    return wall, out.stdout
+
+
+def dlqg_once(N: int, tmp: Path) -> tuple[float, float]:
+    exe = str(Path(sys.executable).with_name("dlqg"))
+    wall, out = run([exe, "optimize", str(CONFIG), "--set", f"trajectory.segments={N}", "-o",
+                     str(tmp / f"traj{N}.h5"), "--json"])
+    return wall, float(json.loads(out)["final_time"])
+
+
+def casadi_once(N: int) -> tuple[float, float]:
+    wall, out = run([sys.executable, "-c", CASADI_CHILD, str(N)])
+    return wall, json.loads(out.strip().splitlines()[-1])["t_f"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("N", nargs="*", type=int, default=[20, 100])
+    ap.add_argument("--repeat", type=int, default=5)
+    args = ap.parse_args()
+    print(f"IBM 7535 time-optimal, whole process, median of {args.repeat} (alternating; "
+          f"load {os.getloadavg()[0]:.1f}, {os.cpu_count()} cores)")
+    with tempfile.TemporaryDirectory() as d:
+        for N in args.N:
+            ours, theirs, tf_ours, tf_theirs = [], [], [], []
+            for _ in range(args.repeat):  # alternate, so that load changes hit both alike
+                w, t = dlqg_once(N, Path(d))
+                ours.append(w)
+                tf_ours.append(t)
+                w, t = casadi_once(N)
+                theirs.append(w)
+                tf_theirs.append(t)
+            a, b = statistics.median(ours), statistics.median(theirs)
+            print(f"N = {N:3d}: dlqg {a:6.2f} s   CasADi+IPOPT {b:6.2f} s   ratio {a / b:5.2f}   "
+                  f"t_f {tf_ours[0]:.9f} vs {tf_theirs[0]:.9f} (|diff| {abs(tf_ours[0] - tf_theirs[0]):.1e})")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,78 @@
+"""Solvers at a fixed final time, shared by the fixed-T and the quadratic problems.
+
+:func:`_run_fixed` chains SLSQP, the active-set Newton step and the KKT
+check (inline, one start); :func:`_feasible_at` decides reachability at a
+fixed t_f by least violation from several starts in lock-step.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .problem import _Candidate
+from .solve import _FEAS_TOL, _KKT_TOL, _STALLED, _kkt_residual, _least_violation, _newton_kkt, _polish, _slsqp
+from .trajectory import _Traj
+from .transcription import _Context, _FixedNLP, _Point, _TauAdapter
+
+
+def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, grad: Callable,
+               tag: dict, kind: str) -> _Candidate:
+    """SLSQP, then Newton's KKT step (and one SLSQP restart if that fails), inline."""
+    P = ctx.problem
+    point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
+    emit = ctx.progress or (lambda e: None)
+    cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
+    z = np.clip(z0, nlp.lo, nlp.hi)
+    for attempt in range(2):
+        z, status, nit, msg = _slsqp(point, nlp, z, fun=objective, grad=grad, maxiter=P.max_iterations,
+                                     ftol=P.optimality_tol, emit=emit, tag={**tag, "phase": "optimize"},
+                                     with_eq=nlp.terminal)
+        cand.iterations += nit
+        cand.status, cand.message = status, msg
+        zn, ok, steps = _newton_kkt(point, nlp, z, objective, grad)
+        cand.iterations += steps
+        if ok:
+            z = zn
+        elif nlp.terminal:
+            z = _polish(point, nlp, zn, free_last=False)
+        else:
+            z = zn
+        ev = point.at(z, True, exact=True)
+        cand.kkt = _kkt_residual(nlp, ev, z, grad(z, ev), with_eq=nlp.terminal)
+        if cand.kkt <= _KKT_TOL:
+            break
+    cand.z = z
+    cand.nodes = ev.nodes
+    cand.t_f = nlp.T_f
+    cand.objective = float(objective(z, ev))
+    cand.terminal_error = float(np.max(np.abs(ev.x_end[: ctx.n] - ctx.xf))) if ctx.xf is not None else 0.0
+    bviol = float(-np.min(nlp.cin(ev), initial=0.0)) if nlp.brows else 0.0
+    cand.bound_violation = bviol
+    tol = P.terminal_tol
+    cand.feasible = (not nlp.terminal or cand.terminal_error <= tol) and bviol <= 1e-9
+    cand.converged = cand.feasible and cand.kkt <= _KKT_TOL and cand.status in (0, 8, _STALLED)
+    return cand
+
+
+def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
+                 u_scale: NDArray | None = None) -> tuple[bool, NDArray, float, int]:
+    """Is x_final reachable on N intervals of total duration T_f? Least violation from several
+    starts (in lock-step). Returns (feasible, best v, least violation (scaled), iterations)."""
+    nlp = _FixedNLP(ctx, N, T_f, ctx.umax if u_scale is None else u_scale, terminal=True)
+    nlp.has_tau = True  # _least_violation appends tau; unpack ignores it
+    base_unpack = nlp.unpack
+    nlp.unpack = lambda z: base_unpack(z[:-1])  # type: ignore[method-assign]
+    jobs = []
+    for v0 in starts:
+        def job(evaluate, emit, v0=v0):
+            point = _Point(evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
+            v, viol, it = _least_violation(point, _TauAdapter(nlp), v0, 1.0)
+            return v, viol, it
+        jobs.append(job)
+    res = ctx.lockstep.run(jobs)
+    best = min(res, key=lambda r: r[1])
+    its = sum(r[2] for r in res)
+    return best[1] <= _FEAS_TOL, best[0], best[1], its
