@@ -8,7 +8,8 @@ one interval's 10 RK4 steps as a Function, ``map`` over the N intervals,
 and terminal equalities as constraints, a bang-bang initial guess of the same
 duration as the slow linear estimate. Each solver runs as a fresh process
 (interpreter start, imports, solve), ``repeat`` times; the medians are
-compared and the ratio printed, with t_f of both (they must agree to 1e-6).
+compared and the ratio printed (wall and CPU time: on a shared machine the
+CPU time is the steadier measure), with t_f of both (they must agree to 1e-6).
 
 casadi is imported only here (``pip install casadi``); it is no dependency of dlqg.
 
@@ -21,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -72,10 +74,17 @@ print(json.dumps({"t_f": float(sol.value(tf)), "iterations": int(sol.stats()["it
 """
 
 
-def run(cmd: list[str]) -> tuple[float, str]:
+CPU: dict[str, list[float]] = {}
+
+
+def run(cmd: list[str], who: str) -> tuple[float, str]:
+    """Wall time of one process; its CPU time (user + system) is appended to CPU[who]."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     wall = time.perf_counter() - t
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    CPU.setdefault(who, []).append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
     if out.returncode != 0:
         raise SystemExit(f"{' '.join(cmd[:3])} failed:\n{out.stderr[-2000:]}")
     return wall, out.stdout
@@ -84,12 +93,12 @@ def run(cmd: list[str]) -> tuple[float, str]:
 def dlqg_once(N: int, tmp: Path) -> tuple[float, float]:
     exe = str(Path(sys.executable).with_name("dlqg"))
     wall, out = run([exe, "optimize", str(CONFIG), "--set", f"trajectory.segments={N}", "-o",
-                     str(tmp / f"traj{N}.h5"), "--json"])
+                     str(tmp / f"traj{N}.h5"), "--json"], f"dlqg{N}")
     return wall, float(json.loads(out)["final_time"])
 
 
 def casadi_once(N: int) -> tuple[float, float]:
-    wall, out = run([sys.executable, "-c", CASADI_CHILD, str(N)])
+    wall, out = run([sys.executable, "-c", CASADI_CHILD, str(N)], f"casadi{N}")
     return wall, json.loads(out.strip().splitlines()[-1])["t_f"]
 
 
@@ -111,7 +120,9 @@ def main() -> None:
                 theirs.append(w)
                 tf_theirs.append(t)
             a, b = statistics.median(ours), statistics.median(theirs)
-            print(f"N = {N:3d}: dlqg {a:6.2f} s   CasADi+IPOPT {b:6.2f} s   ratio {a / b:5.2f}   "
+            ca, cb = statistics.median(CPU[f"dlqg{N}"]), statistics.median(CPU[f"casadi{N}"])
+            print(f"N = {N:3d}: wall dlqg {a:5.2f} s, CasADi+IPOPT {b:5.2f} s, ratio {a / b:4.2f};  "
+                  f"CPU {ca:5.2f} s vs {cb:5.2f} s, ratio {ca / cb:4.2f};  "
                   f"t_f {tf_ours[0]:.9f} vs {tf_theirs[0]:.9f} (|diff| {abs(tf_ours[0] - tf_theirs[0]):.1e})")
 
 
