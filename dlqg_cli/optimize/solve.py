@@ -9,8 +9,7 @@ counts as converged only if a bounded least-squares fit of the multipliers
 leaves a relative KKT residual below ``_KKT_TOL`` (:func:`_kkt_residual`).
 Feasibility problems (reachability at a fixed t_f) use a projected
 Levenberg-Marquardt method (:func:`_least_violation`, several starts in
-lock-step: :func:`_feasible_at`). :func:`_run_fixed` chains SLSQP, Newton and
-the KKT check for the fixed-final-time problems.
+lock-step: :func:`~dlqg_cli.optimize.fixed._feasible_at`).
 """
 
 from __future__ import annotations
@@ -22,9 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize as _sopt
 
-from .problem import _Candidate
 from .trajectory import _Eval, _Request, _Traj
-from .transcription import _Context, _FixedNLP, _NonFinite, _Point, _TauAdapter, _TimeNLP
+from .transcription import _NonFinite, _Point, _TimeNLP
 
 if TYPE_CHECKING:
     from .starts import _Race
@@ -142,7 +140,7 @@ def _least_violation(point: _Point, nlp: _TimeNLP, v0: NDArray, tau: float, max_
 
 def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArray, _Eval], float],
                 grad: Callable[[NDArray, _Eval], NDArray], iters: int = 12,
-                active_tol: float = 1e-9) -> tuple[NDArray, bool, int]:
+                active_tol: float = 1e-9, ineq_tol: float = 1e-10) -> tuple[NDArray, bool, int]:
     """Primal active-set Newton on the KKT conditions, to round-off.
 
     Variables in the active set stay on their bound; on the free ones,
@@ -155,6 +153,12 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
     stationarity a bound whose multiplier has the wrong sign is released.
     SLSQP's BFGS Hessian leaves t_f creeping for many iterations once the
     active set is nearly right; a few of these steps finish it.
+
+    A state bound counts as active (an equality) when its scaled value is
+    below ``ineq_tol``; the active bounds that are linearly dependent on the
+    equalities and on earlier active bounds in the free variables are left
+    out (a state riding its bound over many nodes gives many dependent
+    rows), so that the Newton system stays regular.
 
     Returns (z, converged, steps): converged when the step and the
     constraint are at round-off, no bound asks to be released and the
@@ -172,16 +176,18 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
         c = nlp.ceq(ev)
         J = nlp.jeq(ev, z)
         act = None
-        if nlp.brows:
-            cin = nlp.cin(ev, z)
-            act = cin <= 1e-10
-            if act.any():
-                c = np.concatenate([c, cin[act]])
-                J = np.concatenate([J, nlp.jin(ev, z)[act]])
-        g = grad(z, ev)
         free = ~(at_hi | at_lo)
         F = np.flatnonzero(free)
         nF = F.size
+        if nlp.brows:
+            cin = nlp.cin(ev, z)
+            act = np.flatnonzero(cin <= ineq_tol)
+            if act.size:
+                Jin = nlp.jin(ev, z)
+                act = act[_independent_rows(J[:, F], Jin[act][:, F])]
+                c = np.concatenate([c, cin[act]])
+                J = np.concatenate([J, Jin[act]])
+        g = grad(z, ev)
         if nF == 0 or nF < J.shape[0]:
             break
         JF = J[:, F]
@@ -212,7 +218,7 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
         H = np.empty((nF, nF))
         for jj, (zj, evj) in enumerate(zip(zs, evs)):
             Jj = nlp.jeq(evj, zj)
-            if act is not None and act.any():
+            if act is not None and act.size:
                 Jj = np.concatenate([Jj, nlp.jin(evj, zj)[act]])
             dL = (grad(zj, evj) - g) - (Jj - J).T @ lam
             H[:, jj] = dL[F] / eps[jj]
@@ -238,7 +244,8 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
         # backtracking on the exact-penalty merit f + rho |ceq|_1
         rho = 2.0 * float(np.max(np.abs(lam_new), initial=0.0)) + 1e-8
         f0 = float(objective(z, ev))
-        phi0 = f0 + rho * float(np.sum(np.abs(c)))
+        viol0 = c if not nlp.brows else np.concatenate([nlp.ceq(ev), np.minimum(cin, 0.0)])  # as for phi below
+        phi0 = f0 + rho * float(np.sum(np.abs(viol0)))
         slope = float(g[F] @ d) - rho * float(np.sum(np.abs(c)))
         alpha = amax
         accepted = False
@@ -250,7 +257,7 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
             znew = np.clip(znew, lo, hi)
             evn = point.at(znew, False)
             cn = nlp.ceq(evn)
-            if act is not None and act.any():
+            if nlp.brows:  # every state bound, active or not: a step must not jump over one
                 cn = np.concatenate([cn, np.minimum(nlp.cin(evn, znew), 0.0)])
             if np.all(np.isfinite(cn)):
                 phi = float(objective(znew, evn)) + rho * float(np.sum(np.abs(cn)))
@@ -259,6 +266,10 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
                     break
             alpha *= 0.5
         if not accepted:
+            # at round-off the merit test cannot pass (many active rows each at 1e-15): a step
+            # that small from a point that satisfies the constraints is convergence
+            ok = bool(np.max(np.abs(d)) <= 1e-11 * max(1.0, float(np.max(np.abs(z[F]))))
+                      and np.max(np.abs(c), initial=0.0) <= 1e-12)
             break
         if alpha == amax and amax < 1.0:
             (at_hi if d[jb] > 0 else at_lo)[F[jb]] = True
@@ -268,6 +279,31 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
             ok = True
             break
     return z, ok, steps
+
+
+def _independent_rows(base: NDArray, rows: NDArray, rtol: float = 1e-9) -> NDArray:
+    """Indices of ``rows`` (k, nF) that, added in order to the rows of ``base``,
+    each raise the rank (Gram-Schmidt against what was kept; relative tolerance ``rtol``)."""
+    basis: list[NDArray] = []
+
+    def residual(r: NDArray) -> NDArray:
+        for q in basis:
+            r = r - (q @ r) * q
+        return r
+
+    for b in base:  # the equalities come first and are always kept
+        r = residual(np.asarray(b, dtype=float))
+        nr = float(np.linalg.norm(r))
+        if nr > rtol * max(float(np.linalg.norm(b)), 1e-300):
+            basis.append(r / nr)
+    keep = []
+    for i, row in enumerate(rows):
+        r = residual(np.asarray(row, dtype=float))
+        nr = float(np.linalg.norm(r))
+        if nr > rtol * max(float(np.linalg.norm(row)), 1e-300):
+            basis.append(r / nr)
+            keep.append(i)
+    return np.array(keep, dtype=int)
 
 
 def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters: int = 4,
@@ -432,61 +468,3 @@ def point_scale(nlp: Any) -> NDArray:
     return nlp.ctx.x_scale
 
 
-def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, grad: Callable,
-               tag: dict, kind: str) -> _Candidate:
-    """SLSQP, then Newton's KKT step (and one SLSQP restart if that fails), inline."""
-    P = ctx.problem
-    point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
-    emit = ctx.progress or (lambda e: None)
-    cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
-    z = np.clip(z0, nlp.lo, nlp.hi)
-    for attempt in range(2):
-        z, status, nit, msg = _slsqp(point, nlp, z, fun=objective, grad=grad, maxiter=P.max_iterations,
-                                     ftol=P.optimality_tol, emit=emit, tag={**tag, "phase": "optimize"},
-                                     with_eq=nlp.terminal)
-        cand.iterations += nit
-        cand.status, cand.message = status, msg
-        zn, ok, steps = _newton_kkt(point, nlp, z, objective, grad)
-        cand.iterations += steps
-        if ok:
-            z = zn
-        elif nlp.terminal:
-            z = _polish(point, nlp, zn, free_last=False)
-        else:
-            z = zn
-        ev = point.at(z, True, exact=True)
-        cand.kkt = _kkt_residual(nlp, ev, z, grad(z, ev), with_eq=nlp.terminal)
-        if cand.kkt <= _KKT_TOL:
-            break
-    cand.z = z
-    cand.nodes = ev.nodes
-    cand.t_f = nlp.T_f
-    cand.objective = float(objective(z, ev))
-    cand.terminal_error = float(np.max(np.abs(ev.x_end[: ctx.n] - ctx.xf))) if ctx.xf is not None else 0.0
-    bviol = float(-np.min(nlp.cin(ev), initial=0.0)) if nlp.brows else 0.0
-    cand.bound_violation = bviol
-    tol = P.terminal_tol
-    cand.feasible = (not nlp.terminal or cand.terminal_error <= tol) and bviol <= 1e-9
-    cand.converged = cand.feasible and cand.kkt <= _KKT_TOL and cand.status in (0, 8, _STALLED)
-    return cand
-
-
-def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
-                 u_scale: NDArray | None = None) -> tuple[bool, NDArray, float, int]:
-    """Is x_final reachable on N intervals of total duration T_f? Least violation from several
-    starts (in lock-step). Returns (feasible, best v, least violation (scaled), iterations)."""
-    nlp = _FixedNLP(ctx, N, T_f, ctx.umax if u_scale is None else u_scale, terminal=True)
-    nlp.has_tau = True  # _least_violation appends tau; unpack ignores it
-    base_unpack = nlp.unpack
-    nlp.unpack = lambda z: base_unpack(z[:-1])  # type: ignore[method-assign]
-    jobs = []
-    for v0 in starts:
-        def job(evaluate, emit, v0=v0):
-            point = _Point(evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
-            v, viol, it = _least_violation(point, _TauAdapter(nlp), v0, 1.0)
-            return v, viol, it
-        jobs.append(job)
-    res = ctx.lockstep.run(jobs)
-    best = min(res, key=lambda r: r[1])
-    its = sum(r[2] for r in res)
-    return best[1] <= _FEAS_TOL, best[0], best[1], its
