@@ -1,0 +1,215 @@
+"""The report's figures (paper figures 5-9 and more), each a function from checked artifacts to a figure.
+
+Every function draws one :class:`matplotlib.figure.Figure` and returns it;
+:func:`figure_plan` lists the figures a set of inputs makes, with their file
+names, titles and captions, so that they can be drawn in any process.
+Legends sit in a row of their own above the panels (or below them), where
+they hide no data and need no search for a free corner.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..artifacts import Artifact
+from .canvas import figure_legend, grid, new_figure, plot_line
+from .inputs import ReportInputs, model_name, names, units
+
+__all__ = ["PlannedFigure", "figure_plan", "FIGURE_NAMES"]
+
+#: Every file name a report may write (a re-run removes those it no longer makes).
+FIGURE_NAMES = ("states.png", "states_band.png", "inputs.png", "open_loop.png", "gains.png", "cost.png")
+
+
+@dataclass(frozen=True)
+class PlannedFigure:
+    """A figure to draw: its file name, its title and caption in ``index.md``, and how to draw it."""
+
+    name: str
+    title: str
+    caption: str
+    draw: Callable[[], object]
+
+
+def _staircase(t: NDArray, u: NDArray) -> tuple[NDArray, NDArray]:
+    """Points of a zero-order-hold staircase: u[k] on [t[k], t[k+1])."""
+    return np.repeat(t, 2)[1:-1], np.repeat(u, 2, axis=0)
+
+
+def _label(name: str, unit: str) -> str:
+    return f"{name} [{unit}]" if unit else name
+
+
+def _state_labels(art: Artifact, n: int) -> list[str]:
+    return [_label(a, u) for a, u in zip(names(art, "state", n), units(art, "state", n))]
+
+
+def _states(c: Artifact):
+    tn, x0, xs = c["t_nodes"], c["x_nodes"], c["stored/x"]
+    n = x0.shape[1]
+    fig, axes = grid(n, f"Ideal trajectory and closed-loop response of the {model_name(c)} model (one realisation)")
+    for i, ax in enumerate(axes):
+        plot_line(ax, tn, x0[:, i], "k--", lw=1.4, label="ideal")
+        if xs.shape[0]:
+            plot_line(ax, tn, xs[0, :, i], "C0-", lw=1.2, label="response, run 1")
+        ax.set_ylabel(_state_labels(c, n)[i])
+        ax.grid(alpha=0.3)
+    figure_legend(fig, axes[0])
+    return fig
+
+
+def _band(c: Artifact):
+    t, tn, x0 = c["t_samples"], c["t_nodes"], c["x_nodes"]
+    mean = c["x_nominal"] + c["dx_mean"]
+    var = np.einsum("kii->ki", c["dx_second_moment"]) - c["dx_mean"] ** 2
+    sd = np.sqrt(np.maximum(var, 0.0))
+    xs = c["stored/x"]
+    n = x0.shape[1]
+    fig, axes = grid(n, f"Monte-Carlo band of the {model_name(c)} model: mean and 2 sigma over "
+                        f"{c['runs/cost'].size} runs")
+    for i, ax in enumerate(axes):
+        for r in range(min(xs.shape[0], 10)):
+            plot_line(ax, tn, xs[r, :, i], color="0.6", lw=0.5, alpha=0.6,
+                      label="stored runs" if r == 0 else None)
+        ax.fill_between(t, mean[:, i] - 2 * sd[:, i], mean[:, i] + 2 * sd[:, i], color="C0", alpha=0.3,
+                        label="mean ± 2σ at the samples")
+        ax.plot(t, mean[:, i], "C0-", lw=1.2, label="Monte-Carlo mean")
+        plot_line(ax, tn, x0[:, i], "k--", lw=1.2, label="ideal")
+        ax.set_ylabel(_state_labels(c, n)[i])
+        ax.grid(alpha=0.3)
+    figure_legend(fig, axes[0])
+    return fig
+
+
+def _inputs(c: Artifact):
+    t, u0, us = c["t_samples"], c["u_nominal"], c["stored/u"]
+    m = u0.shape[1]
+    bound = c.attrs.get("u_max")
+    labels = [_label(a, u) for a, u in zip(names(c, "input", m), units(c, "input", m))]
+    fig, axes = grid(m, f"Ideal and actual input of the {model_name(c)} model", panel=(4.4, 2.3))
+    for i, ax in enumerate(axes):
+        plot_line(ax, *_staircase(t, u0[:, i]), "k--", lw=1.4, label="ideal u0")
+        if us.shape[0]:
+            plot_line(ax, *_staircase(t, us[0, :, i]), "C1-", lw=1.2, label="actual, run 1")
+        if bound is not None:
+            for sign in (1, -1):
+                ax.axhline(sign * bound[i], color="C3", lw=1, ls=":", label="bound" if sign == 1 else None)
+        ax.set_ylabel(labels[i])
+        ax.grid(alpha=0.3)
+    figure_legend(fig, axes[0])
+    return fig
+
+
+def _open_loop(o: Artifact, c: Artifact):
+    tn, x0 = o["t_nodes"], o["x_nodes"]
+    xo, xc = o["stored/x"], c["stored/x"]
+    n = x0.shape[1]
+    fig, axes = grid(n, f"Ideal input only (open loop): response of the uncertain {model_name(o)} model")
+    for i, ax in enumerate(axes):
+        plot_line(ax, tn, x0[:, i], "k--", lw=1.4, label="ideal")
+        for r in range(min(xo.shape[0], 5)):
+            plot_line(ax, tn, xo[r, :, i], "C3-", lw=0.9, alpha=0.8, label="open loop" if r == 0 else None)
+        if xc.shape[0]:
+            plot_line(ax, tn, xc[0, :, i], "C0-", lw=0.9, label="closed loop, run 1")
+        ax.set_ylabel(_state_labels(o, n)[i])
+        ax.grid(alpha=0.3)
+    figure_legend(fig, axes[0])
+    return fig
+
+
+def _legend_columns(labels: list[str], width: float) -> int:
+    """Columns of a legend of ``labels`` in 7-point type that fit ``width`` inches."""
+    per_column = 0.055 * max(len(s) for s in labels) + 0.55  # measured: ~0.055 in per character, handle and gap
+    return max(1, int(width / per_column))
+
+
+def _gains(d: Artifact):
+    t, L, H = d["t_samples"], d["L"], d["H"]
+    m, n = L.shape[1:]
+    p = H.shape[2]
+    sn, inn, on = names(d, "state", n), names(d, "input", m), names(d, "output", p)
+    l_labels = [f"L[{inn[i]}, {sn[j]}]" for i in range(m) for j in range(n)]
+    h_labels = [f"H[{sn[i]}, {on[j]}]" for i in range(n) for j in range(p)]
+    width, panel_w, panel_h = 11.0, 4.6, 2.9
+    columns = [_legend_columns(lab, panel_w) for lab in (l_labels, h_labels)]
+    legend_rows = max(math.ceil(len(lab) / c) for lab, c in zip((l_labels, h_labels), columns))
+    legend_h = 0.19 * legend_rows + 0.1  # inches under the x label
+    height = 0.45 + panel_h + 0.5 + legend_h
+    fig = new_figure(width, height)
+    axes = fig.subplots(1, 2)
+    fig.subplots_adjust(left=0.75 / width, right=1 - 0.2 / width, top=1 - 0.45 / height,
+                        bottom=(0.5 + legend_h) / height, wspace=0.8 / panel_w)
+    for k, (i, j) in enumerate((i, j) for i in range(m) for j in range(n)):
+        axes[0].plot(*_staircase(t, L[:, i, j]), lw=1, label=l_labels[k])
+    axes[0].set_title(f"regulator gains L_k ({d.attrs.get('method')}), {model_name(d)} model")
+    axes[0].set_ylabel("input per unit state")
+    for k, (i, j) in enumerate((i, j) for i in range(n) for j in range(p)):
+        axes[1].plot(*_staircase(t, H[:, i, j]), lw=1, label=h_labels[k])
+    axes[1].set_title("predictor gains H_k")
+    axes[1].set_ylabel("state per unit output")
+    for ax, ncol in zip(axes, columns):
+        ax.set_xlabel("t [s]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, ncol=ncol, loc="upper center", bbox_to_anchor=(0.5, -0.45 / panel_h),
+                  frameon=False, borderaxespad=0.0)
+    return fig
+
+
+def _cost(c: Artifact, o: Artifact | None):
+    cost = c["runs/cost"]
+    fig, axes = grid(1, "", panel=(5.4, 2.9), sharex=False, legend_rows=2, xlabel="true cost J (eq. 9) of one run")
+    ax = axes[0]
+    positive = cost.min() > 0 and (o is None or o["runs/cost"].min() > 0)
+    bins = np.geomspace(cost.min(), cost.max() * 1.0001, 40) if positive else 40
+    ax.hist(cost, bins=bins, color="C0", alpha=0.7, label=f"closed loop ({cost.size} runs)")
+    if o is not None:
+        oc = o["runs/cost"]
+        obins = np.geomspace(oc.min(), oc.max() * 1.0001, 40) if positive else 40
+        ax.hist(oc, bins=obins, color="C3", alpha=0.5, label="open loop")
+    ax.axvline(float(c.attrs["mean_cost"]), color="C0", lw=2, label="Monte-Carlo mean")
+    pred = c.attrs.get("predicted_cost")
+    if pred is not None and np.isfinite(pred):
+        ax.axvline(float(pred), color="k", ls="--", lw=1.5, label="predicted (linear)")
+    if positive:
+        ax.set_xscale("log")
+    ax.set_ylabel("runs")
+    ax.grid(alpha=0.3)
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 1 - 0.1 / fig.get_figheight()), ncol=2,
+               fontsize=8, frameon=False, borderaxespad=0.0)
+    return fig
+
+
+def figure_plan(inputs: ReportInputs) -> list[PlannedFigure]:
+    """The figures these inputs make, in the order ``index.md`` shows them."""
+    c, o, d = inputs.closed, inputs.open, inputs.design
+    plan = [
+        PlannedFigure("states.png", "States: one realisation",
+                      "Ideal state (broken) and the closed-loop response of one Monte-Carlo run (solid), "
+                      "at every integration node (paper figures 5a-8a).", lambda: _states(c)),
+        PlannedFigure("states_band.png", "States: Monte-Carlo band",
+                      "Mean and mean ± 2 standard deviations of the state at the sampling instants over all runs "
+                      "(shaded), stored runs in grey, ideal state broken.", lambda: _band(c)),
+        PlannedFigure("inputs.png", "Inputs",
+                      "Ideal (broken) and actual (solid) piecewise-constant inputs of one run, "
+                      "with the input bounds dotted (paper figures 5b-8b).", lambda: _inputs(c)),
+    ]
+    if o is not None:
+        plan.append(PlannedFigure("open_loop.png", "Open loop",
+                                  "The ideal input applied alone to the uncertain plant (red, up to five runs; "
+                                  "paper figure 9) against the ideal state (broken) and one closed-loop run (blue).",
+                                  lambda: _open_loop(o, c)))
+    if d is not None:
+        plan.append(PlannedFigure("gains.png", "Gains",
+                                  "The time-varying gains computed off-line: du_k = -L_k dxhat_k and the "
+                                  "one-step-ahead predictor gain H_k, held over each sampling interval.",
+                                  lambda: _gains(d)))
+    plan.append(PlannedFigure("cost.png", "Cost distribution",
+                              "Distribution of the true continuous-time cost (eq. 9) over the runs, "
+                              "its mean, and the design's linear prediction.", lambda: _cost(c, o)))
+    return plan
