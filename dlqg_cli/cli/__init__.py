@@ -63,6 +63,9 @@ def main() -> None:
     unknown option, a value that does not parse) come out as one line on
     stderr, like every other error, with exit code 2.
     """
+    from ..bytecode import ensure_compiled
+
+    ensure_compiled()  # a no-op unless PYTHONDONTWRITEBYTECODE left dlqg's modules uncompiled
     state.argv = sys.argv[1:]
     try:
         code = app(prog_name="dlqg", standalone_mode=False)
