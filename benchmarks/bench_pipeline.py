@@ -1,38 +1,83 @@
-"""Whole-product timings, cold start (a new process each time, as a user runs it).
+"""Whole-product timings, cold start (a new process each time, as a user runs it), targets printed beside them.
 
-Targets: `dlqg run configs/ibm7535_angles.toml --runs 200` under 10 s;
-`dlqg sweep` of 8 sample times x 3 methods x 200 runs under 60 s on 2 cores.
+Measures, as medians of ``--repeats`` runs:
 
-Run:  python benchmarks/bench_pipeline.py
+- ``dlqg run configs/ibm7535_angles.toml`` (1000 runs): total wall time and
+  the wall time of each stage (from ``--json``; "start-up" is the rest: the
+  interpreter, imports before the first stage, the summary at the end);
+- ``dlqg report`` of that run's artifacts, whole process;
+- ``dlqg --help``;
+- with ``--sweep``: the 8 sample times x 3 methods x 200 runs sweep on 2 workers;
+
+and, in the same call, ``python -c "import numpy, h5py"`` as the floor every
+process pays, so numbers from a loaded machine can be read as ratios.
+Prints ``uptime`` too: the machine is shared.
+
+Run:  python benchmarks/bench_pipeline.py [--repeats 3] [--sweep]
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import os
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+CONFIG = "configs/ibm7535_angles.toml"
 SAMPLE_TIMES = "0.03,0.04,0.05,0.06,0.07,0.08,0.09,0.1"
+TARGETS = {"run (total)": 4.0, "report (whole process)": 1.0, "--help": 0.3, "sweep 8 T x 3 x 200, -j 2": 8.0}
+STAGES = ("optimize", "linearize", "design", "simulate", "simulate (open loop)", "report")
 
 
-def timed(args: list[str]) -> float:
+def timed(args: list[str]) -> tuple[float, str]:
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "dlqg_cli", *args], check=True, capture_output=True)
-    return time.perf_counter() - start
+    out = subprocess.run(args, check=True, capture_output=True, text=True)
+    return time.perf_counter() - start, out.stdout
+
+
+def dlqg(*args: str) -> list[str]:
+    return [sys.executable, "-m", "dlqg_cli", *args]
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--sweep", action="store_true", help="also time the sample-time sweep (30-60 s)")
+    opts = parser.parse_args()
+    rows: dict[str, list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp)
-        t_run = timed(["run", "configs/ibm7535_angles.toml", "--runs", "200", "-o", str(out / "run")])
-        print(f"dlqg run ibm7535_angles --runs 200:            {t_run:6.2f} s   (target < 10 s)")
-        for jobs in (1, 2):
-            t_sweep = timed(["sweep", "configs/ibm7535_angles.toml", "--sample-times", SAMPLE_TIMES,
-                             "--runs", "200", "-j", str(jobs), "-o", str(out / f"sweep{jobs}.h5")])
-            print(f"dlqg sweep 8 T x 3 methods x 200 runs, -j {jobs}:   {t_sweep:6.2f} s   (target < 60 s, -j 2)")
-        print((out / "sweep2.md").read_text())
+        out = Path(tmp) / "run"
+        for _ in range(opts.repeats):
+            rows.setdefault("floor: python -c 'import numpy, h5py'", []).append(
+                timed([sys.executable, "-c", "import numpy, h5py"])[0])
+            total, stdout = timed(dlqg("run", CONFIG, "-o", str(out), "--json"))
+            seconds = json.loads(stdout)["seconds"]
+            rows.setdefault("run (total)", []).append(total)
+            rows.setdefault("  start-up and exit", []).append(total - sum(seconds[s] for s in STAGES))
+            for stage in STAGES:
+                rows.setdefault(f"  {stage}", []).append(seconds[stage])
+            artifacts = [str(out / n) for n in ("simulation.h5", "open_loop.h5", "controller.h5", "trajectory.h5")]
+            rows.setdefault("report (whole process)", []).append(timed(dlqg("report", *artifacts, "-o",
+                                                                             str(Path(tmp) / "report")))[0])
+            rows.setdefault("--help", []).append(timed(dlqg("--help"))[0])
+            if opts.sweep:
+                rows.setdefault("sweep 8 T x 3 x 200, -j 2", []).append(timed(dlqg(
+                    "sweep", CONFIG, "--sample-times", SAMPLE_TIMES, "--runs", "200", "-j", "2", "-o",
+                    str(Path(tmp) / "sweep.h5")))[0])
+    floor = statistics.median(rows["floor: python -c 'import numpy, h5py'"])
+    print(f"{os.uname().nodename}, {os.cpu_count()} cores; load {' '.join(f'{x:.2f}' for x in os.getloadavg())} "
+          f"(1, 5, 15 min); medians of {opts.repeats}")
+    print(f"{'what':38s} {'median [s]':>10s} {'min [s]':>8s} {'/ floor':>8s}   target")
+    for name, values in rows.items():
+        target = TARGETS.get(name)
+        verdict = "" if target is None else f"<= {target:g} s  {'met' if statistics.median(values) <= target else 'NOT met'}"
+        print(f"{name:38s} {statistics.median(values):10.2f} {min(values):8.2f} {statistics.median(values) / floor:8.1f}"
+              f"   {verdict}")
 
 
 if __name__ == "__main__":

@@ -26,6 +26,8 @@ def run_command(
 ) -> None:
     """optimize, linearize, design, simulate (closed and open loop) and report, in one go.
 
+    With --json the object also carries "seconds": the wall time of each stage.
+
     \b
     Examples:
       dlqg run configs/ibm7535_angles.toml
@@ -41,9 +43,11 @@ def run_command(
     outdir = output if output is not None else Path("results") / Path(config).stem
     console = stderr_console()
     start = time.perf_counter()
+    began: dict[str, float] = {}  # stage -> when it started, for the --json timings
     with console.status("run") as status:
         def stage_started(stage: str) -> None:
-            status.update(f"[bold]{stage}[/bold] ({time.perf_counter() - start:.1f} s)")
+            began[stage] = time.perf_counter()
+            status.update(f"[bold]{stage}[/bold] ({began[stage] - start:.1f} s)")
 
         def progress(*args, **kw) -> None:
             if args and isinstance(args[0], dict):
@@ -53,6 +57,9 @@ def run_command(
 
         result = run_pipeline(cfg, outdir, runs=runs, seed=seed, command=command_line(ctx),
                               stage_started=stage_started, progress=progress)
+    end = time.perf_counter()
     warn(result["design"].accuracy_warning(cfg.design.rtol))
-    print_summary(result["report"].rows, f"dlqg run {config} -> {outdir} ({time.perf_counter() - start:.1f} s)")
-    emit(result["paths"], json_)
+    print_summary(result["report"].rows, f"dlqg run {config} -> {outdir} ({end - start:.1f} s)")
+    stages = list(began)
+    seconds = {s: (began[stages[i + 1]] if i + 1 < len(stages) else end) - began[s] for i, s in enumerate(stages)}
+    emit(result["paths"], json_, extra={"seconds": seconds | {"run": end - start}})

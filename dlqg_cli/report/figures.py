@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..artifacts import Artifact
-from .canvas import figure_legend, grid, new_figure, plot_line
+from .canvas import figure_legend, grid, gridlines, new_figure, plot_line
 from .inputs import ReportInputs, model_name, names, units
 
 __all__ = ["PlannedFigure", "figure_plan", "FIGURE_NAMES"]
@@ -58,7 +58,8 @@ def _states(c: Artifact):
         if xs.shape[0]:
             plot_line(ax, tn, xs[0, :, i], "C0-", lw=1.2, label="response, run 1")
         ax.set_ylabel(_state_labels(c, n)[i])
-        ax.grid(alpha=0.3)
+    for ax in axes:  # after every panel is plotted: the shared limits are final
+        gridlines(ax)
     figure_legend(fig, axes[0])
     return fig
 
@@ -81,7 +82,8 @@ def _band(c: Artifact):
         ax.plot(t, mean[:, i], "C0-", lw=1.2, label="Monte-Carlo mean")
         plot_line(ax, tn, x0[:, i], "k--", lw=1.2, label="ideal")
         ax.set_ylabel(_state_labels(c, n)[i])
-        ax.grid(alpha=0.3)
+    for ax in axes:  # after every panel is plotted: the shared limits are final
+        gridlines(ax)
     figure_legend(fig, axes[0])
     return fig
 
@@ -100,7 +102,8 @@ def _inputs(c: Artifact):
             for sign in (1, -1):
                 ax.axhline(sign * bound[i], color="C3", lw=1, ls=":", label="bound" if sign == 1 else None)
         ax.set_ylabel(labels[i])
-        ax.grid(alpha=0.3)
+    for ax in axes:  # after every panel is plotted: the shared limits are final
+        gridlines(ax)
     figure_legend(fig, axes[0])
     return fig
 
@@ -117,7 +120,8 @@ def _open_loop(o: Artifact, c: Artifact):
         if xc.shape[0]:
             plot_line(ax, tn, xc[0, :, i], "C0-", lw=0.9, label="closed loop, run 1")
         ax.set_ylabel(_state_labels(o, n)[i])
-        ax.grid(alpha=0.3)
+    for ax in axes:  # after every panel is plotted: the shared limits are final
+        gridlines(ax)
     figure_legend(fig, axes[0])
     return fig
 
@@ -154,7 +158,7 @@ def _gains(d: Artifact):
     axes[1].set_ylabel("state per unit output")
     for ax, ncol in zip(axes, columns):
         ax.set_xlabel("t [s]")
-        ax.grid(alpha=0.3)
+        gridlines(ax)
         ax.legend(fontsize=7, ncol=ncol, loc="upper center", bbox_to_anchor=(0.5, -0.45 / panel_h),
                   frameon=False, borderaxespad=0.0)
     return fig
@@ -178,7 +182,7 @@ def _cost(c: Artifact, o: Artifact | None):
     if positive:
         ax.set_xscale("log")
     ax.set_ylabel("runs")
-    ax.grid(alpha=0.3)
+    gridlines(ax)
     handles, labels = ax.get_legend_handles_labels()
     fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 1 - 0.1 / fig.get_figheight()), ncol=2,
                fontsize=8, frameon=False, borderaxespad=0.0)
