@@ -52,7 +52,7 @@ class Report:
     rows: list[tuple[str, str]] = field(default_factory=list)
 
 
-def write_report(paths: Sequence[str | Path], outdir: str | Path, *, processes: int = 2) -> Report:
+def write_report(paths: Sequence[str | Path], outdir: str | Path, *, processes: int | None = None) -> Report:
     """Write figures, ``summary.md`` and ``index.md`` for a run into ``outdir``.
 
     Parameters
@@ -62,8 +62,10 @@ def write_report(paths: Sequence[str | Path], outdir: str | Path, *, processes: 
         open-loop one, a ``design`` and an ``optimize`` artifact.
     outdir : path
         Created if needed; files in it of the same names are replaced.
-    processes : int
+    processes : int, optional
         Draw the figures in this many processes (1 or 2; 2 forks once).
+        Default: 2 when a second core is idle (see
+        :func:`.canvas.default_processes`); the files are the same either way.
 
     Raises
     ------

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from ..artifacts import atomic_path
 
 __all__ = ["DPI", "new_figure", "grid", "gridlines", "figure_legend", "thin", "plot_line", "save_figure", "pyplot",
-           "render"]
+           "render", "default_processes"]
 
 #: Resolution of every PNG (pixels per inch).
 DPI = 110
@@ -161,14 +161,33 @@ def save_figure(fig, path: Path) -> None:
         sys.modules["matplotlib.pyplot"].close(fig)
 
 
-def render(jobs: Sequence[Callable[[], object]], processes: int = 2) -> None:
-    """Run the figure jobs, in ``processes`` (1 or 2) processes where the platform can fork.
+def default_processes() -> int:
+    """2 where a second core is idle (1-minute load average below cores - 0.5, this process included), else 1.
+
+    Measured on the IBM report (2 shared cores): in two processes the halves
+    take 0.6-0.7 and 0.8-0.9 s of CPU against 1.3-1.5 s in one, so with a
+    free core the figures take about a third less wall time; with every
+    core busy the second process only competes for the same core (wall time
+    measured equal within the noise, or 10 % worse).
+    """
+    cores = os.cpu_count() or 1
+    try:
+        load = os.getloadavg()[0]
+    except OSError:  # not every platform reports it
+        return 1
+    return 2 if cores >= 2 and load < cores - 0.5 else 1
+
+
+def render(jobs: Sequence[Callable[[], object]], processes: int | None = None) -> None:
+    """Run the figure jobs, in ``processes`` (1 or 2; default :func:`default_processes`) where the platform can fork.
 
     The child is forked after the artifacts are read and matplotlib is
     imported, so it starts warm; it takes every second job. An error in it
     comes back as the same dlqg error (or KeyboardInterrupt, or a
     RuntimeError naming it), raised once both halves have finished.
     """
+    if processes is None:
+        processes = default_processes()
     if processes < 2 or len(jobs) < 2 or not hasattr(os, "fork"):
         for job in jobs:
             job()
