@@ -29,16 +29,34 @@ def _fmt(x: float | None, digits: int = 4) -> str:
 
 
 def _differences(c: Artifact) -> list[tuple[str, str]]:
-    """Rows saying where the simulated plant or noise is not the design's (absent attributes: no rows)."""
+    """Rows saying where the simulated plant or noise is not what the design assumed.
+
+    From the simulate artifact's ``plant_overrides`` / ``plant_differs`` and
+    ``noise_differs`` (the ``[simulation]`` keys whose truth differs from
+    ``[noise]``; their values come from its config) and ``Xi_convention``;
+    artifacts without them give no rows.
+    """
+    import tomllib
+
     rows = []
     overrides = c.attrs.get("plant_overrides")
-    if isinstance(overrides, dict) and overrides:
+    overrides = overrides if isinstance(overrides, dict) else {}
+    if overrides or c.attrs.get("plant_differs") is True:
         rows.append(("simulated plant differs from the design",
-                     ", ".join(f"{k} = {json.dumps(v)}" for k, v in sorted(overrides.items()))))
-    noise = c.attrs.get("noise_overrides")
-    if isinstance(noise, dict) and noise:
+                     ", ".join(f"{k} = {json.dumps(v)}" for k, v in sorted(overrides.items())) or "yes"))
+    noise = c.attrs.get("noise_differs")
+    if isinstance(noise, str):
+        noise = [noise]
+    if isinstance(noise, list) and noise:
+        try:
+            simulation = tomllib.loads(c.config_toml).get("simulation", {})
+        except (tomllib.TOMLDecodeError, ValueError):
+            simulation = {}
         rows.append(("simulated noise differs from the design",
-                     ", ".join(f"{k} = {json.dumps(v)}" for k, v in sorted(noise.items()))))
+                     ", ".join(f"{k} = {json.dumps(simulation[k])}" if k in simulation else str(k) for k in noise)))
+    convention = c.attrs.get("Xi_convention")
+    if isinstance(convention, str) and convention:
+        rows.append(("noise convention (how Xi is read)", convention))
     return rows
 
 
