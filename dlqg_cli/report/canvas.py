@@ -165,10 +165,11 @@ def default_processes() -> int:
     """2 where a second core is idle (1-minute load average below cores - 0.5, this process included), else 1.
 
     Measured on the IBM report (2 shared cores): in two processes the halves
-    take 0.6-0.7 and 0.8-0.9 s of CPU against 1.3-1.5 s in one, so with a
-    free core the figures take about a third less wall time; with every
-    core busy the second process only competes for the same core (wall time
-    measured equal within the noise, or 10 % worse).
+    take 0.6-0.7 and 0.8-0.9 s of CPU against 1.3-1.5 s in one, so a free
+    core can take about a third off the figures' wall time; with every core
+    busy (load 3-4.7) two processes were 1.24x slower (median of 8 paired
+    runs: the fork, and copy-on-write faults as the child touches the
+    parent's objects).
     """
     cores = os.cpu_count() or 1
     try:
