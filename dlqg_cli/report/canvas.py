@@ -203,6 +203,8 @@ def render(jobs: Sequence[Callable[[], object]], processes: int | None = None) -
         pid = os.fork()
     if pid == 0:  # the child: never returns, never prints (stderr's lock may belong to another thread)
         os.close(read_end)
+        warnings.simplefilter("ignore")
+        sys.stdout = sys.stderr = open(os.devnull, "w")  # noqa: SIM115 - the process ends with os._exit
         code, payload = 0, b""
         try:
             for job in theirs:
