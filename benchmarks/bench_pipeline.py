@@ -74,10 +74,9 @@ def main() -> None:
           f"(1, 5, 15 min); medians of {opts.repeats}")
     print(f"{'what':38s} {'median [s]':>10s} {'min [s]':>8s} {'/ floor':>8s}   target")
     for name, values in rows.items():
-        target = TARGETS.get(name)
-        verdict = "" if target is None else f"<= {target:g} s  {'met' if statistics.median(values) <= target else 'NOT met'}"
-        print(f"{name:38s} {statistics.median(values):10.2f} {min(values):8.2f} {statistics.median(values) / floor:8.1f}"
-              f"   {verdict}")
+        median, target = statistics.median(values), TARGETS.get(name)
+        verdict = "" if target is None else f"<= {target:g} s  {'met' if median <= target else 'NOT met'}"
+        print(f"{name:38s} {median:10.2f} {min(values):8.2f} {median / floor:8.1f}   {verdict}")
 
 
 if __name__ == "__main__":

@@ -77,8 +77,8 @@ def summary_rows(inputs: ReportInputs) -> list[tuple[str, str]]:
         ("Monte-Carlo runs", str(c["runs/cost"].size)),
         *_differences(c),
         ("predicted expected cost (linear)", _fmt(c.attrs.get("predicted_cost"), 6)),
-        ("Monte-Carlo mean cost", f"{_fmt(c.attrs.get('mean_cost'), 6)} ± {_fmt(c.attrs.get('cost_standard_error'), 2)}"
-                                  " (standard error)"),
+        ("Monte-Carlo mean cost",
+         f"{_fmt(c.attrs.get('mean_cost'), 6)} ± {_fmt(c.attrs.get('cost_standard_error'), 2)} (standard error)"),
         ("z-score (MC - predicted) / SE", _fmt(c.attrs.get("z_score"), 3)),
     ]
     fe = c["runs/final_error"]
