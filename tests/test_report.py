@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -32,8 +33,24 @@ def _run(out: Path, *sets: str) -> Path:
 
 
 @pytest.fixture(scope="module")
-def lti_run(tmp_path_factory) -> Path:
-    return _run(tmp_path_factory.mktemp("lti"))
+def lti_cli_run(tmp_path_factory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("lti")
+    result = runner.invoke(app, ["run", LTI, "-o", str(out), "--runs", "64", "--json"])
+    assert result.exit_code == 0, result.output
+    return out, json.loads(result.stdout)
+
+
+@pytest.fixture(scope="module")
+def lti_run(lti_cli_run) -> Path:
+    return lti_cli_run[0]
+
+
+def test_run_json_says_how_long_each_stage_took(lti_cli_run):
+    _, info = lti_cli_run
+    seconds = info["seconds"]
+    stages = ["optimize", "linearize", "design", "simulate", "simulate (open loop)", "report"]
+    assert list(seconds) == [*stages, "run"]
+    assert all(seconds[s] >= 0 for s in stages) and sum(seconds[s] for s in stages) <= seconds["run"] + 1e-9
 
 
 def _copy(run: Path, tmp_path: Path) -> Path:
