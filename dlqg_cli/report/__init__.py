@@ -21,6 +21,7 @@ Only this package imports matplotlib, and only when a report is written.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import zip_longest
 from pathlib import Path
 from typing import Sequence
 
@@ -90,7 +91,10 @@ def write_report(paths: Sequence[str | Path], outdir: str | Path, *, processes: 
     import matplotlib.backends.backend_agg  # noqa: F401 - imported before the fork: both processes start warm
     import matplotlib.figure  # noqa: F401
 
-    render([lambda p=p: save_figure(p.draw(), out / p.name) for p in plan], processes=processes)
+    # one family in the even places, which one process draws (render's split), the rest between
+    family, rest = [p for p in plan if p.family], [p for p in plan if not p.family]
+    order = [p for pair in zip_longest(family, rest) for p in pair if p is not None]
+    render([lambda p=p: save_figure(p.draw(), out / p.name) for p in order], processes=processes)
     for name in set(FIGURE_NAMES) - {p.name for p in plan}:
         (out / name).unlink(missing_ok=True)  # a figure of an earlier report that this one does not make
     rows = summary_rows(inputs)

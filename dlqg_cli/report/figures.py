@@ -34,6 +34,8 @@ class PlannedFigure:
     title: str
     caption: str
     draw: Callable[[], object]
+    #: Figures of one family reuse one figure object when drawn in one process (see :func:`.canvas.grid`).
+    family: str = ""
 
 
 def _staircase(t: NDArray, u: NDArray) -> tuple[NDArray, NDArray]:
@@ -49,10 +51,11 @@ def _state_labels(art: Artifact, n: int) -> list[str]:
     return [_label(a, u) for a, u in zip(names(art, "state", n), units(art, "state", n))]
 
 
-def _states(c: Artifact):
+def _states(c: Artifact, reuse: dict | None = None):
     tn, x0, xs = c["t_nodes"], c["x_nodes"], c["stored/x"]
     n = x0.shape[1]
-    fig, axes = grid(n, f"Ideal trajectory and closed-loop response of the {model_name(c)} model (one realisation)")
+    fig, axes = grid(n, f"Ideal trajectory and closed-loop response of the {model_name(c)} model (one realisation)",
+                     reuse=reuse)
     for i, ax in enumerate(axes):
         plot_line(ax, tn, x0[:, i], "k--", lw=1.4, label="ideal")
         if xs.shape[0]:
@@ -64,7 +67,7 @@ def _states(c: Artifact):
     return fig
 
 
-def _band(c: Artifact):
+def _band(c: Artifact, reuse: dict | None = None):
     t, tn, x0 = c["t_samples"], c["t_nodes"], c["x_nodes"]
     mean = c["x_nominal"] + c["dx_mean"]
     var = np.einsum("kii->ki", c["dx_second_moment"]) - c["dx_mean"] ** 2
@@ -72,7 +75,7 @@ def _band(c: Artifact):
     xs = c["stored/x"]
     n = x0.shape[1]
     fig, axes = grid(n, f"Monte-Carlo band of the {model_name(c)} model: mean and 2 sigma over "
-                        f"{c['runs/cost'].size} runs")
+                        f"{c['runs/cost'].size} runs", reuse=reuse)
     for i, ax in enumerate(axes):
         for r in range(min(xs.shape[0], 10)):
             plot_line(ax, tn, xs[r, :, i], color="0.6", lw=0.5, alpha=0.6,
@@ -108,11 +111,11 @@ def _inputs(c: Artifact):
     return fig
 
 
-def _open_loop(o: Artifact, c: Artifact):
+def _open_loop(o: Artifact, c: Artifact, reuse: dict | None = None):
     tn, x0 = o["t_nodes"], o["x_nodes"]
     xo, xc = o["stored/x"], c["stored/x"]
     n = x0.shape[1]
-    fig, axes = grid(n, f"Ideal input only (open loop): response of the uncertain {model_name(o)} model")
+    fig, axes = grid(n, f"Ideal input only (open loop): response of the uncertain {model_name(o)} model", reuse=reuse)
     for i, ax in enumerate(axes):
         plot_line(ax, tn, x0[:, i], "k--", lw=1.4, label="ideal")
         for r in range(min(xo.shape[0], 5)):
@@ -192,13 +195,14 @@ def _cost(c: Artifact, o: Artifact | None):
 def figure_plan(inputs: ReportInputs) -> list[PlannedFigure]:
     """The figures these inputs make, in the order ``index.md`` shows them."""
     c, o, d = inputs.closed, inputs.open, inputs.design
+    grids: dict = {}  # the state figures share one n-panel figure per process
     plan = [
         PlannedFigure("states.png", "States: one realisation",
                       "Ideal state (broken) and the closed-loop response of one Monte-Carlo run (solid), "
-                      "at every integration node (paper figures 5a-8a).", lambda: _states(c)),
+                      "at every integration node (paper figures 5a-8a).", lambda: _states(c, grids), "states"),
         PlannedFigure("states_band.png", "States: Monte-Carlo band",
                       "Mean and mean ± 2 standard deviations of the state at the sampling instants over all runs "
-                      "(shaded), stored runs in grey, ideal state broken.", lambda: _band(c)),
+                      "(shaded), stored runs in grey, ideal state broken.", lambda: _band(c, grids), "states"),
         PlannedFigure("inputs.png", "Inputs",
                       "Ideal (broken) and actual (solid) piecewise-constant inputs of one run, "
                       "with the input bounds dotted (paper figures 5b-8b).", lambda: _inputs(c)),
@@ -207,7 +211,7 @@ def figure_plan(inputs: ReportInputs) -> list[PlannedFigure]:
         plan.append(PlannedFigure("open_loop.png", "Open loop",
                                   "The ideal input applied alone to the uncertain plant (red, up to five runs; "
                                   "paper figure 9) against the ideal state (broken) and one closed-loop run (blue).",
-                                  lambda: _open_loop(o, c)))
+                                  lambda: _open_loop(o, c, grids), "states"))
     if d is not None:
         plan.append(PlannedFigure("gains.png", "Gains",
                                   "The time-varying gains computed off-line: du_k = -L_k dxhat_k and the "
