@@ -5,6 +5,7 @@ Run:  python benchmarks/bench_cli.py
 
 from __future__ import annotations
 
+import os
 import statistics
 import subprocess
 import sys
@@ -29,10 +30,13 @@ def main() -> None:
         "dlqg --version": [sys.executable, "-m", "dlqg_cli", "--version"],
         "dlqg optimize --help": [sys.executable, "-m", "dlqg_cli", "optimize", "--help"],
     }
-    print(f"{'command':40s} {'median [s]':>10s} {'min [s]':>8s}   (target: dlqg --help < 0.3 s)")
+    print(f"load {' '.join(f'{x:.2f}' for x in os.getloadavg())} (1, 5, 15 min); medians of {ROUNDS}")
+    print(f"{'command':40s} {'median [s]':>10s} {'min [s]':>8s}   target")
     for name, args in cases.items():
-        t = time_command(args)
-        print(f"{name:40s} {statistics.median(t):10.3f} {min(t):8.3f}")
+        times = time_command(args)
+        median = statistics.median(times)
+        verdict = f"<= 0.3 s  {'met' if median <= 0.3 else 'NOT met'}" if name == "dlqg --help" else ""
+        print(f"{name:40s} {median:10.3f} {min(times):8.3f}   {verdict}")
 
 
 if __name__ == "__main__":
