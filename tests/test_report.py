@@ -166,6 +166,7 @@ def test_summary_says_when_the_simulated_plant_differs(tmp_path):
     assert "A = [[0.0, 1.0], [0.0, -0.5]]" in rows["simulated plant differs from the design"]
     with h5py.File(run / "simulation.h5", "r+") as f:
         f.attrs["plant_overrides"] = "json:{}"  # the design's own plant
+        f.attrs["plant_differs"] = np.bool_(False)
     rows = dict(summary_rows(collect_inputs([run / "simulation.h5"])))
     assert "simulated plant differs from the design" not in rows
 
