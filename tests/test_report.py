@@ -161,9 +161,10 @@ def test_no_warning_even_when_legend_placement_is_slow(lti_run, tmp_path, monkey
 
 
 def test_summary_says_when_the_simulated_plant_differs(tmp_path):
-    run = _run(tmp_path / "run", "simulation.plant.A=[[0.0, 1.0], [0.0, -0.5]]")
+    run = _run(tmp_path / "run", "simulation.plant.A=[[0.0, 1.0], [0.0, -0.5]]", "simulation.Xi=[0.0, 0.02]")
     rows = dict(summary_rows(collect_inputs([run / "simulation.h5"])))
     assert "A = [[0.0, 1.0], [0.0, -0.5]]" in rows["simulated plant differs from the design"]
+    assert rows["simulated noise differs from the design"] == "Xi = [[0.0, 0.0], [0.0, 0.02]]"
     with h5py.File(run / "simulation.h5", "r+") as f:
         f.attrs["plant_overrides"] = "json:{}"  # the design's own plant
         f.attrs["plant_differs"] = np.bool_(False)
