@@ -1,76 +1,211 @@
-"""``dlqg sweep``: true cost of each design method against the sample time."""
+"""``dlqg sweep``: the true cost of each design method over a grid of config values."""
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 
 from . import app
-from ._common import ConfigArg, JsonOpt, SeedOpt, SetOpt, command, command_line, emit, progress_bar, stderr_console
+from ._common import ConfigArg, JsonOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit, progress_bar
+
+__all__ = ["sweep_command", "sweep_outputs", "finish_sweep"]
 
 
-def _floats(text: str, name: str) -> list[float]:
-    try:
-        return [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise typer.BadParameter(f"expected comma-separated numbers, got {text!r}", param_hint=name) from None
+def sweep_outputs(output: Path, inputs: list[Path]) -> Path:
+    """The sweep artifact's path, checked before any work; its .md and .png go beside it.
+
+    ``-o DIR/`` (or an existing directory) means ``DIR/sweep.h5``. Refused: an
+    ``-o`` ending in .md or .png (the table or figure would overwrite the
+    artifact), any of the three files being an input, and targets that
+    cannot be written.
+    """
+    from ..errors import ConfigError
+
+    if str(output).endswith(os.sep) or output.is_dir():
+        output = output / "sweep.h5"
+    if output.suffix.lower() in (".md", ".png"):
+        raise ConfigError(f"names the sweep artifact (e.g. sweep.h5), not its {output.suffix} file: the .md table "
+                          "and the .png figure are written beside it", source=str(output))
+    for path in (output, output.with_suffix(".md"), output.with_suffix(".png")):
+        if path.exists() and not path.is_file():
+            raise ConfigError("exists and is not a regular file", source=str(path))
+        for given in inputs:
+            if path.exists() and given.exists() and os.path.samefile(path, given):
+                raise ConfigError(f"is also the input {given}: writing it would destroy the input", source=str(path))
+    ancestor = output.parent.resolve()
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir() or not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ConfigError(f"cannot write here ({ancestor} is not a writable directory)", source=str(output))
+    return output
+
+
+class _Reporter:
+    """Progress on stderr: a bar on a terminal, one plain line per finished point in a log."""
+
+    def __init__(self, grid: Any, npoints: int):
+        self.grid, self.npoints, self.points_done = grid, npoints, 0
+        self.tty = sys.stderr.isatty()
+        self.bar: progress_bar | None = None
+        self.done = self.total = 0
+
+    def start(self, done: int, total: int) -> None:
+        self.done, self.total = done, total
+        if done:
+            typer.echo(f"sweep: resuming, {done} of {total} (point, method) results already done", err=True)
+        if self.tty:
+            self.bar = progress_bar("sweep", total=total).__enter__()
+            self.bar(done, total)
+
+    def result(self, r: Any) -> None:
+        self.done += 1
+        if self.bar is not None:
+            self.bar(self.done, self.total, info=self.grid.label(r.point))
+
+    def point(self, index: int, results: list[Any]) -> None:
+        self.points_done += 1
+        if self.tty:
+            return
+        head = results[0]
+        shape = f"N {head.segments}, t_f {head.final_time:.5g} s; " if head.segments else ""
+        parts = [f"{r.method} {r.mc_mean:.5g} ± {r.mc_se:.2g}" if r.ok else
+                 f"{r.method} failed in {r.stage} (exit {r.exit_code})" for r in results]
+        typer.echo(f"sweep: point {self.points_done}/{self.npoints} {self.grid.label(index)}: {shape}"
+                   + ", ".join(parts), err=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(None, None, None)
+            self.bar = None
+
+
+def finish_sweep(table: Any, output: Path, ctx: typer.Context, json_: bool, what: str,
+                 written: Any = None) -> None:
+    """Write the artifact, table and figure; print the table, the summary and the paths; set the exit code."""
+    from rich.table import Table
+
+    from ..errors import NumericalError
+    from ..sweep import summary_lines, table_header, table_rows, write_sweep
+    from ._common import stderr_console
+
+    paths = write_sweep(table, output, command=command_line(ctx))
+    if written is not None:
+        written()
+    rich_table = Table(title=what, title_justify="left")
+    for col in table_header(table):
+        rich_table.add_column(col)
+    for row in table_rows(table, reasons=False):  # the summary below gives the reasons
+        rich_table.add_row(*row)
+    console = stderr_console()
+    console.print(rich_table)
+    summary = summary_lines(table)
+    for line in summary:
+        typer.echo(f"sweep: {line}", err=True)
+    failed = [{"point": r.point, "method": r.method, "stage": r.stage, "exit_code": r.exit_code, "reason": r.reason}
+              for row in table.rows() for r in row if not r.ok]
+    emit(paths, json_, {"failed": failed})
+    if not any(table.point_ok(i) for i in table.points):
+        first = failed[0]
+        raise NumericalError(f"every point failed (reasons in {paths['table']}); the first: "
+                             f"{first['stage']}: {first['reason']}")
 
 
 @command(app, "sweep")
 def sweep_command(
     ctx: typer.Context,
     config: ConfigArg,
-    sample_times: Annotated[str, typer.Option("--sample-times", help="Comma-separated sample times in seconds.",
-                                              show_default=False)],
+    grid: Annotated[Optional[list[str]], typer.Option(
+        "--grid", metavar="KEY=V1,V2,...",
+        help="Sweep a config key over TOML values (arrays keep their commas: 'trajectory.u_max=[20,8],[25,9]'). "
+             "Repeatable: the points are the cartesian product.", show_default=False)] = None,
+    sample_times: Annotated[Optional[str], typer.Option(
+        "--sample-times", metavar="T1,T2,...",
+        help="Shorthand for --grid trajectory.sample_time=T1,T2,... (seconds).", show_default=False)] = None,
     methods: Annotated[str, typer.Option("--methods", help="Comma-separated design methods.")] = "digital,discrete,emulated",
-    runs: Annotated[int, typer.Option("--runs", help="Monte-Carlo runs per point and method.")] = 200,
+    runs: RunsOpt = None,
     seed: SeedOpt = None,
-    jobs: Annotated[int, typer.Option("--jobs", "-j", help="Points run in parallel (processes).")] = 1,
-    output: Annotated[Path, typer.Option("-o", "--output", help="Sweep artifact; the .md table and .png figure go beside it.")] = Path("sweep.h5"),
+    jobs: Annotated[int, typer.Option("--jobs", "-j", help="Local worker processes.")] = 1,
+    scheduler: Annotated[Optional[str], typer.Option(
+        "--scheduler", metavar="ADDRESS|local:W",
+        help="Run on dask.distributed: a scheduler address, or local:W for a LocalCluster of W processes "
+             "(needs the [distributed] extra).", show_default=False)] = None,
+    shard: Annotated[Optional[str], typer.Option(
+        "--shard", metavar="I/K", help="Run only the I-th of K disjoint slices of the grid (join with sweep-merge).",
+        show_default=False)] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue from the checkpoint beside -o; "
+                                                          "nothing finished is computed again.")] = False,
+    output: Annotated[Path, typer.Option("-o", "--output", help="Sweep artifact (DIR/ means DIR/sweep.h5); the .md "
+                                                                "table and .png figure go beside it.")] = Path("sweep.h5"),
     keep: Annotated[Optional[Path], typer.Option("--keep-artifacts", help="Keep every point's artifacts in this directory.",
                                                  show_default=False)] = None,
     set_: SetOpt = None,
     json_: JsonOpt = False,
 ) -> None:
-    """For each sample time: re-optimise (least N, then least energy), design with each method, simulate.
+    """For each point of the grid: optimize, linearize, design with each method, simulate.
 
-    A point that fails (e.g. the target is unreachable with trajectory.max_segments
-    intervals) is recorded with its reason; the others go on. Exit 0 when at
-    least one point succeeded, else the failures' exit code.
+    Every (point, method) gets one status: its costs, or the stage, reason and
+    exit code of its failure (the other methods go on). Each finished one is
+    checkpointed in OUTPUT.checkpoint/ at once; after a crash or Ctrl-C,
+    --resume computes only what is missing. Exit 0 when some point has a
+    result, 1 when none has, 130 when interrupted.
 
     \b
     Example:
       dlqg sweep configs/ibm7535_angles.toml --sample-times 0.03,0.05,0.07,0.1 --runs 200 -j 2 -o sweep.h5
+      dlqg sweep configs/ibm7535_angles.toml --grid 'trajectory.u_max=[20,7.2],[25,9]' --shard 1/2 -o s1.h5
     """
-    from ..config import apply_overrides, parse_config, read_config_document
-    from ..errors import ArtifactError, ConfigError, NumericalError
-    from ..sweep import TABLE_HEADER, sweep, table_rows, write_sweep
+    from ..config import apply_overrides, read_config_document
+    from ..errors import ConfigError
+    from ..sweep import (SweepSpec, checkpoint_dir, make_grid, parse_grid_option, parse_methods, parse_shard,
+                         sample_times_axis, sweep)
+    from ..sweep.engine import parse_scheduler
 
-    data, keys = apply_overrides(read_config_document(config), set_ or ())
-    cfg = parse_config(data, source=str(config), base_dir=Path(config).resolve().parent, overridden=keys)
-    times = _floats(sample_times, "--sample-times")
-    chosen = [m.strip() for m in methods.split(",") if m.strip()]
-    with progress_bar("sweep", total=len(times)) as bar:
-        result = sweep(data, times, methods=chosen, runs=runs, seed=cfg.simulation.seed if seed is None else seed,
-                       jobs=jobs, source=str(config), base_dir=Path(config).resolve().parent, keep_dir=keep,
-                       progress=bar)
-    written = write_sweep(result, output, config_toml=cfg.to_toml(), command=command_line(ctx))
+    # every option is checked before the config is read, and the config before any work
+    chosen = parse_methods(methods)
+    axes = [parse_grid_option(g) for g in grid or ()]
+    if sample_times is not None:
+        axes.insert(0, sample_times_axis(sample_times))
+    the_grid = make_grid(axes)
+    the_shard = parse_shard(shard) if shard is not None else None
+    scheduler = parse_scheduler(scheduler)
+    if scheduler is not None and jobs != 1:
+        raise ConfigError("choose one: --jobs runs a local pool, --scheduler runs on Dask", source="--jobs")
+    if jobs < 1:
+        raise ConfigError(f"must be at least 1, got {jobs}", source="--jobs")
+    if runs is not None and runs < 1:
+        raise ConfigError(f"must be at least 1, got {runs}", source="--runs")
+    if seed is not None and seed < 0:
+        raise ConfigError(f"must be non-negative, got {seed}", source="--seed")
+    output = sweep_outputs(output, [config])
+    data, _ = apply_overrides(read_config_document(config), set_ or ())
+    sim = data.get("simulation", {}) if isinstance(data.get("simulation"), dict) else {}
+    base_dir = str(Path(config).resolve().parent)
+    spec = SweepSpec(data=data, source=str(config), base_dir=base_dir, grid=the_grid, methods=chosen,
+                     runs=runs if runs is not None else int(sim.get("runs", 1000)),
+                     seed=seed if seed is not None else int(sim.get("seed", 0)),
+                     keep_dir=str(keep.resolve()) if keep else None)
+    from ..sweep import shard_points
 
-    from rich.table import Table
+    npoints = len(shard_points(the_grid.size, the_shard))
+    reporter = _Reporter(the_grid, npoints)
+    try:
+        table = sweep(spec, output, shard=the_shard, jobs=jobs, scheduler=scheduler, resume=resume,
+                      on_result=reporter.result, on_point=reporter.point, on_start=reporter.start)
+    except KeyboardInterrupt:
+        reporter.close()
+        typer.echo(f"error: interrupted; {reporter.done} of {reporter.total} (point, method) results are kept in "
+                   f"{checkpoint_dir(output)}: rerun with --resume to finish", err=True)
+        raise typer.Exit(130) from None
+    finally:
+        reporter.close()
+    n = len(table.points)
+    what = (f"sweep: {n} points x {len(chosen)} methods, {spec.runs} runs each"
+            + (f" (shard {the_shard[0]}/{the_shard[1]} of {the_grid.size} points)" if the_shard else ""))
+    from ..sweep.checkpoint import Checkpoint
 
-    table = Table(title=f"sweep: {len(times)} sample times x {len(chosen)} methods, {runs} runs each",
-                  title_justify="left")
-    for col in TABLE_HEADER:
-        table.add_column(col)
-    for row in table_rows(result):
-        table.add_row(*row)
-    stderr_console().print(table)
-    emit(written, json_, {"failed": [p.sample_time for p in result.points if not p.ok]})
-    if not any(p.ok for p in result.points):
-        # all bad config -> 2, else the worst numerical/artifact failure
-        codes = {p.exit_code for p in result.points}
-        error = ConfigError if codes == {2} else (ArtifactError if codes == {3} else NumericalError)
-        message = f"every sample time failed (reasons in {written['table']}); the first: {result.points[0].reason}"
-        raise error(message) if error is not ArtifactError else error(written["sweep"], message)
+    # once the artifact holds every record, the checkpoint has done its job
+    finish_sweep(table, output, ctx, json_, what, written=lambda: Checkpoint(output, {}).remove())

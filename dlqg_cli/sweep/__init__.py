@@ -1,0 +1,171 @@
+"""Sweeps: the true cost of each design method over a grid of config values.
+
+How the parts fit:
+
+``grid``        the swept keys and values (``--grid``, ``--sample-times``), the
+                points of their cartesian product and the shards (``--shard I/K``)
+``tasks``       the work, as two picklable tasks: design a point (optimize,
+                linearize, design each method), simulate one (point, method)
+``engine``      where tasks run: this process, a local process pool, or Dask
+``runner``      the loop that submits tasks and checkpoints every finished
+                (point, method)
+``checkpoint``  the records on disk beside the output, for ``--resume``
+``output``      the ``sweep`` artifact, its markdown table and figure, and
+                reading them back (for ``sweep-merge``)
+
+:func:`sweep` runs (a shard of) a sweep and returns its :class:`SweepTable`;
+:func:`merge_shards` joins shard artifacts into the table of the whole sweep.
+Every (point, method) has one status: its numbers, or the stage, reason and
+exit code of its failure; the results do not depend on the engine, the
+number of workers, the shard split or on interruptions.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+from ..errors import ArtifactError, ConfigError
+from ..methods import METHODS
+from .checkpoint import Checkpoint, checkpoint_dir
+from .grid import Axis, Grid, make_grid, parse_grid_option, parse_shard, sample_times_axis, shard_points
+from .output import SweepTable, read_sweep, summary_lines, table_header, table_rows, write_sweep
+from .tasks import MethodResult, SweepSpec, point_config
+
+__all__ = ["METHODS", "Axis", "Grid", "MethodResult", "SweepSpec", "SweepTable", "checkpoint_dir", "make_grid",
+           "merge_shards", "parse_grid_option", "parse_methods", "parse_shard", "read_sweep", "sample_times_axis",
+           "summary_lines", "sweep", "table_header", "table_rows", "write_sweep", "config_identity"]
+
+
+def parse_methods(text: str) -> tuple[str, ...]:
+    """``--methods a,b``: known, distinct, at least one (checked before any work)."""
+    chosen = [m.strip() for m in text.split(",") if m.strip()]
+    if not chosen:
+        raise ConfigError(f"give at least one of {', '.join(METHODS)}", source="--methods")
+    for m in chosen:
+        if m not in METHODS:
+            raise ConfigError(f"unknown method {m!r}: expected some of {', '.join(METHODS)}", source="--methods")
+        if chosen.count(m) > 1:
+            raise ConfigError(f"{m} is given twice", source="--methods")
+    return tuple(chosen)
+
+
+def config_identity(data: Mapping[str, Any]) -> str:
+    """The config document as canonical TOML: what checkpoints and shards must agree on."""
+    import tomli_w
+
+    def canonical(v: Any) -> Any:
+        return {k: canonical(v[k]) for k in sorted(v)} if isinstance(v, dict) else v
+
+    return tomli_w.dumps(canonical(dict(data)))
+
+
+def sweep(
+    spec: SweepSpec,
+    output: str | Path,
+    *,
+    shard: tuple[int, int] | None = None,
+    jobs: int = 1,
+    scheduler: str | None = None,
+    resume: bool = False,
+    checkpoint: bool = True,
+    on_result: Callable[[MethodResult], None] | None = None,
+    on_point: Callable[[int, list[MethodResult]], None] | None = None,
+    on_start: Callable[[int, int], None] | None = None,
+) -> SweepTable:
+    """Run the points of ``shard`` (all by default) that are not yet done.
+
+    Parameters
+    ----------
+    spec : SweepSpec
+    output : path
+        The sweep artifact to be written; the checkpoint lives beside it.
+    resume : bool
+        Continue from the checkpoint beside ``output`` (else one there is refused).
+    checkpoint : bool
+        Keep a checkpoint while running (the caller removes it once the
+        artifact is written).
+    on_start : callable, optional
+        Called with (results already done, results in all) before the work.
+
+    Raises
+    ------
+    ConfigError
+        A point's config is invalid (every point is checked before any work),
+        or a checkpoint exists without ``resume``.
+    ArtifactError
+        The checkpoint was made by another sweep, config or dlqg version.
+    KeyboardInterrupt
+        Ctrl-C: the workers are stopped, the finished results stay checkpointed.
+    """
+    from .engine import open_engine
+    from .runner import run_points
+
+    if spec.runs < 1:
+        raise ConfigError(f"must be at least 1, got {spec.runs}", source="--runs")
+    if jobs < 1:
+        raise ConfigError(f"must be at least 1, got {jobs}", source="--jobs")
+    points = shard_points(spec.grid.size, shard)
+    for i in points:  # a bad value fails now, not after hours
+        point_config(spec, i)
+    output = Path(output)
+    ckpt = Checkpoint(output, {"config_toml": config_identity(spec.data), "grid": spec.grid.to_json(),
+                               "runs": spec.runs, "seed": spec.seed}) if checkpoint else None
+    done: dict[tuple[int, str], MethodResult] = {}
+    if ckpt is not None:
+        if ckpt.exists() and not resume:
+            raise ConfigError("holds the results of an unfinished sweep: pass --resume to continue it, "
+                              "or remove it to start afresh", source=str(ckpt.path))
+        ckpt.start()
+        wanted = {(i, m) for i in points for m in spec.methods}
+        done = {k: r for k, r in ckpt.load().items() if k in wanted}
+    if on_start:
+        on_start(len(done), len(points) * len(spec.methods))
+    with open_engine(jobs, scheduler) as engine:
+        run_points(spec, points, engine, ckpt, done, on_result=on_result, on_point=on_point)
+    return SweepTable(grid=spec.grid, points=points, methods=spec.methods, results=done, runs=spec.runs,
+                      seed=spec.seed, config_toml=config_identity(spec.data), shard=shard or (1, 1))
+
+
+def merge_shards(paths: Sequence[str | Path]) -> SweepTable:
+    """Join shard artifacts of one sweep into the table of the whole sweep.
+
+    Raises
+    ------
+    ArtifactError
+        A shard of another config, grid, methods, runs, seed or dlqg version,
+        or a shard (or point) given twice.
+    ConfigError
+        Shards are missing (the merged table would silently lack points).
+    """
+    if not paths:
+        raise ConfigError("give the shard artifacts to merge", source="sweep-merge")
+    first, first_art = read_sweep(paths[0])
+    results: dict[tuple[int, str], MethodResult] = {}
+    owner: dict[int, Path] = {}
+    shards: dict[int, Path] = {}
+    for path in paths:
+        table, art = (first, first_art) if path is paths[0] else read_sweep(path)
+        for what, a, b in (("config", table.config_toml, first.config_toml),
+                           ("grid", table.grid.to_json(), first.grid.to_json()),
+                           ("methods", table.methods, first.methods), ("runs", table.runs, first.runs),
+                           ("seed", table.seed, first.seed), ("number of shards", table.shard[1], first.shard[1]),
+                           ("dlqg version", art.attrs.get("dlqg_version"), first_art.attrs.get("dlqg_version"))):
+            if a != b:
+                raise ArtifactError(art.path, f"is a shard of another sweep than {first_art.path}: its {what} differs")
+        if table.shard[0] in shards:
+            raise ArtifactError(art.path, f"is shard {table.shard[0]}/{table.shard[1]} again "
+                                          f"(already given as {shards[table.shard[0]]})")
+        shards[table.shard[0]] = art.path
+        for i in table.points:
+            if i in owner:
+                raise ArtifactError(art.path, f"holds point {i} again (already in {owner[i]})")
+            owner[i] = art.path
+        results |= table.results
+    K = first.shard[1]
+    missing = [k for k in range(1, K + 1) if k not in shards]
+    if missing or len(owner) != first.grid.size:
+        raise ConfigError(f"shards {', '.join(f'{k}/{K}' for k in missing) or '?'} are missing "
+                          f"({first.grid.size - len(owner)} of {first.grid.size} points)", source="sweep-merge")
+    return SweepTable(grid=first.grid, points=sorted(owner), methods=first.methods, results=results,
+                      runs=first.runs, seed=first.seed, config_toml=first.config_toml)

@@ -1,0 +1,206 @@
+"""Where the tasks run: in this process, in a local process pool, or on Dask.
+
+Every engine offers ``submit(fn, *args) -> future`` with futures that have
+``done()`` and ``result()`` (concurrent.futures and dask.distributed futures
+both do), and ``close(cancel)``. The sweep polls the futures, so one loop
+drives every engine and Ctrl-C is seen within a poll interval.
+
+Workers ignore SIGINT: Ctrl-C reaches the whole process group, and only the
+parent decides what happens (it keeps what is finished, stops the workers
+and exits 130); a worker never prints a KeyboardInterrupt traceback.
+``dask.distributed`` is imported only when ``--scheduler`` asks for it.
+"""
+
+from __future__ import annotations
+
+import signal
+from contextlib import contextmanager
+from typing import Any, Callable, Iterator
+
+from ..errors import ConfigError
+
+__all__ = ["Engine", "open_engine", "parse_scheduler"]
+
+
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _warm() -> int:
+    """Import what the tasks need, so workers are warm before the first point arrives."""
+    import os
+
+    from .. import pipeline, simulate  # noqa: F401
+
+    try:  # the optimiser is the heaviest import; it may be a module or a package
+        from .. import optimize  # noqa: F401
+    except ImportError:  # pragma: no cover
+        pass
+    return os.getpid()
+
+
+@contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    # children started now inherit SIG_IGN, and Python keeps an inherited
+    # SIG_IGN for SIGINT instead of installing its KeyboardInterrupt handler
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+class _Lazy:
+    """A future computed when first asked about: the in-process engine runs tasks in the order polled."""
+
+    def __init__(self, fn: Callable[..., Any], args: tuple):
+        self._call: tuple | None = (fn, args)
+        self._value: Any = None
+        self._error: BaseException | None = None
+
+    def done(self) -> bool:
+        if self._call is not None:
+            fn, args = self._call
+            self._call = None
+            try:
+                self._value = fn(*args)
+            except Exception as exc:  # noqa: BLE001 - delivered by result(), as a pool would
+                self._error = exc
+        return True
+
+    def result(self) -> Any:
+        self.done()
+        if self._error is not None:
+            raise self._error
+        return self._value
+
+
+class Engine:
+    """In this process, one task at a time."""
+
+    name = "this process"
+    workers = 1
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
+        return _Lazy(fn, args)
+
+    def close(self, cancel: bool = False) -> None:
+        pass
+
+
+class _PoolEngine(Engine):
+    """A local process pool (spawn: the solvers may start threads, and fork after threads is unsafe)."""
+
+    name = "process pool"
+
+    def __init__(self, workers: int):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.workers = workers
+        self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=_ignore_sigint)
+        with _sigint_ignored():  # start every worker now, SIGINT-proof from its first instruction
+            for fut in [self.pool.submit(_warm) for _ in range(workers)]:
+                fut.result()
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
+        return self.pool.submit(fn, *args)
+
+    def close(self, cancel: bool = False) -> None:
+        if not cancel:
+            self.pool.shutdown(wait=True)
+            return
+        # Ctrl-C: a running point may take minutes; its result is not needed (it is
+        # not checkpointed), so the workers are stopped rather than waited for
+        processes = list(getattr(self.pool, "_processes", {}).values())
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        for p in processes:
+            p.terminate()
+        for p in processes:
+            p.join(timeout=1.0)
+
+
+class _DaskEngine(Engine):
+    """A dask.distributed client: on a LocalCluster it starts, or on a running scheduler."""
+
+    def __init__(self, scheduler: str):
+        try:
+            import logging
+
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise ConfigError("needs dask.distributed: pip install 'dlqg-cli[distributed]'",
+                              source="--scheduler") from None
+        self.cluster = None
+        kind, _, arg = scheduler.partition(":")
+        try:
+            with _sigint_ignored():  # the worker processes must leave Ctrl-C to this process
+                if kind == "local":
+                    self.cluster = LocalCluster(n_workers=int(arg), threads_per_worker=1, processes=True,
+                                                dashboard_address=None, silence_logs=logging.ERROR)
+                    self.client = Client(self.cluster)
+                    self.name = f"dask LocalCluster ({arg} workers)"
+                else:
+                    self.client = Client(scheduler, timeout="10s")
+                    self.name = f"dask scheduler {scheduler}"
+        except OSError as exc:
+            self._shutdown()
+            raise ConfigError(f"cannot reach the scheduler {scheduler!r}: {exc}", source="--scheduler") from None
+        self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
+        return self.client.submit(fn, *args, pure=False)
+
+    def _shutdown(self) -> None:
+        for thing in (getattr(self, "client", None), self.cluster):
+            if thing is not None:
+                try:
+                    thing.close(timeout=1) if thing is self.cluster else thing.close(timeout=1)
+                except Exception:  # noqa: BLE001 - closing after Ctrl-C or a lost scheduler
+                    pass
+
+    def close(self, cancel: bool = False) -> None:
+        if cancel and self.cluster is not None:
+            # Ctrl-C: stop the local worker processes at once instead of a graceful retirement
+            for nanny in list(getattr(self.cluster, "workers", {}).values()):
+                proc = getattr(getattr(nanny, "process", None), "process", None)
+                pid = getattr(proc, "pid", None)
+                if pid:
+                    try:
+                        import os
+
+                        os.kill(pid, signal.SIGKILL)
+                    except OSError:
+                        pass
+        self._shutdown()
+
+
+def parse_scheduler(text: str | None) -> str | None:
+    """Check ``--scheduler`` (``local:W`` or an address) before any work."""
+    if text is None:
+        return None
+    kind, sep, arg = text.partition(":")
+    if kind == "local":
+        if not (sep and arg.isdigit() and int(arg) >= 1):
+            raise ConfigError(f"expected local:W with W >= 1 worker processes, got {text!r}", source="--scheduler")
+    elif not text.strip():
+        raise ConfigError("expected a scheduler address (tcp://host:8786) or local:W", source="--scheduler")
+    return text
+
+
+@contextmanager
+def open_engine(jobs: int, scheduler: str | None) -> Iterator[Engine]:
+    """The engine for ``--jobs``/``--scheduler``; closed (gracefully, or at once after Ctrl-C) on exit."""
+    if scheduler is not None:
+        engine: Engine = _DaskEngine(scheduler)
+    elif jobs > 1:
+        engine = _PoolEngine(jobs)
+    else:
+        engine = Engine()
+    try:
+        yield engine
+    except BaseException:
+        engine.close(cancel=True)
+        raise
+    engine.close()

@@ -1,0 +1,207 @@
+"""The grid of a sweep: swept config keys, their values, the points and the shards.
+
+A point is one combination of values, one per swept key, in the cartesian
+product of the axes (the last axis varies fastest). Each point is applied to
+the config document as ``--set`` overrides would be. Points are numbered
+0 .. P-1 in that order; the number is a point's identity in checkpoints,
+shards and the merged artifact.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+import itertools
+import json
+import math
+import re
+import tomllib
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+from ..errors import ConfigError
+
+__all__ = ["Axis", "Grid", "parse_grid_option", "sample_times_axis", "parse_shard", "shard_points", "toml_value",
+           "make_grid", "SAMPLE_TIME"]
+
+SAMPLE_TIME = "trajectory.sample_time"
+_KEY = re.compile(r"[A-Za-z_][\w\-]*(\.[A-Za-z_][\w\-]*)+")
+_BARE_WORD = re.compile(r"[A-Za-z_][\w.:\-]*")
+
+
+def toml_value(value: Any) -> str:
+    """A value written back as TOML value text (inline, exact for floats: ``repr`` round-trips)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        if math.isnan(value):
+            return "nan"
+        if math.isinf(value):
+            return "inf" if value > 0 else "-inf"
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a JSON string is a TOML basic string
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k} = {toml_value(v)}" for k, v in value.items()) + "}"
+    raise TypeError(f"cannot write {type(value).__name__} as TOML")
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One swept key and its values (TOML values: numbers, strings, arrays)."""
+
+    key: str
+    values: tuple[Any, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"key": self.key, "values": list(self.values)}
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The cartesian product of the axes.
+
+    Attributes
+    ----------
+    axes : tuple of Axis
+        In the order given on the command line; the last varies fastest.
+    """
+
+    axes: tuple[Axis, ...]
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        return tuple(a.key for a in self.axes)
+
+    @property
+    def size(self) -> int:
+        return math.prod(len(a.values) for a in self.axes)
+
+    def point(self, index: int) -> tuple[Any, ...]:
+        """The values of point ``index`` (0 <= index < size), one per axis."""
+        return self._points[index]
+
+    @functools.cached_property
+    def _points(self) -> list[tuple[Any, ...]]:
+        return list(itertools.product(*(a.values for a in self.axes)))
+
+    def points(self) -> list[tuple[Any, ...]]:
+        """Every point's values, in point order."""
+        return list(self._points)
+
+    def label(self, index: int) -> str:
+        """``key=value key=value`` of one point, for messages and progress lines."""
+        return " ".join(f"{k}={toml_value(v)}" for k, v in zip(self.keys, self.point(index)))
+
+    def to_json(self) -> str:
+        """A canonical text form: equal grids give equal text (checked by resume and merge)."""
+        return json.dumps([a.to_json() for a in self.axes], sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> "Grid":
+        return cls(tuple(Axis(a["key"], tuple(a["values"])) for a in json.loads(text)))
+
+    def apply(self, data: Mapping[str, Any], index: int) -> dict[str, Any]:
+        """The config document of point ``index``: ``data`` with the point's keys set.
+
+        Setting ``trajectory.sample_time`` removes ``trajectory.segments`` (and
+        the reverse): the point fixes one of them, the optimiser finds the other.
+        """
+        doc = copy.deepcopy(dict(data))
+        for key, value in zip(self.keys, self.point(index)):
+            parts = key.split(".")
+            table = doc
+            for i, part in enumerate(parts[:-1]):
+                table = table.setdefault(part, {})
+                if not isinstance(table, dict):
+                    raise ConfigError(f"{'.'.join(parts[: i + 1])} is not a table", key=key, source="--grid")
+            table[parts[-1]] = copy.deepcopy(value)
+        traj = doc.get("trajectory")
+        if isinstance(traj, dict):
+            if SAMPLE_TIME in self.keys and "trajectory.segments" not in self.keys:
+                traj.pop("segments", None)
+            elif "trajectory.segments" in self.keys and SAMPLE_TIME not in self.keys:
+                traj.pop("sample_time", None)
+        return doc
+
+
+def _parse_values(text: str, where: str) -> tuple[Any, ...]:
+    """``V1,V2,...`` as TOML values: an array's commas stay inside its brackets."""
+    text = text.strip()
+    if not text:
+        raise ConfigError("expected KEY=V1,V2,... with at least one value", source=where)
+    try:
+        values = tomllib.loads(f"v = [{text}]")["v"]
+    except (tomllib.TOMLDecodeError, ValueError) as exc:
+        words = [w.strip() for w in text.split(",")]
+        if all(_BARE_WORD.fullmatch(w) and w not in ("true", "false", "inf", "nan") for w in words):
+            values = words  # bare words are strings, as in --set
+        else:
+            raise ConfigError(f"values are not comma-separated TOML values ({exc})", source=where) from None
+    if not values:
+        raise ConfigError("expected KEY=V1,V2,... with at least one value", source=where)
+    seen: list[Any] = []
+    for v in values:
+        if v in seen:
+            raise ConfigError(f"value {toml_value(v)} is given twice", source=where)
+        seen.append(v)
+    return tuple(values)
+
+
+def parse_grid_option(text: str) -> Axis:
+    """One ``--grid KEY=V1,V2,...`` option.
+
+    Raises
+    ------
+    ConfigError
+        The key is not a dotted ``section.key``, or a value is not TOML.
+    """
+    where = f"--grid {text}"
+    key, sep, values = text.partition("=")
+    key = key.strip()
+    if not sep or not _KEY.fullmatch(key):
+        raise ConfigError(f"expected KEY=V1,V2,... with a dotted key like trajectory.u_max, got {text!r}",
+                          source=where)
+    return Axis(key, _parse_values(values, where))
+
+
+def sample_times_axis(text: str) -> Axis:
+    """``--sample-times 0.03,0.05``: shorthand for ``--grid trajectory.sample_time=0.03,0.05``."""
+    axis = Axis(SAMPLE_TIME, _parse_values(text, f"--sample-times {text}"))
+    for T in axis.values:
+        if isinstance(T, bool) or not isinstance(T, (int, float)) or not (math.isfinite(T) and T > 0):
+            raise ConfigError(f"sample times must be positive finite numbers (seconds), got {toml_value(T)}",
+                              source="--sample-times")
+    return Axis(SAMPLE_TIME, tuple(float(T) for T in axis.values))
+
+
+def make_grid(axes: Sequence[Axis]) -> Grid:
+    """The grid of the given axes; each key at most once."""
+    if not axes:
+        raise ConfigError("give the points to sweep: --grid KEY=V1,V2,... or --sample-times T1,T2,...",
+                          source="--grid")
+    keys = [a.key for a in axes]
+    for k in keys:
+        if keys.count(k) > 1:
+            raise ConfigError(f"{k} is swept twice (--sample-times is trajectory.sample_time)", source="--grid")
+    return Grid(tuple(axes))
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``I/K`` with 1 <= I <= K."""
+    m = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
+    if not m or not (1 <= int(m.group(1)) <= int(m.group(2))):
+        raise ConfigError(f"expected I/K with 1 <= I <= K (e.g. 2/4), got {text!r}", source="--shard")
+    return int(m.group(1)), int(m.group(2))
+
+
+def shard_points(size: int, shard: tuple[int, int] | None) -> list[int]:
+    """The point numbers of shard ``I/K``: every K-th point from I-1 (balanced, disjoint, complete)."""
+    if shard is None:
+        return list(range(size))
+    i, k = shard
+    return list(range(i - 1, size, k))

@@ -1,0 +1,240 @@
+"""The sweep's outputs: the ``sweep`` artifact, its markdown table and its figure.
+
+One row of the artifact per point (in point order), one column per method
+for the per-method results, and one dataset per swept key under ``grid/``.
+Shards and merged sweeps use the same layout: :func:`read_sweep` turns an
+artifact back into records, which is how ``sweep-merge`` joins shards.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..artifacts import Artifact, write_artifact, write_text_atomic
+from ..errors import ArtifactError
+from .grid import Grid, toml_value
+from .tasks import MethodResult
+
+__all__ = ["SweepTable", "write_sweep", "read_sweep", "table_header", "table_rows", "summary_lines"]
+
+
+@dataclass
+class SweepTable:
+    """The results of (a shard of) a sweep.
+
+    Attributes
+    ----------
+    grid : Grid
+    points : list of int
+        The point numbers this table holds, increasing.
+    methods : tuple of str
+    results : dict
+        :class:`MethodResult` by (point, method), for every pair.
+    runs, seed : int
+    config_toml : str
+        The resolved base config (before the grid is applied).
+    shard : (int, int)
+        ``(I, K)``; ``(1, 1)`` for a whole sweep.
+    """
+
+    grid: Grid
+    points: list[int]
+    methods: tuple[str, ...]
+    results: dict[tuple[int, str], MethodResult]
+    runs: int
+    seed: int
+    config_toml: str
+    shard: tuple[int, int] = (1, 1)
+
+    def rows(self) -> list[list[MethodResult]]:
+        return [[self.results[(i, m)] for m in self.methods] for i in self.points]
+
+    def point_ok(self, i: int) -> bool:
+        return any(self.results[(i, m)].ok for m in self.methods)
+
+
+def _grid_column(values: list[Any]) -> np.ndarray:
+    """A swept key's values as numbers where they are numbers (scalars or equal-length arrays), else TOML text."""
+    def real(v: Any) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    if all(real(v) for v in values):
+        return np.array(values, dtype=float)
+    if all(isinstance(v, list) and v and all(real(x) for x in v) for v in values) and len({len(v) for v in values}) == 1:
+        return np.array(values, dtype=float)
+    return np.array([toml_value(v) for v in values], dtype=str)
+
+
+def write_sweep(table: SweepTable, output: str | Path, *, command: str = "", figure: bool = True) -> dict[str, Path]:
+    """Write ``output`` (the artifact), ``<stem>.md`` and ``<stem>.png`` beside it."""
+    output = Path(output)
+    rows = table.rows()
+    grab = lambda attr, dtype=float: np.array([[getattr(r, attr) for r in row] for row in rows],  # noqa: E731
+                                              dtype=dtype).reshape(len(rows), len(table.methods))
+    first = [next((r for r in row if r.segments), row[0]) for row in rows]  # point-level numbers
+    data: dict[str, Any] = {
+        "point": np.array(table.points, dtype=np.int64),
+        "segments": np.array([r.segments for r in first], dtype=np.int64),
+        "final_time": np.array([r.final_time for r in first], dtype=float),
+        "predicted_cost": grab("predicted"), "mc_mean_cost": grab("mc_mean"), "mc_standard_error": grab("mc_se"),
+        "ok": grab("ok", bool), "exit_code": grab("exit_code", np.int64), "stage": grab("stage", str),
+        "reason": grab("reason", str), "seconds": grab("seconds"),
+    }
+    for a, key in enumerate(table.grid.keys):
+        data[f"grid/{key}"] = _grid_column([table.grid.point(i)[a] for i in table.points])
+    attrs = {"methods": list(table.methods), "runs": table.runs, "seed": table.seed, "grid": table.grid.to_json(),
+             "grid_keys": list(table.grid.keys), "shard": f"{table.shard[0]}/{table.shard[1]}",
+             "points_total": table.grid.size}
+    units = {"final_time": "s", "seconds": "s", f"grid/{'trajectory.sample_time'}": "s"}
+    h5 = write_artifact(output, "sweep", data, attrs=attrs, units={k: v for k, v in units.items() if k in data},
+                        config_toml=table.config_toml, command=command)
+    md = output.with_suffix(".md")
+    write_text_atomic(md, markdown(table))
+    written = {"sweep": h5, "table": md}
+    if figure:
+        written["figure"] = _figure(table, output.with_suffix(".png"))
+    return written
+
+
+def read_sweep(path: str | Path) -> tuple[SweepTable, Artifact]:
+    """A sweep artifact back as a :class:`SweepTable` (exact: the records' floats as stored)."""
+    art = read_artifact_sweep(path)
+    try:
+        grid = Grid.from_json(art.attr("grid"))
+        methods = tuple(art.attr("methods"))
+        shard = tuple(int(v) for v in str(art.attr("shard")).split("/"))
+        points = [int(i) for i in art["point"]]
+        results = {}
+        for row, i in enumerate(points):
+            for col, m in enumerate(methods):
+                results[(i, m)] = MethodResult(
+                    point=i, method=m, ok=bool(art["ok"][row, col]), stage=str(art["stage"][row, col]),
+                    reason=str(art["reason"][row, col]), exit_code=int(art["exit_code"][row, col]),
+                    segments=int(art["segments"][row]), final_time=float(art["final_time"][row]),
+                    predicted=float(art["predicted_cost"][row, col]), mc_mean=float(art["mc_mean_cost"][row, col]),
+                    mc_se=float(art["mc_standard_error"][row, col]), seconds=float(art["seconds"][row, col]))
+    except ArtifactError:
+        raise
+    except (ValueError, KeyError, IndexError, TypeError, json.JSONDecodeError) as exc:
+        raise ArtifactError(art.path, f"not a sweep artifact this dlqg reads ({type(exc).__name__}: {exc})") from None
+    table = SweepTable(grid=grid, points=points, methods=methods, results=results, runs=int(art.attr("runs")),
+                       seed=int(art.attr("seed")), config_toml=art.config_toml, shard=(shard[0], shard[1]))
+    return table, art
+
+
+def read_artifact_sweep(path: str | Path) -> Artifact:
+    from ..artifacts import read_artifact
+
+    return read_artifact(path, "sweep", ("point", "segments", "final_time", "predicted_cost", "mc_mean_cost",
+                                         "mc_standard_error", "ok", "exit_code", "stage", "reason", "seconds"))
+
+
+def table_header(table: SweepTable) -> list[str]:
+    return [*table.grid.keys, "N", "t_f [s]", "method", "predicted cost", "MC true cost ± SE", "status"]
+
+
+def _status(r: MethodResult, reason: bool = True) -> str:
+    if r.ok:
+        return "ok"
+    return f"failed in {r.stage} (exit {r.exit_code})" + (f": {r.reason}" if reason else "")
+
+
+def table_rows(table: SweepTable, reasons: bool = True) -> list[list[str]]:
+    """One row per (point, method): the swept values, N, t_f, the costs and the status (with the reason)."""
+    out = []
+    for row in table.rows():
+        for r in row:
+            values = [toml_value(v) for v in table.grid.point(r.point)]
+            n = str(r.segments) if r.segments else ""
+            tf = f"{r.final_time:.5g}" if math.isfinite(r.final_time) else ""
+            pred = f"{r.predicted:.5g}" if math.isfinite(r.predicted) else ""
+            mc = f"{r.mc_mean:.5g} ± {r.mc_se:.2g}" if r.ok else ""
+            out.append([*values, n, tf, r.method, pred, mc, _status(r, reasons)])
+    return out
+
+
+def summary_lines(table: SweepTable) -> list[str]:
+    """How many (point, method) results there are, and why the others failed (grouped)."""
+    records = [r for row in table.rows() for r in row]
+    failed = [r for r in records if not r.ok]
+    empty = [i for i in table.points if not table.point_ok(i)]
+    lines = [f"{len(records) - len(failed)} of {len(records)} (point, method) results; {len(failed)} failed"
+             + (f"; {len(empty)} of {len(table.points)} points have no result" if empty else "")]
+    why = Counter((r.stage, r.exit_code, r.reason) for r in failed)
+    for (stage, code, reason), count in why.most_common():
+        lines.append(f"{count} x failed in {stage} (exit {code}): {reason}")
+    return lines
+
+
+def markdown(table: SweepTable) -> str:
+    """The table as markdown (nothing in it depends on timing: a resumed sweep writes the same bytes)."""
+    header = table_header(table)
+    shard = "" if table.shard == (1, 1) else f", shard {table.shard[0]}/{table.shard[1]}"
+    lines = [f"# Sweep of {', '.join(table.grid.keys)} ({table.runs} runs per point and method{shard})", "",
+             "| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    lines += ["| " + " | ".join(c.replace("|", "\\|") for c in row) + " |" for row in table_rows(table)]
+    lines += ["", *summary_lines(table)]
+    return "\n".join(lines) + "\n"
+
+
+def _figure(table: SweepTable, png: Path) -> Path:
+    """Monte-Carlo (± 2 SE) and predicted cost per method, and t_f, against the first numeric key."""
+    from ..report import pyplot, save_figure
+
+    plt = pyplot()
+    from matplotlib.ticker import ScalarFormatter
+
+    keys, rows = table.grid.keys, table.rows()
+    values = [table.grid.point(i) for i in table.points]
+    scalar = [a for a in range(len(keys)) if all(isinstance(v[a], (int, float)) and not isinstance(v[a], bool)
+                                                  for v in values)]
+    xa = scalar[0] if scalar else None
+    x = np.array([v[xa] for v in values], dtype=float) if xa is not None else np.arange(len(values), dtype=float)
+    others = [a for a in range(len(keys)) if a != xa]
+    series: dict[str, list[int]] = {}
+    for row_index, v in enumerate(values):
+        label = ", ".join(f"{keys[a]}={toml_value(v[a])}" for a in others) if xa is not None else ""
+        series.setdefault(label, []).append(row_index)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    M = len(table.methods)
+    for s, (label, idx) in enumerate(series.items()):
+        idx = sorted(idx, key=lambda r: x[r])
+        for j, m in enumerate(table.methods):
+            ok = [r for r in idx if rows[r][j].ok]
+            if not ok:
+                continue
+            # methods often nearly coincide (digital and discrete): offset markers keep every curve visible
+            span = float(np.ptp(x)) or 1.0
+            shift = 0.005 * span * (j - (M - 1) / 2)
+            name = f"{m}{': ' + label if label else ''}"
+            color = f"C{(s * M + j) % 10}"
+            ax1.errorbar(x[ok] + shift, [rows[r][j].mc_mean for r in ok], yerr=[2 * rows[r][j].mc_se for r in ok],
+                         marker="osD"[j % 3], ms=5, capsize=3, color=color, ls="-", label=f"{name}: Monte-Carlo")
+            ax1.plot(x[ok], [rows[r][j].predicted for r in ok], ls=("--", ":", "-.")[j % 3], lw=1.5, color=color,
+                     label=f"{name}: predicted")
+        tf = [r for r in idx if math.isfinite(rows[r][0].final_time)]
+        ax2.plot(x[tf], [rows[r][0].final_time for r in tf], "o-", color=f"C{s % 10}", label=label or None)
+    xlabel = keys[xa] if xa is not None else "point"
+    for ax in (ax1, ax2):
+        ax.set_xlabel(xlabel)
+        ax.grid(alpha=0.3)
+        if xa is None:
+            ax.set_xticks(x, [" ".join(toml_value(c) for c in v) for v in values], rotation=30, fontsize=7)
+    ax1.set_ylabel("true cost J (Monte-Carlo ± 2 SE, predicted)")
+    ax1.set_yscale("log")
+    ax1.yaxis.set_major_formatter(ScalarFormatter())
+    ax1.yaxis.set_minor_formatter(ScalarFormatter())
+    if ax1.get_legend_handles_labels()[0]:
+        ax1.legend(fontsize=6)
+    ax2.set_ylabel("final time t_f [s]")
+    if len(series) > 1:
+        ax2.legend(fontsize=6)
+    save_figure(fig, png)
+    return png

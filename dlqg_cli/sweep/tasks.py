@@ -1,0 +1,184 @@
+"""The work of a sweep, as two picklable tasks any engine can run.
+
+``design_point`` optimizes and linearizes one point and designs each method
+there; ``simulate_method`` runs the Monte-Carlo of one (point, method). Both
+are pure functions of their arguments (the seeded Monte-Carlo included), so
+their results are bit-identical in whatever process, engine or shard they
+run. Neither raises for a failure of the numbers: each returns records that
+carry the failure's reason and exit code, so one failed method never hides
+the others.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from ..errors import ConfigError, DlqgError
+from .grid import SAMPLE_TIME, Grid
+
+__all__ = ["SweepSpec", "MethodResult", "PointDesigns", "design_point", "simulate_method", "point_config"]
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """Everything a task needs, and nothing machine-specific but ``keep_dir``.
+
+    Attributes
+    ----------
+    data : dict
+        The config document, ``--set`` overrides applied.
+    source : str
+        The config file's name, for messages.
+    base_dir : str or None
+        Where relative paths in the config (user models) resolve.
+    grid : Grid
+    methods : tuple of str
+    runs, seed : int
+    keep_dir : str or None
+        Keep each point's artifacts under this directory.
+    """
+
+    data: Mapping[str, Any]
+    source: str
+    base_dir: str | None
+    grid: Grid
+    methods: tuple[str, ...]
+    runs: int
+    seed: int
+    keep_dir: str | None = None
+
+
+@dataclass
+class MethodResult:
+    """The outcome of one (point, method): its numbers or why there are none."""
+
+    point: int
+    method: str
+    ok: bool = False
+    stage: str = ""  # where it failed: optimize, linearize, design, simulate (or worker)
+    reason: str = ""
+    exit_code: int = 0  # of the failure: 1 numerical, 2 config, 3 artifact
+    segments: int = 0
+    final_time: float = math.nan
+    predicted: float = math.nan
+    mc_mean: float = math.nan
+    mc_se: float = math.nan
+    seconds: float = math.nan  # design share of the point plus this method's simulation
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> "MethodResult":
+        return cls(**{k: d[k] for k in cls.__dataclass_fields__})
+
+    def numbers(self) -> tuple:
+        """Everything but the timing: what must be identical across engines, shards and resumes."""
+        d = self.to_json()
+        d.pop("seconds")
+        return tuple(d.values())
+
+
+@dataclass
+class PointDesigns:
+    """What ``design_point`` hands on: per method a controller artifact's bytes, or a failure."""
+
+    point: int
+    segments: int = 0
+    final_time: float = math.nan
+    controllers: dict[str, bytes] = field(default_factory=dict)
+    predicted: dict[str, float] = field(default_factory=dict)
+    failures: dict[str, MethodResult] = field(default_factory=dict)
+    seconds: float = math.nan
+
+
+def point_config(spec: SweepSpec, index: int):
+    """The validated :class:`~dlqg_cli.config.Config` of point ``index``."""
+    from ..config import parse_config
+
+    doc = spec.grid.apply(spec.data, index)
+    if SAMPLE_TIME in spec.grid.keys and doc.get("trajectory", {}).get("objective", "time") == "quadratic":
+        raise ConfigError("sweeping the sample time re-optimises in fixed-sample-time mode and needs "
+                          "objective = 'time'", key="trajectory.objective", source=spec.source)
+    return parse_config(doc, source=f"{spec.source} ({spec.grid.label(index)})",
+                        base_dir=Path(spec.base_dir) if spec.base_dir else None)
+
+
+def _failure(exc: BaseException) -> tuple[str, int]:
+    if isinstance(exc, DlqgError):
+        return str(exc), exc.exit_code
+    return f"internal error: {type(exc).__name__}: {exc}", 1
+
+
+def _workdir(spec: SweepSpec, index: int, tmp: str) -> Path:
+    return Path(spec.keep_dir) / f"point{index:05d}" if spec.keep_dir else Path(tmp)
+
+
+def design_point(spec: SweepSpec, index: int, methods: tuple[str, ...]) -> PointDesigns:
+    """Optimize and linearize point ``index``, then design each of ``methods`` there.
+
+    A failure of optimize or linearize fails every method of the point; a
+    failed design fails only its method.
+    """
+    from ..pipeline import design_file, linearize_file, optimize_file
+
+    start = time.perf_counter()
+    out = PointDesigns(point=index)
+    stage = "optimize"
+    with tempfile.TemporaryDirectory(prefix="dlqg-sweep-") as tmp:
+        wd = _workdir(spec, index, tmp)
+        try:
+            cfg = point_config(spec, index)
+            traj_path, traj = optimize_file(cfg, wd / "trajectory.h5")
+            out.segments, out.final_time = int(traj.segments), float(traj.final_time)
+            stage = "linearize"
+            lin_path = linearize_file(cfg, traj_path, wd / "linear.h5")
+        except Exception as exc:  # noqa: BLE001 - a failed point must not stop the sweep
+            reason, code = _failure(exc)
+            for m in methods:
+                out.failures[m] = MethodResult(index, m, stage=stage, reason=reason, exit_code=code,
+                                               segments=out.segments, final_time=out.final_time)
+        else:
+            for m in methods:
+                try:
+                    path, des = design_file(cfg, lin_path, wd / f"controller_{m}.h5", method=m)
+                    out.controllers[m] = path.read_bytes()
+                    out.predicted[m] = float(des.expected_cost)
+                except Exception as exc:  # noqa: BLE001 - the other methods go on
+                    reason, code = _failure(exc)
+                    out.failures[m] = MethodResult(index, m, stage="design", reason=reason, exit_code=code,
+                                                   segments=out.segments, final_time=out.final_time)
+    out.seconds = time.perf_counter() - start
+    for r in out.failures.values():
+        r.seconds = out.seconds
+    return out
+
+
+def simulate_method(spec: SweepSpec, designs: PointDesigns, method: str) -> MethodResult:
+    """The Monte-Carlo true cost of one designed (point, method)."""
+    from ..pipeline import simulate_file
+
+    start = time.perf_counter()
+    res = MethodResult(designs.point, method, segments=designs.segments, final_time=designs.final_time,
+                       predicted=designs.predicted[method])
+    with tempfile.TemporaryDirectory(prefix="dlqg-sweep-") as tmp:
+        wd = _workdir(spec, designs.point, tmp)
+        try:
+            cfg = point_config(spec, designs.point)
+            ctrl = wd / f"controller_{method}.h5"
+            if not ctrl.exists():  # another process (or machine) designed it: it came as bytes
+                ctrl = Path(tmp) / ctrl.name
+                ctrl.write_bytes(designs.controllers[method])
+            _, sim = simulate_file(cfg, ctrl, wd / f"simulation_{method}.h5", runs=spec.runs, seed=spec.seed)
+            res.mc_mean, res.mc_se, res.ok = float(sim.mean_cost), float(sim.cost_standard_error), True
+        except Exception as exc:  # noqa: BLE001 - the other methods go on
+            res.reason, res.exit_code = _failure(exc)
+            res.stage = "simulate"
+    res.seconds = designs.seconds / max(1, len(designs.controllers) + len(designs.failures)) + (
+        time.perf_counter() - start)
+    return res
