@@ -15,7 +15,7 @@ from ._common import ConfigArg, JsonOpt, RunsOpt, SeedOpt, SetOpt, command, comm
 __all__ = ["sweep_command", "sweep_outputs", "finish_sweep"]
 
 
-def sweep_outputs(output: Path, inputs: list[Path]) -> Path:
+def sweep_outputs(text: str, inputs: list[Path]) -> Path:
     """The sweep artifact's path, checked before any work; its .md and .png go beside it.
 
     ``-o DIR/`` (or an existing directory) means ``DIR/sweep.h5``. Refused: an
@@ -25,7 +25,8 @@ def sweep_outputs(output: Path, inputs: list[Path]) -> Path:
     """
     from ..errors import ConfigError
 
-    if str(output).endswith(os.sep) or output.is_dir():
+    output = Path(text)  # a Path has lost the trailing slash that says "a directory"
+    if text.endswith(os.sep) or output.is_dir():
         output = output / "sweep.h5"
     if output.suffix.lower() in (".md", ".png"):
         raise ConfigError(f"names the sweep artifact (e.g. sweep.h5), not its {output.suffix} file: the .md table "
@@ -138,8 +139,8 @@ def sweep_command(
         show_default=False)] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from the checkpoint beside -o; "
                                                           "nothing finished is computed again.")] = False,
-    output: Annotated[Path, typer.Option("-o", "--output", help="Sweep artifact (DIR/ means DIR/sweep.h5); the .md "
-                                                                "table and .png figure go beside it.")] = Path("sweep.h5"),
+    output: Annotated[str, typer.Option("-o", "--output", help="Sweep artifact (DIR/ means DIR/sweep.h5); the .md "
+                                                                "table and .png figure go beside it.")] = "sweep.h5",
     keep: Annotated[Optional[Path], typer.Option("--keep-artifacts", help="Keep every point's artifacts in this directory.",
                                                  show_default=False)] = None,
     set_: SetOpt = None,
@@ -180,7 +181,7 @@ def sweep_command(
         raise ConfigError(f"must be at least 1, got {runs}", source="--runs")
     if seed is not None and seed < 0:
         raise ConfigError(f"must be non-negative, got {seed}", source="--seed")
-    output = sweep_outputs(output, [config])
+    path = sweep_outputs(output, [config])
     data, _ = apply_overrides(read_config_document(config), set_ or ())
     sim = data.get("simulation", {}) if isinstance(data.get("simulation"), dict) else {}
     base_dir = str(Path(config).resolve().parent)
@@ -193,12 +194,12 @@ def sweep_command(
     npoints = len(shard_points(the_grid.size, the_shard))
     reporter = _Reporter(the_grid, npoints)
     try:
-        table = sweep(spec, output, shard=the_shard, jobs=jobs, scheduler=scheduler, resume=resume,
+        table = sweep(spec, path, shard=the_shard, jobs=jobs, scheduler=scheduler, resume=resume,
                       on_result=reporter.result, on_point=reporter.point, on_start=reporter.start)
     except KeyboardInterrupt:
         reporter.close()
         typer.echo(f"error: interrupted; {reporter.done} of {reporter.total} (point, method) results are kept in "
-                   f"{checkpoint_dir(output)}: rerun with --resume to finish", err=True)
+                   f"{checkpoint_dir(path)}: rerun with --resume to finish", err=True)
         raise typer.Exit(130) from None
     finally:
         reporter.close()
@@ -208,4 +209,4 @@ def sweep_command(
     from ..sweep.checkpoint import Checkpoint
 
     # once the artifact holds every record, the checkpoint has done its job
-    finish_sweep(table, output, ctx, json_, what, written=lambda: Checkpoint(output, {}).remove())
+    finish_sweep(table, path, ctx, json_, what, written=lambda: Checkpoint(path, {}).remove())

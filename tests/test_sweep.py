@@ -1,0 +1,283 @@
+"""`dlqg sweep`: any key, one status per (point, method), outputs, shards, resume and their refusals."""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dlqg_cli.artifacts import read_artifact
+from dlqg_cli.cli import app
+from dlqg_cli.errors import ConfigError
+from dlqg_cli.sweep import checkpoint_dir, parse_grid_option, parse_methods
+from sweep_helpers import LTI, MSD, assert_same_sweep
+
+runner = CliRunner()
+FAST = ["--runs", "64", "--methods", "digital,emulated"]
+
+
+def _sweep(*args: str):
+    return runner.invoke(app, ["sweep", *args])
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory):
+    """An uninterrupted, unsharded sweep of three sample times (the reference of several tests)."""
+    out = tmp_path_factory.mktemp("base") / "sweep.h5"
+    r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "-o", str(out))
+    assert r.exit_code == 0, r.output
+    return out
+
+
+# -- the grid ------------------------------------------------------------------
+
+
+def test_grid_values_are_toml_and_arrays_keep_their_commas():
+    assert parse_grid_option("trajectory.u_max=[20, 7.2],[25,9]").values == ([20, 7.2], [25, 9])
+    assert parse_grid_option("trajectory.sample_time=0.05,1e-1").values == (0.05, 0.1)
+    assert parse_grid_option("design.method=digital,discrete").values == ("digital", "discrete")  # bare words
+    assert parse_grid_option('model.kind="lti"').values == ("lti",)
+    for bad, says in [("trajectory.u_max=", "at least one value"), ("u_max=1,2", "dotted key"),
+                      ("cost.R0=[1,", "not comma-separated TOML"), ("cost.R0=1,1.0", "given twice"),
+                      ("nokey", "KEY=V1,V2")]:
+        with pytest.raises(ConfigError, match=says):
+            parse_grid_option(bad)
+
+
+def test_two_keys_sweep_their_cartesian_product_with_one_column_each(tmp_path):
+    out = tmp_path / "grid.h5"
+    r = _sweep(LTI, "--grid", "trajectory.sample_time=0.2,0.25", "--grid", "cost.R0=[0.1],[1.0]",
+               "--runs", "64", "--methods", "digital", "-o", str(out))
+    assert r.exit_code == 0, r.output
+    art = read_artifact(out, "sweep")
+    np.testing.assert_array_equal(art["grid/trajectory.sample_time"], [0.2, 0.2, 0.25, 0.25])
+    np.testing.assert_array_equal(art["grid/cost.R0"], [[0.1], [1.0], [0.1], [1.0]])
+    assert art.attrs["grid_keys"] == ["trajectory.sample_time", "cost.R0"]
+    header = out.with_suffix(".md").read_text().splitlines()[2]
+    assert header.startswith("| trajectory.sample_time | cost.R0 | N |")
+    # independent truth: the last point chained by hand through the stages with --set
+    d = tmp_path / "byhand"
+    sets = ["--set", "trajectory.segments=none", "--set", "trajectory.sample_time=0.25", "--set", "cost.R0=[1.0]"]
+    for args in (["optimize", LTI, "-o", str(d / "t.h5")], ["linearize", LTI, str(d / "t.h5"), "-o", str(d / "l.h5")],
+                 ["design", LTI, str(d / "l.h5"), "-o", str(d / "c.h5")],
+                 ["simulate", LTI, str(d / "c.h5"), "-o", str(d / "s.h5"), "--runs", "64"]):
+        assert runner.invoke(app, [*args, *sets]).exit_code == 0, args
+    sim = read_artifact(d / "s.h5", "simulate").attrs
+    assert art["predicted_cost"][3, 0] == sim["predicted_cost"] and art["mc_mean_cost"][3, 0] == sim["mean_cost"]
+    assert art["segments"][3] == read_artifact(d / "t.h5", "optimize").attrs["segments"]
+
+
+def test_sample_times_is_shorthand_for_the_sample_time_grid(tmp_path, base):
+    out = tmp_path / "g.h5"
+    r = _sweep(LTI, "--grid", "trajectory.sample_time=0.2,0.25,0.4", *FAST, "-o", str(out))
+    assert r.exit_code == 0, r.output
+    assert_same_sweep(out, base)
+
+
+# -- one status per (point, method) --------------------------------------------
+
+
+def test_a_failed_method_keeps_the_other_methods_of_its_point(tmp_path):
+    cfg = tmp_path / "msd.toml"
+    cfg.write_text(MSD)
+    out = tmp_path / "msd.h5"
+    r = _sweep(str(cfg), "--sample-times", "0.1,0.2", "-o", str(out), "--json")
+    assert r.exit_code == 0, r.output
+    art = read_artifact(out, "sweep")
+    ok = art["ok"]
+    np.testing.assert_array_equal(ok, [[True, True, True], [True, True, False]])  # emulated at 0.2 s broke down
+    assert art["stage"][1, 2] == "design" and art["exit_code"][1, 2] == 1 and "Riccati" in art["reason"][1, 2]
+    assert np.isfinite(art["mc_mean_cost"][1, :2]).all() and math.isnan(art["mc_mean_cost"][1, 2])
+    assert "5 of 6 (point, method) results; 1 failed" in r.stderr
+    assert "1 x failed in design (exit 1): emulated" in r.stderr
+    failed = json.loads(r.stdout)["failed"]
+    assert [(f["point"], f["method"], f["stage"]) for f in failed] == [(1, "emulated", "design")]
+
+
+def test_no_result_at_any_point_exits_1_with_the_reasons_kept(tmp_path):
+    out = tmp_path / "s.h5"
+    r = _sweep(LTI, "--sample-times", "0.05,0.1", "--runs", "64", "--methods", "digital",
+               "--set", "trajectory.max_segments=5", "-o", str(out))
+    assert r.exit_code == 1 and "every point failed" in r.stderr and "optimize" in r.stderr
+    assert "0 of 2 (point, method) results; 2 failed" in r.stderr
+    assert out.exists() and "failed in optimize" in out.with_suffix(".md").read_text()
+
+
+# -- options checked before any work -------------------------------------------
+
+
+@pytest.mark.parametrize("methods, says", [("", "give at least one"), ("digital,digital", "digital is given twice"),
+                                           ("digital,lqr", "unknown method 'lqr'"), (" , ", "give at least one")])
+def test_methods_are_checked_before_any_work(tmp_path, methods, says):
+    out = tmp_path / "s.h5"
+    r = _sweep(LTI, "--sample-times", "0.2", "--methods", methods, "-o", str(out))
+    assert r.exit_code == 2 and r.stderr.startswith("error: --methods: ") and says in r.stderr, r.output
+    assert not any(tmp_path.iterdir())  # nothing computed, nothing written
+    assert parse_methods("emulated, digital") == ("emulated", "digital")
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--sample-times", "0.2", "--shard", "3/2"], "--shard: expected I/K with 1 <= I <= K"),
+    (["--sample-times", "0.2", "--scheduler", "local:0"], "--scheduler: expected local:W"),
+    (["--sample-times", "0.2", "--scheduler", "local:2", "-j", "2"], "choose one"),
+    (["--sample-times", "0.2", "--grid", "trajectory.sample_time=0.3"], "swept twice"),
+    ([], "give the points to sweep"),
+    (["--sample-times", "0.2,-1"], "positive finite"),
+    (["--grid", "trajectory.u_max=[1.0],[-1.0]"], "u_max=[-1.0]"),  # every point's config, before any work
+])
+def test_bad_options_are_usage_errors_before_any_work(tmp_path, args, says):
+    r = _sweep(LTI, *args, "--runs", "64", "-o", str(tmp_path / "s.h5"))
+    assert r.exit_code == 2 and says in r.stderr and "Traceback" not in r.output, r.output
+    assert not any(tmp_path.iterdir())
+
+
+def test_runs_default_to_simulation_runs(tmp_path):
+    out = tmp_path / "s.h5"
+    r = _sweep(LTI, "--sample-times", "0.25", "--methods", "digital", "--set", "simulation.runs=70", "-o", str(out))
+    assert r.exit_code == 0, r.output
+    assert read_artifact(out, "sweep").attrs["runs"] == 70
+    assert "(70 runs per point and method)" in out.with_suffix(".md").read_text()
+
+
+# -- where the outputs go ------------------------------------------------------
+
+
+def test_output_directory_gets_sweep_h5_md_and_png(tmp_path):
+    r = _sweep(LTI, "--sample-times", "0.25", *FAST, "-o", f"{tmp_path / 'd'}/")
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in (tmp_path / "d").iterdir()) == ["sweep.h5", "sweep.md", "sweep.png"]
+    assert r.stdout.split() == [str(tmp_path / "d" / f"sweep.{x}") for x in ("h5", "md", "png")]
+
+
+@pytest.mark.parametrize("name", ["x.md", "y.png", "Y.PNG"])
+def test_output_naming_the_table_or_figure_is_refused(tmp_path, name):
+    r = _sweep(LTI, "--sample-times", "0.25", *FAST, "-o", str(tmp_path / name))
+    assert r.exit_code == 2 and "not its" in r.stderr and str(tmp_path / name) in r.stderr
+    assert not any(tmp_path.iterdir())
+
+
+def test_output_that_is_the_config_is_refused(tmp_path):
+    cfg = tmp_path / "c.toml"
+    shutil.copy(LTI, cfg)
+    before = cfg.read_bytes()
+    r = _sweep(str(cfg), "--sample-times", "0.25", *FAST, "-o", str(cfg))
+    assert r.exit_code == 2 and "is also the input" in r.stderr
+    (tmp_path / "link.h5").symlink_to(cfg)
+    r = _sweep(str(cfg), "--sample-times", "0.25", *FAST, "-o", str(tmp_path / "link.h5"))
+    assert r.exit_code == 2 and "is also the input" in r.stderr
+    assert cfg.read_bytes() == before
+
+
+def test_progress_is_one_plain_line_per_point_when_stderr_is_not_a_terminal(base, tmp_path):
+    r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "-o", str(tmp_path / "s.h5"))
+    lines = [line for line in r.stderr.splitlines() if line.startswith("sweep: point ")]
+    assert [line.split()[2] for line in lines] == ["1/3", "2/3", "3/3"], r.stderr
+    assert all("digital " in line and "emulated " in line for line in lines)
+
+
+# -- shards ----------------------------------------------------------------------
+
+
+def test_shards_merge_into_the_unsharded_sweep_bit_for_bit(tmp_path, base):
+    shards = []
+    for i in (1, 2):
+        shards.append(tmp_path / f"s{i}.h5")
+        r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "--shard", f"{i}/2", "-o", str(shards[-1]))
+        assert r.exit_code == 0, r.output
+    np.testing.assert_array_equal(read_artifact(shards[0], "sweep")["point"], [0, 2])
+    np.testing.assert_array_equal(read_artifact(shards[1], "sweep")["point"], [1])
+    merged = tmp_path / "merged.h5"
+    r = runner.invoke(app, ["sweep-merge", str(shards[1]), str(shards[0]), "-o", str(merged)])
+    assert r.exit_code == 0, r.output
+    assert_same_sweep(merged, base)
+    # refusals: a shard missing, a shard twice, a shard of another config or grid
+    r = runner.invoke(app, ["sweep-merge", str(shards[0]), "-o", str(tmp_path / "m.h5")])
+    assert r.exit_code == 2 and "shards 2/2 are missing" in r.stderr
+    r = runner.invoke(app, ["sweep-merge", str(shards[0]), str(shards[0]), "-o", str(tmp_path / "m.h5")])
+    assert r.exit_code == 3 and "is shard 1/2 again" in r.stderr
+    for extra, what in ((["--set", "cost.R0=[0.2]"], "config"), (["--sample-times", "0.2,0.25,0.5"], "grid")):
+        other = tmp_path / "other.h5"
+        args = ["--sample-times", "0.2,0.25,0.4"] if "--sample-times" not in extra else []
+        r = _sweep(LTI, *args, *extra, *FAST, "--shard", "2/2", "-o", str(other))
+        assert r.exit_code == 0, r.output
+        r = runner.invoke(app, ["sweep-merge", str(shards[0]), str(other), "-o", str(tmp_path / "m.h5")])
+        assert r.exit_code == 3 and f"{other}: is a shard of another sweep" in r.stderr and what in r.stderr
+    assert not (tmp_path / "m.h5").exists()
+
+
+# -- checkpoints and --resume ----------------------------------------------------
+
+
+def _partial_checkpoint(base: Path, out: Path, points: list[int], marker: float) -> Path:
+    """The checkpoint a sweep to ``out`` leaves after ``points``, with a marker as their MC mean."""
+    r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "--shard", "1/1", "-o", str(out))
+    assert r.exit_code == 0
+    ck = checkpoint_dir(out)
+    assert not ck.exists()  # removed once the artifact holds everything
+    # rebuild the checkpoint the run had before its last points, from what it wrote
+    from dlqg_cli.sweep import config_identity
+    from dlqg_cli.sweep.checkpoint import Checkpoint
+    from dlqg_cli.sweep.output import read_sweep
+
+    table, _ = read_sweep(out)
+    import tomllib
+
+    data = tomllib.loads(Path(LTI).read_text())
+    c = Checkpoint(out, {"config_toml": config_identity(data), "grid": table.grid.to_json(), "runs": 64, "seed": 0})
+    c.start()
+    for (i, m), rec in table.results.items():
+        if i in points:
+            rec.mc_mean = marker
+            c.save(rec)
+    out.unlink()
+    return ck
+
+
+def test_resume_recomputes_nothing_that_is_done(tmp_path, base):
+    out = tmp_path / "s.h5"
+    _partial_checkpoint(base, out, [0, 2], marker=12345.0)
+    (checkpoint_dir(out) / ".p000001.digital.json.dead.tmp").write_text("{half")  # a kill -9 during a write
+    r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "--resume", "-o", str(out))
+    assert r.exit_code == 0, r.output
+    assert "resuming, 4 of 6 (point, method) results already done" in r.stderr
+    mc = read_artifact(out, "sweep")["mc_mean_cost"]
+    assert (mc[[0, 2]] == 12345.0).all()  # taken from the checkpoint, not recomputed
+    np.testing.assert_array_equal(mc[1], read_artifact(base, "sweep")["mc_mean_cost"][1])
+    assert not checkpoint_dir(out).exists()
+
+
+def test_a_checkpoint_without_resume_is_refused(tmp_path, base):
+    out = tmp_path / "s.h5"
+    ck = _partial_checkpoint(base, out, [0], marker=1.0)
+    r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "-o", str(out))
+    assert r.exit_code == 2 and f"{ck}: holds the results of an unfinished sweep: pass --resume" in r.stderr
+
+
+def test_a_checkpoint_of_another_config_or_version_is_refused_with_exit_3(tmp_path, base):
+    out = tmp_path / "s.h5"
+    ck = _partial_checkpoint(base, out, [0], marker=1.0)
+    r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "--resume", "-o", str(out), "--set", "cost.R0=[0.2]")
+    assert r.exit_code == 3 and f"error: {ck}: was made under another config (cost.R0" in r.stderr, r.stderr
+    r = _sweep(LTI, "--sample-times", "0.2,0.4", *FAST, "--resume", "-o", str(out))
+    assert r.exit_code == 3 and "was made with another grid" in r.stderr
+    r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "--runs", "65", "--resume", "-o", str(out))
+    assert r.exit_code == 3 and "was made with runs = 64" in r.stderr
+    manifest = json.loads((ck / "manifest.json").read_text())
+    (ck / "manifest.json").write_text(json.dumps(manifest | {"dlqg_version": "0.0.1"}))
+    r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "--resume", "-o", str(out))
+    assert r.exit_code == 3 and "was made by dlqg 0.0.1" in r.stderr
+    assert not out.exists()
+
+
+def test_the_artifact_reads_back_exactly(base):
+    from dlqg_cli.sweep.output import read_sweep
+
+    table, _ = read_sweep(base)
+    with h5py.File(base) as f:
+        assert [table.results[(i, "digital")].mc_mean for i in table.points] == list(f["mc_mean_cost"][:, 0])
