@@ -145,9 +145,9 @@ def test_sweep_records_a_failed_point_and_finishes_the_others(tmp_path):
                             "--set", "trajectory.max_segments=12", "-o", str(out)])
     assert r.exit_code == 0, r.output
     art = read_artifact(out, "sweep")
-    np.testing.assert_array_equal(art["sample_time"], [0.2, 0.1, 0.25])
-    np.testing.assert_array_equal(art["ok"], [True, False, True])
-    assert "max_segments" in str(art["reason"][1]) or "unreachable" in str(art["reason"][1])
+    np.testing.assert_array_equal(art["grid/trajectory.sample_time"], [0.2, 0.1, 0.25])
+    np.testing.assert_array_equal(art["ok"].all(axis=1), [True, False, True])  # one status per (point, method)
+    assert "max_segments" in str(art["reason"][1, 0]) or "unreachable" in str(art["reason"][1, 0])
     assert art["mc_mean_cost"].shape == (3, 3) and np.isfinite(art["mc_mean_cost"][[0, 2]]).all()
     table = out.with_suffix(".md").read_text()
     assert table.count("| digital |") == 3 and "failed" in table

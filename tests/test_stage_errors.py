@@ -175,7 +175,7 @@ def test_sweep_where_every_point_fails_exits_1(tmp_path):
     out = tmp_path / "sweep.h5"
     r = runner.invoke(app, ["sweep", LTI, "--sample-times", "0.05,0.1", "--runs", "64", "--methods", "digital",
                             "--set", "trajectory.max_segments=5", "-o", str(out)])
-    assert r.exit_code == 1 and "every sample time failed" in r.stderr
+    assert r.exit_code == 1 and "every point failed" in r.stderr
     assert out.exists() and "failed" in out.with_suffix(".md").read_text()  # the reasons are kept
 
 

@@ -40,14 +40,14 @@ def _warm() -> int:
 
 
 @contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    # children started now inherit SIG_IGN, and Python keeps an inherited
-    # SIG_IGN for SIGINT instead of installing its KeyboardInterrupt handler
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+def _sigint_deferred() -> Iterator[None]:
+    """Block SIGINT while worker processes start: they inherit the blocked mask (so
+    Ctrl-C never reaches them), and a Ctrl-C meanwhile is delivered here on exit."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 class _Lazy:
@@ -100,9 +100,14 @@ class _PoolEngine(Engine):
         self.workers = workers
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                         initializer=_ignore_sigint)
-        with _sigint_ignored():  # start every worker now, SIGINT-proof from its first instruction
-            for fut in [self.pool.submit(_warm) for _ in range(workers)]:
+        try:
+            with _sigint_deferred():  # start every worker now, SIGINT-proof from its first instruction
+                warming = [self.pool.submit(_warm) for _ in range(workers)]
+            for fut in warming:  # the imports take seconds: Ctrl-C must work meanwhile
                 fut.result()
+        except BaseException:
+            self.close(cancel=True)
+            raise
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
         return self.pool.submit(fn, *args)
@@ -135,7 +140,7 @@ class _DaskEngine(Engine):
         self.cluster = None
         kind, _, arg = scheduler.partition(":")
         try:
-            with _sigint_ignored():  # the worker processes must leave Ctrl-C to this process
+            with _sigint_deferred():  # the worker processes must leave Ctrl-C to this process
                 if kind == "local":
                     self.cluster = LocalCluster(n_workers=int(arg), threads_per_worker=1, processes=True,
                                                 dashboard_address=None, silence_logs=logging.ERROR)
