@@ -141,6 +141,8 @@ def sweep_command(
                                                           "nothing finished is computed again.")] = False,
     output: Annotated[str, typer.Option("-o", "--output", help="Sweep artifact (DIR/ means DIR/sweep.h5); the .md "
                                                                 "table and .png figure go beside it.")] = "sweep.h5",
+    dry_run: Annotated[bool, typer.Option("--dry-run", help="Check the options, every point's config and -o, "
+                                                            "list the points on stderr, compute nothing.")] = False,
     keep: Annotated[Optional[Path], typer.Option("--keep-artifacts", help="Keep every point's artifacts in this directory.",
                                                  show_default=False)] = None,
     set_: SetOpt = None,
@@ -191,7 +193,15 @@ def sweep_command(
                      keep_dir=str(keep.resolve()) if keep else None)
     from ..sweep import shard_points
 
-    npoints = len(shard_points(the_grid.size, the_shard))
+    points = shard_points(the_grid.size, the_shard)
+    npoints = len(points)
+    if dry_run:
+        from ..sweep import point_config
+
+        for k, i in enumerate(points, 1):
+            point_config(spec, i)
+            typer.echo(f"sweep: point {k}/{npoints} {the_grid.label(i)}: {', '.join(chosen)}, {spec.runs} runs", err=True)
+        return
     reporter = _Reporter(the_grid, npoints)
     try:
         table = sweep(spec, path, shard=the_shard, jobs=jobs, scheduler=scheduler, resume=resume,

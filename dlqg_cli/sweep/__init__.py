@@ -34,7 +34,8 @@ from .tasks import MethodResult, SweepSpec, point_config
 
 __all__ = ["METHODS", "Axis", "Grid", "MethodResult", "SweepSpec", "SweepTable", "checkpoint_dir", "make_grid",
            "merge_shards", "parse_grid_option", "parse_methods", "parse_shard", "read_sweep", "sample_times_axis",
-           "summary_lines", "sweep", "table_header", "table_rows", "write_sweep", "config_identity"]
+           "summary_lines", "sweep", "table_header", "table_rows", "write_sweep", "config_identity", "point_config",
+           "shard_points"]
 
 
 def parse_methods(text: str) -> tuple[str, ...]:
