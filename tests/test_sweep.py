@@ -148,11 +148,11 @@ def test_runs_default_to_simulation_runs(tmp_path):
 # -- where the outputs go ------------------------------------------------------
 
 
-def test_output_directory_gets_sweep_h5_md_and_png(tmp_path):
+def test_output_naming_a_directory_is_refused_with_the_file_to_use(tmp_path):
+    # as for every stage: -o DIR/ is refused, not guessed (today it wrote DIR, DIR.md and DIR.png)
     r = _sweep(LTI, "--sample-times", "0.25", *FAST, "-o", f"{tmp_path / 'd'}/")
-    assert r.exit_code == 0, r.output
-    assert sorted(p.name for p in (tmp_path / "d").iterdir()) == ["sweep.h5", "sweep.md", "sweep.png"]
-    assert r.stdout.split() == [str(tmp_path / "d" / f"sweep.{x}") for x in ("h5", "md", "png")]
+    assert r.exit_code == 2 and "names a directory" in r.stderr and f"-o {tmp_path / 'd'}/sweep.h5" in r.stderr
+    assert not any(tmp_path.iterdir())
 
 
 @pytest.mark.parametrize("name", ["x.md", "y.png", "Y.PNG"])
@@ -167,10 +167,13 @@ def test_output_that_is_the_config_is_refused(tmp_path):
     shutil.copy(LTI, cfg)
     before = cfg.read_bytes()
     r = _sweep(str(cfg), "--sample-times", "0.25", *FAST, "-o", str(cfg))
-    assert r.exit_code == 2 and "is also the input" in r.stderr
+    assert r.exit_code == 2 and "is also an input" in r.stderr
     (tmp_path / "link.h5").symlink_to(cfg)
     r = _sweep(str(cfg), "--sample-times", "0.25", *FAST, "-o", str(tmp_path / "link.h5"))
-    assert r.exit_code == 2 and "is also the input" in r.stderr
+    assert r.exit_code == 2 and "is also an input" in r.stderr
+    (tmp_path / "t.md").symlink_to(cfg)  # the table beside -o t.h5 would overwrite the config
+    r = _sweep(str(cfg), "--sample-times", "0.25", *FAST, "-o", str(tmp_path / "t.h5"))
+    assert r.exit_code == 2 and "is also an input" in r.stderr and "t.md" in r.stderr
     assert cfg.read_bytes() == before
 
 
@@ -281,3 +284,19 @@ def test_the_artifact_reads_back_exactly(base):
     table, _ = read_sweep(base)
     with h5py.File(base) as f:
         assert [table.results[(i, "digital")].mc_mean for i in table.points] == list(f["mc_mean_cost"][:, 0])
+
+
+def test_the_readme_sweep_commands_run_as_printed():
+    # today's README printed `--sample-times 0.03,0.04,...,0.1`, which does not parse
+    import re
+    import shlex
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    blocks = "\n".join(re.findall(r"```(?:sh|yaml)\n(.*?)\n```", readme, flags=re.S))
+    commands = [line.split("dlqg ", 1)[1] for line in blocks.splitlines() if "dlqg sweep " in line]
+    assert len(commands) >= 3, commands
+    for text in commands:
+        args = shlex.split(text.replace("${{ matrix.shard }}", "2"))
+        r = runner.invoke(app, [*args, "--dry-run"])
+        assert r.exit_code == 0, (text, r.output)
+        assert r.stderr.count("sweep: point ") >= 2 and "error" not in r.stderr, r.stderr

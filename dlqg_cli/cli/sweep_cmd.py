@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 from typing import Annotated, Any, Optional
@@ -18,30 +17,20 @@ __all__ = ["sweep_command", "sweep_outputs", "finish_sweep"]
 def sweep_outputs(text: str, inputs: list[Path]) -> Path:
     """The sweep artifact's path, checked before any work; its .md and .png go beside it.
 
-    ``-o DIR/`` (or an existing directory) means ``DIR/sweep.h5``. Refused: an
-    ``-o`` ending in .md or .png (the table or figure would overwrite the
-    artifact), any of the three files being an input, and targets that
-    cannot be written.
+    The checks of every stage's ``-o`` (:func:`~dlqg_cli.artifacts.check_output`:
+    not an input, not DIR/, not a directory, device or FIFO, writable) hold for
+    all three files; and an ``-o`` ending in .md or .png is refused, since the
+    table or figure would overwrite the artifact just written.
     """
+    from ..artifacts import check_output
     from ..errors import ConfigError
 
-    output = Path(text)  # a Path has lost the trailing slash that says "a directory"
-    if text.endswith(os.sep) or output.is_dir():
-        output = output / "sweep.h5"
+    output = check_output(text, inputs, suggest="sweep.h5")
     if output.suffix.lower() in (".md", ".png"):
         raise ConfigError(f"names the sweep artifact (e.g. sweep.h5), not its {output.suffix} file: the .md table "
-                          "and the .png figure are written beside it", source=str(output))
-    for path in (output, output.with_suffix(".md"), output.with_suffix(".png")):
-        if path.exists() and not path.is_file():
-            raise ConfigError("exists and is not a regular file", source=str(path))
-        for given in inputs:
-            if path.exists() and given.exists() and os.path.samefile(path, given):
-                raise ConfigError(f"is also the input {given}: writing it would destroy the input", source=str(path))
-    ancestor = output.parent.resolve()
-    while not ancestor.exists():
-        ancestor = ancestor.parent
-    if not ancestor.is_dir() or not os.access(ancestor, os.W_OK | os.X_OK):
-        raise ConfigError(f"cannot write here ({ancestor} is not a writable directory)", source=str(output))
+                          "and the .png figure are written beside it", source=text)
+    for beside in (output.with_suffix(".md"), output.with_suffix(".png")):
+        check_output(str(beside), inputs)
     return output
 
 
@@ -139,8 +128,8 @@ def sweep_command(
         show_default=False)] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from the checkpoint beside -o; "
                                                           "nothing finished is computed again.")] = False,
-    output: Annotated[str, typer.Option("-o", "--output", help="Sweep artifact (DIR/ means DIR/sweep.h5); the .md "
-                                                                "table and .png figure go beside it.")] = "sweep.h5",
+    output: Annotated[str, typer.Option("-o", "--output", help="Sweep artifact; the .md table and .png figure "
+                                                                "go beside it.")] = "sweep.h5",
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Check the options, every point's config and -o, "
                                                             "list the points on stderr, compute nothing.")] = False,
     keep: Annotated[Optional[Path], typer.Option("--keep-artifacts", help="Keep every point's artifacts in this directory.",

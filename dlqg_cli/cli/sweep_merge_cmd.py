@@ -18,8 +18,8 @@ def sweep_merge_command(
     ctx: typer.Context,
     shards: Annotated[list[Path], typer.Argument(metavar="SHARD.h5...", help="The artifacts of `dlqg sweep --shard I/K`.",
                                                  show_default=False)],
-    output: Annotated[str, typer.Option("-o", "--output", help="Merged sweep artifact (DIR/ means DIR/sweep.h5); "
-                                                                "the .md table and .png figure go beside it.")] = "sweep.h5",
+    output: Annotated[str, typer.Option("-o", "--output", help="Merged sweep artifact; the .md table and "
+                                                                "the .png figure go beside it.")] = "sweep.h5",
     json_: JsonOpt = False,
 ) -> None:
     """Join the shards of one sweep: the result is the artifact an unsharded run writes.
