@@ -300,3 +300,19 @@ def test_the_readme_sweep_commands_run_as_printed():
         r = runner.invoke(app, [*args, "--dry-run"])
         assert r.exit_code == 0, (text, r.output)
         assert r.stderr.count("sweep: point ") >= 2 and "error" not in r.stderr, r.stderr
+
+
+def test_a_long_stage_logs_a_plain_line_every_few_seconds_when_stderr_is_not_a_terminal(tmp_path, monkeypatch):
+    from dlqg_cli.cli._common import progress_bar
+
+    monkeypatch.setattr(progress_bar, "LOG_EVERY", 0.0)  # every update, instead of every 5 s
+    d = tmp_path
+    for args in (["optimize", LTI, "-o", str(d / "t.h5")], ["linearize", LTI, str(d / "t.h5"), "-o", str(d / "l.h5")],
+                 ["design", LTI, str(d / "l.h5"), "-o", str(d / "c.h5")]):
+        assert runner.invoke(app, args).exit_code == 0
+    r = runner.invoke(app, ["simulate", LTI, str(d / "c.h5"), "-o", str(d / "s.h5"), "--runs", "3000",
+                            "--set", "simulation.chunk_size=1000"])
+    assert r.exit_code == 0, r.output
+    lines = [line for line in r.stderr.splitlines() if line.startswith("simulate: ") and "/3000" in line]
+    assert lines[-2:] == ["simulate: 2048/3000", "simulate: 3000/3000"], r.stderr
+    assert "\x1b[" not in r.stderr  # plain text: no terminal control codes in a log

@@ -161,15 +161,20 @@ def stderr_console():
 class progress_bar:
     """A rich progress bar on stderr, usable as ``callback(done, total)``.
 
-    Quiet when stderr is not a terminal unless ``force`` is set, so logs of
-    batch runs are not filled with redraws.
+    When stderr is not a terminal (a log), no bar is drawn: a plain line
+    every :attr:`LOG_EVERY` seconds says how far the stage is instead.
     """
 
+    LOG_EVERY = 5.0  # s: often enough to show a CI job is alive, rare enough to keep its log short
+
     def __init__(self, description: str, total: float | None = None):
+        import time
+
         self.description = description
         self.total = total
         self._progress = None
         self._task = None
+        self._logged = time.monotonic()
 
     def __enter__(self) -> "progress_bar":
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
@@ -186,6 +191,15 @@ class progress_bar:
     def __call__(self, done: float, total: float | None = None, info: str = "") -> None:
         assert self._progress is not None
         self._progress.update(self._task, completed=done, total=total or self.total, info=info)
+        if self._progress.disable:
+            import time
+
+            now = time.monotonic()
+            if now - self._logged >= self.LOG_EVERY:
+                self._logged = now
+                whole = total or self.total
+                typer.echo(f"{self.description}: {done:g}" + (f"/{whole:g}" if whole else "") + (f", {info}" if info else ""),
+                           err=True)
 
     def __exit__(self, *exc: object) -> None:
         assert self._progress is not None
