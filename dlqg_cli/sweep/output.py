@@ -189,18 +189,20 @@ def _figure(table: SweepTable, png: Path) -> Path:
     from ..report import pyplot, save_figure
 
     plt = pyplot()
-    from matplotlib.ticker import ScalarFormatter
+    from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
 
     keys, rows = table.grid.keys, table.rows()
     values = [table.grid.point(i) for i in table.points]
     scalar = [a for a in range(len(keys)) if all(isinstance(v[a], (int, float)) and not isinstance(v[a], bool)
                                                   for v in values)]
-    xa = scalar[0] if scalar else None
-    x = np.array([v[xa] for v in values], dtype=float) if xa is not None else np.arange(len(values), dtype=float)
+    # x: the first key with numbers for values; else the first key's values in their order, as labels
+    xa, numeric = (scalar[0], True) if scalar else (0, False)
+    axis_values = list(table.grid.axes[xa].values)
+    x = np.array([v[xa] if numeric else axis_values.index(v[xa]) for v in values], dtype=float)
     others = [a for a in range(len(keys)) if a != xa]
     series: dict[str, list[int]] = {}
     for row_index, v in enumerate(values):
-        label = ", ".join(f"{keys[a]}={toml_value(v[a])}" for a in others) if xa is not None else ""
+        label = ", ".join(f"{keys[a]}={toml_value(v[a])}" for a in others)
         series.setdefault(label, []).append(row_index)
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
     M = len(table.methods)
@@ -221,16 +223,18 @@ def _figure(table: SweepTable, png: Path) -> Path:
                      label=f"{name}: predicted")
         tf = [r for r in idx if math.isfinite(rows[r][0].final_time)]
         ax2.plot(x[tf], [rows[r][0].final_time for r in tf], "o-", color=f"C{s % 10}", label=label or None)
-    xlabel = keys[xa] if xa is not None else "point"
     for ax in (ax1, ax2):
-        ax.set_xlabel(xlabel)
+        ax.set_xlabel(keys[xa])
         ax.grid(alpha=0.3)
-        if xa is None:
-            ax.set_xticks(x, [" ".join(toml_value(c) for c in v) for v in values], rotation=30, fontsize=7)
+        if not numeric:
+            ax.set_xticks(range(len(axis_values)), [toml_value(v) for v in axis_values], fontsize=8)
     ax1.set_ylabel("true cost J (Monte-Carlo ± 2 SE, predicted)")
     ax1.set_yscale("log")
-    ax1.yaxis.set_major_formatter(ScalarFormatter())
-    ax1.yaxis.set_minor_formatter(ScalarFormatter())
+    lo, hi = ax1.get_ylim()
+    # labels even within one decade, not crowded over several
+    ax1.yaxis.set_major_locator(LogLocator(subs=(1.0, 1.5, 2.0, 3.0, 5.0, 7.0) if hi / lo < 30 else (1.0, 2.0, 5.0)))
+    ax1.yaxis.set_major_formatter(ScalarFormatter())  # 200, not 2x10^2
+    ax1.yaxis.set_minor_formatter(NullFormatter())
     if ax1.get_legend_handles_labels()[0]:
         ax1.legend(fontsize=6)
     ax2.set_ylabel("final time t_f [s]")
