@@ -130,6 +130,7 @@ def test_methods_are_checked_before_any_work(tmp_path, methods, says):
     ([], "give the points to sweep"),
     (["--sample-times", "0.2,-1"], "positive finite"),
     (["--grid", "trajectory.u_max=[1.0],[-1.0]"], "u_max=[-1.0]"),  # every point's config, before any work
+    (["--grid", "simulation.runs=64,128"], "give --runs"),
 ])
 def test_bad_options_are_usage_errors_before_any_work(tmp_path, args, says):
     r = _sweep(LTI, *args, "--runs", "64", "-o", str(tmp_path / "s.h5"))
@@ -195,6 +196,9 @@ def test_shards_merge_into_the_unsharded_sweep_bit_for_bit(tmp_path, base):
         assert r.exit_code == 0, r.output
     np.testing.assert_array_equal(read_artifact(shards[0], "sweep")["point"], [0, 2])
     np.testing.assert_array_equal(read_artifact(shards[1], "sweep")["point"], [1])
+    empty = tmp_path / "s4.h5"  # more shards than points: an empty shard is no error
+    r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "--shard", "4/4", "-o", str(empty))
+    assert r.exit_code == 0 and read_artifact(empty, "sweep")["point"].size == 0, r.output
     merged = tmp_path / "merged.h5"
     r = runner.invoke(app, ["sweep-merge", str(shards[1]), str(shards[0]), "-o", str(merged)])
     assert r.exit_code == 0, r.output

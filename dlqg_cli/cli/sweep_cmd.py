@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
@@ -98,7 +99,7 @@ def finish_sweep(table: Any, output: Path, ctx: typer.Context, json_: bool, what
     failed = [{"point": r.point, "method": r.method, "stage": r.stage, "exit_code": r.exit_code, "reason": r.reason}
               for row in table.rows() for r in row if not r.ok]
     emit(paths, json_, {"failed": failed})
-    if not any(table.point_ok(i) for i in table.points):
+    if table.points and not any(table.point_ok(i) for i in table.points):  # (a shard may have no points)
         first = failed[0]
         raise NumericalError(f"every point failed (reasons in {paths['table']}); the first: "
                              f"{first['stage']}: {first['reason']}")
@@ -173,20 +174,19 @@ def sweep_command(
     if seed is not None and seed < 0:
         raise ConfigError(f"must be non-negative, got {seed}", source="--seed")
     path = sweep_outputs(output, [config])
+    for key, option in (("simulation.runs", "--runs"), ("simulation.seed", "--seed")):
+        if key in the_grid.keys:  # one Monte-Carlo size and stream per sweep, so methods and points compare
+            raise ConfigError(f"{key} cannot be swept: give {option} (one value for the whole sweep)", source="--grid")
     data, _ = apply_overrides(read_config_document(config), set_ or ())
-    sim = data.get("simulation", {}) if isinstance(data.get("simulation"), dict) else {}
-    base_dir = str(Path(config).resolve().parent)
-    spec = SweepSpec(data=data, source=str(config), base_dir=base_dir, grid=the_grid, methods=chosen,
-                     runs=runs if runs is not None else int(sim.get("runs", 1000)),
-                     seed=seed if seed is not None else int(sim.get("seed", 0)),
-                     keep_dir=str(keep.resolve()) if keep else None)
-    from ..sweep import shard_points
+    from ..sweep import point_config, shard_points
 
     points = shard_points(the_grid.size, the_shard)
+    spec = SweepSpec(data=data, source=str(config), base_dir=str(Path(config).resolve().parent), grid=the_grid,
+                     methods=chosen, runs=1, seed=0, keep_dir=str(keep.resolve()) if keep else None)
+    sim = point_config(spec, points[0] if points else 0).simulation  # [simulation] is the same at every point
+    spec = replace(spec, runs=sim.runs if runs is None else runs, seed=sim.seed if seed is None else seed)
     npoints = len(points)
     if dry_run:
-        from ..sweep import point_config
-
         for k, i in enumerate(points, 1):
             point_config(spec, i)
             typer.echo(f"sweep: point {k}/{npoints} {the_grid.label(i)}: {', '.join(chosen)}, {spec.runs} runs", err=True)

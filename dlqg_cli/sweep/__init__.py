@@ -122,8 +122,9 @@ def sweep(
         done = {k: r for k, r in ckpt.load().items() if k in wanted}
     if on_start:
         on_start(len(done), len(points) * len(spec.methods))
-    with open_engine(jobs, scheduler) as engine:
-        run_points(spec, points, engine, ckpt, done, on_result=on_result, on_point=on_point)
+    if len(done) < len(points) * len(spec.methods):  # a finished checkpoint needs no workers
+        with open_engine(jobs, scheduler) as engine:
+            run_points(spec, points, engine, ckpt, done, on_result=on_result, on_point=on_point)
     return SweepTable(grid=spec.grid, points=points, methods=spec.methods, results=done, runs=spec.runs,
                       seed=spec.seed, config_toml=config_identity(spec.data), shard=shard or (1, 1))
 

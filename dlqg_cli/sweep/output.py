@@ -98,7 +98,7 @@ def write_sweep(table: SweepTable, output: str | Path, *, command: str = "", fig
     md = output.with_suffix(".md")
     write_text_atomic(md, markdown(table))
     written = {"sweep": h5, "table": md}
-    if figure:
+    if figure and table.points:  # (a shard of more shards than points has none)
         written["figure"] = _figure(table, output.with_suffix(".png"))
     return written
 

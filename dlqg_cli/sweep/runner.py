@@ -22,6 +22,19 @@ __all__ = ["run_points"]
 _POLL = 0.01
 
 
+class _Failed:
+    """The future of a task the engine could not take."""
+
+    def __init__(self, exc: BaseException):
+        self.exc = exc
+
+    def done(self) -> bool:
+        return True
+
+    def result(self):
+        raise self.exc
+
+
 def run_points(
     spec: SweepSpec,
     points: Sequence[int],
@@ -51,6 +64,12 @@ def run_points(
     # the simulations behind them in the engine's queue, and so the checkpoints
     ahead = max(1, engine.workers)
 
+    def submit(fn, *args):
+        try:
+            return engine.submit(fn, *args)
+        except Exception as exc:  # noqa: BLE001 - e.g. a broken pool: the task fails, the sweep goes on
+            return _Failed(exc)
+
     def finish(r: MethodResult) -> None:
         done[(r.point, r.method)] = r
         if checkpoint is not None and r.stage != "worker":
@@ -65,7 +84,7 @@ def run_points(
         while queue and in_flight_designs < ahead:
             i = queue.pop()
             missing = tuple(m for m in methods if (i, m) not in done)
-            pending.append((engine.submit(design_point, spec, i, missing), i, None))
+            pending.append((submit(design_point, spec, i, missing), i, None))
             in_flight_designs += 1
         ready = next((p for p in pending if p[0].done()), None)
         if ready is None:
@@ -86,7 +105,7 @@ def run_points(
             for m, failure in designs.failures.items():
                 finish(failure)
             for m in designs.controllers:
-                pending.append((engine.submit(simulate_method, spec, designs, m), i, m))
+                pending.append((submit(simulate_method, spec, designs, m), i, m))
         else:
             try:
                 r: MethodResult = fut.result()
