@@ -204,7 +204,9 @@ def _figure(table: SweepTable, png: Path) -> Path:
     for row_index, v in enumerate(values):
         label = ", ".join(f"{keys[a]}={toml_value(v[a])}" for a in others)
         series.setdefault(label, []).append(row_index)
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    # fixed margins: constrained_layout would double the time of the figure
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    fig.subplots_adjust(left=0.07, right=0.99, bottom=0.15, top=0.97, wspace=0.22)
     M = len(table.methods)
     for s, (label, idx) in enumerate(series.items()):
         idx = sorted(idx, key=lambda r: x[r])
