@@ -117,7 +117,7 @@ def test_no_result_at_any_point_exits_1_with_the_reasons_kept(tmp_path):
 def test_methods_are_checked_before_any_work(tmp_path, methods, says):
     out = tmp_path / "s.h5"
     r = _sweep(LTI, "--sample-times", "0.2", "--methods", methods, "-o", str(out))
-    assert r.exit_code == 2 and r.stderr.startswith("error: --methods: ") and says in r.stderr, r.output
+    assert r.exit_code == 2 and "--methods" in r.output and says in r.output, r.output
     assert not any(tmp_path.iterdir())  # nothing computed, nothing written
     assert parse_methods("emulated, digital") == ("emulated", "digital")
 
@@ -134,7 +134,7 @@ def test_methods_are_checked_before_any_work(tmp_path, methods, says):
 ])
 def test_bad_options_are_usage_errors_before_any_work(tmp_path, args, says):
     r = _sweep(LTI, *args, "--runs", "64", "-o", str(tmp_path / "s.h5"))
-    assert r.exit_code == 2 and says in r.stderr and "Traceback" not in r.output, r.output
+    assert r.exit_code == 2 and says in " ".join(r.output.split()) and "Traceback" not in r.output, r.output
     assert not any(tmp_path.iterdir())
 
 
@@ -257,6 +257,16 @@ def test_resume_recomputes_nothing_that_is_done(tmp_path, base):
     assert (mc[[0, 2]] == 12345.0).all()  # taken from the checkpoint, not recomputed
     np.testing.assert_array_equal(mc[1], read_artifact(base, "sweep")["mc_mean_cost"][1])
     assert not checkpoint_dir(out).exists()
+
+
+def test_resume_after_a_finished_sweep_recomputes_nothing(tmp_path, base):
+    out = tmp_path / "s.h5"
+    shutil.copy(base, out)
+    with h5py.File(out, "r+") as f:  # a marker: recomputed numbers would not have it
+        f["mc_mean_cost"][0, 0] = 12345.0
+    r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "--resume", "-o", str(out))
+    assert r.exit_code == 0 and "resuming, 6 of 6" in r.stderr, r.output
+    assert read_artifact(out, "sweep")["mc_mean_cost"][0, 0] == 12345.0
 
 
 def test_a_checkpoint_without_resume_is_refused(tmp_path, base):

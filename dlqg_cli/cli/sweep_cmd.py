@@ -158,25 +158,26 @@ def sweep_command(
     from ..sweep.engine import parse_scheduler
 
     # every option is checked before the config is read, and the config before any work
-    chosen = parse_methods(methods)
-    axes = [parse_grid_option(g) for g in grid or ()]
-    if sample_times is not None:
-        axes.insert(0, sample_times_axis(sample_times))
-    the_grid = make_grid(axes)
-    the_shard = parse_shard(shard) if shard is not None else None
-    scheduler = parse_scheduler(scheduler)
-    if scheduler is not None and jobs != 1:
-        raise ConfigError("choose one: --jobs runs a local pool, --scheduler runs on Dask", source="--jobs")
-    if jobs < 1:
-        raise ConfigError(f"must be at least 1, got {jobs}", source="--jobs")
-    if runs is not None and runs < 1:
-        raise ConfigError(f"must be at least 1, got {runs}", source="--runs")
-    if seed is not None and seed < 0:
-        raise ConfigError(f"must be non-negative, got {seed}", source="--seed")
+    try:
+        chosen = parse_methods(methods)
+        axes = [parse_grid_option(g) for g in grid or ()]
+        if sample_times is not None:
+            axes.insert(0, sample_times_axis(sample_times))
+        the_grid = make_grid(axes)
+        the_shard = parse_shard(shard) if shard is not None else None
+        scheduler = parse_scheduler(scheduler)
+        if scheduler is not None and jobs != 1:
+            raise ConfigError("choose one: --jobs runs a local pool, --scheduler runs on Dask", source="--jobs")
+        for value, option, least in ((jobs, "--jobs", 1), (runs, "--runs", 1), (seed, "--seed", 0)):
+            if value is not None and value < least:
+                raise ConfigError(f"must be at least {least}, got {value}", source=option)
+        for key, option in (("simulation.runs", "--runs"), ("simulation.seed", "--seed")):
+            if key in the_grid.keys:  # one Monte-Carlo size and stream per sweep, so methods and points compare
+                raise ConfigError(f"{key} cannot be swept: give {option} (one value for the whole sweep)",
+                                  source="--grid")
+    except ConfigError as exc:  # a bad option value is a usage error, reported as typer reports them
+        raise typer.BadParameter(exc.message, param_hint=exc.source) from None
     path = sweep_outputs(output, [config])
-    for key, option in (("simulation.runs", "--runs"), ("simulation.seed", "--seed")):
-        if key in the_grid.keys:  # one Monte-Carlo size and stream per sweep, so methods and points compare
-            raise ConfigError(f"{key} cannot be swept: give {option} (one value for the whole sweep)", source="--grid")
     data, _ = apply_overrides(read_config_document(config), set_ or ())
     from ..sweep import point_config, shard_points
 

@@ -117,9 +117,15 @@ def sweep(
         if ckpt.exists() and not resume:
             raise ConfigError("holds the results of an unfinished sweep: pass --resume to continue it, "
                               "or remove it to start afresh", source=str(ckpt.path))
+        fresh = not ckpt.exists()
         ckpt.start()
         wanted = {(i, m) for i in points for m in spec.methods}
         done = {k: r for k, r in ckpt.load().items() if k in wanted}
+        if resume and fresh:  # a finished sweep of the same identity: its artifact is the checkpoint
+            for r in _finished_records(output, ckpt):
+                if (r.point, r.method) in wanted:
+                    ckpt.save(r)
+                    done[(r.point, r.method)] = r
     if on_start:
         on_start(len(done), len(points) * len(spec.methods))
     if len(done) < len(points) * len(spec.methods):  # a finished checkpoint needs no workers
@@ -127,6 +133,22 @@ def sweep(
             run_points(spec, points, engine, ckpt, done, on_result=on_result, on_point=on_point)
     return SweepTable(grid=spec.grid, points=points, methods=spec.methods, results=done, runs=spec.runs,
                       seed=spec.seed, config_toml=config_identity(spec.data), shard=shard or (1, 1))
+
+
+def _finished_records(output: Path, ckpt: Checkpoint) -> list[MethodResult]:
+    """The records of an existing sweep artifact at ``output`` made by this very sweep (else none)."""
+    from .. import __version__
+
+    if not output.is_file():
+        return []
+    try:
+        table, art = read_sweep(output)
+    except ArtifactError:
+        return []
+    same = (art.attrs.get("dlqg_version") == __version__ and table.config_toml == ckpt.identity["config_toml"]
+            and table.grid.to_json() == ckpt.identity["grid"] and table.runs == ckpt.identity["runs"]
+            and table.seed == ckpt.identity["seed"])
+    return [r for r in table.results.values() if r.stage != "worker"] if same else []
 
 
 def merge_shards(paths: Sequence[str | Path]) -> SweepTable:
