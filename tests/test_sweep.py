@@ -330,3 +330,9 @@ def test_a_long_stage_logs_a_plain_line_every_few_seconds_when_stderr_is_not_a_t
     lines = [line for line in r.stderr.splitlines() if line.startswith("simulate: ") and "/3000" in line]
     assert lines[-2:] == ["simulate: 2048/3000", "simulate: 3000/3000"], r.stderr
     assert "\x1b[" not in r.stderr  # plain text: no terminal control codes in a log
+
+
+def test_ci_installs_the_extra_the_dask_tests_need():
+    root = Path(__file__).resolve().parent.parent
+    assert "'.[test,distributed]'" in (root / ".ci" / "run").read_text()
+    assert "'.[test,distributed]'" in (root / "README.md").read_text().split("```sh")[2]  # the test command

@@ -14,6 +14,7 @@ from sweep_helpers import LTI, assert_same_sweep
 
 pytest.importorskip("distributed", reason="the [distributed] extra is not installed")  # .ci/run installs it
 
+
 runner = CliRunner()
 ARGS = ["--sample-times", "0.2,0.25,0.4", "--grid", "cost.R0=[0.1],[1.0]", "--runs", "130",
         "--methods", "digital,emulated"]  # 130 runs: three 64-run blocks, the last one partial
@@ -34,6 +35,7 @@ def test_a_local_cluster_of_two_workers_gives_the_local_results_bit_for_bit(tmp_
     assert_same_sweep(merged, local)
 
 
-def test_an_unreachable_scheduler_is_a_usage_error(tmp_path):
+def test_an_unreachable_scheduler_is_a_usage_error(tmp_path, monkeypatch):
+    monkeypatch.setattr("dlqg_cli.sweep.engine.CONNECT_TIMEOUT", "1s")  # nothing listens there: no need to wait 10 s
     r = runner.invoke(app, ["sweep", LTI, *ARGS, "--scheduler", "tcp://127.0.0.1:9", "-o", str(tmp_path / "s.h5")])
     assert r.exit_code == 2 and "--scheduler" in r.stderr and "Traceback" not in r.output, r.output

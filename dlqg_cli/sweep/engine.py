@@ -19,7 +19,10 @@ from typing import Any, Callable, Iterator
 
 from ..errors import ConfigError
 
-__all__ = ["Engine", "open_engine", "parse_scheduler"]
+__all__ = ["Engine", "open_engine", "parse_scheduler", "CONNECT_TIMEOUT"]
+
+#: How long to wait for a remote scheduler before saying it cannot be reached.
+CONNECT_TIMEOUT = "10s"
 
 
 def _ignore_sigint() -> None:
@@ -147,7 +150,7 @@ class _DaskEngine(Engine):
                     self.client = Client(self.cluster)
                     self.name = f"dask LocalCluster ({arg} workers)"
                 else:
-                    self.client = Client(scheduler, timeout="10s")
+                    self.client = Client(scheduler, timeout=CONNECT_TIMEOUT)
                     self.name = f"dask scheduler {scheduler}"
         except OSError as exc:
             self._shutdown()
