@@ -129,7 +129,7 @@ def sweep_command(
         show_default=False)] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue from the checkpoint beside -o; "
                                                           "nothing finished is computed again.")] = False,
-    output: Annotated[str, typer.Option("-o", "--output", help="Sweep artifact; the .md table and .png figure "
+    output: Annotated[str, typer.Option("-o", "--output", metavar="FILE", help="Sweep artifact; the .md table and .png figure "
                                                                 "go beside it.")] = "sweep.h5",
     dry_run: Annotated[bool, typer.Option("--dry-run", help="Check the options, every point's config and -o, "
                                                             "list the points on stderr, compute nothing.")] = False,

@@ -18,7 +18,7 @@ def sweep_merge_command(
     ctx: typer.Context,
     shards: Annotated[list[Path], typer.Argument(metavar="SHARD.h5...", help="The artifacts of `dlqg sweep --shard I/K`.",
                                                  show_default=False)],
-    output: Annotated[str, typer.Option("-o", "--output", help="Merged sweep artifact; the .md table and "
+    output: Annotated[str, typer.Option("-o", "--output", metavar="FILE", help="Merged sweep artifact; the .md table and "
                                                                 "the .png figure go beside it.")] = "sweep.h5",
     json_: JsonOpt = False,
 ) -> None:
