@@ -129,6 +129,10 @@ class _PoolEngine(Engine):
             p.join(timeout=1.0)
 
 
+_QUIET_WORKERS = {"distributed.worker.profile.enabled": False, "distributed.admin.system-monitor.interval": "5s",
+                  "distributed.worker.memory.monitor-interval": "5s"}
+
+
 class _DaskEngine(Engine):
     """A dask.distributed client: on a LocalCluster it starts, or on a running scheduler."""
 
@@ -145,8 +149,13 @@ class _DaskEngine(Engine):
         try:
             with _sigint_deferred():  # the worker processes must leave Ctrl-C to this process
                 if kind == "local":
-                    self.cluster = LocalCluster(n_workers=int(arg), threads_per_worker=1, processes=True,
-                                                dashboard_address=None, silence_logs=logging.ERROR)
+                    import dask
+
+                    # the statistical profiler (every 10 ms) and the monitors cost a worker ~30 % of its CPU
+                    # on these GIL-bound tasks (measured); a sweep's workers need neither
+                    with dask.config.set(_QUIET_WORKERS):
+                        self.cluster = LocalCluster(n_workers=int(arg), threads_per_worker=1, processes=True,
+                                                    dashboard_address=None, silence_logs=logging.ERROR)
                     self.client = Client(self.cluster)
                     self.name = f"dask LocalCluster ({arg} workers)"
                 else:
