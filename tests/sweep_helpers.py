@@ -10,8 +10,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 LTI = str(ROOT / "configs" / "lti_double_integrator.toml")
 
-# A stiff mass-spring-damper: at T = 0.2 s the emulated design's Riccati
-# equation breaks down while the digital and discrete designs are fine.
+# A stiff mass-spring-damper (where the emulated design's Riccati equation used to break down).
 MSD = """
 [model]
 kind = "lti"

@@ -83,7 +83,21 @@ def test_sample_times_is_shorthand_for_the_sample_time_grid(tmp_path, base):
 # -- one status per (point, method) --------------------------------------------
 
 
-def test_a_failed_method_keeps_the_other_methods_of_its_point(tmp_path):
+def test_a_failed_method_keeps_the_other_methods_of_its_point(tmp_path, monkeypatch):
+    # The emulated design of a stiff mass-spring-damper used to break down at T = 0.2 s (its Riccati
+    # equation), which failed the whole point; that design is robust now, so the breakdown is
+    # injected here, in the design stage only: what is tested is the sweep's bookkeeping around it.
+    import dlqg_cli.pipeline as pipeline
+    from dlqg_cli.errors import NumericalError
+
+    real = pipeline.design_file
+
+    def design_file(cfg, linear, output, *, method=None, **kw):
+        if method == "emulated" and cfg.trajectory.sample_time == 0.2:
+            raise NumericalError("emulated: the continuous Riccati solution K(t) blew up at k=1")
+        return real(cfg, linear, output, method=method, **kw)
+
+    monkeypatch.setattr(pipeline, "design_file", design_file)
     cfg = tmp_path / "msd.toml"
     cfg.write_text(MSD)
     out = tmp_path / "msd.h5"
@@ -91,9 +105,10 @@ def test_a_failed_method_keeps_the_other_methods_of_its_point(tmp_path):
     assert r.exit_code == 0, r.output
     art = read_artifact(out, "sweep")
     ok = art["ok"]
-    np.testing.assert_array_equal(ok, [[True, True, True], [True, True, False]])  # emulated at 0.2 s broke down
+    np.testing.assert_array_equal(ok, [[True, True, True], [True, True, False]])
     assert art["stage"][1, 2] == "design" and art["exit_code"][1, 2] == 1 and "Riccati" in art["reason"][1, 2]
     assert np.isfinite(art["mc_mean_cost"][1, :2]).all() and math.isnan(art["mc_mean_cost"][1, 2])
+    assert np.isfinite(art["predicted_cost"][1, :2]).all() and art["segments"][1] > 0
     assert "5 of 6 (point, method) results; 1 failed" in r.stderr
     assert "1 x failed in design (exit 1): emulated" in r.stderr
     failed = json.loads(r.stdout)["failed"]
