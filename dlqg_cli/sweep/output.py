@@ -186,9 +186,7 @@ def markdown(table: SweepTable) -> str:
 
 def _figure(table: SweepTable, png: Path) -> Path:
     """Monte-Carlo (± 2 SE) and predicted cost per method, and t_f, against the first numeric key."""
-    from ..report import pyplot, save_figure
-
-    plt = pyplot()
+    from ..report.canvas import new_figure, save_figure  # matplotlib without pyplot (faster to import)
     from matplotlib.ticker import LogLocator, NullFormatter, ScalarFormatter
 
     keys, rows = table.grid.keys, table.rows()
@@ -205,7 +203,8 @@ def _figure(table: SweepTable, png: Path) -> Path:
         label = ", ".join(f"{keys[a]}={toml_value(v[a])}" for a in others)
         series.setdefault(label, []).append(row_index)
     # fixed margins: constrained_layout would double the time of the figure
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4))
+    fig = new_figure(11, 4)
+    ax1, ax2 = fig.subplots(1, 2)
     fig.subplots_adjust(left=0.07, right=0.99, bottom=0.15, top=0.97, wspace=0.22)
     M = len(table.methods)
     for s, (label, idx) in enumerate(series.items()):
