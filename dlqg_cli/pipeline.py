@@ -149,11 +149,13 @@ def optimize_problem(cfg: Config):
 
 
 def optimize_file(
-    cfg: Config, output: str | Path, *, command: str = "", progress: Progress = None
+    cfg: Config, output: str | Path, *, command: str = "", progress: Progress = None, coarse: Any = None
 ) -> tuple[Path, Any]:
     """``dlqg optimize``: the ideal piecewise-constant input and its state.
 
     Returns the path written and the :class:`~dlqg_cli.optimize.OptimizeResult`.
+    ``coarse``: a :class:`~dlqg_cli.optimize.CoarseSolution` shared by a sweep
+    over sample times (the same result, computed once).
 
     Raises
     ------
@@ -172,7 +174,7 @@ def optimize_file(
 
         res = hold(model, traj.x_initial, traj.segments, traj.sample_time, traj.substeps, u_max=traj.u_max)
     else:
-        res = optimize(model, optimize_problem(cfg), progress=progress)
+        res = optimize(model, optimize_problem(cfg), progress=progress, coarse=coarse)
     if not res.converged:
         raise NumericalError(f"optimize did not converge: {res.message} (no artifact written)")
     s = res.substeps

@@ -13,7 +13,7 @@ from typing import Callable, Sequence
 
 from .checkpoint import Checkpoint
 from .engine import Engine
-from .tasks import MethodResult, PointDesigns, SweepSpec, design_point, simulate_method
+from .tasks import MethodResult, PointDesigns, SweepSpec, coarse_group, coarse_solution, design_point, simulate_method
 
 __all__ = ["run_points"]
 
@@ -58,7 +58,7 @@ def run_points(
     methods = spec.methods
     queue = [i for i in points if any((i, m) not in done for m in methods)]
     queue.reverse()  # pop() takes the first point
-    pending: list[tuple[object, int, str | None]] = []  # future, point, method (None: the design task)
+    pending: list[tuple[object, int, str | None]] = []  # future, point, method (None: design, "": coarse)
     in_flight_designs = 0
     # a few designs ahead of the workers keep them busy; more would only delay
     # the simulations behind them in the engine's queue, and so the checkpoints
@@ -80,19 +80,45 @@ def run_points(
         if on_point and all((r.point, m) in done for m in methods):
             on_point(r.point, [done[(r.point, m)] for m in methods])
 
+    # the optimiser's coarse solve, once per group of points (a sample-time sweep): a point waits
+    # for its group's; the coarse task is "method" "" in pending
+    coarse: dict[str, object] = {}
+    waiting: dict[str, list[int]] = {}
+
+    def design(i: int, shared: object = None) -> None:
+        missing = tuple(m for m in methods if (i, m) not in done)
+        pending.append((submit(design_point, spec, i, missing, shared), i, None))
+
     while queue or pending:
         while queue and in_flight_designs < ahead:
             i = queue.pop()
-            missing = tuple(m for m in methods if (i, m) not in done)
-            pending.append((submit(design_point, spec, i, missing), i, None))
             in_flight_designs += 1
+            group = coarse_group(spec, i)
+            if group is None:
+                design(i)
+            elif group in coarse:
+                design(i, coarse[group])
+            else:
+                if group not in waiting:  # the first point of its group: compute the group's coarse solve
+                    waiting[group] = []
+                    pending.append((submit(coarse_solution, spec, i), i, ""))
+                waiting[group].append(i)
         ready = next((p for p in pending if p[0].done()), None)
         if ready is None:
             time.sleep(_POLL)
             continue
         pending.remove(ready)
         fut, i, method = ready
-        if method is None:
+        if method == "":
+            try:
+                shared = fut.result()
+            except Exception:  # noqa: BLE001 - each point then solves (and reports) on its own
+                shared = None
+            group = coarse_group(spec, i)
+            coarse[group] = shared
+            for j in waiting.pop(group):
+                design(j, shared)
+        elif method is None:
             in_flight_designs -= 1
             try:
                 designs: PointDesigns = fut.result()

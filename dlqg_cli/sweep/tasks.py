@@ -21,7 +21,11 @@ from typing import Any, Mapping
 from ..errors import ConfigError, DlqgError
 from .grid import SAMPLE_TIME, Grid
 
-__all__ = ["SweepSpec", "MethodResult", "PointDesigns", "design_point", "simulate_method", "point_config"]
+__all__ = ["SweepSpec", "MethodResult", "PointDesigns", "design_point", "simulate_method", "point_config",
+           "coarse_group", "coarse_solution"]
+
+#: The trajectory keys the optimiser's coarse solve does not read (dlqg_cli.optimize.coarse).
+_T_KEYS = ("sample_time", "segments", "max_segments")
 
 
 @dataclass(frozen=True)
@@ -119,11 +123,42 @@ def _workdir(spec: SweepSpec, index: int, tmp: str) -> Path:
     return Path(spec.keep_dir) / f"point{index:05d}" if spec.keep_dir else Path(tmp)
 
 
-def design_point(spec: SweepSpec, index: int, methods: tuple[str, ...]) -> PointDesigns:
+def coarse_group(spec: SweepSpec, index: int) -> str | None:
+    """Points with equal groups share the optimiser's T-independent coarse solve; None: no sharing.
+
+    Only a sample-time sweep shares it, between points whose model and
+    trajectory (but for the sample time and the N limits) are the same.
+    """
+    if SAMPLE_TIME not in spec.grid.keys:
+        return None
+    doc = spec.grid.apply(spec.data, index)
+    traj = {k: v for k, v in dict(doc.get("trajectory", {})).items() if k not in _T_KEYS}
+    if traj.get("objective", "time") != "time":
+        return None
+    import json
+
+    return json.dumps({"model": doc.get("model"), "trajectory": traj}, sort_keys=True, default=str)
+
+
+def coarse_solution(spec: SweepSpec, index: int) -> Any:
+    """The coarse solve of point ``index``'s problem, for every point of its group (None if it fails:
+    each point then solves, and reports, on its own)."""
+    try:
+        from ..optimize import coarse_time_optimal
+        from ..pipeline import optimize_problem
+
+        cfg = point_config(spec, index)
+        return coarse_time_optimal(cfg.design_model(), optimize_problem(cfg))
+    except Exception:  # noqa: BLE001 - the point's own optimize says what is wrong
+        return None
+
+
+def design_point(spec: SweepSpec, index: int, methods: tuple[str, ...], coarse: Any = None) -> PointDesigns:
     """Optimize and linearize point ``index``, then design each of ``methods`` there.
 
     A failure of optimize or linearize fails every method of the point; a
-    failed design fails only its method.
+    failed design fails only its method. ``coarse`` is the optimiser's
+    T-independent coarse solve shared by the point's group (same result).
     """
     from ..pipeline import design_file, linearize_file, optimize_file
 
@@ -134,7 +169,7 @@ def design_point(spec: SweepSpec, index: int, methods: tuple[str, ...]) -> Point
         wd = _workdir(spec, index, tmp)
         try:
             cfg = point_config(spec, index)
-            traj_path, traj = optimize_file(cfg, wd / "trajectory.h5")
+            traj_path, traj = optimize_file(cfg, wd / "trajectory.h5", coarse=coarse)
             out.segments, out.final_time = int(traj.segments), float(traj.final_time)
             stage = "linearize"
             lin_path = linearize_file(cfg, traj_path, wd / "linear.h5")
