@@ -28,6 +28,7 @@ a device, in a directory that can be written.
 
 from __future__ import annotations
 
+import contextvars
 import datetime as _dt
 import hashlib
 import json
@@ -57,6 +58,7 @@ __all__ = [
     "check_output",
     "temporary_name",
     "remove_stale_temporaries",
+    "recorded_as",
 ]
 
 # 2: the simulate artifact's x_nominal is at the samples (was: at the nodes), x_nodes added
@@ -66,6 +68,31 @@ SCHEMA_VERSION = 2
 _COMPRESS_ABOVE = 4096
 _RESERVED = {"dlqg_stage", "schema_version", "dlqg_version", "created", "config_toml", "command",
              "input_paths", "input_stages", "input_sha256"}
+
+
+# (real directory, directory to record instead) while `dlqg run` builds in a temporary one
+_RECORDED_AS: contextvars.ContextVar[tuple[Path, Path] | None] = contextvars.ContextVar("recorded_as", default=None)
+
+
+@contextmanager
+def recorded_as(real: str | Path, shown: str | Path) -> Iterator[None]:
+    """Record input paths under ``real`` as under ``shown`` in what is written meanwhile.
+
+    ``dlqg run`` writes into a temporary directory that is renamed when the
+    run is complete; the provenance must name where the inputs will be.
+    """
+    token = _RECORDED_AS.set((Path(real), Path(shown)))
+    try:
+        yield
+    finally:
+        _RECORDED_AS.reset(token)
+
+
+def _recorded_path(path: Path) -> str:
+    alias = _RECORDED_AS.get()
+    if alias is not None and path.is_relative_to(alias[0]):
+        return str(alias[1] / path.relative_to(alias[0]))
+    return str(path)
 
 
 def sha256_file(path: str | Path) -> str:
@@ -216,7 +243,7 @@ def write_artifact(
         f.attrs["created"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
         f.attrs["config_toml"] = config_toml
         f.attrs["command"] = command
-        f.attrs["input_paths"] = [str(a.path) for a in inputs] or [""]
+        f.attrs["input_paths"] = [_recorded_path(a.path) for a in inputs] or [""]
         f.attrs["input_stages"] = [a.stage for a in inputs] or [""]
         f.attrs["input_sha256"] = [a.sha256 for a in inputs] or [""]
         if dims is not None:
@@ -416,7 +443,7 @@ def check_output(
         if kind == "file" and not stat.S_ISREG(st.st_mode):
             raise ConfigError(f"exists and is not a regular file ({_file_type(st.st_mode)}): "
                               "refusing to replace it", source=text)
-    _check_directory_writable(path.parent if kind == "file" or st is None else path, text)
+    _check_directory_writable(path.parent, text)  # a file, or a directory swapped in, is made there
     return path
 
 

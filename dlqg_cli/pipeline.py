@@ -436,26 +436,50 @@ def run_pipeline(
         :class:`~dlqg_cli.report.Report`; ``"trajectory"``, ``"design"``,
         ``"simulation"``, ``"open_loop"``: the in-memory results.
     """
+    from .artifacts import recorded_as
     from .report import write_report
+    from .rundir import staged_directory
 
     out = Path(outdir)
     note = stage_started or (lambda stage: None)
-    paths: dict[str, Path] = {}
-    note("optimize")
-    paths["optimize"], traj = optimize_file(cfg, out / RUN_FILES["optimize"], command=command, progress=progress)
-    note("linearize")
-    paths["linearize"] = linearize_file(cfg, paths["optimize"], out / RUN_FILES["linearize"], command=command)
-    note("design")
-    paths["design"], des = design_file(cfg, paths["linearize"], out / RUN_FILES["design"], command=command)
-    note("simulate")
-    paths["simulate"], sim = simulate_file(cfg, paths["design"], out / RUN_FILES["simulate"], runs=runs, seed=seed,
-                                           command=command, progress=progress)
-    note("simulate (open loop)")
-    paths["simulate_open_loop"], open_sim = simulate_file(
-        cfg, paths["design"], out / RUN_FILES["simulate_open_loop"], runs=runs, seed=seed, open_loop=True,
-        command=command, progress=progress)
-    note("report")
-    report = write_report([paths["simulate"], paths["simulate_open_loop"], paths["design"], paths["optimize"]], out)
-    paths |= {"report": report.index, "summary": report.summary} | {f.path.stem: f.path for f in report.figures}
+    with staged_directory(out, run_file_names(), inputs=[cfg.source]) as tmp, recorded_as(tmp, out):
+        paths: dict[str, Path] = {}
+        note("optimize")
+        paths["optimize"], traj = optimize_file(cfg, tmp / RUN_FILES["optimize"], command=command, progress=progress)
+        note("linearize")
+        paths["linearize"] = linearize_file(cfg, paths["optimize"], tmp / RUN_FILES["linearize"], command=command)
+        note("design")
+        paths["design"], des = design_file(cfg, paths["linearize"], tmp / RUN_FILES["design"], command=command)
+        note("simulate")
+        paths["simulate"], sim = simulate_file(cfg, paths["design"], tmp / RUN_FILES["simulate"], runs=runs,
+                                               seed=seed, command=command, progress=progress)
+        note("simulate (open loop)")
+        paths["simulate_open_loop"], open_sim = simulate_file(
+            cfg, paths["design"], tmp / RUN_FILES["simulate_open_loop"], runs=runs, seed=seed, open_loop=True,
+            command=command, progress=progress)
+        note("report")
+        report = write_report([paths["simulate"], paths["simulate_open_loop"], paths["design"], paths["optimize"]],
+                              tmp)
+        paths |= {"report": report.index, "summary": report.summary} | {f.path.stem: f.path for f in report.figures}
+    # what was built in tmp now lives in out
+    paths = {k: out / Path(v).relative_to(tmp) for k, v in paths.items()}
+    report = _moved_report(report, tmp, out)
     return {"paths": paths, "report": report, "trajectory": traj, "design": des, "simulation": sim,
             "open_loop": open_sim}
+
+
+def run_file_names() -> set[str]:
+    """Every file name `dlqg run` writes into its directory (artifacts and report)."""
+    from . import report
+
+    figures = getattr(report, "FIGURE_NAMES", None) or getattr(report, "_FIGURE_NAMES", set())
+    return set(RUN_FILES.values()) | {"summary.md", "index.md"} | set(figures)
+
+
+def _moved_report(report: Any, old: Path, new: Path) -> Any:
+    import dataclasses
+
+    move = lambda p: new / Path(p).relative_to(old)  # noqa: E731
+    figures = [dataclasses.replace(f, path=move(f.path)) for f in report.figures]
+    return dataclasses.replace(report, directory=new, figures=figures, summary=move(report.summary),
+                               index=move(report.index))

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import datetime as dt
+import os
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -97,3 +99,41 @@ def test_reader_errors_name_the_file(tmp_path):
         f["x"] = 1.0
     with pytest.raises(ArtifactError, match="not a dlqg artifact"):
         read_artifact(foreign, "optimize")
+
+
+def _dead_pid() -> int:
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_temporaries_name_their_writer_and_stale_ones_are_removed(tmp_path, monkeypatch):
+    from dlqg_cli.artifacts import temporary_name
+
+    # a write in progress shows its pid in the temporary's name
+    seen = []
+    real = h5py.File
+
+    def spy(name, *a, **k):
+        seen.append(Path(name).name)
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(h5py, "File", spy)
+    _write(tmp_path / "sim.h5")
+    monkeypatch.undo()
+    assert seen and seen[0].startswith(f".sim.h5.dlqg-{os.getpid()}-") and seen[0].endswith(".tmp")
+    # what a kill -9 left: of a dead writer (removed), of a live one (kept), of another target (kept)
+    dead = tmp_path / temporary_name(tmp_path / "sim.h5", pid=_dead_pid())
+    dead.write_bytes(b"x" * 1000)
+    live = tmp_path / temporary_name(tmp_path / "sim.h5", pid=os.getppid())
+    live.write_bytes(b"x")
+    other = tmp_path / temporary_name(tmp_path / "other.h5", pid=_dead_pid())
+    other.write_bytes(b"x")
+    foreign = tmp_path / ".sim.h5.notes.tmp"
+    foreign.write_text("not ours")
+    _write(tmp_path / "sim.h5")
+    assert not dead.exists()
+    assert live.exists() and other.exists() and foreign.exists()
