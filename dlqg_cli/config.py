@@ -10,6 +10,7 @@ Every stage reads the sections it needs from one file::
     [linearize]   the grid the Jacobians (and the design's integrals) use
     [design]      the compensator design method
     [simulation]  Monte-Carlo settings, plant overrides, saturation
+    [budget]      the memory and time a stage may need (checked before it starts)
 
 Matrices are nested arrays; a flat array is a diagonal. ``--set
 section.key=VALUE`` overrides any key before validation. The resolved config
@@ -144,6 +145,12 @@ KEYS: dict[str, dict[str, Key]] = {
         "engine": _k("str", "auto", "'auto' (compiled when the model has kernels), 'compiled' or 'numpy'",
                      choices=("auto", "compiled", "numpy")),
     },
+    "budget": {
+        "max_memory_gib": _k("float+", None, "memory a stage may need, GiB (default: what is available); a stage "
+                                             "whose lower-bound estimate exceeds it is refused before it starts"),
+        "max_seconds": _k("float+", 3600.0, "time a stage may need, s; a stage whose lower-bound estimate exceeds "
+                                           "it is refused before it starts", units="s"),
+    },
 }
 
 # Integers with a lower bound (the rest are checked by the kinds above).
@@ -254,9 +261,16 @@ class SimulationConfig(_Section):
     engine: str = "auto"
 
 
+@dataclass(frozen=True, eq=False)
+class BudgetConfig(_Section):
+    max_memory_gib: float | None = None
+    max_seconds: float = 3600.0
+
+
 _SECTION_TYPES = {
     "model": ModelConfig, "output": OutputConfig, "trajectory": TrajectoryConfig,
     "noise": NoiseConfig, "cost": CostConfig, "linearize": LinearizeConfig, "design": DesignConfig, "simulation": SimulationConfig,
+    "budget": BudgetConfig,
 }
 
 
@@ -279,6 +293,7 @@ class Config(_Section):
     n: int
     m: int
     p: int
+    budget: BudgetConfig = field(default_factory=BudgetConfig)
     source: str = field(default="<config>", compare=False)
     base_dir: Path | None = field(default=None, compare=False)
 
@@ -311,7 +326,7 @@ class Config(_Section):
     def to_dict(self) -> dict[str, Any]:
         """Plain TOML-writable dict of the resolved config (``None`` values omitted)."""
         out: dict[str, Any] = {"model": {"kind": self.model.kind, **_plain(dict(self.model.params))}}
-        for name in ("output", "trajectory", "noise", "cost", "linearize", "design", "simulation"):
+        for name in ("output", "trajectory", "noise", "cost", "linearize", "design", "simulation", "budget"):
             section = getattr(self, name)
             if section is None:
                 continue
@@ -595,6 +610,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
     linearize = _section("linearize", data.get("linearize", {}), n, m, p)
     design = _section("design", data.get("design", {}), n, m, p)
     simulation = _section("simulation", data.get("simulation", {}), n, m, p)
+    budget = _section("budget", data.get("budget", {}), n, m, p)
     if simulation["plant"] is not None:
         if model_parameters(kind) is None:
             # user models: the factory judges the merged parameters
@@ -625,6 +641,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
         linearize=LinearizeConfig(**linearize),
         design=DesignConfig(**design),
         simulation=SimulationConfig(**simulation),
+        budget=BudgetConfig(**budget),
         n=n, m=m, p=p,
         source=source,
         base_dir=base_dir,

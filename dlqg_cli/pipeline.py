@@ -167,6 +167,12 @@ def optimize_file(
     from .optimize import optimize
 
     check_stage_output(cfg, output, "optimize")
+    traj_cfg = cfg.require("trajectory", "optimize")
+    if traj_cfg.segments is not None:
+        from .budget import check_budget, estimate_optimize
+
+        check_budget(estimate_optimize(traj_cfg.segments, traj_cfg.substeps, traj_cfg.starts, cfg.n, cfg.m,
+                                       traj_cfg.x_min is not None or traj_cfg.x_max is not None), cfg.budget)
     model = cfg.design_model()
     traj = cfg.require("trajectory", "optimize")
     if traj.objective == "hold":
@@ -218,6 +224,9 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
     s = int(traj.attr("substeps"))
     t, u, xn = traj["t_samples"], traj["u_nominal"], traj["x_nodes"]
     N = t.size - 1
+    from .budget import check_budget, estimate_linearize
+
+    check_budget(estimate_linearize(N, s, cfg.n, cfg.m, cfg.p), cfg.budget)
     if u.shape != (N, cfg.m) or xn.shape != (N * s + 1, cfg.n):
         raise ArtifactError(traj.path, f"inconsistent shapes: t_samples {t.shape}, u_nominal {u.shape}, "
                                        f"x_nodes {xn.shape} with substeps={s}")
@@ -266,6 +275,9 @@ def design_file(
     s = int(lin.attr("substeps"))  # the trajectory's: the simulation integrates the plant with it
     t_grid = lin["t_grid"]
     s_grid = (t_grid.shape[1] - 1) // 2  # the Jacobian grid's (linearize.substeps)
+    from .budget import check_budget, estimate_design
+
+    check_budget(estimate_design(lin["t_samples"].size - 1, s_grid, cfg.n, cfg.m, cfg.p), cfg.budget)
     dx0_mean = np.asarray(noise.x0_mean) - lin["x_nominal"][0]
     # white-noise intensity; a held draw is held over the simulation's RK4 step T/s (not the Jacobian grid's)
     Xi = design_intensity(noise.Xi, noise.Xi_convention, lin["t_samples"], s)
@@ -332,6 +344,11 @@ def simulate_file(
     cost = cfg.require("cost", "simulate")
     ctrl = read_input(controller, "design", cfg, DESIGN_DATASETS, output=output)
     s = int(ctrl.attr("substeps"))
+    from .budget import check_budget, estimate_simulate
+
+    check_budget(estimate_simulate(ctrl["t_samples"].size - 1, s, cfg.n, cfg.m, cfg.p, runs=runs,
+                                   noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
+                                   store_runs=sim.store_runs, workers=sim.workers), cfg.budget)
     comp = Compensator(t_samples=ctrl["t_samples"], substeps=s, u_nominal=ctrl["u_nominal"],
                        x_nominal=ctrl["x_nodes"], y_nominal=ctrl["y_nominal"], Phi=ctrl["Phi"],
                        Gamma=ctrl["Gamma"], C=ctrl["C"], L=ctrl["L"], H=ctrl["H"], dxhat0=ctrl["dxhat0"])
@@ -437,11 +454,16 @@ def run_pipeline(
         ``"simulation"``, ``"open_loop"``: the in-memory results.
     """
     from .artifacts import recorded_as
+    from .checks import as_int
     from .report import write_report
     from .rundir import staged_directory
 
+    from .budget import check_run_budget
+
     out = Path(outdir)
     note = stage_started or (lambda stage: None)
+    runs = None if runs is None else as_int(runs, "--runs", minimum=1)
+    check_run_budget(cfg, runs)
     with staged_directory(out, run_file_names(), inputs=[cfg.source]) as tmp, recorded_as(tmp, out):
         paths: dict[str, Path] = {}
         note("optimize")

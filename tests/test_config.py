@@ -294,6 +294,8 @@ OVERRIDES: dict[str, tuple[str, str, tuple[str, ...], Any]] = {
     "simulation.Xi": ("angles", "[0, 0, 1, 1]", (), _diag(0, 0, 1, 1)),
     "simulation.Theta": ("angles", "[4e-4, 4e-4]", (), _diag(4e-4, 4e-4)),
     "simulation.engine": ("angles", "numpy", (), "numpy"),
+    "budget.max_memory_gib": ("angles", "4", (), 4.0),
+    "budget.max_seconds": ("angles", "60", (), 60.0),
 }
 
 
@@ -471,7 +473,7 @@ CASES: list[tuple[str, str, dict[str, Any], str, tuple[str, ...]]] = [
     ("unknown-section", "angles", {"noisee": {"Theta": [1, 1]}}, "noisee",
      ("unknown key 'noisee' (did you mean 'noise'?)",)),
     ("unknown-section-far", "angles", {"zzz": {"a": 1}}, "zzz",
-     ("unknown key 'zzz' (known: model, output, trajectory, noise, cost, linearize, design, simulation)",)),
+     ("unknown key 'zzz' (known: model, output, trajectory, noise, cost, linearize, design, simulation, budget)",)),
     ("unknown-section-scalar", "angles", {"seed": 1}, "seed", ("unknown key 'seed'",)),
     ("unknown-key-noise", "angles", {"noise.Thta": [1, 1]}, "noise.Thta", ("unknown key 'Thta' (did you mean 'Theta'?)",)),
     ("unknown-key-trajectory", "angles", {"trajectory.segmnets": 20}, "trajectory.segmnets",
