@@ -228,6 +228,12 @@ def write_artifact(
     -------
     Path
         The path written.
+
+    Raises
+    ------
+    NumericalError
+        A dataset or attribute the stage's schema wants finite is not
+        (:func:`~dlqg_cli.schema.check_finite_output`): nothing is written.
     """
     import h5py
 
@@ -236,6 +242,9 @@ def write_artifact(
     clash = _RESERVED & attrs.keys()
     if clash:
         raise ValueError(f"reserved attribute names: {sorted(clash)}")
+    from .schema import check_finite_output
+
+    check_finite_output(stage, data, attrs)
     with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
         f.attrs["dlqg_stage"] = stage
         f.attrs["schema_version"] = SCHEMA_VERSION
@@ -546,10 +555,17 @@ def read_artifact(
         data: dict[str, NDArray] = {}
         units: dict[str, str] = {}
         with h5py.File(path, "r") as f:
-            attrs = {k: _decode_attr(v) for k, v in f.attrs.items()}
+            attrs = {}
+            for k, v in f.attrs.items():
+                try:
+                    attrs[k] = _decode_attr(v)
+                except (ValueError, UnicodeDecodeError) as exc:  # a "json:" value that is not JSON
+                    raise ArtifactError(path, f"attribute '{k}' cannot be decoded ({exc})") from None
             found = attrs.get("dlqg_stage")
             if found is None:
                 raise ArtifactError(path, "not a dlqg artifact (no dlqg_stage attribute)")
+            if not isinstance(found, str):
+                raise ArtifactError(path, f"attribute 'dlqg_stage' is {found!r}, expected a stage name")
             if found not in stages:
                 article = "an" if found[:1] in "aeiou" else "a"
                 raise ArtifactError(
@@ -557,15 +573,15 @@ def read_artifact(
                     f"is {article} '{found}' artifact, expected " + " or ".join(_stage_help(s) for s in stages),
                 )
             version = attrs.get("schema_version")
-            if not isinstance(version, int):
-                raise ArtifactError(path, f"bad schema_version {version!r}")
+            if not isinstance(version, int) or isinstance(version, bool):
+                raise ArtifactError(path, f"attribute 'schema_version' is {version!r}, expected an integer")
             if version > SCHEMA_VERSION:
                 raise ArtifactError(
-                    path, f"schema version {version} is newer than this dlqg reads ({SCHEMA_VERSION}): upgrade dlqg"
+                    path, f"attribute 'schema_version' is {version}, newer than this dlqg reads ({SCHEMA_VERSION}): upgrade dlqg"
                 )
             if version < SCHEMA_VERSION:
                 raise ArtifactError(
-                    path, f"schema version {version} is older than this dlqg reads ({SCHEMA_VERSION}): re-run the stage"
+                    path, f"attribute 'schema_version' is {version}, older than this dlqg reads ({SCHEMA_VERSION}): re-run the stage"
                 )
 
             def visit(name: str, obj: Any) -> None:
@@ -585,4 +601,7 @@ def read_artifact(
     for name in require:
         if name not in data:
             raise ArtifactError(path, f"missing dataset '{name}'")
+    from .schema import validate
+
+    validate(path, found, attrs, data)
     return Artifact(path=path, stage=found, attrs=attrs, data=data, units=units, sha256=sha256_file(path))

@@ -15,26 +15,27 @@ from dlqg_cli.errors import ArtifactError
 
 
 def _write(path, **kw):
+    # a stage without a schema (schema.py): these tests are about the container, not its contents
     data = kw.pop("data", {"t_samples": np.linspace(0, 1, 5), "Phi": np.ones((4, 2, 2))})
-    return write_artifact(path, kw.pop("stage", "optimize"), data, config_toml='[model]\nkind = "lti"\n',
+    return write_artifact(path, kw.pop("stage", "scratch"), data, config_toml='[model]\nkind = "lti"\n',
                           units={"t_samples": "s"}, dims=(2, 1, 1), **kw)
 
 
 def test_round_trip_with_provenance(tmp_path):
     first = _write(tmp_path / "a.h5", attrs={"objective": "time", "starts": [{"kind": "bang", "t_f": 1.2}],
                                               "converged": True, "names": ["x1", "x2"]})
-    a = read_artifact(first, "optimize", require=["Phi"])
-    assert a.attrs["dlqg_stage"] == "optimize" and a.attrs["schema_version"] == SCHEMA_VERSION
+    a = read_artifact(first, "scratch", require=["Phi"])
+    assert a.attrs["dlqg_stage"] == "scratch" and a.attrs["schema_version"] == SCHEMA_VERSION
     assert a.attrs["starts"] == [{"kind": "bang", "t_f": 1.2}]
     assert a.attrs["names"] == ["x1", "x2"] and a.attrs["converged"] is True
     assert a.units["t_samples"] == "s"
     created = dt.datetime.fromisoformat(a.attrs["created"])
     assert created.tzinfo is not None and abs((dt.datetime.now(dt.timezone.utc) - created).total_seconds()) < 60
     np.testing.assert_array_equal(a["Phi"], np.ones((4, 2, 2)))
-    second = _write(tmp_path / "b.h5", stage="linearize", inputs=[a], command="dlqg linearize x")
-    b = read_artifact(second, "linearize")
+    second = _write(tmp_path / "b.h5", stage="scratch2", inputs=[a], command="dlqg linearize x")
+    b = read_artifact(second, "scratch2")
     assert b.attrs["input_sha256"] == [sha256_file(first)]
-    assert b.attrs["input_stages"] == ["optimize"] and b.attrs["command"] == "dlqg linearize x"
+    assert b.attrs["input_stages"] == ["scratch"] and b.attrs["command"] == "dlqg linearize x"
 
 
 def test_large_datasets_are_compressed(tmp_path):
@@ -84,21 +85,21 @@ def test_reader_errors_name_the_file(tmp_path):
     }
     for path, message in cases.items():
         with pytest.raises(ArtifactError, match=message) as info:
-            read_artifact(path, "optimize")
+            read_artifact(path, "scratch")
         assert str(path) in str(info.value)
-    with pytest.raises(ArtifactError, match=r"is an 'optimize' artifact, expected 'design' \(made by `dlqg design`\)"):
+    with pytest.raises(ArtifactError, match=r"is a 'scratch' artifact, expected 'design' \(made by `dlqg design`\)"):
         read_artifact(good, "design")
     with pytest.raises(ArtifactError, match="missing dataset 'Gamma'"):
-        read_artifact(good, "optimize", require=["Gamma"])
+        read_artifact(good, "scratch", require=["Gamma"])
     with h5py.File(good, "a") as f:
         f.attrs["schema_version"] = SCHEMA_VERSION + 1
     with pytest.raises(ArtifactError, match="newer than this dlqg reads"):
-        read_artifact(good, "optimize")
+        read_artifact(good, "scratch")
     foreign = tmp_path / "foreign.h5"
     with h5py.File(foreign, "w") as f:
         f["x"] = 1.0
     with pytest.raises(ArtifactError, match="not a dlqg artifact"):
-        read_artifact(foreign, "optimize")
+        read_artifact(foreign, "scratch")
 
 
 def _dead_pid() -> int:

@@ -1,0 +1,294 @@
+"""What each stage's artifact holds: the one place readers validate datasets and attributes.
+
+:func:`validate` is called by :func:`~dlqg_cli.artifacts.read_artifact` on
+every artifact it reads. Every dataset and attribute listed for the stage is
+checked when present (shape in the model's and the trajectory's dimensions,
+dtype, finite, increasing where time runs) and must be present unless marked
+optional; anything not listed is allowed, so a newer writer's extra datasets
+do not break an older reader. A helper that adds a dataset lists it here.
+
+Shapes are written in these symbols:
+
+``N``  sampling intervals (``t_samples`` has N + 1 entries)
+``n``, ``m``, ``p``  states, inputs, outputs (root attributes)
+``s``  RK4 steps per interval (attribute ``substeps``); ``K = N s + 1`` nodes,
+       ``G = 2 s + 1`` grid points per interval (nodes and midpoints)
+``R``  Monte-Carlo runs (attribute ``runs``); ``S`` the stored runs (any, <= R)
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from .errors import ArtifactError
+
+__all__ = ["DATASETS", "ATTRIBUTES", "validate", "check_finite_output", "Data", "Attr"]
+
+
+@dataclass(frozen=True)
+class Data:
+    """A dataset: its shape (symbols or ints), and whether it may be absent, not finite, or must increase."""
+
+    shape: tuple[str, ...]
+    optional: bool = False
+    finite: bool = True
+    increasing: bool = False  # strictly, along the flattened array
+
+
+@dataclass(frozen=True)
+class Attr:
+    """A root attribute: ``kind`` is int, float, bool, str, names:D (list of D strings), floats, json."""
+
+    kind: str
+    optional: bool = False
+    finite: bool = True
+    minimum: float | None = None
+
+
+_TIME = {"t_samples": Data(("N+1",), increasing=True)}
+_NOMINAL = {
+    "u_nominal": Data(("N", "m")), "x_nominal": Data(("N+1", "n")), "x_nodes": Data(("K", "n")),
+}
+_NAMES = {f"{what}_{kind}": Attr(f"names:{d}") for what, d in (("state", "n"), ("input", "m"), ("output", "p"))
+          for kind in ("names", "units")}
+
+DATASETS: dict[str, dict[str, Data]] = {
+    "optimize": {**_TIME, **_NOMINAL, "y_nominal": Data(("N", "p")), "t_nodes": Data(("K",), increasing=True)},
+    "linearize": {
+        **_TIME, **_NOMINAL, "y_nominal": Data(("N", "p")), "t_nodes": Data(("K",), optional=True, increasing=True),
+        "t_grid": Data(("N", "G")), "x_grid": Data(("N", "G", "n")),
+        "A": Data(("N", "G", "n", "n")), "B": Data(("N", "G", "n", "m")), "C": Data(("N", "p", "n")),
+    },
+    "design": {
+        **_TIME, **_NOMINAL, "y_nominal": Data(("N", "p")), "C": Data(("N", "p", "n")),
+        "Phi": Data(("N", "n", "n")), "Gamma": Data(("N", "n", "m")), "Qk": Data(("N", "n", "n")),
+        "Mk": Data(("N", "n", "m")), "Rk": Data(("N", "m", "m")), "Wk": Data(("N", "n", "n")),
+        "Vk": Data(("N",)), "L": Data(("N", "m", "n")), "S": Data(("N+1", "n", "n")), "H": Data(("N", "n", "p")),
+        "P": Data(("N+1", "n", "n")), "cost_to_go": Data(("N+1", "n", "n")), "dxhat0": Data(("n",)),
+        "dx_mean_predicted": Data(("N+1", "n")), "dx_second_moment_predicted": Data(("N+1", "n", "n")),
+        "Lambda": Data(("N", "m", "m"), optional=True),
+    },
+    "simulate": {
+        **_TIME, **_NOMINAL, "t_nodes": Data(("K",), increasing=True),
+        "runs/cost": Data(("R",)), "runs/final_error": Data(("R", "n")), "runs/max_deviation": Data(("R", "n")),
+        "runs/peak_input": Data(("R", "m")), "dx_mean": Data(("N+1", "n")),
+        "dx_second_moment": Data(("N+1", "n", "n")), "dx_node_mean": Data(("K", "n")),
+        "dx_node_std": Data(("K", "n")),
+        "stored/x": Data(("S", "K", "n")), "stored/u": Data(("S", "N", "m")), "stored/y": Data(("S", "N", "p")),
+        "stored/xhat": Data(("S", "N+1", "n")),
+    },
+}
+
+_COMMON = {
+    "schema_version": Attr("int"), "dlqg_version": Attr("str"), "created": Attr("str"),
+    "config_toml": Attr("toml"), "command": Attr("str"), "input_paths": Attr("names:*"),
+    "input_stages": Attr("names:*"), "input_sha256": Attr("names:*"),
+    "n": Attr("int", minimum=1), "m": Attr("int", minimum=1), "p": Attr("int", minimum=1),
+    "substeps": Attr("int", minimum=1), **_NAMES,
+}
+
+ATTRIBUTES: dict[str, dict[str, Attr]] = {
+    "optimize": {
+        **_COMMON, "objective": Attr("str"), "final_time": Attr("float", minimum=0.0),
+        "sample_time": Attr("float", minimum=0.0), "segments": Attr("int", minimum=1), "converged": Attr("bool"),
+        "iterations": Attr("int", minimum=0), "max_terminal_error": Attr("float"),
+        "solve_seconds": Attr("float"), "objective_value": Attr("float"), "control_energy": Attr("float"),
+        "bound_fraction": Attr("float"), "message": Attr("str"), "starts": Attr("json"),
+    },
+    "linearize": {**_COMMON, "sample_times_equidistant": Attr("bool")},
+    "design": {**_COMMON, "method": Attr("str"), "expected_cost": Attr("float", minimum=0.0),
+               "expected_cost_closed": Attr("float", optional=True, finite=False)},
+    "simulate": {
+        **_COMMON, "method": Attr("str", optional=True), "runs": Attr("int", minimum=1),
+        "seed": Attr("int", minimum=0), "open_loop": Attr("bool"), "noise_substeps": Attr("int", minimum=1),
+        "mean_cost": Attr("float"), "cost_standard_error": Attr("float", finite=False),
+        "predicted_cost": Attr("float"), "z_score": Attr("float", finite=False),
+        "u_max": Attr("floats", optional=True), "u_limit": Attr("floats", optional=True),
+        "plant_overrides": Attr("json"),
+    },
+}
+
+
+def _fail(path: Any, what: str) -> ArtifactError:
+    return ArtifactError(path, what)
+
+
+def _check_attr(path: Any, name: str, value: Any, spec: Attr, dims: Mapping[str, int]) -> None:
+    kind = spec.kind
+    bad = lambda expected: _fail(path, f"attribute '{name}' is {_show(value)}, expected {expected}")  # noqa: E731
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+            raise bad("an integer")
+        if spec.minimum is not None and value < spec.minimum:
+            raise bad(f"an integer >= {spec.minimum:g}")
+    elif kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise bad("a number")
+        if math.isnan(value) and not spec.finite:
+            return
+        if spec.finite and not math.isfinite(value):
+            raise bad("a finite number")
+        if spec.minimum is not None and value < spec.minimum:
+            raise bad(f"a number >= {spec.minimum:g}")
+    elif kind == "bool":
+        if not isinstance(value, (bool, np.bool_)):
+            raise bad("true or false")
+    elif kind == "str":
+        if not isinstance(value, str):
+            raise bad("a string")
+    elif kind.startswith("names:"):
+        want = kind.split(":", 1)[1]
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise bad("a list of strings")
+        if want != "*" and len(value) != dims[want]:
+            raise bad(f"{dims[want]} strings ({want}={dims[want]} from attribute '{want}')")
+    elif kind == "floats":
+        arr = np.asarray(value) if not isinstance(value, str) else None
+        if arr is None or arr.dtype.kind not in "iuf" or arr.ndim != 1 or not np.isfinite(arr).all():
+            raise bad("a list of finite numbers")
+    elif kind == "toml":
+        import tomllib
+
+        if not isinstance(value, str):
+            raise bad("the config as TOML text")
+        try:
+            tomllib.loads(value)
+        except (tomllib.TOMLDecodeError, ValueError) as exc:
+            raise _fail(path, f"attribute '{name}' is not valid TOML ({exc})") from None
+    elif kind == "json":
+        if not isinstance(value, (list, dict)):
+            raise bad("a JSON list or table")
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, np.ndarray):
+        return f"an array of shape {value.shape} and dtype {value.dtype}"
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _shape_text(shape: tuple[int, ...]) -> str:
+    return "(" + ", ".join(map(str, shape)) + ")"
+
+
+def _resolve(symbols: tuple[str, ...], dims: dict[str, int]) -> tuple[int, ...] | None:
+    try:
+        return tuple(int(eval(sym, {"__builtins__": {}}, dims)) for sym in symbols)  # noqa: S307 - our own table
+    except NameError:
+        return None
+
+
+# where each dimension symbol was read, so a shape error names both datasets
+_ORIGIN = {"n": " from attribute 'n'", "m": " from attribute 'm'", "p": " from attribute 'p'",
+           "N": " from 't_samples'", "s": " from attribute 'substeps'", "K": " from 't_samples' and 'substeps'",
+           "G": " from attribute 'substeps'", "R": " from attribute 'runs'"}
+
+
+def _check_data(path: Any, name: str, arr: np.ndarray, spec: Data, dims: dict[str, int],
+                origin: dict[str, str]) -> None:
+    if not isinstance(arr, np.ndarray) or arr.dtype.kind != "f":
+        dtype = getattr(arr, "dtype", type(arr).__name__)
+        raise _fail(path, f"dataset '{name}' has dtype {dtype}, expected floating point")
+    want = _resolve(spec.shape, dims)
+    if want is None:  # a free symbol (S, the stored runs): bind it from this dataset
+        free = [i for i, sym in enumerate(spec.shape) if sym.isidentifier() and sym not in dims]
+        if arr.ndim == len(spec.shape):
+            for i in free:
+                dims[spec.shape[i]] = arr.shape[i]
+                origin.setdefault(spec.shape[i], f" from '{name}'")
+        want = _resolve(spec.shape, dims) or ()
+    if arr.shape != want:
+        where = ", ".join(f"{k}={v}{origin.get(k, '')}" for k, v in dims.items() if any(k in sym for sym in spec.shape))
+        raise _fail(path, f"dataset '{name}' has shape {_shape_text(arr.shape)}, expected "
+                          f"({', '.join(spec.shape)}) = {_shape_text(want)} ({where})")
+    if spec.finite:
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            idx = np.unravel_index(int(np.argmax(bad)), arr.shape)
+            raise _fail(path, f"dataset '{name}' has {arr[idx]} at index {list(map(int, idx))}, expected finite numbers")
+    if spec.increasing and arr.size > 1:
+        flat = arr.ravel()
+        step = np.diff(flat)
+        if not (step > 0).all():
+            i = int(np.argmax(~(step > 0)))
+            raise _fail(path, f"dataset '{name}' is not increasing: entry {i + 1} ({flat[i + 1]:g}) follows "
+                              f"{flat[i]:g}")
+
+
+def validate(path: Any, stage: str, attrs: Mapping[str, Any], data: Mapping[str, np.ndarray]) -> None:
+    """Check an artifact's attributes and datasets against the stage's schema.
+
+    Raises
+    ------
+    ArtifactError
+        Naming the file and the dataset or attribute, and what was expected.
+    """
+    attr_specs = ATTRIBUTES.get(stage, {})
+    for key in ("n", "m", "p", "substeps", "runs"):  # the dimensions first: every shape needs them
+        if key in attr_specs and key in attrs:
+            _check_attr(path, key, attrs[key], attr_specs[key], {})
+    dims: dict[str, int] = {k: int(attrs[k]) for k in ("n", "m", "p") if k in attrs}
+    if "substeps" in attrs:
+        dims["s"] = int(attrs["substeps"])
+    if "runs" in attrs and stage == "simulate":
+        dims["R"] = int(attrs["runs"])
+    for name, spec in attr_specs.items():
+        if name not in attrs:
+            if spec.optional:
+                continue
+            raise _fail(path, f"missing attribute '{name}'")
+        _check_attr(path, name, attrs[name], spec, dims)
+    specs = DATASETS.get(stage, {})
+    origin = dict(_ORIGIN)
+    t = data.get("t_samples")
+    if "t_samples" in specs:
+        if t is None:
+            raise _fail(path, "missing dataset 't_samples'")
+        if not isinstance(t, np.ndarray) or t.ndim != 1 or t.size < 2:
+            raise _fail(path, f"dataset 't_samples' has shape {_shape_text(np.shape(t))}, expected (N+1,) with N >= 1")
+        dims["N"] = t.size - 1
+        if "s" in dims:
+            dims["K"], dims["G"] = dims["N"] * dims["s"] + 1, 2 * dims["s"] + 1
+    for name, spec in specs.items():
+        if name not in data:
+            if spec.optional:
+                continue
+            raise _fail(path, f"missing dataset '{name}'")
+        _check_data(path, name, data[name], spec, dims, origin)
+    if "S" in dims and "R" in dims and dims["S"] > dims["R"]:
+        raise _fail(path, f"stores {dims['S']} runs of {dims['R']}")
+    if stage == "optimize" and "segments" in attrs and attrs["segments"] != dims.get("N"):
+        raise _fail(path, f"attribute 'segments' is {attrs['segments']}, but t_samples has N={dims.get('N')} "
+                          "intervals")
+
+
+def check_finite_output(stage: str, data: Mapping[str, Any], attrs: Mapping[str, Any]) -> None:
+    """Refuse to write NaN or inf where the stage's schema wants finite numbers.
+
+    A stage whose numbers broke down must fail (exit 1) rather than hand the
+    next stage an artifact it will refuse, or worse, use.
+
+    Raises
+    ------
+    NumericalError
+        Naming the stage and the dataset or attribute.
+    """
+    from .errors import NumericalError
+
+    for name, spec in DATASETS.get(stage, {}).items():
+        if not spec.finite or name not in data or data[name] is None:
+            continue
+        arr = np.asarray(data[name])
+        if arr.dtype.kind in "fc" and not np.isfinite(arr).all():
+            idx = np.unravel_index(int(np.argmax(~np.isfinite(arr))), arr.shape)
+            raise NumericalError(f"{stage} produced {arr[idx]} in '{name}' at index {list(map(int, idx))}: "
+                                 "the computation broke down (no artifact written)")
+    for name, spec in ATTRIBUTES.get(stage, {}).items():
+        value = attrs.get(name)
+        if spec.kind == "float" and spec.finite and isinstance(value, (float, np.floating)) and not math.isfinite(value):
+            raise NumericalError(f"{stage} produced {name} = {value}: the computation broke down "
+                                 "(no artifact written)")
