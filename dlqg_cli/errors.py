@@ -10,12 +10,13 @@ class                   exit  meaning
                               broke down, a target is unreachable
 :class:`ConfigError`      2   bad usage, bad config file or bad value
 :class:`ArtifactError`    3   an input artifact is unreadable or wrong
+:class:`ModelError`       1   a user model's own code raised
 ======================  ====  ==========================================
 """
 
 from __future__ import annotations
 
-__all__ = ["DlqgError", "NumericalError", "ConfigError", "ArtifactError"]
+__all__ = ["DlqgError", "NumericalError", "ConfigError", "ArtifactError", "ModelError"]
 
 
 class DlqgError(Exception):
@@ -71,3 +72,23 @@ class ArtifactError(DlqgError):
         self.path = str(path)
         self.message = message
         super().__init__(f"{self.path}: {message}")
+
+
+class ModelError(DlqgError):
+    """A user model's own code raised while dlqg called it.
+
+    Parameters
+    ----------
+    model : str
+        The model kind, ``package.module:factory``.
+    call : str
+        What was called, e.g. ``"f(x, u, t)"`` with the shapes.
+    error : BaseException
+        What the model raised.
+    """
+
+    exit_code = 1
+
+    def __init__(self, model: str, call: str, error: BaseException):
+        self.model, self.call, self.error = model, call, error
+        super().__init__(f"the model {model} raised in {call}: {type(error).__name__}: {error}")

@@ -908,7 +908,9 @@ def test_user_model_on_sys_path(tmp_path, monkeypatch):
     path = write(tmp_path, PENDULUM_CONFIG.format(kind="example_user_model:pendulum"))
     cfg = assert_ok(invoke(path), path)
     plant = cfg.design_model().plant
-    assert type(plant).__name__ == "DampedPendulum" and plant.length == 0.5
+    # the user's object, behind the guard that reports its exceptions as the model's
+    assert type(plant).__name__ == "GuardedModel" and type(plant.wrapped).__name__ == "DampedPendulum"
+    assert plant.length == 0.5
     # the class itself is a factory too
     cfg = assert_ok(invoke(path, "model.kind=example_user_model:DampedPendulum"))
     assert cfg.design_model().plant.mass == 2.0

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import shlex
 import sys
+import warnings
 from pathlib import Path
 from typing import Annotated, Any, Callable, Optional
 
@@ -84,6 +86,17 @@ def _fail(message: str, code: int) -> None:
     raise typer.Exit(code)
 
 
+def _one_line_warning(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                      file: Any = None, line: str | None = None) -> None:
+    """A warning (numpy overflow, ComplexWarning, a library's) as one line on stderr.
+
+    Python's own format is two lines (the source line follows); a message
+    with newlines is folded too.
+    """
+    text = " ".join(str(message).split())
+    typer.echo(f"warning: {category.__name__}: {text} ({os.path.basename(filename)}:{lineno})", err=True)
+
+
 def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], Callable]:
     """Register ``fn`` as subcommand ``name`` with the project's error mapping."""
 
@@ -91,7 +104,9 @@ def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], 
         @functools.wraps(fn)
         def wrapper(*args: Any, **kw: Any) -> Any:
             try:
-                return fn(*args, **kw)
+                with warnings.catch_warnings():
+                    warnings.showwarning = _one_line_warning
+                    return fn(*args, **kw)
             except (typer.Exit, typer.Abort, typer.BadParameter):
                 raise  # typer reports these itself (usage errors exit 2)
             except DlqgError as exc:

@@ -198,17 +198,22 @@ class LinearOutput(PlantModel):
         return np.broadcast_to(self.C, x.shape[:-1] + self.C.shape)
 
 
-def check_model(model: object, origin: str) -> Model:
+def check_model(model: object, origin: str, evaluate: bool = True) -> Model:
     """Check that *model* meets the protocol; raise ``TypeError`` naming what is missing.
 
     The dimensions are checked by evaluating ``f``, ``g`` and the Jacobians
-    once at zero, so a model with inconsistent shapes fails here, not deep in
-    a later stage.
+    once at zero (unless ``evaluate`` is false: attributes only), so a model
+    with inconsistent shapes fails here, not deep in a later stage.
     """
     missing = [a for a in Model.__annotations__ if not hasattr(model, a)]
-    missing += [a for a in ("f", "g", "dfdx", "dfdu", "dgdx") if not callable(getattr(model, a, None))]
+    missing += [a for a in ("f", "g", "dfdx", "dfdu", "dgdx") if not hasattr(model, a)]
     if missing:
         raise TypeError(f"{origin} does not meet the model protocol: missing {', '.join(missing)}")
+    for a in ("f", "g", "dfdx", "dfdu", "dgdx"):
+        value = getattr(model, a)
+        if not callable(value):
+            raise TypeError(f"{origin}: {a} must be a method, but it is {type(value).__name__} {value!r:.40} "
+                            f"(does an attribute named {a} shadow the method?)")
     n, m, p = model.n, model.m, model.p  # type: ignore[attr-defined]
     for name, dim in (("n", n), ("m", m), ("p", p)):
         if not isinstance(dim, (int, np.integer)) or dim < 1:
@@ -218,6 +223,8 @@ def check_model(model: object, origin: str) -> Model:
             seq = getattr(model, f"{attr}_{what}")
             if len(seq) != dim:
                 raise TypeError(f"{origin}: {attr}_{what} has {len(seq)} entries, expected {dim}")
+    if not evaluate:
+        return model  # type: ignore[return-value]
     x, u = np.zeros(n), np.zeros(m)
     expected = {
         "f": (model.f(x, u, 0.0), (n,)),  # type: ignore[attr-defined]

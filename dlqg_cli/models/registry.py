@@ -14,6 +14,7 @@ import numpy as np
 from ..checks import as_float, as_matrix, as_vector, describe, unknown_key
 from ..errors import ConfigError
 from .base import Model, check_model
+from .guard import GuardedModel, check_user_model
 from .lti import LTI
 from .two_link import TwoLink, TwoLinkParams
 
@@ -140,7 +141,11 @@ def build_model(kind: str, params: Mapping[str, Any], search_dir: Path | None = 
     except Exception as exc:  # user code: any failure is the config's model, reported in one line
         raise ConfigError(f"factory {kind!r} failed: {type(exc).__name__}: {exc}", key="model") from exc
     try:
-        return check_model(model, kind)
+        check_model(model, kind, evaluate=False)
+        check_user_model(model, kind, before_jacobians=lambda: check_model(model, kind))
+        return GuardedModel(model, kind)  # type: ignore[return-value]
+    except ConfigError:
+        raise
     except TypeError as exc:
         # check_model's own messages name the kind; a TypeError from the model's code does not
         message = str(exc) if str(exc).startswith(kind) else f"{kind} does not meet the model protocol: {exc}"

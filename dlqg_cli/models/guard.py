@@ -1,0 +1,155 @@
+"""User models, guarded: their exceptions reported as theirs, their Jacobians checked once.
+
+A model loaded from ``package.module:factory`` is wrapped in
+:class:`GuardedModel`: an exception raised by its code becomes a
+:class:`~dlqg_cli.errors.ModelError` naming the model and the call (exit 1),
+not a dlqg "internal error". At load, :func:`check_user_model` evaluates the
+model once, vectorised, at a few points and compares its Jacobians with
+central differences of ``f`` and ``g``: a model that casts to float gets zero
+complex-step Jacobians, which would otherwise surface much later as a
+misleading "unreachable".
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..errors import ConfigError, DlqgError, ModelError
+
+__all__ = ["GuardedModel", "check_user_model"]
+
+# Central differences with this relative step have truncation error ~h^2 and
+# rounding error ~eps/h, both ~1e-11 relative: a tolerance of 1e-5 leaves room
+# for curvature and cancellation and still sees a Jacobian that is wrong by
+# more than a hundred-thousandth of its size (a cast to float gives 100 %).
+_FD_STEP = 1e-6
+_FD_TOL = 1e-5
+
+_CALLS = {"f": "f(x, u, t)", "g": "g(x, t)", "dfdx": "dfdx(x, u, t)", "dfdu": "dfdu(x, u, t)", "dgdx": "dgdx(x, t)"}
+
+
+class GuardedModel:
+    """A user model whose calls report the model's own exceptions as :class:`ModelError`.
+
+    Every other attribute is the wrapped model's.
+    """
+
+    def __init__(self, model: Any, kind: str):
+        self._model = model
+        self._kind = kind
+
+    @property
+    def wrapped(self) -> Any:
+        """The user's model object itself."""
+        return self._model
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("__") or name in ("_model", "_kind"):  # copy/pickle probe dunders; no recursion
+            raise AttributeError(name)
+        return getattr(self._model, name)
+
+    def _call(self, name: str, *args: Any) -> Any:
+        try:
+            return getattr(self._model, name)(*args)
+        except (DlqgError, KeyboardInterrupt, MemoryError):
+            raise
+        except Exception as exc:  # the model's own code: say it is the model's
+            shapes = ", ".join(f"shape {np.shape(a)}" if np.ndim(a) else repr(a) for a in args)
+            raise ModelError(self._kind, f"{_CALLS[name]} ({shapes})", exc) from exc
+
+    def f(self, x: NDArray, u: NDArray, t: Any) -> NDArray:
+        return self._call("f", x, u, t)
+
+    def g(self, x: NDArray, t: Any) -> NDArray:
+        return self._call("g", x, t)
+
+    def dfdx(self, x: NDArray, u: NDArray, t: Any) -> NDArray:
+        return self._call("dfdx", x, u, t)
+
+    def dfdu(self, x: NDArray, u: NDArray, t: Any) -> NDArray:
+        return self._call("dfdu", x, u, t)
+
+    def dgdx(self, x: NDArray, t: Any) -> NDArray:
+        return self._call("dgdx", x, t)
+
+
+def _central(fun, z: NDArray) -> NDArray:
+    """Central-difference Jacobian of ``fun`` at the vector ``z``, shape (r, k)."""
+    cols = []
+    for j in range(z.size):
+        h = _FD_STEP * max(1.0, abs(z[j]))
+        e = np.zeros_like(z)
+        e[j] = h
+        cols.append((np.asarray(fun(z + e), dtype=float) - np.asarray(fun(z - e), dtype=float)) / (2 * h))
+    return np.stack(cols, axis=-1)
+
+
+def _point(n: int, scale: float) -> NDArray:
+    # not 0 alone: many models have zero derivatives there (sin at 0 is fine, x^2 is not)
+    return scale * (1.0 + np.arange(n)) / n
+
+
+def check_user_model(model: Any, kind: str, before_jacobians: Any = None) -> None:
+    """Evaluate a user model once and stop with a clear message if it is unusable.
+
+    Checks, at x = 0, u = 0 and at a point off zero: finite values of ``f``
+    and ``g``; the batch shape (a ``(3, n)`` batch of states gives ``(3, n)``
+    derivatives); the Jacobians against central differences.
+
+    Raises
+    ------
+    ConfigError
+        Key ``model.kind``, naming the call and what is wrong.
+    ModelError
+        The model raised.
+
+    ``before_jacobians``, if given, is called once ``f`` and ``g`` passed
+    (the protocol's own shape check, which needs vectorised functions).
+    """
+    n, m, p = model.n, model.m, model.p
+    for i, (x, u) in enumerate( ((np.zeros(n), np.zeros(m)), (_point(n, 0.1), _point(m, 0.1)))):
+        with warnings.catch_warnings():
+            # a cast to float of a complex array warns: that is the defect the comparison reports
+            warnings.simplefilter("ignore", np.exceptions.ComplexWarning if hasattr(np, "exceptions")
+                                  else np.ComplexWarning)
+            with np.errstate(all="ignore"):
+                values = {"f": model.f(x, u, 0.0), "g": model.g(x, 0.0)}
+                for name, value in values.items():
+                    if not np.isfinite(np.asarray(value, dtype=float)).all():
+                        raise ConfigError(f"{kind}: {_CALLS[name]} returned {np.asarray(value).tolist()} at "
+                                          f"x = {x.tolist()}, u = {u.tolist()}: expected finite numbers",
+                                          key="model.kind")
+                X, U = np.stack([x, x, x]), np.stack([u, u, u])
+                for name, value, want in (("f", model.f(X, U, 0.0), (3, n)), ("g", model.g(X, 0.0), (3, p))):
+                    if np.shape(value) != want:
+                        raise ConfigError(f"{kind}: {_CALLS[name]} is not vectorised: for a batch of 3 states it "
+                                          f"returned shape {np.shape(value)}, expected {want}", key="model.kind")
+                if i == 0 and before_jacobians is not None:
+                    before_jacobians()
+                for name, value, want in (("dfdx", model.dfdx(X, U, 0.0), (3, n, n)),
+                                          ("dfdu", model.dfdu(X, U, 0.0), (3, n, m)),
+                                          ("dgdx", model.dgdx(X, 0.0), (3, p, n))):
+                    if np.shape(value) != want:
+                        raise ConfigError(f"{kind}: {_CALLS[name]} is not vectorised: for a batch of 3 states it "
+                                          f"returned shape {np.shape(value)}, expected {want}", key="model.kind")
+                exact = {"dfdx": model.dfdx(x, u, 0.0), "dfdu": model.dfdu(x, u, 0.0), "dgdx": model.dgdx(x, 0.0)}
+                fd = {"dfdx": _central(lambda z: model.f(z, u, 0.0), x),
+                      "dfdu": _central(lambda z: model.f(x, z, 0.0), u),
+                      "dgdx": _central(lambda z: model.g(z, 0.0), x)}
+        for name in exact:
+            J, D = np.asarray(exact[name], dtype=float), fd[name]
+            scale = 1.0 + float(np.abs(D).max(initial=0.0))
+            diff = np.abs(J - D)
+            if not np.isfinite(J).all() or diff.max(initial=0.0) > _FD_TOL * scale:
+                i = np.unravel_index(int(np.nanargmax(np.where(np.isfinite(diff), diff, np.inf))), diff.shape)
+                of = "f" if name != "dgdx" else "g"
+                hint = (" (its complex-step Jacobian is zero: does the model cast to float, e.g. np.asarray(x, "
+                        "float)? keep f complex-safe or define " + name + ")") if not np.any(J) and np.any(D) else ""
+                raise ConfigError(
+                    f"{kind}: {name} at x = {x.tolist()}, u = {u.tolist()} disagrees with central differences of "
+                    f"{of}: entry {list(map(int, i))} is {J[i]:.6g}, differences give {D[i]:.6g}{hint}",
+                    key="model.kind")
