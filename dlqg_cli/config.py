@@ -570,6 +570,11 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
             raise unknown_key(k, list(KEYS["output"]), "output.")
     if "measured" in raw_output and "C" in raw_output:
         raise ConfigError("give either measured or C, not both", key="output.measured")
+    if kind == "lti" and "C" in params and raw_output:
+        # [output] replaces the plant's own y = C x: model.C would be silently ignored
+        which = "measured" if "measured" in raw_output else "C"
+        raise ConfigError(f"both output.{which} and model.C define the output y: give one, not both",
+                          key=f"output.{which}")
     if "measured" in raw_output:
         measured = _convert(KEYS["output"]["measured"], raw_output["measured"], "output.measured", n, m, 0)
         for s in measured:

@@ -71,8 +71,13 @@ def _not_pd(where: str, what: str, k: int | None, M: NDArray) -> NumericalError:
     at = f" at k={k}" if k is not None else ""
     if not np.all(np.isfinite(M)):
         return NumericalError(f"{where}: {what}{at} has non-finite entries")
+    # the eigenvalues say why; a condition number of a 1x1 matrix is always 1
+    if M.size == 1:
+        return NumericalError(f"{where}: {what}{at} is {float(M.ravel()[0]):.3g}, not positive")
+    eig = np.linalg.eigvalsh(0.5 * (M + M.T))
     return NumericalError(
-        f"{where}: {what}{at} is not positive definite (condition number {_cond(M):.1e})"
+        f"{where}: {what}{at} is not positive definite (condition number {_cond(M):.1e}; eigenvalues from "
+        f"{eig[0]:.3g} to {eig[-1]:.3g})"
     )
 
 

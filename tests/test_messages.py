@@ -1,0 +1,44 @@
+"""Messages that misled: each says what is wrong in the user's terms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dlqg_cli.cli import app
+
+runner = CliRunner()
+LTI = "configs/lti_double_integrator.toml"
+
+
+def test_a_1x1_matrix_that_is_not_positive_is_not_described_by_its_condition_number():
+    from dlqg_cli.design.common import _not_pd
+
+    msg = str(_not_pd("regulator", "Lambda_k", 3, np.array([[-0.5]])))
+    assert msg == "regulator: Lambda_k at k=3 is -0.5, not positive"
+    msg = str(_not_pd("predictor", "C P C' + Theta", 0, np.diag([2.0, -1e-3])))
+    assert "not positive definite" in msg and "eigenvalues from -0.001 to 2" in msg
+
+
+def test_model_C_together_with_output_measured_is_refused(tmp_path):
+    cfg = tmp_path / "c.toml"
+    text = open(LTI).read().replace("B = [[0.0],", "C = [[1.0, 0.0]]\nB = [[0.0],")
+    cfg.write_text(text)
+    r = runner.invoke(app, ["config", str(cfg)])
+    assert r.exit_code == 2, r.output
+    line = r.stderr.strip()
+    assert "output.measured" in line and "model.C" in line and "not both" in line, line
+
+
+def test_keys_that_only_steer_the_search_do_not_invalidate_later_artifacts(tmp_path):
+    t, lin = tmp_path / "t.h5", tmp_path / "l.h5"
+    assert runner.invoke(app, ["optimize", LTI, "-o", str(t)]).exit_code == 0
+    steer = ["--set", "trajectory.starts=5", "--set", "trajectory.max_segments=50"]
+    r = runner.invoke(app, ["linearize", LTI, str(t), "-o", str(lin), *steer])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["design", LTI, str(lin), "-o", str(tmp_path / "c.h5"), *steer])
+    assert r.exit_code == 0, r.output
+    # a key of the problem itself still does
+    r = runner.invoke(app, ["linearize", LTI, str(t), "-o", str(lin), "--set", "trajectory.x_final=[2.0, 0.0]"])
+    assert r.exit_code == 3 and "trajectory.x_final" in r.stderr, r.output
