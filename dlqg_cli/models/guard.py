@@ -119,6 +119,10 @@ def check_user_model(model: Any, kind: str, before_jacobians: Any = None) -> Non
             with np.errstate(all="ignore"):
                 values = {"f": model.f(x, u, 0.0), "g": model.g(x, 0.0)}
                 for name, value in values.items():
+                    want = (n,) if name == "f" else (p,)
+                    if np.shape(value) != want:
+                        raise ConfigError(f"{kind}: {name} returned shape {np.shape(value)}, expected {want}",
+                                          key="model.kind")
                     if not np.isfinite(np.asarray(value, dtype=float)).all():
                         raise ConfigError(f"{kind}: {_CALLS[name]} returned {np.asarray(value).tolist()} at "
                                           f"x = {x.tolist()}, u = {u.tolist()}: expected finite numbers",
