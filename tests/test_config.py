@@ -488,7 +488,7 @@ CASES: list[tuple[str, str, dict[str, Any], str, tuple[str, ...]]] = [
     ("unknown-subtable", "angles", {"noise.extra": {"a": 1}}, "noise.extra", ("unknown key 'extra'",)),
     ("unknown-model-param", "angles", {"model.m22": 1.0}, "model.m22", ("unknown key 'm22' (did you mean 'm2'?)",)),
     ("unknown-model-param-far", "angles", {"model.zzz": 1.0}, "model.zzz", ("unknown key 'zzz' (known: I1_joint, I2,",)),
-    ("unknown-lti-param", "lti", {"model.D": [[1]]}, "model.D", ("unknown key 'D' (known: A, B, C)",)),
+    ("unknown-lti-param", "lti", {"model.D": [[1]]}, "model.D", ("unknown key 'D' (known: A, B, C, input_names, input_units, output_names, output_units, state_names, state_units)",)),
     ("two-link-param-on-lti", "lti", {"model.m2": 1.0}, "model.m2", ("unknown key 'm2'",)),
     ("plant-unknown-key", "angles", {"simulation.plant": {"m22": 1.0}}, "simulation.plant.m22",
      ("unknown key 'm22' (did you mean 'm2'?)",)),

@@ -607,7 +607,8 @@ def valid_documents(draw) -> dict:
         names = ["theta", "omega"]
     doc: dict[str, Any] = {"model": model}
 
-    mode = draw(st.sampled_from(["measured", "C", "own"]))
+    # model.C and [output] both define y: refused together, so a valid document has one
+    mode = "own" if "C" in model else draw(st.sampled_from(["measured", "C", "own"]))
     if mode == "measured":
         measured = draw(st.lists(st.sampled_from(names), min_size=1, max_size=n, unique=True))
         doc["output"] = {"measured": measured}

@@ -18,6 +18,9 @@ import typer
 from .. import __version__
 from ..errors import DlqgError
 from ._common import state
+from ._help import CONTEXT_SETTINGS, install
+
+install()
 
 app = typer.Typer(
     name="dlqg",
@@ -31,6 +34,7 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
     rich_markup_mode=None,
+    context_settings=CONTEXT_SETTINGS,
 )
 
 

@@ -120,6 +120,9 @@ def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], 
                     raise
                 _fail(f"internal error: {type(exc).__name__}: {exc} (rerun as `dlqg --debug ...` for the traceback)", 1)
 
+        from ._help import short_help
+
+        kwargs.setdefault("short_help", short_help(fn.__doc__))
         return app.command(name, **kwargs)(wrapper)
 
     return decorator
@@ -166,11 +169,23 @@ def format_progress(info: dict[str, Any]) -> str:
     return ", ".join(f"{k} {v:.6g}" if isinstance(v, float) else f"{k} {v}" for k, v in info.items())
 
 
+#: Width of tables written to a pipe or file: rich would assume 80 columns and
+#: cut cells ("bang-bang…"); a log line may be long, a lost value is worse.
+PIPE_WIDTH = 240
+
+
 def stderr_console():
-    """A rich console on stderr (progress and tables never touch stdout)."""
+    """A rich console on stderr (progress and tables never touch stdout).
+
+    On a terminal it uses the terminal's width; piped, ``$COLUMNS`` or
+    :data:`PIPE_WIDTH`, so tables are not truncated.
+    """
     from rich.console import Console
 
-    return Console(stderr=True)
+    if sys.stderr.isatty():
+        return Console(stderr=True)
+    columns = os.environ.get("COLUMNS", "")
+    return Console(stderr=True, width=int(columns) if columns.isdigit() and int(columns) > 0 else PIPE_WIDTH)
 
 
 class progress_bar:

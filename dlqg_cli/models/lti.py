@@ -21,6 +21,10 @@ class LTI(PlantModel):
     B : array_like, shape (n, m)
     C : array_like, shape (p, n), optional
         Defaults to the identity (the full state is measured).
+    state_names, input_names, output_names : sequence of str, optional
+        Default x1.., u1.., y1...
+    state_units, input_units, output_units : sequence of str, optional
+        Default: none ("").
     """
 
     def __init__(
@@ -30,6 +34,10 @@ class LTI(PlantModel):
         C: ArrayLike | None = None,
         state_names: Sequence[str] | None = None,
         input_names: Sequence[str] | None = None,
+        output_names: Sequence[str] | None = None,
+        state_units: Sequence[str] | None = None,
+        input_units: Sequence[str] | None = None,
+        output_units: Sequence[str] | None = None,
     ):
         A = np.array(A, dtype=float)
         B = np.array(B, dtype=float)
@@ -42,10 +50,10 @@ class LTI(PlantModel):
         self.n, self.m, self.p = A.shape[0], B.shape[1], C.shape[0]
         self.state_names = tuple(state_names or (f"x{i + 1}" for i in range(self.n)))
         self.input_names = tuple(input_names or (f"u{i + 1}" for i in range(self.m)))
-        self.output_names = tuple(f"y{i + 1}" for i in range(self.p))
-        self.state_units = ("",) * self.n
-        self.input_units = ("",) * self.m
-        self.output_units = ("",) * self.p
+        self.output_names = tuple(output_names or (f"y{i + 1}" for i in range(self.p)))
+        self.state_units = tuple(state_units or ("",) * self.n)
+        self.input_units = tuple(input_units or ("",) * self.m)
+        self.output_units = tuple(output_units or ("",) * self.p)
 
     def f(self, x: NDArray, u: NDArray, t: float) -> NDArray:
         return self._A(np.asarray(x)) + self._B(np.asarray(u))

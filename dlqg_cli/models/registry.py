@@ -28,7 +28,7 @@ def model_parameters(kind: str) -> tuple[str, ...] | None:
     if kind == "two_link":
         return TwoLinkParams.names()
     if kind == "lti":
-        return ("A", "B", "C")
+        return ("A", "B", "C", *LTI_LABELS)
     return None
 
 
@@ -80,7 +80,28 @@ def resolve_model_params(kind: str, raw: Mapping[str, Any], prefix: str = "model
         if not isinstance(C_raw, list) or not C_raw or not all(isinstance(r, list) for r in C_raw):
             raise ConfigError(f"expected a px{n} matrix (nested arrays), got {describe(C_raw)}", key=f"{prefix}.C")
         out["C"] = as_matrix(C_raw, f"{prefix}.C", len(C_raw), n).tolist()
+    dims = {"state": n, "input": len(out["B"][0]), "output": len(out["C"]) if "C" in out else n}
+    for key in LTI_LABELS:
+        if key in raw:
+            out[key] = _labels(raw[key], f"{prefix}.{key}", dims[key.split("_")[0]], unique=key.endswith("names"))
     return out
+
+
+#: Optional names and units of an LTI plant's states, inputs and outputs.
+LTI_LABELS = ("state_names", "input_names", "output_names", "state_units", "input_units", "output_units")
+
+
+def _labels(value: Any, key: str, length: int, unique: bool) -> list[str]:
+    what = f"an array of {length} strings"
+    if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"expected {what}, got {describe(value)}", key=key)
+    if len(value) != length:
+        raise ConfigError(f"expected {what}, got {len(value)}", key=key)
+    if unique:
+        dup = [v for i, v in enumerate(value) if v in value[:i]]
+        if dup or any(not v for v in value):
+            raise ConfigError(f"names must be distinct and non-empty, got {value}", key=key)
+    return list(value)
 
 
 def _load_factory(kind: str, search_dir: Path | None):
@@ -130,7 +151,8 @@ def build_model(kind: str, params: Mapping[str, Any], search_dir: Path | None = 
         p["coulomb"], p["viscous"] = tuple(p["coulomb"]), tuple(p["viscous"])
         return TwoLink(TwoLinkParams(**p))
     if kind == "lti":
-        return LTI(np.array(params["A"]), np.array(params["B"]), None if "C" not in params else np.array(params["C"]))
+        return LTI(np.array(params["A"]), np.array(params["B"]), None if "C" not in params else np.array(params["C"]),
+                   **{k: params[k] for k in LTI_LABELS if k in params})
     factory = _load_factory(kind, search_dir)
     try:
         model = factory(**params)
