@@ -172,11 +172,11 @@ def optimize_file(
 
     check_stage_output(cfg, output, "optimize")
     traj_cfg = cfg.require("trajectory", "optimize")
-    if traj_cfg.segments is not None:
-        from .budget import check_budget, estimate_optimize
+    from .budget import check_budget, estimate_optimize
 
-        check_budget(estimate_optimize(traj_cfg.segments, traj_cfg.substeps, traj_cfg.starts, cfg.n, cfg.m,
-                                       traj_cfg.x_min is not None or traj_cfg.x_max is not None), cfg.budget)
+    # N is known up front only with segments; else N >= 1 still bounds the starts' cost
+    check_budget(estimate_optimize(traj_cfg.segments or 1, traj_cfg.substeps, traj_cfg.starts, cfg.n, cfg.m,
+                                   traj_cfg.x_min is not None or traj_cfg.x_max is not None), cfg.budget)
     model = cfg.design_model()
     traj = cfg.require("trajectory", "optimize")
     if traj.objective == "hold":

@@ -60,6 +60,8 @@ def staged_directory(outdir: str | Path, ours: Iterable[str], inputs: Iterable[s
         write, or holds an input; checked before the caller does any work.
     """
     out = check_output(outdir, kind="directory")
+    if out.is_symlink():  # swap the directory it points to, not the link
+        out = out.resolve()
     ours = set(ours)
     if out.is_dir():
         for inp in inputs:

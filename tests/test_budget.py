@@ -112,3 +112,10 @@ def test_estimates_are_lower_bounds_of_what_is_really_allocated():
                                 workers=1)
         # measured ratios 0.11 and 0.13: a lower bound, and not a vacuous one
         assert peak / 20 <= est.memory <= peak, (runs, q, est.memory, peak)
+
+
+def test_starts_are_budgeted_with_a_fixed_sample_time_too(no_work, tmp_path):
+    r = runner.invoke(app, ["optimize", IBM, "-o", str(tmp_path / "t.h5"), "--set", "trajectory.segments=none",
+                            "--set", "trajectory.sample_time=0.07", "--set", "trajectory.starts=10000000",
+                            "--set", "budget.max_memory_gib=1000"])
+    assert r.exit_code == 2 and "trajectory.starts" in r.stderr and "would take at least" in r.stderr, r.output

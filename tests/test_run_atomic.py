@@ -108,3 +108,14 @@ def test_a_killed_runs_temporary_directory_is_removed_by_the_next_run(tmp_path, 
     r = runner.invoke(app, ["run", LTI, "-o", str(out)])
     assert r.exit_code == 1, r.output
     assert not stale.exists() and live.exists() and not out.exists()
+
+
+def test_a_symlinked_results_directory_keeps_its_link(done, tmp_path):
+    real = tmp_path / "real"
+    real.mkdir()
+    link = tmp_path / "link"
+    link.symlink_to(real)
+    r = runner.invoke(app, ["run", LTI, "-o", str(link), "--runs", "64"])
+    assert r.exit_code == 0, r.output
+    assert link.is_symlink() and (real / "simulation.h5").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["link", "real"]
