@@ -1,6 +1,6 @@
 """HDF5 artifacts: the one module that reads and writes the files stages pass on.
 
-Every artifact carries, as root attributes (SPEC section 7):
+Every artifact carries, as root attributes (docs/mathematics.md, section 7):
 
 ``dlqg_stage``       the stage that wrote it (``optimize``, ``linearize``, ...)
 ``schema_version``   :data:`SCHEMA_VERSION`

@@ -27,7 +27,7 @@ __all__ = [
     "DESIGN_DATASETS",
 ]
 
-#: What a design artifact carries: the on-line compensator (SPEC 5.4), the
+#: What a design artifact carries: the on-line compensator (docs/mathematics.md 5.4), the
 #: nominal it regulates about, and everything behind the predicted cost.
 DESIGN_DATASETS = ("t_samples", "u_nominal", "x_nominal", "x_nodes", "y_nominal", "Phi", "Gamma", "C", "L",
                    "H", "dxhat0")

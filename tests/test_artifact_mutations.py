@@ -40,16 +40,31 @@ def made(tmp_path_factory):
     return d
 
 
+def _written(made: Path, stage: str) -> tuple[list[str], list[str]]:
+    with h5py.File(made / FILES[stage]) as f:
+        datasets: list[str] = []
+        f.visititems(lambda k, o: datasets.append(k) if isinstance(o, h5py.Dataset) else None)
+        return datasets, list(f.attrs)
+
+
 def _items(made: Path) -> list[tuple[str, str, str, str]]:
     out = []
-    for stage, name in FILES.items():
-        with h5py.File(made / name) as f:
-            datasets = []
-            f.visititems(lambda k, o: datasets.append(k) if isinstance(o, h5py.Dataset) else None)
-            attrs = list(f.attrs)
-        out += [(stage, "data", k, mu) for k in datasets for mu in DATA_MUTATIONS]
-        out += [(stage, "attr", k, mu) for k in attrs for mu in ATTR_MUTATIONS]
+    for stage in FILES:
+        datasets, attrs = _written(made, stage)
+        # what the schema does not list is checked by the next test, with a clearer message
+        out += [(stage, "data", k, mu) for k in datasets if k in DATASETS[stage] for mu in DATA_MUTATIONS]
+        out += [(stage, "attr", k, mu) for k in attrs if k in ATTRIBUTES[stage] or k == "dlqg_stage"
+                for mu in ATTR_MUTATIONS]
     return out
+
+
+def test_everything_a_stage_writes_is_listed_in_the_schema(made):
+    for stage in FILES:
+        datasets, attrs = _written(made, stage)
+        missing = [k for k in datasets if k not in DATASETS[stage]]
+        assert not missing, f"add {missing} to schema.DATASETS[{stage!r}] (optional=True if older files lack it)"
+        missing = [k for k in attrs if k not in ATTRIBUTES[stage] and k != "dlqg_stage"]
+        assert not missing, f"add {missing} to schema.ATTRIBUTES[{stage!r}] (optional=True if older files lack it)"
 
 
 def _mutate(path: Path, where: str, name: str, how: str) -> None:

@@ -76,7 +76,7 @@ def test_the_repository_stands_alone():
 
     readme = Path("README.md").read_text()
     docs = Path("docs/mathematics.md").read_text()
-    for text in (readme, docs):
+    for text in (readme, docs, *(p.read_text() for p in Path("configs").glob("ibm7535_*.toml"))):
         assert "SPEC" not in text and "shared/" not in text and "/work/" not in text
     assert "docs/mathematics.md" in readme
     for topic in ("### 5.4 The compensator", "### The cost", "## 2. Plant, measurements and noise",
