@@ -119,3 +119,27 @@ def test_a_symlinked_results_directory_keeps_its_link(done, tmp_path):
     assert r.exit_code == 0, r.output
     assert link.is_symlink() and (real / "simulation.h5").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["link", "real"]
+
+
+def test_ctrl_c_during_a_real_run_exits_130_and_leaves_the_old_results(done, tmp_path):
+    import signal
+    import time
+
+    copy = tmp_path / "results"
+    copy.mkdir()
+    for name, data in _snapshot(done).items():
+        (copy / name).write_bytes(data)
+    before = _snapshot(copy)
+    dlqg = Path(sys.executable).parent / "dlqg"
+    proc = subprocess.Popen([str(dlqg), "run", LTI, "-o", str(copy), "--runs", "200000"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    # wait until the run has written into its temporary directory, then interrupt it
+    while time.monotonic() < deadline and not any((p / "controller.h5").exists() for p in tmp_path.glob(".results.*")):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (out, err)
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == "error: interrupted", err
+    assert out == "" and _snapshot(copy) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]
