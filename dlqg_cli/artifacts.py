@@ -549,6 +549,8 @@ def read_artifact(
         raise ArtifactError(path, "no such file")
     if path.is_dir():
         raise ArtifactError(path, "is a directory, expected an HDF5 artifact")
+    if not path.is_file():  # opening a FIFO would block
+        raise ArtifactError(path, "is not a regular file (a device, FIFO or socket), expected an HDF5 artifact")
     try:
         if not h5py.is_hdf5(path):
             raise ArtifactError(path, "not an HDF5 file")

@@ -744,6 +744,10 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> tuple[dic
     return data, keys
 
 
+#: A config is a page of TOML; anything this big is another file given by mistake.
+_MAX_CONFIG_BYTES = 16 * 2**20
+
+
 def read_config_document(path: str | Path) -> dict[str, Any]:
     """Read a config file as a TOML document (not yet validated).
 
@@ -753,8 +757,19 @@ def read_config_document(path: str | Path) -> dict[str, Any]:
         The file is missing, unreadable, not UTF-8 or not TOML; the message
         names the file.
     """
+    import os
+    import stat
+
     path = Path(path)
     try:
+        st = os.stat(path)
+        # reading a FIFO would block, /dev/zero would never end
+        if not stat.S_ISREG(st.st_mode) and not stat.S_ISDIR(st.st_mode):
+            raise ConfigError("is not a regular file (a device, FIFO or socket), expected a TOML config file",
+                              source=str(path))
+        if st.st_size > _MAX_CONFIG_BYTES:
+            raise ConfigError(f"is {st.st_size / 2**20:.0f} MiB, expected a TOML config of at most "
+                              f"{_MAX_CONFIG_BYTES // 2**20} MiB", source=str(path))
         raw = path.read_bytes()
         if raw.startswith(b"\x89HDF\r\n\x1a\n"):
             raise ConfigError("is an HDF5 artifact, expected a TOML config (are the arguments swapped?)",

@@ -130,3 +130,19 @@ def test_check_output_library_contract(tmp_path):
         check_output(tmp_path / "a.h5", kind="directory")
     assert check_output(tmp_path, kind="directory") == tmp_path
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.h5"]  # the write probe is gone
+
+
+def test_inputs_that_are_not_regular_files_are_refused_without_blocking(lti, tmp_path):
+    fifo = tmp_path / "in.fifo"
+    os.mkfifo(fifo)
+    r = runner.invoke(app, ["config", str(fifo)])
+    assert r.exit_code == 2 and "is not a regular file" in r.stderr, r.output
+    r = runner.invoke(app, ["config", "/dev/zero"])  # would never end
+    assert r.exit_code == 2 and "/dev/zero: is not a regular file" in r.stderr, r.output
+    r = runner.invoke(app, ["linearize", str(lti / "di.toml"), str(fifo), "-o", str(tmp_path / "l.h5")])
+    assert r.exit_code == 3 and f"{fifo}: is not a regular file" in r.stderr, r.output
+    big = tmp_path / "big.toml"
+    with open(big, "wb") as fh:
+        fh.truncate(17 * 2**20)  # sparse: no disk used
+    r = runner.invoke(app, ["config", str(big)])
+    assert r.exit_code == 2 and "17 MiB, expected a TOML config of at most 16 MiB" in r.stderr, r.output
