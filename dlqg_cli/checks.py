@@ -194,5 +194,7 @@ def check_pd(M: NDArray, key: str) -> NDArray:
     check_symmetric(M, key)
     lam, scale = _smallest_eigenvalue(M)
     if lam <= _REL_TOL * scale:
-        raise ConfigError(f"must be positive definite (smallest eigenvalue {lam:.3g})", key=key)
+        floor = _REL_TOL * scale
+        why = "" if lam <= 0 else f", not above {floor:.3g} (1e-12 times the larger of 1 and the largest)"
+        raise ConfigError(f"must be positive definite (smallest eigenvalue {lam:.3g}{why})", key=key)
     return M

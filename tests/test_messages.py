@@ -42,3 +42,27 @@ def test_keys_that_only_steer_the_search_do_not_invalidate_later_artifacts(tmp_p
     # a key of the problem itself still does
     r = runner.invoke(app, ["linearize", LTI, str(t), "-o", str(lin), "--set", "trajectory.x_final=[2.0, 0.0]"])
     assert r.exit_code == 3 and "trajectory.x_final" in r.stderr, r.output
+
+
+@pytest.mark.parametrize("raised, code, needle", [
+    (np.linalg.LinAlgError("SVD did not converge"), 1, "error: numerical failure: LinAlgError: SVD did not converge"),
+    (FloatingPointError("overflow in exp"), 1, "error: numerical failure: FloatingPointError: overflow in exp"),
+    (MemoryError(), 1, "error: out of memory"),
+    (ValueError("a bug"), 1, "error: internal error: ValueError: a bug"),  # a plain ValueError stays a bug
+])
+def test_numerical_library_failures_are_numerical_errors_not_internal_ones(tmp_path, monkeypatch, raised, code,
+                                                                           needle):
+    import dlqg_cli.pipeline as pipeline
+
+    def fail(*a, **k):
+        raise raised
+
+    monkeypatch.setattr(pipeline, "optimize_file", fail)
+    r = runner.invoke(app, ["optimize", LTI, "-o", str(tmp_path / "t.h5")])
+    assert r.exit_code == code and r.stderr.strip().startswith(needle), r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_tiny_but_positive_weight_says_why_it_is_refused():
+    r = runner.invoke(app, ["config", LTI, "--set", "cost.R0=[1e-300]"])
+    assert r.exit_code == 2 and "smallest eigenvalue 1e-300, not above 1e-12" in r.stderr, r.stderr

@@ -97,6 +97,18 @@ def _one_line_warning(message: Warning | str, category: type[Warning], filename:
     typer.echo(f"warning: {category.__name__}: {text} ({os.path.basename(filename)}:{lineno})", err=True)
 
 
+def _numerical(exc: BaseException) -> bool:
+    """A floating-point or linear-algebra failure (numpy/scipy LinAlgError, overflow), not a bug."""
+    return isinstance(exc, (FloatingPointError, OverflowError)) or type(exc).__name__ == "LinAlgError"
+
+
+def raise_internal(exc: BaseException) -> None:
+    """Report ``exc`` as a bug in one line (or re-raise it under ``--debug``)."""
+    if state.debug:
+        raise exc
+    _fail(f"internal error: {type(exc).__name__}: {exc} (rerun as `dlqg --debug ...` for the traceback)", 1)
+
+
 def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], Callable]:
     """Register ``fn`` as subcommand ``name`` with the project's error mapping."""
 
@@ -115,6 +127,16 @@ def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], 
                 _fail(str(exc), exc.exit_code)
             except KeyboardInterrupt:
                 _fail("interrupted", 130)
+            except MemoryError:
+                if state.debug:
+                    raise
+                _fail("out of memory (the [budget] check estimates a lower bound only: reduce the sizes)", 1)
+            except (ArithmeticError, ValueError) as exc:
+                # a LAPACK failure (LinAlgError is a ValueError) or an overflow fed by extreme numbers is a
+                # numerical failure of the computation, not a bug; other ValueErrors remain internal
+                if state.debug or not _numerical(exc):
+                    raise_internal(exc)
+                _fail(f"numerical failure: {type(exc).__name__}: {exc} (extreme or ill-conditioned values?)", 1)
             except Exception as exc:  # a bug: say so in one line, keep the traceback for --debug
                 if state.debug:
                     raise
