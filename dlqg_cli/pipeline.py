@@ -52,9 +52,10 @@ _MUST_AGREE = {
 }
 
 
-#: Keys that steer how optimize searches, not the problem it solves: the
-#: trajectory an artifact holds stays valid when they change.
-SEARCH_ONLY_KEYS = frozenset({"trajectory.starts", "trajectory.max_segments"})
+#: Keys that cannot change the numbers of a later stage: how optimize searches,
+#: not the problem it solves. An artifact stays valid when they change. (Names
+#: and units are copied from artifact to artifact, so they must agree.)
+NEUTRAL_KEYS = frozenset({"trajectory.starts", "trajectory.max_segments"})
 
 _FIRST_READER = {"model": "optimize", "trajectory": "optimize", "output": "linearize", "linearize": "linearize",
                  "noise": "design", "cost": "design"}
@@ -86,7 +87,7 @@ def _check_same_config(art: Artifact, cfg: Config, sections: Sequence[str]) -> N
     current = cfg.to_dict()
     for section in sections:
         a, b = _flatten(made_with.get(section, {}), section), _flatten(current.get(section, {}), section)
-        for key in sorted((a.keys() | b.keys()) - SEARCH_ONLY_KEYS):
+        for key in sorted((a.keys() | b.keys()) - NEUTRAL_KEYS):
             if a.get(key) != b.get(key):
                 raise ArtifactError(
                     art.path,
