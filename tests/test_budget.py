@@ -91,8 +91,9 @@ def test_estimates_are_lower_bounds_of_what_is_really_allocated():
     cfg = load_config(LTI, ["trajectory.segments=60", "trajectory.starts=2"])
     peak = _peak(lambda: optimize(cfg.design_model(), optimize_problem(cfg)))
     est = estimate_optimize(60, 10, 2, 2, 1, bounds=False)
-    # measured ratio 0.13: a lower bound, within a factor 20 of the truth
-    assert peak / 20 <= est.memory <= peak, (est.memory, peak)
+    # measured ratio 0.13: a lower bound, within a factor 20 of the truth. If optimize's arrays
+    # change, budget.estimate_optimize must follow them (it refuses what would surely not fit).
+    assert peak / 20 <= est.memory <= peak, ("update budget.estimate_optimize", est.memory, peak)
 
     import numpy as np
 
@@ -111,7 +112,7 @@ def test_estimates_are_lower_bounds_of_what_is_really_allocated():
         est = estimate_simulate(N, s, n, 1, 1, runs=runs, noise_substeps=q, chunk_size=None, store_runs=10,
                                 workers=1)
         # measured ratios 0.11 and 0.13: a lower bound, and not a vacuous one
-        assert peak / 20 <= est.memory <= peak, (runs, q, est.memory, peak)
+        assert peak / 20 <= est.memory <= peak, ("update budget.estimate_simulate", runs, q, est.memory, peak)
 
 
 def test_starts_are_budgeted_with_a_fixed_sample_time_too(no_work, tmp_path):
