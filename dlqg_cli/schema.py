@@ -176,10 +176,14 @@ def _shape_text(shape: tuple[int, ...]) -> str:
 
 
 def _resolve(symbols: tuple[str, ...], dims: dict[str, int]) -> tuple[int, ...] | None:
-    try:
-        return tuple(int(eval(sym, {"__builtins__": {}}, dims)) for sym in symbols)  # noqa: S307 - our own table
-    except NameError:
-        return None
+    """The shape ``("N+1", "n")`` in numbers, or None while a symbol is unknown."""
+    out = []
+    for sym in symbols:
+        name, _, offset = sym.partition("+")
+        if name not in dims:
+            return None
+        out.append(dims[name] + int(offset or 0))
+    return tuple(out)
 
 
 # where each dimension symbol was read, so a shape error names both datasets
