@@ -12,7 +12,8 @@ Shapes are written in these symbols:
 ``N``  sampling intervals (``t_samples`` has N + 1 entries)
 ``n``, ``m``, ``p``  states, inputs, outputs (root attributes)
 ``s``  RK4 steps per interval (attribute ``substeps``); ``K = N s + 1`` nodes,
-       ``G = 2 s + 1`` grid points per interval (nodes and midpoints)
+       ``G = 2 j + 1`` grid points per interval (nodes and midpoints of the
+       Jacobian grid, ``j`` = attribute ``jacobian_substeps``, else s)
 ``R``  Monte-Carlo runs (attribute ``runs``); ``S`` the stored runs (any, <= R)
 """
 
@@ -71,6 +72,8 @@ DATASETS: dict[str, dict[str, Data]] = {
         "P": Data(("N+1", "n", "n")), "cost_to_go": Data(("N+1", "n", "n")), "dxhat0": Data(("n",)),
         "dx_mean_predicted": Data(("N+1", "n")), "dx_second_moment_predicted": Data(("N+1", "n", "n")),
         "Lambda": Data(("N", "m", "m"), optional=True),
+        # the integrals' error estimate per interval (0 where exact); an estimate may be inf
+        "integral_error": Data(("N",), optional=True, finite=False),
     },
     "simulate": {
         **_TIME, **_NOMINAL, "t_nodes": Data(("K",), increasing=True),
@@ -99,9 +102,21 @@ ATTRIBUTES: dict[str, dict[str, Attr]] = {
         "solve_seconds": Attr("float"), "objective_value": Attr("float"), "control_energy": Attr("float"),
         "bound_fraction": Attr("float"), "message": Attr("str"), "starts": Attr("json"),
     },
-    "linearize": {**_COMMON, "sample_times_equidistant": Attr("bool")},
+    "linearize": {**_COMMON, "sample_times_equidistant": Attr("bool"),
+                  # the Jacobian grid may be finer than the trajectory's (linearize.substeps): G = 2 j + 1
+                  "jacobian_substeps": Attr("int", optional=True, minimum=1),
+                  "nominal_change": Attr("float", optional=True, minimum=0.0)},
     "design": {**_COMMON, "method": Attr("str"), "expected_cost": Attr("float", minimum=0.0),
-               "expected_cost_closed": Attr("float", optional=True, finite=False)},
+               "expected_cost_closed": Attr("float", optional=True, finite=False),
+               # how far the numbers can be trusted (error estimates may be inf)
+               "jacobian_substeps": Attr("int", optional=True, minimum=1),
+               "rtol": Attr("float", optional=True, minimum=0.0),
+               "exact_intervals": Attr("int", optional=True, minimum=0),
+               "integral_error_max": Attr("float", optional=True, finite=False),
+               "L_uncertainty": Attr("float", optional=True, finite=False),
+               "H_uncertainty": Attr("float", optional=True, finite=False),
+               "expected_cost_uncertainty": Attr("float", optional=True, finite=False),
+               "accuracy_warning": Attr("str", optional=True)},
     "simulate": {
         **_COMMON, "method": Attr("str", optional=True), "runs": Attr("int", minimum=1),
         "seed": Attr("int", minimum=0), "open_loop": Attr("bool"), "noise_substeps": Attr("int", minimum=1),
@@ -109,6 +124,8 @@ ATTRIBUTES: dict[str, dict[str, Attr]] = {
         "predicted_cost": Attr("float"), "z_score": Attr("float", finite=False),
         "u_max": Attr("floats", optional=True), "u_limit": Attr("floats", optional=True),
         "plant_overrides": Attr("json"),
+        "Xi_convention": Attr("str", optional=True), "engine": Attr("str", optional=True),
+        "noise_differs": Attr("json", optional=True), "plant_differs": Attr("bool", optional=True),
     },
 }
 
@@ -238,6 +255,9 @@ def validate(path: Any, stage: str, attrs: Mapping[str, Any], data: Mapping[str,
     dims: dict[str, int] = {k: int(attrs[k]) for k in ("n", "m", "p") if k in attrs}
     if "substeps" in attrs:
         dims["s"] = int(attrs["substeps"])
+    if "jacobian_substeps" in attrs and "jacobian_substeps" in attr_specs:
+        _check_attr(path, "jacobian_substeps", attrs["jacobian_substeps"], attr_specs["jacobian_substeps"], {})
+        dims["j"] = int(attrs["jacobian_substeps"])
     if "runs" in attrs and stage == "simulate":
         dims["R"] = int(attrs["runs"])
     for name, spec in attr_specs.items():
@@ -256,7 +276,9 @@ def validate(path: Any, stage: str, attrs: Mapping[str, Any], data: Mapping[str,
             raise _fail(path, f"dataset 't_samples' has shape {_shape_text(np.shape(t))}, expected (N+1,) with N >= 1")
         dims["N"] = t.size - 1
         if "s" in dims:
-            dims["K"], dims["G"] = dims["N"] * dims["s"] + 1, 2 * dims["s"] + 1
+            dims["K"], dims["G"] = dims["N"] * dims["s"] + 1, 2 * dims.get("j", dims["s"]) + 1
+            origin["G"] = (" from attribute 'jacobian_substeps'" if "j" in dims else
+                           " from attribute 'substeps', there being no 'jacobian_substeps'")
     for name, spec in specs.items():
         if name not in data:
             if spec.optional:

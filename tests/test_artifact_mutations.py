@@ -96,7 +96,8 @@ def _acceptable(stage: str, where: str, name: str, how: str) -> bool:
     """Mutations that leave a valid artifact (the schema accepts them): nothing to report."""
     if where == "data":
         spec = DATASETS[stage].get(name)
-        return spec is not None and spec.optional and how == "delete"
+        return spec is not None and ((spec.optional and how == "delete")
+                                     or (not spec.finite and how in ("nan", "inf")))
     spec = ATTRIBUTES[stage].get(name)
     if spec is None:
         return False

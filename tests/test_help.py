@@ -34,7 +34,8 @@ def test_top_level_summaries_are_whole_sentences():
 def test_piped_tables_are_not_truncated(tmp_path):
     r = runner.invoke(app, ["optimize", "configs/ibm7535_angles.toml", "-o", str(tmp_path / "t.h5")])
     assert r.exit_code == 0, r.output
-    assert "…" not in r.stderr and "bang-bang-mirrored" in r.stderr and "terminal error" in r.stderr, r.stderr
+    # the refined start's name is the widest cell: cut to "bang-bang…" at 80 columns
+    assert "…" not in r.stderr and "│ bang-bang>switching>20 │" in r.stderr and "terminal error" in r.stderr, r.stderr
 
 
 def test_lti_plants_accept_names_and_units(tmp_path):
