@@ -21,9 +21,9 @@ m inputs, L = N s RK4 steps)
     on a coarse grid of a few intervals, the best alone (B = 1) on N: the
     larger phase counts. Time: building ``S`` costs ``N^2 m n^2``
     multiply-adds per iteration, and each start some milliseconds.
-linearize
-    A, B on the 2L + 1 nodes and midpoints, with the complex-step temporaries
-    (``(2L+1) n (n+m)`` complex numbers twice).
+linearize (``linearize.substeps`` j, the Jacobian grid)
+    A, B on the 2 N j + 1 nodes and midpoints, with the complex-step
+    temporaries (``(2 N j + 1) n (n+m)`` complex numbers twice).
 design
     per interval some 12 matrices of size ``(n+m+p)^2`` (Phi, Gamma, the cost
     and noise integrals, L, S, H, P, the moments); time ``N s (2n+m)^3``.
@@ -145,27 +145,33 @@ def estimate_optimize(N: int, s: int, starts: int, n: int, m: int, bounds: bool)
 
 
 def estimate_linearize(N: int, s: int, n: int, m: int, p: int) -> Estimate:
-    """Lower bound for ``dlqg linearize`` (see the module docstring)."""
+    """Lower bound for ``dlqg linearize`` on a grid of ``s`` RK4 steps per interval (``linearize.substeps``)."""
     points = 2 * N * s + 1
     memory = points * n * (n + m) * (2 * _COMPLEX + _FLOAT) + points * (n + p) * _FLOAT
-    return Estimate("linearize", memory, points * n * (n + m) * n / _FLOPS, "trajectory.substeps",
+    return Estimate("linearize", memory, points * n * (n + m) * n / _FLOPS, "linearize.substeps",
                     "Jacobians on 2 N s + 1 points")
 
 
 def estimate_design(N: int, s: int, n: int, m: int, p: int) -> Estimate:
     """Lower bound for ``dlqg design`` (see the module docstring)."""
     k = n + m + p
-    return Estimate("design", 12 * N * k * k * _FLOAT, N * s * (2 * n + m) ** 3 / _FLOPS, "trajectory.segments",
+    return Estimate("design", 12 * N * k * k * _FLOAT, N * s * (2 * n + m) ** 3 / _FLOPS,
+                    "linearize.substeps" if s > N else "trajectory.segments",
                     "12 matrices of (n+m+p)^2 per interval")
 
 
 def estimate_simulate(N: int, s: int, n: int, m: int, p: int, *, runs: int, noise_substeps: int,
-                      chunk_size: int | None, store_runs: int, workers: int) -> Estimate:
-    """Lower bound for ``dlqg simulate`` (see the module docstring)."""
+                      chunk_size: int | None, store_runs: int, workers: int, compiled: bool = False) -> Estimate:
+    """Lower bound for ``dlqg simulate`` (see the module docstring).
+
+    ``compiled``: the compiled engine may run, which draws the noise step by
+    step instead of holding an interval's increments (``c n`` floats, not
+    ``c s q n``).
+    """
     L, q = N * s, noise_substeps
     chunk = max(_BLOCK, min(runs, chunk_size or _BLOCK))
     chunk = -(-chunk // _BLOCK) * _BLOCK
-    per_chunk = chunk * s * q * n + (L + 1) * (chunk // _BLOCK) * 2 * n
+    per_chunk = chunk * n * (1 if compiled else s * q) + (L + 1) * (chunk // _BLOCK) * 2 * n
     stored = min(store_runs, runs) * ((L + 1) * n + N * (m + p) + (N + 1) * n)
     whole = runs * (1 + 2 * n + m) + stored + (L + 1) * 2 * n * 2 + (N + 1) * n * n
     memory = (whole + min(workers, -(-runs // chunk)) * per_chunk) * _FLOAT
@@ -180,8 +186,10 @@ def estimate_simulate(N: int, s: int, n: int, m: int, p: int, *, runs: int, nois
         key = "simulation.store_runs"
     else:
         key = "simulation.runs"
+    time_key = ("simulation.noise_substeps" if q > runs else "simulation.runs" if runs >= L else
+                "trajectory.substeps" if s > N else "trajectory.segments")
     return Estimate("simulate", memory, runs * L * q * n * _SIM_STEP, key,
-                    "runs x (1 + 2n + m) results, stored runs, noise of c s q n per chunk")
+                    "runs x (1 + 2n + m) results, stored runs, noise of c s q n per chunk", time_key)
 
 
 def _gib(b: float) -> str:
@@ -219,6 +227,17 @@ def check_budget(est: Estimate, budget: Any, memory: float | None = None) -> Est
     return est
 
 
+def may_run_compiled(cfg: Any, plant: Any) -> bool:
+    """Whether simulate may use its compiled engine for ``plant`` (then it holds less noise)."""
+    if getattr(cfg.simulation, "engine", "numpy") == "numpy":
+        return False
+    try:
+        from .simulate.run import _may_have_kernels
+    except ImportError:  # a simulate without engines
+        return False
+    return bool(_may_have_kernels(plant))
+
+
 def check_run_budget(cfg: Any, runs: int | None = None) -> list[Estimate]:
     """Check every stage of ``dlqg run`` from the config alone, before the first starts.
 
@@ -231,11 +250,13 @@ def check_run_budget(cfg: Any, runs: int | None = None) -> list[Estimate]:
     N, s, n, m, p = traj.segments, traj.substeps, cfg.n, cfg.m, cfg.p
     sim = cfg.simulation
     bounds = traj.x_min is not None or traj.x_max is not None
-    ests = [estimate_optimize(N, s, traj.starts, n, m, bounds), estimate_linearize(N, s, n, m, p),
-            estimate_design(N, s, n, m, p),
+    j = cfg.linearize.substeps  # the Jacobian grid linearize and design work on
+    ests = [estimate_optimize(N, s, traj.starts, n, m, bounds), estimate_linearize(N, j, n, m, p),
+            estimate_design(N, j, n, m, p),
             estimate_simulate(N, s, n, m, p, runs=sim.runs if runs is None else runs,
                               noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
-                              store_runs=sim.store_runs, workers=sim.workers)]
+                              store_runs=sim.store_runs, workers=sim.workers,
+                              compiled=may_run_compiled(cfg, cfg.simulation_plant()))]
     memory = available_memory()
     for est in ests:
         check_budget(est, cfg.budget, memory)

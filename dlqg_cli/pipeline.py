@@ -231,7 +231,7 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
     N = t.size - 1
     from .budget import check_budget, estimate_linearize
 
-    check_budget(estimate_linearize(N, s, cfg.n, cfg.m, cfg.p), cfg.budget)
+    check_budget(estimate_linearize(N, cfg.linearize.substeps, cfg.n, cfg.m, cfg.p), cfg.budget)
     if u.shape != (N, cfg.m) or xn.shape != (N * s + 1, cfg.n):
         raise ArtifactError(traj.path, f"inconsistent shapes: t_samples {t.shape}, u_nominal {u.shape}, "
                                        f"x_nodes {xn.shape} with substeps={s}")
@@ -349,11 +349,12 @@ def simulate_file(
     cost = cfg.require("cost", "simulate")
     ctrl = read_input(controller, "design", cfg, DESIGN_DATASETS, output=output)
     s = int(ctrl.attr("substeps"))
-    from .budget import check_budget, estimate_simulate
+    from .budget import check_budget, estimate_simulate, may_run_compiled
 
     check_budget(estimate_simulate(ctrl["t_samples"].size - 1, s, cfg.n, cfg.m, cfg.p, runs=runs,
                                    noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
-                                   store_runs=sim.store_runs, workers=sim.workers), cfg.budget)
+                                   store_runs=sim.store_runs, workers=sim.workers,
+                                   compiled=may_run_compiled(cfg, cfg.simulation_plant())), cfg.budget)
     comp = Compensator(t_samples=ctrl["t_samples"], substeps=s, u_nominal=ctrl["u_nominal"],
                        x_nominal=ctrl["x_nodes"], y_nominal=ctrl["y_nominal"], Phi=ctrl["Phi"],
                        Gamma=ctrl["Gamma"], C=ctrl["C"], L=ctrl["L"], H=ctrl["H"], dxhat0=ctrl["dxhat0"])

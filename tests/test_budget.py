@@ -47,8 +47,10 @@ def test_run_refuses_what_cannot_fit_naming_the_key(no_work, tmp_path, args, key
     r = runner.invoke(app, ["run", IBM, "-o", str(tmp_path / "r"), *LIMIT, *args])
     assert r.exit_code == 2, r.output
     line = r.stderr.strip()
-    assert len(line.splitlines()) == 1 and key in line and "would need at least" in line and what in line, line
-    assert "16 GiB of budget.max_memory_gib" in line
+    assert len(line.splitlines()) == 1 and key in line, line
+    # memory, or (the compiled engine holds no noise buffer) time
+    assert ("would need at least" in line and what in line and "16 GiB of budget.max_memory_gib" in line
+            or "would take at least" in line), line
     assert not (tmp_path / "r").exists() and list(tmp_path.iterdir()) == []
 
 
@@ -106,13 +108,21 @@ def test_estimates_are_lower_bounds_of_what_is_really_allocated():
                        C=np.tile([[1.0, 0.0]], (N, 1, 1)), L=np.zeros((N, 1, n)), H=np.zeros((N, n, 1)),
                        dxhat0=np.zeros(n))
     unc = Uncertainty(x0_mean=np.zeros(n), Sigma0=np.eye(n) * 1e-4, Xi=np.diag([0.0, 1e-2]), Theta=[[1e-4]])
-    for runs, q in ((5000, 1), (640, 8)):
-        peak = _peak(lambda: simulate(cfg.design_model(), comp, unc, np.eye(n), np.eye(1), np.eye(n), runs=runs,
-                                      seed=0, noise_substeps=q))
-        est = estimate_simulate(N, s, n, 1, 1, runs=runs, noise_substeps=q, chunk_size=None, store_runs=10,
-                                workers=1)
-        # measured ratios 0.11 and 0.13: a lower bound, and not a vacuous one
-        assert peak / 20 <= est.memory <= peak, ("update budget.estimate_simulate", runs, q, est.memory, peak)
+    # the compiled engine draws the noise step by step: a fine noise grid costs it no memory
+    cases = {"numpy": ((5000, 1), (640, 8)), "compiled": ((5000, 1), (640, 8), (64, 200))}
+    for engine, sizes in cases.items():
+        for runs, q in sizes:
+            def run():
+                return simulate(cfg.design_model(), comp, unc, np.eye(n), np.eye(1), np.eye(n), runs=runs, seed=0,
+                                noise_substeps=q, engine=engine)
+
+            run()  # compile first: numba's own allocations are not the simulation's
+            peak = _peak(run)
+            est = estimate_simulate(N, s, n, 1, 1, runs=runs, noise_substeps=q, chunk_size=None, store_runs=10,
+                                    workers=1, compiled=engine == "compiled")
+            # measured ratios 0.08-0.6: a lower bound, and not a vacuous one
+            assert peak / 20 <= est.memory <= peak, ("update budget.estimate_simulate", engine, runs, q,
+                                                     est.memory, peak)
 
 
 def test_starts_are_budgeted_with_a_fixed_sample_time_too(no_work, tmp_path):
@@ -120,3 +130,8 @@ def test_starts_are_budgeted_with_a_fixed_sample_time_too(no_work, tmp_path):
                             "--set", "trajectory.sample_time=0.07", "--set", "trajectory.starts=10000000",
                             "--set", "budget.max_memory_gib=1000"])
     assert r.exit_code == 2 and "trajectory.starts" in r.stderr and "would take at least" in r.stderr, r.output
+
+
+def test_the_jacobian_grid_is_budgeted_by_its_own_key(no_work, tmp_path):
+    r = runner.invoke(app, ["run", LTI, "-o", str(tmp_path / "r"), *LIMIT, "--set", "linearize.substeps=100000000"])
+    assert r.exit_code == 2 and "linearize.substeps" in r.stderr and "linearize would need" in r.stderr, r.output
