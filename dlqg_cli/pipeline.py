@@ -497,10 +497,17 @@ def run_pipeline(
 
 
 def run_file_names() -> set[str]:
-    """Every file name `dlqg run` writes into its directory (artifacts and report)."""
-    from . import report
+    """Every file name `dlqg run` writes into its directory (artifacts and report).
 
-    figures = getattr(report, "FIGURE_NAMES", None) or getattr(report, "_FIGURE_NAMES", set())
+    The report's figure names come from the report itself
+    (``report.figures.FIGURE_NAMES``), so a new figure is known here too.
+    """
+    try:
+        from .report.figures import FIGURE_NAMES as figures
+    except ImportError:  # a report module without the figures split
+        from . import report
+
+        figures = getattr(report, "FIGURE_NAMES", None) or getattr(report, "_FIGURE_NAMES", ())
     return set(RUN_FILES.values()) | {"summary.md", "index.md"} | set(figures)
 
 

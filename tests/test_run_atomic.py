@@ -143,3 +143,10 @@ def test_ctrl_c_during_a_real_run_exits_130_and_leaves_the_old_results(done, tmp
     assert "Traceback" not in err and err.strip().splitlines()[-1] == "error: interrupted", err
     assert out == "" and _snapshot(copy) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]
+
+
+def test_every_file_a_run_writes_is_known_to_the_directory_check(done):
+    from dlqg_cli.pipeline import run_file_names
+
+    # else a second run into the same directory would be refused for the first run's files
+    assert {p.name for p in done.iterdir()} <= run_file_names()
