@@ -1,4 +1,4 @@
-"""Benchmark of the optimize stage on the paper's case (IBM 7535 B 04, SPEC section 3).
+"""Benchmark of the optimize stage on the paper's case (IBM 7535 B 04, docs/mathematics.md section 3).
 
 Time-optimal rest-to-rest motion from [0 0 0 0] to [2.5 0 0 0], |u1| <= 25 N m,
 |u2| <= 9 N m, 10 RK4 steps per interval, default robust search (3 starts).

@@ -1,6 +1,6 @@
 """Independent references for the Monte-Carlo tests of a linear time-invariant plant.
 
-* :func:`exact_integrals`: the interval integrals of SPEC 5.1 (Phi, Gamma, Q_k,
+* :func:`exact_integrals`: the interval integrals of docs/mathematics.md 5.1 (Phi, Gamma, Q_k,
   M_k, R_k, W_k, V_k) from matrix exponentials and 64-point Gauss-Legendre
   quadrature: exact to round-off for the smooth integrands of a short interval,
   and sharing no code with dlqg's design (fixed-step RK4 there).
@@ -26,7 +26,7 @@ _GL_NODES, _GL_WEIGHTS = np.polynomial.legendre.leggauss(64)
 
 
 def exact_integrals(A, B, Q0, R0, Xi, T):
-    """SPEC 5.1's integrals over one interval of length T for dx/dt = A x + B u + w.
+    """docs/mathematics.md 5.1's integrals over one interval of length T for dx/dt = A x + B u + w.
 
     Returns a dict of ``Phi, Gamma, Qk, Mk, Rk, Wk, Vk`` (single interval).
     """

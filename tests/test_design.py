@@ -1,9 +1,9 @@
-"""Tests of the design stage's numerical core (SPEC section 5): dlqg_cli.design.
+"""Tests of the design stage's numerical core (docs/mathematics.md section 5): dlqg_cli.design.
 
 Independent references used here: Van Loan block-matrix exponentials (as in
 MATLAB's lqrd/kalmd) written from scratch with scipy.linalg.expm, scipy's
 algebraic Riccati solvers, scipy.integrate.solve_ivp at tight tolerance, and
-a Monte-Carlo run of the compensator equations of SPEC 5.4.
+a Monte-Carlo run of the compensator equations of docs/mathematics.md 5.4.
 
 Input contract: the per-interval half-step grid of the linearize stage,
 ``t_grid`` (N, 2s+1), ``A`` (N, 2s+1, n, n), ``B`` (N, 2s+1, n, m). The
@@ -123,7 +123,7 @@ def lti_design_inputs(prob: dict, t_samples: np.ndarray, s: int) -> dict:
     )
 
 
-# The two-link arm (SPEC 2, TwoLink() defaults: the IBM 7535 B 04) linearised as the pipeline
+# The two-link arm (docs/mathematics.md 2, TwoLink() defaults: the IBM 7535 B 04) linearised as the pipeline
 # does it: a nominal from integrate_zoh under a piecewise-constant input, then linearize() on the
 # design's per-interval half-step grid. The input jumps at every sample and A0 = df/dx depends on
 # u (through M^-1 (u - T)), so A0 jumps there too. The arm starts moving (2, -3 rad/s) so that
@@ -294,7 +294,7 @@ def test_piecewise_constant_jacobians_use_each_intervals_own_row():
 
 
 def tl_reference_integrals(ts, u, x0=TL_X0):
-    """The SPEC 5.1 ODEs for the two-link linearisation by solve_ivp (DOP853, rtol 1e-13).
+    """The docs/mathematics.md 5.1 ODEs for the two-link linearisation by solve_ivp (DOP853, rtol 1e-13).
 
     The exact nominal is integrated along (continuous across the samples, input u_k held on
     interval k), so A0, B0 are the exact Jacobians with interval k's input: the one-sided limits
@@ -543,7 +543,7 @@ def test_closed_formula_equals_moment_propagation(case):
 
 
 def test_moment_route_agrees_with_monte_carlo_of_the_compensator():
-    """SPEC 5.4 simulated literally (dxhat recursion, not the e recursion) with exact noise."""
+    """docs/mathematics.md 5.4 simulated literally (dxhat recursion, not the e recursion) with exact noise."""
     prob = lti_problem(seed=5)
     kw = lti_design_inputs(prob, np.linspace(0.0, 2.0, 21), 10)
     d = design(**kw, method="emulated")

@@ -2,7 +2,7 @@
 
 References: Van Loan's block exponentials written here from scipy.linalg.expm
 (unscaled, one block per quantity, V from the vectorised W equation), the
-finite-horizon recursions of SPEC 5.2/5.3 and the closed cost formula of SPEC
+finite-horizon recursions of docs/mathematics.md 5.2/5.3 and the closed cost formula of docs/mathematics.md
 5.5 written here, and python-control's dlqr, dare and dlqe for the stationary
 limits. The inputs come from the real linearize stage (an LTI model held at
 rest), at the default substeps. Everything must agree to 1e-10 relative
@@ -51,7 +51,7 @@ def ref_integrals(A, B, Q0, R0, Xi, T):
 
 
 def ref_design(r, C, F0, Theta, Sigma0, mu0, N):
-    """SPEC 5.2, 5.3 and the closed formula of 5.5, written out for constant matrices."""
+    """docs/mathematics.md 5.2, 5.3 and the closed formula of 5.5, written out for constant matrices."""
     Phi, G, Q, M, R, W, V = (r[k] for k in ("Phi", "Gamma", "Qk", "Mk", "Rk", "Wk", "Vk"))
     n, m = G.shape
     S = [F0]

@@ -33,7 +33,7 @@ def test_kinetic_energy_conserved_without_input_gravity_or_friction():
 
 def test_seed_typo_would_break_energy_conservation():
     class Typo(TwoLink):
-        """T2 = -h dth1^2 as the seed prints it (SPEC erratum 1)."""
+        """T2 = -h dth1^2 as the seed prints it (docs/mathematics.md erratum 1)."""
 
         def f(self, x, u, t):
             out = super().f(x, u, t)

@@ -1,4 +1,4 @@
-"""Tests of the optimize stage (SPEC section 3): dlqg_cli.optimize.
+"""Tests of the optimize stage (docs/mathematics.md section 3): dlqg_cli.optimize.
 
 Every tolerance carries a one-line reason. The IBM 7535 results are computed
 once per module (fixtures) to keep the file well under a minute.
@@ -24,7 +24,7 @@ IBM_X0 = [0.0, 0.0, 0.0, 0.0]
 IBM_XF = [2.5, 0.0, 0.0, 0.0]
 IBM_UMAX = [25.0, 9.0]
 # The IBM 7535 time-optimal final time on 20 intervals, 10 RK4 steps each, found
-# by this module (and by every start that converges); 7 digits (SPEC: ~1.4 s, T ~70 ms).
+# by this module (and by every start that converges); 7 digits (the paper: ~1.4 s, T ~70 ms).
 IBM_TF20 = 1.403959
 
 

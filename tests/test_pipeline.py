@@ -71,7 +71,7 @@ def _final_angle_rms(path: Path) -> float:
 
 def test_closed_loop_reaches_the_target_far_closer_than_open_loop(ibm_run):
     # paper figures 5 and 9: without feedback the noise carries the arm away.
-    # Read as an intensity the paper's Xi is large (SPEC 6): measured ratio of
+    # Read as an intensity the paper's Xi is large (docs/mathematics.md 6): measured ratio of
     # final joint-angle RMS errors 0.31 (512 runs); 0.45 is well above its
     # sampling spread at 256 runs (relative SE of each RMS ~ 3 %).
     out, _ = ibm_run

@@ -1,8 +1,8 @@
-"""Tests of the Monte-Carlo simulation (SPEC 5.4, 5.5, 6).
+"""Tests of the Monte-Carlo simulation (docs/mathematics.md 5.4, 5.5, 6).
 
 Two references judge the simulator:
 
-* ``design.expected_cost`` and ``design.moments`` (SPEC 5.5): the exact
+* ``design.expected_cost`` and ``design.moments`` (docs/mathematics.md 5.5): the exact
   expectation for the continuous-time linear(ised) loop;
 * :func:`scheme_moments` below: the exact mean and second moment of the
   simulator's own *discrete* scheme (RK4 steps, each followed by an increment
@@ -269,7 +269,7 @@ def test_linear_plant_sample_moments_match_propagation(lti):
 
 
 def test_linear_deterministic_cost_is_quadratic_form(lti):
-    """No noise, exact initial estimate: the cost is dx0' S_0 dx0 (SPEC 5.2)."""
+    """No noise, exact initial estimate: the cost is dx0' S_0 dx0 (docs/mathematics.md 5.2)."""
     d = lti.design()
     comp = lti.compensator(d)
     zero = Uncertainty(lti.xn[0] + lti.dx0_mean, np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((1, 1)))
@@ -309,7 +309,7 @@ def test_ibm_closed_loop_beats_open_loop(ibm, ibm_design, ibm_plant):
     assert np.sqrt(np.mean(closed.final_error**2)) < 0.6 * np.sqrt(np.mean(opened.final_error**2))
     assert closed.mean_cost < opened.mean_cost / 3
     # at the paper's noise level the nonlinear plant costs clearly more than the linear
-    # prediction (SPEC 6: a finding, measured here): some 40 % and 9 standard errors above
+    # prediction (docs/mathematics.md 6: a finding, measured here): some 40 % and 9 standard errors above
     # it (5 SE: a gap no sampling error explains)
     assert (closed.mean_cost - ibm_design.expected_cost) > 5 * closed.cost_standard_error
     assert closed.mean_cost > 1.2 * ibm_design.expected_cost
@@ -317,7 +317,7 @@ def test_ibm_closed_loop_beats_open_loop(ibm, ibm_design, ibm_plant):
 
 
 def test_scaling_validation(ibm, ibm_plant):
-    """SPEC 6: scale Sigma0, Xi, Theta by s; MC mean / s converges to the prediction."""
+    """docs/mathematics.md 6: scale Sigma0, Xi, Theta by s; MC mean / s converges to the prediction."""
     runs, seed = 2000, 7
     results, preds = {}, {}
     for scale in (1.0, 1e-2, 1e-4, 1e-6):
@@ -380,7 +380,7 @@ def test_stored_runs_reproduce_per_run_quantities(ibm, ibm_design, ibm_plant):
         np.testing.assert_allclose(res.final_error[r], dx[-1], rtol=0, atol=0)
         np.testing.assert_allclose(res.max_deviation[r], np.abs(dx).max(axis=0), rtol=0, atol=0)
         np.testing.assert_allclose(res.peak_input[r], np.abs(res.u[r]).max(axis=0), rtol=0, atol=0)
-        # the compensator (SPEC 5.4) with the saturated du actually applied
+        # the compensator (docs/mathematics.md 5.4) with the saturated du actually applied
         dxh = res.xhat[r] - ibm.xn[::s]
         np.testing.assert_allclose(dxh[0], ibm.dx0_mean, atol=0)
         for k in range(N):

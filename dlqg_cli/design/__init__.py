@@ -1,22 +1,22 @@
-"""The numerical core of the design stage (SPEC section 5).
+"""The numerical core of the design stage (docs/mathematics.md section 5).
 
 Given the perturbation model ``A0(t), B0(t), C0(t_k)`` about the nominal
 response (from the linearize stage) this module computes
 
 * the interval integrals ``Phi_k, Gamma_k, Q_k, M_k, R_k, W_k, V_k`` of the
-  sampled-data problem (SPEC 5.1) (:mod:`.integrals`): exact by Van Loan's
+  sampled-data problem (docs/mathematics.md 5.1) (:mod:`.integrals`): exact by Van Loan's
   block exponentials (:mod:`.vanloan`) on every interval whose Jacobians are
   constant over its grid, else by classical RK4 on the per-interval
   half-step grid the linearize stage evaluated the Jacobians on, with a
   step-doubling error estimate that the design carries through to the
   uncertainty of its gains and predicted cost (:attr:`Design.uncertainty`);
-* the digital regulator (SPEC 5.2) and the Kalman one-step-ahead predictor
-  (SPEC 5.3);
-* the two conventional designs it is compared against (SPEC 5.6,
+* the digital regulator (docs/mathematics.md 5.2) and the Kalman one-step-ahead predictor
+  (docs/mathematics.md 5.3);
+* the two conventional designs it is compared against (docs/mathematics.md 5.6,
   :mod:`.baselines`): the ``discrete`` LQR with weights only at the samples
   and the ``emulated`` continuous-time LQR of Athans, its Riccati equation
   solved through exponentials of its Hamiltonian (stable however stiff);
-* the expected continuous-time cost (9) of the sampled-data loop (SPEC 5.5),
+* the expected continuous-time cost (9) of the sampled-data loop (docs/mathematics.md 5.5),
   by the closed formula of the optimal design and, for any gains, by
   propagating the second moment of ``z_k = (dx_k, e_k)``.
 
@@ -137,7 +137,7 @@ def design(
         ``xbar_0 - x0(t_0)``.
     substeps : int
     method : {"digital", "discrete", "emulated"}
-        Which regulator (SPEC 5.6); the predictor is the same for all.
+        Which regulator (docs/mathematics.md 5.6); the predictor is the same for all.
     integrals : IntervalIntegrals, optional
         Precomputed :func:`interval_integrals` of exactly these inputs, to
         share them between the three methods.

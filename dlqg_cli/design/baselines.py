@@ -1,4 +1,4 @@
-"""The two conventional designs dlqg compares against (SPEC 5.6): ``discrete`` and ``emulated``."""
+"""The two conventional designs dlqg compares against (docs/mathematics.md 5.6): ``discrete`` and ``emulated``."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from .common import _check_grid, _not_pd, _pd_solve, _quiet, _square, _sym, expm
 def discrete_weights(
     t_samples: ArrayLike, Q0: ArrayLike, R0: ArrayLike
 ) -> tuple[NDArray, NDArray, NDArray]:
-    """The sample-only weights of the ``discrete`` baseline (SPEC 5.6).
+    """The sample-only weights of the ``discrete`` baseline (docs/mathematics.md 5.6).
 
     Parameters
     ----------
@@ -130,7 +130,7 @@ def emulated_gains(
     F0: ArrayLike,
     substeps: int,
 ) -> tuple[NDArray, NDArray]:
-    """Athans' continuous-time LQR sampled at ``t_k``: the ``emulated`` baseline (SPEC 5.6).
+    """Athans' continuous-time LQR sampled at ``t_k``: the ``emulated`` baseline (docs/mathematics.md 5.6).
 
     ``-dK/dt = K A0 + A0' K + Q0 - K S K``, ``S = B0 R0^-1 B0'``,
     ``K(t_f) = F0``, is solved backwards through its Hamiltonian: ``K = Y

@@ -1,4 +1,4 @@
-"""The expected continuous-time cost of the sampled-data loop (SPEC 5.5)."""
+"""The expected continuous-time cost of the sampled-data loop (docs/mathematics.md 5.5)."""
 
 from __future__ import annotations
 
@@ -60,7 +60,7 @@ def expected_cost_optimal(
     Sigma0: ArrayLike,
     dx0_mean: ArrayLike,
 ) -> float:
-    """Closed-form expected cost of the *digital* LQG design (SPEC 5.5).
+    """Closed-form expected cost of the *digital* LQG design (docs/mathematics.md 5.5).
 
     ``E[J] = dxbar_0' S_0 dxbar_0 + tr(S_0 Sigma0)
     + sum_k [tr(S_{k+1} W_k) + tr(L_k' Lambda_k L_k P_k) + V_k]``.
@@ -108,7 +108,7 @@ def expected_cost_moments(
 ) -> MomentResult:
     """Expected cost (9) of the sampled-data LQG loop for *any* gains, by moment propagation.
 
-    With ``z_k = (dx_k, e_k)``, ``e_k = dx_k - dxhat_k`` (SPEC 5.5)::
+    With ``z_k = (dx_k, e_k)``, ``e_k = dx_k - dxhat_k`` (docs/mathematics.md 5.5)::
 
         dx_{k+1} = (Phi_k - Gamma_k L_k) dx_k + Gamma_k L_k e_k + w_k
         e_{k+1}  = (Phi_k - H_k C_k) e_k + w_k - H_k v_k
@@ -122,7 +122,7 @@ def expected_cost_moments(
     Parameters
     ----------
     ii : IntervalIntegrals
-        The true interval integrals (SPEC 5.1).
+        The true interval integrals (docs/mathematics.md 5.1).
     L : array_like, shape (N, m, n)
         Regulator gains.
     H : array_like, shape (N, n, p)

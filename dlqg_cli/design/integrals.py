@@ -1,4 +1,4 @@
-"""The interval integrals of the sampled-data problem (SPEC 5.1): exact where possible, else with an error estimate.
+"""The interval integrals of the sampled-data problem (docs/mathematics.md 5.1): exact where possible, else with an error estimate.
 
 Each interval is one of two kinds, decided from the data, not from the model:
 
@@ -67,7 +67,7 @@ def time_invariant_intervals(A: NDArray, B: NDArray, Xi: NDArray | None = None) 
 
 
 def _rk4(A, B, Xi, xi_tv, Q0, T, steps):
-    """RK4 of the coupled ODEs of SPEC 5.1 over the intervals of ``A`` (all at once).
+    """RK4 of the coupled ODEs of docs/mathematics.md 5.1 over the intervals of ``A`` (all at once).
 
     ``steps`` lists ``(start, mid, end, fraction)``: grid columns of one RK4
     step and its length as a fraction of the interval length ``T``.
@@ -147,7 +147,7 @@ def interval_integrals(
     Xi: ArrayLike,
     substeps: int,
 ) -> IntervalIntegrals:
-    """The interval integrals of SPEC 5.1: Van Loan where time-invariant, else RK4 with an error estimate.
+    """The interval integrals of docs/mathematics.md 5.1: Van Loan where time-invariant, else RK4 with an error estimate.
 
     On every interval ``[t_k, t_{k+1}]`` the coupled matrix ODEs
 

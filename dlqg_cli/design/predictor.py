@@ -1,4 +1,4 @@
-"""The Kalman one-step-ahead predictor (SPEC 5.3)."""
+"""The Kalman one-step-ahead predictor (docs/mathematics.md 5.3)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ def one_step_predictor(
     Theta: ArrayLike,
     Sigma0: ArrayLike,
 ) -> tuple[NDArray, NDArray]:
-    """The Kalman one-step-ahead predictor of SPEC 5.3 (Joseph form).
+    """The Kalman one-step-ahead predictor of docs/mathematics.md 5.3 (Joseph form).
 
     With ``P_0 = Sigma0``, for ``k = 0 .. N-1``::
 

@@ -1,4 +1,4 @@
-"""The digital regulator: the cross-term Riccati recursion (SPEC 5.2)."""
+"""The digital regulator: the cross-term Riccati recursion (docs/mathematics.md 5.2)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ def digital_regulator(
     Rk: ArrayLike,
     F0: ArrayLike,
 ) -> tuple[NDArray, NDArray, NDArray]:
-    """The digital (sampled-data) regulator: the cross-term Riccati recursion of SPEC 5.2.
+    """The digital (sampled-data) regulator: the cross-term Riccati recursion of docs/mathematics.md 5.2.
 
     With ``S_N = F0``, for ``k = N-1 .. 0``::
 

@@ -8,13 +8,13 @@ from numpy.typing import NDArray
 
 __all__ = ["IntervalIntegrals", "MomentResult", "Design", "INTEGRAL_NAMES", "dataset_descriptions"]
 
-#: The seven interval integrals, in SPEC order.
+#: The seven interval integrals, in the order of docs/mathematics.md.
 INTEGRAL_NAMES = ("Phi", "Gamma", "Qk", "Mk", "Rk", "Wk", "Vk")
 
 
 @dataclass(frozen=True, eq=False)
 class IntervalIntegrals:
-    """The matrices of the sampled-data problem on each sampling interval (SPEC 5.1).
+    """The matrices of the sampled-data problem on each sampling interval (docs/mathematics.md 5.1).
 
     Attributes
     ----------
@@ -77,7 +77,7 @@ class IntervalIntegrals:
 
 @dataclass(frozen=True, eq=False)
 class MomentResult:
-    """First and second moments of the sampled-data loop and its expected cost (SPEC 5.5).
+    """First and second moments of the sampled-data loop and its expected cost (docs/mathematics.md 5.5).
 
     Attributes
     ----------
@@ -121,7 +121,7 @@ class MomentResult:
 class Design:
     """A sampled-data LQG compensator and its predicted performance.
 
-    All arrays are read-only. The compensator is SPEC 5.4:
+    All arrays are read-only. The compensator is docs/mathematics.md 5.4:
     ``du_k = -L_k dxhat_k``, ``dxhat_{k+1} = Phi_k dxhat_k + Gamma_k du_k +
     H_k (dy_k - C_k dxhat_k)``, ``dxhat_0 = dx0_mean``.
 
@@ -130,7 +130,7 @@ class Design:
     method : {"digital", "discrete", "emulated"}
     t_samples : ndarray, shape (N+1,)
     integrals : IntervalIntegrals
-        The *true* interval integrals of SPEC 5.1 (every method is judged by
+        The *true* interval integrals of docs/mathematics.md 5.1 (every method is judged by
         them; ``Phi``, ``Gamma``, ... are also available as attributes).
     L : ndarray, shape (N, m, n)
         Applied regulator gains.
@@ -154,9 +154,9 @@ class Design:
         Prediction-error covariances, ``P_0 = Sigma0``.
     expected_cost : float
         True expected cost (9) of the sampled-data loop under these gains, by
-        moment propagation (SPEC 5.5).
+        moment propagation (docs/mathematics.md 5.5).
     expected_cost_closed : float or None
-        The closed formula of SPEC 5.5 (``digital`` only; equals
+        The closed formula of docs/mathematics.md 5.5 (``digital`` only; equals
         ``expected_cost`` to round-off).
     moments : MomentResult
         Per-sample moments behind ``expected_cost``.

@@ -1,7 +1,7 @@
 """Exact interval integrals of a time-invariant interval by block matrix exponentials (Van Loan 1978).
 
 For constant ``A, B, Q0, R0, Xi`` on an interval of length ``T`` the
-integrals of SPEC 5.1 are blocks of matrix exponentials, as MATLAB's
+integrals of docs/mathematics.md 5.1 are blocks of matrix exponentials, as MATLAB's
 ``lqrd`` (regulator weights) and ``kalmd`` (process noise) compute them.
 With ``Ab = [[A, B], [0, 0]]`` (``(n+m) x (n+m)``):
 

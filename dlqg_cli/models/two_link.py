@@ -1,4 +1,4 @@
-"""The rigid two-link manipulator (SPEC section 2; paper eqs. 29-35, Asada & Slotine).
+"""The rigid two-link manipulator (docs/mathematics.md section 2; paper eqs. 29-35, Asada & Slotine).
 
 State ``x = (theta1, theta2, dtheta1, dtheta2)``, input ``u`` = joint torques.
 
@@ -138,7 +138,7 @@ def accelerations(p, th1, th2, d1, d2, u1, u2):
         s_2 = np.tanh(d2 / p[11])
         G1 = G1 + p[7] * s_1 + p[9] * d1
         G2 = G2 + p[8] * s_2 + p[10] * d2
-    # u - T with T1 = -h d2^2 - 2 h d1 d2 + G1 + F1, T2 = +h d1^2 + G2 + F2 (SPEC erratum 1)
+    # u - T with T1 = -h d2^2 - 2 h d1 d2 + G1 + F1, T2 = +h d1^2 + G2 + F2 (docs/mathematics.md erratum 1)
     r1 = u1 + h * d2 * (d2 + 2 * d1) - G1
     r2 = u2 - h * d1 * d1 - G2
     a, b, c = inverse_mass_matrix(M11, M12, M22)

@@ -1,4 +1,4 @@
-"""optimize: the ideal input-state response under a piecewise-constant input (SPEC section 3).
+"""optimize: the ideal input-state response under a piecewise-constant input (docs/mathematics.md section 3).
 
 The optimal control problem is transcribed by *control parameterisation*
 (Teo et al.): the unknowns are the held inputs ``u_0 .. u_{N-1}`` and, for

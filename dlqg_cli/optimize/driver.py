@@ -34,7 +34,7 @@ def _single_thread_blas():
 
 def optimize(model: Any, problem: OptimizeProblem,
              progress: Callable[[dict], None] | None = None, *, coarse: Any = None) -> OptimizeResult:
-    """Compute the ideal input-state response (SPEC section 3).
+    """Compute the ideal input-state response (docs/mathematics.md section 3).
 
     Parameters
     ----------

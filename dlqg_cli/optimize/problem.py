@@ -45,7 +45,7 @@ def _vec(value: ArrayLike | None, fill: float | None = None, size: int | None = 
 
 @dataclass(frozen=True, eq=False)
 class OptimizeProblem:
-    """The optimisation problem of SPEC section 3 (all quantities in model units).
+    """The optimisation problem of docs/mathematics.md section 3 (all quantities in model units).
 
     Arrays are stored as read-only float arrays. Instances compare by identity.
 

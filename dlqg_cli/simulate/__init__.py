@@ -1,6 +1,6 @@
-"""Monte-Carlo simulation of the nonlinear plant under the digital compensator (SPEC 5.4, 6).
+"""Monte-Carlo simulation of the nonlinear plant under the digital compensator (docs/mathematics.md 5.4, 6).
 
-Each run draws ``x(t_0) ~ N(xbar_0, Sigma0)``; the compensator of SPEC 5.4
+Each run draws ``x(t_0) ~ N(xbar_0, Sigma0)``; the compensator of docs/mathematics.md 5.4
 
     du_k        = -L_k dxhat_k                          (zero in open loop)
     u_k         = sat(u0_k + du_k)                      held on [t_k, t_{k+1})

@@ -47,7 +47,7 @@ class SampleController(Protocol):
 
 
 class LinearCompensator:
-    """The digital compensator of SPEC 5.4 as a :class:`SampleController`.
+    """The digital compensator of docs/mathematics.md 5.4 as a :class:`SampleController`.
 
     The state is ``dxhat`` (shape ``(runs, n)``)::
 

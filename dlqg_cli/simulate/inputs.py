@@ -48,7 +48,7 @@ class Compensator:
     H : ndarray, shape (N, n, p)
         Predictor gains.
     dxhat0 : ndarray, shape (n,)
-        ``xbar_0 - x0(t_0)`` (SPEC erratum 4).
+        ``xbar_0 - x0(t_0)`` (docs/mathematics.md erratum 4).
 
     Raises
     ------
@@ -134,7 +134,7 @@ class Compensator:
 
 @dataclass(frozen=True, eq=False)
 class Uncertainty:
-    """The stochastic part of the plant model (SPEC 2).
+    """The stochastic part of the plant model (docs/mathematics.md 2).
 
     Attributes
     ----------
@@ -165,7 +165,7 @@ class Uncertainty:
                               key="noise.Xi_convention")
 
     def scaled(self, s: float) -> "Uncertainty":
-        """``Sigma0``, ``Xi`` and ``Theta`` times ``s`` (the validation of SPEC 6)."""
+        """``Sigma0``, ``Xi`` and ``Theta`` times ``s`` (the validation of docs/mathematics.md 6)."""
         return Uncertainty(self.x0_mean, s * self.Sigma0, s * self.Xi, s * self.Theta, self.Xi_convention)
 
 
