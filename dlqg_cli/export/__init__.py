@@ -1,0 +1,1 @@
+"""``dlqg export``: the compensator as the controller computer runs it (C99, MATLAB .mat, JSON)."""

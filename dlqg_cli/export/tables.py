@@ -1,0 +1,316 @@
+"""The on-line compensator as a controller computer runs it: derived once, shared by every format.
+
+The compensator of a design artifact (SPEC 5.4), as ``dlqg simulate`` runs it
+(:mod:`dlqg_cli.simulate`), is, for ``k = 0 .. N-1``::
+
+    u_k         = sat(u0_k - L_k xhat_k)            xhat_0 = dxhat_0
+    du_k        = u_k - u0_k
+    xhat_{k+1}  = (Phi_k - H_k C_k) xhat_k + Gamma_k du_k + H_k (y_k - y0_k)
+
+where ``xhat_k`` is the predicted *deviation* ``dxhat_k`` from the nominal
+and ``sat`` clips to ``simulation.u_limit`` (if the design's config sets it).
+Without saturation ``du_k = -L_k xhat_k`` and the update folds into one
+matrix, ``F_k = Phi_k - Gamma_k L_k - H_k C_k``::
+
+    xhat_{k+1}  = F_k xhat_k + H_k (y_k - y0_k)
+
+which costs ``n (n + p) + m n`` multiply-adds per sample (input and update
+together). With saturation the applied ``du_k`` must feed the predictor, so
+the update recomputes the unsaturated input (``m n``) and applies
+``A_k = Phi_k - H_k C_k`` and ``Gamma_k`` separately: ``n (n + m + p) + 2 m n``.
+
+After ``k = N`` a design made with ``design.hold = true`` continues with the
+stationary law about ``x_final`` (the ``hold/`` group of the artifact, see
+:mod:`dlqg_cli.hold`): the same update with constant matrices and the
+nominal ``u_eq``, ``y_eq``.
+"""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..artifacts import Artifact, read_artifact
+from ..errors import ArtifactError, ConfigError
+
+__all__ = [
+    "HoldTables",
+    "ControllerTables",
+    "read_controller",
+    "controller_tables",
+    "check_c_name",
+    "C_KEYWORDS",
+]
+
+#: Datasets a design artifact must have for an export.
+REQUIRED = ("t_samples", "u_nominal", "x_nominal", "y_nominal", "Phi", "Gamma", "C", "L", "H", "dxhat0")
+#: Datasets of the stationary law after t_f (optional: designs without ``design.hold`` lack them).
+HOLD_REQUIRED = ("hold/x_eq", "hold/u_eq", "hold/y_eq", "hold/Phi", "hold/Gamma", "hold/C", "hold/L", "hold/H")
+
+C_KEYWORDS = frozenset(
+    "auto break case char const continue default do double else enum extern float for goto if inline int "
+    "long register restrict return short signed sizeof static struct switch typedef union unsigned void "
+    "volatile while _Bool _Complex _Imaginary".split()
+)
+_IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+
+
+def check_c_name(name: str) -> str:
+    """``name`` if it can prefix every C identifier of the export, else a ConfigError naming ``--name``.
+
+    It must be a C identifier, not a keyword, not reserved (``_`` followed
+    by a capital or a second ``_``) and at most 40 characters (the longest
+    derived name then stays within the 63 significant characters C99
+    guarantees for internal identifiers).
+    """
+    if not isinstance(name, str) or not _IDENT.match(name):
+        raise ConfigError(f"{name!r} is not a C identifier (letters, digits and _, not starting with a digit)",
+                          key="--name")
+    if name in C_KEYWORDS:
+        raise ConfigError(f"{name!r} is a C keyword", key="--name")
+    if re.match(r"_[A-Z_]", name):
+        raise ConfigError(f"{name!r} is reserved in C (starts with _ and a capital or a second _)", key="--name")
+    if len(name) > 40:
+        raise ConfigError(f"{name!r} is longer than 40 characters", key="--name")
+    return name
+
+
+def _frozen(a) -> NDArray:
+    arr = np.ascontiguousarray(a, dtype=float)
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class HoldTables:
+    """The stationary digital LQG about ``x_final`` that continues after ``t_N``.
+
+    Attributes
+    ----------
+    x_eq : ndarray, shape (n,)
+    u_eq : ndarray, shape (m,)
+        ``f(x_eq, u_eq) = 0``.
+    y_eq : ndarray, shape (p,)
+        ``g(x_eq)``.
+    Phi : ndarray, shape (n, n)
+    Gamma : ndarray, shape (n, m)
+    C : ndarray, shape (p, n)
+    L : ndarray, shape (m, n)
+    H : ndarray, shape (n, p)
+    A : ndarray, shape (n, n)
+        ``Phi - H C``.
+    F : ndarray, shape (n, n)
+        ``Phi - Gamma L - H C``.
+    """
+
+    x_eq: NDArray
+    u_eq: NDArray
+    y_eq: NDArray
+    Phi: NDArray
+    Gamma: NDArray
+    C: NDArray
+    L: NDArray
+    H: NDArray
+    A: NDArray
+    F: NDArray
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerTables:
+    """Everything the on-line compensator needs, time along the FIRST axis (as in the artifact).
+
+    Attributes
+    ----------
+    t_samples : ndarray, shape (N+1,)
+    sample_time : float
+        ``T`` (the sampling instants are equidistant).
+    u_nominal : ndarray, shape (N, m)
+    y_nominal : ndarray, shape (N, p)
+    x_nominal : ndarray, shape (N+1, n)
+        Nominal state at the samples (not needed on-line; for plots and
+        for ``x_hat = x0 + xhat``).
+    dxhat0 : ndarray, shape (n,)
+    Phi, Gamma, C, L, H : ndarray
+        Shapes (N, n, n), (N, n, m), (N, p, n), (N, m, n), (N, n, p).
+    A : ndarray, shape (N, n, n)
+        ``Phi_k - H_k C_k``, computed exactly as :mod:`dlqg_cli.simulate` does.
+    F : ndarray, shape (N, n, n)
+        ``Phi_k - Gamma_k L_k - H_k C_k``.
+    u_limit : ndarray, shape (m,), or None
+        Saturation ``|u_i| <= u_limit_i`` (``simulation.u_limit`` of the design's config).
+    hold : HoldTables or None
+    names : dict
+        ``state_names``, ``input_names``, ``output_names`` and their units, if the artifact has them.
+    source : Path
+        The design artifact.
+    sha256 : str
+        Of the design artifact.
+    method : str
+    """
+
+    t_samples: NDArray
+    sample_time: float
+    u_nominal: NDArray
+    y_nominal: NDArray
+    x_nominal: NDArray
+    dxhat0: NDArray
+    Phi: NDArray
+    Gamma: NDArray
+    C: NDArray
+    L: NDArray
+    H: NDArray
+    A: NDArray
+    F: NDArray
+    u_limit: NDArray | None
+    hold: HoldTables | None
+    names: dict
+    source: Path
+    sha256: str
+    method: str
+
+    @property
+    def N(self) -> int:
+        return self.u_nominal.shape[0]
+
+    @property
+    def n(self) -> int:
+        return self.Phi.shape[1]
+
+    @property
+    def m(self) -> int:
+        return self.u_nominal.shape[1]
+
+    @property
+    def p(self) -> int:
+        return self.y_nominal.shape[1]
+
+    @property
+    def saturated(self) -> bool:
+        """Whether the inputs are clipped (then the update needs ``A`` and ``Gamma``)."""
+        return self.u_limit is not None
+
+    @property
+    def multiply_adds(self) -> int:
+        """Multiply-adds per sample, input and update together (see the module docstring)."""
+        n, m, p = self.n, self.m, self.p
+        if self.saturated:
+            return n * (n + m + p) + 2 * m * n
+        return n * (n + p) + m * n
+
+    def online_tables(self) -> dict[str, NDArray]:
+        """The tables the C code stores, by their suffix (``NAME_<key>``)."""
+        tabs: dict[str, NDArray] = {"u0": self.u_nominal, "y0": self.y_nominal, "L": self.L, "H": self.H,
+                                    "dxhat0": self.dxhat0}
+        if self.saturated:
+            tabs |= {"A": self.A, "Gamma": self.Gamma, "u_limit": self.u_limit}
+        else:
+            tabs["F"] = self.F
+        if self.hold is not None:
+            h = self.hold
+            tabs |= {"hold_u0": h.u_eq, "hold_y0": h.y_eq, "hold_L": h.L, "hold_H": h.H}
+            tabs |= {"hold_A": h.A, "hold_Gamma": h.Gamma} if self.saturated else {"hold_F": h.F}
+        return tabs
+
+    def table_bytes(self, precision: str = "double") -> int:
+        """Bytes of the C tables (``static const``) for ``precision`` ``double`` (8) or ``float`` (4)."""
+        size = {"double": 8, "float": 4}[precision]
+        return size * sum(int(a.size) for a in self.online_tables().values())
+
+    def arrays(self) -> dict[str, NDArray]:
+        """Every compensator array by its export name, time first (the .mat and JSON content)."""
+        out = {
+            "t_samples": self.t_samples, "u_nominal": self.u_nominal, "y_nominal": self.y_nominal,
+            "x_nominal": self.x_nominal, "dxhat0": self.dxhat0, "Phi": self.Phi, "Gamma": self.Gamma,
+            "C": self.C, "L": self.L, "H": self.H, "A": self.A, "F": self.F,
+        }
+        if self.u_limit is not None:
+            out["u_limit"] = self.u_limit
+        if self.hold is not None:
+            for name in ("x_eq", "u_eq", "y_eq", "Phi", "Gamma", "C", "L", "H", "A", "F"):
+                out[f"hold_{name}"] = getattr(self.hold, name)
+        return out
+
+
+def _u_limit(art: Artifact, m: int) -> NDArray | None:
+    try:
+        doc = tomllib.loads(art.config_toml) if art.config_toml else {}
+    except tomllib.TOMLDecodeError as exc:
+        raise ArtifactError(art.path, f"its config_toml is not valid TOML ({exc})") from None
+    lim = doc.get("simulation", {}).get("u_limit")
+    if lim is None:
+        return None
+    lim = np.atleast_1d(np.asarray(lim, dtype=float))
+    if lim.shape != (m,) or not np.all(lim > 0):
+        raise ArtifactError(art.path, f"simulation.u_limit in its config_toml is {lim.tolist()}, "
+                                      f"expected {m} positive numbers")
+    return _frozen(lim)
+
+
+def _hold(art: Artifact, n: int, m: int, p: int) -> HoldTables | None:
+    present = [k for k in HOLD_REQUIRED if k in art]
+    if not present:
+        return None
+    if len(present) < len(HOLD_REQUIRED):
+        missing = sorted(set(HOLD_REQUIRED) - set(present))
+        raise ArtifactError(art.path, f"incomplete hold group: missing {', '.join(missing)}")
+    g = {k.split("/", 1)[1]: np.asarray(art[k], dtype=float) for k in HOLD_REQUIRED}
+    shapes = {"x_eq": (n,), "u_eq": (m,), "y_eq": (p,), "Phi": (n, n), "Gamma": (n, m), "C": (p, n),
+              "L": (m, n), "H": (n, p)}
+    for k, shape in shapes.items():
+        if g[k].shape != shape:
+            raise ArtifactError(art.path, f"hold/{k} has shape {g[k].shape}, expected {shape}")
+    A = g["Phi"] - g["H"] @ g["C"]
+    return HoldTables(**{k: _frozen(v) for k, v in g.items()}, A=_frozen(A), F=_frozen(A - g["Gamma"] @ g["L"]))
+
+
+def controller_tables(art: Artifact) -> ControllerTables:
+    """The on-line tables of a design artifact (see the module docstring).
+
+    Raises
+    ------
+    ArtifactError
+        Inconsistent shapes, non-finite entries or sampling instants that are
+        not equidistant (the C API has one ``SAMPLE_TIME``).
+    """
+    d = {k: np.asarray(art[k], dtype=float) for k in REQUIRED}
+    t = d["t_samples"]
+    if t.ndim != 1 or t.size < 2:
+        raise ArtifactError(art.path, f"t_samples has shape {t.shape}, expected (N+1,) with N >= 1")
+    N = t.size - 1
+    if d["u_nominal"].ndim != 2 or d["y_nominal"].ndim != 2 or d["Phi"].ndim != 3:
+        raise ArtifactError(art.path, "u_nominal, y_nominal and Phi must be stacked in time (2-D, 2-D, 3-D)")
+    n, m, p = d["Phi"].shape[1], d["u_nominal"].shape[1], d["y_nominal"].shape[1]
+    shapes = {"u_nominal": (N, m), "y_nominal": (N, p), "x_nominal": (N + 1, n), "dxhat0": (n,),
+              "Phi": (N, n, n), "Gamma": (N, n, m), "C": (N, p, n), "L": (N, m, n), "H": (N, n, p)}
+    for k, shape in shapes.items():
+        if d[k].shape != shape:
+            raise ArtifactError(art.path, f"{k} has shape {d[k].shape}, expected {shape} (N={N}, n={n}, m={m}, "
+                                          f"p={p})")
+    for k, v in d.items():
+        if not np.all(np.isfinite(v)):
+            raise ArtifactError(art.path, f"{k} has non-finite entries")
+    T = np.diff(t)
+    if not np.all(T > 0) or np.max(np.abs(T - T[0])) > 1e-9 * T[0]:
+        # 1e-9: equidistant grids are t_0 + k T in floating point, off by a few ulp only
+        raise ArtifactError(art.path, "its sampling instants are not equidistant: the export has one sample time")
+    # exactly the products dlqg simulate forms (per k, the same BLAS call), so the tables agree to the bit
+    A = np.stack([d["Phi"][k] - d["H"][k] @ d["C"][k] for k in range(N)])
+    F = np.stack([A[k] - d["Gamma"][k] @ d["L"][k] for k in range(N)])
+    names = {k: list(art.attrs[k]) for k in ("state_names", "input_names", "output_names", "state_units",
+                                            "input_units", "output_units") if k in art.attrs}
+    return ControllerTables(
+        t_samples=_frozen(t), sample_time=float((t[-1] - t[0]) / N),
+        **{k: _frozen(d[k]) for k in shapes}, A=_frozen(A), F=_frozen(F),
+        u_limit=_u_limit(art, m), hold=_hold(art, n, m, p), names=names, source=art.path, sha256=art.sha256,
+        method=str(art.attrs.get("method", "")),
+    )
+
+
+def read_controller(path: str | Path) -> ControllerTables:
+    """Read a design artifact (``dlqg design``) into :class:`ControllerTables`."""
+    return controller_tables(read_artifact(path, "design", REQUIRED))
