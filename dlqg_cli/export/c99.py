@@ -52,8 +52,10 @@ class CSource:
 
 def _literal(x: float, precision: str) -> str:
     if precision == "float":
-        s = np.format_float_scientific(np.float32(x), unique=True, trim="-", exp_digits=2)
-        return s.replace("e+", "e") + "f"
+        s = str(np.float32(x))  # shortest string that reads back to the same float
+        if "e" not in s and "." not in s:
+            s += ".0"
+        return s + "f"
     s = repr(float(x))  # shortest string that reads back to the same double
     if "e" not in s and "." not in s and "inf" not in s and "nan" not in s:
         s += ".0"
@@ -169,6 +171,10 @@ def c_source(tables: ControllerTables, name: str = "dlqg_controller", precision:
 #ifndef {P}_H_INCLUDED
 #define {P}_H_INCLUDED
 
+#ifdef __cplusplus
+extern "C" {{
+#endif
+
 #define {P}_N_STATES {n}
 #define {P}_N_INPUTS {m}
 #define {P}_N_OUTPUTS {p}
@@ -196,6 +202,10 @@ int {name}_input(const {name}_state *s, {real} u[{P}_N_INPUTS]);
 
 /* After y_k: xhat_k+1 from xhat_k and y_k, then k += 1. */
 int {name}_update({name}_state *s, const {real} y[{P}_N_OUTPUTS]);
+
+#ifdef __cplusplus
+}}
+#endif
 
 #endif /* {P}_H_INCLUDED */
 """

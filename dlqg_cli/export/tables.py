@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from .. import __version__
 from ..artifacts import Artifact, read_artifact
 from ..errors import ArtifactError, ConfigError
 
@@ -44,6 +45,8 @@ __all__ = [
     "read_controller",
     "controller_tables",
     "check_c_name",
+    "readme_text",
+    "TIME_FIRST",
     "C_KEYWORDS",
 ]
 
@@ -51,6 +54,9 @@ __all__ = [
 REQUIRED = ("t_samples", "u_nominal", "x_nominal", "y_nominal", "Phi", "Gamma", "C", "L", "H", "dxhat0")
 #: Datasets of the stationary law after t_f (optional: designs without ``design.hold`` lack them).
 HOLD_REQUIRED = ("hold/x_eq", "hold/u_eq", "hold/y_eq", "hold/Phi", "hold/Gamma", "hold/C", "hold/L", "hold/H")
+
+#: Arrays indexed by time along their first axis in :meth:`ControllerTables.arrays`.
+TIME_FIRST = ("t_samples", "u_nominal", "y_nominal", "x_nominal", "Phi", "Gamma", "C", "L", "H", "A", "F")
 
 C_KEYWORDS = frozenset(
     "auto break case char const continue default do double else enum extern float for goto if inline int "
@@ -314,3 +320,48 @@ def controller_tables(art: Artifact) -> ControllerTables:
 def read_controller(path: str | Path) -> ControllerTables:
     """Read a design artifact (``dlqg design``) into :class:`ControllerTables`."""
     return controller_tables(read_artifact(path, "design", REQUIRED))
+
+
+def readme_text(tables: ControllerTables, layout: str) -> str:
+    """The update law and the layout, for the ``readme`` of the .mat and JSON files.
+
+    ``layout`` is ``"matlab"`` (time last, 1-based) or ``"time-first"`` (0-based).
+    """
+    sat = tables.saturated
+    if layout == "matlab":
+        ix, xh0 = (lambda a, dims: f"{a}({dims}k)"), "xhat = dxhat0"
+        loop = "for k = 1:N  (MATLAB index k is sample k-1 at time t_samples(k))"
+        idx = "Time is the LAST index: L(:,:,k) is the gain of sample k-1; u_nominal(:,k), y_nominal(:,k)."
+    else:
+        ix, xh0 = (lambda a, dims: f"{a}[k]"), "xhat = dxhat0"
+        loop = "for k = 0 .. N-1  (sample k at time t_samples[k])"
+        idx = "Time is the FIRST index: L[k] is the m x n gain of sample k; u_nominal[k], y_nominal[k]."
+    u0, y0 = ix("u_nominal", ":,"), ix("y_nominal", ":,")
+    L, H, F, A, G = (ix(a, ":,:,") for a in ("L", "H", "F", "A", "Gamma"))
+    lines = [
+        f"Digital LQG compensator exported by dlqg {__version__} from {tables.source.name} "
+        f"(method {tables.method or '?'}): N = {tables.N} samples of T = {tables.sample_time!r} s, "
+        f"n = {tables.n} states, m = {tables.m} inputs, p = {tables.p} outputs.",
+        idx,
+        "xhat is the predicted deviation dxhat_k of the state from its nominal x0(t_k).",
+        f"Start: {xh0}.  {loop}:",
+        f"  u    = {u0} - {L} * xhat;      apply u at t_k (zero-order hold): it needs no y of sample k",
+    ]
+    if sat:
+        lines += [f"  u    = min(max(u, -u_limit), u_limit);   saturation as configured (simulation.u_limit)",
+                  f"  y    = the measurement at t_k",
+                  f"  xhat = {A} * xhat + {G} * (u - {u0}) + {H} * (y - {y0});"]
+    else:
+        lines += [f"  y    = the measurement at t_k",
+                  f"  xhat = {F} * xhat + {H} * (y - {y0});"]
+    lines += [
+        "F = Phi - Gamma L - H C and A = Phi - H C; the general update (also under saturation) is "
+        "xhat = A xhat + Gamma (u - u_nominal) + H (y - y_nominal).",
+    ]
+    if tables.hold is not None:
+        lines += ["After the N samples the same law continues for ever with the stationary tables hold_L, hold_H, "
+                  "hold_F (hold_A, hold_Gamma), nominal input hold_u_eq and output hold_y_eq: it holds x_final = "
+                  "hold_x_eq (f(hold_x_eq, hold_u_eq) = 0)."]
+    else:
+        lines += ["After the N samples the compensator ends (no hold law: design.hold = false)."]
+    return "\n".join(lines)
