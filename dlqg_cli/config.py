@@ -126,6 +126,8 @@ KEYS: dict[str, dict[str, Key]] = {
     "design": {
         "method": _k("str", "digital", "'digital' (the paper), 'discrete' or 'emulated'", choices=METHODS),
         "rtol": _k("float+", 1e-6, "warn when the predicted cost or a gain is uncertain beyond this (relative)"),
+        "hold": _k("bool", False, "append the stationary digital LQG that holds trajectory.x_final after t_f "
+                                  "(x_final must be an equilibrium)"),
     },
     "simulation": {
         "runs": _k("int", 1000, "number of Monte-Carlo runs"),
@@ -235,6 +237,7 @@ class LinearizeConfig(_Section):
 class DesignConfig(_Section):
     method: str = "digital"
     rtol: float = 1e-6
+    hold: bool = False
 
 
 @dataclass(frozen=True, eq=False)

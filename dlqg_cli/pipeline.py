@@ -285,6 +285,12 @@ def design_file(
         data["integral_error"] = ii.error
     if d.regulator_weights is not None:
         data["Qd"], data["Md"], data["Rd"] = d.regulator_weights
+    if cfg.design.hold:  # the stationary law after t_f (dlqg_cli.hold), an optional group
+        from .hold import hold_design
+
+        t = lin["t_samples"]
+        data |= hold_design(cfg.design_model(), cfg.trajectory.x_final, float((t[-1] - t[0]) / (t.size - 1)),
+                            cost.Q0, cost.R0, Xi, noise.Theta, float(t[-1])).datasets()
     units = {k: lin.units[k] for k in ("t_samples", "u_nominal", "x_nominal", "x_nodes", "y_nominal")
              if k in lin.units}
     units |= {"dxhat0": units.get("x_nominal", ""), "dx_mean_predicted": units.get("x_nominal", "")}
@@ -312,13 +318,15 @@ def simulate_file(
     runs: int | None = None,
     seed: int | None = None,
     open_loop: bool = False,
+    hold_time: float | None = None,
     command: str = "",
     progress: Progress = None,
 ) -> tuple[Path, Any]:
     """``dlqg simulate``: Monte-Carlo runs of the nonlinear plant under the compensator.
 
-    ``runs`` and ``seed`` override ``[simulation]``. Returns the path
-    written and the :class:`~dlqg_cli.simulate.SimulationResult`.
+    ``runs`` and ``seed`` override ``[simulation]``; ``hold_time`` (seconds)
+    runs the design's hold law (``design.hold``) that long after ``t_f``.
+    Returns the path written and the :class:`~dlqg_cli.simulate.SimulationResult`.
     """
     from .checks import as_int
     from .noise import plant_noise
@@ -335,19 +343,31 @@ def simulate_file(
     comp = Compensator(t_samples=ctrl["t_samples"], substeps=s, u_nominal=ctrl["u_nominal"],
                        x_nominal=ctrl["x_nodes"], y_nominal=ctrl["y_nominal"], Phi=ctrl["Phi"],
                        Gamma=ctrl["Gamma"], C=ctrl["C"], L=ctrl["L"], H=ctrl["H"], dxhat0=ctrl["dxhat0"])
+    hold = None
+    if hold_time is not None:
+        from .hold import extend_compensator, hold_from_artifact, hold_samples
+
+        hold = hold_from_artifact(ctrl)
+        if hold is None:
+            raise ConfigError(f"{ctrl.path} has no hold law: design it with design.hold = true", key="--hold-time")
+        hold = (hold, hold_samples(hold_time, hold.sample_time))
+        comp = extend_compensator(comp, *hold)
     truth, noise_differs = plant_noise(noise, sim)  # [noise] with the [simulation] overrides
     unc = Uncertainty(**truth, Xi_convention=noise.Xi_convention)
     plant = cfg.simulation_plant()
     res = simulate(plant, comp, unc, cost.Q0, cost.R0, cost.F0, runs=runs, seed=seed, open_loop=open_loop,
                    u_limit=sim.u_limit, noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
                    store_runs=sim.store_runs, workers=sim.workers, engine=sim.engine, progress=progress)
-    predicted = float(ctrl.attr("expected_cost")) if not open_loop else _open_loop_prediction(ctrl, cfg)
+    if hold is not None:
+        predicted = _held_prediction(ctrl, cfg, *hold, open_loop)
+    else:
+        predicted = float(ctrl.attr("expected_cost")) if not open_loop else _open_loop_prediction(ctrl, cfg)
     se = res.cost_standard_error
     z = (res.mean_cost - predicted) / se if se and np.isfinite(se) and se > 0 else float("nan")
     su, iu, ou = plant.state_units, plant.input_units, plant.output_units
     data = {
-        "t_samples": res.t_samples, "t_nodes": res.t_nodes, "x_nominal": ctrl["x_nominal"], "x_nodes": ctrl["x_nodes"],
-        "u_nominal": ctrl["u_nominal"], "runs/cost": res.cost, "runs/final_error": res.final_error,
+        "t_samples": res.t_samples, "t_nodes": res.t_nodes, "x_nominal": comp.x_nominal[::s], "x_nodes": comp.x_nominal,
+        "u_nominal": comp.u_nominal, "runs/cost": res.cost, "runs/final_error": res.final_error,
         "runs/max_deviation": res.max_deviation, "runs/peak_input": res.peak_input,
         "dx_mean": res.dx_mean, "dx_second_moment": res.dx_second_moment,
         "stored/x": res.x, "stored/u": res.u, "stored/y": res.y, "stored/xhat": res.xhat,
@@ -384,6 +404,21 @@ def _open_loop_prediction(ctrl: Artifact, cfg: Config) -> float:
     noise, cost = cfg.noise, cfg.cost
     moments = expected_cost_moments(ii, np.zeros_like(ctrl["L"]), ctrl["H"], ctrl["C"], noise.Theta,
                                     noise.Sigma0, ctrl["dxhat0"], cost.F0)
+    return float(moments.cost)
+
+
+def _held_prediction(ctrl: Artifact, cfg: Config, hold: Any, samples: int, open_loop: bool) -> float:
+    """Linear prediction of the cost with ``samples`` samples of the hold law after t_f (moment propagation)."""
+    from .design import IntervalIntegrals, expected_cost_moments
+    from .hold import extend_integrals
+
+    ii = extend_integrals(IntervalIntegrals(**{k: ctrl[k] for k in ("Phi", "Gamma", "Qk", "Mk", "Rk", "Wk", "Vk")}),
+                          hold, samples)
+    cat = lambda a, h: np.concatenate([a, np.broadcast_to(h, (samples,) + h.shape)])  # noqa: E731
+    L = cat(ctrl["L"], hold.L)
+    moments = expected_cost_moments(ii, np.zeros_like(L) if open_loop else L, cat(ctrl["H"], hold.H),
+                                    cat(ctrl["C"], hold.C), cfg.noise.Theta, cfg.noise.Sigma0, ctrl["dxhat0"],
+                                    cfg.cost.F0)
     return float(moments.cost)
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Optional
 
 import typer
 
@@ -23,6 +23,9 @@ def simulate_command(
     runs: RunsOpt = None,
     seed: SeedOpt = None,
     open_loop: Annotated[bool, typer.Option("--open-loop", help="Apply the ideal input only (paper figure 9).")] = False,
+    hold_time: Annotated[Optional[float], typer.Option(
+        "--hold-time", metavar="SECONDS", help="Also run the design's hold law (design.hold = true) this long "
+        "after t_f.", show_default=False)] = None,
     set_: SetOpt = None,
     json_: JsonOpt = False,
 ) -> None:
@@ -46,7 +49,7 @@ def simulate_command(
     cfg = load_config(config, set_ or ())
     with progress_bar("simulate", total=runs or cfg.simulation.runs) as bar:
         path, res = simulate_file(cfg, controller, output, runs=runs, seed=seed, open_loop=open_loop,
-                                  command=command_line(ctx), progress=bar)
+                                  hold_time=hold_time, command=command_line(ctx), progress=bar)
     se = res.cost_standard_error
     spread = " (one run: no standard error)" if math.isnan(se) else f" ± {se:.2g} (standard error)"
     stderr_console().print(f"simulate{' (open loop)' if open_loop else ''}: {res.runs} run{'s' * (res.runs != 1)}, "
