@@ -281,6 +281,7 @@ OVERRIDES: dict[str, tuple[str, str, tuple[str, ...], Any]] = {
     "linearize.substeps": ("angles", "20", (), 20),
     "design.method": ("angles", "discrete", (), "discrete"),
     "design.rtol": ("angles", "1e-4", (), 1e-4),
+    "design.hold": ("angles", "true", (), True),
     "simulation.runs": ("angles", "10", (), 10),
     "simulation.seed": ("angles", "7", (), 7),
     "simulation.store_runs": ("angles", "0", (), 0),

@@ -262,13 +262,17 @@ def test_cli_prints_the_paths_and_the_figures(ibm, tmp_path):
     assert doc["file0"] == str(tmp_path / "dlqg_controller.json") and doc["multiply_adds"] == 32
 
 
-def _fails(args: list[str], code: int, needle: str, out: Path) -> None:
-    # through the console script: typer's own usage errors are one line there too
-    proc = subprocess.run([sys.executable, "-m", "dlqg_cli", *args], capture_output=True, text=True)
-    assert proc.returncode == code, proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], proc.stderr
-    assert proc.stdout == ""
+def _fails(args: list[str], code: int, needle: str, out: Path, console_script: bool = False) -> None:
+    if console_script:  # typer's own usage errors are one line only through the console script
+        proc = subprocess.run([sys.executable, "-m", "dlqg_cli", *args], capture_output=True, text=True)
+        rc, stdout, stderr = proc.returncode, proc.stdout, proc.stderr
+    else:
+        r = runner.invoke(app, args)
+        rc, stdout, stderr = r.exit_code, r.stdout, r.stderr
+    assert rc == code, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], stderr
+    assert stdout == "" and "Traceback" not in stderr
     assert not out.exists() or not any(out.iterdir()), "something was written"
 
 
@@ -278,9 +282,10 @@ def test_bad_input_is_one_line_and_writes_nothing(ibm, tmp_path):
     _fails(["export", str(ibm["simulation"]), "--format", "c", "-o", str(out)], 3,
            "is a 'simulate' artifact, expected 'design'", out)
     _fails(["export", str(tmp_path / "none.h5"), "--format", "c", "-o", str(out)], 3, "no such file", out)
-    _fails(["export", ctrl, "--format", "fortran", "-o", str(out)], 2, "fortran", out)
-    _fails(["export", ctrl, "--format", "c", "--precision", "half", "-o", str(out)], 2, "half", out)
-    for bad in ("2fast", "my-ctl", "int", "_Reserved", "a b"):
+    _fails(["export", ctrl, "--format", "fortran", "-o", str(out)], 2, "fortran", out, console_script=True)
+    _fails(["export", ctrl, "--format", "c", "--precision", "half", "-o", str(out)], 2, "half", out,
+           console_script=True)
+    for bad in ("2fast", "my-ctl", "int", "_Reserved", "a b", "x" * 41):
         _fails(["export", ctrl, "--format", "c", "--name", bad, "-o", str(out)], 2, "--name", out)
     _fails(["export", ctrl, "--format", "mat", "--precision", "float", "-o", str(out)], 2, "--precision", out)
     blocker = tmp_path / "file"
@@ -288,6 +293,7 @@ def test_bad_input_is_one_line_and_writes_nothing(ibm, tmp_path):
     _fails(["export", ctrl, "--format", "c", "-o", str(blocker)], 2, str(blocker), out)
     _fails(["export", ctrl, "--format", "json", "-o", str(blocker / "sub")], 2, str(blocker / "sub"), out)
     _fails(["export", ctrl, "--format", "c", "-o", "/proc/dlqg_export"], 2, "/proc/dlqg_export", out)
+    assert blocker.read_text() == "not a directory"
 
 
 def test_a_failed_write_leaves_no_partial_pair(ibm, tmp_path, monkeypatch):
