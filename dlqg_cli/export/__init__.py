@@ -74,7 +74,7 @@ def export_controller(controller: str | Path, fmt: str, outdir: str | Path, *, n
     ArtifactError
         Not a design artifact, or an inconsistent one (exit 3).
     """
-    from ..artifacts import atomic_path, read_artifact
+    from ..artifacts import atomic_path, check_output, read_artifact
     from .tables import REQUIRED, check_c_name, controller_tables
 
     if fmt not in FORMATS:
@@ -85,9 +85,7 @@ def export_controller(controller: str | Path, fmt: str, outdir: str | Path, *, n
         raise ConfigError("float applies to --format c only (the .mat and JSON files hold doubles)",
                           key="--precision")
     check_c_name(name)
-    outdir = Path(outdir)
-    if outdir.exists() and not outdir.is_dir():
-        raise ConfigError("is not a directory", source=str(outdir))
+    outdir = check_output(outdir, [controller], kind="directory")
     art = read_artifact(controller, "design", REQUIRED)
     tables = controller_tables(art)
     deviation = None
