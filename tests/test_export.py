@@ -312,3 +312,21 @@ def test_a_failed_write_leaves_no_partial_pair(ibm, tmp_path, monkeypatch):
     with pytest.raises(KeyboardInterrupt):
         export_controller(ibm["controller"], "c", tmp_path)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_readme_loop_compiles_against_an_export_and_runs_the_horizon(ibm, tmp_path):
+    import re
+
+    loop = re.search(r"```c\n(.*?)\n```", (ROOT / "README.md").read_text(), re.S).group(1)
+    export_controller(ibm["controller"], "c", tmp_path)
+    (tmp_path / "main.c").write_text(
+        '#include "dlqg_controller.h"\n'
+        "static int samples;\n"
+        "static void wait_for_sample(void) { samples += 1; }\n"
+        "static void write_actuators(const dlqg_controller_real *u) { (void)u; }\n"
+        "static void read_sensors(dlqg_controller_real *y) { y[0] = 0.0; y[1] = 0.0; }\n"
+        f"int main(void)\n{{\n{loop}\n    return samples == DLQG_CONTROLLER_N_SAMPLES ? 0 : 1;\n}}\n")
+    exe = tmp_path / "loop"
+    subprocess.run([compiler(), "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", str(tmp_path / "main.c"),
+                    str(tmp_path / "dlqg_controller.c"), "-o", str(exe)], check=True, capture_output=True)
+    assert subprocess.run([str(exe)]).returncode == 0  # the loop ran the N samples and stopped at the horizon
