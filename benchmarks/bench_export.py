@@ -59,7 +59,8 @@ def main() -> None:
         for fmt, precision in (("c", "double"), ("c", "float"), ("mat", "double"), ("json", "double")):
             out = d / f"out_{fmt}_{precision}"
             dt = median_time(lambda: export_controller(ctrl, fmt, out, precision=precision), 9)
-            print(f"{'export ' + fmt + ' ' + precision + ' (library)':<34s} {dt * 1e3:12.2f} {dt / base:8.2f}  < 500 ms")
+            what = f"export {fmt} {precision} (library)"
+            print(f"{what:<34s} {dt * 1e3:12.2f} {dt / base:8.2f}  < 500 ms")
         cmd = [sys.executable, "-m", "dlqg_cli", "export", str(ctrl), "--format", "c", "-o", str(d / "cli")]
         dt = median_time(lambda: subprocess.run(cmd, check=True, capture_output=True), 5)
         print(f"{'dlqg export --format c (process)':<34s} {dt * 1e3:12.2f} {dt / base:8.2f}  < 500 ms")

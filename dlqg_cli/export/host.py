@@ -17,7 +17,52 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["STRICT_FLAGS", "compiler", "compile_object", "HostController"]
+__all__ = ["STRICT_FLAGS", "compiler", "compile_object", "HostController", "CSampleController"]
+
+_BATCH = """\
+/* host-side batch wrapper of {name} (written by dlqg_cli.export.host for tests; not part of the export) */
+#include "{name}.h"
+
+int {name}_host_batch_init({name}_state *s, int runs);
+int {name}_host_batch_input({name}_state *s, int runs, {name}_real *u);
+int {name}_host_batch_update({name}_state *s, int runs, const {name}_real *y);
+int {name}_host_batch_xhat({name}_state *s, int runs, {name}_real *x);
+
+int {name}_host_batch_init({name}_state *s, int runs)
+{{
+    int r;
+    for (r = 0; r < runs; ++r) {name}_init(&s[r]);
+    return 0;
+}}
+
+int {name}_host_batch_input({name}_state *s, int runs, {name}_real *u)
+{{
+    int r, rc;
+    for (r = 0; r < runs; ++r) {{
+        rc = {name}_input(&s[r], u + (long)r * {P}_N_INPUTS);
+        if (rc != 0) return rc;
+    }}
+    return 0;
+}}
+
+int {name}_host_batch_update({name}_state *s, int runs, const {name}_real *y)
+{{
+    int r, rc;
+    for (r = 0; r < runs; ++r) {{
+        rc = {name}_update(&s[r], y + (long)r * {P}_N_OUTPUTS);
+        if (rc != 0) return rc;
+    }}
+    return 0;
+}}
+
+int {name}_host_batch_xhat({name}_state *s, int runs, {name}_real *x)
+{{
+    int r, i;
+    for (r = 0; r < runs; ++r)
+        for (i = 0; i < {P}_N_STATES; ++i) x[(long)r * {P}_N_STATES + i] = s[r].xhat[i];
+    return 0;
+}}
+"""
 
 #: What the generated C must compile under without a warning.
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
@@ -59,11 +104,15 @@ class HostController:
 
     def __init__(self, directory: str | Path, name: str, precision: str, n: int, m: int, p: int):
         directory = Path(directory)
-        self.n, self.m, self.p = n, m, p
+        self.name, self.n, self.m, self.p = name, n, m, p
         self.real = ctypes.c_double if precision == "double" else ctypes.c_float
         self.dtype = np.float64 if precision == "double" else np.float32
+        # a batch wrapper beside the export: one call per sample for all runs, not one per run
+        batch = directory / f"{name}_host_batch.c"
+        batch.write_text(_BATCH.format(name=name, P=name.upper()))
         lib = directory / f"lib{name}_{precision}.so"
-        _run([compiler(), *STRICT_FLAGS, "-O2", "-shared", "-fPIC", str(directory / f"{name}.c"), "-o", str(lib)])
+        _run([compiler(), *STRICT_FLAGS, "-O2", "-shared", "-fPIC", str(directory / f"{name}.c"), str(batch),
+              "-o", str(lib)])
         self.lib = ctypes.CDLL(str(lib.resolve()))
 
         class State(ctypes.Structure):
@@ -79,6 +128,12 @@ class HostController:
         self._input.argtypes = [ctypes.POINTER(State), ctypes.POINTER(self.real)]
         self._update.restype = ctypes.c_int
         self._update.argtypes = [ctypes.POINTER(State), ctypes.POINTER(self.real)]
+        self._batch = {}
+        for fn in ("init", "input", "update", "xhat"):
+            f = getattr(self.lib, f"{name}_host_batch_{fn}")
+            f.restype = ctypes.c_int
+            f.argtypes = [ctypes.POINTER(State), ctypes.c_int] + ([] if fn == "init" else [ctypes.c_void_p])
+            self._batch[fn] = f
 
     # -- one run -------------------------------------------------------------------
     def state(self):
@@ -99,6 +154,42 @@ class HostController:
         return self._update(ctypes.byref(s), yy)
 
     # -- batches -------------------------------------------------------------------
+    def batch(self, runs: int):
+        """``runs`` fresh states, as a ctypes array."""
+        states = (self.State * runs)()
+        self._batch["init"](states, runs)
+        return states
+
+    def batch_input(self, states) -> NDArray:
+        """``u`` (runs, m) of every state; raises RuntimeError on a non-zero return code."""
+        u = np.empty((len(states), self.m), dtype=self.dtype)
+        self._check(self._batch["input"](states, len(states), u.ctypes.data), "input")
+        return u.astype(float)
+
+    def batch_update(self, states, y: ArrayLike) -> None:
+        """Update every state with its row of ``y`` (runs, p)."""
+        yy = np.ascontiguousarray(y, dtype=self.dtype)
+        self._check(self._batch["update"](states, len(states), yy.ctypes.data), "update")
+
+    def batch_xhat(self, states) -> NDArray:
+        """``xhat`` (runs, n) of every state."""
+        x = np.empty((len(states), self.n), dtype=self.dtype)
+        self._batch["xhat"](states, len(states), x.ctypes.data)
+        return x.astype(float)
+
+    @staticmethod
+    def _check(rc: int, what: str) -> None:
+        if rc != 0:
+            raise RuntimeError(f"the C controller's {what} returned {rc}")
+
+    def sample_controller(self, x_samples: ArrayLike) -> "CSampleController":
+        """This controller as the per-sample controller object ``dlqg simulate`` can run.
+
+        ``x_samples`` (K+1, n) is the nominal state at the samples, for the
+        estimates ``x0(t_k) + xhat_k`` the simulation stores.
+        """
+        return CSampleController(self, np.asarray(x_samples, dtype=float))
+
     def replay(self, y: ArrayLike) -> tuple[NDArray, NDArray]:
         """Feed measurement records ``y`` (R, K, p); the inputs (R, K, m) and states (R, K+1, n).
 
@@ -111,14 +202,44 @@ class HostController:
         R, K, _ = y.shape
         u = np.empty((R, K, self.m))
         x = np.empty((R, K + 1, self.n))
-        for r in range(R):
-            s = self.state()
-            x[r, 0] = s.xhat[:]
-            for k in range(K):
-                rc, u[r, k] = self.input(s)
-                if rc == 0:
-                    rc = self.update(s, y[r, k])
-                if rc != 0:
-                    raise RuntimeError(f"run {r}, sample {k}: the C controller returned {rc}")
-                x[r, k + 1] = s.xhat[:]
+        states = self.batch(R)
+        x[:, 0] = self.batch_xhat(states)
+        for k in range(K):
+            u[:, k] = self.batch_input(states)
+            self.batch_update(states, y[:, k])
+            x[:, k + 1] = self.batch_xhat(states)
         return u, x
+
+
+class CSampleController:
+    """The compiled C controller behind the per-sample controller protocol of ``dlqg simulate``.
+
+    ``start(runs)`` makes one ``NAME_state`` per run; ``input(k, states)``
+    and ``update(k, states, y, u)`` call the C for every run (the applied
+    ``u`` is not passed on: the C clips its own input exactly as the
+    simulation does); ``estimate(k, states)`` is ``x0(t_k) + xhat_k``.
+    """
+
+    def __init__(self, host: HostController, x_samples: NDArray):
+        self.host = host
+        self.x_samples = x_samples
+
+    def start(self, runs: int):
+        return self.host.batch(runs)
+
+    def input(self, k: int, state) -> NDArray:
+        self._at(k, state)
+        return self.host.batch_input(state)
+
+    def estimate(self, k: int, state) -> NDArray:
+        return self.x_samples[k] + self.host.batch_xhat(state)
+
+    def update(self, k: int, state, y: NDArray, u: NDArray):
+        self._at(k, state)
+        self.host.batch_update(state, y)
+        return state
+
+    @staticmethod
+    def _at(k: int, state) -> None:
+        if len(state) and state[0].k != k:
+            raise RuntimeError(f"the C controller is at sample {state[0].k}, asked for sample {k}")
