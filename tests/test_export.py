@@ -145,6 +145,12 @@ def test_c_with_saturation_reproduces_the_simulated_inputs(lti_saturated, tmp_pa
     assert_replays_simulate(lti_saturated, tmp_path)
     t = read_controller(lti_saturated["controller"])
     assert t.saturated and t.multiply_adds == 2 * (2 + 1 + 1) + 2 * 1 * 2  # n(n+m+p) + 2mn
+    # in float too the C is its emulation, clipping included
+    c = export_c(lti_saturated["controller"], tmp_path / "f", "float")
+    u32, x32 = run_controller(t, rec["y"], np.float32)
+    u, xhat = c.replay(rec["y"])
+    assert np.array_equal(u, u32.astype(float)) and np.array_equal(xhat, x32.astype(float))
+    assert np.mean(np.abs(u) == np.float32(1.02)) > 0.2
 
 
 def test_c_float_is_the_numpy_emulation_and_close_to_double(ibm, tmp_path):

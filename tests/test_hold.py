@@ -223,3 +223,18 @@ def test_bad_hold_time(held, tmp_path):
                                                                          ["design.hold=true", *SCALED]), [])])
         assert r.exit_code == 2 and "--hold-time" in r.stderr, r.output
         assert not (tmp_path / "s.h5").exists()
+
+
+def test_the_float_export_of_a_held_controller_is_its_emulation(held, tmp_path):
+    from dlqg_cli.export.reference import run_controller
+
+    res = export_controller(held["controller"], "c", tmp_path, name="heldf", precision="float")
+    # the nominal case runs N samples of the hold law after t_N too
+    t = read_controller(held["controller"])
+    assert res.float_deviation["samples"] == 64 * 2 * t.N and 0 < res.float_deviation["max_rel"] < 1e-5
+    c = HostController(tmp_path, "heldf", "float", 4, 2, 2)
+    with h5py.File(held["simulation"]) as f:
+        y = f["stored/y"][()]
+    u_c, x_c = c.replay(y)
+    u32, x32 = run_controller(t, y, np.float32)
+    assert np.array_equal(u_c, u32.astype(float)) and np.array_equal(x_c, x32.astype(float))
