@@ -39,6 +39,7 @@ from .errors import ConfigError, NumericalError
 
 __all__ = [
     "HoldDesign",
+    "HOLD_DATASETS",
     "dare_doubling",
     "stationary_regulator",
     "stationary_predictor",
@@ -287,9 +288,19 @@ def hold_design(model, x_final: ArrayLike | None, sample_time: float, Q0: ArrayL
     return out
 
 
+#: The ``hold/`` group of a design artifact (optional: designs without ``design.hold`` lack it).
+HOLD_DATASETS = tuple(f"hold/{k}" for k in (*HoldDesign._ARRAYS, "Vk", "sample_time", "cost_rate"))
+
+
 def hold_from_artifact(art) -> HoldDesign | None:
-    """The :class:`HoldDesign` stored in a design artifact's ``hold/`` group, or None."""
-    if "hold/L" not in art:
+    """The :class:`HoldDesign` stored in a design artifact's ``hold/`` group, or None.
+
+    Raises
+    ------
+    ArtifactError
+        A dataset of the group is missing (naming it).
+    """
+    if not any(k in art for k in HOLD_DATASETS):
         return None
     kw = {k: np.asarray(art[f"hold/{k}"], dtype=float) for k in HoldDesign._ARRAYS}
     return HoldDesign(**kw, Vk=float(art["hold/Vk"]), sample_time=float(art["hold/sample_time"]),

@@ -265,7 +265,7 @@ def test_cli_prints_the_paths_and_the_figures(ibm, tmp_path):
     assert "largest input deviation" in r.stderr
     r = runner.invoke(app, ["export", str(ibm["controller"]), "--format", "json", "--json", "-o", str(tmp_path)])
     doc = json.loads(r.stdout)
-    assert doc["file0"] == str(tmp_path / "dlqg_controller.json") and doc["multiply_adds"] == 32
+    assert doc["json"] == str(tmp_path / "dlqg_controller.json") and doc["multiply_adds"] == 32
 
 
 def _fails(args: list[str], code: int, needle: str, out: Path, console_script: bool = False) -> None:

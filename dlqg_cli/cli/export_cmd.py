@@ -58,4 +58,5 @@ def export_command(
         console.print(f"float vs double on the nominal case ({d['samples']} samples): largest input deviation "
                       f"{d['max_abs']:.3g} ({d['max_rel']:.3g} of the largest input)", highlight=False, soft_wrap=True)
         extra["float_deviation"] = d
-    emit({f"file{i}": p for i, p in enumerate(res.paths)}, json_, extra)
+    keys = ("header", "source") if fmt.value == "c" else (fmt.value,)
+    emit(dict(zip(keys, res.paths)), json_, extra)

@@ -82,7 +82,7 @@ _TABLE_DOC = {
 }
 
 
-def _dims(key: str, tables: ControllerTables, P: str) -> list[str]:
+def _dims(key: str, P: str) -> list[str]:
     n, m, p, N = f"{P}_N_STATES", f"{P}_N_INPUTS", f"{P}_N_OUTPUTS", f"{P}_N_SAMPLES"
     return {
         "u0": [N, m], "y0": [N, p], "L": [N, m, n], "H": [N, n, p], "dxhat0": [n], "F": [N, n, n],
@@ -94,7 +94,7 @@ def _dims(key: str, tables: ControllerTables, P: str) -> list[str]:
 def _law_comment(tables: ControllerTables, P: str) -> str:
     sat = tables.saturated
     lines = [
-        "Update law (SPEC 5.4 of dlqg, as `dlqg simulate` runs it), xhat = predicted deviation dxhat:",
+        "Update law (the compensator of the design, exactly as `dlqg simulate` runs it), xhat = dxhat_k:",
         "",
         "  k < N:   u_k      = u0_k - L_k xhat_k" + ("    then clipped to |u_i| <= u_limit_i" if sat else ""),
     ]
@@ -212,7 +212,7 @@ int {name}_update({name}_state *s, const {real} y[{P}_N_OUTPUTS]);
     tabs = tables.online_tables()
     decl = []
     for key, arr in tabs.items():
-        dims = "".join(f"[{d}]" for d in _dims(key, tables, P))
+        dims = "".join(f"[{d}]" for d in _dims(key, P))
         decl.append(f"/* {_TABLE_DOC[key]} */\nstatic const {real} {name}_{key}{dims} = "
                     f"{_initializer(np.asarray(arr), precision)};\n")
     body = _functions(name, P, real, sat, hold)

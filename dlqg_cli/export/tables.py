@@ -1,6 +1,6 @@
 """The on-line compensator as a controller computer runs it: derived once, shared by every format.
 
-The compensator of a design artifact (SPEC 5.4), as ``dlqg simulate`` runs it
+The compensator of a design artifact (the paper's eq. 28), as ``dlqg simulate`` runs it
 (:mod:`dlqg_cli.simulate`), is, for ``k = 0 .. N-1``::
 
     u_k         = sat(u0_k - L_k xhat_k)            xhat_0 = dxhat_0
@@ -52,8 +52,6 @@ __all__ = [
 
 #: Datasets a design artifact must have for an export.
 REQUIRED = ("t_samples", "u_nominal", "x_nominal", "y_nominal", "Phi", "Gamma", "C", "L", "H", "dxhat0")
-#: Datasets of the stationary law after t_f (optional: designs without ``design.hold`` lack them).
-HOLD_REQUIRED = ("hold/x_eq", "hold/u_eq", "hold/y_eq", "hold/Phi", "hold/Gamma", "hold/C", "hold/L", "hold/H")
 
 #: Arrays indexed by time along their first axis in :meth:`ControllerTables.arrays`.
 TIME_FIRST = ("t_samples", "u_nominal", "y_nominal", "x_nominal", "Phi", "Gamma", "C", "L", "H", "A", "F")
@@ -258,20 +256,25 @@ def _u_limit(art: Artifact, m: int) -> NDArray | None:
 
 
 def _hold(art: Artifact, n: int, m: int, p: int) -> HoldTables | None:
-    present = [k for k in HOLD_REQUIRED if k in art]
+    from ..hold import HOLD_DATASETS, hold_from_artifact
+
+    present = [k for k in HOLD_DATASETS if k in art]
     if not present:
         return None
-    if len(present) < len(HOLD_REQUIRED):
-        missing = sorted(set(HOLD_REQUIRED) - set(present))
+    if len(present) < len(HOLD_DATASETS):
+        missing = sorted(set(HOLD_DATASETS) - set(present))
         raise ArtifactError(art.path, f"incomplete hold group: missing {', '.join(missing)}")
-    g = {k.split("/", 1)[1]: np.asarray(art[k], dtype=float) for k in HOLD_REQUIRED}
+    h = hold_from_artifact(art)
     shapes = {"x_eq": (n,), "u_eq": (m,), "y_eq": (p,), "Phi": (n, n), "Gamma": (n, m), "C": (p, n),
               "L": (m, n), "H": (n, p)}
     for k, shape in shapes.items():
-        if g[k].shape != shape:
-            raise ArtifactError(art.path, f"hold/{k} has shape {g[k].shape}, expected {shape}")
-    A = g["Phi"] - g["H"] @ g["C"]
-    return HoldTables(**{k: _frozen(v) for k, v in g.items()}, A=_frozen(A), F=_frozen(A - g["Gamma"] @ g["L"]))
+        a = getattr(h, k)
+        if a.shape != shape:
+            raise ArtifactError(art.path, f"hold/{k} has shape {a.shape}, expected {shape}")
+        if not np.all(np.isfinite(a)):
+            raise ArtifactError(art.path, f"hold/{k} has non-finite entries")
+    A = h.Phi - h.H @ h.C
+    return HoldTables(**{k: _frozen(getattr(h, k)) for k in shapes}, A=_frozen(A), F=_frozen(A - h.Gamma @ h.L))
 
 
 def controller_tables(art: Artifact) -> ControllerTables:
