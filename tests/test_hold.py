@@ -238,3 +238,22 @@ def test_the_float_export_of_a_held_controller_is_its_emulation(held, tmp_path):
     u_c, x_c = c.replay(y)
     u32, x32 = run_controller(t, y, np.float32)
     assert np.array_equal(u_c, u32.astype(float)) and np.array_equal(x_c, x32.astype(float))
+
+
+def test_hold_with_saturation_in_the_c(tmp_path):
+    # the double integrator: x_final = (1, 0) is held by u_eq = 0; the limit clips the corrections
+    cfg = load_config(LTI, ["design.hold=true", "simulation.u_limit=[1.02]", "simulation.store_runs=16"])
+    traj, _ = optimize_file(cfg, tmp_path / "t.h5")
+    lin = linearize_file(cfg, traj, tmp_path / "l.h5")
+    ctrl, _ = design_file(cfg, lin, tmp_path / "c.h5")
+    sim, res = simulate_file(cfg, ctrl, tmp_path / "s.h5", runs=64, hold_time=1.0)
+    t = read_controller(ctrl)
+    assert t.saturated and t.hold is not None and np.array_equal(t.hold.u_eq, [0.0])
+    export_controller(ctrl, "c", tmp_path / "c", name="dbl")
+    assert "dbl_hold_Gamma" in (tmp_path / "c" / "dbl.c").read_text()
+    c = HostController(tmp_path / "c", "dbl", "double", 2, 1, 1)
+    u, xhat = c.replay(res.y)
+    assert res.y.shape[1] == t.N + 5  # 1 s of hold at T = 0.2 s
+    assert np.max(np.abs(u - res.u)) <= 1e-12 * np.max(np.abs(res.u))  # as in test_export.py
+    np.testing.assert_allclose(xhat + np.concatenate([t.x_nominal, np.tile(t.hold.x_eq, (5, 1))])[None], res.xhat,
+                               rtol=0, atol=1e-12 * np.abs(res.xhat).max())
