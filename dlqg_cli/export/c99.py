@@ -139,8 +139,8 @@ def c_source(tables: ControllerTables, name: str = "dlqg_controller", precision:
     n, m, p, N = tables.n, tables.m, tables.p, tables.N
     madds, nbytes = tables.multiply_adds, tables.table_bytes(precision)
     sat, hold = tables.saturated, tables.hold is not None
-    extra = ("p subtractions (y - y0)" if not sat
-             else "p + m subtractions and 2 m comparisons (clip)")
+    extra = (f"{p} subtractions (y - y0)" if not sat
+             else f"{p + m} subtractions (y - y0, u - u0) and {2 * m} comparisons (clip)")
     names = tables.names
     law = _law_comment(tables, P)
 
