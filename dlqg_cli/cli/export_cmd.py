@@ -50,8 +50,10 @@ def export_command(
 
     res = export_controller(controller, fmt.value, output, name=name, precision=precision.value)
     console = stderr_console()
+    notes = "".join([", inputs clipped (simulation.u_limit)" if res.saturated else "",
+                     ", hold law after t_f" if res.hold else ", ends at t_f (no hold law)"])
     console.print(f"export {fmt.value}: {res.multiply_adds} multiply-adds per sample, "
-                  f"{res.table_bytes} bytes of {res.precision} tables", highlight=False, soft_wrap=True)
+                  f"{res.table_bytes} bytes of {res.precision} tables{notes}", highlight=False, soft_wrap=True)
     extra = {"multiply_adds": res.multiply_adds, "table_bytes": res.table_bytes}
     if res.float_deviation is not None:
         d = res.float_deviation

@@ -35,6 +35,10 @@ class ExportResult:
         ``--precision float`` only: ``max_abs`` and ``max_rel`` deviation of the float
         controller's inputs from the double one on the nominal case
         (:mod:`.precision`), and the number of ``samples`` compared.
+    hold : bool
+        Whether a hold law continues after ``k = N``.
+    saturated : bool
+        Whether the inputs are clipped (``simulation.u_limit``).
     """
 
     paths: list[Path]
@@ -42,6 +46,8 @@ class ExportResult:
     table_bytes: int
     precision: str
     float_deviation: dict | None = field(default=None)
+    hold: bool = False
+    saturated: bool = False
 
 
 def export_controller(controller: str | Path, fmt: str, outdir: str | Path, *, name: str = "dlqg_controller",
@@ -114,4 +120,5 @@ def export_controller(controller: str | Path, fmt: str, outdir: str | Path, *, n
 
         paths = [write_json(tables, outdir / f"{name}.json")]
     return ExportResult(paths=paths, multiply_adds=tables.multiply_adds, table_bytes=tables.table_bytes(precision),
-                        precision=precision, float_deviation=deviation)
+                        precision=precision, float_deviation=deviation, hold=tables.hold is not None,
+                        saturated=tables.saturated)
