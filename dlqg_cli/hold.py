@@ -110,6 +110,24 @@ class HoldDesign:
     _ARRAYS = ("x_eq", "u_eq", "y_eq", "Phi", "Gamma", "Qk", "Mk", "Rk", "Wk", "C", "Theta", "S", "L", "Lambda",
                "P", "H", "dx_covariance")
 
+    DESCRIPTIONS = {
+        "x_eq": "the state held after t_f: trajectory.x_final", "u_eq": "the input that holds it, f(x_eq, u_eq) = 0",
+        "y_eq": "the output there, g(x_eq)", "Phi": "state transition of one sample time about x_eq (Van Loan)",
+        "Gamma": "response to a unit input held over one sample time", "Qk": "interval integral int Phi' Q0 Phi dt",
+        "Mk": "interval integral int Phi' Q0 Gamma dt", "Rk": "interval integral int (R0 + Gamma' Q0 Gamma) dt",
+        "Wk": "discrete process-noise covariance of one interval", "Vk": "int tr(Q0 W(t)) dt over one interval",
+        "C": "output Jacobian at x_eq", "Theta": "measurement-noise covariance the predictor assumes",
+        "S": "stationary regulator Riccati solution (DARE)", "L": "stationary gain, du = -L dxhat after t_f",
+        "Lambda": "R + Gamma' S Gamma", "P": "stationary prediction-error covariance (filter DARE)",
+        "H": "stationary one-step-ahead predictor gain",
+        "dx_covariance": "stationary covariance of dx = x - x_eq at the samples under the held loop",
+        "sample_time": "T of the hold law, s", "cost_rate": "expected cost (9) per second in steady state",
+    }
+
+    def descriptions(self) -> dict[str, str]:
+        """The ``description`` attribute of every dataset of :meth:`datasets`."""
+        return {f"hold/{k}": v for k, v in self.DESCRIPTIONS.items()}
+
     def datasets(self) -> dict[str, NDArray]:
         """The ``hold/`` group of the design artifact."""
         out = {f"hold/{k}": getattr(self, k) for k in self._ARRAYS}

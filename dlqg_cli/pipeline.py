@@ -285,12 +285,15 @@ def design_file(
         data["integral_error"] = ii.error
     if d.regulator_weights is not None:
         data["Qd"], data["Md"], data["Rd"] = d.regulator_weights
+    descriptions = dataset_descriptions(method)
     if cfg.design.hold:  # the stationary law after t_f (dlqg_cli.hold), an optional group
         from .hold import hold_design
 
         t = lin["t_samples"]
-        data |= hold_design(cfg.design_model(), cfg.trajectory.x_final, float((t[-1] - t[0]) / (t.size - 1)),
-                            cost.Q0, cost.R0, Xi, noise.Theta, float(t[-1])).datasets()
+        hd = hold_design(cfg.design_model(), cfg.trajectory.x_final, float((t[-1] - t[0]) / (t.size - 1)),
+                         cost.Q0, cost.R0, Xi, noise.Theta, float(t[-1]))
+        data |= hd.datasets()
+        descriptions |= hd.descriptions()
     units = {k: lin.units[k] for k in ("t_samples", "u_nominal", "x_nominal", "x_nodes", "y_nominal")
              if k in lin.units}
     units |= {"dxhat0": units.get("x_nominal", ""), "dx_mean_predicted": units.get("x_nominal", "")}
@@ -306,7 +309,7 @@ def design_file(
               "H_uncertainty": unc.get("H"), "rtol": cfg.design.rtol, "accuracy_warning": warning or ""}
     path = write_artifact(output, "design", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
                           inputs=[lin], command=command, dims=(cfg.n, cfg.m, cfg.p),
-                          descriptions=dataset_descriptions(method))
+                          descriptions=descriptions)
     return path, d
 
 

@@ -257,3 +257,11 @@ def test_hold_with_saturation_in_the_c(tmp_path):
     assert np.max(np.abs(u - res.u)) <= 1e-12 * np.max(np.abs(res.u))  # as in test_export.py
     np.testing.assert_allclose(xhat + np.concatenate([t.x_nominal, np.tile(t.hold.x_eq, (5, 1))])[None], res.xhat,
                                rtol=0, atol=1e-12 * np.abs(res.xhat).max())
+
+
+def test_every_hold_dataset_says_what_it_is(held):
+    with h5py.File(held["controller"]) as f:
+        names = [f"hold/{k}" for k in f["hold"]]
+        assert len(names) == 20
+        for name in names:
+            assert f[name].attrs["description"], name
