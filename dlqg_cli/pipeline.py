@@ -322,13 +322,16 @@ def simulate_file(
     seed: int | None = None,
     open_loop: bool = False,
     hold_time: float | None = None,
+    controller_object: Any = None,
     command: str = "",
     progress: Progress = None,
 ) -> tuple[Path, Any]:
     """``dlqg simulate``: Monte-Carlo runs of the nonlinear plant under the compensator.
 
     ``runs`` and ``seed`` override ``[simulation]``; ``hold_time`` (seconds)
-    runs the design's hold law (``design.hold``) that long after ``t_f``.
+    runs the design's hold law (``design.hold``) that long after ``t_f``;
+    ``controller_object`` replaces the built-in compensator by any per-sample
+    controller (:mod:`dlqg_cli.simulate.controller`), e.g. the exported C.
     Returns the path written and the :class:`~dlqg_cli.simulate.SimulationResult`.
     """
     from .checks import as_int
@@ -360,7 +363,8 @@ def simulate_file(
     plant = cfg.simulation_plant()
     res = simulate(plant, comp, unc, cost.Q0, cost.R0, cost.F0, runs=runs, seed=seed, open_loop=open_loop,
                    u_limit=sim.u_limit, noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
-                   store_runs=sim.store_runs, workers=sim.workers, engine=sim.engine, progress=progress)
+                   store_runs=sim.store_runs, workers=sim.workers, engine=sim.engine, controller=controller_object,
+                   progress=progress)
     if hold is not None:
         predicted = _held_prediction(ctrl, cfg, *hold, open_loop)
     else:
