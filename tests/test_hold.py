@@ -151,8 +151,8 @@ def test_a_held_arm_stays_at_the_target_with_the_predicted_covariance(held):
     np.testing.assert_allclose(np.diag(mo.dx_cov[K]) / var_pred, 1.0, atol=1e-3)
     late = slice(K - 20, K + 1)  # the last 1.4 s of 6 s of hold
     # a variance from R Gaussian runs has relative standard error sqrt(2/R) (3.1 % at R = 2048);
-    # averaging 21 correlated samples only lowers it; 4 of those leave room for the O(h) bias of the
-    # noise increments (0.2 %) and the arm's small nonlinearity at this noise
+    # averaging 21 correlated samples only lowers it; 4 of those leave room for the arm's small
+    # nonlinearity at this noise (the noise increments are exact in covariance on the held, time-invariant loop)
     se = math.sqrt(2 / res.runs)
     cov = res.dx_covariance[late].mean(axis=0)
     pred = mo.dx_cov[late].mean(axis=0)
