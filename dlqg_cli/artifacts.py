@@ -425,6 +425,8 @@ def check_output(
         would replace it), or its directory cannot be written.
     """
     text = str(output)
+    if not text.strip():
+        raise ConfigError(f"empty, expected a {kind} name", key="-o")
     path = Path(output)
     if kind == "file" and _ends_with_separator(text):
         hint = f" (e.g. -o {text}{suggest})" if suggest else ""

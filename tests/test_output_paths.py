@@ -110,6 +110,14 @@ def test_trailing_slash_means_a_directory_and_is_refused(lti, tmp_path, monkeypa
     assert not target.exists()
 
 
+def test_empty_output_is_refused_naming_the_option(lti, monkeypatch):
+    # Path("") is ".", the current directory: the message must say what was wrong, not "'' is a directory"
+    _no_work(monkeypatch)
+    for out in ("", "  "):
+        for args in _stage_commands(lti, out):
+            _refused(args, "-o: empty, expected a file name")
+
+
 def test_unwritable_directory_is_refused_before_computing(lti, tmp_path, monkeypatch):
     _no_work(monkeypatch)
     a_file = tmp_path / "plain.txt"
