@@ -133,6 +133,16 @@ def test_corrupt_design_gains_are_exit_3(lti_run, tmp_path):
     assert result.exit_code == 3 and f"{run / 'controller.h5'}: " in result.stderr and "'L'" in result.stderr
 
 
+@pytest.mark.parametrize("twice, words", [("simulation.h5", "two closed-loop simulation artifacts"),
+                                            ("open_loop.h5", "two open-loop simulation artifacts"),
+                                            ("controller.h5", "two design artifacts")])
+def test_two_artifacts_of_one_kind_are_named_by_kind(lti_run, tmp_path, twice, words):
+    result = _report(lti_run, tmp_path, *ARTIFACTS, twice)
+    line = result.stderr.strip()
+    assert result.exit_code == 2 and len(line.splitlines()) == 1 and words in line, result.output
+    assert not (tmp_path / "r").exists()
+
+
 # -- what the figures say -----------------------------------------------------------------------
 
 

@@ -37,6 +37,11 @@ class ReportInputs:
         return [a for a in (self.closed, self.open, self.design, self.trajectory) if a is not None]
 
 
+#: How a role reads in a message ("two closed artifacts" said nothing).
+_ROLE_NAMES = {"closed": "closed-loop simulation", "open": "open-loop simulation",
+               "design": "design", "trajectory": "trajectory"}
+
+
 def collect_inputs(paths: Sequence[str | Path]) -> ReportInputs:
     """Read the artifacts, sort them by role and check what the report uses.
 
@@ -61,7 +66,8 @@ def collect_inputs(paths: Sequence[str | Path]) -> ReportInputs:
         if role is None:
             continue  # a linearization adds nothing the design does not carry
         if role in roles:
-            raise ConfigError(f"two {role} artifacts: {roles[role].path} and {art.path}", key="report")
+            raise ConfigError(f"two {_ROLE_NAMES[role]} artifacts: {roles[role].path} and {art.path}; "
+                              "give one of each kind", key="report")
         roles[role] = art
     if "closed" not in roles:
         raise ConfigError("no closed-loop simulation artifact among the inputs (made by `dlqg simulate`)",
