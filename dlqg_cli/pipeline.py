@@ -8,6 +8,7 @@ prints; progress goes through an optional callback.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -22,6 +23,8 @@ __all__ = [
     "linearize_file",
     "design_file",
     "simulate_file",
+    "simulation_problem",
+    "SimulationProblem",
     "read_input",
     "column_units",
     "DESIGN_DATASETS",
@@ -330,32 +333,32 @@ def design_file(
     return path, d
 
 
-def simulate_file(
-    cfg: Config,
-    controller: str | Path,
-    output: str | Path,
-    *,
-    runs: int | None = None,
-    seed: int | None = None,
-    open_loop: bool = False,
-    hold_time: float | None = None,
-    controller_object: Any = None,
-    command: str = "",
-    progress: Progress = None,
-) -> tuple[Path, Any]:
-    """``dlqg simulate``: Monte-Carlo runs of the nonlinear plant under the compensator.
+@dataclass(frozen=True)
+class SimulationProblem:
+    """What ``dlqg simulate`` simulates, read from a config and a controller artifact.
 
-    ``runs`` and ``seed`` override ``[simulation]``; ``hold_time`` (seconds)
-    runs the design's hold law (``design.hold``) that long after ``t_f``;
-    ``controller_object`` replaces the built-in compensator by any per-sample
-    controller (:mod:`dlqg_cli.simulate.controller`), e.g. the exported C.
-    Returns the path written and the :class:`~dlqg_cli.simulate.SimulationResult`.
+    ``simulate(*args, runs=runs, seed=seed, **options)`` runs it, and
+    ``simulate_blocks(*args, blocks=..., runs=runs, seed=seed, **options)``
+    any range of its 64-run blocks, anywhere (the sweep's Dask engine).
     """
+
+    ctrl: Artifact
+    args: tuple  # plant, compensator, uncertainty, Q0, R0, F0
+    options: dict[str, Any]  # simulate's keyword options but workers and progress
+    runs: int
+    seed: int
+    hold: Any  # (hold law, samples) of --hold-time, or None
+    noise_differs: bool
+
+
+def simulation_problem(cfg: Config, controller: str | Path, *, runs: int | None = None, seed: int | None = None,
+                       open_loop: bool = False, hold_time: float | None = None, controller_object: Any = None,
+                       output: str | Path | None = None) -> SimulationProblem:
+    """Read and check the inputs of :func:`simulate_file` (``output`` only names the stage in messages)."""
     from .checks import as_int
     from .noise import plant_noise
-    from .simulate import Compensator, Uncertainty, simulate
+    from .simulate import Compensator, Uncertainty
 
-    check_stage_output(cfg, output, "simulate", controller)
     sim = cfg.simulation
     runs = sim.runs if runs is None else as_int(runs, "--runs", minimum=1)
     seed = sim.seed if seed is None else as_int(seed, "--seed", minimum=0)
@@ -383,11 +386,48 @@ def simulate_file(
         comp = extend_compensator(comp, *hold)
     truth, noise_differs = plant_noise(noise, sim)  # [noise] with the [simulation] overrides
     unc = Uncertainty(**truth, Xi_convention=noise.Xi_convention)
-    plant = cfg.simulation_plant()
-    res = simulate(plant, comp, unc, cost.Q0, cost.R0, cost.F0, runs=runs, seed=seed, open_loop=open_loop,
-                   u_limit=sim.u_limit, noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
-                   store_runs=sim.store_runs, workers=sim.workers, engine=sim.engine, controller=controller_object,
-                   progress=progress)
+    options = dict(open_loop=open_loop, u_limit=sim.u_limit, noise_substeps=sim.noise_substeps,
+                   chunk_size=sim.chunk_size, store_runs=sim.store_runs, engine=sim.engine,
+                   controller=controller_object)
+    return SimulationProblem(ctrl=ctrl, args=(cfg.simulation_plant(), comp, unc, cost.Q0, cost.R0, cost.F0),
+                             options=options, runs=runs, seed=seed, hold=hold, noise_differs=noise_differs)
+
+
+def simulate_file(
+    cfg: Config,
+    controller: str | Path,
+    output: str | Path,
+    *,
+    runs: int | None = None,
+    seed: int | None = None,
+    open_loop: bool = False,
+    hold_time: float | None = None,
+    controller_object: Any = None,
+    command: str = "",
+    progress: Progress = None,
+    result: Any = None,
+) -> tuple[Path, Any]:
+    """``dlqg simulate``: Monte-Carlo runs of the nonlinear plant under the compensator.
+
+    ``runs`` and ``seed`` override ``[simulation]``; ``hold_time`` (seconds)
+    runs the design's hold law (``design.hold``) that long after ``t_f``;
+    ``controller_object`` replaces the built-in compensator by any per-sample
+    controller (:mod:`dlqg_cli.simulate.controller`), e.g. the exported C.
+    ``result``: the :class:`~dlqg_cli.simulate.SimulationResult` of this very
+    problem, computed elsewhere (merged from blocks): only the artifact is written.
+    Returns the path written and the :class:`~dlqg_cli.simulate.SimulationResult`.
+    """
+    from .simulate import simulate
+
+    check_stage_output(cfg, output, "simulate", controller)
+    prob = simulation_problem(cfg, controller, runs=runs, seed=seed, open_loop=open_loop, hold_time=hold_time,
+                              controller_object=controller_object, output=output)
+    sim, noise = cfg.simulation, cfg.noise
+    ctrl, runs, seed, hold, noise_differs = prob.ctrl, prob.runs, prob.seed, prob.hold, prob.noise_differs
+    plant, comp = prob.args[0], prob.args[1]
+    s = int(ctrl.attr("substeps"))
+    res = result if result is not None else simulate(*prob.args, runs=runs, seed=seed, workers=sim.workers,
+                                                     progress=progress, **prob.options)
     if hold is not None:
         predicted = _held_prediction(ctrl, cfg, *hold, open_loop)
     else:

@@ -20,12 +20,33 @@ ARGS = ["--sample-times", "0.2,0.25,0.4", "--grid", "cost.R0=[0.1],[1.0]", "--ru
         "--methods", "digital,emulated"]  # 130 runs: three 64-run blocks, the last one partial
 
 
-def test_a_local_cluster_of_two_workers_gives_the_local_results_bit_for_bit(tmp_path):
+def test_a_local_cluster_of_two_workers_gives_the_local_results_bit_for_bit(tmp_path, monkeypatch):
+    from dlqg_cli.sweep import engine as engine_mod
+    from dlqg_cli.sweep.tasks import simulate_part
+
+    submitted: dict[tuple[int, str], list[range]] = {}  # the block ranges sent to the cluster, per (point, method)
+    real_submit = engine_mod._DaskEngine.submit
+
+    def recording_submit(self, fn, *args):
+        if fn is simulate_part:
+            _, designs, method, blocks = args
+            submitted.setdefault((designs.point, method), []).append(blocks)
+        return real_submit(self, fn, *args)
+
+    monkeypatch.setattr(engine_mod._DaskEngine, "submit", recording_submit)
     local = tmp_path / "local.h5"
     assert runner.invoke(app, ["sweep", LTI, *ARGS, "-o", str(local)]).exit_code == 0
     dask = tmp_path / "dask.h5"
-    r = runner.invoke(app, ["sweep", LTI, *ARGS, "--scheduler", "local:2", "--shard", "1/2", "-o", str(dask)])
+    r = runner.invoke(app, ["sweep", LTI, *ARGS, "--scheduler", "local:2", "--shard", "1/2", "-o", str(dask),
+                                "--keep-artifacts", str(tmp_path / "kept")])
     assert r.exit_code == 0, r.output
+    # shard 1/2 of the 6 points has 3, each with 2 methods; each Monte-Carlo's three blocks went out
+    # as two tasks (two workers), and so the merge below is a merge of parts run in different processes
+    assert len(submitted) == 3 * 2, submitted
+    for ranges in submitted.values():
+        assert sorted(ranges, key=lambda b: b.start) == [range(0, 1), range(1, 3)], submitted
+    kept = sorted(tmp_path.glob("kept/point*/simulation_*.h5"))  # merged parts are kept as simulate keeps them
+    assert len(kept) == 3 * 2, kept
     pool = tmp_path / "pool.h5"  # the other shard on the local process pool
     r = runner.invoke(app, ["sweep", LTI, *ARGS, "-j", "2", "--shard", "2/2", "-o", str(pool)])
     assert r.exit_code == 0, r.output
@@ -39,3 +60,15 @@ def test_an_unreachable_scheduler_is_a_usage_error(tmp_path, monkeypatch):
     monkeypatch.setattr("dlqg_cli.sweep.engine.CONNECT_TIMEOUT", "1s")  # nothing listens there: no need to wait 10 s
     r = runner.invoke(app, ["sweep", LTI, *ARGS, "--scheduler", "tcp://127.0.0.1:9", "-o", str(tmp_path / "s.h5")])
     assert r.exit_code == 2 and "--scheduler" in r.stderr and "Traceback" not in r.output, r.output
+
+
+def test_block_ranges_partition_the_blocks_into_at_most_the_tasks_asked():
+    from dlqg_cli.sweep.tasks import block_ranges
+
+    for runs in (1, 64, 65, 130, 1000, 6400):
+        blocks = -(-runs // 64)
+        for tasks in (1, 2, 3, 7, 200):
+            ranges = block_ranges(runs, tasks)
+            assert len(ranges) == min(tasks, blocks)
+            assert [b for r in ranges for b in r] == list(range(blocks))  # consecutive, each block once
+            assert min(map(len, ranges)) >= 1 and max(map(len, ranges)) - min(map(len, ranges)) <= 1

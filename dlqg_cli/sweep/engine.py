@@ -83,6 +83,9 @@ class Engine:
 
     name = "this process"
     workers = 1
+    #: Tasks each (point, method)'s Monte-Carlo is split into (by 64-run blocks): a process pool
+    #: already has a task per (point, method) for each worker; a cluster may have more workers than that
+    block_tasks = 1
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
         return _Lazy(fn, args)
@@ -165,6 +168,7 @@ class _DaskEngine(Engine):
             self._shutdown()
             raise ConfigError(f"cannot reach the scheduler {scheduler!r}: {exc}", source="--scheduler") from None
         self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+        self.block_tasks = self.workers
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Any:
         return self.client.submit(fn, *args, pure=False)

@@ -1,7 +1,8 @@
 """The sweep loop: submit the points, checkpoint every (point, method) as it finishes.
 
 Each point is one ``design_point`` task, then one ``simulate_method`` task
-per designed method; the loop polls the futures, so every engine (this
+per designed method, or, on an engine with ``block_tasks > 1`` (Dask), one
+``simulate_part`` task per range of its 64-run blocks, merged here exactly; the loop polls the futures, so every engine (this
 process, a process pool, Dask) is driven the same way. Only the parent
 writes checkpoints, so a worker on another machine needs no shared disk.
 """
@@ -13,7 +14,8 @@ from typing import Callable, Sequence
 
 from .checkpoint import Checkpoint
 from .engine import Engine
-from .tasks import MethodResult, PointDesigns, SweepSpec, coarse_group, coarse_solution, design_point, simulate_method
+from .tasks import (MethodResult, PointDesigns, SweepSpec, block_ranges, coarse_group, coarse_solution, design_point,
+                    merge_parts, simulate_method, simulate_part)
 
 __all__ = ["run_points"]
 
@@ -85,6 +87,21 @@ def run_points(
     coarse: dict[str, object] = {}
     waiting: dict[str, list[int]] = {}
 
+    # a (point, method) split into block ranges: its designs, its ranges still out, the parts back
+    split: dict[tuple[int, str], tuple[PointDesigns, dict[int, range], list]] = {}
+
+    def simulate(designs: PointDesigns, m: str) -> None:
+        i = designs.point
+        ranges = block_ranges(spec.runs, engine.block_tasks)
+        if len(ranges) == 1:
+            pending.append((submit(simulate_method, spec, designs, m), i, m))
+            return
+        split[(i, m)] = (designs, {}, [])
+        for blocks in ranges:
+            fut = submit(simulate_part, spec, designs, m, blocks)
+            split[(i, m)][1][id(fut)] = blocks
+            pending.append((fut, i, m))
+
     def design(i: int, shared: object = None) -> None:
         missing = tuple(m for m in methods if (i, m) not in done)
         pending.append((submit(design_point, spec, i, missing, shared), i, None))
@@ -131,7 +148,19 @@ def run_points(
             for m, failure in designs.failures.items():
                 finish(failure)
             for m in designs.controllers:
-                pending.append((submit(simulate_method, spec, designs, m), i, m))
+                simulate(designs, m)
+        elif (i, method) in split:
+            designs, out, parts = split[(i, method)]
+            blocks = out.pop(id(fut))
+            try:
+                part, seconds = fut.result()
+            except Exception as exc:  # noqa: BLE001 - the worker died or the engine lost it
+                part, seconds = MethodResult(i, method, stage="worker", exit_code=1,
+                                             reason=f"worker failed: {type(exc).__name__}: {exc}"), 0.0
+            parts.append((blocks, part, seconds))
+            if not out:
+                del split[(i, method)]
+                finish(merge_parts(spec, designs, method, parts))
         else:
             try:
                 r: MethodResult = fut.result()

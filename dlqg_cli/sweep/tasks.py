@@ -21,7 +21,8 @@ from typing import Any, Mapping
 from ..errors import ConfigError, DlqgError
 from .grid import SAMPLE_TIME, Grid
 
-__all__ = ["SweepSpec", "MethodResult", "PointDesigns", "design_point", "simulate_method", "point_config",
+__all__ = ["SweepSpec", "MethodResult", "PointDesigns", "design_point", "simulate_method", "simulate_part", "merge_parts",
+           "block_ranges", "point_config",
            "coarse_group", "coarse_solution"]
 
 #: The trajectory keys the optimiser's coarse solve does not read (dlqg_cli.optimize.coarse).
@@ -194,26 +195,98 @@ def design_point(spec: SweepSpec, index: int, methods: tuple[str, ...], coarse: 
     return out
 
 
+def _controller(spec: SweepSpec, designs: PointDesigns, method: str, tmp: str) -> Path:
+    """The controller artifact of (point, method) on this machine's disk."""
+    ctrl = _workdir(spec, designs.point, tmp) / f"controller_{method}.h5"
+    if not ctrl.exists():  # another process (or machine) designed it: it came as bytes
+        ctrl = Path(tmp) / ctrl.name
+        ctrl.write_bytes(designs.controllers[method])
+    return ctrl
+
+
+def _method_result(designs: PointDesigns, method: str) -> MethodResult:
+    return MethodResult(designs.point, method, segments=designs.segments, final_time=designs.final_time,
+                        predicted=designs.predicted[method])
+
+
+def _design_share(designs: PointDesigns) -> float:
+    return designs.seconds / max(1, len(designs.controllers) + len(designs.failures))
+
+
 def simulate_method(spec: SweepSpec, designs: PointDesigns, method: str) -> MethodResult:
     """The Monte-Carlo true cost of one designed (point, method)."""
     from ..pipeline import simulate_file
 
     start = time.perf_counter()
-    res = MethodResult(designs.point, method, segments=designs.segments, final_time=designs.final_time,
-                       predicted=designs.predicted[method])
+    res = _method_result(designs, method)
     with tempfile.TemporaryDirectory(prefix="dlqg-sweep-") as tmp:
         wd = _workdir(spec, designs.point, tmp)
         try:
             cfg = point_config(spec, designs.point)
-            ctrl = wd / f"controller_{method}.h5"
-            if not ctrl.exists():  # another process (or machine) designed it: it came as bytes
-                ctrl = Path(tmp) / ctrl.name
-                ctrl.write_bytes(designs.controllers[method])
+            ctrl = _controller(spec, designs, method, tmp)
             _, sim = simulate_file(cfg, ctrl, wd / f"simulation_{method}.h5", runs=spec.runs, seed=spec.seed)
             res.mc_mean, res.mc_se, res.ok = float(sim.mean_cost), float(sim.cost_standard_error), True
         except Exception as exc:  # noqa: BLE001 - the other methods go on
             res.reason, res.exit_code = _failure(exc)
             res.stage = "simulate"
-    res.seconds = designs.seconds / max(1, len(designs.controllers) + len(designs.failures)) + (
-        time.perf_counter() - start)
+    res.seconds = _design_share(designs) + (time.perf_counter() - start)
+    return res
+
+
+def block_ranges(runs: int, tasks: int) -> list[range]:
+    """Split the ``ceil(runs / 64)`` seeded blocks of a simulation into at most ``tasks`` consecutive,
+    near-equal ranges (never less than one block each)."""
+    from ..simulate import BLOCK_SIZE
+
+    blocks = -(-runs // BLOCK_SIZE)
+    k = max(1, min(tasks, blocks))
+    edges = [blocks * j // k for j in range(k + 1)]
+    return [range(a, b) for a, b in zip(edges, edges[1:])]
+
+
+def simulate_part(spec: SweepSpec, designs: PointDesigns, method: str, blocks: range) -> tuple[Any, float]:
+    """Blocks ``blocks`` of (point, method)'s Monte-Carlo: ``(BlockResults or a failed MethodResult,
+    seconds)``; :func:`merge_parts` joins a partition of them exactly."""
+    from ..pipeline import simulation_problem
+    from ..simulate import simulate_blocks
+
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="dlqg-sweep-") as tmp:
+        try:
+            prob = simulation_problem(point_config(spec, designs.point), _controller(spec, designs, method, tmp),
+                                      runs=spec.runs, seed=spec.seed)
+            out: Any = simulate_blocks(*prob.args, blocks=blocks, runs=prob.runs, seed=prob.seed, **prob.options)
+        except Exception as exc:  # noqa: BLE001 - returned, not raised: an exception may not pickle
+            out = _method_result(designs, method)
+            out.reason, out.exit_code = _failure(exc)
+            out.stage = "simulate"
+    return out, time.perf_counter() - start
+
+
+def merge_parts(spec: SweepSpec, designs: PointDesigns, method: str, parts: list[tuple[range, Any, float]]
+                ) -> MethodResult:
+    """The (point, method) record from every part of :func:`block_ranges` (``(blocks, output, seconds)``,
+    any order): bit-identical to :func:`simulate_method`'s, the simulation merged block by block."""
+    from ..pipeline import simulate_file
+    from ..simulate import merge_blocks
+
+    parts = sorted(parts, key=lambda p: p[0].start)
+    seconds = _design_share(designs) + sum(p[2] for p in parts)
+    failed = next((out for _, out, _ in parts if isinstance(out, MethodResult)), None)
+    if failed is not None:  # the lowest failing blocks: the failure a single task meets first
+        failed.seconds = seconds
+        return failed
+    res = _method_result(designs, method)
+    try:
+        sim = merge_blocks(out for _, out, _ in parts)
+        if spec.keep_dir:  # the same artifact as simulate_method keeps
+            with tempfile.TemporaryDirectory(prefix="dlqg-sweep-") as tmp:
+                simulate_file(point_config(spec, designs.point), _controller(spec, designs, method, tmp),
+                              _workdir(spec, designs.point, tmp) / f"simulation_{method}.h5", runs=spec.runs,
+                              seed=spec.seed, result=sim)
+        res.mc_mean, res.mc_se, res.ok = float(sim.mean_cost), float(sim.cost_standard_error), True
+    except Exception as exc:  # noqa: BLE001 - the other methods go on
+        res.reason, res.exit_code = _failure(exc)
+        res.stage = "simulate"
+    res.seconds = seconds
     return res
