@@ -42,7 +42,7 @@ class Data:
 
 @dataclass(frozen=True)
 class Attr:
-    """A root attribute: ``kind`` is int, float, bool, str, names:D (list of D strings), floats, json."""
+    """A root attribute: ``kind`` is int, float, bool, str, names:D (list of D strings), floats[:D], json."""
 
     kind: str
     optional: bool = False
@@ -122,7 +122,7 @@ ATTRIBUTES: dict[str, dict[str, Attr]] = {
         "seed": Attr("int", minimum=0), "open_loop": Attr("bool"), "noise_substeps": Attr("int", minimum=1),
         "mean_cost": Attr("float"), "cost_standard_error": Attr("float", finite=False),
         "predicted_cost": Attr("float"), "z_score": Attr("float", finite=False),
-        "u_max": Attr("floats", optional=True), "u_limit": Attr("floats", optional=True),
+        "u_max": Attr("floats:m", optional=True), "u_limit": Attr("floats:m", optional=True),
         "plant_overrides": Attr("json"),
         "Xi_convention": Attr("str", optional=True), "engine": Attr("str", optional=True),
         "noise_differs": Attr("json", optional=True), "plant_differs": Attr("bool", optional=True),
@@ -163,10 +163,13 @@ def _check_attr(path: Any, name: str, value: Any, spec: Attr, dims: Mapping[str,
             raise bad("a list of strings")
         if want != "*" and len(value) != dims[want]:
             raise bad(f"{dims[want]} strings ({want}={dims[want]} from attribute '{want}')")
-    elif kind == "floats":
+    elif kind.split(":", 1)[0] == "floats":
         arr = np.asarray(value) if not isinstance(value, str) else None
         if arr is None or arr.dtype.kind not in "iuf" or arr.ndim != 1 or not np.isfinite(arr).all():
             raise bad("a list of finite numbers")
+        want = kind.split(":", 1)[1] if ":" in kind else "*"
+        if want != "*" and arr.size != dims[want]:
+            raise bad(f"{dims[want]} numbers ({want}={dims[want]} from attribute '{want}')")
     elif kind == "toml":
         import tomllib
 

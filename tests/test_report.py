@@ -109,7 +109,7 @@ def test_zero_runs_everywhere_is_exit_3(lti_run, tmp_path):
 
 
 @pytest.mark.parametrize("attr, value", [("state_names", ["x1"]), ("input_units", ["N", "N"]),
-                                         ("state_names", "x1")])
+                                         ("state_names", "x1"), ("u_max", [1.0, 2.0, 3.0])])
 def test_names_and_units_of_the_wrong_length_are_exit_3(lti_run, tmp_path, attr, value):
     run = _copy(lti_run, tmp_path)
     with h5py.File(run / "simulation.h5", "r+") as f:
