@@ -132,8 +132,17 @@ class _PoolEngine(Engine):
             p.join(timeout=1.0)
 
 
+#: Worker settings for a LocalCluster (measured on the 16 x 3 x 1000 IBM grid, 2 workers):
+#: - the statistical profiler (every 10 ms) and the monitors cost a worker ~30 % of its CPU on
+#:   these GIL-bound tasks, and the 20 ms event-loop tick and work stealing (every 100 ms) wake
+#:   the GIL-sharing event loops for nothing: a sweep's tasks are seconds long and independent;
+#: - dask's MALLOC_TRIM_THRESHOLD_ makes glibc return every freed block above 64 KiB to the
+#:   system (and stop adapting its mmap threshold), so each numpy temporary is a fresh mmap and
+#:   its pages are faulted in and zeroed again: 2.7 s of system time per worker against 0.4 s.
 _QUIET_WORKERS = {"distributed.worker.profile.enabled": False, "distributed.admin.system-monitor.interval": "5s",
-                  "distributed.worker.memory.monitor-interval": "5s"}
+                  "distributed.worker.memory.monitor-interval": "5s", "distributed.admin.tick.interval": "1s",
+                  "distributed.scheduler.work-stealing": False,
+                  "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
 
 
 class _DaskEngine(Engine):
@@ -154,8 +163,6 @@ class _DaskEngine(Engine):
                 if kind == "local":
                     import dask
 
-                    # the statistical profiler (every 10 ms) and the monitors cost a worker ~30 % of its CPU
-                    # on these GIL-bound tasks (measured); a sweep's workers need neither
                     with dask.config.set(_QUIET_WORKERS):
                         self.cluster = LocalCluster(n_workers=int(arg), threads_per_worker=1, processes=True,
                                                     dashboard_address=None, silence_logs=logging.ERROR)
