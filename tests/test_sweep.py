@@ -119,9 +119,22 @@ def test_no_result_at_any_point_exits_1_with_the_reasons_kept(tmp_path):
     out = tmp_path / "s.h5"
     r = _sweep(LTI, "--sample-times", "0.05,0.1", "--runs", "64", "--methods", "digital",
                "--set", "trajectory.max_segments=5", "-o", str(out))
-    assert r.exit_code == 1 and "every point failed" in r.stderr and "optimize" in r.stderr
+    assert r.exit_code == 1 and "every point failed; reasons in" in r.stderr and "optimize" in r.stderr
     assert "0 of 2 (point, method) results; 2 failed" in r.stderr
     assert out.exists() and "failed in optimize" in out.with_suffix(".md").read_text()
+
+
+def test_a_point_without_any_result_fails_the_sweep_though_others_have_results(tmp_path):
+    # CI reads the exit code: a grid with a hole in it must not pass. T = 0.05 needs 40 intervals
+    # (t_f = 2 s) and max_segments = 5 refuses it; T = 0.5 needs 4 and succeeds.
+    out = tmp_path / "s.h5"
+    r = _sweep(LTI, "--sample-times", "0.05,0.5", "--runs", "64", "--methods", "digital",
+               "--set", "trajectory.max_segments=5", "-o", str(out))
+    assert r.exit_code == 1, r.output
+    assert "1 of 2 points have no result" in r.stderr and "trajectory.sample_time=0.05: optimize" in r.stderr
+    art = read_artifact(out, "sweep")  # the point that has a result is kept, with the failure beside it
+    np.testing.assert_array_equal(art["ok"], [[False], [True]])
+    assert np.isfinite(art["mc_mean_cost"][1, 0])
 
 
 # -- options checked before any work -------------------------------------------

@@ -99,10 +99,14 @@ def finish_sweep(table: Any, output: Path, ctx: typer.Context, json_: bool, what
     failed = [{"point": r.point, "method": r.method, "stage": r.stage, "exit_code": r.exit_code, "reason": r.reason}
               for row in table.rows() for r in row if not r.ok]
     emit(paths, json_, {"failed": failed})
-    if table.points and not any(table.point_ok(i) for i in table.points):  # (a shard may have no points)
-        first = failed[0]
-        raise NumericalError(f"every point failed (reasons in {paths['table']}); the first: "
-                             f"{first['stage']}: {first['reason']}")
+    # exit 0 only when every point has a result: a CI job must not pass with a hole in its grid
+    empty = [i for i in table.points if not table.point_ok(i)]
+    if empty:
+        first = table.results[(empty[0], table.methods[0])]
+        which = ("every point failed" if len(empty) == len(table.points)
+                 else f"{len(empty)} of {len(table.points)} points have no result (every method failed there)")
+        raise NumericalError(f"{which}; reasons in {paths['table']}; the first, {table.grid.label(empty[0])}: "
+                             f"{first.stage}: {first.reason}")
 
 
 @command(app, "sweep")
@@ -143,8 +147,9 @@ def sweep_command(
     Every (point, method) gets one status: its costs, or the stage, reason and
     exit code of its failure (the other methods go on). Each finished one is
     checkpointed in OUTPUT.checkpoint/ at once; after a crash or Ctrl-C,
-    --resume computes only what is missing. Exit 0 when some point has a
-    result, 1 when none has, 130 when interrupted.
+    --resume computes only what is missing. Exit 0 when every point has a
+    result (from at least one method), 1 when some point has none, 130 when
+    interrupted.
 
     \b
     Example:
