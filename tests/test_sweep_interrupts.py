@@ -26,10 +26,19 @@ ARGS = ["--sample-times", "0.2,0.25,0.4", "--runs", "64", "--methods", "digital,
 
 def _start(out: Path, *extra: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "dlqg_cli", "sweep", LTI, *ARGS, "-o", str(out), *extra]
+    # the workers' scratch directories go to a temporary directory of the test's own, to be checked
+    scratch = out.parent.parent / "tmp"
+    scratch.mkdir(exist_ok=True)
     # a new session: the signal reaches the parent and its workers, as from a terminal; SIGINT
     # restored to its default, since a shell starts background jobs with SIGINT ignored
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "TMPDIR": str(scratch)},
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
+def _scratch_left(out: Path) -> list[str]:
+    """What the sweep processes left in the test's temporary directory (their scratch directories)."""
+    return [p.name for p in (out.parent.parent / "tmp").iterdir()]
 
 
 def _records(out: Path) -> int:
@@ -69,6 +78,7 @@ def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_table(tmp_
     assert_same_sweep(out, reference)
     assert not checkpoint_dir(out).exists()
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".")]  # no temporary left behind
+    assert not _scratch_left(out)  # nor what the killed workers had in flight
 
 
 def test_ctrl_c_stops_a_parallel_sweep_at_once_keeping_what_is_finished(tmp_path):
@@ -97,3 +107,4 @@ def test_ctrl_c_stops_a_parallel_sweep_at_once_keeping_what_is_finished(tmp_path
             break
         time.sleep(0.05)
     assert not left, f"worker processes left running: {left}"
+    assert not _scratch_left(out)  # the terminated workers' scratch is removed by the parent

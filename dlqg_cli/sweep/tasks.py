@@ -12,6 +12,7 @@ the others.
 from __future__ import annotations
 
 import math
+import os
 import tempfile
 import time
 from dataclasses import asdict, dataclass, field
@@ -21,7 +22,7 @@ from typing import Any, Mapping
 from ..errors import ConfigError, DlqgError
 from .grid import SAMPLE_TIME, Grid
 
-__all__ = ["SweepSpec", "MethodResult", "PointDesigns", "design_point", "simulate_method", "simulate_part", "merge_parts",
+__all__ = ["remove_stale_scratch", "SweepSpec", "MethodResult", "PointDesigns", "design_point", "simulate_method", "simulate_part", "merge_parts",
            "block_ranges", "point_config",
            "coarse_group", "coarse_solution"]
 
@@ -120,6 +121,40 @@ def _failure(exc: BaseException) -> tuple[str, int]:
     return f"internal error: {type(exc).__name__}: {exc}", 1
 
 
+#: This process's scratch directory, as (pid, path): the artifacts a task passes between its stages
+#: live in a temporary directory inside it (``.dlqg-sweep.dlqg-<pid>-<hex>.tmp`` in the system's
+#: temporary directory), so that what a killed worker leaves behind is known by its dead pid.
+_SCRATCH: tuple[int, Path] | None = None
+
+
+def _scratch_anchor() -> Path:
+    return Path(tempfile.gettempdir()) / "dlqg-sweep"
+
+
+def remove_stale_scratch() -> None:
+    """Remove the scratch directories of sweep processes that no longer run (on this machine)."""
+    from ..artifacts import remove_stale_temporaries
+
+    remove_stale_temporaries(_scratch_anchor())
+
+
+def _scratch() -> tempfile.TemporaryDirectory:
+    """A temporary directory for one task, inside this process's scratch directory."""
+    global _SCRATCH
+    if _SCRATCH is None or _SCRATCH[0] != os.getpid() or not _SCRATCH[1].is_dir():
+        import atexit
+        import shutil
+
+        from ..artifacts import temporary_name
+
+        remove_stale_scratch()  # those of workers killed earlier (Ctrl-C, kill -9, a lost node)
+        root = _scratch_anchor().parent / temporary_name(_scratch_anchor())
+        root.mkdir(mode=0o700)
+        atexit.register(shutil.rmtree, root, True)
+        _SCRATCH = (os.getpid(), root)
+    return tempfile.TemporaryDirectory(prefix="task-", dir=_SCRATCH[1])
+
+
 def _workdir(spec: SweepSpec, index: int, tmp: str) -> Path:
     return Path(spec.keep_dir) / f"point{index:05d}" if spec.keep_dir else Path(tmp)
 
@@ -166,7 +201,7 @@ def design_point(spec: SweepSpec, index: int, methods: tuple[str, ...], coarse: 
     start = time.perf_counter()
     out = PointDesigns(point=index)
     stage = "optimize"
-    with tempfile.TemporaryDirectory(prefix="dlqg-sweep-") as tmp:
+    with _scratch() as tmp:
         wd = _workdir(spec, index, tmp)
         try:
             cfg = point_config(spec, index)
@@ -219,7 +254,7 @@ def simulate_method(spec: SweepSpec, designs: PointDesigns, method: str) -> Meth
 
     start = time.perf_counter()
     res = _method_result(designs, method)
-    with tempfile.TemporaryDirectory(prefix="dlqg-sweep-") as tmp:
+    with _scratch() as tmp:
         wd = _workdir(spec, designs.point, tmp)
         try:
             cfg = point_config(spec, designs.point)
@@ -251,7 +286,7 @@ def simulate_part(spec: SweepSpec, designs: PointDesigns, method: str, blocks: r
     from ..simulate import simulate_blocks
 
     start = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="dlqg-sweep-") as tmp:
+    with _scratch() as tmp:
         try:
             prob = simulation_problem(point_config(spec, designs.point), _controller(spec, designs, method, tmp),
                                       runs=spec.runs, seed=spec.seed)
@@ -280,7 +315,7 @@ def merge_parts(spec: SweepSpec, designs: PointDesigns, method: str, parts: list
     try:
         sim = merge_blocks(out for _, out, _ in parts)
         if spec.keep_dir:  # the same artifact as simulate_method keeps
-            with tempfile.TemporaryDirectory(prefix="dlqg-sweep-") as tmp:
+            with _scratch() as tmp:
                 simulate_file(point_config(spec, designs.point), _controller(spec, designs, method, tmp),
                               _workdir(spec, designs.point, tmp) / f"simulation_{method}.h5", runs=spec.runs,
                               seed=spec.seed, result=sim)
