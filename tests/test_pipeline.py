@@ -143,8 +143,8 @@ def test_sweep_records_a_failed_point_and_finishes_the_others(tmp_path):
     out = tmp_path / "sweep.h5"
     r = runner.invoke(app, ["sweep", LTI, "--sample-times", "0.2,0.1,0.25", "--runs", "64",
                             "--set", "trajectory.max_segments=12", "-o", str(out)])
-    assert r.exit_code == 0, r.output
-    art = read_artifact(out, "sweep")
+    assert r.exit_code == 1 and "1 of 3 points have no result" in r.stderr, r.output  # a hole in the grid
+    art = read_artifact(out, "sweep")  # ... yet every point is written, its status beside it
     np.testing.assert_array_equal(art["grid/trajectory.sample_time"], [0.2, 0.1, 0.25])
     np.testing.assert_array_equal(art["ok"].all(axis=1), [True, False, True])  # one status per (point, method)
     assert "max_segments" in str(art["reason"][1, 0]) or "unreachable" in str(art["reason"][1, 0])

@@ -34,6 +34,8 @@ __all__ = [
     "emit",
     "command_line",
     "progress_bar",
+    "stage_status",
+    "COMPILING",
     "stderr_console",
     "warn",
 ]
@@ -210,20 +212,47 @@ def stderr_console():
     return Console(stderr=True, width=int(columns) if columns.isdigit() and int(columns) > 0 else PIPE_WIDTH)
 
 
+#: How often a log (stderr not a terminal) gets a line from a long stage, s: often enough to show
+#: a CI job is alive, rare enough to keep its log short.
+LOG_EVERY = 5.0
+#: A stage silent for this long says why, s: numba's first compilation of the Monte-Carlo loop
+#: after an install takes 10-30 s before the first run starts.
+SLOW_START = 2.0
+COMPILING = "loading the compiled Monte-Carlo engine (the first run after an install compiles it: 10-30 s)"
+
+
+class _Note:
+    """``say(text)`` once, from a timer thread, unless cancelled within :data:`SLOW_START` seconds."""
+
+    def __init__(self, say: Callable[[str], None], text: str):
+        import threading
+
+        self._timer = threading.Timer(SLOW_START, say, args=(text,))
+        self._timer.daemon = True
+        self._timer.start()
+
+    def cancel(self) -> None:
+        self._timer.cancel()
+
+
 class progress_bar:
     """A rich progress bar on stderr, usable as ``callback(done, total)``.
 
     When stderr is not a terminal (a log), no bar is drawn: a plain line
-    every :attr:`LOG_EVERY` seconds says how far the stage is instead.
+    every :data:`LOG_EVERY` seconds says how far the stage is instead.
+    ``slow_start`` is shown (in the bar, or as a line) if the first call is
+    :data:`SLOW_START` seconds in coming.
     """
 
-    LOG_EVERY = 5.0  # s: often enough to show a CI job is alive, rare enough to keep its log short
+    LOG_EVERY = LOG_EVERY
 
-    def __init__(self, description: str, total: float | None = None):
+    def __init__(self, description: str, total: float | None = None, slow_start: str | None = None):
         import time
 
         self.description = description
         self.total = total
+        self.slow_start = slow_start
+        self._note: _Note | None = None
         self._progress = None
         self._task = None
         self._logged = time.monotonic()
@@ -238,10 +267,22 @@ class progress_bar:
         )
         self._progress.__enter__()
         self._task = self._progress.add_task(self.description, total=self.total, info="")
+        if self.slow_start:
+            self._note = _Note(self._say, self.slow_start)
         return self
+
+    def _say(self, text: str) -> None:
+        assert self._progress is not None
+        if self._progress.disable:
+            typer.echo(f"{self.description}: {text}", err=True)
+        else:
+            self._progress.update(self._task, info=text)
 
     def __call__(self, done: float, total: float | None = None, info: str = "") -> None:
         assert self._progress is not None
+        if self._note is not None:
+            self._note.cancel()
+            self._note = None
         self._progress.update(self._task, completed=done, total=total or self.total, info=info)
         if self._progress.disable:
             import time
@@ -255,4 +296,69 @@ class progress_bar:
 
     def __exit__(self, *exc: object) -> None:
         assert self._progress is not None
+        if self._note is not None:
+            self._note.cancel()
         self._progress.__exit__(*exc)
+
+
+def _plain(markup: str) -> str:
+    from rich.text import Text
+
+    return Text.from_markup(markup).plain
+
+
+class stage_status:
+    """What a command is doing, on stderr: a spinner line on a terminal; in a log, a plain line
+    whenever the stage changes and at most one every :data:`LOG_EVERY` seconds within a stage.
+
+    ``update(text, stage=...)`` takes rich markup; a new ``stage`` always gets its line.
+    ``note(text)`` shows ``text`` if the next update is :data:`SLOW_START` seconds in coming.
+    """
+
+    def __init__(self, name: str):
+        self.name = name
+        self._status: Any = None
+        self._stage = ""
+        self._logged = 0.0
+        self._note: _Note | None = None
+
+    def __enter__(self) -> "stage_status":
+        import time
+
+        self._logged = time.monotonic()  # a quick command that fails says one line: its error
+        if sys.stderr.isatty():
+            self._status = stderr_console().status(self.name)
+            self._status.__enter__()
+        return self
+
+    def update(self, text: str, stage: str | None = None) -> None:
+        import time
+
+        if self._note is not None:
+            self._note.cancel()
+            self._note = None
+        if self._status is not None:
+            self._status.update(text)
+            return
+        now = time.monotonic()
+        if (stage is not None and stage != self._stage) or now - self._logged >= LOG_EVERY:
+            self._stage, self._logged = stage or self._stage, now
+            typer.echo(f"{self.name}: {_plain(text)}", err=True)
+
+    def note(self, text: str) -> None:
+        """Say ``text`` unless an update comes within :data:`SLOW_START` seconds."""
+        if self._note is not None:
+            self._note.cancel()
+        self._note = _Note(self._say, text)
+
+    def _say(self, text: str) -> None:
+        if self._status is not None:
+            self._status.update(text)
+        else:
+            typer.echo(f"{self.name}: {_plain(text)}", err=True)
+
+    def __exit__(self, *exc: object) -> None:
+        if self._note is not None:
+            self._note.cancel()
+        if self._status is not None:
+            self._status.__exit__(*exc)

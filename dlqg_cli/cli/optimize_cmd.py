@@ -7,7 +7,7 @@ import typer
 
 from . import app
 from ._common import (ConfigArg, JsonOpt, OutputOpt, SetOpt, command, command_line, emit, format_progress,
-                      stderr_console)
+                      stage_status, stderr_console)
 
 
 @command(app, "optimize")
@@ -37,7 +37,7 @@ def optimize_command(
 
     cfg = load_config(config, set_ or ())
     console = stderr_console()
-    with console.status("optimizing ...") as status:
+    with stage_status("optimize") as status:
         def progress(info: dict) -> None:
             status.update("optimizing: " + format_progress(info))
 

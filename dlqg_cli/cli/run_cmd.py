@@ -8,8 +8,8 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
-from ._common import (ConfigArg, JsonOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit, format_progress,
-                      stderr_console, warn)
+from ._common import (COMPILING, ConfigArg, JsonOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit, format_progress,
+                      stage_status, warn)
 
 
 @command(app, "run")
@@ -41,13 +41,14 @@ def run_command(
 
     cfg = load_config(config, set_ or ())
     outdir = output if output is not None else Path("results") / Path(config).stem
-    console = stderr_console()
     start = time.perf_counter()
     began: dict[str, float] = {}  # stage -> when it started, for the --json timings
-    with console.status("run") as status:
+    with stage_status("run") as status:
         def stage_started(stage: str) -> None:
             began[stage] = time.perf_counter()
-            status.update(f"[bold]{stage}[/bold] ({began[stage] - start:.1f} s)")
+            status.update(f"[bold]{stage}[/bold] ({began[stage] - start:.1f} s)", stage=stage)
+            if stage.startswith("simulate") and not cfg.simulation.engine == "numpy":
+                status.note(f"[bold]{stage}[/bold]: {COMPILING}")
 
         def progress(*args, **kw) -> None:
             if args and isinstance(args[0], dict):

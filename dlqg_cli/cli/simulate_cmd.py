@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
-from ._common import (ConfigArg, JsonOpt, OutputOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit,
+from ._common import (COMPILING, ConfigArg, JsonOpt, OutputOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit,
                       progress_bar, stderr_console)
 
 
@@ -47,7 +47,8 @@ def simulate_command(
     from ..pipeline import simulate_file
 
     cfg = load_config(config, set_ or ())
-    with progress_bar("simulate", total=runs or cfg.simulation.runs) as bar:
+    slow = None if cfg.simulation.engine == "numpy" else COMPILING
+    with progress_bar("simulate", total=runs or cfg.simulation.runs, slow_start=slow) as bar:
         path, res = simulate_file(cfg, controller, output, runs=runs, seed=seed, open_loop=open_loop,
                                   hold_time=hold_time, command=command_line(ctx), progress=bar)
     se = res.cost_standard_error
