@@ -277,6 +277,16 @@ _SECTION_TYPES = {
 }
 
 
+#: The sections without defaults, and the stages that need them (pipeline's ``cfg.require``).
+NEEDED_BY: dict[str, tuple[str, ...]] = {"trajectory": ("optimize",), "noise": ("design", "simulate"),
+                                         "cost": ("design", "simulate")}
+_STAGE_ORDER = ["optimize", "linearize", "design", "simulate", "report"]
+
+
+def _and(words: list[str]) -> str:
+    return words[0] if len(words) == 1 else ", ".join(words[:-1]) + " and " + words[-1]
+
+
 @dataclass(frozen=True, eq=False)
 class Config(_Section):
     """A validated run configuration.
@@ -306,6 +316,15 @@ class Config(_Section):
         return all(getattr(self, s) == getattr(other, s) for s in _SECTION_TYPES)
 
     __hash__ = None  # type: ignore[assignment]
+
+    def missing_sections(self) -> str | None:
+        """One line naming the sections this config lacks and the stages that will refuse it; None if complete."""
+        missing = [name for name in NEEDED_BY if getattr(self, name) is None]
+        if not missing:
+            return None
+        stages = sorted({stage for name in missing for stage in NEEDED_BY[name]}, key=_STAGE_ORDER.index)
+        return (f"{self.source}: no " + ", ".join(f"[{name}]" for name in missing)
+                + f": {_and(stages)} will refuse it (dlqg run needs every section)")
 
     def require(self, section: str, needed_by: str) -> Any:
         """The section, or a ConfigError naming the file, the section and the stage."""

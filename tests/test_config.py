@@ -69,11 +69,16 @@ def assert_error(result, prefix: str, *fragments: str) -> str:
 
 
 def assert_ok(result, path: Path | str | None = None, base_dir: Path | None = None) -> Config:
-    """Exit 0, nothing on stderr, stdout is TOML that parses to the resolved config."""
+    """Exit 0, stdout is TOML that parses to the resolved config; on stderr at most the note of
+    the sections some stage needs and the file lacks."""
     assert result.exit_code == 0, result.output
-    assert result.stderr == ""
     tomllib.loads(result.stdout)  # valid TOML
     cfg = parse_config_text(result.stdout, base_dir=base_dir)
+    note = cfg.missing_sections()
+    if note is None:
+        assert result.stderr == ""
+    else:  # the part after the source (the file as the caller named it)
+        assert result.stderr.startswith("warning: ") and result.stderr.endswith(note.split(": ", 1)[1] + "\n")
     if path is not None:
         assert cfg == load_config(path)
     return cfg
@@ -1122,3 +1127,21 @@ def test_parse_config_without_base_dir_cannot_see_the_module(tmp_path, fresh_mod
     with pytest.raises(ConfigError, match="cannot import module"):
         parse_config(data, source="x.toml")
     assert parse_config(data, source="x.toml", base_dir=tmp_path).n == 2
+
+
+def test_config_names_the_sections_a_stage_will_miss(tmp_path):
+    # an empty file is valid (every key has a default but these) and every stage but linearize refuses it
+    empty = tmp_path / "empty.toml"
+    empty.write_text("")
+    r = invoke(empty)
+    assert r.exit_code == 0 and "[model]" in r.stdout, r.output
+    assert r.stderr == (f"warning: {empty}: no [trajectory], [noise], [cost]: optimize, design and simulate "
+                        "will refuse it (dlqg run needs every section)\n")
+    data = tomllib.loads(LTI_EXAMPLE.read_text())
+    del data["trajectory"]  # a config for design and simulate of a trajectory made elsewhere
+    partial = tmp_path / "partial.toml"
+    partial.write_text(tomli_w.dumps(data))
+    r = invoke(partial)
+    assert r.exit_code == 0 and r.stderr.startswith("warning: ") and "no [trajectory]: optimize will" in r.stderr
+    assert invoke(LTI_EXAMPLE).stderr == ""  # a complete config: nothing to say
+

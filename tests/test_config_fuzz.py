@@ -209,7 +209,8 @@ def check_text(text: str | bytes, workdir: Path):
         else:
             event("valid")
             assert result.exit_code == 0, result.output
-            assert result.stderr == ""
+            note = cfg.missing_sections()  # a valid file may still lack what a stage needs: said, not fatal
+            assert result.stderr == ("" if note is None else f"warning: {note}\n"), result.stderr
             assert parse_config_text(result.stdout, base_dir=workdir) == cfg
             check_round_trip(cfg, workdir)
         return cfg

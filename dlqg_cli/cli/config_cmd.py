@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 
 from . import app
-from ._common import ConfigArg, SetOpt, command
+from ._common import ConfigArg, SetOpt, command, warn
 
 
 @command(app, "config")
@@ -13,6 +13,8 @@ def config_command(config: ConfigArg, set_: SetOpt = None) -> None:
     """Validate CONFIG and print the resolved config (defaults filled in) as TOML.
 
     Every stage reads the same file; this shows exactly what they will see.
+    A section that some stage needs and the file lacks ([trajectory], [noise],
+    [cost]) is named on stderr, with the stages that will refuse the file.
 
     \b
     Example:
@@ -20,4 +22,6 @@ def config_command(config: ConfigArg, set_: SetOpt = None) -> None:
     """
     from ..config import load_config
 
-    typer.echo(load_config(config, set_ or ()).to_toml(), nl=False)
+    cfg = load_config(config, set_ or ())
+    typer.echo(cfg.to_toml(), nl=False)
+    warn(cfg.missing_sections())
