@@ -129,7 +129,8 @@ def step_covariance(A: ArrayLike, Xi: ArrayLike, h: float) -> NDArray:
     At = np.swapaxes(A, -1, -2)
     # series: W = sum_k X_k with X_0 = Xi hs, X_{k+1} = (A X_k + X_k A') hs / (k + 2);
     # Phi = sum_k P_k with P_0 = I, P_{k+1} = A P_k hs / (k + 1). ||A hs|| <= 1/2: 30 terms
-    # bring the remainder below 2^-30 / 30! (far below round-off)
+    # bring the remainder below 2^-30 / 30! (far below round-off); the sum stops sooner, once a
+    # term no longer changes a single bit of either sum (the later ones are smaller still)
     X = np.broadcast_to(Xi * hs, A.shape).copy()
     W = X.copy()
     P = np.broadcast_to(np.eye(A.shape[-1]), A.shape).copy()
@@ -137,8 +138,10 @@ def step_covariance(A: ArrayLike, Xi: ArrayLike, h: float) -> NDArray:
     for k in range(30):
         X = (A @ X + X @ At) * (hs / (k + 2))
         P = (A @ P) * (hs / (k + 1))
-        W += X
-        Phi += P
+        W_next, Phi_next = W + X, Phi + P
+        if np.array_equal(W_next, W) and np.array_equal(Phi_next, Phi):
+            break
+        W, Phi = W_next, Phi_next
     for _ in range(j):
         W = W + Phi @ W @ np.swapaxes(Phi, -1, -2)
         Phi = Phi @ Phi

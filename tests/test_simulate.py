@@ -488,6 +488,20 @@ def test_sqrt_psd_handles_singular():
     assert BLOCK_SIZE == 64 and math.isfinite(F.sum())
 
 
+def test_sqrt_psd_of_a_stack_is_each_matrix_s_factor_bit_for_bit():
+    # the simulation factors one covariance per RK4 step in one call: the same numbers as one by one
+    rng = np.random.default_rng(7)
+    G = rng.standard_normal((6, 3, 3))
+    stack = G @ np.swapaxes(G, -1, -2)
+    stack[1] = np.diag([4.0, 0.0, 9.0])  # diagonal: the exact square root, as alone
+    stack[4] = np.outer([1.0, 2.0, 0.0], [1.0, 2.0, 0.0])  # singular
+    F = sqrt_psd(stack)
+    for k in range(len(stack)):
+        np.testing.assert_array_equal(F[k], sqrt_psd(stack[k]))
+    np.testing.assert_allclose(F @ np.swapaxes(F, -1, -2), stack, atol=1e-13 * np.abs(stack).max())
+    np.testing.assert_array_equal(F[1], np.diag([2.0, 0.0, 3.0]))
+
+
 def test_per_sample_theta_equals_constant(ibm, ibm_design, ibm_plant):
     comp, unc = ibm.compensator(ibm_design), ibm.uncertainty()
     stacked = Uncertainty(unc.x0_mean, unc.Sigma0, unc.Xi, np.tile(unc.Theta, (ibm.N, 1, 1)))

@@ -174,25 +174,33 @@ def is_diagonal(M: NDArray) -> bool:
 
 
 def sqrt_psd(M: ArrayLike) -> NDArray:
-    """A factor ``F`` with ``F F' = M`` for a symmetric positive semi-definite ``M``.
+    """A factor ``F`` with ``F F' = M`` for a symmetric positive semi-definite ``M``, or for each of a stack.
 
     Uses the eigen-decomposition with negative (round-off) eigenvalues set to
     zero, so a singular ``M`` is fine (Cholesky would fail). A diagonal ``M``
-    gives the diagonal ``sqrt(M)`` exactly.
+    gives the diagonal ``sqrt(M)`` exactly. A stack is factored in one
+    vectorised call (a simulation factors one matrix per RK4 step: one call
+    each cost ~10 ms of a 1000-run IBM simulation's 50).
 
     Parameters
     ----------
-    M : array_like, shape (k, k)
+    M : array_like, shape (..., k, k)
 
     Returns
     -------
-    F : ndarray, shape (k, k)
+    F : ndarray, shape (..., k, k)
     """
     M = np.asarray(M, dtype=float)
-    if is_diagonal(M):
-        return np.diag(np.sqrt(np.clip(np.diag(M), 0.0, None)))
-    lam, V = np.linalg.eigh(0.5 * (M + M.T))
-    return V * np.sqrt(np.clip(lam, 0.0, None))
+    k = M.shape[-1]
+    eye = np.eye(k)
+    diagonal = ~np.any(np.where(eye.astype(bool), 0.0, M), axis=(-2, -1))
+    F = np.sqrt(np.clip(np.diagonal(M, axis1=-2, axis2=-1), 0.0, None))[..., None, :] * eye
+    full = ~diagonal  # (a 0-d mask for one matrix: M[full] is then a stack of one or none)
+    if np.any(full):
+        Mf = M[full]
+        lam, V = np.linalg.eigh(0.5 * (Mf + np.swapaxes(Mf, -1, -2)))
+        F[full] = V * np.sqrt(np.clip(lam, 0.0, None))[..., None, :]
+    return F
 
 
 # ---------------------------------------------------------------------------

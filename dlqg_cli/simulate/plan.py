@@ -85,7 +85,7 @@ class Plan:
         return cls(
             plant=plant, comp=comp, runs=runs, seed=seed, open_loop=open_loop, lim=lim, q=q, R_store=R_store,
             held=held, Q0=Q0, R0=R0, F0=F0, x0_mean=unc.x0_mean, sig0=sqrt_psd(unc.Sigma0),
-            noise_factor=np.ascontiguousarray(noise), th_factor=np.array([sqrt_psd(M) for M in Th]),
+            noise_factor=np.ascontiguousarray(noise), th_factor=sqrt_psd(Th),
             sqrt_w=np.sqrt(w), q_factor=sqrt_psd(Q0).T,
             q_diag=np.sqrt(np.clip(np.diag(Q0), 0, None)) if is_diagonal(Q0) else None,
         )
@@ -178,7 +178,7 @@ def _white_noise_factors(plant: Model, comp: Compensator, Xi: NDArray, q: int) -
     for hk in np.unique(h):
         sel = h == hk
         W[sel] = step_covariance(A_step[sel], Xi, float(hk))
-    return np.array([sqrt_psd(Wj) for Wj in W])
+    return sqrt_psd(W)
 
 
 def default_chunk(plan: Plan, compiled: bool) -> int:
