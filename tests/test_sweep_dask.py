@@ -22,7 +22,7 @@ ARGS = ["--sample-times", "0.2,0.25,0.4", "--grid", "cost.R0=[0.1],[1.0]", "--ru
 
 def test_a_local_cluster_of_two_workers_gives_the_local_results_bit_for_bit(tmp_path, monkeypatch):
     from dlqg_cli.sweep import engine as engine_mod
-    from dlqg_cli.sweep.tasks import simulate_part
+    from dlqg_cli.sweep.tasks import simulate_method, simulate_part
 
     submitted: dict[tuple[int, str], list[range]] = {}  # the block ranges sent to the cluster, per (point, method)
     real_submit = engine_mod._DaskEngine.submit
@@ -31,6 +31,9 @@ def test_a_local_cluster_of_two_workers_gives_the_local_results_bit_for_bit(tmp_
         if fn is simulate_part:
             _, designs, method, blocks = args
             submitted.setdefault((designs.point, method), []).append(blocks)
+        elif fn is simulate_method:  # a whole Monte-Carlo: all three blocks
+            _, designs, method = args
+            submitted.setdefault((designs.point, method), []).append(range(0, 3))
         return real_submit(self, fn, *args)
 
     monkeypatch.setattr(engine_mod._DaskEngine, "submit", recording_submit)
@@ -40,11 +43,13 @@ def test_a_local_cluster_of_two_workers_gives_the_local_results_bit_for_bit(tmp_
     r = runner.invoke(app, ["sweep", LTI, *ARGS, "--scheduler", "local:2", "--shard", "1/2", "-o", str(dask),
                                 "--keep-artifacts", str(tmp_path / "kept")])
     assert r.exit_code == 0, r.output
-    # shard 1/2 of the 6 points has 3, each with 2 methods; each Monte-Carlo's three blocks went out
-    # as two tasks (two workers), and so the merge below is a merge of parts run in different processes
+    # shard 1/2 of the 6 points has 3, each with 2 methods. While designs remain to be sent, a
+    # Monte-Carlo goes out whole; those of the last point(s) went out as two tasks (two workers)
+    # each, so the merge below includes merges of parts run in different processes
     assert len(submitted) == 3 * 2, submitted
-    for ranges in submitted.values():
-        assert sorted(ranges, key=lambda b: b.start) == [range(0, 1), range(1, 3)], submitted
+    split = [ranges for ranges in submitted.values() if len(ranges) > 1]
+    assert split and all(sorted(r, key=lambda b: b.start) == [range(0, 1), range(1, 3)] for r in split), submitted
+    assert all(ranges == [range(0, 3)] for ranges in submitted.values() if len(ranges) == 1), submitted
     kept = sorted(tmp_path.glob("kept/point*/simulation_*.h5"))  # merged parts are kept as simulate keeps them
     assert len(kept) == 3 * 2, kept
     pool = tmp_path / "pool.h5"  # the other shard on the local process pool

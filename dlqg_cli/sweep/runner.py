@@ -1,8 +1,9 @@
 """The sweep loop: submit the points, checkpoint every (point, method) as it finishes.
 
 Each point is one ``design_point`` task, then one ``simulate_method`` task
-per designed method, or, on an engine with ``block_tasks > 1`` (Dask), one
-``simulate_part`` task per range of its 64-run blocks, merged here exactly; the loop polls the futures, so every engine (this
+per designed method, or, on an engine with ``block_tasks > 1`` (Dask) once the last designs are
+out, one ``simulate_part`` task per range of its 64-run blocks, merged here exactly; the loop polls
+the futures, so every engine (this
 process, a process pool, Dask) is driven the same way. Only the parent
 writes checkpoints, so a worker on another machine needs no shared disk.
 """
@@ -92,7 +93,9 @@ def run_points(
 
     def simulate(designs: PointDesigns, m: str) -> None:
         i = designs.point
-        ranges = block_ranges(spec.runs, engine.block_tasks)
+        # split only once no more designs are to come: until then the workers have whole tasks
+        # to take, and each part repeats the simulation's set-up (~15 ms for the IBM case)
+        ranges = block_ranges(spec.runs, 1 if queue else engine.block_tasks)
         if len(ranges) == 1:
             pending.append((submit(simulate_method, spec, designs, m), i, m))
             return
