@@ -159,11 +159,48 @@ def test_methods_are_checked_before_any_work(tmp_path, methods, says):
     (["--sample-times", "0.2,-1"], "positive finite"),
     (["--grid", "trajectory.u_max=[1.0],[-1.0]"], "u_max=[-1.0]"),  # every point's config, before any work
     (["--grid", "simulation.runs=64,128"], "give --runs"),
+    (["--sample-times", "0.2", "--scheduler", "foo"], "--scheduler: expected a scheduler address"),  # not dask's ValueError
+    (["--sample-times", "0.2", "--scheduler", "tcp://host"], "PROTOCOL://HOST:PORT"),
 ])
 def test_bad_options_are_usage_errors_before_any_work(tmp_path, args, says):
     r = _sweep(LTI, *args, "--runs", "64", "-o", str(tmp_path / "s.h5"))
     assert r.exit_code == 2 and says in " ".join(r.output.split()) and "Traceback" not in r.output, r.output
     assert not any(tmp_path.iterdir())
+
+
+def test_a_file_of_the_user_s_where_the_table_or_figure_would_go_is_never_replaced(tmp_path):
+    out = tmp_path / "notes.h5"
+    for beside in (out.with_suffix(".md"), out.with_suffix(".png")):
+        beside.write_text("my own notes\n")
+        r = _sweep(LTI, "--sample-times", "0.25", "--runs", "64", "--methods", "digital", "-o", str(out))
+        assert r.exit_code == 2 and f"{beside}: exists and is not a dlqg sweep's" in r.stderr, r.output
+        assert beside.read_text() == "my own notes\n" and not out.exists()  # refused before any work
+        beside.unlink()
+    r = _sweep(LTI, "--sample-times", "0.25", "--runs", "64", "--methods", "digital", "-o", str(out))
+    assert r.exit_code == 0, r.output
+    out.with_suffix(".md").unlink()  # the figure beside the sweep artifact is still known as the sweep's
+    r = _sweep(LTI, "--sample-times", "0.25", "--runs", "64", "--methods", "digital", "-o", str(out))
+    assert r.exit_code == 0, r.output  # a sweep replaces its own table and figure
+    shard = tmp_path / "shard.h5"
+    assert _sweep(LTI, "--sample-times", "0.25", "--runs", "64", "--methods", "digital", "-o", str(shard)).exit_code == 0
+    merged = tmp_path / "merged.h5"
+    merged.with_suffix(".png").write_text("a picture of mine\n")
+    r = runner.invoke(app, ["sweep-merge", str(shard), "-o", str(merged)])
+    assert r.exit_code == 2 and "merged.png: exists and is not a dlqg sweep's figure" in r.stderr, r.output
+
+
+def test_a_resumed_subset_keeps_the_checkpoint_of_the_rest(tmp_path, base):
+    # a checkpoint of the whole grid, resumed for one shard or fewer methods: the others'
+    # results must survive for their own --resume (they were deleted with the checkpoint)
+    out = tmp_path / "s.h5"
+    ck = _partial_checkpoint(base, out, [0, 1, 2], marker=777.0)  # all 6 (point, method) results done
+    for subset in (["--shard", "2/2"], ["--methods", "digital"]):
+        r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, *subset, "--resume", "-o", str(out))
+        assert r.exit_code == 0 and f"{ck} is kept: it holds" in r.stderr, r.output
+        assert len(list(ck.glob("p*.json"))) == 6
+    r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "--resume", "-o", str(out))  # the whole sweep
+    assert r.exit_code == 0 and "is kept" not in r.stderr and not ck.exists(), r.output
+    assert (read_artifact(out, "sweep")["mc_mean_cost"] == 777.0).all()  # all from the checkpoint
 
 
 def test_runs_default_to_simulation_runs(tmp_path):

@@ -65,6 +65,7 @@ def test_an_unreachable_scheduler_is_a_usage_error(tmp_path, monkeypatch):
     monkeypatch.setattr("dlqg_cli.sweep.engine.CONNECT_TIMEOUT", "1s")  # nothing listens there: no need to wait 10 s
     r = runner.invoke(app, ["sweep", LTI, *ARGS, "--scheduler", "tcp://127.0.0.1:9", "-o", str(tmp_path / "s.h5")])
     assert r.exit_code == 2 and "--scheduler" in r.stderr and "Traceback" not in r.output, r.output
+    assert not any(tmp_path.iterdir())  # no empty checkpoint left to block the next run
 
 
 def test_block_ranges_partition_the_blocks_into_at_most_the_tasks_asked():

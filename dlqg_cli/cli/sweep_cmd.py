@@ -32,7 +32,35 @@ def sweep_outputs(text: str, inputs: list[Path]) -> Path:
                           "and the .png figure are written beside it", source=text)
     for beside in (output.with_suffix(".md"), output.with_suffix(".png")):
         check_output(str(beside), inputs)
+        if beside.exists() and not _written_by_a_sweep(beside, output):
+            # the user named OUTPUT, not these: an existing file of theirs must not vanish silently
+            what = "table" if beside.suffix == ".md" else "figure"
+            raise ConfigError(f"exists and is not a dlqg sweep's {what} (a sweep writes its .md table and .png "
+                              f"figure beside -o {output.name}): move it or choose another -o", source=str(beside))
     return output
+
+
+def _written_by_a_sweep(beside: Path, output: Path) -> bool:
+    """Whether ``beside`` (OUTPUT's .md or .png) is a sweep's: a table that starts as the sweep's
+    tables do, or a figure beside such a table or beside a sweep artifact."""
+    from ..sweep.output import TABLE_TITLE
+
+    md = beside.with_suffix(".md")
+    try:
+        with open(md, encoding="utf-8", errors="replace") as f:
+            if f.readline().startswith(TABLE_TITLE):
+                return True
+    except OSError:
+        pass
+    if beside.suffix == ".md":
+        return False
+    try:
+        import h5py
+
+        with h5py.File(output, "r") as f:
+            return f.attrs.get("dlqg_stage") == "sweep"
+    except (OSError, ValueError):
+        return False
 
 
 class _Reporter:
@@ -203,8 +231,11 @@ def sweep_command(
                       on_result=reporter.result, on_point=reporter.point, on_start=reporter.start)
     except KeyboardInterrupt:
         reporter.close()
-        typer.echo(f"error: interrupted; {reporter.done} of {reporter.total} (point, method) results are kept in "
-                   f"{checkpoint_dir(path)}: rerun with --resume to finish", err=True)
+        if checkpoint_dir(path).exists():
+            typer.echo(f"error: interrupted; {reporter.done} of {reporter.total} (point, method) results are kept "
+                       f"in {checkpoint_dir(path)}: rerun with --resume to finish", err=True)
+        else:
+            typer.echo("error: interrupted before any (point, method) finished; nothing to resume", err=True)
         raise typer.Exit(130) from None
     finally:
         reporter.close()
@@ -213,5 +244,11 @@ def sweep_command(
             + (f" (shard {the_shard[0]}/{the_shard[1]} of {the_grid.size} points)" if the_shard else ""))
     from ..sweep.checkpoint import Checkpoint
 
-    # once the artifact holds every record, the checkpoint has done its job
-    finish_sweep(table, path, ctx, json_, what, written=lambda: Checkpoint(path, {}).remove())
+    def written() -> None:  # once the artifact holds every record, the checkpoint has done its job
+        others = Checkpoint(path, {}).remove_unless_more(set(table.results))
+        if others:
+            typer.echo(f"sweep: {checkpoint_dir(path)} is kept: it holds {others} more (point, method) result"
+                       f"{'s' * (others != 1)} than this run's (other shards or methods), for their --resume",
+                       err=True)
+
+    finish_sweep(table, path, ctx, json_, what, written=written)

@@ -113,6 +113,7 @@ def sweep(
     ckpt = Checkpoint(output, {"config_toml": config_identity(spec.data), "grid": spec.grid.to_json(),
                                "runs": spec.runs, "seed": spec.seed}) if checkpoint else None
     done: dict[tuple[int, str], MethodResult] = {}
+    fresh = False
     if ckpt is not None:
         if ckpt.exists() and not resume:
             raise ConfigError("holds the results of an unfinished sweep: pass --resume to continue it, "
@@ -129,8 +130,13 @@ def sweep(
     if on_start:
         on_start(len(done), len(points) * len(spec.methods))
     if len(done) < len(points) * len(spec.methods):  # a finished checkpoint needs no workers
-        with open_engine(jobs, scheduler) as engine:
-            run_points(spec, points, engine, ckpt, done, on_result=on_result, on_point=on_point)
+        try:
+            with open_engine(jobs, scheduler) as engine:
+                run_points(spec, points, engine, ckpt, done, on_result=on_result, on_point=on_point)
+        except BaseException:
+            if ckpt is not None and fresh and not ckpt.load():
+                ckpt.remove()  # nothing finished (say the scheduler was unreachable): nothing to resume
+            raise
     return SweepTable(grid=spec.grid, points=points, methods=spec.methods, results=done, runs=spec.runs,
                       seed=spec.seed, config_toml=config_identity(spec.data), shard=shard or (1, 1))
 

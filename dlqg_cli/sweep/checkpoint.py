@@ -139,3 +139,15 @@ class Checkpoint:
     def remove(self) -> None:
         """Delete the checkpoint (once the sweep artifact holds every record)."""
         shutil.rmtree(self.path, ignore_errors=True)
+
+    def remove_unless_more(self, kept: set[tuple[int, str]]) -> int:
+        """Delete the checkpoint if the artifact just written (records ``kept``) holds all of its records;
+        else keep it whole (a resumed shard or subset of methods must not lose the others) and return
+        how many records it holds beyond ``kept``."""
+        try:
+            others = sum(1 for key in self.load() if key not in kept)
+        except ArtifactError:
+            others = 0  # a corrupt record of this run's: the artifact has them all
+        if not others:
+            self.remove()
+        return others

@@ -13,6 +13,7 @@ and exits 130); a worker never prints a KeyboardInterrupt traceback.
 
 from __future__ import annotations
 
+import re
 import signal
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator
@@ -171,7 +172,7 @@ class _DaskEngine(Engine):
                 else:
                     self.client = Client(scheduler, timeout=CONNECT_TIMEOUT)
                     self.name = f"dask scheduler {scheduler}"
-        except OSError as exc:
+        except (OSError, ValueError, TypeError) as exc:  # unreachable, or an address dask cannot parse
             self._shutdown()
             raise ConfigError(f"cannot reach the scheduler {scheduler!r}: {exc}", source="--scheduler") from None
         self.workers = max(1, len(self.client.scheduler_info().get("workers", {})))
@@ -212,9 +213,14 @@ def parse_scheduler(text: str | None) -> str | None:
     if kind == "local":
         if not (sep and arg.isdigit() and int(arg) >= 1):
             raise ConfigError(f"expected local:W with W >= 1 worker processes, got {text!r}", source="--scheduler")
-    elif not text.strip():
-        raise ConfigError("expected a scheduler address (tcp://host:8786) or local:W", source="--scheduler")
+    elif not _ADDRESS.fullmatch(text):
+        raise ConfigError(f"expected a scheduler address PROTOCOL://HOST:PORT (e.g. tcp://10.0.0.5:8786) or "
+                          f"local:W, got {text!r}", source="--scheduler")
     return text
+
+
+#: A dask.distributed scheduler address: an optional protocol, a host (a name, IPv4 or [IPv6]), a port.
+_ADDRESS = re.compile(r"(?:[a-z][a-z0-9+.-]*://)?(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):\d{1,5}")
 
 
 @contextmanager

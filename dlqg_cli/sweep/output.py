@@ -173,11 +173,15 @@ def summary_lines(table: SweepTable) -> list[str]:
     return lines
 
 
+#: How a sweep's table begins: an existing .md beside -o that does not is the user's, never replaced.
+TABLE_TITLE = "# Sweep of "
+
+
 def markdown(table: SweepTable) -> str:
     """The table as markdown (nothing in it depends on timing: a resumed sweep writes the same bytes)."""
     header = table_header(table)
     shard = "" if table.shard == (1, 1) else f", shard {table.shard[0]}/{table.shard[1]}"
-    lines = [f"# Sweep of {', '.join(table.grid.keys)} ({table.runs} runs per point and method{shard})", "",
+    lines = [f"{TABLE_TITLE}{', '.join(table.grid.keys)} ({table.runs} runs per point and method{shard})", "",
              "| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     lines += ["| " + " | ".join(c.replace("|", "\\|") for c in row) + " |" for row in table_rows(table)]
     lines += ["", *summary_lines(table)]
