@@ -471,7 +471,8 @@ def _check_trajectory(t: dict[str, Any]) -> None:
         if (t["segments"] is None) == (t["sample_time"] is None):
             raise ConfigError(
                 "objective = 'time' needs exactly one of segments or sample_time, "
-                + ("both are set" if t["segments"] is not None else "neither is set"),
+                + ("both are set (to give sample_time instead, add --set trajectory.segments=none)"
+                   if t["segments"] is not None else "neither is set"),
                 key="trajectory.segments",
             )
         if t["final_time"] is not None:

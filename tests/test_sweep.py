@@ -246,7 +246,9 @@ def test_output_that_is_the_config_is_refused(tmp_path):
 def test_progress_is_one_plain_line_per_point_when_stderr_is_not_a_terminal(base, tmp_path):
     r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "-o", str(tmp_path / "s.h5"))
     lines = [line for line in r.stderr.splitlines() if line.startswith("sweep: point ")]
+    # the point's place in the grid, and (in this process, points finish in order) how far the run is
     assert [line.split()[2] for line in lines] == ["1/3", "2/3", "3/3"], r.stderr
+    assert [line.endswith(f"({k} of 3 done)") for k, line in enumerate(lines, 1)] == [True] * 3, r.stderr
     assert all("digital " in line and "emulated " in line for line in lines)
 
 
@@ -270,7 +272,7 @@ def test_shards_merge_into_the_unsharded_sweep_bit_for_bit(tmp_path, base):
     assert_same_sweep(merged, base)
     # refusals: a shard missing, a shard twice, a shard of another config or grid
     r = runner.invoke(app, ["sweep-merge", str(shards[0]), "-o", str(tmp_path / "m.h5")])
-    assert r.exit_code == 2 and "shards 2/2 are missing" in r.stderr
+    assert r.exit_code == 2 and "shard 2/2 is missing" in r.stderr
     r = runner.invoke(app, ["sweep-merge", str(shards[0]), str(shards[0]), "-o", str(tmp_path / "m.h5")])
     assert r.exit_code == 3 and "is shard 1/2 again" in r.stderr
     for extra, what in ((["--set", "cost.R0=[0.2]"], "config"), (["--sample-times", "0.2,0.25,0.5"], "grid")):

@@ -6,6 +6,8 @@ the number of workers or the shard split.
 
 from __future__ import annotations
 
+import socket
+
 import pytest
 from typer.testing import CliRunner
 
@@ -40,9 +42,16 @@ def test_a_local_cluster_of_two_workers_gives_the_local_results_bit_for_bit(tmp_
     local = tmp_path / "local.h5"
     assert runner.invoke(app, ["sweep", LTI, *ARGS, "-o", str(local)]).exit_code == 0
     dask = tmp_path / "dask.h5"
-    r = runner.invoke(app, ["sweep", LTI, *ARGS, "--scheduler", "local:2", "--shard", "1/2", "-o", str(dask),
+    with socket.socket() as busy:  # another cluster's port 8787: the sweep's log must not warn about it
+        try:
+            busy.bind(("127.0.0.1", 8787))
+            busy.listen()
+        except OSError:
+            pass  # held already: the same situation
+        r = runner.invoke(app, ["sweep", LTI, *ARGS, "--scheduler", "local:2", "--shard", "1/2", "-o", str(dask),
                                 "--keep-artifacts", str(tmp_path / "kept")])
     assert r.exit_code == 0, r.output
+    assert "warning" not in r.stderr, r.stderr
     # shard 1/2 of the 6 points has 3, each with 2 methods. While designs remain to be sent, a
     # Monte-Carlo goes out whole; those of the last point(s) went out as two tasks (two workers)
     # each, so the merge below includes merges of parts run in different processes

@@ -38,6 +38,7 @@ __all__ = [
     "COMPILING",
     "stderr_console",
     "warn",
+    "counted",
 ]
 
 ConfigArg = Annotated[
@@ -150,6 +151,11 @@ def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], 
         return app.command(name, **kwargs)(wrapper)
 
     return decorator
+
+
+def counted(n: int, noun: str) -> str:
+    """``3 points``, ``1 point``."""
+    return f"{n} {noun}{'s' * (n != 1)}"
 
 
 def warn(message: str | None) -> None:

@@ -30,7 +30,7 @@ def optimize_command(
     Examples:
       dlqg optimize configs/ibm7535_angles.toml -o trajectory.h5
       traj=$(dlqg optimize configs/ibm7535_angles.toml --set trajectory.segments=40 -o t40.h5)
-      dlqg optimize configs/ibm7535_angles.toml --set trajectory.segments=none --set trajectory.sample_time=0.05
+      dlqg optimize configs/ibm7535_angles.toml --set trajectory.segments=none --set trajectory.sample_time=0.05 -o t50ms.h5
     """
     from ..config import load_config
     from ..pipeline import optimize_file

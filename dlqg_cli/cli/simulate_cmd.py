@@ -39,9 +39,9 @@ def simulate_command(
 
     \b
     Examples:
-      dlqg simulate configs/ibm7535_angles.toml controller.h5 --runs 2000 -o sim.h5
-      dlqg simulate configs/ibm7535_angles.toml controller.h5 --open-loop -o open.h5
-      dlqg simulate configs/ibm7535_angles.toml controller.h5 --set simulation.plant.m2=23.1
+      dlqg simulate configs/ibm7535_angles.toml controller.h5 --runs 2000 -o simulation.h5
+      dlqg simulate configs/ibm7535_angles.toml controller.h5 --open-loop -o open_loop.h5
+      dlqg simulate configs/ibm7535_angles.toml controller.h5 --set simulation.plant.m2=23.1 -o heavier.h5
     """
     from ..config import load_config
     from ..pipeline import simulate_file

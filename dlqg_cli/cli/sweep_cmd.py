@@ -10,7 +10,8 @@ from typing import Annotated, Any, Optional
 import typer
 
 from . import app
-from ._common import ConfigArg, JsonOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit, progress_bar
+from ._common import (ConfigArg, JsonOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, counted, emit,
+                      progress_bar)
 
 __all__ = ["sweep_command", "sweep_outputs", "finish_sweep"]
 
@@ -93,8 +94,9 @@ class _Reporter:
         shape = f"N {head.segments}, t_f {head.final_time:.5g} s; " if head.segments else ""
         parts = [f"{r.method} {r.mc_mean:.5g} ± {r.mc_se:.2g}" if r.ok else
                  f"{r.method} failed in {r.stage} (exit {r.exit_code})" for r in results]
-        typer.echo(f"sweep: point {self.points_done}/{self.npoints} {self.grid.label(index)}: {shape}"
-                   + ", ".join(parts), err=True)
+        # the point's place in the grid (stable across shards and --resume), then how far this run is
+        typer.echo(f"sweep: point {index + 1}/{self.grid.size} {self.grid.label(index)}: {shape}"
+                   + ", ".join(parts) + f" ({self.points_done} of {self.npoints} done)", err=True)
 
     def close(self) -> None:
         if self.bar is not None:
@@ -221,9 +223,13 @@ def sweep_command(
     spec = replace(spec, runs=sim.runs if runs is None else runs, seed=sim.seed if seed is None else seed)
     npoints = len(points)
     if dry_run:
-        for k, i in enumerate(points, 1):
+        if not points:
+            typer.echo(f"sweep: shard {the_shard[0]}/{the_shard[1]} of the {the_grid.size}-point grid has no points",
+                       err=True)
+        for i in points:
             point_config(spec, i)
-            typer.echo(f"sweep: point {k}/{npoints} {the_grid.label(i)}: {', '.join(chosen)}, {spec.runs} runs", err=True)
+            typer.echo(f"sweep: point {i + 1}/{the_grid.size} {the_grid.label(i)}: {', '.join(chosen)}, "
+                       f"{spec.runs} runs", err=True)
         return
     reporter = _Reporter(the_grid, npoints)
     try:
@@ -240,7 +246,7 @@ def sweep_command(
     finally:
         reporter.close()
     n = len(table.points)
-    what = (f"sweep: {n} points x {len(chosen)} methods, {spec.runs} runs each"
+    what = (f"sweep: {counted(n, 'point')} x {counted(len(chosen), 'method')}, {spec.runs} runs each"
             + (f" (shard {the_shard[0]}/{the_shard[1]} of {the_grid.size} points)" if the_shard else ""))
     from ..sweep.checkpoint import Checkpoint
 

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from . import app
-from ._common import JsonOpt, command
+from ._common import JsonOpt, command, counted
 
 __all__ = ["sweep_merge_command"]
 
@@ -38,5 +38,6 @@ def sweep_merge_command(
 
     path = sweep_outputs(output, list(shards))
     table = merge_shards(shards)
-    what = f"sweep: {len(table.points)} points x {len(table.methods)} methods, {table.runs} runs each ({len(shards)} shards)"
+    what = (f"sweep: {counted(len(table.points), 'point')} x {counted(len(table.methods), 'method')}, "
+            f"{table.runs} runs each ({counted(len(shards), 'shard')})")
     finish_sweep(table, path, ctx, json_, what)

@@ -195,7 +195,8 @@ def merge_shards(paths: Sequence[str | Path]) -> SweepTable:
     K = first.shard[1]
     missing = [k for k in range(1, K + 1) if k not in shards]
     if missing or len(owner) != first.grid.size:
-        raise ConfigError(f"shards {', '.join(f'{k}/{K}' for k in missing) or '?'} are missing "
+        raise ConfigError(f"shard{'s' * (len(missing) != 1)} {', '.join(f'{k}/{K}' for k in missing) or '?'} "
+                          f"{'is' if len(missing) == 1 else 'are'} missing "
                           f"({first.grid.size - len(owner)} of {first.grid.size} points)", source="sweep-merge")
     return SweepTable(grid=first.grid, points=sorted(owner), methods=first.methods, results=results,
                       runs=first.runs, seed=first.seed, config_toml=first.config_toml)

@@ -165,8 +165,11 @@ class _DaskEngine(Engine):
                     import dask
 
                     with dask.config.set(_QUIET_WORKERS):
+                        # no dashboard; the scheduler's HTTP server (health, metrics) on a free port
+                        # rather than 8787, which another cluster may hold (a warning in every log)
                         self.cluster = LocalCluster(n_workers=int(arg), threads_per_worker=1, processes=True,
-                                                    dashboard_address=None, silence_logs=logging.ERROR)
+                                                    dashboard_address=None, silence_logs=logging.ERROR,
+                                                    scheduler_kwargs={"dashboard": False, "dashboard_address": ":0"})
                     self.client = Client(self.cluster)
                     self.name = f"dask LocalCluster ({arg} workers)"
                 else:

@@ -16,7 +16,7 @@ import json
 import math
 import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 from ..errors import ConfigError
@@ -56,6 +56,8 @@ class Axis:
 
     key: str
     values: tuple[Any, ...]
+    #: given as --sample-times (for messages only: not part of the grid's identity)
+    from_sample_times: bool = field(default=False, compare=False)
 
     def to_json(self) -> dict[str, Any]:
         return {"key": self.key, "values": list(self.values)}
@@ -176,7 +178,7 @@ def sample_times_axis(text: str) -> Axis:
         if isinstance(T, bool) or not isinstance(T, (int, float)) or not (math.isfinite(T) and T > 0):
             raise ConfigError(f"sample times must be positive finite numbers (seconds), got {toml_value(T)}",
                               source="--sample-times")
-    return Axis(SAMPLE_TIME, tuple(float(T) for T in axis.values))
+    return Axis(SAMPLE_TIME, tuple(float(T) for T in axis.values), from_sample_times=True)
 
 
 def make_grid(axes: Sequence[Axis]) -> Grid:
@@ -187,7 +189,8 @@ def make_grid(axes: Sequence[Axis]) -> Grid:
     keys = [a.key for a in axes]
     for k in keys:
         if keys.count(k) > 1:
-            raise ConfigError(f"{k} is swept twice (--sample-times is trajectory.sample_time)", source="--grid")
+            also = " (--sample-times is trajectory.sample_time)" if any(a.from_sample_times for a in axes) else ""
+            raise ConfigError(f"{k} is swept twice{also}", source="--grid")
     return Grid(tuple(axes))
 
 
