@@ -44,7 +44,7 @@ def test_grid_values_are_toml_and_arrays_keep_their_commas():
     assert parse_grid_option("design.method=digital,discrete").values == ("digital", "discrete")  # bare words
     assert parse_grid_option('model.kind="lti"').values == ("lti",)
     for bad, says in [("trajectory.u_max=", "at least one value"), ("u_max=1,2", "dotted key"),
-                      ("cost.R0=[1,", "not comma-separated TOML"), ("cost.R0=1,1.0", "given twice"),
+                      ("cost.R0=[1,", r"'\[1,' is not a TOML value"), ("cost.R0=1,1.0", "given twice"),
                       ("nokey", "KEY=V1,V2")]:
         with pytest.raises(ConfigError, match=says):
             parse_grid_option(bad)
@@ -159,7 +159,10 @@ def test_methods_are_checked_before_any_work(tmp_path, methods, says):
     (["--sample-times", "0.2,-1"], "positive finite"),
     (["--grid", "trajectory.u_max=[1.0],[-1.0]"], "u_max=[-1.0]"),  # every point's config, before any work
     (["--grid", "simulation.runs=64,128"], "give --runs"),
-    (["--sample-times", "0.2", "--scheduler", "foo"], "--scheduler: expected a scheduler address"),  # not dask's ValueError
+    (["--sample-times", "0.2", "--scheduler", "foo"], "--scheduler: expected a scheduler address"),
+    (["--grid", "trajectory.sample_time=0.05,abc"], "'abc' is not a TOML value; a string among other values needs quotes"),
+    (["--sample-times", "0.05,,0.07"], "an empty value (two commas in a row"),
+    (["--sample-times", ""], "expected T1,T2,... with at least one value"),  # not dask's ValueError
     (["--sample-times", "0.2", "--scheduler", "tcp://host"], "PROTOCOL://HOST:PORT"),
 ])
 def test_bad_options_are_usage_errors_before_any_work(tmp_path, args, says):

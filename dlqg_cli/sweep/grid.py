@@ -131,21 +131,53 @@ class Grid:
         return doc
 
 
-def _parse_values(text: str, where: str) -> tuple[Any, ...]:
+def _top_level_items(text: str) -> list[str]:
+    """``text`` split at the commas outside brackets, braces and quotes."""
+    items, depth, quote, start = [], 0, "", 0
+    for i, c in enumerate(text):
+        if quote:
+            quote = "" if c == quote else quote
+        elif c in "\"'":
+            quote = c
+        elif c in "[{":
+            depth += 1
+        elif c in "]}":
+            depth -= 1
+        elif c == "," and depth == 0:
+            items.append(text[start:i])
+            start = i + 1
+    return items + [text[start:]]
+
+
+def _bad_value(text: str) -> str:
+    """Why ``V1,V2,...`` is not a list of TOML values, naming the first value at fault."""
+    for item in (w.strip() for w in _top_level_items(text)):
+        if not item:
+            return "an empty value (two commas in a row, or one at an end)"
+        try:
+            tomllib.loads(f"v = {item}")
+        except tomllib.TOMLDecodeError:
+            if _BARE_WORD.fullmatch(item):  # a word among numbers: strings need quotes then
+                return f"{item!r} is not a TOML value; a string among other values needs quotes: '\"{item}\"'"
+            return f"{item!r} is not a TOML value"
+    return "not comma-separated TOML values"
+
+
+def _parse_values(text: str, where: str, form: str = "KEY=V1,V2,...") -> tuple[Any, ...]:
     """``V1,V2,...`` as TOML values: an array's commas stay inside its brackets."""
     text = text.strip()
     if not text:
-        raise ConfigError("expected KEY=V1,V2,... with at least one value", source=where)
+        raise ConfigError(f"expected {form} with at least one value", source=where)
     try:
         values = tomllib.loads(f"v = [{text}]")["v"]
-    except (tomllib.TOMLDecodeError, ValueError) as exc:
+    except (tomllib.TOMLDecodeError, ValueError):
         words = [w.strip() for w in text.split(",")]
         if all(_BARE_WORD.fullmatch(w) and w not in ("true", "false", "inf", "nan") for w in words):
             values = words  # bare words are strings, as in --set
         else:
-            raise ConfigError(f"values are not comma-separated TOML values ({exc})", source=where) from None
+            raise ConfigError(_bad_value(text), source=where) from None
     if not values:
-        raise ConfigError("expected KEY=V1,V2,... with at least one value", source=where)
+        raise ConfigError(f"expected {form} with at least one value", source=where)
     seen: list[Any] = []
     for v in values:
         if v in seen:
@@ -173,7 +205,7 @@ def parse_grid_option(text: str) -> Axis:
 
 def sample_times_axis(text: str) -> Axis:
     """``--sample-times 0.03,0.05``: shorthand for ``--grid trajectory.sample_time=0.03,0.05``."""
-    axis = Axis(SAMPLE_TIME, _parse_values(text, f"--sample-times {text}"))
+    axis = Axis(SAMPLE_TIME, _parse_values(text, f"--sample-times {text}", form="T1,T2,..."))
     for T in axis.values:
         if isinstance(T, bool) or not isinstance(T, (int, float)) or not (math.isfinite(T) and T > 0):
             raise ConfigError(f"sample times must be positive finite numbers (seconds), got {toml_value(T)}",
