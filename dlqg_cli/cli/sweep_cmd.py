@@ -237,12 +237,7 @@ def sweep_command(
                       on_result=reporter.result, on_point=reporter.point, on_start=reporter.start)
     except KeyboardInterrupt:
         reporter.close()
-        if checkpoint_dir(path).exists():
-            typer.echo(f"error: interrupted; {reporter.done} of {reporter.total} (point, method) results are kept "
-                       f"in {checkpoint_dir(path)}: rerun with --resume to finish", err=True)
-        else:
-            typer.echo("error: interrupted before any (point, method) finished; nothing to resume", err=True)
-        raise typer.Exit(130) from None
+        _interrupted(path, f"{reporter.done} of {reporter.total}")
     finally:
         reporter.close()
     n = len(table.points)
@@ -257,4 +252,21 @@ def sweep_command(
                        f"{'s' * (others != 1)} than this run's (other shards or methods), for their --resume",
                        err=True)
 
-    finish_sweep(table, path, ctx, json_, what, written=written)
+    try:
+        finish_sweep(table, path, ctx, json_, what, written=written)
+    except KeyboardInterrupt:  # while writing (atomically: nothing half-written); the checkpoint has it all
+        _interrupted(path, f"all {reporter.total}", finishing=True)
+
+
+def _interrupted(path: Path, how_many: str, finishing: bool = False) -> None:
+    """Ctrl-C: say what is kept for --resume, exit 130."""
+    from ..sweep import checkpoint_dir
+
+    if checkpoint_dir(path).exists():
+        typer.echo(f"error: interrupted; {how_many} (point, method) results are kept in {checkpoint_dir(path)}: "
+                   "rerun with --resume to finish", err=True)
+    elif finishing:  # the artifact was written (its checkpoint removed) when the signal came
+        typer.echo(f"error: interrupted after {path} was written", err=True)
+    else:
+        typer.echo("error: interrupted before any (point, method) finished; nothing to resume", err=True)
+    raise typer.Exit(130)
