@@ -425,3 +425,18 @@ def test_a_sample_time_sweep_solves_the_coarse_problem_once_and_gets_the_same_nu
     assert _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "-o", str(alone)).exit_code == 0
     assert len(calls) == 1
     assert_same_sweep(alone, base)
+
+
+def test_ctrl_c_while_the_artifact_is_written_keeps_the_checkpoint_and_says_so(tmp_path, monkeypatch):
+    import dlqg_cli.sweep as sweep_pkg
+
+    def interrupted(*args, **kw):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep_pkg, "write_sweep", interrupted)  # Ctrl-C once every result is computed
+    out = tmp_path / "s.h5"
+    r = _sweep(LTI, "--sample-times", "0.25", "--runs", "64", "--methods", "digital", "-o", str(out))
+    assert r.exit_code == 130, r.output
+    assert r.stderr.splitlines()[-1] == (f"error: interrupted; all 1 (point, method) results are kept in "
+                                         f"{checkpoint_dir(out)}: rerun with --resume to finish")
+    assert len(list(checkpoint_dir(out).glob("p*.json"))) == 1 and not out.exists()
