@@ -108,3 +108,25 @@ def test_ctrl_c_stops_a_parallel_sweep_at_once_keeping_what_is_finished(tmp_path
         time.sleep(0.05)
     assert not left, f"worker processes left running: {left}"
     assert not _scratch_left(out)  # the terminated workers' scratch is removed by the parent
+
+
+def test_sigterm_from_a_ci_runner_stops_a_parallel_sweep_as_ctrl_c_does(tmp_path):
+    out = tmp_path / "sweep.h5"
+    proc = _start(out, "--runs", "20000", "-j", "2")
+    ck = checkpoint_dir(out)
+    deadline = time.monotonic() + 120
+    while not list(ck.glob("p*.json")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGTERM)  # what a runner sends a cancelled or timed-out job
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signal.SIGTERM, err  # 143, as a shell reports it
+    assert err.strip().splitlines()[-1].startswith("error: interrupted; ") and "Traceback" not in err, err
+    assert list(ck.glob("p*.json"))  # finished results kept for --resume
+    for _ in range(100):
+        left = subprocess.run(["pgrep", "-g", str(proc.pid)], capture_output=True, text=True).stdout.split()
+        if not left:
+            break
+        time.sleep(0.05)
+    assert not left, f"worker processes left running: {left}"
+    assert not _scratch_left(out)
+
