@@ -18,7 +18,8 @@ from dlqg_cli.cli import app
 from dlqg_cli.config import load_config
 from dlqg_cli.pipeline import run_pipeline
 from dlqg_cli.report import collect_inputs, summary_rows, write_report
-from dlqg_cli.report.canvas import render, thin
+from dlqg_cli.report.canvas import thin
+from dlqg_cli.report.processes import render
 from dlqg_cli.report.figures import figure_plan
 
 runner = CliRunner()

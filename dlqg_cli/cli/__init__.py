@@ -46,6 +46,7 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _main(
+    ctx: typer.Context,
     version: Annotated[
         Optional[bool],
         typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit."),
@@ -53,6 +54,8 @@ def _main(
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks instead of one-line errors.")] = False,
 ) -> None:
     state.debug = debug
+    if ctx.invoked_subcommand == "report" and state.argv is not None:  # the console script, not a test runner
+        report_cmd.start_early(state.argv)  # matplotlib is imported in a process of its own meanwhile
 
 
 # Subcommands register themselves on import, in pipeline order (the order of

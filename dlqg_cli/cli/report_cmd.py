@@ -10,6 +10,33 @@ import typer
 from . import app
 from ._common import JsonOpt, command, emit, stderr_console
 
+#: The figure process :func:`start_early` forked, for :func:`report_command` to draw in.
+_early_worker = None
+
+
+def start_early(argv: list[str]) -> None:
+    """Fork the report's figure process before the options are parsed (called by the app's callback).
+
+    It imports matplotlib (0.3-0.4 s) while this process parses the command
+    line and reads the artifacts. Not for ``--help``, nor where a second core
+    is busy (:func:`dlqg_cli.report.processes.default_processes`); a process
+    never handed a report (a usage error) is stopped at exit.
+    """
+    global _early_worker
+    if _early_worker is not None or any(a in ("-h", "--help") for a in argv):
+        return
+    from ..report.processes import default_processes
+
+    if default_processes() < 2:
+        return
+    import atexit
+
+    from ..report import start_figure_worker
+
+    _early_worker = start_figure_worker()
+    if _early_worker is not None:
+        atexit.register(_early_worker.close)
+
 
 def print_summary(rows: list[tuple[str, str]], title: str) -> None:
     """The summary table on stderr (stdout carries only paths)."""
@@ -40,8 +67,12 @@ def report_command(
       dlqg report simulation.h5 open_loop.h5 controller.h5 -o results/ibm/
       dlqg report results/ibm7535_angles/simulation.h5 -o /tmp/quick
     """
+    global _early_worker
+    import rich.table  # noqa: F401 - for print_summary; imported while the figure process imports matplotlib
+
     from ..report import write_report
 
-    rep = write_report(artifacts, output)
+    worker, _early_worker = _early_worker, None
+    rep = write_report(artifacts, output, worker=worker)
     print_summary(rep.rows, f"dlqg report -> {rep.directory}")
     emit({"index": rep.index, "summary": rep.summary} | {f.path.stem: f.path for f in rep.figures}, json_)

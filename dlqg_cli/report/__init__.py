@@ -13,7 +13,9 @@ How the parts fit:
 - :mod:`.summary` turns them into the summary table and ``summary.md``;
 - :mod:`.figures` draws each figure from them;
 - :mod:`.canvas` is the matplotlib plumbing: figures without pyplot on fixed
-  margins, lines thinned to the pixel width, atomic PNGs, two processes.
+  margins, lines thinned to the pixel width, atomic PNGs;
+- :mod:`.processes` draws them in a process forked before the artifacts are
+  read (it imports matplotlib meanwhile) and on the second core.
 
 Only this package imports matplotlib, and only when a report is written.
 """
@@ -27,12 +29,13 @@ from typing import Sequence
 
 from ..artifacts import write_text_atomic
 from ..errors import ConfigError
-from .canvas import pyplot, render, save_figure
+from .canvas import pyplot, save_figure
 from .inputs import ReportInputs, collect_inputs
+from .processes import FigureWorker, default_processes
 from .summary import markdown_table, summary_markdown, summary_rows
 
-__all__ = ["ReportInputs", "Figure", "Report", "collect_inputs", "summary_rows", "write_report", "pyplot",
-           "save_figure"]
+__all__ = ["ReportInputs", "Figure", "Report", "collect_inputs", "summary_rows", "write_report", "draw_figures",
+           "start_figure_worker", "pyplot", "save_figure"]
 
 
 @dataclass(frozen=True)
@@ -53,7 +56,39 @@ class Report:
     rows: list[tuple[str, str]] = field(default_factory=list)
 
 
-def write_report(paths: Sequence[str | Path], outdir: str | Path, *, processes: int | None = None) -> Report:
+def prepare_figures() -> None:
+    """Import what drawing the figures needs (0.3-0.4 s of CPU; a :class:`FigureWorker` does it early)."""
+    import matplotlib.backends.backend_agg  # noqa: F401
+    import matplotlib.figure  # noqa: F401
+    from PIL import Image, PngImagePlugin  # noqa: F401 - save_figure's encoder
+
+    from . import figures  # noqa: F401
+
+
+def start_figure_worker() -> FigureWorker | None:
+    """A process that imports matplotlib now, for :func:`write_report` to draw in (None where it cannot fork)."""
+    return FigureWorker.start(prepare_figures)
+
+
+def draw_figures(inputs: ReportInputs, outdir: Path, processes: int) -> None:
+    """Write every figure of :func:`.figures.figure_plan` into ``outdir`` as PNG, in 1 or 2 processes.
+
+    The order interleaves the state family (figures that reuse one figure
+    object) with the rest, so that one process draws the whole family (see
+    :func:`.processes.render`'s split).
+    """
+    from .figures import figure_plan
+    from .processes import render
+
+    prepare_figures()
+    plan = figure_plan(inputs)
+    family, rest = [p for p in plan if p.family], [p for p in plan if not p.family]
+    order = [p for pair in zip_longest(family, rest) for p in pair if p is not None]
+    render([lambda p=p: save_figure(p.draw(), outdir / p.name) for p in order], processes=processes)
+
+
+def write_report(paths: Sequence[str | Path], outdir: str | Path, *, processes: int | None = None,
+                 worker: FigureWorker | None = None) -> Report:
     """Write figures, ``summary.md`` and ``index.md`` for a run into ``outdir``.
 
     Parameters
@@ -64,9 +99,15 @@ def write_report(paths: Sequence[str | Path], outdir: str | Path, *, processes: 
     outdir : path
         Created if needed; files in it of the same names are replaced.
     processes : int, optional
-        Draw the figures in this many processes (1 or 2; 2 forks once).
-        Default: 2 when a second core is idle (see
-        :func:`.canvas.default_processes`); the files are the same either way.
+        1: draw the figures in this process. 2: in a :class:`FigureWorker`
+        forked at the start (it imports matplotlib while this process reads
+        the artifacts) and a second process it forks. Default: 2 when a
+        second core is idle (:func:`.processes.default_processes`). The files
+        are the same either way.
+    worker : FigureWorker, optional
+        One started earlier (:func:`start_figure_worker`; the command line
+        starts it before parsing its options); implies ``processes=2``. It is
+        closed (reaped) before this returns or raises.
 
     Raises
     ------
@@ -79,28 +120,37 @@ def write_report(paths: Sequence[str | Path], outdir: str | Path, *, processes: 
     from .figures import FIGURE_NAMES, figure_plan
     from .inputs import check_same_run
 
-    inputs = collect_inputs(paths)
-    check_same_run(inputs)  # before anything is created
-    out = Path(outdir)
+    if worker is not None:
+        processes = 2
+    elif processes is None:
+        processes = default_processes()
+    if worker is None and processes >= 2:
+        worker = start_figure_worker()
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(f"cannot create the report directory: {exc.strerror}", source=str(out)) from None
-    plan = figure_plan(inputs)
-    figures = [Figure(out / p.name, p.title, p.caption) for p in plan]
-    import matplotlib.backends.backend_agg  # noqa: F401 - imported before the fork: both processes start warm
-    import matplotlib.figure  # noqa: F401
-
-    # one family in the even places, which one process draws (render's split), the rest between
-    family, rest = [p for p in plan if p.family], [p for p in plan if not p.family]
-    order = [p for pair in zip_longest(family, rest) for p in pair if p is not None]
-    render([lambda p=p: save_figure(p.draw(), out / p.name) for p in order], processes=processes)
+        inputs = collect_inputs(paths)
+        check_same_run(inputs)  # before anything is created
+        out = Path(outdir)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"cannot create the report directory: {exc.strerror}", source=str(out)) from None
+        plan = figure_plan(inputs)
+        figures = [Figure(out / p.name, p.title, p.caption) for p in plan]
+        rows = summary_rows(inputs)
+        summary_text = summary_markdown(rows, inputs)
+        body = [f"# dlqg report\n\nSee [summary.md](summary.md) for the numbers.\n\n{markdown_table(rows)}"]
+        for fig in figures:
+            body.append(f"## {fig.title}\n\n![{fig.title}]({fig.path.name})\n\n{fig.caption}\n")
+        if worker is not None:
+            worker.submit(draw_figures, inputs, out, processes)
+            worker.result()
+        else:
+            draw_figures(inputs, out, processes)
+    finally:
+        if worker is not None:
+            worker.close()
     for name in set(FIGURE_NAMES) - {p.name for p in plan}:
         (out / name).unlink(missing_ok=True)  # a figure of an earlier report that this one does not make
-    rows = summary_rows(inputs)
-    summary = write_text_atomic(out / "summary.md", summary_markdown(rows, inputs))
-    body = [f"# dlqg report\n\nSee [summary.md](summary.md) for the numbers.\n\n{markdown_table(rows)}"]
-    for fig in figures:
-        body.append(f"## {fig.title}\n\n![{fig.title}]({fig.path.name})\n\n{fig.caption}\n")
+    summary = write_text_atomic(out / "summary.md", summary_text)
     index = write_text_atomic(out / "index.md", "\n".join(body))
     return Report(directory=out, figures=figures, summary=summary, index=index, rows=rows)

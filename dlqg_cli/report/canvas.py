@@ -1,4 +1,4 @@
-"""Figures without pyplot: fixed-margin grids on the Agg canvas, thinned lines, atomic PNGs, two processes.
+"""Figures without pyplot: fixed-margin grids on the Agg canvas, thinned lines, plain-text log labels, atomic PNGs.
 
 Why not pyplot and constrained_layout: importing pyplot costs about 0.25 s more
 than :class:`matplotlib.figure.Figure` with an Agg canvas, and
@@ -9,18 +9,17 @@ are regular, so margins fixed in inches do the same job.
 from __future__ import annotations
 
 import math
-import os
+import re
 import sys
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..artifacts import atomic_path
 
-__all__ = ["DPI", "new_figure", "grid", "gridlines", "figure_legend", "thin", "plot_line", "save_figure", "pyplot",
-           "render", "default_processes"]
+__all__ = ["DPI", "new_figure", "grid", "gridlines", "figure_legend", "thin", "plot_line", "log_scale",
+           "plain_text_math", "save_figure", "pyplot"]
 
 #: Resolution of every PNG (pixels per inch).
 DPI = 110
@@ -166,6 +165,44 @@ def plot_line(ax, x: NDArray, y: NDArray, *args, **kwargs):
     return ax.plot(xs, ys, *args, **kwargs)
 
 
+#: Exponent characters: 10^{-3} written as 10⁻³.
+_SUPERSCRIPT = str.maketrans("0123456789-", "⁰¹²³⁴⁵⁶⁷⁸⁹⁻")
+_MATHDEFAULT = re.compile(r"\$\\mathdefault\{(.*)\}\$")
+_EXPONENT = re.compile(r"\^\{(-?[0-9]+)\}")
+
+
+def plain_text_math(label: str) -> str:
+    r"""A log-axis tick label of matplotlib's (``$\mathdefault{2\times10^{-3}}$``) as plain text (``2×10⁻³``).
+
+    The same characters mathtext draws, without mathtext: building its parser
+    for the first label of a process cost 0.07-0.1 s (measured on the cost
+    figure). Anything but a number, ``\times`` and integer exponents is
+    returned as it was, for mathtext to draw.
+    """
+    match = _MATHDEFAULT.fullmatch(label)
+    if match is None:
+        return label
+    body = _EXPONENT.sub(lambda m: m.group(1).translate(_SUPERSCRIPT), match.group(1).replace(r"\times", "×"))
+    if any(c in body for c in "\\{}^_$"):
+        return label
+    return body.replace("-", "−")  # mathtext's minus sign
+
+
+def log_scale(ax, axis: str = "x") -> None:
+    """A log scale on ``axis`` whose tick labels are plain text (see :func:`plain_text_math`), major and minor."""
+    from matplotlib.ticker import LogFormatterSciNotation
+
+    class PlainLogFormatter(LogFormatterSciNotation):
+        def __call__(self, x, pos=None):
+            return plain_text_math(super().__call__(x, pos))
+
+    getattr(ax, f"set_{axis}scale")("log")
+    target = ax.xaxis if axis == "x" else ax.yaxis
+    # the formatters matplotlib's log scale sets (matplotlib.scale.LogScale), in plain text
+    target.set_major_formatter(PlainLogFormatter(10))
+    target.set_minor_formatter(PlainLogFormatter(10, labelOnlyBase=False))
+
+
 def pyplot():
     """matplotlib.pyplot on the Agg backend (files only, no display needed), for callers that want pyplot."""
     import matplotlib
@@ -179,89 +216,22 @@ def pyplot():
 def save_figure(fig, path: Path) -> None:
     """Save a figure as PNG atomically and free it.
 
-    No ``Software`` metadata, so the bytes depend only on what is drawn, not
-    on the matplotlib version string.
+    The pixels are matplotlib's Agg rendering, as ``savefig`` draws them; the
+    file is written by Pillow directly, as RGB where the figure is opaque
+    (every report figure is: its alpha channel is 255 throughout) and at zlib
+    level 1. Measured on the IBM report's six figures: encoding took 0.36 s
+    of CPU as RGBA at matplotlib's level 6, 0.18 s as RGB at level 1, and the
+    files came out 6 % smaller (784 against 737 kB). No ``Software`` text, so
+    the bytes depend only on what is drawn, not on the library versions.
     """
+    from PIL import Image
+
+    if fig.dpi != DPI:  # a figure made elsewhere (pyplot's default is 100) is saved at the report's resolution
+        fig.set_dpi(DPI)
+    fig.canvas.draw()
+    rgba = np.asarray(fig.canvas.buffer_rgba())
+    image = Image.fromarray(rgba[..., :3] if (rgba[..., 3] == 255).all() else rgba)
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=DPI, format="png", metadata={"Software": None})
+        image.save(tmp, format="PNG", compress_level=1, dpi=(DPI, DPI))
     if "matplotlib.pyplot" in sys.modules:  # a figure made through pyplot is held by it until closed
         sys.modules["matplotlib.pyplot"].close(fig)
-
-
-def default_processes() -> int:
-    """2 where a second core is idle (1-minute load average below cores - 0.5, this process included), else 1.
-
-    Measured on the IBM report (2 shared cores): in two processes the halves
-    take 0.6-0.7 and 0.8-0.9 s of CPU against 1.3-1.5 s in one, so a free
-    core can take about a third off the figures' wall time; with every core
-    busy (load 3-4.7) two processes were 1.24x slower (median of 8 paired
-    runs: the fork, and copy-on-write faults as the child touches the
-    parent's objects).
-    """
-    cores = os.cpu_count() or 1
-    try:
-        load = os.getloadavg()[0]
-    except OSError:  # not every platform reports it
-        return 1
-    return 2 if cores >= 2 and load < cores - 0.5 else 1
-
-
-def render(jobs: Sequence[Callable[[], object]], processes: int | None = None) -> None:
-    """Run the figure jobs, in ``processes`` (1 or 2; default :func:`default_processes`) where the platform can fork.
-
-    The child is forked after the artifacts are read and matplotlib is
-    imported, so it starts warm; it takes every second job. An error in it
-    comes back as the same dlqg error (or KeyboardInterrupt, or a
-    RuntimeError naming it), raised once both halves have finished.
-    """
-    if processes is None:
-        processes = default_processes()
-    if processes < 2 or len(jobs) < 2 or not hasattr(os, "fork"):
-        for job in jobs:
-            job()
-        return
-    import pickle
-    import warnings
-
-    mine, theirs = list(jobs[0::2]), list(jobs[1::2])
-    read_end, write_end = os.pipe()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # Python 3.12+ warns on fork of a threaded process
-        pid = os.fork()
-    if pid == 0:  # the child: never returns, never prints (stderr's lock may belong to another thread)
-        os.close(read_end)
-        warnings.simplefilter("ignore")
-        sys.stdout = sys.stderr = open(os.devnull, "w")  # noqa: SIM115 - the process ends with os._exit
-        code, payload = 0, b""
-        try:
-            for job in theirs:
-                job()
-        except BaseException as exc:  # noqa: BLE001 - every failure goes back to the parent
-            code, payload = 1, pickle.dumps(_portable(exc))
-        with os.fdopen(write_end, "wb") as fh:
-            fh.write(payload)
-        os._exit(code)
-    os.close(write_end)
-    try:
-        for job in mine:
-            job()
-    finally:  # on Ctrl-C the child got SIGINT too: it cleans up its temporary files and ends
-        with os.fdopen(read_end, "rb") as fh:
-            payload = fh.read()
-        os.waitpid(pid, 0)
-    if payload:
-        kind, args, kwargs = pickle.loads(payload)
-        raise kind(*args, **kwargs)
-
-
-def _portable(exc: BaseException) -> tuple[type, tuple, dict]:
-    """(class, args, kwargs) that rebuild ``exc`` in another process (dlqg errors take keyword arguments)."""
-    from ..errors import ArtifactError, ConfigError
-
-    if isinstance(exc, ArtifactError):
-        return ArtifactError, (exc.path, exc.message), {}
-    if isinstance(exc, ConfigError):
-        return ConfigError, (exc.message,), {"key": exc.key, "source": exc.source}
-    if isinstance(exc, KeyboardInterrupt):
-        return KeyboardInterrupt, (), {}
-    return RuntimeError, (f"in a figure process: {type(exc).__name__}: {exc}",), {}

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..artifacts import Artifact
-from .canvas import figure_legend, grid, gridlines, new_figure, plot_line
+from .canvas import figure_legend, grid, gridlines, log_scale, new_figure, plot_line
 from .inputs import ReportInputs, model_name, names, units
 
 __all__ = ["PlannedFigure", "figure_plan", "FIGURE_NAMES"]
@@ -173,17 +173,18 @@ def _cost(c: Artifact, o: Artifact | None):
     ax = axes[0]
     positive = cost.min() > 0 and (o is None or o["runs/cost"].min() > 0)
     bins = np.geomspace(cost.min(), cost.max() * 1.0001, 40) if positive else 40
-    ax.hist(cost, bins=bins, color="C0", alpha=0.7, label=f"closed loop ({cost.size} runs)")
+    # stepfilled: one polygon per histogram, which looks like the default's gapless bars, one patch per bin
+    ax.hist(cost, bins=bins, histtype="stepfilled", color="C0", alpha=0.7, label=f"closed loop ({cost.size} runs)")
     if o is not None:
         oc = o["runs/cost"]
         obins = np.geomspace(oc.min(), oc.max() * 1.0001, 40) if positive else 40
-        ax.hist(oc, bins=obins, color="C3", alpha=0.5, label="open loop")
+        ax.hist(oc, bins=obins, histtype="stepfilled", color="C3", alpha=0.5, label="open loop")
     ax.axvline(float(c.attrs["mean_cost"]), color="C0", lw=2, label="Monte-Carlo mean")
     pred = c.attrs.get("predicted_cost")
     if pred is not None and np.isfinite(pred):
         ax.axvline(float(pred), color="k", ls="--", lw=1.5, label="predicted (linear)")
     if positive:
-        ax.set_xscale("log")
+        log_scale(ax, "x")
     ax.set_ylabel("runs")
     gridlines(ax)
     handles, labels = ax.get_legend_handles_labels()
