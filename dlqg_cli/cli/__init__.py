@@ -46,7 +46,6 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def _main(
-    ctx: typer.Context,
     version: Annotated[
         Optional[bool],
         typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit."),
@@ -54,8 +53,6 @@ def _main(
     debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks instead of one-line errors.")] = False,
 ) -> None:
     state.debug = debug
-    if ctx.invoked_subcommand == "report" and state.argv is not None:  # the console script, not a test runner
-        report_cmd.start_early(state.argv)  # matplotlib is imported in a process of its own meanwhile
 
 
 # Subcommands register themselves on import, in pipeline order (the order of
@@ -74,6 +71,9 @@ def main() -> None:
 
     ensure_compiled()  # a no-op unless PYTHONDONTWRITEBYTECODE left dlqg's modules uncompiled
     state.argv = sys.argv[1:]
+    # the first word that is not an option names the subcommand (the app's own options take no value)
+    if next((a for a in state.argv if not a.startswith("-")), None) == "report":
+        report_cmd.start_early(state.argv)  # its figure process imports matplotlib while typer parses
     try:
         code = app(prog_name="dlqg", standalone_mode=False)
     except typer.Abort:

@@ -15,7 +15,7 @@ _early_worker = None
 
 
 def start_early(argv: list[str]) -> None:
-    """Fork the report's figure process before the options are parsed (called by the app's callback).
+    """Fork the report's figure process before the command line is parsed (called by :func:`dlqg_cli.cli.main`).
 
     It imports matplotlib (0.3-0.4 s) while this process parses the command
     line and reads the artifacts. Not for ``--help``, nor where a second core
@@ -33,7 +33,10 @@ def start_early(argv: list[str]) -> None:
 
     from ..report import start_figure_worker
 
-    _early_worker = start_figure_worker()
+    try:
+        _early_worker = start_figure_worker()
+    except OSError:  # no process to spare (EAGAIN): write_report draws in this one
+        return
     if _early_worker is not None:
         atexit.register(_early_worker.close)
 

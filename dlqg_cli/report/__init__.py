@@ -23,7 +23,6 @@ Only this package imports matplotlib, and only when a report is written.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from itertools import zip_longest
 from pathlib import Path
 from typing import Sequence
 
@@ -70,20 +69,20 @@ def start_figure_worker() -> FigureWorker | None:
     return FigureWorker.start(prepare_figures)
 
 
-def draw_figures(inputs: ReportInputs, outdir: Path, processes: int) -> None:
-    """Write every figure of :func:`.figures.figure_plan` into ``outdir`` as PNG, in 1 or 2 processes.
+#: The order :func:`draw_figures` draws in; :func:`.processes.render` gives every second one to its second
+#: process. Measured CPU of each (IBM report, s): states 0.25, states_band 0.22 (0.18 on states' reused
+#: figure object), cost 0.13 against inputs 0.15, gains 0.22, open_loop 0.2: halves of 0.55-0.6 s each.
+DRAW_ORDER = ("states.png", "inputs.png", "states_band.png", "gains.png", "cost.png", "open_loop.png")
 
-    The order interleaves the state family (figures that reuse one figure
-    object) with the rest, so that one process draws the whole family (see
-    :func:`.processes.render`'s split).
-    """
+
+def draw_figures(inputs: ReportInputs, outdir: Path, processes: int) -> None:
+    """Write every figure of :func:`.figures.figure_plan` into ``outdir`` as PNG, in 1 or 2 processes."""
     from .figures import figure_plan
     from .processes import render
 
     prepare_figures()
-    plan = figure_plan(inputs)
-    family, rest = [p for p in plan if p.family], [p for p in plan if not p.family]
-    order = [p for pair in zip_longest(family, rest) for p in pair if p is not None]
+    plan = {p.name: p for p in figure_plan(inputs)}
+    order = [plan[name] for name in DRAW_ORDER if name in plan]
     render([lambda p=p: save_figure(p.draw(), outdir / p.name) for p in order], processes=processes)
 
 

@@ -182,9 +182,10 @@ class FigureWorker:
 
     def __init__(self, pid: int, job_fd: int, result_fd: int):
         self.pid = pid
-        self._job_fd: int | None = job_fd
+        self._job_fd: int | None = job_fd  # None once handed to a file object (which closes it)
         self._result_fd: int | None = result_fd
-        self._submitted = False
+        self._submitted = False  # the call was handed over (the worker may be drawing)
+        self._finished = False  # its result was read: the worker has ended
         self._reaped = False
 
     @classmethod
@@ -229,7 +230,8 @@ class FigureWorker:
         """Wait for the call to end; raise its exception if it failed."""
         assert self._result_fd is not None
         fd, self._result_fd = self._result_fd, None
-        payload = _read_all(fd)
+        payload = _read_all(fd)  # Ctrl-C here: close() stops the worker
+        self._finished = True
         self._reap()
         _reraise(payload)
 
@@ -239,8 +241,8 @@ class FigureWorker:
             return
         if not self._submitted:
             os.kill(self.pid, signal.SIGKILL)  # still preparing: nothing of it to clean up
-        elif self._result_fd is not None:
-            _stop(self.pid)
+        elif not self._finished:
+            _stop(self.pid)  # it removes its temporary files and ends
         for fd in (self._job_fd, self._result_fd):
             if fd is not None:
                 os.close(fd)
