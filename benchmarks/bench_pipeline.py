@@ -5,7 +5,10 @@ Measures, as medians of ``--repeats`` runs:
 - ``dlqg run configs/ibm7535_angles.toml`` (1000 runs): total wall time and
   the wall time of each stage (from ``--json``; "start-up" is the rest: the
   interpreter, imports before the first stage, the summary at the end);
-- ``dlqg report`` of that run's artifacts, whole process;
+- ``dlqg report`` of that run's artifacts, whole process, and once more
+  instrumented (see :data:`PHASES`): when the figure process was forked,
+  how long this process took to parse and read, the figure process to
+  import matplotlib, the figures, and the end (summary files, table, exit);
 - ``dlqg --help``;
 - with ``--sweep``: the 8 sample times x 3 methods x 200 runs sweep on 2 workers;
 
@@ -33,6 +36,36 @@ SAMPLE_TIMES = "0.03,0.04,0.05,0.06,0.07,0.08,0.09,0.1"
 TARGETS = {"run (total)": 4.0, "report (whole process)": 1.0, "--help": 0.3, "sweep 8 T x 3 x 200, -j 2": 8.0}
 STAGES = ("optimize", "linearize", "design", "simulate", "simulate (open loop)", "report")
 
+#: Runs `dlqg report` (argv[1:]) with time stamps (seconds since the interpreter started, one line per event)
+#: appended to the file in $DLQG_BENCH_STAMPS: the fork of the figure process, the end of reading the
+#: artifacts in this process, the end of the imports in whichever process draws, the end of the figures.
+PHASES = """
+import os, sys, time
+T0 = time.monotonic() - time.process_time()  # ~ the interpreter's start (it has used only CPU so far)
+log = open(os.environ["DLQG_BENCH_STAMPS"], "a", buffering=1)
+def stamp(what):
+    log.write(f"{what} {time.monotonic() - T0:.4f}\\n")
+import dlqg_cli.report as report, dlqg_cli.report.processes as processes
+def after(owner, name, what):
+    function = getattr(owner, name)
+    def wrapped(*args, **kwargs):
+        try:
+            return function(*args, **kwargs)
+        finally:
+            stamp(what)
+    setattr(owner, name, wrapped)
+start = processes.FigureWorker.start.__func__
+processes.FigureWorker.start = classmethod(lambda cls, prepare: (stamp("fork"), start(cls, prepare))[1])
+after(report, "collect_inputs", "read")
+after(report, "prepare_figures", "imported")
+after(report, "draw_figures", "figures")
+import atexit
+atexit.register(stamp, "exit")
+from dlqg_cli.cli import main
+sys.argv[0] = "dlqg"
+main()
+"""
+
 
 def timed(args: list[str]) -> tuple[float, str]:
     start = time.perf_counter()
@@ -42,6 +75,27 @@ def timed(args: list[str]) -> tuple[float, str]:
 
 def dlqg(*args: str) -> list[str]:
     return [sys.executable, "-m", "dlqg_cli", *args]
+
+
+def report_phases(artifacts: list[str], tmp: Path) -> dict[str, float]:
+    """One instrumented `dlqg report`: the phases of :data:`PHASES`, in seconds (a figure process or not)."""
+    stamps = tmp / "stamps.txt"
+    stamps.unlink(missing_ok=True)
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-c", PHASES, "report", *artifacts, "-o", str(tmp / "report")], check=True,
+                   capture_output=True, env=os.environ | {"DLQG_BENCH_STAMPS": str(stamps)})
+    total = time.perf_counter() - start
+    at = {}
+    for line in stamps.read_text().splitlines():
+        what, seconds = line.split()
+        at.setdefault(what, float(seconds))  # the first of each: "imported" again inside draw_figures
+    end = at["figures"]
+    if "fork" in at:
+        return {"start-up, to the fork": at["fork"], "parse and read (this process)": at["read"] - at["fork"],
+                "import matplotlib (figure process)": at["imported"] - at["fork"],
+                "figures (2 processes)": end - max(at["imported"], at["read"]), "summary, table and exit": total - end}
+    return {"start-up, parse and read": at["read"], "import matplotlib": at["imported"] - at["read"],
+            "figures (1 process)": end - at["imported"], "summary, table and exit": total - end}
 
 
 def main() -> None:
@@ -64,6 +118,8 @@ def main() -> None:
             artifacts = [str(out / n) for n in ("simulation.h5", "open_loop.h5", "controller.h5", "trajectory.h5")]
             rows.setdefault("report (whole process)", []).append(timed(dlqg("report", *artifacts, "-o",
                                                                              str(Path(tmp) / "report")))[0])
+            for phase, seconds in report_phases(artifacts, Path(tmp)).items():
+                rows.setdefault(f"  {phase}", []).append(seconds)
             rows.setdefault("--help", []).append(timed(dlqg("--help"))[0])
             if opts.sweep:
                 rows.setdefault("sweep 8 T x 3 x 200, -j 2", []).append(timed(dlqg(

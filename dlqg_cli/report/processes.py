@@ -26,6 +26,7 @@ module's caller).
 
 from __future__ import annotations
 
+import gc
 import os
 import pickle
 import signal
@@ -77,6 +78,10 @@ def _fork() -> int:
         pid = os.fork()
     if pid == 0:
         _parent = parent
+        # no cyclic garbage collection in a process that lives a second: measured (gc.callbacks), it took
+        # 0.1-0.17 s of the 1.1-1.5 s that importing matplotlib and drawing the figures cost; the garbage
+        # it would find (figures, tens of MB) goes with the process
+        gc.disable()
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent hears Ctrl-C and stops us with SIGTERM
         signal.signal(signal.SIGTERM, _stop_on_sigterm)
         # never print: stdout carries paths only, and stderr's lock may belong to another thread of the parent
