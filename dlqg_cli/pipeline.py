@@ -519,6 +519,7 @@ def run_pipeline(
     command: str = "",
     stage_started: Callable[[str], None] | None = None,
     progress: Progress = None,
+    report_worker: Any = None,
 ) -> dict[str, Any]:
     """``dlqg run``: optimize, linearize, design, simulate (closed and open loop) and report.
 
@@ -533,6 +534,10 @@ def run_pipeline(
         Called with the stage name as each stage begins.
     progress : callable, optional
         Passed to the optimize and simulate stages.
+    report_worker : dlqg_cli.report.processes.FigureWorker, optional
+        A figure process for the report to draw in (``dlqg run`` forks it
+        before any thread starts); the report closes it, the caller too if
+        an earlier stage fails (closing is idempotent).
 
     Returns
     -------
@@ -569,7 +574,7 @@ def run_pipeline(
             command=command, progress=progress)
         note("report")
         report = write_report([paths["simulate"], paths["simulate_open_loop"], paths["design"], paths["optimize"]],
-                              tmp)
+                              tmp, worker=report_worker)
         paths |= {"report": report.index, "summary": report.summary} | {f.path.stem: f.path for f in report.figures}
     # what was built in tmp now lives in out
     paths = {k: out / Path(v).relative_to(tmp) for k, v in paths.items()}

@@ -10,6 +10,7 @@ the pixels matplotlib drew.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -17,6 +18,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -115,6 +117,12 @@ def test_the_console_script_writes_the_same_files_as_one_process(run, tmp_path):
      "figures._gains = fail", 3, "error: x.h5: dataset 'L' is wrong"),
     # anything else is an internal error naming the exception, in the other figure process
     ("def fail(*a, **k): 1 / 0\nfigures._inputs = fail", 1, "in a figure process: ZeroDivisionError"),
+    # a figure process killed by a signal (as the OOM killer does) sends no word: still an error, not a
+    # report with a figure missing; in the worker (cost) and in the process it forked (open_loop)
+    ("import os, signal\ndef die(*a, **k): os.kill(os.getpid(), signal.SIGKILL)\nfigures._cost = die", 1,
+     "FigureProcessDied: a figure process was killed by signal 9 (SIGKILL)"),
+    ("import os, signal\ndef die(*a, **k): os.kill(os.getpid(), signal.SIGKILL)\nfigures._open_loop = die", 1,
+     "FigureProcessDied: a figure process was killed by signal 9 (SIGKILL)"),
 ])
 def test_an_error_in_a_figure_process_is_one_line_and_its_exit_code_and_no_partial_file(run, tmp_path, patch,
                                                                                          code, words):
@@ -150,6 +158,8 @@ def test_ctrl_c_stops_every_figure_process_and_leaves_no_partial_file(run, tmp_p
     assert len(pids) == 2, proc.communicate()
     parents = {int(p.read_text()) for p in marks.iterdir()}
     assert proc.pid in parents  # the worker is the command's child; the other, the worker's
+    for pid in pids:  # the caller's pipes are not held by a figure process: they end with the command
+        assert [os.readlink(f"/proc/{pid}/fd/{fd}") for fd in (1, 2)] == [os.devnull, os.devnull]
     os.killpg(proc.pid, signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130 and stderr.strip() == "error: interrupted", stderr
@@ -158,6 +168,78 @@ def test_ctrl_c_stops_every_figure_process_and_leaves_no_partial_file(run, tmp_p
     written = {p.name for p in out.iterdir()}
     assert written <= set(FIGURE_NAMES) - {"cost.png", "open_loop.png"}
     assert all(_complete_png(out / name) for name in written)
+
+
+# -- which commands fork, and when ----------------------------------------------------------------
+
+#: Runs the console script (argv[2:]) with two figure processes whatever the load, appending one JSON line
+#: per fork to the file argv[1] (who forked, its Python threads, whether numba was loaded) and one at exit
+#: (whether this process imported matplotlib).
+FORKS = textwrap.dedent("""
+    import json, os, sys, threading
+    import dlqg_cli.report.processes as processes
+    processes.default_processes = lambda: 2
+    log = sys.argv.pop(1)
+    def record(**what):
+        with open(log, "a") as fh:
+            fh.write(json.dumps(what) + "\\n")
+    fork = os.fork
+    def logged_fork():
+        record(pid=os.getpid(), threads=threading.active_count(), numba="numba" in sys.modules)
+        return fork()
+    os.fork = logged_fork
+    import atexit
+    atexit.register(lambda: record(exit=os.getpid(), matplotlib="matplotlib" in sys.modules))
+    from dlqg_cli.cli import main
+    sys.argv[0] = "dlqg"
+    main()
+""")
+
+
+def _forks(tmp_path: Path, *args: str) -> tuple[SimpleNamespace, list[dict], dict]:
+    """(returncode, pid, stderr) of the command, its forks, its exit line (see :data:`FORKS`)."""
+    log = tmp_path / "forks.jsonl"
+    log.unlink(missing_ok=True)
+    child = subprocess.Popen([sys.executable, "-c", FORKS, str(log), *args], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    _, stderr = child.communicate(timeout=300)  # a generous bound on a loaded machine, not a measurement
+    proc = SimpleNamespace(returncode=child.returncode, pid=child.pid, stderr=stderr)
+    lines = [json.loads(line) for line in log.read_text().splitlines()]
+    ends = [line for line in lines if line.get("exit") == proc.pid]
+    assert len(ends) == 1, (lines, proc.stderr)  # figure processes end with os._exit: no atexit of theirs
+    return proc, [line for line in lines if "exit" not in line], ends[0]
+
+
+@pytest.mark.parametrize("args", [
+    ["--help"], ["config", LTI], ["report", "--help"], ["run", "--help"], ["report", "-h"],
+    ["simulate", "--help"],
+])
+def test_other_commands_and_help_neither_fork_nor_import_matplotlib(tmp_path, args):
+    proc, forks, end = _forks(tmp_path, *args)
+    assert proc.returncode == 0, proc.stderr
+    assert forks == [] and not end["matplotlib"]
+
+
+def test_a_usage_error_of_report_reaps_the_figure_process_forked_for_it(tmp_path):
+    proc, forks, end = _forks(tmp_path, "report", "--no-such-option", "x.h5")
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert [f["pid"] for f in forks] == [proc.pid]  # forked before typer parsed; stopped (never handed a report)
+    assert not end["matplotlib"]
+
+
+def test_run_forks_its_figure_process_before_any_thread_and_draws_what_one_process_draws(tmp_path):
+    out = tmp_path / "run"
+    proc, forks, end = _forks(tmp_path, "run", LTI, "--runs", "32", "-o", str(out))
+    assert proc.returncode == 0, proc.stderr
+    # two forks: the worker, by the command before numba (and its threads) was loaded, with no other thread
+    # of Python's; and the second figure process, by the worker
+    assert len(forks) == 2 and forks[0] == {"pid": proc.pid, "threads": 1, "numba": False}, forks
+    assert forks[1]["pid"] != proc.pid and forks[1]["threads"] == 1
+    assert not end["matplotlib"]  # this process only read and checked: the figure processes drew
+    write_report([out / n for n in ARTIFACTS], tmp_path / "one", processes=1)
+    drawn = {name: data for name, data in _files(out).items() if name.endswith(".png")}
+    assert set(drawn) == set(FIGURE_NAMES)
+    assert drawn == {name: data for name, data in _files(tmp_path / "one").items() if name.endswith(".png")}
 
 
 # -- PNGs and tick labels ------------------------------------------------------------------------

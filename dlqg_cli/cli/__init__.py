@@ -71,9 +71,12 @@ def main() -> None:
 
     ensure_compiled()  # a no-op unless PYTHONDONTWRITEBYTECODE left dlqg's modules uncompiled
     state.argv = sys.argv[1:]
-    # the first word that is not an option names the subcommand (the app's own options take no value)
-    if next((a for a in state.argv if not a.startswith("-")), None) == "report":
-        report_cmd.start_early(state.argv)  # its figure process imports matplotlib while typer parses
+    # The report's figure process is forked here, before typer parses (its help option alone imports pydantic)
+    # and before any thread starts (numba's, rich's spinner): it imports matplotlib meanwhile. Only `report`
+    # and `run` (whose last stage is the report) fork; the first word that is not an option names the
+    # subcommand (the app's own options take no value).
+    if next((a for a in state.argv if not a.startswith("-")), None) in ("report", "run"):
+        report_cmd.start_early(state.argv)
     try:
         code = app(prog_name="dlqg", standalone_mode=False)
     except typer.Abort:

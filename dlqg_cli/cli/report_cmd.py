@@ -18,7 +18,8 @@ def start_early(argv: list[str]) -> None:
     """Fork the report's figure process before the command line is parsed (called by :func:`dlqg_cli.cli.main`).
 
     It imports matplotlib (0.3-0.4 s) while this process parses the command
-    line and reads the artifacts. Not for ``--help``, nor where a second core
+    line and reads the artifacts (``report``) or runs the pipeline (``run``),
+    and is forked before any thread is started. Not for ``--help``, nor where a second core
     is busy (:func:`dlqg_cli.report.processes.default_processes`); a process
     never handed a report (a usage error) is stopped at exit.
     """
@@ -39,6 +40,13 @@ def start_early(argv: list[str]) -> None:
         return
     if _early_worker is not None:
         atexit.register(_early_worker.close)
+
+
+def take_early_worker():
+    """The figure process :func:`start_early` forked (None if it did not), handed over once."""
+    global _early_worker
+    worker, _early_worker = _early_worker, None
+    return worker
 
 
 def print_summary(rows: list[tuple[str, str]], title: str) -> None:
@@ -70,12 +78,10 @@ def report_command(
       dlqg report simulation.h5 open_loop.h5 controller.h5 -o results/ibm/
       dlqg report results/ibm7535_angles/simulation.h5 -o /tmp/quick
     """
-    global _early_worker
     import rich.table  # noqa: F401 - for print_summary; imported while the figure process imports matplotlib
 
     from ..report import write_report
 
-    worker, _early_worker = _early_worker, None
-    rep = write_report(artifacts, output, worker=worker)
+    rep = write_report(artifacts, output, worker=take_early_worker())
     print_summary(rep.rows, f"dlqg report -> {rep.directory}")
     emit({"index": rep.index, "summary": rep.summary} | {f.path.stem: f.path for f in rep.figures}, json_)

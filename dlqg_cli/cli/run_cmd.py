@@ -37,7 +37,7 @@ def run_command(
 
     from ..config import load_config
     from ..pipeline import run_pipeline
-    from .report_cmd import print_summary
+    from .report_cmd import print_summary, take_early_worker
 
     cfg = load_config(config, set_ or ())
     outdir = output if output is not None else Path("results") / Path(config).stem
@@ -56,8 +56,13 @@ def run_command(
             elif len(args) >= 2:
                 status.update(f"[bold]simulate[/bold]: {args[0]}/{args[1]} runs")
 
-        result = run_pipeline(cfg, outdir, runs=runs, seed=seed, command=command_line(ctx),
-                              stage_started=stage_started, progress=progress)
+        worker = take_early_worker()  # forked by main() before any thread started; None if not
+        try:
+            result = run_pipeline(cfg, outdir, runs=runs, seed=seed, command=command_line(ctx),
+                                  stage_started=stage_started, progress=progress, report_worker=worker)
+        finally:
+            if worker is not None:
+                worker.close()  # a stage before the report failed (a no-op once the report has drawn)
     end = time.perf_counter()
     warn(result["design"].accuracy_warning(cfg.design.rtol))
     print_summary(result["report"].rows, f"dlqg run {config} -> {outdir} ({end - start:.1f} s)")

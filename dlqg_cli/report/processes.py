@@ -13,12 +13,22 @@ Run one after the other that is well over a second; so
 
 Failures come back to the caller as the same exception (a dlqg error keeps
 its exit code; anything else is a RuntimeError naming it), raised only once
-every process has ended. Ctrl-C reaches every process of the terminal's
+every process has ended; a figure process killed by a signal (the OOM
+killer, a crash in C) is a :class:`FigureProcessDied`, never a report with
+figures missing. Ctrl-C reaches every process of the terminal's
 group: the figure processes ignore SIGINT and stop on SIGTERM instead, which
 only their parent sends, so each is stopped once, cleans its temporary files
 (PNGs are written atomically) and is reaped by its parent: no orphans, no
 half-written file. A figure process whose parent has gone stops before its
 next figure.
+
+The command line forks the first figure process in ``main``, before any
+thread starts (numba's, rich's spinner: a lock one of them held would stay
+locked in the child; numpy's OpenBLAS pool, the one other thread then, is
+shut down around a fork by OpenBLAS itself), and the second is forked by
+the first. Figure processes write
+nothing to the caller's stdout or stderr: their descriptors 1 and 2 are
+``/dev/null``.
 
 Only the standard library is imported here (``dlqg --help`` imports this
 module's caller).
@@ -33,7 +43,7 @@ import signal
 import sys
 from typing import Any, Callable, Sequence
 
-__all__ = ["FigureWorker", "render", "default_processes", "can_fork"]
+__all__ = ["FigureWorker", "FigureProcessDied", "render", "default_processes", "can_fork"]
 
 #: In a figure process: the pid of the process that forked it (None in the main process).
 _parent: int | None = None
@@ -84,9 +94,13 @@ def _fork() -> int:
         gc.disable()
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent hears Ctrl-C and stops us with SIGTERM
         signal.signal(signal.SIGTERM, _stop_on_sigterm)
-        # never print: stdout carries paths only, and stderr's lock may belong to another thread of the parent
+        # never print: stdout carries paths only, and stderr's lock may belong to another thread of the parent.
+        # File descriptors 1 and 2 too (C code writes there): the caller's pipes (`paths=$(dlqg report ...)`)
+        # then see their end as soon as the command ends, even if a figure process were to outlive it
         warnings.simplefilter("ignore")
         sys.stdout = sys.stderr = open(os.devnull, "w")  # noqa: SIM115 - the process ends with os._exit
+        os.dup2(sys.stdout.fileno(), 1)
+        os.dup2(sys.stdout.fileno(), 2)
     return pid
 
 
@@ -116,10 +130,30 @@ def _read_all(fd: int) -> bytes:
         return fh.read()
 
 
-def _reraise(payload: bytes) -> None:
+class FigureProcessDied(RuntimeError):
+    """A figure process ended by a signal (the OOM killer, a crash in C) without a word: figures are missing."""
+
+
+def _wait(pid: int) -> str:
+    """Reap ``pid``; what went wrong if it did not end normally ("" if it did)."""
+    _, status = os.waitpid(pid, 0)
+    if os.WIFSIGNALED(status):
+        number = os.WTERMSIG(status)
+        try:
+            name = signal.Signals(number).name
+        except ValueError:
+            name = str(number)
+        return f"a figure process was killed by signal {number} ({name}) before it had drawn its figures"
+    return ""
+
+
+def _reraise(payload: bytes, died: str = "") -> None:
+    """Raise the exception a figure process sent, or a RuntimeError if it died without sending one."""
     if payload:
         kind, args, kwargs = pickle.loads(payload)
         raise kind(*args, **kwargs)
+    if died:  # killed (the OOM killer, a crash in C): its figures were not all written, whatever else it said
+        raise FigureProcessDied(died)
 
 
 def _stop(pid: int) -> None:
@@ -165,8 +199,8 @@ def render(jobs: Sequence[Callable[[], object]], processes: int | None = None) -
         raise
     finally:
         payload = _read_all(read_end)
-        os.waitpid(pid, 0)
-    _reraise(payload)
+        died = _wait(pid)
+    _reraise(payload, died)
 
 
 class FigureWorker:
@@ -237,8 +271,7 @@ class FigureWorker:
         fd, self._result_fd = self._result_fd, None
         payload = _read_all(fd)  # Ctrl-C here: close() stops the worker
         self._finished = True
-        self._reap()
-        _reraise(payload)
+        _reraise(payload, self._reap())
 
     def close(self) -> None:
         """Stop the worker unless it has finished, and reap it (idempotent)."""
@@ -254,10 +287,12 @@ class FigureWorker:
         self._job_fd = self._result_fd = None
         self._reap()
 
-    def _reap(self) -> None:
-        if not self._reaped:
-            os.waitpid(self.pid, 0)
-            self._reaped = True
+    def _reap(self) -> str:
+        """Wait for the worker (once); :func:`_wait`'s account of how it ended."""
+        if self._reaped:
+            return ""
+        self._reaped = True
+        return _wait(self.pid)
 
 
 def _portable(exc: BaseException) -> tuple[type, tuple, dict]:
@@ -272,4 +307,6 @@ def _portable(exc: BaseException) -> tuple[type, tuple, dict]:
         return ConfigError, (exc.message,), {"key": exc.key, "source": exc.source}
     if isinstance(exc, KeyboardInterrupt):
         return KeyboardInterrupt, (), {}
+    if isinstance(exc, FigureProcessDied):  # the second figure process died: said once, not wrapped
+        return FigureProcessDied, exc.args, {}
     return RuntimeError, (f"in a figure process: {type(exc).__name__}: {exc}",), {}
