@@ -57,8 +57,10 @@ if os.environ.get("DLQG_BENCH_AS_IF_IDLE"):
 def stamp(what):
     log.write(f"{what} {time.monotonic() - T0:.4f}\\n")
 import dlqg_cli.report as report, dlqg_cli.report.processes as processes
+import functools
 def after(owner, name, what):
     function = getattr(owner, name)
+    @functools.wraps(function)  # its qualified name: pickled by name to the figure process, which has it too
     def wrapped(*args, **kwargs):
         try:
             return function(*args, **kwargs)

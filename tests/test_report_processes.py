@@ -56,6 +56,27 @@ def test_the_worker_and_its_second_process_write_the_same_files_as_one_process(r
     assert _files(tmp_path / "two") == one and _files(tmp_path / "early") == one
 
 
+def test_two_processes_only_where_a_core_is_idle_and_no_other_thread_runs(monkeypatch):
+    import threading
+
+    from dlqg_cli.report.processes import default_processes
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.2, 0.0, 0.0))
+    assert default_processes() == 2
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.6, 0.0, 0.0))
+    assert default_processes() == 1  # the second core is busy
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.2, 0.0, 0.0))
+    stop = threading.Event()
+    thread = threading.Thread(target=stop.wait)
+    thread.start()
+    try:
+        assert default_processes() == 1  # forking now could copy a lock that thread holds
+    finally:
+        stop.set()
+        thread.join()
+
+
 def test_a_worker_closed_unused_is_reaped(tmp_path):
     worker = start_figure_worker()
     worker.close()

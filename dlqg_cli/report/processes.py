@@ -55,7 +55,8 @@ def can_fork() -> bool:
 
 
 def default_processes() -> int:
-    """2 where a second core is idle (1-minute load average below cores - 0.5, this process included), else 1.
+    """2 where a second core is idle (1-minute load average below cores - 0.5, this process included) and this
+    process runs no other Python thread (a lock one holds at the fork would stay locked in the child), else 1.
 
     Measured on the IBM report (2 shared cores): in two processes the halves
     take 0.6-0.7 and 0.8-0.9 s of CPU against 1.3-1.5 s in one, so a free
@@ -64,6 +65,10 @@ def default_processes() -> int:
     runs: the fork, and copy-on-write faults as the child touches the
     parent's objects).
     """
+    import threading
+
+    if threading.active_count() > 1:  # a program using the library with threads of its own: no fork
+        return 1
     cores = os.cpu_count() or 1
     try:
         load = os.getloadavg()[0]
