@@ -44,6 +44,9 @@ How the parts fit (each module's docstring says more)
     SLSQP, the active-set Newton step on the KKT conditions, the terminal
     polish, the KKT certificate, least-violation (feasibility) solves; their
     chains for the fixed-final-time problems.
+``kkt``
+    the first-order certificate, the bound multipliers eliminated in
+    closed form (O(nz) where one dense bounded least-squares solve was O(nz^4)).
 ``starts``, ``switching``
     the robust time-optimal search on N intervals: starts on a coarse grid in
     lock-step, then each coarse optimum carried to N by its switch times.

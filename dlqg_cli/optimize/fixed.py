@@ -13,7 +13,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .problem import _Candidate
-from .solve import _FEAS_TOL, _KKT_TOL, _STALLED, _kkt_residual, _least_violation, _newton_kkt, _polish, _slsqp
+from .kkt import _kkt_residual
+from .solve import _FEAS_TOL, _KKT_TOL, _STALLED, _least_violation, _newton_kkt, _polish, _slsqp
 from .trajectory import _Traj
 from .transcription import _Context, _FixedNLP, _Point, _TauAdapter
 

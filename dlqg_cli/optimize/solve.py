@@ -6,7 +6,8 @@ Hessian finds the active set but then creeps; an active-set Newton step on
 the KKT conditions with a finite-difference Hessian of the Lagrangian (from
 exact Jacobians, :func:`_newton_kkt`) finishes to round-off, and the result
 counts as converged only if a bounded least-squares fit of the multipliers
-leaves a relative KKT residual below ``_KKT_TOL`` (:func:`_kkt_residual`).
+leaves a relative KKT residual below ``_KKT_TOL``
+(:func:`~dlqg_cli.optimize.kkt._kkt_residual`).
 Feasibility problems (reachability at a fixed t_f) use a projected
 Levenberg-Marquardt method (:func:`_least_violation`, several starts in
 lock-step: :func:`~dlqg_cli.optimize.fixed._feasible_at`).
@@ -412,55 +413,6 @@ def _slsqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, 
     elif status in (-1, 1):
         status, msg = _STALLED, "stopped: feasible and the objective stalled at round-off"
     return np.asarray(res.x, dtype=float), status, int(res.nit), msg
-
-
-def _kkt_residual(nlp: Any, ev: _Eval, z: NDArray, g: NDArray, with_eq: bool = True,
-                  active_tol: float = 1e-9) -> float:
-    """First-order optimality residual of ``min f s.t. ceq = 0, cin >= 0, lo <= z <= hi``.
-
-    The multipliers are fitted by bounded linear least squares: lambda free
-    for the equalities, nu >= 0 for the active inequalities and bounds, to
-    ``g = J' lambda + A' nu (+ bound terms)``; the residual is the largest
-    misfit relative to ``max |g|``. This also certifies vertex solutions
-    (every variable on a bound, as for the double integrator), where the
-    multipliers are not determined by the free variables alone."""
-    nz = z.size
-    cols = []  # columns of the multiplier matrix, one per multiplier
-    lo_b = []
-    if with_eq:
-        Je = nlp.jeq(ev, z)
-        if Je.size:
-            cols.append(Je.T)
-            lo_b += [-np.inf] * Je.shape[0]
-    if nlp.brows:
-        cin = nlp.cin(ev, z)
-        act = cin <= 1e-9
-        if act.any():
-            cols.append(nlp.jin(ev, z)[act].T)
-            lo_b += [0.0] * int(act.sum())
-    upper = np.flatnonzero(nlp.hi - z <= active_tol)
-    lower = np.flatnonzero(z - nlp.lo <= active_tol)
-    if upper.size:
-        E = np.zeros((nz, upper.size))
-        E[upper, np.arange(upper.size)] = -1.0  # g = ... - nu_u e_i  (upper bound z_i <= hi)
-        cols.append(E)
-        lo_b += [0.0] * upper.size
-    if lower.size:
-        E = np.zeros((nz, lower.size))
-        E[lower, np.arange(lower.size)] = 1.0
-        cols.append(E)
-        lo_b += [0.0] * lower.size
-    # the objectives are scaled to O(1) with O(1) variables: an absolute floor of 1
-    gs = max(float(np.max(np.abs(g))), 1.0)
-    if not cols:
-        return float(np.max(np.abs(g))) / gs
-    M = np.concatenate(cols, axis=1)
-    lo_b = np.array(lo_b)
-    colscale = np.maximum(np.sqrt(np.sum(M * M, axis=0)), 1e-300)
-    res = _sopt.lsq_linear(M / colscale, g, bounds=(lo_b, np.full(lo_b.size, np.inf)),
-                           method="bvls", tol=1e-14, lsmr_tol=None)
-    r = g - (M / colscale) @ res.x
-    return float(np.max(np.abs(r))) / gs
 
 
 def point_scale(nlp: Any) -> NDArray:

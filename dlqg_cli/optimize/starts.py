@@ -19,7 +19,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .problem import _Candidate
-from .solve import _ABANDONED, _FEAS_TOL, _KKT_TOL, _STALLED, _kkt_residual, _least_violation, _newton_kkt, _polish, _slsqp
+from .kkt import _kkt_residual
+from .solve import _ABANDONED, _FEAS_TOL, _KKT_TOL, _STALLED, _least_violation, _newton_kkt, _polish, _slsqp
 from .switching import _SwitchNLP, _Switching, _refine, _resample_nodes
 from .trajectory import _Traj
 from .transcription import (_Context, _NonFinite, _Point, _TimeNLP, _bound_scale, _rk4_time_limit, _state_scale,

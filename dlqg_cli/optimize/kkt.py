@@ -1,0 +1,163 @@
+"""The first-order (KKT) certificate of an end point, in O(nz) memory and time.
+
+``min f s.t. ceq = 0, cin >= 0, lo <= z <= hi``: the multipliers are fitted by
+bounded linear least squares, ``lambda`` free for the equalities, ``nu >= 0``
+for the active inequalities and the active variable bounds, to
+``g = J' lambda + A' nu (+ bound terms)``; the residual is the largest misfit
+relative to ``max |g|``.
+
+*Why not one bounded least-squares solve.* A variable bound contributes a unit
+column; at a bang-bang optimum nearly every variable is on a bound, so the
+dense matrix is nz x (nz + n) and a bounded solver that adds one column at a
+time (BVLS) costs O(nz^4): 6.5 s of a 7.8 s solve at N = 600 (double
+integrator). Each unit column only absorbs the misfit of its own row when that
+misfit has the sign the bound allows, so the bound multipliers are eliminated
+exactly: row i of a variable on its upper bound contributes ``max(r_i, 0)^2``,
+on its lower bound ``min(r_i, 0)^2``, a free variable ``r_i^2`` (``r = g - D x``,
+D the few dense columns). What is left is a convex, continuously differentiable
+piecewise quadratic in the few dense multipliers x, minimised by semismooth
+Newton steps (the rows that contribute at x are fitted by (bounded) least
+squares, with a backtracking line search on the merit), which stops when the
+contributing rows no longer change: then the gradient vanishes on the feasible
+set, a global minimum. The fitted values ``D x`` of the minimum are unique (the
+objective is strictly convex in them), so the residual is the one the single
+dense solve gives (to its tolerance 1e-14). Should the Newton steps not settle
+(not seen), the dense solve is the fallback.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .trajectory import _Eval
+
+
+_MAX_NEWTON = 50  # semismooth Newton steps before the dense fallback (3-6 seen: the rows change little)
+
+
+def _kkt_residual(nlp: Any, ev: _Eval, z: NDArray, g: NDArray, with_eq: bool = True,
+                  active_tol: float = 1e-9) -> float:
+    """First-order optimality residual of ``min f s.t. ceq = 0, cin >= 0, lo <= z <= hi``.
+
+    Parameters
+    ----------
+    nlp : transcription
+        Gives ``jeq`` (ne, nz), ``cin``/``jin`` (state bounds) and ``lo``, ``hi`` (nz,).
+    ev : _Eval
+        The evaluation at ``z``, with sensitivities.
+    z, g : (nz,)
+        The point and the objective gradient there.
+
+    Returns
+    -------
+    float
+        ``max |g - J' lambda - A' nu - bound terms| / max(max |g|, 1)`` at the
+        best multipliers. This also certifies vertex solutions (every variable
+        on a bound, as for the double integrator), where the multipliers are
+        not determined by the free variables alone.
+    """
+    nz = z.size
+    cols = []  # the dense columns, one per multiplier
+    lo_b: list[float] = []
+    if with_eq:
+        Je = nlp.jeq(ev, z)
+        if Je.size:
+            cols.append(Je.T)
+            lo_b += [-np.inf] * Je.shape[0]
+    if nlp.brows:
+        cin = nlp.cin(ev, z)
+        act = cin <= 1e-9
+        if act.any():
+            cols.append(nlp.jin(ev, z)[act].T)
+            lo_b += [0.0] * int(act.sum())
+    upper = nlp.hi - z <= active_tol  # g = ... - nu_u e_i for an upper bound z_i <= hi_i
+    lower = z - nlp.lo <= active_tol
+    # the objectives are scaled to O(1) with O(1) variables: an absolute floor of 1
+    gs = max(float(np.max(np.abs(g))), 1.0)
+    D = np.concatenate(cols, axis=1) if cols else np.zeros((nz, 0))
+    colscale = np.maximum(np.sqrt(np.sum(D * D, axis=0)), 1e-300)
+    D = D / colscale
+    lo_b_arr = np.array(lo_b)
+    r = _reduced_fit(D, g, upper, lower, lo_b_arr)
+    if r is None:
+        r = _dense_fit(D, g, upper, lower, lo_b_arr)
+    return float(np.max(np.abs(r), initial=0.0)) / gs
+
+
+def _one_sided(r: NDArray, upper: NDArray, lower: NDArray) -> NDArray:
+    """The misfit left once the bound multipliers absorbed what their sign allows."""
+    out = np.where(upper & (r < 0.0), 0.0, r)
+    out = np.where(lower & (r > 0.0), 0.0, out)
+    return out
+
+
+def _reduced_fit(D: NDArray, g: NDArray, upper: NDArray, lower: NDArray, lo_b: NDArray) -> NDArray | None:
+    """Semismooth Newton on the dense multipliers; the residual, or None if it did not settle."""
+    k = D.shape[1]
+    if k == 0:
+        return _one_sided(g.astype(float), upper, lower)
+    bounded = bool(np.any(np.isfinite(lo_b)))
+    x = np.zeros(k)  # feasible: nu >= 0 holds at 0
+
+    def merit(x: NDArray) -> tuple[float, NDArray]:
+        rr = _one_sided(g - D @ x, upper, lower)
+        return float(rr @ rr), rr
+
+    free = ~(upper | lower)
+    F, rr = merit(x)
+    for _ in range(_MAX_NEWTON):
+        C = free | (rr != 0.0)  # the rows that contribute curvature at x
+        xn = _fit_rows(D[C], g[C], lo_b, bounded)
+        Fn, rn = merit(xn)
+        d = xn - x
+        alpha = 1.0
+        while Fn > F and alpha > 1e-12:  # F is convex and C^1: a short enough step descends
+            alpha *= 0.5
+            Fn, rn = merit(x + alpha * d)
+        if Fn > F:
+            return rr  # no descent left at round-off: x is the minimum
+        x = x + alpha * d
+        settled = alpha == 1.0 and np.array_equal(free | (rn != 0.0), C)
+        F, rr = Fn, rn
+        if settled:
+            return rr
+    return None
+
+
+def _fit_rows(Dc: NDArray, gc: NDArray, lo_b: NDArray, bounded: bool) -> NDArray:
+    """Least squares of the contributing rows, ``nu >= 0`` for the inequality multipliers."""
+    if not bounded or Dc.shape[0] == 0:
+        if Dc.shape[0] == 0:
+            return np.zeros(lo_b.size)
+        x, *_ = np.linalg.lstsq(Dc, gc, rcond=None)
+        if not bounded or np.all(x >= lo_b):
+            return x
+    from scipy.optimize import lsq_linear  # only problems with state bounds get here
+
+    return lsq_linear(Dc, gc, bounds=(lo_b, np.full(lo_b.size, np.inf)), method="bvls", tol=1e-14,
+                      lsmr_tol=None).x
+
+
+def _dense_fit(D: NDArray, g: NDArray, upper: NDArray, lower: NDArray, lo_b: NDArray) -> NDArray:
+    """The single bounded least-squares solve with every bound as a unit column (O(nz^4))."""
+    from scipy.optimize import lsq_linear
+
+    nz = g.size
+    cols, lo = [D], list(lo_b)
+    for mask, sign in ((upper, -1.0), (lower, 1.0)):
+        idx = np.flatnonzero(mask)
+        if idx.size:
+            E = np.zeros((nz, idx.size))
+            E[idx, np.arange(idx.size)] = sign
+            cols.append(E)
+            lo += [0.0] * idx.size
+    M = np.concatenate(cols, axis=1)
+    if M.shape[1] == 0:
+        return g.astype(float)
+    lo_arr = np.array(lo)
+    res = lsq_linear(M, g, bounds=(lo_arr, np.full(lo_arr.size, np.inf)), method="bvls", tol=1e-14,
+                     lsmr_tol=None)
+    return g - M @ res.x
