@@ -356,10 +356,12 @@ def test_gradients_match_complex_step(robot):
         Uc.flat[i] += 1j * cs
         G[:, i] = _rk4_final(robot.f, np.zeros(4), Uc, h, s).imag / cs
     G[:, -1] = _rk4_final(robot.f, np.zeros(4), U.astype(complex), h + 1j * cs, s).imag / cs
+    # the final state's sensitivities without node sensitivities come from a backward sweep
+    ev_end = eng.evaluate([_Request(_Traj(), U, h, jac=True)])[0]
+    assert ev_end.S_nodes is None
     # exact derivatives of the discrete map: agreement to round-off relative to their size
-    assert np.max(np.abs(ev.S[-1] - G)) <= 1e-11 * np.max(np.abs(G))
-    # node sensitivities agree with the sample-instant ones where they coincide
-    assert np.max(np.abs(ev.S_nodes[::s] - ev.S)) <= 1e-11 * np.max(np.abs(G))
+    for S_end in (ev.S_end, ev_end.S_end, ev.S_nodes[-1]):
+        assert np.max(np.abs(S_end - G)) <= 1e-11 * np.max(np.abs(G))
 
 
 def test_gradients_time_varying_model():
@@ -385,12 +387,12 @@ def test_gradients_time_varying_model():
         Up[i, 0] += eps
         Um[i, 0] -= eps
         fd = (integrate_zoh(model.f, [0.2, 0], Up, ts, s)[-1] - integrate_zoh(model.f, [0.2, 0], Um, ts, s)[-1]) / (2 * eps)
-        assert np.max(np.abs(fd - ev.S[-1][:, i])) <= 1e-9  # central differences, O(eps^2) + round-off/eps
+        assert np.max(np.abs(fd - ev.S_end[:, i])) <= 1e-9  # central differences, O(eps^2) + round-off/eps
     hp, hm = h + eps, h - eps
     fd = (integrate_zoh(model.f, [0.2, 0], U, np.arange(N + 1) * s * hp, s)[-1]
           - integrate_zoh(model.f, [0.2, 0], U, np.arange(N + 1) * s * hm, s)[-1]) / (2 * eps)
     # the step length also moves the stage times; df/dt is by central differences there (1e-6 step)
-    assert np.max(np.abs(fd - ev.S[-1][:, -1])) <= 1e-7
+    assert np.max(np.abs(fd - ev.S_end[:, -1])) <= 1e-7
 
 
 def test_newton_in_time_reproduces_sequential_rk4(robot):

@@ -22,10 +22,10 @@ def test_adjoint_gradient_equals_forward_sensitivities():
     N, s = 6, 5
     U = rng.uniform(-1, 1, (N, 2)) * [25.0, 9.0]
     eng = _Engine(robot, np.array([0.1, -0.2, 0.3, 0.0]), s)
-    ev = eng.evaluate([_Request(_Traj(), U, 0.01, jac=True)])[0]
+    ev = eng.evaluate([_Request(_Traj(), U, 0.01, jac=True, nodes=True)])[0]  # forward: every node
     lam = rng.standard_normal(4)
     g_adj = _input_gradient(eng, ev, lam)
-    g_fwd = (lam @ ev.S[-1])[: N * 2].reshape(N, 2)  # row lam' dx_L/dU of the forward sensitivities
+    g_fwd = (lam @ ev.S_nodes[-1])[: N * 2].reshape(N, 2)  # row lam' dx_L/dU of the forward sensitivities
     # two orderings of the same products of exact step Jacobians: round-off apart
     np.testing.assert_allclose(g_adj, g_fwd, rtol=1e-11, atol=1e-13 * np.abs(g_fwd).max())
 

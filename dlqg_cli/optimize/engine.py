@@ -242,9 +242,15 @@ class _Engine:
     def sensitivities(self, st, ks, U, h, nodes: bool):
         """Sensitivities to w = (U.ravel(), h) for a batch.
 
-        Returns S (B,N+1,n,W) at the sampling instants, the inner-node maps
+        Returns S_end (B,n,W) of the final state, the inner-node maps
         (PA (B,N,s,n,n), PB (B,N,s,n,m), Pc (B,N,s,n)) and, if ``nodes``,
-        S_nodes (B,L+1,n,W)."""
+        S_nodes (B,L+1,n,W).
+
+        Without ``nodes`` only the final state's sensitivities are formed, by
+        one backward (adjoint) sweep through the interval maps: O(N n^2 m)
+        time and O(N n m) memory, where the sensitivities of every sampling
+        instant (needed for state bounds at every node) are O(N^2 n m) of
+        both (256 MB per evaluation for the robot at N = 2000)."""
         B, N, m = U.shape
         n, s = self.n, self.s
         Us = np.repeat(U, s, axis=1)
@@ -263,6 +269,18 @@ class _Engine:
             Pc[:, :, j] = _mv(Aj, Pc[:, :, j - 1]) + c[:, :, j]
         Ak, Bk, ck = PA[:, :, -1], PB[:, :, -1], Pc[:, :, -1]
         W = N * m + 1
+        self.stats["jacobians"] += B
+        if not nodes:
+            # Phi_k = d x_N / d x_{k+1}: x_N depends on u_k through Phi_k B_k, on h through sum Phi_k c_k
+            S_end = np.empty((B, n, W))
+            Phi = np.broadcast_to(np.eye(n), (B, n, n)).copy()
+            dh = np.zeros((B, n))
+            for k in range(N - 1, -1, -1):
+                S_end[:, :, k * m:(k + 1) * m] = Phi @ Bk[:, k]
+                dh += _mv(Phi, ck[:, k])
+                Phi = Phi @ Ak[:, k]
+            S_end[:, :, -1] = dh
+            return S_end, (PA, PB, Pc), None
         S = np.zeros((B, N + 1, n, W))
         for k in range(N):
             cols = k * m
@@ -270,15 +288,12 @@ class _Engine:
                 S[:, k + 1, :, :cols] = Ak[:, k] @ S[:, k, :, :cols]
             S[:, k + 1, :, cols : cols + m] = Bk[:, k]
             S[:, k + 1, :, -1] = _mv(Ak[:, k], S[:, k, :, -1]) + ck[:, k]
-        S_nodes = None
-        if nodes:
-            inner = PA @ S[:, :N, None]  # (B,N,s,n,W)
-            for k in range(N):
-                inner[:, k, :, :, k * m : (k + 1) * m] += PB[:, k]
-            inner[..., -1] += Pc
-            S_nodes = np.concatenate([S[:, :1], inner.reshape(B, N * s, n, W)], axis=1)
-        self.stats["jacobians"] += B
-        return S, (PA, PB, Pc), S_nodes
+        inner = PA @ S[:, :N, None]  # (B,N,s,n,W)
+        for k in range(N):
+            inner[:, k, :, :, k * m : (k + 1) * m] += PB[:, k]
+        inner[..., -1] += Pc
+        S_nodes = np.concatenate([S[:, :1], inner.reshape(B, N * s, n, W)], axis=1)
+        return S[:, -1], (PA, PB, Pc), S_nodes
 
     # -- consistent states ---------------------------------------------------
     def _newton(self, Us: NDArray, h: NDArray, Yg: NDArray, tol: NDArray):
@@ -428,7 +443,7 @@ class _Engine:
                                    tol=float(err[j]))
             self.stats["evaluations"] += len(sel)
         need = [i for i, r in enumerate(reqs)
-                if ((r.jac or r.nodes) and results[i].S is None) or (r.nodes and results[i].S_nodes is None)]
+                if ((r.jac or r.nodes) and results[i].S_end is None) or (r.nodes and results[i].S_nodes is None)]
         for want_nodes in (False, True):
             sel = [i for i in need if bool(reqs[i].nodes) == want_nodes]
             if not sel:
@@ -439,7 +454,7 @@ class _Engine:
             h = np.array([results[i].h for i in sel])
             S, pre, Sn = self.sensitivities(st, ks, U, h, nodes=want_nodes)
             for j, i in enumerate(sel):
-                results[i].S = S[j]
+                results[i].S_end = S[j]
                 results[i].pre = (pre[0][j], pre[1][j], pre[2][j])
                 if want_nodes:
                     results[i].S_nodes = Sn[j]

@@ -118,7 +118,7 @@ def _quadratic(ctx: _Context) -> _Candidate:
 
     def dcost(z: NDArray, ev: _Eval) -> NDArray:
         e = ev.x_end[:n] - x_T
-        g = (2.0 * Fx @ e) @ ev.S[-1][:n, : nlp.nv] + ev.S[-1][n, : nlp.nv]
+        g = (2.0 * Fx @ e) @ ev.S_end[:n, : nlp.nv] + ev.S_end[n, : nlp.nv]
         return g * nlp.col / J0[0]
 
     ev0 = qctx.engine.evaluate([_Request(_Traj(), v0.reshape(N, m) * u_scale, nlp.h)])[0]

@@ -244,14 +244,30 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
     return job
 
 
+def _direct_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj, z0: NDArray,
+                   cand: _Candidate, kind: str, how: str) -> _Candidate:
+    """Newton's KKT step on all inputs from ``z0`` (an input from switch times), classified.
+
+    Its evaluations go to a copy of the trajectory cache, so that the chain
+    that follows if it fails sees the cache as if it had not been tried."""
+    mine = _Traj(traj.seed)
+    mine.last, mine.ref = traj.last, traj.ref
+    point = _Point(evaluate, mine, nlp.unpack, nodes=ctx.bounded_states)
+    direct = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations, status=0,
+                        message=f"{how}, then Newton's KKT step on all inputs")
+    return _finish_time(point, nlp, direct, z0, ctx)
+
+
 def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: _Race):
     """A lock-step job on the final grid from a coarse solution.
 
     If the coarse input is bang-bang, its switching structure is carried over
     in *continuous* switch times (:class:`_Switching`) and those, with t_f,
-    are optimised first (a few variables, so a few iterations); the result
-    then starts SLSQP on all inputs, which confirms the structure (or moves
-    off it) and is KKT-checked. Otherwise the coarse input is refined."""
+    are optimised first (a few variables); from the result, Newton's KKT step
+    on all inputs (O(N) per step: only the switching intervals are free)
+    finishes and certifies it. If that fails, SLSQP on all inputs from the
+    same point confirms the structure or moves off it, and is KKT-checked.
+    Otherwise the coarse input is refined."""
     P = ctx.problem
     m = ctx.m
     vc = coarse.z[:-1].reshape(coarse.N, m)
@@ -267,13 +283,23 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
             z0 = None
             if structure is not None:
                 snlp = _SwitchNLP(nlp, structure)
+                sz0 = snlp.pack(np.concatenate(structure.sigma0), coarse.z[-1])
                 spoint = _Point(evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
-                zs, status, nit, msg = _slsqp(spoint, snlp, snlp.pack(np.concatenate(structure.sigma0), coarse.z[-1]),
-                                              fun=_tau_obj, grad=_tau_grad,
+                zs, status, nit, msg = _slsqp(spoint, snlp, sz0, fun=_tau_obj, grad=_tau_grad,
                                               maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
                                               tag={**tag, "phase": "switching times"}, race=race)
                 cand.iterations += nit
                 z0 = snlp.to_time_z(zs)
+                if status in (0, 8, _STALLED):
+                    # Newton's KKT step on all inputs straight from the switch times; SLSQP on
+                    # all inputs (dense: O((N m)^2) memory, O((N m)^3) time per iteration) only
+                    # if that fails (the optimum lies off the structure: IBM robot, N = 20)
+                    direct = _direct_newton(ctx, nlp, evaluate, traj, z0, cand, kind,
+                                            f"switch times ({msg})")
+                    cand.iterations = direct.iterations
+                    if direct.converged:
+                        race.report(direct.iterations)
+                        return direct
             if z0 is None:
                 z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
             point = _Point(evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)

@@ -33,7 +33,7 @@ class _Eval:
     nodes: NDArray  # (L+1, n)
     stages: NDArray  # (4, L, n)
     ks: NDArray  # (4, L, n)
-    S: NDArray | None = None  # (N+1, n, W): sample states w.r.t. w
+    S_end: NDArray | None = None  # (n, W): the final state w.r.t. w
     pre: tuple[NDArray, NDArray, NDArray] | None = None  # inner-node maps (N,s,...)
     S_nodes: NDArray | None = None  # (L+1, n, W)
     sequential: bool = False
@@ -86,12 +86,18 @@ class _Traj:
         return r.nodes + self.delta(U - r.U, h - r.h, s)
 
     def delta(self, dU: NDArray, dh: float, s: int) -> NDArray:
-        """Node increment (L+1, n) of the reference's linearisation for (dU, dh)."""
+        """Node increment (L+1, n) of the reference's linearisation for (dU, dh).
+
+        The sampling-instant increments follow the interval maps forward,
+        ``dX_{k+1} = A_k dX_k + B_k dU_k + c_k dh`` (O(N n^2))."""
         r = self.ref
         N = dU.shape[0]
-        dw = np.concatenate([dU.ravel(), [dh]])
-        dX = r.S @ dw  # (N+1, n)
         PA, PB, Pc = r.pre
+        d = _mv(PB[:, -1], dU) + Pc[:, -1] * dh  # (N, n)
+        Ak = PA[:, -1]
+        dX = np.zeros((N + 1, d.shape[1]))
+        for k in range(N):
+            dX[k + 1] = Ak[k] @ dX[k] + d[k]
         inner = _mv(PA, dX[:N, None, :]) + _mv(PB, dU[:, None, :]) + Pc * dh  # (N, s, n)
         out = np.zeros_like(r.nodes)
         out[1:] = inner.reshape(N * s, -1)
@@ -99,5 +105,5 @@ class _Traj:
 
     def store(self, e: _Eval) -> None:
         self.last = e
-        if e.S is not None:
+        if e.S_end is not None:
             self.ref = e

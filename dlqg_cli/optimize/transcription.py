@@ -132,7 +132,7 @@ class _TimeNLP(_StateBounds):
         return (ev.x_end - self.ctx.xf) / self.ctx.x_scale
 
     def jeq(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
-        return ev.S[-1] * self.col[None, :] / self.ctx.x_scale[:, None]
+        return ev.S_end * self.col[None, :] / self.ctx.x_scale[:, None]
 
 
 class _FixedNLP(_StateBounds):
@@ -175,7 +175,7 @@ class _FixedNLP(_StateBounds):
     def jeq(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
         if not self.terminal:
             return np.zeros((0, self.nz))
-        return ev.S[-1][: self.nx, : self.nv] * self.col[None, :] / self.ctx.x_scale[:, None]
+        return ev.S_end[: self.nx, : self.nv] * self.col[None, :] / self.ctx.x_scale[:, None]
 
 
 class _TauAdapter:
@@ -229,7 +229,7 @@ class _Point:
         key = np.asarray(z, dtype=float).tobytes()
         tol = None if exact else self.tol
         want = _Engine.sweep_tol if tol is None else tol
-        if key == self.key and self.ev is not None and (not jac or self.ev.S is not None) and \
+        if key == self.key and self.ev is not None and (not jac or self.ev.S_end is not None) and \
                 (not (jac and self.nodes) or self.ev.S_nodes is not None) and self.ev.tol <= want:
             return self.ev
         U, h = self.unpack(np.asarray(z, dtype=float))
@@ -303,7 +303,7 @@ def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
     for _ in range(12):
         ev = ctx.evaluate_inline(traj, np.zeros((N, m)), t / (N * s), jac=True)
         r = ctx.xf - ev.x_end
-        G = ev.S[-1][:, : N * m] * col[None, :]
+        G = ev.S_end[:, : N * m] * col[None, :]
         if not (np.all(np.isfinite(G)) and np.all(np.isfinite(r))):
             t *= 0.5
             continue
