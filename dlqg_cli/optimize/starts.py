@@ -282,7 +282,7 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
         try:
             z0 = None
             if structure is not None:
-                snlp = _SwitchNLP(nlp, structure)
+                snlp = _SwitchNLP(nlp, structure, r=nlp.N / coarse.N)  # z in coarse intervals
                 sz0 = snlp.pack(np.concatenate(structure.sigma0), coarse.z[-1])
                 spoint = _Point(evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
                 zs, status, nit, msg = _slsqp(spoint, snlp, sz0, fun=_tau_obj, grad=_tau_grad,

@@ -128,36 +128,43 @@ class _Switching:
 
 
 class _SwitchNLP:
-    """Time-optimal transcription in switch times: z = (sigma (J,), tau)."""
+    """Time-optimal transcription in switch times: z = (sigma / r (J,), tau).
 
-    def __init__(self, base: _TimeNLP, structure: _Switching):
+    ``r`` (intervals per unit of z) keeps the switch-time variables of order
+    one on every grid: in units of the fine intervals they grow like N, and
+    SLSQP, whose first quasi-Newton step treats every variable alike, then
+    stopped after 5 iterations 3e-4 above the optimal t_f (IBM robot,
+    N = 1600; z in units of the coarse intervals converges)."""
+
+    def __init__(self, base: _TimeNLP, structure: _Switching, r: float = 1.0):
         self.base = base
         self.ctx = base.ctx
         self.N = base.N
         self.st = structure
         self.t_ref = base.t_ref
+        self.r = float(r)
         J = structure.J
         self.nz = J + 1
         self.lo = np.concatenate([np.zeros(J), [1e-6]])
-        self.hi = np.concatenate([np.full(J, float(base.N)), [np.inf]])
+        self.hi = np.concatenate([np.full(J, float(base.N) / self.r), [np.inf]])
         self.bounds = list(zip(self.lo, self.hi))
         # ordering of the switches of each input: sigma_{j+1} - sigma_j >= 0
         rows = []
         pos = 0
         for size in structure.sizes:
             for j in range(size - 1):
-                r = np.zeros(self.nz)
-                r[pos + j], r[pos + j + 1] = -1.0, 1.0
-                rows.append(r)
+                r_ = np.zeros(self.nz)
+                r_[pos + j], r_[pos + j + 1] = -1.0, 1.0
+                rows.append(r_)
             pos += size
         self.order = np.array(rows).reshape(-1, self.nz)
         self.brows = bool(base.brows) or self.order.shape[0] > 0
 
     def pack(self, sig: NDArray, tau: float) -> NDArray:
-        return np.concatenate([np.asarray(sig, float), [tau]])
+        return np.concatenate([np.asarray(sig, float) / self.r, [tau]])
 
     def to_time_z(self, z: NDArray) -> NDArray:
-        return np.concatenate([self.st.inputs(z[:-1]).ravel(), z[-1:]])
+        return np.concatenate([self.st.inputs(z[:-1] * self.r).ravel(), z[-1:]])
 
     def unpack(self, z: NDArray) -> tuple[NDArray, float]:
         return self.base.unpack(self.to_time_z(z))
@@ -166,7 +173,7 @@ class _SwitchNLP:
         return float(z[-1] * self.t_ref)
 
     def _chain(self, Jw: NDArray, z: NDArray) -> NDArray:
-        D = self.st.jacobian(z[:-1])
+        D = self.st.jacobian(z[:-1] * self.r) * self.r
         nv = self.base.nv
         return np.concatenate([Jw[:, :nv] @ D, Jw[:, nv:]], axis=1)
 
