@@ -11,6 +11,13 @@ duration as the slow linear estimate. Each solver runs as a fresh process
 compared and the ratio printed (wall and CPU time: on a shared machine the
 CPU time is the steadier measure), with t_f of both (they must agree to 1e-6).
 
+Beside them: the targets of issue 11 in seconds (0.25 x CasADi's time at
+N = 20, 0.15 x at N = 100) and the floor of any process that writes the
+artifact, ``python -c "import numpy, h5py"`` (interpreter start and the two
+imports; no solve), timed alike: a target below the floor is unreachable by
+any solver inside such a process. The floor with ``scipy.optimize`` added
+(whose SLSQP the time-optimal search uses) is printed too.
+
 casadi is imported only here (``pip install casadi``); it is no dependency of dlqg.
 
     python benchmarks/bench_optimize_casadi.py            # N = 20 and 100, 5 repeats
@@ -97,6 +104,16 @@ def dlqg_once(N: int, tmp: Path) -> tuple[float, float]:
     return wall, float(json.loads(out)["final_time"])
 
 
+def floor_once() -> tuple[float, float]:
+    """Wall times of the bare floor and of the floor with the optimiser's scipy.optimize (~0.7 s of CPU)."""
+    wall, _ = run([sys.executable, "-c", "import numpy, h5py"], "floor")
+    with_scipy, _ = run([sys.executable, "-c", "import numpy, h5py, scipy.optimize"], "floor+scipy")
+    return wall, with_scipy
+
+
+TARGET = {20: 0.25, 100: 0.15}  # issue 11: dlqg's whole process <= this x CasADi+IPOPT's
+
+
 def casadi_once(N: int) -> tuple[float, float]:
     wall, out = run([sys.executable, "-c", CASADI_CHILD, str(N)], f"casadi{N}")
     return wall, json.loads(out.strip().splitlines()[-1])["t_f"]
@@ -111,8 +128,14 @@ def main() -> None:
           f"load {os.getloadavg()[0]:.1f}, {os.cpu_count()} cores)")
     with tempfile.TemporaryDirectory() as d:
         for N in args.N:
-            ours, theirs, tf_ours, tf_theirs = [], [], [], []
+            ours, theirs, tf_ours, tf_theirs, floor = [], [], [], [], []
+            floor_scipy = []
+            CPU.pop("floor", None)
+            CPU.pop("floor+scipy", None)
             for _ in range(args.repeat):  # alternate, so that load changes hit both alike
+                w, w_scipy = floor_once()
+                floor.append(w)
+                floor_scipy.append(w_scipy)
                 w, t = dlqg_once(N, Path(d))
                 ours.append(w)
                 tf_ours.append(t)
@@ -124,6 +147,16 @@ def main() -> None:
             print(f"N = {N:3d}: wall dlqg {a:5.2f} s, CasADi+IPOPT {b:5.2f} s, ratio {a / b:4.2f};  "
                   f"CPU {ca:5.2f} s vs {cb:5.2f} s, ratio {ca / cb:4.2f};  "
                   f"t_f {tf_ours[0]:.9f} vs {tf_theirs[0]:.9f} (|diff| {abs(tf_ours[0] - tf_theirs[0]):.1e})")
+            f, cf = statistics.median(floor), statistics.median(CPU["floor"])
+            fs, cfs = statistics.median(floor_scipy), statistics.median(CPU["floor+scipy"])
+            floors = (f"floor (python -c 'import numpy, h5py') wall {f:5.2f} s, CPU {cf:5.2f} s; "
+                      f"with scipy.optimize (SLSQP's package) wall {fs:5.2f} s, CPU {cfs:5.2f} s")
+            if N in TARGET:
+                k = TARGET[N]
+                verdict = ("met" if a <= k * b else
+                           "NOT met" + (", and below the floor: unreachable" if k * b < f else ""))
+                print(f"         target {k:.2f} x CasADi = wall {k * b:5.2f} s (CPU {k * cb:5.2f} s): {verdict}")
+            print(f"         {floors}")
 
 
 if __name__ == "__main__":
