@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import optimize as _sopt
 
 from ..errors import NumericalError
 from .coarse import _use_coarse
@@ -33,11 +34,9 @@ def _hold_input(ctx: _Context) -> NDArray | None:
     xf = ctx.xf
     fun = lambda u: np.asarray(ctx.model.f(xf, u * ctx.umax, ctx.problem.initial_time), float)
     jac = lambda u: np.asarray(ctx.model.dfdu(xf, u * ctx.umax, ctx.problem.initial_time), float) * ctx.umax
-    from scipy.optimize import least_squares  # ~0.4 s to import: only where it is used
-
     try:
-        res = least_squares(fun, np.zeros(ctx.m), jac=jac, bounds=(-np.ones(ctx.m), np.ones(ctx.m)),
-                            xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=50)
+        res = _sopt.least_squares(fun, np.zeros(ctx.m), jac=jac, bounds=(-np.ones(ctx.m), np.ones(ctx.m)),
+                                  xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=50)
     except Exception:  # noqa: BLE001
         return None
     scale = max(1.0, float(np.max(np.abs(ctx.model.f(xf, ctx.umax, 0.0)))))

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import optimize as _sopt
 
 from .trajectory import _Eval, _Request, _Traj
 from .transcription import _NonFinite, _Point, _TimeNLP
@@ -399,9 +400,7 @@ def _slsqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, 
                 and abs(history[-1] - history[-4]) <= 1e-14 * max(1.0, abs(fk))):
             raise StopIteration
 
-    from scipy.optimize import minimize  # ~0.4 s to import: only where a solve needs it
-
-    res = minimize(objective, z0,
+    res = _sopt.minimize(objective, z0,
                          jac=lambda z: grad(z, point.at(z, True)), method="SLSQP", bounds=nlp.bounds,
                          constraints=cons, callback=callback,
                          options={"maxiter": int(maxiter), "ftol": float(ftol)})
