@@ -44,7 +44,7 @@ ROOT = Path(__file__).resolve().parent.parent
 CHILD = r"""
 import json, resource, sys, time
 import numpy as np
-import scipy.optimize  # imported lazily by the solver: outside the timed part, as on every baseline
+import scipy.optimize  # outside the timed part, whichever revision imports it where
 from dlqg_cli.models import LTI, TwoLink
 from dlqg_cli.optimize import OptimizeProblem, optimize
 plant, N = sys.argv[1], int(sys.argv[2])
