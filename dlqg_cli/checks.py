@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from .errors import ConfigError
 
 __all__ = [
+    "frozen",
     "unknown_key",
     "as_float",
     "as_int",
@@ -36,6 +37,13 @@ _REL_TOL = 1e-12
 
 # TOML integers are 64-bit (tomllib returns bigger ones unchanged).
 _INT64_MIN, _INT64_MAX = -(2**63), 2**63 - 1
+
+
+def frozen(a: Any) -> NDArray:
+    """A read-only, C-ordered float64 copy of ``a``: safe to share, never the caller's array frozen."""
+    arr = np.array(a, dtype=float, order="C")
+    arr.setflags(write=False)
+    return arr
 
 
 def describe(value: Any) -> str:

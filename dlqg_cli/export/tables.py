@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 
 from .. import __version__
 from ..artifacts import Artifact, read_artifact
+from ..checks import frozen
 from ..errors import ArtifactError, ConfigError
 
 __all__ = [
@@ -82,12 +83,6 @@ def check_c_name(name: str) -> str:
     if len(name) > 40:
         raise ConfigError(f"{name!r} is longer than 40 characters", key="--name")
     return name
-
-
-def _frozen(a) -> NDArray:
-    arr = np.ascontiguousarray(a, dtype=float)
-    arr.setflags(write=False)
-    return arr
 
 
 @dataclass(frozen=True, eq=False)
@@ -252,7 +247,7 @@ def _u_limit(art: Artifact, m: int) -> NDArray | None:
     if lim.shape != (m,) or not np.all(lim > 0):
         raise ArtifactError(art.path, f"simulation.u_limit in its config_toml is {lim.tolist()}, "
                                       f"expected {m} positive numbers")
-    return _frozen(lim)
+    return frozen(lim)
 
 
 def _hold(art: Artifact, n: int, m: int, p: int) -> HoldTables | None:
@@ -274,7 +269,7 @@ def _hold(art: Artifact, n: int, m: int, p: int) -> HoldTables | None:
         if not np.all(np.isfinite(a)):
             raise ArtifactError(art.path, f"hold/{k} has non-finite entries")
     A = h.Phi - h.H @ h.C
-    return HoldTables(**{k: _frozen(getattr(h, k)) for k in shapes}, A=_frozen(A), F=_frozen(A - h.Gamma @ h.L))
+    return HoldTables(**{k: frozen(getattr(h, k)) for k in shapes}, A=frozen(A), F=frozen(A - h.Gamma @ h.L))
 
 
 def controller_tables(art: Artifact) -> ControllerTables:
@@ -313,8 +308,8 @@ def controller_tables(art: Artifact) -> ControllerTables:
     names = {k: list(art.attrs[k]) for k in ("state_names", "input_names", "output_names", "state_units",
                                             "input_units", "output_units") if k in art.attrs}
     return ControllerTables(
-        t_samples=_frozen(t), sample_time=float((t[-1] - t[0]) / N),
-        **{k: _frozen(d[k]) for k in shapes}, A=_frozen(A), F=_frozen(F),
+        t_samples=frozen(t), sample_time=float((t[-1] - t[0]) / N),
+        **{k: frozen(d[k]) for k in shapes}, A=frozen(A), F=frozen(F),
         u_limit=_u_limit(art, m), hold=_hold(art, n, m, p), names=names, source=art.path, sha256=art.sha256,
         method=str(art.attrs.get("method", "")),
     )

@@ -8,19 +8,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ..checks import check_psd
+from ..checks import check_psd, frozen
 from ..errors import ConfigError
 from ..integrate import node_times
 from ..models.base import Model
 from ..noise import XI_CONVENTIONS
 
 __all__ = ["Compensator", "Uncertainty", "sqrt_psd", "is_diagonal", "check_square", "check_dimensions"]
-
-
-def _frozen(a: ArrayLike) -> NDArray:
-    arr = np.array(a, dtype=float)
-    arr.setflags(write=False)
-    return arr
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,7 +65,7 @@ class Compensator:
     def __post_init__(self) -> None:
         for name in ("t_samples", "u_nominal", "x_nominal", "y_nominal", "Phi", "Gamma",
                      "C", "L", "H", "dxhat0"):
-            object.__setattr__(self, name, _frozen(getattr(self, name)))
+            object.__setattr__(self, name, frozen(getattr(self, name)))
         if not isinstance(self.substeps, numbers.Integral) or self.substeps < 1:
             raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
         object.__setattr__(self, "substeps", int(self.substeps))
@@ -159,7 +153,7 @@ class Uncertainty:
 
     def __post_init__(self) -> None:
         for name in ("x0_mean", "Sigma0", "Xi", "Theta"):
-            object.__setattr__(self, name, _frozen(getattr(self, name)))
+            object.__setattr__(self, name, frozen(getattr(self, name)))
         if self.Xi_convention not in XI_CONVENTIONS:
             raise ConfigError(f"expected one of {', '.join(XI_CONVENTIONS)}, got {self.Xi_convention!r}",
                               key="noise.Xi_convention")
