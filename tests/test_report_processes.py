@@ -56,6 +56,16 @@ def test_the_worker_and_its_second_process_write_the_same_files_as_one_process(r
     assert _files(tmp_path / "two") == one and _files(tmp_path / "early") == one
 
 
+def test_a_callers_matplotlib_keeps_its_help_texts(run, tmp_path):
+    """Only a process of dlqg's own skips the help texts of matplotlib's artists (prepare_figures)."""
+    code = ("import sys; from dlqg_cli.report import write_report; import matplotlib.lines as lines\n"
+            "write_report(sys.argv[1:], sys.argv[1] + '.report', processes=1)\n"
+            "assert 'Supported properties' in lines.Line2D.set.__doc__, lines.Line2D.set.__doc__")
+    proc = subprocess.run([sys.executable, "-c", code, *(str(run / n) for n in ARTIFACTS)], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+
+
 def test_two_processes_only_where_a_core_is_idle_and_no_other_thread_runs(monkeypatch):
     import threading
 

@@ -17,17 +17,19 @@ _early_worker = None
 def start_early(argv: list[str]) -> None:
     """Fork the report's figure process before the command line is parsed (called by :func:`dlqg_cli.cli.main`).
 
-    It imports matplotlib (0.3-0.4 s) while this process parses the command
+    It imports matplotlib (0.2-0.3 s) while this process parses the command
     line and reads the artifacts (``report``) or runs the pipeline (``run``),
     and is forked before any thread is started. Not for ``--help``, nor where a second core
     is busy (:func:`dlqg_cli.report.processes.default_processes`); a process
-    never handed a report (a usage error) is stopped at exit.
+    never handed a report (a usage error) is stopped at exit. It also claims
+    this process for dlqg (:func:`dlqg_cli.report.processes.claim_process`).
     """
     global _early_worker
     if _early_worker is not None or any(a in ("-h", "--help") for a in argv):
         return
-    from ..report.processes import default_processes
+    from ..report.processes import claim_process, default_processes
 
+    claim_process()  # matplotlib in this process, if it draws, draws dlqg's figures only
     if default_processes() < 2:
         return
     import atexit

@@ -14,6 +14,8 @@ How the parts fit:
 - :mod:`.figures` draws each figure from them;
 - :mod:`.canvas` is the matplotlib plumbing: figures without pyplot on fixed
   margins, lines thinned to the pixel width, atomic PNGs;
+- :mod:`.ticks` draws each axes' ticks, labels and grid lines as a few
+  artists (matplotlib's axis makes five per tick), the same pixels;
 - :mod:`.processes` draws them in a process forked before the artifacts are
   read (it imports matplotlib meanwhile) and on the second core.
 
@@ -56,12 +58,34 @@ class Report:
 
 
 def prepare_figures() -> None:
-    """Import what drawing the figures needs (0.3-0.4 s of CPU; a :class:`FigureWorker` does it early)."""
+    """Import what drawing the figures needs (0.2-0.4 s of CPU; a :class:`FigureWorker` does it early)."""
+    from .processes import owns_process
+
+    if owns_process():
+        _skip_set_help_texts()
     import matplotlib.backends.backend_agg  # noqa: F401
     import matplotlib.figure  # noqa: F401
     from PIL import Image, PngImagePlugin  # noqa: F401 - save_figure's encoder
 
     from . import figures  # noqa: F401
+
+
+def _skip_set_help_texts() -> None:
+    """Let matplotlib's artist classes defined from now on go without the help text of their ``set`` method.
+
+    As each of its ~100 artist classes is defined, matplotlib inspects its
+    setters to write the docstring and signature of its ``set`` method: 0.1 s
+    of the 0.33 s that importing it takes here (measured, median of 6). Only
+    in a process of dlqg's own (the command line's, a figure process), which
+    never shows that help: ``set`` itself works the same (each class then
+    inherits its parent's, which takes the same keywords), and the figures are
+    the same bytes (tested). A library caller's matplotlib is left alone.
+    """
+    import matplotlib.artist
+
+    artist = matplotlib.artist.Artist
+    if hasattr(artist, "_update_set_signature_and_docstring"):  # private: if a version has it not, no harm done
+        artist._update_set_signature_and_docstring = classmethod(lambda cls: None)
 
 
 def start_figure_worker() -> FigureWorker | None:
@@ -70,8 +94,8 @@ def start_figure_worker() -> FigureWorker | None:
 
 
 #: The order :func:`draw_figures` draws in; :func:`.processes.render` gives every second one to its second
-#: process. Measured CPU of each (IBM report, s): states 0.25, states_band 0.22 (0.18 on states' reused
-#: figure object), cost 0.13 against inputs 0.15, gains 0.22, open_loop 0.2: halves of 0.55-0.6 s each.
+#: process. Measured CPU of each (IBM report, s, median of 5): states 0.14, states_band 0.14, cost 0.055
+#: against inputs 0.08, gains 0.13, open_loop 0.12: halves of 0.33-0.34 s each.
 DRAW_ORDER = ("states.png", "inputs.png", "states_band.png", "gains.png", "cost.png", "open_loop.png")
 
 

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from ..artifacts import atomic_path
 
-__all__ = ["DPI", "new_figure", "grid", "gridlines", "figure_legend", "thin", "plot_line", "log_scale",
+__all__ = ["DPI", "new_figure", "grid", "figure_legend", "thin", "plot_line", "log_scale",
            "plain_text_math", "save_figure", "pyplot"]
 
 #: Resolution of every PNG (pixels per inch).
@@ -105,25 +105,6 @@ def figure_legend(fig, ax, title: bool = True, fontsize: float = 8) -> None:
     y = 1 - (_TOP + (_TITLE if title else 0.0)) / height
     fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, y), ncol=len(handles), fontsize=fontsize,
                frameon=False, borderaxespad=0.0, handlelength=2.5)
-
-
-def gridlines(ax) -> None:
-    """Light grid lines at the current ticks, as two line collections (call after everything is plotted).
-
-    The same look as ``ax.grid(alpha=0.3)``, which styles a line per tick:
-    drawing those cost about 0.1 s of CPU per four-panel figure, the two
-    collections a quarter of it (measured).
-    """
-    from matplotlib.collections import LineCollection
-
-    style = {"colors": "#b0b0b0", "linewidths": 0.8, "alpha": 0.3, "zorder": 0.5}
-    (x0, x1), (y0, y1) = sorted(ax.get_xlim()), sorted(ax.get_ylim())
-    xs = [x for x in ax.get_xticks() if x0 <= x <= x1]
-    ys = [y for y in ax.get_yticks() if y0 <= y <= y1]
-    ax.add_collection(LineCollection([[(x, 0.0), (x, 1.0)] for x in xs], transform=ax.get_xaxis_transform(), **style),
-                      autolim=False)
-    ax.add_collection(LineCollection([[(0.0, y), (1.0, y)] for y in ys], transform=ax.get_yaxis_transform(), **style),
-                      autolim=False)
 
 
 def thin(x: NDArray, y: NDArray, columns: int) -> tuple[NDArray, NDArray]:

@@ -17,7 +17,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..artifacts import Artifact
-from .canvas import figure_legend, grid, gridlines, log_scale, new_figure, plot_line
+from .canvas import figure_legend, grid, log_scale, new_figure, plot_line
+from .ticks import decorate
 from .inputs import ReportInputs, model_name, names, units
 
 __all__ = ["PlannedFigure", "figure_plan", "FIGURE_NAMES"]
@@ -61,8 +62,7 @@ def _states(c: Artifact, reuse: dict | None = None):
         if xs.shape[0]:
             plot_line(ax, tn, xs[0, :, i], "C0-", lw=1.2, label="response, run 1")
         ax.set_ylabel(_state_labels(c, n)[i])
-    for ax in axes:  # after every panel is plotted: the shared limits are final
-        gridlines(ax)
+    decorate(axes)  # after every panel is plotted: the shared limits are final
     figure_legend(fig, axes[0])
     return fig
 
@@ -85,8 +85,7 @@ def _band(c: Artifact, reuse: dict | None = None):
         ax.plot(t, mean[:, i], "C0-", lw=1.2, label="Monte-Carlo mean")
         plot_line(ax, tn, x0[:, i], "k--", lw=1.2, label="ideal")
         ax.set_ylabel(_state_labels(c, n)[i])
-    for ax in axes:  # after every panel is plotted: the shared limits are final
-        gridlines(ax)
+    decorate(axes)  # after every panel is plotted: the shared limits are final
     figure_legend(fig, axes[0])
     return fig
 
@@ -105,8 +104,7 @@ def _inputs(c: Artifact):
             for sign in (1, -1):
                 ax.axhline(sign * bound[i], color="C3", lw=1, ls=":", label="bound" if sign == 1 else None)
         ax.set_ylabel(labels[i])
-    for ax in axes:  # after every panel is plotted: the shared limits are final
-        gridlines(ax)
+    decorate(axes)  # after every panel is plotted: the shared limits are final
     figure_legend(fig, axes[0])
     return fig
 
@@ -123,8 +121,7 @@ def _open_loop(o: Artifact, c: Artifact, reuse: dict | None = None):
         if xc.shape[0]:
             plot_line(ax, tn, xc[0, :, i], "C0-", lw=0.9, label="closed loop, run 1")
         ax.set_ylabel(_state_labels(o, n)[i])
-    for ax in axes:  # after every panel is plotted: the shared limits are final
-        gridlines(ax)
+    decorate(axes)  # after every panel is plotted: the shared limits are final
     figure_legend(fig, axes[0])
     return fig
 
@@ -159,9 +156,10 @@ def _gains(d: Artifact):
         axes[1].plot(*_staircase(t, H[:, i, j]), lw=1, label=h_labels[k])
     axes[1].set_title("predictor gains H_k")
     axes[1].set_ylabel("state per unit output")
-    for ax, ncol in zip(axes, columns):
+    for ax in axes:
         ax.set_xlabel("t [s]")
-        gridlines(ax)
+    decorate(axes)
+    for ax, ncol in zip(axes, columns):
         ax.legend(fontsize=7, ncol=ncol, loc="upper center", bbox_to_anchor=(0.5, -0.45 / panel_h),
                   frameon=False, borderaxespad=0.0)
     return fig
@@ -186,7 +184,7 @@ def _cost(c: Artifact, o: Artifact | None):
     if positive:
         log_scale(ax, "x")
     ax.set_ylabel("runs")
-    gridlines(ax)
+    decorate(axes)
     handles, labels = ax.get_legend_handles_labels()
     fig.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, 1 - 0.1 / fig.get_figheight()), ncol=2,
                fontsize=8, frameon=False, borderaxespad=0.0)

@@ -1,9 +1,9 @@
 """The report's figure processes: one forked before the artifacts are read, and the second core.
 
 Where the time of ``dlqg report`` goes (IBM report, 2 cores): importing
-matplotlib costs 0.3-0.4 s of CPU and drawing the six figures about 0.9 s,
-against 0.2-0.3 s for parsing the command line and reading the artifacts.
-Run one after the other that is well over a second; so
+matplotlib costs 0.2-0.3 s of CPU and drawing the six figures 0.6-0.7 s,
+against 0.15-0.3 s for parsing the command line and reading the artifacts.
+Run one after the other that is over a second; so
 
 - :class:`FigureWorker` forks a process at the start, which imports
   matplotlib while this process parses, reads and checks the artifacts;
@@ -43,10 +43,26 @@ import signal
 import sys
 from typing import Any, Callable, Sequence
 
-__all__ = ["FigureWorker", "FigureProcessDied", "render", "default_processes", "can_fork"]
+__all__ = ["FigureWorker", "FigureProcessDied", "render", "default_processes", "can_fork", "claim_process",
+           "owns_process"]
 
 #: In a figure process: the pid of the process that forked it (None in the main process).
 _parent: int | None = None
+
+#: Set by the command line (:func:`claim_process`): matplotlib in this process serves dlqg alone.
+_claimed = False
+
+
+def claim_process() -> None:
+    """Declare that this process is dlqg's own (the command line's), as a figure process is: see :func:`owns_process`."""
+    global _claimed
+    _claimed = True
+
+
+def owns_process() -> bool:
+    """True in a figure process and in the command line's process, where matplotlib serves only dlqg's figures
+    (so :func:`dlqg_cli.report.prepare_figures` may skip work a user's own use of matplotlib would need)."""
+    return _claimed or _parent is not None
 
 
 def can_fork() -> bool:
@@ -59,11 +75,10 @@ def default_processes() -> int:
     process runs no other Python thread (a lock one holds at the fork would stay locked in the child), else 1.
 
     Measured on the IBM report (2 shared cores): in two processes the halves
-    take 0.6-0.7 and 0.8-0.9 s of CPU against 1.3-1.5 s in one, so a free
-    core can take about a third off the figures' wall time; with every core
-    busy (load 3-4.7) two processes were 1.24x slower (median of 8 paired
-    runs: the fork, and copy-on-write faults as the child touches the
-    parent's objects).
+    take 0.33-0.34 s of CPU against 0.66-0.72 s in one, so a free core takes
+    up to half off the figures' wall time; with every core busy (load 3-4.7)
+    two processes were 1.24x slower (median of 8 paired runs: the fork, and
+    copy-on-write faults as the child touches the parent's objects).
     """
     import threading
 

@@ -1,0 +1,152 @@
+"""Axis decoration (ticks, tick labels, axis labels, grid lines) as a few artists per axis, not five per tick.
+
+matplotlib draws an axis as one :class:`~matplotlib.axis.Tick` per tick
+location, each made of two tick lines, a grid line and two texts, and
+places the axis label by measuring every tick label of every shared
+sibling. Measured on the IBM report's six figures (py-spy, one process):
+``Axis.draw`` was half of the drawing time, making the tick objects alone
+15 %. :func:`decorate` keeps matplotlib's locators and formatters (so the
+tick values and their text are the ones matplotlib would choose), hides the
+axis, and draws the same things as one marker line per axis and tick set,
+one text per label, two grid line collections and the axis labels.
+
+Sizes, pads and colours come from matplotlib's rcParams (``xtick.major.size``,
+``xtick.major.pad``, ``axes.labelpad``, ...), so the figures look as they did.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["decorate", "tick_values"]
+
+
+def tick_values(axis, which: str = "major") -> tuple[list[float], list[str]]:
+    """The ticks matplotlib would draw on ``axis`` (within its view interval, ends included) and their labels.
+
+    Parameters
+    ----------
+    axis : matplotlib.axis.Axis
+        With its final limits (call once everything is plotted).
+    which : {"major", "minor"}
+
+    Returns
+    -------
+    values : list of float
+    labels : list of str
+        The formatter's text, "" where it writes none (e.g. minor ticks of a log axis over many decades).
+    """
+    locator, formatter = ((axis.get_major_locator(), axis.get_major_formatter()) if which == "major"
+                          else (axis.get_minor_locator(), axis.get_minor_formatter()))
+    low, high = sorted(axis.get_view_interval())
+    slack = 1e-10 * (high - low)  # matplotlib keeps a tick that lies on a limit up to rounding
+    values = [float(v) for v in locator() if low - slack <= v <= high + slack]
+    if which == "minor":  # matplotlib draws no minor tick where a major one is
+        majors = np.asarray(axis.get_major_locator()(), dtype=float)
+        values = [v for v in values if not np.isclose(majors, v, rtol=1e-10, atol=slack).any()]
+    labels = formatter.format_ticks(values) if values else []
+    return values, list(labels)
+
+
+def _shift(fig, dx: float, dy: float):
+    """A translation by (``dx``, ``dy``) typographic points: an artist's place relative to the axes."""
+    from matplotlib.transforms import ScaledTranslation
+
+    return ScaledTranslation(dx / 72, dy / 72, fig.dpi_scale_trans)
+
+
+def _rc(axis_name: str, which: str) -> dict[str, float | str]:
+    import matplotlib as mpl
+
+    rc, prefix = mpl.rcParams, f"{axis_name}tick"
+    return {"size": rc[f"{prefix}.{which}.size"], "width": rc[f"{prefix}.{which}.width"],
+            "pad": rc[f"{prefix}.{which}.pad"], "color": rc[f"{prefix}.color"], "labelsize": rc[f"{prefix}.labelsize"],
+            "labelcolor": rc[f"{prefix}.labelcolor"] if rc[f"{prefix}.labelcolor"] != "inherit" else rc[f"{prefix}.color"]}
+
+
+def _gridlines(ax, xs: Sequence[float], ys: Sequence[float]) -> None:
+    """Light grid lines at ``xs`` and ``ys``, as two line collections (the look of ``ax.grid(alpha=0.3)``)."""
+    from matplotlib.collections import LineCollection
+
+    style = {"colors": "#b0b0b0", "linewidths": 0.8, "alpha": 0.3, "zorder": 0.5}
+    ax.add_collection(LineCollection([[(x, 0.0), (x, 1.0)] for x in xs], transform=ax.get_xaxis_transform(), **style),
+                      autolim=False)
+    ax.add_collection(LineCollection([[(0.0, y), (1.0, y)] for y in ys], transform=ax.get_yaxis_transform(), **style),
+                      autolim=False)
+
+
+def decorate(axes: Sequence, *, grid: bool = True) -> None:
+    """Draw the ticks, tick labels, axis labels (and grid lines) of ``axes`` as few artists; hide their axes.
+
+    Call once everything is plotted on every one of ``axes`` (shared limits
+    are then final). The x tick labels of an axes are drawn where matplotlib
+    would show them (``labelbottom`` of its tick parameters: a panel of a
+    shared-x column shows them on the lowest one only), the axis labels are
+    the ones set with ``set_xlabel`` / ``set_ylabel``, and a formatter's
+    offset or multiplier (``1e4``) is written at the end of its axis.
+    """
+    import matplotlib as mpl
+    from matplotlib.lines import Line2D
+    from matplotlib.markers import TICKDOWN, TICKLEFT
+
+    for ax in axes:
+        fig = ax.get_figure()
+        renderer = fig.canvas.get_renderer()
+        xaxis, yaxis = ax.xaxis, ax.yaxis
+        values = {name: {which: tick_values(axis, which) for which in ("major", "minor")}
+                  for name, axis in (("x", xaxis), ("y", yaxis))}
+        if grid:
+            _gridlines(ax, values["x"]["major"][0], values["y"]["major"][0])
+        show_x = bool(xaxis.get_tick_params(which="major").get("labelbottom", True))
+        widest = 0.0  # of the y tick labels, in points: the y label goes left of it
+        heights = 0.0  # of the x tick labels, in points
+        for name, axis in (("x", xaxis), ("y", yaxis)):
+            base = ax.get_xaxis_transform() if name == "x" else ax.get_yaxis_transform()
+            for which in ("major", "minor"):
+                ticks, labels = values[name][which]
+                if not ticks:
+                    continue
+                rc = _rc(name, which)
+                zeros = [0.0] * len(ticks)
+                xy = (ticks, zeros) if name == "x" else (zeros, ticks)
+                ax.add_artist(Line2D(*xy, transform=base, marker=TICKDOWN if name == "x" else TICKLEFT,
+                                     markersize=rc["size"], markeredgewidth=rc["width"], color=rc["color"],
+                                     linestyle="none", clip_on=False))
+                if name == "x" and not show_x:
+                    continue
+                offset = rc["size"] + rc["pad"]
+                for value, label in zip(ticks, labels):
+                    if not label:
+                        continue
+                    if name == "x":
+                        text = ax.text(value, 0.0, label, transform=base + _shift(fig, 0, -offset), ha="center", va="top",
+                                       fontsize=rc["labelsize"], color=rc["labelcolor"], clip_on=False)
+                        heights = max(heights, offset + text.get_window_extent(renderer).height * 72 / fig.dpi)
+                    else:
+                        text = ax.text(0.0, value, label, transform=base + _shift(fig, -offset, 0), ha="right",
+                                       va="center_baseline", fontsize=rc["labelsize"], color=rc["labelcolor"],
+                                       clip_on=False)
+                        widest = max(widest, offset + text.get_window_extent(renderer).width * 72 / fig.dpi)
+        pad, size = mpl.rcParams["axes.labelpad"], mpl.rcParams["axes.labelsize"]
+        if xaxis.get_label_text():
+            ax.text(0.5, 0.0, xaxis.get_label_text(), transform=ax.transAxes + _shift(fig, 0, -(heights + pad)),
+                    ha="center", va="top", fontsize=size, clip_on=False)
+        if yaxis.get_label_text():
+            ax.text(0.0, 0.5, yaxis.get_label_text(), transform=ax.transAxes + _shift(fig, -(widest + pad), 0),
+                    ha="center", va="bottom", rotation=90, rotation_mode="anchor", fontsize=size, clip_on=False)
+        # a ScalarFormatter's offset or multiplier ("1e6", "+1e3"), where matplotlib writes it: 3 points under
+        # the x tick labels at the right end, 3 points over the top left corner
+        x_offset = xaxis.get_major_formatter().get_offset() if values["x"]["major"][0] and show_x else ""
+        y_offset = yaxis.get_major_formatter().get_offset() if values["y"]["major"][0] else ""
+        if x_offset:
+            rc = _rc("x", "major")
+            ax.text(1.0, 0.0, x_offset, transform=ax.transAxes + _shift(fig, 0, -(heights or 0.0) - 3.0), ha="right",
+                    va="top", fontsize=rc["labelsize"], color=rc["labelcolor"], clip_on=False)
+        if y_offset:
+            rc = _rc("y", "major")
+            ax.text(0.0, 1.0, y_offset, transform=ax.transAxes + _shift(fig, 0, 3.0), ha="left", va="baseline",
+                    fontsize=rc["labelsize"], color=rc["labelcolor"], clip_on=False)
+        xaxis.set_visible(False)
+        yaxis.set_visible(False)
