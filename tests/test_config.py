@@ -27,6 +27,7 @@ from typer.testing import CliRunner
 from dlqg_cli.cli import app
 from dlqg_cli.config import KEYS, Config, load_config, parse_config, parse_config_text, parse_override
 from dlqg_cli.errors import ConfigError
+from pendulum_case import PENDULUM_CONFIG
 
 ROOT = Path(__file__).resolve().parents[1]
 TESTS = Path(__file__).resolve().parent
@@ -833,34 +834,6 @@ def test_wrong_type(tmp_path, dotted, value, found):
 
 
 # -- user models --------------------------------------------------------------------------------
-
-PENDULUM_CONFIG = """
-[model]
-kind = "{kind}"
-mass = 2.0
-length = 0.5
-damping = 0.05
-
-[output]
-measured = ["theta"]
-
-[trajectory]
-objective = "time"
-x_initial = [0.0, 0.0]
-x_final = [1.0, 0.0]
-u_max = [5.0]
-segments = 10
-
-[noise]
-Sigma0 = [1e-4, 1e-4]
-Xi = [0.0, 1e-2]
-Theta = [1e-4]
-
-[cost]
-Q0 = [1.0, 0.1]
-R0 = [0.1]
-F0 = [10.0, 1.0]
-"""
 
 
 @pytest.fixture

@@ -26,6 +26,7 @@ from dlqg_cli.export.host import HostController, compile_object, compiler
 from dlqg_cli.export.reference import run_controller
 from dlqg_cli.export.tables import read_controller
 from dlqg_cli.pipeline import design_file, linearize_file, optimize_file, simulate_file
+from pendulum_case import pendulum_toml
 
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parent.parent
@@ -34,37 +35,7 @@ FULL = ROOT / "configs" / "ibm7535_full_state.toml"
 LTI = ROOT / "configs" / "lti_double_integrator.toml"
 TESTS = Path(__file__).resolve().parent
 
-PENDULUM = """
-[model]
-kind = "example_user_model:pendulum"
-mass = 2.0
-length = 0.5
-damping = 0.05
-
-[output]
-measured = ["theta"]
-
-[trajectory]
-objective = "time"
-x_initial = [0.0, 0.0]
-x_final = [1.0, 0.0]
-u_max = [5.0]
-segments = 10
-
-[noise]
-Sigma0 = [1e-4, 1e-4]
-Xi = [0.0, 1e-2]
-Theta = [1e-4]
-
-[cost]
-Q0 = [1.0, 0.1]
-R0 = [0.1]
-F0 = [10.0, 1.0]
-
-[simulation]
-runs = 64
-store_runs = 8
-"""
+PENDULUM = pendulum_toml(simulation="runs = 64\nstore_runs = 8")
 
 
 def pipeline(cfg_path: Path, out: Path, overrides=(), runs: int = 64) -> dict[str, Path]:

@@ -51,7 +51,7 @@ def nominal_measurements(art: Artifact, tables: ControllerTables, runs: int = NO
         raise ArtifactError(art.path, f"its config_toml is not valid TOML ({exc})") from None
     if not noise or "Theta" not in noise or "Sigma0" not in noise:
         raise ArtifactError(art.path, "its config_toml has no [noise] Sigma0 and Theta (needed for the nominal case)")
-    N, n, m, p = tables.N, tables.n, tables.m, tables.p
+    N, n, p = tables.N, tables.n, tables.p
     Wk = np.asarray(art["Wk"], dtype=float)
     Th = np.asarray(noise["Theta"], dtype=float)
     Th = Th if Th.ndim == 3 else np.broadcast_to(Th, (N, p, p))

@@ -346,11 +346,11 @@ def readme_text(tables: ControllerTables, layout: str) -> str:
         f"  u    = {u0} - {L} * xhat;      apply u at t_k (zero-order hold): it needs no y of sample k",
     ]
     if sat:
-        lines += [f"  u    = min(max(u, -u_limit), u_limit);   saturation as configured (simulation.u_limit)",
-                  f"  y    = the measurement at t_k",
+        lines += ["  u    = min(max(u, -u_limit), u_limit);   saturation as configured (simulation.u_limit)",
+                  "  y    = the measurement at t_k",
                   f"  xhat = {A} * xhat + {G} * (u - {u0}) + {H} * (y - {y0});"]
     else:
-        lines += [f"  y    = the measurement at t_k",
+        lines += ["  y    = the measurement at t_k",
                   f"  xhat = {F} * xhat + {H} * (y - {y0});"]
     lines += [
         "F = Phi - Gamma L - H C and A = Phi - H C; the general update (also under saturation) is "
