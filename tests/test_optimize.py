@@ -7,6 +7,7 @@ once per module (fixtures) to keep the file well under a minute.
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -196,8 +197,13 @@ def test_fixed_sample_time_ibm(robot, ibm_runs):
 def test_fixed_sample_time_unreachable_within_max_segments():
     P = OptimizeProblem(objective="time", x_initial=[0.0, 0.0], x_final=[100.0, 0.0], u_max=[1.0],
                         sample_time=0.1, max_segments=30)
-    with pytest.raises(NumericalError, match="x_final unreachable with sample_time"):
+    with pytest.raises(NumericalError, match="x_final unreachable with sample_time") as err:
         optimize(double_integrator(), P)
+    # the estimate it quotes is said to be the coarse grid's: there t_f exceeds the continuous optimum,
+    # 2 sqrt(100) = 20 s (bang-bang), by at most a few percent (a switch time off the 5-interval grid)
+    match = re.search(r"time-optimal final time on (\d+) intervals is ([0-9.]+) s", str(err.value))
+    assert match, str(err.value)
+    assert 20.0 - 1e-6 <= float(match.group(2)) <= 20.0 * 1.1
 
 
 # --------------------------------------------------------------------------

@@ -98,8 +98,9 @@ def _fixed_sample_time(ctx: _Context, coarse: Any = None) -> tuple[_Candidate, d
                     raise _overflow_error(f"with sample_time {T:g} s on {N} intervals")
                 raise NumericalError(
                     f"trajectory.x_final unreachable with sample_time {T:g} s within max_segments = "
-                    f"{P.max_segments} (final time {P.max_segments * T:g} s; the time-optimal final time is "
-                    f"about {t_star:.4g} s): least scaled terminal error {viol:.3g} with u at its bounds")
+                    f"{P.max_segments} (final time {P.max_segments * T:g} s; the time-optimal final time on "
+                    f"{Nc} intervals is {t_star:.4g} s): least scaled terminal error {viol:.3g} with u at its "
+                    "bounds")
             N += 1
     if not monotone:
         for k in range(1, N - 1):
