@@ -58,12 +58,15 @@ def _shift(fig, dx: float, dy: float):
 
 
 def _rc(axis_name: str, which: str) -> dict[str, float | str]:
+    """matplotlib's style of the ``which`` ticks of the x or y axis (sizes in points)."""
     import matplotlib as mpl
 
     rc, prefix = mpl.rcParams, f"{axis_name}tick"
+    color = rc[f"{prefix}.color"]
+    labelcolor = rc[f"{prefix}.labelcolor"]
     return {"size": rc[f"{prefix}.{which}.size"], "width": rc[f"{prefix}.{which}.width"],
-            "pad": rc[f"{prefix}.{which}.pad"], "color": rc[f"{prefix}.color"], "labelsize": rc[f"{prefix}.labelsize"],
-            "labelcolor": rc[f"{prefix}.labelcolor"] if rc[f"{prefix}.labelcolor"] != "inherit" else rc[f"{prefix}.color"]}
+            "pad": rc[f"{prefix}.{which}.pad"], "color": color, "labelsize": rc[f"{prefix}.labelsize"],
+            "labelcolor": color if labelcolor == "inherit" else labelcolor}
 
 
 def _gridlines(ax, xs: Sequence[float], ys: Sequence[float]) -> None:
@@ -77,6 +80,42 @@ def _gridlines(ax, xs: Sequence[float], ys: Sequence[float]) -> None:
                       autolim=False)
 
 
+def _ticks(ax, name: str, which: str, ticks: Sequence[float], labels: Sequence[str], show_labels: bool) -> float:
+    """The tick marks of one tick set as one marker line, and its labels as texts, placed as matplotlib does.
+
+    Returns how far the labels reach from the spine, in points (0 without labels): under the x axis, left
+    of the y axis.
+    """
+    from matplotlib.lines import Line2D
+    from matplotlib.markers import TICKDOWN, TICKLEFT
+
+    fig, rc = ax.get_figure(), _rc(name, which)
+    base = ax.get_xaxis_transform() if name == "x" else ax.get_yaxis_transform()
+    zeros = [0.0] * len(ticks)
+    ax.add_artist(Line2D(*((ticks, zeros) if name == "x" else (zeros, ticks)), transform=base,
+                         marker=TICKDOWN if name == "x" else TICKLEFT, markersize=rc["size"],
+                         markeredgewidth=rc["width"], color=rc["color"], linestyle="none", clip_on=False))
+    if not show_labels:
+        return 0.0
+    offset = rc["size"] + rc["pad"]
+    style = {"fontsize": rc["labelsize"], "color": rc["labelcolor"], "clip_on": False}
+    renderer = fig.canvas.get_renderer()
+    reach = 0.0
+    for value, label in zip(ticks, labels):
+        if not label:
+            continue
+        if name == "x":
+            text = ax.text(value, 0.0, label, transform=base + _shift(fig, 0, -offset), ha="center", va="top",
+                           **style)
+            extent = text.get_window_extent(renderer).height
+        else:
+            text = ax.text(0.0, value, label, transform=base + _shift(fig, -offset, 0), ha="right",
+                           va="center_baseline", **style)
+            extent = text.get_window_extent(renderer).width
+        reach = max(reach, offset + extent * 72 / fig.dpi)
+    return reach
+
+
 def decorate(axes: Sequence, *, grid: bool = True) -> None:
     """Draw the ticks, tick labels, axis labels (and grid lines) of ``axes`` as few artists; hide their axes.
 
@@ -85,68 +124,43 @@ def decorate(axes: Sequence, *, grid: bool = True) -> None:
     would show them (``labelbottom`` of its tick parameters: a panel of a
     shared-x column shows them on the lowest one only), the axis labels are
     the ones set with ``set_xlabel`` / ``set_ylabel``, and a formatter's
-    offset or multiplier (``1e4``) is written at the end of its axis.
+    offset or multiplier (``1e6``, ``+1e3``) is written where matplotlib
+    writes it: 3 points under the x tick labels at the right end, 3 points
+    over the top left corner.
     """
     import matplotlib as mpl
-    from matplotlib.lines import Line2D
-    from matplotlib.markers import TICKDOWN, TICKLEFT
 
+    rc = mpl.rcParams
+    label_style = {"fontsize": rc["axes.labelsize"], "color": rc["axes.labelcolor"], "clip_on": False}
     for ax in axes:
         fig = ax.get_figure()
-        renderer = fig.canvas.get_renderer()
         xaxis, yaxis = ax.xaxis, ax.yaxis
         values = {name: {which: tick_values(axis, which) for which in ("major", "minor")}
                   for name, axis in (("x", xaxis), ("y", yaxis))}
         if grid:
             _gridlines(ax, values["x"]["major"][0], values["y"]["major"][0])
         show_x = bool(xaxis.get_tick_params(which="major").get("labelbottom", True))
-        widest = 0.0  # of the y tick labels, in points: the y label goes left of it
-        heights = 0.0  # of the x tick labels, in points
-        for name, axis in (("x", xaxis), ("y", yaxis)):
-            base = ax.get_xaxis_transform() if name == "x" else ax.get_yaxis_transform()
-            for which in ("major", "minor"):
-                ticks, labels = values[name][which]
-                if not ticks:
-                    continue
-                rc = _rc(name, which)
-                zeros = [0.0] * len(ticks)
-                xy = (ticks, zeros) if name == "x" else (zeros, ticks)
-                ax.add_artist(Line2D(*xy, transform=base, marker=TICKDOWN if name == "x" else TICKLEFT,
-                                     markersize=rc["size"], markeredgewidth=rc["width"], color=rc["color"],
-                                     linestyle="none", clip_on=False))
-                if name == "x" and not show_x:
-                    continue
-                offset = rc["size"] + rc["pad"]
-                for value, label in zip(ticks, labels):
-                    if not label:
-                        continue
-                    if name == "x":
-                        text = ax.text(value, 0.0, label, transform=base + _shift(fig, 0, -offset), ha="center", va="top",
-                                       fontsize=rc["labelsize"], color=rc["labelcolor"], clip_on=False)
-                        heights = max(heights, offset + text.get_window_extent(renderer).height * 72 / fig.dpi)
-                    else:
-                        text = ax.text(0.0, value, label, transform=base + _shift(fig, -offset, 0), ha="right",
-                                       va="center_baseline", fontsize=rc["labelsize"], color=rc["labelcolor"],
-                                       clip_on=False)
-                        widest = max(widest, offset + text.get_window_extent(renderer).width * 72 / fig.dpi)
-        pad, size = mpl.rcParams["axes.labelpad"], mpl.rcParams["axes.labelsize"]
+        # how far the tick labels reach from the spine (points): the axis label goes beyond
+        below = max([_ticks(ax, "x", which, *values["x"][which], show_x) for which in ("major", "minor")
+                     if values["x"][which][0]], default=0.0)
+        left = max([_ticks(ax, "y", which, *values["y"][which], True) for which in ("major", "minor")
+                    if values["y"][which][0]], default=0.0)
+        pad = rc["axes.labelpad"]
         if xaxis.get_label_text():
-            ax.text(0.5, 0.0, xaxis.get_label_text(), transform=ax.transAxes + _shift(fig, 0, -(heights + pad)),
-                    ha="center", va="top", fontsize=size, clip_on=False)
+            ax.text(0.5, 0.0, xaxis.get_label_text(), transform=ax.transAxes + _shift(fig, 0, -(below + pad)),
+                    ha="center", va="top", **label_style)
         if yaxis.get_label_text():
-            ax.text(0.0, 0.5, yaxis.get_label_text(), transform=ax.transAxes + _shift(fig, -(widest + pad), 0),
-                    ha="center", va="bottom", rotation=90, rotation_mode="anchor", fontsize=size, clip_on=False)
-        # a ScalarFormatter's offset or multiplier ("1e6", "+1e3"), where matplotlib writes it: 3 points under
-        # the x tick labels at the right end, 3 points over the top left corner
+            ax.text(0.0, 0.5, yaxis.get_label_text(), transform=ax.transAxes + _shift(fig, -(left + pad), 0),
+                    ha="center", va="bottom", rotation=90, rotation_mode="anchor", **label_style)
         x_offset = xaxis.get_major_formatter().get_offset() if values["x"]["major"][0] and show_x else ""
         y_offset = yaxis.get_major_formatter().get_offset() if values["y"]["major"][0] else ""
         if x_offset:
-            rc = _rc("x", "major")
-            ax.text(1.0, 0.0, x_offset, transform=ax.transAxes + _shift(fig, 0, -(heights or 0.0) - 3.0), ha="right",
-                    va="top", fontsize=rc["labelsize"], color=rc["labelcolor"], clip_on=False)
+            x_rc = _rc("x", "major")
+            ax.text(1.0, 0.0, x_offset, transform=ax.transAxes + _shift(fig, 0, -below - 3.0), ha="right", va="top",
+                    fontsize=x_rc["labelsize"], color=x_rc["labelcolor"], clip_on=False)
         if y_offset:
-            rc = _rc("y", "major")
+            y_rc = _rc("y", "major")
             ax.text(0.0, 1.0, y_offset, transform=ax.transAxes + _shift(fig, 0, 3.0), ha="left", va="baseline",
-                    fontsize=rc["labelsize"], color=rc["labelcolor"], clip_on=False)
+                    fontsize=y_rc["labelsize"], color=y_rc["labelcolor"], clip_on=False)
         xaxis.set_visible(False)
         yaxis.set_visible(False)
