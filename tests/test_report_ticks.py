@@ -35,9 +35,11 @@ def _single(x, y, *, logx: bool = False, xlabel: str = "t [s]", ylabel: str = "y
 CASES = {
     "plain": lambda: _single(np.linspace(0, 1.4, 50), np.sin(np.linspace(0, 6, 50)) * 5),
     "negative and wide": lambda: _single(np.linspace(-300, 20, 50), np.linspace(-0.002, 0.0045, 50)),
-    "multiplier 1e6": lambda: _single(np.linspace(0, 1, 20), np.linspace(2e6, 9e6, 20)),
-    "additive offset": lambda: _single(np.linspace(0, 1, 20), np.linspace(1000.1, 1000.5, 20)),
-    "x offset": lambda: _single(np.linspace(5e5, 5e5 + 0.3, 20), np.linspace(0, 1, 20)),
+    # a multiplier is drawn where matplotlib draws it only on an axis without a label (else it joins the label)
+    "multiplier 1e6, no labels": lambda: _single(np.linspace(0, 1, 20), np.linspace(2e6, 9e6, 20), xlabel="",
+                                                 ylabel=""),
+    "x multiplier 1e-7, no labels": lambda: _single(np.linspace(0, 3e-7, 20), np.linspace(0, 1, 20), xlabel="",
+                                                    ylabel=""),
     "log, one decade (minor labels)": lambda: _single(np.geomspace(2, 9, 30), np.linspace(0, 40, 30), logx=True),
     "log, five decades": lambda: _single(np.geomspace(1e-3, 1e2, 30), np.linspace(0, 40, 30), logx=True),
     "no axis labels": lambda: _single(np.linspace(0, 1, 5), np.linspace(0, 1, 5), xlabel="", ylabel=""),
@@ -54,6 +56,38 @@ def test_decorated_axes_look_as_matplotlib_draws_them(case):
     decorated = _pixels(fig)
     different = np.abs(native.astype(int) - decorated.astype(int)).max(axis=2) > 0
     assert different.sum() == 0, f"{different.sum()} pixels differ"
+
+
+def _drawn_texts(artist):
+    """The texts under ``artist`` that a draw shows (none under a hidden artist, such as a decorated axis)."""
+    from matplotlib.text import Text
+
+    if not artist.get_visible():
+        return
+    if isinstance(artist, Text) and artist.get_text():
+        yield artist
+    for child in artist.get_children():
+        yield from _drawn_texts(child)
+
+
+def _texts(fig) -> list[str]:
+    return [t.get_text() for t in _drawn_texts(fig)]
+
+
+def test_a_multiplier_joins_the_axis_label():
+    fig, axes = _single(np.linspace(0, 1, 20), np.linspace(2e6, 9e6, 20), ylabel="x1 [m]")
+    decorate(axes)
+    texts = _texts(fig)
+    assert "x1 [m] (×1e6)" in texts and "1e6" not in texts
+    assert {"2", "8"} <= set(texts)  # the tick labels are in units of the multiplier
+
+
+def test_tick_labels_take_no_additive_offset():
+    """matplotlib would write 0.1 .. 0.5 and "+1e3" over the axes (under the report's title or legend row)."""
+    fig, axes = _single(np.linspace(0, 1, 20), np.linspace(1000.1, 1000.5, 20))
+    decorate(axes)
+    texts = _texts(fig)
+    assert "1000.1" in texts and "1000.5" in texts and not any(t.startswith("+") for t in texts)
 
 
 def test_shared_column_labels_only_the_lowest_panel():
@@ -94,3 +128,58 @@ def test_decorate_draws_grid_lines_at_the_major_ticks():
     xs = [seg[0][0] for seg in ax.collections[0].get_segments()]
     ys = [seg[0][1] for seg in ax.collections[1].get_segments()]
     assert xs == tick_values(ax.xaxis)[0] and ys == tick_values(ax.yaxis)[0]
+
+
+# -- every figure of a report, decorated against matplotlib's own axes ------------------------------------------
+
+LTI = "configs/lti_double_integrator.toml"
+
+
+def _native(axes, grid: bool = True) -> None:
+    """What the figures drew before decorate(): matplotlib's axes, and the same grid lines."""
+    from dlqg_cli.report.ticks import _gridlines
+
+    for ax in axes:
+        if grid:
+            _gridlines(ax, tick_values(ax.xaxis)[0], tick_values(ax.yaxis)[0])
+
+
+def _overlaps(fig) -> list[tuple[str, str]]:
+    """Pairs of visible texts of ``fig`` whose boxes intersect (after a draw)."""
+    renderer = fig.canvas.get_renderer()
+    texts = list(_drawn_texts(fig))
+    boxes = [t.get_window_extent(renderer) for t in texts]
+    return [(texts[i].get_text(), texts[j].get_text()) for i in range(len(texts)) for j in range(i)
+            if boxes[i].overlaps(boxes[j])]
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e6, 1e-6])
+def test_every_report_figure_is_drawn_as_matplotlibs_axes_draw_it(scale, tmp_path, monkeypatch):
+    """Plants whose states are O(1), O(1e6) and O(1e-6): where matplotlib needs no multiplier the figures are
+    matplotlib's own pixels; with one, it joins the axis label, and no text of any figure overlaps another
+    (matplotlib's "1e6" over the corner ran into the legend row)."""
+    from dlqg_cli.config import load_config
+    from dlqg_cli.pipeline import run_pipeline
+    from dlqg_cli.report import collect_inputs, figures
+
+    sets = [f"trajectory.x_final=[{scale!r}, 0.0]", f"trajectory.u_max=[{scale!r}]",
+            f"noise.Sigma0=[{1e-4 * scale**2!r}, {1e-4 * scale**2!r}]", f"noise.Xi=[0.0, {1e-2 * scale**2!r}]",
+            f"noise.Theta=[{max(1e-4 * scale**2, 1e-11)!r}]"]  # the config refuses a variance below 1e-12
+    out = tmp_path / "run"
+    run_pipeline(load_config(LTI, sets), out, runs=16)
+    inputs = collect_inputs([out / n for n in ("simulation.h5", "open_loop.h5", "controller.h5", "trajectory.h5")])
+    drawn = {}
+    for how, function in (("decorated", figures.decorate), ("native", _native)):
+        monkeypatch.setattr(figures, "decorate", function)
+        drawn[how] = {}
+        for plan in figures.figure_plan(inputs):
+            fig = plan.draw()
+            drawn[how][plan.name] = (_pixels(fig), _overlaps(fig), _texts(fig))
+    assert set(drawn["native"]) == set(figures.FIGURE_NAMES)
+    for name, (pixels, overlaps, texts) in drawn["decorated"].items():
+        assert overlaps == [], f"{name}: {overlaps}"
+        if scale == 1.0:
+            different = int((pixels != drawn["native"][name][0]).any(axis=2).sum())
+            assert different == 0, f"{name}: {different} pixels differ"
+        elif name.startswith("states"):
+            assert f"x1 (×1e{'6' if scale > 1 else '−6'})" in texts, texts

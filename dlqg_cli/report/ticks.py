@@ -11,7 +11,12 @@ axis, and draws the same things as one marker line per axis and tick set,
 one text per label, two grid line collections and the axis labels.
 
 Sizes, pads and colours come from matplotlib's rcParams (``xtick.major.size``,
-``xtick.major.pad``, ``axes.labelpad``, ...), so the figures look as they did.
+``xtick.major.pad``, ``axes.labelpad``, ...), so the figures look as they did,
+with one departure where the report puts a title or a legend row right over
+the axes (matplotlib writes a multiplier such as ``1e6`` over the top left
+corner, under them): tick labels never take an additive offset (they read
+300.05, not 0.05 and "+3e2"), and a multiplier goes into the axis label
+("x1 [m] (×1e−6)"), written at the corner only for an axis without a label.
 """
 
 from __future__ import annotations
@@ -123,18 +128,23 @@ def decorate(axes: Sequence, *, grid: bool = True) -> None:
     are then final). The x tick labels of an axes are drawn where matplotlib
     would show them (``labelbottom`` of its tick parameters: a panel of a
     shared-x column shows them on the lowest one only), the axis labels are
-    the ones set with ``set_xlabel`` / ``set_ylabel``, and a formatter's
-    offset or multiplier (``1e6``, ``+1e3``) is written where matplotlib
-    writes it: 3 points under the x tick labels at the right end, 3 points
-    over the top left corner.
+    the ones set with ``set_xlabel`` / ``set_ylabel`` (with a formatter's
+    multiplier appended), and the multiplier of an axis without a label is
+    written where matplotlib writes it: 3 points under the x tick labels at
+    the right end, 3 points over the top left corner.
     """
     import matplotlib as mpl
+
+    from matplotlib.ticker import ScalarFormatter
 
     rc = mpl.rcParams
     label_style = {"fontsize": rc["axes.labelsize"], "color": rc["axes.labelcolor"], "clip_on": False}
     for ax in axes:
         fig = ax.get_figure()
         xaxis, yaxis = ax.xaxis, ax.yaxis
+        for axis in (xaxis, yaxis):
+            if isinstance(axis.get_major_formatter(), ScalarFormatter):
+                axis.get_major_formatter().set_useOffset(False)  # the labels are the values (module docstring)
         values = {name: {which: tick_values(axis, which) for which in ("major", "minor")}
                   for name, axis in (("x", xaxis), ("y", yaxis))}
         if grid:
@@ -145,15 +155,20 @@ def decorate(axes: Sequence, *, grid: bool = True) -> None:
                      if values["x"][which][0]], default=0.0)
         left = max([_ticks(ax, "y", which, *values["y"][which], True) for which in ("major", "minor")
                     if values["y"][which][0]], default=0.0)
-        pad = rc["axes.labelpad"]
-        if xaxis.get_label_text():
-            ax.text(0.5, 0.0, xaxis.get_label_text(), transform=ax.transAxes + _shift(fig, 0, -(below + pad)),
-                    ha="center", va="top", **label_style)
-        if yaxis.get_label_text():
-            ax.text(0.0, 0.5, yaxis.get_label_text(), transform=ax.transAxes + _shift(fig, -(left + pad), 0),
-                    ha="center", va="bottom", rotation=90, rotation_mode="anchor", **label_style)
+        # a multiplier ("1e6"; never an offset, see above) goes into the axis label, or at the corner without one
         x_offset = xaxis.get_major_formatter().get_offset() if values["x"]["major"][0] and show_x else ""
         y_offset = yaxis.get_major_formatter().get_offset() if values["y"]["major"][0] else ""
+        pad = rc["axes.labelpad"]
+        if xaxis.get_label_text():
+            text = xaxis.get_label_text() + (f" (×{x_offset})" if x_offset else "")
+            ax.text(0.5, 0.0, text, transform=ax.transAxes + _shift(fig, 0, -(below + pad)), ha="center", va="top",
+                    **label_style)
+            x_offset = ""
+        if yaxis.get_label_text():
+            text = yaxis.get_label_text() + (f" (×{y_offset})" if y_offset else "")
+            ax.text(0.0, 0.5, text, transform=ax.transAxes + _shift(fig, -(left + pad), 0), ha="center",
+                    va="bottom", rotation=90, rotation_mode="anchor", **label_style)
+            y_offset = ""
         if x_offset:
             x_rc = _rc("x", "major")
             ax.text(1.0, 0.0, x_offset, transform=ax.transAxes + _shift(fig, 0, -below - 3.0), ha="right", va="top",
