@@ -283,3 +283,12 @@ def test_only_the_report_stage_imports_matplotlib(tmp_path):
     )
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def test_many_gains_in_one_panel_are_told_apart_by_colour_and_dash():
+    """A 6-state, 3-input plant has 18 regulator gains: past the cycle's ten colours the lines are dashed."""
+    from dlqg_cli.report.figures import _line_style
+
+    styles = [tuple(sorted(_line_style(k).items())) for k in range(40)]
+    assert len(set(styles)) == 40
+    assert _line_style(3) == {"color": "C3", "linestyle": "-"} and _line_style(13)["linestyle"] == "--"

@@ -132,6 +132,11 @@ def _legend_columns(labels: list[str], width: float) -> int:
     return max(1, int(width / per_column))
 
 
+def _line_style(k: int) -> dict[str, str]:
+    """The k-th of many lines in one panel: the ten colours of the cycle, then again dashed, dotted, ..."""
+    return {"color": f"C{k % 10}", "linestyle": ("-", "--", ":", "-.")[k // 10 % 4]}
+
+
 def _gains(d: Artifact):
     t, L, H = d["t_samples"], d["L"], d["H"]
     m, n = L.shape[1:]
@@ -142,18 +147,18 @@ def _gains(d: Artifact):
     width, panel_w, panel_h = 11.0, 4.6, 2.9
     columns = [_legend_columns(lab, panel_w) for lab in (l_labels, h_labels)]
     legend_rows = max(math.ceil(len(lab) / c) for lab, c in zip((l_labels, h_labels), columns))
-    legend_h = 0.19 * legend_rows + 0.1  # inches under the x label
+    legend_h = 0.155 * legend_rows + 0.1  # inches under the x label (measured: 0.15 in a row of 7-point type)
     height = 0.45 + panel_h + 0.5 + legend_h
     fig = new_figure(width, height)
     axes = fig.subplots(1, 2)
     fig.subplots_adjust(left=0.75 / width, right=1 - 0.2 / width, top=1 - 0.45 / height,
                         bottom=(0.5 + legend_h) / height, wspace=0.8 / panel_w)
     for k, (i, j) in enumerate((i, j) for i in range(m) for j in range(n)):
-        axes[0].plot(*_staircase(t, L[:, i, j]), lw=1, label=l_labels[k])
+        axes[0].plot(*_staircase(t, L[:, i, j]), lw=1, label=l_labels[k], **_line_style(k))
     axes[0].set_title(f"regulator gains L_k ({d.attrs.get('method')}), {model_name(d)} model")
     axes[0].set_ylabel("input per unit state")
     for k, (i, j) in enumerate((i, j) for i in range(n) for j in range(p)):
-        axes[1].plot(*_staircase(t, H[:, i, j]), lw=1, label=h_labels[k])
+        axes[1].plot(*_staircase(t, H[:, i, j]), lw=1, label=h_labels[k], **_line_style(k))
     axes[1].set_title("predictor gains H_k")
     axes[1].set_ylabel("state per unit output")
     for ax in axes:
