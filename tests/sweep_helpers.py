@@ -38,8 +38,9 @@ F0 = [10.0, 1.0]
 runs = 64
 """
 
-#: Attributes that say when and how an artifact was made, not what it holds.
-MAKING = {"created", "command", "shard"}
+#: Attributes that say when and how an artifact was made, not what it holds (the digests
+#: cover the timings and the shard; the datasets they digest are compared one by one).
+MAKING = {"created", "command", "shard", "datasets_sha256", "attributes_sha256"}
 
 
 def sweep_contents(path: Path) -> dict:

@@ -330,10 +330,12 @@ def test_resume_recomputes_nothing_that_is_done(tmp_path, base):
 
 
 def test_resume_after_a_finished_sweep_recomputes_nothing(tmp_path, base):
+    from dlqg_cli.sweep.output import read_sweep, write_sweep
+
     out = tmp_path / "s.h5"
-    shutil.copy(base, out)
-    with h5py.File(out, "r+") as f:  # a marker: recomputed numbers would not have it
-        f["mc_mean_cost"][0, 0] = 12345.0
+    table, _ = read_sweep(base)
+    table.results[(0, table.methods[0])].mc_mean = 12345.0  # a marker: recomputed numbers would not have it
+    write_sweep(table, out, figure=False)  # (written, not edited in place: its digests must match)
     r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "--resume", "-o", str(out))
     assert r.exit_code == 0 and "resuming, 6 of 6" in r.stderr, r.output
     assert read_artifact(out, "sweep")["mc_mean_cost"][0, 0] == 12345.0

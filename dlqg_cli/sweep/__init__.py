@@ -147,8 +147,12 @@ def _finished_records(output: Path, ckpt: Checkpoint) -> list[MethodResult]:
 
     if not output.is_file():
         return []
+    from .output import ChangedArtifactError
+
     try:
         table, art = read_sweep(output)
+    except ChangedArtifactError:
+        raise  # its numbers were changed after it was written: say so rather than silently recompute
     except ArtifactError:
         return []
     same = (art.attrs.get("dlqg_version") == __version__ and table.config_toml == ckpt.identity["config_toml"]

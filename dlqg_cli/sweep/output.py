@@ -4,6 +4,15 @@ One row of the artifact per point (in point order), one column per method
 for the per-method results, and one dataset per swept key under ``grid/``.
 Shards and merged sweeps use the same layout: :func:`read_sweep` turns an
 artifact back into records, which is how ``sweep-merge`` joins shards.
+
+Every sweep artifact records, when it is written, the digest of each dataset
+(root attribute ``datasets_sha256``) and of each attribute its records depend
+on (``attributes_sha256``: :data:`DIGESTED_ATTRIBUTES`), and :func:`read_sweep`
+checks them: a value changed afterwards, even a finite, plausible one, is
+refused naming the file and the dataset. The digest of a dataset is the
+report's :func:`~dlqg_cli.report.summary.data_digest` of that dataset alone
+(its name, dtype, shape and bytes), strings taken as numpy unicode so that
+what is written and what is read back hash alike.
 """
 
 from __future__ import annotations
@@ -17,12 +26,22 @@ from typing import Any
 
 import numpy as np
 
+from .. import __version__
 from ..artifacts import Artifact, write_artifact, write_text_atomic
 from ..errors import ArtifactError
 from .grid import Grid, toml_value
 from .tasks import MethodResult
 
-__all__ = ["SweepTable", "write_sweep", "read_sweep", "table_header", "table_rows", "summary_lines"]
+__all__ = ["SweepTable", "write_sweep", "read_sweep", "table_header", "table_rows", "summary_lines",
+           "ChangedArtifactError", "DIGESTED_ATTRIBUTES", "digests", "check_digests"]
+
+#: The root attributes the records depend on (not when, where or by which command the file was made).
+DIGESTED_ATTRIBUTES = ("config_toml", "dlqg_version", "methods", "runs", "seed", "grid", "grid_keys", "shard",
+                       "points_total")
+
+
+class ChangedArtifactError(ArtifactError):
+    """A sweep artifact's dataset or attribute no longer matches the digest recorded when it was written."""
 
 
 @dataclass
@@ -93,6 +112,9 @@ def write_sweep(table: SweepTable, output: str | Path, *, command: str = "", fig
              "grid_keys": list(table.grid.keys), "shard": f"{table.shard[0]}/{table.shard[1]}",
              "points_total": table.grid.size}
     units = {"final_time": "s", "seconds": "s", f"grid/{'trajectory.sample_time'}": "s"}
+    datasets_sha256, attributes_sha256 = digests(data, attrs | {"config_toml": table.config_toml,
+                                                                "dlqg_version": __version__})
+    attrs |= {"datasets_sha256": datasets_sha256, "attributes_sha256": attributes_sha256}
     h5 = write_artifact(output, "sweep", data, attrs=attrs, units={k: v for k, v in units.items() if k in data},
                         config_toml=table.config_toml, command=command)
     md = output.with_suffix(".md")
@@ -104,8 +126,18 @@ def write_sweep(table: SweepTable, output: str | Path, *, command: str = "", fig
 
 
 def read_sweep(path: str | Path) -> tuple[SweepTable, Artifact]:
-    """A sweep artifact back as a :class:`SweepTable` (exact: the records' floats as stored)."""
+    """A sweep artifact back as a :class:`SweepTable` (exact: the records' floats as stored).
+
+    Raises
+    ------
+    ArtifactError
+        Naming the file: not a sweep artifact this dlqg reads, or one that
+        records no digests (written by an older dlqg).
+    ChangedArtifactError
+        Naming the file and the dataset or attribute changed since it was written.
+    """
     art = read_artifact_sweep(path)
+    check_digests(art)
     try:
         grid = Grid.from_json(art.attr("grid"))
         methods = tuple(art.attr("methods"))
@@ -134,6 +166,57 @@ def read_artifact_sweep(path: str | Path) -> Artifact:
 
     return read_artifact(path, "sweep", ("point", "segments", "final_time", "predicted_cost", "mc_mean_cost",
                                          "mc_standard_error", "ok", "exit_code", "stage", "reason", "seconds"))
+
+
+def _canonical(value: Any) -> np.ndarray:
+    """A dataset as it hashes: strings as numpy unicode (h5py reads them back as objects)."""
+    arr = np.asarray(value)
+    return arr.astype(str) if arr.dtype.kind in "OU" else arr
+
+
+def _attribute_text(value: Any) -> np.ndarray:
+    """An attribute as it hashes: its JSON text (the same before writing and after reading back)."""
+    plain = lambda v: v.item() if isinstance(v, np.generic) else v.tolist()  # noqa: E731
+    return np.array(json.dumps(value, sort_keys=True, default=plain))
+
+
+def _sha256(name: str, value: np.ndarray) -> str:
+    from ..report.summary import data_digest  # the one digest of datasets (light: no matplotlib)
+
+    return data_digest(Artifact(path=Path(), stage="sweep", attrs={}, data={name: value}))
+
+
+def digests(data: dict[str, Any], attrs: dict[str, Any]) -> tuple[dict[str, str], dict[str, str]]:
+    """The sha256 of every dataset and of each of :data:`DIGESTED_ATTRIBUTES` present, by name."""
+    return ({name: _sha256(name, _canonical(v)) for name, v in sorted(data.items())},
+            {name: _sha256(name, _attribute_text(attrs[name])) for name in DIGESTED_ATTRIBUTES if name in attrs})
+
+
+def check_digests(art: Artifact) -> None:
+    """Raise unless every dataset and digested attribute of ``art`` matches the digest recorded at writing."""
+    recorded = {kind: art.attrs.get(f"{kind}_sha256") for kind in ("datasets", "attributes")}
+    if all(v is None for v in recorded.values()):
+        shard = art.attrs.get("shard", "I/K")
+        raise ArtifactError(art.path, "records no digests of its results (written by an older dlqg), so a change "
+                                      "to them could not be detected: re-run the `dlqg sweep` that made it "
+                                      f"(shard {shard})")
+    for kind, found in recorded.items():
+        if not (isinstance(found, dict) and all(isinstance(v, str) for v in found.values())):
+            raise ChangedArtifactError(art.path, f"attribute '{kind}_sha256' is not a table of digests "
+                                                 "(the file was changed after it was written)")
+    now = dict(zip(("datasets", "attributes"), digests(art.data, art.attrs)))
+    for kind, label in (("datasets", "dataset"), ("attributes", "attribute")):
+        made, seen = recorded[kind], now[kind]
+        for name in sorted(made.keys() | seen.keys()):
+            if name not in seen:
+                what = "is missing"
+            elif name not in made:
+                what = "has no recorded digest"
+            elif seen[name] != made[name]:
+                what = "does not match its recorded digest"
+            else:
+                continue
+            raise ChangedArtifactError(art.path, f"{label} '{name}' {what} (the file was changed after it was written)")
 
 
 def table_header(table: SweepTable) -> list[str]:
