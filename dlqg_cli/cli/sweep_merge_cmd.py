@@ -25,7 +25,9 @@ def sweep_merge_command(
     """Join the shards of one sweep: the result is the artifact an unsharded run writes.
 
     Refuses shards of different configs, grids, methods, runs, seeds or dlqg
-    versions, a shard given twice, and a set with shards missing.
+    versions, a shard given twice, a set with shards missing, and a shard
+    whose datasets or attributes no longer match the digests it recorded when
+    it was written (changed since, even to a plausible value).
 
     \b
     Example:

@@ -168,7 +168,8 @@ def merge_shards(paths: Sequence[str | Path]) -> SweepTable:
     ------
     ArtifactError
         A shard of another config, grid, methods, runs, seed or dlqg version,
-        or a shard (or point) given twice.
+        a shard (or point) given twice, or one changed since it was written
+        (:class:`~dlqg_cli.sweep.output.ChangedArtifactError`, naming the dataset).
     ConfigError
         Shards are missing (the merged table would silently lack points).
     """
