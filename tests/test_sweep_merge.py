@@ -204,3 +204,50 @@ def test_a_missing_shard_is_refused_naming_it(shards, tmp_path):
     with pytest.raises(ConfigError, match="shard 1/2 is missing"):
         merge_shards([shards[1]])
     assert not (tmp_path / "m.h5").exists()
+
+
+# -- checkpoint records ------------------------------------------------------------
+
+
+def _checkpoint(shards: list[Path], out: Path, points: list[int]) -> list[Path]:
+    """The checkpoint a sweep to ``out`` has after ``points`` (rebuilt from the shards' records)."""
+    from dlqg_cli.sweep.checkpoint import Checkpoint
+
+    table = merge_shards(shards)
+    c = Checkpoint(out, {"config_toml": table.config_toml, "grid": table.grid.to_json(), "runs": 16, "seed": 0})
+    c.start()
+    for (i, m), rec in table.results.items():
+        if i in points:
+            c.save(rec)
+    return [c.record_path(i, "digital") for i in points]
+
+
+def test_resume_from_a_changed_checkpoint_record_is_refused_naming_it(shards, tmp_path):
+    out = tmp_path / "s.h5"
+    record = _checkpoint(shards, out, [0, 2])[1]
+    mean = repr(merge_shards(shards).results[(2, "digital")].mc_mean)
+    text = record.read_text()
+    assert text.count(mean) == 1
+    record.write_text(text.replace(mean, "12.3"))  # a plausible cost, in the record's own format
+    r = runner.invoke(app, ["sweep", LTI, *TIMES, *FAST, "--resume", "-o", str(out)])
+    _refused(r, record, "checkpoint record does not match its recorded digest (the file was changed after it "
+                        "was written): remove it to recompute it")
+    assert not out.exists() and record.exists()
+
+
+def test_resume_from_an_intact_checkpoint_takes_its_records(shards, tmp_path):
+    out = tmp_path / "s.h5"
+    _checkpoint(shards, out, [0, 2])
+    r = runner.invoke(app, ["sweep", LTI, *TIMES, *FAST, "--resume", "-o", str(out)])
+    assert r.exit_code == 0 and "resuming, 2 of 3 (point, method) results already done" in r.stderr, r.output
+    resumed, made = merge_shards([out]).results, merge_shards(shards).results
+    assert {k: r.numbers() for k, r in resumed.items()} == {k: r.numbers() for k, r in made.items()}
+    assert resumed[(0, "digital")].seconds == made[(0, "digital")].seconds  # taken from the record, not re-run
+
+
+def test_a_checkpoint_record_without_a_digest_is_refused(shards, tmp_path):
+    out = tmp_path / "s.h5"
+    record = _checkpoint(shards, out, [0])[0]
+    record.write_text(json.dumps(json.loads(record.read_text())["result"]))  # as an older dlqg wrote it
+    r = runner.invoke(app, ["sweep", LTI, *TIMES, *FAST, "--resume", "-o", str(out)])
+    _refused(r, record, "checkpoint record without a digest (written by an older dlqg): remove it to recompute it")

@@ -4,7 +4,10 @@ The checkpoint of ``sweep.h5`` is the directory ``sweep.h5.checkpoint/``: a
 ``manifest.json`` saying what sweep it belongs to (the resolved config, the
 grid, runs, seed and the dlqg version) and one ``p<point>.<method>.json`` per
 finished (point, method), each written under a temporary name and renamed
-into place, so a ``kill -9`` at any moment leaves whole records only. Floats
+into place, so a ``kill -9`` at any moment leaves whole records only. Each
+record carries the digest of its result (as a sweep artifact does of its
+datasets), so one changed on disk later, say in a CI cache, is refused rather
+than resumed from. Floats
 are stored by ``repr``, which round-trips exactly: a resumed sweep's table
 is bit-identical to an uninterrupted one. The directory is removed once the
 sweep's artifact is written.
@@ -21,6 +24,7 @@ from typing import Any, Iterator
 from .. import __version__
 from ..artifacts import write_text_atomic
 from ..errors import ArtifactError, ConfigError
+from .output import ChangedArtifactError, value_digest
 from .tasks import MethodResult
 
 __all__ = ["Checkpoint", "checkpoint_dir"]
@@ -112,7 +116,9 @@ class Checkpoint:
 
     def save(self, result: MethodResult) -> None:
         """Store one finished (point, method) atomically."""
-        write_text_atomic(self.record_path(result.point, result.method), json.dumps(result.to_json()) + "\n")
+        record = result.to_json()
+        write_text_atomic(self.record_path(result.point, result.method),
+                          json.dumps({"result": record, "sha256": value_digest("result", record)}) + "\n")
 
     def load(self) -> dict[tuple[int, str], MethodResult]:
         """Every record; temporary files of a killed writer are removed, never read."""
@@ -124,7 +130,15 @@ class Checkpoint:
             if not (path.name.startswith("p") and path.suffix == ".json"):
                 continue
             try:
-                r = MethodResult.from_json(json.loads(path.read_text()))
+                saved = json.loads(path.read_text())
+                if not (isinstance(saved, dict) and "sha256" in saved):
+                    raise ArtifactError(path, "checkpoint record without a digest (written by an older dlqg): "
+                                              "remove it to recompute it")
+                if value_digest("result", saved["result"]) != saved["sha256"]:
+                    raise ChangedArtifactError(path, "checkpoint record does not match its recorded digest (the "
+                                                     "file was changed after it was written): remove it to "
+                                                     "recompute it")
+                r = MethodResult.from_json(saved["result"])
             except (OSError, ValueError, KeyError, TypeError) as exc:
                 raise ArtifactError(path, f"corrupt checkpoint record ({exc}): remove it to recompute it") from None
             found[(r.point, r.method)] = r

@@ -33,7 +33,7 @@ from .grid import Grid, toml_value
 from .tasks import MethodResult
 
 __all__ = ["SweepTable", "write_sweep", "read_sweep", "table_header", "table_rows", "summary_lines",
-           "ChangedArtifactError", "DIGESTED_ATTRIBUTES", "digests", "check_digests"]
+           "ChangedArtifactError", "DIGESTED_ATTRIBUTES", "digests", "check_digests", "value_digest"]
 
 #: The root attributes the records depend on (not when, where or by which command the file was made).
 DIGESTED_ATTRIBUTES = ("config_toml", "dlqg_version", "methods", "runs", "seed", "grid", "grid_keys", "shard",
@@ -186,10 +186,15 @@ def _sha256(name: str, value: np.ndarray) -> str:
     return data_digest(Artifact(path=Path(), stage="sweep", attrs={}, data={name: value}))
 
 
+def value_digest(name: str, value: Any) -> str:
+    """The sha256 of a JSON-able value (an attribute, a checkpoint record) under ``name``."""
+    return _sha256(name, _attribute_text(value))
+
+
 def digests(data: dict[str, Any], attrs: dict[str, Any]) -> tuple[dict[str, str], dict[str, str]]:
     """The sha256 of every dataset and of each of :data:`DIGESTED_ATTRIBUTES` present, by name."""
     return ({name: _sha256(name, _canonical(v)) for name, v in sorted(data.items())},
-            {name: _sha256(name, _attribute_text(attrs[name])) for name in DIGESTED_ATTRIBUTES if name in attrs})
+            {name: value_digest(name, attrs[name]) for name in DIGESTED_ATTRIBUTES if name in attrs})
 
 
 def check_digests(art: Artifact) -> None:
