@@ -53,6 +53,7 @@ __all__ = [
     "write_artifact",
     "read_artifact",
     "sha256_file",
+    "data_digest",
     "atomic_path",
     "write_text_atomic",
     "check_output",
@@ -93,6 +94,27 @@ def _recorded_path(path: Path) -> str:
     if alias is not None and path.is_relative_to(alias[0]):
         return str(alias[1] / path.relative_to(alias[0]))
     return str(path)
+
+
+def data_digest(data: Mapping[str, ArrayLike]) -> str:
+    """sha256 of an artifact's numbers: every dataset's name, dtype, shape and bytes, in name order.
+
+    Unlike the file's sha256 it leaves out when and where the file was
+    written (``created``, input paths), so an identical re-run has an
+    identical digest. The report names its inputs by it; a sweep artifact
+    records it for each of its datasets and checks them when read.
+
+    Parameters
+    ----------
+    data : mapping of str to array_like
+        Datasets by name (``Artifact.data``, or one dataset alone).
+    """
+    h = hashlib.sha256()
+    for name in sorted(data):
+        value = np.ascontiguousarray(data[name])
+        h.update(json.dumps([name, value.dtype.str, list(value.shape)]).encode())
+        h.update(value.tobytes())
+    return h.hexdigest()
 
 
 def sha256_file(path: str | Path) -> str:

@@ -7,14 +7,13 @@ that reproduces the same numbers writes the same bytes (the committed
 
 from __future__ import annotations
 
-import hashlib
 import json
 import numpy as np
 
-from ..artifacts import Artifact
+from ..artifacts import Artifact, data_digest
 from .inputs import ReportInputs, names, units
 
-__all__ = ["summary_rows", "summary_markdown", "markdown_table", "data_digest", "READING_NOTES"]
+__all__ = ["summary_rows", "summary_markdown", "markdown_table", "READING_NOTES"]
 
 
 def _quantities(labels: list[str], values, unit_list: list[str], digits: int = 3) -> str:
@@ -127,23 +126,8 @@ def markdown_table(rows: list[tuple[str, str]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def data_digest(art: Artifact) -> str:
-    """sha256 of an artifact's numbers: every dataset's name, dtype, shape and bytes, in name order.
-
-    Unlike the file's sha256 it leaves out when and where the file was
-    written (``created``, input paths), so an identical re-run has an
-    identical digest.
-    """
-    h = hashlib.sha256()
-    for name in sorted(art.data):
-        value = np.ascontiguousarray(art.data[name])
-        h.update(json.dumps([name, value.dtype.str, list(value.shape)]).encode())
-        h.update(value.tobytes())
-    return h.hexdigest()
-
-
 def summary_markdown(rows: list[tuple[str, str]], inputs: ReportInputs) -> str:
     """The text of ``summary.md``."""
-    sources = "\n".join(f"- `{a.path.name}` ({a.stage}, data sha256 `{data_digest(a)[:12]}`)" for a in inputs.all)
+    sources = "\n".join(f"- `{a.path.name}` ({a.stage}, data sha256 `{data_digest(a.data)[:12]}`)" for a in inputs.all)
     return (f"# Summary\n\n{markdown_table(rows)}\n{READING_NOTES}\nMade from (the digests are of each "
             f"artifact's datasets, so a re-run with the same numbers has the same digests):\n\n{sources}\n")

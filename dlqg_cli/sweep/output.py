@@ -10,7 +10,7 @@ Every sweep artifact records, when it is written, the digest of each dataset
 on (``attributes_sha256``: :data:`DIGESTED_ATTRIBUTES`), and :func:`read_sweep`
 checks them: a value changed afterwards, even a finite, plausible one, is
 refused naming the file and the dataset. The digest of a dataset is the
-report's :func:`~dlqg_cli.report.summary.data_digest` of that dataset alone
+:func:`~dlqg_cli.artifacts.data_digest` of that dataset alone
 (its name, dtype, shape and bytes), strings taken as numpy unicode so that
 what is written and what is read back hash alike.
 """
@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..artifacts import Artifact, write_artifact, write_text_atomic
+from ..artifacts import Artifact, data_digest, write_artifact, write_text_atomic
 from ..errors import ArtifactError
 from .grid import Grid, toml_value
 from .tasks import MethodResult
@@ -181,9 +181,7 @@ def _attribute_text(value: Any) -> np.ndarray:
 
 
 def _sha256(name: str, value: np.ndarray) -> str:
-    from ..report.summary import data_digest  # the one digest of datasets (light: no matplotlib)
-
-    return data_digest(Artifact(path=Path(), stage="sweep", attrs={}, data={name: value}))
+    return data_digest({name: value})
 
 
 def value_digest(name: str, value: Any) -> str:
