@@ -15,6 +15,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..blas import single_thread_blas
 from ..errors import NumericalError
 from ..integrate import integrate_zoh, node_times
 from .problem import OptimizeProblem, OptimizeResult
@@ -25,11 +26,8 @@ from .starts import _time_fixed_N
 from .transcription import _Context, _describe_violation, _overflow_error, _overflowed
 
 
-def _single_thread_blas():
-    """Context manager: one BLAS thread inside, the previous count restored after."""
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(limits=1, user_api="blas")
+# process-wide and reentrant, and it loads scipy's BLAS first: see dlqg_cli/blas.py (the bits depend on it)
+_single_thread_blas = single_thread_blas
 
 
 def optimize(model: Any, problem: OptimizeProblem,
