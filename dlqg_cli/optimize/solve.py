@@ -172,6 +172,7 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
     z = np.where(at_hi, hi, np.where(at_lo, lo, z))
     ok = False
     steps = 0
+    flat = 0  # consecutive full steps at round-off that are not yet below the step test
     for it in range(iters):
         ev = point.at(z, True)
         c = nlp.ceq(ev)
@@ -279,6 +280,19 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
                 and np.max(np.abs(cn), initial=0.0) <= 1e-12:
             ok = True
             break
+        # Along a direction of nearly zero curvature (projected Hessian eigenvalue 1e-7: IBM robot,
+        # N = 800) round-off in the gradient makes steps of 1e-9 that the test above never
+        # passes, although the point is stationary to round-off and the steps change neither
+        # the objective nor the constraints: twice in a row, that is convergence.
+        if (alpha == 1.0 and float(np.max(np.abs(r[F]), initial=0.0)) <= 1e-12 * gs and viol_c <= 1e-12
+                and np.max(np.abs(cn), initial=0.0) <= 1e-12
+                and abs(float(objective(znew, evn)) - f0) <= 1e-15 * max(1.0, abs(f0))):
+            flat += 1
+            if flat >= 2:
+                ok = True
+                break
+        else:
+            flat = 0
     return z, ok, steps
 
 

@@ -258,6 +258,42 @@ def _direct_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj
     return _finish_time(point, nlp, direct, z0, ctx)
 
 
+# Relative t_f by which Newton's step from the sharp input must beat the one from the smoothed
+# input to replace it: when both reach the same optimum their t_f agree to ~2e-13 (Newton stops
+# at steps of 1e-11 in the scaled variables; IBM robot, N = 600), so ties keep the smoothed one.
+_SHARP_GAIN = 1e-10
+
+
+def _sharp_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj, z_sharp: NDArray,
+                  cand: _Candidate, kind: str, msg: str, smoothed: _Candidate) -> _Candidate:
+    """Newton's KKT step from the exact bang-bang input of the switch times, when it differs
+    from the smoothed one; the better of the two certified results (``smoothed`` on a tie).
+
+    A switch within ``_Switching.width / 2`` of a grid node has its smoothing ramp straddle
+    the node, so the smoothed input leaves *two* intervals inside the bounds for it, where
+    the bang-bang optimum on the grid has at most one. On that active set the interval
+    pair spans a direction of nearly zero curvature (moving input from one interval of the
+    switch to the other), the projected Hessian comes out indefinite (least eigenvalue
+    -4e-9 on the IBM robot at N = 800) and Newton's step stops where it started: a KKT residual of 1.3e-6 at
+    N = 800 (three such switches), 6e-7 and 5e-7 just below the certificate at N = 700
+    and 900, with t_f 4e-8 and 2e-8 above the grid's optimum. The sharp input (one interval
+    per switch, at the time-weighted mean of the two levels) has the optimum's active set.
+    The smoothed start is kept too: at a switch on a node (double integrator, even N) the
+    optimum is a vertex whose bound multipliers vanish, which Newton reaches from the two
+    free intervals of the smoothed input, while from the sharp one (no free interval) it
+    ends 2.5e-11 above it, certified as well (the certificate is first-order)."""
+    sharp = _direct_newton(ctx, nlp, evaluate, traj, z_sharp, cand, kind,
+                           f"switch times ({msg}), exact bang-bang input")
+    if not sharp.converged:
+        best = smoothed
+    elif not smoothed.converged:
+        best = sharp
+    else:
+        best = sharp if sharp.t_f < smoothed.t_f * (1.0 - _SHARP_GAIN) else smoothed
+    best.iterations = sharp.iterations
+    return best
+
+
 def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: _Race):
     """A lock-step job on the final grid from a coarse solution.
 
@@ -297,6 +333,10 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
                     direct = _direct_newton(ctx, nlp, evaluate, traj, z0, cand, kind,
                                             f"switch times ({msg})")
                     cand.iterations = direct.iterations
+                    z_sharp = snlp.to_time_z(zs, sharp=True)
+                    if not np.array_equal(z_sharp, z0):
+                        direct = _sharp_newton(ctx, nlp, evaluate, traj, z_sharp, cand, kind, msg, direct)
+                        cand.iterations = direct.iterations
                     if direct.converged:
                         race.report(direct.iterations)
                         return direct

@@ -91,8 +91,10 @@ class _Switching:
     width = 0.1  # 0.1 - 0.25 measured best on the IBM robot (N = 20, 100); 1.0 stalls later
 
     @classmethod
-    def _G(cls, x: NDArray) -> NDArray:
-        w = cls.width
+    def _G(cls, x: NDArray, w: float | None = None) -> NDArray:
+        w = cls.width if w is None else w
+        if w == 0.0:  # the sharp switch: its interval takes the time-weighted mean of the two levels
+            return np.maximum(x, 0.0)
         return np.where(x <= -0.5 * w, 0.0, np.where(x >= 0.5 * w, x, (x + 0.5 * w) ** 2 / (2 * w)))
 
     @classmethod
@@ -100,8 +102,11 @@ class _Switching:
         w = cls.width
         return np.clip((x + 0.5 * w) / w, 0.0, 1.0)
 
-    def inputs(self, sig: NDArray) -> NDArray:
-        """Scaled input (N, m) for the switch times ``sig`` (J,)."""
+    def inputs(self, sig: NDArray, sharp: bool = False) -> NDArray:
+        """Scaled input (N, m) for the switch times ``sig`` (J,): smoothed (a ramp of
+        ``width`` intervals per switch), or with ``sharp`` the exact bang-bang input, in
+        which only the interval holding a switch leaves the bounds."""
+        w = 0.0 if sharp else None
         N = self.N
         k = np.arange(N, dtype=float)
         v = np.empty((N, len(self.levels)))
@@ -109,7 +114,7 @@ class _Switching:
         for i, lv in enumerate(self.levels):
             col = np.full(N, lv[0])
             for j in range(1, len(lv)):
-                col += (lv[j] - lv[j - 1]) * (self._G(k + 1.0 - sig[pos]) - self._G(k - sig[pos]))
+                col += (lv[j] - lv[j - 1]) * (self._G(k + 1.0 - sig[pos], w) - self._G(k - sig[pos], w))
                 pos += 1
             v[:, i] = np.clip(col, -1.0, 1.0)
         return v
@@ -163,8 +168,9 @@ class _SwitchNLP:
     def pack(self, sig: NDArray, tau: float) -> NDArray:
         return np.concatenate([np.asarray(sig, float) / self.r, [tau]])
 
-    def to_time_z(self, z: NDArray) -> NDArray:
-        return np.concatenate([self.st.inputs(z[:-1] * self.r).ravel(), z[-1:]])
+    def to_time_z(self, z: NDArray, sharp: bool = False) -> NDArray:
+        """The point of the time-optimal transcription on all inputs (see :meth:`_Switching.inputs`)."""
+        return np.concatenate([self.st.inputs(z[:-1] * self.r, sharp).ravel(), z[-1:]])
 
     def unpack(self, z: NDArray) -> tuple[NDArray, float]:
         return self.base.unpack(self.to_time_z(z))
