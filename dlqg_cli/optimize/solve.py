@@ -266,6 +266,20 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
                 if phi <= phi0 + 1e-4 * alpha * min(slope, 0.0) + 1e-15 * max(1.0, abs(f0)):
                     accepted = True
                     break
+                if alpha == 1.0 and amax == 1.0:
+                    # A full step along a curved constraint raises |ceq| at second order and
+                    # the merit rejects it (Maratos effect: Newton crept at alpha = 1/16 for 12
+                    # steps, IBM robot N = 170); the second-order correction, a minimum-norm
+                    # step back onto the linearised constraints at the trial point, restores
+                    # the full step's fast convergence.
+                    soc = _second_order_correction(point, nlp, znew, evn, JF, F, act)
+                    if soc is not None:
+                        zc, evc, cc = soc
+                        phic = float(objective(zc, evc)) + rho * float(np.sum(np.abs(cc)))
+                        if phic <= phi0 + 1e-4 * min(slope, 0.0) + 1e-15 * max(1.0, abs(f0)):
+                            znew, evn, cn = zc, evc, cc
+                            accepted = True
+                            break
             alpha *= 0.5
         if not accepted:
             # at round-off the merit test cannot pass (many active rows each at 1e-15): a step
@@ -294,6 +308,32 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
         else:
             flat = 0
     return z, ok, steps
+
+
+def _second_order_correction(point: _Point, nlp: Any, z: NDArray, ev: _Eval, JF: NDArray, F: NDArray,
+                             act: NDArray | None) -> tuple[NDArray, _Eval, NDArray] | None:
+    """``z`` moved in the free variables ``F`` by the minimum-norm solution of
+    ``JF dz = -c(z)`` (the equalities and active state bounds that ``JF`` (k, |F|) holds,
+    evaluated at the trial point ``z``); (z, its evaluation, its merit constraint vector),
+    or None when the corrected point leaves the variable bounds or overflows."""
+    c = nlp.ceq(ev)
+    if act is not None and act.size:
+        c = np.concatenate([c, nlp.cin(ev, z)[act]])
+    dc, *_ = np.linalg.lstsq(JF, -c, rcond=None)
+    zc = z.copy()
+    zc[F] += dc
+    if np.any(zc < nlp.lo) or np.any(zc > nlp.hi):
+        return None
+    try:
+        evc = point.at(zc, False)
+    except _NonFinite:
+        return None
+    cc = nlp.ceq(evc)
+    if nlp.brows:
+        cc = np.concatenate([cc, np.minimum(nlp.cin(evc, zc), 0.0)])
+    if not np.all(np.isfinite(cc)):
+        return None
+    return zc, evc, cc
 
 
 def _independent_rows(base: NDArray, rows: NDArray, rtol: float = 1e-9) -> NDArray:
