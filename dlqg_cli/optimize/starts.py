@@ -301,8 +301,10 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
     in *continuous* switch times (:class:`_Switching`) and those, with t_f,
     are optimised first (a few variables); from the result, Newton's KKT step
     on all inputs (O(N) per step: only the switching intervals are free)
-    finishes and certifies it. If that fails, SLSQP on all inputs from the
-    same point confirms the structure or moves off it, and is KKT-checked.
+    finishes and certifies it, from the smoothed input of the switch times and,
+    when a switch's ramp straddles a node, also from the exact bang-bang input
+    (:func:`_sharp_newton`). If that fails, SLSQP on all inputs from the
+    smoothed point confirms the structure or moves off it, and is KKT-checked.
     Otherwise the coarse input is refined."""
     P = ctx.problem
     m = ctx.m
@@ -327,9 +329,11 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
                 cand.iterations += nit
                 z0 = snlp.to_time_z(zs)
                 if status in (0, 8, _STALLED):
-                    # Newton's KKT step on all inputs straight from the switch times; SLSQP on
+                    # Newton's KKT step on all inputs straight from the switch times (from the
+                    # smoothed input and, where a switch is near a node, the sharp one); SLSQP on
                     # all inputs (dense: O((N m)^2) memory, O((N m)^3) time per iteration) only
-                    # if that fails (the optimum lies off the structure: IBM robot, N = 20)
+                    # if that fails (the optimum lies off the structure: double integrator with
+                    # a coast arc on a velocity bound)
                     direct = _direct_newton(ctx, nlp, evaluate, traj, z0, cand, kind,
                                             f"switch times ({msg})")
                     cand.iterations = direct.iterations

@@ -87,7 +87,9 @@ class _Switching:
     # an interval boundary, which stalls SLSQP; the switch is therefore smoothed
     # into a linear ramp of width ``width`` intervals (its time-integral is the
     # same), which makes v(sigma) continuously differentiable. The full problem
-    # solved afterwards removes the smoothing.
+    # solved afterwards removes the smoothing; ``inputs(sig, sharp=True)`` gives the
+    # unsmoothed input, whose only interior intervals are those holding a switch (a
+    # ramp that straddles a node leaves two: the wrong active set for Newton's step).
     width = 0.1  # 0.1 - 0.25 measured best on the IBM robot (N = 20, 100); 1.0 stalls later
 
     @classmethod
