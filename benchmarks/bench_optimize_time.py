@@ -24,7 +24,12 @@ prints its CPU time and memory and the ratio beside; a baseline run that
 exceeds ``--baseline-timeout`` wall seconds is shown as such (the largest N
 take minutes on main: ~N^3.5).
 
-    python benchmarks/bench_optimize_time.py                       # N = 100, 400, 1600, 2000, both plants
+N = 800 is in the default list for the IBM robot's sake: two of its switch times land
+within 0.05 intervals of a node there (as at N = 90 and 130), which once left Newton's
+step from the switch times with the wrong active set and ``converged = false`` after
+18 s (tests/test_optimize_switch_near_node.py tests the cheap cases).
+
+    python benchmarks/bench_optimize_time.py                       # N = 100, 400, 800, 1600, 2000, both plants
     python benchmarks/bench_optimize_time.py --plant ibm 100 400
     python benchmarks/bench_optimize_time.py --baseline main 100 400 1000
 """
@@ -90,7 +95,7 @@ def export(ref: str, where: Path) -> Path:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("N", nargs="*", type=int, default=[100, 400, 1600, 2000])
+    ap.add_argument("N", nargs="*", type=int, default=[100, 400, 800, 1600, 2000])
     ap.add_argument("--plant", choices=["double-integrator", "ibm", "both"], default="both")
     ap.add_argument("--baseline", metavar="REF", help="also run the package at this git revision (e.g. main)")
     ap.add_argument("--baseline-timeout", type=float, default=300.0, metavar="S",
@@ -124,7 +129,7 @@ def report(a: argparse.Namespace, base: Path | None) -> None:
                     line += f"   > {a.baseline_timeout:.0f} s wall (stopped)"
                 else:
                     line += (f"   {b['cpu']:9.2f}  {b['peak_mb']:11.0f}  {b['cpu'] / r['cpu']:9.1f}x  "
-                             f"{abs(b['t_f'] - r['t_f']):.1e}")
+                             f"{abs(b['t_f'] - r['t_f']):.1e}{'' if b['converged'] else '  NOT converged'}")
             print(line, flush=True)
         if len(rows) >= 2:
             lo, hi = rows[0], rows[-1]
