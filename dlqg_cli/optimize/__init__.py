@@ -47,9 +47,10 @@ How the parts fit (each module's docstring says more)
 ``kkt``
     the first-order certificate, the bound multipliers eliminated in
     closed form (O(nz) where one dense bounded least-squares solve was O(nz^4)).
-``starts``, ``switching``
+``starts``, ``switching``, ``fine_grid``
     the robust time-optimal search on N intervals: starts on a coarse grid in
-    lock-step, then each coarse optimum carried to N by its switch times.
+    lock-step (``starts``), then each coarse optimum carried to N by its switch
+    times (``switching``) and finished by Newton's KKT step (``fine_grid``).
 ``sample_time``, ``quadratic``, ``adjoint``
     the fixed-T (least N, least energy) and quadratic-cost problems; large
     quadratic problems take their gradients by adjoint sweeps (O(N) memory).
