@@ -16,8 +16,8 @@ and, in the same call, ``python -c "import numpy, h5py"`` as the floor every
 process pays, so numbers from a loaded machine can be read as ratios.
 Prints ``uptime`` too: the machine is shared.
 
-With ``--as-if-idle`` dlqg is told the load average is 0, so that the
-report takes the two-process path it takes only where a core is idle.
+With ``--as-if-idle`` dlqg is told the load average is 0 (for a baseline
+whose report took its two-process path only where a core was idle).
 With ``--baseline DIR`` (a checkout of other code, e.g.
 ``git archive main | tar -x -C /tmp/main``) every row but the instrumented
 phases is timed for that code too, alternating with this code in each

@@ -66,17 +66,18 @@ def test_a_callers_matplotlib_keeps_its_help_texts(run, tmp_path):
     assert proc.returncode == 0, proc.stderr
 
 
-def test_two_processes_only_where_a_core_is_idle_and_no_other_thread_runs(monkeypatch):
+def test_two_processes_where_there_are_two_cores_and_no_other_thread_runs(monkeypatch):
     import threading
 
     from dlqg_cli.report.processes import default_processes
 
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
-    monkeypatch.setattr(os, "getloadavg", lambda: (0.2, 0.0, 0.0))
-    assert default_processes() == 2
-    monkeypatch.setattr(os, "getloadavg", lambda: (1.6, 0.0, 0.0))
-    assert default_processes() == 1  # the second core is busy
-    monkeypatch.setattr(os, "getloadavg", lambda: (0.2, 0.0, 0.0))
+    for load in (0.2, 1.6, 4.0):  # busy or not: two processes were faster at every load measured
+        monkeypatch.setattr(os, "getloadavg", lambda load=load: (load, 0.0, 0.0))
+        assert default_processes() == 2
+    monkeypatch.setattr(os, "cpu_count", lambda: 1)
+    assert default_processes() == 1
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
     stop = threading.Event()
     thread = threading.Thread(target=stop.wait)
     thread.start()

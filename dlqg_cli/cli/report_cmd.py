@@ -19,8 +19,8 @@ def start_early(argv: list[str]) -> None:
 
     It imports matplotlib (0.2-0.3 s) while this process parses the command
     line and reads the artifacts (``report``) or runs the pipeline (``run``),
-    and is forked before any thread is started. Not for ``--help``, nor where a second core
-    is busy (:func:`dlqg_cli.report.processes.default_processes`); a process
+    and is forked before any thread is started. Not for ``--help``, nor on one core
+    (:func:`dlqg_cli.report.processes.default_processes`); a process
     never handed a report (a usage error) is stopped at exit. It also claims
     this process for dlqg (:func:`dlqg_cli.report.processes.claim_process`).
     """

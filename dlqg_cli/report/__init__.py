@@ -124,8 +124,8 @@ def write_report(paths: Sequence[str | Path], outdir: str | Path, *, processes: 
     processes : int, optional
         1: draw the figures in this process. 2: in a :class:`FigureWorker`
         forked at the start (it imports matplotlib while this process reads
-        the artifacts) and a second process it forks. Default: 2 when a
-        second core is idle (:func:`.processes.default_processes`). The files
+        the artifacts) and a second process it forks. Default: 2 on a
+        machine of two cores or more (:func:`.processes.default_processes`). The files
         are the same either way.
     worker : FigureWorker, optional
         One started earlier (:func:`start_figure_worker`; the command line

@@ -71,25 +71,22 @@ def can_fork() -> bool:
 
 
 def default_processes() -> int:
-    """2 where a second core is idle (1-minute load average below cores - 0.5, this process included) and this
-    process runs no other Python thread (a lock one holds at the fork would stay locked in the child), else 1.
+    """2 where there are two cores or more and this process runs no other Python thread (a lock one holds at
+    the fork would stay locked in the child), else 1.
 
-    Measured on the IBM report (2 shared cores): in two processes the halves
-    take 0.33-0.34 s of CPU against 0.66-0.72 s in one, so a free core takes
-    up to half off the figures' wall time; with every core busy (load 3-4.7)
-    two processes were 1.24x slower (median of 8 paired runs: the fork, and
-    copy-on-write faults as the child touches the parent's objects).
+    Whatever the load: measured on the IBM report (2 shared cores, median of
+    5-7 paired runs), two processes took 0.56x the wall time of one on a
+    quiet machine, 0.83x with one other busy process, 0.67x with three and
+    0.64x with four. On a busy machine two processes simply get a larger
+    share of the cores (the code before this session's figures, with 2-3x the
+    work per figure, did take 1.24x as long in two processes at load 3-4.7:
+    hence the load test it had).
     """
     import threading
 
     if threading.active_count() > 1:  # a program using the library with threads of its own: no fork
         return 1
-    cores = os.cpu_count() or 1
-    try:
-        load = os.getloadavg()[0]
-    except OSError:  # not every platform reports it
-        return 1
-    return 2 if cores >= 2 and load < cores - 0.5 else 1
+    return 2 if (os.cpu_count() or 1) >= 2 else 1
 
 
 def _stop_on_sigterm(signum: int, frame: Any) -> None:
