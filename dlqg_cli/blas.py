@@ -70,8 +70,17 @@ def single_thread_blas() -> Iterator[None]:
             _load_blas_libraries()
             libs = ThreadpoolController().select(user_api="blas").lib_controllers
             _saved[:] = [(lib, lib.get_num_threads()) for lib in libs]
-            for lib, _ in _saved:
-                _set_threads(lib, 1)
+            done: list[tuple[Any, int]] = []
+            try:
+                for lib, n in _saved:
+                    _set_threads(lib, 1)
+                    done.append((lib, n))
+            except BaseException:  # a library refused: put back the ones already pinned, pin nothing
+                for lib, n in done:
+                    if n is not None:
+                        _set_threads(lib, n)
+                _saved.clear()
+                raise
         _depth += 1
     try:
         yield

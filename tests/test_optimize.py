@@ -17,7 +17,7 @@ from dlqg_cli.errors import ConfigError, NumericalError
 from dlqg_cli.integrate import integrate_zoh, rk4_step
 from dlqg_cli.models import LTI, TwoLink
 from dlqg_cli.optimize import OptimizeProblem, OptimizeResult, optimize
-from dlqg_cli.optimize.driver import _single_thread_blas
+from dlqg_cli.blas import single_thread_blas
 from dlqg_cli.optimize.engine import _Engine
 from dlqg_cli.optimize.trajectory import _Request, _Traj
 
@@ -479,7 +479,7 @@ def test_blas_thread_count_restored():
     from threadpoolctl import threadpool_info
 
     before = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
-    with _single_thread_blas():
+    with single_thread_blas():
         assert all(p["num_threads"] == 1 for p in threadpool_info() if p["user_api"] == "blas")
     assert [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"] == before
 

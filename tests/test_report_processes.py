@@ -66,18 +66,17 @@ def test_a_callers_matplotlib_keeps_its_help_texts(run, tmp_path):
     assert proc.returncode == 0, proc.stderr
 
 
-def test_two_processes_where_there_are_two_cores_and_no_other_thread_runs(monkeypatch):
+def test_two_processes_where_two_cpus_are_ours_and_no_other_thread_runs(monkeypatch):
     import threading
 
     from dlqg_cli.report.processes import default_processes
 
-    monkeypatch.setattr(os, "cpu_count", lambda: 2)
-    for load in (0.2, 1.6, 4.0):  # busy or not: two processes were faster at every load measured
-        monkeypatch.setattr(os, "getloadavg", lambda load=load: (load, 0.0, 0.0))
-        assert default_processes() == 2
-    monkeypatch.setattr(os, "cpu_count", lambda: 1)
-    assert default_processes() == 1
-    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    assert default_processes() == 2  # busy or not: two processes were faster at every load measured
+    monkeypatch.setattr(os, "cpu_count", lambda: 8)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {3}, raising=False)
+    assert default_processes() == 1  # `taskset -c 3`, a container of one CPU: the machine's count is not ours
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
     stop = threading.Event()
     thread = threading.Thread(target=stop.wait)
     thread.start()

@@ -32,6 +32,19 @@ def _single(x, y, *, logx: bool = False, xlabel: str = "t [s]", ylabel: str = "y
     return fig, [ax]
 
 
+def _hidden_y_labels():
+    fig, axes = _single(np.linspace(0, 1.4, 50), np.linspace(-2, 3, 50))
+    axes[0].tick_params(labelleft=False)
+    return fig, axes
+
+
+def _inverted_log():
+    fig, axes = _single(np.linspace(0, 1, 30), np.geomspace(3, 3e3, 30))
+    axes[0].set_yscale("log")
+    axes[0].invert_xaxis()
+    return fig, axes
+
+
 CASES = {
     "plain": lambda: _single(np.linspace(0, 1.4, 50), np.sin(np.linspace(0, 6, 50)) * 5),
     "negative and wide": lambda: _single(np.linspace(-300, 20, 50), np.linspace(-0.002, 0.0045, 50)),
@@ -43,6 +56,8 @@ CASES = {
     "log, one decade (minor labels)": lambda: _single(np.geomspace(2, 9, 30), np.linspace(0, 40, 30), logx=True),
     "log, five decades": lambda: _single(np.geomspace(1e-3, 1e2, 30), np.linspace(0, 40, 30), logx=True),
     "no axis labels": lambda: _single(np.linspace(0, 1, 5), np.linspace(0, 1, 5), xlabel="", ylabel=""),
+    "y tick labels hidden": lambda: _hidden_y_labels(),
+    "inverted, log y": lambda: _inverted_log(),
 }
 
 
@@ -120,6 +135,28 @@ def test_tick_values_and_labels_are_matplotlibs_within_the_limits(logx):
     assert ours["major"][0]  # the case has ticks to compare
 
 
+def test_fixed_labels_stay_on_their_ticks_when_some_lie_outside_the_limits():
+    """A FixedFormatter labels by position: matplotlib formats every location, then drops those out of view."""
+    from matplotlib.ticker import FixedFormatter, FixedLocator
+
+    fig, (ax,) = _single(np.linspace(0.5, 3.5, 5), np.linspace(0, 1, 5))
+    ax.xaxis.set_major_locator(FixedLocator([0, 1, 2, 3]))
+    ax.xaxis.set_major_formatter(FixedFormatter(list("abcd")))
+    ax.set_xlim(0.5, 3.5)
+    assert tick_values(ax.xaxis) == ([1.0, 2.0, 3.0], ["b", "c", "d"])
+    native = _pixels(fig)
+    decorate([ax], grid=False)
+    assert np.array_equal(native, _pixels(fig))
+
+
+@pytest.mark.parametrize("style", [{"direction": "in"}, {"top": True}, {"labelright": True}, {"left": False}])
+def test_a_tick_style_decorate_does_not_draw_is_an_error(style):
+    fig, (ax,) = _single(np.linspace(0, 1, 5), np.linspace(0, 1, 5))
+    ax.tick_params(**style)
+    with pytest.raises(ValueError, match="decorate draws"):
+        decorate([ax])
+
+
 def test_decorate_draws_grid_lines_at_the_major_ticks():
     fig = new_figure(4, 3)
     ax = fig.add_subplot()
@@ -127,7 +164,8 @@ def test_decorate_draws_grid_lines_at_the_major_ticks():
     decorate([ax])
     xs = [seg[0][0] for seg in ax.collections[0].get_segments()]
     ys = [seg[0][1] for seg in ax.collections[1].get_segments()]
-    assert xs == tick_values(ax.xaxis)[0] and ys == tick_values(ax.yaxis)[0]
+    assert xs == pytest.approx(_in_view(ax.xaxis)) and ys == pytest.approx(_in_view(ax.yaxis))
+    assert len(xs) >= 3 and len(ys) >= 3
 
 
 # -- every figure of a report, decorated against matplotlib's own axes ------------------------------------------
@@ -135,13 +173,19 @@ def test_decorate_draws_grid_lines_at_the_major_ticks():
 LTI = "configs/lti_double_integrator.toml"
 
 
+def _in_view(axis) -> list[float]:
+    """matplotlib's own major ticks of ``axis`` inside its limits (independent of tick_values)."""
+    low, high = sorted(axis.get_view_interval())
+    return [float(v) for v in axis.get_ticklocs() if low - 1e-9 * (high - low) <= v <= high + 1e-9 * (high - low)]
+
+
 def _native(axes, grid: bool = True) -> None:
-    """What the figures drew before decorate(): matplotlib's axes, and the same grid lines."""
+    """What the figures drew before decorate(): matplotlib's axes, and grid lines at its ticks."""
     from dlqg_cli.report.ticks import _gridlines
 
     for ax in axes:
         if grid:
-            _gridlines(ax, tick_values(ax.xaxis)[0], tick_values(ax.yaxis)[0])
+            _gridlines(ax, _in_view(ax.xaxis), _in_view(ax.yaxis))
 
 
 def _overlaps(fig) -> list[tuple[str, str]]:

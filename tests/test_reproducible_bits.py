@@ -18,6 +18,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 IBM = str(ROOT / "configs" / "ibm7535_angles.toml")
@@ -149,3 +150,38 @@ def test_pin_reaches_scipys_blas_even_when_scipy_loads_inside_it():
     assert out.returncode == 0, out.stderr[-2000:]
     libraries, inside, after = json.loads(out.stdout.strip().splitlines()[-1])
     assert libraries >= 2 and inside == [1] and after == [2]
+
+
+def test_a_library_refusing_the_pin_leaves_every_count_as_it_was(monkeypatch):
+    """If setting one library's count fails, those already pinned are put back and nothing stays pinned."""
+    import threadpoolctl
+
+    import dlqg_cli.blas as blas
+
+    class Lib:
+        def __init__(self, fail: bool):
+            self.n, self.fail = 2, fail
+
+        def get_num_threads(self):
+            return self.n
+
+        def set_num_threads(self, n):
+            if self.fail and n == 1:
+                raise RuntimeError("refused")
+            self.n = n
+
+    libs = [Lib(False), Lib(True)]
+
+    class Controller:
+        def select(self, **kw):
+            return type("Selection", (), {"lib_controllers": libs})()
+
+    monkeypatch.setattr(threadpoolctl, "ThreadpoolController", Controller)
+    with pytest.raises(RuntimeError, match="refused"):
+        with blas.single_thread_blas():
+            pass
+    assert [lib.n for lib in libs] == [2, 2] and blas._depth == 0 and not blas._saved
+    libs[1].fail = False
+    with blas.single_thread_blas():
+        assert [lib.n for lib in libs] == [1, 1]
+    assert [lib.n for lib in libs] == [2, 2]

@@ -133,6 +133,10 @@ def test_a_removed_dataset_or_digest_table_is_refused(copies, tmp_path):
         f.attrs["datasets_sha256"] = "json:[1, 2]"
     with pytest.raises(ChangedArtifactError, match="attribute 'datasets_sha256' is not a table of digests"):
         read_sweep(copies[1])
+    with h5py.File(copies[1], "r+") as f:
+        del f.attrs["datasets_sha256"]  # one table gone (the other kept): changed, not an older dlqg's
+    with pytest.raises(ChangedArtifactError, match="attribute 'datasets_sha256' is missing"):
+        read_sweep(copies[1])
 
 
 def test_a_shard_without_digests_is_refused_saying_what_to_re_run(copies, tmp_path):

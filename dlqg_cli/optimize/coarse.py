@@ -126,7 +126,7 @@ def coarse_time_optimal(model: Any, problem: OptimizeProblem,
     NumericalError
         x_final is out of reach on the coarse grid at any final time (as optimize would say).
     """
-    from .driver import _single_thread_blas
+    from ..blas import single_thread_blas
 
     problem.validate(int(model.n), int(model.m))
     if problem.objective != "time" or problem.sample_time is None:
@@ -135,5 +135,5 @@ def coarse_time_optimal(model: Any, problem: OptimizeProblem,
         raise ConfigError("a coarse solution serves the time-optimal objective with sample_time only",
                           key="trajectory.sample_time")
     ctx = _Context(model, replace(problem), progress)
-    with _single_thread_blas(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+    with single_thread_blas(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         return _solve_coarse(ctx)

@@ -4,7 +4,7 @@
 OpenBLAS's thread pool costs far more than it saves on such sizes: on a busy
 2-core machine SLSQP's internal least-squares step is ~15x slower with the
 pool than without (measured with scipy 1.17, 41 variables). optimize()
-therefore runs with one BLAS thread (:func:`_single_thread_blas`,
+therefore runs with one BLAS thread (:func:`~dlqg_cli.blas.single_thread_blas`,
 threadpoolctl) and restores the previous setting afterwards.
 """
 
@@ -27,7 +27,6 @@ from .transcription import _Context, _describe_violation, _overflow_error, _over
 
 
 # process-wide and reentrant, and it loads scipy's BLAS first: see dlqg_cli/blas.py (the bits depend on it)
-_single_thread_blas = single_thread_blas
 
 
 def optimize(model: Any, problem: OptimizeProblem,
@@ -72,7 +71,7 @@ def optimize(model: Any, problem: OptimizeProblem,
     ctx = _Context(model, problem, progress)
     P = problem
     info: dict[str, Any] = {"time_invariant": ctx.engine.time_invariant}
-    with _single_thread_blas(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+    with single_thread_blas(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         if P.objective == "time" and P.segments is not None:
             best, cands = _time_fixed_N(ctx, int(P.segments))
             ctx.records += [c.record() for c in cands]

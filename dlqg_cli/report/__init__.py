@@ -15,7 +15,8 @@ How the parts fit:
 - :mod:`.canvas` is the matplotlib plumbing: figures without pyplot on fixed
   margins, lines thinned to the pixel width, atomic PNGs;
 - :mod:`.ticks` draws each axes' ticks, labels and grid lines as a few
-  artists (matplotlib's axis makes five per tick), the same pixels;
+  artists (matplotlib's axis makes five per tick), matplotlib's pixels but
+  for a multiplier, which joins the axis label;
 - :mod:`.processes` draws them in a process forked before the artifacts are
   read (it imports matplotlib meanwhile) and on the second core.
 

@@ -71,7 +71,7 @@ def can_fork() -> bool:
 
 
 def default_processes() -> int:
-    """2 where there are two cores or more and this process runs no other Python thread (a lock one holds at
+    """2 where this process may use two CPUs or more and runs no other Python thread (a lock one holds at
     the fork would stay locked in the child), else 1.
 
     Whatever the load: measured on the IBM report (2 shared cores, median of
@@ -86,7 +86,15 @@ def default_processes() -> int:
 
     if threading.active_count() > 1:  # a program using the library with threads of its own: no fork
         return 1
-    return 2 if (os.cpu_count() or 1) >= 2 else 1
+    return 2 if _usable_cpus() >= 2 else 1
+
+
+def _usable_cpus() -> int:
+    """CPUs this process may run on (a container's or ``taskset``'s limit, not the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not every platform has it
+        return os.cpu_count() or 1
 
 
 def _stop_on_sigterm(signum: int, frame: Any) -> None:

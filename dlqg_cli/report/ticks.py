@@ -43,16 +43,23 @@ def tick_values(axis, which: str = "major") -> tuple[list[float], list[str]]:
     labels : list of str
         The formatter's text, "" where it writes none (e.g. minor ticks of a log axis over many decades).
     """
-    locator, formatter = ((axis.get_major_locator(), axis.get_major_formatter()) if which == "major"
-                          else (axis.get_minor_locator(), axis.get_minor_formatter()))
-    low, high = sorted(axis.get_view_interval())
-    slack = 1e-10 * (high - low)  # matplotlib keeps a tick that lies on a limit up to rounding
-    values = [float(v) for v in locator() if low - slack <= v <= high + slack]
-    if which == "minor":  # matplotlib draws no minor tick where a major one is
-        majors = np.asarray(axis.get_major_locator()(), dtype=float)
-        values = [v for v in values if not np.isclose(majors, v, rtol=1e-10, atol=slack).any()]
-    labels = formatter.format_ticks(values) if values else []
-    return values, list(labels)
+    # as matplotlib's Axis._update_ticks: format every location (a FixedFormatter labels by position), drop
+    # the minor ones on a major one (get_minorticklocs), then keep those in the view interval up to 1e-10 of
+    # its span in the scale's coordinates (a tick on a limit survives rounding; log axes compared in log)
+    if which == "major":
+        locs, formatter = np.asarray(axis.get_majorticklocs(), dtype=float), axis.get_major_formatter()
+    else:
+        locs, formatter = np.asarray(axis.get_minorticklocs(), dtype=float), axis.get_minor_formatter()
+    labels = list(formatter.format_ticks(locs)) if locs.size else []
+    transform = axis.get_transform()
+    with np.errstate(invalid="ignore", divide="ignore"):  # a log axis maps 0 and below to NaN: not in view
+        low, high = sorted(transform.transform(np.asarray(axis.get_view_interval(), dtype=float)))
+        where = transform.transform(locs) if locs.size else locs
+    slack = 1e-10 * (high - low)
+    keep = [i for i, t in enumerate(where) if low - slack <= t <= high + slack]
+    values = [float(locs[i]) for i in keep]
+    labels = [labels[i] for i in keep]
+    return values, labels
 
 
 def _shift(fig, dx: float, dy: float):
@@ -88,8 +95,8 @@ def _gridlines(ax, xs: Sequence[float], ys: Sequence[float]) -> None:
 def _ticks(ax, name: str, which: str, ticks: Sequence[float], labels: Sequence[str], show_labels: bool) -> float:
     """The tick marks of one tick set as one marker line, and its labels as texts, placed as matplotlib does.
 
-    Returns how far the labels reach from the spine, in points (0 without labels): under the x axis, left
-    of the y axis.
+    Returns how far the labels (without labels, the marks) reach from the spine, in points: under the x
+    axis, left of the y axis.
     """
     from matplotlib.lines import Line2D
     from matplotlib.markers import TICKDOWN, TICKLEFT
@@ -101,7 +108,7 @@ def _ticks(ax, name: str, which: str, ticks: Sequence[float], labels: Sequence[s
                          marker=TICKDOWN if name == "x" else TICKLEFT, markersize=rc["size"],
                          markeredgewidth=rc["width"], color=rc["color"], linestyle="none", clip_on=False))
     if not show_labels:
-        return 0.0
+        return rc["size"]  # the marks' length: matplotlib measures the spine with its ticks
     offset = rc["size"] + rc["pad"]
     style = {"fontsize": rc["labelsize"], "color": rc["labelcolor"], "clip_on": False}
     renderer = fig.canvas.get_renderer()
@@ -121,13 +128,29 @@ def _ticks(ax, name: str, which: str, ticks: Sequence[float], labels: Sequence[s
     return reach
 
 
+def _check_supported(ax) -> None:
+    """Raise ValueError for a tick style :func:`decorate` does not draw (it draws the report's: matplotlib's
+    defaults, ticks out on the bottom and left spines, labels there or hidden)."""
+    import matplotlib as mpl
+
+    for name, axis, drawn, other in (("x", ax.xaxis, "bottom", "top"), ("y", ax.yaxis, "left", "right")):
+        params = axis.get_tick_params(which="major")
+        direction = params.get("direction", mpl.rcParams[f"{name}tick.direction"])
+        if direction != "out":
+            raise ValueError(f"decorate draws ticks pointing out; the {name} axis has direction={direction!r}")
+        if not params.get(drawn, True) or params.get(other, False) or params.get(f"label{other}", False):
+            raise ValueError(f"decorate draws {name} ticks on the {drawn} spine only; the {name} axis has "
+                             f"{ {k: v for k, v in params.items() if k in (drawn, other, 'label' + other)} }")
+
+
 def decorate(axes: Sequence, *, grid: bool = True) -> None:
     """Draw the ticks, tick labels, axis labels (and grid lines) of ``axes`` as few artists; hide their axes.
 
     Call once everything is plotted on every one of ``axes`` (shared limits
-    are then final). The x tick labels of an axes are drawn where matplotlib
-    would show them (``labelbottom`` of its tick parameters: a panel of a
-    shared-x column shows them on the lowest one only), the axis labels are
+    are then final). The tick labels of an axes are drawn where matplotlib
+    would show them (``labelbottom`` and ``labelleft`` of its tick parameters:
+    a panel of a shared-x column shows them on the lowest one only); other
+    tick styles (ticks in, on the top or right) are a ValueError. The axis labels are
     the ones set with ``set_xlabel`` / ``set_ylabel`` (with a formatter's
     multiplier appended), and the multiplier of an axis without a label is
     written where matplotlib writes it: 3 points under the x tick labels at
@@ -149,15 +172,17 @@ def decorate(axes: Sequence, *, grid: bool = True) -> None:
                   for name, axis in (("x", xaxis), ("y", yaxis))}
         if grid:
             _gridlines(ax, values["x"]["major"][0], values["y"]["major"][0])
+        _check_supported(ax)
         show_x = bool(xaxis.get_tick_params(which="major").get("labelbottom", True))
+        show_y = bool(yaxis.get_tick_params(which="major").get("labelleft", True))
         # how far the tick labels reach from the spine (points): the axis label goes beyond
         below = max([_ticks(ax, "x", which, *values["x"][which], show_x) for which in ("major", "minor")
                      if values["x"][which][0]], default=0.0)
-        left = max([_ticks(ax, "y", which, *values["y"][which], True) for which in ("major", "minor")
+        left = max([_ticks(ax, "y", which, *values["y"][which], show_y) for which in ("major", "minor")
                     if values["y"][which][0]], default=0.0)
         # a multiplier ("1e6"; never an offset, see above) goes into the axis label, or at the corner without one
         x_offset = xaxis.get_major_formatter().get_offset() if values["x"]["major"][0] and show_x else ""
-        y_offset = yaxis.get_major_formatter().get_offset() if values["y"]["major"][0] else ""
+        y_offset = yaxis.get_major_formatter().get_offset() if values["y"]["major"][0] and show_y else ""
         pad = rc["axes.labelpad"]
         if xaxis.get_label_text():
             text = xaxis.get_label_text() + (f" (×{x_offset})" if x_offset else "")

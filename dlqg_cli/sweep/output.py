@@ -205,7 +205,8 @@ def check_digests(art: Artifact) -> None:
                                       f"(shard {shard})")
     for kind, found in recorded.items():
         if not (isinstance(found, dict) and all(isinstance(v, str) for v in found.values())):
-            raise ChangedArtifactError(art.path, f"attribute '{kind}_sha256' is not a table of digests "
+            what = "is missing" if found is None else "is not a table of digests"
+            raise ChangedArtifactError(art.path, f"attribute '{kind}_sha256' {what} "
                                                  "(the file was changed after it was written)")
     now = dict(zip(("datasets", "attributes"), digests(art.data, art.attrs)))
     for kind, label in (("datasets", "dataset"), ("attributes", "attribute")):
