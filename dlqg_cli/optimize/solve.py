@@ -251,6 +251,18 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
         slope = float(g[F] @ d) - rho * float(np.sum(np.abs(c)))
         alpha = amax
         accepted = False
+
+        def trial(zt: NDArray, evt: _Eval, step: float) -> tuple[NDArray, bool]:
+            """The merit's constraint rows at a trial point (every state bound, active or not: a step
+            must not jump over one), and whether the merit decreases enough for a step of ``step``."""
+            ct = nlp.ceq(evt)
+            if nlp.brows:
+                ct = np.concatenate([ct, np.minimum(nlp.cin(evt, zt), 0.0)])
+            if not np.all(np.isfinite(ct)):
+                return ct, False
+            phi = float(objective(zt, evt)) + rho * float(np.sum(np.abs(ct)))
+            return ct, phi <= phi0 + 1e-4 * step * min(slope, 0.0) + 1e-15 * max(1.0, abs(f0))
+
         for _ in range(10):
             znew = z.copy()
             znew[F] += alpha * d
@@ -258,28 +270,21 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
                 znew[F[jb]] = hi[F[jb]] if d[jb] > 0 else lo[F[jb]]
             znew = np.clip(znew, lo, hi)
             evn = point.at(znew, False)
-            cn = nlp.ceq(evn)
-            if nlp.brows:  # every state bound, active or not: a step must not jump over one
-                cn = np.concatenate([cn, np.minimum(nlp.cin(evn, znew), 0.0)])
-            if np.all(np.isfinite(cn)):
-                phi = float(objective(znew, evn)) + rho * float(np.sum(np.abs(cn)))
-                if phi <= phi0 + 1e-4 * alpha * min(slope, 0.0) + 1e-15 * max(1.0, abs(f0)):
-                    accepted = True
-                    break
-                if alpha == 1.0 and amax == 1.0:
-                    # A full step along a curved constraint raises |ceq| at second order and
-                    # the merit rejects it (Maratos effect: Newton crept at alpha = 1/16 for 12
-                    # steps, IBM robot N = 170); the second-order correction, a minimum-norm
-                    # step back onto the linearised constraints at the trial point, restores
-                    # the full step's fast convergence.
-                    soc = _second_order_correction(point, nlp, znew, evn, JF, F, act)
-                    if soc is not None:
-                        zc, evc, cc = soc
-                        phic = float(objective(zc, evc)) + rho * float(np.sum(np.abs(cc)))
-                        if phic <= phi0 + 1e-4 * min(slope, 0.0) + 1e-15 * max(1.0, abs(f0)):
-                            znew, evn, cn = zc, evc, cc
-                            accepted = True
-                            break
+            cn, accepted = trial(znew, evn, alpha)
+            if accepted:
+                break
+            if alpha == 1.0 and amax == 1.0 and np.all(np.isfinite(cn)):
+                # A full step along a curved constraint raises |ceq| at second order and
+                # the merit rejects it (Maratos effect: Newton crept at alpha = 1/16 for 12
+                # steps, IBM robot N = 170); the second-order correction, a minimum-norm
+                # step back onto the linearised constraints at the trial point, restores
+                # the full step's fast convergence.
+                soc = _second_order_correction(point, nlp, znew, evn, JF, F, act)
+                if soc is not None:
+                    cc, accepted = trial(*soc, 1.0)
+                    if accepted:
+                        (znew, evn), cn = soc, cc
+                        break
             alpha *= 0.5
         if not accepted:
             # at round-off the merit test cannot pass (many active rows each at 1e-15): a step
@@ -311,11 +316,11 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
 
 
 def _second_order_correction(point: _Point, nlp: Any, z: NDArray, ev: _Eval, JF: NDArray, F: NDArray,
-                             act: NDArray | None) -> tuple[NDArray, _Eval, NDArray] | None:
+                             act: NDArray | None) -> tuple[NDArray, _Eval] | None:
     """``z`` moved in the free variables ``F`` by the minimum-norm solution of
     ``JF dz = -c(z)`` (the equalities and active state bounds that ``JF`` (k, |F|) holds,
-    evaluated at the trial point ``z``); (z, its evaluation, its merit constraint vector),
-    or None when the corrected point leaves the variable bounds or overflows."""
+    evaluated at the trial point ``z``); (z, its evaluation), or None when the corrected
+    point leaves the variable bounds or overflows."""
     c = nlp.ceq(ev)
     if act is not None and act.size:
         c = np.concatenate([c, nlp.cin(ev, z)[act]])
@@ -325,15 +330,9 @@ def _second_order_correction(point: _Point, nlp: Any, z: NDArray, ev: _Eval, JF:
     if np.any(zc < nlp.lo) or np.any(zc > nlp.hi):
         return None
     try:
-        evc = point.at(zc, False)
+        return zc, point.at(zc, False)
     except _NonFinite:
         return None
-    cc = nlp.ceq(evc)
-    if nlp.brows:
-        cc = np.concatenate([cc, np.minimum(nlp.cin(evc, zc), 0.0)])
-    if not np.all(np.isfinite(cc)):
-        return None
-    return zc, evc, cc
 
 
 def _independent_rows(base: NDArray, rows: NDArray, rtol: float = 1e-9) -> NDArray:
