@@ -157,12 +157,12 @@ def decorate(axes: Sequence, *, grid: bool = True) -> None:
     the right end, 3 points over the top left corner.
     """
     import matplotlib as mpl
-
     from matplotlib.ticker import ScalarFormatter
 
     rc = mpl.rcParams
     label_style = {"fontsize": rc["axes.labelsize"], "color": rc["axes.labelcolor"], "clip_on": False}
     for ax in axes:
+        _check_supported(ax)  # before anything is changed or added
         fig = ax.get_figure()
         xaxis, yaxis = ax.xaxis, ax.yaxis
         for axis in (xaxis, yaxis):
@@ -172,7 +172,6 @@ def decorate(axes: Sequence, *, grid: bool = True) -> None:
                   for name, axis in (("x", xaxis), ("y", yaxis))}
         if grid:
             _gridlines(ax, values["x"]["major"][0], values["y"]["major"][0])
-        _check_supported(ax)
         show_x = bool(xaxis.get_tick_params(which="major").get("labelbottom", True))
         show_y = bool(yaxis.get_tick_params(which="major").get("labelleft", True))
         # how far the tick labels reach from the spine (points): the axis label goes beyond
