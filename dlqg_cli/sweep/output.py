@@ -180,18 +180,14 @@ def _attribute_text(value: Any) -> np.ndarray:
     return np.array(json.dumps(value, sort_keys=True, default=plain))
 
 
-def _sha256(name: str, value: np.ndarray) -> str:
-    return data_digest({name: value})
-
-
 def value_digest(name: str, value: Any) -> str:
     """The sha256 of a JSON-able value (an attribute, a checkpoint record) under ``name``."""
-    return _sha256(name, _attribute_text(value))
+    return data_digest({name: _attribute_text(value)})
 
 
 def digests(data: dict[str, Any], attrs: dict[str, Any]) -> tuple[dict[str, str], dict[str, str]]:
     """The sha256 of every dataset and of each of :data:`DIGESTED_ATTRIBUTES` present, by name."""
-    return ({name: _sha256(name, _canonical(v)) for name, v in sorted(data.items())},
+    return ({name: data_digest({name: _canonical(v)}) for name, v in sorted(data.items())},
             {name: value_digest(name, attrs[name]) for name in DIGESTED_ATTRIBUTES if name in attrs})
 
 
