@@ -294,7 +294,77 @@ def write_artifact(
                 ds.attrs["units"] = units[name]
             if descriptions and descriptions.get(name):
                 ds.attrs["description"] = descriptions[name]
+        _attach_dimensions(f, stage, attrs)
     return path
+
+
+def _attach_dimensions(f: Any, stage: str, attrs: Mapping[str, Any]) -> None:
+    """Name every axis of every dataset by an HDF5 dimension scale, with its coordinate.
+
+    netCDF readers (``xarray.open_dataset(path, engine="h5netcdf")``) then see named
+    dimensions (:func:`~dlqg_cli.schema.dimension_names`) whose coordinates are the
+    sampling instants, the node times, the state, input and output names, ... The
+    coordinates are root datasets named after their dimension
+    (:data:`~dlqg_cli.schema.COORDINATES`); :func:`read_artifact` leaves them out of
+    :attr:`Artifact.data`, which holds what the stage wrote.
+    """
+    import h5py
+
+    from .schema import COORDINATES, dimension_names
+
+    datasets: list[Any] = []
+    f.visititems(lambda name, obj: datasets.append(obj) if isinstance(obj, h5py.Dataset) else None)
+    scales: dict[str, Any] = {}
+    for ds in datasets:
+        name = ds.name.lstrip("/")
+        for axis, dim in enumerate(dimension_names(stage, name, ds.shape)):
+            scale = scales.get(dim)
+            if scale is not None and scale.shape != (ds.shape[axis],):  # never for a valid artifact
+                dim = f"{name.replace('/', '_')}_dim{axis}"
+                scale = None
+            if scale is None:
+                if dim in f and f[dim].shape == (ds.shape[axis],):  # a dataset of the stage's own (the sweep's point)
+                    scale = f[dim]
+                else:
+                    values = _coordinate(f, dim, ds.shape[axis], attrs)
+                    scale = f.create_dataset(dim, data=values)
+                    scale.attrs["description"] = COORDINATES.get(dim, f"index along axis {axis} of {name}")
+                    if values.dtype.kind == "f":
+                        scale.attrs["units"] = "s"
+                scale.make_scale(dim)
+                scales[dim] = scale
+            if scale.name != ds.name:  # (a coordinate of the stage's own is its dimension's scale)
+                ds.dims[axis].attach_scale(scale)
+
+
+def _coordinate(f: Any, dim: str, size: int, attrs: Mapping[str, Any]) -> NDArray:
+    """The values of dimension ``dim`` (of ``size``): times, names, else 0 .. size - 1."""
+    import h5py
+
+    t = np.asarray(f["t_samples"][()]) if "t_samples" in f else None
+    names = {"state": "state_names", "input": "input_names", "output": "output_names", "method": "methods"}
+    values: Any = None
+    if dim == "sample":
+        values = t
+    elif dim == "interval" and t is not None:
+        values = t[:-1]
+    elif dim == "node":
+        if "t_nodes" in f:
+            values = f["t_nodes"][()]
+        elif t is not None and "substeps" in attrs:
+            s = int(attrs["substeps"])
+            frac = np.arange(s) / s
+            values = np.append((t[:-1, None] + frac * np.diff(t)[:, None]).ravel(), t[-1])
+    elif dim.removesuffix("_col") in names:
+        values = attrs.get(names[dim.removesuffix("_col")])
+        if values is not None:
+            values = np.array([str(v) for v in values], dtype=object)
+            if values.size == size:
+                return values.astype(h5py.string_dtype())
+    values = None if values is None else np.asarray(values)
+    if values is None or values.shape != (size,):
+        return np.arange(size, dtype=np.int64)
+    return values
 
 
 @contextmanager
@@ -610,7 +680,11 @@ def read_artifact(
                     path, f"attribute 'schema_version' is {version}, older than this dlqg reads ({SCHEMA_VERSION}): re-run the stage"
                 )
 
+            from .schema import COORDINATES
+
             def visit(name: str, obj: Any) -> None:
+                if isinstance(obj, h5py.Dataset) and name in COORDINATES and h5py.h5ds.is_scale(obj.id):
+                    return  # a coordinate of the named dimensions, not the stage's data
                 if isinstance(obj, h5py.Dataset):
                     value = obj[()]
                     if obj.dtype.kind in "OS":

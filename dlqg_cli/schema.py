@@ -321,3 +321,58 @@ def check_finite_output(stage: str, data: Mapping[str, Any], attrs: Mapping[str,
         if spec.kind == "float" and spec.finite and isinstance(value, (float, np.floating)) and not math.isfinite(value):
             raise NumericalError(f"{stage} produced {name} = {value}: the computation broke down "
                                  "(no artifact written)")
+
+
+# --------------------------------------------------------------------------- dimensions
+#: The dimension each shape symbol names in an artifact (HDF5 dimension scales, so
+#: that netCDF readers such as ``xarray.open_dataset(path, engine="h5netcdf")`` see
+#: named dimensions with coordinates). A symbol repeated in one shape, as in a square
+#: matrix, names its second axis ``<dimension>_col``.
+DIMENSIONS = {"N+1": "sample", "N": "interval", "K": "node", "G": "grid_point", "n": "state", "m": "input",
+              "p": "output", "R": "run", "S": "stored_run", "P": "point", "M": "method"}
+
+#: Every dataset :func:`dimension_names` may add as a coordinate, and what it holds.
+COORDINATES = {
+    "sample": "the sampling instants t_0 .. t_N, s",
+    "interval": "the start time t_k of each sampling interval [t_k, t_k+1), s",
+    "node": "the RK4 integration nodes, s",
+    "grid_point": "index of a point of an interval's Jacobian grid (nodes and midpoints)",
+    "state": "state names", "state_col": "state names (a matrix's second axis)",
+    "input": "input names", "input_col": "input names (a matrix's second axis)",
+    "output": "output names", "output_col": "output names (a matrix's second axis)",
+    "run": "Monte-Carlo run index", "stored_run": "index of a run whose signals are stored",
+    "method": "design method",
+}
+
+# the hold law of a design (design.hold): one sample time about the held state
+_HOLD_SHAPES = {"x_eq": ("n",), "u_eq": ("m",), "y_eq": ("p",), "Phi": ("n", "n"), "Gamma": ("n", "m"),
+                "Qk": ("n", "n"), "Mk": ("n", "m"), "Rk": ("m", "m"), "Wk": ("n", "n"), "C": ("p", "n"),
+                "Theta": ("p", "p"), "S": ("n", "n"), "L": ("m", "n"), "Lambda": ("m", "m"), "P": ("n", "n"),
+                "H": ("n", "p"), "dx_covariance": ("n", "n")}
+# datasets that are not validated on reading but are written with named dimensions
+_OTHER_SHAPES = {
+    "design": {"Qd": ("N", "n", "n"), "Md": ("N", "n", "m"), "Rd": ("N", "m", "m"),
+               **{f"hold/{k}": v for k, v in _HOLD_SHAPES.items()}},
+    "sweep": {"point": ("P",), "segments": ("P",), "final_time": ("P",)},
+}
+
+
+def dimension_names(stage: str, name: str, shape: tuple[int, ...]) -> tuple[str, ...]:
+    """The dimension of each axis of dataset ``name`` of a ``stage`` artifact.
+
+    From the schema's shape symbols (:data:`DIMENSIONS`); an axis the schema does
+    not describe is named ``<dataset>_dim<i>`` (unique, so never inconsistent).
+    The sweep's ``(point, method)`` tables and its ``grid/<key>`` columns are named by
+    their layout: points first, methods (or a vector value's components) second.
+    """
+    spec = DATASETS.get(stage, {}).get(name)
+    symbols = spec.shape if spec is not None else _OTHER_SHAPES.get(stage, {}).get(name)
+    if symbols is None and stage == "sweep":
+        symbols = ("P", "M") if len(shape) == 2 and not name.startswith("grid/") else ("P",)
+    symbols = tuple(symbols or ())[: len(shape)]
+    out: list[str] = []
+    for sym in symbols:
+        dim = DIMENSIONS.get(sym, sym)
+        out.append(f"{dim}_col" if dim in out else dim)
+    base = name.replace("/", "_")
+    return (*out, *(f"{base}_dim{i}" for i in range(len(out), len(shape))))

@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 from dlqg_cli.artifacts import read_artifact
 from dlqg_cli.cli import app
 from dlqg_cli.errors import ArtifactError
-from dlqg_cli.schema import ATTRIBUTES, DATASETS
+from dlqg_cli.schema import ATTRIBUTES, COORDINATES, DATASETS
 
 runner = CliRunner()
 LTI = "configs/lti_double_integrator.toml"
@@ -61,7 +61,7 @@ def _items(made: Path) -> list[tuple[str, str, str, str]]:
 def test_everything_a_stage_writes_is_listed_in_the_schema(made):
     for stage in FILES:
         datasets, attrs = _written(made, stage)
-        missing = [k for k in datasets if k not in DATASETS[stage]]
+        missing = [k for k in datasets if k not in DATASETS[stage] and k not in COORDINATES]
         assert not missing, f"add {missing} to schema.DATASETS[{stage!r}] (optional=True if older files lack it)"
         missing = [k for k in attrs if k not in ATTRIBUTES[stage] and k != "dlqg_stage"]
         assert not missing, f"add {missing} to schema.ATTRIBUTES[{stage!r}] (optional=True if older files lack it)"
