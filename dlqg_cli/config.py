@@ -26,6 +26,7 @@ from __future__ import annotations
 import difflib
 import re
 import tomllib
+import unicodedata
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -569,6 +570,33 @@ def parse_config(
         raise exc.with_source(source) from None
 
 
+#: Unicode categories refused in names and units: controls (newline, tab, NUL, ...), format characters
+#: (bidirectional overrides, zero-width joiners), line and paragraph separators, lone surrogates.
+_UNPRINTABLE = frozenset({"Cc", "Cf", "Zl", "Zp", "Cs"})
+
+
+def _check_labels(model: Any, kind: str) -> None:
+    """Refuse names and units holding characters that are not printable text.
+
+    They label plots and tables and are copied into exported files (C
+    comments, .mat, JSON); a newline or a bidirectional override there
+    changes what a reader sees (or, unescaped, what a compiler reads).
+    """
+    for what in ("state", "input", "output"):
+        for which in ("names", "units"):
+            attr = f"{what}_{which}"
+            for i, label in enumerate(getattr(model, attr, ())):
+                if not isinstance(label, str):
+                    continue  # the model protocol check reports the type
+                bad = next((c for c in label if unicodedata.category(c) in _UNPRINTABLE), None)
+                if bad is None:
+                    continue
+                key = f"model.{attr}" if kind == "lti" else "model.kind"
+                where = f"{attr}[{i}]" if kind == "lti" else f"{kind}: {attr}[{i}]"
+                raise ConfigError(f"{where} = {label!r} contains U+{ord(bad):04X}, a control or format "
+                                  "character: names and units must be printable text", key=key)
+
+
 def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Config:
     from .models.registry import build_model, model_parameters, resolve_model_params
 
@@ -583,6 +611,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
         raise ConfigError(f"expected a string, got {describe(kind)}", key="model.kind")
     params = resolve_model_params(kind, {k: v for k, v in raw_model.items() if k != "kind"})
     model = build_model(kind, params, base_dir)
+    _check_labels(model, kind)
     n, m = model.n, model.m
 
     raw_output = data.get("output", {})
