@@ -195,6 +195,25 @@ def test_mat_loads_back_to_the_artifact_exactly(ibm, tmp_path):
     assert np.allclose(u, rec["u"][0], rtol=1e-12, atol=0)
 
 
+def test_mat_has_the_names_and_units_and_names_phi_minus_hc_for_what_it_is(ibm, tmp_path):
+    (path,) = export_controller(ibm["controller"], "mat", tmp_path).paths
+    m = scipy.io.loadmat(path)
+    t = read_controller(ibm["controller"])
+    with h5py.File(ibm["controller"]) as f:
+        want = {k: [str(v) for v in f.attrs[k]] for k in ("state_names", "input_names", "output_names",
+                                                          "state_units", "input_units", "output_units")}
+    for key, texts in want.items():
+        cell = m[key]
+        assert cell.dtype == object and cell.shape == (1, len(texts)), key
+        assert [str(c[0]) if c.size else "" for c in cell[0]] == texts, key
+    assert want["state_units"] == ["rad", "rad", "rad/s", "rad/s"]
+    assert "A" not in m  # A is the plant's Jacobian in linear.h5; the predictor matrix is Phi - H C
+    assert np.array_equal(np.moveaxis(m["Phi_minus_HC"], -1, 0), t.A)
+    # 1e-14: the same two-term products, summed in einsum's order rather than BLAS's
+    np.testing.assert_allclose(t.A, t.Phi - np.einsum("kij,kjl->kil", t.H, t.C), rtol=0, atol=1e-14 * np.abs(t.Phi).max())
+    assert "Phi_minus_HC = Phi - H C" in str(m["readme"][0])
+
+
 def test_json_loads_back_to_the_artifact_exactly(ibm, tmp_path):
     (path,) = export_controller(ibm["controller"], "json", tmp_path).paths
     doc = json.loads(path.read_text())
@@ -202,7 +221,9 @@ def test_json_loads_back_to_the_artifact_exactly(ibm, tmp_path):
         for k in ("t_samples", "u_nominal", "y_nominal", "x_nominal", "dxhat0", "Phi", "Gamma", "C", "L", "H"):
             assert np.array_equal(np.array(doc[k]), f[k][()]), k
     t = read_controller(ibm["controller"])
-    assert np.array_equal(np.array(doc["F"]), t.F) and np.array_equal(np.array(doc["A"]), t.A)
+    assert np.array_equal(np.array(doc["F"]), t.F) and np.array_equal(np.array(doc["Phi_minus_HC"]), t.A)
+    assert "A" not in doc  # A is the plant's Jacobian in linear.h5; this is Phi - H C
+    assert doc["state_units"] == ["rad", "rad", "rad/s", "rad/s"] and doc["input_units"] == ["N m", "N m"]
     assert doc["layout"] == "time-first" and (doc["N"], doc["n"], doc["m"], doc["p"]) == (20, 4, 2, 2)
     assert doc["sample_time"] == t.sample_time and doc["state_names"][0] == "theta1"
     assert "xhat = F[k] * xhat + H[k] * (y - y_nominal[k])" in doc["readme"]

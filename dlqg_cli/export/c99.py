@@ -94,11 +94,11 @@ def _initializer(a: NDArray, precision: str, indent: int = 0) -> str:
 _TABLE_DOC = {
     "u0": "nominal input u0_k", "y0": "nominal output y0_k", "L": "regulator gain L_k (u_k = u0_k - L_k xhat_k)",
     "H": "predictor gain H_k", "dxhat0": "xhat_0 = xbar_0 - x0(t_0)",
-    "F": "F_k = Phi_k - Gamma_k L_k - H_k C_k", "A": "A_k = Phi_k - H_k C_k", "Gamma": "input matrix Gamma_k",
+    "F": "F_k = Phi_k - Gamma_k L_k - H_k C_k", "Phi_minus_HC": "Phi_k - H_k C_k", "Gamma": "input matrix Gamma_k",
     "u_limit": "saturation |u_i| <= u_limit_i", "hold_u0": "hold: u_eq with f(x_final, u_eq) = 0",
     "hold_y0": "hold: y_eq = g(x_final)", "hold_L": "hold: stationary regulator gain",
     "hold_H": "hold: stationary predictor gain", "hold_F": "hold: Phi - Gamma L - H C",
-    "hold_A": "hold: Phi - H C", "hold_Gamma": "hold: Gamma",
+    "hold_Phi_minus_HC": "hold: Phi - H C", "hold_Gamma": "hold: Gamma",
 }
 
 
@@ -106,8 +106,8 @@ def _dims(key: str, P: str) -> list[str]:
     n, m, p, N = f"{P}_N_STATES", f"{P}_N_INPUTS", f"{P}_N_OUTPUTS", f"{P}_N_SAMPLES"
     return {
         "u0": [N, m], "y0": [N, p], "L": [N, m, n], "H": [N, n, p], "dxhat0": [n], "F": [N, n, n],
-        "A": [N, n, n], "Gamma": [N, n, m], "u_limit": [m], "hold_u0": [m], "hold_y0": [p], "hold_L": [m, n],
-        "hold_H": [n, p], "hold_F": [n, n], "hold_A": [n, n], "hold_Gamma": [n, m],
+        "Phi_minus_HC": [N, n, n], "Gamma": [N, n, m], "u_limit": [m], "hold_u0": [m], "hold_y0": [p],
+        "hold_L": [m, n], "hold_H": [n, p], "hold_F": [n, n], "hold_Phi_minus_HC": [n, n], "hold_Gamma": [n, m],
     }[key]
 
 
@@ -119,8 +119,8 @@ def _law_comment(tables: ControllerTables, P: str) -> str:
         "  k < N:   u_k      = u0_k - L_k xhat_k" + ("    then clipped to |u_i| <= u_limit_i" if sat else ""),
     ]
     if sat:
-        lines += ["           xhat_k+1 = A_k xhat_k + Gamma_k (u_k - u0_k) + H_k (y_k - y0_k),"
-                  "  A_k = Phi_k - H_k C_k"]
+        lines += ["           xhat_k+1 = (Phi_k - H_k C_k) xhat_k + Gamma_k (u_k - u0_k) + H_k (y_k - y0_k)",
+                  "           (the tables Phi_minus_HC and Gamma)"]
     else:
         lines += ["           xhat_k+1 = F_k xhat_k + H_k (y_k - y0_k),  F_k = Phi_k - Gamma_k L_k - H_k C_k"]
     lines += ["           xhat_0   = dxhat_0 = xbar_0 - x0(t_0)"]
@@ -256,8 +256,9 @@ def _box(text: str) -> str:
 
 def _functions(name: str, P: str, real: str, sat: bool, hold: bool) -> str:
     n, m, p = f"{P}_N_STATES", f"{P}_N_INPUTS", f"{P}_N_OUTPUTS"
-    mats = ["u0", "y0", "L", "H"] + (["A", "Gamma"] if sat else ["F"])
-    rows = {"u0": "", "y0": "", "L": f"[{n}]", "H": f"[{p}]", "A": f"[{n}]", "Gamma": f"[{m}]", "F": f"[{n}]"}
+    mats = ["u0", "y0", "L", "H"] + (["Phi_minus_HC", "Gamma"] if sat else ["F"])
+    rows = {"u0": "", "y0": "", "L": f"[{n}]", "H": f"[{p}]", "Phi_minus_HC": f"[{n}]", "Gamma": f"[{m}]",
+            "F": f"[{n}]"}
 
     def select(arg: str, used: list[str]) -> str:
         """Checks, then pointers to this sample's tables (the time-varying ones, or the hold law after N)."""
@@ -317,10 +318,10 @@ int {name}_input(const {name}_state *s, {real} u[{m}])
     for (i = 0; i < {m}; ++i) du[i] -= u0[i];
     for (i = 0; i < {p}; ++i) dy[i] = y[i] - y0[i];
     for (i = 0; i < {n}; ++i) {{
-        {real} a = A[i][0] * s->xhat[0];
+        {real} a = Phi_minus_HC[i][0] * s->xhat[0];
         {real} g = Gamma[i][0] * du[0];
         {real} h = H[i][0] * dy[0];
-        for (j = 1; j < {n}; ++j) a += A[i][j] * s->xhat[j];
+        for (j = 1; j < {n}; ++j) a += Phi_minus_HC[i][j] * s->xhat[j];
         for (j = 1; j < {m}; ++j) g += Gamma[i][j] * du[j];
         for (j = 1; j < {p}; ++j) h += H[i][j] * dy[j];
         next[i] = (a + g) + h;

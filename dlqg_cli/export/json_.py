@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from ..artifacts import write_text_atomic
-from .tables import ControllerTables, readme_text
+from .tables import LABELS, ControllerTables, readme_text
 
 __all__ = ["json_document", "write_json"]
 
@@ -28,7 +28,7 @@ def json_document(tables: ControllerTables) -> dict[str, object]:
         "N": tables.N, "n": tables.n, "m": tables.m, "p": tables.p, "sample_time": tables.sample_time,
     }
     doc |= {k: np.asarray(v, dtype=float).tolist() for k, v in tables.arrays().items()}
-    doc |= {k: v for k, v in tables.names.items()}
+    doc |= {k: list(tables.names[k]) for k in LABELS if k in tables.names}
     return doc
 
 

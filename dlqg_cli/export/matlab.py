@@ -4,7 +4,9 @@ The arrays of :meth:`~.tables.ControllerTables.arrays`, the dimensions,
 the sample time and a ``readme`` char variable stating the update law, in
 MATLAB's layout: ``L`` is ``m x n x N`` and ``L(:,:,k)`` is ``L_{k-1}``;
 vectors over time are ``dim x N`` (``t_samples`` is ``1 x (N+1)``);
-constant vectors are columns.
+constant vectors are columns. The names and units of the states, inputs and
+outputs (``state_names``, ``state_units``, ...) are ``1 x n`` cell arrays of
+char (``c.state_units{2}``), one entry per column, an empty char for no unit.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..artifacts import atomic_path
-from .tables import TIME_FIRST, ControllerTables, readme_text
+from .tables import LABELS, TIME_FIRST, ControllerTables, readme_text
 
 __all__ = ["mat_arrays", "write_mat"]
 
@@ -31,11 +33,20 @@ def _matlab_layout(name: str, a: NDArray) -> NDArray:
     return a
 
 
+def _cell(texts: list[str]) -> NDArray:
+    """A ``1 x len`` cell array of char (an object array is what ``savemat`` writes as a cell)."""
+    out = np.empty((1, len(texts)), dtype=object)
+    for i, t in enumerate(texts):
+        out[0, i] = str(t)
+    return out
+
+
 def mat_arrays(tables: ControllerTables) -> dict[str, object]:
     """The variables of the .mat file, in MATLAB's layout."""
     out: dict[str, object] = {k: _matlab_layout(k, v) for k, v in tables.arrays().items()}
     out |= {"N": float(tables.N), "n": float(tables.n), "m": float(tables.m), "p": float(tables.p),
             "sample_time": float(tables.sample_time), "readme": readme_text(tables, "matlab")}
+    out |= {k: _cell(tables.names[k]) for k in LABELS if k in tables.names}
     return out
 
 

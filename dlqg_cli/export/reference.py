@@ -62,10 +62,12 @@ def run_controller(tables: ControllerTables, y: ArrayLike, dtype=np.float64) -> 
     for k in range(K):
         if k < N:
             u0, y0, L, H = cast["u0"][k], cast["y0"][k], cast["L"][k], cast["H"][k]
-            A, G, F = (cast["A"][k], cast["Gamma"][k], None) if lim is not None else (None, None, cast["F"][k])
+            A, G, F = ((cast["Phi_minus_HC"][k], cast["Gamma"][k], None) if lim is not None
+                       else (None, None, cast["F"][k]))
         else:
             u0, y0, L, H = cast["hold_u0"], cast["hold_y0"], cast["hold_L"], cast["hold_H"]
-            A, G, F = (cast["hold_A"], cast["hold_Gamma"], None) if lim is not None else (None, None, cast["hold_F"])
+            A, G, F = ((cast["hold_Phi_minus_HC"], cast["hold_Gamma"], None) if lim is not None
+                       else (None, None, cast["hold_F"]))
         u = u0 - _rowsum(L, xh)
         if lim is not None:
             u = np.where(u > lim, lim, np.where(u < -lim, -lim, u))

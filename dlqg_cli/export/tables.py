@@ -17,7 +17,9 @@ matrix, ``F_k = Phi_k - Gamma_k L_k - H_k C_k``::
 which costs ``n (n + p) + m n`` multiply-adds per sample (input and update
 together). With saturation the applied ``du_k`` must feed the predictor, so
 the update recomputes the unsaturated input (``m n``) and applies
-``A_k = Phi_k - H_k C_k`` and ``Gamma_k`` separately: ``n (n + m + p) + 2 m n``.
+``Phi_minus_HC_k = Phi_k - H_k C_k`` and ``Gamma_k`` separately: ``n (n + m + p) + 2 m n``.
+(The exported name says what the matrix is: ``A`` is the plant's Jacobian in
+the linearize artifact.)
 
 After ``k = N`` a design made with ``design.hold = true`` continues with the
 stationary law about ``x_final`` (the ``hold/`` group of the artifact, see
@@ -48,6 +50,7 @@ __all__ = [
     "check_c_name",
     "readme_text",
     "TIME_FIRST",
+    "LABELS",
     "C_KEYWORDS",
 ]
 
@@ -55,7 +58,11 @@ __all__ = [
 REQUIRED = ("t_samples", "u_nominal", "x_nominal", "y_nominal", "Phi", "Gamma", "C", "L", "H", "dxhat0")
 
 #: Arrays indexed by time along their first axis in :meth:`ControllerTables.arrays`.
-TIME_FIRST = ("t_samples", "u_nominal", "y_nominal", "x_nominal", "Phi", "Gamma", "C", "L", "H", "A", "F")
+TIME_FIRST = ("t_samples", "u_nominal", "y_nominal", "x_nominal", "Phi", "Gamma", "C", "L", "H", "Phi_minus_HC",
+              "F")
+
+#: The names, units and their keys in :attr:`ControllerTables.names` (and in the .mat and JSON files).
+LABELS = ("state_names", "input_names", "output_names", "state_units", "input_units", "output_units")
 
 C_KEYWORDS = frozenset(
     "auto break case char const continue default do double else enum extern float for goto if inline int "
@@ -102,7 +109,7 @@ class HoldTables:
     L : ndarray, shape (m, n)
     H : ndarray, shape (n, p)
     A : ndarray, shape (n, n)
-        ``Phi - H C``.
+        ``Phi - H C`` (exported as ``hold_Phi_minus_HC``).
     F : ndarray, shape (n, n)
         ``Phi - Gamma L - H C``.
     """
@@ -137,7 +144,8 @@ class ControllerTables:
     Phi, Gamma, C, L, H : ndarray
         Shapes (N, n, n), (N, n, m), (N, p, n), (N, m, n), (N, n, p).
     A : ndarray, shape (N, n, n)
-        ``Phi_k - H_k C_k``, computed exactly as :mod:`dlqg_cli.simulate` does.
+        ``Phi_k - H_k C_k``, computed exactly as :mod:`dlqg_cli.simulate` does (exported as
+        ``Phi_minus_HC``).
     F : ndarray, shape (N, n, n)
         ``Phi_k - Gamma_k L_k - H_k C_k``.
     u_limit : ndarray, shape (m,), or None
@@ -190,7 +198,7 @@ class ControllerTables:
 
     @property
     def saturated(self) -> bool:
-        """Whether the inputs are clipped (then the update needs ``A`` and ``Gamma``)."""
+        """Whether the inputs are clipped (then the update needs ``Phi - H C`` and ``Gamma``)."""
         return self.u_limit is not None
 
     @property
@@ -206,13 +214,13 @@ class ControllerTables:
         tabs: dict[str, NDArray] = {"u0": self.u_nominal, "y0": self.y_nominal, "L": self.L, "H": self.H,
                                     "dxhat0": self.dxhat0}
         if self.saturated:
-            tabs |= {"A": self.A, "Gamma": self.Gamma, "u_limit": self.u_limit}
+            tabs |= {"Phi_minus_HC": self.A, "Gamma": self.Gamma, "u_limit": self.u_limit}
         else:
             tabs["F"] = self.F
         if self.hold is not None:
             h = self.hold
             tabs |= {"hold_u0": h.u_eq, "hold_y0": h.y_eq, "hold_L": h.L, "hold_H": h.H}
-            tabs |= {"hold_A": h.A, "hold_Gamma": h.Gamma} if self.saturated else {"hold_F": h.F}
+            tabs |= {"hold_Phi_minus_HC": h.A, "hold_Gamma": h.Gamma} if self.saturated else {"hold_F": h.F}
         return tabs
 
     def table_bytes(self, precision: str = "double") -> int:
@@ -225,13 +233,14 @@ class ControllerTables:
         out = {
             "t_samples": self.t_samples, "u_nominal": self.u_nominal, "y_nominal": self.y_nominal,
             "x_nominal": self.x_nominal, "dxhat0": self.dxhat0, "Phi": self.Phi, "Gamma": self.Gamma,
-            "C": self.C, "L": self.L, "H": self.H, "A": self.A, "F": self.F,
+            "C": self.C, "L": self.L, "H": self.H, "Phi_minus_HC": self.A, "F": self.F,
         }
         if self.u_limit is not None:
             out["u_limit"] = self.u_limit
         if self.hold is not None:
-            for name in ("x_eq", "u_eq", "y_eq", "Phi", "Gamma", "C", "L", "H", "A", "F"):
+            for name in ("x_eq", "u_eq", "y_eq", "Phi", "Gamma", "C", "L", "H", "F"):
                 out[f"hold_{name}"] = getattr(self.hold, name)
+            out["hold_Phi_minus_HC"] = self.hold.A
         return out
 
 
@@ -305,8 +314,7 @@ def controller_tables(art: Artifact) -> ControllerTables:
     # exactly the products dlqg simulate forms (per k, the same BLAS call), so the tables agree to the bit
     A = np.stack([d["Phi"][k] - d["H"][k] @ d["C"][k] for k in range(N)])
     F = np.stack([A[k] - d["Gamma"][k] @ d["L"][k] for k in range(N)])
-    names = {k: list(art.attrs[k]) for k in ("state_names", "input_names", "output_names", "state_units",
-                                            "input_units", "output_units") if k in art.attrs}
+    names = {k: list(art.attrs[k]) for k in LABELS if k in art.attrs}
     return ControllerTables(
         t_samples=frozen(t), sample_time=float((t[-1] - t[0]) / N),
         **{k: frozen(d[k]) for k in shapes}, A=frozen(A), F=frozen(F),
@@ -335,13 +343,15 @@ def readme_text(tables: ControllerTables, layout: str) -> str:
         loop = "for k = 0 .. N-1  (sample k at time t_samples[k])"
         idx = "Time is the FIRST index: L[k] is the m x n gain of sample k; u_nominal[k], y_nominal[k]."
     u0, y0 = ix("u_nominal", ":,"), ix("y_nominal", ":,")
-    L, H, F, A, G = (ix(a, ":,:,") for a in ("L", "H", "F", "A", "Gamma"))
+    L, H, F, A, G = (ix(a, ":,:,") for a in ("L", "H", "F", "Phi_minus_HC", "Gamma"))
     lines = [
         f"Digital LQG compensator exported by dlqg {__version__} from {tables.source.name} "
         f"(method {tables.method or '?'}): N = {tables.N} samples of T = {tables.sample_time!r} s, "
         f"n = {tables.n} states, m = {tables.m} inputs, p = {tables.p} outputs.",
         idx,
         "xhat is the predicted deviation dxhat_k of the state from its nominal x0(t_k).",
+        "state_names, state_units, input_names, ... (where the design has them): one entry per state, input "
+        "or output, in the order of the rows; an empty unit is none.",
         f"Start: {xh0}.  {loop}:",
         f"  u    = {u0} - {L} * xhat;      apply u at t_k (zero-order hold): it needs no y of sample k",
     ]
@@ -353,13 +363,13 @@ def readme_text(tables: ControllerTables, layout: str) -> str:
         lines += ["  y    = the measurement at t_k",
                   f"  xhat = {F} * xhat + {H} * (y - {y0});"]
     lines += [
-        "F = Phi - Gamma L - H C and A = Phi - H C; the general update (also under saturation) is "
-        "xhat = A xhat + Gamma (u - u_nominal) + H (y - y_nominal).",
+        "F = Phi - Gamma L - H C and Phi_minus_HC = Phi - H C; the general update (also under saturation) is "
+        "xhat = Phi_minus_HC xhat + Gamma (u - u_nominal) + H (y - y_nominal).",
     ]
     if tables.hold is not None:
         lines += ["After the N samples the same law continues for ever with the stationary tables hold_L, hold_H, "
-                  "hold_F (hold_A, hold_Gamma), nominal input hold_u_eq and output hold_y_eq: it holds x_final = "
-                  "hold_x_eq (f(hold_x_eq, hold_u_eq) = 0)."]
+                  "hold_F (hold_Phi_minus_HC, hold_Gamma), nominal input hold_u_eq and output hold_y_eq: it holds "
+                  "x_final = hold_x_eq (f(hold_x_eq, hold_u_eq) = 0)."]
     else:
         lines += ["After the N samples the compensator ends (no hold law: design.hold = false)."]
     return "\n".join(lines)
