@@ -12,8 +12,12 @@ Every artifact carries, as root attributes (docs/mathematics.md, section 7):
                      one entry per input artifact: its path, stage and sha256
 ``n``, ``m``, ``p``  the model dimensions, checked against the config
 
-Datasets are stacked along their first axis (time or run) and carry a
-``units`` attribute where they have units; large ones are gzip-compressed.
+Datasets are stacked along their first axis (time or run); large ones are
+gzip-compressed. Those with units carry a ``units`` attribute: an array of
+strings (HDF5 variable-length UTF-8), one unit per column, i.e. per entry of
+the last axis (``x_nominal`` (N+1, n): n units, ``""`` for none), or a single
+unit that holds for every entry (``t_samples``: ``["s"]``). A unit may hold
+any text, commas included.
 
 Writes are atomic: the file is written under a temporary name in the target
 directory and renamed into place, so a failure leaves the previous file
@@ -138,7 +142,9 @@ class Artifact:
         Root attributes (strings, numbers, arrays; JSON-encoded values decoded).
     data : dict of str to ndarray
         Every dataset, by its path inside the file (``"runs/cost"``).
-    units : dict of str to str
+    units : dict of str to list of str
+        The ``units`` of each dataset that has them: one per column (entry
+        of the last axis), or one for every entry (:meth:`column_units`).
     sha256 : str
         Of the file's bytes, for the provenance of what is made from it.
     """
@@ -147,8 +153,15 @@ class Artifact:
     stage: str
     attrs: dict[str, Any]
     data: dict[str, NDArray]
-    units: dict[str, str] = field(default_factory=dict)
+    units: dict[str, list[str]] = field(default_factory=dict)
     sha256: str = ""
+
+    def column_units(self, name: str) -> list[str]:
+        """The unit of each column (entry of the last axis) of dataset ``name``; ``""`` for none."""
+        arr = self[name]
+        cols = arr.shape[-1] if arr.ndim else 1
+        units = self.units.get(name) or [""]
+        return list(units) * cols if len(units) == 1 else list(units)
 
     def __getitem__(self, name: str) -> NDArray:
         try:
@@ -213,7 +226,7 @@ def write_artifact(
     data: Mapping[str, ArrayLike],
     *,
     attrs: Mapping[str, Any] | None = None,
-    units: Mapping[str, str] | None = None,
+    units: Mapping[str, str | Sequence[str]] | None = None,
     config_toml: str = "",
     inputs: Sequence[Artifact] = (),
     command: str = "",
@@ -233,8 +246,11 @@ def write_artifact(
     attrs : mapping, optional
         Extra root attributes; lists of non-numbers and dicts are stored as
         JSON strings and decoded on reading.
-    units : mapping of str to str, optional
-        ``units`` attribute of each named dataset.
+    units : mapping of str to (str or sequence of str), optional
+        ``units`` of each named dataset: one unit for every entry (a str), or
+        one per column (a sequence as long as the dataset's last axis).
+        Stored as an array of strings either way; no units (``""``, or only
+        empty strings) store no attribute.
     config_toml : str
         The resolved config.
     inputs : sequence of Artifact
@@ -290,11 +306,39 @@ def write_artifact(
                 raise TypeError(f"dataset {name!r}: cannot store dtype {arr.dtype}")
             big = arr.size > _COMPRESS_ABOVE and arr.ndim > 0
             ds = f.create_dataset(name, data=arr, compression="gzip" if big else None, shuffle=big)
-            if units and units.get(name):
-                ds.attrs["units"] = units[name]
+            unit = _units_attribute(name, arr, units.get(name) if units else None)
+            if unit is not None:
+                ds.attrs.create("units", unit, dtype=h5py.string_dtype())
             if descriptions and descriptions.get(name):
                 ds.attrs["description"] = descriptions[name]
     return path
+
+
+def _units_attribute(name: str, arr: NDArray, unit: str | Sequence[str] | None) -> NDArray | None:
+    """The ``units`` attribute of dataset ``name``: a 1-D array of str, or None for no units."""
+    if unit is None:
+        return None
+    texts = [unit] if isinstance(unit, str) else [str(u) for u in unit]
+    if not any(texts):
+        return None
+    cols = arr.shape[-1] if arr.ndim else 1
+    if len(texts) not in (1, cols):
+        raise ValueError(f"dataset {name!r}: {len(texts)} units for {cols} columns (give 1 or {cols})")
+    return np.array(texts, dtype=object)
+
+
+def _read_units(path: Path, name: str, value: Any) -> list[str]:
+    """A ``units`` attribute as a list of str (a scalar string is one unit, for every entry)."""
+    if isinstance(value, bytes):
+        value = value.decode()
+    if isinstance(value, str):
+        return [value]
+    if isinstance(value, np.ndarray) and value.ndim == 1 and value.dtype.kind in "OSU":
+        out = [v.decode() if isinstance(v, bytes) else v for v in value.tolist()]
+        if all(isinstance(u, str) for u in out):
+            return out
+    raise ArtifactError(path, f"dataset '{name}' has a 'units' attribute of {type(value).__name__}, "
+                              "expected an array of strings")
 
 
 @contextmanager
@@ -617,7 +661,7 @@ def read_artifact(
                         value = np.array(obj.asstr()[()])
                     data[name] = value
                     if "units" in obj.attrs:
-                        units[name] = _decode_attr(obj.attrs["units"])
+                        units[name] = _read_units(path, name, obj.attrs["units"])
 
             f.visititems(visit)
     except ArtifactError:
@@ -629,5 +673,5 @@ def read_artifact(
             raise ArtifactError(path, f"missing dataset '{name}'")
     from .schema import validate
 
-    validate(path, found, attrs, data)
+    validate(path, found, attrs, data, units)
     return Artifact(path=path, stage=found, attrs=attrs, data=data, units=units, sha256=sha256_file(path))

@@ -38,10 +38,9 @@ DESIGN_DATASETS = ("t_samples", "u_nominal", "x_nominal", "x_nodes", "y_nominal"
 Progress = Callable[..., None] | None
 
 
-def column_units(units: Sequence[str]) -> str:
-    """One ``units`` attribute for a stacked vector: the unit, or one per column."""
-    units = list(units)
-    return units[0] if len(set(units)) == 1 else ", ".join(u or "-" for u in units)
+def column_units(units: Sequence[str]) -> list[str]:
+    """The ``units`` of a stacked vector: one per column (``""`` for none), whatever text a unit holds."""
+    return [str(u) for u in units]
 
 
 #: Config sections an input artifact must agree with, by the stage that made it:

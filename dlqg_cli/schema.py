@@ -243,14 +243,25 @@ def _check_data(path: Any, name: str, arr: np.ndarray, spec: Data, dims: dict[st
                               f"{flat[i]:g}")
 
 
-def validate(path: Any, stage: str, attrs: Mapping[str, Any], data: Mapping[str, np.ndarray]) -> None:
+def validate(path: Any, stage: str, attrs: Mapping[str, Any], data: Mapping[str, np.ndarray],
+             units: Mapping[str, list[str]] | None = None) -> None:
     """Check an artifact's attributes and datasets against the stage's schema.
+
+    ``units`` are the datasets' ``units`` attributes (any dataset's, listed or
+    not): each must hold one unit for every entry or one per column (entry
+    of the last axis).
 
     Raises
     ------
     ArtifactError
         Naming the file and the dataset or attribute, and what was expected.
     """
+    for name, unit in (units or {}).items():
+        arr = data.get(name)
+        cols = int(arr.shape[-1]) if isinstance(arr, np.ndarray) and arr.ndim else 1
+        if not isinstance(unit, list) or not all(isinstance(u, str) for u in unit) or len(unit) not in (1, cols):
+            raise _fail(path, f"dataset '{name}' has units {_show(unit)}, expected 1 unit or {cols} "
+                              f"(one per column of its last axis)")
     attr_specs = ATTRIBUTES.get(stage, {})
     for key in ("n", "m", "p", "substeps", "runs"):  # the dimensions first: every shape needs them
         if key in attr_specs and key in attrs:

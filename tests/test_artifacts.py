@@ -28,7 +28,7 @@ def test_round_trip_with_provenance(tmp_path):
     assert a.attrs["dlqg_stage"] == "scratch" and a.attrs["schema_version"] == SCHEMA_VERSION
     assert a.attrs["starts"] == [{"kind": "bang", "t_f": 1.2}]
     assert a.attrs["names"] == ["x1", "x2"] and a.attrs["converged"] is True
-    assert a.units["t_samples"] == "s"
+    assert a.units["t_samples"] == ["s"]
     created = dt.datetime.fromisoformat(a.attrs["created"])
     assert created.tzinfo is not None and abs((dt.datetime.now(dt.timezone.utc) - created).total_seconds()) < 60
     np.testing.assert_array_equal(a["Phi"], np.ones((4, 2, 2)))

@@ -55,7 +55,7 @@ def test_lti_plants_accept_names_and_units(tmp_path):
     from dlqg_cli.artifacts import read_artifact
 
     art = read_artifact(tmp_path / "t.h5", "optimize")
-    assert art.attrs["state_names"] == ["position", "velocity"] and art.units["x_nodes"] == "m, m/s"
+    assert art.attrs["state_names"] == ["position", "velocity"] and art.units["x_nodes"] == ["m", "m/s"]
     # own outputs of a plant without [output]
     plain = open(LTI).read().split("[output]")[0] + 'output_names = ["p1", "p2"]\noutput_units = ["m", "m/s"]\n'
     (tmp_path / "own.toml").write_text(plain)
