@@ -575,7 +575,7 @@ def parse_config(
 _UNPRINTABLE = frozenset({"Cc", "Cf", "Zl", "Zp", "Cs"})
 
 
-def _check_labels(model: Any, kind: str) -> None:
+def _check_labels(model: Any, kind: str, prefix: str = "model") -> None:
     """Refuse names and units holding characters that are not printable text.
 
     They label plots and tables and are copied into exported files (C
@@ -591,8 +591,10 @@ def _check_labels(model: Any, kind: str) -> None:
                 bad = next((c for c in label if unicodedata.category(c) in _UNPRINTABLE), None)
                 if bad is None:
                     continue
-                key = f"model.{attr}" if kind == "lti" else "model.kind"
-                where = f"{attr}[{i}]" if kind == "lti" else f"{kind}: {attr}[{i}]"
+                if kind == "lti":  # a key of the config
+                    key, where = f"{prefix}.{attr}", f"{attr}[{i}]"
+                else:  # an attribute of the model's code
+                    key, where = ("model.kind" if prefix == "model" else prefix), f"{kind}: {attr}[{i}]"
                 raise ConfigError(f"{where} = {label!r} contains U+{ord(bad):04X}, a control or format "
                                   "character: names and units must be printable text", key=key)
 
@@ -680,6 +682,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
             merged = resolve_model_params(kind, {**params, **simulation["plant"]}, prefix="simulation.plant")
             simulation["plant"] = {k: merged[k] for k in simulation["plant"]}
             sim_model = build_model(kind, merged, base_dir)
+        _check_labels(sim_model, kind, "simulation.plant")
         # Without [output] the plant's own g is measured, so p must match too.
         own_output = output.measured is None and output.C is None
         if (sim_model.n, sim_model.m) != (n, m) or (own_output and sim_model.p != p):

@@ -210,7 +210,8 @@ def test_mat_has_the_names_and_units_and_names_phi_minus_hc_for_what_it_is(ibm, 
     assert "A" not in m  # A is the plant's Jacobian in linear.h5; the predictor matrix is Phi - H C
     assert np.array_equal(np.moveaxis(m["Phi_minus_HC"], -1, 0), t.A)
     # 1e-14: the same two-term products, summed in einsum's order rather than BLAS's
-    np.testing.assert_allclose(t.A, t.Phi - np.einsum("kij,kjl->kil", t.H, t.C), rtol=0, atol=1e-14 * np.abs(t.Phi).max())
+    HC = np.einsum("kij,kjl->kil", t.H, t.C)
+    np.testing.assert_allclose(t.A, t.Phi - HC, rtol=0, atol=1e-14 * np.abs(t.Phi).max())
     assert "Phi_minus_HC = Phi - H C" in str(m["readme"][0])
 
 

@@ -161,6 +161,15 @@ def test_control_characters_in_lti_names_and_units_are_a_config_error(key, value
     assert msg.startswith(f"lti.toml: model.{key}: {key}[") and "control or format character" in msg
 
 
+def test_control_characters_in_the_simulated_plants_units_are_a_config_error():
+    text = LTI.read_text().replace("[simulation]", '[simulation.plant]\nstate_units = ["m", "m/s\\n"]\n\n'
+                                                   "[simulation]", 1)
+    with pytest.raises(ConfigError) as exc:
+        parse_config_text(text, "lti.toml")
+    assert exc.value.key == "simulation.plant.state_units"
+    assert "state_units[1] = 'm/s\\n' contains U+000A" in str(exc.value)
+
+
 def test_control_characters_in_a_user_models_units_are_a_config_error(tmp_path):
     mod = f"hostile_model_{uuid.uuid4().hex[:12]}"
     (tmp_path / f"{mod}.py").write_text(
