@@ -78,7 +78,7 @@ def test_the_controller_reads_as_a_labelled_dataset(made):
         # the values are the artifact's, selectable by name
         np.testing.assert_array_equal(ds["L"].sel(state="x2").values, art["L"][:, :, 1])
         assert ds["Gamma"].attrs["description"]
-        assert ds["t_samples"].attrs["units"] == "s"
+        assert list(np.atleast_1d(ds["t_samples"].attrs["units"])) == ["s"]
 
 
 def test_units_and_descriptions_are_variable_attributes(made):

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from .. import __version__
 from .tables import ControllerTables, check_c_name
 
-__all__ = ["CSource", "c_source", "RETURN_CODES"]
+__all__ = ["CSource", "c_source", "comment_text", "RETURN_CODES"]
 
 #: (suffix, value, meaning) of every return code; 0 is success.
 RETURN_CODES = (
@@ -50,6 +50,26 @@ class CSource:
     table_bytes: int
 
 
+def comment_text(text: str) -> str:
+    """``text`` made safe to paste into one line of a C ``/* ... */`` comment.
+
+    Names, units, the artifact's file name and its method come from files a
+    user (or an attacker) wrote; only the comments of the generated C show
+    them. The result is printable ASCII on one line: every other character
+    (newlines, other control characters, anything beyond ASCII) is written as
+    ``<U+XXXX>``, a backslash as ``<U+005C>`` (no line splice), and the pairs
+    ``*/``, ``/*`` and ``??`` (a trigraph's start) get a space between them,
+    so the text can neither end the comment, open a nested one (``-Wcomment``)
+    nor change a later line.
+    """
+    out = "".join(c if " " <= c <= "~" and c != "\\" else f"<U+{ord(c):04X}>" for c in str(text))
+    while True:
+        safe = out.replace("*/", "* /").replace("/*", "/ *").replace("??", "? ?")
+        if safe == out:
+            return out
+        out = safe
+
+
 def _literal(x: float, precision: str) -> str:
     if precision == "float":
         s = str(np.float32(x))  # shortest string that reads back to the same float
@@ -74,11 +94,11 @@ def _initializer(a: NDArray, precision: str, indent: int = 0) -> str:
 _TABLE_DOC = {
     "u0": "nominal input u0_k", "y0": "nominal output y0_k", "L": "regulator gain L_k (u_k = u0_k - L_k xhat_k)",
     "H": "predictor gain H_k", "dxhat0": "xhat_0 = xbar_0 - x0(t_0)",
-    "F": "F_k = Phi_k - Gamma_k L_k - H_k C_k", "A": "A_k = Phi_k - H_k C_k", "Gamma": "input matrix Gamma_k",
+    "F": "F_k = Phi_k - Gamma_k L_k - H_k C_k", "Phi_minus_HC": "Phi_k - H_k C_k", "Gamma": "input matrix Gamma_k",
     "u_limit": "saturation |u_i| <= u_limit_i", "hold_u0": "hold: u_eq with f(x_final, u_eq) = 0",
     "hold_y0": "hold: y_eq = g(x_final)", "hold_L": "hold: stationary regulator gain",
     "hold_H": "hold: stationary predictor gain", "hold_F": "hold: Phi - Gamma L - H C",
-    "hold_A": "hold: Phi - H C", "hold_Gamma": "hold: Gamma",
+    "hold_Phi_minus_HC": "hold: Phi - H C", "hold_Gamma": "hold: Gamma",
 }
 
 
@@ -86,8 +106,8 @@ def _dims(key: str, P: str) -> list[str]:
     n, m, p, N = f"{P}_N_STATES", f"{P}_N_INPUTS", f"{P}_N_OUTPUTS", f"{P}_N_SAMPLES"
     return {
         "u0": [N, m], "y0": [N, p], "L": [N, m, n], "H": [N, n, p], "dxhat0": [n], "F": [N, n, n],
-        "A": [N, n, n], "Gamma": [N, n, m], "u_limit": [m], "hold_u0": [m], "hold_y0": [p], "hold_L": [m, n],
-        "hold_H": [n, p], "hold_F": [n, n], "hold_A": [n, n], "hold_Gamma": [n, m],
+        "Phi_minus_HC": [N, n, n], "Gamma": [N, n, m], "u_limit": [m], "hold_u0": [m], "hold_y0": [p],
+        "hold_L": [m, n], "hold_H": [n, p], "hold_F": [n, n], "hold_Phi_minus_HC": [n, n], "hold_Gamma": [n, m],
     }[key]
 
 
@@ -99,8 +119,8 @@ def _law_comment(tables: ControllerTables, P: str) -> str:
         "  k < N:   u_k      = u0_k - L_k xhat_k" + ("    then clipped to |u_i| <= u_limit_i" if sat else ""),
     ]
     if sat:
-        lines += ["           xhat_k+1 = A_k xhat_k + Gamma_k (u_k - u0_k) + H_k (y_k - y0_k),"
-                  "  A_k = Phi_k - H_k C_k"]
+        lines += ["           xhat_k+1 = (Phi_k - H_k C_k) xhat_k + Gamma_k (u_k - u0_k) + H_k (y_k - y0_k)",
+                  "           (the tables Phi_minus_HC and Gamma)"]
     else:
         lines += ["           xhat_k+1 = F_k xhat_k + H_k (y_k - y0_k),  F_k = Phi_k - Gamma_k L_k - H_k C_k"]
     lines += ["           xhat_0   = dxhat_0 = xbar_0 - x0(t_0)"]
@@ -143,19 +163,20 @@ def c_source(tables: ControllerTables, name: str = "dlqg_controller", precision:
              else f"{p + m} subtractions (y - y0, u - u0) and {2 * m} comparisons (clip)")
     names = tables.names
     law = _law_comment(tables, P)
+    origin = comment_text(tables.source.name)  # a file name may hold anything but / and NUL
 
     def io_doc(kind: str) -> str:
         nm, un = names.get(f"{kind}_names"), names.get(f"{kind}_units")
         if not nm:
             return ""
-        return ", ".join(f"{a} [{b}]" if b else a for a, b in zip(nm, un or [""] * len(nm)))
+        return comment_text(", ".join(f"{a} [{b}]" if b else a for a, b in zip(nm, un or [""] * len(nm))))
 
     codes = "\n".join(f"#define {P}_{suffix} ({value})  /* {doc} */" if value < 0 else
                       f"#define {P}_{suffix} {value}  /* {doc} */" for suffix, value, doc in RETURN_CODES)
     header = f"""\
 /*
  * {name}.h -- digital LQG compensator exported by dlqg {__version__}
- * from {tables.source.name} (sha256 {tables.sha256[:16]}..., method {tables.method or "?"})
+ * from {origin} (sha256 {tables.sha256[:16]}..., method {comment_text(tables.method or "?")})
  *
 {_box(law)}
  *
@@ -218,7 +239,7 @@ int {name}_update({name}_state *s, const {real} y[{P}_N_OUTPUTS]);
     body = _functions(name, P, real, sat, hold)
     source = f"""\
 /*
- * {name}.c -- generated by dlqg {__version__} from {tables.source.name}; see {name}.h.
+ * {name}.c -- generated by dlqg {__version__} from {origin}; see {name}.h.
  * Tables are static const: they live in read-only memory (flash) on most targets.
  */
 #include <limits.h>
@@ -235,8 +256,9 @@ def _box(text: str) -> str:
 
 def _functions(name: str, P: str, real: str, sat: bool, hold: bool) -> str:
     n, m, p = f"{P}_N_STATES", f"{P}_N_INPUTS", f"{P}_N_OUTPUTS"
-    mats = ["u0", "y0", "L", "H"] + (["A", "Gamma"] if sat else ["F"])
-    rows = {"u0": "", "y0": "", "L": f"[{n}]", "H": f"[{p}]", "A": f"[{n}]", "Gamma": f"[{m}]", "F": f"[{n}]"}
+    mats = ["u0", "y0", "L", "H"] + (["Phi_minus_HC", "Gamma"] if sat else ["F"])
+    rows = {"u0": "", "y0": "", "L": f"[{n}]", "H": f"[{p}]", "Phi_minus_HC": f"[{n}]", "Gamma": f"[{m}]",
+            "F": f"[{n}]"}
 
     def select(arg: str, used: list[str]) -> str:
         """Checks, then pointers to this sample's tables (the time-varying ones, or the hold law after N)."""
@@ -296,10 +318,10 @@ int {name}_input(const {name}_state *s, {real} u[{m}])
     for (i = 0; i < {m}; ++i) du[i] -= u0[i];
     for (i = 0; i < {p}; ++i) dy[i] = y[i] - y0[i];
     for (i = 0; i < {n}; ++i) {{
-        {real} a = A[i][0] * s->xhat[0];
+        {real} a = Phi_minus_HC[i][0] * s->xhat[0];
         {real} g = Gamma[i][0] * du[0];
         {real} h = H[i][0] * dy[0];
-        for (j = 1; j < {n}; ++j) a += A[i][j] * s->xhat[j];
+        for (j = 1; j < {n}; ++j) a += Phi_minus_HC[i][j] * s->xhat[j];
         for (j = 1; j < {m}; ++j) g += Gamma[i][j] * du[j];
         for (j = 1; j < {p}; ++j) h += H[i][j] * dy[j];
         next[i] = (a + g) + h;
