@@ -344,7 +344,11 @@ def _coordinate(f: Any, dim: str, size: int, attrs: Mapping[str, Any]) -> NDArra
     t = np.asarray(f["t_samples"][()]) if "t_samples" in f else None
     names = {"state": "state_names", "input": "input_names", "output": "output_names", "method": "methods"}
     values: Any = None
-    if dim == "sample":
+    from .schema import COORDINATE_DATASETS
+
+    if dim in COORDINATE_DATASETS and COORDINATE_DATASETS[dim] in f:
+        values = f[COORDINATE_DATASETS[dim]][()]
+    elif dim == "sample":
         values = t
     elif dim == "interval" and t is not None:
         values = t[:-1]

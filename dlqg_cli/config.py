@@ -130,6 +130,11 @@ KEYS: dict[str, dict[str, Key]] = {
         "hold": _k("bool", False, "append the stationary digital LQG that holds trajectory.x_final after t_f "
                                   "(x_final must be an equilibrium)"),
     },
+    "analysis": {
+        "window": _k("int", None, "samples per window of the controllability and reconstructibility analysis "
+                                  "(default 2 n)"),
+        "rtol": _k("float+", 1e-8, "a window is lost where its smallest scaled singular value is below this"),
+    },
     "simulation": {
         "runs": _k("int", 1000, "number of Monte-Carlo runs"),
         "seed": _k("int", 0, "seed of the random number generator"),
@@ -159,7 +164,7 @@ KEYS: dict[str, dict[str, Key]] = {
 _INT_MIN = {
     "trajectory.segments": 1, "trajectory.substeps": 1, "trajectory.max_segments": 1,
     "trajectory.starts": 1, "simulation.runs": 1, "simulation.seed": 0,
-    "linearize.substeps": 1, "simulation.store_runs": 0, "simulation.chunk_size": 1, "simulation.noise_substeps": 1,
+    "linearize.substeps": 1, "analysis.window": 1, "simulation.store_runs": 0, "simulation.chunk_size": 1, "simulation.noise_substeps": 1,
     "simulation.workers": 1,
 }
 
@@ -248,6 +253,12 @@ class DesignConfig(_Section):
 
 
 @dataclass(frozen=True, eq=False)
+class AnalysisConfig(_Section):
+    window: int | None = None
+    rtol: float = 1e-8
+
+
+@dataclass(frozen=True, eq=False)
 class SimulationConfig(_Section):
     runs: int = 1000
     seed: int = 0
@@ -272,7 +283,8 @@ class BudgetConfig(_Section):
 
 _SECTION_TYPES = {
     "model": ModelConfig, "output": OutputConfig, "trajectory": TrajectoryConfig,
-    "noise": NoiseConfig, "cost": CostConfig, "linearize": LinearizeConfig, "design": DesignConfig, "simulation": SimulationConfig,
+    "noise": NoiseConfig, "cost": CostConfig, "linearize": LinearizeConfig, "design": DesignConfig,
+    "analysis": AnalysisConfig, "simulation": SimulationConfig,
     "budget": BudgetConfig,
 }
 
@@ -307,6 +319,7 @@ class Config(_Section):
     m: int
     p: int
     budget: BudgetConfig = field(default_factory=BudgetConfig)
+    analysis: AnalysisConfig = field(default_factory=AnalysisConfig)
     source: str = field(default="<config>", compare=False)
     base_dir: Path | None = field(default=None, compare=False)
 
@@ -348,7 +361,8 @@ class Config(_Section):
     def to_dict(self) -> dict[str, Any]:
         """Plain TOML-writable dict of the resolved config (``None`` values omitted)."""
         out: dict[str, Any] = {"model": {"kind": self.model.kind, **_plain(dict(self.model.params))}}
-        for name in ("output", "trajectory", "noise", "cost", "linearize", "design", "simulation", "budget"):
+        for name in ("output", "trajectory", "noise", "cost", "linearize", "design", "analysis", "simulation",
+                     "budget"):
             section = getattr(self, name)
             if section is None:
                 continue
@@ -637,6 +651,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
         sections["noise"]["x0_mean"] = sections["trajectory"]["x_initial"]
     linearize = _section("linearize", data.get("linearize", {}), n, m, p)
     design = _section("design", data.get("design", {}), n, m, p)
+    analysis = _section("analysis", data.get("analysis", {}), n, m, p)
     simulation = _section("simulation", data.get("simulation", {}), n, m, p)
     budget = _section("budget", data.get("budget", {}), n, m, p)
     if simulation["plant"] is not None:
@@ -668,6 +683,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
         cost=CostConfig(**sections["cost"]) if "cost" in sections else None,
         linearize=LinearizeConfig(**linearize),
         design=DesignConfig(**design),
+        analysis=AnalysisConfig(**analysis),
         simulation=SimulationConfig(**simulation),
         budget=BudgetConfig(**budget),
         n=n, m=m, p=p,

@@ -8,6 +8,7 @@ prints; progress goes through an optional callback.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -22,6 +23,7 @@ __all__ = [
     "optimize_file",
     "linearize_file",
     "design_file",
+    "analyze_file",
     "simulate_file",
     "simulation_problem",
     "SimulationProblem",
@@ -306,6 +308,10 @@ def design_file(
     if d.regulator_weights is not None:
         data["Qd"], data["Md"], data["Rd"] = d.regulator_weights
     descriptions = dataset_descriptions(method)
+    an = structure_analysis(cfg, lin, d.integrals)
+    d = dataclasses.replace(d, analysis=an)
+    data |= analysis_datasets(an)
+    descriptions |= ANALYSIS_DESCRIPTIONS
     if cfg.design.hold:  # the stationary law after t_f (dlqg_cli.hold), an optional group
         from .hold import hold_design
 
@@ -326,11 +332,88 @@ def design_file(
               "integral_error_max": float(np.max(ii.error)) if ii.error is not None and ii.error.size else None,
               "exact_intervals": int(np.sum(ii.exact)) if ii.exact is not None else None,
               "expected_cost_uncertainty": unc.get("expected_cost"), "L_uncertainty": unc.get("L"),
-              "H_uncertainty": unc.get("H"), "rtol": cfg.design.rtol, "accuracy_warning": warning or ""}
+              "H_uncertainty": unc.get("H"), "rtol": cfg.design.rtol, "accuracy_warning": warning or "",
+              "analysis_window": an.reachability.window, "analysis_rtol": an.rtol,
+              "analysis_warnings": an.messages()}
     path = write_artifact(output, "design", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
                           inputs=[lin], command=command, dims=(cfg.n, cfg.m, cfg.p),
                           descriptions=descriptions)
     return path, d
+
+
+def structure_analysis(cfg: Config, lin: Artifact, integrals: Any) -> Any:
+    """Controllability and reconstructibility of a linearization's sampled system (``[analysis]``).
+
+    ``integrals``: the design's :class:`~dlqg_cli.design.IntervalIntegrals`
+    of ``lin`` (its ``Phi`` and ``Gamma``). Scaled by ``cost.R0`` and
+    ``noise.Theta`` (:mod:`dlqg_cli.analysis`).
+
+    Raises
+    ------
+    ConfigError
+        ``analysis.window`` is longer than the horizon.
+    """
+    from .analysis import analyse
+
+    t = lin["t_samples"]
+    N = t.size - 1
+    window = cfg.analysis.window if cfg.analysis.window is not None else min(2 * cfg.n, N)
+    if window > N:
+        raise ConfigError(f"{window} intervals is longer than the horizon of {lin.path} (N = {N} intervals)",
+                          key="analysis.window", source=cfg.source)
+    s_grid = (lin["t_grid"].shape[1] - 1) // 2
+    return analyse(t, lin["t_grid"], lin["A"], lin["B"], lin["C"], integrals.Phi, integrals.Gamma,
+                   cfg.require("cost", "design").R0, cfg.require("noise", "design").Theta, s_grid,
+                   window=window, rtol=cfg.analysis.rtol)
+
+
+def analyze_file(cfg: Config, linear: str | Path) -> Any:
+    """``dlqg analyze``: the structure analysis of a linearization, without designing.
+
+    The sampled system's ``Phi`` and ``Gamma`` are the design's interval
+    integrals of ``linear`` (exact where time-invariant), so the figures equal
+    those ``dlqg design`` stores. Returns the
+    :class:`~dlqg_cli.analysis.StructureAnalysis`.
+    """
+    from .design import interval_integrals
+
+    cost = cfg.require("cost", "analyze")
+    cfg.require("noise", "analyze")
+    lin = read_input(linear, "linearize", cfg, ("t_samples", "t_grid", "A", "B", "C"))
+    t_grid = lin["t_grid"]
+    n = cfg.n
+    ii = interval_integrals(lin["t_samples"], t_grid, lin["A"], lin["B"], np.zeros((n, n)), cost.R0,
+                            np.zeros((n, n)), (t_grid.shape[1] - 1) // 2)
+    return structure_analysis(cfg, lin, ii)
+
+
+#: The ``analysis/`` group of a design artifact: what each dataset holds.
+ANALYSIS_DESCRIPTIONS = {
+    "analysis/t_start": "start t_k of each window [t_k, t_k+J] of the analysis, s",
+    "analysis/t_end": "end t_k+J of each window, s",
+    **{f"analysis/{kind}/{name}": f"{text} ({kind})" for kind in ("reachability", "reconstructibility")
+       for name, text in (
+           ("sampled", "Gramian of the sampled linearization over each window"),
+           ("continuous", "Gramian of its continuous counterpart over each window"),
+           ("sigma", "smallest scaled singular value of the sampled Gramian, per window"),
+           ("sigma_continuous", "smallest scaled singular value of the continuous Gramian, per window"),
+           ("cond", "condition number of the scaled sampled Gramian, per window"),
+           ("cond_continuous", "condition number of the scaled continuous Gramian, per window"),
+           ("horizon", "Gramian of the sampled linearization over the whole horizon [t_0, t_N]"),
+           ("horizon_continuous", "Gramian of the continuous counterpart over the whole horizon"))},
+}
+
+
+def analysis_datasets(an: Any) -> dict[str, Any]:
+    """The ``analysis/`` group of a design artifact (:data:`ANALYSIS_DESCRIPTIONS`)."""
+    w = an.reachability
+    out: dict[str, Any] = {"analysis/t_start": w.t_start, "analysis/t_end": w.t_end}
+    for kind in ("reachability", "reconstructibility"):
+        wa = getattr(an, kind)
+        out |= {f"analysis/{kind}/{name}": getattr(wa, name) for name in (
+            "sampled", "continuous", "sigma", "sigma_continuous", "cond", "cond_continuous", "horizon",
+            "horizon_continuous")}
+    return out
 
 
 @dataclass(frozen=True)

@@ -74,6 +74,14 @@ DATASETS: dict[str, dict[str, Data]] = {
         "Lambda": Data(("N", "m", "m"), optional=True),
         # the integrals' error estimate per interval (0 where exact); an estimate may be inf
         "integral_error": Data(("N",), optional=True, finite=False),
+        # controllability and reconstructibility over W windows (dlqg_cli.analysis)
+        "analysis/t_start": Data(("W",), optional=True, increasing=True),
+        "analysis/t_end": Data(("W",), optional=True, increasing=True),
+        **{f"analysis/{kind}/{name}": Data(shape, optional=True, finite=not name.startswith("cond"))
+           for kind in ("reachability", "reconstructibility")
+           for name, shape in (("sampled", ("W", "n", "n")), ("continuous", ("W", "n", "n")), ("sigma", ("W",)),
+                               ("sigma_continuous", ("W",)), ("cond", ("W",)), ("cond_continuous", ("W",)),
+                               ("horizon", ("n", "n")), ("horizon_continuous", ("n", "n")))},
     },
     "simulate": {
         **_TIME, **_NOMINAL, "t_nodes": Data(("K",), increasing=True),
@@ -116,7 +124,10 @@ ATTRIBUTES: dict[str, dict[str, Attr]] = {
                "L_uncertainty": Attr("float", optional=True, finite=False),
                "H_uncertainty": Attr("float", optional=True, finite=False),
                "expected_cost_uncertainty": Attr("float", optional=True, finite=False),
-               "accuracy_warning": Attr("str", optional=True)},
+               "accuracy_warning": Attr("str", optional=True),
+               "analysis_window": Attr("int", optional=True, minimum=1),
+               "analysis_rtol": Attr("float", optional=True, minimum=0.0),
+               "analysis_warnings": Attr("names:*", optional=True)},
     "simulate": {
         **_COMMON, "method": Attr("str", optional=True), "runs": Attr("int", minimum=1),
         "seed": Attr("int", minimum=0), "open_loop": Attr("bool"), "noise_substeps": Attr("int", minimum=1),
@@ -329,7 +340,11 @@ def check_finite_output(stage: str, data: Mapping[str, Any], attrs: Mapping[str,
 #: named dimensions with coordinates). A symbol repeated in one shape, as in a square
 #: matrix, names its second axis ``<dimension>_col``.
 DIMENSIONS = {"N+1": "sample", "N": "interval", "K": "node", "G": "grid_point", "n": "state", "m": "input",
-              "p": "output", "R": "run", "S": "stored_run", "P": "point", "M": "method"}
+              "p": "output", "R": "run", "S": "stored_run", "P": "point", "M": "method",
+              "W": "window"}
+
+#: Dimensions whose coordinate is one of the stage's own datasets.
+COORDINATE_DATASETS = {"window": "analysis/t_start"}
 
 #: Every dataset :func:`dimension_names` may add as a coordinate, and what it holds.
 COORDINATES = {
@@ -342,6 +357,7 @@ COORDINATES = {
     "output": "output names", "output_col": "output names (a matrix's second axis)",
     "run": "Monte-Carlo run index", "stored_run": "index of a run whose signals are stored",
     "method": "design method",
+    "window": "start time t_k of each window of the controllability analysis, s",
 }
 
 # the hold law of a design (design.hold): one sample time about the held state

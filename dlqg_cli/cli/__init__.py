@@ -57,7 +57,7 @@ def _main(
 
 # Subcommands register themselves on import, in pipeline order (the order of
 # `dlqg --help`); their modules import nothing heavy.
-from . import optimize_cmd, linearize_cmd, design_cmd, simulate_cmd, export_cmd, report_cmd, run_cmd, sweep_cmd, sweep_merge_cmd, config_cmd  # noqa: E402,F401,I001
+from . import optimize_cmd, linearize_cmd, analyze_cmd, design_cmd, simulate_cmd, export_cmd, report_cmd, run_cmd, sweep_cmd, sweep_merge_cmd, config_cmd  # noqa: E402,F401,I001
 
 
 def main() -> None:

@@ -15,7 +15,7 @@ import shlex
 import sys
 import warnings
 from pathlib import Path
-from typing import Annotated, Any, Callable, Optional
+from typing import Annotated, Any, Callable, Optional, Sequence
 
 import typer
 
@@ -216,6 +216,22 @@ def stderr_console():
         return Console(stderr=True)
     columns = os.environ.get("COLUMNS", "")
     return Console(stderr=True, width=int(columns) if columns.isdigit() and int(columns) > 0 else PIPE_WIDTH)
+
+
+def stdout_table(title: str, columns: Sequence[str], rows: Sequence[Sequence[str]]) -> None:
+    """A command's product as a rich table on stdout (the first column left, numbers right)."""
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title, title_justify="left")
+    for i, col in enumerate(columns):
+        table.add_column(col, justify="left" if i == 0 else "right", overflow="fold")
+    for row in rows:
+        table.add_row(*row)
+    if sys.stdout.isatty():
+        Console().print(table)
+    else:
+        Console(width=PIPE_WIDTH).print(table)
 
 
 #: How often a log (stderr not a terminal) gets a line from a long stage, s: often enough to show

@@ -51,4 +51,6 @@ def design_command(
                           command=command_line(ctx))
     stderr_console().print(f"design {d.method}: expected cost {d.expected_cost:.6g}")
     warn(d.accuracy_warning(cfg.design.rtol))
+    for line in d.analysis.messages():
+        warn(f"design: {line}")
     emit({"design": path}, json_, {"method": d.method, "expected_cost": d.expected_cost})

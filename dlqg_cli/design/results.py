@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from ..analysis import StructureAnalysis
 
 __all__ = ["IntervalIntegrals", "MomentResult", "Design", "INTEGRAL_NAMES", "dataset_descriptions"]
 
@@ -158,6 +162,10 @@ class Design:
     expected_cost_closed : float or None
         The closed formula of docs/mathematics.md 5.5 (``digital`` only; equals
         ``expected_cost`` to round-off).
+    analysis : StructureAnalysis or None
+        Controllability and reconstructibility of the sampled linearization the
+        design is built on (:func:`dlqg_cli.analysis.analyse`), set by the
+        design stage.
     moments : MomentResult
         Per-sample moments behind ``expected_cost``.
     dx0_mean : ndarray, shape (n,)
@@ -189,6 +197,7 @@ class Design:
     dx0_mean: NDArray
     uncertainty: dict = field(default_factory=dict)
     regulator_weights: tuple | None = None
+    analysis: "StructureAnalysis | None" = None
 
     @property
     def integral_error(self) -> NDArray | None:

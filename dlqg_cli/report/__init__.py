@@ -97,7 +97,8 @@ def start_figure_worker() -> FigureWorker | None:
 #: The order :func:`draw_figures` draws in; :func:`.processes.render` gives every second one to its second
 #: process. Measured CPU of each (IBM report, s, median of 5): states 0.14, states_band 0.14, cost 0.055
 #: against inputs 0.08, gains 0.13, open_loop 0.12: halves of 0.33-0.34 s each.
-DRAW_ORDER = ("states.png", "inputs.png", "states_band.png", "gains.png", "cost.png", "open_loop.png")
+DRAW_ORDER = ("states.png", "inputs.png", "states_band.png", "gains.png", "structure.png", "cost.png",
+              "open_loop.png")
 
 
 def draw_figures(inputs: ReportInputs, outdir: Path, processes: int) -> None:
@@ -107,7 +108,8 @@ def draw_figures(inputs: ReportInputs, outdir: Path, processes: int) -> None:
 
     prepare_figures()
     plan = {p.name: p for p in figure_plan(inputs)}
-    order = [plan[name] for name in DRAW_ORDER if name in plan]
+    # every planned figure is drawn; DRAW_ORDER only orders them (a figure it does not name comes last)
+    order = sorted(plan.values(), key=lambda p: DRAW_ORDER.index(p.name) if p.name in DRAW_ORDER else len(DRAW_ORDER))
     render([lambda p=p: save_figure(p.draw(), outdir / p.name) for p in order], processes=processes)
 
 

@@ -24,7 +24,8 @@ from .inputs import ReportInputs, model_name, names, units
 __all__ = ["PlannedFigure", "figure_plan", "FIGURE_NAMES"]
 
 #: Every file name a report may write (a re-run removes those it no longer makes).
-FIGURE_NAMES = ("states.png", "states_band.png", "inputs.png", "open_loop.png", "gains.png", "cost.png")
+FIGURE_NAMES = ("states.png", "states_band.png", "inputs.png", "open_loop.png", "gains.png", "structure.png",
+                "cost.png")
 
 
 @dataclass(frozen=True)
@@ -170,6 +171,29 @@ def _gains(d: Artifact):
     return fig
 
 
+#: Where a smallest scaled singular value of 0 is drawn on the log axis (below any round-off).
+_SIGMA_FLOOR = 1e-18
+
+
+def _structure(d: Artifact):
+    """Smallest scaled singular values over time: sampled (solid) against continuous (broken), per window."""
+    fig, axes = grid(2, f"Controllability and reconstructibility of the sampled linearization, {model_name(d)} "
+                        f"model ({int(d.attrs['analysis_window'])}-sample windows)", legend_rows=1,
+                     xlabel="window start t_k [s]")
+    t = d["analysis/t_start"]
+    rtol = float(d.attrs["analysis_rtol"])
+    for ax, kind in zip(axes, ("reachability", "reconstructibility")):
+        for name, style, label in (("sigma", "C0-", "sampled"), ("sigma_continuous", "k--", "continuous")):
+            sigma = np.maximum(d[f"analysis/{kind}/{name}"], _SIGMA_FLOOR)
+            ax.plot(t, sigma, style, lw=1.3, marker="o" if name == "sigma" else None, ms=2.5, label=label)
+        ax.axhline(rtol, color="C3", ls=":", lw=1.2, label=f"analysis.rtol = {rtol:g}")
+        log_scale(ax, "y")
+        ax.set_ylabel(f"{kind}: smallest scaled s.v.")
+    decorate(axes)
+    figure_legend(fig, axes[0])
+    return fig
+
+
 def _cost(c: Artifact, o: Artifact | None):
     cost = c["runs/cost"]
     fig, axes = grid(1, "", panel=(5.4, 2.9), sharex=False, legend_rows=2, xlabel="true cost J (eq. 9) of one run")
@@ -221,6 +245,13 @@ def figure_plan(inputs: ReportInputs) -> list[PlannedFigure]:
                                   "The time-varying gains computed off-line: du_k = -L_k dxhat_k and the "
                                   "one-step-ahead predictor gain H_k, held over each sampling interval.",
                                   lambda: _gains(d)))
+    if d is not None and "analysis/t_start" in d:
+        plan.append(PlannedFigure("structure.png", "Controllability and reconstructibility",
+                                  "Smallest scaled singular value of the reachability and reconstructibility "
+                                  "Gramians of each window of the sampled linearization (solid) and of its "
+                                  "continuous counterpart (broken): 0 (drawn at 1e-18) where a direction of the "
+                                  "state cannot be reached or seen; units do not change it.",
+                                  lambda: _structure(d)))
     plan.append(PlannedFigure("cost.png", "Cost distribution",
                               "Distribution of the true continuous-time cost (eq. 9) over the runs, "
                               "its mean, and the design's linear prediction.", lambda: _cost(c, o)))
