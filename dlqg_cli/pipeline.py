@@ -317,6 +317,9 @@ def design_file(
     units = {k: lin.units[k] for k in ("t_samples", "u_nominal", "x_nominal", "x_nodes", "y_nominal")
              if k in lin.units}
     units |= {"dxhat0": units.get("x_nominal", ""), "dx_mean_predicted": units.get("x_nominal", "")}
+    if cfg.design.hold:
+        units |= {"hold/x_eq": units.get("x_nominal", ""), "hold/u_eq": units.get("u_nominal", ""),
+                  "hold/y_eq": units.get("y_nominal", ""), "hold/sample_time": "s"}
     attrs = {k: lin.attrs[k] for k in ("state_names", "input_names", "output_names", "state_units",
                                        "input_units", "output_units") if k in lin.attrs}
     unc = d.uncertainty
@@ -461,6 +464,10 @@ def simulate_file(
         "plant_differs": bool(sim.plant), "noise_differs": noise_differs,
         "Xi_convention": noise.Xi_convention, "engine": res.engine,
     }
+    if hold is not None:  # the horizon runs on past t_f: say where and for how long
+        N = ctrl["t_samples"].size - 1
+        attrs |= {"hold_samples": int(hold[1]), "hold_start": float(res.t_samples[N]),
+                  "hold_time": float(res.t_samples[-1] - res.t_samples[N]), "hold_time_units": "s"}
     path = write_artifact(output, "simulate", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
                           inputs=[ctrl], command=command, dims=(cfg.n, cfg.m, cfg.p))
     return path, res

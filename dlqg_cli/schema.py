@@ -126,6 +126,9 @@ ATTRIBUTES: dict[str, dict[str, Attr]] = {
         "plant_overrides": Attr("json"),
         "Xi_convention": Attr("str", optional=True), "engine": Attr("str", optional=True),
         "noise_differs": Attr("json", optional=True), "plant_differs": Attr("bool", optional=True),
+        # simulate --hold-time: the last hold_samples samples (hold_time s from hold_start) run the hold law
+        "hold_samples": Attr("int", optional=True, minimum=1), "hold_start": Attr("float", optional=True),
+        "hold_time": Attr("float", optional=True, minimum=0.0), "hold_time_units": Attr("str", optional=True),
     },
 }
 

@@ -59,6 +59,17 @@ def _differences(c: Artifact) -> list[tuple[str, str]]:
     return rows
 
 
+def _horizon_rows(c: Artifact, t) -> list[tuple[str, str]]:
+    """Final time and samples; after ``simulate --hold-time`` the designed horizon and the hold apart."""
+    K = c.attrs.get("hold_samples")
+    if not isinstance(K, (int, np.integer)) or not 0 < K < t.size - 1:
+        return [("final time t_f", f"{_fmt(t[-1] - t[0], 7)} s"), ("samples N", str(t.size - 1))]
+    N = t.size - 1 - int(K)
+    return [("final time t_f", f"{_fmt(t[N] - t[0], 7)} s"), ("samples N", str(N)),
+            ("hold after t_f (stationary law)", f"{_fmt(t[-1] - t[N], 7)} s, {int(K)} samples"),
+            ("simulated horizon", f"{_fmt(t[-1] - t[0], 7)} s, {t.size - 1} samples")]
+
+
 def summary_rows(inputs: ReportInputs) -> list[tuple[str, str]]:
     """The summary table: (quantity, value) rows, values formatted for people."""
     c = inputs.closed
@@ -71,8 +82,7 @@ def summary_rows(inputs: ReportInputs) -> list[tuple[str, str]]:
     rows: list[tuple[str, str]] = [
         ("design method", str(c.attrs.get("method", "n/a"))),
         ("sample time", f"{_fmt(T.mean() * 1e3)} ms" + ("" if np.allclose(T, T[0]) else " (mean; not equidistant)")),
-        ("final time t_f", f"{_fmt(t[-1] - t[0], 7)} s"),
-        ("samples N", str(t.size - 1)),
+        *_horizon_rows(c, t),
         ("Monte-Carlo runs", str(c["runs/cost"].size)),
         *_differences(c),
         ("predicted expected cost (linear)", _fmt(c.attrs.get("predicted_cost"), 6)),
@@ -86,9 +96,11 @@ def summary_rows(inputs: ReportInputs) -> list[tuple[str, str]]:
     rows.append(("largest deviation incl. between samples, mean over runs", _quantities(sn, md.mean(axis=0), su)))
     rows.append(("largest deviation, worst run", _quantities(sn, md.max(axis=0), su)))
     peak = c["runs/peak_input"].max(axis=0)
-    bound = c.attrs.get("u_max")
+    # the actuator limit where the simulation clips the inputs, else the planning bound u_max
+    limit = c.attrs.get("u_limit")
+    bound = c.attrs.get("u_max") if limit is None else limit
     bound = None if bound is None else np.atleast_1d(np.asarray(bound, dtype=float))
-    rows.append(("peak input, worst run (bound)",
+    rows.append(("peak input, worst run (" + ("bound" if limit is None else "actuator limit") + ")",
                  ", ".join(f"{a} {_fmt(v, 4)}" + (f" ({_fmt(bound[i], 4)})" if bound is not None else "")
                            + (f" {u}" if u else "") for i, (a, v, u) in enumerate(zip(inn, peak, iu)))))
     if inputs.open is not None:
