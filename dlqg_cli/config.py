@@ -128,7 +128,7 @@ KEYS: dict[str, dict[str, Key]] = {
         "method": _k("str", "digital", "'digital' (the paper), 'discrete' or 'emulated'", choices=METHODS),
         "rtol": _k("float+", 1e-6, "warn when the predicted cost or a gain is uncertain beyond this (relative)"),
         "hold": _k("bool", False, "append the stationary digital LQG that holds trajectory.x_final after t_f "
-                                  "(x_final must be an equilibrium)"),
+                                  "(x_initial for objective='hold'; it must be an equilibrium)"),
     },
     "simulation": {
         "runs": _k("int", 1000, "number of Monte-Carlo runs"),
@@ -541,6 +541,23 @@ def _check_trajectory(t: dict[str, Any]) -> None:
         )
 
 
+def _check_hold_target(model: Any, t: dict[str, Any]) -> None:
+    """``design.hold`` holds ``x_final`` (``x_initial`` for objective = 'hold'): it must be there and at rest."""
+    from .equilibrium import equilibrium_input
+    from .errors import NumericalError
+
+    rest = t["objective"] == "hold"
+    target, key = (t["x_initial"], "trajectory.x_initial") if rest else (t["x_final"], "trajectory.x_final")
+    if target is None:
+        raise ConfigError("needs trajectory.x_final, the state to hold after t_f (objective = 'hold' holds "
+                          "x_initial instead)", key="design.hold")
+    try:  # at t_0; the design checks again at t_f (a time-varying model may not stay at rest)
+        equilibrium_input(model, target, 0.0, key=key)
+    except NumericalError as exc:
+        raise ConfigError(f"the hold needs {key.split('.')[1]} to be an equilibrium, but {exc}",
+                          key="design.hold") from None
+
+
 def parse_config(
     data: Mapping[str, Any],
     source: str = "<config>",
@@ -639,6 +656,8 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
     design = _section("design", data.get("design", {}), n, m, p)
     simulation = _section("simulation", data.get("simulation", {}), n, m, p)
     budget = _section("budget", data.get("budget", {}), n, m, p)
+    if design["hold"] and "trajectory" in sections:
+        _check_hold_target(model, sections["trajectory"])
     if simulation["plant"] is not None:
         if model_parameters(kind) is None:
             # user models: the factory judges the merged parameters

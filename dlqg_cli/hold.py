@@ -15,10 +15,16 @@ solutions of their discrete algebraic Riccati equations::
 (solved here by the structure-preserving doubling algorithm; the tests
 compare with scipy's ``solve_discrete_are`` and with the time-varying
 recursions run to convergence). The compensator after ``t_N`` is SPEC 5.4
-with these constant matrices about the nominal ``(x_final, u_eq, g(x_final))``;
-its deviation estimate carries over from the last sample unchanged, which
-attributes the nominal's terminal error ``x0(t_N) - x_final`` (the
-optimiser's, 1e-14 for the IBM arm) to the plant: the regulator removes it.
+with these constant matrices about the nominal ``(x_final, u_eq, g(x_final))``.
+The estimated *state* carries over at the switch: the deviation estimate,
+about ``x0(t_N)`` before and about ``x_final`` after, gains the nominal's
+terminal miss ``c = x0(t_N) - x_final`` (:attr:`HoldDesign.estimate_shift`),
+and so does the deviation itself. A nominal that reaches ``x_final``
+(a time-optimal or terminal-constrained one: 1e-14 for the IBM arm) has
+``c = 0``; one with a soft terminal weight misses, and the held loop then
+pulls the plant from ``x0(t_N)`` to ``x_final``: the simulation, the cost
+prediction (the moment propagation with ``dx_N`` shifted by ``c``) and the
+exported controllers all shift by the same ``c``.
 
 In steady state ``z = (dx, e)`` (``e = dx - dxhat``) has the covariance ``Z``
 of the discrete Lyapunov equation of SPEC 5.5's moment propagation; its
@@ -84,6 +90,9 @@ class HoldDesign:
         Stationary covariance of ``dx`` at the samples under this loop.
     cost_rate : float
         Expected cost (9) per second in steady state.
+    estimate_shift : ndarray, shape (n,)
+        ``x0(t_N) - x_eq``, the nominal's terminal miss: added to the
+        deviation estimate at the switch to the hold law.
     """
 
     x_eq: NDArray
@@ -106,12 +115,13 @@ class HoldDesign:
     H: NDArray
     dx_covariance: NDArray
     cost_rate: float
+    estimate_shift: NDArray
 
     _ARRAYS = ("x_eq", "u_eq", "y_eq", "Phi", "Gamma", "Qk", "Mk", "Rk", "Wk", "C", "Theta", "S", "L", "Lambda",
-               "P", "H", "dx_covariance")
+               "P", "H", "dx_covariance", "estimate_shift")
 
     DESCRIPTIONS = {
-        "x_eq": "the state held after t_f: trajectory.x_final", "u_eq": "the input that holds it, f(x_eq, u_eq) = 0",
+        "x_eq": "the state held after t_f: trajectory.x_final (x_initial for objective = 'hold')", "u_eq": "the input that holds it, f(x_eq, u_eq) = 0",
         "y_eq": "the output there, g(x_eq)", "Phi": "state transition of one sample time about x_eq (Van Loan)",
         "Gamma": "response to a unit input held over one sample time", "Qk": "interval integral int Phi' Q0 Phi dt",
         "Mk": "interval integral int Phi' Q0 Gamma dt", "Rk": "interval integral int (R0 + Gamma' Q0 Gamma) dt",
@@ -122,6 +132,8 @@ class HoldDesign:
         "H": "stationary one-step-ahead predictor gain",
         "dx_covariance": "stationary covariance of dx = x - x_eq at the samples under the held loop",
         "sample_time": "T of the hold law, s", "cost_rate": "expected cost (9) per second in steady state",
+        "estimate_shift": "x0(t_N) - x_eq, the nominal's terminal miss: added to the deviation estimate at the "
+                          "switch to the hold law (the estimated state carries over)",
     }
 
     def descriptions(self) -> dict[str, str]:
@@ -245,7 +257,8 @@ def stationary_covariance(Phi, Gamma, C, L, H, Wk, Theta) -> NDArray:
 
 # --------------------------------------------------------------------------- the design
 def hold_design(model, x_final: ArrayLike | None, sample_time: float, Q0: ArrayLike, R0: ArrayLike,
-                Xi: ArrayLike, Theta: ArrayLike, t: float = 0.0) -> HoldDesign:
+                Xi: ArrayLike, Theta: ArrayLike, t: float = 0.0, x_end: ArrayLike | None = None,
+                key: str = "trajectory.x_final") -> HoldDesign:
     """The stationary digital LQG about ``x_final`` at sample time ``T``.
 
     Parameters
@@ -253,7 +266,10 @@ def hold_design(model, x_final: ArrayLike | None, sample_time: float, Q0: ArrayL
     model : Model
         The design model (with its output map).
     x_final : array_like, shape (n,), or None
-        ``trajectory.x_final``.
+        The state to hold: ``trajectory.x_final`` (``x_initial`` for
+        ``objective = "hold"``, whose nominal rests there).
+    key : str
+        The config key of ``x_final``, named in errors.
     sample_time : float
     Q0, R0 : array_like
         Weights of the cost (9).
@@ -263,6 +279,9 @@ def hold_design(model, x_final: ArrayLike | None, sample_time: float, Q0: ArrayL
         Covariance of each sampled measurement error.
     t : float
         Time the model is evaluated at (``t_f``; models may depend on time).
+    x_end : array_like, shape (n,), optional
+        The nominal's state at ``t_N``, ``x0(t_N)`` (default: ``x_final``,
+        no miss); ``estimate_shift = x_end - x_final``.
 
     Raises
     ------
@@ -278,7 +297,7 @@ def hold_design(model, x_final: ArrayLike | None, sample_time: float, Q0: ArrayL
     if x_final is None:
         raise ConfigError("needs trajectory.x_final, the state to hold after t_f", key="design.hold")
     try:
-        eq = equilibrium_input(model, x_final, t, key="trajectory.x_final")
+        eq = equilibrium_input(model, x_final, t, key=key)
     except NumericalError as exc:
         raise ConfigError(f"the hold needs x_final to be an equilibrium, but {exc}", key="design.hold") from None
     x, u = np.array(eq.x), np.array(eq.u)
@@ -295,9 +314,12 @@ def hold_design(model, x_final: ArrayLike | None, sample_time: float, Q0: ArrayL
     P, H = stationary_predictor(Phi, C, Wk, Theta)
     Z = stationary_covariance(Phi, Gamma, C, L, H, Wk, Theta)
     cost_rate = (np.trace(S @ Wk) + np.trace(L.T @ Lam @ L @ P) + Vk) / sample_time
+    shift = np.zeros_like(x) if x_end is None else np.asarray(x_end, dtype=float) - x
+    if shift.shape != x.shape:
+        raise ValueError(f"x_end must have shape {x.shape}, got {shift.shape}")
     out = HoldDesign(x_eq=x, u_eq=u, y_eq=y, sample_time=float(sample_time), Phi=Phi, Gamma=Gamma, Qk=Qk, Mk=Mk,
                      Rk=Rk, Wk=Wk, Vk=Vk, C=C, Theta=Theta, S=S, L=L, Lambda=Lam, P=P, H=H,
-                     dx_covariance=Z[: x.size, : x.size], cost_rate=float(cost_rate))
+                     dx_covariance=Z[: x.size, : x.size], cost_rate=float(cost_rate), estimate_shift=shift)
     for k in HoldDesign._ARRAYS:
         a = getattr(out, k)
         if not np.all(np.isfinite(a)):
@@ -320,7 +342,10 @@ def hold_from_artifact(art) -> HoldDesign | None:
     """
     if not any(k in art for k in HOLD_DATASETS):
         return None
-    kw = {k: np.asarray(art[f"hold/{k}"], dtype=float) for k in HoldDesign._ARRAYS}
+    kw = {k: np.asarray(art[f"hold/{k}"], dtype=float) for k in HoldDesign._ARRAYS if k != "estimate_shift"}
+    # written by every design since the hold group has it; else the miss of the artifact's own nominal
+    kw["estimate_shift"] = (np.asarray(art["hold/estimate_shift"], dtype=float) if "hold/estimate_shift" in art
+                            else np.asarray(art["x_nominal"][-1], dtype=float) - kw["x_eq"])
     return HoldDesign(**kw, Vk=float(art["hold/Vk"]), sample_time=float(art["hold/sample_time"]),
                       cost_rate=float(art["hold/cost_rate"]))
 
@@ -337,8 +362,9 @@ def extend_compensator(comp, hold: HoldDesign, samples: int):
     """The compensator of ``dlqg simulate`` followed by ``samples`` samples of the hold law.
 
     The nominal after ``t_N`` is ``x_final`` (at every node), ``u_eq`` and
-    ``g(x_final)``; the matrices are the stationary ones. Returns a new
-    :class:`~dlqg_cli.simulate.Compensator`.
+    ``g(x_final)``; the matrices are the stationary ones; at ``t_N`` the
+    estimate gains ``hold.estimate_shift`` (the compensator's ``shift_sample``
+    is ``N``). Returns a new :class:`~dlqg_cli.simulate.Compensator`.
     """
     from .simulate import Compensator
 
@@ -360,6 +386,8 @@ def extend_compensator(comp, hold: HoldDesign, samples: int):
         L=np.concatenate([comp.L, rep(hold.L)]),
         H=np.concatenate([comp.H, rep(hold.H)]),
         dxhat0=comp.dxhat0,
+        shift_sample=comp.N,
+        estimate_shift=np.asarray(hold.estimate_shift, dtype=float),
     )
 
 

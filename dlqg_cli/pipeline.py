@@ -309,9 +309,11 @@ def design_file(
     if cfg.design.hold:  # the stationary law after t_f (dlqg_cli.hold), an optional group
         from .hold import hold_design
 
-        t = lin["t_samples"]
-        hd = hold_design(cfg.design_model(), cfg.trajectory.x_final, float((t[-1] - t[0]) / (t.size - 1)),
-                         cost.Q0, cost.R0, Xi, noise.Theta, float(t[-1]))
+        t, traj = lin["t_samples"], cfg.trajectory
+        rest = traj.objective == "hold"  # its nominal rests at x_initial: the hold keeps it there
+        hd = hold_design(cfg.design_model(), traj.x_initial if rest else traj.x_final,
+                         float((t[-1] - t[0]) / (t.size - 1)), cost.Q0, cost.R0, Xi, noise.Theta, float(t[-1]),
+                         x_end=lin["x_nominal"][-1], key="trajectory.x_initial" if rest else "trajectory.x_final")
         data |= hd.datasets()
         descriptions |= hd.descriptions()
     units = {k: lin.units[k] for k in ("t_samples", "u_nominal", "x_nominal", "x_nodes", "y_nominal")
@@ -319,7 +321,8 @@ def design_file(
     units |= {"dxhat0": units.get("x_nominal", ""), "dx_mean_predicted": units.get("x_nominal", "")}
     if cfg.design.hold:
         units |= {"hold/x_eq": units.get("x_nominal", ""), "hold/u_eq": units.get("u_nominal", ""),
-                  "hold/y_eq": units.get("y_nominal", ""), "hold/sample_time": "s"}
+                  "hold/y_eq": units.get("y_nominal", ""), "hold/sample_time": "s",
+                  "hold/estimate_shift": units.get("x_nominal", "")}
     attrs = {k: lin.attrs[k] for k in ("state_names", "input_names", "output_names", "state_units",
                                        "input_units", "output_units") if k in lin.attrs}
     unc = d.uncertainty
@@ -495,7 +498,7 @@ def _held_prediction(ctrl: Artifact, cfg: Config, hold: Any, samples: int, open_
     L = cat(ctrl["L"], hold.L)
     moments = expected_cost_moments(ii, np.zeros_like(L) if open_loop else L, cat(ctrl["H"], hold.H),
                                     cat(ctrl["C"], hold.C), cfg.noise.Theta, cfg.noise.Sigma0, ctrl["dxhat0"],
-                                    cfg.cost.F0)
+                                    cfg.cost.F0, estimate_shift=(ctrl["L"].shape[0], hold.estimate_shift))
     return float(moments.cost)
 
 

@@ -262,6 +262,6 @@ def test_hold_with_saturation_in_the_c(tmp_path):
 def test_every_hold_dataset_says_what_it_is(held):
     with h5py.File(held["controller"]) as f:
         names = [f"hold/{k}" for k in f["hold"]]
-        assert len(names) == 20
+        assert len(names) == 21
         for name in names:
             assert f[name].attrs["description"], name

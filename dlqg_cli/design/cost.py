@@ -105,6 +105,7 @@ def expected_cost_moments(
     Sigma0: ArrayLike,
     dx0_mean: ArrayLike,
     F0: ArrayLike,
+    estimate_shift: tuple[int, ArrayLike] | None = None,
 ) -> MomentResult:
     """Expected cost (9) of the sampled-data LQG loop for *any* gains, by moment propagation.
 
@@ -132,6 +133,11 @@ def expected_cost_moments(
     Sigma0 : array_like, shape (n, n)
     dx0_mean : array_like, shape (n,)
     F0 : array_like, shape (n, n)
+    estimate_shift : (int, array_like of shape (n,)), optional
+        ``(k0, c)``: the nominal changes at ``t_{k0}`` (a hold law taking
+        over) and both ``dx_{k0}`` and ``dxhat_{k0}`` gain ``c`` there
+        (``e`` does not change); interval ``k0`` and the rest start from the
+        shifted moments. The moments returned at ``k0`` are those before.
 
     Returns
     -------
@@ -179,19 +185,35 @@ def expected_cost_moments(
     Xk[n:, n:] = Sig0
     X[0] = Xk
     mu[0, :n] = mu0
+    k0, shift = -1, None
+    if estimate_shift is not None:
+        k0, shift = int(estimate_shift[0]), np.zeros(n2)
+        shift[:n] = np.asarray(estimate_shift[1], dtype=float)
+        if not 0 <= k0 < N or not np.all(np.isfinite(shift)):
+            raise ValueError(f"estimate_shift must be (k0, c) with 0 <= k0 < {N} and c finite, got {estimate_shift!r}")
+    for k in range(N):  # the mean recursion (a matvec per step)
+        mk = mu[k] + shift if k == k0 else mu[k]
+        mu[k + 1] = F[k] @ mk
+    Xs = X[:N].copy()  # the moments each interval starts from (shifted at k0)
     for k in range(N):
+        if k == k0:  # E (z + c)(z + c)' with c = (shift, 0)
+            Xk = Xk + np.outer(mu[k], shift) + np.outer(shift, mu[k]) + np.outer(shift, shift)
+            Xs[k] = Xk
         Xk = F[k] @ Xk @ Ft[k] + G[k]
         Xk = 0.5 * (Xk + Xk.T)
         X[k + 1] = Xk
-    for k in range(N):  # the mean recursion (kept separate: a matvec per step)
-        mu[k + 1] = F[k] @ mu[k]
+        if k + 1 < N:
+            Xs[k + 1] = Xk
+    mu_s = mu[:N].copy()
+    if k0 >= 0:
+        mu_s[k0] += shift
 
     # [dx; du] = T_k z_k,  T_k = [[I, 0], [-L_k, L_k]]
     T = np.zeros((N, n + m, n2))
     T[:, :n, :n] = np.eye(n)
     T[:, n:, :n] = -L
     T[:, n:, n:] = L
-    Y = T @ X[:N] @ np.swapaxes(T, 1, 2)  # E [dx; du][dx; du]'
+    Y = T @ Xs @ np.swapaxes(T, 1, 2)  # E [dx; du][dx; du]'
     Om = np.empty((N, n + m, n + m))
     Om[:, :n, :n] = ii.Qk
     Om[:, :n, n:] = ii.Mk
@@ -201,7 +223,7 @@ def expected_cost_moments(
     terminal = float(np.einsum("ij,ji->", F0, X[N, :n, :n]))
     if not (np.all(np.isfinite(stage)) and np.isfinite(terminal)):
         raise NumericalError("design: moment propagation produced non-finite values")
-    du_mean = np.einsum("kij,kj->ki", T[:, n:, :], mu[:N])
+    du_mean = np.einsum("kij,kj->ki", T[:, n:, :], mu_s)
     res = MomentResult(
         cost=float(stage.sum() + terminal),
         stage_cost=stage,

@@ -79,6 +79,7 @@ _TABLE_DOC = {
     "hold_y0": "hold: y_eq = g(x_final)", "hold_L": "hold: stationary regulator gain",
     "hold_H": "hold: stationary predictor gain", "hold_F": "hold: Phi - Gamma L - H C",
     "hold_A": "hold: Phi - H C", "hold_Gamma": "hold: Gamma",
+    "hold_shift": "hold: x0(t_N) - x_final, added to xhat by the update of sample N-1",
 }
 
 
@@ -87,7 +88,7 @@ def _dims(key: str, P: str) -> list[str]:
     return {
         "u0": [N, m], "y0": [N, p], "L": [N, m, n], "H": [N, n, p], "dxhat0": [n], "F": [N, n, n],
         "A": [N, n, n], "Gamma": [N, n, m], "u_limit": [m], "hold_u0": [m], "hold_y0": [p], "hold_L": [m, n],
-        "hold_H": [n, p], "hold_F": [n, n], "hold_A": [n, n], "hold_Gamma": [n, m],
+        "hold_H": [n, p], "hold_F": [n, n], "hold_A": [n, n], "hold_Gamma": [n, m], "hold_shift": [n],
     }[key]
 
 
@@ -106,7 +107,9 @@ def _law_comment(tables: ControllerTables, P: str) -> str:
     lines += ["           xhat_0   = dxhat_0 = xbar_0 - x0(t_0)"]
     if tables.hold is not None:
         lines += ["  k >= N:  the same law with the stationary tables " + P.lower() + "_hold_* about x_final",
-                  "           (u0 = u_eq with f(x_final, u_eq) = 0, y0 = g(x_final)): holds the target"]
+                  "           (u0 = u_eq with f(x_final, u_eq) = 0, y0 = g(x_final)): holds the target;",
+                  "           the update of sample N-1 adds " + P.lower() + "_hold_shift = x0(t_N) - x_final to xhat",
+                  "           (from t_N on xhat is the deviation from x_final: the estimated state carries over)"]
     else:
         lines += ["  k >= N:  no hold law (design.hold = false): input/update return " + f"{P}_ERR_HORIZON"]
     lines += ["",
@@ -320,6 +323,8 @@ int {name}_input(const {name}_state *s, {real} u[{m}])
         local = f"    {real} dy[{p}], next[{n}];"
     k_step = ("    if (s->k < INT_MAX) s->k += 1;  /* the hold law runs for ever; k stops at INT_MAX */\n"
               if hold else "    s->k += 1;\n")
+    shift = (f"    if (s->k == {P}_N_SAMPLES - 1) {{  /* the hold law's xhat is about x_final */\n"
+             f"        for (i = 0; i < {n}; ++i) s->xhat[i] += {name}_hold_shift[i];\n    }}\n") if hold else ""
     update_fn = f"""\
 
 int {name}_update({name}_state *s, const {real} y[{p}])
@@ -331,7 +336,7 @@ int {name}_update({name}_state *s, const {real} y[{p}])
         if (!(y[i] - y[i] == 0)) return {P}_ERR_MEASUREMENT;  /* NaN or infinite: y - y is not 0 */
     }}
 {core}    for (i = 0; i < {n}; ++i) s->xhat[i] = next[i];
-{k_step}    return {P}_OK;
+{shift}{k_step}    return {P}_OK;
 }}
 """
     return input_fn + update_fn

@@ -78,4 +78,6 @@ def nominal_measurements(art: Artifact, tables: ControllerTables, runs: int = NO
         y[:, k] = y0 + dy
         xh = _rowsum(A, xh) + _rowsum(G, du) + _rowsum(H, dy)
         dx = _rowsum(Phi, dx) + _rowsum(G, du) + rng.standard_normal((runs, n)) @ _factor(W).T
+        if k == N - 1 and tables.hold is not None:  # deviations from x_eq after t_N
+            xh, dx = xh + tables.hold.estimate_shift, dx + tables.hold.estimate_shift
     return y

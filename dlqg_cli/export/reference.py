@@ -76,6 +76,8 @@ def run_controller(tables: ControllerTables, y: ArrayLike, dtype=np.float64) -> 
         else:
             du = u - u0
             xh = (_rowsum(A, xh) + _rowsum(G, du)) + _rowsum(H, dy)
+        if k == N - 1 and tables.hold is not None:  # from t_N on, xhat is about x_eq
+            xh = xh + cast["hold_shift"]
         x_out[:, k + 1] = xh
     return u_out, x_out
 

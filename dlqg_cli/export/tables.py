@@ -105,6 +105,10 @@ class HoldTables:
         ``Phi - H C``.
     F : ndarray, shape (n, n)
         ``Phi - Gamma L - H C``.
+    estimate_shift : ndarray, shape (n,)
+        ``x0(t_N) - x_eq``: added to ``xhat`` by the update of sample
+        ``N - 1``, so that from ``k = N`` on ``xhat`` is the deviation from
+        ``x_eq`` (the estimated state carries over).
     """
 
     x_eq: NDArray
@@ -117,6 +121,7 @@ class HoldTables:
     H: NDArray
     A: NDArray
     F: NDArray
+    estimate_shift: NDArray
 
 
 @dataclass(frozen=True, eq=False)
@@ -211,7 +216,8 @@ class ControllerTables:
             tabs["F"] = self.F
         if self.hold is not None:
             h = self.hold
-            tabs |= {"hold_u0": h.u_eq, "hold_y0": h.y_eq, "hold_L": h.L, "hold_H": h.H}
+            tabs |= {"hold_u0": h.u_eq, "hold_y0": h.y_eq, "hold_L": h.L, "hold_H": h.H,
+                     "hold_shift": h.estimate_shift}
             tabs |= {"hold_A": h.A, "hold_Gamma": h.Gamma} if self.saturated else {"hold_F": h.F}
         return tabs
 
@@ -230,7 +236,7 @@ class ControllerTables:
         if self.u_limit is not None:
             out["u_limit"] = self.u_limit
         if self.hold is not None:
-            for name in ("x_eq", "u_eq", "y_eq", "Phi", "Gamma", "C", "L", "H", "A", "F"):
+            for name in ("x_eq", "u_eq", "y_eq", "Phi", "Gamma", "C", "L", "H", "A", "F", "estimate_shift"):
                 out[f"hold_{name}"] = getattr(self.hold, name)
         return out
 
@@ -253,15 +259,16 @@ def _u_limit(art: Artifact, m: int) -> NDArray | None:
 def _hold(art: Artifact, n: int, m: int, p: int) -> HoldTables | None:
     from ..hold import HOLD_DATASETS, hold_from_artifact
 
-    present = [k for k in HOLD_DATASETS if k in art]
+    need = [k for k in HOLD_DATASETS if k != "hold/estimate_shift"]  # older designs: their nominal's miss
+    present = [k for k in need if k in art]
     if not present:
         return None
-    if len(present) < len(HOLD_DATASETS):
-        missing = sorted(set(HOLD_DATASETS) - set(present))
+    if len(present) < len(need):
+        missing = sorted(set(need) - set(present))
         raise ArtifactError(art.path, f"incomplete hold group: missing {', '.join(missing)}")
     h = hold_from_artifact(art)
     shapes = {"x_eq": (n,), "u_eq": (m,), "y_eq": (p,), "Phi": (n, n), "Gamma": (n, m), "C": (p, n),
-              "L": (m, n), "H": (n, p)}
+              "L": (m, n), "H": (n, p), "estimate_shift": (n,)}
     for k, shape in shapes.items():
         a = getattr(h, k)
         if a.shape != shape:
@@ -359,7 +366,9 @@ def readme_text(tables: ControllerTables, layout: str) -> str:
     if tables.hold is not None:
         lines += ["After the N samples the same law continues for ever with the stationary tables hold_L, hold_H, "
                   "hold_F (hold_A, hold_Gamma), nominal input hold_u_eq and output hold_y_eq: it holds x_final = "
-                  "hold_x_eq (f(hold_x_eq, hold_u_eq) = 0)."]
+                  "hold_x_eq (f(hold_x_eq, hold_u_eq) = 0). The update of the last sample N-1 adds "
+                  "hold_estimate_shift = x0(t_N) - hold_x_eq to xhat, which from then on is the deviation from "
+                  "hold_x_eq (the estimated state carries over; zero when the nominal reaches x_final)."]
     else:
         lines += ["After the N samples the compensator ends (no hold law: design.hold = false)."]
     return "\n".join(lines)

@@ -40,6 +40,7 @@ _SIG = types.void(
     _v, _m, _m, _m, _m, _m,  # cost, final error, max deviation, peak input; this block's node and sample sums
     _t3, _t3, _t3, _t3, types.int64[::1],  # stored x, u, y, xhat; bad (run, sample)
     _t3, _t3, _t3,  # work arrays (15, B, n), (5, B, m), (3, B, p)
+    _i8, types.float64, _v,  # the shift: sample k0 (-1: none), sqrt of its trapezoid weight after t_k0, the shift
 )
 
 
@@ -105,7 +106,7 @@ def _sample(D, nreal, sample_sums, k, bad, run0):
 @njit(_SIG, cache=True, nogil=True, _nrt=False)
 def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0, u0, y0, xn, sqrt_w, qf,
             R0, F0, Lg, Acl, Gam, Hg, thf, lim, open_loop, real, st, cost, fe, mdev_out, pk_out, node_sums,
-            sample_sums, xs, us, ys, xh, bad, wn, wm, wp):
+            sample_sums, xs, us, ys, xh, bad, wn, wm, wp, ksh, wsh, csh):
     """One block of BLOCK_SIZE runs (runs run0 .. of the chunk); *gen* is the block's generator.
 
     The normals are drawn in the documented order as they are consumed: the
@@ -136,6 +137,14 @@ def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0
         _node(k * s, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs)
         if not _sample(D, nreal, sample_sums, k, bad, run0):
             return
+        if k == ksh:  # interval k0's half of the node's weight, about the new nominal
+            for r in range(B):
+                for i in range(n):
+                    v = qf[i, 0] * (D[r, 0] + csh[0])
+                    for c in range(1, n):
+                        v += qf[i, c] * (D[r, c] + csh[c])
+                    w = v * wsh
+                    ACC[r, i] += w * w
         g(X, t[k], gp, Y)
         T = t[k + 1] - t[k]
         for r in range(B):
@@ -166,7 +175,7 @@ def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0
             UC[r, 0] += T * uc
             if run0 + r < st:
                 for i in range(n):
-                    xh[run0 + r, k, i] = xn[k * s, i] + DXH[r, i]
+                    xh[run0 + r, k, i] = xn[k * s, i] + DXH[r, i] - (csh[i] if k == ksh else 0.0)
                 for i in range(m):
                     us[run0 + r, k, i] = U[r, i]
                 for i in range(p):
@@ -189,6 +198,8 @@ def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0
                 for j in range(1, p):
                     acc += Hg[k, i, j] * TY[r, j]
                 DXH[r, i] = NXT[r, i] + acc
+                if k + 1 == ksh:
+                    DXH[r, i] += csh[i]
         # the plant over the interval
         h = T / (s * q)
         step = 0
@@ -258,9 +269,11 @@ def run_chunk(plan: Plan, kernels: ModelKernels, b0: int, nb: int) -> BlockResul
               c(plan.q_factor), c(plan.R0), c(plan.F0), c(comp.L), c(comp.Phi - comp.H @ comp.C),
               c(comp.Gamma), c(comp.H), c(plan.th_factor), c(lim), plan.open_loop, real, st, cost, fe, mdev, pk)
     work = (np.zeros((15, B, n)), np.zeros((5, B, m)), np.zeros((3, B, p)))
+    shift = (-1, 0.0, np.zeros(n)) if plan.estimate_shift is None else \
+        (comp.shift_sample, plan.shift_sqrt_w, c(plan.estimate_shift))
     for i in range(nb):
         _kernel(kernels.f, kernels.g, kernels.f_params, kernels.g_params, plan.generator(b0 + i), i * B,
-                *shared, node_sums[i], sample_sums[i], xs, us, ys, xh, bad, *work)
+                *shared, node_sums[i], sample_sums[i], xs, us, ys, xh, bad, *work, *shift)
         if bad[0] >= 0:
             raise plan.check_finite(r0 + int(bad[0]), int(bad[1]))
     stored = {"x": xs, "u": us, "y": ys, "xhat": xh} if st else {}

@@ -53,6 +53,7 @@ class LinearCompensator:
 
         u_k         = u0_k - L_k dxhat_k
         dxhat_{k+1} = (Phi_k - H_k C_k) dxhat_k + Gamma_k (u_k - u0_k) + H_k (y_k - y0_k)
+                      (+ estimate_shift when k + 1 is the compensator's shift_sample)
     """
 
     def __init__(self, comp: Compensator):
@@ -63,6 +64,11 @@ class LinearCompensator:
         self.G = [RowMap(comp.Gamma[k]) for k in range(N)]
         self.H = [RowMap(comp.H[k]) for k in range(N)]
         self.x_samples = comp.x_nominal[:: comp.substeps]
+        self.shift = None  # (k0, c): dxhat_k0 += c, the estimate about the nominal from t_k0 on
+        if comp.shift_sample is not None:
+            self.shift = (comp.shift_sample, comp.estimate_shift)
+            self.x_samples = self.x_samples.copy()
+            self.x_samples[comp.shift_sample] -= comp.estimate_shift
 
     def start(self, runs: int) -> NDArray:
         return np.tile(self.comp.dxhat0, (runs, 1))
@@ -79,4 +85,6 @@ class LinearCompensator:
         nxt = self.A[k](state)
         nxt += self.G[k](u - self.comp.u_nominal[k])
         nxt += self.H[k](y - self.comp.y_nominal[k])
+        if self.shift is not None and k + 1 == self.shift[0]:
+            nxt += self.shift[1]
         return nxt

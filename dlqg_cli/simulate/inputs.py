@@ -43,6 +43,16 @@ class Compensator:
         Predictor gains.
     dxhat0 : ndarray, shape (n,)
         ``xbar_0 - x0(t_0)`` (docs/mathematics.md erratum 4).
+    shift_sample : int or None
+        A sample ``0 < k0 < N`` where the nominal state changes (a hold law
+        taking over at ``t_N`` of the design, about ``x_final``): up to
+        ``t_{k0}`` the nominal is ``x_nominal[k0 * substeps]``, from there on
+        ``x_nominal[k0 * substeps] - estimate_shift``.
+    estimate_shift : ndarray, shape (n,), or None
+        What the deviation estimate gains at ``t_{k0}`` so that the estimated
+        state itself carries over: ``dxhat_{k0} += estimate_shift`` after the
+        update of sample ``k0 - 1``. The cost of interval ``k0`` is taken
+        about the new nominal; the statistics at ``t_{k0}`` about the old one.
 
     Raises
     ------
@@ -61,6 +71,8 @@ class Compensator:
     L: NDArray
     H: NDArray
     dxhat0: NDArray
+    shift_sample: int | None = None
+    estimate_shift: NDArray | None = None
 
     def __post_init__(self) -> None:
         for name in ("t_samples", "u_nominal", "x_nominal", "y_nominal", "Phi", "Gamma",
@@ -102,6 +114,17 @@ class Compensator:
                 )
             if not np.all(np.isfinite(getattr(self, name))):
                 raise ValueError(f"compensator array {name} has non-finite entries")
+        if (self.shift_sample is None) != (self.estimate_shift is None):
+            raise ValueError("shift_sample and estimate_shift go together")
+        if self.shift_sample is not None:
+            k0 = self.shift_sample
+            if not isinstance(k0, numbers.Integral) or not 0 < k0 < N:
+                raise ValueError(f"shift_sample must be an integer in 1 .. {N - 1}, got {k0!r}")
+            object.__setattr__(self, "shift_sample", int(k0))
+            c = frozen(self.estimate_shift)
+            if c.shape != (n,) or not np.all(np.isfinite(c)):
+                raise ValueError(f"estimate_shift must be {n} finite numbers, got shape {c.shape}")
+            object.__setattr__(self, "estimate_shift", c)
 
     @property
     def N(self) -> int:

@@ -142,6 +142,8 @@ def run_chunk(plan: Plan, maps: _Maps | None, b0: int, nb: int,
         tk = t[k]
         d = node(k * s, x)
         check(d, k)
+        if k * s == plan.shift_node:
+            _shift_cost(plan, maps, d, acc.reshape(Rp, n))
         sample_sums[k] = sample_products(d)
         for i, g in enumerate(gens):  # this interval's random numbers, in the documented order
             g.standard_normal(out=zth[i * B : (i + 1) * B])
@@ -179,6 +181,14 @@ def run_chunk(plan: Plan, maps: _Maps | None, b0: int, nb: int,
         node_sums=np.ascontiguousarray(node_sums.transpose(1, 0, 2)),
         sample_sums=np.ascontiguousarray(sample_sums.transpose(1, 0, 2)), stored=stored,
     )
+
+
+def _shift_cost(plan: Plan, maps: _Maps, d: NDArray, acc: NDArray) -> None:
+    """Interval k0's half of the shift node's trapezoid weight, about the new nominal (dx + estimate_shift)."""
+    dd = d + plan.estimate_shift
+    v = dd * plan.q_diag if plan.q_diag is not None else maps.q_map(dd)
+    v *= plan.shift_sqrt_w
+    acc += v * v
 
 
 def make_maps(plan: Plan) -> _Maps:

@@ -45,6 +45,11 @@ class Plan:
         Square roots of the trapezoid weights of the design nodes.
     q_factor : ndarray, shape (n, n)
         ``dx' Q0 dx = |q_factor dx|^2``.
+    shift_node, shift_sqrt_w, estimate_shift : int, float, ndarray (n,)
+        Where the compensator's nominal changes (``Compensator.shift_sample``
+        times ``substeps``; -1: nowhere), the square root of the trapezoid
+        weight that node has in the interval after it (left out of
+        ``sqrt_w``), and the change: that weight applies to ``dx + estimate_shift``.
     """
 
     plant: Model
@@ -66,6 +71,9 @@ class Plan:
     sqrt_w: NDArray
     q_factor: NDArray
     q_diag: NDArray | None
+    shift_node: int = -1
+    shift_sqrt_w: float = 0.0
+    estimate_shift: NDArray | None = None
 
     @classmethod
     def build(cls, plant: Model, comp: Compensator, unc: Uncertainty, Q0, R0, F0, *, runs: int, seed: int,
@@ -76,6 +84,10 @@ class Plan:
         w = np.zeros(N * s + 1)
         for k in range(N):
             w[k * s : (k + 1) * s + 1] += h[k] * np.r_[0.5, np.ones(s - 1), 0.5]
+        shift_node, shift_w = -1, 0.0
+        if comp.shift_sample is not None:  # interval k0's half of node k0 s is taken about the new nominal
+            shift_node, shift_w = comp.shift_sample * s, 0.5 * h[comp.shift_sample]
+            w[shift_node] -= shift_w
         held = unc.Xi_convention == "held_step_variance"
         if held:
             noise = np.broadcast_to(sqrt_psd(unc.Xi), (N * s, comp.n, comp.n))
@@ -88,6 +100,8 @@ class Plan:
             noise_factor=np.ascontiguousarray(noise), th_factor=sqrt_psd(Th),
             sqrt_w=np.sqrt(w), q_factor=sqrt_psd(Q0).T,
             q_diag=np.sqrt(np.clip(np.diag(Q0), 0, None)) if is_diagonal(Q0) else None,
+            shift_node=shift_node, shift_sqrt_w=float(np.sqrt(shift_w)),
+            estimate_shift=None if comp.shift_sample is None else np.asarray(comp.estimate_shift, dtype=float),
         )
 
     # -- dimensions ---------------------------------------------------------------
