@@ -58,7 +58,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..errors import NumericalError
 from ..methods import METHODS
 from .baselines import discrete_weights, emulated_gains
-from .common import MAX_COND, PSD_RTOL, _check_psd, _readonly, _square
+from .common import DOUBLING_FACTOR, MAX_COND, PSD_RTOL, _check_psd, _readonly, _square
 from .cost import cost_to_go, expected_cost_moments, expected_cost_optimal
 from .integrals import interval_integrals, time_invariant_intervals
 from .predictor import one_step_predictor
@@ -236,7 +236,8 @@ def _uncertainty(ii, method, gains, L, H, cost, C, Theta, Sigma0, mu0, F0, subst
 
     The whole design is repeated on :attr:`IntervalIntegrals.coarse` (RK4 with twice the step on
     the time-varying intervals; the ``emulated`` Riccati on every other grid point): with
-    fourth-order methods the fine result's error is the difference over ``2^4 - 1``.
+    fourth-order methods the fine result's error is the difference over ``2^4 - 1``, times the
+    safety factor :data:`~.common.DOUBLING_SAFETY` (conservative: tested against a fine reference).
     """
     nan = float("nan")
     if ii.exact is not None and np.all(ii.exact):
@@ -254,5 +255,6 @@ def _uncertainty(ii, method, gains, L, H, cost, C, Theta, Sigma0, mu0, F0, subst
         costc = expected_cost_moments(iic, L if np.isnan(Lc).any() else Lc, Hc, C, Theta, Sigma0, mu0, F0).cost
     except NumericalError:
         return {"expected_cost": nan, "L": nan, "H": nan}
-    return {"expected_cost": abs(cost - costc) / 15.0 / abs(cost) if cost else abs(cost - costc) / 15.0,
-            "L": _relmax(L, Lc) / 15.0, "H": _relmax(H, Hc) / 15.0}
+    f = DOUBLING_FACTOR
+    return {"expected_cost": abs(cost - costc) * f / abs(cost) if cost else abs(cost - costc) * f,
+            "L": _relmax(L, Lc) * f, "H": _relmax(H, Hc) * f}

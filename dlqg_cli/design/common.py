@@ -25,6 +25,16 @@ MAX_COND: float = 1.0 / (64.0 * _EPS)
 #: magnitude below this, a real loss of definiteness does not.
 PSD_RTOL: float = 1e-9
 
+#: Step doubling: the error of the fine RK4 result is ``|fine - coarse| / (2^4 - 1)`` in the
+#: asymptotic regime, times this safety factor. The doubling sees the integration of the interval
+#: ODEs only, not the O(h^4) error of the nominal the Jacobians were evaluated along (re-integrated
+#: on the same grid, shared by both): on the IBM arm the plain ``/ 15`` was 0.77-0.92 of the true
+#: error of the cost and 0.78-0.88 of the gains' at 5-80 substeps (against 1280), so 2 covers it.
+DOUBLING_SAFETY: float = 2.0
+
+#: The factor the fine-minus-coarse difference is multiplied by to estimate the fine result's error.
+DOUBLING_FACTOR: float = DOUBLING_SAFETY / 15.0
+
 
 # --------------------------------------------------------------------------- helpers
 _F = TypeVar("_F", bound=Callable)

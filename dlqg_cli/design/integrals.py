@@ -11,7 +11,10 @@ Each interval is one of two kinds, decided from the data, not from the model:
   on the interval's half-step grid, and once more with twice the step (the
   grid's nodes as midpoints). RK4's error is ``O(h^4)``, so the difference
   divided by ``2^4 - 1 = 15`` estimates the error of the fine result (step
-  doubling, Richardson): stored per interval as :attr:`IntervalIntegrals.error`.
+  doubling, Richardson); times a safety factor of 2
+  (:data:`~dlqg_cli.design.common.DOUBLING_SAFETY`: the doubling does not see
+  the nominal's own integration error) it is stored per interval as
+  :attr:`IntervalIntegrals.error`.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import NumericalError
-from .common import _EPS, _check_grid, _quiet, _square, _sym
+from .common import _EPS, DOUBLING_FACTOR, _check_grid, _quiet, _square, _sym
 from .results import INTEGRAL_NAMES, IntervalIntegrals
 from .vanloan import van_loan_integrals
 
@@ -125,14 +128,14 @@ def _assemble(Z, Om, W, V, T, R0, n) -> dict[str, NDArray]:
 
 
 def _relative_error(fine: dict[str, NDArray], coarse: dict[str, NDArray]) -> NDArray:
-    """Per interval, ``max`` over the integrals of ``max |fine - coarse| / 15 / max |fine|``."""
+    """Per interval, ``max`` over the integrals of ``DOUBLING_FACTOR max |fine - coarse| / max |fine|``."""
     err = np.zeros(fine["Phi"].shape[0])
     for name in INTEGRAL_NAMES:
         a, b = fine[name], coarse[name]
         axes = tuple(range(1, a.ndim))
         d = np.abs(a - b).max(axis=axes) if axes else np.abs(a - b)
         size = np.abs(a).max(axis=axes) if axes else np.abs(a)
-        err = np.maximum(err, np.where(size > 0, d / np.where(size > 0, size, 1.0), d) / 15.0)
+        err = np.maximum(err, np.where(size > 0, d / np.where(size > 0, size, 1.0), d) * DOUBLING_FACTOR)
     return err
 
 

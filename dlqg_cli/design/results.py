@@ -166,7 +166,7 @@ class Design:
         Estimated relative error of ``"expected_cost"``, of the gains ``"L"``
         and ``"H"`` (largest entry error over largest entry) caused by the
         integration of time-varying intervals, by step doubling: the design
-        repeated on integrals with twice the RK4 step, difference over 15.
+        repeated on integrals with twice the RK4 step, difference over 15, times 2 for safety.
         Zero when every interval was exact (time-invariant), NaN when no
         estimate is possible (one substep, or the coarse design broke down).
     regulator_weights : tuple of 3 ndarrays, or None
