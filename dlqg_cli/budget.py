@@ -1,36 +1,47 @@
 """Up-front size checks: refuse, before starting, a stage that cannot fit.
 
-Each estimate is a *lower bound* from the config (and, for later stages, the
-input artifact's N and substeps): the bytes of the arrays the stage cannot do
-without, and the seconds its inner loops take at a rate faster than this
-code reaches. A stage is refused (exit 2, naming the key and the estimate)
-only when even that lower bound exceeds the memory available or
-``budget.max_seconds``: what is refused surely would not have fitted, and
-what passes may still be slow but never dies after minutes with a
-MemoryError.
+Each estimate is computed from the config (and, for later stages, the input
+artifact's N and substeps): the bytes of the arrays the stage allocates at its
+peak, as the code is, and the seconds its inner loops take at a rate faster
+than this code reaches. A stage is refused (exit 2, naming the key and the
+estimate) only when the estimate exceeds the memory available or
+``budget.max_seconds``, so a stage never dies after minutes with a
+MemoryError. The memory estimates are checked against the peak numpy really
+allocates (tracemalloc), at a small and a large size of every stage: within a
+factor 2 (tests/test_budget.py).
 
-The formulas follow the code:
+The formulas follow the code (floats of 8 bytes; every stage also has a fixed
+working set of some 0.75 MiB: the config, the model, the artifact read and
+written, measured 0.4-1.2 MiB):
 
 optimize (``trajectory.segments`` N, ``substeps`` s, ``starts`` B, n states,
 m inputs, L = N s RK4 steps)
-    the sensitivities ``S`` of the sample states to all N m + 1 unknowns,
-    ``B (N+1) n (N m + 1)`` floats, the per-step maps ``A``, ``PA`` (``2 B L
-    n^2``), ``Bu``, ``PB`` (``2 B L n m``), the RK4 stages ``st``, ``ks`` (``8 B
-    L n``) and, with state bounds, the node sensitivities and their
-    temporary (``2 B (L+1) n (N m + 1)``). The B starts are solved together
-    on a coarse grid of a few intervals, the best alone (B = 1) on N: the
-    larger phase counts. Time: building ``S`` costs ``N^2 m n^2``
-    multiply-adds per iteration, and each start some milliseconds.
-linearize (``linearize.substeps`` j, the Jacobian grid)
-    A, B on the 2 N j + 1 nodes and midpoints, with the complex-step
-    temporaries (``(2 N j + 1) n (n+m)`` complex numbers twice).
+    the B starts are solved together on a coarse grid of a few intervals
+    (their RK4 stages and step maps, ``2 n^2 + 2 n m + 8 n`` floats per step
+    and start), the best alone on N: per RK4 step the trajectory, its RK4
+    stages and the exact step Jacobians the adjoint (reverse) sweep and its
+    recursive-doubling scan run through, ``16 n^2 (n+m) + 32 n`` floats
+    (measured: 283 floats per step for n = 2, m = 1 and 1864 for n = 4,
+    m = 2, linear in L from 600 to 40000 steps). The larger phase counts.
+    With state bounds also the node sensitivities and their temporary
+    (``2 B (L+1) n (N m + 1)``). Time: at least 10 iterations of ``L n^2
+    (n+m)`` multiply-adds, and each start some milliseconds.
+linearize (``linearize.substeps`` j, the Jacobian grid of P = 2 N j + 1 points)
+    ``A``, ``B``, the grid's states and times: ``P (n (n+m) + n + 2)`` floats
+    (the complex-step temporaries are made in chunks).
 design
-    per interval some 12 matrices of size ``(n+m+p)^2`` (Phi, Gamma, the cost
-    and noise integrals, L, S, H, P, the moments); time ``N s (2n+m)^3``.
-simulate (``runs`` R, ``noise_substeps`` q, ``chunk_size`` c, ``workers``)
-    per run ``1 + 2n + m`` floats of results, the stored runs, the per-node
-    statistics, and per chunk and worker the noise increments ``c s q n``
-    floats (at least one block of 64 runs); time ``R L q n`` state updates.
+    the Jacobian grid read (twice: the input and the integration's working
+    copies, ``2 N (2j+1) (n (n+m) + n + 1)`` floats), and per interval some
+    12 matrices of size ``(n+m+p)^2``; time ``N j (2n+m)^3``.
+simulate (``runs`` R, ``noise_substeps`` q, ``chunk_size`` c, ``workers``,
+N + K samples with ``--hold-time`` adding K)
+    per run ``1 + 2n + m`` floats of results; per block of 64 runs its sums of
+    dx and dx^2 at every node and of dx dx' at the samples, kept until they
+    are merged (``(L+1) 2n + (N+1) n (n+1) / 2``); the stored runs; along the
+    L steps the noise factors and their computation, the nominal and the
+    per-node statistics (``9 n^2 + 11 n`` floats per step); per chunk and
+    worker the noise increments (``c s q n`` floats for the numpy engine,
+    ``c n`` for the compiled one). Time ``R L q n`` state updates.
 """
 
 from __future__ import annotations
@@ -56,11 +67,14 @@ _SIM_STEP = 5e-9
 _START_SECONDS = 5e-3
 #: The Monte-Carlo noise is drawn in blocks of this many runs (simulate.BLOCK_SIZE).
 _BLOCK = 64
+#: Bytes every stage allocates whatever its size (config, model, the artifacts read and written):
+#: 0.4-1.2 MiB measured with tracemalloc.
+_BASE = 0.75 * 2**20
 
 
 @dataclass(frozen=True)
 class Estimate:
-    """A lower bound of what a stage needs.
+    """What a stage needs: its estimated peak memory and a lower bound of its time.
 
     Attributes
     ----------
@@ -94,7 +108,8 @@ def available_memory() -> float:
         pass
     for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
         try:
-            text = open(path).read().strip()
+            with open(path) as fh:
+                text = fh.read().strip()
         except OSError:
             continue
         if text.isdigit() and float(text) < 2**60:
@@ -116,80 +131,94 @@ def available_memory() -> float:
 
 
 def estimate_optimize(N: int, s: int, starts: int, n: int, m: int, bounds: bool) -> Estimate:
-    """Lower bound for ``dlqg optimize`` with N segments (see the module docstring).
+    """Estimate for ``dlqg optimize`` with N segments (see the module docstring).
 
     The starts are solved together on a coarse grid of ``Nc`` intervals, the
     best carried to N alone: the larger of the two phases is needed.
     """
-    def phase(N: int, B: int) -> tuple[float, float]:
+    def phase(N: int, B: int, per_step: int) -> tuple[float, float]:
         L, W = N * s, N * m + 1
-        sens = B * (N + 1) * n * W + (2 * B * (L + 1) * n * W if bounds else 0)
-        return sens, B * L * (2 * n * n + 2 * n * m + 8 * n)
+        sens = 2 * B * (L + 1) * n * W if bounds else 0
+        return sens, B * L * per_step
+
+    # the B starts in lockstep hold their RK4 stages and step maps; the best one alone on N also
+    # the step Jacobians of its adjoint sweep
+    lockstep, adjoint = 2 * n * n + 2 * n * m + 8 * n, 16 * n * n * (n + m) + 32 * n
 
     Nc = min(N, max(4, -(-(n + 1) // m) + 2))
-    coarse, fine = phase(Nc, starts), phase(N, 1)
+    coarse, fine = phase(Nc, starts, lockstep), phase(N, 1, adjoint)
     big = max((coarse, "coarse"), (fine, "fine"), key=lambda c: sum(c[0]))
     (sens, steps), which = big
     if which == "coarse":
         key = "trajectory.substeps" if s > starts else "trajectory.starts"
     else:
-        key = "trajectory.substeps" if steps > sens and s > N else "trajectory.segments"
-    seconds = starts * _START_SECONDS + N * N * m * n * n / _FLOPS
-    if seconds > 0 and starts * _START_SECONDS > N * N * m * n * n / _FLOPS:
-        key_time = "trajectory.starts"
-    else:
-        key_time = key
-    formula = ("starts x the coarse grid's RK4 stages and sensitivities" if which == "coarse"
-               else "sensitivities (N+1) x n x (N m + 1) and RK4 stages of N x substeps steps")
-    return Estimate("optimize", (sens + steps) * _FLOAT, seconds, key, formula, key_time)
+        key = "trajectory.substeps" if s > N else "trajectory.segments"
+    work = 10 * N * s * n * n * (n + m) / _FLOPS
+    seconds = starts * _START_SECONDS + work
+    key_time = "trajectory.starts" if starts * _START_SECONDS > work else key
+    formula = ("starts x the coarse grid's RK4 steps and Jacobians" if which == "coarse"
+               else "the trajectory and its step Jacobians on N x substeps RK4 steps"
+               + (", node sensitivities for the state bounds" if bounds else ""))
+    return Estimate("optimize", (sens + steps) * _FLOAT + _BASE, seconds, key, formula, key_time)
 
 
 def estimate_linearize(N: int, s: int, n: int, m: int, p: int) -> Estimate:
-    """Lower bound for ``dlqg linearize`` on a grid of ``s`` RK4 steps per interval (``linearize.substeps``)."""
+    """Estimate for ``dlqg linearize`` on a grid of ``s`` RK4 steps per interval (``linearize.substeps``)."""
     points = 2 * N * s + 1
-    memory = points * n * (n + m) * (2 * _COMPLEX + _FLOAT) + points * (n + p) * _FLOAT
+    memory = points * (n * (n + m) + n + 2) * _FLOAT + N * (n + p) * _FLOAT + _BASE
     return Estimate("linearize", memory, points * n * (n + m) * n / _FLOPS, "linearize.substeps",
                     "Jacobians on 2 N s + 1 points")
 
 
 def estimate_design(N: int, s: int, n: int, m: int, p: int) -> Estimate:
-    """Lower bound for ``dlqg design`` (see the module docstring)."""
+    """Estimate for ``dlqg design`` on the Jacobian grid of ``s`` steps per interval (see the module docstring)."""
     k = n + m + p
-    return Estimate("design", 12 * N * k * k * _FLOAT, N * s * (2 * n + m) ** 3 / _FLOPS,
+    grid = 2 * N * (2 * s + 1) * (n * (n + m) + n + 1)
+    return Estimate("design", (grid + 12 * N * k * k) * _FLOAT + _BASE, N * s * (2 * n + m) ** 3 / _FLOPS,
                     "linearize.substeps" if s > N else "trajectory.segments",
-                    "12 matrices of (n+m+p)^2 per interval")
+                    "the Jacobian grid and 12 matrices of (n+m+p)^2 per interval")
 
 
 def estimate_simulate(N: int, s: int, n: int, m: int, p: int, *, runs: int, noise_substeps: int,
-                      chunk_size: int | None, store_runs: int, workers: int, compiled: bool = False) -> Estimate:
-    """Lower bound for ``dlqg simulate`` (see the module docstring).
+                      chunk_size: int | None, store_runs: int, workers: int, compiled: bool = False,
+                      hold_samples: int = 0, hold_time: float | None = None) -> Estimate:
+    """Estimate for ``dlqg simulate`` (see the module docstring).
 
     ``compiled``: the compiled engine may run, which draws the noise step by
     step instead of holding an interval's increments (``c n`` floats, not
-    ``c s q n``).
+    ``c s q n``). ``hold_samples``: the samples ``--hold-time`` (``hold_time``
+    seconds, named in the message) adds after the design's N.
     """
-    L, q = N * s, noise_substeps
+    N_all = N + hold_samples
+    L, q = N_all * s, noise_substeps
     chunk = max(_BLOCK, min(runs, chunk_size or _BLOCK))
     chunk = -(-chunk // _BLOCK) * _BLOCK
-    per_chunk = chunk * n * (1 if compiled else s * q) + (L + 1) * (chunk // _BLOCK) * 2 * n
-    stored = min(store_runs, runs) * ((L + 1) * n + N * (m + p) + (N + 1) * n)
-    whole = runs * (1 + 2 * n + m) + stored + (L + 1) * 2 * n * 2 + (N + 1) * n * n
-    memory = (whole + min(workers, -(-runs // chunk)) * per_chunk) * _FLOAT
+    per_chunk = chunk * n * (1 if compiled else s * q)
+    blocks = -(-runs // _BLOCK) * ((L + 1) * 2 * n + (N_all + 1) * n * (n + 1) // 2)
+    stored = min(store_runs, runs) * ((L + 1) * n + N_all * (m + p) + (N_all + 1) * n)
+    along = L * (9 * n * n + 11 * n) + N_all * (3 * n * n + 2 * n * (m + p))
+    whole = runs * (1 + 2 * n + m) + blocks + stored + along
     noise_part = min(workers, -(-runs // chunk)) * per_chunk
-    if noise_part >= whole and q > 1:
+    memory = (whole + noise_part) * _FLOAT + _BASE
+    if hold_samples > N:
+        key = "--hold-time"
+    elif noise_part >= whole and q > 1:
         key = "simulation.noise_substeps"
     elif noise_part >= whole and chunk_size and chunk_size > _BLOCK:
         key = "simulation.chunk_size"
-    elif noise_part >= whole:
+    elif noise_part >= whole or along >= whole / 2:
         key = "trajectory.substeps"
-    elif stored > runs * (1 + 2 * n + m):
+    elif stored > runs * (1 + 2 * n + m) + blocks:
         key = "simulation.store_runs"
     else:
         key = "simulation.runs"
-    time_key = ("simulation.noise_substeps" if q > runs else "simulation.runs" if runs >= L else
-                "trajectory.substeps" if s > N else "trajectory.segments")
-    return Estimate("simulate", memory, runs * L * q * n * _SIM_STEP, key,
-                    "runs x (1 + 2n + m) results, stored runs, noise of c s q n per chunk", time_key)
+    time_key = ("--hold-time" if hold_samples > N else "simulation.noise_substeps" if q > runs else
+                "simulation.runs" if runs >= L else "trajectory.substeps" if s > N else "trajectory.segments")
+    formula = "runs x (1 + 2n + m) results, per-block node sums, stored runs, noise factors along the steps"
+    if hold_samples:
+        formula += (f"; N = {N} + {hold_samples} samples of --hold-time"
+                    + (f" {hold_time:g} s" if hold_time is not None else ""))
+    return Estimate("simulate", memory, runs * L * q * n * _SIM_STEP, key, formula, time_key)
 
 
 def _gib(b: float) -> str:

@@ -149,7 +149,7 @@ KEYS: dict[str, dict[str, Key]] = {
     },
     "budget": {
         "max_memory_gib": _k("float+", None, "memory a stage may need, GiB (default: what is available); a stage "
-                                             "whose lower-bound estimate exceeds it is refused before it starts"),
+                                             "whose estimated peak exceeds it is refused before it starts"),
         "max_seconds": _k("float+", 3600.0, "time a stage may need, s; a stage whose lower-bound estimate exceeds "
                                            "it is refused before it starts", units="s"),
     },

@@ -355,7 +355,11 @@ def hold_samples(hold_time: float, sample_time: float) -> int:
     """``ceil(hold_time / T)`` samples (a relative 1e-9 below an integer counts as that integer)."""
     if not (isinstance(hold_time, (int, float)) and math.isfinite(hold_time) and hold_time > 0):
         raise ConfigError(f"expected a positive number of seconds, got {hold_time!r}", key="--hold-time")
-    return max(1, math.ceil(hold_time / sample_time * (1 - 1e-9)))
+    ratio = hold_time / sample_time * (1 - 1e-9)
+    if not ratio < 2.0**53:  # past any memory budget long before: count no further
+        raise ConfigError(f"{hold_time:g} s is {ratio:.3g} samples of {sample_time:g} s: no simulation holds that "
+                          "many", key="--hold-time")
+    return max(1, math.ceil(ratio))
 
 
 def extend_compensator(comp, hold: HoldDesign, samples: int):

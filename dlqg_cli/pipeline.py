@@ -374,21 +374,25 @@ def simulation_problem(cfg: Config, controller: str | Path, *, runs: int | None 
     s = int(ctrl.attr("substeps"))
     from .budget import check_budget, estimate_simulate, may_run_compiled
 
-    check_budget(estimate_simulate(ctrl["t_samples"].size - 1, s, cfg.n, cfg.m, cfg.p, runs=runs,
-                                   noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
-                                   store_runs=sim.store_runs, workers=sim.workers,
-                                   compiled=may_run_compiled(cfg, cfg.simulation_plant())), cfg.budget)
-    comp = Compensator(t_samples=ctrl["t_samples"], substeps=s, u_nominal=ctrl["u_nominal"],
-                       x_nominal=ctrl["x_nodes"], y_nominal=ctrl["y_nominal"], Phi=ctrl["Phi"],
-                       Gamma=ctrl["Gamma"], C=ctrl["C"], L=ctrl["L"], H=ctrl["H"], dxhat0=ctrl["dxhat0"])
     hold = None
-    if hold_time is not None:
-        from .hold import extend_compensator, hold_from_artifact, hold_samples
+    if hold_time is not None:  # known before the budget: the hold lengthens the horizon
+        from .hold import hold_from_artifact, hold_samples
 
         hold = hold_from_artifact(ctrl)
         if hold is None:
             raise ConfigError(f"{ctrl.path} has no hold law: design it with design.hold = true", key="--hold-time")
         hold = (hold, hold_samples(hold_time, hold.sample_time))
+    check_budget(estimate_simulate(ctrl["t_samples"].size - 1, s, cfg.n, cfg.m, cfg.p, runs=runs,
+                                   noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
+                                   store_runs=sim.store_runs, workers=sim.workers,
+                                   compiled=may_run_compiled(cfg, cfg.simulation_plant()),
+                                   hold_samples=0 if hold is None else hold[1], hold_time=hold_time), cfg.budget)
+    comp = Compensator(t_samples=ctrl["t_samples"], substeps=s, u_nominal=ctrl["u_nominal"],
+                       x_nominal=ctrl["x_nodes"], y_nominal=ctrl["y_nominal"], Phi=ctrl["Phi"],
+                       Gamma=ctrl["Gamma"], C=ctrl["C"], L=ctrl["L"], H=ctrl["H"], dxhat0=ctrl["dxhat0"])
+    if hold is not None:
+        from .hold import extend_compensator
+
         comp = extend_compensator(comp, *hold)
     truth, noise_differs = plant_noise(noise, sim)  # [noise] with the [simulation] overrides
     unc = Uncertainty(**truth, Xi_convention=noise.Xi_convention)

@@ -1,8 +1,8 @@
 """Up-front size checks (budget.py): refuse, before any work, what cannot fit.
 
-The estimates are lower bounds: checked here against the peak memory numpy
-really allocates (tracemalloc sees numpy's buffers), so refusing on them never
-refuses a stage that would have fitted.
+The estimates model the arrays each stage allocates: checked here against the
+peak memory numpy really allocates (tracemalloc sees numpy's buffers), at a
+small and a large size of every stage, within a factor 2.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ def no_work(monkeypatch):
 
 
 @pytest.mark.parametrize("args, key, what", [
-    (["--set", "trajectory.segments=100000"], "trajectory.segments", "GiB"),
+    (["--set", "trajectory.segments=300000"], "trajectory.segments", "GiB"),
     (["--set", "trajectory.segments=1000000"], "trajectory.segments", "GiB"),
     (["--set", "trajectory.starts=1000000"], "trajectory.starts", "GiB"),
     (["--set", "trajectory.substeps=1000000000"], "trajectory.substeps", "GiB"),
@@ -85,44 +85,115 @@ def _peak(fn) -> int:
         tracemalloc.stop()
 
 
-def test_estimates_are_lower_bounds_of_what_is_really_allocated():
+HOLD_CFG = """
+[model]
+kind = "lti"
+A = [[0.0, 1.0], [0.0, 0.0]]
+B = [[0.0], [1.0]]
+
+[output]
+measured = ["x1"]
+
+[trajectory]
+objective = "hold"
+x_initial = [0.0, 0.0]
+u_max = [1.0]
+segments = 2000
+sample_time = 0.01
+
+[noise]
+Sigma0 = [1e-4, 1e-4]
+Xi = [0.0, 1e-2]
+Theta = [1e-4]
+
+[cost]
+Q0 = [1.0, 0.1]
+R0 = [0.1]
+F0 = [10.0, 1.0]
+
+[design]
+hold = true
+"""
+
+
+def _stage_peaks(monkeypatch, cfg, d, runs, hold_time=None):
+    """(estimate, traced peak) of optimize, linearize, design and simulate run as the CLI runs them."""
+    import dlqg_cli.budget as budget
+    from dlqg_cli.pipeline import design_file, linearize_file, optimize_file, simulate_file
+
+    seen = []
+    check = budget.check_budget
+    monkeypatch.setattr(budget, "check_budget", lambda est, *a, **k: (seen.append(est), check(est, *a, **k))[1])
+    out = {}
+    traj = _measure(out, seen, lambda: optimize_file(cfg, d / "t.h5")[0])
+    lin = _measure(out, seen, lambda: linearize_file(cfg, traj, d / "l.h5"))
+    ctrl = _measure(out, seen, lambda: design_file(cfg, lin, d / "c.h5")[0])
+    simulate_file(cfg, ctrl, d / "s.h5", runs=64, hold_time=hold_time)  # numba compiles first: not the simulation's
+    _measure(out, seen, lambda: simulate_file(cfg, ctrl, d / "s.h5", runs=runs, hold_time=hold_time))
+    return out
+
+
+def _measure(out, seen, fn):
+    n = len(seen)
+    result, peak = None, 0
+
+    def run():
+        nonlocal result
+        result = fn()
+
+    peak = _peak(run)
+    est = seen[n]
+    out[est.stage] = (est, peak)
+    return result
+
+
+def _within_two(stage, est, peak):
+    # the estimate models the code's arrays: within a factor 2 of what it allocates, either way
+    assert peak / 2 <= est.memory <= 2 * peak, (f"update budget.estimate_{stage}", est.memory, peak)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("segments", [60, 4000])
+def test_the_optimize_estimate_is_within_a_factor_two_of_its_peak(segments):
     from dlqg_cli.config import load_config
     from dlqg_cli.optimize import optimize
     from dlqg_cli.pipeline import optimize_problem
 
-    cfg = load_config(LTI, ["trajectory.segments=60", "trajectory.starts=2"])
+    cfg = load_config(LTI, [f"trajectory.segments={segments}"])
     peak = _peak(lambda: optimize(cfg.design_model(), optimize_problem(cfg)))
-    est = estimate_optimize(60, 10, 2, 2, 1, bounds=False)
-    # measured ratio 0.13: a lower bound, within a factor 20 of the truth. If optimize's arrays
-    # change, budget.estimate_optimize must follow them (it refuses what would surely not fit).
-    assert peak / 20 <= est.memory <= peak, ("update budget.estimate_optimize", est.memory, peak)
+    est = estimate_optimize(segments, 10, 3, 2, 1, bounds=False)
+    _within_two("optimize", est, peak)  # measured 1.68 and 86.7 MiB
 
-    import numpy as np
 
-    from dlqg_cli.simulate import Compensator, Uncertainty, simulate
+@pytest.mark.slow
+@pytest.mark.parametrize("size", ["small", "large"])
+def test_each_stage_estimate_is_within_a_factor_two_of_its_peak(monkeypatch, tmp_path, size):
+    from dlqg_cli.config import load_config
 
-    N, s, n = 20, 10, 2
-    t = np.linspace(0, 2, N + 1)
-    comp = Compensator(t_samples=t, substeps=s, u_nominal=np.zeros((N, 1)), x_nominal=np.zeros((N * s + 1, n)),
-                       y_nominal=np.zeros((N, 1)), Phi=np.tile(np.eye(n), (N, 1, 1)), Gamma=np.zeros((N, n, 1)),
-                       C=np.tile([[1.0, 0.0]], (N, 1, 1)), L=np.zeros((N, 1, n)), H=np.zeros((N, n, 1)),
-                       dxhat0=np.zeros(n))
-    unc = Uncertainty(x0_mean=np.zeros(n), Sigma0=np.eye(n) * 1e-4, Xi=np.diag([0.0, 1e-2]), Theta=[[1e-4]])
-    # the compiled engine draws the noise step by step: a fine noise grid costs it no memory
-    cases = {"numpy": ((5000, 1), (640, 8)), "compiled": ((5000, 1), (640, 8), (64, 200))}
-    for engine, sizes in cases.items():
-        for runs, q in sizes:
-            def run():
-                return simulate(cfg.design_model(), comp, unc, np.eye(n), np.eye(1), np.eye(n), runs=runs, seed=0,
-                                noise_substeps=q, engine=engine)
+    if size == "small":  # N = 10, the Jacobian grid 1610 points, 1000 runs of 100 steps
+        cfg, runs, hold = load_config(LTI, ["design.hold=true"]), 1000, 1.0
+    else:  # N = 2000 at rest: 320 001 grid points, 1000 runs of 20 000 steps
+        (tmp_path / "big.toml").write_text(HOLD_CFG)
+        cfg, runs, hold = load_config(tmp_path / "big.toml"), 1000, None
+    out = _stage_peaks(monkeypatch, cfg, tmp_path, runs, hold)
+    for stage in ("linearize", "design", "simulate"):
+        _within_two(stage, *out[stage])
 
-            run()  # compile first: numba's own allocations are not the simulation's
-            peak = _peak(run)
-            est = estimate_simulate(N, s, n, 1, 1, runs=runs, noise_substeps=q, chunk_size=None, store_runs=10,
-                                    workers=1, compiled=engine == "compiled")
-            # measured ratios 0.08-0.6: a lower bound, and not a vacuous one
-            assert peak / 20 <= est.memory <= peak, ("update budget.estimate_simulate", engine, runs, q,
-                                                     est.memory, peak)
+
+def test_a_hold_time_beyond_the_budget_is_refused_naming_it(tmp_path):
+    d = tmp_path
+    sets = ["--set", "design.hold=true"]
+    for args in (["optimize", LTI, "-o", str(d / "t.h5")], ["linearize", LTI, str(d / "t.h5"), "-o", str(d / "l.h5")],
+                 ["design", LTI, str(d / "l.h5"), "-o", str(d / "c.h5")]):
+        assert runner.invoke(app, [*args, *sets]).exit_code == 0
+    for value in ("1e9", "1e300"):
+        r = runner.invoke(app, ["simulate", LTI, str(d / "c.h5"), "-o", str(d / "s.h5"), "--hold-time", value,
+                                *sets, *LIMIT])
+        assert r.exit_code == 2, r.output
+        line = r.stderr.strip()
+        assert "\n" not in line and "--hold-time" in line and f"{float(value):g}" in line, line
+        assert value == "1e300" or "16 GiB of budget.max_memory_gib" in line, line
+        assert not (d / "s.h5").exists()
 
 
 def test_starts_are_budgeted_with_a_fixed_sample_time_too(no_work, tmp_path):
