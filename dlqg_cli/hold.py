@@ -343,7 +343,7 @@ def hold_from_artifact(art) -> HoldDesign | None:
     if not any(k in art for k in HOLD_DATASETS):
         return None
     kw = {k: np.asarray(art[f"hold/{k}"], dtype=float) for k in HoldDesign._ARRAYS if k != "estimate_shift"}
-    # written by every design since the hold group has it; else the miss of the artifact's own nominal
+    # optional in the group: without it, the miss of the artifact's own nominal
     kw["estimate_shift"] = (np.asarray(art["hold/estimate_shift"], dtype=float) if "hold/estimate_shift" in art
                             else np.asarray(art["x_nominal"][-1], dtype=float) - kw["x_eq"])
     return HoldDesign(**kw, Vk=float(art["hold/Vk"]), sample_time=float(art["hold/sample_time"]),

@@ -180,6 +180,7 @@ def test_each_stage_estimate_is_within_a_factor_two_of_its_peak(monkeypatch, tmp
         _within_two(stage, *out[stage])
 
 
+@pytest.mark.slow  # optimize, linearize and design first
 def test_a_hold_time_beyond_the_budget_is_refused_naming_it(tmp_path):
     d = tmp_path
     sets = ["--set", "design.hold=true"]

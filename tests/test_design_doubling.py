@@ -15,7 +15,7 @@ import pytest
 from dlqg_cli.config import load_config
 from dlqg_cli.pipeline import design_file, linearize_file, optimize_file
 
-pytestmark = pytest.mark.slow  # six linearize + design runs of the IBM arm
+pytestmark = pytest.mark.slow  # five linearize + design runs of the IBM arm
 IBM = Path(__file__).resolve().parent.parent / "configs" / "ibm7535_angles.toml"
 SUBSTEPS = (5, 10, 20, 80)
 REFERENCE = 1280

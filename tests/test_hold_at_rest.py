@@ -82,6 +82,7 @@ def at_rest(tmp_path_factory):
     return cfg, hold_from_artifact(read_artifact(ctrl, "design"))
 
 
+@pytest.mark.slow  # the pipeline end to end
 def test_the_hold_of_a_plant_at_rest_is_lqrd_and_kalmd(at_rest):
     cfg, h = at_rest
     assert np.array_equal(h.x_eq, [0.0, 0.0, 0.0]) and np.array_equal(h.u_eq, [0.0])

@@ -66,6 +66,7 @@ hold = true
 runs = 512
 store_runs = 8
 """
+pytestmark = pytest.mark.slow  # the pipeline end to end, and Monte-Carlo
 HOLD_TIME = 4.0  # s: 20 samples of 0.2 s, the pull from x0(t_N) to x_final settled
 
 
@@ -138,7 +139,6 @@ def simulated(missed):
     return out
 
 
-@pytest.mark.slow
 def test_held_monte_carlo_matches_the_prediction_after_a_miss(simulated):
     path, res = simulated["compiled"]
     with h5py.File(path) as f:
@@ -152,7 +152,6 @@ def test_held_monte_carlo_matches_the_prediction_after_a_miss(simulated):
     np.testing.assert_allclose(simulated["numpy"][1].xhat, res.xhat, rtol=0, atol=1e-10)
 
 
-@pytest.mark.slow
 def test_the_exported_controllers_shift_as_the_simulation_does(missed, simulated, tmp_path):
     _, res = simulated["compiled"]
     t = read_controller(missed["controller"])

@@ -259,7 +259,7 @@ def _u_limit(art: Artifact, m: int) -> NDArray | None:
 def _hold(art: Artifact, n: int, m: int, p: int) -> HoldTables | None:
     from ..hold import HOLD_DATASETS, hold_from_artifact
 
-    need = [k for k in HOLD_DATASETS if k != "hold/estimate_shift"]  # older designs: their nominal's miss
+    need = [k for k in HOLD_DATASETS if k != "hold/estimate_shift"]  # optional (hold_from_artifact)
     present = [k for k in need if k in art]
     if not present:
         return None
