@@ -96,7 +96,8 @@ def test_the_shifted_moment_propagation_is_the_moments_of_the_shifted_loop(misse
     art = read_artifact(missed["controller"], "design")
     h, cfg = hold_from_artifact(art), missed["cfg"]
     N, J, n = art["L"].shape[0], 7, 3
-    ii = IntervalIntegrals(**{k: np.concatenate([art[k], np.broadcast_to(getattr(h, k), (J,) + np.shape(getattr(h, k)))])
+    rep = lambda a: np.broadcast_to(a, (J,) + np.shape(a))  # noqa: E731
+    ii = IntervalIntegrals(**{k: np.concatenate([art[k], rep(getattr(h, k))])
                               for k in ("Phi", "Gamma", "Qk", "Mk", "Rk", "Wk", "Vk")})
     L = np.concatenate([art["L"], np.broadcast_to(h.L, (J, 1, n))])
     H = np.concatenate([art["H"], np.broadcast_to(h.H, (J, n, 2))])
