@@ -314,14 +314,20 @@ def design_file(
     if cfg.design.hold:  # the stationary law after t_f (dlqg_cli.hold), an optional group
         from .hold import hold_design
 
-        t = lin["t_samples"]
-        hd = hold_design(cfg.design_model(), cfg.trajectory.x_final, float((t[-1] - t[0]) / (t.size - 1)),
-                         cost.Q0, cost.R0, Xi, noise.Theta, float(t[-1]))
+        t, traj = lin["t_samples"], cfg.trajectory
+        rest = traj.objective == "hold"  # its nominal rests at x_initial: the hold keeps it there
+        hd = hold_design(cfg.design_model(), traj.x_initial if rest else traj.x_final,
+                         float((t[-1] - t[0]) / (t.size - 1)), cost.Q0, cost.R0, Xi, noise.Theta, float(t[-1]),
+                         x_end=lin["x_nominal"][-1], key="trajectory.x_initial" if rest else "trajectory.x_final")
         data |= hd.datasets()
         descriptions |= hd.descriptions()
     units = {k: lin.units[k] for k in ("t_samples", "u_nominal", "x_nominal", "x_nodes", "y_nominal")
              if k in lin.units}
     units |= {"dxhat0": units.get("x_nominal", ""), "dx_mean_predicted": units.get("x_nominal", "")}
+    if cfg.design.hold:
+        units |= {"hold/x_eq": units.get("x_nominal", ""), "hold/u_eq": units.get("u_nominal", ""),
+                  "hold/y_eq": units.get("y_nominal", ""), "hold/sample_time": "s",
+                  "hold/estimate_shift": units.get("x_nominal", "")}
     attrs = {k: lin.attrs[k] for k in ("state_names", "input_names", "output_names", "state_units",
                                        "input_units", "output_units") if k in lin.attrs}
     unc = d.uncertainty
@@ -450,21 +456,25 @@ def simulation_problem(cfg: Config, controller: str | Path, *, runs: int | None 
     s = int(ctrl.attr("substeps"))
     from .budget import check_budget, estimate_simulate, may_run_compiled
 
-    check_budget(estimate_simulate(ctrl["t_samples"].size - 1, s, cfg.n, cfg.m, cfg.p, runs=runs,
-                                   noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
-                                   store_runs=sim.store_runs, workers=sim.workers,
-                                   compiled=may_run_compiled(cfg, cfg.simulation_plant())), cfg.budget)
-    comp = Compensator(t_samples=ctrl["t_samples"], substeps=s, u_nominal=ctrl["u_nominal"],
-                       x_nominal=ctrl["x_nodes"], y_nominal=ctrl["y_nominal"], Phi=ctrl["Phi"],
-                       Gamma=ctrl["Gamma"], C=ctrl["C"], L=ctrl["L"], H=ctrl["H"], dxhat0=ctrl["dxhat0"])
     hold = None
-    if hold_time is not None:
-        from .hold import extend_compensator, hold_from_artifact, hold_samples
+    if hold_time is not None:  # known before the budget: the hold lengthens the horizon
+        from .hold import hold_from_artifact, hold_samples
 
         hold = hold_from_artifact(ctrl)
         if hold is None:
             raise ConfigError(f"{ctrl.path} has no hold law: design it with design.hold = true", key="--hold-time")
         hold = (hold, hold_samples(hold_time, hold.sample_time))
+    check_budget(estimate_simulate(ctrl["t_samples"].size - 1, s, cfg.n, cfg.m, cfg.p, runs=runs,
+                                   noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
+                                   store_runs=sim.store_runs, workers=sim.workers,
+                                   compiled=may_run_compiled(cfg, cfg.simulation_plant()),
+                                   hold_samples=0 if hold is None else hold[1], hold_time=hold_time), cfg.budget)
+    comp = Compensator(t_samples=ctrl["t_samples"], substeps=s, u_nominal=ctrl["u_nominal"],
+                       x_nominal=ctrl["x_nodes"], y_nominal=ctrl["y_nominal"], Phi=ctrl["Phi"],
+                       Gamma=ctrl["Gamma"], C=ctrl["C"], L=ctrl["L"], H=ctrl["H"], dxhat0=ctrl["dxhat0"])
+    if hold is not None:
+        from .hold import extend_compensator
+
         comp = extend_compensator(comp, *hold)
     truth, noise_differs = plant_noise(noise, sim)  # [noise] with the [simulation] overrides
     unc = Uncertainty(**truth, Xi_convention=noise.Xi_convention)
@@ -543,6 +553,10 @@ def simulate_file(
         "plant_differs": bool(sim.plant), "noise_differs": noise_differs,
         "Xi_convention": noise.Xi_convention, "engine": res.engine,
     }
+    if hold is not None:  # the horizon runs on past t_f: say where and for how long
+        N = ctrl["t_samples"].size - 1
+        attrs |= {"hold_samples": int(hold[1]), "hold_start": float(res.t_samples[N]),
+                  "hold_time": float(res.t_samples[-1] - res.t_samples[N]), "hold_time_units": "s"}
     path = write_artifact(output, "simulate", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
                           inputs=[ctrl], command=command, dims=(cfg.n, cfg.m, cfg.p))
     return path, res
@@ -570,7 +584,7 @@ def _held_prediction(ctrl: Artifact, cfg: Config, hold: Any, samples: int, open_
     L = cat(ctrl["L"], hold.L)
     moments = expected_cost_moments(ii, np.zeros_like(L) if open_loop else L, cat(ctrl["H"], hold.H),
                                     cat(ctrl["C"], hold.C), cfg.noise.Theta, cfg.noise.Sigma0, ctrl["dxhat0"],
-                                    cfg.cost.F0)
+                                    cfg.cost.F0, estimate_shift=(ctrl["L"].shape[0], hold.estimate_shift))
     return float(moments.cost)
 
 

@@ -137,6 +137,9 @@ ATTRIBUTES: dict[str, dict[str, Attr]] = {
         "plant_overrides": Attr("json"),
         "Xi_convention": Attr("str", optional=True), "engine": Attr("str", optional=True),
         "noise_differs": Attr("json", optional=True), "plant_differs": Attr("bool", optional=True),
+        # simulate --hold-time: the last hold_samples samples (hold_time s from hold_start) run the hold law
+        "hold_samples": Attr("int", optional=True, minimum=1), "hold_start": Attr("float", optional=True),
+        "hold_time": Attr("float", optional=True, minimum=0.0), "hold_time_units": Attr("str", optional=True),
     },
 }
 
@@ -375,7 +378,7 @@ COORDINATES = {
 _HOLD_SHAPES = {"x_eq": ("n",), "u_eq": ("m",), "y_eq": ("p",), "Phi": ("n", "n"), "Gamma": ("n", "m"),
                 "Qk": ("n", "n"), "Mk": ("n", "m"), "Rk": ("m", "m"), "Wk": ("n", "n"), "C": ("p", "n"),
                 "Theta": ("p", "p"), "S": ("n", "n"), "L": ("m", "n"), "Lambda": ("m", "m"), "P": ("n", "n"),
-                "H": ("n", "p"), "dx_covariance": ("n", "n")}
+                "H": ("n", "p"), "dx_covariance": ("n", "n"), "estimate_shift": ("n",)}
 # datasets that are not validated on reading but are written with named dimensions
 _OTHER_SHAPES = {
     "design": {"Qd": ("N", "n", "n"), "Md": ("N", "n", "m"), "Rd": ("N", "m", "m"),
