@@ -767,6 +767,9 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> tuple[dic
     return data, keys
 
 
+#: The UTF-8 byte order mark some editors put at the start of a text file.
+_UTF8_BOM = b"\xef\xbb\xbf"
+
 #: A config is a page of TOML; anything this big is another file given by mistake.
 _MAX_CONFIG_BYTES = 16 * 2**20
 
@@ -797,13 +800,15 @@ def read_config_document(path: str | Path) -> dict[str, Any]:
         if raw.startswith(b"\x89HDF\r\n\x1a\n"):
             raise ConfigError("is an HDF5 artifact, expected a TOML config (are the arguments swapped?)",
                               source=str(path))
-        text = raw.decode("utf-8")
+        # a byte order mark (as Windows editors write UTF-8) is not part of the document
+        bom = len(_UTF8_BOM) if raw.startswith(_UTF8_BOM) else 0
+        text = raw[bom:].decode("utf-8")
     except FileNotFoundError:
         raise ConfigError("config file not found", source=str(path)) from None
     except IsADirectoryError:
         raise ConfigError("is a directory, expected a TOML config file", source=str(path)) from None
     except UnicodeDecodeError as exc:
-        raise ConfigError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", source=str(path)) from None
+        raise ConfigError(f"not UTF-8 text ({exc.reason} at byte {exc.start + bom})", source=str(path)) from None
     except OSError as exc:
         raise ConfigError(f"cannot read: {exc.strerror}", source=str(path)) from None
     try:

@@ -438,6 +438,16 @@ def test_not_utf8(tmp_path):
     assert_error(invoke(path), f"error: {path}: not UTF-8 text (invalid continuation byte at byte 31)")
 
 
+def test_a_utf8_byte_order_mark_is_accepted(tmp_path):
+    """Windows editors save UTF-8 with a byte order mark; it is not part of the TOML."""
+    plain = invoke(LTI_EXAMPLE)
+    path = write(tmp_path, b"\xef\xbb\xbf" + LTI_EXAMPLE.read_bytes())
+    with_bom = invoke(path)
+    assert with_bom.exit_code == 0, with_bom.output
+    assert with_bom.stdout == plain.stdout
+    assert load_config(path) == load_config(LTI_EXAMPLE)
+
+
 @pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root reads any file")
 def test_unreadable_file(tmp_path):
     path = write(tmp_path, ANGLES.read_text())
