@@ -159,6 +159,7 @@ def test_methods_are_checked_before_any_work(tmp_path, methods, says):
     (["--sample-times", "0.2,-1"], "positive finite"),
     (["--grid", "trajectory.u_max=[1.0],[-1.0]"], "u_max=[-1.0]"),  # every point's config, before any work
     (["--grid", "simulation.runs=64,128"], "give --runs"),
+    (["--grid", "design.method=digital,discrete"], "design.method cannot be swept: give --methods"),
     (["--sample-times", "0.2", "--scheduler", "foo"], "--scheduler: expected a scheduler address"),
     (["--grid", "trajectory.sample_time=0.05,abc"], "'abc' is not a TOML value; a string among other values needs quotes"),
     (["--sample-times", "0.05,,0.07"], "an empty value (two commas in a row"),

@@ -212,6 +212,9 @@ def sweep_command(
             if key in the_grid.keys:  # one Monte-Carlo size and stream per sweep, so methods and points compare
                 raise ConfigError(f"{key} cannot be swept: give {option} (one value for the whole sweep)",
                                   source="--grid")
+        if "design.method" in the_grid.keys:  # every point is designed with each of --methods, not design.method
+            raise ConfigError("design.method cannot be swept: give --methods (each point is designed with every "
+                              "one of them)", source="--grid")
     except ConfigError as exc:  # a bad option value is a usage error, reported as typer reports them
         raise typer.BadParameter(exc.message, param_hint=exc.source) from None
     path = sweep_outputs(output, [config])
