@@ -365,6 +365,21 @@ def test_a_checkpoint_of_another_config_or_version_is_refused_with_exit_3(tmp_pa
     assert not out.exists()
 
 
+def test_resume_over_a_finished_sweep_of_another_grid_runs_or_config_is_refused_with_exit_3(tmp_path, base):
+    out = tmp_path / "s.h5"
+    shutil.copy(base, out)
+    before = out.read_bytes()
+    for args, says in [(["--sample-times", "0.2,0.4", *FAST], "was made with another grid"),
+                       (["--sample-times", "0.2,0.25,0.4", *FAST, "--runs", "65"], "was made with runs = 64"),
+                       (["--sample-times", "0.2,0.25,0.4", *FAST, "--seed", "7"], "was made with seed = "),
+                       (["--sample-times", "0.2,0.25,0.4", *FAST, "--set", "cost.R0=[0.2]"],
+                        "was made under another config (cost.R0")]:
+        r = _sweep(LTI, *args, "--resume", "-o", str(out))
+        assert r.exit_code == 3 and f"error: {out}: {says}" in r.stderr, r.output
+        assert out.read_bytes() == before  # neither recomputed nor replaced
+        assert not checkpoint_dir(out).exists()
+
+
 def test_the_artifact_reads_back_exactly(base):
     from dlqg_cli.sweep.output import read_sweep
 

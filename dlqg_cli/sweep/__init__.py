@@ -119,14 +119,16 @@ def sweep(
             raise ConfigError("holds the results of an unfinished sweep: pass --resume to continue it, "
                               "or remove it to start afresh", source=str(ckpt.path))
         fresh = not ckpt.exists()
+        # a finished sweep at -o is the checkpoint of --resume: checked (and refused if it is another
+        # sweep's) before anything is written
+        finished = _finished_records(output, ckpt) if resume and fresh else []
         ckpt.start()
         wanted = {(i, m) for i in points for m in spec.methods}
         done = {k: r for k, r in ckpt.load().items() if k in wanted}
-        if resume and fresh:  # a finished sweep of the same identity: its artifact is the checkpoint
-            for r in _finished_records(output, ckpt):
-                if (r.point, r.method) in wanted:
-                    ckpt.save(r)
-                    done[(r.point, r.method)] = r
+        for r in finished:
+            if (r.point, r.method) in wanted:
+                ckpt.save(r)
+                done[(r.point, r.method)] = r
     if on_start:
         on_start(len(done), len(points) * len(spec.methods))
     if len(done) < len(points) * len(spec.methods):  # a finished checkpoint needs no workers
@@ -142,9 +144,15 @@ def sweep(
 
 
 def _finished_records(output: Path, ckpt: Checkpoint) -> list[MethodResult]:
-    """The records of an existing sweep artifact at ``output`` made by this very sweep (else none)."""
-    from .. import __version__
+    """The records of the finished sweep artifact at ``output``, for ``--resume`` (none if there is none).
 
+    Raises
+    ------
+    ArtifactError
+        ``output`` is a sweep artifact of another config, grid, runs, seed or
+        dlqg version (as a checkpoint of another sweep is refused), or one
+        changed since it was written.
+    """
     if not output.is_file():
         return []
     from .output import ChangedArtifactError
@@ -155,10 +163,9 @@ def _finished_records(output: Path, ckpt: Checkpoint) -> list[MethodResult]:
         raise  # its numbers were changed after it was written: say so rather than silently recompute
     except ArtifactError:
         return []
-    same = (art.attrs.get("dlqg_version") == __version__ and table.config_toml == ckpt.identity["config_toml"]
-            and table.grid.to_json() == ckpt.identity["grid"] and table.runs == ckpt.identity["runs"]
-            and table.seed == ckpt.identity["seed"])
-    return [r for r in table.results.values() if r.stage != "worker"] if same else []
+    ckpt.check_identity({"config_toml": table.config_toml, "grid": table.grid.to_json(), "runs": table.runs,
+                         "seed": table.seed, "dlqg_version": art.attrs.get("dlqg_version")}, art.path)
+    return [r for r in table.results.values() if r.stage != "worker"]
 
 
 def merge_shards(paths: Sequence[str | Path]) -> SweepTable:

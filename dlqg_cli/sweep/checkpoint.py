@@ -75,17 +75,23 @@ class Checkpoint:
             raise ArtifactError(self.path, "is not a sweep checkpoint (no manifest.json): remove it") from None
         except (OSError, ValueError) as exc:
             raise ArtifactError(self.manifest, f"unreadable checkpoint manifest ({exc})") from None
+        self.check_identity(made, self.path)
+
+    def check_identity(self, made: dict[str, Any], where: Path) -> None:
+        """Refuse the results at ``where`` (this checkpoint, or a finished sweep artifact) if their
+        identity ``made`` (``config_toml``, ``grid``, ``runs``, ``seed``, ``dlqg_version``) is not
+        this sweep's: exit 3, naming what differs."""
         if made.get("dlqg_version") != self.identity["dlqg_version"]:
-            raise ArtifactError(self.path, f"was made by dlqg {made.get('dlqg_version')}, this is dlqg "
-                                           f"{__version__}: its numbers may differ; remove it to start afresh")
+            raise ArtifactError(where, f"was made by dlqg {made.get('dlqg_version')}, this is dlqg "
+                                       f"{__version__}: its numbers may differ; remove it to start afresh")
         for key in ("runs", "seed", "grid"):
             if made.get(key) != self.identity[key]:
                 what = {"grid": "another grid"}.get(key, f"{key} = {made.get(key)}")
-                raise ArtifactError(self.path, f"was made with {what}, but this sweep has "
-                                               f"{'its own' if key == 'grid' else self.identity[key]}: "
-                                               "remove it or run the sweep it belongs to")
+                raise ArtifactError(where, f"was made with {what}, but this sweep has "
+                                           f"{'its own' if key == 'grid' else self.identity[key]}: "
+                                           "remove it or run the sweep it belongs to")
         if made.get("config_toml") != self.identity["config_toml"]:
-            raise ArtifactError(self.path, "was made under another config" + self._config_difference(made)
+            raise ArtifactError(where, "was made under another config" + self._config_difference(made)
                                 + ": remove it or run the sweep it belongs to")
 
     def _config_difference(self, made: dict[str, Any]) -> str:
