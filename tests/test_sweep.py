@@ -172,6 +172,40 @@ def test_bad_options_are_usage_errors_before_any_work(tmp_path, args, says):
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("args, cpus, started, says", [
+    (["-j", "1000", "--sample-times", "0.25", "--methods", "digital"], 8, "in process",
+     "sweep: --jobs 1000 capped to 1 worker: the sweep has 1 (point, method) result to compute"),
+    (["-j", "40", "--sample-times", "0.2,0.25,0.4", "--methods", "digital,emulated"], 2, "pool 2",
+     "sweep: --jobs 40 capped to 2 workers: 2 CPUs are usable"),
+    (["--scheduler", "local:16", "--sample-times", "0.2,0.25", "--methods", "digital"], 8, "dask local:2",
+     "sweep: --scheduler local:16 capped to 2 workers: the sweep has 2 (point, method) results to compute"),
+    (["-j", "2", "--sample-times", "0.2,0.25", "--methods", "digital"], 2, "pool 2", None),
+])
+def test_workers_are_capped_to_the_results_to_compute_and_the_usable_cpus(tmp_path, monkeypatch, args, cpus,
+                                                                         started, says):
+    from dlqg_cli.sweep import engine
+
+    seen = []
+
+    class Pool(engine.Engine):  # runs in this process: what matters is how many workers were asked for
+        def __init__(self, workers):
+            seen.append(f"pool {workers}")
+            self.workers = workers
+
+    class Dask(engine.Engine):
+        def __init__(self, scheduler):
+            seen.append(f"dask {scheduler}")
+
+    monkeypatch.setattr(engine, "usable_cpus", lambda: cpus, raising=False)
+    monkeypatch.setattr(engine, "_PoolEngine", Pool)
+    monkeypatch.setattr(engine, "_DaskEngine", Dask)
+    r = _sweep(LTI, *args, "--runs", "64", "-o", str(tmp_path / "s.h5"))
+    assert r.exit_code == 0, r.output
+    assert seen == ([] if started == "in process" else [started])
+    capped = [line for line in r.stderr.splitlines() if "capped" in line]
+    assert capped == ([says] if says else [])
+
+
 def test_a_file_of_the_user_s_where_the_table_or_figure_would_go_is_never_replaced(tmp_path):
     out = tmp_path / "notes.h5"
     for beside in (out.with_suffix(".md"), out.with_suffix(".png")):

@@ -69,8 +69,8 @@ def _written_by_a_sweep(beside: Path, output: Path) -> bool:
 class _Reporter:
     """Progress on stderr: a bar on a terminal, one plain line per finished point in a log."""
 
-    def __init__(self, grid: Any, npoints: int):
-        self.grid, self.npoints, self.points_done = grid, npoints, 0
+    def __init__(self, grid: Any, npoints: int, scheduler: str | None = None):
+        self.grid, self.npoints, self.points_done, self.scheduler = grid, npoints, 0, scheduler
         self.tty = sys.stderr.isatty()
         self.bar: progress_bar | None = None
         self.done = self.total = 0
@@ -82,6 +82,10 @@ class _Reporter:
         if self.tty:
             self.bar = progress_bar("sweep", total=total).__enter__()
             self.bar(done, total)
+
+    def cap(self, asked: int, workers: int, why: str) -> None:
+        option = f"--jobs {asked}" if self.scheduler is None else f"--scheduler {self.scheduler}"
+        typer.echo(f"sweep: {option} capped to {counted(workers, 'worker')}: {why}", err=True)
 
     def result(self, r: Any) -> None:
         self.done += 1
@@ -236,11 +240,12 @@ def sweep_command(
             typer.echo(f"sweep: point {i + 1}/{the_grid.size} {the_grid.label(i)}: {', '.join(chosen)}, "
                        f"{spec.runs} runs", err=True)
         return
-    reporter = _Reporter(the_grid, npoints)
+    reporter = _Reporter(the_grid, npoints, scheduler)
     try:
         with _terminate_as_interrupt():
             table = sweep(spec, path, shard=the_shard, jobs=jobs, scheduler=scheduler, resume=resume,
-                          on_result=reporter.result, on_point=reporter.point, on_start=reporter.start)
+                          on_result=reporter.result, on_point=reporter.point, on_start=reporter.start,
+                          on_cap=reporter.cap)
     except KeyboardInterrupt:
         reporter.close()
         _interrupted(path, f"{reporter.done} of {reporter.total}")

@@ -73,6 +73,7 @@ def sweep(
     on_result: Callable[[MethodResult], None] | None = None,
     on_point: Callable[[int, list[MethodResult]], None] | None = None,
     on_start: Callable[[int, int], None] | None = None,
+    on_cap: Callable[[int, int, str], None] | None = None,
 ) -> SweepTable:
     """Run the points of ``shard`` (all by default) that are not yet done.
 
@@ -86,8 +87,14 @@ def sweep(
     checkpoint : bool
         Keep a checkpoint while running (the caller removes it once the
         artifact is written).
+    jobs : int
+        Local worker processes (``scheduler`` None), or with ``scheduler``
+        ``local:W`` its W: capped to the (point, method) results still to
+        compute and to the usable CPUs (:func:`~dlqg_cli.sweep.engine.worker_cap`).
     on_start : callable, optional
         Called with (results already done, results in all) before the work.
+    on_cap : callable, optional
+        Called with (workers asked, workers started, why) when the cap applies.
 
     Raises
     ------
@@ -132,6 +139,16 @@ def sweep(
     if on_start:
         on_start(len(done), len(points) * len(spec.methods))
     if len(done) < len(points) * len(spec.methods):  # a finished checkpoint needs no workers
+        from .engine import worker_cap
+
+        local = scheduler is not None and scheduler.startswith("local:")
+        asked = int(scheduler.partition(":")[2]) if local else jobs
+        if scheduler is None or local:  # a remote cluster's workers are its own
+            workers, why = worker_cap(asked, len(points) * len(spec.methods) - len(done))
+            if workers < asked:
+                jobs, scheduler = (1, f"local:{workers}") if local else (workers, None)
+                if on_cap:
+                    on_cap(asked, workers, why)
         try:
             with open_engine(jobs, scheduler) as engine:
                 run_points(spec, points, engine, ckpt, done, on_result=on_result, on_point=on_point)

@@ -20,10 +20,40 @@ from typing import Any, Callable, Iterator
 
 from ..errors import ConfigError
 
-__all__ = ["Engine", "open_engine", "parse_scheduler", "CONNECT_TIMEOUT"]
+__all__ = ["Engine", "open_engine", "parse_scheduler", "worker_cap", "usable_cpus", "CONNECT_TIMEOUT"]
 
 #: How long to wait for a remote scheduler before saying it cannot be reached.
 CONNECT_TIMEOUT = "10s"
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (a container's or ``taskset``'s limit, not the machine's count)."""
+    import os
+
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not every platform has it
+        return os.cpu_count() or 1
+
+
+def worker_cap(workers: int, tasks: int) -> tuple[int, str]:
+    """The local worker processes worth starting for ``workers`` asked and ``tasks`` that can run at once.
+
+    More processes than usable CPUs only share them (each costs its start-up and its memory), and
+    more than the tasks sit idle: the cap is ``min(workers, tasks, usable CPUs)``, at least 1.
+
+    Returns
+    -------
+    (int, str)
+        The number of workers, and why it is below ``workers`` ("" when it is not).
+    """
+    cpus = usable_cpus()
+    n = max(1, min(workers, tasks, cpus))
+    if n == workers:
+        return n, ""
+    if n == max(1, tasks) and tasks <= cpus:
+        return n, f"the sweep has {tasks} (point, method) result{'s' * (tasks != 1)} to compute"
+    return n, f"{cpus} CPU{'s' * (cpus != 1)} {'are' if cpus != 1 else 'is'} usable"
 
 
 def _ignore_sigint() -> None:
