@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from dlqg_cli.cli import app
@@ -130,3 +131,32 @@ def test_sigterm_from_a_ci_runner_stops_a_parallel_sweep_as_ctrl_c_does(tmp_path
     assert not left, f"worker processes left running: {left}"
     assert not _scratch_left(out)
 
+
+
+def _group(pgid: int) -> list[str]:
+    return subprocess.run(["pgrep", "-g", str(pgid)], capture_output=True, text=True).stdout.split()
+
+
+@pytest.mark.slow
+def test_pool_workers_exit_when_the_sweep_is_killed_9(tmp_path):
+    out = tmp_path / "sweep.h5"
+    proc = _start(out, "--runs", "20000", "-j", "2")  # each (point, method) runs for seconds
+    try:
+        deadline = time.monotonic() + 120
+        while not list(checkpoint_dir(out).glob("p*.json")) and time.monotonic() < deadline:
+            time.sleep(0.05)  # a first result: the workers are at work
+        workers = [p for p in _group(proc.pid) if p != str(proc.pid)]
+        assert len(workers) >= 2, workers  # two workers (and multiprocessing's resource tracker)
+        os.kill(proc.pid, signal.SIGKILL)  # the parent only, as the OOM killer or a crash would
+        proc.wait()  # (not communicate: workers left running would hold its pipes open)
+        deadline = time.monotonic() + 10  # measured ~2 s (the kernel kills the workers at once on Linux)
+        while _group(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _group(proc.pid), f"worker processes left running after their parent died: {_group(proc.pid)}"
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # whatever is left, so a failure leaves no orphans
+        except ProcessLookupError:
+            pass
+        proc.stdout.close()
+        proc.stderr.close()

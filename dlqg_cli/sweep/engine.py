@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import re
 import signal
+import time
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator
 
@@ -56,8 +57,50 @@ def worker_cap(workers: int, tasks: int) -> tuple[int, str]:
     return n, f"{cpus} CPU{'s' * (cpus != 1)} {'are' if cpus != 1 else 'is'} usable"
 
 
-def _ignore_sigint() -> None:
+#: How often a pool worker checks that its parent is alive, s (where the kernel cannot tell it).
+_PARENT_POLL = 1.0
+
+
+def _worker_init(parent: int) -> None:
+    """Set up a pool worker: SIGINT ignored, and exit when the sweep process ``parent`` dies.
+
+    A worker blocks on its task queue, which it holds both ends of, so a parent killed by
+    SIGKILL (the OOM killer, a crash, ``kill -9``) would leave it waiting forever, re-parented
+    to init with its memory. On Linux the kernel sends it SIGKILL when the parent dies
+    (``PR_SET_PDEATHSIG``); everywhere, a daemon thread checks ``os.getppid()`` every
+    :data:`_PARENT_POLL` seconds and ends the process. A worker holds nothing to save: the
+    parent keeps the checkpoint, and removes a dead worker's scratch on its next run.
+    """
+    import os
+    import threading
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _exit_with_parent()
+    if os.getppid() != parent:  # the parent died before the kernel was told to watch it
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(_PARENT_POLL)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="dlqg-parent-watch", daemon=True).start()
+
+
+def _exit_with_parent() -> None:
+    """Ask Linux to SIGKILL this process when its parent dies (nothing elsewhere)."""
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        PR_SET_PDEATHSIG = 1
+        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):  # no prctl (an unusual libc): the watchdog thread alone
+        pass
 
 
 def _warm() -> int:
@@ -132,11 +175,12 @@ class _PoolEngine(Engine):
 
     def __init__(self, workers: int):
         import multiprocessing
+        import os
         from concurrent.futures import ProcessPoolExecutor
 
         self.workers = workers
         self.pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_ignore_sigint)
+                                        initializer=_worker_init, initargs=(os.getpid(),))
         try:
             with _sigint_deferred():  # start every worker now, SIGINT-proof from its first instruction
                 warming = [self.pool.submit(_warm) for _ in range(workers)]
