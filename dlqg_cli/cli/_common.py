@@ -37,6 +37,7 @@ __all__ = [
     "stage_status",
     "COMPILING",
     "stderr_console",
+    "print_table",
     "warn",
     "counted",
 ]
@@ -216,6 +217,55 @@ def stderr_console():
         return Console(stderr=True)
     columns = os.environ.get("COLUMNS", "")
     return Console(stderr=True, width=int(columns) if columns.isdigit() and int(columns) > 0 else PIPE_WIDTH)
+
+
+def print_table(table: Any, console: Any = None) -> None:
+    """Print a rich table of text cells on stderr whole: no cell is ever cut short.
+
+    rich fits a table to the console by wrapping cells and then cutting them
+    ("0.264…"), which would lose digits. Here each column gets a fixed width:
+    never below its longest word, so a number is never cut or split; the room
+    left over unwraps whole columns, the narrowest first. On a
+    console narrower than the longest words need (``COLUMNS=20``), the table is
+    printed at the width it needs and the terminal wraps its lines.
+
+    Parameters
+    ----------
+    table : rich.table.Table
+        Default box and padding (one space each side); cells are strings.
+    console : rich.console.Console, optional
+        Default :func:`stderr_console`.
+    """
+    from rich.console import Console
+
+    console = console or stderr_console()
+    columns = table.columns
+    if not columns:
+        console.print(table)
+        return
+    texts = [[str(col.header), *(str(c) for c in col.cells)] for col in columns]
+    least = [max((len(w) for t in cells for w in t.split()), default=1) for cells in texts]
+    most = [max((max((len(line) for line in t.splitlines()), default=0) for t in cells), default=1)
+            for cells in texts]
+    frame = (len(columns) + 1 if table.show_edge else len(columns) - 1) if table.box else 0
+    frame += 2 * len(columns)  # the padding: one space each side of a cell
+    width = console.width
+    if sum(most) + frame <= width:
+        console.print(table)  # it fits as it is
+        return
+    widths = list(least)
+    spare = width - sum(least) - frame
+    for j in sorted(range(len(columns)), key=lambda k: most[k] - least[k]):  # the cheapest to unwrap first
+        grow = max(0, min(spare, most[j] - least[j]))
+        widths[j] += grow
+        spare -= grow
+    for col, w in zip(columns, widths):
+        col.width, col.min_width, col.overflow = w, w, "fold"
+    need = sum(widths) + frame
+    if need > width:  # narrower than the longest words: the table at its least width
+        console = Console(file=console.file, width=need, color_system=console.color_system,
+                          force_terminal=console.is_terminal, no_color=console.no_color)
+    console.print(table)
 
 
 #: How often a log (stderr not a terminal) gets a line from a long stage, s: often enough to show

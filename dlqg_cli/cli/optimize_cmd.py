@@ -7,7 +7,7 @@ import typer
 
 from . import app
 from ._common import (ConfigArg, JsonOpt, OutputOpt, SetOpt, command, command_line, emit, format_progress,
-                      stage_status, stderr_console)
+                      print_table, stage_status, stderr_console)
 
 
 @command(app, "optimize")
@@ -56,6 +56,6 @@ def _print_summary(console, res) -> None:
     for r in res.starts:
         table.add_row(r.kind, str(r.segments), f"{r.t_f:.7g}", f"{r.objective:.7g}", "yes" if r.converged else "no",
                       str(r.iterations), f"{r.terminal_error:.1e}")
-    console.print(table)
+    print_table(table, console)
     console.print(f"t_f = {res.final_time:.7g} s, T = {res.sample_time * 1e3:.4g} ms, N = {res.segments}, "
                   f"{res.iterations} iterations, {res.solve_seconds:.3g} s")

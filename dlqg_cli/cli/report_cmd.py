@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from . import app
-from ._common import JsonOpt, command, emit, stderr_console
+from ._common import JsonOpt, command, emit, print_table
 
 #: The figure process :func:`start_early` forked, for :func:`report_command` to draw in.
 _early_worker = None
@@ -60,7 +60,7 @@ def print_summary(rows: list[tuple[str, str]], title: str) -> None:
     table.add_column("value")
     for key, value in rows:
         table.add_row(key, value)
-    stderr_console().print(table)
+    print_table(table)
 
 
 @command(app, "report")

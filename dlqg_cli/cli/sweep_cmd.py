@@ -117,7 +117,7 @@ def finish_sweep(table: Any, output: Path, ctx: typer.Context, json_: bool, what
 
     from ..errors import NumericalError
     from ..sweep import summary_lines, table_header, table_rows, write_sweep
-    from ._common import stderr_console
+    from ._common import print_table
 
     paths = write_sweep(table, output, command=command_line(ctx))
     if written is not None:
@@ -127,8 +127,7 @@ def finish_sweep(table: Any, output: Path, ctx: typer.Context, json_: bool, what
         rich_table.add_column(col)
     for row in table_rows(table, reasons=False):  # the summary below gives the reasons
         rich_table.add_row(*row)
-    console = stderr_console()
-    console.print(rich_table)
+    print_table(rich_table)
     summary = summary_lines(table)
     for line in summary:
         typer.echo(f"sweep: {line}", err=True)
