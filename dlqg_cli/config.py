@@ -26,7 +26,7 @@ from __future__ import annotations
 import difflib
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -309,6 +309,9 @@ class Config(_Section):
     budget: BudgetConfig = field(default_factory=BudgetConfig)
     source: str = field(default="<config>", compare=False)
     base_dir: Path | None = field(default=None, compare=False)
+    #: Dotted keys given by ``--set`` (not by the file): an input artifact's values for them are
+    #: what its stage was told, which a later stage takes over (see :func:`dlqg_cli.pipeline.read_input`).
+    overridden: tuple[str, ...] = field(default=(), compare=False)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Config):
@@ -561,7 +564,8 @@ def parse_config(
         Dotted keys set by ``--set``; errors about them name ``--set``.
     """
     try:
-        return _parse(data, source, base_dir)
+        cfg = _parse(data, source, base_dir)
+        return replace(cfg, overridden=tuple(dict.fromkeys(overridden))) if overridden else cfg
     except ConfigError as exc:
         if exc.key and any(exc.key == k or exc.key.startswith(k + ".") or k.startswith(exc.key + ".")
                            for k in overridden):

@@ -77,26 +77,94 @@ def _flatten(table: Any, prefix: str) -> dict[str, Any]:
 _HINTS = {("design", "model"): " (to simulate another plant, use [simulation.plant])",
           ("design", "output"): " (to simulate another plant, use [simulation.plant])"}
 
+#: The root attribute listing the config keys given by ``--set`` to the stage that wrote an
+#: artifact (or taken over from its input): a list of dotted keys.
+OVERRIDES_ATTR = "config_overrides"
 
-def _check_same_config(art: Artifact, cfg: Config, sections: Sequence[str]) -> None:
-    # config_toml is a resolved Config written by to_toml(): its TOML document
-    # compares directly with cfg.to_dict(), no need to validate it again
+
+def provenance_attrs(cfg: Config) -> dict[str, list[str]]:
+    """What an artifact records beside its ``config_toml``: the keys its config got by ``--set``."""
+    return {OVERRIDES_ATTR: sorted(cfg.overridden)}
+
+
+def _recorded_overrides(art: Artifact) -> tuple[str, ...]:
+    """The keys an artifact's stage was given by ``--set`` (none if it does not say: older files)."""
+    keys = art.attrs.get(OVERRIDES_ATTR, [])
+    if not (isinstance(keys, list) and all(isinstance(k, str) for k in keys)):
+        raise ArtifactError(art.path, f"its {OVERRIDES_ATTR} attribute is not a list of config keys")
+    return tuple(keys)
+
+
+def _covered(key: str, by: Sequence[str]) -> bool:
+    """Whether dotted ``key`` is one of ``by``, inside one (a table set whole) or holds one."""
+    return any(key == k or key.startswith(k + ".") or k.startswith(key + ".") for k in by)
+
+
+def _set_text(key: str, value: Any) -> str:
+    """The ``--set`` giving ``key`` its ``value`` (``none``: remove it); JSON scalars and arrays are TOML."""
+    import json
+
+    return f"--set {key}={'none' if value is None else json.dumps(value)}"
+
+
+def _adopt_upstream(art: Artifact, cfg: Config, sections: Sequence[str]) -> Config:
+    """``cfg`` with the input artifact's values where its stage was given them by ``--set``.
+
+    The rule, for every key of ``sections`` (what the input's numbers depend on) whose value in
+    the artifact differs from ``cfg``'s:
+
+    - the artifact's value came from a ``--set`` (recorded in :data:`OVERRIDES_ATTR`) and this
+      stage has no ``--set`` of the key: the artifact's value is taken (a pipeline need not
+      repeat an override at every stage; the file's value was what that ``--set`` replaced);
+    - else (the file was changed since, or this stage's ``--set`` says otherwise): refused,
+      naming the key, both values and the ``--set`` that would agree.
+    """
+    import copy
     import tomllib
 
+    from .config import parse_config
+
+    # config_toml is a resolved Config written by to_toml(): its TOML document
+    # compares directly with cfg.to_dict(), no need to validate it again
     try:
         made_with = tomllib.loads(art.config_toml)
     except (tomllib.TOMLDecodeError, ValueError) as exc:
         raise ArtifactError(art.path, f"its config_toml is not valid TOML ({exc})") from None
+    upstream = _recorded_overrides(art)
     current = cfg.to_dict()
+    taken: dict[str, Any] = {}
     for section in sections:
         a, b = _flatten(made_with.get(section, {}), section), _flatten(current.get(section, {}), section)
         for key in sorted((a.keys() | b.keys()) - NEUTRAL_KEYS):
-            if a.get(key) != b.get(key):
-                raise ArtifactError(
-                    art.path,
-                    f"was made with {key} = {_show(a.get(key))}, but {cfg.source} has {_show(b.get(key))}: "
-                    f"re-run from `dlqg {_FIRST_READER[section]}`{_HINTS.get((art.stage, section), '')}",
-                )
+            if a.get(key) == b.get(key):
+                continue
+            if _covered(key, upstream) and not _covered(key, cfg.overridden):
+                taken[key] = a.get(key)
+                continue
+            made, here, hint = _show(a.get(key)), _show(b.get(key)), _HINTS.get((art.stage, section), "")
+            first, artifacts = _FIRST_READER[section], _set_text(key, a.get(key))
+            if _covered(key, cfg.overridden):  # this stage's --set says otherwise
+                same = (f"pass the same {artifacts} as `dlqg {art.stage}` was given" if _covered(key, upstream)
+                        else f"pass {artifacts} (the artifact's)")
+                raise ArtifactError(art.path, f"was made with {key} = {made}, but {cfg.source} with --set has "
+                                              f"{here}: re-run from `dlqg {first}` with {_set_text(key, b.get(key))}, "
+                                              f"or {same}{hint}")
+            raise ArtifactError(art.path, f"was made with {key} = {made}, but {cfg.source} has {here}: re-run from "
+                                          f"`dlqg {first}`, or pass {artifacts} to use the artifact's{hint}")
+    if not taken:
+        return cfg
+    doc = copy.deepcopy(current)
+    for key, value in taken.items():
+        *tables, name = key.split(".")
+        table = doc
+        for part in tables:
+            table = table.setdefault(part, {})
+        if value is None:
+            table.pop(name, None)
+        else:
+            table[name] = copy.deepcopy(value)
+    return parse_config(doc, source=cfg.source, base_dir=cfg.base_dir,
+                        overridden=(*cfg.overridden, *sorted(taken)))
 
 
 def _show(value: Any) -> str:
@@ -110,25 +178,40 @@ def read_input(
     require: Sequence[str],
     dims: str = "nmp",
     output: str | Path | None = None,
-) -> Artifact:
-    """Read an input artifact and check that it was made for this config.
+) -> tuple[Artifact, Config]:
+    """Read an input artifact, and the config to go on with: ``cfg`` made to agree with it.
 
     ``output``, the file the stage will write, must not be the input.
 
-    The model dimensions listed in ``dims`` (a trajectory has no outputs)
-    must agree, and so must every config key the artifact's numbers depend on
-    (:data:`_MUST_AGREE`): a stage never silently mixes two configs.
+    Every config key the artifact's numbers depend on (:data:`_MUST_AGREE`) must agree with
+    ``cfg``, but where the artifact's stage was given the key by ``--set`` and this stage is
+    not: its value is taken over (see :func:`_adopt_upstream`). The model dimensions listed
+    in ``dims`` (a trajectory has no outputs) must then agree. A stage never silently mixes
+    two configs.
+
+    Returns
+    -------
+    (Artifact, Config)
+        The artifact, and the config the stage must use (``cfg`` itself when nothing is taken).
     """
     if output is not None:
         check_output(output, [path])
     art = read_artifact(path, stage, require)
     have = {k: int(art.attr(k)) for k in dims}
-    want = {k: getattr(cfg, k) for k in dims}
-    if have != want:
-        fmt = lambda d: ", ".join(f"{k}={v}" for k, v in d.items())  # noqa: E731
-        raise ArtifactError(art.path, f"was made for a model with {fmt(have)}, but {cfg.source} has {fmt(want)}")
-    _check_same_config(art, cfg, _MUST_AGREE[stage])
-    return art
+
+    def check_dims(c: Config) -> None:
+        want = {k: getattr(c, k) for k in dims}
+        if have != want:  # said first: another model altogether is the likelier mistake
+            fmt = lambda d: ", ".join(f"{k}={v}" for k, v in d.items())  # noqa: E731
+            raise ArtifactError(art.path, f"was made for a model with {fmt(have)}, but {c.source} has {fmt(want)}")
+
+    try:
+        adopted = _adopt_upstream(art, cfg, _MUST_AGREE[stage])
+    except ArtifactError:
+        check_dims(cfg)
+        raise
+    check_dims(adopted)
+    return art, adopted
 
 
 def check_stage_output(cfg: Config, output: str | Path, stage: str, *inputs: str | Path) -> Path:
@@ -208,7 +291,8 @@ def optimize_file(
         "objective_value": res.objective, "control_energy": res.energy, "bound_fraction": res.bound_fraction,
         "message": res.message, "starts": [r.as_dict() for r in res.starts],
     }
-    path = write_artifact(output, "optimize", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
+    path = write_artifact(output, "optimize", data, attrs=attrs | provenance_attrs(cfg), units=units,
+                          config_toml=cfg.to_toml(),
                           command=command, dims=(cfg.n, cfg.m, cfg.p))
     return path, res
 
@@ -227,7 +311,8 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
     from .linearize import linearize
 
     check_stage_output(cfg, output, "linearize", trajectory)
-    traj = read_input(trajectory, "optimize", cfg, ("t_samples", "u_nominal", "x_nodes"), dims="nm", output=output)
+    traj, cfg = read_input(trajectory, "optimize", cfg, ("t_samples", "u_nominal", "x_nodes"), dims="nm",
+                           output=output)
     model = cfg.design_model()
     s = int(traj.attr("substeps"))
     t, u, xn = traj["t_samples"], traj["u_nominal"], traj["x_nodes"]
@@ -253,7 +338,8 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
     return write_artifact(
         output, "linearize", {k: v for k, v in data.items() if v is not None},
         attrs=_names(model) | {"substeps": s, "jacobian_substeps": lin.substeps, "nominal_change": lin.nominal_change,
-                               "sample_times_equidistant": bool(np.allclose(np.diff(t), np.diff(t)[0]))},
+                               "sample_times_equidistant": bool(np.allclose(np.diff(t), np.diff(t)[0]))}
+        | provenance_attrs(cfg),
         units=units, config_toml=cfg.to_toml(), inputs=[traj], command=command,
         dims=(cfg.n, cfg.m, cfg.p),
     )
@@ -276,10 +362,11 @@ def design_file(
 
     check_stage_output(cfg, output, "design", linear)
     method = method or cfg.design.method
-    noise = cfg.require("noise", "design")
-    cost = cfg.require("cost", "design")
-    lin = read_input(linear, "linearize", cfg, ("t_samples", "t_grid", "A", "B", "C", "x_nominal", "x_nodes",
-                                               "u_nominal", "y_nominal"), output=output)
+    cfg.require("noise", "design")
+    cfg.require("cost", "design")
+    lin, cfg = read_input(linear, "linearize", cfg, ("t_samples", "t_grid", "A", "B", "C", "x_nominal", "x_nodes",
+                                                    "u_nominal", "y_nominal"), output=output)
+    noise, cost = cfg.noise, cfg.cost
     s = int(lin.attr("substeps"))  # the trajectory's: the simulation integrates the plant with it
     t_grid = lin["t_grid"]
     s_grid = (t_grid.shape[1] - 1) // 2  # the Jacobian grid's (linearize.substeps)
@@ -327,7 +414,8 @@ def design_file(
               "exact_intervals": int(np.sum(ii.exact)) if ii.exact is not None else None,
               "expected_cost_uncertainty": unc.get("expected_cost"), "L_uncertainty": unc.get("L"),
               "H_uncertainty": unc.get("H"), "rtol": cfg.design.rtol, "accuracy_warning": warning or ""}
-    path = write_artifact(output, "design", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
+    path = write_artifact(output, "design", data, attrs=attrs | provenance_attrs(cfg), units=units,
+                          config_toml=cfg.to_toml(),
                           inputs=[lin], command=command, dims=(cfg.n, cfg.m, cfg.p),
                           descriptions=descriptions)
     return path, d
@@ -349,6 +437,7 @@ class SimulationProblem:
     seed: int
     hold: Any  # (hold law, samples) of --hold-time, or None
     noise_differs: bool
+    cfg: Config | None = None  # the config the problem was made with: the one given, agreeing with ctrl
 
 
 def simulation_problem(cfg: Config, controller: str | Path, *, runs: int | None = None, seed: int | None = None,
@@ -362,9 +451,10 @@ def simulation_problem(cfg: Config, controller: str | Path, *, runs: int | None 
     sim = cfg.simulation
     runs = sim.runs if runs is None else as_int(runs, "--runs", minimum=1)
     seed = sim.seed if seed is None else as_int(seed, "--seed", minimum=0)
-    noise = cfg.require("noise", "simulate")
-    cost = cfg.require("cost", "simulate")
-    ctrl = read_input(controller, "design", cfg, DESIGN_DATASETS, output=output)
+    cfg.require("noise", "simulate")
+    cfg.require("cost", "simulate")
+    ctrl, cfg = read_input(controller, "design", cfg, DESIGN_DATASETS, output=output)
+    noise, cost = cfg.noise, cfg.cost
     s = int(ctrl.attr("substeps"))
     from .budget import check_budget, estimate_simulate, may_run_compiled
 
@@ -390,7 +480,7 @@ def simulation_problem(cfg: Config, controller: str | Path, *, runs: int | None 
                    chunk_size=sim.chunk_size, store_runs=sim.store_runs, engine=sim.engine,
                    controller=controller_object)
     return SimulationProblem(ctrl=ctrl, args=(cfg.simulation_plant(), comp, unc, cost.Q0, cost.R0, cost.F0),
-                             options=options, runs=runs, seed=seed, hold=hold, noise_differs=noise_differs)
+                             options=options, runs=runs, seed=seed, hold=hold, noise_differs=noise_differs, cfg=cfg)
 
 
 def simulate_file(
@@ -422,6 +512,7 @@ def simulate_file(
     check_stage_output(cfg, output, "simulate", controller)
     prob = simulation_problem(cfg, controller, runs=runs, seed=seed, open_loop=open_loop, hold_time=hold_time,
                               controller_object=controller_object, output=output)
+    cfg = prob.cfg
     sim, noise = cfg.simulation, cfg.noise
     ctrl, runs, seed, hold, noise_differs = prob.ctrl, prob.runs, prob.seed, prob.hold, prob.noise_differs
     plant, comp = prob.args[0], prob.args[1]
@@ -461,7 +552,8 @@ def simulate_file(
         "plant_differs": bool(sim.plant), "noise_differs": noise_differs,
         "Xi_convention": noise.Xi_convention, "engine": res.engine,
     }
-    path = write_artifact(output, "simulate", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
+    path = write_artifact(output, "simulate", data, attrs=attrs | provenance_attrs(cfg), units=units,
+                          config_toml=cfg.to_toml(),
                           inputs=[ctrl], command=command, dims=(cfg.n, cfg.m, cfg.p))
     return path, res
 

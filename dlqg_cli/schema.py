@@ -89,6 +89,7 @@ DATASETS: dict[str, dict[str, Data]] = {
 _COMMON = {
     "schema_version": Attr("int"), "dlqg_version": Attr("str"), "created": Attr("str"),
     "config_toml": Attr("toml"), "command": Attr("str"), "input_paths": Attr("names:*"),
+    "config_overrides": Attr("json", optional=True),  # the config keys given by --set, a list
     "input_stages": Attr("names:*"), "input_sha256": Attr("names:*"),
     "n": Attr("int", minimum=1), "m": Attr("int", minimum=1), "p": Attr("int", minimum=1),
     "substeps": Attr("int", minimum=1), **_NAMES,

@@ -163,3 +163,62 @@ def test_linear_plant_matches_both_predictions_closed_and_open_loop(tmp_path):
     for name in ("simulation.h5", "open_loop.h5"):
         a = read_artifact(tmp_path / name, "simulate").attrs
         assert abs(a["mean_cost"] - a["predicted_cost"]) < 3 * a["cost_standard_error"], (name, a["z_score"])
+
+
+# -- a --set carried down the chain ------------------------------------------------
+
+
+def _stage(*args: str):
+    r = runner.invoke(app, list(args))
+    return r, r.stdout.strip()
+
+
+@pytest.fixture(scope="module")
+def set_chain(tmp_path_factory):
+    """optimize with --set trajectory.segments=30, then every later stage with the plain config."""
+    d = tmp_path_factory.mktemp("set_chain")
+    r, traj = _stage("optimize", LTI, "--set", "trajectory.segments=30", "-o", str(d / "t.h5"))
+    assert r.exit_code == 0, r.output
+    return d, Path(traj)
+
+
+def test_a_set_on_optimize_is_taken_by_the_later_stages_from_the_artifact(set_chain):
+    d, traj = set_chain
+    r, lin = _stage("linearize", LTI, str(traj), "-o", str(d / "l.h5"))
+    assert r.exit_code == 0, r.output
+    r, ctrl = _stage("design", LTI, lin, "-o", str(d / "c.h5"))
+    assert r.exit_code == 0, r.output
+    r, sim = _stage("simulate", LTI, ctrl, "--runs", "64", "-o", str(d / "s.h5"))
+    assert r.exit_code == 0, r.output
+    for path, stage in ((lin, "linearize"), (ctrl, "design"), (sim, "simulate")):
+        art = read_artifact(path, stage)
+        assert art["t_samples"].size == 31  # the 30 segments of the trajectory
+        assert "segments = 30" in art.config_toml  # each records the config it was made with
+        assert art.attrs["config_overrides"] == ["trajectory.segments"]
+    # what a stage reads itself still comes from its config (and its own --set)
+    r, _ = _stage("design", LTI, lin, "--set", "cost.R0=[1.0]", "-o", str(d / "c2.h5"))
+    assert r.exit_code == 0, r.output
+
+
+def test_a_set_that_contradicts_the_upstream_artifact_is_refused_naming_both_values(set_chain):
+    d, traj = set_chain
+    out = d / "l_other.h5"
+    r, _ = _stage("linearize", LTI, str(traj), "--set", "trajectory.segments=40", "-o", str(out))
+    assert r.exit_code == 3 and "Traceback" not in r.output, r.output
+    line, = r.stderr.strip().splitlines()
+    assert line.startswith(f"error: {traj}: was made with trajectory.segments = 30, but ")
+    assert "with --set has 40" in line and "pass the same --set trajectory.segments=30 as `dlqg optimize`" in line
+    assert not out.exists()
+    r, _ = _stage("linearize", LTI, str(traj), "--set", "trajectory.segments=30", "-o", str(out))  # the same: fine
+    assert r.exit_code == 0, r.output
+
+
+def test_a_config_changed_since_the_artifact_is_still_refused(set_chain, tmp_path):
+    # u_max was the file's, not a --set: a file edited since the trajectory is not silently ignored
+    d, traj = set_chain
+    edited = tmp_path / "edited.toml"
+    edited.write_text(Path(LTI).read_text().replace("u_max = [1.0]", "u_max = [2.0]"))
+    r, _ = _stage("linearize", str(edited), str(traj), "-o", str(tmp_path / "l.h5"))
+    assert r.exit_code == 3, r.output
+    assert (f"was made with trajectory.u_max = [1.0], but {edited} has [2.0]: re-run from `dlqg optimize`, "
+            "or pass --set trajectory.u_max=[1.0] to use the artifact's") in r.stderr
