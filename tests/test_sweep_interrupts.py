@@ -20,6 +20,7 @@ from typer.testing import CliRunner
 
 from dlqg_cli.cli import app
 from dlqg_cli.sweep import checkpoint_dir
+from dlqg_cli.sweep.engine import usable_cpus
 from sweep_helpers import LTI, assert_same_sweep
 
 ARGS = ["--sample-times", "0.2,0.25,0.4", "--runs", "64", "--methods", "digital,discrete,emulated"]
@@ -138,6 +139,7 @@ def _group(pgid: int) -> list[str]:
 
 
 @pytest.mark.slow
+@pytest.mark.skipif(usable_cpus() < 2, reason="-j 2 is capped to the one usable CPU: no pool")
 def test_pool_workers_exit_when_the_sweep_is_killed_9(tmp_path):
     out = tmp_path / "sweep.h5"
     proc = _start(out, "--runs", "20000", "-j", "2")  # each (point, method) runs for seconds
