@@ -27,7 +27,7 @@ import difflib
 import re
 import tomllib
 import unicodedata
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -323,6 +323,9 @@ class Config(_Section):
     analysis: AnalysisConfig = field(default_factory=AnalysisConfig)
     source: str = field(default="<config>", compare=False)
     base_dir: Path | None = field(default=None, compare=False)
+    #: Dotted keys given by ``--set`` (not by the file): an input artifact's values for them are
+    #: what its stage was told, which a later stage takes over (see :func:`dlqg_cli.pipeline.read_input`).
+    overridden: tuple[str, ...] = field(default=(), compare=False)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Config):
@@ -593,7 +596,8 @@ def parse_config(
         Dotted keys set by ``--set``; errors about them name ``--set``.
     """
     try:
-        return _parse(data, source, base_dir)
+        cfg = _parse(data, source, base_dir)
+        return replace(cfg, overridden=tuple(dict.fromkeys(overridden))) if overridden else cfg
     except ConfigError as exc:
         if exc.key and any(exc.key == k or exc.key.startswith(k + ".") or k.startswith(exc.key + ".")
                            for k in overridden):
@@ -834,6 +838,9 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> tuple[dic
     return data, keys
 
 
+#: The UTF-8 byte order mark some editors put at the start of a text file.
+_UTF8_BOM = b"\xef\xbb\xbf"
+
 #: A config is a page of TOML; anything this big is another file given by mistake.
 _MAX_CONFIG_BYTES = 16 * 2**20
 
@@ -864,13 +871,15 @@ def read_config_document(path: str | Path) -> dict[str, Any]:
         if raw.startswith(b"\x89HDF\r\n\x1a\n"):
             raise ConfigError("is an HDF5 artifact, expected a TOML config (are the arguments swapped?)",
                               source=str(path))
-        text = raw.decode("utf-8")
+        # a byte order mark (as Windows editors write UTF-8) is not part of the document
+        bom = len(_UTF8_BOM) if raw.startswith(_UTF8_BOM) else 0
+        text = raw[bom:].decode("utf-8")
     except FileNotFoundError:
         raise ConfigError("config file not found", source=str(path)) from None
     except IsADirectoryError:
         raise ConfigError("is a directory, expected a TOML config file", source=str(path)) from None
     except UnicodeDecodeError as exc:
-        raise ConfigError(f"not UTF-8 text ({exc.reason} at byte {exc.start})", source=str(path)) from None
+        raise ConfigError(f"not UTF-8 text ({exc.reason} at byte {exc.start + bom})", source=str(path)) from None
     except OSError as exc:
         raise ConfigError(f"cannot read: {exc.strerror}", source=str(path)) from None
     try:

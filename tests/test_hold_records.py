@@ -36,8 +36,8 @@ def held(tmp_path_factory):
 
 def test_hold_datasets_carry_their_units(held):
     with h5py.File(held["controller"]) as f:
-        got = {k: f[f"hold/{k}"].attrs.get("units") for k in ("x_eq", "u_eq", "y_eq", "sample_time")}
-    assert got == {"x_eq": "m, m/s", "u_eq": "N", "y_eq": "m", "sample_time": "s"}
+        got = {k: list(f[f"hold/{k}"].attrs.get("units")) for k in ("x_eq", "u_eq", "y_eq", "sample_time")}
+    assert got == {"x_eq": ["m", "m/s"], "u_eq": ["N"], "y_eq": ["m"], "sample_time": ["s"]}
 
 
 def test_a_held_simulation_records_its_hold(held):

@@ -159,6 +159,7 @@ def test_methods_are_checked_before_any_work(tmp_path, methods, says):
     (["--sample-times", "0.2,-1"], "positive finite"),
     (["--grid", "trajectory.u_max=[1.0],[-1.0]"], "u_max=[-1.0]"),  # every point's config, before any work
     (["--grid", "simulation.runs=64,128"], "give --runs"),
+    (["--grid", "design.method=digital,discrete"], "design.method cannot be swept: give --methods"),
     (["--sample-times", "0.2", "--scheduler", "foo"], "--scheduler: expected a scheduler address"),
     (["--grid", "trajectory.sample_time=0.05,abc"], "'abc' is not a TOML value; a string among other values needs quotes"),
     (["--sample-times", "0.05,,0.07"], "an empty value (two commas in a row"),
@@ -169,6 +170,40 @@ def test_bad_options_are_usage_errors_before_any_work(tmp_path, args, says):
     r = _sweep(LTI, *args, "--runs", "64", "-o", str(tmp_path / "s.h5"))
     assert r.exit_code == 2 and says in " ".join(r.output.split()) and "Traceback" not in r.output, r.output
     assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("args, cpus, started, says", [
+    (["-j", "1000", "--sample-times", "0.25", "--methods", "digital"], 8, "in process",
+     "sweep: --jobs 1000 capped to 1 worker: the sweep has 1 (point, method) result to compute"),
+    (["-j", "40", "--sample-times", "0.2,0.25,0.4", "--methods", "digital,emulated"], 2, "pool 2",
+     "sweep: --jobs 40 capped to 2 workers: 2 CPUs are usable"),
+    (["--scheduler", "local:16", "--sample-times", "0.2,0.25", "--methods", "digital"], 8, "dask local:2",
+     "sweep: --scheduler local:16 capped to 2 workers: the sweep has 2 (point, method) results to compute"),
+    (["-j", "2", "--sample-times", "0.2,0.25", "--methods", "digital"], 2, "pool 2", None),
+])
+def test_workers_are_capped_to_the_results_to_compute_and_the_usable_cpus(tmp_path, monkeypatch, args, cpus,
+                                                                         started, says):
+    from dlqg_cli.sweep import engine
+
+    seen = []
+
+    class Pool(engine.Engine):  # runs in this process: what matters is how many workers were asked for
+        def __init__(self, workers):
+            seen.append(f"pool {workers}")
+            self.workers = workers
+
+    class Dask(engine.Engine):
+        def __init__(self, scheduler):
+            seen.append(f"dask {scheduler}")
+
+    monkeypatch.setattr(engine, "usable_cpus", lambda: cpus, raising=False)
+    monkeypatch.setattr(engine, "_PoolEngine", Pool)
+    monkeypatch.setattr(engine, "_DaskEngine", Dask)
+    r = _sweep(LTI, *args, "--runs", "64", "-o", str(tmp_path / "s.h5"))
+    assert r.exit_code == 0, r.output
+    assert seen == ([] if started == "in process" else [started])
+    capped = [line for line in r.stderr.splitlines() if "capped" in line]
+    assert capped == ([says] if says else [])
 
 
 def test_a_file_of_the_user_s_where_the_table_or_figure_would_go_is_never_replaced(tmp_path):
@@ -362,6 +397,21 @@ def test_a_checkpoint_of_another_config_or_version_is_refused_with_exit_3(tmp_pa
     r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "--resume", "-o", str(out))
     assert r.exit_code == 3 and "was made by dlqg 0.0.1" in r.stderr
     assert not out.exists()
+
+
+def test_resume_over_a_finished_sweep_of_another_grid_runs_or_config_is_refused_with_exit_3(tmp_path, base):
+    out = tmp_path / "s.h5"
+    shutil.copy(base, out)
+    before = out.read_bytes()
+    for args, says in [(["--sample-times", "0.2,0.4", *FAST], "was made with another grid"),
+                       (["--sample-times", "0.2,0.25,0.4", *FAST, "--runs", "65"], "was made with runs = 64"),
+                       (["--sample-times", "0.2,0.25,0.4", *FAST, "--seed", "7"], "was made with seed = "),
+                       (["--sample-times", "0.2,0.25,0.4", *FAST, "--set", "cost.R0=[0.2]"],
+                        "was made under another config (cost.R0")]:
+        r = _sweep(LTI, *args, "--resume", "-o", str(out))
+        assert r.exit_code == 3 and f"error: {out}: {says}" in r.stderr, r.output
+        assert out.read_bytes() == before  # neither recomputed nor replaced
+        assert not checkpoint_dir(out).exists()
 
 
 def test_the_artifact_reads_back_exactly(base):

@@ -69,8 +69,8 @@ def _written_by_a_sweep(beside: Path, output: Path) -> bool:
 class _Reporter:
     """Progress on stderr: a bar on a terminal, one plain line per finished point in a log."""
 
-    def __init__(self, grid: Any, npoints: int):
-        self.grid, self.npoints, self.points_done = grid, npoints, 0
+    def __init__(self, grid: Any, npoints: int, scheduler: str | None = None):
+        self.grid, self.npoints, self.points_done, self.scheduler = grid, npoints, 0, scheduler
         self.tty = sys.stderr.isatty()
         self.bar: progress_bar | None = None
         self.done = self.total = 0
@@ -82,6 +82,10 @@ class _Reporter:
         if self.tty:
             self.bar = progress_bar("sweep", total=total).__enter__()
             self.bar(done, total)
+
+    def cap(self, asked: int, workers: int, why: str) -> None:
+        option = f"--jobs {asked}" if self.scheduler is None else f"--scheduler {self.scheduler}"
+        typer.echo(f"sweep: {option} capped to {counted(workers, 'worker')}: {why}", err=True)
 
     def result(self, r: Any) -> None:
         self.done += 1
@@ -113,7 +117,7 @@ def finish_sweep(table: Any, output: Path, ctx: typer.Context, json_: bool, what
 
     from ..errors import NumericalError
     from ..sweep import summary_lines, table_header, table_rows, write_sweep
-    from ._common import stderr_console
+    from ._common import print_table
 
     paths = write_sweep(table, output, command=command_line(ctx))
     if written is not None:
@@ -123,8 +127,7 @@ def finish_sweep(table: Any, output: Path, ctx: typer.Context, json_: bool, what
         rich_table.add_column(col)
     for row in table_rows(table, reasons=False):  # the summary below gives the reasons
         rich_table.add_row(*row)
-    console = stderr_console()
-    console.print(rich_table)
+    print_table(rich_table)
     summary = summary_lines(table)
     for line in summary:
         typer.echo(f"sweep: {line}", err=True)
@@ -212,6 +215,9 @@ def sweep_command(
             if key in the_grid.keys:  # one Monte-Carlo size and stream per sweep, so methods and points compare
                 raise ConfigError(f"{key} cannot be swept: give {option} (one value for the whole sweep)",
                                   source="--grid")
+        if "design.method" in the_grid.keys:  # every point is designed with each of --methods, not design.method
+            raise ConfigError("design.method cannot be swept: give --methods (each point is designed with every "
+                              "one of them)", source="--grid")
     except ConfigError as exc:  # a bad option value is a usage error, reported as typer reports them
         raise typer.BadParameter(exc.message, param_hint=exc.source) from None
     path = sweep_outputs(output, [config])
@@ -233,11 +239,12 @@ def sweep_command(
             typer.echo(f"sweep: point {i + 1}/{the_grid.size} {the_grid.label(i)}: {', '.join(chosen)}, "
                        f"{spec.runs} runs", err=True)
         return
-    reporter = _Reporter(the_grid, npoints)
+    reporter = _Reporter(the_grid, npoints, scheduler)
     try:
         with _terminate_as_interrupt():
             table = sweep(spec, path, shard=the_shard, jobs=jobs, scheduler=scheduler, resume=resume,
-                          on_result=reporter.result, on_point=reporter.point, on_start=reporter.start)
+                          on_result=reporter.result, on_point=reporter.point, on_start=reporter.start,
+                          on_cap=reporter.cap)
     except KeyboardInterrupt:
         reporter.close()
         _interrupted(path, f"{reporter.done} of {reporter.total}")

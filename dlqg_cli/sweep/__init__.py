@@ -73,6 +73,7 @@ def sweep(
     on_result: Callable[[MethodResult], None] | None = None,
     on_point: Callable[[int, list[MethodResult]], None] | None = None,
     on_start: Callable[[int, int], None] | None = None,
+    on_cap: Callable[[int, int, str], None] | None = None,
 ) -> SweepTable:
     """Run the points of ``shard`` (all by default) that are not yet done.
 
@@ -86,8 +87,14 @@ def sweep(
     checkpoint : bool
         Keep a checkpoint while running (the caller removes it once the
         artifact is written).
+    jobs : int
+        Local worker processes (``scheduler`` None), or with ``scheduler``
+        ``local:W`` its W: capped to the (point, method) results still to
+        compute and to the usable CPUs (:func:`~dlqg_cli.sweep.engine.worker_cap`).
     on_start : callable, optional
         Called with (results already done, results in all) before the work.
+    on_cap : callable, optional
+        Called with (workers asked, workers started, why) when the cap applies.
 
     Raises
     ------
@@ -119,17 +126,29 @@ def sweep(
             raise ConfigError("holds the results of an unfinished sweep: pass --resume to continue it, "
                               "or remove it to start afresh", source=str(ckpt.path))
         fresh = not ckpt.exists()
+        # a finished sweep at -o is the checkpoint of --resume: checked (and refused if it is another
+        # sweep's) before anything is written
+        finished = _finished_records(output, ckpt) if resume and fresh else []
         ckpt.start()
         wanted = {(i, m) for i in points for m in spec.methods}
         done = {k: r for k, r in ckpt.load().items() if k in wanted}
-        if resume and fresh:  # a finished sweep of the same identity: its artifact is the checkpoint
-            for r in _finished_records(output, ckpt):
-                if (r.point, r.method) in wanted:
-                    ckpt.save(r)
-                    done[(r.point, r.method)] = r
+        for r in finished:
+            if (r.point, r.method) in wanted:
+                ckpt.save(r)
+                done[(r.point, r.method)] = r
     if on_start:
         on_start(len(done), len(points) * len(spec.methods))
     if len(done) < len(points) * len(spec.methods):  # a finished checkpoint needs no workers
+        from .engine import worker_cap
+
+        local = scheduler is not None and scheduler.startswith("local:")
+        asked = int(scheduler.partition(":")[2]) if local else jobs
+        if scheduler is None or local:  # a remote cluster's workers are its own
+            workers, why = worker_cap(asked, len(points) * len(spec.methods) - len(done))
+            if workers < asked:
+                jobs, scheduler = (1, f"local:{workers}") if local else (workers, None)
+                if on_cap:
+                    on_cap(asked, workers, why)
         try:
             with open_engine(jobs, scheduler) as engine:
                 run_points(spec, points, engine, ckpt, done, on_result=on_result, on_point=on_point)
@@ -142,9 +161,15 @@ def sweep(
 
 
 def _finished_records(output: Path, ckpt: Checkpoint) -> list[MethodResult]:
-    """The records of an existing sweep artifact at ``output`` made by this very sweep (else none)."""
-    from .. import __version__
+    """The records of the finished sweep artifact at ``output``, for ``--resume`` (none if there is none).
 
+    Raises
+    ------
+    ArtifactError
+        ``output`` is a sweep artifact of another config, grid, runs, seed or
+        dlqg version (as a checkpoint of another sweep is refused), or one
+        changed since it was written.
+    """
     if not output.is_file():
         return []
     from .output import ChangedArtifactError
@@ -155,10 +180,9 @@ def _finished_records(output: Path, ckpt: Checkpoint) -> list[MethodResult]:
         raise  # its numbers were changed after it was written: say so rather than silently recompute
     except ArtifactError:
         return []
-    same = (art.attrs.get("dlqg_version") == __version__ and table.config_toml == ckpt.identity["config_toml"]
-            and table.grid.to_json() == ckpt.identity["grid"] and table.runs == ckpt.identity["runs"]
-            and table.seed == ckpt.identity["seed"])
-    return [r for r in table.results.values() if r.stage != "worker"] if same else []
+    ckpt.check_identity({"config_toml": table.config_toml, "grid": table.grid.to_json(), "runs": table.runs,
+                         "seed": table.seed, "dlqg_version": art.attrs.get("dlqg_version")}, art.path)
+    return [r for r in table.results.values() if r.stage != "worker"]
 
 
 def merge_shards(paths: Sequence[str | Path]) -> SweepTable:
