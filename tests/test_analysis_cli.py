@@ -109,3 +109,14 @@ def test_the_ibm_arm_measuring_velocities_only_cannot_reconstruct_theta1(tmp_pat
         assert np.all(g["analysis/reconstructibility/sigma"][()] == 0.0)
         # the inputs reach as much whatever is measured
         np.testing.assert_array_equal(f["analysis/reachability/sigma"][()], g["analysis/reachability/sigma"][()])
+
+
+def test_a_sweep_over_sample_times_records_the_worst_window_of_each_point(tmp_path):
+    out = tmp_path / "sweep.h5"
+    _ok("sweep", OSC, "--sample-times", "0.4,0.5", "--methods", "digital,discrete", "--runs", "64", "-o", str(out))
+    with h5py.File(out) as f:
+        reach, seen = f["sigma_reachability"][()], f["sigma_reconstructibility"][()]
+    assert reach.shape == seen.shape == (2, 2)
+    assert reach[0].min() > 0.1 and seen[0].min() > 0.1  # T = 0.4 s: healthy
+    assert reach[1].max() < 1e-12 and seen[1].max() < 1e-12  # T = pi / omega_d: lost, whatever the method
+    assert "worst sigma (reach, recon)" in (tmp_path / "sweep.md").read_text()

@@ -110,8 +110,10 @@ class Grid:
     def apply(self, data: Mapping[str, Any], index: int) -> dict[str, Any]:
         """The config document of point ``index``: ``data`` with the point's keys set.
 
-        Setting ``trajectory.sample_time`` removes ``trajectory.segments`` (and
-        the reverse): the point fixes one of them, the optimiser finds the other.
+        For the time-optimal objective, setting ``trajectory.sample_time`` removes
+        ``trajectory.segments`` (and the reverse): the point fixes one of them, the
+        optimiser finds the other. A plant held at rest (``objective = "hold"``)
+        needs both: N samples of the swept T.
         """
         doc = copy.deepcopy(dict(data))
         for key, value in zip(self.keys, self.point(index)):
@@ -123,7 +125,7 @@ class Grid:
                     raise ConfigError(f"{'.'.join(parts[: i + 1])} is not a table", key=key, source="--grid")
             table[parts[-1]] = copy.deepcopy(value)
         traj = doc.get("trajectory")
-        if isinstance(traj, dict):
+        if isinstance(traj, dict) and traj.get("objective", "time") == "time":
             if SAMPLE_TIME in self.keys and "trajectory.segments" not in self.keys:
                 traj.pop("segments", None)
             elif "trajectory.segments" in self.keys and SAMPLE_TIME not in self.keys:

@@ -105,6 +105,8 @@ def write_sweep(table: SweepTable, output: str | Path, *, command: str = "", fig
         "predicted_cost": grab("predicted"), "mc_mean_cost": grab("mc_mean"), "mc_standard_error": grab("mc_se"),
         "ok": grab("ok", bool), "exit_code": grab("exit_code", np.int64), "stage": grab("stage", str),
         "reason": grab("reason", str), "seconds": grab("seconds"),
+        # the worst window of the structure analysis (the same for every method designed at a point)
+        "sigma_reachability": grab("sigma_reachability"), "sigma_reconstructibility": grab("sigma_reconstructibility"),
     }
     for a, key in enumerate(table.grid.keys):
         data[f"grid/{key}"] = _grid_column([table.grid.point(i)[a] for i in table.points])
@@ -151,7 +153,9 @@ def read_sweep(path: str | Path) -> tuple[SweepTable, Artifact]:
                     reason=str(art["reason"][row, col]), exit_code=int(art["exit_code"][row, col]),
                     segments=int(art["segments"][row]), final_time=float(art["final_time"][row]),
                     predicted=float(art["predicted_cost"][row, col]), mc_mean=float(art["mc_mean_cost"][row, col]),
-                    mc_se=float(art["mc_standard_error"][row, col]), seconds=float(art["seconds"][row, col]))
+                    mc_se=float(art["mc_standard_error"][row, col]), seconds=float(art["seconds"][row, col]),
+                    **{k: float(art[k][row, col]) for k in ("sigma_reachability", "sigma_reconstructibility")
+                       if k in art})
     except ArtifactError:
         raise
     except (ValueError, KeyError, IndexError, TypeError, json.JSONDecodeError) as exc:
@@ -220,7 +224,8 @@ def check_digests(art: Artifact) -> None:
 
 
 def table_header(table: SweepTable) -> list[str]:
-    return [*table.grid.keys, "N", "t_f [s]", "method", "predicted cost", "MC true cost ± SE", "status"]
+    return [*table.grid.keys, "N", "t_f [s]", "method", "predicted cost", "MC true cost ± SE",
+            "worst sigma (reach, recon)", "status"]
 
 
 def _status(r: MethodResult, reason: bool = True) -> str:
@@ -239,7 +244,9 @@ def table_rows(table: SweepTable, reasons: bool = True) -> list[list[str]]:
             tf = f"{r.final_time:.5g}" if math.isfinite(r.final_time) else ""
             pred = f"{r.predicted:.5g}" if math.isfinite(r.predicted) else ""
             mc = f"{r.mc_mean:.5g} ± {r.mc_se:.2g}" if r.ok else ""
-            out.append([*values, n, tf, r.method, pred, mc, _status(r, reasons)])
+            sigma = (f"{r.sigma_reachability:.2g}, {r.sigma_reconstructibility:.2g}"
+                     if math.isfinite(r.sigma_reachability) else "")
+            out.append([*values, n, tf, r.method, pred, mc, sigma, _status(r, reasons)])
     return out
 
 

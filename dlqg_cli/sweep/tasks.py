@@ -75,6 +75,9 @@ class MethodResult:
     mc_mean: float = math.nan
     mc_se: float = math.nan
     seconds: float = math.nan  # design share of the point plus this method's simulation
+    # the worst window of the point's structure analysis (dlqg_cli.analysis), the same for every method
+    sigma_reachability: float = math.nan
+    sigma_reconstructibility: float = math.nan
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -97,6 +100,7 @@ class PointDesigns:
     point: int
     segments: int = 0
     final_time: float = math.nan
+    sigma: tuple[float, float] = (math.nan, math.nan)  # worst reachability, reconstructibility window
     controllers: dict[str, bytes] = field(default_factory=dict)
     predicted: dict[str, float] = field(default_factory=dict)
     failures: dict[str, MethodResult] = field(default_factory=dict)
@@ -220,6 +224,8 @@ def design_point(spec: SweepSpec, index: int, methods: tuple[str, ...], coarse: 
                     path, des = design_file(cfg, lin_path, wd / f"controller_{m}.h5", method=m)
                     out.controllers[m] = path.read_bytes()
                     out.predicted[m] = float(des.expected_cost)
+                    an = des.analysis
+                    out.sigma = (float(an.reachability.sigma.min()), float(an.reconstructibility.sigma.min()))
                 except Exception as exc:  # noqa: BLE001 - the other methods go on
                     reason, code = _failure(exc)
                     out.failures[m] = MethodResult(index, m, stage="design", reason=reason, exit_code=code,
@@ -241,7 +247,8 @@ def _controller(spec: SweepSpec, designs: PointDesigns, method: str, tmp: str) -
 
 def _method_result(designs: PointDesigns, method: str) -> MethodResult:
     return MethodResult(designs.point, method, segments=designs.segments, final_time=designs.final_time,
-                        predicted=designs.predicted[method])
+                        predicted=designs.predicted[method], sigma_reachability=designs.sigma[0],
+                        sigma_reconstructibility=designs.sigma[1])
 
 
 def _design_share(designs: PointDesigns) -> float:
