@@ -18,7 +18,11 @@ response (from the linearize stage) this module computes
   solved through exponentials of its Hamiltonian (stable however stiff);
 * the expected continuous-time cost (9) of the sampled-data loop (docs/mathematics.md 5.5),
   by the closed formula of the optimal design and, for any gains, by
-  propagating the second moment of ``z_k = (dx_k, e_k)``.
+  propagating the second moment of ``z_k = (dx_k, e_k)``;
+* the controller computer's timing (docs/mathematics.md 5.8, :mod:`.timing`): a
+  computation delay ``tau`` (the input computed at ``t_k`` reaches the plant at
+  ``t_k + tau``) and the current estimator (the input uses ``y_k``), by the
+  regulator of the state augmented with the input still being held.
 
 Everything here is pure numpy: no I/O, no printing. A breakdown (a Riccati
 step whose matrix to invert is not positive definite, a result that is not
@@ -64,6 +68,9 @@ from .integrals import interval_integrals, time_invariant_intervals
 from .predictor import one_step_predictor
 from .regulator import digital_regulator
 from .results import INTEGRAL_NAMES, Design, IntervalIntegrals, MomentResult, dataset_descriptions
+from .timing import (ESTIMATORS, TimingIntegrals, check_delay, current_filter, delayed_regulator,
+                     expected_cost_timing, expected_cost_timing_closed, switching_grid, switching_instants,
+                     timing_design, timing_integrals)
 from .vanloan import van_loan_integrals
 
 __all__ = [
@@ -86,9 +93,19 @@ __all__ = [
     "expected_cost_optimal",
     "expected_cost_moments",
     "design",
+    "ESTIMATORS",
+    "TimingIntegrals",
+    "switching_instants",
+    "switching_grid",
+    "timing_integrals",
+    "delayed_regulator",
+    "current_filter",
+    "expected_cost_timing",
+    "expected_cost_timing_closed",
 ]
 
 Method = Literal["digital", "discrete", "emulated"]
+Estimator = Literal["predictor", "current"]
 
 #: Magnus steps per interval the emulated Riccati aims at on a fine Jacobian grid.
 _EMULATED_STEPS = 10
@@ -111,6 +128,8 @@ def design(
     method: Method = "digital",
     *,
     integrals: IntervalIntegrals | None = None,
+    estimator: Estimator = "predictor",
+    delay: float = 0.0,
 ) -> Design:
     """Design a sampled-data LQG compensator and predict its true expected cost.
 
@@ -140,7 +159,19 @@ def design(
         Which regulator (docs/mathematics.md 5.6); the predictor is the same for all.
     integrals : IntervalIntegrals, optional
         Precomputed :func:`interval_integrals` of exactly these inputs, to
-        share them between the three methods.
+        share them between the three methods (with ``delay > 0``: of the
+        ``2N`` sub-intervals of the switching grid).
+    estimator : {"predictor", "current"}
+        The estimate the input uses (docs/mathematics.md 5.8): the one-step
+        prediction from ``y_0 .. y_{k-1}`` or the filtered estimate from
+        ``y_0 .. y_k``. Every method can use either.
+    delay : float
+        Computation delay ``tau`` in seconds, ``0 <= tau < min T_k``: the input
+        computed at ``t_k`` reaches the plant at ``t_k + tau``. With ``tau > 0``,
+        ``t_grid``, ``A``, ``B`` (and a time-varying ``Xi``) are given on the
+        switching grid (:func:`switching_grid`, shape ``(2N, 2*substeps + 1)``),
+        or on the sampling intervals' grid if every interval is time-invariant.
+        ``emulated`` has no delayed form.
 
     Returns
     -------
@@ -152,13 +183,19 @@ def design(
     Raises
     ------
     ValueError
-        Unknown ``method`` or inconsistent shapes.
+        Unknown ``method`` or ``estimator``, ``delay`` out of range (the message
+        names ``delay``), ``emulated`` with ``delay > 0``, or inconsistent shapes.
     NumericalError
         A Riccati breakdown, or ``S_k``/``P_k`` not positive semidefinite
         within :data:`PSD_RTOL`.
     """
     if method not in METHODS:
         raise ValueError(f"unknown design method {method!r}; expected one of {', '.join(METHODS)}")
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"unknown estimator {estimator!r}; expected one of {', '.join(ESTIMATORS)}")
+    if estimator != "predictor" or check_delay(t_samples, delay) != 0.0:
+        return timing_design(t_samples, t_grid, A, B, C, Q0, R0, F0, Xi, Sigma0, Theta, dx0_mean, substeps,
+                             method, estimator, delay, integrals)
     t = np.array(t_samples, dtype=float)
     ii = integrals if integrals is not None else interval_integrals(
         t, t_grid, A, B, Q0, R0, Xi, substeps

@@ -5,10 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
     from ..analysis import StructureAnalysis
+    from .timing import TimingIntegrals
 
 __all__ = ["IntervalIntegrals", "MomentResult", "Design", "INTEGRAL_NAMES", "dataset_descriptions"]
 
@@ -179,7 +181,43 @@ class Design:
         estimate is possible (one substep, or the coarse design broke down).
     regulator_weights : tuple of 3 ndarrays, or None
         For ``discrete`` the weights its regulator used instead of
-        ``Q_k, M_k, R_k``: ``(Q0 T_k, 0, R0 T_k)``; ``None`` otherwise.
+        ``Q_k, M_k, R_k``: ``(Q0 T_k, 0, R0 T_k)``; ``None`` otherwise (with a
+        delay or the current estimator: the augmented ``(blkdiag(Q0 T_k, 0), 0,
+        R0 T_k)``).
+    estimator : {"predictor", "current"}
+        Which estimate the input uses (docs/mathematics.md 5.8).
+    delay : float
+        The computation delay ``tau``: the input computed at ``t_k`` reaches the
+        plant at ``t_k + tau``.
+
+    The remaining attributes are ``None`` for ``estimator = "predictor"``,
+    ``delay = 0`` (the design of docs/mathematics.md 5.1-5.5) and describe the
+    compensator of docs/mathematics.md 5.8 otherwise::
+
+        dxu_k       = dxhat_k                                  ("predictor")
+                    = dxhat_k + K_k (dy_k - C_k dxhat_k)       ("current")
+        du_k        = -L_k dxu_k - Lu_k du_{k-1},     du_{-1} = 0
+        dxhat_{k+1} = Phi_k dxhat_k + Gamma1_k du_{k-1} + Gamma2_k du_k + H_k (dy_k - C_k dxhat_k)
+
+    with ``L``, ``H``, ``P`` keeping their meaning (gain on the estimate, predicted
+    estimate's gain ``H_k = Phi_k K_k`` for "current", predicted covariances);
+    :attr:`integrals` then holds the integrals for one input held over the whole
+    interval (``Gamma = Gamma1 + Gamma2``) and :attr:`timing` the ones the design
+    uses. ``S``, ``cost_to_go`` are the ``dx`` blocks of ``S_aug``, ``cost_to_go_aug``.
+
+    timing : TimingIntegrals or None
+        ``Phi_k, Gamma1_k, Gamma2_k, Omega_k, W_k, V_k`` (:mod:`.timing`).
+    Lu : ndarray, shape (N, m, m), or None
+        Gain on the input still being held, ``du_{k-1}``.
+    S_aug : ndarray, shape (N+1, n+m, n+m), or None
+        Riccati solution of the augmented state ``z_k = (dx_k, du_{k-1})`` (``None``
+        for ``emulated``).
+    cost_to_go_aug : ndarray, shape (N+1, n+m, n+m), or None
+        Noise-free cost (9) from ``z_k`` under exact state feedback: ``z' X_k z``.
+    K : ndarray, shape (N, n, p), or None
+        Filter gains of the current estimator (``None`` for "predictor").
+    P_filtered : ndarray, shape (N, n, n), or None
+        ``cov[dx_k | y_0 .. y_k]`` of the current estimator.
     """
 
     method: str
@@ -198,6 +236,26 @@ class Design:
     uncertainty: dict = field(default_factory=dict)
     regulator_weights: tuple | None = None
     analysis: "StructureAnalysis | None" = None
+    estimator: str = "predictor"
+    delay: float = 0.0
+    timing: "TimingIntegrals | None" = None
+    Lu: NDArray | None = None
+    S_aug: NDArray | None = None
+    cost_to_go_aug: NDArray | None = None
+    K: NDArray | None = None
+    P_filtered: NDArray | None = None
+
+    @property
+    def Gamma1(self) -> NDArray:
+        """``Gamma1_k``, shape (N, n, m): effect of ``du_{k-1}`` (zero without a delay)."""
+        if self.timing is not None:
+            return self.timing.Gamma1
+        return np.zeros_like(self.integrals.Gamma)
+
+    @property
+    def Gamma2(self) -> NDArray:
+        """``Gamma2_k``, shape (N, n, m): effect of ``du_k`` (``Gamma_k`` without a delay)."""
+        return self.timing.Gamma2 if self.timing is not None else self.integrals.Gamma
 
     @property
     def integral_error(self) -> NDArray | None:
