@@ -464,3 +464,15 @@ def test_emulated_has_no_delayed_form_and_unknown_estimator():
         design(*lti_inputs(t), estimator="filter")
     d = design(*lti_inputs(t), method="discrete", delay=0.05, estimator="current")
     assert d.regulator_weights is not None and d.Lu is not None
+
+
+def test_timing_datasets_are_described_and_absent_for_the_paper_design():
+    from dlqg_cli.design import dataset_descriptions
+
+    t = np.arange(6) * 0.2
+    assert design(*lti_inputs(t)).timing_datasets() == {}
+    d = design(*lti_inputs(t), delay=0.05, estimator="current")
+    data = d.timing_datasets()
+    assert set(data) == {"Gamma1", "Gamma2", "Omega", "Lu", "S_aug", "cost_to_go_aug", "K", "P_filtered"}
+    assert set(data) <= set(dataset_descriptions("digital"))
+    assert data["Omega"].shape == (5, 7, 7) and data["K"].shape == (5, 3, 1)

@@ -277,6 +277,22 @@ class Design:
         return (f"design: uncertain beyond design.rtol = {rtol:g} (relative): {', '.join(bad)}; "
                 "increase linearize.substeps (the error falls ~16x per doubling)")
 
+    def timing_datasets(self) -> dict[str, NDArray]:
+        """The arrays a delayed or current-estimator design adds to its artifact (empty otherwise).
+
+        ``Gamma1``, ``Gamma2``, ``Omega``, ``Lu``, ``S_aug``, ``cost_to_go_aug`` and, for the
+        current estimator, ``K`` and ``P_filtered`` (described by :func:`dataset_descriptions`).
+        """
+        if self.timing is None:
+            return {}
+        out = {"Gamma1": self.timing.Gamma1, "Gamma2": self.timing.Gamma2, "Omega": self.timing.Omega,
+               "Lu": self.Lu, "cost_to_go_aug": self.cost_to_go_aug}
+        if self.S_aug is not None:
+            out["S_aug"] = self.S_aug
+        if self.K is not None:
+            out["K"], out["P_filtered"] = self.K, self.P_filtered
+        return out
+
     Phi = property(lambda self: self.integrals.Phi, doc="``Phi_k``, shape (N, n, n).")
     Gamma = property(lambda self: self.integrals.Gamma, doc="``Gamma_k``, shape (N, n, m).")
     Qk = property(lambda self: self.integrals.Qk, doc="``Q_k``, shape (N, n, n).")
@@ -312,4 +328,12 @@ def dataset_descriptions(method: str) -> dict[str, str]:
         "P": "prediction-error covariances P_k",
         "integral_error": "estimated relative error of each interval's integrals (0: time-invariant, exact by "
                           "Van Loan; else RK4 step doubling on the Jacobian grid)",
+        "Gamma1": "response at t_{k+1} to a unit du_{k-1} held on [t_k, t_k + delay)",
+        "Gamma2": "response at t_{k+1} to a unit du_k held on [t_k + delay, t_{k+1})",
+        "Omega": "cost (9) over interval k as a quadratic form in (dx_k, du_{k-1}, du_k)",
+        "Lu": "gain on the input still being held, du_k = -L_k dxhat - Lu_k du_{k-1}",
+        "S_aug": "Riccati solution of the augmented state (dx_k, du_{k-1})",
+        "cost_to_go_aug": "noise-free cost-to-go of the loop from (dx_k, du_{k-1}) under exact state feedback",
+        "K": "current-estimator filter gains, dxf_k = dxhat_k + K_k (dy_k - C_k dxhat_k)",
+        "P_filtered": "filtered error covariances cov[dx_k | y_0 .. y_k]",
     }
