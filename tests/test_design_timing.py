@@ -251,7 +251,8 @@ def test_delayed_design_matches_independent_augmented_construction(estimator, fr
     # the whole-interval integrals (one input held over the interval) are those of 5.1
     vl = van_loan_integrals(PLANT["A"], PLANT["B"], PLANT["Q0"], PLANT["R0"], PLANT["Xi"], T)
     for name in ("Phi", "Gamma", "Qk", "Mk", "Rk", "Wk", "Vk"):
-        assert rel(getattr(d.integrals, name), np.broadcast_to(getattr(vl, name)[0], getattr(d.integrals, name).shape)) < TOL
+        got = getattr(d.integrals, name)
+        assert rel(got, np.broadcast_to(getattr(vl, name)[0], got.shape)) < TOL, name
 
 
 def test_delayed_regulator_long_horizon_matches_dlqr_of_the_augmented_system():
@@ -454,6 +455,13 @@ def test_delay_out_of_range_names_delay(tau):
     t = np.array([0.0, 0.1, 0.15, 0.3])  # shortest interval 0.05
     with pytest.raises(ValueError, match=r"^delay"):
         design(*lti_inputs(t), delay=tau)
+
+
+def test_instants_not_increasing_are_named_as_such_not_as_a_bad_delay():
+    t = np.array([0.0, 0.2, 0.1, 0.3])
+    for est in ("predictor", "current"):
+        with pytest.raises(ValueError, match="t_samples must be strictly increasing"):
+            design(t, *lti_inputs(np.arange(4) * 0.1)[1:], estimator=est)
 
 
 def test_emulated_has_no_delayed_form_and_unknown_estimator():

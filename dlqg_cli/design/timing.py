@@ -174,7 +174,9 @@ def check_delay(t_samples: ArrayLike, delay: float) -> float:
     except (TypeError, ValueError):
         raise ValueError(f"delay must be a number of seconds, got {delay!r}") from None
     T = np.diff(np.asarray(t_samples, dtype=float))
-    Tmin = float(T.min()) if T.size else float("nan")
+    if T.size == 0 or not np.all(T > 0):  # the instants' error, not the delay's
+        raise ValueError("t_samples must be strictly increasing with at least two entries")
+    Tmin = float(T.min())
     if not (np.isfinite(tau) and 0.0 <= tau < Tmin):
         raise ValueError(f"delay = {tau:g} s must satisfy 0 <= delay < the shortest sampling interval "
                          f"({Tmin:g} s)")
