@@ -484,3 +484,46 @@ def test_timing_datasets_are_described_and_absent_for_the_paper_design():
     assert set(data) == {"Gamma1", "Gamma2", "Omega", "Lu", "S_aug", "cost_to_go_aug", "K", "P_filtered"}
     assert set(data) <= set(dataset_descriptions("digital"))
     assert data["Omega"].shape == (5, 7, 7) and data["K"].shape == (5, 3, 1)
+
+
+@pytest.mark.slow
+def test_two_link_arm_linearized_on_the_switching_grid():
+    """The integration recipe on a nonlinear plant: linearize on the switching grid, design with the delay.
+
+    The nominal input switches at t_k + tau (row 2k of the grid holds u0_{k-1}); as tau -> 0 the
+    design tends to the one on the sampling grid at first order, and the step-doubling estimate
+    matches the error of the gains (and bounds that of the cost) against 32 RK4 steps.
+    """
+    from dlqg_cli.design import switching_instants
+    from dlqg_cli.integrate import integrate_zoh
+    from dlqg_cli.linearize import linearize
+    from dlqg_cli.models import TwoLink
+
+    model = TwoLink()
+    N, T = 12, 0.07
+    t = np.arange(N + 1) * T
+    u0 = np.array([[25.0 if k < 6 else -25.0, 9.0 if k % 4 < 2 else -9.0] for k in range(N)])
+    Q0, R0, F0 = np.diag([1.0, 1.0, 0.1, 0.1]), np.diag([1e-3, 1e-2]), np.diag([10.0, 10.0, 1.0, 1.0])
+    Xi, Sigma0, Theta = np.diag([0.0, 0.0, 1.0, 1.0]), 1e-4 * np.eye(4), 1e-4 * np.eye(4)
+
+    def lin_design(tau, s):
+        if tau == 0:
+            ts, us = t, u0
+        else:
+            ts = switching_instants(t, tau)
+            us = np.empty((2 * N, 2))
+            us[1::2], us[2::2], us[0] = u0, u0[:-1], u0[0]
+        lin = linearize(model, ts, us, integrate_zoh(model.f, np.zeros(4), us, ts, s), s)
+        C = lin.C if tau == 0 else lin.C[0::2]  # the samples are the even switching instants
+        return design(t, lin.t_grid, lin.A, lin.B, C, Q0, R0, F0, Xi, Sigma0, Theta, np.zeros(4), s,
+                      estimator="current", delay=tau)
+
+    d0 = lin_design(0.0, 8)
+    dist = [abs(lin_design(tau, 8).expected_cost - d0.expected_cost) / d0.expected_cost for tau in (7e-6, 7e-7)]
+    assert 9.5 < dist[0] / dist[1] < 10.5 and dist[1] < 1e-5, dist  # first order in tau
+    tau = 0.3 * T
+    ref, d = lin_design(tau, 32), lin_design(tau, 4)
+    actual_L = rel(d.L, ref.L)
+    assert actual_L / 3 < d.uncertainty["L"] < 3 * actual_L  # Richardson: the right size
+    # the cost's estimate is conservative here (its leading errors partly cancel in the cost)
+    assert abs(d.expected_cost - ref.expected_cost) / ref.expected_cost < d.uncertainty["expected_cost"] < 1e-5
