@@ -68,7 +68,7 @@ from .integrals import interval_integrals, time_invariant_intervals
 from .predictor import one_step_predictor
 from .regulator import digital_regulator
 from .results import INTEGRAL_NAMES, Design, IntervalIntegrals, MomentResult, dataset_descriptions
-from .timing import (ESTIMATORS, TimingIntegrals, check_delay, current_filter, delayed_regulator,
+from .timing import (ESTIMATORS, TimingIntegrals, current_filter, delayed_regulator,
                      expected_cost_timing, expected_cost_timing_closed, switching_grid, switching_instants,
                      timing_design, timing_integrals)
 from .vanloan import van_loan_integrals
@@ -193,7 +193,7 @@ def design(
         raise ValueError(f"unknown design method {method!r}; expected one of {', '.join(METHODS)}")
     if estimator not in ESTIMATORS:
         raise ValueError(f"unknown estimator {estimator!r}; expected one of {', '.join(ESTIMATORS)}")
-    if estimator != "predictor" or check_delay(t_samples, delay) != 0.0:
+    if estimator != "predictor" or not (isinstance(delay, (int, float)) and delay == 0):  # 5.8 (validates delay)
         return timing_design(t_samples, t_grid, A, B, C, Q0, R0, F0, Xi, Sigma0, Theta, dx0_mean, substeps,
                              method, estimator, delay, integrals)
     t = np.array(t_samples, dtype=float)
