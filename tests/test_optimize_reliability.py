@@ -165,7 +165,7 @@ def test_not_converged_message_leads_with_the_reason():
 
     cand = _Candidate(kind="bang-bang", N=10, z=None, nlp=None, kkt=3.3e-2,
                       message="Optimization terminated successfully; Newton's KKT step did not converge")
-    msg = _not_converged_message(cand, 5.8e-15, 1e-9, None)
+    msg = _not_converged_message(cand, 5.8e-15, 1e-9, 1e-9, None)
     assert msg.startswith("NOT converged: the end point is not a certified optimum")
     assert msg.index("not a certified optimum") < msg.index("terminated successfully")
     assert "[solver: " in msg

@@ -23,7 +23,7 @@ from .solve import _KKT_TOL
 from .quadratic import _quadratic
 from .sample_time import _fixed_sample_time
 from .starts import _time_fixed_N
-from .transcription import _Context, _describe_violation, _overflow_error, _overflowed
+from .transcription import _Context, _describe_violation, _overflow_error, _overflowed, _terminal_tol
 
 
 # process-wide and reentrant, and it loads scipy's BLAS first: see dlqg_cli/blas.py (the bits depend on it)
@@ -108,12 +108,14 @@ def optimize(model: Any, problem: OptimizeProblem,
     t_samples[-1] = t0 + t_f
     U = np.asarray(U, dtype=float)
     x_nodes = integrate_zoh(model.f, ctx.x0, U, t_samples, ctx.s)
-    err = float(np.max(np.abs(x_nodes[-1] - ctx.xf))) if ctx.xf is not None and (
-        P.objective == "time" or P.terminal_constraint) else 0.0
+    targeted = ctx.xf is not None and (P.objective == "time" or P.terminal_constraint)
+    miss = np.abs(x_nodes[-1] - ctx.xf) if targeted else np.zeros(ctx.n)
+    err = float(np.max(miss))
+    tol = _terminal_tol(ctx, x_nodes) if targeted else np.full(ctx.n, P.terminal_tol)
     umax = ctx.umax
     on_bound = np.abs(U) >= umax * (1 - 1e-6)
     bound_fraction = float(np.mean(on_bound.any(axis=1))) if np.all(np.isfinite(umax)) else 0.0
-    converged = bool(best.converged) and err <= P.terminal_tol
+    converged = bool(best.converged) and bool(np.all(miss <= tol))
     if ctx.bounded_states:
         over = np.maximum(x_nodes - ctx.xmax, ctx.xmin - x_nodes)
         info["max_state_bound_violation"] = float(np.max(over, initial=-np.inf))
@@ -124,7 +126,8 @@ def optimize(model: Any, problem: OptimizeProblem,
     if converged:
         msg = f"converged: {best.kind}, {best.iterations} iterations, KKT residual {best.kkt:.1e}"
     else:
-        msg = _not_converged_message(best, err, P.terminal_tol, info.get("max_state_bound_violation"))
+        msg = _not_converged_message(best, err, float(tol[int(np.argmax(miss - tol))]), P.terminal_tol,
+                                     info.get("max_state_bound_violation"))
     return OptimizeResult(
         t_samples=t_samples, u=U, t_nodes=node_times(t_samples, ctx.s), x_nodes=x_nodes,
         objective=float(objective), final_time=float(t_f), sample_time=float(t_f / N), segments=N,
@@ -134,12 +137,13 @@ def optimize(model: Any, problem: OptimizeProblem,
         info=info)
 
 
-def _not_converged_message(best: Any, err: float, terminal_tol: float, bound_violation: float | None) -> str:
+def _not_converged_message(best: Any, err: float, miss_tol: float, terminal_tol: float,
+                           bound_violation: float | None) -> str:
     """Why a returned result is not converged, reason first; the solver's own words come last,
     marked as such (SLSQP may say "terminated successfully" about a point that fails our checks)."""
     reasons = []
-    if not err <= terminal_tol:
-        reasons.append(f"x_final missed by {err:.1e} (terminal_tol {terminal_tol:g})")
+    if not err <= miss_tol:
+        reasons.append(f"x_final missed by {err:.1e} (terminal_tol {miss_tol:g})")
     if bound_violation is not None and bound_violation > max(terminal_tol, 1e-9):
         reasons.append(f"a state bound violated by {bound_violation:.1e}")
     if not best.kkt <= _KKT_TOL:

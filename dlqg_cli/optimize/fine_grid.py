@@ -21,7 +21,7 @@ from .problem import _Candidate
 from .solve import _ABANDONED, _KKT_TOL, _STALLED, _newton_kkt, _polish, _slsqp
 from .switching import _SwitchNLP, _Switching, _refine, _resample_nodes
 from .trajectory import _Traj
-from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _bound_scale
+from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _bound_scale, _terminal_tol
 
 if TYPE_CHECKING:
     from .starts import _Race
@@ -51,7 +51,8 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
         cand.message += "; the trajectory overflowed"
         cand.overflowed = True
         return cand
-    err = float(np.max(np.abs(ev.x_end - ctx.xf)))
+    miss = np.abs(ev.x_end - ctx.xf)
+    err = float(np.max(miss))
     bviol = float(-np.min(nlp.cin(ev) * _bound_scale(nlp), initial=0.0)) if nlp.brows else 0.0
     cand.z = z
     cand.nodes = ev.nodes
@@ -60,7 +61,7 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
     cand.terminal_error = err
     cand.bound_violation = bviol
     tol = ctx.problem.terminal_tol
-    cand.feasible = err <= tol and bviol <= max(tol, 1e-9)
+    cand.feasible = bool(np.all(miss <= _terminal_tol(ctx, ev.nodes))) and bviol <= max(tol, 1e-9)
     cand.kkt = _kkt_residual(nlp, point.at(z, True), z, _unit(nlp.nz))
     if not ok and cand.kkt > _KKT_TOL and cand.status != _ABANDONED:
         cand.message += "; Newton's KKT step did not converge"

@@ -16,7 +16,7 @@ from .problem import _Candidate
 from .kkt import _kkt_residual
 from .solve import _FEAS_TOL, _KKT_TOL, _STALLED, _least_violation, _newton_kkt, _polish, _slsqp
 from .trajectory import _Traj
-from .transcription import _Context, _FixedNLP, _Point, _TauAdapter
+from .transcription import _Context, _FixedNLP, _Point, _TauAdapter, _terminal_tol
 
 
 def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, grad: Callable,
@@ -52,8 +52,8 @@ def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, 
     cand.terminal_error = float(np.max(np.abs(ev.x_end[: ctx.n] - ctx.xf))) if ctx.xf is not None else 0.0
     bviol = float(-np.min(nlp.cin(ev), initial=0.0)) if nlp.brows else 0.0
     cand.bound_violation = bviol
-    tol = P.terminal_tol
-    cand.feasible = (not nlp.terminal or cand.terminal_error <= tol) and bviol <= 1e-9
+    reached = not nlp.terminal or bool(np.all(np.abs(ev.x_end[: ctx.n] - ctx.xf) <= _terminal_tol(ctx, ev.nodes)))
+    cand.feasible = reached and bviol <= 1e-9
     cand.converged = cand.feasible and cand.kkt <= _KKT_TOL and cand.status in (0, 8, _STALLED)
     return cand
 

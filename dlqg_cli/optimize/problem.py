@@ -83,8 +83,10 @@ class OptimizeProblem:
     seed : int
         Seed of the random starts.
     terminal_tol : float
-        Largest accepted ``max |x(t_f) - x_final|`` (state units) of the exact
-        sequential RK4 map (the solver reaches ~1e-14; this only classifies).
+        Largest accepted ``|x_i(t_f) - x_final_i|`` (state units) of the exact
+        sequential RK4 map (the solver reaches ~1e-14; this only classifies),
+        raised per state to its round-off, ``1e-13`` times the largest
+        ``|x_i|`` along the trajectory (a target 1e9 away is reached to 1e-5).
     optimality_tol : float
         SLSQP's ``ftol`` on the scaled problem.
     max_iterations : int

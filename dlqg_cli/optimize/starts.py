@@ -332,8 +332,9 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
     # the fine grid, and the least-violating coarse attempt explains the failure
     final = [c for c in cands if c.N == N] or cands
     good = [c for c in final if c.feasible]
-    if not good:  # the least-violating attempt on any grid explains the failure
-        return min(everything, key=lambda c: c.terminal_error), everything
+    if not good:  # the least-violating attempt explains the failure: on N when any ran there
+        tried_N = [c for c in everything if c.N == N and not c.feasible] or everything
+        return min(tried_N, key=lambda c: c.terminal_error), everything
     conv = [c for c in good if c.converged]
     best = min(conv or good, key=lambda c: c.t_f)
     return best, everything

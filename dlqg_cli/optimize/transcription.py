@@ -259,6 +259,20 @@ def _overflow_error(where: str) -> NumericalError:
                           "trajectory.segments")
 
 
+# Relative round-off of a terminal state: the RK4 map and the solve reach x_final only to a
+# few hundred ulps of the state's magnitude (the double integrator over 1e9 ends 1.5e-14
+# relative off), so a terminal error below this is no miss, however large the target.
+_ROUNDOFF = 1e-13
+
+
+def _terminal_tol(ctx: _Context, nodes: NDArray) -> NDArray:
+    """Per-state accepted terminal error, shape (n,): ``terminal_tol``, raised to the
+    round-off ``_ROUNDOFF * max_k |x_k|`` of the trajectory ``nodes`` (shape (K, >= n))."""
+    size = np.max(np.abs(np.asarray(nodes)[:, : ctx.n]), axis=0, initial=0.0)
+    size = np.maximum(size, np.abs(ctx.xf) if ctx.xf is not None else 0.0)
+    return np.maximum(float(ctx.problem.terminal_tol), _ROUNDOFF * np.where(np.isfinite(size), size, 0.0))
+
+
 def _describe_violation(ctx: _Context, err: NDArray) -> str:
     i = int(np.argmax(np.abs(err)))
     unit = f" {ctx.units[i]}" if ctx.units[i] else ""

@@ -1,0 +1,38 @@
+"""Targets the optimiser must reach or refuse clearly: far targets, trivial objectives,
+the least N at a fixed sample time, terminal-constrained quadratic problems.
+
+Every tolerance carries a one-line reason.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dlqg_cli.errors import ConfigError
+from dlqg_cli.integrate import integrate_zoh
+from dlqg_cli.models import LTI
+from dlqg_cli.optimize import OptimizeProblem, optimize
+
+
+def double_integrator() -> LTI:
+    return LTI([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]])
+
+
+@pytest.mark.parametrize("distance", [1e6, 1e9, 1e12])
+def test_far_target_of_the_double_integrator_is_reached(distance):
+    # every rest-to-rest move of the double integrator under |u| <= 1 is reachable, in
+    # t_f = 2 sqrt(d / u_max); on an even N the switch falls on a node, so the grid's
+    # optimum is the continuous one (RK4 is exact on this polynomial motion)
+    P = OptimizeProblem(objective="time", x_initial=[0.0, 0.0], x_final=[distance, 0.0], u_max=[1.0],
+                        segments=10)
+    r = optimize(double_integrator(), P)
+    assert r.converged, r.message
+    # relative 1e-9: the solve stops at round-off of the scaled problem, far below this
+    assert r.final_time == pytest.approx(2.0 * math.sqrt(distance), rel=1e-9)
+    x = integrate_zoh(double_integrator().f, P.x_initial, r.u, r.t_samples, r.substeps)
+    # round-off of states of size d (position) and sqrt(d) (velocity): 1e-13 relative
+    assert abs(x[-1, 0] - distance) <= 1e-13 * distance
+    assert abs(x[-1, 1]) <= 1e-13 * distance
