@@ -36,3 +36,21 @@ def test_far_target_of_the_double_integrator_is_reached(distance):
     # round-off of states of size d (position) and sqrt(d) (velocity): 1e-13 relative
     assert abs(x[-1, 0] - distance) <= 1e-13 * distance
     assert abs(x[-1, 1]) <= 1e-13 * distance
+
+
+@pytest.mark.parametrize("terminal", [False, True])
+def test_quadratic_objective_without_weights_is_refused(terminal):
+    # with Qx, Ru and Fx all unset the cost is zero: every input is optimal, nothing is minimised
+    P = OptimizeProblem(objective="quadratic", x_initial=[0.0, 0.0], x_final=[1.0, 0.0], u_max=[1.0],
+                        segments=10, final_time=3.0, terminal_constraint=terminal)
+    with pytest.raises(ConfigError) as info:
+        optimize(double_integrator(), P)
+    assert info.value.key == "trajectory.Qx"
+    assert all(k in str(info.value) for k in ("Qx", "Ru", "Fx")) and "\n" not in str(info.value)
+
+
+def test_quadratic_objective_with_zero_weights_is_refused():
+    P = OptimizeProblem(objective="quadratic", x_initial=[0.0, 0.0], x_final=[1.0, 0.0], u_max=[1.0],
+                        segments=10, final_time=3.0, Qx=[0.0, 0.0], Ru=[0.0])
+    with pytest.raises(ConfigError, match="nonzero Qx, Ru or Fx"):
+        optimize(double_integrator(), P)

@@ -93,7 +93,7 @@ class OptimizeProblem:
         Iteration limit of each solver call.
     Qx, Ru, Fx : ndarray, shapes (n, n), (m, m), (n, n), optional
         Symmetric positive semidefinite weights of the quadratic cost (default
-        zero); flat arrays are diagonals. ``Ru`` must be positive definite
+        zero, but not all three zero); flat arrays are diagonals. ``Ru`` must be positive definite
         when some input bound is infinite.
     x_ref, u_ref : ndarray, shapes (n,), (m,), optional
         References of the quadratic cost (default: ``x_final`` if given, else
@@ -244,6 +244,12 @@ class OptimizeProblem:
                         raise bad(name, "must be symmetric")
                     if np.linalg.eigvalsh(W).min() < -1e-12 * max(1.0, np.abs(W).max()):
                         raise bad(name, "must be positive semidefinite")
+            if all(W is None or not np.any(W) for W in (self.Qx, self.Ru, self.Fx)):
+                # a zero cost makes every input optimal: the solve would return u = 0 (or, under a
+                # terminal constraint, any input reaching x_final) and call it converged
+                raise bad("Qx", "the quadratic objective needs a nonzero Qx, Ru or Fx (all zero or unset: "
+                                "every input is optimal" + (", set Ru for the least-energy input reaching "
+                                "x_final)" if self.terminal_constraint else ")"))
             Ru = self.Ru if self.Ru is not None else np.zeros((m, m))
             if not np.all(np.isfinite(self.u_max)) and np.linalg.eigvalsh(Ru).min() <= 0:
                 raise bad("Ru", "must be positive definite when some input is unbounded")
