@@ -54,3 +54,19 @@ def test_quadratic_objective_with_zero_weights_is_refused():
                         segments=10, final_time=3.0, Qx=[0.0, 0.0], Ru=[0.0])
     with pytest.raises(ConfigError, match="nonzero Qx, Ru or Fx"):
         optimize(double_integrator(), P)
+
+
+@pytest.mark.parametrize("T", [0.05, 0.04, 0.025, 0.03])
+def test_least_segments_at_a_fixed_sample_time(T):
+    # no input of |u| <= 1 moves the double integrator 1 rest-to-rest in less than 2 s (the
+    # continuous optimum), and the bang-bang input switching at 1 s is held on any grid with
+    # a node there: the least N is ceil(2 / T), reached exactly at N T = 2 s when 2 / T is whole
+    P = OptimizeProblem(objective="time", x_initial=[0.0, 0.0], x_final=[1.0, 0.0], u_max=[1.0],
+                        sample_time=T, max_segments=400)
+    r = optimize(double_integrator(), P)
+    assert r.converged, r.message
+    assert r.segments == math.ceil(2.0 / T - 1e-9)
+    assert r.info["fixed_sample_time"]["infeasible_below"] == r.segments - 1
+    x = integrate_zoh(double_integrator().f, P.x_initial, r.u, r.t_samples, r.substeps)
+    assert np.max(np.abs(x[-1] - P.x_final)) <= 1e-9  # terminal_tol
+    assert np.all(np.abs(r.u) <= 1.0 + 1e-12)  # bounds are hard, up to round-off

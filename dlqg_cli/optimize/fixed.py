@@ -54,7 +54,10 @@ def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, 
     cand.bound_violation = bviol
     reached = not nlp.terminal or bool(np.all(np.abs(ev.x_end[: ctx.n] - ctx.xf) <= _terminal_tol(ctx, ev.nodes)))
     cand.feasible = reached and bviol <= 1e-9
-    cand.converged = cand.feasible and cand.kkt <= _KKT_TOL and cand.status in (0, 8, _STALLED)
+    # SLSQP's "inequality constraints incompatible" (4) comes from a degenerate linearisation
+    # where the feasible set is one vertex (the least N of a fixed sample time at N T = t_f*):
+    # a feasible point certified by the KKT test is the optimum all the same
+    cand.converged = cand.feasible and cand.kkt <= _KKT_TOL and cand.status in (0, 4, 8, _STALLED)
     return cand
 
 

@@ -17,7 +17,8 @@ from ..errors import NumericalError
 from .coarse import _use_coarse
 from .problem import StartRecord, _Candidate
 from .fixed import _feasible_at, _run_fixed
-from .transcription import _Context, _FixedNLP, _overflow_error
+from .trajectory import _Request, _Traj
+from .transcription import _Context, _FixedNLP, _overflow_error, _terminal_tol
 
 
 def _stretch(v: NDArray, N_from: int, t_from: float, N_to: int, t_to: float) -> NDArray:
@@ -41,6 +42,49 @@ def _hold_input(ctx: _Context) -> NDArray | None:
         return None
     scale = max(1.0, float(np.max(np.abs(ctx.model.f(xf, ctx.umax, 0.0)))))
     return res.x * ctx.umax if float(np.max(np.abs(res.fun))) <= 1e-12 * scale else None
+
+
+# Relative gap between N T and the time-optimal t_f on N intervals below which the
+# time-optimal input itself, held over N T, is the reachability test: a few ulps of t_f
+# (the double integrator's optimum on 40 intervals is 2 s to 4e-16, as is 40 x 0.05 s).
+_BOUNDARY_GAP = 1e-12
+
+
+def _boundary(ctx: _Context, N: int, T: float, v: NDArray, viol: float, how: str
+              ) -> tuple[bool, NDArray, float, str]:
+    """Reachability on N intervals of T where the least violation failed but N + 1 reaches x_final.
+
+    Near the least N the feasible set shrinks to the time-optimal input on N
+    intervals (at ``N T = t_f*(N)`` it is one vertex, where a least-squares
+    solver from a slowed-down start stalls). The time-optimal solve on N
+    decides it: ``N T`` shorter than ``t_f*(N)`` is unreachable; within
+    ``_BOUNDARY_GAP`` of it the time-optimal input held over ``N T`` is tested
+    directly; longer, the least violation is retried from that input slowed
+    down. Returns (feasible, v, least scaled violation, how it was decided)."""
+    from .starts import _time_fixed_N
+
+    x_scale = ctx.x_scale
+    try:
+        best, cands = _time_fixed_N(ctx, N)
+    finally:
+        ctx.x_scale = x_scale
+    ctx.records += [c.record() for c in cands]
+    if not best.converged:
+        return False, v, viol, how
+    t_opt = float(best.t_f)
+    v_opt = best.z[:-1].reshape(N, ctx.m)
+    if N * T < t_opt * (1.0 - _BOUNDARY_GAP):
+        return False, v, viol, f"{how}; N T below the time-optimal t_f {t_opt:.17g} on {N} intervals"
+    if N * T <= t_opt * (1.0 + _BOUNDARY_GAP):
+        ev = ctx.engine.evaluate([_Request(_Traj(), v_opt * ctx.umax, N * T / (N * ctx.s), sequential=True)])[0]
+        miss = np.abs(ev.x_end - ctx.xf)
+        if np.all(miss <= _terminal_tol(ctx, ev.nodes)):
+            scaled = float(np.max(miss / ctx.x_scale))
+            return True, v_opt.ravel(), scaled, f"the time-optimal input on {N} intervals (t_f {t_opt:.17g})"
+    ok, v2, viol2, _ = _feasible_at(ctx, N, N * T, [_stretch(v_opt, N, t_opt, N, N * T).ravel()])
+    if ok or viol2 < viol:
+        return ok, v2, viol2, f"least scaled terminal error {viol2:.3g} from the time-optimal input on {N} intervals"
+    return False, v, viol, how
 
 
 def _fixed_sample_time(ctx: _Context, coarse: Any = None) -> tuple[_Candidate, dict]:
@@ -79,11 +123,13 @@ def _fixed_sample_time(ctx: _Context, coarse: Any = None) -> tuple[_Candidate, d
             if k in sols:
                 starts.append(_stretch(sols[k].reshape(k, ctx.m), k, k * T, N, N * T).ravel())
         ok, v, viol, its = _feasible_at(ctx, N, N * T, starts)
+        how = f"least scaled terminal error {viol:.3g} from {len(starts)} starts"
+        if not ok and N + 1 in tested and tested[N + 1][0]:
+            ok, v, viol, how = _boundary(ctx, N, T, v, viol, how)
         tested[N] = (ok, viol)
         sols[N] = v
         ctx.records.append(StartRecord(kind="feasibility", segments=N, t_f=N * T, converged=ok,
-                                       iterations=its, terminal_error=viol,
-                                       message=f"least scaled terminal error {viol:.3g} from {len(starts)} starts"))
+                                       iterations=its, terminal_error=viol, message=how))
         return ok
 
     N = int(np.clip(math.ceil(t_star / T - 1e-9), 1, P.max_segments))
