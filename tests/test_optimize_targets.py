@@ -13,7 +13,7 @@ import pytest
 
 from dlqg_cli.errors import ConfigError
 from dlqg_cli.integrate import integrate_zoh
-from dlqg_cli.models import LTI
+from dlqg_cli.models import LTI, PlantModel
 from dlqg_cli.optimize import OptimizeProblem, optimize
 
 
@@ -70,3 +70,41 @@ def test_least_segments_at_a_fixed_sample_time(T):
     x = integrate_zoh(double_integrator().f, P.x_initial, r.u, r.t_samples, r.substeps)
     assert np.max(np.abs(x[-1] - P.x_final)) <= 1e-9  # terminal_tol
     assert np.all(np.abs(r.u) <= 1.0 + 1e-12)  # bounds are hard, up to round-off
+
+
+class Unicycle(PlantModel):
+    """``(dx, dy, dheading) = (v cos heading, v sin heading, w)``: a sideways move needs both
+    inputs, so at zero input the terminal position is insensitive to them to first order."""
+
+    n, m, p = 3, 2, 3
+    state_names = ("x", "y", "heading")
+    state_units = ("m", "m", "rad")
+
+    def f(self, x, u, t):
+        x, u = np.asarray(x), np.asarray(u)
+        th, v, w = x[..., 2], u[..., 0], u[..., 1]
+        return np.stack(np.broadcast_arrays(v * np.cos(th), v * np.sin(th), w), axis=-1)
+
+    def g(self, x, t):
+        return np.asarray(x)
+
+
+def test_terminal_constrained_quadratic_target_reached_from_zero_reference():
+    # u_ref = 0 is a start where the sideways position does not move with the inputs (both
+    # a turn and a speed are needed), so a feasibility phase that stays there calls it unreachable
+    model = Unicycle()
+    P = OptimizeProblem(objective="quadratic", x_initial=[0.0, 0.0, 0.0], x_final=[0.0, 1.0, 0.0],
+                        u_max=[6.0, 4.0], segments=20, final_time=4.0, Ru=[1.0, 1.0],
+                        terminal_constraint=True)
+    r = optimize(model, P)
+    assert r.converged, r.message
+    x = integrate_zoh(model.f, P.x_initial, r.u, r.t_samples, r.substeps)
+    assert np.max(np.abs(x[-1] - P.x_final)) <= 1e-9  # terminal_tol
+    assert np.all(np.abs(r.u) <= np.array([6.0, 4.0]) * (1 + 1e-12))  # bounds are hard
+    # independent: turn 90 degrees, drive 1 m, turn back (each on whole intervals, where RK4
+    # is exact) reaches x_final, so the least-energy input costs at most what that one does
+    U = np.zeros((20, 2))
+    U[0:5, 1], U[5:10, 0], U[10:15, 1] = (math.pi / 2) / 1.0, 1.0, -(math.pi / 2) / 1.0
+    xb = integrate_zoh(model.f, P.x_initial, U, r.t_samples, r.substeps)
+    assert np.max(np.abs(xb[-1] - P.x_final)) <= 1e-12  # exact arithmetic but for round-off
+    assert r.objective <= float(np.sum(U**2) * 0.2)

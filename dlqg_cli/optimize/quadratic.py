@@ -76,6 +76,26 @@ class _QuadModel:
 _DENSE_MAX_INPUTS = 64
 
 
+# Seeded random starts of the feasibility phase beside the reference input. The reference
+# (often u = 0, the plant at rest) can be a point where x_final does not move with the inputs
+# to first order (a unicycle's sideways position needs a speed and a turn), from which a
+# least-squares solve cannot leave; distinct seeded starts within half the bounds can.
+_RANDOM_FEASIBILITY_STARTS = 4
+
+
+def _feasibility_starts(nlp: _FixedNLP, v_ref: NDArray) -> list[NDArray]:
+    """The first starts (scaled inputs, shape (N m,)) of the terminal feasibility phase:
+    the reference input, and zero when it differs."""
+    return [v_ref, np.zeros_like(v_ref)] if np.any(v_ref != 0.0) else [v_ref]
+
+
+def _random_starts(P: Any, nlp: _FixedNLP) -> list[NDArray]:
+    """Seeded random starts within half the bounds, tried when the first starts fail."""
+    rng = np.random.default_rng(P.seed)
+    half = np.where(np.isfinite(nlp.hi), 0.5 * nlp.hi, 0.5)
+    return [rng.uniform(-half, half) for _ in range(_RANDOM_FEASIBILITY_STARTS)]
+
+
 def _quadratic(ctx: _Context) -> _Candidate:
     """Fixed final time, quadratic cost, optional terminal constraint (see the module docstring)."""
     P = ctx.problem
@@ -103,7 +123,12 @@ def _quadratic(ctx: _Context) -> _Candidate:
     v0 = np.clip(np.tile(u_ref / u_scale, N), nlp.lo, nlp.hi)
     its = 0
     if terminal:
-        ok, v0, viol, its = _feasible_at(qctx, N, T_f, [v0, np.zeros_like(v0)], u_scale)
+        ok, v0, viol, its = _feasible_at(qctx, N, T_f, _feasibility_starts(nlp, v0), u_scale)
+        if not ok:
+            ok, v1, viol1, its1 = _feasible_at(qctx, N, T_f, _random_starts(P, nlp), u_scale)
+            its += its1
+            if viol1 < viol:
+                v0, viol = v1, viol1
         if not ok:
             ev = qctx.engine.evaluate([_Request(_Traj(), v0.reshape(N, m) * u_scale, nlp.h)])[0]
             if _overflowed(ev.x_end) or not np.isfinite(viol):
