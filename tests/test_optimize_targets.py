@@ -108,3 +108,45 @@ def test_terminal_constrained_quadratic_target_reached_from_zero_reference():
     xb = integrate_zoh(model.f, P.x_initial, U, r.t_samples, r.substeps)
     assert np.max(np.abs(xb[-1] - P.x_final)) <= 1e-12  # exact arithmetic but for round-off
     assert r.objective <= float(np.sum(U**2) * 0.2)
+
+
+HOLD_CONFIG = """
+[model]
+kind = "lti"
+A = [[0.0, 1.0], [0.0, 0.0]]
+B = [[0.0], [1.0]]
+
+[output]
+measured = ["x1"]
+
+[trajectory]
+objective = "hold"
+x_initial = [0.5, 0.0]
+u_max = [1.0]
+segments = 5
+sample_time = 0.1
+
+[noise]
+Sigma0 = [1e-4, 1e-4]
+Xi = [0.0, 1e-2]
+Theta = [1e-4]
+
+[cost]
+Q0 = [1.0, 0.1]
+R0 = [0.1]
+F0 = [10.0, 1.0]
+"""
+
+
+def test_optimize_summary_of_a_hold_has_no_empty_table(tmp_path):
+    from typer.testing import CliRunner
+
+    from dlqg_cli.cli import app
+
+    cfg = tmp_path / "hold.toml"
+    cfg.write_text(HOLD_CONFIG)
+    res = CliRunner().invoke(app, ["optimize", str(cfg), "-o", str(tmp_path / "t.h5")], env={"COLUMNS": "200"})
+    assert res.exit_code == 0, res.output
+    assert "held at rest" in res.stderr and "N = 5" in res.stderr
+    # a search's summary is a table of its starts; a hold has none, so no table (no header row)
+    assert "terminal error" not in res.stderr and "┃" not in res.stderr and "│" not in res.stderr

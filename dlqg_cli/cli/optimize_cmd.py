@@ -50,6 +50,11 @@ def optimize_command(
 def _print_summary(console, res) -> None:
     from rich.table import Table
 
+    if not res.starts:  # no search ran (objective = "hold"): there is nothing to tabulate
+        console.print(f"optimize: {res.message}")
+        console.print(f"t_f = {res.final_time:.7g} s, T = {res.sample_time * 1e3:.4g} ms, N = {res.segments}, "
+                      f"{res.iterations} iterations, {res.solve_seconds:.3g} s")
+        return
     table = Table(title=f"optimize: {res.message}", title_justify="left")
     for col in ("start", "N", "t_f [s]", "objective", "converged", "iterations", "terminal error"):
         table.add_column(col, justify="right" if col != "start" else "left")
