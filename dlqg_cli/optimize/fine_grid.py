@@ -11,20 +11,18 @@ from the smoothed and, near a grid node, the sharp input of the switch times
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from .kkt import _kkt_residual
+from .lockstep import _Race
 from .problem import _Candidate
 from .solve import _ABANDONED, _KKT_TOL, _STALLED, _newton_kkt, _polish, _slsqp
 from .switching import _SwitchNLP, _Switching, _refine, _resample_nodes
 from .trajectory import _Traj
 from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _bound_scale, _terminal_tol
-
-if TYPE_CHECKING:
-    from .starts import _Race
 
 
 # Scaled state-bound value below which Newton's KKT step is retried with the bound
@@ -39,10 +37,10 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
     ok = False
     try:
         if cand.status != _ABANDONED:  # an abandoned start is far from its optimum: no finishing
-            zn, ok, steps = _newton_kkt(point, nlp, z, _tau_obj, _tau_grad)
+            zn, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient)
             cand.iterations += steps
             if not ok and nlp.brows:
-                zl, ok, steps = _newton_kkt(point, nlp, z, _tau_obj, _tau_grad, ineq_tol=_NEAR_ACTIVE)
+                zl, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient, ineq_tol=_NEAR_ACTIVE)
                 cand.iterations += steps
                 zn = zl if ok else zn
             z = zn if ok else _polish(point, nlp, zn)
@@ -62,7 +60,7 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
     cand.bound_violation = bviol
     tol = ctx.problem.terminal_tol
     cand.feasible = bool(np.all(miss <= _terminal_tol(ctx, ev.nodes))) and bviol <= max(tol, 1e-9)
-    cand.kkt = _kkt_residual(nlp, point.at(z, True), z, _unit(nlp.nz))
+    cand.kkt = _kkt_residual(nlp, point.at(z, True), z, nlp.gradient(z))
     if not ok and cand.kkt > _KKT_TOL and cand.status != _ABANDONED:
         cand.message += "; Newton's KKT step did not converge"
     cand.converged = cand.feasible and cand.status in (0, 8, _STALLED) and cand.kkt <= _KKT_TOL
@@ -122,7 +120,7 @@ def _sharp_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj,
     return best
 
 
-def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: "_Race"):
+def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: _Race):
     """A lock-step job on the final grid from a coarse solution.
 
     If the coarse input is bang-bang, its switching structure is carried over
@@ -151,7 +149,7 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
                 snlp = _SwitchNLP(nlp, structure, r=nlp.N / coarse.N)  # z in coarse intervals
                 sz0 = snlp.pack(np.concatenate(structure.sigma0), coarse.z[-1])
                 spoint = _Point(evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
-                zs, status, nit, msg = _slsqp(spoint, snlp, sz0, fun=_tau_obj, grad=_tau_grad,
+                zs, status, nit, msg = _slsqp(spoint, snlp, sz0, fun=snlp.objective, grad=snlp.gradient,
                                               maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
                                               tag={**tag, "phase": "switching times"}, race=race)
                 cand.iterations += nit
@@ -175,7 +173,7 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
             if z0 is None:
                 z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
             point = _Point(evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
-            z, status, nit, msg = _slsqp(point, nlp, z0, fun=_tau_obj, grad=_tau_grad,
+            z, status, nit, msg = _slsqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
                                          maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
                                          tag={**tag, "phase": "optimize"}, race=race, offset=cand.iterations)
             cand.status, cand.message = status, msg
@@ -186,7 +184,7 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
                 # bound is no bang-bang structure): the refined coarse input nearly reaches it
                 z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
                 point = _Point(evaluate, _Traj(seed), nlp.unpack, nodes=ctx.bounded_states)
-                z, status, nit, msg = _slsqp(point, nlp, z0, fun=_tau_obj, grad=_tau_grad,
+                z, status, nit, msg = _slsqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
                                              maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
                                              tag={**tag, "phase": "optimize"}, race=race, offset=cand.iterations)
                 retry = _Candidate(kind=f"{coarse.kind}>{nlp.N}", N=nlp.N, z=None, nlp=nlp,
@@ -201,18 +199,3 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
         return cand
 
     return job
-
-
-
-def _tau_obj(z: NDArray, ev: Any = None) -> float:
-    return float(z[-1])
-
-
-def _tau_grad(z: NDArray, ev: Any = None) -> NDArray:
-    return _unit(z.size)
-
-
-def _unit(n: int) -> NDArray:
-    e = np.zeros(n)
-    e[-1] = 1.0
-    return e

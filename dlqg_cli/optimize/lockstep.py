@@ -9,6 +9,7 @@ scheduling.
 
 from __future__ import annotations
 
+import math
 import threading
 from typing import Any, Callable, Sequence
 
@@ -148,3 +149,35 @@ class _Lockstep:
             if exc is not None:
                 raise exc
         return outcome
+
+
+class _Race:
+    """Iteration budget shared by the starts of one lock-step group.
+
+    Once some start has converged after k iterations, the others may run to
+    ``max(1.5 k, k + 10)`` iterations; a start still running then is abandoned
+    (it is slower than the one that converged and rarely better). Reports
+    take effect between lock-step rounds, so the outcome does not depend on
+    thread scheduling."""
+
+    def __init__(self, budget: float = math.inf) -> None:
+        self.budget = budget  # the limit until some start has converged
+        self.first: int | None = None
+        self._pending: list[int] = []
+        self._lock = threading.Lock()
+
+    def report(self, iterations: int) -> None:
+        with self._lock:
+            self._pending.append(int(iterations))
+
+    def commit(self) -> None:
+        with self._lock:
+            if self._pending:
+                k = min(self._pending)
+                self.first = k if self.first is None else min(self.first, k)
+                self._pending.clear()
+
+    def limit(self) -> float:
+        if self.first is None:
+            return self.budget
+        return max(1.5 * self.first, self.first + 10)

@@ -16,6 +16,7 @@ from scipy import optimize as _sopt
 from ..errors import NumericalError
 from .coarse import _use_coarse
 from .problem import StartRecord, _Candidate
+from .starts import _time_fixed_N
 from .fixed import _feasible_at, _run_fixed
 from .trajectory import _Request, _Traj
 from .transcription import _Context, _FixedNLP, _overflow_error, _terminal_tol
@@ -61,8 +62,6 @@ def _boundary(ctx: _Context, N: int, T: float, v: NDArray, viol: float, how: str
     ``_BOUNDARY_GAP`` of it the time-optimal input held over ``N T`` is tested
     directly; longer, the least violation is retried from that input slowed
     down. Returns (feasible, v, least scaled violation, how it was decided)."""
-    from .starts import _time_fixed_N
-
     x_scale = ctx.x_scale
     try:
         best, cands = _time_fixed_N(ctx, N)

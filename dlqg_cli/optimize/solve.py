@@ -16,17 +16,15 @@ lock-step: :func:`~dlqg_cli.optimize.fixed._feasible_at`).
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import optimize as _sopt
 
+from .lockstep import _Race
 from .trajectory import _Eval, _Request, _Traj
 from .transcription import _NonFinite, _Point, _TimeNLP
-
-if TYPE_CHECKING:
-    from .starts import _Race
 
 
 # First-order optimality accepted as convergence (relative to the objective
@@ -394,7 +392,7 @@ def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters
 
 
 def _slsqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *, maxiter: int,
-           ftol: float, emit: Callable, tag: dict, with_eq: bool = True, race: "_Race | None" = None,
+           ftol: float, emit: Callable, tag: dict, with_eq: bool = True, race: _Race | None = None,
            offset: int = 0) -> tuple[NDArray, int, int, str]:
     """SLSQP with the exact Jacobians; returns (z, status, iterations, message)."""
     # A trial point whose trajectory overflows gets huge constraint values and

@@ -12,13 +12,13 @@ carried to the requested grid through its switching structure
 from __future__ import annotations
 
 import math
-import threading
 from typing import Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .fine_grid import _fine_job, _finish_time, _tau_grad, _tau_obj
+from .fine_grid import _fine_job, _finish_time
+from .lockstep import _Race
 from .problem import _Candidate
 from .solve import _ABANDONED, _FEAS_TOL, _least_violation, _slsqp
 from .trajectory import _Traj
@@ -42,38 +42,6 @@ def _bang_bang(N: int, v_lin: NDArray, m: int, flip: Sequence[int] = (), split: 
         if N % 2 == 1 and split is None:
             v[N // 2, i] = 0.0
     return v.ravel()
-
-
-class _Race:
-    """Iteration budget shared by the starts of one lock-step group.
-
-    Once some start has converged after k iterations, the others may run to
-    ``max(1.5 k, k + 10)`` iterations; a start still running then is abandoned
-    (it is slower than the one that converged and rarely better). Reports
-    take effect between lock-step rounds, so the outcome does not depend on
-    thread scheduling."""
-
-    def __init__(self, budget: float = math.inf) -> None:
-        self.budget = budget  # the limit until some start has converged
-        self.first: int | None = None
-        self._pending: list[int] = []
-        self._lock = threading.Lock()
-
-    def report(self, iterations: int) -> None:
-        with self._lock:
-            self._pending.append(int(iterations))
-
-    def commit(self) -> None:
-        with self._lock:
-            if self._pending:
-                k = min(self._pending)
-                self.first = k if self.first is None else min(self.first, k)
-                self._pending.clear()
-
-    def limit(self) -> float:
-        if self.first is None:
-            return self.budget
-        return max(1.5 * self.first, self.first + 10)
 
 
 # A start whose trajectory overflows is retried at a shorter final time, up to
@@ -170,8 +138,8 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                         break
                     t, v = tt, vv
                 zstart = np.concatenate([v, [t / nlp.t_ref]])
-            z, status, nit, msg = _slsqp(point, nlp, zstart, fun=_tau_obj,
-                                         grad=_tau_grad, maxiter=P.max_iterations,
+            z, status, nit, msg = _slsqp(point, nlp, zstart, fun=nlp.objective,
+                                         grad=nlp.gradient, maxiter=P.max_iterations,
                                          ftol=P.optimality_tol, emit=emit, tag={**tag, "phase": "optimize"},
                                          race=race, offset=cand.iterations)
             cand.status, cand.message = status, msg

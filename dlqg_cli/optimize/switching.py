@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .trajectory import _Eval
-from .transcription import _TimeNLP
+from .transcription import _MinimumTime, _TimeNLP
 
 
 class _Switching:
@@ -134,7 +134,7 @@ class _Switching:
         return D.reshape(N * m, self.J)
 
 
-class _SwitchNLP:
+class _SwitchNLP(_MinimumTime):
     """Time-optimal transcription in switch times: z = (sigma / r (J,), tau).
 
     ``r`` (intervals per unit of z) keeps the switch-time variables of order

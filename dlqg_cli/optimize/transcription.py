@@ -99,7 +99,19 @@ class _StateBounds:
                                for i, sg, b in self.brows])
 
 
-class _TimeNLP(_StateBounds):
+class _MinimumTime:
+    """The objective of the time-optimal transcriptions: their last unknown, the scaled t_f."""
+
+    def objective(self, z: NDArray, ev: _Eval | None = None) -> float:
+        return float(z[-1])
+
+    def gradient(self, z: NDArray, ev: _Eval | None = None) -> NDArray:
+        g = np.zeros(np.size(z))
+        g[-1] = 1.0
+        return g
+
+
+class _TimeNLP(_MinimumTime, _StateBounds):
     """Time-optimal transcription on N intervals: z = (v.ravel(), tau), u = v u_max, t_f = tau t_ref."""
 
     def __init__(self, ctx: _Context, N: int, t_ref: float):

@@ -1,0 +1,72 @@
+"""The optimize package's shape: its modules import one another without circles.
+
+Every relative import counts, also those inside functions and under ``TYPE_CHECKING``:
+a circle there still ties the modules' designs together.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import dlqg_cli
+
+PACKAGE = Path(dlqg_cli.__file__).resolve().parent
+
+
+def _module(path: Path) -> str:
+    rel = path.relative_to(PACKAGE.parent).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__":
+        parts.pop()
+    return ".".join(parts)
+
+
+def _imports(path: Path, name: str) -> set[str]:
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.level:
+            base = package.split(".")
+            base = base[: len(base) - node.level + 1]
+            target = ".".join(base + ([node.module] if node.module else []))
+            out.add(target)
+            out.update(f"{target}.{a.name}" for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("dlqg_cli"):
+            out.add(node.module)
+    return out
+
+
+def _graph(subpackages: tuple[str, ...]) -> dict[str, set[str]]:
+    files = {_module(p): p for sub in subpackages for p in (PACKAGE / sub).glob("*.py")}
+    return {name: {t for t in _imports(path, name) if t in files and t != name} for name, path in files.items()}
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(u: str) -> list[str] | None:
+        state[u] = 1
+        stack.append(u)
+        for v in sorted(graph[u]):
+            if state.get(v) == 1:
+                return stack[stack.index(v):] + [v]
+            if v not in state and (found := visit(v)):
+                return found
+        stack.pop()
+        state[u] = 2
+        return None
+
+    for u in sorted(graph):
+        if u not in state and (found := visit(u)):
+            return found
+    return None
+
+
+def test_optimize_and_models_import_without_circles():
+    graph = _graph(("optimize", "models"))
+    # the package __init__ re-exports its modules: an edge into it is an edge into all of them
+    for name in graph:
+        graph[name] = {t for t in graph[name] if t not in ("dlqg_cli.optimize", "dlqg_cli.models")}
+    assert _cycle(graph) is None, " -> ".join(_cycle(graph))
