@@ -1,12 +1,12 @@
 """Compiled (numba) kernels of the plant models, and how a model advertises them.
 
-A model that has compiled kernels defines ``compiled_kernels()`` returning a
-:class:`ModelKernels`: four numba functions over a *batch of rows* (states of
+:func:`kernels_of` returns a model's :class:`ModelKernels`: the built-in
+models' are known here, any other model may define ``compiled_kernels()``
+returning them. They are four numba functions over a *batch of rows* (states of
 ``R`` runs or nodes), compiled for the fixed signatures below, and the
-parameter vectors they read. Compiled loops (the Monte-Carlo simulation, the
-optimiser's RK4 with sensitivities) take them as first-class function
-arguments, so one compiled loop serves every model and is cached on disk once
-(``cache=True``), not once per model::
+parameter vectors they read. Compiled loops (the Monte-Carlo simulation) take
+them as first-class function arguments, so one compiled loop serves every model
+and is cached on disk once (``cache=True``), not once per model::
 
     f(x, u, t, f_params, out)       x (R, n), u (R, m), t float, out (R, n)    dx/dt
     g(x, t, g_params, out)          out (R, p)                                 output
@@ -114,6 +114,8 @@ def kernels_of(model: object) -> ModelKernels | None:
     if isinstance(model, LTI):
         return ModelKernels(model.n, model.m, model.p, lti_f, linear_g, lti_dfdx, lti_dfdu,
                             _params(model.A, model.B), _params(model.C))
+    if isinstance(model, two_link.TwoLink):
+        return two_link_kernels(model.param_vector)
     get = getattr(model, "compiled_kernels", None)
     return get() if callable(get) else None
 

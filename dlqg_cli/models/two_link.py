@@ -184,7 +184,7 @@ class TwoLink(PlantModel):
     :class:`~dlqg_cli.models.base.LinearOutput`. The dynamics are the
     elementwise functions :func:`accelerations` and :func:`jacobian_rows`,
     which numpy evaluates on arrays here and numba compiles for the compiled
-    loops (:meth:`compiled_kernels`): one implementation for both.
+    loops (:func:`~dlqg_cli.models.compiled.kernels_of`): one implementation for both.
     """
 
     n, m, p = 4, 2, 4
@@ -258,9 +258,3 @@ class TwoLink(PlantModel):
             J[..., 2, col] = rows[col]
             J[..., 3, col] = rows[4 + col]
         return J
-
-    def compiled_kernels(self):
-        """The numba kernels of this model (see :mod:`dlqg_cli.models.compiled`); imports numba."""
-        from .compiled import two_link_kernels
-
-        return two_link_kernels(self.param_vector)

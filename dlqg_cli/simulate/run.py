@@ -228,10 +228,11 @@ def _may_have_kernels(plant: Model) -> bool:
     """What :func:`~dlqg_cli.models.compiled.kernels_of` accepts, decided without importing numba."""
     from ..models.base import LinearOutput
     from ..models.lti import LTI
+    from ..models.two_link import TwoLink
 
     while isinstance(plant, LinearOutput):
         plant = plant.plant
-    return isinstance(plant, LTI) or callable(getattr(plant, "compiled_kernels", None))
+    return isinstance(plant, (LTI, TwoLink)) or callable(getattr(plant, "compiled_kernels", None))
 
 
 def _run_tasks(runner, tasks, runs: int, workers: int, progress) -> list[BlockResults]:
