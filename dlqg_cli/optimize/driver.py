@@ -20,7 +20,7 @@ from ..errors import NumericalError
 from ..integrate import integrate_zoh, node_times
 from .problem import OptimizeProblem, OptimizeResult
 from .solve import _KKT_TOL
-from .quadratic import _quadratic
+from .quadratic import _quadratic, _quadratic_context
 from .sample_time import _fixed_sample_time
 from .starts import _time_fixed_N
 from .transcription import _Context, _describe_violation, _overflow_error, _overflowed, _terminal_tol
@@ -68,7 +68,8 @@ def optimize(model: Any, problem: OptimizeProblem,
     """
     t_start = time.perf_counter()
     problem.validate(int(model.n), int(model.m))
-    ctx = _Context(model, problem, progress)
+    ctx = _quadratic_context(model, problem, progress) if problem.objective == "quadratic" else \
+        _Context(model, problem, progress)
     P = problem
     info: dict[str, Any] = {"time_invariant": ctx.engine.time_invariant}
     with single_thread_blas(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):

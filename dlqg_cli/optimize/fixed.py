@@ -16,7 +16,7 @@ from .problem import _Candidate
 from .kkt import _kkt_residual
 from .solve import _FEAS_TOL, _KKT_TOL, _STALLED, _least_violation, _newton_kkt, _polish, _slsqp
 from .trajectory import _Traj
-from .transcription import _Context, _FixedNLP, _Point, _TauAdapter, _terminal_tol
+from .transcription import _Context, _FixedNLP, _Point, _terminal_tol
 
 
 def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, grad: Callable,
@@ -66,14 +66,11 @@ def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
     """Is x_final reachable on N intervals of total duration T_f? Least violation from several
     starts (in lock-step). Returns (feasible, best v, least violation (scaled), iterations)."""
     nlp = _FixedNLP(ctx, N, T_f, ctx.umax if u_scale is None else u_scale, terminal=True)
-    nlp.has_tau = True  # _least_violation appends tau; unpack ignores it
-    base_unpack = nlp.unpack
-    nlp.unpack = lambda z: base_unpack(z[:-1])  # type: ignore[method-assign]
     jobs = []
     for v0 in starts:
         def job(evaluate, emit, v0=v0):
             point = _Point(evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
-            v, viol, it = _least_violation(point, _TauAdapter(nlp), v0, 1.0)
+            v, viol, it = _least_violation(point, nlp, v0, None)
             return v, viol, it
         jobs.append(job)
     res = ctx.lockstep.run(jobs)

@@ -15,8 +15,7 @@ from numpy.typing import NDArray
 
 from ..errors import NumericalError
 from .adjoint import _lbfgs_fixed
-from .engine import _Engine
-from .lockstep import _Lockstep
+from .engine import _probe_time_invariance
 from .problem import _Candidate
 from .fixed import _feasible_at, _run_fixed
 from .trajectory import _Eval, _Request, _Traj
@@ -96,41 +95,47 @@ def _random_starts(P: Any, nlp: _FixedNLP) -> list[NDArray]:
     return [rng.uniform(-half, half) for _ in range(_RANDOM_FEASIBILITY_STARTS)]
 
 
+def _quadratic_context(model: Any, P: Any, progress: Any) -> _Context:
+    """The context of a quadratic problem: its engine integrates the plant and the running cost."""
+    n, m = int(model.n), int(model.m)
+    Qx = P.Qx if P.Qx is not None else np.zeros((n, n))
+    Ru = P.Ru if P.Ru is not None else np.zeros((m, m))
+    x_ref, u_ref = _references(P, n, m)
+    aug = _QuadModel(model, Qx, Ru, x_ref, u_ref, _probe_time_invariance(model))
+    return _Context(model, P, progress, dynamics=aug)
+
+
+def _references(P: Any, n: int, m: int) -> tuple[NDArray, NDArray]:
+    """``x_ref`` (default x_final, else 0) and ``u_ref`` (default 0) of the running cost."""
+    x_ref = P.x_ref if P.x_ref is not None else (P.x_final if P.x_final is not None else np.zeros(n))
+    return np.asarray(x_ref, dtype=float), (P.u_ref if P.u_ref is not None else np.zeros(m))
+
+
 def _quadratic(ctx: _Context) -> _Candidate:
-    """Fixed final time, quadratic cost, optional terminal constraint (see the module docstring)."""
+    """Fixed final time, quadratic cost, optional terminal constraint (see the module docstring);
+    ``ctx`` from :func:`_quadratic_context`."""
     P = ctx.problem
     n, m = ctx.n, ctx.m
     T_f = float(P.final_time)
     N = int(P.segments) if P.segments is not None else int(round(T_f / P.sample_time))
-    Qx = P.Qx if P.Qx is not None else np.zeros((n, n))
-    Ru = P.Ru if P.Ru is not None else np.zeros((m, m))
     Fx = P.Fx if P.Fx is not None else np.zeros((n, n))
-    x_ref = P.x_ref if P.x_ref is not None else (ctx.xf if ctx.xf is not None else np.zeros(n))
-    u_ref = P.u_ref if P.u_ref is not None else np.zeros(m)
+    x_ref, u_ref = _references(P, n, m)
     x_T = ctx.xf if ctx.xf is not None else x_ref
-    aug = _QuadModel(ctx.model, Qx, Ru, x_ref, u_ref, ctx.engine.time_invariant)
-    qctx = _Context.__new__(_Context)
-    qctx.__dict__.update(ctx.__dict__)
-    qctx.engine = _Engine(aug, np.concatenate([ctx.x0, [0.0]]), ctx.s, P.initial_time)
-    qctx.lockstep = _Lockstep(qctx.engine, ctx.progress)
-    qctx.xmin = np.concatenate([ctx.xmin, [-np.inf]])
-    qctx.xmax = np.concatenate([ctx.xmax, [np.inf]])
-    qctx.x_scale = np.ones(n)
     u_scale = np.where(np.isfinite(ctx.umax), ctx.umax, np.maximum(1.0, np.abs(u_ref)))
-    qctx.x_scale = _state_scale(qctx, N, T_f, np.tile(u_ref / u_scale, N), u_unit=u_scale)
+    ctx.x_scale = _state_scale(ctx, N, T_f, np.tile(u_ref / u_scale, N), u_unit=u_scale)
     terminal = bool(P.terminal_constraint)
-    nlp = _FixedNLP(qctx, N, T_f, u_scale, terminal=terminal)
+    nlp = _FixedNLP(ctx, N, T_f, u_scale, terminal=terminal)
     v0 = np.clip(np.tile(u_ref / u_scale, N), nlp.lo, nlp.hi)
     its = 0
     if terminal:
-        ok, v0, viol, its = _feasible_at(qctx, N, T_f, _feasibility_starts(nlp, v0), u_scale)
+        ok, v0, viol, its = _feasible_at(ctx, N, T_f, _feasibility_starts(nlp, v0), u_scale)
         if not ok:
-            ok, v1, viol1, its1 = _feasible_at(qctx, N, T_f, _random_starts(P, nlp), u_scale)
+            ok, v1, viol1, its1 = _feasible_at(ctx, N, T_f, _random_starts(P, nlp), u_scale)
             its += its1
             if viol1 < viol:
                 v0, viol = v1, viol1
         if not ok:
-            ev = qctx.engine.evaluate([_Request(_Traj(), v0.reshape(N, m) * u_scale, nlp.h)])[0]
+            ev = ctx.engine.evaluate([_Request(_Traj(), v0.reshape(N, m) * u_scale, nlp.h)])[0]
             if _overflowed(ev.x_end) or not np.isfinite(viol):
                 raise _overflow_error(f"in final_time {T_f:g} s")
             raise NumericalError(f"trajectory.x_final unreachable in final_time {T_f:g} s: "
@@ -146,7 +151,7 @@ def _quadratic(ctx: _Context) -> _Candidate:
         g = (2.0 * Fx @ e) @ ev.S_end[:n, : nlp.nv] + ev.S_end[n, : nlp.nv]
         return g * nlp.col / J0[0]
 
-    ev0 = qctx.engine.evaluate([_Request(_Traj(), v0.reshape(N, m) * u_scale, nlp.h)])[0]
+    ev0 = ctx.engine.evaluate([_Request(_Traj(), v0.reshape(N, m) * u_scale, nlp.h)])[0]
     J0[0] = abs(cost(v0, ev0))
     if not (np.isfinite(J0[0]) and J0[0] > 1e-300):
         J0[0] = 1.0  # the cost vanishes at the start (e.g. at the references): no scale to take
@@ -157,11 +162,10 @@ def _quadratic(ctx: _Context) -> _Candidate:
             e = xL[:n] - x_T
             return float((e @ Fx @ e + xL[n]) / J0[0]), np.concatenate([2.0 * Fx @ e, [1.0]]) / J0[0]
 
-        cand = _lbfgs_fixed(qctx, nlp, v0, terminal_cost, tag=tag, kind="quadratic")
+        cand = _lbfgs_fixed(ctx, nlp, v0, terminal_cost, tag=tag, kind="quadratic")
     else:
-        cand = _run_fixed(qctx, nlp, v0, cost, dcost, tag=tag, kind="quadratic")
+        cand = _run_fixed(ctx, nlp, v0, cost, dcost, tag=tag, kind="quadratic")
     cand.objective *= J0[0]
     cand.iterations += its
     ctx.records.append(cand.record())
-    ctx.engine.stats = qctx.engine.stats
     return cand

@@ -24,7 +24,7 @@ from scipy import optimize as _sopt
 
 from .lockstep import _Race
 from .trajectory import _Eval, _Request, _Traj
-from .transcription import _NonFinite, _Point, _TimeNLP
+from .transcription import _NonFinite, _Point
 
 
 # First-order optimality accepted as convergence (relative to the objective
@@ -52,10 +52,14 @@ def _safe(values: NDArray) -> NDArray:
     return np.where(np.isfinite(v), v, _BIG)
 
 
-def _least_violation(point: _Point, nlp: _TimeNLP, v0: NDArray, tau: float, max_iter: int = 40,
+def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, max_iter: int = 40,
                      tol: float = 1e-11) -> tuple[NDArray, float, int]:
     """Least violation at fixed t_f: projected Levenberg-Marquardt on the scaled
-    terminal error (plus the excess over the state bounds), with ``|v| <= 1``.
+    terminal error (plus the excess over the state bounds), with the inputs
+    ``v`` (the first ``nlp.nv`` unknowns) within their bounds.
+
+    ``tau`` is the scaled final time of a time-optimal transcription (the last
+    unknown, held fixed here); None for a fixed-time one, whose unknowns are v.
 
     Steps are minimum-norm in the variables not held by a bound, so it
     converges quadratically to a feasible point when there is one, and stalls
@@ -64,7 +68,7 @@ def _least_violation(point: _Point, nlp: _TimeNLP, v0: NDArray, tau: float, max_
     nv = nlp.nv
 
     def z_of(v: NDArray) -> NDArray:
-        return np.concatenate([v, [tau]])
+        return v if tau is None else np.concatenate([v, [tau]])
 
     def residual(ev: _Eval) -> NDArray:
         r = [nlp.ceq(ev)]

@@ -35,7 +35,10 @@ from .trajectory import _Eval, _Request, _Traj
 class _Context:
     """Everything the solver jobs share for one call of :func:`optimize`."""
 
-    def __init__(self, model: Any, problem: OptimizeProblem, progress: Callable[[dict], None] | None):
+    def __init__(self, model: Any, problem: OptimizeProblem, progress: Callable[[dict], None] | None,
+                 dynamics: Any = None):
+        """``dynamics`` is what the engine integrates, by default ``model``: the plant with
+        extra states after its own (a quadrature of the running cost) starting at zero."""
         self.model = model
         self.problem = problem
         self.n, self.m = int(model.n), int(model.m)
@@ -47,7 +50,9 @@ class _Context:
         self.xmin = np.full(n, -np.inf) if problem.x_min is None else np.asarray(problem.x_min, float)
         self.xmax = np.full(n, np.inf) if problem.x_max is None else np.asarray(problem.x_max, float)
         self.bounded_states = bool(np.isfinite(self.xmin).any() or np.isfinite(self.xmax).any())
-        self.engine = _Engine(model, self.x0, self.s, problem.initial_time)
+        dynamics = model if dynamics is None else dynamics
+        x0 = np.concatenate([self.x0, np.zeros(int(dynamics.n) - n)])
+        self.engine = _Engine(dynamics, x0, self.s, problem.initial_time)
         self.lockstep = _Lockstep(self.engine, progress)
         self.progress = progress
         self.iterations = 0
@@ -153,8 +158,6 @@ class _FixedNLP(_StateBounds):
     ``nx`` is the number of plant states (the engine may carry a quadrature
     state after them). ``terminal`` switches the equality ``x(t_f) = x_final``."""
 
-    has_tau = False
-
     def __init__(self, ctx: _Context, N: int, t_f: float, u_scale: NDArray, terminal: bool):
         self.ctx = ctx
         self.N = N
@@ -188,29 +191,6 @@ class _FixedNLP(_StateBounds):
         if not self.terminal:
             return np.zeros((0, self.nz))
         return ev.S_end[: self.nx, : self.nv] * self.col[None, :] / self.ctx.x_scale[:, None]
-
-
-class _TauAdapter:
-    """Presents a fixed-time transcription with a dummy trailing t_f variable (for _least_violation)."""
-
-    def __init__(self, nlp: _FixedNLP):
-        self.nlp = nlp
-        self.nv = nlp.nv
-        self.brows = nlp.brows
-        self.lo, self.hi = nlp.lo, nlp.hi
-
-    def ceq(self, ev):
-        return self.nlp.ceq(ev)
-
-    def jeq(self, ev, z=None):
-        return np.concatenate([self.nlp.jeq(ev), np.zeros((self.nlp.ctx.n, 1))], axis=1)
-
-    def cin(self, ev, z=None):
-        return self.nlp.cin(ev)
-
-    def jin(self, ev, z=None):
-        J = self.nlp.jin(ev)
-        return np.concatenate([J, np.zeros((J.shape[0], 1))], axis=1)
 
 
 class _Point:
