@@ -31,19 +31,20 @@ How the parts fit (each module's docstring says more)
 ``problem``
     :class:`OptimizeProblem` (the input), :class:`OptimizeResult` (the
     output), :class:`StartRecord` (one start of the search).
-``trajectory``, ``engine``
-    the RK4 map of many (U, h) at once and its exact derivatives
-    (``_Engine``, parallel in time for time-invariant models); ``trajectory``
-    holds one member's evaluation and the per-start cache it is predicted from.
+``trajectory``, ``engine``, ``derivatives``
+    the RK4 map of many (U, h) at once (``_Engine``, parallel in time for
+    time-invariant models) and its exact derivatives (``derivatives``);
+    ``trajectory`` holds one member's evaluation and the per-start cache it is
+    predicted from.
 ``lockstep``
     runs several solver starts as threads whose model evaluations are batched.
 ``transcription``
     the nonlinear programs in scaled variables (time-optimal, fixed final
     time, state bounds) and the job-local evaluation cache ``_Point``.
-``solve``, ``fixed``
-    SLSQP, the active-set Newton step on the KKT conditions, the terminal
-    polish, the KKT certificate, least-violation (feasibility) solves; their
-    chains for the fixed-final-time problems.
+``solve``, ``newton``, ``fixed``
+    SLSQP, the terminal polish, least-violation (feasibility) solves; the
+    active-set Newton step on the KKT conditions (``newton``); their chains
+    for the fixed-final-time problems.
 ``kkt``
     the first-order certificate, the bound multipliers eliminated in
     closed form (O(nz) where one dense bounded least-squares solve was O(nz^4)).

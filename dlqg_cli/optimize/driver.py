@@ -26,9 +26,6 @@ from .starts import _time_fixed_N
 from .transcription import _Context, _describe_violation, _overflow_error, _overflowed, _terminal_tol
 
 
-# process-wide and reentrant, and it loads scipy's BLAS first: see dlqg_cli/blas.py (the bits depend on it)
-
-
 def optimize(model: Any, problem: OptimizeProblem,
              progress: Callable[[dict], None] | None = None, *, coarse: Any = None) -> OptimizeResult:
     """Compute the ideal input-state response (docs/mathematics.md section 3).

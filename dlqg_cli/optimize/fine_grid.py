@@ -19,7 +19,8 @@ from numpy.typing import NDArray
 from .kkt import _kkt_residual
 from .lockstep import _Race
 from .problem import _Candidate
-from .solve import _ABANDONED, _KKT_TOL, _STALLED, _newton_kkt, _polish, _slsqp
+from .newton import _newton_kkt
+from .solve import _ABANDONED, _KKT_TOL, _STALLED, _polish, _slsqp
 from .switching import _SwitchNLP, _Switching, _refine, _resample_nodes
 from .trajectory import _Traj
 from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _bound_scale, _terminal_tol

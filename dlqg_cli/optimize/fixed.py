@@ -14,7 +14,8 @@ from numpy.typing import NDArray
 
 from .problem import _Candidate
 from .kkt import _kkt_residual
-from .solve import _FEAS_TOL, _KKT_TOL, _STALLED, _least_violation, _newton_kkt, _polish, _slsqp
+from .newton import _newton_kkt
+from .solve import _FEAS_TOL, _KKT_TOL, _STALLED, _least_violation, _polish, _slsqp
 from .trajectory import _Traj
 from .transcription import _Context, _FixedNLP, _Point, _terminal_tol
 

@@ -214,8 +214,6 @@ class OptimizeProblem:
                 raise bad("segments", "the time-optimal objective needs segments or sample_time")
             if self.final_time is not None:
                 raise bad("final_time", "must not be set for the time-optimal objective (t_f is the unknown)")
-            if self.segments is None and self.sample_time is not None and self.max_segments < 1:
-                raise bad("max_segments", "must be >= 1")
         else:
             if self.final_time is None:
                 raise bad("final_time", "is required for the quadratic objective")

@@ -11,7 +11,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import optimize as _sopt
 
 from ..errors import NumericalError
 from .coarse import _use_coarse
@@ -36,8 +35,10 @@ def _hold_input(ctx: _Context) -> NDArray | None:
     xf = ctx.xf
     fun = lambda u: np.asarray(ctx.model.f(xf, u * ctx.umax, ctx.problem.initial_time), float)
     jac = lambda u: np.asarray(ctx.model.dfdu(xf, u * ctx.umax, ctx.problem.initial_time), float) * ctx.umax
+    from scipy.optimize import least_squares  # the optimiser's solvers have loaded it already
+
     try:
-        res = _sopt.least_squares(fun, np.zeros(ctx.m), jac=jac, bounds=(-np.ones(ctx.m), np.ones(ctx.m)),
+        res = least_squares(fun, np.zeros(ctx.m), jac=jac, bounds=(-np.ones(ctx.m), np.ones(ctx.m)),
                                   xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=50)
     except Exception:  # noqa: BLE001
         return None
