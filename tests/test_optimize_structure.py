@@ -70,3 +70,16 @@ def test_optimize_and_models_import_without_circles():
     for name in graph:
         graph[name] = {t for t in graph[name] if t not in ("dlqg_cli.optimize", "dlqg_cli.models")}
     assert _cycle(graph) is None, " -> ".join(_cycle(graph))
+
+
+def test_importing_optimize_leaves_scipy_optimize_to_the_solve():
+    # import scipy.optimize takes about half a second: a process pays for it only when it solves
+    import subprocess
+    import sys
+
+    code = ("import sys, dlqg_cli.optimize, dlqg_cli.optimize.hold, dlqg_cli.pipeline\n"
+            "from dlqg_cli.optimize import optimize, coarse_time_optimal\n"
+            "print('scipy.optimize' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=PACKAGE.parent)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "False"

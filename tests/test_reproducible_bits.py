@@ -80,6 +80,7 @@ def test_run_and_stages_at_other_blas_threads_and_import_order_give_the_same_bit
 
 _OVERLAP = """
 import json, sys, threading, numpy as np, threadpoolctl
+import scipy.linalg  # scipy's OpenBLAS too (the optimiser loads it only when it solves): the limit reaches both
 from dlqg_cli.config import load_config
 from dlqg_cli.pipeline import optimize_problem
 from dlqg_cli.optimize import optimize

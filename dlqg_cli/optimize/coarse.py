@@ -127,6 +127,7 @@ def coarse_time_optimal(model: Any, problem: OptimizeProblem,
         x_final is out of reach on the coarse grid at any final time (as optimize would say).
     """
     from ..blas import single_thread_blas
+    from .solve import _load_solvers
 
     problem.validate(int(model.n), int(model.m))
     if problem.objective != "time" or problem.sample_time is None:
@@ -134,6 +135,7 @@ def coarse_time_optimal(model: Any, problem: OptimizeProblem,
 
         raise ConfigError("a coarse solution serves the time-optimal objective with sample_time only",
                           key="trajectory.sample_time")
+    _load_solvers()
     ctx = _Context(model, replace(problem), progress)
     with single_thread_blas(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         return _solve_coarse(ctx)

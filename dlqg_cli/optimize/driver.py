@@ -19,7 +19,7 @@ from ..blas import single_thread_blas
 from ..errors import NumericalError
 from ..integrate import integrate_zoh, node_times
 from .problem import OptimizeProblem, OptimizeResult
-from .solve import _KKT_TOL
+from .solve import _KKT_TOL, _load_solvers
 from .quadratic import _quadratic, _quadratic_context
 from .sample_time import _fixed_sample_time
 from .starts import _time_fixed_N
@@ -65,6 +65,7 @@ def optimize(model: Any, problem: OptimizeProblem,
     """
     t_start = time.perf_counter()
     problem.validate(int(model.n), int(model.m))
+    _load_solvers()
     ctx = _quadratic_context(model, problem, progress) if problem.objective == "quadratic" else \
         _Context(model, problem, progress)
     P = problem

@@ -20,7 +20,6 @@ from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import optimize as _sopt
 
 from .lockstep import _Race
 from .trajectory import _Eval
@@ -234,7 +233,9 @@ def _slsqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, 
                 and abs(history[-1] - history[-4]) <= 1e-14 * max(1.0, abs(fk))):
             raise StopIteration
 
-    res = _sopt.minimize(objective, z0,
+    from scipy.optimize import minimize  # loaded by the caller before the BLAS pin
+
+    res = minimize(objective, z0,
                          jac=lambda z: grad(z, point.at(z, True)), method="SLSQP", bounds=nlp.bounds,
                          constraints=cons, callback=callback,
                          options={"maxiter": int(maxiter), "ftol": float(ftol)})
@@ -254,3 +255,11 @@ def point_scale(nlp: Any) -> NDArray:
     return nlp.ctx.x_scale
 
 
+def _load_solvers() -> None:
+    """Import scipy.optimize (SLSQP, L-BFGS-B, least squares) now, before the BLAS pin.
+
+    Importing the package costs about half a second, so it waits for a solve
+    (``import dlqg_cli.optimize`` and ``objective = "hold"`` do not pay it); it
+    is loaded outside :func:`~dlqg_cli.blas.single_thread_blas`, where the
+    libraries it brings keep the process's thread settings as before."""
+    import scipy.optimize  # noqa: F401
