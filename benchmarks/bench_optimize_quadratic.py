@@ -1,4 +1,4 @@
-"""Memory and time of the quadratic objective against N (issue 11: O(N) memory, N = 2000 < 1 GB, < 60 s).
+"""Memory and time of the quadratic objective against N (O(N) memory; targets N = 2000 < 1 GB, < 60 s).
 
 A 4-state LTI plant (two masses coupled by springs, a force on each), no
 terminal constraint, unbounded inputs, 4 RK4 steps per interval. Each N runs

@@ -1,4 +1,4 @@
-"""Memory and time of the time objective against N (issue 11: O(N) per iteration, O(N (n + m)) memory).
+"""Memory and time of the time objective against N (O(N) per iteration, O(N (n + m)) memory).
 
 Two plants, rest to rest, |u| <= u_max, ``OptimizeProblem(objective="time", segments=N)``
 with the default 10 RK4 steps per interval:

@@ -1,4 +1,4 @@
-"""Reliability of the time-optimal search (issue 9, items 5-7): no false "degenerate", no
+"""Reliability of the time-optimal search: no false "degenerate", no
 "unreachable" said on a NaN, state bounds that solve, and messages that do not contradict
 themselves. Every tolerance carries a one-line reason.
 """
@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 from example_user_model import DampedPendulum  # noqa: E402
 
 # --------------------------------------------------------------------------
-# 5. A swing-up is not "degenerate"
+# A swing-up is not "degenerate"
 # --------------------------------------------------------------------------
 
 # m g l = 4.905 N m > u_max = 2 N m: the pendulum must pump energy in several swings.
@@ -35,8 +35,8 @@ SWING_UP = dict(objective="time", x_initial=[0.0, 0.0], x_final=[math.pi, 0.0], 
 
 
 def test_time_scale_of_a_swing_up_is_not_degenerate():
-    # today's main raised "the free motion already ends at x_final" here: the scale of the
-    # test included max|G|, which explodes once the RK4 steps of the estimate are unstable
+    # "the free motion already ends at x_final" must not be said here: a degeneracy test scaled
+    # by max|G| would say it, as G explodes once the RK4 steps of the estimate are unstable
     from dlqg_cli.optimize.transcription import _Context, _rk4_time_limit, _time_scale
 
     ctx = _Context(DampedPendulum(**PENDULUM), OptimizeProblem(**SWING_UP, segments=10), None)
@@ -74,13 +74,13 @@ def test_degenerate_target_still_refused():
 
 
 # --------------------------------------------------------------------------
-# 6. Overflowing starts are retried; "unreachable" is never said on a NaN
+# Overflowing starts are retried; "unreachable" is never said on a NaN
 # --------------------------------------------------------------------------
 
 
 def test_ibm_under_weak_gravity_solves():
     # at g = 1 m/s^2 the holding torques (about 12 and 3.4 N m) are inside the bounds;
-    # today's main reported "unreachable ... terminal error nan" (every start overflowed)
+    # every start overflows from its first guess: retried shorter, they must solve it
     cfg = load_config(ROOT / "configs" / "ibm7535_angles.toml", ["model.gravity=1.0"])
     model = cfg.design_model()
     P = optimize_problem(cfg)
@@ -113,7 +113,7 @@ def test_all_starts_overflow_is_not_called_unreachable():
 
 
 # --------------------------------------------------------------------------
-# 7. State bounds on the double integrator
+# State bounds on the double integrator
 # --------------------------------------------------------------------------
 
 
@@ -144,8 +144,8 @@ def _lp_time_optimal(N: int, s: int, vmax: float, xmax: float) -> float:
 
 @pytest.mark.parametrize("vmax", [0.7, 0.9])
 def test_double_integrator_velocity_bound(vmax):
-    # x_max = [2.0, 0.9] said "unreachable" on today's main; [2.0, 0.7] "NOT converged
-    # (Optimization terminated successfully ...)"
+    # a velocity bound makes a coast arc: with x_max = [2.0, 0.9] the target is reachable, and
+    # with [2.0, 0.7] SLSQP stops 1e-7 short of the bound, which the Newton step must finish
     di = LTI([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]])
     P = OptimizeProblem(objective="time", x_initial=[0.0, 0.0], x_final=[1.0, 0.0], u_max=[1.0], segments=10,
                         x_max=[2.0, vmax])

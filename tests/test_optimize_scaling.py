@@ -1,9 +1,9 @@
-"""The time objective on many intervals (issue 11): memory O(N (n + m)), results unchanged.
+"""The time objective on many intervals: memory O(N (n + m)), pinned results.
 
 The sensitivities of the final state come from one backward sweep (n x (N m + 1)
-numbers) where every sampling instant's were kept before ((N + 1) n (N m + 1),
-quadratic in N); the peak memory of a solve must therefore grow like N. The
-results must be those the solver gave before that change: pinned values.
+numbers), not from every sampling instant's ((N + 1) n (N m + 1), quadratic in
+N); the peak memory of a solve must therefore grow like N. The IBM final times
+are pinned: a restructuring of the solver must reach the same KKT points.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from __future__ import annotations
 import tracemalloc
 
 import numpy as np
+import pytest
 
 from dlqg_cli.models import LTI, TwoLink
 from dlqg_cli.optimize import OptimizeProblem, optimize
@@ -48,13 +49,13 @@ def test_time_objective_memory_grows_linearly_in_N():
     optimize(model, rest_to_rest(4))  # lazy imports and caches outside the measurement
     small, large = traced_peak(model, rest_to_rest(100)), traced_peak(model, rest_to_rest(400))
     # N x4: linear storage gives x4 (measured 3.9), the sensitivities of every sampling
-    # instant x16 (measured 10 with the linear parts: the code before issue 11); 6 leaves 50%
+    # instant x16 (measured 10 with the linear parts when they were kept); 6 leaves 50%
     # for fixed overheads and thread interleaving and still fails any quadratic term
     assert large / small <= 6.0, f"peak {small / 2**20:.1f} MiB at N = 100, {large / 2**20:.1f} MiB at N = 400"
 
 
 def test_double_integrator_many_intervals_closed_form():
-    N = 1000  # ~1 s; before issue 11 about a minute (dense O(N^2) sensitivities, O(N^3) steps)
+    N = 1000  # ~1 s (dense O(N^2) sensitivities and O(N^3) steps would take about a minute)
     r = optimize(double_integrator(), rest_to_rest(N))
     assert r.converged, r.message
     # RK4 is exact for the double integrator and the switch at t_f / 2 is a sample instant:
@@ -64,17 +65,20 @@ def test_double_integrator_many_intervals_closed_form():
     assert r.max_terminal_error <= 1e-10  # the terminal equality to round-off
 
 
-def test_ibm_final_times_unchanged():
-    robot = TwoLink()
-    t = {}
-    for N in (20, 100):
-        r = optimize(robot, ibm(N))
-        assert r.converged, r.message
-        t[N] = r.final_time
-    # the values of the solver before issue 11 (main at 4de24f5), printed to 12 digits: the new
-    # gradients and Newton steps reach the same KKT points to round-off (~1e-15 measured)
-    assert abs(t[20] - 1.403959348411) <= 1e-10
-    assert abs(t[100] - 1.402771600620) <= 1e-10
-    # nested grids: every input on 20 intervals is one on 100, so t_f cannot grow with N;
-    # the switch times' quantisation makes it fall (by 1.2 ms here, >> the 1e-12 of round-off)
-    assert t[100] <= t[20] - 1e-4
+# IBM t_f on N intervals (10 RK4 steps each) as the solver finds them, to 17 digits; the
+# gradients and Newton steps reach these KKT points to ~1e-15, so 1e-10 is a real change
+IBM_T_F = {10: 1.4181223701289083, 15: 1.4082560681210015, 20: 1.4039593484112105,
+           40: 1.403214181090378, 100: 1.402771600619982, 1000: 1.4026149937623604}
+
+
+@pytest.mark.parametrize("N", [10, 15, 20, 40, 100, pytest.param(1000, marks=pytest.mark.slow)])
+def test_ibm_final_times_unchanged(N):
+    r = optimize(TwoLink(), ibm(N))
+    assert r.converged, r.message
+    assert abs(r.final_time - IBM_T_F[N]) <= 1e-10
+
+
+def test_ibm_final_time_falls_on_nested_grids():
+    # every input on 20 intervals is one on 100, so t_f cannot grow with N; the switch
+    # times' quantisation makes it fall (by 1.2 ms here, >> the 1e-12 of round-off)
+    assert IBM_T_F[100] <= IBM_T_F[20] - 1e-4
