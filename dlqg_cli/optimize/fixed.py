@@ -14,9 +14,10 @@ from numpy.typing import NDArray
 
 from .problem import _Candidate
 from .kkt import _kkt_residual
-from .solve import _FEAS_TOL, _KKT_TOL, _STALLED, _least_violation, _newton_kkt, _polish, _slsqp
+from .newton import _newton_kkt
+from .solve import _FEAS_TOL, _KKT_TOL, _STALLED, _least_violation, _polish, _slsqp
 from .trajectory import _Traj
-from .transcription import _Context, _FixedNLP, _Point, _TauAdapter
+from .transcription import _Context, _FixedNLP, _Point, _terminal_tol
 
 
 def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, grad: Callable,
@@ -52,9 +53,12 @@ def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, 
     cand.terminal_error = float(np.max(np.abs(ev.x_end[: ctx.n] - ctx.xf))) if ctx.xf is not None else 0.0
     bviol = float(-np.min(nlp.cin(ev), initial=0.0)) if nlp.brows else 0.0
     cand.bound_violation = bviol
-    tol = P.terminal_tol
-    cand.feasible = (not nlp.terminal or cand.terminal_error <= tol) and bviol <= 1e-9
-    cand.converged = cand.feasible and cand.kkt <= _KKT_TOL and cand.status in (0, 8, _STALLED)
+    reached = not nlp.terminal or bool(np.all(np.abs(ev.x_end[: ctx.n] - ctx.xf) <= _terminal_tol(ctx, ev.nodes)))
+    cand.feasible = reached and bviol <= 1e-9
+    # SLSQP's "inequality constraints incompatible" (4) comes from a degenerate linearisation
+    # where the feasible set is one vertex (the least N of a fixed sample time at N T = t_f*):
+    # a feasible point certified by the KKT test is the optimum all the same
+    cand.converged = cand.feasible and cand.kkt <= _KKT_TOL and cand.status in (0, 4, 8, _STALLED)
     return cand
 
 
@@ -63,14 +67,11 @@ def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
     """Is x_final reachable on N intervals of total duration T_f? Least violation from several
     starts (in lock-step). Returns (feasible, best v, least violation (scaled), iterations)."""
     nlp = _FixedNLP(ctx, N, T_f, ctx.umax if u_scale is None else u_scale, terminal=True)
-    nlp.has_tau = True  # _least_violation appends tau; unpack ignores it
-    base_unpack = nlp.unpack
-    nlp.unpack = lambda z: base_unpack(z[:-1])  # type: ignore[method-assign]
     jobs = []
     for v0 in starts:
         def job(evaluate, emit, v0=v0):
             point = _Point(evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
-            v, viol, it = _least_violation(point, _TauAdapter(nlp), v0, 1.0)
+            v, viol, it = _least_violation(point, nlp, v0, None)
             return v, viol, it
         jobs.append(job)
     res = ctx.lockstep.run(jobs)

@@ -83,15 +83,17 @@ class OptimizeProblem:
     seed : int
         Seed of the random starts.
     terminal_tol : float
-        Largest accepted ``max |x(t_f) - x_final|`` (state units) of the exact
-        sequential RK4 map (the solver reaches ~1e-14; this only classifies).
+        Largest accepted ``|x_i(t_f) - x_final_i|`` (state units) of the exact
+        sequential RK4 map (the solver reaches ~1e-14; this only classifies),
+        raised per state to its round-off, ``1e-13`` times the largest
+        ``|x_i|`` along the trajectory (a target 1e9 away is reached to 1e-5).
     optimality_tol : float
         SLSQP's ``ftol`` on the scaled problem.
     max_iterations : int
         Iteration limit of each solver call.
     Qx, Ru, Fx : ndarray, shapes (n, n), (m, m), (n, n), optional
         Symmetric positive semidefinite weights of the quadratic cost (default
-        zero); flat arrays are diagonals. ``Ru`` must be positive definite
+        zero, but not all three zero); flat arrays are diagonals. ``Ru`` must be positive definite
         when some input bound is infinite.
     x_ref, u_ref : ndarray, shapes (n,), (m,), optional
         References of the quadratic cost (default: ``x_final`` if given, else
@@ -212,8 +214,6 @@ class OptimizeProblem:
                 raise bad("segments", "the time-optimal objective needs segments or sample_time")
             if self.final_time is not None:
                 raise bad("final_time", "must not be set for the time-optimal objective (t_f is the unknown)")
-            if self.segments is None and self.sample_time is not None and self.max_segments < 1:
-                raise bad("max_segments", "must be >= 1")
         else:
             if self.final_time is None:
                 raise bad("final_time", "is required for the quadratic objective")
@@ -242,6 +242,12 @@ class OptimizeProblem:
                         raise bad(name, "must be symmetric")
                     if np.linalg.eigvalsh(W).min() < -1e-12 * max(1.0, np.abs(W).max()):
                         raise bad(name, "must be positive semidefinite")
+            if all(W is None or not np.any(W) for W in (self.Qx, self.Ru, self.Fx)):
+                # a zero cost makes every input optimal: the solve would return u = 0 (or, under a
+                # terminal constraint, any input reaching x_final) and call it converged
+                raise bad("Qx", "the quadratic objective needs a nonzero Qx, Ru or Fx (all zero or unset: "
+                                "every input is optimal" + (", set Ru for the least-energy input reaching "
+                                "x_final)" if self.terminal_constraint else ")"))
             Ru = self.Ru if self.Ru is not None else np.zeros((m, m))
             if not np.all(np.isfinite(self.u_max)) and np.linalg.eigvalsh(Ru).min() <= 0:
                 raise bad("Ru", "must be positive definite when some input is unbounded")

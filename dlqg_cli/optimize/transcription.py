@@ -35,7 +35,10 @@ from .trajectory import _Eval, _Request, _Traj
 class _Context:
     """Everything the solver jobs share for one call of :func:`optimize`."""
 
-    def __init__(self, model: Any, problem: OptimizeProblem, progress: Callable[[dict], None] | None):
+    def __init__(self, model: Any, problem: OptimizeProblem, progress: Callable[[dict], None] | None,
+                 dynamics: Any = None):
+        """``dynamics`` is what the engine integrates, by default ``model``: the plant with
+        extra states after its own (a quadrature of the running cost) starting at zero."""
         self.model = model
         self.problem = problem
         self.n, self.m = int(model.n), int(model.m)
@@ -47,7 +50,9 @@ class _Context:
         self.xmin = np.full(n, -np.inf) if problem.x_min is None else np.asarray(problem.x_min, float)
         self.xmax = np.full(n, np.inf) if problem.x_max is None else np.asarray(problem.x_max, float)
         self.bounded_states = bool(np.isfinite(self.xmin).any() or np.isfinite(self.xmax).any())
-        self.engine = _Engine(model, self.x0, self.s, problem.initial_time)
+        dynamics = model if dynamics is None else dynamics
+        x0 = np.concatenate([self.x0, np.zeros(int(dynamics.n) - n)])
+        self.engine = _Engine(dynamics, x0, self.s, problem.initial_time)
         self.lockstep = _Lockstep(self.engine, progress)
         self.progress = progress
         self.iterations = 0
@@ -99,7 +104,19 @@ class _StateBounds:
                                for i, sg, b in self.brows])
 
 
-class _TimeNLP(_StateBounds):
+class _MinimumTime:
+    """The objective of the time-optimal transcriptions: their last unknown, the scaled t_f."""
+
+    def objective(self, z: NDArray, ev: _Eval | None = None) -> float:
+        return float(z[-1])
+
+    def gradient(self, z: NDArray, ev: _Eval | None = None) -> NDArray:
+        g = np.zeros(np.size(z))
+        g[-1] = 1.0
+        return g
+
+
+class _TimeNLP(_MinimumTime, _StateBounds):
     """Time-optimal transcription on N intervals: z = (v.ravel(), tau), u = v u_max, t_f = tau t_ref."""
 
     def __init__(self, ctx: _Context, N: int, t_ref: float):
@@ -141,8 +158,6 @@ class _FixedNLP(_StateBounds):
     ``nx`` is the number of plant states (the engine may carry a quadrature
     state after them). ``terminal`` switches the equality ``x(t_f) = x_final``."""
 
-    has_tau = False
-
     def __init__(self, ctx: _Context, N: int, t_f: float, u_scale: NDArray, terminal: bool):
         self.ctx = ctx
         self.N = N
@@ -176,29 +191,6 @@ class _FixedNLP(_StateBounds):
         if not self.terminal:
             return np.zeros((0, self.nz))
         return ev.S_end[: self.nx, : self.nv] * self.col[None, :] / self.ctx.x_scale[:, None]
-
-
-class _TauAdapter:
-    """Presents a fixed-time transcription with a dummy trailing t_f variable (for _least_violation)."""
-
-    def __init__(self, nlp: _FixedNLP):
-        self.nlp = nlp
-        self.nv = nlp.nv
-        self.brows = nlp.brows
-        self.lo, self.hi = nlp.lo, nlp.hi
-
-    def ceq(self, ev):
-        return self.nlp.ceq(ev)
-
-    def jeq(self, ev, z=None):
-        return np.concatenate([self.nlp.jeq(ev), np.zeros((self.nlp.ctx.n, 1))], axis=1)
-
-    def cin(self, ev, z=None):
-        return self.nlp.cin(ev)
-
-    def jin(self, ev, z=None):
-        J = self.nlp.jin(ev)
-        return np.concatenate([J, np.zeros((J.shape[0], 1))], axis=1)
 
 
 class _Point:
@@ -257,6 +249,20 @@ def _overflow_error(where: str) -> NumericalError:
                           "floating-point range, also when retried at shorter final times, so whether "
                           "x_final is reachable is undecided; try a smaller trajectory.u_max or other "
                           "trajectory.segments")
+
+
+# Relative round-off of a terminal state: the RK4 map and the solve reach x_final only to a
+# few hundred ulps of the state's magnitude (the double integrator over 1e9 ends 1.5e-14
+# relative off), so a terminal error below this is no miss, however large the target.
+_ROUNDOFF = 1e-13
+
+
+def _terminal_tol(ctx: _Context, nodes: NDArray) -> NDArray:
+    """Per-state accepted terminal error, shape (n,): ``terminal_tol``, raised to the
+    round-off ``_ROUNDOFF * max_k |x_k|`` of the trajectory ``nodes`` (shape (K, >= n))."""
+    size = np.max(np.abs(np.asarray(nodes)[:, : ctx.n]), axis=0, initial=0.0)
+    size = np.maximum(size, np.abs(ctx.xf) if ctx.xf is not None else 0.0)
+    return np.maximum(float(ctx.problem.terminal_tol), _ROUNDOFF * np.where(np.isfinite(size), size, 0.0))
 
 
 def _describe_violation(ctx: _Context, err: NDArray) -> str:
