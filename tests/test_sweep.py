@@ -406,8 +406,8 @@ def test_a_long_stage_logs_a_plain_line_every_few_seconds_when_stderr_is_not_a_t
 
 def test_ci_installs_the_extra_the_dask_tests_need():
     root = Path(__file__).resolve().parent.parent
-    assert "'.[test,distributed]'" in (root / ".ci" / "run").read_text()
-    assert "'.[test,distributed]'" in (root / "README.md").read_text().split("```sh")[2]  # the test command
+    assert "'.[test,distributed,robots]'" in (root / ".ci" / "run").read_text()
+    assert "'.[test,distributed,robots]'" in (root / "README.md").read_text().split("```sh")[2]  # the test command
 
 
 def test_a_sample_time_sweep_solves_the_coarse_problem_once_and_gets_the_same_numbers(tmp_path, monkeypatch, base):
