@@ -76,7 +76,8 @@ def _k(kind: str, default: Any = None, doc: str = "", **kw: Any) -> Key:
 
 KEYS: dict[str, dict[str, Key]] = {
     "model": {
-        "kind": _k("str", "two_link", "'two_link', 'lti' or 'package.module:factory' for a user model"),
+        "kind": _k("str", "two_link", "'two_link', 'lti', 'urdf' (a robot from its URDF; needs the robots extra) "
+                                       "or 'package.module:factory' for a user model"),
         # model parameters are validated by the model kind (see models.registry)
     },
     "output": {

@@ -20,7 +20,7 @@ from .two_link import TwoLink, TwoLinkParams
 
 __all__ = ["BUILTIN_KINDS", "model_parameters", "resolve_model_params", "build_model"]
 
-BUILTIN_KINDS = ("two_link", "lti")
+BUILTIN_KINDS = ("two_link", "lti", "urdf")
 
 
 def model_parameters(kind: str) -> tuple[str, ...] | None:
@@ -29,6 +29,10 @@ def model_parameters(kind: str) -> tuple[str, ...] | None:
         return TwoLinkParams.names()
     if kind == "lti":
         return ("A", "B", "C", *LTI_LABELS)
+    if kind == "urdf":  # a robot from its URDF (models/urdf.py; imports Pinocchio only when built)
+        from .urdf import PARAMETERS
+
+        return PARAMETERS
     return None
 
 
@@ -44,6 +48,10 @@ def resolve_model_params(kind: str, raw: Mapping[str, Any], prefix: str = "model
     for key in raw:
         if key not in known:
             raise unknown_key(key, sorted(known), f"{prefix}.")
+    if kind == "urdf":
+        from .urdf import resolve_params
+
+        return resolve_params(raw, prefix)
     if kind == "two_link":
         out: dict[str, Any] = {}
         defaults = TwoLinkParams()
@@ -140,9 +148,9 @@ def build_model(kind: str, params: Mapping[str, Any], search_dir: Path | None = 
     Parameters
     ----------
     kind : str
-        ``"two_link"``, ``"lti"`` or ``"package.module:factory"``; a user
-        module is looked up on ``sys.path`` and then in ``search_dir`` (the
-        directory of the config file).
+        ``"two_link"``, ``"lti"``, ``"urdf"`` or ``"package.module:factory"``;
+        a user module is looked up on ``sys.path`` and then in ``search_dir``
+        (the directory of the config file), as is a URDF file.
     params : mapping
         Output of :func:`resolve_model_params`.
     """
@@ -153,6 +161,10 @@ def build_model(kind: str, params: Mapping[str, Any], search_dir: Path | None = 
     if kind == "lti":
         return LTI(np.array(params["A"]), np.array(params["B"]), None if "C" not in params else np.array(params["C"]),
                    **{k: params[k] for k in LTI_LABELS if k in params})
+    if kind == "urdf":
+        from .urdf import build
+
+        return build(params, search_dir)
     factory = _load_factory(kind, search_dir)
     try:
         model = factory(**params)
