@@ -691,7 +691,7 @@ CASES: list[tuple[str, str, dict[str, Any], str, tuple[str, ...]]] = [
      ("every entry must be finite, entry [0, 3] is nan",)),
     # model kind
     ("kind-unknown", "angles", {"model.kind": "two_links"}, "model.kind",
-     ("unknown model kind 'two_links': expected one of two_link, lti or 'package.module:factory' "
+     ("unknown model kind 'two_links': expected one of two_link, lti, urdf or 'package.module:factory' "
       "(did you mean 'two_link'?)",)),
     ("kind-no-attr", "angles", {"model.kind": "mymodule:"}, "model.kind", ("unknown model kind 'mymodule:'",)),
     ("kind-no-module", "angles", {"model.kind": ":factory"}, "model.kind", ("unknown model kind ':factory'",)),
