@@ -295,3 +295,21 @@ def test_the_urdf_ibm_pipeline_is_the_two_link_one(tmp_path):
     with h5py.File(a / "simulation.h5") as sa, h5py.File(b / "simulation.h5") as sb:
         # the same seed, the same plant to round-off: the same Monte-Carlo
         assert sb.attrs["mean_cost"] == pytest.approx(sa.attrs["mean_cost"], rel=1e-9)
+
+
+def test_a_payload_in_simulation_plant_changes_only_the_simulated_plant(tmp_path):
+    path = _config(tmp_path, 'urdf = "robot.urdf"\n\n[simulation.plant]\nlink_masses = { link2 = 25.0 }', _IBM_TEXT)
+    cfg = load_config(path)
+    design, plant = cfg.design_model(), cfg.simulation_plant()
+    x = np.array([0.1, 0.2, 0.3, 0.4])
+    u = np.array([1.0, 1.0])
+    np.testing.assert_allclose(design.f(x, u, 0.0), URDFModel(IBM).f(x, u, 0.0), rtol=0, atol=0)
+    np.testing.assert_allclose(plant.f(x, u, 0.0), URDFModel(IBM, link_masses={"link2": 25.0}).f(x, u, 0.0),
+                               rtol=0, atol=0)
+    assert not np.allclose(design.f(x, u, 0.0), plant.f(x, u, 0.0))
+
+
+def test_an_unknown_link_in_link_masses_names_the_links(tmp_path):
+    path = _config(tmp_path, 'urdf = "robot.urdf"\nlink_masses = { link9 = 1.0 }', _IBM_TEXT)
+    with pytest.raises(ConfigError, match=r"model.link_masses.link9: .*no link 'link9'.*link1, link2"):
+        load_config(path)
