@@ -234,6 +234,10 @@ _IBM_TEXT = IBM.read_text()
     ('urdf = "robot.urdf"', _IBM_TEXT.replace('<mass value="21.0"/>', '<mass value="0"/>').replace(
         'ixx="0.1365" ixy="0" ixz="0" iyy="0.1365" iyz="0" izz="0.273"',
         'ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"'), ["zero-mass chain", "joint2"]),
+    ('urdf = "robot.urdf"', _IBM_TEXT.replace('<parent link="link1"/>', '<parent link="link7"/>'),
+     ["Pinocchio cannot read robot.urdf", "parent link [link7] of joint [joint2] not found"]),
+    ('urdf = "robot.urdf"', _IBM_TEXT.replace('<axis xyz="0 0 1"/>', '<axis xyz="0 0 0"/>', 1),
+     ["'joint1' has axis xyz='0 0 0'"]),
     ('urdf = "robot.urdf"\nviscous = [1.0]', _IBM_TEXT, ["model.viscous", "expected 2 entries"]),
     ('urdf = 3', None, ["model.urdf", "expected a file path"]),
     ('joints = ["a"]', None, ["model.urdf", "missing"]),

@@ -34,8 +34,11 @@ model is built; this module imports neither it nor numba.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
+import sys
+import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -146,6 +149,15 @@ def _read_urdf(path: Path, shown: str, link_masses: Mapping[str, float] | None) 
         if kind not in (*_MOVABLE, "fixed"):
             raise ConfigError(f"{shown}: joint {name!r} has type {kind!r}: expected revolute, continuous, "
                               f"prismatic or fixed", key=key)
+        axis = joint.find("axis")
+        if kind in _MOVABLE and axis is not None:
+            try:
+                a = np.array([float(v) for v in axis.get("xyz", "1 0 0").split()])
+            except ValueError:
+                a = np.zeros(0)
+            if a.shape != (3,) or not np.isfinite(a).all() or not np.linalg.norm(a) > 0:
+                raise ConfigError(f"{shown}: joint {name!r} has axis xyz={axis.get('xyz')!r}: expected three "
+                                  f"numbers, not all zero", key=key)
         if joint.find("mimic") is not None:
             raise ConfigError(f"{shown}: joint {name!r} mimics another joint: mimic joints are not supported "
                               f"(model the coupling as one joint)", key=key)
@@ -203,6 +215,32 @@ def _check_inertial(shown: str, link: str, inertial: ET.Element) -> None:
                               f"(eigenvalues {', '.join(f'{e:.4g}' for e in eig)} kg m^2)", key=key)
 
 
+@contextlib.contextmanager
+def _stderr_captured():
+    """Collect what C++ code writes to file descriptor 2 (the URDF parser's errors) instead of showing it.
+
+    Yields a list that holds the captured text, stripped, once the block has ended.
+    """
+    said: list[str] = []
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no usable fd 2: nothing to hide
+        yield said
+        return
+    with tempfile.TemporaryFile(mode="w+b") as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield said
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            text = tmp.read().decode("utf-8", "replace").strip()
+            if text:
+                said.append(" ".join(text.split()))
+
+
 def _unit(joint_type: str) -> tuple[str, str, str]:
     return ("m", "m/s", "N") if joint_type == "prismatic" else ("rad", "rad/s", "N m")
 
@@ -240,9 +278,11 @@ class URDFModel(PlantModel):
         shown = shown_path or str(path)
         text, root = _read_urdf(path, shown, link_masses)
         try:
-            full = pin.buildModelFromXML(text)
-        except Exception as exc:  # Pinocchio's message, in one line
-            msg = " ".join(str(exc).split()) or type(exc).__name__
+            with _stderr_captured() as said:
+                full = pin.buildModelFromXML(text)
+        except Exception as exc:  # the URDF parser's own words (it writes them to stderr), in one line
+            first = said[0].removeprefix("Error:").split(". ")[0].strip() if said else ""
+            msg = first or " ".join(str(exc).split()) or type(exc).__name__
             raise ConfigError(f"Pinocchio cannot read {shown}: {msg}", key="model.urdf") from None
         types = {j.get("name"): j.get("type") for j in root.findall("joint")}
         movable = [full.names[i] for i in range(1, full.njoints)]
