@@ -173,6 +173,12 @@ def test_the_free_frictionless_arm_conserves_energy_to_fourth_order():
     assert 12 < e1 / e2 < 20, (e1, e2)
 
 
+def test_an_encoding_declaration_is_read(tmp_path):
+    path = tmp_path / "arm.urdf"
+    path.write_text(_IBM_TEXT.replace('<?xml version="1.0"?>', '<?xml version="1.0" encoding="utf-8"?>'))
+    assert URDFModel(path).joint_names == ("joint1", "joint2")
+
+
 def test_names_units_and_the_locked_joints(branched):
     model = URDFModel(branched, joints=["yaw", "right_slide"])
     assert model.state_names == ("q_yaw", "q_right_slide", "v_yaw", "v_right_slide")

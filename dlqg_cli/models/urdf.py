@@ -90,7 +90,7 @@ def resolve_params(raw: Mapping[str, Any], prefix: str = "model") -> dict[str, A
         if len(set(j)) != len(j):
             raise ConfigError(f"lists a joint twice: {j}", key=f"{prefix}.joints")
         out["joints"] = list(j)
-    out["gravity"] = as_vector(list(raw.get("gravity", [0.0, 0.0, -9.81])), f"{prefix}.gravity", 3).tolist()
+    out["gravity"] = as_vector(raw.get("gravity", [0.0, 0.0, -9.81]), f"{prefix}.gravity", 3).tolist()
     out["coulomb_width"] = as_float(raw.get("coulomb_width", 0.01), f"{prefix}.coulomb_width", positive=True)
     for key in ("viscous", "coulomb", "armature"):
         if key in raw:
@@ -127,13 +127,14 @@ def _read_urdf(path: Path, shown: str, link_masses: Mapping[str, float] | None) 
     """The URDF text (link masses overridden) and its root; ConfigErrors for what dlqg cannot model."""
     key = "model.urdf"
     try:
-        text = path.read_text(encoding="utf-8")
+        raw = path.read_bytes()
+        text = raw.decode("utf-8")
     except FileNotFoundError:
         raise ConfigError(f"no such file: {shown} (looked for {path})", key=key) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"cannot read {shown}: {getattr(exc, 'strerror', None) or exc}", key=key) from None
     try:
-        root = ET.fromstring(text)
+        root = ET.fromstring(raw)  # bytes: the file may declare its encoding
     except ET.ParseError as exc:
         raise ConfigError(f"{shown} is not well-formed XML: {exc}", key=key) from None
     if root.tag != "robot":
@@ -342,14 +343,12 @@ class URDFModel(PlantModel):
         self.input_units = tuple(u[2] for u in units)
         self.output_names, self.output_units = self.state_names, self.state_units
 
-        from .tree_kernels import tree_params
+        from . import tree_kernels  # imports numba; compiled once, then loaded from numba's cache
 
+        self._k = tree_kernels
         self.param_vector = self._tree_params(shown)
         self._shown = shown
         self._check_mass(shown)
-        from . import tree_kernels
-
-        self._k = tree_kernels
         self._check_kernels()
 
     # -- the tree, from the Pinocchio model -----------------------------------------
@@ -403,8 +402,12 @@ class URDFModel(PlantModel):
         u = rng.uniform(-1, 1, (3, self.m))
         for name, mine, ref in (("f", self.f, self.pinocchio_f), ("dfdx", self.dfdx, self.pinocchio_dfdx),
                                 ("dfdu", self.dfdu, self.pinocchio_dfdu)):
-            a, b = mine(x, u, 0.0), ref(x, u, 0.0)
-            if not np.allclose(a, b, rtol=_CHECK_RTOL, atol=_CHECK_RTOL * max(1.0, np.abs(b).max())):
+            with np.errstate(all="ignore"):  # extreme parameters overflow both alike (equal_nan below)
+                a, b = mine(x, u, 0.0), ref(x, u, 0.0)
+                finite = np.abs(b[np.isfinite(b)])
+                scale = max(1.0, float(finite.max()) if finite.size else 1.0)
+                close = np.allclose(a, b, rtol=_CHECK_RTOL, atol=_CHECK_RTOL * scale, equal_nan=True)
+            if not close:
                 raise ModelError(f"{self._shown}: the compiled tree dynamics ({name}) disagree with Pinocchio's "
                                  f"by {np.abs(a - b).max():.3g}: this URDF has a feature they do not model")
 
