@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import datetime
+import importlib.util
 import math
 import shutil
 import tempfile
@@ -37,6 +38,8 @@ from dlqg_cli.models.two_link import TwoLinkParams
 ROOT = Path(__file__).resolve().parents[1]
 TESTS = Path(__file__).resolve().parent
 SHIPPED = {p.stem: p for p in (ROOT / "configs").glob("*.toml")}
+if importlib.util.find_spec("pinocchio") is None:  # the robots extra: kind = "urdf" needs it
+    SHIPPED = {k: p for k, p in SHIPPED.items() if 'kind = "urdf"' not in p.read_text()}
 assert {"ibm7535_angles", "ibm7535_full_state", "lti_double_integrator"} <= set(SHIPPED)
 
 # A numpy warning would be a second line on the CLI's stderr: make it an error here.
@@ -66,6 +69,7 @@ def workdir():
     """One directory for every generated file, with the example user model next to them."""
     with tempfile.TemporaryDirectory(prefix="dlqg-fuzz-") as d:
         shutil.copy(TESTS / "example_user_model.py", Path(d) / "example_user_model.py")
+        shutil.copytree(ROOT / "configs" / "robots", Path(d) / "robots")  # the URDFs the shipped configs name
         yield Path(d)
 
 
