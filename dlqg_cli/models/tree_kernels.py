@@ -131,31 +131,37 @@ _inline = {"inline": "always", **_KERNEL}
 
 
 @njit(**_inline)
+def _body_kinematics(P, i, qi, W):
+    """Placement ``(R, p)`` of joint frame ``i`` in its parent's at position ``qi``, into ``W``."""
+    b = HEADER + BODY * i
+    w = _WB * i
+    ax, ay, az = P[b + _AXIS], P[b + _AXIS + 1], P[b + _AXIS + 2]
+    if P[b + _KIND] == 0.0:
+        # R0 rot(axis, q) with Rodrigues' rot = c E + s [a]x + (1 - c) a a^T
+        c, s = np.cos(qi), np.sin(qi)
+        k = 1.0 - c
+        J00, J01, J02 = c + k * ax * ax, k * ax * ay - s * az, k * ax * az + s * ay
+        J10, J11, J12 = k * ay * ax + s * az, c + k * ay * ay, k * ay * az - s * ax
+        J20, J21, J22 = k * az * ax - s * ay, k * az * ay + s * ax, c + k * az * az
+        for r in range(3):
+            a0, a1, a2 = P[b + _R0 + 3 * r], P[b + _R0 + 3 * r + 1], P[b + _R0 + 3 * r + 2]
+            W[w + _W_R + 3 * r] = a0 * J00 + a1 * J10 + a2 * J20
+            W[w + _W_R + 3 * r + 1] = a0 * J01 + a1 * J11 + a2 * J21
+            W[w + _W_R + 3 * r + 2] = a0 * J02 + a1 * J12 + a2 * J22
+            W[w + _W_P + r] = P[b + _P0 + r]
+    else:
+        for r in range(3):
+            a0, a1, a2 = P[b + _R0 + 3 * r], P[b + _R0 + 3 * r + 1], P[b + _R0 + 3 * r + 2]
+            for col in range(3):
+                W[w + _W_R + 3 * r + col] = P[b + _R0 + 3 * r + col]
+            W[w + _W_P + r] = P[b + _P0 + r] + (a0 * ax + a1 * ay + a2 * az) * qi
+
+
+@njit(**_inline)
 def _kinematics(P, nb, q, W):
     """Placement ``(R, p)`` of every joint frame in its parent's at positions ``q``, into ``W``."""
     for i in range(nb):
-        b = HEADER + BODY * i
-        w = _WB * i
-        ax, ay, az = P[b + _AXIS], P[b + _AXIS + 1], P[b + _AXIS + 2]
-        if P[b + _KIND] == 0.0:
-            # R0 rot(axis, q) with Rodrigues' rot = c E + s [a]x + (1 - c) a a^T
-            c, s = np.cos(q[i]), np.sin(q[i])
-            k = 1.0 - c
-            J00, J01, J02 = c + k * ax * ax, k * ax * ay - s * az, k * ax * az + s * ay
-            J10, J11, J12 = k * ay * ax + s * az, c + k * ay * ay, k * ay * az - s * ax
-            J20, J21, J22 = k * az * ax - s * ay, k * az * ay + s * ax, c + k * az * az
-            for r in range(3):
-                a0, a1, a2 = P[b + _R0 + 3 * r], P[b + _R0 + 3 * r + 1], P[b + _R0 + 3 * r + 2]
-                W[w + _W_R + 3 * r] = a0 * J00 + a1 * J10 + a2 * J20
-                W[w + _W_R + 3 * r + 1] = a0 * J01 + a1 * J11 + a2 * J21
-                W[w + _W_R + 3 * r + 2] = a0 * J02 + a1 * J12 + a2 * J22
-                W[w + _W_P + r] = P[b + _P0 + r]
-        else:
-            for r in range(3):
-                a0, a1, a2 = P[b + _R0 + 3 * r], P[b + _R0 + 3 * r + 1], P[b + _R0 + 3 * r + 2]
-                for col in range(3):
-                    W[w + _W_R + 3 * r + col] = P[b + _R0 + 3 * r + col]
-                W[w + _W_P + r] = P[b + _P0 + r] + (a0 * ax + a1 * ay + a2 * az) * q[i]
+        _body_kinematics(P, i, q[i], W)
 
 
 @njit(**_inline)
@@ -490,10 +496,10 @@ def tree_dfdx(x, u, t, P, out):
             qc[i] = q[i]
             vc[i] = v[i]
             ac[i] = a[i]
+        _kinematics(P, nb, qc, Wc)
         for j in range(2 * nb):
-            if j < nb:
-                qc[j] = q[j] + 1j * _COMPLEX_STEP
-                _kinematics(P, nb, qc, Wc)
+            if j < nb:  # only joint j's own placement depends on q_j
+                _body_kinematics(P, j, q[j] + 1j * _COMPLEX_STEP, Wc)
             else:
                 vc[j - nb] = v[j - nb] + 1j * _COMPLEX_STEP
             _rnea(P, nb, vc, ac, Wc, tc)
@@ -503,9 +509,7 @@ def tree_dfdx(x, u, t, P, out):
                 y[j - nb] -= slope[j - nb]
                 vc[j - nb] = v[j - nb]
             else:
-                qc[j] = q[j]
-                if j == nb - 1:  # the velocity directions: at the unperturbed placements
-                    _kinematics(P, nb, qc, Wc)
+                _body_kinematics(P, j, qc[j], Wc)
             if ok:
                 _solve(L, nb, y)
             for i in range(nb):
