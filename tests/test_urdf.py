@@ -245,6 +245,7 @@ _IBM_TEXT = IBM.read_text()
     ('urdf = "robot.urdf"', _IBM_TEXT.replace('<axis xyz="0 0 1"/>', '<axis xyz="0 0 0"/>', 1),
      ["'joint1' has axis xyz='0 0 0'"]),
     ('urdf = "robot.urdf"\nviscous = [1.0]', _IBM_TEXT, ["model.viscous", "expected 2 entries"]),
+    ('urdf = "robot.urdf"\ngravity = 5', _IBM_TEXT, ["model.gravity", "expected an array of 3 numbers"]),
     ('urdf = 3', None, ["model.urdf", "expected a file path"]),
     ('joints = ["a"]', None, ["model.urdf", "missing"]),
 ])
