@@ -46,6 +46,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import __version__
 from .errors import ArtifactError, ConfigError
+from .interrupt import committing
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -323,7 +324,8 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
             os.fsync(fd)
         finally:
             os.close(fd)
-        os.replace(tmp, path)
+        with committing(path):  # not after a Ctrl-C, even one the code it landed in swallowed
+            os.replace(tmp, path)
         _fsync_directory(path.parent)
     except OSError as exc:
         tmp.unlink(missing_ok=True)

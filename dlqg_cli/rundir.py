@@ -15,14 +15,13 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
-import threading
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterable, Iterator
 
 from .artifacts import _temporary_pattern, check_output, remove_stale_temporaries, temporary_name
 from .errors import ConfigError
+from .interrupt import committing, forget_under
 
 __all__ = ["staged_directory", "swap_in"]
 
@@ -88,35 +87,34 @@ def staged_directory(outdir: str | Path, ours: Iterable[str], inputs: Iterable[s
     try:
         yield tmp
         swap_in(tmp, out)
+        forget_under(tmp)  # renamed: those files are reported under out
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
+        forget_under(tmp)  # what was committed into it is gone with it
         raise
 
 
 def swap_in(new: Path, target: Path) -> None:
     """Put directory ``new`` at ``target``, moving an existing ``target`` aside and removing it.
 
-    The two renames run with SIGINT blocked (in the main thread), so Ctrl-C
-    cannot fall between them and leave no directory at ``target``.
+    The two renames are one commit (:func:`dlqg_cli.interrupt.committing`):
+    not begun after a Ctrl-C or SIGTERM, even one swallowed where it landed,
+    and not interrupted between them (which would leave no directory at
+    ``target``). It is the run's last: a signal during it is deferred.
     """
     old = target.parent / temporary_name(target)
-    main = threading.current_thread() is threading.main_thread() and hasattr(signal, "pthread_sigmask")
-    if main:
-        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
     try:
-        had_old = target.exists()
-        if had_old:
-            os.rename(target, old)
-        try:
-            os.rename(new, target)
-        except OSError:
+        with committing(target, final=True):
+            had_old = target.exists()
             if had_old:
-                os.rename(old, target)
-            raise
+                os.rename(target, old)
+            try:
+                os.rename(new, target)
+            except OSError:
+                if had_old:
+                    os.rename(old, target)
+                raise
     except OSError as exc:
         raise ConfigError(f"cannot replace the results directory: {exc.strerror or exc}", source=str(target)) from None
-    finally:
-        if main:
-            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
     if had_old:
         shutil.rmtree(old, ignore_errors=True)  # if interrupted, the next run removes it (its pid is gone)

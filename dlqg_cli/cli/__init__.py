@@ -9,6 +9,7 @@ form.
 
 from __future__ import annotations
 
+import signal
 import sys
 import traceback
 from typing import Annotated, Optional
@@ -77,11 +78,32 @@ def main() -> None:
     # subcommand (the app's own options take no value).
     if next((a for a in state.argv if not a.startswith("-")), None) in ("report", "run"):
         report_cmd.start_early(state.argv)
+    from ..interrupt import handling, pending
+
+    with handling():  # SIGINT and SIGTERM from here to the exit code (the commands' own use is this one)
+        code = _run_app()
+        sig = pending()
+        if sig is not None and code != 128 + sig:  # landed outside a command (parsing) and was swallowed there
+            typer.echo("error: interrupted", err=True)
+            code = 128 + sig
+    # the exit code is decided: a signal during the interpreter's shutdown must not turn it into a death by signal
+    for s in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(s) is not signal.SIG_IGN:
+            signal.signal(s, signal.SIG_IGN)
+    sys.exit(code)
+
+
+def _run_app() -> int:
+    from ..interrupt import pending
+
     try:
         code = app(prog_name="dlqg", standalone_mode=False)
     except typer.Abort:
         typer.echo("error: aborted", err=True)
         code = 130
+    except KeyboardInterrupt:  # outside a command: while typer parsed the command line
+        typer.echo("error: interrupted", err=True)
+        code = 128 + int(pending() or signal.SIGINT)
     except DlqgError as exc:  # only with --debug: the command layer re-raised it for the traceback
         traceback.print_exc()
         code = exc.exit_code
@@ -89,8 +111,8 @@ def main() -> None:
         message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
         if type(exc).__name__ == "NoArgsIsHelpError":  # plain `dlqg`: the help, not an error
             typer.echo(message)
-            sys.exit(0)
+            return 0
         where = getattr(getattr(exc, "ctx", None), "command_path", "dlqg")
         typer.echo(f"error: {' '.join(message.split())} (see `{where} --help`)", err=True)
         code = getattr(exc, "exit_code", 2)
-    sys.exit(code if isinstance(code, int) else 0)
+    return code if isinstance(code, int) else 0

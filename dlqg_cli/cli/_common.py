@@ -112,38 +112,84 @@ def raise_internal(exc: BaseException) -> None:
     _fail(f"internal error: {type(exc).__name__}: {exc} (rerun as `dlqg --debug ...` for the traceback)", 1)
 
 
+def _interrupted() -> None:
+    """A signal arrived: one line, exit 128 + its number (130 Ctrl-C, 143 SIGTERM), as a shell reports it."""
+    from ..interrupt import committed, pending
+
+    done = committed()
+    after = f" after writing {', '.join(done)}" if done else ""
+    _fail(f"interrupted{after}", 128 + int(pending() or 2))
+
+
+def _mapped(fn: Callable, args: Any, kw: Any) -> Any:
+    """Call ``fn`` and map what it raises to one line and an exit code (a ``typer.Exit``)."""
+    from ..interrupt import pending
+
+    try:
+        with warnings.catch_warnings():
+            warnings.showwarning = _one_line_warning
+            return fn(*args, **kw)
+    except (typer.Exit, typer.Abort, typer.BadParameter):
+        raise  # typer reports these itself (usage errors exit 2)
+    except KeyboardInterrupt:
+        _interrupted()
+    except BaseException as exc:
+        if pending() is not None:  # whatever the interrupted code made of its KeyboardInterrupt
+            _interrupted()
+        if not isinstance(exc, Exception):  # SystemExit, GeneratorExit: not ours to map
+            raise
+        _map_exception(exc)
+
+
+def _map_exception(exc: Exception) -> None:
+    try:
+        raise exc
+    except DlqgError as exc:
+        if state.debug:
+            raise
+        _fail(str(exc), exc.exit_code)
+    except MemoryError:
+        if state.debug:
+            raise
+        _fail("out of memory (the [budget] check estimates a lower bound only: reduce the sizes)", 1)
+    except (ArithmeticError, ValueError) as exc:
+        # a LAPACK failure (LinAlgError is a ValueError) or an overflow fed by extreme numbers is a
+        # numerical failure of the computation, not a bug; other ValueErrors remain internal
+        if state.debug or not _numerical(exc):
+            raise_internal(exc)
+        _fail(f"numerical failure: {type(exc).__name__}: {exc} (extreme or ill-conditioned values?)", 1)
+    except Exception as exc:  # a bug: say so in one line, keep the traceback for --debug
+        if state.debug:
+            raise
+        _fail(f"internal error: {type(exc).__name__}: {exc} (rerun as `dlqg --debug ...` for the traceback)", 1)
+
+
 def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], Callable]:
-    """Register ``fn`` as subcommand ``name`` with the project's error mapping."""
+    """Register ``fn`` as subcommand ``name`` with the project's error mapping.
+
+    SIGINT and SIGTERM are handled for the command (:func:`dlqg_cli.interrupt.handling`):
+    a signal that arrived is exit 130 (143) even when the code it landed in
+    swallowed its ``KeyboardInterrupt``; outputs not yet committed stay as they were.
+    """
 
     def decorator(fn: Callable) -> Callable:
         @functools.wraps(fn)
         def wrapper(*args: Any, **kw: Any) -> Any:
-            try:
-                with warnings.catch_warnings():
-                    warnings.showwarning = _one_line_warning
-                    return fn(*args, **kw)
-            except (typer.Exit, typer.Abort, typer.BadParameter):
-                raise  # typer reports these itself (usage errors exit 2)
-            except DlqgError as exc:
-                if state.debug:
+            from ..interrupt import handling, late, pending
+
+            with handling():
+                try:
+                    result = _mapped(fn, args, kw)
+                except typer.Exit as exc:
+                    sig = pending()
+                    if sig is not None and exc.exit_code != 128 + sig:  # a failure caused by the interrupt
+                        _interrupted()
                     raise
-                _fail(str(exc), exc.exit_code)
-            except KeyboardInterrupt:
-                _fail("interrupted", 130)
-            except MemoryError:
-                if state.debug:
-                    raise
-                _fail("out of memory (the [budget] check estimates a lower bound only: reduce the sizes)", 1)
-            except (ArithmeticError, ValueError) as exc:
-                # a LAPACK failure (LinAlgError is a ValueError) or an overflow fed by extreme numbers is a
-                # numerical failure of the computation, not a bug; other ValueErrors remain internal
-                if state.debug or not _numerical(exc):
-                    raise_internal(exc)
-                _fail(f"numerical failure: {type(exc).__name__}: {exc} (extreme or ill-conditioned values?)", 1)
-            except Exception as exc:  # a bug: say so in one line, keep the traceback for --debug
-                if state.debug:
-                    raise
-                _fail(f"internal error: {type(exc).__name__}: {exc} (rerun as `dlqg --debug ...` for the traceback)", 1)
+                if pending() is not None:  # swallowed where no commit followed to notice it
+                    _interrupted()
+                if late() is not None:
+                    warn("interrupted after every output was written: they are complete")
+                return result
 
         from ._help import short_help
 

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import signal
 import sys
-from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
-from typing import Annotated, Any, Iterator, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 
@@ -235,9 +234,9 @@ def sweep_command(
         return
     reporter = _Reporter(the_grid, npoints)
     try:
-        with _terminate_as_interrupt():
-            table = sweep(spec, path, shard=the_shard, jobs=jobs, scheduler=scheduler, resume=resume,
-                          on_result=reporter.result, on_point=reporter.point, on_start=reporter.start)
+        # SIGTERM (a CI runner cancelling the job) stops it as Ctrl-C does: `command` handles both
+        table = sweep(spec, path, shard=the_shard, jobs=jobs, scheduler=scheduler, resume=resume,
+                      on_result=reporter.result, on_point=reporter.point, on_start=reporter.start)
     except KeyboardInterrupt:
         reporter.close()
         _interrupted(path, f"{reporter.done} of {reporter.total}")
@@ -261,30 +260,6 @@ def sweep_command(
         _interrupted(path, f"all {reporter.total}", finishing=True)
 
 
-#: The signal that stopped the sweep, for the exit code (128 + its number, as a shell reports it).
-_stopped_by = {"signal": signal.SIGINT}
-
-
-@contextmanager
-def _terminate_as_interrupt() -> Iterator[None]:
-    """SIGTERM (a CI runner cancelling or timing out the job) stops the sweep as Ctrl-C does:
-    workers stopped, finished results kept, one line, exit 143 instead of a silent death."""
-    def handler(signum: int, frame: Any) -> None:
-        _stopped_by["signal"] = signal.Signals(signum)
-        raise KeyboardInterrupt
-
-    _stopped_by["signal"] = signal.SIGINT
-    try:
-        previous = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread (an embedding program): leave its signals alone
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
 def _interrupted(path: Path, how_many: str, finishing: bool = False) -> None:
     """Ctrl-C or SIGTERM: say what is kept for --resume, exit 130 (143)."""
     from ..sweep import checkpoint_dir
@@ -296,4 +271,6 @@ def _interrupted(path: Path, how_many: str, finishing: bool = False) -> None:
         typer.echo(f"error: interrupted after {path} was written", err=True)
     else:
         typer.echo("error: interrupted before any (point, method) finished; nothing to resume", err=True)
-    raise typer.Exit(128 + int(_stopped_by["signal"]))
+    from ..interrupt import pending
+
+    raise typer.Exit(128 + int(pending() or signal.SIGINT))

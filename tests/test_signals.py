@@ -1,0 +1,215 @@
+"""Ctrl-C and SIGTERM: exit 130 (143), old outputs intact, nothing temporary left, wherever the signal lands.
+
+Python drops a ``KeyboardInterrupt`` raised inside a weakref callback or a
+``__del__`` ("Exception ignored in ..."): the tests deliver the signal there,
+deterministically, and check that the command still stops before replacing
+anything.
+"""
+
+from __future__ import annotations
+
+import signal
+import weakref
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from dlqg_cli.cli import app
+
+runner = CliRunner()
+# the injected interrupt is dropped by Python with an "Exception ignored" report, which pytest relays as a warning
+pytestmark = pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+LTI = "configs/lti_double_integrator.toml"
+
+
+def deliver_where_swallowed(signum: int = signal.SIGINT) -> None:
+    """Deliver ``signum`` to this process while a weakref callback runs: its handler's exception is dropped."""
+
+    class Target:
+        pass
+
+    target = Target()
+    ref = weakref.ref(target, lambda _: signal.raise_signal(signum))  # noqa: F841 - kept alive until the del
+    del target
+
+
+def _files(d: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(d.iterdir())}
+
+
+@pytest.fixture(scope="module")
+def stages(tmp_path_factory):
+    d = tmp_path_factory.mktemp("stages")
+    for args in (["optimize", LTI, "-o", str(d / "trajectory.h5")],
+                 ["linearize", LTI, str(d / "trajectory.h5"), "-o", str(d / "linear.h5")]):
+        r = runner.invoke(app, args)
+        assert r.exit_code == 0, r.output
+    return d
+
+
+def test_the_injection_is_swallowed_by_python_itself():
+    # the premise of the tests below: without the command line's handling, the interrupt vanishes
+    deliver_where_swallowed()  # raises nothing (pytest's own SIGINT handler is Python's default one)
+
+
+def test_a_swallowed_ctrl_c_in_a_stage_exits_130_and_keeps_the_old_output(stages, tmp_path, monkeypatch):
+    import dlqg_cli.pipeline as pipeline
+
+    out = tmp_path / "linear.h5"
+    out.write_bytes((stages / "linear.h5").read_bytes())
+    before = _files(tmp_path)
+    real = pipeline.linearize_file
+
+    def interrupted(*args, **kw):
+        deliver_where_swallowed()
+        return real(*args, **kw)  # carries on, as the real stage did, and would replace the output
+
+    monkeypatch.setattr(pipeline, "linearize_file", interrupted)
+    r = runner.invoke(app, ["linearize", LTI, str(stages / "trajectory.h5"), "-o", str(out)])
+    assert r.exit_code == 130, r.output
+    assert r.output.strip().splitlines()[-1] == "error: interrupted"
+    assert _files(tmp_path) == before  # the old file, and no temporary beside it
+
+
+@pytest.mark.slow
+def test_a_swallowed_ctrl_c_in_a_run_exits_130_and_keeps_the_old_results(stages, tmp_path, monkeypatch):
+    import dlqg_cli.pipeline as pipeline
+
+    out = tmp_path / "results"
+    r = runner.invoke(app, ["run", LTI, "-o", str(out), "--runs", "16"])
+    assert r.exit_code == 0, r.output
+    before = _files(out)
+    real = pipeline.design_file
+
+    def interrupted(*args, **kw):
+        deliver_where_swallowed()
+        return real(*args, **kw)
+
+    monkeypatch.setattr(pipeline, "design_file", interrupted)
+    r = runner.invoke(app, ["run", LTI, "-o", str(out), "--runs", "16", "--seed", "5"])
+    assert r.exit_code == 130, r.output
+    assert r.output.strip().splitlines()[-1] == "error: interrupted"
+    assert _files(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]
+
+
+def test_an_interrupt_turned_into_another_error_is_still_an_interrupt(stages, tmp_path, monkeypatch):
+    import dlqg_cli.pipeline as pipeline
+
+    from dlqg_cli.errors import NumericalError
+
+    def interrupted(*args, **kw):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except KeyboardInterrupt:
+            raise NumericalError("did not converge") from None  # e.g. a solver's catch-all
+
+    monkeypatch.setattr(pipeline, "linearize_file", interrupted)
+    r = runner.invoke(app, ["linearize", LTI, str(stages / "trajectory.h5"), "-o", str(tmp_path / "l.h5")])
+    assert r.exit_code == 130, r.output
+    assert list(tmp_path.iterdir()) == []
+
+
+# A subprocess that delivers a signal to itself at a chosen point of the real command: while the
+# output's temporary exists (the first fsync of a written file) or inside a weakref callback.
+_INJECT = """
+import os, signal, sys, weakref
+signum, where = getattr(signal, sys.argv[1]), sys.argv[2]
+del sys.argv[1:3]
+sys.argv[0] = "dlqg"
+real_fsync = os.fsync
+
+def deliver():
+    if where == "swallowed":
+        class Target: pass
+        target = Target()
+        ref = weakref.ref(target, lambda _: signal.raise_signal(signum))
+        del target
+    else:
+        signal.raise_signal(signum)
+
+def fsync(fd):
+    os.fsync = real_fsync
+    deliver()
+    return real_fsync(fd)
+
+os.fsync = fsync
+from dlqg_cli.cli import main
+main()
+"""
+
+
+def run_signalled(signum: str, where: str, args: list[str], cwd: Path | None = None):
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    return subprocess.run([sys.executable, "-c", _INJECT, signum, where, *args], capture_output=True, text=True,
+                          timeout=300, env=env, cwd=cwd,
+                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+
+
+def _stage_args(stage: str, d: Path) -> tuple[list[str], str]:
+    """The command line of ``stage`` over the artifacts in ``d``, and the output it replaces."""
+    return {
+        "optimize": (["optimize", LTI, "-o", str(d / "trajectory.h5")], "trajectory.h5"),
+        "linearize": (["linearize", LTI, str(d / "trajectory.h5"), "-o", str(d / "linear.h5")], "linear.h5"),
+        "design": (["design", LTI, str(d / "linear.h5"), "-o", str(d / "controller.h5")], "controller.h5"),
+        "simulate": (["simulate", LTI, str(d / "controller.h5"), "--runs", "8", "-o", str(d / "simulation.h5")],
+                     "simulation.h5"),
+        "run": (["run", LTI, "--runs", "8", "-o", str(d / "results")], "results"),
+    }[stage]
+
+
+@pytest.fixture(scope="module")
+def chain(stages, tmp_path_factory):
+    d = tmp_path_factory.mktemp("chain")
+    for name in ("trajectory.h5", "linear.h5"):
+        (d / name).write_bytes((stages / name).read_bytes())
+    for stage in ("design", "simulate", "run"):
+        r = runner.invoke(app, _stage_args(stage, d)[0])
+        assert r.exit_code == 0, r.output
+    return d
+
+
+def _tree(d: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("stage", ["optimize", "linearize", "design", "simulate", "run"])
+@pytest.mark.parametrize("signum,code", [("SIGTERM", 143), ("SIGINT", 130)])
+def test_a_signal_while_the_output_is_written_exits_128_plus_it_and_leaves_nothing(chain, tmp_path, stage, signum,
+                                                                                     code):
+    import shutil
+
+    d = tmp_path / "d"
+    shutil.copytree(chain, d)
+    before = _tree(d)
+    args, _ = _stage_args(stage, d)
+    r = run_signalled(signum, "fsync", args)
+    assert r.returncode == code, r.stderr
+    assert r.stderr.strip().splitlines()[-1] == "error: interrupted", r.stderr
+    assert r.stdout == ""
+    assert _tree(d) == before and sorted(p.name for p in d.iterdir()) == sorted(chain_names(chain))
+
+
+def chain_names(d: Path) -> list[str]:
+    return [p.name for p in d.iterdir()]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum,code", [("SIGTERM", 143), ("SIGINT", 130)])
+def test_a_swallowed_signal_in_a_real_process_exits_128_plus_it(chain, tmp_path, signum, code):
+    import shutil
+
+    d = tmp_path / "d"
+    shutil.copytree(chain, d)
+    before = _tree(d)
+    r = run_signalled(signum, "swallowed", _stage_args("run", d)[0])
+    assert "Exception ignored" in r.stderr  # Python did drop it
+    assert r.returncode == code, r.stderr
+    assert r.stderr.strip().splitlines()[-1] == "error: interrupted"
+    assert _tree(d) == before
