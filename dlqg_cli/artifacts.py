@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextvars
 import datetime as _dt
 import hashlib
+import io
 import json
 import os
 import re
@@ -268,7 +269,10 @@ def write_artifact(
     from .schema import check_finite_output
 
     check_finite_output(stage, data, attrs)
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+    # Built in memory and written as plain bytes: HDF5 failing to write (a full disk, EFBIG under `ulimit -f`)
+    # leaves its objects undisposable, and the interpreter crashes at exit; a failed os.write is one OSError.
+    image = io.BytesIO()
+    with h5py.File(image, "w") as f:
         f.attrs["dlqg_stage"] = stage
         f.attrs["schema_version"] = SCHEMA_VERSION
         f.attrs["dlqg_version"] = __version__
@@ -295,6 +299,8 @@ def write_artifact(
                 ds.attrs["units"] = units[name]
             if descriptions and descriptions.get(name):
                 ds.attrs["description"] = descriptions[name]
+    with atomic_path(path) as tmp, open(tmp, "wb") as out:
+        out.write(image.getbuffer())
     return path
 
 
@@ -329,10 +335,20 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         _fsync_directory(path.parent)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise ConfigError(f"cannot write: {exc}", source=str(path)) from None
+        raise ConfigError(_write_failure(exc), source=_recorded_path(path)) from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _write_failure(exc: OSError) -> str:
+    """One line for a failed write: what the system said, and that nothing was replaced."""
+    import errno
+
+    what = exc.strerror or str(exc)
+    if exc.errno == errno.EFBIG:
+        what += " (the file size limit, `ulimit -f`)"
+    return f"cannot write: {what}; nothing was replaced"
 
 
 def temporary_name(path: str | Path, pid: int | None = None) -> str:

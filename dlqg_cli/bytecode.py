@@ -37,9 +37,21 @@ def ensure_compiled(package_dir: str | Path | None = None) -> bool:
         return True  # the import system writes it on first import
     import compileall
 
+    if _file_size_limited():
+        return False
     directory = Path(package_dir) if package_dir is not None else Path(__file__).parent
     try:
         # quiet=2: not a word on stdout (which carries only paths) even when a file cannot be written
         return bool(compileall.compile_dir(str(directory), quiet=2))
     except OSError:
         return False
+
+
+def _file_size_limited() -> bool:
+    """Whether a file size limit (``ulimit -f``) is set: the bytecode writer does not notice a write cut
+    short by it, and a truncated ``.pyc`` would break every later import ("marshal data too short")."""
+    try:
+        import resource
+    except ImportError:  # not on POSIX
+        return False
+    return resource.getrlimit(resource.RLIMIT_FSIZE)[0] != resource.RLIM_INFINITY

@@ -115,14 +115,17 @@ def test_temporaries_name_their_writer_and_stale_ones_are_removed(tmp_path, monk
     from dlqg_cli.artifacts import temporary_name
 
     # a write in progress shows its pid in the temporary's name
+    import dlqg_cli.artifacts as artifacts
+
     seen = []
-    real = h5py.File
+    real = artifacts._create_temporary
 
-    def spy(name, *a, **k):
-        seen.append(Path(name).name)
-        return real(name, *a, **k)
+    def spy(path):
+        tmp, fd = real(path)
+        seen.append(tmp.name)
+        return tmp, fd
 
-    monkeypatch.setattr(h5py, "File", spy)
+    monkeypatch.setattr(artifacts, "_create_temporary", spy)
     _write(tmp_path / "sim.h5")
     monkeypatch.undo()
     assert seen and seen[0].startswith(f".sim.h5.dlqg-{os.getpid()}-") and seen[0].endswith(".tmp")
