@@ -12,6 +12,9 @@ class                   exit  meaning
 :class:`ArtifactError`    3   an input artifact is unreadable or wrong
 :class:`ModelError`       1   a user model's own code raised
 ======================  ====  ==========================================
+
+Without an exception class: 130 Ctrl-C, 143 SIGTERM (128 + the signal, as a
+shell reports it; :mod:`dlqg_cli.interrupt`), 141 stdout a closed pipe.
 """
 
 from __future__ import annotations

@@ -9,10 +9,12 @@ form.
 
 from __future__ import annotations
 
+import errno
+import os
 import signal
 import sys
 import traceback
-from typing import Annotated, Optional
+from typing import Annotated, Callable, Optional
 
 import typer
 
@@ -70,6 +72,7 @@ def main() -> None:
     """
     from ..bytecode import ensure_compiled
 
+    _open_standard_streams()
     ensure_compiled()  # a no-op unless PYTHONDONTWRITEBYTECODE left dlqg's modules uncompiled
     state.argv = sys.argv[1:]
     # The report's figure process is forked here, before typer parses (its help option alone imports pydantic)
@@ -81,16 +84,63 @@ def main() -> None:
     from ..interrupt import handling, pending
 
     with handling():  # SIGINT and SIGTERM from here to the exit code (the commands' own use is this one)
-        code = _run_app()
+        code = _written_out(_run_app)
         sig = pending()
         if sig is not None and code != 128 + sig:  # landed outside a command (parsing) and was swallowed there
-            typer.echo("error: interrupted", err=True)
+            _say("error: interrupted")
             code = 128 + sig
     # the exit code is decided: a signal during the interpreter's shutdown must not turn it into a death by signal
     for s in (signal.SIGINT, signal.SIGTERM):
         if signal.getsignal(s) is not signal.SIG_IGN:
             signal.signal(s, signal.SIG_IGN)
     sys.exit(code)
+
+
+def _open_standard_streams() -> None:
+    """A standard stream closed at start (``>&-``, ``2>&-``) is opened on /dev/null: what dlqg would
+    print there is discarded, as the user asked, and no file this process opens gets its number
+    (where a library's stray write to fd 1 or 2 would land in an artifact)."""
+    for fd in (0, 1, 2):
+        try:
+            os.fstat(fd)
+        except OSError:
+            null = os.open(os.devnull, os.O_RDWR)
+            if null != fd:
+                os.dup2(null, fd)
+                os.close(null)
+    if sys.stdout is None:
+        sys.stdout = open(1, "w", closefd=False)
+    if sys.stderr is None:
+        sys.stderr = open(2, "w", closefd=False)
+
+
+def _say(line: str) -> None:
+    """One line on stderr, if stderr still takes it."""
+    try:
+        typer.echo(line, err=True)
+    except OSError:
+        pass
+
+
+def _written_out(run: Callable[[], int]) -> int:
+    """``run()``'s exit code, with stdout and stderr flushed (see :func:`._common.stream_failure`)."""
+    from ._common import is_stream_error, stream_failure
+
+    try:
+        try:
+            code = run()
+        except SystemExit:  # typer's own reaction to a closed pipe (in --help): wrap stdout, exit 1
+            if type(sys.stdout).__name__ != "PacifyFlushWrapper":
+                raise
+            sys.stdout, sys.stderr = (getattr(s, "wrapped", s) for s in (sys.stdout, sys.stderr))
+            return stream_failure(BrokenPipeError(errno.EPIPE, os.strerror(errno.EPIPE)))
+        sys.stdout.flush()
+        sys.stderr.flush()
+        return code
+    except OSError as exc:
+        if not is_stream_error(exc):
+            raise
+        return stream_failure(exc)
 
 
 def _run_app() -> int:

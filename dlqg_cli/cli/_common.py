@@ -8,6 +8,7 @@ This is the one place where library exceptions become exit codes:
 
 from __future__ import annotations
 
+import errno
 import functools
 import json
 import os
@@ -121,6 +122,60 @@ def _interrupted() -> None:
     _fail(f"interrupted{after}", 128 + int(pending() or 2))
 
 
+#: What a failed write to a standard stream raises. The library maps its own files' errors (ConfigError,
+#: ArtifactError), so one of these reaching the command line is stdout's or stderr's.
+_STREAM_ERRNOS = {errno.EPIPE, errno.ENOSPC, errno.EIO, errno.EBADF, errno.EFBIG, errno.EDQUOT}
+
+
+def is_stream_error(exc: BaseException) -> bool:
+    """Whether ``exc`` is a standard stream that could not be written (see :data:`_STREAM_ERRNOS`)."""
+    return isinstance(exc, OSError) and exc.errno in _STREAM_ERRNOS
+
+
+#: Exit code when stdout is a pipe its reader closed (``dlqg ... | head -c 10``): 128 + SIGPIPE, what a
+#: shell reports for a program the pipe stopped. Nothing is said.
+BROKEN_PIPE = 141
+
+
+def stream_failure(exc: OSError) -> int:
+    """The exit code for a standard stream that failed: :data:`BROKEN_PIPE`, quietly, for a closed pipe;
+    else 2 and one line on stderr (if stderr is not the stream that failed).
+
+    What the failed streams still buffer is sent to /dev/null, so the interpreter's
+    last flush does not fail again.
+    """
+    from ..interrupt import committed
+
+    def silence_failing() -> list[str]:
+        failed = []
+        for name in ("stdout", "stderr"):
+            stream = getattr(sys, name)
+            try:
+                stream.flush()
+                continue
+            except (OSError, ValueError):
+                failed.append(name)
+            try:
+                null = os.open(os.devnull, os.O_WRONLY)
+                os.dup2(null, stream.fileno())
+                os.close(null)
+            except (OSError, ValueError):
+                pass
+        return failed
+
+    failed = silence_failing()
+    if exc.errno == errno.EPIPE:
+        return BROKEN_PIPE
+    done = committed()
+    try:
+        typer.echo(f"error: cannot write to {' and '.join(failed) or 'stdout'}: {exc.strerror or exc}"
+                   + (f" ({', '.join(done)} written)" if done else ""), err=True)
+        sys.stderr.flush()
+    except OSError:
+        silence_failing()
+    return 2
+
+
 def _mapped(fn: Callable, args: Any, kw: Any) -> Any:
     """Call ``fn`` and map what it raises to one line and an exit code (a ``typer.Exit``)."""
     from ..interrupt import pending
@@ -136,6 +191,8 @@ def _mapped(fn: Callable, args: Any, kw: Any) -> Any:
     except BaseException as exc:
         if pending() is not None:  # whatever the interrupted code made of its KeyboardInterrupt
             _interrupted()
+        if is_stream_error(exc):  # stdout or stderr failed
+            raise typer.Exit(stream_failure(exc)) from None
         if not isinstance(exc, Exception):  # SystemExit, GeneratorExit: not ours to map
             raise
         _map_exception(exc)
