@@ -562,6 +562,22 @@ def _stage_help(stage: str) -> str:
     return f"'{stage}' (made by `dlqg {stage}`)"
 
 
+def _input_mode(path: Path) -> int:
+    """The file type of an input, through symlinks; an error naming what is wrong if there is none."""
+    import errno
+
+    try:
+        return os.stat(path).st_mode
+    except FileNotFoundError:
+        if path.is_symlink():
+            raise ArtifactError(path, f"is a symbolic link to {os.readlink(path)}, which does not exist") from None
+        raise ArtifactError(path, "no such file") from None
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise ArtifactError(path, "is a loop of symbolic links (each points on to the next), not a file") from None
+        raise ArtifactError(path, f"cannot be read: {exc.strerror or exc}") from None
+
+
 def read_artifact(
     path: str | Path,
     stage: str | Iterable[str],
@@ -587,11 +603,10 @@ def read_artifact(
 
     path = Path(path)
     stages = (stage,) if isinstance(stage, str) else tuple(stage)
-    if not path.exists():
-        raise ArtifactError(path, "no such file")
-    if path.is_dir():
+    mode = _input_mode(path)
+    if stat.S_ISDIR(mode):
         raise ArtifactError(path, "is a directory, expected an HDF5 artifact")
-    if not path.is_file():  # opening a FIFO would block
+    if not stat.S_ISREG(mode):  # opening a FIFO would block
         raise ArtifactError(path, "is not a regular file (a device, FIFO or socket), expected an HDF5 artifact")
     try:
         if not h5py.is_hdf5(path):

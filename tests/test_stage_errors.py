@@ -187,3 +187,16 @@ def test_sweep_bad_sample_times_is_a_usage_error(tmp_path):
 def test_target_outside_the_state_bounds(tmp_path):
     _fails(["optimize", LTI, "-o", str(tmp_path / "t.h5"), "--set", "trajectory.x_max=[0.5, inf]"], 2,
            "trajectory.x_final: entry 0 (1.0) violates the state bounds x_min/x_max ([-inf, 0.5])")
+
+
+@pytest.mark.parametrize("kind", ["loop", "dangling"])
+def test_an_artifact_path_that_is_a_broken_symlink_says_what_it_is(lti, tmp_path, kind):
+    link = tmp_path / "l.h5"
+    if kind == "loop":
+        (tmp_path / "other.h5").symlink_to(link)
+        link.symlink_to(tmp_path / "other.h5")
+        needle = "a loop of symbolic links"
+    else:
+        link.symlink_to(tmp_path / "gone.h5")
+        needle = f"a symbolic link to {tmp_path / 'gone.h5'}, which does not exist"
+    _fails(["design", LTI, str(link), "-o", str(tmp_path / "c.h5")], 3, str(link), needle)
