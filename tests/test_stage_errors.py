@@ -200,3 +200,12 @@ def test_an_artifact_path_that_is_a_broken_symlink_says_what_it_is(lti, tmp_path
         link.symlink_to(tmp_path / "gone.h5")
         needle = f"a symbolic link to {tmp_path / 'gone.h5'}, which does not exist"
     _fails(["design", LTI, str(link), "-o", str(tmp_path / "c.h5")], 3, str(link), needle)
+
+
+@pytest.mark.parametrize("keep", ["a_file", "a_file/below"])
+def test_keep_artifacts_that_cannot_be_a_directory_is_refused_before_work(tmp_path, keep):
+    (tmp_path / "a_file").write_text("the user's")
+    where = str(tmp_path / keep)
+    _fails(["sweep", LTI, "--sample-times", "0.2", "--methods", "digital", "--runs", "8",
+            "-o", str(tmp_path / "sweep.h5"), "--keep-artifacts", where], 2, where)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]

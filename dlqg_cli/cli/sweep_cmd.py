@@ -214,6 +214,10 @@ def sweep_command(
     except ConfigError as exc:  # a bad option value is a usage error, reported as typer reports them
         raise typer.BadParameter(exc.message, param_hint=exc.source) from None
     path = sweep_outputs(output, [config])
+    if keep is not None:  # before any work: the first point would fail to write there, late and for every point
+        from ..artifacts import check_output
+
+        check_output(str(keep), [config], kind="directory")
     data, _ = apply_overrides(read_config_document(config), set_ or ())
     from ..sweep import point_config, shard_points
 
