@@ -23,7 +23,7 @@ from .artifacts import _temporary_pattern, check_output, remove_stale_temporarie
 from .errors import ConfigError
 from .interrupt import committing, forget_under
 
-__all__ = ["staged_directory", "swap_in"]
+__all__ = ["staged_directory", "swap_in", "refuse_foreign"]
 
 
 def _foreign_entries(directory: Path, ours: set[str]) -> list[str]:
@@ -36,6 +36,31 @@ def _foreign_entries(directory: Path, ours: set[str]) -> list[str]:
     # leftovers of killed writers inside it are garbage, not the user's
     return [n for n in names if n not in ours and not any(_temporary_pattern(directory / f).fullmatch(n)
                                                           for f in ours)]
+
+
+def refuse_foreign(directory: Path, foreign: list[str], whose: str, why: str) -> None:
+    """The rule of every command that writes into a directory: it never replaces or removes a file
+    there that dlqg did not write. Raise (before any work) when ``foreign`` names some.
+
+    Parameters
+    ----------
+    directory : Path
+    foreign : list of str
+        The entries of ``directory`` the command would lose that are not dlqg's.
+    whose : str
+        What they are, e.g. ``"which `dlqg run` does not write"``.
+    why : str
+        How they would be lost, e.g. ``"the run replaces the whole directory"``.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``directory``, the first such entry and how many more.
+    """
+    if foreign:
+        more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
+        raise ConfigError(f"holds {foreign[0]!r}{more}, {whose}: {why}, so choose "
+                          "another -o or move it away", source=str(directory))
 
 
 @contextmanager
@@ -71,12 +96,8 @@ def staged_directory(outdir: str | Path, ours: Iterable[str], inputs: Iterable[s
             if inside:
                 raise ConfigError(f"holds the input {inp}: replacing the directory would destroy it",
                                   source=str(out))
-        foreign = _foreign_entries(out, ours)
-        if foreign:
-            more = f" and {len(foreign) - 1} more" if len(foreign) > 1 else ""
-            raise ConfigError(
-                f"holds {foreign[0]!r}{more}, which `dlqg run` does not write: the run replaces the whole "
-                "directory, so choose another -o or move it away", source=str(out))
+        refuse_foreign(out, _foreign_entries(out, ours), "which `dlqg run` does not write",
+                       "the run replaces the whole directory")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         remove_stale_temporaries(out)

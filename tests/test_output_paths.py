@@ -154,3 +154,37 @@ def test_inputs_that_are_not_regular_files_are_refused_without_blocking(lti, tmp
         fh.truncate(17 * 2**20)  # sparse: no disk used
     r = runner.invoke(app, ["config", str(big)])
     assert r.exit_code == 2 and "17 MiB, expected a TOML config of at most 16 MiB" in r.stderr, r.output
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "r"
+    r = runner.invoke(app, ["run", LTI, "--runs", "16", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["index.md", "summary.md", "states.png", "open_loop.png"])
+def test_report_refuses_a_directory_holding_a_users_file_of_its_names(run_dir, tmp_path, name):
+    out = tmp_path / "report"
+    out.mkdir()
+    mine = b"# my notes\n" if name.endswith(".md") else (run_dir / "states.png").read_bytes()  # a PNG, not beside a report
+    (out / name).write_bytes(mine)
+    r = runner.invoke(app, ["report", str(run_dir / "simulation.h5"), "-o", str(out)])
+    assert r.exit_code == 2, r.output
+    assert r.stderr.strip() == (f"error: {out}: holds {name!r}, which is not a dlqg report's: the report would "
+                                "replace it, so choose another -o or move it away")
+    assert [p.name for p in out.iterdir()] == [name] and (out / name).read_bytes() == mine
+
+
+@pytest.mark.slow
+def test_report_replaces_a_reports_files_and_writes_beside_a_runs_artifacts(run_dir, tmp_path):
+    out = tmp_path / "r"
+    shutil.copytree(run_dir, out)
+    (out / "notes.txt").write_text("the user's, not of a report's names: kept")
+    for args in (["report", str(out / "simulation.h5"), "-o", str(out)],  # the README's example: a run's directory
+                 ["report", str(out / "simulation.h5"), "-o", str(out)]):  # and a report over its own report
+        r = runner.invoke(app, args)
+        assert r.exit_code == 0, r.output
+    assert (out / "notes.txt").read_text().endswith("kept")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Annotated
 
@@ -63,13 +64,60 @@ def print_summary(rows: list[tuple[str, str]], title: str) -> None:
     stderr_console().print(table)
 
 
+#: How the report's own files begin (index.md; summary.md, which also lists its artifacts' digests).
+_INDEX_TITLE, _SUMMARY_TITLE, _SUMMARY_SOURCES = "# dlqg report", "# Summary", "data sha256 `"
+
+
+def _written_by_a_report(path: Path) -> bool:
+    """Whether ``path`` (index.md, summary.md or a figure's name in the report directory) is a dlqg
+    report's: a markdown file as the report writes it, a PNG beside such a file."""
+    def text(p: Path) -> str:
+        try:
+            with open(p, encoding="utf-8", errors="replace") as f:
+                return f.read(1 << 20)
+        except OSError:
+            return ""
+
+    def index(p: Path) -> bool:
+        return text(p).startswith(_INDEX_TITLE + "\n")
+
+    def summary(p: Path) -> bool:
+        t = text(p)
+        return t.startswith(_SUMMARY_TITLE + "\n") and _SUMMARY_SOURCES in t
+
+    if path.name == "index.md":
+        return index(path)
+    if path.name == "summary.md":
+        return summary(path)
+    try:
+        with open(path, "rb") as f:
+            png = f.read(8) == b"\x89PNG\r\n\x1a\n"
+    except OSError:
+        return False
+    return png and (index(path.parent / "index.md") or summary(path.parent / "summary.md"))
+
+
+def _check_replaceable(output: Path) -> None:
+    """Refuse (before any work) a report directory holding a file of the report's names that is not a
+    report's: the report would overwrite it (or, a figure this report does not draw, remove it)."""
+    from ..report.figures import FIGURE_NAMES
+    from ..rundir import refuse_foreign
+
+    if not output.is_dir():
+        return
+    names = ["index.md", "summary.md", *FIGURE_NAMES]
+    foreign = [n for n in names if os.path.lexists(output / n) and not _written_by_a_report(output / n)]
+    refuse_foreign(output, foreign, "which is not a dlqg report's", "the report would replace it")
+
+
 @command(app, "report")
 def report_command(
     artifacts: Annotated[list[Path], typer.Argument(
         metavar="ARTIFACT...",
         help="A closed-loop simulation artifact, optionally an open-loop one, the design and the trajectory.",
         show_default=False)],
-    output: Annotated[Path, typer.Option("-o", "--output", help="Directory for the figures and tables.")] = Path(
+    output: Annotated[Path, typer.Option("-o", "--output", help="Directory for the figures and tables (other files in it are kept; one of "
+                                                     "the report's names that is not a report's is refused).")] = Path(
         "results/report"),
     json_: JsonOpt = False,
 ) -> None:
@@ -84,6 +132,7 @@ def report_command(
 
     from ..report import write_report
 
+    _check_replaceable(output)
     rep = write_report(artifacts, output, worker=take_early_worker())
     print_summary(rep.rows, f"dlqg report -> {rep.directory}")
     emit({"index": rep.index, "summary": rep.summary} | {f.path.stem: f.path for f in rep.figures}, json_)
