@@ -47,7 +47,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import __version__
 from .errors import ArtifactError, ConfigError
-from .interrupt import committing
+from .interrupt import committing, forget
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -57,6 +57,8 @@ __all__ = [
     "sha256_file",
     "data_digest",
     "atomic_path",
+    "atomic_paths",
+    "artifact_bytes",
     "write_text_atomic",
     "check_output",
     "temporary_name",
@@ -209,8 +211,29 @@ def _decode_attr(value: Any) -> Any:
     return value
 
 
-def write_artifact(
-    path: str | Path,
+def write_artifact(path: str | Path, stage: str, data: Mapping[str, ArrayLike], **kw: Any) -> Path:
+    """Write an artifact atomically (the parameters are those of :func:`artifact_bytes`).
+
+    Returns
+    -------
+    Path
+        The path written.
+
+    Raises
+    ------
+    NumericalError
+        A dataset or attribute the stage's schema wants finite is not: nothing is written.
+    ConfigError
+        The file cannot be written (a full disk, the file size limit): the old one is kept.
+    """
+    path = Path(path)
+    image = artifact_bytes(stage, data, **kw)
+    with atomic_path(path) as tmp, open(tmp, "wb") as out:
+        out.write(image)
+    return path
+
+
+def artifact_bytes(
     stage: str,
     data: Mapping[str, ArrayLike],
     *,
@@ -222,12 +245,10 @@ def write_artifact(
     dims: tuple[int, int, int] | None = None,
     descriptions: Mapping[str, str] | None = None,
 ) -> Path:
-    """Write an artifact atomically.
+    """An artifact's file, as bytes: built in memory, written by the caller.
 
     Parameters
     ----------
-    path : str or Path
-        Target file; its directory is created if needed.
     stage : str
         The stage name stored as ``dlqg_stage``.
     data : mapping of str to array_like
@@ -250,18 +271,17 @@ def write_artifact(
 
     Returns
     -------
-    Path
-        The path written.
+    bytes
+        The HDF5 file.
 
     Raises
     ------
     NumericalError
         A dataset or attribute the stage's schema wants finite is not
-        (:func:`~dlqg_cli.schema.check_finite_output`): nothing is written.
+        (:func:`~dlqg_cli.schema.check_finite_output`).
     """
     import h5py
 
-    path = Path(path)
     attrs = dict(attrs or {})
     clash = _RESERVED & attrs.keys()
     if clash:
@@ -269,7 +289,7 @@ def write_artifact(
     from .schema import check_finite_output
 
     check_finite_output(stage, data, attrs)
-    # Built in memory and written as plain bytes: HDF5 failing to write (a full disk, EFBIG under `ulimit -f`)
+    # Built in memory, to be written as plain bytes: HDF5 failing to write (a full disk, EFBIG under `ulimit -f`)
     # leaves its objects undisposable, and the interpreter crashes at exit; a failed os.write is one OSError.
     image = io.BytesIO()
     with h5py.File(image, "w") as f:
@@ -299,9 +319,7 @@ def write_artifact(
                 ds.attrs["units"] = units[name]
             if descriptions and descriptions.get(name):
                 ds.attrs["description"] = descriptions[name]
-    with atomic_path(path) as tmp, open(tmp, "wb") as out:
-        out.write(image.getbuffer())
-    return path
+    return image.getvalue()
 
 
 @contextmanager
@@ -339,6 +357,60 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+@contextmanager
+def atomic_paths(paths: Sequence[str | Path], *, final: bool = False) -> Iterator[list[Path]]:
+    """Yield a temporary beside each of ``paths``; rename them into place together on success.
+
+    The outputs of one command are replaced together or not at all: the
+    renames are one commit (:func:`dlqg_cli.interrupt.committing`), not begun
+    after a Ctrl-C or SIGTERM and not interrupted between two of them;
+    ``final`` says these are the command's last outputs (a signal during the
+    commit is then deferred, not raised). A temporary the caller removed
+    removes its target instead: an output of the last run that this one
+    does not make (the sweep of no point draws no figure).
+    On any exception every temporary is removed and the targets are left as
+    they were; failing to write is a :class:`ConfigError` naming the target.
+    """
+    paths = [Path(p) for p in paths]
+    tmps: list[Path] = []
+    try:
+        for path in paths:
+            check_output(path)
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                remove_stale_temporaries(path)
+                tmp, fd = _create_temporary(path)
+            except OSError as exc:
+                raise ConfigError(f"cannot write here: {exc.strerror or exc}", source=str(path)) from None
+            os.close(fd)
+            tmps.append(tmp)
+        shown = paths[0]
+        try:
+            yield list(tmps)
+            for path, tmp in zip(paths, tmps):
+                shown = path
+                if tmp.exists():
+                    fd = os.open(tmp, os.O_RDWR)
+                    try:
+                        os.fsync(fd)
+                    finally:
+                        os.close(fd)
+            with committing(*paths, final=final):
+                for path, tmp in zip(paths, tmps):
+                    if tmp.exists():
+                        os.replace(tmp, path)
+                    else:
+                        path.unlink(missing_ok=True)
+            for directory in {p.parent for p in paths}:
+                _fsync_directory(directory)
+        except OSError as exc:
+            raise ConfigError(_write_failure(exc), source=_recorded_path(shown)) from None
+    finally:
+        for tmp in tmps:
+            tmp.unlink(missing_ok=True)
+        forget(*tmps)  # written into by atomic_path (a figure), but only the targets are outputs
 
 
 def _write_failure(exc: OSError) -> str:

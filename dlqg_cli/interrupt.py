@@ -22,7 +22,7 @@ import threading
 from contextlib import contextmanager
 from typing import Any, Iterator
 
-__all__ = ["handling", "pending", "check", "committing", "committed", "late", "forget_under", "deferred_after_commit"]
+__all__ = ["handling", "pending", "check", "committing", "committed", "late", "forget", "forget_under", "deferred_after_commit"]
 
 #: The signals handled: Ctrl-C and a polite kill (``timeout``, systemd, a CI cancel).
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -99,6 +99,12 @@ def forget_under(directory: Any) -> None:
     """Drop the commits into ``directory`` from :func:`committed` (a staged directory that was removed)."""
     prefix = str(directory).rstrip("/") + "/"
     _record.committed = [c for c in _record.committed if not c.startswith(prefix)]
+
+
+def forget(*paths: Any) -> None:
+    """Drop ``paths`` from :func:`committed` (temporaries that a later commit renamed or removed)."""
+    gone = {str(p) for p in paths}
+    _record.committed = [c for c in _record.committed if c not in gone]
 
 
 def check() -> None:

@@ -213,3 +213,65 @@ def test_a_swallowed_signal_in_a_real_process_exits_128_plus_it(chain, tmp_path,
     assert r.returncode == code, r.stderr
     assert r.stderr.strip().splitlines()[-1] == "error: interrupted"
     assert _tree(d) == before
+
+
+# The outputs of one command are replaced together or not at all, and the exit code says which.
+
+SWEEP_FAST = ["--sample-times", "0.2,0.25", "--runs", "16", "--methods", "digital"]
+
+
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory):
+    d = tmp_path_factory.mktemp("shards")
+    for i in (1, 2):
+        r = runner.invoke(app, ["sweep", LTI, *SWEEP_FAST, "--shard", f"{i}/2", "-o", str(d / f"s{i}.h5")])
+        assert r.exit_code == 0, r.output
+    return [d / "s1.h5", d / "s2.h5"]
+
+
+def _previous_sweep(d: Path, shards) -> dict[str, bytes]:
+    """An earlier sweep's three outputs in ``d`` (of another grid: shard 1 alone)."""
+    from dlqg_cli.sweep.output import TABLE_TITLE
+
+    (d / "sweep.h5").write_bytes(shards[0].read_bytes())
+    (d / "sweep.md").write_text(f"{TABLE_TITLE} of an earlier sweep\n")
+    (d / "sweep.png").write_bytes(b"\x89PNG\r\n\x1a\n an earlier sweep's figure")
+    return _files(d)
+
+
+def test_an_interrupted_sweep_merge_replaces_none_of_its_outputs(shards, tmp_path, monkeypatch):
+    import dlqg_cli.sweep.output as output
+
+    before = _previous_sweep(tmp_path, shards)
+    real = output._figure
+
+    def interrupted(*args, **kw):  # the artifact and the table are written by now, the figure not yet
+        signal.raise_signal(signal.SIGINT)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(output, "_figure", interrupted)
+    r = runner.invoke(app, ["sweep-merge", *map(str, shards), "-o", str(tmp_path / "sweep.h5")])
+    assert r.exit_code == 130, r.output
+    assert r.stderr.strip().splitlines()[-1] == "error: interrupted"
+    assert _files(tmp_path) == before  # all three the earlier sweep's, and no temporary
+
+
+@pytest.mark.parametrize("command", ["sweep-merge", "sweep"])
+def test_a_signal_after_the_outputs_are_in_place_lets_the_command_finish(shards, tmp_path, monkeypatch, command):
+    import dlqg_cli.sweep as sweep
+
+    before = _previous_sweep(tmp_path, shards)
+    real = sweep.summary_lines
+
+    def interrupted(*args, **kw):  # printing the summary: the three outputs are in place
+        signal.raise_signal(signal.SIGINT)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(sweep, "summary_lines", interrupted)
+    args = ([*map(str, shards)] if command == "sweep-merge" else [LTI, *SWEEP_FAST, "--shard", "1/2"])
+    r = runner.invoke(app, [command, *args, "-o", str(tmp_path / "sweep.h5")])
+    assert r.exit_code == 0, r.output
+    assert "warning: interrupted after every output was written: they are complete" in r.stderr
+    assert r.stdout.split() == [str(tmp_path / f"sweep.{e}") for e in ("h5", "md", "png")]
+    after = _files(tmp_path)
+    assert all(after[name] != before[name] for name in before)  # all three new

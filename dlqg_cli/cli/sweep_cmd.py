@@ -114,7 +114,8 @@ def finish_sweep(table: Any, output: Path, ctx: typer.Context, json_: bool, what
     from ..sweep import summary_lines, table_header, table_rows, write_sweep
     from ._common import stderr_console
 
-    paths = write_sweep(table, output, command=command_line(ctx))
+    # the three outputs in one commit, the command's last: a signal after it lets the command finish, exit 0
+    paths = write_sweep(table, output, command=command_line(ctx), final=True)
     if written is not None:
         written()
     rich_table = Table(title=what, title_justify="left")
@@ -260,7 +261,7 @@ def sweep_command(
 
     try:
         finish_sweep(table, path, ctx, json_, what, written=written)
-    except KeyboardInterrupt:  # while writing (atomically: nothing half-written); the checkpoint has it all
+    except KeyboardInterrupt:  # before its outputs were replaced (together, or not at all); the checkpoint has it all
         _interrupted(path, f"all {reporter.total}", finishing=True)
 
 
@@ -271,8 +272,8 @@ def _interrupted(path: Path, how_many: str, finishing: bool = False) -> None:
     if checkpoint_dir(path).exists():
         typer.echo(f"error: interrupted; {how_many} (point, method) results are kept in {checkpoint_dir(path)}: "
                    "rerun with --resume to finish", err=True)
-    elif finishing:  # the artifact was written (its checkpoint removed) when the signal came
-        typer.echo(f"error: interrupted after {path} was written", err=True)
+    elif finishing:  # before the commit of the three outputs, which were all left as they were
+        typer.echo(f"error: interrupted; {path} and the table and figure beside it were not replaced", err=True)
     else:
         typer.echo("error: interrupted before any (point, method) finished; nothing to resume", err=True)
     from ..interrupt import pending

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..artifacts import Artifact, data_digest, write_artifact, write_text_atomic
+from ..artifacts import Artifact, artifact_bytes, atomic_paths, data_digest
 from ..errors import ArtifactError
 from .grid import Grid, toml_value
 from .tasks import MethodResult
@@ -91,8 +91,18 @@ def _grid_column(values: list[Any]) -> np.ndarray:
     return np.array([toml_value(v) for v in values], dtype=str)
 
 
-def write_sweep(table: SweepTable, output: str | Path, *, command: str = "", figure: bool = True) -> dict[str, Path]:
-    """Write ``output`` (the artifact), ``<stem>.md`` and ``<stem>.png`` beside it."""
+def write_sweep(table: SweepTable, output: str | Path, *, command: str = "", figure: bool = True,
+                final: bool = False) -> dict[str, Path]:
+    """Write ``output`` (the artifact), ``<stem>.md`` and ``<stem>.png`` beside it, together.
+
+    The three are built under temporary names and renamed into place in one
+    commit (:func:`~dlqg_cli.artifacts.atomic_paths`): an interrupt or a
+    failure before it leaves the previous three, after it all three are new.
+    A sweep of no points removes the previous figure; ``figure=False`` leaves
+    the .png alone.
+    ``final``: these are the command's last outputs (a signal during the
+    commit is deferred).
+    """
     output = Path(output)
     rows = table.rows()
     grab = lambda attr, dtype=float: np.array([[getattr(r, attr) for r in row] for row in rows],  # noqa: E731
@@ -115,13 +125,20 @@ def write_sweep(table: SweepTable, output: str | Path, *, command: str = "", fig
     datasets_sha256, attributes_sha256 = digests(data, attrs | {"config_toml": table.config_toml,
                                                                 "dlqg_version": __version__})
     attrs |= {"datasets_sha256": datasets_sha256, "attributes_sha256": attributes_sha256}
-    h5 = write_artifact(output, "sweep", data, attrs=attrs, units={k: v for k, v in units.items() if k in data},
-                        config_toml=table.config_toml, command=command)
-    md = output.with_suffix(".md")
-    write_text_atomic(md, markdown(table))
-    written = {"sweep": h5, "table": md}
-    if figure and table.points:  # (a shard of more shards than points has none)
-        written["figure"] = _figure(table, output.with_suffix(".png"))
+    image = artifact_bytes("sweep", data, attrs=attrs, units={k: v for k, v in units.items() if k in data},
+                           config_toml=table.config_toml, command=command)
+    md, png = output.with_suffix(".md"), output.with_suffix(".png")
+    drawn = figure and bool(table.points)  # (a shard of more shards than points has none)
+    with atomic_paths([output, md, png] if figure else [output, md], final=final) as tmps:
+        tmps[0].write_bytes(image)
+        tmps[1].write_text(markdown(table))
+        if drawn:
+            _figure(table, tmps[2])
+        elif figure:
+            tmps[2].unlink()  # the previous sweep's figure is not this one's
+    written = {"sweep": output, "table": md}
+    if drawn:
+        written["figure"] = png
     return written
 
 
