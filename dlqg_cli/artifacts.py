@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextvars
 import datetime as _dt
 import hashlib
+import io
 import json
 import os
 import re
@@ -50,6 +51,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from . import __version__
 from .errors import ArtifactError, ConfigError
+from .interrupt import committing, forget
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -59,6 +61,8 @@ __all__ = [
     "sha256_file",
     "data_digest",
     "atomic_path",
+    "atomic_paths",
+    "artifact_bytes",
     "write_text_atomic",
     "check_output",
     "temporary_name",
@@ -220,8 +224,29 @@ def _decode_attr(value: Any) -> Any:
     return value
 
 
-def write_artifact(
-    path: str | Path,
+def write_artifact(path: str | Path, stage: str, data: Mapping[str, ArrayLike], **kw: Any) -> Path:
+    """Write an artifact atomically (the parameters are those of :func:`artifact_bytes`).
+
+    Returns
+    -------
+    Path
+        The path written.
+
+    Raises
+    ------
+    NumericalError
+        A dataset or attribute the stage's schema wants finite is not: nothing is written.
+    ConfigError
+        The file cannot be written (a full disk, the file size limit): the old one is kept.
+    """
+    path = Path(path)
+    image = artifact_bytes(stage, data, **kw)
+    with atomic_path(path) as tmp, open(tmp, "wb") as out:
+        out.write(image)
+    return path
+
+
+def artifact_bytes(
     stage: str,
     data: Mapping[str, ArrayLike],
     *,
@@ -233,12 +258,10 @@ def write_artifact(
     dims: tuple[int, int, int] | None = None,
     descriptions: Mapping[str, str] | None = None,
 ) -> Path:
-    """Write an artifact atomically.
+    """An artifact's file, as bytes: built in memory, written by the caller.
 
     Parameters
     ----------
-    path : str or Path
-        Target file; its directory is created if needed.
     stage : str
         The stage name stored as ``dlqg_stage``.
     data : mapping of str to array_like
@@ -264,18 +287,17 @@ def write_artifact(
 
     Returns
     -------
-    Path
-        The path written.
+    bytes
+        The HDF5 file.
 
     Raises
     ------
     NumericalError
         A dataset or attribute the stage's schema wants finite is not
-        (:func:`~dlqg_cli.schema.check_finite_output`): nothing is written.
+        (:func:`~dlqg_cli.schema.check_finite_output`).
     """
     import h5py
 
-    path = Path(path)
     attrs = dict(attrs or {})
     clash = _RESERVED & attrs.keys()
     if clash:
@@ -283,7 +305,10 @@ def write_artifact(
     from .schema import check_finite_output
 
     check_finite_output(stage, data, attrs)
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+    # Built in memory, to be written as plain bytes: HDF5 failing to write (a full disk, EFBIG under `ulimit -f`)
+    # leaves its objects undisposable, and the interpreter crashes at exit; a failed os.write is one OSError.
+    image = io.BytesIO()
+    with h5py.File(image, "w") as f:
         f.attrs["dlqg_stage"] = stage
         f.attrs["schema_version"] = SCHEMA_VERSION
         f.attrs["dlqg_version"] = __version__
@@ -312,7 +337,7 @@ def write_artifact(
             if descriptions and descriptions.get(name):
                 ds.attrs["description"] = descriptions[name]
         _attach_dimensions(f, stage, attrs)
-    return path
+    return image.getvalue()
 
 
 def _attach_dimensions(f: Any, stage: str, attrs: Mapping[str, Any]) -> None:
@@ -441,14 +466,79 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
             os.fsync(fd)
         finally:
             os.close(fd)
-        os.replace(tmp, path)
+        with committing(path):  # not after a Ctrl-C, even one the code it landed in swallowed
+            os.replace(tmp, path)
         _fsync_directory(path.parent)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
-        raise ConfigError(f"cannot write: {exc}", source=str(path)) from None
+        raise ConfigError(_write_failure(exc), source=_recorded_path(path)) from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+@contextmanager
+def atomic_paths(paths: Sequence[str | Path], *, final: bool = False) -> Iterator[list[Path]]:
+    """Yield a temporary beside each of ``paths``; rename them into place together on success.
+
+    The outputs of one command are replaced together or not at all: the
+    renames are one commit (:func:`dlqg_cli.interrupt.committing`), not begun
+    after a Ctrl-C or SIGTERM and not interrupted between two of them;
+    ``final`` says these are the command's last outputs (a signal during the
+    commit is then deferred, not raised). A temporary the caller removed
+    removes its target instead: an output of the last run that this one
+    does not make (the sweep of no point draws no figure).
+    On any exception every temporary is removed and the targets are left as
+    they were; failing to write is a :class:`ConfigError` naming the target.
+    """
+    paths = [Path(p) for p in paths]
+    tmps: list[Path] = []
+    try:
+        for path in paths:
+            check_output(path)
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                remove_stale_temporaries(path)
+                tmp, fd = _create_temporary(path)
+            except OSError as exc:
+                raise ConfigError(f"cannot write here: {exc.strerror or exc}", source=str(path)) from None
+            os.close(fd)
+            tmps.append(tmp)
+        shown = paths[0]
+        try:
+            yield list(tmps)
+            for path, tmp in zip(paths, tmps):
+                shown = path
+                if tmp.exists():
+                    fd = os.open(tmp, os.O_RDWR)
+                    try:
+                        os.fsync(fd)
+                    finally:
+                        os.close(fd)
+            with committing(*paths, final=final):
+                for path, tmp in zip(paths, tmps):
+                    if tmp.exists():
+                        os.replace(tmp, path)
+                    else:
+                        path.unlink(missing_ok=True)
+            for directory in {p.parent for p in paths}:
+                _fsync_directory(directory)
+        except OSError as exc:
+            raise ConfigError(_write_failure(exc), source=_recorded_path(shown)) from None
+    finally:
+        for tmp in tmps:
+            tmp.unlink(missing_ok=True)
+        forget(*tmps)  # written into by atomic_path (a figure), but only the targets are outputs
+
+
+def _write_failure(exc: OSError) -> str:
+    """One line for a failed write: what the system said, and that nothing was replaced."""
+    import errno
+
+    what = exc.strerror or str(exc)
+    if exc.errno == errno.EFBIG:
+        what += " (the file size limit, `ulimit -f`)"
+    return f"cannot write: {what}; nothing was replaced"
 
 
 def temporary_name(path: str | Path, pid: int | None = None) -> str:
@@ -662,6 +752,22 @@ def _stage_help(stage: str) -> str:
     return f"'{stage}' (made by `dlqg {stage}`)"
 
 
+def _input_mode(path: Path) -> int:
+    """The file type of an input, through symlinks; an error naming what is wrong if there is none."""
+    import errno
+
+    try:
+        return os.stat(path).st_mode
+    except FileNotFoundError:
+        if path.is_symlink():
+            raise ArtifactError(path, f"is a symbolic link to {os.readlink(path)}, which does not exist") from None
+        raise ArtifactError(path, "no such file") from None
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise ArtifactError(path, "is a loop of symbolic links (each points on to the next), not a file") from None
+        raise ArtifactError(path, f"cannot be read: {exc.strerror or exc}") from None
+
+
 def read_artifact(
     path: str | Path,
     stage: str | Iterable[str],
@@ -687,11 +793,10 @@ def read_artifact(
 
     path = Path(path)
     stages = (stage,) if isinstance(stage, str) else tuple(stage)
-    if not path.exists():
-        raise ArtifactError(path, "no such file")
-    if path.is_dir():
+    mode = _input_mode(path)
+    if stat.S_ISDIR(mode):
         raise ArtifactError(path, "is a directory, expected an HDF5 artifact")
-    if not path.is_file():  # opening a FIFO would block
+    if not stat.S_ISREG(mode):  # opening a FIFO would block
         raise ArtifactError(path, "is not a regular file (a device, FIFO or socket), expected an HDF5 artifact")
     try:
         if not h5py.is_hdf5(path):

@@ -9,9 +9,12 @@ form.
 
 from __future__ import annotations
 
+import errno
+import os
+import signal
 import sys
 import traceback
-from typing import Annotated, Optional
+from typing import Annotated, Callable, Optional
 
 import typer
 
@@ -69,6 +72,7 @@ def main() -> None:
     """
     from ..bytecode import ensure_compiled
 
+    _open_standard_streams()
     ensure_compiled()  # a no-op unless PYTHONDONTWRITEBYTECODE left dlqg's modules uncompiled
     state.argv = sys.argv[1:]
     # The report's figure process is forked here, before typer parses (its help option alone imports pydantic)
@@ -77,11 +81,79 @@ def main() -> None:
     # subcommand (the app's own options take no value).
     if next((a for a in state.argv if not a.startswith("-")), None) in ("report", "run"):
         report_cmd.start_early(state.argv)
+    from ..interrupt import handling, pending
+
+    with handling():  # SIGINT and SIGTERM from here to the exit code (the commands' own use is this one)
+        code = _written_out(_run_app)
+        sig = pending()
+        if sig is not None and code != 128 + sig:  # landed outside a command (parsing) and was swallowed there
+            _say("error: interrupted")
+            code = 128 + sig
+    # the exit code is decided: a signal during the interpreter's shutdown must not turn it into a death by signal
+    for s in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(s) is not signal.SIG_IGN:
+            signal.signal(s, signal.SIG_IGN)
+    sys.exit(code)
+
+
+def _open_standard_streams() -> None:
+    """A standard stream closed at start (``>&-``, ``2>&-``) is opened on /dev/null: what dlqg would
+    print there is discarded, as the user asked, and no file this process opens gets its number
+    (where a library's stray write to fd 1 or 2 would land in an artifact)."""
+    for fd in (0, 1, 2):
+        try:
+            os.fstat(fd)
+        except OSError:
+            null = os.open(os.devnull, os.O_RDWR)
+            if null != fd:
+                os.dup2(null, fd)
+                os.close(null)
+    if sys.stdout is None:
+        sys.stdout = open(1, "w", closefd=False)
+    if sys.stderr is None:
+        sys.stderr = open(2, "w", closefd=False)
+
+
+def _say(line: str) -> None:
+    """One line on stderr, if stderr still takes it."""
+    try:
+        typer.echo(line, err=True)
+    except OSError:
+        pass
+
+
+def _written_out(run: Callable[[], int]) -> int:
+    """``run()``'s exit code, with stdout and stderr flushed (see :func:`._common.stream_failure`)."""
+    from ._common import is_stream_error, stream_failure
+
+    try:
+        try:
+            code = run()
+        except SystemExit:  # typer's own reaction to a closed pipe (in --help): wrap stdout, exit 1
+            if type(sys.stdout).__name__ != "PacifyFlushWrapper":
+                raise
+            sys.stdout, sys.stderr = (getattr(s, "wrapped", s) for s in (sys.stdout, sys.stderr))
+            return stream_failure(BrokenPipeError(errno.EPIPE, os.strerror(errno.EPIPE)))
+        sys.stdout.flush()
+        sys.stderr.flush()
+        return code
+    except OSError as exc:
+        if not is_stream_error(exc):
+            raise
+        return stream_failure(exc)
+
+
+def _run_app() -> int:
+    from ..interrupt import pending
+
     try:
         code = app(prog_name="dlqg", standalone_mode=False)
     except typer.Abort:
         typer.echo("error: aborted", err=True)
         code = 130
+    except KeyboardInterrupt:  # outside a command: while typer parsed the command line
+        typer.echo("error: interrupted", err=True)
+        code = 128 + int(pending() or signal.SIGINT)
     except DlqgError as exc:  # only with --debug: the command layer re-raised it for the traceback
         traceback.print_exc()
         code = exc.exit_code
@@ -89,8 +161,8 @@ def main() -> None:
         message = exc.format_message() if hasattr(exc, "format_message") else str(exc)
         if type(exc).__name__ == "NoArgsIsHelpError":  # plain `dlqg`: the help, not an error
             typer.echo(message)
-            sys.exit(0)
+            return 0
         where = getattr(getattr(exc, "ctx", None), "command_path", "dlqg")
         typer.echo(f"error: {' '.join(message.split())} (see `{where} --help`)", err=True)
         code = getattr(exc, "exit_code", 2)
-    sys.exit(code if isinstance(code, int) else 0)
+    return code if isinstance(code, int) else 0

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import signal
 import sys
-from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
-from typing import Annotated, Any, Iterator, Optional
+from typing import Annotated, Any, Optional
 
 import typer
 
@@ -119,7 +118,8 @@ def finish_sweep(table: Any, output: Path, ctx: typer.Context, json_: bool, what
     from ..sweep import summary_lines, table_header, table_rows, write_sweep
     from ._common import print_table
 
-    paths = write_sweep(table, output, command=command_line(ctx))
+    # the three outputs in one commit, the command's last: a signal after it lets the command finish, exit 0
+    paths = write_sweep(table, output, command=command_line(ctx), final=True)
     if written is not None:
         written()
     rich_table = Table(title=what, title_justify="left")
@@ -221,6 +221,10 @@ def sweep_command(
     except ConfigError as exc:  # a bad option value is a usage error, reported as typer reports them
         raise typer.BadParameter(exc.message, param_hint=exc.source) from None
     path = sweep_outputs(output, [config])
+    if keep is not None:  # before any work: the first point would fail to write there, late and for every point
+        from ..artifacts import check_output
+
+        check_output(str(keep), [config], kind="directory")
     data, _ = apply_overrides(read_config_document(config), set_ or ())
     from ..sweep import point_config, shard_points
 
@@ -241,10 +245,10 @@ def sweep_command(
         return
     reporter = _Reporter(the_grid, npoints, scheduler)
     try:
-        with _terminate_as_interrupt():
-            table = sweep(spec, path, shard=the_shard, jobs=jobs, scheduler=scheduler, resume=resume,
-                          on_result=reporter.result, on_point=reporter.point, on_start=reporter.start,
-                          on_cap=reporter.cap)
+        # SIGTERM (a CI runner cancelling the job) stops it as Ctrl-C does: `command` handles both
+        table = sweep(spec, path, shard=the_shard, jobs=jobs, scheduler=scheduler, resume=resume,
+                      on_result=reporter.result, on_point=reporter.point, on_start=reporter.start,
+                      on_cap=reporter.cap)
     except KeyboardInterrupt:
         reporter.close()
         _interrupted(path, f"{reporter.done} of {reporter.total}")
@@ -264,32 +268,8 @@ def sweep_command(
 
     try:
         finish_sweep(table, path, ctx, json_, what, written=written)
-    except KeyboardInterrupt:  # while writing (atomically: nothing half-written); the checkpoint has it all
+    except KeyboardInterrupt:  # before its outputs were replaced (together, or not at all); the checkpoint has it all
         _interrupted(path, f"all {reporter.total}", finishing=True)
-
-
-#: The signal that stopped the sweep, for the exit code (128 + its number, as a shell reports it).
-_stopped_by = {"signal": signal.SIGINT}
-
-
-@contextmanager
-def _terminate_as_interrupt() -> Iterator[None]:
-    """SIGTERM (a CI runner cancelling or timing out the job) stops the sweep as Ctrl-C does:
-    workers stopped, finished results kept, one line, exit 143 instead of a silent death."""
-    def handler(signum: int, frame: Any) -> None:
-        _stopped_by["signal"] = signal.Signals(signum)
-        raise KeyboardInterrupt
-
-    _stopped_by["signal"] = signal.SIGINT
-    try:
-        previous = signal.signal(signal.SIGTERM, handler)
-    except ValueError:  # not the main thread (an embedding program): leave its signals alone
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def _interrupted(path: Path, how_many: str, finishing: bool = False) -> None:
@@ -299,8 +279,10 @@ def _interrupted(path: Path, how_many: str, finishing: bool = False) -> None:
     if checkpoint_dir(path).exists():
         typer.echo(f"error: interrupted; {how_many} (point, method) results are kept in {checkpoint_dir(path)}: "
                    "rerun with --resume to finish", err=True)
-    elif finishing:  # the artifact was written (its checkpoint removed) when the signal came
-        typer.echo(f"error: interrupted after {path} was written", err=True)
+    elif finishing:  # before the commit of the three outputs, which were all left as they were
+        typer.echo(f"error: interrupted; {path} and the table and figure beside it were not replaced", err=True)
     else:
         typer.echo("error: interrupted before any (point, method) finished; nothing to resume", err=True)
-    raise typer.Exit(128 + int(_stopped_by["signal"]))
+    from ..interrupt import pending
+
+    raise typer.Exit(128 + int(pending() or signal.SIGINT))
