@@ -18,11 +18,13 @@ def test_help_lists_the_subcommands_in_pipeline_order():
     assert result.exit_code == 0
     lines = result.output.split("Commands:")[1].splitlines()
     names = [line.split()[0] for line in lines if line.startswith("  ") and not line.startswith("   ")]
-    assert names == ["optimize", "linearize", "design", "simulate", "export", "report", "run", "sweep", "sweep-merge", "config"]
+    assert names == ["optimize", "linearize", "analyze", "design", "simulate", "export", "report", "run", "sweep",
+                     "sweep-merge", "config"]
 
 
 def test_every_subcommand_help_has_an_example():
-    for name in ("optimize", "linearize", "design", "simulate", "report", "run", "sweep", "sweep-merge", "config"):
+    for name in ("optimize", "linearize", "analyze", "design", "simulate", "report", "run", "sweep", "sweep-merge",
+                 "config"):
         result = runner.invoke(app, [name, "--help"])
         assert result.exit_code == 0 and "Example" in result.output, name
 
