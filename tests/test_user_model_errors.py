@@ -22,7 +22,7 @@ MODULE = textwrap.dedent('''
     import numpy as np
     from dlqg_cli.models import PlantModel
 
-    FAIL_IN_SIMULATE = False
+    FAIL_IN_SIMULATE = None  # an exception to raise from f for a batch of Monte-Carlo runs
 
     class Cart(PlantModel):
         """A unit mass pushed by a force; ``mode`` picks the defect."""
@@ -34,6 +34,8 @@ MODULE = textwrap.dedent('''
 
         def __init__(self, mode="ok"):
             self.mode = mode
+            if mode == "exit_in_factory":
+                raise SystemExit(0)
             if mode == "shadow":
                 self.g = 9.81  # an attribute named like the method
 
@@ -46,9 +48,12 @@ MODULE = textwrap.dedent('''
                 return np.array([x[..., 1].sum(), u[..., 0].sum()])
             if self.mode == "raise_far" and np.any(np.abs(np.real(x[..., 0])) > 0.3):
                 raise RuntimeError("lookup table ends at x1 = 0.3")
-            if FAIL_IN_SIMULATE and np.ndim(x) >= 2 and np.shape(x)[0] >= 64:
-                raise ZeroDivisionError("friction table is empty")
-            return np.stack(np.broadcast_arrays(x[..., 1], u[..., 0]), axis=-1)
+            if self.mode == "exit":
+                raise SystemExit(0)
+            if FAIL_IN_SIMULATE is not None and np.ndim(x) >= 2 and np.shape(x)[0] >= 64:
+                raise FAIL_IN_SIMULATE
+            dx = np.stack(np.broadcast_arrays(x[..., 1], u[..., 0]), axis=-1)
+            return dx.tolist() if self.mode == "list" else dx
 
         def g(self, x, t):
             return np.asarray(x)[..., :1]
@@ -98,9 +103,25 @@ def test_a_model_that_raises_in_simulate(user, tmp_path):
                  ["linearize", cfg, str(tmp_path / "t.h5"), "-o", str(tmp_path / "l.h5")],
                  ["design", cfg, str(tmp_path / "l.h5"), "-o", str(tmp_path / "c.h5")]):
         assert runner.invoke(app, args).exit_code == 0
-    sys.modules[name].FAIL_IN_SIMULATE = True
+    for exc, needle in ((ZeroDivisionError("friction table is empty"), "ZeroDivisionError: friction table is empty"),
+                        (SystemExit(0), "SystemExit: 0"),
+                        (SystemExit("table missing"), "SystemExit: table missing")):
+        sys.modules[name].FAIL_IN_SIMULATE = exc
+        r = runner.invoke(app, ["simulate", cfg, str(tmp_path / "c.h5"), "-o", str(tmp_path / "s.h5"), "--runs", "64"])
+        _one_line(r, 1, f"the model {name}:cart raised in f(x, u, t) (shape (64, 2)", needle)
+        assert not (tmp_path / "s.h5").exists()
+    # Ctrl-C inside the model is still Ctrl-C, not the model's error
+    sys.modules[name].FAIL_IN_SIMULATE = KeyboardInterrupt()
     r = runner.invoke(app, ["simulate", cfg, str(tmp_path / "c.h5"), "-o", str(tmp_path / "s.h5"), "--runs", "64"])
-    _one_line(r, 1, f"the model {name}:cart raised in f(x, u, t)", "ZeroDivisionError: friction table is empty")
+    assert r.exit_code == 130 and r.stderr.strip() == "error: interrupted", r.output
+
+
+@pytest.mark.parametrize("mode", ["exit", "exit_in_factory"])
+def test_a_model_that_calls_sys_exit_at_load_is_an_error(user, tmp_path, mode):
+    config, name = user
+    r = runner.invoke(app, ["optimize", str(config(mode)), "-o", str(tmp_path / "t.h5")])
+    _one_line(r, 2, f"{name}:cart", "SystemExit: 0")
+    assert not (tmp_path / "t.h5").exists()
 
 
 @pytest.mark.parametrize("mode, needles", [
@@ -109,6 +130,7 @@ def test_a_model_that_raises_in_simulate(user, tmp_path):
     ("nan", ("f(x, u, t) returned [nan, nan]", "expected finite numbers")),
     ("scalar", ("f(x, u, t) is not vectorised", "expected (3, 2)")),
     ("shadow", ("g must be a method, but it is float 9.81", "shadow the method")),
+    ("list", ("f(x, u, t) returned a list", "expected a numpy array of shape (2,)")),
 ])
 def test_an_unusable_model_is_stopped_at_load(user, tmp_path, mode, needles):
     config, name = user

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from ..errors import ConfigError, DlqgError, ModelError
 
-__all__ = ["GuardedModel", "check_user_model"]
+__all__ = ["GuardedModel", "check_user_model", "is_models_own"]
 
 # Central differences with this relative step have truncation error ~h^2 and
 # rounding error ~eps/h, both ~1e-11 relative: a tolerance of 1e-5 leaves room
@@ -30,6 +30,20 @@ _FD_STEP = 1e-6
 _FD_TOL = 1e-5
 
 _CALLS = {"f": "f(x, u, t)", "g": "g(x, t)", "dfdx": "dfdx(x, u, t)", "dfdu": "dfdu(x, u, t)", "dgdx": "dgdx(x, t)"}
+
+
+def is_models_own(exc: BaseException) -> bool:
+    """Whether *exc*, raised while a user model's code ran, is the model's error.
+
+    Every exception is, ``SystemExit`` and other ``BaseException`` subclasses
+    included (a model that calls ``sys.exit`` must not end dlqg with exit 0),
+    except Ctrl-C (``KeyboardInterrupt``), a generator being closed
+    (``GeneratorExit``), running out of memory, and dlqg's own exceptions
+    (a signal handler's, or an error of dlqg code the model called).
+    """
+    if isinstance(exc, (KeyboardInterrupt, GeneratorExit, MemoryError, DlqgError)):
+        return False
+    return not type(exc).__module__.startswith("dlqg_cli.")
 
 
 class GuardedModel:
@@ -55,11 +69,10 @@ class GuardedModel:
     def _call(self, name: str, *args: Any) -> Any:
         try:
             return getattr(self._model, name)(*args)
-        except (DlqgError, KeyboardInterrupt, MemoryError):
-            raise
-        except Exception as exc:  # the model's own code: say it is the model's
-            shapes = ", ".join(f"shape {np.shape(a)}" if np.ndim(a) else repr(a) for a in args)
-            raise ModelError(self._kind, f"{_CALLS[name]} ({shapes})", exc) from exc
+        except BaseException as exc:  # noqa: BLE001 - the model's own code: say it is the model's
+            if not is_models_own(exc):
+                raise
+            raise ModelError(self._kind, f"{_CALLS[name]} ({_shapes(args)})", exc) from exc
 
     def f(self, x: NDArray, u: NDArray, t: Any) -> NDArray:
         return self._call("f", x, u, t)
@@ -75,6 +88,22 @@ class GuardedModel:
 
     def dgdx(self, x: NDArray, t: Any) -> NDArray:
         return self._call("dgdx", x, t)
+
+
+def _shapes(args: tuple) -> str:
+    """The arguments of a call as shown in messages: arrays by shape, scalars by value."""
+    return ", ".join(f"shape {np.shape(a)}" if np.ndim(a) else repr(a) for a in args)
+
+
+def _check_array(kind: str, name: str, value: Any, want: tuple[int, ...]) -> None:
+    """A model's function must return a numeric numpy array (dlqg computes on it in place, with ``out=``)."""
+    if isinstance(value, np.ndarray) and value.dtype.kind in "biufc":
+        return
+    what = (f"an array of dtype {value.dtype}" if isinstance(value, np.ndarray)
+            else f"a {type(value).__name__}")
+    raise ConfigError(f"{kind}: {_CALLS[name]} returned {what}: expected a numpy array of shape {want} "
+                      "(float, or complex for complex-step Jacobians); wrap the result in np.asarray(...)",
+                      key="model.kind")
 
 
 def _central(fun, z: NDArray) -> NDArray:
@@ -96,7 +125,8 @@ def _point(n: int, scale: float) -> NDArray:
 def check_user_model(model: Any, kind: str, before_jacobians: Any = None) -> None:
     """Evaluate a user model once and stop with a clear message if it is unusable.
 
-    Checks, at x = 0, u = 0 and at a point off zero: finite values of ``f``
+    Checks, at x = 0, u = 0 and at a point off zero: that ``f``, ``g`` and
+    the Jacobians return numeric numpy arrays; finite values of ``f``
     and ``g``; the batch shape (a ``(3, n)`` batch of states gives ``(3, n)``
     derivatives); the Jacobians against central differences.
 
@@ -120,6 +150,7 @@ def check_user_model(model: Any, kind: str, before_jacobians: Any = None) -> Non
                 values = {"f": model.f(x, u, 0.0), "g": model.g(x, 0.0)}
                 for name, value in values.items():
                     want = (n,) if name == "f" else (p,)
+                    _check_array(kind, name, value, want)
                     if np.shape(value) != want:
                         raise ConfigError(f"{kind}: {name} returned shape {np.shape(value)}, expected {want}",
                                           key="model.kind")
@@ -129,6 +160,7 @@ def check_user_model(model: Any, kind: str, before_jacobians: Any = None) -> Non
                                           key="model.kind")
                 X, U = np.stack([x, x, x]), np.stack([u, u, u])
                 for name, value, want in (("f", model.f(X, U, 0.0), (3, n)), ("g", model.g(X, 0.0), (3, p))):
+                    _check_array(kind, name, value, want)
                     if np.shape(value) != want:
                         raise ConfigError(f"{kind}: {_CALLS[name]} is not vectorised: for a batch of 3 states it "
                                           f"returned shape {np.shape(value)}, expected {want}", key="model.kind")
@@ -137,6 +169,7 @@ def check_user_model(model: Any, kind: str, before_jacobians: Any = None) -> Non
                 for name, value, want in (("dfdx", model.dfdx(X, U, 0.0), (3, n, n)),
                                           ("dfdu", model.dfdu(X, U, 0.0), (3, n, m)),
                                           ("dgdx", model.dgdx(X, 0.0), (3, p, n))):
+                    _check_array(kind, name, value, want)
                     if np.shape(value) != want:
                         raise ConfigError(f"{kind}: {_CALLS[name]} is not vectorised: for a batch of 3 states it "
                                           f"returned shape {np.shape(value)}, expected {want}", key="model.kind")

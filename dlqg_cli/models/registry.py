@@ -14,7 +14,7 @@ import numpy as np
 from ..checks import as_float, as_matrix, as_vector, describe, unknown_key
 from ..errors import ConfigError
 from .base import Model, check_model
-from .guard import GuardedModel, check_user_model
+from .guard import GuardedModel, check_user_model, is_models_own
 from .lti import LTI
 from .two_link import TwoLink, TwoLinkParams
 
@@ -121,7 +121,9 @@ def _load_factory(kind: str, search_dir: Path | None):
         module = importlib.import_module(module_name)
     except ImportError as exc:
         raise ConfigError(f"cannot import module {module_name!r} for {kind!r}: {exc}", key="model.kind") from None
-    except Exception as exc:  # the module's own code failed (SyntaxError, ...), or a relative name '.mod'
+    except BaseException as exc:  # noqa: BLE001 - the module's own code failed (SyntaxError, sys.exit, ...)
+        if not is_models_own(exc):
+            raise
         raise ConfigError(
             f"cannot import module {module_name!r} for {kind!r}: {type(exc).__name__}: {exc}", key="model.kind"
         ) from exc
@@ -160,7 +162,9 @@ def build_model(kind: str, params: Mapping[str, Any], search_dir: Path | None = 
         raise ConfigError(f"factory {kind!r} rejected its parameters: {exc}", key="model") from None
     except (ValueError, ArithmeticError) as exc:
         raise ConfigError(f"factory {kind!r} failed: {exc}", key="model") from None
-    except Exception as exc:  # user code: any failure is the config's model, reported in one line
+    except BaseException as exc:  # noqa: BLE001 - user code: any failure is the config's model, in one line
+        if not is_models_own(exc):
+            raise
         raise ConfigError(f"factory {kind!r} failed: {type(exc).__name__}: {exc}", key="model") from exc
     try:
         check_model(model, kind, evaluate=False)
@@ -172,7 +176,9 @@ def build_model(kind: str, params: Mapping[str, Any], search_dir: Path | None = 
         # check_model's own messages name the kind; a TypeError from the model's code does not
         message = str(exc) if str(exc).startswith(kind) else f"{kind} does not meet the model protocol: {exc}"
         raise ConfigError(message, key="model.kind") from None
-    except Exception as exc:  # f, g or a Jacobian raised when evaluated at x = 0, u = 0
+    except BaseException as exc:  # noqa: BLE001 - f, g or a Jacobian raised when evaluated at x = 0, u = 0
+        if not is_models_own(exc):
+            raise
         raise ConfigError(
             f"{kind}: evaluating the model at x = 0, u = 0 failed: {type(exc).__name__}: {exc}", key="model.kind"
         ) from exc
