@@ -126,3 +126,37 @@ def test_check_model_names_what_is_missing():
 
     with pytest.raises(TypeError, match="missing .*state_names"):
         check_model(Half(), "my.mod:make")
+
+
+# --------------------------------------------------------------------------- the user-model documentation
+from pathlib import Path  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_the_model_in_the_user_guide_passes_the_load_check():
+    import re
+
+    from dlqg_cli.models.guard import check_user_model
+
+    code = re.findall(r"```python\n(.*?)\n```", (ROOT / "docs" / "models.md").read_text(), flags=re.S)
+    assert len(code) == 1
+    namespace: dict = {}
+    exec(compile(code[0], "docs/models.md", "exec"), namespace)
+    model = namespace["pendulum"](length=0.5)
+    check_model(model, "docs/models.md")
+    check_user_model(model, "docs/models.md")
+
+
+@pytest.mark.slow
+def test_the_shipped_example_model_runs_end_to_end(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "pendulum"
+    r = subprocess.run([sys.executable, "-m", "dlqg_cli", "run", str(ROOT / "configs" / "models" / "pendulum.toml"),
+                        "-o", str(out), "--runs", "64"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "warning" not in r.stderr.lower(), r.stderr
+    for name in ("trajectory.h5", "linear.h5", "controller.h5", "simulation.h5", "summary.md"):
+        assert (out / name).is_file(), name
