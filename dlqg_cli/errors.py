@@ -85,10 +85,16 @@ class ModelError(DlqgError):
         What was called, e.g. ``"f(x, u, t)"`` with the shapes.
     error : BaseException
         What the model raised.
+    returned : bool
+        The model did not raise but returned something unusable, described by
+        *error*'s message (e.g. NaN for finite arguments).
     """
 
     exit_code = 1
 
-    def __init__(self, model: str, call: str, error: BaseException):
+    def __init__(self, model: str, call: str, error: BaseException, *, returned: bool = False):
         self.model, self.call, self.error = model, call, error
-        super().__init__(f"the model {model} raised in {call}: {type(error).__name__}: {error}")
+        if returned:
+            super().__init__(f"the model {model} returned {error} (expected finite numbers)")
+        else:
+            super().__init__(f"the model {model} raised in {call}: {type(error).__name__}: {error}")

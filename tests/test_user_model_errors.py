@@ -23,6 +23,7 @@ MODULE = textwrap.dedent('''
     from dlqg_cli.models import PlantModel
 
     FAIL_IN_SIMULATE = None  # an exception to raise from f for a batch of Monte-Carlo runs
+    NAN_IN_SIMULATE = None  # for a batch of Monte-Carlo runs, f is NaN where |x1| exceeds this
 
     class Cart(PlantModel):
         """A unit mass pushed by a force; ``mode`` picks the defect."""
@@ -48,6 +49,10 @@ MODULE = textwrap.dedent('''
                 return np.array([x[..., 1].sum(), u[..., 0].sum()])
             if self.mode == "raise_far" and np.any(np.abs(np.real(x[..., 0])) > 0.3):
                 raise RuntimeError("lookup table ends at x1 = 0.3")
+            if self.mode == "nan_far" or (NAN_IN_SIMULATE and np.ndim(x) >= 2 and np.shape(x)[0] >= 64):
+                far = np.abs(np.real(x[..., 0])) > (0.3 if self.mode == "nan_far" else NAN_IN_SIMULATE)
+                dx = np.stack(np.broadcast_arrays(x[..., 1], u[..., 0]), axis=-1)
+                return np.where(far[..., None], np.nan, dx)
             if self.mode == "exit":
                 raise SystemExit(0)
             if FAIL_IN_SIMULATE is not None and np.ndim(x) >= 2 and np.shape(x)[0] >= 64:
@@ -114,6 +119,16 @@ def test_a_model_that_raises_in_simulate(user, tmp_path):
     sys.modules[name].FAIL_IN_SIMULATE = KeyboardInterrupt()
     r = runner.invoke(app, ["simulate", cfg, str(tmp_path / "c.h5"), "-o", str(tmp_path / "s.h5"), "--runs", "64"])
     assert r.exit_code == 130 and r.stderr.strip() == "error: interrupted", r.output
+
+
+def test_nan_from_a_model_on_the_nominal_path_names_the_model_and_the_state(user, tmp_path):
+    config, name = user
+    r = runner.invoke(app, ["optimize", str(config("nan_far")), "-o", str(tmp_path / "t.h5")])
+    line = _one_line(r, 1, f"the model {name}:cart returned nan in f(x, u, t) at x = [", "expected finite numbers")
+    assert "unreachable" not in line
+    x1 = float(line.split("at x = [", 1)[1].split(",", 1)[0])
+    assert abs(x1) > 0.3  # the state named is one where the model returns NaN
+    assert not (tmp_path / "t.h5").exists()
 
 
 @pytest.mark.parametrize("mode", ["exit", "exit_in_factory"])

@@ -3,7 +3,10 @@
 A model loaded from ``package.module:factory`` is wrapped in
 :class:`GuardedModel`: an exception raised by its code becomes a
 :class:`~dlqg_cli.errors.ModelError` naming the model and the call (exit 1),
-not a dlqg "internal error". At load, :func:`check_user_model` evaluates the
+not a dlqg "internal error"; so does a NaN or infinity it returns for finite
+arguments (naming the state and time), which would otherwise surface later
+as a misleading "unreachable" (the Monte-Carlo instead records such a run as
+diverged: :func:`nonfinite_tolerated`). At load, :func:`check_user_model` evaluates the
 model once, vectorised, at a few points and compares its Jacobians with
 central differences of ``f`` and ``g``: a model that casts to float gets zero
 complex-step Jacobians, which would otherwise surface much later as a
@@ -12,15 +15,17 @@ misleading "unreachable".
 
 from __future__ import annotations
 
+import contextvars
 import warnings
-from typing import Any
+from contextlib import contextmanager
+from typing import Any, Iterator
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ConfigError, DlqgError, ModelError
 
-__all__ = ["GuardedModel", "check_user_model", "is_models_own"]
+__all__ = ["GuardedModel", "check_user_model", "is_models_own", "nonfinite_tolerated"]
 
 # Central differences with this relative step have truncation error ~h^2 and
 # rounding error ~eps/h, both ~1e-11 relative: a tolerance of 1e-5 leaves room
@@ -46,6 +51,69 @@ def is_models_own(exc: BaseException) -> bool:
     return not type(exc).__module__.startswith("dlqg_cli.")
 
 
+_tolerated: contextvars.ContextVar[list[str] | None] = contextvars.ContextVar("dlqg_tolerated", default=None)
+
+
+@contextmanager
+def nonfinite_tolerated() -> Iterator[list[str]]:
+    """Within this block a guarded model may return non-finite values; the first one is noted.
+
+    The Monte-Carlo simulation uses it: a run whose state takes the model
+    where it returns NaN is that run's divergence (recorded, the others
+    go on), not the end of the simulation. Yields the list of notes: empty,
+    or one line naming the model, the call and the state. Outside such a
+    block a non-finite value from finite arguments is a :class:`ModelError`.
+    The notes belong to the calling thread's context (copy it into worker
+    threads with :func:`contextvars.copy_context`).
+    """
+    notes: list[str] = []
+    token = _tolerated.set(notes)
+    try:
+        yield notes
+    finally:
+        _tolerated.reset(token)
+
+
+def _nonfinite_from_finite(name: str, out: Any, args: tuple) -> str | None:
+    """Where *out* of call *name* is not finite although its arguments are; ``None`` if nowhere.
+
+    Returns e.g. ``"nan in f(x, u, t) at x = [1.0, 2.0], u = [0.5], t = 0.3"``
+    for the first such point of the batch.
+    """
+    try:
+        bad = ~np.isfinite(out)
+    except TypeError:  # not numbers: the load check reports the type
+        return None
+    if not bad.any():
+        return None
+    trailing = 1 if name in ("f", "g") else 2
+    bad = bad.any(axis=tuple(range(-trailing, 0))) if bad.ndim >= trailing else np.asarray(bad.any())
+    arrays = [np.asarray(a) for a in args]
+    ok = np.ones(bad.shape, dtype=bool)
+    for a in arrays:
+        fin = np.isfinite(a)
+        fin = fin.all(axis=-1) if a.ndim and a is not arrays[-1] else fin  # x, u: rows; t: per point
+        try:
+            ok &= np.broadcast_to(fin, bad.shape)
+        except ValueError:
+            return None
+    hit = bad & ok
+    if not hit.any():
+        return None
+    index = tuple(np.argwhere(hit)[0]) if hit.ndim else ()
+    value = np.asarray(out)[index]
+    kind = "nan" if np.isnan(value).any() else "inf"
+    names = ("x", "u", "t") if name in ("f", "dfdx", "dfdu") else ("x", "t")
+    at = []
+    for label, a in zip(names, arrays):
+        if label == "t":
+            at.append(f"t = {float(np.broadcast_to(a, bad.shape)[index].real):.6g}")
+        else:
+            row = np.broadcast_to(a, bad.shape + a.shape[-1:])[index]
+            at.append(f"{label} = [{', '.join(f'{v:.6g}' for v in np.real(row))}]")
+    return f"{kind} in {_CALLS[name]} at {', '.join(at)}"
+
+
 class GuardedModel:
     """A user model whose calls report the model's own exceptions as :class:`ModelError`.
 
@@ -68,11 +136,20 @@ class GuardedModel:
 
     def _call(self, name: str, *args: Any) -> Any:
         try:
-            return getattr(self._model, name)(*args)
+            out = getattr(self._model, name)(*args)
         except BaseException as exc:  # noqa: BLE001 - the model's own code: say it is the model's
             if not is_models_own(exc):
                 raise
             raise ModelError(self._kind, f"{_CALLS[name]} ({_shapes(args)})", exc) from exc
+        where = _nonfinite_from_finite(name, out, args)
+        if where is not None:
+            event = f"the model {self._kind} returned {where}"
+            notes = _tolerated.get()
+            if notes is None:
+                raise ModelError(self._kind, _CALLS[name], ArithmeticError(where), returned=True)
+            if not notes:
+                notes.append(event)
+        return out
 
     def f(self, x: NDArray, u: NDArray, t: Any) -> NDArray:
         return self._call("f", x, u, t)
@@ -92,7 +169,9 @@ class GuardedModel:
 
 def _shapes(args: tuple) -> str:
     """The arguments of a call as shown in messages: arrays by shape, scalars by value."""
-    return ", ".join(f"shape {np.shape(a)}" if np.ndim(a) else repr(a) for a in args)
+    return ", ".join(f"shape {np.shape(a)}" if np.ndim(a) else
+                     f"{float(a):g}" if isinstance(a, (int, float, np.integer, np.floating)) else repr(a)
+                     for a in args)
 
 
 def _check_array(kind: str, name: str, value: Any, want: tuple[int, ...]) -> None:
