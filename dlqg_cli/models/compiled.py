@@ -5,8 +5,8 @@ A model that has compiled kernels defines ``compiled_kernels()`` returning a
 ``R`` runs or nodes), compiled for the fixed signatures below, and the
 parameter vectors they read. Compiled loops (the Monte-Carlo simulation, the
 optimiser's RK4 with sensitivities) take them as first-class function
-arguments, so one compiled loop serves every model and is cached on disk once
-(``cache=True``), not once per model::
+arguments, so one compiled loop serves every model and is cached on disk once,
+not once per model::
 
     f(x, u, t, f_params, out)       x (R, n), u (R, m), t float, out (R, n)    dx/dt
     g(x, t, g_params, out)          out (R, p)                                 output
@@ -28,10 +28,12 @@ numpy methods evaluate, :func:`~dlqg_cli.models.two_link.accelerations` and
 :class:`~dlqg_cli.models.lti.LTI`, and :class:`~dlqg_cli.models.base.LinearOutput`
 around a model that has them. :func:`kernels_of` finds them.
 
-Importing this module imports numba (about 0.3 s) and loads the cached
-kernels (about 0.4 s the first time in a process; the first compilation
-after a change of this file or two_link.py takes some seconds): import it
-lazily, only where a compiled loop will run.
+Importing this module imports numba (about 0.3 s) and compiles nothing: each
+kernel is compiled, or loaded from numba's on-disk cache, when first needed
+(:func:`kernels_of` does it for the model's ``f`` and ``g``; the first
+compilation after a change of this file or two_link.py takes some seconds).
+Import it lazily, only where a compiled loop will run. Where the cache goes
+on a read-only install: :mod:`dlqg_cli.jitcache`.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from numba import njit, types
 from numba.extending import register_jitable
 from numpy.typing import NDArray
 
+from ..jitcache import cache_option
 from . import two_link
 from .base import LinearOutput
 from .lti import LTI
@@ -71,10 +74,17 @@ JAC_SIG = types.void(_mat, _mat, types.float64, _vec, _t3)
 F_TYPE, G_TYPE, JAC_TYPE = types.FunctionType(F_SIG), types.FunctionType(G_SIG), types.FunctionType(JAC_SIG)
 """Argument types for compiled loops that take the kernels (``njit(...(F_TYPE, ...))``)."""
 
+
+def _here() -> None:
+    """Names this file for :func:`~dlqg_cli.jitcache.cache_option`."""
+
+
 # Kernels neither allocate nor keep references: compiled without numba's reference
 # counting (_nrt=False) a call costs 30 ns instead of 70 (measured on the two-link f;
-# the counts are atomic operations on every array argument).
-_KERNEL = {"cache": True, "nogil": True, "_nrt": False}
+# the counts are atomic operations on every array argument). They are compiled when
+# first needed (no signature here): a run compiles only its model's f and g; the
+# Jacobian kernels, and the other models' kernels, cost nothing until called.
+_KERNEL = {"cache": cache_option(_here), "nogil": True, "_nrt": False}
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,7 +96,8 @@ class ModelKernels:
     n, m, p : int
         Dimensions of state, input and output.
     f, g, dfdx, dfdu : numba dispatchers
-        Compiled for :data:`F_SIG`, :data:`G_SIG`, :data:`JAC_SIG`, :data:`JAC_SIG`.
+        For :data:`F_SIG`, :data:`G_SIG`, :data:`JAC_SIG`, :data:`JAC_SIG`
+        (compiled when first called, or by :func:`kernels_of` for ``f`` and ``g``).
     f_params : ndarray, shape (k,)
         Parameters that ``f``, ``dfdx`` and ``dfdu`` read.
     g_params : ndarray, shape (l,)
@@ -105,9 +116,22 @@ class ModelKernels:
 
 
 def kernels_of(model: object) -> ModelKernels | None:
-    """The compiled kernels of *model*, or ``None`` if it has none (numpy path)."""
+    """The compiled kernels of *model*, or ``None`` if it has none (numpy path).
+
+    Its ``f`` and ``g`` are compiled (or loaded from numba's cache) for
+    :data:`F_SIG` and :data:`G_SIG` here; the Jacobian kernels when first called.
+    """
+    kernels = _kernels_of(model)
+    if kernels is not None:
+        for kernel, sig in ((kernels.f, F_SIG), (kernels.g, G_SIG)):
+            if hasattr(kernel, "compile") and sig.args not in getattr(kernel, "overloads", {sig.args: None}):
+                kernel.compile(sig)
+    return kernels
+
+
+def _kernels_of(model: object) -> ModelKernels | None:
     if isinstance(model, LinearOutput):
-        inner = kernels_of(model.plant)
+        inner = _kernels_of(model.plant)
         if inner is None:
             return None
         return replace(inner, p=model.p, g=linear_g, g_params=_params(model.C))
@@ -126,7 +150,7 @@ def _params(*arrays: NDArray) -> NDArray:
 
 
 # --------------------------------------------------------------------------- outputs
-@njit(G_SIG, **_KERNEL)
+@njit(**_KERNEL)
 def identity_g(x, t, params, out):
     """``y = x``."""
     for r in range(x.shape[0]):
@@ -134,7 +158,7 @@ def identity_g(x, t, params, out):
             out[r, i] = x[r, i]
 
 
-@njit(G_SIG, **_KERNEL)
+@njit(**_KERNEL)
 def linear_g(x, t, params, out):
     """``y = C x``, ``params = C.ravel()``; summed in increasing column order."""
     n = x.shape[1]
@@ -147,7 +171,7 @@ def linear_g(x, t, params, out):
 
 
 # --------------------------------------------------------------------------- LTI
-@njit(F_SIG, **_KERNEL)
+@njit(**_KERNEL)
 def lti_f(x, u, t, params, out):
     """``A x + B u``, ``params = (A.ravel(), B.ravel())``."""
     n, m = x.shape[1], u.shape[1]
@@ -161,7 +185,7 @@ def lti_f(x, u, t, params, out):
             out[r, i] = acc
 
 
-@njit(JAC_SIG, **_KERNEL)
+@njit(**_KERNEL)
 def lti_dfdx(x, u, t, params, out):
     n = x.shape[1]
     for r in range(x.shape[0]):
@@ -170,7 +194,7 @@ def lti_dfdx(x, u, t, params, out):
                 out[r, i, j] = params[i * n + j]
 
 
-@njit(JAC_SIG, **_KERNEL)
+@njit(**_KERNEL)
 def lti_dfdu(x, u, t, params, out):
     n, m = x.shape[1], u.shape[1]
     for r in range(x.shape[0]):
@@ -189,7 +213,7 @@ _accelerations = njit(inline="always", **_KERNEL)(two_link.accelerations)
 _jacobian_rows = njit(inline="always", **_KERNEL)(two_link.jacobian_rows)
 
 
-@njit(F_SIG, **_KERNEL)
+@njit(**_KERNEL)
 def two_link_f(x, u, t, params, out):
     for r in range(x.shape[0]):
         q1, q2, _ = _accelerations(params, x[r, 0], x[r, 1], x[r, 2], x[r, 3], u[r, 0], u[r, 1])
@@ -199,7 +223,7 @@ def two_link_f(x, u, t, params, out):
         out[r, 3] = q2
 
 
-@njit(JAC_SIG, **_KERNEL)
+@njit(**_KERNEL)
 def two_link_dfdx(x, u, t, params, out):
     for r in range(x.shape[0]):
         q1, q2, pieces = _accelerations(params, x[r, 0], x[r, 1], x[r, 2], x[r, 3], u[r, 0], u[r, 1])
@@ -214,7 +238,7 @@ def two_link_dfdx(x, u, t, params, out):
             out[r, 3, col] = rows[4 + col]
 
 
-@njit(JAC_SIG, **_KERNEL)
+@njit(**_KERNEL)
 def two_link_dfdu(x, u, t, params, out):
     for r in range(x.shape[0]):
         _, _, pieces = _accelerations(params, x[r, 0], x[r, 1], x[r, 2], x[r, 3], u[r, 0], u[r, 1])

@@ -18,6 +18,7 @@ import numpy as np
 import numba
 from numba import njit, types
 
+from ..jitcache import cache_option
 from ..models.compiled import F_TYPE, G_TYPE, ModelKernels, rk4_step_kernel
 from .numpy_engine import plan_meta
 from .plan import BLOCK_SIZE, Plan
@@ -102,7 +103,11 @@ def _sample(D, nreal, sample_sums, k, bad, run0):
     return True
 
 
-@njit(_SIG, cache=True, nogil=True, _nrt=False)
+def _here() -> None:
+    """Names this file for :func:`~dlqg_cli.jitcache.cache_option`."""
+
+
+@njit(_SIG, cache=cache_option(_here), nogil=True, _nrt=False)
 def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0, u0, y0, xn, sqrt_w, qf,
             R0, F0, Lg, Acl, Gam, Hg, thf, lim, open_loop, real, st, cost, fe, mdev_out, pk_out, node_sums,
             sample_sums, xs, us, ys, xh, bad, wn, wm, wp):
