@@ -146,6 +146,9 @@ KEYS: dict[str, dict[str, Key]] = {
         "Theta": _k("mat:p", None, "the plant's true measurement noise (default noise.Theta)", check="psd"),
         "engine": _k("str", "auto", "'auto' (compiled when the model has kernels), 'compiled' or 'numpy'",
                      choices=("auto", "compiled", "numpy")),
+        "max_diverged_fraction": _k("float", 0.01, "runs that diverge (leave the finite range) are left out of "
+                                                   "the statistics with a warning up to this fraction of the "
+                                                   "runs, in [0, 1); beyond it the simulation fails"),
     },
     "budget": {
         "max_memory_gib": _k("float+", None, "memory a stage may need, GiB (default: what is available); a stage "
@@ -154,6 +157,9 @@ KEYS: dict[str, dict[str, Key]] = {
                                            "it is refused before it starts", units="s"),
     },
 }
+
+# Floats in a half-open range [low, high).
+_FLOAT_RANGE = {"simulation.max_diverged_fraction": (0.0, 1.0)}
 
 # Integers with a lower bound (the rest are checked by the kinds above).
 _INT_MIN = {
@@ -262,6 +268,7 @@ class SimulationConfig(_Section):
     Xi: NDArray | None = None
     Theta: NDArray | None = None
     engine: str = "auto"
+    max_diverged_fraction: float = 0.01
 
 
 @dataclass(frozen=True, eq=False)
@@ -419,7 +426,11 @@ def _convert(key: Key, value: Any, dotted: str, n: int, m: int, p: int) -> Any:
     if kind == "int":
         return as_int(value, dotted, minimum=_INT_MIN.get(dotted))
     if kind == "float":
-        return as_float(value, dotted)
+        value = as_float(value, dotted)
+        if dotted in _FLOAT_RANGE and not _FLOAT_RANGE[dotted][0] <= value < _FLOAT_RANGE[dotted][1]:
+            low, high = _FLOAT_RANGE[dotted]
+            raise ConfigError(f"expected a number in [{low:g}, {high:g}), got {value!r}", key=dotted)
+        return value
     if kind == "float+":
         return as_float(value, dotted, positive=True)
     if kind == "names":

@@ -199,7 +199,7 @@ def optimize_file(
         "t_samples": res.t_samples, "u_nominal": res.u, "x_nominal": x_samples,
         "y_nominal": model.g(x_samples[:N], res.t_samples[:N]), "t_nodes": res.t_nodes, "x_nodes": res.x_nodes,
     }
-    units = {"t_samples": "s", "t_nodes": "s", "u_nominal": column_units(iu), "x_nominal": column_units(su),
+    units = {"diverged/t": "s", "t_samples": "s", "t_nodes": "s", "u_nominal": column_units(iu), "x_nominal": column_units(su),
              "x_nodes": column_units(su), "y_nominal": column_units(ou)}
     attrs = _names(model) | {
         "objective": cfg.trajectory.objective, "final_time": res.final_time, "sample_time": res.sample_time,
@@ -388,7 +388,7 @@ def simulation_problem(cfg: Config, controller: str | Path, *, runs: int | None 
     unc = Uncertainty(**truth, Xi_convention=noise.Xi_convention)
     options = dict(open_loop=open_loop, u_limit=sim.u_limit, noise_substeps=sim.noise_substeps,
                    chunk_size=sim.chunk_size, store_runs=sim.store_runs, engine=sim.engine,
-                   controller=controller_object)
+                   controller=controller_object, max_diverged_fraction=sim.max_diverged_fraction)
     return SimulationProblem(ctrl=ctrl, args=(cfg.simulation_plant(), comp, unc, cost.Q0, cost.R0, cost.F0),
                              options=options, runs=runs, seed=seed, hold=hold, noise_differs=noise_differs)
 
@@ -442,9 +442,11 @@ def simulate_file(
         "dx_mean": res.dx_mean, "dx_second_moment": res.dx_second_moment,
         "stored/x": res.x, "stored/u": res.u, "stored/y": res.y, "stored/xhat": res.xhat,
     }
+    if res.diverged_runs.size:  # which runs left the finite range, and when: out of every statistic
+        data |= {"diverged/run": res.diverged_runs, "diverged/t": res.diverged_t}
     data |= {"dx_node_mean": res.dx_node_mean, "dx_node_std": res.dx_node_std}
     state, inp, out = column_units(su), column_units(iu), column_units(ou)
-    units = {"t_samples": "s", "t_nodes": "s", "x_nominal": state, "x_nodes": state, "u_nominal": inp,
+    units = {"diverged/t": "s", "t_samples": "s", "t_nodes": "s", "x_nominal": state, "x_nodes": state, "u_nominal": inp,
              "runs/final_error": state, "runs/max_deviation": state, "runs/peak_input": inp, "stored/x": state,
              "stored/u": inp, "stored/y": out, "stored/xhat": state, "dx_mean": state, "dx_node_mean": state,
              "dx_node_std": state}
@@ -459,7 +461,7 @@ def simulate_file(
         "plant_overrides": dict(sim.plant or {}),
         # the plant's truth against what the design assumed (summary.md says so)
         "plant_differs": bool(sim.plant), "noise_differs": noise_differs,
-        "Xi_convention": noise.Xi_convention, "engine": res.engine,
+        "Xi_convention": noise.Xi_convention, "engine": res.engine, "diverged_runs": int(res.diverged_runs.size),
     }
     path = write_artifact(output, "simulate", data, attrs=attrs, units=units, config_toml=cfg.to_toml(),
                           inputs=[ctrl], command=command, dims=(cfg.n, cfg.m, cfg.p))

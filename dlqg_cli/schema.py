@@ -38,6 +38,7 @@ class Data:
     optional: bool = False
     finite: bool = True
     increasing: bool = False  # strictly, along the flattened array
+    integer: bool = False  # integers (indices) instead of floating point
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,8 @@ DATASETS: dict[str, dict[str, Data]] = {
         "dx_node_std": Data(("K", "n")),
         "stored/x": Data(("S", "K", "n")), "stored/u": Data(("S", "N", "m")), "stored/y": Data(("S", "N", "p")),
         "stored/xhat": Data(("S", "N+1", "n")),
+        # the runs that left the finite range (out of every statistic) and the sample time it was found
+        "diverged/run": Data(("D",), optional=True, integer=True, increasing=True), "diverged/t": Data(("D",), optional=True),
     },
 }
 
@@ -126,6 +129,7 @@ ATTRIBUTES: dict[str, dict[str, Attr]] = {
         "plant_overrides": Attr("json"),
         "Xi_convention": Attr("str", optional=True), "engine": Attr("str", optional=True),
         "noise_differs": Attr("json", optional=True), "plant_differs": Attr("bool", optional=True),
+        "diverged_runs": Attr("int", optional=True, minimum=0),
     },
 }
 
@@ -209,14 +213,16 @@ def _resolve(symbols: tuple[str, ...], dims: dict[str, int]) -> tuple[int, ...] 
 # where each dimension symbol was read, so a shape error names both datasets
 _ORIGIN = {"n": " from attribute 'n'", "m": " from attribute 'm'", "p": " from attribute 'p'",
            "N": " from 't_samples'", "s": " from attribute 'substeps'", "K": " from 't_samples' and 'substeps'",
-           "G": " from attribute 'substeps'", "R": " from attribute 'runs'"}
+           "G": " from attribute 'substeps'", "R": " from attributes 'runs' and 'diverged_runs'",
+           "D": " from attribute 'diverged_runs'"}
 
 
 def _check_data(path: Any, name: str, arr: np.ndarray, spec: Data, dims: dict[str, int],
                 origin: dict[str, str]) -> None:
-    if not isinstance(arr, np.ndarray) or arr.dtype.kind != "f":
+    if not isinstance(arr, np.ndarray) or arr.dtype.kind != ("i" if spec.integer else "f"):
         dtype = getattr(arr, "dtype", type(arr).__name__)
-        raise _fail(path, f"dataset '{name}' has dtype {dtype}, expected floating point")
+        expected = "integers" if spec.integer else "floating point"
+        raise _fail(path, f"dataset '{name}' has dtype {dtype}, expected {expected}")
     want = _resolve(spec.shape, dims)
     if want is None:  # a free symbol (S, the stored runs): bind it from this dataset
         free = [i for i, sym in enumerate(spec.shape) if sym.isidentifier() and sym not in dims]
@@ -252,7 +258,7 @@ def validate(path: Any, stage: str, attrs: Mapping[str, Any], data: Mapping[str,
         Naming the file and the dataset or attribute, and what was expected.
     """
     attr_specs = ATTRIBUTES.get(stage, {})
-    for key in ("n", "m", "p", "substeps", "runs"):  # the dimensions first: every shape needs them
+    for key in ("n", "m", "p", "substeps", "runs", "diverged_runs"):  # the dimensions first: shapes need them
         if key in attr_specs and key in attrs:
             _check_attr(path, key, attrs[key], attr_specs[key], {})
     dims: dict[str, int] = {k: int(attrs[k]) for k in ("n", "m", "p") if k in attrs}
@@ -262,7 +268,10 @@ def validate(path: Any, stage: str, attrs: Mapping[str, Any], data: Mapping[str,
         _check_attr(path, "jacobian_substeps", attrs["jacobian_substeps"], attr_specs["jacobian_substeps"], {})
         dims["j"] = int(attrs["jacobian_substeps"])
     if "runs" in attrs and stage == "simulate":
-        dims["R"] = int(attrs["runs"])
+        # the per-run datasets hold the runs that stayed finite (the diverged are listed in diverged/)
+        dims["R"] = int(attrs["runs"]) - int(attrs.get("diverged_runs", 0))
+        if "diverged_runs" in attrs:
+            dims["D"] = int(attrs["diverged_runs"])
     for name, spec in attr_specs.items():
         if name not in attrs:
             if spec.optional:

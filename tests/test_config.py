@@ -301,6 +301,7 @@ OVERRIDES: dict[str, tuple[str, str, tuple[str, ...], Any]] = {
     "simulation.Xi": ("angles", "[0, 0, 1, 1]", (), _diag(0, 0, 1, 1)),
     "simulation.Theta": ("angles", "[4e-4, 4e-4]", (), _diag(4e-4, 4e-4)),
     "simulation.engine": ("angles", "numpy", (), "numpy"),
+    "simulation.max_diverged_fraction": ("angles", "0.1", (), 0.1),
     "budget.max_memory_gib": ("angles", "4", (), 4.0),
     "budget.max_seconds": ("angles", "60", (), 60.0),
 }

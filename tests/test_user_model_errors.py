@@ -12,6 +12,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+import numpy as np
 from typer.testing import CliRunner
 
 from dlqg_cli.cli import app
@@ -129,6 +130,39 @@ def test_nan_from_a_model_on_the_nominal_path_names_the_model_and_the_state(user
     x1 = float(line.split("at x = [", 1)[1].split(",", 1)[0])
     assert abs(x1) > 0.3  # the state named is one where the model returns NaN
     assert not (tmp_path / "t.h5").exists()
+
+
+def test_monte_carlo_runs_where_the_model_returns_nan_are_recorded_as_diverged(user, tmp_path):
+    import h5py
+
+    config, name = user
+    cfg = str(config("ok"))
+    for args in (["optimize", cfg, "-o", str(tmp_path / "t.h5")],
+                 ["linearize", cfg, str(tmp_path / "t.h5"), "-o", str(tmp_path / "l.h5")],
+                 ["design", cfg, str(tmp_path / "l.h5"), "-o", str(tmp_path / "c.h5")]):
+        assert runner.invoke(app, args).exit_code == 0
+    sys.modules[name].NAN_IN_SIMULATE = 1.04  # beyond the target x1 = 1 by a few noise standard deviations
+    sim = ["simulate", cfg, str(tmp_path / "c.h5"), "-o", str(tmp_path / "s.h5"), "--runs", "128"]
+    r = runner.invoke(app, sim + ["--set", "simulation.max_diverged_fraction=0.5"])
+    assert r.exit_code == 0, r.output
+    warned = [line for line in r.stderr.splitlines() if line.startswith("warning:")]
+    assert len(warned) == 1, r.stderr
+    assert "diverged (left the finite range): the statistics are over the other" in warned[0]
+    assert f"the model {name}:cart returned nan in f(x, u, t) at x = [" in warned[0]
+    with h5py.File(tmp_path / "s.h5") as f:
+        gone, when = f["diverged/run"][()], f["diverged/t"][()]
+        assert 0 < gone.size < 64 and f.attrs["diverged_runs"] == gone.size and f.attrs["runs"] == 128
+        assert f["runs/cost"].shape == (128 - gone.size,) and np.all(when > 0)
+    r = runner.invoke(app, ["report", str(tmp_path / "s.h5"), "-o", str(tmp_path / "report")])
+    assert r.exit_code == 0, r.output
+    assert f"| diverged runs (left out of the statistics) | {gone.size} of 128 |" in \
+        (tmp_path / "report" / "summary.md").read_text()
+    # beyond the allowed fraction (by default 1 %) the simulation fails, naming the model
+    (tmp_path / "s.h5").unlink()
+    r = runner.invoke(app, sim)
+    _one_line(r, 1, "left the finite range", "more than simulation.max_diverged_fraction = 0.01",
+              f"the model {name}:cart returned nan in f(x, u, t)")
+    assert not (tmp_path / "s.h5").exists()
 
 
 @pytest.mark.parametrize("mode", ["exit", "exit_in_factory"])

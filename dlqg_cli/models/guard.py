@@ -3,8 +3,8 @@
 A model loaded from ``package.module:factory`` is wrapped in
 :class:`GuardedModel`: an exception raised by its code becomes a
 :class:`~dlqg_cli.errors.ModelError` naming the model and the call (exit 1),
-not a dlqg "internal error"; so does a NaN or infinity it returns for finite
-arguments (naming the state and time), which would otherwise surface later
+not a dlqg "internal error"; so does a NaN it returns for finite arguments
+(naming the state and time), which would otherwise surface later
 as a misleading "unreachable" (the Monte-Carlo instead records such a run as
 diverged: :func:`nonfinite_tolerated`). At load, :func:`check_user_model` evaluates the
 model once, vectorised, at a few points and compares its Jacobians with
@@ -62,7 +62,7 @@ def nonfinite_tolerated() -> Iterator[list[str]]:
     where it returns NaN is that run's divergence (recorded, the others
     go on), not the end of the simulation. Yields the list of notes: empty,
     or one line naming the model, the call and the state. Outside such a
-    block a non-finite value from finite arguments is a :class:`ModelError`.
+    block a NaN from finite arguments is a :class:`ModelError`.
     The notes belong to the calling thread's context (copy it into worker
     threads with :func:`contextvars.copy_context`).
     """
@@ -74,14 +74,21 @@ def nonfinite_tolerated() -> Iterator[list[str]]:
         _tolerated.reset(token)
 
 
+# Arguments below this magnitude do not overflow a polynomial of low degree (1e150^2 < 1.8e308):
+# NaN from them is the model's (a square root or logarithm outside its domain, 0/0), while an
+# infinity, or NaN from huge arguments, is an overflow the numerics meet and handle (an
+# optimiser start that runs away is retried).
+_MODERATE = 1e150
+
+
 def _nonfinite_from_finite(name: str, out: Any, args: tuple) -> str | None:
-    """Where *out* of call *name* is not finite although its arguments are; ``None`` if nowhere.
+    """Where *out* of call *name* is NaN although its arguments are moderate numbers; ``None`` if nowhere.
 
     Returns e.g. ``"nan in f(x, u, t) at x = [1.0, 2.0], u = [0.5], t = 0.3"``
     for the first such point of the batch.
     """
     try:
-        bad = ~np.isfinite(out)
+        bad = np.isnan(out)
     except TypeError:  # not numbers: the load check reports the type
         return None
     if not bad.any():
@@ -91,7 +98,8 @@ def _nonfinite_from_finite(name: str, out: Any, args: tuple) -> str | None:
     arrays = [np.asarray(a) for a in args]
     ok = np.ones(bad.shape, dtype=bool)
     for a in arrays:
-        fin = np.isfinite(a)
+        with np.errstate(invalid="ignore"):
+            fin = np.abs(a) <= _MODERATE
         fin = fin.all(axis=-1) if a.ndim and a is not arrays[-1] else fin  # x, u: rows; t: per point
         try:
             ok &= np.broadcast_to(fin, bad.shape)
@@ -101,8 +109,7 @@ def _nonfinite_from_finite(name: str, out: Any, args: tuple) -> str | None:
     if not hit.any():
         return None
     index = tuple(np.argwhere(hit)[0]) if hit.ndim else ()
-    value = np.asarray(out)[index]
-    kind = "nan" if np.isnan(value).any() else "inf"
+    kind = "nan"
     names = ("x", "u", "t") if name in ("f", "dfdx", "dfdu") else ("x", "t")
     at = []
     for label, a in zip(names, arrays):

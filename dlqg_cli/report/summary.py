@@ -74,6 +74,8 @@ def summary_rows(inputs: ReportInputs) -> list[tuple[str, str]]:
         ("final time t_f", f"{_fmt(t[-1] - t[0], 7)} s"),
         ("samples N", str(t.size - 1)),
         ("Monte-Carlo runs", str(c["runs/cost"].size)),
+        *([("diverged runs (left out of the statistics)", f"{int(c.attrs['diverged_runs'])} of {c.attrs['runs']}")]
+          if c.attrs.get("diverged_runs") else []),
         *_differences(c),
         ("predicted expected cost (linear)", _fmt(c.attrs.get("predicted_cost"), 6)),
         ("Monte-Carlo mean cost",

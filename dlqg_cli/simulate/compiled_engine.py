@@ -39,7 +39,7 @@ _SIG = types.void(
     _t3, _t3, _t3, _t3, _t3,  # L, Phi - H C, Gamma, H, Theta factors
     _v, _b1, _i8, _i8,  # u limit (inf: none), open loop, kept runs, stored runs
     _v, _m, _m, _m, _m, _m,  # cost, final error, max deviation, peak input; this block's node and sample sums
-    _t3, _t3, _t3, _t3, types.int64[::1],  # stored x, u, y, xhat; bad (run, sample)
+    _t3, _t3, _t3, _t3, types.int64[::1], _b1[::1],  # stored x, u, y, xhat; diverged at sample; left out
     _t3, _t3, _t3,  # work arrays (15, B, n), (5, B, m), (3, B, p)
 )
 
@@ -60,8 +60,10 @@ def _draw_matvec(M, gen, z, out, r):
 
 
 @njit(inline="always")
-def _node(j, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs):
-    """Cost, largest deviation and block sums at design node j for the rows of a block; D = dx."""
+def _node(j, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs, out):
+    """Cost, largest deviation and block sums at design node j for the rows of a block; D = dx.
+
+    Rows whose run is *out* (diverged) are left out of the sums."""
     B, n = X.shape
     for r in range(B):
         for i in range(n):
@@ -76,31 +78,36 @@ def _node(j, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs):
             if a > MDEV[r, i]:
                 MDEV[r, i] = a
     for r in range(nreal):
-        for i in range(n):
-            node_sums[j, i] += D[r, i]
-            node_sums[j, n + i] += D[r, i] * D[r, i]
+        if not out[run0 + r]:
+            for i in range(n):
+                node_sums[j, i] += D[r, i]
+                node_sums[j, n + i] += D[r, i] * D[r, i]
         if run0 + r < st:
             for i in range(n):
                 xs[run0 + r, j, i] = X[r, i]
 
 
 @njit(inline="always")
-def _sample(D, nreal, sample_sums, k, bad, run0):
-    """Block sums of dx_i dx_j at sample k; False (and bad set) if a kept run is not finite."""
+def _sample(D, nreal, sample_sums, k, diverged, out, run0):
+    """Block sums of dx_i dx_j at sample k over the runs not *out*; a run first not finite here is
+    recorded in *diverged* (and left out of these sums)."""
     n = D.shape[1]
     for r in range(nreal):
+        if out[run0 + r]:
+            continue
+        finite = True
         for i in range(n):
             if not np.isfinite(D[r, i]):
-                bad[0] = run0 + r
-                bad[1] = k
-                return False
-    for r in range(nreal):
+                finite = False
+        if not finite:
+            if diverged[run0 + r] < 0:
+                diverged[run0 + r] = k
+            continue
         c = 0
         for i in range(n):
             for j in range(i, n):
                 sample_sums[k, c] += D[r, i] * D[r, j]
                 c += 1
-    return True
 
 
 def _here() -> None:
@@ -110,7 +117,7 @@ def _here() -> None:
 @njit(_SIG, cache=cache_option(_here), nogil=True, _nrt=False)
 def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0, u0, y0, xn, sqrt_w, qf,
             R0, F0, Lg, Acl, Gam, Hg, thf, lim, open_loop, real, st, cost, fe, mdev_out, pk_out, node_sums,
-            sample_sums, xs, us, ys, xh, bad, wn, wm, wp):
+            sample_sums, xs, us, ys, xh, diverged, out, wn, wm, wp):
     """One block of BLOCK_SIZE runs (runs run0 .. of the chunk); *gen* is the block's generator.
 
     The normals are drawn in the documented order as they are consumed: the
@@ -138,9 +145,8 @@ def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0
             PK[r, i] = 0.0
         UC[r, 0] = 0.0
     for k in range(N):
-        _node(k * s, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs)
-        if not _sample(D, nreal, sample_sums, k, bad, run0):
-            return
+        _node(k * s, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs, out)
+        _sample(D, nreal, sample_sums, k, diverged, out, run0)
         g(X, t[k], gp, Y)
         T = t[k + 1] - t[k]
         for r in range(B):
@@ -211,10 +217,9 @@ def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0
                             X[r, i] += E[r, i]
                 step += 1
             if j < s - 1:
-                _node(k * s + j + 1, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs)
-    _node(N * s, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs)
-    if not _sample(D, nreal, sample_sums, N, bad, run0):
-        return
+                _node(k * s + j + 1, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs, out)
+    _node(N * s, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs, out)
+    _sample(D, nreal, sample_sums, N, diverged, out, run0)
     for r in range(nreal):
         run = run0 + r
         if run < st:
@@ -252,7 +257,8 @@ def run_chunk(plan: Plan, kernels: ModelKernels, b0: int, nb: int) -> BlockResul
     sample_sums = np.zeros((nb, N + 1, npairs))
     xs, us = np.empty((st, N * s + 1, n)), np.empty((st, N, m))
     ys, xh = np.empty((st, N, p)), np.empty((st, N + 1, n))
-    bad = np.full(2, -1, dtype=np.int64)
+    diverged = np.full(real, -1, dtype=np.int64)
+    out = np.zeros(real, dtype=np.bool_)
     lim = np.full(m, np.inf) if plan.lim is None else np.asarray(plan.lim, dtype=float)
 
     def c(a):  # writable C-contiguous copies: the loop's signature takes plain arrays
@@ -265,10 +271,16 @@ def run_chunk(plan: Plan, kernels: ModelKernels, b0: int, nb: int) -> BlockResul
     work = (np.zeros((15, B, n)), np.zeros((5, B, m)), np.zeros((3, B, p)))
     for i in range(nb):
         _kernel(kernels.f, kernels.g, kernels.f_params, kernels.g_params, plan.generator(b0 + i), i * B,
-                *shared, node_sums[i], sample_sums[i], xs, us, ys, xh, bad, *work)
-        if bad[0] >= 0:
-            raise plan.check_finite(r0 + int(bad[0]), int(bad[1]))
+                *shared, node_sums[i], sample_sums[i], xs, us, ys, xh, diverged, out, *work)
+        if (diverged[i * B:(i + 1) * B] >= 0).any():
+            # again with the diverged runs left out of the block's sums from the start (the
+            # block's generator repeats its numbers, the other runs repeat bit for bit)
+            out[i * B:(i + 1) * B] = diverged[i * B:(i + 1) * B] >= 0
+            node_sums[i] = 0.0
+            sample_sums[i] = 0.0
+            _kernel(kernels.f, kernels.g, kernels.f_params, kernels.g_params, plan.generator(b0 + i), i * B,
+                    *shared, node_sums[i], sample_sums[i], xs, us, ys, xh, diverged, out, *work)
     stored = {"x": xs, "u": us, "y": ys, "xhat": xh} if st else {}
     return BlockResults(meta=plan_meta(plan, "compiled"), first_block=b0, blocks=nb, cost=cost,
                         final_error=fe, max_deviation=mdev, peak_input=pk, node_sums=node_sums,
-                        sample_sums=sample_sums, stored=stored)
+                        sample_sums=sample_sums, stored=stored, diverged=diverged)

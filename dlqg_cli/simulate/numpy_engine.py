@@ -8,6 +8,8 @@ elementwise or an explicitly ordered sum (:class:`~dlqg_cli.models.base.RowMap`,
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -65,8 +67,21 @@ def run_chunk(plan: Plan, maps: _Maps | None, b0: int, nb: int,
     """Simulate blocks ``b0 .. b0 + nb - 1`` of *plan* (see the package docstring).
 
     *maps* are the plan's row maps (:func:`make_maps`, shared by chunks);
-    *controller* replaces the built-in compensator.
+    *controller* replaces the built-in compensator. A run that leaves the
+    finite range is recorded in ``diverged``; the chunk is then simulated
+    again with those runs left out of the sums (runs are independent: the
+    others repeat bit for bit), so the statistics are over the other runs.
     """
+    res = _run_chunk(plan, maps, b0, nb, controller, None)
+    gone = res.diverged >= 0
+    if gone.any():
+        res = replace(_run_chunk(plan, maps, b0, nb, controller, gone), diverged=res.diverged)
+    return res
+
+
+def _run_chunk(plan: Plan, maps: _Maps | None, b0: int, nb: int, controller: SampleController | None,
+               exclude: NDArray | None) -> BlockResults:
+    """One pass over the chunk; runs where *exclude* (shape (kept runs,)) is true are out of the sums."""
     maps = maps or make_maps(plan)
     ctrl = controller if controller is not None else LinearCompensator(plan.comp)
     B = BLOCK_SIZE
@@ -120,6 +135,8 @@ def run_chunk(plan: Plan, maps: _Maps | None, b0: int, nb: int,
             stored["x"][:, j] = x[:st]
         if real < Rp:
             d.reshape(Rp, n)[real:] = 0.0  # surplus runs: out of the statistics
+        if exclude is not None:
+            d.reshape(Rp, n)[:real][exclude] = 0.0  # diverged runs: out of the statistics
         np.multiply(d, d, out=dbuf[1])
         sums = tree_sum(dbuf, n)  # (2, nb, n)
         node_sums[j, :, :n] = sums[0]
@@ -133,10 +150,13 @@ def run_chunk(plan: Plan, maps: _Maps | None, b0: int, nb: int,
             np.multiply(d3[:, :, i], d3[:, :, j], out=V[c])
         return tree_sum(V, 1).T
 
+    diverged = np.full(real, -1, dtype=np.int64)
+
     def check(d: NDArray, k: int) -> None:
+        """Runs first found not finite at sample k (their later samples stay so: NaN persists)."""
         ok = np.isfinite(d[:real]).all(axis=1)
         if not ok.all():
-            raise plan.check_finite(r0 + int(np.argmax(~ok)), k)
+            diverged[~ok & (diverged < 0)] = k
 
     for k in range(N):
         tk = t[k]
@@ -177,7 +197,7 @@ def run_chunk(plan: Plan, maps: _Maps | None, b0: int, nb: int,
         meta=plan_meta(plan, "numpy"), first_block=b0, blocks=nb, cost=c[:real].copy(),
         final_error=d[:real].copy(), max_deviation=mdev.reshape(Rp, n)[:real].copy(), peak_input=pk[:real],
         node_sums=np.ascontiguousarray(node_sums.transpose(1, 0, 2)),
-        sample_sums=np.ascontiguousarray(sample_sums.transpose(1, 0, 2)), stored=stored,
+        sample_sums=np.ascontiguousarray(sample_sums.transpose(1, 0, 2)), stored=stored, diverged=diverged,
     )
 
 
@@ -225,6 +245,6 @@ def _interval(plan: Plan, x: NDArray, u: NDArray, k: int, incr: NDArray, incr_w:
 
 def plan_meta(plan: Plan, engine: str) -> dict:
     """What identifies the simulation for :func:`~.result.merge_blocks`."""
-    return {"runs": plan.runs, "seed": plan.seed, "N": plan.N, "substeps": plan.s, "n": plan.n, "m": plan.m,
+    return {"runs": plan.runs, "seed": plan.seed, "max_diverged_fraction": plan.max_diverged_fraction, "N": plan.N, "substeps": plan.s, "n": plan.n, "m": plan.m,
             "p": plan.p, "noise_substeps": plan.q, "open_loop": plan.open_loop, "engine": engine,
             "store_runs": plan.R_store, "t_samples": tuple(float(v) for v in plan.comp.t_samples)}

@@ -66,10 +66,12 @@ class Plan:
     sqrt_w: NDArray
     q_factor: NDArray
     q_diag: NDArray | None
+    max_diverged_fraction: float = 0.0
 
     @classmethod
     def build(cls, plant: Model, comp: Compensator, unc: Uncertainty, Q0, R0, F0, *, runs: int, seed: int,
-              open_loop: bool, lim: NDArray | None, q: int, R_store: int) -> "Plan":
+              open_loop: bool, lim: NDArray | None, q: int, R_store: int,
+              max_diverged_fraction: float = 0.0) -> "Plan":
         N, s = comp.N, comp.substeps
         T = np.diff(comp.t_samples)
         h = T / s
@@ -88,6 +90,7 @@ class Plan:
             noise_factor=np.ascontiguousarray(noise), th_factor=sqrt_psd(Th),
             sqrt_w=np.sqrt(w), q_factor=sqrt_psd(Q0).T,
             q_diag=np.sqrt(np.clip(np.diag(Q0), 0, None)) if is_diagonal(Q0) else None,
+            max_diverged_fraction=max_diverged_fraction,
         )
 
     # -- dimensions ---------------------------------------------------------------
@@ -140,12 +143,6 @@ class Plan:
         """
         return np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, block])))
 
-    def check_finite(self, run: int, k: int) -> NumericalError:
-        """The error for run *run* found non-finite at sample *k*."""
-        return NumericalError(
-            f"run {run} left the finite range before t = {self.comp.t_samples[k]:g} s "
-            f"(sample {k}): the simulated plant diverged"
-        )
 
 
 def _white_noise_factors(plant: Model, comp: Compensator, Xi: NDArray, q: int) -> NDArray:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from typing import Any, Callable, Iterable
 
 import numpy as np
@@ -11,6 +12,7 @@ from numpy.typing import ArrayLike
 from ..checks import as_int
 from ..errors import ConfigError
 from ..models.base import Model
+from ..models.guard import nonfinite_tolerated
 from . import numpy_engine
 from .controller import SampleController
 from .inputs import Compensator, Uncertainty, check_dimensions, check_square
@@ -40,6 +42,7 @@ def simulate(
     workers: int = 1,
     engine: str = "auto",
     controller: SampleController | None = None,
+    max_diverged_fraction: float = 0.01,
     progress: Callable[[int, int], None] | None = None,
 ) -> SimulationResult:
     """Monte-Carlo runs of the nonlinear plant under the digital compensator.
@@ -88,6 +91,12 @@ def simulate(
         Replaces the built-in compensator (numpy engine only; see
         :mod:`dlqg_cli.simulate.controller`). ``compensator`` still gives the
         nominal, the grids and the initial estimate.
+    max_diverged_fraction : float
+        Runs that leave the finite range (the plant diverged, or a user
+        model returned NaN) are recorded and left out of every statistic,
+        with one :class:`RuntimeWarning`, if they are at most this fraction
+        of the runs; more is a :class:`~dlqg_cli.errors.NumericalError`.
+        In ``[0, 1)``; ``0`` makes any divergence an error.
     progress : callable, optional
         ``progress(done_runs, total_runs)``, called at the start and after
         each chunk, from the calling thread.
@@ -101,7 +110,7 @@ def simulate(
     ConfigError
         Bad option or dimensions that do not agree (the message says which).
     NumericalError
-        A run left the finite range (the plant diverged).
+        More than ``max_diverged_fraction`` of the runs left the finite range (the plant diverged).
 
     Notes
     -----
@@ -114,7 +123,8 @@ def simulate(
     plan, chunk_blocks, runner = _prepare(plant, compensator, uncertainty, Q0, R0, F0, runs=runs, seed=seed,
                                           open_loop=open_loop, u_limit=u_limit, noise_substeps=noise_substeps,
                                           chunk_size=chunk_size, store_runs=store_runs, workers=workers,
-                                          engine=engine, controller=controller)
+                                          engine=engine, controller=controller,
+                                          max_diverged_fraction=max_diverged_fraction)
     tasks = [(b, min(chunk_blocks, plan.blocks - b)) for b in range(0, plan.blocks, chunk_blocks)]
     parts = _run_tasks(runner, tasks, plan.runs, int(workers), progress)
     return merge_blocks(parts)
@@ -161,7 +171,7 @@ def simulate_blocks(
 
 # --------------------------------------------------------------------------- internals
 def _prepare(plant, comp, unc, Q0, R0, F0, *, runs, seed, open_loop=False, u_limit=None, noise_substeps=1,
-             chunk_size=None, store_runs=10, workers=1, engine="auto", controller=None):
+             chunk_size=None, store_runs=10, workers=1, engine="auto", controller=None, max_diverged_fraction=0.01):
     """Check the options, build the plan, choose the engine: (plan, blocks per chunk, runner)."""
     runs = as_int(runs, "simulation.runs", minimum=1)
     seed = as_int(seed, "simulation.seed", minimum=0)
@@ -170,6 +180,10 @@ def _prepare(plant, comp, unc, Q0, R0, F0, *, runs, seed, open_loop=False, u_lim
     as_int(workers, "simulation.workers", minimum=1)
     if chunk_size is not None:
         chunk_size = as_int(chunk_size, "simulation.chunk_size", minimum=1)
+    if isinstance(max_diverged_fraction, bool) or not isinstance(max_diverged_fraction, (int, float)) \
+            or not 0.0 <= max_diverged_fraction < 1.0:
+        raise ConfigError(f"expected a number in [0, 1), got {max_diverged_fraction!r}",
+                          key="simulation.max_diverged_fraction")
     if engine not in ENGINES:
         raise ConfigError(f"expected one of {', '.join(ENGINES)}, got {engine!r}", key="simulation.engine")
     check_dimensions(plant, comp, unc)
@@ -186,7 +200,8 @@ def _prepare(plant, comp, unc, Q0, R0, F0, *, runs, seed, open_loop=False, u_lim
                 key="simulation.u_limit",
             )
     plan = Plan.build(plant, comp, unc, Q0, R0, F0, runs=runs, seed=seed, open_loop=bool(open_loop),
-                      lim=lim, q=q, R_store=min(store_runs, runs))
+                      lim=lim, q=q, R_store=min(store_runs, runs),
+                      max_diverged_fraction=float(max_diverged_fraction))
     kernels = _kernels(plant, engine, controller)
     if chunk_size is None:
         chunk_size = default_chunk(plan, kernels is not None)
@@ -200,8 +215,10 @@ def _prepare(plant, comp, unc, Q0, R0, F0, *, runs, seed, open_loop=False, u_lim
         maps = numpy_engine.make_maps(plan)
 
         def runner(b0: int, nb: int) -> BlockResults:
-            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # thread-local: set per task
-                return numpy_engine.run_chunk(plan, maps, b0, nb, controller)
+            # thread-local: set per task; a user model's NaN is noted (naming it), the run recorded as diverged
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"), nonfinite_tolerated() as notes:
+                res = numpy_engine.run_chunk(plan, maps, b0, nb, controller)
+            return replace(res, note=notes[0]) if notes and (res.diverged >= 0).any() else res
     return plan, chunk_blocks, runner
 
 
