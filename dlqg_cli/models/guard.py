@@ -56,15 +56,15 @@ _tolerated: contextvars.ContextVar[list[str] | None] = contextvars.ContextVar("d
 
 @contextmanager
 def nonfinite_tolerated() -> Iterator[list[str]]:
-    """Within this block a guarded model may return non-finite values; the first one is noted.
+    """Within this block a guarded model may return NaN; the first time is noted.
 
     The Monte-Carlo simulation uses it: a run whose state takes the model
     where it returns NaN is that run's divergence (recorded, the others
     go on), not the end of the simulation. Yields the list of notes: empty,
     or one line naming the model, the call and the state. Outside such a
     block a NaN from finite arguments is a :class:`ModelError`.
-    The notes belong to the calling thread's context (copy it into worker
-    threads with :func:`contextvars.copy_context`).
+    The setting belongs to the calling thread's context: enter the block in
+    the thread that calls the model.
     """
     notes: list[str] = []
     token = _tolerated.set(notes)
@@ -84,7 +84,7 @@ _MODERATE = 1e150
 def _nonfinite_from_finite(name: str, out: Any, args: tuple) -> str | None:
     """Where *out* of call *name* is NaN although its arguments are moderate numbers; ``None`` if nowhere.
 
-    Returns e.g. ``"nan in f(x, u, t) at x = [1.0, 2.0], u = [0.5], t = 0.3"``
+    Returns e.g. ``"nan in f(x, u, t) at x = [1, 2.5], u = [0.5], t = 0.3"``
     for the first such point of the batch.
     """
     try:
@@ -109,7 +109,6 @@ def _nonfinite_from_finite(name: str, out: Any, args: tuple) -> str | None:
     if not hit.any():
         return None
     index = tuple(np.argwhere(hit)[0]) if hit.ndim else ()
-    kind = "nan"
     names = ("x", "u", "t") if name in ("f", "dfdx", "dfdu") else ("x", "t")
     at = []
     for label, a in zip(names, arrays):
@@ -118,7 +117,7 @@ def _nonfinite_from_finite(name: str, out: Any, args: tuple) -> str | None:
         else:
             row = np.broadcast_to(a, bad.shape + a.shape[-1:])[index]
             at.append(f"{label} = [{', '.join(f'{v:.6g}' for v in np.real(row))}]")
-    return f"{kind} in {_CALLS[name]} at {', '.join(at)}"
+    return f"nan in {_CALLS[name]} at {', '.join(at)}"
 
 
 class GuardedModel:
