@@ -3,7 +3,10 @@
 A model loaded from ``package.module:factory`` is wrapped in
 :class:`GuardedModel`: an exception raised by its code becomes a
 :class:`~dlqg_cli.errors.ModelError` naming the model and the call (exit 1),
-not a dlqg "internal error". At load, :func:`check_user_model` evaluates the
+not a dlqg "internal error"; so does a NaN it returns for finite arguments
+(naming the state and time), which would otherwise surface later
+as a misleading "unreachable" (the Monte-Carlo instead records such a run as
+diverged: :func:`nonfinite_tolerated`). At load, :func:`check_user_model` evaluates the
 model once, vectorised, at a few points and compares its Jacobians with
 central differences of ``f`` and ``g``: a model that casts to float gets zero
 complex-step Jacobians, which would otherwise surface much later as a
@@ -12,15 +15,17 @@ misleading "unreachable".
 
 from __future__ import annotations
 
+import contextvars
 import warnings
-from typing import Any
+from contextlib import contextmanager
+from typing import Any, Iterator
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ConfigError, DlqgError, ModelError
 
-__all__ = ["GuardedModel", "check_user_model"]
+__all__ = ["GuardedModel", "check_user_model", "is_models_own", "nonfinite_tolerated"]
 
 # Central differences with this relative step have truncation error ~h^2 and
 # rounding error ~eps/h, both ~1e-11 relative: a tolerance of 1e-5 leaves room
@@ -30,6 +35,89 @@ _FD_STEP = 1e-6
 _FD_TOL = 1e-5
 
 _CALLS = {"f": "f(x, u, t)", "g": "g(x, t)", "dfdx": "dfdx(x, u, t)", "dfdu": "dfdu(x, u, t)", "dgdx": "dgdx(x, t)"}
+
+
+def is_models_own(exc: BaseException) -> bool:
+    """Whether *exc*, raised while a user model's code ran, is the model's error.
+
+    Every exception is, ``SystemExit`` and other ``BaseException`` subclasses
+    included (a model that calls ``sys.exit`` must not end dlqg with exit 0),
+    except Ctrl-C (``KeyboardInterrupt``), a generator being closed
+    (``GeneratorExit``), running out of memory, and dlqg's own exceptions
+    (a signal handler's, or an error of dlqg code the model called).
+    """
+    if isinstance(exc, (KeyboardInterrupt, GeneratorExit, MemoryError, DlqgError)):
+        return False
+    return not type(exc).__module__.startswith("dlqg_cli.")
+
+
+_tolerated: contextvars.ContextVar[list[str] | None] = contextvars.ContextVar("dlqg_tolerated", default=None)
+
+
+@contextmanager
+def nonfinite_tolerated() -> Iterator[list[str]]:
+    """Within this block a guarded model may return NaN; the first time is noted.
+
+    The Monte-Carlo simulation uses it: a run whose state takes the model
+    where it returns NaN is that run's divergence (recorded, the others
+    go on), not the end of the simulation. Yields the list of notes: empty,
+    or one line naming the model, the call and the state. Outside such a
+    block a NaN from finite arguments is a :class:`ModelError`.
+    The setting belongs to the calling thread's context: enter the block in
+    the thread that calls the model.
+    """
+    notes: list[str] = []
+    token = _tolerated.set(notes)
+    try:
+        yield notes
+    finally:
+        _tolerated.reset(token)
+
+
+# Arguments below this magnitude do not overflow a polynomial of low degree (1e150^2 < 1.8e308):
+# NaN from them is the model's (a square root or logarithm outside its domain, 0/0), while an
+# infinity, or NaN from huge arguments, is an overflow the numerics meet and handle (an
+# optimiser start that runs away is retried).
+_MODERATE = 1e150
+
+
+def _nonfinite_from_finite(name: str, out: Any, args: tuple) -> str | None:
+    """Where *out* of call *name* is NaN although its arguments are moderate numbers; ``None`` if nowhere.
+
+    Returns e.g. ``"nan in f(x, u, t) at x = [1, 2.5], u = [0.5], t = 0.3"``
+    for the first such point of the batch.
+    """
+    try:
+        bad = np.isnan(out)
+    except TypeError:  # not numbers: the load check reports the type
+        return None
+    if not bad.any():
+        return None
+    trailing = 1 if name in ("f", "g") else 2
+    bad = bad.any(axis=tuple(range(-trailing, 0))) if bad.ndim >= trailing else np.asarray(bad.any())
+    arrays = [np.asarray(a) for a in args]
+    ok = np.ones(bad.shape, dtype=bool)
+    for a in arrays:
+        with np.errstate(invalid="ignore"):
+            fin = np.abs(a) <= _MODERATE
+        fin = fin.all(axis=-1) if a.ndim and a is not arrays[-1] else fin  # x, u: rows; t: per point
+        try:
+            ok &= np.broadcast_to(fin, bad.shape)
+        except ValueError:
+            return None
+    hit = bad & ok
+    if not hit.any():
+        return None
+    index = tuple(np.argwhere(hit)[0]) if hit.ndim else ()
+    names = ("x", "u", "t") if name in ("f", "dfdx", "dfdu") else ("x", "t")
+    at = []
+    for label, a in zip(names, arrays):
+        if label == "t":
+            at.append(f"t = {float(np.broadcast_to(a, bad.shape)[index].real):.6g}")
+        else:
+            row = np.broadcast_to(a, bad.shape + a.shape[-1:])[index]
+            at.append(f"{label} = [{', '.join(f'{v:.6g}' for v in np.real(row))}]")
+    return f"nan in {_CALLS[name]} at {', '.join(at)}"
 
 
 class GuardedModel:
@@ -54,12 +142,20 @@ class GuardedModel:
 
     def _call(self, name: str, *args: Any) -> Any:
         try:
-            return getattr(self._model, name)(*args)
-        except (DlqgError, KeyboardInterrupt, MemoryError):
-            raise
-        except Exception as exc:  # the model's own code: say it is the model's
-            shapes = ", ".join(f"shape {np.shape(a)}" if np.ndim(a) else repr(a) for a in args)
-            raise ModelError(self._kind, f"{_CALLS[name]} ({shapes})", exc) from exc
+            out = getattr(self._model, name)(*args)
+        except BaseException as exc:  # noqa: BLE001 - the model's own code: say it is the model's
+            if not is_models_own(exc):
+                raise
+            raise ModelError(self._kind, f"{_CALLS[name]} ({_shapes(args)})", exc) from exc
+        where = _nonfinite_from_finite(name, out, args)
+        if where is not None:
+            event = f"the model {self._kind} returned {where}"
+            notes = _tolerated.get()
+            if notes is None:
+                raise ModelError(self._kind, _CALLS[name], ArithmeticError(where), returned=True)
+            if not notes:
+                notes.append(event)
+        return out
 
     def f(self, x: NDArray, u: NDArray, t: Any) -> NDArray:
         return self._call("f", x, u, t)
@@ -75,6 +171,24 @@ class GuardedModel:
 
     def dgdx(self, x: NDArray, t: Any) -> NDArray:
         return self._call("dgdx", x, t)
+
+
+def _shapes(args: tuple) -> str:
+    """The arguments of a call as shown in messages: arrays by shape, scalars by value."""
+    return ", ".join(f"shape {np.shape(a)}" if np.ndim(a) else
+                     f"{float(a):g}" if isinstance(a, (int, float, np.integer, np.floating)) else repr(a)
+                     for a in args)
+
+
+def _check_array(kind: str, name: str, value: Any, want: tuple[int, ...]) -> None:
+    """A model's function must return a numeric numpy array (dlqg computes on it in place, with ``out=``)."""
+    if isinstance(value, np.ndarray) and value.dtype.kind in "biufc":
+        return
+    what = (f"an array of dtype {value.dtype}" if isinstance(value, np.ndarray)
+            else f"a {type(value).__name__}")
+    raise ConfigError(f"{kind}: {_CALLS[name]} returned {what}: expected a numpy array of shape {want} "
+                      "(float, or complex for complex-step Jacobians); wrap the result in np.asarray(...)",
+                      key="model.kind")
 
 
 def _central(fun, z: NDArray) -> NDArray:
@@ -96,7 +210,8 @@ def _point(n: int, scale: float) -> NDArray:
 def check_user_model(model: Any, kind: str, before_jacobians: Any = None) -> None:
     """Evaluate a user model once and stop with a clear message if it is unusable.
 
-    Checks, at x = 0, u = 0 and at a point off zero: finite values of ``f``
+    Checks, at x = 0, u = 0 and at a point off zero: that ``f``, ``g`` and
+    the Jacobians return numeric numpy arrays; finite values of ``f``
     and ``g``; the batch shape (a ``(3, n)`` batch of states gives ``(3, n)``
     derivatives); the Jacobians against central differences.
 
@@ -120,6 +235,7 @@ def check_user_model(model: Any, kind: str, before_jacobians: Any = None) -> Non
                 values = {"f": model.f(x, u, 0.0), "g": model.g(x, 0.0)}
                 for name, value in values.items():
                     want = (n,) if name == "f" else (p,)
+                    _check_array(kind, name, value, want)
                     if np.shape(value) != want:
                         raise ConfigError(f"{kind}: {name} returned shape {np.shape(value)}, expected {want}",
                                           key="model.kind")
@@ -129,6 +245,7 @@ def check_user_model(model: Any, kind: str, before_jacobians: Any = None) -> Non
                                           key="model.kind")
                 X, U = np.stack([x, x, x]), np.stack([u, u, u])
                 for name, value, want in (("f", model.f(X, U, 0.0), (3, n)), ("g", model.g(X, 0.0), (3, p))):
+                    _check_array(kind, name, value, want)
                     if np.shape(value) != want:
                         raise ConfigError(f"{kind}: {_CALLS[name]} is not vectorised: for a batch of 3 states it "
                                           f"returned shape {np.shape(value)}, expected {want}", key="model.kind")
@@ -137,6 +254,7 @@ def check_user_model(model: Any, kind: str, before_jacobians: Any = None) -> Non
                 for name, value, want in (("dfdx", model.dfdx(X, U, 0.0), (3, n, n)),
                                           ("dfdu", model.dfdu(X, U, 0.0), (3, n, m)),
                                           ("dgdx", model.dgdx(X, 0.0), (3, p, n))):
+                    _check_array(kind, name, value, want)
                     if np.shape(value) != want:
                         raise ConfigError(f"{kind}: {_CALLS[name]} is not vectorised: for a batch of 3 states it "
                                           f"returned shape {np.shape(value)}, expected {want}", key="model.kind")

@@ -84,6 +84,8 @@ def summary_rows(inputs: ReportInputs) -> list[tuple[str, str]]:
         ("sample time", f"{_fmt(T.mean() * 1e3)} ms" + ("" if np.allclose(T, T[0]) else " (mean; not equidistant)")),
         *_horizon_rows(c, t),
         ("Monte-Carlo runs", str(c["runs/cost"].size)),
+        *([("diverged runs (left out of the statistics)", f"{int(c.attrs['diverged_runs'])} of {c.attrs['runs']}")]
+          if c.attrs.get("diverged_runs") else []),
         *_differences(c),
         ("predicted expected cost (linear)", _fmt(c.attrs.get("predicted_cost"), 6)),
         ("Monte-Carlo mean cost",

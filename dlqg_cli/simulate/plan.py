@@ -74,10 +74,12 @@ class Plan:
     shift_node: int = -1
     shift_sqrt_w: float = 0.0
     estimate_shift: NDArray | None = None
+    max_diverged_fraction: float = 0.0
 
     @classmethod
     def build(cls, plant: Model, comp: Compensator, unc: Uncertainty, Q0, R0, F0, *, runs: int, seed: int,
-              open_loop: bool, lim: NDArray | None, q: int, R_store: int) -> "Plan":
+              open_loop: bool, lim: NDArray | None, q: int, R_store: int,
+              max_diverged_fraction: float = 0.0) -> "Plan":
         N, s = comp.N, comp.substeps
         T = np.diff(comp.t_samples)
         h = T / s
@@ -102,6 +104,7 @@ class Plan:
             q_diag=np.sqrt(np.clip(np.diag(Q0), 0, None)) if is_diagonal(Q0) else None,
             shift_node=shift_node, shift_sqrt_w=float(np.sqrt(shift_w)),
             estimate_shift=None if comp.shift_sample is None else np.asarray(comp.estimate_shift, dtype=float),
+            max_diverged_fraction=max_diverged_fraction,
         )
 
     # -- dimensions ---------------------------------------------------------------
@@ -154,12 +157,6 @@ class Plan:
         """
         return np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.seed, block])))
 
-    def check_finite(self, run: int, k: int) -> NumericalError:
-        """The error for run *run* found non-finite at sample *k*."""
-        return NumericalError(
-            f"run {run} left the finite range before t = {self.comp.t_samples[k]:g} s "
-            f"(sample {k}): the simulated plant diverged"
-        )
 
 
 def _white_noise_factors(plant: Model, comp: Compensator, Xi: NDArray, q: int) -> NDArray:
