@@ -1,6 +1,6 @@
-"""linearize + design timings (issue targets: IBM N=20 under 20 ms in-process; N=2000 under 1 s).
+"""linearize + design timings (targets: IBM N=20 under 20 ms in-process; N=2000 under 1 s).
 
-Each row at the trajectory's grid (js = 10, the old behaviour) and at the
+Each row at the trajectory's grid (js = 10, the trajectory's own substeps) and at the
 default Jacobian grid (js = linearize.substeps, 80: 4th-order error ~4000x
 smaller, at the price of ~8x the integration work on time-varying intervals).
 

@@ -1,4 +1,4 @@
-"""`dlqg export` of the IBM controller (issue target: < 0.5 s) and its on-line cost per sample.
+"""`dlqg export` of the IBM controller (target: < 0.5 s) and its on-line cost per sample.
 
 Makes the IBM 7535 controller (optimize, linearize, design) in a temporary
 directory, then times, as medians of several repeats:

@@ -2,7 +2,7 @@
 
 20 samples of 0.07 s, 10 RK4 substeps, the paper's noise, the digital design
 (``configs/ibm7535_angles.toml``'s problem, with the tests' stand-in nominal).
-Targets (issue 11): >= 20 000 runs/s per core; two workers >= 1.7x one; memory
+Targets: >= 20 000 runs/s per core; two workers >= 1.7x one; memory
 flat in runs.
 
 Printed per case: wall time, CPU time of the process (all threads), runs per

@@ -4,9 +4,9 @@ The designed compensator ends at ``t_N``; a real arm must then stay at the
 target. When ``x_final`` is an equilibrium, ``f(x_final, u_eq) = 0`` for
 some input ``u_eq`` (:func:`dlqg_cli.equilibrium.equilibrium_input`), the
 linearisation about it is time-invariant, and so is its sampled-data
-problem at sample time ``T``: the interval integrals of SPEC 5.1 are exact
+problem at sample time ``T``: its interval integrals are exact
 block exponentials (:func:`dlqg_cli.design.van_loan_integrals`), and the
-regulator and predictor recursions of SPEC 5.2/5.3 settle to the stationary
+regulator and predictor recursions (docs/mathematics.md, 5.2-5.3) settle to the stationary
 solutions of their discrete algebraic Riccati equations::
 
     S = Q + Phi' S Phi - (Phi' S Gamma + M) L,     L = (R + Gamma' S Gamma)^-1 (Gamma' S Phi + M')
@@ -14,14 +14,15 @@ solutions of their discrete algebraic Riccati equations::
 
 (solved here by the structure-preserving doubling algorithm; the tests
 compare with scipy's ``solve_discrete_are`` and with the time-varying
-recursions run to convergence). The compensator after ``t_N`` is SPEC 5.4
-with these constant matrices about the nominal ``(x_final, u_eq, g(x_final))``;
+recursions run to convergence). The compensator after ``t_N`` is the design's
+on-line law (docs/mathematics.md, 5.4) with these constant matrices about
+the nominal ``(x_final, u_eq, g(x_final))``;
 its deviation estimate carries over from the last sample unchanged, which
 attributes the nominal's terminal error ``x0(t_N) - x_final`` (the
 optimiser's, 1e-14 for the IBM arm) to the plant: the regulator removes it.
 
 In steady state ``z = (dx, e)`` (``e = dx - dxhat``) has the covariance ``Z``
-of the discrete Lyapunov equation of SPEC 5.5's moment propagation; its
+of the discrete Lyapunov equation of the moment propagation (docs/mathematics.md, 5.5); its
 ``dx`` block is :attr:`HoldDesign.dx_covariance`, what a held Monte-Carlo
 run must show, and the expected cost per second is
 ``(tr(S W) + tr(L' Lambda L P) + V) / T``.
@@ -65,7 +66,7 @@ class HoldDesign:
     y_eq : ndarray, shape (p,)
     sample_time : float
     Phi, Gamma, Qk, Mk, Rk, Wk : ndarray
-        Interval integrals (SPEC 5.1) of one interval of length ``T``:
+        Interval integrals (docs/mathematics.md, 5.1) of one interval of length ``T``:
         shapes (n, n), (n, m), (n, n), (n, m), (m, m), (n, n).
     Vk : float
     C : ndarray, shape (p, n)
@@ -188,11 +189,11 @@ def dare_doubling(A: ArrayLike, G: ArrayLike, Hq: ArrayLike, *, max_iter: int = 
 
 
 def stationary_regulator(Phi, Gamma, Qk, Mk, Rk) -> tuple[NDArray, NDArray, NDArray]:
-    """``S, L, Lambda`` of the stationary digital regulator (SPEC 5.2 with constant matrices).
+    """``S, L, Lambda`` of the stationary digital regulator (docs/mathematics.md, 5.2, with constant matrices).
 
     The cross term is removed first (``Phi~ = Phi - Gamma R^-1 M'``,
     ``Q~ = Q - M R^-1 M'``, ``G = Gamma R^-1 Gamma'``), then
-    :func:`dare_doubling`; the gain is SPEC 5.2's.
+    :func:`dare_doubling`; the gain is the time-varying regulator's formula.
     """
     Phi, Gamma, Qk, Mk, Rk = (np.asarray(a, dtype=float) for a in (Phi, Gamma, Qk, Mk, Rk))
     RiM = np.linalg.solve(Rk, Mk.T)
@@ -207,7 +208,7 @@ def stationary_regulator(Phi, Gamma, Qk, Mk, Rk) -> tuple[NDArray, NDArray, NDAr
 
 
 def stationary_predictor(Phi, C, Wk, Theta) -> tuple[NDArray, NDArray]:
-    """``P, H`` of the stationary one-step-ahead predictor (SPEC 5.3 with constant matrices).
+    """``P, H`` of the stationary one-step-ahead predictor (docs/mathematics.md, 5.3, with constant matrices).
 
     The dual of the regulator: ``P = W + Phi P (I + C' Theta^-1 C P)^-1 Phi'``.
     """
@@ -223,7 +224,7 @@ def stationary_covariance(Phi, Gamma, C, L, H, Wk, Theta) -> NDArray:
     """Stationary covariance of ``z = (dx, e)`` at the samples, shape (2n, 2n).
 
     ``dx' = (Phi - Gamma L) dx + Gamma L e + w``, ``e' = (Phi - H C) e + w - H v``
-    (SPEC 5.5), ``cov w = W``, ``cov v = Theta``.
+    (the moment propagation of docs/mathematics.md, 5.5), ``cov w = W``, ``cov v = Theta``.
 
     Raises
     ------

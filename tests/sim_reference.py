@@ -4,7 +4,7 @@
   M_k, R_k, W_k, V_k) from matrix exponentials and 64-point Gauss-Legendre
   quadrature: exact to round-off for the smooth integrands of a short interval,
   and sharing no code with dlqg's design (fixed-step RK4 there).
-* :func:`oscillator_problem`: the lightly damped oscillator of issue 10
+* :class:`Oscillator`: a lightly damped oscillator
   (omega = 10 rad/s, zeta = 0.02, T = 0.3 s, 10 substeps) with a digital
   design, its compensator built from the *exact* Phi and Gamma (so that the
   exact expected cost of the loop is :func:`dlqg_cli.design.expected_cost_moments`
@@ -56,7 +56,7 @@ def exact_integrals(A, B, Q0, R0, Xi, T):
 
 
 class Oscillator:
-    """The issue-10 oscillator, a digital design, and the exact expected cost of the loop."""
+    """A lightly damped oscillator, a digital design, and the exact expected cost of the loop."""
 
     def __init__(self, N=20, T=0.3, s=10, omega=10.0, zeta=0.02, Q0=((1.0, 0.1), (0.1, 0.02)),
                  Xi=((0.01, 0.0), (0.0, 2.0)), Sigma0=(0.01, 0.5), F0=(5.0, 0.05)):

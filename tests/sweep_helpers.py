@@ -10,7 +10,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 LTI = str(ROOT / "configs" / "lti_double_integrator.toml")
 
-# A stiff mass-spring-damper (where the emulated design's Riccati equation used to break down).
+# A stiff mass-spring-damper (natural frequency 10 rad/s): a second small LTI case beside the double integrator.
 MSD = """
 [model]
 kind = "lti"

@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parent.parent
 IBM = ROOT / "configs" / "ibm7535_angles.toml"
 LTI = ROOT / "configs" / "lti_double_integrator.toml"
 HOLD_TIME = 6.0  # s: 86 samples, the held loop's transients gone (see below)
-SCALE = 1e-4  # noise scale: the arm stays where its linearisation holds (SPEC 6's validation)
+SCALE = 1e-4  # noise scale: the arm stays where its linearisation holds (where the Monte-Carlo must match the linear prediction)
 SCALED = [f"noise.Sigma0={[SCALE * v for v in (0.01, 0.01, 0.09, 0.09)]}",
           f"noise.Xi={[SCALE * v for v in (0.235, 0.563, 3.20, 34.3)]}",
           f"noise.Theta={[SCALE * v for v in (1e-4, 1e-4)]}"]
@@ -139,7 +139,7 @@ def test_a_held_arm_stays_at_the_target_with_the_predicted_covariance(held):
     K = res.t_samples.size - 1
     J = K - N
     assert J == math.ceil(HOLD_TIME / h.sample_time)
-    # the linear prediction of the whole held loop (moment propagation, SPEC 5.5) settles to the
+    # the linear prediction of the whole held loop (moment propagation, docs/mathematics.md 5.5) settles to the
     # stationary covariance: the slowest mode of the held loop is 0.954 per sample, 0.954^(2*85) = 3e-4
     ii = extend_integrals(IntervalIntegrals(**{k: art[k] for k in ("Phi", "Gamma", "Qk", "Mk", "Rk", "Wk", "Vk")}),
                           h, J)

@@ -1,6 +1,6 @@
-"""The Monte-Carlo noise scheme against exact references (issue 10: an unbiased Monte-Carlo).
+"""The Monte-Carlo noise scheme against exact references: the Monte-Carlo must be unbiased.
 
-The plant is the lightly damped oscillator of the issue (omega = 10 rad/s,
+The plant is a lightly damped oscillator (omega = 10 rad/s,
 zeta = 0.02, T = 0.3 s, 10 substeps), its cost weighted on the velocity, where
 the noise covariance matters most. The truth is the exact expected cost of the
 loop (:mod:`sim_reference`: matrix exponentials and Gauss-Legendre quadrature,
@@ -56,9 +56,9 @@ def test_scheme_expectation_is_unbiased_where_euler_was_not(osc):
     new = osc.scheme_cost(lambda h: step_covariance(osc.model.A, osc.Xi, h))
     old = osc.scheme_cost(lambda h: osc.Xi * h)
     # what remains is RK4's own error in propagating the state (omega h = 0.3) and the
-    # trapezoid rule on the nodes: -1.2e-4 measured; the issue asks < 0.2 %
+    # trapezoid rule on the nodes: -1.2e-4 measured; 5e-4 leaves 4x margin, well inside 0.2 %
     assert abs(new / exact - 1) < 5e-4, new / exact - 1
-    # the increments N(0, Xi h) the simulator used before: +2.7 % (6 standard errors of
+    # the naive increments N(0, Xi h): +2.7 % (6 standard errors of
     # 20 000 runs), so the Monte-Carlo tests below would fail with them
     assert old / exact - 1 > 0.02, old / exact - 1
     # one draw split around the step, RK4(x + w/2) + w/2: second order, and -2.2 % here

@@ -84,9 +84,8 @@ def test_sample_times_is_shorthand_for_the_sample_time_grid(tmp_path, base):
 
 
 def test_a_failed_method_keeps_the_other_methods_of_its_point(tmp_path, monkeypatch):
-    # The emulated design of a stiff mass-spring-damper used to break down at T = 0.2 s (its Riccati
-    # equation), which failed the whole point; that design is robust now, so the breakdown is
-    # injected here, in the design stage only: what is tested is the sweep's bookkeeping around it.
+    # A Riccati breakdown of one method is injected in the design stage only (no built-in case
+    # breaks down reliably): what is tested is the sweep's bookkeeping around it.
     import dlqg_cli.pipeline as pipeline
     from dlqg_cli.errors import NumericalError
 
@@ -218,7 +217,7 @@ def test_runs_default_to_simulation_runs(tmp_path):
 
 
 def test_output_naming_a_directory_is_refused_with_the_file_to_use(tmp_path):
-    # as for every stage: -o DIR/ is refused, not guessed (today it wrote DIR, DIR.md and DIR.png)
+    # as for every stage: -o DIR/ is refused, not guessed (a guess would write DIR, DIR.md and DIR.png)
     r = _sweep(LTI, "--sample-times", "0.25", *FAST, "-o", f"{tmp_path / 'd'}/")
     assert r.exit_code == 2 and "names a directory" in r.stderr and f"-o {tmp_path / 'd'}/sweep.h5" in r.stderr
     assert not any(tmp_path.iterdir())
@@ -373,7 +372,7 @@ def test_the_artifact_reads_back_exactly(base):
 
 
 def test_the_readme_sweep_commands_run_as_printed():
-    # today's README printed `--sample-times 0.03,0.04,...,0.1`, which does not parse
+    # an elided list such as `--sample-times 0.03,0.04,...,0.1` would not parse: run each as printed
     import re
     import shlex
 

@@ -78,9 +78,9 @@ def default_processes() -> int:
     5-7 paired runs), two processes took 0.56x the wall time of one on a
     quiet machine, 0.83x with one other busy process, 0.67x with three and
     0.64x with four. On a busy machine two processes simply get a larger
-    share of the cores (the code before this session's figures, with 2-3x the
-    work per figure, did take 1.24x as long in two processes at load 3-4.7:
-    hence the load test it had).
+    share of the cores. (Figures drawn with matplotlib's own ticks, 2-3x the
+    work per figure, took 1.24x as long in two processes at load 3-4.7: with
+    work that heavy the second process would need a load test.)
     """
     import threading
 
