@@ -22,6 +22,7 @@ from dlqg_cli.artifacts import read_artifact
 from dlqg_cli.cli import app
 from dlqg_cli.errors import ArtifactError
 from dlqg_cli.schema import ATTRIBUTES, DATASETS
+from hypothesis_profiles import examples
 
 runner = CliRunner()
 LTI = "configs/lti_double_integrator.toml"
@@ -145,7 +146,7 @@ def items(made):
     return _items(made)
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(40), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_the_consuming_command_exits_3_naming_the_file(made, items, tmp_path_factory, data):
     stage, where, name, how = data.draw(st.sampled_from(items))

@@ -11,7 +11,6 @@ from typer.testing import CliRunner
 
 from dlqg_cli.cli import _common, app
 from dlqg_cli.cli._common import progress_bar, stage_status
-from sweep_helpers import LTI
 
 # the notes' timer fires after SLOW_START; waiting 10x that leaves a loaded machine ample margin
 QUICK = 0.02
@@ -50,8 +49,8 @@ def test_a_stage_status_logs_each_new_stage_once_and_notes_a_slow_one(monkeypatc
         "run: optimize (0.0 s)", "run: simulate (0.5 s)", "run: simulate: compiling", "run: report (9.0 s)"]
 
 
-def test_dlqg_run_in_a_log_says_each_stage_as_it_starts(tmp_path):
-    r = CliRunner().invoke(app, ["run", LTI, "--runs", "64", "-o", str(tmp_path / "run")])
+def test_dlqg_run_in_a_log_says_each_stage_as_it_starts(tmp_path, lti_config):
+    r = CliRunner().invoke(app, ["run", lti_config, "--runs", "64", "-o", str(tmp_path / "run")])
     assert r.exit_code == 0, r.output
     stages = [line.split(" (")[0] for line in r.stderr.splitlines() if line.startswith("run: ")]
     assert stages == ["run: optimize", "run: linearize", "run: design", "run: simulate", "run: simulate",

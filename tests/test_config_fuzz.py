@@ -33,16 +33,16 @@ from dlqg_cli.cli import app
 from dlqg_cli.config import KEYS, load_config, parse_config_text
 from dlqg_cli.errors import ConfigError
 from dlqg_cli.models.two_link import TwoLinkParams
+from hypothesis_profiles import examples
 
 ROOT = Path(__file__).resolve().parents[1]
-TESTS = Path(__file__).resolve().parent
 SHIPPED = {p.stem: p for p in (ROOT / "configs").glob("*.toml")}
 assert {"ibm7535_angles", "ibm7535_full_state", "lti_double_integrator"} <= set(SHIPPED)
 
 # A numpy warning would be a second line on the CLI's stderr: make it an error here.
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
 
-FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(max_examples=examples(200), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 runner = CliRunner()
 
@@ -62,10 +62,10 @@ ALL_KEYS = [f"{s}.{k}" for s, keys in KEYS.items() for k in keys]
 
 
 @pytest.fixture(scope="module")
-def workdir():
+def workdir(user_model_file):
     """One directory for every generated file, with the example user model next to them."""
     with tempfile.TemporaryDirectory(prefix="dlqg-fuzz-") as d:
-        shutil.copy(TESTS / "example_user_model.py", Path(d) / "example_user_model.py")
+        shutil.copy(user_model_file, Path(d) / "example_user_model.py")
         yield Path(d)
 
 
@@ -234,7 +234,7 @@ def test_random_documents(workdir, doc):
     check_text(_dump(doc), workdir)
 
 
-@settings(FUZZ, max_examples=100)
+@settings(FUZZ, max_examples=examples(100))
 @given(text=st.one_of(
     st.text(max_size=200),
     st.text(alphabet="[]{}=,.\"' \n#0123456789abcdefinxtrue-+:", max_size=120),
@@ -247,7 +247,7 @@ def test_random_text(workdir, text):
     check_text(text, workdir)
 
 
-@settings(FUZZ, max_examples=50)
+@settings(FUZZ, max_examples=examples(50))
 @given(blob=st.binary(max_size=200))
 def test_random_bytes(workdir, blob):
     check_text(blob, workdir)
@@ -696,7 +696,7 @@ def test_random_valid_configs_load_and_round_trip(workdir, doc):
         np.testing.assert_array_equal(getattr(cfg.noise, key), np.diag(M) if M.ndim == 1 else M)
 
 
-@settings(FUZZ, max_examples=100)
+@settings(FUZZ, max_examples=examples(100))
 @given(doc=valid_documents(), data=st.data())
 def test_valid_configs_with_one_mutation(workdir, doc, data):
     # one mutation of a random valid config: still a Config or one ConfigError

@@ -95,8 +95,7 @@ def test_lti_and_linear_output_kernels():
 
 
 def test_user_model_without_kernels_keeps_the_numpy_path():
-    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
-    from example_user_model import pendulum  # noqa: E402
+    from example_user_model import pendulum
 
     assert kernels_of(pendulum()) is None
     assert kernels_of(LinearOutput(pendulum(), np.eye(2)[:1], ["a"], ["rad"])) is None
@@ -138,7 +137,6 @@ def test_rk4_kernel_is_the_numpy_rk4():
 
 @pytest.fixture(scope="module")
 def ibm_setup():
-    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
     from test_simulate import ibm_problem
 
     prob = ibm_problem()
@@ -241,7 +239,6 @@ def test_engine_choice_errors_name_the_key(ibm_setup):
     from dlqg_cli.errors import ConfigError
 
     prob, comp, unc = ibm_setup
-    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
     with pytest.raises(ConfigError, match="expected one of") as err:
         _run(prob, comp, unc, runs=1, seed=0, engine="fast")
     assert err.value.key == "simulation.engine"
