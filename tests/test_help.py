@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import pytest
 from typer.testing import CliRunner
 
@@ -11,6 +14,7 @@ from dlqg_cli.config import load_config
 runner = CliRunner()
 COMMANDS = ("optimize", "linearize", "design", "simulate", "report", "run", "sweep", "config")
 LTI = "configs/lti_double_integrator.toml"
+ROOT = Path(__file__).resolve().parent.parent
 
 
 @pytest.mark.parametrize("name", COMMANDS)
@@ -73,15 +77,52 @@ def test_bad_lti_labels(setting, needle):
 
 
 def test_the_repository_stands_alone():
-    from pathlib import Path
-
-    readme = Path("README.md").read_text()
-    docs = Path("docs/mathematics.md").read_text()
-    for text in (readme, docs, *(p.read_text() for p in Path("configs").glob("ibm7535_*.toml"))):
-        assert "SPEC" not in text and "shared/" not in text and "/work/" not in text
+    readme = (ROOT / "README.md").read_text()
+    docs = (ROOT / "docs" / "mathematics.md").read_text()
     assert "docs/mathematics.md" in readme
     for topic in ("### 5.4 The compensator", "### The cost", "## 2. Plant, measurements and noise",
                   "### 5.1 Interval integrals", "### 5.5 The expected cost", "## Errata"):
         assert topic in docs, topic
     # what the README promises about exit codes and temporary files
     assert "130 interrupted" in readme and ".<target>.dlqg-<pid>-<hex>.tmp" in readme
+
+
+# What a reader of the repository cannot resolve: citations of a specification kept elsewhere,
+# paths of the machine it was written on, issue numbers, and the history of the work ("this
+# session", "today's main", "main at <hash>", "the code before"). Comments say what and why.
+OUTSIDE = re.compile(r"\bSPEC\b|/work/|shared/|(?i:\bissues?[ -]?#?\d+|\bthis session|\btoday's main"
+                     r"|\bmain at [0-9a-f]{7}|\bthe code before\b)")
+SCANNED = sorted({ROOT / "README.md", ROOT / "pyproject.toml", ROOT / ".ci" / "run",
+                  *(ROOT / "docs").rglob("*.md"), *(ROOT / "configs").rglob("*.toml"),
+                  *(ROOT / "dlqg_cli").rglob("*.py"), *(ROOT / "tests").rglob("*.py"),
+                  *(ROOT / "benchmarks").rglob("*.py")} - {Path(__file__).resolve()})
+# being rewritten together with the optimiser; drop a name once its file is clean (the test then XPASSes)
+REWRITTEN_ELSEWHERE = {"tests/test_optimize_reliability.py", "tests/test_optimize_scaling.py",
+                       "benchmarks/bench_optimize_casadi.py", "benchmarks/bench_optimize_quadratic.py",
+                       "benchmarks/bench_optimize_time.py"}
+
+
+def _outside_references(paths) -> list[str]:
+    return [f"{p.relative_to(ROOT)}:{i}: {line.strip()}" for p in paths
+            for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1) if OUTSIDE.search(line)]
+
+
+def test_no_history_or_outside_references():
+    hits = _outside_references(p for p in SCANNED if str(p.relative_to(ROOT)) not in REWRITTEN_ELSEWHERE)
+    assert not hits, "\n".join(hits)
+
+
+@pytest.mark.xfail(reason="rewritten with the optimiser", strict=False)
+def test_no_history_or_outside_references_in_the_optimiser_files():
+    hits = _outside_references(ROOT / name for name in sorted(REWRITTEN_ELSEWHERE))
+    assert not hits, "\n".join(hits)
+
+
+def test_the_history_check_sees_what_it_must():
+    for text in ("see SPEC 5.2", "as in issue 11", "issue-10", "Issues #3", "measured this session",
+                 "today's main raised", "main at 4de24f5", "the code before it", "/work/shared/SPEC.md"):
+        assert OUTSIDE.search(text), text
+    for text in ("SweepSpec", "spec.kind", "a new session", "inspect", "the main loop", "before the subcommand",
+                 "tissue 3"):
+        assert not OUTSIDE.search(text), text
+    assert ROOT / "dlqg_cli" / "hold.py" in SCANNED and ROOT / "benchmarks" / "bench_sweep.py" in SCANNED
