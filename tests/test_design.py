@@ -332,7 +332,7 @@ def tl_reference_integrals(ts, u, x0=TL_X0):
 def tl_integrals(ts, u, s, x0=TL_X0, shared_boundary=False):
     """interval_integrals along the two-link nominal re-integrated and re-linearised with `s`.
 
-    ``shared_boundary=True`` imitates the old flat grid, which held ONE Jacobian per sampling
+    ``shared_boundary=True`` imitates a flat grid, which holds ONE Jacobian per sampling
     instant: the end point of interval k-1 gets interval k's start value (the Jacobian under
     u_k instead of u_{k-1}).
     """
@@ -702,7 +702,7 @@ def test_design_object_and_contract():
     # the grid contract is per interval: (N, 2s+1) times, (N, 2s+1, n, .) Jacobians
     assert kw["t_grid"].shape == (N, 9) and kw["A"].shape == (N, 9, n, n)
     ts = kw["t_samples"]
-    flat_t = np.concatenate([kw["t_grid"][:, :-1].ravel(), ts[-1:]])  # the old flat grid
+    flat_t = np.concatenate([kw["t_grid"][:, :-1].ravel(), ts[-1:]])  # a flat grid (one Jacobian per instant)
     flat_A = np.broadcast_to(kw["A"][0, 0], (flat_t.size, n, n))
     flat_B = np.broadcast_to(kw["B"][0, 0], (flat_t.size, n, m))
     ii_args = (kw["Q0"], kw["R0"], kw["Xi"], 4)

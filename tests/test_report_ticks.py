@@ -180,7 +180,7 @@ def _in_view(axis) -> list[float]:
 
 
 def _native(axes, grid: bool = True) -> None:
-    """What the figures drew before decorate(): matplotlib's axes, and grid lines at its ticks."""
+    """What decorate() replaces: matplotlib's own axes, and grid lines at its ticks."""
     from dlqg_cli.report.ticks import _gridlines
 
     for ax in axes:
