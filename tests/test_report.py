@@ -214,7 +214,6 @@ def test_a_rerun_writes_the_same_bytes(lti_run, tmp_path):
 
 
 def test_a_reused_figure_draws_the_same_bytes_as_a_new_one(lti_run, tmp_path):
-    from dlqg_cli.report import figures
     from dlqg_cli.report.canvas import save_figure
 
     inputs = collect_inputs([lti_run / n for n in ARTIFACTS])
@@ -222,9 +221,8 @@ def test_a_reused_figure_draws_the_same_bytes_as_a_new_one(lti_run, tmp_path):
     assert {n for n, p in plan.items() if p.family} == {"states.png", "states_band.png", "open_loop.png"}
     for name in ("open_loop.png", "states.png", "states_band.png"):  # each after another on one figure
         save_figure(plan[name].draw(), tmp_path / f"reused_{name}")
-    c, o = inputs.closed, inputs.open
-    for name, fresh in (("states.png", figures._states(c)), ("states_band.png", figures._band(c)),
-                        ("open_loop.png", figures._open_loop(o, c))):
+    for name in ("states.png", "states_band.png", "open_loop.png"):
+        fresh = {p.name: p for p in figure_plan(inputs)}[name].draw()  # a new plan draws on a new figure
         save_figure(fresh, tmp_path / name)
         assert (tmp_path / name).read_bytes() == (tmp_path / f"reused_{name}").read_bytes(), name
 
