@@ -24,6 +24,8 @@ from dlqg_cli.errors import ArtifactError
 from dlqg_cli.schema import ATTRIBUTES, DATASETS
 from hypothesis_profiles import examples
 
+# every test here runs the pipeline and then mutates each dataset and attribute it wrote
+pytestmark = pytest.mark.slow
 runner = CliRunner()
 LTI = "configs/lti_double_integrator.toml"
 FILES = {"optimize": "t.h5", "linearize": "l.h5", "design": "c.h5", "simulate": "s.h5"}

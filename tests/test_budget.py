@@ -85,6 +85,7 @@ def _peak(fn) -> int:
         tracemalloc.stop()
 
 
+@pytest.mark.slow
 def test_estimates_are_lower_bounds_of_what_is_really_allocated():
     from dlqg_cli.config import load_config
     from dlqg_cli.optimize import optimize

@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
 from typer.testing import CliRunner
 
 from dlqg_cli import __version__
@@ -71,6 +72,7 @@ def _dlqg(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "dlqg_cli", *args], capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_usage_errors_are_one_line_with_exit_2():
     cases = {
         ("optimize", "--bogus"): "No such option: --bogus",

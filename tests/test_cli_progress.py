@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 
+import pytest
 from typer.testing import CliRunner
 
 from dlqg_cli.cli import _common, app
@@ -49,6 +50,7 @@ def test_a_stage_status_logs_each_new_stage_once_and_notes_a_slow_one(monkeypatc
         "run: optimize (0.0 s)", "run: simulate (0.5 s)", "run: simulate: compiling", "run: report (9.0 s)"]
 
 
+@pytest.mark.slow
 def test_dlqg_run_in_a_log_says_each_stage_as_it_starts(tmp_path, lti_config):
     r = CliRunner().invoke(app, ["run", lti_config, "--runs", "64", "-o", str(tmp_path / "run")])
     assert r.exit_code == 0, r.output

@@ -230,6 +230,7 @@ def check_round_trip(cfg, workdir: Path) -> None:
 
 @FUZZ
 @given(doc=documents())
+@pytest.mark.slow
 def test_random_documents(workdir, doc):
     check_text(_dump(doc), workdir)
 
@@ -243,12 +244,14 @@ def test_random_documents(workdir, doc):
     st.builds(lambda key, digits: f"{key} = {digits}\n", st.sampled_from(["a", "[trajectory]\nsegments"]),
               st.sampled_from(["9" * 4301, "9" * 5000, "0x" + "f" * 5000, "1" + "0" * 400, "1e400"])),
 ))
+@pytest.mark.slow
 def test_random_text(workdir, text):
     check_text(text, workdir)
 
 
 @settings(FUZZ, max_examples=examples(50))
 @given(blob=st.binary(max_size=200))
+@pytest.mark.slow
 def test_random_bytes(workdir, blob):
     check_text(blob, workdir)
 
@@ -497,6 +500,7 @@ def mutate(doc, draw: Draw) -> None:
 
 @FUZZ
 @given(data=st.data())
+@pytest.mark.slow
 def test_mutated_shipped_configs(workdir, data):
     name = data.draw(st.sampled_from(sorted(BASE_DOCS)), label="base")
     doc = copy.deepcopy(BASE_DOCS[name])
@@ -535,6 +539,7 @@ def overrides(draw) -> str:
 
 @FUZZ
 @given(sets=st.lists(overrides(), min_size=1, max_size=3), base=st.sampled_from(sorted(SHIPPED)))
+@pytest.mark.slow
 def test_random_overrides(workdir, sets, base):
     path = SHIPPED[base]
     assume(not any(s.split("=", 1)[0].strip() == "model.kind" and ":" in s.split("=", 1)[-1]
@@ -685,6 +690,7 @@ def valid_documents(draw) -> dict:
 
 @FUZZ
 @given(doc=valid_documents())
+@pytest.mark.slow
 def test_random_valid_configs_load_and_round_trip(workdir, doc):
     cfg = check_text(_dump(doc), workdir)
     assert cfg is not None, "a valid config was rejected"
@@ -698,6 +704,7 @@ def test_random_valid_configs_load_and_round_trip(workdir, doc):
 
 @settings(FUZZ, max_examples=examples(100))
 @given(doc=valid_documents(), data=st.data())
+@pytest.mark.slow
 def test_valid_configs_with_one_mutation(workdir, doc, data):
     # one mutation of a random valid config: still a Config or one ConfigError
     mutate(doc, data.draw)

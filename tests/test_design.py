@@ -363,6 +363,7 @@ def test_time_varying_integrals_converge_at_fourth_order():
     assert max(errors[64].values()) < 1e-7  # sanity: the finest grid is accurate
 
 
+@pytest.mark.slow
 def test_bang_bang_nominal_keeps_fourth_order():
     """Why the grid is per interval: the Jacobians jump at the samples with the input.
 
@@ -449,6 +450,7 @@ def tl_riccati_reference(ts, Q0, R0, F0, n=4, tol=1e-12):
     return np.array(Kref[::-1]), AB
 
 
+@pytest.mark.slow
 def test_emulated_riccati_matches_solve_ivp_time_varying():
     N = 16
     ts = np.linspace(0.0, TF, N + 1)
@@ -469,6 +471,7 @@ def test_emulated_riccati_matches_solve_ivp_time_varying():
     assert np.log2(e10 / rel(K20, Kref)) > 3.5  # fourth order (measured 4.0)
 
 
+@pytest.mark.slow
 def test_emulated_riccati_does_not_blow_up_when_stiff():
     """R0 = 0.01, F0 = 100: fixed-step RK4 at the default 10 substeps blew up (exit 1)."""
     N = 16
@@ -619,6 +622,7 @@ def test_designs_approach_each_other_as_sample_time_shrinks():
 
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31), n=st.integers(1, 4), m=st.integers(1, 3), p=st.integers(1, 3))
+@pytest.mark.slow
 def test_random_lti_designs_satisfy_the_identities(seed, n, m, p):
     prob = lti_problem(seed=seed, n=n, m=m, p=p)
     rng = np.random.default_rng(seed)

@@ -112,6 +112,7 @@ def _config(tmp_path, x0="[0.7, -1.1, 0.0, 0.0]", umax="[200.0, 100.0]", extra="
     return str(path)
 
 
+@pytest.mark.slow
 def test_hold_objective_n2000_arm_at_rest_matches_dlqr_and_dare(tmp_path):
     """objective = "hold": no NLP, the analytic holding torque, every interval exact, N = 2000."""
     import control

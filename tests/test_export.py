@@ -209,6 +209,7 @@ def test_json_loads_back_to_the_artifact_exactly(ibm, tmp_path):
 
 
 @pytest.mark.parametrize("config", ["ibm_full_state", "lti", "pendulum"])
+@pytest.mark.slow
 def test_export_works_for_the_shipped_configs_and_a_user_model(config, tmp_path, monkeypatch):
     if config == "pendulum":
         monkeypatch.syspath_prepend(str(TESTS))
@@ -253,6 +254,7 @@ def _fails(args: list[str], code: int, needle: str, out: Path, console_script: b
     assert not out.exists() or not any(out.iterdir()), "something was written"
 
 
+@pytest.mark.slow
 def test_bad_input_is_one_line_and_writes_nothing(ibm, tmp_path):
     out = tmp_path / "out"
     ctrl = str(ibm["controller"])

@@ -63,6 +63,7 @@ def closed_loop(cfg_path: Path, tmp_path: Path, overrides: list[str], extra: lis
     np.testing.assert_allclose(res.xhat, want["stored/xhat"], rtol=0, atol=1e-12 * np.abs(want["stored/xhat"]).max())
 
 
+@pytest.mark.slow
 def test_c_in_the_loop_of_the_arm_gives_dlqg_simulates_cost(tmp_path):
     closed_loop(IBM, tmp_path, [])
 

@@ -6,6 +6,7 @@ gives independently. Every tolerance carries a one-line reason.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from dlqg_cli.integrate import integrate_zoh
 from dlqg_cli.models import LTI, TwoLink
@@ -103,6 +104,7 @@ def test_large_quadratic_matches_dynamic_programming():
     np.testing.assert_allclose(r.u, u_dp, rtol=0, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_bounded_inputs_agree_with_the_dense_path(monkeypatch):
     # an input bound that is active over part of the horizon; the dense SLSQP + Newton
     # path (forced by raising the limit) is an independent solver of the same problem

@@ -44,6 +44,7 @@ def test_time_scale_of_a_swing_up_is_not_degenerate():
     assert 0 < t <= _rk4_time_limit(ctx, 5) and np.all(np.isfinite(v))
 
 
+@pytest.mark.slow
 def test_pendulum_swing_up_solves():
     model = DampedPendulum(**PENDULUM)
     with warnings.catch_warnings(record=True) as caught:
@@ -143,6 +144,7 @@ def _lp_time_optimal(N: int, s: int, vmax: float, xmax: float) -> float:
 
 
 @pytest.mark.parametrize("vmax", [0.7, 0.9])
+@pytest.mark.slow
 def test_double_integrator_velocity_bound(vmax):
     # x_max = [2.0, 0.9] said "unreachable" on today's main; [2.0, 0.7] "NOT converged
     # (Optimization terminated successfully ...)"

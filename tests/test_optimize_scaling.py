@@ -11,6 +11,7 @@ from __future__ import annotations
 import tracemalloc
 
 import numpy as np
+import pytest
 
 from dlqg_cli.models import LTI, TwoLink
 from dlqg_cli.optimize import OptimizeProblem, optimize
@@ -43,6 +44,7 @@ def traced_peak(model, problem: OptimizeProblem) -> int:
     return peak
 
 
+@pytest.mark.slow
 def test_time_objective_memory_grows_linearly_in_N():
     model = double_integrator()
     optimize(model, rest_to_rest(4))  # lazy imports and caches outside the measurement
@@ -53,6 +55,7 @@ def test_time_objective_memory_grows_linearly_in_N():
     assert large / small <= 6.0, f"peak {small / 2**20:.1f} MiB at N = 100, {large / 2**20:.1f} MiB at N = 400"
 
 
+@pytest.mark.slow
 def test_double_integrator_many_intervals_closed_form():
     N = 1000  # ~1 s; before issue 11 about a minute (dense O(N^2) sensitivities, O(N^3) steps)
     r = optimize(double_integrator(), rest_to_rest(N))
@@ -64,6 +67,7 @@ def test_double_integrator_many_intervals_closed_form():
     assert r.max_terminal_error <= 1e-10  # the terminal equality to round-off
 
 
+@pytest.mark.slow
 def test_ibm_final_times_unchanged():
     robot = TwoLink()
     t = {}

@@ -56,6 +56,7 @@ def robot() -> TwoLink:
     return TwoLink()
 
 
+@pytest.mark.slow
 def test_ibm_with_switches_near_nodes_converges(robot):
     # N = 90: both switches of u2 land within 0.05 of a node (15.96, 51.95 intervals);
     # before: converged = False, KKT residual 1.6e-6, t_f 2.1e-7 above the optimum (~1.5 s)
@@ -75,6 +76,7 @@ def test_ibm_with_switches_near_nodes_converges(robot):
     assert r.final_time <= coarse.final_time + 1e-6
 
 
+@pytest.mark.slow
 def test_ibm_newton_step_not_stalled_by_a_curved_constraint(robot):
     # N = 170: from the switch times, Newton's full step along the curved terminal constraint
     # raised |ceq| at second order and the merit rejected it; the steps crept at 1/16 and

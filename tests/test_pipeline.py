@@ -35,6 +35,7 @@ def ibm_run(tmp_path_factory):
     return out, result
 
 
+@pytest.mark.slow
 def test_run_writes_every_artifact_with_provenance_chained_by_sha256(ibm_run):
     out, result = ibm_run
     printed = [Path(line) for line in result.stdout.split()]
@@ -82,6 +83,7 @@ def test_closed_loop_reaches_the_target_far_closer_than_open_loop(ibm_run):
     assert closed["mean_cost"] < 0.5 * opened["mean_cost"]  # measured 338 against 1446
 
 
+@pytest.mark.slow
 def test_with_a_hundredth_of_the_noise_the_loop_nearly_hits_the_target(tmp_path):
     # Sigma0, Xi and Theta scaled by 0.01: the plant stays where its
     # linearisation holds; measured final-angle RMS ratio 0.05 and Monte-Carlo
@@ -154,6 +156,7 @@ def test_sweep_records_a_failed_point_and_finishes_the_others(tmp_path):
     assert _not_blank(out.with_suffix(".png"))
 
 
+@pytest.mark.slow
 def test_linear_plant_matches_both_predictions_closed_and_open_loop(tmp_path):
     # On an LTI plant the linear predictions are exact up to the noise discretisation
     # (bias ~0.3 %, far below the SE): closed loop by the design, open loop by the

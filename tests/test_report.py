@@ -46,6 +46,7 @@ def lti_run(lti_cli_run) -> Path:
     return lti_cli_run[0]
 
 
+@pytest.mark.slow
 def test_run_json_says_how_long_each_stage_took(lti_cli_run):
     _, info = lti_cli_run
     seconds = info["seconds"]
@@ -159,6 +160,7 @@ def test_titles_name_the_model_not_a_robot(lti_run):
         assert "lti model" in titles[name], (name, titles[name])
 
 
+@pytest.mark.slow
 def test_no_warning_even_when_legend_placement_is_slow(lti_run, tmp_path, monkeypatch):
     # matplotlib warns (three lines on stderr) when a legend at the default loc="best"
     # takes over a second to place; a clock that jumps makes every such search "slow"
@@ -171,6 +173,7 @@ def test_no_warning_even_when_legend_placement_is_slow(lti_run, tmp_path, monkey
         write_report([lti_run / n for n in ARTIFACTS], tmp_path / "r", processes=1)
 
 
+@pytest.mark.slow
 def test_summary_says_when_the_simulated_plant_differs(tmp_path):
     run = _run(tmp_path / "run", "simulation.plant.A=[[0.0, 1.0], [0.0, -0.5]]", "simulation.Xi=[0.0, 0.02]")
     rows = dict(summary_rows(collect_inputs([run / "simulation.h5"])))
@@ -199,6 +202,7 @@ def test_summary_says_when_the_simulated_noise_differs(lti_run, tmp_path):
 # -- byte-stable output, the same in one process or two ----------------------------------------
 
 
+@pytest.mark.slow
 def test_a_rerun_writes_the_same_bytes(lti_run, tmp_path):
     # a second run into another directory (other paths, other `created` times in
     # the artifacts): every report file must come out byte for byte the same, so
@@ -213,6 +217,7 @@ def test_a_rerun_writes_the_same_bytes(lti_run, tmp_path):
         assert (tmp_path / "one" / name).read_bytes() == (lti_run / name).read_bytes(), name
 
 
+@pytest.mark.slow
 def test_a_reused_figure_draws_the_same_bytes_as_a_new_one(lti_run, tmp_path):
     from dlqg_cli.report.canvas import save_figure
 
@@ -271,6 +276,7 @@ def test_thinning_keeps_every_pixel_columns_range_and_the_end_points():
 # -- imports --------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_only_the_report_stage_imports_matplotlib(tmp_path):
     code = (
         "import sys; from dlqg_cli.config import load_config; from dlqg_cli import pipeline as p; "

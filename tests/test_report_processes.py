@@ -46,6 +46,7 @@ def _files(directory: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in sorted(directory.iterdir())}
 
 
+@pytest.mark.slow
 def test_the_worker_and_its_second_process_write_the_same_files_as_one_process(run, tmp_path):
     paths = [run / n for n in ARTIFACTS]
     write_report(paths, tmp_path / "one", processes=1)
@@ -56,6 +57,7 @@ def test_the_worker_and_its_second_process_write_the_same_files_as_one_process(r
     assert _files(tmp_path / "two") == one and _files(tmp_path / "early") == one
 
 
+@pytest.mark.slow
 def test_a_callers_matplotlib_keeps_its_help_texts(run, tmp_path):
     """Only a process of dlqg's own skips the help texts of matplotlib's artists (prepare_figures)."""
     code = ("import sys; from dlqg_cli.report import write_report; import matplotlib.lines as lines\n"
@@ -132,6 +134,7 @@ def _complete_png(path: Path) -> bool:
     return data.startswith(b"\x89PNG\r\n\x1a\n") and data.endswith(b"IEND\xaeB`\x82")
 
 
+@pytest.mark.slow
 def test_the_console_script_writes_the_same_files_as_one_process(run, tmp_path):
     write_report([run / n for n in ARTIFACTS], tmp_path / "one", processes=1)
     proc = _dlqg_report(run, tmp_path / "cli")
@@ -155,6 +158,7 @@ def test_the_console_script_writes_the_same_files_as_one_process(run, tmp_path):
     ("import os, signal\ndef die(*a, **k): os.kill(os.getpid(), signal.SIGKILL)\nfigures._open_loop = die", 1,
      "FigureProcessDied: a figure process was killed by signal 9 (SIGKILL)"),
 ])
+@pytest.mark.slow
 def test_an_error_in_a_figure_process_is_one_line_and_its_exit_code_and_no_partial_file(run, tmp_path, patch,
                                                                                          code, words):
     out = tmp_path / "r"
@@ -168,6 +172,7 @@ def test_an_error_in_a_figure_process_is_one_line_and_its_exit_code_and_no_parti
     assert all(_complete_png(out / name) for name in written)
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_every_figure_process_and_leaves_no_partial_file(run, tmp_path):
     # two figures, one in each figure process, announce themselves and hang; Ctrl-C goes to the whole group
     marks = tmp_path / "marks"
@@ -258,6 +263,7 @@ def test_a_usage_error_of_report_reaps_the_figure_process_forked_for_it(tmp_path
     assert not end["matplotlib"]
 
 
+@pytest.mark.slow
 def test_run_forks_its_figure_process_before_any_thread_and_draws_what_one_process_draws(tmp_path):
     out = tmp_path / "run"
     proc, forks, end = _forks(tmp_path, "run", LTI, "--runs", "32", "-o", str(out))

@@ -198,6 +198,7 @@ def _overlaps(fig) -> list[tuple[str, str]]:
 
 
 @pytest.mark.parametrize("scale", [1.0, 1e6, 1e-6])
+@pytest.mark.slow
 def test_every_report_figure_is_drawn_as_matplotlibs_axes_draw_it(scale, tmp_path, monkeypatch):
     """Plants whose states are O(1), O(1e6) and O(1e-6): where matplotlib needs no multiplier the figures are
     matplotlib's own pixels; with one, it joins the axis label, and no text of any figure overlaps another

@@ -59,6 +59,7 @@ def _assert_same_bits(a: Path, b: Path, what: str) -> None:
         assert not differ, f"{what}: {name} differs (max |diff|): {differ}"
 
 
+@pytest.mark.slow
 def test_run_and_stages_at_other_blas_threads_and_import_order_give_the_same_bits(tmp_path):
     # `dlqg run` in one process, BLAS at the machine's default thread count ...
     one = tmp_path / "run"
@@ -116,6 +117,7 @@ print(json.dumps([before, counts(), [float(np.max(np.abs(out[k] - serial))) for 
 """
 
 
+@pytest.mark.slow
 def test_concurrent_optimizations_give_the_serial_bits_and_restore_blas():
     # A dask worker with several threads, or a user's thread pool, runs optimize() concurrently.
     # The BLAS thread count is process-wide: the pin must hold until the last optimisation leaves

@@ -29,6 +29,7 @@ def done(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_provenance_names_the_final_directory_not_the_temporary(done):
     lin = read_artifact(done / "linear.h5", "linearize")
     assert lin.attrs["input_paths"] == [str(done / "trajectory.h5")]
@@ -55,6 +56,7 @@ def test_a_failed_run_leaves_the_previous_results_untouched(done, monkeypatch, f
     assert sorted(p.name for p in done.parent.iterdir()) == ["results"]  # nothing left beside it
 
 
+@pytest.mark.slow
 def test_a_successful_rerun_replaces_every_file(done, tmp_path):
     copy = tmp_path / "results"
     copy.mkdir()
@@ -110,6 +112,7 @@ def test_a_killed_runs_temporary_directory_is_removed_by_the_next_run(tmp_path, 
     assert not stale.exists() and live.exists() and not out.exists()
 
 
+@pytest.mark.slow
 def test_a_symlinked_results_directory_keeps_its_link(done, tmp_path):
     real = tmp_path / "real"
     real.mkdir()
@@ -121,6 +124,7 @@ def test_a_symlinked_results_directory_keeps_its_link(done, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["link", "real"]
 
 
+@pytest.mark.slow
 def test_ctrl_c_during_a_real_run_exits_130_and_leaves_the_old_results(done, tmp_path):
     import signal
     import time

@@ -209,6 +209,7 @@ def ibm_design(ibm):
 
 
 # --------------------------------------------------------------------------- linear plant
+@pytest.mark.slow
 def test_scheme_is_exact_whatever_the_noise_grid(lti):
     """Exact-covariance increments: a finer noise grid changes nothing on a linear plant."""
     d = lti.design()
@@ -222,6 +223,7 @@ def test_scheme_is_exact_whatever_the_noise_grid(lti):
     assert abs(cost[0] - d.expected_cost) < 1e-3 * d.expected_cost, (cost, d.expected_cost)
 
 
+@pytest.mark.slow
 def test_linear_plant_mean_cost_matches_prediction(lti):
     d = lti.design()
     comp, unc = lti.compensator(d), lti.uncertainty()
@@ -242,6 +244,7 @@ def test_linear_plant_mean_cost_matches_prediction(lti):
     assert 3.4 < res_small.cost_standard_error / se < 4.6
 
 
+@pytest.mark.slow
 def test_linear_plant_sample_moments_match_propagation(lti):
     d = lti.design()
     comp, unc = lti.compensator(d), lti.uncertainty()
@@ -343,6 +346,7 @@ def test_scaling_validation(ibm, ibm_plant):
     assert gap[1.0] > gap[1e-2] and gap[1.0] > gap[1e-4]
 
 
+@pytest.mark.slow
 def test_ibm_scheme_matches_small_noise_simulation(ibm, ibm_plant):
     """At s -> 0 the nonlinear simulation is its linearisation: the scheme moments fit it."""
     scale = 1e-6

@@ -76,6 +76,7 @@ def test_oscillator_monte_carlo_at_default_settings(osc, seed):
     assert abs(z) < 3, z
 
 
+@pytest.mark.slow
 def test_oscillator_bias_at_200000_runs(osc):
     res = simulate(osc.model, osc.comp, osc.unc, osc.Q0, osc.R0, osc.F0, runs=200_000, seed=7, workers=2)
     rel_se = res.cost_standard_error / osc.expected_cost

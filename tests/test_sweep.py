@@ -50,6 +50,7 @@ def test_grid_values_are_toml_and_arrays_keep_their_commas():
             parse_grid_option(bad)
 
 
+@pytest.mark.slow
 def test_two_keys_sweep_their_cartesian_product_with_one_column_each(tmp_path):
     out = tmp_path / "grid.h5"
     r = _sweep(LTI, "--grid", "trajectory.sample_time=0.2,0.25", "--grid", "cost.R0=[0.1],[1.0]",
@@ -73,6 +74,7 @@ def test_two_keys_sweep_their_cartesian_product_with_one_column_each(tmp_path):
     assert art["segments"][3] == read_artifact(d / "t.h5", "optimize").attrs["segments"]
 
 
+@pytest.mark.slow
 def test_sample_times_is_shorthand_for_the_sample_time_grid(tmp_path, base):
     out = tmp_path / "g.h5"
     r = _sweep(LTI, "--grid", "trajectory.sample_time=0.2,0.25,0.4", *FAST, "-o", str(out))
@@ -83,6 +85,7 @@ def test_sample_times_is_shorthand_for_the_sample_time_grid(tmp_path, base):
 # -- one status per (point, method) --------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_failed_method_keeps_the_other_methods_of_its_point(tmp_path, monkeypatch):
     # A Riccati breakdown of one method is injected in the design stage only (no built-in case
     # breaks down reliably): what is tested is the sweep's bookkeeping around it.
@@ -170,6 +173,7 @@ def test_bad_options_are_usage_errors_before_any_work(tmp_path, args, says):
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.slow
 def test_a_file_of_the_user_s_where_the_table_or_figure_would_go_is_never_replaced(tmp_path):
     out = tmp_path / "notes.h5"
     for beside in (out.with_suffix(".md"), out.with_suffix(".png")):
@@ -191,6 +195,7 @@ def test_a_file_of_the_user_s_where_the_table_or_figure_would_go_is_never_replac
     assert r.exit_code == 2 and "merged.png: exists and is not a dlqg sweep's figure" in r.stderr, r.output
 
 
+@pytest.mark.slow
 def test_a_resumed_subset_keeps_the_checkpoint_of_the_rest(tmp_path, base):
     # a checkpoint of the whole grid, resumed for one shard or fewer methods: the others'
     # results must survive for their own --resume (they were deleted with the checkpoint)
@@ -245,6 +250,7 @@ def test_output_that_is_the_config_is_refused(tmp_path):
     assert cfg.read_bytes() == before
 
 
+@pytest.mark.slow
 def test_progress_is_one_plain_line_per_point_when_stderr_is_not_a_terminal(base, tmp_path):
     r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "-o", str(tmp_path / "s.h5"))
     lines = [line for line in r.stderr.splitlines() if line.startswith("sweep: point ")]
@@ -257,6 +263,7 @@ def test_progress_is_one_plain_line_per_point_when_stderr_is_not_a_terminal(base
 # -- shards ----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_shards_merge_into_the_unsharded_sweep_bit_for_bit(tmp_path, base):
     shards = []
     for i in (1, 2):
@@ -315,6 +322,7 @@ def _partial_checkpoint(base: Path, out: Path, points: list[int], marker: float)
     return ck
 
 
+@pytest.mark.slow
 def test_resume_recomputes_nothing_that_is_done(tmp_path, base):
     out = tmp_path / "s.h5"
     _partial_checkpoint(base, out, [0, 2], marker=12345.0)
@@ -340,6 +348,7 @@ def test_resume_after_a_finished_sweep_recomputes_nothing(tmp_path, base):
     assert read_artifact(out, "sweep")["mc_mean_cost"][0, 0] == 12345.0
 
 
+@pytest.mark.slow
 def test_a_checkpoint_without_resume_is_refused(tmp_path, base):
     out = tmp_path / "s.h5"
     ck = _partial_checkpoint(base, out, [0], marker=1.0)
@@ -347,6 +356,7 @@ def test_a_checkpoint_without_resume_is_refused(tmp_path, base):
     assert r.exit_code == 2 and f"{ck}: holds the results of an unfinished sweep: pass --resume" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_checkpoint_of_another_config_or_version_is_refused_with_exit_3(tmp_path, base):
     out = tmp_path / "s.h5"
     ck = _partial_checkpoint(base, out, [0], marker=1.0)
@@ -409,6 +419,7 @@ def test_ci_installs_the_extra_the_dask_tests_need():
     assert "'.[test,distributed]'" in (root / "README.md").read_text().split("```sh")[2]  # the test command
 
 
+@pytest.mark.slow
 def test_a_sample_time_sweep_solves_the_coarse_problem_once_and_gets_the_same_numbers(tmp_path, monkeypatch, base):
     import dlqg_cli.optimize as optimize
     import dlqg_cli.sweep.runner as runner_module

@@ -22,6 +22,7 @@ ARGS = ["--sample-times", "0.2,0.25,0.4", "--grid", "cost.R0=[0.1],[1.0]", "--ru
         "--methods", "digital,emulated"]  # 130 runs: three 64-run blocks, the last one partial
 
 
+@pytest.mark.slow
 def test_a_local_cluster_of_two_workers_gives_the_local_results_bit_for_bit(tmp_path, monkeypatch):
     from dlqg_cli.sweep import engine as engine_mod
     from dlqg_cli.sweep.tasks import simulate_method, simulate_part

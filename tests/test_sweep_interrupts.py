@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from dlqg_cli.cli import app
@@ -55,6 +56,7 @@ def _kill_9(proc: subprocess.Popen, out: Path, *, after: float = math.inf, recor
     proc.communicate()
 
 
+@pytest.mark.slow
 def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_table(tmp_path):
     reference = tmp_path / "ref" / "sweep.h5"
     r = CliRunner().invoke(app, ["sweep", LTI, *ARGS, "-o", str(reference)])
@@ -81,6 +83,7 @@ def test_kill_9_at_random_moments_then_resume_gives_the_uninterrupted_table(tmp_
     assert not _scratch_left(out)  # nor what the killed workers had in flight
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_a_parallel_sweep_at_once_keeping_what_is_finished(tmp_path):
     out = tmp_path / "sweep.h5"
     # 20000 runs per method (~1.5 s each): what is still running would take many seconds to finish
@@ -110,6 +113,7 @@ def test_ctrl_c_stops_a_parallel_sweep_at_once_keeping_what_is_finished(tmp_path
     assert not _scratch_left(out)  # the terminated workers' scratch is removed by the parent
 
 
+@pytest.mark.slow
 def test_sigterm_from_a_ci_runner_stops_a_parallel_sweep_as_ctrl_c_does(tmp_path):
     out = tmp_path / "sweep.h5"
     proc = _start(out, "--runs", "20000", "-j", "2")

@@ -60,6 +60,7 @@ def _refused(r, path: Path, says: str) -> None:
     assert f"{path}: {says}" in line, line
 
 
+@pytest.mark.slow
 def test_intact_shards_merge(shards, tmp_path):
     r = _merge(*shards, out=tmp_path / "m.h5")
     assert r.exit_code == 0, r.output
@@ -187,6 +188,7 @@ def test_a_shard_of_another_sweep_is_refused(shards, tmp_path, args, what):
     _refused(r, other, f"is a shard of another sweep than {shards[0]}: its {what} differs")
 
 
+@pytest.mark.slow
 def test_a_shard_of_another_split_or_grid_is_refused(shards, tmp_path):
     whole = _sweep(tmp_path / "whole.h5", *TIMES, *FAST)
     _refused(_merge(shards[0], whole, out=tmp_path / "m.h5"), whole,
