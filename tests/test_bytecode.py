@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import dlqg_cli
 from dlqg_cli.bytecode import ensure_compiled
 
@@ -31,6 +33,7 @@ def test_missing_bytecode_is_written_once_and_only_for_the_package(tmp_path):
     assert {p: p.stat().st_mtime_ns for p in compiled} == stamps  # current bytecode is left alone
 
 
+@pytest.mark.slow
 def test_the_console_script_compiles_under_dont_write_bytecode_without_a_word(tmp_path):
     pkg = _package_copy(tmp_path)
     code = ("import sys; sys.path.insert(0, sys.argv[1]); "

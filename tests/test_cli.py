@@ -89,6 +89,7 @@ def test_usage_errors_are_one_line_with_exit_2():
         assert f"(see `dlqg {args[0]} --help`)" in lines[0]
 
 
+@pytest.mark.slow
 def test_plain_dlqg_prints_the_help_and_debug_keeps_the_exit_code():
     r = _dlqg()
     assert r.returncode == 0 and "Commands:" in r.stdout

@@ -68,5 +68,6 @@ def test_c_in_the_loop_of_the_arm_gives_dlqg_simulates_cost(tmp_path):
     closed_loop(IBM, tmp_path, [])
 
 
+@pytest.mark.slow
 def test_c_in_the_loop_with_saturation_and_a_hold(tmp_path):
     closed_loop(LTI, tmp_path, ["design.hold=true", "simulation.u_limit=[1.02]"], ["--hold-time", "1.0"])

@@ -240,6 +240,7 @@ def test_the_float_export_of_a_held_controller_is_its_emulation(held, tmp_path):
     assert np.array_equal(u_c, u32.astype(float)) and np.array_equal(x_c, x32.astype(float))
 
 
+@pytest.mark.slow
 def test_hold_with_saturation_in_the_c(tmp_path):
     # the double integrator: x_final = (1, 0) is held by u_eq = 0; the limit clips the corrections
     cfg = load_config(LTI, ["design.hold=true", "simulation.u_limit=[1.02]", "simulation.store_runs=16"])

@@ -151,6 +151,7 @@ def test_state_bounds_hold_at_every_node():
     assert r.final_time <= 1.05 * t_cont  # and 12 intervals come close to it
 
 
+@pytest.mark.slow
 def test_state_bounds_ibm(robot):
     vmax = 2.5
     free = optimize(robot, ibm(10, starts=1))
@@ -183,6 +184,7 @@ def test_fixed_sample_time_least_N_double_integrator():
     assert r.objective == pytest.approx(np.sum(r.u**2) * T, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_fixed_sample_time_ibm(robot, ibm_runs):
     T = 0.07
     P = OptimizeProblem(objective="time", x_initial=IBM_X0, x_final=IBM_XF, u_max=IBM_UMAX, sample_time=T)

@@ -87,6 +87,7 @@ def _dp_reference(A, B, Q, R, F, x0, xT, T_f, N, s):
     return np.array(u)
 
 
+@pytest.mark.slow
 def test_large_quadratic_matches_dynamic_programming():
     # 2 x 50 = 100 inputs: above the dense limit, so adjoint gradients and L-BFGS-B
     A = np.array([[0, 1, 0, 0], [-2, -0.1, 1, 0], [0, 0, 0, 1], [1, 0, -2, -0.1]], float)

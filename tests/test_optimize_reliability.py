@@ -79,6 +79,7 @@ def test_degenerate_target_still_refused():
 # --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_ibm_under_weak_gravity_solves():
     # at g = 1 m/s^2 the holding torques (about 12 and 3.4 N m) are inside the bounds;
     # today's main reported "unreachable ... terminal error nan" (every start overflowed)
@@ -178,6 +179,7 @@ def test_not_converged_message_leads_with_the_reason():
 # --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_coarse_solution_reused_across_sample_times():
     import pickle
     from dataclasses import replace

@@ -54,6 +54,7 @@ def test_run_writes_every_artifact_with_provenance_chained_by_sha256(ibm_run):
     assert arts["simulation.h5"].attrs["open_loop"] is False and arts["open_loop.h5"].attrs["open_loop"] is True
 
 
+@pytest.mark.slow
 def test_run_report_figures_exist_and_have_plotted_data(ibm_run):
     out, _ = ibm_run
     for name in ("states.png", "states_band.png", "inputs.png", "open_loop.png", "gains.png", "cost.png"):
@@ -70,6 +71,7 @@ def _final_angle_rms(path: Path) -> float:
     return float(np.sqrt(np.mean(e[:, :2] ** 2)))
 
 
+@pytest.mark.slow
 def test_closed_loop_reaches_the_target_far_closer_than_open_loop(ibm_run):
     # paper figures 5 and 9: without feedback the noise carries the arm away.
     # Read as an intensity the paper's Xi is large (docs/mathematics.md 6): measured ratio of
@@ -100,6 +102,7 @@ def test_with_a_hundredth_of_the_noise_the_loop_nearly_hits_the_target(tmp_path)
     assert 0.9 < attrs["mean_cost"] / attrs["predicted_cost"] < 1.3
 
 
+@pytest.mark.slow
 def test_report_rejects_a_wrong_stage_artifact(ibm_run, tmp_path):
     out, _ = ibm_run
     result = runner.invoke(app, ["report", str(out / "linear.h5"), "-o", str(tmp_path / "r")])
@@ -140,6 +143,7 @@ def test_stage_rejects_an_artifact_of_another_model(tmp_path):
     assert not (tmp_path / "l.h5").exists()
 
 
+@pytest.mark.slow
 def test_sweep_records_a_failed_point_and_finishes_the_others(tmp_path):
     # max_segments = 12 cannot reach the target at T = 0.1 s (needs N = 20); 0.2 and 0.25 s can
     out = tmp_path / "sweep.h5"

@@ -145,6 +145,7 @@ print(json.dumps([len(inside), sorted(set(inside.values())), sorted(set(counts()
 """
 
 
+@pytest.mark.slow
 def test_pin_reaches_scipys_blas_even_when_scipy_loads_inside_it():
     # scipy's OpenBLAS is a library of its own, loaded with scipy.linalg: a limit applied before
     # it is loaded does not reach it (what a lazy `import scipy.optimize` in the optimiser did)

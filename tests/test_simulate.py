@@ -319,6 +319,7 @@ def test_ibm_closed_loop_beats_open_loop(ibm, ibm_design, ibm_plant):
     assert np.all(opened.u == ibm.u0)
 
 
+@pytest.mark.slow
 def test_scaling_validation(ibm, ibm_plant):
     """docs/mathematics.md 6: scale Sigma0, Xi, Theta by s; MC mean / s converges to the prediction."""
     runs, seed = 2000, 7

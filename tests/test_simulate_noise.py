@@ -69,6 +69,7 @@ def test_scheme_expectation_is_unbiased_where_euler_was_not(osc):
 
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.slow
 def test_oscillator_monte_carlo_at_default_settings(osc, seed):
     res = simulate(osc.model, osc.comp, osc.unc, osc.Q0, osc.R0, osc.F0, runs=20_000, seed=seed)
     z = (res.mean_cost - osc.expected_cost) / res.cost_standard_error
@@ -87,6 +88,7 @@ def test_oscillator_bias_at_200000_runs(osc):
     assert abs(bias) < 3 * rel_se, (bias, rel_se)
 
 
+@pytest.mark.slow
 def test_held_noise_simulates_the_held_process(osc):
     """Held draws: the simulator's mean cost is the held process's exact expectation."""
     h = (osc.t[1] - osc.t[0]) / osc.s

@@ -171,6 +171,7 @@ def test_set_none_removes_a_key(tmp_path):
     _fails(["config", LTI, "--set", "noise.Xi=none", "--set", "noise.Sigma0=none"], 2, "noise.Sigma0")
 
 
+@pytest.mark.slow
 def test_sweep_where_every_point_fails_exits_1(tmp_path):
     out = tmp_path / "sweep.h5"
     r = runner.invoke(app, ["sweep", LTI, "--sample-times", "0.05,0.1", "--runs", "64", "--methods", "digital",

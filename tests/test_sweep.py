@@ -117,6 +117,7 @@ def test_a_failed_method_keeps_the_other_methods_of_its_point(tmp_path, monkeypa
     assert [(f["point"], f["method"], f["stage"]) for f in failed] == [(1, "emulated", "design")]
 
 
+@pytest.mark.slow
 def test_no_result_at_any_point_exits_1_with_the_reasons_kept(tmp_path):
     out = tmp_path / "s.h5"
     r = _sweep(LTI, "--sample-times", "0.05,0.1", "--runs", "64", "--methods", "digital",
@@ -126,6 +127,7 @@ def test_no_result_at_any_point_exits_1_with_the_reasons_kept(tmp_path):
     assert out.exists() and "failed in optimize" in out.with_suffix(".md").read_text()
 
 
+@pytest.mark.slow
 def test_a_point_without_any_result_fails_the_sweep_though_others_have_results(tmp_path):
     # CI reads the exit code: a grid with a hole in it must not pass. T = 0.05 needs 40 intervals
     # (t_f = 2 s) and max_segments = 5 refuses it; T = 0.5 needs 4 and succeeds.
@@ -336,6 +338,7 @@ def test_resume_recomputes_nothing_that_is_done(tmp_path, base):
     assert not checkpoint_dir(out).exists()
 
 
+@pytest.mark.slow
 def test_resume_after_a_finished_sweep_recomputes_nothing(tmp_path, base):
     from dlqg_cli.sweep.output import read_sweep, write_sweep
 
@@ -373,6 +376,7 @@ def test_a_checkpoint_of_another_config_or_version_is_refused_with_exit_3(tmp_pa
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_the_artifact_reads_back_exactly(base):
     from dlqg_cli.sweep.output import read_sweep
 
@@ -397,6 +401,7 @@ def test_the_readme_sweep_commands_run_as_printed():
         assert r.stderr.count("sweep: point ") >= 2 and "error" not in r.stderr, r.stderr
 
 
+@pytest.mark.slow
 def test_a_long_stage_logs_a_plain_line_every_few_seconds_when_stderr_is_not_a_terminal(tmp_path, monkeypatch):
     from dlqg_cli.cli._common import progress_bar
 

@@ -160,6 +160,7 @@ def test_recorded_digests_are_sha256_of_name_dtype_shape_and_bytes(shards):
                              "grid/trajectory.sample_time"}
 
 
+@pytest.mark.slow
 def test_resume_over_a_changed_finished_sweep_is_refused(shards, tmp_path):
     # no checkpoint, a finished artifact: --resume takes its records, so it must check them
     out = tmp_path / "s.h5"
@@ -182,6 +183,7 @@ def test_resume_over_a_changed_finished_sweep_is_refused(shards, tmp_path):
     (["--runs", "16", "--methods", "emulated"], "methods"),
     (["--runs", "16", "--methods", "digital", "--set", "cost.R0=[0.2]"], "config"),
 ])
+@pytest.mark.slow
 def test_a_shard_of_another_sweep_is_refused(shards, tmp_path, args, what):
     other = _sweep(tmp_path / "other.h5", *TIMES, *args, "--shard", "2/2")
     r = _merge(shards[0], other, out=tmp_path / "m.h5")
@@ -241,6 +243,7 @@ def test_resume_from_a_changed_checkpoint_record_is_refused_naming_it(shards, tm
     assert not out.exists() and record.exists()
 
 
+@pytest.mark.slow
 def test_resume_from_an_intact_checkpoint_takes_its_records(shards, tmp_path):
     out = tmp_path / "s.h5"
     _checkpoint(shards, out, [0, 2])
