@@ -61,6 +61,7 @@ def test_time_budget_is_refused_naming_the_key(no_work, tmp_path):
     assert "budget.max_seconds = 3600" in r.stderr
 
 
+@pytest.mark.slow
 def test_each_stage_checks_its_own_budget(tmp_path):
     d = tmp_path
     for args in (["optimize", LTI, "-o", str(d / "t.h5")], ["linearize", LTI, str(d / "t.h5"), "-o", str(d / "l.h5")],

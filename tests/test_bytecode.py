@@ -20,6 +20,7 @@ def _package_copy(tmp_path: Path) -> Path:
     return dst
 
 
+@pytest.mark.slow
 def test_missing_bytecode_is_written_once_and_only_for_the_package(tmp_path):
     pkg = _package_copy(tmp_path)
     (tmp_path / "user_model.py").write_text("x = 1\n")

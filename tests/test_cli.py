@@ -55,6 +55,7 @@ def test_bad_artifact_exits_3_naming_the_file(tmp_path):
     assert not (tmp_path / "l.h5").exists()
 
 
+@pytest.mark.slow
 def test_help_does_not_import_heavy_modules():
     # `dlqg --help` must be instant: numpy, scipy, h5py, matplotlib and rich load lazily
     code = (

@@ -545,6 +545,7 @@ def test_closed_formula_equals_moment_propagation(case):
     assert rel(cov0, kw["Sigma0"]) < 1e-12  # E[dx0 dx0'] - mu mu' = Sigma0 up to one rounding
 
 
+@pytest.mark.slow
 def test_moment_route_agrees_with_monte_carlo_of_the_compensator():
     """docs/mathematics.md 5.4 simulated literally (dxhat recursion, not the e recursion) with exact noise."""
     prob = lti_problem(seed=5)

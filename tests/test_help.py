@@ -35,6 +35,7 @@ def test_top_level_summaries_are_whole_sentences():
     assert "predicted true cost." in " ".join(body.split())  # the end of design's first paragraph
 
 
+@pytest.mark.slow
 def test_piped_tables_are_not_truncated(tmp_path):
     r = runner.invoke(app, ["optimize", "configs/ibm7535_angles.toml", "-o", str(tmp_path / "t.h5")])
     assert r.exit_code == 0, r.output

@@ -131,6 +131,7 @@ def held(tmp_path_factory):
     return {"dir": d, "controller": ctrl, "simulation": sim, "result": res, "cfg": cfg}
 
 
+@pytest.mark.slow
 def test_a_held_arm_stays_at_the_target_with_the_predicted_covariance(held):
     res = held["result"]
     art = read_artifact(held["controller"], "design")
@@ -165,6 +166,7 @@ def test_a_held_arm_stays_at_the_target_with_the_predicted_covariance(held):
     assert np.all(np.abs(mean) <= 4 * np.sqrt(var_pred / res.runs))
 
 
+@pytest.mark.slow
 def test_held_simulation_cost_matches_its_prediction(held):
     with h5py.File(held["simulation"]) as f:
         mean, se, pred = (float(f.attrs[k]) for k in ("mean_cost", "cost_standard_error", "predicted_cost"))
@@ -172,6 +174,7 @@ def test_held_simulation_cost_matches_its_prediction(held):
     assert abs(mean - pred) <= 3 * se + 2e-3 * pred, (mean, se, pred)
 
 
+@pytest.mark.slow
 def test_the_exported_c_continues_with_the_hold_law(held, tmp_path):
     t = read_controller(held["controller"])
     assert t.hold is not None
@@ -216,6 +219,7 @@ def test_hold_without_an_equilibrium_names_the_key(tmp_path):
     assert not (tmp_path / "s.h5").exists()
 
 
+@pytest.mark.slow
 def test_bad_hold_time(held, tmp_path):
     for bad in ("-1", "0", "nan"):
         r = runner.invoke(app, ["simulate", str(IBM), str(held["controller"]), "-o", str(tmp_path / "s.h5"),
@@ -225,6 +229,7 @@ def test_bad_hold_time(held, tmp_path):
         assert not (tmp_path / "s.h5").exists()
 
 
+@pytest.mark.slow
 def test_the_float_export_of_a_held_controller_is_its_emulation(held, tmp_path):
     from dlqg_cli.export.reference import run_controller
 
@@ -260,6 +265,7 @@ def test_hold_with_saturation_in_the_c(tmp_path):
                                rtol=0, atol=1e-12 * np.abs(res.xhat).max())
 
 
+@pytest.mark.slow
 def test_every_hold_dataset_says_what_it_is(held):
     with h5py.File(held["controller"]) as f:
         names = [f"hold/{k}" for k in f["hold"]]

@@ -250,12 +250,14 @@ def _forks(tmp_path: Path, *args: str) -> tuple[SimpleNamespace, list[dict], dic
     ["--help"], ["config", LTI], ["report", "--help"], ["run", "--help"], ["report", "-h"],
     ["simulate", "--help"],
 ])
+@pytest.mark.slow
 def test_other_commands_and_help_neither_fork_nor_import_matplotlib(tmp_path, args):
     proc, forks, end = _forks(tmp_path, *args)
     assert proc.returncode == 0, proc.stderr
     assert forks == [] and not end["matplotlib"]
 
 
+@pytest.mark.slow
 def test_a_usage_error_of_report_reaps_the_figure_process_forked_for_it(tmp_path):
     proc, forks, end = _forks(tmp_path, "report", "--no-such-option", "x.h5")
     assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr

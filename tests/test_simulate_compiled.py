@@ -101,6 +101,7 @@ def test_user_model_without_kernels_keeps_the_numpy_path():
     assert kernels_of(LinearOutput(pendulum(), np.eye(2)[:1], ["a"], ["rad"])) is None
 
 
+@pytest.mark.slow
 def test_numba_loads_only_where_a_compiled_loop_runs():
     # `dlqg --help` and the numpy stages must not pay numba's ~0.7 s start-up
     code = (
