@@ -820,6 +820,7 @@ def _wrong_cases():
 
 
 @pytest.mark.parametrize("dotted, value, found", list(_wrong_cases()))
+@pytest.mark.slow
 def test_wrong_type(tmp_path, dotted, value, found):
     data = BASES["c_output" if dotted == "output.C" else "angles"]()
     path = write(tmp_path, apply(data, {dotted: value}))
