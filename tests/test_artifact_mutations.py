@@ -22,7 +22,10 @@ from dlqg_cli.artifacts import read_artifact
 from dlqg_cli.cli import app
 from dlqg_cli.errors import ArtifactError
 from dlqg_cli.schema import ATTRIBUTES, COORDINATES, DATASETS
+from hypothesis_profiles import examples
 
+# every test here runs the pipeline and then mutates each dataset and attribute it wrote
+pytestmark = pytest.mark.slow
 runner = CliRunner()
 LTI = "configs/lti_double_integrator.toml"
 FILES = {"optimize": "t.h5", "linearize": "l.h5", "design": "c.h5", "simulate": "s.h5"}
@@ -145,7 +148,7 @@ def items(made):
     return _items(made)
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=examples(40), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_the_consuming_command_exits_3_naming_the_file(made, items, tmp_path_factory, data):
     stage, where, name, how = data.draw(st.sampled_from(items))

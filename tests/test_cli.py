@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
 from typer.testing import CliRunner
 
 from dlqg_cli import __version__
@@ -56,6 +57,7 @@ def test_bad_artifact_exits_3_naming_the_file(tmp_path):
     assert not (tmp_path / "l.h5").exists()
 
 
+@pytest.mark.slow
 def test_help_does_not_import_heavy_modules():
     # `dlqg --help` must be instant: numpy, scipy, h5py, matplotlib and rich load lazily
     code = (
@@ -73,6 +75,7 @@ def _dlqg(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "dlqg_cli", *args], capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_usage_errors_are_one_line_with_exit_2():
     cases = {
         ("optimize", "--bogus"): "No such option: --bogus",
@@ -89,6 +92,7 @@ def test_usage_errors_are_one_line_with_exit_2():
         assert f"(see `dlqg {args[0]} --help`)" in lines[0]
 
 
+@pytest.mark.slow
 def test_plain_dlqg_prints_the_help_and_debug_keeps_the_exit_code():
     r = _dlqg()
     assert r.returncode == 0 and "Commands:" in r.stdout

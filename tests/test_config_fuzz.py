@@ -34,9 +34,9 @@ from dlqg_cli.cli import app
 from dlqg_cli.config import KEYS, load_config, parse_config_text
 from dlqg_cli.errors import ConfigError
 from dlqg_cli.models.two_link import TwoLinkParams
+from hypothesis_profiles import examples
 
 ROOT = Path(__file__).resolve().parents[1]
-TESTS = Path(__file__).resolve().parent
 SHIPPED = {p.stem: p for p in (ROOT / "configs").glob("*.toml")}
 if importlib.util.find_spec("pinocchio") is None:  # the robots extra: kind = "urdf" needs it
     SHIPPED = {k: p for k, p in SHIPPED.items() if 'kind = "urdf"' not in p.read_text()}
@@ -45,7 +45,7 @@ assert {"ibm7535_angles", "ibm7535_full_state", "lti_double_integrator"} <= set(
 # A numpy warning would be a second line on the CLI's stderr: make it an error here.
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
 
-FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(max_examples=examples(200), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 runner = CliRunner()
 
@@ -65,10 +65,10 @@ ALL_KEYS = [f"{s}.{k}" for s, keys in KEYS.items() for k in keys]
 
 
 @pytest.fixture(scope="module")
-def workdir():
+def workdir(user_model_file):
     """One directory for every generated file, with the example user model next to them."""
     with tempfile.TemporaryDirectory(prefix="dlqg-fuzz-") as d:
-        shutil.copy(TESTS / "example_user_model.py", Path(d) / "example_user_model.py")
+        shutil.copy(user_model_file, Path(d) / "example_user_model.py")
         shutil.copytree(ROOT / "configs" / "robots", Path(d) / "robots")  # the URDFs the shipped configs name
         yield Path(d)
 
@@ -234,11 +234,12 @@ def check_round_trip(cfg, workdir: Path) -> None:
 
 @FUZZ
 @given(doc=documents())
+@pytest.mark.slow
 def test_random_documents(workdir, doc):
     check_text(_dump(doc), workdir)
 
 
-@settings(FUZZ, max_examples=100)
+@settings(FUZZ, max_examples=examples(100))
 @given(text=st.one_of(
     st.text(max_size=200),
     st.text(alphabet="[]{}=,.\"' \n#0123456789abcdefinxtrue-+:", max_size=120),
@@ -247,12 +248,14 @@ def test_random_documents(workdir, doc):
     st.builds(lambda key, digits: f"{key} = {digits}\n", st.sampled_from(["a", "[trajectory]\nsegments"]),
               st.sampled_from(["9" * 4301, "9" * 5000, "0x" + "f" * 5000, "1" + "0" * 400, "1e400"])),
 ))
+@pytest.mark.slow
 def test_random_text(workdir, text):
     check_text(text, workdir)
 
 
-@settings(FUZZ, max_examples=50)
+@settings(FUZZ, max_examples=examples(50))
 @given(blob=st.binary(max_size=200))
+@pytest.mark.slow
 def test_random_bytes(workdir, blob):
     check_text(blob, workdir)
 
@@ -501,6 +504,7 @@ def mutate(doc, draw: Draw) -> None:
 
 @FUZZ
 @given(data=st.data())
+@pytest.mark.slow
 def test_mutated_shipped_configs(workdir, data):
     name = data.draw(st.sampled_from(sorted(BASE_DOCS)), label="base")
     doc = copy.deepcopy(BASE_DOCS[name])
@@ -539,6 +543,7 @@ def overrides(draw) -> str:
 
 @FUZZ
 @given(sets=st.lists(overrides(), min_size=1, max_size=3), base=st.sampled_from(sorted(SHIPPED)))
+@pytest.mark.slow
 def test_random_overrides(workdir, sets, base):
     path = SHIPPED[base]
     assume(not any(s.split("=", 1)[0].strip() == "model.kind" and ":" in s.split("=", 1)[-1]
@@ -689,6 +694,7 @@ def valid_documents(draw) -> dict:
 
 @FUZZ
 @given(doc=valid_documents())
+@pytest.mark.slow
 def test_random_valid_configs_load_and_round_trip(workdir, doc):
     cfg = check_text(_dump(doc), workdir)
     assert cfg is not None, "a valid config was rejected"
@@ -700,8 +706,9 @@ def test_random_valid_configs_load_and_round_trip(workdir, doc):
         np.testing.assert_array_equal(getattr(cfg.noise, key), np.diag(M) if M.ndim == 1 else M)
 
 
-@settings(FUZZ, max_examples=100)
+@settings(FUZZ, max_examples=examples(100))
 @given(doc=valid_documents(), data=st.data())
+@pytest.mark.slow
 def test_valid_configs_with_one_mutation(workdir, doc, data):
     # one mutation of a random valid config: still a Config or one ConfigError
     mutate(doc, data.draw)

@@ -332,7 +332,7 @@ def tl_reference_integrals(ts, u, x0=TL_X0):
 def tl_integrals(ts, u, s, x0=TL_X0, shared_boundary=False):
     """interval_integrals along the two-link nominal re-integrated and re-linearised with `s`.
 
-    ``shared_boundary=True`` imitates the old flat grid, which held ONE Jacobian per sampling
+    ``shared_boundary=True`` imitates a flat grid, which holds ONE Jacobian per sampling
     instant: the end point of interval k-1 gets interval k's start value (the Jacobian under
     u_k instead of u_{k-1}).
     """
@@ -363,6 +363,7 @@ def test_time_varying_integrals_converge_at_fourth_order():
     assert max(errors[64].values()) < 1e-7  # sanity: the finest grid is accurate
 
 
+@pytest.mark.slow
 def test_bang_bang_nominal_keeps_fourth_order():
     """Why the grid is per interval: the Jacobians jump at the samples with the input.
 
@@ -449,6 +450,7 @@ def tl_riccati_reference(ts, Q0, R0, F0, n=4, tol=1e-12):
     return np.array(Kref[::-1]), AB
 
 
+@pytest.mark.slow
 def test_emulated_riccati_matches_solve_ivp_time_varying():
     N = 16
     ts = np.linspace(0.0, TF, N + 1)
@@ -469,6 +471,7 @@ def test_emulated_riccati_matches_solve_ivp_time_varying():
     assert np.log2(e10 / rel(K20, Kref)) > 3.5  # fourth order (measured 4.0)
 
 
+@pytest.mark.slow
 def test_emulated_riccati_does_not_blow_up_when_stiff():
     """R0 = 0.01, F0 = 100: fixed-step RK4 at the default 10 substeps blew up (exit 1)."""
     N = 16
@@ -542,6 +545,7 @@ def test_closed_formula_equals_moment_propagation(case):
     assert rel(cov0, kw["Sigma0"]) < 1e-12  # E[dx0 dx0'] - mu mu' = Sigma0 up to one rounding
 
 
+@pytest.mark.slow
 def test_moment_route_agrees_with_monte_carlo_of_the_compensator():
     """docs/mathematics.md 5.4 simulated literally (dxhat recursion, not the e recursion) with exact noise."""
     prob = lti_problem(seed=5)
@@ -619,6 +623,7 @@ def test_designs_approach_each_other_as_sample_time_shrinks():
 
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 2**31), n=st.integers(1, 4), m=st.integers(1, 3), p=st.integers(1, 3))
+@pytest.mark.slow
 def test_random_lti_designs_satisfy_the_identities(seed, n, m, p):
     prob = lti_problem(seed=seed, n=n, m=m, p=p)
     rng = np.random.default_rng(seed)
@@ -702,7 +707,7 @@ def test_design_object_and_contract():
     # the grid contract is per interval: (N, 2s+1) times, (N, 2s+1, n, .) Jacobians
     assert kw["t_grid"].shape == (N, 9) and kw["A"].shape == (N, 9, n, n)
     ts = kw["t_samples"]
-    flat_t = np.concatenate([kw["t_grid"][:, :-1].ravel(), ts[-1:]])  # the old flat grid
+    flat_t = np.concatenate([kw["t_grid"][:, :-1].ravel(), ts[-1:]])  # a flat grid (one Jacobian per instant)
     flat_A = np.broadcast_to(kw["A"][0, 0], (flat_t.size, n, n))
     flat_B = np.broadcast_to(kw["B"][0, 0], (flat_t.size, n, m))
     ii_args = (kw["Q0"], kw["R0"], kw["Xi"], 4)

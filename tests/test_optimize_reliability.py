@@ -44,6 +44,7 @@ def test_time_scale_of_a_swing_up_is_not_degenerate():
     assert 0 < t <= _rk4_time_limit(ctx, 5) and np.all(np.isfinite(v))
 
 
+@pytest.mark.slow
 def test_pendulum_swing_up_solves():
     model = DampedPendulum(**PENDULUM)
     with warnings.catch_warnings(record=True) as caught:
@@ -78,6 +79,7 @@ def test_degenerate_target_still_refused():
 # --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_ibm_under_weak_gravity_solves():
     # at g = 1 m/s^2 the holding torques (about 12 and 3.4 N m) are inside the bounds;
     # every start overflows from its first guess: retried shorter, they must solve it
@@ -143,6 +145,7 @@ def _lp_time_optimal(N: int, s: int, vmax: float, xmax: float) -> float:
 
 
 @pytest.mark.parametrize("vmax", [0.7, 0.9])
+@pytest.mark.slow
 def test_double_integrator_velocity_bound(vmax):
     # a velocity bound makes a coast arc: with x_max = [2.0, 0.9] the target is reachable, and
     # with [2.0, 0.7] SLSQP stops 1e-7 short of the bound, which the Newton step must finish
@@ -176,6 +179,7 @@ def test_not_converged_message_leads_with_the_reason():
 # --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_coarse_solution_reused_across_sample_times():
     import pickle
     from dataclasses import replace

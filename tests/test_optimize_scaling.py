@@ -44,6 +44,7 @@ def traced_peak(model, problem: OptimizeProblem) -> int:
     return peak
 
 
+@pytest.mark.slow
 def test_time_objective_memory_grows_linearly_in_N():
     model = double_integrator()
     optimize(model, rest_to_rest(4))  # lazy imports and caches outside the measurement
@@ -54,6 +55,7 @@ def test_time_objective_memory_grows_linearly_in_N():
     assert large / small <= 6.0, f"peak {small / 2**20:.1f} MiB at N = 100, {large / 2**20:.1f} MiB at N = 400"
 
 
+@pytest.mark.slow
 def test_double_integrator_many_intervals_closed_form():
     N = 1000  # ~1 s (dense O(N^2) sensitivities and O(N^3) steps would take about a minute)
     r = optimize(double_integrator(), rest_to_rest(N))

@@ -50,6 +50,7 @@ def test_grid_values_are_toml_and_arrays_keep_their_commas():
             parse_grid_option(bad)
 
 
+@pytest.mark.slow
 def test_two_keys_sweep_their_cartesian_product_with_one_column_each(tmp_path):
     out = tmp_path / "grid.h5"
     r = _sweep(LTI, "--grid", "trajectory.sample_time=0.2,0.25", "--grid", "cost.R0=[0.1],[1.0]",
@@ -73,6 +74,7 @@ def test_two_keys_sweep_their_cartesian_product_with_one_column_each(tmp_path):
     assert art["segments"][3] == read_artifact(d / "t.h5", "optimize").attrs["segments"]
 
 
+@pytest.mark.slow
 def test_sample_times_is_shorthand_for_the_sample_time_grid(tmp_path, base):
     out = tmp_path / "g.h5"
     r = _sweep(LTI, "--grid", "trajectory.sample_time=0.2,0.25,0.4", *FAST, "-o", str(out))
@@ -83,10 +85,10 @@ def test_sample_times_is_shorthand_for_the_sample_time_grid(tmp_path, base):
 # -- one status per (point, method) --------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_failed_method_keeps_the_other_methods_of_its_point(tmp_path, monkeypatch):
-    # The emulated design of a stiff mass-spring-damper used to break down at T = 0.2 s (its Riccati
-    # equation), which failed the whole point; that design is robust now, so the breakdown is
-    # injected here, in the design stage only: what is tested is the sweep's bookkeeping around it.
+    # A Riccati breakdown of one method is injected in the design stage only (no built-in case
+    # breaks down reliably): what is tested is the sweep's bookkeeping around it.
     import dlqg_cli.pipeline as pipeline
     from dlqg_cli.errors import NumericalError
 
@@ -115,6 +117,7 @@ def test_a_failed_method_keeps_the_other_methods_of_its_point(tmp_path, monkeypa
     assert [(f["point"], f["method"], f["stage"]) for f in failed] == [(1, "emulated", "design")]
 
 
+@pytest.mark.slow
 def test_no_result_at_any_point_exits_1_with_the_reasons_kept(tmp_path):
     out = tmp_path / "s.h5"
     r = _sweep(LTI, "--sample-times", "0.05,0.1", "--runs", "64", "--methods", "digital",
@@ -124,6 +127,7 @@ def test_no_result_at_any_point_exits_1_with_the_reasons_kept(tmp_path):
     assert out.exists() and "failed in optimize" in out.with_suffix(".md").read_text()
 
 
+@pytest.mark.slow
 def test_a_point_without_any_result_fails_the_sweep_though_others_have_results(tmp_path):
     # CI reads the exit code: a grid with a hole in it must not pass. T = 0.05 needs 40 intervals
     # (t_f = 2 s) and max_segments = 5 refuses it; T = 0.5 needs 4 and succeeds.
@@ -206,6 +210,7 @@ def test_workers_are_capped_to_the_results_to_compute_and_the_usable_cpus(tmp_pa
     assert capped == ([says] if says else [])
 
 
+@pytest.mark.slow
 def test_a_file_of_the_user_s_where_the_table_or_figure_would_go_is_never_replaced(tmp_path):
     out = tmp_path / "notes.h5"
     for beside in (out.with_suffix(".md"), out.with_suffix(".png")):
@@ -227,6 +232,7 @@ def test_a_file_of_the_user_s_where_the_table_or_figure_would_go_is_never_replac
     assert r.exit_code == 2 and "merged.png: exists and is not a dlqg sweep's figure" in r.stderr, r.output
 
 
+@pytest.mark.slow
 def test_a_resumed_subset_keeps_the_checkpoint_of_the_rest(tmp_path, base):
     # a checkpoint of the whole grid, resumed for one shard or fewer methods: the others'
     # results must survive for their own --resume (they were deleted with the checkpoint)
@@ -253,7 +259,7 @@ def test_runs_default_to_simulation_runs(tmp_path):
 
 
 def test_output_naming_a_directory_is_refused_with_the_file_to_use(tmp_path):
-    # as for every stage: -o DIR/ is refused, not guessed (today it wrote DIR, DIR.md and DIR.png)
+    # as for every stage: -o DIR/ is refused, not guessed (a guess would write DIR, DIR.md and DIR.png)
     r = _sweep(LTI, "--sample-times", "0.25", *FAST, "-o", f"{tmp_path / 'd'}/")
     assert r.exit_code == 2 and "names a directory" in r.stderr and f"-o {tmp_path / 'd'}/sweep.h5" in r.stderr
     assert not any(tmp_path.iterdir())
@@ -281,6 +287,7 @@ def test_output_that_is_the_config_is_refused(tmp_path):
     assert cfg.read_bytes() == before
 
 
+@pytest.mark.slow
 def test_progress_is_one_plain_line_per_point_when_stderr_is_not_a_terminal(base, tmp_path):
     r = _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "-o", str(tmp_path / "s.h5"))
     lines = [line for line in r.stderr.splitlines() if line.startswith("sweep: point ")]
@@ -293,6 +300,7 @@ def test_progress_is_one_plain_line_per_point_when_stderr_is_not_a_terminal(base
 # -- shards ----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_shards_merge_into_the_unsharded_sweep_bit_for_bit(tmp_path, base):
     shards = []
     for i in (1, 2):
@@ -351,6 +359,7 @@ def _partial_checkpoint(base: Path, out: Path, points: list[int], marker: float)
     return ck
 
 
+@pytest.mark.slow
 def test_resume_recomputes_nothing_that_is_done(tmp_path, base):
     out = tmp_path / "s.h5"
     _partial_checkpoint(base, out, [0, 2], marker=12345.0)
@@ -364,6 +373,7 @@ def test_resume_recomputes_nothing_that_is_done(tmp_path, base):
     assert not checkpoint_dir(out).exists()
 
 
+@pytest.mark.slow
 def test_resume_after_a_finished_sweep_recomputes_nothing(tmp_path, base):
     from dlqg_cli.sweep.output import read_sweep, write_sweep
 
@@ -376,6 +386,7 @@ def test_resume_after_a_finished_sweep_recomputes_nothing(tmp_path, base):
     assert read_artifact(out, "sweep")["mc_mean_cost"][0, 0] == 12345.0
 
 
+@pytest.mark.slow
 def test_a_checkpoint_without_resume_is_refused(tmp_path, base):
     out = tmp_path / "s.h5"
     ck = _partial_checkpoint(base, out, [0], marker=1.0)
@@ -383,6 +394,7 @@ def test_a_checkpoint_without_resume_is_refused(tmp_path, base):
     assert r.exit_code == 2 and f"{ck}: holds the results of an unfinished sweep: pass --resume" in r.stderr
 
 
+@pytest.mark.slow
 def test_a_checkpoint_of_another_config_or_version_is_refused_with_exit_3(tmp_path, base):
     out = tmp_path / "s.h5"
     ck = _partial_checkpoint(base, out, [0], marker=1.0)
@@ -414,6 +426,7 @@ def test_resume_over_a_finished_sweep_of_another_grid_runs_or_config_is_refused_
         assert not checkpoint_dir(out).exists()
 
 
+@pytest.mark.slow
 def test_the_artifact_reads_back_exactly(base):
     from dlqg_cli.sweep.output import read_sweep
 
@@ -423,7 +436,7 @@ def test_the_artifact_reads_back_exactly(base):
 
 
 def test_the_readme_sweep_commands_run_as_printed():
-    # today's README printed `--sample-times 0.03,0.04,...,0.1`, which does not parse
+    # an elided list such as `--sample-times 0.03,0.04,...,0.1` would not parse: run each as printed
     import re
     import shlex
 
@@ -438,6 +451,7 @@ def test_the_readme_sweep_commands_run_as_printed():
         assert r.stderr.count("sweep: point ") >= 2 and "error" not in r.stderr, r.stderr
 
 
+@pytest.mark.slow
 def test_a_long_stage_logs_a_plain_line_every_few_seconds_when_stderr_is_not_a_terminal(tmp_path, monkeypatch):
     from dlqg_cli.cli._common import progress_bar
 
@@ -460,6 +474,7 @@ def test_ci_installs_the_extra_the_dask_tests_need():
     assert "'.[test,distributed,robots]'" in (root / "README.md").read_text().split("```sh")[2]  # the test command
 
 
+@pytest.mark.slow
 def test_a_sample_time_sweep_solves_the_coarse_problem_once_and_gets_the_same_numbers(tmp_path, monkeypatch, base):
     import dlqg_cli.optimize as optimize
     import dlqg_cli.sweep.runner as runner_module

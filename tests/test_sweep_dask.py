@@ -24,6 +24,7 @@ ARGS = ["--sample-times", "0.2,0.25,0.4", "--grid", "cost.R0=[0.1],[1.0]", "--ru
 
 
 @pytest.mark.skipif(usable_cpus() < 2, reason="local:2 is capped to the one usable CPU")
+@pytest.mark.slow
 def test_a_local_cluster_of_two_workers_gives_the_local_results_bit_for_bit(tmp_path, monkeypatch):
     from dlqg_cli.sweep import engine as engine_mod
     from dlqg_cli.sweep.tasks import simulate_method, simulate_part
