@@ -59,7 +59,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("N", nargs="*", type=int, default=[10, 15, 20, 40, 100, 1000])
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--before", default="main", help="git revision of the code before")
+    ap.add_argument("--before", default="main", help="git revision to compare this tree with")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
         before = solver(extract(args.before, Path(d)))

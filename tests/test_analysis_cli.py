@@ -111,6 +111,7 @@ def test_the_ibm_arm_measuring_velocities_only_cannot_reconstruct_theta1(tmp_pat
         np.testing.assert_array_equal(f["analysis/reachability/sigma"][()], g["analysis/reachability/sigma"][()])
 
 
+@pytest.mark.slow
 def test_a_sweep_over_sample_times_records_the_worst_window_of_each_point(tmp_path):
     out = tmp_path / "sweep.h5"
     _ok("sweep", OSC, "--sample-times", "0.4,0.5", "--methods", "digital,discrete", "--runs", "64", "-o", str(out))

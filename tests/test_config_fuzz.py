@@ -488,7 +488,8 @@ BASE_DOCS = {name: tomllib.loads(path.read_text()) for name, path in SHIPPED.ite
 BASE_DOCS["pendulum"] = _pendulum_doc()
 
 
-@pytest.mark.parametrize("name", sorted(BASE_DOCS))
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if "urdf" in n or "puma" in n else n
+                                  for n in sorted(BASE_DOCS)])  # a URDF robot compiles its tree kernels
 def test_base_documents_are_valid(workdir, name):
     assert check_text(_dump(BASE_DOCS[name]), workdir) is not None
 

@@ -426,8 +426,9 @@ def test_time_varying_sub_intervals_have_a_step_doubling_error_estimate():
     assert not np.any(fine.exact)
     actual = max(rel(getattr(fine, k), getattr(ref, k)) for k in ("Phi", "Gamma1", "Gamma2", "Omega", "Wk"))
     est = float(fine.error.max())
-    # Richardson's estimate of a 4th-order method: the right size (within a factor 3 either way)
-    assert actual / 3 < est < 3 * actual, (est, actual)
+    # Richardson's estimate of a 4th-order method times the design's safety factor 2
+    # (design.common.DOUBLING_SAFETY): above the true error, and not by more than 3 x 2
+    assert actual < est < 6 * actual, (est, actual)
     # and the design carries it to the gains and the cost
     tg = switching_grid(t, tau, 4)
     A = PLANT["A"] + np.sin(3.0 * tg)[..., None, None] * np.diag([0.0, 0.8, -0.4])

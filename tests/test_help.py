@@ -98,24 +98,13 @@ SCANNED = sorted({ROOT / "README.md", ROOT / "pyproject.toml", ROOT / ".ci" / "r
                   *(ROOT / "dlqg_cli").rglob("*.py"), *(ROOT / "tests").rglob("*.py"),
                   *(ROOT / "benchmarks").rglob("*.py")} - {Path(__file__).resolve()})
 # being rewritten together with the optimiser; drop a name once its file is clean (the test then XPASSes)
-REWRITTEN_ELSEWHERE = {"tests/test_optimize_reliability.py", "tests/test_optimize_scaling.py",
-                       "benchmarks/bench_optimize_casadi.py", "benchmarks/bench_optimize_quadratic.py",
-                       "benchmarks/bench_optimize_time.py"}
-
-
 def _outside_references(paths) -> list[str]:
     return [f"{p.relative_to(ROOT)}:{i}: {line.strip()}" for p in paths
             for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1) if OUTSIDE.search(line)]
 
 
 def test_no_history_or_outside_references():
-    hits = _outside_references(p for p in SCANNED if str(p.relative_to(ROOT)) not in REWRITTEN_ELSEWHERE)
-    assert not hits, "\n".join(hits)
-
-
-@pytest.mark.xfail(reason="rewritten with the optimiser", strict=False)
-def test_no_history_or_outside_references_in_the_optimiser_files():
-    hits = _outside_references(ROOT / name for name in sorted(REWRITTEN_ELSEWHERE))
+    hits = _outside_references(SCANNED)
     assert not hits, "\n".join(hits)
 
 

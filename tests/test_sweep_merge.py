@@ -157,7 +157,7 @@ def test_recorded_digests_are_sha256_of_name_dtype_shape_and_bytes(shards):
     assert recorded["mc_mean_cost"] == h.hexdigest()
     assert set(recorded) == {"point", "segments", "final_time", "predicted_cost", "mc_mean_cost",
                              "mc_standard_error", "ok", "exit_code", "stage", "reason", "seconds",
-                             "grid/trajectory.sample_time"}
+                             "sigma_reachability", "sigma_reconstructibility", "grid/trajectory.sample_time"}
 
 
 @pytest.mark.slow
