@@ -323,27 +323,24 @@ def _continuous_reach_increments(t: NDArray, t_grid: NDArray, A: NDArray, B: NDA
 
 def _continuous_seen_increments(t: NDArray, t_grid: NDArray, A: NDArray, B: NDArray, C: NDArray,
                                 Theta: NDArray, substeps: int) -> NDArray:
-    """``int_0^{T_i} Phi_i' C_i' (Theta T_i)^-1 C_i Phi_i ds`` by linearity in the weight.
+    """``int_{t_i}^{t_i+1} Phi(s, t_i)' Q_i Phi(s, t_i) ds``, ``Q_i = C_i' (Theta T_i)^-1 C_i``, per interval.
 
-    ``int Phi' Q Phi`` is linear in Q: the design's integrals with each
-    symmetric unit weight ``E_ab`` (one pass over all intervals each) combine
-    to every interval's own ``Q_i = C_i' (Theta T_i)^-1 C_i``.
+    In reversed time ``r = t_i + t_i+1 - s`` the integrand is ``Psi(t_i+1, r) Q_i
+    Psi(t_i+1, r)'`` for the transition matrix ``Psi`` of ``A0(t_i + t_i+1 - r)'``
+    (both start from I and obey the same equation), so the integral is the
+    design's process-noise integral ``W_i`` of that system with the intensity
+    ``Q_i``: one pass over all intervals. Each interval's grid (nodes and
+    midpoints, equally spaced) maps onto itself when reversed.
     """
     from .design import interval_integrals
 
     N, n, m = C.shape[0], A.shape[-1], B.shape[-1]
     Cs = _output_rows(C, Theta)
     Q = Cs.transpose(0, 2, 1) @ Cs / np.diff(t)[:, None, None]  # (N, n, n)
-    out = np.zeros((N, n, n))
-    zero = np.zeros((n, n))
-    for a in range(n):
-        for b in range(a, n):
-            E = np.zeros((n, n))
-            E[a, b] = E[b, a] = 1.0 if a == b else 0.5
-            Qk = np.asarray(interval_integrals(t, t_grid, A, B, E, np.eye(m), zero, substeps).Qk)
-            weight = Q[:, a, b] * (1.0 if a == b else 2.0)
-            out += weight[:, None, None] * Qk
-    return out
+    A_rev = np.ascontiguousarray(A[:, ::-1].swapaxes(-1, -2))
+    Xi = np.ascontiguousarray(np.broadcast_to(Q[:, None], A.shape))
+    ii = interval_integrals(t, t_grid, A_rev, np.zeros_like(B), np.zeros((n, n)), np.eye(m), Xi, substeps)
+    return _sym(np.asarray(ii.Wk))
 
 
 def analyse(

@@ -200,3 +200,34 @@ def test_a_window_longer_than_the_horizon_is_a_value_error():
     A, B, C, _ = _oscillator()
     with pytest.raises(ValueError, match="window must be an integer in 1 .. N = 4"):
         analyse(**_lti_case(A, B, C, 0.3, N=4), R0=np.eye(1), Theta=np.eye(1), window=5)
+
+
+def test_continuous_reconstructibility_of_a_time_varying_plant_against_an_ode_solver():
+    """The reversed-time integral of the module against int Phi' C' (Theta T)^-1 C Phi ds by DOP853."""
+    from scipy.integrate import solve_ivp
+
+    from dlqg_cli.analysis import _continuous_seen_increments
+
+    def A_of(t):
+        return np.array([[0.0, 1.0], [-4.0 - np.sin(3 * t), -0.3 + 0.2 * np.cos(2 * t)]])
+
+    N, s, T = 3, 80, 0.4
+    t = T * np.arange(N + 1)
+    t_grid = t[:-1, None] + (T / s) * np.arange(2 * s + 1)[None, :] / 2
+    A = np.array([[A_of(tau) for tau in row] for row in t_grid])
+    B = np.zeros(A.shape[:2] + (2, 1))
+    C = np.array([[[1.0, 0.2]], [[0.5, 1.0]], [[1.0, -0.3]]])
+    Theta = np.eye(1) * 1e-2
+    got = _continuous_seen_increments(t, t_grid, A, B, C, Theta, s)
+    for k in range(N):
+        Q = C[k].T @ np.linalg.inv(Theta * T) @ C[k]
+
+        def rhs(tau, y):
+            Phi = y[:4].reshape(2, 2)
+            return np.concatenate([(A_of(tau) @ Phi).ravel(), (Phi.T @ Q @ Phi).ravel()])
+
+        sol = solve_ivp(rhs, (t[k], t[k + 1]), np.concatenate([np.eye(2).ravel(), np.zeros(4)]),
+                        method="DOP853", rtol=1e-12, atol=1e-12)
+        want = sol.y[4:, -1].reshape(2, 2)
+        # RK4 with 80 steps of 5 ms on a smooth A(t): the error, fourth order, is ~1e-9 of the integral
+        np.testing.assert_allclose(got[k], want, rtol=1e-8, atol=1e-8 * np.abs(want).max())
