@@ -5,7 +5,9 @@ Python runs a signal handler in the main thread at the next bytecode, and a
 garbage-collector callback is printed ("Exception ignored in ...") and
 dropped: the stage would carry on and replace its output. So the handler
 installed by :func:`handling` (the command line's) first *records* the
-signal, then raises as usual; every commit of an output
+signal, then raises as usual; a ``KeyboardInterrupt`` dropped that way is
+delivered again at once (``sys.unraisablehook``), to be raised in the code
+that follows; every commit of an output
 (:func:`committing`: the rename of a temporary into place) checks the record
 and aborts when a signal arrived, and the command line's exit path maps a
 recorded signal to its exit code (130 for SIGINT, 143 for SIGTERM) whatever
@@ -17,12 +19,14 @@ stays empty and :func:`committing` only blocks the signals around the rename.
 
 from __future__ import annotations
 
+import _thread
 import signal
+import sys
 import threading
 from contextlib import contextmanager
 from typing import Any, Iterator
 
-__all__ = ["handling", "pending", "check", "committing", "committed", "late", "forget", "forget_under", "deferred_after_commit"]
+__all__ = ["starting", "handling", "pending", "check", "committing", "committed", "late", "forget", "forget_under"]
 
 #: The signals handled: Ctrl-C and a polite kill (``timeout``, systemd, a CI cancel).
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -35,14 +39,18 @@ class _Record:
         self.late: int | None = None  # one that arrived after the final commit, deferred
         self.defer = False  # after the final commit: record a signal, do not raise
         self.committed: list[str] = []  # targets renamed into place
+        self.in_hook = False  # in sys.unraisablehook, redelivering a dropped KeyboardInterrupt
+        self.starting = False  # starting() installed the recording handler
 
 
 _record = _Record()
 
 
 def _handler(signum: int, frame: Any) -> None:
-    if _record.defer:  # every output is in place: finishing (printing the paths) beats dying half-way
-        _record.late = _record.late or signum
+    if _record.in_hook:  # the redelivery (_redeliver), come too soon: it is tried again on leaving the hook
+        return
+    if _record.defer and _record.late is None:  # every output is in place: finishing (printing the paths)
+        _record.late = signum                    # beats dying half-way; a second signal still stops it
         return
     _record.signal = _record.signal or signum
     raise KeyboardInterrupt
@@ -52,32 +60,87 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
+def _recorded(signum: int, frame: Any) -> None:
+    _record.signal = _record.signal or signum
+
+
+def starting() -> None:
+    """From the program's first import on, until :func:`handling`: a signal is recorded, not raised
+    (start-up does nothing to interrupt; :func:`handling` begins by honouring it)."""
+    if _main_thread():
+        for s in SIGNALS:
+            if signal.getsignal(s) is not signal.SIG_IGN:
+                signal.signal(s, _recorded)
+        _record.starting = True
+
+
 @contextmanager
-def handling() -> Iterator[None]:
+def handling(restore: bool = True) -> Iterator[None]:
     """Handle SIGINT and SIGTERM as described above for the duration (the command line's, main thread only).
 
-    Nested uses are one; the previous handlers are restored at the end. A
-    signal ignored when this begins (``nohup``, a shell's ``&``) stays ignored.
+    Nested uses are one; the previous handlers are restored at the end
+    (unless not ``restore``: the program's exit, which ignores them from
+    there). A signal ignored when this begins (``nohup``, a shell's ``&``)
+    stays ignored.
     Elsewhere than the main thread (an embedding program) signals are left alone.
     """
     if _record.installed or not _main_thread():
         yield
         return
     previous = {s: signal.getsignal(s) for s in SIGNALS}
-    _record.signal = _record.late = None
+    previous_hook = sys.unraisablehook
+    if not _record.starting:  # (one recorded during start-up is kept: the caller honours it)
+        _record.signal = None
+    _record.starting = False
+    _record.late = None
     _record.defer = False
     _record.committed = []
     for s in SIGNALS:
         if previous[s] is not signal.SIG_IGN:  # a background job of a shell (or nohup) keeps ignoring it
             signal.signal(s, _handler)
+            if previous[s] is _recorded:
+                previous[s] = signal.default_int_handler if s == signal.SIGINT else signal.SIG_DFL
+
+    def unraisable(info: Any) -> None:
+        # the handler's KeyboardInterrupt, dropped where it landed (a weakref callback, a __del__): instead of
+        # Python's "Exception ignored" report, the signal is delivered again, to be raised in the code that follows
+        if info.exc_type is not None and issubclass(info.exc_type, KeyboardInterrupt) and _record.signal is not None:
+            _record.in_hook = True
+            try:
+                _redeliver(_record.signal)
+            finally:
+                _record.in_hook = False
+            return
+        previous_hook(info)
+
+    sys.unraisablehook = unraisable
     _record.installed = True
     try:
         yield
     finally:
         _record.installed = False
         _record.defer = False
-        for s, h in previous.items():
-            signal.signal(s, h if h is not None else signal.SIG_DFL)
+        sys.unraisablehook = previous_hook
+        if restore:
+            for s, h in previous.items():
+                signal.signal(s, h if h is not None else signal.SIG_DFL)
+
+
+def _redeliver(signum: int) -> None:
+    """Deliver ``signum`` to the main thread again once it has left the hook (from the hook it would be
+    handled inside the callback that dropped it): a thread trips it then; if it lands in a callback again,
+    the next drop comes back here."""
+    import time
+
+    def later() -> None:
+        while _record.in_hook:
+            time.sleep(0.0005)
+        _thread.interrupt_main(signum)
+
+    try:
+        threading.Thread(target=later, daemon=True).start()
+    except RuntimeError:  # no thread at the interpreter's shutdown: the commit and the exit path still see it
+        pass
 
 
 def pending() -> int | None:
@@ -86,7 +149,7 @@ def pending() -> int | None:
 
 
 def late() -> int | None:
-    """A signal that arrived after the final commit (see :func:`deferred_after_commit`)."""
+    """A signal that arrived after the final commit (see :func:`committing`), deferred."""
     return _record.late
 
 
@@ -122,7 +185,8 @@ def committing(*targets: Any, final: bool = False) -> Iterator[None]:
     it before the first (``KeyboardInterrupt``). A signal arriving during it is
     delivered after it: with ``final`` (these are the command's last outputs)
     it is deferred, recorded for the exit path (:func:`late`), since
-    everything is in place; otherwise it raises as usual after the renames.
+    everything is in place (a second one raises: what follows may hang on a
+    blocked pipe); otherwise it raises as usual after the renames.
     """
     block = _main_thread() and hasattr(signal, "pthread_sigmask")
     if block:
@@ -137,14 +201,3 @@ def committing(*targets: Any, final: bool = False) -> Iterator[None]:
     finally:
         if block:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
-
-
-@contextmanager
-def deferred_after_commit() -> Iterator[None]:
-    """For code after a command's final commit: a signal in it is recorded (:func:`late`), not raised."""
-    was = _record.defer
-    _record.defer = _record.installed
-    try:
-        yield
-    finally:
-        _record.defer = was

@@ -61,15 +61,45 @@ def test_a_swallowed_ctrl_c_in_a_stage_exits_130_and_keeps_the_old_output(stages
     before = _files(tmp_path)
     real = pipeline.linearize_file
 
+    carried_on = []
+
     def interrupted(*args, **kw):
+        import time
+
         deliver_where_swallowed()
-        return real(*args, **kw)  # carries on, as the real stage did, and would replace the output
+        for _ in range(500):  # work of the stage, up to 5 s: the interrupt, delivered again, stops it here
+            time.sleep(0.01)
+        carried_on.append(True)  # the real stage carried on to here, and replaced the output
+        return real(*args, **kw)
 
     monkeypatch.setattr(pipeline, "linearize_file", interrupted)
     r = runner.invoke(app, ["linearize", LTI, str(stages / "trajectory.h5"), "-o", str(out)])
     assert r.exit_code == 130, r.output
     assert r.output.strip().splitlines()[-1] == "error: interrupted"
+    assert "Exception ignored" not in r.output  # nor Python's report of the dropped exception
+    assert not carried_on  # stopped soon: delivered again where it can be raised
     assert _files(tmp_path) == before  # the old file, and no temporary beside it
+
+
+def test_a_ctrl_c_swallowed_by_a_catch_all_still_stops_before_the_commit(stages, tmp_path, monkeypatch):
+    import dlqg_cli.pipeline as pipeline
+
+    out = tmp_path / "linear.h5"
+    out.write_bytes((stages / "linear.h5").read_bytes())
+    before = _files(tmp_path)
+    real = pipeline.linearize_file
+
+    def interrupted(*args, **kw):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except BaseException:  # a library's catch-all
+            pass
+        return real(*args, **kw)
+
+    monkeypatch.setattr(pipeline, "linearize_file", interrupted)
+    r = runner.invoke(app, ["linearize", LTI, str(stages / "trajectory.h5"), "-o", str(out)])
+    assert r.exit_code == 130, r.output
+    assert _files(tmp_path) == before
 
 
 @pytest.mark.slow
@@ -209,7 +239,7 @@ def test_a_swallowed_signal_in_a_real_process_exits_128_plus_it(chain, tmp_path,
     shutil.copytree(chain, d)
     before = _tree(d)
     r = run_signalled(signum, "swallowed", _stage_args("run", d)[0])
-    assert "Exception ignored" in r.stderr  # Python did drop it
+    assert "Exception ignored" not in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert r.returncode == code, r.stderr
     assert r.stderr.strip().splitlines()[-1] == "error: interrupted"
     assert _tree(d) == before
@@ -275,3 +305,41 @@ def test_a_signal_after_the_outputs_are_in_place_lets_the_command_finish(shards,
     assert r.stdout.split() == [str(tmp_path / f"sweep.{e}") for e in ("h5", "md", "png")]
     after = _files(tmp_path)
     assert all(after[name] != before[name] for name in before)  # all three new
+
+
+_DURING_START_UP = """
+import importlib.abc, signal, sys
+
+signum = getattr(signal, sys.argv.pop(1))
+
+
+class Finder(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path, target=None):
+        if name == "typer":  # the command line's first heavy import
+            sys.meta_path.remove(self)
+            signal.raise_signal(signum)
+        return None
+
+
+sys.meta_path.insert(0, Finder())
+from dlqg_cli.cli import main
+main()
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum,code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_during_start_up_exits_128_plus_it_in_one_line(tmp_path, signum, code):
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "dlqg"  # the program's name, as its console script has it
+    script.write_text(_DURING_START_UP)
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]))
+    r = subprocess.run([sys.executable, str(script), signum, "optimize", LTI, "-o", str(tmp_path / "t.h5")],
+                       capture_output=True, text=True, timeout=120, env=env,
+                       preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert r.returncode == code, r.stderr
+    assert r.stderr == "error: interrupted\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["dlqg"]

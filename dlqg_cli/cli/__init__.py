@@ -16,12 +16,26 @@ import sys
 import traceback
 from typing import Annotated, Callable, Optional
 
-import typer
 
-from .. import __version__
-from ..errors import DlqgError
-from ._common import state
-from ._help import CONTEXT_SETTINGS, install
+def _is_the_program() -> bool:
+    """Whether this process is the ``dlqg`` program (its script, or ``python -m dlqg_cli``), not a host."""
+    main = sys.modules.get("__main__")
+    spec = getattr(main, "__spec__", None)
+    script = os.path.basename(getattr(main, "__file__", "") or "")
+    return getattr(spec, "name", "") == "dlqg_cli.__main__" or os.path.splitext(script)[0] == "dlqg"
+
+
+if _is_the_program():  # before the heavy imports: a Ctrl-C while they run is exit 130, not a traceback
+    from ..interrupt import starting
+
+    starting()
+
+import typer  # noqa: E402
+
+from .. import __version__  # noqa: E402
+from ..errors import DlqgError  # noqa: E402
+from ._common import state  # noqa: E402
+from ._help import CONTEXT_SETTINGS, install  # noqa: E402
 
 install()
 
@@ -83,15 +97,16 @@ def main() -> None:
         report_cmd.start_early(state.argv)
     from ..interrupt import handling, pending
 
-    with handling():  # SIGINT and SIGTERM from here to the exit code (the commands' own use is this one)
-        code = _written_out(_run_app)
+    with handling(restore=False):  # SIGINT and SIGTERM from here to the exit (the commands' own use is this one)
+        # a signal during start-up (recorded, see interrupt.starting) stops it before any work
+        code = _written_out(_run_app) if pending() is None else 0
         sig = pending()
-        if sig is not None and code != 128 + sig:  # landed outside a command (parsing) and was swallowed there
+        if sig is not None and code != 128 + sig:  # outside a command (start-up, parsing), or swallowed there
             _say("error: interrupted")
             code = 128 + sig
-    # the exit code is decided: a signal during the interpreter's shutdown must not turn it into a death by signal
-    for s in (signal.SIGINT, signal.SIGTERM):
-        if signal.getsignal(s) is not signal.SIG_IGN:
+        # the exit code is decided: a signal during the interpreter's shutdown must not turn it into a death
+        # by signal (nor a dropped interrupt, delivered again by then)
+        for s in (signal.SIGINT, signal.SIGTERM):
             signal.signal(s, signal.SIG_IGN)
     sys.exit(code)
 

@@ -388,6 +388,9 @@ class progress_bar:
             self._progress.update(self._task, info=text)
 
     def __call__(self, done: float, total: float | None = None, info: str = "") -> None:
+        from ..interrupt import check
+
+        check()  # a Ctrl-C some code swallowed stops the stage here, not only at its commit
         assert self._progress is not None
         if self._note is not None:
             self._note.cancel()
@@ -442,6 +445,10 @@ class stage_status:
 
     def update(self, text: str, stage: str | None = None) -> None:
         import time
+
+        from ..interrupt import check
+
+        check()  # a Ctrl-C some code swallowed stops the command here, not only at its commit
 
         if self._note is not None:
             self._note.cancel()
