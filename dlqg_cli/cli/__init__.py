@@ -148,7 +148,7 @@ def _written_out(run: Callable[[], int]) -> int:
             if type(sys.stdout).__name__ != "PacifyFlushWrapper":
                 raise
             sys.stdout, sys.stderr = (getattr(s, "wrapped", s) for s in (sys.stdout, sys.stderr))
-            return stream_failure(BrokenPipeError(errno.EPIPE, os.strerror(errno.EPIPE)))
+            return stream_failure(BrokenPipeError(errno.EPIPE, os.strerror(errno.EPIPE)), known="stdout")
         sys.stdout.flush()
         sys.stderr.flush()
         return code

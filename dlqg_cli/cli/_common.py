@@ -137,9 +137,10 @@ def is_stream_error(exc: BaseException) -> bool:
 BROKEN_PIPE = 141
 
 
-def stream_failure(exc: OSError) -> int:
+def stream_failure(exc: OSError, known: str | None = None) -> int:
     """The exit code for a standard stream that failed: :data:`BROKEN_PIPE`, quietly, for a closed pipe;
-    else 2 and one line on stderr (if stderr is not the stream that failed).
+    else 2 and one line on stderr (if stderr is not the stream that failed). ``known`` names the
+    stream that failed when its error was handled already (by typer).
 
     What the failed streams still buffer is sent to /dev/null, so the interpreter's
     last flush does not fail again.
@@ -163,12 +164,15 @@ def stream_failure(exc: OSError) -> int:
                 pass
         return failed
 
-    failed = silence_failing()
+    # a failed write drops what it could not write, so the stream that failed may flush now: then it was
+    # stdout, which the command writes last (a library's own files map their errors themselves)
+    failed = silence_failing() or [known or "stdout"]
     if exc.errno == errno.EPIPE:
         return BROKEN_PIPE
     done = committed()
+    where = " and ".join(failed)
     try:
-        typer.echo(f"error: cannot write to {' and '.join(failed) or 'stdout'}: {exc.strerror or exc}"
+        typer.echo(f"error: cannot write to {where}: {exc.strerror or exc}"
                    + (f" ({', '.join(done)} written)" if done else ""), err=True)
         sys.stderr.flush()
     except OSError:
