@@ -26,7 +26,7 @@ import threading
 from contextlib import contextmanager
 from typing import Any, Iterator
 
-__all__ = ["starting", "handling", "pending", "check", "committing", "committed", "late", "forget", "forget_under"]
+__all__ = ["starting", "handling", "expect_commits", "pending", "check", "committing", "committed", "late", "forget", "forget_under"]
 
 #: The signals handled: Ctrl-C and a polite kill (``timeout``, systemd, a CI cancel).
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -41,6 +41,7 @@ class _Record:
         self.committed: list[str] = []  # targets renamed into place
         self.in_hook = False  # in sys.unraisablehook, redelivering a dropped KeyboardInterrupt
         self.starting = False  # starting() installed the recording handler
+        self.outputs: int | None = None  # commits the command makes, if known: its last is final
 
 
 _record = _Record()
@@ -93,6 +94,7 @@ def handling(restore: bool = True) -> Iterator[None]:
         _record.signal = None
     _record.starting = False
     _record.late = None
+    _record.outputs = None
     _record.defer = False
     _record.committed = []
     for s in SIGNALS:
@@ -141,6 +143,11 @@ def _redeliver(signum: int) -> None:
         threading.Thread(target=later, daemon=True).start()
     except RuntimeError:  # no thread at the interpreter's shutdown: the commit and the exit path still see it
         pass
+
+
+def expect_commits(n: int | None) -> None:
+    """The command makes ``n`` commits (None: not known): the ``n``-th is final, as if ``final=True``."""
+    _record.outputs = n
 
 
 def pending() -> int | None:
@@ -196,6 +203,9 @@ def committing(*targets: Any, final: bool = False) -> Iterator[None]:
         check()
         yield
         _record.committed.extend(str(t) for t in targets)
+        if _record.outputs is not None:
+            _record.outputs -= 1
+            final = final or _record.outputs <= 0
         if final and _record.installed:
             _record.defer = True
     finally:

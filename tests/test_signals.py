@@ -343,3 +343,21 @@ def test_a_signal_during_start_up_exits_128_plus_it_in_one_line(tmp_path, signum
     assert r.returncode == code, r.stderr
     assert r.stderr == "error: interrupted\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["dlqg"]
+
+
+def test_a_signal_after_a_stages_artifact_is_in_place_lets_it_finish(stages, tmp_path, monkeypatch):
+    import dlqg_cli.cli.linearize_cmd as linearize_cmd
+
+    out = tmp_path / "linear.h5"
+    out.write_bytes(b"an earlier file")
+    real = linearize_cmd.emit
+
+    def interrupted(*args, **kw):  # printing the path: the artifact is in place
+        signal.raise_signal(signal.SIGINT)
+        return real(*args, **kw)
+
+    monkeypatch.setattr(linearize_cmd, "emit", interrupted)
+    r = runner.invoke(app, ["linearize", LTI, str(stages / "trajectory.h5"), "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    assert "warning: interrupted after every output was written: they are complete" in r.stderr
+    assert r.stdout == f"{out}\n" and out.read_bytes() != b"an earlier file"

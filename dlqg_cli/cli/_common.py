@@ -225,6 +225,11 @@ def _map_exception(exc: Exception) -> None:
         _fail(f"internal error: {type(exc).__name__}: {exc} (rerun as `dlqg --debug ...` for the traceback)", 1)
 
 
+#: The commands whose outputs are one commit (one artifact): a signal after it lets them finish (exit 0).
+#: ``run``, ``sweep`` and ``sweep-merge`` mark their one commit final themselves.
+ONE_OUTPUT = {"optimize": 1, "linearize": 1, "design": 1, "simulate": 1}
+
+
 def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], Callable]:
     """Register ``fn`` as subcommand ``name`` with the project's error mapping.
 
@@ -236,9 +241,10 @@ def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], 
     def decorator(fn: Callable) -> Callable:
         @functools.wraps(fn)
         def wrapper(*args: Any, **kw: Any) -> Any:
-            from ..interrupt import handling, late, pending
+            from ..interrupt import expect_commits, handling, late, pending
 
             with handling():
+                expect_commits(ONE_OUTPUT.get(name))
                 try:
                     result = _mapped(fn, args, kw)
                 except typer.Exit as exc:
