@@ -138,9 +138,10 @@ def is_stream_error(exc: BaseException) -> bool:
 BROKEN_PIPE = 141
 
 
-def stream_failure(exc: OSError) -> int:
+def stream_failure(exc: OSError, known: str | None = None) -> int:
     """The exit code for a standard stream that failed: :data:`BROKEN_PIPE`, quietly, for a closed pipe;
-    else 2 and one line on stderr (if stderr is not the stream that failed).
+    else 2 and one line on stderr (if stderr is not the stream that failed). ``known`` names the
+    stream that failed when its error was handled already (by typer).
 
     What the failed streams still buffer is sent to /dev/null, so the interpreter's
     last flush does not fail again.
@@ -164,12 +165,15 @@ def stream_failure(exc: OSError) -> int:
                 pass
         return failed
 
-    failed = silence_failing()
+    # a failed write drops what it could not write, so the stream that failed may flush now: then it was
+    # stdout, which the command writes last (a library's own files map their errors themselves)
+    failed = silence_failing() or [known or "stdout"]
     if exc.errno == errno.EPIPE:
         return BROKEN_PIPE
     done = committed()
+    where = " and ".join(failed)
     try:
-        typer.echo(f"error: cannot write to {' and '.join(failed) or 'stdout'}: {exc.strerror or exc}"
+        typer.echo(f"error: cannot write to {where}: {exc.strerror or exc}"
                    + (f" ({', '.join(done)} written)" if done else ""), err=True)
         sys.stderr.flush()
     except OSError:
@@ -222,6 +226,11 @@ def _map_exception(exc: Exception) -> None:
         _fail(f"internal error: {type(exc).__name__}: {exc} (rerun as `dlqg --debug ...` for the traceback)", 1)
 
 
+#: The commands whose outputs are one commit (one artifact): a signal after it lets them finish (exit 0).
+#: ``run``, ``sweep`` and ``sweep-merge`` mark their one commit final themselves.
+ONE_OUTPUT = {"optimize": 1, "linearize": 1, "design": 1, "simulate": 1}
+
+
 def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], Callable]:
     """Register ``fn`` as subcommand ``name`` with the project's error mapping.
 
@@ -233,9 +242,10 @@ def command(app: typer.Typer, name: str, **kwargs: Any) -> Callable[[Callable], 
     def decorator(fn: Callable) -> Callable:
         @functools.wraps(fn)
         def wrapper(*args: Any, **kw: Any) -> Any:
-            from ..interrupt import handling, late, pending
+            from ..interrupt import expect_commits, handling, late, pending
 
             with handling():
+                expect_commits(ONE_OUTPUT.get(name))
                 try:
                     result = _mapped(fn, args, kw)
                 except typer.Exit as exc:
@@ -451,6 +461,9 @@ class progress_bar:
             self._progress.update(self._task, info=text)
 
     def __call__(self, done: float, total: float | None = None, info: str = "") -> None:
+        from ..interrupt import check
+
+        check()  # a Ctrl-C some code swallowed stops the stage here, not only at its commit
         assert self._progress is not None
         if self._note is not None:
             self._note.cancel()
@@ -505,6 +518,10 @@ class stage_status:
 
     def update(self, text: str, stage: str | None = None) -> None:
         import time
+
+        from ..interrupt import check
+
+        check()  # a Ctrl-C some code swallowed stops the command here, not only at its commit
 
         if self._note is not None:
             self._note.cancel()
