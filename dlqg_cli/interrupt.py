@@ -26,7 +26,7 @@ import threading
 from contextlib import contextmanager
 from typing import Any, Iterator
 
-__all__ = ["starting", "handling", "expect_commits", "pending", "check", "committing", "committed", "late", "forget", "forget_under"]
+__all__ = ["starting", "handling", "expect_commits", "pending", "check", "committing", "committed", "late", "forget", "forget_under", "shielded"]
 
 #: The signals handled: Ctrl-C and a polite kill (``timeout``, systemd, a CI cancel).
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -42,6 +42,8 @@ class _Record:
         self.in_hook = False  # in sys.unraisablehook, redelivering a dropped KeyboardInterrupt
         self.starting = False  # starting() installed the recording handler
         self.outputs: int | None = None  # commits the command makes, if known: its last is final
+        self.raised = 0  # KeyboardInterrupts raised for the signal (a redelivery after one is stale)
+        self.shielded = False  # in a clean-up (shielded()): record, do not raise
 
 
 _record = _Record()
@@ -54,6 +56,9 @@ def _handler(signum: int, frame: Any) -> None:
         _record.late = signum                    # beats dying half-way; a second signal still stops it
         return
     _record.signal = _record.signal or signum
+    if _record.shielded:  # cleaning up after the interrupt already raised: let the clean-up finish
+        return
+    _record.raised += 1
     raise KeyboardInterrupt
 
 
@@ -134,15 +139,30 @@ def _redeliver(signum: int) -> None:
     the next drop comes back here."""
     import time
 
+    raised = _record.raised
+
     def later() -> None:
         while _record.in_hook:
             time.sleep(0.0005)
-        _thread.interrupt_main(signum)
+        if _record.raised == raised and not _record.shielded:  # not if it has been raised since (by check())
+            _thread.interrupt_main(signum)
 
     try:
         threading.Thread(target=later, daemon=True).start()
     except RuntimeError:  # no thread at the interpreter's shutdown: the commit and the exit path still see it
         pass
+
+
+@contextmanager
+def shielded() -> Iterator[None]:
+    """A clean-up after the interrupt (removing temporaries) that another signal must not cut short:
+    one arriving in it is recorded, not raised."""
+    was = _record.shielded
+    _record.shielded = True
+    try:
+        yield
+    finally:
+        _record.shielded = was
 
 
 def expect_commits(n: int | None) -> None:
@@ -180,6 +200,7 @@ def forget(*paths: Any) -> None:
 def check() -> None:
     """Raise ``KeyboardInterrupt`` if a signal arrived, even one whose exception was swallowed."""
     if _record.signal is not None:
+        _record.raised += 1
         raise KeyboardInterrupt
 
 

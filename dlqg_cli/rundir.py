@@ -21,7 +21,7 @@ from typing import Iterable, Iterator
 
 from .artifacts import _temporary_pattern, check_output, remove_stale_temporaries, temporary_name
 from .errors import ConfigError
-from .interrupt import committing, forget_under
+from .interrupt import committing, forget_under, shielded
 
 __all__ = ["staged_directory", "swap_in", "refuse_foreign"]
 
@@ -110,7 +110,8 @@ def staged_directory(outdir: str | Path, ours: Iterable[str], inputs: Iterable[s
         swap_in(tmp, out)
         forget_under(tmp)  # renamed: those files are reported under out
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        with shielded():  # a second Ctrl-C must not leave the temporary directory behind
+            shutil.rmtree(tmp, ignore_errors=True)
         forget_under(tmp)  # what was committed into it is gone with it
         raise
 

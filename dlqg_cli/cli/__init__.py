@@ -100,14 +100,14 @@ def main() -> None:
     with handling(restore=False):  # SIGINT and SIGTERM from here to the exit (the commands' own use is this one)
         # a signal during start-up (recorded, see interrupt.starting) stops it before any work
         code = _written_out(_run_app) if pending() is None else 0
+        # the command is over: a signal from here (or a dropped interrupt delivered again by now) must not
+        # turn the exit into a death by signal during the interpreter's shutdown
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, signal.SIG_IGN)
         sig = pending()
         if sig is not None and code != 128 + sig:  # outside a command (start-up, parsing), or swallowed there
             _say("error: interrupted")
             code = 128 + sig
-        # the exit code is decided: a signal during the interpreter's shutdown must not turn it into a death
-        # by signal (nor a dropped interrupt, delivered again by then)
-        for s in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(s, signal.SIG_IGN)
     sys.exit(code)
 
 
