@@ -92,6 +92,21 @@ __all__ = [
 #: The kinds of Gramian, as named in artifacts and messages.
 KINDS = ("reachability", "reconstructibility")
 
+#: What a :class:`WindowAnalysis` records per kind: its attribute, the shape in the symbols of
+#: :mod:`dlqg_cli.schema` (``W`` windows), and what it is. The design artifact's ``analysis/``
+#: group stores each as ``analysis/<kind>/<name>``, beside the windows' ``t_start`` and ``t_end``.
+FIELDS = {
+    "sampled": (("W", "n", "n"), "Gramian of the sampled linearization over each window"),
+    "continuous": (("W", "n", "n"), "Gramian of its continuous counterpart over each window"),
+    "sigma": (("W",), "smallest scaled singular value of the sampled Gramian, per window"),
+    "sigma_continuous": (("W",), "smallest scaled singular value of the continuous Gramian, per window"),
+    "cond": (("W",), "condition number of the scaled sampled Gramian, per window (inf where singular)"),
+    "cond_continuous": (("W",), "condition number of the scaled continuous Gramian, per window"),
+    "horizon": (("n", "n"), "Gramian of the sampled linearization over the whole horizon [t_0, t_N]"),
+    "horizon_continuous": (("n", "n"), "Gramian of the continuous counterpart over the whole horizon"),
+}
+WINDOWS = {"t_start": "start t_k of each window [t_k, t_k+J], s", "t_end": "end t_k+J of each window, s"}
+
 
 def _check(Phi: NDArray, other: NDArray, window: int, what: str) -> int:
     if Phi.ndim != 3 or Phi.shape[1] != Phi.shape[2]:

@@ -396,8 +396,9 @@ def design_file(
     descriptions = dataset_descriptions(method)
     an = structure_analysis(cfg, lin, d.integrals)
     d = dataclasses.replace(d, analysis=an)
-    data |= analysis_datasets(an)
-    descriptions |= ANALYSIS_DESCRIPTIONS
+    group, group_text = analysis_group(an)
+    data |= group
+    descriptions |= group_text
     if cfg.design.hold:  # the stationary law after t_f (dlqg_cli.hold), an optional group
         from .hold import hold_design
 
@@ -481,33 +482,19 @@ def analyze_file(cfg: Config, linear: str | Path) -> Any:
     return structure_analysis(cfg, lin, ii)
 
 
-#: The ``analysis/`` group of a design artifact: what each dataset holds.
-ANALYSIS_DESCRIPTIONS = {
-    "analysis/t_start": "start t_k of each window [t_k, t_k+J] of the analysis, s",
-    "analysis/t_end": "end t_k+J of each window, s",
-    **{f"analysis/{kind}/{name}": f"{text} ({kind})" for kind in ("reachability", "reconstructibility")
-       for name, text in (
-           ("sampled", "Gramian of the sampled linearization over each window"),
-           ("continuous", "Gramian of its continuous counterpart over each window"),
-           ("sigma", "smallest scaled singular value of the sampled Gramian, per window"),
-           ("sigma_continuous", "smallest scaled singular value of the continuous Gramian, per window"),
-           ("cond", "condition number of the scaled sampled Gramian, per window"),
-           ("cond_continuous", "condition number of the scaled continuous Gramian, per window"),
-           ("horizon", "Gramian of the sampled linearization over the whole horizon [t_0, t_N]"),
-           ("horizon_continuous", "Gramian of the continuous counterpart over the whole horizon"))},
-}
+def analysis_group(an: Any) -> tuple[dict[str, Any], dict[str, str]]:
+    """The ``analysis/`` group of a design artifact: its datasets and their descriptions.
 
+    One dataset per window time and per :data:`dlqg_cli.analysis.FIELDS` entry and kind.
+    """
+    from .analysis import FIELDS, KINDS, WINDOWS
 
-def analysis_datasets(an: Any) -> dict[str, Any]:
-    """The ``analysis/`` group of a design artifact (:data:`ANALYSIS_DESCRIPTIONS`)."""
-    w = an.reachability
-    out: dict[str, Any] = {"analysis/t_start": w.t_start, "analysis/t_end": w.t_end}
-    for kind in ("reachability", "reconstructibility"):
-        wa = getattr(an, kind)
-        out |= {f"analysis/{kind}/{name}": getattr(wa, name) for name in (
-            "sampled", "continuous", "sigma", "sigma_continuous", "cond", "cond_continuous", "horizon",
-            "horizon_continuous")}
-    return out
+    data = {f"analysis/{name}": getattr(an.reachability, name) for name in WINDOWS}
+    text = {f"analysis/{name}": what for name, what in WINDOWS.items()}
+    for kind in KINDS:
+        data |= {f"analysis/{kind}/{name}": getattr(getattr(an, kind), name) for name in FIELDS}
+        text |= {f"analysis/{kind}/{name}": f"{what} ({kind})" for name, (_, what) in FIELDS.items()}
+    return data, text
 
 
 @dataclass(frozen=True)

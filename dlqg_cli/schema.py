@@ -25,6 +25,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from .analysis import FIELDS as _ANALYSIS_FIELDS
+from .analysis import KINDS as _ANALYSIS_KINDS
+from .analysis import WINDOWS as _ANALYSIS_WINDOWS
 from .errors import ArtifactError
 
 __all__ = ["DATASETS", "ATTRIBUTES", "validate", "check_finite_output", "Data", "Attr"]
@@ -75,14 +78,10 @@ DATASETS: dict[str, dict[str, Data]] = {
         "Lambda": Data(("N", "m", "m"), optional=True),
         # the integrals' error estimate per interval (0 where exact); an estimate may be inf
         "integral_error": Data(("N",), optional=True, finite=False),
-        # controllability and reconstructibility over W windows (dlqg_cli.analysis)
-        "analysis/t_start": Data(("W",), optional=True, increasing=True),
-        "analysis/t_end": Data(("W",), optional=True, increasing=True),
+        # controllability and reconstructibility over W windows (dlqg_cli.analysis; cond is inf where singular)
+        **{f"analysis/{name}": Data(("W",), optional=True, increasing=True) for name in _ANALYSIS_WINDOWS},
         **{f"analysis/{kind}/{name}": Data(shape, optional=True, finite=not name.startswith("cond"))
-           for kind in ("reachability", "reconstructibility")
-           for name, shape in (("sampled", ("W", "n", "n")), ("continuous", ("W", "n", "n")), ("sigma", ("W",)),
-                               ("sigma_continuous", ("W",)), ("cond", ("W",)), ("cond_continuous", ("W",)),
-                               ("horizon", ("n", "n")), ("horizon_continuous", ("n", "n")))},
+           for kind in _ANALYSIS_KINDS for name, (shape, _) in _ANALYSIS_FIELDS.items()},
     },
     "simulate": {
         **_TIME, **_NOMINAL, "t_nodes": Data(("K",), increasing=True),
