@@ -410,17 +410,17 @@ def analyse(
     T = np.diff(t)
 
     reach_inc, Phi_c = _continuous_reach_increments(t, t_grid, A, B, R0, substeps)
-    seen_inc = _continuous_seen_increments(t, t_grid, A, B, C, Theta, substeps)
-    G, Cs = _input_columns(Gamma, R0, T), _output_rows(C, Theta)
-    sampled_inc = {"reachability": G @ G.transpose(0, 2, 1), "reconstructibility": Cs.transpose(0, 2, 1) @ Cs}
-    continuous_inc = {"reachability": reach_inc, "reconstructibility": seen_inc}
+    continuous_inc = {"reachability": reach_inc,
+                      "reconstructibility": _continuous_seen_increments(t, t_grid, A, B, C, Theta, substeps)}
+    sampled = {"reachability": lambda w: reachability_gramians(Phi, Gamma, R0, T, w),
+               "reconstructibility": lambda w: reconstructibility_gramians(Phi, C, Theta, w)}
 
     out = {}
     for kind in KINDS:
         windows = _forward_windows if kind == "reachability" else _backward_windows
         inc_c = continuous_inc[kind]
-        Wc, W = _sym(windows(Phi_c, inc_c, J)), _sym(windows(Phi, sampled_inc[kind], J))
-        Hc, H = _sym(windows(Phi_c, inc_c, N))[0], _sym(windows(Phi, sampled_inc[kind], N))[0]
+        Wc, W = _sym(windows(Phi_c, inc_c, J)), sampled[kind](J)
+        Hc, H = _sym(windows(Phi_c, inc_c, N))[0], sampled[kind](N)[0]
         # the round-off scale of the continuous Gramians' diagonals
         Wm, Hm = windows(np.abs(Phi_c), np.abs(inc_c), J), windows(np.abs(Phi_c), np.abs(inc_c), N)[0]
         sigma, cond = scaled_spectrum(W, Wc, Wm)
