@@ -347,8 +347,9 @@ def _attach_dimensions(f: Any, stage: str, attrs: Mapping[str, Any]) -> None:
     dimensions (:func:`~dlqg_cli.schema.dimension_names`) whose coordinates are the
     sampling instants, the node times, the state, input and output names, ... The
     coordinates are root datasets named after their dimension
-    (:data:`~dlqg_cli.schema.COORDINATES`); :func:`read_artifact` leaves them out of
-    :attr:`Artifact.data`, which holds what the stage wrote.
+    (:data:`~dlqg_cli.schema.COORDINATES`, or ``<dataset>_dim<i>`` for an axis the schema
+    does not name); :func:`read_artifact` leaves every dimension scale that is not one of
+    the stage's datasets out of :attr:`Artifact.data`, which holds what the stage wrote.
     """
     import h5py
 
@@ -833,11 +834,13 @@ def read_artifact(
                     path, f"attribute 'schema_version' is {version}, older than this dlqg reads ({SCHEMA_VERSION}): re-run the stage"
                 )
 
-            from .schema import COORDINATES
+            from .schema import DATASETS
+
+            own = set(DATASETS.get(found, {})) | set(require)  # what may be a scale and still be data
 
             def visit(name: str, obj: Any) -> None:
-                if isinstance(obj, h5py.Dataset) and name in COORDINATES and h5py.h5ds.is_scale(obj.id):
-                    return  # a coordinate of the named dimensions, not the stage's data
+                if isinstance(obj, h5py.Dataset) and name not in own and h5py.h5ds.is_scale(obj.id):
+                    return  # a coordinate of the named dimensions (_attach_dimensions), not the stage's data
                 if isinstance(obj, h5py.Dataset):
                     value = obj[()]
                     if obj.dtype.kind in "OS":

@@ -126,3 +126,17 @@ def test_a_repeated_symbol_names_the_second_axis_col():
     assert dimension_names("design", "hold/S", (3, 3)) == ("state", "state_col")
     # an axis the schema does not describe gets a name of its own
     assert dimension_names("design", "extra/thing", (4, 2)) == ("extra_thing_dim0", "extra_thing_dim1")
+
+
+def test_a_sweep_over_a_vector_key_reads_back_and_merges(tmp_path):
+    """A vector grid column has an axis the schema does not name: its coordinate is no sweep dataset."""
+    from dlqg_cli.sweep import read_sweep
+
+    out = tmp_path / "v.h5"
+    result = runner.invoke(app, ["sweep", LTI, "--grid", "cost.R0=[0.1],[0.2]", "--methods", "digital", "--runs",
+                                 "64", "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    table, art = read_sweep(out)  # checks every dataset against its recorded digest
+    assert "grid/cost.R0" in art.data and not [k for k in art.data if k.endswith("_dim1")]
+    with xr.open_dataset(out, engine="h5netcdf", group="grid") as grid:
+        assert grid["cost.R0"].dims[0] == "point"
