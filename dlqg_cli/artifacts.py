@@ -348,8 +348,8 @@ def _attach_dimensions(f: Any, stage: str, attrs: Mapping[str, Any]) -> None:
     sampling instants, the node times, the state, input and output names, ... The
     coordinates are root datasets named after their dimension
     (:data:`~dlqg_cli.schema.COORDINATES`, or ``<dataset>_dim<i>`` for an axis the schema
-    does not name); :func:`read_artifact` leaves every dimension scale that is not one of
-    the stage's datasets out of :attr:`Artifact.data`, which holds what the stage wrote.
+    does not name: :func:`~dlqg_cli.schema.is_coordinate`); :func:`read_artifact` leaves
+    them out of :attr:`Artifact.data`, which holds what the stage wrote.
     """
     import h5py
 
@@ -834,12 +834,10 @@ def read_artifact(
                     path, f"attribute 'schema_version' is {version}, older than this dlqg reads ({SCHEMA_VERSION}): re-run the stage"
                 )
 
-            from .schema import DATASETS
-
-            own = set(DATASETS.get(found, {})) | set(require)  # what may be a scale and still be data
+            from .schema import is_coordinate
 
             def visit(name: str, obj: Any) -> None:
-                if isinstance(obj, h5py.Dataset) and name not in own and h5py.h5ds.is_scale(obj.id):
+                if isinstance(obj, h5py.Dataset) and is_coordinate(name) and h5py.h5ds.is_scale(obj.id):
                     return  # a coordinate of the named dimensions (_attach_dimensions), not the stage's data
                 if isinstance(obj, h5py.Dataset):
                     value = obj[()]

@@ -20,6 +20,7 @@ Shapes are written in these symbols:
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from typing import Any, Mapping
 
@@ -394,6 +395,11 @@ _OTHER_SHAPES = {
                **{f"hold/{k}": v for k, v in _HOLD_SHAPES.items()}},
     "sweep": {"point": ("P",), "segments": ("P",), "final_time": ("P",)},
 }
+
+
+def is_coordinate(name: str) -> bool:
+    """Whether a root dataset of this name is a coordinate :func:`dimension_names` makes, not stage data."""
+    return name in COORDINATES or re.fullmatch(r"[^/]+_dim\d+", name) is not None
 
 
 def dimension_names(stage: str, name: str, shape: tuple[int, ...]) -> tuple[str, ...]:
