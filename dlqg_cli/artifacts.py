@@ -557,6 +557,11 @@ def _temporary_pattern(path: Path) -> re.Pattern[str]:
 
 
 def _pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` still runs: a zombie (killed, its parent gone, not yet reaped) does not.
+
+    A container whose init does not reap orphans keeps a killed worker as a
+    zombie for ever, and ``kill(pid, 0)`` succeeds on a zombie.
+    """
     if pid == os.getpid():
         return True
     try:
@@ -567,7 +572,13 @@ def _pid_alive(pid: int) -> bool:
         return True
     except OverflowError:
         return False
-    return True
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            stat = f.read()
+    except OSError:  # no /proc (not Linux), or it ended meanwhile: trust kill()
+        return True
+    state = stat[stat.rfind(b")") + 2 : stat.rfind(b")") + 3]  # the name may hold spaces and ')'
+    return state not in (b"Z", b"X")
 
 
 def remove_stale_temporaries(path: str | Path) -> list[Path]:

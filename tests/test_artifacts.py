@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import datetime as dt
 import os
+import time
 from pathlib import Path
 
 import h5py
@@ -141,3 +142,32 @@ def test_temporaries_name_their_writer_and_stale_ones_are_removed(tmp_path, monk
     _write(tmp_path / "sim.h5")
     assert not dead.exists()
     assert live.exists() and other.exists() and foreign.exists()
+
+
+def test_the_temporary_of_a_killed_writer_left_as_a_zombie_is_removed(tmp_path):
+    """A container whose init reaps no orphans keeps a kill -9'd worker as a zombie, which kill(pid, 0) finds."""
+    import subprocess
+    import sys
+
+    from dlqg_cli.artifacts import remove_stale_temporaries, temporary_name
+
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # not yet reaped: a zombie once it has exited
+            try:
+                with open(f"/proc/{proc.pid}/stat", "rb") as f:
+                    if b") Z" in f.read():
+                        break
+            except FileNotFoundError:
+                pytest.skip("no /proc: the zombie state cannot be seen")
+            time.sleep(0.01)
+        else:
+            pytest.fail("the child never exited")
+        os.kill(proc.pid, 0)  # the premise: a zombie passes the signal probe
+        scratch = tmp_path / temporary_name(tmp_path / "dlqg-sweep", pid=proc.pid)
+        (scratch / "task-1").mkdir(parents=True)
+        assert remove_stale_temporaries(tmp_path / "dlqg-sweep") == [scratch]
+        assert not scratch.exists()
+    finally:
+        proc.wait()
