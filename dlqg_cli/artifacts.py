@@ -66,6 +66,7 @@ __all__ = [
     "write_text_atomic",
     "check_output",
     "temporary_name",
+    "is_temporary_of",
     "remove_stale_temporaries",
     "recorded_as",
 ]
@@ -554,6 +555,11 @@ def temporary_name(path: str | Path, pid: int | None = None) -> str:
 
 def _temporary_pattern(path: Path) -> re.Pattern[str]:
     return re.compile(re.escape(f".{path.name}.dlqg-") + r"(\d+)-[0-9a-f]+\.tmp")
+
+
+def is_temporary_of(name: str, path: str | Path) -> bool:
+    """Whether the file name ``name`` is a temporary that :func:`temporary_name` made for ``path``."""
+    return _temporary_pattern(Path(path)).fullmatch(name) is not None
 
 
 def _pid_alive(pid: int) -> bool:

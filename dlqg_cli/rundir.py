@@ -19,7 +19,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterable, Iterator
 
-from .artifacts import _temporary_pattern, check_output, remove_stale_temporaries, temporary_name
+from .artifacts import check_output, is_temporary_of, remove_stale_temporaries, temporary_name
 from .errors import ConfigError
 from .interrupt import committing, forget_under, shielded
 
@@ -34,8 +34,7 @@ def _foreign_entries(directory: Path, ours: set[str]) -> list[str]:
     except OSError as exc:
         raise ConfigError(f"cannot read the results directory: {exc.strerror or exc}", source=str(directory)) from None
     # leftovers of killed writers inside it are garbage, not the user's
-    return [n for n in names if n not in ours and not any(_temporary_pattern(directory / f).fullmatch(n)
-                                                          for f in ours)]
+    return [n for n in names if n not in ours and not any(is_temporary_of(n, directory / f) for f in ours)]
 
 
 def refuse_foreign(directory: Path, foreign: list[str], whose: str, why: str) -> None:
