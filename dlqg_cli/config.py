@@ -202,6 +202,9 @@ class _Section:
 class ModelConfig(_Section):
     kind: str
     params: Mapping[str, Any]
+    #: The sha256 of each file the model was read from, by its config key (``model.urdf``):
+    #: artifacts record it, so that a file changed between stages is caught like a changed key.
+    files: Mapping[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)
@@ -646,6 +649,19 @@ def _check_labels(model: Any, kind: str, prefix: str = "model") -> None:
                                   "character: names and units must be printable text", key=key)
 
 
+def _plant_error(exc: ConfigError, overrides: Mapping[str, Any]) -> ConfigError:
+    """A model's error about its ``model.<key>``, said of ``[simulation.plant]``, whose merged
+    parameters it was built from: ``simulation.plant.<key>`` when the plant sets that key, else
+    ``simulation.plant`` (the [model] value the plant's other overrides do not fit)."""
+    key = exc.key or ""
+    if not key.startswith("model."):
+        return ConfigError(exc.message, key="simulation.plant")
+    rest = key.removeprefix("model.")
+    if rest.split(".")[0] in overrides:
+        return ConfigError(exc.message, key=f"simulation.plant.{rest}")
+    return ConfigError(f"{key}, with the plant's overrides: {exc.message}", key="simulation.plant")
+
+
 def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Config:
     from .models.registry import build_model, model_parameters, resolve_model_params
 
@@ -662,6 +678,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
     model = build_model(kind, params, base_dir)
     _check_labels(model, kind)
     n, m = model.n, model.m
+    files = {"model.urdf": model.urdf_sha256} if kind == "urdf" else {}
 
     raw_output = data.get("output", {})
     if not isinstance(raw_output, dict):
@@ -731,7 +748,12 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
         else:
             merged = resolve_model_params(kind, {**params, **simulation["plant"]}, prefix="simulation.plant")
             simulation["plant"] = {k: merged[k] for k in simulation["plant"]}
-            sim_model = build_model(kind, merged, base_dir)
+            try:
+                sim_model = build_model(kind, merged, base_dir)
+            except ConfigError as exc:
+                raise _plant_error(exc, simulation["plant"]) from None
+            if kind == "urdf" and "urdf" in simulation["plant"]:
+                files["simulation.plant.urdf"] = sim_model.urdf_sha256
         _check_labels(sim_model, kind, "simulation.plant")
         # Without [output] the plant's own g is measured, so p must match too.
         own_output = output.measured is None and output.C is None
@@ -743,7 +765,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
             )
 
     return Config(
-        model=ModelConfig(kind=kind, params=params),
+        model=ModelConfig(kind=kind, params=params, files=files),
         output=output,
         trajectory=TrajectoryConfig(**sections["trajectory"]) if "trajectory" in sections else None,
         noise=NoiseConfig(**sections["noise"]) if "noise" in sections else None,
