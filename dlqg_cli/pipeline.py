@@ -82,10 +82,37 @@ _HINTS = {("design", "model"): " (to simulate another plant, use [simulation.pla
 #: artifact (or taken over from its input): a list of dotted keys.
 OVERRIDES_ATTR = "config_overrides"
 
+#: The root attribute holding the sha256 of each file the model was read from (a URDF),
+#: by its config key: a table ``{"model.urdf": "<hex>"}``, absent when the model reads none.
+FILES_ATTR = "model_files"
 
-def provenance_attrs(cfg: Config) -> dict[str, list[str]]:
-    """What an artifact records beside its ``config_toml``: the keys its config got by ``--set``."""
-    return {OVERRIDES_ATTR: sorted(cfg.overridden)}
+
+def provenance_attrs(cfg: Config) -> dict[str, Any]:
+    """What an artifact records beside its ``config_toml``: the keys its config got by ``--set``
+    and the digests of the model's files."""
+    attrs: dict[str, Any] = {OVERRIDES_ATTR: sorted(cfg.overridden)}
+    if cfg.model.files:
+        attrs[FILES_ATTR] = dict(cfg.model.files)
+    return attrs
+
+
+def _check_files(art: Artifact, cfg: Config, sections: Sequence[str]) -> None:
+    """An ArtifactError if a file behind a key of ``sections`` (a URDF) is not the one the
+    artifact was made from; an artifact that records no digests is not checked."""
+    made = art.attrs.get(FILES_ATTR)
+    if made is None:
+        return
+    if not (isinstance(made, dict) and all(isinstance(v, str) for v in made.values())):
+        raise ArtifactError(art.path, f"its {FILES_ATTR} attribute is not a table of file digests")
+    here, current = cfg.model.files, _flatten(cfg.to_dict(), "")
+    for key in sorted(made.keys() | here.keys()):
+        section = key.split(".")[0]
+        if section not in sections or made.get(key) == here.get(key):
+            continue
+        digest = lambda d: "none" if d is None else d[:12]  # noqa: E731
+        raise ArtifactError(art.path, f"was made from {key} = {_show(current.get('.' + key))} with sha256 "
+                                      f"{digest(made.get(key))}, but that file now has sha256 {digest(here.get(key))} "
+                                      f"(it changed since): re-run from `dlqg {_FIRST_READER[section]}`")
 
 
 def _recorded_overrides(art: Artifact) -> tuple[str, ...]:
@@ -212,6 +239,7 @@ def read_input(
         check_dims(cfg)
         raise
     check_dims(adopted)
+    _check_files(art, adopted, _MUST_AGREE[stage])
     return art, adopted
 
 

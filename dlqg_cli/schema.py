@@ -101,6 +101,7 @@ _COMMON = {
     "schema_version": Attr("int"), "dlqg_version": Attr("str"), "created": Attr("str"),
     "config_toml": Attr("toml"), "command": Attr("str"), "input_paths": Attr("names:*"),
     "config_overrides": Attr("json", optional=True),  # the config keys given by --set, a list
+    "model_files": Attr("json", optional=True),  # the sha256 of the model's files (a URDF), by config key
     "input_stages": Attr("names:*"), "input_sha256": Attr("names:*"),
     "n": Attr("int", minimum=1), "m": Attr("int", minimum=1), "p": Attr("int", minimum=1),
     "substeps": Attr("int", minimum=1), **_NAMES,

@@ -35,6 +35,7 @@ model is built; this module imports neither it nor numba.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import math
 import os
 import sys
@@ -123,8 +124,9 @@ def build(params: Mapping[str, Any], search_dir: Path | None = None) -> "URDFMod
 
 
 # -- reading and checking the URDF ------------------------------------------------------
-def _read_urdf(path: Path, shown: str, link_masses: Mapping[str, float] | None) -> tuple[str, ET.Element]:
-    """The URDF text (link masses overridden) and its root; ConfigErrors for what dlqg cannot model."""
+def _read_urdf(path: Path, shown: str, link_masses: Mapping[str, float] | None) -> tuple[str, ET.Element, str]:
+    """The URDF text (link masses overridden), its root and the sha256 of the file's bytes;
+    ConfigErrors for what dlqg cannot model."""
     key = "model.urdf"
     try:
         raw = path.read_bytes()
@@ -186,7 +188,7 @@ def _read_urdf(path: Path, shown: str, link_masses: Mapping[str, float] | None) 
                 for a in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
                     i_el.set(a, repr(float(i_el.get(a, "0")) * scale))
         text = ET.tostring(root, encoding="unicode")
-    return text, root
+    return text, root, hashlib.sha256(raw).hexdigest()
 
 
 def _check_inertial(shown: str, link: str, inertial: ET.Element) -> None:
@@ -277,7 +279,7 @@ class URDFModel(PlantModel):
         pin = load_pinocchio()
         path = Path(path)
         shown = shown_path or str(path)
-        text, root = _read_urdf(path, shown, link_masses)
+        text, root, self.urdf_sha256 = _read_urdf(path, shown, link_masses)
         try:
             with _stderr_captured() as said:
                 full = pin.buildModelFromXML(text)
