@@ -9,6 +9,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis_profiles import examples
 from typer.testing import CliRunner
 
 pytest.importorskip("pinocchio")
@@ -205,7 +208,9 @@ def test_the_model_has_compiled_kernels():
 
 # -- bad input ----------------------------------------------------------------------------------
 def _config(tmp_path, model_lines, urdf_text=None, name="robot.urdf"):
-    if urdf_text is not None:
+    if isinstance(urdf_text, bytes):
+        (tmp_path / name).write_bytes(urdf_text)
+    elif urdf_text is not None:
         (tmp_path / name).write_text(urdf_text)
     text = textwrap.dedent(f"""\
         [model]
@@ -248,6 +253,17 @@ _IBM_TEXT = IBM.read_text()
     ('urdf = "robot.urdf"\ngravity = 5', _IBM_TEXT, ["model.gravity", "expected an array of 3 numbers"]),
     ('urdf = 3', None, ["model.urdf", "expected a file path"]),
     ('joints = ["a"]', None, ["model.urdf", "missing"]),
+    ('urdf = "."', None, ["model.urdf", "cannot read ."]),
+    ('urdf = "robot.urdf"', b"<robot>\xff\xfe</robot>", ["model.urdf", "cannot read robot.urdf", "utf-8"]),
+    # the simulated plant's overrides are named as such
+    ('urdf = "robot.urdf"\n\n[simulation.plant]\nviscous = [1.0]', _IBM_TEXT,
+     ["simulation.plant.viscous: expected 2 entries"]),
+    ('urdf = "robot.urdf"\n\n[simulation.plant]\nlink_masses = { link9 = 1.0 }', _IBM_TEXT,
+     ["simulation.plant.link_masses.link9: ", "no link 'link9'", "link1, link2"]),
+    ('urdf = "robot.urdf"\n\n[simulation.plant]\nurdf = "other.urdf"', _IBM_TEXT,
+     ["simulation.plant.urdf: no such file: other.urdf"]),
+    ('urdf = "robot.urdf"\n\n[simulation.plant]\ncoulomb = [1.0, -1.0]', _IBM_TEXT,
+     ["simulation.plant.coulomb: entries must be non-negative"]),
 ])
 def test_bad_urdf_input_is_one_config_error(tmp_path, model_lines, urdf_text, needles):
     path = _config(tmp_path, model_lines, urdf_text)
@@ -257,6 +273,13 @@ def test_bad_urdf_input_is_one_config_error(tmp_path, model_lines, urdf_text, ne
     assert "\n" not in message
     for needle in needles:
         assert needle in message, message
+    # the command line: the same line, exit 2, no traceback, nothing written
+    out = tmp_path / "t.h5"
+    r = runner.invoke(app, ["optimize", str(path), "-o", str(out)])
+    assert r.exit_code == 2, r.output
+    assert "Traceback" not in r.output and needles[-1] in r.output
+    assert len(r.output.strip().splitlines()) == 1, r.output
+    assert not out.exists()
 
 
 def test_bad_urdf_exits_2_in_one_line(tmp_path):
@@ -272,6 +295,35 @@ def test_without_pinocchio_the_error_says_how_to_install_it(tmp_path, monkeypatc
     path = _config(tmp_path, 'urdf = "robot.urdf"', _IBM_TEXT)
     with pytest.raises(ConfigError, match=r"pip install 'dlqg-cli\[robots\]'"):
         load_config(path)
+    r = runner.invoke(app, ["optimize", str(path), "-o", str(tmp_path / "t.h5")])
+    assert r.exit_code == 2 and "Traceback" not in r.output
+    assert "install the robots extra: pip install 'dlqg-cli[robots]'" in r.output
+
+
+_MUTABLE = [m.start() for m in __import__("re").finditer(r'"[^"]*"', _IBM_TEXT)]
+
+
+@settings(max_examples=examples(100), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_a_damaged_urdf_is_read_or_refused_in_one_line(tmp_path, data):
+    # the IBM URDF with one attribute value replaced or one stretch of text cut out: either a
+    # robot (the damage was harmless) or one ConfigError, never another exception
+    text = _IBM_TEXT
+    if data.draw(st.booleans(), label="replace a value"):
+        at = data.draw(st.sampled_from(_MUTABLE), label="value at")
+        end = text.index('"', at + 1)
+        value = data.draw(st.one_of(st.sampled_from(["", "0", "-1", "nan", "inf", "1e308", "a b", "0 0 0",
+                                                     "fixed", "floating", "link1", "<", "&amp;"]),
+                                    st.text(max_size=8)), label="new value")
+        text = text[:at + 1] + value.replace('"', "") + text[end:]
+    else:
+        start = data.draw(st.integers(0, len(text) - 1), label="cut from")
+        text = text[:start] + text[start + data.draw(st.integers(1, 200), label="cut length"):]
+    path = _config(tmp_path, 'urdf = "robot.urdf"', text)
+    try:
+        load_config(path)
+    except ConfigError as exc:
+        assert "\n" not in str(exc) and str(exc).startswith(str(path)), str(exc)
 
 
 def test_the_two_link_config_does_not_import_pinocchio():
@@ -324,3 +376,38 @@ def test_an_unknown_link_in_link_masses_names_the_links(tmp_path):
     path = _config(tmp_path, 'urdf = "robot.urdf"\nlink_masses = { link9 = 1.0 }', _IBM_TEXT)
     with pytest.raises(ConfigError, match=r"model.link_masses.link9: .*no link 'link9'.*link1, link2"):
         load_config(path)
+
+
+def test_the_urdf_digest_is_part_of_the_config(tmp_path):
+    from dlqg_cli.pipeline import FILES_ATTR, provenance_attrs
+
+    path = _config(tmp_path, 'urdf = "robot.urdf"', _IBM_TEXT)
+    before = load_config(path)
+    assert provenance_attrs(before)[FILES_ATTR] == {"model.urdf": __import__("hashlib").sha256(
+        _IBM_TEXT.encode()).hexdigest()}
+    (tmp_path / "robot.urdf").write_text(_IBM_TEXT.replace('<mass value="21.0"/>', '<mass value="22.0"/>'))
+    after = load_config(path)
+    assert after.to_toml() == before.to_toml()  # the config's keys are the same...
+    assert after.model.files != before.model.files and after != before  # ...its robot is not
+
+
+@pytest.mark.slow
+def test_a_urdf_changed_between_stages_is_refused(tmp_path):
+    (tmp_path / "robots").mkdir()
+    (tmp_path / "robots" / "ibm7535.urdf").write_text(_IBM_TEXT)
+    cfg = tmp_path / "ibm.toml"
+    cfg.write_text((ROOT / "configs" / "ibm7535_urdf.toml").read_text())
+    traj, lin = tmp_path / "t.h5", tmp_path / "l.h5"
+    r = runner.invoke(app, ["optimize", str(cfg), "-o", str(traj), "--set", "trajectory.segments=5"])
+    assert r.exit_code == 0, r.output
+    # a heavier forearm in the same file name: the trajectory is not the new robot's
+    (tmp_path / "robots" / "ibm7535.urdf").write_text(_IBM_TEXT.replace('<mass value="21.0"/>',
+                                                                         '<mass value="22.0"/>'))
+    r = runner.invoke(app, ["linearize", str(cfg), str(traj), "-o", str(lin)])
+    assert r.exit_code == 3, r.output
+    assert "was made from model.urdf = 'robots/ibm7535.urdf' with sha256 " in r.output
+    assert "(it changed since): re-run from `dlqg optimize`" in r.output
+    assert not lin.exists()
+    (tmp_path / "robots" / "ibm7535.urdf").write_text(_IBM_TEXT)  # the same robot again: accepted
+    r = runner.invoke(app, ["linearize", str(cfg), str(traj), "-o", str(lin)])
+    assert r.exit_code == 0, r.output
