@@ -269,6 +269,11 @@ class URDFModel(PlantModel):
         New masses of named links (their rotational inertia scaled alike).
     shown_path : str, optional
         The path as the config wrote it, for error messages.
+
+    Attributes
+    ----------
+    urdf_sha256 : str
+        The sha256 (hex) of the file's bytes as read (before ``link_masses``).
     """
 
     time_invariant = True
