@@ -411,3 +411,25 @@ def test_a_urdf_changed_between_stages_is_refused(tmp_path):
     (tmp_path / "robots" / "ibm7535.urdf").write_text(_IBM_TEXT)  # the same robot again: accepted
     r = runner.invoke(app, ["linearize", str(cfg), str(traj), "-o", str(lin)])
     assert r.exit_code == 0, r.output
+
+
+@pytest.mark.slow
+def test_the_puma_example_runs_with_its_friction_and_its_export_compiles(tmp_path):
+    import h5py
+
+    from dlqg_cli.export.host import compile_object
+
+    cfg = load_config(ROOT / "configs" / "puma560.toml")
+    design = cfg.design_model()
+    np.testing.assert_array_equal(design.plant.coulomb, [10.6197775, 6.36419655, 0.85444524])  # the URDF's
+    out = tmp_path / "run"
+    r = runner.invoke(app, ["run", str(ROOT / "configs" / "puma560.toml"), "-o", str(out), "--runs", "100"])
+    assert r.exit_code == 0, r.output
+    with h5py.File(out / "trajectory.h5") as t:
+        assert t.attrs["converged"]
+    with h5py.File(out / "controller.h5") as c:
+        assert "hold" in c  # the stationary law holding x_final against gravity
+    assert (out / "summary.md").exists() and (out / "states.png").exists()
+    r = runner.invoke(app, ["export", str(out / "controller.h5"), "--format", "c", "-o", str(tmp_path / "c") + "/"])
+    assert r.exit_code == 0, r.output
+    compile_object(tmp_path / "c" / "dlqg_controller.c", tmp_path / "c" / "dlqg_controller.o")
