@@ -3,6 +3,8 @@ against Pinocchio, the URDF pipeline against the built-in two-link one, and bad 
 
 from __future__ import annotations
 
+import hashlib
+import re
 import sys
 import textwrap
 from pathlib import Path
@@ -300,7 +302,7 @@ def test_without_pinocchio_the_error_says_how_to_install_it(tmp_path, monkeypatc
     assert "install the robots extra: pip install 'dlqg-cli[robots]'" in r.output
 
 
-_MUTABLE = [m.start() for m in __import__("re").finditer(r'"[^"]*"', _IBM_TEXT)]
+_MUTABLE = [m.start() for m in re.finditer(r'"[^"]*"', _IBM_TEXT)]  # every attribute value
 
 
 @settings(max_examples=examples(100), deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -383,8 +385,7 @@ def test_the_urdf_digest_is_part_of_the_config(tmp_path):
 
     path = _config(tmp_path, 'urdf = "robot.urdf"', _IBM_TEXT)
     before = load_config(path)
-    assert provenance_attrs(before)[FILES_ATTR] == {"model.urdf": __import__("hashlib").sha256(
-        _IBM_TEXT.encode()).hexdigest()}
+    assert provenance_attrs(before)[FILES_ATTR] == {"model.urdf": hashlib.sha256(_IBM_TEXT.encode()).hexdigest()}
     (tmp_path / "robot.urdf").write_text(_IBM_TEXT.replace('<mass value="21.0"/>', '<mass value="22.0"/>'))
     after = load_config(path)
     assert after.to_toml() == before.to_toml()  # the config's keys are the same...
