@@ -747,6 +747,10 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
             simulation["plant"] = dict(simulation["plant"])
         else:
             merged = resolve_model_params(kind, {**params, **simulation["plant"]}, prefix="simulation.plant")
+            if kind == "urdf":  # a table of named joints changes those joints of [model]'s values
+                from .models.urdf import merge_overrides
+
+                merged = merge_overrides(params, {k: merged[k] for k in simulation["plant"]}, model.joint_names)
             simulation["plant"] = {k: merged[k] for k in simulation["plant"]}
             try:
                 sim_model = build_model(kind, merged, base_dir)

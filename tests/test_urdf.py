@@ -266,6 +266,9 @@ _IBM_TEXT = IBM.read_text()
      ["simulation.plant.urdf: no such file: other.urdf"]),
     ('urdf = "robot.urdf"\n\n[simulation.plant]\ncoulomb = [1.0, -1.0]', _IBM_TEXT,
      ["simulation.plant.coulomb: entries must be non-negative"]),
+    ('urdf = "robot.urdf"\n\n[simulation.plant]\ncoulomb = { joint9 = 1.0 }', _IBM_TEXT,
+     ["simulation.plant.coulomb.joint9: 'joint9' is not an actuated joint; they are joint1, joint2"]),
+    ('urdf = "robot.urdf"\nviscous = { joint1 = -0.5 }', _IBM_TEXT, ["model.viscous.joint1: must be non-negative"]),
 ])
 def test_bad_urdf_input_is_one_config_error(tmp_path, model_lines, urdf_text, needles):
     path = _config(tmp_path, model_lines, urdf_text)
@@ -372,6 +375,21 @@ def test_a_payload_in_simulation_plant_changes_only_the_simulated_plant(tmp_path
     np.testing.assert_allclose(plant.f(x, u, 0.0), URDFModel(IBM, link_masses={"link2": 25.0}).f(x, u, 0.0),
                                rtol=0, atol=0)
     assert not np.allclose(design.f(x, u, 0.0), plant.f(x, u, 0.0))
+
+
+def test_the_plant_changes_the_friction_of_named_joints_only(tmp_path):
+    from dlqg_cli.config import parse_config_text
+
+    path = _config(tmp_path, 'urdf = "robot.urdf"\nviscous = [0.5, 0.25]\ncoulomb = { joint2 = 0.3 }\n\n'
+                             '[simulation.plant]\nviscous = { joint2 = 1.0 }\ncoulomb = { joint1 = 2.0 }', _IBM_TEXT)
+    cfg = load_config(path)
+    design, plant = cfg.design_model(), cfg.simulation_plant()
+    np.testing.assert_array_equal(design.viscous, [0.5, 0.25])
+    np.testing.assert_array_equal(design.coulomb, [0.0, 0.3])  # joint1: the URDF's (none)
+    np.testing.assert_array_equal(plant.viscous, [0.5, 1.0])
+    np.testing.assert_array_equal(plant.coulomb, [2.0, 0.3])
+    again = parse_config_text(cfg.to_toml(), base_dir=tmp_path)  # what an artifact records reads back the same
+    np.testing.assert_array_equal(again.simulation_plant().coulomb, [2.0, 0.3])
 
 
 def test_an_unknown_link_in_link_masses_names_the_links(tmp_path):

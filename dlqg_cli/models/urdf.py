@@ -51,7 +51,7 @@ from ..checks import as_float, as_vector, describe
 from ..errors import ConfigError, ModelError
 from .base import PlantModel
 
-__all__ = ["PARAMETERS", "resolve_params", "build", "URDFModel", "load_pinocchio"]
+__all__ = ["PARAMETERS", "resolve_params", "merge_overrides", "build", "URDFModel", "load_pinocchio"]
 
 PARAMETERS = ("urdf", "joints", "gravity", "viscous", "coulomb", "coulomb_width", "armature", "link_masses")
 """The keys of a ``kind = "urdf"`` [model] table."""
@@ -96,9 +96,12 @@ def resolve_params(raw: Mapping[str, Any], prefix: str = "model") -> dict[str, A
     for key in ("viscous", "coulomb", "armature"):
         if key in raw:
             value = raw[key]
+            if isinstance(value, dict) and value:  # joint name = value: the others keep theirs
+                out[key] = {j: as_float(v, f"{prefix}.{key}.{j}", nonnegative=True) for j, v in value.items()}
+                continue
             if not isinstance(value, list) or not value:
-                raise ConfigError(f"expected an array of numbers, one per actuated joint, got {describe(value)}",
-                                  key=f"{prefix}.{key}")
+                raise ConfigError(f"expected an array of numbers, one per actuated joint, or a table of joint "
+                                  f"name = number, got {describe(value)}", key=f"{prefix}.{key}")
             vec = as_vector(value, f"{prefix}.{key}", len(value))
             if (vec < 0).any():
                 raise ConfigError(f"entries must be non-negative, got {vec.tolist()}", key=f"{prefix}.{key}")
@@ -109,6 +112,23 @@ def resolve_params(raw: Mapping[str, Any], prefix: str = "model") -> dict[str, A
             raise ConfigError(f"expected a table of link name = mass in kg, got {describe(lm)}",
                               key=f"{prefix}.link_masses")
         out["link_masses"] = {k: as_float(v, f"{prefix}.link_masses.{k}", positive=True) for k, v in lm.items()}
+    return out
+
+
+def merge_overrides(params: Mapping[str, Any], overrides: Mapping[str, Any],
+                    joint_names: Sequence[str]) -> dict[str, Any]:
+    """Resolved ``params`` with resolved ``overrides`` (``[simulation.plant]``) on top.
+
+    A per-joint table in ``overrides`` changes the named joints only: the others keep
+    ``params``' value (a list, by ``joint_names``, or a table), else the URDF's.
+    """
+    out = {**params, **overrides}
+    for key in ("viscous", "coulomb", "armature"):
+        base, top = params.get(key), overrides.get(key)
+        if isinstance(top, Mapping) and base is not None:
+            if not isinstance(base, Mapping):
+                base = dict(zip(joint_names, base))
+            out[key] = {**base, **top}
     return out
 
 
@@ -260,9 +280,9 @@ class URDFModel(PlantModel):
         others are locked at zero.
     gravity : array_like, shape (3,)
         In the base frame, m/s^2.
-    viscous, coulomb, armature : sequence of float, optional, length = number of actuated joints
-        N m s/rad (N s/m), N m (N), kg m^2 (kg); default the URDF's
-        ``damping``, ``friction`` and no armature.
+    viscous, coulomb, armature : sequence of float (one per actuated joint) or mapping of joint name to float, optional
+        N m s/rad (N s/m), N m (N), kg m^2 (kg); default (and for the joints
+        a mapping does not name) the URDF's ``damping``, ``friction`` and no armature.
     coulomb_width : float
         Velocity scale of the smooth sign, rad/s (m/s).
     link_masses : mapping of str to float, optional
@@ -320,6 +340,14 @@ class URDFModel(PlantModel):
         def per_joint(value, key, default):
             if value is None:
                 return np.array(default, dtype=float)
+            if isinstance(value, Mapping):  # named joints; the others keep the default
+                v = np.array(default, dtype=float)
+                for name, x in value.items():
+                    if name not in names:
+                        raise ConfigError(f"{name!r} is not an actuated joint; they are {', '.join(names)}",
+                                          key=f"model.{key}.{name}")
+                    v[names.index(name)] = x
+                return v
             v = np.asarray(value, dtype=float)
             if v.shape != (nb,):
                 raise ConfigError(f"expected {nb} entries, one per actuated joint ({', '.join(names)}), "
