@@ -34,13 +34,7 @@ model is built; this module imports neither it nor numba.
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
 import math
-import os
-import sys
-import tempfile
-import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -50,6 +44,7 @@ from numpy.typing import NDArray
 from ..checks import as_float, as_vector, describe
 from ..errors import ConfigError, ModelError
 from .base import PlantModel
+from .urdf_file import read_urdf, stderr_captured
 
 __all__ = ["PARAMETERS", "resolve_params", "merge_overrides", "build", "URDFModel", "load_pinocchio"]
 
@@ -58,7 +53,6 @@ PARAMETERS = ("urdf", "joints", "gravity", "viscous", "coulomb", "coulomb_width"
 
 INSTALL_HINT = "install the robots extra: pip install 'dlqg-cli[robots]'"
 
-_MOVABLE = ("revolute", "continuous", "prismatic")
 _CHECK_RTOL = 1e-9  # the kernels agree with Pinocchio to ~1e-14; more is a modelling error, not round-off
 
 
@@ -143,127 +137,6 @@ def build(params: Mapping[str, Any], search_dir: Path | None = None) -> "URDFMod
                      link_masses=params.get("link_masses"), shown_path=params["urdf"])
 
 
-# -- reading and checking the URDF ------------------------------------------------------
-def _read_urdf(path: Path, shown: str, link_masses: Mapping[str, float] | None) -> tuple[str, ET.Element, str]:
-    """The URDF text (link masses overridden), its root and the sha256 of the file's bytes;
-    ConfigErrors for what dlqg cannot model."""
-    key = "model.urdf"
-    try:
-        raw = path.read_bytes()
-        text = raw.decode("utf-8")
-    except FileNotFoundError:
-        raise ConfigError(f"no such file: {shown} (looked for {path})", key=key) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read {shown}: {getattr(exc, 'strerror', None) or exc}", key=key) from None
-    try:
-        root = ET.fromstring(raw)  # bytes: the file may declare its encoding
-    except ET.ParseError as exc:
-        raise ConfigError(f"{shown} is not well-formed XML: {exc}", key=key) from None
-    if root.tag != "robot":
-        raise ConfigError(f"{shown} is not a URDF: its root element is <{root.tag}>, expected <robot>", key=key)
-    links = {ln.get("name"): ln for ln in root.findall("link")}
-    if not links:
-        raise ConfigError(f"{shown} has no <link>", key=key)
-    for joint in root.findall("joint"):
-        name, kind = joint.get("name"), joint.get("type")
-        if kind in ("floating", "planar"):
-            raise ConfigError(f"{shown}: joint {name!r} is {kind}: dlqg designs for fixed-base manipulators "
-                              f"(revolute, continuous, prismatic and fixed joints)", key=key)
-        if kind not in (*_MOVABLE, "fixed"):
-            raise ConfigError(f"{shown}: joint {name!r} has type {kind!r}: expected revolute, continuous, "
-                              f"prismatic or fixed", key=key)
-        axis = joint.find("axis")
-        if kind in _MOVABLE and axis is not None:
-            try:
-                a = np.array([float(v) for v in axis.get("xyz", "1 0 0").split()])
-            except ValueError:
-                a = np.zeros(0)
-            if a.shape != (3,) or not np.isfinite(a).all() or not np.linalg.norm(a) > 0:
-                raise ConfigError(f"{shown}: joint {name!r} has axis xyz={axis.get('xyz')!r}: expected three "
-                                  f"numbers, not all zero", key=key)
-        if joint.find("mimic") is not None:
-            raise ConfigError(f"{shown}: joint {name!r} mimics another joint: mimic joints are not supported "
-                              f"(model the coupling as one joint)", key=key)
-    for name, link in links.items():
-        inertial = link.find("inertial")
-        if inertial is None:
-            continue
-        _check_inertial(shown, name, inertial)
-    if link_masses:
-        for name, mass in link_masses.items():
-            link = links.get(name)
-            if link is None or link.find("inertial") is None:
-                massive = sorted(k for k, v in links.items() if v.find("inertial") is not None)
-                raise ConfigError(f"{shown} has no link {name!r} with an <inertial>; the links with one are "
-                                  f"{', '.join(massive)}", key=f"model.link_masses.{name}")
-            inertial = link.find("inertial")
-            m_el, i_el = inertial.find("mass"), inertial.find("inertia")
-            old = float(m_el.get("value"))
-            scale = mass / old if old > 0 else math.nan
-            if not math.isfinite(scale):
-                raise ConfigError(f"link {name!r} is massless in {shown}: its mass cannot be scaled",
-                                  key=f"model.link_masses.{name}")
-            m_el.set("value", repr(mass))
-            if i_el is not None:  # the same shape, heavier: the inertia scales with the mass
-                for a in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
-                    i_el.set(a, repr(float(i_el.get(a, "0")) * scale))
-        text = ET.tostring(root, encoding="unicode")
-    return text, root, hashlib.sha256(raw).hexdigest()
-
-
-def _check_inertial(shown: str, link: str, inertial: ET.Element) -> None:
-    key = "model.urdf"
-    try:
-        m_el = inertial.find("mass")
-        mass = float(m_el.get("value")) if m_el is not None else 0.0
-        i_el = inertial.find("inertia")
-        vals = {a: float(i_el.get(a, "0")) if i_el is not None else 0.0
-                for a in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
-    except (TypeError, ValueError):
-        raise ConfigError(f"{shown}: link {link!r} has an <inertial> whose mass or inertia is not a number",
-                          key=key) from None
-    I = np.array([[vals["ixx"], vals["ixy"], vals["ixz"]],
-                  [vals["ixy"], vals["iyy"], vals["iyz"]],
-                  [vals["ixz"], vals["iyz"], vals["izz"]]])
-    if not (math.isfinite(mass) and np.isfinite(I).all()):
-        raise ConfigError(f"{shown}: link {link!r} has a non-finite mass or inertia", key=key)
-    if mass < 0:
-        raise ConfigError(f"{shown}: link {link!r} has a negative mass {mass}", key=key)
-    if mass == 0 and not (I == 0).all():
-        raise ConfigError(f"{shown}: link {link!r} has no mass but a rotational inertia", key=key)
-    if mass > 0:
-        eig = np.linalg.eigvalsh(I)
-        if not eig[0] > 0:
-            raise ConfigError(f"{shown}: link {link!r} has an inertia that is not positive definite "
-                              f"(eigenvalues {', '.join(f'{e:.4g}' for e in eig)} kg m^2)", key=key)
-
-
-@contextlib.contextmanager
-def _stderr_captured():
-    """Collect what C++ code writes to file descriptor 2 (the URDF parser's errors) instead of showing it.
-
-    Yields a list that holds the captured text, stripped, once the block has ended.
-    """
-    said: list[str] = []
-    try:
-        sys.stderr.flush()
-        saved = os.dup(2)
-    except (OSError, ValueError):  # no usable fd 2: nothing to hide
-        yield said
-        return
-    with tempfile.TemporaryFile(mode="w+b") as tmp:
-        os.dup2(tmp.fileno(), 2)
-        try:
-            yield said
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            tmp.seek(0)
-            text = tmp.read().decode("utf-8", "replace").strip()
-            if text:
-                said.append(" ".join(text.split()))
-
-
 def _unit(joint_type: str) -> tuple[str, str, str]:
     return ("m", "m/s", "N") if joint_type == "prismatic" else ("rad", "rad/s", "N m")
 
@@ -304,9 +177,9 @@ class URDFModel(PlantModel):
         pin = load_pinocchio()
         path = Path(path)
         shown = shown_path or str(path)
-        text, root, self.urdf_sha256 = _read_urdf(path, shown, link_masses)
+        text, root, self.urdf_sha256 = read_urdf(path, shown, link_masses)
         try:
-            with _stderr_captured() as said:
+            with stderr_captured() as said:
                 full = pin.buildModelFromXML(text)
         except Exception as exc:  # the URDF parser's own words (it writes them to stderr), in one line
             first = said[0].removeprefix("Error:").split(". ")[0].strip() if said else ""
