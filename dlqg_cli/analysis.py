@@ -337,7 +337,7 @@ def _continuous_reach_increments(t: NDArray, t_grid: NDArray, A: NDArray, B: NDA
 
 
 def _continuous_seen_increments(t: NDArray, t_grid: NDArray, A: NDArray, B: NDArray, C: NDArray,
-                                Theta: NDArray, substeps: int) -> NDArray:
+                                Theta: NDArray, substeps: int, T: NDArray | None = None) -> NDArray:
     """``int_{t_i}^{t_i+1} Phi(s, t_i)' Q_i Phi(s, t_i) ds``, ``Q_i = C_i' (Theta T_i)^-1 C_i``, per interval.
 
     In reversed time ``r = t_i + t_i+1 - s`` the integrand is ``Psi(t_i+1, r) Q_i
@@ -351,11 +351,32 @@ def _continuous_seen_increments(t: NDArray, t_grid: NDArray, A: NDArray, B: NDAr
 
     N, n, m = C.shape[0], A.shape[-1], B.shape[-1]
     Cs = _output_rows(C, Theta)
-    Q = Cs.transpose(0, 2, 1) @ Cs / np.diff(t)[:, None, None]  # (N, n, n)
+    T = np.diff(t) if T is None else T  # the sampling intervals' (t may be a finer grid's instants)
+    Q = Cs.transpose(0, 2, 1) @ Cs / T[:, None, None]  # (N, n, n)
     A_rev = np.ascontiguousarray(A[:, ::-1].swapaxes(-1, -2))
     Xi = np.ascontiguousarray(np.broadcast_to(Q[:, None], A.shape))
     ii = interval_integrals(t, t_grid, A_rev, np.zeros_like(B), np.zeros((n, n)), np.eye(m), Xi, substeps)
     return _sym(np.asarray(ii.Wk))
+
+
+def _split_increments(t: NDArray, t_grid: NDArray, A: NDArray, B: NDArray, C: NDArray, R0: NDArray,
+                      Theta: NDArray, substeps: int) -> tuple[NDArray, NDArray, NDArray]:
+    """The continuous increments of each interval from a grid of its two parts (a computation delay).
+
+    Row ``2k`` of the grid is ``[t_k, t_k + tau]``, row ``2k+1`` is ``[t_k + tau, t_{k+1}]``
+    (:func:`~dlqg_cli.design.timing.switching_grid`). The parts compose exactly:
+    ``W = Phi_b W_a Phi_b' + W_b``, ``Phi = Phi_b Phi_a`` and the observed increment
+    ``O = O_a + Phi_a' O_b Phi_a`` (both parts with the interval's ``C_k``, ``T_k``).
+    """
+    ts = np.append(t_grid[:, 0], t_grid[-1, -1])
+    Wsub, Psub = _continuous_reach_increments(ts, t_grid, A, B, R0, substeps)
+    Osub = _continuous_seen_increments(ts, t_grid, A, B, np.repeat(C, 2, axis=0), Theta, substeps,
+                                       T=np.repeat(np.diff(t), 2))
+    Pa, Pb = Psub[0::2], Psub[1::2]
+    PbT, PaT = Pb.swapaxes(-1, -2), Pa.swapaxes(-1, -2)
+    W = _sym(Pb @ Wsub[0::2] @ PbT + Wsub[1::2])
+    O = _sym(Osub[0::2] + PaT @ Osub[1::2] @ Pa)
+    return W, Pb @ Pa, O
 
 
 def analyse(
@@ -381,7 +402,8 @@ def analyse(
     t_grid, A, B : array_like
         The linearization on its per-interval grid, as
         :func:`~dlqg_cli.design.interval_integrals` takes them:
-        shapes (N, 2s+1), (N, 2s+1, n, n), (N, 2s+1, n, m).
+        shapes (N, 2s+1), (N, 2s+1, n, n), (N, 2s+1, n, m); or on the switching grid of a
+        computation delay, ``2N`` rows (:func:`_split_increments`).
     C : array_like, shape (N, p, n)
     Phi, Gamma : array_like, shapes (N, n, n), (N, n, m)
         The sampled system (the design's interval integrals).
@@ -409,9 +431,12 @@ def analyse(
     _check(Phi, Gamma, J, "Gamma")
     T = np.diff(t)
 
-    reach_inc, Phi_c = _continuous_reach_increments(t, t_grid, A, B, R0, substeps)
-    continuous_inc = {"reachability": reach_inc,
-                      "reconstructibility": _continuous_seen_increments(t, t_grid, A, B, C, Theta, substeps)}
+    if t_grid.shape[0] == 2 * N:
+        reach_inc, Phi_c, seen_inc = _split_increments(t, t_grid, A, B, C, R0, Theta, substeps)
+    else:
+        reach_inc, Phi_c = _continuous_reach_increments(t, t_grid, A, B, R0, substeps)
+        seen_inc = _continuous_seen_increments(t, t_grid, A, B, C, Theta, substeps)
+    continuous_inc = {"reachability": reach_inc, "reconstructibility": seen_inc}
     sampled = {"reachability": lambda w: reachability_gramians(Phi, Gamma, R0, T, w),
                "reconstructibility": lambda w: reconstructibility_gramians(Phi, C, Theta, w)}
 

@@ -360,7 +360,8 @@ def _attach_dimensions(f: Any, stage: str, attrs: Mapping[str, Any]) -> None:
     scales: dict[str, Any] = {}
     for ds in datasets:
         name = ds.name.lstrip("/")
-        for axis, dim in enumerate(dimension_names(stage, name, ds.shape)):
+        delayed = isinstance(attrs.get("delay"), (int, float)) and attrs.get("delay", 0) > 0
+        for axis, dim in enumerate(dimension_names(stage, name, ds.shape, delayed)):
             scale = scales.get(dim)
             if scale is not None and scale.shape != (ds.shape[axis],):  # never for a valid artifact
                 dim = f"{name.replace('/', '_')}_dim{axis}"
@@ -395,6 +396,8 @@ def _coordinate(f: Any, dim: str, size: int, attrs: Mapping[str, Any]) -> NDArra
         values = t
     elif dim == "interval" and t is not None:
         values = t[:-1]
+    elif dim == "subinterval" and "t_grid" in f:
+        values = f["t_grid"][:, 0]
     elif dim == "node":
         if "t_nodes" in f:
             values = f["t_nodes"][()]

@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from .checks import unknown_key, as_float, as_int, as_matrix, as_vector, check_pd, check_psd, describe
 from .errors import ConfigError
-from .methods import METHODS
+from .methods import ESTIMATORS, METHODS
 
 __all__ = [
     "KEYS",
@@ -129,6 +129,11 @@ KEYS: dict[str, dict[str, Key]] = {
     "design": {
         "method": _k("str", "digital", "'digital' (the paper), 'discrete' or 'emulated'", choices=METHODS),
         "rtol": _k("float+", 1e-6, "warn when the predicted cost or a gain is uncertain beyond this (relative)"),
+        "estimator": _k("str", "predictor", "the estimate the input uses: 'predictor' (from y_0 .. y_{k-1}, "
+                        "the paper) or 'current' (from y_0 .. y_k: read y_k at t_k, write u_k at t_k + delay)",
+                        choices=ESTIMATORS),
+        "delay": _k("float", 0.0, "computation delay tau, s: the input computed at t_k reaches the plant at "
+                    "t_k + tau and is held until t_{k+1} + tau; 0 <= tau < the sample time", units="s"),
         "hold": _k("bool", False, "append the stationary digital LQG that holds trajectory.x_final after t_f "
                                   "(x_initial for objective='hold'; it must be an equilibrium)"),
     },
@@ -257,6 +262,8 @@ class LinearizeConfig(_Section):
 class DesignConfig(_Section):
     method: str = "digital"
     rtol: float = 1e-6
+    estimator: str = "predictor"
+    delay: float = 0.0
     hold: bool = False
 
 
@@ -571,6 +578,48 @@ def _check_trajectory(t: dict[str, Any]) -> None:
         )
 
 
+def _check_timing(d: dict[str, Any], traj: dict[str, Any] | None) -> None:
+    """``design.delay`` in ``[0, T)`` where the sample time is known here, and a method with a delayed form.
+
+    A time-optimal problem with ``segments`` learns ``T = t_f / N`` only from optimize: the
+    design stage checks the delay against the sampling instants then (:func:`check_delay`).
+    """
+    tau = d["delay"]
+    if not (np.isfinite(tau) and tau >= 0.0):
+        raise ConfigError(f"expected a computation time in seconds, 0 <= delay < the sample time, got {tau!r}",
+                          key="design.delay")
+    T = None
+    if traj is not None:
+        if traj["sample_time"] is not None:
+            T = traj["sample_time"]
+        elif traj["final_time"] is not None and traj["segments"] is not None:
+            T = traj["final_time"] / traj["segments"]
+    if T is not None and not tau < T:
+        raise ConfigError(f"{tau:g} s is not below the sample time {T:g} s (the input computed at t_k must "
+                          "reach the plant before t_{k+1})", key="design.delay")
+    if tau > 0.0 and d["method"] == "emulated":
+        raise ConfigError(_no_delayed_form("emulated", tau), key="design.method")
+    if d["hold"] and (tau > 0.0 or d["estimator"] != "predictor"):
+        raise ConfigError("the hold law after t_f is the predictor without delay: not with design.delay > 0 or "
+                          "design.estimator = 'current'", key="design.hold")
+
+
+def _no_delayed_form(method: str, tau: float) -> str:
+    """Why ``method`` has no design for a computation delay ``tau > 0`` (one line)."""
+    return (f"method {method!r} has no form for design.delay = {tau:g} s: the continuous-time law has no state "
+            "for the input still being held; use method 'digital' or 'discrete' (either estimator), or delay = 0")
+
+
+def check_delay(delay: float, t_samples: Any, method: str) -> None:
+    """The design stage's check of ``design.delay`` against the sampling instants and the method (exit 2)."""
+    T = float(np.min(np.diff(np.asarray(t_samples, dtype=float))))
+    if not delay < T:
+        raise ConfigError(f"{delay:g} s is not below the shortest sampling interval {T:g} s (the input "
+                          "computed at t_k must reach the plant before t_{k+1})", key="design.delay")
+    if delay > 0.0 and method == "emulated":
+        raise ConfigError(_no_delayed_form(method, delay), key="design.method")
+
+
 def _check_hold_target(model: Any, t: dict[str, Any]) -> None:
     """``design.hold`` holds ``x_final`` (``x_initial`` for objective = 'hold'): it must be there and at rest."""
     from .equilibrium import equilibrium_input
@@ -718,6 +767,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
     analysis = _section("analysis", data.get("analysis", {}), n, m, p)
     simulation = _section("simulation", data.get("simulation", {}), n, m, p)
     budget = _section("budget", data.get("budget", {}), n, m, p)
+    _check_timing(design, sections.get("trajectory"))
     if design["hold"] and "trajectory" in sections:
         _check_hold_target(model, sections["trajectory"])
     if simulation["plant"] is not None:

@@ -12,7 +12,8 @@ from typing import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["rk4_step", "rk4_stages", "node_times", "integrate_zoh", "DEFAULT_SUBSTEPS"]
+__all__ = ["rk4_step", "rk4_stages", "node_times", "integrate_zoh", "switch_step", "delayed_step",
+           "integrate_delayed", "DEFAULT_SUBSTEPS"]
 
 DEFAULT_SUBSTEPS = 10  # the paper's choice: RK4 step = sample time / 10
 
@@ -127,4 +128,74 @@ def integrate_zoh(
         for j in range(substeps):
             x = rk4_step(f, x, uk, t[k] + j * h, h)
             out[..., k * substeps + j + 1, :] = x
+    return out
+
+
+#: A computation delay within this fraction of an RK4 step of a node switches at that node.
+_NODE_SNAP = 1e-9
+
+
+def switch_step(T: float, steps: int, delay: float) -> tuple[int, float]:
+    """Where an input switching at ``t_k + delay`` falls among ``steps`` equal RK4 steps of ``[t_k, t_k + T]``.
+
+    Returns ``(j, a)``: the switch is at ``t_k + j h + a``, ``h = T / steps``, ``0 <= a < h``.
+    ``a = 0``: at node ``j``, no step is split; else step ``j`` is integrated as two RK4
+    steps, of ``a`` under the old input and ``h - a`` under the new (an RK4 node at the
+    switch, so the method keeps its order). A delay within :data:`_NODE_SNAP` steps of a
+    node is taken as at the node (no step of length ~0).
+    """
+    h = T / steps
+    j = int(np.floor(delay / h))
+    a = delay - j * h
+    if a >= h * (1.0 - _NODE_SNAP):
+        j, a = j + 1, 0.0
+    elif a <= h * _NODE_SNAP:
+        a = 0.0
+    return j, float(a)
+
+
+def delayed_step(f: RHS, x: NDArray, u_old: NDArray, u_new: NDArray, t: float, h: float, i: int,
+                 j: int, a: float) -> NDArray:
+    """RK4 step ``i`` (from ``t``, length ``h``) of an interval whose input switches as :func:`switch_step` says."""
+    if i < j:
+        return rk4_step(f, x, u_old, t, h)
+    if i == j and a > 0.0:
+        x = rk4_step(f, x, u_old, t, a)
+        return rk4_step(f, x, u_new, t + a, h - a)
+    return rk4_step(f, x, u_new, t, h)
+
+
+def integrate_delayed(
+    f: RHS,
+    x0: ArrayLike,
+    u: ArrayLike,
+    t_samples: ArrayLike,
+    substeps: int,
+    delay: float,
+) -> NDArray:
+    """:func:`integrate_zoh` with the input switching at ``t_k + delay`` (docs/mathematics.md 5.8).
+
+    On ``[t_k, t_k + delay)`` the plant holds ``u_{k-1}`` (``u_0`` on ``[t_0, t_0 + delay)``),
+    from ``t_k + delay`` on ``u_k``; the nodes are those of :func:`node_times`, the switch
+    is an extra RK4 node inside its step (:func:`delayed_step`). ``delay = 0`` gives
+    :func:`integrate_zoh` bit for bit. Shapes as for :func:`integrate_zoh`.
+    """
+    x = np.asarray(x0, dtype=float)
+    u = np.asarray(u, dtype=float)
+    t = np.asarray(t_samples, dtype=float)
+    N = t.size - 1
+    if u.shape[-2] != N:
+        raise ValueError(f"u has {u.shape[-2]} intervals, t_samples has {N}")
+    batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-2])
+    out = np.empty(batch + (N * substeps + 1, x.shape[-1]))
+    x = np.broadcast_to(x, batch + x.shape[-1:])
+    out[..., 0, :] = x
+    for k in range(N):
+        T = t[k + 1] - t[k]
+        h = T / substeps
+        j, a = switch_step(T, substeps, delay)
+        old, new = u[..., max(k - 1, 0), :], u[..., k, :]
+        for i in range(substeps):
+            x = delayed_step(f, x, old, new, t[k] + i * h, h, i, j, a)
+            out[..., k * substeps + i + 1, :] = x
     return out

@@ -15,6 +15,14 @@ The nominal state at a substep midpoint comes from the cubic Hermite
 interpolant of the neighbouring nodes and their derivatives,
 ``x(t + h/2) = (x_j + x_{j+1})/2 + h (f_j - f_{j+1})/8``, accurate to
 O(h^4) like the RK4 nodes themselves, so the design keeps fourth order.
+
+A computation delay ``tau`` (docs/mathematics.md 5.8) moves the input's switches to
+``t_k + tau``: the nominal input ``u0_k`` is held on ``[t_k + tau, t_{k+1} + tau)`` and
+``u0_0`` already on ``[t_0, t_0 + tau)``. The nominal is then the plant's response to
+that schedule, integrated from the trajectory's initial state (:func:`integrate_delayed`,
+the simulation's scheme), and the Jacobians are given on the switching grid
+(:func:`~dlqg_cli.design.timing.switching_grid`, ``2N`` sub-intervals, row ``2k`` with
+``u0_{k-1}``, row ``2k+1`` with ``u0_k``).
 """
 
 from __future__ import annotations
@@ -57,6 +65,11 @@ class Linearization:
         ``max_k |x_fine(t_{k+1}-) - x_nodes(t_{k+1})|`` (largest entry): how far
         re-integrating each interval on the Jacobian grid moved its end state
         (0 when the grids are the same).
+    delay : float
+        The computation delay the grid is for (0: the input switches at the samples).
+    x_nodes : ndarray, shape (N*trajectory_substeps+1, n), or None
+        With a delay: the nominal at the trajectory's RK4 nodes under the delayed input
+        (the response the simulation tracks); ``None`` without (the given ``x_nodes``).
     """
 
     t_samples: NDArray
@@ -69,6 +82,8 @@ class Linearization:
     y_nominal: NDArray
     trajectory_substeps: int = 0
     nominal_change: float = 0.0
+    delay: float = 0.0
+    x_nodes: NDArray | None = None
 
 
 def grid_times(t_samples: ArrayLike, substeps: int) -> NDArray:
@@ -102,6 +117,7 @@ def linearize(
     x_nodes: ArrayLike,
     substeps: int,
     jacobian_substeps: int | None = None,
+    delay: float = 0.0,
 ) -> Linearization:
     """Jacobians of ``model`` along a nominal on the design stage's integration grid.
 
@@ -120,6 +136,8 @@ def linearize(
         (default ``substeps``). If different, each interval's nominal is
         re-integrated with that many steps from ``x_nodes`` at its start
         under its held input (all intervals at once).
+    delay : float
+        Computation delay ``tau``, ``0 <= tau < min T_k`` (module docstring).
 
     Returns
     -------
@@ -134,6 +152,9 @@ def linearize(
     if xn.shape != (N * s + 1, model.n):
         raise ValueError(f"x_nodes has shape {xn.shape}, expected ({N * s + 1}, {model.n})")
 
+    if delay:
+        return _linearize_delayed(model, t, u, xn, s, s if jacobian_substeps is None else int(jacobian_substeps),
+                                  float(delay))
     y = np.asarray(model.g(xn[: N * s : s], t[:-1]), dtype=float)
     s_traj, change = s, 0.0
     if jacobian_substeps is not None and int(jacobian_substeps) != s:
@@ -173,3 +194,53 @@ def linearize(
                          A=np.ascontiguousarray(A), B=np.ascontiguousarray(B),
                          C=np.ascontiguousarray(C), y_nominal=y, trajectory_substeps=s_traj,
                          nominal_change=change)
+
+
+def _linearize_delayed(model: Model, t: NDArray, u: NDArray, xn: NDArray, s: int, sj: int,
+                       tau: float) -> Linearization:
+    """:func:`linearize` for a computation delay ``tau > 0`` (module docstring)."""
+    from .design.timing import check_delay, switching_instants
+    from .integrate import integrate_delayed, rk4_stages
+
+    N, n, m = t.size - 1, model.n, model.m
+    check_delay(t, tau)
+    u_old = np.concatenate([u[:1], u[:-1]])  # u0_{k-1}, u0_0 before the first switch
+    at_rest = bool(np.all(xn == xn[0]) and np.all(u == u[0]))
+    x_nodes = np.array(xn) if at_rest else integrate_delayed(model.f, xn[0], u, t, s, tau)
+    ts = switching_instants(t, tau)  # 2N sub-intervals: [t_k, t_k + tau], [t_k + tau, t_{k+1}]
+    u_sub = np.empty((2 * N, m))
+    u_sub[0::2], u_sub[1::2] = u_old, u
+    hs = np.diff(ts) / sj  # (2N,)
+    x_sub = np.empty((2 * N, sj + 1, n))
+    if at_rest:
+        x_sub[:] = xn[0]
+    else:
+        # every interval from the delayed nominal's state at its sample, its two parts in turn
+        x = x_sub[0::2, 0] = x_nodes[: N * s : s]
+        for part in (0, 1):
+            h, tt, uu = hs[part::2], ts[part:-1:2], u_sub[part::2]
+            for j in range(sj):
+                t0 = tt + j * h
+                x = rk4_stages(model.f, x, uu, h[:, None], t0, t0 + 0.5 * h, t0 + h)[0]
+                x_sub[part::2, j + 1] = x
+            if part == 0:
+                x_sub[1::2, 0] = x
+    frac = np.arange(2 * sj + 1) / (2 * sj)
+    t_grid = ts[:-1, None] + np.diff(ts)[:, None] * frac
+    t_grid[:, -1] = ts[1:]
+    u_nodes = np.broadcast_to(u_sub[:, None, :], (2 * N, sj + 1, m))
+    f_sub = model.f(x_sub, u_nodes, t_grid[:, ::2])
+    h = hs[:, None, None]
+    x_grid = np.empty((2 * N, 2 * sj + 1, n))
+    x_grid[:, ::2] = x_sub
+    x_grid[:, 1::2] = 0.5 * (x_sub[:, :-1] + x_sub[:, 1:]) + h / 8.0 * (f_sub[:, :-1] - f_sub[:, 1:])
+    u_grid = np.broadcast_to(u_sub[:, None, :], (2 * N, 2 * sj + 1, m))
+    A = np.asarray(model.dfdx(x_grid, u_grid, t_grid), dtype=float)
+    B = np.asarray(model.dfdu(x_grid, u_grid, t_grid), dtype=float)
+    x_samples = x_nodes[: N * s : s]
+    C = np.asarray(model.dgdx(x_samples, t[:-1]), dtype=float)
+    y = np.asarray(model.g(x_samples, t[:-1]), dtype=float)
+    change = float(np.abs(x_sub[1::2, -1] - x_nodes[s::s]).max())
+    return Linearization(t_samples=t, substeps=sj, t_grid=t_grid, x_grid=x_grid, A=np.ascontiguousarray(A),
+                         B=np.ascontiguousarray(B), C=np.ascontiguousarray(C), y_nominal=y, trajectory_substeps=s,
+                         nominal_change=change, delay=tau, x_nodes=x_nodes)

@@ -3,3 +3,7 @@
 METHODS: tuple[str, ...] = ("digital", "discrete", "emulated")
 """``digital``: the paper's sampled-data LQG; ``discrete``: the discrete LQR of the
 samples only; ``emulated``: Athans' continuous LQR applied at the samples."""
+
+ESTIMATORS: tuple[str, ...] = ("predictor", "current")
+"""The estimate the input uses (docs/mathematics.md 5.8): ``predictor``, the paper's one-step
+prediction from ``y_0 .. y_{k-1}``; ``current``, the filtered estimate from ``y_0 .. y_k``."""

@@ -324,7 +324,13 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
     if u.shape != (N, cfg.m) or xn.shape != (N * s + 1, cfg.n):
         raise ArtifactError(traj.path, f"inconsistent shapes: t_samples {t.shape}, u_nominal {u.shape}, "
                                        f"x_nodes {xn.shape} with substeps={s}")
-    lin = linearize(model, t, u, xn, s, cfg.linearize.substeps)
+    from .config import check_delay
+
+    tau = cfg.design.delay
+    check_delay(tau, t, cfg.design.method)  # a time-optimal T is known only now
+    lin = linearize(model, t, u, xn, s, cfg.linearize.substeps, delay=tau)
+    if lin.x_nodes is not None:  # the response to the delayed input (docs/mathematics.md 5.8)
+        xn = lin.x_nodes
     su, iu, ou = model.state_units, model.input_units, model.output_units
     data = {
         "t_samples": t, "t_nodes": traj["t_nodes"] if "t_nodes" in traj else None,
@@ -340,7 +346,7 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
         output, "linearize", {k: v for k, v in data.items() if v is not None},
         attrs=_names(model) | {"substeps": s, "jacobian_substeps": lin.substeps, "nominal_change": lin.nominal_change,
                                "sample_times_equidistant": bool(np.allclose(np.diff(t), np.diff(t)[0]))}
-        | provenance_attrs(cfg),
+        | ({"delay": tau} if tau else {}) | provenance_attrs(cfg),
         units=units, config_toml=cfg.to_toml(), inputs=[traj], command=command,
         dims=(cfg.n, cfg.m, cfg.p),
     )
@@ -377,8 +383,16 @@ def design_file(
     dx0_mean = np.asarray(noise.x0_mean) - lin["x_nominal"][0]
     # white-noise intensity; a held draw is held over the simulation's RK4 step T/s (not the Jacobian grid's)
     Xi = design_intensity(noise.Xi, noise.Xi_convention, lin["t_samples"], s)
+    from .config import check_delay
+
+    estimator, tau = cfg.design.estimator, cfg.design.delay
+    check_delay(tau, lin["t_samples"], method)
+    lin_tau = float(lin.attrs.get("delay", 0.0))
+    if lin_tau != tau:  # the Jacobian grid and the nominal are the delay's
+        raise ArtifactError(lin.path, f"was linearized for design.delay = {lin_tau:g} s, but {cfg.source} has "
+                                      f"{tau:g} s: re-run `dlqg linearize` with it")
     d = design(lin["t_samples"], t_grid, lin["A"], lin["B"], lin["C"], cost.Q0, cost.R0, cost.F0,
-               Xi, noise.Sigma0, noise.Theta, dx0_mean, s_grid, method)
+               Xi, noise.Sigma0, noise.Theta, dx0_mean, s_grid, method, estimator=estimator, delay=tau)
     ii = d.integrals
     data = {
         "t_samples": lin["t_samples"], "u_nominal": lin["u_nominal"], "x_nominal": lin["x_nominal"],
@@ -389,6 +403,7 @@ def design_file(
     }
     if d.Lambda is not None:
         data["Lambda"] = d.Lambda
+    data |= d.timing_datasets()  # delay or current estimator only (docs/mathematics.md 5.8)
     if ii.error is not None:
         data["integral_error"] = ii.error
     if d.regulator_weights is not None:
@@ -428,6 +443,8 @@ def design_file(
               "H_uncertainty": unc.get("H"), "rtol": cfg.design.rtol, "accuracy_warning": warning or "",
               "analysis_window": an.reachability.window, "analysis_rtol": an.rtol,
               "analysis_warnings": an.messages()}
+    if d.timing is not None:
+        attrs |= {"estimator": estimator, "delay": tau}
     path = write_artifact(output, "design", data, attrs=attrs | provenance_attrs(cfg), units=units,
                           config_toml=cfg.to_toml(),
                           inputs=[lin], command=command, dims=(cfg.n, cfg.m, cfg.p),

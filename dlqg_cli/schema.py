@@ -14,6 +14,8 @@ Shapes are written in these symbols:
 ``s``  RK4 steps per interval (attribute ``substeps``); ``K = N s + 1`` nodes,
        ``G = 2 j + 1`` grid points per interval (nodes and midpoints of the
        Jacobian grid, ``j`` = attribute ``jacobian_substeps``, else s)
+``J``  rows of the Jacobian grid: ``N``, or ``2 N`` sub-intervals of the switching grid for a
+       computation delay (attribute ``delay`` > 0)
 ``R``  Monte-Carlo runs (attribute ``runs``); ``S`` the stored runs (any, <= R)
 """
 
@@ -66,8 +68,8 @@ DATASETS: dict[str, dict[str, Data]] = {
     "optimize": {**_TIME, **_NOMINAL, "y_nominal": Data(("N", "p")), "t_nodes": Data(("K",), increasing=True)},
     "linearize": {
         **_TIME, **_NOMINAL, "y_nominal": Data(("N", "p")), "t_nodes": Data(("K",), optional=True, increasing=True),
-        "t_grid": Data(("N", "G")), "x_grid": Data(("N", "G", "n")),
-        "A": Data(("N", "G", "n", "n")), "B": Data(("N", "G", "n", "m")), "C": Data(("N", "p", "n")),
+        "t_grid": Data(("J", "G")), "x_grid": Data(("J", "G", "n")),
+        "A": Data(("J", "G", "n", "n")), "B": Data(("J", "G", "n", "m")), "C": Data(("N", "p", "n")),
     },
     "design": {
         **_TIME, **_NOMINAL, "y_nominal": Data(("N", "p")), "C": Data(("N", "p", "n")),
@@ -77,6 +79,11 @@ DATASETS: dict[str, dict[str, Data]] = {
         "P": Data(("N+1", "n", "n")), "cost_to_go": Data(("N+1", "n", "n")), "dxhat0": Data(("n",)),
         "dx_mean_predicted": Data(("N+1", "n")), "dx_second_moment_predicted": Data(("N+1", "n", "n")),
         "Lambda": Data(("N", "m", "m"), optional=True),
+        # a computation delay or the current estimator (docs/mathematics.md 5.8): the held input's gain
+        # du_k = -L_k dxhat - Lu_k du_{k-1}, the two parts of Gamma = Gamma1 + Gamma2, the filter gain
+        "Lu": Data(("N", "m", "m"), optional=True), "Gamma1": Data(("N", "n", "m"), optional=True),
+        "Gamma2": Data(("N", "n", "m"), optional=True), "K": Data(("N", "n", "p"), optional=True),
+        "P_filtered": Data(("N", "n", "n"), optional=True),
         # the integrals' error estimate per interval (0 where exact); an estimate may be inf
         "integral_error": Data(("N",), optional=True, finite=False),
         # controllability and reconstructibility over W windows (dlqg_cli.analysis; cond is inf where singular)
@@ -117,8 +124,10 @@ ATTRIBUTES: dict[str, dict[str, Attr]] = {
     "linearize": {**_COMMON, "sample_times_equidistant": Attr("bool"),
                   # the Jacobian grid may be finer than the trajectory's (linearize.substeps): G = 2 j + 1
                   "jacobian_substeps": Attr("int", optional=True, minimum=1),
-                  "nominal_change": Attr("float", optional=True, minimum=0.0)},
+                  "nominal_change": Attr("float", optional=True, minimum=0.0),
+                  "delay": Attr("float", optional=True, minimum=0.0)},
     "design": {**_COMMON, "method": Attr("str"), "expected_cost": Attr("float", minimum=0.0),
+               "estimator": Attr("str", optional=True), "delay": Attr("float", optional=True, minimum=0.0),
                "expected_cost_closed": Attr("float", optional=True, finite=False),
                # how far the numbers can be trusted (error estimates may be inf)
                "jacobian_substeps": Attr("int", optional=True, minimum=1),
@@ -134,7 +143,8 @@ ATTRIBUTES: dict[str, dict[str, Attr]] = {
                "analysis_warnings": Attr("names:*", optional=True)},
     "simulate": {
         **_COMMON, "method": Attr("str", optional=True), "runs": Attr("int", minimum=1),
-        "seed": Attr("int", minimum=0), "open_loop": Attr("bool"), "noise_substeps": Attr("int", minimum=1),
+        "seed": Attr("int", minimum=0), "open_loop": Attr("bool"),
+        "estimator": Attr("str", optional=True), "delay": Attr("float", optional=True, minimum=0.0), "noise_substeps": Attr("int", minimum=1),
         "mean_cost": Attr("float"), "cost_standard_error": Attr("float", finite=False),
         "predicted_cost": Attr("float"), "z_score": Attr("float", finite=False),
         "u_max": Attr("floats:m", optional=True), "u_limit": Attr("floats:m", optional=True),
@@ -313,6 +323,9 @@ def validate(path: Any, stage: str, attrs: Mapping[str, Any], data: Mapping[str,
         if not isinstance(t, np.ndarray) or t.ndim != 1 or t.size < 2:
             raise _fail(path, f"dataset 't_samples' has shape {_shape_text(np.shape(t))}, expected (N+1,) with N >= 1")
         dims["N"] = t.size - 1
+        delayed = isinstance(attrs.get("delay"), (int, float)) and attrs.get("delay", 0) > 0
+        dims["J"] = 2 * dims["N"] if delayed else dims["N"]
+        origin["J"] = " from 't_samples' and attribute 'delay'"
         if "s" in dims:
             dims["K"], dims["G"] = dims["N"] * dims["s"] + 1, 2 * dims.get("j", dims["s"]) + 1
             origin["G"] = (" from attribute 'jacobian_substeps'" if "j" in dims else
@@ -365,7 +378,7 @@ def check_finite_output(stage: str, data: Mapping[str, Any], attrs: Mapping[str,
 #: matrix, names its second axis ``<dimension>_col``.
 DIMENSIONS = {"N+1": "sample", "N": "interval", "K": "node", "G": "grid_point", "n": "state", "m": "input",
               "p": "output", "R": "run", "S": "stored_run", "P": "point", "M": "method",
-              "W": "window"}
+              "W": "window", "J": "interval"}
 
 #: Dimensions whose coordinate is one of the stage's own datasets.
 COORDINATE_DATASETS = {"window": "analysis/t_start"}
@@ -374,6 +387,8 @@ COORDINATE_DATASETS = {"window": "analysis/t_start"}
 COORDINATES = {
     "sample": "the sampling instants t_0 .. t_N, s",
     "interval": "the start time t_k of each sampling interval [t_k, t_k+1), s",
+    "subinterval": "the start time of each part [t_k, t_k + delay), [t_k + delay, t_k+1) of the sampling "
+                   "intervals (the Jacobian grid of a computation delay), s",
     "node": "the RK4 integration nodes, s",
     "grid_point": "index of a point of an interval's Jacobian grid (nodes and midpoints)",
     "state": "state names", "state_col": "state names (a matrix's second axis)",
@@ -402,13 +417,15 @@ def is_coordinate(name: str) -> bool:
     return name in COORDINATES or re.fullmatch(r"[^/]+_dim\d+", name) is not None
 
 
-def dimension_names(stage: str, name: str, shape: tuple[int, ...]) -> tuple[str, ...]:
+def dimension_names(stage: str, name: str, shape: tuple[int, ...], delayed: bool = False) -> tuple[str, ...]:
     """The dimension of each axis of dataset ``name`` of a ``stage`` artifact.
 
     From the schema's shape symbols (:data:`DIMENSIONS`); an axis the schema does
     not describe is named ``<dataset>_dim<i>`` (unique, so never inconsistent).
     The sweep's ``(point, method)`` tables and its ``grid/<key>`` columns are named by
     their layout: points first, methods (or a vector value's components) second.
+    ``delayed``: the artifact is for a computation delay (attribute ``delay`` > 0), whose
+    Jacobian grid has the ``2N`` sub-intervals (symbol ``J``) instead of the intervals.
     """
     spec = DATASETS.get(stage, {}).get(name)
     symbols = spec.shape if spec is not None else _OTHER_SHAPES.get(stage, {}).get(name)
@@ -417,7 +434,7 @@ def dimension_names(stage: str, name: str, shape: tuple[int, ...]) -> tuple[str,
     symbols = tuple(symbols or ())[: len(shape)]
     out: list[str] = []
     for sym in symbols:
-        dim = DIMENSIONS.get(sym, sym)
+        dim = "subinterval" if delayed and sym == "J" else DIMENSIONS.get(sym, sym)
         out.append(f"{dim}_col" if dim in out else dim)
     base = name.replace("/", "_")
     return (*out, *(f"{base}_dim{i}" for i in range(len(out), len(shape))))

@@ -287,6 +287,8 @@ OVERRIDES: dict[str, tuple[str, str, tuple[str, ...], Any]] = {
     "linearize.substeps": ("angles", "20", (), 20),
     "design.method": ("angles", "discrete", (), "discrete"),
     "design.rtol": ("angles", "1e-4", (), 1e-4),
+    "design.estimator": ("angles", "current", (), "current"),
+    "design.delay": ("angles", "0.005", (), 0.005),
     "design.hold": ("angles", "true", (), True),
     "analysis.window": ("angles", "6", (), 6),
     "analysis.rtol": ("angles", "1e-10", (), 1e-10),

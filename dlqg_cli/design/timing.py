@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ..errors import NumericalError
+from ..methods import ESTIMATORS  # the estimators a compensator can use (docs/mathematics.md 5.8)
 from .common import _check_psd, _pd_solve, _per_interval, _quiet, _readonly, _square, _sym
 from .integrals import interval_integrals, time_invariant_intervals
 from .regulator import digital_regulator
@@ -65,8 +66,6 @@ __all__ = [
     "expected_cost_timing_closed",
 ]
 
-#: The estimators a compensator can use (docs/mathematics.md 5.8).
-ESTIMATORS = ("predictor", "current")
 
 
 @dataclass(frozen=True, eq=False)
