@@ -533,6 +533,17 @@ class SimulationProblem:
     cfg: Config | None = None  # the config the problem was made with: the one given, agreeing with ctrl
 
 
+def _timing_fields(ctrl: Artifact) -> dict[str, Any]:
+    """The :class:`~dlqg_cli.simulate.Compensator` fields of a delayed or current-estimator design."""
+    if "estimator" not in ctrl.attrs:
+        return {}
+    out = {"estimator": str(ctrl.attrs["estimator"]), "delay": float(ctrl.attrs["delay"])}
+    for name in ("Lu", "Gamma1", "Gamma2", "K"):
+        if name in ctrl:
+            out[name] = ctrl[name]
+    return out
+
+
 def simulation_problem(cfg: Config, controller: str | Path, *, runs: int | None = None, seed: int | None = None,
                        open_loop: bool = False, hold_time: float | None = None, controller_object: Any = None,
                        output: str | Path | None = None) -> SimulationProblem:
@@ -566,7 +577,8 @@ def simulation_problem(cfg: Config, controller: str | Path, *, runs: int | None 
                                    hold_samples=0 if hold is None else hold[1], hold_time=hold_time), cfg.budget)
     comp = Compensator(t_samples=ctrl["t_samples"], substeps=s, u_nominal=ctrl["u_nominal"],
                        x_nominal=ctrl["x_nodes"], y_nominal=ctrl["y_nominal"], Phi=ctrl["Phi"],
-                       Gamma=ctrl["Gamma"], C=ctrl["C"], L=ctrl["L"], H=ctrl["H"], dxhat0=ctrl["dxhat0"])
+                       Gamma=ctrl["Gamma"], C=ctrl["C"], L=ctrl["L"], H=ctrl["H"], dxhat0=ctrl["dxhat0"],
+                       **_timing_fields(ctrl))
     if hold is not None:
         from .hold import extend_compensator
 
@@ -651,6 +663,8 @@ def simulate_file(
         "plant_differs": bool(sim.plant), "noise_differs": noise_differs,
         "Xi_convention": noise.Xi_convention, "engine": res.engine, "diverged_runs": int(res.diverged_runs.size),
     }
+    if comp.timed:
+        attrs |= {"estimator": comp.estimator, "delay": comp.delay}
     if hold is not None:  # the horizon runs on past t_f: say where and for how long
         N = ctrl["t_samples"].size - 1
         attrs |= {"hold_samples": int(hold[1]), "hold_start": float(res.t_samples[N]),

@@ -42,6 +42,8 @@ _SIG = types.void(
     _t3, _t3, _t3, _t3, types.int64[::1], _b1[::1],  # stored x, u, y, xhat; diverged at sample; left out
     _t3, _t3, _t3,  # work arrays (15, B, n), (5, B, m), (3, B, p)
     _i8, types.float64, _v,  # the shift: sample k0 (-1: none), sqrt of its trapezoid weight after t_k0, the shift
+    _b1, _b1, types.float64, types.int64[::1], _v,  # timed, current, delay, switch step and offset per interval
+    _t3, _t3, _t3, _t3,  # Lu (N, m, m), Gamma1 (N, n, m), K (N, n, p), C (N, p, n)
 )
 
 
@@ -118,12 +120,18 @@ def _here() -> None:
 @njit(_SIG, cache=cache_option(_here), nogil=True, _nrt=False)
 def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0, u0, y0, xn, sqrt_w, qf,
             R0, F0, Lg, Acl, Gam, Hg, thf, lim, open_loop, real, st, cost, fe, mdev_out, pk_out, node_sums,
-            sample_sums, xs, us, ys, xh, diverged, out, wn, wm, wp, ksh, wsh, csh):
+            sample_sums, xs, us, ys, xh, diverged, out, wn, wm, wp, ksh, wsh, csh, timed, current, tau, jsw,
+            asw, Lug, G1g, Kg, Cg):
     """One block of BLOCK_SIZE runs (runs run0 .. of the chunk); *gen* is the block's generator.
 
     The normals are drawn in the documented order as they are consumed: the
     (64, n) initial states, then per interval the (64, p) measurement errors
     and, step by step, the (64, n) noise vectors.
+
+    *timed* (docs/mathematics.md 5.8): the law ``du_k = -L_k dxu_k - Lu_k du_{k-1}`` with
+    ``dxu_k`` the filtered estimate (*current*) or ``dxhat_k``, the update adding
+    ``Gamma1_k du_{k-1}`` (*Gam* is then Gamma2), and the plant holding ``u_{k-1}``
+    until ``t_k + tau``: plant step ``jsw[k]`` of interval k is split at ``asw[k]`` (0: none).
     """
     B = BLOCK_SIZE
     n, m, p = x0_mean.size, u0.shape[1], y0.shape[1]
@@ -132,7 +140,9 @@ def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0
     X, XT, K1, K2, K3, K4, C = wn[0], wn[1], wn[2], wn[3], wn[4], wn[5], wn[6]
     E, D, DXH, NXT, TMPN, ACC, MDEV = wn[7], wn[8], wn[9], wn[10], wn[11], wn[12], wn[13]
     U, DU, TMPM, PK, UC = wm[0], wm[1], wm[2], wm[3], wm[4]
-    Y, TY = wp[0], wp[1]
+    UP, DUP = wm[5], wm[6]  # the input applied before (u_{k-1}, du_{k-1}), timed only
+    DXF = wn[15]  # the estimate the input uses (timed only)
+    Y, TY, TI = wp[0], wp[1], wp[3]
     zn, zp = wn[14, 0], wp[2, 0]  # draw buffers, (n,) and (p,)
     for r in range(B):
         _draw_matvec(sig0, gen, zn, X, r)
@@ -144,6 +154,8 @@ def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0
             C[r, i] = 0.0
         for i in range(m):
             PK[r, i] = 0.0
+            UP[r, i] = u0[0, i]
+            DUP[r, i] = 0.0
         UC[r, 0] = 0.0
     for k in range(N):
         _node(k * s, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs, out)
@@ -164,10 +176,32 @@ def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0
             for i in range(p):
                 Y[r, i] += TY[r, i]
         for r in range(B):
+            if timed:  # the estimate the input uses: dxhat_k, or filtered with y_k
+                for i in range(n):
+                    DXF[r, i] = DXH[r, i]
+                if current and not open_loop:
+                    for i in range(p):
+                        acc = Cg[k, i, 0] * DXH[r, 0]
+                        for j in range(1, n):
+                            acc += Cg[k, i, j] * DXH[r, j]
+                        TI[r, i] = (Y[r, i] - y0[k, i]) - acc
+                    for i in range(n):
+                        acc = Kg[k, i, 0] * TI[r, 0]
+                        for j in range(1, p):
+                            acc += Kg[k, i, j] * TI[r, j]
+                        DXF[r, i] = acc + DXH[r, i]
             # input, saturated, and its cost
             for i in range(m):
                 if open_loop:
                     U[r, i] = u0[k, i]
+                elif timed:
+                    acc = Lg[k, i, 0] * DXF[r, 0]
+                    for j in range(1, n):
+                        acc += Lg[k, i, j] * DXF[r, j]
+                    acc2 = Lug[k, i, 0] * DUP[r, 0]
+                    for j in range(1, m):
+                        acc2 += Lug[k, i, j] * DUP[r, j]
+                    U[r, i] = u0[k, i] - (acc + acc2)
                 else:
                     acc = Lg[k, i, 0] * DXH[r, 0]
                     for j in range(1, n):
@@ -183,10 +217,22 @@ def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0
                 for j in range(1, m):
                     acc += R0[i, j] * DU[r, j]
                 uc = acc * DU[r, i] if i == 0 else uc + acc * DU[r, i]
-            UC[r, 0] += T * uc
+            if tau > 0.0:  # u_{k-1} on [t_k, t_k + tau), u_k on the rest
+                ucp = 0.0
+                for i in range(m):
+                    acc = R0[i, 0] * DUP[r, 0]
+                    for j in range(1, m):
+                        acc += R0[i, j] * DUP[r, j]
+                    ucp = acc * DUP[r, i] if i == 0 else ucp + acc * DUP[r, i]
+                UC[r, 0] += tau * ucp + (T - tau) * uc
+            else:
+                UC[r, 0] += T * uc
             if run0 + r < st:
                 for i in range(n):
-                    xh[run0 + r, k, i] = xn[k * s, i] + DXH[r, i] - (csh[i] if k == ksh else 0.0)
+                    if timed:
+                        xh[run0 + r, k, i] = xn[k * s, i] + DXF[r, i]
+                    else:
+                        xh[run0 + r, k, i] = xn[k * s, i] + DXH[r, i] - (csh[i] if k == ksh else 0.0)
                 for i in range(m):
                     us[run0 + r, k, i] = U[r, i]
                 for i in range(p):
@@ -197,6 +243,12 @@ def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0
                 for j in range(1, n):
                     acc += Acl[k, i, j] * DXH[r, j]
                 NXT[r, i] = acc
+            if timed:
+                for i in range(n):
+                    acc = G1g[k, i, 0] * DUP[r, 0]
+                    for j in range(1, m):
+                        acc += G1g[k, i, j] * DUP[r, j]
+                    NXT[r, i] += acc
             for i in range(n):
                 acc = Gam[k, i, 0] * DU[r, 0]
                 for j in range(1, m):
@@ -220,7 +272,14 @@ def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0
                 for r in range(B):
                     _draw_matvec(G, gen, zn, C, r)
             for _ in range(q):
-                rk4_step_kernel(f, fp, X, U, t[k] + step * h, h, C, K1, K2, K3, K4, XT, X)
+                if tau > 0.0 and step < jsw[k]:
+                    rk4_step_kernel(f, fp, X, UP, t[k] + step * h, h, C, K1, K2, K3, K4, XT, X)
+                elif tau > 0.0 and step == jsw[k] and asw[k] > 0.0:  # an RK4 node at t_k + tau
+                    ts = t[k] + step * h
+                    rk4_step_kernel(f, fp, X, UP, ts, asw[k], C, K1, K2, K3, K4, XT, X)
+                    rk4_step_kernel(f, fp, X, U, ts + asw[k], h - asw[k], C, K1, K2, K3, K4, XT, X)
+                else:
+                    rk4_step_kernel(f, fp, X, U, t[k] + step * h, h, C, K1, K2, K3, K4, XT, X)
                 if not held:
                     for r in range(B):
                         _draw_matvec(G, gen, zn, E, r)
@@ -229,6 +288,11 @@ def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0
                 step += 1
             if j < s - 1:
                 _node(k * s + j + 1, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs, out)
+        if timed:
+            for r in range(B):
+                for i in range(m):
+                    UP[r, i] = U[r, i]
+                    DUP[r, i] = DU[r, i]
     _node(N * s, run0, nreal, X, xn, sqrt_w, qf, D, ACC, MDEV, node_sums, st, xs, out)
     _sample(D, nreal, sample_sums, N, diverged, out, run0)
     for r in range(nreal):
@@ -252,6 +316,21 @@ def _kernel(f, g, fp, gp, gen, run0, t, s, q, held, noise, sig0, x0_mean, dxhat0
             mdev_out[run, i] = MDEV[r, i]
         for i in range(m):
             pk_out[run, i] = PK[r, i]
+
+
+def _timing_args(comp, q: int, c) -> tuple:
+    """The kernel's timing arguments (docs/mathematics.md 5.8): flags, delay, where each interval switches."""
+    from ..integrate import switch_step
+
+    N, n, m, p = comp.N, comp.n, comp.m, comp.p
+    T = np.diff(comp.t_samples)
+    sw = [switch_step(T[k], comp.substeps * q, comp.delay) for k in range(N)] if comp.delay > 0 else [(0, 0.0)] * N
+    jsw = np.array([j for j, _ in sw], dtype=np.int64)
+    asw = np.array([a for _, a in sw], dtype=float)
+    Lu = np.zeros((N, m, m)) if comp.Lu is None else c(comp.Lu)
+    G1 = np.zeros((N, n, m)) if comp.Gamma1 is None else c(comp.Gamma1)
+    K = np.zeros((N, n, p)) if comp.K is None else c(comp.K)
+    return (comp.timed, comp.estimator == "current", float(comp.delay), jsw, asw, Lu, G1, K, c(comp.C))
 
 
 def run_chunk(plan: Plan, kernels: ModelKernels, b0: int, nb: int) -> BlockResults:
@@ -278,10 +357,11 @@ def run_chunk(plan: Plan, kernels: ModelKernels, b0: int, nb: int) -> BlockResul
     shared = (c(comp.t_samples), s, plan.q, plan.held, c(plan.noise_factor), c(plan.sig0), c(plan.x0_mean),
               c(comp.dxhat0), c(comp.u_nominal), c(comp.y_nominal), c(comp.x_nominal), c(plan.sqrt_w),
               c(plan.q_factor), c(plan.R0), c(plan.F0), c(comp.L), c(comp.Phi - comp.H @ comp.C),
-              c(comp.Gamma), c(comp.H), c(plan.th_factor), c(lim), plan.open_loop, real, st, cost, fe, mdev, pk)
-    work = (np.zeros((15, B, n)), np.zeros((5, B, m)), np.zeros((3, B, p)))
+              c(comp.Gamma if comp.Gamma2 is None else comp.Gamma2), c(comp.H), c(plan.th_factor), c(lim), plan.open_loop, real, st, cost, fe, mdev, pk)
+    work = (np.zeros((16, B, n)), np.zeros((7, B, m)), np.zeros((4, B, p)))
     shift = (-1, 0.0, np.zeros(n)) if plan.estimate_shift is None else \
         (comp.shift_sample, plan.shift_sqrt_w, c(plan.estimate_shift))
+    shift = shift + _timing_args(comp, plan.q, c)
     for i in range(nb):
         _kernel(kernels.f, kernels.g, kernels.f_params, kernels.g_params, plan.generator(b0 + i), i * B,
                 *shared, node_sums[i], sample_sums[i], xs, us, ys, xh, diverged, out, *work, *shift)

@@ -53,6 +53,19 @@ class Compensator:
         state itself carries over: ``dxhat_{k0} += estimate_shift`` after the
         update of sample ``k0 - 1``. The cost of interval ``k0`` is taken
         about the new nominal; the statistics at ``t_{k0}`` about the old one.
+    estimator : {"predictor", "current"}
+        The estimate the input uses (docs/mathematics.md 5.8).
+    delay : float
+        Computation delay ``tau``: ``u_k`` reaches the plant at ``t_k + tau``
+        (``u0_0`` before ``t_0 + tau``), ``0 <= tau < min T_k``.
+    Lu : ndarray, shape (N, m, m), or None
+        Gain on the input still being held: ``du_k = -L_k dxhat - Lu_k du_{k-1}``
+        (``None``: zero).
+    Gamma1, Gamma2 : ndarray, shape (N, n, m), or None
+        Responses at ``t_{k+1}`` to ``du_{k-1}`` held on ``[t_k, t_k + tau)`` and to
+        ``du_k`` held on ``[t_k + tau, t_{k+1})`` (``None``: zero and ``Gamma``).
+    K : ndarray, shape (N, n, p), or None
+        The current estimator's filter gain (required for ``"current"``).
 
     Raises
     ------
@@ -73,6 +86,37 @@ class Compensator:
     dxhat0: NDArray
     shift_sample: int | None = None
     estimate_shift: NDArray | None = None
+    estimator: str = "predictor"
+    delay: float = 0.0
+    Lu: NDArray | None = None
+    Gamma1: NDArray | None = None
+    Gamma2: NDArray | None = None
+    K: NDArray | None = None
+
+    @property
+    def timed(self) -> bool:
+        """A computation delay or the current estimator (docs/mathematics.md 5.8): the augmented law."""
+        return self.delay > 0.0 or self.estimator != "predictor"
+
+    def _check_timing(self, N: int, n: int, m: int, p: int) -> None:
+        if self.estimator not in ("predictor", "current"):
+            raise ValueError(f"estimator must be 'predictor' or 'current', got {self.estimator!r}")
+        tau = float(self.delay)
+        if not (np.isfinite(tau) and 0.0 <= tau < float(np.diff(self.t_samples).min())):
+            raise ValueError(f"delay must satisfy 0 <= delay < the shortest interval, got {self.delay!r}")
+        object.__setattr__(self, "delay", tau)
+        for name, shape in (("Lu", (N, m, m)), ("Gamma1", (N, n, m)), ("Gamma2", (N, n, m)), ("K", (N, n, p))):
+            a = getattr(self, name)
+            if a is None:
+                continue
+            a = frozen(a)
+            if a.shape != shape or not np.all(np.isfinite(a)):
+                raise ValueError(f"compensator array {name} has shape {a.shape}, expected {shape}, finite")
+            object.__setattr__(self, name, a)
+        if self.estimator == "current" and self.K is None:
+            raise ValueError("the current estimator needs the filter gain K")
+        if self.timed and self.shift_sample is not None:
+            raise ValueError("a nominal shift (the hold law) is for the predictor without delay only")
 
     def __post_init__(self) -> None:
         for name in ("t_samples", "u_nominal", "x_nominal", "y_nominal", "Phi", "Gamma",
@@ -114,6 +158,7 @@ class Compensator:
                 )
             if not np.all(np.isfinite(getattr(self, name))):
                 raise ValueError(f"compensator array {name} has non-finite entries")
+        self._check_timing(N, n, m, p)
         if (self.shift_sample is None) != (self.estimate_shift is None):
             raise ValueError("shift_sample and estimate_shift go together")
         if self.shift_sample is not None:

@@ -13,9 +13,9 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from ..integrate import rk4_step
+from ..integrate import delayed_step, rk4_step, switch_step
 from ..models.base import RowMap
-from .controller import LinearCompensator, SampleController
+from .controller import SampleController, builtin_controller
 from .plan import BLOCK_SIZE, Plan
 from .result import BlockResults
 
@@ -83,7 +83,8 @@ def _run_chunk(plan: Plan, maps: _Maps | None, b0: int, nb: int, controller: Sam
                exclude: NDArray | None) -> BlockResults:
     """One pass over the chunk; runs where *exclude* (shape (kept runs,)) is true are out of the sums."""
     maps = maps or make_maps(plan)
-    ctrl = controller if controller is not None else LinearCompensator(plan.comp)
+    ctrl = controller if controller is not None else builtin_controller(plan.comp)
+    measure = getattr(ctrl, "measure", None)  # a controller that uses y_k (the current estimator)
     B = BLOCK_SIZE
     N, s, q, n, m, p = plan.N, plan.s, plan.q, plan.n, plan.m, plan.p
     comp, g_out = plan.comp, plan.plant.g
@@ -158,6 +159,8 @@ def _run_chunk(plan: Plan, maps: _Maps | None, b0: int, nb: int, controller: Sam
         if not ok.all():
             diverged[~ok & (diverged < 0)] = k
 
+    tau = comp.delay
+    u_prev = np.tile(comp.u_nominal[0], (Rp, 1))  # what the plant holds on [t_0, t_0 + tau)
     for k in range(N):
         tk = t[k]
         d = node(k * s, x)
@@ -171,18 +174,25 @@ def _run_chunk(plan: Plan, maps: _Maps | None, b0: int, nb: int, controller: Sam
         _scale_noise(plan, maps, k, zbuf, incr)
         y = np.asarray(g_out(x, tk), dtype=float) + maps.th[k](zth)
         u0k = comp.u_nominal[k]
+        if measure is not None and not plan.open_loop:
+            state = measure(k, state, y)
         u = np.tile(u0k, (Rp, 1)) if plan.open_loop else np.array(ctrl.input(k, state), dtype=float)
         if plan.lim is not None:
             np.clip(u, -plan.lim, plan.lim, out=u)
         du = u - u0k
-        ucost += T[k] * rowdot(maps.r_map(du), du)
+        if tau > 0.0:  # u_{k-1} on [t_k, t_k + tau), u_k on the rest
+            dup = u_prev - comp.u_nominal[max(k - 1, 0)]
+            ucost += tau * rowdot(maps.r_map(dup), dup) + (T[k] - tau) * rowdot(maps.r_map(du), du)
+        else:
+            ucost += T[k] * rowdot(maps.r_map(du), du)
         np.maximum(pk, np.abs(u), out=pk)
         if st:
             stored["xhat"][:, k] = ctrl.estimate(k, state)[:st]
             stored["u"][:, k] = u[:st]
             stored["y"][:, k] = y[:st]
         state = ctrl.update(k, state, y, u)
-        x = _interval(plan, x, u, k, incr, incr_w, node)
+        x = _interval(plan, x, u, k, incr, incr_w, node, u_prev)
+        u_prev = u
     d = node(N * s, x)
     check(d, N)
     sample_sums[N] = sample_products(d)
@@ -226,13 +236,25 @@ def _scale_noise(plan: Plan, maps: _Maps, k: int, zbuf: NDArray, incr: NDArray) 
         maps.noise[k * s + j](zbuf[:, sl], out=incr[:, sl])
 
 
-def _interval(plan: Plan, x: NDArray, u: NDArray, k: int, incr: NDArray, incr_w: NDArray, node) -> NDArray:
-    """Hold u over interval k: s design steps of q plant RK4 steps each, with the noise."""
+def _interval(plan: Plan, x: NDArray, u: NDArray, k: int, incr: NDArray, incr_w: NDArray, node,
+              u_prev: NDArray) -> NDArray:
+    """Hold u over interval k: s design steps of q plant RK4 steps each, with the noise.
+
+    With a computation delay the plant holds ``u_prev`` until ``t_k + delay``: the plant step
+    holding that instant is two RK4 steps (:func:`~dlqg_cli.integrate.switch_step`)."""
     f = plan.plant.f
     s, q = plan.s, plan.q
     nb, B, n = incr.shape[0], BLOCK_SIZE, plan.n
     tk = plan.comp.t_samples[k]
     hk = (plan.comp.t_samples[k + 1] - tk) / (s * q)
+    if plan.comp.delay > 0.0:
+        js, a = switch_step(plan.comp.t_samples[k + 1] - tk, s * q, plan.comp.delay)
+
+        def step(f, x, t, i):  # plant step i of the interval, the input switching within
+            return delayed_step(f, x, u_prev, u, t, hk, i, js, a)
+    else:
+        def step(f, x, t, i):
+            return rk4_step(f, x, u, t, hk)
     i = 0
     for j in range(s):
         if plan.held:
@@ -242,9 +264,9 @@ def _interval(plan: Plan, x: NDArray, u: NDArray, k: int, incr: NDArray, incr_w:
                 return f(x, u, t) + xi
         for _ in range(q):
             if plan.held:
-                x = np.ascontiguousarray(rk4_step(fx, x, u, tk + i * hk, hk))
+                x = np.ascontiguousarray(step(fx, x, tk + i * hk, i))
             else:
-                x = np.ascontiguousarray(rk4_step(f, x, u, tk + i * hk, hk))
+                x = np.ascontiguousarray(step(f, x, tk + i * hk, i))
                 xw = x.reshape(nb, B * n)
                 xw += incr_w[:, i]
             i += 1
