@@ -210,3 +210,35 @@ def test_a_delay_beyond_the_optimised_sample_time_is_refused_at_linearize(tmp_pa
     traj = optimize_file(cfg, tmp_path / "t.h5")[0]
     with pytest.raises(ConfigError, match=r"design.delay.*not below the shortest sampling interval"):
         linearize_file(cfg, traj, tmp_path / "l.h5")
+
+
+# --------------------------------------------------------------------------- report and sweep
+def test_input_figure_switches_at_t_k_plus_the_delay():
+    from dlqg_cli.report.figures import _held, _staircase
+
+    t = np.array([0.0, 1.0, 2.0, 3.0])
+    u = np.array([[1.0], [2.0], [3.0]])
+    ts, us = _held(t, u, 0.25)
+    np.testing.assert_array_equal(ts, [0.0, 0.25, 0.25, 1.25, 1.25, 2.25, 2.25, 3.0])
+    np.testing.assert_array_equal(us[:, 0], [1.0, 1.0, 1.0, 1.0, 2.0, 2.0, 3.0, 3.0])  # u_0 from t_0 on
+    for a, b in zip(_held(t, u, 0.0), _staircase(t, u)):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.slow
+def test_sweep_over_delay_and_estimator(tmp_path, config_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "sweep.h5"
+    cmd = [sys.executable, "-m", "dlqg_cli", "sweep", str(config_path("lti_oscillator")),
+           "--grid", "design.delay=0,0.005,0.01", "--grid", "design.estimator=predictor,current",
+           "--methods", "digital", "--runs", "200", "-o", str(out)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    table = (tmp_path / "sweep.md").read_text()
+    rows = [r for r in table.splitlines() if r.startswith("| 0")]
+    assert len(rows) == 6 and all(r.endswith("| ok |") for r in rows)
+    # each point's own design: the prediction changes with the delay and the estimator
+    predicted = {float(r.split("|")[6]) for r in rows}
+    assert len(predicted) == 6

@@ -45,6 +45,18 @@ def _staircase(t: NDArray, u: NDArray) -> tuple[NDArray, NDArray]:
     return np.repeat(t, 2)[1:-1], np.repeat(u, 2, axis=0)
 
 
+def _held(t: NDArray, u: NDArray, delay: float) -> tuple[NDArray, NDArray]:
+    """The staircase the plant receives: u[k] on [t[k] + delay, t[k+1] + delay), u[0] already from t[0].
+
+    With a computation delay (docs/mathematics.md 5.8) the input computed at sample k switches
+    at t_k + delay; without one this is :func:`_staircase`.
+    """
+    if not delay:
+        return _staircase(t, u)
+    edges = np.concatenate([t[:1], t[:-1] + delay, t[-1:]])
+    return _staircase(edges, np.concatenate([u[:1], u]))
+
+
 def _label(name: str, unit: str) -> str:
     return f"{name} [{unit}]" if unit else name
 
@@ -96,11 +108,15 @@ def _inputs(c: Artifact):
     m = u0.shape[1]
     bound = c.attrs.get("u_max")
     labels = [_label(a, u) for a, u in zip(names(c, "input", m), units(c, "input", m))]
-    fig, axes = grid(m, f"Ideal and actual input of the {model_name(c)} model", panel=(4.4, 2.3))
+    delay = float(c.attrs.get("delay", 0.0) or 0.0)
+    title = f"Ideal and actual input of the {model_name(c)} model"
+    if delay:
+        title += f", switching {delay * 1e3:.4g} ms after each sample"
+    fig, axes = grid(m, title, panel=(4.4, 2.3))
     for i, ax in enumerate(axes):
-        plot_line(ax, *_staircase(t, u0[:, i]), "k--", lw=1.4, label="ideal u0")
+        plot_line(ax, *_held(t, u0[:, i], delay), "k--", lw=1.4, label="ideal u0")
         if us.shape[0]:
-            plot_line(ax, *_staircase(t, us[0, :, i]), "C1-", lw=1.2, label="actual, run 1")
+            plot_line(ax, *_held(t, us[0, :, i], delay), "C1-", lw=1.2, label="actual, run 1")
         if bound is not None:
             for sign in (1, -1):
                 ax.axhline(sign * bound[i], color="C3", lw=1, ls=":", label="bound" if sign == 1 else None)
@@ -233,7 +249,9 @@ def figure_plan(inputs: ReportInputs) -> list[PlannedFigure]:
                       "(shaded), stored runs in grey, ideal state broken.", lambda: _band(c, grids), "states"),
         PlannedFigure("inputs.png", "Inputs",
                       "Ideal (broken) and actual (solid) piecewise-constant inputs of one run, "
-                      "with the input bounds dotted (paper figures 5b-8b).", lambda: _inputs(c)),
+                      "with the input bounds dotted (paper figures 5b-8b)"
+                      + (f"; each switches at t_k + {float(c.attrs['delay']) * 1e3:.4g} ms, when the plant "
+                         "receives it (design.delay)." if c.attrs.get("delay") else "."), lambda: _inputs(c)),
     ]
     if o is not None:
         plan.append(PlannedFigure("open_loop.png", "Open loop",

@@ -81,6 +81,9 @@ def summary_rows(inputs: ReportInputs) -> list[tuple[str, str]]:
     T = np.diff(t)
     rows: list[tuple[str, str]] = [
         ("design method", str(c.attrs.get("method", "n/a"))),
+        *([("controller timing (design.estimator, design.delay)",
+            f"{c.attrs['estimator']} estimator, input written {_fmt(float(c.attrs['delay']) * 1e3)} ms after "
+            "each sample")] if "estimator" in c.attrs else []),
         ("sample time", f"{_fmt(T.mean() * 1e3)} ms" + ("" if np.allclose(T, T[0]) else " (mean; not equidistant)")),
         *_horizon_rows(c, t),
         ("Monte-Carlo runs", str(c["runs/cost"].size)),
