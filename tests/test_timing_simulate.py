@@ -97,3 +97,82 @@ def test_monte_carlo_mean_is_the_predicted_cost(tmp_path, config_path, stem, tau
             assert f.attrs["estimator"] == estimator and f.attrs["delay"] == tau
         # unbiased up to the RK4/trapezoid error of the simulated cost (well below a standard error here)
         assert abs(z) <= 3.0, (stem, tau, estimator, seed, z)
+
+
+# --------------------------------------------------------------------------- the export
+@pytest.mark.slow
+@pytest.mark.parametrize("estimator, extra", [("current", []), ("predictor", ["simulation.u_limit=[30, 10]"])])
+def test_exported_c_replays_dlqg_simulate(tmp_path, config_path, estimator, extra):
+    """The timed C, compiled with cc, in the loop of the arm: dlqg simulate's inputs to 1e-12.
+
+    The IBM arm at 70 ms with tau = 20 ms (inside an RK4 step); the second case clips the inputs,
+    so the applied du must reach the update and the next interval's first part.
+    """
+    import h5py
+
+    from dlqg_cli.export import export_controller
+    from dlqg_cli.export.host import HostController
+    from dlqg_cli.export.reference import run_controller
+    from dlqg_cli.export.tables import read_controller
+    from dlqg_cli.pipeline import simulate_file
+
+    sets = ["design.delay=0.02", f"design.estimator={estimator}", *extra]
+    cfg, ctrl = _pipeline(tmp_path, config_path("ibm7535_angles"), sets)
+    _, ref = simulate_file(cfg, ctrl, tmp_path / "sim.h5", runs=128, seed=7)
+    t = read_controller(ctrl)
+    assert t.timed and t.estimator == estimator and t.delay == 0.02
+    export_controller(ctrl, "c", tmp_path / "c", name="late")
+    header = (tmp_path / "c" / "late.h").read_text()
+    assert "write u_k at t_k + LATE_DELAY" in header and "#define LATE_DELAY 0.02" in header
+    host = HostController(tmp_path / "c", "late", "double", t.n, t.m, t.p, timed=True)
+    with h5py.File(tmp_path / "sim.h5") as f:
+        x_nominal = f["x_nominal"][()]
+    _, res = simulate_file(cfg, ctrl, tmp_path / "with_c.h5", runs=128, seed=7,
+                           controller_object=host.sample_controller(x_nominal))
+    # the same operations in the same order as the built-in compensator; the engines agree to round-off
+    scale = np.abs(ref.u).max()
+    np.testing.assert_allclose(res.u, ref.u, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(res.cost, ref.cost, rtol=1e-9)
+    # the replay of the stored measurements, and the numpy reference of the C's arithmetic
+    u_c, _ = host.replay(ref.y)
+    np.testing.assert_allclose(u_c, ref.u, rtol=0, atol=1e-12 * scale)
+    u_py, _ = run_controller(t, ref.y)
+    np.testing.assert_array_equal(u_py, u_c)  # IEEE double, no contraction: the same bits
+
+
+@pytest.mark.slow  # compiles C
+def test_timed_export_formats_state_the_law_and_refuse_calls_out_of_turn(tmp_path):
+    """On the oscillator (LTI, fast): .mat and JSON carry the timed tables; the C keeps the call order."""
+    import json
+
+    from scipy.io import loadmat
+
+    from dlqg_cli.export import export_controller
+    from dlqg_cli.export.host import HostController
+    from dlqg_cli.export.tables import read_controller
+
+    from test_timing_pipeline import OSC
+
+    from dlqg_cli.config import parse_config_text
+    from dlqg_cli.pipeline import design_file, linearize_file, optimize_file
+
+    cfg = parse_config_text(OSC + '[design]\nestimator = "current"\ndelay = 0.1\n')
+    traj = optimize_file(cfg, tmp_path / "t.h5")[0]
+    ctrl = design_file(cfg, linearize_file(cfg, traj, tmp_path / "l.h5"), tmp_path / "d.h5")[0]
+    t = read_controller(ctrl)
+    doc = json.loads(export_controller(ctrl, "json", tmp_path / "j").paths[0].read_text())
+    assert doc["estimator"] == "current" and doc["delay"] == 0.1
+    np.testing.assert_array_equal(doc["Lu"], t.Lu)
+    np.testing.assert_array_equal(doc["K"], t.K)
+    assert "t_k + delay" in doc["readme"] and "K[k]" in doc["readme"]
+    mat = loadmat(export_controller(ctrl, "mat", tmp_path / "m").paths[0])
+    np.testing.assert_array_equal(mat["Gamma1"], np.moveaxis(t.Gamma1, 0, -1))  # time last
+    assert "K(:,:,k)" in str(mat["readme"][0])
+    export_controller(ctrl, "c", tmp_path / "c", name="osc")
+    host = HostController(tmp_path / "c", "osc", "double", t.n, t.m, t.p, timed=True)
+    s = host.state()
+    assert host.update(s) == -5  # ERR_ORDER: update before input changes nothing
+    rc, u = host.input(s, [0.01])
+    assert rc == 0 and host.input(s, [0.01])[0] == -5 and s.k == 0
+    assert host.input(host.state(), [float("nan")])[0] == -4  # ERR_MEASUREMENT
+    assert host.update(s) == 0 and s.k == 1

@@ -158,6 +158,10 @@ def c_source(tables: ControllerTables, name: str = "dlqg_controller", precision:
     name = check_c_name(name)
     if precision not in ("double", "float"):
         raise ValueError(f"precision must be 'double' or 'float', got {precision!r}")
+    if tables.timed:  # a computation delay or the current estimator: input with y_k, then update
+        from .c99_timed import timed_c_source
+
+        return timed_c_source(tables, name, precision)
     P = name.upper()
     real = f"{name}_real"
     n, m, p, N = tables.n, tables.m, tables.p, tables.N

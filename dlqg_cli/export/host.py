@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["STRICT_FLAGS", "compiler", "compile_object", "HostController", "CSampleController"]
+__all__ = ["STRICT_FLAGS", "compiler", "compile_object", "HostController", "CSampleController",
+           "CTimedSampleController"]
 
 _BATCH = """\
 /* host-side batch wrapper of {name} (written by dlqg_cli.export.host for tests; not part of the export) */
@@ -64,6 +65,51 @@ int {name}_host_batch_xhat({name}_state *s, int runs, {name}_real *x)
 }}
 """
 
+_BATCH_TIMED = """\
+/* host-side batch wrapper of {name}, a timed law (written by dlqg_cli.export.host for tests) */
+#include "{name}.h"
+
+int {name}_host_batch_init({name}_state *s, int runs);
+int {name}_host_batch_input({name}_state *s, int runs, const {name}_real *y, {name}_real *u);
+int {name}_host_batch_update({name}_state *s, int runs);
+int {name}_host_batch_xhat({name}_state *s, int runs, {name}_real *x);
+
+int {name}_host_batch_init({name}_state *s, int runs)
+{{
+    int r;
+    for (r = 0; r < runs; ++r) {name}_init(&s[r]);
+    return 0;
+}}
+
+int {name}_host_batch_input({name}_state *s, int runs, const {name}_real *y, {name}_real *u)
+{{
+    int r, rc;
+    for (r = 0; r < runs; ++r) {{
+        rc = {name}_input(&s[r], y + (long)r * {P}_N_OUTPUTS, u + (long)r * {P}_N_INPUTS);
+        if (rc != 0) return rc;
+    }}
+    return 0;
+}}
+
+int {name}_host_batch_update({name}_state *s, int runs)
+{{
+    int r, rc;
+    for (r = 0; r < runs; ++r) {{
+        rc = {name}_update(&s[r]);
+        if (rc != 0) return rc;
+    }}
+    return 0;
+}}
+
+int {name}_host_batch_xhat({name}_state *s, int runs, {name}_real *x)
+{{
+    int r, i;
+    for (r = 0; r < runs; ++r)
+        for (i = 0; i < {P}_N_STATES; ++i) x[(long)r * {P}_N_STATES + i] = s[r].xu[i];
+    return 0;
+}}
+"""
+
 #: What the generated C must compile under without a warning.
 STRICT_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic")
 
@@ -100,23 +146,30 @@ class HostController:
     precision : {"double", "float"}
     n, m, p : int
         The controller's dimensions (checked against nothing: take them from the tables).
+    timed : bool
+        The export is of a delayed or current-estimator design (``ControllerTables.timed``):
+        ``NAME_input(s, y, u)`` at ``t_k``, then ``NAME_update(s)``; the estimate read back
+        is the one the input used.
     """
 
-    def __init__(self, directory: str | Path, name: str, precision: str, n: int, m: int, p: int):
+    def __init__(self, directory: str | Path, name: str, precision: str, n: int, m: int, p: int,
+                 timed: bool = False):
         directory = Path(directory)
-        self.name, self.n, self.m, self.p = name, n, m, p
+        self.name, self.n, self.m, self.p, self.timed = name, n, m, p, timed
         self.real = ctypes.c_double if precision == "double" else ctypes.c_float
         self.dtype = np.float64 if precision == "double" else np.float32
         # a batch wrapper beside the export: one call per sample for all runs, not one per run
         batch = directory / f"{name}_host_batch.c"
-        batch.write_text(_BATCH.format(name=name, P=name.upper()))
+        batch.write_text((_BATCH_TIMED if timed else _BATCH).format(name=name, P=name.upper()))
         lib = directory / f"lib{name}_{precision}.so"
         _run([compiler(), *STRICT_FLAGS, "-O2", "-shared", "-fPIC", str(directory / f"{name}.c"), str(batch),
               "-o", str(lib)])
         self.lib = ctypes.CDLL(str(lib.resolve()))
 
         class State(ctypes.Structure):
-            _fields_ = [("k", ctypes.c_int), ("xhat", self.real * n)]
+            _fields_ = [("k", ctypes.c_int), ("xhat", self.real * n)] + (
+                [("xu", self.real * n), ("dy", self.real * p), ("du", self.real * m), ("du_prev", self.real * m),
+                 ("phase", ctypes.c_int)] if timed else [])
 
         self.State = State
         self._init = getattr(self.lib, f"{name}_init")
@@ -125,14 +178,17 @@ class HostController:
         self._init.restype = None
         self._init.argtypes = [ctypes.POINTER(State)]
         self._input.restype = ctypes.c_int
-        self._input.argtypes = [ctypes.POINTER(State), ctypes.POINTER(self.real)]
+        ptr = ctypes.POINTER(self.real)
+        self._input.argtypes = [ctypes.POINTER(State)] + ([ptr, ptr] if timed else [ptr])
         self._update.restype = ctypes.c_int
-        self._update.argtypes = [ctypes.POINTER(State), ctypes.POINTER(self.real)]
+        self._update.argtypes = [ctypes.POINTER(State)] + ([] if timed else [ptr])
         self._batch = {}
+        extra = {"init": [], "input": [ctypes.c_void_p] * (2 if timed else 1),
+                 "update": [] if timed else [ctypes.c_void_p], "xhat": [ctypes.c_void_p]}
         for fn in ("init", "input", "update", "xhat"):
             f = getattr(self.lib, f"{name}_host_batch_{fn}")
             f.restype = ctypes.c_int
-            f.argtypes = [ctypes.POINTER(State), ctypes.c_int] + ([] if fn == "init" else [ctypes.c_void_p])
+            f.argtypes = [ctypes.POINTER(State), ctypes.c_int] + extra[fn]
             self._batch[fn] = f
 
     # -- one run -------------------------------------------------------------------
@@ -142,14 +198,20 @@ class HostController:
         self._init(ctypes.byref(s))
         return s
 
-    def input(self, s) -> tuple[int, NDArray]:
-        """``(return code, u)`` of ``NAME_input``."""
+    def input(self, s, y: ArrayLike | None = None) -> tuple[int, NDArray]:
+        """``(return code, u)`` of ``NAME_input`` (a timed law's with the measurement ``y`` (p,))."""
         u = (self.real * self.m)()
-        rc = self._input(ctypes.byref(s), u)
+        if self.timed:
+            yy = (self.real * self.p)(*np.asarray(y, dtype=float).tolist())
+            rc = self._input(ctypes.byref(s), yy, u)
+        else:
+            rc = self._input(ctypes.byref(s), u)
         return rc, np.array(u[:], dtype=self.dtype)
 
-    def update(self, s, y: ArrayLike) -> int:
-        """Return code of ``NAME_update`` with the measurement ``y`` (p,)."""
+    def update(self, s, y: ArrayLike | None = None) -> int:
+        """Return code of ``NAME_update`` with the measurement ``y`` (p,) (a timed law's takes none)."""
+        if self.timed:
+            return self._update(ctypes.byref(s))
         yy = (self.real * self.p)(*np.asarray(y, dtype=float).tolist())
         return self._update(ctypes.byref(s), yy)
 
@@ -160,14 +222,22 @@ class HostController:
         self._batch["init"](states, runs)
         return states
 
-    def batch_input(self, states) -> NDArray:
-        """``u`` (runs, m) of every state; raises RuntimeError on a non-zero return code."""
+    def batch_input(self, states, y: ArrayLike | None = None) -> NDArray:
+        """``u`` (runs, m) of every state (a timed law's from ``y`` (runs, p)); RuntimeError on a non-zero code."""
         u = np.empty((len(states), self.m), dtype=self.dtype)
-        self._check(self._batch["input"](states, len(states), u.ctypes.data), "input")
+        if self.timed:
+            yy = np.ascontiguousarray(y, dtype=self.dtype)
+            rc = self._batch["input"](states, len(states), yy.ctypes.data, u.ctypes.data)
+        else:
+            rc = self._batch["input"](states, len(states), u.ctypes.data)
+        self._check(rc, "input")
         return u.astype(float)
 
-    def batch_update(self, states, y: ArrayLike) -> None:
-        """Update every state with its row of ``y`` (runs, p)."""
+    def batch_update(self, states, y: ArrayLike | None = None) -> None:
+        """Update every state with its row of ``y`` (runs, p) (a timed law's takes none)."""
+        if self.timed:
+            self._check(self._batch["update"](states, len(states)), "update")
+            return
         yy = np.ascontiguousarray(y, dtype=self.dtype)
         self._check(self._batch["update"](states, len(states), yy.ctypes.data), "update")
 
@@ -188,7 +258,8 @@ class HostController:
         ``x_samples`` (K+1, n) is the nominal state at the samples, for the
         estimates ``x0(t_k) + xhat_k`` the simulation stores.
         """
-        return CSampleController(self, np.asarray(x_samples, dtype=float))
+        cls = CTimedSampleController if self.timed else CSampleController
+        return cls(self, np.asarray(x_samples, dtype=float))
 
     def replay(self, y: ArrayLike) -> tuple[NDArray, NDArray]:
         """Feed measurement records ``y`` (R, K, p); the inputs (R, K, m) and states (R, K+1, n).
@@ -205,8 +276,12 @@ class HostController:
         states = self.batch(R)
         x[:, 0] = self.batch_xhat(states)
         for k in range(K):
-            u[:, k] = self.batch_input(states)
-            self.batch_update(states, y[:, k])
+            if self.timed:
+                u[:, k] = self.batch_input(states, y[:, k])
+                self.batch_update(states)
+            else:
+                u[:, k] = self.batch_input(states)
+                self.batch_update(states, y[:, k])
             x[:, k + 1] = self.batch_xhat(states)
         return u, x
 
@@ -243,3 +318,20 @@ class CSampleController:
     def _at(k: int, state) -> None:
         if len(state) and state[0].k != k:
             raise RuntimeError(f"the C controller is at sample {state[0].k}, asked for sample {k}")
+
+
+class CTimedSampleController(CSampleController):
+    """:class:`CSampleController` of a timed law: ``measure`` hands ``y_k`` to ``NAME_input``."""
+
+    def measure(self, k: int, state, y: NDArray):
+        self._y = np.array(y, dtype=float)
+        return state
+
+    def input(self, k: int, state) -> NDArray:
+        self._at(k, state)
+        return self.host.batch_input(state, self._y)
+
+    def update(self, k: int, state, y: NDArray, u: NDArray):
+        self._at(k, state)
+        self.host.batch_update(state)
+        return state

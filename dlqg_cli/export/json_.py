@@ -29,6 +29,8 @@ def json_document(tables: ControllerTables) -> dict[str, object]:
     }
     doc |= {k: np.asarray(v, dtype=float).tolist() for k, v in tables.arrays().items()}
     doc |= {k: list(tables.names[k]) for k in LABELS if k in tables.names}
+    if tables.timed:
+        doc["estimator"] = tables.estimator
     return doc
 
 

@@ -47,6 +47,8 @@ def mat_arrays(tables: ControllerTables) -> dict[str, object]:
     out |= {"N": float(tables.N), "n": float(tables.n), "m": float(tables.m), "p": float(tables.p),
             "sample_time": float(tables.sample_time), "readme": readme_text(tables, "matlab")}
     out |= {k: _cell(tables.names[k]) for k in LABELS if k in tables.names}
+    if tables.timed:
+        out["estimator"] = tables.estimator
     return out
 
 

@@ -54,6 +54,8 @@ def run_controller(tables: ControllerTables, y: ArrayLike, dtype=np.float64) -> 
     if K > N and tables.hold is None:
         raise ValueError(f"{K} measurements but the controller ends after N={N} samples (no hold law)")
     cast = {k: np.asarray(v).astype(dt) for k, v in tables.online_tables().items()}
+    if tables.timed:
+        return _run_timed(tables, cast, y, dt)
     lim = cast.get("u_limit")
     xh = np.tile(cast["dxhat0"], (R, 1))
     u_out = np.empty((R, K, m), dtype=dt)
@@ -80,6 +82,36 @@ def run_controller(tables: ControllerTables, y: ArrayLike, dtype=np.float64) -> 
             xh = (_rowsum(A, xh) + _rowsum(G, du)) + _rowsum(H, dy)
         if k == N - 1 and tables.hold is not None:  # from t_N on, xhat is about x_eq
             xh = xh + cast["hold_shift"]
+        x_out[:, k + 1] = xh
+    return u_out, x_out
+
+
+def _run_timed(tables: ControllerTables, cast: dict, y: NDArray, dt) -> tuple[NDArray, NDArray]:
+    """:func:`run_controller` for the timed law (:mod:`.tables`), as the C's input and update form it."""
+    R, K, p = y.shape
+    N, n, m = tables.N, tables.n, tables.m
+    if K > N:
+        raise ValueError(f"{K} measurements but the controller ends after N={N} samples")
+    lim = cast.get("u_limit")
+    xh = np.tile(cast["dxhat0"], (R, 1))
+    dup = np.zeros((R, m), dtype=dt)
+    u_out = np.empty((R, K, m), dtype=dt)
+    x_out = np.empty((R, K + 1, n), dtype=dt)
+    x_out[:, 0] = xh
+    for k in range(K):
+        u0 = cast["u0"][k]
+        dy = y[:, k] - cast["y0"][k]
+        xu = xh
+        if tables.current:
+            xu = _rowsum(cast["K"][k], dy - _rowsum(cast["C"][k], xh)) + xh
+        u = u0 - (_rowsum(cast["L"][k], xu) + _rowsum(cast["Lu"][k], dup))
+        if lim is not None:
+            u = np.where(u > lim, lim, np.where(u < -lim, -lim, u))
+        u_out[:, k] = u
+        du = u - u0
+        xh = ((_rowsum(cast["Phi_minus_HC"][k], xh) + _rowsum(cast["Gamma1"][k], dup))
+              + _rowsum(cast["Gamma2"][k], du)) + _rowsum(cast["H"][k], dy)
+        dup = du
         x_out[:, k + 1] = xh
     return u_out, x_out
 

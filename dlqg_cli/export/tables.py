@@ -21,6 +21,16 @@ the update recomputes the unsaturated input (``m n``) and applies
 (The exported name says what the matrix is: ``A`` is the plant's Jacobian in
 the linearize artifact.)
 
+A design for a computation delay or the current estimator (``design.delay``,
+``design.estimator``, docs/mathematics.md 5.8) runs the augmented law instead,
+in two calls per sample: at ``t_k`` with ``y_k``, then after the input is written::
+
+    dy_k        = y_k - y0_k
+    xu_k        = xhat_k + K_k (dy_k - C_k xhat_k)      (current; predictor: xu_k = xhat_k)
+    u_k         = sat(u0_k - (L_k xu_k + Lu_k du_{k-1}))   written at t_k + delay;  du_{-1} = 0
+    du_k        = u_k - u0_k
+    xhat_{k+1}  = (Phi_k - H_k C_k) xhat_k + Gamma1_k du_{k-1} + Gamma2_k du_k + H_k dy_k
+
 After ``k = N`` a design made with ``design.hold = true`` continues with the
 stationary law about ``x_final`` (the ``hold/`` group of the artifact, see
 :mod:`dlqg_cli.hold`): the same update with constant matrices and the
@@ -59,7 +69,7 @@ REQUIRED = ("t_samples", "u_nominal", "x_nominal", "y_nominal", "Phi", "Gamma", 
 
 #: Arrays indexed by time along their first axis in :meth:`ControllerTables.arrays`.
 TIME_FIRST = ("t_samples", "u_nominal", "y_nominal", "x_nominal", "Phi", "Gamma", "C", "L", "H", "Phi_minus_HC",
-              "F")
+              "F", "Lu", "Gamma1", "Gamma2", "K")
 
 #: The names, units and their keys in :attr:`ControllerTables.names` (and in the .mat and JSON files).
 LABELS = ("state_names", "input_names", "output_names", "state_units", "input_units", "output_units")
@@ -163,6 +173,12 @@ class ControllerTables:
     sha256 : str
         Of the design artifact.
     method : str
+    estimator : {"predictor", "current"}
+    delay : float
+        Computation delay, s: ``u_k`` is written at ``t_k + delay``.
+    Lu, Gamma1, Gamma2, K : ndarray or None
+        The timed law's (module docstring): shapes (N, m, m), (N, n, m), (N, n, m), (N, n, p);
+        ``None`` for the paper's predictor without delay (``K`` also for a timed predictor).
     """
 
     t_samples: NDArray
@@ -184,6 +200,21 @@ class ControllerTables:
     source: Path
     sha256: str
     method: str
+    estimator: str = "predictor"
+    delay: float = 0.0
+    Lu: NDArray | None = None
+    Gamma1: NDArray | None = None
+    Gamma2: NDArray | None = None
+    K: NDArray | None = None
+
+    @property
+    def timed(self) -> bool:
+        """A computation delay or the current estimator: the two-call law of the module docstring."""
+        return self.Lu is not None
+
+    @property
+    def current(self) -> bool:
+        return self.estimator == "current"
 
     @property
     def N(self) -> int:
@@ -210,6 +241,8 @@ class ControllerTables:
     def multiply_adds(self) -> int:
         """Multiply-adds per sample, input and update together (see the module docstring)."""
         n, m, p = self.n, self.m, self.p
+        if self.timed:  # input (the filter, L, Lu) and update (Phi - H C, Gamma1, Gamma2, H)
+            return (2 * n * p if self.current else 0) + m * n + m * m + n * (n + 2 * m + p)
         if self.saturated:
             return n * (n + m + p) + 2 * m * n
         return n * (n + p) + m * n
@@ -218,6 +251,13 @@ class ControllerTables:
         """The tables the C code stores, by their suffix (``NAME_<key>``)."""
         tabs: dict[str, NDArray] = {"u0": self.u_nominal, "y0": self.y_nominal, "L": self.L, "H": self.H,
                                     "dxhat0": self.dxhat0}
+        if self.timed:
+            tabs |= {"Lu": self.Lu, "Phi_minus_HC": self.A, "Gamma1": self.Gamma1, "Gamma2": self.Gamma2}
+            if self.current:
+                tabs |= {"K": self.K, "C": self.C}
+            if self.saturated:
+                tabs["u_limit"] = self.u_limit
+            return tabs
         if self.saturated:
             tabs |= {"Phi_minus_HC": self.A, "Gamma": self.Gamma, "u_limit": self.u_limit}
         else:
@@ -243,6 +283,10 @@ class ControllerTables:
         }
         if self.u_limit is not None:
             out["u_limit"] = self.u_limit
+        if self.timed:
+            out |= {"Lu": self.Lu, "Gamma1": self.Gamma1, "Gamma2": self.Gamma2, "delay": np.array(self.delay)}
+            if self.current:
+                out["K"] = self.K
         if self.hold is not None:
             for name in ("x_eq", "u_eq", "y_eq", "Phi", "Gamma", "C", "L", "H", "F", "estimate_shift"):
                 out[f"hold_{name}"] = getattr(self.hold, name)
@@ -322,12 +366,36 @@ def controller_tables(art: Artifact) -> ControllerTables:
     A = np.stack([d["Phi"][k] - d["H"][k] @ d["C"][k] for k in range(N)])
     F = np.stack([A[k] - d["Gamma"][k] @ d["L"][k] for k in range(N)])
     names = {k: list(art.attrs[k]) for k in LABELS if k in art.attrs}
+    timing = _timing(art, N, n, m, p)
+    if timing and "hold/L" in art:
+        raise ArtifactError(art.path, "a hold law with a computation delay or the current estimator: the hold "
+                                      "law is the predictor without delay")
     return ControllerTables(
         t_samples=frozen(t), sample_time=float((t[-1] - t[0]) / N),
         **{k: frozen(d[k]) for k in shapes}, A=frozen(A), F=frozen(F),
         u_limit=_u_limit(art, m), hold=_hold(art, n, m, p), names=names, source=art.path, sha256=art.sha256,
-        method=str(art.attrs.get("method", "")),
+        method=str(art.attrs.get("method", "")), **timing,
     )
+
+
+def _timing(art: Artifact, N: int, n: int, m: int, p: int) -> dict:
+    """The timed law's tables of a delayed or current-estimator design (empty for the paper's predictor)."""
+    if "estimator" not in art.attrs:
+        return {}
+    estimator, delay = str(art.attrs["estimator"]), float(art.attrs.get("delay", 0.0))
+    if estimator not in ("predictor", "current"):
+        raise ArtifactError(art.path, f"attribute 'estimator' is {estimator!r}, expected 'predictor' or 'current'")
+    need = {"Lu": (N, m, m), "Gamma1": (N, n, m), "Gamma2": (N, n, m)} | ({"K": (N, n, p)} if estimator == "current"
+                                                                          else {})
+    out: dict = {"estimator": estimator, "delay": delay}
+    for k, shape in need.items():
+        if k not in art:
+            raise ArtifactError(art.path, f"a {estimator} design with delay {delay:g} s needs dataset {k!r}")
+        a = np.asarray(art[k], dtype=float)
+        if a.shape != shape or not np.all(np.isfinite(a)):
+            raise ArtifactError(art.path, f"{k} has shape {a.shape}, expected {shape} with finite entries")
+        out[k] = frozen(a)
+    return out
 
 
 def read_controller(path: str | Path) -> ControllerTables:
@@ -340,6 +408,8 @@ def readme_text(tables: ControllerTables, layout: str) -> str:
 
     ``layout`` is ``"matlab"`` (time last, 1-based) or ``"time-first"`` (0-based).
     """
+    if tables.timed:
+        return _timed_readme(tables, layout)
     sat = tables.saturated
     if layout == "matlab":
         ix, xh0 = (lambda a, dims: f"{a}({dims}k)"), "xhat = dxhat0"
@@ -381,4 +451,45 @@ def readme_text(tables: ControllerTables, layout: str) -> str:
                   "hold_x_eq (the estimated state carries over; zero when the nominal reaches x_final)."]
     else:
         lines += ["After the N samples the compensator ends (no hold law: design.hold = false)."]
+    return "\n".join(lines)
+
+
+def _timed_readme(tables: ControllerTables, layout: str) -> str:
+    """:func:`readme_text` of the timed law (module docstring)."""
+    if layout == "matlab":
+        ix = lambda a, dims: f"{a}({dims}k)"  # noqa: E731
+        loop = "for k = 1:N  (MATLAB index k is sample k-1 at time t_samples(k))"
+        idx = "Time is the LAST index: L(:,:,k) is the gain of sample k-1; u_nominal(:,k), y_nominal(:,k)."
+    else:
+        ix = lambda a, dims: f"{a}[k]"  # noqa: E731
+        loop = "for k = 0 .. N-1  (sample k at time t_samples[k])"
+        idx = "Time is the FIRST index: L[k] is the m x n gain of sample k; u_nominal[k], y_nominal[k]."
+    u0, y0 = ix("u_nominal", ":,"), ix("y_nominal", ":,")
+    L, Lu, H, A, G1, G2, K, C = (ix(a, ":,:,") for a in ("L", "Lu", "H", "Phi_minus_HC", "Gamma1", "Gamma2", "K",
+                                                          "C"))
+    lines = [
+        f"Digital LQG compensator exported by dlqg {__version__} from {tables.source.name} "
+        f"(method {tables.method or '?'}, {tables.estimator} estimator, computation delay {tables.delay!r} s): "
+        f"N = {tables.N} samples of T = {tables.sample_time!r} s, n = {tables.n} states, m = {tables.m} inputs, "
+        f"p = {tables.p} outputs.",
+        idx,
+        "xhat is the predicted deviation dxhat_k of the state from its nominal x0(t_k); du_prev the deviation of "
+        "the input written at the previous sample.",
+        "state_names, state_units, input_names, ... (where the design has them): one entry per state, input "
+        "or output, in the order of the rows; an empty unit is none.",
+        f"Start: xhat = dxhat0, du_prev = 0 (the plant holds u_nominal of sample 0 until its first input).  {loop}:",
+        "  y    = the measurement at t_k;   dy = y - " + y0,
+        (f"  xu   = xhat + {K} * (dy - {C} * xhat);   the current estimate, with y_k" if tables.current else
+         "  xu   = xhat;   the predictor: u_k does not use y_k"),
+        f"  u    = {u0} - ({L} * xu + {Lu} * du_prev);",
+    ]
+    if tables.saturated:
+        lines += ["  u    = min(max(u, -u_limit), u_limit);   saturation as configured (simulation.u_limit)"]
+    lines += [
+        f"  write u at t_k + delay ({tables.delay!r} s after the sample) and hold it until the next is written",
+        f"  du   = u - {u0};",
+        f"  xhat = {A} * xhat + {G1} * du_prev + {G2} * du + {H} * dy;   du_prev = du;   before t_k+1",
+        "Phi_minus_HC = Phi - H C; Gamma1 + Gamma2 = Gamma (the input held on [t_k, t_k + delay) and on the "
+        "rest of the interval). After the N samples the compensator ends.",
+    ]
     return "\n".join(lines)
