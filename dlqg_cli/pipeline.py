@@ -320,7 +320,9 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
     N = t.size - 1
     from .budget import check_budget, estimate_linearize
 
-    check_budget(estimate_linearize(N, cfg.linearize.substeps, cfg.n, cfg.m, cfg.p), cfg.budget)
+    # a delay doubles the Jacobian grid (two parts per interval)
+    check_budget(estimate_linearize(N * (2 if cfg.design.delay else 1), cfg.linearize.substeps, cfg.n, cfg.m, cfg.p),
+                 cfg.budget)
     if u.shape != (N, cfg.m) or xn.shape != (N * s + 1, cfg.n):
         raise ArtifactError(traj.path, f"inconsistent shapes: t_samples {t.shape}, u_nominal {u.shape}, "
                                        f"x_nodes {xn.shape} with substeps={s}")
@@ -379,7 +381,7 @@ def design_file(
     s_grid = (t_grid.shape[1] - 1) // 2  # the Jacobian grid's (linearize.substeps)
     from .budget import check_budget, estimate_design
 
-    check_budget(estimate_design(lin["t_samples"].size - 1, s_grid, cfg.n, cfg.m, cfg.p), cfg.budget)
+    check_budget(estimate_design(t_grid.shape[0], s_grid, cfg.n, cfg.m, cfg.p), cfg.budget)  # (2N rows: a delay)
     dx0_mean = np.asarray(noise.x0_mean) - lin["x_nominal"][0]
     # white-noise intensity; a held draw is held over the simulation's RK4 step T/s (not the Jacobian grid's)
     Xi = design_intensity(noise.Xi, noise.Xi_convention, lin["t_samples"], s)

@@ -49,7 +49,8 @@ def design_command(
     cfg = load_config(config, set_ or ())
     path, d = design_file(cfg, linear, output, method=method.value if method else None,
                           command=command_line(ctx))
-    stderr_console().print(f"design {d.method}: expected cost {d.expected_cost:.6g}")
+    timing = "" if d.timing is None else f" ({d.estimator} estimator, delay {d.delay * 1e3:.4g} ms)"
+    stderr_console().print(f"design {d.method}{timing}: expected cost {d.expected_cost:.6g}")
     warn(d.accuracy_warning(cfg.design.rtol))
     for line in d.analysis.messages():
         warn(f"design: {line}")

@@ -366,7 +366,9 @@ def controller_tables(art: Artifact) -> ControllerTables:
     A = np.stack([d["Phi"][k] - d["H"][k] @ d["C"][k] for k in range(N)])
     F = np.stack([A[k] - d["Gamma"][k] @ d["L"][k] for k in range(N)])
     names = {k: list(art.attrs[k]) for k in LABELS if k in art.attrs}
-    timing = _timing(art, N, n, m, p)
+    from .timing import timing_tables
+
+    timing = timing_tables(art, N, n, m, p)
     if timing and "hold/L" in art:
         raise ArtifactError(art.path, "a hold law with a computation delay or the current estimator: the hold "
                                       "law is the predictor without delay")
@@ -376,26 +378,6 @@ def controller_tables(art: Artifact) -> ControllerTables:
         u_limit=_u_limit(art, m), hold=_hold(art, n, m, p), names=names, source=art.path, sha256=art.sha256,
         method=str(art.attrs.get("method", "")), **timing,
     )
-
-
-def _timing(art: Artifact, N: int, n: int, m: int, p: int) -> dict:
-    """The timed law's tables of a delayed or current-estimator design (empty for the paper's predictor)."""
-    if "estimator" not in art.attrs:
-        return {}
-    estimator, delay = str(art.attrs["estimator"]), float(art.attrs.get("delay", 0.0))
-    if estimator not in ("predictor", "current"):
-        raise ArtifactError(art.path, f"attribute 'estimator' is {estimator!r}, expected 'predictor' or 'current'")
-    need = {"Lu": (N, m, m), "Gamma1": (N, n, m), "Gamma2": (N, n, m)} | ({"K": (N, n, p)} if estimator == "current"
-                                                                          else {})
-    out: dict = {"estimator": estimator, "delay": delay}
-    for k, shape in need.items():
-        if k not in art:
-            raise ArtifactError(art.path, f"a {estimator} design with delay {delay:g} s needs dataset {k!r}")
-        a = np.asarray(art[k], dtype=float)
-        if a.shape != shape or not np.all(np.isfinite(a)):
-            raise ArtifactError(art.path, f"{k} has shape {a.shape}, expected {shape} with finite entries")
-        out[k] = frozen(a)
-    return out
 
 
 def read_controller(path: str | Path) -> ControllerTables:
@@ -409,7 +391,9 @@ def readme_text(tables: ControllerTables, layout: str) -> str:
     ``layout`` is ``"matlab"`` (time last, 1-based) or ``"time-first"`` (0-based).
     """
     if tables.timed:
-        return _timed_readme(tables, layout)
+        from .timing import timed_readme
+
+        return timed_readme(tables, layout)
     sat = tables.saturated
     if layout == "matlab":
         ix, xh0 = (lambda a, dims: f"{a}({dims}k)"), "xhat = dxhat0"
@@ -453,43 +437,3 @@ def readme_text(tables: ControllerTables, layout: str) -> str:
         lines += ["After the N samples the compensator ends (no hold law: design.hold = false)."]
     return "\n".join(lines)
 
-
-def _timed_readme(tables: ControllerTables, layout: str) -> str:
-    """:func:`readme_text` of the timed law (module docstring)."""
-    if layout == "matlab":
-        ix = lambda a, dims: f"{a}({dims}k)"  # noqa: E731
-        loop = "for k = 1:N  (MATLAB index k is sample k-1 at time t_samples(k))"
-        idx = "Time is the LAST index: L(:,:,k) is the gain of sample k-1; u_nominal(:,k), y_nominal(:,k)."
-    else:
-        ix = lambda a, dims: f"{a}[k]"  # noqa: E731
-        loop = "for k = 0 .. N-1  (sample k at time t_samples[k])"
-        idx = "Time is the FIRST index: L[k] is the m x n gain of sample k; u_nominal[k], y_nominal[k]."
-    u0, y0 = ix("u_nominal", ":,"), ix("y_nominal", ":,")
-    L, Lu, H, A, G1, G2, K, C = (ix(a, ":,:,") for a in ("L", "Lu", "H", "Phi_minus_HC", "Gamma1", "Gamma2", "K",
-                                                          "C"))
-    lines = [
-        f"Digital LQG compensator exported by dlqg {__version__} from {tables.source.name} "
-        f"(method {tables.method or '?'}, {tables.estimator} estimator, computation delay {tables.delay!r} s): "
-        f"N = {tables.N} samples of T = {tables.sample_time!r} s, n = {tables.n} states, m = {tables.m} inputs, "
-        f"p = {tables.p} outputs.",
-        idx,
-        "xhat is the predicted deviation dxhat_k of the state from its nominal x0(t_k); du_prev the deviation of "
-        "the input written at the previous sample.",
-        "state_names, state_units, input_names, ... (where the design has them): one entry per state, input "
-        "or output, in the order of the rows; an empty unit is none.",
-        f"Start: xhat = dxhat0, du_prev = 0 (the plant holds u_nominal of sample 0 until its first input).  {loop}:",
-        "  y    = the measurement at t_k;   dy = y - " + y0,
-        (f"  xu   = xhat + {K} * (dy - {C} * xhat);   the current estimate, with y_k" if tables.current else
-         "  xu   = xhat;   the predictor: u_k does not use y_k"),
-        f"  u    = {u0} - ({L} * xu + {Lu} * du_prev);",
-    ]
-    if tables.saturated:
-        lines += ["  u    = min(max(u, -u_limit), u_limit);   saturation as configured (simulation.u_limit)"]
-    lines += [
-        f"  write u at t_k + delay ({tables.delay!r} s after the sample) and hold it until the next is written",
-        f"  du   = u - {u0};",
-        f"  xhat = {A} * xhat + {G1} * du_prev + {G2} * du + {H} * dy;   du_prev = du;   before t_k+1",
-        "Phi_minus_HC = Phi - H C; Gamma1 + Gamma2 = Gamma (the input held on [t_k, t_k + delay) and on the "
-        "rest of the interval). After the N samples the compensator ends.",
-    ]
-    return "\n".join(lines)
