@@ -176,3 +176,28 @@ def test_timed_export_formats_state_the_law_and_refuse_calls_out_of_turn(tmp_pat
     assert rc == 0 and host.input(s, [0.01])[0] == -5 and s.k == 0
     assert host.input(host.state(), [float("nan")])[0] == -4  # ERR_MEASUREMENT
     assert host.update(s) == 0 and s.k == 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("estimator", ["predictor", "current"])
+def test_the_arm_at_a_ten_thousandth_of_the_noise_meets_the_prediction(tmp_path, config_path, estimator):
+    """`dlqg run` of the IBM arm with tau = 20 ms, the noise scaled by 1e-4 (where its linearization holds).
+
+    At the paper's noise the arm costs more than the linear prediction (its nonlinearity, with or
+    without delay); scaled down, the Monte-Carlo mean must meet it: |z| <= 3 at 2000 runs (the RK4
+    scheme's bias, 8e-6 relative, is far below a standard error). The report of the delayed nominal
+    (which is not the planned trajectory) must accept the trajectory it was planned from.
+    """
+    import h5py
+    from typer.testing import CliRunner
+
+    from dlqg_cli.cli import app
+
+    sets = ["design.delay=0.02", f"design.estimator={estimator}", "noise.Sigma0=[1e-6,1e-6,9e-6,9e-6]",
+            "noise.Xi=[2.35e-5,5.63e-5,3.2e-4,3.43e-3]", "noise.Theta=[1e-8,1e-8]"]
+    args = ["run", str(config_path("ibm7535_angles")), "-o", str(tmp_path / "out"), "--runs", "2000"]
+    result = CliRunner().invoke(app, args + [a for s in sets for a in ("--set", s)])
+    assert result.exit_code == 0, result.output
+    with h5py.File(tmp_path / "out" / "simulation.h5") as f:
+        assert abs(f.attrs["z_score"]) <= 3.0, f.attrs["z_score"]
+    assert "input written 20 ms after each sample" in (tmp_path / "out" / "summary.md").read_text()

@@ -85,8 +85,12 @@ def check_same_run(inputs: ReportInputs) -> None:
     if inputs.open is not None and inputs.open.attrs.get("input_sha256") != c.attrs.get("input_sha256"):
         raise ArtifactError(inputs.open.path, f"was simulated with another design than {c.path}")
     if inputs.trajectory is not None:
-        same = inputs.trajectory["x_nodes"].shape == c["x_nodes"].shape and \
-            np.array_equal(inputs.trajectory["x_nodes"], c["x_nodes"])
+        tr = inputs.trajectory
+        if c.attrs.get("delay"):  # the nominal is the plan's response to the delayed input: the plan must agree
+            same = all(tr[k].shape == c[k].shape and np.array_equal(tr[k], c[k]) for k in ("t_samples", "u_nominal")) \
+                and np.array_equal(tr["x_nodes"][0], c["x_nodes"][0])
+        else:
+            same = tr["x_nodes"].shape == c["x_nodes"].shape and np.array_equal(tr["x_nodes"], c["x_nodes"])
         if not same:
             raise ArtifactError(inputs.trajectory.path, f"is not the trajectory {c.path} was simulated about")
 
