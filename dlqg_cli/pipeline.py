@@ -496,8 +496,15 @@ def analyze_file(cfg: Config, linear: str | Path) -> Any:
     cost = cfg.cost
     t_grid = lin["t_grid"]
     n = cfg.n
-    ii = interval_integrals(lin["t_samples"], t_grid, lin["A"], lin["B"], np.zeros((n, n)), cost.R0,
-                            np.zeros((n, n)), (t_grid.shape[1] - 1) // 2)
+    tau = float(lin.attrs.get("delay", 0.0))
+    if tau:  # the switching grid's two parts per interval, composed (as the design's integrals are)
+        from .design import timing_integrals
+
+        ii = timing_integrals(lin["t_samples"], tau, t_grid, lin["A"], lin["B"], np.zeros((n, n)), cost.R0,
+                              np.zeros((n, n)), (t_grid.shape[1] - 1) // 2).whole()
+    else:
+        ii = interval_integrals(lin["t_samples"], t_grid, lin["A"], lin["B"], np.zeros((n, n)), cost.R0,
+                                np.zeros((n, n)), (t_grid.shape[1] - 1) // 2)
     return structure_analysis(cfg, lin, ii)
 
 

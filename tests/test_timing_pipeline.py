@@ -242,3 +242,21 @@ def test_sweep_over_delay_and_estimator(tmp_path, config_path):
     # each point's own design: the prediction changes with the delay and the estimator
     predicted = {float(r.split("|")[6]) for r in rows}
     assert len(predicted) == 6
+
+
+@pytest.mark.slow
+def test_continuous_gramians_from_the_switching_grid_equal_the_intervals(tmp_path):
+    """An LTI plant's continuous Gramians over [t_k, t_k+1] do not depend on where the grid splits it.
+
+    Two routes: Van Loan on each interval, and on its two parts composed (analysis._split_increments).
+    """
+    from dlqg_cli.pipeline import analyze_file
+
+    lin0, _ = _stages(tmp_path, _cfg(), "0")
+    lin1, _ = _stages(tmp_path, _cfg(delay=0.1), "1")
+    a0, a1 = analyze_file(_cfg(), lin0), analyze_file(_cfg(delay=0.1), lin1)
+    for kind in ("reachability", "reconstructibility"):
+        w0, w1 = getattr(a0, kind), getattr(a1, kind)
+        # exact exponentials on both sides, composed exactly: round-off only
+        np.testing.assert_allclose(w1.continuous, w0.continuous, rtol=1e-10, atol=1e-14)
+        np.testing.assert_allclose(w1.sigma_continuous, w0.sigma_continuous, rtol=1e-9)
