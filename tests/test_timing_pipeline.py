@@ -260,3 +260,19 @@ def test_continuous_gramians_from_the_switching_grid_equal_the_intervals(tmp_pat
         # exact exponentials on both sides, composed exactly: round-off only
         np.testing.assert_allclose(w1.continuous, w0.continuous, rtol=1e-10, atol=1e-14)
         np.testing.assert_allclose(w1.sigma_continuous, w0.sigma_continuous, rtol=1e-9)
+
+
+@pytest.mark.parametrize("sets, words", [
+    (["design.delay=0.4"], "design.delay (from --set): 0.4 s is not below the sample time 0.4 s"),
+    (["design.delay=0.1", "design.method=emulated"], "'emulated' has no form for design.delay = 0.1 s"),
+])
+def test_cli_bad_timing_is_exit_2_on_one_line(config_path, sets, words):
+    from typer.testing import CliRunner
+
+    from dlqg_cli.cli import app
+
+    args = ["config", str(config_path("lti_oscillator"))] + [a for s in sets for a in ("--set", s)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0] and "Traceback" not in result.output
