@@ -138,6 +138,11 @@ def test_exported_c_replays_dlqg_simulate(tmp_path, config_path, estimator, extr
     np.testing.assert_allclose(u_c, ref.u, rtol=0, atol=1e-12 * scale)
     u_py, _ = run_controller(t, ref.y)
     np.testing.assert_array_equal(u_py, u_c)  # IEEE double, no contraction: the same bits
+    res_f = export_controller(ctrl, "c", tmp_path / "f", name="late", precision="float")
+    host_f = HostController(tmp_path / "f", "late", "float", t.n, t.m, t.p, timed=True)
+    u_f, _ = host_f.replay(ref.y)
+    np.testing.assert_array_equal(u_f, run_controller(t, ref.y, np.float32)[0].astype(float))  # IEEE single
+    assert 0 < res_f.float_deviation["max_rel"] < 1e-5  # float's 6e-8 unit round-off, grown over 20 samples
 
 
 @pytest.mark.slow  # compiles C

@@ -56,6 +56,8 @@ def nominal_measurements(art: Artifact, tables: ControllerTables, runs: int = NO
     Th = np.asarray(noise["Theta"], dtype=float)
     Th = Th if Th.ndim == 3 else np.broadcast_to(Th, (N, p, p))
     Sigma0 = np.asarray(noise["Sigma0"], dtype=float)
+    if tables.timed:
+        return _timed_measurements(tables, Wk, Th, Sigma0, runs, seed)
     K = N
     stages = [(tables.Phi[k], tables.Gamma[k], tables.C[k], Wk[k], Th[k], tables.u_nominal[k],
                tables.L[k], tables.A[k], tables.H[k]) for k in range(N)]
@@ -80,4 +82,30 @@ def nominal_measurements(art: Artifact, tables: ControllerTables, runs: int = NO
         dx = _rowsum(Phi, dx) + _rowsum(G, du) + rng.standard_normal((runs, n)) @ _factor(W).T
         if k == N - 1 and tables.hold is not None:  # deviations from x_eq after t_N
             xh, dx = xh + tables.hold.estimate_shift, dx + tables.hold.estimate_shift
+    return y
+
+
+def _timed_measurements(tables: ControllerTables, Wk: NDArray, Th: NDArray, Sigma0: NDArray, runs: int,
+                        seed: int) -> NDArray:
+    """:func:`nominal_measurements` of a timed law (docs/mathematics.md 5.8): u_k from y_k (current), du_k-1 held."""
+    N, n, m, p = tables.N, tables.n, tables.m, tables.p
+    rng = np.random.Generator(np.random.PCG64(seed))
+    dx = tables.dxhat0 + rng.standard_normal((runs, n)) @ _factor(Sigma0).T
+    xh = np.tile(tables.dxhat0, (runs, 1))
+    dup = np.zeros((runs, m))
+    lim = tables.u_limit
+    y = np.empty((runs, N, p))
+    for k in range(N):
+        dy = _rowsum(tables.C[k], dx) + rng.standard_normal((runs, p)) @ _factor(Th[k]).T
+        y[:, k] = tables.y_nominal[k] + dy
+        xu = xh + _rowsum(tables.K[k], dy - _rowsum(tables.C[k], xh)) if tables.current else xh
+        du = -(_rowsum(tables.L[k], xu) + _rowsum(tables.Lu[k], dup))
+        if lim is not None:
+            u0 = tables.u_nominal[k]
+            du = np.clip(u0 + du, -lim, lim) - u0
+        xh = _rowsum(tables.A[k], xh) + _rowsum(tables.Gamma1[k], dup) + _rowsum(tables.Gamma2[k], du) \
+            + _rowsum(tables.H[k], dy)
+        dx = (_rowsum(tables.Phi[k], dx) + _rowsum(tables.Gamma1[k], dup) + _rowsum(tables.Gamma2[k], du)
+              + rng.standard_normal((runs, n)) @ _factor(Wk[k]).T)
+        dup = du
     return y
