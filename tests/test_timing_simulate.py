@@ -40,10 +40,13 @@ def _two_link_case(estimator: str, tau: float):
     return model, comp, Uncertainty(np.zeros(4), Sigma0, Xi, Theta), (Q0, R0, F0)
 
 
-@pytest.mark.parametrize("estimator, tau, q", [("current", 0.0, 1), ("predictor", 0.02, 1), ("current", 0.0137, 1),
-                                               ("current", 0.0137, 3)])
-def test_the_engines_agree_run_by_run(estimator, tau, q):
+@pytest.mark.parametrize("estimator, tau, q, held", [("current", 0.0, 1, False), ("predictor", 0.02, 1, False),
+                                                     ("current", 0.0137, 1, False), ("current", 0.0137, 3, False),
+                                                     ("predictor", 0.0137, 2, True)])
+def test_the_engines_agree_run_by_run(estimator, tau, q, held):
     model, comp, unc, W = _two_link_case(estimator, tau)
+    if held:  # a draw held over each design step, the same on both parts of the split step
+        unc = Uncertainty(unc.x0_mean, unc.Sigma0, 0.1 * unc.Xi, unc.Theta, "held_step_variance")
     kw = {"runs": 130, "seed": 4, "store_runs": 70, "u_limit": [25.0, 9.0], "noise_substeps": q}
     a = simulate(model, comp, unc, *W, engine="numpy", **kw)
     b = simulate(model, comp, unc, *W, engine="compiled", **kw)
