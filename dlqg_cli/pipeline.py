@@ -348,11 +348,19 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
     N = t.size - 1
     from .budget import check_budget, estimate_linearize
 
-    check_budget(estimate_linearize(N, cfg.linearize.substeps, cfg.n, cfg.m, cfg.p), cfg.budget)
+    # a delay doubles the Jacobian grid (two parts per interval)
+    check_budget(estimate_linearize(N * (2 if cfg.design.delay else 1), cfg.linearize.substeps, cfg.n, cfg.m, cfg.p),
+                 cfg.budget)
     if u.shape != (N, cfg.m) or xn.shape != (N * s + 1, cfg.n):
         raise ArtifactError(traj.path, f"inconsistent shapes: t_samples {t.shape}, u_nominal {u.shape}, "
                                        f"x_nodes {xn.shape} with substeps={s}")
-    lin = linearize(model, t, u, xn, s, cfg.linearize.substeps)
+    from .config import check_delay
+
+    tau = cfg.design.delay
+    check_delay(tau, t, cfg.design.method)  # a time-optimal T is known only now
+    lin = linearize(model, t, u, xn, s, cfg.linearize.substeps, delay=tau)
+    if lin.x_nodes is not None:  # the response to the delayed input (docs/mathematics.md 5.8)
+        xn = lin.x_nodes
     su, iu, ou = model.state_units, model.input_units, model.output_units
     data = {
         "t_samples": t, "t_nodes": traj["t_nodes"] if "t_nodes" in traj else None,
@@ -368,7 +376,7 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
         output, "linearize", {k: v for k, v in data.items() if v is not None},
         attrs=_names(model) | {"substeps": s, "jacobian_substeps": lin.substeps, "nominal_change": lin.nominal_change,
                                "sample_times_equidistant": bool(np.allclose(np.diff(t), np.diff(t)[0]))}
-        | provenance_attrs(cfg),
+        | ({"delay": tau} if tau else {}) | provenance_attrs(cfg),
         units=units, config_toml=cfg.to_toml(), inputs=[traj], command=command,
         dims=(cfg.n, cfg.m, cfg.p),
     )
@@ -401,12 +409,20 @@ def design_file(
     s_grid = (t_grid.shape[1] - 1) // 2  # the Jacobian grid's (linearize.substeps)
     from .budget import check_budget, estimate_design
 
-    check_budget(estimate_design(lin["t_samples"].size - 1, s_grid, cfg.n, cfg.m, cfg.p), cfg.budget)
+    check_budget(estimate_design(t_grid.shape[0], s_grid, cfg.n, cfg.m, cfg.p), cfg.budget)  # (2N rows: a delay)
     dx0_mean = np.asarray(noise.x0_mean) - lin["x_nominal"][0]
     # white-noise intensity; a held draw is held over the simulation's RK4 step T/s (not the Jacobian grid's)
     Xi = design_intensity(noise.Xi, noise.Xi_convention, lin["t_samples"], s)
+    from .config import check_delay
+
+    estimator, tau = cfg.design.estimator, cfg.design.delay
+    check_delay(tau, lin["t_samples"], method)
+    lin_tau = float(lin.attrs.get("delay", 0.0))
+    if lin_tau != tau:  # the Jacobian grid and the nominal are the delay's
+        raise ArtifactError(lin.path, f"was linearized for design.delay = {lin_tau:g} s, but {cfg.source} has "
+                                      f"{tau:g} s: re-run `dlqg linearize` with it")
     d = design(lin["t_samples"], t_grid, lin["A"], lin["B"], lin["C"], cost.Q0, cost.R0, cost.F0,
-               Xi, noise.Sigma0, noise.Theta, dx0_mean, s_grid, method)
+               Xi, noise.Sigma0, noise.Theta, dx0_mean, s_grid, method, estimator=estimator, delay=tau)
     ii = d.integrals
     data = {
         "t_samples": lin["t_samples"], "u_nominal": lin["u_nominal"], "x_nominal": lin["x_nominal"],
@@ -417,6 +433,7 @@ def design_file(
     }
     if d.Lambda is not None:
         data["Lambda"] = d.Lambda
+    data |= d.timing_datasets()  # delay or current estimator only (docs/mathematics.md 5.8)
     if ii.error is not None:
         data["integral_error"] = ii.error
     if d.regulator_weights is not None:
@@ -456,6 +473,8 @@ def design_file(
               "H_uncertainty": unc.get("H"), "rtol": cfg.design.rtol, "accuracy_warning": warning or "",
               "analysis_window": an.reachability.window, "analysis_rtol": an.rtol,
               "analysis_warnings": an.messages()}
+    if d.timing is not None:
+        attrs |= {"estimator": estimator, "delay": tau}
     path = write_artifact(output, "design", data, attrs=attrs | provenance_attrs(cfg), units=units,
                           config_toml=cfg.to_toml(),
                           inputs=[lin], command=command, dims=(cfg.n, cfg.m, cfg.p),
@@ -505,8 +524,15 @@ def analyze_file(cfg: Config, linear: str | Path) -> Any:
     cost = cfg.cost
     t_grid = lin["t_grid"]
     n = cfg.n
-    ii = interval_integrals(lin["t_samples"], t_grid, lin["A"], lin["B"], np.zeros((n, n)), cost.R0,
-                            np.zeros((n, n)), (t_grid.shape[1] - 1) // 2)
+    tau = float(lin.attrs.get("delay", 0.0))
+    if tau:  # the switching grid's two parts per interval, composed (as the design's integrals are)
+        from .design import timing_integrals
+
+        ii = timing_integrals(lin["t_samples"], tau, t_grid, lin["A"], lin["B"], np.zeros((n, n)), cost.R0,
+                              np.zeros((n, n)), (t_grid.shape[1] - 1) // 2).whole()
+    else:
+        ii = interval_integrals(lin["t_samples"], t_grid, lin["A"], lin["B"], np.zeros((n, n)), cost.R0,
+                                np.zeros((n, n)), (t_grid.shape[1] - 1) // 2)
     return structure_analysis(cfg, lin, ii)
 
 
@@ -544,6 +570,17 @@ class SimulationProblem:
     cfg: Config | None = None  # the config the problem was made with: the one given, agreeing with ctrl
 
 
+def _timing_fields(ctrl: Artifact) -> dict[str, Any]:
+    """The :class:`~dlqg_cli.simulate.Compensator` fields of a delayed or current-estimator design."""
+    if "estimator" not in ctrl.attrs:
+        return {}
+    out = {"estimator": str(ctrl.attrs["estimator"]), "delay": float(ctrl.attrs["delay"])}
+    for name in ("Lu", "Gamma1", "Gamma2", "K"):
+        if name in ctrl:
+            out[name] = ctrl[name]
+    return out
+
+
 def simulation_problem(cfg: Config, controller: str | Path, *, runs: int | None = None, seed: int | None = None,
                        open_loop: bool = False, hold_time: float | None = None, controller_object: Any = None,
                        output: str | Path | None = None) -> SimulationProblem:
@@ -577,7 +614,8 @@ def simulation_problem(cfg: Config, controller: str | Path, *, runs: int | None 
                                    hold_samples=0 if hold is None else hold[1], hold_time=hold_time), cfg.budget)
     comp = Compensator(t_samples=ctrl["t_samples"], substeps=s, u_nominal=ctrl["u_nominal"],
                        x_nominal=ctrl["x_nodes"], y_nominal=ctrl["y_nominal"], Phi=ctrl["Phi"],
-                       Gamma=ctrl["Gamma"], C=ctrl["C"], L=ctrl["L"], H=ctrl["H"], dxhat0=ctrl["dxhat0"])
+                       Gamma=ctrl["Gamma"], C=ctrl["C"], L=ctrl["L"], H=ctrl["H"], dxhat0=ctrl["dxhat0"],
+                       **_timing_fields(ctrl))
     if hold is not None:
         from .hold import extend_compensator
 
@@ -662,6 +700,8 @@ def simulate_file(
         "plant_differs": bool(sim.plant), "noise_differs": noise_differs,
         "Xi_convention": noise.Xi_convention, "engine": res.engine, "diverged_runs": int(res.diverged_runs.size),
     }
+    if comp.timed:
+        attrs |= {"estimator": comp.estimator, "delay": comp.delay}
     if hold is not None:  # the horizon runs on past t_f: say where and for how long
         N = ctrl["t_samples"].size - 1
         attrs |= {"hold_samples": int(hold[1]), "hold_start": float(res.t_samples[N]),
