@@ -95,6 +95,10 @@ KEYS: dict[str, dict[str, Key]] = {
         "sample_time": _k("float+", None, "sample time T, s (time-optimal: least N with N T reachable)", units="s"),
         "final_time": _k("float+", None, "final time t_f, s (objective='quadratic'; or give segments and "
                                          "sample_time)", units="s"),
+        "sample_instants": _k("times", None, "aperiodic sampling instants [t_0, ..., t_N], s, strictly increasing "
+                              "from 0 (objective='quadratic'; gives segments = N and final_time = t_N)", units="s"),
+        "sample_fractions": _k("times", None, "aperiodic sampling instants as fractions [0, ..., 1] of the "
+                               "optimised t_f, strictly increasing (objective='time'; gives segments = N)"),
         "substeps": _k("int", 10, "RK4 steps per sampling interval of the trajectory and the simulated plant"),
         "x_min": _k("bound:n", None, "lower state bounds at every integration node (-inf: none)"),
         "x_max": _k("bound:n", None, "upper state bounds at every integration node (inf: none)"),
@@ -227,6 +231,8 @@ class TrajectoryConfig(_Section):
     segments: int | None
     sample_time: float | None
     final_time: float | None
+    sample_instants: NDArray | None
+    sample_fractions: NDArray | None
     substeps: int
     x_min: NDArray | None
     x_max: NDArray | None
@@ -466,6 +472,10 @@ def _convert(key: Key, value: Any, dotted: str, n: int, m: int, p: int) -> Any:
         if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
             raise ConfigError(f"expected a non-empty array of state names, got {describe(value)}", key=dotted)
         return tuple(value)
+    if kind == "times":
+        if not isinstance(value, list) or len(value) < 2:
+            raise ConfigError(f"expected an array of at least 2 instants, got {describe(value)}", key=dotted)
+        return as_vector(value, dotted, len(value))
     if kind == "table":
         if not isinstance(value, dict):
             raise ConfigError(f"expected a table, got {describe(value)}", key=dotted)
@@ -504,7 +514,51 @@ def _section(name: str, raw: Mapping[str, Any], n: int, m: int, p: int) -> dict[
     return out
 
 
+def _check_instants(t: dict[str, Any]) -> None:
+    """``sample_instants`` / ``sample_fractions``: one grid, increasing, ending right; fills ``segments``
+    (and ``final_time`` from the instants)."""
+    given = [k for k in ("sample_instants", "sample_fractions") if t[k] is not None]
+    if not given:
+        return
+    if len(given) == 2:
+        raise ConfigError("give sample_instants (fixed final time) or sample_fractions (time-optimal), not both",
+                          key="trajectory.sample_fractions")
+    key = given[0]
+    dotted = f"trajectory.{key}"
+    want = "quadratic" if key == "sample_instants" else "time"
+    if t["objective"] != want:
+        other = "sample_fractions" if want == "quadratic" else "sample_instants"
+        raise ConfigError(f"only used by objective = {want!r} (objective = {t['objective']!r}"
+                          + (f" takes {other})" if t["objective"] != "hold" else " has no grid to change)"),
+                          key=dotted)
+    grid = t[key]
+    steps = np.diff(grid)
+    if not (steps > 0).all():
+        i = int(np.argmax(~(steps > 0)))
+        raise ConfigError(f"expected strictly increasing instants, entry {i + 1} ({grid[i + 1]!r}) is not above "
+                          f"entry {i} ({grid[i]!r})", key=dotted)
+    if grid[0] != 0.0:
+        raise ConfigError(f"expected the first instant to be t_0 = 0, got {grid[0]!r}", key=dotted)
+    if key == "sample_fractions" and grid[-1] != 1.0:
+        raise ConfigError(f"expected the last fraction to be 1 (t_f itself), got {grid[-1]!r}", key=dotted)
+    N = grid.size - 1
+    if t["segments"] is not None and t["segments"] != N:
+        raise ConfigError(f"segments = {t['segments']}, but {key} has {grid.size} instants (N = {N} intervals); "
+                          "drop segments or make them agree", key=dotted)
+    if t["sample_time"] is not None:
+        raise ConfigError(f"sample_time = {t['sample_time']!r} conflicts with {key} (one grid: drop sample_time)",
+                          key=dotted)
+    if key == "sample_instants":
+        tf = t["final_time"]
+        if tf is not None and abs(grid[-1] - tf) > 1e-12 * tf:
+            raise ConfigError(f"the last instant {grid[-1]!r} is not final_time = {tf!r} (drop final_time or make "
+                              "them agree)", key=dotted)
+        t["final_time"] = float(grid[-1])
+    t["segments"] = N
+
+
 def _check_trajectory(t: dict[str, Any]) -> None:
+    _check_instants(t)
     if t["objective"] == "time":
         if t["x_final"] is None:
             raise ConfigError("missing (required by objective = 'time')", key="trajectory.x_final")
@@ -593,7 +647,11 @@ def _check_timing(d: dict[str, Any], traj: dict[str, Any] | None) -> None:
                           key="design.delay")
     T = None
     if traj is not None:
-        if traj["sample_time"] is not None:
+        if traj["sample_instants"] is not None:
+            T = float(np.min(np.diff(traj["sample_instants"])))
+        elif traj["sample_fractions"] is not None:
+            T = None  # the fractions of t_f: checked against the instants by the design stage
+        elif traj["sample_time"] is not None:
             T = traj["sample_time"]
         elif traj["final_time"] is not None and traj["segments"] is not None:
             T = traj["final_time"] / traj["segments"]

@@ -262,6 +262,9 @@ def optimize_problem(cfg: Config):
     traj = cfg.require("trajectory", "optimize")
     names = {f.name for f in fields(OptimizeProblem)}
     values = {f.name: getattr(traj, f.name) for f in fields(traj) if f.name in names}
+    if traj.sample_instants is not None:  # fixed final time t_N: the instants as fractions of it
+        values["sample_fractions"] = np.asarray(traj.sample_instants) / traj.sample_instants[-1]
+        values["sample_fractions"][-1] = 1.0
     if traj.objective == "quadratic" and traj.final_time is None:
         # segments samples of sample_time: the optimiser wants the horizon and N
         values["final_time"], values["sample_time"] = traj.segments * traj.sample_time, None

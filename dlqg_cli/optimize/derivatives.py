@@ -36,16 +36,18 @@ class _RK4Derivatives:
             Ju = np.asarray(model.dfdu(st, Ub, self.t0)) if want_u else None
             return J, Ju, None
         _, B, L, n = st.shape
+        wc = self.step_weights(L)
         J = np.empty(st.shape + (n,))
         Ju = np.empty(st.shape + (self.m,)) if want_u else None
         ft = np.empty(st.shape) if want_u else None
         for b in range(B):
             hh = float(h[b])
             for l in range(L):
-                t = self._step_time(hh, l)
+                t = self._step_time(hh, l, wc)
+                hl = hh if wc is None else hh * wc[0][l]
                 u = Us[b, l]
                 for i, c in enumerate(_STAGE_C):
-                    ti = t + c * hh
+                    ti = t + c * hl
                     x = st[i, b, l]
                     J[i, b, l] = model.dfdx(x, u, ti)
                     if want_u:
@@ -58,7 +60,9 @@ class _RK4Derivatives:
     def _step_maps(self, st, ks, Us, h, want_u: bool):
         """Jacobians of every RK4 step: A (B,L,n,n) [, Bu (B,L,n,m), c (B,L,n) = d/dh]."""
         J, Ju, ft = self._stage_jacobians(st, Us, h, want_u)
-        h3 = h[:, None, None, None]
+        # aperiodic instants: step l is H_l = w_l h long and starts at t0 + C_l h (d/dh through both)
+        wc = self.step_weights(st.shape[2])
+        h3 = h[:, None, None, None] if wc is None else h[:, None, None, None] * wc[0][None, :, None, None]
         J1, J2, J3, J4 = J[0], J[1], J[2], J[3]
         K2 = J2 + (0.5 * h3) * (J2 @ J1)
         K3 = J3 + (0.5 * h3) * (J3 @ K2)
@@ -75,6 +79,10 @@ class _RK4Derivatives:
         # d(step)/dh: stage i is f(y + c_i h k_{i-1}) (at time t0 + (l + c_i) h)
         k1, k2, k3, k4 = ks[0], ks[1], ks[2], ks[3]
         h2 = h[:, None, None]
+        if wc is not None:
+            w2 = wc[0][None, :, None]
+            h2 = h2 * w2
+            k1, k2, k3, k4 = w2 * k1, w2 * k2, w2 * k3, w2 * k4  # dH/dh = w: the slopes' share scales by it
         if ft is None:
             d2 = _mv(J2, 0.5 * k1)
             d3 = _mv(J3, 0.5 * k2 + (0.5 * h2) * d2)
@@ -82,8 +90,11 @@ class _RK4Derivatives:
             dsum = 2.0 * (d2 + d3) + d4
         else:
             L = st.shape[2]
-            tau = np.arange(L)[None, :, None]
-            g = [ft[i] * (tau + c) for i, c in enumerate(_STAGE_C)]
+            if wc is None:
+                tau = np.arange(L)[None, :, None]
+                g = [ft[i] * (tau + c) for i, c in enumerate(_STAGE_C)]
+            else:  # stage i at t0 + (C_l + c_i w_l) h
+                g = [ft[i] * (wc[1] + c * wc[0])[None, :, None] for i, c in enumerate(_STAGE_C)]
             d1 = g[0]
             d2 = _mv(J2, 0.5 * k1 + (0.5 * h2) * d1) + g[1]
             d3 = _mv(J3, 0.5 * k2 + (0.5 * h2) * d2) + g[2]

@@ -103,9 +103,11 @@ def optimize(model: Any, problem: OptimizeProblem,
             t_f = float(P.final_time)
             objective = best.objective
     t0 = float(P.initial_time)
-    t_samples = t0 + t_f * (np.arange(N + 1) / N)
+    f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == N + 1 else np.arange(N + 1) / N
+    t_samples = t0 + t_f * f
     t_samples[-1] = t0 + t_f
     U = np.asarray(U, dtype=float)
+    energy = float(np.sum(U**2) * t_f / N) if ctx.fractions is None else float(np.sum(np.diff(t_samples) @ U**2))
     x_nodes = integrate_zoh(model.f, ctx.x0, U, t_samples, ctx.s)
     targeted = ctx.xf is not None and (P.objective == "time" or P.terminal_constraint)
     miss = np.abs(x_nodes[-1] - ctx.xf) if targeted else np.zeros(ctx.n)
@@ -132,7 +134,7 @@ def optimize(model: Any, problem: OptimizeProblem,
         objective=float(objective), final_time=float(t_f), sample_time=float(t_f / N), segments=N,
         converged=converged, iterations=int(sum(r.iterations for r in ctx.records) + ctx.iterations),
         max_terminal_error=err, solve_seconds=time.perf_counter() - t_start, starts=ctx.records,
-        message=msg, substeps=ctx.s, energy=float(np.sum(U**2) * t_f / N), bound_fraction=bound_fraction,
+        message=msg, substeps=ctx.s, energy=energy, bound_fraction=bound_fraction,
         info=info)
 
 

@@ -103,18 +103,33 @@ class _Engine(_RK4Derivatives):
         self.n = int(model.n)
         self.m = int(model.m)
         self.time_invariant = _probe_time_invariance(model)
+        #: Per-interval step weights by N (aperiodic instants): interval k of an N-interval member
+        #: takes RK4 steps of ``w_k h``; an N not listed is equidistant (every weight 1).
+        self.weights: dict[int, NDArray] = {}
         self.stats = {"sweeps": 0, "newton": 0, "sequential": 0, "evaluations": 0,
                       "jacobians": 0, "homotopy": 0}
 
     # -- RK4 steps ----------------------------------------------------------
+    def step_weights(self, L: int) -> tuple[NDArray, NDArray] | None:
+        """(w, C) of the L = N s steps: step l is ``w_l h`` long and starts at ``t0 + C_l h``; None if equidistant."""
+        w = self.weights.get(L // self.s)
+        if w is None:
+            return None
+        wl = np.repeat(np.asarray(w, dtype=float), self.s)
+        return wl, np.concatenate([[0.0], np.cumsum(wl)[:-1]])
+
     def _steps(self, Y: NDArray, Us: NDArray, h: NDArray):
         """One RK4 step from every node: Y (B,L,n), Us (B,L,m), h (B,)."""
         f = self.model.f
         t = self.t0
-        E, points, slopes = rk4_stages(f, Y, Us, h[:, None, None], t, t, t)
+        wc = self.step_weights(Us.shape[1])
+        H = h[:, None, None] if wc is None else h[:, None, None] * wc[0][None, :, None]
+        E, points, slopes = rk4_stages(f, Y, Us, H, t, t, t)
         return E, np.stack(points), np.stack(slopes)
 
-    def _step_time(self, h: float, l: int) -> float:
+    def _step_time(self, h: float, l: int, wc: tuple[NDArray, NDArray] | None = None) -> float:
+        if wc is not None:
+            return self.t0 + wc[1][l] * h
         k, j = divmod(l, self.s)
         return self.t0 + k * (self.s * h) + j * h
 
@@ -127,6 +142,8 @@ class _Engine(_RK4Derivatives):
         st = np.empty((4, B, L, n))
         ks = np.empty((4, B, L, n))
         Y[:, 0] = self.x0
+        wc = self.step_weights(L)
+        wl = np.ones(L) if wc is None else wc[0]
         if self.time_invariant and B == 1:
             # unbatched arrays: a model call on shape (n,) is cheaper than on (1, n)
             hh = float(h[0])
@@ -134,7 +151,7 @@ class _Engine(_RK4Derivatives):
             t = self.t0
             ys, ss, kk = [], [], []
             for l in range(L):
-                x, points, slopes = rk4_stages(f, x, Us[0, l], hh, t, t, t)
+                x, points, slopes = rk4_stages(f, x, Us[0, l], hh if wc is None else hh * wl[l], t, t, t)
                 ss.append(points)
                 kk.append(slopes)
                 ys.append(x)
@@ -146,7 +163,7 @@ class _Engine(_RK4Derivatives):
             x = Y[:, 0]
             t = self.t0
             for l in range(L):
-                x, points, slopes = rk4_stages(f, x, Us[:, l], hb, t, t, t)
+                x, points, slopes = rk4_stages(f, x, Us[:, l], hb if wc is None else hb * wl[l], t, t, t)
                 for i in range(4):
                     st[i, :, l], ks[i, :, l] = points[i], slopes[i]
                 Y[:, l + 1] = x
@@ -156,8 +173,9 @@ class _Engine(_RK4Derivatives):
                 x = Y[b, 0]
                 for l in range(L):
                     u = Us[b, l]
-                    t = self._step_time(hh, l)
-                    x, points, slopes = rk4_stages(f, x, u, hh, t, t + 0.5 * hh, t + hh)
+                    t = self._step_time(hh, l, wc)
+                    hl = hh if wc is None else hh * wl[l]
+                    x, points, slopes = rk4_stages(f, x, u, hl, t, t + 0.5 * hl, t + hl)
                     st[:, b, l] = points
                     ks[:, b, l] = slopes
                     Y[b, l + 1] = x

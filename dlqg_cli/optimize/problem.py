@@ -26,7 +26,7 @@ CONFIG_KEYS: dict[str, str] = {
     name: name
     for name in (
         "objective", "x_initial", "x_final", "u_max", "segments", "sample_time",
-        "final_time", "initial_time", "substeps", "x_min", "x_max", "max_segments",
+        "final_time", "sample_fractions", "initial_time", "substeps", "x_min", "x_max", "max_segments",
         "starts", "seed", "terminal_tol", "optimality_tol", "max_iterations",
         "Qx", "Ru", "Fx", "x_ref", "u_ref", "terminal_constraint",
     )
@@ -67,6 +67,10 @@ class OptimizeProblem:
         Exactly one of ``segments`` and ``sample_time`` must be set.
     final_time : float, optional
         Duration ``t_f - t_0`` of the quadratic problem (must be None for ``"time"``).
+    sample_fractions : ndarray, shape (N+1,), optional
+        Aperiodic sampling instants as fractions ``0 = f_0 < ... < f_N = 1`` of
+        the horizon: interval k is ``(f_{k+1} - f_k) t_f`` long (None: equidistant).
+        Needs ``segments = N`` (or, for ``"quadratic"``, ``final_time``).
     initial_time : float
         ``t_0`` (only matters for time-varying models).
     substeps : int
@@ -109,6 +113,7 @@ class OptimizeProblem:
     segments: int | None = None
     sample_time: float | None = None
     final_time: float | None = None
+    sample_fractions: NDArray | None = None
     initial_time: float = 0.0
     substeps: int = DEFAULT_SUBSTEPS
     x_min: NDArray | None = None
@@ -127,7 +132,7 @@ class OptimizeProblem:
     terminal_constraint: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("x_initial", "x_final", "u_max", "x_min", "x_max", "x_ref", "u_ref"):
+        for name in ("sample_fractions", "x_initial", "x_final", "u_max", "x_min", "x_max", "x_ref", "u_ref"):
             object.__setattr__(self, name, _vec(getattr(self, name)))
         for name in ("Qx", "Ru", "Fx"):
             v = getattr(self, name)
@@ -180,6 +185,13 @@ class OptimizeProblem:
         if self.sample_time is not None:
             if not (np.isfinite(self.sample_time) and self.sample_time > 0):
                 raise bad("sample_time", f"must be > 0, got {self.sample_time!r}")
+        f = self.sample_fractions
+        if f is not None:
+            if self.sample_time is not None or self.segments is None or f.shape != (self.segments + 1,):
+                raise bad("sample_fractions", f"needs segments = N and N + 1 fractions, got {f.size} with "
+                          f"segments = {self.segments!r} and sample_time = {self.sample_time!r}")
+            if f[0] != 0.0 or f[-1] != 1.0 or not (np.diff(f) > 0).all():
+                raise bad("sample_fractions", f"must increase strictly from 0 to 1, got {f.tolist()}")
         if int(self.substeps) != self.substeps or self.substeps < 1:
             raise bad("substeps", f"must be an integer >= 1, got {self.substeps!r}")
         if int(self.max_segments) != self.max_segments or self.max_segments < 1:

@@ -53,6 +53,10 @@ class _Context:
         dynamics = model if dynamics is None else dynamics
         x0 = np.concatenate([self.x0, np.zeros(int(dynamics.n) - n)])
         self.engine = _Engine(dynamics, x0, self.s, problem.initial_time)
+        self.fractions = _fractions(problem)
+        if self.fractions is not None:
+            N = self.fractions.size - 1
+            self.engine.weights[N] = N * np.diff(self.fractions)
         self.lockstep = _Lockstep(self.engine, progress)
         self.progress = progress
         self.iterations = 0
@@ -65,6 +69,18 @@ class _Context:
     def evaluate_inline(self, traj: _Traj, U: NDArray, h: float, jac: bool = False, nodes: bool = False,
                         sequential: bool = False) -> _Eval:
         return self.engine.evaluate([_Request(traj, U, h, jac, nodes, sequential)])[0]
+
+
+def _fractions(problem: OptimizeProblem) -> NDArray | None:
+    """The sampling instants as fractions of the horizon, or None when they are equidistant.
+
+    Fractions within 1e-12 of ``k / N`` (round-off of instants written out by hand or
+    by ``linspace``) are the equidistant grid itself, so they give its result bit for bit."""
+    f = problem.sample_fractions
+    if f is None:
+        return None
+    N = f.size - 1
+    return None if np.max(np.abs(f - np.arange(N + 1) / N)) <= 1e-12 else np.asarray(f, dtype=float)
 
 
 class _StateBounds:
