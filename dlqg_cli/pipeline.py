@@ -253,6 +253,16 @@ def check_stage_output(cfg: Config, output: str | Path, stage: str, *inputs: str
     return check_output(output, [cfg.source, *inputs], suggest=RUN_FILES.get(stage, f"{stage}.h5"))
 
 
+def hold_period(t: Any) -> float:
+    """The hold law's sample time: T of equidistant instants, else the last interval t_N - t_{N-1}
+    (the aperiodic grid's pace at t_f continues; 1e-9: ``t_0 + k T`` is off by a few ulp only)."""
+    t = np.asarray(t, dtype=float)
+    T = np.diff(t)
+    if np.max(np.abs(T - T[0])) <= 1e-9 * T[0]:
+        return float((t[-1] - t[0]) / (t.size - 1))
+    return float(T[-1])
+
+
 def optimize_problem(cfg: Config):
     """The :class:`~dlqg_cli.optimize.OptimizeProblem` of the config's ``[trajectory]``."""
     from dataclasses import fields
@@ -452,8 +462,7 @@ def design_file(
 
         t, traj = lin["t_samples"], cfg.trajectory
         rest = traj.objective == "hold"  # its nominal rests at x_initial: the hold keeps it there
-        hd = hold_design(cfg.design_model(), traj.x_initial if rest else traj.x_final,
-                         float((t[-1] - t[0]) / (t.size - 1)), cost.Q0, cost.R0, Xi, noise.Theta, float(t[-1]),
+        hd = hold_design(cfg.design_model(), traj.x_initial if rest else traj.x_final, hold_period(t), cost.Q0, cost.R0, Xi, noise.Theta, float(t[-1]),
                          x_end=lin["x_nominal"][-1], key="trajectory.x_initial" if rest else "trajectory.x_final")
         data |= hd.datasets()
         descriptions |= hd.descriptions()

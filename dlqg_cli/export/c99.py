@@ -113,6 +113,33 @@ def _dims(key: str, P: str) -> list[str]:
     }[key]
 
 
+def sampling_defines(tables: ControllerTables, name: str, P: str) -> str:
+    """The header's sample time, or for aperiodic instants the table the target must sample at."""
+    if tables.equidistant:
+        return f"#define {P}_SAMPLE_TIME {_literal(tables.sample_time, 'double')}  /* s */"
+    return (f"#define {P}_APERIODIC 1  /* the target must sample at t_k = {name}_sample_instants[k], not k T */\n"
+            f"extern const double {name}_sample_instants[{P}_N_SAMPLES + 1];  /* t_0 .. t_N, s */")
+
+
+def sampling_table(tables: ControllerTables, name: str) -> list[str]:
+    """The .c definition of the aperiodic instants (none for equidistant ones)."""
+    if tables.equidistant:
+        return []
+    return [f"/* the sampling instants t_k, s: sample y_k (and write u_k) at these, not at k T */\n"
+            f"const double {name}_sample_instants[{tables.N + 1}] = "
+            f"{_initializer(np.asarray(tables.t_samples), 'double')};\n"]
+
+
+def sampling_comment(tables: ControllerTables, name: str) -> list[str]:
+    """The law box's line on aperiodic instants (none for equidistant ones)."""
+    if tables.equidistant:
+        return []
+    T = tables.sample_intervals
+    return ["", f"Aperiodic sampling: sample k is taken at t_k = {name}_sample_instants[k] (intervals "
+                f"{float(T.min()):.6g} to {float(T.max()):.6g} s);",
+            "the gains hold only at exactly those instants."]
+
+
 def _law_comment(tables: ControllerTables, P: str) -> str:
     sat = tables.saturated
     lines = [
@@ -137,7 +164,7 @@ def _law_comment(tables: ControllerTables, P: str) -> str:
               "Each sample: at t_k apply the input of " + f"{P.lower()}_input" + " (computed from xhat_k before "
               "t_k: it needs no",
               "measurement of sample k), read y_k, then call " + f"{P.lower()}_update" + " before t_k+1."]
-    return "\n".join(lines)
+    return "\n".join(lines + sampling_comment(tables, P.lower()))
 
 
 def c_source(tables: ControllerTables, name: str = "dlqg_controller", precision: str = "double") -> CSource:
@@ -208,7 +235,7 @@ extern "C" {{
 #define {P}_N_INPUTS {m}
 #define {P}_N_OUTPUTS {p}
 #define {P}_N_SAMPLES {N}
-#define {P}_SAMPLE_TIME {_literal(tables.sample_time, "double")}  /* s */
+{sampling_defines(tables, name, P)}
 #define {P}_HAS_HOLD {int(hold)}  /* 1: a stationary law about x_final continues after k = N */
 #define {P}_HAS_SATURATION {int(sat)}
 #define {P}_MULTIPLY_ADDS {madds}  /* per sample */
@@ -239,7 +266,7 @@ int {name}_update({name}_state *s, const {real} y[{P}_N_OUTPUTS]);
 #endif /* {P}_H_INCLUDED */
 """
     tabs = tables.online_tables()
-    decl = []
+    decl = sampling_table(tables, name)
     for key, arr in tabs.items():
         dims = "".join(f"[{d}]" for d in _dims(key, P))
         decl.append(f"/* {_TABLE_DOC[key]} */\nstatic const {real} {name}_{key}{dims} = "

@@ -14,7 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from .. import __version__
-from .c99 import RETURN_CODES, CSource, _box, _initializer, _literal, comment_text
+from .c99 import (RETURN_CODES, CSource, _box, _initializer, _literal, comment_text, sampling_comment,
+                  sampling_defines, sampling_table)
 from .tables import ControllerTables
 
 __all__ = ["timed_c_source", "ORDER_CODE"]
@@ -69,6 +70,7 @@ def _law(tables: ControllerTables, P: str) -> str:
         f"      wait_until(t_k + {P}_DELAY); write_actuators(u);    -- u_k at t_k + delay",
         f"      {p_}_update(&s);                                  -- before t_k+1",
         "  }",
+        *sampling_comment(tables, p_),
     ])
 
 
@@ -116,7 +118,7 @@ extern "C" {{
 #define {P}_N_INPUTS {m}
 #define {P}_N_OUTPUTS {p}
 #define {P}_N_SAMPLES {N}
-#define {P}_SAMPLE_TIME {_literal(tables.sample_time, "double")}  /* s */
+{sampling_defines(tables, name, P)}
 #define {P}_DELAY {_literal(tables.delay, "double")}  /* s: write u_k this long after sampling y_k */
 #define {P}_CURRENT_ESTIMATOR {int(tables.current)}  /* 1: u_k uses y_k */
 #define {P}_HAS_HOLD 0
@@ -153,7 +155,7 @@ int {name}_update({name}_state *s);
 
 #endif /* {P}_H_INCLUDED */
 """
-    decl = []
+    decl = sampling_table(tables, name)
     for key, arr in tables.online_tables().items():
         dims = "".join(f"[{d}]" for d in _dims(key, P))
         decl.append(f"/* {_DOC[key]} */\nstatic const {real} {name}_{key}{dims} = "

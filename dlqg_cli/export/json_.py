@@ -25,8 +25,10 @@ def json_document(tables: ControllerTables) -> dict[str, object]:
     doc: dict[str, object] = {
         "format": "dlqg-controller", "format_version": 1, "layout": "time-first",
         "readme": readme_text(tables, "time-first"),
-        "N": tables.N, "n": tables.n, "m": tables.m, "p": tables.p, "sample_time": tables.sample_time,
+        "N": tables.N, "n": tables.n, "m": tables.m, "p": tables.p,
     }
+    if tables.equidistant:  # else the table sample_intervals of T_k (and t_samples)
+        doc["sample_time"] = tables.sample_time
     doc |= {k: np.asarray(v, dtype=float).tolist() for k, v in tables.arrays().items()}
     doc |= {k: list(tables.names[k]) for k in LABELS if k in tables.names}
     if tables.timed:

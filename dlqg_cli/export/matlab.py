@@ -45,7 +45,9 @@ def mat_arrays(tables: ControllerTables) -> dict[str, object]:
     """The variables of the .mat file, in MATLAB's layout."""
     out: dict[str, object] = {k: _matlab_layout(k, v) for k, v in tables.arrays().items()}
     out |= {"N": float(tables.N), "n": float(tables.n), "m": float(tables.m), "p": float(tables.p),
-            "sample_time": float(tables.sample_time), "readme": readme_text(tables, "matlab")}
+            "readme": readme_text(tables, "matlab")}
+    if tables.equidistant:  # else the table sample_intervals of T_k (and t_samples)
+        out["sample_time"] = float(tables.sample_time)
     out |= {k: _cell(tables.names[k]) for k in LABELS if k in tables.names}
     if tables.timed:
         out["estimator"] = tables.estimator

@@ -149,7 +149,8 @@ class ControllerTables:
     ----------
     t_samples : ndarray, shape (N+1,)
     sample_time : float
-        ``T`` (the sampling instants are equidistant).
+        ``T`` where the sampling instants are equidistant, else their mean interval
+        ``(t_N - t_0) / N`` (see :attr:`equidistant`, :attr:`sample_intervals`).
     u_nominal : ndarray, shape (N, m)
     y_nominal : ndarray, shape (N, p)
     x_nominal : ndarray, shape (N+1, n)
@@ -206,6 +207,25 @@ class ControllerTables:
     Gamma1: NDArray | None = None
     Gamma2: NDArray | None = None
     K: NDArray | None = None
+
+    @property
+    def sample_intervals(self) -> NDArray:
+        """``T_k = t_{k+1} - t_k``, shape (N,)."""
+        return np.diff(self.t_samples)
+
+    @property
+    def equidistant(self) -> bool:
+        """Whether one sample time describes the instants (1e-9: ``t_0 + k T`` is off by a few ulp only)."""
+        T = self.sample_intervals
+        return bool(np.max(np.abs(T - T[0])) <= 1e-9 * T[0])
+
+    def sampling_text(self) -> str:
+        """``N = .. samples of T = .. s``, or the aperiodic instants' description (the readme's first line)."""
+        if self.equidistant:
+            return f"N = {self.N} samples of T = {self.sample_time!r} s"
+        T = self.sample_intervals
+        return (f"N = {self.N} aperiodic samples at the instants t_samples (intervals sample_intervals, "
+                f"{float(T.min())!r} to {float(T.max())!r} s; the target must sample at exactly those instants)")
 
     @property
     def timed(self) -> bool:
@@ -281,6 +301,8 @@ class ControllerTables:
             "x_nominal": self.x_nominal, "dxhat0": self.dxhat0, "Phi": self.Phi, "Gamma": self.Gamma,
             "C": self.C, "L": self.L, "H": self.H, "Phi_minus_HC": self.A, "F": self.F,
         }
+        if not self.equidistant:
+            out["sample_intervals"] = self.sample_intervals
         if self.u_limit is not None:
             out["u_limit"] = self.u_limit
         if self.timed:
@@ -358,10 +380,8 @@ def controller_tables(art: Artifact) -> ControllerTables:
     for k, v in d.items():
         if not np.all(np.isfinite(v)):
             raise ArtifactError(art.path, f"{k} has non-finite entries")
-    T = np.diff(t)
-    if not np.all(T > 0) or np.max(np.abs(T - T[0])) > 1e-9 * T[0]:
-        # 1e-9: equidistant grids are t_0 + k T in floating point, off by a few ulp only
-        raise ArtifactError(art.path, "its sampling instants are not equidistant: the export has one sample time")
+    if not np.all(np.diff(t) > 0):
+        raise ArtifactError(art.path, "its sampling instants are not strictly increasing")
     # exactly the products dlqg simulate forms (per k, the same BLAS call), so the tables agree to the bit
     A = np.stack([d["Phi"][k] - d["H"][k] @ d["C"][k] for k in range(N)])
     F = np.stack([A[k] - d["Gamma"][k] @ d["L"][k] for k in range(N)])
@@ -407,7 +427,7 @@ def readme_text(tables: ControllerTables, layout: str) -> str:
     L, H, F, A, G = (ix(a, ":,:,") for a in ("L", "H", "F", "Phi_minus_HC", "Gamma"))
     lines = [
         f"Digital LQG compensator exported by dlqg {__version__} from {tables.source.name} "
-        f"(method {tables.method or '?'}): N = {tables.N} samples of T = {tables.sample_time!r} s, "
+        f"(method {tables.method or '?'}): {tables.sampling_text()}, "
         f"n = {tables.n} states, m = {tables.m} inputs, p = {tables.p} outputs.",
         idx,
         "xhat is the predicted deviation dxhat_k of the state from its nominal x0(t_k).",

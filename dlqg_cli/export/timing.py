@@ -58,7 +58,7 @@ def timed_readme(tables: ControllerTables, layout: str) -> str:
     lines = [
         f"Digital LQG compensator exported by dlqg {__version__} from {tables.source.name} "
         f"(method {tables.method or '?'}, {tables.estimator} estimator, computation delay {tables.delay!r} s): "
-        f"N = {tables.N} samples of T = {tables.sample_time!r} s, n = {tables.n} states, m = {tables.m} inputs, "
+        f"{tables.sampling_text()}, n = {tables.n} states, m = {tables.m} inputs, "
         f"p = {tables.p} outputs.",
         idx,
         "xhat is the predicted deviation dxhat_k of the state from its nominal x0(t_k); du_prev the deviation of "
