@@ -175,3 +175,25 @@ def test_quadratic_on_instants():
     # the trapezoid on 64 steps per interval is O(h^2) = 1e-4 off the exact integral; the RK4
     # quadrature of the optimiser is far closer, so the two minimisers agree to ~1e-4
     np.testing.assert_allclose(res.u.ravel(), U_star, rtol=0, atol=2e-4)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("grid", [
+    [0, 0.032, 0.064, 0.097, 0.131, 0.167, 0.203, 0.24, 0.279, 0.32, 0.362, 0.405, 0.451, 0.5, 0.552, 0.607,
+     0.667, 0.732, 0.806, 0.892, 1],  # dense near t_0: the coarse solve's switches must keep their times
+    [0, 0.108, 0.194, 0.268, 0.333, 0.393, 0.448, 0.5, 0.549, 0.595, 0.638, 0.68, 0.721, 0.76, 0.797, 0.833,
+     0.869, 0.903, 0.936, 0.968, 1],  # dense near t_f
+])
+def test_the_arm_reaches_its_target_on_aperiodic_grids(config_path, grid):
+    from dlqg_cli.config import load_config
+    from dlqg_cli.pipeline import optimize_problem
+
+    cfg = load_config(config_path("ibm7535_angles"), [f"trajectory.sample_fractions={grid}"])
+    model = cfg.design_model()
+    res = optimize(model, optimize_problem(cfg))
+    assert res.converged
+    x = integrate_zoh(model.f, cfg.trajectory.x_initial, res.u, res.t_samples, cfg.trajectory.substeps)
+    np.testing.assert_allclose(x[-1], cfg.trajectory.x_final, rtol=0, atol=1e-8)
+    # 20 intervals of any reasonable spacing reach the continuous-time minimum to within a few per cent
+    # (equidistant: 1.40396 s); a grid cannot beat the continuous bang-bang time by much
+    assert 1.38 < res.final_time < 1.45

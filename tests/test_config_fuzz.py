@@ -120,7 +120,7 @@ def _kind_values(kind: str) -> st.SearchStrategy:
         return st.lists(st.sampled_from(STATE_NAMES), max_size=5)
     if base == "table":
         return st.dictionaries(st.sampled_from(TWO_LINK_PARAMS + USER_PARAMS + ["A", "B", "C"]), values, max_size=3)
-    if base in ("vec", "vec+", "bound"):
+    if base in ("vec", "vec+", "bound", "times"):
         return _vector(lo=1, hi=5)
     return st.one_of(_vector(lo=1, hi=5), matrices)
 

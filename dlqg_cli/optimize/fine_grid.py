@@ -136,7 +136,8 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
     P = ctx.problem
     m = ctx.m
     vc = coarse.z[:-1].reshape(coarse.N, m)
-    structure = _Switching.extract(vc, nlp.N)
+    f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == nlp.N + 1 else None
+    structure = _Switching.extract(vc, nlp.N, f)
     kind = f"{coarse.kind}>{'switching>' if structure is not None else ''}{nlp.N}"
     seed = _resample_nodes(coarse.nodes, nlp.N * ctx.s)
 

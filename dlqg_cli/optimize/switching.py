@@ -35,9 +35,10 @@ class _Switching:
         self.J = int(sum(self.sizes))
 
     @staticmethod
-    def extract(v: NDArray, N: int) -> "_Switching | None":
-        """The structure of a scaled input v (Nv, m) on a grid of Nv intervals,
-        mapped to N intervals; None when some input is not bang-bang with at
+    def extract(v: NDArray, N: int, fractions: NDArray | None = None) -> "_Switching | None":
+        """The structure of a scaled input v (Nv, m) on a grid of Nv equidistant intervals,
+        mapped to N intervals (at the instants ``fractions`` of t_f, if given: a switch keeps
+        its time, not its interval index); None when some input is not bang-bang with at
         most one interior interval per switch."""
         Nv, m = v.shape
         on = 1.0 - 1e-7
@@ -79,7 +80,10 @@ class _Switching:
                 sg.append(k + float(np.clip(theta, 0.0, 1.0)))
                 k = j
             levels.append(lv)
-            sigma.append([s_ * N / Nv for s_ in sg])
+            if fractions is None:
+                sigma.append([s_ * N / Nv for s_ in sg])
+            else:
+                sigma.append([float(np.interp(s_ / Nv, fractions, np.arange(N + 1))) for s_ in sg])
         return _Switching(N, levels, sigma)
 
     # The interval holding a switch takes the mean of the input over it. A sharp
