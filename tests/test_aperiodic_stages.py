@@ -186,3 +186,23 @@ def test_cli_bad_instants_are_exit_2_on_one_line(tmp_path, config_path, sets, wo
     lines = [ln for ln in r.output.strip().splitlines() if ln.strip()]
     assert len(lines) == 1 and "trajectory.sample_" in lines[0] and words in lines[0], r.output
     assert not (tmp_path / "t.h5").exists()
+
+
+@pytest.mark.slow
+def test_sweep_over_grids_gives_each_grids_own_design(tmp_path):
+    """A sweep point on an aperiodic grid is the design of that grid run stage by stage."""
+    path = tmp_path / "lti.toml"
+    path.write_text(_lti_aperiodic())
+    eq = [k / 10 for k in range(11)]
+    grid = f"trajectory.sample_fractions={eq},{FRACTIONS}"
+    r = runner.invoke(app, ["sweep", str(path), "--grid", grid, "--methods", "digital", "--runs", "50",
+                            "-o", str(tmp_path / "s.h5")])
+    assert r.exit_code == 0, r.output
+    with h5py.File(tmp_path / "s.h5") as f:
+        tf, pred = f["final_time"][()], f["predicted_cost"][()][:, 0]
+    _, ctrl = _design(tmp_path, _lti_aperiodic(), "ap")
+    with h5py.File(ctrl) as f:
+        t_ap, cost_ap = f["t_samples"][()], float(f.attrs["expected_cost"])
+    # the sweep runs the same stages on the same config: the same numbers to the last bit
+    assert tf[1] == t_ap[-1] and pred[1] == cost_ap
+    assert tf[0] != tf[1] or pred[0] != pred[1]  # the two grids differ

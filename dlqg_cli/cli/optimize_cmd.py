@@ -62,5 +62,10 @@ def _print_summary(console, res) -> None:
         table.add_row(r.kind, str(r.segments), f"{r.t_f:.7g}", f"{r.objective:.7g}", "yes" if r.converged else "no",
                       str(r.iterations), f"{r.terminal_error:.1e}")
     print_table(table, console)
-    console.print(f"t_f = {res.final_time:.7g} s, T = {res.sample_time * 1e3:.4g} ms, N = {res.segments}, "
+    import numpy as np
+
+    T = np.diff(res.t_samples)
+    pace = (f"T = {res.sample_time * 1e3:.4g} ms" if np.ptp(T) <= 1e-9 * T[0] else
+            f"T = {T.min() * 1e3:.4g} .. {T.max() * 1e3:.4g} ms (aperiodic)")
+    console.print(f"t_f = {res.final_time:.7g} s, {pace}, N = {res.segments}, "
                   f"{res.iterations} iterations, {res.solve_seconds:.3g} s")
