@@ -112,6 +112,43 @@ def test_engine_sensitivities_with_weights_match_finite_differences():
     np.testing.assert_allclose(ev.x_end, integrate_zoh(model.f, eng.x0, U, t, 3)[-1], rtol=0, atol=1e-14)
 
 
+class _TimeVarying:
+    """dx/dt = A x + b (1 + 0.5 sin 3t) u: a plant whose stage times matter."""
+
+    n, m = 2, 1
+    time_invariant = False
+    A = np.array([[0.0, 1.0], [-2.0, -0.3]])
+    b = np.array([0.0, 1.0])
+
+    def f(self, x, u, t):
+        return x @ self.A.T + (1.0 + 0.5 * np.sin(3.0 * t)) * np.asarray(u)[..., :1] * self.b
+
+    def dfdx(self, x, u, t):
+        return np.broadcast_to(self.A, np.shape(x)[:-1] + (2, 2))
+
+    def dfdu(self, x, u, t):
+        return np.broadcast_to((1.0 + 0.5 * np.sin(3.0 * t)) * self.b[:, None], np.shape(x)[:-1] + (2, 1))
+
+
+def test_time_varying_sensitivities_with_weights_match_finite_differences():
+    """d x(t_f) / d h through the step lengths and the stage times t0 + (C_l + c_i w_l) h."""
+    model = _TimeVarying()
+    eng = _Engine(model, np.array([0.3, -0.2]), 3, 0.2)
+    w = 5 * np.diff(FRACTIONS)
+    eng.weights[5] = w
+    from dlqg_cli.optimize.trajectory import _Request, _Traj
+
+    U = np.array([[0.3], [-0.7], [1.1], [0.2], [-0.4]])
+    h = 0.11
+    ev = eng.evaluate([_Request(_Traj(), U, h, jac=True)])[0]
+    x_end = lambda h_: eng.evaluate([_Request(_Traj(), U, h_)])[0].x_end  # noqa: E731
+    eps = 1e-6
+    # the plant's df/dt is a central difference (1e-6 relative) inside the engine: 1e-8 is its share
+    np.testing.assert_allclose(ev.S_end[:, -1], (x_end(h + eps) - x_end(h - eps)) / (2 * eps), rtol=0, atol=1e-8)
+    t = 0.2 + np.concatenate([[0.0], np.cumsum(w * 3 * h)])
+    np.testing.assert_allclose(ev.x_end, integrate_zoh(model.f, eng.x0, U, t, 3)[-1], rtol=0, atol=1e-14)
+
+
 def test_time_optimal_on_fractions_reaches_the_target_on_those_instants():
     P = OptimizeProblem(objective="time", x_initial=[0.0, 0.0], x_final=[1.0, 0.0], u_max=[1.0], segments=5,
                         sample_fractions=FRACTIONS)
