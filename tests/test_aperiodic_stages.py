@@ -206,3 +206,17 @@ def test_sweep_over_grids_gives_each_grids_own_design(tmp_path):
     # the sweep runs the same stages on the same config: the same numbers to the last bit
     assert tf[1] == t_ap[-1] and pred[1] == cost_ap
     assert tf[0] != tf[1] or pred[0] != pred[1]  # the two grids differ
+
+
+def test_a_swept_grid_replaces_the_configs_segments_and_the_reverse():
+    from dlqg_cli.sweep import make_grid, parse_grid_option
+
+    base = {"trajectory": {"objective": "time", "segments": 20, "sample_fractions": None}}
+    g = make_grid([parse_grid_option("trajectory.sample_fractions=[0, 0.3, 1],[0, 0.5, 0.7, 1]")])
+    assert g.apply(base, 1)["trajectory"] == {"objective": "time", "sample_fractions": [0, 0.5, 0.7, 1]}
+    base = {"trajectory": {"objective": "time", "sample_fractions": [0, 0.3, 1]}}
+    g = make_grid([parse_grid_option("trajectory.segments=5,10")])
+    assert g.apply(base, 0)["trajectory"] == {"objective": "time", "segments": 5}
+    base = {"trajectory": {"objective": "quadratic", "segments": 2, "final_time": 1.0}}
+    g = make_grid([parse_grid_option("trajectory.sample_instants=[0, 0.5, 2]")])
+    assert g.apply(base, 0)["trajectory"] == {"objective": "quadratic", "sample_instants": [0, 0.5, 2]}

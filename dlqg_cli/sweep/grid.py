@@ -113,7 +113,10 @@ class Grid:
         For the time-optimal objective, setting ``trajectory.sample_time`` removes
         ``trajectory.segments`` (and the reverse): the point fixes one of them, the
         optimiser finds the other. A plant held at rest (``objective = "hold"``)
-        needs both: N samples of the swept T.
+        needs both: N samples of the swept T. Swept ``sample_fractions`` or
+        ``sample_instants`` remove ``segments`` and ``sample_time`` (the instants
+        also ``final_time``) unless those are swept too; a swept ``sample_time`` or
+        ``segments`` removes the config's instants.
         """
         doc = copy.deepcopy(dict(data))
         for key, value in zip(self.keys, self.point(index)):
@@ -125,6 +128,14 @@ class Grid:
                     raise ConfigError(f"{'.'.join(parts[: i + 1])} is not a table", key=key, source="--grid")
             table[parts[-1]] = copy.deepcopy(value)
         traj = doc.get("trajectory")
+        for grid_key, implied in (("sample_fractions", ("segments", "sample_time")),
+                                  ("sample_instants", ("segments", "sample_time", "final_time"))):
+            if isinstance(traj, dict) and f"trajectory.{grid_key}" in self.keys:
+                for k in implied:  # the swept instants give N (and t_f): the config's own would conflict
+                    if f"trajectory.{k}" not in self.keys:
+                        traj.pop(k, None)
+            elif isinstance(traj, dict) and {SAMPLE_TIME, "trajectory.segments"} & set(self.keys):
+                traj.pop(grid_key, None)  # a swept N or T replaces the config's instants
         if isinstance(traj, dict) and traj.get("objective", "time") == "time":
             if SAMPLE_TIME in self.keys and "trajectory.segments" not in self.keys:
                 traj.pop("segments", None)
