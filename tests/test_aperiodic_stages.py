@@ -220,3 +220,33 @@ def test_a_swept_grid_replaces_the_configs_segments_and_the_reverse():
     base = {"trajectory": {"objective": "quadratic", "segments": 2, "final_time": 1.0}}
     g = make_grid([parse_grid_option("trajectory.sample_instants=[0, 0.5, 2]")])
     assert g.apply(base, 0)["trajectory"] == {"objective": "quadratic", "sample_instants": [0, 0.5, 2]}
+
+
+def test_hold_law_after_an_aperiodic_grid_has_the_last_interval(tmp_path):
+    text = OSC.replace('x_final = [0.5, 0.0]', 'x_final = [0.0, 0.0]').replace("[linearize]", "[design]\nhold = true\n[linearize]")
+    _, ctrl = _design(tmp_path, text)
+    with h5py.File(ctrl) as f:
+        assert float(f["hold/sample_time"][()]) == pytest.approx(INSTANTS[-1] - INSTANTS[-2], rel=1e-12)
+
+
+def test_a_delay_not_below_the_shortest_instant_interval_is_refused():
+    from dlqg_cli.errors import ConfigError
+
+    with pytest.raises(ConfigError) as exc:
+        parse_config_text(OSC + "[design]\ndelay = 0.1\n")  # the shortest interval is 0.1 s
+    assert "design.delay" in str(exc.value) and "0.1" in str(exc.value)
+    parse_config_text(OSC + "[design]\ndelay = 0.09\n")
+
+
+@pytest.mark.slow
+def test_dlqg_run_on_an_aperiodic_grid_reports_the_real_instants(tmp_path):
+    path = tmp_path / "lti.toml"
+    path.write_text(_lti_aperiodic())
+    r = runner.invoke(app, ["run", str(path), "--runs", "200", "-o", str(tmp_path / "r")])
+    assert r.exit_code == 0, r.output
+    summary = (tmp_path / "r" / "summary.md").read_text()
+    assert "not equidistant" in summary
+    with h5py.File(tmp_path / "r" / "simulation.h5") as f:
+        t = f["t_samples"][()]
+    np.testing.assert_allclose(t / t[-1], FRACTIONS, rtol=0, atol=1e-15)
+    assert (tmp_path / "r" / "inputs.png").stat().st_size > 0
