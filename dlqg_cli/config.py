@@ -137,7 +137,7 @@ KEYS: dict[str, dict[str, Key]] = {
                         "the paper) or 'current' (from y_0 .. y_k: read y_k at t_k, write u_k at t_k + delay)",
                         choices=ESTIMATORS),
         "delay": _k("float", 0.0, "computation delay tau, s: the input computed at t_k reaches the plant at "
-                    "t_k + tau and is held until t_{k+1} + tau; 0 <= tau < the sample time", units="s"),
+                    "t_k + tau and is held until t_{k+1} + tau; 0 <= tau < the shortest sampling interval", units="s"),
         "hold": _k("bool", False, "append the stationary digital LQG that holds trajectory.x_final after t_f "
                                   "(x_initial for objective='hold'; it must be an equilibrium)"),
     },

@@ -23,7 +23,9 @@ def optimize_command(
     [trajectory] objective = "time" with segments = N minimises t_f (the
     sample time t_f/N is an output); with sample_time = T it finds the least
     N reaching x_final and, on it, the least control energy; "quadratic"
-    minimises a quadratic cost over a fixed final_time. Several starts are
+    minimises a quadratic cost over a fixed final_time. Aperiodic instants:
+    sample_fractions = [0, ..., 1] (time-optimal, t_k = f_k t_f) or
+    sample_instants = [0, ..., t_N] (quadratic). Several starts are
     tried and the best is kept (the table on stderr shows them).
 
     \b
@@ -31,6 +33,7 @@ def optimize_command(
       dlqg optimize configs/ibm7535_angles.toml -o trajectory.h5
       traj=$(dlqg optimize configs/ibm7535_angles.toml --set trajectory.segments=40 -o t40.h5)
       dlqg optimize configs/ibm7535_angles.toml --set trajectory.segments=none --set trajectory.sample_time=0.05 -o t50ms.h5
+      dlqg optimize configs/ibm7535_aperiodic.toml -o aperiodic.h5
     """
     from ..config import load_config
     from ..pipeline import optimize_file
