@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from .checks import unknown_key, as_float, as_int, as_matrix, as_vector, check_pd, check_psd, describe
 from .errors import ConfigError
-from .methods import ESTIMATORS, METHODS
+from .methods import DELAYED_FORM, ESTIMATORS, METHODS
 
 __all__ = [
     "KEYS",
@@ -600,8 +600,8 @@ def _check_timing(d: dict[str, Any], traj: dict[str, Any] | None) -> None:
     if T is not None and not tau < T:
         raise ConfigError(f"{tau:g} s is not below the sample time {T:g} s (the input computed at t_k must "
                           "reach the plant before t_{k+1})", key="design.delay")
-    if tau > 0.0 and d["method"] == "emulated":
-        raise ConfigError(_no_delayed_form("emulated", tau), key="design.method")
+    if tau > 0.0 and d["method"] not in DELAYED_FORM:
+        raise ConfigError(_no_delayed_form(d["method"], tau), key="design.method")
     if d["hold"] and (tau > 0.0 or d["estimator"] != "predictor"):
         raise ConfigError("the hold law after t_f is the predictor without delay: not with design.delay > 0 or "
                           "design.estimator = 'current'", key="design.hold")
@@ -610,7 +610,8 @@ def _check_timing(d: dict[str, Any], traj: dict[str, Any] | None) -> None:
 def _no_delayed_form(method: str, tau: float) -> str:
     """Why ``method`` has no design for a computation delay ``tau > 0`` (one line)."""
     return (f"method {method!r} has no form for design.delay = {tau:g} s: the continuous-time law has no state "
-            "for the input still being held; use method 'digital' or 'discrete' (either estimator), or delay = 0")
+            f"for the input still being held; use method {' or '.join(map(repr, DELAYED_FORM))} (either estimator), "
+            "or delay = 0")
 
 
 def check_delay(delay: float, t_samples: Any, method: str) -> None:
@@ -619,7 +620,7 @@ def check_delay(delay: float, t_samples: Any, method: str) -> None:
     if not delay < T:
         raise ConfigError(f"{delay:g} s is not below the shortest sampling interval {T:g} s (the input "
                           "computed at t_k must reach the plant before t_{k+1})", key="design.delay")
-    if delay > 0.0 and method == "emulated":
+    if delay > 0.0 and method not in DELAYED_FORM:
         raise ConfigError(_no_delayed_form(method, delay), key="design.method")
 
 

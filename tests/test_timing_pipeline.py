@@ -233,15 +233,34 @@ def test_sweep_over_delay_and_estimator(tmp_path, config_path):
     out = tmp_path / "sweep.h5"
     cmd = [sys.executable, "-m", "dlqg_cli", "sweep", str(config_path("lti_oscillator")),
            "--grid", "design.delay=0,0.005,0.01", "--grid", "design.estimator=predictor,current",
-           "--methods", "digital", "--runs", "200", "-o", str(out)]
+           "--runs", "200", "-o", str(out)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     table = (tmp_path / "sweep.md").read_text()
     rows = [r for r in table.splitlines() if r.startswith("| 0")]
-    assert len(rows) == 6 and all(r.endswith("| ok |") for r in rows)
+    # without --methods: the two methods with a delayed form, at each of the 6 points, all finished
+    assert len(rows) == 12 and all(r.endswith("| ok |") for r in rows), table
+    assert not any("emulated" in r for r in rows)
     # each point's own design: the prediction changes with the delay and the estimator
-    predicted = {float(r.split("|")[6]) for r in rows}
+    predicted = {float(r.split("|")[6]) for r in rows if "digital" in r}
     assert len(predicted) == 6
+
+
+def test_a_sweep_without_methods_designs_with_those_that_have_a_form_at_every_point(config_path):
+    from dlqg_cli.config import read_config_document
+    from dlqg_cli.methods import DELAYED_FORM, METHODS
+    from dlqg_cli.sweep import SweepSpec, default_methods, make_grid, parse_grid_option
+
+    path = config_path("lti_oscillator")
+
+    def spec(*grid):
+        return SweepSpec(data=read_config_document(path), source=str(path), base_dir=str(path.parent),
+                         grid=make_grid([parse_grid_option(g) for g in grid]), methods=METHODS, runs=1, seed=0)
+
+    assert default_methods(spec("design.estimator=predictor,current"), [0, 1]) == METHODS
+    delayed = spec("design.delay=0,0.01")
+    assert default_methods(delayed, [0]) == METHODS  # the shard holding only tau = 0
+    assert default_methods(delayed, [0, 1]) == DELAYED_FORM
 
 
 @pytest.mark.slow

@@ -155,7 +155,10 @@ def sweep_command(
     sample_times: Annotated[Optional[str], typer.Option(
         "--sample-times", metavar="T1,T2,...",
         help="Shorthand for --grid trajectory.sample_time=T1,T2,... (seconds).", show_default=False)] = None,
-    methods: Annotated[str, typer.Option("--methods", help="Comma-separated design methods.")] = "digital,discrete,emulated",
+    methods: Annotated[Optional[str], typer.Option(
+        "--methods", metavar="M1,M2,...",
+        help="Comma-separated design methods [default: every one with a form at every point: digital, discrete, "
+             "and emulated unless a point has design.delay > 0].", show_default=False)] = None,
     runs: RunsOpt = None,
     seed: SeedOpt = None,
     jobs: Annotated[int, typer.Option("--jobs", "-j", help="Local worker processes.")] = 1,
@@ -199,7 +202,7 @@ def sweep_command(
 
     # every option is checked before the config is read, and the config before any work
     try:
-        chosen = parse_methods(methods)
+        chosen = parse_methods(methods) if methods is not None else None
         axes = [parse_grid_option(g) for g in grid or ()]
         if sample_times is not None:
             axes.insert(0, sample_times_axis(sample_times))
@@ -226,9 +229,13 @@ def sweep_command(
 
         check_output(str(keep), [config], kind="directory")
     data, _ = apply_overrides(read_config_document(config), set_ or ())
-    from ..sweep import point_config, shard_points
+    from ..methods import METHODS
+    from ..sweep import default_methods, point_config, shard_points
 
     points = shard_points(the_grid.size, the_shard)
+    if chosen is None:
+        chosen = default_methods(SweepSpec(data=data, source=str(config), base_dir=str(Path(config).resolve().parent),
+                                           grid=the_grid, methods=METHODS, runs=1, seed=0), points)
     spec = SweepSpec(data=data, source=str(config), base_dir=str(Path(config).resolve().parent), grid=the_grid,
                      methods=chosen, runs=1, seed=0, keep_dir=str(keep.resolve()) if keep else None)
     sim = point_config(spec, points[0] if points else 0).simulation  # [simulation] is the same at every point

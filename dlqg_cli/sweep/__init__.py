@@ -26,14 +26,14 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from ..errors import ArtifactError, ConfigError
-from ..methods import METHODS
+from ..methods import DELAYED_FORM, METHODS
 from .checkpoint import Checkpoint, checkpoint_dir
 from .grid import Axis, Grid, make_grid, parse_grid_option, parse_shard, sample_times_axis, shard_points
 from .output import SweepTable, read_sweep, summary_lines, table_header, table_rows, write_sweep
 from .tasks import MethodResult, SweepSpec, point_config
 
 __all__ = ["METHODS", "Axis", "Grid", "MethodResult", "SweepSpec", "SweepTable", "checkpoint_dir", "make_grid",
-           "merge_shards", "parse_grid_option", "parse_methods", "parse_shard", "read_sweep", "sample_times_axis",
+           "default_methods", "merge_shards", "parse_grid_option", "parse_methods", "parse_shard", "read_sweep", "sample_times_axis",
            "summary_lines", "sweep", "table_header", "table_rows", "write_sweep", "config_identity", "point_config",
            "shard_points"]
 
@@ -49,6 +49,13 @@ def parse_methods(text: str) -> tuple[str, ...]:
         if chosen.count(m) > 1:
             raise ConfigError(f"{m} is given twice", source="--methods")
     return tuple(chosen)
+
+
+def default_methods(spec: SweepSpec, points: Sequence[int]) -> tuple[str, ...]:
+    """The methods a sweep without ``--methods`` designs with: every one that has a form at each of
+    ``points`` (a computation delay leaves out those without a delayed design)."""
+    delayed = any(point_config(spec, i).design.delay > 0.0 for i in points)
+    return tuple(m for m in METHODS if not delayed or m in DELAYED_FORM)
 
 
 def config_identity(data: Mapping[str, Any]) -> str:
