@@ -36,8 +36,6 @@ How the parts fit (each module's docstring says more)
     time-invariant models) and its exact derivatives (``derivatives``);
     ``trajectory`` holds one member's evaluation and the per-start cache it is
     predicted from.
-``lockstep``
-    runs several solver starts as threads whose model evaluations are batched.
 ``transcription``
     the nonlinear programs in scaled variables (time-optimal, fixed final
     time, state bounds) and the job-local evaluation cache ``_Point``.
@@ -49,8 +47,8 @@ How the parts fit (each module's docstring says more)
     the first-order certificate, the bound multipliers eliminated in
     closed form (O(nz) where one dense bounded least-squares solve was O(nz^4)).
 ``starts``, ``switching``, ``fine_grid``
-    the robust time-optimal search on N intervals: starts on a coarse grid in
-    lock-step (``starts``), then each coarse optimum carried to N by its switch
+    the robust time-optimal search on N intervals: starts on a coarse grid
+    until one converges (``starts``), then the coarse optimum carried to N by its switch
     times (``switching``) and finished by Newton's KKT step (``fine_grid``).
 ``sample_time``, ``quadratic``, ``adjoint``
     the fixed-T (least N, least energy) and quadratic-cost problems; large

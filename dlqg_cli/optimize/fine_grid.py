@@ -2,7 +2,7 @@
 
 :func:`_finish_time` polishes the end point of any time-optimal run with
 Newton's KKT step and classifies it (feasible, converged, its KKT residual);
-:func:`_fine_job` is the lock-step job that takes one distinct coarse optimum
+:func:`_fine_job` is the solver job that takes one distinct coarse optimum
 of :mod:`.starts` to the final grid: through its switching structure
 (:mod:`.switching`) when it is bang-bang, then Newton's step on all inputs
 from the smoothed and, near a grid node, the sharp input of the switch times
@@ -17,10 +17,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .kkt import _kkt_residual
-from .lockstep import _Race
 from .problem import _Candidate
 from .newton import _newton_kkt
-from .solve import _ABANDONED, _KKT_TOL, _STALLED, _polish, _slsqp
+from .solve import _KKT_TOL, _STALLED, _polish, _slsqp
 from .switching import _SwitchNLP, _Switching, _refine, _resample_nodes
 from .trajectory import _Traj
 from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _bound_scale, _terminal_tol
@@ -37,14 +36,13 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
     point.exact()
     ok = False
     try:
-        if cand.status != _ABANDONED:  # an abandoned start is far from its optimum: no finishing
-            zn, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient)
+        zn, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient)
+        cand.iterations += steps
+        if not ok and nlp.brows:
+            zl, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient, ineq_tol=_NEAR_ACTIVE)
             cand.iterations += steps
-            if not ok and nlp.brows:
-                zl, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient, ineq_tol=_NEAR_ACTIVE)
-                cand.iterations += steps
-                zn = zl if ok else zn
-            z = zn if ok else _polish(point, nlp, zn)
+            zn = zl if ok else zn
+        z = zn if ok else _polish(point, nlp, zn)
         ev = point.at(z, False)
     except _NonFinite:
         cand.message += "; the trajectory overflowed"
@@ -62,7 +60,7 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
     tol = ctx.problem.terminal_tol
     cand.feasible = bool(np.all(miss <= _terminal_tol(ctx, ev.nodes))) and bviol <= max(tol, 1e-9)
     cand.kkt = _kkt_residual(nlp, point.at(z, True), z, nlp.gradient(z))
-    if not ok and cand.kkt > _KKT_TOL and cand.status != _ABANDONED:
+    if not ok and cand.kkt > _KKT_TOL:
         cand.message += "; Newton's KKT step did not converge"
     cand.converged = cand.feasible and cand.status in (0, 8, _STALLED) and cand.kkt <= _KKT_TOL
     if not cand.feasible:
@@ -121,8 +119,8 @@ def _sharp_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj,
     return best
 
 
-def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: _Race):
-    """A lock-step job on the final grid from a coarse solution.
+def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
+    """A solver job on the final grid from a coarse solution.
 
     If the coarse input is bang-bang, its switching structure is carried over
     in *continuous* switch times (:class:`_Switching`) and those, with t_f,
@@ -152,7 +150,7 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
                 spoint = _Point(evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
                 zs, status, nit, msg = _slsqp(spoint, snlp, sz0, fun=snlp.objective, grad=snlp.gradient,
                                               maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
-                                              tag={**tag, "phase": "switching times"}, race=race)
+                                              tag={**tag, "phase": "switching times"})
                 cand.iterations += nit
                 z0 = snlp.to_time_z(zs)
                 if status in (0, 8, _STALLED):
@@ -169,25 +167,24 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
                         direct = _sharp_newton(ctx, nlp, evaluate, traj, z_sharp, cand, kind, msg, direct)
                         cand.iterations = direct.iterations
                     if direct.converged:
-                        race.report(direct.iterations)
                         return direct
             if z0 is None:
                 z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
             point = _Point(evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
             z, status, nit, msg = _slsqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
                                          maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
-                                         tag={**tag, "phase": "optimize"}, race=race, offset=cand.iterations)
+                                         tag={**tag, "phase": "optimize"})
             cand.status, cand.message = status, msg
             cand.iterations += nit
             cand = _finish_time(point, nlp, cand, z, ctx)
-            if structure is not None and not cand.feasible and cand.status != _ABANDONED:
+            if structure is not None and not cand.feasible:
                 # the switch-time path lost x_final (a coarse input with a coast arc on a state
                 # bound is no bang-bang structure): the refined coarse input nearly reaches it
                 z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
                 point = _Point(evaluate, _Traj(seed), nlp.unpack, nodes=ctx.bounded_states)
                 z, status, nit, msg = _slsqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
                                              maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
-                                             tag={**tag, "phase": "optimize"}, race=race, offset=cand.iterations)
+                                             tag={**tag, "phase": "optimize"})
                 retry = _Candidate(kind=f"{coarse.kind}>{nlp.N}", N=nlp.N, z=None, nlp=nlp,
                                    iterations=cand.iterations + nit, status=status,
                                    message=f"{msg} (after the switching-time path lost x_final)")
@@ -195,8 +192,6 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
         except _NonFinite:
             cand.message = "the trajectory overflowed"
             cand.overflowed = True
-        if cand.converged:
-            race.report(cand.iterations)
         return cand
 
     return job

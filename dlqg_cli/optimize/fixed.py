@@ -2,7 +2,7 @@
 
 :func:`_run_fixed` chains SLSQP, the active-set Newton step and the KKT
 check (inline, one start); :func:`_feasible_at` decides reachability at a
-fixed t_f by least violation from several starts in lock-step.
+fixed t_f by least violation from several starts.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, 
 def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
                  u_scale: NDArray | None = None) -> tuple[bool, NDArray, float, int]:
     """Is x_final reachable on N intervals of total duration T_f? Least violation from several
-    starts (in lock-step). Returns (feasible, best v, least violation (scaled), iterations)."""
+    starts. Returns (feasible, best v, least violation (scaled), iterations)."""
     nlp = _FixedNLP(ctx, N, T_f, ctx.umax if u_scale is None else u_scale, terminal=True)
     jobs = []
     for v0 in starts:
@@ -74,7 +74,7 @@ def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
             v, viol, it = _least_violation(point, nlp, v0, None)
             return v, viol, it
         jobs.append(job)
-    res = ctx.lockstep.run(jobs)
+    res = ctx.run(jobs)
     best = min(res, key=lambda r: r[1])
     its = sum(r[2] for r in res)
     return best[1] <= _FEAS_TOL, best[0], best[1], its

@@ -1,6 +1,6 @@
 """The active-set Newton step on the KKT conditions that finishes a solve to round-off.
 
-:func:`_newton_kkt` runs on a ``_Point`` (inside a lock-step job) after SLSQP
+:func:`_newton_kkt` runs on a ``_Point`` (inside a solver job) after SLSQP
 has found the active set: SLSQP's BFGS Hessian leaves the objective creeping,
 a few exact-Jacobian Newton steps end it.
 """

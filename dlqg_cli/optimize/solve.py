@@ -1,4 +1,4 @@
-"""Solver building blocks (each runs inside a lock-step job, on a ``_Point``).
+"""Solver building blocks (each runs inside a solver job, on a ``_Point``).
 
 scipy's SLSQP with the exact Jacobians (:func:`_slsqp`); inputs scaled to
 ``v = u / u_max``, t_f and the constraints to order one. SLSQP's BFGS
@@ -9,8 +9,8 @@ counts as converged only if a bounded least-squares fit of the multipliers
 leaves a relative KKT residual below ``_KKT_TOL``
 (:func:`~dlqg_cli.optimize.kkt._kkt_residual`).
 Feasibility problems (reachability at a fixed t_f) use a projected
-Levenberg-Marquardt method (:func:`_least_violation`, several starts in
-lock-step: :func:`~dlqg_cli.optimize.fixed._feasible_at`).
+Levenberg-Marquardt method (:func:`_least_violation`, from several starts:
+:func:`~dlqg_cli.optimize.fixed._feasible_at`).
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from .lockstep import _Race
 from .trajectory import _Eval
 from .transcription import _NonFinite, _Point
 
@@ -39,9 +38,6 @@ _BIG = 1e10  # stands in for the constraints of a trajectory that overflowed
 
 
 _STALLED = 100  # our status: stopped by the stall test in the callback
-
-
-_ABANDONED = 101  # our status: stopped by the race budget
 
 
 def _safe(values: NDArray) -> NDArray:
@@ -174,8 +170,7 @@ def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters
 
 
 def _slsqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *, maxiter: int,
-           ftol: float, emit: Callable, tag: dict, with_eq: bool = True, race: _Race | None = None,
-           offset: int = 0) -> tuple[NDArray, int, int, str]:
+           ftol: float, emit: Callable, tag: dict, with_eq: bool = True) -> tuple[NDArray, int, int, str]:
     """SLSQP with the exact Jacobians; returns (z, status, iterations, message)."""
     # A trial point whose trajectory overflows gets huge constraint values and
     # objective, so the line search backs off; gradients are only asked for at
@@ -207,7 +202,6 @@ def _slsqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, 
                      "jac": lambda z: nlp.jin(point.at(z, True), z)})
     it = [0]
     history: list[float] = []
-    abandoned = [False]
     diverged = [False]
 
     def callback(xk: NDArray) -> None:
@@ -224,9 +218,6 @@ def _slsqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, 
         point.relax(float(np.max(np.abs(nlp.ceq(ev)))) if with_eq else 0.0)
         emit({**tag, "iteration": it[0], "t_f": nlp.t_f(xk), "objective": fk, "violation": viol})
         history.append(fk)
-        if race is not None and offset + it[0] > race.limit():
-            abandoned[0] = True
-            raise StopIteration
         # SLSQP can circle at the solution when round-off keeps its own test
         # from passing: stop once feasible and the objective has stalled
         if (len(history) > 4 and viol <= 1e-12 * max(1.0, float(np.max(point_scale(nlp))))
@@ -243,9 +234,7 @@ def _slsqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, 
     msg = str(res.message)
     if diverged[0]:
         raise _NonFinite()
-    if abandoned[0]:
-        status, msg = _ABANDONED, "abandoned: another start converged in far fewer iterations"
-    elif status in (-1, 1):
+    if status in (-1, 1):
         status, msg = _STALLED, "stopped: feasible and the objective stalled at round-off"
     return np.asarray(res.x, dtype=float), status, int(res.nit), msg
 

@@ -1,12 +1,10 @@
-"""Robust time-optimal search on a fixed number of intervals (multistart and race).
+"""Robust time-optimal search on a fixed number of intervals (multistart).
 
-See :func:`_time_fixed_N`: several starts on a coarse grid (bang-bang
-guesses, a continuation in t_f, random bang-bang guesses), solved in
-lock-step so that their model evaluations are batched
-(:class:`~dlqg_cli.optimize.lockstep._Lockstep`), with an iteration budget
-shared between them (:class:`_Race`), then each distinct coarse optimum
-carried to the requested grid through its switching structure
-(:func:`~dlqg_cli.optimize.fine_grid._fine_job`). Every start is recorded in ``OptimizeResult.starts``.
+See :func:`_time_fixed_N`: starts on a coarse grid (bang-bang guesses, a
+continuation in t_f, random bang-bang guesses), tried in that order until
+one converges, then the coarse optimum carried to the requested grid through
+its switching structure (:func:`~dlqg_cli.optimize.fine_grid._fine_job`).
+Every start is recorded in ``OptimizeResult.starts``.
 """
 
 from __future__ import annotations
@@ -18,9 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .fine_grid import _fine_job, _finish_time
-from .lockstep import _Race
 from .problem import _Candidate
-from .solve import _ABANDONED, _FEAS_TOL, _least_violation, _slsqp
+from .solve import _FEAS_TOL, _least_violation, _slsqp
 from .trajectory import _Traj
 from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _rk4_time_limit, _state_scale, _time_scale
 
@@ -54,8 +51,8 @@ _OVERFLOW_SHRINK = 0.6
 
 def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | None,
               v_feas: NDArray | None = None, t_feas: float | None = None,
-              seed: NDArray | None = None, race: _Race | None = None, ascent: bool = False):
-    """A lock-step job: [continuation or ascent] -> SLSQP -> polish -> classification.
+              seed: NDArray | None = None, ascent: bool = False):
+    """A solver job: [continuation or ascent] -> SLSQP -> polish -> classification.
 
     With ``z0 = None`` the start is the *continuation*: a feasible input at
     the slow final time ``t_feas`` (lengthened by 1.5x until feasible, never
@@ -140,8 +137,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                 zstart = np.concatenate([v, [t / nlp.t_ref]])
             z, status, nit, msg = _slsqp(point, nlp, zstart, fun=nlp.objective,
                                          grad=nlp.gradient, maxiter=P.max_iterations,
-                                         ftol=P.optimality_tol, emit=emit, tag={**tag, "phase": "optimize"},
-                                         race=race, offset=cand.iterations)
+                                         ftol=P.optimality_tol, emit=emit, tag={**tag, "phase": "optimize"})
             cand.status, cand.message = status, msg
             cand.iterations += nit
             cand = _finish_time(point, nlp, cand, z, ctx)
@@ -154,14 +150,12 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
         cand = attempt(evaluate, emit, 1.0, _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp))
         shrink = 1.0
         for _ in range(_OVERFLOW_RETRIES):
-            if not cand.overflowed or cand.status == _ABANDONED or ascent:  # ascent began at its shortest
+            if not cand.overflowed or ascent:  # ascent began at its shortest
                 break
             shrink *= _OVERFLOW_SHRINK
             retry = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations)
             cand = attempt(evaluate, emit, shrink, retry)
             cand.message = f"retried at {shrink:.3g} x its final time after an overflow: {cand.message}"
-        if race is not None and cand.converged:
-            race.report(cand.iterations)
         return cand
 
     return job
@@ -180,28 +174,16 @@ def _start_kinds(count: int, m: int) -> list[str]:
 _COARSE_LEVELS = 4
 
 
-# The first start runs alone (no threads) with this iteration budget; only if it has not
-# converged within it do all starts run in lock-step. On the IBM robot the first start
-# converges in 19 iterations: the other two then cost 40 % of the solve and, on a busy
-# machine, the thread hand-offs of the lock-step tripled the wall time (1.3 s CPU, 3.9 s wall).
-_SOLO_ITERATIONS = 60
-
-
 def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
-                   ascent: bool = False) -> tuple[list[_Candidate], float, list[_Candidate]]:
-    """The starts of the search on the coarse grid of Nc intervals.
-
-    The first start runs alone for at most ``_SOLO_ITERATIONS``; if it
-    converges it is the result. Otherwise every start (the first one again,
-    from scratch) runs in lock-step, as if the solo attempt had not been made.
+                   ascent: bool = False) -> tuple[list[_Candidate], float]:
+    """The starts of the search on the coarse grid of Nc intervals, in order until one converges.
 
     With ``ascent`` the only start is an ``ascent`` (t_f approached from
     below): used on the finer grids tried once every start has failed on the
     first one (the other starts would repeat their failure there, at more cost).
 
     Sets the constraint scale ``ctx.x_scale`` for this grid; returns the
-    candidates, the reference final time of their transcription and the
-    failed solo attempt (for the record)."""
+    candidates and the reference final time of their transcription."""
     P = ctx.problem
     m = ctx.m
     t_lin, v_lin = _time_scale(ctx, Nc)
@@ -210,7 +192,6 @@ def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
     t_bb = t_lin * math.sqrt(2.0 / 3.0)  # the double integrator's bang-bang time for this estimate
 
     nlp = _TimeNLP(ctx, Nc, t_ref)
-    race = _Race()
     specs = []
     for idx, kind in enumerate(_start_kinds(P.starts, m) if not ascent else []):
         if kind == "continuation":
@@ -227,16 +208,8 @@ def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
         specs.append((kind, idx, np.concatenate([v0, [tb / t_ref]]), {}))
     if ascent:
         specs.append(("ascent", len(specs), None, dict(v_feas=_bang_bang(Nc, v_lin, m), t_feas=t_lin, ascent=True)))
-    tried: list[_Candidate] = []
-    if len(specs) > 1:
-        solo = _Race(budget=_SOLO_ITERATIONS)
-        kind, idx, z0, kw = specs[0]
-        first = ctx.lockstep.run([_time_job(ctx, nlp, kind, idx, z0, race=solo, **kw)])[0]
-        if first.converged:
-            return [first], t_ref, []
-        tried = [first]
-    jobs = [_time_job(ctx, nlp, kind, idx, z0, race=race, **kw) for kind, idx, z0, kw in specs]
-    return ctx.lockstep.run(jobs, between_rounds=race.commit), t_ref, tried
+    jobs = [_time_job(ctx, nlp, kind, idx, z0, **kw) for kind, idx, z0, kw in specs]
+    return ctx.run(jobs, until_converged=True), t_ref
 
 
 def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
@@ -250,18 +223,18 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
     2. Final-time scale from the linearisation along the free motion
        (:func:`_time_scale`), constraint scale from probing inputs
        (:func:`_state_scale`).
-    3. On the coarse grid, ``problem.starts`` starts in lock-step (one batched
-       model evaluation per round for all of them): ``bang-bang``
+    3. On the coarse grid, up to ``problem.starts`` starts, in this order until
+       one converges: ``bang-bang``
        (accelerate-decelerate with the signs of the linear minimum-norm input),
        ``bang-bang-mirrored`` (second input reversed), ``continuation``
        (feasible at a slow t_f, then shortened by 15 % steps while feasibility
        can be restored), seeded ``random-k`` bang-bang guesses. Each runs
-       SLSQP, Newton's KKT step and a KKT check; once one has converged the
-       others get a bounded number of further iterations (:class:`_Race`).
-    4. Each distinct converged coarse result (at most 3) is carried to N by its
-       switching structure in continuous switch times (:class:`_Switching`),
-       optimised in those few variables, then by SLSQP on all N m inputs and
-       Newton's KKT step, in lock-step (:func:`_fine_job`).
+       SLSQP, Newton's KKT step and a KKT check.
+    4. The converged coarse result (else each distinct feasible one, at most 3,
+       fastest first, until one converges) is carried to N by its switching
+       structure in continuous switch times (:class:`_Switching`), optimised
+       in those few variables, then by Newton's KKT step on all N m inputs,
+       SLSQP only where that fails (:func:`_fine_job`).
     5. The best converged result on N wins (else the best feasible one).
 
     Doubling N keeps the coarse stage identical, and the fine problem starts
@@ -274,8 +247,8 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
     everything: list[_Candidate] = []
     Nc = min(N, _coarsest(ctx))
     for level in range(_COARSE_LEVELS):
-        cands, t_ref, tried = _coarse_starts(ctx, Nc, rng, ascent=level > 0)
-        everything += tried + cands
+        cands, t_ref = _coarse_starts(ctx, Nc, rng, ascent=level > 0)
+        everything += cands
         if Nc >= N or any(c.feasible for c in cands):
             break
         # no start reached x_final: the coarse grid may hold too few switches (a
@@ -292,9 +265,8 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
         distinct = distinct[:3]
         if distinct:
             nlpf = _TimeNLP(ctx, N, t_ref)
-            race = _Race()
-            jobs = [_fine_job(ctx, nlpf, c, idx, race) for idx, c in enumerate(distinct)]
-            cands = ctx.lockstep.run(jobs, between_rounds=race.commit)
+            jobs = [_fine_job(ctx, nlpf, c, idx) for idx, c in enumerate(distinct)]
+            cands = ctx.run(jobs, until_converged=True)
             everything += cands
     # no coarse start was feasible (e.g. an uncontrollable plant): nothing reached
     # the fine grid, and the least-violating coarse attempt explains the failure

@@ -27,7 +27,6 @@ from numpy.typing import NDArray
 
 from ..errors import NumericalError
 from .engine import _Engine
-from .lockstep import _Lockstep
 from .problem import OptimizeProblem, StartRecord
 from .trajectory import _Eval, _Request, _Traj
 
@@ -53,7 +52,6 @@ class _Context:
         dynamics = model if dynamics is None else dynamics
         x0 = np.concatenate([self.x0, np.zeros(int(dynamics.n) - n)])
         self.engine = _Engine(dynamics, x0, self.s, problem.initial_time)
-        self.lockstep = _Lockstep(self.engine, progress)
         self.progress = progress
         self.iterations = 0
         self.records: list[StartRecord] = []
@@ -61,6 +59,21 @@ class _Context:
         self.names = tuple(getattr(model, "state_names", tuple(f"x{i + 1}" for i in range(n))))
         self.units = tuple(getattr(model, "state_units", ("",) * n))
         self.input_names = tuple(getattr(model, "input_names", tuple(f"u{i + 1}" for i in range(self.m))))
+
+    def emit(self, event: dict) -> None:
+        """Hand a progress event to the caller's callback, if any."""
+        if self.progress is not None:
+            self.progress(event)
+
+    def run(self, jobs: list[Callable], until_converged: bool = False) -> list[Any]:
+        """Run solver jobs ``job(evaluate, emit)`` one after another; with ``until_converged``
+        stop after the first whose result is converged (the jobs are in order of preference)."""
+        out = []
+        for job in jobs:
+            out.append(job(self.engine.evaluate, self.emit))
+            if until_converged and getattr(out[-1], "converged", False):
+                break
+        return out
 
     def evaluate_inline(self, traj: _Traj, U: NDArray, h: float, jac: bool = False, nodes: bool = False,
                         sequential: bool = False) -> _Eval:
@@ -195,7 +208,7 @@ class _FixedNLP(_StateBounds):
 
 class _Point:
     """A job-local cache of the last evaluation, so repeated solver calls at one
-    point do not go through the lock-step barrier."""
+    point are not evaluated again."""
 
     def __init__(self, evaluate: Callable, traj: _Traj, unpack: Callable, nodes: bool):
         self.evaluate = evaluate
