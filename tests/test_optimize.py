@@ -338,7 +338,7 @@ def test_quadratic_nonlinear_with_bounds(robot):
 
 
 # --------------------------------------------------------------------------
-# Exact derivatives and the parallel-in-time engine
+# Exact derivatives and the RK4 map
 # --------------------------------------------------------------------------
 
 
@@ -403,19 +403,20 @@ def test_gradients_time_varying_model():
     assert np.max(np.abs(fd - ev.S_end[:, -1])) <= 1e-7
 
 
-def test_newton_in_time_reproduces_sequential_rk4(robot):
+def test_compiled_rk4_map_reproduces_integrate_zoh(robot):
     N, s = 20, 10
     rng = np.random.default_rng(7)
     U = np.clip(rng.normal(0, 0.5, (N, 2)), -1, 1) * np.array(IBM_UMAX)
     h = 1.4 / (N * s)
     eng = _Engine(robot, np.zeros(4), s)
-    tr = _Traj()
-    eng.evaluate([_Request(tr, U, h, jac=True)])
-    U2 = U + 0.05 * rng.normal(size=U.shape)
-    ev = eng.evaluate([_Request(tr, U2, h * 1.001)])[0]
-    assert not ev.sequential  # predicted from the first trajectory and solved by Newton sweeps
-    x = integrate_zoh(robot.f, np.zeros(4), U2, np.arange(N + 1) * (s * h * 1.001), s)
-    assert np.max(np.abs(ev.nodes - x)) <= 1e-12  # continuity defect 1e-13 relative, amplified mildly
+    assert eng.stats["compiled"]  # the robot's numba kernel integrates it
+    ev = eng.evaluate([_Request(_Traj(), U, h)])[0]
+    x = integrate_zoh(robot.f, np.zeros(4), U, np.arange(N + 1) * (s * h), s)
+    # the same RK4 operations in the same order; the compiled and numpy right-hand sides
+    # differ by a few ulps per call, carried through 200 steps
+    assert np.max(np.abs(ev.nodes - x)) <= 1e-13 * np.max(np.abs(x))
+    # a subclass may redefine f: it is integrated by the numpy path
+    assert not _Engine(type("Sub", (type(robot),), {})(), np.zeros(4), s).stats["compiled"]
 
 
 # --------------------------------------------------------------------------

@@ -10,9 +10,7 @@ one row of that: ``d phi(x_L) / dU = sum_l Bu_l' lambda_{l+1}`` with
 ``lambda_l = A_l' lambda_{l+1}``, ``lambda_L = d phi / dx_L``, where ``A_l``
 and ``Bu_l`` are the exact Jacobians of RK4 step l (the same as the forward
 sensitivities are built from, so the gradient is that of the computed map to
-round-off). Memory O(N s n^2), work O(N s n^3); the backward recursion is a
-linear scan solved by recursive doubling
-(:func:`~dlqg_cli.optimize.engine._affine_scan`).
+round-off). Memory O(N s n^2), work O(N s n^2), one backward pass.
 
 :func:`_lbfgs_fixed` minimises such an objective under the input bounds with
 scipy's L-BFGS-B (O(N m) memory per iteration) and certifies the result by the
@@ -27,7 +25,7 @@ from typing import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from .engine import _affine_scan, _Engine
+from .engine import _Engine
 from .problem import _Candidate
 from .solve import _KKT_TOL
 from .trajectory import _Eval, _Request, _Traj
@@ -51,14 +49,11 @@ def _input_gradient(engine: _Engine, ev: _Eval, lam: NDArray) -> NDArray:
     L = N * s
     Us = np.repeat(ev.U, s, axis=0)[None]
     A, Bu, _ = engine._step_maps(ev.stages[:, None], ev.ks[:, None], Us, np.array([ev.h]), want_u=True)
-    # mu_j = lambda_{L-j}: mu_0 = lam, mu_j = A_{L-j}' mu_{j-1}
-    At = np.empty((1, L + 1, engine.n, engine.n))
-    At[0, 0] = np.eye(engine.n)
-    At[0, 1:] = np.swapaxes(A[0, ::-1], -1, -2)
-    d = np.zeros((1, L + 1, engine.n))
-    d[0, 0] = lam
-    mu = _affine_scan(At, d)[0]
-    lam_next = mu[L - 1 :: -1]  # lambda_{l+1} for l = 0 .. L-1
+    lam_next = np.empty((L, engine.n))  # lambda_{l+1} for l = 0 .. L-1
+    mu = np.asarray(lam, dtype=float)
+    for l in range(L - 1, -1, -1):
+        lam_next[l] = mu
+        mu = A[0, l].T @ mu
     g = np.einsum("lij,li->lj", Bu[0], lam_next)  # Bu_l' lambda_{l+1}
     return g.reshape(N, s, m).sum(axis=1)
 

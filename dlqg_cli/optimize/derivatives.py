@@ -23,7 +23,7 @@ _STAGE_C = (0.0, 0.5, 0.5, 1.0)  # stage time offsets in units of h
 class _RK4Derivatives:
     """The step maps and sensitivities of :class:`~dlqg_cli.optimize.engine._Engine`'s RK4 map.
 
-    Needs the engine's ``model``, ``n``, ``m``, ``s``, ``time_invariant``,
+    Needs the engine's ``model``, ``n``, ``m``, ``s``, ``t0``, ``time_invariant``,
     ``stats`` and ``_step_time``."""
 
     def _stage_jacobians(self, st: NDArray, Us: NDArray, h: NDArray, want_u: bool):
@@ -95,9 +95,8 @@ class _RK4Derivatives:
     def sensitivities(self, st, ks, U, h, nodes: bool):
         """Sensitivities to w = (U.ravel(), h) for a batch.
 
-        Returns S_end (B,n,W) of the final state, the inner-node maps
-        (PA (B,N,s,n,n), PB (B,N,s,n,m), Pc (B,N,s,n)) and, if ``nodes``,
-        S_nodes (B,L+1,n,W).
+        Returns S_end (B,n,W) of the final state and, if ``nodes``,
+        S_nodes (B,L+1,n,W) (else None).
 
         Without ``nodes`` only the final state's sensitivities are formed, by
         one backward (adjoint) sweep through the interval maps: O(N n^2 m)
@@ -133,7 +132,7 @@ class _RK4Derivatives:
                 dh += _mv(Phi, ck[:, k])
                 Phi = Phi @ Ak[:, k]
             S_end[:, :, -1] = dh
-            return S_end, (PA, PB, Pc), None
+            return S_end, None
         S = np.zeros((B, N + 1, n, W))
         for k in range(N):
             cols = k * m
@@ -146,6 +145,5 @@ class _RK4Derivatives:
             inner[:, k, :, :, k * m : (k + 1) * m] += PB[:, k]
         inner[..., -1] += Pc
         S_nodes = np.concatenate([S[:, :1], inner.reshape(B, N * s, n, W)], axis=1)
-        return S[:, -1], (PA, PB, Pc), S_nodes
+        return S[:, -1], S_nodes
 
-    # -- consistent states ---------------------------------------------------

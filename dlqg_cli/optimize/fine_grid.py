@@ -20,7 +20,7 @@ from .kkt import _kkt_residual
 from .problem import _Candidate
 from .newton import _newton_kkt
 from .solve import _KKT_TOL, _STALLED, _polish, _slsqp
-from .switching import _SwitchNLP, _Switching, _refine, _resample_nodes
+from .switching import _SwitchNLP, _Switching, _refine
 from .trajectory import _Traj
 from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _bound_scale, _terminal_tol
 
@@ -33,7 +33,6 @@ _NEAR_ACTIVE = 1e-6
 
 def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx: _Context) -> _Candidate:
     """Polish, evaluate and classify the end point of a time-optimal run."""
-    point.exact()
     ok = False
     try:
         zn, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient)
@@ -71,13 +70,8 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
 
 def _direct_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj, z0: NDArray,
                    cand: _Candidate, kind: str, how: str) -> _Candidate:
-    """Newton's KKT step on all inputs from ``z0`` (an input from switch times), classified.
-
-    Its evaluations go to a copy of the trajectory cache, so that the chain
-    that follows if it fails sees the cache as if it had not been tried."""
-    mine = _Traj(traj.seed)
-    mine.last, mine.ref = traj.last, traj.ref
-    point = _Point(evaluate, mine, nlp.unpack, nodes=ctx.bounded_states)
+    """Newton's KKT step on all inputs from ``z0`` (an input from switch times), classified."""
+    point = _Point(evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
     direct = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations, status=0,
                         message=f"{how}, then Newton's KKT step on all inputs")
     return _finish_time(point, nlp, direct, z0, ctx)
@@ -136,10 +130,9 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
     vc = coarse.z[:-1].reshape(coarse.N, m)
     structure = _Switching.extract(vc, nlp.N)
     kind = f"{coarse.kind}>{'switching>' if structure is not None else ''}{nlp.N}"
-    seed = _resample_nodes(coarse.nodes, nlp.N * ctx.s)
 
     def job(evaluate: Callable, emit: Callable) -> _Candidate:
-        traj = _Traj(seed)
+        traj = _Traj()
         cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
         tag = {"start": idx, "kind": kind, "segments": nlp.N}
         try:
@@ -181,7 +174,7 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
                 # the switch-time path lost x_final (a coarse input with a coast arc on a state
                 # bound is no bang-bang structure): the refined coarse input nearly reaches it
                 z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
-                point = _Point(evaluate, _Traj(seed), nlp.unpack, nodes=ctx.bounded_states)
+                point = _Point(evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
                 z, status, nit, msg = _slsqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
                                              maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
                                              tag={**tag, "phase": "optimize"})

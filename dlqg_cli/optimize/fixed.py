@@ -42,7 +42,7 @@ def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, 
             z = _polish(point, nlp, zn, free_last=False)
         else:
             z = zn
-        ev = point.at(z, True, exact=True)
+        ev = point.at(z, True)
         cand.kkt = _kkt_residual(nlp, ev, z, grad(z, ev), with_eq=nlp.terminal)
         if cand.kkt <= _KKT_TOL:
             break

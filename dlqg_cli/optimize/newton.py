@@ -42,7 +42,6 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
     constraint are at round-off, no bound asks to be released and the
     projected Hessian is positive definite (a minimum, not a saddle)."""
     z = np.array(z, dtype=float)
-    point.exact()
     lo, hi = nlp.lo, nlp.hi
     at_hi = hi - z <= active_tol
     at_lo = (z - lo <= active_tol) & ~at_hi

@@ -76,7 +76,7 @@ def _boundary(ctx: _Context, N: int, T: float, v: NDArray, viol: float, how: str
     if N * T < t_opt * (1.0 - _BOUNDARY_GAP):
         return False, v, viol, f"{how}; N T below the time-optimal t_f {t_opt:.17g} on {N} intervals"
     if N * T <= t_opt * (1.0 + _BOUNDARY_GAP):
-        ev = ctx.engine.evaluate([_Request(_Traj(), v_opt * ctx.umax, N * T / (N * ctx.s), sequential=True)])[0]
+        ev = ctx.engine.evaluate([_Request(_Traj(), v_opt * ctx.umax, N * T / (N * ctx.s))])[0]
         miss = np.abs(ev.x_end - ctx.xf)
         if np.all(miss <= _terminal_tol(ctx, ev.nodes)):
             scaled = float(np.max(miss / ctx.x_scale))

@@ -94,7 +94,6 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
         it += 1
         if np.max(np.abs(r), initial=0.0) <= tol:
             break
-        point.relax(float(np.max(np.abs(r))))
         J = jacobian(ev)
         g = J.T @ r
         held = ((v >= vhi) & (g < 0)) | ((v <= vlo) & (g > 0))
@@ -130,7 +129,6 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
         ev = point.at(z_of(v), True)
         if stall >= 4:
             break
-    point.exact()
     ev = point.at(z_of(v), False)
     r = residual(ev)
     return v, float(np.max(np.abs(r), initial=0.0)), it
@@ -143,7 +141,6 @@ def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters
     Variables on a bound (to ``active_tol``) stay there; ``z[-1]`` (t_f) is free
     when ``free_last``."""
     z = np.array(z, dtype=float)
-    point.exact()
     for _ in range(iters):
         ev = point.at(z, True)
         c = nlp.ceq(ev)
@@ -215,7 +212,6 @@ def _slsqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, 
         if nlp.brows:
             viol = max(viol, float(-np.min(nlp.cin(ev, xk), initial=0.0)))
         fk = float(fun(xk, ev))
-        point.relax(float(np.max(np.abs(nlp.ceq(ev)))) if with_eq else 0.0)
         emit({**tag, "iteration": it[0], "t_f": nlp.t_f(xk), "objective": fk, "violation": viol})
         history.append(fk)
         # SLSQP can circle at the solution when round-off keeps its own test

@@ -51,7 +51,7 @@ _OVERFLOW_SHRINK = 0.6
 
 def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | None,
               v_feas: NDArray | None = None, t_feas: float | None = None,
-              seed: NDArray | None = None, ascent: bool = False):
+              ascent: bool = False):
     """A solver job: [continuation or ascent] -> SLSQP -> polish -> classification.
 
     With ``z0 = None`` the start is the *continuation*: a feasible input at
@@ -70,7 +70,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
     t_limit = _rk4_time_limit(ctx, nlp.N)
 
     def attempt(evaluate: Callable, emit: Callable, shrink: float, cand: _Candidate) -> _Candidate:
-        traj = _Traj(seed)
+        traj = _Traj()
         point = _Point(evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
         tag = {"start": idx, "kind": kind, "segments": nlp.N}
         zstart = None if z0 is None else np.concatenate([z0[:-1], z0[-1:] * shrink])
@@ -89,7 +89,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                         cand.message = f"no feasible input found up to t_f = {t:.6g}"
                         cand.overflowed = not np.isfinite(viol)
                         if np.isfinite(viol):
-                            ev = point.at(np.concatenate([v, [t / nlp.t_ref]]), False, exact=True)
+                            ev = point.at(np.concatenate([v, [t / nlp.t_ref]]), False)
                             cand.least_violation = ev.x_end - ctx.xf
                             cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
                         return cand
@@ -118,7 +118,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                     cand.t_f = t_best
                     cand.message = f"no feasible input found up to t_f = {max(t_best, t if np.isfinite(t) else 0):.6g}"
                     if np.isfinite(viol):
-                        ev = point.at(np.concatenate([v_best, [t_best / nlp.t_ref]]), False, exact=True)
+                        ev = point.at(np.concatenate([v_best, [t_best / nlp.t_ref]]), False)
                         cand.least_violation = ev.x_end - ctx.xf
                         cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
                     else:

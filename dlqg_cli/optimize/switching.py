@@ -3,9 +3,8 @@
 ``_Switching`` extracts, from a scaled bang-bang input, per input the bound
 levels and the (continuous) switch times, and maps switch times back to an
 input on any grid; ``_SwitchNLP`` is the time-optimal transcription in those
-few variables. ``_refine`` (interval splitting that keeps each switch) and
-``_resample_nodes`` (a Newton guess) are the other ways a coarse solution
-seeds a finer one.
+few variables. ``_refine`` (interval splitting that keeps each switch) is
+the other way a coarse solution seeds a finer one.
 """
 
 from __future__ import annotations
@@ -243,11 +242,3 @@ def _refine(v: NDArray, Nf: int) -> NDArray:
                 seg[na] = b + (a - b) * (full - na)
             out[k * r:(k + 1) * r, i] = seg
     return out
-
-
-def _resample_nodes(nodes: NDArray, L: int) -> NDArray:
-    """Linear interpolation of a node trajectory onto L equal steps (a Newton guess)."""
-    Lc = nodes.shape[0] - 1
-    tc = np.linspace(0.0, 1.0, Lc + 1)
-    tf = np.linspace(0.0, 1.0, L + 1)
-    return np.stack([np.interp(tf, tc, nodes[:, i]) for i in range(nodes.shape[1])], axis=1)

@@ -75,9 +75,8 @@ class _Context:
                 break
         return out
 
-    def evaluate_inline(self, traj: _Traj, U: NDArray, h: float, jac: bool = False, nodes: bool = False,
-                        sequential: bool = False) -> _Eval:
-        return self.engine.evaluate([_Request(traj, U, h, jac, nodes, sequential)])[0]
+    def evaluate_inline(self, traj: _Traj, U: NDArray, h: float, jac: bool = False, nodes: bool = False) -> _Eval:
+        return self.engine.evaluate([_Request(traj, U, h, jac, nodes)])[0]
 
 
 class _StateBounds:
@@ -218,27 +217,14 @@ class _Point:
         self.key: bytes | None = None
         self.ev: _Eval | None = None
         self.count = 0
-        # Accepted relative continuity defect of the trajectories (inexact
-        # Newton): solvers loosen it while far from feasibility, see relax().
-        self.tol: float | None = None
 
-    def relax(self, violation: float) -> None:
-        """Let the trajectory error follow the constraint violation: 1e-4 of it,
-        between round-off and 1e-6, so it never decides a step."""
-        self.tol = float(np.clip(1e-4 * violation, _Engine.sweep_tol, 1e-6))
-
-    def exact(self) -> None:
-        self.tol = None
-
-    def at(self, z: NDArray, jac: bool, exact: bool = False) -> _Eval:
+    def at(self, z: NDArray, jac: bool) -> _Eval:
         key = np.asarray(z, dtype=float).tobytes()
-        tol = None if exact else self.tol
-        want = _Engine.sweep_tol if tol is None else tol
         if key == self.key and self.ev is not None and (not jac or self.ev.S_end is not None) and \
-                (not (jac and self.nodes) or self.ev.S_nodes is not None) and self.ev.tol <= want:
+                (not (jac and self.nodes) or self.ev.S_nodes is not None):
             return self.ev
         U, h = self.unpack(np.asarray(z, dtype=float))
-        ev = self.evaluate([_Request(self.traj, U, h, jac=jac, nodes=jac and self.nodes, tol=tol)])[0]
+        ev = self.evaluate([_Request(self.traj, U, h, jac=jac, nodes=jac and self.nodes)])[0]
         if not np.all(np.isfinite(ev.nodes)):
             raise _NonFinite()
         self.key, self.ev = key, ev
