@@ -22,6 +22,11 @@ casadi is imported only here (``pip install casadi``); it is no dependency of dl
 
     python benchmarks/bench_optimize_casadi.py            # N = 20 and 100, 5 repeats
     python benchmarks/bench_optimize_casadi.py 20 --repeat 9
+    python benchmarks/bench_optimize_casadi.py --before-tree /tmp/baseline   # also that tree's dlqg
+
+With ``--before-tree`` the ``dlqg optimize`` of another checked-out tree (its
+``dlqg_cli`` first on ``PYTHONPATH``) is timed in the same rounds, so a change
+is compared with the code before it under the same load.
 """
 
 from __future__ import annotations
@@ -84,11 +89,15 @@ print(json.dumps({"t_f": float(sol.value(tf)), "iterations": int(sol.stats()["it
 CPU: dict[str, list[float]] = {}
 
 
-def run(cmd: list[str], who: str) -> tuple[float, str]:
-    """Wall time of one process; its CPU time (user + system) is appended to CPU[who]."""
+def run(cmd: list[str], who: str, tree: Path | None = None) -> tuple[float, str]:
+    """Wall time of one process (with ``tree``'s package first on the path); its CPU time
+    (user + system) is appended to CPU[who]."""
+    env = dict(os.environ)
+    if tree is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(tree)] + [p for p in [env.get("PYTHONPATH")] if p])
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
-    out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    out = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=env)
     wall = time.perf_counter() - t
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     CPU.setdefault(who, []).append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
@@ -97,10 +106,10 @@ def run(cmd: list[str], who: str) -> tuple[float, str]:
     return wall, out.stdout
 
 
-def dlqg_once(N: int, tmp: Path) -> tuple[float, float]:
+def dlqg_once(N: int, tmp: Path, tree: Path | None = None, who: str = "dlqg") -> tuple[float, float]:
     exe = str(Path(sys.executable).with_name("dlqg"))
     wall, out = run([exe, "optimize", str(CONFIG), "--set", f"trajectory.segments={N}", "-o",
-                     str(tmp / f"traj{N}.h5"), "--json"], f"dlqg{N}")
+                     str(tmp / f"{who}{N}.h5"), "--json"], f"{who}{N}", tree)
     return wall, float(json.loads(out)["final_time"])
 
 
@@ -123,22 +132,25 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("N", nargs="*", type=int, default=[20, 100])
     ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--before-tree", type=Path, help="a checked-out tree whose dlqg optimize is timed too")
     args = ap.parse_args()
     print(f"IBM 7535 time-optimal, whole process, median of {args.repeat} (alternating; "
           f"load {os.getloadavg()[0]:.1f}, {os.cpu_count()} cores)")
     with tempfile.TemporaryDirectory() as d:
         for N in args.N:
             ours, theirs, tf_ours, tf_theirs, floor = [], [], [], [], []
-            floor_scipy = []
+            floor_scipy, before = [], []
             CPU.pop("floor", None)
             CPU.pop("floor+scipy", None)
             for _ in range(args.repeat):  # alternate, so that load changes hit both alike
                 w, w_scipy = floor_once()
                 floor.append(w)
                 floor_scipy.append(w_scipy)
-                w, t = dlqg_once(N, Path(d))
+                w, t = dlqg_once(N, Path(d), ROOT)
                 ours.append(w)
                 tf_ours.append(t)
+                if args.before_tree is not None:
+                    before.append(dlqg_once(N, Path(d), args.before_tree, "before")[0])
                 w, t = casadi_once(N)
                 theirs.append(w)
                 tf_theirs.append(t)
@@ -147,6 +159,10 @@ def main() -> None:
             print(f"N = {N:3d}: wall dlqg {a:5.2f} s, CasADi+IPOPT {b:5.2f} s, ratio {a / b:4.2f};  "
                   f"CPU {ca:5.2f} s vs {cb:5.2f} s, ratio {ca / cb:4.2f};  "
                   f"t_f {tf_ours[0]:.9f} vs {tf_theirs[0]:.9f} (|diff| {abs(tf_ours[0] - tf_theirs[0]):.1e})")
+            if before:
+                w0, c0 = statistics.median(before), statistics.median(CPU[f"before{N}"])
+                print(f"         the tree before: wall {w0:5.2f} s (ratio {w0 / b:4.2f}), CPU {c0:5.2f} s; "
+                      f"this tree / before: wall {a / w0:4.2f}, CPU {ca / c0:4.2f}")
             f, cf = statistics.median(floor), statistics.median(CPU["floor"])
             fs, cfs = statistics.median(floor_scipy), statistics.median(CPU["floor+scipy"])
             floors = (f"floor (python -c 'import numpy, h5py') wall {f:5.2f} s, CPU {cf:5.2f} s; "

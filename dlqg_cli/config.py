@@ -495,6 +495,8 @@ def _section(name: str, raw: Mapping[str, Any], n: int, m: int, p: int) -> dict[
 
 
 def _check_trajectory(t: dict[str, Any]) -> None:
+    from .optimize.problem import check_state_bounds, check_whole_samples
+
     if t["objective"] == "time":
         if t["x_final"] is None:
             raise ConfigError("missing (required by objective = 'time')", key="trajectory.x_final")
@@ -539,36 +541,9 @@ def _check_trajectory(t: dict[str, Any]) -> None:
         if t["terminal_constraint"] and t["x_final"] is None:
             raise ConfigError("missing (required by terminal_constraint = true)", key="trajectory.x_final")
         if t["sample_time"] is not None:
-            ratio = t["final_time"] / t["sample_time"]
-            if not np.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
-                raise ConfigError(
-                    f"final_time {t['final_time']} is not a whole number of sample times "
-                    f"{t['sample_time']} (ratio {ratio:.6g})",
-                    key="trajectory.sample_time",
-                )
-    lo, hi = t["x_min"], t["x_max"]
-    if lo is not None and hi is not None and (lo > hi).any():
-        i = int(np.argmax(lo > hi))
-        raise ConfigError(f"entry {i} ({lo[i]}) is above x_max ({hi[i]})", key="trajectory.x_min")
-    x0 = t["x_initial"]
-    lo_ = np.full_like(x0, -np.inf) if lo is None else lo
-    hi_ = np.full_like(x0, np.inf) if hi is None else hi
-    out = (x0 < lo_) | (x0 > hi_)
-    if out.any():
-        i = int(np.argmax(out))
-        raise ConfigError(
-            f"entry {i} ({x0[i]}) violates the state bounds x_min/x_max ([{lo_[i]}, {hi_[i]}])",
-            key="trajectory.x_initial",
-        )
-    xf = t["x_final"]
-    out = np.zeros(x0.shape, dtype=bool) if xf is None else (xf < lo_) | (xf > hi_)
-    if out.any():
-        i = int(np.argmax(out))
-        raise ConfigError(
-            f"entry {i} ({xf[i]}) violates the state bounds x_min/x_max ([{lo_[i]}, {hi_[i]}]): "
-            "the target can never be reached",
-            key="trajectory.x_final",
-        )
+            check_whole_samples(t["final_time"], t["sample_time"])
+    # the rules the optimiser's problem states too: one implementation, in optimize.problem
+    check_state_bounds(t["x_initial"], t["x_final"], t["x_min"], t["x_max"])
 
 
 def _check_hold_target(model: Any, t: dict[str, Any]) -> None:

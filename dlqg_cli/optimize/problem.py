@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..checks import check_psd
 from ..errors import ConfigError
 from ..integrate import DEFAULT_SUBSTEPS
 
@@ -31,6 +32,38 @@ CONFIG_KEYS: dict[str, str] = {
         "Qx", "Ru", "Fx", "x_ref", "u_ref", "terminal_constraint",
     )
 }
+
+
+def _key(section: str, name: str) -> str:
+    return f"{section}.{name}" if section else name
+
+
+def check_state_bounds(x_initial: NDArray, x_final: NDArray | None, x_min: NDArray | None,
+                       x_max: NDArray | None, section: str = "trajectory") -> None:
+    """The state bounds' rules (the config's and :meth:`OptimizeProblem.validate`'s): ordered,
+    not NaN, and holding ``x_initial`` and ``x_final`` (``lo == hi`` pins a state)."""
+    n = len(x_initial)
+    lo = np.full(n, -np.inf) if x_min is None else np.asarray(x_min, dtype=float)
+    hi = np.full(n, np.inf) if x_max is None else np.asarray(x_max, dtype=float)
+    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
+        raise ConfigError("state bounds must not be NaN", key=_key(section, "x_min"))
+    if (lo > hi).any():
+        i = int(np.argmax(lo > hi))
+        raise ConfigError(f"entry {i} ({lo[i]}) is above x_max ({hi[i]})", key=_key(section, "x_min"))
+    for name, x, why in (("x_initial", x_initial, ""), ("x_final", x_final, ": the target can never be reached")):
+        out = np.zeros(n, dtype=bool) if x is None else (x < lo) | (x > hi)
+        if out.any():
+            i = int(np.argmax(out))
+            raise ConfigError(f"entry {i} ({x[i]}) violates the state bounds x_min/x_max ([{lo[i]}, {hi[i]}]){why}",
+                              key=_key(section, name))
+
+
+def check_whole_samples(final_time: float, sample_time: float, section: str = "trajectory") -> None:
+    """``final_time`` must be a whole number (at least one) of ``sample_time``."""
+    ratio = final_time / sample_time
+    if not np.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+        raise ConfigError(f"final_time {final_time} is not a whole number of sample times {sample_time} "
+                          f"(ratio {ratio:.6g})", key=_key(section, "sample_time"))
 
 
 def _vec(value: ArrayLike | None, fill: float | None = None, size: int | None = None) -> NDArray | None:
@@ -149,7 +182,7 @@ class OptimizeProblem:
         """
 
         def bad(name: str, msg: str) -> ConfigError:
-            return ConfigError(msg, key=f"{section}.{CONFIG_KEYS[name]}" if section else CONFIG_KEYS[name])
+            return ConfigError(msg, key=_key(section, CONFIG_KEYS[name]))
 
         def shape(name: str, value: NDArray | None, want: tuple[int, ...]) -> None:
             if value is not None and value.shape != want:
@@ -194,16 +227,7 @@ class OptimizeProblem:
             raise bad("max_iterations", f"must be an integer >= 1, got {self.max_iterations!r}")
         shape("x_min", self.x_min, (n,))
         shape("x_max", self.x_max, (n,))
-        lo = self.x_min if self.x_min is not None else np.full(n, -np.inf)
-        hi = self.x_max if self.x_max is not None else np.full(n, np.inf)
-        if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
-            raise bad("x_min", "state bounds must not be NaN")
-        if np.any(lo > hi):  # as config.py: lo == hi pins a state
-            raise bad("x_min", f"x_min must be <= x_max componentwise, got {lo.tolist()} and {hi.tolist()}")
-        if self.x_initial is not None and (np.any(self.x_initial < lo) or np.any(self.x_initial > hi)):
-            raise bad("x_initial", "violates the state bounds x_min/x_max")
-        if self.x_final is not None and (np.any(self.x_final < lo) or np.any(self.x_final > hi)):
-            raise bad("x_final", "violates the state bounds x_min/x_max")
+        check_state_bounds(self.x_initial, self.x_final, self.x_min, self.x_max, section)
 
         if self.objective == "time":
             if self.x_final is None:
@@ -222,10 +246,7 @@ class OptimizeProblem:
             if self.segments is None and self.sample_time is None:
                 raise bad("segments", "the quadratic objective needs segments or sample_time")
             if self.sample_time is not None:
-                ratio = self.final_time / self.sample_time
-                if not np.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
-                    raise bad("sample_time", f"final_time {self.final_time} is not a whole number of "
-                                             f"sample times {self.sample_time}")
+                check_whole_samples(self.final_time, self.sample_time, section)
             if self.terminal_constraint and self.x_final is None:
                 raise bad("x_final", "is required when terminal_constraint is true")
             shape("Qx", self.Qx, (n, n))
@@ -236,12 +257,8 @@ class OptimizeProblem:
             for name in ("Qx", "Ru", "Fx", "x_ref", "u_ref"):
                 finite(name, getattr(self, name))
             for name in ("Qx", "Ru", "Fx"):
-                W = getattr(self, name)
-                if W is not None:
-                    if not np.allclose(W, W.T, rtol=1e-12, atol=1e-14 * np.abs(W).max(initial=0)):
-                        raise bad(name, "must be symmetric")
-                    if np.linalg.eigvalsh(W).min() < -1e-12 * max(1.0, np.abs(W).max()):
-                        raise bad(name, "must be positive semidefinite")
+                if getattr(self, name) is not None:
+                    check_psd(getattr(self, name), _key(section, name))
             if all(W is None or not np.any(W) for W in (self.Qx, self.Ru, self.Fx)):
                 # a zero cost makes every input optimal: the solve would return u = 0 (or, under a
                 # terminal constraint, any input reaching x_final) and call it converged
