@@ -3,7 +3,8 @@
 The exact derivatives of the map are :class:`~dlqg_cli.optimize.derivatives._RK4Derivatives`.
 A model with compiled kernels (the built-in ones,
 :func:`~dlqg_cli.models.compiled.kernels_of`) is integrated by one compiled
-loop (:func:`~dlqg_cli.optimize.rk4map.rk4_map`); any other model by the
+loop (:func:`~dlqg_cli.optimize.rk4map.rk4_map`, also with the quadratic
+running cost of a model that declares ``quadrature``); any other model by the
 numpy RK4 of :mod:`dlqg_cli.integrate`, step by step, vectorised over the
 members of a batch. Either way the states are the sequential RK4 map itself
 (no iteration, no tolerance).
@@ -86,11 +87,16 @@ class _Engine(_RK4Derivatives):
         self.n = int(model.n)
         self.m = int(model.m)
         self.time_invariant = _probe_time_invariance(model)
-        self.kernels = _compiled_kernels(model)
+        # a running cost appended as a quadrature state: (plant, Qx, Ru, x_ref, u_ref)
+        quad = getattr(model, "quadrature", None)
+        self.kernels = _compiled_kernels(model if quad is None else quad[0])
         if self.kernels is not None:
             from .rk4map import rk4_map
 
             self._rk4_map = rk4_map
+            # writable copies: numba's signature takes writable arrays, the problem freezes its own
+            self._cost = tuple(np.array(a, dtype=float) for a in quad[1:]) if quad is not None else \
+                (np.zeros((0, 0)), np.zeros((0, 0)), np.zeros(0), np.zeros(0))
         self.stats = {"compiled": self.kernels is not None, "evaluations": 0, "jacobians": 0}
 
     def _step_time(self, h: float, l: int) -> float:
@@ -107,7 +113,8 @@ class _Engine(_RK4Derivatives):
         st = np.empty((4, B, L, n))
         ks = np.empty((4, B, L, n))
         if self.kernels is not None:
-            self._rk4_map(self.kernels.f, self.kernels.f_params, self.x0, Us, h, self.t0, self.s, Y, st, ks)
+            self._rk4_map(self.kernels.f, self.kernels.f_params, self.x0, Us, h, self.t0, self.s, *self._cost,
+                          Y, st, ks)
             return Y, st, ks
         f = self.model.f
         Y[:, 0] = self.x0

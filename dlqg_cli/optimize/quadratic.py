@@ -37,6 +37,7 @@ class _QuadModel:
         self.n, self.m = model.n + 1, model.m
         self.Qx, self.Ru, self.x_ref, self.u_ref = Qx, Ru, x_ref, u_ref
         self.time_invariant = time_invariant
+        self.quadrature = (model, Qx, Ru, x_ref, u_ref)  # the compiled RK4 map integrates it too
 
     def f(self, x: NDArray, u: NDArray, t: float) -> NDArray:
         xs = x[..., :-1]

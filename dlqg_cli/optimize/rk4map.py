@@ -13,53 +13,74 @@ from numba import njit, types
 from ..jitcache import cache_option
 from ..models.compiled import F_TYPE
 
-_v, _t3, _t4 = types.float64[::1], types.float64[:, :, ::1], types.float64[:, :, :, ::1]
+_v, _m = types.float64[::1], types.float64[:, ::1]
+_t3, _t4 = types.float64[:, :, ::1], types.float64[:, :, :, ::1]
 
 
 def _here() -> None:
     """Names this file for :func:`~dlqg_cli.jitcache.cache_option`."""
 
 
-@njit(types.void(F_TYPE, _v, _v, _t3, _v, types.float64, types.int64, _t3, _t4, _t4),
+@njit(types.void(F_TYPE, _v, _v, _t3, _v, types.float64, types.int64, _m, _m, _v, _v, _t3, _t4, _t4),
       cache=cache_option(_here), nogil=True)
-def rk4_map(f, f_params, x0, Us, h, t0, s, nodes, stages, slopes):
+def rk4_map(f, f_params, x0, Us, h, t0, s, Q, R, x_ref, u_ref, nodes, stages, slopes):
     """Integrate ``B`` members of ``L`` RK4 steps each, keeping every node, stage point and slope.
 
     ``Us`` (B, L, m) holds each step's input, ``h`` (B,) each member's step
-    length; step ``l`` starts at ``t0 + (l // s) s h + (l % s) h``. Writes
+    length; step ``l`` starts at ``t0 + (l // s) s h + (l % s) h``. The state
+    is the plant's (``f``'s ``q`` states), with, when ``Q`` is (q, q) and
+    ``x0`` has q + 1 entries, the running cost ``(x - x_ref)' Q (x - x_ref) +
+    (u - u_ref)' R (u - u_ref)`` appended as a quadrature state. Writes
     ``nodes`` (B, L+1, n) and the stage points and slopes ``(4, B, L, n)``:
     the operations of :func:`dlqg_cli.integrate.rk4_stages`, in its order.
     """
     B, L, m = Us.shape
     n = x0.shape[0]
-    x = np.empty((1, n))
-    y = np.empty((1, n))
-    k = np.empty((1, n))
+    q = Q.shape[0] if Q.shape[0] > 0 else n
+    x = np.empty(n)
+    y = np.empty(n)
+    yp = np.empty((1, q))
+    kp = np.empty((1, q))
     u = np.empty((1, m))
     for b in range(B):
         hb = h[b]
         half = 0.5 * hb
         h6 = hb / 6.0
         for i in range(n):
-            x[0, i] = x0[i]
+            x[i] = x0[i]
+            y[i] = x0[i]
             nodes[b, 0, i] = x0[i]
         for l in range(L):
             for j in range(m):
                 u[0, j] = Us[b, l, j]
             t = t0 + (l // s) * (s * hb) + (l % s) * hb
             for st in range(4):
-                if st == 0:
-                    for i in range(n):
-                        y[0, i] = x[0, i]
                 ts = t if st == 0 else (t + half if st < 3 else t + hb)
+                for i in range(q):
+                    yp[0, i] = y[i]
+                f(yp, u, ts, f_params, kp)
+                for i in range(q):
+                    slopes[st, b, l, i] = kp[0, i]
+                if q < n:
+                    cost = 0.0
+                    for i in range(q):
+                        acc = 0.0
+                        for j in range(q):
+                            acc += Q[i, j] * (y[j] - x_ref[j])
+                        cost += (y[i] - x_ref[i]) * acc
+                    for i in range(m):
+                        acc = 0.0
+                        for j in range(m):
+                            acc += R[i, j] * (u[0, j] - u_ref[j])
+                        cost += (u[0, i] - u_ref[i]) * acc
+                    slopes[st, b, l, q] = cost
                 for i in range(n):
-                    stages[st, b, l, i] = y[0, i]
-                f(y, u, ts, f_params, k)
+                    stages[st, b, l, i] = y[i]
                 step = half if st < 2 else hb
                 for i in range(n):
-                    slopes[st, b, l, i] = k[0, i]
-                    y[0, i] = x[0, i] + step * k[0, i]
+                    y[i] = x[i] + step * slopes[st, b, l, i]
             for i in range(n):
-                x[0, i] = x[0, i] + h6 * (slopes[0, b, l, i] + 2.0 * (slopes[1, b, l, i] + slopes[2, b, l, i])
-                                          + slopes[3, b, l, i])
-                nodes[b, l + 1, i] = x[0, i]
+                x[i] = x[i] + h6 * (slopes[0, b, l, i] + 2.0 * (slopes[1, b, l, i] + slopes[2, b, l, i])
+                                    + slopes[3, b, l, i])
+                y[i] = x[i]
+                nodes[b, l + 1, i] = x[i]
