@@ -83,3 +83,16 @@ def test_importing_optimize_leaves_scipy_optimize_to_the_solve():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=PACKAGE.parent)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip() == "False"
+
+
+# The package's size: what it holds is essential (the RK4 map and its exact derivatives, the
+# adjoint sweep, the KKT certificate, the switch-time refinement, the scaling); a module over
+# 400 lines, or the whole growing past this, is a design to split or a patch to question.
+_MODULE_LINES = 400
+_PACKAGE_LINES = 3750
+
+
+def test_optimize_is_small():
+    sizes = {p.name: len(p.read_text().splitlines()) for p in (PACKAGE / "optimize").glob("*.py")}
+    assert max(sizes.values()) <= _MODULE_LINES, sizes
+    assert sum(sizes.values()) <= _PACKAGE_LINES, sum(sizes.values())

@@ -31,11 +31,11 @@ How the parts fit (each module's docstring says more)
 ``problem``
     :class:`OptimizeProblem` (the input), :class:`OptimizeResult` (the
     output), :class:`StartRecord` (one start of the search).
-``trajectory``, ``engine``, ``derivatives``
-    the RK4 map of many (U, h) at once (``_Engine``, parallel in time for
-    time-invariant models) and its exact derivatives (``derivatives``);
-    ``trajectory`` holds one member's evaluation and the per-start cache it is
-    predicted from.
+``trajectory``, ``engine``, ``rk4map``, ``derivatives``
+    the RK4 map of many (U, h) at once (``_Engine``: one compiled loop over
+    the model's numba kernel, ``rk4map``, where it has one; the numpy RK4
+    otherwise) and its exact derivatives (``derivatives``); ``trajectory``
+    holds one member's evaluation and the per-start cache.
 ``transcription``
     the nonlinear programs in scaled variables (time-optimal, fixed final
     time, state bounds) and the job-local evaluation cache ``_Point``.
@@ -73,14 +73,13 @@ convergence is *returned* with ``converged=False`` and an explanatory
 
 from .coarse import CoarseSolution, coarse_time_optimal
 from .driver import optimize
-from .problem import CONFIG_KEYS, OptimizeProblem, OptimizeResult, StartRecord
+from .problem import OptimizeProblem, OptimizeResult, StartRecord
 
 __all__ = [
     "OptimizeProblem",
     "OptimizeResult",
     "StartRecord",
     "optimize",
-    "CONFIG_KEYS",
     "CoarseSolution",
     "coarse_time_optimal",
 ]

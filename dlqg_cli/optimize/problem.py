@@ -21,19 +21,6 @@ from ..errors import ConfigError
 from ..integrate import DEFAULT_SUBSTEPS
 
 
-#: Config key of every :class:`OptimizeProblem` field, used in error messages.
-#: The config module may pass another ``section`` to :meth:`OptimizeProblem.validate`.
-CONFIG_KEYS: dict[str, str] = {
-    name: name
-    for name in (
-        "objective", "x_initial", "x_final", "u_max", "segments", "sample_time",
-        "final_time", "initial_time", "substeps", "x_min", "x_max", "max_segments",
-        "starts", "seed", "terminal_tol", "optimality_tol", "max_iterations",
-        "Qx", "Ru", "Fx", "x_ref", "u_ref", "terminal_constraint",
-    )
-}
-
-
 def _key(section: str, name: str) -> str:
     return f"{section}.{name}" if section else name
 
@@ -182,7 +169,7 @@ class OptimizeProblem:
         """
 
         def bad(name: str, msg: str) -> ConfigError:
-            return ConfigError(msg, key=_key(section, CONFIG_KEYS[name]))
+            return ConfigError(msg, key=_key(section, name))
 
         def shape(name: str, value: NDArray | None, want: tuple[int, ...]) -> None:
             if value is not None and value.shape != want:
