@@ -26,7 +26,7 @@ casadi is imported only here (``pip install casadi``); it is no dependency of dl
 
 With ``--before-tree`` the ``dlqg optimize`` of another checked-out tree (its
 ``dlqg_cli`` first on ``PYTHONPATH``) is timed in the same rounds, so a change
-is compared with the code before it under the same load.
+is timed against the baseline under the same load.
 """
 
 from __future__ import annotations
