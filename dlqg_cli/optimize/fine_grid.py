@@ -11,8 +11,6 @@ from the smoothed and, near a grid node, the sharp input of the switch times
 
 from __future__ import annotations
 
-from typing import Callable
-
 import numpy as np
 from numpy.typing import NDArray
 
@@ -68,10 +66,10 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
 
 
 
-def _direct_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj, z0: NDArray,
+def _direct_newton(ctx: _Context, nlp: _TimeNLP, traj: _Traj, z0: NDArray,
                    cand: _Candidate, kind: str, how: str) -> _Candidate:
     """Newton's KKT step on all inputs from ``z0`` (an input from switch times), classified."""
-    point = _Point(evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
+    point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
     direct = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations, status=0,
                         message=f"{how}, then Newton's KKT step on all inputs")
     return _finish_time(point, nlp, direct, z0, ctx)
@@ -83,7 +81,7 @@ def _direct_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj
 _SHARP_GAIN = 1e-10
 
 
-def _sharp_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj, z_sharp: NDArray,
+def _sharp_newton(ctx: _Context, nlp: _TimeNLP, traj: _Traj, z_sharp: NDArray,
                   cand: _Candidate, kind: str, msg: str, smoothed: _Candidate) -> _Candidate:
     """Newton's KKT step from the exact bang-bang input of the switch times, when it differs
     from the smoothed one; the better of the two certified results (``smoothed`` on a tie).
@@ -101,7 +99,7 @@ def _sharp_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj,
     optimum is a vertex whose bound multipliers vanish, which Newton reaches from the two
     free intervals of the smoothed input, while from the sharp one (no free interval) it
     ends 2.5e-11 above it, certified as well (the certificate is first-order)."""
-    sharp = _direct_newton(ctx, nlp, evaluate, traj, z_sharp, cand, kind,
+    sharp = _direct_newton(ctx, nlp, traj, z_sharp, cand, kind,
                            f"switch times ({msg}), exact bang-bang input")
     if not sharp.converged:
         best = smoothed
@@ -131,7 +129,7 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
     structure = _Switching.extract(vc, nlp.N)
     kind = f"{coarse.kind}>{'switching>' if structure is not None else ''}{nlp.N}"
 
-    def job(evaluate: Callable, emit: Callable) -> _Candidate:
+    def job() -> _Candidate:
         traj = _Traj()
         cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
         tag = {"start": idx, "kind": kind, "segments": nlp.N}
@@ -140,9 +138,9 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
             if structure is not None:
                 snlp = _SwitchNLP(nlp, structure, r=nlp.N / coarse.N)  # z in coarse intervals
                 sz0 = snlp.pack(np.concatenate(structure.sigma0), coarse.z[-1])
-                spoint = _Point(evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
+                spoint = _Point(ctx.engine.evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
                 zs, status, nit, msg = _slsqp(spoint, snlp, sz0, fun=snlp.objective, grad=snlp.gradient,
-                                              maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
+                                              maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
                                               tag={**tag, "phase": "switching times"})
                 cand.iterations += nit
                 z0 = snlp.to_time_z(zs)
@@ -152,20 +150,20 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
                     # all inputs (dense: O((N m)^2) memory, O((N m)^3) time per iteration) only
                     # if that fails (the optimum lies off the structure: double integrator with
                     # a coast arc on a velocity bound)
-                    direct = _direct_newton(ctx, nlp, evaluate, traj, z0, cand, kind,
+                    direct = _direct_newton(ctx, nlp, traj, z0, cand, kind,
                                             f"switch times ({msg})")
                     cand.iterations = direct.iterations
                     z_sharp = snlp.to_time_z(zs, sharp=True)
                     if not np.array_equal(z_sharp, z0):
-                        direct = _sharp_newton(ctx, nlp, evaluate, traj, z_sharp, cand, kind, msg, direct)
+                        direct = _sharp_newton(ctx, nlp, traj, z_sharp, cand, kind, msg, direct)
                         cand.iterations = direct.iterations
                     if direct.converged:
                         return direct
             if z0 is None:
                 z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
-            point = _Point(evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
+            point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
             z, status, nit, msg = _slsqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
-                                         maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
+                                         maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
                                          tag={**tag, "phase": "optimize"})
             cand.status, cand.message = status, msg
             cand.iterations += nit
@@ -174,9 +172,9 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
                 # the switch-time path lost x_final (a coarse input with a coast arc on a state
                 # bound is no bang-bang structure): the refined coarse input nearly reaches it
                 z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
-                point = _Point(evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
+                point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
                 z, status, nit, msg = _slsqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
-                                             maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
+                                             maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
                                              tag={**tag, "phase": "optimize"})
                 retry = _Candidate(kind=f"{coarse.kind}>{nlp.N}", N=nlp.N, z=None, nlp=nlp,
                                    iterations=cand.iterations + nit, status=status,

@@ -25,12 +25,11 @@ def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, 
     """SLSQP, then Newton's KKT step (and one SLSQP restart if that fails), inline."""
     P = ctx.problem
     point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
-    emit = ctx.progress or (lambda e: None)
     cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
     z = np.clip(z0, nlp.lo, nlp.hi)
     for attempt in range(2):
         z, status, nit, msg = _slsqp(point, nlp, z, fun=objective, grad=grad, maxiter=P.max_iterations,
-                                     ftol=P.optimality_tol, emit=emit, tag={**tag, "phase": "optimize"},
+                                     ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"},
                                      with_eq=nlp.terminal)
         cand.iterations += nit
         cand.status, cand.message = status, msg
@@ -67,14 +66,8 @@ def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
     """Is x_final reachable on N intervals of total duration T_f? Least violation from several
     starts. Returns (feasible, best v, least violation (scaled), iterations)."""
     nlp = _FixedNLP(ctx, N, T_f, ctx.umax if u_scale is None else u_scale, terminal=True)
-    jobs = []
-    for v0 in starts:
-        def job(evaluate, emit, v0=v0):
-            point = _Point(evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
-            v, viol, it = _least_violation(point, nlp, v0, None)
-            return v, viol, it
-        jobs.append(job)
-    res = ctx.run(jobs)
+    res = [_least_violation(_Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states),
+                            nlp, v0, None) for v0 in starts]
     best = min(res, key=lambda r: r[1])
     its = sum(r[2] for r in res)
     return best[1] <= _FEAS_TOL, best[0], best[1], its

@@ -10,7 +10,7 @@ Every start is recorded in ``OptimizeResult.starts``.
 from __future__ import annotations
 
 import math
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -69,9 +69,9 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
     P = ctx.problem
     t_limit = _rk4_time_limit(ctx, nlp.N)
 
-    def attempt(evaluate: Callable, emit: Callable, shrink: float, cand: _Candidate) -> _Candidate:
+    def attempt(shrink: float, cand: _Candidate) -> _Candidate:
         traj = _Traj()
-        point = _Point(evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
+        point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
         tag = {"start": idx, "kind": kind, "segments": nlp.N}
         zstart = None if z0 is None else np.concatenate([z0[:-1], z0[-1:] * shrink])
         try:
@@ -81,7 +81,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                 while True:
                     v, viol, nf = _least_violation(point, nlp, v, t / nlp.t_ref)
                     cand.iterations += nf
-                    emit({**tag, "phase": "ascent", "iteration": cand.iterations, "t_f": t, "violation": viol})
+                    ctx.emit({**tag, "phase": "ascent", "iteration": cand.iterations, "t_f": t, "violation": viol})
                     if viol <= _FEAS_TOL:
                         break
                     if 1.15 * t > min(1.5 * float(t_feas) * shrink, t_limit) or not np.isfinite(viol):
@@ -102,7 +102,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                 for _ in range(8):
                     v, viol, nf = _least_violation(point, nlp, v, t / nlp.t_ref)
                     cand.iterations += nf
-                    emit({**tag, "phase": "feasibility", "iteration": cand.iterations, "t_f": t,
+                    ctx.emit({**tag, "phase": "feasibility", "iteration": cand.iterations, "t_f": t,
                           "violation": viol})
                     if viol <= _FEAS_TOL:
                         break
@@ -129,7 +129,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                     vv, viol, nf = _least_violation(point, nlp, np.clip(v / 0.85**2, -1.0, 1.0),
                                                     tt / nlp.t_ref, max_iter=12)
                     cand.iterations += nf
-                    emit({**tag, "phase": "continuation", "iteration": cand.iterations, "t_f": tt,
+                    ctx.emit({**tag, "phase": "continuation", "iteration": cand.iterations, "t_f": tt,
                           "violation": viol})
                     if viol > _FEAS_TOL:
                         break
@@ -137,7 +137,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                 zstart = np.concatenate([v, [t / nlp.t_ref]])
             z, status, nit, msg = _slsqp(point, nlp, zstart, fun=nlp.objective,
                                          grad=nlp.gradient, maxiter=P.max_iterations,
-                                         ftol=P.optimality_tol, emit=emit, tag={**tag, "phase": "optimize"})
+                                         ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"})
             cand.status, cand.message = status, msg
             cand.iterations += nit
             cand = _finish_time(point, nlp, cand, z, ctx)
@@ -146,15 +146,15 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
             cand.overflowed = True
         return cand
 
-    def job(evaluate: Callable, emit: Callable) -> _Candidate:
-        cand = attempt(evaluate, emit, 1.0, _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp))
+    def job() -> _Candidate:
+        cand = attempt(1.0, _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp))
         shrink = 1.0
         for _ in range(_OVERFLOW_RETRIES):
             if not cand.overflowed or ascent:  # ascent began at its shortest
                 break
             shrink *= _OVERFLOW_SHRINK
             retry = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations)
-            cand = attempt(evaluate, emit, shrink, retry)
+            cand = attempt(shrink, retry)
             cand.message = f"retried at {shrink:.3g} x its final time after an overflow: {cand.message}"
         return cand
 

@@ -66,11 +66,11 @@ class _Context:
             self.progress(event)
 
     def run(self, jobs: list[Callable], until_converged: bool = False) -> list[Any]:
-        """Run solver jobs ``job(evaluate, emit)`` one after another; with ``until_converged``
+        """Run solver jobs (callables without arguments) one after another; with ``until_converged``
         stop after the first whose result is converged (the jobs are in order of preference)."""
         out = []
         for job in jobs:
-            out.append(job(self.engine.evaluate, self.emit))
+            out.append(job())
             if until_converged and getattr(out[-1], "converged", False):
                 break
         return out
