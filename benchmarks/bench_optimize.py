@@ -50,8 +50,8 @@ def show(res: dict, detail: bool) -> None:
           f"KKT = {res['kkt']:.1e}  bang-bang intervals = {res['bang_bang']:.0%}")
     if detail:
         e = res["engine"]
-        print(f"         model evaluations: {e['evaluations']} trajectories ({e['sweeps']} batched sweeps, "
-              f"{e['newton']} Newton steps, {e['sequential']} sequential), {e['jacobians']} Jacobians")
+        print(f"         model evaluations: {e['evaluations']} trajectories "
+              f"({'compiled' if e['compiled'] else 'numpy'} RK4 map), {e['jacobians']} Jacobians")
         for s in res["starts"]:
             print(f"         start {s.kind:32s} N = {s.segments:4d}  t_f = {s.t_f:.9f}  "
                   f"iterations = {s.iterations:4d}  converged = {s.converged}")

@@ -50,8 +50,7 @@ def test_pendulum_swing_up_solves():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         r = optimize(model, OptimizeProblem(**SWING_UP, segments=10))
-    # numpy's error state is per thread: the lock-step jobs must inherit optimize()'s
-    # silence, or overflowing trial points print multi-line RuntimeWarnings
+    # overflowing trial points are detected, not warned about (multi-line RuntimeWarnings)
     assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in caught]
     assert r.converged, r.message
     x = integrate_zoh(model.f, SWING_UP["x_initial"], r.u, r.t_samples, r.substeps)
@@ -62,9 +61,9 @@ def test_pendulum_swing_up_solves():
     assert r.final_time <= 2.5
     # a swing-up needs more than the free fall's half period pi / sqrt(g / l) = 0.71 s
     assert r.final_time > math.pi / math.sqrt(9.81 / 0.5)
-    # the first start failed alone, so every start ran; then the finer grid's ascent solved it
+    # every start failed on the coarse grid, each tried in turn; then the finer grid's ascent solved it
     kinds = [s.kind for s in r.starts]
-    assert kinds[:2] == ["bang-bang", "bang-bang"] and {"continuation", "random-1", "ascent"} <= set(kinds)
+    assert kinds[:3] == ["bang-bang", "continuation", "random-1"] and "ascent" in kinds
 
 
 def test_degenerate_target_still_refused():

@@ -58,6 +58,13 @@ def _input_gradient(engine: _Engine, ev: _Eval, lam: NDArray) -> NDArray:
     return g.reshape(N, s, m).sum(axis=1)
 
 
+# L-BFGS-B runs from the polished point again while the KKT certificate fails: its stall test
+# can stop it where the active bounds are not yet settled (a bound active over part of the
+# horizon, KKT residual 8e-6 after the first run), and a fresh run with a new Hessian memory
+# settles them.
+_RESTARTS = 3
+
+
 def _lbfgs_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray,
                  terminal: Callable[[NDArray], tuple[float, NDArray]], *, tag: dict, kind: str) -> _Candidate:
     """Minimise ``phi(x_L)`` over the scaled inputs z (bounds only) with adjoint gradients.
@@ -102,18 +109,22 @@ def _lbfgs_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray,
         emit({**tag, "phase": "optimize", "iteration": count[0], "objective": value_and_gradient(zk)[0]})
 
     bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b) for a, b in zip(nlp.lo, nlp.hi)]
-    z0 = np.clip(np.asarray(z0, dtype=float), nlp.lo, nlp.hi)
-    # ftol/gtol at round-off: the KKT certificate below, not L-BFGS-B's test, decides convergence
-    res = minimize(value_and_gradient, z0, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
-                   options={"maxiter": max(int(P.max_iterations), 20 * nlp.nz), "maxfun": 40 * max(nlp.nz, 50),
-                            "ftol": 1e-16, "gtol": 1e-13, "maxcor": 30})
-    z = np.asarray(res.x, dtype=float)
-    # L-BFGS-B stops once f stalls at round-off, with the gradient still at ~1e-8 and the
-    # inputs off by g / lambda_min (2e-7 measured): Newton-CG steps finish the job
-    z, polish_its = _newton_cg_polish(value_and_gradient, z, nlp.lo, nlp.hi)
-    phi, g = value_and_gradient(z)
+    z = np.clip(np.asarray(z0, dtype=float), nlp.lo, nlp.hi)
+    its = 0
+    for _ in range(_RESTARTS):
+        # ftol/gtol at round-off: the KKT certificate below, not L-BFGS-B's test, decides convergence
+        res = minimize(value_and_gradient, z, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
+                       options={"maxiter": max(int(P.max_iterations), 20 * nlp.nz),
+                                "maxfun": 40 * max(nlp.nz, 50), "ftol": 1e-16, "gtol": 1e-13, "maxcor": 30})
+        # L-BFGS-B stops once f stalls at round-off, with the gradient still at ~1e-8 and the
+        # inputs off by g / lambda_min (2e-7 measured): Newton-CG steps finish the job
+        z, polish_its = _newton_cg_polish(value_and_gradient, np.asarray(res.x, dtype=float), nlp.lo, nlp.hi)
+        its += int(res.nit) + polish_its
+        phi, g = value_and_gradient(z)
+        if _projected_gradient_residual(z, g, nlp.lo, nlp.hi) <= _KKT_TOL:
+            break
     ev = cache[z.tobytes()][2]
-    cand = _Candidate(kind=kind, N=nlp.N, z=z, nlp=nlp, status=int(res.status), iterations=int(res.nit) + polish_its,
+    cand = _Candidate(kind=kind, N=nlp.N, z=z, nlp=nlp, status=int(res.status), iterations=its,
                       message=str(res.message))
     cand.nodes = ev.nodes
     cand.t_f = nlp.T_f
