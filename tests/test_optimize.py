@@ -419,6 +419,41 @@ def test_compiled_rk4_map_reproduces_integrate_zoh(robot):
     assert not _Engine(type("Sub", (type(robot),), {})(), np.zeros(4), s).stats["compiled"]
 
 
+def _dense_bounded_fit(D, g, upper, lower, lo_b):
+    """The misfit of one bounded least-squares solve with every active bound as a unit column."""
+    from scipy.optimize import lsq_linear
+
+    cols, lo = [D], list(lo_b)
+    for mask, sign in ((upper, -1.0), (lower, 1.0)):
+        idx = np.flatnonzero(mask)
+        E = np.zeros((g.size, idx.size))
+        E[idx, np.arange(idx.size)] = sign
+        cols.append(E)
+        lo += [0.0] * idx.size
+    M = np.concatenate(cols, axis=1)
+    res = lsq_linear(M, g, bounds=(np.array(lo), np.full(len(lo), np.inf)), method="bvls", tol=1e-14,
+                     lsmr_tol=None)
+    return g - M @ res.x
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_kkt_certificate_equals_one_dense_bounded_fit(seed):
+    # the certificate eliminates the bound multipliers in closed form; a second method, one
+    # dense bounded least-squares solve over every multiplier, must leave the same misfit
+    from dlqg_cli.optimize.kkt import _reduced_fit
+
+    rng = np.random.default_rng(seed)
+    nz, ne, ni = 24, 3, 2
+    D = rng.standard_normal((nz, ne + ni))
+    g = rng.standard_normal(nz)
+    upper = rng.random(nz) < 0.4
+    lower = ~upper & (rng.random(nz) < 0.5)
+    lo_b = np.array([-np.inf] * ne + [0.0] * ni)
+    r = _reduced_fit(D, g, upper, lower, lo_b)
+    # the fitted values are unique (strictly convex in them); BVLS stops at 1e-14 on O(1) data
+    np.testing.assert_allclose(r, _dense_bounded_fit(D, g, upper, lower, lo_b), atol=1e-9)
+
+
 # --------------------------------------------------------------------------
 # Bad problem definitions
 # --------------------------------------------------------------------------

@@ -22,7 +22,8 @@ contributing rows no longer change: then the gradient vanishes on the feasible
 set, a global minimum. The fitted values ``D x`` of the minimum are unique (the
 objective is strictly convex in them), so the residual is the one the single
 dense solve gives (to its tolerance 1e-14). Should the Newton steps not settle
-(not seen), the dense solve is the fallback.
+(not seen), the misfit of the last step is returned: it is no smaller than the
+minimum, so the certificate can only refuse, never pass, a point it did not settle.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ from numpy.typing import NDArray
 from .trajectory import _Eval
 
 
-_MAX_NEWTON = 50  # semismooth Newton steps before the dense fallback (3-6 seen: the rows change little)
+_MAX_NEWTON = 50  # semismooth Newton steps at most (3-6 seen: the rows change little)
 
 
 def _kkt_residual(nlp: Any, ev: _Eval, z: NDArray, g: NDArray, with_eq: bool = True,
@@ -82,8 +83,6 @@ def _kkt_residual(nlp: Any, ev: _Eval, z: NDArray, g: NDArray, with_eq: bool = T
     D = D / colscale
     lo_b_arr = np.array(lo_b)
     r = _reduced_fit(D, g, upper, lower, lo_b_arr)
-    if r is None:
-        r = _dense_fit(D, g, upper, lower, lo_b_arr)
     return float(np.max(np.abs(r), initial=0.0)) / gs
 
 
@@ -94,8 +93,8 @@ def _one_sided(r: NDArray, upper: NDArray, lower: NDArray) -> NDArray:
     return out
 
 
-def _reduced_fit(D: NDArray, g: NDArray, upper: NDArray, lower: NDArray, lo_b: NDArray) -> NDArray | None:
-    """Semismooth Newton on the dense multipliers; the residual, or None if it did not settle."""
+def _reduced_fit(D: NDArray, g: NDArray, upper: NDArray, lower: NDArray, lo_b: NDArray) -> NDArray:
+    """Semismooth Newton on the dense multipliers; the residual (of the last step if it did not settle)."""
     k = D.shape[1]
     if k == 0:
         return _one_sided(g.astype(float), upper, lower)
@@ -124,7 +123,7 @@ def _reduced_fit(D: NDArray, g: NDArray, upper: NDArray, lower: NDArray, lo_b: N
         F, rr = Fn, rn
         if settled:
             return rr
-    return None
+    return rr
 
 
 def _fit_rows(Dc: NDArray, gc: NDArray, lo_b: NDArray, bounded: bool) -> NDArray:
@@ -139,25 +138,3 @@ def _fit_rows(Dc: NDArray, gc: NDArray, lo_b: NDArray, bounded: bool) -> NDArray
 
     return lsq_linear(Dc, gc, bounds=(lo_b, np.full(lo_b.size, np.inf)), method="bvls", tol=1e-14,
                       lsmr_tol=None).x
-
-
-def _dense_fit(D: NDArray, g: NDArray, upper: NDArray, lower: NDArray, lo_b: NDArray) -> NDArray:
-    """The single bounded least-squares solve with every bound as a unit column (O(nz^4))."""
-    from scipy.optimize import lsq_linear
-
-    nz = g.size
-    cols, lo = [D], list(lo_b)
-    for mask, sign in ((upper, -1.0), (lower, 1.0)):
-        idx = np.flatnonzero(mask)
-        if idx.size:
-            E = np.zeros((nz, idx.size))
-            E[idx, np.arange(idx.size)] = sign
-            cols.append(E)
-            lo += [0.0] * idx.size
-    M = np.concatenate(cols, axis=1)
-    if M.shape[1] == 0:
-        return g.astype(float)
-    lo_arr = np.array(lo)
-    res = lsq_linear(M, g, bounds=(lo_arr, np.full(lo_arr.size, np.inf)), method="bvls", tol=1e-14,
-                     lsmr_tol=None)
-    return g - M @ res.x
