@@ -118,6 +118,14 @@ class _Engine(_RK4Derivatives):
             return Y, st, ks
         f = self.model.f
         Y[:, 0] = self.x0
+        if self.time_invariant and B == 1:
+            # unbatched arrays: a model call on shape (n,) is cheaper than on (1, n)
+            hh, x, t = float(h[0]), Y[0, 0], self.t0
+            for l in range(L):
+                x, points, slopes = rk4_stages(f, x, Us[0, l], hh, t, t, t)
+                st[:, 0, l], ks[:, 0, l] = points, slopes
+                Y[0, l + 1] = x
+            return Y, st, ks
         if self.time_invariant:
             hb = h[:, None]
             x = Y[:, 0]
