@@ -103,7 +103,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                     v, viol, nf = _least_violation(point, nlp, v, t / nlp.t_ref)
                     cand.iterations += nf
                     ctx.emit({**tag, "phase": "feasibility", "iteration": cand.iterations, "t_f": t,
-                          "violation": viol})
+                              "violation": viol})
                     if viol <= _FEAS_TOL:
                         break
                     if viol < best[0]:
@@ -130,7 +130,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                                                     tt / nlp.t_ref, max_iter=12)
                     cand.iterations += nf
                     ctx.emit({**tag, "phase": "continuation", "iteration": cand.iterations, "t_f": tt,
-                          "violation": viol})
+                              "violation": viol})
                     if viol > _FEAS_TOL:
                         break
                     t, v = tt, vv
