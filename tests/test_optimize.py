@@ -338,7 +338,7 @@ def test_quadratic_nonlinear_with_bounds(robot):
 
 
 # --------------------------------------------------------------------------
-# Exact derivatives and the parallel-in-time engine
+# Exact derivatives and the RK4 map
 # --------------------------------------------------------------------------
 
 
@@ -403,19 +403,55 @@ def test_gradients_time_varying_model():
     assert np.max(np.abs(fd - ev.S_end[:, -1])) <= 1e-7
 
 
-def test_newton_in_time_reproduces_sequential_rk4(robot):
+def test_compiled_rk4_map_reproduces_integrate_zoh(robot):
     N, s = 20, 10
     rng = np.random.default_rng(7)
     U = np.clip(rng.normal(0, 0.5, (N, 2)), -1, 1) * np.array(IBM_UMAX)
     h = 1.4 / (N * s)
     eng = _Engine(robot, np.zeros(4), s)
-    tr = _Traj()
-    eng.evaluate([_Request(tr, U, h, jac=True)])
-    U2 = U + 0.05 * rng.normal(size=U.shape)
-    ev = eng.evaluate([_Request(tr, U2, h * 1.001)])[0]
-    assert not ev.sequential  # predicted from the first trajectory and solved by Newton sweeps
-    x = integrate_zoh(robot.f, np.zeros(4), U2, np.arange(N + 1) * (s * h * 1.001), s)
-    assert np.max(np.abs(ev.nodes - x)) <= 1e-12  # continuity defect 1e-13 relative, amplified mildly
+    assert eng.stats["compiled"]  # the robot's numba kernel integrates it
+    ev = eng.evaluate([_Request(_Traj(), U, h)])[0]
+    x = integrate_zoh(robot.f, np.zeros(4), U, np.arange(N + 1) * (s * h), s)
+    # the same RK4 operations in the same order; the compiled and numpy right-hand sides
+    # differ by a few ulps per call, carried through 200 steps
+    assert np.max(np.abs(ev.nodes - x)) <= 1e-13 * np.max(np.abs(x))
+    # a subclass may redefine f: it is integrated by the numpy path
+    assert not _Engine(type("Sub", (type(robot),), {})(), np.zeros(4), s).stats["compiled"]
+
+
+def _dense_bounded_fit(D, g, upper, lower, lo_b):
+    """The misfit of one bounded least-squares solve with every active bound as a unit column."""
+    from scipy.optimize import lsq_linear
+
+    cols, lo = [D], list(lo_b)
+    for mask, sign in ((upper, -1.0), (lower, 1.0)):
+        idx = np.flatnonzero(mask)
+        E = np.zeros((g.size, idx.size))
+        E[idx, np.arange(idx.size)] = sign
+        cols.append(E)
+        lo += [0.0] * idx.size
+    M = np.concatenate(cols, axis=1)
+    res = lsq_linear(M, g, bounds=(np.array(lo), np.full(len(lo), np.inf)), method="bvls", tol=1e-14,
+                     lsmr_tol=None)
+    return g - M @ res.x
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_kkt_certificate_equals_one_dense_bounded_fit(seed):
+    # the certificate eliminates the bound multipliers in closed form; a second method, one
+    # dense bounded least-squares solve over every multiplier, must leave the same misfit
+    from dlqg_cli.optimize.kkt import _reduced_fit
+
+    rng = np.random.default_rng(seed)
+    nz, ne, ni = 24, 3, 2
+    D = rng.standard_normal((nz, ne + ni))
+    g = rng.standard_normal(nz)
+    upper = rng.random(nz) < 0.4
+    lower = ~upper & (rng.random(nz) < 0.5)
+    lo_b = np.array([-np.inf] * ne + [0.0] * ni)
+    r = _reduced_fit(D, g, upper, lower, lo_b)
+    # the fitted values are unique (strictly convex in them); BVLS stops at 1e-14 on O(1) data
+    np.testing.assert_allclose(r, _dense_bounded_fit(D, g, upper, lower, lo_b), atol=1e-9)
 
 
 # --------------------------------------------------------------------------
