@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from dlqg_cli.artifacts import read_artifact
 from dlqg_cli.cli import app
-from dlqg_cli.errors import ConfigError
+from dlqg_cli.errors import ArtifactError, ConfigError
 from dlqg_cli.sweep import checkpoint_dir, parse_grid_option, parse_methods
 from sweep_helpers import LTI, MSD, assert_same_sweep
 
@@ -507,3 +507,29 @@ def test_ctrl_c_while_the_artifact_is_written_keeps_the_checkpoint_and_says_so(t
     assert r.stderr.splitlines()[-1] == (f"error: interrupted; all 1 (point, method) results are kept in "
                                          f"{checkpoint_dir(out)}: rerun with --resume to finish")
     assert len(list(checkpoint_dir(out).glob("p*.json"))) == 1 and not out.exists()
+
+
+def test_a_checkpoint_is_refused_once_a_urdf_it_was_made_from_changed(tmp_path, config_path):
+    import shutil
+    import tomllib
+
+    from dlqg_cli.sweep import SweepSpec, make_grid, parse_grid_option, sweep_identity
+    from dlqg_cli.sweep.checkpoint import Checkpoint
+
+    pytest.importorskip("pinocchio")
+    src = config_path("ibm7535_urdf")
+    shutil.copytree(src.parent / "robots", tmp_path / "robots")
+    spec = SweepSpec(data=tomllib.loads(src.read_text()), source=str(src), base_dir=str(tmp_path),
+                     grid=make_grid([parse_grid_option("trajectory.sample_time=0.07,0.08")]), methods=("digital",),
+                     runs=8, seed=0)
+    identity = sweep_identity(spec, [0, 1])
+    assert list(identity["model_files"]) == ["model.urdf = robots/ibm7535.urdf"]
+    out = tmp_path / "sweep.h5"
+    Checkpoint(out, identity).start()
+    Checkpoint(out, sweep_identity(spec, [0, 1])).check()  # the same files: resumable
+    urdf = tmp_path / "robots" / "ibm7535.urdf"
+    urdf.write_text(urdf.read_text().replace('<mass value="21.0"/>', '<mass value="22.0"/>'))
+    changed = sweep_identity(spec, [0, 1])
+    assert changed["model_files"] != identity["model_files"]
+    with pytest.raises(ArtifactError, match=r"model.urdf = robots/ibm7535.urdf with sha256 .* \(it changed since\)"):
+        Checkpoint(out, changed).check()

@@ -33,7 +33,7 @@ from .output import SweepTable, read_sweep, summary_lines, table_header, table_r
 from .tasks import MethodResult, SweepSpec, point_config
 
 __all__ = ["METHODS", "Axis", "Grid", "MethodResult", "SweepSpec", "SweepTable", "checkpoint_dir", "make_grid",
-           "default_methods", "merge_shards", "parse_grid_option", "parse_methods", "parse_shard", "read_sweep", "sample_times_axis",
+           "default_methods", "sweep_identity", "merge_shards", "parse_grid_option", "parse_methods", "parse_shard", "read_sweep", "sample_times_axis",
            "summary_lines", "sweep", "table_header", "table_rows", "write_sweep", "config_identity", "point_config",
            "shard_points"]
 
@@ -56,6 +56,22 @@ def default_methods(spec: SweepSpec, points: Sequence[int]) -> tuple[str, ...]:
     ``points`` (a computation delay leaves out those without a delayed design)."""
     delayed = any(point_config(spec, i).design.delay > 0.0 for i in points)
     return tuple(m for m in METHODS if not delayed or m in DELAYED_FORM)
+
+
+def sweep_identity(spec: SweepSpec, points: Sequence[int]) -> dict[str, Any]:
+    """What the results of ``points`` depend on, as a checkpoint records it: the config, the grid,
+    the Monte-Carlo size and seed, and the sha256 of each file a point's model reads (a URDF, by
+    ``"<key> = <path>"``). Validates every point's config (a ConfigError names the bad one)."""
+    files: dict[str, str] = {}
+    for i in points:
+        doc = spec.grid.apply(spec.data, i)
+        for key, digest in point_config(spec, i).model.files.items():
+            value: Any = doc
+            for part in key.split("."):
+                value = value.get(part, {}) if isinstance(value, dict) else {}
+            files[f"{key} = {value}"] = digest
+    return {"config_toml": config_identity(spec.data), "grid": spec.grid.to_json(), "runs": spec.runs,
+            "seed": spec.seed, "model_files": files}
 
 
 def config_identity(data: Mapping[str, Any]) -> str:
@@ -121,11 +137,9 @@ def sweep(
     if jobs < 1:
         raise ConfigError(f"must be at least 1, got {jobs}", source="--jobs")
     points = shard_points(spec.grid.size, shard)
-    for i in points:  # a bad value fails now, not after hours
-        point_config(spec, i)
+    identity = sweep_identity(spec, points)  # every point's config checked: a bad value fails now, not after hours
     output = Path(output)
-    ckpt = Checkpoint(output, {"config_toml": config_identity(spec.data), "grid": spec.grid.to_json(),
-                               "runs": spec.runs, "seed": spec.seed}) if checkpoint else None
+    ckpt = Checkpoint(output, identity) if checkpoint else None
     done: dict[tuple[int, str], MethodResult] = {}
     fresh = False
     if ckpt is not None:

@@ -52,8 +52,9 @@ class Checkpoint:
     output : Path
         The sweep artifact the checkpoint belongs to.
     identity : dict
-        ``config_toml``, ``grid``, ``runs``, ``seed``: what the records'
-        numbers depend on (with the dlqg version, added here).
+        ``config_toml``, ``grid``, ``runs``, ``seed`` and ``model_files`` (the sha256 of the
+        files the model reads, a URDF): what the records' numbers depend on (with the dlqg
+        version, added here).
     """
 
     def __init__(self, output: Path, identity: dict[str, Any]):
@@ -93,6 +94,12 @@ class Checkpoint:
         if made.get("config_toml") != self.identity["config_toml"]:
             raise ArtifactError(where, "was made under another config" + self._config_difference(made)
                                 + ": remove it or run the sweep it belongs to")
+        ours = self.identity.get("model_files", {})
+        for name, digest in sorted((made.get("model_files") or {}).items()):  # a finished sweep records none
+            if ours.get(name, digest) != digest:
+                raise ArtifactError(where, f"was made from {name} with sha256 {digest[:12]}, but that file now "
+                                           f"has sha256 {ours[name][:12]} (it changed since): remove it to start "
+                                           "afresh")
 
     def _config_difference(self, made: dict[str, Any]) -> str:
         try:
