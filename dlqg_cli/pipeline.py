@@ -1,9 +1,11 @@
-"""The stages as file-to-file functions: where artifacts meet the numerical core.
+"""The stages as file-to-file functions, and the checks every stage's input goes through.
 
-Each function takes a validated :class:`~dlqg_cli.config.Config`, reads its
-input artifacts, checks that they fit the config, calls the pure numerical
-function of its stage and writes one artifact atomically. None of them
-prints; progress goes through an optional callback.
+Each ``*_file`` function takes a validated :class:`~dlqg_cli.config.Config`,
+reads its input artifact into the previous stage's result, runs its stage in
+memory (:mod:`dlqg_cli.stages`) and writes one artifact atomically, never
+reading back what it wrote. :func:`agree` is the one check that an input
+(file or result) fits the config. None of them prints; progress goes through
+an optional callback.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .artifacts import Artifact, check_output, read_artifact, write_artifact
+from .artifacts import Artifact, check_output, read_artifact
 from .config import Config
 from .errors import ArtifactError, ConfigError
 
@@ -28,21 +30,12 @@ __all__ = [
     "simulation_problem",
     "SimulationProblem",
     "read_input",
-    "column_units",
-    "DESIGN_DATASETS",
+    "agree",
+    "run_pipeline",
+    "run_stages",
 ]
 
-#: What a design artifact carries: the on-line compensator (docs/mathematics.md 5.4), the
-#: nominal it regulates about, and everything behind the predicted cost.
-DESIGN_DATASETS = ("t_samples", "u_nominal", "x_nominal", "x_nodes", "y_nominal", "Phi", "Gamma", "C", "L",
-                   "H", "dxhat0")
-
 Progress = Callable[..., None] | None
-
-
-def column_units(units: Sequence[str]) -> list[str]:
-    """The ``units`` of a stacked vector: one per column (``""`` for none), whatever text a unit holds."""
-    return [str(u) for u in units]
 
 
 #: Config sections an input artifact must agree with, by the stage that made it:
@@ -92,7 +85,7 @@ def _recorded_overrides(art: Artifact) -> tuple[str, ...]:
     """The keys an artifact's stage was given by ``--set`` (none if it does not say: older files)."""
     keys = art.attrs.get(OVERRIDES_ATTR, [])
     if not (isinstance(keys, list) and all(isinstance(k, str) for k in keys)):
-        raise ArtifactError(art.path, f"its {OVERRIDES_ATTR} attribute is not a list of config keys")
+        raise ArtifactError(_where(art), f"its {OVERRIDES_ATTR} attribute is not a list of config keys")
     return tuple(keys)
 
 
@@ -130,7 +123,7 @@ def _adopt_upstream(art: Artifact, cfg: Config, sections: Sequence[str]) -> Conf
     try:
         made_with = tomllib.loads(art.config_toml)
     except (tomllib.TOMLDecodeError, ValueError) as exc:
-        raise ArtifactError(art.path, f"its config_toml is not valid TOML ({exc})") from None
+        raise ArtifactError(_where(art), f"its config_toml is not valid TOML ({exc})") from None
     upstream = _recorded_overrides(art)
     current = cfg.to_dict()
     taken: dict[str, Any] = {}
@@ -147,10 +140,10 @@ def _adopt_upstream(art: Artifact, cfg: Config, sections: Sequence[str]) -> Conf
             if _covered(key, cfg.overridden):  # this stage's --set says otherwise
                 same = (f"pass the same {artifacts} as `dlqg {art.stage}` was given" if _covered(key, upstream)
                         else f"pass {artifacts} (the artifact's)")
-                raise ArtifactError(art.path, f"was made with {key} = {made}, but {cfg.source} with --set has "
+                raise ArtifactError(_where(art), f"was made with {key} = {made}, but {cfg.source} with --set has "
                                               f"{here}: re-run from `dlqg {first}` with {_set_text(key, b.get(key))}, "
                                               f"or {same}{hint}")
-            raise ArtifactError(art.path, f"was made with {key} = {made}, but {cfg.source} has {here}: re-run from "
+            raise ArtifactError(_where(art), f"was made with {key} = {made}, but {cfg.source} has {here}: re-run from "
                                           f"`dlqg {first}`, or pass {artifacts} to use the artifact's{hint}")
     if not taken:
         return cfg
@@ -166,6 +159,11 @@ def _adopt_upstream(art: Artifact, cfg: Config, sections: Sequence[str]) -> Conf
             table[name] = copy.deepcopy(value)
     return parse_config(doc, source=cfg.source, base_dir=cfg.base_dir,
                         overridden=(*cfg.overridden, *sorted(taken)))
+
+
+def _where(art: Any) -> Any:
+    """How messages name an input: its path, or what a result only in memory is."""
+    return getattr(art, "label", None) or art.path
 
 
 def _show(value: Any) -> str:
@@ -198,13 +196,32 @@ def read_input(
     if output is not None:
         check_output(output, [path])
     art = read_artifact(path, stage, require)
+    return art, agree(art, stage, cfg, require, dims)
+
+
+def agree(art: Any, stage: str, cfg: Config, require: Sequence[str] = (), dims: str = "nmp") -> Config:
+    """The config to go on with from input ``art`` (an artifact or a stage result of ``stage``).
+
+    ``cfg`` made to agree with it, as :func:`read_input` says; ``require``: datasets it must have.
+
+    Raises
+    ------
+    ArtifactError
+        ``art`` is of another stage, lacks a dataset, or was made with another config or model.
+    """
+    where = _where(art)
+    if art.stage != stage:
+        raise ArtifactError(where, f"is a '{art.stage}' result, expected a '{stage}' one")
+    for name in require:
+        if name not in art:
+            raise ArtifactError(where, f"missing dataset '{name}'")
     have = {k: int(art.attr(k)) for k in dims}
 
     def check_dims(c: Config) -> None:
         want = {k: getattr(c, k) for k in dims}
         if have != want:  # said first: another model altogether is the likelier mistake
             fmt = lambda d: ", ".join(f"{k}={v}" for k, v in d.items())  # noqa: E731
-            raise ArtifactError(art.path, f"was made for a model with {fmt(have)}, but {c.source} has {fmt(want)}")
+            raise ArtifactError(where, f"was made for a model with {fmt(have)}, but {c.source} has {fmt(want)}")
 
     try:
         adopted = _adopt_upstream(art, cfg, _MUST_AGREE[stage])
@@ -212,7 +229,7 @@ def read_input(
         check_dims(cfg)
         raise
     check_dims(adopted)
-    return art, adopted
+    return adopted
 
 
 def check_stage_output(cfg: Config, output: str | Path, stage: str, *inputs: str | Path) -> Path:
@@ -255,47 +272,11 @@ def optimize_file(
         The target is unreachable, or the solver did not converge (then no
         artifact is written: later stages must never take it as converged).
     """
-    from .errors import NumericalError
-    from .optimize import optimize
+    from .stages.trajectory import optimize
 
     check_stage_output(cfg, output, "optimize")
-    traj_cfg = cfg.require("trajectory", "optimize")
-    from .budget import check_budget, estimate_optimize
-
-    # N is known up front only with segments; else N >= 1 still bounds the starts' cost
-    check_budget(estimate_optimize(traj_cfg.segments or 1, traj_cfg.substeps, traj_cfg.starts, cfg.n, cfg.m,
-                                   traj_cfg.x_min is not None or traj_cfg.x_max is not None), cfg.budget)
-    model = cfg.design_model()
-    traj = cfg.require("trajectory", "optimize")
-    if traj.objective == "hold":
-        from .optimize.hold import hold
-
-        res = hold(model, traj.x_initial, traj.segments, traj.sample_time, traj.substeps, u_max=traj.u_max)
-    else:
-        res = optimize(model, optimize_problem(cfg), progress=progress, coarse=coarse)
-    if not res.converged:
-        raise NumericalError(f"optimize did not converge: {res.message} (no artifact written)")
-    s = res.substeps
-    x_samples = res.x_nodes[::s]
-    N = res.t_samples.size - 1
-    su, iu, ou = model.state_units, model.input_units, model.output_units
-    data = {
-        "t_samples": res.t_samples, "u_nominal": res.u, "x_nominal": x_samples,
-        "y_nominal": model.g(x_samples[:N], res.t_samples[:N]), "t_nodes": res.t_nodes, "x_nodes": res.x_nodes,
-    }
-    units = {"diverged/t": "s", "t_samples": "s", "t_nodes": "s", "u_nominal": column_units(iu), "x_nominal": column_units(su),
-             "x_nodes": column_units(su), "y_nominal": column_units(ou)}
-    attrs = _names(model) | {
-        "objective": cfg.trajectory.objective, "final_time": res.final_time, "sample_time": res.sample_time,
-        "segments": res.segments, "substeps": s, "converged": res.converged, "iterations": res.iterations,
-        "max_terminal_error": res.max_terminal_error, "solve_seconds": res.solve_seconds,
-        "objective_value": res.objective, "control_energy": res.energy, "bound_fraction": res.bound_fraction,
-        "message": res.message, "starts": [r.as_dict() for r in res.starts],
-    }
-    path = write_artifact(output, "optimize", data, attrs=attrs | provenance_attrs(cfg), units=units,
-                          config_toml=cfg.to_toml(),
-                          command=command, dims=(cfg.n, cfg.m, cfg.p))
-    return path, res
+    traj = optimize(cfg, progress=progress, coarse=coarse, command=command).to_artifact(output)
+    return traj.path, traj.core
 
 
 def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, command: str = "") -> Path:
@@ -309,41 +290,12 @@ def linearize_file(cfg: Config, trajectory: str | Path, output: str | Path, *, c
     output : path
         The ``linearize`` artifact to write.
     """
-    from .linearize import linearize
+    from .stages.linearization import NEEDS, linearize
+    from .stages.trajectory import Trajectory
 
     check_stage_output(cfg, output, "linearize", trajectory)
-    traj, cfg = read_input(trajectory, "optimize", cfg, ("t_samples", "u_nominal", "x_nodes"), dims="nm",
-                           output=output)
-    model = cfg.design_model()
-    s = int(traj.attr("substeps"))
-    t, u, xn = traj["t_samples"], traj["u_nominal"], traj["x_nodes"]
-    N = t.size - 1
-    from .budget import check_budget, estimate_linearize
-
-    check_budget(estimate_linearize(N, cfg.linearize.substeps, cfg.n, cfg.m, cfg.p), cfg.budget)
-    if u.shape != (N, cfg.m) or xn.shape != (N * s + 1, cfg.n):
-        raise ArtifactError(traj.path, f"inconsistent shapes: t_samples {t.shape}, u_nominal {u.shape}, "
-                                       f"x_nodes {xn.shape} with substeps={s}")
-    lin = linearize(model, t, u, xn, s, cfg.linearize.substeps)
-    su, iu, ou = model.state_units, model.input_units, model.output_units
-    data = {
-        "t_samples": t, "t_nodes": traj["t_nodes"] if "t_nodes" in traj else None,
-        "u_nominal": u, "x_nominal": xn[::s], "x_nodes": xn, "y_nominal": lin.y_nominal,
-        "t_grid": lin.t_grid, "x_grid": lin.x_grid, "A": lin.A, "B": lin.B, "C": lin.C,
-    }
-    units = {
-        "t_samples": "s", "t_nodes": "s", "t_grid": "s", "u_nominal": column_units(iu),
-        "x_nominal": column_units(su), "x_nodes": column_units(su), "x_grid": column_units(su),
-        "y_nominal": column_units(ou),
-    }
-    return write_artifact(
-        output, "linearize", {k: v for k, v in data.items() if v is not None},
-        attrs=_names(model) | {"substeps": s, "jacobian_substeps": lin.substeps, "nominal_change": lin.nominal_change,
-                               "sample_times_equidistant": bool(np.allclose(np.diff(t), np.diff(t)[0]))}
-        | provenance_attrs(cfg),
-        units=units, config_toml=cfg.to_toml(), inputs=[traj], command=command,
-        dims=(cfg.n, cfg.m, cfg.p),
-    )
+    traj = Trajectory.from_artifact(trajectory, NEEDS)
+    return linearize(cfg, traj, command=command).to_artifact(output).path
 
 
 def design_file(
@@ -358,81 +310,15 @@ def design_file(
 
     Returns the path written and the :class:`~dlqg_cli.design.Design`.
     """
-    from .design import dataset_descriptions, design
-    from .noise import design_intensity
+    from .stages.design import NEEDS, design
+    from .stages.linearization import Linearization
 
     check_stage_output(cfg, output, "design", linear)
-    method = method or cfg.design.method
     cfg.require("noise", "design")
     cfg.require("cost", "design")
-    lin, cfg = read_input(linear, "linearize", cfg, ("t_samples", "t_grid", "A", "B", "C", "x_nominal", "x_nodes",
-                                                    "u_nominal", "y_nominal"), output=output)
-    noise, cost = cfg.noise, cfg.cost
-    s = int(lin.attr("substeps"))  # the trajectory's: the simulation integrates the plant with it
-    t_grid = lin["t_grid"]
-    s_grid = (t_grid.shape[1] - 1) // 2  # the Jacobian grid's (linearize.substeps)
-    from .budget import check_budget, estimate_design
-
-    check_budget(estimate_design(lin["t_samples"].size - 1, s_grid, cfg.n, cfg.m, cfg.p), cfg.budget)
-    dx0_mean = np.asarray(noise.x0_mean) - lin["x_nominal"][0]
-    # white-noise intensity; a held draw is held over the simulation's RK4 step T/s (not the Jacobian grid's)
-    Xi = design_intensity(noise.Xi, noise.Xi_convention, lin["t_samples"], s)
-    d = design(lin["t_samples"], t_grid, lin["A"], lin["B"], lin["C"], cost.Q0, cost.R0, cost.F0,
-               Xi, noise.Sigma0, noise.Theta, dx0_mean, s_grid, method)
-    ii = d.integrals
-    data = {
-        "t_samples": lin["t_samples"], "u_nominal": lin["u_nominal"], "x_nominal": lin["x_nominal"],
-        "x_nodes": lin["x_nodes"], "y_nominal": lin["y_nominal"], "C": lin["C"],
-        "Phi": ii.Phi, "Gamma": ii.Gamma, "Qk": ii.Qk, "Mk": ii.Mk, "Rk": ii.Rk, "Wk": ii.Wk, "Vk": ii.Vk,
-        "L": d.L, "S": d.S, "H": d.H, "P": d.P, "cost_to_go": d.cost_to_go, "dxhat0": d.dx0_mean,
-        "dx_mean_predicted": d.moments.dx_mean, "dx_second_moment_predicted": d.moments.dx_second_moment,
-    }
-    if d.Lambda is not None:
-        data["Lambda"] = d.Lambda
-    if ii.error is not None:
-        data["integral_error"] = ii.error
-    if d.regulator_weights is not None:
-        data["Qd"], data["Md"], data["Rd"] = d.regulator_weights
-    descriptions = dataset_descriptions(method)
-    an = structure_analysis(cfg, lin, d.integrals)
-    d = dataclasses.replace(d, analysis=an)
-    group, group_text = analysis_group(an)
-    data |= group
-    descriptions |= group_text
-    if cfg.design.hold:  # the stationary law after t_f (dlqg_cli.hold), an optional group
-        from .hold import hold_design
-
-        t, traj = lin["t_samples"], cfg.trajectory
-        rest = traj.objective == "hold"  # its nominal rests at x_initial: the hold keeps it there
-        hd = hold_design(cfg.design_model(), traj.x_initial if rest else traj.x_final,
-                         float((t[-1] - t[0]) / (t.size - 1)), cost.Q0, cost.R0, Xi, noise.Theta, float(t[-1]),
-                         x_end=lin["x_nominal"][-1], key="trajectory.x_initial" if rest else "trajectory.x_final")
-        data |= hd.datasets()
-        descriptions |= hd.descriptions()
-    units = {k: lin.units[k] for k in ("t_samples", "u_nominal", "x_nominal", "x_nodes", "y_nominal")
-             if k in lin.units}
-    units |= {"dxhat0": units.get("x_nominal", ""), "dx_mean_predicted": units.get("x_nominal", "")}
-    if cfg.design.hold:
-        units |= {"hold/x_eq": units.get("x_nominal", ""), "hold/u_eq": units.get("u_nominal", ""),
-                  "hold/y_eq": units.get("y_nominal", ""), "hold/sample_time": "s",
-                  "hold/estimate_shift": units.get("x_nominal", "")}
-    attrs = {k: lin.attrs[k] for k in ("state_names", "input_names", "output_names", "state_units",
-                                       "input_units", "output_units") if k in lin.attrs}
-    unc = d.uncertainty
-    warning = d.accuracy_warning(cfg.design.rtol)
-    attrs |= {"method": method, "substeps": s, "jacobian_substeps": s_grid, "expected_cost": d.expected_cost,
-              "expected_cost_closed": d.expected_cost_closed,
-              "integral_error_max": float(np.max(ii.error)) if ii.error is not None and ii.error.size else None,
-              "exact_intervals": int(np.sum(ii.exact)) if ii.exact is not None else None,
-              "expected_cost_uncertainty": unc.get("expected_cost"), "L_uncertainty": unc.get("L"),
-              "H_uncertainty": unc.get("H"), "rtol": cfg.design.rtol, "accuracy_warning": warning or "",
-              "analysis_window": an.reachability.window, "analysis_rtol": an.rtol,
-              "analysis_warnings": an.messages()}
-    path = write_artifact(output, "design", data, attrs=attrs | provenance_attrs(cfg), units=units,
-                          config_toml=cfg.to_toml(),
-                          inputs=[lin], command=command, dims=(cfg.n, cfg.m, cfg.p),
-                          descriptions=descriptions)
-    return path, d
+    lin = Linearization.from_artifact(linear, NEEDS)
+    des = design(cfg, lin, method=method, command=command).to_artifact(output)
+    return des.path, des.core
 
 
 def structure_analysis(cfg: Config, lin: Artifact, integrals: Any) -> Any:
@@ -453,7 +339,7 @@ def structure_analysis(cfg: Config, lin: Artifact, integrals: Any) -> Any:
     N = t.size - 1
     window = cfg.analysis.window if cfg.analysis.window is not None else min(2 * cfg.n, N)
     if window > N:
-        raise ConfigError(f"{window} intervals is longer than the horizon of {lin.path} (N = {N} intervals)",
+        raise ConfigError(f"{window} intervals is longer than the horizon of {_where(lin)} (N = {N} intervals)",
                           key="analysis.window", source=cfg.source)
     s_grid = (lin["t_grid"].shape[1] - 1) // 2
     return analyse(t, lin["t_grid"], lin["A"], lin["B"], lin["C"], integrals.Phi, integrals.Gamma,
@@ -499,14 +385,14 @@ def analysis_group(an: Any) -> tuple[dict[str, Any], dict[str, str]]:
 
 @dataclass(frozen=True)
 class SimulationProblem:
-    """What ``dlqg simulate`` simulates, read from a config and a controller artifact.
+    """What ``dlqg simulate`` simulates, from a config and a design.
 
     ``simulate(*args, runs=runs, seed=seed, **options)`` runs it, and
     ``simulate_blocks(*args, blocks=..., runs=runs, seed=seed, **options)``
     any range of its 64-run blocks, anywhere (the sweep's Dask engine).
     """
 
-    ctrl: Artifact
+    ctrl: Any  # the Design (dlqg_cli.stages.design)
     args: tuple  # plant, compensator, uncertainty, Q0, R0, F0
     options: dict[str, Any]  # simulate's keyword options but workers and progress
     runs: int
@@ -516,40 +402,44 @@ class SimulationProblem:
     cfg: Config | None = None  # the config the problem was made with: the one given, agreeing with ctrl
 
 
-def simulation_problem(cfg: Config, controller: str | Path, *, runs: int | None = None, seed: int | None = None,
+def simulation_problem(cfg: Config, controller: Any, *, runs: int | None = None, seed: int | None = None,
                        open_loop: bool = False, hold_time: float | None = None, controller_object: Any = None,
                        output: str | Path | None = None) -> SimulationProblem:
-    """Read and check the inputs of :func:`simulate_file` (``output`` only names the stage in messages)."""
+    """Check the inputs of :func:`simulate_file`: ``controller`` a design artifact's path or a
+    :class:`~dlqg_cli.stages.design.Design` (``output`` only names the stage in messages)."""
     from .checks import as_int
     from .noise import plant_noise
-    from .simulate import Compensator, Uncertainty
+    from .simulate import Uncertainty
+    from .stages.design import COMPENSATOR, Design
 
     sim = cfg.simulation
     runs = sim.runs if runs is None else as_int(runs, "--runs", minimum=1)
     seed = sim.seed if seed is None else as_int(seed, "--seed", minimum=0)
     cfg.require("noise", "simulate")
     cfg.require("cost", "simulate")
-    ctrl, cfg = read_input(controller, "design", cfg, DESIGN_DATASETS, output=output)
+    if isinstance(controller, Design):
+        ctrl, cfg = controller, agree(controller, "design", cfg, tuple(COMPENSATOR))
+    else:
+        art, cfg = read_input(controller, "design", cfg, tuple(COMPENSATOR), output=output)
+        ctrl = Design.from_read(art)
     noise, cost = cfg.noise, cfg.cost
     s = int(ctrl.attr("substeps"))
     from .budget import check_budget, estimate_simulate, may_run_compiled
 
     hold = None
     if hold_time is not None:  # known before the budget: the hold lengthens the horizon
-        from .hold import hold_from_artifact, hold_samples
+        from .hold import hold_samples
 
-        hold = hold_from_artifact(ctrl)
+        hold = ctrl.hold_law()
         if hold is None:
-            raise ConfigError(f"{ctrl.path} has no hold law: design it with design.hold = true", key="--hold-time")
+            raise ConfigError(f"{ctrl.label} has no hold law: design it with design.hold = true", key="--hold-time")
         hold = (hold, hold_samples(hold_time, hold.sample_time))
     check_budget(estimate_simulate(ctrl["t_samples"].size - 1, s, cfg.n, cfg.m, cfg.p, runs=runs,
                                    noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
                                    store_runs=sim.store_runs, workers=sim.workers,
                                    compiled=may_run_compiled(cfg, cfg.simulation_plant()),
                                    hold_samples=0 if hold is None else hold[1], hold_time=hold_time), cfg.budget)
-    comp = Compensator(t_samples=ctrl["t_samples"], substeps=s, u_nominal=ctrl["u_nominal"],
-                       x_nominal=ctrl["x_nodes"], y_nominal=ctrl["y_nominal"], Phi=ctrl["Phi"],
-                       Gamma=ctrl["Gamma"], C=ctrl["C"], L=ctrl["L"], H=ctrl["H"], dxhat0=ctrl["dxhat0"])
+    comp = ctrl.compensator()
     if hold is not None:
         from .hold import extend_compensator
 
@@ -587,95 +477,17 @@ def simulate_file(
     problem, computed elsewhere (merged from blocks): only the artifact is written.
     Returns the path written and the :class:`~dlqg_cli.simulate.SimulationResult`.
     """
-    from .simulate import simulate
+    from .stages.design import COMPENSATOR
+    from .stages.simulation import simulate
 
     check_stage_output(cfg, output, "simulate", controller)
-    prob = simulation_problem(cfg, controller, runs=runs, seed=seed, open_loop=open_loop, hold_time=hold_time,
-                              controller_object=controller_object, output=output)
-    cfg = prob.cfg
-    sim, noise = cfg.simulation, cfg.noise
-    ctrl, runs, seed, hold, noise_differs = prob.ctrl, prob.runs, prob.seed, prob.hold, prob.noise_differs
-    plant, comp = prob.args[0], prob.args[1]
-    s = int(ctrl.attr("substeps"))
-    res = result if result is not None else simulate(*prob.args, runs=runs, seed=seed, workers=sim.workers,
-                                                     progress=progress, **prob.options)
-    if hold is not None:
-        predicted = _held_prediction(ctrl, cfg, *hold, open_loop)
-    else:
-        predicted = float(ctrl.attr("expected_cost")) if not open_loop else _open_loop_prediction(ctrl, cfg)
-    se = res.cost_standard_error
-    z = (res.mean_cost - predicted) / se if se and np.isfinite(se) and se > 0 else float("nan")
-    su, iu, ou = plant.state_units, plant.input_units, plant.output_units
-    data = {
-        "t_samples": res.t_samples, "t_nodes": res.t_nodes, "x_nominal": comp.x_nominal[::s], "x_nodes": comp.x_nominal,
-        "u_nominal": comp.u_nominal, "runs/cost": res.cost, "runs/final_error": res.final_error,
-        "runs/max_deviation": res.max_deviation, "runs/peak_input": res.peak_input,
-        "dx_mean": res.dx_mean, "dx_second_moment": res.dx_second_moment,
-        "stored/x": res.x, "stored/u": res.u, "stored/y": res.y, "stored/xhat": res.xhat,
-    }
-    if res.diverged_runs.size:  # which runs left the finite range, and when: out of every statistic
-        data |= {"diverged/run": res.diverged_runs, "diverged/t": res.diverged_t}
-    data |= {"dx_node_mean": res.dx_node_mean, "dx_node_std": res.dx_node_std}
-    state, inp, out = column_units(su), column_units(iu), column_units(ou)
-    units = {"diverged/t": "s", "t_samples": "s", "t_nodes": "s", "x_nominal": state, "x_nodes": state, "u_nominal": inp,
-             "runs/final_error": state, "runs/max_deviation": state, "runs/peak_input": inp, "stored/x": state,
-             "stored/u": inp, "stored/y": out, "stored/xhat": state, "dx_mean": state, "dx_node_mean": state,
-             "dx_node_std": state}
-    attrs = {k: ctrl.attrs[k] for k in ("state_names", "input_names", "output_names", "state_units",
-                                        "input_units", "output_units", "method") if k in ctrl.attrs}
-    traj = cfg.trajectory
-    attrs |= {
-        "runs": runs, "seed": seed, "open_loop": open_loop, "substeps": s, "noise_substeps": sim.noise_substeps,
-        "mean_cost": res.mean_cost, "cost_standard_error": se, "predicted_cost": predicted, "z_score": z,
-        "u_max": None if traj is None else traj.u_max.tolist(),
-        "u_limit": None if sim.u_limit is None else sim.u_limit.tolist(),
-        "plant_overrides": dict(sim.plant or {}),
-        # the plant's truth against what the design assumed (summary.md says so)
-        "plant_differs": bool(sim.plant), "noise_differs": noise_differs,
-        "Xi_convention": noise.Xi_convention, "engine": res.engine, "diverged_runs": int(res.diverged_runs.size),
-    }
-    if hold is not None:  # the horizon runs on past t_f: say where and for how long
-        N = ctrl["t_samples"].size - 1
-        attrs |= {"hold_samples": int(hold[1]), "hold_start": float(res.t_samples[N]),
-                  "hold_time": float(res.t_samples[-1] - res.t_samples[N]), "hold_time_units": "s"}
-    path = write_artifact(output, "simulate", data, attrs=attrs | provenance_attrs(cfg), units=units,
-                          config_toml=cfg.to_toml(),
-                          inputs=[ctrl], command=command, dims=(cfg.n, cfg.m, cfg.p))
-    return path, res
+    art, _ = read_input(controller, "design", cfg, tuple(COMPENSATOR), output=output)
+    from .stages.design import Design
 
-
-def _open_loop_prediction(ctrl: Artifact, cfg: Config) -> float:
-    """Linear prediction of the open-loop cost: the moment propagation with zero gains."""
-    from .design import IntervalIntegrals, expected_cost_moments
-
-    ii = IntervalIntegrals(**{k: ctrl[k] for k in ("Phi", "Gamma", "Qk", "Mk", "Rk", "Wk", "Vk")})
-    noise, cost = cfg.noise, cfg.cost
-    moments = expected_cost_moments(ii, np.zeros_like(ctrl["L"]), ctrl["H"], ctrl["C"], noise.Theta,
-                                    noise.Sigma0, ctrl["dxhat0"], cost.F0)
-    return float(moments.cost)
-
-
-def _held_prediction(ctrl: Artifact, cfg: Config, hold: Any, samples: int, open_loop: bool) -> float:
-    """Linear prediction of the cost with ``samples`` samples of the hold law after t_f (moment propagation)."""
-    from .design import IntervalIntegrals, expected_cost_moments
-    from .hold import extend_integrals
-
-    ii = extend_integrals(IntervalIntegrals(**{k: ctrl[k] for k in ("Phi", "Gamma", "Qk", "Mk", "Rk", "Wk", "Vk")}),
-                          hold, samples)
-    cat = lambda a, h: np.concatenate([a, np.broadcast_to(h, (samples,) + h.shape)])  # noqa: E731
-    L = cat(ctrl["L"], hold.L)
-    moments = expected_cost_moments(ii, np.zeros_like(L) if open_loop else L, cat(ctrl["H"], hold.H),
-                                    cat(ctrl["C"], hold.C), cfg.noise.Theta, cfg.noise.Sigma0, ctrl["dxhat0"],
-                                    cfg.cost.F0, estimate_shift=(ctrl["L"].shape[0], hold.estimate_shift))
-    return float(moments.cost)
-
-
-def _names(model: Any) -> dict[str, list[str]]:
-    return {
-        "state_names": list(model.state_names), "input_names": list(model.input_names),
-        "output_names": list(model.output_names), "state_units": list(model.state_units),
-        "input_units": list(model.input_units), "output_units": list(model.output_units),
-    }
+    out = simulate(cfg, Design.from_read(art), runs=runs, seed=seed, open_loop=open_loop, hold_time=hold_time,
+                   controller=controller_object, progress=progress, result=result, command=command)
+    out = out.to_artifact(output)
+    return out.path, out.core
 
 
 #: File names of the artifacts `dlqg run` writes into its directory, by stage.
@@ -737,19 +549,9 @@ def run_pipeline(
     check_run_budget(cfg, runs)
     with staged_directory(out, run_file_names(), inputs=[cfg.source]) as tmp, recorded_as(tmp, out):
         paths: dict[str, Path] = {}
-        note("optimize")
-        paths["optimize"], traj = optimize_file(cfg, tmp / RUN_FILES["optimize"], command=command, progress=progress)
-        note("linearize")
-        paths["linearize"] = linearize_file(cfg, paths["optimize"], tmp / RUN_FILES["linearize"], command=command)
-        note("design")
-        paths["design"], des = design_file(cfg, paths["linearize"], tmp / RUN_FILES["design"], command=command)
-        note("simulate")
-        paths["simulate"], sim = simulate_file(cfg, paths["design"], tmp / RUN_FILES["simulate"], runs=runs,
-                                               seed=seed, command=command, progress=progress)
-        note("simulate (open loop)")
-        paths["simulate_open_loop"], open_sim = simulate_file(
-            cfg, paths["design"], tmp / RUN_FILES["simulate_open_loop"], runs=runs, seed=seed, open_loop=True,
-            command=command, progress=progress)
+        results = run_stages(cfg, runs=runs, seed=seed, command=command, stage_started=note, progress=progress,
+                             directory=tmp)
+        paths |= {stage: res.path for stage, res in results.items()}
         note("report")
         report = write_report([paths["simulate"], paths["simulate_open_loop"], paths["design"], paths["optimize"]],
                               tmp, worker=report_worker)
@@ -757,8 +559,45 @@ def run_pipeline(
     # what was built in tmp now lives in out
     paths = {k: out / Path(v).relative_to(tmp) for k, v in paths.items()}
     report = _moved_report(report, tmp, out)
-    return {"paths": paths, "report": report, "trajectory": traj, "design": des, "simulation": sim,
-            "open_loop": open_sim}
+    results = {k: dataclasses.replace(r, path=paths[k]) for k, r in results.items()}
+    return {"paths": paths, "report": report, "trajectory": results["optimize"].core,
+            "design": results["design"].core, "simulation": results["simulate"].core,
+            "open_loop": results["simulate_open_loop"].core, "results": results}
+
+
+def run_stages(cfg: Config, *, runs: int | None = None, seed: int | None = None, command: str = "",
+               stage_started: Callable[[str], None] | None = None, progress: Progress = None,
+               directory: str | Path | None = None) -> dict[str, Any]:
+    """optimize, linearize, design, simulate (closed and open loop) in memory.
+
+    With ``directory`` each result is written there as it is made (names in
+    :data:`RUN_FILES`), once, and never read back. Returns the results by
+    stage (``"optimize"``, ``"linearize"``, ``"design"``, ``"simulate"``,
+    ``"simulate_open_loop"``).
+    """
+    from .stages.design import design
+    from .stages.linearization import linearize
+    from .stages.simulation import simulate
+    from .stages.trajectory import optimize
+
+    note = stage_started or (lambda stage: None)
+    keep = (lambda stage, res: res.to_artifact(Path(directory) / RUN_FILES[stage])) if directory is not None \
+        else (lambda stage, res: res)
+    out: dict[str, Any] = {}
+    note("optimize")
+    out["optimize"] = keep("optimize", optimize(cfg, progress=progress, command=command))
+    note("linearize")
+    out["linearize"] = keep("linearize", linearize(cfg, out["optimize"], command=command))
+    note("design")
+    out["design"] = keep("design", design(cfg, out["linearize"], command=command))
+    note("simulate")
+    out["simulate"] = keep("simulate", simulate(cfg, out["design"], runs=runs, seed=seed, progress=progress,
+                                                command=command))
+    note("simulate (open loop)")
+    out["simulate_open_loop"] = keep("simulate_open_loop", simulate(cfg, out["design"], runs=runs, seed=seed,
+                                                                    open_loop=True, progress=progress,
+                                                                    command=command))
+    return out
 
 
 def run_file_names() -> set[str]:

@@ -26,23 +26,14 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .analysis import FIELDS as _ANALYSIS_FIELDS
-from .analysis import KINDS as _ANALYSIS_KINDS
-from .analysis import WINDOWS as _ANALYSIS_WINDOWS
 from .errors import ArtifactError
+from .stages import design as _design
+from .stages import linearization as _linearization
+from .stages import simulation as _simulation
+from .stages import trajectory as _trajectory
+from .stages.base import Data
 
 __all__ = ["DATASETS", "ATTRIBUTES", "validate", "check_finite_output", "Data", "Attr"]
-
-
-@dataclass(frozen=True)
-class Data:
-    """A dataset: its shape (symbols or ints), and whether it may be absent, not finite, or must increase."""
-
-    shape: tuple[str, ...]
-    optional: bool = False
-    finite: bool = True
-    increasing: bool = False  # strictly, along the flattened array
-    integer: bool = False  # integers (indices) instead of floating point
 
 
 @dataclass(frozen=True)
@@ -55,46 +46,14 @@ class Attr:
     minimum: float | None = None
 
 
-_TIME = {"t_samples": Data(("N+1",), increasing=True)}
-_NOMINAL = {
-    "u_nominal": Data(("N", "m")), "x_nominal": Data(("N+1", "n")), "x_nodes": Data(("K", "n")),
-}
 _NAMES = {f"{what}_{kind}": Attr(f"names:{d}") for what, d in (("state", "n"), ("input", "m"), ("output", "p"))
           for kind in ("names", "units")}
 
+#: Each stage's datasets: the tables of the stage results (:mod:`dlqg_cli.stages`), with shapes,
+#: units and descriptions.
 DATASETS: dict[str, dict[str, Data]] = {
-    "optimize": {**_TIME, **_NOMINAL, "y_nominal": Data(("N", "p")), "t_nodes": Data(("K",), increasing=True)},
-    "linearize": {
-        **_TIME, **_NOMINAL, "y_nominal": Data(("N", "p")), "t_nodes": Data(("K",), optional=True, increasing=True),
-        "t_grid": Data(("N", "G")), "x_grid": Data(("N", "G", "n")),
-        "A": Data(("N", "G", "n", "n")), "B": Data(("N", "G", "n", "m")), "C": Data(("N", "p", "n")),
-    },
-    "design": {
-        **_TIME, **_NOMINAL, "y_nominal": Data(("N", "p")), "C": Data(("N", "p", "n")),
-        "Phi": Data(("N", "n", "n")), "Gamma": Data(("N", "n", "m")), "Qk": Data(("N", "n", "n")),
-        "Mk": Data(("N", "n", "m")), "Rk": Data(("N", "m", "m")), "Wk": Data(("N", "n", "n")),
-        "Vk": Data(("N",)), "L": Data(("N", "m", "n")), "S": Data(("N+1", "n", "n")), "H": Data(("N", "n", "p")),
-        "P": Data(("N+1", "n", "n")), "cost_to_go": Data(("N+1", "n", "n")), "dxhat0": Data(("n",)),
-        "dx_mean_predicted": Data(("N+1", "n")), "dx_second_moment_predicted": Data(("N+1", "n", "n")),
-        "Lambda": Data(("N", "m", "m"), optional=True),
-        # the integrals' error estimate per interval (0 where exact); an estimate may be inf
-        "integral_error": Data(("N",), optional=True, finite=False),
-        # controllability and reconstructibility over W windows (dlqg_cli.analysis; cond is inf where singular)
-        **{f"analysis/{name}": Data(("W",), optional=True, increasing=True) for name in _ANALYSIS_WINDOWS},
-        **{f"analysis/{kind}/{name}": Data(shape, optional=True, finite=not name.startswith("cond"))
-           for kind in _ANALYSIS_KINDS for name, (shape, _) in _ANALYSIS_FIELDS.items()},
-    },
-    "simulate": {
-        **_TIME, **_NOMINAL, "t_nodes": Data(("K",), increasing=True),
-        "runs/cost": Data(("R",)), "runs/final_error": Data(("R", "n")), "runs/max_deviation": Data(("R", "n")),
-        "runs/peak_input": Data(("R", "m")), "dx_mean": Data(("N+1", "n")),
-        "dx_second_moment": Data(("N+1", "n", "n")), "dx_node_mean": Data(("K", "n")),
-        "dx_node_std": Data(("K", "n")),
-        "stored/x": Data(("S", "K", "n")), "stored/u": Data(("S", "N", "m")), "stored/y": Data(("S", "N", "p")),
-        "stored/xhat": Data(("S", "N+1", "n")),
-        # the runs that left the finite range (out of every statistic) and the sample time it was found
-        "diverged/run": Data(("D",), optional=True, integer=True, increasing=True), "diverged/t": Data(("D",), optional=True),
-    },
+    "optimize": _trajectory.DATASETS, "linearize": _linearization.DATASETS, "design": _design.DATASETS,
+    "simulate": _simulation.DATASETS,
 }
 
 _COMMON = {
@@ -131,7 +90,9 @@ ATTRIBUTES: dict[str, dict[str, Attr]] = {
                "accuracy_warning": Attr("str", optional=True),
                "analysis_window": Attr("int", optional=True, minimum=1),
                "analysis_rtol": Attr("float", optional=True, minimum=0.0),
-               "analysis_warnings": Attr("names:*", optional=True)},
+               "analysis_warnings": Attr("names:*", optional=True),
+               # the moment propagation with zero gains: what simulate --open-loop is compared with
+               "expected_cost_open_loop": Attr("float", optional=True, minimum=0.0)},
     "simulate": {
         **_COMMON, "method": Attr("str", optional=True), "runs": Attr("int", minimum=1),
         "seed": Attr("int", minimum=0), "open_loop": Attr("bool"), "noise_substeps": Attr("int", minimum=1),

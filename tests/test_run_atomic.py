@@ -38,18 +38,18 @@ def test_provenance_names_the_final_directory_not_the_temporary(done):
 
 @pytest.mark.parametrize("failure", [KeyboardInterrupt, "numerical"])
 def test_a_failed_run_leaves_the_previous_results_untouched(done, monkeypatch, failure):
-    import dlqg_cli.pipeline as pipeline
+    import dlqg_cli.stages.simulation as stage
     from dlqg_cli.errors import NumericalError
 
     before = _snapshot(done)
-    real = pipeline.simulate_file
+    real = stage.simulate
 
     def fail_open_loop(*a, open_loop=False, **k):
         if open_loop:  # the last artifact: trajectory, linear, controller, simulation are new by now
             raise KeyboardInterrupt if failure is KeyboardInterrupt else NumericalError("simulated failure")
         return real(*a, open_loop=open_loop, **k)
 
-    monkeypatch.setattr(pipeline, "simulate_file", fail_open_loop)
+    monkeypatch.setattr(stage, "simulate", fail_open_loop)
     r = runner.invoke(app, ["run", LTI, "-o", str(done), "--runs", "64", "--seed", "7"])
     assert r.exit_code == (130 if failure is KeyboardInterrupt else 1), r.output
     assert _snapshot(done) == before  # nothing mixed: not one file of the failed run

@@ -104,19 +104,19 @@ def test_a_ctrl_c_swallowed_by_a_catch_all_still_stops_before_the_commit(stages,
 
 @pytest.mark.slow
 def test_a_swallowed_ctrl_c_in_a_run_exits_130_and_keeps_the_old_results(stages, tmp_path, monkeypatch):
-    import dlqg_cli.pipeline as pipeline
+    import dlqg_cli.stages.design as stage
 
     out = tmp_path / "results"
     r = runner.invoke(app, ["run", LTI, "-o", str(out), "--runs", "16"])
     assert r.exit_code == 0, r.output
     before = _files(out)
-    real = pipeline.design_file
+    real = stage.design
 
     def interrupted(*args, **kw):
         deliver_where_swallowed()
         return real(*args, **kw)
 
-    monkeypatch.setattr(pipeline, "design_file", interrupted)
+    monkeypatch.setattr(stage, "design", interrupted)
     r = runner.invoke(app, ["run", LTI, "-o", str(out), "--runs", "16", "--seed", "5"])
     assert r.exit_code == 130, r.output
     assert r.output.strip().splitlines()[-1] == "error: interrupted"

@@ -41,6 +41,7 @@ from .. import __version__
 from ..artifacts import Artifact, read_artifact
 from ..checks import frozen
 from ..errors import ArtifactError, ConfigError
+from ..stages.design import COMPENSATOR
 
 __all__ = [
     "HoldTables",
@@ -54,8 +55,9 @@ __all__ = [
     "C_KEYWORDS",
 ]
 
-#: Datasets a design artifact must have for an export.
-REQUIRED = ("t_samples", "u_nominal", "x_nominal", "y_nominal", "Phi", "Gamma", "C", "L", "H", "dxhat0")
+#: Datasets a design artifact must have for an export: the compensator's
+#: (:data:`dlqg_cli.stages.design.COMPENSATOR`), its nominal state at the samples only.
+REQUIRED = tuple(k for k in COMPENSATOR if k != "x_nodes")
 
 #: Arrays indexed by time along their first axis in :meth:`ControllerTables.arrays`.
 TIME_FIRST = ("t_samples", "u_nominal", "y_nominal", "x_nominal", "Phi", "Gamma", "C", "L", "H", "Phi_minus_HC",
