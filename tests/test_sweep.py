@@ -89,17 +89,17 @@ def test_sample_times_is_shorthand_for_the_sample_time_grid(tmp_path, base):
 def test_a_failed_method_keeps_the_other_methods_of_its_point(tmp_path, monkeypatch):
     # A Riccati breakdown of one method is injected in the design stage only (no built-in case
     # breaks down reliably): what is tested is the sweep's bookkeeping around it.
-    import dlqg_cli.pipeline as pipeline
+    import dlqg_cli.stages.design as stage
     from dlqg_cli.errors import NumericalError
 
-    real = pipeline.design_file
+    real = stage.design
 
-    def design_file(cfg, linear, output, *, method=None, **kw):
+    def design(cfg, lin, *, method=None, **kw):
         if method == "emulated" and cfg.trajectory.sample_time == 0.2:
             raise NumericalError("emulated: the continuous Riccati solution K(t) blew up at k=1")
-        return real(cfg, linear, output, method=method, **kw)
+        return real(cfg, lin, method=method, **kw)
 
-    monkeypatch.setattr(pipeline, "design_file", design_file)
+    monkeypatch.setattr(stage, "design", design)
     cfg = tmp_path / "msd.toml"
     cfg.write_text(MSD)
     out = tmp_path / "msd.h5"

@@ -309,13 +309,9 @@ def open_engine(jobs: int, scheduler: str | None) -> Iterator[Engine]:
         engine = _PoolEngine(jobs)
     else:
         engine = Engine()
-    from .tasks import remove_stale_scratch
-
     try:
         yield engine
     except BaseException:
         engine.close(cancel=True)
-        remove_stale_scratch()  # the stopped workers' (a terminated process cleans up nothing)
         raise
     engine.close()
-    remove_stale_scratch()

@@ -12,8 +12,6 @@ the others.
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -22,7 +20,7 @@ from typing import Any, Mapping
 from ..errors import ConfigError, DlqgError
 from .grid import SAMPLE_TIME, Grid
 
-__all__ = ["remove_stale_scratch", "SweepSpec", "MethodResult", "PointDesigns", "design_point", "simulate_method", "simulate_part", "merge_parts",
+__all__ = ["SweepSpec", "MethodResult", "PointDesigns", "design_point", "simulate_method", "simulate_part", "merge_parts",
            "block_ranges", "point_config",
            "coarse_group", "coarse_solution"]
 
@@ -95,13 +93,16 @@ class MethodResult:
 
 @dataclass
 class PointDesigns:
-    """What ``design_point`` hands on: per method a controller artifact's bytes, or a failure."""
+    """What ``design_point`` hands on: per method a :class:`~dlqg_cli.stages.design.Design`, or a failure.
+
+    The designs are pickled to whatever process simulates them, as they are: no file between.
+    """
 
     point: int
     segments: int = 0
     final_time: float = math.nan
     sigma: tuple[float, float] = (math.nan, math.nan)  # worst reachability, reconstructibility window
-    controllers: dict[str, bytes] = field(default_factory=dict)
+    controllers: dict[str, Any] = field(default_factory=dict)
     predicted: dict[str, float] = field(default_factory=dict)
     failures: dict[str, MethodResult] = field(default_factory=dict)
     seconds: float = math.nan
@@ -123,44 +124,6 @@ def _failure(exc: BaseException) -> tuple[str, int]:
     if isinstance(exc, DlqgError):
         return str(exc), exc.exit_code
     return f"internal error: {type(exc).__name__}: {exc}", 1
-
-
-#: This process's scratch directory, as (pid, path): the artifacts a task passes between its stages
-#: live in a temporary directory inside it (``.dlqg-sweep.dlqg-<pid>-<hex>.tmp`` in the system's
-#: temporary directory), so that what a killed worker leaves behind is known by its dead pid.
-_SCRATCH: tuple[int, Path] | None = None
-
-
-def _scratch_anchor() -> Path:
-    return Path(tempfile.gettempdir()) / "dlqg-sweep"
-
-
-def remove_stale_scratch() -> None:
-    """Remove the scratch directories of sweep processes that no longer run (on this machine)."""
-    from ..artifacts import remove_stale_temporaries
-
-    remove_stale_temporaries(_scratch_anchor())
-
-
-def _scratch() -> tempfile.TemporaryDirectory:
-    """A temporary directory for one task, inside this process's scratch directory."""
-    global _SCRATCH
-    if _SCRATCH is None or _SCRATCH[0] != os.getpid() or not _SCRATCH[1].is_dir():
-        import atexit
-        import shutil
-
-        from ..artifacts import temporary_name
-
-        remove_stale_scratch()  # those of workers killed earlier (Ctrl-C, kill -9, a lost node)
-        root = _scratch_anchor().parent / temporary_name(_scratch_anchor())
-        root.mkdir(mode=0o700)
-        atexit.register(shutil.rmtree, root, True)
-        _SCRATCH = (os.getpid(), root)
-    return tempfile.TemporaryDirectory(prefix="task-", dir=_SCRATCH[1])
-
-
-def _workdir(spec: SweepSpec, index: int, tmp: str) -> Path:
-    return Path(spec.keep_dir) / f"point{index:05d}" if spec.keep_dir else Path(tmp)
 
 
 def coarse_group(spec: SweepSpec, index: int) -> str | None:
@@ -200,49 +163,51 @@ def design_point(spec: SweepSpec, index: int, methods: tuple[str, ...], coarse: 
     failed design fails only its method. ``coarse`` is the optimiser's
     T-independent coarse solve shared by the point's group (same result).
     """
-    from ..pipeline import design_file, linearize_file, optimize_file
+    import dataclasses
+
+    from ..stages.design import design
+    from ..stages.linearization import linearize
+    from ..stages.trajectory import optimize
 
     start = time.perf_counter()
     out = PointDesigns(point=index)
     stage = "optimize"
-    with _scratch() as tmp:
-        wd = _workdir(spec, index, tmp)
-        try:
-            cfg = point_config(spec, index)
-            traj_path, traj = optimize_file(cfg, wd / "trajectory.h5", coarse=coarse)
-            out.segments, out.final_time = int(traj.segments), float(traj.final_time)
-            stage = "linearize"
-            lin_path = linearize_file(cfg, traj_path, wd / "linear.h5")
-        except Exception as exc:  # noqa: BLE001 - a failed point must not stop the sweep
-            reason, code = _failure(exc)
-            for m in methods:
-                out.failures[m] = MethodResult(index, m, stage=stage, reason=reason, exit_code=code,
+    keep = _keeper(spec, index)
+    try:
+        cfg = point_config(spec, index)
+        traj = keep(optimize(cfg, coarse=coarse), "trajectory.h5")
+        out.segments, out.final_time = int(traj.attrs["segments"]), float(traj.attrs["final_time"])
+        stage = "linearize"
+        lin = keep(linearize(cfg, traj), "linear.h5")
+    except Exception as exc:  # noqa: BLE001 - a failed point must not stop the sweep
+        reason, code = _failure(exc)
+        for m in methods:
+            out.failures[m] = MethodResult(index, m, stage=stage, reason=reason, exit_code=code,
+                                           segments=out.segments, final_time=out.final_time)
+    else:
+        for m in methods:
+            try:
+                des = keep(design(cfg, lin, method=m), f"controller_{m}.h5")
+                out.predicted[m] = float(des.attrs["expected_cost"])
+                an = des.core.analysis
+                out.sigma = (float(an.reachability.sigma.min()), float(an.reconstructibility.sigma.min()))
+                out.controllers[m] = dataclasses.replace(des, core=None)  # what simulate needs, pickled light
+            except Exception as exc:  # noqa: BLE001 - the other methods go on
+                reason, code = _failure(exc)
+                out.failures[m] = MethodResult(index, m, stage="design", reason=reason, exit_code=code,
                                                segments=out.segments, final_time=out.final_time)
-        else:
-            for m in methods:
-                try:
-                    path, des = design_file(cfg, lin_path, wd / f"controller_{m}.h5", method=m)
-                    out.controllers[m] = path.read_bytes()
-                    out.predicted[m] = float(des.expected_cost)
-                    an = des.analysis
-                    out.sigma = (float(an.reachability.sigma.min()), float(an.reconstructibility.sigma.min()))
-                except Exception as exc:  # noqa: BLE001 - the other methods go on
-                    reason, code = _failure(exc)
-                    out.failures[m] = MethodResult(index, m, stage="design", reason=reason, exit_code=code,
-                                                   segments=out.segments, final_time=out.final_time)
     out.seconds = time.perf_counter() - start
     for r in out.failures.values():
         r.seconds = out.seconds
     return out
 
 
-def _controller(spec: SweepSpec, designs: PointDesigns, method: str, tmp: str) -> Path:
-    """The controller artifact of (point, method) on this machine's disk."""
-    ctrl = _workdir(spec, designs.point, tmp) / f"controller_{method}.h5"
-    if not ctrl.exists():  # another process (or machine) designed it: it came as bytes
-        ctrl = Path(tmp) / ctrl.name
-        ctrl.write_bytes(designs.controllers[method])
-    return ctrl
+def _keeper(spec: SweepSpec, index: int) -> Any:
+    """``keep(result, name)``: with ``--keep-dir`` the result written under the point's directory, else as is."""
+    if not spec.keep_dir:
+        return lambda res, name: res
+    wd = Path(spec.keep_dir) / f"point{index:05d}"
+    return lambda res, name: res.to_artifact(wd / name)
 
 
 def _method_result(designs: PointDesigns, method: str) -> MethodResult:
@@ -257,20 +222,18 @@ def _design_share(designs: PointDesigns) -> float:
 
 def simulate_method(spec: SweepSpec, designs: PointDesigns, method: str) -> MethodResult:
     """The Monte-Carlo true cost of one designed (point, method)."""
-    from ..pipeline import simulate_file
+    from ..stages.simulation import simulate
 
     start = time.perf_counter()
     res = _method_result(designs, method)
-    with _scratch() as tmp:
-        wd = _workdir(spec, designs.point, tmp)
-        try:
-            cfg = point_config(spec, designs.point)
-            ctrl = _controller(spec, designs, method, tmp)
-            _, sim = simulate_file(cfg, ctrl, wd / f"simulation_{method}.h5", runs=spec.runs, seed=spec.seed)
-            res.mc_mean, res.mc_se, res.ok = float(sim.mean_cost), float(sim.cost_standard_error), True
-        except Exception as exc:  # noqa: BLE001 - the other methods go on
-            res.reason, res.exit_code = _failure(exc)
-            res.stage = "simulate"
+    try:
+        cfg = point_config(spec, designs.point)
+        sim = _keeper(spec, designs.point)(simulate(cfg, designs.controllers[method], runs=spec.runs, seed=spec.seed),
+                                           f"simulation_{method}.h5")
+        res.mc_mean, res.mc_se, res.ok = float(sim.attrs["mean_cost"]), float(sim.attrs["cost_standard_error"]), True
+    except Exception as exc:  # noqa: BLE001 - the other methods go on
+        res.reason, res.exit_code = _failure(exc)
+        res.stage = "simulate"
     res.seconds = _design_share(designs) + (time.perf_counter() - start)
     return res
 
@@ -293,15 +256,14 @@ def simulate_part(spec: SweepSpec, designs: PointDesigns, method: str, blocks: r
     from ..simulate import simulate_blocks
 
     start = time.perf_counter()
-    with _scratch() as tmp:
-        try:
-            prob = simulation_problem(point_config(spec, designs.point), _controller(spec, designs, method, tmp),
-                                      runs=spec.runs, seed=spec.seed)
-            out: Any = simulate_blocks(*prob.args, blocks=blocks, runs=prob.runs, seed=prob.seed, **prob.options)
-        except Exception as exc:  # noqa: BLE001 - returned, not raised: an exception may not pickle
-            out = _method_result(designs, method)
-            out.reason, out.exit_code = _failure(exc)
-            out.stage = "simulate"
+    try:
+        prob = simulation_problem(point_config(spec, designs.point), designs.controllers[method], runs=spec.runs,
+                                  seed=spec.seed)
+        out: Any = simulate_blocks(*prob.args, blocks=blocks, runs=prob.runs, seed=prob.seed, **prob.options)
+    except Exception as exc:  # noqa: BLE001 - returned, not raised: an exception may not pickle
+        out = _method_result(designs, method)
+        out.reason, out.exit_code = _failure(exc)
+        out.stage = "simulate"
     return out, time.perf_counter() - start
 
 
@@ -309,8 +271,8 @@ def merge_parts(spec: SweepSpec, designs: PointDesigns, method: str, parts: list
                 ) -> MethodResult:
     """The (point, method) record from every part of :func:`block_ranges` (``(blocks, output, seconds)``,
     any order): bit-identical to :func:`simulate_method`'s, the simulation merged block by block."""
-    from ..pipeline import simulate_file
     from ..simulate import merge_blocks
+    from ..stages.simulation import simulate
 
     parts = sorted(parts, key=lambda p: p[0].start)
     seconds = _design_share(designs) + sum(p[2] for p in parts)
@@ -322,10 +284,9 @@ def merge_parts(spec: SweepSpec, designs: PointDesigns, method: str, parts: list
     try:
         sim = merge_blocks(out for _, out, _ in parts)
         if spec.keep_dir:  # the same artifact as simulate_method keeps
-            with _scratch() as tmp:
-                simulate_file(point_config(spec, designs.point), _controller(spec, designs, method, tmp),
-                              _workdir(spec, designs.point, tmp) / f"simulation_{method}.h5", runs=spec.runs,
-                              seed=spec.seed, result=sim)
+            _keeper(spec, designs.point)(simulate(point_config(spec, designs.point), designs.controllers[method],
+                                                  runs=spec.runs, seed=spec.seed, result=sim),
+                                         f"simulation_{method}.h5")
         res.mc_mean, res.mc_se, res.ok = float(sim.mean_cost), float(sim.cost_standard_error), True
     except Exception as exc:  # noqa: BLE001 - the other methods go on
         res.reason, res.exit_code = _failure(exc)
