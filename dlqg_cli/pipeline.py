@@ -477,14 +477,12 @@ def simulate_file(
     problem, computed elsewhere (merged from blocks): only the artifact is written.
     Returns the path written and the :class:`~dlqg_cli.simulate.SimulationResult`.
     """
-    from .stages.design import COMPENSATOR
+    from .stages.design import COMPENSATOR, Design
     from .stages.simulation import simulate
 
     check_stage_output(cfg, output, "simulate", controller)
-    art, _ = read_input(controller, "design", cfg, tuple(COMPENSATOR), output=output)
-    from .stages.design import Design
-
-    out = simulate(cfg, Design.from_read(art), runs=runs, seed=seed, open_loop=open_loop, hold_time=hold_time,
+    des = Design.from_artifact(controller, tuple(COMPENSATOR))
+    out = simulate(cfg, des, runs=runs, seed=seed, open_loop=open_loop, hold_time=hold_time,
                    controller=controller_object, progress=progress, result=result, command=command)
     out = out.to_artifact(output)
     return out.path, out.core

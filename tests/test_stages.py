@@ -122,3 +122,27 @@ def test_the_chain_in_memory_gives_the_file_stages_numbers(chain, tmp_path):
         assert set(art.data) == set(res.data), res.STAGE
         for name in res.data:  # bit for bit: the same computation on the same numbers
             np.testing.assert_array_equal(art[name], res[name], err_msg=f"{res.STAGE} {name}")
+
+
+def test_the_readme_artifact_table_names_the_stage_tables_datasets(repo_root):
+    """Each row of the README's artifact table names only datasets its stage's table has, and (but
+    for the design's, summarised in words) every dataset the table requires."""
+    import re
+
+    text = (repo_root / "README.md").read_text().split("\n## Artifacts\n", 1)[1].split("\n## ", 1)[0]
+    extra = {"design": {"Qd", "Md", "Rd"}}  # written with the discrete method only
+    for stage, cls in RESULTS.items():
+        row = re.search(rf"^\| {stage} \| (.*) \|$", text, flags=re.M)
+        assert row, stage
+        datasets_part = re.split(r";? attributes | Attributes ", row.group(1))[0]
+        named = {t for t in re.findall(r"`([A-Za-z_][\w/]*)`", datasets_part)}
+        known = set(cls.DATASETS) | extra.get(stage, set())
+        if stage == "linearize":
+            known |= set(Trajectory.DATASETS)
+        words = {"hold/", "description", "digital", "discrete", "emulated", "store_runs"}  # a group, words, keys
+        assert named - words <= known, (stage, named - words - known)
+        if stage != "design":
+            required = {k for k, v in cls.DATASETS.items() if not v.optional}
+            if stage == "linearize":  # "the above plus"
+                required -= set(Trajectory.DATASETS)
+            assert required <= named, (stage, required - named)
