@@ -191,7 +191,7 @@ def linearize(cfg: "Config", traj: "Trajectory") -> "Linearization":
     return stage(cfg, traj)
 
 
-def design(cfg: "Config", lin: "Linearization", *, method: str | None = None) -> "Design":
+def design(cfg: "Config", lin: "Linearization", *, method: str | None = None, **options: Any) -> "Design":
     """The sampled-data LQG compensator and its predicted cost (``dlqg design``).
 
     Parameters
@@ -199,8 +199,10 @@ def design(cfg: "Config", lin: "Linearization", *, method: str | None = None) ->
     cfg : Config
     lin : Linearization
     method : {"digital", "discrete", "emulated"}, optional
-        Overrides ``design.method``; any other ``[design]`` key goes through
-        :func:`override` (``override(cfg, {"design.hold": True})``).
+        Overrides ``design.method``.
+    **options
+        Any other ``[design]`` key (``hold=True``, ``rtol=1e-8``): as
+        ``override(cfg, {"design.hold": True})``, validated the same way.
 
     Returns
     -------
@@ -211,6 +213,8 @@ def design(cfg: "Config", lin: "Linearization", *, method: str | None = None) ->
     """
     from .stages.design import design as stage
 
+    if options:
+        cfg = override(cfg, {f"design.{key}": value for key, value in options.items()})
     return stage(cfg, lin, method=method)
 
 
