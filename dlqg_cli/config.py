@@ -332,7 +332,7 @@ class Config(_Section):
     source: str = field(default="<config>", compare=False)
     base_dir: Path | None = field(default=None, compare=False)
     #: Dotted keys given by ``--set`` (not by the file): an input artifact's values for them are
-    #: what its stage was told, which a later stage takes over (see :func:`dlqg_cli.pipeline.read_input`).
+    #: what its stage was told, which a later stage takes over (see :func:`dlqg_cli.stages.inputs.agree`).
     overridden: tuple[str, ...] = field(default=(), compare=False)
 
     def __eq__(self, other: object) -> bool:

@@ -14,7 +14,7 @@ if TYPE_CHECKING:
     from ..config import Config
     from ..simulate import Compensator
 
-__all__ = ["Design", "DATASETS", "COMPENSATOR", "design"]
+__all__ = ["Design", "DATASETS", "COMPENSATOR", "design", "structure_analysis", "analysis_group"]
 
 _SQ = ("N", "n", "n")
 
@@ -156,7 +156,7 @@ def design(cfg: "Config", lin: Linearization, *, method: str | None = None, comm
     from ..design import dataset_descriptions
     from ..design import design as solve
     from ..noise import design_intensity
-    from ..pipeline import agree, analysis_group, provenance_attrs, structure_analysis
+    from .inputs import agree, provenance_attrs
 
     method = method or cfg.design.method
     cfg.require("noise", "design")
@@ -224,3 +224,47 @@ def design(cfg: "Config", lin: Linearization, *, method: str | None = None, comm
                  descriptions=descriptions, inputs=(as_input(lin),), command=command, core=d)
     out.check_finite()
     return out
+
+
+def structure_analysis(cfg: "Config", lin: Any, integrals: Any) -> Any:
+    """Controllability and reconstructibility of a linearization's sampled system (``[analysis]``).
+
+    ``integrals``: the design's :class:`~dlqg_cli.design.IntervalIntegrals`
+    of ``lin`` (its ``Phi`` and ``Gamma``). Scaled by ``cost.R0`` and
+    ``noise.Theta`` (:mod:`dlqg_cli.analysis`).
+
+    Raises
+    ------
+    ConfigError
+        ``analysis.window`` is longer than the horizon.
+    """
+    from ..analysis import analyse
+
+    t = lin["t_samples"]
+    N = t.size - 1
+    window = cfg.analysis.window if cfg.analysis.window is not None else min(2 * cfg.n, N)
+    if window > N:
+        from ..errors import ConfigError
+
+        where = getattr(lin, "label", None) or lin.path
+        raise ConfigError(f"{window} intervals is longer than the horizon of {where} (N = {N} intervals)",
+                          key="analysis.window", source=cfg.source)
+    s_grid = (lin["t_grid"].shape[1] - 1) // 2
+    return analyse(t, lin["t_grid"], lin["A"], lin["B"], lin["C"], integrals.Phi, integrals.Gamma,
+                   cfg.require("cost", "design").R0, cfg.require("noise", "design").Theta, s_grid,
+                   window=window, rtol=cfg.analysis.rtol)
+
+
+def analysis_group(an: Any) -> tuple[dict[str, Any], dict[str, str]]:
+    """The ``analysis/`` group of a design artifact: its datasets and their descriptions.
+
+    One dataset per window time and per :data:`dlqg_cli.analysis.FIELDS` entry and kind.
+    """
+    from ..analysis import FIELDS, KINDS, WINDOWS
+
+    data = {f"analysis/{name}": getattr(an.reachability, name) for name in WINDOWS}
+    text = {f"analysis/{name}": what for name, what in WINDOWS.items()}
+    for kind in KINDS:
+        data |= {f"analysis/{kind}/{name}": getattr(getattr(an, kind), name) for name in FIELDS}
+        text |= {f"analysis/{kind}/{name}": f"{what} ({kind})" for name, (_, what) in FIELDS.items()}
+    return data, text

@@ -48,7 +48,7 @@ def linearize(cfg: "Config", traj: Trajectory, *, command: str = "") -> Lineariz
     ----------
     cfg : Config
         Must agree with the config ``traj`` was made with (keys it was given
-        by ``--set`` are taken over, see :func:`dlqg_cli.pipeline.read_input`).
+        by ``--set`` are taken over, see :func:`dlqg_cli.stages.inputs.agree`).
     traj : Trajectory
 
     Returns
@@ -63,7 +63,7 @@ def linearize(cfg: "Config", traj: Trajectory, *, command: str = "") -> Lineariz
     from ..budget import check_budget, estimate_linearize
     from ..errors import ArtifactError
     from ..linearize import linearize as jacobians
-    from ..pipeline import agree, provenance_attrs
+    from .inputs import agree, provenance_attrs
 
     cfg = agree(traj, "optimize", cfg, NEEDS, dims="nm")
     model = cfg.design_model()

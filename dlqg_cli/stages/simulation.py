@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
@@ -13,7 +15,7 @@ from .trajectory import NOMINAL, T_NODES, TIME
 if TYPE_CHECKING:
     from ..config import Config
 
-__all__ = ["Simulation", "DATASETS", "simulate"]
+__all__ = ["Simulation", "DATASETS", "simulate", "simulation_problem", "SimulationProblem"]
 
 DATASETS: dict[str, Data] = {
     **TIME, **NOMINAL, "t_nodes": T_NODES,
@@ -50,6 +52,78 @@ class Simulation(StageResult):
     DATASETS = DATASETS
 
 
+@dataclass(frozen=True)
+class SimulationProblem:
+    """What ``dlqg simulate`` simulates, from a config and a design.
+
+    ``simulate(*args, runs=runs, seed=seed, **options)`` runs it, and
+    ``simulate_blocks(*args, blocks=..., runs=runs, seed=seed, **options)``
+    any range of its 64-run blocks, anywhere (the sweep's Dask engine).
+    """
+
+    ctrl: Any  # the Design (dlqg_cli.stages.design)
+    args: tuple  # plant, compensator, uncertainty, Q0, R0, F0
+    options: dict[str, Any]  # simulate's keyword options but workers and progress
+    runs: int
+    seed: int
+    hold: Any  # (hold law, samples) of --hold-time, or None
+    noise_differs: bool
+    cfg: "Config | None" = None  # the config the problem was made with: the one given, agreeing with ctrl
+
+
+def simulation_problem(cfg: "Config", controller: Any, *, runs: int | None = None, seed: int | None = None,
+                       open_loop: bool = False, hold_time: float | None = None, controller_object: Any = None,
+                       output: str | Path | None = None) -> SimulationProblem:
+    """Check the inputs of :func:`simulate`: ``controller`` a design artifact's path or a
+    :class:`~dlqg_cli.stages.design.Design` (``output`` only names the stage in messages)."""
+    from ..checks import as_int
+    from ..errors import ConfigError
+    from ..noise import plant_noise
+    from ..simulate import Uncertainty
+    from .design import COMPENSATOR
+    from .inputs import agree, read_input
+
+    sim = cfg.simulation
+    runs = sim.runs if runs is None else as_int(runs, "--runs", minimum=1)
+    seed = sim.seed if seed is None else as_int(seed, "--seed", minimum=0)
+    cfg.require("noise", "simulate")
+    cfg.require("cost", "simulate")
+    if isinstance(controller, Design):
+        ctrl, cfg = controller, agree(controller, "design", cfg, tuple(COMPENSATOR))
+    else:
+        art, cfg = read_input(controller, "design", cfg, tuple(COMPENSATOR), output=output)
+        ctrl = Design.from_read(art)
+    noise, cost = cfg.noise, cfg.cost
+    s = int(ctrl.attr("substeps"))
+    from ..budget import check_budget, estimate_simulate, may_run_compiled
+
+    hold = None
+    if hold_time is not None:  # known before the budget: the hold lengthens the horizon
+        from ..hold import hold_samples
+
+        hold = ctrl.hold_law()
+        if hold is None:
+            raise ConfigError(f"{ctrl.label} has no hold law: design it with design.hold = true", key="--hold-time")
+        hold = (hold, hold_samples(hold_time, hold.sample_time))
+    check_budget(estimate_simulate(ctrl["t_samples"].size - 1, s, cfg.n, cfg.m, cfg.p, runs=runs,
+                                   noise_substeps=sim.noise_substeps, chunk_size=sim.chunk_size,
+                                   store_runs=sim.store_runs, workers=sim.workers,
+                                   compiled=may_run_compiled(cfg, cfg.simulation_plant()),
+                                   hold_samples=0 if hold is None else hold[1], hold_time=hold_time), cfg.budget)
+    comp = ctrl.compensator()
+    if hold is not None:
+        from ..hold import extend_compensator
+
+        comp = extend_compensator(comp, *hold)
+    truth, noise_differs = plant_noise(noise, sim)  # [noise] with the [simulation] overrides
+    unc = Uncertainty(**truth, Xi_convention=noise.Xi_convention)
+    options = dict(open_loop=open_loop, u_limit=sim.u_limit, noise_substeps=sim.noise_substeps,
+                   chunk_size=sim.chunk_size, store_runs=sim.store_runs, engine=sim.engine,
+                   controller=controller_object, max_diverged_fraction=sim.max_diverged_fraction)
+    return SimulationProblem(ctrl=ctrl, args=(cfg.simulation_plant(), comp, unc, cost.Q0, cost.R0, cost.F0),
+                             options=options, runs=runs, seed=seed, hold=hold, noise_differs=noise_differs, cfg=cfg)
+
+
 def simulate(cfg: "Config", des: Design, *, runs: int | None = None, seed: int | None = None,
              open_loop: bool = False, hold_time: float | None = None, controller: Any = None,
              progress: Callable[..., None] | None = None, result: Any = None, command: str = "") -> Simulation:
@@ -79,7 +153,7 @@ def simulate(cfg: "Config", des: Design, *, runs: int | None = None, seed: int |
         ``predicted_cost`` is the design's prediction of the same loop, ``z_score``
         the Monte-Carlo mean's distance from it in standard errors.
     """
-    from ..pipeline import provenance_attrs, simulation_problem
+    from .inputs import provenance_attrs
     from ..simulate import simulate as run_runs
 
     prob = simulation_problem(cfg, des, runs=runs, seed=seed, open_loop=open_loop, hold_time=hold_time,

@@ -9,7 +9,7 @@ from .base import Data, StageResult, model_names
 if TYPE_CHECKING:
     from ..config import Config
 
-__all__ = ["Trajectory", "DATASETS", "optimize"]
+__all__ = ["Trajectory", "DATASETS", "optimize", "optimize_problem"]
 
 #: The sampling instants: every time-stacked artifact has them.
 TIME = {"t_samples": Data(("N+1",), increasing=True, units="s", description="sampling instants t_0 .. t_N")}
@@ -43,6 +43,21 @@ class Trajectory(StageResult):
     DATASETS = DATASETS
 
 
+def optimize_problem(cfg: "Config"):
+    """The :class:`~dlqg_cli.optimize.OptimizeProblem` of the config's ``[trajectory]``."""
+    from dataclasses import fields
+
+    from ..optimize import OptimizeProblem
+
+    traj = cfg.require("trajectory", "optimize")
+    names = {f.name for f in fields(OptimizeProblem)}
+    values = {f.name: getattr(traj, f.name) for f in fields(traj) if f.name in names}
+    if traj.objective == "quadratic" and traj.final_time is None:
+        # segments samples of sample_time: the optimiser wants the horizon and N
+        values["final_time"], values["sample_time"] = traj.segments * traj.sample_time, None
+    return OptimizeProblem(**values)
+
+
 def optimize(cfg: "Config", *, progress: Callable[..., None] | None = None, coarse: Any = None,
              command: str = "") -> Trajectory:
     """The optimize stage in memory: the ideal trajectory of ``cfg``'s ``[trajectory]``.
@@ -68,7 +83,7 @@ def optimize(cfg: "Config", *, progress: Callable[..., None] | None = None, coar
     """
     from ..budget import check_budget, estimate_optimize
     from ..errors import NumericalError
-    from ..pipeline import optimize_problem, provenance_attrs
+    from .inputs import provenance_attrs
 
     traj_cfg = cfg.require("trajectory", "optimize")
     # N is known up front only with segments; else N >= 1 still bounds the starts' cost

@@ -148,7 +148,7 @@ def coarse_solution(spec: SweepSpec, index: int) -> Any:
     each point then solves, and reports, on its own)."""
     try:
         from ..optimize import coarse_time_optimal
-        from ..pipeline import optimize_problem
+        from ..stages.trajectory import optimize_problem
 
         cfg = point_config(spec, index)
         return coarse_time_optimal(cfg.design_model(), optimize_problem(cfg))
@@ -252,7 +252,7 @@ def block_ranges(runs: int, tasks: int) -> list[range]:
 def simulate_part(spec: SweepSpec, designs: PointDesigns, method: str, blocks: range) -> tuple[Any, float]:
     """Blocks ``blocks`` of (point, method)'s Monte-Carlo: ``(BlockResults or a failed MethodResult,
     seconds)``; :func:`merge_parts` joins a partition of them exactly."""
-    from ..pipeline import simulation_problem
+    from ..stages.simulation import simulation_problem
     from ..simulate import simulate_blocks
 
     start = time.perf_counter()
