@@ -96,12 +96,20 @@ def test_a_stage_refuses_the_result_of_another_stage(chain):
 
 def test_the_design_predicts_what_simulate_compares_with(chain):
     cfg, _, _, des, sim = chain
-    from dlqg_cli.stages.design import _prediction
+    from dlqg_cli.design import IntervalIntegrals, expected_cost_moments
+    from dlqg_cli.stages.design import INTEGRALS
 
     noise, cost = cfg.noise, cfg.cost
     assert sim.predicted_cost == des.expected_cost
-    # the stored open-loop prediction is the moment propagation with zero gains, recomputed
-    assert des.expected_cost_open_loop == _prediction(des, noise.Theta, noise.Sigma0, cost.F0, open_loop=True)
+    # the stored open-loop prediction is the moment propagation with zero gains, recomputed here
+    ii = IntervalIntegrals(**{k: des[k] for k in INTEGRALS})
+    moments = expected_cost_moments(ii, np.zeros_like(des.L), des.H, des.C, noise.Theta, noise.Sigma0, des.dxhat0,
+                                    cost.F0)
+    assert des.expected_cost_open_loop == float(moments.cost)
+    # and with gains the same propagation gives the closed-loop prediction (to rounding: the design's own
+    # propagation sums the same terms, so 1e-12 relative is ample)
+    closed = expected_cost_moments(ii, des.L, des.H, des.C, noise.Theta, noise.Sigma0, des.dxhat0, cost.F0)
+    assert float(closed.cost) == pytest.approx(des.expected_cost, rel=1e-12)
     assert des.expected_cost_open_loop > des.expected_cost  # feedback helps: the nominal alone drifts
     open_sim = simulate(cfg, des, runs=64, seed=3, open_loop=True)
     assert open_sim.predicted_cost == des.expected_cost_open_loop
