@@ -198,6 +198,16 @@ def _attr_value(value: Any) -> Any:
     return value
 
 
+def as_read_attr(value: Any) -> Any:
+    """``value`` as :func:`read_artifact` returns the attribute written from it."""
+    stored = _attr_value(value)
+    if isinstance(stored, str) and stored.startswith("json:"):
+        return json.loads(stored[5:])
+    if isinstance(stored, (list, tuple)) and not all(isinstance(v, str) for v in stored):
+        return np.asarray(stored)
+    return _decode_attr(stored)
+
+
 def _is_flat_numeric(value: Any) -> bool:
     return isinstance(value, (list, tuple)) and all(
         isinstance(v, (int, float)) and not isinstance(v, bool) for v in value

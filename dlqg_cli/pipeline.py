@@ -240,8 +240,9 @@ def run_pipeline(
                              directory=tmp)
         paths |= {stage: res.path for stage, res in results.items()}
         note("report")
-        report = write_report([paths["simulate"], paths["simulate_open_loop"], paths["design"], paths["optimize"]],
-                              tmp, worker=report_worker)
+        # the report takes the results as the artifacts they were written as: nothing is read back
+        report = write_report([results[k].as_artifact() for k in ("simulate", "simulate_open_loop", "design",
+                                                                 "optimize")], tmp, worker=report_worker)
         paths |= {"report": report.index, "summary": report.summary} | {f.path.stem: f.path for f in report.figures}
     # what was built in tmp now lives in out
     paths = {k: out / Path(v).relative_to(tmp) for k, v in paths.items()}

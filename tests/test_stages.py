@@ -154,3 +154,23 @@ def test_the_readme_artifact_table_names_the_stage_tables_datasets(repo_root):
             if stage == "linearize":  # "the above plus"
                 required -= set(Trajectory.DATASETS)
             assert required <= named, (stage, required - named)
+
+
+def test_a_result_as_an_artifact_is_what_reading_its_file_gives(chain, tmp_path):
+    from dlqg_cli.artifacts import read_artifact
+
+    for res in chain[1:]:
+        written = res.to_artifact(tmp_path / f"{res.STAGE}.h5")
+        mem, disk = written.as_artifact(), read_artifact(written.path, res.STAGE)
+        assert mem.stage == disk.stage and mem.sha256 == disk.sha256 and mem.path == disk.path
+        assert mem.units == disk.units, res.STAGE
+        assert set(mem.attrs) == set(disk.attrs), (res.STAGE, set(mem.attrs) ^ set(disk.attrs))
+        for key, value in disk.attrs.items():
+            if key == "created":  # the file's clock
+                continue
+            got = mem.attrs[key]
+            assert type(got) is type(value) and np.array_equal(got, value) if isinstance(value, np.ndarray) \
+                else got == value and type(got) is type(value), (res.STAGE, key, got, value)
+        assert set(mem.data) == set(disk.data)
+        for name in disk.data:
+            np.testing.assert_array_equal(mem.data[name], disk.data[name], err_msg=f"{res.STAGE} {name}")

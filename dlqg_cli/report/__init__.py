@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 from ..artifacts import write_text_atomic
 from ..errors import ConfigError
@@ -113,15 +113,16 @@ def draw_figures(inputs: ReportInputs, outdir: Path, processes: int) -> None:
     render([lambda p=p: save_figure(p.draw(), outdir / p.name) for p in order], processes=processes)
 
 
-def write_report(paths: Sequence[str | Path], outdir: str | Path, *, processes: int | None = None,
+def write_report(paths: Sequence[Any], outdir: str | Path, *, processes: int | None = None,
                  worker: FigureWorker | None = None) -> Report:
     """Write figures, ``summary.md`` and ``index.md`` for a run into ``outdir``.
 
     Parameters
     ----------
-    paths : sequence of path
-        Artifacts: one closed-loop ``simulate`` artifact, and optionally an
-        open-loop one, a ``design`` and an ``optimize`` artifact.
+    paths : sequence of path or Artifact
+        Artifacts (their paths, or read already): one closed-loop ``simulate``
+        artifact, and optionally an open-loop one, a ``design`` and an
+        ``optimize`` artifact.
     outdir : path
         Created if needed; files in it of the same names are replaced.
     processes : int, optional

@@ -43,8 +43,8 @@ _ROLE_NAMES = {"closed": "closed-loop simulation", "open": "open-loop simulation
                "design": "design", "trajectory": "trajectory"}
 
 
-def collect_inputs(paths: Sequence[str | Path]) -> ReportInputs:
-    """Read the artifacts, sort them by role and check what the report uses.
+def collect_inputs(paths: Sequence[str | Path | Artifact]) -> ReportInputs:
+    """Read the artifacts (or take them, read already), sort them by role and check what the report uses.
 
     Raises
     ------
@@ -59,7 +59,7 @@ def collect_inputs(paths: Sequence[str | Path]) -> ReportInputs:
         raise ConfigError("give at least one closed-loop simulation artifact", key="report")
     roles: dict[str, Artifact] = {}
     for path in paths:
-        art = read_artifact(path, _STAGES)
+        art = path if isinstance(path, Artifact) else read_artifact(path, _STAGES)
         if art.stage == "simulate":
             role = "open" if art.attrs.get("open_loop") else "closed"
         else:

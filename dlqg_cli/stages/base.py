@@ -249,6 +249,36 @@ class StageResult:
                    descriptions={}, inputs=inputs, command=str(a.get("command", "")), path=art.path,
                    sha256=art.sha256)
 
+    def as_artifact(self) -> Any:
+        """The :class:`~dlqg_cli.artifacts.Artifact` reading this result's file would give (validated).
+
+        Its attributes as a reader decodes them (flat numeric lists become arrays, tables
+        JSON-decoded), with the dimensions, ``config_toml`` and the provenance; so a
+        consumer of artifacts (the report) takes a result written a moment ago without
+        reading the file back.
+        """
+        from .. import __version__
+        from ..artifacts import SCHEMA_VERSION, Artifact, as_read_attr
+        from ..schema import validate
+
+        inputs = [i for i in self.inputs if i.path is not None]
+        # "created" is the file's (unknown here: the report does not read it)
+        attrs = {"dlqg_stage": self.STAGE, "schema_version": SCHEMA_VERSION, "dlqg_version": __version__,
+                 "created": "", "config_toml": self.config_toml, "command": self.command,
+                 "input_paths": [str(i.path) for i in inputs] or [""],
+                 "input_stages": [i.stage for i in inputs] or [""], "input_sha256": [i.sha256 for i in inputs] or [""],
+                 "n": self.dims[0], "m": self.dims[1], "p": self.dims[2]}
+        attrs |= {k: as_read_attr(v) for k, v in self.attrs.items() if v is not None}
+        units = {}
+        for name, unit in self.units.items():  # as written: one unit or one per column, none if all empty
+            texts = [unit] if isinstance(unit, str) else [str(u) for u in unit]
+            if name in self.data and any(texts):
+                units[name] = texts
+        art = Artifact(path=self.path, stage=self.STAGE, attrs=attrs, data=dict(self.data), units=units,
+                       sha256=self.sha256)
+        validate(self.label, self.STAGE, {k: v for k, v in attrs.items() if k != "dlqg_stage"}, art.data, units)
+        return art
+
     def check_finite(self) -> None:
         """Refuse NaN or inf where the schema wants finite numbers (a NumericalError naming the dataset)."""
         from ..schema import check_finite_output
