@@ -345,15 +345,9 @@ COORDINATES = {
     "window": "start time t_k of each window of the controllability analysis, s",
 }
 
-# the hold law of a design (design.hold): one sample time about the held state
-_HOLD_SHAPES = {"x_eq": ("n",), "u_eq": ("m",), "y_eq": ("p",), "Phi": ("n", "n"), "Gamma": ("n", "m"),
-                "Qk": ("n", "n"), "Mk": ("n", "m"), "Rk": ("m", "m"), "Wk": ("n", "n"), "C": ("p", "n"),
-                "Theta": ("p", "p"), "S": ("n", "n"), "L": ("m", "n"), "Lambda": ("m", "m"), "P": ("n", "n"),
-                "H": ("n", "p"), "dx_covariance": ("n", "n"), "estimate_shift": ("n",)}
 # datasets that are not validated on reading but are written with named dimensions
 _OTHER_SHAPES = {
-    "design": {"Qd": ("N", "n", "n"), "Md": ("N", "n", "m"), "Rd": ("N", "m", "m"),
-               **{f"hold/{k}": v for k, v in _HOLD_SHAPES.items()}},
+    "design": _design.OTHER_SHAPES,
     "sweep": {"point": ("P",), "segments": ("P",), "final_time": ("P",)},
 }
 

@@ -57,6 +57,18 @@ DATASETS: dict[str, Data] = {
 }
 
 
+# the hold law (design.hold): one sample time about the held state
+HOLD_SHAPES = {"x_eq": ("n",), "u_eq": ("m",), "y_eq": ("p",), "Phi": ("n", "n"), "Gamma": ("n", "m"),
+                "Qk": ("n", "n"), "Mk": ("n", "m"), "Rk": ("m", "m"), "Wk": ("n", "n"), "C": ("p", "n"),
+                "Theta": ("p", "p"), "S": ("n", "n"), "L": ("m", "n"), "Lambda": ("m", "m"), "P": ("n", "n"),
+                "H": ("n", "p"), "dx_covariance": ("n", "n"), "estimate_shift": ("n",)}
+
+#: Datasets a design writes beside :data:`DATASETS`, not validated on reading: their shapes name
+#: their dimensions (the discrete method's own weights, the hold law's ``hold/`` group).
+OTHER_SHAPES = {"Qd": ("N", "n", "n"), "Md": ("N", "n", "m"), "Rd": ("N", "m", "m"),
+                **{f"hold/{k}": v for k, v in HOLD_SHAPES.items()}}
+
+
 class Design(StageResult):
     """The design stage's result: the digital compensator and its predicted cost.
 
