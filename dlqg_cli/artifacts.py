@@ -66,6 +66,7 @@ __all__ = [
     "write_text_atomic",
     "check_output",
     "temporary_name",
+    "is_temporary_of",
     "remove_stale_temporaries",
     "recorded_as",
 ]
@@ -370,7 +371,8 @@ def _attach_dimensions(f: Any, stage: str, attrs: Mapping[str, Any]) -> None:
     scales: dict[str, Any] = {}
     for ds in datasets:
         name = ds.name.lstrip("/")
-        for axis, dim in enumerate(dimension_names(stage, name, ds.shape)):
+        delayed = isinstance(attrs.get("delay"), (int, float)) and attrs.get("delay", 0) > 0
+        for axis, dim in enumerate(dimension_names(stage, name, ds.shape, delayed)):
             scale = scales.get(dim)
             if scale is not None and scale.shape != (ds.shape[axis],):  # never for a valid artifact
                 dim = f"{name.replace('/', '_')}_dim{axis}"
@@ -405,6 +407,8 @@ def _coordinate(f: Any, dim: str, size: int, attrs: Mapping[str, Any]) -> NDArra
         values = t
     elif dim == "interval" and t is not None:
         values = t[:-1]
+    elif dim == "subinterval" and "t_grid" in f:
+        values = f["t_grid"][:, 0]
     elif dim == "node":
         if "t_nodes" in f:
             values = f["t_nodes"][()]
@@ -564,6 +568,11 @@ def temporary_name(path: str | Path, pid: int | None = None) -> str:
 
 def _temporary_pattern(path: Path) -> re.Pattern[str]:
     return re.compile(re.escape(f".{path.name}.dlqg-") + r"(\d+)-[0-9a-f]+\.tmp")
+
+
+def is_temporary_of(name: str, path: str | Path) -> bool:
+    """Whether the file name ``name`` is a temporary that :func:`temporary_name` made for ``path``."""
+    return _temporary_pattern(Path(path)).fullmatch(name) is not None
 
 
 def _pid_alive(pid: int) -> bool:

@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from .checks import unknown_key, as_float, as_int, as_matrix, as_vector, check_pd, check_psd, describe
 from .errors import ConfigError
-from .methods import METHODS
+from .methods import DELAYED_FORM, ESTIMATORS, METHODS
 
 __all__ = [
     "KEYS",
@@ -129,6 +129,11 @@ KEYS: dict[str, dict[str, Key]] = {
     "design": {
         "method": _k("str", "digital", "'digital' (the paper), 'discrete' or 'emulated'", choices=METHODS),
         "rtol": _k("float+", 1e-6, "warn when the predicted cost or a gain is uncertain beyond this (relative)"),
+        "estimator": _k("str", "predictor", "the estimate the input uses: 'predictor' (from y_0 .. y_{k-1}, "
+                        "the paper) or 'current' (from y_0 .. y_k: read y_k at t_k, write u_k at t_k + delay)",
+                        choices=ESTIMATORS),
+        "delay": _k("float", 0.0, "computation delay tau, s: the input computed at t_k reaches the plant at "
+                    "t_k + tau and is held until t_{k+1} + tau; 0 <= tau < the sample time", units="s"),
         "hold": _k("bool", False, "append the stationary digital LQG that holds trajectory.x_final after t_f "
                                   "(x_initial for objective='hold'; it must be an equilibrium)"),
     },
@@ -202,6 +207,9 @@ class _Section:
 class ModelConfig(_Section):
     kind: str
     params: Mapping[str, Any]
+    #: The sha256 of each file the model was read from, by its config key (``model.urdf``):
+    #: artifacts record it, so that a file changed between stages is caught like a changed key.
+    files: Mapping[str, str] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)
@@ -257,6 +265,8 @@ class LinearizeConfig(_Section):
 class DesignConfig(_Section):
     method: str = "digital"
     rtol: float = 1e-6
+    estimator: str = "predictor"
+    delay: float = 0.0
     hold: bool = False
 
 
@@ -495,6 +505,8 @@ def _section(name: str, raw: Mapping[str, Any], n: int, m: int, p: int) -> dict[
 
 
 def _check_trajectory(t: dict[str, Any]) -> None:
+    from .optimize.problem import check_state_bounds, check_whole_samples
+
     if t["objective"] == "time":
         if t["x_final"] is None:
             raise ConfigError("missing (required by objective = 'time')", key="trajectory.x_final")
@@ -539,36 +551,52 @@ def _check_trajectory(t: dict[str, Any]) -> None:
         if t["terminal_constraint"] and t["x_final"] is None:
             raise ConfigError("missing (required by terminal_constraint = true)", key="trajectory.x_final")
         if t["sample_time"] is not None:
-            ratio = t["final_time"] / t["sample_time"]
-            if not np.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
-                raise ConfigError(
-                    f"final_time {t['final_time']} is not a whole number of sample times "
-                    f"{t['sample_time']} (ratio {ratio:.6g})",
-                    key="trajectory.sample_time",
-                )
-    lo, hi = t["x_min"], t["x_max"]
-    if lo is not None and hi is not None and (lo > hi).any():
-        i = int(np.argmax(lo > hi))
-        raise ConfigError(f"entry {i} ({lo[i]}) is above x_max ({hi[i]})", key="trajectory.x_min")
-    x0 = t["x_initial"]
-    lo_ = np.full_like(x0, -np.inf) if lo is None else lo
-    hi_ = np.full_like(x0, np.inf) if hi is None else hi
-    out = (x0 < lo_) | (x0 > hi_)
-    if out.any():
-        i = int(np.argmax(out))
-        raise ConfigError(
-            f"entry {i} ({x0[i]}) violates the state bounds x_min/x_max ([{lo_[i]}, {hi_[i]}])",
-            key="trajectory.x_initial",
-        )
-    xf = t["x_final"]
-    out = np.zeros(x0.shape, dtype=bool) if xf is None else (xf < lo_) | (xf > hi_)
-    if out.any():
-        i = int(np.argmax(out))
-        raise ConfigError(
-            f"entry {i} ({xf[i]}) violates the state bounds x_min/x_max ([{lo_[i]}, {hi_[i]}]): "
-            "the target can never be reached",
-            key="trajectory.x_final",
-        )
+            check_whole_samples(t["final_time"], t["sample_time"])
+    # the rules the optimiser's problem states too: one implementation, in optimize.problem
+    check_state_bounds(t["x_initial"], t["x_final"], t["x_min"], t["x_max"])
+
+
+def _check_timing(d: dict[str, Any], traj: dict[str, Any] | None) -> None:
+    """``design.delay`` in ``[0, T)`` where the sample time is known here, and a method with a delayed form.
+
+    A time-optimal problem with ``segments`` learns ``T = t_f / N`` only from optimize: the
+    design stage checks the delay against the sampling instants then (:func:`check_delay`).
+    """
+    tau = d["delay"]
+    if not (np.isfinite(tau) and tau >= 0.0):
+        raise ConfigError(f"expected a computation time in seconds, 0 <= delay < the sample time, got {tau!r}",
+                          key="design.delay")
+    T = None
+    if traj is not None:
+        if traj["sample_time"] is not None:
+            T = traj["sample_time"]
+        elif traj["final_time"] is not None and traj["segments"] is not None:
+            T = traj["final_time"] / traj["segments"]
+    if T is not None and not tau < T:
+        raise ConfigError(f"{tau:g} s is not below the sample time {T:g} s (the input computed at t_k must "
+                          "reach the plant before t_{k+1})", key="design.delay")
+    if tau > 0.0 and d["method"] not in DELAYED_FORM:
+        raise ConfigError(_no_delayed_form(d["method"], tau), key="design.method")
+    if d["hold"] and (tau > 0.0 or d["estimator"] != "predictor"):
+        raise ConfigError("the hold law after t_f is the predictor without delay: not with design.delay > 0 or "
+                          "design.estimator = 'current'", key="design.hold")
+
+
+def _no_delayed_form(method: str, tau: float) -> str:
+    """Why ``method`` has no design for a computation delay ``tau > 0`` (one line)."""
+    return (f"method {method!r} has no form for design.delay = {tau:g} s: the continuous-time law has no state "
+            f"for the input still being held; use method {' or '.join(map(repr, DELAYED_FORM))} (either estimator), "
+            "or delay = 0")
+
+
+def check_delay(delay: float, t_samples: Any, method: str) -> None:
+    """The design stage's check of ``design.delay`` against the sampling instants and the method (exit 2)."""
+    T = float(np.min(np.diff(np.asarray(t_samples, dtype=float))))
+    if not delay < T:
+        raise ConfigError(f"{delay:g} s is not below the shortest sampling interval {T:g} s (the input "
+                          "computed at t_k must reach the plant before t_{k+1})", key="design.delay")
+    if delay > 0.0 and method not in DELAYED_FORM:
+        raise ConfigError(_no_delayed_form(method, delay), key="design.method")
 
 
 def _check_hold_target(model: Any, t: dict[str, Any]) -> None:
@@ -646,6 +674,19 @@ def _check_labels(model: Any, kind: str, prefix: str = "model") -> None:
                                   "character: names and units must be printable text", key=key)
 
 
+def _plant_error(exc: ConfigError, overrides: Mapping[str, Any]) -> ConfigError:
+    """A model's error about its ``model.<key>``, said of ``[simulation.plant]``, whose merged
+    parameters it was built from: ``simulation.plant.<key>`` when the plant sets that key, else
+    ``simulation.plant`` (the [model] value the plant's other overrides do not fit)."""
+    key = exc.key or ""
+    if not key.startswith("model."):
+        return ConfigError(exc.message, key="simulation.plant")
+    rest = key.removeprefix("model.")
+    if rest.split(".")[0] in overrides:
+        return ConfigError(exc.message, key=f"simulation.plant.{rest}")
+    return ConfigError(f"{key}, with the plant's overrides: {exc.message}", key="simulation.plant")
+
+
 def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Config:
     from .models.registry import build_model, model_parameters, resolve_model_params
 
@@ -662,6 +703,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
     model = build_model(kind, params, base_dir)
     _check_labels(model, kind)
     n, m = model.n, model.m
+    files = {"model.urdf": model.urdf_sha256} if kind == "urdf" else {}
 
     raw_output = data.get("output", {})
     if not isinstance(raw_output, dict):
@@ -718,6 +760,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
     analysis = _section("analysis", data.get("analysis", {}), n, m, p)
     simulation = _section("simulation", data.get("simulation", {}), n, m, p)
     budget = _section("budget", data.get("budget", {}), n, m, p)
+    _check_timing(design, sections.get("trajectory"))
     if design["hold"] and "trajectory" in sections:
         _check_hold_target(model, sections["trajectory"])
     if simulation["plant"] is not None:
@@ -730,8 +773,17 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
             simulation["plant"] = dict(simulation["plant"])
         else:
             merged = resolve_model_params(kind, {**params, **simulation["plant"]}, prefix="simulation.plant")
+            if kind == "urdf":  # a table of named joints changes those joints of [model]'s values
+                from .models.urdf import merge_overrides
+
+                merged = merge_overrides(params, {k: merged[k] for k in simulation["plant"]}, model.joint_names)
             simulation["plant"] = {k: merged[k] for k in simulation["plant"]}
-            sim_model = build_model(kind, merged, base_dir)
+            try:
+                sim_model = build_model(kind, merged, base_dir)
+            except ConfigError as exc:
+                raise _plant_error(exc, simulation["plant"]) from None
+            if kind == "urdf" and "urdf" in simulation["plant"]:
+                files["simulation.plant.urdf"] = sim_model.urdf_sha256
         _check_labels(sim_model, kind, "simulation.plant")
         # Without [output] the plant's own g is measured, so p must match too.
         own_output = output.measured is None and output.C is None
@@ -743,7 +795,7 @@ def _parse(data: Mapping[str, Any], source: str, base_dir: Path | None) -> Confi
             )
 
     return Config(
-        model=ModelConfig(kind=kind, params=params),
+        model=ModelConfig(kind=kind, params=params, files=files),
         output=output,
         trajectory=TrajectoryConfig(**sections["trajectory"]) if "trajectory" in sections else None,
         noise=NoiseConfig(**sections["noise"]) if "noise" in sections else None,

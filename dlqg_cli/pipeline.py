@@ -20,7 +20,7 @@ from .artifacts import check_output
 from .config import Config
 from .errors import ArtifactError, ConfigError  # noqa: F401 - what callers of the stages catch
 from .stages.design import analysis_group, structure_analysis
-from .stages.inputs import NEUTRAL_KEYS, OVERRIDES_ATTR, agree, provenance_attrs, read_input
+from .stages.inputs import FILES_ATTR, NEUTRAL_KEYS, OVERRIDES_ATTR, agree, provenance_attrs, read_input
 from .stages.simulation import SimulationProblem, simulation_problem
 from .stages.trajectory import optimize_problem
 
@@ -42,6 +42,7 @@ __all__ = [
     "run_stages",
     "NEUTRAL_KEYS",
     "OVERRIDES_ATTR",
+    "FILES_ATTR",
 ]
 
 Progress = Callable[..., None] | None
@@ -129,16 +130,21 @@ def analyze_file(cfg: Config, linear: str | Path) -> Any:
     those ``dlqg design`` stores. Returns the
     :class:`~dlqg_cli.analysis.StructureAnalysis`.
     """
-    from .design import interval_integrals
+    from .design import interval_integrals, timing_integrals
 
     cfg.require("cost", "analyze")
     cfg.require("noise", "analyze")
     lin, cfg = read_input(linear, "linearize", cfg, ("t_samples", "t_grid", "A", "B", "C"))
     cost = cfg.cost
     t_grid = lin["t_grid"]
-    n = cfg.n
-    ii = interval_integrals(lin["t_samples"], t_grid, lin["A"], lin["B"], np.zeros((n, n)), cost.R0,
-                            np.zeros((n, n)), (t_grid.shape[1] - 1) // 2)
+    n, s_grid = cfg.n, (t_grid.shape[1] - 1) // 2
+    tau = float(lin.attrs.get("delay", 0.0))
+    zero = np.zeros((n, n))
+    if tau:  # the switching grid's two parts per interval, composed (as the design's integrals are)
+        ii = timing_integrals(lin["t_samples"], tau, t_grid, lin["A"], lin["B"], zero, cost.R0, zero,
+                              s_grid).whole()
+    else:
+        ii = interval_integrals(lin["t_samples"], t_grid, lin["A"], lin["B"], zero, cost.R0, zero, s_grid)
     return structure_analysis(cfg, lin, ii)
 
 

@@ -27,7 +27,6 @@ from numpy.typing import NDArray
 
 from ..errors import NumericalError
 from .engine import _Engine
-from .lockstep import _Lockstep
 from .problem import OptimizeProblem, StartRecord
 from .trajectory import _Eval, _Request, _Traj
 
@@ -53,7 +52,6 @@ class _Context:
         dynamics = model if dynamics is None else dynamics
         x0 = np.concatenate([self.x0, np.zeros(int(dynamics.n) - n)])
         self.engine = _Engine(dynamics, x0, self.s, problem.initial_time)
-        self.lockstep = _Lockstep(self.engine, progress)
         self.progress = progress
         self.iterations = 0
         self.records: list[StartRecord] = []
@@ -62,9 +60,23 @@ class _Context:
         self.units = tuple(getattr(model, "state_units", ("",) * n))
         self.input_names = tuple(getattr(model, "input_names", tuple(f"u{i + 1}" for i in range(self.m))))
 
-    def evaluate_inline(self, traj: _Traj, U: NDArray, h: float, jac: bool = False, nodes: bool = False,
-                        sequential: bool = False) -> _Eval:
-        return self.engine.evaluate([_Request(traj, U, h, jac, nodes, sequential)])[0]
+    def emit(self, event: dict) -> None:
+        """Hand a progress event to the caller's callback, if any."""
+        if self.progress is not None:
+            self.progress(event)
+
+    def run(self, jobs: list[Callable], until_converged: bool = False) -> list[Any]:
+        """Run solver jobs (callables without arguments) one after another; with ``until_converged``
+        stop after the first whose result is converged (the jobs are in order of preference)."""
+        out = []
+        for job in jobs:
+            out.append(job())
+            if until_converged and getattr(out[-1], "converged", False):
+                break
+        return out
+
+    def evaluate_inline(self, traj: _Traj, U: NDArray, h: float, jac: bool = False, nodes: bool = False) -> _Eval:
+        return self.engine.evaluate([_Request(traj, U, h, jac, nodes)])[0]
 
 
 class _StateBounds:
@@ -195,7 +207,7 @@ class _FixedNLP(_StateBounds):
 
 class _Point:
     """A job-local cache of the last evaluation, so repeated solver calls at one
-    point do not go through the lock-step barrier."""
+    point are not evaluated again."""
 
     def __init__(self, evaluate: Callable, traj: _Traj, unpack: Callable, nodes: bool):
         self.evaluate = evaluate
@@ -205,27 +217,14 @@ class _Point:
         self.key: bytes | None = None
         self.ev: _Eval | None = None
         self.count = 0
-        # Accepted relative continuity defect of the trajectories (inexact
-        # Newton): solvers loosen it while far from feasibility, see relax().
-        self.tol: float | None = None
 
-    def relax(self, violation: float) -> None:
-        """Let the trajectory error follow the constraint violation: 1e-4 of it,
-        between round-off and 1e-6, so it never decides a step."""
-        self.tol = float(np.clip(1e-4 * violation, _Engine.sweep_tol, 1e-6))
-
-    def exact(self) -> None:
-        self.tol = None
-
-    def at(self, z: NDArray, jac: bool, exact: bool = False) -> _Eval:
+    def at(self, z: NDArray, jac: bool) -> _Eval:
         key = np.asarray(z, dtype=float).tobytes()
-        tol = None if exact else self.tol
-        want = _Engine.sweep_tol if tol is None else tol
         if key == self.key and self.ev is not None and (not jac or self.ev.S_end is not None) and \
-                (not (jac and self.nodes) or self.ev.S_nodes is not None) and self.ev.tol <= want:
+                (not (jac and self.nodes) or self.ev.S_nodes is not None):
             return self.ev
         U, h = self.unpack(np.asarray(z, dtype=float))
-        ev = self.evaluate([_Request(self.traj, U, h, jac=jac, nodes=jac and self.nodes, tol=tol)])[0]
+        ev = self.evaluate([_Request(self.traj, U, h, jac=jac, nodes=jac and self.nodes)])[0]
         if not np.all(np.isfinite(ev.nodes)):
             raise _NonFinite()
         self.key, self.ev = key, ev

@@ -25,6 +25,10 @@ COMPENSATOR = {"t_samples": "t_samples", "u_nominal": "u_nominal", "x_nominal": 
                "y_nominal": "y_nominal", "Phi": "Phi", "Gamma": "Gamma", "C": "C", "L": "L", "H": "H",
                "dxhat0": "dxhat0"}
 
+#: The :class:`~dlqg_cli.simulate.Compensator` fields of a delayed or current-estimator design
+#: (attributes ``estimator`` and ``delay``), beside :data:`COMPENSATOR`: dataset -> field.
+TIMING = {"Lu": "Lu", "Gamma1": "Gamma1", "Gamma2": "Gamma2", "K": "K"}
+
 #: What the expected-cost moment propagation needs beside the gains: the interval integrals.
 INTEGRALS = ("Phi", "Gamma", "Qk", "Mk", "Rk", "Wk", "Vk")
 
@@ -51,6 +55,11 @@ DATASETS: dict[str, Data] = {
     "dx_second_moment_predicted": Data(("N+1", "n", "n"),
                                        description="predicted second moment of the deviation at the samples"),
     "Lambda": Data(("N", "m", "m"), optional=True),
+    # a computation delay or the current estimator (docs/mathematics.md 5.8): the held input's gain
+    # du_k = -L_k dxhat - Lu_k du_{k-1}, the two parts of Gamma = Gamma1 + Gamma2, the filter gain
+    "Lu": Data(("N", "m", "m"), optional=True), "Gamma1": Data(("N", "n", "m"), optional=True),
+    "Gamma2": Data(("N", "n", "m"), optional=True), "K": Data(("N", "n", "p"), optional=True),
+    "P_filtered": Data(("N", "n", "n"), optional=True),
     # the integrals' error estimate per interval (0 where exact); an estimate may be inf
     "integral_error": Data(("N",), optional=True, finite=False),
     **_analysis_tables(),
@@ -77,8 +86,11 @@ class Design(StageResult):
     ``Rk``, ``Wk``, ``Vk``; the gains ``L`` (N, m, n) and ``H`` (N, n, p); the
     Riccati solutions ``S``, ``P``, ``cost_to_go`` (N+1, n, n); ``dxhat0`` (n,);
     the predicted moments; the ``analysis/`` group; with ``design.hold`` the
-    stationary law after t_f in ``hold/``. Attributes: ``method``,
-    ``expected_cost``, ``expected_cost_open_loop``, ...
+    stationary law after t_f in ``hold/``; for a computation delay or the current
+    estimator (attributes ``estimator``, ``delay``) the held input's gain ``Lu``
+    (N, m, m), Gamma's parts ``Gamma1``, ``Gamma2`` (N, n, m) and, current,
+    the filter gain ``K`` (N, n, p) and ``P_filtered`` (N, n, n) (:meth:`timing`).
+    Attributes: ``method``, ``expected_cost``, ``expected_cost_open_loop``, ...
     """
 
     STAGE = "design"
@@ -89,7 +101,16 @@ class Design(StageResult):
         from ..simulate import Compensator
 
         return Compensator(substeps=int(self.attr("substeps")),
-                           **{field: self[k] for k, field in COMPENSATOR.items() if field is not None})
+                           **{field: self[k] for k, field in COMPENSATOR.items() if field is not None},
+                           **self.timing())
+
+    def timing(self) -> dict[str, Any]:
+        """The compensator's timing fields (``estimator``, ``delay``, ``Lu``, ``Gamma1``, ``Gamma2``,
+        ``K``) of a delayed or current-estimator design; empty for the predictor at zero delay."""
+        if "estimator" not in self.attrs:
+            return {}
+        out = {"estimator": str(self.attrs["estimator"]), "delay": float(self.attrs["delay"])}
+        return out | {field: self[k] for k, field in TIMING.items() if k in self}
 
     def hold_law(self) -> Any:
         """The stationary law after t_f (:class:`~dlqg_cli.hold.HoldDesign`), or None without ``design.hold``."""
@@ -159,12 +180,20 @@ def design(cfg: "Config", lin: Linearization, *, method: str | None = None, comm
     Returns
     -------
     Design
-        With the open-loop prediction (attribute ``expected_cost_open_loop``)
-        and, with ``design.hold``, the hold law (group ``hold/``).
+        With the open-loop prediction (attribute ``expected_cost_open_loop``),
+        with ``design.hold`` the hold law (group ``hold/``), with
+        ``design.delay`` or ``design.estimator = "current"`` the timing datasets.
+
+    Raises
+    ------
+    ArtifactError
+        ``lin`` does not fit ``cfg``, or was linearized for another ``design.delay``.
     """
     import dataclasses
 
     from ..budget import check_budget, estimate_design
+    from ..config import check_delay
+    from ..errors import ArtifactError
     from ..design import dataset_descriptions
     from ..design import design as solve
     from ..noise import design_intensity
@@ -178,12 +207,18 @@ def design(cfg: "Config", lin: Linearization, *, method: str | None = None, comm
     s = int(lin.attr("substeps"))  # the trajectory's: the simulation integrates the plant with it
     t_grid = lin["t_grid"]
     s_grid = (t_grid.shape[1] - 1) // 2  # the Jacobian grid's (linearize.substeps)
-    check_budget(estimate_design(lin["t_samples"].size - 1, s_grid, cfg.n, cfg.m, cfg.p), cfg.budget)
+    check_budget(estimate_design(t_grid.shape[0], s_grid, cfg.n, cfg.m, cfg.p), cfg.budget)  # (2N rows: a delay)
     dx0_mean = np.asarray(noise.x0_mean) - lin["x_nominal"][0]
     # white-noise intensity; a held draw is held over the simulation's RK4 step T/s (not the Jacobian grid's)
     Xi = design_intensity(noise.Xi, noise.Xi_convention, lin["t_samples"], s)
+    estimator, tau = cfg.design.estimator, cfg.design.delay
+    check_delay(tau, lin["t_samples"], method)
+    lin_tau = float(lin.attrs.get("delay", 0.0))
+    if lin_tau != tau:  # the Jacobian grid and the nominal are the delay's
+        raise ArtifactError(lin.label, f"was linearized for design.delay = {lin_tau:g} s, but {cfg.source} has "
+                                       f"{tau:g} s: re-run `dlqg linearize` with it")
     d = solve(lin["t_samples"], t_grid, lin["A"], lin["B"], lin["C"], cost.Q0, cost.R0, cost.F0,
-              Xi, noise.Sigma0, noise.Theta, dx0_mean, s_grid, method)
+              Xi, noise.Sigma0, noise.Theta, dx0_mean, s_grid, method, estimator=estimator, delay=tau)
     ii = d.integrals
     data = {
         "t_samples": lin["t_samples"], "u_nominal": lin["u_nominal"], "x_nominal": lin["x_nominal"],
@@ -194,6 +229,7 @@ def design(cfg: "Config", lin: Linearization, *, method: str | None = None, comm
     }
     if d.Lambda is not None:
         data["Lambda"] = d.Lambda
+    data |= d.timing_datasets()  # delay or current estimator only (docs/mathematics.md 5.8)
     if ii.error is not None:
         data["integral_error"] = ii.error
     if d.regulator_weights is not None:
@@ -231,7 +267,7 @@ def design(cfg: "Config", lin: Linearization, *, method: str | None = None, comm
         "expected_cost_uncertainty": unc.get("expected_cost"), "L_uncertainty": unc.get("L"),
         "H_uncertainty": unc.get("H"), "rtol": cfg.design.rtol, "accuracy_warning": warning or "",
         "analysis_window": an.reachability.window, "analysis_rtol": an.rtol, "analysis_warnings": an.messages(),
-    } | provenance_attrs(cfg)
+    } | ({"estimator": estimator, "delay": tau} if d.timing is not None else {}) | provenance_attrs(cfg)
     out = Design(data=data, attrs=attrs, units=units, config_toml=cfg.to_toml(), dims=(cfg.n, cfg.m, cfg.p),
                  descriptions=descriptions, inputs=(as_input(lin),), command=command, core=d)
     out.check_finite()

@@ -194,6 +194,8 @@ def simulate(cfg: "Config", des: Design, *, runs: int | None = None, seed: int |
         "plant_differs": bool(sim.plant), "noise_differs": noise_differs,
         "Xi_convention": noise.Xi_convention, "engine": res.engine, "diverged_runs": int(res.diverged_runs.size),
     }
+    if comp.timed:  # the estimate and the input's timing (stored/xhat is the estimate the input used)
+        attrs |= {"estimator": comp.estimator, "delay": comp.delay}
     if hold is not None:  # the horizon runs on past t_f: say where and for how long
         N = des["t_samples"].size - 1
         attrs |= {"hold_samples": int(hold[1]), "hold_start": float(res.t_samples[N]),
