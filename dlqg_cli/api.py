@@ -177,17 +177,26 @@ def optimize(cfg: "Config", *, progress: Callable[..., None] | None = None) -> "
     return stage(cfg, progress=progress)
 
 
-def linearize(cfg: "Config", traj: "Trajectory") -> "Linearization":
+def linearize(cfg: "Config", traj: "Trajectory", *, delay: float | None = None) -> "Linearization":
     """The Jacobians of the model along ``traj`` (``dlqg linearize``).
+
+    Parameters
+    ----------
+    delay : float, optional
+        The computation delay, s, the design will assume (overrides ``design.delay``): each
+        interval's Jacobian grid is split at ``t_k + delay``, and the nominal is the plant's
+        response to the input applied that late. Give :func:`design` the same ``delay``.
 
     Returns
     -------
     Linearization
-        ``A`` (N, G, n, n), ``B`` (N, G, n, m) on each interval's Jacobian grid
-        ``t_grid`` (N, G); ``C`` (N, p, n) at the samples.
+        ``A`` (J, G, n, n), ``B`` (J, G, n, m) on each interval's Jacobian grid
+        ``t_grid`` (J, G), ``J = N`` (``2 N`` with a delay); ``C`` (N, p, n) at the samples.
     """
     from .stages.linearization import linearize as stage
 
+    if delay is not None:
+        cfg = override(cfg, {"design.delay": delay})
     return stage(cfg, traj)
 
 
@@ -201,8 +210,10 @@ def design(cfg: "Config", lin: "Linearization", *, method: str | None = None, **
     method : {"digital", "discrete", "emulated"}, optional
         Overrides ``design.method``.
     **options
-        Any other ``[design]`` key (``hold=True``, ``rtol=1e-8``): as
-        ``override(cfg, {"design.hold": True})``, validated the same way.
+        Any other ``[design]`` key (``hold=True``, ``rtol=1e-8``,
+        ``estimator="current"``, ``delay=0.01``): as
+        ``override(cfg, {"design.hold": True})``, validated the same way. A
+        ``delay`` must be the one ``lin`` was made for (``linearize(cfg, traj, delay=...)``).
 
     Returns
     -------
@@ -210,6 +221,9 @@ def design(cfg: "Config", lin: "Linearization", *, method: str | None = None, **
         Gains ``L`` (N, m, n) and ``H`` (N, n, p), the interval integrals
         ``Phi`` (N, n, n), ``Gamma`` (N, n, m), ...; ``expected_cost`` and
         ``expected_cost_open_loop``; ``des.compensator()`` is what simulate runs.
+        With a delay or the current estimator also ``Lu`` (N, m, m), ``Gamma1``,
+        ``Gamma2`` (N, n, m) and, current, ``K`` (N, n, p), ``P_filtered`` (N, n, n)
+        (``des.timing()``: the compensator's timing fields).
     """
     from .stages.design import design as stage
 

@@ -101,3 +101,40 @@ def test_a_model_object_is_a_config(user_model):
     file_cfg = dlqg.override(cfg, {"model": {"kind": "example_user_model:pendulum", "mass": 2.0, "length": 0.5,
                                              "damping": 0.05}})
     assert dlqg.optimize(file_cfg).final_time == res.trajectory.final_time
+
+
+def test_the_api_designs_for_a_delay_and_the_current_estimator(lti_config, tmp_path):
+    import dlqg_cli as dlqg
+    from dlqg_cli.design import design as core
+    from dlqg_cli.errors import ArtifactError
+
+    cfg = dlqg.load_config(lti_config)
+    traj = dlqg.optimize(cfg)
+    N = traj.t_samples.size - 1
+    lin = dlqg.linearize(cfg, traj, delay=0.01)
+    assert lin.delay == 0.01 and lin.t_grid.shape[0] == 2 * N  # the switching grid: two parts per interval
+    des = dlqg.design(cfg, lin, estimator="current", delay=0.01)
+    assert (des.estimator, des.delay) == ("current", 0.01)
+    n, m, p = cfg.n, cfg.m, cfg.p
+    for name, shape in {"Lu": (N, m, m), "Gamma1": (N, n, m), "Gamma2": (N, n, m), "K": (N, n, p),
+                        "P_filtered": (N, n, n)}.items():
+        assert des[name].shape == shape, name
+    # the stage only threads the keys through: the core called directly on the same arrays, bit for bit
+    s_grid = (lin.t_grid.shape[1] - 1) // 2
+    ref = core(lin.t_samples, lin.t_grid, lin.A, lin.B, lin.C, cfg.cost.Q0, cfg.cost.R0, cfg.cost.F0,
+               cfg.noise.Xi, cfg.noise.Sigma0, cfg.noise.Theta, cfg.noise.x0_mean - lin.x_nominal[0], s_grid,
+               "digital", estimator="current", delay=0.01)
+    for name in ("L", "H", "Lu", "K", "P_filtered"):
+        np.testing.assert_array_equal(des[name], getattr(ref, name))
+    assert des.expected_cost == ref.expected_cost
+    # Gamma's two parts (before and after the switch) add up to it, to round-off of one addition
+    np.testing.assert_allclose(des.Gamma1 + des.Gamma2, des.Gamma, rtol=0, atol=1e-15)
+    comp = des.compensator()
+    assert comp.timed and (comp.estimator, comp.delay) == ("current", 0.01)
+    assert np.array_equal(comp.K, des.K) and np.array_equal(comp.Lu, des.Lu)
+    back = dlqg.read(des.to_artifact(tmp_path / "timed.h5").path)
+    assert back.timing().keys() == des.timing().keys()
+    assert all(np.array_equal(back.timing()[k], v) for k, v in des.timing().items())
+    # a delay the linearization was not made for is refused, naming the key and the way out
+    with pytest.raises(ArtifactError, match=r"design.delay = 0 s.*dlqg.linearize\(cfg, traj, delay="):
+        dlqg.design(cfg, dlqg.linearize(cfg, traj), delay=0.01)

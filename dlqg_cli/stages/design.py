@@ -216,7 +216,8 @@ def design(cfg: "Config", lin: Linearization, *, method: str | None = None, comm
     lin_tau = float(lin.attrs.get("delay", 0.0))
     if lin_tau != tau:  # the Jacobian grid and the nominal are the delay's
         raise ArtifactError(lin.label, f"was linearized for design.delay = {lin_tau:g} s, but {cfg.source} has "
-                                       f"{tau:g} s: re-run `dlqg linearize` with it")
+                                       f"{tau:g} s: re-run `dlqg linearize` with it"
+                                       + ("" if lin.path is not None else " (dlqg.linearize(cfg, traj, delay=...))"))
     d = solve(lin["t_samples"], t_grid, lin["A"], lin["B"], lin["C"], cost.Q0, cost.R0, cost.F0,
               Xi, noise.Sigma0, noise.Theta, dx0_mean, s_grid, method, estimator=estimator, delay=tau)
     ii = d.integrals
