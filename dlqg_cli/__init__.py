@@ -22,13 +22,8 @@ The names (:mod:`dlqg_cli.api`: ``load_config``, ``make_config``, ``override``,
 stays as light as the command line needs. ``optimize``, ``linearize``,
 ``design``, ``simulate`` and ``export`` are also this package's subpackages
 (the numerical cores): those modules are callable, and calling one runs the
-API function of its name (:class:`_StageModule`).
+API function of its name (:mod:`dlqg_cli._stage_module`).
 """
-
-import sys as _sys
-import types as _types
-from importlib.machinery import PathFinder as _PathFinder
-from importlib.machinery import SourceFileLoader as _SourceFileLoader
 
 __version__ = "0.1.0"
 
@@ -36,44 +31,10 @@ _API = ("load_config", "make_config", "override", "optimize", "linearize", "desi
         "Run")
 _RESULTS = {"Trajectory": "trajectory", "Linearization": "linearization", "Design": "design",
             "Simulation": "simulation"}
-#: The submodules whose name is an API function too.
+#: The submodules whose name is an API function too (each is a :class:`~dlqg_cli._stage_module.StageModule`).
 _STAGES = ("optimize", "linearize", "design", "simulate", "export")
 
 __all__ = ["__version__", *_API, *_RESULTS]
-
-
-class _StageModule(_types.ModuleType):
-    """A submodule named like a stage function of :mod:`dlqg_cli.api`: calling it calls that function."""
-
-    def __call__(self, *args, **kwargs):
-        """Run :mod:`dlqg_cli.api`'s function of this module's name (``dlqg.design(cfg, lin)``)."""
-        from . import api
-
-        return getattr(api, self.__name__.rpartition(".")[2])(*args, **kwargs)
-
-
-class _StageLoader(_SourceFileLoader):
-    def create_module(self, spec):
-        return _StageModule(spec.name)
-
-
-class _StageFinder:
-    """Loads :data:`_STAGES` as :class:`_StageModule` (from source, as the path finder finds them)."""
-
-    _names = frozenset(f"{__name__}.{name}" for name in _STAGES)
-
-    @classmethod
-    def find_spec(cls, fullname, path=None, target=None):
-        if fullname not in cls._names:
-            return None
-        spec = _PathFinder.find_spec(fullname, path)
-        if spec is not None and type(spec.loader) is _SourceFileLoader:
-            spec.loader = _StageLoader(spec.loader.name, spec.loader.path)
-        return spec
-
-
-if not any(f is _StageFinder or getattr(f, "__qualname__", "") == "_StageFinder" for f in _sys.meta_path):
-    _sys.meta_path.insert(0, _StageFinder)
 
 
 def __getattr__(name):

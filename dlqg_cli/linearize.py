@@ -244,3 +244,11 @@ def _linearize_delayed(model: Model, t: NDArray, u: NDArray, xn: NDArray, s: int
     return Linearization(t_samples=t, substeps=sj, t_grid=t_grid, x_grid=x_grid, A=np.ascontiguousarray(A),
                          B=np.ascontiguousarray(B), C=np.ascontiguousarray(C), y_nominal=y, trajectory_substeps=s,
                          nominal_change=change, delay=tau, x_nodes=x_nodes)
+
+
+# calling this module runs the API's stage function of its name (dlqg_cli._stage_module)
+import sys as _sys  # noqa: E402
+
+from ._stage_module import StageModule as _StageModule  # noqa: E402
+
+_sys.modules[__name__].__class__ = _StageModule

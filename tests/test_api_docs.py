@@ -138,3 +138,20 @@ def test_the_api_designs_for_a_delay_and_the_current_estimator(lti_config, tmp_p
     # a delay the linearization was not made for is refused, naming the key and the way out
     with pytest.raises(ArtifactError, match=r"design.delay = 0 s.*dlqg.linearize\(cfg, traj, delay="):
         dlqg.design(cfg, dlqg.linearize(cfg, traj), delay=0.01)
+
+
+def test_each_stage_module_is_callable_by_its_own_class(monkeypatch):
+    import importlib
+    import sys
+
+    import dlqg_cli
+    from dlqg_cli import api
+    from dlqg_cli._stage_module import StageModule
+
+    for name in dlqg_cli._STAGES:
+        module = importlib.import_module(f"dlqg_cli.{name}")
+        assert type(module) is StageModule and getattr(dlqg_cli, name) is module
+        monkeypatch.setattr(api, name, lambda *a, _name=name, **k: (_name, a, k))
+        assert module(1, key=2) == (name, (1,), {"key": 2})  # the API function of its name, arguments as given
+    # no import hook of the package's own (the editable install's finder is pip's): the modules set their class
+    assert not any(getattr(f, "__module__", "").startswith("dlqg_cli") for f in sys.meta_path)

@@ -295,3 +295,11 @@ def _uncertainty(ii, method, gains, L, H, cost, C, Theta, Sigma0, mu0, F0, subst
     f = DOUBLING_FACTOR
     return {"expected_cost": abs(cost - costc) * f / abs(cost) if cost else abs(cost - costc) * f,
             "L": _relmax(L, Lc) * f, "H": _relmax(H, Hc) * f}
+
+
+# calling this module runs the API's stage function of its name (dlqg_cli._stage_module)
+import sys as _sys  # noqa: E402
+
+from .._stage_module import StageModule as _StageModule  # noqa: E402
+
+_sys.modules[__name__].__class__ = _StageModule

@@ -122,3 +122,11 @@ def export_controller(controller: str | Path, fmt: str, outdir: str | Path, *, n
     return ExportResult(paths=paths, multiply_adds=tables.multiply_adds, table_bytes=tables.table_bytes(precision),
                         precision=precision, float_deviation=deviation, hold=tables.hold is not None,
                         saturated=tables.saturated)
+
+
+# calling this module runs the API's stage function of its name (dlqg_cli._stage_module)
+import sys as _sys  # noqa: E402
+
+from .._stage_module import StageModule as _StageModule  # noqa: E402
+
+_sys.modules[__name__].__class__ = _StageModule

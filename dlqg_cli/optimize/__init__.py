@@ -83,3 +83,11 @@ __all__ = [
     "CoarseSolution",
     "coarse_time_optimal",
 ]
+
+
+# calling this module runs the API's stage function of its name (dlqg_cli._stage_module)
+import sys as _sys  # noqa: E402
+
+from .._stage_module import StageModule as _StageModule  # noqa: E402
+
+_sys.modules[__name__].__class__ = _StageModule
