@@ -416,6 +416,14 @@ def _coordinate(f: Any, dim: str, size: int, attrs: Mapping[str, Any]) -> NDArra
             s = int(attrs["substeps"])
             frac = np.arange(s) / s
             values = np.append((t[:-1, None] + frac * np.diff(t)[:, None]).ravel(), t[-1])
+    elif dim.removesuffix("_col") in ("augmented", "cost_variable"):
+        state, inputs = attrs.get("state_names"), attrs.get("input_names")
+        if state is not None and inputs is not None:
+            held = [f"{u} (held)" for u in map(str, inputs)]
+            more = list(map(str, inputs)) if dim.startswith("cost_variable") else []
+            values = np.array([*map(str, state), *held, *more], dtype=object)
+            if values.size == size:
+                return values.astype(h5py.string_dtype())
     elif dim.removesuffix("_col") in names:
         values = attrs.get(names[dim.removesuffix("_col")])
         if values is not None:

@@ -255,6 +255,8 @@ def validate(path: Any, stage: str, attrs: Mapping[str, Any], data: Mapping[str,
         if key in attr_specs and key in attrs:
             _check_attr(path, key, attrs[key], attr_specs[key], {})
     dims: dict[str, int] = {k: int(attrs[k]) for k in ("n", "m", "p") if k in attrs}
+    if "n" in dims and "m" in dims:  # a delayed design's augmented state (dx_k, du_k-1) and cost variable
+        dims["a"], dims["w"] = dims["n"] + dims["m"], dims["n"] + 2 * dims["m"]
     if "substeps" in attrs:
         dims["s"] = int(attrs["substeps"])
     if "jacobian_substeps" in attrs and "jacobian_substeps" in attr_specs:
@@ -335,7 +337,7 @@ def check_finite_output(stage: str, data: Mapping[str, Any], attrs: Mapping[str,
 #: matrix, names its second axis ``<dimension>_col``.
 DIMENSIONS = {"N+1": "sample", "N": "interval", "K": "node", "G": "grid_point", "n": "state", "m": "input",
               "p": "output", "R": "run", "S": "stored_run", "P": "point", "M": "method",
-              "W": "window", "J": "interval"}
+              "W": "window", "J": "interval", "a": "augmented", "w": "cost_variable"}
 
 #: Dimensions whose coordinate is one of the stage's own datasets.
 COORDINATE_DATASETS = {"window": "analysis/t_start"}
@@ -347,6 +349,11 @@ COORDINATES = {
     "subinterval": "the start time of each part [t_k, t_k + delay), [t_k + delay, t_k+1) of the sampling "
                    "intervals (the Jacobian grid of a computation delay), s",
     "node": "the RK4 integration nodes, s",
+    "augmented": "the augmented state of a delayed design: the state deviation, then the input still held",
+    "augmented_col": "the augmented state (a matrix's second axis)",
+    "cost_variable": "the variables of an interval's cost form: the state deviation, the input still held, "
+                     "the new input",
+    "cost_variable_col": "the cost form's variables (a matrix's second axis)",
     "grid_point": "index of a point of an interval's Jacobian grid (nodes and midpoints)",
     "state": "state names", "state_col": "state names (a matrix's second axis)",
     "input": "input names", "input_col": "input names (a matrix's second axis)",

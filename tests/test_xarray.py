@@ -140,3 +140,22 @@ def test_a_sweep_over_a_vector_key_reads_back_and_merges(tmp_path):
     assert "grid/cost.R0" in art.data and not [k for k in art.data if k.endswith("_dim1")]
     with xr.open_dataset(out, engine="h5netcdf", group="grid") as grid:
         assert grid["cost.R0"].dims[0] == "point"
+
+
+def test_a_delayed_current_design_names_every_axis(tmp_path):
+    """The augmented matrices of a delayed design read with named, labelled axes, not ``<name>_dim<i>``."""
+    d, s = tmp_path, ["--set", "design.delay=0.05", "--set", "design.estimator=current"]
+    for args in (["optimize", LTI, "-o", str(d / "t.h5")], ["linearize", LTI, str(d / "t.h5"), "-o", str(d / "l.h5")],
+                 ["design", LTI, str(d / "l.h5"), "-o", str(d / "c.h5")]):
+        result = runner.invoke(app, [*args, *s])
+        assert result.exit_code == 0, result.output
+    with xr.open_dataset(d / "l.h5", engine="h5netcdf") as lin:
+        assert lin["A"].dims == ("subinterval", "grid_point", "state", "state_col")
+    with xr.open_dataset(d / "c.h5", engine="h5netcdf") as ds:
+        assert not [v for v in ds.variables for dim in ds[v].dims if "_dim" in str(dim)], dict(ds.sizes)
+        assert ds["Omega"].dims == ("interval", "cost_variable", "cost_variable_col")
+        assert ds["S_aug"].dims == ("sample", "augmented", "augmented_col")
+        n, m = ds.sizes["state"], ds.sizes["input"]
+        assert ds.sizes["augmented"] == n + m and ds.sizes["cost_variable"] == n + 2 * m
+        held = [str(v) for v in ds["augmented"].values[n:]]
+        assert held == [f"{u} (held)" for u in ds["input"].values]

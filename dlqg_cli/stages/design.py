@@ -60,6 +60,9 @@ DATASETS: dict[str, Data] = {
     "Lu": Data(("N", "m", "m"), optional=True), "Gamma1": Data(("N", "n", "m"), optional=True),
     "Gamma2": Data(("N", "n", "m"), optional=True), "K": Data(("N", "n", "p"), optional=True),
     "P_filtered": Data(("N", "n", "n"), optional=True),
+    # the interval's cost form in (dx_k, du_k-1, du_k), the Riccati solution and true cost-to-go of (dx_k, du_k-1)
+    "Omega": Data(("N", "w", "w"), optional=True), "S_aug": Data(("N+1", "a", "a"), optional=True),
+    "cost_to_go_aug": Data(("N+1", "a", "a"), optional=True),
     # the integrals' error estimate per interval (0 where exact); an estimate may be inf
     "integral_error": Data(("N",), optional=True, finite=False),
     **_analysis_tables(),
