@@ -199,6 +199,16 @@ def _attr_value(value: Any) -> Any:
     return value
 
 
+def as_read_attr(value: Any) -> Any:
+    """``value`` as :func:`read_artifact` returns the attribute written from it."""
+    stored = _attr_value(value)
+    if isinstance(stored, str) and stored.startswith("json:"):
+        return json.loads(stored[5:])
+    if isinstance(stored, (list, tuple)) and not all(isinstance(v, str) for v in stored):
+        return np.asarray(stored)
+    return _decode_attr(stored)
+
+
 def _is_flat_numeric(value: Any) -> bool:
     return isinstance(value, (list, tuple)) and all(
         isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
@@ -406,6 +416,14 @@ def _coordinate(f: Any, dim: str, size: int, attrs: Mapping[str, Any]) -> NDArra
             s = int(attrs["substeps"])
             frac = np.arange(s) / s
             values = np.append((t[:-1, None] + frac * np.diff(t)[:, None]).ravel(), t[-1])
+    elif dim.removesuffix("_col") in ("augmented", "cost_variable"):
+        state, inputs = attrs.get("state_names"), attrs.get("input_names")
+        if state is not None and inputs is not None:
+            held = [f"{u} (held)" for u in map(str, inputs)]
+            more = list(map(str, inputs)) if dim.startswith("cost_variable") else []
+            values = np.array([*map(str, state), *held, *more], dtype=object)
+            if values.size == size:
+                return values.astype(h5py.string_dtype())
     elif dim.removesuffix("_col") in names:
         values = attrs.get(names[dim.removesuffix("_col")])
         if values is not None:

@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 
 from .checks import unknown_key, as_float, as_int, as_matrix, as_vector, check_pd, check_psd, describe
 from .errors import ConfigError
-from .methods import ESTIMATORS, METHODS
+from .methods import DELAYED_FORM, ESTIMATORS, METHODS
 
 __all__ = [
     "KEYS",
@@ -348,7 +348,7 @@ class Config(_Section):
     source: str = field(default="<config>", compare=False)
     base_dir: Path | None = field(default=None, compare=False)
     #: Dotted keys given by ``--set`` (not by the file): an input artifact's values for them are
-    #: what its stage was told, which a later stage takes over (see :func:`dlqg_cli.pipeline.read_input`).
+    #: what its stage was told, which a later stage takes over (see :func:`dlqg_cli.stages.inputs.agree`).
     overridden: tuple[str, ...] = field(default=(), compare=False)
 
     def __eq__(self, other: object) -> bool:
@@ -399,6 +399,10 @@ class Config(_Section):
                 value = getattr(section, key)
                 if value is not None:
                     table[key] = _plain(value)
+            if name == "trajectory":  # the instants give N (and t_f): an override of them must not meet stale ones
+                implied = ("segments", "final_time") if "sample_instants" in table else ("segments",)
+                for key in implied if {"sample_instants", "sample_fractions"} & set(table) else ():
+                    table.pop(key, None)
             if table:
                 out[name] = table
         return out
@@ -558,6 +562,8 @@ def _check_instants(t: dict[str, Any]) -> None:
 
 
 def _check_trajectory(t: dict[str, Any]) -> None:
+    from .optimize.problem import check_state_bounds, check_whole_samples
+
     _check_instants(t)
     if t["objective"] == "time":
         if t["x_final"] is None:
@@ -603,36 +609,9 @@ def _check_trajectory(t: dict[str, Any]) -> None:
         if t["terminal_constraint"] and t["x_final"] is None:
             raise ConfigError("missing (required by terminal_constraint = true)", key="trajectory.x_final")
         if t["sample_time"] is not None:
-            ratio = t["final_time"] / t["sample_time"]
-            if not np.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
-                raise ConfigError(
-                    f"final_time {t['final_time']} is not a whole number of sample times "
-                    f"{t['sample_time']} (ratio {ratio:.6g})",
-                    key="trajectory.sample_time",
-                )
-    lo, hi = t["x_min"], t["x_max"]
-    if lo is not None and hi is not None and (lo > hi).any():
-        i = int(np.argmax(lo > hi))
-        raise ConfigError(f"entry {i} ({lo[i]}) is above x_max ({hi[i]})", key="trajectory.x_min")
-    x0 = t["x_initial"]
-    lo_ = np.full_like(x0, -np.inf) if lo is None else lo
-    hi_ = np.full_like(x0, np.inf) if hi is None else hi
-    out = (x0 < lo_) | (x0 > hi_)
-    if out.any():
-        i = int(np.argmax(out))
-        raise ConfigError(
-            f"entry {i} ({x0[i]}) violates the state bounds x_min/x_max ([{lo_[i]}, {hi_[i]}])",
-            key="trajectory.x_initial",
-        )
-    xf = t["x_final"]
-    out = np.zeros(x0.shape, dtype=bool) if xf is None else (xf < lo_) | (xf > hi_)
-    if out.any():
-        i = int(np.argmax(out))
-        raise ConfigError(
-            f"entry {i} ({xf[i]}) violates the state bounds x_min/x_max ([{lo_[i]}, {hi_[i]}]): "
-            "the target can never be reached",
-            key="trajectory.x_final",
-        )
+            check_whole_samples(t["final_time"], t["sample_time"])
+    # the rules the optimiser's problem states too: one implementation, in optimize.problem
+    check_state_bounds(t["x_initial"], t["x_final"], t["x_min"], t["x_max"])
 
 
 def _check_timing(d: dict[str, Any], traj: dict[str, Any] | None) -> None:
@@ -658,8 +637,8 @@ def _check_timing(d: dict[str, Any], traj: dict[str, Any] | None) -> None:
     if T is not None and not tau < T:
         raise ConfigError(f"{tau:g} s is not below the sample time {T:g} s (the input computed at t_k must "
                           "reach the plant before t_{k+1})", key="design.delay")
-    if tau > 0.0 and d["method"] == "emulated":
-        raise ConfigError(_no_delayed_form("emulated", tau), key="design.method")
+    if tau > 0.0 and d["method"] not in DELAYED_FORM:
+        raise ConfigError(_no_delayed_form(d["method"], tau), key="design.method")
     if d["hold"] and (tau > 0.0 or d["estimator"] != "predictor"):
         raise ConfigError("the hold law after t_f is the predictor without delay: not with design.delay > 0 or "
                           "design.estimator = 'current'", key="design.hold")
@@ -668,7 +647,8 @@ def _check_timing(d: dict[str, Any], traj: dict[str, Any] | None) -> None:
 def _no_delayed_form(method: str, tau: float) -> str:
     """Why ``method`` has no design for a computation delay ``tau > 0`` (one line)."""
     return (f"method {method!r} has no form for design.delay = {tau:g} s: the continuous-time law has no state "
-            "for the input still being held; use method 'digital' or 'discrete' (either estimator), or delay = 0")
+            f"for the input still being held; use method {' or '.join(map(repr, DELAYED_FORM))} (either estimator), "
+            "or delay = 0")
 
 
 def check_delay(delay: float, t_samples: Any, method: str) -> None:
@@ -677,7 +657,7 @@ def check_delay(delay: float, t_samples: Any, method: str) -> None:
     if not delay < T:
         raise ConfigError(f"{delay:g} s is not below the shortest sampling interval {T:g} s (the input "
                           "computed at t_k must reach the plant before t_{k+1})", key="design.delay")
-    if delay > 0.0 and method == "emulated":
+    if delay > 0.0 and method not in DELAYED_FORM:
         raise ConfigError(_no_delayed_form(method, delay), key="design.method")
 
 

@@ -84,19 +84,26 @@ def _double_integrator() -> LTI:
     return LTI(A=[[0.0, 1.0], [0.0, 0.0]], B=[[0.0], [1.0]])
 
 
-def test_engine_sensitivities_with_weights_match_finite_differences():
-    """d x(t_f) / d(U, h) of the weighted RK4 map against central differences of the map itself."""
-    model = LTI(A=[[0.0, 1.0], [-2.0, -0.3]], B=[[0.0], [1.0]])
+class _NumpyLTI(LTI):
+    """The same plant without compiled kernels (a subclass may redefine ``f``): the numpy RK4 path."""
+
+
+@pytest.mark.parametrize("cls, compiled", [(LTI, True), (_NumpyLTI, False)])
+def test_engine_sensitivities_with_weights_match_finite_differences(cls, compiled):
+    """d x(t_f) / d(U, h) of the weighted RK4 map against central differences of the map itself,
+    in the compiled loop and in numpy."""
+    model = cls(A=[[0.0, 1.0], [-2.0, -0.3]], B=[[0.0], [1.0]])
     # a nonlinear plant would do too; the linear one keeps the differences exact to ~1e-9
     eng = _Engine(model, np.array([0.3, -0.2]), 3)
+    assert eng.stats["compiled"] is compiled
     w = 5 * np.diff(FRACTIONS)
     eng.weights[5] = w
     from dlqg_cli.optimize.trajectory import _Request, _Traj
 
     U = np.array([[0.3], [-0.7], [1.1], [0.2], [-0.4]])
     h = 0.11
-    ev = eng.evaluate([_Request(_Traj(), U, h, jac=True, nodes=True, sequential=True)])[0]
-    x_end = lambda U_, h_: eng.evaluate([_Request(_Traj(), U_, h_, sequential=True)])[0].x_end  # noqa: E731
+    ev = eng.evaluate([_Request(_Traj(), U, h, jac=True, nodes=True)])[0]
+    x_end = lambda U_, h_: eng.evaluate([_Request(_Traj(), U_, h_)])[0].x_end  # noqa: E731
     fd = np.empty_like(ev.S_end)
     eps = 1e-6
     for k in range(5):
@@ -234,3 +241,22 @@ def test_the_arm_reaches_its_target_on_aperiodic_grids(config_path, grid):
     # 20 intervals of any reasonable spacing reach the continuous-time minimum to within a few per cent
     # (equidistant: 1.40396 s); a grid cannot beat the continuous bang-bang time by much
     assert 1.38 < res.final_time < 1.45
+
+
+def test_the_api_passes_instants_through_and_overrides_them():
+    """make_config takes the instants; override replaces them without a stale N or t_f in the way."""
+    import dlqg_cli
+
+    plant = {"kind": "lti", "A": [[0.0, 1.0], [0.0, 0.0]], "B": [[0.0], [1.0]]}
+    cfg = dlqg_cli.make_config(plant, trajectory=dict(objective="time", x_initial=[0.0, 0.0], x_final=[1.0, 0.0],
+                                                      u_max=[1.0], sample_fractions=np.array(FRACTIONS)))
+    assert cfg.trajectory.segments == len(FRACTIONS) - 1
+    traj = dlqg_cli.optimize(cfg)
+    # t_k = f_k t_f is one product each: the fractions come back to round-off
+    np.testing.assert_allclose(np.asarray(traj["t_samples"]) / traj.final_time, FRACTIONS, rtol=1e-15, atol=0)
+    assert dlqg_cli.override(cfg, {"trajectory.sample_fractions": [0.0, 0.4, 1.0]}).trajectory.segments == 2
+    quad = dlqg_cli.make_config(plant, trajectory=dict(objective="quadratic", x_initial=[0.0, 0.0], u_max=[1.0],
+                                                       sample_instants=[0.0, 0.5, 1.5, 2.0], Qx=np.eye(2),
+                                                       Ru=[[1.0]]))
+    moved = dlqg_cli.override(quad, {"trajectory.sample_instants": [0.0, 1.0, 3.0]}).trajectory
+    assert (moved.segments, moved.final_time) == (2, 3.0)

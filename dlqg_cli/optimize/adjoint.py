@@ -10,9 +10,7 @@ one row of that: ``d phi(x_L) / dU = sum_l Bu_l' lambda_{l+1}`` with
 ``lambda_l = A_l' lambda_{l+1}``, ``lambda_L = d phi / dx_L``, where ``A_l``
 and ``Bu_l`` are the exact Jacobians of RK4 step l (the same as the forward
 sensitivities are built from, so the gradient is that of the computed map to
-round-off). Memory O(N s n^2), work O(N s n^3); the backward recursion is a
-linear scan solved by recursive doubling
-(:func:`~dlqg_cli.optimize.engine._affine_scan`).
+round-off). Memory O(N s n^2), work O(N s n^2), one backward pass.
 
 :func:`_lbfgs_fixed` minimises such an objective under the input bounds with
 scipy's L-BFGS-B (O(N m) memory per iteration) and certifies the result by the
@@ -27,7 +25,7 @@ from typing import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from .engine import _affine_scan, _Engine
+from .engine import _Engine
 from .problem import _Candidate
 from .solve import _KKT_TOL
 from .trajectory import _Eval, _Request, _Traj
@@ -51,16 +49,20 @@ def _input_gradient(engine: _Engine, ev: _Eval, lam: NDArray) -> NDArray:
     L = N * s
     Us = np.repeat(ev.U, s, axis=0)[None]
     A, Bu, _ = engine._step_maps(ev.stages[:, None], ev.ks[:, None], Us, np.array([ev.h]), want_u=True)
-    # mu_j = lambda_{L-j}: mu_0 = lam, mu_j = A_{L-j}' mu_{j-1}
-    At = np.empty((1, L + 1, engine.n, engine.n))
-    At[0, 0] = np.eye(engine.n)
-    At[0, 1:] = np.swapaxes(A[0, ::-1], -1, -2)
-    d = np.zeros((1, L + 1, engine.n))
-    d[0, 0] = lam
-    mu = _affine_scan(At, d)[0]
-    lam_next = mu[L - 1 :: -1]  # lambda_{l+1} for l = 0 .. L-1
+    lam_next = np.empty((L, engine.n))  # lambda_{l+1} for l = 0 .. L-1
+    mu = np.asarray(lam, dtype=float)
+    for l in range(L - 1, -1, -1):
+        lam_next[l] = mu
+        mu = A[0, l].T @ mu
     g = np.einsum("lij,li->lj", Bu[0], lam_next)  # Bu_l' lambda_{l+1}
     return g.reshape(N, s, m).sum(axis=1)
+
+
+# L-BFGS-B runs from the polished point again while the KKT certificate fails: its stall test
+# can stop it where the active bounds are not yet settled (a bound active over part of the
+# horizon, KKT residual 8e-6 after the first run), and a fresh run with a new Hessian memory
+# settles them.
+_RESTARTS = 3
 
 
 def _lbfgs_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray,
@@ -107,18 +109,22 @@ def _lbfgs_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray,
         emit({**tag, "phase": "optimize", "iteration": count[0], "objective": value_and_gradient(zk)[0]})
 
     bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b) for a, b in zip(nlp.lo, nlp.hi)]
-    z0 = np.clip(np.asarray(z0, dtype=float), nlp.lo, nlp.hi)
-    # ftol/gtol at round-off: the KKT certificate below, not L-BFGS-B's test, decides convergence
-    res = minimize(value_and_gradient, z0, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
-                   options={"maxiter": max(int(P.max_iterations), 20 * nlp.nz), "maxfun": 40 * max(nlp.nz, 50),
-                            "ftol": 1e-16, "gtol": 1e-13, "maxcor": 30})
-    z = np.asarray(res.x, dtype=float)
-    # L-BFGS-B stops once f stalls at round-off, with the gradient still at ~1e-8 and the
-    # inputs off by g / lambda_min (2e-7 measured): Newton-CG steps finish the job
-    z, polish_its = _newton_cg_polish(value_and_gradient, z, nlp.lo, nlp.hi)
-    phi, g = value_and_gradient(z)
+    z = np.clip(np.asarray(z0, dtype=float), nlp.lo, nlp.hi)
+    its = 0
+    for _ in range(_RESTARTS):
+        # ftol/gtol at round-off: the KKT certificate below, not L-BFGS-B's test, decides convergence
+        res = minimize(value_and_gradient, z, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
+                       options={"maxiter": max(int(P.max_iterations), 20 * nlp.nz),
+                                "maxfun": 40 * max(nlp.nz, 50), "ftol": 1e-16, "gtol": 1e-13, "maxcor": 30})
+        # L-BFGS-B stops once f stalls at round-off, with the gradient still at ~1e-8 and the
+        # inputs off by g / lambda_min (2e-7 measured): Newton-CG steps finish the job
+        z, polish_its = _newton_cg_polish(value_and_gradient, np.asarray(res.x, dtype=float), nlp.lo, nlp.hi)
+        its += int(res.nit) + polish_its
+        phi, g = value_and_gradient(z)
+        if _projected_gradient_residual(z, g, nlp.lo, nlp.hi) <= _KKT_TOL:
+            break
     ev = cache[z.tobytes()][2]
-    cand = _Candidate(kind=kind, N=nlp.N, z=z, nlp=nlp, status=int(res.status), iterations=int(res.nit) + polish_its,
+    cand = _Candidate(kind=kind, N=nlp.N, z=z, nlp=nlp, status=int(res.status), iterations=its,
                       message=str(res.message))
     cand.nodes = ev.nodes
     cand.t_f = nlp.T_f

@@ -23,7 +23,7 @@ _STAGE_C = (0.0, 0.5, 0.5, 1.0)  # stage time offsets in units of h
 class _RK4Derivatives:
     """The step maps and sensitivities of :class:`~dlqg_cli.optimize.engine._Engine`'s RK4 map.
 
-    Needs the engine's ``model``, ``n``, ``m``, ``s``, ``time_invariant``,
+    Needs the engine's ``model``, ``n``, ``m``, ``s``, ``t0``, ``time_invariant``,
     ``stats`` and ``_step_time``."""
 
     def _stage_jacobians(self, st: NDArray, Us: NDArray, h: NDArray, want_u: bool):
@@ -60,9 +60,9 @@ class _RK4Derivatives:
     def _step_maps(self, st, ks, Us, h, want_u: bool):
         """Jacobians of every RK4 step: A (B,L,n,n) [, Bu (B,L,n,m), c (B,L,n) = d/dh]."""
         J, Ju, ft = self._stage_jacobians(st, Us, h, want_u)
-        # aperiodic instants: step l is H_l = w_l h long and starts at t0 + C_l h (d/dh through both)
-        wc = self.step_weights(st.shape[2])
-        h3 = h[:, None, None, None] if wc is None else h[:, None, None, None] * wc[0][None, :, None, None]
+        # step l is w_l h long from t0 + C_l h (d/dh through both); w = 1 (h * 1.0 is h): bit for bit
+        w, C = self.step_weights(st.shape[2]) or (np.ones(st.shape[2]), np.arange(st.shape[2], dtype=float))
+        h3 = h[:, None, None, None] * w[None, :, None, None]
         J1, J2, J3, J4 = J[0], J[1], J[2], J[3]
         K2 = J2 + (0.5 * h3) * (J2 @ J1)
         K3 = J3 + (0.5 * h3) * (J3 @ K2)
@@ -77,24 +77,16 @@ class _RK4Derivatives:
         L4 = B4 + h3 * (J4 @ L3)
         Bu = (h3 / 6.0) * (B1 + 2.0 * (L2 + L3) + L4)
         # d(step)/dh: stage i is f(y + c_i h k_{i-1}) (at time t0 + (l + c_i) h)
-        k1, k2, k3, k4 = ks[0], ks[1], ks[2], ks[3]
-        h2 = h[:, None, None]
-        if wc is not None:
-            w2 = wc[0][None, :, None]
-            h2 = h2 * w2
-            k1, k2, k3, k4 = w2 * k1, w2 * k2, w2 * k3, w2 * k4  # dH/dh = w: the slopes' share scales by it
+        w2 = w[None, :, None]
+        h2 = h[:, None, None] * w2
+        k1, k2, k3, k4 = w2 * ks[0], w2 * ks[1], w2 * ks[2], w2 * ks[3]  # dH/dh = w: the slopes' share scales
         if ft is None:
             d2 = _mv(J2, 0.5 * k1)
             d3 = _mv(J3, 0.5 * k2 + (0.5 * h2) * d2)
             d4 = _mv(J4, k3 + h2 * d3)
             dsum = 2.0 * (d2 + d3) + d4
         else:
-            L = st.shape[2]
-            if wc is None:
-                tau = np.arange(L)[None, :, None]
-                g = [ft[i] * (tau + c) for i, c in enumerate(_STAGE_C)]
-            else:  # stage i at t0 + (C_l + c_i w_l) h
-                g = [ft[i] * (wc[1] + c * wc[0])[None, :, None] for i, c in enumerate(_STAGE_C)]
+            g = [ft[i] * (C + c * w)[None, :, None] for i, c in enumerate(_STAGE_C)]  # at t0 + (C_l + c_i w_l) h
             d1 = g[0]
             d2 = _mv(J2, 0.5 * k1 + (0.5 * h2) * d1) + g[1]
             d3 = _mv(J3, 0.5 * k2 + (0.5 * h2) * d2) + g[2]
@@ -106,9 +98,8 @@ class _RK4Derivatives:
     def sensitivities(self, st, ks, U, h, nodes: bool):
         """Sensitivities to w = (U.ravel(), h) for a batch.
 
-        Returns S_end (B,n,W) of the final state, the inner-node maps
-        (PA (B,N,s,n,n), PB (B,N,s,n,m), Pc (B,N,s,n)) and, if ``nodes``,
-        S_nodes (B,L+1,n,W).
+        Returns S_end (B,n,W) of the final state and, if ``nodes``,
+        S_nodes (B,L+1,n,W) (else None).
 
         Without ``nodes`` only the final state's sensitivities are formed, by
         one backward (adjoint) sweep through the interval maps: O(N n^2 m)
@@ -144,7 +135,7 @@ class _RK4Derivatives:
                 dh += _mv(Phi, ck[:, k])
                 Phi = Phi @ Ak[:, k]
             S_end[:, :, -1] = dh
-            return S_end, (PA, PB, Pc), None
+            return S_end, None
         S = np.zeros((B, N + 1, n, W))
         for k in range(N):
             cols = k * m
@@ -157,6 +148,5 @@ class _RK4Derivatives:
             inner[:, k, :, :, k * m : (k + 1) * m] += PB[:, k]
         inner[..., -1] += Pc
         S_nodes = np.concatenate([S[:, :1], inner.reshape(B, N * s, n, W)], axis=1)
-        return S[:, -1], (PA, PB, Pc), S_nodes
+        return S[:, -1], S_nodes
 
-    # -- consistent states ---------------------------------------------------

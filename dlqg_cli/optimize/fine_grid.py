@@ -2,7 +2,7 @@
 
 :func:`_finish_time` polishes the end point of any time-optimal run with
 Newton's KKT step and classifies it (feasible, converged, its KKT residual);
-:func:`_fine_job` is the lock-step job that takes one distinct coarse optimum
+:func:`_fine_job` is the solver job that takes one distinct coarse optimum
 of :mod:`.starts` to the final grid: through its switching structure
 (:mod:`.switching`) when it is bang-bang, then Newton's step on all inputs
 from the smoothed and, near a grid node, the sharp input of the switch times
@@ -11,17 +11,14 @@ from the smoothed and, near a grid node, the sharp input of the switch times
 
 from __future__ import annotations
 
-from typing import Callable
-
 import numpy as np
 from numpy.typing import NDArray
 
 from .kkt import _kkt_residual
-from .lockstep import _Race
 from .problem import _Candidate
 from .newton import _newton_kkt
-from .solve import _ABANDONED, _KKT_TOL, _STALLED, _polish, _slsqp
-from .switching import _SwitchNLP, _Switching, _refine, _resample_nodes
+from .solve import _KKT_TOL, _STALLED, _polish, _slsqp
+from .switching import _SwitchNLP, _Switching, _refine
 from .trajectory import _Traj
 from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _bound_scale, _terminal_tol
 
@@ -34,17 +31,15 @@ _NEAR_ACTIVE = 1e-6
 
 def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx: _Context) -> _Candidate:
     """Polish, evaluate and classify the end point of a time-optimal run."""
-    point.exact()
     ok = False
     try:
-        if cand.status != _ABANDONED:  # an abandoned start is far from its optimum: no finishing
-            zn, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient)
+        zn, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient)
+        cand.iterations += steps
+        if not ok and nlp.brows:
+            zl, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient, ineq_tol=_NEAR_ACTIVE)
             cand.iterations += steps
-            if not ok and nlp.brows:
-                zl, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient, ineq_tol=_NEAR_ACTIVE)
-                cand.iterations += steps
-                zn = zl if ok else zn
-            z = zn if ok else _polish(point, nlp, zn)
+            zn = zl if ok else zn
+        z = zn if ok else _polish(point, nlp, zn)
         ev = point.at(z, False)
     except _NonFinite:
         cand.message += "; the trajectory overflowed"
@@ -62,7 +57,7 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
     tol = ctx.problem.terminal_tol
     cand.feasible = bool(np.all(miss <= _terminal_tol(ctx, ev.nodes))) and bviol <= max(tol, 1e-9)
     cand.kkt = _kkt_residual(nlp, point.at(z, True), z, nlp.gradient(z))
-    if not ok and cand.kkt > _KKT_TOL and cand.status != _ABANDONED:
+    if not ok and cand.kkt > _KKT_TOL:
         cand.message += "; Newton's KKT step did not converge"
     cand.converged = cand.feasible and cand.status in (0, 8, _STALLED) and cand.kkt <= _KKT_TOL
     if not cand.feasible:
@@ -71,15 +66,10 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
 
 
 
-def _direct_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj, z0: NDArray,
+def _direct_newton(ctx: _Context, nlp: _TimeNLP, traj: _Traj, z0: NDArray,
                    cand: _Candidate, kind: str, how: str) -> _Candidate:
-    """Newton's KKT step on all inputs from ``z0`` (an input from switch times), classified.
-
-    Its evaluations go to a copy of the trajectory cache, so that the chain
-    that follows if it fails sees the cache as if it had not been tried."""
-    mine = _Traj(traj.seed)
-    mine.last, mine.ref = traj.last, traj.ref
-    point = _Point(evaluate, mine, nlp.unpack, nodes=ctx.bounded_states)
+    """Newton's KKT step on all inputs from ``z0`` (an input from switch times), classified."""
+    point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
     direct = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations, status=0,
                         message=f"{how}, then Newton's KKT step on all inputs")
     return _finish_time(point, nlp, direct, z0, ctx)
@@ -91,7 +81,7 @@ def _direct_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj
 _SHARP_GAIN = 1e-10
 
 
-def _sharp_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj, z_sharp: NDArray,
+def _sharp_newton(ctx: _Context, nlp: _TimeNLP, traj: _Traj, z_sharp: NDArray,
                   cand: _Candidate, kind: str, msg: str, smoothed: _Candidate) -> _Candidate:
     """Newton's KKT step from the exact bang-bang input of the switch times, when it differs
     from the smoothed one; the better of the two certified results (``smoothed`` on a tie).
@@ -109,7 +99,7 @@ def _sharp_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj,
     optimum is a vertex whose bound multipliers vanish, which Newton reaches from the two
     free intervals of the smoothed input, while from the sharp one (no free interval) it
     ends 2.5e-11 above it, certified as well (the certificate is first-order)."""
-    sharp = _direct_newton(ctx, nlp, evaluate, traj, z_sharp, cand, kind,
+    sharp = _direct_newton(ctx, nlp, traj, z_sharp, cand, kind,
                            f"switch times ({msg}), exact bang-bang input")
     if not sharp.converged:
         best = smoothed
@@ -121,8 +111,8 @@ def _sharp_newton(ctx: _Context, nlp: _TimeNLP, evaluate: Callable, traj: _Traj,
     return best
 
 
-def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: _Race):
-    """A lock-step job on the final grid from a coarse solution.
+def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
+    """A solver job on the final grid from a coarse solution.
 
     If the coarse input is bang-bang, its switching structure is carried over
     in *continuous* switch times (:class:`_Switching`) and those, with t_f,
@@ -139,10 +129,9 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
     f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == nlp.N + 1 else None
     structure = _Switching.extract(vc, nlp.N, f)
     kind = f"{coarse.kind}>{'switching>' if structure is not None else ''}{nlp.N}"
-    seed = _resample_nodes(coarse.nodes, nlp.N * ctx.s)
 
-    def job(evaluate: Callable, emit: Callable) -> _Candidate:
-        traj = _Traj(seed)
+    def job() -> _Candidate:
+        traj = _Traj()
         cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
         tag = {"start": idx, "kind": kind, "segments": nlp.N}
         try:
@@ -150,10 +139,10 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
             if structure is not None:
                 snlp = _SwitchNLP(nlp, structure, r=nlp.N / coarse.N)  # z in coarse intervals
                 sz0 = snlp.pack(np.concatenate(structure.sigma0), coarse.z[-1])
-                spoint = _Point(evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
+                spoint = _Point(ctx.engine.evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
                 zs, status, nit, msg = _slsqp(spoint, snlp, sz0, fun=snlp.objective, grad=snlp.gradient,
-                                              maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
-                                              tag={**tag, "phase": "switching times"}, race=race)
+                                              maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
+                                              tag={**tag, "phase": "switching times"})
                 cand.iterations += nit
                 z0 = snlp.to_time_z(zs)
                 if status in (0, 8, _STALLED):
@@ -162,33 +151,32 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
                     # all inputs (dense: O((N m)^2) memory, O((N m)^3) time per iteration) only
                     # if that fails (the optimum lies off the structure: double integrator with
                     # a coast arc on a velocity bound)
-                    direct = _direct_newton(ctx, nlp, evaluate, traj, z0, cand, kind,
+                    direct = _direct_newton(ctx, nlp, traj, z0, cand, kind,
                                             f"switch times ({msg})")
                     cand.iterations = direct.iterations
                     z_sharp = snlp.to_time_z(zs, sharp=True)
                     if not np.array_equal(z_sharp, z0):
-                        direct = _sharp_newton(ctx, nlp, evaluate, traj, z_sharp, cand, kind, msg, direct)
+                        direct = _sharp_newton(ctx, nlp, traj, z_sharp, cand, kind, msg, direct)
                         cand.iterations = direct.iterations
                     if direct.converged:
-                        race.report(direct.iterations)
                         return direct
             if z0 is None:
                 z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
-            point = _Point(evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
+            point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
             z, status, nit, msg = _slsqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
-                                         maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
-                                         tag={**tag, "phase": "optimize"}, race=race, offset=cand.iterations)
+                                         maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
+                                         tag={**tag, "phase": "optimize"})
             cand.status, cand.message = status, msg
             cand.iterations += nit
             cand = _finish_time(point, nlp, cand, z, ctx)
-            if structure is not None and not cand.feasible and cand.status != _ABANDONED:
+            if structure is not None and not cand.feasible:
                 # the switch-time path lost x_final (a coarse input with a coast arc on a state
                 # bound is no bang-bang structure): the refined coarse input nearly reaches it
                 z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
-                point = _Point(evaluate, _Traj(seed), nlp.unpack, nodes=ctx.bounded_states)
+                point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
                 z, status, nit, msg = _slsqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
-                                             maxiter=P.max_iterations, ftol=P.optimality_tol, emit=emit,
-                                             tag={**tag, "phase": "optimize"}, race=race, offset=cand.iterations)
+                                             maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
+                                             tag={**tag, "phase": "optimize"})
                 retry = _Candidate(kind=f"{coarse.kind}>{nlp.N}", N=nlp.N, z=None, nlp=nlp,
                                    iterations=cand.iterations + nit, status=status,
                                    message=f"{msg} (after the switching-time path lost x_final)")
@@ -196,8 +184,6 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int, race: 
         except _NonFinite:
             cand.message = "the trajectory overflowed"
             cand.overflowed = True
-        if cand.converged:
-            race.report(cand.iterations)
         return cand
 
     return job

@@ -2,7 +2,7 @@
 
 :func:`_run_fixed` chains SLSQP, the active-set Newton step and the KKT
 check (inline, one start); :func:`_feasible_at` decides reachability at a
-fixed t_f by least violation from several starts in lock-step.
+fixed t_f by least violation from several starts.
 """
 
 from __future__ import annotations
@@ -25,12 +25,11 @@ def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, 
     """SLSQP, then Newton's KKT step (and one SLSQP restart if that fails), inline."""
     P = ctx.problem
     point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
-    emit = ctx.progress or (lambda e: None)
     cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
     z = np.clip(z0, nlp.lo, nlp.hi)
     for attempt in range(2):
         z, status, nit, msg = _slsqp(point, nlp, z, fun=objective, grad=grad, maxiter=P.max_iterations,
-                                     ftol=P.optimality_tol, emit=emit, tag={**tag, "phase": "optimize"},
+                                     ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"},
                                      with_eq=nlp.terminal)
         cand.iterations += nit
         cand.status, cand.message = status, msg
@@ -42,7 +41,7 @@ def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, 
             z = _polish(point, nlp, zn, free_last=False)
         else:
             z = zn
-        ev = point.at(z, True, exact=True)
+        ev = point.at(z, True)
         cand.kkt = _kkt_residual(nlp, ev, z, grad(z, ev), with_eq=nlp.terminal)
         if cand.kkt <= _KKT_TOL:
             break
@@ -65,16 +64,10 @@ def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, 
 def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
                  u_scale: NDArray | None = None) -> tuple[bool, NDArray, float, int]:
     """Is x_final reachable on N intervals of total duration T_f? Least violation from several
-    starts (in lock-step). Returns (feasible, best v, least violation (scaled), iterations)."""
+    starts. Returns (feasible, best v, least violation (scaled), iterations)."""
     nlp = _FixedNLP(ctx, N, T_f, ctx.umax if u_scale is None else u_scale, terminal=True)
-    jobs = []
-    for v0 in starts:
-        def job(evaluate, emit, v0=v0):
-            point = _Point(evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
-            v, viol, it = _least_violation(point, nlp, v0, None)
-            return v, viol, it
-        jobs.append(job)
-    res = ctx.lockstep.run(jobs)
+    res = [_least_violation(_Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states),
+                            nlp, v0, None) for v0 in starts]
     best = min(res, key=lambda r: r[1])
     its = sum(r[2] for r in res)
     return best[1] <= _FEAS_TOL, best[0], best[1], its

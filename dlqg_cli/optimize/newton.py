@@ -1,6 +1,6 @@
 """The active-set Newton step on the KKT conditions that finishes a solve to round-off.
 
-:func:`_newton_kkt` runs on a ``_Point`` (inside a lock-step job) after SLSQP
+:func:`_newton_kkt` runs on a ``_Point`` (inside a solver job) after SLSQP
 has found the active set: SLSQP's BFGS Hessian leaves the objective creeping,
 a few exact-Jacobian Newton steps end it.
 """
@@ -42,7 +42,6 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
     constraint are at round-off, no bound asks to be released and the
     projected Hessian is positive definite (a minimum, not a saddle)."""
     z = np.array(z, dtype=float)
-    point.exact()
     lo, hi = nlp.lo, nlp.hi
     at_hi = hi - z <= active_tol
     at_lo = (z - lo <= active_tol) & ~at_hi
