@@ -4,6 +4,12 @@
 scaling tests) are marked ``slow``: ``pytest -m "not slow"`` is the quick loop and still imports
 and exercises every module of ``dlqg_cli``; plain ``pytest`` (CI, the README's command) runs all.
 
+*Workers.* The README's command runs the suite in pytest-xdist workers, one per usable CPU
+(``-n auto``: :func:`pytest_xdist_auto_num_workers`), handing out whole groups (``--dist
+loadgroup``): each test module is one group, so a module's fixtures are computed in one worker
+only, and the modules that send signals, kill processes or wait for them (:data:`ONE_WORKER`)
+form a single group, so no two of them run at once. Without ``-n`` the groups mean nothing.
+
 *Hypothesis.* :mod:`hypothesis_profiles` defines ``ci`` and ``dev``; the one chosen by the
 environment is loaded here, before the test modules are imported.
 
@@ -16,6 +22,7 @@ environment is loaded here, before the test modules are imported.
 from __future__ import annotations
 
 import importlib
+import os
 from pathlib import Path
 from types import ModuleType
 from typing import Callable
@@ -29,6 +36,48 @@ settings.load_profile(chosen_profile())
 
 TESTS = Path(__file__).resolve().parent
 ROOT = TESTS.parent
+
+#: Modules whose tests signal, kill or wait on processes with deadlines: one after another, in one worker.
+ONE_WORKER = {"test_cli_progress", "test_report_processes", "test_run_atomic", "test_signals",
+              "test_standard_streams", "test_sweep_interrupts", "test_write_failures"}
+
+
+TERMINAL_ENVIRON = ("COLUMNS", "LINES")
+
+
+@pytest.hookimpl(optionalhook=True)  # a hook of pytest-xdist: without it installed, not called
+def pytest_xdist_auto_num_workers(config) -> int:
+    """``-n auto``: one worker per CPU this process may use (a container's or ``taskset``'s limit)."""
+    from dlqg_cli.sweep.engine import usable_cpus
+
+    return usable_cpus()
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_configure_node(node) -> None:
+    """Hand each xdist worker this process's terminal size variables (a worker starts with its own)."""
+    node.workerinput["terminal_environ"] = {k: os.environ.get(k) for k in TERMINAL_ENVIRON}
+
+
+def pytest_configure(config) -> None:
+    """In an xdist worker, ``COLUMNS`` and ``LINES`` as the command that started it had them.
+
+    A worker's environment has ``COLUMNS=80``: the tables of the commands under test would be
+    80 wide in a worker and ``PIPE_WIDTH`` wide without ``-n``.
+    """
+    for key, value in getattr(config, "workerinput", {}).get("terminal_environ", {}).items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Each module one xdist group (see *Workers* above), the :data:`ONE_WORKER` modules one together."""
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            module = item.path.stem
+            item.add_marker(pytest.mark.xdist_group("one worker" if module in ONE_WORKER else module))
 
 
 @pytest.fixture(scope="session")

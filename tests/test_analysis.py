@@ -10,7 +10,6 @@ sampling never reaching more than continuous inputs of the same energy).
 
 from __future__ import annotations
 
-import control
 import numpy as np
 import pytest
 from scipy.linalg import expm, solve_continuous_lyapunov
@@ -84,6 +83,7 @@ def test_rank_verdicts_agree_with_ctrb_and_obsv(ratio):
 
     ``ratio = omega_d T / pi``: 1 and 2 are pathological sample times.
     """
+    import control  # here, not at the top: importing it costs each test process seconds
     A, B, C, wd = _oscillator(zeta=0.0004)
     case = _lti_case(A, B, C, ratio * np.pi / wd, N=6)
     res = analyse(**case, R0=np.eye(1), Theta=np.eye(1) * 1e-4, window=2)

@@ -11,7 +11,6 @@ rest), at the default substeps. Everything must agree to 1e-10 relative
 
 from __future__ import annotations
 
-import control
 import numpy as np
 import pytest
 import scipy.linalg as sla
@@ -141,6 +140,7 @@ def test_lti_design_matches_independent_van_loan_and_recursions(case):
 
 @pytest.mark.parametrize("case", list(CASES))
 def test_lti_design_converges_to_python_control_dlqr_dare_dlqe(case):
+    import control  # here, not at the top: importing it costs each test process seconds
     c, d = lti_design(case)
     r = ref_integrals(c["A"], c["B"], c["Q0"], c["R0"], c["Xi"], c["T"])
     K, S, _ = control.dlqr(r["Phi"], r["Gamma"], r["Qk"], r["Rk"], r["Mk"])
@@ -154,6 +154,7 @@ def test_lti_design_converges_to_python_control_dlqr_dare_dlqe(case):
 
 
 def test_emulated_and_discrete_on_an_lti_plant_match_care_and_their_own_weights():
+    import control  # here, not at the top: importing it costs each test process seconds
     c, d = lti_design("oscillator_wT3", "emulated")
     Kc = sla.solve_continuous_are(c["A"], c["B"], c["Q0"], c["R0"])
     assert rel(d.S[0], Kc) < TOL  # exact exponentials of the Hamiltonian: the CARE fixed point

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import functools
 
-import control
 import numpy as np
 import pytest
 import scipy.linalg as sla
@@ -200,6 +199,7 @@ def test_moment_propagation_for_any_gains_equals_the_existing_one_without_delay(
 
 # --------------------------------------------------------------------------- current, delay 0
 def test_current_estimator_without_delay_matches_python_control_stationary_limits():
+    import control  # here, not at the top: importing it costs each test process seconds
     T = 0.1
     r = van_loan_integrals(PLANT["A"], PLANT["B"], PLANT["Q0"], PLANT["R0"], PLANT["Xi"], T)
     Phi, G, Q, M, R, W = (getattr(r, k)[0] for k in ("Phi", "Gamma", "Qk", "Mk", "Rk", "Wk"))
@@ -256,6 +256,7 @@ def test_delayed_design_matches_independent_augmented_construction(estimator, fr
 
 
 def test_delayed_regulator_long_horizon_matches_dlqr_of_the_augmented_system():
+    import control  # here, not at the top: importing it costs each test process seconds
     T, tau = 0.1, 0.03
     r = ref_interval(PLANT["A"], PLANT["B"], PLANT["Q0"], PLANT["R0"], PLANT["Xi"], T, tau)
     n, m = 3, 2

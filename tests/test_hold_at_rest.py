@@ -21,7 +21,6 @@ from dlqg_cli.config import load_config
 from dlqg_cli.hold import hold_from_artifact
 from dlqg_cli.pipeline import design_file, linearize_file, optimize_file
 
-control = pytest.importorskip("control")
 runner = CliRunner()
 
 A = [[0.0, 1.0, 0.0], [-2.0, -0.3, 1.0], [0.0, 0.0, -1.0]]
@@ -84,6 +83,7 @@ def at_rest(tmp_path_factory):
 
 @pytest.mark.slow  # the pipeline end to end
 def test_the_hold_of_a_plant_at_rest_is_lqrd_and_kalmd(at_rest):
+    import control  # here, not at the top: importing it costs each test process seconds
     cfg, h = at_rest
     assert np.array_equal(h.x_eq, [0.0, 0.0, 0.0]) and np.array_equal(h.u_eq, [0.0])
     assert np.array_equal(h.estimate_shift, np.zeros(3))  # the nominal rests at the target

@@ -6,6 +6,7 @@ the number of workers or the shard split.
 
 from __future__ import annotations
 
+import importlib.util
 import socket
 
 import pytest
@@ -15,7 +16,9 @@ from dlqg_cli.cli import app
 from dlqg_cli.sweep.engine import usable_cpus
 from sweep_helpers import LTI, assert_same_sweep
 
-pytest.importorskip("distributed", reason="the [distributed] extra is not installed")  # .ci/run installs it
+# found, not imported: importing distributed costs each test process a second at collection
+pytestmark = pytest.mark.skipif(importlib.util.find_spec("distributed") is None,
+                                reason="the [distributed] extra is not installed")  # .ci/run installs it
 
 
 runner = CliRunner()

@@ -10,6 +10,7 @@ users and dlqg's own reader see the stage's datasets exactly as before.
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
 
 import h5py
@@ -21,13 +22,21 @@ from dlqg_cli.artifacts import read_artifact
 from dlqg_cli.cli import app
 from dlqg_cli.schema import COORDINATES, DATASETS, dimension_names
 
-xr = pytest.importorskip("xarray")
-pytest.importorskip("h5netcdf")
+# found, not imported: importing xarray costs each test process a second at collection (fixture ``xr``)
+pytestmark = pytest.mark.skipif(not (importlib.util.find_spec("xarray") and importlib.util.find_spec("h5netcdf")),
+                                reason="xarray and h5netcdf (the test extra) are not installed")
 
 runner = CliRunner()
 ROOT = Path(__file__).resolve().parent.parent
 LTI = str(ROOT / "configs" / "lti_double_integrator.toml")
 FILES = {"optimize": "t.h5", "linearize": "l.h5", "design": "c.h5", "simulate": "s.h5", "sweep": "w.h5"}
+
+
+@pytest.fixture(scope="module")
+def xr():
+    import xarray
+
+    return xarray
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +58,7 @@ def _groups(path: Path) -> list[str]:
 
 
 @pytest.mark.parametrize("stage", FILES)
-def test_every_group_opens_without_phony_dims(made, stage):
+def test_every_group_opens_without_phony_dims(made, stage, xr):
     for group in _groups(made / FILES[stage]):
         ds = xr.open_dataset(made / FILES[stage], engine="h5netcdf", group=group or None)
         assert ds.data_vars, group
@@ -57,7 +66,7 @@ def test_every_group_opens_without_phony_dims(made, stage):
         ds.close()
 
 
-def test_the_controller_reads_as_a_labelled_dataset(made):
+def test_the_controller_reads_as_a_labelled_dataset(made, xr):
     art = read_artifact(made / "c.h5", "design")
     with xr.open_dataset(made / "c.h5", engine="h5netcdf") as ds:
         assert ds["Phi"].dims == ("interval", "state", "state_col")
@@ -81,7 +90,7 @@ def test_the_controller_reads_as_a_labelled_dataset(made):
         assert list(np.atleast_1d(ds["t_samples"].attrs["units"])) == ["s"]
 
 
-def test_units_and_descriptions_are_variable_attributes(made):
+def test_units_and_descriptions_are_variable_attributes(made, xr):
     for stage in ("optimize", "linearize", "design", "simulate"):
         path = made / FILES[stage]
         with h5py.File(path) as f, xr.open_dataset(path, engine="h5netcdf") as ds:
@@ -91,7 +100,7 @@ def test_units_and_descriptions_are_variable_attributes(made):
                         assert key in var.attrs, (stage, name, key)
 
 
-def test_the_simulation_groups_share_the_root_dimensions(made):
+def test_the_simulation_groups_share_the_root_dimensions(made, xr):
     with xr.open_dataset(made / "s.h5", engine="h5netcdf", group="runs") as runs:
         assert runs["cost"].dims == ("run",) and runs.sizes["run"] == 64
         assert runs["final_error"].dims == ("run", "state")
@@ -103,7 +112,7 @@ def test_the_simulation_groups_share_the_root_dimensions(made):
     tree.close()
 
 
-def test_the_sweep_is_a_point_by_method_table(made):
+def test_the_sweep_is_a_point_by_method_table(made, xr):
     with xr.open_dataset(made / "w.h5", engine="h5netcdf") as ds:
         assert ds["mc_mean_cost"].dims == ("point", "method")
         assert list(ds["method"].values) == ["digital", "discrete"]
@@ -128,7 +137,7 @@ def test_a_repeated_symbol_names_the_second_axis_col():
     assert dimension_names("design", "extra/thing", (4, 2)) == ("extra_thing_dim0", "extra_thing_dim1")
 
 
-def test_a_sweep_over_a_vector_key_reads_back_and_merges(tmp_path):
+def test_a_sweep_over_a_vector_key_reads_back_and_merges(tmp_path, xr):
     """A vector grid column has an axis the schema does not name: its coordinate is no sweep dataset."""
     from dlqg_cli.sweep import read_sweep
 
