@@ -206,8 +206,6 @@ def test_continuous_reconstructibility_of_a_time_varying_plant_against_an_ode_so
     """The reversed-time integral of the module against int Phi' C' (Theta T)^-1 C Phi ds by DOP853."""
     from scipy.integrate import solve_ivp
 
-    from dlqg_cli.analysis import _continuous_seen_increments
-
     def A_of(t):
         return np.array([[0.0, 1.0], [-4.0 - np.sin(3 * t), -0.3 + 0.2 * np.cos(2 * t)]])
 
@@ -215,10 +213,12 @@ def test_continuous_reconstructibility_of_a_time_varying_plant_against_an_ode_so
     t = T * np.arange(N + 1)
     t_grid = t[:-1, None] + (T / s) * np.arange(2 * s + 1)[None, :] / 2
     A = np.array([[A_of(tau) for tau in row] for row in t_grid])
-    B = np.zeros(A.shape[:2] + (2, 1))
+    B = np.ones(A.shape[:2] + (2, 1))  # not in what the outputs see; nonzero, so the reachability half is regular
     C = np.array([[[1.0, 0.2]], [[0.5, 1.0]], [[1.0, -0.3]]])
     Theta = np.eye(1) * 1e-2
-    got = _continuous_seen_increments(t, t_grid, A, B, C, Theta, s)
+    Phi, Gamma = np.broadcast_to(np.eye(2), (N, 2, 2)), np.ones((N, 2, 1))  # the sampled side: not compared here
+    # one-interval windows: the continuous Gramian of the window starting at t_k is that interval's integral
+    got = analyse(t, t_grid, A, B, C, Phi, Gamma, np.eye(1), Theta, s, window=1).reconstructibility.continuous
     for k in range(N):
         Q = C[k].T @ np.linalg.inv(Theta * T) @ C[k]
 
