@@ -72,6 +72,21 @@ def pytest_configure(config) -> None:
             os.environ[key] = value
 
 
+def pytest_sessionstart(session) -> None:
+    """Under xdist, the command's process compiles numba's big loops before any worker starts.
+
+    On a fresh clone (no cache yet) a worker that compiles them spends about twice the CPU of a
+    plain process, half of it system time, and both workers would compile the same loops; here
+    they are compiled once into numba's cache, which the workers then load. With the cache
+    filled this only loads it (about a second). The loops with explicit signatures compile
+    when their module is imported.
+    """
+    config = session.config
+    if getattr(config, "workerinput", None) is None and config.getoption("numprocesses", None):
+        import dlqg_cli.models.tree_kernels  # noqa: F401  (the tree dynamics of URDF robots)
+        import dlqg_cli.simulate.compiled_engine  # noqa: F401  (the Monte-Carlo loop)
+
+
 def pytest_collection_modifyitems(config, items) -> None:
     """Each module one xdist group (see *Workers* above), the :data:`ONE_WORKER` modules one together."""
     for item in items:
