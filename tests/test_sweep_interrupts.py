@@ -28,7 +28,7 @@ ARGS = ["--sample-times", "0.2,0.25,0.4", "--runs", "64", "--methods", "digital,
 
 def _start(out: Path, *extra: str) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "dlqg_cli", "sweep", LTI, *ARGS, "-o", str(out), *extra]
-    # the workers' scratch directories go to a temporary directory of the test's own, to be checked
+    # whatever the processes put in the system's temporary directory goes to one of the test's own
     scratch = out.parent.parent / "tmp"
     scratch.mkdir(exist_ok=True)
     # a new session: the signal reaches the parent and its workers, as from a terminal; SIGINT
@@ -39,7 +39,7 @@ def _start(out: Path, *extra: str) -> subprocess.Popen:
 
 
 def _scratch_left(out: Path) -> list[str]:
-    """What the sweep processes left in the test's temporary directory (their scratch directories)."""
+    """What the sweep processes left in the test's temporary directory (a worker needs none)."""
     return [p.name for p in (out.parent.parent / "tmp").iterdir()]
 
 
@@ -111,7 +111,7 @@ def test_ctrl_c_stops_a_parallel_sweep_at_once_keeping_what_is_finished(tmp_path
             break
         time.sleep(0.05)
     assert not left, f"worker processes left running: {left}"
-    assert not _scratch_left(out)  # the terminated workers' scratch is removed by the parent
+    assert not _scratch_left(out)  # the terminated workers left nothing in the temporary directory
 
 
 @pytest.mark.slow

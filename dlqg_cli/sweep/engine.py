@@ -68,8 +68,8 @@ def _worker_init(parent: int) -> None:
     SIGKILL (the OOM killer, a crash, ``kill -9``) would leave it waiting forever, re-parented
     to init with its memory. On Linux the kernel sends it SIGKILL when the parent dies
     (``PR_SET_PDEATHSIG``); everywhere, a daemon thread checks ``os.getppid()`` every
-    :data:`_PARENT_POLL` seconds and ends the process. A worker holds nothing to save: the
-    parent keeps the checkpoint, and removes a dead worker's scratch on its next run.
+    :data:`_PARENT_POLL` seconds and ends the process. A worker holds nothing to save: it
+    writes no files (results come back in memory) and the parent keeps the checkpoint.
     """
     import os
     import threading
