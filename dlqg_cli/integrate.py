@@ -112,23 +112,7 @@ def integrate_zoh(
     x_nodes : ndarray, shape (..., N*substeps + 1, n)
         States at :func:`node_times`; ``x_nodes[..., k*substeps, :]`` is ``x(t_k)``.
     """
-    x = np.asarray(x0, dtype=float)
-    u = np.asarray(u, dtype=float)
-    t = np.asarray(t_samples, dtype=float)
-    N = t.size - 1
-    if u.shape[-2] != N:
-        raise ValueError(f"u has {u.shape[-2]} intervals, t_samples has {N}")
-    batch = np.broadcast_shapes(x.shape[:-1], u.shape[:-2])
-    out = np.empty(batch + (N * substeps + 1, x.shape[-1]))
-    x = np.broadcast_to(x, batch + x.shape[-1:])
-    out[..., 0, :] = x
-    for k in range(N):
-        h = (t[k + 1] - t[k]) / substeps
-        uk = u[..., k, :]
-        for j in range(substeps):
-            x = rk4_step(f, x, uk, t[k] + j * h, h)
-            out[..., k * substeps + j + 1, :] = x
-    return out
+    return integrate_delayed(f, x0, u, t_samples, substeps, 0.0)  # no delay: u_k on all of [t_k, t_k+1)
 
 
 #: A computation delay within this fraction of an RK4 step of a node switches at that node.
