@@ -151,7 +151,7 @@ def test_a_sweep_over_a_vector_key_reads_back_and_merges(tmp_path, xr):
         assert grid["cost.R0"].dims[0] == "point"
 
 
-def test_a_delayed_current_design_names_every_axis(tmp_path):
+def test_a_delayed_current_design_names_every_axis(tmp_path, xr):
     """The augmented matrices of a delayed design read with named, labelled axes, not ``<name>_dim<i>``."""
     d, s = tmp_path, ["--set", "design.delay=0.05", "--set", "design.estimator=current"]
     for args in (["optimize", LTI, "-o", str(d / "t.h5")], ["linearize", LTI, str(d / "t.h5"), "-o", str(d / "l.h5")],
