@@ -82,7 +82,8 @@ def test_aperiodic_lti_integrals_against_per_interval_quadrature(tmp_path):
     cfg, ctrl = _design(tmp_path, OSC)
     B = np.array([[0.0], [1.0]])
     Q0, R0, Xi = np.diag([1.0, 0.1]), np.array([[0.1]]), np.diag([0.01, 0.03])
-    Gam = lambda s: _gauss(lambda r: sla.expm(A_OSC * r), s) @ B if s > 0 else np.zeros((2, 1))  # noqa: E731
+    # Gamma(s) = int_0^s e^{A r} dr B = A^{-1} (e^{A s} - I) B in closed form (A_OSC is invertible)
+    Gam = lambda s: np.linalg.solve(A_OSC, sla.expm(A_OSC * s) - np.eye(2)) @ B  # noqa: E731
     with h5py.File(ctrl) as f:
         np.testing.assert_allclose(f["t_samples"][()], INSTANTS, rtol=0, atol=1e-15)
         d = {k: f[k][()] for k in ("Phi", "Gamma", "Qk", "Mk", "Rk", "Wk")}
