@@ -32,9 +32,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .budget import BASE, FLOAT, FLOPS, Estimate
 from .models import Model
 
-__all__ = ["Linearization", "linearize", "grid_times"]
+__all__ = ["Linearization", "linearize", "grid_times", "estimate_linearize"]
 
 
 @dataclass(frozen=True)
@@ -84,6 +85,19 @@ class Linearization:
     nominal_change: float = 0.0
     delay: float = 0.0
     x_nodes: NDArray | None = None
+
+
+def estimate_linearize(N: int, s: int, n: int, m: int, p: int) -> Estimate:
+    """The memory and least time of :func:`linearize` on a grid of ``s`` RK4 steps per interval.
+
+    ``A``, ``B``, the grid's states and times on the P = 2 N s + 1 points, ``P (n (n+m) + n + 2)``
+    floats (a model's complex-step temporaries are made in chunks), and ``N (n + p)`` at the samples.
+    ``s`` is ``linearize.substeps``; N doubles with a delay (two parts per interval).
+    """
+    points = 2 * N * s + 1
+    memory = points * (n * (n + m) + n + 2) * FLOAT + N * (n + p) * FLOAT + BASE
+    return Estimate("linearize", memory, points * n * (n + m) * n / FLOPS, "linearize.substeps",
+                    "Jacobians on 2 N s + 1 points")
 
 
 def grid_times(t_samples: ArrayLike, substeps: int) -> NDArray:

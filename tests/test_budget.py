@@ -1,6 +1,7 @@
 """Up-front size checks (budget.py): refuse, before any work, what cannot fit.
 
-The estimates model the arrays each stage allocates: checked here against the
+Each stage's estimate lives beside its code (optimize/footprint.py, linearize.py,
+design/footprint.py, simulate/footprint.py) and models the arrays it allocates: checked here against the
 peak memory numpy really allocates (tracemalloc sees numpy's buffers), at a
 small and a large size of every stage, within a factor 2.
 """
@@ -8,12 +9,14 @@ small and a large size of every stage, within a factor 2.
 from __future__ import annotations
 
 import tracemalloc
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
-from dlqg_cli.budget import estimate_optimize, estimate_simulate
 from dlqg_cli.cli import app
+from dlqg_cli.optimize.footprint import estimate_optimize
+from dlqg_cli.simulate.footprint import estimate_simulate
 
 runner = CliRunner()
 LTI = "configs/lti_double_integrator.toml"
@@ -150,7 +153,7 @@ def _measure(out, seen, fn):
 
 def _within_two(stage, est, peak):
     # the estimate models the code's arrays: within a factor 2 of what it allocates, either way
-    assert peak / 2 <= est.memory <= 2 * peak, (f"update budget.estimate_{stage}", est.memory, peak)
+    assert peak / 2 <= est.memory <= 2 * peak, (f"update estimate_{stage} beside {stage}'s code", est.memory, peak)
 
 
 @pytest.mark.slow
@@ -208,3 +211,20 @@ def test_starts_are_budgeted_with_a_fixed_sample_time_too(no_work, tmp_path):
 def test_the_jacobian_grid_is_budgeted_by_its_own_key(no_work, tmp_path):
     r = runner.invoke(app, ["run", LTI, "-o", str(tmp_path / "r"), *LIMIT, "--set", "linearize.substeps=100000000"])
     assert r.exit_code == 2 and "linearize.substeps" in r.stderr and "linearize would need" in r.stderr, r.output
+
+
+def test_budget_names_each_stage_estimate_without_importing_the_stages():
+    # the estimates live beside their code; budget.py, light for the CLI, imports them when asked
+    import subprocess
+    import sys
+
+    code = ("import sys, dlqg_cli.budget as b\n"
+            "print(any(k in sys.modules for k in ('dlqg_cli.optimize', 'dlqg_cli.design', 'dlqg_cli.simulate',"
+            " 'dlqg_cli.linearize', 'numpy')))\n"
+            "import dlqg_cli.optimize.footprint as o, dlqg_cli.linearize as l, dlqg_cli.design.footprint as d, "
+            "dlqg_cli.simulate.footprint as s\n"
+            "print(b.estimate_optimize is o.estimate_optimize and b.estimate_linearize is l.estimate_linearize"
+            " and b.estimate_design is d.estimate_design and b.estimate_simulate is s.estimate_simulate)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=Path(__file__).parent.parent)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["False", "True"]

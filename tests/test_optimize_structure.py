@@ -86,10 +86,11 @@ def test_importing_optimize_leaves_scipy_optimize_to_the_solve():
 
 
 # The package's size: what it holds is essential (the RK4 map and its exact derivatives, the
-# adjoint sweep, the KKT certificate, the switch-time refinement, the scaling); a module over
+# adjoint sweep, the KKT certificate, the switch-time refinement, the scaling, the memory estimate
+# of its arrays); a module over
 # 400 lines, or the whole growing past this, is a design to split or a patch to question.
 _MODULE_LINES = 400
-_PACKAGE_LINES = 3750
+_PACKAGE_LINES = 3800
 
 
 def test_optimize_is_small():

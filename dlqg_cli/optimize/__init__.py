@@ -60,6 +60,8 @@ How the parts fit (each module's docstring says more)
 ``driver``
     :func:`optimize`: dispatch on the objective, recompute the states,
     classify convergence.
+``footprint``
+    the memory and least time of these arrays, checked before a solve (:mod:`dlqg_cli.budget`).
 
 Convergence and failure
 -----------------------

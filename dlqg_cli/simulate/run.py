@@ -19,7 +19,7 @@ from .inputs import Compensator, Uncertainty, check_dimensions, check_square
 from .plan import BLOCK_SIZE, Plan, default_chunk
 from .result import BlockResults, SimulationResult, merge_blocks
 
-__all__ = ["ENGINES", "simulate", "simulate_blocks"]
+__all__ = ["ENGINES", "simulate", "simulate_blocks", "may_have_kernels"]
 
 ENGINES = ("auto", "compiled", "numpy")
 
@@ -230,7 +230,7 @@ def _kernels(plant: Model, engine: str, controller: SampleController | None):
         if engine == "compiled":
             raise ConfigError("an external controller runs on the numpy engine only", key="simulation.engine")
         return None
-    if engine == "auto" and not _may_have_kernels(plant):
+    if engine == "auto" and not may_have_kernels(plant):
         return None  # a user model: do not import numba for nothing
     from ..models.compiled import kernels_of
 
@@ -241,7 +241,7 @@ def _kernels(plant: Model, engine: str, controller: SampleController | None):
     return kernels
 
 
-def _may_have_kernels(plant: Model) -> bool:
+def may_have_kernels(plant: Model) -> bool:
     """What :func:`~dlqg_cli.models.compiled.kernels_of` accepts, decided without importing numba."""
     from ..models.base import LinearOutput
     from ..models.lti import LTI

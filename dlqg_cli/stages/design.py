@@ -194,11 +194,12 @@ def design(cfg: "Config", lin: Linearization, *, method: str | None = None, comm
     """
     import dataclasses
 
-    from ..budget import check_budget, estimate_design
+    from ..budget import check_budget
     from ..config import check_delay
     from ..errors import ArtifactError
     from ..design import dataset_descriptions
     from ..design import design as solve
+    from ..design.footprint import estimate_design
     from ..noise import design_intensity
     from .inputs import agree, provenance_attrs
 

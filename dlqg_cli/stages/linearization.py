@@ -64,9 +64,10 @@ def linearize(cfg: "Config", traj: Trajectory, *, command: str = "") -> Lineariz
     ArtifactError
         ``traj`` does not fit ``cfg``, or its shapes are inconsistent.
     """
-    from ..budget import check_budget, estimate_linearize
+    from ..budget import check_budget
     from ..config import check_delay
     from ..errors import ArtifactError
+    from ..linearize import estimate_linearize
     from ..linearize import linearize as jacobians
     from .inputs import agree, provenance_attrs
 

@@ -95,7 +95,8 @@ def simulation_problem(cfg: "Config", controller: Any, *, runs: int | None = Non
         ctrl = Design.from_read(art)
     noise, cost = cfg.noise, cfg.cost
     s = int(ctrl.attr("substeps"))
-    from ..budget import check_budget, estimate_simulate, may_run_compiled
+    from ..budget import check_budget, may_run_compiled
+    from ..simulate.footprint import estimate_simulate
 
     hold = None
     if hold_time is not None:  # known before the budget: the hold lengthens the horizon

@@ -86,7 +86,8 @@ def optimize(cfg: "Config", *, progress: Callable[..., None] | None = None, coar
     NumericalError
         The target is unreachable, or the solver did not converge.
     """
-    from ..budget import check_budget, estimate_optimize
+    from ..budget import check_budget
+    from ..optimize.footprint import estimate_optimize
     from ..errors import NumericalError
     from .inputs import provenance_attrs
 
