@@ -17,22 +17,22 @@ As a library (docs/api.md)::
 
 The names (:mod:`dlqg_cli.api`: ``load_config``, ``make_config``, ``override``,
 ``optimize``, ``linearize``, ``design``, ``simulate``, ``export``, ``run``,
-``read``, ``Run``, and the result types ``Trajectory``, ``Linearization``,
-``Design``, ``Simulation``) are imported on first use, so ``import dlqg_cli``
+``sweep``, ``read``, ``Run``, and the result types ``Trajectory``, ``Linearization``,
+``Design``, ``Simulation``, ``SweepTable``) are imported on first use, so ``import dlqg_cli``
 stays as light as the command line needs. ``optimize``, ``linearize``,
-``design``, ``simulate`` and ``export`` are also this package's subpackages
+``design``, ``simulate``, ``export`` and ``sweep`` are also this package's subpackages
 (the numerical cores): those modules are callable, and calling one runs the
 API function of its name (:mod:`dlqg_cli._stage_module`).
 """
 
 __version__ = "0.1.0"
 
-_API = ("load_config", "make_config", "override", "optimize", "linearize", "design", "simulate", "export", "run", "read",
-        "Run")
-_RESULTS = {"Trajectory": "trajectory", "Linearization": "linearization", "Design": "design",
-            "Simulation": "simulation"}
+_API = ("load_config", "make_config", "override", "optimize", "linearize", "design", "simulate", "export", "run",
+        "sweep", "read", "Run")
+_RESULTS = {"Trajectory": "stages.trajectory", "Linearization": "stages.linearization", "Design": "stages.design",
+            "Simulation": "stages.simulation", "SweepTable": "sweep.output"}
 #: The submodules whose name is an API function too (each is a :class:`~dlqg_cli._stage_module.StageModule`).
-_STAGES = ("optimize", "linearize", "design", "simulate", "export")
+_STAGES = ("optimize", "linearize", "design", "simulate", "export", "sweep")
 
 __all__ = ["__version__", *_API, *_RESULTS]
 
@@ -45,7 +45,7 @@ def __getattr__(name):
     if name in _API:
         value = getattr(importlib.import_module(f"{__name__}.api"), name)
     elif name in _RESULTS:
-        value = getattr(importlib.import_module(f"{__name__}.stages.{_RESULTS[name]}"), name)
+        value = getattr(importlib.import_module(f"{__name__}.{_RESULTS[name]}"), name)
     else:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
     globals()[name] = value

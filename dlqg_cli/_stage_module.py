@@ -1,7 +1,7 @@
-"""The module type of the stage modules whose name is an API function too.
+"""The module type of the modules whose name is an API function too.
 
 :mod:`dlqg_cli.optimize`, :mod:`dlqg_cli.linearize`, :mod:`dlqg_cli.design`,
-:mod:`dlqg_cli.simulate` and :mod:`dlqg_cli.export` are modules (the numerical
+:mod:`dlqg_cli.simulate`, :mod:`dlqg_cli.export` and :mod:`dlqg_cli.sweep` are modules (the numerical
 cores, their functions, their monkeypatching) and, as ``dlqg.design(cfg, lin)``,
 the API's stage functions. Each sets its own class at the end of its source::
 

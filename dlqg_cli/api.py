@@ -25,9 +25,10 @@ if TYPE_CHECKING:
     from .stages.linearization import Linearization
     from .stages.simulation import Simulation
     from .stages.trajectory import Trajectory
+    from .sweep.output import SweepTable
 
 __all__ = ["load_config", "make_config", "override", "optimize", "linearize", "design", "simulate", "export", "run",
-           "read", "Run"]
+           "sweep", "read", "Run"]
 
 Overrides = Mapping[str, Any] | Iterable[str] | None
 
@@ -335,12 +336,54 @@ def run(cfg: "Config", *, runs: int | None = None, seed: int | None = None,
                None if directory is None else Path(directory))
 
 
-def read(path: str | Path) -> "StageResult":
+def sweep(cfg: "Config", grid: Mapping[str, Iterable[Any]], *, methods: str | Iterable[str] | None = None,
+          runs: int | None = None, seed: int | None = None, jobs: int = 1, scheduler: str | None = None,
+          shard: tuple[int, int] | None = None, output: str | Path | None = None, resume: bool = False,
+          progress: Callable[[int, int], None] | None = None) -> "SweepTable":
+    """The true cost of each design method over a grid of config values (``dlqg sweep``).
+
+    Parameters
+    ----------
+    grid : mapping of str to list
+        The swept keys and their values: ``{"trajectory.sample_time": [0.05, 0.07]}``;
+        the points are the cartesian product (the last key varies fastest).
+    methods : str or sequence of str, optional
+        Default: every method with a form at every point (``dlqg_cli.sweep.default_methods``).
+    runs, seed : int, optional
+        The Monte-Carlo size and seed of every (point, method); default ``[simulation]``'s.
+    jobs, scheduler, shard
+        As ``--jobs``, ``--scheduler`` (``"local:W"`` or an address), ``--shard I/K`` as ``(I, K)``.
+    output : path, optional
+        Write the sweep artifact there, with its ``.md`` table and ``.png`` figure
+        beside it, checkpointing each finished (point, method) in ``OUTPUT.checkpoint/``
+        while running (``resume=True`` continues from it). By default nothing is written.
+    progress : callable, optional
+        Called with (results done, results in all).
+
+    Returns
+    -------
+    SweepTable
+        ``records()``: one dict per (point, method); ``complete``: every point has a
+        result; ``summary()``; ``to_artifact(path)``. A failed (point, method) is a
+        record with ``ok`` False and its stage and reason, not an exception.
+
+    Raises
+    ------
+    ConfigError
+        A bad key or value, naming it (every point's config is checked before any work).
+    """
+    from .sweep.from_config import sweep_config
+
+    return sweep_config(cfg, grid, methods=methods, runs=runs, seed=seed, jobs=jobs, scheduler=scheduler,
+                        shard=shard, output=output, resume=resume, progress=progress)
+
+
+def read(path: str | Path) -> "StageResult | SweepTable":
     """The result an artifact holds, as its stage's type (validated).
 
     Returns
     -------
-    Trajectory, Linearization, Design or Simulation
+    Trajectory, Linearization, Design, Simulation or SweepTable
 
     Raises
     ------
@@ -352,6 +395,8 @@ def read(path: str | Path) -> "StageResult":
     from .stages.linearization import Linearization
     from .stages.simulation import Simulation
     from .stages.trajectory import Trajectory
+    from .sweep.output import SweepTable
 
-    types = {cls.STAGE: cls for cls in (Trajectory, Linearization, Design, Simulation)}
+    types: dict[str, Any] = {cls.STAGE: cls for cls in (Trajectory, Linearization, Design, Simulation)}
+    types["sweep"] = SweepTable
     return types[(art := read_artifact(path, tuple(types))).stage].from_read(art)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import signal
 import sys
-from dataclasses import replace
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
@@ -18,51 +17,10 @@ __all__ = ["sweep_command", "sweep_outputs", "finish_sweep"]
 
 
 def sweep_outputs(text: str, inputs: list[Path]) -> Path:
-    """The sweep artifact's path, checked before any work; its .md and .png go beside it.
+    """:func:`dlqg_cli.sweep.paths.sweep_outputs` (imported when called: the command line starts light)."""
+    from ..sweep.paths import sweep_outputs as check
 
-    The checks of every stage's ``-o`` (:func:`~dlqg_cli.artifacts.check_output`:
-    not an input, not DIR/, not a directory, device or FIFO, writable) hold for
-    all three files; and an ``-o`` ending in .md or .png is refused, since the
-    table or figure would overwrite the artifact just written.
-    """
-    from ..artifacts import check_output
-    from ..errors import ConfigError
-
-    output = check_output(text, inputs, suggest="sweep.h5")
-    if output.suffix.lower() in (".md", ".png"):
-        raise ConfigError(f"names the sweep artifact (e.g. sweep.h5), not its {output.suffix} file: the .md table "
-                          "and the .png figure are written beside it", source=text)
-    for beside in (output.with_suffix(".md"), output.with_suffix(".png")):
-        check_output(str(beside), inputs)
-        if beside.exists() and not _written_by_a_sweep(beside, output):
-            # the user named OUTPUT, not these: an existing file of theirs must not vanish silently
-            what = "table" if beside.suffix == ".md" else "figure"
-            raise ConfigError(f"exists and is not a dlqg sweep's {what} (a sweep writes its .md table and .png "
-                              f"figure beside -o {output.name}): move it or choose another -o", source=str(beside))
-    return output
-
-
-def _written_by_a_sweep(beside: Path, output: Path) -> bool:
-    """Whether ``beside`` (OUTPUT's .md or .png) is a sweep's: a table that starts as the sweep's
-    tables do, or a figure beside such a table or beside a sweep artifact."""
-    from ..sweep.output import TABLE_TITLE
-
-    md = beside.with_suffix(".md")
-    try:
-        with open(md, encoding="utf-8", errors="replace") as f:
-            if f.readline().startswith(TABLE_TITLE):
-                return True
-    except OSError:
-        pass
-    if beside.suffix == ".md":
-        return False
-    try:
-        import h5py
-
-        with h5py.File(output, "r") as f:
-            return f.attrs.get("dlqg_stage") == "sweep"
-    except (OSError, ValueError):
-        return False
+    return check(text, inputs)
 
 
 class _Reporter:
@@ -196,8 +154,8 @@ def sweep_command(
     """
     from ..config import apply_overrides, read_config_document
     from ..errors import ConfigError
-    from ..sweep import (SweepSpec, checkpoint_dir, make_grid, parse_grid_option, parse_methods, parse_shard,
-                         sample_times_axis, sweep)
+    from ..sweep import (check_swept_keys, checkpoint_dir, make_grid, parse_grid_option, parse_methods,
+                         parse_shard, plan_sweep, point_config, sample_times_axis, sweep)
     from ..sweep.engine import parse_scheduler
 
     # every option is checked before the config is read, and the config before any work
@@ -214,13 +172,7 @@ def sweep_command(
         for value, option, least in ((jobs, "--jobs", 1), (runs, "--runs", 1), (seed, "--seed", 0)):
             if value is not None and value < least:
                 raise ConfigError(f"must be at least {least}, got {value}", source=option)
-        for key, option in (("simulation.runs", "--runs"), ("simulation.seed", "--seed")):
-            if key in the_grid.keys:  # one Monte-Carlo size and stream per sweep, so methods and points compare
-                raise ConfigError(f"{key} cannot be swept: give {option} (one value for the whole sweep)",
-                                  source="--grid")
-        if "design.method" in the_grid.keys:  # every point is designed with each of --methods, not design.method
-            raise ConfigError("design.method cannot be swept: give --methods (each point is designed with every "
-                              "one of them)", source="--grid")
+        check_swept_keys(the_grid)
     except ConfigError as exc:  # a bad option value is a usage error, reported as typer reports them
         raise typer.BadParameter(exc.message, param_hint=exc.source) from None
     path = sweep_outputs(output, [config])
@@ -229,17 +181,9 @@ def sweep_command(
 
         check_output(str(keep), [config], kind="directory")
     data, _ = apply_overrides(read_config_document(config), set_ or ())
-    from ..methods import METHODS
-    from ..sweep import default_methods, point_config, shard_points
-
-    points = shard_points(the_grid.size, the_shard)
-    if chosen is None:
-        chosen = default_methods(SweepSpec(data=data, source=str(config), base_dir=str(Path(config).resolve().parent),
-                                           grid=the_grid, methods=METHODS, runs=1, seed=0), points)
-    spec = SweepSpec(data=data, source=str(config), base_dir=str(Path(config).resolve().parent), grid=the_grid,
-                     methods=chosen, runs=1, seed=0, keep_dir=str(keep.resolve()) if keep else None)
-    sim = point_config(spec, points[0] if points else 0).simulation  # [simulation] is the same at every point
-    spec = replace(spec, runs=sim.runs if runs is None else runs, seed=sim.seed if seed is None else seed)
+    spec, points = plan_sweep(data, str(config), Path(config).resolve().parent, the_grid, chosen, runs, seed,
+                              the_shard, keep_dir=str(keep.resolve()) if keep else None)
+    chosen = spec.methods
     npoints = len(points)
     if dry_run:
         if not points:

@@ -22,6 +22,7 @@ number of workers, the shard split or on interruptions.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -33,22 +34,55 @@ from .output import SweepTable, read_sweep, summary_lines, table_header, table_r
 from .tasks import MethodResult, SweepSpec, point_config
 
 __all__ = ["METHODS", "Axis", "Grid", "MethodResult", "SweepSpec", "SweepTable", "checkpoint_dir", "make_grid",
-           "default_methods", "sweep_identity", "merge_shards", "parse_grid_option", "parse_methods", "parse_shard", "read_sweep", "sample_times_axis",
+           "default_methods", "check_swept_keys", "plan_sweep", "sweep_identity", "merge_shards", "parse_grid_option", "parse_methods", "parse_shard", "read_sweep", "sample_times_axis",
            "summary_lines", "sweep", "table_header", "table_rows", "write_sweep", "config_identity", "point_config",
            "shard_points"]
 
 
-def parse_methods(text: str) -> tuple[str, ...]:
-    """``--methods a,b``: known, distinct, at least one (checked before any work)."""
-    chosen = [m.strip() for m in text.split(",") if m.strip()]
+def parse_methods(text: str | Sequence[str], source: str = "--methods") -> tuple[str, ...]:
+    """``--methods a,b`` (or the names as a sequence): known, distinct, at least one (checked before any work)."""
+    items = text.split(",") if isinstance(text, str) else [str(m) for m in text]
+    chosen = [m.strip() for m in items if m.strip()]
     if not chosen:
-        raise ConfigError(f"give at least one of {', '.join(METHODS)}", source="--methods")
+        raise ConfigError(f"give at least one of {', '.join(METHODS)}", source=source)
     for m in chosen:
         if m not in METHODS:
-            raise ConfigError(f"unknown method {m!r}: expected some of {', '.join(METHODS)}", source="--methods")
+            raise ConfigError(f"unknown method {m!r}: expected some of {', '.join(METHODS)}", source=source)
         if chosen.count(m) > 1:
-            raise ConfigError(f"{m} is given twice", source="--methods")
+            raise ConfigError(f"{m} is given twice", source=source)
     return tuple(chosen)
+
+
+def check_swept_keys(grid: Grid, runs: str = "--runs", seed: str = "--seed", methods: str = "--methods",
+                     source: str = "--grid") -> None:
+    """Refuse sweeping what one sweep holds fixed: the Monte-Carlo size and stream (so methods and
+    points compare) and the design method (each point is designed with every one of ``methods``).
+    ``runs``, ``seed``, ``methods`` name where those are given instead."""
+    for key, option in (("simulation.runs", runs), ("simulation.seed", seed)):
+        if key in grid.keys:
+            raise ConfigError(f"{key} cannot be swept: give {option} (one value for the whole sweep)", source=source)
+    if "design.method" in grid.keys:
+        raise ConfigError(f"design.method cannot be swept: give {methods} (each point is designed with every "
+                          "one of them)", source=source)
+
+
+def plan_sweep(data: Mapping[str, Any], source: str, base_dir: str | Path | None, grid: Grid,
+               methods: Sequence[str] | None = None, runs: int | None = None, seed: int | None = None,
+               shard: tuple[int, int] | None = None, keep_dir: str | None = None) -> tuple[SweepSpec, list[int]]:
+    """The spec of a sweep of config document ``data`` and the points of ``shard`` (all by default).
+
+    ``methods`` None: :func:`default_methods`; ``runs``, ``seed`` None: the config's
+    ``[simulation]`` (the same at every point). Validates the first point's config.
+    """
+    points = shard_points(grid.size, shard)
+    base = str(base_dir) if base_dir is not None else None
+    spec = SweepSpec(data=data, source=source, base_dir=base, grid=grid, methods=METHODS, runs=1, seed=0,
+                     keep_dir=keep_dir)
+    if methods is None:
+        methods = default_methods(spec, points)
+    spec = replace(spec, methods=tuple(methods))
+    sim = point_config(spec, points[0] if points else 0).simulation  # [simulation] is the same at every point
+    return replace(spec, runs=sim.runs if runs is None else runs, seed=sim.seed if seed is None else seed), points
 
 
 def default_methods(spec: SweepSpec, points: Sequence[int]) -> tuple[str, ...]:
@@ -250,3 +284,11 @@ def merge_shards(paths: Sequence[str | Path]) -> SweepTable:
                           f"({first.grid.size - len(owner)} of {first.grid.size} points)", source="sweep-merge")
     return SweepTable(grid=first.grid, points=sorted(owner), methods=first.methods, results=results,
                       runs=first.runs, seed=first.seed, config_toml=first.config_toml)
+
+
+# calling this module runs the API's function of its name (dlqg_cli._stage_module): dlqg.sweep(cfg, grid)
+import sys as _sys  # noqa: E402
+
+from .._stage_module import StageModule as _StageModule  # noqa: E402
+
+_sys.modules[__name__].__class__ = _StageModule

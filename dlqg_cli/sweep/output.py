@@ -20,7 +20,8 @@ from __future__ import annotations
 import json
 import math
 from collections import Counter
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -71,12 +72,72 @@ class SweepTable:
     seed: int
     config_toml: str
     shard: tuple[int, int] = (1, 1)
+    #: Where it was read from or written to; None while only in memory.
+    path: Path | None = field(default=None, compare=False)
 
     def rows(self) -> list[list[MethodResult]]:
+        """The records point by point: one list per point, one :class:`MethodResult` per method."""
         return [[self.results[(i, m)] for m in self.methods] for i in self.points]
 
     def point_ok(self, i: int) -> bool:
         return any(self.results[(i, m)].ok for m in self.methods)
+
+    @property
+    def complete(self) -> bool:
+        """Every point has a result from at least one method (what ``dlqg sweep`` exits 0 for)."""
+        return all(self.point_ok(i) for i in self.points)
+
+    def records(self) -> list[dict[str, Any]]:
+        """One dict per (point, method), in point order: the swept keys' values, then ``method``,
+        ``ok``, ``segments``, ``final_time``, ``predicted``, ``mc_mean``, ``mc_se``, ... (the
+        :class:`MethodResult` fields; ``point`` is the point's number in the grid)."""
+        out = []
+        for row in self.rows():
+            for r in row:
+                out.append({**dict(zip(self.grid.keys, self.grid.point(r.point))), **r.to_json()})
+        return out
+
+    def to_dataframe(self) -> Any:
+        """:meth:`records` as a ``pandas.DataFrame`` (pandas is not a dependency of dlqg: install it)."""
+        try:
+            import pandas
+        except ImportError:
+            raise ImportError("SweepTable.to_dataframe needs pandas (pip install pandas); "
+                              "records() gives the same table as dicts") from None
+        return pandas.DataFrame.from_records(self.records())
+
+    def summary(self) -> list[str]:
+        """How many results there are and why the others failed, as ``dlqg sweep`` prints it."""
+        return summary_lines(self)
+
+    def __repr__(self) -> str:
+        where = f", path={str(self.path)!r}" if self.path is not None else ""
+        shard = "" if self.shard == (1, 1) else f", shard={self.shard[0]}/{self.shard[1]}"
+        failed = sum(1 for r in self.results.values() if not r.ok)
+        return (f"SweepTable(keys={list(self.grid.keys)}, points={len(self.points)}, methods={list(self.methods)}, "
+                f"runs={self.runs}, failed={failed}{shard}{where})")
+
+    def to_artifact(self, path: str | Path, *, command: str = "", figure: bool = True) -> "SweepTable":
+        """Write the sweep artifact at ``path`` and its ``.md`` table and ``.png`` figure beside it,
+        together (:func:`write_sweep`; ``figure=False`` writes no figure).
+
+        Returns
+        -------
+        SweepTable
+            This table with :attr:`path` set.
+        """
+        write_sweep(self, path, command=command, figure=figure)
+        return dataclasses.replace(self, path=Path(path))
+
+    @classmethod
+    def from_artifact(cls, path: str | Path) -> "SweepTable":
+        """Read and check a sweep artifact (:func:`read_sweep`: its digests included)."""
+        return read_sweep(path)[0]
+
+    @classmethod
+    def from_read(cls, art: Artifact) -> "SweepTable":
+        """The table of a sweep :class:`~dlqg_cli.artifacts.Artifact` already read (its digests checked)."""
+        return _table(art)
 
 
 def _grid_column(values: list[Any]) -> np.ndarray:
@@ -156,6 +217,19 @@ def read_sweep(path: str | Path) -> tuple[SweepTable, Artifact]:
         Naming the file and the dataset or attribute changed since it was written.
     """
     art = read_artifact_sweep(path)
+    return _table(art), art
+
+
+#: The datasets every sweep artifact has.
+REQUIRED = ("point", "segments", "final_time", "predicted_cost", "mc_mean_cost", "mc_standard_error", "ok",
+            "exit_code", "stage", "reason", "seconds")
+
+
+def _table(art: Artifact) -> SweepTable:
+    """The records of a sweep artifact read (its required datasets and digests checked)."""
+    for name in REQUIRED:
+        if name not in art:
+            raise ArtifactError(art.path, f"missing dataset '{name}'")
     check_digests(art)
     try:
         grid = Grid.from_json(art.attr("grid"))
@@ -177,16 +251,15 @@ def read_sweep(path: str | Path) -> tuple[SweepTable, Artifact]:
         raise
     except (ValueError, KeyError, IndexError, TypeError, json.JSONDecodeError) as exc:
         raise ArtifactError(art.path, f"not a sweep artifact this dlqg reads ({type(exc).__name__}: {exc})") from None
-    table = SweepTable(grid=grid, points=points, methods=methods, results=results, runs=int(art.attr("runs")),
-                       seed=int(art.attr("seed")), config_toml=art.config_toml, shard=(shard[0], shard[1]))
-    return table, art
+    return SweepTable(grid=grid, points=points, methods=methods, results=results, runs=int(art.attr("runs")),
+                      seed=int(art.attr("seed")), config_toml=art.config_toml, shard=(shard[0], shard[1]),
+                      path=art.path)
 
 
 def read_artifact_sweep(path: str | Path) -> Artifact:
     from ..artifacts import read_artifact
 
-    return read_artifact(path, "sweep", ("point", "segments", "final_time", "predicted_cost", "mc_mean_cost",
-                                         "mc_standard_error", "ok", "exit_code", "stage", "reason", "seconds"))
+    return read_artifact(path, "sweep", REQUIRED)
 
 
 def _canonical(value: Any) -> np.ndarray:
