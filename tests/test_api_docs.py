@@ -29,9 +29,9 @@ def _sessions() -> dict[str, list[str]]:
     return out
 
 
-def test_the_doc_has_its_two_sessions():
+def test_the_doc_has_its_three_sessions():
     sessions = _sessions()
-    assert len(sessions) == 2 and all(len(b) >= 2 for b in sessions.values()), list(sessions)
+    assert len(sessions) == 3 and all(len(b) >= 2 for b in sessions.values()), list(sessions)
 
 
 @pytest.mark.slow
