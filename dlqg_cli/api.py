@@ -363,14 +363,9 @@ def sweep(cfg: "Config", grid: Mapping[str, Iterable[Any]], *, methods: str | It
     Returns
     -------
     SweepTable
-        ``records()``: one dict per (point, method); ``complete``: every point has a
-        result; ``summary()``; ``to_artifact(path)``. A failed (point, method) is a
-        record with ``ok`` False and its stage and reason, not an exception.
-
-    Raises
-    ------
-    ConfigError
-        A bad key or value, naming it (every point's config is checked before any work).
+        ``records()``: one dict per (point, method); ``complete``: every point has a result;
+        ``to_artifact(path)``. A failed (point, method) is a record (``ok`` False, its stage
+        and reason), not an exception; a bad key or value is a ConfigError before any work.
     """
     from .sweep.from_config import sweep_config
 

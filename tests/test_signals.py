@@ -270,16 +270,16 @@ def _previous_sweep(d: Path, shards) -> dict[str, bytes]:
 
 
 def test_an_interrupted_sweep_merge_replaces_none_of_its_outputs(shards, tmp_path, monkeypatch):
-    import dlqg_cli.sweep.output as output
+    import dlqg_cli.sweep.figure as figure
 
     before = _previous_sweep(tmp_path, shards)
-    real = output._figure
+    real = figure.figure
 
     def interrupted(*args, **kw):  # the artifact and the table are written by now, the figure not yet
         signal.raise_signal(signal.SIGINT)
         return real(*args, **kw)
 
-    monkeypatch.setattr(output, "_figure", interrupted)
+    monkeypatch.setattr(figure, "figure", interrupted)
     r = runner.invoke(app, ["sweep-merge", *map(str, shards), "-o", str(tmp_path / "sweep.h5")])
     assert r.exit_code == 130, r.output
     assert r.stderr.strip().splitlines()[-1] == "error: interrupted"

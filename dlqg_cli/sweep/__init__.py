@@ -10,9 +10,14 @@ How the parts fit:
 ``runner``      the loop that submits tasks and checkpoints every finished
                 (point, method)
 ``checkpoint``  the records on disk beside the output, for ``--resume``
-``output``      the ``sweep`` artifact, its markdown table and figure, and
-                reading them back (for ``sweep-merge``)
+``output``      the ``sweep`` artifact and its markdown table, and reading them
+                back (for ``sweep-merge``): :class:`SweepTable`, the sweep's result type
+``figure``      the figure beside them
+``paths``       where the three files go, checked before any work
+``from_config`` the sweep of a :class:`~dlqg_cli.config.Config` object (``dlqg.sweep``)
 
+:func:`plan_sweep` makes the spec of a sweep of a config document (the
+command line and ``dlqg.sweep`` both);
 :func:`sweep` runs (a shard of) a sweep and returns its :class:`SweepTable`;
 :func:`merge_shards` joins shard artifacts into the table of the whole sweep.
 Every (point, method) has one status: its numbers, or the stage, reason and
@@ -34,9 +39,9 @@ from .output import SweepTable, read_sweep, summary_lines, table_header, table_r
 from .tasks import MethodResult, SweepSpec, point_config
 
 __all__ = ["METHODS", "Axis", "Grid", "MethodResult", "SweepSpec", "SweepTable", "checkpoint_dir", "make_grid",
-           "default_methods", "check_swept_keys", "plan_sweep", "sweep_identity", "merge_shards", "parse_grid_option", "parse_methods", "parse_shard", "read_sweep", "sample_times_axis",
-           "summary_lines", "sweep", "table_header", "table_rows", "write_sweep", "config_identity", "point_config",
-           "shard_points"]
+           "default_methods", "check_swept_keys", "plan_sweep", "sweep_identity", "merge_shards",
+           "parse_grid_option", "parse_methods", "parse_shard", "read_sweep", "sample_times_axis", "summary_lines",
+           "sweep", "table_header", "table_rows", "write_sweep", "config_identity", "point_config", "shard_points"]
 
 
 def parse_methods(text: str | Sequence[str], source: str = "--methods") -> tuple[str, ...]:
