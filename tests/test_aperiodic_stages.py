@@ -175,26 +175,11 @@ def test_exported_c_replays_dlqg_simulate_on_an_aperiodic_grid(tmp_path):
 @pytest.mark.slow
 def test_exported_timed_c_replays_dlqg_simulate_on_an_aperiodic_grid(tmp_path):
     """The current estimator with a 50 ms delay (below the shortest interval, 0.1 t_f)."""
-    from dlqg_cli.export import export_controller
-    from dlqg_cli.export.host import HostController
-    from dlqg_cli.export.tables import read_controller
+    from test_export_closed_loop import timed_c_in_the_loop
 
     cfg, ctrl = _design(tmp_path, _lti_aperiodic().replace("[design]", '[design]\nestimator = "current"\ndelay = 0.05'))
-    _, ref = simulate_file(cfg, ctrl, tmp_path / "sim.h5", runs=128, seed=7)
-    t = read_controller(ctrl)
-    assert t.timed and not t.equidistant
-    export_controller(ctrl, "c", tmp_path / "c", name="late")
-    host = HostController(tmp_path / "c", "late", "double", t.n, t.m, t.p, timed=True)
-    with h5py.File(tmp_path / "sim.h5") as f:
-        x_nominal = f["x_nominal"][()]
-    _, res = simulate_file(cfg, ctrl, tmp_path / "with_c.h5", runs=128, seed=7,
-                           controller_object=host.sample_controller(x_nominal))
-    # the same operations in the same order as the built-in compensator; the engines agree to round-off
-    scale = np.abs(ref.u).max()
-    np.testing.assert_allclose(res.u, ref.u, rtol=0, atol=1e-12 * scale)
-    np.testing.assert_allclose(res.cost, ref.cost, rtol=1e-9)
-    u_c, _ = host.replay(ref.y)
-    np.testing.assert_allclose(u_c, ref.u, rtol=0, atol=1e-12 * scale)
+    _, t, _, _ = timed_c_in_the_loop(cfg, ctrl, tmp_path, "late")
+    assert not t.equidistant
 
 
 @pytest.mark.slow

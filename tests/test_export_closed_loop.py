@@ -38,6 +38,29 @@ def design(cfg_path: Path, out: Path, overrides: list[str]) -> Path:
     return design_file(cfg, lin, out / "c.h5")[0]
 
 
+def timed_c_in_the_loop(cfg, ctrl: Path, tmp_path: Path, name: str):
+    """A timed design's exported C (double), compiled with cc, in the loop of ``dlqg simulate``
+    (128 runs, seed 7) and replaying its stored measurements: both give simulate's inputs to
+    1e-12 of their largest. Returns (simulate's result, the controller tables, the C host, the
+    replay's inputs)."""
+    _, ref = simulate_file(cfg, ctrl, tmp_path / "sim.h5", runs=128, seed=7)
+    t = read_controller(ctrl)
+    assert t.timed
+    export_controller(ctrl, "c", tmp_path / "c", name=name)
+    host = HostController(tmp_path / "c", name, "double", t.n, t.m, t.p, timed=True)
+    with h5py.File(tmp_path / "sim.h5") as f:
+        x_nominal = f["x_nominal"][()]
+    _, res = simulate_file(cfg, ctrl, tmp_path / "with_c.h5", runs=128, seed=7,
+                           controller_object=host.sample_controller(x_nominal))
+    # the same operations in the same order as the built-in compensator; the engines agree to round-off
+    scale = np.abs(ref.u).max()
+    np.testing.assert_allclose(res.u, ref.u, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(res.cost, ref.cost, rtol=1e-9)
+    u_c, _ = host.replay(ref.y)
+    np.testing.assert_allclose(u_c, ref.u, rtol=0, atol=1e-12 * scale)
+    return ref, t, host, u_c
+
+
 def closed_loop(cfg_path: Path, tmp_path: Path, overrides: list[str], extra: list[str] = ()) -> None:
     ctrl = design(cfg_path, tmp_path, overrides)
     sets = sum((["--set", o] for o in overrides), [])

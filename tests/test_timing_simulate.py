@@ -112,34 +112,19 @@ def test_exported_c_replays_dlqg_simulate(tmp_path, config_path, estimator, extr
     The IBM arm at 70 ms with tau = 20 ms (inside an RK4 step); the second case clips the inputs,
     so the applied du must reach the update and the next interval's first part.
     """
-    import h5py
+    from test_export_closed_loop import timed_c_in_the_loop
 
     from dlqg_cli.export import export_controller
     from dlqg_cli.export.host import HostController
     from dlqg_cli.export.reference import run_controller
-    from dlqg_cli.export.tables import read_controller
-    from dlqg_cli.pipeline import simulate_file
 
     sets = ["design.delay=0.02", f"design.estimator={estimator}", *extra]
     cfg, ctrl = _pipeline(tmp_path, config_path("ibm7535_angles"), sets)
-    _, ref = simulate_file(cfg, ctrl, tmp_path / "sim.h5", runs=128, seed=7)
-    t = read_controller(ctrl)
-    assert t.timed and t.estimator == estimator and t.delay == 0.02
-    export_controller(ctrl, "c", tmp_path / "c", name="late")
+    ref, t, _, u_c = timed_c_in_the_loop(cfg, ctrl, tmp_path, "late")
+    assert t.estimator == estimator and t.delay == 0.02
     header = (tmp_path / "c" / "late.h").read_text()
     assert "write u_k at t_k + LATE_DELAY" in header and "#define LATE_DELAY 0.02" in header
-    host = HostController(tmp_path / "c", "late", "double", t.n, t.m, t.p, timed=True)
-    with h5py.File(tmp_path / "sim.h5") as f:
-        x_nominal = f["x_nominal"][()]
-    _, res = simulate_file(cfg, ctrl, tmp_path / "with_c.h5", runs=128, seed=7,
-                           controller_object=host.sample_controller(x_nominal))
-    # the same operations in the same order as the built-in compensator; the engines agree to round-off
-    scale = np.abs(ref.u).max()
-    np.testing.assert_allclose(res.u, ref.u, rtol=0, atol=1e-12 * scale)
-    np.testing.assert_allclose(res.cost, ref.cost, rtol=1e-9)
-    # the replay of the stored measurements, and the numpy reference of the C's arithmetic
-    u_c, _ = host.replay(ref.y)
-    np.testing.assert_allclose(u_c, ref.u, rtol=0, atol=1e-12 * scale)
+    # the numpy reference of the C's arithmetic
     u_py, _ = run_controller(t, ref.y)
     np.testing.assert_array_equal(u_py, u_c)  # IEEE double, no contraction: the same bits
     res_f = export_controller(ctrl, "c", tmp_path / "f", name="late", precision="float")
