@@ -16,7 +16,10 @@ CasADi's at N = 20 and N = 100) and the floor of any process that writes the
 artifact, ``python -c "import numpy, h5py"`` (interpreter start and the two
 imports; no solve), timed alike: a target below the floor is unreachable by
 any solver inside such a process. The floor with ``scipy.optimize`` added
-(whose SLSQP the time-optimal search uses) is printed too.
+(whose SLSQP the time-optimal search uses) is printed too, and the floor with numba's compiled
+RK4 loop loaded (numba initialises its CPU target on the first compiled function, ~0.5 s). Each
+floor plus a warm in-process solve (no import, no load) with that engine is the least a process
+solving with it can take: a target below both is out of this solver's reach.
 
 casadi is imported only here (``pip install casadi``); it is no dependency of dlqg.
 
@@ -113,11 +116,47 @@ def dlqg_once(N: int, tmp: Path, tree: Path | None = None, who: str = "dlqg") ->
     return wall, float(json.loads(out)["final_time"])
 
 
-def floor_once() -> tuple[float, float]:
-    """Wall times of the bare floor and of the floor with the optimiser's scipy.optimize (~0.7 s of CPU)."""
+# numba's first compiled function in a process initialises its CPU target (typing registries,
+# scipy.linalg for BLAS) before it loads anything from the cache: the compiled RK4 loop's cost
+NUMBA_FLOOR = ("import numpy, h5py\n"
+               "from dlqg_cli.models import TwoLink\n"
+               "from dlqg_cli.models.compiled import kernels_of\n"
+               "kernels_of(TwoLink())\n"
+               "import dlqg_cli.optimize.rk4map\n")
+
+# The in-process solve, warm (a second solve in one process: no import, no load), with the
+# compiled engine (TwoLink) and with the numpy one (a subclass of TwoLink has no compiled kernels)
+WARM_SOLVE = r"""
+import json, sys, time
+from dlqg_cli.models import TwoLink
+from dlqg_cli.optimize import OptimizeProblem, optimize
+class NumpyTwoLink(TwoLink):
+    pass
+N = int(sys.argv[1])
+p = OptimizeProblem(objective="time", x_initial=[0, 0, 0, 0], x_final=[2.5, 0, 0, 0], u_max=[25, 9], segments=N)
+out = {}
+for name, model in (("compiled", TwoLink()), ("numpy", NumpyTwoLink())):
+    optimize(model, p)
+    t = time.perf_counter()
+    optimize(model, p)
+    out[name] = time.perf_counter() - t
+print(json.dumps(out))
+"""
+
+
+def floor_once() -> tuple[float, float, float]:
+    """Wall times of the bare floor, of the floor with the optimiser's scipy.optimize (~0.7 s of
+    CPU) and of the floor with numba's compiled RK4 loop loaded."""
     wall, _ = run([sys.executable, "-c", "import numpy, h5py"], "floor")
     with_scipy, _ = run([sys.executable, "-c", "import numpy, h5py, scipy.optimize"], "floor+scipy")
-    return wall, with_scipy
+    with_numba, _ = run([sys.executable, "-c", NUMBA_FLOOR], "floor+numba", ROOT)
+    return wall, with_scipy, with_numba
+
+
+def warm_solve(N: int) -> dict[str, float]:
+    """Seconds of one warm in-process solve on N intervals, by engine (median of three children)."""
+    runs = [json.loads(run([sys.executable, "-c", WARM_SOLVE, str(N)], "warm", ROOT)[1]) for _ in range(3)]
+    return {k: statistics.median(r[k] for r in runs) for k in runs[0]}
 
 
 TARGET = {20: 0.8, 100: 0.8}  # dlqg's whole process <= this x CasADi+IPOPT's
@@ -139,13 +178,14 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         for N in args.N:
             ours, theirs, tf_ours, tf_theirs, floor = [], [], [], [], []
-            floor_scipy, before = [], []
-            CPU.pop("floor", None)
-            CPU.pop("floor+scipy", None)
+            floor_scipy, floor_numba, before = [], [], []
+            for who in ("floor", "floor+scipy", "floor+numba"):
+                CPU.pop(who, None)
             for _ in range(args.repeat):  # alternate, so that load changes hit both alike
-                w, w_scipy = floor_once()
+                w, w_scipy, w_numba = floor_once()
                 floor.append(w)
                 floor_scipy.append(w_scipy)
+                floor_numba.append(w_numba)
                 w, t = dlqg_once(N, Path(d), ROOT)
                 ours.append(w)
                 tf_ours.append(t)
@@ -165,14 +205,24 @@ def main() -> None:
                       f"this tree / before: wall {a / w0:4.2f}, CPU {ca / c0:4.2f}")
             f, cf = statistics.median(floor), statistics.median(CPU["floor"])
             fs, cfs = statistics.median(floor_scipy), statistics.median(CPU["floor+scipy"])
+            fn = statistics.median(floor_numba)
             floors = (f"floor (python -c 'import numpy, h5py') wall {f:5.2f} s, CPU {cf:5.2f} s; "
-                      f"with scipy.optimize (SLSQP's package) wall {fs:5.2f} s, CPU {cfs:5.2f} s")
+                      f"with scipy.optimize (SLSQP's package) wall {fs:5.2f} s, CPU {cfs:5.2f} s; "
+                      f"with numba's compiled RK4 loop loaded wall {fn:5.2f} s")
+            warm = warm_solve(N)
+            # the least any process can take that solves with an engine: its floor plus a warm solve
+            least = {"compiled": fn + warm["compiled"], "numpy": f + warm["numpy"]}
             if N in TARGET:
                 k = TARGET[N]
+                reachable = min(least.values()) <= k * b
                 verdict = ("met" if a <= k * b else
-                           "NOT met" + (", and below the floor: unreachable" if k * b < f else ""))
+                           "NOT met" + ("" if reachable else ", and below floor + warm solve of either "
+                                                             "engine: unreachable by this solver"))
                 print(f"         target {k:.2f} x CasADi = wall {k * b:5.2f} s (CPU {k * cb:5.2f} s): {verdict}")
             print(f"         {floors}")
+            print(f"         warm in-process solve: compiled engine {warm['compiled']:5.3f} s, numpy engine "
+                  f"{warm['numpy']:5.3f} s; floor + warm solve: compiled {least['compiled']:5.2f} s, "
+                  f"numpy {least['numpy']:5.2f} s")
 
 
 if __name__ == "__main__":
