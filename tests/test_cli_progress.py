@@ -10,8 +10,8 @@ import time
 import pytest
 from typer.testing import CliRunner
 
-from dlqg_cli.cli import _common, app
-from dlqg_cli.cli._common import progress_bar, stage_status
+from dlqg_cli.cli import app, console
+from dlqg_cli.cli.console import progress_bar, stage_status
 
 # the notes' timer fires after SLOW_START; waiting 10x that leaves a loaded machine ample margin
 QUICK = 0.02
@@ -19,7 +19,7 @@ WAIT = 10 * QUICK
 
 
 def test_a_silent_start_gets_one_line_saying_why(monkeypatch, capsys):
-    monkeypatch.setattr(_common, "SLOW_START", QUICK)
+    monkeypatch.setattr(console, "SLOW_START", QUICK)
     with progress_bar("simulate", total=10, slow_start="loading the engine") as bar:
         time.sleep(WAIT)  # e.g. numba compiling before the first run
         bar(0, 10)
@@ -28,7 +28,7 @@ def test_a_silent_start_gets_one_line_saying_why(monkeypatch, capsys):
 
 
 def test_no_note_when_the_work_starts_at_once(monkeypatch, capsys):
-    monkeypatch.setattr(_common, "SLOW_START", WAIT)
+    monkeypatch.setattr(console, "SLOW_START", WAIT)
     with progress_bar("simulate", total=10, slow_start="loading the engine") as bar:
         bar(0, 10)
         time.sleep(2 * WAIT)  # past SLOW_START: the note was cancelled by the first call
@@ -36,7 +36,7 @@ def test_no_note_when_the_work_starts_at_once(monkeypatch, capsys):
 
 
 def test_a_stage_status_logs_each_new_stage_once_and_notes_a_slow_one(monkeypatch, capsys):
-    monkeypatch.setattr(_common, "SLOW_START", QUICK)
+    monkeypatch.setattr(console, "SLOW_START", QUICK)
     with stage_status("run") as status:
         status.update("[bold]optimize[/bold] (0.0 s)", stage="optimize")
         status.update("[bold]optimize[/bold]: iteration 3")  # same stage, within LOG_EVERY: not logged

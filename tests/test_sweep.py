@@ -453,7 +453,7 @@ def test_the_readme_sweep_commands_run_as_printed():
 
 @pytest.mark.slow
 def test_a_long_stage_logs_a_plain_line_every_few_seconds_when_stderr_is_not_a_terminal(tmp_path, monkeypatch):
-    from dlqg_cli.cli._common import progress_bar
+    from dlqg_cli.cli.console import progress_bar
 
     monkeypatch.setattr(progress_bar, "LOG_EVERY", 0.0)  # every update, instead of every 5 s
     d = tmp_path

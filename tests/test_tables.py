@@ -11,7 +11,7 @@ from rich.table import Table
 from typer.testing import CliRunner
 
 from dlqg_cli.cli import app
-from dlqg_cli.cli._common import print_table
+from dlqg_cli.cli.console import print_table
 from sweep_helpers import LTI
 
 ROWS = [("closed loop: predicted cost (linearized, zero gains)", "0.26437817 ± 0.039"),

@@ -8,7 +8,8 @@ from typing import Annotated
 import typer
 
 from . import app
-from ._common import ConfigArg, JsonOpt, SetOpt, command, stdout_table, warn
+from ._common import ConfigArg, JsonOpt, SetOpt, command, warn
+from .console import stdout_table
 
 
 @command(app, "analyze")

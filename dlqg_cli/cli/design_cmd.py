@@ -10,7 +10,8 @@ import typer
 
 from ..methods import METHODS
 from . import app
-from ._common import ConfigArg, JsonOpt, OutputOpt, SetOpt, command, command_line, emit, stderr_console, warn
+from ._common import ConfigArg, JsonOpt, OutputOpt, SetOpt, command, command_line, emit, warn
+from .console import stderr_console
 
 
 Method = Enum("Method", {m: m for m in METHODS}, type=str)  # typer shows and checks the choices

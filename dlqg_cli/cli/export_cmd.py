@@ -9,7 +9,8 @@ from typing import Annotated
 import typer
 
 from . import app
-from ._common import JsonOpt, command, emit, stderr_console
+from ._common import JsonOpt, command, emit
+from .console import stderr_console
 
 Format = Enum("Format", {f: f for f in ("c", "mat", "json")}, type=str)  # typer shows and checks the choices
 Precision = Enum("Precision", {p: p for p in ("double", "float")}, type=str)

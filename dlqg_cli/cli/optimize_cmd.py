@@ -6,8 +6,8 @@ from __future__ import annotations
 import typer
 
 from . import app
-from ._common import (ConfigArg, JsonOpt, OutputOpt, SetOpt, command, command_line, emit, format_progress,
-                      print_table, stage_status, stderr_console)
+from ._common import ConfigArg, JsonOpt, OutputOpt, SetOpt, command, command_line, emit, format_progress
+from .console import print_table, stage_status, stderr_console
 
 
 @command(app, "optimize")

@@ -9,7 +9,8 @@ from typing import Annotated
 import typer
 
 from . import app
-from ._common import JsonOpt, command, emit, print_table
+from ._common import JsonOpt, command, emit
+from .console import print_table
 
 #: The figure process :func:`start_early` forked, for :func:`report_command` to draw in.
 _early_worker = None

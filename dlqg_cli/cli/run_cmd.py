@@ -8,8 +8,8 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
-from ._common import (COMPILING, ConfigArg, JsonOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit, format_progress,
-                      stage_status, warn)
+from ._common import ConfigArg, JsonOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit, format_progress, warn
+from .console import COMPILING, stage_status
 
 
 @command(app, "run")

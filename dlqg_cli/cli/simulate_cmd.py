@@ -9,8 +9,8 @@ from typing import Annotated, Optional
 import typer
 
 from . import app
-from ._common import (COMPILING, ConfigArg, JsonOpt, OutputOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit,
-                      progress_bar, stderr_console)
+from ._common import ConfigArg, JsonOpt, OutputOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, emit
+from .console import COMPILING, progress_bar, stderr_console
 
 
 @command(app, "simulate")

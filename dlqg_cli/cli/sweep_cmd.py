@@ -10,8 +10,8 @@ from typing import Annotated, Any, Optional
 import typer
 
 from . import app
-from ._common import (ConfigArg, JsonOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, counted, emit,
-                      progress_bar)
+from ._common import ConfigArg, JsonOpt, RunsOpt, SeedOpt, SetOpt, command, command_line, counted, emit
+from .console import progress_bar
 
 __all__ = ["sweep_command", "sweep_outputs", "finish_sweep"]
 
@@ -74,7 +74,7 @@ def finish_sweep(table: Any, output: Path, ctx: typer.Context, json_: bool, what
 
     from ..errors import NumericalError
     from ..sweep import summary_lines, table_header, table_rows, write_sweep
-    from ._common import print_table
+    from .console import print_table
 
     # the three outputs in one commit, the command's last: a signal after it lets the command finish, exit 0
     paths = write_sweep(table, output, command=command_line(ctx), final=True)
