@@ -142,15 +142,20 @@ def test_the_api_designs_for_a_delay_and_the_current_estimator(lti_config, tmp_p
 
 def test_each_stage_module_is_callable_by_its_own_class(monkeypatch):
     import importlib
+    import importlib.util
     import sys
+    import types
 
     import dlqg_cli
     from dlqg_cli import api
-    from dlqg_cli._stage_module import StageModule
 
-    for name in dlqg_cli._STAGES:
+    # every public name that is also a submodule: the module is what the name gives, and it is callable
+    stages = [name for name in dlqg_cli.__all__ if importlib.util.find_spec(f"dlqg_cli.{name}") is not None]
+    assert set(stages) >= {"optimize", "linearize", "design", "simulate", "export", "sweep"}, stages
+    for name in stages:
         module = importlib.import_module(f"dlqg_cli.{name}")
-        assert type(module) is StageModule and getattr(dlqg_cli, name) is module
+        assert isinstance(module, types.ModuleType) and type(module) is not types.ModuleType
+        assert getattr(dlqg_cli, name) is module
         monkeypatch.setattr(api, name, lambda *a, _name=name, **k: (_name, a, k))
         assert module(1, key=2) == (name, (1,), {"key": 2})  # the API function of its name, arguments as given
     # no import hook of the package's own (the editable install's finder is pip's): the modules set their class

@@ -116,17 +116,14 @@ def test_temporaries_name_their_writer_and_stale_ones_are_removed(tmp_path, monk
     from dlqg_cli.artifacts import temporary_name
 
     # a write in progress shows its pid in the temporary's name
-    import dlqg_cli.artifacts as artifacts
-
     seen = []
-    real = artifacts._create_temporary
+    real = os.replace
 
-    def spy(path):
-        tmp, fd = real(path)
-        seen.append(tmp.name)
-        return tmp, fd
+    def spy(src, dst):  # the commit of the write: its temporary renamed onto the target
+        seen.append(Path(src).name)
+        return real(src, dst)
 
-    monkeypatch.setattr(artifacts, "_create_temporary", spy)
+    monkeypatch.setattr(os, "replace", spy)
     _write(tmp_path / "sim.h5")
     monkeypatch.undo()
     assert seen and seen[0].startswith(f".sim.h5.dlqg-{os.getpid()}-") and seen[0].endswith(".tmp")

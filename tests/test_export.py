@@ -165,7 +165,7 @@ def test_c_null_pointers(ibm, tmp_path):
     import ctypes
 
     s = c.state()
-    assert c._input(ctypes.byref(s), None) == -3 and c._update(None, None) == -3
+    assert c.lib.ctl_input(ctypes.byref(s), None) == -3 and c.lib.ctl_update(None, None) == -3  # the C API's own names
 
 
 def test_mat_loads_back_to_the_artifact_exactly(ibm, tmp_path):

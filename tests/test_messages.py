@@ -13,11 +13,19 @@ LTI = "configs/lti_double_integrator.toml"
 
 
 def test_a_1x1_matrix_that_is_not_positive_is_not_described_by_its_condition_number():
-    from dlqg_cli.design.common import _not_pd
+    from dlqg_cli.design import digital_regulator
+    from dlqg_cli.errors import NumericalError
 
-    msg = str(_not_pd("regulator", "Lambda_k", 3, np.array([[-0.5]])))
-    assert msg == "regulator: Lambda_k at k=3 is -0.5, not positive"
-    msg = str(_not_pd("predictor", "C P C' + Theta", 0, np.diag([2.0, -1e-3])))
+    def regulator_message(R: np.ndarray) -> str:
+        """The regulator's error for a weight R on an input that moves nothing: Lambda_k = R at every k."""
+        N, m = 5, R.shape[0]
+        with pytest.raises(NumericalError) as err:
+            digital_regulator(np.ones((N, 1, 1)), np.zeros((N, 1, m)), np.ones((N, 1, 1)), np.zeros((N, 1, m)),
+                              np.broadcast_to(R, (N, m, m)), np.eye(1))
+        return str(err.value)
+
+    assert regulator_message(np.array([[-0.5]])) == "regulator: Lambda_k at k=4 is -0.5, not positive"
+    msg = regulator_message(np.diag([2.0, -1e-3]))
     assert "not positive definite" in msg and "eigenvalues from -0.001 to 2" in msg
 
 

@@ -184,8 +184,8 @@ def test_a_library_refusing_the_pin_leaves_every_count_as_it_was(monkeypatch):
     with pytest.raises(RuntimeError, match="refused"):
         with blas.single_thread_blas():
             pass
-    assert [lib.n for lib in libs] == [2, 2] and blas._depth == 0 and not blas._saved
-    libs[1].fail = False
+    assert [lib.n for lib in libs] == [2, 2]
+    libs[1].fail = False  # the failed entry left no pin behind: the next one pins and unpins
     with blas.single_thread_blas():
         assert [lib.n for lib in libs] == [1, 1]
     assert [lib.n for lib in libs] == [2, 2]

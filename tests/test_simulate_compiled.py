@@ -246,10 +246,20 @@ def test_engine_choice_errors_name_the_key(ibm_setup):
     with pytest.raises(ConfigError, match="numpy engine only") as err:
         _run(prob, comp, unc, runs=1, seed=0, engine="compiled", controller=LinearCompensator(comp))
     assert err.value.key == "simulation.engine"
-    from example_user_model import pendulum
 
-    from dlqg_cli.simulate.run import _kernels
+    class UserPlant:
+        """The IBM plant as a user's own class would give it: the same functions, no compiled kernels."""
 
-    with pytest.raises(ConfigError, match="no compiled kernels"):
-        _kernels(pendulum(), "compiled", None)
-    assert _kernels(pendulum(), "auto", None) is None  # a user model runs on numpy
+        def __init__(self, plant):
+            self.plant = plant
+
+        def __getattr__(self, name):
+            return getattr(self.plant, name)
+
+    user = UserPlant(prob.model)
+    with pytest.raises(ConfigError, match="no compiled kernels") as err:
+        simulate(user, comp, unc, prob.Q0, prob.R0, prob.F0, runs=1, seed=0, engine="compiled")
+    assert err.value.key == "simulation.engine"
+    a = simulate(user, comp, unc, prob.Q0, prob.R0, prob.F0, runs=4, seed=0)  # engine "auto"
+    assert a.engine == "numpy"  # a user model runs on numpy
+    np.testing.assert_array_equal(a.cost, _run(prob, comp, unc, runs=4, seed=0, engine="numpy").cost)

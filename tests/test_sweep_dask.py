@@ -6,6 +6,7 @@ the number of workers or the shard split.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import socket
 
@@ -33,18 +34,27 @@ def test_a_local_cluster_of_two_workers_gives_the_local_results_bit_for_bit(tmp_
     from dlqg_cli.sweep.tasks import simulate_method, simulate_part
 
     submitted: dict[tuple[int, str], list[range]] = {}  # the block ranges sent to the cluster, per (point, method)
-    real_submit = engine_mod._DaskEngine.submit
+    real_open = engine_mod.open_engine
 
-    def recording_submit(self, fn, *args):
-        if fn is simulate_part:
-            _, designs, method, blocks = args
-            submitted.setdefault((designs.point, method), []).append(blocks)
-        elif fn is simulate_method:  # a whole Monte-Carlo: all three blocks
-            _, designs, method = args
-            submitted.setdefault((designs.point, method), []).append(range(0, 3))
-        return real_submit(self, fn, *args)
+    @contextlib.contextmanager
+    def recording_engine(jobs, scheduler):
+        with real_open(jobs, scheduler) as engine:
+            if scheduler is not None:  # the cluster's engine: what it is sent is recorded
+                real_submit = engine.submit
 
-    monkeypatch.setattr(engine_mod._DaskEngine, "submit", recording_submit)
+                def submit(fn, *args):
+                    if fn is simulate_part:
+                        _, designs, method, blocks = args
+                        submitted.setdefault((designs.point, method), []).append(blocks)
+                    elif fn is simulate_method:  # a whole Monte-Carlo: all three blocks
+                        _, designs, method = args
+                        submitted.setdefault((designs.point, method), []).append(range(0, 3))
+                    return real_submit(fn, *args)
+
+                engine.submit = submit
+            yield engine
+
+    monkeypatch.setattr(engine_mod, "open_engine", recording_engine)
     local = tmp_path / "local.h5"
     assert runner.invoke(app, ["sweep", LTI, *ARGS, "-o", str(local)]).exit_code == 0
     dask = tmp_path / "dask.h5"
