@@ -19,7 +19,7 @@ import stat
 import tempfile
 import warnings
 
-__all__ = ["cache_option"]
+__all__ = ["cache_option", "temporary_cache_dir"]
 
 
 def cache_option(py_func) -> bool:
@@ -43,7 +43,7 @@ def _decide(py_func) -> bool:
         return True
     from numba.core import config
 
-    place = _private_temporary_dir()
+    place = temporary_cache_dir()
     if place is not None:
         config.CACHE_DIR = place
         if _numba_can_cache(py_func):
@@ -66,8 +66,10 @@ def _numba_can_cache(py_func) -> bool:
     return True
 
 
-def _private_temporary_dir() -> str | None:
-    """``$TMPDIR/dlqg-numba-cache-UID``, made if missing; ``None`` if it cannot be trusted or made.
+def temporary_cache_dir() -> str | None:
+    """Where the cache goes when numba has no place: ``$TMPDIR/dlqg-numba-cache-UID``, made if missing.
+
+    ``None`` if it cannot be trusted or made.
 
     Trusted means a real directory owned by this user and writable by nobody
     else: numba loads the cached machine code it finds there.

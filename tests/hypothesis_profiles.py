@@ -11,6 +11,7 @@ both. ``conftest.py`` registers and loads the profile before any test module is 
 from __future__ import annotations
 
 import os
+from typing import Mapping
 
 from hypothesis import settings
 
@@ -18,7 +19,7 @@ settings.register_profile("ci", deadline=None, print_blob=True)
 settings.register_profile("dev", max_examples=10, deadline=None)
 
 
-def chosen_profile(environ: os._Environ | dict = os.environ) -> str:
+def chosen_profile(environ: Mapping[str, str] = os.environ) -> str:
     """The profile ``environ`` selects: ``HYPOTHESIS_PROFILE``, else ``ci`` under a true ``CI``, else ``dev``."""
     name = environ.get("HYPOTHESIS_PROFILE", "").strip()
     if name:

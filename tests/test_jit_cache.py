@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import stat
 import subprocess
 import sys
+import textwrap
 import warnings
 from pathlib import Path
 
@@ -64,17 +66,32 @@ def _probe():
     """A function of this file, for the decision below."""
 
 
-def test_no_writable_directory_at_all_compiles_in_memory_with_one_warning(tmp_path, monkeypatch):
-    monkeypatch.setattr(jitcache, "_decided", {})
-    monkeypatch.setattr(jitcache, "_warned", [])
-    monkeypatch.setattr(jitcache, "_numba_can_cache", lambda py_func: False)
-    monkeypatch.setattr(jitcache.tempfile, "gettempdir", lambda: str(tmp_path / "a-file"))
+def test_no_writable_directory_at_all_compiles_in_memory_with_one_warning(tmp_path):
+    # a fresh process (one warning a process): its probe beside a __pycache__ that is a file, HOME a file,
+    # and the temporary directory a file: numba has no place, and none can be made
+    source = tmp_path / "src"
+    source.mkdir()
+    (source / "probe.py").write_text("def probe():\n    pass\n")
+    (source / "__pycache__").write_text("")
     (tmp_path / "a-file").write_text("")
-    with warnings.catch_warnings(record=True) as seen:
-        warnings.simplefilter("always")
-        assert jitcache.cache_option(_probe) is False
-        assert jitcache.cache_option(_probe) is False  # decided once per file
-    assert len(seen) == 1 and "compiled in memory" in str(seen[0].message)
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("NUMBA_", "XDG_"))}
+    env.update(PYTHONPATH=os.pathsep.join([str(ROOT), str(source)]), HOME=str(tmp_path / "a-file"))
+    code = textwrap.dedent(f"""
+        import json, tempfile, warnings
+        tempfile.tempdir = {str(tmp_path / "a-file")!r}
+        from dlqg_cli.jitcache import cache_option, temporary_cache_dir
+        from probe import probe
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            options = [cache_option(probe), cache_option(probe)]  # decided once per file
+        print(json.dumps([options, temporary_cache_dir(), [str(w.message) for w in seen]]))
+    """)
+    r = subprocess.run([sys.executable, "-c", code], env=env, cwd=tmp_path, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    options, place, said = json.loads(r.stdout)
+    assert options == [False, False] and place is None
+    assert len(said) == 1 and "compiled in memory" in said[0], said
 
 
 def test_a_temporary_cache_directory_writable_by_others_is_not_trusted(tmp_path, monkeypatch):
@@ -82,13 +99,12 @@ def test_a_temporary_cache_directory_writable_by_others_is_not_trusted(tmp_path,
     place = tmp_path / f"dlqg-numba-cache-{os.getuid()}"
     place.mkdir()
     place.chmod(0o777)  # another user could plant machine code for numba to load
-    assert jitcache._private_temporary_dir() is None
+    assert jitcache.temporary_cache_dir() is None
     place.chmod(0o700)
-    assert jitcache._private_temporary_dir() == str(place)
+    assert jitcache.temporary_cache_dir() == str(place)
 
 
-def test_a_writable_install_caches_where_numba_chooses(monkeypatch):
-    monkeypatch.setattr(jitcache, "_decided", {})
+def test_a_writable_install_caches_where_numba_chooses():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert jitcache.cache_option(_probe) is True

@@ -153,7 +153,7 @@ def test_titles_name_the_model_not_a_robot(lti_run):
     titles = {}
     for p in plan:
         fig = p.draw()
-        titles[p.name] = (fig._suptitle.get_text() if fig._suptitle else "") + " ".join(
+        titles[p.name] = fig.get_suptitle() + " ".join(
             ax.get_title() for ax in fig.axes)
     assert not any("robot" in t for t in titles.values()), titles
     for name in ("states.png", "states_band.png", "inputs.png", "open_loop.png", "gains.png"):
@@ -291,8 +291,14 @@ def test_only_the_report_stage_imports_matplotlib(tmp_path):
 
 def test_many_gains_in_one_panel_are_told_apart_by_colour_and_dash():
     """A 6-state, 3-input plant has 18 regulator gains: past the cycle's ten colours the lines are dashed."""
-    from dlqg_cli.report.figures import _line_style
+    from dlqg_cli.artifacts import Artifact
+    from dlqg_cli.report.figures import gains_figure
 
-    styles = [tuple(sorted(_line_style(k).items())) for k in range(40)]
-    assert len(set(styles)) == 40
-    assert _line_style(3) == {"color": "C3", "linestyle": "-"} and _line_style(13)["linestyle"] == "--"
+    N, n, m, p = 4, 6, 3, 2
+    design = Artifact(Path("controller.h5"), "design", {"method": "digital", "model_name": "six-state"},
+                      {"t_samples": np.linspace(0.0, 1.0, N + 1), "L": np.ones((N, m, n)), "H": np.ones((N, n, p))})
+    fig = gains_figure(design)
+    lines = [line for line in fig.axes[0].get_lines() if line.get_label().startswith("L[")]  # not the ticks
+    styles = [(line.get_color(), line.get_linestyle()) for line in lines]
+    assert len(lines) == m * n and len(set(styles)) == m * n, styles
+    assert styles[3] == ("C3", "-") and styles[13] == ("C3", "--")  # past the ten colours: dashed

@@ -148,14 +148,14 @@ def test_the_console_script_writes_the_same_files_as_one_process(run, tmp_path):
     # a dlqg error keeps its exit code and message
     ("from dlqg_cli.errors import ArtifactError\n"
      "def fail(*a, **k): raise ArtifactError('x.h5', \"dataset 'L' is wrong\")\n"
-     "figures._gains = fail", 3, "error: x.h5: dataset 'L' is wrong"),
+     "figures.gains_figure = fail", 3, "error: x.h5: dataset 'L' is wrong"),
     # anything else is an internal error naming the exception, in the other figure process
-    ("def fail(*a, **k): 1 / 0\nfigures._inputs = fail", 1, "in a figure process: ZeroDivisionError"),
+    ("def fail(*a, **k): 1 / 0\nfigures.inputs_figure = fail", 1, "in a figure process: ZeroDivisionError"),
     # a figure process killed by a signal (as the OOM killer does) sends no word: still an error, not a
     # report with a figure missing; in the worker (cost) and in the process it forked (open_loop)
-    ("import os, signal\ndef die(*a, **k): os.kill(os.getpid(), signal.SIGKILL)\nfigures._cost = die", 1,
+    ("import os, signal\ndef die(*a, **k): os.kill(os.getpid(), signal.SIGKILL)\nfigures.cost_figure = die", 1,
      "FigureProcessDied: a figure process was killed by signal 9 (SIGKILL)"),
-    ("import os, signal\ndef die(*a, **k): os.kill(os.getpid(), signal.SIGKILL)\nfigures._open_loop = die", 1,
+    ("import os, signal\ndef die(*a, **k): os.kill(os.getpid(), signal.SIGKILL)\nfigures.open_loop_figure = die", 1,
      "FigureProcessDied: a figure process was killed by signal 9 (SIGKILL)"),
 ])
 @pytest.mark.slow
@@ -182,8 +182,8 @@ def test_ctrl_c_stops_every_figure_process_and_leaves_no_partial_file(run, tmp_p
         def hang(*a, **k):
             (__import__("pathlib").Path({str(marks)!r}) / str(os.getpid())).write_text(str(os.getppid()))
             time.sleep(120)
-        figures._cost = hang
-        figures._open_loop = hang
+        figures.cost_figure = hang
+        figures.open_loop_figure = hang
     """)
     out = tmp_path / "r"
     proc = _dlqg_report(run, out, patch, start_new_session=True)

@@ -181,11 +181,11 @@ def _in_view(axis) -> list[float]:
 
 def _native(axes, grid: bool = True) -> None:
     """What decorate() replaces: matplotlib's own axes, and grid lines at its ticks."""
-    from dlqg_cli.report.ticks import _gridlines
+    from dlqg_cli.report.ticks import gridlines
 
     for ax in axes:
         if grid:
-            _gridlines(ax, _in_view(ax.xaxis), _in_view(ax.yaxis))
+            gridlines(ax, _in_view(ax.xaxis), _in_view(ax.yaxis))
 
 
 def _overlaps(fig) -> list[tuple[str, str]]:

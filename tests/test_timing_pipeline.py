@@ -214,15 +214,16 @@ def test_a_delay_beyond_the_optimised_sample_time_is_refused_at_linearize(tmp_pa
 
 # --------------------------------------------------------------------------- report and sweep
 def test_input_figure_switches_at_t_k_plus_the_delay():
-    from dlqg_cli.report.figures import _held, _staircase
+    from dlqg_cli.report.figures import staircase
 
     t = np.array([0.0, 1.0, 2.0, 3.0])
     u = np.array([[1.0], [2.0], [3.0]])
-    ts, us = _held(t, u, 0.25)
+    ts, us = staircase(t, u, 0.25)
     np.testing.assert_array_equal(ts, [0.0, 0.25, 0.25, 1.25, 1.25, 2.25, 2.25, 3.0])
     np.testing.assert_array_equal(us[:, 0], [1.0, 1.0, 1.0, 1.0, 2.0, 2.0, 3.0, 3.0])  # u_0 from t_0 on
-    for a, b in zip(_held(t, u, 0.0), _staircase(t, u)):
-        np.testing.assert_array_equal(a, b)
+    for ts, us in (staircase(t, u), staircase(t, u, 0.0)):  # without a delay, u_k on [t_k, t_k+1)
+        np.testing.assert_array_equal(ts, [0.0, 1.0, 1.0, 2.0, 2.0, 3.0])
+        np.testing.assert_array_equal(us[:, 0], [1.0, 1.0, 2.0, 2.0, 3.0, 3.0])
 
 
 @pytest.mark.slow

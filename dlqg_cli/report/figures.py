@@ -1,6 +1,6 @@
 """The report's figures (paper figures 5-9 and more), each a function from checked artifacts to a figure.
 
-Every function draws one :class:`matplotlib.figure.Figure` and returns it;
+Every ``*_figure`` function draws one :class:`matplotlib.figure.Figure` and returns it;
 :func:`figure_plan` lists the figures a set of inputs makes, with their file
 names, titles and captions, so that they can be drawn in any process.
 Legends sit in a row of their own above the panels (or below them), where
@@ -21,7 +21,8 @@ from .canvas import figure_legend, grid, log_scale, new_figure, plot_line
 from .ticks import decorate
 from .inputs import ReportInputs, model_name, names, units
 
-__all__ = ["PlannedFigure", "figure_plan", "FIGURE_NAMES"]
+__all__ = ["PlannedFigure", "figure_plan", "FIGURE_NAMES", "staircase", "states_figure", "band_figure", "inputs_figure",
+           "open_loop_figure", "gains_figure", "structure_figure", "cost_figure"]
 
 #: Every file name a report may write (a re-run removes those it no longer makes).
 FIGURE_NAMES = ("states.png", "states_band.png", "inputs.png", "open_loop.png", "gains.png", "structure.png",
@@ -40,21 +41,15 @@ class PlannedFigure:
     family: str = ""
 
 
-def _staircase(t: NDArray, u: NDArray) -> tuple[NDArray, NDArray]:
-    """Points of a zero-order-hold staircase: u[k] on [t[k], t[k+1])."""
-    return np.repeat(t, 2)[1:-1], np.repeat(u, 2, axis=0)
+def staircase(t: NDArray, u: NDArray, delay: float = 0.0) -> tuple[NDArray, NDArray]:
+    """Points of the zero-order-hold staircase the plant receives: ``u[k]`` on ``[t[k] + delay, t[k+1] + delay)``.
 
-
-def _held(t: NDArray, u: NDArray, delay: float) -> tuple[NDArray, NDArray]:
-    """The staircase the plant receives: u[k] on [t[k] + delay, t[k+1] + delay), u[0] already from t[0].
-
-    With a computation delay (docs/mathematics.md 5.8) the input computed at sample k switches
-    at t_k + delay; without one this is :func:`_staircase`.
+    ``u[0]`` already from ``t[0]``; with a computation delay (docs/mathematics.md 5.8) the input
+    computed at sample k switches at ``t_k + delay``.
     """
-    if not delay:
-        return _staircase(t, u)
-    edges = np.concatenate([t[:1], t[:-1] + delay, t[-1:]])
-    return _staircase(edges, np.concatenate([u[:1], u]))
+    if delay:
+        t, u = np.concatenate([t[:1], t[:-1] + delay, t[-1:]]), np.concatenate([u[:1], u])
+    return np.repeat(t, 2)[1:-1], np.repeat(u, 2, axis=0)
 
 
 def _label(name: str, unit: str) -> str:
@@ -65,7 +60,8 @@ def _state_labels(art: Artifact, n: int) -> list[str]:
     return [_label(a, u) for a, u in zip(names(art, "state", n), units(art, "state", n))]
 
 
-def _states(c: Artifact, reuse: dict | None = None):
+def states_figure(c: Artifact, reuse: dict | None = None):
+    """The ideal state and one closed-loop run, a panel a state (``states.png``)."""
     tn, x0, xs = c["t_nodes"], c["x_nodes"], c["stored/x"]
     n = x0.shape[1]
     fig, axes = grid(n, f"Ideal trajectory and closed-loop response of the {model_name(c)} model (one realisation)",
@@ -80,7 +76,8 @@ def _states(c: Artifact, reuse: dict | None = None):
     return fig
 
 
-def _band(c: Artifact, reuse: dict | None = None):
+def band_figure(c: Artifact, reuse: dict | None = None):
+    """The Monte-Carlo mean and 2 sigma band of the state over the runs (``states_band.png``)."""
     t, tn, x0 = c["t_samples"], c["t_nodes"], c["x_nodes"]
     mean = c["x_nominal"] + c["dx_mean"]
     var = np.einsum("kii->ki", c["dx_second_moment"]) - c["dx_mean"] ** 2
@@ -103,7 +100,8 @@ def _band(c: Artifact, reuse: dict | None = None):
     return fig
 
 
-def _inputs(c: Artifact):
+def inputs_figure(c: Artifact):
+    """The ideal and one run's actual input, as the plant receives them (``inputs.png``)."""
     t, u0, us = c["t_samples"], c["u_nominal"], c["stored/u"]
     m = u0.shape[1]
     bound = c.attrs.get("u_max")
@@ -114,9 +112,9 @@ def _inputs(c: Artifact):
         title += f", switching {delay * 1e3:.4g} ms after each sample"
     fig, axes = grid(m, title, panel=(4.4, 2.3))
     for i, ax in enumerate(axes):
-        plot_line(ax, *_held(t, u0[:, i], delay), "k--", lw=1.4, label="ideal u0")
+        plot_line(ax, *staircase(t, u0[:, i], delay), "k--", lw=1.4, label="ideal u0")
         if us.shape[0]:
-            plot_line(ax, *_held(t, us[0, :, i], delay), "C1-", lw=1.2, label="actual, run 1")
+            plot_line(ax, *staircase(t, us[0, :, i], delay), "C1-", lw=1.2, label="actual, run 1")
         if bound is not None:
             for sign in (1, -1):
                 ax.axhline(sign * bound[i], color="C3", lw=1, ls=":", label="bound" if sign == 1 else None)
@@ -126,7 +124,8 @@ def _inputs(c: Artifact):
     return fig
 
 
-def _open_loop(o: Artifact, c: Artifact, reuse: dict | None = None):
+def open_loop_figure(o: Artifact, c: Artifact, reuse: dict | None = None):
+    """The ideal input alone applied to the uncertain plant (``open_loop.png``)."""
     tn, x0 = o["t_nodes"], o["x_nodes"]
     xo, xc = o["stored/x"], c["stored/x"]
     n = x0.shape[1]
@@ -154,7 +153,8 @@ def _line_style(k: int) -> dict[str, str]:
     return {"color": f"C{k % 10}", "linestyle": ("-", "--", ":", "-.")[k // 10 % 4]}
 
 
-def _gains(d: Artifact):
+def gains_figure(d: Artifact):
+    """The regulator gains L_k and the predictor gains H_k over time (``gains.png``)."""
     t, L, H = d["t_samples"], d["L"], d["H"]
     m, n = L.shape[1:]
     p = H.shape[2]
@@ -171,11 +171,11 @@ def _gains(d: Artifact):
     fig.subplots_adjust(left=0.75 / width, right=1 - 0.2 / width, top=1 - 0.45 / height,
                         bottom=(0.5 + legend_h) / height, wspace=0.8 / panel_w)
     for k, (i, j) in enumerate((i, j) for i in range(m) for j in range(n)):
-        axes[0].plot(*_staircase(t, L[:, i, j]), lw=1, label=l_labels[k], **_line_style(k))
+        axes[0].plot(*staircase(t, L[:, i, j]), lw=1, label=l_labels[k], **_line_style(k))
     axes[0].set_title(f"regulator gains L_k ({d.attrs.get('method')}), {model_name(d)} model")
     axes[0].set_ylabel("input per unit state")
     for k, (i, j) in enumerate((i, j) for i in range(n) for j in range(p)):
-        axes[1].plot(*_staircase(t, H[:, i, j]), lw=1, label=h_labels[k], **_line_style(k))
+        axes[1].plot(*staircase(t, H[:, i, j]), lw=1, label=h_labels[k], **_line_style(k))
     axes[1].set_title("predictor gains H_k")
     axes[1].set_ylabel("state per unit output")
     for ax in axes:
@@ -191,7 +191,7 @@ def _gains(d: Artifact):
 _SIGMA_FLOOR = 1e-18
 
 
-def _structure(d: Artifact):
+def structure_figure(d: Artifact):
     """Smallest scaled singular values over time: sampled (solid) against continuous (broken), per window."""
     fig, axes = grid(2, f"Controllability and reconstructibility of the sampled linearization, {model_name(d)} "
                         f"model ({int(d.attrs['analysis_window'])}-sample windows)", legend_rows=1,
@@ -210,7 +210,8 @@ def _structure(d: Artifact):
     return fig
 
 
-def _cost(c: Artifact, o: Artifact | None):
+def cost_figure(c: Artifact, o: Artifact | None):
+    """The distribution of the true cost over the runs, its mean and prediction (``cost.png``)."""
     cost = c["runs/cost"]
     fig, axes = grid(1, "", panel=(5.4, 2.9), sharex=False, legend_rows=2, xlabel="true cost J (eq. 9) of one run")
     ax = axes[0]
@@ -243,34 +244,34 @@ def figure_plan(inputs: ReportInputs) -> list[PlannedFigure]:
     plan = [
         PlannedFigure("states.png", "States: one realisation",
                       "Ideal state (broken) and the closed-loop response of one Monte-Carlo run (solid), "
-                      "at every integration node (paper figures 5a-8a).", lambda: _states(c, grids), "states"),
+                      "at every integration node (paper figures 5a-8a).", lambda: states_figure(c, grids), "states"),
         PlannedFigure("states_band.png", "States: Monte-Carlo band",
                       "Mean and mean ± 2 standard deviations of the state at the sampling instants over all runs "
-                      "(shaded), stored runs in grey, ideal state broken.", lambda: _band(c, grids), "states"),
+                      "(shaded), stored runs in grey, ideal state broken.", lambda: band_figure(c, grids), "states"),
         PlannedFigure("inputs.png", "Inputs",
                       "Ideal (broken) and actual (solid) piecewise-constant inputs of one run, "
                       "with the input bounds dotted (paper figures 5b-8b)"
                       + (f"; each switches at t_k + {float(c.attrs['delay']) * 1e3:.4g} ms, when the plant "
-                         "receives it (design.delay)." if c.attrs.get("delay") else "."), lambda: _inputs(c)),
+                         "receives it (design.delay)." if c.attrs.get("delay") else "."), lambda: inputs_figure(c)),
     ]
     if o is not None:
         plan.append(PlannedFigure("open_loop.png", "Open loop",
                                   "The ideal input applied alone to the uncertain plant (red, up to five runs; "
                                   "paper figure 9) against the ideal state (broken) and one closed-loop run (blue).",
-                                  lambda: _open_loop(o, c, grids), "states"))
+                                  lambda: open_loop_figure(o, c, grids), "states"))
     if d is not None:
         plan.append(PlannedFigure("gains.png", "Gains",
                                   "The time-varying gains computed off-line: du_k = -L_k dxhat_k and the "
                                   "one-step-ahead predictor gain H_k, held over each sampling interval.",
-                                  lambda: _gains(d)))
+                                  lambda: gains_figure(d)))
     if d is not None and "analysis/t_start" in d:
         plan.append(PlannedFigure("structure.png", "Controllability and reconstructibility",
                                   "Smallest scaled singular value of the reachability and reconstructibility "
                                   "Gramians of each window of the sampled linearization (solid) and of its "
                                   "continuous counterpart (broken): 0 (drawn at 1e-18) where a direction of the "
                                   "state cannot be reached or seen; units do not change it.",
-                                  lambda: _structure(d)))
+                                  lambda: structure_figure(d)))
     plan.append(PlannedFigure("cost.png", "Cost distribution",
                               "Distribution of the true continuous-time cost (eq. 9) over the runs, "
-                              "its mean, and the design's linear prediction.", lambda: _cost(c, o)))
+                              "its mean, and the design's linear prediction.", lambda: cost_figure(c, o)))
     return plan

@@ -25,7 +25,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["decorate", "tick_values"]
+__all__ = ["decorate", "tick_values", "gridlines"]
 
 
 def tick_values(axis, which: str = "major") -> tuple[list[float], list[str]]:
@@ -81,7 +81,7 @@ def _rc(axis_name: str, which: str) -> dict[str, float | str]:
             "labelcolor": color if labelcolor == "inherit" else labelcolor}
 
 
-def _gridlines(ax, xs: Sequence[float], ys: Sequence[float]) -> None:
+def gridlines(ax, xs: Sequence[float], ys: Sequence[float]) -> None:
     """Light grid lines at ``xs`` and ``ys``, as two line collections (the look of ``ax.grid(alpha=0.3)``)."""
     from matplotlib.collections import LineCollection
 
@@ -171,7 +171,7 @@ def decorate(axes: Sequence, *, grid: bool = True) -> None:
         values = {name: {which: tick_values(axis, which) for which in ("major", "minor")}
                   for name, axis in (("x", xaxis), ("y", yaxis))}
         if grid:
-            _gridlines(ax, values["x"]["major"][0], values["y"]["major"][0])
+            gridlines(ax, values["x"]["major"][0], values["y"]["major"][0])
         show_x = bool(xaxis.get_tick_params(which="major").get("labelbottom", True))
         show_y = bool(yaxis.get_tick_params(which="major").get("labelleft", True))
         # how far the tick labels reach from the spine (points): the axis label goes beyond
