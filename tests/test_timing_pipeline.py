@@ -268,7 +268,7 @@ def test_a_sweep_without_methods_designs_with_those_that_have_a_form_at_every_po
 def test_continuous_gramians_from_the_switching_grid_equal_the_intervals(tmp_path):
     """An LTI plant's continuous Gramians over [t_k, t_k+1] do not depend on where the grid splits it.
 
-    Two routes: Van Loan on each interval, and on its two parts composed (analysis._split_increments).
+    Two routes: Van Loan on each interval, and on its two parts with their increments composed.
     """
     from dlqg_cli.pipeline import analyze_file
 

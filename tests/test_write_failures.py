@@ -19,7 +19,7 @@ runner = CliRunner()
 LTI = "configs/lti_double_integrator.toml"
 ROOT = Path(__file__).resolve().parents[1]
 #: Below every artifact of the LTI example (the smallest, trajectory.h5, is ~14 kB), above what the
-#: commands write before them (nothing: the bytecode is not written under a size limit).
+#: commands write before them (nothing: the runs set PYTHONDONTWRITEBYTECODE).
 LIMIT = 8000
 
 
@@ -118,17 +118,3 @@ def test_a_full_disk_is_one_line_and_exit_2(done, tiny_disk, command):
     r = _dlqg(args)
     _check_refused(r, "No space left on device")
     assert _tree(d) == before
-
-
-def test_no_bytecode_is_written_under_a_file_size_limit(tmp_path):
-    # the bytecode writer ignores a write cut short by the limit: a truncated .pyc breaks every later import
-    pkg = tmp_path / "pkg"
-    pkg.mkdir()
-    (pkg / "big.py").write_text("".join(f"VALUE_{i} = {i} * 'abcdefgh'\n" for i in range(2000)))
-    code = ("import sys; from dlqg_cli.bytecode import ensure_compiled; "
-            f"sys.exit(0 if ensure_compiled({str(pkg)!r}) is False else 1)")
-    env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONDONTWRITEBYTECODE="1")
-    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60,
-                       preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE, (LIMIT, resource.RLIM_INFINITY)))
-    assert r.returncode == 0, r.stderr
-    assert not list(pkg.rglob("*.pyc"))

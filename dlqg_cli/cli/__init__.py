@@ -84,10 +84,7 @@ def main() -> None:
     unknown option, a value that does not parse) come out as one line on
     stderr, like every other error, with exit code 2.
     """
-    from ..bytecode import ensure_compiled
-
     _open_standard_streams()
-    ensure_compiled()  # a no-op unless PYTHONDONTWRITEBYTECODE left dlqg's modules uncompiled
     state.argv = sys.argv[1:]
     # The report's figure process is forked here, before typer parses (its help option alone imports pydantic)
     # and before any thread starts (numba's, rich's spinner): it imports matplotlib meanwhile. Only `report`
