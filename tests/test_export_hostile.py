@@ -25,7 +25,8 @@ from hypothesis import strategies as st
 from dlqg_cli.config import load_config, parse_config_text
 from dlqg_cli.errors import ConfigError
 from dlqg_cli.export import export_controller
-from dlqg_cli.export.c99 import c_source, comment_text
+from dlqg_cli.export.c99 import c_source
+from dlqg_cli.export.c_text import comment_text
 from dlqg_cli.export.host import HostController
 from dlqg_cli.export.reference import run_controller
 from dlqg_cli.export.tables import ControllerTables, read_controller

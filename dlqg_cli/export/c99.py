@@ -9,87 +9,14 @@ with ``NAME`` in capitals). The update law and its cost are those of
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
-from numpy.typing import NDArray
 
 from .. import __version__
+from .c_text import (RETURN_CODES, CSource, code_defines, comment_text, header_opening, initializer, sampling_comment,
+                     sampling_table)
 from .tables import ControllerTables, check_c_name
 
-__all__ = ["CSource", "c_source", "comment_text", "RETURN_CODES"]
-
-#: (suffix, value, meaning) of every return code; 0 is success.
-RETURN_CODES = (
-    ("OK", 0, "success"),
-    ("ERR_HORIZON", -1, "k >= N_SAMPLES and the design has no hold law (design.hold = false): "
-                        "the compensator ends at t_N; nothing was written or changed"),
-    ("ERR_STATE", -2, "the state is corrupt (k < 0): call init first; nothing was written or changed"),
-    ("ERR_NULL", -3, "a pointer argument is NULL"),
-    ("ERR_MEASUREMENT", -4, "a measurement is NaN or infinite; the state was not changed"),
-)
-
-
-@dataclass(frozen=True)
-class CSource:
-    """The generated files and what the header comment says about them.
-
-    Attributes
-    ----------
-    header, source : str
-        Text of ``NAME.h`` and ``NAME.c``.
-    multiply_adds : int
-        Per sample, input and update together.
-    table_bytes : int
-        Of the ``static const`` tables in this precision.
-    """
-
-    header: str
-    source: str
-    multiply_adds: int
-    table_bytes: int
-
-
-def comment_text(text: str) -> str:
-    """``text`` made safe to paste into one line of a C ``/* ... */`` comment.
-
-    Names, units, the artifact's file name and its method come from files a
-    user (or an attacker) wrote; only the comments of the generated C show
-    them. The result is printable ASCII on one line: every other character
-    (newlines, other control characters, anything beyond ASCII) is written as
-    ``<U+XXXX>``, a backslash as ``<U+005C>`` (no line splice), and the pairs
-    ``*/``, ``/*`` and ``??`` (a trigraph's start) get a space between them,
-    so the text can neither end the comment, open a nested one (``-Wcomment``)
-    nor change a later line.
-    """
-    out = "".join(c if " " <= c <= "~" and c != "\\" else f"<U+{ord(c):04X}>" for c in str(text))
-    while True:
-        safe = out.replace("*/", "* /").replace("/*", "/ *").replace("??", "? ?")
-        if safe == out:
-            return out
-        out = safe
-
-
-def _literal(x: float, precision: str) -> str:
-    if precision == "float":
-        s = str(np.float32(x))  # shortest string that reads back to the same float
-        if "e" not in s and "." not in s:
-            s += ".0"
-        return s + "f"
-    s = repr(float(x))  # shortest string that reads back to the same double
-    if "e" not in s and "." not in s and "inf" not in s and "nan" not in s:
-        s += ".0"
-    return s
-
-
-def _initializer(a: NDArray, precision: str, indent: int = 0) -> str:
-    """A braced C initializer of ``a``, one innermost row per line."""
-    if a.ndim == 1:
-        return "{" + ", ".join(_literal(v, precision) for v in a) + "}"
-    pad = "    " * indent
-    inner = [_initializer(sub, precision, indent + 1) for sub in a]
-    return "{\n" + ",\n".join(pad + "    " + r for r in inner) + "\n" + pad + "}"
-
+__all__ = ["c_source"]
 
 _TABLE_DOC = {
     "u0": "nominal input u0_k", "y0": "nominal output y0_k", "L": "regulator gain L_k (u_k = u0_k - L_k xhat_k)",
@@ -111,33 +38,6 @@ def _dims(key: str, P: str) -> list[str]:
         "hold_L": [m, n], "hold_H": [n, p], "hold_F": [n, n], "hold_Phi_minus_HC": [n, n], "hold_Gamma": [n, m],
         "hold_shift": [n],
     }[key]
-
-
-def sampling_defines(tables: ControllerTables, name: str, P: str) -> str:
-    """The header's sample time, or for aperiodic instants the table the target must sample at."""
-    if tables.equidistant:
-        return f"#define {P}_SAMPLE_TIME {_literal(tables.sample_time, 'double')}  /* s */"
-    return (f"#define {P}_APERIODIC 1  /* the target must sample at t_k = {name}_sample_instants[k], not k T */\n"
-            f"extern const double {name}_sample_instants[{P}_N_SAMPLES + 1];  /* t_0 .. t_N, s */")
-
-
-def sampling_table(tables: ControllerTables, name: str) -> list[str]:
-    """The .c definition of the aperiodic instants (none for equidistant ones)."""
-    if tables.equidistant:
-        return []
-    return [f"/* the sampling instants t_k, s: sample y_k (and write u_k) at these, not at k T */\n"
-            f"const double {name}_sample_instants[{tables.N + 1}] = "
-            f"{_initializer(np.asarray(tables.t_samples), 'double')};\n"]
-
-
-def sampling_comment(tables: ControllerTables, name: str) -> list[str]:
-    """The law box's line on aperiodic instants (none for equidistant ones)."""
-    if tables.equidistant:
-        return []
-    T = tables.sample_intervals
-    return ["", f"Aperiodic sampling: sample k is taken at t_k = {name}_sample_instants[k] (intervals "
-                f"{float(T.min()):.6g} to {float(T.max()):.6g} s);",
-            "the gains hold only at exactly those instants."]
 
 
 def _law_comment(tables: ControllerTables, P: str) -> str:
@@ -191,51 +91,16 @@ def c_source(tables: ControllerTables, name: str = "dlqg_controller", precision:
         return timed_c_source(tables, name, precision)
     P = name.upper()
     real = f"{name}_real"
-    n, m, p, N = tables.n, tables.m, tables.p, tables.N
+    m, p = tables.m, tables.p
     madds, nbytes = tables.multiply_adds, tables.table_bytes(precision)
     sat, hold = tables.saturated, tables.hold is not None
     extra = (f"{p} subtractions (y - y0)" if not sat
              else f"{p + m} subtractions (y - y0, u - u0) and {2 * m} comparisons (clip)")
-    names = tables.names
-    law = _law_comment(tables, P)
-    origin = comment_text(tables.source.name)  # a file name may hold anything but / and NUL
-
-    def io_doc(kind: str) -> str:
-        nm, un = names.get(f"{kind}_names"), names.get(f"{kind}_units")
-        if not nm:
-            return ""
-        return comment_text(", ".join(f"{a} [{b}]" if b else a for a, b in zip(nm, un or [""] * len(nm))))
-
-    codes = "\n".join(f"#define {P}_{suffix} ({value})  /* {doc} */" if value < 0 else
-                      f"#define {P}_{suffix} {value}  /* {doc} */" for suffix, value, doc in RETURN_CODES)
+    opening = header_opening(tables, name, precision, _law_comment(tables, P), f"{madds} multiply-adds, plus {extra}")
+    origin = comment_text(tables.source.name)
+    codes = code_defines(P, RETURN_CODES)
     header = f"""\
-/*
- * {name}.h -- digital LQG compensator exported by dlqg {__version__}
- * from {origin} (sha256 {tables.sha256[:16]}..., method {comment_text(tables.method or "?")})
- *
-{_box(law)}
- *
- * On-line work per sample (input + update): {madds} multiply-adds, plus {extra}.
- * Tables: {nbytes} bytes of static const {precision} ({tables.N} samples).
- * States:  {io_doc("state") or n}
- * Inputs:  {io_doc("input") or m}
- * Outputs: {io_doc("output") or p}
- *
- * Freestanding C99: no allocation, no stdio, no libm.
- * Every function returns {P}_OK (0) or a negative code below and changes nothing on an error.
- */
-#ifndef {P}_H_INCLUDED
-#define {P}_H_INCLUDED
-
-#ifdef __cplusplus
-extern "C" {{
-#endif
-
-#define {P}_N_STATES {n}
-#define {P}_N_INPUTS {m}
-#define {P}_N_OUTPUTS {p}
-#define {P}_N_SAMPLES {N}
-{sampling_defines(tables, name, P)}
+{opening}
 #define {P}_HAS_HOLD {int(hold)}  /* 1: a stationary law about x_final continues after k = N */
 #define {P}_HAS_SATURATION {int(sat)}
 #define {P}_MULTIPLY_ADDS {madds}  /* per sample */
@@ -270,7 +135,7 @@ int {name}_update({name}_state *s, const {real} y[{P}_N_OUTPUTS]);
     for key, arr in tabs.items():
         dims = "".join(f"[{d}]" for d in _dims(key, P))
         decl.append(f"/* {_TABLE_DOC[key]} */\nstatic const {real} {name}_{key}{dims} = "
-                    f"{_initializer(np.asarray(arr), precision)};\n")
+                    f"{initializer(np.asarray(arr), precision)};\n")
     body = _functions(name, P, real, sat, hold)
     source = f"""\
 /*
@@ -283,10 +148,6 @@ int {name}_update({name}_state *s, const {real} y[{P}_N_OUTPUTS]);
 {chr(10).join(decl)}
 {body}"""
     return CSource(header=header, source=source, multiply_adds=madds, table_bytes=nbytes)
-
-
-def _box(text: str) -> str:
-    return "\n".join((" * " + line).rstrip() for line in text.splitlines())
 
 
 def _functions(name: str, P: str, real: str, sat: bool, hold: bool) -> str:
