@@ -238,3 +238,29 @@ def test_a_hand_edited_artifact_and_a_hostile_file_name_export_the_same_controll
     u_ref, x_ref = run_controller(t, y, np.float64)
     assert np.array_equal(u, u_ref) and np.array_equal(xhat, x_ref)
     assert "typedef double ctl_real;" in (tmp_path / "evil" / "ctl.h").read_text()
+
+
+def test_a_timed_design_missing_a_table_or_naming_no_estimator_is_refused_in_one_line(tmp_path):
+    """What the design schema cannot say alone: a current-estimator design needs K, the estimator is one of two."""
+    from typer.testing import CliRunner
+
+    from dlqg_cli.cli import app
+    from test_timing_pipeline import OSC
+
+    cfg = parse_config_text(OSC + '[design]\nestimator = "current"\ndelay = 0.1\n')
+    traj = optimize_file(cfg, tmp_path / "t.h5")[0]
+    ctrl, _ = design_file(cfg, linearize_file(cfg, traj, tmp_path / "l.h5"), tmp_path / "c.h5")
+    for name, edit, words in (
+        ("no_k.h5", lambda f: f.__delitem__("K"), "a current design with delay 0.1 s needs dataset 'K'"),
+        ("no_lu.h5", lambda f: f.__delitem__("Lu"), "a current design with delay 0.1 s needs dataset 'Lu'"),
+        ("bogus.h5", lambda f: f.attrs.__setitem__("estimator", "kalman"),
+         "attribute 'estimator' is 'kalman', expected 'predictor' or 'current'"),
+    ):
+        bad = tmp_path / name
+        bad.write_bytes(ctrl.read_bytes())
+        with h5py.File(bad, "a") as f:
+            edit(f)
+        out = tmp_path / name[:-3]
+        r = CliRunner().invoke(app, ["export", str(bad), "--format", "json", "-o", str(out)])
+        assert r.exit_code == 3 and r.stderr.strip() == f"error: {bad}: {words}", (r.exit_code, r.stderr)
+        assert not out.exists() or not any(out.iterdir())  # nothing written

@@ -390,7 +390,7 @@ def controller_tables(art: Artifact) -> ControllerTables:
     names = {k: list(art.attrs[k]) for k in LABELS if k in art.attrs}
     from .timing import timing_tables
 
-    timing = timing_tables(art, N, n, m, p)
+    timing = timing_tables(art)
     if timing and "hold/L" in art:
         raise ArtifactError(art.path, "a hold law with a computation delay or the current estimator: the hold "
                                       "law is the predictor without delay")

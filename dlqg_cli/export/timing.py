@@ -14,7 +14,6 @@ import numpy as np
 from .. import __version__
 from ..artifacts import Artifact
 from ..checks import frozen
-from ..errors import ArtifactError
 
 if TYPE_CHECKING:
     from .tables import ControllerTables
@@ -22,24 +21,15 @@ if TYPE_CHECKING:
 __all__ = ["timing_tables", "timed_readme"]
 
 
-def timing_tables(art: Artifact, N: int, n: int, m: int, p: int) -> dict:
-    """The timed law's tables of a delayed or current-estimator design (empty for the paper's predictor)."""
-    if "estimator" not in art.attrs:
-        return {}
-    estimator, delay = str(art.attrs["estimator"]), float(art.attrs.get("delay", 0.0))
-    if estimator not in ("predictor", "current"):
-        raise ArtifactError(art.path, f"attribute 'estimator' is {estimator!r}, expected 'predictor' or 'current'")
-    need = {"Lu": (N, m, m), "Gamma1": (N, n, m), "Gamma2": (N, n, m)} | ({"K": (N, n, p)} if estimator == "current"
-                                                                          else {})
-    out: dict = {"estimator": estimator, "delay": delay}
-    for k, shape in need.items():
-        if k not in art:
-            raise ArtifactError(art.path, f"a {estimator} design with delay {delay:g} s needs dataset {k!r}")
-        a = np.asarray(art[k], dtype=float)
-        if a.shape != shape or not np.all(np.isfinite(a)):
-            raise ArtifactError(art.path, f"{k} has shape {a.shape}, expected {shape} with finite entries")
-        out[k] = frozen(a)
-    return out
+def timing_tables(art: Artifact) -> dict:
+    """The timed law's tables of a delayed or current-estimator design (empty for the paper's predictor).
+
+    The fields are :func:`~dlqg_cli.stages.design.timing_fields`; their shapes and finiteness are
+    the design schema's, checked when the artifact was read.
+    """
+    from ..stages.design import TIMING, timing_fields
+
+    return {k: frozen(np.asarray(v, dtype=float)) if k in TIMING else v for k, v in timing_fields(art).items()}
 
 
 def timed_readme(tables: ControllerTables, layout: str) -> str:

@@ -14,7 +14,8 @@ if TYPE_CHECKING:
     from ..config import Config
     from ..simulate import Compensator
 
-__all__ = ["Design", "DATASETS", "COMPENSATOR", "design", "structure_analysis", "analysis_group"]
+__all__ = ["Design", "DATASETS", "COMPENSATOR", "TIMING", "timing_fields", "design", "structure_analysis",
+           "analysis_group"]
 
 _SQ = ("N", "n", "n")
 
@@ -25,9 +26,16 @@ COMPENSATOR = {"t_samples": "t_samples", "u_nominal": "u_nominal", "x_nominal": 
                "y_nominal": "y_nominal", "Phi": "Phi", "Gamma": "Gamma", "C": "C", "L": "L", "H": "H",
                "dxhat0": "dxhat0"}
 
-#: The :class:`~dlqg_cli.simulate.Compensator` fields of a delayed or current-estimator design
-#: (attributes ``estimator`` and ``delay``), beside :data:`COMPENSATOR`: dataset -> field.
-TIMING = {"Lu": "Lu", "Gamma1": "Gamma1", "Gamma2": "Gamma2", "K": "K"}
+#: The timed law of a delayed or current-estimator design (attributes ``estimator`` and ``delay``,
+#: docs/mathematics.md 5.8), beside :data:`COMPENSATOR`: the held input's gain
+#: du_k = -L_k dxhat - Lu_k du_{k-1}, the two parts of Gamma = Gamma1 + Gamma2, the current
+#: estimator's filter gain K (its only). Each is the field of its name of the
+#: :class:`~dlqg_cli.simulate.Compensator` simulate runs and of the tables export writes
+#: (:func:`timing_fields`).
+TIMING: dict[str, Data] = {
+    "Lu": Data(("N", "m", "m"), optional=True), "Gamma1": Data(("N", "n", "m"), optional=True),
+    "Gamma2": Data(("N", "n", "m"), optional=True), "K": Data(("N", "n", "p"), optional=True),
+}
 
 #: What the expected-cost moment propagation needs beside the gains: the interval integrals.
 INTEGRALS = ("Phi", "Gamma", "Qk", "Mk", "Rk", "Wk", "Vk")
@@ -55,10 +63,7 @@ DATASETS: dict[str, Data] = {
     "dx_second_moment_predicted": Data(("N+1", "n", "n"),
                                        description="predicted second moment of the deviation at the samples"),
     "Lambda": Data(("N", "m", "m"), optional=True),
-    # a computation delay or the current estimator (docs/mathematics.md 5.8): the held input's gain
-    # du_k = -L_k dxhat - Lu_k du_{k-1}, the two parts of Gamma = Gamma1 + Gamma2, the filter gain
-    "Lu": Data(("N", "m", "m"), optional=True), "Gamma1": Data(("N", "n", "m"), optional=True),
-    "Gamma2": Data(("N", "n", "m"), optional=True), "K": Data(("N", "n", "p"), optional=True),
+    **TIMING,
     "P_filtered": Data(("N", "n", "n"), optional=True),
     # the interval's cost form in (dx_k, du_k-1, du_k), the Riccati solution and true cost-to-go of (dx_k, du_k-1)
     "Omega": Data(("N", "w", "w"), optional=True), "S_aug": Data(("N+1", "a", "a"), optional=True),
@@ -79,6 +84,34 @@ HOLD_SHAPES = {"x_eq": ("n",), "u_eq": ("m",), "y_eq": ("p",), "Phi": ("n", "n")
 #: their dimensions (the discrete method's own weights, the hold law's ``hold/`` group).
 OTHER_SHAPES = {"Qd": ("N", "n", "n"), "Md": ("N", "n", "m"), "Rd": ("N", "m", "m"),
                 **{f"hold/{k}": v for k, v in HOLD_SHAPES.items()}}
+
+
+def timing_fields(design: Any) -> dict[str, Any]:
+    """The timed law's compensator fields of a design (its artifact or its result): ``estimator``,
+    ``delay`` and the :data:`TIMING` arrays the law needs; empty for the predictor at zero delay.
+
+    Raises
+    ------
+    ArtifactError
+        An estimator other than ``predictor`` or ``current``, or a dataset the law needs is missing.
+    """
+    from ..errors import ArtifactError
+    from ..methods import ESTIMATORS
+
+    if "estimator" not in design.attrs:
+        return {}
+    where = design.label if isinstance(design, StageResult) else design.path
+    estimator, delay = str(design.attrs["estimator"]), float(design.attrs.get("delay", 0.0))
+    if estimator not in ESTIMATORS:
+        raise ArtifactError(where, f"attribute 'estimator' is {estimator!r}, expected 'predictor' or 'current'")
+    out: dict[str, Any] = {"estimator": estimator, "delay": delay}
+    for k in TIMING:
+        if k == "K" and estimator != "current":
+            continue
+        if k not in design:
+            raise ArtifactError(where, f"a {estimator} design with delay {delay:g} s needs dataset {k!r}")
+        out[k] = design[k]
+    return out
 
 
 class Design(StageResult):
@@ -108,12 +141,8 @@ class Design(StageResult):
                            **self.timing())
 
     def timing(self) -> dict[str, Any]:
-        """The compensator's timing fields (``estimator``, ``delay``, ``Lu``, ``Gamma1``, ``Gamma2``,
-        ``K``) of a delayed or current-estimator design; empty for the predictor at zero delay."""
-        if "estimator" not in self.attrs:
-            return {}
-        out = {"estimator": str(self.attrs["estimator"]), "delay": float(self.attrs["delay"])}
-        return out | {field: self[k] for k, field in TIMING.items() if k in self}
+        """The compensator's timing fields of a delayed or current-estimator design (:func:`timing_fields`)."""
+        return timing_fields(self)
 
     def hold_law(self) -> Any:
         """The stationary law after t_f (:class:`~dlqg_cli.hold.HoldDesign`), or None without ``design.hold``."""
