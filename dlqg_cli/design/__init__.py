@@ -61,7 +61,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ..errors import NumericalError
 from ..methods import METHODS
-from .baselines import discrete_weights, emulated_gains
+from .baselines import discrete_weights, emulated_gains, emulated_stride
 from .common import DOUBLING_FACTOR, MAX_COND, PSD_RTOL, _check_psd, _readonly, _square
 from .cost import cost_to_go, expected_cost_moments, expected_cost_optimal
 from .integrals import interval_integrals, time_invariant_intervals
@@ -106,9 +106,6 @@ __all__ = [
 
 Method = Literal["digital", "discrete", "emulated"]
 Estimator = Literal["predictor", "current"]
-
-#: Magnus steps per interval the emulated Riccati aims at on a fine Jacobian grid.
-_EMULATED_STEPS = 10
 
 # --------------------------------------------------------------------------- 5.6 all together
 def design(
@@ -214,17 +211,14 @@ def design(
                 return digital_regulator(ii.Phi, ii.Gamma, Qd, Md, Rd, F0)
             except NumericalError as exc:
                 raise NumericalError(f"discrete design: {exc}") from exc
-        q = grid_step * emulated_stride
+        q = grid_step * stride
         g = slice(None, None, q)
         L, K = emulated_gains(t, np.asarray(t_grid)[:, g], np.asarray(A)[:, g], np.asarray(B)[:, g], Q0, R0, F0,
                               int(substeps) // q)
         return L, K, None
 
-    # The Magnus exponentials of the emulated Riccati are far more accurate per step than RK4
-    # (1e-9 at 10 steps on the paper's case): a grid finer than 10 steps per interval is
-    # thinned for them to about 10 (the sequential backward pass costs per step).
     s_ = int(substeps)
-    emulated_stride = s_ // _EMULATED_STEPS if s_ >= 2 * _EMULATED_STEPS and s_ % (s_ // _EMULATED_STEPS) == 0 else 1
+    stride = emulated_stride(s_)  # the emulated Riccati on a thinned grid
     Qd, Md, Rd = discrete_weights(t, Q0, R0) if method == "discrete" else (None, None, None)
     L, S, Lam = gains(ii)
     _check_psd(f"{method} design", "S_k", S, backward=True)
@@ -237,7 +231,7 @@ def design(
     if method == "digital":
         closed = expected_cost_optimal(S, L, Lam, P, ii.Wk, ii.Vk, Sigma0, mu0)
     X = S if method == "digital" else cost_to_go(ii, L, F0)
-    unc = _uncertainty(ii, method, gains, L, H, mom.cost, C, Theta, Sigma0, mu0, F0, s_ // emulated_stride)
+    unc = _uncertainty(ii, method, gains, L, H, mom.cost, C, Theta, Sigma0, mu0, F0, s_ // stride)
     weights = None
     if method == "discrete":
         weights = (Qd, Md, Rd)

@@ -119,6 +119,22 @@ def _backward_transitions(Ham: NDArray, T: NDArray, s: int, ti: NDArray) -> list
     return steps
 
 
+#: Magnus steps per interval the emulated Riccati aims at on a fine Jacobian grid.
+EMULATED_STEPS = 10
+
+
+def emulated_stride(substeps: int) -> int:
+    """Every how many points of the Jacobian grid the emulated Riccati steps (``grid_step``).
+
+    The Magnus exponentials of the emulated Riccati are far more accurate per step than RK4
+    (1e-9 at 10 steps on the paper's case): a grid of ``substeps`` finer than twice
+    :data:`EMULATED_STEPS` per interval is thinned to about that many steps, where the stride
+    divides ``substeps`` (the sequential backward pass costs per step); else every point.
+    """
+    s = int(substeps)
+    return s // EMULATED_STEPS if s >= 2 * EMULATED_STEPS and s % (s // EMULATED_STEPS) == 0 else 1
+
+
 @_quiet
 def emulated_gains(
     t_samples: ArrayLike,

@@ -638,9 +638,6 @@ def expected_cost_timing_closed(
 
 
 # --------------------------------------------------------------------------- the design
-#: Magnus steps per interval the emulated Riccati aims at on a fine Jacobian grid.
-_EMULATED_STEPS = 10
-
 
 def timing_design(
     t_samples: ArrayLike,
@@ -667,7 +664,7 @@ def timing_design(
     ``t_grid``, ``A``, ``B`` (and a time-varying ``Xi``) as for :func:`timing_integrals`.
     """
     from ..methods import METHODS
-    from .baselines import emulated_gains
+    from .baselines import emulated_gains, emulated_stride
     from .predictor import one_step_predictor
     from .results import Design
 
@@ -691,7 +688,7 @@ def timing_design(
     F0 = _square(F0, n, "F0")
     mu0 = np.array(dx0_mean, dtype=float)
     s_ = int(substeps)
-    stride = s_ // _EMULATED_STEPS if s_ >= 2 * _EMULATED_STEPS and s_ % (s_ // _EMULATED_STEPS) == 0 else 1
+    stride = emulated_stride(s_)  # the emulated Riccati on a thinned grid
     wd = discrete_timing_weights(t, Q0, R0, m) if method == "discrete" else None
 
     def gains(ti: TimingIntegrals, grid_step: int = 1):
