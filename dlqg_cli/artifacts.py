@@ -472,23 +472,12 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     write is a :class:`ConfigError` naming ``path`` (a bad ``-o``).
     Temporaries of ``path`` left by writers that no longer run are removed.
     """
-    check_output(path)
+    check_output(path)  # before Path(): "dir/" keeps the slash that says a directory
     path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        remove_stale_temporaries(path)
-        tmp, fd = _create_temporary(path)
-    except OSError as exc:
-        raise ConfigError(f"cannot write here: {exc.strerror or exc}", source=str(path)) from None
-    os.close(fd)
+    tmp = _temporary_for(path)
     try:
         yield tmp
-        # the data must be on disk before the name is, or a crash can leave an empty file
-        fd = os.open(tmp, os.O_RDWR)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        _fsync_file(tmp)  # the data must be on disk before the name is, or a crash can leave an empty file
         with committing(path):  # not after a Ctrl-C, even one the code it landed in swallowed
             os.replace(tmp, path)
         _fsync_directory(path.parent)
@@ -519,25 +508,14 @@ def atomic_paths(paths: Sequence[str | Path], *, final: bool = False) -> Iterato
     try:
         for path in paths:
             check_output(path)
-            try:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                remove_stale_temporaries(path)
-                tmp, fd = _create_temporary(path)
-            except OSError as exc:
-                raise ConfigError(f"cannot write here: {exc.strerror or exc}", source=str(path)) from None
-            os.close(fd)
-            tmps.append(tmp)
+            tmps.append(_temporary_for(path))
         shown = paths[0]
         try:
             yield list(tmps)
             for path, tmp in zip(paths, tmps):
                 shown = path
                 if tmp.exists():
-                    fd = os.open(tmp, os.O_RDWR)
-                    try:
-                        os.fsync(fd)
-                    finally:
-                        os.close(fd)
+                    _fsync_file(tmp)
             with committing(*paths, final=final):
                 for path, tmp in zip(paths, tmps):
                     if tmp.exists():
@@ -552,6 +530,27 @@ def atomic_paths(paths: Sequence[str | Path], *, final: bool = False) -> Iterato
         for tmp in tmps:
             tmp.unlink(missing_ok=True)
         forget(*tmps)  # written into by atomic_path (a figure), but only the targets are outputs
+
+
+def _temporary_for(path: Path) -> Path:
+    """A new temporary beside ``path`` (closed), its directory made and the stale temporaries of
+    ``path`` removed; failing is a :class:`ConfigError` naming ``path``."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(path)
+        tmp, fd = _create_temporary(path)
+    except OSError as exc:
+        raise ConfigError(f"cannot write here: {exc.strerror or exc}", source=str(path)) from None
+    os.close(fd)
+    return tmp
+
+
+def _fsync_file(path: Path) -> None:
+    fd = os.open(path, os.O_RDWR)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def _write_failure(exc: OSError) -> str:
