@@ -13,11 +13,18 @@ returned) or it stalls above it (none exists: no input can cancel the part of
 ``f(x, .)`` outside the range of ``df/du``, e.g. a non-zero velocity); the
 latter raises :class:`~dlqg_cli.errors.NumericalError` naming the config key
 the state came from and the state components that cannot be held.
+
+:func:`rest_nominal` is the nominal of ``objective = "hold"``: that input held
+over ``segments`` samples, the state ``x_initial`` at every integration node
+(exactly constant, so the design finds every interval time-invariant and
+computes its integrals exactly, however long the horizon). No nonlinear program.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -25,7 +32,10 @@ from numpy.typing import ArrayLike, NDArray
 from .errors import NumericalError
 from .models import Model
 
-__all__ = ["Equilibrium", "equilibrium_input"]
+if TYPE_CHECKING:
+    from .optimize import OptimizeResult
+
+__all__ = ["Equilibrium", "equilibrium_input", "rest_nominal"]
 
 _EPS = float(np.finfo(float).eps)
 
@@ -142,3 +152,49 @@ def equilibrium_input(
     u.setflags(write=False)
     x.setflags(write=False)
     return Equilibrium(x=x, u=u, residual=res, scale=scale, iterations=it)
+
+
+def rest_nominal(model: Model, x_initial: ArrayLike, segments: int, sample_time: float, substeps: int, *,
+                 u_max: ArrayLike | None = None, initial_time: float = 0.0,
+                 section: str = "trajectory") -> "OptimizeResult":
+    """The equilibrium at ``x_initial`` held over ``segments`` intervals of ``sample_time``.
+
+    ``x_nodes`` (``segments * substeps + 1`` nodes) all equal ``x_initial``; the
+    equilibrium is solved at ``initial_time``. Returns an
+    :class:`~dlqg_cli.optimize.OptimizeResult`, ``converged`` true, ``objective`` 0,
+    ``iterations`` the Newton steps. Raises :class:`~dlqg_cli.errors.NumericalError`
+    when no input holds ``x_initial`` (``<section>.x_initial``), the holding input
+    exceeds ``u_max`` (``<section>.u_max``), or a time-varying model does not stay
+    at rest under it during the horizon.
+    """
+    from .integrate import node_times
+    from .optimize.problem import OptimizeResult
+
+    start = time.perf_counter()
+    N, s, T = int(segments), int(substeps), float(sample_time)
+    eq = equilibrium_input(model, x_initial, initial_time, key=f"{section}.x_initial")
+    if u_max is not None:
+        over = np.abs(eq.u) > np.asarray(u_max, dtype=float)
+        if np.any(over):
+            i = int(np.argmax(over))
+            raise NumericalError(
+                f"{section}.u_max: holding x_initial needs {model.input_names[i]} = {eq.u[i]:.6g}, beyond its "
+                f"bound {float(np.asarray(u_max)[i]):.6g}")
+    t = initial_time + T * np.arange(N + 1)
+    t[-1] = initial_time + N * T
+    # a time-varying model must be at rest at every sample under the same input
+    drift = np.abs(np.asarray(model.f(np.broadcast_to(eq.x, (N + 1, model.n)), np.broadcast_to(eq.u, (N + 1, model.m)),
+                                      t), dtype=float)).max()
+    if not drift <= 1e-10 * eq.scale:
+        raise NumericalError(f"{section}.x_initial: the model does not stay at rest there under the holding input "
+                             f"(|dx/dt| reaches {drift:.3g} during the horizon: a time-varying equilibrium)")
+    u = np.broadcast_to(eq.u, (N, model.m)).copy()
+    x_nodes = np.broadcast_to(eq.x, (N * s + 1, model.n)).copy()
+    return OptimizeResult(
+        t_samples=t, u=u, t_nodes=node_times(t, s), x_nodes=x_nodes, objective=0.0, final_time=N * T,
+        sample_time=T, segments=N, converged=True, iterations=eq.iterations, max_terminal_error=0.0,
+        solve_seconds=time.perf_counter() - start, starts=[],
+        message=f"held at rest: equilibrium input by least-squares Newton, residual {eq.residual:.1e}",
+        substeps=s, energy=float(np.sum(u**2) * T), bound_fraction=0.0 if u_max is None else float(
+            np.mean(np.any(np.abs(u) >= np.asarray(u_max) * (1 - 1e-6), axis=1))),
+        info={"equilibrium_residual": eq.residual})

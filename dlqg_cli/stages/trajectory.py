@@ -97,10 +97,10 @@ def optimize(cfg: "Config", *, progress: Callable[..., None] | None = None, coar
                                    traj_cfg.x_min is not None or traj_cfg.x_max is not None), cfg.budget)
     model = cfg.design_model()
     if traj_cfg.objective == "hold":
-        from ..optimize.hold import hold
+        from ..equilibrium import rest_nominal
 
-        res = hold(model, traj_cfg.x_initial, traj_cfg.segments, traj_cfg.sample_time, traj_cfg.substeps,
-                   u_max=traj_cfg.u_max)
+        res = rest_nominal(model, traj_cfg.x_initial, traj_cfg.segments, traj_cfg.sample_time, traj_cfg.substeps,
+                           u_max=traj_cfg.u_max)
     else:
         from ..optimize import optimize as solve
 
