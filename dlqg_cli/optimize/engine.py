@@ -1,6 +1,5 @@
-"""The discrete RK4 map, batched over problems, with exact derivatives.
+"""The discrete RK4 map, batched over problems, with its exact derivatives.
 
-The exact derivatives of the map are :class:`~dlqg_cli.optimize.derivatives._RK4Derivatives`.
 A model with compiled kernels (the built-in ones,
 :func:`~dlqg_cli.models.compiled.kernels_of`) is integrated by one compiled
 loop (:func:`~dlqg_cli.optimize.rk4map.rk4_map`, also with the quadratic
@@ -9,6 +8,12 @@ numpy RK4 of :mod:`dlqg_cli.integrate`, step by step, vectorised over the
 members of a batch. Either way the states are the sequential RK4 map itself
 (no iteration, no tolerance). Aperiodic instants: ``weights`` (interval k's
 RK4 steps are w_k h long, in both paths and in the derivatives w.r.t. h).
+
+The Jacobians of one RK4 step with respect to its start state, its held
+input and its step length ``h`` are assembled from ``model.dfdx`` and
+``model.dfdu`` at the four stage points (forward differentiation of the
+discrete scheme itself, not of the ODE), so the gradients are those of the
+computed map to round-off. ``t_f`` enters only through ``h = t_f / (N s)``.
 
 Layout: B members (problems evaluated together), N intervals, s substeps,
 L = N s RK4 steps, W = N m + 1 parameters w = (U.ravel(), h). Node arrays
@@ -24,10 +29,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..integrate import rk4_stages
-from .derivatives import _RK4Derivatives
-from .trajectory import _Eval, _Request
+from .trajectory import _Eval, _Request, _mv
 
 _NO_WEIGHTS = np.zeros(0)  # the compiled map's "equidistant steps"
+_STAGE_C = (0.0, 0.5, 0.5, 1.0)  # stage time offsets in units of h
 
 
 def _probe_time_invariance(model: Any) -> bool:
@@ -70,7 +75,7 @@ def _compiled_kernels(model: Any):
     return kernels_of(plant)
 
 
-class _Engine(_RK4Derivatives):
+class _Engine:
     """Evaluates the RK4 map for many (U, h) at once.
 
     Parameters
@@ -112,11 +117,13 @@ class _Engine(_RK4Derivatives):
         wl = np.repeat(np.asarray(w, dtype=float), self.s)
         return wl, np.concatenate([[0.0], np.cumsum(wl)[:-1]])
 
-    def _step_time(self, h: float, l: int, wc: tuple[NDArray, NDArray] | None = None) -> float:
+    def _step_times(self, h: float, L: int, wc: tuple[NDArray, NDArray] | None) -> list[float]:
+        """Start times of the L steps of one member (step length h): ``t0 + (l // s) s h + (l % s) h``
+        (IEEE arithmetic: the compiled loop's, bit for bit), or ``t0 + C_l h`` with weights."""
         if wc is not None:
-            return self.t0 + wc[1][l] * h
-        k, j = divmod(l, self.s)
-        return self.t0 + k * (self.s * h) + j * h
+            return (self.t0 + wc[1] * h).tolist()
+        l = np.arange(L)
+        return (self.t0 + (l // self.s) * (self.s * h) + (l % self.s) * h).tolist()
 
     def states(self, U: NDArray, h: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         """Nodes (B,L+1,n), stage points and slopes (4,B,L,n) of a batch (U (B,N,m), h (B,))."""
@@ -135,37 +142,152 @@ class _Engine(_RK4Derivatives):
                           *self._cost, Y, st, ks)
             return Y, st, ks
         f = self.model.f
-        Y[:, 0] = self.x0
-        wl = np.ones(L) if wc is None else wc[0]  # h * 1.0 is h: the equidistant map bit for bit
-        if self.time_invariant and B == 1:
-            # unbatched arrays: a model call on shape (n,) is cheaper than on (1, n)
-            hh, x, t = float(h[0]), Y[0, 0], self.t0
+        wl = (np.ones(L) if wc is None else wc[0]).tolist()  # h * 1.0 is h: the equidistant map bit for bit
+        # a time-invariant model steps the whole batch at once (one member unbatched: a model call on
+        # shape (n,) is cheaper than on (1, n)); a time-varying one each member at its own times
+        batched = self.time_invariant and B > 1
+        for b in [slice(None)] if batched else range(B):
+            hb = h[:, None] if batched else float(h[b])
+            times = [self.t0] * L if self.time_invariant else self._step_times(hb, L, wc)
+            Y[b, 0] = self.x0
+            x = Y[b, 0]
+            xs, points, slopes = [], [], []
             for l in range(L):
-                x, points, slopes = rk4_stages(f, x, Us[0, l], hh * wl[l], t, t, t)
-                st[:, 0, l], ks[:, 0, l] = points, slopes
-                Y[0, l + 1] = x
-            return Y, st, ks
+                hl, t = hb * wl[l], times[l]
+                ts = (t, t, t) if self.time_invariant else (t, t + 0.5 * hl, t + hl)
+                x, p, k = rk4_stages(f, x, Us[b, l], hl, *ts)
+                xs.append(x)
+                points.append(p)
+                slopes.append(k)
+            # stored once per member, not per step: (L, [B,] n) -> ([B,] L, n), (L, 4, [B,] n) -> (4, [B,] L, n)
+            Y[b, 1:] = np.moveaxis(np.array(xs), 0, -2)
+            st[:, b] = np.moveaxis(np.array(points), 0, -2)
+            ks[:, b] = np.moveaxis(np.array(slopes), 0, -2)
+        return Y, st, ks
+
+
+    def _stage_jacobians(self, st: NDArray, Us: NDArray, h: NDArray, want_u: bool):
+        """dfdx (4,B,L,n,n), dfdu (4,B,L,n,m) at the stage points, and for a
+        time-varying model df/dt (4,B,L,n) by central differences."""
+        model = self.model
+        Ub = np.broadcast_to(Us, st.shape[:-1] + (self.m,))
         if self.time_invariant:
-            hb = h[:, None]
-            x = Y[:, 0]
-            t = self.t0
-            for l in range(L):
-                x, points, slopes = rk4_stages(f, x, Us[:, l], hb * wl[l], t, t, t)
-                for i in range(4):
-                    st[i, :, l], ks[i, :, l] = points[i], slopes[i]
-                Y[:, l + 1] = x
-            return Y, st, ks
+            J = np.asarray(model.dfdx(st, Ub, self.t0))
+            Ju = np.asarray(model.dfdu(st, Ub, self.t0)) if want_u else None
+            return J, Ju, None
+        _, B, L, n = st.shape
+        wc = self.step_weights(L)
+        J = np.empty(st.shape + (n,))
+        Ju = np.empty(st.shape + (self.m,)) if want_u else None
+        ft = np.empty(st.shape) if want_u else None
         for b in range(B):
             hh = float(h[b])
-            x = Y[b, 0]
-            for l in range(L):
-                t = self._step_time(hh, l, wc)
-                hl = hh if wc is None else hh * wl[l]
-                x, points, slopes = rk4_stages(f, x, Us[b, l], hl, t, t + 0.5 * hl, t + hl)
-                st[:, b, l] = points
-                ks[:, b, l] = slopes
-                Y[b, l + 1] = x
-        return Y, st, ks
+            for l, t in enumerate(self._step_times(hh, L, wc)):
+                hl = hh if wc is None else hh * wc[0][l]
+                u = Us[b, l]
+                for i, c in enumerate(_STAGE_C):
+                    ti = t + c * hl
+                    x = st[i, b, l]
+                    J[i, b, l] = model.dfdx(x, u, ti)
+                    if want_u:
+                        Ju[i, b, l] = model.dfdu(x, u, ti)
+                        dt = 1e-6 * max(1.0, abs(ti))
+                        ft[i, b, l] = (np.asarray(model.f(x, u, ti + dt))
+                                       - np.asarray(model.f(x, u, ti - dt))) / (2.0 * dt)
+        return J, Ju, ft
+
+    def _step_maps(self, st, ks, Us, h, want_u: bool):
+        """Jacobians of every RK4 step: A (B,L,n,n) [, Bu (B,L,n,m), c (B,L,n) = d/dh]."""
+        J, Ju, ft = self._stage_jacobians(st, Us, h, want_u)
+        # step l is w_l h long from t0 + C_l h (d/dh through both); w = 1 (h * 1.0 is h): bit for bit
+        w, C = self.step_weights(st.shape[2]) or (np.ones(st.shape[2]), np.arange(st.shape[2], dtype=float))
+        h3 = h[:, None, None, None] * w[None, :, None, None]
+        J1, J2, J3, J4 = J[0], J[1], J[2], J[3]
+        K2 = J2 + (0.5 * h3) * (J2 @ J1)
+        K3 = J3 + (0.5 * h3) * (J3 @ K2)
+        K4 = J4 + h3 * (J4 @ K3)
+        A = (h3 / 6.0) * (J1 + 2.0 * (K2 + K3) + K4)
+        A += np.eye(self.n)
+        if not want_u:
+            return A, None, None
+        B1, B2, B3, B4 = Ju[0], Ju[1], Ju[2], Ju[3]
+        L2 = B2 + (0.5 * h3) * (J2 @ B1)
+        L3 = B3 + (0.5 * h3) * (J3 @ L2)
+        L4 = B4 + h3 * (J4 @ L3)
+        Bu = (h3 / 6.0) * (B1 + 2.0 * (L2 + L3) + L4)
+        # d(step)/dh: stage i is f(y + c_i h k_{i-1}) (at time t0 + (l + c_i) h)
+        w2 = w[None, :, None]
+        h2 = h[:, None, None] * w2
+        k1, k2, k3, k4 = w2 * ks[0], w2 * ks[1], w2 * ks[2], w2 * ks[3]  # dH/dh = w: the slopes' share scales
+        if ft is None:
+            d2 = _mv(J2, 0.5 * k1)
+            d3 = _mv(J3, 0.5 * k2 + (0.5 * h2) * d2)
+            d4 = _mv(J4, k3 + h2 * d3)
+            dsum = 2.0 * (d2 + d3) + d4
+        else:
+            g = [ft[i] * (C + c * w)[None, :, None] for i, c in enumerate(_STAGE_C)]  # at t0 + (C_l + c_i w_l) h
+            d1 = g[0]
+            d2 = _mv(J2, 0.5 * k1 + (0.5 * h2) * d1) + g[1]
+            d3 = _mv(J3, 0.5 * k2 + (0.5 * h2) * d2) + g[2]
+            d4 = _mv(J4, k3 + h2 * d3) + g[3]
+            dsum = d1 + 2.0 * (d2 + d3) + d4
+        c = (k1 + 2.0 * (k2 + k3) + k4) / 6.0 + (h2 / 6.0) * dsum
+        return A, Bu, c
+
+    def sensitivities(self, st, ks, U, h, nodes: bool):
+        """Sensitivities to w = (U.ravel(), h) for a batch.
+
+        Returns S_end (B,n,W) of the final state and, if ``nodes``,
+        S_nodes (B,L+1,n,W) (else None).
+
+        Without ``nodes`` only the final state's sensitivities are formed, by
+        one backward (adjoint) sweep through the interval maps: O(N n^2 m)
+        time and O(N n m) memory, where the sensitivities of every sampling
+        instant (needed for state bounds at every node) are O(N^2 n m) of
+        both (256 MB per evaluation for the robot at N = 2000)."""
+        B, N, m = U.shape
+        n, s = self.n, self.s
+        Us = np.repeat(U, s, axis=1)
+        A, Bu, c = self._step_maps(st, ks, Us, h, want_u=True)
+        A = A.reshape(B, N, s, n, n)
+        Bu = Bu.reshape(B, N, s, n, m)
+        c = c.reshape(B, N, s, n)
+        PA = np.empty_like(A)
+        PB = np.empty_like(Bu)
+        Pc = np.empty_like(c)
+        PA[:, :, 0], PB[:, :, 0], Pc[:, :, 0] = A[:, :, 0], Bu[:, :, 0], c[:, :, 0]
+        for j in range(1, s):
+            Aj = A[:, :, j]
+            PA[:, :, j] = Aj @ PA[:, :, j - 1]
+            PB[:, :, j] = Aj @ PB[:, :, j - 1] + Bu[:, :, j]
+            Pc[:, :, j] = _mv(Aj, Pc[:, :, j - 1]) + c[:, :, j]
+        Ak, Bk, ck = PA[:, :, -1], PB[:, :, -1], Pc[:, :, -1]
+        W = N * m + 1
+        self.stats["jacobians"] += B
+        if not nodes:
+            # Phi_k = d x_N / d x_{k+1}: x_N depends on u_k through Phi_k B_k, on h through sum Phi_k c_k
+            S_end = np.empty((B, n, W))
+            Phi = np.broadcast_to(np.eye(n), (B, n, n)).copy()
+            dh = np.zeros((B, n))
+            for k in range(N - 1, -1, -1):
+                S_end[:, :, k * m:(k + 1) * m] = Phi @ Bk[:, k]
+                dh += _mv(Phi, ck[:, k])
+                Phi = Phi @ Ak[:, k]
+            S_end[:, :, -1] = dh
+            return S_end, None
+        S = np.zeros((B, N + 1, n, W))
+        for k in range(N):
+            cols = k * m
+            if cols:
+                S[:, k + 1, :, :cols] = Ak[:, k] @ S[:, k, :, :cols]
+            S[:, k + 1, :, cols : cols + m] = Bk[:, k]
+            S[:, k + 1, :, -1] = _mv(Ak[:, k], S[:, k, :, -1]) + ck[:, k]
+        inner = PA @ S[:, :N, None]  # (B,N,s,n,W)
+        for k in range(N):
+            inner[:, k, :, :, k * m : (k + 1) * m] += PB[:, k]
+        inner[..., -1] += Pc
+        S_nodes = np.concatenate([S[:, :1], inner.reshape(B, N * s, n, W)], axis=1)
+        return S[:, -1], S_nodes
 
     def evaluate(self, requests: Sequence[_Request]) -> list[_Eval]:
         """Evaluate requests (any mix of N), batching the members of equal N."""
