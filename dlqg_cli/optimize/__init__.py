@@ -73,9 +73,9 @@ convergence is *returned* with ``converged=False`` and an explanatory
 ``message``: the CLI must refuse to write it as a converged artifact.
 """
 
-from .coarse import CoarseSolution, coarse_time_optimal
 from .driver import optimize
 from .problem import OptimizeProblem, OptimizeResult, StartRecord
+from .sample_time import CoarseSolution, coarse_time_optimal
 
 __all__ = [
     "OptimizeProblem",

@@ -24,7 +24,7 @@ __all__ = ["SweepSpec", "MethodResult", "PointDesigns", "design_point", "simulat
            "block_ranges", "point_config",
            "coarse_group", "coarse_solution"]
 
-#: The trajectory keys the optimiser's coarse solve does not read (dlqg_cli.optimize.coarse).
+#: The trajectory keys the optimiser's coarse solve does not read (dlqg_cli.optimize.sample_time).
 _T_KEYS = ("sample_time", "segments", "max_segments")
 
 
