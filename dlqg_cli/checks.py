@@ -1,5 +1,8 @@
 """Validators shared by the config loader and the stages.
 
+The rules of the ``[trajectory]`` keys (``check_*`` at the end) are the config's and
+:meth:`~dlqg_cli.optimize.OptimizeProblem.validate`'s: one implementation, one message.
+
 Each returns the checked value as a numpy array and raises
 :class:`~dlqg_cli.errors.ConfigError` whose message says the key, what was
 expected and what was found.
@@ -10,7 +13,7 @@ from __future__ import annotations
 import difflib
 import math
 import numbers
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,6 +30,10 @@ __all__ = [
     "check_symmetric",
     "check_psd",
     "check_pd",
+    "check_state_bounds",
+    "check_whole_samples",
+    "check_grid",
+    "check_objective_keys",
     "describe",
 ]
 
@@ -206,3 +213,92 @@ def check_pd(M: NDArray, key: str) -> NDArray:
         why = "" if lam <= 0 else f", not above {floor:.3g} (1e-12 times the larger of 1 and the largest)"
         raise ConfigError(f"must be positive definite (smallest eigenvalue {lam:.3g}{why})", key=key)
     return M
+
+
+def _key(section: str, name: str) -> str:
+    """``section.name``, or ``name`` alone without a section."""
+    return f"{section}.{name}" if section else name
+
+
+def check_state_bounds(x_initial: NDArray, x_final: NDArray | None, x_min: NDArray | None,
+                       x_max: NDArray | None, section: str = "trajectory") -> None:
+    """The state bounds: ordered, not NaN, and holding ``x_initial`` and ``x_final`` (``lo == hi`` pins a state)."""
+    n = len(x_initial)
+    lo = np.full(n, -np.inf) if x_min is None else np.asarray(x_min, dtype=float)
+    hi = np.full(n, np.inf) if x_max is None else np.asarray(x_max, dtype=float)
+    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
+        raise ConfigError("state bounds must not be NaN", key=_key(section, "x_min"))
+    if (lo > hi).any():
+        i = int(np.argmax(lo > hi))
+        raise ConfigError(f"entry {i} ({lo[i]}) is above x_max ({hi[i]})", key=_key(section, "x_min"))
+    for name, x, why in (("x_initial", x_initial, ""), ("x_final", x_final, ": the target can never be reached")):
+        out = np.zeros(n, dtype=bool) if x is None else (x < lo) | (x > hi)
+        if out.any():
+            i = int(np.argmax(out))
+            raise ConfigError(f"entry {i} ({x[i]}) violates the state bounds x_min/x_max ([{lo[i]}, {hi[i]}]){why}",
+                              key=_key(section, name))
+
+
+def check_whole_samples(final_time: float, sample_time: float, section: str = "trajectory") -> None:
+    """``final_time`` must be a whole number (at least one) of ``sample_time``."""
+    ratio = final_time / sample_time
+    if not np.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+        raise ConfigError(f"final_time {final_time} is not a whole number of sample times {sample_time} "
+                          f"(ratio {ratio:.6g})", key=_key(section, "sample_time"))
+
+
+def check_grid(grid: NDArray, key: str, fractions: bool) -> None:
+    """Sampling instants from 0, strictly increasing (and, as ``fractions`` of t_f, ending at 1)."""
+    steps = np.diff(grid)
+    if not (steps > 0).all():
+        i = int(np.argmax(~(steps > 0)))
+        raise ConfigError(f"expected strictly increasing instants, entry {i + 1} ({grid[i + 1]!r}) is not above "
+                          f"entry {i} ({grid[i]!r})", key=key)
+    if grid[0] != 0.0:
+        raise ConfigError(f"expected the first instant to be t_0 = 0, got {grid[0]!r}", key=key)
+    if fractions and grid[-1] != 1.0:
+        raise ConfigError(f"expected the last fraction to be 1 (t_f itself), got {grid[-1]!r}", key=key)
+
+
+def check_objective_keys(t: Mapping[str, Any], section: str = "trajectory") -> None:
+    """The rules of the keys that depend on ``t["objective"]`` ('time', 'quadratic' or 'hold'): which
+    it needs and which it must not get, a final time of whole sample times, then the state bounds."""
+
+    def bad(k: str, msg: str) -> ConfigError:
+        return ConfigError(msg, key=_key(section, k))
+
+    objective, weights = t["objective"], ("Qx", "Ru", "Fx", "x_ref", "u_ref")
+    if objective == "hold":
+        for k in ("segments", "sample_time"):
+            if t[k] is None:
+                raise bad(k, "missing (objective = 'hold' holds x_initial over segments samples of sample_time)")
+        for k in ("x_final", "final_time") + weights:
+            if t[k] is not None:
+                raise bad(k, "not used by objective = 'hold' (the nominal is the plant at rest at x_initial)")
+        if t["terminal_constraint"]:
+            raise bad("terminal_constraint", "not used by objective = 'hold'")
+    else:
+        # a quadratic horizon of segments samples of sample_time: t_f = segments * sample_time
+        spans = objective == "quadratic" and t["final_time"] is None and t["segments"] is not None \
+            and t["sample_time"] is not None
+        if objective == "time" and t["x_final"] is None:
+            raise bad("x_final", "missing (required by objective = 'time')")
+        if objective == "quadratic" and t["final_time"] is None and not spans:
+            raise bad("final_time", "missing (required by objective = 'quadratic', unless segments and "
+                                    "sample_time are both given)")
+        if not spans and (t["segments"] is None) == (t["sample_time"] is None):
+            both = " (to give sample_time instead, add --set trajectory.segments=none)" if objective == "time" else ""
+            raise bad("segments", f"objective = {objective!r} needs exactly one of segments or sample_time, "
+                      + (f"both are set{both}" if t["segments"] is not None else "neither is set"))
+        if objective == "time":
+            if t["final_time"] is not None:
+                raise bad("final_time", "not used by objective = 'time' (the final time is optimised)")
+            for k in weights:
+                if t[k] is not None:
+                    raise bad(k, "only used by objective = 'quadratic'")
+        else:
+            if t["terminal_constraint"] and t["x_final"] is None:
+                raise bad("x_final", "missing (required by terminal_constraint = true)")
+            if not spans and t["sample_time"] is not None:
+                check_whole_samples(t["final_time"], t["sample_time"], section)
+    check_state_bounds(t["x_initial"], t["x_final"], t["x_min"], t["x_max"], section)

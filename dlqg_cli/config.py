@@ -34,7 +34,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from .checks import unknown_key, as_float, as_int, as_matrix, as_vector, check_pd, check_psd, describe
+from .checks import (unknown_key, as_float, as_int, as_matrix, as_vector, check_grid, check_objective_keys, check_pd,
+                     check_psd, describe)
 from .errors import ConfigError
 from .methods import DELAYED_FORM, ESTIMATORS, METHODS
 
@@ -536,15 +537,7 @@ def _check_instants(t: dict[str, Any]) -> None:
                           + (f" takes {other})" if t["objective"] != "hold" else " has no grid to change)"),
                           key=dotted)
     grid = t[key]
-    steps = np.diff(grid)
-    if not (steps > 0).all():
-        i = int(np.argmax(~(steps > 0)))
-        raise ConfigError(f"expected strictly increasing instants, entry {i + 1} ({grid[i + 1]!r}) is not above "
-                          f"entry {i} ({grid[i]!r})", key=dotted)
-    if grid[0] != 0.0:
-        raise ConfigError(f"expected the first instant to be t_0 = 0, got {grid[0]!r}", key=dotted)
-    if key == "sample_fractions" and grid[-1] != 1.0:
-        raise ConfigError(f"expected the last fraction to be 1 (t_f itself), got {grid[-1]!r}", key=dotted)
+    check_grid(grid, dotted, fractions=key == "sample_fractions")
     N = grid.size - 1
     if t["segments"] is not None and t["segments"] != N:
         raise ConfigError(f"segments = {t['segments']}, but {key} has {grid.size} instants (N = {N} intervals); "
@@ -562,56 +555,9 @@ def _check_instants(t: dict[str, Any]) -> None:
 
 
 def _check_trajectory(t: dict[str, Any]) -> None:
-    from .optimize.problem import check_state_bounds, check_whole_samples
-
+    # the rules the optimiser's problem states too: one implementation, in checks
     _check_instants(t)
-    if t["objective"] == "time":
-        if t["x_final"] is None:
-            raise ConfigError("missing (required by objective = 'time')", key="trajectory.x_final")
-        if (t["segments"] is None) == (t["sample_time"] is None):
-            raise ConfigError(
-                "objective = 'time' needs exactly one of segments or sample_time, "
-                + ("both are set (to give sample_time instead, add --set trajectory.segments=none)"
-                   if t["segments"] is not None else "neither is set"),
-                key="trajectory.segments",
-            )
-        if t["final_time"] is not None:
-            raise ConfigError("not used by objective = 'time' (the final time is optimised)",
-                              key="trajectory.final_time")
-        for k in ("Qx", "Ru", "Fx", "x_ref", "u_ref"):
-            if t[k] is not None:
-                raise ConfigError("only used by objective = 'quadratic'", key=f"trajectory.{k}")
-    elif t["objective"] == "hold":
-        for k in ("segments", "sample_time"):
-            if t[k] is None:
-                raise ConfigError("missing (objective = 'hold' holds x_initial over segments samples of "
-                                  "sample_time)", key=f"trajectory.{k}")
-        for k in ("x_final", "final_time", "Qx", "Ru", "Fx", "x_ref", "u_ref"):
-            if t[k] is not None:
-                raise ConfigError("not used by objective = 'hold' (the nominal is the plant at rest at x_initial)",
-                                  key=f"trajectory.{k}")
-        if t["terminal_constraint"]:
-            raise ConfigError("not used by objective = 'hold'", key="trajectory.terminal_constraint")
-    elif t["final_time"] is None and t["segments"] is not None and t["sample_time"] is not None:
-        # quadratic over segments samples of sample_time: t_f = segments * sample_time
-        if t["terminal_constraint"] and t["x_final"] is None:
-            raise ConfigError("missing (required by terminal_constraint = true)", key="trajectory.x_final")
-    else:
-        if t["final_time"] is None:
-            raise ConfigError("missing (required by objective = 'quadratic', unless segments and sample_time "
-                              "are both given)", key="trajectory.final_time")
-        if (t["segments"] is None) == (t["sample_time"] is None):
-            raise ConfigError(
-                "objective = 'quadratic' needs exactly one of segments or sample_time, "
-                + ("both are set" if t["segments"] is not None else "neither is set"),
-                key="trajectory.segments",
-            )
-        if t["terminal_constraint"] and t["x_final"] is None:
-            raise ConfigError("missing (required by terminal_constraint = true)", key="trajectory.x_final")
-        if t["sample_time"] is not None:
-            check_whole_samples(t["final_time"], t["sample_time"])
-    # the rules the optimiser's problem states too: one implementation, in optimize.problem
-    check_state_bounds(t["x_initial"], t["x_final"], t["x_min"], t["x_max"])
+    check_objective_keys(t)
 
 
 def _check_timing(d: dict[str, Any], traj: dict[str, Any] | None) -> None:

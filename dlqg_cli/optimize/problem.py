@@ -10,57 +10,15 @@ start of the search, and ``_Candidate`` its working form inside the solvers.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
-from ..checks import check_psd
+from ..checks import _key, check_grid, check_objective_keys, check_psd
 from ..errors import ConfigError
 from ..integrate import DEFAULT_SUBSTEPS
-
-
-def _key(section: str, name: str) -> str:
-    return f"{section}.{name}" if section else name
-
-
-def check_state_bounds(x_initial: NDArray, x_final: NDArray | None, x_min: NDArray | None,
-                       x_max: NDArray | None, section: str = "trajectory") -> None:
-    """The state bounds' rules (the config's and :meth:`OptimizeProblem.validate`'s): ordered,
-    not NaN, and holding ``x_initial`` and ``x_final`` (``lo == hi`` pins a state)."""
-    n = len(x_initial)
-    lo = np.full(n, -np.inf) if x_min is None else np.asarray(x_min, dtype=float)
-    hi = np.full(n, np.inf) if x_max is None else np.asarray(x_max, dtype=float)
-    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
-        raise ConfigError("state bounds must not be NaN", key=_key(section, "x_min"))
-    if (lo > hi).any():
-        i = int(np.argmax(lo > hi))
-        raise ConfigError(f"entry {i} ({lo[i]}) is above x_max ({hi[i]})", key=_key(section, "x_min"))
-    for name, x, why in (("x_initial", x_initial, ""), ("x_final", x_final, ": the target can never be reached")):
-        out = np.zeros(n, dtype=bool) if x is None else (x < lo) | (x > hi)
-        if out.any():
-            i = int(np.argmax(out))
-            raise ConfigError(f"entry {i} ({x[i]}) violates the state bounds x_min/x_max ([{lo[i]}, {hi[i]}]){why}",
-                              key=_key(section, name))
-
-
-def check_whole_samples(final_time: float, sample_time: float, section: str = "trajectory") -> None:
-    """``final_time`` must be a whole number (at least one) of ``sample_time``."""
-    ratio = final_time / sample_time
-    if not np.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
-        raise ConfigError(f"final_time {final_time} is not a whole number of sample times {sample_time} "
-                          f"(ratio {ratio:.6g})", key=_key(section, "sample_time"))
-
-
-def _vec(value: ArrayLike | None, fill: float | None = None, size: int | None = None) -> NDArray | None:
-    if value is None:
-        if fill is None:
-            return None
-        return np.full(size or 0, fill)
-    a = np.array(value, dtype=float)
-    a.setflags(write=False)
-    return a
 
 
 @dataclass(frozen=True, eq=False)
@@ -80,11 +38,9 @@ class OptimizeProblem:
     u_max : ndarray, shape (m,)
         Symmetric input bounds ``|u_i| <= u_max_i``, all ``> 0``; ``inf`` allowed
         for ``"quadratic"``.
-    segments : int, optional
-        Number N of sampling intervals (fixed-N time-optimal, or quadratic).
-    sample_time : float, optional
-        Sample time T (fixed-T time-optimal, or quadratic with ``N = final_time / T``).
-        Exactly one of ``segments`` and ``sample_time`` must be set.
+    segments, sample_time : int, float, optional
+        N intervals or sample time T, exactly one (fixed N or fixed T time-optimal; quadratic with
+        ``N = final_time / T``); a quadratic problem given both has ``final_time = N T``.
     final_time : float, optional
         Duration ``t_f - t_0`` of the quadratic problem (must be None for ``"time"``).
     sample_fractions : ndarray, shape (N+1,), optional
@@ -94,8 +50,7 @@ class OptimizeProblem:
     substeps : int
         RK4 steps per sampling interval.
     x_min, x_max : ndarray, shape (n,), optional
-        State bounds enforced at every integration node; ``-inf``/``inf`` entries
-        (or None) mean unbounded.
+        State bounds at every integration node; ``-inf``/``inf`` entries (or None): unbounded.
     max_segments : int
         Largest N the fixed-T search may use.
     starts : int
@@ -114,12 +69,10 @@ class OptimizeProblem:
     max_iterations : int
         Iteration limit of each solver call.
     Qx, Ru, Fx : ndarray, shapes (n, n), (m, m), (n, n), optional
-        Symmetric positive semidefinite weights of the quadratic cost (default
-        zero, but not all three zero); flat arrays are diagonals. ``Ru`` must be positive definite
-        when some input bound is infinite.
+        Symmetric positive semidefinite weights of the quadratic cost (default zero, not all three);
+        flat arrays are diagonals. ``Ru`` positive definite when some input bound is infinite.
     x_ref, u_ref : ndarray, shapes (n,), (m,), optional
-        References of the quadratic cost (default: ``x_final`` if given, else
-        zero; zero).
+        References of the quadratic cost (default: ``x_final`` if given, else zero; zero).
     terminal_constraint : bool
         Quadratic problem: impose ``x(t_f) = x_final`` exactly.
     """
@@ -150,14 +103,15 @@ class OptimizeProblem:
     terminal_constraint: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("sample_fractions", "x_initial", "x_final", "u_max", "x_min", "x_max", "x_ref", "u_ref"):
-            object.__setattr__(self, name, _vec(getattr(self, name)))
-        for name in ("Qx", "Ru", "Fx"):
-            v = getattr(self, name)
-            if v is not None:
+        if self.objective == "quadratic" and self.final_time is None and self.segments is not None \
+                and self.sample_time is not None:  # segments samples of sample_time: the horizon and N
+            object.__setattr__(self, "final_time", self.segments * self.sample_time)
+            object.__setattr__(self, "sample_time", None)
+        for name in ("sample_fractions", "x_initial", "x_final", "u_max", "x_min", "x_max", "x_ref", "u_ref",
+                     "Qx", "Ru", "Fx"):
+            if (v := getattr(self, name)) is not None:
                 a = np.array(v, dtype=float)
-                if a.ndim == 1:
-                    a = np.diag(a)
+                a = np.diag(a) if name in ("Qx", "Ru", "Fx") and a.ndim == 1 else a
                 a.setflags(write=False)
                 object.__setattr__(self, name, a)
 
@@ -174,96 +128,54 @@ class OptimizeProblem:
         def bad(name: str, msg: str) -> ConfigError:
             return ConfigError(msg, key=_key(section, name))
 
-        def shape(name: str, value: NDArray | None, want: tuple[int, ...]) -> None:
+        def shape(name: str, value: NDArray | None, want: tuple[int, ...], finite: bool = True) -> None:
             if value is not None and value.shape != want:
                 raise bad(name, f"expected shape {want}, got {value.shape}")
-
-        def finite(name: str, value: NDArray | None) -> None:
-            if value is not None and not np.all(np.isfinite(value)):
+            if value is not None and finite and not np.all(np.isfinite(value)):
                 raise bad(name, "must be finite")
 
         if self.objective not in ("time", "quadratic"):
             raise bad("objective", f"must be 'time' or 'quadratic', got {self.objective!r}")
-        if self.x_initial is None:
-            raise bad("x_initial", "is required")
-        shape("x_initial", self.x_initial, (n,))
-        finite("x_initial", self.x_initial)
-        shape("x_final", self.x_final, (n,))
-        finite("x_final", self.x_final)
-        if self.u_max is None:
-            raise bad("u_max", "is required")
-        shape("u_max", self.u_max, (m,))
+        for name in ("x_initial", "u_max"):
+            if getattr(self, name) is None:
+                raise bad(name, "is required")
+        for name, want in (("x_initial", (n,)), ("x_final", (n,)), ("Qx", (n, n)), ("Ru", (m, m)), ("Fx", (n, n)),
+                           ("x_ref", (n,)), ("u_ref", (m,))):
+            shape(name, getattr(self, name), want)
+        for name, want in (("u_max", (m,)), ("x_min", (n,)), ("x_max", (n,))):
+            shape(name, getattr(self, name), want, finite=False)
         if np.any(np.isnan(self.u_max)) or np.any(self.u_max <= 0):
             raise bad("u_max", f"every bound must be > 0, got {self.u_max.tolist()}")
-        if self.segments is not None and self.sample_time is not None:
-            raise bad("segments", "set either segments or sample_time, not both")
-        if self.segments is not None:
-            if int(self.segments) != self.segments or self.segments < 1:
-                raise bad("segments", f"must be an integer >= 1, got {self.segments!r}")
-        if self.sample_time is not None:
-            if not (np.isfinite(self.sample_time) and self.sample_time > 0):
-                raise bad("sample_time", f"must be > 0, got {self.sample_time!r}")
+        for name in ("segments", "substeps", "max_segments", "starts", "max_iterations"):
+            v = getattr(self, name)
+            if v is not None and (int(v) != v or v < 1):
+                raise bad(name, f"must be an integer >= 1, got {v!r}")
+        for name in ("sample_time", "final_time", "terminal_tol", "optimality_tol"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise bad(name, f"must be > 0, got {v!r}")
         if (f := self.sample_fractions) is not None:
             if self.sample_time is not None or self.segments is None or f.shape != (self.segments + 1,):
                 raise bad("sample_fractions", f"needs segments = N, N + 1 fractions and no sample_time, got "
                           f"{f.size} with segments = {self.segments!r}, sample_time = {self.sample_time!r}")
-            if f[0] != 0.0 or f[-1] != 1.0 or not (np.diff(f) > 0).all():
-                raise bad("sample_fractions", f"must increase strictly from 0 to 1, got {f.tolist()}")
-        if int(self.substeps) != self.substeps or self.substeps < 1:
-            raise bad("substeps", f"must be an integer >= 1, got {self.substeps!r}")
-        if int(self.max_segments) != self.max_segments or self.max_segments < 1:
-            raise bad("max_segments", f"must be an integer >= 1, got {self.max_segments!r}")
-        if int(self.starts) != self.starts or self.starts < 1:
-            raise bad("starts", f"must be an integer >= 1, got {self.starts!r}")
-        for name in ("terminal_tol", "optimality_tol"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise bad(name, f"must be > 0, got {v!r}")
-        if int(self.max_iterations) != self.max_iterations or self.max_iterations < 1:
-            raise bad("max_iterations", f"must be an integer >= 1, got {self.max_iterations!r}")
-        shape("x_min", self.x_min, (n,))
-        shape("x_max", self.x_max, (n,))
-        check_state_bounds(self.x_initial, self.x_final, self.x_min, self.x_max, section)
-
+            check_grid(f, _key(section, "sample_fractions"), fractions=True)
+        check_objective_keys({f.name: getattr(self, f.name) for f in fields(self)}, section)
         if self.objective == "time":
-            if self.x_final is None:
-                raise bad("x_final", "is required for the time-optimal objective")
             if not np.all(np.isfinite(self.u_max)):
                 raise bad("u_max", "time-optimal control needs finite input bounds")
-            if self.segments is None and self.sample_time is None:
-                raise bad("segments", "the time-optimal objective needs segments or sample_time")
-            if self.final_time is not None:
-                raise bad("final_time", "must not be set for the time-optimal objective (t_f is the unknown)")
-        else:
-            if self.final_time is None:
-                raise bad("final_time", "is required for the quadratic objective")
-            if not (np.isfinite(self.final_time) and self.final_time > 0):
-                raise bad("final_time", f"must be > 0, got {self.final_time!r}")
-            if self.segments is None and self.sample_time is None:
-                raise bad("segments", "the quadratic objective needs segments or sample_time")
-            if self.sample_time is not None:
-                check_whole_samples(self.final_time, self.sample_time, section)
-            if self.terminal_constraint and self.x_final is None:
-                raise bad("x_final", "is required when terminal_constraint is true")
-            shape("Qx", self.Qx, (n, n))
-            shape("Ru", self.Ru, (m, m))
-            shape("Fx", self.Fx, (n, n))
-            shape("x_ref", self.x_ref, (n,))
-            shape("u_ref", self.u_ref, (m,))
-            for name in ("Qx", "Ru", "Fx", "x_ref", "u_ref"):
-                finite(name, getattr(self, name))
-            for name in ("Qx", "Ru", "Fx"):
-                if getattr(self, name) is not None:
-                    check_psd(getattr(self, name), _key(section, name))
-            if all(W is None or not np.any(W) for W in (self.Qx, self.Ru, self.Fx)):
-                # a zero cost makes every input optimal: the solve would return u = 0 (or, under a
-                # terminal constraint, any input reaching x_final) and call it converged
-                raise bad("Qx", "the quadratic objective needs a nonzero Qx, Ru or Fx (all zero or unset: "
-                                "every input is optimal" + (", set Ru for the least-energy input reaching "
-                                "x_final)" if self.terminal_constraint else ")"))
-            Ru = self.Ru if self.Ru is not None else np.zeros((m, m))
-            if not np.all(np.isfinite(self.u_max)) and np.linalg.eigvalsh(Ru).min() <= 0:
-                raise bad("Ru", "must be positive definite when some input is unbounded")
+            return
+        for name in ("Qx", "Ru", "Fx"):
+            if getattr(self, name) is not None:
+                check_psd(getattr(self, name), _key(section, name))
+        if all(W is None or not np.any(W) for W in (self.Qx, self.Ru, self.Fx)):
+            # a zero cost makes every input optimal: the solve would return u = 0 (or, under a
+            # terminal constraint, any input reaching x_final) and call it converged
+            raise bad("Qx", "the quadratic objective needs a nonzero Qx, Ru or Fx (all zero or unset: "
+                            "every input is optimal" + (", set Ru for the least-energy input reaching "
+                            "x_final)" if self.terminal_constraint else ")"))
+        Ru = self.Ru if self.Ru is not None else np.zeros((m, m))
+        if not np.all(np.isfinite(self.u_max)) and np.linalg.eigvalsh(Ru).min() <= 0:
+            raise bad("Ru", "must be positive definite when some input is unbounded")
 
 
 @dataclass
@@ -324,7 +236,7 @@ class OptimizeResult:
     final_time : float
         ``t_f - t_0``.
     sample_time : float
-        ``t_f / N``-style sample time (the grid is equidistant).
+        ``t_f / N`` (the mean interval on aperiodic instants).
     segments : int
         N.
     converged : bool

@@ -57,9 +57,6 @@ def optimize_problem(cfg: "Config"):
     if traj.sample_instants is not None:  # fixed final time t_N: the instants as fractions of it
         values["sample_fractions"] = np.asarray(traj.sample_instants) / traj.sample_instants[-1]
         values["sample_fractions"][-1] = 1.0
-    if traj.objective == "quadratic" and traj.final_time is None:
-        # segments samples of sample_time: the optimiser wants the horizon and N
-        values["final_time"], values["sample_time"] = traj.segments * traj.sample_time, None
     return OptimizeProblem(**values)
 
 
