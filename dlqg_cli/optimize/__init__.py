@@ -26,42 +26,23 @@ Three problems are solved:
     (``x_ref`` defaults to ``x_final`` if given, else 0; ``u_ref`` to 0)
     (no factors 1/2), optionally subject to ``x(t_f) = x_final``.
 
-How the parts fit (each module's docstring says more)
------------------------------------------------------
-``problem``
-    :class:`OptimizeProblem` (the input), :class:`OptimizeResult` (the
-    output), :class:`StartRecord` (one start of the search).
-``trajectory``, ``engine``, ``rk4map``, ``derivatives``
-    the RK4 map of many (U, h) at once (``_Engine``: one compiled loop over
-    the model's numba kernel, ``rk4map``, where it has one; the numpy RK4
-    otherwise) and its exact derivatives (``derivatives``); ``trajectory``
-    holds one member's evaluation and the per-start cache.
-``transcription``
-    the nonlinear programs in scaled variables (time-optimal, fixed final
-    time, state bounds) and the job-local evaluation cache ``_Point``.
-``solve``, ``newton``, ``fixed``
-    SLSQP, the terminal polish, least-violation (feasibility) solves; the
-    active-set Newton step on the KKT conditions (``newton``); their chains
-    for the fixed-final-time problems.
-``kkt``
-    the first-order certificate, the bound multipliers eliminated in
-    closed form (O(nz) where one dense bounded least-squares solve was O(nz^4)).
-``starts``, ``switching``, ``fine_grid``
-    the robust time-optimal search on N intervals: starts on a coarse grid
-    until one converges (``starts``), then the coarse optimum carried to N by its switch
-    times (``switching``) and finished by Newton's KKT step (``fine_grid``).
-``sample_time``, ``quadratic``, ``adjoint``
-    the fixed-T (least N, least energy) and quadratic-cost problems; large
-    quadratic problems take their gradients by adjoint sweeps (O(N) memory).
-``coarse``
-    the T-independent coarse solve of fixed-T problems as a reusable
-    :class:`CoarseSolution` (:func:`coarse_time_optimal`; sweeps pass it to
-    ``optimize(..., coarse=...)``).
-``driver``
-    :func:`optimize`: dispatch on the objective, recompute the states,
-    classify convergence.
-``footprint``
-    the memory and least time of these arrays, checked before a solve (:mod:`dlqg_cli.budget`).
+The modules, in the order of a solve
+------------------------------------
+``problem``      :class:`OptimizeProblem` (in), :class:`OptimizeResult` (out), :class:`StartRecord`.
+``driver``       :func:`optimize`: dispatch on the objective, recompute the states, classify.
+``engine``       the RK4 map of many (U, h) at once and its exact derivatives (``rk4map``: the
+                 compiled loop of a model with numba kernels); ``trajectory``: one member's
+                 evaluation, the request for it and the per-start cache.
+``transcription`` the nonlinear programs in scaled variables, the job-local cache ``_Point``, scales.
+``solve``, ``newton``, ``kkt``  SLSQP, polish and least violation; the active-set Newton step on the
+                 KKT conditions; the first-order certificate.
+``starts``, ``switching``, ``fine_grid``  time-optimal on N intervals: starts on a coarse grid, the
+                 coarse optimum carried to N by its switch times, finished by Newton's KKT step.
+``sample_time``  fixed T: least N, then least energy; the reusable T-independent coarse solve
+                 (:class:`CoarseSolution`, :func:`coarse_time_optimal`).
+``quadratic``, ``adjoint``  fixed final time: the solver chain, the quadratic cost; large problems
+                 take their gradients by adjoint sweeps (O(N) memory).
+``footprint``    the memory and least time of these arrays (:mod:`dlqg_cli.budget`).
 
 Convergence and failure
 -----------------------

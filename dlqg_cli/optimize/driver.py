@@ -71,7 +71,9 @@ def optimize(model: Any, problem: OptimizeProblem,
     P = problem
     info: dict[str, Any] = {"time_invariant": ctx.engine.time_invariant}
     with single_thread_blas(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        if P.objective == "time" and P.segments is not None:
+        if P.objective == "quadratic":
+            best = _quadratic(ctx)
+        elif P.segments is not None:
             best, cands = _time_fixed_N(ctx, int(P.segments))
             ctx.records += [c.record() for c in cands]
             if not best.feasible:
@@ -82,31 +84,24 @@ def optimize(model: Any, problem: OptimizeProblem,
                     f"trajectory.x_final unreachable with segments = {P.segments}: no start reached it "
                     f"({_describe_violation(ctx, lv)} left"
                     f"{'' if not ctx.bounded_states else ' within the state bounds'})")
-            N = int(P.segments)
-            U, h = best.nlp.unpack(best.z)
-            t_f = N * ctx.s * h
-            objective = t_f
-        elif P.objective == "time":
-            best, cert = _fixed_sample_time(ctx, coarse)
-            info["fixed_sample_time"] = cert
-            N = best.N
-            U, _ = best.nlp.unpack(best.z)
-            t_f = N * float(P.sample_time)
-            if not best.feasible:
-                raise NumericalError(f"trajectory.x_final: the least-energy solve on {N} intervals lost "
-                                     f"feasibility ({best.terminal_error:.3g})")
-            objective = float(np.sum(U**2) * P.sample_time)
         else:
-            best = _quadratic(ctx)
-            N = best.N
-            U, _ = best.nlp.unpack(best.z)
-            t_f = float(P.final_time)
-            objective = best.objective
+            best, info["fixed_sample_time"] = _fixed_sample_time(ctx, coarse)
+            if not best.feasible:
+                raise NumericalError(f"trajectory.x_final: the least-energy solve on {best.N} intervals lost "
+                                     f"feasibility ({best.terminal_error:.3g})")
+    N = best.N
+    U, h = best.nlp.unpack(best.z)
+    U = np.asarray(U, dtype=float)
+    if P.objective == "quadratic":
+        t_f, objective = best.nlp.T_f, best.objective
+    elif P.segments is not None:
+        t_f = objective = N * ctx.s * h
+    else:  # fixed T: the least N and the least energy
+        t_f, objective = best.nlp.T_f, float(np.sum(U**2) * P.sample_time)
     t0 = float(P.initial_time)
     f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == N + 1 else np.arange(N + 1) / N
     t_samples = t0 + t_f * f
     t_samples[-1] = t0 + t_f
-    U = np.asarray(U, dtype=float)
     energy = float(np.sum(U**2) * t_f / N) if ctx.fractions is None else float(np.sum(np.diff(t_samples) @ U**2))
     x_nodes = integrate_zoh(model.f, ctx.x0, U, t_samples, ctx.s)
     targeted = ctx.xf is not None and (P.objective == "time" or P.terminal_constraint)

@@ -28,6 +28,7 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from ..equilibrium import equilibrium_input
 from ..errors import ConfigError, NumericalError
 from .problem import OptimizeProblem, StartRecord, _Candidate
 from .quadratic import _feasible_at, _run_fixed
@@ -150,22 +151,15 @@ def _stretch(v: NDArray, N_from: int, t_from: float, N_to: int, t_to: float) -> 
     return np.clip(v[idx] * (t_from / t_to) ** 2, -1.0, 1.0)
 
 
-def _hold_input(ctx: _Context) -> NDArray | None:
-    """An admissible input holding x_final at rest (f(x_final, u) = 0), or None."""
+def _holds_x_final(ctx: _Context) -> bool:
+    """Whether an admissible input holds x_final at rest (``f(x_final, u) = 0``, ``|u| <= u_max``)."""
     if not ctx.engine.time_invariant:
-        return None
-    xf = ctx.xf
-    fun = lambda u: np.asarray(ctx.model.f(xf, u * ctx.umax, ctx.problem.initial_time), float)
-    jac = lambda u: np.asarray(ctx.model.dfdu(xf, u * ctx.umax, ctx.problem.initial_time), float) * ctx.umax
-    from scipy.optimize import least_squares  # the optimiser's solvers have loaded it already
-
+        return False
     try:
-        res = least_squares(fun, np.zeros(ctx.m), jac=jac, bounds=(-np.ones(ctx.m), np.ones(ctx.m)),
-                                  xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=50)
-    except Exception:  # noqa: BLE001
-        return None
-    scale = max(1.0, float(np.max(np.abs(ctx.model.f(xf, ctx.umax, 0.0)))))
-    return res.x * ctx.umax if float(np.max(np.abs(res.fun))) <= 1e-12 * scale else None
+        eq = equilibrium_input(ctx.model, ctx.xf, ctx.problem.initial_time, key="trajectory.x_final")
+    except NumericalError:
+        return False
+    return bool(np.all(np.abs(eq.u) <= ctx.umax))
 
 
 # Relative gap between N T and the time-optimal t_f on N intervals below which the
@@ -233,7 +227,7 @@ def _fixed_sample_time(ctx: _Context, coarse: Any = None) -> tuple[_Candidate, d
     cs = _use_coarse(ctx, coarse)
     ctx.records += [replace(r) for r in cs.starts]
     Nc, t_star, v_star = cs.segments, cs.final_time, np.asarray(cs.v)
-    monotone = _hold_input(ctx) is not None
+    monotone = _holds_x_final(ctx)
     tested: dict[int, tuple[bool, float]] = {}
     sols: dict[int, NDArray] = {}
 

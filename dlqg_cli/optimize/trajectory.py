@@ -39,9 +39,6 @@ class _Eval:
     def x_end(self) -> NDArray:
         return self.nodes[-1]
 
-    def samples(self, s: int) -> NDArray:
-        return self.nodes[::s]
-
 
 @dataclass
 class _Request:
