@@ -290,44 +290,37 @@ class _Engine:
         return S[:, -1], S_nodes
 
     def evaluate(self, requests: Sequence[_Request]) -> list[_Eval]:
-        """Evaluate requests (any mix of N), batching the members of equal N."""
-        out: list[_Eval | None] = [None] * len(requests)
-        groups: dict[int, list[int]] = {}
-        for i, r in enumerate(requests):
-            groups.setdefault(r.U.shape[0], []).append(i)
+        """Evaluate requests (any mix of N): the states no start's cache holds, then the sensitivities
+        asked for, each batched over the members of equal N."""
+        evs: list[Any] = [r.traj.cached(r.U, r.h) for r in requests]
+
+        def batches(idx: list[int], by_nodes: bool = False) -> list[list[int]]:
+            groups: dict[tuple, list[int]] = {}
+            for i in idx:
+                groups.setdefault((requests[i].U.shape[0], by_nodes and bool(requests[i].nodes)), []).append(i)
+            return list(groups.values())
+
         # trial points of line searches may overflow; that is detected, not warned about
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            for members in groups.values():
-                for i, e in zip(members, self._evaluate_group([requests[i] for i in members])):
-                    out[i] = e
-        return out  # type: ignore[return-value]
-
-    def _evaluate_group(self, reqs: list[_Request]) -> list[_Eval]:
-        results: list[_Eval | None] = [r.traj.cached(r.U, r.h) for r in reqs]
-        todo = [i for i, e in enumerate(results) if e is None]
-        if todo:
-            U = np.stack([reqs[i].U for i in todo])
-            h = np.array([reqs[i].h for i in todo], dtype=float)
-            nodes, st, ks = self.states(U, h)
-            for j, i in enumerate(todo):
-                results[i] = _Eval(U=np.array(reqs[i].U, dtype=float), h=float(h[j]), nodes=nodes[j],
-                                   stages=st[:, j], ks=ks[:, j])
-            self.stats["evaluations"] += len(todo)
-        need = [i for i, r in enumerate(reqs)
-                if ((r.jac or r.nodes) and results[i].S_end is None) or (r.nodes and results[i].S_nodes is None)]
-        for want_nodes in (False, True):
-            sel = [i for i in need if bool(reqs[i].nodes) == want_nodes]
-            if not sel:
-                continue
-            st = np.stack([results[i].stages for i in sel], axis=1)
-            ks = np.stack([results[i].ks for i in sel], axis=1)
-            U = np.stack([results[i].U for i in sel])
-            h = np.array([results[i].h for i in sel])
-            S, Sn = self.sensitivities(st, ks, U, h, nodes=want_nodes)
-            for j, i in enumerate(sel):
-                results[i].S_end = S[j]
-                if want_nodes:
-                    results[i].S_nodes = Sn[j]
-        for i, r in enumerate(reqs):
-            r.traj.store(results[i])
-        return results  # type: ignore[return-value]
+            for sel in batches([i for i, e in enumerate(evs) if e is None]):
+                U = np.stack([requests[i].U for i in sel]).astype(float)
+                h = np.array([requests[i].h for i in sel], dtype=float)
+                nodes, st, ks = self.states(U, h)
+                for j, i in enumerate(sel):
+                    evs[i] = _Eval(U=U[j], h=float(h[j]), nodes=nodes[j], stages=st[:, j], ks=ks[:, j])
+                self.stats["evaluations"] += len(sel)
+            need = [i for i, r in enumerate(requests)
+                    if ((r.jac or r.nodes) and evs[i].S_end is None) or (r.nodes and evs[i].S_nodes is None)]
+            for sel in batches(need, by_nodes=True):
+                nodes = bool(requests[sel[0]].nodes)
+                S, Sn = self.sensitivities(np.stack([evs[i].stages for i in sel], axis=1),
+                                           np.stack([evs[i].ks for i in sel], axis=1),
+                                           np.stack([evs[i].U for i in sel]), np.array([evs[i].h for i in sel]),
+                                           nodes=nodes)
+                for j, i in enumerate(sel):
+                    evs[i].S_end = S[j]
+                    if nodes:
+                        evs[i].S_nodes = Sn[j]
+        for r, e in zip(requests, evs):
+            r.traj.store(e)
+        return evs
