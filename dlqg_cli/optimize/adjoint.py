@@ -85,7 +85,6 @@ def _lbfgs_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray,
     P = ctx.problem
     engine = ctx.engine
     traj = _Traj()
-    emit = ctx.progress or (lambda e: None)
     cache: dict[bytes, tuple[float, NDArray, _Eval]] = {}
 
     def value_and_gradient(z: NDArray) -> tuple[float, NDArray]:
@@ -106,7 +105,7 @@ def _lbfgs_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray,
 
     def callback(zk: NDArray) -> None:
         count[0] += 1
-        emit({**tag, "phase": "optimize", "iteration": count[0], "objective": value_and_gradient(zk)[0]})
+        ctx.emit({**tag, "phase": "optimize", "iteration": count[0], "objective": value_and_gradient(zk)[0]})
 
     bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b) for a, b in zip(nlp.lo, nlp.hi)]
     z = np.clip(np.asarray(z0, dtype=float), nlp.lo, nlp.hi)

@@ -142,12 +142,6 @@ _DENSE_MAX_INPUTS = 64
 _RANDOM_FEASIBILITY_STARTS = 4
 
 
-def _feasibility_starts(nlp: _FixedNLP, v_ref: NDArray) -> list[NDArray]:
-    """The first starts (scaled inputs, shape (N m,)) of the terminal feasibility phase:
-    the reference input, and zero when it differs."""
-    return [v_ref, np.zeros_like(v_ref)] if np.any(v_ref != 0.0) else [v_ref]
-
-
 def _random_starts(P: Any, nlp: _FixedNLP) -> list[NDArray]:
     """Seeded random starts within half the bounds, tried when the first starts fail."""
     rng = np.random.default_rng(P.seed)
@@ -160,15 +154,11 @@ def _quadratic_context(model: Any, P: Any, progress: Any) -> _Context:
     n, m = int(model.n), int(model.m)
     Qx = P.Qx if P.Qx is not None else np.zeros((n, n))
     Ru = P.Ru if P.Ru is not None else np.zeros((m, m))
-    x_ref, u_ref = _references(P, n, m)
-    aug = _QuadModel(model, Qx, Ru, x_ref, u_ref, _probe_time_invariance(model))
-    return _Context(model, P, progress, dynamics=aug)
-
-
-def _references(P: Any, n: int, m: int) -> tuple[NDArray, NDArray]:
-    """``x_ref`` (default x_final, else 0) and ``u_ref`` (default 0) of the running cost."""
+    # x_ref defaults to x_final, else 0; u_ref to 0
     x_ref = P.x_ref if P.x_ref is not None else (P.x_final if P.x_final is not None else np.zeros(n))
-    return np.asarray(x_ref, dtype=float), (P.u_ref if P.u_ref is not None else np.zeros(m))
+    u_ref = P.u_ref if P.u_ref is not None else np.zeros(m)
+    aug = _QuadModel(model, Qx, Ru, np.asarray(x_ref, dtype=float), u_ref, _probe_time_invariance(model))
+    return _Context(model, P, progress, dynamics=aug)
 
 
 def _quadratic(ctx: _Context) -> _Candidate:
@@ -179,7 +169,7 @@ def _quadratic(ctx: _Context) -> _Candidate:
     T_f = float(P.final_time)
     N = int(P.segments) if P.segments is not None else int(round(T_f / P.sample_time))
     Fx = P.Fx if P.Fx is not None else np.zeros((n, n))
-    x_ref, u_ref = _references(P, n, m)
+    x_ref, u_ref = ctx.engine.model.x_ref, ctx.engine.model.u_ref  # the _QuadModel's
     x_T = ctx.xf if ctx.xf is not None else x_ref
     u_scale = np.where(np.isfinite(ctx.umax), ctx.umax, np.maximum(1.0, np.abs(u_ref)))
     ctx.x_scale = _state_scale(ctx, N, T_f, np.tile(u_ref / u_scale, N), u_unit=u_scale)
@@ -188,7 +178,9 @@ def _quadratic(ctx: _Context) -> _Candidate:
     v0 = np.clip(np.tile(u_ref / u_scale, N), nlp.lo, nlp.hi)
     its = 0
     if terminal:
-        ok, v0, viol, its = _feasible_at(ctx, N, T_f, _feasibility_starts(nlp, v0), u_scale)
+        # the reference input, and zero when it differs, then seeded random starts
+        first = [v0, np.zeros_like(v0)] if np.any(v0 != 0.0) else [v0]
+        ok, v0, viol, its = _feasible_at(ctx, N, T_f, first, u_scale)
         if not ok:
             ok, v1, viol1, its1 = _feasible_at(ctx, N, T_f, _random_starts(P, nlp), u_scale)
             its += its1

@@ -64,7 +64,6 @@ class _Context:
         self.x_scale = np.ones(n)
         self.names = tuple(getattr(model, "state_names", tuple(f"x{i + 1}" for i in range(n))))
         self.units = tuple(getattr(model, "state_units", ("",) * n))
-        self.input_names = tuple(getattr(model, "input_names", tuple(f"u{i + 1}" for i in range(self.m))))
 
     def emit(self, event: dict) -> None:
         """Hand a progress event to the caller's callback, if any."""
