@@ -104,7 +104,8 @@ class _QuadModel:
         ex = xs - self.x_ref
         eu = u - self.u_ref
         L = np.einsum("...i,ij,...j->...", ex, self.Qx, ex) + np.einsum("...i,ij,...j->...", eu, self.Ru, eu)
-        L = np.broadcast_to(L, dx.shape[:-1])
+        if L.shape != dx.shape[:-1]:  # x and u of other batch shapes (the numpy RK4 calls it per step)
+            L = np.broadcast_to(L, dx.shape[:-1])
         return np.concatenate([dx, L[..., None]], axis=-1)
 
     def dfdx(self, x: NDArray, u: NDArray, t: float) -> NDArray:
