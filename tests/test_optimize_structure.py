@@ -90,7 +90,7 @@ def test_importing_optimize_leaves_scipy_optimize_to_the_solve():
 # of its arrays); a module over
 # 400 lines, or the whole growing past this, is a design to split or a patch to question.
 _MODULE_LINES = 400
-_PACKAGE_LINES = 3502
+_PACKAGE_LINES = 3504
 
 
 def test_optimize_is_small():

@@ -28,7 +28,6 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from ..equilibrium import equilibrium_input
 from ..errors import ConfigError, NumericalError
 from .problem import OptimizeProblem, StartRecord, _Candidate
 from .quadratic import _feasible_at, _run_fixed
@@ -153,6 +152,8 @@ def _stretch(v: NDArray, N_from: int, t_from: float, N_to: int, t_to: float) -> 
 
 def _holds_x_final(ctx: _Context) -> bool:
     """Whether an admissible input holds x_final at rest (``f(x_final, u) = 0``, ``|u| <= u_max``)."""
+    from ..equilibrium import equilibrium_input  # imports the models package: only when needed
+
     if not ctx.engine.time_invariant:
         return False
     try:
