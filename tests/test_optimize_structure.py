@@ -77,7 +77,7 @@ def test_importing_optimize_leaves_scipy_optimize_to_the_solve():
     import subprocess
     import sys
 
-    code = ("import sys, dlqg_cli.optimize, dlqg_cli.optimize.hold, dlqg_cli.pipeline\n"
+    code = ("import sys, dlqg_cli.optimize, dlqg_cli.equilibrium, dlqg_cli.pipeline\n"
             "from dlqg_cli.optimize import optimize, coarse_time_optimal\n"
             "print('scipy.optimize' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=PACKAGE.parent)
@@ -90,7 +90,7 @@ def test_importing_optimize_leaves_scipy_optimize_to_the_solve():
 # of its arrays); a module over
 # 400 lines, or the whole growing past this, is a design to split or a patch to question.
 _MODULE_LINES = 400
-_PACKAGE_LINES = 3800
+_PACKAGE_LINES = 3504
 
 
 def test_optimize_is_small():

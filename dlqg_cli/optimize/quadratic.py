@@ -1,14 +1,17 @@
-"""Fixed final time, quadratic cost, optional terminal constraint.
+"""Fixed final time: the solver chain and reachability test shared with the fixed-T problem, and
+the quadratic cost with an optional terminal constraint.
 
-The running cost is integrated by RK4 as an extra state appended to the
-plant (``_QuadModel``): the same stages and steps as the state,
-fourth-order accurate, and for a linear plant exactly quadratic in the
-inputs.
+:func:`_run_fixed` chains SLSQP, the active-set Newton step and the KKT
+check (one start); :func:`_feasible_at` decides reachability at a fixed t_f
+by least violation from several starts. The quadratic problem's running cost
+is integrated by RK4 as an extra state appended to the plant (``_QuadModel``):
+the same stages and steps as the state, fourth-order accurate, and for a
+linear plant exactly quadratic in the inputs.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -16,10 +19,66 @@ from numpy.typing import NDArray
 from ..errors import NumericalError
 from .adjoint import _lbfgs_fixed
 from .engine import _probe_time_invariance
+from .kkt import _kkt_residual
+from .newton import _newton_kkt
 from .problem import _Candidate
-from .fixed import _feasible_at, _run_fixed
+from .solve import _FEAS_TOL, _KKT_TOL, _STALLED, _least_violation, _polish, _slsqp
 from .trajectory import _Eval, _Request, _Traj
-from .transcription import _Context, _FixedNLP, _describe_violation, _overflow_error, _overflowed, _state_scale
+from .transcription import (_Context, _FixedNLP, _Point, _describe_violation, _overflow_error, _overflowed,
+                            _state_scale, _terminal_tol)
+
+
+def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, grad: Callable,
+               tag: dict, kind: str) -> _Candidate:
+    """SLSQP, then Newton's KKT step (and one SLSQP restart if that fails), inline."""
+    P = ctx.problem
+    point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
+    cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
+    z = np.clip(z0, nlp.lo, nlp.hi)
+    for attempt in range(2):
+        z, status, nit, msg = _slsqp(point, nlp, z, fun=objective, grad=grad, maxiter=P.max_iterations,
+                                     ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"},
+                                     with_eq=nlp.terminal)
+        cand.iterations += nit
+        cand.status, cand.message = status, msg
+        zn, ok, steps = _newton_kkt(point, nlp, z, objective, grad)
+        cand.iterations += steps
+        if ok:
+            z = zn
+        elif nlp.terminal:
+            z = _polish(point, nlp, zn, free_last=False)
+        else:
+            z = zn
+        ev = point.at(z, True)
+        cand.kkt = _kkt_residual(nlp, ev, z, grad(z, ev), with_eq=nlp.terminal)
+        if cand.kkt <= _KKT_TOL:
+            break
+    cand.z = z
+    cand.nodes = ev.nodes
+    cand.t_f = nlp.T_f
+    cand.objective = float(objective(z, ev))
+    cand.terminal_error = float(np.max(np.abs(ev.x_end[: ctx.n] - ctx.xf))) if ctx.xf is not None else 0.0
+    bviol = float(-np.min(nlp.cin(ev), initial=0.0)) if nlp.brows else 0.0
+    cand.bound_violation = bviol
+    reached = not nlp.terminal or bool(np.all(np.abs(ev.x_end[: ctx.n] - ctx.xf) <= _terminal_tol(ctx, ev.nodes)))
+    cand.feasible = reached and bviol <= 1e-9
+    # SLSQP's "inequality constraints incompatible" (4) comes from a degenerate linearisation
+    # where the feasible set is one vertex (the least N of a fixed sample time at N T = t_f*):
+    # a feasible point certified by the KKT test is the optimum all the same
+    cand.converged = cand.feasible and cand.kkt <= _KKT_TOL and cand.status in (0, 4, 8, _STALLED)
+    return cand
+
+
+def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
+                 u_scale: NDArray | None = None) -> tuple[bool, NDArray, float, int]:
+    """Is x_final reachable on N intervals of total duration T_f? Least violation from several
+    starts. Returns (feasible, best v, least violation (scaled), iterations)."""
+    nlp = _FixedNLP(ctx, N, T_f, ctx.umax if u_scale is None else u_scale, terminal=True)
+    res = [_least_violation(_Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states),
+                            nlp, v0, None) for v0 in starts]
+    best = min(res, key=lambda r: r[1])
+    its = sum(r[2] for r in res)
+    return best[1] <= _FEAS_TOL, best[0], best[1], its
 
 
 class _QuadModel:
@@ -45,7 +104,8 @@ class _QuadModel:
         ex = xs - self.x_ref
         eu = u - self.u_ref
         L = np.einsum("...i,ij,...j->...", ex, self.Qx, ex) + np.einsum("...i,ij,...j->...", eu, self.Ru, eu)
-        L = np.broadcast_to(L, dx.shape[:-1])
+        if L.shape != dx.shape[:-1]:  # x and u of other batch shapes (the numpy RK4 calls it per step)
+            L = np.broadcast_to(L, dx.shape[:-1])
         return np.concatenate([dx, L[..., None]], axis=-1)
 
     def dfdx(self, x: NDArray, u: NDArray, t: float) -> NDArray:
@@ -83,12 +143,6 @@ _DENSE_MAX_INPUTS = 64
 _RANDOM_FEASIBILITY_STARTS = 4
 
 
-def _feasibility_starts(nlp: _FixedNLP, v_ref: NDArray) -> list[NDArray]:
-    """The first starts (scaled inputs, shape (N m,)) of the terminal feasibility phase:
-    the reference input, and zero when it differs."""
-    return [v_ref, np.zeros_like(v_ref)] if np.any(v_ref != 0.0) else [v_ref]
-
-
 def _random_starts(P: Any, nlp: _FixedNLP) -> list[NDArray]:
     """Seeded random starts within half the bounds, tried when the first starts fail."""
     rng = np.random.default_rng(P.seed)
@@ -101,15 +155,11 @@ def _quadratic_context(model: Any, P: Any, progress: Any) -> _Context:
     n, m = int(model.n), int(model.m)
     Qx = P.Qx if P.Qx is not None else np.zeros((n, n))
     Ru = P.Ru if P.Ru is not None else np.zeros((m, m))
-    x_ref, u_ref = _references(P, n, m)
-    aug = _QuadModel(model, Qx, Ru, x_ref, u_ref, _probe_time_invariance(model))
-    return _Context(model, P, progress, dynamics=aug)
-
-
-def _references(P: Any, n: int, m: int) -> tuple[NDArray, NDArray]:
-    """``x_ref`` (default x_final, else 0) and ``u_ref`` (default 0) of the running cost."""
+    # x_ref defaults to x_final, else 0; u_ref to 0
     x_ref = P.x_ref if P.x_ref is not None else (P.x_final if P.x_final is not None else np.zeros(n))
-    return np.asarray(x_ref, dtype=float), (P.u_ref if P.u_ref is not None else np.zeros(m))
+    u_ref = P.u_ref if P.u_ref is not None else np.zeros(m)
+    aug = _QuadModel(model, Qx, Ru, np.asarray(x_ref, dtype=float), u_ref, _probe_time_invariance(model))
+    return _Context(model, P, progress, dynamics=aug)
 
 
 def _quadratic(ctx: _Context) -> _Candidate:
@@ -120,7 +170,7 @@ def _quadratic(ctx: _Context) -> _Candidate:
     T_f = float(P.final_time)
     N = int(P.segments) if P.segments is not None else int(round(T_f / P.sample_time))
     Fx = P.Fx if P.Fx is not None else np.zeros((n, n))
-    x_ref, u_ref = _references(P, n, m)
+    x_ref, u_ref = ctx.engine.model.x_ref, ctx.engine.model.u_ref  # the _QuadModel's
     x_T = ctx.xf if ctx.xf is not None else x_ref
     u_scale = np.where(np.isfinite(ctx.umax), ctx.umax, np.maximum(1.0, np.abs(u_ref)))
     ctx.x_scale = _state_scale(ctx, N, T_f, np.tile(u_ref / u_scale, N), u_unit=u_scale)
@@ -129,7 +179,9 @@ def _quadratic(ctx: _Context) -> _Candidate:
     v0 = np.clip(np.tile(u_ref / u_scale, N), nlp.lo, nlp.hi)
     its = 0
     if terminal:
-        ok, v0, viol, its = _feasible_at(ctx, N, T_f, _feasibility_starts(nlp, v0), u_scale)
+        # the reference input, and zero when it differs, then seeded random starts
+        first = [v0, np.zeros_like(v0)] if np.any(v0 != 0.0) else [v0]
+        ok, v0, viol, its = _feasible_at(ctx, N, T_f, first, u_scale)
         if not ok:
             ok, v1, viol1, its1 = _feasible_at(ctx, N, T_f, _random_starts(P, nlp), u_scale)
             its += its1

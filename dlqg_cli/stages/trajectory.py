@@ -57,9 +57,6 @@ def optimize_problem(cfg: "Config"):
     if traj.sample_instants is not None:  # fixed final time t_N: the instants as fractions of it
         values["sample_fractions"] = np.asarray(traj.sample_instants) / traj.sample_instants[-1]
         values["sample_fractions"][-1] = 1.0
-    if traj.objective == "quadratic" and traj.final_time is None:
-        # segments samples of sample_time: the optimiser wants the horizon and N
-        values["final_time"], values["sample_time"] = traj.segments * traj.sample_time, None
     return OptimizeProblem(**values)
 
 
@@ -97,10 +94,10 @@ def optimize(cfg: "Config", *, progress: Callable[..., None] | None = None, coar
                                    traj_cfg.x_min is not None or traj_cfg.x_max is not None), cfg.budget)
     model = cfg.design_model()
     if traj_cfg.objective == "hold":
-        from ..optimize.hold import hold
+        from ..equilibrium import rest_nominal
 
-        res = hold(model, traj_cfg.x_initial, traj_cfg.segments, traj_cfg.sample_time, traj_cfg.substeps,
-                   u_max=traj_cfg.u_max)
+        res = rest_nominal(model, traj_cfg.x_initial, traj_cfg.segments, traj_cfg.sample_time, traj_cfg.substeps,
+                           u_max=traj_cfg.u_max)
     else:
         from ..optimize import optimize as solve
 
