@@ -17,7 +17,8 @@ from numpy.typing import NDArray
 from .kkt import _kkt_residual
 from .problem import _Candidate
 from .newton import _newton_kkt
-from .solve import _KKT_TOL, _STALLED, _polish, _slsqp
+from .solve import _KKT_TOL, _polish
+from .sqp import _STALLED, _sqp
 from .switching import _SwitchNLP, _Switching, _refine
 from .trajectory import _Traj
 from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _bound_scale, _terminal_tol
@@ -140,7 +141,7 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
                 snlp = _SwitchNLP(nlp, structure, r=nlp.N / coarse.N)  # z in coarse intervals
                 sz0 = snlp.pack(np.concatenate(structure.sigma0), coarse.z[-1])
                 spoint = _Point(ctx.engine.evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
-                zs, status, nit, msg = _slsqp(spoint, snlp, sz0, fun=snlp.objective, grad=snlp.gradient,
+                zs, status, nit, msg = _sqp(spoint, snlp, sz0, fun=snlp.objective, grad=snlp.gradient,
                                               maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
                                               tag={**tag, "phase": "switching times"})
                 cand.iterations += nit
@@ -163,7 +164,7 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
             if z0 is None:
                 z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
             point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
-            z, status, nit, msg = _slsqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
+            z, status, nit, msg = _sqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
                                          maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
                                          tag={**tag, "phase": "optimize"})
             cand.status, cand.message = status, msg
@@ -174,7 +175,7 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
                 # bound is no bang-bang structure): the refined coarse input nearly reaches it
                 z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
                 point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
-                z, status, nit, msg = _slsqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
+                z, status, nit, msg = _sqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
                                              maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
                                              tag={**tag, "phase": "optimize"})
                 retry = _Candidate(kind=f"{coarse.kind}>{nlp.N}", N=nlp.N, z=None, nlp=nlp,

@@ -17,7 +17,8 @@ from numpy.typing import NDArray
 
 from .fine_grid import _fine_job, _finish_time
 from .problem import _Candidate
-from .solve import _FEAS_TOL, _least_violation, _slsqp
+from .solve import _FEAS_TOL, _least_violation
+from .sqp import _sqp
 from .trajectory import _Traj
 from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _rk4_time_limit, _state_scale, _time_scale
 
@@ -135,7 +136,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                         break
                     t, v = tt, vv
                 zstart = np.concatenate([v, [t / nlp.t_ref]])
-            z, status, nit, msg = _slsqp(point, nlp, zstart, fun=nlp.objective,
+            z, status, nit, msg = _sqp(point, nlp, zstart, fun=nlp.objective,
                                          grad=nlp.gradient, maxiter=P.max_iterations,
                                          ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"})
             cand.status, cand.message = status, msg
