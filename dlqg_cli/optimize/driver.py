@@ -65,10 +65,11 @@ def optimize(model: Any, problem: OptimizeProblem,
     """
     t_start = time.perf_counter()
     problem.validate(int(model.n), int(model.m))
-    _load_solvers()
     ctx = _quadratic_context(model, problem, progress) if problem.objective == "quadratic" else \
         _Context(model, problem, progress)
     P = problem
+    if not (P.objective == "time" and P.segments is not None and not ctx.bounded_states):
+        _load_solvers()  # the time-optimal search on a fixed grid without state bounds needs numpy alone
     info: dict[str, Any] = {"time_invariant": ctx.engine.time_invariant}
     with single_thread_blas(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         if P.objective == "time" and P.segments is not None:

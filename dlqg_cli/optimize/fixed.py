@@ -1,6 +1,6 @@
 """Solvers at a fixed final time, shared by the fixed-T and the quadratic problems.
 
-:func:`_run_fixed` chains SLSQP, the active-set Newton step and the KKT
+:func:`_run_fixed` chains the SQP (:mod:`.sqp`), the active-set Newton step and the KKT
 check (inline, one start); :func:`_feasible_at` decides reachability at a
 fixed t_f by least violation from several starts.
 """
@@ -15,20 +15,21 @@ from numpy.typing import NDArray
 from .problem import _Candidate
 from .kkt import _kkt_residual
 from .newton import _newton_kkt
-from .solve import _FEAS_TOL, _KKT_TOL, _STALLED, _least_violation, _polish, _slsqp
+from .solve import _FEAS_TOL, _KKT_TOL, _least_violation, _polish
+from .sqp import _STALLED, _sqp
 from .trajectory import _Traj
 from .transcription import _Context, _FixedNLP, _Point, _terminal_tol
 
 
 def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, grad: Callable,
                tag: dict, kind: str) -> _Candidate:
-    """SLSQP, then Newton's KKT step (and one SLSQP restart if that fails), inline."""
+    """SQP, then Newton's KKT step (and one SQP restart if that fails), inline."""
     P = ctx.problem
     point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
     cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
     z = np.clip(z0, nlp.lo, nlp.hi)
     for attempt in range(2):
-        z, status, nit, msg = _slsqp(point, nlp, z, fun=objective, grad=grad, maxiter=P.max_iterations,
+        z, status, nit, msg = _sqp(point, nlp, z, fun=objective, grad=grad, maxiter=P.max_iterations,
                                      ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"},
                                      with_eq=nlp.terminal)
         cand.iterations += nit
@@ -54,7 +55,7 @@ def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, 
     cand.bound_violation = bviol
     reached = not nlp.terminal or bool(np.all(np.abs(ev.x_end[: ctx.n] - ctx.xf) <= _terminal_tol(ctx, ev.nodes)))
     cand.feasible = reached and bviol <= 1e-9
-    # SLSQP's "inequality constraints incompatible" (4) comes from a degenerate linearisation
+    # the SQP's "linearised constraints inconsistent" (4) comes from a degenerate linearisation
     # where the feasible set is one vertex (the least N of a fixed sample time at N T = t_f*):
     # a feasible point certified by the KKT test is the optimum all the same
     cand.converged = cand.feasible and cand.kkt <= _KKT_TOL and cand.status in (0, 4, 8, _STALLED)

@@ -101,6 +101,8 @@ def _newton_kkt(point: _Point, nlp: Any, z: NDArray, objective: Callable[[NDArra
             dL = (grad(zj, evj) - g) - (Jj - J).T @ lam
             H[:, jj] = dL[F] / eps[jj]
         H = 0.5 * (H + H.T)
+        if not np.all(np.isfinite(H)):  # a perturbed trajectory overflowed: no Newton step here
+            break
         # a minimum needs H positive definite on the null space of JF
         _, sv, Vt = np.linalg.svd(JF)
         rank = int(np.sum(sv > 1e-12 * max(sv.max(initial=0.0), 1e-300)))

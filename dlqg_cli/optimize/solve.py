@@ -1,22 +1,19 @@
 """Solver building blocks (each runs inside a solver job, on a ``_Point``).
 
-scipy's SLSQP with the exact Jacobians (:func:`_slsqp`); inputs scaled to
-``v = u / u_max``, t_f and the constraints to order one. SLSQP's BFGS
-Hessian finds the active set but then creeps; an active-set Newton step on
-the KKT conditions with a finite-difference Hessian of the Lagrangian (from
-exact Jacobians, :func:`~dlqg_cli.optimize.newton._newton_kkt`) finishes to round-off, and the result
-counts as converged only if a bounded least-squares fit of the multipliers
-leaves a relative KKT residual below ``_KKT_TOL``
+The optimiser itself is the SQP of :mod:`.sqp`; here are the tolerances that
+classify its end points, the projected Levenberg-Marquardt least violation at
+a fixed t_f (:func:`_least_violation`, reachability and the continuation
+starts), the Gauss-Newton polish of the terminal equality (:func:`_polish`)
+and the lazy import of scipy.optimize for the solves that still use it.
+A result counts as converged only if a bounded least-squares fit of the
+multipliers leaves a relative KKT residual below ``_KKT_TOL``
 (:func:`~dlqg_cli.optimize.kkt._kkt_residual`).
-Feasibility problems (reachability at a fixed t_f) use a projected
-Levenberg-Marquardt method (:func:`_least_violation`, from several starts:
-:func:`~dlqg_cli.optimize.fixed._feasible_at`).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,8 +23,9 @@ from .transcription import _NonFinite, _Point
 
 
 # First-order optimality accepted as convergence (relative to the objective
-# gradient): SLSQP's multiplier fit at a bang-bang vertex reaches 1e-8 or
-# better; 1e-6 still certifies a stationary point, not a stalled one.
+# gradient): Newton's step at a bang-bang vertex reaches round-off (1e-15) and
+# the multiplier fit 1e-8 or better; 1e-6 still certifies a stationary point,
+# not a stalled one.
 _KKT_TOL = 1e-6
 
 
@@ -35,9 +33,6 @@ _FEAS_TOL = 1e-10  # scaled terminal error below which the least violation count
 
 
 _BIG = 1e10  # stands in for the constraints of a trajectory that overflowed
-
-
-_STALLED = 100  # our status: stopped by the stall test in the callback
 
 
 def _safe(values: NDArray) -> NDArray:
@@ -166,82 +161,8 @@ def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters
     return z
 
 
-def _slsqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *, maxiter: int,
-           ftol: float, emit: Callable, tag: dict, with_eq: bool = True) -> tuple[NDArray, int, int, str]:
-    """SLSQP with the exact Jacobians; returns (z, status, iterations, message)."""
-    # A trial point whose trajectory overflows gets huge constraint values and
-    # objective, so the line search backs off; gradients are only asked for at
-    # accepted (finite) points.
-    def value(fn: Callable, size: int) -> Callable:
-        def wrapped(z: NDArray):
-            try:
-                return _safe(fn(point.at(z, False), z))
-            except _NonFinite:
-                return np.full(size, _BIG)
-        return wrapped
-
-    def objective(z: NDArray) -> float:
-        try:
-            return float(fun(z, point.at(z, False)))
-        except _NonFinite:
-            return _BIG
-
-    z0 = np.clip(z0, nlp.lo, nlp.hi)
-    ev0 = point.at(z0, False)
-    cons = []
-    if with_eq:
-        cons.append({"type": "eq",
-                     "fun": value(lambda ev, z: nlp.ceq(ev), nlp.ceq(ev0).size),
-                     "jac": lambda z: nlp.jeq(point.at(z, True), z)})
-    if nlp.brows:
-        cons.append({"type": "ineq",
-                     "fun": value(lambda ev, z: nlp.cin(ev, z), nlp.cin(ev0, z0).size),
-                     "jac": lambda z: nlp.jin(point.at(z, True), z)})
-    it = [0]
-    history: list[float] = []
-    diverged = [False]
-
-    def callback(xk: NDArray) -> None:
-        it[0] += 1
-        try:
-            ev = point.at(xk, False)
-        except _NonFinite:
-            diverged[0] = True
-            raise StopIteration from None
-        viol = float(np.max(np.abs(nlp.ceq(ev)) * point_scale(nlp))) if with_eq else 0.0
-        if nlp.brows:
-            viol = max(viol, float(-np.min(nlp.cin(ev, xk), initial=0.0)))
-        fk = float(fun(xk, ev))
-        emit({**tag, "iteration": it[0], "t_f": nlp.t_f(xk), "objective": fk, "violation": viol})
-        history.append(fk)
-        # SLSQP can circle at the solution when round-off keeps its own test
-        # from passing: stop once feasible and the objective has stalled
-        if (len(history) > 4 and viol <= 1e-12 * max(1.0, float(np.max(point_scale(nlp))))
-                and abs(history[-1] - history[-4]) <= 1e-14 * max(1.0, abs(fk))):
-            raise StopIteration
-
-    from scipy.optimize import minimize  # loaded by the caller before the BLAS pin
-
-    res = minimize(objective, z0,
-                         jac=lambda z: grad(z, point.at(z, True)), method="SLSQP", bounds=nlp.bounds,
-                         constraints=cons, callback=callback,
-                         options={"maxiter": int(maxiter), "ftol": float(ftol)})
-    status = int(res.status)
-    msg = str(res.message)
-    if diverged[0]:
-        raise _NonFinite()
-    if status in (-1, 1):
-        status, msg = _STALLED, "stopped: feasible and the objective stalled at round-off"
-    return np.asarray(res.x, dtype=float), status, int(res.nit), msg
-
-
-def point_scale(nlp: Any) -> NDArray:
-    """Scale that turns the scaled terminal residual back into state units."""
-    return nlp.ctx.x_scale
-
-
 def _load_solvers() -> None:
-    """Import scipy.optimize (SLSQP, L-BFGS-B, least squares) now, before the BLAS pin.
+    """Import scipy.optimize (L-BFGS-B, least squares, bounded least squares) now, before the BLAS pin.
 
     Importing the package costs about half a second, so it waits for a solve
     (``import dlqg_cli.optimize`` and ``objective = "hold"`` do not pay it); it

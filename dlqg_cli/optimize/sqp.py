@@ -27,9 +27,9 @@ from .transcription import _NonFinite, _Point
 _STALLED = 100  # our status: feasible, the objective stalled at round-off
 
 
-# Weight of delta^2 / 2 in the QP, relative to the largest curvature of the BFGS
-# matrix: large enough that a consistent linearisation is followed (delta ~ 1e-8 of
-# the multiplier terms), small enough to keep the QP's KKT matrix well conditioned.
+# Weight of delta^2 / 2 in the QP (the unknowns and the constraints are scaled to order
+# one): large enough that a consistent linearisation is followed (delta ~ 1e-8 of the
+# multiplier terms), small enough to keep the reduced Hessian well conditioned.
 _DELTA_WEIGHT = 1e8
 
 
@@ -107,13 +107,21 @@ def _qp(H: NDArray, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
 def _null_space_step(HF: NDArray, gF: NDArray, AF: NDArray) -> NDArray:
     """The step minimising ``p'HF p/2 + gF'p`` on ``AF p = 0`` (exactly zero when AF's rows fix p)."""
     if AF.shape[0] == 0:
-        return np.linalg.solve(HF, -gF)
+        return _solve(HF, -gF)
     _, sv, Vt = np.linalg.svd(AF, full_matrices=True)
     rank = int(np.sum(sv > 1e-12 * max(float(sv.max(initial=0.0)), 1e-300)))
     Z = Vt[rank:].T
     if Z.shape[1] == 0:
         return np.zeros(gF.size)
-    return Z @ np.linalg.solve(Z.T @ HF @ Z, -(Z.T @ gF))
+    return Z @ _solve(Z.T @ HF @ Z, -(Z.T @ gF))
+
+
+def _solve(M: NDArray, b: NDArray) -> NDArray:
+    """``M x = b``, by least squares when M is singular to working precision."""
+    try:
+        return np.linalg.solve(M, b)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(M, b, rcond=None)[0]
 
 
 def _unfix_for_rank(E: NDArray, at: NDArray) -> NDArray:
@@ -222,15 +230,7 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
         # damped BFGS update of the Lagrangian's Hessian (Powell): stays positive definite
         step = new.z - s.z
         yv = (new.g - new.Je.T @ lam_e - new.Ji.T @ lam_i) - (s.g - s.Je.T @ lam_e - s.Ji.T @ lam_i)
-        Bs = B @ step
-        sBs = float(step @ Bs)
-        if sBs > 1e-300:
-            sy = float(step @ yv)
-            if sy < 0.2 * sBs:
-                theta = 0.8 * sBs / (sBs - sy)
-                yv = theta * yv + (1.0 - theta) * Bs
-                sy = float(step @ yv)
-            B = B + np.outer(yv, yv) / sy - np.outer(Bs, Bs) / sBs
+        B = _bfgs(B, step, yv, s.z)
         s = new
         ve, vi = s.viol()
         vmax = float(np.max(np.abs(s.ce) * _row_scale(nlp, s.ce.size), initial=0.0))
@@ -241,6 +241,25 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
                 and abs(history[-1] - history[-4]) <= 1e-14 * max(1.0, abs(s.f))):
             return s.z, _STALLED, it, "stopped: feasible and the objective stalled at round-off"
     return s.z, 9, int(maxiter), "iteration limit reached"
+
+
+def _bfgs(B: NDArray, step: NDArray, yv: NDArray, z: NDArray) -> NDArray:
+    """Powell's damped BFGS update (positive definite by construction). Steps at round-off
+    (below 1e-10 of z) carry noise, not curvature, and are skipped; a matrix whose curvature
+    ran past 1e12 (a near-kink of the Lagrangian seen through a tiny step) restarts at I."""
+    if np.max(np.abs(step)) <= 1e-10 * max(1.0, float(np.max(np.abs(z)))):
+        return B
+    Bs = B @ step
+    sBs = float(step @ Bs)
+    sy = float(step @ yv)
+    if sy < 0.2 * sBs:
+        theta = 0.8 * sBs / (sBs - sy)
+        yv = theta * yv + (1.0 - theta) * Bs
+        sy = float(step @ yv)
+    B = B + np.outer(yv, yv) / sy - np.outer(Bs, Bs) / sBs
+    if not np.all(np.isfinite(B)) or float(np.max(np.diag(B))) > 1e12:
+        return np.eye(B.shape[0])
+    return B
 
 
 def _row_scale(nlp: Any, size: int) -> NDArray:
@@ -255,7 +274,7 @@ def _step(B: NDArray, s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, flo
     viol_i = s.ci < 0.0
     H = np.zeros((nz + 1, nz + 1))
     H[:nz, :nz] = B
-    H[nz, nz] = _DELTA_WEIGHT * max(1.0, float(np.max(np.abs(np.diag(B)))))
+    H[nz, nz] = _DELTA_WEIGHT
     q = np.concatenate([s.g, [0.0]])
     # A d + (1 - delta) c = 0 and A_i d + c_i - delta c_i [violated rows] >= 0
     E = np.concatenate([s.Je, -s.ce[:, None]], axis=1)
