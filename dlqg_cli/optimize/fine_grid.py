@@ -16,30 +16,19 @@ from numpy.typing import NDArray
 
 from .kkt import _kkt_residual
 from .problem import _Candidate
-from .newton import _newton_kkt
 from .solve import _KKT_TOL, _polish
-from .sqp import _STALLED, _sqp
+from .sqp import _STALLED, _newton, _sqp
 from .switching import _SwitchNLP, _Switching, _refine
 from .trajectory import _Traj
 from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _bound_scale, _terminal_tol
-
-
-# Scaled state-bound value below which Newton's KKT step is retried with the bound
-# active: SLSQP may stop with a state riding 1e-7 short of its bound (double
-# integrator, x_max = [2, 0.7]), which the default 1e-10 does not identify.
-_NEAR_ACTIVE = 1e-6
 
 
 def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx: _Context) -> _Candidate:
     """Polish, evaluate and classify the end point of a time-optimal run."""
     ok = False
     try:
-        zn, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient)
+        zn, ok, steps = _newton(point, nlp, z, nlp.objective, nlp.gradient)
         cand.iterations += steps
-        if not ok and nlp.brows:
-            zl, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient, ineq_tol=_NEAR_ACTIVE)
-            cand.iterations += steps
-            zn = zl if ok else zn
         z = zn if ok else _polish(point, nlp, zn)
         ev = point.at(z, False)
     except _NonFinite:

@@ -14,9 +14,8 @@ from numpy.typing import NDArray
 
 from .problem import _Candidate
 from .kkt import _kkt_residual
-from .newton import _newton_kkt
 from .solve import _FEAS_TOL, _KKT_TOL, _least_violation, _polish
-from .sqp import _STALLED, _sqp
+from .sqp import _STALLED, _newton, _sqp
 from .trajectory import _Traj
 from .transcription import _Context, _FixedNLP, _Point, _terminal_tol
 
@@ -34,7 +33,7 @@ def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, 
                                      with_eq=nlp.terminal)
         cand.iterations += nit
         cand.status, cand.message = status, msg
-        zn, ok, steps = _newton_kkt(point, nlp, z, objective, grad)
+        zn, ok, steps = _newton(point, nlp, z, objective, grad)
         cand.iterations += steps
         if ok:
             z = zn

@@ -21,6 +21,8 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from .qp import _Hessian, _qp
+from .trajectory import _Request, _Traj
 from .transcription import _NonFinite, _Point
 
 
@@ -31,135 +33,6 @@ _STALLED = 100  # our status: feasible, the objective stalled at round-off
 # one): large enough that a consistent linearisation is followed (delta ~ 1e-8 of the
 # multiplier terms), small enough to keep the reduced Hessian well conditioned.
 _DELTA_WEIGHT = 1e8
-
-
-def _qp(H: NDArray, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
-        lo: NDArray, hi: NDArray, y: NDArray, max_iter: int) -> tuple[NDArray, NDArray, NDArray]:
-    """``min y'Hy/2 + q'y s.t. E y = e, G y >= h, lo <= y <= hi`` from the feasible ``y``
-    (H positive definite): primal active set, the bounds held by fixing variables.
-
-    Returns (y, multipliers of E, multipliers of G (>= 0, zero when inactive))."""
-    n = y.size
-    y = y.copy()
-    at = np.where(y <= lo, -1, np.where(y >= hi, 1, 0))  # -1/+1: fixed on lower/upper bound
-    at = _unfix_for_rank(E, at)
-    W: list[int] = [int(i) for i in np.flatnonzero(G @ y - h <= 0.0)] if G.shape[0] else []
-    W = _independent(E[:, at == 0], G[:, at == 0], W)
-    lam_e, lam_g = np.zeros(E.shape[0]), np.zeros(G.shape[0])
-    gs = max(1.0, float(np.max(np.abs(q), initial=0.0)))
-    at_min = False  # y minimises the QP on the working set: test the multipliers
-    for _ in range(max_iter):
-        F = np.flatnonzero(at == 0)
-        A = np.concatenate([E, G[W]])
-        AF = A[:, F]
-        gy = H @ y + q
-        p = np.zeros(n)
-        if not at_min:
-            p[F] = _null_space_step(H[np.ix_(F, F)], gy[F], AF)
-            at_min = np.max(np.abs(p), initial=0.0) <= 1e-14 * max(1.0, float(np.max(np.abs(y), initial=0.0)))
-        if at_min:
-            lam = np.linalg.lstsq(AF.T, gy[F], rcond=None)[0] if AF.size else np.zeros(A.shape[0])
-            r = gy - A.T @ lam
-            mu = np.where(at == -1, r, np.where(at == 1, -r, np.inf))  # >= 0 when the bound holds
-            nu = lam[E.shape[0]:]
-            jb = int(np.argmin(mu))
-            jw = int(np.argmin(nu)) if nu.size else -1
-            worst_b = float(mu[jb])
-            worst_w = float(nu[jw]) if nu.size else np.inf
-            lam_e = lam[:E.shape[0]]
-            lam_g = np.zeros(G.shape[0])
-            lam_g[W] = nu
-            if min(worst_b, worst_w) >= -1e-12 * gs:
-                return y, lam_e, lam_g
-            if worst_b <= worst_w:
-                at[jb] = 0
-            else:
-                W.pop(jw)
-            at_min = False
-            continue
-        # ratio test: the first bound or inactive inequality met along p
-        alpha, block = 1.0, None
-        with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(p[F] > 0, (hi[F] - y[F]) / p[F], np.where(p[F] < 0, (lo[F] - y[F]) / p[F], np.inf))
-        if room.size and room.min() < alpha:
-            j = int(np.argmin(room))
-            alpha, block = max(float(room[j]), 0.0), ("bound", int(F[j]))
-        if G.shape[0]:
-            out = np.setdiff1d(np.arange(G.shape[0]), W)
-            Gp = G[out] @ p
-            dec = Gp < -1e-14 * max(1.0, float(np.max(np.abs(p))))
-            if dec.any():
-                ratio = np.maximum((h[out][dec] - G[out][dec] @ y) / Gp[dec], 0.0)
-                j = int(np.argmin(ratio))
-                if ratio[j] < alpha:
-                    alpha, block = float(ratio[j]), ("row", int(out[dec][j]))
-        y = y + alpha * p
-        at_min = block is None
-        if block is not None and block[0] == "bound":
-            j = block[1]
-            at[j] = 1 if p[j] > 0 else -1
-            y[j] = hi[j] if p[j] > 0 else lo[j]
-        elif block is not None:
-            W.append(block[1])
-    return y, lam_e, lam_g
-
-
-def _null_space_step(HF: NDArray, gF: NDArray, AF: NDArray) -> NDArray:
-    """The step minimising ``p'HF p/2 + gF'p`` on ``AF p = 0`` (exactly zero when AF's rows fix p)."""
-    if AF.shape[0] == 0:
-        return _solve(HF, -gF)
-    _, sv, Vt = np.linalg.svd(AF, full_matrices=True)
-    rank = int(np.sum(sv > 1e-12 * max(float(sv.max(initial=0.0)), 1e-300)))
-    Z = Vt[rank:].T
-    if Z.shape[1] == 0:
-        return np.zeros(gF.size)
-    return Z @ _solve(Z.T @ HF @ Z, -(Z.T @ gF))
-
-
-def _solve(M: NDArray, b: NDArray) -> NDArray:
-    """``M x = b``, by least squares when M is singular to working precision."""
-    try:
-        return np.linalg.solve(M, b)
-    except np.linalg.LinAlgError:
-        return np.linalg.lstsq(M, b, rcond=None)[0]
-
-
-def _unfix_for_rank(E: NDArray, at: NDArray) -> NDArray:
-    """Release fixed variables (the last, delta, first) until the equality rows have full rank
-    in the free ones, so that the working set starts linearly independent."""
-    at = at.copy()
-    if E.shape[0] == 0:
-        return at
-    basis = _orthonormal(E[:, at == 0].T)
-    for j in np.flatnonzero(at != 0)[::-1]:
-        if len(basis) >= E.shape[0]:
-            break
-        r = E[:, j] - sum(((b @ E[:, j]) * b for b in basis), np.zeros(E.shape[0]))
-        if np.linalg.norm(r) > 1e-10 * max(np.linalg.norm(E[:, j]), 1e-300):
-            basis.append(r / np.linalg.norm(r))
-            at[j] = 0
-    return at
-
-
-def _orthonormal(vectors: NDArray) -> list[NDArray]:
-    basis: list[NDArray] = []
-    for v in vectors:
-        r = v - sum(((b @ v) * b for b in basis), np.zeros(v.size))
-        if np.linalg.norm(r) > 1e-10 * max(np.linalg.norm(v), 1e-300):
-            basis.append(r / np.linalg.norm(r))
-    return basis
-
-
-def _independent(EF: NDArray, GF: NDArray, W: list[int]) -> list[int]:
-    """The rows of ``W`` that, added in order to ``EF``'s, each raise the rank."""
-    basis = _orthonormal(EF)
-    keep = []
-    for i in W:
-        r = GF[i] - sum(((b @ GF[i]) * b for b in basis), np.zeros(GF.shape[1]))
-        if np.linalg.norm(r) > 1e-10 * max(np.linalg.norm(GF[i]), 1e-300):
-            basis.append(r / np.linalg.norm(r))
-            keep.append(i)
-    return keep
 
 
 class _State:
@@ -205,7 +78,7 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
     history: list[float] = []
     x_scale = np.max(nlp.ctx.x_scale)
     for it in range(1, int(maxiter) + 1):
-        d, delta, lam_e, lam_i = _step(B, s, lo, hi)
+        d, delta, lam_e, lam_i, _ = _step(_Hessian(np.zeros(nz), np.arange(nz), B), s, lo, hi)
         ve, vi = s.viol()
         viol = float(ve.sum() + vi.sum())
         gd = float(s.g @ d)
@@ -243,6 +116,113 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
     return s.z, 9, int(maxiter), "iteration limit reached"
 
 
+def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, iters: int = 12,
+            active_tol: float = 1e-9) -> tuple[NDArray, bool, int]:
+    """The SQP with the exact Hessian of the Lagrangian: Newton's method on the KKT
+    conditions, from a point near the optimum to round-off. Returns (z, converged, steps).
+
+    The Hessian is forward differences of the exact Jacobians in the variables off their
+    bounds (one batched evaluation per step, :func:`_hessian`); the QP keeps the bounds
+    and state bounds, releases a bound whose multiplier has the wrong sign, and its
+    ratio test stops a step at the first bound it meets. Converged: a step and the
+    constraints at round-off, with the Hessian positive definite on every working set's
+    null space (a minimum, not a saddle); or, along a direction of nearly zero
+    curvature, two full steps that change neither the objective nor the constraints."""
+    lo, hi = np.asarray(nlp.lo, float), np.asarray(nlp.hi, float)
+    z = np.asarray(z, float)
+    z = np.where(hi - z <= active_tol, hi, np.where(z - lo <= active_tol, lo, z))
+    with_eq = bool(getattr(nlp, "terminal", True))
+    s = _State(point, nlp, z, fun, grad, with_eq, True)
+    lam_e, lam_i = _multipliers(s, lo, hi)
+    flat = 0
+    for it in range(iters):
+        H = _hessian(point, nlp, s, lam_e, lam_i, grad, with_eq, lo, hi)
+        if H is None:  # a perturbed trajectory overflowed: no Newton step here
+            return s.z, False, it
+        d, delta, lam_e, lam_i, convex = _step(H, s, lo, hi)
+        if not convex:
+            return s.z, False, it
+        ve, vi = s.viol()
+        cmax = float(max(np.max(ve, initial=0.0), np.max(vi, initial=0.0)))
+        small = float(np.max(np.abs(d), initial=0.0)) <= 1e-11 * max(1.0, float(np.max(np.abs(s.z))))
+        if small and cmax <= 1e-12:
+            return s.z, True, it
+        rho = 2.0 * float(np.max(np.abs(np.concatenate([lam_e, lam_i])), initial=0.0)) + 1e-8
+        we, wi = np.full(ve.size, rho), np.full(vi.size, rho)
+        slope = float(s.g @ d) - (1.0 - delta) * float(we @ ve + wi @ vi)
+        new = _line_search(point, nlp, s, d, slope, s.merit(we, wi), we, wi, fun, grad, with_eq, lo, hi)
+        if new is None:
+            return s.z, False, it + 1
+        new = _State(point, nlp, new.z, fun, grad, with_eq, True)
+        nve, nvi = new.viol()
+        ncmax = float(max(np.max(nve, initial=0.0), np.max(nvi, initial=0.0)))
+        full = np.array_equal(new.z, np.clip(s.z + d, lo, hi))
+        if full and small and ncmax <= 1e-12:
+            return new.z, True, it + 1
+        # Along a direction of nearly zero curvature (projected Hessian eigenvalue 1e-7: IBM
+        # robot, N = 800) round-off in the gradient makes steps of 1e-9 that the test above
+        # never passes, although the point is stationary to round-off and the steps change
+        # neither the objective nor the constraints: twice in a row, that is convergence.
+        r = s.g - s.Je.T @ lam_e - s.Ji.T @ lam_i
+        off = (s.z > lo) & (s.z < hi)
+        gs = max(1.0, float(np.max(np.abs(s.g))))
+        if (full and float(np.max(np.abs(r[off]), initial=0.0)) <= 1e-12 * gs and cmax <= 1e-12
+                and ncmax <= 1e-12 and abs(new.f - s.f) <= 1e-15 * max(1.0, abs(s.f))):
+            flat += 1
+            if flat >= 2:
+                return new.z, True, it + 1
+        else:
+            flat = 0
+        s = new
+    return s.z, False, iters
+
+
+def _multipliers(s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
+    """Least-squares multipliers of the equalities and the active state bounds in the
+    variables off their bounds."""
+    free = (s.z > lo) & (s.z < hi)
+    act = np.flatnonzero(s.ci <= 1e-10)
+    A = np.concatenate([s.Je, s.Ji[act]])
+    lam = np.linalg.lstsq(A[:, free].T, s.g[free], rcond=None)[0] if A.size and free.any() else np.zeros(A.shape[0])
+    lam_i = np.zeros(s.ci.size)
+    lam_i[act] = lam[s.ce.size:]
+    return lam[:s.ce.size], lam_i
+
+
+def _hessian(point: _Point, nlp: Any, s: _State, lam_e: NDArray, lam_i: NDArray, grad: Callable,
+             with_eq: bool, lo: NDArray, hi: NDArray) -> _Hessian | None:
+    """The Hessian of the Lagrangian by forward differences of the exact Jacobians in the
+    variables off their bounds (one batched evaluation), the identity in the others (their
+    curvature matters only once the QP releases one); None
+    when a perturbed trajectory overflowed."""
+    z = s.z
+    F = np.flatnonzero((z > lo) & (z < hi))
+    if F.size == 0:
+        return _Hessian(np.ones(z.size), F, np.zeros((0, 0)))
+    eps = 1e-6 * np.maximum(1.0, np.abs(z[F]))
+    eps = np.where(z[F] + eps <= hi[F], eps, -eps)
+    ev = point.at(z, True)
+    reqs, zs = [], []
+    for j, e in zip(F, eps):
+        zj = z.copy()
+        zj[j] += e
+        tr = _Traj()
+        tr.ref = ev  # predicted from the unperturbed trajectory
+        U, h = nlp.unpack(zj)
+        reqs.append(_Request(tr, U, h, jac=True, nodes=point.nodes))
+        zs.append(zj)
+    gL = s.g - s.Je.T @ lam_e - s.Ji.T @ lam_i
+    cols = []
+    for zj, evj, e in zip(zs, point.evaluate(reqs), eps):
+        Je = nlp.jeq(evj, zj) if with_eq else s.Je
+        Ji = nlp.jin(evj, zj) if nlp.brows else s.Ji
+        cols.append(((np.asarray(grad(zj, evj)) - Je.T @ lam_e - Ji.T @ lam_i) - gL) / e)
+    HF = np.array(cols)[:, F].T
+    if not np.all(np.isfinite(HF)):
+        return None
+    return _Hessian(np.ones(z.size), F, 0.5 * (HF + HF.T))
+
+
 def _bfgs(B: NDArray, step: NDArray, yv: NDArray, z: NDArray) -> NDArray:
     """Powell's damped BFGS update (positive definite by construction). Steps at round-off
     (below 1e-10 of z) carry noise, not curvature, and are skipped; a matrix whose curvature
@@ -268,13 +248,11 @@ def _row_scale(nlp: Any, size: int) -> NDArray:
     return sc if sc.size == size else np.ones(size)
 
 
-def _step(B: NDArray, s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, float, NDArray, NDArray]:
-    """The QP step (d, delta, equality and inequality multipliers) at ``s``."""
+def _step(B: _Hessian, s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, float, NDArray, NDArray, bool]:
+    """The QP step (d, delta, equality and inequality multipliers, convex) at ``s``."""
     nz = s.z.size
     viol_i = s.ci < 0.0
-    H = np.zeros((nz + 1, nz + 1))
-    H[:nz, :nz] = B
-    H[nz, nz] = _DELTA_WEIGHT
+    H = _Hessian(np.concatenate([B.D, [_DELTA_WEIGHT]]), B.idx, B.Hb)
     q = np.concatenate([s.g, [0.0]])
     # A d + (1 - delta) c = 0 and A_i d + c_i - delta c_i [violated rows] >= 0
     E = np.concatenate([s.Je, -s.ce[:, None]], axis=1)
@@ -283,8 +261,8 @@ def _step(B: NDArray, s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, flo
     yhi = np.concatenate([hi - s.z, [1.0]])
     y0 = np.zeros(nz + 1)
     y0[nz] = 1.0
-    y, lam_e, lam_i = _qp(H, q, E, -s.ce, G, -s.ci, ylo, yhi, y0, max_iter=5 * (nz + G.shape[0]) + 50)
-    return y[:nz], float(y[nz]), lam_e, lam_i
+    y, lam_e, lam_i, convex = _qp(H, q, E, -s.ce, G, -s.ci, ylo, yhi, y0, max_iter=5 * (nz + G.shape[0]) + 50)
+    return y[:nz], float(y[nz]), lam_e, lam_i, convex
 
 
 def _line_search(point: _Point, nlp: Any, s: _State, d: NDArray, slope: float, phi0: float,

@@ -1,0 +1,176 @@
+"""The SQP's subproblem: a dense convex QP with bounds, by a primal active-set method.
+
+``min y'Hy/2 + q'y s.t. E y = e, G y >= h, lo <= y <= hi`` from a feasible ``y``. The
+bounds are held by fixing variables (a working set of bounds costs nothing), the
+equalities and active inequalities by the null space of their rows in the free
+variables. ``H`` is a :class:`_Hessian`: a diagonal plus one dense block, so that the
+Newton finish on thousands of inputs, whose exact curvature lives in the few inputs
+off their bounds, needs O(nz) memory, not O(nz^2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+class _Hessian:
+    """``diag(D)`` with the block ``Hb`` on the indices ``idx`` (D is zero there)."""
+
+    def __init__(self, D: NDArray, idx: NDArray, Hb: NDArray):
+        self.D = np.asarray(D, float).copy()
+        self.idx = np.asarray(idx, dtype=int)
+        self.Hb = Hb
+        self.D[self.idx] = 0.0
+
+    def dot(self, y: NDArray) -> NDArray:
+        out = self.D * y
+        out[self.idx] += self.Hb @ y[self.idx]
+        return out
+
+    def sub(self, F: NDArray) -> NDArray:
+        """The principal submatrix on the indices ``F``."""
+        M = np.diag(self.D[F])
+        _, a, b = np.intersect1d(F, self.idx, assume_unique=True, return_indices=True)
+        M[np.ix_(a, a)] += self.Hb[np.ix_(b, b)]
+        return M
+
+
+def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
+        lo: NDArray, hi: NDArray, y: NDArray, max_iter: int) -> tuple[NDArray, NDArray, NDArray, bool]:
+    """The QP from the feasible ``y``; returns (y, multipliers of E, multipliers of G (>= 0,
+    zero when inactive), convex): convex is False when H was not positive definite on some
+    working set's null space (there the step used H shifted to be so)."""
+    convex = True
+    n = y.size
+    y = y.copy()
+    at = np.where(y <= lo, -1, np.where(y >= hi, 1, 0))  # -1/+1: fixed on lower/upper bound
+    at = _unfix_for_rank(E, at)
+    W = [int(i) for i in np.flatnonzero(G @ y - h <= 0.0)] if G.shape[0] else []
+    W = _independent(E[:, at == 0], G[:, at == 0], W)
+    lam_e, lam_g = np.zeros(E.shape[0]), np.zeros(G.shape[0])
+    gs = max(1.0, float(np.max(np.abs(q), initial=0.0)))
+    at_min = False  # y minimises the QP on the working set: test the multipliers
+    for _ in range(max_iter):
+        F = np.flatnonzero(at == 0)
+        A = np.concatenate([E, G[W]])
+        AF = A[:, F]
+        gy = H.dot(y) + q
+        p = np.zeros(n)
+        if not at_min:
+            p[F], pd = _null_space_step(H.sub(F), gy[F], AF)
+            convex = convex and pd
+            # a step below round-off of y: y is the minimum on this working set
+            at_min = np.max(np.abs(p), initial=0.0) <= 1e-14 * max(1.0, float(np.max(np.abs(y), initial=0.0)))
+        if at_min:
+            lam = np.linalg.lstsq(AF.T, gy[F], rcond=None)[0] if AF.size else np.zeros(A.shape[0])
+            r = gy - A.T @ lam
+            mu = np.where(at == -1, r, np.where(at == 1, -r, np.inf))  # >= 0 when the bound holds
+            nu = lam[E.shape[0]:]
+            jb = int(np.argmin(mu))
+            jw = int(np.argmin(nu)) if nu.size else -1
+            worst_b, worst_w = float(mu[jb]), float(nu[jw]) if nu.size else np.inf
+            lam_e = lam[:E.shape[0]]
+            lam_g = np.zeros(G.shape[0])
+            lam_g[W] = nu
+            # multipliers of the wrong sign by less than round-off of the gradient hold
+            if min(worst_b, worst_w) >= -1e-12 * gs:
+                return y, lam_e, lam_g, convex
+            if worst_b <= worst_w:
+                at[jb] = 0
+            else:
+                W.pop(jw)
+            at_min = False
+            continue
+        # ratio test: the first bound or inactive inequality met along p
+        alpha, block = 1.0, None
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(p[F] > 0, (hi[F] - y[F]) / p[F], np.where(p[F] < 0, (lo[F] - y[F]) / p[F], np.inf))
+        if room.size and room.min() < alpha:
+            j = int(np.argmin(room))
+            alpha, block = max(float(room[j]), 0.0), ("bound", int(F[j]))
+        if G.shape[0]:
+            out = np.setdiff1d(np.arange(G.shape[0]), W)
+            Gp = G[out] @ p
+            dec = Gp < -1e-14 * max(1.0, float(np.max(np.abs(p))))  # rows the step moves toward
+            if dec.any():
+                ratio = np.maximum((h[out][dec] - G[out][dec] @ y) / Gp[dec], 0.0)
+                j = int(np.argmin(ratio))
+                if ratio[j] < alpha:
+                    alpha, block = float(ratio[j]), ("row", int(out[dec][j]))
+        y = y + alpha * p
+        at_min = block is None
+        if block is not None and block[0] == "bound":
+            j = block[1]
+            at[j] = 1 if p[j] > 0 else -1
+            y[j] = hi[j] if p[j] > 0 else lo[j]
+        elif block is not None:
+            W.append(block[1])
+    return y, lam_e, lam_g, convex
+
+
+def _null_space_step(HF: NDArray, gF: NDArray, AF: NDArray) -> tuple[NDArray, bool]:
+    """The step minimising ``p'HF p/2 + gF'p`` on ``AF p = 0`` (exactly zero when AF's rows fix
+    p), and whether HF is positive definite on that null space (else it is shifted to be)."""
+    if AF.shape[0] == 0:
+        Z = np.eye(gF.size)
+    else:
+        _, sv, Vt = np.linalg.svd(AF, full_matrices=True)
+        rank = int(np.sum(sv > 1e-12 * max(float(sv.max(initial=0.0)), 1e-300)))  # rows independent to 1e-12
+        Z = Vt[rank:].T
+    if Z.shape[1] == 0:
+        return np.zeros(gF.size), True
+    M = Z.T @ HF @ Z
+    try:
+        np.linalg.cholesky(M)
+        pd = True
+    except np.linalg.LinAlgError:
+        ev = np.linalg.eigvalsh(M) if np.all(np.isfinite(M)) else np.zeros(1)
+        # shifted to a least eigenvalue of 1e-8 of the largest: positive definite, and a
+        # step along the direction of negative curvature bounded by the line search
+        M = M + (max(-float(ev.min()), 0.0) + 1e-8 * max(1.0, float(np.abs(ev).max()))) * np.eye(M.shape[0])
+        pd = False
+    try:
+        u = np.linalg.solve(M, -(Z.T @ gF))
+    except np.linalg.LinAlgError:
+        u = np.linalg.lstsq(M, -(Z.T @ gF), rcond=None)[0]
+    return Z @ u, pd
+
+
+def _residual(basis: list[NDArray], v: NDArray) -> NDArray:
+    for b in basis:
+        v = v - (b @ v) * b
+    return v
+
+
+def _grows(basis: list[NDArray], v: NDArray) -> bool:
+    """Add ``v`` to the orthonormal ``basis`` if it is independent of it (to 1e-10, relative)."""
+    r = _residual(basis, np.asarray(v, float))
+    nr = float(np.linalg.norm(r))
+    if nr > 1e-10 * max(float(np.linalg.norm(v)), 1e-300):
+        basis.append(r / nr)
+        return True
+    return False
+
+
+def _unfix_for_rank(E: NDArray, at: NDArray) -> NDArray:
+    """Release fixed variables (the last, the relaxation, first) until the equality rows have
+    full rank in the free ones, so that the working set starts linearly independent."""
+    at = at.copy()
+    basis: list[NDArray] = []
+    for col in E[:, at == 0].T:
+        _grows(basis, col)
+    for j in np.flatnonzero(at != 0)[::-1]:
+        if len(basis) >= E.shape[0]:
+            break
+        if _grows(basis, E[:, j]):
+            at[j] = 0
+    return at
+
+
+def _independent(EF: NDArray, GF: NDArray, W: list[int]) -> list[int]:
+    """The rows of ``W`` that, added in order to ``EF``'s, each raise the rank."""
+    basis: list[NDArray] = []
+    for row in EF:
+        _grows(basis, row)
+    return [i for i in W if _grows(basis, GF[i])]
