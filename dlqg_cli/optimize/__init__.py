@@ -39,9 +39,10 @@ How the parts fit (each module's docstring says more)
 ``transcription``
     the nonlinear programs in scaled variables (time-optimal, fixed final
     time, state bounds) and the job-local evaluation cache ``_Point``.
-``solve``, ``newton``, ``fixed``
-    SLSQP, the terminal polish, least-violation (feasibility) solves; the
-    active-set Newton step on the KKT conditions (``newton``); their chains
+``sqp``, ``qp``, ``solve``, ``fixed``
+    the SQP (damped BFGS, or the exact Hessian of the Lagrangian: Newton's
+    step on the KKT conditions) and its active-set QP (``qp``); the terminal
+    polish, least-violation (feasibility) solves (``solve``); their chains
     for the fixed-final-time problems.
 ``kkt``
     the first-order certificate, the bound multipliers eliminated in

@@ -6,7 +6,7 @@ Newton's KKT step and classifies it (feasible, converged, its KKT residual);
 of :mod:`.starts` to the final grid: through its switching structure
 (:mod:`.switching`) when it is bang-bang, then Newton's step on all inputs
 from the smoothed and, near a grid node, the sharp input of the switch times
-(:func:`_sharp_newton`), with SLSQP on all inputs only if that fails.
+(:func:`_sharp_newton`), with the BFGS SQP on all inputs only if that fails.
 """
 
 from __future__ import annotations
@@ -110,7 +110,7 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
     on all inputs (O(N) per step: only the switching intervals are free)
     finishes and certifies it, from the smoothed input of the switch times and,
     when a switch's ramp straddles a node, also from the exact bang-bang input
-    (:func:`_sharp_newton`). If that fails, SLSQP on all inputs from the
+    (:func:`_sharp_newton`). If that fails, the BFGS SQP on all inputs from the
     smoothed point confirms the structure or moves off it, and is KKT-checked.
     Otherwise the coarse input is refined."""
     P = ctx.problem
@@ -137,7 +137,7 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
                 z0 = snlp.to_time_z(zs)
                 if status in (0, 8, _STALLED):
                     # Newton's KKT step on all inputs straight from the switch times (from the
-                    # smoothed input and, where a switch is near a node, the sharp one); SLSQP on
+                    # smoothed input and, where a switch is near a node, the sharp one); the SQP on
                     # all inputs (dense: O((N m)^2) memory, O((N m)^3) time per iteration) only
                     # if that fails (the optimum lies off the structure: double integrator with
                     # a coast arc on a velocity bound)

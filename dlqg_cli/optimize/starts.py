@@ -53,12 +53,12 @@ _OVERFLOW_SHRINK = 0.6
 def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | None,
               v_feas: NDArray | None = None, t_feas: float | None = None,
               ascent: bool = False):
-    """A solver job: [continuation or ascent] -> SLSQP -> polish -> classification.
+    """A solver job: [continuation or ascent] -> SQP -> Newton's finish -> classification.
 
     With ``z0 = None`` the start is the *continuation*: a feasible input at
     the slow final time ``t_feas`` (lengthened by 1.5x until feasible, never
     past :func:`_rk4_time_limit`), then ``t_f`` shortened by 15 % steps while
-    feasibility can be restored, then SLSQP from the shortest feasible point.
+    feasibility can be restored, then the SQP from the shortest feasible point.
     With ``ascent`` the start approaches from below instead: the least
     violation at ``t_f = 0.1 t_feas`` from ``v_feas``, then ``t_f`` lengthened
     by 15 % steps (each warm-started) until x_final is reached, up to
@@ -230,12 +230,12 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
        ``bang-bang-mirrored`` (second input reversed), ``continuation``
        (feasible at a slow t_f, then shortened by 15 % steps while feasibility
        can be restored), seeded ``random-k`` bang-bang guesses. Each runs
-       SLSQP, Newton's KKT step and a KKT check.
+       the SQP (:mod:`.sqp`), Newton's KKT step and a KKT check.
     4. The converged coarse result (else each distinct feasible one, at most 3,
        fastest first, until one converges) is carried to N by its switching
        structure in continuous switch times (:class:`_Switching`), optimised
        in those few variables, then by Newton's KKT step on all N m inputs,
-       SLSQP only where that fails (:func:`_fine_job`).
+       the BFGS SQP on all inputs only where that fails (:func:`_fine_job`).
     5. The best converged result on N wins (else the best feasible one).
 
     Doubling N keeps the coarse stage identical, and the fine problem starts

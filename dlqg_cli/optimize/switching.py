@@ -85,7 +85,7 @@ class _Switching:
 
     # The interval holding a switch takes the mean of the input over it. A sharp
     # switch makes v(sigma) piecewise linear, with kinks whenever a switch crosses
-    # an interval boundary, which stalls SLSQP; the switch is therefore smoothed
+    # an interval boundary, which stalls a quasi-Newton SQP; the switch is therefore smoothed
     # into a linear ramp of width ``width`` intervals (its time-integral is the
     # same), which makes v(sigma) continuously differentiable. The full problem
     # solved afterwards removes the smoothing; ``inputs(sig, sharp=True)`` gives the
@@ -140,9 +140,10 @@ class _SwitchNLP(_MinimumTime):
 
     ``r`` (intervals per unit of z) keeps the switch-time variables of order
     one on every grid: in units of the fine intervals they grow like N, and
-    SLSQP, whose first quasi-Newton step treats every variable alike, then
-    stopped after 5 iterations 3e-4 above the optimal t_f (IBM robot,
-    N = 1600; z in units of the coarse intervals converges)."""
+    a quasi-Newton SQP, whose first step treats every variable alike (B = I),
+    stops early far above the optimal t_f (SLSQP: after 5 iterations, 3e-4
+    above it on the IBM robot at N = 1600; z in units of the coarse intervals
+    converges)."""
 
     def __init__(self, base: _TimeNLP, structure: _Switching, r: float = 1.0):
         self.base = base
