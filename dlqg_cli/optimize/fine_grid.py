@@ -55,7 +55,6 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
     return cand
 
 
-
 def _direct_newton(ctx: _Context, nlp: _TimeNLP, traj: _Traj, z0: NDArray,
                    cand: _Candidate, kind: str, how: str) -> _Candidate:
     """Newton's KKT step on all inputs from ``z0`` (an input from switch times), classified."""
@@ -120,6 +119,16 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
     structure = _Switching.extract(vc, nlp.N, f)
     kind = f"{coarse.kind}>{'switching>' if structure is not None else ''}{nlp.N}"
 
+    def full(z0: NDArray, traj: _Traj, cand: _Candidate, note: str) -> _Candidate:
+        """The BFGS SQP on all inputs from ``z0``, finished and classified."""
+        point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
+        z, cand.status, nit, msg = _sqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
+                                        maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
+                                        tag={"start": idx, "kind": kind, "segments": nlp.N, "phase": "optimize"})
+        cand.message = msg + note
+        cand.iterations += nit
+        return _finish_time(point, nlp, cand, z, ctx)
+
     def job() -> _Candidate:
         traj = _Traj()
         cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
@@ -150,27 +159,14 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
                         cand.iterations = direct.iterations
                     if direct.converged:
                         return direct
-            if z0 is None:
-                z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
-            point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
-            z, status, nit, msg = _sqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
-                                         maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
-                                         tag={**tag, "phase": "optimize"})
-            cand.status, cand.message = status, msg
-            cand.iterations += nit
-            cand = _finish_time(point, nlp, cand, z, ctx)
+            refined = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
+            cand = full(refined if z0 is None else z0, traj, cand, "")
             if structure is not None and not cand.feasible:
                 # the switch-time path lost x_final (a coarse input with a coast arc on a state
                 # bound is no bang-bang structure): the refined coarse input nearly reaches it
-                z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
-                point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
-                z, status, nit, msg = _sqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
-                                             maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
-                                             tag={**tag, "phase": "optimize"})
                 retry = _Candidate(kind=f"{coarse.kind}>{nlp.N}", N=nlp.N, z=None, nlp=nlp,
-                                   iterations=cand.iterations + nit, status=status,
-                                   message=f"{msg} (after the switching-time path lost x_final)")
-                cand = _finish_time(point, nlp, retry, z, ctx)
+                                   iterations=cand.iterations)
+                cand = full(refined, _Traj(), retry, " (after the switching-time path lost x_final)")
         except _NonFinite:
             cand.message = "the trajectory overflowed"
             cand.overflowed = True

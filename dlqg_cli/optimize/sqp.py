@@ -1,17 +1,18 @@
 """A small dense SQP for ``min f(z) s.t. ceq(z) = 0, cin(z) >= 0, lo <= z <= hi`` (numpy only).
 
-Each iteration solves a convex QP in the step ``d`` built from the exact constraint
-Jacobians of the transcription and a damped-BFGS Hessian of the Lagrangian
-(:func:`_qp`, a primal active-set method that keeps the variable bounds as fixed
-variables), then backtracks on the L1 exact-penalty merit with Powell's
-constraint weights, trying a second-order correction when the full step is
-rejected. The QP is always feasible: as in Kraft's SLSQP the linearised
-constraints are relaxed by ``(1 - delta)`` with ``delta`` in [0, 1] penalised,
-so inconsistent linearisations give a step that reduces the violation instead.
+Each iteration solves a convex QP in the step ``d`` (:func:`~dlqg_cli.optimize.qp._qp`,
+active set, the variable bounds held by fixing variables) built from the exact
+constraint Jacobians of the transcription, then backtracks on the L1 exact-penalty
+merit, trying a second-order correction when the full step is rejected. The QP is
+always feasible: as in Kraft's SLSQP the linearised constraints are relaxed by
+``(1 - delta)``, ``delta`` in [0, 1] penalised, so an inconsistent linearisation
+gives a step that reduces the violation instead.
 
-The problems it serves have few unknowns (a coarse grid, switch times) and are
-solved to the active set and a few digits; Newton's step on the KKT conditions
-(:mod:`.newton`) finishes them to round-off and :mod:`.kkt` certifies them.
+Two Hessians of the Lagrangian: :func:`_sqp` updates a damped BFGS matrix and finds
+the active set from a guess (the coarse grid, the switch times: a few unknowns);
+:func:`_newton` takes forward differences of the exact Jacobians in the variables
+off their bounds, which makes it Newton's method on the KKT conditions, and
+finishes a solve to round-off on all N m inputs. :mod:`.kkt` certifies the result.
 """
 
 from __future__ import annotations
@@ -84,6 +85,7 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
         gd = float(s.g @ d)
         if viol <= ftol and abs(gd) <= ftol * max(1.0, abs(s.f)):
             return s.z, 0, it - 1, "optimal: predicted decrease and violation below optimality_tol"
+        # no step and the relaxation at its bound: the QP found no way to reduce the violation
         if delta >= 1.0 - 1e-8 and np.max(np.abs(d), initial=0.0) <= 1e-12 and viol > ftol:
             return s.z, 4, it - 1, "the linearised constraints are inconsistent (a local least violation)"
         # Powell's weights: at least the multipliers, decreasing only slowly
@@ -96,8 +98,8 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
             slope = gd - (1.0 - delta) * float(we @ ve + wi @ vi)
         phi0 = s.merit(we, wi)
         new = _line_search(point, nlp, s, d, slope, phi0, we, wi, fun, grad, with_eq, lo, hi)
-        if new is None:
-            status = 8 if viol <= 1e-8 * max(1.0, x_scale) else 9
+        if new is None:  # 8 near feasibility (Newton's step takes over), 9 far from it
+            status = 8 if viol <= 1e-8 else 9
             return s.z, status, it, "the line search found no decrease of the merit"
         new = _State(point, nlp, new.z, fun, grad, with_eq, True)
         # damped BFGS update of the Lagrangian's Hessian (Powell): stays positive definite
@@ -144,9 +146,12 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
             return s.z, False, it
         ve, vi = s.viol()
         cmax = float(max(np.max(ve, initial=0.0), np.max(vi, initial=0.0)))
+        # round-off: steps of 1e-11 of the O(1) scaled unknowns move t_f below the 1e-10 the
+        # results are reproduced to, and 1e-12 is the scaled terminal residual's floor
         small = float(np.max(np.abs(d), initial=0.0)) <= 1e-11 * max(1.0, float(np.max(np.abs(s.z))))
         if small and cmax <= 1e-12:
             return s.z, True, it
+        # an exact penalty needs weights above |lambda|: twice, and positive when lambda = 0
         rho = 2.0 * float(np.max(np.abs(np.concatenate([lam_e, lam_i])), initial=0.0)) + 1e-8
         we, wi = np.full(ve.size, rho), np.full(vi.size, rho)
         slope = float(s.g @ d) - (1.0 - delta) * float(we @ ve + wi @ vi)
@@ -181,7 +186,7 @@ def _multipliers(s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]
     """Least-squares multipliers of the equalities and the active state bounds in the
     variables off their bounds."""
     free = (s.z > lo) & (s.z < hi)
-    act = np.flatnonzero(s.ci <= 1e-10)
+    act = np.flatnonzero(s.ci <= 1e-10)  # scaled state-bound values at round-off: active
     A = np.concatenate([s.Je, s.Ji[act]])
     lam = np.linalg.lstsq(A[:, free].T, s.g[free], rcond=None)[0] if A.size and free.any() else np.zeros(A.shape[0])
     lam_i = np.zeros(s.ci.size)
