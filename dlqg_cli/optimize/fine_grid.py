@@ -25,7 +25,6 @@ from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _bound_scale,
 
 def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx: _Context) -> _Candidate:
     """Polish, evaluate and classify the end point of a time-optimal run."""
-    ok = False
     try:
         zn, ok, steps = _newton(point, nlp, z, nlp.objective, nlp.gradient)
         cand.iterations += steps

@@ -56,6 +56,10 @@ class _State:
     def viol(self) -> tuple[NDArray, NDArray]:
         return np.abs(self.ce), np.maximum(-self.ci, 0.0)
 
+    def cmax(self) -> float:
+        ve, vi = self.viol()
+        return float(max(np.max(ve, initial=0.0), np.max(vi, initial=0.0)))
+
     def merit(self, we: NDArray, wi: NDArray) -> float:
         ve, vi = self.viol()
         return self.f + float(we @ ve) + float(wi @ vi)
@@ -108,7 +112,8 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
         B = _bfgs(B, step, yv, s.z)
         s = new
         ve, vi = s.viol()
-        vmax = float(np.max(np.abs(s.ce) * _row_scale(nlp, s.ce.size), initial=0.0))
+        sc = nlp.ctx.x_scale if s.ce.size == nlp.ctx.x_scale.size else 1.0  # back to state units
+        vmax = float(np.max(np.abs(s.ce) * sc, initial=0.0))
         vmax = max(vmax, float(np.max(vi, initial=0.0)))
         emit({**tag, "iteration": it, "t_f": nlp.t_f(s.z), "objective": s.f, "violation": vmax})
         history.append(s.f)
@@ -145,12 +150,17 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
         if not convex:
             return s.z, False, it
         ve, vi = s.viol()
-        cmax = float(max(np.max(ve, initial=0.0), np.max(vi, initial=0.0)))
+        cmax = s.cmax()
         # round-off: steps of 1e-11 of the O(1) scaled unknowns move t_f below the 1e-10 the
         # results are reproduced to, and 1e-12 is the scaled terminal residual's floor
         small = float(np.max(np.abs(d), initial=0.0)) <= 1e-11 * max(1.0, float(np.max(np.abs(s.z))))
-        if small and cmax <= 1e-12:
-            return s.z, True, it
+        if small and cmax <= 1e-12:  # the last step, at round-off, is still taken
+            zt = np.clip(s.z + d, lo, hi)
+            try:
+                last = _State(point, nlp, zt, fun, grad, with_eq, False)
+                return (zt if last.cmax() <= 1e-12 else s.z), True, it + 1
+            except _NonFinite:
+                return s.z, True, it
         # an exact penalty needs weights above |lambda|: twice, and positive when lambda = 0
         rho = 2.0 * float(np.max(np.abs(np.concatenate([lam_e, lam_i])), initial=0.0)) + 1e-8
         we, wi = np.full(ve.size, rho), np.full(vi.size, rho)
@@ -159,8 +169,7 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
         if new is None:
             return s.z, False, it + 1
         new = _State(point, nlp, new.z, fun, grad, with_eq, True)
-        nve, nvi = new.viol()
-        ncmax = float(max(np.max(nve, initial=0.0), np.max(nvi, initial=0.0)))
+        ncmax = new.cmax()
         full = np.array_equal(new.z, np.clip(s.z + d, lo, hi))
         if full and small and ncmax <= 1e-12:
             return new.z, True, it + 1
@@ -245,12 +254,6 @@ def _bfgs(B: NDArray, step: NDArray, yv: NDArray, z: NDArray) -> NDArray:
     if not np.all(np.isfinite(B)) or float(np.max(np.diag(B))) > 1e12:
         return np.eye(B.shape[0])
     return B
-
-
-def _row_scale(nlp: Any, size: int) -> NDArray:
-    """The scale that turns the scaled terminal residual back into state units."""
-    sc = np.asarray(nlp.ctx.x_scale, float)
-    return sc if sc.size == size else np.ones(size)
 
 
 def _step(B: _Hessian, s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, float, NDArray, NDArray, bool]:
