@@ -15,21 +15,30 @@ from numpy.typing import NDArray
 
 
 class _Hessian:
-    """``diag(D)`` with the block ``Hb`` on the indices ``idx`` (D is zero there)."""
+    """``diag(D)`` with the block ``Hb`` on the indices ``idx`` (D is zero there); a dense
+    matrix when ``idx`` is every index."""
 
     def __init__(self, D: NDArray, idx: NDArray, Hb: NDArray):
         self.D = np.asarray(D, float).copy()
         self.idx = np.asarray(idx, dtype=int)
         self.Hb = Hb
         self.D[self.idx] = 0.0
+        self.dense = None
+        if self.idx.size == self.D.size:
+            self.dense = np.zeros((self.D.size, self.D.size))
+            self.dense[np.ix_(self.idx, self.idx)] = Hb
 
     def dot(self, y: NDArray) -> NDArray:
+        if self.dense is not None:
+            return self.dense @ y
         out = self.D * y
         out[self.idx] += self.Hb @ y[self.idx]
         return out
 
     def sub(self, F: NDArray) -> NDArray:
         """The principal submatrix on the indices ``F``."""
+        if self.dense is not None:
+            return self.dense[np.ix_(F, F)]
         M = np.diag(self.D[F])
         _, a, b = np.intersect1d(F, self.idx, assume_unique=True, return_indices=True)
         M[np.ix_(a, a)] += self.Hb[np.ix_(b, b)]

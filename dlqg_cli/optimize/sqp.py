@@ -260,7 +260,9 @@ def _step(B: _Hessian, s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, fl
     """The QP step (d, delta, equality and inequality multipliers, convex) at ``s``."""
     nz = s.z.size
     viol_i = s.ci < 0.0
-    H = _Hessian(np.concatenate([B.D, [_DELTA_WEIGHT]]), B.idx, B.Hb)
+    small = B.idx.size == nz  # a dense matrix: delta's weight joins it as one more index
+    H = _Hessian(np.concatenate([B.D, [_DELTA_WEIGHT]]), np.arange(nz + 1) if small else B.idx,
+                 np.block([[B.Hb, np.zeros((nz, 1))], [np.zeros((1, nz)), _DELTA_WEIGHT]]) if small else B.Hb)
     q = np.concatenate([s.g, [0.0]])
     # A d + (1 - delta) c = 0 and A_i d + c_i - delta c_i [violated rows] >= 0
     E = np.concatenate([s.Je, -s.ce[:, None]], axis=1)

@@ -70,6 +70,16 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
     P = ctx.problem
     t_limit = _rk4_time_limit(ctx, nlp.N)
 
+    def unreached(cand: _Candidate, point: _Point, v: NDArray, t: float, viol: float, upto: float) -> _Candidate:
+        """A start that found no feasible input: its least violation (at v, t) explains why."""
+        cand.t_f = t
+        cand.message = f"no feasible input found up to t_f = {upto:.6g}"
+        cand.overflowed = not np.isfinite(viol)
+        if np.isfinite(viol):
+            cand.least_violation = point.at(np.concatenate([v, [t / nlp.t_ref]]), False).x_end - ctx.xf
+            cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
+        return cand
+
     def attempt(shrink: float, cand: _Candidate) -> _Candidate:
         traj = _Traj()
         point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
@@ -86,14 +96,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                     if viol <= _FEAS_TOL:
                         break
                     if 1.15 * t > min(1.5 * float(t_feas) * shrink, t_limit) or not np.isfinite(viol):
-                        cand.t_f = t
-                        cand.message = f"no feasible input found up to t_f = {t:.6g}"
-                        cand.overflowed = not np.isfinite(viol)
-                        if np.isfinite(viol):
-                            ev = point.at(np.concatenate([v, [t / nlp.t_ref]]), False)
-                            cand.least_violation = ev.x_end - ctx.xf
-                            cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
-                        return cand
+                        return unreached(cand, point, v, t, viol, t)
                     t *= 1.15
                 zstart = np.concatenate([v, [t / nlp.t_ref]])
             if zstart is None:
@@ -116,15 +119,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                     v = np.clip(v / 1.5**2, -1.0, 1.0)  # about the same motion, slower
                 if not viol <= _FEAS_TOL:
                     viol, t_best, v_best = best
-                    cand.t_f = t_best
-                    cand.message = f"no feasible input found up to t_f = {max(t_best, t if np.isfinite(t) else 0):.6g}"
-                    if np.isfinite(viol):
-                        ev = point.at(np.concatenate([v_best, [t_best / nlp.t_ref]]), False)
-                        cand.least_violation = ev.x_end - ctx.xf
-                        cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
-                    else:
-                        cand.overflowed = True
-                    return cand
+                    return unreached(cand, point, v_best, t_best, viol, max(t_best, t if np.isfinite(t) else 0))
                 for _ in range(6):
                     tt = 0.85 * t
                     vv, viol, nf = _least_violation(point, nlp, np.clip(v / 0.85**2, -1.0, 1.0),
