@@ -93,8 +93,9 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
             continue
         # ratio test: the first bound or inactive inequality met along p
         alpha, block = 1.0, None
-        with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(p[F] > 0, (hi[F] - y[F]) / p[F], np.where(p[F] < 0, (lo[F] - y[F]) / p[F], np.inf))
+        # (optimize() runs under np.errstate(divide="ignore", invalid="ignore"): pF = 0 gives inf/nan here)
+        pF = p[F]
+        room = np.where(pF > 0, (hi[F] - y[F]) / pF, np.where(pF < 0, (lo[F] - y[F]) / pF, np.inf))
         if room.size and room.min() < alpha:
             j = int(np.argmin(room))
             alpha, block = max(float(room[j]), 0.0), ("bound", int(F[j]))
@@ -166,6 +167,8 @@ def _unfix_for_rank(E: NDArray, at: NDArray) -> NDArray:
     """Release fixed variables (the last, the relaxation, first) until the equality rows have
     full rank in the free ones, so that the working set starts linearly independent."""
     at = at.copy()
+    if E.shape[0] == 0 or np.linalg.matrix_rank(E[:, at == 0]) >= E.shape[0]:
+        return at
     basis: list[NDArray] = []
     for col in E[:, at == 0].T:
         _grows(basis, col)
@@ -179,6 +182,8 @@ def _unfix_for_rank(E: NDArray, at: NDArray) -> NDArray:
 
 def _independent(EF: NDArray, GF: NDArray, W: list[int]) -> list[int]:
     """The rows of ``W`` that, added in order to ``EF``'s, each raise the rank."""
+    if not W:
+        return W
     basis: list[NDArray] = []
     for row in EF:
         _grows(basis, row)
