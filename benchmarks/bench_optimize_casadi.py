@@ -16,7 +16,8 @@ CasADi's at N = 20 and N = 100) and the floor of any process that writes the
 artifact, ``python -c "import numpy, h5py"`` (interpreter start and the two
 imports; no solve), timed alike: a target below the floor is unreachable by
 any solver inside such a process. The floor with ``scipy.optimize`` added
-(whose SLSQP the time-optimal search uses) is printed too.
+(which the fixed-sample-time and quadratic solves load; the time-optimal
+search on a fixed grid needs numpy alone) is printed too.
 
 casadi is imported only here (``pip install casadi``); it is no dependency of dlqg.
 
@@ -166,7 +167,7 @@ def main() -> None:
             f, cf = statistics.median(floor), statistics.median(CPU["floor"])
             fs, cfs = statistics.median(floor_scipy), statistics.median(CPU["floor+scipy"])
             floors = (f"floor (python -c 'import numpy, h5py') wall {f:5.2f} s, CPU {cf:5.2f} s; "
-                      f"with scipy.optimize (SLSQP's package) wall {fs:5.2f} s, CPU {cfs:5.2f} s")
+                      f"with scipy.optimize wall {fs:5.2f} s, CPU {cfs:5.2f} s")
             if N in TARGET:
                 k = TARGET[N]
                 verdict = ("met" if a <= k * b else

@@ -107,7 +107,7 @@ def test_large_quadratic_matches_dynamic_programming():
 
 @pytest.mark.slow
 def test_bounded_inputs_agree_with_the_dense_path(monkeypatch):
-    # an input bound that is active over part of the horizon; the dense SLSQP + Newton
+    # an input bound that is active over part of the horizon; the dense SQP + Newton
     # path (forced by raising the limit) is an independent solver of the same problem
     di = LTI([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]])
     P = OptimizeProblem(objective="quadratic", x_initial=[1.0, 0.0], u_max=[0.3], final_time=6.0, segments=70,

@@ -147,7 +147,7 @@ def _lp_time_optimal(N: int, s: int, vmax: float, xmax: float) -> float:
 @pytest.mark.slow
 def test_double_integrator_velocity_bound(vmax):
     # a velocity bound makes a coast arc: with x_max = [2.0, 0.9] the target is reachable, and
-    # with [2.0, 0.7] SLSQP stops 1e-7 short of the bound, which the Newton step must finish
+    # with [2.0, 0.7] a quasi-Newton SQP stops short of the bound, which Newton's step must finish
     di = LTI([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]])
     P = OptimizeProblem(objective="time", x_initial=[0.0, 0.0], x_final=[1.0, 0.0], u_max=[1.0], segments=10,
                         x_max=[2.0, vmax])

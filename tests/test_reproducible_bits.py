@@ -1,7 +1,7 @@
 """Same config and seed, the same bits: whatever the process split, the BLAS thread count, the import order.
 
 The one thread-sensitive computation found is the optimiser's: scipy's bundled
-OpenBLAS rounds ``dtpmv`` (SLSQP's BFGS update) differently when it runs
+OpenBLAS rounds ``dtpmv`` (used by scipy's solvers) differently when it runs
 threaded, so the optimiser runs under :func:`dlqg_cli.blas.single_thread_blas`
 (linearize, design and simulate gave the same bits at 1, 2 and 8 BLAS threads).
 These tests run in subprocesses: thread counts and which libraries are loaded
