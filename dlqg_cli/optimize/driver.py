@@ -2,8 +2,8 @@
 
 *BLAS threads.* Every matrix here is small (at most a few hundred rows), and
 OpenBLAS's thread pool costs far more than it saves on such sizes: on a busy
-2-core machine a dense least-squares step of 41 variables was ~15x slower
-with the pool than without (scipy 1.17). optimize()
+2-core machine SLSQP's internal least-squares step is ~15x slower with the
+pool than without (measured with scipy 1.17, 41 variables). optimize()
 therefore runs with one BLAS thread (:func:`~dlqg_cli.blas.single_thread_blas`,
 threadpoolctl) and restores the previous setting afterwards.
 """
@@ -142,7 +142,7 @@ def optimize(model: Any, problem: OptimizeProblem,
 def _not_converged_message(best: Any, err: float, miss_tol: float, terminal_tol: float,
                            bound_violation: float | None) -> str:
     """Why a returned result is not converged, reason first; the solver's own words come last,
-    marked as such (a solver may say "optimal" about a point that fails our checks)."""
+    marked as such (SLSQP may say "terminated successfully" about a point that fails our checks)."""
     reasons = []
     if not err <= miss_tol:
         reasons.append(f"x_final missed by {err:.1e} (terminal_tol {miss_tol:g})")

@@ -139,8 +139,8 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
                 sz0 = snlp.pack(np.concatenate(structure.sigma0), coarse.z[-1])
                 spoint = _Point(ctx.engine.evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
                 zs, status, nit, msg = _sqp(spoint, snlp, sz0, fun=snlp.objective, grad=snlp.gradient,
-                                              maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
-                                              tag={**tag, "phase": "switching times"})
+                                            maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
+                                            tag={**tag, "phase": "switching times"})
                 cand.iterations += nit
                 z0 = snlp.to_time_z(zs)
                 if status in (0, 8, _STALLED):

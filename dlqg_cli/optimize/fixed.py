@@ -29,8 +29,8 @@ def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, 
     z = np.clip(z0, nlp.lo, nlp.hi)
     for attempt in range(2):
         z, status, nit, msg = _sqp(point, nlp, z, fun=objective, grad=grad, maxiter=P.max_iterations,
-                                     ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"},
-                                     with_eq=nlp.terminal)
+                                   ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"},
+                                   with_eq=nlp.terminal)
         cand.iterations += nit
         cand.status, cand.message = status, msg
         zn, ok, steps = _newton(point, nlp, z, objective, grad)

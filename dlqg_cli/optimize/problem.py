@@ -110,7 +110,7 @@ class OptimizeProblem:
         raised per state to its round-off, ``1e-13`` times the largest
         ``|x_i|`` along the trajectory (a target 1e9 away is reached to 1e-5).
     optimality_tol : float
-        The SQP's stopping tolerance (predicted decrease, violation), scaled problem.
+        SLSQP's ``ftol`` on the scaled problem.
     max_iterations : int
         Iteration limit of each solver call.
     Qx, Ru, Fx : ndarray, shapes (n, n), (m, m), (n, n), optional

@@ -67,8 +67,8 @@ class _QuadModel:
         return out
 
 
-# Up to this many input variables (N m) the quadratic problem is solved by the SQP and
-# Newton's step on dense forward sensitivities (O((N m)^2) memory: 64 inputs of
+# Up to this many input variables (N m) the quadratic problem is solved by SLSQP and the
+# active-set Newton step on dense forward sensitivities (O((N m)^2) memory: 64 inputs of
 # the IBM robot take 0.3 s, where L-BFGS-B needs 10x more iterations on the nonlinear
 # plant); above it, without terminal constraint or state bounds, by adjoint gradients
 # and L-BFGS-B (O(N) memory: N = 400 on a 4-state plant took 185 s and 22 GB dense,

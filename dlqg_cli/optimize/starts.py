@@ -132,8 +132,8 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                     t, v = tt, vv
                 zstart = np.concatenate([v, [t / nlp.t_ref]])
             z, status, nit, msg = _sqp(point, nlp, zstart, fun=nlp.objective,
-                                         grad=nlp.gradient, maxiter=P.max_iterations,
-                                         ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"})
+                                       grad=nlp.gradient, maxiter=P.max_iterations,
+                                       ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"})
             cand.status, cand.message = status, msg
             cand.iterations += nit
             cand = _finish_time(point, nlp, cand, z, ctx)
