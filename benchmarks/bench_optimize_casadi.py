@@ -16,7 +16,8 @@ CasADi's at N = 20 and N = 100) and the floor of any process that writes the
 artifact, ``python -c "import numpy, h5py"`` (interpreter start and the two
 imports; no solve), timed alike: a target below the floor is unreachable by
 any solver inside such a process. The floor with ``scipy.optimize`` added
-(whose SLSQP the time-optimal search uses) is printed too, and the floor with numba's compiled
+(which the fixed-sample-time, quadratic and state-bound solves load;
+the time-optimal search on a fixed grid needs numpy alone) is printed too, and the floor with numba's compiled
 RK4 loop loaded (numba initialises its CPU target on the first compiled function, ~0.5 s). Each
 floor plus a warm in-process solve (no import, no load) with that engine is the least a process
 solving with it can take: a target below both is out of this solver's reach.
@@ -207,7 +208,7 @@ def main() -> None:
             fs, cfs = statistics.median(floor_scipy), statistics.median(CPU["floor+scipy"])
             fn = statistics.median(floor_numba)
             floors = (f"floor (python -c 'import numpy, h5py') wall {f:5.2f} s, CPU {cf:5.2f} s; "
-                      f"with scipy.optimize (SLSQP's package) wall {fs:5.2f} s, CPU {cfs:5.2f} s; "
+                      f"with scipy.optimize wall {fs:5.2f} s, CPU {cfs:5.2f} s; "
                       f"with numba's compiled RK4 loop loaded wall {fn:5.2f} s")
             warm = warm_solve(N)
             # the least any process can take that solves with an engine: its floor plus a warm solve

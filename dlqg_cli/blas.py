@@ -3,9 +3,10 @@
 *Why.* scipy's bundled OpenBLAS rounds the packed triangular product ``dtpmv``
 differently when it runs threaded: the same input gives other bits at 1 and at
 2 threads for every size measured (n = 4 to 200, OpenBLAS 0.3.30, scipy 1.17).
-SLSQP calls it in every BFGS update (``L D L' s``), so the optimiser's iterates
-moved by ~1e-16 per step and its trajectory by up to ~3e-13, and with it every
-artifact downstream, with ``OPENBLAS_NUM_THREADS`` and the core count. numpy's
+scipy's SLSQP called it in every BFGS update (``L D L' s``): its iterates moved by
+~1e-16 per step and the trajectory by up to ~3e-13, and with it every artifact
+downstream, with ``OPENBLAS_NUM_THREADS`` and the core count. The optimiser's
+remaining scipy solvers (L-BFGS-B, bounded least squares) link the same library. numpy's
 own OpenBLAS and the later stages (linearize, design, simulate) gave the same
 bits at 1, 2 and 8 BLAS threads (measured on both shipped configs), so only
 the optimiser is pinned; pinning costs nothing there (its matrices are small,

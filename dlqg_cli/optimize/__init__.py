@@ -34,8 +34,9 @@ The modules, in the order of a solve
                  compiled loop of a model with numba kernels); ``trajectory``: one member's
                  evaluation, the request for it and the per-start cache.
 ``transcription`` the nonlinear programs in scaled variables, the job-local cache ``_Point``, scales.
-``solve``, ``newton``, ``kkt``  SLSQP, polish and least violation; the active-set Newton step on the
-                 KKT conditions; the first-order certificate.
+``sqp``, ``qp``   the SQP (damped BFGS, or the exact Hessian of the Lagrangian: Newton's step on
+                 the KKT conditions) and its active-set QP.
+``solve``, ``kkt``  the terminal polish and least violation; the first-order certificate.
 ``starts``, ``switching``, ``fine_grid``  time-optimal on N intervals: starts on a coarse grid, the
                  coarse optimum carried to N by its switch times, finished by Newton's KKT step.
 ``sample_time``  fixed T: least N, then least energy; the reusable T-independent coarse solve

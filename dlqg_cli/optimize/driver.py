@@ -2,8 +2,8 @@
 
 *BLAS threads.* Every matrix here is small (at most a few hundred rows), and
 OpenBLAS's thread pool costs far more than it saves on such sizes: on a busy
-2-core machine SLSQP's internal least-squares step is ~15x slower with the
-pool than without (measured with scipy 1.17, 41 variables). optimize()
+2-core machine a dense least-squares step of 41 variables was ~15x slower
+with the pool than without (scipy 1.17). optimize()
 therefore runs with one BLAS thread (:func:`~dlqg_cli.blas.single_thread_blas`,
 threadpoolctl) and restores the previous setting afterwards.
 """
@@ -65,10 +65,11 @@ def optimize(model: Any, problem: OptimizeProblem,
     """
     t_start = time.perf_counter()
     problem.validate(int(model.n), int(model.m))
-    _load_solvers()
     ctx = _quadratic_context(model, problem, progress) if problem.objective == "quadratic" else \
         _Context(model, problem, progress)
     P = problem
+    if not (P.objective == "time" and P.segments is not None and not ctx.bounded_states):
+        _load_solvers()  # the time-optimal search on a fixed grid without state bounds needs numpy alone
     info: dict[str, Any] = {"time_invariant": ctx.engine.time_invariant}
     with single_thread_blas(), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         if P.objective == "quadratic":
@@ -136,7 +137,7 @@ def optimize(model: Any, problem: OptimizeProblem,
 def _not_converged_message(best: Any, err: float, miss_tol: float, terminal_tol: float,
                            bound_violation: float | None) -> str:
     """Why a returned result is not converged, reason first; the solver's own words come last,
-    marked as such (SLSQP may say "terminated successfully" about a point that fails our checks)."""
+    marked as such (a solver may say "optimal" about a point that fails our checks)."""
     reasons = []
     if not err <= miss_tol:
         reasons.append(f"x_final missed by {err:.1e} (terminal_tol {miss_tol:g})")

@@ -6,7 +6,7 @@ Newton's KKT step and classifies it (feasible, converged, its KKT residual);
 of :mod:`.starts` to the final grid: through its switching structure
 (:mod:`.switching`) when it is bang-bang, then Newton's step on all inputs
 from the smoothed and, near a grid node, the sharp input of the switch times
-(:func:`_sharp_newton`), with SLSQP on all inputs only if that fails.
+(:func:`_sharp_newton`), with the BFGS SQP on all inputs only if that fails.
 """
 
 from __future__ import annotations
@@ -16,29 +16,18 @@ from numpy.typing import NDArray
 
 from .kkt import _kkt_residual
 from .problem import _Candidate
-from .newton import _newton_kkt
-from .solve import _KKT_TOL, _STALLED, _polish, _slsqp
+from .solve import _KKT_TOL, _polish
+from .sqp import _STALLED, _newton, _sqp
 from .switching import _SwitchNLP, _Switching, _refine
 from .trajectory import _Traj
 from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _bound_scale, _terminal_tol
 
 
-# Scaled state-bound value below which Newton's KKT step is retried with the bound
-# active: SLSQP may stop with a state riding 1e-7 short of its bound (double
-# integrator, x_max = [2, 0.7]), which the default 1e-10 does not identify.
-_NEAR_ACTIVE = 1e-6
-
-
 def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx: _Context) -> _Candidate:
     """Polish, evaluate and classify the end point of a time-optimal run."""
-    ok = False
     try:
-        zn, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient)
+        zn, ok, steps = _newton(point, nlp, z, nlp.objective, nlp.gradient)
         cand.iterations += steps
-        if not ok and nlp.brows:
-            zl, ok, steps = _newton_kkt(point, nlp, z, nlp.objective, nlp.gradient, ineq_tol=_NEAR_ACTIVE)
-            cand.iterations += steps
-            zn = zl if ok else zn
         z = zn if ok else _polish(point, nlp, zn)
         ev = point.at(z, False)
     except _NonFinite:
@@ -63,7 +52,6 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
     if not cand.feasible:
         cand.least_violation = ev.x_end - ctx.xf
     return cand
-
 
 
 def _direct_newton(ctx: _Context, nlp: _TimeNLP, traj: _Traj, z0: NDArray,
@@ -120,7 +108,7 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
     on all inputs (O(N) per step: only the switching intervals are free)
     finishes and certifies it, from the smoothed input of the switch times and,
     when a switch's ramp straddles a node, also from the exact bang-bang input
-    (:func:`_sharp_newton`). If that fails, SLSQP on all inputs from the
+    (:func:`_sharp_newton`). If that fails, the BFGS SQP on all inputs from the
     smoothed point confirms the structure or moves off it, and is KKT-checked.
     Otherwise the coarse input is refined."""
     P = ctx.problem
@@ -129,6 +117,16 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
     f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == nlp.N + 1 else None
     structure = _Switching.extract(vc, nlp.N, f)
     kind = f"{coarse.kind}>{'switching>' if structure is not None else ''}{nlp.N}"
+
+    def full(z0: NDArray, traj: _Traj, cand: _Candidate, note: str) -> _Candidate:
+        """The BFGS SQP on all inputs from ``z0``, finished and classified."""
+        point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
+        z, cand.status, nit, msg = _sqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
+                                        maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
+                                        tag={"start": idx, "kind": kind, "segments": nlp.N, "phase": "optimize"})
+        cand.message = msg + note
+        cand.iterations += nit
+        return _finish_time(point, nlp, cand, z, ctx)
 
     def job() -> _Candidate:
         traj = _Traj()
@@ -140,14 +138,14 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
                 snlp = _SwitchNLP(nlp, structure, r=nlp.N / coarse.N)  # z in coarse intervals
                 sz0 = snlp.pack(np.concatenate(structure.sigma0), coarse.z[-1])
                 spoint = _Point(ctx.engine.evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
-                zs, status, nit, msg = _slsqp(spoint, snlp, sz0, fun=snlp.objective, grad=snlp.gradient,
-                                              maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
-                                              tag={**tag, "phase": "switching times"})
+                zs, status, nit, msg = _sqp(spoint, snlp, sz0, fun=snlp.objective, grad=snlp.gradient,
+                                            maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
+                                            tag={**tag, "phase": "switching times"})
                 cand.iterations += nit
                 z0 = snlp.to_time_z(zs)
                 if status in (0, 8, _STALLED):
                     # Newton's KKT step on all inputs straight from the switch times (from the
-                    # smoothed input and, where a switch is near a node, the sharp one); SLSQP on
+                    # smoothed input and, where a switch is near a node, the sharp one); the SQP on
                     # all inputs (dense: O((N m)^2) memory, O((N m)^3) time per iteration) only
                     # if that fails (the optimum lies off the structure: double integrator with
                     # a coast arc on a velocity bound)
@@ -160,27 +158,14 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
                         cand.iterations = direct.iterations
                     if direct.converged:
                         return direct
-            if z0 is None:
-                z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
-            point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
-            z, status, nit, msg = _slsqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
-                                         maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
-                                         tag={**tag, "phase": "optimize"})
-            cand.status, cand.message = status, msg
-            cand.iterations += nit
-            cand = _finish_time(point, nlp, cand, z, ctx)
+            refined = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
+            cand = full(refined if z0 is None else z0, traj, cand, "")
             if structure is not None and not cand.feasible:
                 # the switch-time path lost x_final (a coarse input with a coast arc on a state
                 # bound is no bang-bang structure): the refined coarse input nearly reaches it
-                z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
-                point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
-                z, status, nit, msg = _slsqp(point, nlp, z0, fun=nlp.objective, grad=nlp.gradient,
-                                             maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
-                                             tag={**tag, "phase": "optimize"})
                 retry = _Candidate(kind=f"{coarse.kind}>{nlp.N}", N=nlp.N, z=None, nlp=nlp,
-                                   iterations=cand.iterations + nit, status=status,
-                                   message=f"{msg} (after the switching-time path lost x_final)")
-                cand = _finish_time(point, nlp, retry, z, ctx)
+                                   iterations=cand.iterations)
+                cand = full(refined, _Traj(), retry, " (after the switching-time path lost x_final)")
         except _NonFinite:
             cand.message = "the trajectory overflowed"
             cand.overflowed = True

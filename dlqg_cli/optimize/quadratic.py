@@ -1,7 +1,7 @@
 """Fixed final time: the solver chain and reachability test shared with the fixed-T problem, and
 the quadratic cost with an optional terminal constraint.
 
-:func:`_run_fixed` chains SLSQP, the active-set Newton step and the KKT
+:func:`_run_fixed` chains the SQP (:mod:`.sqp`), Newton's step and the KKT
 check (one start); :func:`_feasible_at` decides reachability at a fixed t_f
 by least violation from several starts. The quadratic problem's running cost
 is integrated by RK4 as an extra state appended to the plant (``_QuadModel``):
@@ -20,9 +20,9 @@ from ..errors import NumericalError
 from .adjoint import _lbfgs_fixed
 from .engine import _probe_time_invariance
 from .kkt import _kkt_residual
-from .newton import _newton_kkt
 from .problem import _Candidate
-from .solve import _FEAS_TOL, _KKT_TOL, _STALLED, _least_violation, _polish, _slsqp
+from .solve import _FEAS_TOL, _KKT_TOL, _least_violation, _polish
+from .sqp import _STALLED, _newton, _sqp
 from .trajectory import _Eval, _Request, _Traj
 from .transcription import (_Context, _FixedNLP, _Point, _describe_violation, _overflow_error, _overflowed,
                             _state_scale, _terminal_tol)
@@ -30,18 +30,18 @@ from .transcription import (_Context, _FixedNLP, _Point, _describe_violation, _o
 
 def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, grad: Callable,
                tag: dict, kind: str) -> _Candidate:
-    """SLSQP, then Newton's KKT step (and one SLSQP restart if that fails), inline."""
+    """SQP, then Newton's KKT step (and one SQP restart if that fails), inline."""
     P = ctx.problem
     point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
     cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
     z = np.clip(z0, nlp.lo, nlp.hi)
     for attempt in range(2):
-        z, status, nit, msg = _slsqp(point, nlp, z, fun=objective, grad=grad, maxiter=P.max_iterations,
+        z, status, nit, msg = _sqp(point, nlp, z, fun=objective, grad=grad, maxiter=P.max_iterations,
                                      ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"},
                                      with_eq=nlp.terminal)
         cand.iterations += nit
         cand.status, cand.message = status, msg
-        zn, ok, steps = _newton_kkt(point, nlp, z, objective, grad)
+        zn, ok, steps = _newton(point, nlp, z, objective, grad)
         cand.iterations += steps
         if ok:
             z = zn
@@ -62,7 +62,7 @@ def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, 
     cand.bound_violation = bviol
     reached = not nlp.terminal or bool(np.all(np.abs(ev.x_end[: ctx.n] - ctx.xf) <= _terminal_tol(ctx, ev.nodes)))
     cand.feasible = reached and bviol <= 1e-9
-    # SLSQP's "inequality constraints incompatible" (4) comes from a degenerate linearisation
+    # the SQP's "linearised constraints inconsistent" (4) comes from a degenerate linearisation
     # where the feasible set is one vertex (the least N of a fixed sample time at N T = t_f*):
     # a feasible point certified by the KKT test is the optimum all the same
     cand.converged = cand.feasible and cand.kkt <= _KKT_TOL and cand.status in (0, 4, 8, _STALLED)
@@ -127,8 +127,8 @@ class _QuadModel:
         return out
 
 
-# Up to this many input variables (N m) the quadratic problem is solved by SLSQP and the
-# active-set Newton step on dense forward sensitivities (O((N m)^2) memory: 64 inputs of
+# Up to this many input variables (N m) the quadratic problem is solved by the SQP and
+# Newton's step on dense forward sensitivities (O((N m)^2) memory: 64 inputs of
 # the IBM robot take 0.3 s, where L-BFGS-B needs 10x more iterations on the nonlinear
 # plant); above it, without terminal constraint or state bounds, by adjoint gradients
 # and L-BFGS-B (O(N) memory: N = 400 on a 4-state plant took 185 s and 22 GB dense,

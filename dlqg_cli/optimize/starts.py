@@ -17,7 +17,8 @@ from numpy.typing import NDArray
 
 from .fine_grid import _fine_job, _finish_time
 from .problem import _Candidate
-from .solve import _FEAS_TOL, _least_violation, _slsqp
+from .solve import _FEAS_TOL, _least_violation
+from .sqp import _sqp
 from .trajectory import _Traj
 from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _rk4_time_limit, _state_scale, _time_scale
 
@@ -52,12 +53,12 @@ _OVERFLOW_SHRINK = 0.6
 def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | None,
               v_feas: NDArray | None = None, t_feas: float | None = None,
               ascent: bool = False):
-    """A solver job: [continuation or ascent] -> SLSQP -> polish -> classification.
+    """A solver job: [continuation or ascent] -> SQP -> Newton's finish -> classification.
 
     With ``z0 = None`` the start is the *continuation*: a feasible input at
     the slow final time ``t_feas`` (lengthened by 1.5x until feasible, never
     past :func:`_rk4_time_limit`), then ``t_f`` shortened by 15 % steps while
-    feasibility can be restored, then SLSQP from the shortest feasible point.
+    feasibility can be restored, then the SQP from the shortest feasible point.
     With ``ascent`` the start approaches from below instead: the least
     violation at ``t_f = 0.1 t_feas`` from ``v_feas``, then ``t_f`` lengthened
     by 15 % steps (each warm-started) until x_final is reached, up to
@@ -68,6 +69,16 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
     (``_OVERFLOW_RETRIES``)."""
     P = ctx.problem
     t_limit = _rk4_time_limit(ctx, nlp.N)
+
+    def unreached(cand: _Candidate, point: _Point, v: NDArray, t: float, viol: float, upto: float) -> _Candidate:
+        """A start that found no feasible input: its least violation (at v, t) explains why."""
+        cand.t_f = t
+        cand.message = f"no feasible input found up to t_f = {upto:.6g}"
+        cand.overflowed = not np.isfinite(viol)
+        if np.isfinite(viol):
+            cand.least_violation = point.at(np.concatenate([v, [t / nlp.t_ref]]), False).x_end - ctx.xf
+            cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
+        return cand
 
     def attempt(shrink: float, cand: _Candidate) -> _Candidate:
         traj = _Traj()
@@ -85,14 +96,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                     if viol <= _FEAS_TOL:
                         break
                     if 1.15 * t > min(1.5 * float(t_feas) * shrink, t_limit) or not np.isfinite(viol):
-                        cand.t_f = t
-                        cand.message = f"no feasible input found up to t_f = {t:.6g}"
-                        cand.overflowed = not np.isfinite(viol)
-                        if np.isfinite(viol):
-                            ev = point.at(np.concatenate([v, [t / nlp.t_ref]]), False)
-                            cand.least_violation = ev.x_end - ctx.xf
-                            cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
-                        return cand
+                        return unreached(cand, point, v, t, viol, t)
                     t *= 1.15
                 zstart = np.concatenate([v, [t / nlp.t_ref]])
             if zstart is None:
@@ -115,15 +119,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                     v = np.clip(v / 1.5**2, -1.0, 1.0)  # about the same motion, slower
                 if not viol <= _FEAS_TOL:
                     viol, t_best, v_best = best
-                    cand.t_f = t_best
-                    cand.message = f"no feasible input found up to t_f = {max(t_best, t if np.isfinite(t) else 0):.6g}"
-                    if np.isfinite(viol):
-                        ev = point.at(np.concatenate([v_best, [t_best / nlp.t_ref]]), False)
-                        cand.least_violation = ev.x_end - ctx.xf
-                        cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
-                    else:
-                        cand.overflowed = True
-                    return cand
+                    return unreached(cand, point, v_best, t_best, viol, max(t_best, t if np.isfinite(t) else 0))
                 for _ in range(6):
                     tt = 0.85 * t
                     vv, viol, nf = _least_violation(point, nlp, np.clip(v / 0.85**2, -1.0, 1.0),
@@ -135,9 +131,9 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                         break
                     t, v = tt, vv
                 zstart = np.concatenate([v, [t / nlp.t_ref]])
-            z, status, nit, msg = _slsqp(point, nlp, zstart, fun=nlp.objective,
-                                         grad=nlp.gradient, maxiter=P.max_iterations,
-                                         ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"})
+            z, status, nit, msg = _sqp(point, nlp, zstart, fun=nlp.objective,
+                                       grad=nlp.gradient, maxiter=P.max_iterations,
+                                       ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"})
             cand.status, cand.message = status, msg
             cand.iterations += nit
             cand = _finish_time(point, nlp, cand, z, ctx)
@@ -229,12 +225,12 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
        ``bang-bang-mirrored`` (second input reversed), ``continuation``
        (feasible at a slow t_f, then shortened by 15 % steps while feasibility
        can be restored), seeded ``random-k`` bang-bang guesses. Each runs
-       SLSQP, Newton's KKT step and a KKT check.
+       the SQP (:mod:`.sqp`), Newton's KKT step and a KKT check.
     4. The converged coarse result (else each distinct feasible one, at most 3,
        fastest first, until one converges) is carried to N by its switching
        structure in continuous switch times (:class:`_Switching`), optimised
        in those few variables, then by Newton's KKT step on all N m inputs,
-       SLSQP only where that fails (:func:`_fine_job`).
+       the BFGS SQP on all inputs only where that fails (:func:`_fine_job`).
     5. The best converged result on N wins (else the best feasible one).
 
     Doubling N keeps the coarse stage identical, and the fine problem starts
