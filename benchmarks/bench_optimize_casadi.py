@@ -16,11 +16,15 @@ CasADi's at N = 20 and N = 100) and the floor of any process that writes the
 artifact, ``python -c "import numpy, h5py"`` (interpreter start and the two
 imports; no solve), timed alike: a target below the floor is unreachable by
 any solver inside such a process. The floor with ``scipy.optimize`` added
-(which the fixed-sample-time, quadratic and state-bound solves load;
-the time-optimal search on a fixed grid needs numpy alone) is printed too, and the floor with numba's compiled
-RK4 loop loaded (numba initialises its CPU target on the first compiled function, ~0.5 s). Each
-floor plus a warm in-process solve (no import, no load) with that engine is the least a process
-solving with it can take: a target below both is out of this solver's reach.
+(which the fixed-sample-time, quadratic and state-bound solves load; the
+time-optimal search on a fixed grid needs numpy alone) is printed too; then the
+command line's own libraries (typer, the pydantic it loads to invoke a command,
+rich), and those with numba's compiled RK4 loop loaded (numba initialises its
+CPU target on the first compiled function, ~0.5 s). Each engine's floor (the
+CLI's libraries; with numba's loop for the compiled engine) plus a warm
+in-process solve with it (no import, no load) is the least a ``dlqg optimize``
+process solving with that engine can take: a target below both is out of this
+solver's reach.
 
 casadi is imported only here (``pip install casadi``); it is no dependency of dlqg.
 
@@ -119,7 +123,10 @@ def dlqg_once(N: int, tmp: Path, tree: Path | None = None, who: str = "dlqg") ->
 
 # numba's first compiled function in a process initialises its CPU target (typing registries,
 # scipy.linalg for BLAS) before it loads anything from the cache: the compiled RK4 loop's cost
-NUMBA_FLOOR = ("import numpy, h5py\n"
+# what the command line loads beside numpy and h5py: typer (with the pydantic it imports to
+# invoke a command) and rich, fixed by the product's dependencies
+CLI_FLOOR = "import numpy, h5py, typer, pydantic, rich.console\n"
+NUMBA_FLOOR = (CLI_FLOOR +
                "from dlqg_cli.models import TwoLink\n"
                "from dlqg_cli.models.compiled import kernels_of\n"
                "kernels_of(TwoLink())\n"
@@ -145,13 +152,14 @@ print(json.dumps(out))
 """
 
 
-def floor_once() -> tuple[float, float, float]:
+def floor_once() -> tuple[float, float, float, float]:
     """Wall times of the bare floor, of the floor with the optimiser's scipy.optimize (~0.7 s of
-    CPU) and of the floor with numba's compiled RK4 loop loaded."""
+    CPU), of the command line's libraries, and of those with numba's compiled RK4 loop loaded."""
     wall, _ = run([sys.executable, "-c", "import numpy, h5py"], "floor")
     with_scipy, _ = run([sys.executable, "-c", "import numpy, h5py, scipy.optimize"], "floor+scipy")
+    cli, _ = run([sys.executable, "-c", CLI_FLOOR], "floor+cli")
     with_numba, _ = run([sys.executable, "-c", NUMBA_FLOOR], "floor+numba", ROOT)
-    return wall, with_scipy, with_numba
+    return wall, with_scipy, cli, with_numba
 
 
 def warm_solve(N: int) -> dict[str, float]:
@@ -179,13 +187,14 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         for N in args.N:
             ours, theirs, tf_ours, tf_theirs, floor = [], [], [], [], []
-            floor_scipy, floor_numba, before = [], [], []
-            for who in ("floor", "floor+scipy", "floor+numba"):
+            floor_scipy, floor_cli, floor_numba, before = [], [], [], []
+            for who in ("floor", "floor+scipy", "floor+cli", "floor+numba"):
                 CPU.pop(who, None)
             for _ in range(args.repeat):  # alternate, so that load changes hit both alike
-                w, w_scipy, w_numba = floor_once()
+                w, w_scipy, w_cli, w_numba = floor_once()
                 floor.append(w)
                 floor_scipy.append(w_scipy)
+                floor_cli.append(w_cli)
                 floor_numba.append(w_numba)
                 w, t = dlqg_once(N, Path(d), ROOT)
                 ours.append(w)
@@ -206,13 +215,15 @@ def main() -> None:
                       f"this tree / before: wall {a / w0:4.2f}, CPU {ca / c0:4.2f}")
             f, cf = statistics.median(floor), statistics.median(CPU["floor"])
             fs, cfs = statistics.median(floor_scipy), statistics.median(CPU["floor+scipy"])
-            fn = statistics.median(floor_numba)
+            fc, fn = statistics.median(floor_cli), statistics.median(floor_numba)
             floors = (f"floor (python -c 'import numpy, h5py') wall {f:5.2f} s, CPU {cf:5.2f} s; "
                       f"with scipy.optimize wall {fs:5.2f} s, CPU {cfs:5.2f} s; "
-                      f"with numba's compiled RK4 loop loaded wall {fn:5.2f} s")
+                      f"with the CLI's typer, pydantic, rich wall {fc:5.2f} s; "
+                      f"and numba's compiled RK4 loop loaded wall {fn:5.2f} s")
             warm = warm_solve(N)
-            # the least any process can take that solves with an engine: its floor plus a warm solve
-            least = {"compiled": fn + warm["compiled"], "numpy": f + warm["numpy"]}
+            # the least a command-line process can take that solves with an engine: its floor
+            # (the CLI's libraries, and numba's loop for the compiled engine) plus a warm solve
+            least = {"compiled": fn + warm["compiled"], "numpy": fc + warm["numpy"]}
             if N in TARGET:
                 k = TARGET[N]
                 reachable = min(least.values()) <= k * b
