@@ -160,12 +160,6 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
                         return direct
             refined = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
             cand = full(refined if z0 is None else z0, traj, cand, "")
-            if structure is not None and not cand.feasible:
-                # the switch-time path lost x_final (a coarse input with a coast arc on a state
-                # bound is no bang-bang structure): the refined coarse input nearly reaches it
-                retry = _Candidate(kind=f"{coarse.kind}>{nlp.N}", N=nlp.N, z=None, nlp=nlp,
-                                   iterations=cand.iterations)
-                cand = full(refined, _Traj(), retry, " (after the switching-time path lost x_final)")
         except _NonFinite:
             cand.message = "the trajectory overflowed"
             cand.overflowed = True
