@@ -28,6 +28,9 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
     try:
         zn, ok, steps = _newton(point, nlp, z, nlp.objective, nlp.gradient)
         cand.iterations += steps
+        # after an unconverged Newton step, the Gauss-Newton polish of the terminal equality:
+        # without it the IBM robot under gravity 1 m/s^2 loses its converged bang-bang start
+        # and ends at t_f = 2.07 s (an ascent start) instead of 1.67 s
         z = zn if ok else _polish(point, nlp, zn)
         ev = point.at(z, False)
     except _NonFinite:
