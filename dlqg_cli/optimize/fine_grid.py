@@ -151,7 +151,8 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
                     # smoothed input and, where a switch is near a node, the sharp one); the SQP on
                     # all inputs (dense: O((N m)^2) memory, O((N m)^3) time per iteration) only
                     # if that fails (the optimum lies off the structure: double integrator with
-                    # a coast arc on a velocity bound)
+                    # a coast arc on a velocity bound; configs/puma560.toml, where Newton's step
+                    # from the switch times stops at a KKT residual of 4.6e-4)
                     direct = _direct_newton(ctx, nlp, traj, z0, cand, kind,
                                             f"switch times ({msg})")
                     cand.iterations = direct.iterations
