@@ -84,7 +84,9 @@ def _sharp_newton(ctx: _Context, nlp: _TimeNLP, traj: _Traj, z_sharp: NDArray,
     switch to the other), the projected Hessian comes out indefinite (least eigenvalue
     -4e-9 on the IBM robot at N = 800) and Newton's step stops where it started: a KKT residual of 1.3e-6 at
     N = 800 (three such switches), 6e-7 and 5e-7 just below the certificate at N = 700
-    and 900, with t_f 4e-8 and 2e-8 above the grid's optimum. The sharp input (one interval
+    and 900, with t_f 4e-8 and 2e-8 above the grid's optimum. Without this start N = 800
+    does not converge even through the full-input SQP, and N = 1400 and 1600 converge
+    2.8e-8 and 1.7e-8 above it. The sharp input (one interval
     per switch, at the time-weighted mean of the two levels) has the optimum's active set.
     The smoothed start is kept too: at a switch on a node (double integrator, even N) the
     optimum is a vertex whose bound multipliers vanish, which Newton reaches from the two
