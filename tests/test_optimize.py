@@ -96,7 +96,7 @@ def test_starts_are_recorded(ibm_runs):
     kinds = [s.kind for s in r.starts]
     # the first start converges alone on the coarse grid, so the others are not run
     assert kinds[0] == "bang-bang" and r.starts[0].converged and r.starts[0].segments == 5
-    assert "continuation" not in kinds
+    assert "bang-bang-mirrored" not in kinds
     assert any(s.converged and s.segments == 20 for s in r.starts)
     for s in r.starts:
         d = s.as_dict()

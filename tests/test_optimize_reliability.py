@@ -63,7 +63,7 @@ def test_pendulum_swing_up_solves():
     assert r.final_time > math.pi / math.sqrt(9.81 / 0.5)
     # every start failed on the coarse grid, each tried in turn; then the finer grid's ascent solved it
     kinds = [s.kind for s in r.starts]
-    assert kinds[:3] == ["bang-bang", "continuation", "random-1"] and "ascent" in kinds
+    assert kinds[:2] == ["bang-bang", "random-1"] and "ascent" in kinds
 
 
 def test_degenerate_target_still_refused():

@@ -55,7 +55,7 @@ class OptimizeProblem:
         Largest N the fixed-T search may use.
     starts : int
         Number of starts of the time-optimal search (>= 1), in this order:
-        ``bang-bang``, ``bang-bang-mirrored`` (when m >= 2), ``continuation``,
+        ``bang-bang``, ``bang-bang-mirrored`` (when m >= 2),
         then seeded ``random-k`` bang-bang guesses.
     seed : int
         Seed of the random starts.

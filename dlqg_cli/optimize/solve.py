@@ -2,7 +2,7 @@
 
 The optimiser itself is the SQP of :mod:`.sqp`; here are the tolerances that
 classify its end points, the projected Levenberg-Marquardt least violation at
-a fixed t_f (:func:`_least_violation`, reachability and the continuation
+a fixed t_f (:func:`_least_violation`, reachability and the ascent
 starts), the Gauss-Newton polish of the terminal equality (:func:`_polish`)
 and the lazy import of scipy.optimize for the solves that still use it.
 A result counts as converged only if a bounded least-squares fit of the

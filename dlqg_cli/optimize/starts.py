@@ -1,7 +1,7 @@
 """Robust time-optimal search on a fixed number of intervals (multistart).
 
-See :func:`_time_fixed_N`: starts on a coarse grid (bang-bang guesses, a
-continuation in t_f, random bang-bang guesses), tried in that order until
+See :func:`_time_fixed_N`: starts on a coarse grid (bang-bang guesses,
+random bang-bang guesses, an ascent in t_f), tried in that order until
 one converges, then the coarse optimum carried to the requested grid through
 its switching structure (:func:`~dlqg_cli.optimize.fine_grid._fine_job`).
 Every start is recorded in ``OptimizeResult.starts``.
@@ -53,13 +53,9 @@ _OVERFLOW_SHRINK = 0.6
 def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | None,
               v_feas: NDArray | None = None, t_feas: float | None = None,
               ascent: bool = False):
-    """A solver job: [continuation or ascent] -> SQP -> Newton's finish -> classification.
+    """A solver job: [ascent] -> SQP -> Newton's finish -> classification.
 
-    With ``z0 = None`` the start is the *continuation*: a feasible input at
-    the slow final time ``t_feas`` (lengthened by 1.5x until feasible, never
-    past :func:`_rk4_time_limit`), then ``t_f`` shortened by 15 % steps while
-    feasibility can be restored, then the SQP from the shortest feasible point.
-    With ``ascent`` the start approaches from below instead: the least
+    The start is ``z0``; with ``ascent`` it approaches t_f from below instead: the least
     violation at ``t_f = 0.1 t_feas`` from ``v_feas``, then ``t_f`` lengthened
     by 15 % steps (each warm-started) until x_final is reached, up to
     ``1.5 t_feas``; the first feasible t_f is near the optimum even when slow
@@ -69,16 +65,6 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
     (``_OVERFLOW_RETRIES``)."""
     P = ctx.problem
     t_limit = _rk4_time_limit(ctx, nlp.N)
-
-    def unreached(cand: _Candidate, point: _Point, v: NDArray, t: float, viol: float, upto: float) -> _Candidate:
-        """A start that found no feasible input: its least violation (at v, t) explains why."""
-        cand.t_f = t
-        cand.message = f"no feasible input found up to t_f = {upto:.6g}"
-        cand.overflowed = not np.isfinite(viol)
-        if np.isfinite(viol):
-            cand.least_violation = point.at(np.concatenate([v, [t / nlp.t_ref]]), False).x_end - ctx.xf
-            cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
-        return cand
 
     def attempt(shrink: float, cand: _Candidate) -> _Candidate:
         traj = _Traj()
@@ -96,40 +82,16 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                     if viol <= _FEAS_TOL:
                         break
                     if 1.15 * t > min(1.5 * float(t_feas) * shrink, t_limit) or not np.isfinite(viol):
-                        return unreached(cand, point, v, t, viol, t)
+                        # no feasible input: the least violation (at v, t) explains why
+                        cand.t_f = t
+                        cand.message = f"no feasible input found up to t_f = {t:.6g}"
+                        cand.overflowed = not np.isfinite(viol)
+                        if np.isfinite(viol):
+                            cand.least_violation = point.at(np.concatenate([v, [t / nlp.t_ref]]),
+                                                            False).x_end - ctx.xf
+                            cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
+                        return cand
                     t *= 1.15
-                zstart = np.concatenate([v, [t / nlp.t_ref]])
-            if zstart is None:
-                t = float(t_feas) * shrink
-                v = np.array(v_feas, dtype=float) / shrink**2
-                best = (math.inf, t, v)  # the least violation seen while lengthening
-                for _ in range(8):
-                    v, viol, nf = _least_violation(point, nlp, v, t / nlp.t_ref)
-                    cand.iterations += nf
-                    ctx.emit({**tag, "phase": "feasibility", "iteration": cand.iterations, "t_f": t,
-                              "violation": viol})
-                    if viol <= _FEAS_TOL:
-                        break
-                    if viol < best[0]:
-                        best = (viol, t, v)
-                    if 1.5 * t > t_limit:
-                        t = math.inf  # no slower motion is worth trying
-                        break
-                    t *= 1.5
-                    v = np.clip(v / 1.5**2, -1.0, 1.0)  # about the same motion, slower
-                if not viol <= _FEAS_TOL:
-                    viol, t_best, v_best = best
-                    return unreached(cand, point, v_best, t_best, viol, max(t_best, t if np.isfinite(t) else 0))
-                for _ in range(6):
-                    tt = 0.85 * t
-                    vv, viol, nf = _least_violation(point, nlp, np.clip(v / 0.85**2, -1.0, 1.0),
-                                                    tt / nlp.t_ref, max_iter=12)
-                    cand.iterations += nf
-                    ctx.emit({**tag, "phase": "continuation", "iteration": cand.iterations, "t_f": tt,
-                              "violation": viol})
-                    if viol > _FEAS_TOL:
-                        break
-                    t, v = tt, vv
                 zstart = np.concatenate([v, [t / nlp.t_ref]])
             z, status, nit, msg = _sqp(point, nlp, zstart, fun=nlp.objective,
                                        grad=nlp.gradient, maxiter=P.max_iterations,
@@ -161,7 +123,6 @@ def _start_kinds(count: int, m: int) -> list[str]:
     kinds = ["bang-bang"]
     if m >= 2:
         kinds.append("bang-bang-mirrored")
-    kinds.append("continuation")
     kinds += [f"random-{i + 1}" for i in range(max(0, count - len(kinds)))]
     return kinds[:count]
 
@@ -190,9 +151,6 @@ def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
     nlp = _TimeNLP(ctx, Nc, t_ref)
     specs = []
     for idx, kind in enumerate(_start_kinds(P.starts, m) if not ascent else []):
-        if kind == "continuation":
-            specs.append((kind, idx, None, dict(v_feas=v_lin, t_feas=t_lin)))
-            continue
         if kind == "bang-bang":
             v0, tb = _bang_bang(Nc, v_lin, m), t_bb
         elif kind == "bang-bang-mirrored":
@@ -222,9 +180,8 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
     3. On the coarse grid, up to ``problem.starts`` starts, in this order until
        one converges: ``bang-bang``
        (accelerate-decelerate with the signs of the linear minimum-norm input),
-       ``bang-bang-mirrored`` (second input reversed), ``continuation``
-       (feasible at a slow t_f, then shortened by 15 % steps while feasibility
-       can be restored), seeded ``random-k`` bang-bang guesses. Each runs
+       ``bang-bang-mirrored`` (second input reversed), seeded ``random-k``
+       bang-bang guesses. Each runs
        the SQP (:mod:`.sqp`), Newton's KKT step and a KKT check.
     4. The converged coarse result (else each distinct feasible one, at most 3,
        fastest first, until one converges) is carried to N by its switching
