@@ -45,7 +45,8 @@ def _bang_bang(N: int, v_lin: NDArray, m: int, flip: Sequence[int] = (), split: 
 # A start whose trajectory overflows is retried at a shorter final time, up to
 # this many times: the same guess then moves the plant less far and less fast
 # (the IBM robot under gravity 1 m/s^2 overflows from its bang-bang guess at
-# 3.2 s and converges from it at 1.9 s).
+# 3.2 s and converges from it at 1.9 s; without the retry only the ascent
+# converges there, at t_f = 2.07 s instead of 1.67 s).
 _OVERFLOW_RETRIES = 3
 _OVERFLOW_SHRINK = 0.6
 
@@ -128,6 +129,7 @@ def _start_kinds(count: int, m: int) -> list[str]:
 
 
 # Coarse grids tried by _time_fixed_N before it gives up: Nc, 2 Nc, 4 Nc, 8 Nc (capped at N).
+# The pendulum swing-up and the IBM robot with state bounds converge only on 2 Nc.
 _COARSE_LEVELS = 4
 
 
