@@ -133,13 +133,15 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
     and state bounds, releases a bound whose multiplier has the wrong sign, and its
     ratio test stops a step at the first bound it meets. Converged: a step and the
     constraints at round-off, with the Hessian positive definite on every working set's
-    null space (a minimum, not a saddle)."""
+    null space (a minimum, not a saddle); or, along a direction of nearly zero
+    curvature, two full steps that change neither the objective nor the constraints."""
     lo, hi = np.asarray(nlp.lo, float), np.asarray(nlp.hi, float)
     z = np.asarray(z, float)
     z = np.where(hi - z <= active_tol, hi, np.where(z - lo <= active_tol, lo, z))
     with_eq = bool(getattr(nlp, "terminal", True))
     s = _State(point, nlp, z, fun, grad, with_eq, True)
     lam_e, lam_i = _multipliers(s, lo, hi)
+    flat = 0
     for it in range(iters):
         H = _hessian(point, nlp, s, lam_e, lam_i, grad, with_eq, lo, hi)
         if H is None:  # a perturbed trajectory overflowed: no Newton step here
@@ -171,6 +173,22 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
         full = np.array_equal(new.z, np.clip(s.z + d, lo, hi))
         if full and small and ncmax <= 1e-12:
             return new.z, True, it + 1
+        # Along a direction of nearly zero curvature (projected Hessian eigenvalue 1e-7: IBM
+        # robot, N = 800) round-off in the gradient makes steps of 1e-9 that the test above
+        # never passes, although the point is stationary to round-off and the steps change
+        # neither the objective nor the constraints: twice in a row, that is convergence. With
+        # the SQP's start it fires at IBM N = 1000 only; without it that run is still certified
+        # (t_f to 4e-16) but Newton's step runs to its step limit, 10 % slower.
+        r = s.g - s.Je.T @ lam_e - s.Ji.T @ lam_i
+        off = (s.z > lo) & (s.z < hi)
+        gs = max(1.0, float(np.max(np.abs(s.g))))
+        if (full and float(np.max(np.abs(r[off]), initial=0.0)) <= 1e-12 * gs and cmax <= 1e-12
+                and ncmax <= 1e-12 and abs(new.f - s.f) <= 1e-15 * max(1.0, abs(s.f))):
+            flat += 1
+            if flat >= 2:
+                return new.z, True, it + 1
+        else:
+            flat = 0
         s = new
     return s.z, False, iters
 
