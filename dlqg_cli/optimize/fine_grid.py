@@ -28,6 +28,9 @@ def _finish_time(point: _Point, nlp: _TimeNLP, cand: _Candidate, z: NDArray, ctx
     try:
         zn, ok, steps = _newton(point, nlp, z, nlp.objective, nlp.gradient)
         cand.iterations += steps
+        # after an unconverged Newton step, the Gauss-Newton polish of the terminal equality:
+        # without it the IBM robot under gravity 1 m/s^2 loses its converged bang-bang start
+        # and ends at t_f = 2.07 s (an ascent start) instead of 1.67 s
         z = zn if ok else _polish(point, nlp, zn)
         ev = point.at(z, False)
     except _NonFinite:
@@ -81,7 +84,9 @@ def _sharp_newton(ctx: _Context, nlp: _TimeNLP, traj: _Traj, z_sharp: NDArray,
     switch to the other), the projected Hessian comes out indefinite (least eigenvalue
     -4e-9 on the IBM robot at N = 800) and Newton's step stops where it started: a KKT residual of 1.3e-6 at
     N = 800 (three such switches), 6e-7 and 5e-7 just below the certificate at N = 700
-    and 900, with t_f 4e-8 and 2e-8 above the grid's optimum. The sharp input (one interval
+    and 900, with t_f 4e-8 and 2e-8 above the grid's optimum. Without this start N = 800
+    does not converge even through the full-input SQP, and N = 1400 and 1600 converge
+    2.8e-8 and 1.7e-8 above it. The sharp input (one interval
     per switch, at the time-weighted mean of the two levels) has the optimum's active set.
     The smoothed start is kept too: at a switch on a node (double integrator, even N) the
     optimum is a vertex whose bound multipliers vanish, which Newton reaches from the two
@@ -148,7 +153,8 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
                     # smoothed input and, where a switch is near a node, the sharp one); the SQP on
                     # all inputs (dense: O((N m)^2) memory, O((N m)^3) time per iteration) only
                     # if that fails (the optimum lies off the structure: double integrator with
-                    # a coast arc on a velocity bound)
+                    # a coast arc on a velocity bound; configs/puma560.toml, where Newton's step
+                    # from the switch times stops at a KKT residual of 4.6e-4)
                     direct = _direct_newton(ctx, nlp, traj, z0, cand, kind,
                                             f"switch times ({msg})")
                     cand.iterations = direct.iterations
@@ -160,12 +166,6 @@ def _fine_job(ctx: _Context, nlp: _TimeNLP, coarse: _Candidate, idx: int):
                         return direct
             refined = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
             cand = full(refined if z0 is None else z0, traj, cand, "")
-            if structure is not None and not cand.feasible:
-                # the switch-time path lost x_final (a coarse input with a coast arc on a state
-                # bound is no bang-bang structure): the refined coarse input nearly reaches it
-                retry = _Candidate(kind=f"{coarse.kind}>{nlp.N}", N=nlp.N, z=None, nlp=nlp,
-                                   iterations=cand.iterations)
-                cand = full(refined, _Traj(), retry, " (after the switching-time path lost x_final)")
         except _NonFinite:
             cand.message = "the trajectory overflowed"
             cand.overflowed = True

@@ -176,7 +176,9 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
         # Along a direction of nearly zero curvature (projected Hessian eigenvalue 1e-7: IBM
         # robot, N = 800) round-off in the gradient makes steps of 1e-9 that the test above
         # never passes, although the point is stationary to round-off and the steps change
-        # neither the objective nor the constraints: twice in a row, that is convergence.
+        # neither the objective nor the constraints: twice in a row, that is convergence. With
+        # the SQP's start it fires at IBM N = 1000 only; without it that run is still certified
+        # (t_f to 4e-16) but Newton's step runs to its step limit, 10 % slower.
         r = s.g - s.Je.T @ lam_e - s.Ji.T @ lam_i
         off = (s.z > lo) & (s.z < hi)
         gs = max(1.0, float(np.max(np.abs(s.g))))
