@@ -100,14 +100,16 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
             j = int(np.argmin(room))
             alpha, block = max(float(room[j]), 0.0), ("bound", int(F[j]))
         if G.shape[0]:
-            out = np.setdiff1d(np.arange(G.shape[0]), W)
-            Gp = G[out] @ p
-            dec = Gp < -1e-14 * max(1.0, float(np.max(np.abs(p))))  # rows the step moves toward
+            Gp = G @ p
+            # rows out of the working set that the step moves toward
+            dec = Gp < -1e-14 * max(1.0, float(np.max(np.abs(p))))
+            dec[W] = False
             if dec.any():
-                ratio = np.maximum((h[out][dec] - G[out][dec] @ y) / Gp[dec], 0.0)
+                rows = np.flatnonzero(dec)
+                ratio = np.maximum((h[rows] - G[rows] @ y) / Gp[rows], 0.0)
                 j = int(np.argmin(ratio))
                 if ratio[j] < alpha:
-                    alpha, block = float(ratio[j]), ("row", int(out[dec][j]))
+                    alpha, block = float(ratio[j]), ("row", int(rows[j]))
         y = y + alpha * p
         at_min = block is None
         if block is not None and block[0] == "bound":
