@@ -60,19 +60,22 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
     lam_e, lam_g = np.zeros(E.shape[0]), np.zeros(G.shape[0])
     gs = max(1.0, float(np.max(np.abs(q), initial=0.0)))
     at_min = False  # y minimises the QP on the working set: test the multipliers
+    free = _Free(H, E, G, h)
+    fac = None
     for _ in range(max_iter):
-        F = np.flatnonzero(at == 0)
-        A = np.concatenate([E, G[W]])
-        AF = A[:, F]
+        F = free.update(at, y)
+        AF = np.concatenate([free.EF, free.GF[W]])
         gy = H.dot(y) + q
         p = np.zeros(n)
         if not at_min:
-            p[F], pd = _null_space_step(H.sub(F), gy[F], AF)
+            fac = _Factor(AF)
+            p[F], pd = fac.step(free.HF, gy[F])
             convex = convex and pd
             # a step below round-off of y: y is the minimum on this working set
             at_min = np.max(np.abs(p), initial=0.0) <= 1e-14 * max(1.0, float(np.max(np.abs(y), initial=0.0)))
         if at_min:
-            lam = np.linalg.lstsq(AF.T, gy[F], rcond=None)[0] if AF.size else np.zeros(A.shape[0])
+            A = np.concatenate([E, G[W]])
+            lam = fac.multipliers(gy[F])  # (F, W) as when fac was made: a full step changes neither
             r = gy - A.T @ lam
             mu = np.where(at == -1, r, np.where(at == 1, -r, np.inf))  # >= 0 when the bound holds
             nu = lam[E.shape[0]:]
@@ -100,13 +103,13 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
             j = int(np.argmin(room))
             alpha, block = max(float(room[j]), 0.0), ("bound", int(F[j]))
         if G.shape[0]:
-            Gp = G @ p
+            slack, Gp = free.slack_and_rate(y, p)
             # rows out of the working set that the step moves toward
             dec = Gp < -1e-14 * max(1.0, float(np.max(np.abs(p))))
             dec[W] = False
             if dec.any():
                 rows = np.flatnonzero(dec)
-                ratio = np.maximum((h[rows] - G[rows] @ y) / Gp[rows], 0.0)
+                ratio = np.maximum(-slack[rows] / Gp[rows], 0.0)
                 j = int(np.argmin(ratio))
                 if ratio[j] < alpha:
                     alpha, block = float(ratio[j]), ("row", int(rows[j]))
@@ -121,15 +124,75 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
     return y, lam_e, lam_g, convex
 
 
-def _null_space_step(HF: NDArray, gF: NDArray, AF: NDArray) -> tuple[NDArray, bool]:
-    """The step minimising ``p'HF p/2 + gF'p`` on ``AF p = 0`` (exactly zero when AF's rows fix
-    p), and whether HF is positive definite on that null space (else it is shifted to be)."""
-    if AF.shape[0] == 0:
-        Z = np.eye(gF.size)
-    else:
+class _Free:
+    """What depends only on the free variables ``F``, kept while no bound is fixed or
+    released: the columns of H, E and G in F and the inequality values of the fixed
+    variables. A step moves only free variables, so ``G y - h`` is ``G_F y_F`` plus
+    a constant: two thin products per iteration instead of one through every column."""
+
+    def __init__(self, H: _Hessian, E: NDArray, G: NDArray, h: NDArray):
+        self.H, self.E, self.G, self.h = H, E, G, h
+        self.key: bytes | None = None
+
+    def update(self, at: NDArray, y: NDArray) -> NDArray:
+        key = at.tobytes()
+        if key != self.key:
+            self.key = key
+            self.F = F = np.flatnonzero(at == 0)
+            fixed = np.flatnonzero(at != 0)
+            self.HF = self.H.sub(F)
+            self.EF = self.E[:, F]
+            self.GF = np.ascontiguousarray(self.G[:, F])
+            self.c = self.G[:, fixed] @ y[fixed] - self.h
+        return self.F
+
+    def slack_and_rate(self, y: NDArray, p: NDArray) -> tuple[NDArray, NDArray]:
+        """``G y - h`` and ``G p`` (p is zero off F)."""
+        out = self.GF @ np.stack([y[self.F], p[self.F]], axis=1)
+        return out[:, 0] + self.c, out[:, 1]
+
+
+class _Factor:
+    """The null space of the working set's rows ``AF`` (k x nf) in the free variables and
+    their least-squares multipliers, from one QR factorisation of ``AF'`` (three times
+    cheaper than the SVD); the SVD when the rows are not independent to 1e-8 (relative,
+    by R's diagonal: a margin over the SVD's 1e-12 rank test below, which then decides)."""
+
+    def __init__(self, AF: NDArray):
+        self.AF = AF
+        k, nf = AF.shape
+        self.qr = None
+        if k == 0:
+            self.Z = np.eye(nf)
+            return
+        if k <= nf:
+            Q, R = np.linalg.qr(AF.T, mode="complete")
+            d = np.abs(np.diag(R))
+            if d.min() > 1e-8 * d.max():
+                self.qr = (Q[:, :k], R[:k])
+                self.Z = Q[:, k:]
+                return
         _, sv, Vt = np.linalg.svd(AF, full_matrices=True)
         rank = int(np.sum(sv > 1e-12 * max(float(sv.max(initial=0.0)), 1e-300)))  # rows independent to 1e-12
-        Z = Vt[rank:].T
+        self.Z = Vt[rank:].T
+
+    def step(self, HF: NDArray, gF: NDArray) -> tuple[NDArray, bool]:
+        return _null_space_step(HF, gF, self.Z)
+
+    def multipliers(self, gF: NDArray) -> NDArray:
+        """``argmin |AF' lam - gF|``."""
+        if self.AF.size == 0:
+            return np.zeros(self.AF.shape[0])
+        if self.qr is not None:
+            Q1, R1 = self.qr
+            return np.linalg.solve(R1, Q1.T @ gF)
+        return np.linalg.lstsq(self.AF.T, gF, rcond=None)[0]
+
+
+def _null_space_step(HF: NDArray, gF: NDArray, Z: NDArray) -> tuple[NDArray, bool]:
+    """The step minimising ``p'HF p/2 + gF'p`` on the null space spanned by ``Z``'s columns
+    (exactly zero when it is empty), and whether HF is positive definite there (else it is
+    shifted to be)."""
     if Z.shape[1] == 0:
         return np.zeros(gF.size), True
     M = Z.T @ HF @ Z
