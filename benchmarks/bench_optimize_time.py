@@ -1,6 +1,6 @@
 """Memory and time of the time objective against N (O(N) per iteration, O(N (n + m)) memory).
 
-Two plants, rest to rest, |u| <= u_max, ``OptimizeProblem(objective="time", segments=N)``
+The plants, rest to rest, |u| <= u_max, ``OptimizeProblem(objective="time", segments=N)``
 with the default 10 RK4 steps per interval:
 
 ``double-integrator``
@@ -9,6 +9,9 @@ with the default 10 RK4 steps per interval:
 ``ibm``
     the IBM 7535 robot of configs/ibm7535_angles.toml (no gravity), (0, 0) -> (2.5, 0) rad,
     |u| <= (25, 9) N m.
+``velocity-bound`` (only with ``--plant``)
+    the double integrator with v <= 0.7 at every integration node: a coast arc on the
+    bound, t_f = 1/0.7 + 0.7 in continuous time; the QPs then carry a row per node.
 
 Each (plant, N) runs in a fresh process, so that its peak resident memory is
 its own; the resident memory before the solve (interpreter and imports) is
@@ -32,6 +35,7 @@ step from the switch times with the wrong active set and ``converged = false`` a
     python benchmarks/bench_optimize_time.py                       # N = 100, 400, 800, 1600, 2000, both plants
     python benchmarks/bench_optimize_time.py --plant ibm 100 400
     python benchmarks/bench_optimize_time.py --baseline main 100 400 1000
+    python benchmarks/bench_optimize_time.py --plant velocity-bound --baseline main 50 100 200
 """
 
 from __future__ import annotations
@@ -59,7 +63,8 @@ if plant == "ibm":
                         segments=N)
 else:
     model = LTI(A=np.array([[0.0, 1.0], [0.0, 0.0]]), B=np.array([[0.0], [1.0]]))
-    P = OptimizeProblem(objective="time", x_initial=[0, 0], x_final=[1, 0], u_max=[1.0], segments=N)
+    bound = {"x_max": [2.0, 0.7]} if plant == "velocity-bound" else {}
+    P = OptimizeProblem(objective="time", x_initial=[0, 0], x_final=[1, 0], u_max=[1.0], segments=N, **bound)
 before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t = time.process_time()
 r = optimize(model, P)
@@ -96,7 +101,7 @@ def export(ref: str, where: Path) -> Path:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("N", nargs="*", type=int, default=[100, 400, 800, 1600, 2000])
-    ap.add_argument("--plant", choices=["double-integrator", "ibm", "both"], default="both")
+    ap.add_argument("--plant", choices=["double-integrator", "ibm", "velocity-bound", "both"], default="both")
     ap.add_argument("--baseline", metavar="REF", help="also run the package at this git revision (e.g. main)")
     ap.add_argument("--baseline-timeout", type=float, default=300.0, metavar="S",
                     help="wall seconds allowed to one baseline run (default 300)")

@@ -25,8 +25,9 @@ def _problem(seed: int, n: int = 8, me: int = 2, mi: int = 3):
 
 
 @pytest.mark.parametrize("seed", range(12))
-def test_qp_satisfies_the_kkt_conditions(seed):
-    H, q, E, e, G, h, lo, hi = _problem(seed)
+@pytest.mark.parametrize("mi", [3, 30])  # 30 rows > 8 unknowns: the working sets by QR
+def test_qp_satisfies_the_kkt_conditions(seed, mi):
+    H, q, E, e, G, h, lo, hi = _problem(seed, mi=mi)
     n = q.size
     y, lam, nu, convex = _qp(_Hessian(np.zeros(n), np.arange(n), H), q, E, e, G, h, lo, hi, np.zeros(n), 200)
     assert convex
@@ -106,3 +107,39 @@ def test_sqp_reaches_the_closed_form_minimum(hi1, z_star):
                                tag={})
     assert status == 0, msg
     assert np.max(np.abs(z - np.array(z_star))) <= 1e-7  # a first-order stop: |z - z*| ~ sqrt(ftol)
+
+
+def test_qp_saddle_is_not_convex():
+    # H = diag(-1, 1), q = 0: y0 = 0 is stationary, a saddle; the QP must say so
+    H = np.diag([-1.0, 1.0])
+    *_, convex = _qp(_Hessian(np.zeros(2), np.arange(2), H), np.zeros(2), np.zeros((0, 2)), np.zeros(0),
+                     np.zeros((0, 2)), np.zeros(0), -np.ones(2), np.ones(2), np.zeros(2), 50)
+    assert not convex
+
+
+def _velocity_bound_time(N: int, vmax: float) -> float:
+    """The double integrator 0 -> 1 at rest, |u| <= 1, v <= vmax on N equal intervals of
+    length T: the position is T times the sum of the node velocities (the trapezoid is exact
+    for piecewise-constant input), each at most min(k T, (N - k) T, vmax), so the least t_f
+    = N T solves T sum_k min(k T, (N - k) T, vmax) = 1 (increasing in T: bisection)."""
+    k = np.arange(1, N)
+    lo, hi = 1e-6, 10.0
+    for _ in range(200):
+        T = 0.5 * (lo + hi)
+        lo, hi = (T, hi) if T * np.minimum(np.minimum(k, N - k) * T, vmax).sum() < 1.0 else (lo, T)
+    return N * 0.5 * (lo + hi)
+
+
+@pytest.mark.parametrize("N", [10, 50])
+def test_velocity_bound_time_is_the_closed_form(N):
+    # a coast arc on the bound, an LP in disguise
+    from dlqg_cli.models import LTI
+    from dlqg_cli.optimize import OptimizeProblem, optimize
+
+    P = OptimizeProblem(objective="time", x_initial=[0.0, 0.0], x_final=[1.0, 0.0], u_max=[1.0], segments=N,
+                        x_max=[2.0, 0.7])
+    r = optimize(LTI([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]]), P)
+    assert r.converged, r.message
+    # 1e-12: Newton's finish stops at the vertex's semidefinite working sets, so the SQP's
+    # optimality_tol and the polish of the terminal state decide (1e-15 here, 6e-13 at N = 100)
+    assert abs(r.final_time - _velocity_bound_time(N, 0.7)) <= 1e-12 * r.final_time

@@ -68,7 +68,7 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
         gy = H.dot(y) + q
         p = np.zeros(n)
         if not at_min:
-            fac = _Factor(AF)
+            fac = _Factor(AF, qr=G.shape[0] > n)  # state bounds at every node: many working sets
             p[F], pd = fac.step(free.HF, gy[F])
             convex = convex and pd
             # a step below round-off of y: y is the minimum on this working set
@@ -124,6 +124,10 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
     return y, lam_e, lam_g, convex
 
 
+# rows independent to 1e-12 (relative singular values): below it a row is round-off of the others
+_RANK_TOL = 1e-12
+
+
 class _Free:
     """What depends only on the free variables ``F``, kept while no bound is fixed or
     released: the columns of H, E and G in F and the inequality values of the fixed
@@ -154,26 +158,30 @@ class _Free:
 
 class _Factor:
     """The null space of the working set's rows ``AF`` (k x nf) in the free variables and
-    their least-squares multipliers, from one QR factorisation of ``AF'`` (three times
-    cheaper than the SVD); the SVD when the rows are not independent to 1e-8 (relative,
-    by R's diagonal: a margin over the SVD's 1e-12 rank test below, which then decides)."""
+    their least-squares multipliers: with ``qr``, from one QR factorisation of ``AF'``
+    (about three times cheaper than the SVD) when the rows are independent; else, and
+    without ``qr``, from the SVD. The QR serves the QPs with more inequality rows than
+    unknowns (state bounds at every integration node: thousands of working sets per
+    solve); the others take a few iterations and keep the SVD's iterates, from which
+    Newton's finish of the IBM robot at N = 1000 takes 2 steps (9 from the switch times
+    that the QR's round-off gives: a start 1e-15 elsewhere)."""
 
-    def __init__(self, AF: NDArray):
+    def __init__(self, AF: NDArray, qr: bool = True):
         self.AF = AF
         k, nf = AF.shape
         self.qr = None
         if k == 0:
             self.Z = np.eye(nf)
             return
-        if k <= nf:
+        if qr and k <= nf:
             Q, R = np.linalg.qr(AF.T, mode="complete")
-            d = np.abs(np.diag(R))
-            if d.min() > 1e-8 * d.max():
+            sv = np.linalg.svd(R[:k], compute_uv=False)  # AF's singular values, cheaply
+            if sv.min() > _RANK_TOL * max(float(sv.max()), 1e-300):
                 self.qr = (Q[:, :k], R[:k])
                 self.Z = Q[:, k:]
                 return
         _, sv, Vt = np.linalg.svd(AF, full_matrices=True)
-        rank = int(np.sum(sv > 1e-12 * max(float(sv.max(initial=0.0)), 1e-300)))  # rows independent to 1e-12
+        rank = int(np.sum(sv > _RANK_TOL * max(float(sv.max(initial=0.0)), 1e-300)))
         self.Z = Vt[rank:].T
 
     def step(self, HF: NDArray, gF: NDArray) -> tuple[NDArray, bool]:
