@@ -60,30 +60,32 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
     lam_e, lam_g = np.zeros(E.shape[0]), np.zeros(G.shape[0])
     gs = max(1.0, float(np.max(np.abs(q), initial=0.0)))
     at_min = False  # y minimises the QP on the working set: test the multipliers
-    free = _Free(H, E, G, h)
-    fac = None
+    key = None
     for _ in range(max_iter):
-        F = free.update(at, y)
-        AF = np.concatenate([free.EF, free.GF[W]])
+        if at.tobytes() != key:  # a bound fixed or released: the free variables' columns anew
+            key = at.tobytes()
+            F, fixed = np.flatnonzero(at == 0), np.flatnonzero(at != 0)
+            HF, EF, GF = H.sub(F), E[:, F], np.ascontiguousarray(G[:, F])
+            c = G[:, fixed] @ y[fixed] - h  # G y - h = GF yF + c: steps move only free variables
+        AF = np.concatenate([EF, GF[W]])
         gy = H.dot(y) + q
         p = np.zeros(n)
         if not at_min:
-            fac = _Factor(AF, qr=G.shape[0] > n)  # state bounds at every node: many working sets
-            p[F], pd = fac.step(free.HF, gy[F])
+            Z, qr = _null_space(AF, G.shape[0] > n)
+            p[F], pd = _null_space_step(HF, gy[F], Z)
             convex = convex and pd
             # a step below round-off of y: y is the minimum on this working set
             at_min = np.max(np.abs(p), initial=0.0) <= 1e-14 * max(1.0, float(np.max(np.abs(y), initial=0.0)))
-        if at_min:
-            A = np.concatenate([E, G[W]])
-            lam = fac.multipliers(gy[F])  # (F, W) as when fac was made: a full step changes neither
-            r = gy - A.T @ lam
+        if at_min:  # (F, W) as when Z, qr were made: a full step changes neither
+            lam = (np.linalg.solve(qr[1], qr[0].T @ gy[F]) if qr is not None else
+                   np.linalg.lstsq(AF.T, gy[F], rcond=None)[0] if AF.size else np.zeros(AF.shape[0]))
+            r = gy - np.concatenate([E, G[W]]).T @ lam
             mu = np.where(at == -1, r, np.where(at == 1, -r, np.inf))  # >= 0 when the bound holds
             nu = lam[E.shape[0]:]
             jb = int(np.argmin(mu))
             jw = int(np.argmin(nu)) if nu.size else -1
             worst_b, worst_w = float(mu[jb]), float(nu[jw]) if nu.size else np.inf
-            lam_e = lam[:E.shape[0]]
-            lam_g = np.zeros(G.shape[0])
+            lam_e, lam_g = lam[:E.shape[0]], np.zeros(G.shape[0])
             lam_g[W] = nu
             # multipliers of the wrong sign by less than round-off of the gradient hold
             if min(worst_b, worst_w) >= -1e-12 * gs:
@@ -103,9 +105,9 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
             j = int(np.argmin(room))
             alpha, block = max(float(room[j]), 0.0), ("bound", int(F[j]))
         if G.shape[0]:
-            slack, Gp = free.slack_and_rate(y, p)
-            # rows out of the working set that the step moves toward
-            dec = Gp < -1e-14 * max(1.0, float(np.max(np.abs(p))))
+            out = GF @ np.stack([y[F], pF], axis=1)
+            slack, Gp = out[:, 0] + c, out[:, 1]
+            dec = Gp < -1e-14 * max(1.0, float(np.max(np.abs(p))))  # rows the step moves toward
             dec[W] = False
             if dec.any():
                 rows = np.flatnonzero(dec)
@@ -124,77 +126,23 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
     return y, lam_e, lam_g, convex
 
 
-# rows independent to 1e-12 (relative singular values): below it a row is round-off of the others
-_RANK_TOL = 1e-12
+def _null_space(AF: NDArray, qr: bool) -> tuple[NDArray, tuple[NDArray, NDArray] | None]:
+    """A basis Z of the null space of ``AF`` (k x nf), and ``(Q1, R1)`` of ``AF' = Q1 R1`` when
+    ``qr`` and the rows are independent: a third of the SVD's cost, for the thousands of working
+    sets of state bounds. The others keep the SVD's round-off (IBM N = 1000: Newton's 2 steps)."""
+    k, nf = AF.shape
+    if k == 0:
+        return np.eye(nf), None
+    if qr and k <= nf:
+        Q, R = np.linalg.qr(AF.T, mode="complete")
+        sv = np.linalg.svd(R[:k], compute_uv=False)  # AF's singular values, cheaply
+        if sv.min() > _RANK_TOL * max(float(sv.max()), 1e-300):
+            return Q[:, k:], (Q[:, :k], R[:k])
+    _, sv, Vt = np.linalg.svd(AF, full_matrices=True)
+    return Vt[int(np.sum(sv > _RANK_TOL * max(float(sv.max(initial=0.0)), 1e-300))):].T, None
 
 
-class _Free:
-    """What depends only on the free variables ``F``, kept while no bound is fixed or
-    released: the columns of H, E and G in F and the inequality values of the fixed
-    variables. A step moves only free variables, so ``G y - h`` is ``G_F y_F`` plus
-    a constant: two thin products per iteration instead of one through every column."""
-
-    def __init__(self, H: _Hessian, E: NDArray, G: NDArray, h: NDArray):
-        self.H, self.E, self.G, self.h = H, E, G, h
-        self.key: bytes | None = None
-
-    def update(self, at: NDArray, y: NDArray) -> NDArray:
-        key = at.tobytes()
-        if key != self.key:
-            self.key = key
-            self.F = F = np.flatnonzero(at == 0)
-            fixed = np.flatnonzero(at != 0)
-            self.HF = self.H.sub(F)
-            self.EF = self.E[:, F]
-            self.GF = np.ascontiguousarray(self.G[:, F])
-            self.c = self.G[:, fixed] @ y[fixed] - self.h
-        return self.F
-
-    def slack_and_rate(self, y: NDArray, p: NDArray) -> tuple[NDArray, NDArray]:
-        """``G y - h`` and ``G p`` (p is zero off F)."""
-        out = self.GF @ np.stack([y[self.F], p[self.F]], axis=1)
-        return out[:, 0] + self.c, out[:, 1]
-
-
-class _Factor:
-    """The null space of the working set's rows ``AF`` (k x nf) in the free variables and
-    their least-squares multipliers: with ``qr``, from one QR factorisation of ``AF'``
-    (about three times cheaper than the SVD) when the rows are independent; else, and
-    without ``qr``, from the SVD. The QR serves the QPs with more inequality rows than
-    unknowns (state bounds at every integration node: thousands of working sets per
-    solve); the others take a few iterations and keep the SVD's iterates, from which
-    Newton's finish of the IBM robot at N = 1000 takes 2 steps (9 from the switch times
-    that the QR's round-off gives: a start 1e-15 elsewhere)."""
-
-    def __init__(self, AF: NDArray, qr: bool = True):
-        self.AF = AF
-        k, nf = AF.shape
-        self.qr = None
-        if k == 0:
-            self.Z = np.eye(nf)
-            return
-        if qr and k <= nf:
-            Q, R = np.linalg.qr(AF.T, mode="complete")
-            sv = np.linalg.svd(R[:k], compute_uv=False)  # AF's singular values, cheaply
-            if sv.min() > _RANK_TOL * max(float(sv.max()), 1e-300):
-                self.qr = (Q[:, :k], R[:k])
-                self.Z = Q[:, k:]
-                return
-        _, sv, Vt = np.linalg.svd(AF, full_matrices=True)
-        rank = int(np.sum(sv > _RANK_TOL * max(float(sv.max(initial=0.0)), 1e-300)))
-        self.Z = Vt[rank:].T
-
-    def step(self, HF: NDArray, gF: NDArray) -> tuple[NDArray, bool]:
-        return _null_space_step(HF, gF, self.Z)
-
-    def multipliers(self, gF: NDArray) -> NDArray:
-        """``argmin |AF' lam - gF|``."""
-        if self.AF.size == 0:
-            return np.zeros(self.AF.shape[0])
-        if self.qr is not None:
-            Q1, R1 = self.qr
-            return np.linalg.solve(R1, Q1.T @ gF)
-        return np.linalg.lstsq(self.AF.T, gF, rcond=None)[0]
+_RANK_TOL = 1e-12  # rows independent to 1e-12 (relative singular values), else round-off of the others
 
 
 def _null_space_step(HF: NDArray, gF: NDArray, Z: NDArray) -> tuple[NDArray, bool]:
@@ -220,15 +168,11 @@ def _null_space_step(HF: NDArray, gF: NDArray, Z: NDArray) -> tuple[NDArray, boo
     return Z @ u, pd
 
 
-def _residual(basis: list[NDArray], v: NDArray) -> NDArray:
-    for b in basis:
-        v = v - (b @ v) * b
-    return v
-
-
 def _grows(basis: list[NDArray], v: NDArray) -> bool:
     """Add ``v`` to the orthonormal ``basis`` if it is independent of it (to 1e-10, relative)."""
-    r = _residual(basis, np.asarray(v, float))
+    r = np.asarray(v, float)
+    for b in basis:
+        r = r - (b @ r) * b
     nr = float(np.linalg.norm(r))
     if nr > 1e-10 * max(float(np.linalg.norm(v)), 1e-300):
         basis.append(r / nr)
