@@ -60,27 +60,32 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
     lam_e, lam_g = np.zeros(E.shape[0]), np.zeros(G.shape[0])
     gs = max(1.0, float(np.max(np.abs(q), initial=0.0)))
     at_min = False  # y minimises the QP on the working set: test the multipliers
+    key = None
     for _ in range(max_iter):
-        F = np.flatnonzero(at == 0)
-        A = np.concatenate([E, G[W]])
-        AF = A[:, F]
+        if at.tobytes() != key:  # a bound fixed or released: the free variables' columns anew
+            key = at.tobytes()
+            F, fixed = np.flatnonzero(at == 0), np.flatnonzero(at != 0)
+            HF, EF, GF = H.sub(F), E[:, F], np.ascontiguousarray(G[:, F])
+            c = G[:, fixed] @ y[fixed] - h  # G y - h = GF yF + c: steps move only free variables
+        AF = np.concatenate([EF, GF[W]])
         gy = H.dot(y) + q
         p = np.zeros(n)
         if not at_min:
-            p[F], pd = _null_space_step(H.sub(F), gy[F], AF)
+            Z, qr = _null_space(AF, G.shape[0] > n)
+            p[F], pd = _null_space_step(HF, gy[F], Z)
             convex = convex and pd
             # a step below round-off of y: y is the minimum on this working set
             at_min = np.max(np.abs(p), initial=0.0) <= 1e-14 * max(1.0, float(np.max(np.abs(y), initial=0.0)))
-        if at_min:
-            lam = np.linalg.lstsq(AF.T, gy[F], rcond=None)[0] if AF.size else np.zeros(A.shape[0])
-            r = gy - A.T @ lam
+        if at_min:  # (F, W) as when Z, qr were made: a full step changes neither
+            lam = (np.linalg.solve(qr[1], qr[0].T @ gy[F]) if qr is not None else
+                   np.linalg.lstsq(AF.T, gy[F], rcond=None)[0] if AF.size else np.zeros(AF.shape[0]))
+            r = gy - np.concatenate([E, G[W]]).T @ lam
             mu = np.where(at == -1, r, np.where(at == 1, -r, np.inf))  # >= 0 when the bound holds
             nu = lam[E.shape[0]:]
             jb = int(np.argmin(mu))
             jw = int(np.argmin(nu)) if nu.size else -1
             worst_b, worst_w = float(mu[jb]), float(nu[jw]) if nu.size else np.inf
-            lam_e = lam[:E.shape[0]]
-            lam_g = np.zeros(G.shape[0])
+            lam_e, lam_g = lam[:E.shape[0]], np.zeros(G.shape[0])
             lam_g[W] = nu
             # multipliers of the wrong sign by less than round-off of the gradient hold
             if min(worst_b, worst_w) >= -1e-12 * gs:
@@ -100,14 +105,16 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
             j = int(np.argmin(room))
             alpha, block = max(float(room[j]), 0.0), ("bound", int(F[j]))
         if G.shape[0]:
-            out = np.setdiff1d(np.arange(G.shape[0]), W)
-            Gp = G[out] @ p
+            out = GF @ np.stack([y[F], pF], axis=1)
+            slack, Gp = out[:, 0] + c, out[:, 1]
             dec = Gp < -1e-14 * max(1.0, float(np.max(np.abs(p))))  # rows the step moves toward
+            dec[W] = False
             if dec.any():
-                ratio = np.maximum((h[out][dec] - G[out][dec] @ y) / Gp[dec], 0.0)
+                rows = np.flatnonzero(dec)
+                ratio = np.maximum(-slack[rows] / Gp[rows], 0.0)
                 j = int(np.argmin(ratio))
                 if ratio[j] < alpha:
-                    alpha, block = float(ratio[j]), ("row", int(out[dec][j]))
+                    alpha, block = float(ratio[j]), ("row", int(rows[j]))
         y = y + alpha * p
         at_min = block is None
         if block is not None and block[0] == "bound":
@@ -119,15 +126,29 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
     return y, lam_e, lam_g, convex
 
 
-def _null_space_step(HF: NDArray, gF: NDArray, AF: NDArray) -> tuple[NDArray, bool]:
-    """The step minimising ``p'HF p/2 + gF'p`` on ``AF p = 0`` (exactly zero when AF's rows fix
-    p), and whether HF is positive definite on that null space (else it is shifted to be)."""
-    if AF.shape[0] == 0:
-        Z = np.eye(gF.size)
-    else:
-        _, sv, Vt = np.linalg.svd(AF, full_matrices=True)
-        rank = int(np.sum(sv > 1e-12 * max(float(sv.max(initial=0.0)), 1e-300)))  # rows independent to 1e-12
-        Z = Vt[rank:].T
+def _null_space(AF: NDArray, qr: bool) -> tuple[NDArray, tuple[NDArray, NDArray] | None]:
+    """A basis Z of the null space of ``AF`` (k x nf), and ``(Q1, R1)`` of ``AF' = Q1 R1`` when
+    ``qr`` and the rows are independent: a third of the SVD's cost, for the thousands of working
+    sets of state bounds. The others keep the SVD's round-off (IBM N = 1000: Newton's 2 steps)."""
+    k, nf = AF.shape
+    if k == 0:
+        return np.eye(nf), None
+    if qr and k <= nf:
+        Q, R = np.linalg.qr(AF.T, mode="complete")
+        sv = np.linalg.svd(R[:k], compute_uv=False)  # AF's singular values, cheaply
+        if sv.min() > _RANK_TOL * max(float(sv.max()), 1e-300):
+            return Q[:, k:], (Q[:, :k], R[:k])
+    _, sv, Vt = np.linalg.svd(AF, full_matrices=True)
+    return Vt[int(np.sum(sv > _RANK_TOL * max(float(sv.max(initial=0.0)), 1e-300))):].T, None
+
+
+_RANK_TOL = 1e-12  # rows independent to 1e-12 (relative singular values), else round-off of the others
+
+
+def _null_space_step(HF: NDArray, gF: NDArray, Z: NDArray) -> tuple[NDArray, bool]:
+    """The step minimising ``p'HF p/2 + gF'p`` on the null space spanned by ``Z``'s columns
+    (exactly zero when it is empty), and whether HF is positive definite there (else it is
+    shifted to be)."""
     if Z.shape[1] == 0:
         return np.zeros(gF.size), True
     M = Z.T @ HF @ Z
@@ -147,15 +168,11 @@ def _null_space_step(HF: NDArray, gF: NDArray, AF: NDArray) -> tuple[NDArray, bo
     return Z @ u, pd
 
 
-def _residual(basis: list[NDArray], v: NDArray) -> NDArray:
-    for b in basis:
-        v = v - (b @ v) * b
-    return v
-
-
 def _grows(basis: list[NDArray], v: NDArray) -> bool:
     """Add ``v`` to the orthonormal ``basis`` if it is independent of it (to 1e-10, relative)."""
-    r = _residual(basis, np.asarray(v, float))
+    r = np.asarray(v, float)
+    for b in basis:
+        r = r - (b @ r) * b
     nr = float(np.linalg.norm(r))
     if nr > 1e-10 * max(float(np.linalg.norm(v)), 1e-300):
         basis.append(r / nr)
