@@ -104,7 +104,7 @@ KEYS: dict[str, dict[str, Key]] = {
         "x_min": _k("bound:n", None, "lower state bounds at every integration node (-inf: none)"),
         "x_max": _k("bound:n", None, "upper state bounds at every integration node (inf: none)"),
         "max_segments": _k("int", 200, "largest N tried in fixed-sample-time mode"),
-        "starts": _k("int", 3, "number of starting guesses tried (the best is kept)"),
+        "starts": _k("int", 3, "starting guesses of the time-optimal search, tried in order until one converges"),
         "Qx": _k("mat:n", None, "quadratic objective: state weight about x_ref", check="psd"),
         "Ru": _k("mat:m", None, "quadratic objective: input weight about u_ref", check="psd"),
         "Fx": _k("mat:n", None, "quadratic objective: terminal weight about x_final", check="psd"),
