@@ -51,6 +51,7 @@ from .. import __version__
 from ..artifacts import Artifact, read_artifact
 from ..checks import frozen
 from ..errors import ArtifactError, ConfigError
+from ..methods import TimedLaw
 from ..stages.design import COMPENSATOR
 
 __all__ = [
@@ -144,7 +145,7 @@ class HoldTables:
 
 
 @dataclass(frozen=True, eq=False)
-class ControllerTables:
+class ControllerTables(TimedLaw):
     """Everything the on-line compensator needs, time along the FIRST axis (as in the artifact).
 
     Attributes
@@ -176,12 +177,8 @@ class ControllerTables:
     sha256 : str
         Of the design artifact.
     method : str
-    estimator : {"predictor", "current"}
-    delay : float
-        Computation delay, s: ``u_k`` is written at ``t_k + delay``.
-    Lu, Gamma1, Gamma2, K : ndarray or None
-        The timed law's (module docstring): shapes (N, m, m), (N, n, m), (N, n, m), (N, n, p);
-        ``None`` for the paper's predictor without delay (``K`` also for a timed predictor).
+    estimator, delay, Lu, Gamma1, Gamma2, K
+        The timed law (:class:`~dlqg_cli.methods.TimedLaw`, the module docstring's two-call law).
     """
 
     t_samples: NDArray
@@ -203,12 +200,6 @@ class ControllerTables:
     source: Path
     sha256: str
     method: str
-    estimator: str = "predictor"
-    delay: float = 0.0
-    Lu: NDArray | None = None
-    Gamma1: NDArray | None = None
-    Gamma2: NDArray | None = None
-    K: NDArray | None = None
 
     @property
     def sample_intervals(self) -> NDArray:
@@ -228,11 +219,6 @@ class ControllerTables:
         T = self.sample_intervals
         return (f"N = {self.N} aperiodic samples at the instants t_samples (intervals sample_intervals, "
                 f"{float(T.min())!r} to {float(T.max())!r} s; the target must sample at exactly those instants)")
-
-    @property
-    def timed(self) -> bool:
-        """A computation delay or the current estimator: the two-call law of the module docstring."""
-        return self.Lu is not None
 
     @property
     def current(self) -> bool:

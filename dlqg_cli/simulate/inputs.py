@@ -11,6 +11,7 @@ from numpy.typing import ArrayLike, NDArray
 from ..checks import check_psd, frozen
 from ..errors import ConfigError
 from ..integrate import node_times
+from ..methods import TimedLaw
 from ..models.base import Model
 from ..noise import XI_CONVENTIONS
 
@@ -18,7 +19,7 @@ __all__ = ["Compensator", "Uncertainty", "sqrt_psd", "is_diagonal", "check_squar
 
 
 @dataclass(frozen=True, eq=False)
-class Compensator:
+class Compensator(TimedLaw):
     """The digital compensator and the ideal response it regulates about.
 
     Attributes
@@ -53,19 +54,8 @@ class Compensator:
         state itself carries over: ``dxhat_{k0} += estimate_shift`` after the
         update of sample ``k0 - 1``. The cost of interval ``k0`` is taken
         about the new nominal; the statistics at ``t_{k0}`` about the old one.
-    estimator : {"predictor", "current"}
-        The estimate the input uses (docs/mathematics.md 5.8).
-    delay : float
-        Computation delay ``tau``: ``u_k`` reaches the plant at ``t_k + tau``
-        (``u0_0`` before ``t_0 + tau``), ``0 <= tau < min T_k``.
-    Lu : ndarray, shape (N, m, m), or None
-        Gain on the input still being held: ``du_k = -L_k dxhat - Lu_k du_{k-1}``
-        (``None``: zero).
-    Gamma1, Gamma2 : ndarray, shape (N, n, m), or None
-        Responses at ``t_{k+1}`` to ``du_{k-1}`` held on ``[t_k, t_k + tau)`` and to
-        ``du_k`` held on ``[t_k + tau, t_{k+1})`` (``None``: zero and ``Gamma``).
-    K : ndarray, shape (N, n, p), or None
-        The current estimator's filter gain (required for ``"current"``).
+    estimator, delay, Lu, Gamma1, Gamma2, K
+        The timed law (:class:`~dlqg_cli.methods.TimedLaw`); ``K`` is required for ``"current"``.
 
     Raises
     ------
@@ -86,17 +76,6 @@ class Compensator:
     dxhat0: NDArray
     shift_sample: int | None = None
     estimate_shift: NDArray | None = None
-    estimator: str = "predictor"
-    delay: float = 0.0
-    Lu: NDArray | None = None
-    Gamma1: NDArray | None = None
-    Gamma2: NDArray | None = None
-    K: NDArray | None = None
-
-    @property
-    def timed(self) -> bool:
-        """A computation delay or the current estimator (docs/mathematics.md 5.8): the augmented law."""
-        return self.delay > 0.0 or self.estimator != "predictor"
 
     def _check_timing(self, N: int, n: int, m: int, p: int) -> None:
         if self.estimator not in ("predictor", "current"):
