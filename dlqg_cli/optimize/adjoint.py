@@ -29,7 +29,7 @@ from .engine import _Engine
 from .problem import _Candidate
 from .solve import _KKT_TOL
 from .trajectory import _Eval, _Request, _Traj
-from .transcription import _Context, _FixedNLP
+from .transcription import _NLP, _Context
 
 
 def _input_gradient(engine: _Engine, ev: _Eval, lam: NDArray) -> NDArray:
@@ -65,7 +65,7 @@ def _input_gradient(engine: _Engine, ev: _Eval, lam: NDArray) -> NDArray:
 _RESTARTS = 3
 
 
-def _lbfgs_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray,
+def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
                  terminal: Callable[[NDArray], tuple[float, NDArray]], *, tag: dict, kind: str) -> _Candidate:
     """Minimise ``phi(x_L)`` over the scaled inputs z (bounds only) with adjoint gradients.
 
@@ -73,7 +73,7 @@ def _lbfgs_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray,
     ----------
     ctx : _Context
         Its engine evaluates the trajectories.
-    nlp : _FixedNLP
+    nlp : _NLP
         The transcription without terminal constraint (``z -> (U, h)``, bounds).
     z0 : ndarray, shape (N m,)
         Start.

@@ -94,11 +94,11 @@ def optimize(model: Any, problem: OptimizeProblem,
     U, h = best.nlp.unpack(best.z)
     U = np.asarray(U, dtype=float)
     if P.objective == "quadratic":
-        t_f, objective = best.nlp.T_f, best.objective
+        t_f, objective = best.t_f, best.objective
     elif P.segments is not None:
         t_f = objective = N * ctx.s * h
     else:  # fixed T: the least N and the least energy
-        t_f, objective = best.nlp.T_f, float(np.sum(U**2) * P.sample_time)
+        t_f, objective = best.t_f, float(np.sum(U**2) * P.sample_time)
     t0 = float(P.initial_time)
     f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == N + 1 else np.arange(N + 1) / N
     t_samples = t0 + t_f * f

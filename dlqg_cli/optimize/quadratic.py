@@ -19,53 +19,27 @@ from numpy.typing import NDArray
 from ..errors import NumericalError
 from .adjoint import _lbfgs_fixed
 from .engine import _probe_time_invariance
-from .kkt import _kkt_residual
 from .problem import _Candidate
-from .solve import _FEAS_TOL, _KKT_TOL, _least_violation, _polish
-from .sqp import _STALLED, _newton, _sqp
+from .solve import _FEAS_TOL, _KKT_TOL, _least_violation, _run
 from .trajectory import _Eval, _Request, _Traj
-from .transcription import (_Context, _FixedNLP, _Point, _describe_violation, _overflow_error, _overflowed,
-                            _state_scale, _terminal_tol)
+from .transcription import (_NLP, _Context, _Point, _describe_violation, _overflow_error, _overflowed,
+                            _state_scale)
 
 
-def _run_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray, objective: Callable, grad: Callable,
+def _run_fixed(ctx: _Context, nlp: _NLP, z0: NDArray, objective: Callable, grad: Callable,
                tag: dict, kind: str) -> _Candidate:
-    """SQP, then Newton's KKT step (and one SQP restart if that fails), inline."""
-    P = ctx.problem
+    """The SQP and Newton's KKT step from ``z0`` (:func:`~dlqg_cli.optimize.solve._run`), run
+    once more from its end point if that is not certified."""
     point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
     cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
     z = np.clip(z0, nlp.lo, nlp.hi)
     for attempt in range(2):
-        z, status, nit, msg = _sqp(point, nlp, z, fun=objective, grad=grad, maxiter=P.max_iterations,
-                                     ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"},
-                                     with_eq=nlp.terminal)
-        cand.iterations += nit
-        cand.status, cand.message = status, msg
-        zn, ok, steps = _newton(point, nlp, z, objective, grad)
-        cand.iterations += steps
-        if ok:
-            z = zn
-        elif nlp.terminal:
-            z = _polish(point, nlp, zn, free_last=False)
-        else:
-            z = zn
-        ev = point.at(z, True)
-        cand.kkt = _kkt_residual(nlp, ev, z, grad(z, ev), with_eq=nlp.terminal)
+        cand = _run(ctx, point, nlp, z, cand, tag, objective, grad)
+        if cand.overflowed:
+            raise _overflow_error(f"in final_time {nlp.T_f:g} s")
         if cand.kkt <= _KKT_TOL:
             break
-    cand.z = z
-    cand.nodes = ev.nodes
-    cand.t_f = nlp.T_f
-    cand.objective = float(objective(z, ev))
-    cand.terminal_error = float(np.max(np.abs(ev.x_end[: ctx.n] - ctx.xf))) if ctx.xf is not None else 0.0
-    bviol = float(-np.min(nlp.cin(ev), initial=0.0)) if nlp.brows else 0.0
-    cand.bound_violation = bviol
-    reached = not nlp.terminal or bool(np.all(np.abs(ev.x_end[: ctx.n] - ctx.xf) <= _terminal_tol(ctx, ev.nodes)))
-    cand.feasible = reached and bviol <= 1e-9
-    # the SQP's "linearised constraints inconsistent" (4) comes from a degenerate linearisation
-    # where the feasible set is one vertex (the least N of a fixed sample time at N T = t_f*):
-    # a feasible point certified by the KKT test is the optimum all the same
-    cand.converged = cand.feasible and cand.kkt <= _KKT_TOL and cand.status in (0, 4, 8, _STALLED)
+        z = cand.z
     return cand
 
 
@@ -73,7 +47,7 @@ def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
                  u_scale: NDArray | None = None) -> tuple[bool, NDArray, float, int]:
     """Is x_final reachable on N intervals of total duration T_f? Least violation from several
     starts. Returns (feasible, best v, least violation (scaled), iterations)."""
-    nlp = _FixedNLP(ctx, N, T_f, ctx.umax if u_scale is None else u_scale, terminal=True)
+    nlp = _NLP(ctx, N, t_f=T_f, u_scale=u_scale)
     res = [_least_violation(_Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states),
                             nlp, v0, None) for v0 in starts]
     best = min(res, key=lambda r: r[1])
@@ -143,7 +117,7 @@ _DENSE_MAX_INPUTS = 64
 _RANDOM_FEASIBILITY_STARTS = 4
 
 
-def _random_starts(P: Any, nlp: _FixedNLP) -> list[NDArray]:
+def _random_starts(P: Any, nlp: _NLP) -> list[NDArray]:
     """Seeded random starts within half the bounds, tried when the first starts fail."""
     rng = np.random.default_rng(P.seed)
     half = np.where(np.isfinite(nlp.hi), 0.5 * nlp.hi, 0.5)
@@ -175,7 +149,7 @@ def _quadratic(ctx: _Context) -> _Candidate:
     u_scale = np.where(np.isfinite(ctx.umax), ctx.umax, np.maximum(1.0, np.abs(u_ref)))
     ctx.x_scale = _state_scale(ctx, N, T_f, np.tile(u_ref / u_scale, N), u_unit=u_scale)
     terminal = bool(P.terminal_constraint)
-    nlp = _FixedNLP(ctx, N, T_f, u_scale, terminal=terminal)
+    nlp = _NLP(ctx, N, t_f=T_f, u_scale=u_scale, terminal=terminal)
     v0 = np.clip(np.tile(u_ref / u_scale, N), nlp.lo, nlp.hi)
     its = 0
     if terminal:

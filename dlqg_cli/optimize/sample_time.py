@@ -33,7 +33,7 @@ from .problem import OptimizeProblem, StartRecord, _Candidate
 from .quadratic import _feasible_at, _run_fixed
 from .starts import _coarsest, _time_fixed_N
 from .trajectory import _Request, _Traj
-from .transcription import (_Context, _FixedNLP, _describe_violation, _overflow_error, _overflowed,
+from .transcription import (_NLP, _Context, _describe_violation, _overflow_error, _overflowed,
                             _terminal_tol)
 
 # Problem keys the coarse solve does not read: the sample time and the N search's limit.
@@ -271,7 +271,7 @@ def _fixed_sample_time(ctx: _Context, coarse: Any = None) -> tuple[_Candidate, d
                 N = k
                 break
     # least energy among the feasible inputs on N intervals of T
-    nlp = _FixedNLP(ctx, N, N * T, ctx.umax, terminal=True)
+    nlp = _NLP(ctx, N, t_f=N * T)
     w = 1.0 / max(float(sols[N] @ sols[N]), 1e-12)  # energy relative to the feasible start's
 
     def energy(z: NDArray, ev: Any = None) -> float:

@@ -13,13 +13,16 @@ multipliers leaves a relative KKT residual below ``_KKT_TOL``
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
+from .kkt import _kkt_residual
+from .problem import _Candidate
+from .sqp import _STALLED, _newton, _sqp
 from .trajectory import _Eval
-from .transcription import _NonFinite, _Point
+from .transcription import _NLP, _Context, _NonFinite, _Point, _terminal_tol
 
 
 # First-order optimality accepted as convergence (relative to the objective
@@ -159,6 +162,55 @@ def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters
             break
         z = znew
     return z
+
+
+def _run(ctx: _Context, point: _Point, nlp: _NLP, z0: NDArray, cand: _Candidate, tag: dict,
+         fun: Callable, grad: Callable) -> _Candidate:
+    """The SQP from ``z0``, then :func:`_finish`."""
+    P = ctx.problem
+    z, cand.status, nit, cand.message = _sqp(point, nlp, z0, fun=fun, grad=grad, maxiter=P.max_iterations,
+                                             ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"})
+    cand.iterations += nit
+    return _finish(ctx, point, nlp, cand, z, fun, grad)
+
+
+def _finish(ctx: _Context, point: _Point, nlp: _NLP, cand: _Candidate, z: NDArray, fun: Callable,
+            grad: Callable) -> _Candidate:
+    """Newton's KKT step from ``z``, then the end point classified in ``cand``: feasible (x_final
+    to :func:`_terminal_tol`, the state bounds to ``terminal_tol``), its KKT residual, converged.
+
+    After an unconverged Newton step the Gauss-Newton polish of the terminal equality: without it
+    the IBM robot under gravity 1 m/s^2 loses its converged bang-bang start and ends at t_f =
+    2.07 s (an ascent start) instead of 1.67 s."""
+    try:
+        zn, ok, steps = _newton(point, nlp, z, fun, grad)
+        cand.iterations += steps
+        z = zn if ok else _polish(point, nlp, zn, free_last=nlp.free_time)
+        ev = point.at(z, True)
+    except _NonFinite:
+        cand.message += "; the trajectory overflowed"
+        cand.overflowed = True
+        return cand
+    n, tol = ctx.n, ctx.problem.terminal_tol
+    miss = np.abs(ev.x_end[:n] - ctx.xf) if ctx.xf is not None else np.zeros(n)
+    # the state bounds' excess in state units
+    scale = np.concatenate([np.full(nlp.N * ctx.s, ctx.x_scale[i]) for i, _, _ in nlp.brows]) if nlp.brows else 0.0
+    cand.bound_violation = float(-np.min(nlp.cin(ev) * scale, initial=0.0)) if nlp.brows else 0.0
+    cand.z, cand.nodes, cand.t_f = z, ev.nodes, nlp.t_f(z)
+    cand.objective = cand.t_f if nlp.free_time else float(fun(z, ev))
+    cand.terminal_error = float(np.max(miss))
+    reached = not nlp.terminal or bool(np.all(miss <= _terminal_tol(ctx, ev.nodes)))
+    cand.feasible = reached and cand.bound_violation <= max(tol, 1e-9)
+    cand.kkt = _kkt_residual(nlp, ev, z, grad(z, ev))
+    if not ok and cand.kkt > _KKT_TOL:
+        cand.message += "; Newton's KKT step did not converge"
+    # the SQP's "linearised constraints inconsistent" (4) comes from a degenerate linearisation
+    # where the feasible set is one vertex (the least N of a fixed sample time at N T = t_f*):
+    # a feasible point certified by the KKT test is the optimum all the same
+    cand.converged = cand.feasible and cand.status in (0, 4, 8, _STALLED) and cand.kkt <= _KKT_TOL
+    if not cand.feasible and ctx.xf is not None:
+        cand.least_violation = ev.x_end[:n] - ctx.xf
+    return cand
 
 
 def _load_solvers() -> None:

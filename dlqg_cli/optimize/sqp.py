@@ -39,18 +39,17 @@ _DELTA_WEIGHT = 1e8
 class _State:
     """The problem's values (and, with ``jac``, derivatives) at one point."""
 
-    def __init__(self, point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable,
-                 with_eq: bool, jac: bool):
+    def __init__(self, point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, jac: bool):
         ev = point.at(z, jac)
         self.z = z
         self.f = float(fun(z, ev))
-        self.ce = np.asarray(nlp.ceq(ev), float) if with_eq else np.zeros(0)
+        self.ce = np.asarray(nlp.ceq(ev), float)
         self.ci = np.asarray(nlp.cin(ev, z), float) if nlp.brows else np.zeros(0)
         if not (np.isfinite(self.f) and np.all(np.isfinite(self.ce)) and np.all(np.isfinite(self.ci))):
             raise _NonFinite()
         if jac:
             self.g = np.asarray(grad(z, ev), float)
-            self.Je = nlp.jeq(ev, z) if with_eq else np.zeros((0, z.size))
+            self.Je = nlp.jeq(ev, z)
             self.Ji = nlp.jin(ev, z) if nlp.brows else np.zeros((0, z.size))
 
     def viol(self) -> tuple[NDArray, NDArray]:
@@ -66,7 +65,7 @@ class _State:
 
 
 def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *, maxiter: int,
-         ftol: float, emit: Callable, tag: dict, with_eq: bool = True) -> tuple[NDArray, int, int, str]:
+         ftol: float, emit: Callable, tag: dict) -> tuple[NDArray, int, int, str]:
     """SQP from ``z0``; returns (z, status, iterations, message).
 
     Status 0: the predicted decrease ``|g'd|`` is below ``ftol`` (relative) at a point that
@@ -77,7 +76,7 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
     that overflow are backtracked from."""
     lo, hi = np.asarray(nlp.lo, float), np.asarray(nlp.hi, float)
     nz = lo.size
-    s = _State(point, nlp, np.clip(np.asarray(z0, float), lo, hi), fun, grad, with_eq, True)
+    s = _State(point, nlp, np.clip(np.asarray(z0, float), lo, hi), fun, grad, True)
     B = np.eye(nz)
     we, wi = np.zeros(s.ce.size), np.zeros(s.ci.size)
     history: list[float] = []
@@ -101,11 +100,11 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
             we, wi = we * 2 * scale + 1e-12, wi * 2 * scale + 1e-12
             slope = gd - (1.0 - delta) * float(we @ ve + wi @ vi)
         phi0 = s.merit(we, wi)
-        new = _line_search(point, nlp, s, d, slope, phi0, we, wi, fun, grad, with_eq, lo, hi)
+        new = _line_search(point, nlp, s, d, slope, phi0, we, wi, fun, grad, lo, hi)
         if new is None:  # 8 near feasibility (Newton's step takes over), 9 far from it
             status = 8 if viol <= 1e-8 else 9
             return s.z, status, it, "the line search found no decrease of the merit"
-        new = _State(point, nlp, new.z, fun, grad, with_eq, True)
+        new = _State(point, nlp, new.z, fun, grad, True)
         # damped BFGS update of the Lagrangian's Hessian (Powell): stays positive definite
         step = new.z - s.z
         yv = (new.g - new.Je.T @ lam_e - new.Ji.T @ lam_i) - (s.g - s.Je.T @ lam_e - s.Ji.T @ lam_i)
@@ -138,12 +137,11 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
     lo, hi = np.asarray(nlp.lo, float), np.asarray(nlp.hi, float)
     z = np.asarray(z, float)
     z = np.where(hi - z <= active_tol, hi, np.where(z - lo <= active_tol, lo, z))
-    with_eq = bool(getattr(nlp, "terminal", True))
-    s = _State(point, nlp, z, fun, grad, with_eq, True)
+    s = _State(point, nlp, z, fun, grad, True)
     lam_e, lam_i = _multipliers(s, lo, hi)
     flat = 0
     for it in range(iters):
-        H = _hessian(point, nlp, s, lam_e, lam_i, grad, with_eq, lo, hi)
+        H = _hessian(point, nlp, s, lam_e, lam_i, grad, lo, hi)
         if H is None:  # a perturbed trajectory overflowed: no Newton step here
             return s.z, False, it
         d, delta, lam_e, lam_i, convex = _step(H, s, lo, hi)
@@ -157,7 +155,7 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
         if small and cmax <= 1e-12:  # the last step, at round-off, is still taken
             zt = np.clip(s.z + d, lo, hi)
             try:
-                last = _State(point, nlp, zt, fun, grad, with_eq, False)
+                last = _State(point, nlp, zt, fun, grad, False)
                 return (zt if last.cmax() <= 1e-12 else s.z), True, it + 1
             except _NonFinite:
                 return s.z, True, it
@@ -165,10 +163,10 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
         rho = 2.0 * float(np.max(np.abs(np.concatenate([lam_e, lam_i])), initial=0.0)) + 1e-8
         we, wi = np.full(ve.size, rho), np.full(vi.size, rho)
         slope = float(s.g @ d) - (1.0 - delta) * float(we @ ve + wi @ vi)
-        new = _line_search(point, nlp, s, d, slope, s.merit(we, wi), we, wi, fun, grad, with_eq, lo, hi)
+        new = _line_search(point, nlp, s, d, slope, s.merit(we, wi), we, wi, fun, grad, lo, hi)
         if new is None:
             return s.z, False, it + 1
-        new = _State(point, nlp, new.z, fun, grad, with_eq, True)
+        new = _State(point, nlp, new.z, fun, grad, True)
         ncmax = new.cmax()
         full = np.array_equal(new.z, np.clip(s.z + d, lo, hi))
         if full and small and ncmax <= 1e-12:
@@ -206,7 +204,7 @@ def _multipliers(s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]
 
 
 def _hessian(point: _Point, nlp: Any, s: _State, lam_e: NDArray, lam_i: NDArray, grad: Callable,
-             with_eq: bool, lo: NDArray, hi: NDArray) -> _Hessian | None:
+             lo: NDArray, hi: NDArray) -> _Hessian | None:
     """The Hessian of the Lagrangian by forward differences of the exact Jacobians in the
     variables off their bounds (one batched evaluation), the identity in the others (their
     curvature matters only once the QP releases one); None
@@ -217,20 +215,17 @@ def _hessian(point: _Point, nlp: Any, s: _State, lam_e: NDArray, lam_i: NDArray,
         return _Hessian(np.ones(z.size), F, np.zeros((0, 0)))
     eps = 1e-6 * np.maximum(1.0, np.abs(z[F]))
     eps = np.where(z[F] + eps <= hi[F], eps, -eps)
-    ev = point.at(z, True)
     reqs, zs = [], []
     for j, e in zip(F, eps):
         zj = z.copy()
         zj[j] += e
-        tr = _Traj()
-        tr.ref = ev  # predicted from the unperturbed trajectory
         U, h = nlp.unpack(zj)
-        reqs.append(_Request(tr, U, h, jac=True, nodes=point.nodes))
+        reqs.append(_Request(_Traj(), U, h, jac=True, nodes=point.nodes))
         zs.append(zj)
     gL = s.g - s.Je.T @ lam_e - s.Ji.T @ lam_i
     cols = []
     for zj, evj, e in zip(zs, point.evaluate(reqs), eps):
-        Je = nlp.jeq(evj, zj) if with_eq else s.Je
+        Je = nlp.jeq(evj, zj)
         Ji = nlp.jin(evj, zj) if nlp.brows else s.Ji
         cols.append(((np.asarray(grad(zj, evj)) - Je.T @ lam_e - Ji.T @ lam_i) - gL) / e)
     HF = np.array(cols)[:, F].T
@@ -278,7 +273,7 @@ def _step(B: _Hessian, s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, fl
 
 
 def _line_search(point: _Point, nlp: Any, s: _State, d: NDArray, slope: float, phi0: float,
-                 we: NDArray, wi: NDArray, fun: Callable, grad: Callable, with_eq: bool,
+                 we: NDArray, wi: NDArray, fun: Callable, grad: Callable,
                  lo: NDArray, hi: NDArray) -> _State | None:
     """Backtracking (Armijo, 1e-4) on the L1 merit; a second-order correction when the full
     step is rejected: the minimum-norm step in the free variables back onto the linearised
@@ -289,14 +284,14 @@ def _line_search(point: _Point, nlp: Any, s: _State, d: NDArray, slope: float, p
     for k in range(20):
         zt = np.clip(s.z + alpha * d, lo, hi)
         try:
-            t = _State(point, nlp, zt, fun, grad, with_eq, False)
+            t = _State(point, nlp, zt, fun, grad, False)
             phi = t.merit(we, wi)
         except _NonFinite:
             t, phi = None, np.inf
         if phi <= phi0 + 1e-4 * alpha * min(slope, 0.0) + tol:
             return t
         if k == 0 and t is not None:
-            soc = _second_order(point, nlp, s, t, fun, grad, with_eq, lo, hi)
+            soc = _second_order(point, nlp, s, t, fun, grad, lo, hi)
             if soc is not None and soc.merit(we, wi) <= phi0 + 1e-4 * min(slope, 0.0) + tol:
                 return soc
         # a quadratic interpolation of the merit, safeguarded to [0.1, 0.5] of the step
@@ -311,7 +306,7 @@ def _line_search(point: _Point, nlp: Any, s: _State, d: NDArray, slope: float, p
 
 
 def _second_order(point: _Point, nlp: Any, s: _State, t: _State, fun: Callable, grad: Callable,
-                  with_eq: bool, lo: NDArray, hi: NDArray) -> _State | None:
+                  lo: NDArray, hi: NDArray) -> _State | None:
     free = (t.z > lo) & (t.z < hi)
     rows = [s.Je]
     c = [t.ce]
@@ -327,6 +322,6 @@ def _second_order(point: _Point, nlp: Any, s: _State, t: _State, fun: Callable, 
     zc[free] += dc
     zc = np.clip(zc, lo, hi)
     try:
-        return _State(point, nlp, zc, fun, grad, with_eq, False)
+        return _State(point, nlp, zc, fun, grad, False)
     except _NonFinite:
         return None

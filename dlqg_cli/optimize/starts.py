@@ -1,9 +1,8 @@
-"""Robust time-optimal search on a fixed number of intervals (multistart).
+"""Time-optimal search on a fixed number of intervals (:func:`_time_fixed_N`).
 
-See :func:`_time_fixed_N`: starts on a coarse grid (bang-bang guesses,
-random bang-bang guesses, an ascent in t_f), tried in that order until
-one converges, then the coarse optimum carried to the requested grid through
-its switching structure (:func:`~dlqg_cli.optimize.fine_grid._fine_job`).
+Starts on a coarse grid (bang-bang guesses, random bang-bang guesses, an ascent
+in t_f), tried in that order until one converges, then the coarse optimum
+carried to the requested grid through its switching structure (:func:`_fine_job`).
 Every start is recorded in ``OptimizeResult.starts``.
 """
 
@@ -15,12 +14,12 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from .fine_grid import _fine_job, _finish_time
 from .problem import _Candidate
-from .solve import _FEAS_TOL, _least_violation
-from .sqp import _sqp
+from .solve import _FEAS_TOL, _finish, _least_violation, _run
+from .sqp import _STALLED, _sqp
+from .switching import _SwitchNLP, _Switching, _refine
 from .trajectory import _Traj
-from .transcription import _Context, _NonFinite, _Point, _TimeNLP, _rk4_time_limit, _state_scale, _time_scale
+from .transcription import _NLP, _Context, _NonFinite, _Point, _rk4_time_limit, _state_scale, _time_scale
 
 
 def _bang_bang(N: int, v_lin: NDArray, m: int, flip: Sequence[int] = (), split: Sequence[float] | None = None) -> NDArray:
@@ -51,7 +50,7 @@ _OVERFLOW_RETRIES = 3
 _OVERFLOW_SHRINK = 0.6
 
 
-def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | None,
+def _time_job(ctx: _Context, nlp: _NLP, kind: str, idx: int, z0: NDArray | None,
               v_feas: NDArray | None = None, t_feas: float | None = None,
               ascent: bool = False):
     """A solver job: [ascent] -> SQP -> Newton's finish -> classification.
@@ -64,7 +63,6 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
     t_feas is far too long).
     A start that overflows is retried from its guess at a shorter final time
     (``_OVERFLOW_RETRIES``)."""
-    P = ctx.problem
     t_limit = _rk4_time_limit(ctx, nlp.N)
 
     def attempt(shrink: float, cand: _Candidate) -> _Candidate:
@@ -94,12 +92,7 @@ def _time_job(ctx: _Context, nlp: _TimeNLP, kind: str, idx: int, z0: NDArray | N
                         return cand
                     t *= 1.15
                 zstart = np.concatenate([v, [t / nlp.t_ref]])
-            z, status, nit, msg = _sqp(point, nlp, zstart, fun=nlp.objective,
-                                       grad=nlp.gradient, maxiter=P.max_iterations,
-                                       ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"})
-            cand.status, cand.message = status, msg
-            cand.iterations += nit
-            cand = _finish_time(point, nlp, cand, z, ctx)
+            cand = _run(ctx, point, nlp, zstart, cand, tag, nlp.objective, nlp.gradient)
         except _NonFinite:
             cand.message = "the trajectory overflowed"
             cand.overflowed = True
@@ -150,7 +143,7 @@ def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
     t_ref = t_lin
     t_bb = t_lin * math.sqrt(2.0 / 3.0)  # the double integrator's bang-bang time for this estimate
 
-    nlp = _TimeNLP(ctx, Nc, t_ref)
+    nlp = _NLP(ctx, Nc, t_ref=t_ref)
     specs = []
     for idx, kind in enumerate(_start_kinds(P.starts, m) if not ascent else []):
         if kind == "bang-bang":
@@ -219,7 +212,7 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
                 distinct.append(c)
         distinct = distinct[:3]
         if distinct:
-            nlpf = _TimeNLP(ctx, N, t_ref)
+            nlpf = _NLP(ctx, N, t_ref=t_ref)
             jobs = [_fine_job(ctx, nlpf, c, idx) for idx, c in enumerate(distinct)]
             cands = ctx.run(jobs, until_converged=True)
             everything += cands
@@ -238,3 +231,56 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
 def _coarsest(ctx: _Context) -> int:
     """Fewest intervals worth optimising on: enough inputs for n terminal conditions and t_f."""
     return max(4, math.ceil((ctx.n + 1) / ctx.m) + 2)
+
+
+def _fine_job(ctx: _Context, nlp: _NLP, coarse: _Candidate, idx: int):
+    """A solver job on the final grid from a coarse solution.
+
+    A bang-bang coarse input keeps its switching structure in *continuous* switch times
+    (:class:`_Switching`); those and t_f are optimised first (a few variables, the smoothed
+    input), then Newton's KKT step on all inputs (O(N) per step: only the switching intervals
+    are free) finishes from the exact bang-bang input of those switch times, whose intervals
+    off the bounds are one per switch: the active set of the optimum on the grid. (From the
+    smoothed input, a ramp that straddles a node leaves two intervals free for one switch,
+    along which the projected Hessian is indefinite: IBM robot N = 800, KKT 1.3e-6.) Only if
+    that fails, the BFGS SQP on all inputs from the smoothed input (dense: O((N m)^2) memory)
+    finds the optimum off the structure (a coast arc on a velocity bound; configs/puma560.toml,
+    where Newton's step stops at a KKT residual of 4.6e-4). A coarse input that is not
+    bang-bang is refined (:func:`_refine`) for that SQP."""
+    vc = coarse.z[:-1].reshape(coarse.N, ctx.m)
+    f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == nlp.N + 1 else None
+    structure = _Switching.extract(vc, nlp.N, f)
+    kind = f"{coarse.kind}>{'switching>' if structure is not None else ''}{nlp.N}"
+    tag = {"start": idx, "kind": kind, "segments": nlp.N}
+
+    def job() -> _Candidate:
+        traj = _Traj()
+        point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
+        cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
+        try:
+            if structure is None:
+                z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
+            else:
+                snlp = _SwitchNLP(nlp, structure, r=nlp.N / coarse.N)  # z in coarse intervals
+                spoint = _Point(ctx.engine.evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
+                zs, status, nit, msg = _sqp(spoint, snlp, snlp.pack(np.concatenate(structure.sigma0), coarse.z[-1]),
+                                            fun=snlp.objective, grad=snlp.gradient, maxiter=ctx.problem.max_iterations,
+                                            ftol=ctx.problem.optimality_tol, emit=ctx.emit,
+                                            tag={**tag, "phase": "switching times"})
+                cand.iterations += nit
+                z0 = snlp.to_time_z(zs)
+                if status in (0, 8, _STALLED):
+                    direct = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations, status=0,
+                                        message=f"switch times ({msg}), then Newton's KKT step on all inputs")
+                    direct = _finish(ctx, point, nlp, direct, snlp.to_time_z(zs, sharp=True), nlp.objective,
+                                     nlp.gradient)
+                    if direct.converged:
+                        return direct
+                    cand.iterations = direct.iterations
+            cand = _run(ctx, point, nlp, z0, cand, tag, nlp.objective, nlp.gradient)
+        except _NonFinite:
+            cand.message = "the trajectory overflowed"
+            cand.overflowed = True
+        return cand
+
+    return job

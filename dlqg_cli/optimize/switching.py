@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .trajectory import _Eval
-from .transcription import _MinimumTime, _TimeNLP
+from .transcription import _NLP
 
 
 class _Switching:
@@ -135,7 +135,7 @@ class _Switching:
         return D.reshape(N * m, self.J)
 
 
-class _SwitchNLP(_MinimumTime):
+class _SwitchNLP:
     """Time-optimal transcription in switch times: z = (sigma / r (J,), tau).
 
     ``r`` (intervals per unit of z) keeps the switch-time variables of order
@@ -145,7 +145,7 @@ class _SwitchNLP(_MinimumTime):
     above it on the IBM robot at N = 1600; z in units of the coarse intervals
     converges)."""
 
-    def __init__(self, base: _TimeNLP, structure: _Switching, r: float = 1.0):
+    def __init__(self, base: _NLP, structure: _Switching, r: float = 1.0):
         self.base = base
         self.ctx = base.ctx
         self.N = base.N
@@ -156,7 +156,6 @@ class _SwitchNLP(_MinimumTime):
         self.nz = J + 1
         self.lo = np.concatenate([np.zeros(J), [1e-6]])
         self.hi = np.concatenate([np.full(J, float(base.N) / self.r), [np.inf]])
-        self.bounds = list(zip(self.lo, self.hi))
         # ordering of the switches of each input: sigma_{j+1} - sigma_j >= 0
         rows = []
         pos = 0
@@ -168,6 +167,8 @@ class _SwitchNLP(_MinimumTime):
             pos += size
         self.order = np.array(rows).reshape(-1, self.nz)
         self.brows = bool(base.brows) or self.order.shape[0] > 0
+
+    objective, gradient = _NLP.objective, _NLP.gradient  # the scaled final time, also its last unknown
 
     def pack(self, sig: NDArray, tau: float) -> NDArray:
         return np.concatenate([np.asarray(sig, float) / self.r, [tau]])

@@ -1,20 +1,10 @@
-"""Transcriptions: scaled variables, objective and constraints of the nonlinear programs.
+"""The nonlinear program in scaled variables, and what every job of one solve shares.
 
-``_Context`` holds what every job of one :func:`~dlqg_cli.optimize.optimize`
-call shares (model, problem, engine, scales). The transcriptions map the
-solver's scaled unknowns z to the engine's (U, h) and give the scaled
-constraints and their Jacobians from an evaluation:
-
-``_TimeNLP``
-    time-optimal on N intervals, z = (u / u_max, t_f / t_ref);
-``_FixedNLP``
-    fixed final time, z = u / u_scale, optional terminal equality;
-``_StateBounds``
-    the state bounds at every integration node, shared by both.
-
-``_Point`` is a job-local cache of the last evaluation of a transcription;
-``_time_scale`` and ``_state_scale`` choose the scales of t_f and of the
-constraints.
+``_Context`` holds what the jobs of one :func:`~dlqg_cli.optimize.optimize` call share
+(model, problem, engine, scales); ``_NLP`` maps the solver's scaled unknowns z to the
+engine's (U, h) and gives the scaled constraints and their Jacobians from an evaluation;
+``_Point`` caches a job's last evaluation; ``_time_scale`` and ``_state_scale`` choose the
+scales of t_f and of the constraints.
 """
 
 from __future__ import annotations
@@ -84,47 +74,49 @@ class _Context:
         return self.engine.evaluate([_Request(traj, U, h, jac, nodes)])[0]
 
 
-class _StateBounds:
-    """State bounds at every integration node, shared by the transcriptions.
+class _NLP:
+    """The program on N intervals in scaled unknowns z, with ``u = v u_scale``.
 
-    ``brows`` lists (state, sign, bound); ``_sens_cols`` selects the columns
-    of the node sensitivities that belong to the unknowns z.
-    """
+    Free final time (``t_ref`` given): z = (v.ravel(), tau), ``t_f = tau t_ref``, objective tau.
+    Fixed final time (``t_f`` given): z = v.ravel(); the objective is the caller's. Constraints:
+    ``x(t_f) = x_final`` when ``terminal`` (scaled by ``ctx.x_scale``; the engine's states may
+    carry a quadrature after the plant's n), and the state bounds at every integration node
+    (``brows``: state, sign, bound)."""
 
-    ctx: "_Context"
-    nz: int
-    col: NDArray
-    brows: list[tuple[int, float, float]]
-    _sens_cols: slice = slice(None)
+    def __init__(self, ctx: _Context, N: int, *, t_ref: float | None = None, t_f: float | None = None,
+                 u_scale: NDArray | None = None, terminal: bool = True):
+        self.ctx = ctx
+        self.N = N
+        self.nv = N * ctx.m
+        self.u_scale = ctx.umax if u_scale is None else np.asarray(u_scale, dtype=float)
+        self.terminal = terminal
+        self.free_time = t_f is None
+        bound = np.tile(ctx.umax / self.u_scale, N)
+        self.col = np.tile(self.u_scale, N)  # d w / d z for w = (U, h)
+        if self.free_time:
+            self.t_ref = float(t_ref)
+            self.nz = self.nv + 1
+            self.col = np.concatenate([self.col, [self.t_ref / (N * ctx.s)]])
+            self.lo, self.hi = np.concatenate([-bound, [1e-6]]), np.concatenate([bound, [np.inf]])
+            self.cols = slice(None)
+        else:
+            self.T_f = float(t_f)
+            self.h = self.T_f / (N * ctx.s)
+            self.nz = self.nv
+            self.lo, self.hi = -bound, bound
+            self.cols = slice(None, self.nv)  # h is fixed: the step-length column is not an unknown
+        self.brows = [(i, sg, b) for i in range(ctx.n)
+                      for sg, b in ((-1.0, ctx.xmax[i]), (1.0, ctx.xmin[i])) if np.isfinite(b)]
 
-    def _bound_rows(self, ctx: "_Context") -> None:
-        rows = []
-        for i in range(ctx.n):
-            if np.isfinite(ctx.xmax[i]):
-                rows.append((i, -1.0, ctx.xmax[i]))
-            if np.isfinite(ctx.xmin[i]):
-                rows.append((i, 1.0, ctx.xmin[i]))
-        self.brows = rows
+    def unpack(self, z: NDArray) -> tuple[NDArray, float]:
+        U = z[: self.nv].reshape(self.N, self.ctx.m) * self.u_scale
+        return U, float(z[-1] * self.t_ref / (self.N * self.ctx.s)) if self.free_time else self.h
 
-    # state bounds (>= 0), scaled
-    def cin(self, ev: "_Eval", z: NDArray | None = None) -> NDArray:
-        if not self.brows:
-            return np.zeros(0)
-        Y = ev.nodes[1:]
-        return np.concatenate([sg * (Y[:, i] - b) / self.ctx.x_scale[i] for i, sg, b in self.brows])
-
-    def jin(self, ev: "_Eval", z: NDArray | None = None) -> NDArray:
-        if not self.brows:
-            return np.zeros((0, self.nz))
-        Sn = ev.S_nodes[1:]
-        return np.concatenate([sg * Sn[:, i, self._sens_cols] * self.col[None, :] / self.ctx.x_scale[i]
-                               for i, sg, b in self.brows])
-
-
-class _MinimumTime:
-    """The objective of the time-optimal transcriptions: their last unknown, the scaled t_f."""
+    def t_f(self, z: NDArray) -> float:
+        return float(z[-1] * self.t_ref) if self.free_time else self.T_f
 
     def objective(self, z: NDArray, ev: _Eval | None = None) -> float:
+        """The scaled final time (free final time only)."""
         return float(z[-1])
 
     def gradient(self, z: NDArray, ev: _Eval | None = None) -> NDArray:
@@ -132,82 +124,29 @@ class _MinimumTime:
         g[-1] = 1.0
         return g
 
-
-class _TimeNLP(_MinimumTime, _StateBounds):
-    """Time-optimal transcription on N intervals: z = (v.ravel(), tau), u = v u_max, t_f = tau t_ref."""
-
-    def __init__(self, ctx: _Context, N: int, t_ref: float):
-        self.ctx = ctx
-        self.N = N
-        self.t_ref = float(t_ref)
-        self.nv = N * ctx.m
-        self.nz = self.nv + 1
-        # column scaling from w = (U, h) to z = (v, tau)
-        self.col = np.concatenate([np.tile(ctx.umax, N), [self.t_ref / (N * ctx.s)]])
-        lo = np.concatenate([-np.ones(self.nv), [1e-6]])
-        hi = np.concatenate([np.ones(self.nv), [np.inf]])
-        self.bounds = list(zip(lo, hi))
-        self.lo, self.hi = lo, hi
-        self._bound_rows(ctx)
-
-    def unpack(self, z: NDArray) -> tuple[NDArray, float]:
-        U = z[: self.nv].reshape(self.N, self.ctx.m) * self.ctx.umax
-        h = z[-1] * self.t_ref / (self.N * self.ctx.s)
-        return U, float(h)
-
-    def pack(self, U: NDArray, t_f: float) -> NDArray:
-        return np.concatenate([(U / self.ctx.umax).ravel(), [t_f / self.t_ref]])
-
-    def t_f(self, z: NDArray) -> float:
-        return float(z[-1] * self.t_ref)
-
-    # terminal equality, scaled
-    def ceq(self, ev: _Eval) -> NDArray:
-        return (ev.x_end - self.ctx.xf) / self.ctx.x_scale
-
-    def jeq(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
-        return ev.S_end * self.col[None, :] / self.ctx.x_scale[:, None]
-
-
-class _FixedNLP(_StateBounds):
-    """Transcription at a fixed final time: z = v.ravel() with u = v u_scale.
-
-    ``nx`` is the number of plant states (the engine may carry a quadrature
-    state after them). ``terminal`` switches the equality ``x(t_f) = x_final``."""
-
-    def __init__(self, ctx: _Context, N: int, t_f: float, u_scale: NDArray, terminal: bool):
-        self.ctx = ctx
-        self.N = N
-        self.T_f = float(t_f)
-        self.h = self.T_f / (N * ctx.s)
-        self.nv = N * ctx.m
-        self.nz = self.nv
-        self.u_scale = np.asarray(u_scale, dtype=float)
-        self.col = np.tile(self.u_scale, N)
-        bound = np.tile(ctx.umax / self.u_scale, N)
-        self.lo, self.hi = -bound, bound
-        self.bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b)
-                       for a, b in zip(self.lo, self.hi)]
-        self.terminal = terminal
-        self.nx = ctx.n
-        self._sens_cols = slice(None, self.nv)  # drop the step-length column: h is fixed here
-        self._bound_rows(ctx)
-
-    def unpack(self, z: NDArray) -> tuple[NDArray, float]:
-        return z.reshape(self.N, self.ctx.m) * self.u_scale, self.h
-
-    def t_f(self, z: NDArray) -> float:
-        return self.T_f
-
     def ceq(self, ev: _Eval) -> NDArray:
         if not self.terminal:
             return np.zeros(0)
-        return (ev.x_end[: self.nx] - self.ctx.xf) / self.ctx.x_scale
+        return (ev.x_end[: self.ctx.n] - self.ctx.xf) / self.ctx.x_scale
 
     def jeq(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
         if not self.terminal:
             return np.zeros((0, self.nz))
-        return ev.S_end[: self.nx, : self.nv] * self.col[None, :] / self.ctx.x_scale[:, None]
+        return ev.S_end[: self.ctx.n, self.cols] * self.col[None, :] / self.ctx.x_scale[:, None]
+
+    def cin(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
+        """The state bounds (>= 0), scaled."""
+        if not self.brows:
+            return np.zeros(0)
+        Y = ev.nodes[1:]
+        return np.concatenate([sg * (Y[:, i] - b) / self.ctx.x_scale[i] for i, sg, b in self.brows])
+
+    def jin(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
+        if not self.brows:
+            return np.zeros((0, self.nz))
+        Sn = ev.S_nodes[1:]
+        return np.concatenate([sg * Sn[:, i, self.cols] * self.col[None, :] / self.ctx.x_scale[i]
+                               for i, sg, b in self.brows])
 
 
 class _Point:
@@ -359,8 +298,3 @@ def _state_scale(ctx: _Context, N: int, t: float, v: NDArray, u_unit: NDArray | 
     scale = np.maximum(np.abs(ctx.xf - ctx.x0), exc) if ctx.xf is not None else exc
     floor = 1e-9 * scale.max() if scale.max() > 0 else 1.0
     return np.maximum(scale, floor)
-
-
-def _bound_scale(nlp: Any) -> NDArray:
-    return np.concatenate([np.full(nlp.N * nlp.ctx.s, nlp.ctx.x_scale[i]) for i, _, _ in nlp.brows]) \
-        if nlp.brows else np.zeros(0)
