@@ -1,21 +1,18 @@
 """The memory and least time of ``dlqg optimize``, counted from the arrays this package allocates.
 
-Floats of 8 bytes; N ``trajectory.segments``, s ``substeps``, B ``starts``,
-n states, m inputs, L = N s RK4 steps, W = N m + 1 parameters.
-
-The starts run one after another (:meth:`~dlqg_cli.optimize.transcription._Context.run`),
-each on the coarse grid of ``Nc`` intervals (:func:`~dlqg_cli.optimize.starts._coarsest`),
-then the best carried to N, again one at a time: a start holds the engine's arrays
-(:class:`~dlqg_cli.optimize.engine._Engine`) for one member, never B. Per RK4 step
-of the trajectory being solved: its nodes, RK4 stages and the exact step Jacobians
-the adjoint (reverse) sweep and its recursive-doubling scan run through,
-``16 n^2 (n+m) + 32 n`` floats (measured: 283 floats per step for n = 2, m = 1 and
-1864 for n = 4, m = 2, linear in L from 600 to 40000 steps). The fine grid's
-phase is the larger (Nc <= N). What outlives a start is its candidate: the
-coarse nodes, its z and a terminal error, ``(Nc s + 1) n + Nc m + 1 + n`` floats,
-kept for every start tried. With state bounds also the node sensitivities and
-their temporary, ``2 (L+1) n W``. Time: at least 10 iterations of
-``L n^2 (n+m)`` multiply-adds, and each start some milliseconds.
+Floats of 8 bytes; N segments, s substeps, B starts, n states, m inputs,
+L = N s RK4 steps, W = N m + 1 parameters. The starts run one at a time
+(:meth:`~dlqg_cli.optimize.transcription._Context.run`), first on the coarse
+grid of Nc intervals (:func:`~dlqg_cli.optimize.starts._coarsest`; the finer
+retries after an infeasible coarse grid are not counted), then carried to N:
+one member's engine arrays are alive at a time, on the fine grid the larger.
+Per RK4 step: nodes, stages, slopes and the step Jacobians the sensitivities
+are built from (:meth:`~dlqg_cli.optimize.engine._Engine.sensitivities`),
+``16 n^2 (n+m) + 32 n`` floats (measured 283 per step at n = 2, m = 1, 1864 at
+n = 4, m = 2, linear in L). Every start keeps its candidate,
+``(Nc s + 1) n + Nc m + 1 + n`` floats; state bounds add the node
+sensitivities and their temporary, ``2 (L+1) n W``. Time: at least 10
+iterations of ``L n^2 (n+m)`` multiply-adds plus :data:`START_SECONDS` a start.
 """
 
 from __future__ import annotations
@@ -26,8 +23,7 @@ from ..budget import BASE, FLOAT, FLOPS, Estimate
 
 __all__ = ["estimate_optimize"]
 
-#: Seconds of solver work per optimize start, at least: 5 ms, some 18 times less than measured on the
-#: two-link robot (88 ms per start); 10^6 starts are refused, not run for hours.
+#: Solver seconds per start, at least (two-link robot: 88 ms); enough to refuse 10^6 starts.
 START_SECONDS = 5e-3
 
 
