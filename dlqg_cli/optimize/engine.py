@@ -1,24 +1,17 @@
-"""The discrete RK4 map, batched over problems, with its exact derivatives.
+"""The RK4 map, batched over members (U, h), with its exact derivatives.
 
-A model with compiled kernels (the built-in ones,
-:func:`~dlqg_cli.models.compiled.kernels_of`) is integrated by one compiled
-loop (:func:`~dlqg_cli.optimize.rk4map.rk4_map`, also with the quadratic
-running cost of a model that declares ``quadrature``); any other model by the
-numpy RK4 of :mod:`dlqg_cli.integrate`, step by step, vectorised over the
-members of a batch. Either way the states are the sequential RK4 map itself
-(no iteration, no tolerance). Aperiodic instants: ``weights`` (interval k's
-RK4 steps are w_k h long, in both paths and in the derivatives w.r.t. h).
+Models with compiled kernels (:func:`~dlqg_cli.models.compiled.kernels_of`) run
+:func:`~dlqg_cli.optimize.rk4map.rk4_map`, others the numpy RK4 of
+:mod:`dlqg_cli.integrate`: either way the sequential RK4 map itself, no tolerance.
+The step Jacobians differentiate the discrete scheme (``dfdx``, ``dfdu`` at the
+stage points), so gradients are the computed map's to round-off (for a
+time-varying model d/dh also takes df/dt by central differences).
+``t_f`` enters only through ``h = t_f / (N s)``; aperiodic ``weights`` make
+interval k's steps ``w_k h`` long.
 
-The Jacobians of one RK4 step with respect to its start state, its held
-input and its step length ``h`` are assembled from ``model.dfdx`` and
-``model.dfdu`` at the four stage points (forward differentiation of the
-discrete scheme itself, not of the ODE), so the gradients are those of the
-computed map to round-off. ``t_f`` enters only through ``h = t_f / (N s)``.
-
-Layout: B members (problems evaluated together), N intervals, s substeps,
-L = N s RK4 steps, W = N m + 1 parameters w = (U.ravel(), h). Node arrays
-are (B, L+1, n); stage points and slopes are (4, B, L, n) (stage axis first
-so that each stage's Jacobians are contiguous for matmul).
+B members, N intervals, s substeps, L = N s steps, W = N m + 1 parameters
+w = (U.ravel(), h). Nodes (B, L+1, n); stage points and slopes (4, B, L, n),
+stage axis first so each stage's Jacobians are contiguous for matmul.
 """
 
 from __future__ import annotations
@@ -36,11 +29,7 @@ _STAGE_C = (0.0, 0.5, 0.5, 1.0)  # stage time offsets in units of h
 
 
 def _probe_time_invariance(model: Any) -> bool:
-    """Whether ``model.f`` ignores ``t`` (an explicit ``time_invariant`` attribute wins).
-
-    The probe evaluates ``f`` at random points at four times and compares the
-    results bit for bit.
-    """
+    """Whether ``model.f`` ignores ``t``: its ``time_invariant`` attribute, else ``f`` at four times, bit for bit."""
     flag = getattr(model, "time_invariant", None)
     if flag is not None:
         return bool(flag)
@@ -55,10 +44,9 @@ def _probe_time_invariance(model: Any) -> bool:
 
 
 def _compiled_kernels(model: Any):
-    """The compiled kernels of ``model.f``, or None; numba is imported only for a model that has them.
-
-    A built-in model's own class (a subclass may redefine ``f``), or a model
-    with ``compiled_kernels``; an output map around either integrates its plant."""
+    """The compiled kernels of ``model.f``, or None (then numba is not imported): a built-in
+    model's own class (a subclass may redefine ``f``) or one with ``compiled_kernels``, also
+    inside output maps."""
     from ..models.base import LinearOutput
     from ..models.lti import LTI
     from ..models.two_link import TwoLink
@@ -76,16 +64,8 @@ def _compiled_kernels(model: Any):
 
 
 class _Engine:
-    """Evaluates the RK4 map for many (U, h) at once.
-
-    Parameters
-    ----------
-    model : Model
-    x0 : ndarray, shape (n,)
-    substeps : int
-    t0 : float
-        Initial time.
-    """
+    """Evaluates the RK4 map of ``model`` from ``x0`` (n,) at ``t0``, ``substeps`` steps an interval,
+    for many (U, h) at once."""
 
     def __init__(self, model: Any, x0: NDArray, substeps: int, t0: float = 0.0):
         self.model = model
@@ -136,7 +116,7 @@ class _Engine:
         ks = np.empty((4, B, L, n))
         wc = self.step_weights(L)
         if self.kernels is not None:
-            # equidistant: empty weights, the loop's own t0 + (l // s) s h + (l % s) h, bit for bit
+            # no weights: the loop computes its equidistant times as _step_times does, bit for bit
             w, c = (_NO_WEIGHTS, _NO_WEIGHTS) if wc is None else wc
             self._rk4_map(self.kernels.f, self.kernels.f_params, self.x0, Us, h, self.t0, self.s, w, c,
                           *self._cost, Y, st, ks)
@@ -159,16 +139,15 @@ class _Engine:
                 xs.append(x)
                 points.append(p)
                 slopes.append(k)
-            # stored once per member, not per step: (L, [B,] n) -> ([B,] L, n), (L, 4, [B,] n) -> (4, [B,] L, n)
+            # one copy per member, not per step
             Y[b, 1:] = np.moveaxis(np.array(xs), 0, -2)
             st[:, b] = np.moveaxis(np.array(points), 0, -2)
             ks[:, b] = np.moveaxis(np.array(slopes), 0, -2)
         return Y, st, ks
 
-
     def _stage_jacobians(self, st: NDArray, Us: NDArray, h: NDArray, want_u: bool):
-        """dfdx (4,B,L,n,n), dfdu (4,B,L,n,m) at the stage points, and for a
-        time-varying model df/dt (4,B,L,n) by central differences."""
+        """dfdx (4,B,L,n,n), dfdu (4,B,L,n,m) at the stage points; time-varying: df/dt (4,B,L,n) by central
+        differences."""
         model = self.model
         Ub = np.broadcast_to(Us, st.shape[:-1] + (self.m,))
         if self.time_invariant:
@@ -235,16 +214,10 @@ class _Engine:
         return A, Bu, c
 
     def sensitivities(self, st, ks, U, h, nodes: bool):
-        """Sensitivities to w = (U.ravel(), h) for a batch.
+        """S_end (B, n, W): the final state w.r.t. w; with ``nodes`` also S_nodes (B, L+1, n, W), else None.
 
-        Returns S_end (B,n,W) of the final state and, if ``nodes``,
-        S_nodes (B,L+1,n,W) (else None).
-
-        Without ``nodes`` only the final state's sensitivities are formed, by
-        one backward (adjoint) sweep through the interval maps: O(N n^2 m)
-        time and O(N n m) memory, where the sensitivities of every sampling
-        instant (needed for state bounds at every node) are O(N^2 n m) of
-        both (256 MB per evaluation for the robot at N = 2000)."""
+        Without ``nodes`` a backward sweep over the interval maps gives S_end in O(N n m) memory;
+        every node's sensitivities (state bounds) are O(N^2 n m) (robot N = 2000: 256 MB)."""
         B, N, m = U.shape
         n, s = self.n, self.s
         Us = np.repeat(U, s, axis=1)
@@ -290,8 +263,7 @@ class _Engine:
         return S[:, -1], S_nodes
 
     def evaluate(self, requests: Sequence[_Request]) -> list[_Eval]:
-        """Evaluate requests (any mix of N): the states no start's cache holds, then the sensitivities
-        asked for, each batched over the members of equal N."""
+        """The states no cache holds, then the sensitivities asked for, batched by equal N."""
         evs: list[Any] = [r.traj.cached(r.U, r.h) for r in requests]
 
         def batches(idx: list[int], by_nodes: bool = False) -> list[list[int]]:

@@ -1,8 +1,7 @@
-"""The RK4 map of the optimiser as one compiled loop over a model's numba kernel.
+"""The optimiser's RK4 map as one compiled loop over a model's numba kernel.
 
-Importing this module imports numba and loads (or, after a change of this
-file, compiles) the cached loop; :mod:`.engine` imports it only for a model
-with compiled kernels (:func:`~dlqg_cli.models.compiled.kernels_of`).
+Importing it loads (or compiles) the cached loop, so :mod:`.engine` imports it
+only for models with compiled kernels (:func:`~dlqg_cli.models.compiled.kernels_of`).
 """
 
 from __future__ import annotations
@@ -24,17 +23,14 @@ def _here() -> None:
 @njit(types.void(F_TYPE, _v, _v, _t3, _v, types.float64, types.int64, _v, _v, _m, _m, _v, _v, _t3, _t4, _t4),
       cache=cache_option(_here), nogil=True)
 def rk4_map(f, f_params, x0, Us, h, t0, s, w, c, Q, R, x_ref, u_ref, nodes, stages, slopes):
-    """Integrate ``B`` members of ``L`` RK4 steps each, keeping every node, stage point and slope.
+    """``B`` members of ``L`` RK4 steps: writes ``nodes`` (B, L+1, n), ``stages`` and ``slopes``
+    (4, B, L, n) with the operations of :func:`dlqg_cli.integrate.rk4_stages`, in its order.
 
-    ``Us`` (B, L, m) holds each step's input, ``h`` (B,) each member's step
-    length; step ``l`` starts at ``t0 + (l // s) s h + (l % s) h``, or, with
-    the weights ``w`` and offsets ``c`` (L,) of aperiodic instants, is ``w_l h``
-    long from ``t0 + c_l h`` (an empty ``w``: the equidistant steps). The state
-    is the plant's (``f``'s ``q`` states), with, when ``Q`` is (q, q) and
-    ``x0`` has q + 1 entries, the running cost ``(x - x_ref)' Q (x - x_ref) +
-    (u - u_ref)' R (u - u_ref)`` appended as a quadrature state. Writes
-    ``nodes`` (B, L+1, n) and the stage points and slopes ``(4, B, L, n)``:
-    the operations of :func:`dlqg_cli.integrate.rk4_stages`, in its order.
+    ``Us`` (B, L, m): each step's input; ``h`` (B,): step lengths. Step l starts at
+    ``t0 + (l // s) s h + (l % s) h``, or with aperiodic weights ``w`` and offsets ``c``
+    (L,) is ``w_l h`` long from ``t0 + c_l h`` (empty ``w``: equidistant). A nonempty
+    ``Q`` (q, q) with ``x0`` of q + 1 entries appends the running cost
+    ``(x - x_ref)' Q (x - x_ref) + (u - u_ref)' R (u - u_ref)`` as a quadrature state.
     """
     B, L, m = Us.shape
     n = x0.shape[0]

@@ -1,13 +1,7 @@
-"""One member's trajectory of the RK4 map, the request for it, and the per-start cache.
+"""One member (U, h) of the RK4 map: the request for it (``_Request``), its evaluation
+(``_Eval``) and a start's cache (``_Traj``), so that asking twice for one point costs once.
 
-A *member* is one (U, h) evaluated by :class:`~dlqg_cli.optimize.engine._Engine`
-(possibly batched with others). ``_Request`` asks for it, ``_Eval`` holds
-the nodes, the RK4 stage points and slopes and, once asked for, the
-sensitivities; ``_Traj`` remembers a start's last evaluation and the last
-one with sensitivities, so that a solver asking twice for one point pays once.
-
-Layout: N intervals, s substeps, L = N s RK4 steps, W = N m + 1 parameters
-w = (U.ravel(), h). Nodes are (L+1, n); stage points and slopes (4, L, n).
+N intervals, s substeps, L = N s steps, W = N m + 1 parameters w = (U.ravel(), h).
 """
 
 from __future__ import annotations
