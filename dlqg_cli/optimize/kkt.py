@@ -1,29 +1,19 @@
 """The first-order (KKT) certificate of an end point, in O(nz) memory and time.
 
-``min f s.t. ceq = 0, cin >= 0, lo <= z <= hi``: the multipliers are fitted by
-bounded linear least squares, ``lambda`` free for the equalities, ``nu >= 0``
-for the active inequalities and the active variable bounds, to
-``g = J' lambda + A' nu (+ bound terms)``; the residual is the largest misfit
-relative to ``max |g|``.
+For ``min f s.t. ceq = 0, cin >= 0, lo <= z <= hi`` the multipliers (``lambda`` free for
+the equalities, ``nu >= 0`` for the active inequalities and bounds) are fitted to
+``g = J' lambda + A' nu (+ bound terms)``; the residual is the largest misfit relative to
+``max |g|``.
 
-*Why not one bounded least-squares solve.* A variable bound contributes a unit
-column; at a bang-bang optimum nearly every variable is on a bound, so the
-dense matrix is nz x (nz + n) and a bounded solver that adds one column at a
-time (BVLS) costs O(nz^4): 6.5 s of a 7.8 s solve at N = 600 (double
-integrator). Each unit column only absorbs the misfit of its own row when that
-misfit has the sign the bound allows, so the bound multipliers are eliminated
-exactly: row i of a variable on its upper bound contributes ``max(r_i, 0)^2``,
-on its lower bound ``min(r_i, 0)^2``, a free variable ``r_i^2`` (``r = g - D x``,
-D the few dense columns). What is left is a convex, continuously differentiable
-piecewise quadratic in the few dense multipliers x, minimised by semismooth
-Newton steps (the rows that contribute at x are fitted by (bounded) least
-squares, with a backtracking line search on the merit), which stops when the
-contributing rows no longer change: then the gradient vanishes on the feasible
-set, a global minimum. The fitted values ``D x`` of the minimum are unique (the
-objective is strictly convex in them), so the residual is the one the single
-dense solve gives (to its tolerance 1e-14). Should the Newton steps not settle
-(not seen), the misfit of the last step is returned: it is no smaller than the
-minimum, so the certificate can only refuse, never pass, a point it did not settle.
+A bound's unit column absorbs only its own row's misfit, of the sign it allows, so the
+bound multipliers are eliminated exactly: a row on its upper bound contributes
+``max(r_i, 0)^2``, on its lower ``min(r_i, 0)^2``, a free one ``r_i^2`` (``r = g - D x``,
+D the few dense columns). With the unit columns, one bounded solve (BVLS) is O(nz^4) at a
+bang-bang optimum: 6.5 s of a 7.8 s solve (double integrator, N = 600). The convex C^1
+piecewise quadratic left is minimised by semismooth Newton steps with backtracking until
+the contributing rows settle; its fitted ``D x`` are unique, so the residual is the dense
+solve's (to its 1e-14). Unsettled, the last misfit is returned, no smaller than the
+minimum: the certificate may then refuse a point, never wrongly pass it.
 """
 
 from __future__ import annotations
@@ -41,24 +31,12 @@ _MAX_NEWTON = 50  # semismooth Newton steps at most (3-6 seen: the rows change l
 
 def _kkt_residual(nlp: Any, ev: _Eval, z: NDArray, g: NDArray, with_eq: bool = True,
                   active_tol: float = 1e-9) -> float:
-    """First-order optimality residual of ``min f s.t. ceq = 0, cin >= 0, lo <= z <= hi``.
+    """``max |g - J' lambda - A' nu - bound terms| / max(max |g|, 1)`` at the best multipliers.
 
-    Parameters
-    ----------
-    nlp : transcription
-        Gives ``jeq`` (ne, nz), ``cin``/``jin`` (state bounds) and ``lo``, ``hi`` (nz,).
-    ev : _Eval
-        The evaluation at ``z``, with sensitivities.
-    z, g : (nz,)
-        The point and the objective gradient there.
-
-    Returns
-    -------
-    float
-        ``max |g - J' lambda - A' nu - bound terms| / max(max |g|, 1)`` at the
-        best multipliers. This also certifies vertex solutions (every variable
-        on a bound, as for the double integrator), where the multipliers are
-        not determined by the free variables alone.
+    ``nlp`` gives ``jeq`` (ne, nz), ``cin``/``jin`` (state bounds), ``lo``, ``hi``; ``ev`` is its
+    evaluation at ``z`` (nz,) with sensitivities, ``g`` (nz,) the objective gradient there. Also
+    certifies vertices (every variable on a bound, the double integrator), where the free
+    variables alone do not determine the multipliers.
     """
     nz = z.size
     cols = []  # the dense columns, one per multiplier

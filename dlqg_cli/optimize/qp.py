@@ -1,11 +1,10 @@
-"""The SQP's subproblem: a dense convex QP with bounds, by a primal active-set method.
+"""The SQP's subproblem ``min y'Hy/2 + q'y s.t. E y = e, G y >= h, lo <= y <= hi``, convex and
+dense, by a primal active-set method from a feasible ``y``.
 
-``min y'Hy/2 + q'y s.t. E y = e, G y >= h, lo <= y <= hi`` from a feasible ``y``. The
-bounds are held by fixing variables (a working set of bounds costs nothing), the
-equalities and active inequalities by the null space of their rows in the free
-variables. ``H`` is a :class:`_Hessian`: a diagonal plus one dense block, so that the
-Newton finish on thousands of inputs, whose exact curvature lives in the few inputs
-off their bounds, needs O(nz) memory, not O(nz^2).
+Bounds are held by fixing variables (free of cost), equalities and active inequalities by
+the null space of their rows in the free variables. ``H`` (:class:`_Hessian`) is a diagonal
+plus one dense block: Newton's finish on thousands of inputs, curved only in the few off
+their bounds, needs O(nz) memory, not O(nz^2).
 """
 
 from __future__ import annotations
@@ -47,9 +46,8 @@ class _Hessian:
 
 def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
         lo: NDArray, hi: NDArray, y: NDArray, max_iter: int) -> tuple[NDArray, NDArray, NDArray, bool]:
-    """The QP from the feasible ``y``; returns (y, multipliers of E, multipliers of G (>= 0,
-    zero when inactive), convex): convex is False when H was not positive definite on some
-    working set's null space (there the step used H shifted to be so)."""
+    """Returns (y, multipliers of E, of G (>= 0, zero when inactive), convex); convex is False when
+    H was not positive definite on some working set's null space (the step there shifted it)."""
     convex = True
     n = y.size
     y = y.copy()
@@ -98,7 +96,7 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
             continue
         # ratio test: the first bound or inactive inequality met along p
         alpha, block = 1.0, None
-        # (optimize() runs under np.errstate(divide="ignore", invalid="ignore"): pF = 0 gives inf/nan here)
+        # pF = 0 gives inf/nan: optimize() runs under np.errstate(divide="ignore", invalid="ignore")
         pF = p[F]
         room = np.where(pF > 0, (hi[F] - y[F]) / pF, np.where(pF < 0, (lo[F] - y[F]) / pF, np.inf))
         if room.size and room.min() < alpha:
@@ -146,9 +144,8 @@ _RANK_TOL = 1e-12  # rows independent to 1e-12 (relative singular values), else 
 
 
 def _null_space_step(HF: NDArray, gF: NDArray, Z: NDArray) -> tuple[NDArray, bool]:
-    """The step minimising ``p'HF p/2 + gF'p`` on the null space spanned by ``Z``'s columns
-    (exactly zero when it is empty), and whether HF is positive definite there (else it is
-    shifted to be)."""
+    """The step minimising ``p'HF p/2 + gF'p`` in the span of ``Z`` (zero if empty), and whether HF
+    is positive definite there (else it is shifted to be)."""
     if Z.shape[1] == 0:
         return np.zeros(gF.size), True
     M = Z.T @ HF @ Z
@@ -157,8 +154,7 @@ def _null_space_step(HF: NDArray, gF: NDArray, Z: NDArray) -> tuple[NDArray, boo
         pd = True
     except np.linalg.LinAlgError:
         ev = np.linalg.eigvalsh(M) if np.all(np.isfinite(M)) else np.zeros(1)
-        # shifted to a least eigenvalue of 1e-8 of the largest: positive definite, and a
-        # step along the direction of negative curvature bounded by the line search
+        # least eigenvalue 1e-8 of the largest: positive definite; the line search bounds the step
         M = M + (max(-float(ev.min()), 0.0) + 1e-8 * max(1.0, float(np.abs(ev).max()))) * np.eye(M.shape[0])
         pd = False
     try:
