@@ -1,21 +1,13 @@
-"""Gradients by one adjoint (reverse) sweep through the RK4 map, and the solver that uses them.
+"""Gradients by one adjoint (reverse) sweep through the RK4 map, and the L-BFGS-B solver using them.
 
-The transcriptions of :mod:`~dlqg_cli.optimize.transcription` differentiate
-the map *forward*: the sensitivity of every node to every input, O(N^2 n m)
-memory and work, which is what the active-set Newton step and the state
-bounds need. An objective that depends on the inputs only through the final
-state (the quadratic cost: ``Psi(x(t_f))`` plus the running cost integrated as
-an extra state, :class:`~dlqg_cli.optimize.quadratic._QuadModel`) needs only
-one row of that: ``d phi(x_L) / dU = sum_l Bu_l' lambda_{l+1}`` with
-``lambda_l = A_l' lambda_{l+1}``, ``lambda_L = d phi / dx_L``, where ``A_l``
-and ``Bu_l`` are the exact Jacobians of RK4 step l (the same as the forward
-sensitivities are built from, so the gradient is that of the computed map to
-round-off). Memory O(N s n^2), work O(N s n^2), one backward pass.
-
-:func:`_lbfgs_fixed` minimises such an objective under the input bounds with
-scipy's L-BFGS-B (O(N m) memory per iteration) and certifies the result by the
-projected-gradient form of the KKT conditions (bounds are the only
-constraints).
+The SQP and Newton's step use the Jacobian of ``x_L`` (with state bounds, of every node)
+w.r.t. every input and dense matrices in the N m inputs. An objective of the final state
+alone (the quadratic cost: ``Psi(x(t_f))`` with the running cost as an extra state,
+:class:`~dlqg_cli.optimize.quadratic._QuadModel`) needs only its gradient:
+``d phi(x_L) / dU = sum_l Bu_l' lambda_{l+1}``, ``lambda_l = A_l' lambda_{l+1}``,
+``lambda_L = d phi / dx_L``, from the exact step Jacobians ``A_l``, ``Bu_l`` the engine's
+sensitivities use: O(N s n^2) memory and work. :func:`_lbfgs_fixed` minimises it under the
+input bounds (O(N m) memory an iteration), certified by the projected gradient.
 """
 
 from __future__ import annotations
@@ -33,17 +25,8 @@ from .transcription import _Context, _FixedNLP
 
 
 def _input_gradient(engine: _Engine, ev: _Eval, lam: NDArray) -> NDArray:
-    """Gradient (N, m) of ``lam' x_L`` with respect to the held inputs ``ev.U`` (one adjoint sweep).
-
-    Parameters
-    ----------
-    engine : _Engine
-        The engine that computed ``ev`` (its model supplies the stage Jacobians).
-    ev : _Eval
-        A trajectory (nodes, stages and slopes; no sensitivities needed).
-    lam : ndarray, shape (n,)
-        ``d phi / d x_L`` of the objective phi at the final node.
-    """
+    """Gradient (N, m) of ``lam' x_L`` w.r.t. ``ev.U``; ``lam`` (n,): d phi / d x_L; ``ev`` from
+    ``engine``, without sensitivities."""
     N, m = ev.U.shape
     s = engine.s
     L = N * s
@@ -58,28 +41,15 @@ def _input_gradient(engine: _Engine, ev: _Eval, lam: NDArray) -> NDArray:
     return g.reshape(N, s, m).sum(axis=1)
 
 
-# L-BFGS-B runs from the polished point again while the KKT certificate fails: its stall test
-# can stop it where the active bounds are not yet settled (a bound active over part of the
-# horizon, KKT residual 8e-6 after the first run), and a fresh run with a new Hessian memory
-# settles them.
+# L-BFGS-B reruns from the polished point while the certificate fails: its stall test can stop
+# before the active bounds settle (a bound active on part of the horizon: KKT 8e-6 after one run)
 _RESTARTS = 3
 
 
 def _lbfgs_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray,
                  terminal: Callable[[NDArray], tuple[float, NDArray]], *, tag: dict, kind: str) -> _Candidate:
-    """Minimise ``phi(x_L)`` over the scaled inputs z (bounds only) with adjoint gradients.
-
-    Parameters
-    ----------
-    ctx : _Context
-        Its engine evaluates the trajectories.
-    nlp : _FixedNLP
-        The transcription without terminal constraint (``z -> (U, h)``, bounds).
-    z0 : ndarray, shape (N m,)
-        Start.
-    terminal : callable
-        ``x_L -> (phi, d phi / d x_L)``.
-    """
+    """Minimise ``phi(x_L)`` over the scaled inputs z of ``nlp`` (no terminal constraint) from
+    ``z0`` (N m,) with adjoint gradients; ``terminal``: ``x_L -> (phi, d phi / d x_L)``."""
     from scipy.optimize import minimize  # the optimiser's one scipy import on this path
 
     P = ctx.problem
@@ -115,8 +85,7 @@ def _lbfgs_fixed(ctx: _Context, nlp: _FixedNLP, z0: NDArray,
         res = minimize(value_and_gradient, z, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
                        options={"maxiter": max(int(P.max_iterations), 20 * nlp.nz),
                                 "maxfun": 40 * max(nlp.nz, 50), "ftol": 1e-16, "gtol": 1e-13, "maxcor": 30})
-        # L-BFGS-B stops once f stalls at round-off, with the gradient still at ~1e-8 and the
-        # inputs off by g / lambda_min (2e-7 measured): Newton-CG steps finish the job
+        # L-BFGS-B stops when f stalls at round-off, gradient ~1e-8, inputs off by 2e-7: Newton-CG
         z, polish_its = _newton_cg_polish(value_and_gradient, np.asarray(res.x, dtype=float), nlp.lo, nlp.hi)
         its += int(res.nit) + polish_its
         phi, g = value_and_gradient(z)
@@ -146,13 +115,10 @@ def _projected_gradient_residual(z: NDArray, g: NDArray, lo: NDArray, hi: NDArra
 
 def _newton_cg_polish(fg: Callable[[NDArray], tuple[float, NDArray]], z: NDArray, lo: NDArray, hi: NDArray,
                       iters: int = 6, cg_iters: int = 200, active_tol: float = 1e-9) -> tuple[NDArray, int]:
-    """Newton steps on the variables off their bounds, each solved by conjugate gradients
-    with Hessian-vector products from differences of the adjoint gradient.
-
-    A difference of length ``1e-4`` (scaled variables are O(1)) is exact for a
-    linear plant (the gradient is then affine in z) and first-order accurate
-    otherwise. A step is kept only if it lowers the projected-gradient residual
-    (f itself is flat to round-off here). Returns (z, gradient evaluations)."""
+    """Newton steps on the variables off their bounds by conjugate gradients, Hessian-vector
+    products from adjoint-gradient differences of length 1e-4 (scaled variables are O(1); exact
+    for a linear plant, whose gradient is affine). A step is kept only if it lowers the
+    projected-gradient residual (f is flat to round-off here). Returns (z, gradient evaluations)."""
     evals = 0
     _, g = fg(z)
     best = _projected_gradient_residual(z, g, lo, hi, active_tol)

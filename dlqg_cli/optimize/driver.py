@@ -1,11 +1,8 @@
 """The entry point :func:`optimize`: dispatch on the objective, then the result.
 
-*BLAS threads.* Every matrix here is small (at most a few hundred rows), and
-OpenBLAS's thread pool costs far more than it saves on such sizes: on a busy
-2-core machine a dense least-squares step of 41 variables was ~15x slower
-with the pool than without (scipy 1.17). optimize()
-therefore runs with one BLAS thread (:func:`~dlqg_cli.blas.single_thread_blas`,
-threadpoolctl) and restores the previous setting afterwards.
+It runs with one BLAS thread (:func:`~dlqg_cli.blas.single_thread_blas`): its matrices are
+small, where OpenBLAS's pool costs more than it saves (41-variable least squares on a busy
+2-core machine: 15x slower with it).
 """
 
 from __future__ import annotations
@@ -35,33 +32,31 @@ def optimize(model: Any, problem: OptimizeProblem,
     model : Model
         The plant (:mod:`dlqg_cli.models`), vectorised over leading axes.
     problem : OptimizeProblem
-        Validated here with :meth:`OptimizeProblem.validate`.
+        Validated here (:meth:`OptimizeProblem.validate`).
     progress : callable, optional
-        Called (always from the calling thread) with dicts such as
-        ``{"start": 0, "kind": "bang-bang", "segments": 20, "phase": "optimize",
-        "iteration": 7, "t_f": 1.41, "objective": ..., "violation": 3e-9}``.
+        Called from the calling thread with dicts such as ``{"start": 0, "kind": "bang-bang",
+        "segments": 20, "phase": "optimize", "iteration": 7, "t_f": 1.41, "objective": ...,
+        "violation": 3e-9}``.
     coarse : CoarseSolution, optional
-        For ``sample_time`` problems: the T-independent coarse solve from
-        :func:`~dlqg_cli.optimize.coarse_time_optimal`, reused instead of
-        recomputed (a sweep over T computes it once; results are identical).
-        ``ValueError`` if it was made for a problem that differs in more than
-        ``sample_time``/``max_segments``; ignored by the other objectives.
+        ``sample_time`` problems: the T-independent coarse solve of
+        :func:`~dlqg_cli.optimize.coarse_time_optimal`, reused (identical results; a sweep
+        over T computes it once). ``ValueError`` if its problem differs in more than
+        ``sample_time``/``max_segments``; other objectives ignore it.
 
     Returns
     -------
     OptimizeResult
-        ``x_nodes`` is recomputed with :func:`~dlqg_cli.integrate.integrate_zoh`
-        from the returned ``u`` and ``t_samples``. ``converged`` is False when
-        the optimiser's end point reaches ``x_final`` but is not certified a
-        KKT point; the caller must not treat such a result as converged.
+        ``x_nodes`` recomputed by :func:`~dlqg_cli.integrate.integrate_zoh` from ``u`` and
+        ``t_samples``. ``converged`` is False when a check fails (terminal error, state
+        bounds, solver convergence, KKT certificate); the caller must not treat it as converged.
 
     Raises
     ------
     ConfigError
         The problem definition is inconsistent (the key is named).
     NumericalError
-        ``x_final`` is unreachable (the message names the binding constraint
-        and the terminal error left), or no start produced a finite trajectory.
+        ``x_final`` is unreachable (the message names the binding constraint and the
+        terminal error left), or no start produced a finite trajectory.
     """
     t_start = time.perf_counter()
     problem.validate(int(model.n), int(model.m))
@@ -136,8 +131,8 @@ def optimize(model: Any, problem: OptimizeProblem,
 
 def _not_converged_message(best: Any, err: float, miss_tol: float, terminal_tol: float,
                            bound_violation: float | None) -> str:
-    """Why a returned result is not converged, reason first; the solver's own words come last,
-    marked as such (a solver may say "optimal" about a point that fails our checks)."""
+    """Why a result is not converged, reasons first, the solver's words last and marked (a solver
+    may call "optimal" a point that fails these checks)."""
     reasons = []
     if not err <= miss_tol:
         reasons.append(f"x_final missed by {err:.1e} (terminal_tol {miss_tol:g})")
