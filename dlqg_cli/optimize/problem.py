@@ -1,10 +1,5 @@
-"""The optimisation problem, its result and the record of each start.
-
-:class:`OptimizeProblem` is what the config's ``[trajectory]`` section
-describes (validated against the model's dimensions by
-:meth:`OptimizeProblem.validate`); :class:`OptimizeResult` is what
-:func:`~dlqg_cli.optimize.optimize` returns; :class:`StartRecord` is one
-start of the search, and ``_Candidate`` its working form inside the solvers.
+"""The problem (the config's ``[trajectory]``), the result of :func:`~dlqg_cli.optimize.optimize`,
+the record of each start, and ``_Candidate``, a start's working form inside the solvers.
 """
 
 from __future__ import annotations
@@ -23,9 +18,8 @@ from ..integrate import DEFAULT_SUBSTEPS
 
 @dataclass(frozen=True, eq=False)
 class OptimizeProblem:
-    """The optimisation problem of docs/mathematics.md section 3 (all quantities in model units).
-
-    Arrays are stored as read-only float arrays. Instances compare by identity.
+    """The optimisation problem of docs/mathematics.md section 3, in model units; arrays are stored
+    read-only, instances compare by identity.
 
     Attributes
     ----------
@@ -36,11 +30,10 @@ class OptimizeProblem:
     x_final : ndarray, shape (n,), optional
         Target ``x(t_f)``; required for ``"time"`` and for a terminal constraint.
     u_max : ndarray, shape (m,)
-        Symmetric input bounds ``|u_i| <= u_max_i``, all ``> 0``; ``inf`` allowed
-        for ``"quadratic"``.
+        Input bounds ``|u_i| <= u_max_i``, all ``> 0``; ``inf`` allowed for ``"quadratic"``.
     segments, sample_time : int, float, optional
-        N intervals or sample time T, exactly one (fixed N or fixed T time-optimal; quadratic with
-        ``N = final_time / T``); a quadratic problem given both has ``final_time = N T``.
+        N intervals or sample time T, exactly one (a quadratic problem's ``N = final_time / T``);
+        a quadratic problem given both has ``final_time = N T``.
     final_time : float, optional
         Duration ``t_f - t_0`` of the quadratic problem (must be None for ``"time"``).
     sample_fractions : ndarray, shape (N+1,), optional
@@ -54,24 +47,22 @@ class OptimizeProblem:
     max_segments : int
         Largest N the fixed-T search may use.
     starts : int
-        Number of starts of the time-optimal search (>= 1), in this order:
-        ``bang-bang``, ``bang-bang-mirrored`` (when m >= 2),
-        then seeded ``random-k`` bang-bang guesses.
+        Most starts of the time-optimal search (>= 1), tried until one converges: ``bang-bang``,
+        ``bang-bang-mirrored`` (m >= 2), then seeded ``random-k`` bang-bang guesses.
     seed : int
         Seed of the random starts.
     terminal_tol : float
-        Largest accepted ``|x_i(t_f) - x_final_i|`` (state units) of the exact
-        sequential RK4 map (the solver reaches ~1e-14; this only classifies),
-        raised per state to its round-off, ``1e-13`` times the largest
-        ``|x_i|`` along the trajectory (a target 1e9 away is reached to 1e-5).
+        Largest accepted ``|x_i(t_f) - x_final_i|`` (state units) of the RK4 map (the solver
+        reaches ~1e-14; this only classifies), raised per state to ``1e-13`` times the largest
+        ``|x_i|`` on the trajectory or of the target (a target 1e9 away is accepted to 1e-4).
     optimality_tol : float
-        The SQP's ``ftol`` on the scaled problem: it stops when the predicted
-        decrease and the constraint violation are below it.
+        The SQP's ``ftol`` on the scaled problem: it stops when the predicted decrease and the
+        constraint violation are below it.
     max_iterations : int
         Iteration limit of each solver call.
     Qx, Ru, Fx : ndarray, shapes (n, n), (m, m), (n, n), optional
-        Symmetric positive semidefinite weights of the quadratic cost (default zero, not all three);
-        flat arrays are diagonals. ``Ru`` positive definite when some input bound is infinite.
+        Symmetric positive semidefinite weights of the quadratic cost (default zero, not all
+        three); flat arrays are diagonals. ``Ru`` positive definite if some bound is infinite.
     x_ref, u_ref : ndarray, shapes (n,), (m,), optional
         References of the quadratic cost (default: ``x_final`` if given, else zero; zero).
     terminal_constraint : bool
@@ -169,8 +160,8 @@ class OptimizeProblem:
             if getattr(self, name) is not None:
                 check_psd(getattr(self, name), _key(section, name))
         if all(W is None or not np.any(W) for W in (self.Qx, self.Ru, self.Fx)):
-            # a zero cost makes every input optimal: the solve would return u = 0 (or, under a
-            # terminal constraint, any input reaching x_final) and call it converged
+            # every input would be optimal: the solve would return u = 0 (or any input reaching
+            # x_final) and call it converged
             raise bad("Qx", "the quadratic objective needs a nonzero Qx, Ru or Fx (all zero or unset: "
                             "every input is optimal" + (", set Ru for the least-energy input reaching "
                             "x_final)" if self.terminal_constraint else ")"))
@@ -186,8 +177,9 @@ class StartRecord:
     Attributes
     ----------
     kind : str
-        ``"min-energy"``, ``"bang-bang"``, ``"bang-bang-mirrored"``, ``"random"``,
-        ``"refined"`` (a coarse-grid solution repeated on the finer grid) ...
+        ``"bang-bang"``, ``"bang-bang-mirrored"``, ``"random-k"``, ``"ascent"``; a coarse result
+        carried to N ``"<coarse kind>>[switching>]N"`` (``"bang-bang>switching>20"``); fixed T
+        ``"feasibility"`` (one N tested), ``"min-energy"``; ``"quadratic"``.
     segments : int
         N of the grid this record is about.
     t_f : float
@@ -199,7 +191,8 @@ class StartRecord:
     iterations : int
         Solver iterations (feasibility phase plus optimisation).
     terminal_error : float
-        ``max |x(t_f) - x_final|`` of the start's result (NaN if no target).
+        ``max |x(t_f) - x_final|`` of the start's result (0 without a target; ``feasibility``:
+        the least scaled terminal error).
     message : str
         The solver's message.
     """
@@ -232,8 +225,8 @@ class OptimizeResult:
     x_nodes : ndarray, shape (N*s+1, n)
         ``integrate_zoh(model.f, x_initial, u, t_samples, s)``.
     objective : float
-        ``t_f - t_0`` (time-optimal) or the quadratic cost, or for fixed T the
-        control energy ``sum_k |u_k|^2 T``.
+        ``t_f - t_0`` (fixed N), the control energy ``sum_k |u_k|^2 T`` (fixed T) or the
+        quadratic cost.
     final_time : float
         ``t_f - t_0``.
     sample_time : float
@@ -241,12 +234,12 @@ class OptimizeResult:
     segments : int
         N.
     converged : bool
-        True when the optimiser reported convergence and the terminal error
-        (if any) is within ``terminal_tol``.
+        The optimiser converged to a KKT-certified point within ``terminal_tol`` of ``x_final``
+        (if targeted) and the state bounds.
     iterations : int
         Total solver iterations over all starts and phases.
     max_terminal_error : float
-        ``max |x_nodes[-1] - x_final|`` (0 when there is no target).
+        ``max |x_nodes[-1] - x_final|`` (0 when ``x_final`` is not imposed).
     solve_seconds : float
         Wall time of :func:`optimize`.
     starts : list of StartRecord
@@ -256,10 +249,12 @@ class OptimizeResult:
     substeps : int
         RK4 steps per interval.
     energy : float
-        ``sum_k |u_k|^2 T``.
+        ``sum_k |u_k|^2 (t_{k+1} - t_k)``.
     bound_fraction : float
-        Fraction of intervals on which at least one input is on its bound
-        (to 1e-6 relative).
+        Fraction of intervals on which at least one input is on its bound (to 1e-6 relative).
+    info : dict
+        Diagnostics: ``time_invariant``, ``kkt_residual``, ``engine`` (evaluation counts), and
+        where they apply ``fixed_sample_time``, ``max_state_bound_violation``.
     """
 
     t_samples: NDArray
