@@ -23,8 +23,8 @@ certificate), ``starts``, ``switching``, ``fine_grid`` (fixed N),
 
 :func:`optimize` raises :class:`~dlqg_cli.errors.NumericalError` when no start
 reaches ``x_final``; a result that fails a check (terminal error, state bounds,
-KKT certificate) is returned with ``converged=False`` and a ``message`` saying
-why, and the CLI must not write it as converged.
+solver convergence, KKT certificate) is returned with ``converged=False`` and a
+``message`` saying why, and the CLI must not write it as converged.
 """
 
 from .driver import optimize
