@@ -2,7 +2,7 @@
 
 Floats of 8 bytes; N segments, s substeps, B starts, n states, m inputs,
 L = N s RK4 steps, W = N m + 1 parameters. The starts run one at a time
-(:meth:`~dlqg_cli.optimize.transcription._Context.run`), first on the coarse
+(:func:`~dlqg_cli.optimize.starts._time_fixed_N`), first on the coarse
 grid of Nc intervals (:func:`~dlqg_cli.optimize.starts._coarsest`; the finer
 retries after an infeasible coarse grid are not counted), then carried to N:
 one member's engine arrays are alive at a time, on the fine grid the larger.

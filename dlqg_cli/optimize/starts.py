@@ -2,14 +2,14 @@
 
 Starts on a coarse grid (bang-bang guesses, random bang-bang guesses, an ascent
 in t_f), tried in that order until one converges, then the coarse optimum
-carried to the requested grid through its switching structure (:func:`_fine_job`).
+carried to the requested grid through its switching structure (:func:`_fine`).
 Every start is recorded in ``OptimizeResult.starts``.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,10 +50,10 @@ _OVERFLOW_RETRIES = 3
 _OVERFLOW_SHRINK = 0.6
 
 
-def _time_job(ctx: _Context, nlp: _NLP, kind: str, idx: int, z0: NDArray | None,
-              v_feas: NDArray | None = None, t_feas: float | None = None,
-              ascent: bool = False):
-    """A solver job: [ascent] -> SQP -> Newton's finish -> classification.
+def _time_start(ctx: _Context, nlp: _NLP, kind: str, idx: int, z0: NDArray | None,
+                v_feas: NDArray | None = None, t_feas: float | None = None,
+                ascent: bool = False) -> _Candidate:
+    """One start: [ascent] -> SQP -> Newton's finish -> classification.
 
     The start is ``z0``; with ``ascent`` it approaches t_f from below instead: the least
     violation at ``t_f = 0.1 t_feas`` from ``v_feas``, then ``t_f`` lengthened
@@ -98,19 +98,26 @@ def _time_job(ctx: _Context, nlp: _NLP, kind: str, idx: int, z0: NDArray | None,
             cand.overflowed = True
         return cand
 
-    def job() -> _Candidate:
-        cand = attempt(1.0, _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp))
-        shrink = 1.0
-        for _ in range(_OVERFLOW_RETRIES):
-            if not cand.overflowed or ascent:  # ascent began at its shortest
-                break
-            shrink *= _OVERFLOW_SHRINK
-            retry = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations)
-            cand = attempt(shrink, retry)
-            cand.message = f"retried at {shrink:.3g} x its final time after an overflow: {cand.message}"
-        return cand
+    cand = attempt(1.0, _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp))
+    shrink = 1.0
+    for _ in range(_OVERFLOW_RETRIES):
+        if not cand.overflowed or ascent:  # ascent began at its shortest
+            break
+        shrink *= _OVERFLOW_SHRINK
+        retry = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations)
+        cand = attempt(shrink, retry)
+        cand.message = f"retried at {shrink:.3g} x its final time after an overflow: {cand.message}"
+    return cand
 
-    return job
+
+def _until_converged(cands: Iterable[_Candidate]) -> list[_Candidate]:
+    """Run the (lazily made) candidates in order of preference up to the first converged one."""
+    out = []
+    for c in cands:
+        out.append(c)
+        if c.converged:
+            break
+    return out
 
 
 def _start_kinds(count: int, m: int) -> list[str]:
@@ -157,8 +164,7 @@ def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
         specs.append((kind, idx, np.concatenate([v0, [tb / t_ref]]), {}))
     if ascent:
         specs.append(("ascent", len(specs), None, dict(v_feas=_bang_bang(Nc, v_lin, m), t_feas=t_lin, ascent=True)))
-    jobs = [_time_job(ctx, nlp, kind, idx, z0, **kw) for kind, idx, z0, kw in specs]
-    return ctx.run(jobs, until_converged=True), t_ref
+    return _until_converged(_time_start(ctx, nlp, kind, idx, z0, **kw) for kind, idx, z0, kw in specs), t_ref
 
 
 def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
@@ -182,7 +188,7 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
        fastest first, until one converges) is carried to N by its switching
        structure in continuous switch times (:class:`_Switching`), optimised
        in those few variables, then by Newton's KKT step on all N m inputs,
-       the BFGS SQP on all inputs only where that fails (:func:`_fine_job`).
+       the BFGS SQP on all inputs only where that fails (:func:`_fine`).
     5. The best converged result on N wins (else the best feasible one).
 
     Doubling N keeps the coarse stage identical, and the fine problem starts
@@ -213,8 +219,7 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
         distinct = distinct[:3]
         if distinct:
             nlpf = _NLP(ctx, N, t_ref=t_ref)
-            jobs = [_fine_job(ctx, nlpf, c, idx) for idx, c in enumerate(distinct)]
-            cands = ctx.run(jobs, until_converged=True)
+            cands = _until_converged(_fine(ctx, nlpf, c, idx) for idx, c in enumerate(distinct))
             everything += cands
     # no coarse start was feasible (e.g. an uncontrollable plant): nothing reached
     # the fine grid, and the least-violating coarse attempt explains the failure
@@ -233,8 +238,8 @@ def _coarsest(ctx: _Context) -> int:
     return max(4, math.ceil((ctx.n + 1) / ctx.m) + 2)
 
 
-def _fine_job(ctx: _Context, nlp: _NLP, coarse: _Candidate, idx: int):
-    """A solver job on the final grid from a coarse solution.
+def _fine(ctx: _Context, nlp: _NLP, coarse: _Candidate, idx: int) -> _Candidate:
+    """The solve on the final grid from a coarse solution.
 
     A bang-bang coarse input keeps its switching structure in *continuous* switch times
     (:class:`_Switching`); those and t_f are optimised first (a few variables, the smoothed
@@ -253,34 +258,31 @@ def _fine_job(ctx: _Context, nlp: _NLP, coarse: _Candidate, idx: int):
     kind = f"{coarse.kind}>{'switching>' if structure is not None else ''}{nlp.N}"
     tag = {"start": idx, "kind": kind, "segments": nlp.N}
 
-    def job() -> _Candidate:
-        traj = _Traj()
-        point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
-        cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
-        try:
-            if structure is None:
-                z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
-            else:
-                snlp = _SwitchNLP(nlp, structure, r=nlp.N / coarse.N)  # z in coarse intervals
-                spoint = _Point(ctx.engine.evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
-                zs, status, nit, msg = _sqp(spoint, snlp, snlp.pack(np.concatenate(structure.sigma0), coarse.z[-1]),
-                                            fun=snlp.objective, grad=snlp.gradient, maxiter=ctx.problem.max_iterations,
-                                            ftol=ctx.problem.optimality_tol, emit=ctx.emit,
-                                            tag={**tag, "phase": "switching times"})
-                cand.iterations += nit
-                z0 = snlp.to_time_z(zs)
-                if status in (0, 8, _STALLED):
-                    direct = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations, status=0,
-                                        message=f"switch times ({msg}), then Newton's KKT step on all inputs")
-                    direct = _finish(ctx, point, nlp, direct, snlp.to_time_z(zs, sharp=True), nlp.objective,
-                                     nlp.gradient)
-                    if direct.converged:
-                        return direct
-                    cand.iterations = direct.iterations
-            cand = _run(ctx, point, nlp, z0, cand, tag, nlp.objective, nlp.gradient)
-        except _NonFinite:
-            cand.message = "the trajectory overflowed"
-            cand.overflowed = True
-        return cand
-
-    return job
+    traj = _Traj()
+    point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
+    cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
+    try:
+        if structure is None:
+            z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
+        else:
+            snlp = _SwitchNLP(nlp, structure, r=nlp.N / coarse.N)  # z in coarse intervals
+            spoint = _Point(ctx.engine.evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
+            zs, status, nit, msg = _sqp(spoint, snlp, snlp.pack(np.concatenate(structure.sigma0), coarse.z[-1]),
+                                        fun=snlp.objective, grad=snlp.gradient, maxiter=ctx.problem.max_iterations,
+                                        ftol=ctx.problem.optimality_tol, emit=ctx.emit,
+                                        tag={**tag, "phase": "switching times"})
+            cand.iterations += nit
+            z0 = snlp.to_time_z(zs)
+            if status in (0, 8, _STALLED):
+                direct = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations, status=0,
+                                    message=f"switch times ({msg}), then Newton's KKT step on all inputs")
+                direct = _finish(ctx, point, nlp, direct, snlp.to_time_z(zs, sharp=True), nlp.objective,
+                                 nlp.gradient)
+                if direct.converged:
+                    return direct
+                cand.iterations = direct.iterations
+        cand = _run(ctx, point, nlp, z0, cand, tag, nlp.objective, nlp.gradient)
+    except _NonFinite:
+        cand.message = "the trajectory overflowed"
+        cand.overflowed = True
+    return cand

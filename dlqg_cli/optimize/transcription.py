@@ -60,16 +60,6 @@ class _Context:
         if self.progress is not None:
             self.progress(event)
 
-    def run(self, jobs: list[Callable], until_converged: bool = False) -> list[Any]:
-        """Run solver jobs (callables without arguments) one after another; with ``until_converged``
-        stop after the first whose result is converged (the jobs are in order of preference)."""
-        out = []
-        for job in jobs:
-            out.append(job())
-            if until_converged and getattr(out[-1], "converged", False):
-                break
-        return out
-
     def evaluate_inline(self, traj: _Traj, U: NDArray, h: float, jac: bool = False, nodes: bool = False) -> _Eval:
         return self.engine.evaluate([_Request(traj, U, h, jac, nodes)])[0]
 
