@@ -98,12 +98,12 @@ def test_engine_sensitivities_with_weights_match_finite_differences(cls, compile
     assert eng.stats["compiled"] is compiled
     w = 5 * np.diff(FRACTIONS)
     eng.weights[5] = w
-    from dlqg_cli.optimize.trajectory import _Request, _Traj
+    from dlqg_cli.optimize.engine import _Request
 
     U = np.array([[0.3], [-0.7], [1.1], [0.2], [-0.4]])
     h = 0.11
-    ev = eng.evaluate([_Request(_Traj(), U, h, jac=True, nodes=True)])[0]
-    x_end = lambda U_, h_: eng.evaluate([_Request(_Traj(), U_, h_)])[0].x_end  # noqa: E731
+    ev = eng.evaluate([_Request(U, h, jac=True, nodes=True)])[0]
+    x_end = lambda U_, h_: eng.evaluate([_Request(U_, h_)])[0].x_end  # noqa: E731
     fd = np.empty_like(ev.S_end)
     eps = 1e-6
     for k in range(5):
@@ -143,12 +143,12 @@ def test_time_varying_sensitivities_with_weights_match_finite_differences():
     eng = _Engine(model, np.array([0.3, -0.2]), 3, 0.2)
     w = 5 * np.diff(FRACTIONS)
     eng.weights[5] = w
-    from dlqg_cli.optimize.trajectory import _Request, _Traj
+    from dlqg_cli.optimize.engine import _Request
 
     U = np.array([[0.3], [-0.7], [1.1], [0.2], [-0.4]])
     h = 0.11
-    ev = eng.evaluate([_Request(_Traj(), U, h, jac=True)])[0]
-    x_end = lambda h_: eng.evaluate([_Request(_Traj(), U, h_)])[0].x_end  # noqa: E731
+    ev = eng.evaluate([_Request(U, h, jac=True)])[0]
+    x_end = lambda h_: eng.evaluate([_Request(U, h_)])[0].x_end  # noqa: E731
     eps = 1e-6
     # the plant's df/dt is a central difference (1e-6 relative) inside the engine: 1e-8 is its share
     np.testing.assert_allclose(ev.S_end[:, -1], (x_end(h + eps) - x_end(h - eps)) / (2 * eps), rtol=0, atol=1e-8)

@@ -18,8 +18,7 @@ from dlqg_cli.integrate import integrate_zoh, rk4_step
 from dlqg_cli.models import LTI, TwoLink
 from dlqg_cli.optimize import OptimizeProblem, OptimizeResult, optimize
 from dlqg_cli.blas import single_thread_blas
-from dlqg_cli.optimize.engine import _Engine
-from dlqg_cli.optimize.trajectory import _Request, _Traj
+from dlqg_cli.optimize.engine import _Engine, _Request
 
 IBM_X0 = [0.0, 0.0, 0.0, 0.0]
 IBM_XF = [2.5, 0.0, 0.0, 0.0]
@@ -356,7 +355,7 @@ def test_gradients_match_complex_step(robot):
     U = rng.uniform(-1, 1, (N, 2)) * np.array(IBM_UMAX)
     h = 0.9 / (N * s)
     eng = _Engine(robot, np.zeros(4), s)
-    ev = eng.evaluate([_Request(_Traj(), U, h, jac=True, nodes=True)])[0]
+    ev = eng.evaluate([_Request(U, h, jac=True, nodes=True)])[0]
     G = np.zeros((4, N * 2 + 1))
     cs = 1e-30  # complex step: no cancellation, so the reference is exact to round-off
     for i in range(N * 2):
@@ -365,7 +364,7 @@ def test_gradients_match_complex_step(robot):
         G[:, i] = _rk4_final(robot.f, np.zeros(4), Uc, h, s).imag / cs
     G[:, -1] = _rk4_final(robot.f, np.zeros(4), U.astype(complex), h + 1j * cs, s).imag / cs
     # the final state's sensitivities without node sensitivities come from a backward sweep
-    ev_end = eng.evaluate([_Request(_Traj(), U, h, jac=True)])[0]
+    ev_end = eng.evaluate([_Request(U, h, jac=True)])[0]
     assert ev_end.S_nodes is None
     # exact derivatives of the discrete map: agreement to round-off relative to their size
     for S_end in (ev.S_end, ev_end.S_end, ev.S_nodes[-1]):
@@ -386,7 +385,7 @@ def test_gradients_time_varying_model():
     h = 0.1
     eng = _Engine(model, np.array([0.2, 0.0]), s)
     assert not eng.time_invariant
-    ev = eng.evaluate([_Request(_Traj(), U, h, jac=True)])[0]
+    ev = eng.evaluate([_Request(U, h, jac=True)])[0]
     ts = np.arange(N + 1) * (s * h)
     assert np.max(np.abs(ev.nodes - integrate_zoh(model.f, [0.2, 0.0], U, ts, s))) <= 1e-14  # same arithmetic
     eps = 1e-6
@@ -410,7 +409,7 @@ def test_compiled_rk4_map_reproduces_integrate_zoh(robot):
     h = 1.4 / (N * s)
     eng = _Engine(robot, np.zeros(4), s)
     assert eng.stats["compiled"]  # the robot's numba kernel integrates it
-    ev = eng.evaluate([_Request(_Traj(), U, h)])[0]
+    ev = eng.evaluate([_Request(U, h)])[0]
     x = integrate_zoh(robot.f, np.zeros(4), U, np.arange(N + 1) * (s * h), s)
     # the same RK4 operations in the same order; the compiled and numpy right-hand sides
     # differ by a few ulps per call, carried through 200 steps

@@ -13,8 +13,7 @@ from dlqg_cli.models import LTI, TwoLink
 from dlqg_cli.optimize import OptimizeProblem, optimize
 from dlqg_cli.optimize import quadratic as quad
 from dlqg_cli.optimize.adjoint import _input_gradient
-from dlqg_cli.optimize.engine import _Engine
-from dlqg_cli.optimize.trajectory import _Request, _Traj
+from dlqg_cli.optimize.engine import _Engine, _Request
 
 
 def test_adjoint_gradient_equals_forward_sensitivities():
@@ -23,7 +22,7 @@ def test_adjoint_gradient_equals_forward_sensitivities():
     N, s = 6, 5
     U = rng.uniform(-1, 1, (N, 2)) * [25.0, 9.0]
     eng = _Engine(robot, np.array([0.1, -0.2, 0.3, 0.0]), s)
-    ev = eng.evaluate([_Request(_Traj(), U, 0.01, jac=True, nodes=True)])[0]  # forward: every node
+    ev = eng.evaluate([_Request(U, 0.01, jac=True, nodes=True)])[0]  # forward: every node
     lam = rng.standard_normal(4)
     g_adj = _input_gradient(eng, ev, lam)
     g_fwd = (lam @ ev.S_nodes[-1])[: N * 2].reshape(N, 2)  # row lam' dx_L/dU of the forward sensitivities

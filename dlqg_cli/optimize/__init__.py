@@ -15,7 +15,7 @@ no factors 1/2, ``x_T = x_final`` if given else ``x_ref``, ``x_ref`` defaulting
 to ``x_final`` or 0, ``u_ref`` to 0; optionally ``x(t_f) = x_final``).
 
 Modules: ``problem`` (in/out types), ``driver`` (:func:`optimize`), ``engine``,
-``rk4map``, ``trajectory`` (the RK4 map and its derivatives), ``transcription``
+``rk4map`` (the RK4 map and its derivatives), ``transcription``
 (the scaled NLP), ``sqp``, ``qp``, ``solve``, ``kkt`` (SQP, QP, polish,
 certificate), ``starts``, ``switching`` (fixed N),
 ``sample_time`` (fixed T), ``quadratic``, ``adjoint`` (fixed final time),

@@ -17,10 +17,9 @@ from typing import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from .engine import _Engine
+from .engine import _Engine, _Eval, _Request
 from .problem import _Candidate
 from .solve import _KKT_TOL
-from .trajectory import _Eval, _Request, _Traj
 from .transcription import _NLP, _Context
 
 
@@ -54,7 +53,6 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
 
     P = ctx.problem
     engine = ctx.engine
-    traj = _Traj()
     cache: dict[bytes, tuple[float, NDArray, _Eval]] = {}
 
     def value_and_gradient(z: NDArray) -> tuple[float, NDArray]:
@@ -62,7 +60,7 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
         if key not in cache:
             cache.clear()  # one point at a time: memory stays O(N)
             U, h = nlp.unpack(z)
-            ev = engine.evaluate([_Request(traj, U, h)])[0]
+            ev = engine.evaluate([_Request(U, h)])[0]
             if not np.all(np.isfinite(ev.nodes)):
                 cache[key] = (np.inf, np.zeros_like(z), ev)
             else:

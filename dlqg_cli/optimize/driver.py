@@ -123,7 +123,7 @@ def optimize(model: Any, problem: OptimizeProblem,
     return OptimizeResult(
         t_samples=t_samples, u=U, t_nodes=node_times(t_samples, ctx.s), x_nodes=x_nodes,
         objective=float(objective), final_time=float(t_f), sample_time=float(t_f / N), segments=N,
-        converged=converged, iterations=int(sum(r.iterations for r in ctx.records) + ctx.iterations),
+        converged=converged, iterations=int(sum(r.iterations for r in ctx.records)),
         max_terminal_error=err, solve_seconds=time.perf_counter() - t_start, starts=ctx.records,
         message=msg, substeps=ctx.s, energy=energy, bound_fraction=bound_fraction,
         info=info)

@@ -16,13 +16,46 @@ stage axis first so each stage's Jacobians are contiguous for matmul.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..integrate import rk4_stages
-from .trajectory import _Eval, _Request, _mv
+
+def _mv(M: NDArray, v: NDArray) -> NDArray:
+    """Batched matrix-vector product ``M @ v`` over leading axes."""
+    return np.einsum("...ij,...j->...i", M, v)
+
+
+@dataclass
+class _Eval:
+    """One member's trajectory for one (U, h), with derivatives once requested."""
+
+    U: NDArray  # (N, m)
+    h: float
+    nodes: NDArray  # (L+1, n)
+    stages: NDArray  # (4, L, n)
+    ks: NDArray  # (4, L, n)
+    S_end: NDArray | None = None  # (n, W): the final state w.r.t. w
+    S_nodes: NDArray | None = None  # (L+1, n, W)
+
+    @property
+    def x_end(self) -> NDArray:
+        return self.nodes[-1]
+
+
+@dataclass
+class _Request:
+    """One member to evaluate; ``known``: an evaluation of the same (U, h) whose states are reused."""
+
+    U: NDArray
+    h: float
+    jac: bool = False
+    nodes: bool = False
+    known: _Eval | None = None
+
 
 _NO_WEIGHTS = np.zeros(0)  # the compiled map's "equidistant steps"
 _STAGE_C = (0.0, 0.5, 0.5, 1.0)  # stage time offsets in units of h
@@ -264,7 +297,7 @@ class _Engine:
 
     def evaluate(self, requests: Sequence[_Request]) -> list[_Eval]:
         """The states no cache holds, then the sensitivities asked for, batched by equal N."""
-        evs: list[Any] = [r.traj.cached(r.U, r.h) for r in requests]
+        evs: list[Any] = [r.known for r in requests]
 
         def batches(idx: list[int], by_nodes: bool = False) -> list[list[int]]:
             groups: dict[tuple, list[int]] = {}
@@ -293,6 +326,4 @@ class _Engine:
                     evs[i].S_end = S[j]
                     if nodes:
                         evs[i].S_nodes = Sn[j]
-        for r, e in zip(requests, evs):
-            r.traj.store(e)
         return evs

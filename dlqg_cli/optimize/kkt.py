@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .trajectory import _Eval
+from .engine import _Eval
 
 
 _MAX_NEWTON = 50  # semismooth Newton steps at most (3-6 seen: the rows change little)

@@ -18,10 +18,9 @@ from numpy.typing import NDArray
 
 from ..errors import NumericalError
 from .adjoint import _lbfgs_fixed
-from .engine import _probe_time_invariance
+from .engine import _Eval, _Request, _probe_time_invariance
 from .problem import _Candidate
 from .solve import _FEAS_TOL, _KKT_TOL, _least_violation, _run
-from .trajectory import _Eval, _Request, _Traj
 from .transcription import (_NLP, _Context, _Point, _describe_violation, _overflow_error, _overflowed,
                             _state_scale)
 
@@ -30,7 +29,7 @@ def _run_fixed(ctx: _Context, nlp: _NLP, z0: NDArray, objective: Callable, grad:
                tag: dict, kind: str) -> _Candidate:
     """The SQP and Newton's KKT step from ``z0`` (:func:`~dlqg_cli.optimize.solve._run`), run
     once more from its end point if that is not certified."""
-    point = _Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states)
+    point = _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states)
     cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
     z = np.clip(z0, nlp.lo, nlp.hi)
     for attempt in range(2):
@@ -48,7 +47,7 @@ def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
     """Is x_final reachable on N intervals of total duration T_f? Least violation from several
     starts. Returns (feasible, best v, least violation (scaled), iterations)."""
     nlp = _NLP(ctx, N, t_f=T_f, u_scale=u_scale)
-    res = [_least_violation(_Point(ctx.engine.evaluate, _Traj(), nlp.unpack, nodes=ctx.bounded_states),
+    res = [_least_violation(_Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states),
                             nlp, v0, None) for v0 in starts]
     best = min(res, key=lambda r: r[1])
     its = sum(r[2] for r in res)
@@ -162,7 +161,7 @@ def _quadratic(ctx: _Context) -> _Candidate:
             if viol1 < viol:
                 v0, viol = v1, viol1
         if not ok:
-            ev = ctx.engine.evaluate([_Request(_Traj(), v0.reshape(N, m) * u_scale, nlp.h)])[0]
+            ev = ctx.engine.evaluate([_Request(v0.reshape(N, m) * u_scale, nlp.h)])[0]
             if _overflowed(ev.x_end) or not np.isfinite(viol):
                 raise _overflow_error(f"in final_time {T_f:g} s")
             raise NumericalError(f"trajectory.x_final unreachable in final_time {T_f:g} s: "
@@ -178,7 +177,7 @@ def _quadratic(ctx: _Context) -> _Candidate:
         g = (2.0 * Fx @ e) @ ev.S_end[:n, : nlp.nv] + ev.S_end[n, : nlp.nv]
         return g * nlp.col / J0[0]
 
-    ev0 = ctx.engine.evaluate([_Request(_Traj(), v0.reshape(N, m) * u_scale, nlp.h)])[0]
+    ev0 = ctx.engine.evaluate([_Request(v0.reshape(N, m) * u_scale, nlp.h)])[0]
     J0[0] = abs(cost(v0, ev0))
     if not (np.isfinite(J0[0]) and J0[0] > 1e-300):
         J0[0] = 1.0  # the cost vanishes at the start (e.g. at the references): no scale to take

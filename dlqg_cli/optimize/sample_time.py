@@ -1,10 +1,8 @@
 """Time-optimal control at a fixed sample time T: the least N, then least energy.
 
-First the time-optimal problem on the coarsest grid (:func:`~dlqg_cli.optimize.starts._time_fixed_N`
-on ``Nc`` intervals): its t_f*, input and constraint scales propose and seed
-the least N for T (:func:`_fixed_sample_time` says how "least" is certified).
-Nothing of that coarse solve depends on T (nor on ``max_segments``), so a
-sweep over sample times computes it once::
+The time-optimal solve on the coarsest grid proposes and seeds the least N for T
+(:func:`_fixed_sample_time` says how "least" is certified). It depends neither on T nor on
+``max_segments``, so a sweep over sample times computes it once::
 
     from dlqg_cli.optimize import coarse_time_optimal, optimize
 
@@ -12,11 +10,10 @@ sweep over sample times computes it once::
     for T in sample_times:
         r = optimize(model, replace(problem_at_any_T, sample_time=T), coarse=coarse)
 
-and gets results bit-identical to ``optimize(model, problem)`` without it.
-A :class:`CoarseSolution` is a small picklable record (it can be sent to
-worker processes). :func:`optimize` refuses one made for a problem that
-differs in any key the coarse solve depends on; the model must be the same
-plant (same class, dimensions and parameters): that is the caller's duty.
+with results bit-identical to ``optimize(model, problem)``. A :class:`CoarseSolution` is a
+small picklable record (for worker processes); :func:`optimize` refuses one made for a
+problem that differs in any key the coarse solve reads; that the model is the same plant is
+the caller's duty.
 """
 
 from __future__ import annotations
@@ -32,7 +29,7 @@ from ..errors import ConfigError, NumericalError
 from .problem import OptimizeProblem, StartRecord, _Candidate
 from .quadratic import _feasible_at, _run_fixed
 from .starts import _coarsest, _time_fixed_N
-from .trajectory import _Request, _Traj
+from .engine import _Request
 from .transcription import (_NLP, _Context, _describe_violation, _overflow_error, _overflowed,
                             _terminal_tol)
 
@@ -173,13 +170,11 @@ def _boundary(ctx: _Context, N: int, T: float, v: NDArray, viol: float, how: str
               ) -> tuple[bool, NDArray, float, str]:
     """Reachability on N intervals of T where the least violation failed but N + 1 reaches x_final.
 
-    Near the least N the feasible set shrinks to the time-optimal input on N
-    intervals (at ``N T = t_f*(N)`` it is one vertex, where a least-squares
-    solver from a slowed-down start stalls). The time-optimal solve on N
-    decides it: ``N T`` shorter than ``t_f*(N)`` is unreachable; within
-    ``_BOUNDARY_GAP`` of it the time-optimal input held over ``N T`` is tested
-    directly; longer, the least violation is retried from that input slowed
-    down. Returns (feasible, v, least scaled violation, how it was decided)."""
+    Near the least N the feasible set shrinks to the time-optimal input on N intervals (one
+    vertex at ``N T = t_f*(N)``, where least squares from a slowed-down start stalls), so the
+    time-optimal solve on N decides: shorter is unreachable, within ``_BOUNDARY_GAP`` its input
+    held over ``N T`` is tested, longer the least violation is retried from it slowed down.
+    Returns (feasible, v, least scaled violation, how it was decided)."""
     x_scale = ctx.x_scale
     try:
         best, cands = _time_fixed_N(ctx, N)
@@ -193,7 +188,7 @@ def _boundary(ctx: _Context, N: int, T: float, v: NDArray, viol: float, how: str
     if N * T < t_opt * (1.0 - _BOUNDARY_GAP):
         return False, v, viol, f"{how}; N T below the time-optimal t_f {t_opt:.17g} on {N} intervals"
     if N * T <= t_opt * (1.0 + _BOUNDARY_GAP):
-        ev = ctx.engine.evaluate([_Request(_Traj(), v_opt * ctx.umax, N * T / (N * ctx.s))])[0]
+        ev = ctx.engine.evaluate([_Request(v_opt * ctx.umax, N * T / (N * ctx.s))])[0]
         miss = np.abs(ev.x_end - ctx.xf)
         if np.all(miss <= _terminal_tol(ctx, ev.nodes)):
             scaled = float(np.max(miss / ctx.x_scale))
@@ -207,21 +202,15 @@ def _boundary(ctx: _Context, N: int, T: float, v: NDArray, viol: float, how: str
 def _fixed_sample_time(ctx: _Context, coarse: Any = None) -> tuple[_Candidate, dict]:
     """Time-optimal at a fixed sample time T: the least N, then least energy.
 
-    Monotonicity. If x_final is an equilibrium that an admissible input holds
-    (time-invariant model, ``f(x_final, u_hold) = 0``, ``|u_hold| <= u_max``),
-    feasibility is monotone in N: arrive after N T, then hold. Feasibility
-    need *not* be monotone in t_f for fixed N (every interval stretches), so
-    ``N T >= t_f*(N)`` is not used as a test; it only proposes N. Each N is
-    decided directly: least terminal violation at t_f = N T from several
-    starts (the time-optimal input slowed to N T, the previous N's input
-    resampled); below ``_FEAS_TOL`` it is feasible. With monotonicity the
-    search walks from the proposal down while N-1 is feasible (or up until N
-    is); the result certifies N-1 infeasible. Without it every N below the
-    first feasible one is tested from 1 up. Infeasibility is that of a local
-    least-squares solver from those starts: a certificate relative to them.
-
-    ``coarse`` (a :class:`CoarseSolution`) replaces
-    the coarse time-optimal solve, which does not depend on T.
+    If an admissible input holds x_final at rest (time-invariant model), feasibility is
+    monotone in N (arrive after N T, then hold); it need not be monotone in t_f for fixed N
+    (every interval stretches), so ``N T >= t_f*(N)`` only proposes N. Each N is decided by
+    the least terminal violation at t_f = N T from several starts (the time-optimal input
+    slowed to N T, the neighbouring N's inputs resampled), feasible below ``_FEAS_TOL``.
+    Monotone: the search walks down from the proposal while N-1 is feasible (or up until N
+    is), and the result certifies N-1 infeasible; otherwise every N below the first feasible
+    one is tested from 1 up. The certificate is relative to a local least-squares solver from
+    those starts. ``coarse`` replaces the coarse solve.
     """
     P = ctx.problem
     T = float(P.sample_time)

@@ -1,13 +1,10 @@
-"""Solver building blocks (each runs inside a solver job, on a ``_Point``).
+"""The solve chain around the SQP of :mod:`.sqp`, on a job's ``_Point``.
 
-The optimiser itself is the SQP of :mod:`.sqp`; here are the tolerances that
-classify its end points, the projected Levenberg-Marquardt least violation at
-a fixed t_f (:func:`_least_violation`, reachability and the ascent
-starts), the Gauss-Newton polish of the terminal equality (:func:`_polish`)
-and the lazy import of scipy.optimize for the solves that still use it.
-A result counts as converged only if a bounded least-squares fit of the
-multipliers leaves a relative KKT residual below ``_KKT_TOL``
-(:func:`~dlqg_cli.optimize.kkt._kkt_residual`).
+:func:`_run` is the SQP then :func:`_finish` (Newton's KKT step, the Gauss-Newton
+:func:`_polish` of the terminal equality, the classification: converged only with a KKT
+residual below ``_KKT_TOL``, :func:`~dlqg_cli.optimize.kkt._kkt_residual`);
+:func:`_least_violation` is the projected Levenberg-Marquardt least violation at a fixed
+t_f (reachability, the ascent starts).
 """
 
 from __future__ import annotations
@@ -21,7 +18,7 @@ from numpy.typing import NDArray
 from .kkt import _kkt_residual
 from .problem import _Candidate
 from .sqp import _STALLED, _newton, _sqp
-from .trajectory import _Eval
+from .engine import _Eval
 from .transcription import _NLP, _Context, _NonFinite, _Point, _terminal_tol
 
 
@@ -47,17 +44,13 @@ def _safe(values: NDArray) -> NDArray:
 
 def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, max_iter: int = 40,
                      tol: float = 1e-11) -> tuple[NDArray, float, int]:
-    """Least violation at fixed t_f: projected Levenberg-Marquardt on the scaled
-    terminal error (plus the excess over the state bounds), with the inputs
-    ``v`` (the first ``nlp.nv`` unknowns) within their bounds.
+    """Least violation at fixed t_f: projected Levenberg-Marquardt on the scaled terminal error
+    (and the excess over the state bounds) in the inputs ``v`` (the first ``nlp.nv`` unknowns),
+    within their bounds; ``tau`` holds a free-time program's scaled t_f (None: fixed time).
 
-    ``tau`` is the scaled final time of a time-optimal transcription (the last
-    unknown, held fixed here); None for a fixed-time one, whose unknowns are v.
-
-    Steps are minimum-norm in the variables not held by a bound, so it
-    converges quadratically to a feasible point when there is one, and stalls
-    at a local least violation when there is none. Returns (v, max |residual|,
-    iterations)."""
+    Minimum-norm steps in the variables no bound holds converge quadratically to a feasible
+    point when there is one and stall at a local least violation otherwise. Returns (v,
+    max |residual|, iterations)."""
     nv = nlp.nv
 
     def z_of(v: NDArray) -> NDArray:
@@ -155,10 +148,11 @@ def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters
         znew = z.copy()
         znew[free] += dz
         znew = np.clip(znew, nlp.lo, nlp.hi)
-        cn = nlp.ceq(point.at(znew, False))
+        evn = point.at(znew, False)
+        cn = nlp.ceq(evn)
         if not np.all(np.isfinite(cn)) or np.max(np.abs(cn)) >= err:
             break
-        if nlp.brows and np.min(nlp.cin(point.ev), initial=0.0) < min(np.min(nlp.cin(ev), initial=0.0), 0.0) - 1e-12:
+        if nlp.brows and np.min(nlp.cin(evn), initial=0.0) < min(np.min(nlp.cin(ev), initial=0.0), 0.0) - 1e-12:
             break
         z = znew
     return z
@@ -214,10 +208,7 @@ def _finish(ctx: _Context, point: _Point, nlp: _NLP, cand: _Candidate, z: NDArra
 
 
 def _load_solvers() -> None:
-    """Import scipy.optimize (L-BFGS-B, least squares, bounded least squares) now, before the BLAS pin.
-
-    Importing the package costs about half a second, so it waits for a solve
-    (``import dlqg_cli.optimize`` and ``objective = "hold"`` do not pay it); it
-    is loaded outside :func:`~dlqg_cli.blas.single_thread_blas`, where the
-    libraries it brings keep the process's thread settings as before."""
+    """Import scipy.optimize (L-BFGS-B, bounded least squares) now, outside
+    :func:`~dlqg_cli.blas.single_thread_blas`, so that the libraries it brings keep the
+    process's thread settings; it costs about half a second, paid only by solves needing it."""
     import scipy.optimize  # noqa: F401

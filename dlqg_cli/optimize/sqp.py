@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .qp import _Hessian, _qp
-from .trajectory import _Request, _Traj
+from .engine import _Request
 from .transcription import _NonFinite, _Point
 
 
@@ -124,16 +124,12 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
 
 def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, iters: int = 12,
             active_tol: float = 1e-9) -> tuple[NDArray, bool, int]:
-    """The SQP with the exact Hessian of the Lagrangian: Newton's method on the KKT
-    conditions, from a point near the optimum to round-off. Returns (z, converged, steps).
+    """The SQP with the exact Hessian of the Lagrangian (:func:`_hessian`): Newton's method on
+    the KKT conditions, from near the optimum to round-off. Returns (z, converged, steps).
 
-    The Hessian is forward differences of the exact Jacobians in the variables off their
-    bounds (one batched evaluation per step, :func:`_hessian`); the QP keeps the bounds
-    and state bounds, releases a bound whose multiplier has the wrong sign, and its
-    ratio test stops a step at the first bound it meets. Converged: a step and the
-    constraints at round-off, with the Hessian positive definite on every working set's
-    null space (a minimum, not a saddle); or, along a direction of nearly zero
-    curvature, two full steps that change neither the objective nor the constraints."""
+    Converged: a step and the constraints at round-off with the Hessian positive definite on
+    every working set's null space (a minimum, not a saddle); or, along a direction of nearly
+    zero curvature, two full steps that change neither the objective nor the constraints."""
     lo, hi = np.asarray(nlp.lo, float), np.asarray(nlp.hi, float)
     z = np.asarray(z, float)
     z = np.where(hi - z <= active_tol, hi, np.where(z - lo <= active_tol, lo, z))
@@ -171,12 +167,10 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
         full = np.array_equal(new.z, np.clip(s.z + d, lo, hi))
         if full and small and ncmax <= 1e-12:
             return new.z, True, it + 1
-        # Along a direction of nearly zero curvature (projected Hessian eigenvalue 1e-7: IBM
-        # robot, N = 800) round-off in the gradient makes steps of 1e-9 that the test above
-        # never passes, although the point is stationary to round-off and the steps change
-        # neither the objective nor the constraints: twice in a row, that is convergence. With
-        # the SQP's start it fires at IBM N = 1000 only; without it that run is still certified
-        # (t_f to 4e-16) but Newton's step runs to its step limit, 10 % slower.
+        # Along a direction of nearly zero curvature (projected Hessian eigenvalue 1e-7, IBM
+        # robot) round-off in the gradient makes steps of 1e-9 that the test above never
+        # passes at a point stationary to round-off: two such steps that change nothing are
+        # convergence (IBM N = 1000: without it Newton runs to its step limit, 10 % slower).
         r = s.g - s.Je.T @ lam_e - s.Ji.T @ lam_i
         off = (s.z > lo) & (s.z < hi)
         gs = max(1.0, float(np.max(np.abs(s.g))))
@@ -207,8 +201,7 @@ def _hessian(point: _Point, nlp: Any, s: _State, lam_e: NDArray, lam_i: NDArray,
              lo: NDArray, hi: NDArray) -> _Hessian | None:
     """The Hessian of the Lagrangian by forward differences of the exact Jacobians in the
     variables off their bounds (one batched evaluation), the identity in the others (their
-    curvature matters only once the QP releases one); None
-    when a perturbed trajectory overflowed."""
+    curvature matters only once the QP releases one); None when a perturbed trajectory overflowed."""
     z = s.z
     F = np.flatnonzero((z > lo) & (z < hi))
     if F.size == 0:
@@ -220,7 +213,7 @@ def _hessian(point: _Point, nlp: Any, s: _State, lam_e: NDArray, lam_i: NDArray,
         zj = z.copy()
         zj[j] += e
         U, h = nlp.unpack(zj)
-        reqs.append(_Request(_Traj(), U, h, jac=True, nodes=point.nodes))
+        reqs.append(_Request(U, h, jac=True, nodes=point.nodes))
         zs.append(zj)
     gL = s.g - s.Je.T @ lam_e - s.Ji.T @ lam_i
     cols = []

@@ -17,14 +17,13 @@ from numpy.typing import NDArray
 from .problem import _Candidate
 from .solve import _FEAS_TOL, _finish, _least_violation, _run
 from .sqp import _STALLED, _sqp
-from .switching import _SwitchNLP, _Switching, _refine
-from .trajectory import _Traj
+from .switching import _SwitchNLP, _Switching
 from .transcription import _NLP, _Context, _NonFinite, _Point, _rk4_time_limit, _state_scale, _time_scale
 
 
 def _bang_bang(N: int, v_lin: NDArray, m: int, flip: Sequence[int] = (), split: Sequence[float] | None = None) -> NDArray:
-    """Accelerate-decelerate guess: each input at its bound with the sign of the
-    linear minimum-norm input over the first part, reversed afterwards."""
+    """Accelerate-decelerate guess: each input at its bound with the sign of ``v_lin`` over the
+    first part (``split``, default half), reversed afterwards."""
     vl = v_lin.reshape(N, m)
     v = np.zeros((N, m))
     for i in range(m):
@@ -41,11 +40,9 @@ def _bang_bang(N: int, v_lin: NDArray, m: int, flip: Sequence[int] = (), split: 
     return v.ravel()
 
 
-# A start whose trajectory overflows is retried at a shorter final time, up to
-# this many times: the same guess then moves the plant less far and less fast
-# (the IBM robot under gravity 1 m/s^2 overflows from its bang-bang guess at
-# 3.2 s and converges from it at 1.9 s; without the retry only the ascent
-# converges there, at t_f = 2.07 s instead of 1.67 s).
+# A start that overflows is retried at a shorter final time, where the same guess moves the
+# plant less far: the IBM robot under gravity 1 m/s^2 overflows from its bang-bang guess at
+# 3.2 s and converges from it at 1.9 s (else only the ascent converges, at 2.07 s, not 1.67 s).
 _OVERFLOW_RETRIES = 3
 _OVERFLOW_SHRINK = 0.6
 
@@ -53,21 +50,17 @@ _OVERFLOW_SHRINK = 0.6
 def _time_start(ctx: _Context, nlp: _NLP, kind: str, idx: int, z0: NDArray | None,
                 v_feas: NDArray | None = None, t_feas: float | None = None,
                 ascent: bool = False) -> _Candidate:
-    """One start: [ascent] -> SQP -> Newton's finish -> classification.
+    """One start from ``z0``: the SQP, Newton's finish, classified (:func:`~.solve._run`).
 
-    The start is ``z0``; with ``ascent`` it approaches t_f from below instead: the least
-    violation at ``t_f = 0.1 t_feas`` from ``v_feas``, then ``t_f`` lengthened
-    by 15 % steps (each warm-started) until x_final is reached, up to
-    ``1.5 t_feas``; the first feasible t_f is near the optimum even when slow
-    motions are not easier (a pendulum swing-up, whose linearised estimate
-    t_feas is far too long).
-    A start that overflows is retried from its guess at a shorter final time
-    (``_OVERFLOW_RETRIES``)."""
+    With ``ascent`` t_f is approached from below instead: the least violation at 0.1 ``t_feas``
+    from ``v_feas``, then t_f lengthened by 15 % steps (warm-started) up to 1.5 ``t_feas``
+    until x_final is reached; the first feasible t_f is near the optimum even when slow
+    motions are not easier (a pendulum swing-up, whose linearised ``t_feas`` is far too long).
+    A start that overflows is retried at a shorter final time (``_OVERFLOW_RETRIES``)."""
     t_limit = _rk4_time_limit(ctx, nlp.N)
 
     def attempt(shrink: float, cand: _Candidate) -> _Candidate:
-        traj = _Traj()
-        point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
+        point = _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states)
         tag = {"start": idx, "kind": kind, "segments": nlp.N}
         zstart = None if z0 is None else np.concatenate([z0[:-1], z0[-1:] * shrink])
         try:
@@ -135,14 +128,12 @@ _COARSE_LEVELS = 4
 
 def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
                    ascent: bool = False) -> tuple[list[_Candidate], float]:
-    """The starts of the search on the coarse grid of Nc intervals, in order until one converges.
-
-    With ``ascent`` the only start is an ``ascent`` (t_f approached from
-    below): used on the finer grids tried once every start has failed on the
-    first one (the other starts would repeat their failure there, at more cost).
-
-    Sets the constraint scale ``ctx.x_scale`` for this grid; returns the
-    candidates and the reference final time of their transcription."""
+    """The starts on Nc intervals, in order until one converges: ``bang-bang`` (each input at
+    its bound with the sign of the linear minimum-norm input, then reversed),
+    ``bang-bang-mirrored`` (the second input reversed), seeded ``random-k`` bang-bang guesses;
+    with ``ascent`` (the finer grids, where the others would repeat their failure at more
+    cost) an ascent only. Sets ``ctx.x_scale`` for this grid; returns the candidates and the
+    reference final time of their transcription."""
     P = ctx.problem
     m = ctx.m
     t_lin, v_lin = _time_scale(ctx, Nc)
@@ -168,33 +159,16 @@ def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
 
 
 def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
-    """Robust time-optimal solve on N intervals. Returns (best, every candidate).
+    """Robust time-optimal solve on N intervals; returns (best, every candidate).
 
-    1. A coarse grid of ``Nc = max(4, ceil((n+1)/m) + 2)`` intervals (5 for the
-       robot), or N itself when smaller. If no start reaches x_final there,
-       steps 2-3 are repeated on 2 Nc, 4 Nc and 8 Nc intervals (at most N)
-       with a single ``ascent`` start (t_f approached from below): a
-       structure with several switches (a swing-up) may not fit on Nc.
-    2. Final-time scale from the linearisation along the free motion
-       (:func:`_time_scale`), constraint scale from probing inputs
-       (:func:`_state_scale`).
-    3. On the coarse grid, up to ``problem.starts`` starts, in this order until
-       one converges: ``bang-bang``
-       (accelerate-decelerate with the signs of the linear minimum-norm input),
-       ``bang-bang-mirrored`` (second input reversed), seeded ``random-k``
-       bang-bang guesses. Each runs
-       the SQP (:mod:`.sqp`), Newton's KKT step and a KKT check.
-    4. The converged coarse result (else each distinct feasible one, at most 3,
-       fastest first, until one converges) is carried to N by its switching
-       structure in continuous switch times (:class:`_Switching`), optimised
-       in those few variables, then by Newton's KKT step on all N m inputs,
-       the BFGS SQP on all inputs only where that fails (:func:`_fine`).
-    5. The best converged result on N wins (else the best feasible one).
-
-    Doubling N keeps the coarse stage identical, and the fine problem starts
-    from the same structure, so t_f does not increase with N (tested for N = 5,
-    10, 20); a finer grid can always reproduce a coarser input, up to the RK4
-    step-length change (~1e-7 here).
+    On the coarsest grid (:func:`_coarsest`, or N when smaller) the starts of
+    :func:`_coarse_starts` run until one converges; if none reaches x_final, a single ascent
+    start tries 2, 4 and 8 times as many intervals (at most N): a structure with several
+    switches (a swing-up) may not fit on the coarsest grid. The converged coarse result (else
+    up to 3 distinct feasible ones, fastest first) is carried to N by :func:`_fine`, until one
+    converges. The best converged result on N wins, else the best feasible one, else the least
+    violating attempt. The coarse stage does not depend on N, and a finer grid can reproduce a
+    coarser input (up to the RK4 step-length change), so t_f does not increase with N.
     """
     P = ctx.problem
     rng = np.random.default_rng(P.seed)
@@ -205,8 +179,6 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
         everything += cands
         if Nc >= N or any(c.feasible for c in cands):
             break
-        # no start reached x_final: the coarse grid may hold too few switches (a
-        # swing-up pumps energy in several swings), so try again on a finer one
         Nc = min(2 * Nc, N)
 
     if Nc != N:
@@ -221,9 +193,7 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
             nlpf = _NLP(ctx, N, t_ref=t_ref)
             cands = _until_converged(_fine(ctx, nlpf, c, idx) for idx, c in enumerate(distinct))
             everything += cands
-    # no coarse start was feasible (e.g. an uncontrollable plant): nothing reached
-    # the fine grid, and the least-violating coarse attempt explains the failure
-    final = [c for c in cands if c.N == N] or cands
+    final = [c for c in cands if c.N == N] or cands  # no coarse start feasible: nothing reached N
     good = [c for c in final if c.feasible]
     if not good:  # the least-violating attempt explains the failure: on N when any ran there
         tried_N = [c for c in everything if c.N == N and not c.feasible] or everything
@@ -251,22 +221,22 @@ def _fine(ctx: _Context, nlp: _NLP, coarse: _Candidate, idx: int) -> _Candidate:
     that fails, the BFGS SQP on all inputs from the smoothed input (dense: O((N m)^2) memory)
     finds the optimum off the structure (a coast arc on a velocity bound; configs/puma560.toml,
     where Newton's step stops at a KKT residual of 4.6e-4). A coarse input that is not
-    bang-bang is refined (:func:`_refine`) for that SQP."""
+    bang-bang starts that SQP sampled at the fine intervals' midpoints."""
     vc = coarse.z[:-1].reshape(coarse.N, ctx.m)
     f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == nlp.N + 1 else None
     structure = _Switching.extract(vc, nlp.N, f)
     kind = f"{coarse.kind}>{'switching>' if structure is not None else ''}{nlp.N}"
     tag = {"start": idx, "kind": kind, "segments": nlp.N}
 
-    traj = _Traj()
-    point = _Point(ctx.engine.evaluate, traj, nlp.unpack, nodes=ctx.bounded_states)
+    point = _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states)
     cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
     try:
         if structure is None:
-            z0 = np.concatenate([_refine(vc, nlp.N).ravel(), coarse.z[-1:]])
+            nearest = np.minimum(((np.arange(nlp.N) + 0.5) * coarse.N / nlp.N).astype(int), coarse.N - 1)
+            z0 = np.concatenate([vc[nearest].ravel(), coarse.z[-1:]])
         else:
             snlp = _SwitchNLP(nlp, structure, r=nlp.N / coarse.N)  # z in coarse intervals
-            spoint = _Point(ctx.engine.evaluate, traj, snlp.unpack, nodes=ctx.bounded_states)
+            spoint = _Point(ctx.engine.evaluate, snlp.unpack, nodes=ctx.bounded_states)
             zs, status, nit, msg = _sqp(spoint, snlp, snlp.pack(np.concatenate(structure.sigma0), coarse.z[-1]),
                                         fun=snlp.objective, grad=snlp.gradient, maxiter=ctx.problem.max_iterations,
                                         ftol=ctx.problem.optimality_tol, emit=ctx.emit,

@@ -1,20 +1,16 @@
-"""Bang-bang switching structures: carrying a coarse solution to a finer grid.
+"""Bang-bang switching structures: how a coarse solution seeds a finer grid.
 
-``_Switching`` extracts, from a scaled bang-bang input, per input the bound
-levels and the (continuous) switch times, and maps switch times back to an
-input on any grid; ``_SwitchNLP`` is the time-optimal transcription in those
-few variables. ``_refine`` (interval splitting that keeps each switch) is
-the other way a coarse solution seeds a finer one.
+``_Switching`` holds per input the bound levels and continuous switch times of a scaled
+bang-bang input and maps them to an input on any grid; ``_SwitchNLP`` is the time-optimal
+program in those few variables.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numpy.typing import NDArray
 
-from .trajectory import _Eval
+from .engine import _Eval
 from .transcription import _NLP
 
 
@@ -35,10 +31,9 @@ class _Switching:
 
     @staticmethod
     def extract(v: NDArray, N: int, fractions: NDArray | None = None) -> "_Switching | None":
-        """The structure of a scaled input v (Nv, m) on a grid of Nv equidistant intervals,
-        mapped to N intervals (at the instants ``fractions`` of t_f, if given: a switch keeps
-        its time, not its interval index); None when some input is not bang-bang with at
-        most one interior interval per switch."""
+        """The structure of a scaled input v (Nv, m) on Nv equal intervals, mapped to N intervals
+        (at the instants ``fractions`` of t_f, if given: a switch keeps its time); None unless
+        every input is bang-bang with at most one interior interval per switch."""
         Nv, m = v.shape
         on = 1.0 - 1e-7
         levels: list[list[float]] = []
@@ -83,14 +78,10 @@ class _Switching:
                           for s_ in sg])
         return _Switching(N, levels, sigma)
 
-    # The interval holding a switch takes the mean of the input over it. A sharp
-    # switch makes v(sigma) piecewise linear, with kinks whenever a switch crosses
-    # an interval boundary, which stalls a quasi-Newton SQP; the switch is therefore smoothed
-    # into a linear ramp of width ``width`` intervals (its time-integral is the
-    # same), which makes v(sigma) continuously differentiable. The full problem
-    # solved afterwards removes the smoothing; ``inputs(sig, sharp=True)`` gives the
-    # unsmoothed input, whose only interior intervals are those holding a switch (a
-    # ramp that straddles a node leaves two: the wrong active set for Newton's step).
+    # A sharp switch makes v(sigma) piecewise linear, with kinks where a switch crosses an
+    # interval boundary, which stall a quasi-Newton SQP: the switch is smoothed into a ramp of
+    # ``width`` intervals (same time-integral), which makes v(sigma) C^1. ``sharp=True`` gives
+    # the unsmoothed input, whose only interior intervals hold a switch (Newton's start).
     width = 0.1  # 0.1 - 0.25 measured best on the IBM robot (N = 20, 100); 1.0 stalls later
 
     @classmethod
@@ -136,14 +127,12 @@ class _Switching:
 
 
 class _SwitchNLP:
-    """Time-optimal transcription in switch times: z = (sigma / r (J,), tau).
+    """Time-optimal program in switch times: z = (sigma / r (J,), tau).
 
-    ``r`` (intervals per unit of z) keeps the switch-time variables of order
-    one on every grid: in units of the fine intervals they grow like N, and
-    a quasi-Newton SQP, whose first step treats every variable alike (B = I),
-    stops early far above the optimal t_f (SLSQP: after 5 iterations, 3e-4
-    above it on the IBM robot at N = 1600; z in units of the coarse intervals
-    converges)."""
+    ``r`` (fine intervals per unit of z) keeps the switch times of order one on every grid:
+    in fine intervals they grow like N, and a quasi-Newton SQP, whose first step treats every
+    variable alike (B = I), stops early far above the optimal t_f (IBM robot, N = 1600: 3e-4
+    above it after 5 iterations)."""
 
     def __init__(self, base: _NLP, structure: _Switching, r: float = 1.0):
         self.base = base
@@ -205,44 +194,3 @@ class _SwitchNLP:
         if self.base.brows:
             parts.append(self._chain(self.base.jin(ev), z))
         return np.concatenate(parts) if parts else np.zeros((0, self.nz))
-
-
-def _refine(v: NDArray, Nf: int) -> NDArray:
-    """A piecewise-constant input v (Nc, m) (scaled, |v| <= 1) on Nf equal intervals.
-
-    When Nc divides Nf each coarse interval is split into r = Nf/Nc fine ones,
-    and an interval that switches between opposite bounds (its neighbours sit
-    on -1 and +1, it is in between) keeps its switch: the fine intervals take
-    the bound before it, one of them the value that preserves the interval's
-    mean input, then the bound after it. The time-integral of the input is
-    unchanged, so the state nearly is, while the fine grid starts with the
-    bang-bang structure the fine optimum has. Otherwise the input is sampled
-    at the fine interval midpoints."""
-    Nc, m = v.shape
-    if Nf % Nc != 0:
-        idx = np.minimum(((np.arange(Nf) + 0.5) * Nc / Nf).astype(int), Nc - 1)
-        return v[idx]
-    r = Nf // Nc
-    out = np.repeat(v, r, axis=0)
-    if r == 1:
-        return out
-    on = 1.0 - 1e-9
-    for i in range(m):
-        for k in range(Nc):
-            x = v[k, i]
-            a = v[k - 1, i] if k > 0 else None
-            b = v[k + 1, i] if k + 1 < Nc else None
-            if abs(x) >= on:
-                continue
-            if a is None or b is None or abs(a) < on or abs(b) < on or a * b > 0:
-                continue
-            # switch from a to b inside interval k: the fraction theta at level a
-            theta = (x - b) / (a - b)
-            full = theta * r  # fine intervals' worth at level a
-            na = int(math.floor(full))
-            seg = np.full(r, b)
-            seg[:na] = a
-            if na < r:
-                seg[na] = b + (a - b) * (full - na)
-            out[k * r:(k + 1) * r, i] = seg
-    return out

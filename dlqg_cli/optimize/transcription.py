@@ -16,9 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import NumericalError
-from .engine import _Engine
+from .engine import _Engine, _Eval, _Request
 from .problem import OptimizeProblem, StartRecord
-from .trajectory import _Eval, _Request, _Traj
 
 
 class _Context:
@@ -49,7 +48,6 @@ class _Context:
         if self.fractions is not None:
             self.engine.weights[f.size - 1] = (f.size - 1) * np.diff(f)
         self.progress = progress
-        self.iterations = 0
         self.records: list[StartRecord] = []
         self.x_scale = np.ones(n)
         self.names = tuple(getattr(model, "state_names", tuple(f"x{i + 1}" for i in range(n))))
@@ -60,8 +58,6 @@ class _Context:
         if self.progress is not None:
             self.progress(event)
 
-    def evaluate_inline(self, traj: _Traj, U: NDArray, h: float, jac: bool = False, nodes: bool = False) -> _Eval:
-        return self.engine.evaluate([_Request(traj, U, h, jac, nodes)])[0]
 
 
 class _NLP:
@@ -140,29 +136,32 @@ class _NLP:
 
 
 class _Point:
-    """A job-local cache of the last evaluation, so repeated solver calls at one
-    point are not evaluated again."""
+    """A job's cache: its last evaluation and its last with sensitivities, by z, so that a
+    solver asking twice for one point pays once (and for the sensitivities only, later)."""
 
-    def __init__(self, evaluate: Callable, traj: _Traj, unpack: Callable, nodes: bool):
+    def __init__(self, evaluate: Callable, unpack: Callable, nodes: bool):
         self.evaluate = evaluate
-        self.traj = traj
         self.unpack = unpack
         self.nodes = nodes
-        self.key: bytes | None = None
-        self.ev: _Eval | None = None
-        self.count = 0
+        self.last: tuple[bytes, _Eval] | None = None
+        self.ref: tuple[bytes, _Eval] | None = None
 
     def at(self, z: NDArray, jac: bool) -> _Eval:
-        key = np.asarray(z, dtype=float).tobytes()
-        if key == self.key and self.ev is not None and (not jac or self.ev.S_end is not None) and \
-                (not (jac and self.nodes) or self.ev.S_nodes is not None):
-            return self.ev
-        U, h = self.unpack(np.asarray(z, dtype=float))
-        ev = self.evaluate([_Request(self.traj, U, h, jac=jac, nodes=jac and self.nodes)])[0]
+        z = np.asarray(z, dtype=float)
+        key, known = z.tobytes(), None
+        for hit in (self.last, self.ref):
+            if hit is not None and hit[0] == key:
+                ev = hit[1]
+                if not jac or (ev.S_end is not None and (not self.nodes or ev.S_nodes is not None)):
+                    return ev
+                known = ev
+        U, h = self.unpack(z)
+        ev = self.evaluate([_Request(U, h, jac=jac, nodes=jac and self.nodes, known=known)])[0]
         if not np.all(np.isfinite(ev.nodes)):
             raise _NonFinite()
-        self.key, self.ev = key, ev
-        self.count += 1
+        self.last = (key, ev)
+        if ev.S_end is not None:
+            self.ref = (key, ev)
         return ev
 
 
@@ -233,14 +232,13 @@ def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
     ``t`` makes its peak equal to the bound (about 1.2 times the time-optimal
     t_f for a double integrator). Returns (t, v) with ``v`` that input / u_max.
     """
-    traj = _Traj()
     m, s = ctx.m, ctx.s
     col = np.tile(ctx.umax, N)
     t_max = _rk4_time_limit(ctx, N)
     t = min(1.0, t_max)
     v = np.zeros(N * m)
     for _ in range(12):
-        ev = ctx.evaluate_inline(traj, np.zeros((N, m)), t / (N * s), jac=True)
+        ev = ctx.engine.evaluate([_Request(np.zeros((N, m)), t / (N * s), jac=True)])[0]
         r = ctx.xf - ev.x_end
         G = ev.S_end[:, : N * m] * col[None, :]
         if not (np.all(np.isfinite(G)) and np.all(np.isfinite(r))):
@@ -278,9 +276,8 @@ def _state_scale(ctx: _Context, N: int, t: float, v: NDArray, u_unit: NDArray | 
         w = np.zeros((N, m))
         w[:, i] = np.where(np.arange(N) + 0.5 < N / 2, 1.0, -1.0)
         probes.append(w)
-    traj = [_Traj() for _ in probes]
     h = t / (N * ctx.s)
-    evs = ctx.engine.evaluate([_Request(tr, w * unit, h) for tr, w in zip(traj, probes)])
+    evs = ctx.engine.evaluate([_Request(w * unit, h) for w in probes])
     exc = np.zeros(n)
     for ev in evs:
         if np.all(np.isfinite(ev.nodes)):
