@@ -1,12 +1,9 @@
-"""Fixed final time: the solver chain and reachability test shared with the fixed-T problem, and
-the quadratic cost with an optional terminal constraint.
+"""Fixed final time: the quadratic cost with an optional terminal constraint, and the solve
+(:func:`_run_fixed`) and reachability test (:func:`_feasible_at`) the fixed-T problem shares.
 
-:func:`_run_fixed` chains the SQP (:mod:`.sqp`), Newton's step and the KKT
-check (one start); :func:`_feasible_at` decides reachability at a fixed t_f
-by least violation from several starts. The quadratic problem's running cost
-is integrated by RK4 as an extra state appended to the plant (``_QuadModel``):
-the same stages and steps as the state, fourth-order accurate, and for a
-linear plant exactly quadratic in the inputs.
+The running cost is integrated by RK4 as an extra state after the plant's (``_QuadModel``):
+the same stages and steps as the state, fourth-order accurate, and for a linear plant
+exactly quadratic in the inputs.
 """
 
 from __future__ import annotations
@@ -100,19 +97,16 @@ class _QuadModel:
         return out
 
 
-# Up to this many input variables (N m) the quadratic problem is solved by the SQP and
-# Newton's step on dense forward sensitivities (O((N m)^2) memory: 64 inputs of
-# the IBM robot take 0.3 s, where L-BFGS-B needs 10x more iterations on the nonlinear
-# plant); above it, without terminal constraint or state bounds, by adjoint gradients
-# and L-BFGS-B (O(N) memory: N = 400 on a 4-state plant took 185 s and 22 GB dense,
-# 5 s and 92 MB adjoint, with the same cost to 1e-15).
+# Up to this many inputs (N m) the SQP and Newton's step on dense sensitivities (64 inputs of
+# the IBM robot: 0.3 s, L-BFGS-B needs 10x more iterations); above it, without terminal
+# constraint or state bounds, adjoint gradients and L-BFGS-B in O(N) memory (N = 400, 4
+# states: 185 s and 22 GB dense, 5 s and 92 MB adjoint, the same cost to 1e-15).
 _DENSE_MAX_INPUTS = 64
 
 
-# Seeded random starts of the feasibility phase beside the reference input. The reference
-# (often u = 0, the plant at rest) can be a point where x_final does not move with the inputs
-# to first order (a unicycle's sideways position needs a speed and a turn), from which a
-# least-squares solve cannot leave; distinct seeded starts within half the bounds can.
+# Seeded random feasibility starts beside the reference input, which (often u = 0) can be a
+# point where x_final does not move with the inputs to first order (a unicycle's sideways
+# position needs a speed and a turn): least squares cannot leave it, other starts can.
 _RANDOM_FEASIBILITY_STARTS = 4
 
 

@@ -204,15 +204,11 @@ def _describe_violation(ctx: _Context, err: NDArray) -> str:
 
 
 def _rk4_time_limit(ctx: _Context, N: int) -> float:
-    """Longest final time on N intervals at which the RK4 map still resolves the free dynamics.
-
-    ``N s / rho`` with ``rho`` the largest spectral radius of ``dfdx`` at
-    x_initial and x_final (zero input): steps with ``h rho <= 1`` (RK4's
-    stability limit is about 2.8) keep the map an accurate model of the
-    plant. Beyond it the map and its sensitivities grow without bound (a
-    pendulum of natural frequency 4.4 rad/s on 5 x 10 steps explodes past
-    t = 30 s), and scales taken there are meaningless. ``inf`` when ``rho``
-    is zero (a double integrator, the IBM robot without gravity)."""
+    """Longest final time on N intervals at which the RK4 map still resolves the free dynamics:
+    ``N s / rho``, ``rho`` the largest spectral radius of ``dfdx`` at x_initial and x_final
+    (zero input), so that ``h rho <= 1`` (RK4's stability limit is about 2.8). Beyond it the
+    map grows without bound (a 4.4 rad/s pendulum on 5 x 10 steps past t = 30 s) and scales
+    taken there are meaningless. ``inf`` when ``rho`` is zero (a double integrator)."""
     rho = 0.0
     t0 = float(ctx.problem.initial_time)
     for x in (ctx.x0, ctx.xf):
@@ -225,13 +221,10 @@ def _rk4_time_limit(ctx: _Context, N: int) -> float:
 
 
 def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
-    """A slow-but-feasible final time from the linearisation along the free motion.
-
-    The minimum-norm input that steers the *linearised* discrete map to
-    ``x_final`` scales like ``t^-2`` for mechanical systems; the returned
-    ``t`` makes its peak equal to the bound (about 1.2 times the time-optimal
-    t_f for a double integrator). Returns (t, v) with ``v`` that input / u_max.
-    """
+    """A slow-but-feasible final time from the linearisation along the free motion: the
+    minimum-norm input steering the *linearised* map to x_final scales like ``t^-2`` for
+    mechanical systems, and the returned t puts its peak on the bound (1.2 times the optimal
+    t_f of a double integrator). Returns (t, v), ``v`` that input / u_max."""
     m, s = ctx.m, ctx.s
     col = np.tile(ctx.umax, N)
     t_max = _rk4_time_limit(ctx, N)
@@ -264,11 +257,9 @@ def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
 
 
 def _state_scale(ctx: _Context, N: int, t: float, v: NDArray, u_unit: NDArray | None = None) -> NDArray:
-    """Per-state scale of the constraints: how far each state moves when driven.
-
-    The largest excursion from x_initial over a few probing inputs on [0, t]
-    (``v``, and each input alone accelerating then decelerating at its bound,
-    or at ``u_unit``), and at least ``|x_final - x_initial|``."""
+    """Per-state scale of the constraints: the largest excursion from x_initial over probing
+    inputs on [0, t] (``v``, and each input alone accelerating then decelerating at its bound,
+    or at ``u_unit``), at least ``|x_final - x_initial|``."""
     m, n = ctx.m, ctx.n
     unit = ctx.umax if u_unit is None else u_unit
     probes = [np.clip(v, -1, 1).reshape(N, m)]
