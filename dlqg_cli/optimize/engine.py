@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from ..integrate import rk4_stages
 
+
 def _mv(M: NDArray, v: NDArray) -> NDArray:
     """Batched matrix-vector product ``M @ v`` over leading axes."""
     return np.einsum("...ij,...j->...i", M, v)
