@@ -17,25 +17,19 @@ from ..errors import NumericalError
 from .adjoint import _lbfgs_fixed
 from .engine import _Eval, _Request, _probe_time_invariance
 from .problem import _Candidate
-from .solve import _FEAS_TOL, _KKT_TOL, _least_violation, _run
+from .solve import _FEAS_TOL, _least_violation, _run
 from .transcription import (_NLP, _Context, _Point, _describe_violation, _overflow_error, _overflowed,
                             _state_scale)
 
 
 def _run_fixed(ctx: _Context, nlp: _NLP, z0: NDArray, objective: Callable, grad: Callable,
                tag: dict, kind: str) -> _Candidate:
-    """The SQP and Newton's KKT step from ``z0`` (:func:`~dlqg_cli.optimize.solve._run`), run
-    once more from its end point if that is not certified."""
+    """The SQP and Newton's KKT step from ``z0`` (:func:`~dlqg_cli.optimize.solve._run`)."""
     point = _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states)
-    cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
-    z = np.clip(z0, nlp.lo, nlp.hi)
-    for attempt in range(2):
-        cand = _run(ctx, point, nlp, z, cand, tag, objective, grad)
-        if cand.overflowed:
-            raise _overflow_error(f"in final_time {nlp.T_f:g} s")
-        if cand.kkt <= _KKT_TOL:
-            break
-        z = cand.z
+    cand = _run(ctx, point, nlp, np.clip(z0, nlp.lo, nlp.hi), _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp),
+                tag, objective, grad)
+    if cand.overflowed:
+        raise _overflow_error(f"in final_time {nlp.T_f:g} s")
     return cand
 
 

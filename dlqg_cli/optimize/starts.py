@@ -9,7 +9,7 @@ Every start is recorded in ``OptimizeResult.starts``.
 from __future__ import annotations
 
 import math
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -103,16 +103,6 @@ def _time_start(ctx: _Context, nlp: _NLP, kind: str, idx: int, z0: NDArray | Non
     return cand
 
 
-def _until_converged(cands: Iterable[_Candidate]) -> list[_Candidate]:
-    """Run the (lazily made) candidates in order of preference up to the first converged one."""
-    out = []
-    for c in cands:
-        out.append(c)
-        if c.converged:
-            break
-    return out
-
-
 def _start_kinds(count: int, m: int) -> list[str]:
     kinds = ["bang-bang"]
     if m >= 2:
@@ -155,7 +145,12 @@ def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
         specs.append((kind, idx, np.concatenate([v0, [tb / t_ref]]), {}))
     if ascent:
         specs.append(("ascent", len(specs), None, dict(v_feas=_bang_bang(Nc, v_lin, m), t_feas=t_lin, ascent=True)))
-    return _until_converged(_time_start(ctx, nlp, kind, idx, z0, **kw) for kind, idx, z0, kw in specs), t_ref
+    cands: list[_Candidate] = []
+    for kind, idx, z0, kw in specs:
+        cands.append(_time_start(ctx, nlp, kind, idx, z0, **kw))
+        if cands[-1].converged:
+            break
+    return cands, t_ref
 
 
 def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
@@ -165,8 +160,7 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
     :func:`_coarse_starts` run until one converges; if none reaches x_final, a single ascent
     start tries 2, 4 and 8 times as many intervals (at most N): a structure with several
     switches (a swing-up) may not fit on the coarsest grid. The converged coarse result (else
-    up to 3 distinct feasible ones, fastest first) is carried to N by :func:`_fine`, until one
-    converges. The best converged result on N wins, else the best feasible one, else the least
+    the fastest feasible one) is carried to N by :func:`_fine`. The best converged result on N wins, else the best feasible one, else the least
     violating attempt. The coarse stage does not depend on N, and a finer grid can reproduce a
     coarser input (up to the RK4 step-length change), so t_f does not increase with N.
     """
@@ -181,18 +175,10 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
             break
         Nc = min(2 * Nc, N)
 
-    if Nc != N:
-        feas = sorted([c for c in cands if c.converged], key=lambda c: c.t_f) or \
-            sorted([c for c in cands if c.feasible], key=lambda c: c.t_f)
-        distinct: list[_Candidate] = []
-        for c in feas:
-            if all(abs(c.t_f - d.t_f) > 1e-7 * d.t_f or np.max(np.abs(c.z - d.z)) > 1e-3 for d in distinct):
-                distinct.append(c)
-        distinct = distinct[:3]
-        if distinct:
-            nlpf = _NLP(ctx, N, t_ref=t_ref)
-            cands = _until_converged(_fine(ctx, nlpf, c, idx) for idx, c in enumerate(distinct))
-            everything += cands
+    seeds = [c for c in cands if c.converged] or [c for c in cands if c.feasible]
+    if Nc != N and seeds:
+        cands = [_fine(ctx, _NLP(ctx, N, t_ref=t_ref), min(seeds, key=lambda c: c.t_f), 0)]
+        everything += cands
     final = [c for c in cands if c.N == N] or cands  # no coarse start feasible: nothing reached N
     good = [c for c in final if c.feasible]
     if not good:  # the least-violating attempt explains the failure: on N when any ran there
