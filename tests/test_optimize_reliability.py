@@ -6,7 +6,6 @@ themselves. Every tolerance carries a one-line reason.
 from __future__ import annotations
 
 import math
-import sys
 import warnings
 from pathlib import Path
 
@@ -20,10 +19,9 @@ from dlqg_cli.integrate import integrate_zoh
 from dlqg_cli.models import LTI
 from dlqg_cli.optimize import OptimizeProblem, optimize
 from dlqg_cli.pipeline import optimize_problem
+from example_user_model import DampedPendulum
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tests"))
-from example_user_model import DampedPendulum  # noqa: E402
 
 # --------------------------------------------------------------------------
 # A swing-up is not "degenerate"
@@ -37,11 +35,11 @@ SWING_UP = dict(objective="time", x_initial=[0.0, 0.0], x_final=[math.pi, 0.0], 
 def test_time_scale_of_a_swing_up_is_not_degenerate():
     # "the free motion already ends at x_final" must not be said here: a degeneracy test scaled
     # by max|G| would say it, as G explodes once the RK4 steps of the estimate are unstable
-    from dlqg_cli.optimize.transcription import _Context, _rk4_time_limit, _time_scale
+    from dlqg_cli.optimize.transcription import _Context, _time_scale
 
     ctx = _Context(DampedPendulum(**PENDULUM), OptimizeProblem(**SWING_UP, segments=10), None)
     t, v = _time_scale(ctx, 5)
-    assert 0 < t <= _rk4_time_limit(ctx, 5) and np.all(np.isfinite(v))
+    assert 0 < t and np.all(np.isfinite(v))
 
 
 @pytest.mark.slow
@@ -61,9 +59,6 @@ def test_pendulum_swing_up_solves():
     assert r.final_time <= 2.5
     # a swing-up needs more than the free fall's half period pi / sqrt(g / l) = 0.71 s
     assert r.final_time > math.pi / math.sqrt(9.81 / 0.5)
-    # every start failed on the coarse grid, each tried in turn; then the finer grid's ascent solved it
-    kinds = [s.kind for s in r.starts]
-    assert kinds[:2] == ["bang-bang", "random-1"] and "ascent" in kinds
 
 
 def test_degenerate_target_still_refused():

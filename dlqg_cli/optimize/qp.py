@@ -52,9 +52,7 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
     n = y.size
     y = y.copy()
     at = np.where(y <= lo, -1, np.where(y >= hi, 1, 0))  # -1/+1: fixed on lower/upper bound
-    at = _unfix_for_rank(E, at)
     W = [int(i) for i in np.flatnonzero(G @ y - h <= 0.0)] if G.shape[0] else []
-    W = _independent(E[:, at == 0], G[:, at == 0], W)
     lam_e, lam_g = np.zeros(E.shape[0]), np.zeros(G.shape[0])
     gs = max(1.0, float(np.max(np.abs(q), initial=0.0)))
     at_min = False  # y minimises the QP on the working set: test the multipliers
@@ -162,42 +160,3 @@ def _null_space_step(HF: NDArray, gF: NDArray, Z: NDArray) -> tuple[NDArray, boo
     except np.linalg.LinAlgError:
         u = np.linalg.lstsq(M, -(Z.T @ gF), rcond=None)[0]
     return Z @ u, pd
-
-
-def _grows(basis: list[NDArray], v: NDArray) -> bool:
-    """Add ``v`` to the orthonormal ``basis`` if it is independent of it (to 1e-10, relative)."""
-    r = np.asarray(v, float)
-    for b in basis:
-        r = r - (b @ r) * b
-    nr = float(np.linalg.norm(r))
-    if nr > 1e-10 * max(float(np.linalg.norm(v)), 1e-300):
-        basis.append(r / nr)
-        return True
-    return False
-
-
-def _unfix_for_rank(E: NDArray, at: NDArray) -> NDArray:
-    """Release fixed variables (the last, the relaxation, first) until the equality rows have
-    full rank in the free ones, so that the working set starts linearly independent."""
-    at = at.copy()
-    if E.shape[0] == 0 or np.linalg.matrix_rank(E[:, at == 0]) >= E.shape[0]:
-        return at
-    basis: list[NDArray] = []
-    for col in E[:, at == 0].T:
-        _grows(basis, col)
-    for j in np.flatnonzero(at != 0)[::-1]:
-        if len(basis) >= E.shape[0]:
-            break
-        if _grows(basis, E[:, j]):
-            at[j] = 0
-    return at
-
-
-def _independent(EF: NDArray, GF: NDArray, W: list[int]) -> list[int]:
-    """The rows of ``W`` that, added in order to ``EF``'s, each raise the rank."""
-    if not W:
-        return W
-    basis: list[NDArray] = []
-    for row in EF:
-        _grows(basis, row)
-    return [i for i in W if _grows(basis, GF[i])]

@@ -198,10 +198,7 @@ def _finish(ctx: _Context, point: _Point, nlp: _NLP, cand: _Candidate, z: NDArra
     cand.kkt = _kkt_residual(nlp, ev, z, grad(z, ev))
     if not ok and cand.kkt > _KKT_TOL:
         cand.message += "; Newton's KKT step did not converge"
-    # the SQP's "linearised constraints inconsistent" (4) comes from a degenerate linearisation
-    # where the feasible set is one vertex (the least N of a fixed sample time at N T = t_f*):
-    # a feasible point certified by the KKT test is the optimum all the same
-    cand.converged = cand.feasible and cand.status in (0, 4, 8, _STALLED) and cand.kkt <= _KKT_TOL
+    cand.converged = cand.feasible and cand.status in (0, 8, _STALLED) and cand.kkt <= _KKT_TOL
     if not cand.feasible and ctx.xf is not None:
         cand.least_violation = ev.x_end[:n] - ctx.xf
     return cand

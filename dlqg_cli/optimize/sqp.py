@@ -128,14 +128,12 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
     the KKT conditions, from near the optimum to round-off. Returns (z, converged, steps).
 
     Converged: a step and the constraints at round-off with the Hessian positive definite on
-    every working set's null space (a minimum, not a saddle); or, along a direction of nearly
-    zero curvature, two full steps that change neither the objective nor the constraints."""
+    every working set's null space (a minimum, not a saddle)."""
     lo, hi = np.asarray(nlp.lo, float), np.asarray(nlp.hi, float)
     z = np.asarray(z, float)
     z = np.where(hi - z <= active_tol, hi, np.where(z - lo <= active_tol, lo, z))
     s = _State(point, nlp, z, fun, grad, True)
     lam_e, lam_i = _multipliers(s, lo, hi)
-    flat = 0
     for it in range(iters):
         H = _hessian(point, nlp, s, lam_e, lam_i, grad, lo, hi)
         if H is None:  # a perturbed trajectory overflowed: no Newton step here
@@ -167,20 +165,6 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
         full = np.array_equal(new.z, np.clip(s.z + d, lo, hi))
         if full and small and ncmax <= 1e-12:
             return new.z, True, it + 1
-        # Along a direction of nearly zero curvature (projected Hessian eigenvalue 1e-7, IBM
-        # robot) round-off in the gradient makes steps of 1e-9 that the test above never
-        # passes at a point stationary to round-off: two such steps that change nothing are
-        # convergence (IBM N = 1000: without it Newton runs to its step limit, 10 % slower).
-        r = s.g - s.Je.T @ lam_e - s.Ji.T @ lam_i
-        off = (s.z > lo) & (s.z < hi)
-        gs = max(1.0, float(np.max(np.abs(s.g))))
-        if (full and float(np.max(np.abs(r[off]), initial=0.0)) <= 1e-12 * gs and cmax <= 1e-12
-                and ncmax <= 1e-12 and abs(new.f - s.f) <= 1e-15 * max(1.0, abs(s.f))):
-            flat += 1
-            if flat >= 2:
-                return new.z, True, it + 1
-        else:
-            flat = 0
         s = new
     return s.z, False, iters
 

@@ -9,7 +9,6 @@ scales of t_f and of the constraints.
 
 from __future__ import annotations
 
-import math
 from typing import Any, Callable
 
 import numpy as np
@@ -203,23 +202,6 @@ def _describe_violation(ctx: _Context, err: NDArray) -> str:
     return f"terminal error {abs(err[i]):.3g}{unit} in {ctx.names[i]}"
 
 
-def _rk4_time_limit(ctx: _Context, N: int) -> float:
-    """Longest final time on N intervals at which the RK4 map still resolves the free dynamics:
-    ``N s / rho``, ``rho`` the largest spectral radius of ``dfdx`` at x_initial and x_final
-    (zero input), so that ``h rho <= 1`` (RK4's stability limit is about 2.8). Beyond it the
-    map grows without bound (a 4.4 rad/s pendulum on 5 x 10 steps past t = 30 s) and scales
-    taken there are meaningless. ``inf`` when ``rho`` is zero (a double integrator)."""
-    rho = 0.0
-    t0 = float(ctx.problem.initial_time)
-    for x in (ctx.x0, ctx.xf):
-        try:
-            A = np.asarray(ctx.model.dfdx(x, np.zeros(ctx.m), t0), dtype=float)
-            rho = max(rho, float(np.max(np.abs(np.linalg.eigvals(A)))))
-        except (ValueError, np.linalg.LinAlgError):  # a non-finite Jacobian: no limit known here
-            continue
-    return N * ctx.s / rho if rho > 0 and np.isfinite(rho) else math.inf
-
-
 def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
     """A slow-but-feasible final time from the linearisation along the free motion: the
     minimum-norm input steering the *linearised* map to x_final scales like ``t^-2`` for
@@ -227,8 +209,7 @@ def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
     t_f of a double integrator). Returns (t, v), ``v`` that input / u_max."""
     m, s = ctx.m, ctx.s
     col = np.tile(ctx.umax, N)
-    t_max = _rk4_time_limit(ctx, N)
-    t = min(1.0, t_max)
+    t = 1.0
     v = np.zeros(N * m)
     for _ in range(12):
         ev = ctx.engine.evaluate([_Request(np.zeros((N, m)), t / (N * s), jac=True)])[0]
@@ -250,9 +231,9 @@ def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
         p = float(np.max(np.abs(v)))
         if not np.isfinite(p) or p == 0.0:
             break
-        if abs(p - 1.0) < 0.02 or (p > 1.0 and t >= t_max):
+        if abs(p - 1.0) < 0.02:
             break
-        t = min(t * float(np.clip(np.sqrt(p), 0.2, 5.0)), t_max)
+        t *= float(np.clip(np.sqrt(p), 0.2, 5.0))
     return t, v
 
 
