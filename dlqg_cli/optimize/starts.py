@@ -159,9 +159,10 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
     :func:`_coarse_starts` run until one converges; if none reaches x_final, a single ascent
     start tries 2, 4 and 8 times as many intervals (at most N): a structure with several
     switches (a swing-up) may not fit on the coarsest grid. The converged coarse result (else
-    the fastest feasible one) is carried to N by :func:`_fine`. The best converged result on N wins, else the best feasible one, else the least
-    violating attempt. The coarse stage does not depend on N, and a finer grid can reproduce a
-    coarser input (up to the RK4 step-length change), so t_f does not increase with N.
+    the fastest feasible one) is carried to N by :func:`_fine`; the best converged result on N
+    wins, else the best feasible one, else the least violating attempt. The coarse stage does
+    not depend on N, and a finer grid can reproduce a coarser input (up to the RK4 step-length
+    change), so t_f does not increase with N.
     """
     P = ctx.problem
     rng = np.random.default_rng(P.seed)
