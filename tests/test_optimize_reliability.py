@@ -35,11 +35,11 @@ SWING_UP = dict(objective="time", x_initial=[0.0, 0.0], x_final=[math.pi, 0.0], 
 def test_time_scale_of_a_swing_up_is_not_degenerate():
     # "the free motion already ends at x_final" must not be said here: a degeneracy test scaled
     # by max|G| would say it, as G explodes once the RK4 steps of the estimate are unstable
-    from dlqg_cli.optimize.transcription import _Context, _time_scale
+    from dlqg_cli.optimize.transcription import _Context, _rk4_time_limit, _time_scale
 
     ctx = _Context(DampedPendulum(**PENDULUM), OptimizeProblem(**SWING_UP, segments=10), None)
     t, v = _time_scale(ctx, 5)
-    assert 0 < t and np.all(np.isfinite(v))
+    assert 0 < t <= _rk4_time_limit(ctx, 5) and np.all(np.isfinite(v))
 
 
 @pytest.mark.slow
@@ -59,6 +59,9 @@ def test_pendulum_swing_up_solves():
     assert r.final_time <= 2.5
     # a swing-up needs more than the free fall's half period pi / sqrt(g / l) = 0.71 s
     assert r.final_time > math.pi / math.sqrt(9.81 / 0.5)
+    # every start failed on the coarse grid, each tried in turn; then the finer grid's ascent solved it
+    kinds = [s.kind for s in r.starts]
+    assert kinds[:2] == ["bang-bang", "random-1"] and "ascent" in kinds
 
 
 def test_degenerate_target_still_refused():
@@ -106,6 +109,15 @@ def test_all_starts_overflow_is_not_called_unreachable():
     msg = str(err.value)
     assert "unreachable" not in msg and "nan" not in msg.lower(), msg
     assert "overflow" in msg or "floating-point range" in msg, msg
+
+
+def test_fixed_time_solve_that_overflows_says_so():
+    # x' = 60 x over 20 s from x = 1: e^1200 overflows at the SQP's first point; the user must get
+    # a NumericalError naming the solve, never the solver's internal exception
+    P = OptimizeProblem(objective="quadratic", x_initial=[1.0], u_max=[1.0], final_time=20.0, segments=10,
+                        Qx=[[1.0]])
+    with pytest.raises(NumericalError, match="quadratic solve on 10 intervals over 20 s .* floating-point range"):
+        optimize(LTI([[60.0]], [[1.0]]), P)
 
 
 # --------------------------------------------------------------------------

@@ -29,8 +29,7 @@ from .engine import _Eval
 _MAX_NEWTON = 50  # semismooth Newton steps at most (3-6 seen: the rows change little)
 
 
-def _kkt_residual(nlp: Any, ev: _Eval, z: NDArray, g: NDArray, with_eq: bool = True,
-                  active_tol: float = 1e-9) -> float:
+def _kkt_residual(nlp: Any, ev: _Eval, z: NDArray, g: NDArray, active_tol: float = 1e-9) -> float:
     """``max |g - J' lambda - A' nu - bound terms| / max(max |g|, 1)`` at the best multipliers.
 
     ``nlp`` gives ``jeq`` (ne, nz), ``cin``/``jin`` (state bounds), ``lo``, ``hi``; ``ev`` is its
@@ -41,11 +40,10 @@ def _kkt_residual(nlp: Any, ev: _Eval, z: NDArray, g: NDArray, with_eq: bool = T
     nz = z.size
     cols = []  # the dense columns, one per multiplier
     lo_b: list[float] = []
-    if with_eq:
-        Je = nlp.jeq(ev, z)
-        if Je.size:
-            cols.append(Je.T)
-            lo_b += [-np.inf] * Je.shape[0]
+    Je = nlp.jeq(ev, z)
+    if Je.size:
+        cols.append(Je.T)
+        lo_b += [-np.inf] * Je.shape[0]
     if nlp.brows:
         cin = nlp.cin(ev, z)
         act = cin <= 1e-9

@@ -29,7 +29,10 @@ def _run_fixed(ctx: _Context, nlp: _NLP, z0: NDArray, objective: Callable, grad:
     cand = _run(ctx, point, nlp, np.clip(z0, nlp.lo, nlp.hi), _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp),
                 tag, objective, grad)
     if cand.overflowed:
-        raise _overflow_error(f"in final_time {nlp.T_f:g} s")
+        raise NumericalError(f"trajectory: the {kind} solve on {nlp.N} intervals over {nlp.T_f:g} s met a "
+                             "trajectory beyond the floating-point range (the plant grows too fast over the "
+                             "horizon, or the inputs drive it there); try a shorter horizon, a smaller "
+                             "trajectory.u_max or more trajectory.substeps")
     return cand
 
 

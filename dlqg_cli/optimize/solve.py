@@ -1,4 +1,4 @@
-"""The solve chain around the SQP of :mod:`.sqp`, on a job's ``_Point``.
+"""The solve chain around the SQP of :mod:`.sqp`, on a start's ``_Point``.
 
 :func:`_run` is the SQP then :func:`_finish` (Newton's KKT step, the Gauss-Newton
 :func:`_polish` of the terminal equality, the classification: converged only with a KKT
@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from .kkt import _kkt_residual
 from .problem import _Candidate
-from .sqp import _STALLED, _newton, _sqp
+from .sqp import _CONVERGED, _newton, _sqp
 from .engine import _Eval
 from .transcription import _NLP, _Context, _NonFinite, _Point, _terminal_tol
 
@@ -126,11 +126,10 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
 
 
 def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters: int = 4,
-            target: float = 1e-14, free_last: bool = True) -> NDArray:
-    """Minimum-norm Gauss-Newton corrections of the terminal equality in the free variables.
-
-    Variables on a bound (to ``active_tol``) stay there; ``z[-1]`` (t_f) is free
-    when ``free_last``."""
+            target: float = 1e-14) -> NDArray:
+    """Minimum-norm Gauss-Newton corrections of the terminal equality in the variables off their
+    bounds (to ``active_tol``), each kept only if it lowers the terminal error without raising a
+    state bound's violation."""
     z = np.array(z, dtype=float)
     for _ in range(iters):
         ev = point.at(z, True)
@@ -140,15 +139,13 @@ def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters
             break
         J = nlp.jeq(ev)
         free = (z - nlp.lo > active_tol) & (nlp.hi - z > active_tol)
-        if not free_last:
-            free[-1] = False
         if not free.any():
             break
         dz, *_ = np.linalg.lstsq(J[:, free], -c, rcond=None)
         znew = z.copy()
         znew[free] += dz
         znew = np.clip(znew, nlp.lo, nlp.hi)
-        evn = point.at(znew, False)
+        evn = point.at(znew, False)  # an overflow here marks the start overflowed: it is retried shorter
         cn = nlp.ceq(evn)
         if not np.all(np.isfinite(cn)) or np.max(np.abs(cn)) >= err:
             break
@@ -160,10 +157,15 @@ def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters
 
 def _run(ctx: _Context, point: _Point, nlp: _NLP, z0: NDArray, cand: _Candidate, tag: dict,
          fun: Callable, grad: Callable) -> _Candidate:
-    """The SQP from ``z0``, then :func:`_finish`."""
+    """The SQP from ``z0``, then :func:`_finish`; a start that overflows is marked ``overflowed``."""
     P = ctx.problem
-    z, cand.status, nit, cand.message = _sqp(point, nlp, z0, fun=fun, grad=grad, maxiter=P.max_iterations,
-                                             ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": "optimize"})
+    try:
+        z, cand.status, nit, cand.message = _sqp(point, nlp, z0, fun=fun, grad=grad, maxiter=P.max_iterations,
+                                                 ftol=P.optimality_tol, emit=ctx.emit,
+                                                 tag={**tag, "phase": "optimize"})
+    except _NonFinite:
+        cand.message, cand.overflowed = "the trajectory overflowed", True
+        return cand
     cand.iterations += nit
     return _finish(ctx, point, nlp, cand, z, fun, grad)
 
@@ -179,7 +181,7 @@ def _finish(ctx: _Context, point: _Point, nlp: _NLP, cand: _Candidate, z: NDArra
     try:
         zn, ok, steps = _newton(point, nlp, z, fun, grad)
         cand.iterations += steps
-        z = zn if ok else _polish(point, nlp, zn, free_last=nlp.free_time)
+        z = zn if ok else _polish(point, nlp, zn)
         ev = point.at(z, True)
     except _NonFinite:
         cand.message += "; the trajectory overflowed"
@@ -198,8 +200,8 @@ def _finish(ctx: _Context, point: _Point, nlp: _NLP, cand: _Candidate, z: NDArra
     cand.kkt = _kkt_residual(nlp, ev, z, grad(z, ev))
     if not ok and cand.kkt > _KKT_TOL:
         cand.message += "; Newton's KKT step did not converge"
-    cand.converged = cand.feasible and cand.status in (0, 8, _STALLED) and cand.kkt <= _KKT_TOL
-    if not cand.feasible and ctx.xf is not None:
+    cand.converged = cand.feasible and cand.status in _CONVERGED and cand.kkt <= _KKT_TOL
+    if not cand.feasible and nlp.terminal:
         cand.least_violation = ev.x_end[:n] - ctx.xf
     return cand
 

@@ -28,6 +28,7 @@ from .transcription import _NonFinite, _Point
 
 
 _STALLED = 100  # our status: feasible, the objective stalled at round-off
+_CONVERGED = (0, 8, _STALLED)  # the statuses whose end point Newton's finish may certify
 
 
 # Weight of delta^2 / 2 in the QP (the unknowns and the constraints are scaled to order

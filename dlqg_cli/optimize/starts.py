@@ -16,9 +16,9 @@ from numpy.typing import NDArray
 
 from .problem import _Candidate
 from .solve import _FEAS_TOL, _finish, _least_violation, _run
-from .sqp import _STALLED, _sqp
+from .sqp import _CONVERGED, _sqp
 from .switching import _SwitchNLP, _Switching
-from .transcription import _NLP, _Context, _NonFinite, _Point, _state_scale, _time_scale
+from .transcription import _NLP, _Context, _NonFinite, _Point, _rk4_time_limit, _state_scale, _time_scale
 
 
 def _bang_bang(N: int, v_lin: NDArray, m: int, flip: Sequence[int] = (), split: Sequence[float] | None = None) -> NDArray:
@@ -57,6 +57,7 @@ def _time_start(ctx: _Context, nlp: _NLP, kind: str, idx: int, z0: NDArray | Non
     until x_final is reached; the first feasible t_f is near the optimum even when slow
     motions are not easier (a pendulum swing-up, whose linearised ``t_feas`` is far too long).
     A start that overflows is retried at a shorter final time (``_OVERFLOW_RETRIES``)."""
+    t_limit = _rk4_time_limit(ctx, nlp.N)
 
     def attempt(shrink: float, cand: _Candidate) -> _Candidate:
         point = _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states)
@@ -72,7 +73,7 @@ def _time_start(ctx: _Context, nlp: _NLP, kind: str, idx: int, z0: NDArray | Non
                     ctx.emit({**tag, "phase": "ascent", "iteration": cand.iterations, "t_f": t, "violation": viol})
                     if viol <= _FEAS_TOL:
                         break
-                    if 1.15 * t > 1.5 * float(t_feas) * shrink or not np.isfinite(viol):
+                    if 1.15 * t > min(1.5 * float(t_feas) * shrink, t_limit) or not np.isfinite(viol):
                         # no feasible input: the least violation (at v, t) explains why
                         cand.t_f = t
                         cand.message = f"no feasible input found up to t_f = {t:.6g}"
@@ -229,7 +230,7 @@ def _fine(ctx: _Context, nlp: _NLP, coarse: _Candidate, idx: int) -> _Candidate:
                                         tag={**tag, "phase": "switching times"})
             cand.iterations += nit
             z0 = snlp.to_time_z(zs)
-            if status in (0, 8, _STALLED):
+            if status in _CONVERGED:
                 direct = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations, status=0,
                                     message=f"switch times ({msg}), then Newton's KKT step on all inputs")
                 direct = _finish(ctx, point, nlp, direct, snlp.to_time_z(zs, sharp=True), nlp.objective,

@@ -1,14 +1,15 @@
-"""The nonlinear program in scaled variables, and what every job of one solve shares.
+"""The nonlinear program in scaled variables, and what every start of one solve shares.
 
-``_Context`` holds what the jobs of one :func:`~dlqg_cli.optimize.optimize` call share
+``_Context`` holds what the starts of one :func:`~dlqg_cli.optimize.optimize` call share
 (model, problem, engine, scales); ``_NLP`` maps the solver's scaled unknowns z to the
 engine's (U, h) and gives the scaled constraints and their Jacobians from an evaluation;
-``_Point`` caches a job's last evaluation; ``_time_scale`` and ``_state_scale`` choose the
+``_Point`` caches a start's last evaluations; ``_time_scale`` and ``_state_scale`` choose the
 scales of t_f and of the constraints.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable
 
 import numpy as np
@@ -20,7 +21,7 @@ from .problem import OptimizeProblem, StartRecord
 
 
 class _Context:
-    """Everything the solver jobs share for one call of :func:`optimize`."""
+    """Everything the starts share for one call of :func:`optimize`."""
 
     def __init__(self, model: Any, problem: OptimizeProblem, progress: Callable[[dict], None] | None,
                  dynamics: Any = None):
@@ -70,6 +71,8 @@ class _NLP:
 
     def __init__(self, ctx: _Context, N: int, *, t_ref: float | None = None, t_f: float | None = None,
                  u_scale: NDArray | None = None, terminal: bool = True):
+        if (t_ref is None) == (t_f is None):
+            raise ValueError("_NLP needs exactly one of t_ref (free final time) and t_f (fixed)")
         self.ctx = ctx
         self.N = N
         self.nv = N * ctx.m
@@ -135,7 +138,7 @@ class _NLP:
 
 
 class _Point:
-    """A job's cache: its last evaluation and its last with sensitivities, by z, so that a
+    """A start's cache: its last evaluation and its last with sensitivities, by z, so that a
     solver asking twice for one point pays once (and for the sensitivities only, later)."""
 
     def __init__(self, evaluate: Callable, unpack: Callable, nodes: bool):
@@ -202,6 +205,23 @@ def _describe_violation(ctx: _Context, err: NDArray) -> str:
     return f"terminal error {abs(err[i]):.3g}{unit} in {ctx.names[i]}"
 
 
+def _rk4_time_limit(ctx: _Context, N: int) -> float:
+    """Longest final time on N intervals at which the RK4 map still resolves the free dynamics:
+    ``N s / rho``, ``rho`` the largest spectral radius of ``dfdx`` at x_initial and x_final
+    (zero input), so that ``h rho <= 1`` (RK4's stability limit is about 2.8). Beyond it the
+    map grows without bound (a 4.4 rad/s pendulum on 5 x 10 steps past t = 30 s) and scales
+    taken there are meaningless. ``inf`` when ``rho`` is zero (a double integrator)."""
+    rho = 0.0
+    t0 = float(ctx.problem.initial_time)
+    for x in (ctx.x0, ctx.xf):
+        try:
+            A = np.asarray(ctx.model.dfdx(x, np.zeros(ctx.m), t0), dtype=float)
+            rho = max(rho, float(np.max(np.abs(np.linalg.eigvals(A)))))
+        except (ValueError, np.linalg.LinAlgError):  # a non-finite Jacobian: no limit known here
+            continue
+    return N * ctx.s / rho if rho > 0 and np.isfinite(rho) else math.inf
+
+
 def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
     """A slow-but-feasible final time from the linearisation along the free motion: the
     minimum-norm input steering the *linearised* map to x_final scales like ``t^-2`` for
@@ -209,7 +229,8 @@ def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
     t_f of a double integrator). Returns (t, v), ``v`` that input / u_max."""
     m, s = ctx.m, ctx.s
     col = np.tile(ctx.umax, N)
-    t = 1.0
+    t_max = _rk4_time_limit(ctx, N)
+    t = min(1.0, t_max)
     v = np.zeros(N * m)
     for _ in range(12):
         ev = ctx.engine.evaluate([_Request(np.zeros((N, m)), t / (N * s), jac=True)])[0]
@@ -231,9 +252,9 @@ def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
         p = float(np.max(np.abs(v)))
         if not np.isfinite(p) or p == 0.0:
             break
-        if abs(p - 1.0) < 0.02:
+        if abs(p - 1.0) < 0.02 or (p > 1.0 and t >= t_max):
             break
-        t *= float(np.clip(np.sqrt(p), 0.2, 5.0))
+        t = min(t * float(np.clip(np.sqrt(p), 0.2, 5.0)), t_max)
     return t, v
 
 
