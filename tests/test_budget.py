@@ -158,15 +158,16 @@ def _within_two(stage, est, peak):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("segments", [60, 4000])
-def test_the_optimize_estimate_is_within_a_factor_two_of_its_peak(segments):
+def test_the_optimize_estimate_is_within_a_factor_two_of_its_peak(segments, tmp_path):
     from dlqg_cli.config import load_config
-    from dlqg_cli.optimize import optimize
-    from dlqg_cli.pipeline import optimize_problem
+    from dlqg_cli.pipeline import optimize_file
 
+    optimize_file(load_config(LTI, ["trajectory.segments=10"]), tmp_path / "warm.h5")  # numba loads first
     cfg = load_config(LTI, [f"trajectory.segments={segments}"])
-    peak = _peak(lambda: optimize(cfg.design_model(), optimize_problem(cfg)))
+    # the stage as the CLI runs it (config, model and artifact included), as the estimate counts it
+    peak = _peak(lambda: optimize_file(cfg, tmp_path / "t.h5"))
     est = estimate_optimize(segments, 10, 3, 2, 1, bounds=False)
-    _within_two("optimize", est, peak)  # measured 1.68 and 86.7 MiB
+    _within_two("optimize", est, peak)
 
 
 @pytest.mark.slow

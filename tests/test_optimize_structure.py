@@ -111,7 +111,7 @@ def test_time_optimal_solve_on_fixed_grid_leaves_scipy_optimize_unloaded():
 # of its arrays); a module over
 # 400 lines, or the whole growing past this, is a design to split or a patch to question.
 _MODULE_LINES = 400
-_PACKAGE_LINES = 3119
+_PACKAGE_LINES = 3137
 
 
 def test_optimize_is_small():

@@ -5,32 +5,48 @@ L = N s RK4 steps, W = N m + 1 parameters. The starts run one at a time
 (:func:`~dlqg_cli.optimize.starts._time_fixed_N`), first on the coarse
 grid of Nc intervals (:func:`~dlqg_cli.optimize.starts._coarsest`; the finer
 retries after an infeasible coarse grid are not counted), then carried to N:
-one member's engine arrays are alive at a time, on the fine grid the larger.
-Per RK4 step: nodes, stages, slopes and the step Jacobians the sensitivities
-are built from (:meth:`~dlqg_cli.optimize.engine._Engine.sensitivities`),
-``16 n^2 (n+m) + 32 n`` floats (measured 283 per step at n = 2, m = 1, 1864 at
-n = 4, m = 2, linear in L). Every start keeps its candidate,
-``(Nc s + 1) n + Nc m + 1 + n`` floats; state bounds add the node
-sensitivities and their temporary, ``2 (L+1) n W``. Time: at least 10
-iterations of ``L n^2 (n+m)`` multiply-adds plus :data:`START_SECONDS` a start.
+a start's evaluations (:func:`member_floats`) are alive one at a time, on the
+fine grid the larger. Every start keeps its candidate,
+``(Nc s + 1) n + Nc m + 1 + n`` floats. Newton's Hessian evaluates its
+perturbed inputs in batches of at most :data:`HESSIAN_BATCH_FLOATS` (one member
+at a bang-bang optimum, where few inputs are off their bounds). Time: at least
+10 iterations of ``L n^2 (n+m)`` multiply-adds plus :data:`START_SECONDS` a start.
 """
 
 from __future__ import annotations
 
 import math
 
-from ..budget import BASE, FLOAT, FLOPS, Estimate
+from ..budget import FLOAT, FLOPS, Estimate
 
-__all__ = ["estimate_optimize"]
+__all__ = ["estimate_optimize", "member_floats"]
 
 #: Solver seconds per start, at least (two-link robot: 88 ms); enough to refuse 10^6 starts.
 START_SECONDS = 5e-3
+
+#: Bytes the stage allocates whatever N (config, model, the artifact written): 0.05-0.2 MiB measured
+#: with tracemalloc at N = 10 to 200 (below :data:`dlqg_cli.budget.BASE`, which counts larger stages').
+STAGE_BYTES = 0.15 * 2**20
+
+#: Floats of perturbed evaluations Newton's Hessian holds at once (64 MiB): a problem with
+#: thousands of inputs off their bounds (a singular arc) would otherwise hold one full
+#: evaluation per input (6 GB for a 4-state plant on 600 intervals).
+HESSIAN_BATCH_FLOATS = 2**23
+
+
+def member_floats(n: int, m: int, L: int, W: int, nodes: bool) -> int:
+    """Floats of one evaluation with sensitivities at its peak: per RK4 step its nodes, stage points
+    and slopes and the step Jacobians the sensitivities are built from, ``4 n (n + m) + 48 n``
+    (measured 123 a step at n = 2, m = 1 and 290 at n = 4, m = 2, linear in L from 1000 to 40000
+    steps); with ``nodes`` (state bounds) also the node sensitivities and their temporary,
+    ``2 (L + 1) n W``."""
+    return L * (4 * n * (n + m) + 48 * n) + (2 * (L + 1) * n * W if nodes else 0)
 
 
 def estimate_optimize(N: int, s: int, starts: int, n: int, m: int, bounds: bool) -> Estimate:
     """Estimate for ``dlqg optimize`` with N segments (see the module docstring)."""
     L, W = N * s, N * m + 1
-    fine = L * (16 * n * n * (n + m) + 32 * n) + (2 * (L + 1) * n * W if bounds else 0)
+    fine = member_floats(n, m, L, W, bounds)
     Nc = min(N, max(4, math.ceil((n + 1) / m) + 2))  # starts._coarsest
     kept = starts * ((Nc * s + 1) * n + Nc * m + 1 + n)
     if kept > fine:
@@ -43,4 +59,4 @@ def estimate_optimize(N: int, s: int, starts: int, n: int, m: int, bounds: bool)
     formula = ("the trajectory and its step Jacobians on N x substeps RK4 steps"
                + (", node sensitivities for the state bounds" if bounds else "")
                + ", each start's coarse candidate")
-    return Estimate("optimize", (fine + kept) * FLOAT + BASE, seconds, key, formula, key_time)
+    return Estimate("optimize", (fine + kept) * FLOAT + STAGE_BYTES, seconds, key, formula, key_time)

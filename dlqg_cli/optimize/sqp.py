@@ -22,6 +22,7 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from .footprint import HESSIAN_BATCH_FLOATS, member_floats
 from .qp import _Hessian, _qp
 from .engine import _Request
 from .transcription import _NonFinite, _Point
@@ -193,19 +194,20 @@ def _hessian(point: _Point, nlp: Any, s: _State, lam_e: NDArray, lam_i: NDArray,
         return _Hessian(np.ones(z.size), F, np.zeros((0, 0)))
     eps = 1e-6 * np.maximum(1.0, np.abs(z[F]))
     eps = np.where(z[F] + eps <= hi[F], eps, -eps)
-    reqs, zs = [], []
-    for j, e in zip(F, eps):
-        zj = z.copy()
-        zj[j] += e
-        U, h = nlp.unpack(zj)
-        reqs.append(_Request(U, h, jac=True, nodes=point.nodes))
-        zs.append(zj)
     gL = s.g - s.Je.T @ lam_e - s.Ji.T @ lam_i
+    eng, N = nlp.ctx.engine, nlp.N
+    batch = max(1, HESSIAN_BATCH_FLOATS // member_floats(eng.n, eng.m, N * eng.s, N * eng.m + 1, point.nodes))
     cols = []
-    for zj, evj, e in zip(zs, point.evaluate(reqs), eps):
-        Je = nlp.jeq(evj, zj)
-        Ji = nlp.jin(evj, zj) if nlp.brows else s.Ji
-        cols.append(((np.asarray(grad(zj, evj)) - Je.T @ lam_e - Ji.T @ lam_i) - gL) / e)
+    for k in range(0, F.size, batch):  # the perturbed evaluations, a batch at a time
+        zs = []
+        for j, e in zip(F[k:k + batch], eps[k:k + batch]):
+            zs.append(z.copy())
+            zs[-1][j] += e
+        evs = point.evaluate([_Request(*nlp.unpack(zj), jac=True, nodes=point.nodes) for zj in zs])
+        for zj, evj, e in zip(zs, evs, eps[k:k + batch]):
+            Je = nlp.jeq(evj, zj)
+            Ji = nlp.jin(evj, zj) if nlp.brows else s.Ji
+            cols.append(((np.asarray(grad(zj, evj)) - Je.T @ lam_e - Ji.T @ lam_i) - gL) / e)
     HF = np.array(cols)[:, F].T
     if not np.all(np.isfinite(HF)):
         return None
