@@ -56,6 +56,37 @@ def test_time_objective_memory_grows_linearly_in_N():
 
 
 @pytest.mark.slow
+def test_memory_stays_linear_on_a_singular_arc():
+    # two decoupled double integrators, the second with half as far to go: its input is not
+    # bang-bang (a singular arc), so nearly every input is off its bounds at the optimum and
+    # Newton's Hessian perturbs each one; evaluated all at once that was quadratic in N
+    # (170 MB at N = 100, 1.56 GB at N = 300), in batches of 64 MiB it is not
+    A = np.zeros((4, 4))
+    A[0, 2] = A[1, 3] = 1.0
+    B = np.zeros((4, 2))
+    B[2, 0] = B[3, 1] = 1.0
+    model = LTI(A, B)
+
+    def problem(N):
+        return OptimizeProblem(objective="time", x_initial=[0.0] * 4, x_final=[1.0, 0.5, 0.0, 0.0],
+                               u_max=[1.0, 1.0], segments=N, substeps=10)
+
+    optimize(model, problem(10))  # lazy imports and caches outside the measurement
+    peaks = {}
+    for N in (50, 200):
+        tracemalloc.start()
+        try:
+            r = optimize(model, problem(N))
+            peaks[N] = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        assert r.converged, r.message
+        assert abs(r.final_time - 2.0) <= 1e-9  # the first axis' bang-bang time, sqrt(4 x 1 / 1)
+    # the Hessian's batch (64 MiB) plus a linear part; all at once N = 200 took about 700 MB
+    assert peaks[200] <= 96 * 2**20, {N: p / 2**20 for N, p in peaks.items()}
+
+
+@pytest.mark.slow
 def test_double_integrator_many_intervals_closed_form():
     N = 1000  # ~1 s (dense O(N^2) sensitivities and O(N^3) steps would take about a minute)
     r = optimize(double_integrator(), rest_to_rest(N))
