@@ -16,9 +16,9 @@ from ..blas import single_thread_blas
 from ..errors import NumericalError
 from ..integrate import integrate_zoh, node_times
 from .problem import OptimizeProblem, OptimizeResult
-from .solve import _KKT_TOL, _load_solvers
 from .quadratic import _quadratic, _quadratic_context
 from .sample_time import _fixed_sample_time
+from .solve import _KKT_TOL, _load_solvers
 from .starts import _time_fixed_N
 from .transcription import _Context, _describe_violation, _overflow_error, _overflowed, _terminal_tol
 

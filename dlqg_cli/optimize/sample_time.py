@@ -26,10 +26,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..errors import ConfigError, NumericalError
+from .engine import _Request
 from .problem import OptimizeProblem, StartRecord, _Candidate
 from .quadratic import _feasible_at, _run_fixed
 from .starts import _coarsest, _time_fixed_N
-from .engine import _Request
 from .transcription import (_NLP, _Context, _describe_violation, _overflow_error, _overflowed,
                             _terminal_tol)
 

@@ -15,10 +15,10 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from .engine import _Eval
 from .kkt import _kkt_residual
 from .problem import _Candidate
 from .sqp import _CONVERGED, _newton, _sqp
-from .engine import _Eval
 from .transcription import _NLP, _Context, _NonFinite, _Point, _terminal_tol
 
 

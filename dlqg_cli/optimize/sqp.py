@@ -22,9 +22,9 @@ from typing import Any, Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from .engine import _Request
 from .footprint import HESSIAN_BATCH_FLOATS, member_floats
 from .qp import _Hessian, _qp
-from .engine import _Request
 from .transcription import _NonFinite, _Point
 
 
