@@ -190,7 +190,8 @@ def design(
         raise ValueError(f"unknown design method {method!r}; expected one of {', '.join(METHODS)}")
     if estimator not in ESTIMATORS:
         raise ValueError(f"unknown estimator {estimator!r}; expected one of {', '.join(ESTIMATORS)}")
-    if estimator != "predictor" or not (isinstance(delay, (int, float)) and delay == 0):  # 5.8 (validates delay)
+    # the timed laws of docs/mathematics.md section 5.8; timing_design validates the delay
+    if estimator != "predictor" or not (isinstance(delay, (int, float)) and delay == 0):
         return timing_design(t_samples, t_grid, A, B, C, Q0, R0, F0, Xi, Sigma0, Theta, dx0_mean, substeps,
                              method, estimator, delay, integrals)
     t = np.array(t_samples, dtype=float)
