@@ -184,8 +184,7 @@ def _finish(ctx: _Context, point: _Point, nlp: _NLP, cand: _Candidate, z: NDArra
         z = zn if ok else _polish(point, nlp, zn)
         ev = point.at(z, True)
     except _NonFinite:
-        cand.message += "; the trajectory overflowed"
-        cand.overflowed = True
+        cand.message, cand.overflowed = cand.message + "; the trajectory overflowed", True
         return cand
     n, tol = ctx.n, ctx.problem.terminal_tol
     miss = np.abs(ev.x_end[:n] - ctx.xf) if ctx.xf is not None else np.zeros(n)

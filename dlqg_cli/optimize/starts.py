@@ -87,8 +87,7 @@ def _time_start(ctx: _Context, nlp: _NLP, kind: str, idx: int, z0: NDArray | Non
                 zstart = np.concatenate([v, [t / nlp.t_ref]])
             cand = _run(ctx, point, nlp, zstart, cand, tag, nlp.objective, nlp.gradient)
         except _NonFinite:
-            cand.message = "the trajectory overflowed"
-            cand.overflowed = True
+            cand.message, cand.overflowed = "the trajectory overflowed", True
         return cand
 
     cand = attempt(1.0, _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp))
@@ -240,6 +239,5 @@ def _fine(ctx: _Context, nlp: _NLP, coarse: _Candidate, idx: int) -> _Candidate:
                 cand.iterations = direct.iterations
         cand = _run(ctx, point, nlp, z0, cand, tag, nlp.objective, nlp.gradient)
     except _NonFinite:
-        cand.message = "the trajectory overflowed"
-        cand.overflowed = True
+        cand.message, cand.overflowed = "the trajectory overflowed", True
     return cand
