@@ -57,18 +57,21 @@ def _set_threads(lib: Any, n: int) -> None:
 
 
 @contextmanager
-def single_thread_blas() -> Iterator[None]:
+def single_thread_blas(scipy: bool = True) -> Iterator[None]:
     """Context manager: one thread in every BLAS library inside, the previous counts restored after.
 
     Reentrant and thread-safe: the limit holds while any thread is inside, and
-    is lifted when the last one leaves.
+    is lifted when the last one leaves. ``scipy=False``: for a block that uses
+    numpy alone, scipy's library is pinned only if it is loaded already (loading
+    it imports ``scipy.linalg``, ~0.15 s).
     """
     global _depth
     with _lock:
         if _depth == 0:
             from threadpoolctl import ThreadpoolController
 
-            _load_blas_libraries()
+            if scipy:
+                _load_blas_libraries()
             libs = ThreadpoolController().select(user_api="blas").lib_controllers
             _saved[:] = [(lib, lib.get_num_threads()) for lib in libs]
             done: list[tuple[Any, int]] = []

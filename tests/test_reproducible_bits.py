@@ -156,6 +156,27 @@ def test_pin_reaches_scipys_blas_even_when_scipy_loads_inside_it():
     assert libraries >= 2 and inside == [1] and after == [2]
 
 
+_NUMPY_ONLY = """
+import json, sys, threadpoolctl
+import numpy
+threadpoolctl.ThreadpoolController().select(user_api="blas").limit(limits=2)
+from dlqg_cli.blas import single_thread_blas
+counts = lambda: sorted({lib["num_threads"] for lib in threadpoolctl.threadpool_info() if lib["user_api"] == "blas"})
+with single_thread_blas(scipy=False):
+    inside = counts()
+print(json.dumps([inside, counts(), "scipy.linalg" in sys.modules]))
+"""
+
+
+@pytest.mark.slow
+def test_a_numpy_only_pin_pins_numpys_blas_and_leaves_scipy_unloaded():
+    # the time-optimal search on a fixed grid uses numpy alone: it need not pay scipy.linalg's import
+    out = subprocess.run([sys.executable, "-c", _NUMPY_ONLY], capture_output=True, text=True, env=_env(), cwd=ROOT)
+    assert out.returncode == 0, out.stderr[-2000:]
+    inside, after, scipy_loaded = json.loads(out.stdout.strip().splitlines()[-1])
+    assert inside == [1] and after == [2] and not scipy_loaded
+
+
 def test_a_library_refusing_the_pin_leaves_every_count_as_it_was(monkeypatch):
     """If setting one library's count fails, those already pinned are put back and nothing stays pinned."""
     import threadpoolctl
