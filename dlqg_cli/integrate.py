@@ -12,7 +12,7 @@ from typing import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["rk4_step", "rk4_stages", "node_times", "integrate_zoh", "switch_step", "delayed_step",
+__all__ = ["rk4_step", "rk4_stages", "rk4_floats", "node_times", "integrate_zoh", "switch_step", "delayed_step",
            "integrate_delayed", "DEFAULT_SUBSTEPS"]
 
 DEFAULT_SUBSTEPS = 10  # the paper's choice: RK4 step = sample time / 10
@@ -64,6 +64,26 @@ def rk4_stages(f: RHS, x: NDArray, u: NDArray, h, t_start, t_mid, t_end):
     x4 = x + h * k3
     k4 = f(x4, u, t_end)
     return x + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4), (x, x2, x3, x4), (k1, k2, k3, k4)
+
+
+def rk4_floats(f: Callable[[list, list], tuple], x: list, u: list, h: float):
+    """:func:`rk4_stages` of a time-invariant ``f(x, u)`` on lists of Python floats.
+
+    The same operations in the same order, so the same bits, without numpy's overhead per call,
+    which dominates on the few numbers of one trajectory of a small model. Returns
+    ``(x_next, points, slopes)`` as lists.
+    """
+    half = 0.5 * h
+    k1 = f(x, u)
+    x2 = [a + half * b for a, b in zip(x, k1)]
+    k2 = f(x2, u)
+    x3 = [a + half * b for a, b in zip(x, k2)]
+    k3 = f(x3, u)
+    x4 = [a + h * b for a, b in zip(x, k3)]
+    k4 = f(x4, u)
+    sixth = h / 6.0
+    x_next = [a + sixth * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4)]
+    return x_next, [x, x2, x3, x4], [k1, k2, k3, k4]
 
 
 def node_times(t_samples: ArrayLike, substeps: int = DEFAULT_SUBSTEPS) -> NDArray:

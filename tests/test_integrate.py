@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm
 
-from dlqg_cli.integrate import integrate_zoh, node_times
+from dlqg_cli.integrate import integrate_zoh, node_times, rk4_floats, rk4_stages
 from dlqg_cli.models import LTI
 
 
@@ -63,3 +63,21 @@ def test_batch_axes_and_node_times():
     tn = node_times(t, 4)
     assert tn.shape == (9,) and tn[4] == 0.1 and tn[-1] == 0.3
     np.testing.assert_allclose(np.diff(tn), np.r_[[0.025] * 4, [0.05] * 4])
+
+
+def test_rk4_on_python_floats_gives_the_bits_of_the_numpy_step():
+    # the same operations in the same order on IEEE doubles: one trajectory, step by step,
+    # on lists of floats and on arrays, bit for bit (here a van der Pol oscillator)
+    def f_array(x, u, t):
+        return np.array([x[1], 2.5 * (1 - x[0] * x[0]) * x[1] - x[0] + u[0]])
+
+    def f_floats(x, u):
+        return x[1], 2.5 * (1 - x[0] * x[0]) * x[1] - x[0] + u[0]
+
+    x_a, x_f, u = np.array([1.3, -0.2]), [1.3, -0.2], np.array([0.7])
+    for step in range(200):
+        h = 0.01 * (1 + 0.5 * np.sin(step))
+        x_a, points_a, slopes_a = rk4_stages(f_array, x_a, u, h, 0.0, 0.0, 0.0)
+        x_f, points_f, slopes_f = rk4_floats(f_floats, x_f, u.tolist(), h)
+        assert np.array_equal(x_a, x_f)
+        assert np.array_equal(points_a, points_f) and np.array_equal(slopes_a, slopes_f)

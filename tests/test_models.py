@@ -106,6 +106,25 @@ def test_models_vectorise_over_any_batch_axes():
     assert model.dgdx(x, 0.0).shape == (3, 5, 4, 4)
 
 
+def test_two_link_on_python_floats_gives_the_compiled_kernels_bits():
+    # f at one point on floats (the optimiser's numpy RK4 of a few trajectories) rounds with
+    # math's functions, libm's, as the compiled kernels do; numpy's tanh (the smooth Coulomb
+    # sign) rounds otherwise, so the array f agrees to a few ulps
+    from dlqg_cli.models.compiled import kernels_of
+
+    model = TwoLink(TwoLinkParams(gravity=9.81, coulomb=(1.5, 0.7), viscous=(0.4, 0.2)))
+    x = RNG.normal(size=(512, 4)) * 3
+    u = RNG.normal(size=(512, 2)) * 10
+    floats = np.array([model._f_floats(xi, ui) for xi, ui in zip(x.tolist(), u.tolist())])
+    kernels = kernels_of(model)
+    compiled = np.empty_like(floats)
+    kernels.f(x, u, 0.0, kernels.f_params, compiled)
+    assert np.array_equal(floats, compiled)
+    np.testing.assert_allclose(model.f(x, u, 0.0), floats, rtol=1e-14, atol=1e-14 * np.max(np.abs(floats)))
+    with pytest.raises(ValueError):  # math's cos of an overflowed angle (the caller uses arrays then)
+        model._f_floats([np.inf, 0.0, 0.0, 0.0], [0.0, 0.0])
+
+
 def test_lti_and_linear_output():
     A = np.array([[0.0, 1.0], [-2.0, -0.3]])
     B = np.array([[0.0], [1.0]])

@@ -14,6 +14,8 @@ has no friction, so its results do not depend on this choice.
 
 from __future__ import annotations
 
+import math
+import types
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -176,6 +178,11 @@ def jacobian_rows(p, th1, th2, d1, d2, q1, q2, pieces):
             b * r10 + c * r20, b * r11 + c * r21, b * r12 + c * r22, b * r13 + c * r23)
 
 
+#: :func:`accelerations` on Python floats: the same code with math's cos, sin and tanh for numpy's
+#: (a scalar ufunc call costs more than the arithmetic). They round as libm does, as in the
+#: compiled kernels; numpy's own match libm's except its tanh and, on some CPUs, cos and sin.
+_accelerations_of_floats = types.FunctionType(accelerations.__code__, {**accelerations.__globals__, "np": math})
+
 
 class TwoLink(PlantModel):
     """Two-link planar arm, vectorised over leading batch axes.
@@ -198,6 +205,7 @@ class TwoLink(PlantModel):
     def __init__(self, params: TwoLinkParams | None = None):
         self.params = params or TwoLinkParams()
         self.param_vector = param_vector(self.params)
+        self._param_floats = self.param_vector.tolist()  # for _f_floats
 
     # -- pieces of the dynamics -------------------------------------------------
     def mass_matrix(self, theta2: NDArray, cos_theta2: NDArray | None = None) -> tuple[NDArray, NDArray, float]:
@@ -228,6 +236,12 @@ class TwoLink(PlantModel):
         out[..., 2] = q1
         out[..., 3] = q2
         return out
+
+    def _f_floats(self, x: list, u: list) -> tuple:
+        """``f`` at one point on Python floats (raises ValueError at an infinite angle)."""
+        th1, th2, d1, d2 = x
+        q1, q2, _ = _accelerations_of_floats(self._param_floats, th1, th2, d1, d2, *u)
+        return d1, d2, q1, q2
 
     def g(self, x: NDArray, t: float) -> NDArray:
         return np.array(x, copy=True)
