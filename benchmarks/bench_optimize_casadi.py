@@ -24,7 +24,8 @@ CPU target on the first compiled function, ~0.5 s). Each engine's floor (the
 CLI's libraries; with numba's loop for the compiled engine) plus a warm
 in-process solve with it (no import, no load) is the least a ``dlqg optimize``
 process solving with that engine can take: a target below both is out of this
-solver's reach.
+solver's reach. ``dlqg optimize`` itself integrates with numpy up to 250 RK4 steps a
+trajectory (N = 20 here) and with the compiled loop above (N = 100).
 
 casadi is imported only here (``pip install casadi``); it is no dependency of dlqg.
 
@@ -132,22 +133,24 @@ NUMBA_FLOOR = (CLI_FLOOR +
                "kernels_of(TwoLink())\n"
                "import dlqg_cli.optimize.rk4map\n")
 
-# The in-process solve, warm (a second solve in one process: no import, no load), with the
-# compiled engine (TwoLink) and with the numpy one (a subclass of TwoLink has no compiled kernels)
+# The in-process solve, warm (a second solve in one process: no import, no load), with each
+# engine whatever the trajectory's length (the optimiser picks numpy for at most
+# engine._COMPILE_ABOVE_STEPS RK4 steps; the command line solves with the engine it picks)
 WARM_SOLVE = r"""
 import json, sys, time
+import dlqg_cli.optimize.engine as engine
 from dlqg_cli.models import TwoLink
 from dlqg_cli.optimize import OptimizeProblem, optimize
-class NumpyTwoLink(TwoLink):
-    pass
 N = int(sys.argv[1])
 p = OptimizeProblem(objective="time", x_initial=[0, 0, 0, 0], x_final=[2.5, 0, 0, 0], u_max=[25, 9], segments=N)
 out = {}
-for name, model in (("compiled", TwoLink()), ("numpy", NumpyTwoLink())):
-    optimize(model, p)
+for name, above in (("compiled", 0), ("numpy", 10**12)):
+    engine._COMPILE_ABOVE_STEPS = above
+    optimize(TwoLink(), p)
     t = time.perf_counter()
-    optimize(model, p)
+    r = optimize(TwoLink(), p)
     out[name] = time.perf_counter() - t
+    assert r.info["engine"]["compiled"] == (name == "compiled")
 print(json.dumps(out))
 """
 

@@ -418,6 +418,50 @@ def test_compiled_rk4_map_reproduces_integrate_zoh(robot):
     assert not _Engine(type("Sub", (type(robot),), {})(), np.zeros(4), s).stats["compiled"]
 
 
+def test_numpy_engine_on_python_floats_gives_the_bits_of_arrays(robot):
+    # a built-in plant's few members are integrated one by one on Python floats; the same RK4
+    # arithmetic on arrays (f evaluated by the same libm functions) gives the same bits, and a
+    # member that overflows (math's cos refuses an infinite angle) is integrated on arrays
+    N, s = 20, 10
+    rng = np.random.default_rng(11)
+    U = [np.clip(rng.normal(0, 0.5, (N, 2)), -1, 1) * np.array(IBM_UMAX) for _ in range(3)]
+    floats = _Engine(robot, np.zeros(4), s, steps=N * s)
+    arrays = _Engine(robot, np.zeros(4), s, steps=N * s)
+    assert floats._f_floats is not None and not floats.stats["compiled"]
+    arrays._f_floats = None
+    arrays.model = type("Floats", (), {"f": lambda self, x, u, t: np.array(robot._f_floats(x.tolist(), u.tolist())),
+                                       "n": 4, "m": 2})()
+    requests = [_Request(Ui, 1.4 / (N * s)) for Ui in U] + [_Request(U[0] * 1e3, 50.0)]
+    with np.errstate(all="ignore"):
+        a, b = floats.evaluate(requests), [arrays.evaluate([r])[0] for r in requests[:3]]
+        blown = floats.evaluate(requests[3:])[0].nodes
+    for ea, eb in zip(a, b):
+        assert np.array_equal(ea.nodes, eb.nodes) and np.array_equal(ea.stages, eb.stages)
+    assert not np.all(np.isfinite(blown)) and np.isfinite(blown[1]).all()
+
+
+def test_short_solves_integrate_with_numpy_and_give_the_compiled_bits(monkeypatch):
+    # up to 250 RK4 steps a trajectory the robot is integrated by numpy (numba's start-up would
+    # cost more than its loop saves); both engines do the same arithmetic, so the frictionless
+    # robot's optimum is the same to the bit where numpy's sin and cos are libm's (CPUs without
+    # AVX-512), and to round-off elsewhere
+    import dlqg_cli.optimize.engine as engine
+
+    short = optimize(TwoLink(), ibm(20))
+    assert not short.info["engine"]["compiled"]
+    monkeypatch.setattr(engine, "_COMPILE_ABOVE_STEPS", 0)
+    compiled = optimize(TwoLink(), ibm(20))
+    assert compiled.info["engine"]["compiled"] and short.converged and compiled.converged
+    z = np.random.default_rng(3).uniform(-10, 10, 10_000)
+    if np.array_equal(np.cos(z), [math.cos(v) for v in z]) and np.array_equal(np.sin(z), [math.sin(v) for v in z]):
+        assert np.array_equal(short.u, compiled.u) and short.final_time == compiled.final_time
+    else:  # the optimum moved by round-off: t_f is reproduced to 1e-10 across such changes
+        assert abs(short.final_time - compiled.final_time) <= 1e-10
+    # and a longer trajectory is compiled again
+    monkeypatch.undo()
+    assert optimize(TwoLink(), ibm(30)).info["engine"]["compiled"]
+
+
 def _dense_bounded_fit(D, g, upper, lower, lo_b):
     """The misfit of one bounded least-squares solve with every active bound as a unit column."""
     from scipy.optimize import lsq_linear

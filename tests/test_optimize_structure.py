@@ -88,9 +88,10 @@ def test_importing_optimize_leaves_scipy_optimize_to_the_solve():
 
 
 @pytest.mark.slow
-def test_time_optimal_solve_on_fixed_grid_leaves_scipy_optimize_unloaded():
+def test_short_time_optimal_solve_on_fixed_grid_loads_neither_scipy_nor_numba():
     # the time-optimal search on a fixed grid without state bounds solves with numpy alone (its
-    # own SQP): a whole `dlqg optimize` of the IBM robot then does not pay the import
+    # own SQP), and 200 RK4 steps a trajectory with numpy's RK4: a whole `dlqg optimize` of the
+    # IBM robot pays neither scipy's import (~0.5 s) nor numba's start-up (~0.8 s)
     import subprocess
     import sys
 
@@ -100,10 +101,10 @@ def test_time_optimal_solve_on_fixed_grid_leaves_scipy_optimize_unloaded():
             "P = OptimizeProblem(objective='time', x_initial=[0.0] * 4, x_final=[2.5, 0.0, 0.0, 0.0],\n"
             "                    u_max=[25.0, 9.0], segments=20, substeps=10)\n"
             "r = optimize(TwoLink(), P)\n"
-            "print(r.converged, 'scipy.optimize' in sys.modules)")
+            "print(r.converged, r.info['engine']['compiled'], *(m in sys.modules for m in ('scipy', 'numba')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=PACKAGE.parent)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout.strip() == "True False"
+    assert out.stdout.strip() == "True False False False"
 
 
 # The package's size: what it holds is essential (the RK4 map and its exact derivatives, the
@@ -111,7 +112,7 @@ def test_time_optimal_solve_on_fixed_grid_leaves_scipy_optimize_unloaded():
 # of its arrays); a module over
 # 400 lines, or the whole growing past this, is a design to split or a patch to question.
 _MODULE_LINES = 400
-_PACKAGE_LINES = 3137
+_PACKAGE_LINES = 3162
 
 
 def test_optimize_is_small():

@@ -22,7 +22,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from ..integrate import rk4_stages
+from ..integrate import rk4_floats, rk4_stages
 
 
 def _mv(M: NDArray, v: NDArray) -> NDArray:
@@ -77,20 +77,35 @@ def _probe_time_invariance(model: Any) -> bool:
     return True
 
 
-def _compiled_kernels(model: Any):
-    """The compiled kernels of ``model.f``, or None (then numba is not imported): a built-in
-    model's own class (a subclass may redefine ``f``) or one with ``compiled_kernels``, also
-    inside output maps."""
+_COMPILE_ABOVE_STEPS = 250  # RK4 steps of a trajectory: fewer do not repay numba's start-up
+_FLOAT_MEMBERS = 8  # members of a batch up to which a built-in plant is integrated on Python floats
+
+
+def _plant(model: Any) -> tuple[Any, str]:
+    """The plant inside output maps, and its kind: ``"builtin"`` (a built-in model's own class),
+    ``"derived"`` (a subclass of one, or of an output map: it may redefine ``f``) or ``"other"``."""
     from ..models.base import LinearOutput
     from ..models.lti import LTI
     from ..models.two_link import TwoLink
 
-    plant = model
-    while type(plant) is LinearOutput:
-        plant = plant.plant
-    builtin = type(plant) in (LTI, TwoLink)
-    if not builtin and (isinstance(plant, (LTI, TwoLink, LinearOutput))
-                        or not callable(getattr(plant, "compiled_kernels", None))):
+    while type(model) is LinearOutput:
+        model = model.plant
+    if type(model) in (LTI, TwoLink):
+        return model, "builtin"
+    return model, "derived" if isinstance(model, (LTI, TwoLink, LinearOutput)) else "other"
+
+
+def _compiled_kernels(model: Any, steps: int | None):
+    """The compiled kernels of ``model.f``, or None (then numba is not imported): a built-in
+    model's for trajectories of more than ``_COMPILE_ABOVE_STEPS`` steps (``steps``; None:
+    unknown), or those of any other model with ``compiled_kernels``. A built-in ``f`` costs a few
+    microseconds a point in numpy, so shorter solves take less time so than numba's start-up in
+    a fresh process (~0.8 s); a URDF robot's costs more (PUMA, N = 20: 3.4 s in numpy, 0.9 s
+    compiled)."""
+    plant, kind = _plant(model)
+    short = steps is not None and steps <= _COMPILE_ABOVE_STEPS
+    if kind == "derived" or (kind == "builtin" and short) or (kind == "other" and not callable(
+            getattr(plant, "compiled_kernels", None))):
         return None
     from ..models.compiled import kernels_of
 
@@ -98,10 +113,10 @@ def _compiled_kernels(model: Any):
 
 
 class _Engine:
-    """Evaluates the RK4 map of ``model`` from ``x0`` (n,) at ``t0``, ``substeps`` steps an interval,
-    for many (U, h) at once."""
+    """Evaluates the RK4 map of ``model`` from ``x0`` (n,) at ``t0``, ``substeps`` steps an interval
+    (a trajectory at most ``steps``), for many (U, h) at once."""
 
-    def __init__(self, model: Any, x0: NDArray, substeps: int, t0: float = 0.0):
+    def __init__(self, model: Any, x0: NDArray, substeps: int, t0: float = 0.0, steps: int | None = None):
         self.model = model
         self.x0 = np.asarray(x0, dtype=float)
         self.s = int(substeps)
@@ -111,7 +126,10 @@ class _Engine:
         self.time_invariant = _probe_time_invariance(model)
         # a running cost appended as a quadrature state: (plant, Qx, Ru, x_ref, u_ref)
         quad = getattr(model, "quadrature", None)
-        self.kernels = _compiled_kernels(model if quad is None else quad[0])
+        self.kernels = _compiled_kernels(model if quad is None else quad[0], steps)
+        plant, kind = _plant(model)
+        # a built-in plant's f at one point on Python floats (rk4_floats: the numpy RK4's bits)
+        self._f_floats = getattr(plant, "_f_floats", None) if kind == "builtin" and self.time_invariant else None
         if self.kernels is not None:
             from .rk4map import rk4_map
 
@@ -158,21 +176,29 @@ class _Engine:
         f = self.model.f
         wl = (np.ones(L) if wc is None else wc[0]).tolist()  # h * 1.0 is h: the equidistant map bit for bit
         # a time-invariant model steps the whole batch at once (one member unbatched: a model call on
-        # shape (n,) is cheaper than on (1, n)); a time-varying one each member at its own times
-        batched = self.time_invariant and B > 1
+        # shape (n,) is cheaper than on (1, n); a built-in's few members each on Python floats);
+        # a time-varying one each member at its own times
+        batched = self.time_invariant and B > (1 if self._f_floats is None else _FLOAT_MEMBERS)
         for b in [slice(None)] if batched else range(B):
             hb = h[:, None] if batched else float(h[b])
             times = [self.t0] * L if self.time_invariant else self._step_times(hb, L, wc)
             Y[b, 0] = self.x0
+            run = []  # (state, stage points, slopes) of each step
+            if self._f_floats is not None and not batched:
+                try:
+                    x, Ub = self.x0.tolist(), Us[b].tolist()
+                    for l in range(L):
+                        run.append(rk4_floats(self._f_floats, x, Ub[l], hb * wl[l]))
+                        x = run[-1][0]
+                except (ArithmeticError, ValueError):  # math's cos at an overflowed angle: on arrays
+                    run = []
             x = Y[b, 0]
-            xs, points, slopes = [], [], []
-            for l in range(L):
+            for l in range(len(run), L):
                 hl, t = hb * wl[l], times[l]
                 ts = (t, t, t) if self.time_invariant else (t, t + 0.5 * hl, t + hl)
-                x, p, k = rk4_stages(f, x, Us[b, l], hl, *ts)
-                xs.append(x)
-                points.append(p)
-                slopes.append(k)
+                run.append(rk4_stages(f, x, Us[b, l], hl, *ts))
+                x = run[-1][0]
+            xs, points, slopes = zip(*run)
             # one copy per member, not per step
             Y[b, 1:] = np.moveaxis(np.array(xs), 0, -2)
             st[:, b] = np.moveaxis(np.array(points), 0, -2)

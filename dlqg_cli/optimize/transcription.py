@@ -40,7 +40,8 @@ class _Context:
         self.bounded_states = bool(np.isfinite(self.xmin).any() or np.isfinite(self.xmax).any())
         dynamics = model if dynamics is None else dynamics
         x0 = np.concatenate([self.x0, np.zeros(int(dynamics.n) - n)])
-        self.engine = _Engine(dynamics, x0, self.s, problem.initial_time)
+        steps = None if problem.segments is None else int(problem.segments) * self.s
+        self.engine = _Engine(dynamics, x0, self.s, problem.initial_time, steps)
         # aperiodic instants; fractions within 1e-12 of k / N (round-off of instants written by hand
         # or by linspace) are the equidistant grid itself, so they give its result bit for bit
         f = problem.sample_fractions
