@@ -63,28 +63,30 @@ def single_thread_blas(scipy: bool = True) -> Iterator[None]:
     Reentrant and thread-safe: the limit holds while any thread is inside, and
     is lifted when the last one leaves. ``scipy=False``: for a block that uses
     numpy alone, scipy's library is pinned only if it is loaded already (loading
-    it imports ``scipy.linalg``, ~0.15 s).
+    it imports ``scipy.linalg``, ~0.15 s); a block entered inside it with
+    ``scipy=True`` loads and pins it.
     """
     global _depth
     with _lock:
-        if _depth == 0:
+        if _depth == 0 or scipy:  # a block entered inside a numpy-only one may load scipy's library
             from threadpoolctl import ThreadpoolController
 
             if scipy:
                 _load_blas_libraries()
-            libs = ThreadpoolController().select(user_api="blas").lib_controllers
-            _saved[:] = [(lib, lib.get_num_threads()) for lib in libs]
+            held = {lib.filepath for lib, _ in _saved}
+            new = [(lib, lib.get_num_threads()) for lib in ThreadpoolController().select(user_api="blas").lib_controllers
+                   if lib.filepath not in held]
             done: list[tuple[Any, int]] = []
             try:
-                for lib, n in _saved:
+                for lib, n in new:
                     _set_threads(lib, 1)
                     done.append((lib, n))
-            except BaseException:  # a library refused: put back the ones already pinned, pin nothing
+            except BaseException:  # a library refused: put back the ones this entry pinned
                 for lib, n in done:
                     if n is not None:
                         _set_threads(lib, n)
-                _saved.clear()
                 raise
+            _saved.extend(new)
         _depth += 1
     try:
         yield

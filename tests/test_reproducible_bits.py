@@ -177,6 +177,40 @@ def test_a_numpy_only_pin_pins_numpys_blas_and_leaves_scipy_unloaded():
     assert inside == [1] and after == [2] and not scipy_loaded
 
 
+def test_a_pin_entered_inside_a_numpy_only_one_pins_scipys_blas_too(monkeypatch):
+    """A numpy-only solve is running when another thread starts one that loads scipy's library:
+    the inner entry pins it, and the last to leave restores every count."""
+    import threadpoolctl
+
+    import dlqg_cli.blas as blas
+
+    class Lib:
+        def __init__(self, name: str):
+            self.n, self.filepath = 2, name
+
+        def get_num_threads(self):
+            return self.n
+
+        def set_num_threads(self, n):
+            self.n = n
+
+    numpy_lib, scipy_lib = Lib("numpy"), Lib("scipy")
+    loaded = [numpy_lib]
+
+    class Controller:
+        def select(self, **kw):
+            return type("Selection", (), {"lib_controllers": list(loaded)})()
+
+    monkeypatch.setattr(threadpoolctl, "ThreadpoolController", Controller)
+    monkeypatch.setattr(blas, "_load_blas_libraries", lambda: loaded.append(scipy_lib))
+    with blas.single_thread_blas(scipy=False):
+        assert (numpy_lib.n, scipy_lib.n) == (1, 2) and len(loaded) == 1
+        with blas.single_thread_blas():
+            assert (numpy_lib.n, scipy_lib.n) == (1, 1)
+        assert (numpy_lib.n, scipy_lib.n) == (1, 1)  # the outer solve is still inside
+    assert (numpy_lib.n, scipy_lib.n) == (2, 2)
+
+
 def test_a_library_refusing_the_pin_leaves_every_count_as_it_was(monkeypatch):
     """If setting one library's count fails, those already pinned are put back and nothing stays pinned."""
     import threadpoolctl
@@ -185,7 +219,7 @@ def test_a_library_refusing_the_pin_leaves_every_count_as_it_was(monkeypatch):
 
     class Lib:
         def __init__(self, fail: bool):
-            self.n, self.fail = 2, fail
+            self.n, self.fail, self.filepath = 2, fail, f"lib{id(self)}"
 
         def get_num_threads(self):
             return self.n
