@@ -71,7 +71,7 @@ def rk4_floats(f: Callable[[list, list], tuple], x: list, u: list, h: float):
 
     The same operations in the same order, so the same bits, without numpy's overhead per call,
     which dominates on the few numbers of one trajectory of a small model. Returns
-    ``(x_next, points, slopes)`` as lists.
+    ``(x_next, points, slopes)``: a list, and lists of the stage points and of what ``f`` returned.
     """
     half = 0.5 * h
     k1 = f(x, u)

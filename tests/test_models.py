@@ -121,8 +121,32 @@ def test_two_link_on_python_floats_gives_the_compiled_kernels_bits():
     kernels.f(x, u, 0.0, kernels.f_params, compiled)
     assert np.array_equal(floats, compiled)
     np.testing.assert_allclose(model.f(x, u, 0.0), floats, rtol=1e-14, atol=1e-14 * np.max(np.abs(floats)))
-    with pytest.raises(ValueError):  # math's cos of an overflowed angle (the caller uses arrays then)
-        model._f_floats([np.inf, 0.0, 0.0, 0.0], [0.0, 0.0])
+    # math's functions refuse an overflowed angle: then numpy's NaN, as on arrays
+    with np.errstate(invalid="ignore"):
+        blown = model._f_floats([np.inf, 1.0, 0.0, 0.0], [0.0, 0.0])
+        assert np.array_equal(blown, model.f(np.array([np.inf, 1.0, 0.0, 0.0]), np.zeros(2), 0.0), equal_nan=True)
+    # the float variant rebinds np in accelerations alone: the functions it calls must not use numpy
+    from dlqg_cli.models import two_link
+
+    for fn in (two_link.mass_matrix, two_link.inverse_mass_matrix):
+        assert "np" not in fn.__code__.co_names, fn.__name__
+
+
+def test_lti_on_python_floats_sums_as_the_compiled_kernel():
+    # one accumulator over A's row then B's, zeros included: the compiled kernel's bits
+    from dlqg_cli.models.compiled import kernels_of
+
+    rng = np.random.default_rng(5)
+    A, B = rng.normal(size=(3, 3)), rng.normal(size=(3, 2))
+    A[0, 1] = 0.0
+    model = LTI(A, B)
+    x, u = rng.normal(size=(300, 3)) * 1e3, rng.normal(size=(300, 2))
+    floats = np.array([model._f_floats(xi, ui) for xi, ui in zip(x.tolist(), u.tolist())])
+    kernels = kernels_of(model)
+    compiled = np.empty_like(floats)
+    kernels.f(x, u, 0.0, kernels.f_params, compiled)
+    assert np.array_equal(floats, compiled)
+    np.testing.assert_allclose(model.f(x, u, 0.0), floats, rtol=1e-12)
 
 
 def test_lti_and_linear_output():

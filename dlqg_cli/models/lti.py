@@ -47,6 +47,7 @@ class LTI(PlantModel):
         self.A, self.B, self.C = A, B, C
         # fixed-order products: a Monte-Carlo run must not depend on its batch (see RowMap)
         self._A, self._B, self._C = RowMap(A), RowMap(B), RowMap(C)
+        self._rows = list(zip(A.tolist(), B.tolist()))  # for _f_floats
         self.n, self.m, self.p = A.shape[0], B.shape[1], C.shape[0]
         self.state_names = tuple(state_names or (f"x{i + 1}" for i in range(self.n)))
         self.input_names = tuple(input_names or (f"u{i + 1}" for i in range(self.m)))
@@ -57,6 +58,19 @@ class LTI(PlantModel):
 
     def f(self, x: NDArray, u: NDArray, t: float) -> NDArray:
         return self._A(np.asarray(x)) + self._B(np.asarray(u))
+
+    def _f_floats(self, x: list, u: list) -> tuple:
+        """``f`` at one point on Python floats, summed as the compiled kernel sums (one
+        accumulator over the rows of A then B, zeros included): its bits."""
+        out = []
+        for a_row, b_row in self._rows:
+            acc = 0.0
+            for a, xj in zip(a_row, x):
+                acc += a * xj
+            for b, uj in zip(b_row, u):
+                acc += b * uj
+            out.append(acc)
+        return tuple(out)
 
     def g(self, x: NDArray, t: float) -> NDArray:
         return self._C(np.asarray(x))

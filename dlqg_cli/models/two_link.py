@@ -86,8 +86,9 @@ class TwoLinkParams:
 # ---------------------------------------------------------------------------
 # The dynamics as elementwise functions of scalars or arrays. numpy runs them
 # on whole batches (TwoLink below); numba compiles the very same functions for
-# the compiled loops (models/compiled.py). So they use only arithmetic and
-# np.sin/cos/tanh, call only each other, and branch only on parameters.
+# the compiled loops (models/compiled.py); _on_floats rebinds accelerations to
+# math's functions for one point on Python floats. So they use only arithmetic
+# and np.sin/cos/tanh, call only each other, and branch only on parameters.
 # ---------------------------------------------------------------------------
 PARAM_ORDER = ("l1", "lc2", "m2", "I1_joint", "I2", "m1_lc1", "gravity",
                "coulomb1", "coulomb2", "viscous1", "viscous2", "coulomb_width")
@@ -178,10 +179,18 @@ def jacobian_rows(p, th1, th2, d1, d2, q1, q2, pieces):
             b * r10 + c * r20, b * r11 + c * r21, b * r12 + c * r22, b * r13 + c * r23)
 
 
-#: :func:`accelerations` on Python floats: the same code with math's cos, sin and tanh for numpy's
-#: (a scalar ufunc call costs more than the arithmetic). They round as libm does, as in the
-#: compiled kernels; numpy's own match libm's except its tanh and, on some CPUs, cos and sin.
-_accelerations_of_floats = types.FunctionType(accelerations.__code__, {**accelerations.__globals__, "np": math})
+def _on_floats(fn):
+    """``fn`` (written with ``np.cos``, ``np.sin``, ``np.tanh``) compiled anew with math's, for
+    Python floats: a scalar ufunc call costs more than the arithmetic. math's round as libm does,
+    as in the compiled kernels; numpy's match libm's except its tanh and, on some CPUs, cos and
+    sin. The functions ``fn`` calls (:func:`mass_matrix`, :func:`inverse_mass_matrix`) use no
+    numpy (tested)."""
+    g = types.FunctionType(fn.__code__, {**fn.__globals__, "np": math}, f"{fn.__name__}_of_floats")
+    g.__qualname__ = g.__name__
+    return g
+
+
+_accelerations_of_floats = _on_floats(accelerations)
 
 
 class TwoLink(PlantModel):
@@ -190,8 +199,9 @@ class TwoLink(PlantModel):
     The output is the full state (``C = I``) unless wrapped by
     :class:`~dlqg_cli.models.base.LinearOutput`. The dynamics are the
     elementwise functions :func:`accelerations` and :func:`jacobian_rows`,
-    which numpy evaluates on arrays here and numba compiles for the compiled
-    loops (:func:`~dlqg_cli.models.compiled.kernels_of`): one implementation for both.
+    which numpy evaluates on arrays here, numba compiles for the compiled
+    loops (:func:`~dlqg_cli.models.compiled.kernels_of`) and ``_f_floats``
+    runs on Python floats: one implementation for all three.
     """
 
     n, m, p = 4, 2, 4
@@ -238,9 +248,12 @@ class TwoLink(PlantModel):
         return out
 
     def _f_floats(self, x: list, u: list) -> tuple:
-        """``f`` at one point on Python floats (raises ValueError at an infinite angle)."""
+        """``f`` at one point on Python floats, with the compiled kernels' bits."""
         th1, th2, d1, d2 = x
-        q1, q2, _ = _accelerations_of_floats(self._param_floats, th1, th2, d1, d2, *u)
+        try:
+            q1, q2, _ = _accelerations_of_floats(self._param_floats, th1, th2, d1, d2, *u)
+        except (ValueError, ZeroDivisionError):  # math refuses cos(inf), floats 1 / 0: numpy's NaN, inf
+            return tuple(self.f(np.array(x), np.array(u), 0.0).tolist())
         return d1, d2, q1, q2
 
     def g(self, x: NDArray, t: float) -> NDArray:
