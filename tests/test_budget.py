@@ -162,7 +162,8 @@ def test_the_optimize_estimate_is_within_a_factor_two_of_its_peak(segments, tmp_
     from dlqg_cli.config import load_config
     from dlqg_cli.pipeline import optimize_file
 
-    optimize_file(load_config(LTI, ["trajectory.segments=10"]), tmp_path / "warm.h5")  # numba loads first
+    # numba loads first: a trajectory of more than 250 RK4 steps is integrated by the compiled loop
+    optimize_file(load_config(LTI, ["trajectory.segments=30"]), tmp_path / "warm.h5")
     cfg = load_config(LTI, [f"trajectory.segments={segments}"])
     # the stage as the CLI runs it (config, model and artifact included), as the estimate counts it
     peak = _peak(lambda: optimize_file(cfg, tmp_path / "t.h5"))

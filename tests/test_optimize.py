@@ -418,26 +418,39 @@ def test_compiled_rk4_map_reproduces_integrate_zoh(robot):
     assert not _Engine(type("Sub", (type(robot),), {})(), np.zeros(4), s).stats["compiled"]
 
 
-def test_numpy_engine_on_python_floats_gives_the_bits_of_arrays(robot):
-    # a built-in plant's few members are integrated one by one on Python floats; the same RK4
-    # arithmetic on arrays (f evaluated by the same libm functions) gives the same bits, and a
-    # member that overflows (math's cos refuses an infinite angle) is integrated on arrays
+def _libm_like_numpy() -> bool:
+    """Whether numpy's cos and sin round as libm's (math's) do: CPUs without AVX-512."""
+    z = np.random.default_rng(3).uniform(-10, 10, 10_000)
+    return np.array_equal(np.cos(z), [math.cos(v) for v in z]) and np.array_equal(np.sin(z), [math.sin(v) for v in z])
+
+
+def test_numpy_engine_on_python_floats_gives_the_bits_of_the_other_paths(robot):
+    # a built-in plant's members are integrated one by one on Python floats (libm's functions, the
+    # compiled kernels' bits): the same nodes as the compiled loop and, where numpy's cos and sin
+    # are libm's, as numpy's RK4 on arrays; whatever the batch; an overflowing member as on arrays
     N, s = 20, 10
     rng = np.random.default_rng(11)
-    U = [np.clip(rng.normal(0, 0.5, (N, 2)), -1, 1) * np.array(IBM_UMAX) for _ in range(3)]
-    floats = _Engine(robot, np.zeros(4), s, steps=N * s)
-    arrays = _Engine(robot, np.zeros(4), s, steps=N * s)
-    assert floats._f_floats is not None and not floats.stats["compiled"]
-    arrays._f_floats = None
-    arrays.model = type("Floats", (), {"f": lambda self, x, u, t: np.array(robot._f_floats(x.tolist(), u.tolist())),
-                                       "n": 4, "m": 2})()
+    U = [np.clip(rng.normal(0, 0.5, (N, 2)), -1, 1) * np.array(IBM_UMAX) for _ in range(9)]
     requests = [_Request(Ui, 1.4 / (N * s)) for Ui in U] + [_Request(U[0] * 1e3, 50.0)]
+    floats = _Engine(robot, np.zeros(4), s, steps=N * s)
+    compiled = _Engine(robot, np.zeros(4), s)
+    arrays = _Engine(robot, np.zeros(4), s, steps=N * s)
+    arrays._f_floats = None
+    assert floats._f_floats is not None and not floats.stats["compiled"] and compiled.stats["compiled"]
     with np.errstate(all="ignore"):
-        a, b = floats.evaluate(requests), [arrays.evaluate([r])[0] for r in requests[:3]]
-        blown = floats.evaluate(requests[3:])[0].nodes
-    for ea, eb in zip(a, b):
-        assert np.array_equal(ea.nodes, eb.nodes) and np.array_equal(ea.stages, eb.stages)
-    assert not np.all(np.isfinite(blown)) and np.isfinite(blown[1]).all()
+        batch = floats.evaluate(requests)
+        alone = [floats.evaluate([r])[0] for r in requests]
+        by_loop = compiled.evaluate(requests)
+        on_arrays = arrays.evaluate(requests)
+    for e, a, c, r in zip(batch, alone, by_loop, on_arrays):
+        assert np.array_equal(e.nodes, a.nodes, equal_nan=True)
+        assert np.array_equal(e.nodes, c.nodes, equal_nan=True) and np.array_equal(e.stages, c.stages, equal_nan=True)
+        if _libm_like_numpy():
+            assert np.array_equal(e.nodes, r.nodes, equal_nan=True) and np.array_equal(e.ks, r.ks, equal_nan=True)
+    assert not np.all(np.isfinite(batch[-1].nodes)) and np.isfinite(batch[-1].nodes[1]).all()
+    # a subclass may redefine f: neither the floats nor the compiled kernels integrate it
+    sub = _Engine(type("Sub", (type(robot),), {})(), np.zeros(4), s, steps=N * s)
+    assert sub._f_floats is None and not sub.stats["compiled"]
 
 
 def test_short_solves_integrate_with_numpy_and_give_the_compiled_bits(monkeypatch):
@@ -452,8 +465,7 @@ def test_short_solves_integrate_with_numpy_and_give_the_compiled_bits(monkeypatc
     monkeypatch.setattr(engine, "_COMPILE_ABOVE_STEPS", 0)
     compiled = optimize(TwoLink(), ibm(20))
     assert compiled.info["engine"]["compiled"] and short.converged and compiled.converged
-    z = np.random.default_rng(3).uniform(-10, 10, 10_000)
-    if np.array_equal(np.cos(z), [math.cos(v) for v in z]) and np.array_equal(np.sin(z), [math.sin(v) for v in z]):
+    if _libm_like_numpy():
         assert np.array_equal(short.u, compiled.u) and short.final_time == compiled.final_time
     else:  # the optimum moved by round-off: t_f is reproduced to 1e-10 across such changes
         assert abs(short.final_time - compiled.final_time) <= 1e-10

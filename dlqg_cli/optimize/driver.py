@@ -63,11 +63,12 @@ def optimize(model: Any, problem: OptimizeProblem,
     ctx = _quadratic_context(model, problem, progress) if problem.objective == "quadratic" else \
         _Context(model, problem, progress)
     P = problem
-    scipy = not (P.objective == "time" and P.segments is not None and not ctx.bounded_states)
-    if scipy:  # the time-optimal search on a fixed grid without state bounds needs numpy alone
+    # the time-optimal search on a fixed grid without state bounds needs numpy alone
+    needs_scipy = not (P.objective == "time" and P.segments is not None and not ctx.bounded_states)
+    if needs_scipy:
         _load_solvers()
     info: dict[str, Any] = {"time_invariant": ctx.engine.time_invariant}
-    with single_thread_blas(scipy), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+    with single_thread_blas(needs_scipy), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         if P.objective == "quadratic":
             best = _quadratic(ctx)
         elif P.segments is not None:

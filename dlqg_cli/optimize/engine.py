@@ -1,8 +1,10 @@
 """The RK4 map, batched over members (U, h), with its exact derivatives.
 
 Models with compiled kernels (:func:`~dlqg_cli.models.compiled.kernels_of`) run
-:func:`~dlqg_cli.optimize.rk4map.rk4_map`, others the numpy RK4 of
-:mod:`dlqg_cli.integrate`: either way the sequential RK4 map itself, no tolerance.
+:func:`~dlqg_cli.optimize.rk4map.rk4_map`, except a built-in model's short trajectories
+(:func:`_compiled_kernels`); the others the numpy RK4 of :mod:`dlqg_cli.integrate` (a
+built-in model's members one by one on Python floats): either way the sequential RK4 map
+itself, no tolerance.
 The step Jacobians differentiate the discrete scheme (``dfdx``, ``dfdu`` at the
 stage points), so gradients are the computed map's to round-off (for a
 time-varying model d/dh also takes df/dt by central differences).
@@ -77,8 +79,7 @@ def _probe_time_invariance(model: Any) -> bool:
     return True
 
 
-_COMPILE_ABOVE_STEPS = 250  # RK4 steps of a trajectory: fewer do not repay numba's start-up
-_FLOAT_MEMBERS = 8  # members of a batch up to which a built-in plant is integrated on Python floats
+_COMPILE_ABOVE_STEPS = 250  # RK4 steps of a trajectory: at most this many do not repay numba's start-up
 
 
 def _plant(model: Any) -> tuple[Any, str]:
@@ -99,8 +100,8 @@ def _compiled_kernels(model: Any, steps: int | None):
     """The compiled kernels of ``model.f``, or None (then numba is not imported): a built-in
     model's for trajectories of more than ``_COMPILE_ABOVE_STEPS`` steps (``steps``; None:
     unknown), or those of any other model with ``compiled_kernels``. A built-in ``f`` costs a few
-    microseconds a point in numpy, so shorter solves take less time so than numba's start-up in
-    a fresh process (~0.8 s); a URDF robot's costs more (PUMA, N = 20: 3.4 s in numpy, 0.9 s
+    microseconds a point on floats, so a short solve takes less time so than numba's start-up
+    in a fresh process (~0.8 s); a URDF robot's costs more (PUMA, N = 20: 3.4 s in numpy, 0.9 s
     compiled)."""
     plant, kind = _plant(model)
     short = steps is not None and steps <= _COMPILE_ABOVE_STEPS
@@ -126,9 +127,11 @@ class _Engine:
         self.time_invariant = _probe_time_invariance(model)
         # a running cost appended as a quadrature state: (plant, Qx, Ru, x_ref, u_ref)
         quad = getattr(model, "quadrature", None)
-        self.kernels = _compiled_kernels(model if quad is None else quad[0], steps)
+        # (the quadrature has no float path: a quadratic objective keeps the compiled loop)
+        self.kernels = _compiled_kernels(model if quad is None else quad[0], steps if quad is None else None)
         plant, kind = _plant(model)
-        # a built-in plant's f at one point on Python floats (rk4_floats: the numpy RK4's bits)
+        # a built-in plant's f at one point on Python floats, the compiled kernels' bits (rk4_floats
+        # does rk4_stages's arithmetic): every member of a batch integrated alone gives its bits
         self._f_floats = getattr(plant, "_f_floats", None) if kind == "builtin" and self.time_invariant else None
         if self.kernels is not None:
             from .rk4map import rk4_map
@@ -176,27 +179,22 @@ class _Engine:
         f = self.model.f
         wl = (np.ones(L) if wc is None else wc[0]).tolist()  # h * 1.0 is h: the equidistant map bit for bit
         # a time-invariant model steps the whole batch at once (one member unbatched: a model call on
-        # shape (n,) is cheaper than on (1, n); a built-in's few members each on Python floats);
+        # shape (n,) is cheaper than on (1, n)), a built-in one member by member on Python floats,
         # a time-varying one each member at its own times
-        batched = self.time_invariant and B > (1 if self._f_floats is None else _FLOAT_MEMBERS)
+        batched = self.time_invariant and B > 1 and self._f_floats is None
         for b in [slice(None)] if batched else range(B):
             hb = h[:, None] if batched else float(h[b])
             times = [self.t0] * L if self.time_invariant else self._step_times(hb, L, wc)
             Y[b, 0] = self.x0
             run = []  # (state, stage points, slopes) of each step
-            if self._f_floats is not None and not batched:
-                try:
-                    x, Ub = self.x0.tolist(), Us[b].tolist()
-                    for l in range(L):
-                        run.append(rk4_floats(self._f_floats, x, Ub[l], hb * wl[l]))
-                        x = run[-1][0]
-                except (ArithmeticError, ValueError):  # math's cos at an overflowed angle: on arrays
-                    run = []
-            x = Y[b, 0]
-            for l in range(len(run), L):
+            x, Ub = (self.x0.tolist(), Us[b].tolist()) if self._f_floats is not None else (Y[b, 0], None)
+            for l in range(L):
                 hl, t = hb * wl[l], times[l]
-                ts = (t, t, t) if self.time_invariant else (t, t + 0.5 * hl, t + hl)
-                run.append(rk4_stages(f, x, Us[b, l], hl, *ts))
+                if Ub is not None:
+                    run.append(rk4_floats(self._f_floats, x, Ub[l], hl))
+                else:
+                    ts = (t, t, t) if self.time_invariant else (t, t + 0.5 * hl, t + hl)
+                    run.append(rk4_stages(f, x, Us[b, l], hl, *ts))
                 x = run[-1][0]
             xs, points, slopes = zip(*run)
             # one copy per member, not per step

@@ -1,7 +1,7 @@
 """The optimiser's RK4 map as one compiled loop over a model's numba kernel.
 
 Importing it loads (or compiles) the cached loop, so :mod:`.engine` imports it
-only for models with compiled kernels (:func:`~dlqg_cli.models.compiled.kernels_of`).
+only where it uses compiled kernels (:func:`~dlqg_cli.optimize.engine._compiled_kernels`).
 """
 
 from __future__ import annotations
