@@ -60,16 +60,24 @@ def pytest_configure_node(node) -> None:
 
 
 def pytest_configure(config) -> None:
-    """In an xdist worker, ``COLUMNS`` and ``LINES`` as the command that started it had them.
+    """In an xdist worker, ``COLUMNS`` and ``LINES`` as the command that started it had them; in
+    every process, Ctrl-C as Python's default.
 
     A worker's environment has ``COLUMNS=80``: the tables of the commands under test would be
-    80 wide in a worker and ``PIPE_WIDTH`` wide without ``-n``.
+    80 wide in a worker and ``PIPE_WIDTH`` wide without ``-n``. A shell without job control
+    starts a background job (``pytest ... &``, a CI step run that way) with SIGINT ignored, and
+    the commands under test keep an ignored SIGINT ignored, as a background job must: the tests
+    that deliver SIGINT, to this process or to the commands they start, need it handled.
     """
+    import signal
+
     for key, value in getattr(config, "workerinput", {}).get("terminal_environ", {}).items():
         if value is None:
             os.environ.pop(key, None)
         else:
             os.environ[key] = value
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def pytest_sessionstart(session) -> None:

@@ -100,8 +100,8 @@ def _compiled_kernels(model: Any, steps: int | None):
     """The compiled kernels of ``model.f``, or None (then numba is not imported): a built-in
     model's for trajectories of more than ``_COMPILE_ABOVE_STEPS`` steps (``steps``; None:
     unknown), or those of any other model with ``compiled_kernels``. A built-in ``f`` costs a few
-    microseconds a point on floats, so a short solve takes less time so than numba's start-up
-    in a fresh process (~0.8 s); a URDF robot's costs more (PUMA, N = 20: 3.4 s in numpy, 0.9 s
+    microseconds a point on floats, so a short solve takes less time than numba's start-up in
+    a fresh process (~0.8 s); a URDF robot's costs more (PUMA, N = 20: 3.4 s in numpy, 0.9 s
     compiled)."""
     plant, kind = _plant(model)
     short = steps is not None and steps <= _COMPILE_ABOVE_STEPS
