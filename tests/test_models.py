@@ -147,6 +147,11 @@ def test_lti_on_python_floats_sums_as_the_compiled_kernel():
     kernels.f(x, u, 0.0, kernels.f_params, compiled)
     assert np.array_equal(floats, compiled)
     np.testing.assert_allclose(model.f(x, u, 0.0), floats, rtol=1e-12)
+    # zeros included: A[0, 1] = 0 times an infinite x[1] is NaN, as in the kernel
+    x_inf, point = np.array([[1.0, np.inf, 2.0]]), np.empty((1, 3))
+    kernels.f(x_inf, u[:1], 0.0, kernels.f_params, point)
+    assert np.isnan(point[0, 0]) and np.array_equal(model._f_floats(x_inf[0].tolist(), u[0].tolist()), point[0],
+                                                    equal_nan=True)
 
 
 def test_lti_and_linear_output():

@@ -15,7 +15,7 @@ from scipy.linalg import expm
 
 from dlqg_cli.errors import ConfigError, NumericalError
 from dlqg_cli.integrate import integrate_zoh, rk4_step
-from dlqg_cli.models import LTI, TwoLink
+from dlqg_cli.models import LTI, TwoLink, TwoLinkParams
 from dlqg_cli.optimize import OptimizeProblem, OptimizeResult, optimize
 from dlqg_cli.blas import single_thread_blas
 from dlqg_cli.optimize.engine import _Engine, _Request
@@ -418,17 +418,13 @@ def test_compiled_rk4_map_reproduces_integrate_zoh(robot):
     assert not _Engine(type("Sub", (type(robot),), {})(), np.zeros(4), s).stats["compiled"]
 
 
-def _libm_like_numpy() -> bool:
-    """Whether numpy's cos and sin round as libm's (math's) do: CPUs without AVX-512."""
-    z = np.random.default_rng(3).uniform(-10, 10, 10_000)
-    return np.array_equal(np.cos(z), [math.cos(v) for v in z]) and np.array_equal(np.sin(z), [math.sin(v) for v in z])
-
-
-def test_numpy_engine_on_python_floats_gives_the_bits_of_the_other_paths(robot):
-    # a built-in plant's members are integrated one by one on Python floats (libm's functions, the
-    # compiled kernels' bits): the same nodes as the compiled loop and, where numpy's cos and sin
-    # are libm's, as numpy's RK4 on arrays; whatever the batch; an overflowing member as on arrays
+def test_numpy_engine_on_python_floats_gives_the_compiled_bits():
+    # a small built-in plant's members are integrated one by one on Python floats with libm's
+    # functions, as the compiled loop: the same nodes, stages and slopes, whatever the batch
+    # (here with gravity and Coulomb friction, whose tanh numpy's arrays round otherwise), and
+    # an overflowing member the same NaNs; numpy's RK4 on arrays agrees to round-off
     N, s = 20, 10
+    robot = TwoLink(TwoLinkParams(gravity=9.81, coulomb=(1.5, 0.7), viscous=(0.4, 0.2)))
     rng = np.random.default_rng(11)
     U = [np.clip(rng.normal(0, 0.5, (N, 2)), -1, 1) * np.array(IBM_UMAX) for _ in range(9)]
     requests = [_Request(Ui, 1.4 / (N * s)) for Ui in U] + [_Request(U[0] * 1e3, 50.0)]
@@ -441,23 +437,34 @@ def test_numpy_engine_on_python_floats_gives_the_bits_of_the_other_paths(robot):
         batch = floats.evaluate(requests)
         alone = [floats.evaluate([r])[0] for r in requests]
         by_loop = compiled.evaluate(requests)
-        on_arrays = arrays.evaluate(requests)
-    for e, a, c, r in zip(batch, alone, by_loop, on_arrays):
-        assert np.array_equal(e.nodes, a.nodes, equal_nan=True)
-        assert np.array_equal(e.nodes, c.nodes, equal_nan=True) and np.array_equal(e.stages, c.stages, equal_nan=True)
-        if _libm_like_numpy():
-            assert np.array_equal(e.nodes, r.nodes, equal_nan=True) and np.array_equal(e.ks, r.ks, equal_nan=True)
+        on_arrays = arrays.evaluate(requests[:-1])
+    for e, a, c in zip(batch, alone, by_loop):
+        for name in ("nodes", "stages", "ks"):
+            assert np.array_equal(getattr(e, name), getattr(a, name), equal_nan=True), name
+            assert np.array_equal(getattr(e, name), getattr(c, name), equal_nan=True), name
     assert not np.all(np.isfinite(batch[-1].nodes)) and np.isfinite(batch[-1].nodes[1]).all()
+    for e, r in zip(batch, on_arrays):
+        np.testing.assert_allclose(e.nodes, r.nodes, rtol=1e-12, atol=1e-12)
     # a subclass may redefine f: neither the floats nor the compiled kernels integrate it
-    sub = _Engine(type("Sub", (type(robot),), {})(), np.zeros(4), s, steps=N * s)
+    sub = _Engine(type("Sub", (TwoLink,), {})(), np.zeros(4), s, steps=N * s)
     assert sub._f_floats is None and not sub.stats["compiled"]
+
+
+def test_which_models_and_lengths_skip_the_compiled_loop():
+    # numba's start-up is repaid above 250 RK4 steps, and on floats only a small plant is cheap
+    from dlqg_cli.optimize.engine import _COMPILE_ABOVE_STEPS, _compiled_kernels
+
+    assert _COMPILE_ABOVE_STEPS == 250
+    assert _compiled_kernels(TwoLink(), 250) is None and _compiled_kernels(TwoLink(), 251) is not None
+    assert _compiled_kernels(TwoLink(), None) is not None  # a search over N: as many as it takes
+    assert _compiled_kernels(LTI(np.zeros((2, 2)), np.ones((2, 1))), 100) is None
+    assert _compiled_kernels(LTI(np.eye(8), np.ones((8, 4))), 100) is not None  # 96 terms a point
 
 
 def test_short_solves_integrate_with_numpy_and_give_the_compiled_bits(monkeypatch):
     # up to 250 RK4 steps a trajectory the robot is integrated by numpy (numba's start-up would
-    # cost more than its loop saves); both engines do the same arithmetic, so the frictionless
-    # robot's optimum is the same to the bit where numpy's sin and cos are libm's (CPUs without
-    # AVX-512), and to round-off elsewhere
+    # cost more than its loop saves); both engines compute the states with libm's functions and
+    # the Jacobians with the same numpy code, so the optimum is the same to the bit
     import dlqg_cli.optimize.engine as engine
 
     short = optimize(TwoLink(), ibm(20))
@@ -465,10 +472,7 @@ def test_short_solves_integrate_with_numpy_and_give_the_compiled_bits(monkeypatc
     monkeypatch.setattr(engine, "_COMPILE_ABOVE_STEPS", 0)
     compiled = optimize(TwoLink(), ibm(20))
     assert compiled.info["engine"]["compiled"] and short.converged and compiled.converged
-    if _libm_like_numpy():
-        assert np.array_equal(short.u, compiled.u) and short.final_time == compiled.final_time
-    else:  # the optimum moved by round-off: t_f is reproduced to 1e-10 across such changes
-        assert abs(short.final_time - compiled.final_time) <= 1e-10
+    assert np.array_equal(short.u, compiled.u) and short.final_time == compiled.final_time
     # and a longer trajectory is compiled again
     monkeypatch.undo()
     assert optimize(TwoLink(), ibm(30)).info["engine"]["compiled"]

@@ -80,11 +80,13 @@ def _probe_time_invariance(model: Any) -> bool:
 
 
 _COMPILE_ABOVE_STEPS = 250  # RK4 steps of a trajectory: at most this many do not repay numba's start-up
+_FLOAT_TERMS = 40  # n (n + m) up to which a built-in model's f is cheap on Python floats (the robot's 24)
 
 
 def _plant(model: Any) -> tuple[Any, str]:
-    """The plant inside output maps, and its kind: ``"builtin"`` (a built-in model's own class),
-    ``"derived"`` (a subclass of one, or of an output map: it may redefine ``f``) or ``"other"``."""
+    """The plant inside output maps, and its kind: ``"floats"`` (a built-in model's own class,
+    small enough to run on Python floats), ``"builtin"`` (a larger one), ``"derived"`` (a
+    subclass of one, or of an output map: it may redefine ``f``) or ``"other"``."""
     from ..models.base import LinearOutput
     from ..models.lti import LTI
     from ..models.two_link import TwoLink
@@ -92,20 +94,21 @@ def _plant(model: Any) -> tuple[Any, str]:
     while type(model) is LinearOutput:
         model = model.plant
     if type(model) in (LTI, TwoLink):
-        return model, "builtin"
+        return model, "floats" if model.n * (model.n + model.m) <= _FLOAT_TERMS else "builtin"
     return model, "derived" if isinstance(model, (LTI, TwoLink, LinearOutput)) else "other"
 
 
 def _compiled_kernels(model: Any, steps: int | None):
     """The compiled kernels of ``model.f``, or None (then numba is not imported): a built-in
-    model's for trajectories of more than ``_COMPILE_ABOVE_STEPS`` steps (``steps``; None:
-    unknown), or those of any other model with ``compiled_kernels``. A built-in ``f`` costs a few
-    microseconds a point on floats, so a short solve takes less time than numba's start-up in
-    a fresh process (~0.8 s); a URDF robot's costs more (PUMA, N = 20: 3.4 s in numpy, 0.9 s
-    compiled)."""
+    model's, unless it runs on Python floats and its trajectories have at most
+    ``_COMPILE_ABOVE_STEPS`` steps (``steps``; None: unknown), or those of any other model with
+    ``compiled_kernels``. Such an ``f`` costs a few microseconds a point on floats, so a short
+    solve takes less time than numba's start-up in a fresh process (~0.8 s); a larger plant's
+    costs more (a 12-state, 6-input LTI plant, N = 25: 3.3 s on floats, 0.4 s compiled; PUMA,
+    N = 20: 3.4 s in numpy, 0.9 s compiled)."""
     plant, kind = _plant(model)
     short = steps is not None and steps <= _COMPILE_ABOVE_STEPS
-    if kind == "derived" or (kind == "builtin" and short) or (kind == "other" and not callable(
+    if kind == "derived" or (kind == "floats" and short) or (kind == "other" and not callable(
             getattr(plant, "compiled_kernels", None))):
         return None
     from ..models.compiled import kernels_of
@@ -132,7 +135,7 @@ class _Engine:
         plant, kind = _plant(model)
         # a built-in plant's f at one point on Python floats, the compiled kernels' bits (rk4_floats
         # does rk4_stages's arithmetic): every member of a batch integrated alone gives its bits
-        self._f_floats = getattr(plant, "_f_floats", None) if kind == "builtin" and self.time_invariant else None
+        self._f_floats = getattr(plant, "_f_floats", None) if kind == "floats" and self.time_invariant else None
         if self.kernels is not None:
             from .rk4map import rk4_map
 
