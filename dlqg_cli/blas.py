@@ -19,13 +19,14 @@ one handles both:
 - it reaches only the libraries loaded when it is entered: scipy's OpenBLAS is
   a separate library from numpy's, loaded with ``scipy.linalg``, so a block
   entered before scipy's first import left it at the full thread count. It is
-  loaded here first.
+  loaded here first, unless the block says it uses numpy alone.
 - OpenBLAS's thread count is global to the process, and each block restores on
   exit what it found on entry: when two threads optimise at once (a dask worker
   with several threads, a user's thread pool), the first to leave gives the
   other the full pool mid-solve (other bits) and the last to leave can leave
-  the process at one thread. Here the first to enter sets the limit and the
-  last to leave restores it. (threadpoolctl >= 3.8 also lets only the thread
+  the process at one thread. Here the first to enter sets the limit (a later
+  entry pins what is loaded since, such as scipy's library) and the last to
+  leave restores every count. (threadpoolctl >= 3.8 also lets only the thread
   that set OpenBLAS's count change it again, silently ignoring the others: the
   pin is set and lifted by possibly different threads, so it calls each
   library's own setter.)

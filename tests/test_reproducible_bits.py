@@ -211,6 +211,43 @@ def test_a_pin_entered_inside_a_numpy_only_one_pins_scipys_blas_too(monkeypatch)
     assert (numpy_lib.n, scipy_lib.n) == (2, 2)
 
 
+def test_a_library_refusing_an_inner_pin_leaves_the_outer_one_in_place(monkeypatch):
+    """scipy's library refuses the pin of a block entered inside a numpy-only one: that block
+    fails, the outer one keeps numpy's library pinned, and its exit restores it."""
+    import threadpoolctl
+
+    import dlqg_cli.blas as blas
+
+    class Lib:
+        def __init__(self, name: str, fail: bool = False):
+            self.n, self.filepath, self.fail = 2, name, fail
+
+        def get_num_threads(self):
+            return self.n
+
+        def set_num_threads(self, n):
+            if self.fail and n == 1:
+                raise RuntimeError("refused")
+            self.n = n
+
+    numpy_lib, scipy_lib = Lib("numpy"), Lib("scipy", fail=True)
+    loaded = [numpy_lib]
+
+    class Controller:
+        def select(self, **kw):
+            return type("Selection", (), {"lib_controllers": list(loaded)})()
+
+    monkeypatch.setattr(threadpoolctl, "ThreadpoolController", Controller)
+    monkeypatch.setattr(blas, "_load_blas_libraries", lambda: loaded.append(scipy_lib))
+    with blas.single_thread_blas(scipy=False):
+        with pytest.raises(RuntimeError, match="refused"):
+            with blas.single_thread_blas():
+                pass
+        assert (numpy_lib.n, scipy_lib.n) == (1, 2)
+    assert (numpy_lib.n, scipy_lib.n) == (2, 2)
+    assert blas._depth == 0 and not blas._saved
+
+
 def test_a_library_refusing_the_pin_leaves_every_count_as_it_was(monkeypatch):
     """If setting one library's count fails, those already pinned are put back and nothing stays pinned."""
     import threadpoolctl
