@@ -177,32 +177,42 @@ def test_a_numpy_only_pin_pins_numpys_blas_and_leaves_scipy_unloaded():
     assert inside == [1] and after == [2] and not scipy_loaded
 
 
-def test_a_pin_entered_inside_a_numpy_only_one_pins_scipys_blas_too(monkeypatch):
-    """A numpy-only solve is running when another thread starts one that loads scipy's library:
-    the inner entry pins it, and the last to leave restores every count."""
+class _FakeLib:
+    """A BLAS library as threadpoolctl's controller shows it, at two threads; ``fail``: it refuses one."""
+
+    def __init__(self, name: str, fail: bool = False):
+        self.n, self.filepath, self.fail = 2, name, fail
+
+    def get_num_threads(self):
+        return self.n
+
+    def set_num_threads(self, n):
+        if self.fail and n == 1:
+            raise RuntimeError("refused")
+        self.n = n
+
+
+def _fake_blas(monkeypatch, loaded: list, scipys: tuple = ()):
+    """dlqg_cli.blas, seeing the libraries ``loaded``; loading scipy's adds ``scipys`` to them."""
     import threadpoolctl
 
     import dlqg_cli.blas as blas
-
-    class Lib:
-        def __init__(self, name: str):
-            self.n, self.filepath = 2, name
-
-        def get_num_threads(self):
-            return self.n
-
-        def set_num_threads(self, n):
-            self.n = n
-
-    numpy_lib, scipy_lib = Lib("numpy"), Lib("scipy")
-    loaded = [numpy_lib]
 
     class Controller:
         def select(self, **kw):
             return type("Selection", (), {"lib_controllers": list(loaded)})()
 
     monkeypatch.setattr(threadpoolctl, "ThreadpoolController", Controller)
-    monkeypatch.setattr(blas, "_load_blas_libraries", lambda: loaded.append(scipy_lib))
+    monkeypatch.setattr(blas, "_load_blas_libraries", lambda: loaded.extend(x for x in scipys if x not in loaded))
+    return blas
+
+
+def test_a_pin_entered_inside_a_numpy_only_one_pins_scipys_blas_too(monkeypatch):
+    """A numpy-only solve is running when another thread starts one that loads scipy's library:
+    the inner entry pins it, and the last to leave restores every count."""
+    numpy_lib, scipy_lib = _FakeLib("numpy"), _FakeLib("scipy")
+    loaded = [numpy_lib]
+    blas = _fake_blas(monkeypatch, loaded, (scipy_lib,))
     with blas.single_thread_blas(scipy=False):
         assert (numpy_lib.n, scipy_lib.n) == (1, 2) and len(loaded) == 1
         with blas.single_thread_blas():
@@ -214,31 +224,8 @@ def test_a_pin_entered_inside_a_numpy_only_one_pins_scipys_blas_too(monkeypatch)
 def test_a_library_refusing_an_inner_pin_leaves_the_outer_one_in_place(monkeypatch):
     """scipy's library refuses the pin of a block entered inside a numpy-only one: that block
     fails, the outer one keeps numpy's library pinned, and its exit restores it."""
-    import threadpoolctl
-
-    import dlqg_cli.blas as blas
-
-    class Lib:
-        def __init__(self, name: str, fail: bool = False):
-            self.n, self.filepath, self.fail = 2, name, fail
-
-        def get_num_threads(self):
-            return self.n
-
-        def set_num_threads(self, n):
-            if self.fail and n == 1:
-                raise RuntimeError("refused")
-            self.n = n
-
-    numpy_lib, scipy_lib = Lib("numpy"), Lib("scipy", fail=True)
-    loaded = [numpy_lib]
-
-    class Controller:
-        def select(self, **kw):
-            return type("Selection", (), {"lib_controllers": list(loaded)})()
-
-    monkeypatch.setattr(threadpoolctl, "ThreadpoolController", Controller)
-    monkeypatch.setattr(blas, "_load_blas_libraries", lambda: loaded.append(scipy_lib))
+    numpy_lib, scipy_lib = _FakeLib("numpy"), _FakeLib("scipy", fail=True)
+    blas = _fake_blas(monkeypatch, [numpy_lib], (scipy_lib,))
     with blas.single_thread_blas(scipy=False):
         with pytest.raises(RuntimeError, match="refused"):
             with blas.single_thread_blas():
@@ -250,29 +237,8 @@ def test_a_library_refusing_an_inner_pin_leaves_the_outer_one_in_place(monkeypat
 
 def test_a_library_refusing_the_pin_leaves_every_count_as_it_was(monkeypatch):
     """If setting one library's count fails, those already pinned are put back and nothing stays pinned."""
-    import threadpoolctl
-
-    import dlqg_cli.blas as blas
-
-    class Lib:
-        def __init__(self, fail: bool):
-            self.n, self.fail, self.filepath = 2, fail, f"lib{id(self)}"
-
-        def get_num_threads(self):
-            return self.n
-
-        def set_num_threads(self, n):
-            if self.fail and n == 1:
-                raise RuntimeError("refused")
-            self.n = n
-
-    libs = [Lib(False), Lib(True)]
-
-    class Controller:
-        def select(self, **kw):
-            return type("Selection", (), {"lib_controllers": libs})()
-
-    monkeypatch.setattr(threadpoolctl, "ThreadpoolController", Controller)
+    libs = [_FakeLib("a"), _FakeLib("b", fail=True)]
+    blas = _fake_blas(monkeypatch, libs)
     with pytest.raises(RuntimeError, match="refused"):
         with blas.single_thread_blas():
             pass
