@@ -107,7 +107,7 @@ def test_models_vectorise_over_any_batch_axes():
 
 
 def test_two_link_on_python_floats_gives_the_compiled_kernels_bits():
-    # f at one point on floats (the optimiser's numpy RK4 of a few trajectories) rounds with
+    # f at one point on floats (the optimiser's numpy RK4, one trajectory at a time) rounds with
     # math's functions, libm's, as the compiled kernels do; numpy's tanh (the smooth Coulomb
     # sign) rounds otherwise, so the array f agrees to a few ulps
     from dlqg_cli.models.compiled import kernels_of
