@@ -180,8 +180,8 @@ def jacobian_rows(p, th1, th2, d1, d2, q1, q2, pieces):
 
 
 def _on_floats(fn):
-    """``fn`` (written with ``np.cos``, ``np.sin``, ``np.tanh``) compiled anew with math's, for
-    Python floats: a scalar ufunc call costs more than the arithmetic. math's round as libm does,
+    """``fn`` (written with ``np.cos``, ``np.sin``, ``np.tanh``) as the same code bound to math's,
+    for Python floats: a scalar ufunc call costs more than the arithmetic. math's round as libm does,
     as in the compiled kernels; numpy's match libm's except its tanh and, on some CPUs, cos and
     sin. The functions ``fn`` calls (:func:`mass_matrix`, :func:`inverse_mass_matrix`) use no
     numpy (tested)."""
