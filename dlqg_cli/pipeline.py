@@ -60,13 +60,11 @@ def check_stage_output(cfg: Config, output: str | Path, stage: str, *inputs: str
 
 
 def optimize_file(
-    cfg: Config, output: str | Path, *, command: str = "", progress: Progress = None, coarse: Any = None
+    cfg: Config, output: str | Path, *, command: str = "", progress: Progress = None
 ) -> tuple[Path, Any]:
     """``dlqg optimize``: the ideal piecewise-constant input and its state.
 
     Returns the path written and the :class:`~dlqg_cli.optimize.OptimizeResult`.
-    ``coarse``: a :class:`~dlqg_cli.optimize.CoarseSolution` shared by a sweep
-    over sample times (the same result, computed once).
 
     Raises
     ------
@@ -77,7 +75,7 @@ def optimize_file(
     from .stages.trajectory import optimize
 
     check_stage_output(cfg, output, "optimize")
-    traj = optimize(cfg, progress=progress, coarse=coarse, command=command).to_artifact(output)
+    traj = optimize(cfg, progress=progress, command=command).to_artifact(output)
     return traj.path, traj.core
 
 

@@ -178,29 +178,3 @@ def test_not_converged_message_leads_with_the_reason():
     assert msg.startswith("NOT converged: the end point is not a certified optimum")
     assert msg.index("not a certified optimum") < msg.index("terminated successfully")
     assert "[solver: " in msg
-
-
-# --------------------------------------------------------------------------
-# Reusing the T-independent coarse solve across sample times (for sweeps)
-# --------------------------------------------------------------------------
-
-
-@pytest.mark.slow
-def test_coarse_solution_reused_across_sample_times():
-    import pickle
-    from dataclasses import replace
-
-    from dlqg_cli.optimize import coarse_time_optimal
-
-    di = LTI([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]])
-    base = OptimizeProblem(objective="time", x_initial=[0.0, 0.0], x_final=[1.0, 0.0], u_max=[1.0],
-                           sample_time=0.3)
-    coarse = pickle.loads(pickle.dumps(coarse_time_optimal(di, base)))  # it travels to worker processes
-    for T in (0.3, 0.45):
-        P = replace(base, sample_time=T)
-        fresh, reused = optimize(di, P), optimize(di, P, coarse=coarse)
-        # the same arithmetic with or without the reuse: bit for bit
-        assert reused.final_time == fresh.final_time and np.array_equal(reused.u, fresh.u)
-        assert [s.kind for s in reused.starts] == [s.kind for s in fresh.starts]
-    with pytest.raises(ValueError, match="another problem"):
-        optimize(di, replace(base, u_max=[2.0]), coarse=coarse)

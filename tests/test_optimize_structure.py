@@ -80,7 +80,7 @@ def test_importing_optimize_leaves_scipy_optimize_to_the_solve():
     import sys
 
     code = ("import sys, dlqg_cli.optimize, dlqg_cli.equilibrium, dlqg_cli.pipeline\n"
-            "from dlqg_cli.optimize import optimize, coarse_time_optimal\n"
+            "from dlqg_cli.optimize import optimize\n"
             "print('scipy.optimize' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=PACKAGE.parent)
     assert out.returncode == 0, out.stderr[-2000:]

@@ -474,26 +474,6 @@ def test_ci_installs_the_extra_the_dask_tests_need():
     assert "'.[test,distributed,robots]'" in (root / "README.md").read_text().split("```sh")[2]  # the test command
 
 
-@pytest.mark.slow
-def test_a_sample_time_sweep_solves_the_coarse_problem_once_and_gets_the_same_numbers(tmp_path, monkeypatch, base):
-    import dlqg_cli.optimize as optimize
-    import dlqg_cli.sweep.runner as runner_module
-
-    calls = []
-    real = optimize.coarse_time_optimal
-    monkeypatch.setattr(optimize, "coarse_time_optimal", lambda *a, **k: calls.append(1) or real(*a, **k))
-    out = tmp_path / "s.h5"
-    assert _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "-o", str(out)).exit_code == 0
-    assert len(calls) == 1  # T-independent: shared by the three points
-    assert_same_sweep(out, base)
-    # without the shared solve (each point its own, as before): the same numbers, bit for bit
-    monkeypatch.setattr(runner_module, "coarse_group", lambda spec, index: None)
-    alone = tmp_path / "alone.h5"
-    assert _sweep(LTI, "--sample-times", "0.2,0.25,0.4", *FAST, "-o", str(alone)).exit_code == 0
-    assert len(calls) == 1
-    assert_same_sweep(alone, base)
-
-
 def test_ctrl_c_while_the_artifact_is_written_keeps_the_checkpoint_and_says_so(tmp_path, monkeypatch):
     import dlqg_cli.sweep as sweep_pkg
 

@@ -1,13 +1,11 @@
 """Gradients by one adjoint (reverse) sweep through the RK4 map, and the L-BFGS-B solver using them.
 
-The SQP and Newton's step use the Jacobian of ``x_L`` (with state bounds, of every node)
-w.r.t. every input and dense matrices in the N m inputs. An objective of the final state
-alone (the quadratic cost: ``Psi(x(t_f))`` with the running cost as an extra state,
-:class:`~dlqg_cli.optimize.quadratic._QuadModel`) needs only its gradient:
-``d phi(x_L) / dU = sum_l Bu_l' lambda_{l+1}``, ``lambda_l = A_l' lambda_{l+1}``,
-``lambda_L = d phi / dx_L``, from the exact step Jacobians ``A_l``, ``Bu_l`` the engine's
-sensitivities use: O(N s n^2) memory and work. :func:`_lbfgs_fixed` minimises it under the
-input bounds (O(N m) memory an iteration), certified by the projected gradient.
+The SQP and Newton's step need the dense Jacobian of ``x_L`` (with state bounds, of every node) in
+the N m inputs; an objective of the final state alone (the quadratic cost, its running cost an extra
+state) needs only ``d phi(x_L) / dU = sum_l Bu_l' lambda_{l+1}``, ``lambda_l = A_l' lambda_{l+1}``,
+``lambda_L = d phi / dx_L``, from the engine's exact step Jacobians ``A_l``, ``Bu_l``: O(N s n^2)
+memory and work. :func:`_lbfgs_fixed` minimises it under the input bounds, certified by the
+projected gradient.
 """
 
 from __future__ import annotations
@@ -18,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .engine import _Engine, _Eval, _Request
+from .kkt import _projected_gradient_residual
 from .problem import _Candidate
 from .solve import _KKT_TOL
 from .transcription import _NLP, _Context
@@ -30,7 +29,7 @@ def _input_gradient(engine: _Engine, ev: _Eval, lam: NDArray) -> NDArray:
     s = engine.s
     L = N * s
     Us = np.repeat(ev.U, s, axis=0)[None]
-    A, Bu, _ = engine._step_maps(ev.stages[:, None], ev.ks[:, None], Us, np.array([ev.h]), want_u=True)
+    A, Bu, _ = engine._step_maps(ev.stages[:, None], ev.ks[:, None], Us, np.array([ev.h]))
     lam_next = np.empty((L, engine.n))  # lambda_{l+1} for l = 0 .. L-1
     mu = np.asarray(lam, dtype=float)
     for l in range(L - 1, -1, -1):
@@ -39,6 +38,8 @@ def _input_gradient(engine: _Engine, ev: _Eval, lam: NDArray) -> NDArray:
     g = np.einsum("lij,li->lj", Bu[0], lam_next)  # Bu_l' lambda_{l+1}
     return g.reshape(N, s, m).sum(axis=1)
 
+
+_ACTIVE_TOL = 1e-9  # a variable within this of a bound is on it (the certificate's and the polish's)
 
 # L-BFGS-B reruns from the polished point while the certificate fails: its stall test can stop
 # before the active bounds settle (a bound active on part of the horizon: KKT 8e-6 after one run)
@@ -51,23 +52,20 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
     ``z0`` (N m,) with adjoint gradients; ``terminal``: ``x_L -> (phi, d phi / d x_L)``."""
     from scipy.optimize import minimize  # the optimiser's one scipy import on this path
 
-    P = ctx.problem
     engine = ctx.engine
-    cache: dict[bytes, tuple[float, NDArray, _Eval]] = {}
+    last: dict = {"key": None}  # the last point evaluated (one at a time: memory O(N))
 
     def value_and_gradient(z: NDArray) -> tuple[float, NDArray]:
-        key = z.tobytes()
-        if key not in cache:
-            cache.clear()  # one point at a time: memory stays O(N)
+        if last["key"] != (key := z.tobytes()):
             U, h = nlp.unpack(z)
             ev = engine.evaluate([_Request(U, h)])[0]
             if not np.all(np.isfinite(ev.nodes)):
-                cache[key] = (np.inf, np.zeros_like(z), ev)
+                phi, g = np.inf, np.zeros_like(z)
             else:
                 phi, lam = terminal(ev.x_end)
-                cache[key] = (phi, _input_gradient(engine, ev, lam).ravel() * nlp.col, ev)
-        phi, g, _ = cache[key]
-        return phi, g
+                g = _input_gradient(engine, ev, lam).ravel() * nlp.col
+            last.update(key=key, phi=phi, g=g, ev=ev)
+        return last["phi"], last["g"]
 
     count = [0]
 
@@ -75,76 +73,56 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
         count[0] += 1
         ctx.emit({**tag, "phase": "optimize", "iteration": count[0], "objective": value_and_gradient(zk)[0]})
 
-    bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b) for a, b in zip(nlp.lo, nlp.hi)]
+    bounds = list(zip(nlp.lo, nlp.hi))
+    # ftol/gtol at round-off: the KKT certificate below, not L-BFGS-B's test, decides convergence
+    options = {"maxiter": max(int(ctx.problem.max_iterations), 20 * nlp.nz), "maxfun": 40 * max(nlp.nz, 50),
+               "ftol": 1e-16, "gtol": 1e-13, "maxcor": 30}
     z = np.clip(np.asarray(z0, dtype=float), nlp.lo, nlp.hi)
     its = 0
     for _ in range(_RESTARTS):
-        # ftol/gtol at round-off: the KKT certificate below, not L-BFGS-B's test, decides convergence
         res = minimize(value_and_gradient, z, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
-                       options={"maxiter": max(int(P.max_iterations), 20 * nlp.nz),
-                                "maxfun": 40 * max(nlp.nz, 50), "ftol": 1e-16, "gtol": 1e-13, "maxcor": 30})
+                       options=options)
         # L-BFGS-B stops when f stalls at round-off, gradient ~1e-8, inputs off by 2e-7: Newton-CG
         z, polish_its = _newton_cg_polish(value_and_gradient, np.asarray(res.x, dtype=float), nlp.lo, nlp.hi)
         its += int(res.nit) + polish_its
         phi, g = value_and_gradient(z)
-        if _projected_gradient_residual(z, g, nlp.lo, nlp.hi) <= _KKT_TOL:
+        kkt = _projected_gradient_residual(z, g, nlp.lo, nlp.hi, _ACTIVE_TOL)
+        if kkt <= _KKT_TOL:
             break
-    ev = cache[z.tobytes()][2]
-    cand = _Candidate(kind=kind, N=nlp.N, z=z, nlp=nlp, status=int(res.status), iterations=its,
-                      message=str(res.message))
-    cand.nodes = ev.nodes
-    cand.t_f = nlp.T_f
-    cand.objective = float(phi)
-    cand.terminal_error = float(np.max(np.abs(ev.x_end[: ctx.n] - ctx.xf))) if ctx.xf is not None else 0.0
-    cand.kkt = _projected_gradient_residual(z, g, nlp.lo, nlp.hi)
-    cand.feasible = bool(np.isfinite(phi))
-    cand.converged = cand.feasible and cand.kkt <= _KKT_TOL
-    return cand
+    ev = last["ev"]
+    feasible = bool(np.isfinite(phi))
+    return _Candidate(kind=kind, N=nlp.N, z=z, nlp=nlp, t_f=nlp.T_f, objective=float(phi), status=int(res.status),
+                      iterations=its, message=str(res.message), nodes=ev.nodes, kkt=kkt, feasible=feasible,
+                      converged=feasible and kkt <= _KKT_TOL,
+                      terminal_error=float(np.max(np.abs(ev.x_end[: ctx.n] - ctx.xf))) if ctx.xf is not None else 0.0)
 
 
-def _projected_gradient_residual(z: NDArray, g: NDArray, lo: NDArray, hi: NDArray,
-                                 active_tol: float = 1e-9) -> float:
-    """First-order optimality of ``min f s.t. lo <= z <= hi``: the largest gradient component
-    not balanced by a bound multiplier of the right sign, relative to ``max(|g|, 1)``."""
-    r = np.where(hi - z <= active_tol, np.maximum(g, 0.0), g)  # at an upper bound g <= 0 is optimal
-    r = np.where(z - lo <= active_tol, np.minimum(r, 0.0), r)  # at a lower bound g >= 0 is optimal
-    return float(np.max(np.abs(r), initial=0.0)) / max(float(np.max(np.abs(g), initial=0.0)), 1.0)
-
-
-def _newton_cg_polish(fg: Callable[[NDArray], tuple[float, NDArray]], z: NDArray, lo: NDArray, hi: NDArray,
-                      iters: int = 6, cg_iters: int = 200, active_tol: float = 1e-9) -> tuple[NDArray, int]:
-    """Newton steps on the variables off their bounds by conjugate gradients, Hessian-vector
+def _newton_cg_polish(fg: Callable[[NDArray], tuple[float, NDArray]], z: NDArray, lo: NDArray, hi: NDArray
+                      ) -> tuple[NDArray, int]:
+    """Up to 6 Newton steps on the variables off their bounds by conjugate gradients, Hessian-vector
     products from adjoint-gradient differences of length 1e-4 (scaled variables are O(1); exact
     for a linear plant, whose gradient is affine). A step is kept only if it lowers the
     projected-gradient residual (f is flat to round-off here). Returns (z, gradient evaluations)."""
     evals = 0
     _, g = fg(z)
-    best = _projected_gradient_residual(z, g, lo, hi, active_tol)
-    for _ in range(iters):
-        held = ((hi - z <= active_tol) & (g < 0)) | ((z - lo <= active_tol) & (g > 0))
-        free = ~held
-        rhs = -np.where(free, g, 0.0)
+    best = _projected_gradient_residual(z, g, lo, hi, _ACTIVE_TOL)
+    for _ in range(6):
+        free = ~(((hi - z <= _ACTIVE_TOL) & (g < 0)) | ((z - lo <= _ACTIVE_TOL) & (g > 0)))
         if best <= 1e-15 or not free.any():
             break
-
-        def hess(v: NDArray) -> NDArray:
-            nonlocal evals
-            scale = float(np.max(np.abs(v)))
-            if scale == 0.0:
-                return np.zeros_like(v)
-            eps = 1e-4 / scale
-            _, gv = fg(z + eps * v)
-            evals += 1
-            return np.where(free, (gv - g) / eps, 0.0)
-
-        # conjugate gradients on H d = rhs over the free variables
+        # conjugate gradients on H d = -g over the free variables
         d = np.zeros_like(z)
-        r = rhs.copy()
+        r = -np.where(free, g, 0.0)
         p = r.copy()
         rr = float(r @ r)
         stop = (1e-14 * float(np.sqrt(rr))) ** 2
-        for _ in range(cg_iters):
-            Hp = hess(p)
+        for _ in range(200):
+            scale = float(np.max(np.abs(p)))
+            if scale == 0.0:
+                break
+            eps = 1e-4 / scale
+            Hp = np.where(free, (fg(z + eps * p)[1] - g) / eps, 0.0)
+            evals += 1
             pHp = float(p @ Hp)
             if not pHp > 0:  # not positive definite along p: keep what we have
                 break
@@ -159,7 +137,7 @@ def _newton_cg_polish(fg: Callable[[NDArray], tuple[float, NDArray]], z: NDArray
         znew = np.clip(z + d, lo, hi)
         _, gnew = fg(znew)
         evals += 1
-        res = _projected_gradient_residual(znew, gnew, lo, hi, active_tol)
+        res = _projected_gradient_residual(znew, gnew, lo, hi, _ACTIVE_TOL)
         if not res < best:
             break
         z, g, best = znew, gnew, res

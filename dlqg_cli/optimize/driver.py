@@ -16,7 +16,7 @@ from ..blas import single_thread_blas
 from ..errors import NumericalError
 from ..integrate import integrate_zoh, node_times
 from .problem import OptimizeProblem, OptimizeResult
-from .quadratic import _quadratic, _quadratic_context
+from .quadratic import _QuadModel, _quadratic
 from .sample_time import _fixed_sample_time
 from .solve import _KKT_TOL, _load_solvers
 from .starts import _time_fixed_N
@@ -24,7 +24,7 @@ from .transcription import _Context, _describe_violation, _overflow_error, _over
 
 
 def optimize(model: Any, problem: OptimizeProblem,
-             progress: Callable[[dict], None] | None = None, *, coarse: Any = None) -> OptimizeResult:
+             progress: Callable[[dict], None] | None = None) -> OptimizeResult:
     """Compute the ideal input-state response (docs/mathematics.md section 3).
 
     Parameters
@@ -37,11 +37,6 @@ def optimize(model: Any, problem: OptimizeProblem,
         Called from the calling thread with dicts such as ``{"start": 0, "kind": "bang-bang",
         "segments": 20, "phase": "optimize", "iteration": 7, "t_f": 1.41, "objective": ...,
         "violation": 3e-9}``.
-    coarse : CoarseSolution, optional
-        ``sample_time`` problems: the T-independent coarse solve of
-        :func:`~dlqg_cli.optimize.coarse_time_optimal`, reused (identical results; a sweep
-        over T computes it once). ``ValueError`` if its problem differs in more than
-        ``sample_time``/``max_segments``; other objectives ignore it.
 
     Returns
     -------
@@ -60,9 +55,8 @@ def optimize(model: Any, problem: OptimizeProblem,
     """
     t_start = time.perf_counter()
     problem.validate(int(model.n), int(model.m))
-    ctx = _quadratic_context(model, problem, progress) if problem.objective == "quadratic" else \
-        _Context(model, problem, progress)
     P = problem
+    ctx = _Context(model, P, progress, dynamics=_QuadModel(model, P) if P.objective == "quadratic" else None)
     # the time-optimal search on a fixed grid without state bounds needs numpy alone
     needs_scipy = not (P.objective == "time" and P.segments is not None and not ctx.bounded_states)
     if needs_scipy:
@@ -83,19 +77,17 @@ def optimize(model: Any, problem: OptimizeProblem,
                     f"({_describe_violation(ctx, lv)} left"
                     f"{'' if not ctx.bounded_states else ' within the state bounds'})")
         else:
-            best, info["fixed_sample_time"] = _fixed_sample_time(ctx, coarse)
+            best, info["fixed_sample_time"] = _fixed_sample_time(ctx)
             if not best.feasible:
                 raise NumericalError(f"trajectory.x_final: the least-energy solve on {best.N} intervals lost "
                                      f"feasibility ({best.terminal_error:.3g})")
     N = best.N
     U, h = best.nlp.unpack(best.z)
-    U = np.asarray(U, dtype=float)
-    if P.objective == "quadratic":
-        t_f, objective = best.t_f, best.objective
-    elif P.segments is not None:
+    t_f, objective = best.t_f, best.objective
+    if P.objective == "time" and P.segments is not None:
         t_f = objective = N * ctx.s * h
-    else:  # fixed T: the least N and the least energy
-        t_f, objective = best.t_f, float(np.sum(U**2) * P.sample_time)
+    elif P.objective == "time":  # fixed T: the least N and the least energy
+        objective = float(np.sum(U**2) * P.sample_time)
     t0 = float(P.initial_time)
     f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == N + 1 else np.arange(N + 1) / N
     t_samples = t0 + t_f * f
@@ -106,17 +98,15 @@ def optimize(model: Any, problem: OptimizeProblem,
     miss = np.abs(x_nodes[-1] - ctx.xf) if targeted else np.zeros(ctx.n)
     err = float(np.max(miss))
     tol = _terminal_tol(ctx, x_nodes) if targeted else np.full(ctx.n, P.terminal_tol)
-    umax = ctx.umax
-    on_bound = np.abs(U) >= umax * (1 - 1e-6)
-    bound_fraction = float(np.mean(on_bound.any(axis=1))) if np.all(np.isfinite(umax)) else 0.0
+    on_bound = np.abs(U) >= ctx.umax * (1 - 1e-6)
+    bound_fraction = float(np.mean(on_bound.any(axis=1))) if np.all(np.isfinite(ctx.umax)) else 0.0
     converged = bool(best.converged) and bool(np.all(miss <= tol))
     if ctx.bounded_states:
         over = np.maximum(x_nodes - ctx.xmax, ctx.xmin - x_nodes)
         info["max_state_bound_violation"] = float(np.max(over, initial=-np.inf))
         if info["max_state_bound_violation"] > max(P.terminal_tol, 1e-9):
             converged = False
-    info["kkt_residual"] = best.kkt
-    info["engine"] = dict(ctx.engine.stats)
+    info.update(kkt_residual=best.kkt, engine=dict(ctx.engine.stats))
     if converged:
         msg = f"converged: {best.kind}, {best.iterations} iterations, KKT residual {best.kkt:.1e}"
     else:

@@ -1,19 +1,15 @@
 """The RK4 map, batched over members (U, h), with its exact derivatives.
 
-Models with compiled kernels (:func:`~dlqg_cli.models.compiled.kernels_of`) run
-:func:`~dlqg_cli.optimize.rk4map.rk4_map`, except a built-in model's short trajectories
-(:func:`_compiled_kernels`); the others the numpy RK4 of :mod:`dlqg_cli.integrate` (a
-built-in model's members one by one on Python floats): either way the sequential RK4 map
-itself, no tolerance.
-The step Jacobians differentiate the discrete scheme (``dfdx``, ``dfdu`` at the
-stage points), so gradients are the computed map's to round-off (for a
-time-varying model d/dh also takes df/dt by central differences).
-``t_f`` enters only through ``h = t_f / (N s)``; aperiodic ``weights`` make
-interval k's steps ``w_k h`` long.
+The states come from :func:`~dlqg_cli.optimize.rk4map.rk4_map` over a model's compiled kernels
+(:func:`_compiled_kernels` says which models and lengths), else from the numpy RK4 of
+:mod:`dlqg_cli.integrate`: either way the sequential RK4 map itself, no tolerance. The step
+Jacobians differentiate that discrete scheme (``dfdx``, ``dfdu`` at the stage points; for a
+time-varying model d/dh also takes df/dt by central differences). ``t_f`` enters only through
+``h = t_f / (N s)``; aperiodic ``weights`` make interval k's steps ``w_k h`` long.
 
-B members, N intervals, s substeps, L = N s steps, W = N m + 1 parameters
-w = (U.ravel(), h). Nodes (B, L+1, n); stage points and slopes (4, B, L, n),
-stage axis first so each stage's Jacobians are contiguous for matmul.
+B members, N intervals, s substeps, L = N s steps, W = N m + 1 parameters w = (U.ravel(), h).
+Nodes (B, L+1, n); stage points and slopes (4, B, L, n), stage axis first so each stage's
+Jacobians are contiguous for matmul.
 """
 
 from __future__ import annotations
@@ -60,7 +56,6 @@ class _Request:
     known: _Eval | None = None
 
 
-_NO_WEIGHTS = np.zeros(0)  # the compiled map's "equidistant steps"
 _STAGE_C = (0.0, 0.5, 0.5, 1.0)  # stage time offsets in units of h
 
 
@@ -73,10 +68,7 @@ def _probe_time_invariance(model: Any) -> bool:
     x = rng.standard_normal((3, model.n)) * 0.3
     u = rng.standard_normal((3, model.m)) * 0.3
     f0 = np.asarray(model.f(x, u, 0.0))
-    for t in (0.7390851332, -3.14159, 123.456):
-        if not np.array_equal(np.asarray(model.f(x, u, t)), f0):
-            return False
-    return True
+    return all(np.array_equal(np.asarray(model.f(x, u, t)), f0) for t in (0.7390851332, -3.14159, 123.456))
 
 
 _COMPILE_ABOVE_STEPS = 250  # RK4 steps of a trajectory: at most this many do not repay numba's start-up
@@ -100,12 +92,14 @@ def _plant(model: Any) -> tuple[Any, str]:
 
 def _compiled_kernels(model: Any, steps: int | None):
     """The compiled kernels of ``model.f``, or None (then numba is not imported): a built-in
-    model's, unless it runs on Python floats and its trajectories have at most
-    ``_COMPILE_ABOVE_STEPS`` steps (``steps``; None: unknown), or those of any other model with
-    ``compiled_kernels``. Such an ``f`` costs a few microseconds a point on floats, so a short
-    solve takes less time than numba's start-up in a fresh process (~0.8 s); a larger plant's
-    costs more (a 12-state, 6-input LTI plant, N = 25: 3.3 s on floats, 0.4 s compiled; PUMA,
-    N = 20: 3.4 s in numpy, 0.9 s compiled)."""
+    model's, or those of another model with ``compiled_kernels``; never a subclass of a built-in
+    model or of an output map (it may redefine ``f``).
+
+    A built-in model small enough for Python floats (:func:`_plant`) skips them for trajectories
+    of at most ``_COMPILE_ABOVE_STEPS`` steps (``steps``; None: unknown): its ``f`` costs
+    microseconds a point, and such a solve takes less than numba's start-up in a fresh process
+    (~0.8 s). A larger plant's ``f`` costs more (12-state 6-input LTI, N = 25: 3.3 s on floats,
+    0.4 s compiled; PUMA, N = 20: 3.4 s in numpy, 0.9 s compiled)."""
     plant, kind = _plant(model)
     short = steps is not None and steps <= _COMPILE_ABOVE_STEPS
     if kind == "derived" or (kind == "floats" and short) or (kind == "other" and not callable(
@@ -125,12 +119,11 @@ class _Engine:
         self.x0 = np.asarray(x0, dtype=float)
         self.s = int(substeps)
         self.t0 = float(t0)
-        self.n = int(model.n)
-        self.m = int(model.m)
+        self.n, self.m = int(model.n), int(model.m)
         self.time_invariant = _probe_time_invariance(model)
-        # a running cost appended as a quadrature state: (plant, Qx, Ru, x_ref, u_ref)
+        # a running cost appended as a quadrature state, (plant, Qx, Ru, x_ref, u_ref), has no float
+        # path: a quadratic objective keeps the compiled loop
         quad = getattr(model, "quadrature", None)
-        # (the quadrature has no float path: a quadratic objective keeps the compiled loop)
         self.kernels = _compiled_kernels(model if quad is None else quad[0], steps if quad is None else None)
         plant, kind = _plant(model)
         # a built-in plant's f at one point on Python floats, the compiled kernels' bits (rk4_floats
@@ -168,18 +161,15 @@ class _Engine:
         Us = np.ascontiguousarray(np.repeat(U, self.s, axis=1), dtype=float)
         h = np.ascontiguousarray(h, dtype=float)
         B, L, _ = Us.shape
-        n = self.n
-        Y = np.empty((B, L + 1, n))
-        st = np.empty((4, B, L, n))
-        ks = np.empty((4, B, L, n))
+        Y = np.empty((B, L + 1, self.n))
+        st, ks = np.empty((4, B, L, self.n)), np.empty((4, B, L, self.n))  # stage points, slopes
         wc = self.step_weights(L)
         if self.kernels is not None:
-            # no weights: the loop computes its equidistant times as _step_times does, bit for bit
-            w, c = (_NO_WEIGHTS, _NO_WEIGHTS) if wc is None else wc
+            # empty weights: the loop computes its equidistant times as _step_times does, bit for bit
+            w, c = (np.zeros(0), np.zeros(0)) if wc is None else wc
             self._rk4_map(self.kernels.f, self.kernels.f_params, self.x0, Us, h, self.t0, self.s, w, c,
                           *self._cost, Y, st, ks)
             return Y, st, ks
-        f = self.model.f
         wl = (np.ones(L) if wc is None else wc[0]).tolist()  # h * 1.0 is h: the equidistant map bit for bit
         # a time-invariant model steps the whole batch at once (one member unbatched: a model call on
         # shape (n,) is cheaper than on (1, n)), a built-in one member by member on Python floats,
@@ -197,7 +187,7 @@ class _Engine:
                     run.append(rk4_floats(self._f_floats, x, Ub[l], hl))
                 else:
                     ts = (t, t, t) if self.time_invariant else (t, t + 0.5 * hl, t + hl)
-                    run.append(rk4_stages(f, x, Us[b, l], hl, *ts))
+                    run.append(rk4_stages(self.model.f, x, Us[b, l], hl, *ts))
                 x = run[-1][0]
             xs, points, slopes = zip(*run)
             # one copy per member, not per step
@@ -206,51 +196,43 @@ class _Engine:
             ks[:, b] = np.moveaxis(np.array(slopes), 0, -2)
         return Y, st, ks
 
-    def _stage_jacobians(self, st: NDArray, Us: NDArray, h: NDArray, want_u: bool):
-        """dfdx (4,B,L,n,n), dfdu (4,B,L,n,m) at the stage points; time-varying: df/dt (4,B,L,n) by central
-        differences."""
+    def _stage_jacobians(self, st: NDArray, Us: NDArray, h: NDArray):
+        """dfdx (4,B,L,n,n), dfdu (4,B,L,n,m) at the stage points, and for a time-varying model df/dt
+        (4,B,L,n) by central differences (else None)."""
         model = self.model
-        Ub = np.broadcast_to(Us, st.shape[:-1] + (self.m,))
         if self.time_invariant:
-            J = np.asarray(model.dfdx(st, Ub, self.t0))
-            Ju = np.asarray(model.dfdu(st, Ub, self.t0)) if want_u else None
-            return J, Ju, None
+            Ub = np.broadcast_to(Us, st.shape[:-1] + (self.m,))
+            return np.asarray(model.dfdx(st, Ub, self.t0)), np.asarray(model.dfdu(st, Ub, self.t0)), None
         _, B, L, n = st.shape
         wc = self.step_weights(L)
-        J = np.empty(st.shape + (n,))
-        Ju = np.empty(st.shape + (self.m,)) if want_u else None
-        ft = np.empty(st.shape) if want_u else None
+        J, Ju = np.empty(st.shape + (n,)), np.empty(st.shape + (self.m,))
+        ft = np.empty(st.shape)
         for b in range(B):
             hh = float(h[b])
             for l, t in enumerate(self._step_times(hh, L, wc)):
                 hl = hh if wc is None else hh * wc[0][l]
                 u = Us[b, l]
                 for i, c in enumerate(_STAGE_C):
-                    ti = t + c * hl
-                    x = st[i, b, l]
+                    x, ti = st[i, b, l], t + c * hl
                     J[i, b, l] = model.dfdx(x, u, ti)
-                    if want_u:
-                        Ju[i, b, l] = model.dfdu(x, u, ti)
-                        dt = 1e-6 * max(1.0, abs(ti))
-                        ft[i, b, l] = (np.asarray(model.f(x, u, ti + dt))
-                                       - np.asarray(model.f(x, u, ti - dt))) / (2.0 * dt)
+                    Ju[i, b, l] = model.dfdu(x, u, ti)
+                    dt = 1e-6 * max(1.0, abs(ti))
+                    ft[i, b, l] = (np.asarray(model.f(x, u, ti + dt)) - np.asarray(model.f(x, u, ti - dt))) / (2.0 * dt)
         return J, Ju, ft
 
-    def _step_maps(self, st, ks, Us, h, want_u: bool):
-        """Jacobians of every RK4 step: A (B,L,n,n) [, Bu (B,L,n,m), c (B,L,n) = d/dh]."""
-        J, Ju, ft = self._stage_jacobians(st, Us, h, want_u)
+    def _step_maps(self, st, ks, Us, h):
+        """Jacobians of every RK4 step: A (B,L,n,n), Bu (B,L,n,m) and c (B,L,n) = d/dh."""
+        J, Ju, ft = self._stage_jacobians(st, Us, h)
         # step l is w_l h long from t0 + C_l h (d/dh through both); w = 1 (h * 1.0 is h): bit for bit
         w, C = self.step_weights(st.shape[2]) or (np.ones(st.shape[2]), np.arange(st.shape[2], dtype=float))
         h3 = h[:, None, None, None] * w[None, :, None, None]
-        J1, J2, J3, J4 = J[0], J[1], J[2], J[3]
+        J1, J2, J3, J4 = J
         K2 = J2 + (0.5 * h3) * (J2 @ J1)
         K3 = J3 + (0.5 * h3) * (J3 @ K2)
         K4 = J4 + h3 * (J4 @ K3)
         A = (h3 / 6.0) * (J1 + 2.0 * (K2 + K3) + K4)
         A += np.eye(self.n)
-        if not want_u:
-            return A, None, None
-        B1, B2, B3, B4 = Ju[0], Ju[1], Ju[2], Ju[3]
+        B1, B2, B3, B4 = Ju
         L2 = B2 + (0.5 * h3) * (J2 @ B1)
         L3 = B3 + (0.5 * h3) * (J3 @ L2)
         L4 = B4 + h3 * (J4 @ L3)
@@ -258,7 +240,7 @@ class _Engine:
         # d(step)/dh: stage i is f(y + c_i h k_{i-1}) (at time t0 + (l + c_i) h)
         w2 = w[None, :, None]
         h2 = h[:, None, None] * w2
-        k1, k2, k3, k4 = w2 * ks[0], w2 * ks[1], w2 * ks[2], w2 * ks[3]  # dH/dh = w: the slopes' share scales
+        k1, k2, k3, k4 = (w2 * k for k in ks)  # dH/dh = w: the slopes' share scales
         if ft is None:
             d2 = _mv(J2, 0.5 * k1)
             d3 = _mv(J3, 0.5 * k2 + (0.5 * h2) * d2)
@@ -281,15 +263,10 @@ class _Engine:
         every node's sensitivities (state bounds) are O(N^2 n m) (robot N = 2000: 256 MB)."""
         B, N, m = U.shape
         n, s = self.n, self.s
-        Us = np.repeat(U, s, axis=1)
-        A, Bu, c = self._step_maps(st, ks, Us, h, want_u=True)
-        A = A.reshape(B, N, s, n, n)
-        Bu = Bu.reshape(B, N, s, n, m)
-        c = c.reshape(B, N, s, n)
-        PA = np.empty_like(A)
-        PB = np.empty_like(Bu)
-        Pc = np.empty_like(c)
-        PA[:, :, 0], PB[:, :, 0], Pc[:, :, 0] = A[:, :, 0], Bu[:, :, 0], c[:, :, 0]
+        # each step map of interval k, composed with the interval's steps before it
+        maps = self._step_maps(st, ks, np.repeat(U, s, axis=1), h)
+        A, Bu, c = (a.reshape((B, N, s) + a.shape[2:]) for a in maps)
+        PA, PB, Pc = A.copy(), Bu.copy(), c.copy()
         for j in range(1, s):
             Aj = A[:, :, j]
             PA[:, :, j] = Aj @ PA[:, :, j - 1]
@@ -300,20 +277,17 @@ class _Engine:
         self.stats["jacobians"] += B
         if not nodes:
             # Phi_k = d x_N / d x_{k+1}: x_N depends on u_k through Phi_k B_k, on h through sum Phi_k c_k
-            S_end = np.empty((B, n, W))
+            S_end = np.zeros((B, n, W))
             Phi = np.broadcast_to(np.eye(n), (B, n, n)).copy()
-            dh = np.zeros((B, n))
             for k in range(N - 1, -1, -1):
                 S_end[:, :, k * m:(k + 1) * m] = Phi @ Bk[:, k]
-                dh += _mv(Phi, ck[:, k])
+                S_end[:, :, -1] += _mv(Phi, ck[:, k])
                 Phi = Phi @ Ak[:, k]
-            S_end[:, :, -1] = dh
             return S_end, None
         S = np.zeros((B, N + 1, n, W))
         for k in range(N):
             cols = k * m
-            if cols:
-                S[:, k + 1, :, :cols] = Ak[:, k] @ S[:, k, :, :cols]
+            S[:, k + 1, :, :cols] = Ak[:, k] @ S[:, k, :, :cols]
             S[:, k + 1, :, cols : cols + m] = Bk[:, k]
             S[:, k + 1, :, -1] = _mv(Ak[:, k], S[:, k, :, -1]) + ck[:, k]
         inner = PA @ S[:, :N, None]  # (B,N,s,n,W)

@@ -37,16 +37,10 @@ def _kkt_residual(nlp: Any, ev: _Eval, z: NDArray, g: NDArray, active_tol: float
     certifies vertices (every variable on a bound, the double integrator), where the free
     variables alone do not determine the multipliers.
     """
-    nz = z.size
-    cols = []  # the dense columns, one per multiplier
-    lo_b: list[float] = []
     Je = nlp.jeq(ev, z)
-    if Je.size:
-        cols.append(Je.T)
-        lo_b += [-np.inf] * Je.shape[0]
+    cols, lo_b = [Je.T], [-np.inf] * Je.shape[0]  # the dense columns, one per multiplier, and their lower bounds
     if nlp.brows:
-        cin = nlp.cin(ev, z)
-        act = cin <= 1e-9
+        act = nlp.cin(ev, z) <= 1e-9
         if act.any():
             cols.append(nlp.jin(ev, z)[act].T)
             lo_b += [0.0] * int(act.sum())
@@ -54,19 +48,22 @@ def _kkt_residual(nlp: Any, ev: _Eval, z: NDArray, g: NDArray, active_tol: float
     lower = z - nlp.lo <= active_tol
     # the objectives are scaled to O(1) with O(1) variables: an absolute floor of 1
     gs = max(float(np.max(np.abs(g))), 1.0)
-    D = np.concatenate(cols, axis=1) if cols else np.zeros((nz, 0))
-    colscale = np.maximum(np.sqrt(np.sum(D * D, axis=0)), 1e-300)
-    D = D / colscale
-    lo_b_arr = np.array(lo_b)
-    r = _reduced_fit(D, g, upper, lower, lo_b_arr)
+    D = np.concatenate(cols, axis=1)
+    D = D / np.maximum(np.sqrt(np.sum(D * D, axis=0)), 1e-300)
+    r = _reduced_fit(D, g, upper, lower, np.array(lo_b))
     return float(np.max(np.abs(r), initial=0.0)) / gs
+
+
+def _projected_gradient_residual(z: NDArray, g: NDArray, lo: NDArray, hi: NDArray, active_tol: float = 1e-9) -> float:
+    """The certificate of ``min f s.t. lo <= z <= hi`` alone (no dense columns): the largest
+    gradient component no bound multiplier of the right sign balances, relative to ``max(|g|, 1)``."""
+    r = _one_sided(g, hi - z <= active_tol, z - lo <= active_tol)
+    return float(np.max(np.abs(r), initial=0.0)) / max(float(np.max(np.abs(g), initial=0.0)), 1.0)
 
 
 def _one_sided(r: NDArray, upper: NDArray, lower: NDArray) -> NDArray:
     """The misfit left once the bound multipliers absorbed what their sign allows."""
-    out = np.where(upper & (r < 0.0), 0.0, r)
-    out = np.where(lower & (r > 0.0), 0.0, out)
-    return out
+    return np.where((upper & (r < 0.0)) | (lower & (r > 0.0)), 0.0, r)
 
 
 def _reduced_fit(D: NDArray, g: NDArray, upper: NDArray, lower: NDArray, lo_b: NDArray) -> NDArray:
@@ -74,7 +71,6 @@ def _reduced_fit(D: NDArray, g: NDArray, upper: NDArray, lower: NDArray, lo_b: N
     k = D.shape[1]
     if k == 0:
         return _one_sided(g.astype(float), upper, lower)
-    bounded = bool(np.any(np.isfinite(lo_b)))
     x = np.zeros(k)  # feasible: nu >= 0 holds at 0
 
     def merit(x: NDArray) -> tuple[float, NDArray]:
@@ -85,7 +81,7 @@ def _reduced_fit(D: NDArray, g: NDArray, upper: NDArray, lower: NDArray, lo_b: N
     F, rr = merit(x)
     for _ in range(_MAX_NEWTON):
         C = free | (rr != 0.0)  # the rows that contribute curvature at x
-        xn = _fit_rows(D[C], g[C], lo_b, bounded)
+        xn = _fit_rows(D[C], g[C], lo_b)
         Fn, rn = merit(xn)
         d = xn - x
         alpha = 1.0
@@ -95,21 +91,18 @@ def _reduced_fit(D: NDArray, g: NDArray, upper: NDArray, lower: NDArray, lo_b: N
         if Fn > F:
             return rr  # no descent left at round-off: x is the minimum
         x = x + alpha * d
-        settled = alpha == 1.0 and np.array_equal(free | (rn != 0.0), C)
+        if alpha == 1.0 and np.array_equal(free | (rn != 0.0), C):  # settled
+            return rn
         F, rr = Fn, rn
-        if settled:
-            return rr
     return rr
 
 
-def _fit_rows(Dc: NDArray, gc: NDArray, lo_b: NDArray, bounded: bool) -> NDArray:
+def _fit_rows(Dc: NDArray, gc: NDArray, lo_b: NDArray) -> NDArray:
     """Least squares of the contributing rows, ``nu >= 0`` for the inequality multipliers."""
-    if not bounded or Dc.shape[0] == 0:
-        if Dc.shape[0] == 0:
-            return np.zeros(lo_b.size)
-        x, *_ = np.linalg.lstsq(Dc, gc, rcond=None)
-        if not bounded or np.all(x >= lo_b):
-            return x
+    if Dc.shape[0] == 0:
+        return np.zeros(lo_b.size)
+    if not np.any(np.isfinite(lo_b)):
+        return np.linalg.lstsq(Dc, gc, rcond=None)[0]
     from scipy.optimize import lsq_linear  # only problems with state bounds get here
 
     return lsq_linear(Dc, gc, bounds=(lo_b, np.full(lo_b.size, np.inf)), method="bvls", tol=1e-14,

@@ -44,53 +44,48 @@ def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
     res = [_least_violation(_Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states),
                             nlp, v0, None) for v0 in starts]
     best = min(res, key=lambda r: r[1])
-    its = sum(r[2] for r in res)
-    return best[1] <= _FEAS_TOL, best[0], best[1], its
+    return best[1] <= _FEAS_TOL, best[0], best[1], sum(r[2] for r in res)
 
 
 class _QuadModel:
-    """The plant with the running cost L(x, u) appended as a quadrature state.
+    """The plant with the running cost L(x, u) of problem ``P`` appended as a quadrature state; the
+    plant states' arithmetic is untouched."""
 
-    RK4 on the augmented system integrates ``int L dt`` with the same stages
-    as the state (fourth order, consistent with the nodes), and leaves the
-    plant states' arithmetic untouched."""
-
-    time_invariant: bool
-
-    def __init__(self, model: Any, Qx: NDArray, Ru: NDArray, x_ref: NDArray, u_ref: NDArray,
-                 time_invariant: bool):
+    def __init__(self, model: Any, P: Any):
+        n, m = int(model.n), int(model.m)
         self.model = model
-        self.n, self.m = model.n + 1, model.m
-        self.Qx, self.Ru, self.x_ref, self.u_ref = Qx, Ru, x_ref, u_ref
-        self.time_invariant = time_invariant
-        self.quadrature = (model, Qx, Ru, x_ref, u_ref)  # the compiled RK4 map integrates it too
+        self.n, self.m = n + 1, m
+        self.Qx = P.Qx if P.Qx is not None else np.zeros((n, n))
+        self.Ru = P.Ru if P.Ru is not None else np.zeros((m, m))
+        x_ref = P.x_ref if P.x_ref is not None else (P.x_final if P.x_final is not None else np.zeros(n))
+        self.x_ref = np.asarray(x_ref, dtype=float)
+        self.u_ref = P.u_ref if P.u_ref is not None else np.zeros(m)
+        self.time_invariant = _probe_time_invariance(model)
+        self.quadrature = (model, self.Qx, self.Ru, self.x_ref, self.u_ref)  # the compiled RK4 map's
 
     def f(self, x: NDArray, u: NDArray, t: float) -> NDArray:
         xs = x[..., :-1]
         dx = np.asarray(self.model.f(xs, u, t))
-        ex = xs - self.x_ref
-        eu = u - self.u_ref
+        ex, eu = xs - self.x_ref, u - self.u_ref
         L = np.einsum("...i,ij,...j->...", ex, self.Qx, ex) + np.einsum("...i,ij,...j->...", eu, self.Ru, eu)
-        if L.shape != dx.shape[:-1]:  # x and u of other batch shapes (the numpy RK4 calls it per step)
-            L = np.broadcast_to(L, dx.shape[:-1])
-        return np.concatenate([dx, L[..., None]], axis=-1)
+        # broadcast for x and u of other batch shapes (the numpy RK4 calls it per step)
+        return np.concatenate([dx, np.broadcast_to(L, dx.shape[:-1])[..., None]], axis=-1)
 
     def dfdx(self, x: NDArray, u: NDArray, t: float) -> NDArray:
         xs = x[..., :-1]
-        A = np.asarray(self.model.dfdx(xs, u, t))
-        n = self.n - 1
-        out = np.zeros(A.shape[:-2] + (n + 1, n + 1))
-        out[..., :n, :n] = A
-        out[..., n, :n] = 2.0 * (xs - self.x_ref) @ self.Qx
-        return out
+        return self._with_cost_row(self.model.dfdx(xs, u, t), 2.0 * (xs - self.x_ref) @ self.Qx, self.n)
 
     def dfdu(self, x: NDArray, u: NDArray, t: float) -> NDArray:
-        xs = x[..., :-1]
-        B = np.asarray(self.model.dfdu(xs, u, t))
-        n = self.n - 1
-        out = np.zeros(B.shape[:-2] + (n + 1, self.m))
-        out[..., :n, :] = B
-        out[..., n, :] = np.broadcast_to(2.0 * (u - self.u_ref) @ self.Ru, out.shape[:-2] + (self.m,))
+        return self._with_cost_row(self.model.dfdu(x[..., :-1], u, t), 2.0 * (u - self.u_ref) @ self.Ru, self.m)
+
+    @staticmethod
+    def _with_cost_row(D: Any, row: NDArray, cols: int) -> NDArray:
+        """The plant's Jacobian D (..., n, k) above the running cost's derivative ``row`` (..., k), in zeros
+        (..., n + 1, cols)."""
+        D = np.asarray(D)
+        out = np.zeros(D.shape[:-2] + (D.shape[-2] + 1, cols))
+        out[..., :-1, : D.shape[-1]] = D
+        out[..., -1, : D.shape[-1]] = row
         return out
 
 
@@ -107,28 +102,9 @@ _DENSE_MAX_INPUTS = 64
 _RANDOM_FEASIBILITY_STARTS = 4
 
 
-def _random_starts(P: Any, nlp: _NLP) -> list[NDArray]:
-    """Seeded random starts within half the bounds, tried when the first starts fail."""
-    rng = np.random.default_rng(P.seed)
-    half = np.where(np.isfinite(nlp.hi), 0.5 * nlp.hi, 0.5)
-    return [rng.uniform(-half, half) for _ in range(_RANDOM_FEASIBILITY_STARTS)]
-
-
-def _quadratic_context(model: Any, P: Any, progress: Any) -> _Context:
-    """The context of a quadratic problem: its engine integrates the plant and the running cost."""
-    n, m = int(model.n), int(model.m)
-    Qx = P.Qx if P.Qx is not None else np.zeros((n, n))
-    Ru = P.Ru if P.Ru is not None else np.zeros((m, m))
-    # x_ref defaults to x_final, else 0; u_ref to 0
-    x_ref = P.x_ref if P.x_ref is not None else (P.x_final if P.x_final is not None else np.zeros(n))
-    u_ref = P.u_ref if P.u_ref is not None else np.zeros(m)
-    aug = _QuadModel(model, Qx, Ru, np.asarray(x_ref, dtype=float), u_ref, _probe_time_invariance(model))
-    return _Context(model, P, progress, dynamics=aug)
-
-
 def _quadratic(ctx: _Context) -> _Candidate:
-    """Fixed final time, quadratic cost, optional terminal constraint (see the module docstring);
-    ``ctx`` from :func:`_quadratic_context`."""
+    """Fixed final time, quadratic cost (:class:`~.problem.OptimizeProblem`), optional terminal constraint;
+    ``ctx`` integrates a :class:`_QuadModel`."""
     P = ctx.problem
     n, m = ctx.n, ctx.m
     T_f = float(P.final_time)
@@ -137,52 +113,59 @@ def _quadratic(ctx: _Context) -> _Candidate:
     x_ref, u_ref = ctx.engine.model.x_ref, ctx.engine.model.u_ref  # the _QuadModel's
     x_T = ctx.xf if ctx.xf is not None else x_ref
     u_scale = np.where(np.isfinite(ctx.umax), ctx.umax, np.maximum(1.0, np.abs(u_ref)))
-    ctx.x_scale = _state_scale(ctx, N, T_f, np.tile(u_ref / u_scale, N), u_unit=u_scale)
+    v0 = np.tile(u_ref / u_scale, N)  # the reference input
+    ctx.x_scale = _state_scale(ctx, N, T_f, v0, u_unit=u_scale)
     terminal = bool(P.terminal_constraint)
     nlp = _NLP(ctx, N, t_f=T_f, u_scale=u_scale, terminal=terminal)
-    v0 = np.clip(np.tile(u_ref / u_scale, N), nlp.lo, nlp.hi)
-    its = 0
+    v0 = np.clip(v0, nlp.lo, nlp.hi)
+    its, ok = 0, True
     if terminal:
-        # the reference input, and zero when it differs, then seeded random starts
+        # the reference input, and zero when it differs, then seeded random starts within half the bounds
         first = [v0, np.zeros_like(v0)] if np.any(v0 != 0.0) else [v0]
         ok, v0, viol, its = _feasible_at(ctx, N, T_f, first, u_scale)
         if not ok:
-            ok, v1, viol1, its1 = _feasible_at(ctx, N, T_f, _random_starts(P, nlp), u_scale)
+            rng = np.random.default_rng(P.seed)
+            half = np.where(np.isfinite(nlp.hi), 0.5 * nlp.hi, 0.5)
+            randoms = [rng.uniform(-half, half) for _ in range(_RANDOM_FEASIBILITY_STARTS)]
+            ok, v1, viol1, its1 = _feasible_at(ctx, N, T_f, randoms, u_scale)
             its += its1
             if viol1 < viol:
                 v0, viol = v1, viol1
-        if not ok:
-            ev = ctx.engine.evaluate([_Request(v0.reshape(N, m) * u_scale, nlp.h)])[0]
-            if _overflowed(ev.x_end) or not np.isfinite(viol):
-                raise _overflow_error(f"in final_time {T_f:g} s")
-            raise NumericalError(f"trajectory.x_final unreachable in final_time {T_f:g} s: "
-                                 f"{_describe_violation(ctx, ev.x_end[:n] - ctx.xf)} with u at its bounds")
-    J0 = [1.0]
+    ev0 = ctx.engine.evaluate([_Request(v0.reshape(N, m) * u_scale, nlp.h)])[0]
+    if not ok:
+        if _overflowed(ev0.x_end) or not np.isfinite(viol):
+            raise _overflow_error(f"in final_time {T_f:g} s")
+        raise NumericalError(f"trajectory.x_final unreachable in final_time {T_f:g} s: "
+                             f"{_describe_violation(ctx, ev0.x_end[:n] - ctx.xf)} with u at its bounds")
+
+    def psi(xL: NDArray) -> float:
+        """Psi(x(t_f)) + int L dt from the augmented final state."""
+        e = xL[:n] - x_T
+        return float(e @ Fx @ e + xL[n])
+
+    # the objective relative to the start's, unless it vanishes there (e.g. at the references)
+    J0 = abs(psi(ev0.x_end))
+    if not (np.isfinite(J0) and J0 > 1e-300):
+        J0 = 1.0
 
     def cost(z: NDArray, ev: _Eval) -> float:
-        e = ev.x_end[:n] - x_T
-        return float((e @ Fx @ e + ev.x_end[n]) / J0[0])
+        return psi(ev.x_end) / J0
 
     def dcost(z: NDArray, ev: _Eval) -> NDArray:
         e = ev.x_end[:n] - x_T
         g = (2.0 * Fx @ e) @ ev.S_end[:n, : nlp.nv] + ev.S_end[n, : nlp.nv]
-        return g * nlp.col / J0[0]
+        return g * nlp.col / J0
 
-    ev0 = ctx.engine.evaluate([_Request(v0.reshape(N, m) * u_scale, nlp.h)])[0]
-    J0[0] = abs(cost(v0, ev0))
-    if not (np.isfinite(J0[0]) and J0[0] > 1e-300):
-        J0[0] = 1.0  # the cost vanishes at the start (e.g. at the references): no scale to take
+    def terminal_cost(xL: NDArray) -> tuple[float, NDArray]:
+        return psi(xL) / J0, np.concatenate([2.0 * Fx @ (xL[:n] - x_T), [1.0]]) / J0
+
     tag = {"start": 0, "kind": "quadratic", "segments": N}
     if not terminal and not ctx.bounded_states and nlp.nz > _DENSE_MAX_INPUTS:
         # bounds on u only: adjoint gradients and L-BFGS-B, O(N) memory and work per iteration
-        def terminal_cost(xL: NDArray) -> tuple[float, NDArray]:
-            e = xL[:n] - x_T
-            return float((e @ Fx @ e + xL[n]) / J0[0]), np.concatenate([2.0 * Fx @ e, [1.0]]) / J0[0]
-
         cand = _lbfgs_fixed(ctx, nlp, v0, terminal_cost, tag=tag, kind="quadratic")
     else:
         cand = _run_fixed(ctx, nlp, v0, cost, dcost, tag=tag, kind="quadratic")
-    cand.objective *= J0[0]
+    cand.objective *= J0
     cand.iterations += its
     ctx.records.append(cand.record())
     return cand

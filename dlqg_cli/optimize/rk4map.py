@@ -35,7 +35,6 @@ def rk4_map(f, f_params, x0, Us, h, t0, s, w, c, Q, R, x_ref, u_ref, nodes, stag
     B, L, m = Us.shape
     n = x0.shape[0]
     q = Q.shape[0] if Q.shape[0] > 0 else n
-    x = np.empty(n)
     y = np.empty(n)
     yp = np.empty((1, q))
     kp = np.empty((1, q))
@@ -43,21 +42,17 @@ def rk4_map(f, f_params, x0, Us, h, t0, s, w, c, Q, R, x_ref, u_ref, nodes, stag
     weighted = w.shape[0] > 0
     for b in range(B):
         hb = h[b]
-        hl = hb
-        half = 0.5 * hb
-        h6 = hb / 6.0
         for i in range(n):
-            x[i] = x0[i]
             y[i] = x0[i]
             nodes[b, 0, i] = x0[i]
         for l in range(L):
             for j in range(m):
                 u[0, j] = Us[b, l, j]
             if weighted:
-                hl = hb * w[l]
-                half, h6, t = 0.5 * hl, hl / 6.0, t0 + c[l] * hb
+                hl, t = hb * w[l], t0 + c[l] * hb
             else:
-                t = t0 + (l // s) * (s * hb) + (l % s) * hb
+                hl, t = hb, t0 + (l // s) * (s * hb) + (l % s) * hb
+            half, h6 = 0.5 * hl, hl / 6.0
             for st in range(4):
                 ts = t if st == 0 else (t + half if st < 3 else t + hl)
                 for i in range(q):
@@ -82,9 +77,8 @@ def rk4_map(f, f_params, x0, Us, h, t0, s, w, c, Q, R, x_ref, u_ref, nodes, stag
                     stages[st, b, l, i] = y[i]
                 step = half if st < 2 else hl
                 for i in range(n):
-                    y[i] = x[i] + step * slopes[st, b, l, i]
+                    y[i] = nodes[b, l, i] + step * slopes[st, b, l, i]
             for i in range(n):
-                x[i] = x[i] + h6 * (slopes[0, b, l, i] + 2.0 * (slopes[1, b, l, i] + slopes[2, b, l, i])
-                                    + slopes[3, b, l, i])
-                y[i] = x[i]
-                nodes[b, l + 1, i] = x[i]
+                nodes[b, l + 1, i] = nodes[b, l, i] + h6 * (
+                    slopes[0, b, l, i] + 2.0 * (slopes[1, b, l, i] + slopes[2, b, l, i]) + slopes[3, b, l, i])
+                y[i] = nodes[b, l + 1, i]

@@ -1,10 +1,6 @@
-"""The solve chain around the SQP of :mod:`.sqp`, on a start's ``_Point``.
-
-:func:`_run` is the SQP then :func:`_finish` (Newton's KKT step, the Gauss-Newton
-:func:`_polish` of the terminal equality, the classification: converged only with a KKT
-residual below ``_KKT_TOL``, :func:`~dlqg_cli.optimize.kkt._kkt_residual`);
-:func:`_least_violation` is the projected Levenberg-Marquardt least violation at a fixed
-t_f (reachability, the ascent starts).
+"""The solve chain on a start's ``_Point``: :func:`_run` (the SQP of :mod:`.sqp`, then
+:func:`_finish`: Newton's KKT step and the classification) and :func:`_least_violation` (the
+least violation at a fixed t_f: reachability, the ascent starts).
 """
 
 from __future__ import annotations
@@ -27,54 +23,31 @@ from .transcription import _NLP, _Context, _NonFinite, _Point, _terminal_tol
 # the multiplier fit 1e-8 or better; 1e-6 still certifies a stationary point,
 # not a stalled one.
 _KKT_TOL = 1e-6
-
-
 _FEAS_TOL = 1e-10  # scaled terminal error below which the least violation counts as feasible
-
-
 _BIG = 1e10  # stands in for the constraints of a trajectory that overflowed
-
-
-def _safe(values: NDArray) -> NDArray:
-    v = np.asarray(values, dtype=float)
-    if np.all(np.isfinite(v)):
-        return v
-    return np.where(np.isfinite(v), v, _BIG)
 
 
 def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, max_iter: int = 40,
                      tol: float = 1e-11) -> tuple[NDArray, float, int]:
     """Least violation at fixed t_f: projected Levenberg-Marquardt on the scaled terminal error
-    (and the excess over the state bounds) in the inputs ``v`` (the first ``nlp.nv`` unknowns),
-    within their bounds; ``tau`` holds a free-time program's scaled t_f (None: fixed time).
-
-    Minimum-norm steps in the variables no bound holds converge quadratically to a feasible
-    point when there is one and stall at a local least violation otherwise. Returns (v,
-    max |residual|, iterations)."""
+    and state-bound excess in the inputs ``v`` (the first ``nlp.nv`` unknowns), within their
+    bounds; ``tau``: a free-time program's scaled t_f (None: fixed time). Its minimum-norm steps
+    converge quadratically to a feasible point when there is one and stall at a local least
+    violation otherwise. Returns (v, max |residual|, iterations)."""
     nv = nlp.nv
 
     def z_of(v: NDArray) -> NDArray:
         return v if tau is None else np.concatenate([v, [tau]])
 
     def residual(ev: _Eval) -> NDArray:
-        r = [nlp.ceq(ev)]
+        r = nlp.ceq(ev)
         if nlp.brows:
-            r.append(np.minimum(nlp.cin(ev), 0.0))
-        return _safe(np.concatenate(r))
-
-    def jacobian(ev: _Eval) -> NDArray:
-        J = [nlp.jeq(ev)[:, :nv]]
-        if nlp.brows:
-            active = nlp.cin(ev) < 0.0
-            J.append(nlp.jin(ev)[:, :nv] * active[:, None])
-        J = np.concatenate(J)
-        return np.where(np.isfinite(J), J, 0.0)
+            r = np.concatenate([r, np.minimum(nlp.cin(ev), 0.0)])
+        return np.where(np.isfinite(r), r, _BIG)
 
     vlo, vhi = np.asarray(nlp.lo[:nv], float), np.asarray(nlp.hi[:nv], float)
     v = np.clip(np.asarray(v0, dtype=float), vlo, vhi)
-    mu = 1e-4
-    it = 0
-    stall = 0
+    mu, it, stall = 1e-4, 0, 0
     try:
         ev = point.at(z_of(v), True)
     except _NonFinite:
@@ -85,14 +58,15 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
         it += 1
         if np.max(np.abs(r), initial=0.0) <= tol:
             break
-        J = jacobian(ev)
+        J = nlp.jeq(ev)[:, :nv]
+        if nlp.brows:  # the rows of the violated state bounds
+            J = np.concatenate([J, nlp.jin(ev)[:, :nv] * (nlp.cin(ev) < 0.0)[:, None]])
+        J = np.where(np.isfinite(J), J, 0.0)
         g = J.T @ r
-        held = ((v >= vhi) & (g < 0)) | ((v <= vlo) & (g > 0))
-        free = ~held
+        free = ~(((v >= vhi) & (g < 0)) | ((v <= vlo) & (g > 0)))  # not held by a bound
         Jf = J[:, free]
         scale = max(float(np.einsum("ij,ij->", Jf, Jf)) / max(Jf.shape[0], 1), 1e-300)
-        accepted = False
-        for _ in range(12):
+        for _ in range(12):  # the damping raised until a step lowers F
             lam = mu * scale
             if Jf.shape[0] <= Jf.shape[1]:
                 y = np.linalg.solve(Jf @ Jf.T + lam * np.eye(Jf.shape[0]), r)
@@ -109,10 +83,9 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
             except _NonFinite:
                 Fn = math.inf
             if Fn < F:
-                accepted = True
                 break
             mu *= 10.0
-        if not accepted:
+        else:
             break
         stall = stall + 1 if Fn > 0.9 * F else 0
         v, F, r = vn, Fn, rn
@@ -157,7 +130,8 @@ def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters
 
 def _run(ctx: _Context, point: _Point, nlp: _NLP, z0: NDArray, cand: _Candidate, tag: dict,
          fun: Callable, grad: Callable) -> _Candidate:
-    """The SQP from ``z0``, then :func:`_finish`; a start that overflows is marked ``overflowed``."""
+    """The SQP from ``z0``, then :func:`_finish`; a start that overflows is marked ``overflowed``
+    (neither raises ``_NonFinite``)."""
     P = ctx.problem
     try:
         z, cand.status, nit, cand.message = _sqp(point, nlp, z0, fun=fun, grad=grad, maxiter=P.max_iterations,

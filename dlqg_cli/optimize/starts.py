@@ -1,9 +1,5 @@
-"""Time-optimal search on a fixed number of intervals (:func:`_time_fixed_N`).
-
-Starts on a coarse grid (bang-bang guesses, random bang-bang guesses, an ascent
-in t_f), tried in that order until one converges, then the coarse optimum
-carried to the requested grid through its switching structure (:func:`_fine`).
-Every start is recorded in ``OptimizeResult.starts``.
+"""Time-optimal search on a fixed number of intervals (:func:`_time_fixed_N`): starts on a
+coarse grid, the coarse optimum carried to the requested grid (:func:`_fine`).
 """
 
 from __future__ import annotations
@@ -21,19 +17,19 @@ from .switching import _SwitchNLP, _Switching
 from .transcription import _NLP, _Context, _NonFinite, _Point, _rk4_time_limit, _state_scale, _time_scale
 
 
-def _bang_bang(N: int, v_lin: NDArray, m: int, flip: Sequence[int] = (), split: Sequence[float] | None = None) -> NDArray:
+def _bang_bang(N: int, v_lin: NDArray, m: int, flip: Sequence[int] = (),
+               split: Sequence[float] | None = None) -> NDArray:
     """Accelerate-decelerate guess: each input at its bound with the sign of ``v_lin`` over the
     first part (``split``, default half), reversed afterwards."""
     vl = v_lin.reshape(N, m)
     v = np.zeros((N, m))
+    k = np.arange(N) + 0.5
     for i in range(m):
-        frac = 0.5 if split is None else split[i]
-        kc = frac * N
+        kc = (0.5 if split is None else split[i]) * N
         first = vl[: max(1, int(round(kc))), i].sum()
         sign = 1.0 if first >= 0 else -1.0
         if i in flip:
             sign = -sign
-        k = np.arange(N) + 0.5
         v[:, i] = np.where(k < kc, sign, -sign)
         if N % 2 == 1 and split is None:
             v[N // 2, i] = 0.0
@@ -47,67 +43,57 @@ _OVERFLOW_RETRIES = 3
 _OVERFLOW_SHRINK = 0.6
 
 
-def _time_start(ctx: _Context, nlp: _NLP, kind: str, idx: int, z0: NDArray | None,
-                v_feas: NDArray | None = None, t_feas: float | None = None,
-                ascent: bool = False) -> _Candidate:
-    """One start from ``z0``: the SQP, Newton's finish, classified (:func:`~.solve._run`).
-
-    With ``ascent`` t_f is approached from below instead: the least violation at 0.1 ``t_feas``
-    from ``v_feas``, then t_f lengthened by 15 % steps (warm-started) up to 1.5 ``t_feas``
-    until x_final is reached; the first feasible t_f is near the optimum even when slow
-    motions are not easier (a pendulum swing-up, whose linearised ``t_feas`` is far too long).
-    A start that overflows is retried at a shorter final time (``_OVERFLOW_RETRIES``)."""
-    t_limit = _rk4_time_limit(ctx, nlp.N)
-
-    def attempt(shrink: float, cand: _Candidate) -> _Candidate:
+def _time_start(ctx: _Context, nlp: _NLP, kind: str, idx: int, z0: NDArray) -> _Candidate:
+    """One start from ``z0`` (:func:`~.solve._run`), retried at ``_OVERFLOW_SHRINK`` times its
+    final time after an overflow, at most ``_OVERFLOW_RETRIES`` times."""
+    tag = {"start": idx, "kind": kind, "segments": nlp.N}
+    shrink, iterations = 1.0, 0
+    for retry in range(_OVERFLOW_RETRIES + 1):
         point = _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states)
-        tag = {"start": idx, "kind": kind, "segments": nlp.N}
-        zstart = None if z0 is None else np.concatenate([z0[:-1], z0[-1:] * shrink])
-        try:
-            if ascent:
-                t = 0.1 * float(t_feas) * shrink
-                v = np.array(v_feas, dtype=float)
-                while True:
-                    v, viol, nf = _least_violation(point, nlp, v, t / nlp.t_ref)
-                    cand.iterations += nf
-                    ctx.emit({**tag, "phase": "ascent", "iteration": cand.iterations, "t_f": t, "violation": viol})
-                    if viol <= _FEAS_TOL:
-                        break
-                    if 1.15 * t > min(1.5 * float(t_feas) * shrink, t_limit) or not np.isfinite(viol):
-                        # no feasible input: the least violation (at v, t) explains why
-                        cand.t_f = t
-                        cand.message = f"no feasible input found up to t_f = {t:.6g}"
-                        cand.overflowed = not np.isfinite(viol)
-                        if np.isfinite(viol):
-                            cand.least_violation = point.at(np.concatenate([v, [t / nlp.t_ref]]),
-                                                            False).x_end - ctx.xf
-                            cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
-                        return cand
-                    t *= 1.15
-                zstart = np.concatenate([v, [t / nlp.t_ref]])
-            cand = _run(ctx, point, nlp, zstart, cand, tag, nlp.objective, nlp.gradient)
-        except _NonFinite:
-            cand.message, cand.overflowed = "the trajectory overflowed", True
-        return cand
-
-    cand = attempt(1.0, _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp))
-    shrink = 1.0
-    for _ in range(_OVERFLOW_RETRIES):
-        if not cand.overflowed or ascent:  # ascent began at its shortest
+        cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=iterations)
+        cand = _run(ctx, point, nlp, np.concatenate([z0[:-1], z0[-1:] * shrink]), cand, tag, nlp.objective,
+                    nlp.gradient)
+        if retry:
+            cand.message = f"retried at {shrink:.3g} x its final time after an overflow: {cand.message}"
+        if not cand.overflowed:
             break
         shrink *= _OVERFLOW_SHRINK
-        retry = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations)
-        cand = attempt(shrink, retry)
-        cand.message = f"retried at {shrink:.3g} x its final time after an overflow: {cand.message}"
+        iterations = cand.iterations
     return cand
 
 
-def _start_kinds(count: int, m: int) -> list[str]:
-    kinds = ["bang-bang"]
-    if m >= 2:
-        kinds.append("bang-bang-mirrored")
-    kinds += [f"random-{i + 1}" for i in range(max(0, count - len(kinds)))]
-    return kinds[:count]
+def _ascent_start(ctx: _Context, nlp: _NLP, v_feas: NDArray, t_feas: float) -> _Candidate:
+    """The start that approaches t_f from below: the least violation at 0.1 ``t_feas`` from
+    ``v_feas``, then t_f lengthened by 15 % steps (warm-started) up to 1.5 ``t_feas`` until
+    x_final is reached, then :func:`~.solve._run`. The first feasible t_f is near the optimum
+    even when slow motions are not easier (a pendulum swing-up, whose linearised ``t_feas`` is
+    far too long). It begins at its shortest, so an overflow is not retried."""
+    t_limit = _rk4_time_limit(ctx, nlp.N)
+    point = _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states)
+    tag = {"start": 0, "kind": "ascent", "segments": nlp.N}
+    cand = _Candidate(kind="ascent", N=nlp.N, z=None, nlp=nlp)
+    t, v = 0.1 * t_feas, v_feas
+    try:
+        while True:
+            v, viol, nf = _least_violation(point, nlp, v, t / nlp.t_ref)
+            cand.iterations += nf
+            ctx.emit({**tag, "phase": "ascent", "iteration": cand.iterations, "t_f": t, "violation": viol})
+            if viol <= _FEAS_TOL or not np.isfinite(viol) or 1.15 * t > min(1.5 * t_feas, t_limit):
+                break
+            t *= 1.15
+        z = np.concatenate([v, [t / nlp.t_ref]])
+        if viol <= _FEAS_TOL:
+            return _run(ctx, point, nlp, z, cand, tag, nlp.objective, nlp.gradient)
+        # no feasible input: the least violation (at v, t) explains why
+        cand.t_f = t
+        cand.message = f"no feasible input found up to t_f = {t:.6g}"
+        cand.overflowed = not np.isfinite(viol)
+        if not cand.overflowed:
+            cand.least_violation = point.at(z, False).x_end - ctx.xf
+            cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
+    except _NonFinite:
+        cand.message, cand.overflowed = "the trajectory overflowed", True
+    return cand
 
 
 # Coarse grids tried by _time_fixed_N before it gives up: Nc, 2 Nc, 4 Nc, 8 Nc (capped at N).
@@ -123,49 +109,42 @@ def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
     with ``ascent`` (the finer grids, where the others would repeat their failure at more
     cost) an ascent only. Sets ``ctx.x_scale`` for this grid; returns the candidates and the
     reference final time of their transcription."""
-    P = ctx.problem
     m = ctx.m
     t_lin, v_lin = _time_scale(ctx, Nc)
     ctx.x_scale = _state_scale(ctx, Nc, t_lin, v_lin)
-    t_ref = t_lin
+    nlp = _NLP(ctx, Nc, t_ref=t_lin)
+    if ascent:
+        return [_ascent_start(ctx, nlp, _bang_bang(Nc, v_lin, m), float(t_lin))], t_lin
     t_bb = t_lin * math.sqrt(2.0 / 3.0)  # the double integrator's bang-bang time for this estimate
-
-    nlp = _NLP(ctx, Nc, t_ref=t_ref)
-    specs = []
-    for idx, kind in enumerate(_start_kinds(P.starts, m) if not ascent else []):
-        if kind == "bang-bang":
-            v0, tb = _bang_bang(Nc, v_lin, m), t_bb
-        elif kind == "bang-bang-mirrored":
-            v0, tb = _bang_bang(Nc, v_lin, m, flip=(1,)), t_bb
-        else:
+    count = ctx.problem.starts
+    kinds = ["bang-bang"] + (["bang-bang-mirrored"] if m >= 2 else [])
+    kinds += [f"random-{i + 1}" for i in range(count - len(kinds))]
+    cands: list[_Candidate] = []
+    for idx, kind in enumerate(kinds[:count]):
+        flip = (1,) if kind == "bang-bang-mirrored" else ()
+        split, tb = None, t_bb
+        if kind.startswith("random"):
             split = rng.uniform(0.3, 0.7, m)
             flip = tuple(np.flatnonzero(rng.random(m) < 0.5))
-            v0, tb = _bang_bang(Nc, v_lin, m, flip=flip, split=split), t_bb * rng.uniform(0.8, 1.3)
-        specs.append((kind, idx, np.concatenate([v0, [tb / t_ref]]), {}))
-    if ascent:
-        specs.append(("ascent", len(specs), None, dict(v_feas=_bang_bang(Nc, v_lin, m), t_feas=t_lin, ascent=True)))
-    cands: list[_Candidate] = []
-    for kind, idx, z0, kw in specs:
-        cands.append(_time_start(ctx, nlp, kind, idx, z0, **kw))
+            tb = t_bb * rng.uniform(0.8, 1.3)
+        z0 = np.concatenate([_bang_bang(Nc, v_lin, m, flip, split), [tb / t_lin]])
+        cands.append(_time_start(ctx, nlp, kind, idx, z0))
         if cands[-1].converged:
             break
-    return cands, t_ref
+    return cands, t_lin
 
 
 def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
     """Robust time-optimal solve on N intervals; returns (best, every candidate).
 
-    On the coarsest grid (:func:`_coarsest`, or N when smaller) the starts of
-    :func:`_coarse_starts` run until one converges; if none reaches x_final, a single ascent
-    start tries 2, 4 and 8 times as many intervals (at most N): a structure with several
-    switches (a swing-up) may not fit on the coarsest grid. The converged coarse result (else
-    the fastest feasible one) is carried to N by :func:`_fine`; the best converged result on N
-    wins, else the best feasible one, else the least violating attempt. The coarse stage does
-    not depend on N, and a finer grid can reproduce a coarser input (up to the RK4 step-length
-    change), so t_f does not increase with N.
-    """
-    P = ctx.problem
-    rng = np.random.default_rng(P.seed)
+    The :func:`_coarse_starts` on the coarsest grid (:func:`_coarsest`, at most N), then while
+    none reaches x_final an ascent on grids twice as fine (``_COARSE_LEVELS``): a structure with
+    several switches (a swing-up) may not fit on the coarsest. The converged coarse result (else
+    the fastest feasible) is carried to N by :func:`_fine`. Best: the fastest converged on N,
+    else the fastest feasible, else the least violating attempt. The coarse stage does not
+    depend on N, and a finer grid can reproduce a coarser input (up to the RK4 step-length
+    change), so t_f does not increase with N."""
+    rng = np.random.default_rng(ctx.problem.seed)
     everything: list[_Candidate] = []
     Nc = min(N, _coarsest(ctx))
     for level in range(_COARSE_LEVELS):
@@ -177,16 +156,12 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
 
     seeds = [c for c in cands if c.converged] or [c for c in cands if c.feasible]
     if Nc != N and seeds:
-        cands = [_fine(ctx, _NLP(ctx, N, t_ref=t_ref), min(seeds, key=lambda c: c.t_f), 0)]
+        cands = [_fine(ctx, _NLP(ctx, N, t_ref=t_ref), min(seeds, key=lambda c: c.t_f))]
         everything += cands
-    final = [c for c in cands if c.N == N] or cands  # no coarse start feasible: nothing reached N
-    good = [c for c in final if c.feasible]
+    good = [c for c in cands if c.feasible]  # cands: the last coarse grid's, or the one on N
     if not good:  # the least-violating attempt explains the failure: on N when any ran there
-        tried_N = [c for c in everything if c.N == N and not c.feasible] or everything
-        return min(tried_N, key=lambda c: c.terminal_error), everything
-    conv = [c for c in good if c.converged]
-    best = min(conv or good, key=lambda c: c.t_f)
-    return best, everything
+        return min([c for c in everything if c.N == N] or everything, key=lambda c: c.terminal_error), everything
+    return min([c for c in good if c.converged] or good, key=lambda c: c.t_f), everything
 
 
 def _coarsest(ctx: _Context) -> int:
@@ -194,50 +169,47 @@ def _coarsest(ctx: _Context) -> int:
     return max(4, math.ceil((ctx.n + 1) / ctx.m) + 2)
 
 
-def _fine(ctx: _Context, nlp: _NLP, coarse: _Candidate, idx: int) -> _Candidate:
+def _fine(ctx: _Context, nlp: _NLP, coarse: _Candidate) -> _Candidate:
     """The solve on the final grid from a coarse solution.
 
-    A bang-bang coarse input keeps its switching structure in *continuous* switch times
-    (:class:`_Switching`); those and t_f are optimised first (a few variables, the smoothed
-    input), then Newton's KKT step on all inputs (O(N) per step: only the switching intervals
-    are free) finishes from the exact bang-bang input of those switch times, whose intervals
-    off the bounds are one per switch: the active set of the optimum on the grid. (From the
-    smoothed input, a ramp that straddles a node leaves two intervals free for one switch,
-    along which the projected Hessian is indefinite: IBM robot N = 800, KKT 1.3e-6.) Only if
-    that fails, the BFGS SQP on all inputs from the smoothed input (dense: O((N m)^2) memory)
-    finds the optimum off the structure (a coast arc on a velocity bound; configs/puma560.toml,
-    where Newton's step stops at a KKT residual of 4.6e-4). A coarse input that is not
-    bang-bang starts that SQP sampled at the fine intervals' midpoints."""
+    A bang-bang coarse input keeps its structure in *continuous* switch times
+    (:class:`_Switching`): those and t_f are optimised (the smoothed input), then Newton's KKT
+    step on all inputs (O(N) per step) finishes from the exact bang-bang input of those switch
+    times, whose only intervals off the bounds hold a switch: the grid optimum's active set.
+    (From the smoothed input, a ramp straddling a node frees two intervals for one switch, along
+    which the projected Hessian is indefinite: IBM robot N = 800, KKT 1.3e-6.) If that fails,
+    the BFGS SQP on all inputs from the smoothed input (dense: O((N m)^2) memory) finds an
+    optimum off the structure (a coast arc on a velocity bound: configs/puma560.toml, where
+    Newton's step stops at KKT 4.6e-4). A coarse input that is not bang-bang starts that SQP
+    sampled at the fine intervals' midpoints."""
     vc = coarse.z[:-1].reshape(coarse.N, ctx.m)
     f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == nlp.N + 1 else None
     structure = _Switching.extract(vc, nlp.N, f)
     kind = f"{coarse.kind}>{'switching>' if structure is not None else ''}{nlp.N}"
-    tag = {"start": idx, "kind": kind, "segments": nlp.N}
-
+    tag = {"start": 0, "kind": kind, "segments": nlp.N}
     point = _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states)
     cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
+    if structure is None:
+        nearest = np.minimum(((np.arange(nlp.N) + 0.5) * coarse.N / nlp.N).astype(int), coarse.N - 1)
+        z0 = np.concatenate([vc[nearest].ravel(), coarse.z[-1:]])
+        return _run(ctx, point, nlp, z0, cand, tag, nlp.objective, nlp.gradient)
+    snlp = _SwitchNLP(nlp, structure, r=nlp.N / coarse.N)  # z in coarse intervals
+    spoint = _Point(ctx.engine.evaluate, snlp.unpack, nodes=ctx.bounded_states)
+    z0 = np.concatenate([np.concatenate(structure.sigma0) / snlp.r, coarse.z[-1:]])
+    P = ctx.problem
     try:
-        if structure is None:
-            nearest = np.minimum(((np.arange(nlp.N) + 0.5) * coarse.N / nlp.N).astype(int), coarse.N - 1)
-            z0 = np.concatenate([vc[nearest].ravel(), coarse.z[-1:]])
-        else:
-            snlp = _SwitchNLP(nlp, structure, r=nlp.N / coarse.N)  # z in coarse intervals
-            spoint = _Point(ctx.engine.evaluate, snlp.unpack, nodes=ctx.bounded_states)
-            zs, status, nit, msg = _sqp(spoint, snlp, snlp.pack(np.concatenate(structure.sigma0), coarse.z[-1]),
-                                        fun=snlp.objective, grad=snlp.gradient, maxiter=ctx.problem.max_iterations,
-                                        ftol=ctx.problem.optimality_tol, emit=ctx.emit,
-                                        tag={**tag, "phase": "switching times"})
-            cand.iterations += nit
-            z0 = snlp.to_time_z(zs)
-            if status in _CONVERGED:
-                direct = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations, status=0,
-                                    message=f"switch times ({msg}), then Newton's KKT step on all inputs")
-                direct = _finish(ctx, point, nlp, direct, snlp.to_time_z(zs, sharp=True), nlp.objective,
-                                 nlp.gradient)
-                if direct.converged:
-                    return direct
-                cand.iterations = direct.iterations
-        cand = _run(ctx, point, nlp, z0, cand, tag, nlp.objective, nlp.gradient)
+        zs, status, nit, msg = _sqp(spoint, snlp, z0, fun=snlp.objective, grad=snlp.gradient,
+                                    maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
+                                    tag={**tag, "phase": "switching times"})
     except _NonFinite:
         cand.message, cand.overflowed = "the trajectory overflowed", True
-    return cand
+        return cand
+    cand.iterations += nit
+    if status in _CONVERGED:
+        direct = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations, status=0,
+                            message=f"switch times ({msg}), then Newton's KKT step on all inputs")
+        direct = _finish(ctx, point, nlp, direct, snlp.to_time_z(zs, sharp=True), nlp.objective, nlp.gradient)
+        if direct.converged:
+            return direct
+        cand.iterations = direct.iterations
+    return _run(ctx, point, nlp, snlp.to_time_z(zs), cand, tag, nlp.objective, nlp.gradient)

@@ -1,8 +1,5 @@
-"""Bang-bang switching structures: how a coarse solution seeds a finer grid.
-
-``_Switching`` holds per input the bound levels and continuous switch times of a scaled
-bang-bang input and maps them to an input on any grid; ``_SwitchNLP`` is the time-optimal
-program in those few variables.
+"""Bang-bang switching structures (:class:`_Switching`) and the time-optimal program in their
+switch times (:class:`_SwitchNLP`): how a coarse solution seeds a finer grid.
 """
 
 from __future__ import annotations
@@ -26,8 +23,9 @@ class _Switching:
         self.N = N
         self.levels = levels
         self.sigma0 = sigma
-        self.sizes = [len(sg) for sg in sigma]
-        self.J = int(sum(self.sizes))
+        self.J = sum(len(sg) for sg in sigma)
+        # per switch, in the order of sigma: its input and the change of level
+        self.steps = [(i, lv[j] - lv[j - 1]) for i, lv in enumerate(levels) for j in range(1, len(lv))]
 
     @staticmethod
     def extract(v: NDArray, N: int, fractions: NDArray | None = None) -> "_Switching | None":
@@ -35,44 +33,37 @@ class _Switching:
         (at the instants ``fractions`` of t_f, if given: a switch keeps its time); None unless
         every input is bang-bang with at most one interior interval per switch."""
         Nv, m = v.shape
-        on = 1.0 - 1e-7
+        sat = np.abs(v) >= 1.0 - 1e-7
+        sign = np.sign(v)
         levels: list[list[float]] = []
         sigma: list[list[float]] = []
         for i in range(m):
-            x = v[:, i]
-            sat = np.abs(x) >= on
-            if not sat.any():
+            if not sat[:, i].any():
                 return None
-            sign = np.sign(x)
             lv: list[float] = []
             sg: list[float] = []
-            k = 0
-            while k < Nv:
-                if sat[k]:
-                    level = float(sign[k])
+            for k in range(Nv):
+                level = float(sign[k, i])
+                if sat[k, i]:
                     if not lv:
                         lv.append(level)
                     elif level != lv[-1]:
                         lv.append(level)
                         sg.append(float(k))  # a switch exactly at an interval boundary
-                    k += 1
                     continue
-                # an interior interval: a switch between the neighbouring levels
-                j = k
-                while j < Nv and not sat[j]:
-                    j += 1
-                if j - k > 1:
+                # an interior interval: a switch between the neighbouring levels (the next interval
+                # is then on the later level and adds nothing)
+                if k + 1 < Nv and not sat[k + 1, i]:
                     return None  # a singular arc or an unresolved structure
-                before = lv[-1] if lv else (-float(sign[j]) if j < Nv else None)
-                after = float(sign[j]) if j < Nv else (-before if before is not None else None)
-                if before is None or after is None or before == after:
+                after = float(sign[k + 1, i]) if k + 1 < Nv else -lv[-1]
+                before = lv[-1] if lv else -after
+                if before == after:
                     return None
-                theta = (x[k] - after) / (before - after)  # fraction of the interval at 'before'
+                theta = (v[k, i] - after) / (before - after)  # fraction of the interval at 'before'
                 if not lv:
                     lv.append(before)
                 lv.append(after)
                 sg.append(k + float(np.clip(theta, 0.0, 1.0)))
-                k = j
             levels.append(lv)
             sigma.append([s_ * N / Nv if fractions is None else float(np.interp(s_ / Nv, fractions, np.arange(N + 1)))
                           for s_ in sg])
@@ -84,45 +75,36 @@ class _Switching:
     # the unsmoothed input, whose only interior intervals hold a switch (Newton's start).
     width = 0.1  # 0.1 - 0.25 measured best on the IBM robot (N = 20, 100); 1.0 stalls later
 
-    @classmethod
-    def _G(cls, x: NDArray, w: float | None = None) -> NDArray:
-        w = cls.width if w is None else w
+    @staticmethod
+    def _G(x: NDArray, w: float) -> NDArray:
+        """Time on the new level x intervals after a switch: the integral of its step, ramped over
+        ``w`` intervals."""
         if w == 0.0:  # the sharp switch: its interval takes the time-weighted mean of the two levels
             return np.maximum(x, 0.0)
         return np.where(x <= -0.5 * w, 0.0, np.where(x >= 0.5 * w, x, (x + 0.5 * w) ** 2 / (2 * w)))
 
-    @classmethod
-    def _H(cls, x: NDArray) -> NDArray:
-        w = cls.width
+    @staticmethod
+    def _H(x: NDArray, w: float) -> NDArray:
+        """d _G / dx."""
         return np.clip((x + 0.5 * w) / w, 0.0, 1.0)
 
     def inputs(self, sig: NDArray, sharp: bool = False) -> NDArray:
-        """Scaled input (N, m) for the switch times ``sig`` (J,): smoothed (a ramp of
-        ``width`` intervals per switch), or with ``sharp`` the exact bang-bang input, in
-        which only the interval holding a switch leaves the bounds."""
-        w = 0.0 if sharp else None
-        N = self.N
-        k = np.arange(N, dtype=float)
-        v = np.empty((N, len(self.levels)))
-        pos = 0
-        for i, lv in enumerate(self.levels):
-            col = np.full(N, lv[0])
-            for j in range(1, len(lv)):
-                col += (lv[j] - lv[j - 1]) * (self._G(k + 1.0 - sig[pos], w) - self._G(k - sig[pos], w))
-                pos += 1
-            v[:, i] = np.clip(col, -1.0, 1.0)
-        return v
+        """Scaled input (N, m) for the switch times ``sig`` (J,): smoothed, or with ``sharp`` the
+        exact bang-bang input."""
+        w = 0.0 if sharp else self.width
+        k = np.arange(self.N, dtype=float)
+        cols = [np.full(self.N, lv[0]) for lv in self.levels]
+        for pos, (i, step) in enumerate(self.steps):
+            cols[i] += step * (self._G(k + 1.0 - sig[pos], w) - self._G(k - sig[pos], w))
+        return np.clip(np.column_stack(cols), -1.0, 1.0)
 
     def jacobian(self, sig: NDArray) -> NDArray:
-        """d v.ravel() / d sig, shape (N m, J)."""
-        N, m = self.N, len(self.levels)
+        """d v.ravel() / d sig of the smoothed input, shape (N m, J)."""
+        N, m, w = self.N, len(self.levels), self.width
         k = np.arange(N, dtype=float)
         D = np.zeros((N, m, self.J))
-        pos = 0
-        for i, lv in enumerate(self.levels):
-            for j in range(1, len(lv)):
-                D[:, i, pos] = -(lv[j] - lv[j - 1]) * (self._H(k + 1.0 - sig[pos]) - self._H(k - sig[pos]))
-                pos += 1
+        for pos, (i, step) in enumerate(self.steps):
+            D[:, i, pos] = -step * (self._H(k + 1.0 - sig[pos], w) - self._H(k - sig[pos], w))
         return D.reshape(N * m, self.J)
 
 
@@ -132,35 +114,27 @@ class _SwitchNLP:
     ``r`` (fine intervals per unit of z) keeps the switch times of order one on every grid:
     in fine intervals they grow like N, and a quasi-Newton SQP, whose first step treats every
     variable alike (B = I), stops early far above the optimal t_f (IBM robot, N = 1600: 3e-4
-    above it after 5 iterations)."""
+    above it after 5 iterations). Only :func:`~.sqp._sqp` solves it, which passes ``z`` to
+    ``jeq``, ``cin`` and ``jin``."""
 
     def __init__(self, base: _NLP, structure: _Switching, r: float = 1.0):
         self.base = base
         self.ctx = base.ctx
-        self.N = base.N
         self.st = structure
-        self.t_ref = base.t_ref
         self.r = float(r)
         J = structure.J
         self.nz = J + 1
         self.lo = np.concatenate([np.zeros(J), [1e-6]])
         self.hi = np.concatenate([np.full(J, float(base.N) / self.r), [np.inf]])
-        # ordering of the switches of each input: sigma_{j+1} - sigma_j >= 0
-        rows = []
-        pos = 0
-        for size in structure.sizes:
-            for j in range(size - 1):
-                r_ = np.zeros(self.nz)
-                r_[pos + j], r_[pos + j + 1] = -1.0, 1.0
-                rows.append(r_)
-            pos += size
-        self.order = np.array(rows).reshape(-1, self.nz)
+        # ordering of the switches of each input: sigma_{p+1} - sigma_p >= 0
+        pairs = [p for p in range(J - 1) if structure.steps[p][0] == structure.steps[p + 1][0]]
+        self.order = np.zeros((len(pairs), self.nz))
+        for row, p in enumerate(pairs):
+            self.order[row, p:p + 2] = -1.0, 1.0
         self.brows = bool(base.brows) or self.order.shape[0] > 0
+        self.ceq, self.t_f = base.ceq, base.t_f  # the terminal equality and t_f = tau t_ref alike
 
     objective, gradient = _NLP.objective, _NLP.gradient  # the scaled final time, also its last unknown
-
-    def pack(self, sig: NDArray, tau: float) -> NDArray:
-        return np.concatenate([np.asarray(sig, float) / self.r, [tau]])
 
     def to_time_z(self, z: NDArray, sharp: bool = False) -> NDArray:
         """The point of the time-optimal transcription on all inputs (see :meth:`_Switching.inputs`)."""
@@ -169,28 +143,22 @@ class _SwitchNLP:
     def unpack(self, z: NDArray) -> tuple[NDArray, float]:
         return self.base.unpack(self.to_time_z(z))
 
-    def t_f(self, z: NDArray) -> float:
-        return float(z[-1] * self.t_ref)
-
     def _chain(self, Jw: NDArray, z: NDArray) -> NDArray:
         D = self.st.jacobian(z[:-1] * self.r) * self.r
         nv = self.base.nv
         return np.concatenate([Jw[:, :nv] @ D, Jw[:, nv:]], axis=1)
 
-    def ceq(self, ev: _Eval) -> NDArray:
-        return self.base.ceq(ev)
-
-    def jeq(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
+    def jeq(self, ev: _Eval, z: NDArray) -> NDArray:
         return self._chain(self.base.jeq(ev), z)
 
-    def cin(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
-        parts = [self.order @ z] if self.order.shape[0] else []
+    def cin(self, ev: _Eval, z: NDArray) -> NDArray:
+        parts = [self.order @ z]
         if self.base.brows:
             parts.append(self.base.cin(ev))
-        return np.concatenate(parts) if parts else np.zeros(0)
+        return np.concatenate(parts)
 
-    def jin(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
-        parts = [self.order] if self.order.shape[0] else []
+    def jin(self, ev: _Eval, z: NDArray) -> NDArray:
+        parts = [self.order]
         if self.base.brows:
             parts.append(self._chain(self.base.jin(ev), z))
-        return np.concatenate(parts) if parts else np.zeros((0, self.nz))
+        return np.concatenate(parts)

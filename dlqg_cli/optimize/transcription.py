@@ -1,10 +1,8 @@
 """The nonlinear program in scaled variables, and what every start of one solve shares.
 
-``_Context`` holds what the starts of one :func:`~dlqg_cli.optimize.optimize` call share
-(model, problem, engine, scales); ``_NLP`` maps the solver's scaled unknowns z to the
-engine's (U, h) and gives the scaled constraints and their Jacobians from an evaluation;
-``_Point`` caches a start's last evaluations; ``_time_scale`` and ``_state_scale`` choose the
-scales of t_f and of the constraints.
+``_NLP`` maps the solver's scaled unknowns z to the engine's (U, h) and gives the scaled
+constraints and their Jacobians from an evaluation; ``_time_scale`` and ``_state_scale`` choose
+the scales of t_f and of the constraints.
 """
 
 from __future__ import annotations
@@ -21,7 +19,8 @@ from .problem import OptimizeProblem, StartRecord
 
 
 class _Context:
-    """Everything the starts share for one call of :func:`optimize`."""
+    """Everything the starts of one :func:`~dlqg_cli.optimize.optimize` call share: model, problem,
+    engine, scales."""
 
     def __init__(self, model: Any, problem: OptimizeProblem, progress: Callable[[dict], None] | None,
                  dynamics: Any = None):
@@ -60,7 +59,6 @@ class _Context:
             self.progress(event)
 
 
-
 class _NLP:
     """The program on N intervals in scaled unknowns z, with ``u = v u_scale``.
 
@@ -82,18 +80,16 @@ class _NLP:
         self.free_time = t_f is None
         bound = np.tile(ctx.umax / self.u_scale, N)
         self.col = np.tile(self.u_scale, N)  # d w / d z for w = (U, h)
+        self.lo, self.hi = -bound, bound
         if self.free_time:
             self.t_ref = float(t_ref)
-            self.nz = self.nv + 1
             self.col = np.concatenate([self.col, [self.t_ref / (N * ctx.s)]])
-            self.lo, self.hi = np.concatenate([-bound, [1e-6]]), np.concatenate([bound, [np.inf]])
-            self.cols = slice(None)
+            self.lo, self.hi = np.concatenate([self.lo, [1e-6]]), np.concatenate([self.hi, [np.inf]])
         else:
             self.T_f = float(t_f)
             self.h = self.T_f / (N * ctx.s)
-            self.nz = self.nv
-            self.lo, self.hi = -bound, bound
-            self.cols = slice(None, self.nv)  # h is fixed: the step-length column is not an unknown
+        self.nz = self.col.size
+        self.cols = slice(None, self.nz)  # fixed final time: the step-length column of w is no unknown
         self.brows = [(i, sg, b) for i in range(ctx.n)
                       for sg, b in ((-1.0, ctx.xmax[i]), (1.0, ctx.xmin[i])) if np.isfinite(b)]
 
@@ -114,9 +110,7 @@ class _NLP:
         return g
 
     def ceq(self, ev: _Eval) -> NDArray:
-        if not self.terminal:
-            return np.zeros(0)
-        return (ev.x_end[: self.ctx.n] - self.ctx.xf) / self.ctx.x_scale
+        return (ev.x_end[: self.ctx.n] - self.ctx.xf) / self.ctx.x_scale if self.terminal else np.zeros(0)
 
     def jeq(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
         if not self.terminal:
@@ -125,17 +119,12 @@ class _NLP:
 
     def cin(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
         """The state bounds (>= 0), scaled."""
-        if not self.brows:
-            return np.zeros(0)
-        Y = ev.nodes[1:]
-        return np.concatenate([sg * (Y[:, i] - b) / self.ctx.x_scale[i] for i, sg, b in self.brows])
+        rows = [sg * (ev.nodes[1:, i] - b) / self.ctx.x_scale[i] for i, sg, b in self.brows]
+        return np.concatenate([np.zeros(0), *rows])  # no state bounds: no rows
 
     def jin(self, ev: _Eval, z: NDArray | None = None) -> NDArray:
-        if not self.brows:
-            return np.zeros((0, self.nz))
-        Sn = ev.S_nodes[1:]
-        return np.concatenate([sg * Sn[:, i, self.cols] * self.col[None, :] / self.ctx.x_scale[i]
-                               for i, sg, b in self.brows])
+        rows = [sg * ev.S_nodes[1:, i, self.cols] * self.col[None, :] / self.ctx.x_scale[i] for i, sg, b in self.brows]
+        return np.concatenate([np.zeros((0, self.nz)), *rows])  # no state bounds: (0, nz)
 
 
 class _Point:
@@ -213,13 +202,12 @@ def _rk4_time_limit(ctx: _Context, N: int) -> float:
     map grows without bound (a 4.4 rad/s pendulum on 5 x 10 steps past t = 30 s) and scales
     taken there are meaningless. ``inf`` when ``rho`` is zero (a double integrator)."""
     rho = 0.0
-    t0 = float(ctx.problem.initial_time)
     for x in (ctx.x0, ctx.xf):
         try:
-            A = np.asarray(ctx.model.dfdx(x, np.zeros(ctx.m), t0), dtype=float)
+            A = np.asarray(ctx.model.dfdx(x, np.zeros(ctx.m), float(ctx.problem.initial_time)), dtype=float)
             rho = max(rho, float(np.max(np.abs(np.linalg.eigvals(A)))))
         except (ValueError, np.linalg.LinAlgError):  # a non-finite Jacobian: no limit known here
-            continue
+            pass
     return N * ctx.s / rho if rho > 0 and np.isfinite(rho) else math.inf
 
 
@@ -241,8 +229,7 @@ def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
             t *= 0.5
             continue
         # rows scaled by what is asked of them, or by what one interval of full input does
-        scale = np.maximum(np.abs(ctx.xf - ctx.x0), np.max(np.abs(G), axis=1) / N)
-        scale = np.maximum(scale, 1e-300)
+        scale = np.maximum(np.maximum(np.abs(ctx.xf - ctx.x0), np.max(np.abs(G), axis=1) / N), 1e-300)
         # degenerate only if the free motion itself ends at x_final: judged against how far
         # the states move, never against G (which explodes where RK4 steps are unstable)
         moved = np.maximum(np.abs(ctx.xf - ctx.x0), np.abs(ev.x_end - ctx.x0))
@@ -251,9 +238,7 @@ def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
                                  "the time-optimal problem is degenerate")
         v, *_ = np.linalg.lstsq(G / scale[:, None], r / scale, rcond=None)
         p = float(np.max(np.abs(v)))
-        if not np.isfinite(p) or p == 0.0:
-            break
-        if abs(p - 1.0) < 0.02 or (p > 1.0 and t >= t_max):
+        if not np.isfinite(p) or p == 0.0 or abs(p - 1.0) < 0.02 or (p > 1.0 and t >= t_max):
             break
         t = min(t * float(np.clip(np.sqrt(p), 0.2, 5.0)), t_max)
     return t, v
@@ -270,10 +255,8 @@ def _state_scale(ctx: _Context, N: int, t: float, v: NDArray, u_unit: NDArray | 
         w = np.zeros((N, m))
         w[:, i] = np.where(np.arange(N) + 0.5 < N / 2, 1.0, -1.0)
         probes.append(w)
-    h = t / (N * ctx.s)
-    evs = ctx.engine.evaluate([_Request(w * unit, h) for w in probes])
     exc = np.zeros(n)
-    for ev in evs:
+    for ev in ctx.engine.evaluate([_Request(w * unit, t / (N * ctx.s)) for w in probes]):
         if np.all(np.isfinite(ev.nodes)):
             exc = np.maximum(exc, np.abs(ev.nodes[:, :n] - ctx.x0).max(axis=0))
     scale = np.maximum(np.abs(ctx.xf - ctx.x0), exc) if ctx.xf is not None else exc

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
@@ -60,8 +60,7 @@ def optimize_problem(cfg: "Config"):
     return OptimizeProblem(**values)
 
 
-def optimize(cfg: "Config", *, progress: Callable[..., None] | None = None, coarse: Any = None,
-             command: str = "") -> Trajectory:
+def optimize(cfg: "Config", *, progress: Callable[..., None] | None = None, command: str = "") -> Trajectory:
     """The optimize stage in memory: the ideal trajectory of ``cfg``'s ``[trajectory]``.
 
     Parameters
@@ -69,8 +68,6 @@ def optimize(cfg: "Config", *, progress: Callable[..., None] | None = None, coar
     cfg : Config
     progress : callable, optional
         Called with the optimiser's progress.
-    coarse : CoarseSolution, optional
-        A coarse solve shared by a sweep over sample times.
     command : str
         The command line recorded when the result is written.
 
@@ -101,7 +98,7 @@ def optimize(cfg: "Config", *, progress: Callable[..., None] | None = None, coar
     else:
         from ..optimize import optimize as solve
 
-        res = solve(model, optimize_problem(cfg), progress=progress, coarse=coarse)
+        res = solve(model, optimize_problem(cfg), progress=progress)
     if not res.converged:
         raise NumericalError(f"optimize did not converge: {res.message} (no artifact written)")
     s = res.substeps

@@ -15,7 +15,7 @@ from typing import Callable, Sequence
 
 from .checkpoint import Checkpoint
 from .engine import Engine
-from .tasks import (MethodResult, PointDesigns, SweepSpec, block_ranges, coarse_group, coarse_solution, design_point,
+from .tasks import (MethodResult, PointDesigns, SweepSpec, block_ranges, design_point,
                     merge_parts, simulate_method, simulate_part)
 
 __all__ = ["run_points"]
@@ -61,7 +61,7 @@ def run_points(
     methods = spec.methods
     queue = [i for i in points if any((i, m) not in done for m in methods)]
     queue.reverse()  # pop() takes the first point
-    pending: list[tuple[object, int, str | None]] = []  # future, point, method (None: design, "": coarse)
+    pending: list[tuple[object, int, str | None]] = []  # future, point, method (None: design)
     in_flight_designs = 0
     # a few designs ahead of the workers keep them busy; more would only delay
     # the simulations behind them in the engine's queue, and so the checkpoints
@@ -83,11 +83,6 @@ def run_points(
         if on_point and all((r.point, m) in done for m in methods):
             on_point(r.point, [done[(r.point, m)] for m in methods])
 
-    # the optimiser's coarse solve, once per group of points (a sample-time sweep): a point waits
-    # for its group's; the coarse task is "method" "" in pending
-    coarse: dict[str, object] = {}
-    waiting: dict[str, list[int]] = {}
-
     # a (point, method) split into block ranges: its designs, its ranges still out, the parts back
     split: dict[tuple[int, str], tuple[PointDesigns, dict[int, range], list]] = {}
 
@@ -105,40 +100,22 @@ def run_points(
             split[(i, m)][1][id(fut)] = blocks
             pending.append((fut, i, m))
 
-    def design(i: int, shared: object = None) -> None:
+    def design(i: int) -> None:
         missing = tuple(m for m in methods if (i, m) not in done)
-        pending.append((submit(design_point, spec, i, missing, shared), i, None))
+        pending.append((submit(design_point, spec, i, missing), i, None))
 
     while queue or pending:
         while queue and in_flight_designs < ahead:
             i = queue.pop()
             in_flight_designs += 1
-            group = coarse_group(spec, i)
-            if group is None:
-                design(i)
-            elif group in coarse:
-                design(i, coarse[group])
-            else:
-                if group not in waiting:  # the first point of its group: compute the group's coarse solve
-                    waiting[group] = []
-                    pending.append((submit(coarse_solution, spec, i), i, ""))
-                waiting[group].append(i)
+            design(i)
         ready = next((p for p in pending if p[0].done()), None)
         if ready is None:
             time.sleep(_POLL)
             continue
         pending.remove(ready)
         fut, i, method = ready
-        if method == "":
-            try:
-                shared = fut.result()
-            except Exception:  # noqa: BLE001 - each point then solves (and reports) on its own
-                shared = None
-            group = coarse_group(spec, i)
-            coarse[group] = shared
-            for j in waiting.pop(group):
-                design(j, shared)
-        elif method is None:
+        if method is None:
             in_flight_designs -= 1
             try:
                 designs: PointDesigns = fut.result()

@@ -20,12 +20,8 @@ from typing import Any, Mapping
 from ..errors import ConfigError, DlqgError
 from .grid import SAMPLE_TIME, Grid
 
-__all__ = ["SweepSpec", "MethodResult", "PointDesigns", "design_point", "simulate_method", "simulate_part", "merge_parts",
-           "block_ranges", "point_config",
-           "coarse_group", "coarse_solution"]
-
-#: The trajectory keys the optimiser's coarse solve does not read (dlqg_cli.optimize.sample_time).
-_T_KEYS = ("sample_time", "segments", "max_segments")
+__all__ = ["SweepSpec", "MethodResult", "PointDesigns", "design_point", "simulate_method", "simulate_part",
+           "merge_parts", "block_ranges", "point_config"]
 
 
 @dataclass(frozen=True)
@@ -126,42 +122,11 @@ def _failure(exc: BaseException) -> tuple[str, int]:
     return f"internal error: {type(exc).__name__}: {exc}", 1
 
 
-def coarse_group(spec: SweepSpec, index: int) -> str | None:
-    """Points with equal groups share the optimiser's T-independent coarse solve; None: no sharing.
-
-    Only a sample-time sweep shares it, between points whose model and
-    trajectory (but for the sample time and the N limits) are the same.
-    """
-    if SAMPLE_TIME not in spec.grid.keys:
-        return None
-    doc = spec.grid.apply(spec.data, index)
-    traj = {k: v for k, v in dict(doc.get("trajectory", {})).items() if k not in _T_KEYS}
-    if traj.get("objective", "time") != "time":
-        return None
-    import json
-
-    return json.dumps({"model": doc.get("model"), "trajectory": traj}, sort_keys=True, default=str)
-
-
-def coarse_solution(spec: SweepSpec, index: int) -> Any:
-    """The coarse solve of point ``index``'s problem, for every point of its group (None if it fails:
-    each point then solves, and reports, on its own)."""
-    try:
-        from ..optimize import coarse_time_optimal
-        from ..stages.trajectory import optimize_problem
-
-        cfg = point_config(spec, index)
-        return coarse_time_optimal(cfg.design_model(), optimize_problem(cfg))
-    except Exception:  # noqa: BLE001 - the point's own optimize says what is wrong
-        return None
-
-
-def design_point(spec: SweepSpec, index: int, methods: tuple[str, ...], coarse: Any = None) -> PointDesigns:
+def design_point(spec: SweepSpec, index: int, methods: tuple[str, ...]) -> PointDesigns:
     """Optimize and linearize point ``index``, then design each of ``methods`` there.
 
     A failure of optimize or linearize fails every method of the point; a
-    failed design fails only its method. ``coarse`` is the optimiser's
-    T-independent coarse solve shared by the point's group (same result).
+    failed design fails only its method.
     """
     import dataclasses
 
@@ -175,7 +140,7 @@ def design_point(spec: SweepSpec, index: int, methods: tuple[str, ...], coarse: 
     keep = _keeper(spec, index)
     try:
         cfg = point_config(spec, index)
-        traj = keep(optimize(cfg, coarse=coarse), "trajectory.h5")
+        traj = keep(optimize(cfg), "trajectory.h5")
         out.segments, out.final_time = int(traj.attrs["segments"]), float(traj.attrs["final_time"])
         stage = "linearize"
         lin = keep(linearize(cfg, traj), "linear.h5")
