@@ -1,6 +1,5 @@
-"""The problem (the config's ``[trajectory]``), the result of :func:`~dlqg_cli.optimize.optimize`,
-the record of each start, and ``_Candidate``, a start's working form inside the solvers.
-"""
+"""The problem (the config's ``[trajectory]``), the result, the record of each start, and
+``_Candidate``, a start's working form inside the solvers."""
 
 from __future__ import annotations
 
@@ -24,7 +23,9 @@ class OptimizeProblem:
     Attributes
     ----------
     objective : {"time", "quadratic"}
-        Time-optimal (free final time) or fixed final time with quadratic cost.
+        Time-optimal (free final time), or fixed final time with the quadratic cost
+        ``(x(t_f) - x_T)' Fx (...) + int (x - x_ref)' Qx (...) + (u - u_ref)' Ru (...) dt`` (no
+        factors 1/2; ``x_T = x_final`` if given, else ``x_ref``).
     x_initial : ndarray, shape (n,)
         ``x(t_0)``.
     x_final : ndarray, shape (n,), optional
@@ -46,18 +47,15 @@ class OptimizeProblem:
         State bounds at every integration node; ``-inf``/``inf`` entries (or None): unbounded.
     max_segments : int
         Largest N the fixed-T search may use.
-    starts : int
+    starts, seed : int
         Most starts of the time-optimal search (>= 1), tried until one converges: ``bang-bang``,
-        ``bang-bang-mirrored`` (m >= 2), then seeded ``random-k`` bang-bang guesses.
-    seed : int
-        Seed of the random starts.
+        ``bang-bang-mirrored`` (m >= 2), then ``random-k`` bang-bang guesses seeded by ``seed``.
     terminal_tol : float
         Largest accepted ``|x_i(t_f) - x_final_i|`` (state units) of the RK4 map (the solver
         reaches ~1e-14; this only classifies), raised per state to ``1e-13`` times the largest
         ``|x_i|`` on the trajectory or of the target (a target 1e9 away is accepted to 1e-4).
     optimality_tol : float
-        The SQP's ``ftol`` on the scaled problem: it stops when the predicted decrease and the
-        constraint violation are below it.
+        The SQP's stopping tolerance on the scaled problem (predicted decrease and violation).
     max_iterations : int
         Iteration limit of each solver call.
     Qx, Ru, Fx : ndarray, shapes (n, n), (m, m), (n, n), optional
@@ -107,7 +105,6 @@ class OptimizeProblem:
                 a.setflags(write=False)
                 object.__setattr__(self, name, a)
 
-    # ------------------------------------------------------------------------
     def validate(self, n: int, m: int, section: str = "trajectory") -> None:
         """Check the definition against a model with ``n`` states and ``m`` inputs.
 

@@ -52,7 +52,7 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
     n = y.size
     y = y.copy()
     at = np.where(y <= lo, -1, np.where(y >= hi, 1, 0))  # -1/+1: fixed on lower/upper bound
-    W = [int(i) for i in np.flatnonzero(G @ y - h <= 0.0)] if G.shape[0] else []
+    W = np.flatnonzero(G @ y - h <= 0.0).tolist()
     lam_e, lam_g = np.zeros(E.shape[0]), np.zeros(G.shape[0])
     gs = max(1.0, float(np.max(np.abs(q), initial=0.0)))
     at_min = False  # y minimises the QP on the working set: test the multipliers
@@ -73,14 +73,13 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
             # a step below round-off of y: y is the minimum on this working set
             at_min = np.max(np.abs(p), initial=0.0) <= 1e-14 * max(1.0, float(np.max(np.abs(y), initial=0.0)))
         if at_min:  # (F, W) as when Z, qr were made: a full step changes neither
-            lam = (np.linalg.solve(qr[1], qr[0].T @ gy[F]) if qr is not None else
-                   np.linalg.lstsq(AF.T, gy[F], rcond=None)[0] if AF.size else np.zeros(AF.shape[0]))
+            lam = (np.linalg.solve(qr[1], qr[0].T @ gy[F]) if qr is not None
+                   else np.linalg.lstsq(AF.T, gy[F], rcond=None)[0])
             r = gy - np.concatenate([E, G[W]]).T @ lam
             mu = np.where(at == -1, r, np.where(at == 1, -r, np.inf))  # >= 0 when the bound holds
             nu = lam[E.shape[0]:]
             jb = int(np.argmin(mu))
-            jw = int(np.argmin(nu)) if nu.size else -1
-            worst_b, worst_w = float(mu[jb]), float(nu[jw]) if nu.size else np.inf
+            worst_b, worst_w = float(mu[jb]), float(np.min(nu, initial=np.inf))
             lam_e, lam_g = lam[:E.shape[0]], np.zeros(G.shape[0])
             lam_g[W] = nu
             # multipliers of the wrong sign by less than round-off of the gradient hold
@@ -89,7 +88,7 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
             if worst_b <= worst_w:
                 at[jb] = 0
             else:
-                W.pop(jw)
+                W.pop(int(np.argmin(nu)))
             at_min = False
             continue
         # ratio test: the first bound or inactive inequality met along p
@@ -100,17 +99,16 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
         if room.size and room.min() < alpha:
             j = int(np.argmin(room))
             alpha, block = max(float(room[j]), 0.0), ("bound", int(F[j]))
-        if G.shape[0]:
-            out = GF @ np.stack([y[F], pF], axis=1)
-            slack, Gp = out[:, 0] + c, out[:, 1]
-            dec = Gp < -1e-14 * max(1.0, float(np.max(np.abs(p))))  # rows the step moves toward
-            dec[W] = False
-            if dec.any():
-                rows = np.flatnonzero(dec)
-                ratio = np.maximum(-slack[rows] / Gp[rows], 0.0)
-                j = int(np.argmin(ratio))
-                if ratio[j] < alpha:
-                    alpha, block = float(ratio[j]), ("row", int(rows[j]))
+        out = GF @ np.stack([y[F], pF], axis=1)
+        slack, Gp = out[:, 0] + c, out[:, 1]
+        dec = Gp < -1e-14 * max(1.0, float(np.max(np.abs(p))))  # rows the step moves toward
+        dec[W] = False
+        if dec.any():
+            rows = np.flatnonzero(dec)
+            ratio = np.maximum(-slack[rows] / Gp[rows], 0.0)
+            j = int(np.argmin(ratio))
+            if ratio[j] < alpha:
+                alpha, block = float(ratio[j]), ("row", int(rows[j]))
         y = y + alpha * p
         at_min = block is None
         if block is not None and block[0] == "bound":
@@ -120,6 +118,9 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
         elif block is not None:
             W.append(block[1])
     return y, lam_e, lam_g, convex
+
+
+_RANK_TOL = 1e-12  # rows independent to 1e-12 (relative singular values), else round-off of the others
 
 
 def _null_space(AF: NDArray, qr: bool) -> tuple[NDArray, tuple[NDArray, NDArray] | None]:
@@ -136,9 +137,6 @@ def _null_space(AF: NDArray, qr: bool) -> tuple[NDArray, tuple[NDArray, NDArray]
             return Q[:, k:], (Q[:, :k], R[:k])
     _, sv, Vt = np.linalg.svd(AF, full_matrices=True)
     return Vt[int(np.sum(sv > _RANK_TOL * max(float(sv.max(initial=0.0)), 1e-300))):].T, None
-
-
-_RANK_TOL = 1e-12  # rows independent to 1e-12 (relative singular values), else round-off of the others
 
 
 def _null_space_step(HF: NDArray, gF: NDArray, Z: NDArray) -> tuple[NDArray, bool]:
