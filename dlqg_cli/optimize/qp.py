@@ -18,9 +18,7 @@ class _Hessian:
     matrix when ``idx`` is every index."""
 
     def __init__(self, D: NDArray, idx: NDArray, Hb: NDArray):
-        self.D = np.asarray(D, float).copy()
-        self.idx = np.asarray(idx, dtype=int)
-        self.Hb = Hb
+        self.D, self.idx, self.Hb = np.array(D, float), np.asarray(idx, dtype=int), Hb
         self.D[self.idx] = 0.0
         self.dense = None
         if self.idx.size == self.D.size:
@@ -113,8 +111,7 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
         at_min = block is None
         if block is not None and block[0] == "bound":
             j = block[1]
-            at[j] = 1 if p[j] > 0 else -1
-            y[j] = hi[j] if p[j] > 0 else lo[j]
+            at[j], y[j] = (1, hi[j]) if p[j] > 0 else (-1, lo[j])
         elif block is not None:
             W.append(block[1])
     return y, lam_e, lam_g, convex
@@ -142,8 +139,6 @@ def _null_space(AF: NDArray, qr: bool) -> tuple[NDArray, tuple[NDArray, NDArray]
 def _null_space_step(HF: NDArray, gF: NDArray, Z: NDArray) -> tuple[NDArray, bool]:
     """The step minimising ``p'HF p/2 + gF'p`` in the span of ``Z`` (zero if empty), and whether HF
     is positive definite there (else it is shifted to be)."""
-    if Z.shape[1] == 0:
-        return np.zeros(gF.size), True
     M = Z.T @ HF @ Z
     try:
         np.linalg.cholesky(M)

@@ -1,16 +1,15 @@
 """A small dense SQP for ``min f(z) s.t. ceq(z) = 0, cin(z) >= 0, lo <= z <= hi`` (numpy only).
 
-Each iteration solves a convex QP in the step ``d`` (:func:`~dlqg_cli.optimize.qp._qp`) built
-from the exact constraint Jacobians of the transcription, then backtracks on the L1
-exact-penalty merit (:func:`_line_search`). The QP is always feasible: as in Kraft's SLSQP
-the linearised constraints are relaxed by ``(1 - delta)``, ``delta`` in [0, 1] penalised,
-so an inconsistent linearisation gives a step that reduces the violation instead.
+Each iteration solves a convex QP in the step ``d`` (:func:`~dlqg_cli.optimize.qp._qp`) built from
+the exact constraint Jacobians of the transcription, then backtracks on the L1 exact-penalty merit
+(:func:`_line_search`). The QP is always feasible: as in Kraft's SLSQP the linearised constraints
+are relaxed by ``(1 - delta)``, ``delta`` in [0, 1] penalised, so an inconsistent linearisation
+gives a step that reduces the violation instead.
 
-Two Hessians of the Lagrangian: :func:`_sqp` updates a damped BFGS matrix and finds the
-active set from a guess (the coarse grid, the switch times: a few unknowns); :func:`_newton`
-takes forward differences of the exact Jacobians in the variables off their bounds, which
-makes it Newton's method on the KKT conditions, and finishes a solve to round-off on all
-N m inputs. :mod:`.kkt` certifies the result.
+Two Hessians of the Lagrangian: :func:`_sqp` updates a damped BFGS matrix and finds the active set
+from a guess (the coarse grid, the switch times: a few unknowns); :func:`_newton` takes forward
+differences of the exact Jacobians in the variables off their bounds (Newton's method on the KKT
+conditions) and finishes a solve to round-off on all N m inputs. :mod:`.kkt` certifies the result.
 """
 
 from __future__ import annotations
@@ -28,8 +27,6 @@ from .transcription import _NonFinite, _Point
 
 _STALLED = 100  # our status: feasible, the objective stalled at round-off
 _CONVERGED = (0, 8, _STALLED)  # the statuses whose end point Newton's finish may certify
-
-
 # Weight of delta^2 / 2 in the QP (the unknowns and the constraints are scaled to order
 # one): large enough that a consistent linearisation is followed (delta ~ 1e-8 of the
 # multiplier terms), small enough to keep the reduced Hessian well conditioned.
@@ -41,9 +38,8 @@ class _State:
     violations ``ve = |ceq|``, ``vi = max(-cin, 0)``."""
 
     def __init__(self, point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, jac: bool):
-        self.point, self.nlp, self.fun, self.grad = point, nlp, fun, grad
+        self.point, self.nlp, self.z, self.fun, self.grad = point, nlp, z, fun, grad
         ev = point.at(z, jac)
-        self.z = z
         self.f = float(fun(z, ev))
         self.ce = np.asarray(nlp.ceq(ev), float)
         self.ci = np.asarray(nlp.cin(ev, z), float) if nlp.brows else np.zeros(0)
@@ -70,23 +66,20 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
          ftol: float, emit: Callable, tag: dict) -> tuple[NDArray, int, int, str]:
     """SQP from ``z0``; returns (z, status, iterations, message).
 
-    Status 0: the predicted decrease ``|g'd|`` is below ``ftol`` (relative) at a point that
-    satisfies the constraints to ``ftol``; ``_STALLED``: feasible and the objective unchanged
-    at round-off over four iterations; 8: the line search found no decrease (at round-off);
-    4: the linearised constraints stayed inconsistent (a local least violation); 9: the
-    iteration limit. A start whose trajectory overflows raises ``_NonFinite``; trial points
-    that overflow are backtracked from."""
+    Status 0: the predicted decrease ``|g'd|`` below ``ftol`` (relative) at a point satisfying the
+    constraints to ``ftol``; ``_STALLED``: feasible, the objective unchanged at round-off over four
+    iterations; 8: the line search found no decrease (at round-off); 4: the linearised constraints
+    stayed inconsistent (a local least violation); 9: the iteration limit. A start whose trajectory
+    overflows raises ``_NonFinite``; overflowing trial points are backtracked from."""
     lo, hi = np.asarray(nlp.lo, float), np.asarray(nlp.hi, float)
     nz = lo.size
     s = _State(point, nlp, np.clip(np.asarray(z0, float), lo, hi), fun, grad, True)
     B = np.eye(nz)
     we, wi = np.zeros(s.ce.size), np.zeros(s.ci.size)
     history: list[float] = []
-    x_scale = np.max(nlp.ctx.x_scale)
     for it in range(1, int(maxiter) + 1):
         d, delta, lam_e, lam_i, _ = _step(_Hessian(np.zeros(nz), np.arange(nz), B), s, lo, hi)
-        viol = float(s.ve.sum() + s.vi.sum())
-        gd = float(s.g @ d)
+        viol, gd = float(s.ve.sum() + s.vi.sum()), float(s.g @ d)
         if viol <= ftol and abs(gd) <= ftol * max(1.0, abs(s.f)):
             return s.z, 0, it - 1, "optimal: predicted decrease and violation below optimality_tol"
         # no step and the relaxation at its bound: the QP found no way to reduce the violation
@@ -109,7 +102,7 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
         vmax = max(float(np.max(s.ve * sc, initial=0.0)), float(np.max(s.vi, initial=0.0)))
         emit({**tag, "iteration": it, "t_f": nlp.t_f(s.z), "objective": s.f, "violation": vmax})
         history.append(s.f)
-        if (len(history) > 4 and vmax <= 1e-12 * max(1.0, x_scale)
+        if (len(history) > 4 and vmax <= 1e-12 * max(1.0, np.max(nlp.ctx.x_scale))
                 and abs(history[-1] - history[-4]) <= 1e-14 * max(1.0, abs(s.f))):
             return s.z, _STALLED, it, "stopped: feasible and the objective stalled at round-off"
     return s.z, 9, int(maxiter), "iteration limit reached"
@@ -123,7 +116,6 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
     Converged: a step and the constraints at round-off with the Hessian positive definite on
     every working set's null space (a minimum, not a saddle)."""
     lo, hi = np.asarray(nlp.lo, float), np.asarray(nlp.hi, float)
-    z = np.asarray(z, float)
     z = np.where(hi - z <= active_tol, hi, np.where(z - lo <= active_tol, lo, z))
     s = _State(point, nlp, z, fun, grad, True)
     lam_e, lam_i = _multipliers(s, lo, hi)
@@ -187,10 +179,9 @@ def _hessian(s: _State, lam_e: NDArray, lam_i: NDArray, lo: NDArray, hi: NDArray
             Je = nlp.jeq(evj, zj)
             Ji = nlp.jin(evj, zj) if nlp.brows else s.Ji
             HF[j] = (((np.asarray(s.grad(zj, evj)) - Je.T @ lam_e - Ji.T @ lam_i) - gL) / eps[j])[F]
-    HF = HF.T
     if not np.all(np.isfinite(HF)):
         return None
-    return _Hessian(np.ones(z.size), F, 0.5 * (HF + HF.T))
+    return _Hessian(np.ones(z.size), F, 0.5 * (HF.T + HF))
 
 
 def _bfgs(B: NDArray, step: NDArray, yv: NDArray, z: NDArray) -> NDArray:
@@ -200,8 +191,7 @@ def _bfgs(B: NDArray, step: NDArray, yv: NDArray, z: NDArray) -> NDArray:
     if np.max(np.abs(step)) <= 1e-10 * max(1.0, float(np.max(np.abs(z)))):
         return B
     Bs = B @ step
-    sBs = float(step @ Bs)
-    sy = float(step @ yv)
+    sBs, sy = float(step @ Bs), float(step @ yv)
     if sy < 0.2 * sBs:
         theta = 0.8 * sBs / (sBs - sy)
         yv = theta * yv + (1.0 - theta) * Bs
