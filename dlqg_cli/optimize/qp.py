@@ -47,7 +47,6 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
     """Returns (y, multipliers of E, of G (>= 0, zero when inactive), convex); convex is False when
     H was not positive definite on some working set's null space (the step there shifted it)."""
     convex = True
-    n = y.size
     y = y.copy()
     at = np.where(y <= lo, -1, np.where(y >= hi, 1, 0))  # -1/+1: fixed on lower/upper bound
     W = np.flatnonzero(G @ y - h <= 0.0).tolist()
@@ -63,9 +62,9 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
             c = G[:, fixed] @ y[fixed] - h  # G y - h = GF yF + c: steps move only free variables
         AF = np.concatenate([EF, GF[W]])
         gy = H.dot(y) + q
-        p = np.zeros(n)
+        p = np.zeros(y.size)
         if not at_min:
-            Z, qr = _null_space(AF, G.shape[0] > n)
+            Z, qr = _null_space(AF, G.shape[0] > y.size)
             p[F], pd = _null_space_step(HF, gy[F], Z)
             convex = convex and pd
             # a step below round-off of y: y is the minimum on this working set
@@ -90,13 +89,13 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
             at_min = False
             continue
         # ratio test: the first bound or inactive inequality met along p
-        alpha, block = 1.0, None
+        alpha, bound, row = 1.0, None, None
         # pF = 0 gives inf/nan: optimize() runs under np.errstate(divide="ignore", invalid="ignore")
         pF = p[F]
         room = np.where(pF > 0, (hi[F] - y[F]) / pF, np.where(pF < 0, (lo[F] - y[F]) / pF, np.inf))
         if room.size and room.min() < alpha:
             j = int(np.argmin(room))
-            alpha, block = max(float(room[j]), 0.0), ("bound", int(F[j]))
+            alpha, bound = max(float(room[j]), 0.0), int(F[j])
         out = GF @ np.stack([y[F], pF], axis=1)
         slack, Gp = out[:, 0] + c, out[:, 1]
         dec = Gp < -1e-14 * max(1.0, float(np.max(np.abs(p))))  # rows the step moves toward
@@ -106,14 +105,13 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
             ratio = np.maximum(-slack[rows] / Gp[rows], 0.0)
             j = int(np.argmin(ratio))
             if ratio[j] < alpha:
-                alpha, block = float(ratio[j]), ("row", int(rows[j]))
+                alpha, bound, row = float(ratio[j]), None, int(rows[j])
         y = y + alpha * p
-        at_min = block is None
-        if block is not None and block[0] == "bound":
-            j = block[1]
-            at[j], y[j] = (1, hi[j]) if p[j] > 0 else (-1, lo[j])
-        elif block is not None:
-            W.append(block[1])
+        at_min = bound is None and row is None
+        if bound is not None:
+            at[bound], y[bound] = (1, hi[bound]) if p[bound] > 0 else (-1, lo[bound])
+        elif row is not None:
+            W.append(row)
     return y, lam_e, lam_g, convex
 
 

@@ -110,11 +110,9 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
 
 def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, iters: int = 12,
             active_tol: float = 1e-9) -> tuple[NDArray, bool, int]:
-    """The SQP with the exact Hessian (:func:`_hessian`) from near the optimum to round-off;
-    returns (z, converged, steps).
-
-    Converged: a step and the constraints at round-off with the Hessian positive definite on
-    every working set's null space (a minimum, not a saddle)."""
+    """The SQP with the exact Hessian (:func:`_hessian`) from near the optimum to round-off; returns
+    (z, converged, steps), converged when a step and the constraints are at round-off with the Hessian
+    positive definite on every working set's null space (a minimum, not a saddle)."""
     lo, hi = np.asarray(nlp.lo, float), np.asarray(nlp.hi, float)
     z = np.where(hi - z <= active_tol, hi, np.where(z - lo <= active_tol, lo, z))
     s = _State(point, nlp, z, fun, grad, True)
@@ -147,8 +145,7 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
 
 
 def _multipliers(s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
-    """Least-squares multipliers of the equalities and the active state bounds in the
-    variables off their bounds."""
+    """Least-squares multipliers of the equalities and active state bounds in the variables off their bounds."""
     free = (s.z > lo) & (s.z < hi)
     act = np.flatnonzero(s.ci <= 1e-10)  # scaled state-bound values at round-off: active
     A = np.concatenate([s.Je, s.Ji[act]])
@@ -222,11 +219,10 @@ def _step(B: _Hessian, s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, fl
 
 def _line_search(s: _State, d: NDArray, delta: float, we: NDArray, wi: NDArray, lo: NDArray,
                  hi: NDArray) -> _State | None:
-    """Backtracking (Armijo, 1e-4) on the L1 merit along the QP step ``(d, delta)``; the
-    accepted state with its derivatives, or None. A second-order correction when the full
-    step is rejected: the minimum-norm step in the free variables back onto the linearised
-    equalities and violated inequalities at the trial point (a full step along a curved
-    constraint raises |ceq| at second order and the merit would reject it)."""
+    """Backtracking (Armijo, 1e-4) on the L1 merit along the QP step ``(d, delta)``: the accepted
+    state with derivatives, or None. A rejected full step gets a second-order correction, the
+    minimum-norm step in the free variables onto the linearised equalities and violated inequalities
+    at the trial point (a full step along a curved constraint raises |ceq| at second order)."""
     slope = float(s.g @ d) - (1.0 - delta) * float(we @ s.ve + wi @ s.vi)
     phi0 = s.merit(we, wi)
     tol = 1e-15 * max(1.0, abs(phi0))  # merit round-off: a step that keeps it to the last bits
