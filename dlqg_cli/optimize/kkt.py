@@ -32,9 +32,8 @@ def _kkt_residual(nlp: Any, ev: _Eval, z: NDArray, g: NDArray, active_tol: float
 
     ``nlp`` gives ``jeq`` (ne, nz), ``cin``/``jin`` (state bounds), ``lo``, ``hi``; ``ev`` is its
     evaluation at ``z`` (nz,) with sensitivities, ``g`` (nz,) the objective gradient there. Also
-    certifies vertices (every variable on a bound, the double integrator), where the free
-    variables alone do not determine the multipliers.
-    """
+    certifies vertices (every variable on a bound, the double integrator), where the free variables
+    alone do not determine the multipliers."""
     Je = nlp.jeq(ev, z)
     cols, lo_b = [Je.T], [-np.inf] * Je.shape[0]  # the dense columns, one per multiplier, and their lower bounds
     if nlp.brows:

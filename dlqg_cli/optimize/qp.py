@@ -75,37 +75,32 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
             r = gy - np.concatenate([E, G[W]]).T @ lam
             mu = np.where(at == -1, r, np.where(at == 1, -r, np.inf))  # >= 0 when the bound holds
             nu = lam[E.shape[0]:]
-            jb = int(np.argmin(mu))
-            worst_b, worst_w = float(mu[jb]), float(np.min(nu, initial=np.inf))
+            worst_b, worst_w = float(mu.min()), float(np.min(nu, initial=np.inf))
             lam_e, lam_g = lam[:E.shape[0]], np.zeros(G.shape[0])
             lam_g[W] = nu
             # multipliers of the wrong sign by less than round-off of the gradient hold
             if min(worst_b, worst_w) >= -1e-12 * gs:
                 return y, lam_e, lam_g, convex
             if worst_b <= worst_w:
-                at[jb] = 0
+                at[np.argmin(mu)] = 0
             else:
                 W.pop(int(np.argmin(nu)))
             at_min = False
             continue
-        # ratio test: the first bound or inactive inequality met along p
+        # ratio test: the first bound or inactive inequality met along p (a zero pF or Gp gives
+        # inf/nan: optimize() runs under np.errstate(divide="ignore", invalid="ignore"))
         alpha, bound, row = 1.0, None, None
-        # pF = 0 gives inf/nan: optimize() runs under np.errstate(divide="ignore", invalid="ignore")
         pF = p[F]
         room = np.where(pF > 0, (hi[F] - y[F]) / pF, np.where(pF < 0, (lo[F] - y[F]) / pF, np.inf))
-        if room.size and room.min() < alpha:
-            j = int(np.argmin(room))
-            alpha, bound = max(float(room[j]), 0.0), int(F[j])
+        if np.min(room, initial=np.inf) < alpha:
+            alpha, bound = max(float(room.min()), 0.0), int(F[np.argmin(room)])
         out = GF @ np.stack([y[F], pF], axis=1)
         slack, Gp = out[:, 0] + c, out[:, 1]
         dec = Gp < -1e-14 * max(1.0, float(np.max(np.abs(p))))  # rows the step moves toward
         dec[W] = False
-        if dec.any():
-            rows = np.flatnonzero(dec)
-            ratio = np.maximum(-slack[rows] / Gp[rows], 0.0)
-            j = int(np.argmin(ratio))
-            if ratio[j] < alpha:
-                alpha, bound, row = float(ratio[j]), None, int(rows[j])
+        ratio = np.where(dec, np.maximum(-slack / Gp, 0.0), np.inf)
+        if np.min(ratio, initial=np.inf) < alpha:
+            alpha, bound, row = float(ratio.min()), None, int(np.argmin(ratio))
         y = y + alpha * p
         at_min = bound is None and row is None
         if bound is not None:
