@@ -14,8 +14,7 @@ from numpy.typing import NDArray
 
 
 class _Hessian:
-    """``diag(D)`` with the block ``Hb`` on the indices ``idx`` (D is zero there); a dense
-    matrix when ``idx`` is every index."""
+    """``diag(D)`` with the block ``Hb`` on the indices ``idx`` (D is zero there), dense when ``idx`` is every index."""
 
     def __init__(self, D: NDArray, idx: NDArray, Hb: NDArray):
         self.D, self.idx, self.Hb = np.array(D, float), np.asarray(idx, dtype=int), Hb

@@ -34,8 +34,7 @@ _DELTA_WEIGHT = 1e8
 
 
 class _State:
-    """The problem's values (and, with ``jac``, derivatives) at one point, and the
-    violations ``ve = |ceq|``, ``vi = max(-cin, 0)``."""
+    """The values (with ``jac``, derivatives) at one point and the violations ``ve = |ceq|``, ``vi = max(-cin, 0)``."""
 
     def __init__(self, point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, jac: bool):
         self.point, self.nlp, self.z, self.fun, self.grad = point, nlp, z, fun, grad
