@@ -18,10 +18,9 @@ from .sqp import _CONVERGED, _newton, _sqp
 from .transcription import _NLP, _Context, _NonFinite, _Point, _terminal_tol
 
 
-# First-order optimality accepted as convergence (relative to the objective
-# gradient): Newton's step at a bang-bang vertex reaches round-off (1e-15) and
-# the multiplier fit 1e-8 or better; 1e-6 still certifies a stationary point,
-# not a stalled one.
+# First-order optimality accepted as convergence (relative to the objective gradient): Newton's
+# step at a bang-bang vertex reaches round-off (1e-15) and the multiplier fit 1e-8 or better;
+# 1e-6 still certifies a stationary point, not a stalled one.
 _KKT_TOL = 1e-6
 _FEAS_TOL = 1e-10  # scaled terminal error below which the least violation counts as feasible
 _BIG = 1e10  # stands in for the constraints of a trajectory that overflowed
@@ -33,7 +32,8 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
     and state-bound excess in the inputs ``v`` (the first ``nlp.nv`` unknowns), within their
     bounds; ``tau``: a free-time program's scaled t_f (None: fixed time). Its minimum-norm steps
     converge quadratically to a feasible point when there is one and stall at a local least
-    violation otherwise. Returns (v, max |residual|, iterations)."""
+    violation otherwise. Returns (v, max |residual|, iterations); an overflow at ``v0`` gives an
+    infinite residual (``_NonFinite`` is never raised)."""
     nv = nlp.nv
 
     def z_of(v: NDArray) -> NDArray:
@@ -47,15 +47,14 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
 
     vlo, vhi = np.asarray(nlp.lo[:nv], float), np.asarray(nlp.hi[:nv], float)
     v = np.clip(np.asarray(v0, dtype=float), vlo, vhi)
-    mu, it, stall = 1e-4, 0, 0
+    mu, stall = 1e-4, 0
     try:
         ev = point.at(z_of(v), True)
     except _NonFinite:
         return v, math.inf, 1
     r = residual(ev)
     F = 0.5 * float(r @ r)
-    while it < max_iter:
-        it += 1
+    for it in range(1, max_iter + 1):
         if np.max(np.abs(r), initial=0.0) <= tol:
             break
         J = nlp.jeq(ev)[:, :nv]
@@ -69,16 +68,14 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
         for _ in range(12):  # the damping raised until a step lowers F
             lam = mu * scale
             if Jf.shape[0] <= Jf.shape[1]:
-                y = np.linalg.solve(Jf @ Jf.T + lam * np.eye(Jf.shape[0]), r)
-                df = -(Jf.T @ y)
+                df = -(Jf.T @ np.linalg.solve(Jf @ Jf.T + lam * np.eye(Jf.shape[0]), r))
             else:
                 df = -np.linalg.solve(Jf.T @ Jf + lam * np.eye(Jf.shape[1]), Jf.T @ r)
             vn = v.copy()
             vn[free] += df
             vn = np.clip(vn, vlo, vhi)
             try:
-                evn = point.at(z_of(vn), False)
-                rn = residual(evn)
+                rn = residual(point.at(z_of(vn), False))
                 Fn = 0.5 * float(rn @ rn)
             except _NonFinite:
                 Fn = math.inf
@@ -90,11 +87,9 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
         stall = stall + 1 if Fn > 0.9 * F else 0
         v, F, r = vn, Fn, rn
         mu = max(mu * 0.1, 1e-12)
-        ev = point.at(z_of(v), True)
+        ev = point.at(z_of(v), True)  # its states known: never raises
         if stall >= 4:
             break
-    ev = point.at(z_of(v), False)
-    r = residual(ev)
     return v, float(np.max(np.abs(r), initial=0.0)), it
 
 
@@ -130,18 +125,25 @@ def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters
 
 def _run(ctx: _Context, point: _Point, nlp: _NLP, z0: NDArray, cand: _Candidate, tag: dict,
          fun: Callable, grad: Callable) -> _Candidate:
-    """The SQP from ``z0``, then :func:`_finish`; a start that overflows is marked ``overflowed``
-    (neither raises ``_NonFinite``)."""
+    """The SQP from ``z0`` (:func:`_sqp_phase`), then :func:`_finish`; a start that overflows is
+    marked ``overflowed`` (neither raises ``_NonFinite``)."""
+    z = _sqp_phase(ctx, point, nlp, z0, cand, tag, fun, grad, "optimize")
+    return cand if z is None else _finish(ctx, point, nlp, cand, z, fun, grad)
+
+
+def _sqp_phase(ctx: _Context, point: _Point, nlp: Any, z0: NDArray, cand: _Candidate, tag: dict,
+               fun: Callable, grad: Callable, phase: str) -> NDArray | None:
+    """:func:`~.sqp._sqp` from ``z0``, its status, message and iterations recorded in ``cand``;
+    None (``cand`` marked ``overflowed``) when the trajectory overflows."""
     P = ctx.problem
     try:
         z, cand.status, nit, cand.message = _sqp(point, nlp, z0, fun=fun, grad=grad, maxiter=P.max_iterations,
-                                                 ftol=P.optimality_tol, emit=ctx.emit,
-                                                 tag={**tag, "phase": "optimize"})
+                                                 ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": phase})
     except _NonFinite:
         cand.message, cand.overflowed = "the trajectory overflowed", True
-        return cand
+        return None
     cand.iterations += nit
-    return _finish(ctx, point, nlp, cand, z, fun, grad)
+    return z
 
 
 def _finish(ctx: _Context, point: _Point, nlp: _NLP, cand: _Candidate, z: NDArray, fun: Callable,

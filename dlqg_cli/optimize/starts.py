@@ -11,10 +11,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .problem import _Candidate
-from .solve import _FEAS_TOL, _finish, _least_violation, _run
-from .sqp import _CONVERGED, _sqp
+from .solve import _FEAS_TOL, _finish, _least_violation, _run, _sqp_phase
+from .sqp import _CONVERGED
 from .switching import _SwitchNLP, _Switching
-from .transcription import _NLP, _Context, _NonFinite, _Point, _rk4_time_limit, _state_scale, _time_scale
+from .transcription import _NLP, _Context, _Point, _rk4_time_limit, _state_scale, _time_scale
 
 
 def _bang_bang(N: int, v_lin: NDArray, m: int, flip: Sequence[int] = (),
@@ -73,26 +73,22 @@ def _ascent_start(ctx: _Context, nlp: _NLP, v_feas: NDArray, t_feas: float) -> _
     tag = {"start": 0, "kind": "ascent", "segments": nlp.N}
     cand = _Candidate(kind="ascent", N=nlp.N, z=None, nlp=nlp)
     t, v = 0.1 * t_feas, v_feas
-    try:
-        while True:
-            v, viol, nf = _least_violation(point, nlp, v, t / nlp.t_ref)
-            cand.iterations += nf
-            ctx.emit({**tag, "phase": "ascent", "iteration": cand.iterations, "t_f": t, "violation": viol})
-            if viol <= _FEAS_TOL or not np.isfinite(viol) or 1.15 * t > min(1.5 * t_feas, t_limit):
-                break
-            t *= 1.15
-        z = np.concatenate([v, [t / nlp.t_ref]])
-        if viol <= _FEAS_TOL:
-            return _run(ctx, point, nlp, z, cand, tag, nlp.objective, nlp.gradient)
-        # no feasible input: the least violation (at v, t) explains why
-        cand.t_f = t
-        cand.message = f"no feasible input found up to t_f = {t:.6g}"
-        cand.overflowed = not np.isfinite(viol)
-        if not cand.overflowed:
-            cand.least_violation = point.at(z, False).x_end - ctx.xf
-            cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
-    except _NonFinite:
-        cand.message, cand.overflowed = "the trajectory overflowed", True
+    while True:
+        v, viol, nf = _least_violation(point, nlp, v, t / nlp.t_ref)  # an overflow: viol = inf
+        cand.iterations += nf
+        ctx.emit({**tag, "phase": "ascent", "iteration": cand.iterations, "t_f": t, "violation": viol})
+        if viol <= _FEAS_TOL or not np.isfinite(viol) or 1.15 * t > min(1.5 * t_feas, t_limit):
+            break
+        t *= 1.15
+    z = np.concatenate([v, [t / nlp.t_ref]])
+    if viol <= _FEAS_TOL:
+        return _run(ctx, point, nlp, z, cand, tag, nlp.objective, nlp.gradient)
+    # no feasible input: the least violation (at v, t, whose trajectory the point holds) explains why
+    cand.t_f, cand.message = t, f"no feasible input found up to t_f = {t:.6g}"
+    cand.overflowed = not np.isfinite(viol)
+    if not cand.overflowed:
+        cand.least_violation = point.at(z, False).x_end - ctx.xf
+        cand.terminal_error = float(np.max(np.abs(cand.least_violation)))
     return cand
 
 
@@ -101,20 +97,18 @@ def _ascent_start(ctx: _Context, nlp: _NLP, v_feas: NDArray, t_feas: float) -> _
 _COARSE_LEVELS = 4
 
 
-def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
-                   ascent: bool = False) -> tuple[list[_Candidate], float]:
+def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator, ascent: bool = False) -> list[_Candidate]:
     """The starts on Nc intervals, in order until one converges: ``bang-bang`` (each input at
     its bound with the sign of the linear minimum-norm input, then reversed),
     ``bang-bang-mirrored`` (the second input reversed), seeded ``random-k`` bang-bang guesses;
     with ``ascent`` (the finer grids, where the others would repeat their failure at more
-    cost) an ascent only. Sets ``ctx.x_scale`` for this grid; returns the candidates and the
-    reference final time of their transcription."""
+    cost) an ascent only. Sets ``ctx.x_scale`` for this grid."""
     m = ctx.m
     t_lin, v_lin = _time_scale(ctx, Nc)
     ctx.x_scale = _state_scale(ctx, Nc, t_lin, v_lin)
     nlp = _NLP(ctx, Nc, t_ref=t_lin)
     if ascent:
-        return [_ascent_start(ctx, nlp, _bang_bang(Nc, v_lin, m), float(t_lin))], t_lin
+        return [_ascent_start(ctx, nlp, _bang_bang(Nc, v_lin, m), float(t_lin))]
     t_bb = t_lin * math.sqrt(2.0 / 3.0)  # the double integrator's bang-bang time for this estimate
     count = ctx.problem.starts
     kinds = ["bang-bang"] + (["bang-bang-mirrored"] if m >= 2 else [])
@@ -131,7 +125,7 @@ def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator,
         cands.append(_time_start(ctx, nlp, kind, idx, z0))
         if cands[-1].converged:
             break
-    return cands, t_lin
+    return cands
 
 
 def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
@@ -148,7 +142,7 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
     everything: list[_Candidate] = []
     Nc = min(N, _coarsest(ctx))
     for level in range(_COARSE_LEVELS):
-        cands, t_ref = _coarse_starts(ctx, Nc, rng, ascent=level > 0)
+        cands = _coarse_starts(ctx, Nc, rng, ascent=level > 0)
         everything += cands
         if Nc >= N or any(c.feasible for c in cands):
             break
@@ -156,7 +150,7 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
 
     seeds = [c for c in cands if c.converged] or [c for c in cands if c.feasible]
     if Nc != N and seeds:
-        cands = [_fine(ctx, _NLP(ctx, N, t_ref=t_ref), min(seeds, key=lambda c: c.t_f))]
+        cands = [_fine(ctx, N, min(seeds, key=lambda c: c.t_f))]
         everything += cands
     good = [c for c in cands if c.feasible]  # cands: the last coarse grid's, or the one on N
     if not good:  # the least-violating attempt explains the failure: on N when any ran there
@@ -169,8 +163,8 @@ def _coarsest(ctx: _Context) -> int:
     return max(4, math.ceil((ctx.n + 1) / ctx.m) + 2)
 
 
-def _fine(ctx: _Context, nlp: _NLP, coarse: _Candidate) -> _Candidate:
-    """The solve on the final grid from a coarse solution.
+def _fine(ctx: _Context, N: int, coarse: _Candidate) -> _Candidate:
+    """The solve on N intervals from a coarse solution (the final time scaled alike).
 
     A bang-bang coarse input keeps its structure in *continuous* switch times
     (:class:`_Switching`): those and t_f are optimised (the smoothed input), then Newton's KKT
@@ -182,6 +176,7 @@ def _fine(ctx: _Context, nlp: _NLP, coarse: _Candidate) -> _Candidate:
     optimum off the structure (a coast arc on a velocity bound: configs/puma560.toml, where
     Newton's step stops at KKT 4.6e-4). A coarse input that is not bang-bang starts that SQP
     sampled at the fine intervals' midpoints."""
+    nlp = _NLP(ctx, N, t_ref=coarse.nlp.t_ref)
     vc = coarse.z[:-1].reshape(coarse.N, ctx.m)
     f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == nlp.N + 1 else None
     structure = _Switching.extract(vc, nlp.N, f)
@@ -196,18 +191,12 @@ def _fine(ctx: _Context, nlp: _NLP, coarse: _Candidate) -> _Candidate:
     snlp = _SwitchNLP(nlp, structure, r=nlp.N / coarse.N)  # z in coarse intervals
     spoint = _Point(ctx.engine.evaluate, snlp.unpack, nodes=ctx.bounded_states)
     z0 = np.concatenate([np.concatenate(structure.sigma0) / snlp.r, coarse.z[-1:]])
-    P = ctx.problem
-    try:
-        zs, status, nit, msg = _sqp(spoint, snlp, z0, fun=snlp.objective, grad=snlp.gradient,
-                                    maxiter=P.max_iterations, ftol=P.optimality_tol, emit=ctx.emit,
-                                    tag={**tag, "phase": "switching times"})
-    except _NonFinite:
-        cand.message, cand.overflowed = "the trajectory overflowed", True
+    zs = _sqp_phase(ctx, spoint, snlp, z0, cand, tag, snlp.objective, snlp.gradient, "switching times")
+    if zs is None:
         return cand
-    cand.iterations += nit
-    if status in _CONVERGED:
+    if cand.status in _CONVERGED:  # _run below sets cand's status and message anew
         direct = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations, status=0,
-                            message=f"switch times ({msg}), then Newton's KKT step on all inputs")
+                            message=f"switch times ({cand.message}), then Newton's KKT step on all inputs")
         direct = _finish(ctx, point, nlp, direct, snlp.to_time_z(zs, sharp=True), nlp.objective, nlp.gradient)
         if direct.converged:
             return direct

@@ -124,14 +124,11 @@ class _SwitchNLP:
         self.r = float(r)
         J = structure.J
         self.nz = J + 1
-        self.lo = np.concatenate([np.zeros(J), [1e-6]])
-        self.hi = np.concatenate([np.full(J, float(base.N) / self.r), [np.inf]])
-        # ordering of the switches of each input: sigma_{p+1} - sigma_p >= 0
+        self.lo, self.hi = np.append(np.zeros(J), 1e-6), np.append(np.full(J, base.N / self.r), np.inf)
+        # ordering of the switches of each input: row p says sigma_{p+1} - sigma_p >= 0
         pairs = [p for p in range(J - 1) if structure.steps[p][0] == structure.steps[p + 1][0]]
-        self.order = np.zeros((len(pairs), self.nz))
-        for row, p in enumerate(pairs):
-            self.order[row, p:p + 2] = -1.0, 1.0
-        self.brows = bool(base.brows) or self.order.shape[0] > 0
+        self.order = (np.eye(self.nz, k=1) - np.eye(self.nz))[pairs]
+        self.brows = bool(base.brows) or bool(pairs)
         self.ceq, self.t_f = base.ceq, base.t_f  # the terminal equality and t_f = tau t_ref alike
 
     objective, gradient = _NLP.objective, _NLP.gradient  # the scaled final time, also its last unknown
@@ -151,14 +148,9 @@ class _SwitchNLP:
     def jeq(self, ev: _Eval, z: NDArray) -> NDArray:
         return self._chain(self.base.jeq(ev), z)
 
+    # without state bounds the base's rows are empty: (0,) and (0, nz)
     def cin(self, ev: _Eval, z: NDArray) -> NDArray:
-        parts = [self.order @ z]
-        if self.base.brows:
-            parts.append(self.base.cin(ev))
-        return np.concatenate(parts)
+        return np.concatenate([self.order @ z, self.base.cin(ev)])
 
     def jin(self, ev: _Eval, z: NDArray) -> NDArray:
-        parts = [self.order]
-        if self.base.brows:
-            parts.append(self._chain(self.base.jin(ev), z))
-        return np.concatenate(parts)
+        return np.concatenate([self.order, self._chain(self.base.jin(ev), z)])
