@@ -39,10 +39,8 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
     def z_of(v: NDArray) -> NDArray:
         return v if tau is None else np.concatenate([v, [tau]])
 
-    def residual(ev: _Eval) -> NDArray:
-        r = nlp.ceq(ev)
-        if nlp.brows:
-            r = np.concatenate([r, np.minimum(nlp.cin(ev), 0.0)])
+    def residual(ev: _Eval) -> NDArray:  # the terminal error, then the state bounds' excess (none: empty)
+        r = np.concatenate([nlp.ceq(ev), np.minimum(nlp.cin(ev), 0.0)])
         return np.where(np.isfinite(r), r, _BIG)
 
     vlo, vhi = np.asarray(nlp.lo[:nv], float), np.asarray(nlp.hi[:nv], float)
@@ -57,20 +55,17 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
     for it in range(1, max_iter + 1):
         if np.max(np.abs(r), initial=0.0) <= tol:
             break
-        J = nlp.jeq(ev)[:, :nv]
-        if nlp.brows:  # the rows of the violated state bounds
-            J = np.concatenate([J, nlp.jin(ev)[:, :nv] * (nlp.cin(ev) < 0.0)[:, None]])
+        J = np.concatenate([nlp.jeq(ev)[:, :nv], nlp.jin(ev)[:, :nv] * (nlp.cin(ev) < 0.0)[:, None]])
         J = np.where(np.isfinite(J), J, 0.0)
         g = J.T @ r
         free = ~(((v >= vhi) & (g < 0)) | ((v <= vlo) & (g > 0)))  # not held by a bound
         Jf = J[:, free]
         scale = max(float(np.einsum("ij,ij->", Jf, Jf)) / max(Jf.shape[0], 1), 1e-300)
         for _ in range(12):  # the damping raised until a step lowers F
-            lam = mu * scale
             if Jf.shape[0] <= Jf.shape[1]:
-                df = -(Jf.T @ np.linalg.solve(Jf @ Jf.T + lam * np.eye(Jf.shape[0]), r))
+                df = -(Jf.T @ np.linalg.solve(Jf @ Jf.T + mu * scale * np.eye(Jf.shape[0]), r))
             else:
-                df = -np.linalg.solve(Jf.T @ Jf + lam * np.eye(Jf.shape[1]), Jf.T @ r)
+                df = -np.linalg.solve(Jf.T @ Jf + mu * scale * np.eye(Jf.shape[1]), Jf.T @ r)
             vn = v.copy()
             vn[free] += df
             vn = np.clip(vn, vlo, vhi)

@@ -51,8 +51,7 @@ def _time_start(ctx: _Context, nlp: _NLP, kind: str, idx: int, z0: NDArray) -> _
     for retry in range(_OVERFLOW_RETRIES + 1):
         point = _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states)
         cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=iterations)
-        cand = _run(ctx, point, nlp, np.concatenate([z0[:-1], z0[-1:] * shrink]), cand, tag, nlp.objective,
-                    nlp.gradient)
+        cand = _run(ctx, point, nlp, np.append(z0[:-1], z0[-1] * shrink), cand, tag, nlp.objective, nlp.gradient)
         if retry:
             cand.message = f"retried at {shrink:.3g} x its final time after an overflow: {cand.message}"
         if not cand.overflowed:
@@ -98,11 +97,10 @@ _COARSE_LEVELS = 4
 
 
 def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator, ascent: bool = False) -> list[_Candidate]:
-    """The starts on Nc intervals, in order until one converges: ``bang-bang`` (each input at
-    its bound with the sign of the linear minimum-norm input, then reversed),
-    ``bang-bang-mirrored`` (the second input reversed), seeded ``random-k`` bang-bang guesses;
-    with ``ascent`` (the finer grids, where the others would repeat their failure at more
-    cost) an ascent only. Sets ``ctx.x_scale`` for this grid."""
+    """The starts on Nc intervals, in order until one converges: ``bang-bang`` (:func:`_bang_bang`
+    from the linear minimum-norm input), ``bang-bang-mirrored`` (the second input reversed),
+    seeded ``random-k`` bang-bang guesses; with ``ascent`` (the finer grids, where the others
+    would repeat their failure at more cost) an ascent only. Sets ``ctx.x_scale`` for this grid."""
     m = ctx.m
     t_lin, v_lin = _time_scale(ctx, Nc)
     ctx.x_scale = _state_scale(ctx, Nc, t_lin, v_lin)
@@ -178,27 +176,25 @@ def _fine(ctx: _Context, N: int, coarse: _Candidate) -> _Candidate:
     sampled at the fine intervals' midpoints."""
     nlp = _NLP(ctx, N, t_ref=coarse.nlp.t_ref)
     vc = coarse.z[:-1].reshape(coarse.N, ctx.m)
-    f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == nlp.N + 1 else None
-    structure = _Switching.extract(vc, nlp.N, f)
-    kind = f"{coarse.kind}>{'switching>' if structure is not None else ''}{nlp.N}"
-    tag = {"start": 0, "kind": kind, "segments": nlp.N}
+    f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == N + 1 else None
+    structure = _Switching.extract(vc, N, f)
+    kind = f"{coarse.kind}>{'switching>' if structure is not None else ''}{N}"
+    tag = {"start": 0, "kind": kind, "segments": N}
     point = _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states)
-    cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp)
+    cand = _Candidate(kind=kind, N=N, z=None, nlp=nlp)
     if structure is None:
-        nearest = np.minimum(((np.arange(nlp.N) + 0.5) * coarse.N / nlp.N).astype(int), coarse.N - 1)
+        nearest = np.minimum(((np.arange(N) + 0.5) * coarse.N / N).astype(int), coarse.N - 1)
         z0 = np.concatenate([vc[nearest].ravel(), coarse.z[-1:]])
         return _run(ctx, point, nlp, z0, cand, tag, nlp.objective, nlp.gradient)
-    snlp = _SwitchNLP(nlp, structure, r=nlp.N / coarse.N)  # z in coarse intervals
+    snlp = _SwitchNLP(nlp, structure, r=N / coarse.N)  # z in coarse intervals
     spoint = _Point(ctx.engine.evaluate, snlp.unpack, nodes=ctx.bounded_states)
     z0 = np.concatenate([np.concatenate(structure.sigma0) / snlp.r, coarse.z[-1:]])
     zs = _sqp_phase(ctx, spoint, snlp, z0, cand, tag, snlp.objective, snlp.gradient, "switching times")
-    if zs is None:
-        return cand
-    if cand.status in _CONVERGED:  # _run below sets cand's status and message anew
-        direct = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=cand.iterations, status=0,
+    if zs is not None and cand.status in _CONVERGED:  # _run below sets cand's status and message anew
+        direct = _Candidate(kind=kind, N=N, z=None, nlp=nlp, iterations=cand.iterations, status=0,
                             message=f"switch times ({cand.message}), then Newton's KKT step on all inputs")
         direct = _finish(ctx, point, nlp, direct, snlp.to_time_z(zs, sharp=True), nlp.objective, nlp.gradient)
         if direct.converged:
             return direct
         cand.iterations = direct.iterations
-    return _run(ctx, point, nlp, snlp.to_time_z(zs), cand, tag, nlp.objective, nlp.gradient)
+    return cand if zs is None else _run(ctx, point, nlp, snlp.to_time_z(zs), cand, tag, nlp.objective, nlp.gradient)

@@ -14,10 +14,9 @@ from .transcription import _NLP
 class _Switching:
     """A bang-bang structure: per input, the bound levels and the switch times.
 
-    ``v_k = L_0 + sum_j (L_j - L_{j-1}) clip(k + 1 - sigma_j, 0, 1)`` on
-    interval k (times in units of the interval, in [0, N]): between switches
-    the input sits on a bound, and the interval holding a switch takes the
-    mean of the two levels, weighted by the time spent on each."""
+    ``v_k = L_0 + sum_j (L_j - L_{j-1}) clip(k + 1 - sigma_j, 0, 1)`` on interval k (times in
+    units of the interval, in [0, N]): between switches the input sits on a bound, and the
+    interval holding a switch takes the mean of the two levels, weighted by the time spent on each."""
 
     def __init__(self, N: int, levels: list[list[float]], sigma: list[list[float]]):
         self.N = N
@@ -77,8 +76,7 @@ class _Switching:
 
     @staticmethod
     def _G(x: NDArray, w: float) -> NDArray:
-        """Time on the new level x intervals after a switch: the integral of its step, ramped over
-        ``w`` intervals."""
+        """Time on the new level x intervals after a switch: the integral of its step, ramped over w intervals."""
         if w == 0.0:  # the sharp switch: its interval takes the time-weighted mean of the two levels
             return np.maximum(x, 0.0)
         return np.where(x <= -0.5 * w, 0.0, np.where(x >= 0.5 * w, x, (x + 0.5 * w) ** 2 / (2 * w)))
@@ -89,8 +87,7 @@ class _Switching:
         return np.clip((x + 0.5 * w) / w, 0.0, 1.0)
 
     def inputs(self, sig: NDArray, sharp: bool = False) -> NDArray:
-        """Scaled input (N, m) for the switch times ``sig`` (J,): smoothed, or with ``sharp`` the
-        exact bang-bang input."""
+        """Scaled input (N, m) for the switch times ``sig`` (J,): smoothed, or with ``sharp`` exactly bang-bang."""
         w = 0.0 if sharp else self.width
         k = np.arange(self.N, dtype=float)
         cols = [np.full(self.N, lv[0]) for lv in self.levels]
@@ -141,9 +138,9 @@ class _SwitchNLP:
         return self.base.unpack(self.to_time_z(z))
 
     def _chain(self, Jw: NDArray, z: NDArray) -> NDArray:
-        D = self.st.jacobian(z[:-1] * self.r) * self.r
+        """The chain rule through :meth:`_Switching.jacobian`: rows over the base's z, to rows over z."""
         nv = self.base.nv
-        return np.concatenate([Jw[:, :nv] @ D, Jw[:, nv:]], axis=1)
+        return np.concatenate([Jw[:, :nv] @ (self.st.jacobian(z[:-1] * self.r) * self.r), Jw[:, nv:]], axis=1)
 
     def jeq(self, ev: _Eval, z: NDArray) -> NDArray:
         return self._chain(self.base.jeq(ev), z)
