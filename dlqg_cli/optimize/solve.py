@@ -88,20 +88,19 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
     return v, float(np.max(np.abs(r), initial=0.0)), it
 
 
-def _polish(point: _Point, nlp: Any, z: NDArray, active_tol: float = 1e-9, iters: int = 4,
-            target: float = 1e-14) -> NDArray:
-    """Minimum-norm Gauss-Newton corrections of the terminal equality in the variables off their
-    bounds (to ``active_tol``), each kept only if it lowers the terminal error without raising a
-    state bound's violation."""
+def _polish(point: _Point, nlp: Any, z: NDArray) -> NDArray:
+    """Up to four minimum-norm Gauss-Newton corrections of the terminal equality (down to 1e-14) in
+    the variables off their bounds (by 1e-9), each kept only if it lowers the terminal error
+    without raising a state bound's violation."""
     z = np.array(z, dtype=float)
-    for _ in range(iters):
+    for _ in range(4):
         ev = point.at(z, True)
         c = nlp.ceq(ev)
         err = np.max(np.abs(c)) if c.size else 0.0
-        if not np.isfinite(err) or err <= target:
+        if not np.isfinite(err) or err <= 1e-14:
             break
         J = nlp.jeq(ev)
-        free = (z - nlp.lo > active_tol) & (nlp.hi - z > active_tol)
+        free = (z - nlp.lo > 1e-9) & (nlp.hi - z > 1e-9)
         if not free.any():
             break
         dz, *_ = np.linalg.lstsq(J[:, free], -c, rcond=None)
