@@ -1,15 +1,13 @@
 """The RK4 map, batched over members (U, h), with its exact derivatives.
 
 The states come from :func:`~dlqg_cli.optimize.rk4map.rk4_map` over a model's compiled kernels
-(:func:`_compiled_kernels` says which models and lengths), else from the numpy RK4 of
-:mod:`dlqg_cli.integrate`: either way the sequential RK4 map itself, no tolerance. The step
-Jacobians differentiate that discrete scheme (``dfdx``, ``dfdu`` at the stage points; for a
-time-varying model d/dh also takes df/dt by central differences). ``t_f`` enters only through
-``h = t_f / (N s)``; aperiodic ``weights`` make interval k's steps ``w_k h`` long.
+(:func:`_compiled_kernels` says which models and lengths), else from the numpy RK4 of :mod:`dlqg_cli.integrate`:
+either way the sequential RK4 map itself, no tolerance. The step Jacobians differentiate that discrete scheme
+(``dfdx``, ``dfdu`` at the stage points; for a time-varying model d/dh also takes df/dt by central differences).
+``t_f`` enters only through ``h = t_f / (N s)``; aperiodic ``weights`` make interval k's steps ``w_k h`` long.
 
-B members, N intervals, s substeps, L = N s steps, W = N m + 1 parameters w = (U.ravel(), h).
-Nodes (B, L+1, n); stage points and slopes (4, B, L, n), stage axis first so each stage's
-Jacobians are contiguous for matmul.
+B members, N intervals, s substeps, L = N s steps, W = N m + 1 parameters w = (U.ravel(), h). Nodes (B, L+1, n);
+stage points and slopes (4, B, L, n), stage axis first so each stage's Jacobians are contiguous for matmul.
 """
 
 from __future__ import annotations
@@ -65,8 +63,7 @@ def _probe_time_invariance(model: Any) -> bool:
     if flag is not None:
         return bool(flag)
     rng = np.random.default_rng(12345)
-    x = rng.standard_normal((3, model.n)) * 0.3
-    u = rng.standard_normal((3, model.m)) * 0.3
+    x, u = rng.standard_normal((3, model.n)) * 0.3, rng.standard_normal((3, model.m)) * 0.3
     f0 = np.asarray(model.f(x, u, 0.0))
     return all(np.array_equal(np.asarray(model.f(x, u, t)), f0) for t in (0.7390851332, -3.14159, 123.456))
 
@@ -91,15 +88,14 @@ def _plant(model: Any) -> tuple[Any, str]:
 
 
 def _compiled_kernels(model: Any, steps: int | None):
-    """The compiled kernels of ``model.f``, or None (then numba is not imported): a built-in
-    model's, or those of another model with ``compiled_kernels``; never a subclass of a built-in
-    model or of an output map (it may redefine ``f``).
+    """The compiled kernels of ``model.f``, or None (then numba is not imported): a built-in model's, or those
+    of another model with ``compiled_kernels``; never a subclass of a built-in model or of an output map (it may
+    redefine ``f``).
 
-    A built-in model small enough for Python floats (:func:`_plant`) skips them for trajectories
-    of at most ``_COMPILE_ABOVE_STEPS`` steps (``steps``; None: unknown): its ``f`` costs
-    microseconds a point, and such a solve takes less than numba's start-up in a fresh process
-    (~0.8 s). A larger plant's ``f`` costs more (12-state 6-input LTI, N = 25: 3.3 s on floats,
-    0.4 s compiled; PUMA, N = 20: 3.4 s in numpy, 0.9 s compiled)."""
+    A built-in model small enough for Python floats (:func:`_plant`) skips them for trajectories of at most
+    ``_COMPILE_ABOVE_STEPS`` steps (``steps``; None: unknown): its ``f`` costs microseconds a point, and such a
+    solve takes less than numba's start-up in a fresh process (~0.8 s). A larger plant's ``f`` costs more
+    (12-state 6-input LTI, N = 25: 3.3 s on floats, 0.4 s compiled; PUMA, N = 20: 3.4 s in numpy, 0.9 s compiled)."""
     plant, kind = _plant(model)
     short = steps is not None and steps <= _COMPILE_ABOVE_STEPS
     if kind == "derived" or (kind == "floats" and short) or (kind == "other" and not callable(
@@ -115,11 +111,8 @@ class _Engine:
     (a trajectory at most ``steps``), for many (U, h) at once."""
 
     def __init__(self, model: Any, x0: NDArray, substeps: int, t0: float = 0.0, steps: int | None = None):
-        self.model = model
-        self.x0 = np.asarray(x0, dtype=float)
-        self.s = int(substeps)
-        self.t0 = float(t0)
-        self.n, self.m = int(model.n), int(model.m)
+        self.model, self.x0, self.t0 = model, np.asarray(x0, dtype=float), float(t0)
+        self.n, self.m, self.s = int(model.n), int(model.m), int(substeps)
         self.time_invariant = _probe_time_invariance(model)
         # a running cost appended as a quadrature state, (plant, Qx, Ru, x_ref, u_ref), has no float
         # path: a quadratic objective keeps the compiled loop
@@ -130,9 +123,6 @@ class _Engine:
         # does rk4_stages's arithmetic): every member of a batch integrated alone gives its bits
         self._f_floats = getattr(plant, "_f_floats", None) if kind == "floats" and self.time_invariant else None
         if self.kernels is not None:
-            from .rk4map import rk4_map
-
-            self._rk4_map = rk4_map
             # writable copies: numba's signature takes writable arrays, the problem freezes its own
             self._cost = tuple(np.array(a, dtype=float) for a in quad[1:]) if quad is not None else \
                 (np.zeros((0, 0)), np.zeros((0, 0)), np.zeros(0), np.zeros(0))
@@ -165,10 +155,12 @@ class _Engine:
         st, ks = np.empty((4, B, L, self.n)), np.empty((4, B, L, self.n))  # stage points, slopes
         wc = self.step_weights(L)
         if self.kernels is not None:
+            from .rk4map import rk4_map
+
             # empty weights: the loop computes its equidistant times as _step_times does, bit for bit
             w, c = (np.zeros(0), np.zeros(0)) if wc is None else wc
-            self._rk4_map(self.kernels.f, self.kernels.f_params, self.x0, Us, h, self.t0, self.s, w, c,
-                          *self._cost, Y, st, ks)
+            rk4_map(self.kernels.f, self.kernels.f_params, self.x0, Us, h, self.t0, self.s, w, c,
+                    *self._cost, Y, st, ks)
             return Y, st, ks
         wl = (np.ones(L) if wc is None else wc[0]).tolist()  # h * 1.0 is h: the equidistant map bit for bit
         # a time-invariant model steps the whole batch at once (one member unbatched: a model call on
@@ -189,11 +181,8 @@ class _Engine:
                     ts = (t, t, t) if self.time_invariant else (t, t + 0.5 * hl, t + hl)
                     run.append(rk4_stages(self.model.f, x, Us[b, l], hl, *ts))
                 x = run[-1][0]
-            xs, points, slopes = zip(*run)
-            # one copy per member, not per step
-            Y[b, 1:] = np.moveaxis(np.array(xs), 0, -2)
-            st[:, b] = np.moveaxis(np.array(points), 0, -2)
-            ks[:, b] = np.moveaxis(np.array(slopes), 0, -2)
+            for out, part in zip((Y[b, 1:], st[:, b], ks[:, b]), zip(*run)):  # one copy per member, not per step
+                out[...] = np.moveaxis(np.array(part), 0, -2)
         return Y, st, ks
 
     def _stage_jacobians(self, st: NDArray, Us: NDArray, h: NDArray):
@@ -205,15 +194,13 @@ class _Engine:
             return np.asarray(model.dfdx(st, Ub, self.t0)), np.asarray(model.dfdu(st, Ub, self.t0)), None
         _, B, L, n = st.shape
         wc = self.step_weights(L)
-        J, Ju = np.empty(st.shape + (n,)), np.empty(st.shape + (self.m,))
-        ft = np.empty(st.shape)
+        J, Ju, ft = np.empty(st.shape + (n,)), np.empty(st.shape + (self.m,)), np.empty(st.shape)
         for b in range(B):
             hh = float(h[b])
             for l, t in enumerate(self._step_times(hh, L, wc)):
                 hl = hh if wc is None else hh * wc[0][l]
-                u = Us[b, l]
                 for i, c in enumerate(_STAGE_C):
-                    x, ti = st[i, b, l], t + c * hl
+                    x, u, ti = st[i, b, l], Us[b, l], t + c * hl
                     J[i, b, l] = model.dfdx(x, u, ti)
                     Ju[i, b, l] = model.dfdu(x, u, ti)
                     dt = 1e-6 * max(1.0, abs(ti))
@@ -226,17 +213,15 @@ class _Engine:
         # step l is w_l h long from t0 + C_l h (d/dh through both); w = 1 (h * 1.0 is h): bit for bit
         w, C = self.step_weights(st.shape[2]) or (np.ones(st.shape[2]), np.arange(st.shape[2], dtype=float))
         h3 = h[:, None, None, None] * w[None, :, None, None]
-        J1, J2, J3, J4 = J
-        K2 = J2 + (0.5 * h3) * (J2 @ J1)
-        K3 = J3 + (0.5 * h3) * (J3 @ K2)
-        K4 = J4 + h3 * (J4 @ K3)
-        A = (h3 / 6.0) * (J1 + 2.0 * (K2 + K3) + K4)
-        A += np.eye(self.n)
-        B1, B2, B3, B4 = Ju
-        L2 = B2 + (0.5 * h3) * (J2 @ B1)
-        L3 = B3 + (0.5 * h3) * (J3 @ L2)
-        L4 = B4 + h3 * (J4 @ L3)
-        Bu = (h3 / 6.0) * (B1 + 2.0 * (L2 + L3) + L4)
+        _, J2, J3, J4 = J
+
+        def chain(D: NDArray) -> NDArray:  # d(step) from the stages' own dfdx or dfdu, each through those before it
+            D2 = D[1] + (0.5 * h3) * (J2 @ D[0])
+            D3 = D[2] + (0.5 * h3) * (J3 @ D2)
+            D4 = D[3] + h3 * (J4 @ D3)
+            return (h3 / 6.0) * (D[0] + 2.0 * (D2 + D3) + D4)
+
+        A, Bu = chain(J) + np.eye(self.n), chain(Ju)
         # d(step)/dh: stage i is f(y + c_i h k_{i-1}) (at time t0 + (l + c_i) h)
         w2 = w[None, :, None]
         h2 = h[:, None, None] * w2
@@ -264,8 +249,7 @@ class _Engine:
         B, N, m = U.shape
         n, s = self.n, self.s
         # each step map of interval k, composed with the interval's steps before it
-        maps = self._step_maps(st, ks, np.repeat(U, s, axis=1), h)
-        A, Bu, c = (a.reshape((B, N, s) + a.shape[2:]) for a in maps)
+        A, Bu, c = (a.reshape((B, N, s) + a.shape[2:]) for a in self._step_maps(st, ks, np.repeat(U, s, axis=1), h))
         PA, PB, Pc = A.copy(), Bu.copy(), c.copy()
         for j in range(1, s):
             Aj = A[:, :, j]
@@ -319,13 +303,10 @@ class _Engine:
             need = [i for i, r in enumerate(requests)
                     if ((r.jac or r.nodes) and evs[i].S_end is None) or (r.nodes and evs[i].S_nodes is None)]
             for sel in batches(need, by_nodes=True):
-                nodes = bool(requests[sel[0]].nodes)
-                S, Sn = self.sensitivities(np.stack([evs[i].stages for i in sel], axis=1),
-                                           np.stack([evs[i].ks for i in sel], axis=1),
-                                           np.stack([evs[i].U for i in sel]), np.array([evs[i].h for i in sel]),
-                                           nodes=nodes)
-                for j, i in enumerate(sel):
-                    evs[i].S_end = S[j]
-                    if nodes:
-                        evs[i].S_nodes = Sn[j]
+                group = [evs[i] for i in sel]
+                S, Sn = self.sensitivities(np.stack([e.stages for e in group], axis=1),
+                                           np.stack([e.ks for e in group], axis=1), np.stack([e.U for e in group]),
+                                           np.array([e.h for e in group]), nodes=bool(requests[sel[0]].nodes))
+                for j, e in enumerate(group):  # S_nodes stays None without nodes (set only with S_end)
+                    e.S_end, e.S_nodes = S[j], None if Sn is None else Sn[j]
         return evs

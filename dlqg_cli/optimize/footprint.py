@@ -1,14 +1,13 @@
 """The memory and least time of ``dlqg optimize``, counted from the arrays this package allocates.
 
-Floats of 8 bytes; N segments, s substeps, n states, m inputs, L = N s RK4 steps, W = N m + 1
-parameters. The starts run one at a time (:func:`~dlqg_cli.optimize.starts._time_fixed_N`), first
-on the coarse grid of Nc intervals (:func:`~dlqg_cli.optimize.starts._coarsest`; the finer retries
-after an infeasible coarse grid are not counted), then carried to N: a start's evaluations
-(:func:`member_floats`) are alive one at a time, on the fine grid the larger. Every start keeps its
-candidate, ``(Nc s + 1) n + Nc m + 1 + n`` floats. Newton's Hessian evaluates its perturbed inputs
-in batches of at most :data:`HESSIAN_BATCH_FLOATS` (one member at a bang-bang optimum, where few
-inputs are off their bounds). Time: at least 10 iterations of ``L n^2 (n+m)`` multiply-adds plus
-:data:`START_SECONDS` a start.
+Floats of 8 bytes; N segments, s substeps, n states, m inputs, L = N s RK4 steps, W = N m + 1 parameters. The
+starts run one at a time (:func:`~dlqg_cli.optimize.starts._time_fixed_N`), first on the coarse grid of Nc
+intervals (:func:`~dlqg_cli.optimize.starts._coarsest`; the finer retries after an infeasible coarse grid are not
+counted), then carried to N: a start's evaluations (:func:`member_floats`) are alive one at a time, on the fine
+grid the larger. Every start keeps its candidate, ``(Nc s + 1) n + Nc m + 1 + n`` floats. Newton's Hessian
+evaluates its perturbed inputs in batches of at most :data:`HESSIAN_BATCH_FLOATS` (one member at a bang-bang
+optimum, where few inputs are off their bounds). Time: at least 10 iterations of ``L n^2 (n+m)`` multiply-adds
+plus :data:`START_SECONDS` a start.
 """
 
 from __future__ import annotations
@@ -33,11 +32,10 @@ HESSIAN_BATCH_FLOATS = 2**23
 
 
 def member_floats(n: int, m: int, L: int, W: int, nodes: bool) -> int:
-    """Floats of one evaluation with sensitivities at its peak: per RK4 step its nodes, stage points
-    and slopes and the step Jacobians the sensitivities are built from, ``4 n (n + m) + 48 n``
-    (measured 123 a step at n = 2, m = 1 and 290 at n = 4, m = 2, linear in L from 1000 to 40000
-    steps); with ``nodes`` (state bounds) also the node sensitivities and their temporary,
-    ``2 (L + 1) n W``."""
+    """Floats of one evaluation with sensitivities at its peak: per RK4 step its nodes, stage points and slopes
+    and the step Jacobians the sensitivities are built from, ``4 n (n + m) + 48 n`` (measured 123 a step at n = 2,
+    m = 1 and 290 at n = 4, m = 2, linear in L from 1000 to 40000 steps); with ``nodes`` (state bounds) also the
+    node sensitivities and their temporary, ``2 (L + 1) n W``."""
     return L * (4 * n * (n + m) + 48 * n) + (2 * (L + 1) * n * W if nodes else 0)
 
 

@@ -23,31 +23,26 @@ def _here() -> None:
 @njit(types.void(F_TYPE, _v, _v, _t3, _v, types.float64, types.int64, _v, _v, _m, _m, _v, _v, _t3, _t4, _t4),
       cache=cache_option(_here), nogil=True)
 def rk4_map(f, f_params, x0, Us, h, t0, s, w, c, Q, R, x_ref, u_ref, nodes, stages, slopes):
-    """``B`` members of ``L`` RK4 steps: writes ``nodes`` (B, L+1, n), ``stages`` and ``slopes``
-    (4, B, L, n) with the operations of :func:`dlqg_cli.integrate.rk4_stages`, in its order.
+    """``B`` members of ``L`` RK4 steps: writes ``nodes`` (B, L+1, n), ``stages`` and ``slopes`` (4, B, L, n)
+    with the operations of :func:`dlqg_cli.integrate.rk4_stages`, in its order.
 
-    ``Us`` (B, L, m): each step's input; ``h`` (B,): step lengths. Step l starts at
-    ``t0 + (l // s) s h + (l % s) h``, or with aperiodic weights ``w`` and offsets ``c``
-    (L,) is ``w_l h`` long from ``t0 + c_l h`` (empty ``w``: equidistant). A nonempty
-    ``Q`` (q, q) with ``x0`` of q + 1 entries appends the running cost
+    ``Us`` (B, L, m): each step's input; ``h`` (B,): step lengths. Step l starts at ``t0 + (l // s) s h + (l % s) h``,
+    or with aperiodic weights ``w`` and offsets ``c`` (L,) is ``w_l h`` long from ``t0 + c_l h`` (empty ``w``:
+    equidistant). A nonempty ``Q`` (q, q) with ``x0`` of q + 1 entries appends the running cost
     ``(x - x_ref)' Q (x - x_ref) + (u - u_ref)' R (u - u_ref)`` as a quadrature state.
     """
     B, L, m = Us.shape
     n = x0.shape[0]
     q = Q.shape[0] if Q.shape[0] > 0 else n
     y = np.empty(n)
-    yp = np.empty((1, q))
-    kp = np.empty((1, q))
-    u = np.empty((1, m))
+    yp, kp, u = np.empty((1, q)), np.empty((1, q)), np.empty((1, m))  # f's point, slope and input
     weighted = w.shape[0] > 0
     for b in range(B):
         hb = h[b]
-        for i in range(n):
-            y[i] = x0[i]
-            nodes[b, 0, i] = x0[i]
+        y[:] = x0
+        nodes[b, 0] = x0
         for l in range(L):
-            for j in range(m):
-                u[0, j] = Us[b, l, j]
+            u[0] = Us[b, l]
             if weighted:
                 hl, t = hb * w[l], t0 + c[l] * hb
             else:
@@ -55,11 +50,9 @@ def rk4_map(f, f_params, x0, Us, h, t0, s, w, c, Q, R, x_ref, u_ref, nodes, stag
             half, h6 = 0.5 * hl, hl / 6.0
             for st in range(4):
                 ts = t if st == 0 else (t + half if st < 3 else t + hl)
-                for i in range(q):
-                    yp[0, i] = y[i]
+                yp[0] = y[:q]
                 f(yp, u, ts, f_params, kp)
-                for i in range(q):
-                    slopes[st, b, l, i] = kp[0, i]
+                slopes[st, b, l, :q] = kp[0]
                 if q < n:
                     cost = 0.0
                     for i in range(q):
@@ -73,8 +66,7 @@ def rk4_map(f, f_params, x0, Us, h, t0, s, w, c, Q, R, x_ref, u_ref, nodes, stag
                             acc += R[i, j] * (u[0, j] - u_ref[j])
                         cost += (u[0, i] - u_ref[i]) * acc
                     slopes[st, b, l, q] = cost
-                for i in range(n):
-                    stages[st, b, l, i] = y[i]
+                stages[st, b, l] = y
                 step = half if st < 2 else hl
                 for i in range(n):
                     y[i] = nodes[b, l, i] + step * slopes[st, b, l, i]

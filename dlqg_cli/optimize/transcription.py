@@ -1,8 +1,7 @@
 """The nonlinear program in scaled variables, and what every start of one solve shares.
 
-``_NLP`` maps the solver's scaled unknowns z to the engine's (U, h) and gives the scaled
-constraints and their Jacobians from an evaluation; ``_time_scale`` and ``_state_scale`` choose
-the scales of t_f and of the constraints.
+``_NLP`` maps the solver's scaled unknowns z to the engine's (U, h) and gives the scaled constraints and their
+Jacobians from an evaluation; ``_time_scale`` and ``_state_scale`` choose the scales of t_f and of the constraints.
 """
 
 from __future__ import annotations
@@ -19,17 +18,14 @@ from .problem import OptimizeProblem, StartRecord
 
 
 class _Context:
-    """Everything the starts of one :func:`~dlqg_cli.optimize.optimize` call share: model, problem,
-    engine, scales."""
+    """Everything the starts of one :func:`~dlqg_cli.optimize.optimize` call share: model, problem, engine, scales."""
 
     def __init__(self, model: Any, problem: OptimizeProblem, progress: Callable[[dict], None] | None,
                  dynamics: Any = None):
         """``dynamics`` is what the engine integrates, by default ``model``: the plant with
         extra states after its own (a quadrature of the running cost) starting at zero."""
-        self.model = model
-        self.problem = problem
-        self.n, self.m = int(model.n), int(model.m)
-        self.s = int(problem.substeps)
+        self.model, self.problem, self.progress = model, problem, progress
+        self.n, self.m, self.s = int(model.n), int(model.m), int(problem.substeps)
         self.x0 = np.asarray(problem.x_initial, dtype=float)
         self.xf = None if problem.x_final is None else np.asarray(problem.x_final, dtype=float)
         self.umax = np.asarray(problem.u_max, dtype=float)
@@ -47,7 +43,6 @@ class _Context:
         self.fractions = None if f is None or np.max(np.abs(f - np.arange(f.size) / (f.size - 1))) <= 1e-12 else f
         if self.fractions is not None:
             self.engine.weights[f.size - 1] = (f.size - 1) * np.diff(f)
-        self.progress = progress
         self.records: list[StartRecord] = []
         self.x_scale = np.ones(n)
         self.names = tuple(getattr(model, "state_names", tuple(f"x{i + 1}" for i in range(n))))
@@ -62,22 +57,18 @@ class _Context:
 class _NLP:
     """The program on N intervals in scaled unknowns z, with ``u = v u_scale``.
 
-    Free final time (``t_ref`` given): z = (v.ravel(), tau), ``t_f = tau t_ref``, objective tau.
-    Fixed final time (``t_f`` given): z = v.ravel(); the objective is the caller's. Constraints:
-    ``x(t_f) = x_final`` when ``terminal`` (scaled by ``ctx.x_scale``; the engine's states may
-    carry a quadrature after the plant's n), and the state bounds at every integration node
-    (``brows``: state, sign, bound)."""
+    Free final time (``t_ref`` given): z = (v.ravel(), tau), ``t_f = tau t_ref``, objective tau. Fixed final time
+    (``t_f`` given): z = v.ravel(); the objective is the caller's. Constraints: ``x(t_f) = x_final`` when
+    ``terminal`` (scaled by ``ctx.x_scale``; the engine's states may carry a quadrature after the plant's n), and
+    the state bounds at every integration node (``brows``: state, sign, bound)."""
 
     def __init__(self, ctx: _Context, N: int, *, t_ref: float | None = None, t_f: float | None = None,
                  u_scale: NDArray | None = None, terminal: bool = True):
         if (t_ref is None) == (t_f is None):
             raise ValueError("_NLP needs exactly one of t_ref (free final time) and t_f (fixed)")
-        self.ctx = ctx
-        self.N = N
-        self.nv = N * ctx.m
+        self.ctx, self.N, self.nv = ctx, N, N * ctx.m
         self.u_scale = ctx.umax if u_scale is None else np.asarray(u_scale, dtype=float)
-        self.terminal = terminal
-        self.free_time = t_f is None
+        self.terminal, self.free_time = terminal, t_f is None
         bound = np.tile(ctx.umax / self.u_scale, N)
         self.col = np.tile(self.u_scale, N)  # d w / d z for w = (U, h)
         self.lo, self.hi = -bound, bound
@@ -132,11 +123,9 @@ class _Point:
     solver asking twice for one point pays once (and for the sensitivities only, later)."""
 
     def __init__(self, evaluate: Callable, unpack: Callable, nodes: bool):
-        self.evaluate = evaluate
-        self.unpack = unpack
-        self.nodes = nodes
-        self.last: tuple[bytes, _Eval] | None = None
-        self.ref: tuple[bytes, _Eval] | None = None
+        self.evaluate, self.unpack, self.nodes = evaluate, unpack, nodes
+        self.last: tuple[bytes, _Eval] | None = None  # (z.tobytes(), its evaluation)
+        self.ref: tuple[bytes, _Eval] | None = None  # the last with sensitivities
 
     def at(self, z: NDArray, jac: bool) -> _Eval:
         z = np.asarray(z, dtype=float)
@@ -196,11 +185,10 @@ def _describe_violation(ctx: _Context, err: NDArray) -> str:
 
 
 def _rk4_time_limit(ctx: _Context, N: int) -> float:
-    """Longest final time on N intervals at which the RK4 map still resolves the free dynamics:
-    ``N s / rho``, ``rho`` the largest spectral radius of ``dfdx`` at x_initial and x_final
-    (zero input), so that ``h rho <= 1`` (RK4's stability limit is about 2.8). Beyond it the
-    map grows without bound (a 4.4 rad/s pendulum on 5 x 10 steps past t = 30 s) and scales
-    taken there are meaningless. ``inf`` when ``rho`` is zero (a double integrator)."""
+    """Longest final time on N intervals at which the RK4 map still resolves the free dynamics: ``N s / rho``,
+    ``rho`` the largest spectral radius of ``dfdx`` at x_initial and x_final (zero input), so that ``h rho <= 1``
+    (RK4's stability limit is about 2.8). Beyond it the map grows without bound (a 4.4 rad/s pendulum on 5 x 10
+    steps past t = 30 s) and scales taken there are meaningless. ``inf`` when ``rho`` is zero (a double integrator)."""
     rho = 0.0
     for x in (ctx.x0, ctx.xf):
         try:
@@ -212,10 +200,9 @@ def _rk4_time_limit(ctx: _Context, N: int) -> float:
 
 
 def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
-    """A slow-but-feasible final time from the linearisation along the free motion: the
-    minimum-norm input steering the *linearised* map to x_final scales like ``t^-2`` for
-    mechanical systems, and the returned t puts its peak on the bound (1.2 times the optimal
-    t_f of a double integrator). Returns (t, v), ``v`` that input / u_max."""
+    """A slow-but-feasible final time from the linearisation along the free motion: the minimum-norm input steering
+    the *linearised* map to x_final scales like ``t^-2`` for mechanical systems, and the returned t puts its peak on
+    the bound (1.2 times the optimal t_f of a double integrator). Returns (t, v), ``v`` that input / u_max."""
     m, s = ctx.m, ctx.s
     col = np.tile(ctx.umax, N)
     t_max = _rk4_time_limit(ctx, N)
@@ -250,11 +237,8 @@ def _state_scale(ctx: _Context, N: int, t: float, v: NDArray, u_unit: NDArray | 
     or at ``u_unit``), at least ``|x_final - x_initial|``."""
     m, n = ctx.m, ctx.n
     unit = ctx.umax if u_unit is None else u_unit
-    probes = [np.clip(v, -1, 1).reshape(N, m)]
-    for i in range(m):
-        w = np.zeros((N, m))
-        w[:, i] = np.where(np.arange(N) + 0.5 < N / 2, 1.0, -1.0)
-        probes.append(w)
+    sign = np.where(np.arange(N) + 0.5 < N / 2, 1.0, -1.0)  # accelerating, then decelerating
+    probes = [np.clip(v, -1, 1).reshape(N, m)] + [np.where(np.arange(m) == i, sign[:, None], 0.0) for i in range(m)]
     exc = np.zeros(n)
     for ev in ctx.engine.evaluate([_Request(w * unit, t / (N * ctx.s)) for w in probes]):
         if np.all(np.isfinite(ev.nodes)):
