@@ -122,10 +122,9 @@ class _Engine:
         # a built-in plant's f at one point on Python floats, the compiled kernels' bits (rk4_floats
         # does rk4_stages's arithmetic): every member of a batch integrated alone gives its bits
         self._f_floats = getattr(plant, "_f_floats", None) if kind == "floats" and self.time_invariant else None
-        if self.kernels is not None:
-            # writable copies: numba's signature takes writable arrays, the problem freezes its own
-            self._cost = tuple(np.array(a, dtype=float) for a in quad[1:]) if quad is not None else \
-                (np.zeros((0, 0)), np.zeros((0, 0)), np.zeros(0), np.zeros(0))
+        # writable copies: numba's signature takes writable arrays, the problem freezes its own
+        self._cost = tuple(np.array(a, dtype=float) for a in quad[1:]) if quad is not None else \
+            (np.zeros((0, 0)), np.zeros((0, 0)), np.zeros(0), np.zeros(0))
         #: Step weights w (N,) by N: interval k's steps are ``w_k h``; an N not listed is equidistant.
         self.weights: dict[int, NDArray] = {}
         self.stats = {"compiled": self.kernels is not None, "evaluations": 0, "jacobians": 0}
@@ -151,13 +150,11 @@ class _Engine:
         Us = np.ascontiguousarray(np.repeat(U, self.s, axis=1), dtype=float)
         h = np.ascontiguousarray(h, dtype=float)
         B, L, _ = Us.shape
-        Y = np.empty((B, L + 1, self.n))
-        st, ks = np.empty((4, B, L, self.n)), np.empty((4, B, L, self.n))  # stage points, slopes
+        Y, st, ks = np.empty((B, L + 1, self.n)), np.empty((4, B, L, self.n)), np.empty((4, B, L, self.n))
         wc = self.step_weights(L)
         if self.kernels is not None:
             from .rk4map import rk4_map
 
-            # empty weights: the loop computes its equidistant times as _step_times does, bit for bit
             w, c = (np.zeros(0), np.zeros(0)) if wc is None else wc
             rk4_map(self.kernels.f, self.kernels.f_params, self.x0, Us, h, self.t0, self.s, w, c,
                     *self._cost, Y, st, ks)
@@ -270,9 +267,8 @@ class _Engine:
             return S_end, None
         S = np.zeros((B, N + 1, n, W))
         for k in range(N):
-            cols = k * m
-            S[:, k + 1, :, :cols] = Ak[:, k] @ S[:, k, :, :cols]
-            S[:, k + 1, :, cols : cols + m] = Bk[:, k]
+            S[:, k + 1, :, : k * m] = Ak[:, k] @ S[:, k, :, : k * m]
+            S[:, k + 1, :, k * m : (k + 1) * m] = Bk[:, k]
             S[:, k + 1, :, -1] = _mv(Ak[:, k], S[:, k, :, -1]) + ck[:, k]
         inner = PA @ S[:, :N, None]  # (B,N,s,n,W)
         for k in range(N):

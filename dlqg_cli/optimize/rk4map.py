@@ -34,8 +34,7 @@ def rk4_map(f, f_params, x0, Us, h, t0, s, w, c, Q, R, x_ref, u_ref, nodes, stag
     B, L, m = Us.shape
     n = x0.shape[0]
     q = Q.shape[0] if Q.shape[0] > 0 else n
-    y = np.empty(n)
-    yp, kp, u = np.empty((1, q)), np.empty((1, q)), np.empty((1, m))  # f's point, slope and input
+    y, yp, kp, u = np.empty(n), np.empty((1, q)), np.empty((1, q)), np.empty((1, m))  # state; f's x, slope, u
     weighted = w.shape[0] > 0
     for b in range(B):
         hb = h[b]

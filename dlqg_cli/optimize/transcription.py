@@ -77,8 +77,7 @@ class _NLP:
             self.col = np.concatenate([self.col, [self.t_ref / (N * ctx.s)]])
             self.lo, self.hi = np.concatenate([self.lo, [1e-6]]), np.concatenate([self.hi, [np.inf]])
         else:
-            self.T_f = float(t_f)
-            self.h = self.T_f / (N * ctx.s)
+            self.T_f, self.h = float(t_f), float(t_f) / (N * ctx.s)
         self.nz = self.col.size
         self.cols = slice(None, self.nz)  # fixed final time: the step-length column of w is no unknown
         self.brows = [(i, sg, b) for i in range(ctx.n)
@@ -206,8 +205,7 @@ def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
     m, s = ctx.m, ctx.s
     col = np.tile(ctx.umax, N)
     t_max = _rk4_time_limit(ctx, N)
-    t = min(1.0, t_max)
-    v = np.zeros(N * m)
+    t, v = min(1.0, t_max), np.zeros(N * m)
     for _ in range(12):
         ev = ctx.engine.evaluate([_Request(np.zeros((N, m)), t / (N * s), jac=True)])[0]
         r = ctx.xf - ev.x_end
