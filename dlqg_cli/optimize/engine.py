@@ -114,8 +114,7 @@ class _Engine:
         self.model, self.x0, self.t0 = model, np.asarray(x0, dtype=float), float(t0)
         self.n, self.m, self.s = int(model.n), int(model.m), int(substeps)
         self.time_invariant = _probe_time_invariance(model)
-        # a running cost appended as a quadrature state, (plant, Qx, Ru, x_ref, u_ref), has no float
-        # path: a quadratic objective keeps the compiled loop
+        # a quadrature of the running cost, (plant, Qx, Ru, x_ref, u_ref), has no float path: it keeps the compiled loop
         quad = getattr(model, "quadrature", None)
         self.kernels = _compiled_kernels(model if quad is None else quad[0], steps if quad is None else None)
         plant, kind = _plant(model)
@@ -160,9 +159,8 @@ class _Engine:
                     *self._cost, Y, st, ks)
             return Y, st, ks
         wl = (np.ones(L) if wc is None else wc[0]).tolist()  # h * 1.0 is h: the equidistant map bit for bit
-        # a time-invariant model steps the whole batch at once (one member unbatched: a model call on
-        # shape (n,) is cheaper than on (1, n)), a built-in one member by member on Python floats,
-        # a time-varying one each member at its own times
+        # a time-invariant model steps the whole batch at once (one member unbatched: f on (n,) is cheaper than
+        # on (1, n)), a built-in one member by member on Python floats, a time-varying one each member at its own times
         batched = self.time_invariant and B > 1 and self._f_floats is None
         for b in [slice(None)] if batched else range(B):
             hb = h[:, None] if batched else float(h[b])
