@@ -53,7 +53,7 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
     from scipy.optimize import minimize  # the optimiser's one scipy import on this path
 
     engine = ctx.engine
-    last: dict = {"key": None}  # the last point evaluated (one at a time: memory O(N))
+    last: dict = {"key": None, "iteration": 0}  # the last point evaluated (one at a time: memory O(N)); callbacks
 
     def value_and_gradient(z: NDArray) -> tuple[float, NDArray]:
         if last["key"] != (key := z.tobytes()):
@@ -67,21 +67,18 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
             last.update(key=key, phi=phi, g=g, ev=ev)
         return last["phi"], last["g"]
 
-    count = [0]
-
     def callback(zk: NDArray) -> None:
-        count[0] += 1
-        ctx.emit({**tag, "phase": "optimize", "iteration": count[0], "objective": value_and_gradient(zk)[0]})
+        last["iteration"] += 1
+        ctx.emit({**tag, "phase": "optimize", "iteration": last["iteration"], "objective": value_and_gradient(zk)[0]})
 
-    bounds = list(zip(nlp.lo, nlp.hi))
     # ftol/gtol at round-off: the KKT certificate below, not L-BFGS-B's test, decides convergence
     options = {"maxiter": max(int(ctx.problem.max_iterations), 20 * nlp.nz), "maxfun": 40 * max(nlp.nz, 50),
                "ftol": 1e-16, "gtol": 1e-13, "maxcor": 30}
     z = np.clip(np.asarray(z0, dtype=float), nlp.lo, nlp.hi)
     its = 0
     for _ in range(_RESTARTS):
-        res = minimize(value_and_gradient, z, jac=True, method="L-BFGS-B", bounds=bounds, callback=callback,
-                       options=options)
+        res = minimize(value_and_gradient, z, jac=True, method="L-BFGS-B", bounds=list(zip(nlp.lo, nlp.hi)),
+                       callback=callback, options=options)
         # L-BFGS-B stops when f stalls at round-off, gradient ~1e-8, inputs off by 2e-7: Newton-CG
         z, polish_its = _newton_cg_polish(value_and_gradient, np.asarray(res.x, dtype=float), nlp.lo, nlp.hi)
         its += int(res.nit) + polish_its
@@ -89,11 +86,9 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
         kkt = _projected_gradient_residual(z, g, nlp.lo, nlp.hi, _ACTIVE_TOL)
         if kkt <= _KKT_TOL:
             break
-    ev = last["ev"]
-    feasible = bool(np.isfinite(phi))
-    return _Candidate(kind=kind, N=nlp.N, z=z, nlp=nlp, t_f=nlp.T_f, objective=float(phi), status=int(res.status),
-                      iterations=its, message=str(res.message), nodes=ev.nodes, kkt=kkt, feasible=feasible,
-                      converged=feasible and kkt <= _KKT_TOL,
+    ev, feasible = last["ev"], bool(np.isfinite(phi))
+    return _Candidate(kind=kind, N=nlp.N, z=z, nlp=nlp, t_f=nlp.T_f, objective=float(phi), iterations=its,
+                      message=str(res.message), kkt=kkt, feasible=feasible, converged=feasible and kkt <= _KKT_TOL,
                       terminal_error=float(np.max(np.abs(ev.x_end[: ctx.n] - ctx.xf))) if ctx.xf is not None else 0.0)
 
 
@@ -132,8 +127,7 @@ def _newton_cg_polish(fg: Callable[[NDArray], tuple[float, NDArray]], z: NDArray
             rr_new = float(r @ r)
             if rr_new <= stop:
                 break
-            p = r + (rr_new / rr) * p
-            rr = rr_new
+            p, rr = r + (rr_new / rr) * p, rr_new
         znew = np.clip(z + d, lo, hi)
         _, gnew = fg(znew)
         evals += 1

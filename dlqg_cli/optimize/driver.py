@@ -17,10 +17,9 @@ from ..errors import NumericalError
 from ..integrate import integrate_zoh, node_times
 from .problem import OptimizeProblem, OptimizeResult
 from .quadratic import _QuadModel, _quadratic
-from .sample_time import _fixed_sample_time
+from .sample_time import _fixed_sample_time, _time_optimal
 from .solve import _KKT_TOL, _load_solvers
-from .starts import _time_fixed_N
-from .transcription import _Context, _describe_violation, _overflow_error, _overflowed, _terminal_tol
+from .transcription import _Context, _terminal_tol
 
 
 def optimize(model: Any, problem: OptimizeProblem,
@@ -66,16 +65,7 @@ def optimize(model: Any, problem: OptimizeProblem,
         if P.objective == "quadratic":
             best = _quadratic(ctx)
         elif P.segments is not None:
-            best, cands = _time_fixed_N(ctx, int(P.segments))
-            ctx.records += [c.record() for c in cands]
-            if not best.feasible:
-                lv = best.least_violation
-                if _overflowed(lv):
-                    raise _overflow_error(f"with segments = {P.segments}")
-                raise NumericalError(
-                    f"trajectory.x_final unreachable with segments = {P.segments}: no start reached it "
-                    f"({_describe_violation(ctx, lv)} left"
-                    f"{'' if not ctx.bounded_states else ' within the state bounds'})")
+            best = _time_optimal(ctx, int(P.segments), f"with segments = {P.segments}")
         else:
             best, info["fixed_sample_time"] = _fixed_sample_time(ctx)
             if not best.feasible:
@@ -113,12 +103,11 @@ def optimize(model: Any, problem: OptimizeProblem,
         msg = _not_converged_message(best, err, float(tol[int(np.argmax(miss - tol))]), P.terminal_tol,
                                      info.get("max_state_bound_violation"))
     return OptimizeResult(
-        t_samples=t_samples, u=U, t_nodes=node_times(t_samples, ctx.s), x_nodes=x_nodes,
-        objective=float(objective), final_time=float(t_f), sample_time=float(t_f / N), segments=N,
-        converged=converged, iterations=int(sum(r.iterations for r in ctx.records)),
-        max_terminal_error=err, solve_seconds=time.perf_counter() - t_start, starts=ctx.records,
-        message=msg, substeps=ctx.s, energy=energy, bound_fraction=bound_fraction,
-        info=info)
+        t_samples=t_samples, u=U, t_nodes=node_times(t_samples, ctx.s), x_nodes=x_nodes, objective=float(objective),
+        final_time=float(t_f), sample_time=float(t_f / N), segments=N, converged=converged,
+        iterations=int(sum(r.iterations for r in ctx.records)), max_terminal_error=err,
+        solve_seconds=time.perf_counter() - t_start, starts=ctx.records, message=msg, substeps=ctx.s, energy=energy,
+        bound_fraction=bound_fraction, info=info)
 
 
 def _not_converged_message(best: Any, err: float, miss_tol: float, terminal_tol: float,

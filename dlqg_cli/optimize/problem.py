@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..checks import _key, check_grid, check_objective_keys, check_psd
+from ..checks import _key, check_grid, check_objective_keys, check_psd, frozen
 from ..errors import ConfigError
 from ..integrate import DEFAULT_SUBSTEPS
 
@@ -100,10 +100,8 @@ class OptimizeProblem:
         for name in ("sample_fractions", "x_initial", "x_final", "u_max", "x_min", "x_max", "x_ref", "u_ref",
                      "Qx", "Ru", "Fx"):
             if (v := getattr(self, name)) is not None:
-                a = np.array(v, dtype=float)
-                a = np.diag(a) if name in ("Qx", "Ru", "Fx") and a.ndim == 1 else a
-                a.setflags(write=False)
-                object.__setattr__(self, name, a)
+                a = frozen(v)
+                object.__setattr__(self, name, frozen(np.diag(a)) if name in ("Qx", "Ru", "Fx") and a.ndim == 1 else a)
 
     def validate(self, n: int, m: int, section: str = "trajectory") -> None:
         """Check the definition against a model with ``n`` states and ``m`` inputs.
@@ -117,31 +115,24 @@ class OptimizeProblem:
         def bad(name: str, msg: str) -> ConfigError:
             return ConfigError(msg, key=_key(section, name))
 
-        def shape(name: str, value: NDArray | None, want: tuple[int, ...], finite: bool = True) -> None:
-            if value is not None and value.shape != want:
-                raise bad(name, f"expected shape {want}, got {value.shape}")
-            if value is not None and finite and not np.all(np.isfinite(value)):
-                raise bad(name, "must be finite")
-
         if self.objective not in ("time", "quadratic"):
             raise bad("objective", f"must be 'time' or 'quadratic', got {self.objective!r}")
         for name in ("x_initial", "u_max"):
             if getattr(self, name) is None:
                 raise bad(name, "is required")
         for name, want in (("x_initial", (n,)), ("x_final", (n,)), ("Qx", (n, n)), ("Ru", (m, m)), ("Fx", (n, n)),
-                           ("x_ref", (n,)), ("u_ref", (m,))):
-            shape(name, getattr(self, name), want)
-        for name, want in (("u_max", (m,)), ("x_min", (n,)), ("x_max", (n,))):
-            shape(name, getattr(self, name), want, finite=False)
+                           ("x_ref", (n,)), ("u_ref", (m,)), ("u_max", (m,)), ("x_min", (n,)), ("x_max", (n,))):
+            if (v := getattr(self, name)) is not None and v.shape != want:
+                raise bad(name, f"expected shape {want}, got {v.shape}")
+            if v is not None and name not in ("u_max", "x_min", "x_max") and not np.all(np.isfinite(v)):
+                raise bad(name, "must be finite")
         if np.any(np.isnan(self.u_max)) or np.any(self.u_max <= 0):
             raise bad("u_max", f"every bound must be > 0, got {self.u_max.tolist()}")
         for name in ("segments", "substeps", "max_segments", "starts", "max_iterations"):
-            v = getattr(self, name)
-            if v is not None and (int(v) != v or v < 1):
+            if (v := getattr(self, name)) is not None and (int(v) != v or v < 1):
                 raise bad(name, f"must be an integer >= 1, got {v!r}")
         for name in ("sample_time", "final_time", "terminal_tol", "optimality_tol"):
-            v = getattr(self, name)
-            if v is not None and not (np.isfinite(v) and v > 0):
+            if (v := getattr(self, name)) is not None and not (np.isfinite(v) and v > 0):
                 raise bad(name, f"must be > 0, got {v!r}")
         if (f := self.sample_fractions) is not None:
             if self.sample_time is not None or self.segments is None or f.shape != (self.segments + 1,):
@@ -154,16 +145,15 @@ class OptimizeProblem:
                 raise bad("u_max", "time-optimal control needs finite input bounds")
             return
         for name in ("Qx", "Ru", "Fx"):
-            if getattr(self, name) is not None:
-                check_psd(getattr(self, name), _key(section, name))
+            if (W := getattr(self, name)) is not None:
+                check_psd(W, _key(section, name))
         if all(W is None or not np.any(W) for W in (self.Qx, self.Ru, self.Fx)):
             # every input would be optimal: the solve would return u = 0 (or any input reaching
             # x_final) and call it converged
             raise bad("Qx", "the quadratic objective needs a nonzero Qx, Ru or Fx (all zero or unset: "
                             "every input is optimal" + (", set Ru for the least-energy input reaching "
                             "x_final)" if self.terminal_constraint else ")"))
-        Ru = self.Ru if self.Ru is not None else np.zeros((m, m))
-        if not np.all(np.isfinite(self.u_max)) and np.linalg.eigvalsh(Ru).min() <= 0:
+        if not np.all(np.isfinite(self.u_max)) and (self.Ru is None or np.linalg.eigvalsh(self.Ru).min() <= 0):
             raise bad("Ru", "must be positive definite when some input is unbounded")
 
 

@@ -25,9 +25,8 @@ from .transcription import (_NLP, _Context, _Point, _describe_violation, _overfl
 def _run_fixed(ctx: _Context, nlp: _NLP, z0: NDArray, objective: Callable, grad: Callable,
                tag: dict, kind: str) -> _Candidate:
     """The SQP and Newton's KKT step from ``z0`` (:func:`~dlqg_cli.optimize.solve._run`)."""
-    point = _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states)
-    cand = _run(ctx, point, nlp, np.clip(z0, nlp.lo, nlp.hi), _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp),
-                tag, objective, grad)
+    cand = _run(ctx, _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states), nlp,
+                np.clip(z0, nlp.lo, nlp.hi), _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp), tag, objective, grad)
     if cand.overflowed:
         raise NumericalError(f"trajectory: the {kind} solve on {nlp.N} intervals over {nlp.T_f:g} s met a "
                              "trajectory beyond the floating-point range (the plant grows too fast over the "
@@ -57,8 +56,7 @@ class _QuadModel:
         self.n, self.m = n + 1, m
         self.Qx = P.Qx if P.Qx is not None else np.zeros((n, n))
         self.Ru = P.Ru if P.Ru is not None else np.zeros((m, m))
-        x_ref = P.x_ref if P.x_ref is not None else (P.x_final if P.x_final is not None else np.zeros(n))
-        self.x_ref = np.asarray(x_ref, dtype=float)
+        self.x_ref = P.x_ref if P.x_ref is not None else (P.x_final if P.x_final is not None else np.zeros(n))
         self.u_ref = P.u_ref if P.u_ref is not None else np.zeros(m)
         self.time_invariant = _probe_time_invariance(model)
         self.quadrature = (model, self.Qx, self.Ru, self.x_ref, self.u_ref)  # the compiled RK4 map's

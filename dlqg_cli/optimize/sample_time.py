@@ -1,4 +1,5 @@
-"""Time-optimal control at a fixed sample time T: the least N, then least energy (:func:`_fixed_sample_time`)."""
+"""Time-optimal control at a fixed sample time T: the least N, then least energy (:func:`_fixed_sample_time`),
+and the time-optimal search on N intervals that it and a fixed-N problem share (:func:`_time_optimal`)."""
 
 from __future__ import annotations
 
@@ -15,6 +16,20 @@ from .quadratic import _feasible_at, _run_fixed
 from .starts import _coarsest, _time_fixed_N
 from .transcription import (_NLP, _Context, _describe_violation, _overflow_error, _overflowed,
                             _terminal_tol)
+
+
+def _time_optimal(ctx: _Context, N: int, where: str) -> _Candidate:
+    """The best of the time-optimal starts on N intervals, every start recorded; ``NumericalError`` if none
+    reaches x_final (``where`` names the grid: ``"with segments = 20"``)."""
+    best, cands = _time_fixed_N(ctx, N)
+    ctx.records += [c.record() for c in cands]
+    if not best.feasible:
+        if _overflowed(lv := best.least_violation):
+            raise _overflow_error(where)
+        within = " within the state bounds" if ctx.bounded_states else ""
+        raise NumericalError(f"trajectory.x_final unreachable {where}: no start reached it "
+                             f"({_describe_violation(ctx, lv)} left{within})")
+    return best
 
 
 def _stretch(v: NDArray, N_from: int, t_from: float, N_to: int, t_to: float) -> NDArray:
@@ -60,8 +75,7 @@ def _boundary(ctx: _Context, N: int, T: float, v: NDArray, viol: float, how: str
     ctx.records += [c.record() for c in cands]
     if not best.converged:
         return False, v, viol, how
-    t_opt = float(best.t_f)
-    v_opt = best.z[:-1].reshape(N, ctx.m)
+    t_opt, v_opt = float(best.t_f), best.z[:-1].reshape(N, ctx.m)
     if N * T < t_opt * (1.0 - _BOUNDARY_GAP):
         return False, v, viol, f"{how}; N T below the time-optimal t_f {t_opt:.17g} on {N} intervals"
     if N * T <= t_opt * (1.0 + _BOUNDARY_GAP):
@@ -92,13 +106,7 @@ def _fixed_sample_time(ctx: _Context) -> tuple[_Candidate, dict]:
     P = ctx.problem
     T = float(P.sample_time)
     Nc = _coarsest(ctx)
-    best, cands = _time_fixed_N(ctx, Nc)  # sets ctx.x_scale, which the feasibility solves use again
-    ctx.records += [c.record() for c in cands]
-    if not best.feasible:
-        if _overflowed(best.least_violation):
-            raise _overflow_error(f"on {Nc} intervals")
-        raise NumericalError(f"trajectory.x_final unreachable on {Nc} intervals at any final time: "
-                             f"{_describe_violation(ctx, best.least_violation)}")
+    best = _time_optimal(ctx, Nc, f"on {Nc} intervals at any final time")  # sets the feasibility solves' ctx.x_scale
     t_star, v_star = float(best.t_f), best.z[:-1].reshape(Nc, ctx.m)
     monotone = _holds_x_final(ctx)
     tested: dict[int, tuple[bool, float, NDArray]] = {}  # N: (feasible, least violation, best input)
@@ -149,8 +157,7 @@ def _fixed_sample_time(ctx: _Context) -> tuple[_Candidate, dict]:
     cand = _run_fixed(ctx, _NLP(ctx, N, t_f=N * T), v, energy, denergy,
                       tag={"start": 0, "kind": "min-energy", "segments": N}, kind="min-energy")
     ctx.records.append(cand.record())
-    cert = {"infeasible_below": N - 1 if N > 1 else None,
-            "least_violation_below": tested[N - 1][1] if N - 1 in tested else None,
-            "monotone_in_N": monotone, "tested": {k: bool(v[0]) for k, v in sorted(tested.items())},
-            "time_optimal_estimate": t_star}
-    return cand, cert
+    return cand, {"infeasible_below": N - 1 if N > 1 else None,
+                  "least_violation_below": tested[N - 1][1] if N - 1 in tested else None,
+                  "monotone_in_N": monotone, "tested": {k: bool(v[0]) for k, v in sorted(tested.items())},
+                  "time_optimal_estimate": t_star}
