@@ -47,9 +47,9 @@ _RESTARTS = 3
 
 
 def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
-                 terminal: Callable[[NDArray], tuple[float, NDArray]], *, tag: dict, kind: str) -> _Candidate:
+                 terminal: Callable[[NDArray], tuple[float, NDArray]], *, kind: str) -> _Candidate:
     """Minimise ``phi(x_L)`` over the scaled inputs z of ``nlp`` (no terminal constraint) from
-    ``z0`` (N m,) with adjoint gradients; ``terminal``: ``x_L -> (phi, d phi / d x_L)``."""
+    ``z0`` (N m,) with adjoint gradients, the one start of ``kind``; ``terminal``: ``x_L -> (phi, d phi / d x_L)``."""
     from scipy.optimize import minimize  # the optimiser's one scipy import on this path
 
     engine = ctx.engine
@@ -69,7 +69,8 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
 
     def callback(zk: NDArray) -> None:
         last["iteration"] += 1
-        ctx.emit({**tag, "phase": "optimize", "iteration": last["iteration"], "objective": value_and_gradient(zk)[0]})
+        ctx.emit({"start": 0, "kind": kind, "segments": nlp.N, "phase": "optimize", "iteration": last["iteration"],
+                  "objective": value_and_gradient(zk)[0]})
 
     # ftol/gtol at round-off: the KKT certificate below, not L-BFGS-B's test, decides convergence
     options = {"maxiter": max(int(ctx.problem.max_iterations), 20 * nlp.nz), "maxfun": 40 * max(nlp.nz, 50),
@@ -80,10 +81,9 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
         res = minimize(value_and_gradient, z, jac=True, method="L-BFGS-B", bounds=list(zip(nlp.lo, nlp.hi)),
                        callback=callback, options=options)
         # L-BFGS-B stops when f stalls at round-off, gradient ~1e-8, inputs off by 2e-7: Newton-CG
-        z, polish_its = _newton_cg_polish(value_and_gradient, np.asarray(res.x, dtype=float), nlp.lo, nlp.hi)
+        z, polish_its, kkt = _newton_cg_polish(value_and_gradient, np.asarray(res.x, dtype=float), nlp.lo, nlp.hi)
         its += int(res.nit) + polish_its
-        phi, g = value_and_gradient(z)
-        kkt = _projected_gradient_residual(z, g, nlp.lo, nlp.hi, _ACTIVE_TOL)
+        phi = value_and_gradient(z)[0]
         if kkt <= _KKT_TOL:
             break
     ev, feasible = last["ev"], bool(np.isfinite(phi))
@@ -93,11 +93,11 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
 
 
 def _newton_cg_polish(fg: Callable[[NDArray], tuple[float, NDArray]], z: NDArray, lo: NDArray, hi: NDArray
-                      ) -> tuple[NDArray, int]:
+                      ) -> tuple[NDArray, int, float]:
     """Up to 6 Newton steps on the variables off their bounds by conjugate gradients, Hessian-vector
     products from adjoint-gradient differences of length 1e-4 (scaled variables are O(1); exact
     for a linear plant, whose gradient is affine). A step is kept only if it lowers the
-    projected-gradient residual (f is flat to round-off here). Returns (z, gradient evaluations)."""
+    projected-gradient residual (f is flat to round-off here). Returns (z, gradient evaluations, residual)."""
     evals = 0
     _, g = fg(z)
     best = _projected_gradient_residual(z, g, lo, hi, _ACTIVE_TOL)
@@ -135,4 +135,4 @@ def _newton_cg_polish(fg: Callable[[NDArray], tuple[float, NDArray]], z: NDArray
         if not res < best:
             break
         z, g, best = znew, gnew, res
-    return z, evals
+    return z, evals, best

@@ -22,11 +22,11 @@ from .transcription import (_NLP, _Context, _Point, _describe_violation, _overfl
                             _state_scale)
 
 
-def _run_fixed(ctx: _Context, nlp: _NLP, z0: NDArray, objective: Callable, grad: Callable,
-               tag: dict, kind: str) -> _Candidate:
-    """The SQP and Newton's KKT step from ``z0`` (:func:`~dlqg_cli.optimize.solve._run`)."""
+def _run_fixed(ctx: _Context, nlp: _NLP, z0: NDArray, objective: Callable, grad: Callable, kind: str) -> _Candidate:
+    """The SQP and Newton's KKT step from ``z0`` (:func:`~dlqg_cli.optimize.solve._run`), the one start of ``kind``."""
     cand = _run(ctx, _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states), nlp,
-                np.clip(z0, nlp.lo, nlp.hi), _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp), tag, objective, grad)
+                np.clip(z0, nlp.lo, nlp.hi), _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp),
+                {"start": 0, "kind": kind, "segments": nlp.N}, objective, grad)
     if cand.overflowed:
         raise NumericalError(f"trajectory: the {kind} solve on {nlp.N} intervals over {nlp.T_f:g} s met a "
                              "trajectory beyond the floating-point range (the plant grows too fast over the "
@@ -157,12 +157,11 @@ def _quadratic(ctx: _Context) -> _Candidate:
     def terminal_cost(xL: NDArray) -> tuple[float, NDArray]:
         return psi(xL) / J0, np.concatenate([2.0 * Fx @ (xL[:n] - x_T), [1.0]]) / J0
 
-    tag = {"start": 0, "kind": "quadratic", "segments": N}
     if not terminal and not ctx.bounded_states and nlp.nz > _DENSE_MAX_INPUTS:
         # bounds on u only: adjoint gradients and L-BFGS-B, O(N) memory and work per iteration
-        cand = _lbfgs_fixed(ctx, nlp, v0, terminal_cost, tag=tag, kind="quadratic")
+        cand = _lbfgs_fixed(ctx, nlp, v0, terminal_cost, kind="quadratic")
     else:
-        cand = _run_fixed(ctx, nlp, v0, cost, dcost, tag=tag, kind="quadratic")
+        cand = _run_fixed(ctx, nlp, v0, cost, dcost, kind="quadratic")
     cand.objective *= J0
     cand.iterations += its
     ctx.records.append(cand.record())

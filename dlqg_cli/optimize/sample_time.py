@@ -154,8 +154,7 @@ def _fixed_sample_time(ctx: _Context) -> tuple[_Candidate, dict]:
     def denergy(z: NDArray, ev: Any) -> NDArray:
         return 2.0 * w * z
 
-    cand = _run_fixed(ctx, _NLP(ctx, N, t_f=N * T), v, energy, denergy,
-                      tag={"start": 0, "kind": "min-energy", "segments": N}, kind="min-energy")
+    cand = _run_fixed(ctx, _NLP(ctx, N, t_f=N * T), v, energy, denergy, kind="min-energy")
     ctx.records.append(cand.record())
     return cand, {"infeasible_below": N - 1 if N > 1 else None,
                   "least_violation_below": tested[N - 1][1] if N - 1 in tested else None,
