@@ -18,8 +18,7 @@ from .adjoint import _lbfgs_fixed
 from .engine import _Eval, _Request, _probe_time_invariance
 from .problem import _Candidate
 from .solve import _FEAS_TOL, _least_violation, _run
-from .transcription import (_NLP, _Context, _Point, _describe_violation, _overflow_error, _overflowed,
-                            _state_scale)
+from .transcription import _NLP, _Context, _Point, _describe_violation, _overflow_error, _overflowed, _state_scale
 
 
 def _run_fixed(ctx: _Context, nlp: _NLP, z0: NDArray, objective: Callable, grad: Callable, kind: str) -> _Candidate:
@@ -143,8 +142,7 @@ def _quadratic(ctx: _Context) -> _Candidate:
 
     # the objective relative to the start's, unless it vanishes there (e.g. at the references)
     J0 = abs(psi(ev0.x_end))
-    if not (np.isfinite(J0) and J0 > 1e-300):
-        J0 = 1.0
+    J0 = J0 if np.isfinite(J0) and J0 > 1e-300 else 1.0
 
     def cost(z: NDArray, ev: _Eval) -> float:
         return psi(ev.x_end) / J0

@@ -14,8 +14,7 @@ from .engine import _Request
 from .problem import StartRecord, _Candidate
 from .quadratic import _feasible_at, _run_fixed
 from .starts import _coarsest, _time_fixed_N
-from .transcription import (_NLP, _Context, _describe_violation, _overflow_error, _overflowed,
-                            _terminal_tol)
+from .transcription import _NLP, _Context, _describe_violation, _overflow_error, _overflowed, _terminal_tol
 
 
 def _time_optimal(ctx: _Context, N: int, where: str) -> _Candidate:
