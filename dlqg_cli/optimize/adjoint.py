@@ -108,8 +108,7 @@ def _newton_cg_polish(fg: Callable[[NDArray], tuple[float, NDArray]], z: NDArray
         # conjugate gradients on H d = -g over the free variables
         d = np.zeros_like(z)
         r = -np.where(free, g, 0.0)
-        p = r.copy()
-        rr = float(r @ r)
+        p, rr = r.copy(), float(r @ r)
         stop = (1e-14 * float(np.sqrt(rr))) ** 2
         for _ in range(200):
             scale = float(np.max(np.abs(p)))

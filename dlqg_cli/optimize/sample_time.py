@@ -135,11 +135,10 @@ def _fixed_sample_time(ctx: _Context) -> tuple[_Candidate, dict]:
                 viol = tested[N][1]
                 if not np.isfinite(viol):
                     raise _overflow_error(f"with sample_time {T:g} s on {N} intervals")
-                raise NumericalError(
-                    f"trajectory.x_final unreachable with sample_time {T:g} s within max_segments = "
-                    f"{P.max_segments} (final time {P.max_segments * T:g} s; the time-optimal final time on "
-                    f"{Nc} intervals is {t_star:.4g} s): least scaled terminal error {viol:.3g} with u at its "
-                    "bounds")
+                raise NumericalError(f"trajectory.x_final unreachable with sample_time {T:g} s within max_segments "
+                                     f"= {P.max_segments} (final time {P.max_segments * T:g} s; the time-optimal "
+                                     f"final time on {Nc} intervals is {t_star:.4g} s): least scaled terminal error "
+                                     f"{viol:.3g} with u at its bounds")
             N += 1
     if not monotone:
         N = next((k for k in range(1, N - 1) if feasible(k)), N)
