@@ -53,7 +53,8 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
     from scipy.optimize import minimize  # the optimiser's one scipy import on this path
 
     engine = ctx.engine
-    last: dict = {"key": None, "iteration": 0}  # the last point evaluated (one at a time: memory O(N)); callbacks
+    # the last point evaluated (one at a time: memory O(N)), and the callbacks counted
+    last: dict = {"key": None, "iteration": 0}
 
     def value_and_gradient(z: NDArray) -> tuple[float, NDArray]:
         if last["key"] != (key := z.tobytes()):

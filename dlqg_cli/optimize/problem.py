@@ -285,7 +285,6 @@ class _Candidate:
     converged: bool = False
     feasible: bool = False
     least_violation: NDArray | None = None  # terminal error (state units) of a failed start
-    nodes: NDArray | None = None  # the trajectory of z
     kkt: float = math.inf
     overflowed: bool = False  # the start's trajectory left the floating-point range
 

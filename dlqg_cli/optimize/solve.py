@@ -161,7 +161,7 @@ def _finish(ctx: _Context, point: _Point, nlp: _NLP, cand: _Candidate, z: NDArra
     # the state bounds' excess in state units
     scale = np.concatenate([np.full(nlp.N * ctx.s, ctx.x_scale[i]) for i, _, _ in nlp.brows]) if nlp.brows else 0.0
     cand.bound_violation = float(-np.min(nlp.cin(ev) * scale, initial=0.0)) if nlp.brows else 0.0
-    cand.z, cand.nodes, cand.t_f = z, ev.nodes, nlp.t_f(z)
+    cand.z, cand.t_f = z, nlp.t_f(z)
     cand.objective = cand.t_f if nlp.free_time else float(fun(z, ev))
     cand.terminal_error = float(np.max(miss))
     reached = not nlp.terminal or bool(np.all(miss <= _terminal_tol(ctx, ev.nodes)))
