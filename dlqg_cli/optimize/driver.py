@@ -79,8 +79,7 @@ def optimize(model: Any, problem: OptimizeProblem,
     elif P.objective == "time":  # fixed T: the least N and the least energy
         objective = float(np.sum(U**2) * P.sample_time)
     t0 = float(P.initial_time)
-    f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == N + 1 else np.arange(N + 1) / N
-    t_samples = t0 + t_f * f
+    t_samples = t0 + t_f * (np.arange(N + 1) / N if ctx.fractions is None else ctx.fractions)
     t_samples[-1] = t0 + t_f
     energy = float(np.sum(U**2) * t_f / N) if ctx.fractions is None else float(np.sum(np.diff(t_samples) @ U**2))
     x_nodes = integrate_zoh(model.f, ctx.x0, U, t_samples, ctx.s)

@@ -273,8 +273,9 @@ class OptimizeResult:
 class _Candidate:
     kind: str
     N: int
-    z: NDArray | None
     nlp: Any
+    z: NDArray | None = None
+    start: int = 0  # the index its progress events carry
     t_f: float = math.nan
     objective: float = math.nan
     status: int = -1
@@ -287,6 +288,10 @@ class _Candidate:
     least_violation: NDArray | None = None  # terminal error (state units) of a failed start
     kkt: float = math.inf
     overflowed: bool = False  # the start's trajectory left the floating-point range
+
+    def tag(self, phase: str) -> dict[str, Any]:
+        """The head of its progress events in ``phase``."""
+        return {"start": self.start, "kind": self.kind, "segments": self.N, "phase": phase}
 
     def record(self) -> StartRecord:
         return StartRecord(kind=self.kind, segments=self.N, t_f=self.t_f, objective=self.objective,

@@ -23,9 +23,8 @@ from .transcription import _NLP, _Context, _Point, _describe_violation, _overflo
 
 def _run_fixed(ctx: _Context, nlp: _NLP, z0: NDArray, objective: Callable, grad: Callable, kind: str) -> _Candidate:
     """The SQP and Newton's KKT step from ``z0`` (:func:`~dlqg_cli.optimize.solve._run`), the one start of ``kind``."""
-    cand = _run(ctx, _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states), nlp,
-                np.clip(z0, nlp.lo, nlp.hi), _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp),
-                {"start": 0, "kind": kind, "segments": nlp.N}, objective, grad)
+    cand = _Candidate(kind=kind, N=nlp.N, nlp=nlp)
+    cand = _run(ctx, _Point(ctx, nlp), nlp, np.clip(z0, nlp.lo, nlp.hi), cand, objective, grad)
     if cand.overflowed:
         raise NumericalError(f"trajectory: the {kind} solve on {nlp.N} intervals over {nlp.T_f:g} s met a "
                              "trajectory beyond the floating-point range (the plant grows too fast over the "
@@ -39,8 +38,7 @@ def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
     """Is x_final reachable on N intervals of total duration T_f? Least violation from several
     starts. Returns (feasible, best v, least violation (scaled), iterations)."""
     nlp = _NLP(ctx, N, t_f=T_f, u_scale=u_scale)
-    res = [_least_violation(_Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states),
-                            nlp, v0, None) for v0 in starts]
+    res = [_least_violation(_Point(ctx, nlp), nlp, v0, None) for v0 in starts]
     best = min(res, key=lambda r: r[1])
     return best[1] <= _FEAS_TOL, best[0], best[1], sum(r[2] for r in res)
 

@@ -20,8 +20,7 @@ from .transcription import _NLP, _Context, _describe_violation, _overflow_error,
 def _time_optimal(ctx: _Context, N: int, where: str) -> _Candidate:
     """The best of the time-optimal starts on N intervals, every start recorded; ``NumericalError`` if none
     reaches x_final (``where`` names the grid: ``"with segments = 20"``)."""
-    best, cands = _time_fixed_N(ctx, N)
-    ctx.records += [c.record() for c in cands]
+    best = _time_fixed_N(ctx, N)
     if not best.feasible:
         if _overflowed(lv := best.least_violation):
             raise _overflow_error(where)
@@ -68,10 +67,9 @@ def _boundary(ctx: _Context, N: int, T: float, v: NDArray, viol: float, how: str
     Returns (feasible, v, least scaled violation, how it was decided)."""
     x_scale = ctx.x_scale
     try:
-        best, cands = _time_fixed_N(ctx, N)
+        best = _time_fixed_N(ctx, N)
     finally:
         ctx.x_scale = x_scale
-    ctx.records += [c.record() for c in cands]
     if not best.converged:
         return False, v, viol, how
     t_opt, v_opt = float(best.t_f), best.z[:-1].reshape(N, ctx.m)

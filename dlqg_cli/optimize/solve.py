@@ -117,22 +117,22 @@ def _polish(point: _Point, nlp: Any, z: NDArray) -> NDArray:
     return z
 
 
-def _run(ctx: _Context, point: _Point, nlp: _NLP, z0: NDArray, cand: _Candidate, tag: dict,
-         fun: Callable, grad: Callable) -> _Candidate:
+def _run(ctx: _Context, point: _Point, nlp: _NLP, z0: NDArray, cand: _Candidate, fun: Callable,
+         grad: Callable) -> _Candidate:
     """The SQP from ``z0`` (:func:`_sqp_phase`), then :func:`_finish`; a start that overflows is
     marked ``overflowed`` (neither raises ``_NonFinite``)."""
-    z = _sqp_phase(ctx, point, nlp, z0, cand, tag, fun, grad, "optimize")
+    z = _sqp_phase(ctx, point, nlp, z0, cand, fun, grad, "optimize")
     return cand if z is None else _finish(ctx, point, nlp, cand, z, fun, grad)
 
 
-def _sqp_phase(ctx: _Context, point: _Point, nlp: Any, z0: NDArray, cand: _Candidate, tag: dict,
-               fun: Callable, grad: Callable, phase: str) -> NDArray | None:
-    """:func:`~.sqp._sqp` from ``z0``, its status, message and iterations recorded in ``cand``;
-    None (``cand`` marked ``overflowed``) when the trajectory overflows."""
+def _sqp_phase(ctx: _Context, point: _Point, nlp: Any, z0: NDArray, cand: _Candidate, fun: Callable,
+               grad: Callable, phase: str) -> NDArray | None:
+    """:func:`~.sqp._sqp` from ``z0``, its status, message and iterations recorded in ``cand``, its
+    progress events tagged ``phase``; None (``cand`` marked ``overflowed``) when the trajectory overflows."""
     P = ctx.problem
     try:
         z, cand.status, nit, cand.message = _sqp(point, nlp, z0, fun=fun, grad=grad, maxiter=P.max_iterations,
-                                                 ftol=P.optimality_tol, emit=ctx.emit, tag={**tag, "phase": phase})
+                                                 ftol=P.optimality_tol, emit=ctx.emit, tag=cand.tag(phase))
     except _NonFinite:
         cand.message, cand.overflowed = "the trajectory overflowed", True
         return None

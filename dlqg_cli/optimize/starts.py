@@ -46,12 +46,10 @@ _OVERFLOW_SHRINK = 0.6
 def _time_start(ctx: _Context, nlp: _NLP, kind: str, idx: int, z0: NDArray) -> _Candidate:
     """One start from ``z0`` (:func:`~.solve._run`), retried at ``_OVERFLOW_SHRINK`` times its
     final time after an overflow, at most ``_OVERFLOW_RETRIES`` times."""
-    tag = {"start": idx, "kind": kind, "segments": nlp.N}
     shrink, iterations = 1.0, 0
     for retry in range(_OVERFLOW_RETRIES + 1):
-        point = _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states)
-        cand = _Candidate(kind=kind, N=nlp.N, z=None, nlp=nlp, iterations=iterations)
-        cand = _run(ctx, point, nlp, np.append(z0[:-1], z0[-1] * shrink), cand, tag, nlp.objective, nlp.gradient)
+        cand = _Candidate(kind=kind, N=nlp.N, nlp=nlp, start=idx, iterations=iterations)
+        cand = _run(ctx, _Point(ctx, nlp), nlp, np.append(z0[:-1], z0[-1] * shrink), cand, nlp.objective, nlp.gradient)
         if retry:
             cand.message = f"retried at {shrink:.3g} x its final time after an overflow: {cand.message}"
         if not cand.overflowed:
@@ -68,20 +66,19 @@ def _ascent_start(ctx: _Context, nlp: _NLP, v_feas: NDArray, t_feas: float) -> _
     even when slow motions are not easier (a pendulum swing-up, whose linearised ``t_feas`` is
     far too long). It begins at its shortest, so an overflow is not retried."""
     t_limit = _rk4_time_limit(ctx, nlp.N)
-    point = _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states)
-    tag = {"start": 0, "kind": "ascent", "segments": nlp.N}
-    cand = _Candidate(kind="ascent", N=nlp.N, z=None, nlp=nlp)
+    point = _Point(ctx, nlp)
+    cand = _Candidate(kind="ascent", N=nlp.N, nlp=nlp)
     t, v = 0.1 * t_feas, v_feas
     while True:
         v, viol, nf = _least_violation(point, nlp, v, t / nlp.t_ref)  # an overflow: viol = inf
         cand.iterations += nf
-        ctx.emit({**tag, "phase": "ascent", "iteration": cand.iterations, "t_f": t, "violation": viol})
+        ctx.emit({**cand.tag("ascent"), "iteration": cand.iterations, "t_f": t, "violation": viol})
         if viol <= _FEAS_TOL or not np.isfinite(viol) or 1.15 * t > min(1.5 * t_feas, t_limit):
             break
         t *= 1.15
     z = np.concatenate([v, [t / nlp.t_ref]])
     if viol <= _FEAS_TOL:
-        return _run(ctx, point, nlp, z, cand, tag, nlp.objective, nlp.gradient)
+        return _run(ctx, point, nlp, z, cand, nlp.objective, nlp.gradient)
     # no feasible input: the least violation (at v, t, whose trajectory the point holds) explains why
     cand.t_f, cand.message = t, f"no feasible input found up to t_f = {t:.6g}"
     cand.overflowed = not np.isfinite(viol)
@@ -126,8 +123,8 @@ def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator, ascent: boo
     return cands
 
 
-def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
-    """Robust time-optimal solve on N intervals; returns (best, every candidate).
+def _time_fixed_N(ctx: _Context, N: int) -> _Candidate:
+    """Robust time-optimal solve on N intervals; returns the best, every candidate recorded in ``ctx.records``.
 
     The :func:`_coarse_starts` on the coarsest grid (:func:`_coarsest`, at most N), then while
     none reaches x_final an ascent on grids twice as fine (``_COARSE_LEVELS``): a structure with
@@ -150,10 +147,11 @@ def _time_fixed_N(ctx: _Context, N: int) -> tuple[_Candidate, list[_Candidate]]:
     if Nc != N and seeds:
         cands = [_fine(ctx, N, min(seeds, key=lambda c: c.t_f))]
         everything += cands
+    ctx.records += [c.record() for c in everything]
     good = [c for c in cands if c.feasible]  # cands: the last coarse grid's, or the one on N
     if not good:  # the least-violating attempt explains the failure: on N when any ran there
-        return min([c for c in everything if c.N == N] or everything, key=lambda c: c.terminal_error), everything
-    return min([c for c in good if c.converged] or good, key=lambda c: c.t_f), everything
+        return min([c for c in everything if c.N == N] or everything, key=lambda c: c.terminal_error)
+    return min([c for c in good if c.converged] or good, key=lambda c: c.t_f)
 
 
 def _coarsest(ctx: _Context) -> int:
@@ -176,25 +174,22 @@ def _fine(ctx: _Context, N: int, coarse: _Candidate) -> _Candidate:
     sampled at the fine intervals' midpoints."""
     nlp = _NLP(ctx, N, t_ref=coarse.nlp.t_ref)
     vc = coarse.z[:-1].reshape(coarse.N, ctx.m)
-    f = ctx.fractions if ctx.fractions is not None and ctx.fractions.size == N + 1 else None
-    structure = _Switching.extract(vc, N, f)
+    structure = _Switching.extract(vc, N, ctx.fractions)
     kind = f"{coarse.kind}>{'switching>' if structure is not None else ''}{N}"
-    tag = {"start": 0, "kind": kind, "segments": N}
-    point = _Point(ctx.engine.evaluate, nlp.unpack, nodes=ctx.bounded_states)
-    cand = _Candidate(kind=kind, N=N, z=None, nlp=nlp)
+    point = _Point(ctx, nlp)
+    cand = _Candidate(kind=kind, N=N, nlp=nlp)
     if structure is None:
         nearest = np.minimum(((np.arange(N) + 0.5) * coarse.N / N).astype(int), coarse.N - 1)
         z0 = np.concatenate([vc[nearest].ravel(), coarse.z[-1:]])
-        return _run(ctx, point, nlp, z0, cand, tag, nlp.objective, nlp.gradient)
+        return _run(ctx, point, nlp, z0, cand, nlp.objective, nlp.gradient)
     snlp = _SwitchNLP(nlp, structure, r=N / coarse.N)  # z in coarse intervals
-    spoint = _Point(ctx.engine.evaluate, snlp.unpack, nodes=ctx.bounded_states)
     z0 = np.concatenate([np.concatenate(structure.sigma0) / snlp.r, coarse.z[-1:]])
-    zs = _sqp_phase(ctx, spoint, snlp, z0, cand, tag, snlp.objective, snlp.gradient, "switching times")
+    zs = _sqp_phase(ctx, _Point(ctx, snlp), snlp, z0, cand, snlp.objective, snlp.gradient, "switching times")
     if zs is not None and cand.status in _CONVERGED:  # _run below sets cand's status and message anew
-        direct = _Candidate(kind=kind, N=N, z=None, nlp=nlp, iterations=cand.iterations, status=0,
+        direct = _Candidate(kind=kind, N=N, nlp=nlp, iterations=cand.iterations, status=0,
                             message=f"switch times ({cand.message}), then Newton's KKT step on all inputs")
         direct = _finish(ctx, point, nlp, direct, snlp.to_time_z(zs, sharp=True), nlp.objective, nlp.gradient)
         if direct.converged:
             return direct
         cand.iterations = direct.iterations
-    return cand if zs is None else _run(ctx, point, nlp, snlp.to_time_z(zs), cand, tag, nlp.objective, nlp.gradient)
+    return cand if zs is None else _run(ctx, point, nlp, snlp.to_time_z(zs), cand, nlp.objective, nlp.gradient)

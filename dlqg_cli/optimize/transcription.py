@@ -37,8 +37,8 @@ class _Context:
         x0 = np.concatenate([self.x0, np.zeros(int(dynamics.n) - n)])
         steps = None if problem.segments is None else int(problem.segments) * self.s
         self.engine = _Engine(dynamics, x0, self.s, problem.initial_time, steps)
-        # aperiodic instants; fractions within 1e-12 of k / N (round-off of instants written by hand
-        # or by linspace) are the equidistant grid itself, so they give its result bit for bit
+        # aperiodic instants of the grid on segments = N (the result's); fractions within 1e-12 of k / N (round-off
+        # of instants written by hand or by linspace) are the equidistant grid itself, giving its result bit for bit
         f = problem.sample_fractions
         self.fractions = None if f is None or np.max(np.abs(f - np.arange(f.size) / (f.size - 1))) <= 1e-12 else f
         if self.fractions is not None:
@@ -118,11 +118,11 @@ class _NLP:
 
 
 class _Point:
-    """A start's cache: its last evaluation and its last with sensitivities, by z, so that a
-    solver asking twice for one point pays once (and for the sensitivities only, later)."""
+    """A start's cache on ``nlp``: its last evaluation and its last with sensitivities (with state bounds, of
+    every node), by z, so that a solver asking twice for one point pays once (and for the sensitivities only, later)."""
 
-    def __init__(self, evaluate: Callable, unpack: Callable, nodes: bool):
-        self.evaluate, self.unpack, self.nodes = evaluate, unpack, nodes
+    def __init__(self, ctx: _Context, nlp: Any):
+        self.evaluate, self.unpack, self.nodes = ctx.engine.evaluate, nlp.unpack, ctx.bounded_states
         self.last: tuple[bytes, _Eval] | None = None  # (z.tobytes(), its evaluation)
         self.ref: tuple[bytes, _Eval] | None = None  # the last with sensitivities
 
