@@ -18,7 +18,7 @@ from .adjoint import _lbfgs_fixed
 from .engine import _Eval, _Request, _probe_time_invariance
 from .problem import _Candidate
 from .solve import _FEAS_TOL, _least_violation, _run
-from .transcription import _NLP, _Context, _Point, _describe_violation, _overflow_error, _overflowed, _state_scale
+from .transcription import _NLP, _Context, _Point, _state_scale, _unreachable
 
 
 def _run_fixed(ctx: _Context, nlp: _NLP, z0: NDArray, objective: Callable, grad: Callable, kind: str) -> _Candidate:
@@ -128,10 +128,8 @@ def _quadratic(ctx: _Context) -> _Candidate:
                 v0, viol = v1, viol1
     ev0 = ctx.engine.evaluate([_Request(v0.reshape(N, m) * u_scale, nlp.h)])[0]
     if not ok:
-        if _overflowed(ev0.x_end) or not np.isfinite(viol):
-            raise _overflow_error(f"in final_time {T_f:g} s")
-        raise NumericalError(f"trajectory.x_final unreachable in final_time {T_f:g} s: "
-                             f"{_describe_violation(ctx, ev0.x_end[:n] - ctx.xf)} with u at its bounds")
+        err = ev0.x_end[:n] - ctx.xf if np.isfinite(viol) and np.all(np.isfinite(ev0.x_end)) else None
+        raise _unreachable(ctx, f"in final_time {T_f:g} s", err, "{} with u at its bounds")
 
     def psi(xL: NDArray) -> float:
         """Psi(x(t_f)) + int L dt from the augmented final state."""

@@ -13,8 +13,8 @@ from ..errors import NumericalError
 from .engine import _Request
 from .problem import StartRecord, _Candidate
 from .quadratic import _feasible_at, _run_fixed
-from .starts import _coarsest, _time_fixed_N
-from .transcription import _NLP, _Context, _describe_violation, _overflow_error, _overflowed, _terminal_tol
+from .starts import _coarsest, _stretch, _time_fixed_N
+from .transcription import _NLP, _Context, _overflow_error, _terminal_tol, _unreachable
 
 
 def _time_optimal(ctx: _Context, N: int, where: str) -> _Candidate:
@@ -22,19 +22,9 @@ def _time_optimal(ctx: _Context, N: int, where: str) -> _Candidate:
     reaches x_final (``where`` names the grid: ``"with segments = 20"``)."""
     best = _time_fixed_N(ctx, N)
     if not best.feasible:
-        if _overflowed(lv := best.least_violation):
-            raise _overflow_error(where)
         within = " within the state bounds" if ctx.bounded_states else ""
-        raise NumericalError(f"trajectory.x_final unreachable {where}: no start reached it "
-                             f"({_describe_violation(ctx, lv)} left{within})")
+        raise _unreachable(ctx, where, best.least_violation, "no start reached it ({} left" + within + ")")
     return best
-
-
-def _stretch(v: NDArray, N_from: int, t_from: float, N_to: int, t_to: float) -> NDArray:
-    """An input (N_from, m) of duration t_from as a guess (N_to m,) for N_to intervals of duration t_to:
-    the same motion slowed down (input scaled by (t_from / t_to)^2, as for a double integrator)."""
-    idx = np.minimum(((np.arange(N_to) + 0.5) * N_from / N_to).astype(int), N_from - 1)
-    return np.clip(v[idx] * (t_from / t_to) ** 2, -1.0, 1.0).ravel()
 
 
 def _holds_x_final(ctx: _Context) -> bool:
@@ -81,7 +71,7 @@ def _boundary(ctx: _Context, N: int, T: float, v: NDArray, viol: float, how: str
         if np.all(miss <= _terminal_tol(ctx, ev.nodes)):
             scaled = float(np.max(miss / ctx.x_scale))
             return True, v_opt.ravel(), scaled, f"the time-optimal input on {N} intervals (t_f {t_opt:.17g})"
-    ok, v2, viol2, _ = _feasible_at(ctx, N, N * T, [_stretch(v_opt, N, t_opt, N, N * T)])
+    ok, v2, viol2, _ = _feasible_at(ctx, N, N * T, [_stretch(v_opt, N, t_opt / (N * T))])
     if ok or viol2 < viol:
         return ok, v2, viol2, f"least scaled terminal error {viol2:.3g} from the time-optimal input on {N} intervals"
     return False, v, viol, how
@@ -110,10 +100,10 @@ def _fixed_sample_time(ctx: _Context) -> tuple[_Candidate, dict]:
 
     def feasible(N: int) -> bool:
         if N not in tested:
-            starts = [_stretch(v_star, Nc, t_star, N, N * T)]
+            starts = [_stretch(v_star, N, t_star / (N * T))]
             for k in (N + 1, N - 1):  # the neighbouring N's inputs, resampled
                 if k in tested:
-                    starts.append(_stretch(tested[k][2].reshape(k, ctx.m), k, k * T, N, N * T))
+                    starts.append(_stretch(tested[k][2].reshape(k, ctx.m), N, k * T / (N * T)))
             ok, v, viol, its = _feasible_at(ctx, N, N * T, starts)
             how = f"least scaled terminal error {viol:.3g} from {len(starts)} starts"
             if not ok and N + 1 in tested and tested[N + 1][0]:

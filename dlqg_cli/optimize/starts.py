@@ -36,6 +36,13 @@ def _bang_bang(N: int, v_lin: NDArray, m: int, flip: Sequence[int] = (),
     return v.ravel()
 
 
+def _stretch(v: NDArray, N: int, ratio: float = 1.0) -> NDArray:
+    """An input (Nv, m) of duration t as a guess (N m,) on N intervals of duration t / ``ratio``, each taking the
+    value at its midpoint: the same motion slowed down (input scaled by ratio^2, as for a double integrator)."""
+    idx = np.minimum(((np.arange(N) + 0.5) * v.shape[0] / N).astype(int), v.shape[0] - 1)
+    return np.clip(v[idx] * ratio ** 2, -1.0, 1.0).ravel()
+
+
 # A start that overflows is retried at a shorter final time, where the same guess moves the
 # plant less far: the IBM robot under gravity 1 m/s^2 overflows from its bang-bang guess at
 # 3.2 s and converges from it at 1.9 s (else only the ascent converges, at 2.07 s, not 1.67 s).
@@ -179,8 +186,7 @@ def _fine(ctx: _Context, N: int, coarse: _Candidate) -> _Candidate:
     point = _Point(ctx, nlp)
     cand = _Candidate(kind=kind, N=N, nlp=nlp)
     if structure is None:
-        nearest = np.minimum(((np.arange(N) + 0.5) * coarse.N / N).astype(int), coarse.N - 1)
-        z0 = np.concatenate([vc[nearest].ravel(), coarse.z[-1:]])
+        z0 = np.concatenate([_stretch(vc, N), coarse.z[-1:]])  # within the bounds: resampled only
         return _run(ctx, point, nlp, z0, cand, nlp.objective, nlp.gradient)
     snlp = _SwitchNLP(nlp, structure, r=N / coarse.N)  # z in coarse intervals
     z0 = np.concatenate([np.concatenate(structure.sigma0) / snlp.r, coarse.z[-1:]])

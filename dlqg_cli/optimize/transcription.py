@@ -149,11 +149,6 @@ class _NonFinite(Exception):
     """The trajectory left the range of floating point numbers."""
 
 
-def _overflowed(err: NDArray | None) -> bool:
-    """Whether a least violation is missing or not finite (the trajectory overflowed)."""
-    return err is None or not bool(np.all(np.isfinite(err)))
-
-
 def _overflow_error(where: str) -> NumericalError:
     """The error for a search whose every trajectory overflowed: reachability is then
     undecided, so the message never says "unreachable" (nor shows a NaN)."""
@@ -161,6 +156,17 @@ def _overflow_error(where: str) -> NumericalError:
                           "floating-point range, also when retried at shorter final times, so whether "
                           "x_final is reachable is undecided; try a smaller trajectory.u_max or other "
                           "trajectory.segments")
+
+
+def _unreachable(ctx: _Context, where: str, err: NDArray | None, detail: str) -> NumericalError:
+    """x_final unreachable ``where``, ``detail`` naming at ``{}`` the largest terminal error ``err`` (state units);
+    :func:`_overflow_error` when ``err`` is missing or not finite (the trajectory overflowed)."""
+    if err is None or not np.all(np.isfinite(err)):
+        return _overflow_error(where)
+    i = int(np.argmax(np.abs(err)))
+    unit = f" {ctx.units[i]}" if ctx.units[i] else ""
+    largest = f"terminal error {abs(err[i]):.3g}{unit} in {ctx.names[i]}"
+    return NumericalError(f"trajectory.x_final unreachable {where}: " + detail.format(largest))
 
 
 # Relative round-off of a terminal state: the RK4 map and the solve reach x_final only to a
@@ -175,12 +181,6 @@ def _terminal_tol(ctx: _Context, nodes: NDArray) -> NDArray:
     size = np.max(np.abs(np.asarray(nodes)[:, : ctx.n]), axis=0, initial=0.0)
     size = np.maximum(size, np.abs(ctx.xf) if ctx.xf is not None else 0.0)
     return np.maximum(float(ctx.problem.terminal_tol), _ROUNDOFF * np.where(np.isfinite(size), size, 0.0))
-
-
-def _describe_violation(ctx: _Context, err: NDArray) -> str:
-    i = int(np.argmax(np.abs(err)))
-    unit = f" {ctx.units[i]}" if ctx.units[i] else ""
-    return f"terminal error {abs(err[i]):.3g}{unit} in {ctx.names[i]}"
 
 
 def _rk4_time_limit(ctx: _Context, N: int) -> float:
