@@ -2,7 +2,7 @@
 
 Floats of 8 bytes; N segments, s substeps, n states, m inputs, L = N s RK4 steps, W = N m + 1 parameters. The
 starts run one at a time (:func:`~dlqg_cli.optimize.starts._time_fixed_N`), first on the coarse grid of Nc
-intervals (:func:`~dlqg_cli.optimize.starts._coarsest`; the finer retries after an infeasible coarse grid are not
+intervals (:func:`_coarsest`; the finer retries after an infeasible coarse grid are not
 counted), then carried to N: a start's evaluations (:func:`member_floats`) are alive one at a time, on the fine
 grid the larger. Every start keeps its candidate, ``(Nc s + 1) n + Nc m + 1 + n`` floats. Newton's Hessian
 evaluates its perturbed inputs in batches of at most :data:`HESSIAN_BATCH_FLOATS` (one member at a bang-bang
@@ -39,11 +39,16 @@ def member_floats(n: int, m: int, L: int, W: int, nodes: bool) -> int:
     return L * (4 * n * (n + m) + 48 * n) + (2 * (L + 1) * n * W if nodes else 0)
 
 
+def _coarsest(n: int, m: int) -> int:
+    """Fewest intervals the time-optimal search optimises on: enough inputs for n terminal conditions and t_f."""
+    return max(4, math.ceil((n + 1) / m) + 2)
+
+
 def estimate_optimize(N: int, s: int, starts: int, n: int, m: int, bounds: bool) -> Estimate:
     """Estimate for ``dlqg optimize`` with N segments (see the module docstring)."""
     L, W = N * s, N * m + 1
     fine = member_floats(n, m, L, W, bounds)
-    Nc = min(N, max(4, math.ceil((n + 1) / m) + 2))  # starts._coarsest
+    Nc = min(N, _coarsest(n, m))
     kept = starts * ((Nc * s + 1) * n + Nc * m + 1 + n)
     if kept > fine:
         key = "trajectory.substeps" if s > starts else "trajectory.starts"

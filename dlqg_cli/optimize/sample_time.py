@@ -11,9 +11,10 @@ from numpy.typing import NDArray
 
 from ..errors import NumericalError
 from .engine import _Request
+from .footprint import _coarsest
 from .problem import StartRecord, _Candidate
 from .quadratic import _feasible_at, _run_fixed
-from .starts import _coarsest, _stretch, _time_fixed_N
+from .starts import _stretch, _time_fixed_N
 from .transcription import _NLP, _Context, _overflow_error, _terminal_tol, _unreachable
 
 
@@ -92,7 +93,7 @@ def _fixed_sample_time(ctx: _Context) -> tuple[_Candidate, dict]:
     """
     P = ctx.problem
     T = float(P.sample_time)
-    Nc = _coarsest(ctx)
+    Nc = _coarsest(ctx.n, ctx.m)
     best = _time_optimal(ctx, Nc, f"on {Nc} intervals at any final time")  # sets the feasibility solves' ctx.x_scale
     t_star, v_star = float(best.t_f), best.z[:-1].reshape(Nc, ctx.m)
     monotone = _holds_x_final(ctx)

@@ -10,6 +10,7 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from .footprint import _coarsest
 from .problem import _Candidate
 from .solve import _FEAS_TOL, _finish, _least_violation, _run, _sqp_phase
 from .sqp import _CONVERGED
@@ -133,7 +134,7 @@ def _coarse_starts(ctx: _Context, Nc: int, rng: np.random.Generator, ascent: boo
 def _time_fixed_N(ctx: _Context, N: int) -> _Candidate:
     """Robust time-optimal solve on N intervals; returns the best, every candidate recorded in ``ctx.records``.
 
-    The :func:`_coarse_starts` on the coarsest grid (:func:`_coarsest`, at most N), then while
+    The :func:`_coarse_starts` on the coarsest grid (:func:`~.footprint._coarsest`, at most N), then while
     none reaches x_final an ascent on grids twice as fine (``_COARSE_LEVELS``): a structure with
     several switches (a swing-up) may not fit on the coarsest. The converged coarse result (else
     the fastest feasible) is carried to N by :func:`_fine`. Best: the fastest converged on N,
@@ -142,7 +143,7 @@ def _time_fixed_N(ctx: _Context, N: int) -> _Candidate:
     change), so t_f does not increase with N."""
     rng = np.random.default_rng(ctx.problem.seed)
     everything: list[_Candidate] = []
-    Nc = min(N, _coarsest(ctx))
+    Nc = min(N, _coarsest(ctx.n, ctx.m))
     for level in range(_COARSE_LEVELS):
         cands = _coarse_starts(ctx, Nc, rng, ascent=level > 0)
         everything += cands
@@ -159,11 +160,6 @@ def _time_fixed_N(ctx: _Context, N: int) -> _Candidate:
     if not good:  # the least-violating attempt explains the failure: on N when any ran there
         return min([c for c in everything if c.N == N] or everything, key=lambda c: c.terminal_error)
     return min([c for c in good if c.converged] or good, key=lambda c: c.t_f)
-
-
-def _coarsest(ctx: _Context) -> int:
-    """Fewest intervals worth optimising on: enough inputs for n terminal conditions and t_f."""
-    return max(4, math.ceil((ctx.n + 1) / ctx.m) + 2)
 
 
 def _fine(ctx: _Context, N: int, coarse: _Candidate) -> _Candidate:
