@@ -109,10 +109,10 @@ def test_short_time_optimal_solve_on_fixed_grid_loads_neither_scipy_nor_numba():
 
 # The package's size: what it holds is essential (the RK4 map and its exact derivatives, the
 # adjoint sweep, the KKT certificate, the switch-time refinement, the scaling, the memory estimate
-# of its arrays); a module over
-# 400 lines, or the whole growing past this, is a design to split or a patch to question.
+# of its arrays); a module over 400 lines, or the whole growing past this, is a design to split
+# or a patch to question.
 _MODULE_LINES = 400
-_PACKAGE_LINES = 2637
+_PACKAGE_LINES = 2628
 
 
 def test_optimize_is_small():
