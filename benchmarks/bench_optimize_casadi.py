@@ -185,8 +185,14 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--before-tree", type=Path, help="a checked-out tree whose dlqg optimize is timed too")
     args = ap.parse_args()
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:  # the reference's time depends on its release (docs/performance.md)
+        casadi = f"casadi {version('casadi')}"
+    except PackageNotFoundError:
+        casadi = "casadi not installed"
     print(f"IBM 7535 time-optimal, whole process, median of {args.repeat} (alternating; "
-          f"load {os.getloadavg()[0]:.1f}, {os.cpu_count()} cores)")
+          f"load {os.getloadavg()[0]:.1f}, {os.cpu_count()} cores; {casadi})")
     with tempfile.TemporaryDirectory() as d:
         for N in args.N:
             ours, theirs, tf_ours, tf_theirs, floor = [], [], [], [], []
