@@ -5,6 +5,7 @@ themselves. Every tolerance carries a one-line reason.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 from pathlib import Path
@@ -118,6 +119,18 @@ def test_fixed_time_solve_that_overflows_says_so():
                         Qx=[[1.0]])
     with pytest.raises(NumericalError, match="quadratic solve on 10 intervals over 20 s .* floating-point range"):
         optimize(LTI([[60.0]], [[1.0]]), P)
+    # on many intervals the adjoint L-BFGS-B path solves it: its end point overflows too, and it says so
+    # rather than return non-finite states as a result that merely did not converge
+    with pytest.raises(NumericalError, match="quadratic solve on 100 intervals over 20 s .* floating-point range"):
+        optimize(LTI([[60.0]], [[1.0]]), dataclasses.replace(P, segments=100))
+
+
+def test_time_optimal_at_a_fixed_sample_time_names_the_unreachable_state():
+    # x2' = 0: x_final's x2 = 1 is out of reach at any final time; the message says where and why
+    P = OptimizeProblem(objective="time", x_initial=[0.0, 0.0], x_final=[1.0, 1.0], u_max=[1.0], sample_time=0.1)
+    with pytest.raises(NumericalError, match=r"unreachable on \d+ intervals at any final time: no start reached it "
+                                             r"\(terminal error 1 in x\d left\)"):
+        optimize(LTI([[0.0, 0.0], [0.0, 0.0]], [[1.0], [0.0]]), P)
 
 
 # --------------------------------------------------------------------------

@@ -10,6 +10,7 @@ projected gradient.
 
 from __future__ import annotations
 
+import itertools
 from typing import Callable
 
 import numpy as np
@@ -53,8 +54,9 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
     from scipy.optimize import minimize  # the optimiser's one scipy import on this path
 
     engine = ctx.engine
-    # the last point evaluated (one at a time: memory O(N)), and the callbacks counted
-    last: dict = {"key": None, "iteration": 0}
+    last: dict = {"key": None}  # the last point evaluated (one at a time: memory O(N))
+    iterations = itertools.count(1)
+    tag = {"start": 0, "kind": kind, "segments": nlp.N, "phase": "optimize"}  # as _Candidate.tag
 
     def value_and_gradient(z: NDArray) -> tuple[float, NDArray]:
         if last["key"] != (key := z.tobytes()):
@@ -69,9 +71,7 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
         return last["phi"], last["g"]
 
     def callback(zk: NDArray) -> None:
-        last["iteration"] += 1
-        ctx.emit({"start": 0, "kind": kind, "segments": nlp.N, "phase": "optimize", "iteration": last["iteration"],
-                  "objective": value_and_gradient(zk)[0]})
+        ctx.emit({**tag, "iteration": next(iterations), "objective": value_and_gradient(zk)[0]})
 
     # ftol/gtol at round-off: the KKT certificate below, not L-BFGS-B's test, decides convergence
     options = {"maxiter": max(int(ctx.problem.max_iterations), 20 * nlp.nz), "maxfun": 40 * max(nlp.nz, 50),

@@ -17,8 +17,9 @@ from ..errors import NumericalError
 from ..integrate import integrate_zoh, node_times
 from .problem import OptimizeProblem, OptimizeResult
 from .quadratic import _QuadModel, _quadratic
-from .sample_time import _fixed_sample_time, _time_optimal
+from .sample_time import _fixed_sample_time
 from .solve import _KKT_TOL, _load_solvers
+from .starts import _time_optimal
 from .transcription import _Context, _terminal_tol
 
 

@@ -111,8 +111,9 @@ class _Engine:
     (a trajectory at most ``steps``), for many (U, h) at once."""
 
     def __init__(self, model: Any, x0: NDArray, substeps: int, t0: float = 0.0, steps: int | None = None):
-        self.model, self.x0, self.t0 = model, np.asarray(x0, dtype=float), float(t0)
-        self.n, self.m, self.s = int(model.n), int(model.m), int(substeps)
+        self.model = model
+        self.x0, self.t0, self.s = np.asarray(x0, dtype=float), float(t0), int(substeps)
+        self.n, self.m = int(model.n), int(model.m)
         self.time_invariant = _probe_time_invariance(model)
         # a quadrature of the running cost, (plant, Qx, Ru, x_ref, u_ref), has no float path: it keeps the compiled loop
         quad = getattr(model, "quadrature", None)
@@ -149,11 +150,13 @@ class _Engine:
         Us = np.ascontiguousarray(np.repeat(U, self.s, axis=1), dtype=float)
         h = np.ascontiguousarray(h, dtype=float)
         B, L, _ = Us.shape
-        Y, st, ks = np.empty((B, L + 1, self.n)), np.empty((4, B, L, self.n)), np.empty((4, B, L, self.n))
+        Y = np.empty((B, L + 1, self.n))
+        st, ks = np.empty((4, B, L, self.n)), np.empty((4, B, L, self.n))  # stage points, slopes
         wc = self.step_weights(L)
         if self.kernels is not None:
             from .rk4map import rk4_map
 
+            # empty weights: the loop computes its equidistant times as _step_times does, bit for bit
             w, c = (np.zeros(0), np.zeros(0)) if wc is None else wc
             rk4_map(self.kernels.f, self.kernels.f_params, self.x0, Us, h, self.t0, self.s, w, c,
                     *self._cost, Y, st, ks)
@@ -176,8 +179,10 @@ class _Engine:
                     ts = (t, t, t) if self.time_invariant else (t, t + 0.5 * hl, t + hl)
                     run.append(rk4_stages(self.model.f, x, Us[b, l], hl, *ts))
                 x = run[-1][0]
-            for out, part in zip((Y[b, 1:], st[:, b], ks[:, b]), zip(*run)):  # one copy per member, not per step
-                out[...] = np.moveaxis(np.array(part), 0, -2)
+            xs, points, slopes = zip(*run)  # one copy per member, not per step
+            Y[b, 1:] = np.moveaxis(np.array(xs), 0, -2)
+            st[:, b] = np.moveaxis(np.array(points), 0, -2)
+            ks[:, b] = np.moveaxis(np.array(slopes), 0, -2)
         return Y, st, ks
 
     def _stage_jacobians(self, st: NDArray, Us: NDArray, h: NDArray):

@@ -2,12 +2,12 @@
 
 Floats of 8 bytes; N segments, s substeps, n states, m inputs, L = N s RK4 steps, W = N m + 1 parameters. The
 starts run one at a time (:func:`~dlqg_cli.optimize.starts._time_fixed_N`), first on the coarse grid of Nc
-intervals (:func:`_coarsest`; the finer retries after an infeasible coarse grid are not
-counted), then carried to N: a start's evaluations (:func:`member_floats`) are alive one at a time, on the fine
-grid the larger. Every start keeps its candidate, ``(Nc s + 1) n + Nc m + 1 + n`` floats. Newton's Hessian
-evaluates its perturbed inputs in batches of at most :data:`HESSIAN_BATCH_FLOATS` (one member at a bang-bang
-optimum, where few inputs are off their bounds). Time: at least 10 iterations of ``L n^2 (n+m)`` multiply-adds
-plus :data:`START_SECONDS` a start.
+intervals (:func:`_coarsest`; the finer retries after an infeasible coarse grid are not counted), then carried
+to N: a start's evaluations (:func:`member_floats`) are alive one at a time, on the fine grid the larger. Every
+start keeps its candidate, ``(Nc s + 1) n + Nc m + 1 + n`` floats. Newton's Hessian evaluates its perturbed
+inputs in batches of at most :data:`HESSIAN_BATCH_FLOATS` (one member at a bang-bang optimum, where few inputs
+are off their bounds). Time: at least 10 iterations of ``L n^2 (n+m)`` multiply-adds plus :data:`START_SECONDS`
+a start.
 """
 
 from __future__ import annotations

@@ -26,11 +26,16 @@ def _run_fixed(ctx: _Context, nlp: _NLP, z0: NDArray, objective: Callable, grad:
     cand = _Candidate(kind=kind, N=nlp.N, nlp=nlp)
     cand = _run(ctx, _Point(ctx, nlp), nlp, np.clip(z0, nlp.lo, nlp.hi), cand, objective, grad)
     if cand.overflowed:
-        raise NumericalError(f"trajectory: the {kind} solve on {nlp.N} intervals over {nlp.T_f:g} s met a "
-                             "trajectory beyond the floating-point range (the plant grows too fast over the "
-                             "horizon, or the inputs drive it there); try a shorter horizon, a smaller "
-                             "trajectory.u_max or more trajectory.substeps")
+        raise _horizon_overflow(cand)
     return cand
+
+
+def _horizon_overflow(cand: _Candidate) -> NumericalError:
+    """The error for a fixed-horizon solve that met a trajectory beyond the floating-point range."""
+    return NumericalError(f"trajectory: the {cand.kind} solve on {cand.N} intervals over {cand.nlp.T_f:g} s met a "
+                          "trajectory beyond the floating-point range (the plant grows too fast over the "
+                          "horizon, or the inputs drive it there); try a shorter horizon, a smaller "
+                          "trajectory.u_max or more trajectory.substeps")
 
 
 def _feasible_at(ctx: _Context, N: int, T_f: float, starts: list[NDArray],
@@ -129,7 +134,7 @@ def _quadratic(ctx: _Context) -> _Candidate:
     ev0 = ctx.engine.evaluate([_Request(v0.reshape(N, m) * u_scale, nlp.h)])[0]
     if not ok:
         err = ev0.x_end[:n] - ctx.xf if np.isfinite(viol) and np.all(np.isfinite(ev0.x_end)) else None
-        raise _unreachable(ctx, f"in final_time {T_f:g} s", err, "{} with u at its bounds")
+        raise _unreachable(ctx, f"in final_time {T_f:g} s", err, after=" with u at its bounds")
 
     def psi(xL: NDArray) -> float:
         """Psi(x(t_f)) + int L dt from the augmented final state."""
@@ -154,6 +159,8 @@ def _quadratic(ctx: _Context) -> _Candidate:
     if not terminal and not ctx.bounded_states and nlp.nz > _DENSE_MAX_INPUTS:
         # bounds on u only: adjoint gradients and L-BFGS-B, O(N) memory and work per iteration
         cand = _lbfgs_fixed(ctx, nlp, v0, terminal_cost, kind="quadratic")
+        if not np.isfinite(cand.objective):  # its end point's trajectory overflowed
+            raise _horizon_overflow(cand)
     else:
         cand = _run_fixed(ctx, nlp, v0, cost, dcost, kind="quadratic")
     cand.objective *= J0

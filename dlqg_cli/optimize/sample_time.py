@@ -1,5 +1,4 @@
-"""Time-optimal control at a fixed sample time T: the least N, then least energy (:func:`_fixed_sample_time`),
-and the time-optimal search on N intervals that it and a fixed-N problem share (:func:`_time_optimal`)."""
+"""Time-optimal control at a fixed sample time T: the least N, then least energy (:func:`_fixed_sample_time`)."""
 
 from __future__ import annotations
 
@@ -14,18 +13,8 @@ from .engine import _Request
 from .footprint import _coarsest
 from .problem import StartRecord, _Candidate
 from .quadratic import _feasible_at, _run_fixed
-from .starts import _stretch, _time_fixed_N
-from .transcription import _NLP, _Context, _overflow_error, _terminal_tol, _unreachable
-
-
-def _time_optimal(ctx: _Context, N: int, where: str) -> _Candidate:
-    """The best of the time-optimal starts on N intervals, every start recorded; ``NumericalError`` if none
-    reaches x_final (``where`` names the grid: ``"with segments = 20"``)."""
-    best = _time_fixed_N(ctx, N)
-    if not best.feasible:
-        within = " within the state bounds" if ctx.bounded_states else ""
-        raise _unreachable(ctx, where, best.least_violation, "no start reached it ({} left" + within + ")")
-    return best
+from .starts import _stretch, _time_fixed_N, _time_optimal
+from .transcription import _NLP, _Context, _overflow_error, _terminal_tol
 
 
 def _holds_x_final(ctx: _Context) -> bool:

@@ -45,7 +45,7 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
 
     vlo, vhi = np.asarray(nlp.lo[:nv], float), np.asarray(nlp.hi[:nv], float)
     v = np.clip(np.asarray(v0, dtype=float), vlo, vhi)
-    mu, stall = 1e-4, 0
+    mu, stall, it = 1e-4, 0, 0
     try:
         ev = point.at(z_of(v), True)
     except _NonFinite:

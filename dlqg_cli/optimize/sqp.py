@@ -27,6 +27,7 @@ from .transcription import _NonFinite, _Point
 
 _STALLED = 100  # our status: feasible, the objective stalled at round-off
 _CONVERGED = (0, 8, _STALLED)  # the statuses whose end point Newton's finish may certify
+
 # Weight of delta^2 / 2 in the QP (the unknowns and the constraints are scaled to order
 # one): large enough that a consistent linearisation is followed (delta ~ 1e-8 of the
 # multiplier terms), small enough to keep the reduced Hessian well conditioned.
@@ -95,7 +96,8 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
         if new is None:  # 8 near feasibility (Newton's step takes over), 9 far from it
             return s.z, 8 if viol <= 1e-8 else 9, it, "the line search found no decrease of the merit"
         yv = (new.g - new.Je.T @ lam_e - new.Ji.T @ lam_i) - (s.g - s.Je.T @ lam_e - s.Ji.T @ lam_i)
-        B, s = _bfgs(B, new.z - s.z, yv, s.z), new
+        B = _bfgs(B, new.z - s.z, yv, s.z)
+        s = new
         sc = nlp.ctx.x_scale if s.ce.size == nlp.ctx.x_scale.size else 1.0  # back to state units
         vmax = max(float(np.max(s.ve * sc, initial=0.0)), float(np.max(s.vi, initial=0.0)))
         emit({**tag, "iteration": it, "t_f": nlp.t_f(s.z), "objective": s.f, "violation": vmax})

@@ -15,7 +15,7 @@ from .problem import _Candidate
 from .solve import _FEAS_TOL, _finish, _least_violation, _run, _sqp_phase
 from .sqp import _CONVERGED
 from .switching import _SwitchNLP, _Switching
-from .transcription import _NLP, _Context, _Point, _rk4_time_limit, _state_scale, _time_scale
+from .transcription import _NLP, _Context, _Point, _rk4_time_limit, _state_scale, _time_scale, _unreachable
 
 
 def _bang_bang(N: int, v_lin: NDArray, m: int, flip: Sequence[int] = (),
@@ -162,6 +162,16 @@ def _time_fixed_N(ctx: _Context, N: int) -> _Candidate:
     return min([c for c in good if c.converged] or good, key=lambda c: c.t_f)
 
 
+def _time_optimal(ctx: _Context, N: int, where: str) -> _Candidate:
+    """:func:`_time_fixed_N`'s best, or ``NumericalError`` if no start reaches x_final (``where`` names the
+    grid: ``"with segments = 20"``)."""
+    best = _time_fixed_N(ctx, N)
+    if not best.feasible:
+        within = " within the state bounds" if ctx.bounded_states else ""
+        raise _unreachable(ctx, where, best.least_violation, "no start reached it (", f" left{within})")
+    return best
+
+
 def _fine(ctx: _Context, N: int, coarse: _Candidate) -> _Candidate:
     """The solve on N intervals from a coarse solution (the final time scaled alike).
 
@@ -187,7 +197,7 @@ def _fine(ctx: _Context, N: int, coarse: _Candidate) -> _Candidate:
     snlp = _SwitchNLP(nlp, structure, r=N / coarse.N)  # z in coarse intervals
     z0 = np.concatenate([np.concatenate(structure.sigma0) / snlp.r, coarse.z[-1:]])
     zs = _sqp_phase(ctx, _Point(ctx, snlp), snlp, z0, cand, snlp.objective, snlp.gradient, "switching times")
-    if zs is not None and cand.status in _CONVERGED:  # _run below sets cand's status and message anew
+    if zs is not None and cand.status in _CONVERGED:  # _run below sets cand's message (and status) anew
         direct = _Candidate(kind=kind, N=N, nlp=nlp, iterations=cand.iterations, status=0,
                             message=f"switch times ({cand.message}), then Newton's KKT step on all inputs")
         direct = _finish(ctx, point, nlp, direct, snlp.to_time_z(zs, sharp=True), nlp.objective, nlp.gradient)

@@ -158,15 +158,15 @@ def _overflow_error(where: str) -> NumericalError:
                           "trajectory.segments")
 
 
-def _unreachable(ctx: _Context, where: str, err: NDArray | None, detail: str) -> NumericalError:
-    """x_final unreachable ``where``, ``detail`` naming at ``{}`` the largest terminal error ``err`` (state units);
-    :func:`_overflow_error` when ``err`` is missing or not finite (the trajectory overflowed)."""
+def _unreachable(ctx: _Context, where: str, err: NDArray | None, before: str = "", after: str = "") -> NumericalError:
+    """x_final unreachable ``where``: the largest terminal error ``err`` (state units) between ``before`` and
+    ``after``; :func:`_overflow_error` when ``err`` is missing or not finite (the trajectory overflowed)."""
     if err is None or not np.all(np.isfinite(err)):
         return _overflow_error(where)
     i = int(np.argmax(np.abs(err)))
     unit = f" {ctx.units[i]}" if ctx.units[i] else ""
     largest = f"terminal error {abs(err[i]):.3g}{unit} in {ctx.names[i]}"
-    return NumericalError(f"trajectory.x_final unreachable {where}: " + detail.format(largest))
+    return NumericalError(f"trajectory.x_final unreachable {where}: {before}{largest}{after}")
 
 
 # Relative round-off of a terminal state: the RK4 map and the solve reach x_final only to a
@@ -236,7 +236,8 @@ def _state_scale(ctx: _Context, N: int, t: float, v: NDArray, u_unit: NDArray | 
     m, n = ctx.m, ctx.n
     unit = ctx.umax if u_unit is None else u_unit
     sign = np.where(np.arange(N) + 0.5 < N / 2, 1.0, -1.0)  # accelerating, then decelerating
-    probes = [np.clip(v, -1, 1).reshape(N, m)] + [np.where(np.arange(m) == i, sign[:, None], 0.0) for i in range(m)]
+    alone = [np.where(np.arange(m) == i, sign[:, None], 0.0) for i in range(m)]  # input i at its bound, the rest 0
+    probes = [np.clip(v, -1, 1).reshape(N, m)] + alone
     exc = np.zeros(n)
     for ev in ctx.engine.evaluate([_Request(w * unit, t / (N * ctx.s)) for w in probes]):
         if np.all(np.isfinite(ev.nodes)):
