@@ -208,6 +208,18 @@ def test_the_model_has_compiled_kernels():
     assert (k.n, k.m, k.p) == (4, 2, 4)
 
 
+def test_a_robot_of_one_joint(tmp_path):
+    # the IBM arm with its second joint fixed: one movable joint, whose 6 x 1 Jacobian Pinocchio
+    # hands over as a vector; the tree dynamics agree with its ABA to round-off, as for two joints
+    text = IBM.read_text().replace('<joint name="joint2" type="revolute">', '<joint name="joint2" type="fixed">')
+    assert text != IBM.read_text()
+    (tmp_path / "robot.urdf").write_text(text)
+    model = URDFModel(tmp_path / "robot.urdf")
+    assert (model.n, model.m) == (2, 1)
+    x, u = _states(model, np.random.default_rng(5), 10)
+    np.testing.assert_allclose(model.f(x, u, 0.0), model.pinocchio_f(x, u, 0.0), rtol=1e-12, atol=1e-12)
+
+
 # -- bad input ----------------------------------------------------------------------------------
 def _config(tmp_path, model_lines, urdf_text=None, name="robot.urdf"):
     if isinstance(urdf_text, bytes):

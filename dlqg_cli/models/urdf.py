@@ -269,7 +269,8 @@ class URDFModel(PlantModel):
         pin.computeJointJacobians(model, data, q0)
         parents, kinds, axes, Rs, ps, ms, hs, Ios = [], [], [], [], [], [], [], []
         for i in range(1, model.njoints):
-            S = pin.getJointJacobian(model, data, i, pin.LOCAL)[:, model.joints[i].idx_v]  # (linear, angular)
+            # (linear, angular); a robot of one joint gets its 6 x 1 Jacobian as a vector
+            S = np.reshape(pin.getJointJacobian(model, data, i, pin.LOCAL), (6, model.nv))[:, model.joints[i].idx_v]
             lin, ang = S[:3], S[3:]
             if np.linalg.norm(ang) > 0 and np.linalg.norm(lin) == 0:
                 kinds.append(0)
