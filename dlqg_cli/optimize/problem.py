@@ -120,13 +120,12 @@ class OptimizeProblem:
         for name in ("x_initial", "u_max"):
             if getattr(self, name) is None:
                 raise bad(name, "is required")
-        finite = (("x_initial", (n,)), ("x_final", (n,)), ("Qx", (n, n)), ("Ru", (m, m)), ("Fx", (n, n)),
-                  ("x_ref", (n,)), ("u_ref", (m,)))
-        for name, want, bounds in [(k, w, False) for k, w in finite] + [
-                ("u_max", (m,), True), ("x_min", (n,), True), ("x_max", (n,), True)]:  # bounds may be infinite
+        for name, want in (("x_initial", (n,)), ("x_final", (n,)), ("Qx", (n, n)), ("Ru", (m, m)), ("Fx", (n, n)),
+                           ("x_ref", (n,)), ("u_ref", (m,)), ("u_max", (m,)), ("x_min", (n,)), ("x_max", (n,))):
             if (v := getattr(self, name)) is not None and v.shape != want:
                 raise bad(name, f"expected shape {want}, got {v.shape}")
-            if v is not None and not bounds and not np.all(np.isfinite(v)):
+            bound = name in ("u_max", "x_min", "x_max")  # bounds may be infinite
+            if v is not None and not bound and not np.all(np.isfinite(v)):
                 raise bad(name, "must be finite")
         if np.any(np.isnan(self.u_max)) or np.any(self.u_max <= 0):
             raise bad("u_max", f"every bound must be > 0, got {self.u_max.tolist()}")
