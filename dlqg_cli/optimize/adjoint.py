@@ -10,6 +10,7 @@ projected gradient.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from typing import Callable
 
@@ -56,7 +57,8 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
     engine = ctx.engine
     last: dict = {"key": None}  # the last point evaluated (one at a time: memory O(N))
     iterations = itertools.count(1)
-    tag = {"start": 0, "kind": kind, "segments": nlp.N, "phase": "optimize"}  # as _Candidate.tag
+    start = _Candidate(kind=kind, N=nlp.N, nlp=nlp, t_f=nlp.T_f)  # its progress tag now, its result at the end
+    tag = start.tag("optimize")
 
     def value_and_gradient(z: NDArray) -> tuple[float, NDArray]:
         if last["key"] != (key := z.tobytes()):
@@ -88,9 +90,10 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
         if kkt <= _KKT_TOL:
             break
     ev, feasible = last["ev"], bool(np.isfinite(phi))
-    return _Candidate(kind=kind, N=nlp.N, z=z, nlp=nlp, t_f=nlp.T_f, objective=float(phi), iterations=its,
-                      message=str(res.message), kkt=kkt, feasible=feasible, converged=feasible and kkt <= _KKT_TOL,
-                      terminal_error=float(np.max(np.abs(ev.x_end[: ctx.n] - ctx.xf))) if ctx.xf is not None else 0.0)
+    return dataclasses.replace(
+        start, z=z, objective=float(phi), iterations=its, message=str(res.message), kkt=kkt, feasible=feasible,
+        converged=feasible and kkt <= _KKT_TOL,
+        terminal_error=float(np.max(np.abs(ev.x_end[: ctx.n] - ctx.xf))) if ctx.xf is not None else 0.0)
 
 
 def _newton_cg_polish(fg: Callable[[NDArray], tuple[float, NDArray]], z: NDArray, lo: NDArray, hi: NDArray

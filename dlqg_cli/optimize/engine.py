@@ -221,7 +221,8 @@ class _Engine:
             D4 = D[3] + h3 * (J4 @ D3)
             return (h3 / 6.0) * (D[0] + 2.0 * (D2 + D3) + D4)
 
-        A, Bu = chain(J) + np.eye(self.n), chain(Ju)
+        A, Bu = chain(J), chain(Ju)
+        A += np.eye(self.n)  # in place: no second (B, L, n, n) array
         # d(step)/dh: stage i is f(y + c_i h k_{i-1}) (at time t0 + (l + c_i) h)
         w2 = w[None, :, None]
         h2 = h[:, None, None] * w2
