@@ -7,8 +7,9 @@ one interval's 10 RK4 steps as a Function, ``map`` over the N intervals,
 ``expand`` to SX, IPOPT with its defaults, the input bounds and the continuity
 and terminal equalities as constraints, a bang-bang initial guess of the same
 duration as the slow linear estimate. Each solver runs as a fresh process
-(interpreter start, imports, solve), ``repeat`` times; the medians are
-compared and the ratio printed (wall and CPU time: on a shared machine the
+(interpreter start, imports, solve) from bytecode, as an installed package
+runs (an untimed first run fills a private bytecode cache), ``repeat`` times;
+the medians are compared and the ratio printed (wall and CPU time: on a shared machine the
 CPU time is the steadier measure), with t_f of both (they must agree to 1e-6).
 
 Beside them: the target in seconds (dlqg's whole process at most 0.8 x
@@ -24,7 +25,8 @@ CPU target on the first compiled function, ~0.5 s). Each engine's floor (the
 CLI's libraries; with numba's loop for the compiled engine) plus a warm
 in-process solve with it (no import, no load) is the least a ``dlqg optimize``
 process solving with that engine can take: a target below both is out of this
-solver's reach. ``dlqg optimize`` itself integrates with numpy up to 250 RK4 steps a
+solver's reach, and a target below the CLI's libraries alone out of any
+solver's. ``dlqg optimize`` itself integrates with numpy up to 250 RK4 steps a
 trajectory (N = 20 here) and with the compiled loop above (N = 100).
 
 casadi is imported only here (``pip install casadi``); it is no dependency of dlqg.
@@ -193,12 +195,23 @@ def main() -> None:
         casadi = "casadi not installed"
     print(f"IBM 7535 time-optimal, whole process, median of {args.repeat} (alternating; "
           f"load {os.getloadavg()[0]:.1f}, {os.cpu_count()} cores; {casadi})")
-    with tempfile.TemporaryDirectory() as d:
+    with tempfile.TemporaryDirectory() as d, tempfile.TemporaryDirectory() as bytecode:
+        # Every child runs as an installed package does, from bytecode: pip compiles a package's
+        # modules when it installs them (casadi's, numpy's, typer's), but a tree run from source (an
+        # editable install, --before-tree) compiles its own on import, and with
+        # PYTHONDONTWRITEBYTECODE set in every process again (about 0.1 s for dlqg's modules: a cost
+        # of the checkout, not of the command). The children keep their bytecode in a private
+        # cache, never in a tree, which an untimed first run of each command fills.
+        os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+        os.environ["PYTHONPYCACHEPREFIX"] = bytecode
         for N in args.N:
             ours, theirs, tf_ours, tf_theirs, floor = [], [], [], [], []
             floor_scipy, floor_cli, floor_numba, before = [], [], [], []
-            for who in ("floor", "floor+scipy", "floor+cli", "floor+numba"):
-                CPU.pop(who, None)
+            # untimed: fills the bytecode cache (and the file cache) for every command timed below
+            floor_once(), dlqg_once(N, Path(d), ROOT), casadi_once(N)
+            if args.before_tree is not None:
+                dlqg_once(N, Path(d), args.before_tree, "before")
+            CPU.clear()
             for _ in range(args.repeat):  # alternate, so that load changes hit both alike
                 w, w_scipy, w_cli, w_numba = floor_once()
                 floor.append(w)
@@ -237,6 +250,8 @@ def main() -> None:
                 k = TARGET[N]
                 reachable = min(least.values()) <= k * b
                 verdict = ("met" if a <= k * b else
+                           "NOT met, and below the floor of the command line's libraries: unreachable by any "
+                           "solver" if fc > k * b else
                            "NOT met" + ("" if reachable else ", and below floor + warm solve of either "
                                                              "engine: unreachable by this solver"))
                 print(f"         target {k:.2f} x CasADi = wall {k * b:5.2f} s (CPU {k * cb:5.2f} s): {verdict}")
