@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 from .engine import _Eval
 from .kkt import _kkt_residual
 from .problem import _Candidate
-from .sqp import _CONVERGED, _newton, _sqp
+from .sqp import _CONVERGED, _correct, _newton, _sqp
 from .transcription import _NLP, _Context, _NonFinite, _Point, _terminal_tol
 
 
@@ -96,22 +96,13 @@ def _polish(point: _Point, nlp: Any, z: NDArray) -> NDArray:
     for _ in range(4):
         ev = point.at(z, True)
         c = nlp.ceq(ev)
-        err = np.max(np.abs(c)) if c.size else 0.0
-        if not np.isfinite(err) or err <= 1e-14:
+        err = np.max(np.abs(c), initial=0.0)
+        if not 1e-14 < err < math.inf:
             break
-        J = nlp.jeq(ev)
-        free = (z - nlp.lo > 1e-9) & (nlp.hi - z > 1e-9)
-        if not free.any():
-            break
-        dz, *_ = np.linalg.lstsq(J[:, free], -c, rcond=None)
-        znew = z.copy()
-        znew[free] += dz
-        znew = np.clip(znew, nlp.lo, nlp.hi)
+        znew = np.clip(_correct(z, (z - nlp.lo > 1e-9) & (nlp.hi - z > 1e-9), nlp.jeq(ev), c), nlp.lo, nlp.hi)
         evn = point.at(znew, False)  # an overflow here marks the start overflowed: it is retried shorter
-        cn = nlp.ceq(evn)
-        if not np.all(np.isfinite(cn)) or np.max(np.abs(cn)) >= err:
-            break
-        if nlp.brows and np.min(nlp.cin(evn), initial=0.0) < min(np.min(nlp.cin(ev), initial=0.0), 0.0) - 1e-12:
+        worse = np.min(nlp.cin(evn), initial=0.0) < np.min(nlp.cin(ev), initial=0.0) - 1e-12  # a bound's violation
+        if worse or not np.max(np.abs(nlp.ceq(evn))) < err:  # (a NaN error lowers nothing)
             break
         z = znew
     return z

@@ -226,19 +226,24 @@ def _line_search(s: _State, d: NDArray, delta: float, we: NDArray, wi: NDArray, 
     slope = float(s.g @ d) - (1.0 - delta) * float(we @ s.ve + wi @ s.vi)
     phi0 = s.merit(we, wi)
     tol = 1e-15 * max(1.0, abs(phi0))  # merit round-off: a step that keeps it to the last bits
+
+    def trial(z: NDArray) -> tuple[_State | None, float]:  # the state at z clipped, its merit; (None, inf): overflow
+        try:
+            t = s.at(np.clip(z, lo, hi), False)
+            return t, t.merit(we, wi)
+        except _NonFinite:
+            return None, np.inf
+
     alpha = 1.0
     for k in range(20):
-        zt = np.clip(s.z + alpha * d, lo, hi)
-        try:
-            t = s.at(zt, False)
-            phi = t.merit(we, wi)
-        except _NonFinite:
-            t, phi = None, np.inf
+        t, phi = trial(s.z + alpha * d)
         if phi <= phi0 + 1e-4 * alpha * min(slope, 0.0) + tol:  # (t is None only if phi0 = inf)
             return None if t is None else s.at(t.z, True)
-        if k == 0 and t is not None:
-            soc = _second_order(s, t, lo, hi)
-            if soc is not None and soc.merit(we, wi) <= phi0 + 1e-4 * min(slope, 0.0) + tol:
+        if k == 0 and t is not None:  # the second-order correction from the rejected full step
+            act = t.ci < 0.0
+            A, r = np.concatenate([s.Je, s.Ji[act]]), np.concatenate([t.ce, t.ci[act]])
+            soc, phi_c = trial(_correct(t.z, (t.z > lo) & (t.z < hi), A, r))
+            if phi_c <= phi0 + 1e-4 * min(slope, 0.0) + tol:
                 return s.at(soc.z, True)
         # a quadratic interpolation of the merit, safeguarded to [0.1, 0.5] of the step
         if np.isfinite(phi) and slope < 0.0:
@@ -251,15 +256,9 @@ def _line_search(s: _State, d: NDArray, delta: float, we: NDArray, wi: NDArray, 
     return None
 
 
-def _second_order(s: _State, t: _State, lo: NDArray, hi: NDArray) -> _State | None:
-    free = (t.z > lo) & (t.z < hi)
-    act = t.ci < 0.0
-    A = np.concatenate([s.Je, s.Ji[act]])
-    if A.shape[0] == 0 or not free.any():
-        return None
-    zc = t.z.copy()
-    zc[free] += np.linalg.lstsq(A[:, free], -np.concatenate([t.ce, t.ci[act]]), rcond=None)[0]
-    try:
-        return s.at(np.clip(zc, lo, hi), False)
-    except _NonFinite:
-        return None
+def _correct(z: NDArray, free: NDArray, A: NDArray, r: NDArray) -> NDArray:
+    """``z`` plus the minimum-norm step ``d`` in the ``free`` variables with ``r + A d = 0`` (least squares if
+    inconsistent, no step if nothing is free): a Gauss-Newton correction onto linearised constraints."""
+    zc = np.array(z, dtype=float)
+    zc[free] += np.linalg.lstsq(A[:, free], -r, rcond=None)[0]
+    return zc
