@@ -23,17 +23,12 @@ def _bang_bang(N: int, v_lin: NDArray, m: int, flip: Sequence[int] = (),
     """Accelerate-decelerate guess: each input at its bound with the sign of ``v_lin`` over the
     first part (``split``, default half), reversed afterwards."""
     vl = v_lin.reshape(N, m)
-    v = np.zeros((N, m))
-    k = np.arange(N) + 0.5
-    for i in range(m):
-        kc = (0.5 if split is None else split[i]) * N
-        first = vl[: max(1, int(round(kc))), i].sum()
-        sign = 1.0 if first >= 0 else -1.0
-        if i in flip:
-            sign = -sign
-        v[:, i] = np.where(k < kc, sign, -sign)
-        if N % 2 == 1 and split is None:
-            v[N // 2, i] = 0.0
+    kc = (np.full(m, 0.5) if split is None else np.asarray(split, dtype=float)) * N  # the switch, per input
+    first = np.array([vl[: max(1, int(round(c))), i].sum() for i, c in enumerate(kc)])
+    sign = np.where((first >= 0) != np.isin(np.arange(m), flip), 1.0, -1.0)
+    v = np.where((np.arange(N) + 0.5)[:, None] < kc, sign, -sign)
+    if N % 2 == 1 and split is None:
+        v[N // 2] = 0.0
     return v.ravel()
 
 
