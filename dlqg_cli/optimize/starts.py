@@ -146,15 +146,14 @@ def _time_fixed_N(ctx: _Context, N: int) -> _Candidate:
             break
         Nc = min(2 * Nc, N)
 
-    seeds = [c for c in cands if c.converged] or [c for c in cands if c.feasible]
-    if Nc != N and seeds:
-        cands = [_fine(ctx, N, min(seeds, key=lambda c: c.t_f))]
-        everything += cands
+    good = [c for c in cands if c.converged] or [c for c in cands if c.feasible]
+    if Nc != N and good:
+        everything.append(_fine(ctx, N, min(good, key=lambda c: c.t_f)))
+        good = [c for c in everything[-1:] if c.feasible]  # the one on N
     ctx.records += [c.record() for c in everything]
-    good = [c for c in cands if c.feasible]  # cands: the last coarse grid's, or the one on N
     if not good:  # the least-violating attempt explains the failure: on N when any ran there
         return min([c for c in everything if c.N == N] or everything, key=lambda c: c.terminal_error)
-    return min([c for c in good if c.converged] or good, key=lambda c: c.t_f)
+    return min(good, key=lambda c: c.t_f)
 
 
 def _time_optimal(ctx: _Context, N: int, where: str) -> _Candidate:
