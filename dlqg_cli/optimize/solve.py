@@ -61,13 +61,12 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
         free = ~(((v >= vhi) & (g < 0)) | ((v <= vlo) & (g > 0)))  # not held by a bound
         Jf = J[:, free]
         scale = max(float(np.einsum("ij,ij->", Jf, Jf)) / max(Jf.shape[0], 1), 1e-300)
+        wide = Jf.shape[0] <= Jf.shape[1]  # the smaller normal equations: in the rows' space or the columns'
+        M, b = (Jf @ Jf.T, r) if wide else (Jf.T @ Jf, Jf.T @ r)
         for _ in range(12):  # the damping raised until a step lowers F
-            if Jf.shape[0] <= Jf.shape[1]:
-                df = -(Jf.T @ np.linalg.solve(Jf @ Jf.T + mu * scale * np.eye(Jf.shape[0]), r))
-            else:
-                df = -np.linalg.solve(Jf.T @ Jf + mu * scale * np.eye(Jf.shape[1]), Jf.T @ r)
+            y = np.linalg.solve(M + mu * scale * np.eye(M.shape[0]), b)
             vn = v.copy()
-            vn[free] += df
+            vn[free] -= Jf.T @ y if wide else y
             vn = np.clip(vn, vlo, vhi)
             try:
                 rn = residual(point.at(z_of(vn), False))
