@@ -24,7 +24,8 @@ class _Switching:
         self.sigma0 = sigma
         self.J = sum(len(sg) for sg in sigma)
         # per switch, in the order of sigma: its input and the change of level
-        self.steps = [(i, lv[j] - lv[j - 1]) for i, lv in enumerate(levels) for j in range(1, len(lv))]
+        self.input = np.array([i for i, lv in enumerate(levels) for _ in lv[1:]], dtype=int)
+        self.step = np.array([b - a for lv in levels for a, b in zip(lv, lv[1:])])
 
     @staticmethod
     def extract(v: NDArray, N: int, fractions: NDArray | None = None) -> "_Switching | None":
@@ -39,15 +40,13 @@ class _Switching:
         for i in range(m):
             if not sat[:, i].any():
                 return None
-            lv: list[float] = []
+            # the first level: the first interval's, or (a switch inside it) the opposite of the second's
+            lv = [float(sign[0, i]) if sat[0, i] else -float(sign[1, i])]
             sg: list[float] = []
             for k in range(Nv):
-                level = float(sign[k, i])
                 if sat[k, i]:
-                    if not lv:
-                        lv.append(level)
-                    elif level != lv[-1]:
-                        lv.append(level)
+                    if sign[k, i] != lv[-1]:
+                        lv.append(float(sign[k, i]))
                         sg.append(float(k))  # a switch exactly at an interval boundary
                     continue
                 # an interior interval: a switch between the neighbouring levels (the next interval
@@ -55,12 +54,9 @@ class _Switching:
                 if k + 1 < Nv and not sat[k + 1, i]:
                     return None  # a singular arc or an unresolved structure
                 after = float(sign[k + 1, i]) if k + 1 < Nv else -lv[-1]
-                before = lv[-1] if lv else -after
-                if before == after:
+                if lv[-1] == after:
                     return None
-                theta = (v[k, i] - after) / (before - after)  # fraction of the interval at 'before'
-                if not lv:
-                    lv.append(before)
+                theta = (v[k, i] - after) / (lv[-1] - after)  # fraction of the interval at the level before
                 lv.append(after)
                 sg.append(k + float(np.clip(theta, 0.0, 1.0)))
             levels.append(lv)
@@ -89,20 +85,17 @@ class _Switching:
     def inputs(self, sig: NDArray, sharp: bool = False) -> NDArray:
         """Scaled input (N, m) for the switch times ``sig`` (J,): smoothed, or with ``sharp`` exactly bang-bang."""
         w = 0.0 if sharp else self.width
-        k = np.arange(self.N, dtype=float)
-        cols = [np.full(self.N, lv[0]) for lv in self.levels]
-        for pos, (i, step) in enumerate(self.steps):
-            cols[i] += step * (self._G(k + 1.0 - sig[pos], w) - self._G(k - sig[pos], w))
-        return np.clip(np.column_stack(cols), -1.0, 1.0)
+        k = np.arange(self.N, dtype=float)[:, None]  # intervals (rows) by switches (columns)
+        v = np.tile([lv[0] for lv in self.levels], (self.N, 1))
+        np.add.at(v, (slice(None), self.input), self.step * (self._G(k + 1.0 - sig, w) - self._G(k - sig, w)))
+        return np.clip(v, -1.0, 1.0)  # (np.add.at: the switches of one input added in their order)
 
     def jacobian(self, sig: NDArray) -> NDArray:
         """d v.ravel() / d sig of the smoothed input, shape (N m, J)."""
-        N, m, w = self.N, len(self.levels), self.width
-        k = np.arange(N, dtype=float)
-        D = np.zeros((N, m, self.J))
-        for pos, (i, step) in enumerate(self.steps):
-            D[:, i, pos] = -step * (self._H(k + 1.0 - sig[pos], w) - self._H(k - sig[pos], w))
-        return D.reshape(N * m, self.J)
+        k, w = np.arange(self.N, dtype=float)[:, None], self.width
+        D = np.zeros((self.N, len(self.levels), self.J))
+        D[:, self.input, np.arange(self.J)] = -self.step * (self._H(k + 1.0 - sig, w) - self._H(k - sig, w))
+        return D.reshape(self.N * len(self.levels), self.J)
 
 
 class _SwitchNLP:
@@ -123,9 +116,9 @@ class _SwitchNLP:
         self.nz = J + 1
         self.lo, self.hi = np.append(np.zeros(J), 1e-6), np.append(np.full(J, base.N / self.r), np.inf)
         # ordering of the switches of each input: row p says sigma_{p+1} - sigma_p >= 0
-        pairs = [p for p in range(J - 1) if structure.steps[p][0] == structure.steps[p + 1][0]]
+        pairs = np.flatnonzero(np.diff(structure.input) == 0)
         self.order = (np.eye(self.nz, k=1) - np.eye(self.nz))[pairs]
-        self.brows = bool(base.brows) or bool(pairs)
+        self.brows = bool(base.brows) or pairs.size > 0
         self.ceq, self.t_f = base.ceq, base.t_f  # the terminal equality and t_f = tau t_ref alike
 
     objective, gradient = _NLP.objective, _NLP.gradient  # the scaled final time, also its last unknown
