@@ -82,11 +82,8 @@ class _QuadModel:
     def _with_cost_row(D: Any, row: NDArray, cols: int) -> NDArray:
         """The plant's Jacobian D (..., n, k) above the running cost's derivative ``row`` (..., k), in zeros
         (..., n + 1, cols)."""
-        D = np.asarray(D)
-        out = np.zeros(D.shape[:-2] + (D.shape[-2] + 1, cols))
-        out[..., :-1, : D.shape[-1]] = D
-        out[..., -1, : D.shape[-1]] = row
-        return out
+        D = np.concatenate([np.asarray(D), row[..., None, :]], axis=-2)
+        return np.concatenate([D, np.zeros(D.shape[:-1] + (cols - D.shape[-1],))], axis=-1)
 
 
 # Up to this many inputs (N m) the SQP and Newton's step on dense sensitivities (64 inputs of
