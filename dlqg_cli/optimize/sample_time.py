@@ -46,10 +46,8 @@ def _boundary(ctx: _Context, N: int, T: float, v: NDArray, viol: float, how: str
     held over ``N T`` is tested, longer the least violation is retried from it slowed down.
     Returns (feasible, v, least scaled violation, how it was decided)."""
     x_scale = ctx.x_scale
-    try:
-        best = _time_fixed_N(ctx, N)
-    finally:
-        ctx.x_scale = x_scale
+    best = _time_fixed_N(ctx, N)
+    ctx.x_scale = x_scale  # the feasibility solves' (its own grids set theirs)
     if not best.converged:
         return False, v, viol, how
     t_opt, v_opt = float(best.t_f), best.z[:-1].reshape(N, ctx.m)
@@ -90,10 +88,8 @@ def _fixed_sample_time(ctx: _Context) -> tuple[_Candidate, dict]:
 
     def feasible(N: int) -> bool:
         if N not in tested:
-            starts = [_stretch(v_star, N, t_star / (N * T))]
-            for k in (N + 1, N - 1):  # the neighbouring N's inputs, resampled
-                if k in tested:
-                    starts.append(_stretch(tested[k][2].reshape(k, ctx.m), N, k * T / (N * T)))
+            starts = [_stretch(v_star, N, t_star / (N * T))] + [  # and the neighbouring N's inputs, resampled
+                _stretch(tested[k][2].reshape(k, ctx.m), N, k * T / (N * T)) for k in (N + 1, N - 1) if k in tested]
             ok, v, viol, its = _feasible_at(ctx, N, N * T, starts)
             how = f"least scaled terminal error {viol:.3g} from {len(starts)} starts"
             if not ok and N + 1 in tested and tested[N + 1][0]:
