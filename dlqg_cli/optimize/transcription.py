@@ -95,9 +95,7 @@ class _NLP:
         return float(z[-1])
 
     def gradient(self, z: NDArray, ev: _Eval | None = None) -> NDArray:
-        g = np.zeros(np.size(z))
-        g[-1] = 1.0
-        return g
+        return np.append(np.zeros(np.size(z) - 1), 1.0)
 
     def ceq(self, ev: _Eval) -> NDArray:
         return (ev.x_end[: self.ctx.n] - self.ctx.xf) / self.ctx.x_scale if self.terminal else np.zeros(0)
@@ -202,14 +200,12 @@ def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
     """A slow-but-feasible final time from the linearisation along the free motion: the minimum-norm input steering
     the *linearised* map to x_final scales like ``t^-2`` for mechanical systems, and the returned t puts its peak on
     the bound (1.2 times the optimal t_f of a double integrator). Returns (t, v), ``v`` that input / u_max."""
-    m, s = ctx.m, ctx.s
-    col = np.tile(ctx.umax, N)
     t_max = _rk4_time_limit(ctx, N)
-    t, v = min(1.0, t_max), np.zeros(N * m)
+    t, v = min(1.0, t_max), np.zeros(N * ctx.m)
     for _ in range(12):
-        ev = ctx.engine.evaluate([_Request(np.zeros((N, m)), t / (N * s), jac=True)])[0]
+        ev = ctx.engine.evaluate([_Request(np.zeros((N, ctx.m)), t / (N * ctx.s), jac=True)])[0]
         r = ctx.xf - ev.x_end
-        G = ev.S_end[:, : N * m] * col[None, :]
+        G = ev.S_end[:, : N * ctx.m] * np.tile(ctx.umax, N)  # d x_end / d v
         if not (np.all(np.isfinite(G)) and np.all(np.isfinite(r))):
             t *= 0.5
             continue
