@@ -34,17 +34,13 @@ def _kkt_residual(nlp: Any, ev: _Eval, z: NDArray, g: NDArray, active_tol: float
     evaluation at ``z`` (nz,) with sensitivities, ``g`` (nz,) the objective gradient there. Also
     certifies vertices (every variable on a bound, the double integrator), where the free variables
     alone do not determine the multipliers."""
-    Je = nlp.jeq(ev, z)
-    cols, lo_b = [Je.T], [-np.inf] * Je.shape[0]  # the dense columns, one per multiplier, and their lower bounds
-    if nlp.brows:
-        act = nlp.cin(ev, z) <= 1e-9
-        cols.append(nlp.jin(ev, z)[act].T)
-        lo_b += [0.0] * int(act.sum())
+    Je, act = nlp.jeq(ev, z), nlp.cin(ev, z) <= 1e-9  # the active state bounds (none without state bounds)
+    D = np.concatenate([Je, nlp.jin(ev, z)[act]]).T  # the dense columns, one per multiplier (F-ordered)
+    lo_b = np.append(np.full(Je.shape[0], -np.inf), np.zeros(int(act.sum())))  # their lower bounds
     upper = nlp.hi - z <= active_tol  # g = ... - nu_u e_i for an upper bound z_i <= hi_i
     lower = z - nlp.lo <= active_tol
-    D = np.concatenate(cols, axis=1)
     D = D / np.maximum(np.sqrt(np.sum(D * D, axis=0)), 1e-300)
-    r = _reduced_fit(D, g, upper, lower, np.array(lo_b))
+    r = _reduced_fit(D, g, upper, lower, lo_b)
     # the objectives are scaled to O(1) with O(1) variables: an absolute floor of 1
     return float(np.max(np.abs(r), initial=0.0)) / max(float(np.max(np.abs(g))), 1.0)
 

@@ -148,8 +148,7 @@ def _finish(ctx: _Context, point: _Point, nlp: _NLP, cand: _Candidate, z: NDArra
         return cand
     n, tol = ctx.n, ctx.problem.terminal_tol
     miss = np.abs(ev.x_end[:n] - ctx.xf) if ctx.xf is not None else np.zeros(n)
-    # the state bounds' excess in state units
-    scale = np.concatenate([np.full(nlp.N * ctx.s, ctx.x_scale[i]) for i, _, _ in nlp.brows]) if nlp.brows else 0.0
+    scale = np.repeat(ctx.x_scale[[i for i, _, _ in nlp.brows]], nlp.N * ctx.s)  # the bounds' excess in state units
     cand.bound_violation = float(-np.min(nlp.cin(ev) * scale, initial=0.0)) if nlp.brows else 0.0
     cand.z, cand.t_f = z, nlp.t_f(z)
     cand.objective = cand.t_f if nlp.free_time else float(fun(z, ev))

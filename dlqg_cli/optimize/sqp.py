@@ -146,10 +146,8 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
 
 def _multipliers(s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
     """Least-squares multipliers of the equalities and active state bounds in the variables off their bounds."""
-    free = (s.z > lo) & (s.z < hi)
-    act = np.flatnonzero(s.ci <= 1e-10)  # scaled state-bound values at round-off: active
-    A = np.concatenate([s.Je, s.Ji[act]])
-    lam = np.linalg.lstsq(A[:, free].T, s.g[free], rcond=None)[0]  # zeros when either side is empty
+    free, act = (s.z > lo) & (s.z < hi), s.ci <= 1e-10  # scaled state-bound values at round-off: active
+    lam = np.linalg.lstsq(np.concatenate([s.Je, s.Ji[act]])[:, free].T, s.g[free], rcond=None)[0]  # empty: zeros
     lam_i = np.zeros(s.ci.size)
     lam_i[act] = lam[s.ce.size:]
     return lam[:s.ce.size], lam_i
