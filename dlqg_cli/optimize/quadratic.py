@@ -73,17 +73,16 @@ class _QuadModel:
 
     def dfdx(self, x: NDArray, u: NDArray, t: float) -> NDArray:
         xs = x[..., :-1]
-        return self._with_cost_row(self.model.dfdx(xs, u, t), 2.0 * (xs - self.x_ref) @ self.Qx, self.n)
+        J = self._with_cost_row(self.model.dfdx(xs, u, t), 2.0 * (xs - self.x_ref) @ self.Qx)
+        return np.concatenate([J, np.zeros(J.shape[:-1] + (1,))], axis=-1)  # nothing depends on the quadrature
 
     def dfdu(self, x: NDArray, u: NDArray, t: float) -> NDArray:
-        return self._with_cost_row(self.model.dfdu(x[..., :-1], u, t), 2.0 * (u - self.u_ref) @ self.Ru, self.m)
+        return self._with_cost_row(self.model.dfdu(x[..., :-1], u, t), 2.0 * (u - self.u_ref) @ self.Ru)
 
     @staticmethod
-    def _with_cost_row(D: Any, row: NDArray, cols: int) -> NDArray:
-        """The plant's Jacobian D (..., n, k) above the running cost's derivative ``row`` (..., k), in zeros
-        (..., n + 1, cols)."""
-        D = np.concatenate([np.asarray(D), row[..., None, :]], axis=-2)
-        return np.concatenate([D, np.zeros(D.shape[:-1] + (cols - D.shape[-1],))], axis=-1)
+    def _with_cost_row(D: Any, row: NDArray) -> NDArray:
+        """The plant's Jacobian D (..., n, k) above the running cost's derivative ``row`` (..., k): (..., n + 1, k)."""
+        return np.concatenate([np.asarray(D), row[..., None, :]], axis=-2)
 
 
 # Up to this many inputs (N m) the SQP and Newton's step on dense sensitivities (64 inputs of
