@@ -29,12 +29,11 @@ def _input_gradient(engine: _Engine, ev: _Eval, lam: NDArray) -> NDArray:
     ``engine``, without sensitivities."""
     N, m = ev.U.shape
     s = engine.s
-    L = N * s
     Us = np.repeat(ev.U, s, axis=0)[None]
     A, Bu, _ = engine._step_maps(ev.stages[:, None], ev.ks[:, None], Us, np.array([ev.h]))
-    lam_next = np.empty((L, engine.n))  # lambda_{l+1} for l = 0 .. L-1
+    lam_next = np.empty((N * s, engine.n))  # lambda_{l+1} for l = 0 .. L-1
     mu = np.asarray(lam, dtype=float)
-    for l in range(L - 1, -1, -1):
+    for l in reversed(range(N * s)):
         lam_next[l] = mu
         mu = A[0, l].T @ mu
     g = np.einsum("lij,li->lj", Bu[0], lam_next)  # Bu_l' lambda_{l+1}
@@ -62,8 +61,7 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
 
     def value_and_gradient(z: NDArray) -> tuple[float, NDArray]:
         if last["key"] != (key := z.tobytes()):
-            U, h = nlp.unpack(z)
-            ev = engine.evaluate([_Request(U, h)])[0]
+            ev = engine.evaluate([_Request(*nlp.unpack(z))])[0]
             if not np.all(np.isfinite(ev.nodes)):
                 phi, g = np.inf, np.zeros_like(z)
             else:
