@@ -94,8 +94,7 @@ def optimize(model: Any, problem: OptimizeProblem,
     if ctx.bounded_states:
         over = np.maximum(x_nodes - ctx.xmax, ctx.xmin - x_nodes)
         info["max_state_bound_violation"] = float(np.max(over, initial=-np.inf))
-        if info["max_state_bound_violation"] > max(P.terminal_tol, 1e-9):
-            converged = False
+        converged = converged and not info["max_state_bound_violation"] > max(P.terminal_tol, 1e-9)
     info.update(kkt_residual=best.kkt, engine=dict(ctx.engine.stats))
     if converged:
         msg = f"converged: {best.kind}, {best.iterations} iterations, KKT residual {best.kkt:.1e}"
