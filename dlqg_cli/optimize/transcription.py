@@ -64,8 +64,6 @@ class _NLP:
 
     def __init__(self, ctx: _Context, N: int, *, t_ref: float | None = None, t_f: float | None = None,
                  u_scale: NDArray | None = None, terminal: bool = True):
-        if (t_ref is None) == (t_f is None):
-            raise ValueError("_NLP needs exactly one of t_ref (free final time) and t_f (fixed)")
         self.ctx, self.N, self.nv = ctx, N, N * ctx.m
         self.u_scale = ctx.umax if u_scale is None else np.asarray(u_scale, dtype=float)
         self.terminal, self.free_time = terminal, t_f is None
