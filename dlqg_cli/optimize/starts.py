@@ -147,9 +147,9 @@ def _time_fixed_N(ctx: _Context, N: int) -> _Candidate:
         Nc = min(2 * Nc, N)
 
     good = [c for c in cands if c.converged] or [c for c in cands if c.feasible]
-    if Nc != N and good:
-        everything.append(_fine(ctx, N, min(good, key=lambda c: c.t_f)))
-        good = [c for c in everything[-1:] if c.feasible]  # the one on N
+    if Nc != N and good:  # carried to N: the one candidate there is the result, feasible or not
+        good = [_fine(ctx, N, min(good, key=lambda c: c.t_f))]
+        everything += good
     ctx.records += [c.record() for c in everything]
     if not good:  # the least-violating attempt explains the failure: on N when any ran there
         return min([c for c in everything if c.N == N] or everything, key=lambda c: c.terminal_error)
