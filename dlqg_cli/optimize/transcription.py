@@ -131,8 +131,7 @@ class _Point:
                 if not jac or (ev.S_end is not None and (not self.nodes or ev.S_nodes is not None)):
                     return ev
                 known = ev
-        U, h = self.unpack(z)
-        ev = self.evaluate([_Request(U, h, jac=jac, nodes=jac and self.nodes, known=known)])[0]
+        ev = self.evaluate([_Request(*self.unpack(z), jac=jac, nodes=jac and self.nodes, known=known)])[0]
         if not np.all(np.isfinite(ev.nodes)):
             raise _NonFinite()
         self.last = (key, ev)
