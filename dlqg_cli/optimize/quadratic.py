@@ -23,8 +23,7 @@ from .transcription import _NLP, _Context, _Point, _state_scale, _unreachable
 
 def _run_fixed(ctx: _Context, nlp: _NLP, z0: NDArray, objective: Callable, grad: Callable, kind: str) -> _Candidate:
     """The SQP and Newton's KKT step from ``z0`` (:func:`~dlqg_cli.optimize.solve._run`), the one start of ``kind``."""
-    cand = _Candidate(kind=kind, N=nlp.N, nlp=nlp)
-    cand = _run(ctx, _Point(ctx, nlp), nlp, np.clip(z0, nlp.lo, nlp.hi), cand, objective, grad)
+    cand = _run(ctx, _Point(ctx, nlp), nlp, z0, _Candidate(kind=kind, N=nlp.N, nlp=nlp), objective, grad)
     if cand.overflowed:
         raise _horizon_overflow(cand)
     return cand
