@@ -140,8 +140,4 @@ def _null_space_step(HF: NDArray, gF: NDArray, Z: NDArray) -> tuple[NDArray, boo
         # least eigenvalue 1e-8 of the largest: positive definite; the line search bounds the step
         M = M + (max(-float(ev.min()), 0.0) + 1e-8 * max(1.0, float(np.abs(ev).max()))) * np.eye(M.shape[0])
         pd = False
-    try:
-        u = np.linalg.solve(M, -(Z.T @ gF))
-    except np.linalg.LinAlgError:
-        u = np.linalg.lstsq(M, -(Z.T @ gF), rcond=None)[0]
-    return Z @ u, pd
+    return Z @ np.linalg.solve(M, -(Z.T @ gF)), pd  # M positive definite now: solve never finds it singular
