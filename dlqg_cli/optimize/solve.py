@@ -23,7 +23,6 @@ from .transcription import _NLP, _Context, _NonFinite, _Point, _terminal_tol
 # 1e-6 still certifies a stationary point, not a stalled one.
 _KKT_TOL = 1e-6
 _FEAS_TOL = 1e-10  # scaled terminal error below which the least violation counts as feasible
-_BIG = 1e10  # stands in for the constraints of a trajectory that overflowed
 
 
 def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, max_iter: int = 40,
@@ -39,9 +38,9 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
     def z_of(v: NDArray) -> NDArray:
         return v if tau is None else np.concatenate([v, [tau]])
 
-    def residual(ev: _Eval) -> NDArray:  # the terminal error, then the state bounds' excess (none: empty)
-        r = np.concatenate([nlp.ceq(ev), np.minimum(nlp.cin(ev), 0.0)])
-        return np.where(np.isfinite(r), r, _BIG)
+    def residual(ev: _Eval) -> tuple[NDArray, float]:  # the terminal error, the state bounds' excess; half its square
+        r = np.concatenate([nlp.ceq(ev), np.minimum(nlp.cin(ev), 0.0)])  # (finite: point.at raises on an overflow)
+        return r, 0.5 * float(r @ r)
 
     vlo, vhi = np.asarray(nlp.lo[:nv], float), np.asarray(nlp.hi[:nv], float)
     v = np.clip(np.asarray(v0, dtype=float), vlo, vhi)
@@ -50,8 +49,7 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
         ev = point.at(z_of(v), True)
     except _NonFinite:
         return v, math.inf, 1
-    r = residual(ev)
-    F = 0.5 * float(r @ r)
+    r, F = residual(ev)
     for it in range(1, max_iter + 1):
         if np.max(np.abs(r), initial=0.0) <= tol:
             break
@@ -69,8 +67,7 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
             vn[free] -= Jf.T @ y if wide else y
             vn = np.clip(vn, vlo, vhi)
             try:
-                rn = residual(point.at(z_of(vn), False))
-                Fn = 0.5 * float(rn @ rn)
+                rn, Fn = residual(point.at(z_of(vn), False))
             except _NonFinite:
                 Fn = math.inf
             if Fn < F:
