@@ -171,8 +171,7 @@ def _hessian(s: _State, lam_e: NDArray, lam_i: NDArray, lo: NDArray, hi: NDArray
         zs[np.arange(Fk.size), Fk] += eps[k:k + batch]
         evs = point.evaluate([_Request(*nlp.unpack(zj), jac=True, nodes=point.nodes) for zj in zs])
         for j, zj, evj in zip(range(k, F.size), zs, evs):
-            Je = nlp.jeq(evj, zj)
-            Ji = nlp.jin(evj, zj) if nlp.brows else s.Ji
+            Je, Ji = nlp.jeq(evj, zj), nlp.jin(evj, zj)  # (no state bounds: no rows)
             HF[j] = (((np.asarray(s.grad(zj, evj)) - Je.T @ lam_e - Ji.T @ lam_i) - gL) / eps[j])[F]
     if not np.all(np.isfinite(HF)):
         return None
