@@ -31,7 +31,7 @@ def _input_gradient(engine: _Engine, ev: _Eval, lam: NDArray) -> NDArray:
     s = engine.s
     Us = np.repeat(ev.U, s, axis=0)[None]
     A, Bu, _ = engine._step_maps(ev.stages[:, None], ev.ks[:, None], Us, np.array([ev.h]))
-    lam_next = np.empty((N * s, engine.n))  # lambda_{l+1} for l = 0 .. L-1
+    lam_next = np.empty((N * s, engine.n))  # lambda_{l+1} for l = 0 .. N s - 1
     mu = np.asarray(lam, dtype=float)
     for l in reversed(range(N * s)):
         lam_next[l] = mu
