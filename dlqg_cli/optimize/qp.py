@@ -14,15 +14,12 @@ from numpy.typing import NDArray
 
 
 class _Hessian:
-    """``diag(D)`` with the block ``Hb`` on the indices ``idx`` (D is zero there), dense when ``idx`` is every index."""
+    """``diag(D)`` with the block ``Hb`` on the increasing indices ``idx`` (D zero there), dense (Hb) if idx is all."""
 
     def __init__(self, D: NDArray, idx: NDArray, Hb: NDArray):
         self.D, self.idx, self.Hb = np.array(D, float), np.asarray(idx, dtype=int), Hb
         self.D[self.idx] = 0.0
-        self.dense = None
-        if self.idx.size == self.D.size:
-            self.dense = np.zeros((self.D.size, self.D.size))
-            self.dense[np.ix_(self.idx, self.idx)] = Hb
+        self.dense = np.ascontiguousarray(Hb, dtype=float) if self.idx.size == self.D.size else None
 
     def dot(self, y: NDArray) -> NDArray:
         if self.dense is not None:
