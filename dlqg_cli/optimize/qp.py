@@ -43,7 +43,6 @@ def _qp(H: _Hessian, q: NDArray, E: NDArray, e: NDArray, G: NDArray, h: NDArray,
     """Returns (y, multipliers of E, of G (>= 0, zero when inactive), convex); convex is False when
     H was not positive definite on some working set's null space (the step there shifted it)."""
     convex = True
-    y = y.copy()
     at = np.where(y <= lo, -1, np.where(y >= hi, 1, 0))  # -1/+1: fixed on lower/upper bound
     W = np.flatnonzero(G @ y - h <= 0.0).tolist()
     lam_e, lam_g = np.zeros(E.shape[0]), np.zeros(G.shape[0])
