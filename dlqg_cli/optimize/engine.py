@@ -147,8 +147,7 @@ class _Engine:
 
     def states(self, U: NDArray, h: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         """Nodes (B,L+1,n), stage points and slopes (4,B,L,n) of a batch (U (B,N,m), h (B,))."""
-        Us = np.ascontiguousarray(np.repeat(U, self.s, axis=1), dtype=float)
-        h = np.ascontiguousarray(h, dtype=float)
+        Us = np.repeat(U, self.s, axis=1)  # a new C-ordered array, float as evaluate's U and h
         B, L, _ = Us.shape
         Y = np.empty((B, L + 1, self.n))
         st, ks = np.empty((4, B, L, self.n)), np.empty((4, B, L, self.n))  # stage points, slopes
