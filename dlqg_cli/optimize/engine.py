@@ -178,10 +178,8 @@ class _Engine:
                     ts = (t, t, t) if self.time_invariant else (t, t + 0.5 * hl, t + hl)
                     run.append(rk4_stages(self.model.f, x, Us[b, l], hl, *ts))
                 x = run[-1][0]
-            xs, points, slopes = zip(*run)  # one copy per member, not per step
-            Y[b, 1:] = np.moveaxis(np.array(xs), 0, -2)
-            st[:, b] = np.moveaxis(np.array(points), 0, -2)
-            ks[:, b] = np.moveaxis(np.array(slopes), 0, -2)
+            for out, part in zip((Y[b, 1:], st[:, b], ks[:, b]), zip(*run)):
+                out[...] = np.moveaxis(np.array(part), 0, -2)  # one copy per member, not per step
         return Y, st, ks
 
     def _stage_jacobians(self, st: NDArray, Us: NDArray, h: NDArray):
