@@ -279,18 +279,12 @@ class _Engine:
         return S[:, -1], S_nodes
 
     def evaluate(self, requests: Sequence[_Request]) -> list[_Eval]:
-        """The states no cache holds, then the sensitivities asked for, batched by equal N."""
+        """The states no cache holds, then the sensitivities asked for, one batch each: the requests of one
+        call share N and ``nodes`` (every caller's are one start's points)."""
         evs: list[Any] = [r.known for r in requests]
-
-        def batches(idx: list[int], by_nodes: bool = False) -> list[list[int]]:
-            groups: dict[tuple, list[int]] = {}
-            for i in idx:
-                groups.setdefault((requests[i].U.shape[0], by_nodes and bool(requests[i].nodes)), []).append(i)
-            return list(groups.values())
-
         # trial points of line searches may overflow; that is detected, not warned about
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-            for sel in batches([i for i, e in enumerate(evs) if e is None]):
+            if sel := [i for i, e in enumerate(evs) if e is None]:
                 U = np.stack([requests[i].U for i in sel]).astype(float)
                 h = np.array([requests[i].h for i in sel], dtype=float)
                 nodes, st, ks = self.states(U, h)
@@ -299,11 +293,10 @@ class _Engine:
                 self.stats["evaluations"] += len(sel)
             need = [i for i, r in enumerate(requests)
                     if ((r.jac or r.nodes) and evs[i].S_end is None) or (r.nodes and evs[i].S_nodes is None)]
-            for sel in batches(need, by_nodes=True):
-                group = [evs[i] for i in sel]
+            if group := [evs[i] for i in need]:
                 S, Sn = self.sensitivities(np.stack([e.stages for e in group], axis=1),
                                            np.stack([e.ks for e in group], axis=1), np.stack([e.U for e in group]),
-                                           np.array([e.h for e in group]), nodes=bool(requests[sel[0]].nodes))
+                                           np.array([e.h for e in group]), nodes=bool(requests[need[0]].nodes))
                 for j, e in enumerate(group):  # S_nodes stays None without nodes (set only with S_end)
                     e.S_end, e.S_nodes = S[j], None if Sn is None else Sn[j]
         return evs
