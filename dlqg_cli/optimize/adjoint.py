@@ -28,16 +28,15 @@ def _input_gradient(engine: _Engine, ev: _Eval, lam: NDArray) -> NDArray:
     """Gradient (N, m) of ``lam' x_L`` w.r.t. ``ev.U``; ``lam`` (n,): d phi / d x_L; ``ev`` from
     ``engine``, without sensitivities."""
     N, m = ev.U.shape
-    s = engine.s
-    Us = np.repeat(ev.U, s, axis=0)[None]
+    Us = np.repeat(ev.U, engine.s, axis=0)[None]
     A, Bu, _ = engine._step_maps(ev.stages[:, None], ev.ks[:, None], Us, np.array([ev.h]))
-    lam_next = np.empty((N * s, engine.n))  # lambda_{l+1} for l = 0 .. N s - 1
+    lam_next = np.empty((N * engine.s, engine.n))  # lambda_{l+1} for l = 0 .. N s - 1
     mu = np.asarray(lam, dtype=float)
-    for l in reversed(range(N * s)):
+    for l in reversed(range(N * engine.s)):
         lam_next[l] = mu
         mu = A[0, l].T @ mu
     g = np.einsum("lij,li->lj", Bu[0], lam_next)  # Bu_l' lambda_{l+1}
-    return g.reshape(N, s, m).sum(axis=1)
+    return g.reshape(N, engine.s, m).sum(axis=1)
 
 
 _ACTIVE_TOL = 1e-9  # a variable within this of a bound is on it (the certificate's and the polish's)
@@ -53,7 +52,6 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
     ``z0`` (N m,) with adjoint gradients, the one start of ``kind``; ``terminal``: ``x_L -> (phi, d phi / d x_L)``."""
     from scipy.optimize import minimize  # the optimiser's one scipy import on this path
 
-    engine = ctx.engine
     last: dict = {"key": None}  # the last point evaluated (one at a time: memory O(N))
     iterations = itertools.count(1)
     start = _Candidate(kind=kind, N=nlp.N, nlp=nlp, t_f=nlp.T_f)  # its progress tag now, its result at the end
@@ -61,12 +59,12 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
 
     def value_and_gradient(z: NDArray) -> tuple[float, NDArray]:
         if last["key"] != (key := z.tobytes()):
-            ev = engine.evaluate([_Request(*nlp.unpack(z))])[0]
+            ev = ctx.engine.evaluate([_Request(*nlp.unpack(z))])[0]
             if not np.all(np.isfinite(ev.nodes)):
                 phi, g = np.inf, np.zeros_like(z)
             else:
                 phi, lam = terminal(ev.x_end)
-                g = _input_gradient(engine, ev, lam).ravel() * nlp.col
+                g = _input_gradient(ctx.engine, ev, lam).ravel() * nlp.col
             last.update(key=key, phi=phi, g=g, ev=ev)
         return last["phi"], last["g"]
 
