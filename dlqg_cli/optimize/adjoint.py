@@ -46,10 +46,10 @@ _ACTIVE_TOL = 1e-9  # a variable within this of a bound is on it (the certificat
 _RESTARTS = 3
 
 
-def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
+def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z: NDArray,
                  terminal: Callable[[NDArray], tuple[float, NDArray]], *, kind: str) -> _Candidate:
-    """Minimise ``phi(x_L)`` over the scaled inputs z of ``nlp`` (no terminal constraint) from
-    ``z0`` (N m,) with adjoint gradients, the one start of ``kind``; ``terminal``: ``x_L -> (phi, d phi / d x_L)``."""
+    """Minimise ``phi(x_L)`` over the scaled inputs z of ``nlp`` (no terminal constraint) from ``z`` (N m,)
+    in the bounds, with adjoint gradients, the one start of ``kind``; ``terminal``: ``x_L -> (phi, d phi / d x_L)``."""
     from scipy.optimize import minimize  # the optimiser's one scipy import on this path
 
     last: dict = {"key": None}  # the last point evaluated (one at a time: memory O(N))
@@ -74,7 +74,6 @@ def _lbfgs_fixed(ctx: _Context, nlp: _NLP, z0: NDArray,
     # ftol/gtol at round-off: the KKT certificate below, not L-BFGS-B's test, decides convergence
     options = {"maxiter": max(int(ctx.problem.max_iterations), 20 * nlp.nz), "maxfun": 40 * max(nlp.nz, 50),
                "ftol": 1e-16, "gtol": 1e-13, "maxcor": 30}
-    z = np.clip(np.asarray(z0, dtype=float), nlp.lo, nlp.hi)
     its = 0
     for _ in range(_RESTARTS):
         res = minimize(value_and_gradient, z, jac=True, method="L-BFGS-B", bounds=list(zip(nlp.lo, nlp.hi)),
