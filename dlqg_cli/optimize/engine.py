@@ -246,14 +246,13 @@ class _Engine:
         every node's sensitivities (state bounds) are O(N^2 n m) (robot N = 2000: 256 MB)."""
         B, N, m = U.shape
         n, s = self.n, self.s
-        # each step map of interval k, composed with the interval's steps before it
-        A, Bu, c = (a.reshape((B, N, s) + a.shape[2:]) for a in self._step_maps(st, ks, np.repeat(U, s, axis=1), h))
-        PA, PB, Pc = A.copy(), Bu.copy(), c.copy()
+        # each step map of interval k, composed in place with the interval's steps before it
+        PA, PB, Pc = (a.reshape((B, N, s) + a.shape[2:]) for a in self._step_maps(st, ks, np.repeat(U, s, axis=1), h))
         for j in range(1, s):
-            Aj = A[:, :, j]
+            Aj = PA[:, :, j]  # step j's own map until its composite is written last
+            PB[:, :, j] += Aj @ PB[:, :, j - 1]
+            Pc[:, :, j] += _mv(Aj, Pc[:, :, j - 1])
             PA[:, :, j] = Aj @ PA[:, :, j - 1]
-            PB[:, :, j] = Aj @ PB[:, :, j - 1] + Bu[:, :, j]
-            Pc[:, :, j] = _mv(Aj, Pc[:, :, j - 1]) + c[:, :, j]
         Ak, Bk, ck = PA[:, :, -1], PB[:, :, -1], Pc[:, :, -1]
         W = N * m + 1
         self.stats["jacobians"] += B
