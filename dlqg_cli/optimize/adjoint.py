@@ -110,10 +110,7 @@ def _newton_cg_polish(fg: Callable[[NDArray], tuple[float, NDArray]], z: NDArray
         p, rr = r.copy(), float(r @ r)
         stop = (1e-14 * float(np.sqrt(rr))) ** 2
         for _ in range(200):
-            scale = float(np.max(np.abs(p)))
-            if scale == 0.0:
-                break
-            eps = 1e-4 / scale
+            eps = 1e-4 / np.max(np.abs(p))  # p != 0: first r, whose max |r| makes best > 1e-15
             Hp = np.where(free, (fg(z + eps * p)[1] - g) / eps, 0.0)
             evals += 1
             pHp = float(p @ Hp)
