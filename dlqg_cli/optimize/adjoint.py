@@ -31,10 +31,9 @@ def _input_gradient(engine: _Engine, ev: _Eval, lam: NDArray) -> NDArray:
     Us = np.repeat(ev.U, engine.s, axis=0)[None]
     A, Bu, _ = engine._step_maps(ev.stages[:, None], ev.ks[:, None], Us, np.array([ev.h]))
     lam_next = np.empty((N * engine.s, engine.n))  # lambda_{l+1} for l = 0 .. N s - 1
-    mu = np.asarray(lam, dtype=float)
-    for l in reversed(range(N * engine.s)):
-        lam_next[l] = mu
-        mu = A[0, l].T @ mu
+    lam_next[-1] = lam
+    for l in reversed(range(1, N * engine.s)):
+        lam_next[l - 1] = A[0, l].T @ lam_next[l]
     g = np.einsum("lij,li->lj", Bu[0], lam_next)  # Bu_l' lambda_{l+1}
     return g.reshape(N, engine.s, m).sum(axis=1)
 
