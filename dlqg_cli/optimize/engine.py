@@ -231,13 +231,11 @@ class _Engine:
             dsum = 2.0 * (d2 + d3) + d4
         else:
             g = [ft[i] * (C + c * w)[None, :, None] for i, c in enumerate(_STAGE_C)]  # at t0 + (C_l + c_i w_l) h
-            d1 = g[0]
-            d2 = _mv(J2, 0.5 * k1 + (0.5 * h2) * d1) + g[1]
+            d2 = _mv(J2, 0.5 * k1 + (0.5 * h2) * g[0]) + g[1]  # d k1 / dh: g[0] alone
             d3 = _mv(J3, 0.5 * k2 + (0.5 * h2) * d2) + g[2]
             d4 = _mv(J4, k3 + h2 * d3) + g[3]
-            dsum = d1 + 2.0 * (d2 + d3) + d4
-        c = (k1 + 2.0 * (k2 + k3) + k4) / 6.0 + (h2 / 6.0) * dsum
-        return A, Bu, c
+            dsum = g[0] + 2.0 * (d2 + d3) + d4
+        return A, Bu, (k1 + 2.0 * (k2 + k3) + k4) / 6.0 + (h2 / 6.0) * dsum
 
     def sensitivities(self, st, ks, U, h, nodes: bool):
         """S_end (B, n, W): the final state w.r.t. w; with ``nodes`` also S_nodes (B, L+1, n, W), else None.
