@@ -288,12 +288,11 @@ class _Engine:
                 for j, i in enumerate(sel):
                     evs[i] = _Eval(U=U[j], h=float(h[j]), nodes=nodes[j], stages=st[:, j], ks=ks[:, j])
                 self.stats["evaluations"] += len(sel)
-            need = [i for i, r in enumerate(requests)
-                    if ((r.jac or r.nodes) and evs[i].S_end is None) or (r.nodes and evs[i].S_nodes is None)]
-            if group := [evs[i] for i in need]:
+            if group := [e for e, r in zip(evs, requests)
+                         if ((r.jac or r.nodes) and e.S_end is None) or (r.nodes and e.S_nodes is None)]:
                 S, Sn = self.sensitivities(np.stack([e.stages for e in group], axis=1),
                                            np.stack([e.ks for e in group], axis=1), np.stack([e.U for e in group]),
-                                           np.array([e.h for e in group]), nodes=bool(requests[need[0]].nodes))
+                                           np.array([e.h for e in group]), nodes=bool(requests[0].nodes))
                 for j, e in enumerate(group):  # S_nodes stays None without nodes (set only with S_end)
                     e.S_end, e.S_nodes = S[j], None if Sn is None else Sn[j]
         return evs
