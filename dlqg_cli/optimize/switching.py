@@ -29,7 +29,7 @@ class _Switching:
 
     @staticmethod
     def extract(v: NDArray, N: int, fractions: NDArray | None = None) -> "_Switching | None":
-        """The structure of a scaled input v (Nv, m) on Nv equal intervals, mapped to N intervals
+        """The structure of a scaled input v (Nv, m) on Nv >= 2 equal intervals, mapped to N intervals
         (at the instants ``fractions`` of t_f, if given: a switch keeps its time); None unless
         every input is bang-bang with at most one interior interval per switch."""
         Nv, m = v.shape
@@ -37,9 +37,7 @@ class _Switching:
         sign = np.sign(v)
         levels: list[list[float]] = []
         sigma: list[list[float]] = []
-        for i in range(m):
-            if not sat[:, i].any():
-                return None
+        for i in range(m):  # (an input never on a bound gives None at k = 0: two interior intervals)
             # the first level: the first interval's, or (a switch inside it) the opposite of the second's
             lv = [float(sign[0, i]) if sat[0, i] else -float(sign[1, i])]
             sg: list[float] = []
