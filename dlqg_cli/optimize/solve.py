@@ -88,7 +88,6 @@ def _polish(point: _Point, nlp: Any, z: NDArray) -> NDArray:
     """Up to four minimum-norm Gauss-Newton corrections of the terminal equality (down to 1e-14) in
     the variables off their bounds (by 1e-9), each kept only if it lowers the terminal error
     without raising a state bound's violation."""
-    z = np.array(z, dtype=float)
     for _ in range(4):
         ev = point.at(z, True)
         c = nlp.ceq(ev)
