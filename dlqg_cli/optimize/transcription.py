@@ -24,7 +24,8 @@ class _Context:
                  dynamics: Any = None):
         """``dynamics`` is what the engine integrates, by default ``model``: the plant with
         extra states after its own (a quadrature of the running cost) starting at zero."""
-        self.model, self.problem, self.progress = model, problem, progress
+        self.model, self.problem = model, problem
+        self.emit = progress if progress is not None else (lambda event: None)  # the caller's callback, if any
         self.n, self.m, self.s = int(model.n), int(model.m), int(problem.substeps)
         self.x0 = np.asarray(problem.x_initial, dtype=float)
         self.xf = None if problem.x_final is None else np.asarray(problem.x_final, dtype=float)
@@ -47,11 +48,6 @@ class _Context:
         self.x_scale = np.ones(n)
         self.names = tuple(getattr(model, "state_names", tuple(f"x{i + 1}" for i in range(n))))
         self.units = tuple(getattr(model, "state_units", ("",) * n))
-
-    def emit(self, event: dict) -> None:
-        """Hand a progress event to the caller's callback, if any."""
-        if self.progress is not None:
-            self.progress(event)
 
 
 class _NLP:
