@@ -14,7 +14,7 @@ from .footprint import _coarsest
 from .problem import StartRecord, _Candidate
 from .quadratic import _feasible_at, _run_fixed
 from .starts import _stretch, _time_fixed_N, _time_optimal
-from .transcription import _NLP, _Context, _overflow_error, _terminal_tol
+from .transcription import _NLP, _Context, _terminal_tol, _unreachable
 
 
 def _holds_x_final(ctx: _Context) -> bool:
@@ -108,7 +108,7 @@ def _fixed_sample_time(ctx: _Context) -> tuple[_Candidate, dict]:
             if N >= P.max_segments:
                 viol = tested[N][1]
                 if not np.isfinite(viol):
-                    raise _overflow_error(f"with sample_time {T:g} s on {N} intervals")
+                    raise _unreachable(ctx, f"with sample_time {T:g} s on {N} intervals", None)
                 raise NumericalError(f"trajectory.x_final unreachable with sample_time {T:g} s within max_segments "
                                      f"= {P.max_segments} (final time {P.max_segments * T:g} s; the time-optimal "
                                      f"final time on {Nc} intervals is {t_star:.4g} s): least scaled terminal error "

@@ -140,20 +140,15 @@ class _NonFinite(Exception):
     """The trajectory left the range of floating point numbers."""
 
 
-def _overflow_error(where: str) -> NumericalError:
-    """The error for a search whose every trajectory overflowed: reachability is then
-    undecided, so the message never says "unreachable" (nor shows a NaN)."""
-    return NumericalError(f"trajectory.x_final: no finite trajectory {where}: every start left the "
-                          "floating-point range, also when retried at shorter final times, so whether "
-                          "x_final is reachable is undecided; try a smaller trajectory.u_max or other "
-                          "trajectory.segments")
-
-
 def _unreachable(ctx: _Context, where: str, err: NDArray | None, before: str = "", after: str = "") -> NumericalError:
     """x_final unreachable ``where``: the largest terminal error ``err`` (state units) between ``before`` and
-    ``after``; :func:`_overflow_error` when ``err`` is missing or not finite (the trajectory overflowed)."""
+    ``after``. Without a finite ``err`` (every trajectory overflowed) reachability is undecided, so the
+    message then never says "unreachable" (nor shows a NaN)."""
     if err is None or not np.all(np.isfinite(err)):
-        return _overflow_error(where)
+        return NumericalError(f"trajectory.x_final: no finite trajectory {where}: every start left the "
+                              "floating-point range, also when retried at shorter final times, so whether "
+                              "x_final is reachable is undecided; try a smaller trajectory.u_max or other "
+                              "trajectory.segments")
     i = int(np.argmax(np.abs(err)))
     unit = f" {ctx.units[i]}" if ctx.units[i] else ""
     largest = f"terminal error {abs(err[i]):.3g}{unit} in {ctx.names[i]}"
