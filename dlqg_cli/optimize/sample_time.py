@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -119,14 +118,8 @@ def _fixed_sample_time(ctx: _Context) -> tuple[_Candidate, dict]:
     # least energy among the feasible inputs on N intervals of T
     v = tested[N][2]
     w = 1.0 / max(float(v @ v), 1e-12)  # energy relative to the feasible start's
-
-    def energy(z: NDArray, ev: Any) -> float:
-        return float(w * (z @ z))
-
-    def denergy(z: NDArray, ev: Any) -> NDArray:
-        return 2.0 * w * z
-
-    cand = _run_fixed(ctx, _NLP(ctx, N, t_f=N * T), v, energy, denergy, kind="min-energy")
+    cand = _run_fixed(ctx, _NLP(ctx, N, t_f=N * T), v, lambda z, ev: float(w * (z @ z)),
+                      lambda z, ev: 2.0 * w * z, kind="min-energy")
     ctx.records.append(cand.record())
     return cand, {"infeasible_below": N - 1 if N > 1 else None,
                   "least_violation_below": tested[N - 1][1] if N - 1 in tested else None,
