@@ -110,11 +110,10 @@ def _quadratic(ctx: _Context) -> _Candidate:
     u_scale = np.where(np.isfinite(ctx.umax), ctx.umax, np.maximum(1.0, np.abs(u_ref)))
     v0 = np.tile(u_ref / u_scale, N)  # the reference input
     ctx.x_scale = _state_scale(ctx, N, T_f, v0, u_unit=u_scale)
-    terminal = bool(P.terminal_constraint)
-    nlp = _NLP(ctx, N, t_f=T_f, u_scale=u_scale, terminal=terminal)
+    nlp = _NLP(ctx, N, t_f=T_f, u_scale=u_scale, terminal=bool(P.terminal_constraint))
     v0 = np.clip(v0, nlp.lo, nlp.hi)
     its, ok = 0, True
-    if terminal:
+    if nlp.terminal:
         # the reference input, and zero when it differs, then seeded random starts within half the bounds
         first = [v0, np.zeros_like(v0)] if np.any(v0 != 0.0) else [v0]
         ok, v0, viol, its = _feasible_at(ctx, N, T_f, first, u_scale)
@@ -151,7 +150,7 @@ def _quadratic(ctx: _Context) -> _Candidate:
     def terminal_cost(xL: NDArray) -> tuple[float, NDArray]:
         return psi(xL) / J0, np.concatenate([2.0 * Fx @ (xL[:n] - x_T), [1.0]]) / J0
 
-    if not terminal and not ctx.bounded_states and nlp.nz > _DENSE_MAX_INPUTS:
+    if not nlp.terminal and not ctx.bounded_states and nlp.nz > _DENSE_MAX_INPUTS:
         # bounds on u only: adjoint gradients and L-BFGS-B, O(N) memory and work per iteration
         cand = _lbfgs_fixed(ctx, nlp, v0, terminal_cost, kind="quadratic")
         if not np.isfinite(cand.objective):  # its end point's trajectory overflowed
