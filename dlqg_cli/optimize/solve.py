@@ -25,14 +25,13 @@ _KKT_TOL = 1e-6
 _FEAS_TOL = 1e-10  # scaled terminal error below which the least violation counts as feasible
 
 
-def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, max_iter: int = 40,
-                     tol: float = 1e-11) -> tuple[NDArray, float, int]:
+def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None) -> tuple[NDArray, float, int]:
     """Least violation at fixed t_f: projected Levenberg-Marquardt on the scaled terminal error
     and state-bound excess in the inputs ``v`` (the first ``nlp.nv`` unknowns), within their
     bounds; ``tau``: a free-time program's scaled t_f (None: fixed time). Its minimum-norm steps
     converge quadratically to a feasible point when there is one and stall at a local least
-    violation otherwise. Returns (v, max |residual|, iterations); an overflow at ``v0`` gives an
-    infinite residual (``_NonFinite`` is never raised)."""
+    violation otherwise, in at most 40 steps to 1e-11. Returns (v, max |residual|, iterations); an
+    overflow at ``v0`` gives an infinite residual (``_NonFinite`` is never raised)."""
     nv = nlp.nv
 
     def z_of(v: NDArray) -> NDArray:
@@ -50,8 +49,8 @@ def _least_violation(point: _Point, nlp: Any, v0: NDArray, tau: float | None, ma
     except _NonFinite:
         return v, math.inf, 1
     r, F = residual(ev)
-    for it in range(1, max_iter + 1):
-        if np.max(np.abs(r), initial=0.0) <= tol:
+    for it in range(1, 41):
+        if np.max(np.abs(r), initial=0.0) <= 1e-11:
             break
         J = np.concatenate([nlp.jeq(ev)[:, :nv], nlp.jin(ev)[:, :nv] * (nlp.cin(ev) < 0.0)[:, None]])
         J = np.where(np.isfinite(J), J, 0.0)

@@ -108,16 +108,15 @@ def _sqp(point: _Point, nlp: Any, z0: NDArray, fun: Callable, grad: Callable, *,
     return s.z, 9, int(maxiter), "iteration limit reached"
 
 
-def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, iters: int = 12,
-            active_tol: float = 1e-9) -> tuple[NDArray, bool, int]:
-    """The SQP with the exact Hessian (:func:`_hessian`) from near the optimum to round-off; returns
-    (z, converged, steps), converged when a step and the constraints are at round-off with the Hessian
-    positive definite on every working set's null space (a minimum, not a saddle)."""
+def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable) -> tuple[NDArray, bool, int]:
+    """The SQP with the exact Hessian (:func:`_hessian`) from near the optimum to round-off in at most 12
+    steps; returns (z, converged, steps), converged when a step and the constraints are at round-off with
+    the Hessian positive definite on every working set's null space (a minimum, not a saddle)."""
     lo, hi = np.asarray(nlp.lo, float), np.asarray(nlp.hi, float)
-    z = np.where(hi - z <= active_tol, hi, np.where(z - lo <= active_tol, lo, z))
+    z = np.where(hi - z <= 1e-9, hi, np.where(z - lo <= 1e-9, lo, z))
     s = _State(point, nlp, z, fun, grad, True)
     lam_e, lam_i = _multipliers(s, lo, hi)
-    for it in range(iters):
+    for it in range(12):
         H = _hessian(s, lam_e, lam_i, lo, hi)
         if H is None:  # a perturbed trajectory overflowed: no Newton step here
             return s.z, False, it
@@ -141,7 +140,7 @@ def _newton(point: _Point, nlp: Any, z: NDArray, fun: Callable, grad: Callable, 
         if small and new.cmax() <= 1e-12 and np.array_equal(new.z, np.clip(s.z + d, lo, hi)):
             return new.z, True, it + 1
         s = new
-    return s.z, False, iters
+    return s.z, False, 12
 
 
 def _multipliers(s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, NDArray]:
