@@ -163,9 +163,8 @@ _ROUNDOFF = 1e-13
 
 def _terminal_tol(ctx: _Context, nodes: NDArray) -> NDArray:
     """Per-state accepted terminal error, shape (n,): ``terminal_tol``, raised to the
-    round-off ``_ROUNDOFF * max_k |x_k|`` of the trajectory ``nodes`` (shape (K, >= n))."""
-    size = np.max(np.abs(np.asarray(nodes)[:, : ctx.n]), axis=0, initial=0.0)
-    size = np.maximum(size, np.abs(ctx.xf) if ctx.xf is not None else 0.0)
+    round-off ``_ROUNDOFF * max_k |x_k|`` of the trajectory ``nodes`` (shape (K, >= n)) and of x_final."""
+    size = np.maximum(np.max(np.abs(nodes[:, : ctx.n]), axis=0, initial=0.0), np.abs(ctx.xf))
     return np.maximum(float(ctx.problem.terminal_tol), _ROUNDOFF * np.where(np.isfinite(size), size, 0.0))
 
 
