@@ -18,7 +18,7 @@ from ..integrate import integrate_zoh, node_times
 from .problem import OptimizeProblem, OptimizeResult
 from .quadratic import _QuadModel, _quadratic
 from .sample_time import _fixed_sample_time
-from .solve import _KKT_TOL, _load_solvers
+from .solve import _KKT_TOL
 from .starts import _time_optimal
 from .transcription import _Context, _terminal_tol
 
@@ -57,10 +57,12 @@ def optimize(model: Any, problem: OptimizeProblem,
     problem.validate(int(model.n), int(model.m))
     P = problem
     ctx = _Context(model, P, progress, dynamics=_QuadModel(model, P) if P.objective == "quadratic" else None)
-    # the time-optimal search on a fixed grid without state bounds needs numpy alone
+    # the time-optimal search on a fixed grid without state bounds needs numpy alone; the others import
+    # scipy.optimize (L-BFGS-B, bounded least squares, ~0.5 s) now, outside single_thread_blas, so that
+    # the libraries it brings keep the process's thread settings
     needs_scipy = not (P.objective == "time" and P.segments is not None and not ctx.bounded_states)
     if needs_scipy:
-        _load_solvers()
+        import scipy.optimize  # noqa: F401
     info: dict[str, Any] = {"time_invariant": ctx.engine.time_invariant}
     with single_thread_blas(needs_scipy), np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         if P.objective == "quadratic":

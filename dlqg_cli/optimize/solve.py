@@ -157,10 +157,3 @@ def _finish(ctx: _Context, point: _Point, nlp: _NLP, cand: _Candidate, z: NDArra
     if not cand.feasible and nlp.terminal:
         cand.least_violation = ev.x_end[:n] - ctx.xf
     return cand
-
-
-def _load_solvers() -> None:
-    """Import scipy.optimize (L-BFGS-B, bounded least squares) now, outside
-    :func:`~dlqg_cli.blas.single_thread_blas`, so that the libraries it brings keep the
-    process's thread settings; it costs about half a second, paid only by solves needing it."""
-    import scipy.optimize  # noqa: F401
