@@ -151,7 +151,6 @@ def _quadratic(ctx: _Context) -> _Candidate:
         return psi(xL) / J0, np.concatenate([2.0 * Fx @ (xL[:n] - x_T), [1.0]]) / J0
 
     if not nlp.terminal and not ctx.bounded_states and nlp.nz > _DENSE_MAX_INPUTS:
-        # bounds on u only: adjoint gradients and L-BFGS-B, O(N) memory and work per iteration
         cand = _lbfgs_fixed(ctx, nlp, v0, terminal_cost, kind="quadratic")
         if not np.isfinite(cand.objective):  # its end point's trajectory overflowed
             raise _horizon_overflow(cand)
