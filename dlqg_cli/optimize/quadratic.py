@@ -139,9 +139,6 @@ def _quadratic(ctx: _Context) -> _Candidate:
     J0 = abs(psi(ev0.x_end))
     J0 = J0 if np.isfinite(J0) and J0 > 1e-300 else 1.0
 
-    def cost(z: NDArray, ev: _Eval) -> float:
-        return psi(ev.x_end) / J0
-
     def dcost(z: NDArray, ev: _Eval) -> NDArray:
         e = ev.x_end[:n] - x_T
         g = (2.0 * Fx @ e) @ ev.S_end[:n, : nlp.nv] + ev.S_end[n, : nlp.nv]
@@ -155,7 +152,7 @@ def _quadratic(ctx: _Context) -> _Candidate:
         if not np.isfinite(cand.objective):  # its end point's trajectory overflowed
             raise _horizon_overflow(cand)
     else:
-        cand = _run_fixed(ctx, nlp, v0, cost, dcost, kind="quadratic")
+        cand = _run_fixed(ctx, nlp, v0, lambda z, ev: psi(ev.x_end) / J0, dcost, kind="quadratic")
     cand.objective *= J0
     cand.iterations += its
     ctx.records.append(cand.record())
