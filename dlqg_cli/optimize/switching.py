@@ -111,11 +111,10 @@ class _SwitchNLP:
         self.st = structure
         self.r = float(r)
         J = structure.J
-        self.nz = J + 1
         self.lo, self.hi = np.append(np.zeros(J), 1e-6), np.append(np.full(J, base.N / self.r), np.inf)
         # ordering of the switches of each input: row p says sigma_{p+1} - sigma_p >= 0
         pairs = np.flatnonzero(np.diff(structure.input) == 0)
-        self.order = (np.eye(self.nz, k=1) - np.eye(self.nz))[pairs]
+        self.order = (np.eye(J + 1, k=1) - np.eye(J + 1))[pairs]
         self.brows = bool(base.brows) or pairs.size > 0
         self.ceq, self.t_f = base.ceq, base.t_f  # the terminal equality and t_f = tau t_ref alike
 
