@@ -200,8 +200,7 @@ def _time_scale(ctx: _Context, N: int) -> tuple[float, NDArray]:
         scale = np.maximum(np.maximum(np.abs(ctx.xf - ctx.x0), np.max(np.abs(G), axis=1) / N), 1e-300)
         # degenerate only if the free motion itself ends at x_final: judged against how far
         # the states move, never against G (which explodes where RK4 steps are unstable)
-        moved = np.maximum(np.abs(ctx.xf - ctx.x0), np.abs(ev.x_end - ctx.x0))
-        if np.all(np.abs(r) <= 1e-12 * moved):
+        if np.all(np.abs(r) <= 1e-12 * np.maximum(np.abs(ctx.xf - ctx.x0), np.abs(ev.x_end - ctx.x0))):
             raise NumericalError("trajectory.x_final: the free motion (zero input) already ends at x_final; "
                                  "the time-optimal problem is degenerate")
         v, *_ = np.linalg.lstsq(G / scale[:, None], r / scale, rcond=None)
@@ -226,5 +225,4 @@ def _state_scale(ctx: _Context, N: int, t: float, v: NDArray, u_unit: NDArray | 
         if np.all(np.isfinite(ev.nodes)):
             exc = np.maximum(exc, np.abs(ev.nodes[:, :n] - ctx.x0).max(axis=0))
     scale = np.maximum(np.abs(ctx.xf - ctx.x0), exc) if ctx.xf is not None else exc
-    floor = 1e-9 * scale.max() if scale.max() > 0 else 1.0
-    return np.maximum(scale, floor)
+    return np.maximum(scale, 1e-9 * scale.max() if scale.max() > 0 else 1.0)  # no state scaled by zero
