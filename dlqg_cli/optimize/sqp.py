@@ -197,12 +197,10 @@ def _bfgs(B: NDArray, step: NDArray, yv: NDArray, z: NDArray) -> NDArray:
 
 def _step(B: _Hessian, s: _State, lo: NDArray, hi: NDArray) -> tuple[NDArray, float, NDArray, NDArray, bool]:
     """The QP step (d, delta, equality and inequality multipliers, convex) at ``s``."""
-    nz = s.z.size
-    if B.idx.size == nz:  # a dense matrix: delta's weight joins it as one more index
-        Hb = np.block([[B.Hb, np.zeros((nz, 1))], [np.zeros((1, nz)), _DELTA_WEIGHT]])
-        H = _Hessian(np.zeros(nz + 1), np.arange(nz + 1), Hb)
-    else:
-        H = _Hessian(np.append(B.D, _DELTA_WEIGHT), B.idx, B.Hb)
+    nz, idx, Hb = s.z.size, B.idx, B.Hb
+    if idx.size == nz:  # a dense matrix: delta's weight joins it as one more index (D is zero on idx)
+        idx, Hb = np.arange(nz + 1), np.block([[Hb, np.zeros((nz, 1))], [np.zeros((1, nz)), _DELTA_WEIGHT]])
+    H = _Hessian(np.append(B.D, _DELTA_WEIGHT), idx, Hb)
     # A d + (1 - delta) c = 0 and A_i d + c_i - delta c_i [violated rows] >= 0
     E = np.concatenate([s.Je, -s.ce[:, None]], axis=1)
     G = np.concatenate([s.Ji, -np.where(s.ci < 0.0, s.ci, 0.0)[:, None]], axis=1)
