@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping
 if TYPE_CHECKING:
     from .config import Config
     from .export import ExportResult
+    from .models.base import Model
     from .stages.base import StageResult
     from .stages.design import Design
     from .stages.linearization import Linearization
@@ -124,7 +125,7 @@ def __getattr__(name: str) -> Any:  # the factory of a model given as an object 
     raise AttributeError(name)
 
 
-def make_config(model: Any, *, source: str = "<python>", **sections: Mapping[str, Any]) -> "Config":
+def make_config(model: Model | Mapping[str, Any], *, source: str = "<python>", **sections: Mapping[str, Any]) -> "Config":
     """A validated config from Python: a model and the other sections as keyword arguments.
 
     Parameters
@@ -300,11 +301,11 @@ class Run:
     """Every result of :func:`run`: ``trajectory``, ``linearization``, ``design``, ``simulation``
     (closed loop) and ``open_loop``; ``directory`` where they were written (or None)."""
 
-    trajectory: Any
-    linearization: Any
-    design: Any
-    simulation: Any
-    open_loop: Any
+    trajectory: Trajectory
+    linearization: Linearization
+    design: Design
+    simulation: Simulation
+    open_loop: Simulation
     directory: Path | None = None
 
 

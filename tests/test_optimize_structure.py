@@ -112,7 +112,7 @@ def test_short_time_optimal_solve_on_fixed_grid_loads_neither_scipy_nor_numba():
 # of its arrays); a module over 400 lines, or the whole growing past this, is a design to split
 # or a patch to question.
 _MODULE_LINES = 400
-_PACKAGE_LINES = 2528
+_PACKAGE_LINES = 2531
 
 
 def test_optimize_is_small():

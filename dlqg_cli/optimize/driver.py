@@ -8,7 +8,7 @@ small, where OpenBLAS's pool costs more than it saves (41-variable least squares
 from __future__ import annotations
 
 import time
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
@@ -22,8 +22,11 @@ from .solve import _KKT_TOL
 from .starts import _time_optimal
 from .transcription import _Context, _terminal_tol
 
+if TYPE_CHECKING:
+    from ..models.base import Model
 
-def optimize(model: Any, problem: OptimizeProblem,
+
+def optimize(model: Model, problem: OptimizeProblem,
              progress: Callable[[dict], None] | None = None) -> OptimizeResult:
     """Compute the ideal input-state response (docs/mathematics.md section 3).
 
