@@ -125,7 +125,8 @@ def __getattr__(name: str) -> Any:  # the factory of a model given as an object 
     raise AttributeError(name)
 
 
-def make_config(model: Model | Mapping[str, Any], *, source: str = "<python>", **sections: Mapping[str, Any]) -> "Config":
+def make_config(model: Model | Mapping[str, Any], *, source: str = "<python>",
+                **sections: Mapping[str, Any]) -> "Config":
     """A validated config from Python: a model and the other sections as keyword arguments.
 
     Parameters
